@@ -1,0 +1,79 @@
+"""Repository paths and ``params.yaml`` loading.
+
+Every stage finds the repository root the same way (the folder holding ``dvc.yaml``), so stages work
+from DVC's temporary experiment folders as well as from the checkout.
+"""
+from __future__ import annotations
+
+import os
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+
+def repo_root(start: Path | None = None) -> Path:
+    """Return the nearest folder at or above ``start`` (default: cwd) that holds ``dvc.yaml``.
+
+    ``HAARN_ROOT`` overrides the search (tests use it to point at a temporary copy).
+    """
+    env = os.environ.get("HAARN_ROOT")
+    if env:
+        return Path(env).resolve()
+    here = (start or Path.cwd()).resolve()
+    for folder in (here, *here.parents):
+        if (folder / "dvc.yaml").is_file():
+            return folder
+    # Installed package used outside a checkout: fall back to the source tree.
+    return Path(__file__).resolve().parent.parent
+
+
+def load_params(path: Path | None = None) -> dict[str, Any]:
+    """Load ``params.yaml`` (from the repository root unless ``path`` is given)."""
+    path = path or repo_root() / "params.yaml"
+    with open(path, encoding="utf-8") as fh:
+        return yaml.safe_load(fh) or {}
+
+
+@lru_cache(maxsize=None)
+def _root() -> Path:
+    return repo_root()
+
+
+class Paths:
+    """The data layout of docs/CONTRACTS.md, relative to a repository root."""
+
+    def __init__(self, root: Path | None = None):
+        self.root = Path(root) if root else repo_root()
+
+    def raw(self, campaign: str) -> Path:
+        return self.root / "data" / "raw" / campaign
+
+    def truth(self, campaign: str) -> Path:
+        return self.root / "data" / "truth" / campaign
+
+    def interim(self, campaign: str) -> Path:
+        return self.root / "data" / "interim" / campaign
+
+    def processed(self, campaign: str) -> Path:
+        return self.root / "data" / "processed" / campaign
+
+    @property
+    def dataset(self) -> Path:
+        return self.root / "data" / "processed" / "dataset"
+
+    @property
+    def models(self) -> Path:
+        return self.root / "models"
+
+    @property
+    def reports(self) -> Path:
+        return self.root / "reports"
+
+    def metrics(self, stage: str) -> Path:
+        return self.root / "reports" / "metrics" / f"{stage}.json"
+
+    @property
+    def figures(self) -> Path:
+        return self.root / "reports" / "figures"
