@@ -1,0 +1,87 @@
+"""Run the benchmarks and merge their figures into ``reports/benchmarks.json`` and ``benchmarks.md``.
+
+Each ``bench/bench_<topic>.py`` exposes ``run() -> dict``; its keys are a public contract (see the README).
+``python -m bench`` runs all of them; ``python -m bench fusion labels`` runs only those topics and keeps
+the other keys already in ``reports/benchmarks.json``. Timings are medians measured in this run on this
+machine; ratios compare figures measured in the same run.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import platform
+import sys
+import time
+import traceback
+from pathlib import Path
+
+from pipeline import atomicio
+from pipeline.config import repo_root
+
+
+def discover() -> list[str]:
+    here = Path(__file__).resolve().parent
+    return sorted(p.stem.removeprefix("bench_") for p in here.glob("bench_*.py"))
+
+
+def _fmt(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def _rows(prefix: str, value) -> list[tuple[str, str]]:
+    if isinstance(value, dict):
+        out = []
+        for k in sorted(value):
+            out += _rows(f"{prefix}.{k}" if prefix else k, value[k])
+        return out
+    return [(prefix, _fmt(value))]
+
+
+def to_markdown(results: dict) -> str:
+    lines = ["# Benchmarks", "",
+             f"Measured by `make bench` on {results.get('_machine', {}).get('cpus', '?')} cores "
+             f"({results.get('_machine', {}).get('platform', '?')}). Times are medians of repeats in one run.", "",
+             "| key | value |", "|---|---|"]
+    for key, val in _rows("", {k: v for k, v in results.items() if not k.startswith("_")}):
+        lines.append(f"| `{key}` | {val} |")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("topics", nargs="*", help=f"topics to run (default: all of {discover()})")
+    args = parser.parse_args(argv)
+    topics = args.topics or discover()
+    root = repo_root()
+    out_json = root / "reports" / "benchmarks.json"
+    results = json.loads(out_json.read_text()) if out_json.is_file() else {}
+    failed = []
+    for topic in topics:
+        print(f"[bench] {topic} ...", flush=True)
+        t0 = time.perf_counter()
+        try:
+            module = importlib.import_module(f"bench.bench_{topic}")
+            figures = module.run()
+        except Exception:  # a failing benchmark is reported, the others still run
+            traceback.print_exc()
+            failed.append(topic)
+            continue
+        results.update(figures)
+        print(f"[bench] {topic}: {json.dumps(figures, default=str)[:400]} ({time.perf_counter() - t0:.1f} s)")
+    import os
+    results["_machine"] = {"cpus": os.cpu_count(), "platform": platform.platform(),
+                           "python": sys.version.split()[0]}
+    atomicio.write_json(out_json, results)
+    atomicio.write_text(root / "reports" / "benchmarks.md", to_markdown(results))
+    if failed:
+        print(f"[bench] failed: {failed}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,170 @@
+"""How long a user waits for ``dvc repro``: a full run from a clean clone, then after adding one flight campaign.
+
+Both timings run in a temporary copy of the repository (the files git knows plus the workspace's current
+edits; no ``data/``, no DVC cache, no run-cache, no MLflow store), exactly what a user gets from
+``git clone`` + ``make install`` + ``make repro``:
+
+- ``repro_full_s``: wall time of ``dvc repro`` of the default (simulation -> evaluation);
+- ``repro_incremental_s``: wall time of the next ``dvc repro`` after ``haarn campaign add`` of one flight
+  campaign (a copy of one simulated flight, so it is the size of a real campaign; the real PX4 log
+  when the simulator wrote no flight);
+- ``repro_incremental_ratio`` = incremental / full, measured in the same run.
+
+The helpers here (copy, run, stages that ran) are shared with ``tests/test_guide_e2e.py``, which follows
+the guide with a small simulation scale.
+"""
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+REAL_ULOG = Path("/work/shared/data/real/px4-ulog/pyulog_sample_log_small_REAL_cubeorange_vtol.ulg")
+#: Never copied: the environment, data and stores a clean clone does not have.
+EXCLUDE_TOP = {".venv", "data", "mlflow.db", "mlflow.db-journal", "mlruns", ".git", "models", "reports",
+               ".pytest_cache", ".numba_cache", "tmp", "dvc.lock"}
+_RUNNING = re.compile(r"Running stage '([^']+)'")
+
+
+def repo_files(root: Path = ROOT) -> list[str]:
+    """Files git tracks plus untracked, not-ignored ones (the workspace's current state), as relative paths."""
+    out = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=root,
+                         capture_output=True, check=True)
+    files = sorted({f for f in out.stdout.decode().split("\0") if f})
+    return [f for f in files if f.split("/", 1)[0] not in EXCLUDE_TOP and (root / f).is_file()
+            and "__pycache__" not in f]
+
+
+def copy_repo(dest: Path, root: Path = ROOT, keep_lock: bool = False) -> Path:
+    """Copy the repository into ``dest`` (a new git repository) the way a clean clone would look.
+
+    ``dvc.lock`` is left out unless ``keep_lock``: a full repro from scratch must not depend on locks made
+    with other parameters.
+    """
+    dest.mkdir(parents=True, exist_ok=True)
+    for rel in repo_files(root):
+        if rel == "dvc.lock" and not keep_lock:
+            continue
+        target = dest / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(root / rel, target)
+    subprocess.run(["git", "init", "-q"], cwd=dest, check=True)
+    return dest
+
+
+def set_params(params_path: Path, overrides: dict[str, Any]) -> dict[str, Any]:
+    """Set dotted keys (``simulation.scale``) in a copy's params.yaml; keys absent from the file are ignored.
+
+    Returns the overrides that applied. Only for temporary copies: the file is rewritten by ``yaml``.
+    """
+    data = yaml.safe_load(params_path.read_text()) or {}
+    applied = {}
+    for dotted, value in overrides.items():
+        node = data
+        *parents, leaf = dotted.split(".")
+        for key in parents:
+            if not isinstance(node, dict) or key not in node or not isinstance(node[key], dict):
+                node = None
+                break
+            node = node[key]
+        if isinstance(node, dict) and leaf in node:
+            node[leaf] = value
+            applied[dotted] = value
+    params_path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return applied
+
+
+def env_for(copy: Path, mlflow_uri: str | None = None) -> dict[str, str]:
+    """Environment of a command run in ``copy``: the venv's tools first, the copy's own package, own store."""
+    env = dict(os.environ)
+    bin_dir = str(Path(sys.executable).parent)
+    env["PATH"] = bin_dir + os.pathsep + env.get("PATH", "")
+    env["PYTHONPATH"] = str(copy)
+    env["HAARN_ROOT"] = str(copy)
+    env["HAARN_MLFLOW_URI"] = mlflow_uri or f"sqlite:///{copy / 'mlflow.db'}"
+    env.update({"DVC_NO_ANALYTICS": "1", "MLFLOW_DISABLE_TELEMETRY": "true", "PYTHONHASHSEED": "0",
+                "MPLBACKEND": "Agg"})
+    return env
+
+
+def run_cmd(cmd: list[str], copy: Path, env: dict[str, str], timeout: float = 1800) -> tuple[subprocess.CompletedProcess, float]:
+    """Run ``cmd`` in ``copy``; return the completed process and its wall time [s]."""
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=copy, env=env, capture_output=True, text=True, timeout=timeout)
+    return proc, time.perf_counter() - t0
+
+
+def dvc_cmd(*args: str) -> list[str]:
+    exe = Path(sys.executable).with_name("dvc")
+    return ([str(exe)] if exe.exists() else [sys.executable, "-m", "dvc"]) + list(args)
+
+
+def haarn_cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "pipeline", *args]
+
+
+def stages_run(output: str) -> list[str]:
+    """Names of the stages ``dvc repro`` ran, from its ``Running stage '<name>':`` lines, in order."""
+    return _RUNNING.findall(output)
+
+
+def fail_message(what: str, proc: subprocess.CompletedProcess) -> str:
+    tail = "\n".join((proc.stdout + "\n" + proc.stderr).strip().splitlines()[-40:])
+    return f"{what} failed with exit code {proc.returncode}:\n{tail}"
+
+
+def sim_flight(copy: Path) -> Path | None:
+    """A simulated flight campaign folder in ``copy`` (its manifest says ``kind: flight``), if any."""
+    for manifest in sorted((copy / "data" / "raw" / "sim").glob("*/campaign.yaml")):
+        data = yaml.safe_load(manifest.read_text()) or {}
+        if data.get("kind") == "flight":
+            return manifest.parent
+    return None
+
+
+def run_bench() -> dict[str, float]:
+    with tempfile.TemporaryDirectory(prefix="haarn-bench-repro-") as tmp:
+        copy = copy_repo(Path(tmp) / "repo")
+        env = env_for(copy)
+        proc, full_s = run_cmd(dvc_cmd("repro"), copy, env)
+        if proc.returncode != 0:
+            raise RuntimeError(fail_message("full `dvc repro`", proc))
+        flight = sim_flight(copy)
+        if flight is not None:
+            source = Path(tmp) / "new_flight"
+            shutil.copytree(flight, source)
+            add = haarn_cmd("campaign", "add", str(source), "--kind", "flight", "--name", "bench_flight")
+        else:
+            source = Path(tmp) / REAL_ULOG.name
+            shutil.copy2(REAL_ULOG, source)
+            add = haarn_cmd("campaign", "add", str(source), "--kind", "flight", "--name", "bench_flight",
+                            "--mass-kg", "20")
+        proc, _ = run_cmd(add, copy, env)
+        if proc.returncode != 0:
+            raise RuntimeError(fail_message("`haarn campaign add`", proc))
+        proc, inc_s = run_cmd(dvc_cmd("repro"), copy, env)
+        if proc.returncode != 0:
+            raise RuntimeError(fail_message("incremental `dvc repro`", proc))
+        return {"repro_full_s": round(full_s, 2), "repro_incremental_s": round(inc_s, 2),
+                "repro_incremental_ratio": round(inc_s / full_s, 4),
+                "repro_incremental_stages": len(stages_run(proc.stdout + proc.stderr))}
+
+
+def run() -> dict:
+    """One measurement each (a full repro takes minutes; a median of repeats would take too long)."""
+    return run_bench()
+
+
+if __name__ == "__main__":
+    import json
+
+    print(json.dumps(run(), indent=2))
