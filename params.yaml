@@ -3,18 +3,130 @@ seed: 389
 
 # The embedded default: a physics-based simulator writes raw campaigns under data/raw/sim/.
 simulation:
-  scale: 1.0            # multiplies every campaign's duration (10 -> ten times the data)
-  campaigns: {}         # filled by the simulator section below
+  scale: 1.0            # multiplies the data: flights per site x scale, chamber hold/heat/cool times x scale
+  workers: 2            # worker processes (results do not depend on it)
+  sim_rate_hz: 100      # plant.step rate of flights
+  truth_rate_hz: 50     # rate of data/truth/<id>/truth.parquet for flights
+  epoch_utc: "2025-06-02T08:00:00Z"   # FC clock of the first flight (campaign day from the id)
+  rates_hz: {baro: 50, gps: 10, esc: 50, battery: 10, ambient: 5, motor_temp: 10, pitch: 20, command: 20}
+  clocks: {offset_ms: 40, drift_ppm: 40, jitter_us: 200, latency_ms: 3, latency_jitter_ms: 1.5,
+           spike_prob: 0.003, spike_ms: 30}
+  sensors: {}           # overrides of the error models in pipeline/sim/sensors.py, e.g. {gps: {hdop_median: 1.3}}
+  campaigns:
+    chamber_env:
+      kind: chamber
+      protocol: sweep
+      description: "static (pitch x thrust) points at -10..20 C x 100..50 kPa, 3 repeats, speed steps"
+      temps_c: [-10, 0, 10, 20]
+      pressures_kpa: [100, 90, 80, 70, 60, 50]
+      thrust_n: [30, 50, 70, 90]
+      pitch_deg: [6, 9, 12, 15, 18]
+      hold_s: 10
+      repeats: 3
+      rate_hz: 20
+    chamber_thermal:
+      kind: chamber
+      protocol: thermal
+      description: "thermal transients: heat at ~65 A motor current, then cool, at five densities"
+      conditions: [[20, 100], [10, 80], [0, 70], [-10, 60], [5, 50]]
+      heat_s: 360
+      cool_s: 150
+      repeats: 3
+      rate_hz: 20
+    flight_2000m:
+      kind: flight
+      description: "hover, climb, heavy-load transport and gusts at 2000 m"
+      site: {name: Qinling-2000, alt_m: 2000.0, lat_deg: 33.95, lon_deg: 108.30}
+      mass_kg: 50.0
+      flights: 3
+    flight_3000m:
+      kind: flight
+      description: "hover, climb, heavy-load transport and gusts at 3000 m"
+      site: {name: Qinling-3000, alt_m: 3000.0, lat_deg: 33.96, lon_deg: 107.77}
+      mass_kg: 40.0
+      flights: 3
+    flight_4000m:
+      kind: flight
+      description: "hover, climb, heavy-load transport and gusts at 4000 m"
+      site: {name: Qinling-4000, alt_m: 4000.0, lat_deg: 33.99, lon_deg: 107.76}
+      mass_kg: 42.0
+      flights: 3
+    flight_4500m:
+      kind: flight
+      description: "hover, climb, heavy-load transport and gusts at 4500 m"
+      site: {name: Qinling-4500, alt_m: 4500.0, lat_deg: 34.00, lon_deg: 107.75}
+      mass_kg: 30.0
+      flights: 3
 
 # Every campaign the pipeline ingests, keyed by id. `haarn campaign add` appends real ones here.
-campaigns: {}
+campaigns:
+  chamber_env: {kind: chamber, raw: data/raw/sim/chamber_env}
+  chamber_thermal: {kind: chamber, raw: data/raw/sim/chamber_thermal}
+  flight_2000m: {kind: flight, raw: data/raw/sim/flight_2000m}
+  flight_3000m: {kind: flight, raw: data/raw/sim/flight_3000m}
+  flight_4000m: {kind: flight, raw: data/raw/sim/flight_4000m}
+  flight_4500m: {kind: flight, raw: data/raw/sim/flight_4500m}
 
-align: {}
-filters: {}
-fusion: {}
+# Clock alignment and 20 Hz resampling (pipeline/align.py, pipeline/resample.py).
+align:
+  # Link latency floor L0 per stream (not identifiable from publish/log stamps; subtracted after the
+  # lower-envelope fit). Declared: the simulated telemetry links' floor is simulation.clocks.latency_ms,
+  # the FC's own command messages 0.05 ms. Real campaigns: set campaigns.<id>.align.latency_floor_ms.
+  latency_floor_ms: {default: 3.0, command: 0.05}
+  block_size: 25          # messages per block of the block-minimum robust reference
+  jump_min_ms: 5.0        # smallest clock step taken as a jump
+  outlier_min_ms: 2.0     # a message this far below the envelope has a corrupt stamp
+  max_latency_ms: 500.0   # ... or this far above it
+  rate_hz: 20.0
+  max_gap_s: {default: 0.5, battery: 1.0, ambient: 1.0}
+  gap_factor: 2.5         # max gap is at least this many median sample intervals
+  aa_cutoff_hz: 8.0       # zero-phase Butterworth anti-aliasing of streams faster than 20 Hz
+  aa_order: 4
+  required_streams: [baro, stand]
+# Quality filters (pipeline/filters.py). Paper: SOC 70 +- 5 %, HDOP < 2.0.
+filters:
+  soc_center_pct: 70.0
+  soc_halfwidth_pct: 5.0
+  hdop_max: 2.0
+  gps_min_fix: 3
+  ranges: {}              # overrides of filters.DEFAULT_RANGES: {column: [lo, hi]} or {stream.column: [lo, hi]}
+# The paper's EKF (pipeline/fusion.py). bias_mode: state (4 states, baro bias tracked) | calibrated (3).
+fusion:
+  bias_mode: state
+  sigma_baro_m: 0.35
+  sigma_gps0_m: 10.0      # sigma_gps = sigma_gps0 * HDOP (inflated: 20 Hz ticks repeat correlated fixes)
+  gate_sigma_gps0_m: 1.5  # per-fix GPS noise of the innovation gate
+  gate_chi2: 9.0
+  gate_reset_s: 10.0
+  q_h_m2ps: 1.0e-4
+  q_v_m2ps3: 0.01
+  q_a_m2ps5: 0.5
+  q_b_m2ps: 1.0e-3
+  reset_gap_s: 1.0
+  bias_init_s: 30.0
 calibrate: {}
 labels: {}
 dataset: {}
-train: {}
-quantize: {}
-evaluate: {}
+train:                         # HAARN training (pipeline/train.py): hybrid loss L = L_ETE + lambda_H * L_Heat
+  lambda_heat: 10.0            # lambda_H; L_Heat in normalised current units (I - I_min)/(I_max - I_min)
+  learning_rate: 0.001         # Adam
+  weight_decay: 0.0
+  batch_size: 256
+  epochs: 60                   # upper bound; early stopping on the validation loss
+  early_stopping_patience: 8
+  early_stopping_min_delta: 1.0e-6
+  num_threads: 1               # fixed for bit-reproducible weights on CPU
+  current_limit_min_a: 10.0    # I_min of the I_limit sigmoid band
+  current_limit_max_a: 80.0    # I_max
+  register_alias: champion     # MLflow registered model "haarn" alias
+quantize:                      # INT8 PTQ + integer reference + C (pipeline/quantize.py)
+  engine: qnnpack              # torch quantized engine (full 8-bit activations, no int16 saturation)
+  calibration_rows: 0          # 0: calibrate on the whole training split
+  check_c: true                # compile the generated C with the host gcc and compare bit for bit
+evaluate:                 # closed-loop scenarios (pipeline/evaluate.py DEFAULTS holds every key)
+  seeds: 5
+  static_current_limit_a: 80.0
+  dt_plant_s: 0.01
+  workers: 2
+  table3: {duration_s: 1800.0}
+  sweep: {duration_s: 600.0}

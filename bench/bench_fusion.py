@@ -1,0 +1,140 @@
+"""Benchmark of the EKF against filterpy on identical inputs, and of ingest -> prepare -> fuse per flight hour.
+
+Keys: ``ekf_vs_filterpy_ratio`` (production batch kernel steps/s over filterpy's, same inputs, 3-state mode,
+gating off, medians of repeats), ``ekf_steps_per_s``, ``ekf_online_steps_per_s`` (``AltitudeEKF.step`` from
+Python, the closed-loop path), ``filterpy_steps_per_s``, ``ingest_to_fusion_s_per_flight_hour`` (ingest +
+prepare + fuse of one simulated flight, scaled to one hour of flight) with its parts.
+"""
+from __future__ import annotations
+
+import copy
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPEATS = 5
+
+
+def _inputs(n: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    h = 3000 + np.cumsum(rng.normal(0, 0.05, n))
+    zb = h + rng.normal(0, 0.3, n)
+    zg = h + rng.normal(0, 2, n)
+    zg[rng.random(n) < 0.2] = np.nan
+    return zb, zg, rng.uniform(0.7, 1.9, n), np.full(n, 0.05)
+
+
+def _filterpy_steps_per_s(p, zb, zg, hd, dts) -> float:
+    from filterpy.kalman import KalmanFilter
+
+    Hb, Hbg = np.array([[1.0, 0, 0]]), np.array([[1.0, 0, 0], [1.0, 0, 0]])
+    times = []
+    for _ in range(REPEATS):
+        kf = KalmanFilter(dim_x=3, dim_z=2)
+        kf.x = np.array([[zb[0]], [0.0], [0.0]])
+        kf.P = np.diag([p.p0_h_m2, p.p0_v_m2ps2, p.p0_a_m2ps4])
+        t0 = time.perf_counter()
+        for i in range(len(zb)):
+            if i:
+                dt = dts[i]
+                kf.predict(F=np.array([[1, dt, 0.5 * dt * dt], [0, 1, dt], [0, 0, 1]]),
+                           Q=np.diag([p.q_h_m2ps, p.q_v_m2ps3, p.q_a_m2ps5]) * dt)
+            if np.isfinite(zg[i]):
+                sg = p.sigma_gps0_m * max(hd[i], p.hdop_min)
+                kf.update(np.array([[zb[i]], [zg[i]]]), R=np.diag([p.sigma_baro_m ** 2, sg * sg]), H=Hbg)
+            else:
+                kf.update(np.array([[zb[i]]]), R=np.array([[p.sigma_baro_m ** 2]]), H=Hb)
+        times.append(time.perf_counter() - t0)
+    return len(zb) / statistics.median(times)
+
+
+def _kernel_steps_per_s(p, zb, zg, hd, dts) -> float:
+    from pipeline.fusion import _run
+
+    n = len(zb)
+    t_s = np.cumsum(dts) - dts[0]
+    ok = np.isfinite(zg)
+    restart = np.zeros(n, dtype=np.bool_)
+    restart[0] = True
+    bias0 = np.zeros(n)
+    outs = [np.empty(n) for _ in range(4)] + [np.empty(n, dtype=np.int64)]
+    _run(t_s, zb, zg, ok, hd, restart, bias0, p.n_state, p.cfg(), p.reset_gap_s, *outs)   # compile / warm
+    times = []
+    for _ in range(REPEATS):
+        t0 = time.perf_counter()
+        _run(t_s, zb, zg, ok, hd, restart, bias0, p.n_state, p.cfg(), p.reset_gap_s, *outs)
+        times.append(time.perf_counter() - t0)
+    return n / statistics.median(times)
+
+
+def _online_steps_per_s(p, zb, zg, hd, dts) -> float:
+    from pipeline.fusion import AltitudeEKF
+
+    times = []
+    for _ in range(REPEATS):
+        ekf = AltitudeEKF(p)
+        ekf.step(zb[0], zg[0], hd[0], 0.0)
+        t0 = time.perf_counter()
+        for i in range(1, len(zb)):
+            ekf.step(zb[i], zg[i], hd[i], dts[i])
+        times.append(time.perf_counter() - t0)
+    return (len(zb) - 1) / statistics.median(times)
+
+
+def _pipeline_per_flight_hour() -> dict:
+    """Simulate one flight into a temporary root, then time ingest, prepare and fuse on it."""
+    from pipeline.config import load_params
+    from pipeline.fuse import fuse_frame
+    from pipeline.ingest import ingest_campaign
+    from pipeline.prepare import load_streams, prepare_campaign
+    from pipeline.sim.campaigns import parse_sim_config
+    from pipeline.sim.run import simulate_all
+
+    params = load_params()
+    sim = params["simulation"]["campaigns"]
+    cid = next((c for c in ("flight_4000m", *sim) if c in sim and sim[c].get("kind") == "flight"), None)
+    if cid is None:
+        return {"ingest_to_fusion_s_per_flight_hour": None, "ingest_to_fusion_note": "no simulated flight"}
+    p2 = copy.deepcopy(params)
+    p2["simulation"]["campaigns"] = {cid: {**sim[cid], "flights": 1}}
+    with tempfile.TemporaryDirectory(prefix="bench_fusion_") as tmp:
+        root = Path(tmp)
+        (root / "dvc.yaml").write_text("stages: {}\n")
+        simulate_all(parse_sim_config(p2), root, workers=1, progress=False)
+        interim = root / "data" / "interim" / cid
+        t0 = time.perf_counter()
+        ingest_campaign(root / "data" / "raw" / "sim" / cid, interim, show_progress=False)
+        t1 = time.perf_counter()
+        res = prepare_campaign(load_streams(interim / "streams"), params, cid)
+        t2 = time.perf_counter()
+        fuse_frame(res["frame"], params, cid)
+        t3 = time.perf_counter()
+    flight_s = res["quality"]["ticks_in"] / res["quality"]["rate_hz"]
+    scale = 3600.0 / flight_s
+    return {"ingest_to_fusion_s_per_flight_hour": (t3 - t0) * scale,
+            "ingest_s_per_flight_hour": (t1 - t0) * scale, "prepare_s_per_flight_hour": (t2 - t1) * scale,
+            "fuse_s_per_flight_hour": (t3 - t2) * scale, "bench_flight_s": flight_s}
+
+
+def run() -> dict:
+    from pipeline.fusion import FusionParams
+
+    p = FusionParams(bias_mode="calibrated", gate_chi2=0.0)
+    zb, zg, hd, dts = _inputs(4000)
+    fp = _filterpy_steps_per_s(p, zb, zg, hd, dts)
+    ours = _kernel_steps_per_s(p, zb, zg, hd, dts)
+    big = _inputs(400_000, seed=1)
+    ours_big = _kernel_steps_per_s(p, *big)
+    out = {"ekf_vs_filterpy_ratio": ours / fp, "ekf_steps_per_s": ours, "ekf_steps_per_s_400k": ours_big,
+           "ekf_online_steps_per_s": _online_steps_per_s(p, zb, zg, hd, dts), "filterpy_steps_per_s": fp}
+    out.update(_pipeline_per_flight_hour())
+    return out
+
+
+if __name__ == "__main__":
+    import json
+
+    print(json.dumps(run(), indent=2))

@@ -1,0 +1,371 @@
+"""The campaign registry: which raw campaigns the pipeline knows, where their files live, how DVC tracks them.
+
+A campaign is registered by one entry under ``campaigns:`` in ``params.yaml``
+(``<id>: {kind: flight|chamber, raw: data/raw/<id>}``); the per-campaign DVC stages are ``foreach`` over
+that mapping, so adding an entry adds exactly that campaign's stages. This module edits ``params.yaml``
+by a targeted text insertion (the file's comments and layout are the team's documentation and must
+survive), checks the edit by a YAML round trip, copies a user's files into ``data/raw/<id>/`` and tracks
+them with ``dvc add``. It knows nothing about file formats: that is ``pipeline.io``.
+"""
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from . import atomicio
+
+#: Names a campaign may not take: folders the pipeline already uses for other things.
+RESERVED_NAMES = frozenset({"sim", "dataset", "truth", "interim", "processed", "raw"})
+_NAME_RE = re.compile(r"^[a-z][a-z0-9_]{0,63}$")
+_TOP_KEY_RE = re.compile(r"^campaigns\s*:(?P<rest>.*)$")
+
+
+class CampaignError(ValueError):
+    """A user error about a campaign (bad name, already registered, missing folder): a sentence to print."""
+
+
+# --------------------------------------------------------------------------------------------- names
+
+def slugify(text: str) -> str:
+    """Turn a file or folder name into a campaign id: lower case, ``[a-z0-9_]``, starting with a letter.
+
+    DVC names the per-campaign stages ``ingest@<id>`` and reads ``campaigns.<id>`` as a params path, so
+    dots, dashes, slashes and ``@`` are replaced by ``_``.
+    """
+    slug = re.sub(r"[^a-z0-9]+", "_", text.lower()).strip("_")
+    if not slug:
+        slug = "campaign"
+    if not slug[0].isalpha():
+        slug = "c_" + slug
+    return slug[:64].rstrip("_")
+
+
+def default_name(path: Path) -> str:
+    """The id ``haarn campaign add`` proposes for ``path``: the slug of the folder name or the file's stem."""
+    path = Path(path)
+    return slugify(path.name if path.is_dir() else path.stem)
+
+
+def validate_name(name: str) -> str:
+    if not _NAME_RE.match(name):
+        raise CampaignError(
+            f"campaign name {name!r} is not allowed: use lower-case letters, digits and '_', starting with a "
+            f"letter (for example {slugify(name)!r}).")
+    if name in RESERVED_NAMES:
+        raise CampaignError(f"campaign name {name!r} is reserved by the pipeline's folders; choose another "
+                            f"with --name.")
+    return name
+
+
+# ----------------------------------------------------------------------------------- params.yaml
+
+def registered(params_path: Path) -> dict[str, dict[str, Any]]:
+    """The ``campaigns`` mapping of ``params.yaml`` (empty when the key is missing or empty)."""
+    data = _load_yaml(params_path)
+    campaigns = data.get("campaigns") or {}
+    if not isinstance(campaigns, dict):
+        raise CampaignError(f"{params_path}: field 'campaigns' must be a mapping of campaign id to "
+                            f"{{kind, raw}}, found {type(campaigns).__name__}.")
+    return campaigns
+
+
+def _load_yaml(path: Path) -> dict[str, Any]:
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return yaml.safe_load(fh) or {}
+    except FileNotFoundError:
+        raise CampaignError(f"{path}: file not found (is this the repository root?).") from None
+    except yaml.YAMLError as exc:
+        raise CampaignError(f"{path}: not valid YAML ({exc}).") from None
+
+
+def _flow(value: Any) -> str:
+    """One-line YAML (flow style) for a campaign entry."""
+    return yaml.safe_dump(value, default_flow_style=True, sort_keys=False, width=10_000).strip()
+
+
+def _split_comment(rest: str) -> tuple[str, str]:
+    """Split the text after ``campaigns:`` into its value and its trailing ``# comment``."""
+    m = re.search(r"\s+#.*$", rest)
+    if m:
+        return rest[: m.start()].strip(), rest[m.start():]
+    return rest.strip(), ""
+
+
+def insert_campaign_text(text: str, name: str, entry: dict[str, Any]) -> str:
+    """Return ``text`` (a params.yaml) with ``campaigns.<name>: entry`` added, everything else untouched.
+
+    Handles ``campaigns: {}`` (becomes a block mapping), a block mapping (the entry is appended after its
+    last child line), a one-line flow mapping (rewritten as a block) and a missing key (appended at the
+    end). Comments and the other sections keep their bytes.
+    """
+    lines = text.splitlines(keepends=True)
+    newline = "\r\n" if lines and lines[0].endswith("\r\n") else "\n"
+    index = next((i for i, line in enumerate(lines) if _TOP_KEY_RE.match(line.rstrip("\r\n"))), None)
+    if index is None:
+        tail = "" if not text or text.endswith(("\n", "\r")) else newline
+        return text + tail + f"{newline}campaigns:{newline}  {name}: {_flow(entry)}{newline}"
+
+    value, comment = _split_comment(_TOP_KEY_RE.match(lines[index].rstrip("\r\n"))["rest"])
+    if value in ("", "{}", "null", "~"):
+        children: list[str] = []
+        end = index + 1
+        indent = "  "
+        last_child = index
+        for j in range(index + 1, len(lines)):
+            raw = lines[j].rstrip("\r\n")
+            if not raw.strip():
+                continue
+            if raw[0] in " \t":
+                if not raw.lstrip().startswith("#"):
+                    if not children:
+                        indent = raw[: len(raw) - len(raw.lstrip())]
+                    children.append(raw)
+                last_child = j
+                continue
+            break  # the next top-level key or a top-level comment: the block ends before it
+        end = last_child + 1
+        if value in ("{}", "null", "~") and children:
+            raise CampaignError("params.yaml: field 'campaigns' is '{}' but has indented lines under it; "
+                                "fix the file by hand.")
+        head = f"campaigns:{comment}{newline}"
+        new_line = f"{indent}{name}: {_flow(entry)}{newline}"
+        if not lines[end - 1].endswith(("\n", "\r")):
+            lines[end - 1] += newline
+        return "".join(lines[:index] + [head] + lines[index + 1:end] + [new_line] + lines[end:])
+
+    # A one-line flow mapping such as `campaigns: {a: {...}}`: rewrite as a block of one line per entry.
+    try:
+        existing = yaml.safe_load(value) or {}
+    except yaml.YAMLError as exc:
+        raise CampaignError(f"params.yaml: field 'campaigns' is not valid YAML ({exc}).") from None
+    if not isinstance(existing, dict):
+        raise CampaignError("params.yaml: field 'campaigns' must be a mapping of campaign id to {kind, raw}.")
+    existing[name] = entry
+    block = [f"campaigns:{comment}{newline}"] + [f"  {k}: {_flow(v)}{newline}" for k, v in existing.items()]
+    return "".join(lines[:index] + block + lines[index + 1:])
+
+
+def remove_campaign_text(text: str, name: str) -> str:
+    """Return ``text`` without the line(s) of ``campaigns.<name>`` (a block child and its deeper lines)."""
+    lines = text.splitlines(keepends=True)
+    index = next((i for i, line in enumerate(lines) if _TOP_KEY_RE.match(line.rstrip("\r\n"))), None)
+    if index is None:
+        raise CampaignError(f"params.yaml has no 'campaigns' section, so campaign {name!r} is not registered.")
+    child_re = re.compile(rf"^(?P<indent>[ \t]+){re.escape(name)}\s*:")
+    for j in range(index + 1, len(lines)):
+        raw = lines[j].rstrip("\r\n")
+        if raw.strip() and raw[0] not in " \t":
+            break
+        m = child_re.match(raw)
+        if m:
+            depth = len(m["indent"])
+            k = j + 1
+            while k < len(lines):
+                nxt = lines[k].rstrip("\r\n")
+                if nxt.strip() and (len(nxt) - len(nxt.lstrip())) <= depth:
+                    break
+                k += 1
+            # Keep blank lines that separate the section from the next one.
+            while k > j + 1 and not lines[k - 1].strip():
+                k -= 1
+            rest = lines[:j] + lines[k:]
+            has_children = False
+            for ln in rest[index + 1:]:
+                if ln.strip() and ln[0] not in " \t":
+                    break
+                if ln.strip() and not ln.lstrip().startswith("#"):
+                    has_children = True
+            if not has_children:
+                _, comment = _split_comment(_TOP_KEY_RE.match(rest[index].rstrip("\r\n"))["rest"])
+                rest[index] = f"campaigns: {{}}{comment}" + ("\r\n" if rest[index].endswith("\r\n") else "\n")
+            return "".join(rest)
+    raise CampaignError(f"params.yaml: campaign {name!r} is not a line of its own under 'campaigns:'; "
+                        f"remove it by hand.")
+
+
+def _checked_write(params_path: Path, new_text: str, expected: dict[str, Any]) -> None:
+    try:
+        got = yaml.safe_load(new_text) or {}
+    except yaml.YAMLError as exc:  # pragma: no cover - a bug in the text edit, never the user's fault
+        raise RuntimeError(f"editing {params_path} would produce invalid YAML ({exc}); file left unchanged")
+    if got != expected:
+        raise RuntimeError(f"editing {params_path} would change more than the campaign entry; file left "
+                           f"unchanged (add the entry by hand)")
+    atomicio.write_text(params_path, new_text)
+
+
+def register(params_path: Path, name: str, entry: dict[str, Any]) -> None:
+    """Add ``campaigns.<name>: entry`` to ``params.yaml`` keeping its comments; refuse a duplicate."""
+    params_path = Path(params_path)
+    before = _load_yaml(params_path)
+    campaigns = before.get("campaigns") or {}
+    if name in campaigns:
+        raise CampaignError(f"{params_path}: campaign {name!r} is already registered under 'campaigns' "
+                            f"(choose another --name, or `haarn campaign remove {name}` first).")
+    text = params_path.read_text(encoding="utf-8")
+    expected = dict(before)
+    expected["campaigns"] = {**campaigns, name: entry}
+    _checked_write(params_path, insert_campaign_text(text, name, entry), expected)
+
+
+def unregister(params_path: Path, name: str) -> None:
+    params_path = Path(params_path)
+    before = _load_yaml(params_path)
+    campaigns = dict(before.get("campaigns") or {})
+    if name not in campaigns:
+        raise CampaignError(f"{params_path}: campaign {name!r} is not registered under 'campaigns'.")
+    campaigns.pop(name)
+    expected = dict(before)
+    expected["campaigns"] = campaigns
+    text = params_path.read_text(encoding="utf-8")
+    _checked_write(params_path, remove_campaign_text(text, name), expected)
+
+
+# ----------------------------------------------------------------------------------------- files
+
+def copy_into(source: Path, dest: Path) -> list[Path]:
+    """Copy a file or a folder's tree into ``dest`` (created); return the copied files, relative to ``dest``.
+
+    Hidden files and ``__pycache__`` are left behind; the user's originals are never moved or changed.
+    """
+    source, dest = Path(source), Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    if source.is_file():
+        shutil.copy2(source, dest / source.name)
+        return [Path(source.name)]
+    copied = []
+    for path in sorted(source.rglob("*")):
+        rel = path.relative_to(source)
+        if any(part.startswith(".") or part == "__pycache__" for part in rel.parts):
+            continue
+        if path.is_file():
+            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(path, dest / rel)
+            copied.append(rel)
+    if not copied:
+        raise CampaignError(f"{source}: the folder holds no files to add.")
+    return copied
+
+
+def staging_folder(raw_root: Path, name: str) -> Path:
+    """A fresh temporary folder beside ``data/raw/<name>`` (same file system, so the final rename is atomic)."""
+    raw_root.mkdir(parents=True, exist_ok=True)
+    return Path(tempfile.mkdtemp(prefix=f".{name}.adding.", dir=raw_root))
+
+
+# ------------------------------------------------------------------------------------------- DVC
+
+@dataclass
+class DvcResult:
+    ok: bool
+    message: str
+    tracked: list[str]
+
+
+def _dvc_command() -> list[str]:
+    exe = Path(sys.executable).with_name("dvc")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "dvc"]
+
+
+def dvc(args: list[str], root: Path, timeout: float = 300) -> subprocess.CompletedProcess:
+    env = {**os.environ, "DVC_NO_ANALYTICS": "1"}
+    return subprocess.run(_dvc_command() + args, cwd=root, capture_output=True, text=True, env=env,
+                          timeout=timeout)
+
+
+def dvc_track(root: Path, rel_folder: str) -> DvcResult:
+    """``dvc add <rel_folder>``: writes ``<rel_folder>.dvc`` and a ``.gitignore`` entry beside it."""
+    if not (root / ".dvc").is_dir():
+        return DvcResult(False, f"{root} is not a DVC repository (no .dvc/ folder): files not tracked; "
+                                f"run `dvc init` then `dvc add {rel_folder}`.", [])
+    proc = dvc(["add", "--quiet", rel_folder], root)
+    if proc.returncode != 0:
+        detail = (proc.stderr or proc.stdout).strip().splitlines()
+        return DvcResult(False, f"`dvc add {rel_folder}` failed: {detail[-1] if detail else 'no message'}", [])
+    folder = Path(rel_folder)
+    tracked = [str(folder.with_name(folder.name + ".dvc")), str(folder.parent / ".gitignore")]
+    return DvcResult(True, f"tracked by DVC: {tracked[0]}", tracked)
+
+
+def dvc_untrack(root: Path, rel_folder: str) -> DvcResult:
+    folder = Path(rel_folder)
+    dvc_file = folder.with_name(folder.name + ".dvc")
+    if not (root / dvc_file).is_file():
+        return DvcResult(True, f"{dvc_file} not present: nothing to untrack", [])
+    proc = dvc(["remove", str(dvc_file)], root)
+    if proc.returncode != 0:
+        detail = (proc.stderr or proc.stdout).strip().splitlines()
+        return DvcResult(False, f"`dvc remove {dvc_file}` failed: {detail[-1] if detail else 'no message'}", [])
+    return DvcResult(True, f"untracked: removed {dvc_file} and its .gitignore entry", [str(dvc_file)])
+
+
+def is_simulated(entry: dict[str, Any]) -> bool:
+    """A campaign written by the simulator lives under ``data/raw/sim/``."""
+    return str(entry.get("raw", "")).replace("\\", "/").startswith("data/raw/sim/") or entry.get("source") == "sim"
+
+
+# ------------------------------------------------------------------------ what a campaign holds
+
+def verdict(usable: dict[str, dict[str, Any]]) -> str:
+    """``usable for fusion, not for labels, training`` from the ingest report's ``usable`` section."""
+    ready = [use for use, v in usable.items() if v.get("ok")]
+    not_ready = [use for use, v in usable.items() if not v.get("ok")]
+    if not ready:
+        return "usable for nothing downstream yet (see 'Ready for' above)"
+    return "usable for " + ", ".join(ready) + (", not for " + ", ".join(not_ready) if not_ready else "")
+
+
+def _size(n: int) -> str:
+    return f"{n / 1e6:.2f} MB" if n >= 1e5 else f"{n / 1e3:.1f} kB"
+
+
+def format_report(report: dict[str, Any], folder: str, notes: list[str] | None = None) -> str:
+    """The readable summary of an ingest report (``pipeline.ingest.ingest_campaign``) for the terminal."""
+    from schemas.streams import STREAM_COLUMNS
+
+    raw = Path(report.get("raw", folder))
+    lines = [f"Campaign {report['campaign']!r} ({report['kind']}) in {folder}", "", "Files:"]
+    for f in report["files"]:
+        size = (raw / f["file"]).stat().st_size if (raw / f["file"]).is_file() else 0
+        status = "" if f["status"] == "ok" else f", {f['status']}"
+        lines.append(f"  {f['file']}  [{f['format']}, {_size(size)}{status}]")
+    for q in report.get("quarantined", []):
+        lines.append(f"  {q['file']}  [{q['format']}, QUARANTINED: {q['reason']}]")
+    lines += ["", "Streams found:"]
+    streams = report.get("streams", {})
+    if streams:
+        lines.append(f"  {'stream':<11}{'rows':>8}{'sessions':>10}{'duration':>11}{'rate':>11}   columns with data")
+        for name, s in streams.items():
+            rows = s["rows"]
+            unmapped = set(s.get("unmapped_columns", []))
+            nulls = s.get("nan_counts", {})
+            cols = [c for c in STREAM_COLUMNS[name] if c != "motor"]
+            have = [c for c in cols if c not in unmapped and nulls.get(c, 0) < rows]
+            empty = [c for c in cols if c not in have]
+            if s.get("motors"):
+                have.insert(0, f"motors {','.join(str(m) for m in s['motors'])}")
+            rate = f"{s.get('rate_hz', 0.0):.1f} Hz" if s.get("rate_hz") else "-"
+            lines.append(f"  {name:<11}{rows:>8}{len(s.get('sessions', [])):>10}{s.get('duration_s', 0.0):>9.1f} s"
+                         f"{rate:>11}   {', '.join(have) or '(none)'}")
+            if empty:
+                lines.append(f"  {'':<51}no data: {', '.join(empty)}")
+    else:
+        lines.append("  (none)")
+    lines += ["", "Ready for:"]
+    for use, v in report.get("usable", {}).items():
+        lines.append(f"  {use:<13}" + ("yes" if v.get("ok") else "no - missing " + ", ".join(v.get("lacks", []))))
+    messages = list(notes or []) + list(report.get("warnings", []))
+    if messages:
+        lines += ["", "Notes:"] + [f"  {m}" for m in dict.fromkeys(messages)]
+    lines += ["", f"=> {verdict(report.get('usable', {}))}."]
+    return "\n".join(lines)

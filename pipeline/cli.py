@@ -1,0 +1,472 @@
+"""The ``haarn`` command (also ``python -m pipeline``): add, check, list and remove campaigns; open the MLflow UI.
+
+    haarn campaign add PATH --kind flight|chamber [--name NAME] [--site-alt M] [--mass-kg KG] [--dry-run] [--no-dvc]
+    haarn campaign check NAME
+    haarn campaign list
+    haarn campaign remove NAME
+    haarn ui [--port 5000]
+
+Exit codes: 0 success; 2 a usage or validation error (printed as sentences naming the file and the field,
+never a traceback); 1 an unexpected failure (with the traceback, so it can be reported).
+The commands only prepare and describe campaigns; the data flows through ``dvc repro``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+import traceback
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from . import campaigns as reg
+from .config import repo_root
+
+EXIT_OK, EXIT_UNEXPECTED, EXIT_USER = 0, 1, 2
+
+
+# ------------------------------------------------------------------------------------ errors
+
+def _user_error_types() -> tuple[type[BaseException], ...]:
+    """The project's error classes that describe bad input (printed as sentences, exit code 2)."""
+    types: list[type[BaseException]] = [reg.CampaignError]
+    for module, name in (("pipeline.io.manifest", "ManifestError"), ("pipeline.io.canonical", "ReaderError"),
+                         ("pipeline.io.units", "UnitError"), ("pipeline.ingest", "IngestError"),
+                         ("pandera.errors", "SchemaError"), ("pandera.errors", "SchemaErrors")):
+        try:
+            types.append(getattr(__import__(module, fromlist=[name]), name))
+        except (ImportError, AttributeError):
+            continue
+    return tuple(types)
+
+
+def describe_error(exc: BaseException) -> str:
+    """A readable message; pandera's lazy ``SchemaErrors`` become one line per failed column and check."""
+    cases = getattr(exc, "failure_cases", None)
+    if cases is not None and hasattr(cases, "groupby") and len(cases):
+        lines = [str(exc).splitlines()[0] if str(exc) else "schema validation failed:"]
+        cols = [c for c in ("schema_context", "column", "check") if c in cases.columns]
+        for key, part in cases.groupby(cols, dropna=False, sort=True):
+            key = key if isinstance(key, tuple) else (key,)
+            where = dict(zip(cols, key))
+            examples = ", ".join(str(v) for v in part.get("failure_case", part.iloc[:, 0]).head(3))
+            rows = ", ".join(str(v) for v in part.get("index", []).head(3)) if "index" in part else "?"
+            lines.append(f"  column {where.get('column')!s}: check {where.get('check')!s} failed for "
+                         f"{len(part)} row(s) (rows {rows}; values {examples})")
+        return "\n".join(lines)
+    return str(exc)
+
+
+# ------------------------------------------------------------------------------------ reading
+
+def inspect_folder(folder: Path, display: str) -> dict[str, Any]:
+    """Run the ingest stage's own function (manifest, readers, schemas) on ``folder``, outputs thrown away.
+
+    Returns the ingest report. Paths of ``folder`` in error messages are shown as ``display`` (the
+    campaign's place in the repository, not a temporary folder).
+    """
+    from .ingest import IngestError, ingest_campaign
+
+    with tempfile.TemporaryDirectory(prefix="haarn-inspect-") as out:
+        try:
+            return ingest_campaign(folder, out, show_progress=False)
+        except IngestError as exc:
+            raise IngestError(str(exc).replace(str(folder), display)) from None
+
+
+def _propose(folder: Path, kind: str, display: str) -> dict[str, Any]:
+    from .io import propose_manifest
+    from .io.units import UnitError
+
+    try:
+        return propose_manifest(folder, kind)
+    except UnitError as exc:  # a unit in a file's header or log that no table knows
+        files = ", ".join(sorted(p.name for p in folder.rglob("*") if p.is_file()))
+        raise reg.CampaignError(f"{display} ({files}): cannot propose a stream mapping: {exc}") from None
+    except ValueError as exc:  # no file with a known ending, or an unknown kind: the user's input
+        raise reg.CampaignError(str(exc).replace(str(folder), display)) from None
+
+
+def manifest_text(manifest: dict[str, Any], notes: list[str], source: Path) -> str:
+    """The ``campaign.yaml`` to write: the proposal's notes become comments above the mapping."""
+    from .io.manifest import dump_manifest
+
+    head = [f"# Proposed by `haarn campaign add` from {source.name}. Review the stream mapping, units and",
+            "# signs, then run `haarn campaign check <id>` (docs/ADDING_A_CAMPAIGN.md)."]
+    head += [f"# note: {n}" for n in notes]
+    return "\n".join(head) + "\n" + dump_manifest(manifest)
+
+
+# ------------------------------------------------------------------------------------ commands
+
+def _rel(path: Path, root: Path) -> str:
+    try:
+        return str(path.resolve().relative_to(root.resolve()))
+    except ValueError:
+        return str(path)
+
+
+def cmd_add(args: argparse.Namespace) -> int:
+    from .io.manifest import MANIFEST_NAME, dump_manifest
+
+    root = repo_root()
+    source = Path(args.path).expanduser()
+    if not source.exists():
+        raise reg.CampaignError(f"{source}: no such file or folder.")
+    own_manifest = source / MANIFEST_NAME if source.is_dir() and (source / MANIFEST_NAME).is_file() else None
+    prepared: dict[str, Any] | None = None
+    if own_manifest is not None:
+        try:
+            prepared = yaml.safe_load(own_manifest.read_text(encoding="utf-8")) or {}
+        except yaml.YAMLError as exc:
+            raise reg.CampaignError(f"{own_manifest}: not valid YAML ({exc}).") from None
+    name = args.name or (str(prepared["id"]) if prepared and prepared.get("id") else reg.default_name(source))
+    reg.validate_name(name)
+    kind = args.kind or (prepared or {}).get("kind")
+    if kind not in ("flight", "chamber"):
+        raise reg.CampaignError("--kind: give --kind flight or --kind chamber (what the files record).")
+    if prepared and prepared.get("kind") not in (None, kind):
+        raise reg.CampaignError(f"{own_manifest}: field 'kind' is {prepared.get('kind')!r} but --kind is {kind!r}.")
+    params_path = root / "params.yaml"
+    if name in reg.registered(params_path):
+        raise reg.CampaignError(f"{params_path}: campaign {name!r} is already registered under 'campaigns'; "
+                                f"choose another --name, or run `haarn campaign remove {name}` first.")
+    dest = root / "data" / "raw" / name
+    if dest.exists():
+        raise reg.CampaignError(f"{dest}: folder already exists; it would be overwritten. Choose another --name "
+                                f"or remove the folder.")
+
+    display = _rel(dest, root)
+    staging = Path(tempfile.mkdtemp(prefix="haarn-add-")) / name if args.dry_run else \
+        reg.staging_folder(dest.parent, name)
+    try:
+        copied = reg.copy_into(source, staging)
+        notes: list[str] = []
+        if prepared:
+            manifest = dict(prepared)
+        else:
+            manifest = _propose(staging, kind, display)
+            notes = [str(n).replace(str(staging), display) for n in manifest.pop("notes", [])]
+        manifest["id"] = name
+        manifest["kind"] = kind
+        if args.description:
+            manifest["description"] = args.description
+        if args.site_alt is not None or args.site_name:
+            site = dict(manifest.get("site") or {})
+            if args.site_alt is not None:
+                site["alt_m"] = float(args.site_alt)
+            if args.site_name:
+                site["name"] = args.site_name
+            manifest["site"] = site
+        if args.mass_kg is not None or args.n_rotors is not None:
+            if kind != "flight":
+                raise reg.CampaignError("--mass-kg/--n-rotors describe a vehicle: they apply to --kind flight only.")
+            vehicle = dict(manifest.get("vehicle") or {})
+            if args.mass_kg is not None:
+                vehicle["mass_kg"] = float(args.mass_kg)
+            if args.n_rotors is not None:
+                vehicle["n_rotors"] = int(args.n_rotors)
+            manifest["vehicle"] = vehicle
+            notes = [n for n in notes if "mass_kg" not in n]
+        if not prepared and (not manifest.get("description") or "proposed from" in str(manifest["description"])):
+            manifest["description"] = f"proposed by haarn campaign add from {source.name}"
+        comments = list(notes)
+        if kind == "flight" and not (manifest.get("vehicle") or {}).get("mass_kg"):
+            notes = [n for n in notes if "mass_kg" not in n]  # the ingest report says it under 'Ready for'
+            comments = notes + ["vehicle.mass_kg is unknown: the label stage will skip this campaign (no thrust "
+                                "source); add it here (take-off mass in kg)"]
+        if prepared and manifest == prepared:
+            text = (staging / MANIFEST_NAME).read_text(encoding="utf-8")  # yours, byte for byte
+        else:
+            text = dump_manifest(manifest) if prepared else manifest_text(manifest, comments, source)
+            (staging / MANIFEST_NAME).write_text(text, encoding="utf-8")
+        report = inspect_folder(staging, display)
+        if not report.get("streams"):  # pragma: no cover - ingest raises first
+            raise reg.CampaignError(f"{display}/{MANIFEST_NAME}: streams: no canonical stream could be read.")
+        where = "a temporary folder (dry run)" if args.dry_run else display
+        print(f"Copied {len(copied)} file(s) from {source} into {where}.")
+        if args.dry_run or args.verbose:
+            print(f"{'Your' if prepared else 'Proposed'} {MANIFEST_NAME}:")
+            print("  " + text.rstrip().replace("\n", "\n  "))
+        else:
+            print(f"Wrote {display}/{MANIFEST_NAME} ({'yours, kept' if prepared else 'proposed from the files'}; "
+                  f"edit it, then run `haarn campaign check {name}`).")
+        print()
+        print(reg.format_report(report, display, notes))
+        if args.dry_run:
+            print("\nDry run: nothing was copied, registered or tracked.")
+            return EXIT_OK
+        os.replace(staging, dest)
+    finally:
+        if staging.exists():
+            shutil.rmtree(staging, ignore_errors=True)
+        if args.dry_run:
+            shutil.rmtree(staging.parent, ignore_errors=True)
+
+    entry = {"kind": kind, "raw": _rel(dest, root)}
+    try:
+        reg.register(params_path, name, entry)
+    except BaseException:
+        shutil.rmtree(dest, ignore_errors=True)  # nothing half-added: no folder without its registration
+        raise
+    print(f"\nRegistered in params.yaml: campaigns.{name}: {reg._flow(entry)}")
+    to_git = ["params.yaml"]
+    if args.no_dvc:
+        print(f"Not tracked by DVC (--no-dvc): run `dvc add {_rel(dest, root)}` before committing.")
+    else:
+        result = reg.dvc_track(root, _rel(dest, root))
+        print(result.message)
+        to_git += result.tracked
+        if not result.ok:
+            print(f"The campaign is registered; fix DVC and run `dvc add {_rel(dest, root)}`.", file=sys.stderr)
+    print("\nNext:")
+    print(f"  git add {' '.join(to_git)}")
+    print("  dvc repro                # runs this campaign's stages and the combining ones")
+    print(f"  cat reports/quality/{name}.md")
+    return EXIT_OK
+
+
+def _entry(root: Path, name: str) -> dict[str, Any]:
+    campaigns = reg.registered(root / "params.yaml")
+    if name not in campaigns:
+        known = ", ".join(sorted(campaigns)) or "none"
+        raise reg.CampaignError(f"{root / 'params.yaml'}: campaigns.{name}: not registered (registered: {known}).")
+    entry = campaigns[name] or {}
+    if "raw" not in entry:
+        raise reg.CampaignError(f"{root / 'params.yaml'}: campaigns.{name}.raw: missing (the campaign's folder).")
+    return entry
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    root = repo_root()
+    entry = _entry(root, args.name)
+    folder = root / entry["raw"]
+    report = inspect_folder(folder, entry["raw"])
+    manifest_path = f"{entry['raw']}/campaign.yaml"
+    if report["campaign"] != args.name:
+        raise reg.CampaignError(f"{manifest_path}: field 'id' is {report['campaign']!r} but the campaign is "
+                                f"registered as {args.name!r} in params.yaml; make them equal.")
+    if entry.get("kind") not in (None, report["kind"]):
+        raise reg.CampaignError(f"{manifest_path}: field 'kind' is {report['kind']!r} but params.yaml says "
+                                f"campaigns.{args.name}.kind: {entry.get('kind')!r}; make them equal.")
+    print(reg.format_report(report, entry["raw"]))
+    rel = entry["raw"]
+    dvc_file = root / (rel.rstrip("/") + ".dvc")
+    if not args.no_dvc and not reg.is_simulated(entry) and dvc_file.is_file():
+        status = reg.dvc(["status", "--json", _rel(dvc_file, root)], root)
+        changed = status.returncode == 0 and status.stdout.strip() not in ("", "{}")
+        if changed:
+            result = reg.dvc_track(root, rel)
+            print(f"\nThe files changed since they were tracked; {result.message} (git add it).")
+        else:
+            print(f"\nDVC tracking is up to date ({_rel(dvc_file, root)}).")
+    print(f"\nOK: {args.name} is valid.")
+    return EXIT_OK
+
+
+def campaign_status(root: Path, name: str, entry: dict[str, Any]) -> dict[str, Any]:
+    """Status of one campaign from the files on disk: which stage outputs exist, what the ledgers skipped."""
+    raw = root / entry.get("raw", f"data/raw/{name}")
+    data = root / "data"
+    interim = data / "interim" / name
+    done = {
+        "raw": (raw / "campaign.yaml").is_file(),
+        "ingested": any((interim / "streams").glob("*.parquet")),
+        "prepared": (interim / "aligned.parquet").is_file(),
+        "fused": (interim / "fused.parquet").is_file(),
+        # The label stage's output folder is its own business (data/labeled/<id>/ today): look for it.
+        "labeled": any(p.is_file() for p in data.glob(f"*/{name}/labeled.parquet")),
+    }
+    skipped: dict[str, str] = {}
+    for ledger in sorted(data.glob(f"*/{name}/**/ledger*.json")) + sorted(data.glob(f"*/{name}/**/ledger/*.json")):
+        try:
+            content = json.loads(ledger.read_text())
+        except (OSError, ValueError):
+            continue
+        for led in (content.values() if isinstance(content, dict) and "stage" not in content else [content]):
+            if isinstance(led, dict) and led.get("skipped"):
+                skipped[str(led.get("stage", ledger.stem))] = str(led["skipped"])
+    if skipped.get("label") or skipped.get("labels"):
+        done["labeled"] = False  # an empty output written to keep DVC happy is not a labeled campaign
+    lacks = _declared_lacks(raw, entry.get("kind", "flight")) if done["raw"] else [
+        "not simulated yet (run dvc repro)" if reg.is_simulated(entry) else f"{entry.get('raw')}/campaign.yaml missing"]
+    return {"id": name, "kind": entry.get("kind", "?"), "raw": entry.get("raw", "?"),
+            "source": "sim" if reg.is_simulated(entry) else "real", "done": done, "skipped": skipped,
+            "lacks": lacks}
+
+
+def _declared_lacks(folder: Path, kind: str) -> list[str]:
+    """What each use needs that the manifest does not map (cheap: reads the manifest only, no data).
+
+    The needs are the ingest stage's own table (``pipeline.ingest.REQUIREMENTS``); the data may still
+    lack a mapped field, which ``haarn campaign check`` finds.
+    """
+    from .ingest import REQUIREMENTS
+    from .io.manifest import ManifestError, load_manifest
+
+    try:
+        m = load_manifest(folder)
+    except ManifestError as exc:
+        return [f"invalid manifest ({str(exc).splitlines()[0]})"]
+    have = {(s, c) for s, spec in m.streams.items() for c in spec.fields}
+    out = []
+    for use, needs in REQUIREMENTS.get(kind, {}).items():
+        miss = list(dict.fromkeys(f"{s}.{c}" for s, c in needs if (s, c) not in have))
+        if use in ("labels", "training") and kind == "flight" and m.vehicle.get("mass_kg") is None:
+            miss.append("vehicle.mass_kg")
+        if miss:
+            out.append(f"{use}: {', '.join(miss)}")
+    return out
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    root = repo_root()
+    campaigns = reg.registered(root / "params.yaml")
+    if not campaigns:
+        print("No campaigns registered in params.yaml (run `dvc repro` to simulate the default ones, or "
+              "`haarn campaign add PATH --kind flight`).")
+        return EXIT_OK
+    rows = [campaign_status(root, name, entry or {}) for name, entry in campaigns.items()]
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return EXIT_OK
+    stages = ["raw", "ingested", "prepared", "fused", "labeled"]
+    head = f"{'id':<28} {'kind':<8} {'source':<6} {'status':<42} missing"
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        status = " ".join(("✓" if r["done"][s] else "·") + s for s in stages)
+        missing = "; ".join(r["lacks"]) or "-"
+        print(f"{r['id']:<28} {r['kind']:<8} {r['source']:<6} {status:<42} {missing}")
+        for stage, why in r["skipped"].items():
+            print(f"{'':<28} {'':<8} {'':<6} skipped by {stage}: {why}")
+    print(f"\n{len(rows)} campaign(s). ✓ = output present (run `dvc repro` to update), raw path: "
+          f"campaigns.<id>.raw in params.yaml.")
+    return EXIT_OK
+
+
+def cmd_remove(args: argparse.Namespace) -> int:
+    root = repo_root()
+    entry = _entry(root, args.name)
+    if reg.is_simulated(entry):
+        raise reg.CampaignError(f"{root / 'params.yaml'}: campaigns.{args.name} is simulated; change the "
+                                f"'simulation' section instead of removing it.")
+    rel = entry["raw"]
+    if not args.no_dvc:
+        result = reg.dvc_untrack(root, rel)
+        print(result.message)
+        if not result.ok:
+            return EXIT_USER
+    reg.unregister(root / "params.yaml", args.name)
+    print(f"Removed campaigns.{args.name} from params.yaml.")
+    from .config import Paths
+
+    paths = Paths(root)
+    targets = [paths.interim(args.name), paths.processed(args.name)]
+    if not args.keep_files:
+        targets.insert(0, root / rel)
+    for folder in targets:
+        if folder.exists():
+            shutil.rmtree(folder)
+            print(f"Deleted {_rel(folder, root)}")
+    print("Next: git add params.yaml (and the removed .dvc file), then `dvc repro`.")
+    return EXIT_OK
+
+
+def ui_command(port: int = 5000, host: str = "127.0.0.1") -> list[str]:
+    """The MLflow UI command against the project's store (``pipeline.tracking.tracking_uri``)."""
+    from .tracking import tracking_uri
+
+    exe = Path(sys.executable).with_name("mlflow")
+    base = [str(exe)] if exe.exists() else [sys.executable, "-m", "mlflow"]
+    return base + ["ui", "--backend-store-uri", tracking_uri(repo_root()), "--host", host,
+                   "--port", str(port), "--workers", "1"]
+
+
+def cmd_ui(args: argparse.Namespace) -> int:
+    cmd = ui_command(args.port, args.host)
+    print(f"MLflow UI on http://{args.host}:{args.port}  (store: {cmd[cmd.index('--backend-store-uri') + 1]}); "
+          f"Ctrl-C stops it.", flush=True)
+    os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+    if args.print_only:
+        print(" ".join(cmd))
+        return EXIT_OK
+    os.execv(cmd[0], cmd)
+    return EXIT_UNEXPECTED  # pragma: no cover - execv does not return
+
+
+# ------------------------------------------------------------------------------------ parser
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="haarn", description="HAARN pipeline: campaigns and tracking. "
+                                     "The data itself flows through `dvc repro`.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="{campaign,ui}")
+
+    camp = sub.add_parser("campaign", help="add, check, list or remove raw campaigns")
+    csub = camp.add_subparsers(dest="action", required=True, metavar="{add,check,list,remove}")
+
+    add = csub.add_parser("add", help="copy a log file or folder into data/raw/<name>/ and register it")
+    add.add_argument("path", help="a log file (.ulg, .BIN, .mcap, .csv) or a folder of them")
+    add.add_argument("--kind", choices=["flight", "chamber"], help="flight logs or a chamber/test-stand run")
+    add.add_argument("--name", help="campaign id (default: from the file or folder name)")
+    add.add_argument("--site-alt", type=float, metavar="M", help="site altitude above sea level [m]")
+    add.add_argument("--site-name", help="site name for the manifest")
+    add.add_argument("--mass-kg", type=float, metavar="KG", help="take-off mass (flight; needed for thrust labels)")
+    add.add_argument("--n-rotors", type=int, help="number of rotors (flight)")
+    add.add_argument("--description", help="one line for the manifest")
+    add.add_argument("--dry-run", action="store_true", help="only print the proposal; change nothing")
+    add.add_argument("--no-dvc", action="store_true", help="do not run `dvc add` on the copied files")
+    add.add_argument("-v", "--verbose", action="store_true", help="also print the manifest written")
+    add.set_defaults(func=cmd_add)
+
+    check = csub.add_parser("check", help="re-validate a registered campaign (after editing campaign.yaml)")
+    check.add_argument("name")
+    check.add_argument("--no-dvc", action="store_true", help="do not refresh the DVC tracking")
+    check.set_defaults(func=cmd_check)
+
+    lst = csub.add_parser("list", help="all registered campaigns and their status")
+    lst.add_argument("--json", action="store_true", help="machine-readable output")
+    lst.set_defaults(func=cmd_list)
+
+    rm = csub.add_parser("remove", help="unregister a campaign and delete its copied files and outputs")
+    rm.add_argument("name")
+    rm.add_argument("--keep-files", action="store_true", help="keep data/raw/<name>/")
+    rm.add_argument("--no-dvc", action="store_true", help="do not run `dvc remove`")
+    rm.set_defaults(func=cmd_remove)
+
+    ui = sub.add_parser("ui", help="start the MLflow UI on the project's tracking store")
+    ui.add_argument("--port", type=int, default=5000)
+    ui.add_argument("--host", default="127.0.0.1")
+    ui.add_argument("--print-only", action="store_true", help="print the command instead of running it")
+    ui.set_defaults(func=cmd_ui)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
+        return int(exc.code or 0)
+    user_errors = _user_error_types()
+    try:
+        return int(args.func(args) or 0)
+    except user_errors as exc:
+        print(f"haarn: error: {describe_error(exc)}", file=sys.stderr)
+        return EXIT_USER
+    except KeyboardInterrupt:
+        print("haarn: interrupted", file=sys.stderr)
+        return 130
+    except Exception:  # a bug, not the user's input: show everything needed to report it
+        traceback.print_exc()
+        print("haarn: unexpected error (above); please report it with the command you ran.", file=sys.stderr)
+        return EXIT_UNEXPECTED
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

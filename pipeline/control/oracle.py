@@ -1,0 +1,54 @@
+"""The oracle: the upper bound any controller could reach (not a flyable controller).
+
+At every 20 Hz tick it is told the TRUE environment (density, temperature), the true motor temperature, bus
+voltage and climb speed, and the thrust demand T_dem; it searches the TRUE plant exhaustively over the pitch
+grid (``plant.best_pitch_for_thrust``: ω solved for T_dem at each pitch, infeasible points excluded) for
+
+    (ω*, δ*) = argmin_{δ ∈ grid} P_elec(ω(δ), δ)   s.t. T(ω, δ) = T_dem, feasible     (= argmax ETE)
+
+Results are memoised on the rounded conditions (T_dem to ``thrust_step_n``, air temperature to 0.5 °C, motor
+temperature to 1 °C, voltage to 0.5 V, climb to 0.1 m/s; pitch grid ``pitch_step_deg``), which changes the answer by less than the grid does and keeps 30-min hovers cheap.
+Its altitude-hold loop is fed the true altitude and climb speed (no estimation error).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..physics import plant
+from ..physics.params import PlantParams
+from . import Actuation
+
+
+class OracleController:
+    name = "oracle"
+    uses_truth = True
+
+    def __init__(self, true_params: PlantParams, static_current_limit_a: float, pitch_step_deg: float = 0.5,
+                 thrust_step_n: float = 0.25):
+        self.params = true_params
+        self.current_limit_a = float(static_current_limit_a)
+        r = true_params.rotor
+        self.grid = np.arange(r.pitch_min_deg, r.pitch_max_deg + 1e-9, pitch_step_deg)
+        self.thrust_step_n = float(thrust_step_n)
+        self._memo: dict[tuple, tuple[float, float]] = {}
+
+    def reset(self) -> None:
+        pass
+
+    def best(self, thrust_n, density_kgm3, temp_c, motor_temp_c, bus_voltage_v, climb_mps=0.0):
+        key = (round(thrust_n / self.thrust_step_n), round(density_kgm3, 4), round(temp_c * 2),
+               round(motor_temp_c), round(bus_voltage_v * 2), round(climb_mps * 10))
+        hit = self._memo.get(key)
+        if hit is None:
+            op = plant.best_pitch_for_thrust(key[0] * self.thrust_step_n, density_kgm3, key[2] / 2, float(key[3]),
+                                             key[4] / 2, self.params, pitch_grid_deg=self.grid,
+                                             climb_mps=key[5] / 10)
+            hit = (float(op.omega_rpm), float(op.pitch_deg))
+            self._memo[key] = hit
+        return hit
+
+    def actuation_truth(self, thrust_demand_n, env: plant.Environment, state: plant.PlantState,
+                        bus_voltage_v: float) -> Actuation:
+        w, d = self.best(thrust_demand_n, env.density_kgm3, env.temp_c, float(np.max(state.motor_temp_c)),
+                         bus_voltage_v, state.vz_mps - env.gust_mps)
+        return Actuation(w, d, self.current_limit_a)

@@ -1,0 +1,97 @@
+"""The paper's baseline: "traditional PID control based on sea-level parameters" (§2.3, §5.1).
+
+Three pieces, all tuned once at sea level and never rescheduled:
+
+* :class:`AltitudeHold` (outer loop, shared by every controller in hover): a PID on the fused altitude,
+
+      a_cmd = K_p (H_ref − H) + K_i ∫(H_ref − H) dt − K_d v_z,   T_dem = m (g + a_cmd) / n_rotors
+
+  with anti-windup (the integrator freezes while a_cmd is clamped). Its gains are in acceleration units, so a
+  controller whose thrust map is wrong by a factor k sees its loop gain scaled by k (the paper's G_T(s) → G_T'(s)).
+* :class:`SpeedLoop` (inner loop, shared): duty = d_ff + K_p e_ω + K_i ∫e_ω, e_ω = ω_sp − ω_ESC, with the
+  motor-model feed-forward d_ff = K_t ω_sp / V_bus (back-EMF at the set-point, calibrated K_t, measured bus
+  voltage); the integrator supplies the resistive drop.
+* :class:`PidController`: ω_sp = ω_SL(T_dem) from the sea-level thrust curve, fixed pitch, static current limit.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..physics.params import G0_MPS2, PlantParams
+from . import Actuation, Observation, SeaLevelThrustMap
+
+
+@dataclass
+class AltitudeHoldGains:
+    kp_per_s2: float = 0.4
+    ki_per_s3: float = 0.15
+    kd_per_s: float = 0.9
+    a_min_mps2: float = -4.0
+    a_max_mps2: float = 6.0
+
+
+class AltitudeHold:
+    def __init__(self, mass_kg: float, n_rotors: int, alt_ref_m: float, gains: AltitudeHoldGains | None = None):
+        self.mass_kg, self.n_rotors, self.alt_ref_m = float(mass_kg), int(n_rotors), float(alt_ref_m)
+        self.g = gains or AltitudeHoldGains()
+        self.integral = 0.0
+
+    def thrust_demand_n(self, alt_m: float, vz_mps: float, dt_s: float) -> float:
+        """Per-rotor thrust demand; holds the last integral while the estimate is NaN."""
+        if not (np.isfinite(alt_m) and np.isfinite(vz_mps)):
+            alt_m, vz_mps = self.alt_ref_m, 0.0
+        e = self.alt_ref_m - alt_m
+        a = self.g.kp_per_s2 * e + self.g.ki_per_s3 * self.integral - self.g.kd_per_s * vz_mps
+        a_sat = float(np.clip(a, self.g.a_min_mps2, self.g.a_max_mps2))
+        if a == a_sat or np.sign(e) != np.sign(a):        # anti-windup: integrate only when not saturated
+            self.integral += e * dt_s
+        return self.mass_kg * (G0_MPS2 + a_sat) / self.n_rotors
+
+
+@dataclass
+class SpeedLoopGains:
+    kp_per_rpm: float = 6e-5
+    ki_per_rpm_s: float = 1.2e-3
+
+
+class SpeedLoop:
+    """Inner speed loop at the controller rate (zero-order hold on the duty between ticks)."""
+
+    def __init__(self, params: PlantParams, gains: SpeedLoopGains | None = None):
+        self.kt = params.motor.kt_nm_per_a
+        self.r = params.motor.r20_ohm
+        self.max_duty = params.esc.max_duty
+        self.g = gains or SpeedLoopGains()
+        self.integral = 0.0
+
+    def duty(self, omega_sp_rpm: float, obs: Observation, dt_s: float) -> float:
+        v = obs.voltage_v if np.isfinite(obs.voltage_v) and obs.voltage_v > 1.0 else 44.4
+        w = obs.omega_rpm if np.isfinite(obs.omega_rpm) else omega_sp_rpm
+        # Back-EMF feed-forward only: adding the measured I·R drop would close a unit-gain positive current
+        # loop (duty ↑ → I ↑ → duty ↑); the integrator supplies the resistive share instead.
+        d_ff = self.kt * omega_sp_rpm * np.pi / 30.0 / v
+        e = omega_sp_rpm - w
+        d = d_ff + self.g.kp_per_rpm * e + self.g.ki_per_rpm_s * self.integral
+        d_sat = float(np.clip(d, 0.0, self.max_duty))
+        if d == d_sat or np.sign(e) != np.sign(d - d_sat):
+            self.integral += e * dt_s
+        return d_sat
+
+
+class PidController:
+    """Sea-level PID baseline: ω_SL(T_dem), fixed pitch, static current limit."""
+
+    name = "pid"
+
+    def __init__(self, params: PlantParams, static_current_limit_a: float):
+        self.map = SeaLevelThrustMap(params)
+        self.pitch_deg = params.vehicle.fixed_pitch_deg
+        self.current_limit_a = float(static_current_limit_a)
+
+    def reset(self) -> None:
+        pass
+
+    def actuation(self, obs: Observation, dt_s: float) -> Actuation:
+        return Actuation(float(self.map.omega_rpm(obs.thrust_demand_n)), self.pitch_deg, self.current_limit_a)

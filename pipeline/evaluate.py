@@ -1,0 +1,341 @@
+"""Stage ``evaluate``: closed-loop scenarios of the paper's §5 (Tables 1–4, Fig. 4/5/6) and fault cases.
+
+Metric definitions (pure functions on tick time series; T = true total thrust, T_req = the thrust the
+mission demands: m g in hover, the demand profile on the rig):
+
+* thrust loss rate      100 · mean((T_req − T)/T_req) over the steady window (signed: negative = excess)
+* feed-forward deficit  100 · (T_req − T_ff)/T_req, T_ff = true steady thrust at the controller's open-loop
+                        command for T_req (what the outer loop's integrator must make up)
+* RPI                   RMSE(T_req − T) over the steady window (N)
+* response time         first time after which |T − T_req| ≤ 5 % T_req holds to the end (from engagement)
+* ETE                   Σ(T/g·1000) / Σ P_elec over the steady window (g/W at the bus)
+* step response         y = (T − T_0)/(T_ss − T_0), T_0 mean before the step, T_ss mean of the last second:
+                        overshoot 100·(max y − 1); rise time t(y ≥ 0.9) − t(y ≥ 0.1); settling time: last
+                        time |y − 1| > 2 %, from the step
+* thermal               peak PT1000 reading; time to protection (reading ≥ threshold; censored at the
+                        duration); average rise rate (T_peak − T_env)/t_end (°C/min)
+* confidence interval   mean ± t_{0.975, n−1} s/√n over seeds (half-width reported as ``<figure>_ci95``)
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+from .physics.params import G0_MPS2, PlantParams
+
+CONTROLLERS = ("pid", "lookup", "autopilot", "haarn_fp32", "haarn_int8", "oracle")
+
+
+# ------------------------------------------------------------------------------------------- metrics
+def ci95(values) -> tuple[float, float]:
+    """(mean, half-width of the 95 % Student-t interval); half-width 0 for one value, NaN for none."""
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=float)
+    if len(v) == 0:
+        return float("nan"), float("nan")
+    if len(v) == 1:
+        return float(v[0]), 0.0
+    return float(v.mean()), float(stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / np.sqrt(len(v)))
+
+
+def step_response(t_s, y, t_step_s: float, band: float = 0.02, pre_s: float = 0.5, final_s: float = 1.0) -> dict:
+    """Overshoot (%), rise time (10–90 %, s) and settling time (±band, s from the step) of ``y``."""
+    t, y = np.asarray(t_s, float), np.asarray(y, float)
+    pre = y[(t < t_step_s) & (t >= t_step_s - pre_s)]
+    y0 = float(pre.mean()) if len(pre) else float(y[0])
+    yss = float(y[t >= t[-1] - final_s].mean())
+    if abs(yss - y0) < 1e-9:
+        return {"overshoot_pct": float("nan"), "rise_time_s": float("nan"), "settling_time_s": float("nan")}
+    after = t >= t_step_s
+    ta, yn = t[after], (y[after] - y0) / (yss - y0)
+    overshoot = max(0.0, float(yn.max()) - 1.0) * 100.0
+    i10, i90 = np.argmax(yn >= 0.1), np.argmax(yn >= 0.9)
+    rise = float(ta[i90] - ta[i10]) if (yn >= 0.9).any() else float("nan")
+    out = np.abs(yn - 1.0) > band
+    settling = float(ta[np.nonzero(out)[0][-1] + 1] - t_step_s) if out.any() and out.nonzero()[0][-1] + 1 < len(ta) \
+        else (0.0 if not out.any() else float("nan"))
+    return {"overshoot_pct": overshoot, "rise_time_s": rise, "settling_time_s": settling}
+
+
+def settle_time(t_s, y, target, band: float = 0.02, t0_s: float = 0.0) -> float:
+    """First time (from ``t0_s``) after which |y − target| ≤ band·|target| holds to the end; NaN if never."""
+    t, y = np.asarray(t_s, float), np.asarray(y, float)
+    target = np.broadcast_to(np.asarray(target, float), y.shape)
+    out = np.abs(y - target) > band * np.abs(target)
+    if not out.any():
+        return 0.0
+    last = np.nonzero(out)[0][-1]
+    return float(t[last + 1] - t0_s) if last + 1 < len(t) else float("nan")
+
+
+def steady_metrics(ticks: pd.DataFrame, steady_from_s: float) -> dict:
+    d = ticks[(ticks.t_s >= steady_from_s) & ~ticks.leap]
+    req, thr = d.thrust_req_n.to_numpy(), d.thrust_n.to_numpy()
+    return {
+        "thrust_loss_pct": float(100.0 * np.mean((req - thr) / req)),
+        "rpi_n": float(np.sqrt(np.mean((req - thr) ** 2))),
+        "avg_speed_rpm": float(d.omega_rpm.mean()),
+        "avg_current_a": float(d.current_a.mean()),
+        "ete_g_per_w": float(np.sum(thr / G0_MPS2 * 1000.0) / np.sum(d.p_elec_w)),
+        "pitch_deg": float(d.pitch_deg.mean()),
+        "alt_error_rms_m": float(np.sqrt(np.mean((d.alt_m - ticks.alt_m.iloc[0]) ** 2))),
+    }
+
+
+def thermal_metrics(ticks: pd.DataFrame, t_env_c: float, duration_s: float, protection_s: float | None) -> dict:
+    t_end = protection_s if protection_s is not None else float(ticks.t_s.max())
+    peak = float(np.nanmax(ticks.surface_meas_c))
+    return {"motor_temp_peak_c": peak, "winding_temp_peak_c": float(ticks.motor_temp_c.max()),
+            "time_to_protection_min": (protection_s if protection_s is not None else duration_s) / 60.0,
+            "protection_triggered": float(protection_s is not None),
+            "temp_rise_rate_c_per_min": (peak - t_env_c) / max(t_end / 60.0, 1e-9)}
+
+
+# ------------------------------------------------------------------------------------------- setup
+DEFAULTS: dict[str, Any] = {
+    "seeds": 5,
+    "static_current_limit_a": 80.0,
+    "dt_plant_s": 0.01,
+    "gust_sigma_mps": 0.3,
+    "workers": 2,
+    "table1": {"alt_m": 4000.0, "temp_c": 10.0, "duration_s": 20.0, "steady_from_s": 10.0},
+    "table2": {"alt_m": 4000.0, "temp_c": 10.0, "hover_s": 1.5, "step_s": 4.0, "step_fraction": 0.8},
+    "table3": {"alt_m": 4500.0, "temp_c": 5.0, "duration_s": 1800.0, "threshold_c": 90.0,
+               "tether_voltage_v": 44.4, "leap": {"settle_s": 10.0, "leap_s": 60.0, "burst_s": 1.0}},
+    "sweep": {"altitudes_m": [0, 1000, 2000, 3000, 4000, 4500, 5000, 5500], "duration_s": 600.0,
+              "tether_voltage_v": 44.4, "leap": {"settle_s": 10.0, "leap_s": 120.0, "burst_s": 1.0},
+              "steady_from_s": 5.0},
+    "faults": {"alt_m": 4000.0, "temp_c": 10.0, "duration_s": 12.0, "start_s": 4.0, "length_s": 4.0,
+               "baro_spike_pa": 3000.0, "controllers": ["haarn_fp32"]},
+    "lookup_altitudes_m": [0, 1000, 2000, 3000, 4000, 5000, 6000],
+    "guard": {},
+}
+
+
+def merge(base: dict, over: dict | None) -> dict:
+    out = dict(base)
+    for k, v in (over or {}).items():
+        out[k] = merge(base[k], v) if isinstance(v, dict) and isinstance(base.get(k), dict) else v
+    return out
+
+
+@dataclass
+class Models:
+    haarn_fp32: Callable | None
+    haarn_int8: Callable | None
+    training_range: Any
+
+
+def build_controller(name: str, cfg: dict, calibrated: PlantParams, true_params: PlantParams, models: Models,
+                     mass_kg: float):
+    from .control.autopilot import AutopilotController
+    from .control.haarn import GuardConfig, HaarnController
+    from .control.lookup import LookupTableController
+    from .control.oracle import OracleController
+    from .control.pid import PidController
+
+    ilim = float(cfg["static_current_limit_a"])
+    if name == "pid":
+        return PidController(calibrated, ilim)
+    if name == "lookup":
+        return LookupTableController(calibrated, ilim, cfg["lookup_altitudes_m"])
+    if name == "autopilot":
+        return AutopilotController(calibrated, ilim)
+    if name == "oracle":
+        return OracleController(true_params, ilim)
+    if name in ("haarn_fp32", "haarn_int8"):
+        model = getattr(models, name)
+        if model is None:
+            raise FileNotFoundError(f"evaluate: no {name} model loaded")
+        return HaarnController(name, model, models.training_range, calibrated, ilim,
+                               mass_kg * G0_MPS2 / calibrated.vehicle.n_rotors, GuardConfig.from_dict(cfg["guard"]))
+    raise ValueError(f"evaluate: unknown controller {name!r} (known: {CONTROLLERS})")
+
+
+def scenarios(cfg: dict, true_params: PlantParams) -> dict[str, list]:
+    """Scenario specs by table (each a list of Scenario; the sweep one per altitude)."""
+    from .scenarios import Fault, Scenario, max_thrust_per_rotor_n
+
+    common = {"dt_plant_s": cfg["dt_plant_s"], "gust_sigma_mps": cfg["gust_sigma_mps"]}
+    m = true_params.vehicle.mtow_kg
+    t1, t2, t3, sw, fa = cfg["table1"], cfg["table2"], cfg["table3"], cfg["sweep"], cfg["faults"]
+    out = {"table1": [Scenario("table1", t1["alt_m"], t1["temp_c"], t1["duration_s"], mass_kg=m, **common)]}
+    t_max = max_thrust_per_rotor_n(t2["alt_m"], t2["temp_c"], 40.0, true_params, cfg["static_current_limit_a"])
+    out["table2"] = [Scenario("table2", t2["alt_m"], t2["temp_c"], t2["hover_s"] + t2["step_s"], mode="rig", mass_kg=m,
+                              step_at_s=t2["hover_s"], step_thrust_n=t2["step_fraction"] * t_max, **common)]
+    out["table3"] = [Scenario("table3", t3["alt_m"], t3["temp_c"], t3["duration_s"], mass_kg=m,
+                              tether_voltage_v=t3["tether_voltage_v"], leap=t3["leap"], threshold_c=t3["threshold_c"],
+                              stop_on_protection=True, **common)]
+    from .physics import atmosphere
+    out["sweep"] = [Scenario(f"sweep_{int(a)}", float(a), float(atmosphere.isa(float(a)).temp_k) - 273.15,
+                             sw["duration_s"], mass_kg=m, tether_voltage_v=sw["tether_voltage_v"], leap=sw["leap"],
+                             threshold_c=t3["threshold_c"], **common) for a in sw["altitudes_m"]]
+    kinds = {"gps_outage": 0.0, "baro_spike": fa["baro_spike_pa"], "nan_sensor": 0.0, "stuck_esc": 0.0}
+    out["faults"] = [Scenario(f"fault_{k}", fa["alt_m"], fa["temp_c"], fa["duration_s"], mass_kg=m,
+                              faults=[Fault(k, fa["start_s"], fa["length_s"], mag)], **common) for k, mag in kinds.items()]
+    out["_t_max_n"] = t_max
+    return out
+
+
+def _job(args):
+    from .scenarios import run
+    sc, name, seed, cfg, calibrated, true_params, models, fusion = args
+    ctrl = build_controller(name, cfg, calibrated, true_params, models, sc.mass_kg)
+    return run(sc, ctrl, true_params, seed, fusion_params=fusion, model_params=calibrated)
+
+
+def run_all(cfg: dict, calibrated: PlantParams, true_params: PlantParams, models: Models, base_seed: int,
+            fusion: dict | None = None, controllers=CONTROLLERS, tables=("table1", "table2", "table3", "sweep", "faults"),
+            workers: int = 1):
+    specs = scenarios(cfg, true_params)
+    jobs = []
+    for table in tables:
+        names = cfg["faults"]["controllers"] if table == "faults" else controllers
+        for sc in specs[table]:
+            for name in names:
+                if name not in controllers:
+                    continue
+                for k in range(int(cfg["seeds"])):
+                    jobs.append((table, (sc, name, base_seed * 1000 + k, cfg, calibrated, true_params, models, fusion)))
+    results: dict[str, list] = {t: [] for t in tables}
+    if workers > 1 and len(jobs) > 1:
+        import multiprocessing as mp
+        with mp.get_context("fork").Pool(workers) as pool:
+            outs = pool.map(_job, [j for _, j in jobs], chunksize=1)
+    else:
+        from tqdm import tqdm
+        outs = [_job(j) for _, j in tqdm(jobs, disable=None, desc="evaluate")]
+    for (table, _), r in zip(jobs, outs):
+        results[table].append(r)
+    return specs, results
+
+
+# ------------------------------------------------------------------------------------------- aggregate
+def _agg(per_seed: list[dict]) -> dict:
+    out = {}
+    for key in per_seed[0]:
+        mean, half = ci95([d[key] for d in per_seed])
+        out[key], out[f"{key}_ci95"] = mean, half
+    return out
+
+
+def summarise(specs: dict, results: dict, cfg: dict) -> dict:
+    by = lambda rs: {c: [r for r in rs if r.controller == c] for c in dict.fromkeys(r.controller for r in rs)}
+    metrics: dict[str, Any] = {"scenarios": {}, "by_altitude": {}, "guard_fallbacks": {}, "crashed_runs": 0}
+    all_runs = [r for rs in results.values() for r in rs]
+    metrics["crashed_runs"] = int(sum(r.crashed for r in all_runs))
+    metrics["crash_errors"] = sorted({r.error for r in all_runs if r.crashed})[:5]
+    if "table1" in results:
+        t1 = cfg["table1"]
+        metrics["scenarios"]["table1"] = {c: _agg([{**steady_metrics(r.ticks, t1["steady_from_s"]),
+                                                    "response_time_ms": 1e3 * settle_time(r.ticks.t_s, r.ticks.thrust_n, r.ticks.thrust_req_n, band=0.05),
+                                                    "ff_thrust_deficit_pct": r.ff_thrust_deficit_pct} for r in rs])
+                                          for c, rs in by(results["table1"]).items()}
+    if "table2" in results:
+        sc = specs["table2"][0]
+        rows = {}
+        for c, rs in by(results["table2"]).items():
+            per = []
+            for r in rs:
+                d = r.ticks
+                sr = step_response(d.t_s, d.thrust_n, sc.step_at_s)
+                final = d[d.t_s >= d.t_s.max() - 1.0]
+                sr["thrust_loss_pct"] = float(100 * np.mean((final.thrust_req_n - final.thrust_n) / final.thrust_req_n))
+                sr["ss_current_a"] = float(final.current_a.mean())
+                per.append(sr)
+            rows[c] = _agg(per)
+        metrics["scenarios"]["table2"] = rows
+    if "table3" in results:
+        sc = specs["table3"][0]
+        metrics["scenarios"]["table3"] = {c: _agg([thermal_metrics(r.ticks, sc.temp_c, sc.duration_s, r.protection_s)
+                                                   for r in rs]) for c, rs in by(results["table3"]).items()}
+    if all(k in metrics["scenarios"] for k in ("table1", "table2", "table3")):
+        t4 = {}
+        for c in ("haarn_fp32", "haarn_int8"):
+            if c not in metrics["scenarios"]["table1"]:
+                continue
+            s1, s2, s3 = (metrics["scenarios"][k][c] for k in ("table1", "table2", "table3"))
+            t4[c] = {"thrust_loss_pct": s1["thrust_loss_pct"], "thrust_loss_pct_ci95": s1["thrust_loss_pct_ci95"],
+                     "ete_g_per_w": s1["ete_g_per_w"], "ete_g_per_w_ci95": s1["ete_g_per_w_ci95"],
+                     "response_time_ms": s1["response_time_ms"], "response_time_ms_ci95": s1["response_time_ms_ci95"],
+                     "overshoot_pct": s2["overshoot_pct"], "overshoot_pct_ci95": s2["overshoot_pct_ci95"],
+                     "motor_temp_peak_c": s3["motor_temp_peak_c"], "motor_temp_peak_c_ci95": s3["motor_temp_peak_c_ci95"]}
+            inf = [x for r in results["table1"] if r.controller == c for x in r.inference_ms]
+            t4[c]["inference_ms_median"] = float(np.median(inf)) if inf else float("nan")
+            t4[c]["inference_ms_median_ci95"] = 0.0
+        metrics["scenarios"]["table4"] = t4
+    if "sweep" in results:
+        sw = cfg["sweep"]
+        for sc in specs["sweep"]:
+            rs_alt = [r for r in results["sweep"] if r.scenario == sc.name]
+            for c, rs in by(rs_alt).items():
+                per = []
+                for r in rs:
+                    s = steady_metrics(r.ticks, sw["steady_from_s"])
+                    th = thermal_metrics(r.ticks, sc.temp_c, sc.duration_s, r.protection_s)
+                    per.append({"ete_g_per_w": s["ete_g_per_w"], "thrust_loss_pct": s["thrust_loss_pct"],
+                                "motor_temp_peak_c": th["motor_temp_peak_c"], "pitch_deg": s["pitch_deg"],
+                                "avg_current_a": s["avg_current_a"]})
+                metrics["by_altitude"].setdefault(c, {})[str(int(sc.alt_m))] = _agg(per)
+    if "faults" in results:
+        for sc in specs["faults"]:
+            kind = sc.faults[0].kind
+            rs = [r for r in results["faults"] if r.scenario == sc.name]
+            metrics["guard_fallbacks"][kind] = int(sum(sum(r.fallback_events.values()) for r in rs))
+            metrics.setdefault("fault_outcomes", {})[kind] = {
+                "runs": len(rs), "crashed": int(sum(r.crashed for r in rs)),
+                "runs_with_fallback": int(sum(bool(r.fallback_events) for r in rs)),
+                "fallback_reasons": dict(sum((__import__("collections").Counter(r.fallback_events) for r in rs),
+                                             __import__("collections").Counter())),
+                "max_alt_error_m": float(max(np.max(np.abs(r.ticks.alt_m - sc.alt_m)) for r in rs)),
+                "fallback_ticks": int(sum(sum(v for k, v in r.fallback_ticks.items() if k != "recovering") for r in rs))}
+    metrics["t_max_per_rotor_n_table2"] = float(specs.get("_t_max_n", float("nan")))
+    return metrics
+
+
+def load_models(root: Path):
+    from .control.haarn import TrainingRange
+    from .int8_reference import load_int8_reference
+    from .model import load_haarn
+
+    fp32 = load_haarn(root / "models" / "haarn_fp32.pt")
+    int8 = load_int8_reference(root / "models" / "haarn_int8")
+    return Models(fp32, int8, TrainingRange.from_model(fp32))
+
+
+def main(argv=None) -> int:
+    from . import atomicio
+    from .config import Paths, load_params, repo_root
+    from .control import load_calibrated
+
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="2 seeds, short durations (smoke run)")
+    args = ap.parse_args(argv)
+    root = repo_root()
+    params = load_params()
+    cfg = merge(DEFAULTS, params.get("evaluate") or {})
+    if args.quick:
+        cfg = merge(cfg, {"seeds": 2, "table3": {"duration_s": 300.0}, "sweep": {"duration_s": 120.0}})
+    calibrated = load_calibrated(root / "models" / "plant_calibrated.json")
+    models = load_models(root)
+    t0 = time.perf_counter()
+    specs, results = run_all(cfg, calibrated, PlantParams(), models, int(params.get("seed", 0)),
+                             params.get("fusion") or {}, workers=int(cfg["workers"]))
+    metrics = summarise(specs, results, cfg)
+    metrics["wall_s"] = time.perf_counter() - t0
+    paths = Paths(root)
+    from .eval_report import write_outputs
+    write_outputs(metrics, specs, results, cfg, root)
+    atomicio.write_json(paths.metrics("evaluate"), metrics)
+    print(f"evaluate: {sum(len(v) for v in results.values())} runs in {metrics['wall_s']:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

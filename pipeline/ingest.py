@@ -1,0 +1,261 @@
+"""Stage ``ingest@<campaign>``: raw campaign files -> canonical streams (docs/CONTRACTS.md section 4).
+
+``python -m pipeline.ingest --campaign ID`` reads ``params.yaml: campaigns.ID.raw`` (default
+``data/raw/ID``) and writes, under ``data/interim/ID/``:
+
+- ``streams/<stream>.parquet`` — canonical streams, all sessions, sorted by (session, t_ns), validated
+  against ``schemas.streams`` (dtype/column/order failures are fatal; physical-range failures are
+  reported and the rows kept — the filter stage removes them with a ledger reason);
+- ``ingest/ledger.json`` — rows in (canonical rows produced by the readers) = rows out + removed by reason
+  (``unparseable`` payloads, ``unparseable_time`` CSV rows, ``no_sensor_time``, ``other_instance``);
+  duplicated and backwards timestamps are *kept* (the filter stage removes them) and counted in the report;
+- ``ingest/report.json`` — per file and stream: rows, sessions, duration, rate, largest gap, nulls,
+  duplicates/backwards steps, unit conversions, unmapped columns, range failures; salvaged and
+  quarantined files; and whether the campaign is usable for fusion, labels, calibration and training;
+- ``ingest/quarantine.json`` — files that could not be read, each with its reason (``data/raw`` is never
+  modified). A quarantined file does not stop the others.
+
+A missing or invalid manifest, an empty folder, or a campaign from which no stream could be read ends the
+stage with a one-sentence error (exit status 2); each campaign is its own DVC stage, so others go on.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from schemas.report import SchemaValidationError, validate
+from schemas.streams import STREAM_MODELS
+
+from . import atomicio
+from .config import Paths, load_params
+from .io import READERS, FileRead, ManifestError, ReaderError, load_manifest
+from .io.units import UnitError
+from .ledger import Ledger
+
+# What each use of a campaign needs, by campaign kind: (stream, column) pairs. The thrust source of
+# labels (a stand for chamber runs, the vehicle mass for flights) is checked in _usable.
+REQUIREMENTS: dict[str, dict[str, tuple[tuple[str, str], ...]]] = {
+    "flight": {
+        "fusion": (("baro", "pressure_pa"), ("gps", "alt_m")),
+        "labels": (("esc", "omega_rpm"), ("esc", "current_a"), ("ambient", "temp_c")),
+        "training": (("baro", "pressure_pa"), ("gps", "alt_m"), ("esc", "omega_rpm"), ("esc", "current_a"),
+                     ("ambient", "temp_c"), ("ambient", "rh_pct"), ("motor_temp", "temp_c")),
+    },
+    "chamber": {
+        "calibration": (("stand", "thrust_n"), ("stand", "torque_nm"), ("stand", "omega_rpm"),
+                        ("stand", "current_a"), ("stand", "voltage_v"), ("ambient", "temp_c")),
+    },
+}
+GAP_REPORT_S = 1.0  # gaps longer than this are listed (a GPS outage, a dropped logger)
+
+
+class IngestError(RuntimeError):
+    """The campaign cannot be ingested; the message is a sentence naming the folder or file."""
+
+
+def _stream_summary(df: pd.DataFrame) -> dict[str, Any]:
+    out: dict[str, Any] = {"rows": int(len(df)), "sessions": sorted(df["session"].unique().tolist())}
+    if not len(df):
+        return out
+    durations, rates, gaps = [], [], []
+    for _s, g in df.groupby("session", sort=True):
+        t = g["t_ns"].to_numpy()
+        if "motor" in g and g["motor"].nunique() > 1:
+            t = g.loc[g["motor"] == g["motor"].iloc[0], "t_ns"].to_numpy()
+        dur = (t[-1] - t[0]) / 1e9 if len(t) > 1 else 0.0
+        durations.append(dur)
+        if len(t) > 1:
+            dt = np.diff(t) / 1e9
+            pos = dt[dt > 0]
+            rates.append(1.0 / float(np.median(pos)) if len(pos) else 0.0)
+            gaps.append(float(dt.max()))
+    out["duration_s"] = float(np.sum(durations))
+    out["rate_hz"] = float(np.median(rates)) if rates else 0.0
+    out["max_gap_s"] = float(np.max(gaps)) if gaps else 0.0
+    if "motor" in df:
+        out["motors"] = sorted(int(m) for m in df["motor"].unique())
+    return out
+
+
+def _usable(manifest, streams: dict[str, pd.DataFrame]) -> dict[str, dict[str, Any]]:
+    def has(stream: str, col: str) -> bool:
+        df = streams.get(stream)
+        return df is not None and len(df) > 0 and col in df and bool(df[col].notna().any())
+
+    out: dict[str, dict[str, Any]] = {}
+    for use, needs in REQUIREMENTS[manifest.kind].items():
+        lacks = [f"{s}.{c}" if s in streams else f"{s} stream" for s, c in needs if not has(s, c)]
+        lacks = list(dict.fromkeys(lacks))
+        if use in ("labels", "training") and "mass_kg" not in manifest.vehicle:
+            lacks.append("thrust source (vehicle.mass_kg in the manifest)")
+        out[use] = {"ok": not lacks, "lacks": lacks}
+    return out
+
+
+def _summary_sentence(campaign: str, usable: dict[str, dict[str, Any]]) -> str:
+    ok = [u for u, v in usable.items() if v["ok"]]
+    not_ok = [f"{u} (lacks {', '.join(v['lacks'])})" for u, v in usable.items() if not v["ok"]]
+    parts = [f"usable for {', '.join(ok)}" if ok else "usable for nothing downstream"]
+    if not_ok:
+        parts.append("not for " + "; ".join(not_ok))
+    return f"{campaign}: " + "; ".join(parts)
+
+
+def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None = None) -> dict[str, Any]:
+    """Ingest the campaign in ``raw`` into ``out`` (see module docstring); return the report."""
+    raw, out = Path(raw), Path(out)
+    try:
+        manifest = load_manifest(raw)
+    except ManifestError as e:
+        raise IngestError(str(e)) from None
+    files = manifest.resolve_files()
+    ledger = Ledger(manifest.id, "ingest")
+    parts: dict[str, list[pd.DataFrame]] = {}
+    file_reports: list[dict[str, Any]] = []
+    stream_acc: dict[str, dict[str, Any]] = {}
+    quarantine: list[dict[str, str]] = []
+    warnings: list[str] = []
+    found_somewhere: set[str] = set()
+    reasons_seen: dict[str, int] = {"unparseable": 0}
+    for path, fmt in tqdm(files, desc=f"ingest {manifest.id}", disable=show_progress is False or None):
+        rel = str(path.relative_to(raw))
+        try:
+            fr: FileRead = READERS[fmt](path, manifest)
+        except (ReaderError, UnitError, OSError) as e:
+            quarantine.append({"file": rel, "format": fmt, "reason": str(e)})
+            warnings.append(f"quarantined {rel}: {e}")
+            continue
+        except Exception as e:  # noqa: BLE001 - one bad file must not stop the campaign
+            reason = f"{path}: unexpected reader failure ({type(e).__name__}: {e})"
+            quarantine.append({"file": rel, "format": fmt, "reason": reason})
+            warnings.append(f"quarantined {rel}: {reason}")
+            continue
+        frep: dict[str, Any] = {"file": rel, "format": fmt, "session": fr.session,
+                                "status": "salvaged" if fr.salvaged else "ok", "info": fr.info,
+                                "streams": {}, "missing_streams": fr.missing_streams,
+                                "ignored_sources": fr.ignored_sources}
+        if fr.salvaged:
+            frep["salvaged"] = fr.salvaged
+            warnings.append(f"salvaged {rel}: {fr.salvaged.get('reason')}; "
+                            f"{fr.salvaged.get('messages_recovered', 'some')} messages recovered")
+            ledger.note(f"{rel}: salvaged ({fr.salvaged.get('reason')}); rows after the cut are unrecoverable "
+                        f"and not counted")
+        for name, sr in fr.streams.items():
+            found_somewhere.add(name)
+            ledger.start(sr.rows_in)
+            for reason, n in sr.removed.items():
+                ledger.remove(reason, n)
+                reasons_seen[reason] = reasons_seen.get(reason, 0) + n
+            parts.setdefault(name, []).append(sr.frame)
+            frep["streams"][name] = {"rows_in": sr.rows_in, "rows_out": int(len(sr.frame)), "removed": sr.removed,
+                                     "units": sr.units, "unmapped_columns": sr.unmapped_columns,
+                                     "missing_fields": sr.missing_fields, "nan_counts": sr.nan_counts,
+                                     "sentinels_to_null": sr.sentinels, "duplicate_t": sr.duplicate_t,
+                                     "backwards_t": sr.backwards_t}
+            acc = stream_acc.setdefault(name, {"duplicate_t": 0, "backwards_t": 0, "nan_counts": {},
+                                               "unmapped_columns": set(), "files": []})
+            acc["duplicate_t"] += sr.duplicate_t
+            acc["backwards_t"] += sr.backwards_t
+            acc["files"].append(rel)
+            acc["unmapped_columns"].update(sr.unmapped_columns)
+            for c, n in sr.nan_counts.items():
+                acc["nan_counts"][c] = acc["nan_counts"].get(c, 0) + n
+            if sr.backwards_t:
+                warnings.append(f"{rel}: stream {name}: {sr.backwards_t} backwards timestamp step(s) "
+                                f"(rows kept, re-sorted; the filter stage decides)")
+        for name, why in fr.missing_streams.items():
+            warnings.append(why)
+        file_reports.append(frep)
+    for r, n in reasons_seen.items():
+        if r not in ledger.removed:
+            ledger.remove(r, 0)
+    for q in quarantine:
+        ledger.note(f"{q['file']}: quarantined, no rows read ({q['reason']})")
+
+    streams: dict[str, pd.DataFrame] = {}
+    stream_reports: dict[str, Any] = {}
+    for name, frames in parts.items():
+        df = pd.concat(frames, ignore_index=True)
+        df = df.sort_values(["session", "t_ns"], kind="stable").reset_index(drop=True)
+        try:
+            df, vrep = validate(STREAM_MODELS[name], df, source=f"{manifest.id}/streams/{name}",
+                                fatal_ranges=False)
+        except SchemaValidationError as e:
+            raise IngestError(f"{manifest.id}: stream {name} is malformed after reading (a reader bug or an "
+                              f"unreadable source):\n{e}") from None
+        streams[name] = df
+        acc = stream_acc[name]
+        rep = _stream_summary(df)
+        rep.update({"files": acc["files"], "duplicate_t": acc["duplicate_t"], "backwards_t": acc["backwards_t"],
+                    "nan_counts": acc["nan_counts"], "unmapped_columns": sorted(acc["unmapped_columns"]),
+                    "range_failures": [f.__dict__ for f in vrep.ranges]})
+        for f in vrep.ranges:
+            warnings.append(f.sentence(f"{manifest.id}/streams/{name}") + " (kept; the filter stage removes them)")
+        if rep.get("max_gap_s", 0) > GAP_REPORT_S:
+            warnings.append(f"{manifest.id}: stream {name}: largest gap {rep['max_gap_s']:.2f} s")
+        stream_reports[name] = rep
+    missing = {n: f"stream {n!r} (source {s.source!r}) is named in {manifest.path.name} but found in no file"
+               for n, s in manifest.streams.items() if n not in found_somewhere}
+    warnings.extend(f"{manifest.id}: {m}" for m in missing.values())
+    usable = _usable(manifest, streams)
+    n_out = sum(len(df) for df in streams.values())
+    ledger.finish(n_out)
+    report = {"campaign": manifest.id, "kind": manifest.kind, "raw": str(raw), "files": file_reports,
+              "streams": stream_reports, "missing_streams": missing, "quarantined": quarantine,
+              "salvaged": [f["file"] for f in file_reports if f["status"] == "salvaged"],
+              "usable": usable, "summary": _summary_sentence(manifest.id, usable), "warnings": warnings,
+              "rows_in": ledger.rows_in, "rows_out": n_out}
+
+    # Write: stale stream files from an earlier run are removed so the folder matches this report.
+    stream_dir = out / "streams"
+    stream_dir.mkdir(parents=True, exist_ok=True)
+    for old in stream_dir.glob("*.parquet"):
+        if old.stem not in streams:
+            old.unlink()
+    for name, df in streams.items():
+        atomicio.write_parquet(stream_dir / f"{name}.parquet", df)
+    atomicio.write_json(out / "ingest" / "report.json", report)
+    atomicio.write_json(out / "ingest" / "quarantine.json", quarantine)
+    atomicio.write_json(out / "ingest" / "ledger.json", ledger.to_dict())
+    if not streams:
+        raise IngestError(f"{raw}: no stream could be read from {len(files)} file(s)"
+                          + (f"; quarantined: " + "; ".join(q["reason"] for q in quarantine) if quarantine else "")
+                          + (f"; {'; '.join(missing.values())}" if missing else ""))
+    return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description="ingest one raw campaign into canonical streams")
+    ap.add_argument("--campaign", required=True, help="campaign id (a key of params.yaml: campaigns)")
+    ap.add_argument("--raw", help="raw campaign folder (default: params campaigns.<id>.raw or data/raw/<id>)")
+    ap.add_argument("--out", help="output folder (default: data/interim/<id>)")
+    args = ap.parse_args(argv)
+    paths = Paths()
+    raw = args.raw
+    if raw is None:
+        entry = (load_params().get("campaigns") or {}).get(args.campaign)
+        if entry is None:
+            print(f"ingest: campaign {args.campaign!r} is not in params.yaml: campaigns", file=sys.stderr)
+            return 2
+        raw = entry.get("raw") if isinstance(entry, dict) else None
+        raw = paths.root / raw if raw else paths.raw(args.campaign)
+    out = Path(args.out) if args.out else paths.interim(args.campaign)
+    try:
+        report = ingest_campaign(raw, out)
+    except IngestError as e:
+        print(f"ingest: {e}", file=sys.stderr)
+        return 2
+    for w in report["warnings"]:
+        print(f"ingest: warning: {w}", file=sys.stderr)
+    print(report["summary"])
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

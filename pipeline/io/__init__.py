@@ -1,0 +1,23 @@
+"""Readers from raw campaign files into the canonical streams (docs/CONTRACTS.md sections 4 and 6)."""
+from .canonical import FileRead, ReaderError, StreamRead
+from .manifest import Manifest, ManifestError, load_manifest, parse_manifest
+from .propose import propose_manifest
+
+__all__ = ["FileRead", "ReaderError", "StreamRead", "Manifest", "ManifestError", "load_manifest",
+           "parse_manifest", "propose_manifest", "read_file", "READERS"]
+
+
+def read_file(path, fmt: str, manifest: Manifest) -> FileRead:
+    """Read one raw file of format ``fmt`` into canonical streams (raises ReaderError if unreadable)."""
+    return READERS[fmt](path, manifest)
+
+
+def _readers():
+    from .dataflash import read_dataflash
+    from .mcap_reader import read_mcap
+    from .stand_csv import read_stand_csv
+    from .ulog import read_ulog
+    return {"mcap": read_mcap, "stand_csv": read_stand_csv, "ulog": read_ulog, "dataflash": read_dataflash}
+
+
+READERS = _readers()

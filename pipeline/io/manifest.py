@@ -1,0 +1,252 @@
+"""``campaign.yaml``: parse and validate a raw campaign's manifest (docs/CONTRACTS.md section 4).
+
+Every problem is reported as a sentence naming the file and the key, e.g.
+``data/raw/x/campaign.yaml: streams.esc.fields.omega_rpm: unit 'rmp' is not a known unit (known: ...)``;
+all problems of a manifest are collected and raised together as one :class:`ManifestError`.
+"""
+from __future__ import annotations
+
+import glob
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from schemas.streams import STREAM_COLUMNS
+
+from . import units
+
+MANIFEST_NAME = "campaign.yaml"
+FORMATS = ("mcap", "stand_csv", "ulog", "dataflash")
+KINDS = ("flight", "chamber")
+SENSOR_TIME_KEYWORDS = ("publish_time", "none")
+
+
+class ManifestError(ValueError):
+    """A campaign folder or its manifest cannot be used; the message is one sentence per problem."""
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    column: str                       # canonical column
+    field: str | None = None          # source field / header name / DataFlash column
+    unit: str | None = None           # source unit (canonical spelling); None: read from the file
+    value: float | None = None        # constant column
+    invalid: tuple[float, ...] = ()   # sentinel values meaning "unknown" (become NaN, counted)
+    alternatives: tuple["FieldSpec", ...] = ()  # a list in the manifest: first whose field a file has
+
+    def pick(self, has) -> "FieldSpec":
+        """The first alternative whose field ``has(field)`` is true in this file (else the first)."""
+        for alt in self.alternatives:
+            if alt.field is not None and has(alt.field):
+                return alt
+        return self.alternatives[0] if self.alternatives else self
+
+
+@dataclass(frozen=True)
+class StreamSpec:
+    name: str
+    source: str                       # mcap topic (may hold {motor}); ulog topic; dataflash message; "csv"
+    fields: dict[str, FieldSpec]
+    sensor_time: str = "none"         # publish_time | none | <field name>
+    sensor_time_unit: str = "ns"
+    instance: int | None = None       # ULog multi_id / DataFlash instance to keep (None: all / the only one)
+
+
+@dataclass(frozen=True)
+class FileSpec:
+    path: str
+    format: str
+
+
+@dataclass
+class Manifest:
+    id: str
+    kind: str
+    folder: Path
+    path: Path
+    files: list[FileSpec]
+    streams: dict[str, StreamSpec]
+    description: str = ""
+    site: dict[str, Any] = field(default_factory=dict)
+    vehicle: dict[str, Any] = field(default_factory=dict)
+    rig: dict[str, Any] = field(default_factory=dict)
+    sign: dict[str, float] = field(default_factory=dict)
+    schema_version: int = 1
+
+    def resolve_files(self) -> list[tuple[Path, str]]:
+        """Every (file, format) the manifest names, globs expanded, sorted, each file once."""
+        out: list[tuple[Path, str]] = []
+        seen: set[Path] = set()
+        for spec in self.files:
+            for p in sorted(glob.glob(str(self.folder / spec.path), recursive=True)):
+                path = Path(p)
+                if path.is_file() and path not in seen:
+                    seen.add(path)
+                    out.append((path, spec.format))
+        return out
+
+    def streams_for(self, fmt: str) -> dict[str, StreamSpec]:
+        """Streams a file of format ``fmt`` can hold: ``source: csv`` streams live in CSV files only."""
+        if fmt == "stand_csv":
+            return {k: s for k, s in self.streams.items() if s.source == "csv"}
+        return {k: s for k, s in self.streams.items() if s.source != "csv"}
+
+
+def _field_spec(where: str, column: str, raw: Any, errors: list[str]) -> FieldSpec | None:
+    if isinstance(raw, list):
+        # Alternatives (old and new firmware field names): each file uses the first it has.
+        alts = [_field_spec(f"{where}[{i}]", column, r, errors) for i, r in enumerate(raw)]
+        alts = [a for a in alts if a is not None]
+        if not alts:
+            errors.append(f"{where}: an empty list of alternatives")
+            return None
+        first = alts[0]
+        return FieldSpec(column, first.field, first.unit, first.value, first.invalid, tuple(alts))
+    if isinstance(raw, str):
+        raw = {"field": raw}
+    if not isinstance(raw, dict):
+        errors.append(f"{where}: expected a mapping like {{field: name, unit: U}}, got {raw!r}")
+        return None
+    unknown = set(raw) - {"field", "unit", "value", "invalid"}
+    if unknown:
+        errors.append(f"{where}: unknown key(s) {sorted(unknown)} (allowed: field, unit, value, invalid)")
+    if ("field" in raw) == ("value" in raw):
+        errors.append(f"{where}: give exactly one of 'field' or 'value'")
+        return None
+    unit = raw.get("unit")
+    if unit is not None:
+        try:
+            unit = units.normalize_unit(str(unit))
+            units.conversion(unit, column)
+        except units.UnitError as e:
+            errors.append(f"{where}: {e}")
+            return None
+    value = raw.get("value")
+    if value is not None and not isinstance(value, (int, float)):
+        errors.append(f"{where}: value {value!r} is not a number")
+        return None
+    invalid = raw.get("invalid", [])
+    if not isinstance(invalid, list):
+        invalid = [invalid]
+    return FieldSpec(column, None if raw.get("field") is None else str(raw["field"]), unit,
+                     None if value is None else float(value), tuple(float(v) for v in invalid))
+
+
+def _stream_spec(where: str, name: str, raw: Any, errors: list[str]) -> StreamSpec | None:
+    if name not in STREAM_COLUMNS:
+        errors.append(f"{where}: {name!r} is not a canonical stream (known: {', '.join(STREAM_COLUMNS)})")
+        return None
+    if not isinstance(raw, dict):
+        errors.append(f"{where}: expected a mapping with 'source' and 'fields'")
+        return None
+    unknown = set(raw) - {"source", "sensor_time", "sensor_time_unit", "fields", "instance"}
+    if unknown:
+        errors.append(f"{where}: unknown key(s) {sorted(unknown)}")
+    source = raw.get("source")
+    if not isinstance(source, str) or not source:
+        errors.append(f"{where}.source: missing (an MCAP topic, ULog topic, DataFlash message or 'csv')")
+        return None
+    fields_raw = raw.get("fields")
+    if not isinstance(fields_raw, dict) or not fields_raw:
+        errors.append(f"{where}.fields: missing or empty (canonical column -> {{field, unit}})")
+        return None
+    fields: dict[str, FieldSpec] = {}
+    for column, fraw in fields_raw.items():
+        if column not in STREAM_COLUMNS[name]:
+            errors.append(f"{where}.fields.{column}: not a column of stream {name!r} "
+                          f"(columns: {', '.join(STREAM_COLUMNS[name])})")
+            continue
+        spec = _field_spec(f"{where}.fields.{column}", column, fraw, errors)
+        if spec is not None:
+            fields[column] = spec
+    sensor_time = str(raw.get("sensor_time", "none"))
+    if sensor_time.lower() in ("null", "false"):
+        sensor_time = "none"
+    st_unit = str(raw.get("sensor_time_unit", "ns"))
+    try:
+        st_unit = units.normalize_unit(st_unit)
+        if units.UNITS[st_unit].dimension != "time":
+            raise units.UnitError(f"unit {st_unit!r} is not a time unit")
+    except units.UnitError as e:
+        errors.append(f"{where}.sensor_time_unit: {e}")
+    instance = raw.get("instance")
+    if instance is not None and not isinstance(instance, int):
+        errors.append(f"{where}.instance: {instance!r} is not an integer")
+        instance = None
+    return StreamSpec(name, source, fields, sensor_time, st_unit, instance)
+
+
+def parse_manifest(data: Any, folder: Path, path: Path) -> Manifest:
+    """Validate the mapping read from ``path``; raise :class:`ManifestError` listing every problem."""
+    errors: list[str] = []
+    if not isinstance(data, dict):
+        raise ManifestError(f"{path}: expected a YAML mapping at the top level")
+    for key in ("id", "kind", "files", "streams"):
+        if key not in data:
+            errors.append(f"{key}: missing (required keys: id, kind, files, streams)")
+    kind = data.get("kind")
+    if kind is not None and kind not in KINDS:
+        errors.append(f"kind: {kind!r} is not one of {', '.join(KINDS)}")
+    files: list[FileSpec] = []
+    for i, f in enumerate(data.get("files") or []):
+        if not isinstance(f, dict) or "path" not in f or "format" not in f:
+            errors.append(f"files[{i}]: expected {{path: ..., format: ...}}, got {f!r}")
+            continue
+        if f["format"] not in FORMATS:
+            errors.append(f"files[{i}].format: {f['format']!r} is not one of {', '.join(FORMATS)}")
+            continue
+        files.append(FileSpec(str(f["path"]), str(f["format"])))
+    streams: dict[str, StreamSpec] = {}
+    raw_streams = data.get("streams") or {}
+    if not isinstance(raw_streams, dict):
+        errors.append("streams: expected a mapping of canonical stream -> spec")
+        raw_streams = {}
+    for name, raw in raw_streams.items():
+        spec = _stream_spec(f"streams.{name}", str(name), raw, errors)
+        if spec is not None:
+            streams[str(name)] = spec
+    sign = data.get("sign") or {}
+    clean_sign: dict[str, float] = {}
+    for col, s in (sign.items() if isinstance(sign, dict) else []):
+        if s not in (-1, 1):
+            errors.append(f"sign.{col}: {s!r} must be +1 or -1")
+        else:
+            clean_sign[str(col)] = float(s)
+    vehicle = data.get("vehicle") or {}
+    if "mass_kg" in vehicle and not isinstance(vehicle["mass_kg"], (int, float)):
+        errors.append(f"vehicle.mass_kg: {vehicle['mass_kg']!r} is not a number")
+    if errors:
+        raise ManifestError("\n".join(f"{path}: {e}" for e in errors))
+    return Manifest(id=str(data["id"]), kind=str(kind), folder=folder, path=path, files=files,
+                    streams=streams, description=str(data.get("description", "")),
+                    site=dict(data.get("site") or {}), vehicle=dict(vehicle), rig=dict(data.get("rig") or {}),
+                    sign=clean_sign, schema_version=int(data.get("schema_version", 1)))
+
+
+def load_manifest(folder: str | Path) -> Manifest:
+    """Read and validate ``<folder>/campaign.yaml``; raise :class:`ManifestError` with sentences."""
+    folder = Path(folder)
+    path = folder / MANIFEST_NAME
+    if not folder.is_dir():
+        raise ManifestError(f"{folder}: campaign folder does not exist")
+    if not path.is_file():
+        present = sorted(p.name for p in folder.iterdir())
+        what = "the folder is empty" if not present else f"it holds {', '.join(present[:8])}"
+        raise ManifestError(f"{folder}: no {MANIFEST_NAME} manifest ({what}); write one, or propose one with "
+                            f"pipeline.io.propose_manifest")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as e:
+        raise ManifestError(f"{path}: not valid YAML: {e}") from None
+    m = parse_manifest(data, folder, path)
+    if not m.resolve_files():
+        raise ManifestError(f"{path}: files: {', '.join(f.path for f in m.files) or '(none)'} match no file "
+                            f"in {folder}")
+    return m
+
+
+def dump_manifest(data: dict[str, Any]) -> str:
+    """YAML text of a manifest mapping (key order kept)."""
+    return yaml.safe_dump(data, sort_keys=False, allow_unicode=True)

@@ -1,0 +1,251 @@
+"""HAARN: the High-Altitude Adaptive Regulation Network of the paper's §3.3, with its normaliser.
+
+Mathematics (paper symbols)
+---------------------------
+Inputs X = (H_fusion, T_env, P_abs, RH, I_motor, ω_motor, T_surface) are min-max normalised with the
+minimum and maximum of the *training split only*:
+
+    x_n = (x − x_min) / (x_max − x_min)                          (a constant feature gets range 1)
+
+The network is the 7-128-64-32-3 fully connected topology of Figure 3:
+
+    h1 = ReLU(BN1(W1 x_n + b1))          128   (BatchNorm after hidden layer 1)
+    h2 = Dropout_0.2(ReLU(W2 h1 + b2))    64   (Dropout p = 0.2 at hidden layer 2)
+    h3 = ReLU(BN3(W3 h2 + b3))            32   (BatchNorm after hidden layer 3)
+    z  = W4 h3 + b4                        3
+
+Outputs: ω_opt and δ_pitch are linear in z (de-normalised with the training-split min-max of the targets),
+I_limit is a sigmoid scaled to the motor's safe operating band [I_min, I_max] (params
+``train.current_limit_min_a / current_limit_max_a``):
+
+    ω_opt   = ω_min + (ω_max − ω_min) · z_0
+    δ_pitch = δ_min + (δ_max − δ_min) · z_1
+    I_limit = I_min + (I_max − I_min) · σ(z_2)
+
+so the *normalised* outputs used by the loss are (z_0, z_1, σ(z_2)), each on the [0, 1] scale of its target.
+
+``HaarnCore`` maps normalised inputs to z (it carries ``QuantStub``/``DeQuantStub`` so that eager-mode
+post-training quantization can convert it unchanged); ``Haarn`` wraps it with the normaliser (buffers,
+saved with the weights) and the output head, and takes and returns physical units.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+INPUT_COLUMNS: tuple[str, ...] = ("alt_fused_m", "amb_temp_c", "pressure_pa", "rh_pct", "current_a",
+                                  "omega_rpm", "motor_temp_c")
+TARGET_COLUMNS: tuple[str, ...] = ("omega_opt_rpm", "pitch_opt_deg", "current_limit_a")
+SAFE_CURRENT_COLUMN = "current_safe_a"
+LAYER_SIZES: tuple[int, ...] = (7, 128, 64, 32, 3)
+DROPOUT_P = 0.2
+FORMAT = "haarn_fp32/1"
+
+
+@dataclass(frozen=True)
+class Normaliser:
+    """Min-max constants fitted on the training split (inputs, ω_opt, δ_pitch) and the I_limit band."""
+
+    x_min: tuple[float, ...]
+    x_max: tuple[float, ...]
+    y_min: tuple[float, float]          # ω_opt [rpm], δ_pitch [deg]
+    y_max: tuple[float, float]
+    current_min_a: float                # I_min
+    current_max_a: float                # I_max
+
+    @classmethod
+    def fit(cls, train_df, current_min_a: float, current_max_a: float) -> "Normaliser":
+        if not current_max_a > current_min_a:
+            raise ValueError(f"train.current_limit_max_a ({current_max_a}) must exceed "
+                             f"train.current_limit_min_a ({current_min_a})")
+        x = train_df[list(INPUT_COLUMNS)].to_numpy(np.float64)
+        y = train_df[list(TARGET_COLUMNS[:2])].to_numpy(np.float64)
+        return cls(tuple(map(float, x.min(0))), tuple(map(float, x.max(0))),
+                   tuple(map(float, y.min(0))), tuple(map(float, y.max(0))),
+                   float(current_min_a), float(current_max_a))
+
+    @property
+    def x_range(self) -> np.ndarray:
+        r = np.asarray(self.x_max) - np.asarray(self.x_min)
+        return np.where(r > 1e-12, r, 1.0)
+
+    @property
+    def y_range(self) -> np.ndarray:
+        r = np.asarray(self.y_max) - np.asarray(self.y_min)
+        return np.where(r > 1e-12, r, 1.0)
+
+    def normalise_inputs(self, x: np.ndarray) -> np.ndarray:
+        return ((np.asarray(x, np.float64) - np.asarray(self.x_min)) / self.x_range).astype(np.float32)
+
+    def normalise_targets(self, y: np.ndarray) -> np.ndarray:
+        """(N,3) physical targets -> (ω_n, δ_n, u) with u = (I − I_min)/(I_max − I_min)."""
+        y = np.asarray(y, np.float64)
+        out = np.empty_like(y)
+        out[:, :2] = (y[:, :2] - np.asarray(self.y_min)) / self.y_range
+        out[:, 2] = self.normalise_current(y[:, 2])
+        return out.astype(np.float32)
+
+    def normalise_current(self, current_a: np.ndarray) -> np.ndarray:
+        return (np.asarray(current_a, np.float64) - self.current_min_a) / (self.current_max_a - self.current_min_a)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "Normaliser":
+        return cls(tuple(map(float, d["x_min"])), tuple(map(float, d["x_max"])),
+                   tuple(map(float, d["y_min"])), tuple(map(float, d["y_max"])),
+                   float(d["current_min_a"]), float(d["current_max_a"]))
+
+
+class HaarnCore(nn.Module):
+    """Normalised inputs (N,7) -> pre-activation outputs z (N,3). Layer names are used by quantization."""
+
+    def __init__(self):
+        super().__init__()
+        n0, n1, n2, n3, n4 = LAYER_SIZES
+        self.quant = torch.ao.quantization.QuantStub()
+        self.fc1 = nn.Linear(n0, n1)
+        self.bn1 = nn.BatchNorm1d(n1)
+        self.relu1 = nn.ReLU()
+        self.fc2 = nn.Linear(n1, n2)
+        self.relu2 = nn.ReLU()
+        self.drop2 = nn.Dropout(DROPOUT_P)
+        self.fc3 = nn.Linear(n2, n3)
+        self.bn3 = nn.BatchNorm1d(n3)
+        self.relu3 = nn.ReLU()
+        self.out = nn.Linear(n3, n4)
+        self.dequant = torch.ao.quantization.DeQuantStub()
+
+    def forward(self, x_n: torch.Tensor) -> torch.Tensor:
+        x = self.quant(x_n)
+        x = self.relu1(self.bn1(self.fc1(x)))
+        x = self.drop2(self.relu2(self.fc2(x)))
+        x = self.relu3(self.bn3(self.fc3(x)))
+        return self.dequant(self.out(x))
+
+
+class Haarn(nn.Module):
+    """Physical inputs (N,7) in INPUT_COLUMNS order -> physical outputs (N,3) in TARGET_COLUMNS order."""
+
+    def __init__(self, normaliser: Normaliser, core: nn.Module | None = None):
+        super().__init__()
+        self.normaliser = normaliser
+        self.register_buffer("x_min", torch.tensor(normaliser.x_min, dtype=torch.float32))
+        self.register_buffer("x_inv_range", torch.tensor(1.0 / normaliser.x_range, dtype=torch.float32))
+        self.register_buffer("y_min", torch.tensor(normaliser.y_min, dtype=torch.float32))
+        self.register_buffer("y_range", torch.tensor(normaliser.y_range, dtype=torch.float32))
+        self.register_buffer("current_band", torch.tensor(
+            [normaliser.current_min_a, normaliser.current_max_a - normaliser.current_min_a], dtype=torch.float32))
+        self.core = core if core is not None else HaarnCore()
+
+    def normalise(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.x_min) * self.x_inv_range
+
+    def normalised_outputs(self, x: torch.Tensor) -> torch.Tensor:
+        """(ω_n, δ_n, σ(z_2)): the outputs on the targets' [0, 1] scales (what the loss compares)."""
+        z = self.core(self.normalise(x))
+        return torch.cat([z[:, :2], torch.sigmoid(z[:, 2:3])], dim=1)
+
+    def head(self, z: torch.Tensor) -> torch.Tensor:
+        """z -> physical (ω_opt, δ_pitch, I_limit)."""
+        lin = self.y_min + self.y_range * z[:, :2]
+        current = self.current_band[0] + self.current_band[1] * torch.sigmoid(z[:, 2:3])
+        return torch.cat([lin, current], dim=1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head(self.core(self.normalise(x)))
+
+
+def count_parameters(model: nn.Module) -> int:
+    """Trainable parameters (weights, biases, BN γ/β); BN running statistics are buffers, not counted."""
+    return int(sum(p.numel() for p in model.parameters() if p.requires_grad))
+
+
+def folded_parameter_count(sizes: Sequence[int] = LAYER_SIZES) -> int:
+    """Weights + biases once BN is folded into the preceding Linear: what an inference engine stores."""
+    return int(sum(a * b + b for a, b in zip(sizes[:-1], sizes[1:])))
+
+
+def count_macs(sizes: Sequence[int] = LAYER_SIZES) -> int:
+    """Multiply-accumulates per inference of the fully connected layers (BN folded)."""
+    return int(sum(a * b for a, b in zip(sizes[:-1], sizes[1:])))
+
+
+def build_haarn(normaliser: Normaliser, seed: int | None = None) -> Haarn:
+    if seed is not None:
+        torch.manual_seed(int(seed))
+    return Haarn(normaliser)
+
+
+def save_haarn(model: Haarn, path: str | Path, metadata: dict[str, Any] | None = None) -> Path:
+    """Write state_dict + normaliser + metadata (a plain dict: loadable with ``weights_only=True``)."""
+    import io
+
+    from . import atomicio
+
+    buf = io.BytesIO()
+    torch.save({"format": FORMAT, "state_dict": {k: v.detach().clone() for k, v in model.state_dict().items()},
+                "normaliser": model.normaliser.to_dict(), "metadata": dict(metadata or {}),
+                "input_columns": list(INPUT_COLUMNS), "target_columns": list(TARGET_COLUMNS)}, buf)
+    return atomicio.write_bytes(path, buf.getvalue())
+
+
+def load_haarn_module(path: str | Path) -> tuple[Haarn, dict[str, Any]]:
+    """The FP32 ``Haarn`` module (eval mode) and its metadata from a file written by :func:`save_haarn`."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no HAARN model file (run `dvc repro train`)")
+    blob = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        raise ValueError(f"{path}: not a HAARN FP32 model file (format {blob.get('format') if isinstance(blob, dict) else type(blob)!r}, expected {FORMAT!r})")
+    model = Haarn(Normaliser.from_dict(blob["normaliser"]))
+    model.load_state_dict(blob["state_dict"])
+    model.eval()
+    return model, dict(blob.get("metadata", {}))
+
+
+class HaarnPredictor:
+    """Callable: (N,7) float array in INPUT_COLUMNS order -> (N,3) float64 (ω_opt rpm, δ_pitch deg, I_limit A)."""
+
+    def __init__(self, model: Haarn, metadata: dict[str, Any] | None = None):
+        self.model = model.eval()
+        self.metadata = metadata or {}
+        self.input_columns = INPUT_COLUMNS
+        self.output_columns = TARGET_COLUMNS
+
+    def __call__(self, x) -> np.ndarray:
+        arr = np.asarray(x, dtype=np.float32)
+        if arr.ndim == 1:
+            arr = arr[None, :]
+        if arr.ndim != 2 or arr.shape[1] != len(INPUT_COLUMNS):
+            raise ValueError(f"HAARN expects an (N, {len(INPUT_COLUMNS)}) array of {INPUT_COLUMNS}, got shape {arr.shape}")
+        with torch.inference_mode():
+            return self.model(torch.from_numpy(np.ascontiguousarray(arr))).numpy().astype(np.float64)
+
+
+def load_haarn(path: str | Path) -> Callable[[np.ndarray], np.ndarray]:
+    """Load ``models/haarn_fp32.pt`` as a callable on an (N,7) float array returning (N,3) physical outputs."""
+    model, meta = load_haarn_module(path)
+    return HaarnPredictor(model, meta)
+
+
+def output_errors(pred: np.ndarray, df) -> dict[str, float]:
+    """Test errors per output and the thermal-violation rate.
+
+    RMSE of ω_opt [rpm], δ_pitch [deg], I_limit [A] against the labels, and the share of samples with
+    I_limit,pred > I_safe,model (the calibrated thermal model's safe current, column ``current_safe_a``).
+    """
+    pred = np.asarray(pred, np.float64)
+    y = df[list(TARGET_COLUMNS)].to_numpy(np.float64)
+    safe = df[SAFE_CURRENT_COLUMN].to_numpy(np.float64)
+    rmse = np.sqrt(np.mean((pred - y) ** 2, axis=0))
+    return {"omega_rmse_rpm": float(rmse[0]), "pitch_rmse_deg": float(rmse[1]),
+            "current_limit_rmse_a": float(rmse[2]),
+            "thermal_violation_rate": float(np.mean(pred[:, 2] > safe)),
+            "n_samples": int(len(y))}

@@ -1,0 +1,503 @@
+"""Stage ``quantize``: INT8 post-training static quantization of HAARN, an integer-only reference and C.
+
+Recipe (torch.ao.quantization, eager mode): BatchNorm folded into the preceding Linear (fuse Linear+BN),
+then Linear+ReLU fused; weights int8 per output channel symmetric (``PerChannelMinMaxObserver``),
+activations 8-bit per tensor asymmetric with the full 0..255 range (``MinMaxObserver``, no reduce_range),
+calibrated on the *training* split's normalised inputs; the ``qnnpack`` engine (no int16 saturation, so
+full-range activations are safe). Torch's uint8 activation codes map onto CMSIS-NN's int8 ones by
+q_s8 = q_u8 − 128 and z_s8 = z_u8 − 128 (same real values). The integer parameters are then extracted
+into :class:`~pipeline.int8_reference.Int8Model`: b_q = round(b / (s_in·s_w[c])) and the requantisation
+multiplier M[c] = s_in·s_w[c]/s_out as Q31 mantissa + shift (see that module for the arithmetic).
+
+What is compared on the test set:
+* FP32 (``Haarn``), torch INT8 (quantized core + float head) and the integer reference: per-output RMSE and
+  thermal-violation rate (I_limit,pred > I_safe);
+* the integer reference against torch INT8: max |Δ| per output and max |Δ code| of the int8 outputs
+  (torch requantises in float, CMSIS in fixed point, and its bias is float: codes may differ by a few LSB);
+* the compiled C against the numpy reference: int8 input codes, int8 output codes and the float32 outputs'
+  bit patterns, all rows (``c_vs_numpy_bit_identical``).
+
+``python -m pipeline.quantize`` reads ``params.yaml: quantize``, ``models/haarn_fp32.pt`` and the dataset, and
+writes ``models/haarn_int8/`` (``haarn_int8_torch.pt`` state_dict, ``haarn_int8.npz``, ``haarn_int8.h/.c``),
+``reports/metrics/quantize.json`` and ``reports/quantization.md``; MLflow: a child run of the training run.
+"""
+from __future__ import annotations
+
+import copy
+import io
+import tempfile
+import time
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import pandas as pd
+import torch
+
+from . import atomicio, codegen
+from .config import Paths, load_params, repo_root
+from .int8_reference import NPZ_NAME, Int8Layer, Int8Model, Int8Reference, quantize_multiplier, save_int8_model
+from .model import (INPUT_COLUMNS, LAYER_SIZES, TARGET_COLUMNS, Haarn, HaarnCore, count_macs, count_parameters,
+                    folded_parameter_count, load_haarn_module, output_errors)
+
+LINEAR_LAYERS = ("fc1", "fc2", "fc3", "out")
+RELU_LAYERS = ("fc1", "fc2", "fc3")
+TORCH_INT8_NAME = "haarn_int8_torch.pt"
+OUTPUT_KEYS = ("omega_rpm", "pitch_deg", "current_limit_a")
+# Stated tolerance of the integer reference against torch's quantized model, in int8 output codes: torch
+# requantises each layer in float with a float bias, CMSIS in Q31 fixed point with an int32 bias, so an
+# activation code can differ by one LSB at a rounding boundary and that difference propagates through the
+# three later layers. Measured on trained models: ≤ 2; stated bound: 3 codes (= 3·s_out in z).
+TORCH_CODE_TOLERANCE = 3
+
+
+@dataclass(frozen=True)
+class QuantizeConfig:
+    """``params.yaml: quantize``."""
+
+    engine: str = "qnnpack"
+    calibration_rows: int = 0          # 0: the whole training split
+    seed: int = 389                    # subsampling of the calibration rows when calibration_rows > 0
+    check_c: bool = True               # compile the generated C with the host gcc and compare to numpy
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> "QuantizeConfig":
+        section = dict(params.get("quantize") or {})
+        unknown = sorted(set(section) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ValueError(f"params.yaml: quantize: unknown keys {unknown}")
+        if "seed" in params:
+            section.setdefault("seed", params["seed"])
+        return cls(**section)
+
+
+# ----------------------------------------------------------------------------------------- torch PTQ
+
+def _qconfig():
+    from torch.ao import quantization as tq
+
+    return tq.QConfig(
+        activation=tq.MinMaxObserver.with_args(dtype=torch.quint8, qscheme=torch.per_tensor_affine, reduce_range=False),
+        weight=tq.PerChannelMinMaxObserver.with_args(dtype=torch.qint8, qscheme=torch.per_channel_symmetric))
+
+
+def _prepared_core(core: HaarnCore, engine: str) -> HaarnCore:
+    from torch.ao import quantization as tq
+
+    if engine not in torch.backends.quantized.supported_engines:
+        raise ValueError(f"params.yaml: quantize.engine {engine!r} not supported here "
+                         f"({torch.backends.quantized.supported_engines})")
+    torch.backends.quantized.engine = engine
+    core = copy.deepcopy(core).eval()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        tq.fuse_modules(core, [["fc1", "bn1"], ["fc3", "bn3"]], inplace=True)
+        tq.fuse_modules(core, [[name, f"relu{name[-1]}"] for name in RELU_LAYERS], inplace=True)
+        core.qconfig = _qconfig()
+        tq.prepare(core, inplace=True)
+    return core
+
+
+def quantize_core(model: Haarn, calibration_x: np.ndarray, engine: str = "qnnpack") -> HaarnCore:
+    """Static PTQ of ``model.core``, observers calibrated on ``calibration_x`` (physical inputs)."""
+    from torch.ao import quantization as tq
+
+    core = _prepared_core(model.core, engine)
+    x = torch.from_numpy(np.array(calibration_x, np.float32, copy=True))
+    with torch.no_grad():
+        xn = model.normalise(x)
+        for start in range(0, len(xn), 8192):
+            core(xn[start:start + 8192])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        tq.convert(core, inplace=True)
+    return core.eval()
+
+
+def save_torch_int8(qcore: HaarnCore, model: Haarn, path: Path, engine: str) -> Path:
+    buf = io.BytesIO()
+    torch.save({"format": "haarn_int8_torch/1", "engine": engine, "state_dict": qcore.state_dict(),
+                "normaliser": model.normaliser.to_dict()}, buf)
+    return atomicio.write_bytes(path, buf.getvalue())
+
+
+def load_torch_int8(path: str | Path) -> "TorchInt8":
+    """Rebuild the converted torch model from :func:`save_torch_int8` (skeleton + state_dict)."""
+    from .model import Normaliser
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / TORCH_INT8_NAME
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no torch INT8 model (run `dvc repro quantize`)")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")       # quantized-tensor creation is deprecated in torch 2.13
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(blob, dict) or blob.get("format") != "haarn_int8_torch/1":
+        raise ValueError(f"{path}: not a HAARN torch INT8 file")
+    model = Haarn(Normaliser.from_dict(blob["normaliser"])).eval()
+    qcore = quantize_core(model, np.zeros((2, len(INPUT_COLUMNS)), np.float32), blob["engine"])
+    qcore.load_state_dict(blob["state_dict"])
+    return TorchInt8(model, qcore)
+
+
+class TorchInt8:
+    """Torch INT8: float normalisation -> quantized core -> float head; (N,7) -> (N,3) physical."""
+
+    def __init__(self, model: Haarn, qcore: HaarnCore):
+        self.model, self.qcore = model.eval(), qcore.eval()
+
+    def __call__(self, x) -> np.ndarray:
+        with torch.inference_mode():
+            xt = torch.from_numpy(np.array(x, np.float32, copy=True).reshape(-1, len(INPUT_COLUMNS)))
+            return self.model.head(self.qcore(self.model.normalise(xt))).numpy().astype(np.float64)
+
+    def codes(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """int8 (CMSIS convention) input codes and output codes of torch's quantized core."""
+        with torch.inference_mode():
+            xt = torch.from_numpy(np.array(x, np.float32, copy=True).reshape(-1, len(INPUT_COLUMNS)))
+            q_in = self.qcore.quant(self.model.normalise(xt))
+            h = q_in
+            for name in LINEAR_LAYERS:
+                h = getattr(self.qcore, name)(h)
+        to_s8 = lambda q: (q.int_repr().numpy().astype(np.int16) - 128).astype(np.int8)
+        return to_s8(q_in), to_s8(h)
+
+
+# ----------------------------------------------------------------------------------------- extraction
+
+def extract_int8_model(qcore: HaarnCore, model: Haarn) -> Int8Model:
+    """Integer parameters of the converted core in CMSIS-NN form, plus the float32 I/O scaling."""
+    norm = model.normaliser
+    s_in = float(qcore.quant.scale)
+    z_in = int(qcore.quant.zero_point) - 128
+    in_scale, in_zp = s_in, z_in
+    layers = []
+    for name in LINEAR_LAYERS:
+        q = getattr(qcore, name)
+        w = q.weight()
+        if w.qscheme() not in (torch.per_channel_symmetric, torch.per_channel_affine):
+            raise ValueError(f"{name}: expected per-channel weights, got {w.qscheme()}")
+        if torch.any(w.q_per_channel_zero_points() != 0):
+            raise ValueError(f"{name}: weight zero points must be 0 (symmetric)")
+        w_q = w.int_repr().numpy().astype(np.int8)
+        s_w = w.q_per_channel_scales().numpy().astype(np.float64)
+        b = q.bias()
+        b = np.zeros(w_q.shape[0]) if b is None else b.detach().numpy().astype(np.float64)
+        s_out, z_out = float(q.scale), int(q.zero_point) - 128
+        bias_q = np.round(b / (in_scale * s_w))
+        if np.abs(bias_q).max() >= 2 ** 31:
+            raise OverflowError(f"{name}: int32 bias overflow")
+        mult, shift = quantize_multiplier(in_scale * s_w / s_out)
+        act_min = max(-128, z_out) if name in RELU_LAYERS else -128
+        layers.append(Int8Layer(w_q, bias_q.astype(np.int32), mult, shift, in_zp, z_out, act_min, 127))
+        in_scale, in_zp = s_out, z_out
+    s_out, z_out = in_scale, in_zp
+    codes = np.arange(-128, 128, dtype=np.float64)
+    z = s_out * (codes - z_out)
+    lut = norm.current_min_a + (norm.current_max_a - norm.current_min_a) / (1.0 + np.exp(-z))
+    return Int8Model(
+        layers=tuple(layers),
+        input_min=np.asarray(norm.x_min, np.float32),
+        input_gain=(1.0 / (norm.x_range * s_in)).astype(np.float32),
+        input_zero_point=z_in, input_scale=s_in, output_scale=s_out, output_zero_point=z_out,
+        output_gain=(s_out * norm.y_range).astype(np.float32),
+        output_offset=np.asarray(norm.y_min, np.float32),
+        current_lut=lut.astype(np.float32),
+        meta={"architecture": "-".join(map(str, LAYER_SIZES)), "input_columns": list(INPUT_COLUMNS),
+              "output_columns": list(TARGET_COLUMNS), "normaliser": norm.to_dict()})
+
+
+# ----------------------------------------------------------------------------------------- comparisons
+
+def c_vs_numpy(c_folder: Path, reference: Int8Reference, x: np.ndarray) -> dict[str, Any]:
+    """Compile the generated C on the host and compare it with the numpy reference over all rows of ``x``."""
+    with tempfile.TemporaryDirectory(prefix="haarn_c_") as tmp:
+        codegen.compile_object(c_folder, tmp)
+        exe = codegen.compile_harness(c_folder, tmp)
+        c = codegen.run_harness(exe, x, tmp)
+    x_q, y_q = reference.codes(x)
+    y = reference.outputs_float32(x)
+    same_in = bool(np.array_equal(c["input_codes"], x_q))
+    same_codes = bool(np.array_equal(c["output_codes"], y_q))
+    same_bits = bool(np.array_equal(c["outputs"].view(np.uint32), y.view(np.uint32)))
+    return {"rows": int(len(x)), "input_codes_identical": same_in, "output_codes_identical": same_codes,
+            "float32_outputs_bit_identical": same_bits, "bit_identical": same_in and same_codes and same_bits}
+
+
+def _max_abs_diff(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
+    d = np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64)).max(axis=0)
+    return {k: float(v) for k, v in zip(OUTPUT_KEYS, d)}
+
+
+def median_call_us(fn: Callable[[np.ndarray], Any], x: np.ndarray, repeats: int = 7, min_seconds: float = 0.05) -> float:
+    """Median wall time of one call of ``fn(x)`` in µs (each repeat loops until ``min_seconds``)."""
+    fn(x)
+    samples = []
+    for _ in range(repeats):
+        n, t0 = 0, time.perf_counter()
+        while True:
+            fn(x)
+            n += 1
+            dt = time.perf_counter() - t0
+            if dt >= min_seconds:
+                break
+        samples.append(dt / n * 1e6)
+    return float(np.median(samples))
+
+
+def size_estimates(int8: Int8Model, c_folder: Path | None) -> dict[str, Any]:
+    """Bytes of the C artifact: flash = constant tables + code, RAM = activations/stack (host estimates)."""
+    const = int8.constant_bytes()
+    out: dict[str, Any] = {"weight_bytes_int8": const["weights_int8"], "constant_bytes": const,
+                           "constant_bytes_total": int(sum(const.values()))}
+    sizes = None
+    if c_folder is not None:
+        try:
+            with tempfile.TemporaryDirectory(prefix="haarn_size_") as tmp:
+                sizes = codegen.object_sizes(c_folder, tmp)
+        except codegen.HarnessError:
+            sizes = None
+    hidden = [int(l.weight.shape[0]) for l in int8.layers[:-1]]
+    activation_bytes = max(hidden[0::2]) + (max(hidden[1::2]) if len(hidden) > 1 else 0) + 2 * int8.n_inputs + 2 * int8.n_outputs
+    if sizes is not None:
+        out["code_bytes_host_x86_64_Os"] = int(sizes["text"])
+        out["flash_bytes"] = int(sizes["text"] + sizes["rodata"] + sizes["data"])
+        out["ram_bytes"] = int(sizes["stack_bytes"] + sizes["data"] + sizes["bss"])
+        out["ram_basis"] = "sum of gcc -fstack-usage over all functions (host -Os) + .data/.bss"
+        out["flash_basis"] = "host -Os .text + .rodata + .data of haarn_int8.o"
+    else:
+        out["flash_bytes"] = int(sum(const.values()) + 2048)
+        out["ram_bytes"] = int(activation_bytes + 64)
+        out["ram_basis"] = "activation buffers + 64 B call overhead (no host compiler)"
+        out["flash_basis"] = "constant tables + 2 kB code (no host compiler)"
+    out["activation_bytes"] = int(activation_bytes)
+    return out
+
+
+def compare(model: Haarn, torch_int8: TorchInt8, reference: Int8Reference, test: pd.DataFrame) -> dict[str, Any]:
+    x = test[list(INPUT_COLUMNS)].to_numpy(np.float32)
+    fp32 = model(torch.from_numpy(np.array(x, copy=True))).detach().numpy().astype(np.float64)
+    y_torch = torch_int8(x)
+    y_ref = reference(x)
+    _, codes_torch = torch_int8.codes(x)
+    _, codes_ref = reference.codes(x)
+    code_diff = np.abs(codes_torch.astype(np.int16) - codes_ref.astype(np.int16))
+    return {
+        "fp32": output_errors(fp32, test), "int8": output_errors(y_ref, test),
+        "int8_torch": output_errors(y_torch, test),
+        "int8_vs_torch_max_abs_diff": _max_abs_diff(y_ref, y_torch),
+        "int8_vs_fp32_max_abs_diff": _max_abs_diff(y_ref, fp32),
+        "int8_vs_torch_max_code_diff": int(code_diff.max()),
+        "int8_vs_torch_code_match_rate": float(np.mean(code_diff == 0)),
+        "int8_vs_torch_tolerance_codes": TORCH_CODE_TOLERANCE,
+        "int8_vs_torch_within_tolerance": bool(code_diff.max() <= TORCH_CODE_TOLERANCE),
+    }
+
+
+# ----------------------------------------------------------------------------------------- report
+
+PAPER_TABLE4 = {"size_fp32": "1.2 MB", "size_int8": "0.3 MB", "latency_fp32": "35 ms", "latency_int8": "7 ms",
+                "ram": "28 kB", "flash": "48 kB", "mcu_latency": "8–10 ms"}
+
+
+def render_report(m: dict[str, Any], fp32_file_bytes: int | None) -> str:
+    p, folded, macs = m["params"], m["params_folded"], m["macs"]
+    fp32_bytes = 4 * folded
+    int8_bytes = m["weight_bytes_int8"] + m["constant_bytes"]["biases_int32"]
+    lat = m.get("latency_us_host", {})
+    lo_cyc, hi_cyc = int(1.3 * macs + 10 * 227), int(4 * macs + 10 * 227)
+    f = lambda v, d=2: "n/a" if v is None else f"{v:.{d}f}"
+    rows = [
+        ("Model size FP32", PAPER_TABLE4["size_fp32"],
+         f"{fp32_bytes:,} B ({folded:,} weights+biases × 4 B, BN folded); file {fp32_file_bytes:,} B" if fp32_file_bytes else f"{fp32_bytes:,} B"),
+        ("Model size INT8", PAPER_TABLE4["size_int8"],
+         f"{int8_bytes:,} B ({m['weight_bytes_int8']:,} int8 weights + {m['constant_bytes']['biases_int32']:,} B int32 biases)"),
+        ("Inference, single sample, FP32", PAPER_TABLE4["latency_fp32"], f"{f(lat.get('torch_fp32'))} µs (torch, host CPU, measured)"),
+        ("Inference, single sample, INT8", PAPER_TABLE4["latency_int8"],
+         f"{f(lat.get('torch_int8'))} µs torch / {f(lat.get('c_int8_ref_host'))} µs generated C (host, measured)"),
+        ("Inference on Cortex-M7 @ 400 MHz", PAPER_TABLE4["mcu_latency"],
+         f"≈ {lo_cyc/400e3:.3f}–{hi_cyc/400e3:.3f} ms ({lo_cyc:,}–{hi_cyc:,} cycles, estimate)"),
+        ("RAM", PAPER_TABLE4["ram"], f"{m['ram_bytes']:,} B ({m['ram_basis']})"),
+        ("Flash", PAPER_TABLE4["flash"], f"{m['flash_bytes']:,} B ({m['flash_basis']})"),
+    ]
+    acc = []
+    for key, label, unit in (("omega_rmse_rpm", "ω_opt RMSE", "rpm"), ("pitch_rmse_deg", "δ_pitch RMSE", "deg"),
+                             ("current_limit_rmse_a", "I_limit RMSE", "A")):
+        acc.append(f"| {label} [{unit}] | {m['fp32'][key]:.3f} | {m['int8_torch'][key]:.3f} | {m['int8'][key]:.3f} |")
+    acc.append(f"| thermal-violation rate (I_limit > I_safe) | {100*m['fp32']['thermal_violation_rate']:.2f} % | "
+               f"{100*m['int8_torch']['thermal_violation_rate']:.2f} % | {100*m['int8']['thermal_violation_rate']:.2f} % |")
+    c = m.get("c_vs_numpy") or {}
+    c_line = ("not checked (no host compiler)" if not c else
+              f"{'**bit-identical**' if c.get('bit_identical') else '**NOT bit-identical**'} over {c['rows']:,} test rows "
+              f"(int8 input codes {c['input_codes_identical']}, int8 output codes {c['output_codes_identical']}, "
+              f"float32 output bit patterns {c['float32_outputs_bit_identical']})")
+    d = m["int8_vs_torch_max_abs_diff"]
+    return "\n".join([
+        "# HAARN INT8 quantization", "",
+        "Post-training static quantization (BN folded, per-channel symmetric int8 weights, per-tensor int8 activations "
+        "calibrated on the training split), an integer-only numpy reference with CMSIS-NN arithmetic, and a generated "
+        "dependency-free C implementation (`models/haarn_int8/haarn_int8.{h,c}`).", "",
+        "## Accuracy on the test set", "",
+        f"Test rows: {m['fp32']['n_samples']:,}.", "",
+        "| metric | FP32 | INT8 (torch) | INT8 (integer reference = C) |", "|---|---|---|---|", *acc, "",
+        f"- Generated C vs numpy integer reference: {c_line}.",
+        f"- Integer reference vs torch's quantized model: int8 output codes differ by at most "
+        f"{m['int8_vs_torch_max_code_diff']} (stated tolerance {m['int8_vs_torch_tolerance_codes']} codes; "
+        f"{100*m['int8_vs_torch_code_match_rate']:.2f} % identical); max |Δ| ω {d['omega_rpm']:.2f} rpm, "
+        f"δ {d['pitch_deg']:.3f} deg, I_limit {d['current_limit_a']:.3f} A. Torch requantises in float with a float "
+        "bias; CMSIS-NN uses a Q31 multiplier and an int32 bias, so a code can move by one at a rounding boundary.",
+        f"- One output code is s_out = {m['output_scale']:.5f} in normalised units: ≈ {m['output_lsb']['omega_rpm']:.1f} rpm, "
+        f"{m['output_lsb']['pitch_deg']:.3f} deg; this 8-bit output resolution is the main INT8 error.", "",
+        "## Beside the paper's Table 4", "",
+        "Host latencies below are single quick measurements taken by this stage; `make bench` "
+        "(`latency_us` in `reports/benchmarks.json`) measures batch 1 and 1024 for every implementation.", "",
+        "| figure | paper (Table 4 / §3.5) | this implementation |", "|---|---|---|",
+        *[f"| {a} | {b} | {c_} |" for a, b, c_ in rows], "",
+        "## Where the paper's figures cannot hold", "",
+        f"A 7-128-64-32-3 network has 7·128+128 + 128·64+64 + 64·32+32 + 32·3+3 = **{folded:,} weights and biases** "
+        f"(+ {p - folded} BatchNorm γ/β, {p:,} trainable parameters). In FP32 that is ≈ {fp32_bytes/1000:.1f} kB and in "
+        f"INT8 ≈ {m['weight_bytes_int8']/1000:.1f} kB of weights (+ {m['constant_bytes']['biases_int32']} B of int32 biases). "
+        f"The paper's **1.2 MB (FP32) and 0.3 MB (INT8) cannot be this network**: 1.2 MB of FP32 is ~300,000 parameters, "
+        f"about 26× more. The 4:1 ratio is right; the absolute sizes are not.", "",
+        f"One inference is **{macs:,} multiply-accumulates**. 35 ms for that is 3.1 µs per MAC, ~10,000 cycles per MAC "
+        f"on a 3 GHz CPU; the host measures {f(lat.get('torch_fp32'))} µs per call in torch FP32 (almost all of it "
+        f"framework call overhead) and {f(lat.get('c_int8_ref_host'))} µs for the generated C. "
+        f"On a 400 MHz Cortex-M7, 8–10 ms is 3.2–4.0 M cycles, i.e. ~285–355 cycles per MAC; CMSIS-NN-style int8 "
+        f"kernels need ~1–2 cycles per MAC with the DSP extension (~4 in plain C), plus ~10 cycles per output channel "
+        f"for requantisation (227 channels), so ≈ {lo_cyc:,}–{hi_cyc:,} cycles ≈ {lo_cyc/400e3:.2f}–{hi_cyc/400e3:.2f} ms "
+        "(estimate, not measured on hardware). The paper's latency is 2 orders of magnitude too high for this topology; "
+        "likewise 28 kB RAM and 48 kB flash are far above what this network needs "
+        f"(flash ≈ {m['flash_bytes']/1000:.1f} kB incl. code, RAM ≈ {m['ram_bytes']} B here).", "",
+        "## Arithmetic (what is bit-identical)", "",
+        "int8 activations with zero points, int8 per-channel symmetric weights, int32 bias and accumulators, "
+        "requantisation `arm_nn_requantize` (Q31 doubling high multiply, rounding shift); ReLU as the clamp at the "
+        "output zero point. Input min-max normalisation is folded into one float32 gain per input "
+        "(`(x − x_min)·a`, rounded half away from zero); ω_opt and δ_pitch are `float32(q − z)·k + y_min`; I_limit is a "
+        "256-entry float32 table of the scaled sigmoid. The C and numpy perform the same IEEE float32 operations in "
+        "the same order (no FMA contraction), so the int8 codes *and* the float32 outputs are bit-identical. "
+        "The input quantiser was calibrated on the training split's normalised range [0, 1]: an input outside the "
+        "training range saturates at the int8 limits (as it does in torch's quantized model).", "",
+    ])
+
+
+# ----------------------------------------------------------------------------------------- stage
+
+def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame] | None = None,
+              track: bool = True) -> dict[str, Any]:
+    from .train import load_splits
+
+    paths = Paths(root)
+    cfg = QuantizeConfig.from_params(params)
+    model_path = paths.models / "haarn_fp32.pt"
+    model, _meta = load_haarn_module(model_path)
+    splits = splits if splits is not None else load_splits(paths.dataset)
+    calib = splits["train"][list(INPUT_COLUMNS)].to_numpy(np.float32)
+    if cfg.calibration_rows and cfg.calibration_rows < len(calib):
+        idx = np.sort(np.random.default_rng(cfg.seed).choice(len(calib), cfg.calibration_rows, replace=False))
+        calib = calib[idx]
+    qcore = quantize_core(model, calib, cfg.engine)
+    int8 = extract_int8_model(qcore, model)
+    reference = Int8Reference(int8)
+    out_dir = paths.models / "haarn_int8"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    save_torch_int8(qcore, model, out_dir / TORCH_INT8_NAME, cfg.engine)
+    save_int8_model(int8, out_dir / NPZ_NAME)
+    codegen.write_c(int8, out_dir, source=str(model_path.relative_to(paths.root)) if model_path.is_relative_to(paths.root) else str(model_path),
+                    input_columns=INPUT_COLUMNS, output_columns=TARGET_COLUMNS)
+    torch_int8 = TorchInt8(model, qcore)
+    test = splits["test"]
+    metrics: dict[str, Any] = {"params": count_parameters(model), "params_folded": folded_parameter_count(),
+                               "macs": count_macs(), "engine": cfg.engine, "calibration_rows": int(len(calib))}
+    metrics.update(compare(model, torch_int8, reference, test))
+    c_ok = None
+    if cfg.check_c:
+        try:
+            metrics["c_vs_numpy"] = c_vs_numpy(out_dir, reference, test[list(INPUT_COLUMNS)].to_numpy(np.float32))
+            c_ok = metrics["c_vs_numpy"]["bit_identical"]
+        except codegen.HarnessError as exc:
+            metrics["c_vs_numpy"] = {"error": str(exc).splitlines()[0]}
+    metrics["c_vs_numpy_bit_identical"] = c_ok
+    metrics.update(size_estimates(int8, out_dir if cfg.check_c else None))
+    metrics["output_scale"] = int8.output_scale
+    metrics["output_lsb"] = {"omega_rpm": float(int8.output_gain[0]), "pitch_deg": float(int8.output_gain[1])}
+    metrics_path = paths.metrics("quantize")
+    atomicio.write_json(metrics_path, metrics)
+    # Latency goes into the report only (metrics stay deterministic); `make bench` is the benchmark proper.
+    x1 = np.array(test[list(INPUT_COLUMNS)].to_numpy(np.float32)[:1], copy=True)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)      # a thread pool spinning on a shared 2-core machine distorts batch-1 timings
+    try:
+        with torch.inference_mode():
+            fp32_us = median_call_us(lambda a: model(torch.from_numpy(a)), x1, 5, 0.03)
+        lat = {"torch_fp32": fp32_us, "torch_int8": median_call_us(torch_int8, x1, 5, 0.03)}
+    finally:
+        torch.set_num_threads(threads)
+    if c_ok is not None:
+        try:
+            with tempfile.TemporaryDirectory(prefix="haarn_bench_") as tmp:
+                exe = codegen.compile_harness(out_dir, tmp)
+                lat["c_int8_ref_host"] = codegen.bench_harness(exe, x1, tmp, repeats=5)["batch_1_ns"] / 1000.0
+        except codegen.HarnessError:
+            pass
+    fp32_file = model_path.stat().st_size if model_path.is_file() else None
+    report_path = paths.reports / "quantization.md"
+    atomicio.write_text(report_path, render_report({**metrics, "latency_us_host": lat}, fp32_file))
+    if track:
+        log_quantize_run(metrics, cfg, paths, [metrics_path, report_path, out_dir])
+    return metrics
+
+
+def log_quantize_run(metrics: dict[str, Any], cfg: QuantizeConfig, paths: Paths, artifacts: list[Path]) -> str:
+    """A child run of the training run (``models/haarn_run.json``), or a standalone run if there is none."""
+    import json
+
+    from . import tracking
+
+    mlflow = tracking.setup(paths.root)
+    run_file = paths.models / "haarn_run.json"
+    parent = None
+    if run_file.is_file():
+        parent = (json.loads(run_file.read_text()) or {}).get("run_id")
+    flat = {}
+    for group in ("fp32", "int8", "int8_torch", "int8_vs_torch_max_abs_diff"):
+        for k, v in metrics[group].items():
+            flat[f"{group}.{k}"] = float(v)
+    for k in ("params", "params_folded", "macs", "weight_bytes_int8", "flash_bytes", "ram_bytes",
+              "int8_vs_torch_max_code_diff", "int8_vs_torch_code_match_rate"):
+        flat[k] = float(metrics[k])
+    if metrics.get("c_vs_numpy_bit_identical") is not None:
+        flat["c_vs_numpy_bit_identical"] = float(bool(metrics["c_vs_numpy_bit_identical"]))
+
+    def _log(run_id_holder: list[str]) -> None:
+        with mlflow.start_run(run_name="quantize", nested=parent is not None) as run:
+            mlflow.set_tags(tracking.run_tags("quantize", paths.root))
+            mlflow.log_params({f"quantize.{k}": v for k, v in asdict(cfg).items()})
+            mlflow.log_metrics(flat)
+            for p in artifacts:
+                if p.is_dir():
+                    mlflow.log_artifacts(str(p), artifact_path=p.name)
+                elif p.is_file():
+                    mlflow.log_artifact(str(p))
+            run_id_holder.append(run.info.run_id)
+
+    holder: list[str] = []
+    if parent:
+        with mlflow.start_run(run_id=parent):
+            _log(holder)
+    else:
+        _log(holder)
+    return holder[0]
+
+
+def main() -> None:
+    root = repo_root()
+    m = run_stage(root, load_params(root / "params.yaml"))
+    print(f"HAARN INT8: ω RMSE {m['fp32']['omega_rmse_rpm']:.1f} -> {m['int8']['omega_rmse_rpm']:.1f} rpm, "
+          f"C vs numpy bit-identical: {m['c_vs_numpy_bit_identical']}, flash {m['flash_bytes']} B, RAM {m['ram_bytes']} B")
+
+
+if __name__ == "__main__":
+    main()

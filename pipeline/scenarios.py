@@ -1,0 +1,409 @@
+"""The closed-loop harness: plant at 100 Hz, sensors at their own rates, EKF and controller at 20 Hz.
+
+Loop (per 50 ms tick, zero-order hold of the command between ticks)::
+
+    sensor samples that have *arrived* by t (log_time ≤ t)  →  readings (true value + sensor error)
+    → AltitudeEKF.step(H_baro(P), H_gps, HDOP)  →  Observation  →  T_dem  →  controller  →  (ω_sp, δ, I_lim)
+    → SpeedLoop → duty  →  plant.step × (50 ms / dt_plant) on the TRUE plant
+
+Sensors. Sample instants, publish/log stamps and transport latency come from ``pipeline.sim.clocks``
+(``ClockSpec().draw``), sensor errors from ``pipeline.sim.sensors`` (``measure_baro``, ``measure_gps``,
+``measure_esc``, ``measure_ambient``, ``measure_pt1000``), drawn once per run for all its sample instants
+with the scenario's nominal true values and applied to the true signal at each sample instant (additive for
+pressure, altitude, temperatures and humidity; relative for ESC speed and current). Online alignment: there
+is no online clock-fit API, so the loop does what a flight computer does online — it uses each stream's
+newest sample by *arrival* time (latency is thereby included, the sensor's own clock stamp is not needed).
+The PT1000 sees the housing surface: a first-order lag (``housing_tau_s``) of T_env + f·(T_winding − T_env).
+
+Gusts: a vertical Gauss–Markov air velocity (σ ``gust_sigma_mps``, τ ``gust_tau_s``) per seed.
+
+Modes: ``hover`` (altitude hold at the start altitude; T_req = m g), ``rig`` (the vehicle clamped to the
+load cell, paper Fig. 5d: v_z = 0 after every step; T_dem is the demand profile). The thermal scenarios
+use quasi-static *leaps*: after ``settle_s`` of full-rate loop, the command is held for ``leap_s`` while
+only the slow states advance exactly (``thermal.temperature_after`` with the losses of the last step),
+then ``burst_s`` of full-rate closed loop re-equilibrates — the fast loop is at equilibrium during a leap,
+so this costs little accuracy and ~30x less time (documented in the report).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from .control import Observation
+from .control.pid import AltitudeHold, SpeedLoop
+from .fusion import AltitudeEKF, FusionParams
+from .physics import atmosphere, plant, thermal, vehicle
+from .physics.params import G0_MPS2, PlantParams
+from .sim import clocks, sensors
+
+RATES_HZ = {"baro": 50.0, "gps": 5.0, "esc": 50.0, "ambient": 10.0, "motor_temp": 10.0}
+
+
+@dataclass
+class Fault:
+    kind: str                 # gps_outage | baro_spike | nan_sensor | stuck_esc
+    start_s: float
+    duration_s: float
+    magnitude: float = 3000.0  # baro spike in Pa (pressure drops: a false climb of ~300 m at 4000 m)
+
+    def active(self, t: float) -> bool:
+        return self.start_s <= t < self.start_s + self.duration_s
+
+
+@dataclass
+class Scenario:
+    name: str
+    alt_m: float
+    temp_c: float
+    duration_s: float
+    mode: str = "hover"                  # hover | rig
+    rh_pct: float = 40.0
+    mass_kg: float = 50.0
+    step_at_s: float | None = None       # rig: demand steps from hover to step_thrust_n at this time
+    step_thrust_n: float | None = None   # per rotor
+    tether_voltage_v: float | None = None
+    dt_plant_s: float = 0.01
+    dt_ctrl_s: float = 0.05
+    gust_sigma_mps: float = 0.3
+    gust_tau_s: float = 3.0
+    leap: dict | None = None             # {"settle_s", "leap_s", "burst_s"}
+    threshold_c: float | None = None     # thermal protection (PT1000 reading)
+    stop_on_protection: bool = False
+    faults: list[Fault] = field(default_factory=list)
+
+
+@dataclass
+class RunResult:
+    scenario: str
+    controller: str
+    seed: int
+    ticks: pd.DataFrame
+    protection_s: float | None
+    fallback_events: dict[str, int]
+    fallback_ticks: dict[str, int]
+    inference_ms: list[float]
+    ff_thrust_deficit_pct: float
+    crashed: bool
+    error: str | None = None
+
+
+def _windows(sc: Scenario) -> list[tuple[float, float]]:
+    """Intervals of full-rate simulation (everything for non-thermal scenarios)."""
+    if not sc.leap:
+        return [(0.0, sc.duration_s)]
+    settle, leap, burst = float(sc.leap["settle_s"]), float(sc.leap["leap_s"]), float(sc.leap["burst_s"])
+    out, t = [(0.0, min(settle, sc.duration_s))], settle
+    while t < sc.duration_s - 1e-9:
+        a = t + leap
+        if a >= sc.duration_s:
+            break
+        out.append((a, min(a + burst, sc.duration_s)))
+        t = a + burst
+    return out
+
+
+class OnlineSensors:
+    """Per-run sensor samples (instants, arrival times, errors) over the full-rate windows."""
+
+    def __init__(self, sc: Scenario, nominal: dict[str, float], rng: np.random.Generator,
+                 specs: dict | None = None, n_rotors: int = 6):
+        specs = specs or sensors.sensor_specs(None)
+        cspec = clocks.ClockSpec()
+        self.streams: dict[str, dict[str, np.ndarray]] = {}
+        for name, rate in RATES_HZ.items():
+            clock = cspec.draw(rng)
+            inst = [clocks.sample_instants(int(a * 1e9), int(b * 1e9), rate, clock, rng) for a, b in _windows(sc)]
+            t_true = np.concatenate([s.t_true_ns for s in inst]) / 1e9
+            t_log = np.concatenate([s.log_time_ns for s in inst]) / 1e9
+            self.streams[name] = {"t": t_true, "log": np.maximum.accumulate(t_log) if len(t_log) else t_log}
+        s = self.streams
+        tb = s["baro"]["t"]
+        b = sensors.measure_baro(tb, np.full(len(tb), nominal["pressure_pa"]), np.full(len(tb), nominal["temp_c"]),
+                                 specs["baro"], rng)
+        s["baro"]["dp"] = b["pressure"] - nominal["pressure_pa"]
+        s["baro"]["dtemp"] = b["temperature"] - nominal["temp_c"]
+        tg = s["gps"]["t"]
+        g = sensors.measure_gps(tg, np.full(len(tg), nominal["alt_m"]), np.zeros(len(tg)), np.zeros(len(tg)),
+                                34.0, 108.0, specs["gps"], rng)
+        s["gps"].update(dalt=g["alt"] - nominal["alt_m"], hdop=g["hdop"], fix=g["fix_type"], keep=g["keep"])
+        te = s["esc"]["t"]
+        n = len(te) * n_rotors
+        e = sensors.measure_esc(np.full(n, nominal["omega_rpm"]), np.full(n, nominal["current_a"]),
+                                np.full(n, nominal["voltage_v"]), specs["esc"], rng)
+        s["esc"]["rpm_ratio"] = (e["rpm"] / nominal["omega_rpm"]).reshape(len(te), n_rotors).mean(1)
+        s["esc"]["cur_ratio"] = (e["current"] / max(nominal["current_a"], 1e-6)).reshape(len(te), n_rotors).mean(1)
+        s["esc"]["dv"] = (e["voltage"] - nominal["voltage_v"]).reshape(len(te), n_rotors).mean(1)
+        ta = s["ambient"]["t"]
+        a = sensors.measure_ambient(np.full(len(ta), nominal["temp_c"]), np.full(len(ta), nominal["rh_pct"]),
+                                    specs["ambient"], rng)
+        s["ambient"]["dtemp"] = a["temperature"] - nominal["temp_c"]
+        s["ambient"]["drh"] = a["humidity"] - nominal["rh_pct"]
+        tm = s["motor_temp"]["t"]
+        m = sensors.measure_pt1000(np.full(len(tm) * n_rotors, nominal["motor_temp_c"]), specs["motor_temp"], rng)
+        s["motor_temp"]["dtemp"] = (m["temperature"] - nominal["motor_temp_c"]).reshape(len(tm), n_rotors).max(1)
+        self.pt = specs["motor_temp"]
+        self.ptr = {k: -1 for k in s}
+
+    def latest(self, name: str, t: float) -> int:
+        """Index of the newest sample of ``name`` that has arrived by ``t`` (-1 if none)."""
+        log = self.streams[name]["log"]
+        i = self.ptr[name]
+        while i + 1 < len(log) and log[i + 1] <= t:
+            i += 1
+        self.ptr[name] = i
+        return i
+
+
+class _Truth:
+    """True signals per plant step, looked up at sensor sample instants (step resolution)."""
+
+    def __init__(self, duration_s: float, dt: float):
+        n = int(np.ceil(duration_s / dt)) + 2
+        self.dt = dt
+        self.cols = {k: np.full(n, np.nan) for k in
+                     ("pressure_pa", "alt_m", "omega_rpm", "current_a", "voltage_v", "surface_c")}
+
+    def put(self, i: int, **vals):
+        for k, v in vals.items():
+            self.cols[k][i] = v
+
+    def at(self, key: str, t: float) -> float:
+        i = int(t / self.dt)
+        arr = self.cols[key]
+        i = min(max(i, 0), len(arr) - 1)
+        v = arr[i]
+        while not np.isfinite(v) and i > 0:        # a sample inside a leap: the last simulated value
+            i -= 1
+            v = arr[i]
+        return float(v)
+
+
+def _environment(alt_m: float, sc: Scenario, gust: float) -> plant.Environment:
+    p = float(atmosphere.isa(alt_m).pressure_pa)
+    return plant.Environment.from_pressure(p, sc.temp_c, sc.rh_pct, gust)
+
+
+def run(sc: Scenario, controller, true_params: PlantParams, seed: int, fusion_params: dict | None = None,
+        sensor_overrides: dict | None = None, model_params: PlantParams | None = None) -> RunResult:
+    """Run one controller through one scenario with one seed (sensor noise, clocks and gusts)."""
+    rng = np.random.default_rng(seed)
+    P = true_params
+    if sc.tether_voltage_v is not None:
+        P = P.replace(battery={"tether_voltage_v": float(sc.tether_voltage_v)})
+    P = P.replace(vehicle={"mass_kg": float(sc.mass_kg)})
+    n = P.vehicle.n_rotors
+    t_req_rotor = sc.mass_kg * G0_MPS2 / n
+    env0 = _environment(sc.alt_m, sc, 0.0)
+    v_nom = sc.tether_voltage_v or 44.4
+
+    # Initial state: the rotors at the controller's own feed-forward for the mission thrust (engagement).
+    obs0 = Observation(0.0, sc.alt_m, 0.0, env0.pressure_pa, sc.temp_c + 6.0, sc.temp_c, sc.rh_pct, np.nan, np.nan,
+                       v_nom, sc.temp_c, t_req_rotor)
+    if getattr(controller, "uses_truth", False):
+        st0 = plant.PlantState.initial(P, alt_m=sc.alt_m, temp_c=sc.temp_c)
+        act0 = controller.actuation_truth(t_req_rotor, env0, st0, v_nom)
+    else:
+        act0 = _probe_actuation(controller, obs0, P, env0, sc)
+    op0 = plant.steady_state(act0.omega_sp_rpm, act0.pitch_deg, env0.density_kgm3, env0.temp_c, sc.temp_c, v_nom, P)
+    ff_deficit = 100.0 * (t_req_rotor - float(op0.thrust_n)) / t_req_rotor
+    state = plant.PlantState.initial(P, alt_m=sc.alt_m, temp_c=sc.temp_c, omega_rpm=float(op0.omega_rpm),
+                                     pitch_deg=float(op0.pitch_deg))
+    if sc.mode == "rig":
+        state = plant.replace_state(state, ground_alt_m=sc.alt_m)
+    nominal = dict(pressure_pa=env0.pressure_pa, temp_c=sc.temp_c, alt_m=sc.alt_m, omega_rpm=max(float(op0.omega_rpm), 100.0),
+                   current_a=max(float(op0.current_a), 1.0), voltage_v=v_nom, rh_pct=sc.rh_pct, motor_temp_c=sc.temp_c)
+    sens = OnlineSensors(sc, nominal, rng, sensors.sensor_specs(sensor_overrides), n)
+    gust_t = np.arange(0.0, sc.duration_s + sc.dt_ctrl_s, sc.dt_ctrl_s)
+    gust = sensors.gauss_markov(gust_t, sc.gust_sigma_mps, sc.gust_tau_s, rng)
+
+    ekf = AltitudeEKF(FusionParams.from_dict(fusion_params))
+    hold = AltitudeHold(sc.mass_kg, n, sc.alt_m)
+    # The speed loop's motor constants: the calibrated model (the oracle: the true plant).
+    speed = SpeedLoop(P if getattr(controller, "uses_truth", False) or model_params is None else model_params)
+    controller.reset()
+    truth = _Truth(sc.duration_s, sc.dt_plant_s)
+    surface = np.full(n, sc.temp_c)
+    f_surf, tau_surf = sens.pt.surface_fraction, sens.pt.housing_tau_s
+    n_sub = max(1, int(round(sc.dt_ctrl_s / sc.dt_plant_s)))
+    dt = sc.dt_ctrl_s / n_sub
+    rows: list[tuple] = []
+    protection_s = None
+    last_gps_t = 0.0
+    bias_set = False
+    stuck: dict | None = None
+    crashed, error = False, None
+    last_out = None
+    try:
+        for (w0, w1) in _windows(sc):
+            if w0 > state.time_s + 1e-9:           # leap: hold the command, advance the slow states exactly
+                span = w0 - state.time_s
+                state, surface = _leap(state, last_out, env, P, span, surface, f_surf, tau_surf, sc.temp_c)
+                rows.append(_row(state, last_out, t_req_rotor * n, None, surface, sens_meas_surface, np.nan, act, duty,
+                                 leap=True))
+            t = state.time_s
+            while t < w1 - 1e-9:
+                k = int(round(t / sc.dt_ctrl_s))
+                env = _environment(state.alt_m, sc, float(gust[min(k, len(gust) - 1)]))
+                # ---- sensors (newest arrived sample of each stream)
+                ib = sens.latest("baro", t)
+                ig = sens.latest("gps", t)
+                ie = sens.latest("esc", t)
+                ia = sens.latest("ambient", t)
+                im = sens.latest("motor_temp", t)
+                S = sens.streams
+                tb = S["baro"]["t"][ib] if ib >= 0 else t
+                p_meas = truth.at("pressure_pa", tb) + S["baro"]["dp"][ib] if ib >= 0 else env.pressure_pa
+                if not np.isfinite(p_meas):
+                    p_meas = env.pressure_pa + (S["baro"]["dp"][ib] if ib >= 0 else 0.0)
+                baro_temp = sc.temp_c + (S["baro"]["dtemp"][ib] if ib >= 0 else 6.0)
+                gps_alt, hdop = np.nan, np.nan
+                if ig >= 0 and S["gps"]["keep"][ig] and S["gps"]["fix"][ig] == 3 and S["gps"]["hdop"][ig] < 2.0:
+                    if ig != getattr(sens, "_last_gps_used", -1):
+                        ta_ = truth.at("alt_m", S["gps"]["t"][ig])
+                        gps_alt = (ta_ if np.isfinite(ta_) else state.alt_m) + S["gps"]["dalt"][ig]
+                        hdop = S["gps"]["hdop"][ig]
+                        sens._last_gps_used = ig
+                if ie >= 0 and np.isfinite(truth.at("omega_rpm", S["esc"]["t"][ie])):
+                    te = S["esc"]["t"][ie]
+                    esc = (truth.at("omega_rpm", te) * S["esc"]["rpm_ratio"][ie],
+                           truth.at("current_a", te) * S["esc"]["cur_ratio"][ie],
+                           truth.at("voltage_v", te) + S["esc"]["dv"][ie])
+                else:
+                    esc = (float(np.mean(state.omega_rpm)), float(op0.current_a), v_nom)
+                amb_t = sc.temp_c + (S["ambient"]["dtemp"][ia] if ia >= 0 else 0.0)
+                rh = sc.rh_pct + (S["ambient"]["drh"][ia] if ia >= 0 else 0.0)
+                if im >= 0:
+                    s_true = truth.at("surface_c", S["motor_temp"]["t"][im])
+                    sens_meas_surface = (s_true if np.isfinite(s_true) else float(surface.max())) + S["motor_temp"]["dtemp"][im]
+                else:
+                    sens_meas_surface = float(surface.max())
+                # ---- faults
+                for f in sc.faults:
+                    if not f.active(t):
+                        continue
+                    if f.kind == "gps_outage":
+                        gps_alt = np.nan
+                    elif f.kind == "baro_spike":
+                        p_meas -= f.magnitude
+                    elif f.kind == "nan_sensor":
+                        amb_t = np.nan
+                    elif f.kind == "stuck_esc":
+                        stuck = stuck or {"esc": esc}
+                        esc = stuck["esc"]
+                    else:
+                        raise ValueError(f"scenario {sc.name}: unknown fault kind {f.kind!r}")
+                # ---- EKF
+                z_baro = float(atmosphere.pressure_altitude(p_meas))
+                if not bias_set and np.isfinite(gps_alt):
+                    ekf = AltitudeEKF(ekf.params, baro_bias_m=z_baro - gps_alt)
+                    bias_set = True
+                if np.isfinite(gps_alt):
+                    last_gps_t = t
+                alt_est = ekf.step(z_baro, gps_alt, hdop, sc.dt_ctrl_s)
+                vz_est = float(ekf.state[1]) if ekf.initialized else 0.0
+                if not np.isfinite(alt_est):
+                    alt_est = z_baro
+                # ---- demand and controller
+                if sc.mode == "hover":
+                    if getattr(controller, "uses_truth", False):
+                        t_dem = hold.thrust_demand_n(state.alt_m, state.vz_mps, sc.dt_ctrl_s)
+                    else:
+                        t_dem = hold.thrust_demand_n(alt_est, vz_est, sc.dt_ctrl_s)
+                    t_req_now = t_req_rotor
+                else:
+                    t_dem = sc.step_thrust_n if (sc.step_at_s is not None and t >= sc.step_at_s) else t_req_rotor
+                    t_req_now = t_dem
+                obs = Observation(t, alt_est, vz_est, p_meas, baro_temp, amb_t, rh, esc[0], esc[1], esc[2],
+                                  sens_meas_surface, t_dem, t - last_gps_t)
+                if getattr(controller, "uses_truth", False):
+                    act = controller.actuation_truth(t_dem, env, state, float(esc[2]))
+                else:
+                    act = controller.actuation(obs, sc.dt_ctrl_s)
+                duty = speed.duty(act.omega_sp_rpm, obs, sc.dt_ctrl_s)
+                cmd = plant.Command(duty, act.pitch_deg, act.current_limit_a)
+                thrust_acc = p_acc = 0.0
+                for _ in range(n_sub):
+                    state, out = plant.step(state, cmd, env, dt, P)
+                    if sc.mode == "rig":
+                        state = plant.replace_state(state, vz_mps=0.0, alt_m=sc.alt_m)
+                    target = env.temp_c + f_surf * (state.motor_temp_c - env.temp_c)
+                    surface = target - (target - surface) * np.exp(-dt / tau_surf)
+                    truth.put(int(round(state.time_s / sc.dt_plant_s)), pressure_pa=env.pressure_pa, alt_m=state.alt_m,
+                              omega_rpm=float(np.mean(state.omega_rpm)), current_a=float(np.mean(out.motor_current_a)),
+                              voltage_v=out.bus_voltage_v, surface_c=float(surface.max()))
+                    thrust_acc += out.total_thrust_n
+                    p_acc += out.p_elec_w
+                last_out = out
+                rows.append(_row(state, out, t_req_now * n, thrust_acc / n_sub, surface, sens_meas_surface,
+                                 alt_est, act, duty, p_mean=p_acc / n_sub, t_dem=t_dem * n,
+                                 haarn=getattr(controller, "guard", None) is not None and controller.guard.enabled))
+                t = state.time_s
+                if not np.isfinite(state.alt_m) or not np.all(np.isfinite(state.omega_rpm)):
+                    raise FloatingPointError("plant state became non-finite")
+                if sc.threshold_c is not None and protection_s is None and sens_meas_surface >= sc.threshold_c:
+                    protection_s = t
+                    if sc.stop_on_protection:
+                        raise StopIteration
+    except StopIteration:
+        pass
+    except Exception as exc:  # recorded, never swallowed silently: the run is marked crashed
+        crashed, error = True, f"{type(exc).__name__}: {exc}"
+    ticks = pd.DataFrame(rows, columns=_COLUMNS)
+    guard = getattr(controller, "guard", None)
+    return RunResult(sc.name, controller.name, seed, ticks, protection_s,
+                     dict(guard.events) if guard else {}, dict(guard.ticks) if guard else {},
+                     list(getattr(controller, "inference_ms", [])), ff_deficit, crashed, error)
+
+
+_COLUMNS = ["t_s", "thrust_req_n", "thrust_dem_n", "thrust_n", "p_elec_w", "omega_rpm", "current_a", "pitch_deg",
+            "motor_temp_c", "surface_c", "surface_meas_c", "alt_m", "alt_est_m", "omega_sp_rpm", "pitch_cmd_deg",
+            "current_limit_a", "duty", "haarn_active", "leap"]
+
+
+def _row(state, out, t_req_total, thrust_mean, surface, surf_meas, alt_est, act, duty, p_mean=None, t_dem=np.nan,
+         haarn=False, leap=False):
+    thrust = out.total_thrust_n if thrust_mean is None else thrust_mean
+    return (state.time_s, t_req_total, t_dem, thrust, out.p_elec_w if p_mean is None else p_mean,
+            float(np.mean(state.omega_rpm)), float(np.mean(out.motor_current_a)), float(np.mean(state.pitch_deg)),
+            float(np.max(state.motor_temp_c)), float(np.max(surface)), surf_meas, state.alt_m, alt_est,
+            act.omega_sp_rpm, act.pitch_deg, act.current_limit_a, duty, bool(haarn), bool(leap))
+
+
+def _leap(state, out, env, P, span, surface, f_surf, tau_surf, t_env):
+    tp, rp = P.thermal, P.rotor
+    v_dw = vehicle.downwash_mps(out.thrust_n, env.density_kgm3, rp)
+    r_m = thermal.thermal_resistance(env.density_kgm3, v_dw, tp)
+    r_e = thermal.esc_thermal_resistance(env.density_kgm3, v_dw, tp)
+    tm = thermal.temperature_after(state.motor_temp_c, out.motor_loss_w, env.temp_c, r_m, tp.c_th_j_per_k, span)
+    te = thermal.temperature_after(state.esc_temp_c, out.esc_loss_w, env.temp_c, r_e, tp.esc_c_th_j_per_k, span)
+    target = t_env + f_surf * (tm - t_env)
+    surface = target - (target - surface) * np.exp(-span / tau_surf)
+    import pipeline.physics.battery as battery
+    soc = float(battery.soc_after(state.soc_frac, out.bus_current_a, span, P.battery))
+    return plant.replace_state(state, motor_temp_c=np.asarray(tm, float), esc_temp_c=np.asarray(te, float),
+                               soc_frac=soc, time_s=state.time_s + span), surface
+
+
+def _probe_actuation(controller, obs0, P, env0, sc):
+    """The controller's open-loop (feed-forward) command for the mission thrust, read without side effects."""
+    import copy
+
+    probe = copy.deepcopy(controller)
+    op = plant.best_pitch_for_thrust(obs0.thrust_demand_n, env0.density_kgm3, env0.temp_c, sc.temp_c, 44.4, P)
+    obs0.omega_rpm, obs0.current_a = float(op.omega_rpm), float(op.current_a)
+    act = probe.actuation(obs0, sc.dt_ctrl_s)
+    return act
+
+
+def max_thrust_per_rotor_n(alt_m: float, temp_c: float, rh_pct: float, true_params: PlantParams,
+                           current_limit_a: float, voltage_v: float = 44.4) -> float:
+    """Largest feasible steady thrust of one rotor of the TRUE plant (grid over ω and δ)."""
+    env = plant.Environment.from_pressure(float(atmosphere.isa(alt_m).pressure_pa), temp_c, rh_pct)
+    w = np.linspace(500.0, 7000.0, 261)[:, None]
+    d = np.arange(true_params.rotor.pitch_min_deg, true_params.rotor.pitch_max_deg + 1e-9, 0.5)[None, :]
+    op = plant.steady_state(w, d, env.density_kgm3, env.temp_c, temp_c, voltage_v, true_params,
+                            current_limit_a=current_limit_a)
+    return float(np.max(np.where(op.feasible, op.thrust_n, 0.0)))

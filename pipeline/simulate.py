@@ -1,0 +1,60 @@
+"""Stage ``simulate``: write the default campaigns of ``params.yaml`` under ``data/raw/sim/<id>/`` (manifest
++ MCAP / stand CSV) and their ground truth under ``data/truth/<id>/``; metrics to
+``reports/metrics/simulate.json`` (``campaigns``, ``files``, ``messages``, ``samples_20hz``, ``by_campaign``).
+
+    python -m pipeline.simulate [--scale X] [--workers N]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+from . import atomicio
+from .config import Paths, load_params
+from .sim.campaigns import SimConfigError, parse_sim_config
+from .sim.run import simulate_all
+
+
+def check_registered(params: dict, cfg) -> list[str]:
+    """Simulated campaigns missing from the top-level ``campaigns`` registry (or pointing elsewhere)."""
+    reg = params.get("campaigns") or {}
+    problems = []
+    for cid, spec in cfg.campaigns.items():
+        entry = reg.get(cid)
+        want = f"data/raw/sim/{cid}"
+        if not isinstance(entry, dict) or entry.get("raw") != want or entry.get("kind") != spec.kind:
+            problems.append(f"campaigns.{cid} should be {{kind: {spec.kind}, raw: {want}}}, got {entry!r}")
+    return problems
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scale", type=float, default=None, help="override simulation.scale")
+    ap.add_argument("--workers", type=int, default=None, help="worker processes (default simulation.workers)")
+    args = ap.parse_args(argv)
+    paths = Paths()
+    params = load_params(paths.root / "params.yaml")
+    if args.scale is not None:
+        params.setdefault("simulation", {})["scale"] = args.scale
+    try:
+        cfg = parse_sim_config(params)
+    except SimConfigError as exc:
+        print(f"params.yaml: {exc}", file=sys.stderr)
+        return 2
+    for problem in check_registered(params, cfg):
+        print(f"warning: params.yaml {problem}", file=sys.stderr)
+    workers = args.workers or int(params["simulation"].get("workers", 1))
+    workers = max(1, min(workers, os.cpu_count() or 1))
+    t0 = time.perf_counter()
+    metrics = simulate_all(cfg, paths.root, workers=workers)
+    atomicio.write_json(paths.metrics("simulate"), metrics)
+    print(f"simulate: {metrics['campaigns']} campaigns, {metrics['files']} files, {metrics['messages']} messages, "
+          f"{metrics['samples_20hz']} samples at 20 Hz ({metrics['samples_20hz_soc_window']} flight samples in "
+          f"SOC 65-75 %) in {time.perf_counter() - t0:.1f} s with {workers} worker(s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

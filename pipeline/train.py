@@ -1,0 +1,395 @@
+"""Stage ``train``: fit HAARN with the hybrid thermal loss of the paper's §3.4, tracked in MLflow.
+
+Loss (paper symbols), computed on the *normalised* outputs so that rpm does not dominate degrees and amps:
+
+    L      = L_ETE + λ_H · L_Heat
+    L_ETE  = (1/N) Σ_i ‖Y_pred,i − Y_true,i‖²          over (ω_n, δ_n, u), each on a [0, 1] target scale
+    L_Heat = (1/N) Σ_i max(0, u_pred,i − u_safe,i)²
+
+with ω_n, δ_n min-max normalised by the training split, and currents in *normalised current units*
+u = (I − I_min)/(I_max − I_min), the same band the I_limit sigmoid spans (``Haarn.normalised_outputs``).
+In amps, λ_H · L_Heat = λ_H/(I_max − I_min)² · mean(max(0, I_limit,pred − I_safe,model)²): e.g. with
+λ_H = 10 and a 70 A band, one amp of overshoot costs 10/4900 ≈ 2·10⁻³, as much as a 4.5 % error in one
+normalised target. I_safe,model is the dataset's ``current_safe_a`` (the calibrated thermal model).
+
+Determinism: ``torch.manual_seed(seed)``, ``torch.use_deterministic_algorithms(True)``, a fixed number of
+threads and a seeded ``torch.Generator`` for the mini-batch permutation: the same seed on CPU gives
+bit-identical weights. Early stopping keeps the weights of the epoch with the lowest validation loss.
+
+``python -m pipeline.train`` reads ``params.yaml`` (``seed``, ``train``) and
+``data/processed/dataset/{train,val,test}.parquet``, and writes ``models/haarn_fp32.pt``,
+``models/haarn_run.json`` (the MLflow run id for the quantize and evaluate stages),
+``reports/metrics/train.json`` and ``reports/figures/train/loss.png``.
+"""
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+from tqdm import tqdm
+
+from . import atomicio
+from .config import Paths, load_params, repo_root
+from .model import (INPUT_COLUMNS, LAYER_SIZES, SAFE_CURRENT_COLUMN, TARGET_COLUMNS, Haarn, Normaliser,
+                    build_haarn, count_macs, count_parameters, folded_parameter_count, output_errors, save_haarn)
+
+SPLITS = ("train", "val", "test")
+REQUIRED_COLUMNS = (*INPUT_COLUMNS, *TARGET_COLUMNS, SAFE_CURRENT_COLUMN)
+REGISTERED_MODEL = "haarn"
+MODEL_ALIAS = "champion"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """``params.yaml: train`` (+ the top-level ``seed``)."""
+
+    seed: int = 389
+    lambda_heat: float = 10.0
+    learning_rate: float = 1e-3
+    weight_decay: float = 0.0
+    batch_size: int = 256
+    epochs: int = 60
+    early_stopping_patience: int = 8
+    early_stopping_min_delta: float = 1e-6
+    num_threads: int = 1
+    current_limit_min_a: float = 10.0
+    current_limit_max_a: float = 80.0
+    register_alias: str = MODEL_ALIAS
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> "TrainConfig":
+        section = dict(params.get("train") or {})
+        known = {f for f in cls.__dataclass_fields__}
+        unknown = sorted(set(section) - known - {"seed"})
+        if unknown:
+            raise ValueError(f"params.yaml: train: unknown keys {unknown} (known: {sorted(known)})")
+        if "seed" in params:
+            section.setdefault("seed", params["seed"])
+        return cls(**section)
+
+
+# ---------------------------------------------------------------------------------------------- data
+
+def validate_split(df: pd.DataFrame, name: str) -> pd.DataFrame:
+    """Check the columns HAARN needs exist and are finite; errors name the file, column and row."""
+    missing = [c for c in REQUIRED_COLUMNS if c not in df.columns]
+    if missing:
+        raise ValueError(f"{name}: missing columns {missing} (CONTRACTS.md §6)")
+    if len(df) == 0:
+        raise ValueError(f"{name}: no rows")
+    for col in REQUIRED_COLUMNS:
+        values = pd.to_numeric(df[col], errors="coerce").to_numpy(np.float64)
+        bad = ~np.isfinite(values)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            where = f"row {i}"
+            if "session" in df.columns and "t_ns" in df.columns:
+                where += f" (session {df['session'].iloc[i]!r}, t_ns {df['t_ns'].iloc[i]})"
+            raise ValueError(f"{name}: column {col!r} has {int(bad.sum())} non-finite value(s), first at "
+                             f"{where}: {df[col].iloc[i]!r}")
+    return df
+
+
+def load_splits(folder: str | Path) -> dict[str, pd.DataFrame]:
+    folder = Path(folder)
+    out = {}
+    for split in SPLITS:
+        path = folder / f"{split}.parquet"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: dataset split missing (run `dvc repro dataset`)")
+        out[split] = validate_split(pd.read_parquet(path), str(path))
+    return out
+
+
+def synthetic_dataset(n_rows: int = 3000, seed: int = 0, current_min_a: float = 10.0,
+                      current_max_a: float = 80.0) -> dict[str, pd.DataFrame]:
+    """A plausible stand-in for ``data/processed/dataset`` (tests and benchmarks only, never the pipeline).
+
+    ISA-like pressure/temperature over 0–5500 m; targets are smooth functions of the air-density ratio σ
+    and the motor temperature, in the ranges of CONTRACTS.md §6; I_safe falls with temperature and σ,
+    and the label I_limit sits 5 % under it, inside [I_min, I_max]. Split by session (60/20/20).
+    """
+    rng = np.random.default_rng(seed)
+    n = int(n_rows)
+    alt = rng.uniform(0.0, 5500.0, n)
+    pressure = np.clip(101325.0 * (1 - 2.25577e-5 * alt) ** 5.25588 + rng.normal(0, 150, n), 50_000, 101_000)
+    temp = np.clip(15.0 - 0.0065 * alt + rng.normal(0, 3, n), -10.0, 20.0)
+    rh = rng.uniform(10, 90, n)
+    current = rng.uniform(5, 60, n)
+    omega = rng.uniform(1500, 4000, n)
+    motor_temp = rng.uniform(0, 100, n)
+    sigma = pressure / (287.05 * (temp + 273.15)) / 1.225
+    omega_opt = np.clip(2300.0 / np.sqrt(sigma) + 8.0 * (current - 30.0), 1500, 4000)
+    pitch_opt = np.clip(12.0 + 14.0 * (1.0 - sigma) + 0.002 * (omega - 2750.0), 5, 30)
+    band = current_max_a - current_min_a
+    safe = current_min_a + band * np.clip((115.0 - motor_temp) / 115.0 * sigma ** 0.3, 0.02, 1.05)
+    limit = np.clip(0.95 * safe, current_min_a, current_max_a)
+    session = np.array([f"syn_{i % 10:02d}" for i in range(n)])
+    df = pd.DataFrame({"alt_fused_m": alt, "amb_temp_c": temp, "pressure_pa": pressure, "rh_pct": rh,
+                       "current_a": current, "omega_rpm": omega, "motor_temp_c": motor_temp,
+                       "omega_opt_rpm": omega_opt, "pitch_opt_deg": pitch_opt, "current_limit_a": limit,
+                       "current_safe_a": safe, "campaign": "synthetic", "session": session,
+                       "t_ns": np.arange(n, dtype=np.int64) * 50_000_000})
+    idx = np.arange(n) % 10
+    return {"train": df[idx < 6].reset_index(drop=True), "val": df[(idx >= 6) & (idx < 8)].reset_index(drop=True),
+            "test": df[idx >= 8].reset_index(drop=True)}
+
+
+# ---------------------------------------------------------------------------------------------- loss
+
+def hybrid_loss(pred_n: torch.Tensor, target_n: torch.Tensor, safe_n: torch.Tensor,
+                lambda_heat: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(L, L_ETE, L_Heat) on normalised outputs; column 2 of ``pred_n``/``target_n`` is u = σ(z_2)."""
+    mse = ((pred_n - target_n) ** 2).sum(dim=1).mean()
+    heat = torch.clamp(pred_n[:, 2] - safe_n, min=0.0).pow(2).mean()
+    return mse + lambda_heat * heat, mse, heat
+
+
+@dataclass
+class TrainResult:
+    model: Haarn
+    history: list[dict[str, float]] = field(default_factory=list)
+    best_epoch: int = 0
+    best_val_loss: float = float("inf")
+    epochs_run: int = 0
+    seconds: float = 0.0
+
+
+def _tensors(df: pd.DataFrame, norm: Normaliser) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    x = torch.from_numpy(np.array(df[list(INPUT_COLUMNS)].to_numpy(np.float32), copy=True))
+    y = torch.from_numpy(norm.normalise_targets(df[list(TARGET_COLUMNS)].to_numpy(np.float64)))
+    s = torch.from_numpy(norm.normalise_current(df[SAFE_CURRENT_COLUMN].to_numpy(np.float64)).astype(np.float32))
+    return x, y, s
+
+
+def _evaluate_loss(model: Haarn, x, y, s, lam: float) -> tuple[float, float, float]:
+    model.eval()
+    with torch.no_grad():
+        total, mse, heat = hybrid_loss(model.normalised_outputs(x), y, s, lam)
+    return float(total), float(mse), float(heat)
+
+
+def train_haarn(train_df: pd.DataFrame, val_df: pd.DataFrame, cfg: TrainConfig,
+                progress: bool | None = None) -> TrainResult:
+    """Fit HAARN (Adam, mini-batches, early stopping on the validation loss); deterministic for a seed."""
+    prev_threads = torch.get_num_threads()
+    prev_det = torch.are_deterministic_algorithms_enabled()
+    torch.set_num_threads(int(cfg.num_threads))
+    torch.use_deterministic_algorithms(True)
+    try:
+        t0 = time.perf_counter()
+        norm = Normaliser.fit(train_df, cfg.current_limit_min_a, cfg.current_limit_max_a)
+        model = build_haarn(norm, seed=cfg.seed)
+        gen = torch.Generator().manual_seed(int(cfg.seed))
+        xt, yt, st = _tensors(train_df, norm)
+        xv, yv, sv = _tensors(val_df, norm)
+        opt = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
+        result = TrainResult(model=model)
+        best_state = copy.deepcopy(model.state_dict())
+        stale = 0
+        n = len(xt)
+        bar = tqdm(range(1, int(cfg.epochs) + 1), desc="train HAARN", disable=None if progress is None else not progress)
+        for epoch in bar:
+            model.train()
+            perm = torch.randperm(n, generator=gen)
+            sums = np.zeros(3)
+            seen = 0
+            for start in range(0, n, int(cfg.batch_size)):
+                idx = perm[start:start + int(cfg.batch_size)]
+                if len(idx) < 2:       # BatchNorm needs two samples in training mode
+                    continue
+                total, mse, heat = hybrid_loss(model.normalised_outputs(xt[idx]), yt[idx], st[idx], cfg.lambda_heat)
+                opt.zero_grad(set_to_none=True)
+                total.backward()
+                opt.step()
+                k = len(idx)
+                sums += k * np.array([float(total.detach()), float(mse.detach()), float(heat.detach())])
+                seen += k
+            tr = sums / max(seen, 1)
+            va = _evaluate_loss(model, xv, yv, sv, cfg.lambda_heat)
+            result.history.append({"epoch": epoch, "train_loss": float(tr[0]), "train_mse": float(tr[1]), "train_heat": float(tr[2]),
+                                   "val_loss": va[0], "val_mse": va[1], "val_heat": va[2]})
+            result.epochs_run = epoch
+            bar.set_postfix(train=f"{tr[0]:.4g}", val=f"{va[0]:.4g}")
+            if va[0] < result.best_val_loss - cfg.early_stopping_min_delta:
+                result.best_val_loss, result.best_epoch, stale = va[0], epoch, 0
+                best_state = copy.deepcopy(model.state_dict())
+            else:
+                stale += 1
+                if stale >= int(cfg.early_stopping_patience):
+                    break
+        model.load_state_dict(best_state)
+        model.eval()
+        result.seconds = time.perf_counter() - t0
+        return result
+    finally:
+        torch.set_num_threads(prev_threads)
+        torch.use_deterministic_algorithms(prev_det)
+
+
+def predict(model: Haarn, df: pd.DataFrame) -> np.ndarray:
+    model.eval()
+    with torch.inference_mode():
+        return model(torch.from_numpy(np.array(df[list(INPUT_COLUMNS)].to_numpy(np.float32), copy=True))).numpy().astype(np.float64)
+
+
+def unavoidable_violation_rate(df: pd.DataFrame, cfg: TrainConfig) -> float:
+    """Share of samples whose I_safe lies below I_min: no I_limit in the sigmoid band can respect them."""
+    return float(np.mean(df[SAFE_CURRENT_COLUMN].to_numpy(np.float64) < cfg.current_limit_min_a))
+
+
+def plot_history(history: list[dict[str, float]], best_epoch: int):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    h = pd.DataFrame(history)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for key, style in (("train_loss", "-"), ("val_loss", "-"), ("train_mse", "--"), ("val_mse", "--")):
+        axes[0].plot(h["epoch"], h[key], style, label=key)
+    axes[0].set_yscale("log")
+    axes[0].set_xlabel("epoch")
+    axes[0].set_title("hybrid loss L and L_ETE (normalised units)")
+    axes[1].plot(h["epoch"], h["train_heat"], label="train L_Heat")
+    axes[1].plot(h["epoch"], h["val_heat"], label="val L_Heat")
+    axes[1].set_xlabel("epoch")
+    axes[1].set_title("thermal penalty (before λ_H)")
+    for ax in axes:
+        ax.axvline(best_epoch, color="grey", lw=0.8, ls=":")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    return fig
+
+
+# ---------------------------------------------------------------------------------------------- MLflow
+
+def dataset_digest(dataset_folder: Path, root: Path) -> tuple[str, str]:
+    """(digest for ``mlflow.data``, its origin): the DVC hash of the dataset out if locked, else md5 of files."""
+    from .tracking import input_digest
+
+    files_md5 = input_digest(dataset_folder / f"{s}.parquet" for s in SPLITS if (dataset_folder / f"{s}.parquet").is_file())
+    lock = root / "dvc.lock"
+    if lock.is_file():
+        import yaml
+
+        data = yaml.safe_load(lock.read_text()) or {}
+        for stage in (data.get("stages") or {}).values():
+            for out in (stage or {}).get("outs", []) or []:
+                if Path(out.get("path", "")) == Path("data/processed/dataset") and out.get("md5"):
+                    return str(out["md5"]), files_md5
+    return files_md5, files_md5
+
+
+def log_training_run(result: TrainResult, splits: dict[str, pd.DataFrame], cfg: TrainConfig, metrics: dict,
+                     root: Path, dataset_folder: Path, artifacts: list[Path]) -> dict[str, Any]:
+    """One MLflow run: params, per-epoch metrics, dataset inputs, tags, test metrics, registered model."""
+    import mlflow.data
+    from mlflow import MlflowClient
+
+    from . import tracking
+
+    mlflow = tracking.setup(root)
+    digest, files_md5 = dataset_digest(dataset_folder, root)
+    with mlflow.start_run(run_name="train") as run:
+        tags = tracking.run_tags("train", root)
+        tags.update({"dataset.digest": digest, "dataset.files_md5": files_md5})
+        mlflow.set_tags(tags)
+        mlflow.log_params({**{f"train.{k}": v for k, v in asdict(cfg).items()},
+                           "architecture": "-".join(map(str, LAYER_SIZES)), "bn_layers": "1,3",
+                           "dropout": "0.2@2", "params": metrics["params"], "macs": metrics["macs"],
+                           **{f"rows.{s}": len(df) for s, df in splits.items()}})
+        for h in result.history:
+            mlflow.log_metrics({k: float(v) for k, v in h.items() if k != "epoch"}, step=int(h["epoch"]))
+        import warnings
+
+        for split, context in (("train", "training"), ("val", "validation"), ("test", "testing")):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)   # source-type guess and int-column hints
+                ds = mlflow.data.from_pandas(splits[split], source=str(dataset_folder / f"{split}.parquet"),
+                                             name=f"haarn_dataset_{split}", digest=digest[:36])
+                mlflow.log_input(ds, context=context)
+        mlflow.log_metrics({f"test.{k}": float(v) for k, v in metrics["test"].items()})
+        mlflow.log_metrics({"best_val_loss": metrics["best_val_loss"], "epochs_run": metrics["epochs_run"],
+                            "best_epoch": metrics["best_epoch"], "train_seconds": result.seconds})
+        for path in artifacts:
+            if path.is_dir():
+                mlflow.log_artifacts(str(path), artifact_path=path.name)
+            elif path.is_file():
+                mlflow.log_artifact(str(path))
+        import mlflow.pytorch
+        from mlflow.models import infer_signature
+
+        example = np.array(splits["test"][list(INPUT_COLUMNS)].to_numpy(np.float32)[:5], copy=True)
+        with torch.inference_mode():
+            signature = infer_signature(example, result.model(torch.from_numpy(example)).numpy())
+        # pt2 (torch.export) needs no pickled Python classes to load: any MLflow client can serve it.
+        info = mlflow.pytorch.log_model(
+            result.model.eval(), name="haarn", signature=signature, input_example=example,
+            serialization_format="pt2", registered_model_name=REGISTERED_MODEL,
+            pip_requirements=[f"torch=={torch.__version__.split('+')[0]}", f"numpy=={np.__version__}",
+                              f"mlflow=={mlflow.__version__}"])
+        version = getattr(info, "registered_model_version", None)
+        client = MlflowClient()
+        if version is None:
+            version = max(int(v.version) for v in client.search_model_versions(f"name='{REGISTERED_MODEL}'"))
+        client.set_registered_model_alias(REGISTERED_MODEL, cfg.register_alias, str(version))
+        return {"run_id": run.info.run_id, "experiment_id": run.info.experiment_id,
+                "model_uri": info.model_uri, "registered_model": REGISTERED_MODEL,
+                "registered_version": int(version), "alias": cfg.register_alias,
+                "tracking_uri": tracking.tracking_uri(root)}
+
+
+# ---------------------------------------------------------------------------------------------- stage
+
+def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame] | None = None,
+              track: bool = True) -> dict[str, Any]:
+    """Train, evaluate, write the stage outputs under ``root``; return the train.json metrics."""
+    paths = Paths(root)
+    cfg = TrainConfig.from_params(params)
+    dataset_folder = paths.dataset
+    splits = splits if splits is not None else load_splits(dataset_folder)
+    result = train_haarn(splits["train"], splits["val"], cfg)
+    test = output_errors(predict(result.model, splits["test"]), splits["test"])
+    val = output_errors(predict(result.model, splits["val"]), splits["val"])
+    metrics = {
+        "params": count_parameters(result.model), "params_folded": folded_parameter_count(),
+        "macs": count_macs(), "architecture": "-".join(map(str, LAYER_SIZES)),
+        "test": test, "val": val, "epochs_run": result.epochs_run, "best_epoch": result.best_epoch,
+        "best_val_loss": result.best_val_loss, "lambda_heat": cfg.lambda_heat, "seed": cfg.seed,
+        "rows": {s: len(df) for s, df in splits.items()},
+        "test_unavoidable_violation_rate": unavoidable_violation_rate(splits["test"], cfg),
+        "loss_units": "normalised (min-max targets; currents in (I-I_min)/(I_max-I_min))",
+    }
+    model_path = paths.models / "haarn_fp32.pt"
+    save_haarn(result.model, model_path, {"seed": cfg.seed, "epochs_run": result.epochs_run,
+                                          "best_epoch": result.best_epoch, "train_config": asdict(cfg)})
+    fig_dir = paths.figures / "train"
+    atomicio.save_figure(fig_dir / "loss.png", plot_history(result.history, result.best_epoch))
+    metrics_path = paths.metrics("train")
+    atomicio.write_json(metrics_path, metrics)
+    run_info: dict[str, Any] = {"run_id": None}
+    if track:
+        run_info = log_training_run(result, splits, cfg, metrics, paths.root, dataset_folder,
+                                    [metrics_path, fig_dir, model_path])
+    atomicio.write_json(paths.models / "haarn_run.json", run_info)
+    return metrics
+
+
+def main() -> None:
+    root = repo_root()
+    metrics = run_stage(root, load_params(root / "params.yaml"))
+    t = metrics["test"]
+    print(f"HAARN trained: {metrics['epochs_run']} epochs, test ω RMSE {t['omega_rmse_rpm']:.1f} rpm, "
+          f"δ RMSE {t['pitch_rmse_deg']:.2f} deg, I_limit RMSE {t['current_limit_rmse_a']:.2f} A, "
+          f"violations {100 * t['thermal_violation_rate']:.2f} %")
+
+
+if __name__ == "__main__":
+    main()

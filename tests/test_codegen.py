@@ -1,0 +1,113 @@
+"""Generated C for HAARN INT8: compiles alone, and is bit-identical to the numpy integer reference.
+
+Stated tolerance against torch's quantized model: int8 output codes within
+``quantize.TORCH_CODE_TOLERANCE`` (3) codes, hence ω_opt/δ_pitch within 3 output LSB.
+"""
+from __future__ import annotations
+
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from pipeline import codegen, quantize, train
+from pipeline.codegen.emit import _f32
+from pipeline.int8_reference import Int8Reference
+from pipeline.model import INPUT_COLUMNS, load_haarn_module
+
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs the host gcc")
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    root = tmp_path_factory.mktemp("repo")
+    splits = train.synthetic_dataset(5000, seed=21)
+    params = {"seed": 389, "train": {"epochs": 5, "batch_size": 128}, "quantize": {"check_c": False}}
+    train.run_stage(root, params, splits=splits, track=False)
+    model, _ = load_haarn_module(root / "models/haarn_fp32.pt")
+    qcore = quantize.quantize_core(model, splits["train"][list(INPUT_COLUMNS)].to_numpy(np.float32))
+    int8 = quantize.extract_int8_model(qcore, model)
+    c_dir = tmp_path_factory.mktemp("c")
+    codegen.write_c(int8, c_dir, input_columns=INPUT_COLUMNS)
+    build = tmp_path_factory.mktemp("build")
+    exe = codegen.compile_harness(c_dir, build)
+    return {"splits": splits, "model": model, "qcore": qcore, "int8": int8, "c_dir": c_dir, "exe": exe,
+            "build": build}
+
+
+def test_compiles_alone_strict(built, tmp_path):
+    for flags in (["-std=c99", "-Wall", "-Werror"],
+                  ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Werror", "-O2"]):
+        proc = subprocess.run(["gcc", *flags, "-c", str(built["c_dir"] / "haarn_int8.c"), "-o",
+                               str(tmp_path / "h.o")], capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+    header = (built["c_dir"] / "haarn_int8.h").read_text()
+    assert "void haarn_infer(const float in[HAARN_N_IN], float out[HAARN_N_OUT]);" in header
+    assert "haarn_infer_q" in header and "#include <stdint.h>" in header
+    source = (built["c_dir"] / "haarn_int8.c").read_text()
+    assert "#include <math.h>" not in source and "malloc" not in source     # dependency-free
+
+
+def _edge_inputs(x: np.ndarray) -> np.ndarray:
+    lo, hi = x.min(0), x.max(0)
+    span = hi - lo
+    edge = np.stack([lo, hi, lo - span, hi + span, lo - 10 * span, (lo + hi) / 2])
+    special = np.array([[np.nan] * 7, [np.inf] * 7, [-np.inf] * 7, [0.0] * 7, [1e30] * 7, [-1e30] * 7])
+    return np.concatenate([edge, special]).astype(np.float32)
+
+
+def test_c_bit_identical_to_numpy_over_whole_test_set(built):
+    ref = Int8Reference(built["int8"])
+    x = built["splits"]["test"][list(INPUT_COLUMNS)].to_numpy(np.float32)
+    x = np.concatenate([x, _edge_inputs(x)])
+    c = codegen.run_harness(built["exe"], x, built["build"])
+    x_q, y_q = ref.codes(x)
+    np.testing.assert_array_equal(c["input_codes"], x_q)
+    np.testing.assert_array_equal(c["output_codes"], y_q)
+    y = ref.outputs_float32(x)
+    assert y.dtype == np.float32 and c["outputs"].dtype == np.float32
+    np.testing.assert_array_equal(c["outputs"].view(np.uint32), y.view(np.uint32))   # bit patterns
+    # the stage's own check agrees
+    assert quantize.c_vs_numpy(built["c_dir"], ref, x)["bit_identical"] is True
+
+
+def test_c_within_tolerance_of_torch_quantized(built):
+    x = built["splits"]["test"][list(INPUT_COLUMNS)].to_numpy(np.float32)
+    c = codegen.run_harness(built["exe"], x, built["build"])
+    torch_int8 = quantize.TorchInt8(built["model"], built["qcore"])
+    _, codes_t = torch_int8.codes(x)
+    diff = np.abs(c["output_codes"].astype(int) - codes_t.astype(int))
+    assert diff.max() <= quantize.TORCH_CODE_TOLERANCE
+    lsb = built["int8"].output_gain
+    y_t = torch_int8(x)
+    assert np.all(np.abs(c["outputs"][:, :2] - y_t[:, :2]) <= quantize.TORCH_CODE_TOLERANCE * lsb + 1e-3)
+    # the current limit passes through a sigmoid: bounded by the LUT's steepest step times the tolerance
+    lut_step = np.abs(np.diff(built["int8"].current_lut)).max()
+    assert np.all(np.abs(c["outputs"][:, 2] - y_t[:, 2]) <= quantize.TORCH_CODE_TOLERANCE * lut_step + 1e-3)
+
+
+def test_emission_is_deterministic_and_exact(built):
+    a = codegen.emit_c(built["int8"], input_columns=INPUT_COLUMNS)
+    b = codegen.emit_c(built["int8"], input_columns=INPUT_COLUMNS)
+    assert a == b
+    for v in (0.0, -0.0, 1.0, 0.1, -123.456, 1e-30, 3.4e38):
+        lit = _f32(v)
+        assert float.fromhex(lit[:-1]) == float(np.float32(v))
+    src = a["haarn_int8.c"]
+    assert src.count("static const int8_t haarn_w") == 4
+    assert "static const float haarn_current_lut[256]" in src
+
+
+def test_object_sizes_and_bench(built):
+    sizes = codegen.object_sizes(built["c_dir"], built["build"])
+    assert sizes["rodata"] >= 11_232 and sizes["text"] > 0 and sizes["stack_bytes"] > 0
+    x = built["splits"]["test"][list(INPUT_COLUMNS)].to_numpy(np.float32)[:16]
+    lat = codegen.bench_harness(built["exe"], x, built["build"], repeats=3)
+    assert lat["batch_1_ns"] > 0 and lat["batch_1024_ns"] > 0
+
+
+def test_compile_error_is_reported(tmp_path):
+    (tmp_path / "haarn_int8.c").write_text("int broken( {")
+    with pytest.raises(codegen.HarnessError, match="compiling haarn_int8.c"):
+        codegen.compile_object(tmp_path, tmp_path)

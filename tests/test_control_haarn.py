@@ -1,0 +1,101 @@
+"""Guard of the HAARN controller and the controllers' closed-loop behaviour (short runs, stand-in models)."""
+import time
+
+import numpy as np
+import pytest
+
+from pipeline import scenarios as S
+from pipeline.control import Observation
+from pipeline.control.haarn import GuardConfig, HaarnController, TrainingRange
+from pipeline.control.lookup import LookupTableController
+from pipeline.control.oracle import OracleController
+from pipeline.control.pid import PidController
+from pipeline.physics import atmosphere, plant
+from pipeline.physics.params import PlantParams
+
+P = PlantParams()
+T_MISSION = 50 * 9.80665 / 6
+RANGE = TrainingRange(np.array([-100, -30, 40000, 0, 0, 0, -30.]), np.array([6000, 40, 102000, 100, 100, 6000, 150.]),
+                      (1000, 5000), (0, 30), (20, 80))
+
+
+def physics_standin(x):
+    """Test stand-in for HAARN: the best-ETE point of the plant for the mission thrust at the sensed air."""
+    x = np.atleast_2d(x)
+    rho = atmosphere.air_density(x[:, 2], x[:, 1], x[:, 3])
+    op = plant.best_pitch_for_thrust(np.full(len(x), T_MISSION), rho, x[:, 1], x[:, 6], 44.4, P,
+                                     pitch_grid_deg=np.arange(0, 30.1, 1.0))
+    return np.stack([op.omega_rpm, op.pitch_deg, np.full(len(x), 70.0)], 1)
+
+
+def obs(**kw):
+    base = dict(t_s=1.0, alt_m=4000.0, vz_mps=0.0, pressure_pa=61640.0, baro_temp_c=16.0, amb_temp_c=10.0, rh_pct=40.0,
+                omega_rpm=3000.0, current_a=50.0, voltage_v=44.4, motor_temp_c=40.0, thrust_demand_n=T_MISSION)
+    base.update(kw)
+    return Observation(**base)
+
+
+def ctrl(model=physics_standin, **guard):
+    return HaarnController("haarn_fp32", model, RANGE, P, 80.0, T_MISSION, GuardConfig(**guard))
+
+
+@pytest.mark.parametrize("bad, reason", [
+    (dict(amb_temp_c=np.nan), "nonfinite_input"),
+    (dict(amb_temp_c=90.0), "input_range"),
+    (dict(gps_age_s=10.0), "fusion_degraded"),
+    (dict(pressure_pa=55000.0), "fusion_degraded"),
+])
+def test_guard_falls_back_on_bad_input(bad, reason):
+    c = ctrl()
+    a = c.actuation(obs(**bad), 0.05)
+    assert c.guard.events[reason] == 1 and not c.guard.enabled
+    assert a.pitch_deg == P.vehicle.fixed_pitch_deg and a.current_limit_a == 80.0   # pure PID
+
+
+def test_guard_implausible_and_nan_output_and_slow_model():
+    c = ctrl(model=lambda x: np.array([[99999.0, 10.0, 50.0]]))
+    c.actuation(obs(), 0.05)
+    assert c.guard.events["implausible_output"] == 1
+    c = ctrl(model=lambda x: np.array([[np.nan, 10.0, 50.0]]))
+    c.actuation(obs(), 0.05)
+    assert c.guard.events["nonfinite_output"] == 1
+
+    def slow(x):
+        time.sleep(0.02)
+        return physics_standin(x)
+    c = ctrl(model=slow, deadline_ms=5.0)
+    a = c.actuation(obs(), 0.05)
+    assert c.guard.events["deadline"] == 1 and a.pitch_deg == P.vehicle.fixed_pitch_deg
+
+
+def test_guard_hysteresis_and_stale_esc():
+    c = ctrl(recover_s=1.0, stale_ticks=5)
+    c.actuation(obs(t_s=0.0, amb_temp_c=np.nan), 0.05)
+    assert not c.guard.enabled
+    c.actuation(obs(t_s=0.5, current_a=50.1), 0.05)
+    assert not c.guard.enabled                      # still recovering
+    c.actuation(obs(t_s=1.6, current_a=50.2), 0.05)
+    assert c.guard.enabled and c.active_ticks == 1
+    for k in range(7):
+        c.actuation(obs(t_s=2 + k * 0.05), 0.05)     # bit-identical ESC telemetry
+    assert c.guard.events["stale_input"] == 1
+
+
+@pytest.mark.parametrize("make", [lambda: PidController(P, 80), lambda: LookupTableController(P, 80),
+                                  lambda: ctrl(), lambda: OracleController(P, 80)])
+def test_controllers_hold_altitude_short_hover(make):
+    sc = S.Scenario("t", 4000.0, 10.0, 6.0)
+    r = S.run(sc, make(), P, 3, model_params=P)
+    assert not r.crashed, r.error
+    assert np.all(np.isfinite(r.ticks.thrust_n))
+    assert np.max(np.abs(r.ticks.alt_m - 4000.0)) < 25.0
+
+
+@pytest.mark.parametrize("kind", ["gps_outage", "baro_spike", "nan_sensor", "stuck_esc"])
+def test_fault_cases_end_in_pid_fallback_without_crash(kind):
+    sc = S.Scenario("f", 4000.0, 10.0, 6.0, faults=[S.Fault(kind, 1.5, 4.0)])
+    c = ctrl(stale_ticks=10, gps_timeout_s=2.0)
+    r = S.run(sc, c, P, 5, model_params=P)
+    assert not r.crashed, r.error
+    assert sum(r.fallback_events.values()) >= 1, r.fallback_ticks
+    assert np.max(np.abs(r.ticks.alt_m - 4000.0)) < 50.0

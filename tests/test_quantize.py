@@ -1,0 +1,152 @@
+"""INT8 post-training quantization and the integer-only numpy reference (CMSIS-NN arithmetic)."""
+from __future__ import annotations
+
+import json
+from fractions import Fraction
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline import quantize, train
+from pipeline.int8_reference import (load_int8_reference, quantize_multiplier, requantize)
+from pipeline.model import INPUT_COLUMNS
+
+
+@pytest.fixture(autouse=True)
+def _mlflow_env(tmp_path, monkeypatch):
+    monkeypatch.setenv("MLFLOW_DISABLE_TELEMETRY", "true")
+    monkeypatch.setenv("HAARN_MLFLOW_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+
+
+@pytest.fixture(scope="module")
+def stage(tmp_path_factory):
+    """Train (no tracking) and quantize a small model on synthetic data; return (root, splits, metrics)."""
+    root = tmp_path_factory.mktemp("repo")
+    splits = train.synthetic_dataset(4000, seed=9)
+    params = {"seed": 389, "train": {"epochs": 6, "batch_size": 128}, "quantize": {}}
+    train.run_stage(root, params, splits=splits, track=False)
+    metrics = quantize.run_stage(root, params, splits=splits, track=False)
+    return root, splits, metrics
+
+
+def _exact_requantize(acc: int, mult: int, shift: int) -> int:
+    """Big-integer model of arm_nn_requantize: round-half-up high multiply, then round-half-away shift."""
+    left, right = max(shift, 0), max(-shift, 0)
+    high = (acc * (1 << left) * mult + (1 << 30)) >> 31
+    if right == 0:
+        return high
+    q = Fraction(high, 1 << right)
+    mag = abs(q)
+    r = int(mag) + (1 if mag - int(mag) >= Fraction(1, 2) else 0)
+    return r if q >= 0 else -r
+
+
+def test_quantize_multiplier_represents_real_value():
+    rng = np.random.default_rng(0)
+    real = np.concatenate([rng.uniform(1e-5, 0.999, 500), [0.5, 0.25, 1.0, 1.7]])
+    m, s = quantize_multiplier(real)
+    assert np.all((m >= 2 ** 30) & (m < 2 ** 31 - 0) | (m == 0))
+    np.testing.assert_allclose(m.astype(np.float64) * 2.0 ** (s.astype(np.float64) - 31), real, rtol=2 ** -30)
+
+
+def test_requantize_matches_big_integer_model():
+    rng = np.random.default_rng(1)
+    acc = rng.integers(-2_000_000, 2_000_000, 3000).astype(np.int32)
+    acc[:6] = [0, 1, -1, 2 ** 20, -(2 ** 20), 12345]
+    m, s = quantize_multiplier(rng.uniform(1e-4, 0.9, acc.size))
+    got = requantize(acc, m, s)
+    exp = np.array([_exact_requantize(int(a), int(mm), int(ss)) for a, mm, ss in zip(acc, m, s)])
+    np.testing.assert_array_equal(got, exp)
+    # and it is the real product to within one unit: double rounding (high multiply, then shift) can add
+    # up to 0.5 + 0.5 (CMSIS-NN's default; CMSIS_NN_USE_SINGLE_ROUNDING would give 0.5)
+    real = m.astype(np.float64) * 2.0 ** (s.astype(np.float64) - 31)
+    err = np.abs(got - acc * real)
+    assert err.max() < 1.0 and np.mean(err <= 0.5 + 1e-9) > 0.7
+
+
+def test_quantized_model_structure(stage):
+    root, _, _ = stage
+    tq = quantize.load_torch_int8(root / "models/haarn_int8")
+    names = {n: type(m).__name__ for n, m in tq.qcore.named_children()}
+    assert names["fc1"] == names["fc2"] == names["fc3"] == "LinearReLU"
+    assert names["out"] == "Linear" and names["bn1"] == names["bn3"] == "Identity"
+    w = tq.qcore.fc1.weight()
+    assert w.qscheme() in (torch.per_channel_symmetric, torch.per_channel_affine)
+    assert w.q_per_channel_scales().numel() == 128 and torch.all(w.q_per_channel_zero_points() == 0)
+
+
+def test_metrics_contract_and_int8_close_to_fp32(stage):
+    root, _, m = stage
+    saved = json.loads((root / "reports/metrics/quantize.json").read_text())
+    assert saved == json.loads(json.dumps(m))
+    for key in ("fp32", "int8", "params", "weight_bytes_int8", "flash_bytes", "ram_bytes", "macs",
+                "c_vs_numpy_bit_identical", "int8_vs_torch_max_abs_diff"):
+        assert key in saved
+    for group in ("fp32", "int8"):
+        assert set(saved[group]) >= {"omega_rmse_rpm", "pitch_rmse_deg", "current_limit_rmse_a",
+                                     "thermal_violation_rate"}
+    assert saved["weight_bytes_int8"] == 11_232 and saved["macs"] == 11_232
+    assert saved["params"] == 11_779 and saved["params_folded"] == 11_459
+    assert saved["flash_bytes"] > saved["weight_bytes_int8"] and 0 < saved["ram_bytes"] < 4096
+    # INT8 costs at most ~two output codes of RMSE over FP32 (one code = output_lsb)
+    lsb = saved["output_lsb"]
+    assert saved["int8"]["omega_rmse_rpm"] <= saved["fp32"]["omega_rmse_rpm"] + 2 * lsb["omega_rpm"]
+    assert saved["int8"]["pitch_rmse_deg"] <= saved["fp32"]["pitch_rmse_deg"] + 2 * lsb["pitch_deg"]
+    assert saved["int8"]["current_limit_rmse_a"] <= saved["fp32"]["current_limit_rmse_a"] + 2.0
+    report = (root / "reports/quantization.md").read_text()
+    assert "1.2 MB" in report and "11,459" in report and "cannot be this network" in report
+
+
+def test_integer_reference_against_torch_quantized(stage):
+    root, splits, _ = stage
+    ref = load_int8_reference(root / "models/haarn_int8")
+    tq = quantize.load_torch_int8(root / "models/haarn_int8")
+    x = splits["test"][list(INPUT_COLUMNS)].to_numpy(np.float32)
+    xq_ref, yq_ref = ref.codes(x)
+    xq_t, yq_t = tq.codes(x)
+    in_diff = np.abs(xq_ref.astype(int) - xq_t.astype(int))
+    out_diff = np.abs(yq_ref.astype(int) - yq_t.astype(int))
+    assert in_diff.max() <= 1 and np.mean(in_diff == 0) > 0.99
+    assert out_diff.max() <= quantize.TORCH_CODE_TOLERANCE
+    assert np.mean(out_diff == 0) > 0.9
+    y_ref, y_t = ref(x), tq(x)
+    lsb = ref.model.output_gain
+    assert np.all(np.abs(y_ref[:, :2] - y_t[:, :2]) <= quantize.TORCH_CODE_TOLERANCE * lsb + 1e-3)
+
+
+def test_int8_reference_outputs(stage):
+    root, splits, _ = stage
+    ref = load_int8_reference(root / "models/haarn_int8")
+    x = splits["test"][list(INPUT_COLUMNS)].to_numpy()
+    y = ref(x)
+    assert y.shape == (len(x), 3) and y.dtype == np.float64
+    assert np.all((y[:, 2] >= 10.0) & (y[:, 2] <= 80.0))
+    np.testing.assert_array_equal(ref(x[:1]), y[:1])                  # row-independent
+    extreme = np.array([[np.nan, 1e9, -1e9, np.inf, -np.inf, 0.0, 1e30]])
+    assert np.all(np.isfinite(ref(extreme)))                          # saturates, never overflows
+    with pytest.raises(FileNotFoundError, match="haarn_int8.npz"):
+        load_int8_reference(root / "missing")
+
+
+def test_quantize_logs_child_run_of_training(tmp_path):
+    from mlflow import MlflowClient
+
+    root = tmp_path / "repo"
+    root.mkdir()
+    splits = train.synthetic_dataset(1200, seed=2)
+    params = {"seed": 389, "train": {"epochs": 2, "batch_size": 128}, "quantize": {"check_c": False}}
+    train.run_stage(root, params, splits=splits)
+    quantize.run_stage(root, params, splits=splits)
+    parent = json.loads((root / "models/haarn_run.json").read_text())["run_id"]
+    client = MlflowClient()
+    exp = client.get_run(parent).info.experiment_id
+    children = client.search_runs([exp], filter_string=f"tags.mlflow.parentRunId = '{parent}'")
+    assert len(children) == 1
+    child = children[0]
+    assert child.data.tags["stage"] == "quantize"
+    assert "int8.omega_rmse_rpm" in child.data.metrics and "fp32.omega_rmse_rpm" in child.data.metrics
+    arts = {a.path for a in client.list_artifacts(child.info.run_id, "haarn_int8")}
+    assert {"haarn_int8/haarn_int8.c", "haarn_int8/haarn_int8.h", "haarn_int8/haarn_int8.npz"} <= arts
+    top = {a.path for a in client.list_artifacts(child.info.run_id)}
+    assert {"quantize.json", "quantization.md"} <= top
