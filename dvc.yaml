@@ -10,8 +10,117 @@ stages:
 
   simulate:
     cmd: python -m pipeline.simulate
-    deps: [pipeline/sim, pipeline/physics, pipeline/simulate.py]
+    deps: [pipeline/sim, pipeline/physics, pipeline/simulate.py, pipeline/truth.py]
     params: [seed, simulation]
     outs: [data/raw/sim, data/truth]
     metrics:
       - reports/metrics/simulate.json: {cache: false}
+
+  # One stage per campaign: a campaign whose files cannot be read fails alone; the others go on.
+  ingest:
+    foreach: ${campaigns}
+    do:
+      cmd: python -m pipeline.ingest --campaign ${key}
+      deps:
+        - pipeline/io
+        - pipeline/ingest.py
+        - schemas
+        - ${item.raw}
+      params:
+        - campaigns.${key}
+      outs:
+        - data/interim/${key}/streams
+        - data/interim/${key}/ingest
+
+  train:
+    cmd: python -m pipeline.train
+    deps: [pipeline/model.py, pipeline/train.py, data/processed/dataset]
+    params: [seed, train]
+    outs:
+      - models/haarn_fp32.pt
+      - models/haarn_run.json: {cache: false}
+    metrics:
+      - reports/metrics/train.json: {cache: false}
+    plots:
+      - reports/figures/train: {cache: false}
+
+  quantize:
+    cmd: python -m pipeline.quantize
+    deps: [pipeline/model.py, pipeline/quantize.py, pipeline/int8_reference.py, pipeline/codegen,
+           models/haarn_fp32.pt, models/haarn_run.json, data/processed/dataset]
+    params: [seed, quantize]
+    outs:
+      - models/haarn_int8
+      - reports/quantization.md: {cache: false}
+    metrics:
+      - reports/metrics/quantize.json: {cache: false}
+
+  prepare:
+    foreach: ${campaigns}
+    do:
+      cmd: python -m pipeline.prepare --campaign ${key}
+      deps:
+        - pipeline/align.py
+        - pipeline/resample.py
+        - pipeline/filters.py
+        - pipeline/prepare.py
+        - data/interim/${key}/streams
+      params:
+        - campaigns.${key}
+        - align
+        - filters
+      outs:
+        - data/interim/${key}/aligned.parquet
+        - data/interim/${key}/prepare
+
+  # The report reads data/truth/<id> when it exists (simulated campaigns); it is not a declared dependency:
+  # real campaigns have none, and truth only changes with the raw data, which reruns this stage anyway.
+  fuse:
+    foreach: ${campaigns}
+    do:
+      cmd: python -m pipeline.fuse --campaign ${key}
+      deps:
+        - pipeline/fusion.py
+        - pipeline/fuse.py
+        - pipeline/quality_report.py
+        - data/interim/${key}/aligned.parquet
+        - data/interim/${key}/prepare
+        - data/interim/${key}/streams
+      params:
+        - campaigns.${key}
+        - fusion
+        - align
+        - filters
+      outs:
+        - data/interim/${key}/fused.parquet
+        - data/interim/${key}/fuse
+        - reports/quality/${key}.md:
+            cache: false
+        - reports/quality/${key}:
+            cache: false
+
+  fusion_summary:
+    cmd: python -m pipeline.fusion_summary
+    deps:
+      - pipeline/fusion_summary.py
+      - data/interim
+    params:
+      - campaigns
+    metrics:
+      - reports/metrics/fusion.json:
+          cache: false
+
+  evaluate:
+    cmd: python -m pipeline.evaluate
+    deps: [pipeline/control, pipeline/evaluate.py, pipeline/eval_report.py, pipeline/scenarios.py, pipeline/physics,
+           pipeline/sim, pipeline/fusion.py, models/haarn_fp32.pt, models/haarn_int8, models/plant_calibrated.json]
+    params: [evaluate, seed, fusion]
+    outs:
+      - reports/evaluation.md: {cache: false}
+      - reports/figures/evaluation: {cache: false}
+    metrics:
+      - reports/metrics/evaluate.json: {cache: false}
+    plots:
+      - reports/evaluation/fig6_by_altitude.csv: {x: alt_m, y: ete_g_per_w, cache: false}
+      - reports/evaluation/fig5ab_step.csv: {x: t_s, y: thrust_n, cache: false}
+      - reports/evaluation/fig5c_thermal.csv: {x: t_s, y: surface_meas_c, cache: false}

@@ -1,0 +1,73 @@
+"""Stage ``fuse``: aligned 20 Hz frame -> the paper's EKF (``pipeline.fusion``) -> H_fusion.
+
+``python -m pipeline.fuse --campaign ID`` reads ``data/interim/<id>/aligned.parquet`` and writes
+``data/interim/<id>/fused.parquet`` (one row per tick: aligned + ``alt_baro_m, alt_fused_m, vz_mps,
+az_mps2``, plus ``baro_bias_m, gps_used``), ``data/interim/<id>/fuse/metrics.json`` and the quality report
+``reports/quality/<id>.md`` with its figures in ``reports/quality/<id>/``. The fusion itself never sees the
+simulator's truth; the report (``pipeline.quality_report``) compares with it where a campaign has one.
+Params: ``fusion`` (overridden per campaign by ``campaigns.<id>.fusion``).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+import pandas as pd
+
+from . import atomicio
+from .config import Paths, load_params
+from .fusion import FusionError, FusionParams, run_ekf
+
+
+def fusion_params(params: dict[str, Any], campaign: str) -> FusionParams:
+    entry = (params.get("campaigns") or {}).get(campaign) or {}
+    return FusionParams.from_dict({**(params.get("fusion") or {}), **(entry.get("fusion") or {})})
+
+
+def fuse_frame(aligned: pd.DataFrame, params: dict[str, Any], campaign: str) -> tuple[pd.DataFrame, dict]:
+    """Pure part of the stage: the fused frame and the filter's counts."""
+    return run_ekf(aligned, fusion_params(params, campaign))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m pipeline.fuse", description=__doc__.splitlines()[0])
+    ap.add_argument("--campaign", required=True)
+    args = ap.parse_args(argv)
+    paths = Paths()
+    params = load_params()
+    cid = args.campaign
+    if cid not in (params.get("campaigns") or {}):
+        print(f"fuse: campaign {cid!r} is not under 'campaigns' in params.yaml", file=sys.stderr)
+        return 2
+    interim = paths.interim(cid)
+    src = interim / "aligned.parquet"
+    if not src.is_file():
+        print(f"fuse {cid}: {src} missing (run `python -m pipeline.prepare --campaign {cid}`)", file=sys.stderr)
+        return 1
+    try:
+        fused, counts = fuse_frame(pd.read_parquet(src), params, cid)
+    except (FusionError, ValueError) as exc:
+        print(f"fuse {cid}: {src}: {exc}", file=sys.stderr)
+        return 1
+    from schemas.frames import FusedFrame
+    from schemas.report import SchemaValidationError, validate
+
+    try:
+        validate(FusedFrame, fused, source=str(interim / "fused.parquet"))
+    except SchemaValidationError as exc:
+        print(f"fuse {cid}: the fused frame fails its schema, nothing written:\n{exc}", file=sys.stderr)
+        return 1
+    atomicio.write_parquet(interim / "fused.parquet", fused)
+    from . import quality_report      # the report may read truth; the fusion above never does
+
+    metrics = quality_report.write_report(cid, fused, counts, params, paths)
+    atomicio.write_json(interim / "fuse" / "metrics.json", metrics)
+    print(f"fuse {cid}: {len(fused)} ticks, GPS used {counts['gps_used_ticks']}, gated {counts['gps_gated_ticks']}; "
+          f"RMSE fused {metrics.get('rmse_fused_m')} m, GPS {metrics.get('rmse_gps_m')} m, "
+          f"baro {metrics.get('rmse_baro_m')} m")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,193 @@
+"""Stage ``prepare``: canonical streams -> clock alignment -> 20 Hz resampling -> filters -> aligned frame.
+
+``python -m pipeline.prepare --campaign ID`` reads ``data/interim/<id>/streams/*.parquet`` and writes
+``data/interim/<id>/aligned.parquet`` (CONTRACTS §6) and ``data/interim/<id>/prepare/``:
+``ledger.json`` (ticks: in = out + removed), ``ledger_streams.json`` (messages per stream, same identity),
+``alignment.json`` (clock fit per stream and channel) and ``quality.json`` (gaps, GPS gate, SOC range).
+
+Order, and why: timestamps are cleaned first (a duplicate or a corrupt stamp would distort the clock fit),
+then values (NaN rows, physical ranges), then each stream is put on the FC clock (``pipeline.align``),
+resampled onto the session grid (``pipeline.resample``), gated (GPS) and filtered (SOC) per tick
+(``pipeline.filters``). Params: ``align`` and ``filters`` sections, overridden per campaign by
+``campaigns.<id>.align`` / ``campaigns.<id>.filters``.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from . import atomicio
+from .align import AlignParams, align_stream
+from .config import Paths, load_params
+from .filters import FilterParams, gps_gate, soc_filter, timestamp_filter, value_filter
+from .ledger import Ledger
+from .resample import STREAM_COLUMNS, ResampleParams, resample_stream, session_grids
+
+#: Columns of the aligned frame, in order (CONTRACTS §6); chamber adds thrust_n, torque_nm.
+ALIGNED_COLUMNS = ["session", "t_ns", "pressure_pa", "baro_temp_c", "gps_alt_m", "hdop", "fix", "sats", "gps_ok",
+                   "amb_temp_c", "rh_pct", "battery_voltage_v", "battery_current_a", "soc_pct", "omega_rpm",
+                   "current_a", "voltage_v", "motor_temp_c", "pitch_deg"]
+CHAMBER_COLUMNS = ["thrust_n", "torque_nm"]
+#: Streams whose gap makes the tick a ``gap`` row. GPS outages are not: the EKF bridges them (gps_ok).
+GAP_EXEMPT = {"gps", "command"}
+
+
+class PrepareError(RuntimeError):
+    """A campaign whose streams cannot be prepared (named file and reason)."""
+
+
+def merged_params(params: dict[str, Any], campaign: str) -> tuple[AlignParams, ResampleParams, FilterParams]:
+    entry = (params.get("campaigns") or {}).get(campaign) or {}
+    align = {**(params.get("align") or {}), **(entry.get("align") or {})}
+    filt = {**(params.get("filters") or {}), **(entry.get("filters") or {})}
+    return AlignParams.from_dict(align), ResampleParams.from_dict(align), FilterParams.from_dict(filt)
+
+
+def load_streams(folder: Path) -> dict[str, pd.DataFrame]:
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise PrepareError(f"{folder}: streams folder missing (run the ingest stage first)")
+    out = {}
+    for path in sorted(folder.glob("*.parquet")):
+        df = pd.read_parquet(path)
+        for col in ("t_ns", "session"):
+            if col not in df.columns:
+                raise PrepareError(f"{path}: column {col!r} missing (CONTRACTS §4 canonical stream)")
+        out[path.stem] = df
+    if not out:
+        raise PrepareError(f"{folder}: no stream Parquet files")
+    return out
+
+
+def clean_and_align(streams: dict[str, pd.DataFrame], campaign: str, ap: AlignParams, fp: FilterParams,
+                    ) -> tuple[dict[str, pd.DataFrame], dict[str, Ledger], dict[str, Any]]:
+    """Per stream: timestamp and value filters (counted), then clock alignment."""
+    aligned, ledgers, report = {}, {}, {}
+    for name in sorted(streams):
+        df = streams[name]
+        led = Ledger(campaign, f"prepare:{name}").start(len(df))
+        df = timestamp_filter(df, name, led)
+        df = value_filter(df, name, fp, led)
+        if len(df):
+            df, rep = align_stream(df, name, ap)
+            # Alignment re-stamps; two messages landing on one aligned instant are one sample twice.
+            keys = ["session", *(["motor"] if "motor" in df.columns else []), "t_ns"]
+            dup = df.duplicated(keys, keep="first").to_numpy()
+            led.remove("duplicate_aligned_timestamp", int(dup.sum()))
+            df = df[~dup].reset_index(drop=True)
+        else:
+            rep = {"stream": name, "n": 0, "channels": {}, "jumps": 0, "outliers": 0}
+            led.remove("duplicate_aligned_timestamp", 0)
+        led.finish(len(df))
+        aligned[name], ledgers[name], report[name] = df, led, rep
+    return aligned, ledgers, report
+
+
+def build_aligned_frame(streams: dict[str, pd.DataFrame], campaign: str, rp: ResampleParams,
+                        fp: FilterParams, kind: str = "flight") -> tuple[pd.DataFrame, Ledger, dict[str, Any]]:
+    """Resample aligned streams to the grid, gate GPS, filter SOC; returns (frame, tick ledger, quality)."""
+    usable = {k: v for k, v in streams.items() if k in STREAM_COLUMNS and len(v)}
+    grids = session_grids(usable, rp)
+    base = pd.concat([pd.DataFrame({"session": s, "t_ns": t}) for s, t in grids.items()], ignore_index=True) \
+        if grids else pd.DataFrame({"session": [], "t_ns": np.zeros(0, np.int64)})
+    frame = base.copy()
+    gap_cols = []
+    for name in sorted(usable):
+        res = resample_stream(usable[name], name, grids, rp)
+        for c in res.columns:
+            if c not in ("session", "t_ns"):
+                frame[c] = res[c].to_numpy()
+        if name not in GAP_EXEMPT:
+            gap_cols.append(f"gap_{name}")
+    if "amb_pressure_pa" in frame.columns and "baro" not in usable:
+        frame["pressure_pa"] = frame.pop("amb_pressure_pa")     # chamber: its pressure is the ambient one
+    columns = ALIGNED_COLUMNS + (CHAMBER_COLUMNS if kind == "chamber" or "stand" in usable else [])
+    for c in columns:
+        if c not in frame.columns and c != "gps_ok":
+            frame[c] = np.nan
+    frame["gap"] = frame[gap_cols].any(axis=1) if gap_cols else False
+    frame, gps_counts = gps_gate(frame, fp)
+    led = Ledger(campaign, "prepare").start(len(frame))
+    soc = frame["soc_pct"].to_numpy(dtype=float)
+    soc_range = [float(np.nanmin(soc)), float(np.nanmax(soc))] if np.isfinite(soc).any() else None
+    frame = soc_filter(frame, fp, led, battery_present="battery" in usable)
+    if "gps" not in usable:
+        led.note("gps gate: not applicable (no gps stream)")
+    quality = {
+        "ticks_in": int(len(base)), "ticks_out": int(len(frame)), "rate_hz": rp.rate_hz,
+        "sessions": {s: int(len(t)) for s, t in grids.items()},
+        "gap_ticks": {c[4:]: int(frame[c].sum()) for c in frame.columns if c.startswith("gap_")},
+        "gap_ticks_any": int(frame["gap"].sum()),
+        "gps_gate": gps_counts, "soc_range_pct": soc_range,
+        "soc_window_pct": [fp.soc_center_pct - fp.soc_halfwidth_pct, fp.soc_center_pct + fp.soc_halfwidth_pct],
+        "streams_absent": sorted(set(STREAM_COLUMNS) - set(usable) - {"stand" if kind == "flight" else "baro"}),
+    }
+    for stream, n in quality["gap_ticks"].items():
+        led.note(f"ticks with a {stream} gap (kept, marked): {n}")
+    led.finish(len(frame))
+    extra = [c for c in frame.columns if c.startswith("gap_")]
+    keep = [c for c in columns if c in frame.columns] + ["gap"] + extra
+    frame = frame[keep]
+    frame["gps_ok"] = frame["gps_ok"].astype(bool)
+    frame["gap"] = frame["gap"].astype(bool)
+    return frame.reset_index(drop=True), led, quality
+
+
+def prepare_campaign(streams: dict[str, pd.DataFrame], params: dict[str, Any], campaign: str,
+                     ) -> dict[str, Any]:
+    """The whole stage as a pure function: returns frame, ledgers, alignment and quality reports."""
+    ap, rp, fp = merged_params(params, campaign)
+    kind = ((params.get("campaigns") or {}).get(campaign) or {}).get("kind", "flight")
+    aligned, stream_ledgers, alignment = clean_and_align(streams, campaign, ap, fp)
+    frame, ledger, quality = build_aligned_frame(aligned, campaign, rp, fp, kind)
+    return {"frame": frame, "ledger": ledger, "stream_ledgers": stream_ledgers, "alignment": alignment,
+            "quality": quality, "aligned_streams": aligned}
+
+
+def write_outputs(result: dict[str, Any], interim: Path) -> None:
+    out = Path(interim) / "prepare"
+    atomicio.write_parquet(Path(interim) / "aligned.parquet", result["frame"])
+    atomicio.write_json(out / "ledger.json", result["ledger"].to_dict())
+    atomicio.write_json(out / "ledger_streams.json", {k: v.to_dict() for k, v in result["stream_ledgers"].items()})
+    atomicio.write_json(out / "alignment.json", result["alignment"])
+    atomicio.write_json(out / "quality.json", result["quality"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m pipeline.prepare", description=__doc__.splitlines()[0])
+    ap.add_argument("--campaign", required=True)
+    args = ap.parse_args(argv)
+    paths = Paths()
+    params = load_params()
+    if args.campaign not in (params.get("campaigns") or {}):
+        print(f"prepare: campaign {args.campaign!r} is not under 'campaigns' in params.yaml", file=sys.stderr)
+        return 2
+    try:
+        streams = load_streams(paths.interim(args.campaign) / "streams")
+        result = prepare_campaign(streams, params, args.campaign)
+    except (PrepareError, ValueError) as exc:
+        print(f"prepare {args.campaign}: {exc}", file=sys.stderr)
+        return 1
+    from schemas.frames import AlignedFrame
+    from schemas.report import SchemaValidationError, validate
+
+    target = paths.interim(args.campaign) / "aligned.parquet"
+    try:
+        validate(AlignedFrame, result["frame"], source=str(target))
+    except SchemaValidationError as exc:
+        print(f"prepare {args.campaign}: the aligned frame fails its schema, nothing written:\n{exc}", file=sys.stderr)
+        return 1
+    write_outputs(result, paths.interim(args.campaign))
+    led = result["ledger"]
+    print(f"prepare {args.campaign}: {led.rows_in} ticks -> {led.rows_out} (removed {led.removed}); "
+          f"streams {', '.join(sorted(result['alignment']))}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,277 @@
+"""Per-campaign fusion quality report: ``reports/quality/<id>.md`` and its PNGs in ``reports/quality/<id>/``.
+
+Contents: the prepare ledgers (ticks and messages: in = out + removed by reason), clock alignment residuals
+per stream (estimated latency above the declared floor, p50/p99) and, on simulated campaigns, the alignment
+error against the simulator's true clocks; the HDOP histogram and GPS gate counts; the SOC range; raw
+barometric, raw GPS, fused and (where known) true altitude; and the RMSE of the fused altitude against GPS
+alone and barometer alone (the paper reports -68 % RMSE against GPS alone, §5).
+
+Validation definitions (simulated campaigns only, truth read through ``pipeline.truth``):
+
+* alignment error of a message = aligned time t̂ - true sample instant, with the true instant recovered
+  exactly from its ``publish_time`` by inverting the simulator's clock ``c(t) = t + offset + drift·1e-6·(t -
+  t_ref)``; ``alignment_p99_ms`` = p99 of |error| per stream.
+* RMSE against the true altitude interpolated at each tick, over the ticks where fused, GPS, barometer and
+  truth all have a value (the same ticks for all three). "Barometer alone" = ISA pressure altitude minus the
+  session's initial bias calibration against GPS (``pipeline.fusion.initial_bias_m``); "GPS alone" = the GPS
+  altitude at the tick, whatever its HDOP.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from . import atomicio
+from .config import Paths
+from .fusion import initial_bias_m
+
+NS_PER_S = 1_000_000_000
+
+
+def _rms(x: np.ndarray) -> float | None:
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x * x))) if len(x) else None
+
+
+def baro_alone_m(fused: pd.DataFrame, bias_init_s: float) -> np.ndarray:
+    """Barometric altitude with the session's initial GPS calibration of its bias (the 'baro alone' case)."""
+    out = np.full(len(fused), np.nan)
+    for _, ix in fused.groupby("session", sort=True).indices.items():
+        sub = fused.iloc[ix]
+        t_s = (sub["t_ns"].to_numpy(np.int64) - int(sub["t_ns"].iloc[0])) / NS_PER_S
+        b, _ = initial_bias_m(t_s, sub["alt_baro_m"].to_numpy(float), sub["gps_alt_m"].to_numpy(float),
+                              sub["gps_ok"].to_numpy(bool), bias_init_s)
+        out[ix] = sub["alt_baro_m"].to_numpy(float) - b
+    return out
+
+
+def truth_altitude_at_ticks(fused: pd.DataFrame, truth: pd.DataFrame) -> np.ndarray:
+    """True altitude interpolated at the ticks, per session (NaN outside the truth's span)."""
+    out = np.full(len(fused), np.nan)
+    if "alt_m" not in truth.columns:
+        return out
+    for sess, ix in fused.groupby("session", sort=True).indices.items():
+        tr = truth[truth["session"].astype(str) == str(sess)].sort_values("t_ns", kind="stable")
+        if len(tr) < 2:
+            continue
+        t = fused["t_ns"].to_numpy(np.int64)[ix]
+        tt = tr["t_ns"].to_numpy(np.int64)
+        v = np.interp((t - tt[0]).astype(float), (tt - tt[0]).astype(float), tr["alt_m"].to_numpy(float))
+        v[(t < tt[0]) | (t > tt[-1])] = np.nan
+        out[ix] = v
+    return out
+
+
+def altitude_errors(fused: pd.DataFrame, truth_alt: np.ndarray, bias_init_s: float) -> dict[str, Any]:
+    baro = baro_alone_m(fused, bias_init_s)
+    fz = fused["alt_fused_m"].to_numpy(float)
+    gps = fused["gps_alt_m"].to_numpy(float)
+    common = np.isfinite(fz) & np.isfinite(truth_alt) & np.isfinite(baro)
+    has_gps = np.isfinite(gps).any()
+    if has_gps:
+        common &= np.isfinite(gps)
+    out = {"rmse_ticks": int(common.sum()),
+           "rmse_fused_m": _rms((fz - truth_alt)[common]),
+           "rmse_gps_m": _rms((gps - truth_alt)[common]) if has_gps else None,
+           "rmse_baro_m": _rms((baro - truth_alt)[common]),
+           "rmse_fused_all_ticks_m": _rms(fz - truth_alt)}
+    if out["rmse_fused_m"] is not None and out["rmse_gps_m"]:
+        out["rmse_reduction_vs_gps_pct"] = 100.0 * (out["rmse_fused_m"] / out["rmse_gps_m"] - 1.0)
+    if None not in (out["rmse_fused_m"], out["rmse_gps_m"], out["rmse_baro_m"]):
+        out["fused_beats_both"] = bool(out["rmse_fused_m"] < min(out["rmse_gps_m"], out["rmse_baro_m"]))
+    return out
+
+
+def true_sample_time_ns(publish_ns: np.ndarray, clock: dict[str, Any]) -> np.ndarray:
+    """Invert ``publish = t + offset + drift·1e-6·(t - t_ref)`` for the true instant t (int64 ns)."""
+    d = float(clock.get("drift_ppm", 0.0)) * 1e-6
+    t_ref = int(clock.get("t_ref_ns", 0))
+    u = (np.asarray(publish_ns, np.int64) - t_ref - int(clock.get("offset_ns", 0))).astype(np.float64)
+    return t_ref + np.rint(u / (1.0 + d)).astype(np.int64)
+
+
+def alignment_errors_ms(aligned_streams: dict[str, pd.DataFrame], meta: dict[str, Any]) -> dict[str, dict]:
+    """Per stream: p50/p99/max of |t̂ - t_true| in ms over all messages of all sessions."""
+    sessions = meta.get("sessions", {})
+    out = {}
+    for name, df in sorted(aligned_streams.items()):
+        errs = []
+        for sess, part in df.groupby("session", sort=True):
+            clock = (sessions.get(str(sess), {}).get("clocks", {}) or {}).get(name)
+            if clock is None:
+                continue
+            t_true = true_sample_time_ns(part["t_sensor_ns"].to_numpy(np.int64), clock)
+            errs.append((part["t_ns"].to_numpy(np.int64) - t_true) / 1e6)
+        if errs:
+            e = np.abs(np.concatenate(errs))
+            out[name] = {"p50_ms": float(np.percentile(e, 50)), "p99_ms": float(np.percentile(e, 99)),
+                         "max_ms": float(e.max()), "n": int(len(e))}
+    return out
+
+
+def _figures(cid: str, fused: pd.DataFrame, truth_alt: np.ndarray | None, baro: np.ndarray, folder: Path,
+             ) -> list[str]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = []
+    sessions = list(fused["session"].astype(str).unique())
+    if sessions:
+        sess = sessions[0]
+        m = (fused["session"].astype(str) == sess).to_numpy()
+        t = (fused["t_ns"].to_numpy(np.int64)[m] - int(fused["t_ns"].to_numpy(np.int64)[m][0])) / NS_PER_S
+        fig, axes = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+        ax = axes[0]
+        ax.plot(t, fused["alt_baro_m"].to_numpy(float)[m], lw=0.6, color="tab:orange", label="raw baro (ISA)")
+        ax.plot(t, baro[m], lw=0.6, color="tab:brown", label="baro, GPS-calibrated")
+        ax.plot(t, fused["gps_alt_m"].to_numpy(float)[m], ".", ms=1.2, color="tab:green", label="raw GPS")
+        ax.plot(t, fused["alt_fused_m"].to_numpy(float)[m], lw=1.0, color="tab:blue", label="fused H_fusion")
+        if truth_alt is not None and np.isfinite(truth_alt[m]).any():
+            ax.plot(t, truth_alt[m], lw=0.8, color="k", ls="--", label="truth")
+        ax.set_ylabel("altitude [m]")
+        ax.set_title(f"{cid} / {sess}: altitude")
+        ax.legend(fontsize=7, ncol=3)
+        ax = axes[1]
+        if truth_alt is not None and np.isfinite(truth_alt[m]).any():
+            ax.plot(t, fused["gps_alt_m"].to_numpy(float)[m] - truth_alt[m], lw=0.5, color="tab:green", label="GPS - truth")
+            ax.plot(t, baro[m] - truth_alt[m], lw=0.5, color="tab:brown", label="baro - truth")
+            ax.plot(t, fused["alt_fused_m"].to_numpy(float)[m] - truth_alt[m], lw=0.8, color="tab:blue", label="fused - truth")
+            ax.set_ylabel("error [m]")
+        else:
+            ax.plot(t, fused["gps_alt_m"].to_numpy(float)[m] - fused["alt_fused_m"].to_numpy(float)[m], lw=0.5,
+                    color="tab:green", label="GPS - fused")
+            ax.set_ylabel("difference [m]")
+        ax.set_xlabel("time in session [s]")
+        ax.legend(fontsize=7, ncol=3)
+        atomicio.save_figure(folder / "altitude.png", fig)
+        names.append("altitude.png")
+    hd = fused["hdop"].to_numpy(float)
+    fig, ax = plt.subplots(figsize=(5, 3))
+    if np.isfinite(hd).any():
+        ax.hist(hd[np.isfinite(hd)], bins=40, color="tab:green")
+        ax.axvline(2.0, color="r", ls="--", lw=1, label="HDOP gate 2.0")
+        ax.legend(fontsize=7)
+    else:
+        ax.text(0.5, 0.5, "no GPS", ha="center", va="center", transform=ax.transAxes)
+    ax.set_xlabel("HDOP")
+    ax.set_ylabel("ticks")
+    ax.set_title(f"{cid}: HDOP")
+    atomicio.save_figure(folder / "hdop.png", fig)
+    names.append("hdop.png")
+    return names
+
+
+def _fmt(v: Any, nd: int = 3) -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, float):
+        return f"{v:.{nd}f}"
+    return str(v)
+
+
+def build_markdown(cid: str, metrics: dict, prepare: dict, figures: list[str]) -> str:
+    L = [f"# Fusion quality: {cid}", ""]
+    led = prepare.get("ledger")
+    if led:
+        L += ["## Ledger (20 Hz ticks)", "", f"rows in {led['rows_in']} = rows out {led['rows_out']} + removed "
+              f"{led['removed_total']}", "", "| reason | rows |", "|---|---|"]
+        L += [f"| {k} | {v} |" for k, v in led["removed"].items()]
+        L += [f"- {n}" for n in led.get("notes", [])]
+        L.append("")
+    sl = prepare.get("ledger_streams") or {}
+    if sl:
+        checks = sorted({r for d in sl.values() for r in d["removed"]})
+        reasons = [r for r in checks if any(d["removed"].get(r, 0) for d in sl.values())]
+        L += ["## Ledger (messages per stream, before resampling)", "",
+              f"Checks run (zero where not shown): {', '.join(checks)}.", "",
+              "| stream | in | out | " + " | ".join(reasons) + " |", "|---|---|---|" + "---|" * len(reasons)]
+        for s, d in sorted(sl.items()):
+            L.append(f"| {s} | {d['rows_in']} | {d['rows_out']} | " +
+                     " | ".join(str(d["removed"].get(r, 0)) for r in reasons) + " |")
+        L.append("")
+    al = prepare.get("alignment") or {}
+    if al:
+        err = metrics.get("alignment_error") or {}
+        L += ["## Clock alignment", "",
+              "Residual = estimated latency above the declared floor (ms). Error = aligned time − true sample "
+              "time (simulated campaigns).", "",
+              "| stream | method | floor ms | jumps | outliers | residual p50 | residual p99 | error p99 ms |",
+              "|---|---|---|---|---|---|---|---|"]
+        for s, r in sorted(al.items()):
+            L.append(f"| {s} | {','.join(r.get('method', []))} | {_fmt(r.get('latency_floor_ms'), 2)} | "
+                     f"{r.get('jumps', 0)} | {r.get('outliers', 0)} | {_fmt(r.get('residual_p50_ms'))} | "
+                     f"{_fmt(r.get('residual_p99_ms'))} | {_fmt((err.get(s) or {}).get('p99_ms'), 4)} |")
+        L.append("")
+    q = prepare.get("quality") or {}
+    if q:
+        g = q.get("gps_gate", {})
+        L += ["## GPS gate and SOC", "",
+              f"- GPS ticks ok {g.get('gps_ok')}, no value {g.get('no_gps_value')}, fix rejected "
+              f"{g.get('fix_rejected')}, HDOP rejected {g.get('hdop_rejected')} (rows kept, GPS update skipped)",
+              f"- EKF: GPS used {metrics.get('gps_used_ticks')}, gated (innovation) {metrics.get('gps_gated_ticks')}, "
+              f"filter restarts {metrics.get('filter_restarts')}",
+              f"- SOC range before filtering {q.get('soc_range_pct')} %, window {q.get('soc_window_pct')} %",
+              f"- gap ticks per stream: {q.get('gap_ticks')}", ""]
+    L += ["## Altitude error", ""]
+    if metrics.get("truth_available"):
+        L += ["| | RMSE vs truth [m] |", "|---|---|",
+              f"| fused (H_fusion) | {_fmt(metrics.get('rmse_fused_m'))} |",
+              f"| GPS alone | {_fmt(metrics.get('rmse_gps_m'))} |",
+              f"| barometer alone (calibrated once) | {_fmt(metrics.get('rmse_baro_m'))} |", "",
+              f"Fused vs GPS alone: {_fmt(metrics.get('rmse_reduction_vs_gps_pct'), 1)} % RMSE "
+              f"(paper: -68 % at 4000 m), over {metrics.get('rmse_ticks')} ticks.", ""]
+    else:
+        L += ["No truth for this campaign (a real one): RMSE against truth is not available.", ""]
+    L += [f"![{f}]({cid}/{f})" for f in figures]
+    return "\n".join(L) + "\n"
+
+
+def write_report(cid: str, fused: pd.DataFrame, counts: dict, params: dict, paths: Paths | None = None,
+                 ) -> dict[str, Any]:
+    """Compute the campaign's metrics, write the markdown and figures; return the metrics dict."""
+    from .fuse import fusion_params
+    from .prepare import clean_and_align, load_streams, merged_params
+
+    paths = paths or Paths()
+    interim = paths.interim(cid)
+    prepare = {}
+    for key, fname in (("ledger", "ledger.json"), ("ledger_streams", "ledger_streams.json"),
+                       ("alignment", "alignment.json"), ("quality", "quality.json")):
+        f = interim / "prepare" / fname
+        if f.is_file():
+            prepare[key] = json.loads(f.read_text(encoding="utf-8"))
+    fp = fusion_params(params, cid)
+    metrics: dict[str, Any] = {k: v for k, v in counts.items() if k != "sessions"}
+    metrics["alignment_residual_p99_ms"] = {s: r.get("residual_p99_ms") for s, r in
+                                            (prepare.get("alignment") or {}).items()}
+    metrics["alignment_p99_ms"] = {s: None for s in metrics["alignment_residual_p99_ms"]}
+    truth_alt = None
+    try:
+        from . import truth as truth_mod  # validation path only
+        meta, truth_frame = truth_mod.load_truth(cid, paths.root)
+    except Exception as exc:  # noqa: BLE001 - a real campaign has no truth: say so, carry on
+        meta, truth_frame = None, None
+        metrics["truth_note"] = str(exc)
+    metrics["truth_available"] = meta is not None
+    if meta is not None:
+        ap, _, filt = merged_params(params, cid)
+        streams_dir = interim / "streams"
+        if streams_dir.is_dir():
+            aligned, _, _ = clean_and_align(load_streams(streams_dir), cid, ap, filt)
+            err = alignment_errors_ms(aligned, meta)
+            metrics["alignment_error"] = err
+            metrics["alignment_p99_ms"] = {s: err[s]["p99_ms"] for s in err}
+        truth_alt = truth_altitude_at_ticks(fused, truth_frame)
+        metrics.update(altitude_errors(fused, truth_alt, fp.bias_init_s))
+    else:
+        metrics.update({"rmse_fused_m": None, "rmse_gps_m": None, "rmse_baro_m": None})
+    baro = baro_alone_m(fused, fp.bias_init_s)
+    fig_dir = paths.reports / "quality" / cid
+    figures = _figures(cid, fused, truth_alt, baro, fig_dir)
+    atomicio.write_text(paths.reports / "quality" / f"{cid}.md", build_markdown(cid, metrics, prepare, figures))
+    return metrics

@@ -1,0 +1,110 @@
+"""The EKF: agreement with filterpy (3-state, gating off), step == batch, gating, missing measurements."""
+import numpy as np
+import pandas as pd
+import pytest
+from filterpy.kalman import KalmanFilter
+
+from pipeline.fusion import AltitudeEKF, FusionError, FusionParams, run_ekf
+from pipeline.physics.atmosphere import isa
+
+NS = 1_000_000_000
+
+
+def _inputs(n=1500, seed=0):
+    rng = np.random.default_rng(seed)
+    h = 3000 + np.cumsum(rng.normal(0, 0.05, n))
+    zb = h + rng.normal(0, 0.3, n)
+    zg = h + rng.normal(0, 2, n)
+    zg[rng.random(n) < 0.2] = np.nan
+    return zb, zg, rng.uniform(0.7, 1.9, n), rng.uniform(0.04, 0.06, n)
+
+
+def _filterpy(p, zb, zg, hd, dts):
+    kf = KalmanFilter(dim_x=3, dim_z=2)
+    kf.x = np.array([[zb[0]], [0.0], [0.0]])          # the filter starts from the (calibrated) baro
+    kf.P = np.diag([p.p0_h_m2, p.p0_v_m2ps2, p.p0_a_m2ps4])
+    out = []
+    for i in range(len(zb)):
+        if i:
+            dt = dts[i]
+            F = np.array([[1, dt, 0.5 * dt * dt], [0, 1, dt], [0, 0, 1]])
+            kf.predict(F=F, Q=np.diag([p.q_h_m2ps, p.q_v_m2ps3, p.q_a_m2ps5]) * dt)
+        if np.isfinite(zg[i]):
+            sg = p.sigma_gps0_m * max(hd[i], p.hdop_min)
+            kf.update(np.array([[zb[i]], [zg[i]]]), R=np.diag([p.sigma_baro_m ** 2, sg * sg]),
+                      H=np.array([[1.0, 0, 0], [1.0, 0, 0]]))
+        else:
+            kf.update(np.array([[zb[i]]]), R=np.array([[p.sigma_baro_m ** 2]]), H=np.array([[1.0, 0, 0]]))
+        out.append(kf.x[:, 0].copy())
+    return np.array(out)
+
+
+def test_agrees_with_filterpy_to_1e6_m():
+    p = FusionParams(bias_mode="calibrated", gate_chi2=0.0)
+    zb, zg, hd, dts = _inputs()
+    ekf = AltitudeEKF(p)
+    ours = np.array([(ekf.step(zb[i], zg[i], hd[i], dts[i] if i else 0.0), *ekf.state[1:3])
+                     for i in range(len(zb))])
+    ref = _filterpy(p, zb, zg, hd, dts)
+    assert np.max(np.abs(ours[:, 0] - ref[:, 0])) <= 1e-6
+    assert np.max(np.abs(ours[:, 1] - ref[:, 1])) <= 1e-6
+
+
+def _frame(zb, zg, hd, dts, session="s"):
+    t = np.cumsum(np.r_[0, (dts[1:] * NS).astype(np.int64)]) + 10 * NS
+    p = isa(zb).pressure_pa
+    return pd.DataFrame({"session": session, "t_ns": t.astype(np.int64), "pressure_pa": p, "gps_alt_m": zg,
+                         "hdop": hd, "gps_ok": np.isfinite(zg)})
+
+
+@pytest.mark.parametrize("mode", ["state", "calibrated"])
+def test_batch_equals_step_by_step(mode):
+    zb, zg, hd, dts = _inputs(600, seed=2)
+    f = _frame(zb, zg, hd, dts)
+    fused, _ = run_ekf(f, {"bias_mode": mode})
+    p = FusionParams(bias_mode=mode)
+    ekf = AltitudeEKF(p, baro_bias_m=float(fused["baro_bias_m"].iloc[0]) if mode == "calibrated" else 0.0)
+    if mode == "state":   # same initial bias as the batch
+        from pipeline.fusion import initial_bias_m
+        b, _ = initial_bias_m((f["t_ns"] - f["t_ns"].iloc[0]).to_numpy() / NS, fused["alt_baro_m"].to_numpy(),
+                              zg, np.isfinite(zg), p.bias_init_s)
+        ekf = AltitudeEKF(p, baro_bias_m=b)
+    t = f["t_ns"].to_numpy()
+    steps = [ekf.step(fused["alt_baro_m"].iloc[i], zg[i] if np.isfinite(zg[i]) else np.nan, hd[i],
+                      (t[i] - t[i - 1]) / NS if i else 0.0) for i in range(len(f))]
+    assert np.allclose(steps, fused["alt_fused_m"].to_numpy(), atol=1e-9, rtol=0)
+
+
+def test_gating_rejects_gps_jump_and_recovers_after_reset():
+    zb, zg, hd, dts = _inputs(2000, seed=3)
+    zg = zb + np.random.default_rng(0).normal(0, 0.5, len(zb))
+    zg[800:900] += 15.0                      # a 5 s multipath jump
+    f = _frame(zb, zg, np.full(len(zb), 1.0), np.full(len(zb), 0.05))
+    gated, c = run_ekf(f, {"gate_chi2": 16.0})
+    free, _ = run_ekf(f, {"gate_chi2": 0.0})
+    assert c["gps_gated_ticks"] >= 90
+    err_gated = np.abs(gated["alt_fused_m"] - zb)[800:900].max()
+    err_free = np.abs(free["alt_fused_m"] - zb)[800:900].max()
+    assert err_gated < 1.5 < err_free
+    zg2 = zg.copy()
+    zg2[1000:] += 30.0                       # a permanent step: trusted again after gate_reset_s
+    g2, c2 = run_ekf(_frame(zb, zg2, np.full(len(zb), 1.0), np.full(len(zb), 0.05)), {"gate_reset_s": 5.0})
+    assert g2["gps_used"].iloc[1200:].any()
+
+
+def test_missing_measurements_and_sessions():
+    zb, zg, hd, dts = _inputs(400, seed=4)
+    f = pd.concat([_frame(zb, zg, hd, dts, "a"), _frame(zb, zg, hd, dts, "b")], ignore_index=True)
+    f.loc[10:30, "pressure_pa"] = np.nan
+    f.loc[0:5, ["pressure_pa"]] = np.nan
+    f.loc[0:5, "gps_ok"] = False
+    fused, c = run_ekf(f, {})
+    assert fused["alt_fused_m"].iloc[:6].isna().all()          # nothing to start from yet
+    assert fused["alt_fused_m"].iloc[6:].notna().all()
+    assert len(fused) == len(f) and set(c["sessions"]) == {"a", "b"}
+    bad = f.copy()
+    bad.loc[50, "t_ns"] = bad.loc[49, "t_ns"]
+    with pytest.raises(FusionError, match="row 50"):
+        run_ekf(bad, {})
+    with pytest.raises(FusionError, match="unknown keys"):
+        run_ekf(f, {"sigma_gps": 1.0})

@@ -1,0 +1,50 @@
+"""20 Hz resampling: anti-aliasing (no plain decimation), interpolation, gaps never bridged."""
+import numpy as np
+import pandas as pd
+
+from pipeline.resample import ResampleParams, grid, resample_channel, resample_stream
+
+NS = 1_000_000_000
+
+
+def test_fast_stream_is_low_passed_not_decimated():
+    p = ResampleParams()
+    t = np.arange(0, 20 * NS, NS // 100)                          # 100 Hz
+    ts = t / NS
+    tone = np.sin(2 * np.pi * 19.0 * ts)                          # 19 Hz: would alias to 1 Hz if decimated
+    ticks = grid(NS, 19 * NS, p.period_ns)
+    out, gap = resample_channel(t, {"v": tone}, ticks, "baro", p)
+    assert not gap.any()
+    assert np.std(out["v"]) < 0.05                                # -32 dB or better at 19 Hz
+    decimated = np.interp(ticks, t, tone)
+    assert np.std(decimated) > 0.5
+    slow = np.sin(2 * np.pi * 1.0 * ts)                           # 1 Hz passes
+    out, _ = resample_channel(t, {"v": slow}, ticks, "baro", p)
+    assert np.max(np.abs(out["v"] - np.sin(2 * np.pi * ticks / NS))) < 0.02
+
+
+def test_slow_stream_interpolates_and_marks_gaps():
+    p = ResampleParams(max_gap_s={"default": 0.5})
+    t = np.arange(0, 30 * NS, NS // 5)                            # 5 Hz
+    keep = ~((t > 10 * NS) & (t < 12 * NS))                       # 2 s hole
+    t = t[keep]
+    v = (t / NS) * 2.0
+    ticks = grid(0, 29 * NS, p.period_ns)
+    out, gap = resample_channel(t, {"v": v, "fix": np.full(len(t), 3.0)}, ticks, "gps", p)
+    inside = (ticks > 10 * NS + NS // 40) & (ticks < 12 * NS - NS // 40)
+    assert gap[inside].all() and np.isnan(out["v"][inside]).all()
+    assert not gap[~inside].any()
+    assert np.allclose(out["v"][~inside], ticks[~inside] / NS * 2.0)
+    assert (out["fix"][~inside] == 3.0).all()
+
+
+def test_motor_reduction_mean_and_max_and_strict_gaps():
+    p = ResampleParams()
+    t = np.arange(0, 5 * NS, NS // 10)
+    df = pd.concat([pd.DataFrame({"t_ns": t, "session": "s", "motor": m, "temp_c": 40.0 + m}) for m in range(3)])
+    df = df[~((df["motor"] == 1) & (df["t_ns"] > 2 * NS) & (df["t_ns"] < 3 * NS))]
+    ticks = grid(0, 4 * NS, p.period_ns)
+    out = resample_stream(df, "motor_temp", {"s": ticks}, p)
+    ok = ~out["gap_motor_temp"].to_numpy()
+    assert (out.loc[ok, "motor_temp_c"] == 42.0).all()
+    assert out.loc[~ok, "motor_temp_c"].isna().all() and (~ok).sum() > 10
