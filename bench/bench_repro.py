@@ -26,9 +26,10 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from pipeline.config import real_data_dir
 
 ROOT = Path(__file__).resolve().parents[1]
-REAL_ULOG = Path("/work/shared/data/real/px4-ulog/pyulog_sample_log_small_REAL_cubeorange_vtol.ulg")
+REAL_ULOG = real_data_dir() / "px4-ulog" / "pyulog_sample_log_small_REAL_cubeorange_vtol.ulg"
 #: Never copied: the environment, data and stores a clean clone does not have.
 EXCLUDE_TOP = {".venv", "data", "mlflow.db", "mlflow.db-journal", "mlruns", ".git", "models", "reports",
                ".pytest_cache", ".numba_cache", "tmp", "dvc.lock"}

@@ -77,3 +77,22 @@ class Paths:
     @property
     def figures(self) -> Path:
         return self.root / "reports" / "figures"
+
+
+def shared_dir() -> Path:
+    """The team's read-only ``shared/`` folder (reference docs, real sample logs), beside the checkout.
+
+    ``HAARN_SHARED`` overrides it; CI lays a copy of ``shared/`` next to the clone, as on a developer's machine.
+    """
+    env = os.environ.get("HAARN_SHARED")
+    if env:
+        return Path(env).resolve()
+    for candidate in (repo_root().parent / "shared", Path(__file__).resolve().parents[2] / "shared"):
+        if candidate.is_dir():
+            return candidate
+    return repo_root().parent / "shared"
+
+
+def real_data_dir() -> Path:
+    """``shared/data/real``: small real PX4, ArduPilot and test-stand files for the reader tests."""
+    return shared_dir() / "data" / "real"

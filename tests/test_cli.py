@@ -15,15 +15,17 @@ import yaml
 
 from pipeline import campaigns as reg
 from pipeline import cli
+from pipeline.config import real_data_dir
 
 ROOT = Path(__file__).resolve().parents[1]
-REAL = Path("/work/shared/data/real")
+REAL = real_data_dir()
 CUBE = REAL / "px4-ulog" / "pyulog_sample_log_small_REAL_cubeorange_vtol.ulg"
 SITL = REAL / "px4-ulog" / "pyulog_sample_px4_events_SITL.ulg"
 BIN = REAL / "ardupilot-dataflash" / "pymavlink_test_REAL_fragment.BIN"
 STAND = REAL / "test-stand-csv"
 
-needs_real = pytest.mark.skipif(not REAL.is_dir(), reason="../shared/data/real/ not present")
+assert REAL.is_dir(), f"the real sample logs are missing: {REAL} (set HAARN_SHARED to the shared/ folder)"
+needs_real = pytest.mark.usefixtures()
 
 
 @pytest.fixture

@@ -11,8 +11,9 @@ from pipeline.ingest import ingest_campaign
 from pipeline.io import load_manifest, propose_manifest
 from pipeline.io.dataflash import read_dataflash
 from pipeline.io.ulog import read_ulog
+from pipeline.config import real_data_dir
 
-REAL = Path("/work/shared/data/real")
+REAL = real_data_dir()
 CUBE = "pyulog_sample_log_small_REAL_cubeorange_vtol.ulg"
 SITL = "pyulog_sample_px4_events_SITL.ulg"
 BIN = "pymavlink_test_REAL_fragment.BIN"

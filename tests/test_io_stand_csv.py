@@ -7,8 +7,9 @@ import yaml
 
 from pipeline.io import load_manifest, propose_manifest
 from pipeline.io.stand_csv import StandCsvError, decode_text, read_stand_csv
+from pipeline.config import real_data_dir
 
-REAL = Path("/work/shared/data/real/test-stand-csv")
+REAL = real_data_dir() / "test-stand-csv"
 G0 = 9.80665
 
 

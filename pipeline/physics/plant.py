@@ -14,7 +14,7 @@ with the masks
 
 Dynamics (:func:`step`, all rotors at once, dt = 0.005-0.01 s):
 
-    V_bus = OCV(SOC) - R_pack I_bus(previous step)         (the algebraic loop is broken by one step)
+    V_bus = OCV(SOC) - R_pack I_bus(V_bus)      (solved by Newton, seeded with the previous step's current)
     V_m = duty V_bus;  I = clip((V_m - Kt omega)/R(T_m), 0, I_lim)
         the ESC's current limit I_lim = min(command, ESC hardware) lowers the effective duty; the lower
         clip is a non-regenerative ESC (free-wheeling)
@@ -25,16 +25,19 @@ Dynamics (:func:`step`, all rotors at once, dt = 0.005-0.01 s):
     SOC: coulomb counting of I_bus;  m dv_z/dt = sum T cos(tilt) - m g - drag (vehicle.py)
 
 Outputs of a step are evaluated at the state at the start of the step (the currents that drove it).
+:func:`step` runs one compiled kernel (:mod:`._step_kernel`) and accepts leading batch axes (independent
+vehicles); ``_step_reference`` is the same step in numpy for one vehicle, against which it is tested.
 """
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
-from . import atmosphere, battery, esc, motor, rotor, thermal, vehicle
+from . import _step_kernel, atmosphere, battery, esc, motor, rotor, thermal, vehicle
 from .params import G0_MPS2, PlantParams, RotorParams
 
 
@@ -146,7 +149,8 @@ def best_pitch_for_thrust(thrust_n, density_kgm3, temp_c, motor_temp_c, bus_volt
 # ----------------------------------------------------------------------------------------- dynamics
 @dataclass(frozen=True)
 class PlantState:
-    """Per-rotor arrays (shape (n_rotors,)) and vehicle/battery scalars."""
+    """Per-rotor arrays (shape (n_rotors,)) and vehicle/battery scalars; for a batch of vehicles in
+    :func:`step`, shapes (*B, n_rotors) and B."""
 
     omega_rpm: np.ndarray
     pitch_deg: np.ndarray
@@ -249,9 +253,9 @@ def _solve_bus_voltage(state: PlantState, duty, back_emf, r_w, i_lim, params: Pl
     return v
 
 
-def step(state: PlantState, command: Command, environment: Environment, dt_s: float,
-         params: PlantParams) -> tuple[PlantState, StepOutputs]:
-    """Advance the plant by ``dt_s`` seconds (see the module docstring for the equations)."""
+def _step_reference(state: PlantState, command: Command, environment: Environment, dt_s: float,
+                    params: PlantParams) -> tuple[PlantState, StepOutputs]:
+    """Numpy reference of :func:`step` for one vehicle (the compiled kernel is tested against it)."""
     mp, rp, ep, tp, vp = params.motor, params.rotor, params.esc, params.thermal, params.vehicle
     n = vp.n_rotors
     omega_rpm = np.asarray(state.omega_rpm, dtype=float)
@@ -316,6 +320,170 @@ def step(state: PlantState, command: Command, environment: Environment, dt_s: fl
                       loads.torque_nm * omega, p_motor_loss, esc_loss, loads.tip_mach, loads.stalled,
                       v_bus, bus_current, p_elec, total_thrust, az)
     return new_state, out
+
+
+# the kernel's input rows (pipeline/physics/_step_kernel.py R_* and V_* order), named for error messages
+_ROTOR_FIELDS = ("state.omega_rpm", "state.pitch_deg", "state.motor_temp_c", "state.esc_temp_c", "command.duty",
+                 "command.pitch_cmd_deg", "command.current_limit_a")
+_VEHICLE_FIELDS = ("state.soc_frac", "state.alt_m", "state.vz_mps", "state.bus_current_a", "state.ground_alt_m",
+                   "environment.density_kgm3", "environment.temp_c", "environment.gust_mps", "command.tilt_deg")
+_kernel = None          # the verified compiled kernel (chosen on the first call, see _verified_kernel)
+
+
+def step(state: PlantState, command: Command, environment: Environment, dt_s: float,
+         params: PlantParams) -> tuple[PlantState, StepOutputs]:
+    """Advance the plant by ``dt_s`` seconds (see the module docstring for the equations).
+
+    Batches: the per-rotor fields (``PlantState.omega_rpm, pitch_deg, motor_temp_c, esc_temp_c`` and
+    ``Command.duty, pitch_cmd_deg, current_limit_a``) may carry leading batch axes, shape (*B, n_rotors)
+    (scalars and (n_rotors,) arrays broadcast), and the per-vehicle fields (the state's scalars, the
+    ``Environment`` fields, ``Command.tilt_deg``) may be arrays of shape B. Each batch element is an
+    independent vehicle with the same ``params`` and ``dt_s``. The per-rotor outputs then have shape
+    (*B, n_rotors) and the per-vehicle ones shape B; without batch axes they are (n_rotors,) arrays and
+    Python floats, as in the reference. ``time_s`` and ``ground_alt_m`` pass through as given.
+
+    Implementation: one compiled kernel (:mod:`._step_kernel`) over all vehicles and rotors, equal to the
+    numpy reference ``_step_reference`` within 1e-9 (tested). Its cost is the BEMT, ~6 us per rotor (see
+    :mod:`.rotor`), plus ~10 us of Python per call, so batching vehicles amortises the per-call part.
+    """
+    kc = _step_kernel.constants_for(params)
+    n = kc.n_rotors
+    rotor_vals = [state.omega_rpm, state.pitch_deg, state.motor_temp_c, state.esc_temp_c,
+                  command.duty, command.pitch_cmd_deg, command.current_limit_a]
+    vehicle_vals = [state.soc_frac, state.alt_m, state.vz_mps, state.bus_current_a, state.ground_alt_m,
+                    environment.density_kgm3, environment.temp_c, environment.gust_mps, command.tilt_deg]
+    batch = _batch_shape(rotor_vals, vehicle_vals)
+    rot_in = np.empty((_step_kernel.N_ROT_IN,) + batch + (n,))
+    for i, value in enumerate(rotor_vals):
+        try:
+            rot_in[i] = value
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"plant.step: {_ROTOR_FIELDS[i]} of shape {np.shape(value)} does not broadcast to "
+                             f"the (batch..., n_rotors) shape {batch + (n,)}: {exc}") from None
+    if batch:
+        veh_in = np.empty((_step_kernel.N_VEH_IN,) + batch)
+        for i, value in enumerate(vehicle_vals):
+            try:
+                veh_in[i] = value
+            except (ValueError, TypeError) as exc:
+                raise ValueError(f"plant.step: {_VEHICLE_FIELDS[i]} of shape {np.shape(value)} does not "
+                                 f"broadcast to the batch shape {batch}: {exc}") from None
+        m_veh = veh_in[0].size
+        rot_flat = rot_in.reshape(_step_kernel.N_ROT_IN, m_veh * n)
+    else:
+        try:
+            veh_in = np.array(vehicle_vals, dtype=float)
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"plant.step: the vehicle-level fields {_VEHICLE_FIELDS} must be numbers: "
+                             f"{exc}") from None
+        rot_flat = rot_in
+    try:
+        dt = float(dt_s)
+    except (TypeError, ValueError):
+        raise ValueError(f"plant.step: dt_s must be a scalar number of seconds, got {dt_s!r}") from None
+    rot_out = np.empty((_step_kernel.N_ROT_OUT,) + batch + (n,))
+    flag_out = np.empty((2,) + batch + (n,), dtype=np.bool_)
+    veh_out = np.empty((_step_kernel.N_VEH_OUT,) + batch)
+    kernel = _kernel if _kernel is not None else _verified_kernel()
+    if batch:
+        kernel(rot_flat, veh_in.reshape(-1), dt, n, kc.prm, kc.ocv_soc, kc.ocv_cell_v, kc.stations, kc.bemt,
+               rot_out.reshape(_step_kernel.N_ROT_OUT, -1), flag_out.reshape(2, -1), veh_out.reshape(-1))
+        v_bus, i_bus, p_elec, thrust_total, az, soc, alt, vz = veh_out
+    else:
+        kernel(rot_flat, veh_in, dt, n, kc.prm, kc.ocv_soc, kc.ocv_cell_v, kc.stations, kc.bemt, rot_out,
+               flag_out, veh_out)
+        v_bus, i_bus, p_elec, thrust_total, az, soc, alt, vz = veh_out.tolist()
+    new_state = PlantState(rot_out[0], rot_out[1], rot_out[2], rot_out[3], soc, alt, vz, state.time_s + dt_s,
+                           i_bus, state.ground_alt_m)
+    out = StepOutputs(rot_out[4], rot_out[5], rot_out[6], rot_out[7], rot_out[8], flag_out[0], rot_out[9],
+                      rot_out[10], rot_out[11], rot_out[12], flag_out[1], v_bus, i_bus, p_elec, thrust_total, az)
+    return new_state, out
+
+
+def _batch_shape(rotor_vals: list, vehicle_vals: list) -> tuple:
+    """Leading batch shape B: the per-rotor fields' shapes without their rotor axis and the per-vehicle
+    fields' shapes, broadcast together (() for a single vehicle). Lists and tuples become arrays in place."""
+    shapes = []
+    for vals, rotor_axis in ((rotor_vals, 1), (vehicle_vals, 0)):
+        for i, value in enumerate(vals):
+            kind = type(value)
+            if kind is float or kind is int:        # the common case, decided without numpy calls
+                continue
+            if kind is list or kind is tuple:
+                value = vals[i] = np.asarray(value, dtype=float)
+            ndim = getattr(value, "ndim", 0)
+            if ndim > rotor_axis:
+                shapes.append(value.shape[:ndim - rotor_axis])
+    if not shapes:
+        return ()
+    try:
+        return tuple(np.broadcast_shapes(*shapes))
+    except ValueError:
+        raise ValueError(f"plant.step: the batch shapes of the state/command/environment fields do not "
+                         f"broadcast: {shapes}") from None
+
+
+def _verified_kernel():
+    """The compiled step kernel, checked once per process against the numpy reference.
+
+    numba's on-disk cache of the kernel is keyed on _step_kernel.py only, so an edit of rotor.py's BEMT
+    would leave a stale cached kernel; and the kernel repeats the part formulas of motor/esc/battery/
+    thermal/vehicle. If the cached kernel disagrees with the reference, a freshly compiled one is tried
+    (stale cache: warn and use it); if that disagrees too, the kernel and the part modules have diverged
+    and this raises rather than simulate with different physics.
+    """
+    global _kernel
+    cached = _step_kernel.step_kernel
+    if _kernel_agrees(cached):
+        _kernel = cached
+        return _kernel
+    fresh = _step_kernel.fresh_kernel()
+    if _kernel_agrees(fresh):
+        warnings.warn("plant.step: the on-disk numba cache of _step_kernel was stale (a physics module "
+                      "changed); using a freshly compiled kernel. Delete pipeline/physics/__pycache__/"
+                      "_step_kernel*.nb[ic] to refresh the cache.", RuntimeWarning, stacklevel=3)
+        _kernel = fresh
+        return _kernel
+    raise RuntimeError("plant.step: the compiled kernel (pipeline/physics/_step_kernel.py) disagrees with the "
+                       "numpy reference plant._step_reference: the part formulas were changed in one place "
+                       "only; update both (tests/test_physics_step_fast.py shows where)")
+
+
+def _self_check_cases():
+    """A few single-vehicle steps covering normal, current-limited, voltage-limited, free-wheeling, stalled,
+    tethered and ground-contact operation."""
+    p = PlantParams()
+    tether = p.replace(battery={"tether_voltage_v": 48.0})
+    env = Environment.isa(3000.0, gust_mps=0.7)
+    state = PlantState(np.array([2500.0, 3100.0, 800.0, 4200.0, 0.0, 2900.0]),
+                       np.array([10.0, 14.0, 3.0, 24.0, 28.0, 8.0]),
+                       np.array([40.0, 85.0, 20.0, 120.0, 5.0, 60.0]),
+                       np.array([35.0, 50.0, 15.0, 90.0, 5.0, 45.0]),
+                       0.62, 3000.5, -0.4, 1.0, 140.0, 3000.0)
+    cmd = Command(np.array([0.45, 0.95, 0.0, 1.2, 0.6, 0.5]), np.array([11.0, 30.0, -5.0, 24.0, 10.0, 8.0]),
+                  np.array([80.0, 30.0, 80.0, 200.0, 80.0, 60.0]), 7.0)
+    return [(state, cmd, env, 0.01, p), (state, cmd, env, 0.005, tether)]
+
+
+def _kernel_agrees(kernel) -> bool:
+    global _kernel
+    previous, _kernel = _kernel, kernel
+    try:
+        for state, cmd, env, dt, p in _self_check_cases():
+            fast = step(state, cmd, env, dt, p)
+            ref = _step_reference(state, cmd, env, dt, p)
+            for a, b in zip(_flatten_step(*fast), _flatten_step(*ref)):
+                if not np.allclose(a, b, rtol=1e-9, atol=1e-12, equal_nan=True):
+                    return False
+        return True
+    finally:
+        _kernel = previous
+
+
+def _flatten_step(new_state: PlantState, out: StepOutputs) -> list:
+    """The fields of a step's result as float arrays, in a fixed order (used by checks and tests)."""
+    fields = [getattr(new_state, f.name) for f in dataclasses.fields(new_state)] + list(out)
+    return [np.asarray(v, dtype=float) for v in fields]
 
 
 def replace_state(state: PlantState, **changes) -> PlantState:

@@ -1,0 +1,332 @@
+"""Compiled kernel of :func:`pipeline.physics.plant.step`: the whole closed-loop step for a batch of vehicles.
+
+The equations are those of the :mod:`pipeline.physics.plant` docstring, written out for scalars in the
+same order of operations as the numpy reference ``plant._step_reference`` (which calls the part modules
+:mod:`.motor`, :mod:`.esc`, :mod:`.battery`, :mod:`.thermal`, :mod:`.vehicle`). The rotor loads come from
+the one BEMT kernel, :func:`pipeline.physics.rotor._bemt_kernel`, called from here (not copied).
+
+Per vehicle m (rotors j = 1..n; I_bus^- is the previous step's bus current, used only as the seed):
+
+    R_w,j = R20 (1 + alpha_cu (T_m,j - 20)),   E_j = Kt omega_j,   d_j = clip(duty_j, 0, d_max)
+    V_bus: Newton on g(V) = V - OCV(SOC) + R_pack I_bus(V) = 0 from max(OCV - R_pack I_bus^-, OCV/2)
+           (at most 4 iterations, stop when |dV| < 1e-9; a tether fixes V_bus)
+    I_j = clip((d_j V_bus - E_j)/R_w,j, 0, I_lim,j),   V_m,j = E_j + I_j R_w,j (0 when I_j = 0)
+    omega_j' = max(omega_j + dt a_j/(1 - dt da_j/domega), 0)     (linearised backward Euler)
+    pitch, motor/ESC temperatures, SOC, v_z, altitude: as in the plant docstring.
+
+Why the part formulas are repeated here: the numpy part functions cannot be called from compiled code.
+The equality with the reference is guarded twice: tests/test_physics_step_fast.py (random states and
+1000-step trajectories, <= 1e-9 relative) and a once-per-process self-check in ``plant`` that falls back
+to a freshly compiled kernel (numba's on-disk cache does not notice edits to rotor.py) or raises.
+
+Layouts (all float64, C order): ``rot_in`` (N_ROT_IN, M*n) per-rotor inputs, ``rot_out`` (N_ROT_OUT, M*n),
+``flag_out`` (2, M*n) bool, with rotor j of vehicle m in column m*n + j; ``veh_in`` (N_VEH_IN*M,) and
+``veh_out`` (N_VEH_OUT*M,) per-vehicle fields, field f of vehicle m at f*M + m (flat, so that one vehicle
+needs no reshape); the field indices are the module constants below. ``prm`` is the flat parameter vector of
+:func:`flat_params` (indices ``P_*``).
+"""
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from . import rotor
+from .params import G0_MPS2, RHO0_KGM3, PlantParams
+
+# per-rotor inputs
+R_OMEGA_RPM, R_PITCH_DEG, R_MOTOR_TEMP_C, R_ESC_TEMP_C, R_DUTY, R_PITCH_CMD_DEG, R_CURRENT_LIMIT_A = range(7)
+N_ROT_IN = 7
+# per-vehicle inputs
+(V_SOC, V_ALT_M, V_VZ_MPS, V_BUS_CURRENT_A, V_GROUND_ALT_M, V_DENSITY, V_TEMP_C, V_GUST_MPS,
+ V_TILT_DEG) = range(9)
+N_VEH_IN = 9
+# per-rotor outputs (float); the bool flags are (current_limited, stalled)
+(O_OMEGA_RPM, O_PITCH_DEG, O_MOTOR_TEMP_C, O_ESC_TEMP_C, O_THRUST_N, O_TORQUE_NM, O_CURRENT_A, O_VOLTAGE_V,
+ O_DUTY, O_P_SHAFT_W, O_MOTOR_LOSS_W, O_ESC_LOSS_W, O_TIP_MACH) = range(13)
+N_ROT_OUT = 13
+F_LIMITED, F_STALLED = range(2)
+# per-vehicle outputs
+(W_BUS_VOLTAGE_V, W_BUS_CURRENT_A, W_P_ELEC_W, W_TOTAL_THRUST_N, W_AZ_MPS2, W_SOC, W_ALT_M,
+ W_VZ_MPS) = range(8)
+N_VEH_OUT = 8
+
+# flat parameter vector
+(P_KT, P_R20, P_ALPHA_CU, P_K_H, P_K_E, P_OMEGA_S, P_INERTIA, P_PITCH_MIN, P_PITCH_MAX, P_PITCH_TAU,
+ P_PITCH_RATE, P_ALPHA_STALL_DEG, P_DISK_AREA, P_R_ON, P_K_SWITCH, P_P_FIXED, P_MAX_DUTY, P_ESC_I_LIMIT,
+ P_TETHERED, P_TETHER_V, P_N_SERIES, P_R_PACK, P_CHARGE_AS, P_R_NAT, P_R_FORCED, P_M_NAT, P_M_FORCED,
+ P_N_FORCED, P_V_REF, P_C_TH, P_ESC_R_NAT, P_ESC_R_FORCED, P_ESC_C_TH, P_MASS, P_DRAG_AREA) = range(35)
+N_PRM = 35
+
+
+class KernelConstants:
+    """Everything the kernel needs from one ``PlantParams``, extracted once (see :func:`constants_for`)."""
+
+    __slots__ = ("params", "prm", "ocv_soc", "ocv_cell_v", "stations", "bemt", "n_rotors")
+
+    def __init__(self, params: PlantParams):
+        self.params = params
+        self.prm = flat_params(params)
+        bp = params.battery
+        self.ocv_soc = np.ascontiguousarray(bp.ocv_soc, dtype=float)
+        self.ocv_cell_v = np.ascontiguousarray(bp.ocv_cell_v, dtype=float)
+        consts = rotor._kernel_constants(params.rotor)
+        if len(consts) != 21 or np.ndim(consts[3]) != 1:
+            raise RuntimeError("rotor._kernel_constants changed its layout; update the _bemt_kernel call in "
+                               "pipeline/physics/_step_kernel.py")
+        # (radius, chord, n_blades, r, dr, i75, w75, twist, ..., n_iter): the station array apart, the rest
+        # as floats (i75 and n_iter are cast back to int in the kernel)
+        self.stations = np.ascontiguousarray(consts[3], dtype=float)
+        self.bemt = np.array([float(c) for i, c in enumerate(consts) if i != 3], dtype=float)
+        self.n_rotors = int(params.vehicle.n_rotors)
+
+
+def flat_params(params: PlantParams) -> np.ndarray:
+    """The scalar parameters in the ``P_*`` order, each computed exactly as the reference computes it."""
+    mp, rp, ep, bp, tp, vp = params.motor, params.rotor, params.esc, params.battery, params.thermal, params.vehicle
+    prm = np.empty(N_PRM)
+    prm[P_KT] = mp.kt_nm_per_a
+    prm[P_R20] = mp.r20_ohm
+    prm[P_ALPHA_CU] = mp.alpha_cu_per_k
+    prm[P_K_H] = mp.k_h_nm
+    prm[P_K_E] = mp.k_e_nms
+    prm[P_OMEGA_S] = mp.friction_omega_rad_s
+    prm[P_INERTIA] = rp.inertia_kgm2 + mp.rotor_inertia_kgm2
+    prm[P_PITCH_MIN] = rp.pitch_min_deg
+    prm[P_PITCH_MAX] = rp.pitch_max_deg
+    prm[P_PITCH_TAU] = rp.pitch_tau_s
+    prm[P_PITCH_RATE] = rp.pitch_rate_deg_s
+    prm[P_ALPHA_STALL_DEG] = rp.alpha_stall_deg
+    prm[P_DISK_AREA] = rp.disk_area_m2
+    prm[P_R_ON] = ep.r_on_ohm
+    prm[P_K_SWITCH] = ep.k_switch
+    prm[P_P_FIXED] = ep.p_fixed_w
+    prm[P_MAX_DUTY] = ep.max_duty
+    prm[P_ESC_I_LIMIT] = ep.current_limit_a
+    prm[P_TETHERED] = 0.0 if bp.tether_voltage_v is None else 1.0
+    prm[P_TETHER_V] = 0.0 if bp.tether_voltage_v is None else float(bp.tether_voltage_v)
+    prm[P_N_SERIES] = bp.n_series
+    prm[P_R_PACK] = bp.r_internal_ohm / bp.n_parallel
+    prm[P_CHARGE_AS] = 3600.0 * bp.capacity_ah * bp.n_parallel
+    prm[P_R_NAT] = tp.r_nat_k_per_w
+    prm[P_R_FORCED] = tp.r_forced_k_per_w
+    prm[P_M_NAT] = tp.nat_density_exponent
+    prm[P_M_FORCED] = tp.forced_density_exponent
+    prm[P_N_FORCED] = tp.forced_velocity_exponent
+    prm[P_V_REF] = tp.v_ref_mps
+    prm[P_C_TH] = tp.c_th_j_per_k
+    prm[P_ESC_R_NAT] = tp.esc_r_nat_k_per_w
+    prm[P_ESC_R_FORCED] = tp.esc_r_forced_k_per_w
+    prm[P_ESC_C_TH] = tp.esc_c_th_j_per_k
+    prm[P_MASS] = vp.mass_kg
+    prm[P_DRAG_AREA] = vp.drag_area_m2
+    prm.flags.writeable = False
+    return prm
+
+
+_CONSTANTS: dict[int, KernelConstants] = {}
+_CONSTANTS_MAX = 256
+
+
+def constants_for(params: PlantParams) -> KernelConstants:
+    """Cached :class:`KernelConstants` of ``params``.
+
+    Keyed by ``id`` with an identity check (hashing a nested dataclass costs microseconds; the entry holds a
+    reference, so an id cannot be reused while cached). Parameters are frozen, so an entry never goes stale.
+    """
+    hit = _CONSTANTS.get(id(params))
+    if hit is not None and hit.params is params:
+        return hit
+    if not isinstance(params, PlantParams):
+        raise TypeError(f"plant.step: params must be a PlantParams, got {type(params).__name__}")
+    if len(_CONSTANTS) >= _CONSTANTS_MAX:
+        _CONSTANTS.clear()
+    consts = KernelConstants(params)
+    _CONSTANTS[id(params)] = consts
+    return consts
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _thermal_resistance(rho_ratio, v_ratio, m_nat, m_forced, n_forced, r_nat, r_forced):
+    """1/R_th = (rho/rho0)^m_nat / R_nat + (rho/rho0)^m (v/v_ref)^n / R_forced (thermal._resistance)."""
+    return 1.0 / (rho_ratio ** m_nat / r_nat + rho_ratio ** m_forced * v_ratio ** n_forced / r_forced)
+
+
+def _step_core(rot_in, veh_in, dt, n, prm, ocv_soc, ocv_cell_v, r_st, bc, rot_out, flag_out, veh_out):
+    """The step of the module docstring for M = veh_in.shape[1] vehicles of n rotors each."""
+    m_veh = veh_in.shape[0] // N_VEH_IN
+    total = m_veh * n
+    kt = prm[P_KT]
+    omega_s = prm[P_OMEGA_S]
+    k_h = prm[P_K_H]
+    k_e = prm[P_K_E]
+    inertia = prm[P_INERTIA]
+    r_pack = prm[P_R_PACK]
+    r_on = prm[P_R_ON]
+    k_sw = prm[P_K_SWITCH]
+    p_fixed = prm[P_P_FIXED]
+
+    # rotor loads of all rotors at the start-of-step state, by the rotor module's BEMT kernel
+    omega_b = np.empty(total)
+    pitch_b = np.empty(total)
+    rho_b = np.empty(total)
+    tk_b = np.empty(total)
+    climb_b = np.empty(total)
+    for m in range(m_veh):
+        rho = veh_in[V_DENSITY * m_veh + m]
+        tk = veh_in[V_TEMP_C * m_veh + m] + 273.15
+        climb = veh_in[V_VZ_MPS * m_veh + m] - veh_in[V_GUST_MPS * m_veh + m]
+        for j in range(n):
+            k = m * n + j
+            omega_b[k] = rot_in[R_OMEGA_RPM, k] * (np.pi / 30.0)
+            pitch_b[k] = rot_in[R_PITCH_DEG, k] * (np.pi / 180.0)
+            rho_b[k] = rho
+            tk_b[k] = tk
+            climb_b[k] = climb
+    thrust = rot_out[O_THRUST_N]
+    torque = rot_out[O_TORQUE_NM]
+    tip_mach = rot_out[O_TIP_MACH]
+    power = np.empty(total)
+    ct = np.empty(total)
+    cp = np.empty(total)
+    re75 = np.empty(total)
+    alpha75 = np.empty(total)
+    rotor._bemt_kernel(omega_b, pitch_b, rho_b, tk_b, climb_b, bc[0], bc[1], bc[2], r_st, bc[3], int(bc[4]),
+                       bc[5], bc[6], bc[7], bc[8], bc[9], bc[10], bc[11], bc[12], bc[13], bc[14], bc[15], bc[16],
+                       bc[17], bc[18], int(bc[19]), thrust, torque, power, ct, cp, tip_mach, re75, alpha75)
+
+    duty = np.empty(n)
+    i_lim = np.empty(n)
+    r_w = np.empty(n)
+    bemf = np.empty(n)
+    decay_pitch = 1.0 - np.exp(-dt / prm[P_PITCH_TAU])
+    max_dp = prm[P_PITCH_RATE] * dt
+    for m in range(m_veh):
+        base = m * n
+        rho = veh_in[V_DENSITY * m_veh + m]
+        t_env = veh_in[V_TEMP_C * m_veh + m]
+        for j in range(n):
+            k = base + j
+            duty[j] = min(max(rot_in[R_DUTY, k], 0.0), prm[P_MAX_DUTY])
+            i_lim[j] = min(rot_in[R_CURRENT_LIMIT_A, k], prm[P_ESC_I_LIMIT])
+            r_w[j] = prm[P_R20] * (1.0 + prm[P_ALPHA_CU] * (rot_in[R_MOTOR_TEMP_C, k] - 20.0))
+            bemf[j] = kt * omega_b[k]
+
+        # bus voltage: Newton on V - OCV + R_pack I_bus(V) (plant._solve_bus_voltage)
+        if prm[P_TETHERED] != 0.0:
+            v_bus = prm[P_TETHER_V]
+        else:
+            soc = min(max(veh_in[V_SOC * m_veh + m], 0.0), 1.0)
+            ocv = prm[P_N_SERIES] * np.interp(soc, ocv_soc, ocv_cell_v)
+            v_bus = max(ocv - r_pack * veh_in[V_BUS_CURRENT_A * m_veh + m], 0.5 * ocv)
+            for _ in range(4):
+                p_sum = 0.0
+                g_sum = 0.0
+                for j in range(n):
+                    drive = duty[j] * v_bus - bemf[j]
+                    cur = min(max(drive / r_w[j], 0.0), i_lim[j])
+                    vm = bemf[j] + cur * r_w[j] if cur > 0.0 else 0.0
+                    ic = max(cur, 0.0)
+                    p_sum += vm * cur + (ic * ic * r_on + k_sw * v_bus * ic + p_fixed)
+                    if drive > 0.0 and drive < i_lim[j] * r_w[j]:
+                        g_sum += duty[j] * duty[j] / r_w[j]
+                i_bus = p_sum / v_bus
+                slope = 1.0 + r_pack * g_sum
+                v_next = max(v_bus - (v_bus - ocv + r_pack * i_bus) / slope, 0.05 * ocv)
+                converged = abs(v_next - v_bus) < 1e-9
+                v_bus = v_next
+                if converged:
+                    break
+
+        p_elec = 0.0
+        total_thrust = 0.0
+        for j in range(n):
+            k = base + j
+            omega = omega_b[k]
+            i_free = (duty[j] * v_bus - bemf[j]) / r_w[j]
+            cur = min(max(i_free, 0.0), i_lim[j])
+            limited = i_free > i_lim[j]
+            conducting = (i_free > 0.0) and not limited
+            vm = bemf[j] + cur * r_w[j] if cur > 0.0 else 0.0
+
+            q = torque[k]
+            q_loss = k_h * np.tanh(omega / omega_s) + k_e * omega
+            accel = (kt * cur - q_loss - q) / inertia
+            sech2 = 1.0 / np.cosh(omega / omega_s) ** 2
+            g_el = kt * kt / r_w[j] if conducting else 0.0
+            d_accel = -(g_el + k_e + k_h * sech2 / omega_s + 2.0 * q / max(omega, 1.0)) / inertia
+            omega_new = max(omega + dt * accel / (1.0 - dt * d_accel), 0.0)
+
+            pitch = rot_in[R_PITCH_DEG, k]
+            pitch_cmd = min(max(rot_in[R_PITCH_CMD_DEG, k], prm[P_PITCH_MIN]), prm[P_PITCH_MAX])
+            dp = (pitch_cmd - pitch) * decay_pitch
+            pitch_new = pitch + min(max(dp, -max_dp), max_dp)
+
+            p_copper = cur * cur * r_w[j]
+            p_iron = q_loss * omega
+            p_motor_loss = p_copper + p_iron
+            ic = max(cur, 0.0)
+            esc_loss = ic * ic * r_on + k_sw * v_bus * ic + p_fixed
+
+            v_dw = np.sqrt(max(thrust[k], 0.0) / (2.0 * rho * prm[P_DISK_AREA]))
+            rho_ratio = max(rho, 1e-6) / RHO0_KGM3
+            v_ratio = max(v_dw, 0.0) / prm[P_V_REF]
+            r_th = _thermal_resistance(rho_ratio, v_ratio, prm[P_M_NAT], prm[P_M_FORCED], prm[P_N_FORCED],
+                                       prm[P_R_NAT], prm[P_R_FORCED])
+            t_ss = t_env + p_motor_loss * r_th
+            t_m = rot_in[R_MOTOR_TEMP_C, k]
+            motor_temp_new = t_ss + (t_m - t_ss) * np.exp(-dt / (r_th * prm[P_C_TH]))
+            r_esc = _thermal_resistance(rho_ratio, v_ratio, prm[P_M_NAT], prm[P_M_FORCED], prm[P_N_FORCED],
+                                        prm[P_ESC_R_NAT], prm[P_ESC_R_FORCED])
+            t_ss_e = t_env + esc_loss * r_esc
+            t_e = rot_in[R_ESC_TEMP_C, k]
+            esc_temp_new = t_ss_e + (t_e - t_ss_e) * np.exp(-dt / (r_esc * prm[P_ESC_C_TH]))
+
+            p_elec += vm * cur + esc_loss
+            total_thrust += thrust[k]
+
+            rot_out[O_OMEGA_RPM, k] = omega_new * (30.0 / np.pi)
+            rot_out[O_PITCH_DEG, k] = pitch_new
+            rot_out[O_MOTOR_TEMP_C, k] = motor_temp_new
+            rot_out[O_ESC_TEMP_C, k] = esc_temp_new
+            rot_out[O_CURRENT_A, k] = cur
+            rot_out[O_VOLTAGE_V, k] = vm
+            rot_out[O_DUTY, k] = vm / v_bus
+            rot_out[O_P_SHAFT_W, k] = q * omega
+            rot_out[O_MOTOR_LOSS_W, k] = p_motor_loss
+            rot_out[O_ESC_LOSS_W, k] = esc_loss
+            flag_out[F_LIMITED, k] = limited
+            flag_out[F_STALLED, k] = alpha75[k] * (180.0 / np.pi) > prm[P_ALPHA_STALL_DEG]
+
+        bus_current = p_elec / v_bus
+        soc = veh_in[V_SOC * m_veh + m]
+        if prm[P_TETHERED] != 0.0:
+            soc_new = soc
+        else:
+            soc_new = min(max(soc - bus_current * dt / prm[P_CHARGE_AS], 0.0), 1.0)
+        vz = veh_in[V_VZ_MPS * m_veh + m]
+        v_air = vz - veh_in[V_GUST_MPS * m_veh + m]
+        lift = total_thrust * np.cos(veh_in[V_TILT_DEG * m_veh + m] * (np.pi / 180.0))
+        drag = 0.5 * rho * prm[P_DRAG_AREA] * v_air * abs(v_air)
+        az = (lift - drag) / prm[P_MASS] - G0_MPS2
+        vz_new = vz + az * dt
+        alt_new = veh_in[V_ALT_M * m_veh + m] + vz_new * dt
+        ground = veh_in[V_GROUND_ALT_M * m_veh + m]
+        if alt_new <= ground:
+            alt_new = ground
+            vz_new = max(vz_new, 0.0)
+        veh_out[W_BUS_VOLTAGE_V * m_veh + m] = v_bus
+        veh_out[W_BUS_CURRENT_A * m_veh + m] = bus_current
+        veh_out[W_P_ELEC_W * m_veh + m] = p_elec
+        veh_out[W_TOTAL_THRUST_N * m_veh + m] = total_thrust
+        veh_out[W_AZ_MPS2 * m_veh + m] = az
+        veh_out[W_SOC * m_veh + m] = soc_new
+        veh_out[W_ALT_M * m_veh + m] = alt_new
+        veh_out[W_VZ_MPS * m_veh + m] = vz_new
+
+
+step_kernel = numba.njit(cache=True, nogil=True)(_step_core)
+
+
+def fresh_kernel():
+    """The same kernel compiled without the on-disk cache (used when the cached one is stale)."""
+    return numba.njit(cache=False, nogil=True)(_step_core)

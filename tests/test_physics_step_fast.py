@@ -1,0 +1,218 @@
+"""The compiled plant.step equals the numpy reference plant._step_reference (single vehicles, trajectories,
+batches), keeps its output types, rejects bad shapes clearly, and its once-per-process self-check works."""
+import warnings
+
+import numpy as np
+import pytest
+
+from pipeline.physics import PlantParams, _step_kernel, plant
+
+P = PlantParams()
+TETHER = P.replace(battery={"tether_voltage_v": 50.4})
+ODD = P.replace(motor={"r20_ohm": 0.041, "kv_rpm_per_v": 110.0}, battery={"n_parallel": 2, "r_internal_ohm": 0.03},
+                thermal={"c_th_j_per_k": 300.0}, vehicle={"mass_kg": 30.0})
+N = P.vehicle.n_rotors
+RTOL, ATOL = 1e-9, 1e-12
+FIELDS = [f"state.{f}" for f in ("omega_rpm", "pitch_deg", "motor_temp_c", "esc_temp_c", "soc_frac", "alt_m",
+                                 "vz_mps", "time_s", "bus_current_a", "ground_alt_m")] + \
+         [f"out.{f}" for f in plant.StepOutputs._fields]
+
+
+def assert_same(fast, ref, where=""):
+    for name, a, b in zip(FIELDS, plant._flatten_step(*fast), plant._flatten_step(*ref)):
+        assert a.shape == b.shape, f"{where} {name}: shape {a.shape} != {b.shape}"
+        np.testing.assert_allclose(a, b, rtol=RTOL, atol=ATOL, err_msg=f"{where} {name}")
+
+
+def random_case(rng):
+    """A state/command/environment drawn over (and past) the envelope, so every limit is exercised."""
+    params = [P, TETHER, ODD][rng.integers(3)]
+    alt = rng.uniform(-300.0, 6000.0)
+    env = plant.Environment.isa(alt, temp_c=rng.uniform(-25.0, 40.0), rh_pct=rng.uniform(0, 100),
+                                gust_mps=rng.normal(0.0, 1.5))
+    omega = rng.uniform(0.0, 5500.0, N)
+    omega[rng.random(N) < 0.15] = 0.0                       # stopped rotors
+    pitch = rng.uniform(-2.0, 32.0, N)
+    duty = rng.uniform(-0.1, 1.1, N)                         # clipped to 0..max_duty (voltage limit)
+    duty[rng.random(N) < 0.15] = 0.0                         # zero duty: free-wheeling
+    i_lim = np.where(rng.random(N) < 0.3, rng.uniform(5.0, 40.0, N), rng.uniform(60.0, 300.0, N))
+    if rng.random() < 0.2:
+        i_lim = np.inf
+    on_ground = rng.random() < 0.25
+    state = plant.PlantState(omega, pitch, rng.uniform(-20.0, 150.0, N), rng.uniform(-20.0, 110.0, N),
+                             float(rng.uniform(0.0, 1.0)), alt + (0.0 if on_ground else rng.uniform(0.5, 50.0)),
+                             float(rng.normal(0.0, 3.0)) - (2.0 if on_ground else 0.0), float(rng.uniform(0, 100)),
+                             float(rng.uniform(0.0, 400.0)), alt if rng.random() < 0.7 else -np.inf)
+    pitch_cmd = rng.uniform(-5.0, 35.0, N) if rng.random() < 0.7 else float(rng.uniform(0, 30))
+    cmd = plant.Command(duty if rng.random() < 0.8 else float(duty[0]), pitch_cmd, i_lim,
+                        float(rng.uniform(0.0, 15.0)))
+    dt = [0.005, 0.01, 0.02][rng.integers(3)]
+    return state, cmd, env, dt, params
+
+
+def test_fast_step_equals_reference_on_random_states_and_covers_every_regime():
+    rng = np.random.default_rng(20260)
+    seen = dict(limited=0, stalled=0, free_wheeling=0, duty_saturated=0, tether=0, ground=0, conducting=0)
+    for k in range(400):
+        state, cmd, env, dt, params = random_case(rng)
+        fast = plant.step(state, cmd, env, dt, params)
+        ref = plant._step_reference(state, cmd, env, dt, params)
+        assert_same(fast, ref, where=f"case {k}")
+        out = ref[1]
+        seen["limited"] += int(out.current_limited.sum())
+        seen["stalled"] += int(out.stalled.sum())
+        seen["free_wheeling"] += int((out.motor_current_a == 0.0).sum())
+        seen["conducting"] += int(((out.motor_current_a > 0) & ~out.current_limited).sum())
+        seen["duty_saturated"] += int((np.asarray(cmd.duty) >= params.esc.max_duty).sum())
+        seen["tether"] += int(params.battery.tether_voltage_v is not None)
+        seen["ground"] += int(ref[0].alt_m == state.ground_alt_m)
+    assert min(seen.values()) > 10, seen
+
+
+def _trajectory_commands(rng, n_steps):
+    """Slowly varying duty/pitch commands with steps, as a controller would send them."""
+    t = np.arange(n_steps)[:, None]
+    duty = np.clip(0.45 + 0.25 * np.sin(t / 90.0 + rng.uniform(0, 6, N)) + 0.1 * (t > n_steps // 2), 0.0, 1.0)
+    pitch = 10.0 + 8.0 * np.sin(t / 140.0 + rng.uniform(0, 6, N))
+    return duty, pitch
+
+
+@pytest.mark.parametrize("params,alt,ground", [(P, 4000.0, 4000.0), (TETHER, 0.0, 0.0), (ODD, 1500.0, -np.inf)])
+def test_fast_step_tracks_reference_over_1000_steps(params, alt, ground):
+    rng = np.random.default_rng(7)
+    n_steps, dt = 1000, 0.01
+    duty, pitch = _trajectory_commands(rng, n_steps)
+    state = plant.PlantState.initial(params, alt_m=alt, temp_c=5.0, omega_rpm=1500.0, ground_alt_m=ground,
+                                     soc_frac=0.7)
+    fast_state = ref_state = state
+    for k in range(n_steps):
+        env = plant.Environment.isa(alt, temp_c=5.0, gust_mps=0.8 * np.sin(k / 50.0))
+        cmd = plant.Command(duty[k], pitch[k], 70.0 if k < 600 else 35.0, tilt_deg=3.0)
+        fast = plant.step(fast_state, cmd, env, dt, params)
+        ref = plant._step_reference(ref_state, cmd, env, dt, params)
+        assert_same(fast, ref, where=f"step {k}")
+        fast_state, ref_state = fast[0], ref[0]
+    assert ref_state.omega_rpm.min() > 500.0        # the trajectory really flew the rotors
+
+
+def _batched_case(rng, batch):
+    """A batch of independent vehicles and the list of the same vehicles one by one."""
+    cases = [random_case(rng)[:3] for _ in range(int(np.prod(batch)))]
+    stack = lambda get: np.stack([np.broadcast_to(np.asarray(get(*c), dtype=float), (N,)) for c in cases])
+    scal = lambda get: np.array([float(get(*c)) for c in cases])
+    rs = lambda a: a.reshape(batch + a.shape[1:])
+    state = plant.PlantState(*(rs(stack(lambda s, c, e, f=f: getattr(s, f)))
+                               for f in ("omega_rpm", "pitch_deg", "motor_temp_c", "esc_temp_c")),
+                             *(rs(scal(lambda s, c, e, f=f: getattr(s, f)))
+                               for f in ("soc_frac", "alt_m", "vz_mps", "time_s", "bus_current_a", "ground_alt_m")))
+    cmd = plant.Command(rs(stack(lambda s, c, e: c.duty)), rs(stack(lambda s, c, e: c.pitch_cmd_deg)),
+                        rs(stack(lambda s, c, e: c.current_limit_a)), rs(scal(lambda s, c, e: c.tilt_deg)))
+    env = plant.Environment(*(rs(scal(lambda s, c, e, f=f: getattr(e, f)))
+                              for f in ("density_kgm3", "temp_c", "pressure_pa", "rh_pct", "gust_mps")))
+    return state, cmd, env, cases
+
+
+def _element(state, out, idx):
+    """Vehicle ``idx`` of a batched step result, as a single-vehicle result."""
+    pick = lambda v: np.asarray(v)[idx] if np.ndim(v) else v
+    s = plant.PlantState(*(pick(getattr(state, f)) for f in ("omega_rpm", "pitch_deg", "motor_temp_c",
+                                                             "esc_temp_c", "soc_frac", "alt_m", "vz_mps",
+                                                             "time_s", "bus_current_a", "ground_alt_m")))
+    return s, plant.StepOutputs(*(pick(v) for v in out))
+
+
+def test_batched_step_equals_reference_per_vehicle():
+    rng = np.random.default_rng(3)
+    batch = (4, 3)
+    state, cmd, env, cases = _batched_case(rng, batch)
+    new, out = plant.step(state, cmd, env, 0.01, P)
+    assert new.omega_rpm.shape == out.thrust_n.shape == out.stalled.shape == batch + (N,)
+    assert np.shape(out.bus_voltage_v) == np.shape(new.soc_frac) == np.shape(out.az_mps2) == batch
+    for flat, idx in enumerate(np.ndindex(*batch)):
+        s, c, e = cases[flat]
+        assert_same(_element(new, out, idx), plant._step_reference(s, c, e, 0.01, P), where=f"vehicle {idx}")
+
+
+def test_batched_trajectory_equals_reference_and_broadcasts_shared_fields():
+    """Seeds x controllers: batch states, one (n,) command row shared by all, scalar environment fields."""
+    n_batch, n_steps, dt = 5, 200, 0.01
+    rng = np.random.default_rng(11)
+    states = [plant.PlantState.initial(P, alt_m=2000.0, temp_c=t, omega_rpm=w, ground_alt_m=2000.0, soc_frac=soc)
+              for t, w, soc in zip(rng.uniform(-5, 25, n_batch), rng.uniform(1500, 3000, n_batch),
+                                   rng.uniform(0.4, 1.0, n_batch))]
+    batch_state = plant.PlantState(*(np.stack([getattr(s, f) for s in states]) for f in
+                                     ("omega_rpm", "pitch_deg", "motor_temp_c", "esc_temp_c", "soc_frac",
+                                      "alt_m", "vz_mps")), 0.0, np.zeros(n_batch), 2000.0)
+    duty, pitch = _trajectory_commands(rng, n_steps)
+    env = plant.Environment.isa(2000.0, temp_c=10.0)
+    for k in range(n_steps):
+        cmd = plant.Command(duty[k], float(pitch[k, 0]), 80.0)
+        batch_state, out = plant.step(batch_state, cmd, env, dt, P)
+        for b in range(n_batch):
+            ref = plant._step_reference(states[b], cmd, env, dt, P)
+            assert_same(_element(batch_state, out, b), ref, where=f"step {k} vehicle {b}")
+            states[b] = ref[0]
+    assert batch_state.time_s == pytest.approx(n_steps * dt)
+
+
+def test_single_vehicle_outputs_keep_the_reference_types_and_do_not_alias_inputs():
+    env = plant.Environment.isa(500.0)
+    state = plant.PlantState.initial(P, alt_m=500.0, temp_c=env.temp_c, omega_rpm=2600.0, ground_alt_m=500.0)
+    new, out = plant.step(state, plant.Command([0.5] * N, 10.0), env, 0.01, P)
+    for name in ("soc_frac", "alt_m", "vz_mps", "time_s", "bus_current_a"):
+        assert type(getattr(new, name)) is float, name
+    for name in ("bus_voltage_v", "bus_current_a", "p_elec_w", "total_thrust_n", "az_mps2"):
+        assert type(getattr(out, name)) is float, name
+    assert new.omega_rpm.shape == out.thrust_n.shape == (N,) and out.current_limited.dtype == bool
+    before = state.omega_rpm.copy()
+    new.omega_rpm[:] = -1.0
+    np.testing.assert_array_equal(state.omega_rpm, before)
+
+
+def test_params_objects_are_not_confused_by_the_constants_cache():
+    env = plant.Environment.isa(1000.0)
+    state = plant.PlantState.initial(P, alt_m=1000.0, temp_c=env.temp_c, omega_rpm=2600.0)
+    cmd = plant.Command(0.5, 10.0)
+    hot = P.replace(motor={"r20_ohm": 0.06})
+    a = plant.step(state, cmd, env, 0.01, P)
+    b = plant.step(state, cmd, env, 0.01, hot)
+    assert not np.allclose(a[1].motor_current_a, b[1].motor_current_a)
+    assert_same(b, plant._step_reference(state, cmd, env, 0.01, hot))
+    assert_same(plant.step(state, cmd, env, 0.01, PlantParams()), a)      # an equal, new object
+
+
+def test_bad_shapes_raise_clear_errors():
+    env = plant.Environment.isa(0.0)
+    state = plant.PlantState.initial(P)
+    with pytest.raises(ValueError, match="command.duty"):
+        plant.step(state, plant.Command(np.full(4, 0.5), 10.0), env, 0.01, P)
+    bad = plant.replace_state(state, omega_rpm=np.zeros((3, N)), soc_frac=np.ones(2))
+    with pytest.raises(ValueError, match="batch shapes"):
+        plant.step(bad, plant.Command(0.5, 10.0), env, 0.01, P)
+    with pytest.raises(ValueError, match="dt_s"):
+        plant.step(state, plant.Command(0.5, 10.0), env, np.array([0.01, 0.02]), P)
+    with pytest.raises(TypeError, match="PlantParams"):
+        plant.step(state, plant.Command(0.5, 10.0), env, 0.01, P.to_dict())
+
+
+_CACHED_KERNEL = _step_kernel.step_kernel
+
+
+def _broken_kernel(*args):
+    _CACHED_KERNEL(*args)
+    args[9][_step_kernel.O_TORQUE_NM] *= 1.0 + 1e-6       # a physics change the reference does not have
+
+
+def test_self_check_detects_a_diverged_kernel_and_recovers_from_a_stale_cache(monkeypatch):
+    assert plant._kernel_agrees(_CACHED_KERNEL)
+    assert not plant._kernel_agrees(_broken_kernel)
+    monkeypatch.setattr(plant, "_kernel", None)
+    monkeypatch.setattr(_step_kernel, "step_kernel", _broken_kernel)
+    monkeypatch.setattr(_step_kernel, "fresh_kernel", lambda: _broken_kernel)
+    with pytest.raises(RuntimeError, match="disagrees"):
+        plant._verified_kernel()
+    monkeypatch.setattr(_step_kernel, "fresh_kernel", lambda: _CACHED_KERNEL)     # a recompile that agrees
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert plant._verified_kernel() is _CACHED_KERNEL
+    assert any("stale" in str(w.message) for w in caught)
