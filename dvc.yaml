@@ -82,6 +82,7 @@ stages:
       deps:
         - pipeline/fusion.py
         - pipeline/fuse.py
+        - pipeline/filters.py
         - pipeline/quality_report.py
         - data/interim/${key}/aligned.parquet
         - data/interim/${key}/prepare
@@ -124,3 +125,57 @@ stages:
       - reports/evaluation/fig6_by_altitude.csv: {x: alt_m, y: ete_g_per_w, cache: false}
       - reports/evaluation/fig5ab_step.csv: {x: t_s, y: thrust_n, cache: false}
       - reports/evaluation/fig5c_thermal.csv: {x: t_s, y: surface_meas_c, cache: false}
+
+  # Calibration (issue #4). The chamber campaigns' aligned frames are listed one by one (DVC cannot filter
+  # `campaigns` by kind); `campaigns` is a params dependency, so registering a campaign reruns the fit, and the
+  # model JSON is byte-stable, so an unchanged fit does not rerun the labels. A new chamber campaign must add
+  # its aligned.parquet here.
+  calibrate:
+    cmd: python -m pipeline.calibrate
+    deps:
+      - pipeline/calibrate.py
+      - pipeline/physics
+      - data/interim/chamber_env/aligned.parquet
+      - data/interim/chamber_thermal/aligned.parquet
+    params: [seed, calibrate, campaigns]
+    outs:
+      - models/plant_calibrated.json
+
+  calibration_report:
+    cmd: python -m pipeline.calibration_report
+    deps: [pipeline/calibration_report.py, pipeline/calibrate.py, models/plant_calibrated.json, data/truth]
+    params: [campaigns]
+    outs:
+      - reports/calibration.md: {cache: false}
+    metrics:
+      - reports/metrics/calibration.json: {cache: false}
+
+  # One label stage per campaign: a new campaign labels only itself. Outputs live in data/labeled/<id>/ (not
+  # data/processed/) so that the dataset stage can depend on the whole folder without overlapping its own out.
+  label:
+    foreach: ${campaigns}
+    do:
+      cmd: python -m pipeline.labels --campaign ${key}
+      deps:
+        - pipeline/labels.py
+        - pipeline/thermal_limit.py
+        - pipeline/physics
+        - models/plant_calibrated.json
+        - data/interim/${key}/fused.parquet
+        - ${item.raw}/campaign.yaml
+      params:
+        - campaigns.${key}
+        - labels
+      outs:
+        - data/labeled/${key}
+
+  dataset:
+    cmd: python -m pipeline.dataset
+    deps: [pipeline/dataset.py, data/labeled]
+    params: [seed, dataset, campaigns]
+    outs:
+      - data/processed/dataset
+      - reports/dataset.md: {cache: false}
+    metrics:
+      - reports/metrics/labels.json: {cache: false}
+      - reports/metrics/dataset.json: {cache: false}

@@ -104,9 +104,30 @@ fusion:
   q_b_m2ps: 1.0e-3
   reset_gap_s: 1.0
   bias_init_s: 30.0
-calibrate: {}
-labels: {}
-dataset: {}
+calibrate:                     # pipeline/calibrate.py: bounded robust least squares on chamber data
+  max_rows: 4000               # steady rows per rotor/motor fit (seeded subsample)
+  steady_window: 21            # samples (~1 s) over which omega and pitch must hold still
+  steady_rpm_frac: 0.01
+  steady_pitch_deg: 0.3
+  thermal_dt_s: 0.5            # step of the thermal-transient integration
+  loss: soft_l1
+labels:                        # pipeline/labels.py + thermal_limit.py
+  pitch_step_deg: 0.1          # exhaustive collective grid (the issue: <= 0.1 deg)
+  mach_step: 0.002             # rotor-table step in tip Mach (~4.5 rpm); exact refinement follows
+  n_kappa: 10
+  thrust_tol_frac: 0.005       # a label delivers T_req within 0.5 % (it reaches < 1e-4)
+  chunk: 1000
+  workers: 2
+  audit_samples: 20            # labels per campaign re-checked by a continuous optimizer
+  thermal:
+    t_max_safe_c: 90.0         # T_max,safe on the motor surface (paper 5.4)
+    margin_c: 5.0              # I_limit keeps this headroom; I_safe (loss) uses none
+    horizon_s: 600.0
+    i_min_a: 5.0
+    i_max_a: null              # null: the motor's continuous rating
+dataset:                       # pipeline/dataset.py: split by session, never by rows
+  proportions: [10000, 1000, 1000]   # train : val : test (the paper's 10,000 : 2,000)
+  drop_infeasible: false       # infeasible labels keep the max-thrust pair as target
 train:                         # HAARN training (pipeline/train.py): hybrid loss L = L_ETE + lambda_H * L_Heat
   lambda_heat: 10.0            # lambda_H; L_Heat in normalised current units (I - I_min)/(I_max - I_min)
   learning_rate: 0.001         # Adam

@@ -14,9 +14,11 @@ Per stream, before resampling (rows = messages):
 Per 20 Hz tick, after resampling (rows = ticks):
 
 * SOC — the paper kept battery state of charge at 70 ± 5 % in all flights and filtered the samples outside
-  (§4): ticks with ``|soc_pct - soc_center_pct| > soc_halfwidth_pct`` are removed; ticks without a SOC value
-  (battery gap) are kept and stay marked by ``gap_battery``; a campaign without a battery stream records
-  "not applicable".
+  (§4). The prepare stage only *marks* them (``soc_ok``): the EKF runs on the whole flight, since the filter's
+  baro-bias estimate needs every GPS fix there is and the battery's state does not change the altitude.
+  The fuse stage then removes the ticks with ``|soc_pct - soc_center_pct| > soc_halfwidth_pct`` (its ledger,
+  reason ``soc_out_of_range``); ticks without a SOC value (battery gap) are kept and stay marked by
+  ``gap_battery``; a campaign without a battery stream records "not applicable".
 * GPS gate — fix type ≥ ``gps_min_fix`` and HDOP < ``hdop_max`` (the paper accepted HDOP < 2.0): it removes no
   row; it sets ``gps_ok`` so the EKF skips the GPS measurement of that tick.
 """
@@ -182,14 +184,29 @@ def gps_gate(frame: pd.DataFrame, p: FilterParams) -> tuple[pd.DataFrame, dict[s
                  "hdop_rejected": int((have & fix_ok & ~hdop_ok).sum())}
 
 
+def soc_outside_window(frame: pd.DataFrame, p: FilterParams) -> np.ndarray:
+    """Ticks whose SOC is known and lies outside soc_center ± soc_halfwidth."""
+    if "soc_pct" not in frame.columns:
+        return np.zeros(len(frame), dtype=bool)
+    soc = frame["soc_pct"].to_numpy(dtype=float)
+    return np.isfinite(soc) & (np.abs(soc - p.soc_center_pct) > p.soc_halfwidth_pct)
+
+
+def mark_soc_window(frame: pd.DataFrame, p: FilterParams) -> pd.DataFrame:
+    """Add ``soc_ok`` (False where the SOC is known and outside the window); removes nothing."""
+    out = frame.copy()
+    out["soc_ok"] = ~soc_outside_window(frame, p)
+    return out
+
+
 def soc_filter(frame: pd.DataFrame, p: FilterParams, ledger: Ledger, battery_present: bool = True,
                ) -> pd.DataFrame:
     """Remove ticks whose SOC lies outside soc_center ± soc_halfwidth (see module docstring)."""
-    if not battery_present or "soc_pct" not in frame.columns:
+    if not battery_present or "soc_pct" not in frame.columns or not np.isfinite(
+            frame["soc_pct"].to_numpy(dtype=float)).any():
         ledger.note("soc filter: not applicable (no battery stream)")
         ledger.remove("soc_out_of_range", 0)
         return frame
-    soc = frame["soc_pct"].to_numpy(dtype=float)
-    bad = np.isfinite(soc) & (np.abs(soc - p.soc_center_pct) > p.soc_halfwidth_pct)
+    bad = soc_outside_window(frame, p)
     ledger.remove("soc_out_of_range", int(bad.sum()))
     return frame[~bad].reset_index(drop=True)

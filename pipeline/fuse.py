@@ -1,11 +1,16 @@
 """Stage ``fuse``: aligned 20 Hz frame -> the paper's EKF (``pipeline.fusion``) -> H_fusion.
 
 ``python -m pipeline.fuse --campaign ID`` reads ``data/interim/<id>/aligned.parquet`` and writes
-``data/interim/<id>/fused.parquet`` (one row per tick: aligned + ``alt_baro_m, alt_fused_m, vz_mps,
-az_mps2``, plus ``baro_bias_m, gps_used``), ``data/interim/<id>/fuse/metrics.json`` and the quality report
+``data/interim/<id>/fused.parquet`` (one row per tick inside the SOC window: aligned + ``alt_baro_m,
+alt_fused_m, vz_mps, az_mps2``, plus ``baro_bias_m, gps_used``), ``data/interim/<id>/fuse/metrics.json``,
+``data/interim/<id>/fuse/ledger.json`` (ticks removed by the SOC filter) and the quality report
 ``reports/quality/<id>.md`` with its figures in ``reports/quality/<id>/``. The fusion itself never sees the
 simulator's truth; the report (``pipeline.quality_report``) compares with it where a campaign has one.
-Params: ``fusion`` (overridden per campaign by ``campaigns.<id>.fusion``).
+Params: ``fusion`` (overridden per campaign by ``campaigns.<id>.fusion``), ``filters`` (the SOC window).
+
+The EKF runs over every tick of a flight and the SOC window (70 ± 5 %) is applied afterwards: the filter's
+baro-bias estimate improves with every GPS fix, and the battery's state does not change the altitude. The
+altitude errors of the report are therefore those of whole flights.
 """
 from __future__ import annotations
 
@@ -17,7 +22,10 @@ import pandas as pd
 
 from . import atomicio
 from .config import Paths, load_params
+from .filters import soc_filter
 from .fusion import FusionError, FusionParams, run_ekf
+from .ledger import Ledger
+from .prepare import merged_params
 
 
 def fusion_params(params: dict[str, Any], campaign: str) -> FusionParams:
@@ -28,6 +36,16 @@ def fusion_params(params: dict[str, Any], campaign: str) -> FusionParams:
 def fuse_frame(aligned: pd.DataFrame, params: dict[str, Any], campaign: str) -> tuple[pd.DataFrame, dict]:
     """Pure part of the stage: the fused frame and the filter's counts."""
     return run_ekf(aligned, fusion_params(params, campaign))
+
+
+def select_soc_window(fused: pd.DataFrame, params: dict[str, Any], campaign: str) -> tuple[pd.DataFrame, Ledger]:
+    """Remove the ticks outside the SOC window after fusion; the ledger counts them (stage ``fuse``)."""
+    _, _, fp = merged_params(params, campaign)        # campaigns.<id>.filters override the defaults
+    led = Ledger(campaign, "fuse").start(len(fused))
+    has_battery = "soc_pct" in fused.columns and fused["soc_pct"].notna().any()
+    out = soc_filter(fused, fp, led, battery_present=has_battery)
+    led.finish(len(out))
+    return out, led
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -46,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"fuse {cid}: {src} missing (run `python -m pipeline.prepare --campaign {cid}`)", file=sys.stderr)
         return 1
     try:
-        fused, counts = fuse_frame(pd.read_parquet(src), params, cid)
+        fused_all, counts = fuse_frame(pd.read_parquet(src), params, cid)
+        fused, ledger = select_soc_window(fused_all, params, cid)
     except (FusionError, ValueError) as exc:
         print(f"fuse {cid}: {src}: {exc}", file=sys.stderr)
         return 1
@@ -61,9 +80,10 @@ def main(argv: list[str] | None = None) -> int:
     atomicio.write_parquet(interim / "fused.parquet", fused)
     from . import quality_report      # the report may read truth; the fusion above never does
 
-    metrics = quality_report.write_report(cid, fused, counts, params, paths)
+    metrics = quality_report.write_report(cid, fused_all, counts, params, paths, fuse_ledger=ledger.to_dict())
     atomicio.write_json(interim / "fuse" / "metrics.json", metrics)
-    print(f"fuse {cid}: {len(fused)} ticks, GPS used {counts['gps_used_ticks']}, gated {counts['gps_gated_ticks']}; "
+    atomicio.write_json(interim / "fuse" / "ledger.json", ledger.to_dict())
+    print(f"fuse {cid}: {len(fused_all)} ticks fused, {len(fused)} kept in the SOC window, GPS used {counts['gps_used_ticks']}, gated {counts['gps_gated_ticks']}; "
           f"RMSE fused {metrics.get('rmse_fused_m')} m, GPS {metrics.get('rmse_gps_m')} m, "
           f"baro {metrics.get('rmse_baro_m')} m")
     return 0

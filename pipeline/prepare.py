@@ -24,7 +24,7 @@ import pandas as pd
 from . import atomicio
 from .align import AlignParams, align_stream
 from .config import Paths, load_params
-from .filters import FilterParams, gps_gate, soc_filter, timestamp_filter, value_filter
+from .filters import FilterParams, gps_gate, mark_soc_window, timestamp_filter, value_filter
 from .ledger import Ledger
 from .resample import STREAM_COLUMNS, ResampleParams, resample_stream, session_grids
 
@@ -90,7 +90,7 @@ def clean_and_align(streams: dict[str, pd.DataFrame], campaign: str, ap: AlignPa
 
 def build_aligned_frame(streams: dict[str, pd.DataFrame], campaign: str, rp: ResampleParams,
                         fp: FilterParams, kind: str = "flight") -> tuple[pd.DataFrame, Ledger, dict[str, Any]]:
-    """Resample aligned streams to the grid, gate GPS, filter SOC; returns (frame, tick ledger, quality)."""
+    """Resample aligned streams to the grid, gate GPS, mark the SOC window; returns (frame, tick ledger, quality)."""
     usable = {k: v for k, v in streams.items() if k in STREAM_COLUMNS and len(v)}
     grids = session_grids(usable, rp)
     base = pd.concat([pd.DataFrame({"session": s, "t_ns": t}) for s, t in grids.items()], ignore_index=True) \
@@ -115,7 +115,9 @@ def build_aligned_frame(streams: dict[str, pd.DataFrame], campaign: str, rp: Res
     led = Ledger(campaign, "prepare").start(len(frame))
     soc = frame["soc_pct"].to_numpy(dtype=float)
     soc_range = [float(np.nanmin(soc)), float(np.nanmax(soc))] if np.isfinite(soc).any() else None
-    frame = soc_filter(frame, fp, led, battery_present="battery" in usable)
+    frame = mark_soc_window(frame, fp)          # removed after fusion, in the fuse stage (filters docstring)
+    if "battery" not in usable:
+        led.note("soc window: not applicable (no battery stream)")
     if "gps" not in usable:
         led.note("gps gate: not applicable (no gps stream)")
     quality = {
@@ -125,13 +127,14 @@ def build_aligned_frame(streams: dict[str, pd.DataFrame], campaign: str, rp: Res
         "gap_ticks_any": int(frame["gap"].sum()),
         "gps_gate": gps_counts, "soc_range_pct": soc_range,
         "soc_window_pct": [fp.soc_center_pct - fp.soc_halfwidth_pct, fp.soc_center_pct + fp.soc_halfwidth_pct],
+        "soc_outside_window_ticks": int((~frame["soc_ok"]).sum()),
         "streams_absent": sorted(set(STREAM_COLUMNS) - set(usable) - {"stand" if kind == "flight" else "baro"}),
     }
     for stream, n in quality["gap_ticks"].items():
         led.note(f"ticks with a {stream} gap (kept, marked): {n}")
     led.finish(len(frame))
     extra = [c for c in frame.columns if c.startswith("gap_")]
-    keep = [c for c in columns if c in frame.columns] + ["gap"] + extra
+    keep = [c for c in columns if c in frame.columns] + ["gap", "soc_ok"] + extra
     frame = frame[keep]
     frame["gps_ok"] = frame["gps_ok"].astype(bool)
     frame["gap"] = frame["gap"].astype(bool)

@@ -183,6 +183,13 @@ def build_markdown(cid: str, metrics: dict, prepare: dict, figures: list[str]) -
         L += [f"| {k} | {v} |" for k, v in led["removed"].items()]
         L += [f"- {n}" for n in led.get("notes", [])]
         L.append("")
+    fl = prepare.get("fuse_ledger")
+    if fl:
+        L += ["## SOC window (after fusion)", "", f"rows in {fl['rows_in']} = rows out {fl['rows_out']} + removed "
+              f"{fl['removed_total']} ({', '.join(f'{k} {v}' for k, v in fl['removed'].items())}). The altitude "
+              "errors below are over whole flights; fused.parquet keeps the window only.", ""]
+        L += [f"- {n}" for n in fl.get("notes", [])]
+        L.append("")
     sl = prepare.get("ledger_streams") or {}
     if sl:
         checks = sorted({r for d in sl.values() for r in d["removed"]})
@@ -232,8 +239,11 @@ def build_markdown(cid: str, metrics: dict, prepare: dict, figures: list[str]) -
 
 
 def write_report(cid: str, fused: pd.DataFrame, counts: dict, params: dict, paths: Paths | None = None,
-                 ) -> dict[str, Any]:
-    """Compute the campaign's metrics, write the markdown and figures; return the metrics dict."""
+                 fuse_ledger: dict | None = None) -> dict[str, Any]:
+    """Compute the campaign's metrics, write the markdown and figures; return the metrics dict.
+
+    ``fused`` is the whole fused frame (before the SOC window); ``fuse_ledger`` the SOC filter's ledger.
+    """
     from .fuse import fusion_params
     from .prepare import clean_and_align, load_streams, merged_params
 
@@ -245,6 +255,8 @@ def write_report(cid: str, fused: pd.DataFrame, counts: dict, params: dict, path
         f = interim / "prepare" / fname
         if f.is_file():
             prepare[key] = json.loads(f.read_text(encoding="utf-8"))
+    if fuse_ledger is not None:
+        prepare["fuse_ledger"] = fuse_ledger
     fp = fusion_params(params, cid)
     metrics: dict[str, Any] = {k: v for k, v in counts.items() if k != "sessions"}
     metrics["alignment_residual_p99_ms"] = {s: r.get("residual_p99_ms") for s, r in

@@ -100,7 +100,8 @@ def test_prepare_aligns_within_one_ms_and_balances_ledgers(flight, prepared):
         assert e["p99_ms"] <= 1.0, (s, e)
     led = prepared["ledger"]
     assert led.rows_in == led.rows_out + led.removed_total
-    assert led.removed["soc_out_of_range"] > 0          # 78 -> 66 % leaves the 65..75 window at the start
+    assert "soc_out_of_range" not in led.removed        # prepare marks the SOC window, fuse removes
+    assert (~prepared["frame"]["soc_ok"]).sum() > 0       # 78 -> 66 % leaves the 65..75 window at the start
     for s, sl in prepared["stream_ledgers"].items():
         assert sl.rows_in == len(streams[s]) == sl.rows_out + sl.removed_total
 
@@ -109,8 +110,9 @@ def test_aligned_frame_has_contract_columns_and_validates(prepared):
     frame = prepared["frame"]
     from schemas.frames import AlignedFrame
     AlignedFrame.validate(frame, lazy=True)
-    soc = frame["soc_pct"].dropna()
-    assert soc.between(65.0, 75.0).all()
+    soc = frame["soc_pct"].to_numpy(float)
+    inside = np.isfinite(soc) & (np.abs(soc - 70.0) <= 5.0)
+    assert (frame["soc_ok"].to_numpy() == (inside | ~np.isfinite(soc))).all()
     assert (np.diff(frame["t_ns"].to_numpy()) == NS // 20).mean() > 0.99
     assert frame["gap_gps"].sum() >= 20 * 5             # the 6 s GPS outage is marked, not interpolated
     outage = frame["gap_gps"].to_numpy()
@@ -130,6 +132,19 @@ def test_fusion_beats_gps_and_baro_against_truth(flight, prepared):
     assert counts["gps_gated_ticks"] > 0                 # the 8 m jump is gated
     jump = ((fused["t_ns"] - fused["t_ns"].iloc[0]) / NS).between(101, 104).to_numpy()
     assert np.nanmax(np.abs(fused["alt_fused_m"].to_numpy()[jump] - ta[jump])) < 3.0
+
+
+def test_fuse_removes_the_ticks_outside_the_soc_window_with_a_ledger(prepared):
+    from pipeline.fuse import select_soc_window
+
+    fused, _ = run_ekf(prepared["frame"], PARAMS["fusion"])
+    kept, led = select_soc_window(fused, PARAMS, "synth")
+    outside = int((~prepared["frame"]["soc_ok"]).sum())
+    assert outside > 0
+    assert led.removed["soc_out_of_range"] == outside
+    assert led.rows_in == len(fused) == len(kept) + outside
+    soc = kept["soc_pct"].dropna()
+    assert soc.between(65.0, 75.0).all()
 
 
 def test_bad_inputs_are_salvaged_and_counted(flight):
@@ -259,5 +274,9 @@ def test_stages_write_outputs_and_summary(tmp_path, monkeypatch):
     assert out["overall"]["campaigns_with_truth_and_gps"] == ["synth"]
     fused = pd.read_parquet(tmp_path / "data" / "interim" / "synth" / "fused.parquet")
     aligned = pd.read_parquet(tmp_path / "data" / "interim" / "synth" / "aligned.parquet")
-    assert len(fused) == len(aligned) and (fused["t_ns"].to_numpy() == aligned["t_ns"].to_numpy()).all()
+    # fused keeps the aligned ticks inside the SOC window, in order; the fuse ledger counts the rest
+    inside = aligned[aligned["soc_ok"]]
+    assert len(fused) == len(inside) and (fused["t_ns"].to_numpy() == inside["t_ns"].to_numpy()).all()
+    led = json.loads((tmp_path / "data" / "interim" / "synth" / "fuse" / "ledger.json").read_text())
+    assert led["rows_in"] == len(aligned) == led["rows_out"] + led["removed"]["soc_out_of_range"]
     assert prepare.main(["--campaign", "unknown"]) == 2

@@ -123,9 +123,9 @@ class FlightCampaign:
     mass_kg: float = 42.0
     flights: int = 4
     hover_agl_m: float = 20.0
-    soc_start: tuple = (0.765, 0.79)
-    soc_stop: float = 0.635
-    max_duration_s: float = 400.0
+    soc_start: tuple = (0.90, 0.95)        # a charged pack shortly after take-off
+    soc_stop: float = 0.55                 # land with a reserve; 70 ± 5 % is crossed mid-flight
+    max_duration_s: float = 900.0
     temp_offset_c: tuple = (-5.0, 15.0)       # ambient temperature off ISA at the site
     rh_pct: tuple = (20.0, 80.0)
     pitch_range_deg: tuple = (8.0, 20.0)

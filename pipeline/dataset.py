@@ -1,0 +1,234 @@
+"""Dataset stage: all labeled campaigns -> train / val / test splits by session, and the dataset card.
+
+Inputs X (paper §3.2, 7 dimensions): H_fusion ``alt_fused_m``, T_env ``amb_temp_c``, P_abs ``pressure_pa``,
+RH ``rh_pct``, I_motor ``current_a``, omega_motor ``omega_rpm``, T_surface ``motor_temp_c``. Targets Y:
+``omega_opt_rpm``, ``pitch_opt_deg``, ``current_limit_a``; plus ``current_safe_a`` (I_safe of the loss),
+``campaign``, ``session``, ``t_ns``. Chamber frames have no EKF altitude; where ``alt_fused_m`` is absent
+H_fusion is the ISA pressure altitude of the chamber pressure (what the barometric channel of the fusion
+would give), stated in the card.
+
+Split rule (never by random rows: 20 Hz neighbours are nearly identical and would leak): the unit is a
+session (one flight or one chamber run). Sessions are ordered by md5(seed, campaign, session) (stable,
+independent of file order); each in turn goes to the split whose row count is furthest below its target
+share (train : val : test = 10000 : 1000 : 1000 by default, the paper's 10,000 : 2,000 with val and test
+each half of the rest), measured as target_share * rows_so_far_plus_this - rows_in_split. Every session
+therefore lies in exactly one split; the proportions are met to within one session's rows.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import atomicio
+from .config import Paths, load_params
+from .labels import labeled_dir
+from .ledger import Ledger
+from .physics import atmosphere
+
+INPUTS = ["alt_fused_m", "amb_temp_c", "pressure_pa", "rh_pct", "current_a", "omega_rpm", "motor_temp_c"]
+TARGETS = ["omega_opt_rpm", "pitch_opt_deg", "current_limit_a"]
+EXTRA = ["current_safe_a", "campaign", "session", "t_ns", "label_feasible", "thrust_req_n"]
+SPLITS = ("train", "val", "test")
+ALT_BANDS_M = [-1000, 1000, 2000, 3000, 4000, 5000, 6000]
+
+
+class DatasetError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    proportions: tuple = (10000, 1000, 1000)
+    drop_infeasible: bool = False     # infeasible labels carry the max-thrust pair: kept by default
+
+    @classmethod
+    def from_params(cls, section: dict | None) -> "DatasetConfig":
+        section = dict(section or {})
+        unknown = sorted(set(section) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ValueError(f"params.yaml dataset: unknown key(s) {unknown}")
+        if "proportions" in section:
+            section["proportions"] = tuple(float(v) for v in section["proportions"])
+        return cls(**section)
+
+
+def _session_key(seed: int, campaign: str, session: str) -> str:
+    return hashlib.md5(f"{seed}:{campaign}/{session}".encode()).hexdigest()
+
+
+def assign_splits(sizes: pd.DataFrame, proportions, seed: int) -> dict:
+    """sizes: rows per (campaign, session) in column ``rows``. Returns {(campaign, session): split}."""
+    share = np.asarray(proportions, float) / float(np.sum(proportions))
+    order = sorted(((_session_key(seed, c, s), c, s, int(n)) for (c, s), n in sizes["rows"].items()))
+    counts = np.zeros(len(SPLITS))
+    out = {}
+    for _, c, s, n in order:
+        deficit = share * (counts.sum() + n) - counts
+        k = int(np.argmax(deficit))
+        out[(c, s)] = SPLITS[k]
+        counts[k] += n
+    return out
+
+
+def build_dataset(frames: dict, config: DatasetConfig, seed: int, ledger: Ledger | None = None):
+    """frames: campaign -> labeled frame. Returns ({split: frame}, notes)."""
+    ledger = ledger or Ledger("dataset", "dataset")
+    parts, notes = [], []
+    for cid in sorted(frames):
+        df = frames[cid]
+        ledger.start(len(df))
+        if len(df) == 0:
+            continue
+        df = df.copy()
+        df["campaign"] = cid
+        df["session"] = df["session"].astype(str)
+        if "alt_fused_m" not in df.columns or df["alt_fused_m"].isna().all():
+            df["alt_fused_m"] = atmosphere.pressure_altitude(df["pressure_pa"].to_numpy(float))
+            notes.append(f"{cid}: H_fusion = ISA pressure altitude of pressure_pa (no EKF altitude)")
+        missing = [c for c in INPUTS + TARGETS + ["session", "t_ns"] if c not in df.columns]
+        if missing:
+            raise DatasetError(f"labeled frame of {cid}: column(s) {missing} missing")
+        bad = ~np.isfinite(df[INPUTS + TARGETS].to_numpy(float)).all(axis=1)
+        ledger.remove("non_finite_input_or_target", int(bad.sum()))
+        df = df[~bad]
+        if config.drop_infeasible:
+            inf = ~df["label_feasible"].astype(bool)
+            ledger.remove("infeasible_label", int(inf.sum()))
+            df = df[~inf]
+        parts.append(df)
+    cols = INPUTS + TARGETS + EXTRA
+    if not parts:
+        empty = pd.DataFrame({c: pd.Series(dtype=float) for c in cols})
+        ledger.finish(0)
+        return {s: empty.copy() for s in SPLITS}, notes
+    allrows = pd.concat(parts, ignore_index=True)
+    sizes = allrows.groupby(["campaign", "session"]).size().to_frame("rows")
+    which = assign_splits(sizes, config.proportions, seed)
+    keys = list(zip(allrows["campaign"], allrows["session"]))
+    split_col = np.array([which[k] for k in keys])
+    out = {}
+    for s in SPLITS:
+        part = allrows.loc[split_col == s, [c for c in cols if c in allrows.columns]]
+        out[s] = part.sort_values(["campaign", "session", "t_ns"], kind="stable").reset_index(drop=True)
+    ledger.finish(sum(len(v) for v in out.values()))
+    return out, notes
+
+
+# ----------------------------------------------------------------------------------------- card
+def _band(alt):
+    return pd.cut(alt, ALT_BANDS_M, right=False).astype(str)
+
+
+def dataset_card(splits: dict, notes: list, label_metrics: dict, config: DatasetConfig, seed: int) -> str:
+    allrows = pd.concat([v.assign(split=k) for k, v in splits.items()], ignore_index=True)
+    lines = ["# Dataset card", "",
+             f"Splits by session (seeded md5 order, seed {seed}, greedy to proportions "
+             f"{':'.join(str(int(p)) for p in config.proportions)}); no session spans two splits.", ""]
+    n = {k: len(v) for k, v in splits.items()}
+    lines += ["| split | rows | sessions |", "|---|---|---|"]
+    for k in SPLITS:
+        lines.append(f"| {k} | {n[k]} | {splits[k].groupby(['campaign', 'session']).ngroups if n[k] else 0} |")
+    if len(allrows):
+        lines += ["", "## Rows by campaign and split", "", "| campaign | " + " | ".join(SPLITS) + " | infeasible |",
+                  "|---|" + "---|" * (len(SPLITS) + 1)]
+        for cid, g in allrows.groupby("campaign"):
+            cnt = g["split"].value_counts()
+            lines.append(f"| {cid} | " + " | ".join(str(int(cnt.get(s, 0))) for s in SPLITS)
+                         + f" | {int((~g['label_feasible'].astype(bool)).sum())} |")
+        lines += ["", "## Rows by altitude band (H_fusion) and load (thrust required per rotor)", ""]
+        load = pd.cut(allrows["thrust_req_n"], [0, 40, 60, 80, 100, 1e9], right=False,
+                      labels=["<40 N", "40-60 N", "60-80 N", "80-100 N", ">=100 N"]).astype(str)
+        tab = pd.crosstab(_band(allrows["alt_fused_m"]), load)
+        lines += ["| altitude band [m] | " + " | ".join(tab.columns) + " |", "|---|" + "---|" * len(tab.columns)]
+        for band, row in tab.iterrows():
+            lines.append(f"| {band} | " + " | ".join(str(int(v)) for v in row) + " |")
+        lines += ["", "## Feature and target ranges", "", "| column | split | min | median | max |",
+                  "|---|---|---|---|---|"]
+        for c in INPUTS + TARGETS + ["current_safe_a"]:
+            for s in SPLITS:
+                v = splits[s][c]
+                if len(v):
+                    lines.append(f"| {c} | {s} | {v.min():.4g} | {v.median():.4g} | {v.max():.4g} |")
+    lines += ["", "## Labels", "",
+              f"- samples labeled: {label_metrics.get('samples', 0)}, infeasible (flagged, max-thrust pair as "
+              f"target): {label_metrics.get('infeasible', 0)}",
+              f"- grid: delta step {label_metrics.get('grid_ddelta_deg')} deg, speed resolution reached "
+              f"{label_metrics.get('grid_domega_rpm')} rpm; optimality gap max "
+              f"{label_metrics.get('optimality_gap_max_pct')} % on {label_metrics.get('optimality_checked', 0)} "
+              f"audited labels"]
+    for cid, reason in (label_metrics.get("skipped") or {}).items():
+        lines.append(f"- skipped {cid}: {reason}")
+    for note in notes:
+        lines.append(f"- {note}")
+    return "\n".join(lines) + "\n"
+
+
+def combine_label_metrics(per_campaign: dict) -> dict:
+    """Sum / max the per-campaign label metrics into reports/metrics/labels.json."""
+    samples = sum(m.get("samples", 0) for m in per_campaign.values())
+    seconds = sum(m.get("label_seconds", m.get("seconds", 0.0)) for m in per_campaign.values() if m.get("samples", 0))
+    gaps = [m["optimality_gap_max_pct"] for m in per_campaign.values() if m.get("optimality_gap_max_pct") is not None]
+    ddelta = [m["grid_ddelta_deg"] for m in per_campaign.values() if m.get("samples")]
+    return {
+        "samples": samples,
+        "infeasible": sum(m.get("infeasible", 0) for m in per_campaign.values()),
+        "grid_domega_rpm": max([m.get("grid_domega_rpm", 0.0) for m in per_campaign.values()] or [0.0]),
+        "grid_ddelta_deg": max(ddelta) if ddelta else None,
+        "labels_per_s": samples / seconds if seconds > 0 else 0.0,
+        "optimality_gap_max_pct": max(gaps) if gaps else None,
+        "optimality_checked": sum(m.get("optimality_checked", 0) for m in per_campaign.values()),
+        "per_campaign": {c: {k: m.get(k) for k in ("samples", "infeasible", "labels_per_s", "skipped")}
+                         for c, m in sorted(per_campaign.items())},
+        "skipped": {c: m["skipped"] for c, m in sorted(per_campaign.items()) if m.get("skipped")},
+    }
+
+
+def run_stage(root: Path | None = None) -> dict:
+    paths = Paths(root)
+    params = load_params(paths.root / "params.yaml")
+    seed = int(params.get("seed", 0))
+    config = DatasetConfig.from_params(params.get("dataset"))
+    frames, per_metrics = {}, {}
+    for cid in sorted(params.get("campaigns") or {}):
+        folder = labeled_dir(paths, cid)
+        path = folder / "labeled.parquet"
+        if not path.is_file():
+            raise DatasetError(f"{path}: missing; run `dvc repro label@{cid}`")
+        frames[cid] = pd.read_parquet(path)
+        per_metrics[cid] = json.loads((folder / "label_metrics.json").read_text(encoding="utf-8"))
+    ledger = Ledger("all", "dataset")
+    splits, notes = build_dataset(frames, config, seed, ledger)
+    for s in SPLITS:
+        atomicio.write_parquet(paths.dataset / f"{s}.parquet", splits[s])
+    label_metrics = combine_label_metrics(per_metrics)
+    atomicio.write_json(paths.metrics("labels"), label_metrics)
+    ds_metrics = {"rows": {s: len(splits[s]) for s in SPLITS},
+                  "sessions": {s: int(splits[s].groupby(["campaign", "session"]).ngroups) if len(splits[s]) else 0
+                               for s in SPLITS},
+                  "removed": ledger.to_dict()["removed"], "proportions": list(config.proportions)}
+    atomicio.write_json(paths.metrics("dataset"), ds_metrics)
+    atomicio.write_json(paths.dataset / "ledger.json", ledger.to_dict())
+    atomicio.write_text(paths.reports / "dataset.md", dataset_card(splits, notes, label_metrics, config, seed))
+    return ds_metrics
+
+
+def main(argv=None) -> int:
+    argparse.ArgumentParser(description="build train/val/test from all labeled campaigns").parse_args(argv)
+    try:
+        m = run_stage()
+    except DatasetError as exc:
+        print(f"dataset: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(m["rows"]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,687 @@
+"""ETE and thermal-limit labels (paper §3.2): exhaustive search of (omega, delta) on the calibrated plant.
+
+For each 20 Hz sample with environment (rho from P_abs, T_env, RH; motor temperature T_m; bus voltage V)
+and required thrust T_req, the label is
+
+    (omega_opt, delta_opt) = argmax ETE = T/(V I)  subject to  T(omega, delta) = T_req,
+                             I <= I_max, E + I R <= d_max V, M_tip <= M_max, delta in [delta_min, delta_max],
+                             not stalled,
+
+evaluated by :func:`pipeline.physics.plant.steady_state` with the *calibrated* PlantParams. At T = T_req
+maximising ETE is minimising the bus power V I, so the search is over one free dimension once the thrust
+equality is imposed:
+
+1. *Exhaustive grid (surrogate).* The rotor's coefficients depend only on (delta, M_tip, kappa) where
+   kappa = rho a c/mu (the tip Reynolds number per unit tip Mach: Re_tip = kappa M_tip). They are tabulated
+   once per stage from :func:`pipeline.physics.rotor.rotor_loads` of the calibrated rotor (collective step
+   ``pitch_step_deg``, tip-Mach step ``mach_step``, ``n_kappa`` log-spaced kappa nodes). For every sample and
+   *every* delta of the grid the tip Mach with C_T M^2 = T_req/(rho A a^2) is solved on the table
+   (fixed point M <- sqrt(tau/C_T(M)), bilinear in (M, log kappa)); motor, ESC and limits are evaluated with
+   the physics at those exact-thrust points and the least-power feasible delta is kept.
+2. *Exact local refinement.* At that delta and its two grid neighbours omega is re-solved on the exact
+   rotor (omega <- omega sqrt(T_req/T(omega)), started from the table, converging to < 1e-6 in thrust),
+   the three exact powers give a parabola whose vertex is evaluated too; if a neighbour is infeasible the
+   feasibility boundary between them is bisected (``boundary_iter`` halvings) because constrained optima
+   sit on it. The best exact feasible point is the label.
+
+The effective resolutions written to the metrics are the grid's delta step (``grid_ddelta_deg``), the
+largest |omega| change in the last exact thrust iteration (``grid_domega_rpm``, the speed resolution the
+search reached), and the refinement's final delta bracket.
+
+Where no delta of the grid delivers T_req feasibly, ``label_feasible`` is False and the label is the
+*max-thrust feasible* pair (for each delta the largest feasible tip Mach on the table, then the exact
+operating point, backed off in speed until the exact plant says feasible): never a silent clamp.
+The thermal-limit labels come from :mod:`pipeline.thermal_limit`.
+
+Required thrust: chamber, the load cell's ``thrust_n``; flight, T_req = (m (g + a_z) + D(v_z))/(n cos tilt)
+(:func:`pipeline.physics.vehicle.thrust_required_per_rotor_n` with a_z = ``az_mps2`` of the EKF and the frame
+drag D of :func:`pipeline.physics.vehicle.vertical_drag_n` at still air); the logs carry no attitude stream,
+so tilt = 0 (stated in the label metrics). Labels use hover inflow (climb 0): the network does not observe
+the climb rate, and the label is the quasi-steady optimum for the thrust the sample needs.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from . import atomicio
+from .config import Paths, load_params
+from .ledger import Ledger
+from .physics import atmosphere, esc, motor, plant, rotor, vehicle
+from .physics.params import G0_MPS2, PlantParams
+from .thermal_limit import ThermalLimitConfig, current_limit
+
+LABEL_COLUMNS = ["thrust_req_n", "omega_opt_rpm", "pitch_opt_deg", "current_limit_a", "current_safe_a",
+                 "label_feasible", "ete_opt_g_per_w"]
+EXTRA_COLUMNS = ["thrust_opt_n", "p_elec_opt_w", "current_opt_a", "label_reason", "current_limit_state",
+                 "density_kgm3"]
+
+
+class LabelError(ValueError):
+    """Bad input to the labeler (missing column, bad values): the message names file, column and row."""
+
+
+@dataclass(frozen=True)
+class LabelConfig:
+    pitch_step_deg: float = 0.1      # exhaustive collective grid (Δδ)
+    mach_step: float = 0.002         # table step in tip Mach (~4.5 rpm at 15 °C for the 32-in rotor)
+    n_kappa: int = 10                # log-spaced nodes of kappa = rho a c/mu
+    density_range_kgm3: tuple = (0.45, 1.45)   # table envelope (samples outside: clipped in the table only)
+    temp_range_c: tuple = (-40.0, 50.0)
+    mach_min: float = 0.04
+    table_iter: int = 4              # fixed-point iterations on the table
+    exact_iter: int = 3              # exact thrust iterations at each refined delta
+    boundary_iter: int = 7           # halvings of the feasibility-boundary bracket (0.1° -> 0.0008°)
+    thrust_tol_frac: float = 0.005   # a label must deliver T_req within this relative tolerance
+    chunk: int = 1000
+    workers: int = 2
+    audit_samples: int = 20          # labels per campaign re-checked by a continuous optimizer (metrics)
+    thermal: ThermalLimitConfig = field(default_factory=ThermalLimitConfig)
+
+    @classmethod
+    def from_params(cls, section: dict | None) -> "LabelConfig":
+        section = dict(section or {})
+        thermal_section = section.pop("thermal", None)
+        known = set(cls.__dataclass_fields__) - {"thermal"}
+        unknown = sorted(set(section) - known)
+        if unknown:
+            raise ValueError(f"params.yaml labels: unknown key(s) {unknown}; known: {sorted(known)}")
+        for key in ("density_range_kgm3", "temp_range_c"):
+            if key in section:
+                section[key] = tuple(float(v) for v in section[key])
+        return cls(**section, thermal=ThermalLimitConfig.from_params(thermal_section))
+
+
+# ----------------------------------------------------------------------------------------- rotor table
+@dataclass(frozen=True)
+class RotorTable:
+    """C_T, C_P and alpha_75 of the calibrated rotor on (delta, M_tip, log kappa), hover inflow."""
+
+    pitch_deg: np.ndarray
+    mach: np.ndarray
+    log_kappa: np.ndarray
+    ct: np.ndarray           # flattened (pitch, mach, kappa)
+    cp: np.ndarray
+    alpha_75_deg: np.ndarray
+
+    @property
+    def shape(self):
+        return len(self.pitch_deg), len(self.mach), len(self.log_kappa)
+
+
+def kappa_of(density_kgm3, temp_c, chord_m):
+    """kappa = rho a c/mu, so that Re_tip = kappa M_tip."""
+    temp_k = np.asarray(temp_c, dtype=float) + 273.15
+    return (np.asarray(density_kgm3, dtype=float) * atmosphere.speed_of_sound(temp_k) * chord_m
+            / atmosphere.dynamic_viscosity(temp_k))
+
+
+def build_rotor_table(rotor_params, config: LabelConfig) -> RotorTable:
+    p = rotor_params
+    pitch = np.round(np.arange(p.pitch_min_deg, p.pitch_max_deg + 1e-9, config.pitch_step_deg), 9)
+    mach = np.arange(config.mach_min, p.tip_mach_max + 0.02 + 1e-12, config.mach_step)
+    rho_lo, rho_hi = config.density_range_kgm3
+    t_lo, t_hi = config.temp_range_c
+    corners = kappa_of(np.array([rho_lo, rho_lo, rho_hi, rho_hi]), np.array([t_lo, t_hi, t_lo, t_hi]), p.chord_m)
+    log_kappa = np.linspace(np.log(corners.min()), np.log(corners.max()), config.n_kappa)
+    # Any temperature reproduces (M, kappa); take 15 C and set omega, rho from M and kappa.
+    t_ref = 15.0
+    temp_k = t_ref + 273.15
+    a_ref = float(atmosphere.speed_of_sound(temp_k))
+    mu_ref = float(atmosphere.dynamic_viscosity(temp_k))
+    omega_rpm = mach[:, None] * a_ref / p.radius_m * (30.0 / np.pi)
+    rho = np.exp(log_kappa)[None, :] * mu_ref / (a_ref * p.chord_m)
+    ct = np.empty((len(pitch), len(mach), len(log_kappa)))
+    cp = np.empty_like(ct)
+    alpha = np.empty_like(ct)
+    for i, d in enumerate(pitch):     # one pitch row at a time keeps memory small
+        loads = rotor.rotor_loads(omega_rpm, d, rho, t_ref, p)
+        ct[i], cp[i], alpha[i] = loads.ct, loads.cp, loads.alpha_75_deg
+    return RotorTable(pitch, mach, log_kappa, ct.ravel(), cp.ravel(), alpha.ravel())
+
+
+@lru_cache(maxsize=4)
+def _cached_table(rotor_params, config_key):
+    return build_rotor_table(rotor_params, config_key)
+
+
+def rotor_table(params: PlantParams, config: LabelConfig) -> RotorTable:
+    return _cached_table(params.rotor, replace(config, chunk=0, workers=0, thermal=ThermalLimitConfig()))
+
+
+def _table_lookup(table: RotorTable, flat_row, mach, k_idx, k_w, arrays):
+    """Bilinear interpolation in (M, log kappa) at fixed pitch rows; returns one array per table array."""
+    n_p, n_m, n_k = table.shape
+    pos = (mach - table.mach[0]) / (table.mach[1] - table.mach[0])
+    j = np.clip(np.floor(pos).astype(np.int64), 0, n_m - 2)
+    f = pos - j
+    base = (flat_row * n_m + j) * n_k + k_idx
+    out = []
+    for arr in arrays:
+        v00, v01 = arr[base], arr[base + 1]
+        v10, v11 = arr[base + n_k], arr[base + n_k + 1]
+        lo = v00 + k_w * (v01 - v00)
+        hi = v10 + k_w * (v11 - v10)
+        out.append(lo + f * (hi - lo))
+    return out
+
+
+# ----------------------------------------------------------------------------------------- the search
+@dataclass
+class LabelInputs:
+    """Per-sample arrays (all the same length)."""
+
+    thrust_req_n: np.ndarray
+    density_kgm3: np.ndarray
+    temp_c: np.ndarray
+    motor_temp_c: np.ndarray
+    bus_voltage_v: np.ndarray
+    omega_rpm: np.ndarray        # measured speed: the thermal limit's iron loss
+
+    def take(self, idx) -> "LabelInputs":
+        return LabelInputs(*(getattr(self, f)[idx] for f in self.__dataclass_fields__))
+
+    def __len__(self):
+        return len(self.thrust_req_n)
+
+
+def _exact_solve(thrust_req, pitch, omega0, inp: LabelInputs, params: PlantParams, n_iter: int):
+    """Exact thrust iterations at fixed pitch, then the plant's operating point. Returns (op, last |Δω|)."""
+    omega = omega0
+    step = np.zeros_like(omega)
+    for _ in range(n_iter):
+        t = rotor.rotor_loads(omega, pitch, inp.density_kgm3, inp.temp_c, params.rotor).thrust_n
+        new = omega * np.sqrt(np.clip(thrust_req / np.maximum(t, 1e-9), 0.25, 4.0))
+        step = np.abs(new - omega)
+        omega = new
+    op = plant.steady_state(omega, pitch, inp.density_kgm3, inp.temp_c, inp.motor_temp_c, inp.bus_voltage_v,
+                            params)
+    return op, step
+
+
+def _grid_stage(inp: LabelInputs, params: PlantParams, table: RotorTable, config: LabelConfig):
+    """Exact-thrust points for every sample x every grid pitch on the table; returns the guide arrays."""
+    rp = params.rotor
+    n_p, n_m, n_k = table.shape
+    temp_k = inp.temp_c + 273.15
+    a = atmosphere.speed_of_sound(temp_k)
+    lk = np.log(kappa_of(inp.density_kgm3, inp.temp_c, rp.chord_m))
+    kpos = np.clip((lk - table.log_kappa[0]) / (table.log_kappa[1] - table.log_kappa[0]), 0.0, n_k - 1 - 1e-9)
+    k_idx = np.floor(kpos).astype(np.int64)[:, None]
+    k_w = (kpos - k_idx[:, 0])[:, None]
+    tau = (inp.thrust_req_n / (inp.density_kgm3 * rp.disk_area_m2 * a * a))[:, None]
+    rows = np.arange(n_p)[None, :]
+    mach = np.full((len(inp), n_p), 0.3)
+    for _ in range(config.table_iter):
+        (ct,) = _table_lookup(table, rows, mach, k_idx, k_w, (table.ct,))
+        mach = np.where(ct > 1e-6, np.sqrt(tau / np.maximum(ct, 1e-6)), np.inf)
+        mach = np.minimum(mach, table.mach[-1] + 1.0)
+    reachable = mach <= table.mach[-1]
+    mach_c = np.minimum(mach, table.mach[-1])
+    cp, alpha = _table_lookup(table, rows, mach_c, k_idx, k_w, (table.cp, table.alpha_75_deg))
+    rho = inp.density_kgm3[:, None]
+    v_tip = mach_c * a[:, None]
+    omega_rad = v_tip / rp.radius_m
+    torque = cp * rho * rp.disk_area_m2 * rp.radius_m ** 3 * omega_rad ** 2
+    omega_rpm = omega_rad * (30.0 / np.pi)
+    cost, ok = _electrical_cost(omega_rpm, torque, mach_c, alpha, table.pitch_deg[None, :], inp, params, 1)
+    ok &= reachable
+    return omega_rpm, np.where(ok, cost, np.inf), k_idx, k_w, a
+
+
+def _electrical_cost(omega_rpm, torque, mach, alpha, pitch, inp: LabelInputs, params: PlantParams, axis_dims):
+    """Bus power and the plant's feasibility masks from motor + ESC physics at given rotor loads.
+
+    The same four masks and stall test as :func:`pipeline.physics.plant.steady_state` (used for the exact
+    label); here on table loads, to guide the search only.
+    """
+    ex = (slice(None),) + (None,) * axis_dims
+    tm, vb = inp.motor_temp_c[ex], inp.bus_voltage_v[ex]
+    mpt = motor.motor_point(omega_rpm, torque, tm, params.motor)
+    ep = esc.esc_point(mpt.current_a, mpt.voltage_v, params.esc, bus_voltage_v=vb)
+    i_lim = min(params.motor.i_max_a, params.esc.current_limit_a)
+    ok = ((mpt.voltage_v <= params.esc.max_duty * vb) & (mpt.current_a <= i_lim)
+          & (mach <= params.rotor.tip_mach_max) & (alpha <= params.rotor.alpha_stall_deg)
+          & (pitch >= params.rotor.pitch_min_deg) & (pitch <= params.rotor.pitch_max_deg))
+    return ep.p_in_w, ok
+
+
+def _better(op_new, op_best, thrust_req, tol):
+    """Mask where the new exact point is feasible, on thrust, and cheaper than the best so far."""
+    on_thrust = np.abs(op_new.thrust_n - thrust_req) <= tol * thrust_req
+    good = op_new.feasible & on_thrust & np.isfinite(op_new.p_elec_w)
+    if op_best is None:
+        return good
+    best_ok = op_best.feasible & (np.abs(op_best.thrust_n - thrust_req) <= tol * thrust_req)
+    return good & (~best_ok | (op_new.p_elec_w < op_best.p_elec_w))
+
+
+def _merge(mask, new, best):
+    return type(new)(*(np.where(mask, n, b) for n, b in zip(new, best)))
+
+
+def _refine(inp: LabelInputs, best_i, omega_grid, params: PlantParams, table: RotorTable, config: LabelConfig):
+    """Exact refinement around grid index ``best_i``; returns (op, max |Δω| of the last iteration, bracket)."""
+    n_p = table.shape[0]
+    step_deg = config.pitch_step_deg
+    treq = inp.thrust_req_n
+    pitch_of = table.pitch_deg
+    n = len(inp)
+    rows = np.arange(n)
+    idx = [np.clip(best_i + k, 0, n_p - 1) for k in (-1, 0, 1)]
+    pts, ops, steps = [], [], []
+    for ii in idx:
+        om0 = omega_grid[rows, ii]
+        om0 = np.where(np.isfinite(om0), om0, omega_grid[rows, best_i])
+        op, st = _exact_solve(treq, pitch_of[ii], om0, inp, params, config.exact_iter)
+        pts.append(pitch_of[ii]); ops.append(op); steps.append(st)
+    tol = config.thrust_tol_frac
+    best = ops[1]
+    best_ok = _better(best, None, treq, tol)
+    for op in (ops[0], ops[2]):
+        m = _better(op, best, treq, tol)
+        best = _merge(m, op, best)
+    # Parabola through the three exact powers (interior points only).
+    p_m, p_0, p_p = (np.where(o.feasible, o.p_elec_w, np.nan) for o in ops)
+    denom = p_m - 2.0 * p_0 + p_p
+    with np.errstate(invalid="ignore", divide="ignore"):
+        shift = 0.5 * (p_m - p_p) / denom
+    vertex_ok = np.isfinite(shift) & (denom > 0) & (np.abs(shift) < 1.0) & (idx[0] != idx[1]) & (idx[2] != idx[1])
+    pitch_v = pitch_of[idx[1]] + np.where(vertex_ok, shift, 0.0) * step_deg
+    op_v, st_v = _exact_solve(treq, pitch_v, best.omega_rpm, inp, params, config.exact_iter)
+    m = _better(op_v, best, treq, tol) & vertex_ok
+    best = _merge(m, op_v, best)
+    steps.append(np.where(vertex_ok, st_v, 0.0))
+    # Feasibility boundary: between the centre (feasible) and an infeasible neighbour, bisect.
+    bracket = np.full(n, step_deg)
+    for side in (0, 2):
+        need = ops[1].feasible & ~ops[side].feasible & (idx[side] != idx[1])
+        if not need.any():
+            continue
+        sel = np.flatnonzero(need)
+        sub = inp.take(sel)
+        good_p = pitch_of[idx[1][sel]].astype(float)
+        bad_p = pitch_of[idx[side][sel]].astype(float)
+        om = ops[1].omega_rpm[sel]
+        sub_best = type(best)(*(x[sel] for x in best))
+        for _ in range(config.boundary_iter):
+            mid = 0.5 * (good_p + bad_p)
+            op_mid, st = _exact_solve(sub.thrust_req_n, mid, om, sub, params, config.exact_iter)
+            feas = op_mid.feasible & (np.abs(op_mid.thrust_n - sub.thrust_req_n) <= tol * sub.thrust_req_n)
+            good_p = np.where(feas, mid, good_p)
+            bad_p = np.where(feas, bad_p, mid)
+            om = np.where(feas, op_mid.omega_rpm, om)
+            mm = _better(op_mid, sub_best, sub.thrust_req_n, tol)
+            sub_best = _merge(mm, op_mid, sub_best)
+        bracket[sel] = np.abs(good_p - bad_p)
+        best = type(best)(*(np.asarray(b).copy() for b in best))
+        for b, s in zip(best, sub_best):
+            b[sel] = s
+    best_ok = best.feasible & (np.abs(best.thrust_n - treq) <= tol * treq)
+    return best, best_ok, np.maximum.reduce(steps), bracket
+
+
+def _max_thrust(inp: LabelInputs, params: PlantParams, table: RotorTable, k_idx, k_w, a, config: LabelConfig):
+    """The feasible pair of largest thrust (for samples whose T_req no feasible pair delivers)."""
+    rp = params.rotor
+    n_p, n_m, _ = table.shape
+    rows = np.arange(n_p)[None, :]
+    n = len(inp)
+    # Largest feasible table Mach per pitch (feasibility is monotone in speed at fixed pitch: bisection).
+    lo = np.zeros((n, n_p), dtype=np.int64)
+    hi = np.full((n, n_p), n_m - 1, dtype=np.int64)
+
+    def feasible_at(j):
+        mach = table.mach[j]
+        ct, cp, alpha = _table_lookup(table, rows, mach, k_idx, k_w, (table.ct, table.cp, table.alpha_75_deg))
+        omega_rad = mach * a[:, None] / rp.radius_m
+        torque = cp * inp.density_kgm3[:, None] * rp.disk_area_m2 * rp.radius_m ** 3 * omega_rad ** 2
+        _, ok = _electrical_cost(omega_rad * 30.0 / np.pi, torque, mach, alpha, table.pitch_deg[None, :], inp,
+                                 params, 1)
+        thrust = ct * inp.density_kgm3[:, None] * rp.disk_area_m2 * (mach * a[:, None]) ** 2
+        return ok, thrust, omega_rad * 30.0 / np.pi
+
+    ok0, _, _ = feasible_at(lo)
+    for _ in range(int(np.ceil(np.log2(n_m))) + 1):
+        mid = (lo + hi + 1) // 2
+        ok, _, _ = feasible_at(mid)
+        lo = np.where(ok, mid, lo)
+        hi = np.where(ok, hi, mid - 1)
+    ok, thrust, omega = feasible_at(lo)
+    thrust = np.where(ok & ok0, thrust, -np.inf)
+    best_i = np.argmax(thrust, axis=1)
+    r = np.arange(n)
+    pitch = table.pitch_deg[best_i]
+    om = omega[r, best_i]
+    om = np.where(np.isfinite(thrust[r, best_i]), om, 0.0)
+    # Exact plant check: back the speed off until the exact plant calls it feasible.
+    op = plant.steady_state(om, pitch, inp.density_kgm3, inp.temp_c, inp.motor_temp_c, inp.bus_voltage_v, params)
+    for _ in range(40):
+        bad = ~op.feasible & (om > 0)
+        if not bad.any():
+            break
+        om = np.where(bad, om * 0.995, om)
+        op = plant.steady_state(om, pitch, inp.density_kgm3, inp.temp_c, inp.motor_temp_c, inp.bus_voltage_v,
+                                params)
+    return op
+
+
+def label_arrays(inp: LabelInputs, params: PlantParams, config: LabelConfig, table: RotorTable | None = None):
+    """Label a batch of samples; returns (dict of label arrays, stats dict)."""
+    table = table or rotor_table(params, config)
+    n = len(inp)
+    if n == 0:
+        return {c: np.array([]) for c in LABEL_COLUMNS + EXTRA_COLUMNS}, {"domega_rpm": 0.0, "bracket_deg": 0.0}
+    omega_grid, cost, k_idx, k_w, a = _grid_stage(inp, params, table, config)
+    any_ok = np.isfinite(cost).any(axis=1)
+    best_i = np.argmin(cost, axis=1)
+    best, best_ok, domega, bracket = _refine(inp, best_i, omega_grid, params, table, config)
+    reason = np.where(best_ok, "ok", "thrust_unreachable").astype(object)
+    # Samples the grid or the refinement could not serve: the max-thrust feasible pair, flagged.
+    bad = ~best_ok
+    if bad.any():
+        sel = np.flatnonzero(bad)
+        op_max = _max_thrust(inp.take(sel), params, table, k_idx[sel], k_w[sel], a[sel], config)
+        # A sample whose max thrust exceeds T_req but the search missed would be a bug: say so.
+        missed = op_max.feasible & (op_max.thrust_n >= inp.thrust_req_n[sel] * (1 + config.thrust_tol_frac))
+        reason[sel[missed]] = "search_missed"
+        best = type(best)(*(np.asarray(b).copy() for b in best))
+        for b, s in zip(best, op_max):
+            b[sel] = s
+    i_lim, state = current_limit(inp.omega_rpm, inp.motor_temp_c, inp.temp_c, inp.density_kgm3,
+                                 inp.thrust_req_n, params, config.thermal)
+    i_safe, _ = current_limit(inp.omega_rpm, inp.motor_temp_c, inp.temp_c, inp.density_kgm3,
+                              inp.thrust_req_n, params, config.thermal, margin_c=0.0)
+    out = {
+        "thrust_req_n": inp.thrust_req_n,
+        "omega_opt_rpm": best.omega_rpm.astype(float),
+        "pitch_opt_deg": best.pitch_deg.astype(float),
+        "current_limit_a": i_lim,
+        "current_safe_a": i_safe,
+        "label_feasible": best_ok,
+        "ete_opt_g_per_w": best.ete_g_per_w.astype(float),
+        "thrust_opt_n": best.thrust_n.astype(float),
+        "p_elec_opt_w": best.p_elec_w.astype(float),
+        "current_opt_a": best.current_a.astype(float),
+        "label_reason": reason,
+        "current_limit_state": state,
+        "density_kgm3": inp.density_kgm3,
+    }
+    ok_dom = domega[best_ok]
+    stats = {"domega_rpm": float(ok_dom.max()) if ok_dom.size else 0.0,
+             "bracket_deg": float(bracket[best_ok].max()) if best_ok.any() else 0.0,
+             "grid_unreachable": int((~any_ok).sum())}
+    return out, stats
+
+
+# ----------------------------------------------------------------------------------------- audit
+def continuous_best_power(k: int, inp: LabelInputs, params: PlantParams, n_starts: int = 6) -> float:
+    """Least bus power delivering exactly T_req for sample ``k``, by a continuous optimizer independent of the
+    grid search: bounded Brent in delta from ``n_starts`` sub-intervals of the pitch range, omega solved by
+    ``brentq`` to machine precision at each delta; an infeasible point costs +1e9 (so >= 1e9 means none)."""
+    from scipy import optimize
+
+    treq, rho, tc = float(inp.thrust_req_n[k]), float(inp.density_kgm3[k]), float(inp.temp_c[k])
+
+    def cost(d):
+        f = lambda w: float(rotor.rotor_loads(w, d, rho, tc, params.rotor).thrust_n) - treq
+        if f(12000.0) < 0:
+            return 2e9
+        w = optimize.brentq(f, 100.0, 12000.0, xtol=1e-10, rtol=1e-13)
+        op = plant.steady_state(w, d, rho, tc, inp.motor_temp_c[k], inp.bus_voltage_v[k], params)
+        return float(op.p_elec_w) + (0.0 if bool(op.feasible) else 1e9)
+
+    edges = np.linspace(params.rotor.pitch_min_deg, params.rotor.pitch_max_deg, n_starts + 1)
+    return min(optimize.minimize_scalar(cost, bounds=(a, b), method="bounded", options={"xatol": 1e-5}).fun
+               for a, b in zip(edges[:-1], edges[1:]))
+
+
+def optimality_gaps(inp: LabelInputs, out: dict, params: PlantParams, idx) -> dict:
+    """ETE gap (%) of the continuous optimizer over the label at samples ``idx`` (positive: label beaten);
+    and whether the optimizer agrees with every infeasible flag."""
+    gaps, disagree = [], 0
+    for k in idx:
+        best = continuous_best_power(int(k), inp, params)
+        if not out["label_feasible"][k]:
+            disagree += int(best < 1e9)
+            continue
+        ete = inp.thrust_req_n[k] / G0_MPS2 * 1000.0 / best
+        gaps.append((ete / out["ete_opt_g_per_w"][k] - 1.0) * 100.0)
+    return {"checked": len(idx), "gaps_pct": gaps, "max_pct": max(gaps) if gaps else None,
+            "infeasible_disagreements": disagree}
+
+
+# ----------------------------------------------------------------------------------------- parallel
+_WORKER: dict[str, Any] = {}
+
+
+def _work(batch: LabelInputs):
+    return label_arrays(batch, _WORKER["params"], _WORKER["config"], _WORKER["table"])
+
+
+def label_all(inp: LabelInputs, params: PlantParams, config: LabelConfig, progress: bool = True):
+    """Label all samples in chunks, in ``config.workers`` processes when there is more than one chunk."""
+    from tqdm import tqdm
+
+    table = rotor_table(params, config)
+    n = len(inp)
+    bounds = [(s, min(s + config.chunk, n)) for s in range(0, n, max(config.chunk, 1))]
+    batches = [inp.take(slice(s, e)) for s, e in bounds]
+    if config.workers > 1 and len(batches) > 1:
+        _WORKER.update(params=params, config=config, table=table)
+        with mp.get_context("fork").Pool(min(config.workers, len(batches))) as pool:
+            results = list(tqdm(pool.imap(_work, batches), total=len(batches), disable=None if progress else True,
+                                desc="labels"))
+        _WORKER.clear()
+    else:
+        results = [label_arrays(b, params, config, table) for b in
+                   tqdm(batches, disable=None if progress else True, desc="labels")]
+    if not results:
+        return label_arrays(inp, params, config, table)
+    out = {k: np.concatenate([r[0][k] for r in results]) for k in results[0][0]}
+    stats = {"domega_rpm": max(r[1]["domega_rpm"] for r in results),
+             "bracket_deg": max(r[1]["bracket_deg"] for r in results),
+             "grid_unreachable": sum(r[1]["grid_unreachable"] for r in results)}
+    return out, stats
+
+
+# ----------------------------------------------------------------------------------------- frames
+def _require(df: pd.DataFrame, cols, where: str):
+    missing = [c for c in cols if c not in df.columns]
+    if missing:
+        raise LabelError(f"{where}: column(s) {missing} missing (have {sorted(df.columns)})")
+
+
+def thrust_required(df: pd.DataFrame, kind: str, mass_kg: float | None, params: PlantParams, where: str):
+    """T_req per rotor (N): chamber, the load cell; flight, from mass, EKF vertical acceleration and drag."""
+    if kind == "chamber":
+        _require(df, ["thrust_n"], where)
+        return df["thrust_n"].to_numpy(float)
+    _require(df, ["az_mps2", "pressure_pa", "amb_temp_c", "rh_pct"], where)
+    if mass_kg is None or not np.isfinite(mass_kg) or mass_kg <= 0:
+        raise LabelError(f"{where}: flight labels need the manifest's vehicle.mass_kg (got {mass_kg!r})")
+    rho = atmosphere.air_density(df["pressure_pa"].to_numpy(float), df["amb_temp_c"].to_numpy(float),
+                                 df["rh_pct"].fillna(0.0).to_numpy(float))
+    vz = df["vz_mps"].to_numpy(float) if "vz_mps" in df.columns else np.zeros(len(df))
+    drag = vehicle.vertical_drag_n(vz, 0.0, rho, params.vehicle)
+    accel = df["az_mps2"].to_numpy(float) + drag / mass_kg
+    return vehicle.thrust_required_per_rotor_n(mass_kg, accel, 0.0, params.vehicle)
+
+
+def label_frame(df: pd.DataFrame, params: PlantParams, config: LabelConfig, kind: str,
+                mass_kg: float | None = None, ledger: Ledger | None = None, where: str = "frame",
+                progress: bool = False):
+    """Fused (or aligned) frame in, labeled frame out (rows with unusable inputs removed and counted).
+
+    Returns (labeled frame, stats).
+    """
+    ledger = ledger or Ledger(where, "label")
+    ledger.start(len(df))
+    _require(df, ["pressure_pa", "amb_temp_c", "rh_pct", "motor_temp_c", "omega_rpm"], where)
+    bus = "battery_voltage_v" if kind == "flight" and "battery_voltage_v" in df.columns else "voltage_v"
+    _require(df, [bus], where)
+    df = df.reset_index(drop=True)
+    treq = thrust_required(df, kind, mass_kg, params, where)
+    needed = {"pressure_pa": df["pressure_pa"], "amb_temp_c": df["amb_temp_c"], "rh_pct": df["rh_pct"],
+              "motor_temp_c": df["motor_temp_c"], "omega_rpm": df["omega_rpm"], bus: df[bus],
+              "thrust_req": pd.Series(treq)}
+    keep = np.ones(len(df), dtype=bool)
+    for name, col in needed.items():
+        bad = keep & ~np.isfinite(col.to_numpy(float))
+        ledger.remove(f"missing_{name}", int(bad.sum()))
+        keep &= ~bad
+    bad = keep & ~(treq > 0)
+    ledger.remove("nonpositive_thrust_req", int(bad.sum()))
+    keep &= ~bad
+    bad = keep & ~(df["pressure_pa"].to_numpy(float) > 0) | keep & ~(df[bus].to_numpy(float) > 0)
+    ledger.remove("nonpositive_pressure_or_voltage", int(bad.sum()))
+    keep &= ~bad
+    sub = df.loc[keep].reset_index(drop=True)
+    rho = atmosphere.air_density(sub["pressure_pa"].to_numpy(float), sub["amb_temp_c"].to_numpy(float),
+                                 sub["rh_pct"].to_numpy(float))
+    inp = LabelInputs(treq[keep], np.asarray(rho, dtype=float), sub["amb_temp_c"].to_numpy(float),
+                      sub["motor_temp_c"].to_numpy(float), sub[bus].to_numpy(float),
+                      sub["omega_rpm"].to_numpy(float))
+    t0 = time.perf_counter()
+    rotor_table(params, config)                 # built once per stage (cached); timed apart from the search
+    t1 = time.perf_counter()
+    labels, stats = label_all(inp, params, config, progress=progress)
+    stats["table_seconds"] = t1 - t0
+    stats["label_seconds"] = time.perf_counter() - t1
+    for k, v in labels.items():
+        sub[k] = v
+    sub["label_feasible"] = sub["label_feasible"].astype(bool)
+    for k in ("label_reason", "current_limit_state"):
+        sub[k] = sub[k].astype(str)
+    ledger.finish(len(sub))
+    stats["bus_voltage_column"] = bus
+    if config.audit_samples and len(sub):
+        pick = np.sort(np.random.default_rng(0).choice(len(sub), min(config.audit_samples, len(sub)), replace=False))
+        stats["audit"] = optimality_gaps(inp, labels, params, pick)
+        stats["audit"].pop("gaps_pct")
+    return sub, stats
+
+
+def label_metrics(labeled: pd.DataFrame, stats: dict, config: LabelConfig, seconds: float, kind: str) -> dict:
+    n = len(labeled)
+    audit = stats.get("audit") or {}
+    return {
+        "optimality_gap_max_pct": audit.get("max_pct"),
+        "optimality_checked": audit.get("checked", 0),
+        "optimality_infeasible_disagreements": audit.get("infeasible_disagreements", 0),
+        "samples": n,
+        "infeasible": int((~labeled["label_feasible"]).sum()) if n else 0,
+        "search_missed": int((labeled["label_reason"] == "search_missed").sum()) if n else 0,
+        "grid_ddelta_deg": config.pitch_step_deg,
+        "grid_domega_rpm": stats.get("domega_rpm", 0.0),
+        "refine_bracket_deg": stats.get("bracket_deg", 0.0),
+        "table_mach_step": config.mach_step,
+        "thrust_tol_frac": config.thrust_tol_frac,
+        # throughput of the search itself (table built once per stage and the audit are timed apart)
+        "labels_per_s": n / stats["label_seconds"] if n and stats.get("label_seconds") else 0.0,
+        "label_seconds": stats.get("label_seconds", 0.0),
+        "table_seconds": stats.get("table_seconds", 0.0),
+        "seconds": seconds,
+        "current_limit_states": ({s: int(c) for s, c in labeled["current_limit_state"].value_counts().items()}
+                                 if n else {}),
+        "kind": kind,
+        "tilt_assumption": "tilt = 0 (no attitude stream)" if kind == "flight" else "n/a (load cell)",
+    }
+
+
+# ----------------------------------------------------------------------------------------- stage
+def labeled_dir(paths: Paths, campaign: str) -> Path:
+    """data/labeled/<id>/: one DVC output per campaign, outside data/processed so that the dataset stage
+    (data/dataset/) can depend on the whole folder without overlapping another stage's output."""
+    return paths.root / "data" / "labeled" / campaign
+
+
+def _campaign_mass(campaign: str, paths: Paths, entry: dict) -> float | None:
+    raw = Path(entry.get("raw") or paths.raw(campaign))
+    raw = raw if raw.is_absolute() else paths.root / raw
+    manifest = raw / "campaign.yaml"
+    if not manifest.is_file():
+        return None
+    import yaml
+
+    data = yaml.safe_load(manifest.read_text(encoding="utf-8")) or {}
+    mass = (data.get("vehicle") or {}).get("mass_kg")
+    return float(mass) if mass is not None else None
+
+
+def run_stage(campaign: str, root: Path | None = None) -> dict:
+    paths = Paths(root)
+    params = load_params(paths.root / "params.yaml")
+    entry = (params.get("campaigns") or {}).get(campaign)
+    if entry is None:
+        raise LabelError(f"params.yaml campaigns: no campaign {campaign!r}")
+    kind = entry.get("kind", "flight")
+    config = LabelConfig.from_params(params.get("labels"))
+    out_dir = labeled_dir(paths, campaign)
+    ledger = Ledger(campaign, "label")
+    src = paths.interim(campaign) / ("fused.parquet" if (paths.interim(campaign) / "fused.parquet").is_file()
+                                     else "aligned.parquet")
+    plant_path = paths.models / "plant_calibrated.json"
+    if not plant_path.is_file():
+        raise LabelError(f"{plant_path}: missing; run `python -m pipeline.calibrate` first")
+    plant_params = PlantParams.from_dict(json.loads(plant_path.read_text(encoding="utf-8"))["plant"])
+    skip = None
+    mass = None
+    if not src.is_file():
+        skip = f"{src} does not exist"
+        df = pd.DataFrame()
+    else:
+        df = pd.read_parquet(src)
+        if kind == "flight":
+            mass = _campaign_mass(campaign, paths, entry)
+            if mass is None:
+                skip = "no vehicle.mass_kg in the manifest: no thrust source for flight labels"
+        elif "thrust_n" not in df.columns:
+            skip = f"{src}: no thrust_n (load cell) column"
+        if "omega_rpm" not in df.columns or "current_a" not in df.columns:
+            skip = f"{src}: no ESC stream (omega_rpm/current_a)"
+    t0 = time.perf_counter()
+    if skip:
+        ledger.start(len(df))
+        ledger.skip(skip)
+        ledger.remove("campaign_skipped", len(df))
+        ledger.finish(0)
+        labeled = pd.DataFrame(columns=LABEL_COLUMNS + EXTRA_COLUMNS)
+        stats = {}
+    else:
+        labeled, stats = label_frame(df, plant_params, config, kind, mass, ledger, where=str(src), progress=True)
+    seconds = time.perf_counter() - t0
+    metrics = label_metrics(labeled, stats, config, seconds, kind)
+    metrics.update(campaign=campaign, skipped=skip, source=str(src.relative_to(paths.root)) if src.is_absolute()
+                   and paths.root in src.parents else str(src))
+    atomicio.write_parquet(out_dir / "labeled.parquet", labeled)
+    atomicio.write_json(out_dir / "label_metrics.json", metrics)
+    ledger.write(out_dir / "ledger")     # inside this stage's own output (DVC: no writes into others' outs)
+    return metrics
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="ETE and thermal-limit labels of one campaign")
+    ap.add_argument("--campaign", required=True)
+    args = ap.parse_args(argv)
+    try:
+        m = run_stage(args.campaign)
+    except LabelError as exc:
+        print(f"labels: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps({k: m[k] for k in ("campaign", "samples", "infeasible", "labels_per_s", "skipped")}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

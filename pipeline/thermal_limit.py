@@ -1,0 +1,133 @@
+"""Thermal-limit labels: the largest motor current that keeps the motor at or below T_max,safe.
+
+The model is the calibrated first-order thermal balance of the paper (§3.4), one node whose temperature is
+the measured motor surface temperature T_surface (the paper's thermal threshold is on T_surface: 90 °C):
+
+    C_th dT/dt = P_loss(I, T) - (T - T_env)/R_th(rho, v_dw)
+
+with P_loss(I, T) = I^2 R(T) + P_iron(omega) from :func:`pipeline.physics.motor.motor_point`
+(R(T) = R20 (1 + alpha_20 (T - 20))), R_th from :func:`pipeline.physics.thermal.thermal_resistance` at the
+sample's density and the downwash v_dw = sqrt(T_req/(2 rho A)) of the thrust it needs, starting from the
+sample's motor temperature T_0 at its ambient temperature T_env and rotor speed omega.
+
+Over a horizon t_h the temperature at the end, T(t_h; I), rises monotonically with I (copper loss rises
+with I at any T, and the solution of the ODE is monotone in its forcing), so
+
+    I_limit = max { I in [I_min, I_max] : T(t_h; I) <= T_max,safe - margin }
+
+is found by a vectorised bisection over all samples at once. Because R depends on T, P_loss is not
+constant over the horizon: the horizon is integrated in ``steps`` sub-steps, each an exact exponential
+step of :func:`pipeline.physics.thermal.temperature_after` with P_loss evaluated at the sub-step's
+mid-point temperature (predictor-corrector, second order), at ``steps`` and twice as many sub-steps,
+Richardson-extrapolated; a test checks the result against an adaptive ODE solver to 1e-3 K.
+
+``I_safe`` (the loss's ``current_safe_a``) is the same quantity without the margin: the hard limit the
+training penalty L_Heat enforces, while ``I_limit`` (the network's target) keeps the margin as headroom.
+Since dT/dt = a - b T is affine in T (b > 0), T(t) is monotone and "stays below over the horizon" is
+T_0 <= limit and T(t_h) <= limit. Where even I_min fails (the motor is already too hot) the label is I_min with state
+``floor``; where even I_max stays below it, I_max with state ``cap``; otherwise ``interior``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .physics import motor, thermal, vehicle
+from .physics.params import PlantParams
+
+STATE_INTERIOR, STATE_FLOOR, STATE_CAP = "interior", "floor", "cap"
+
+
+@dataclass(frozen=True)
+class ThermalLimitConfig:
+    t_max_safe_c: float = 90.0       # paper §5.4: the motor-surface thermal threshold
+    margin_c: float = 5.0            # headroom of the I_limit label below T_max,safe
+    horizon_s: float = 600.0         # how long the limit current must be sustainable
+    i_min_a: float = 5.0
+    i_max_a: float | None = None     # None: the motor's continuous rating params.motor.i_max_a
+    steps: int = 12
+    tol_a: float = 0.02              # bisection stops when the bracket is this narrow
+
+    @classmethod
+    def from_params(cls, section: dict | None) -> "ThermalLimitConfig":
+        section = dict(section or {})
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(section) - known)
+        if unknown:
+            raise ValueError(f"params.yaml labels.thermal: unknown key(s) {unknown}; known: {sorted(known)}")
+        return cls(**section)
+
+
+def loss_power_w(current_a, omega_rpm, temp_c, params: PlantParams):
+    """Motor loss P_loss (W) while drawing ``current_a`` at ``omega_rpm`` and winding temperature ``temp_c``.
+
+    motor_point takes shaft torque; the torque drawing current I is Q = Kt I - Q_loss(omega) (the inverse
+    of I = (Q + Q_loss)/Kt), so this is the motor model itself evaluated at that torque.
+    """
+    mp = params.motor
+    omega_rad = np.asarray(omega_rpm, dtype=float) * (np.pi / 30.0)
+    torque = np.asarray(current_a, dtype=float) * mp.kt_nm_per_a - motor.loss_torque_nm(omega_rad, mp)
+    return motor.motor_point(omega_rpm, torque, temp_c, mp).p_loss_w
+
+
+def end_temperature_c(current_a, omega_rpm, temp0_c, t_env_c, r_th, horizon_s, params: PlantParams,
+                      steps: int = 12):
+    """T(t_h) of the first-order model at constant current: predictor-corrector exponential steps with
+    ``steps`` and 2 ``steps`` sub-steps, Richardson-extrapolated (error O(dt^3), < 1e-4 K at 12)."""
+    coarse = _integrate(current_a, omega_rpm, temp0_c, t_env_c, r_th, horizon_s, params, steps)
+    fine = _integrate(current_a, omega_rpm, temp0_c, t_env_c, r_th, horizon_s, params, 2 * steps)
+    return fine + (fine - coarse) / 3.0
+
+
+def _integrate(current_a, omega_rpm, temp0_c, t_env_c, r_th, horizon_s, params: PlantParams, steps: int):
+    dt = float(horizon_s) / steps
+    c_th = params.thermal.c_th_j_per_k
+    temp = np.asarray(temp0_c, dtype=float) * np.ones(np.broadcast(current_a, temp0_c).shape)
+    for _ in range(steps):
+        p0 = loss_power_w(current_a, omega_rpm, temp, params)
+        t_half = thermal.temperature_after(temp, p0, t_env_c, r_th, c_th, 0.5 * dt)
+        p_mid = loss_power_w(current_a, omega_rpm, t_half, params)
+        temp = thermal.temperature_after(temp, p_mid, t_env_c, r_th, c_th, dt)
+    return temp
+
+
+def sample_thermal_resistance(density_kgm3, thrust_req_n, params: PlantParams):
+    """R_th at the sample's density and the downwash of the thrust it needs."""
+    v_dw = vehicle.downwash_mps(thrust_req_n, density_kgm3, params.rotor)
+    return thermal.thermal_resistance(density_kgm3, v_dw, params.thermal)
+
+
+def current_limit(omega_rpm, temp0_c, t_env_c, density_kgm3, thrust_req_n, params: PlantParams,
+                  config: ThermalLimitConfig, margin_c: float | None = None):
+    """(I_limit, state) per sample; ``margin_c`` overrides the configured margin (0 gives I_safe)."""
+    margin = config.margin_c if margin_c is None else margin_c
+    limit_c = config.t_max_safe_c - margin
+    om, t0, tenv, rho, treq = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in
+                                                   (omega_rpm, temp0_c, t_env_c, density_kgm3, thrust_req_n)))
+    r_th = sample_thermal_resistance(rho, treq, params)
+    i_max = params.motor.i_max_a if config.i_max_a is None else config.i_max_a
+    lo = np.full(om.shape, float(config.i_min_a))
+    hi = np.full(om.shape, float(i_max))
+
+    def ok(current):
+        return end_temperature_c(current, om, t0, tenv, r_th, config.horizon_s, params, config.steps) <= limit_c
+
+    # The ODE is affine in T (dT/dt = a - b T with b > 0), so T(t) is monotone: the maximum over the horizon
+    # is max(T_0, T(t_h)). A motor already above the limit cannot "stay" below it at any current: floor.
+    cool_enough = t0 <= limit_c
+    ok_lo, ok_hi = ok(lo) & cool_enough, ok(hi) & cool_enough
+    state = np.where(ok_hi, STATE_CAP, np.where(ok_lo, STATE_INTERIOR, STATE_FLOOR)).astype(object)
+    active = ok_lo & ~ok_hi
+    a_lo, a_hi = lo[active], hi[active]
+    sub = [x[active] for x in (om, t0, tenv, r_th)]
+    n_iter = int(np.ceil(np.log2(max(i_max - config.i_min_a, 1e-9) / config.tol_a))) + 1
+    for _ in range(n_iter):
+        mid = 0.5 * (a_lo + a_hi)
+        good = end_temperature_c(mid, sub[0], sub[1], sub[2], sub[3], config.horizon_s, params,
+                                 config.steps) <= limit_c
+        a_lo = np.where(good, mid, a_lo)
+        a_hi = np.where(good, a_hi, mid)
+    out = np.where(ok_hi, hi, lo)
+    out[active] = a_lo
+    return out, state

@@ -1,0 +1,158 @@
+"""Parameter recovery: chamber-like data from the physics with known parameters + noise -> fit -> truth."""
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline import calibrate
+from pipeline.physics import atmosphere, plant, thermal, vehicle
+from pipeline.physics.params import PlantParams
+
+TRUE = PlantParams()
+HOUSING_TAU_S = 25.0
+TOLERANCE = calibrate.RECOVERY_TOLERANCE   # stated in pipeline/calibrate.py, reported in reports/calibration.md
+
+
+def synthetic_steady(n, rng, params=TRUE):
+    """Static chamber points like the sweep protocol: -10..20 C, 100..50 kPa, pitch 6..18 deg, 30..90 N."""
+    temp = rng.choice([-10.0, 0.0, 10.0, 20.0], n) + rng.normal(0, 0.2, n)
+    pres = rng.choice([100e3, 90e3, 80e3, 70e3, 60e3, 50e3], n) + rng.normal(0, 200, n)
+    rh = rng.uniform(20, 50, n)
+    rho = atmosphere.air_density(pres, temp, rh)
+    pitch = rng.choice([6.0, 9.0, 12.0, 15.0, 18.0], n) + rng.normal(0, 0.03, n)
+    omega = plant.solve_omega_for_thrust(rng.uniform(30, 90, n), pitch, rho, temp, params.rotor)
+    mtemp = temp + rng.uniform(0, 50, n)
+    v_bus = 48.0 - rng.uniform(0, 0.6, n)
+    op = plant.steady_state(omega, pitch, rho, temp, mtemp, v_bus, params)
+    return pd.DataFrame({
+        "session": "s", "t_ns": np.arange(n), "omega_rpm": omega + rng.normal(0, 2, n), "pitch_deg": pitch,
+        "pressure_pa": pres, "amb_temp_c": temp, "rh_pct": rh,
+        "thrust_n": op.thrust_n + rng.normal(0, 0.15, n), "torque_nm": op.torque_nm + rng.normal(0, 0.004, n),
+        "current_a": op.bus_current_a + rng.normal(0, 0.15, n), "voltage_v": v_bus + rng.normal(0, 0.02, n),
+        "motor_temp_c": mtemp + rng.normal(0, 0.03, n)})
+
+
+def synthetic_thermal(rng, params=TRUE, rate_hz=20.0, conditions=((20, 100), (10, 80), (0, 70), (-10, 60), (5, 50)) * 2):
+    """Thermal protocol: idle, heat at a high-current point, cool at idle; five (T, P) conditions x 2."""
+    frames = []
+    for i, (tc, pk) in enumerate(conditions):
+        rho = float(atmosphere.air_density(pk * 1e3, tc, 30.0))
+        heat_rpm = float(plant.solve_omega_for_thrust(90.0 + 10 * (i % 2), 18.0, rho, tc, params.rotor))
+        sched = [(60, 1200.0, 4.0), (360, heat_rpm, 18.0), (150, 1200.0, 4.0)]
+        om = np.concatenate([np.full(int(d * rate_hz), w) for d, w, _ in sched])
+        pitch = np.concatenate([np.full(int(d * rate_hz), p) for d, _, p in sched])
+        n = len(om)
+        temps = np.empty(n)
+        t = tc + 2.0
+        op = plant.steady_state(om, pitch, rho, tc, tc + 30.0, 48.0, params)
+        r_th = thermal.thermal_resistance(rho, vehicle.downwash_mps(op.thrust_n, rho, params.rotor), params.thermal)
+        # P_loss is affine in the winding temperature (copper R(T)); two evaluations give it exactly.
+        p20 = plant.steady_state(om, pitch, rho, tc, 20.0, 48.0, params).p_loss_w
+        p_slope = (plant.steady_state(om, pitch, rho, tc, 120.0, 48.0, params).p_loss_w - p20) / 100.0
+        decay = np.exp(-1 / rate_hz / (r_th * params.thermal.c_th_j_per_k))
+        lag = 1.0 - np.exp(-1 / rate_hz / HOUSING_TAU_S)
+        reading = t
+        for k in range(n):
+            temps[k] = reading                                             # PT1000 behind the housing lag
+            t_ss = tc + (p20[k] + p_slope[k] * (t - 20.0)) * r_th[k]    # = thermal.steady_temperature_c
+            t = t_ss + (t - t_ss) * decay[k]                               # = thermal.temperature_after
+            reading += lag * (t - reading)
+        frames.append(pd.DataFrame({
+            "session": f"th{i}", "t_ns": (np.arange(n) * 1e9 / rate_hz).astype(np.int64),
+            "omega_rpm": om, "pitch_deg": pitch, "pressure_pa": pk * 1e3, "amb_temp_c": float(tc), "rh_pct": 30.0,
+            "thrust_n": op.thrust_n + rng.normal(0, 0.15, n), "torque_nm": op.torque_nm + rng.normal(0, 0.004, n),
+            "current_a": op.bus_current_a, "voltage_v": 48.0, "motor_temp_c": temps + rng.normal(0, 0.03, n)}))
+    return pd.concat(frames, ignore_index=True)
+
+
+@pytest.fixture(scope="module")
+def recovered():
+    rng = np.random.default_rng(7)
+    steady, transients = synthetic_steady(3000, rng), synthetic_thermal(rng)
+    cfg = calibrate.CalibrateConfig(max_rows=3000)
+    return calibrate.calibrate(steady, transients, calibrate.initial_plant(), cfg)
+
+
+def test_initial_guess_is_not_the_truth():
+    start = calibrate.initial_plant()
+    for part, values in calibrate.INITIAL_GUESS.items():
+        for name in values:
+            assert getattr(getattr(start, part), name) != getattr(getattr(TRUE, part), name)
+
+
+@pytest.mark.parametrize("key", sorted(TOLERANCE))
+def test_parameter_recovery_within_tolerance(recovered, key):
+    fitted, meta = recovered
+    part, name = key.split(".")
+    got, true = getattr(getattr(fitted, part), name), getattr(getattr(TRUE, part), name)
+    sigma = meta["parts"][part]["parameters"][name]["sigma"]
+    assert np.isfinite(sigma) and sigma > 0
+    err, ok = calibrate.within_tolerance(key, got, true)
+    assert ok, f"{key}: fitted {got}, true {true}, error {err}, tolerance {TOLERANCE[key]}, sigma {sigma}"
+
+
+def test_sensor_lag_is_recovered(recovered):
+    _, meta = recovered
+    assert abs(meta["sensor"]["housing_tau_s"] / HOUSING_TAU_S - 1) < 0.10
+
+
+def test_fit_reports_residuals_near_the_noise(recovered):
+    _, meta = recovered
+    assert meta["parts"]["rotor"]["residual_rms"]["thrust_n"] < 0.3        # noise 0.15 N
+    assert meta["parts"]["rotor"]["residual_rms"]["torque_nm"] < 0.008     # noise 0.004 N m
+    assert meta["parts"]["thermal"]["residual_rms"]["motor_temp_c"] < 0.1  # noise 0.03 C
+
+
+def test_steady_rows_drop_transients():
+    df = pd.DataFrame({"session": "a", "t_ns": np.arange(200), "omega_rpm": np.r_[np.full(100, 2000.0),
+                       np.linspace(2000, 3000, 100)], "pitch_deg": 10.0})
+    for c in calibrate.STEADY_COLUMNS:
+        if c not in df.columns:
+            df[c] = 1.0
+    rows = calibrate.steady_rows(df, calibrate.CalibrateConfig())
+    assert 70 <= len(rows) <= 95 and rows["omega_rpm"].max() < 2050
+
+
+def test_stage_writes_model_and_logs(tmp_path, monkeypatch):
+    rng = np.random.default_rng(3)
+    root = tmp_path
+    (root / "dvc.yaml").write_text("stages: {}\n")
+    (root / "params.yaml").write_text("seed: 1\ncampaigns:\n  ch: {kind: chamber}\n  fl: {kind: flight}\n"
+                                      "calibrate: {max_rows: 600}\n")
+    (root / "data" / "interim" / "ch").mkdir(parents=True)
+    steady = synthetic_steady(300, rng)
+    steady["t_ns"] = steady["t_ns"] * 50_000_000
+    steady["session"] = "sweep"
+    # steady points need a steadiness window: repeat each point 25 times
+    steady = steady.loc[steady.index.repeat(25)].reset_index(drop=True)
+    steady["t_ns"] = np.arange(len(steady)) * 50_000_000
+    steady["motor_temp_c"] = 30.0   # a sweep without a temperature swing: not a thermal transient
+    th = synthetic_thermal(rng, conditions=((20, 100), (0, 60)))
+    pd.concat([steady, th], ignore_index=True).to_parquet(root / "data" / "interim" / "ch" / "aligned.parquet")
+    out = calibrate.run_stage(root)
+    saved = json.loads((root / "models" / "plant_calibrated.json").read_text())
+    assert PlantParams.from_dict(saved["plant"]) == PlantParams.from_dict(out["plant"])
+    assert saved["fit"]["campaigns"] == ["ch"] and saved["fit"]["transient_sessions"] == 2
+
+
+def test_no_chamber_campaign_is_a_clear_error(tmp_path):
+    (tmp_path / "dvc.yaml").write_text("stages: {}\n")
+    (tmp_path / "params.yaml").write_text("campaigns:\n  fl: {kind: flight}\n")
+    with pytest.raises(calibrate.CalibrationError, match="chamber"):
+        calibrate.run_stage(tmp_path)
+
+
+def test_calibration_report_table_and_metrics(recovered):
+    from pipeline import calibration_report
+
+    fitted, meta = recovered
+    metrics, md = calibration_report.build_report({"plant": fitted.to_dict(), "fit": meta}, TRUE, "synthetic")
+    assert set(metrics["parameters"]) == set(TOLERANCE) | {"sensor.housing_tau_s"}
+    for v in metrics["parameters"].values():
+        assert {"fitted", "sigma", "true", "rel_error"} <= set(v)
+    assert "rotor.thrust_n" in metrics["residual_rms"]
+    passed = [ln for ln in md.splitlines() if ln.endswith("| pass |") and not ln.startswith("| parameter")]
+    assert len(passed) == len(TOLERANCE) and "| FAIL |" not in md
+    metrics, md = calibration_report.build_report({"plant": fitted.to_dict(), "fit": meta}, None, None)
+    assert all(v["true"] is None for v in metrics["parameters"].values()) and "not available" in md

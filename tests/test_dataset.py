@@ -1,0 +1,99 @@
+"""The dataset splits by session (never by rows), to the configured proportions, and documents itself."""
+import json
+
+import numpy as np
+import pandas as pd
+
+from pipeline import dataset
+
+
+def _labeled(campaign, n_sessions, rows, seed, infeasible_every=0, with_alt=True):
+    rng = np.random.default_rng(seed)
+    frames = []
+    for s in range(n_sessions):
+        n = int(rows * rng.uniform(0.5, 1.5))
+        df = pd.DataFrame({
+            "session": f"{campaign}_s{s}", "t_ns": np.arange(n, dtype=np.int64) * 50_000_000,
+            "alt_fused_m": rng.uniform(0, 4500, n), "amb_temp_c": rng.uniform(-10, 20, n),
+            "pressure_pa": rng.uniform(55e3, 100e3, n), "rh_pct": rng.uniform(10, 90, n),
+            "current_a": rng.uniform(10, 60, n), "omega_rpm": rng.uniform(1500, 3500, n),
+            "motor_temp_c": rng.uniform(10, 80, n), "omega_opt_rpm": rng.uniform(1500, 3500, n),
+            "pitch_opt_deg": rng.uniform(5, 15, n), "current_limit_a": rng.uniform(20, 80, n),
+            "current_safe_a": rng.uniform(20, 80, n), "thrust_req_n": rng.uniform(30, 120, n),
+            "label_feasible": True})
+        if infeasible_every:
+            df.loc[df.index[::infeasible_every], "label_feasible"] = False
+        if not with_alt:
+            df = df.drop(columns=["alt_fused_m"])
+        frames.append(df)
+    return pd.concat(frames, ignore_index=True)
+
+
+FRAMES = {"flight_a": _labeled("flight_a", 12, 900, 1, infeasible_every=50),
+          "chamber_b": _labeled("chamber_b", 90, 150, 2, with_alt=False)}
+
+
+def test_no_session_spans_two_splits_and_proportions_hold():
+    splits, notes = dataset.build_dataset(FRAMES, dataset.DatasetConfig(), seed=5)
+    owner = {}
+    for name, df in splits.items():
+        for key in set(zip(df["campaign"], df["session"])):
+            assert key not in owner, f"{key} in {owner.get(key)} and {name}"
+            owner[key] = name
+    total = sum(len(v) for v in splits.values())
+    assert total == sum(len(f) for f in FRAMES.values())
+    frac = {k: len(v) / total for k, v in splits.items()}
+    assert abs(frac["train"] - 10 / 12) < 0.03 and abs(frac["val"] - 1 / 12) < 0.03 and abs(frac["test"] - 1 / 12) < 0.03
+    assert any("pressure altitude" in n for n in notes)
+    assert splits["train"]["alt_fused_m"].notna().all()
+    for col in dataset.INPUTS + dataset.TARGETS + ["current_safe_a", "campaign", "session", "t_ns"]:
+        assert col in splits["train"].columns
+
+
+def test_split_is_deterministic_and_seeded():
+    a, _ = dataset.build_dataset(FRAMES, dataset.DatasetConfig(), seed=5)
+    b, _ = dataset.build_dataset({k: FRAMES[k] for k in reversed(list(FRAMES))}, dataset.DatasetConfig(), seed=5)
+    c, _ = dataset.build_dataset(FRAMES, dataset.DatasetConfig(), seed=6)
+    sess = lambda d: sorted(set(d["test"]["session"]))
+    assert sess(a) == sess(b) and sess(a) != sess(c)
+    pd.testing.assert_frame_equal(a["train"], b["train"])
+
+
+def test_non_finite_rows_are_counted_and_infeasible_optionally_dropped():
+    f = {k: v.copy() for k, v in FRAMES.items()}
+    f["flight_a"].loc[[0, 1, 2], "motor_temp_c"] = np.nan
+    led = dataset.Ledger("all", "dataset")
+    splits, _ = dataset.build_dataset(f, dataset.DatasetConfig(drop_infeasible=True), seed=5, ledger=led)
+    assert led.removed["non_finite_input_or_target"] == 3
+    # row 0 is both non-finite and infeasible: counted once, under the first filter
+    assert led.removed["infeasible_label"] == int((~f["flight_a"]["label_feasible"]).sum()) - 1
+    assert all(v["label_feasible"].all() for v in splits.values())
+
+
+def test_stage_writes_splits_card_and_metrics(tmp_path):
+    root = tmp_path
+    (root / "dvc.yaml").write_text("stages: {}\n")
+    (root / "params.yaml").write_text("seed: 3\ncampaigns:\n  flight_a: {kind: flight}\n  chamber_b: {kind: chamber}\n"
+                                      "  empty_c: {kind: flight}\n")
+    metrics = {"flight_a": {"samples": 100, "infeasible": 2, "seconds": 0.02, "grid_ddelta_deg": 0.1,
+                            "grid_domega_rpm": 0.01, "optimality_gap_max_pct": 0.0001, "optimality_checked": 20,
+                            "labels_per_s": 5000.0, "skipped": None},
+               "chamber_b": {"samples": 50, "infeasible": 0, "seconds": 0.01, "grid_ddelta_deg": 0.1,
+                             "grid_domega_rpm": 0.02, "optimality_gap_max_pct": -0.001, "optimality_checked": 20,
+                             "labels_per_s": 5000.0, "skipped": None},
+               "empty_c": {"samples": 0, "infeasible": 0, "seconds": 0.0, "skipped": "no mass"}}
+    for cid in metrics:
+        folder = root / "data" / "labeled" / cid
+        folder.mkdir(parents=True)
+        frame = FRAMES.get(cid, FRAMES["flight_a"].iloc[:0])
+        frame.to_parquet(folder / "labeled.parquet")
+        (folder / "label_metrics.json").write_text(json.dumps(metrics[cid]))
+    m = dataset.run_stage(root)
+    assert sum(m["rows"].values()) == sum(len(f) for f in FRAMES.values())
+    lab = json.loads((root / "reports" / "metrics" / "labels.json").read_text())
+    assert lab["samples"] == 150 and lab["infeasible"] == 2 and lab["optimality_gap_max_pct"] == 0.0001
+    assert abs(lab["labels_per_s"] - 5000.0) < 1e-6 and lab["skipped"] == {"empty_c": "no mass"}
+    card = (root / "reports" / "dataset.md").read_text()
+    assert "altitude band" in card and "chamber_b" in card and "skipped empty_c" in card
+    for s in dataset.SPLITS:
+        assert (root / "data" / "processed" / "dataset" / f"{s}.parquet").is_file()

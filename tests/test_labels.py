@@ -1,0 +1,188 @@
+"""ETE labels are optimal on the model they come from; thermal limits bound the temperature; bad rows counted."""
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import integrate, optimize
+
+from pipeline import labels, thermal_limit
+from pipeline.ledger import Ledger
+from pipeline.physics import atmosphere, motor, plant, rotor, thermal
+from pipeline.physics.params import G0_MPS2, PlantParams
+
+# The labeler works on a *calibrated* plant: use one that differs from the simulator's truth, as a fit would.
+CALIBRATED = PlantParams().replace(rotor={"cd0": 0.0118, "lift_slope_per_rad": 5.55},
+                                   motor={"r20_ohm": 0.032, "k_e_nms": 2.2e-4},
+                                   thermal={"c_th_j_per_k": 760.0, "r_forced_k_per_w": 0.6})
+CONFIG = labels.LabelConfig()
+
+
+def random_states(n, seed, thrust_range=(20.0, 260.0)):
+    """Environments 0-5500 m (ISA +-), loads from light hover to beyond the rotor's capability."""
+    rng = np.random.default_rng(seed)
+    isa = atmosphere.isa(rng.uniform(0.0, 5500.0, n))
+    temp = isa.temp_k - 273.15 + rng.uniform(-10.0, 15.0, n)
+    rho = atmosphere.air_density(isa.pressure_pa, temp, rng.uniform(10.0, 90.0, n))
+    return labels.LabelInputs(rng.uniform(*thrust_range, n), np.asarray(rho), temp,
+                              temp + rng.uniform(0.0, 70.0, n), rng.uniform(36.0, 50.0, n),
+                              rng.uniform(1500.0, 3500.0, n))
+
+
+@pytest.fixture(scope="module")
+def labelled():
+    inp = random_states(220, seed=11)
+    out, stats = labels.label_arrays(inp, CALIBRATED, CONFIG)
+    return inp, out, stats
+
+
+def test_labels_are_optimal_against_a_continuous_optimizer(labelled):
+    inp, out, _ = labelled
+    audit = labels.optimality_gaps(inp, out, CALIBRATED, range(len(inp)))
+    gaps = audit["gaps_pct"]
+    n_infeasible = int((~out["label_feasible"]).sum())
+    assert len(gaps) >= 100 and n_infeasible >= 20      # both regimes are exercised
+    assert max(gaps) <= 0.1, f"optimizer beat the label by {max(gaps):.4f} %"
+    assert audit["infeasible_disagreements"] == 0       # the optimizer finds no feasible pair either
+
+
+def test_labels_deliver_the_thrust_and_are_feasible_on_the_plant(labelled):
+    inp, out, stats = labelled
+    ok = out["label_feasible"]
+    op = plant.steady_state(out["omega_opt_rpm"], out["pitch_opt_deg"], inp.density_kgm3, inp.temp_c,
+                            inp.motor_temp_c, inp.bus_voltage_v, CALIBRATED)
+    assert op.feasible.all()                                       # max-thrust pairs are feasible too
+    rel = np.abs(op.thrust_n[ok] - inp.thrust_req_n[ok]) / inp.thrust_req_n[ok]
+    assert rel.max() < 1e-4 < CONFIG.thrust_tol_frac
+    np.testing.assert_allclose(op.ete_g_per_w, out["ete_opt_g_per_w"], rtol=1e-12)
+    assert stats["domega_rpm"] <= 10.0
+
+
+def test_infeasible_is_flagged_with_the_max_thrust_pair(labelled):
+    inp, out, _ = labelled
+    bad = ~out["label_feasible"]
+    assert bad.sum() > 0
+    assert set(out["label_reason"][bad]) == {"thrust_unreachable"}
+    assert (out["thrust_opt_n"][bad] < inp.thrust_req_n[bad]).all()
+    # No feasible pitch on a coarse check gives more thrust than the returned pair (allowing the table step).
+    for k in np.flatnonzero(bad)[:5]:
+        best = 0.0
+        for d in np.arange(0.0, 30.01, 0.5):
+            w = np.linspace(500, 6000, 400)
+            op = plant.steady_state(w, d, inp.density_kgm3[k], inp.temp_c[k], inp.motor_temp_c[k],
+                                    inp.bus_voltage_v[k], CALIBRATED)
+            if op.feasible.any():
+                best = max(best, op.thrust_n[op.feasible].max())
+        assert out["thrust_opt_n"][k] >= 0.98 * best
+
+
+def test_loss_power_inverts_the_motor_model():
+    om, cur, temp = np.array([1500.0, 3000.0]), np.array([10.0, 60.0]), np.array([20.0, 80.0])
+    p = CALIBRATED
+    q = cur * p.motor.kt_nm_per_a - motor.loss_torque_nm(om * np.pi / 30, p.motor)
+    np.testing.assert_allclose(motor.motor_point(om, q, temp, p.motor).current_a, cur, rtol=1e-12)
+    np.testing.assert_allclose(thermal_limit.loss_power_w(cur, om, temp, p),
+                               motor.motor_point(om, q, temp, p.motor).p_loss_w)
+
+
+def _ode_end_temperature(current, omega, t0, tenv, r_th, horizon, params):
+    c = params.thermal.c_th_j_per_k
+    rhs = lambda t, y: [(thermal_limit.loss_power_w(current, omega, y[0], params) - (y[0] - tenv) / r_th) / c]
+    sol = integrate.solve_ivp(rhs, (0.0, horizon), [t0], rtol=1e-10, atol=1e-10)
+    return sol.y[0, -1]
+
+
+def test_thermal_limit_bounds_the_temperature(labelled):
+    inp, out, _ = labelled
+    cfg = CONFIG.thermal
+    limit = cfg.t_max_safe_c - cfg.margin_c
+    state = out["current_limit_state"]
+    interior = np.flatnonzero(state == thermal_limit.STATE_INTERIOR)
+    assert len(interior) >= 50
+    r_th = thermal_limit.sample_thermal_resistance(inp.density_kgm3, inp.thrust_req_n, CALIBRATED)
+    for k in interior[:40]:
+        args = (inp.omega_rpm[k], inp.motor_temp_c[k], inp.temp_c[k], r_th[k], cfg.horizon_s, CALIBRATED)
+        i_lim = out["current_limit_a"][k]
+        assert _ode_end_temperature(i_lim, *args) <= limit + 1e-3
+        assert _ode_end_temperature(1.02 * i_lim, *args) > limit
+    # I_safe (no margin) is the looser, hard limit; both stay within [I_min, I_max].
+    assert (out["current_safe_a"] >= out["current_limit_a"] - 1e-9).all()
+    assert (out["current_limit_a"] >= cfg.i_min_a).all()
+    assert (out["current_limit_a"] <= CALIBRATED.motor.i_max_a).all()
+
+
+def test_thermal_limit_is_lower_when_thinner_air_and_hotter_motor():
+    cfg = CONFIG.thermal
+    i_sea, _ = thermal_limit.current_limit(3000.0, 40.0, 10.0, 1.225, 80.0, CALIBRATED, cfg)
+    i_alt, _ = thermal_limit.current_limit(3000.0, 40.0, 10.0, 0.75, 80.0, CALIBRATED, cfg)
+    i_hot, _ = thermal_limit.current_limit(3000.0, 75.0, 10.0, 1.225, 80.0, CALIBRATED, cfg)
+    i_over, state = thermal_limit.current_limit(3000.0, 99.0, 10.0, 1.225, 80.0, CALIBRATED, cfg)
+    assert i_alt < i_sea and i_hot < i_sea
+    assert state[()] == thermal_limit.STATE_FLOOR and i_over == cfg.i_min_a
+
+
+def _flight_frame(n=300, seed=3):
+    rng = np.random.default_rng(seed)
+    isa = atmosphere.isa(np.full(n, 4000.0))
+    return pd.DataFrame({
+        "session": ["f1"] * n, "t_ns": np.arange(n, dtype=np.int64) * 50_000_000,
+        "pressure_pa": isa.pressure_pa + rng.normal(0, 10, n), "amb_temp_c": rng.normal(0.0, 1.0, n),
+        "rh_pct": rng.uniform(20, 80, n), "motor_temp_c": rng.uniform(20, 70, n),
+        "omega_rpm": rng.uniform(2200, 2800, n), "current_a": rng.uniform(20, 40, n),
+        "battery_voltage_v": rng.uniform(42, 48, n), "voltage_v": rng.uniform(42, 48, n),
+        "az_mps2": rng.normal(0, 0.3, n), "vz_mps": rng.normal(0, 0.5, n), "alt_fused_m": np.full(n, 4000.0)})
+
+
+def test_label_frame_counts_removed_rows_and_computes_flight_thrust():
+    df = _flight_frame()
+    df.loc[3, "pressure_pa"] = np.nan
+    df.loc[5, "az_mps2"] = np.nan
+    df.loc[7, "motor_temp_c"] = np.nan
+    led = Ledger("f", "label")
+    out, stats = labels.label_frame(df, CALIBRATED, CONFIG, "flight", mass_kg=42.0, ledger=led)
+    assert led.rows_in == 300 and led.rows_out == 297 == len(out)
+    assert led.removed["missing_pressure_pa"] == 1 and led.removed["missing_motor_temp_c"] == 1
+    assert led.removed["missing_thrust_req"] == 1
+    hover = 42.0 * G0_MPS2 / 6
+    assert abs(np.median(out["thrust_req_n"]) - hover) / hover < 0.02
+    for col in labels.LABEL_COLUMNS:
+        assert col in out.columns
+    assert stats["bus_voltage_column"] == "battery_voltage_v"
+
+
+def test_flight_without_mass_is_a_clear_error():
+    with pytest.raises(labels.LabelError, match="mass_kg"):
+        labels.label_frame(_flight_frame(20), CALIBRATED, CONFIG, "flight", mass_kg=None)
+
+
+def test_chamber_thrust_comes_from_the_load_cell():
+    df = _flight_frame(50).drop(columns=["az_mps2"])
+    df["thrust_n"] = 90.0
+    out, _ = labels.label_frame(df, CALIBRATED, CONFIG, "chamber")
+    assert np.allclose(out["thrust_req_n"], 90.0)
+    assert np.allclose(out["thrust_opt_n"][out["label_feasible"]], 90.0, rtol=1e-4)
+
+
+def test_stage_writes_labels_and_metrics(tmp_path):
+    root = tmp_path
+    (root / "dvc.yaml").write_text("stages: {}\n")
+    (root / "params.yaml").write_text(
+        "seed: 1\ncampaigns:\n  f1: {kind: flight, raw: data/raw/f1}\n  f2: {kind: flight, raw: data/raw/f2}\n"
+        "labels: {chunk: 100, workers: 2, audit_samples: 5}\n")
+    (root / "models").mkdir()
+    (root / "models" / "plant_calibrated.json").write_text(json.dumps({"plant": CALIBRATED.to_dict()}))
+    for cid in ("f1", "f2"):
+        (root / "data" / "interim" / cid).mkdir(parents=True)
+        _flight_frame(250).to_parquet(root / "data" / "interim" / cid / "fused.parquet")
+        (root / "data" / "raw" / cid).mkdir(parents=True)
+    (root / "data" / "raw" / "f1" / "campaign.yaml").write_text("vehicle: {mass_kg: 42.0, n_rotors: 6}\n")
+    m1 = labels.run_stage("f1", root)
+    assert m1["samples"] == 250 and m1["skipped"] is None
+    for key in ("samples", "infeasible", "grid_domega_rpm", "grid_ddelta_deg", "labels_per_s",
+                "optimality_gap_max_pct"):
+        assert key in m1
+    m2 = labels.run_stage("f2", root)              # no manifest mass: skipped, recorded, empty output
+    assert m2["samples"] == 0 and "mass_kg" in m2["skipped"]
+    led = json.loads((root / "data" / "labeled" / "f2" / "ledger" / "label.json").read_text())
+    assert led["skipped"] and led["rows_in"] == 250 and led["removed"]["campaign_skipped"] == 250
+    assert len(pd.read_parquet(root / "data" / "labeled" / "f1" / "labeled.parquet")) == 250
