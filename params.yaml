@@ -127,6 +127,7 @@ labels:                        # pipeline/labels.py + thermal_limit.py
     i_max_a: null              # null: the motor's continuous rating
 dataset:                       # pipeline/dataset.py: split by session, never by rows
   proportions: [10000, 1000, 1000]   # train : val : test (the paper's 10,000 : 2,000)
+  min_sessions_per_stratum: 12 # campaigns with fewer sessions are pooled by kind before splitting
   drop_infeasible: false       # infeasible labels keep the max-thrust pair as target
 train:                         # HAARN training (pipeline/train.py): hybrid loss L = L_ETE + lambda_H * L_Heat
   lambda_heat: 10.0            # lambda_H; L_Heat in normalised current units (I - I_min)/(I_max - I_min)

@@ -8,7 +8,9 @@ H_fusion is the ISA pressure altitude of the chamber pressure (what the barometr
 would give), stated in the card.
 
 Split rule (never by random rows: 20 Hz neighbours are nearly identical and would leak): the unit is a
-session (one flight or one chamber run). Sessions are ordered by md5(seed, campaign, session) (stable,
+session (one flight or one chamber run). Sessions are split within strata so that every campaign (or, for
+campaigns with fewer than ``min_sessions_per_stratum`` sessions, every pool of such campaigns of one kind)
+is represented in the splits in the target proportions. Sessions are ordered by md5(seed, campaign, session) (stable,
 independent of file order); each in turn goes to the split whose row count is furthest below its target
 share (train : val : test = 10000 : 1000 : 1000 by default, the paper's 10,000 : 2,000 with val and test
 each half of the rest), measured as target_share * rows_so_far_plus_this - rows_in_split. Every session
@@ -46,6 +48,7 @@ class DatasetError(ValueError):
 @dataclass(frozen=True)
 class DatasetConfig:
     proportions: tuple = (10000, 1000, 1000)
+    min_sessions_per_stratum: int = 12   # smaller campaigns are pooled by kind before splitting
     drop_infeasible: bool = False     # infeasible labels carry the max-thrust pair: kept by default
 
     @classmethod
@@ -77,8 +80,17 @@ def assign_splits(sizes: pd.DataFrame, proportions, seed: int) -> dict:
     return out
 
 
-def build_dataset(frames: dict, config: DatasetConfig, seed: int, ledger: Ledger | None = None):
-    """frames: campaign -> labeled frame. Returns ({split: frame}, notes)."""
+def strata_of(sizes: pd.DataFrame, kinds: dict, min_sessions: int) -> np.ndarray:
+    """Stratum per (campaign, session): the campaign when it has >= ``min_sessions`` sessions, else the pool
+    of the small campaigns of its kind (e.g. the flights: three sorties per site cannot be cut 10:1:1)."""
+    per_campaign = sizes.groupby(level="campaign").size()
+    camp = sizes.index.get_level_values("campaign")
+    return np.array([c if per_campaign[c] >= min_sessions else f"pool:{kinds.get(c, 'unknown')}" for c in camp])
+
+
+def build_dataset(frames: dict, config: DatasetConfig, seed: int, ledger: Ledger | None = None,
+                  kinds: dict | None = None):
+    """frames: campaign -> labeled frame; kinds: campaign -> flight|chamber. Returns ({split: frame}, notes)."""
     ledger = ledger or Ledger("dataset", "dataset")
     parts, notes = [], []
     for cid in sorted(frames):
@@ -110,7 +122,9 @@ def build_dataset(frames: dict, config: DatasetConfig, seed: int, ledger: Ledger
         return {s: empty.copy() for s in SPLITS}, notes
     allrows = pd.concat(parts, ignore_index=True)
     sizes = allrows.groupby(["campaign", "session"]).size().to_frame("rows")
-    which = assign_splits(sizes, config.proportions, seed)
+    which = {}
+    for _, group in sizes.groupby(strata_of(sizes, kinds or {}, config.min_sessions_per_stratum)):
+        which.update(assign_splits(group, config.proportions, seed))
     keys = list(zip(allrows["campaign"], allrows["session"]))
     split_col = np.array([which[k] for k in keys])
     out = {}
@@ -130,7 +144,9 @@ def dataset_card(splits: dict, notes: list, label_metrics: dict, config: Dataset
     allrows = pd.concat([v.assign(split=k) for k, v in splits.items()], ignore_index=True)
     lines = ["# Dataset card", "",
              f"Splits by session (seeded md5 order, seed {seed}, greedy to proportions "
-             f"{':'.join(str(int(p)) for p in config.proportions)}); no session spans two splits.", ""]
+             f"{':'.join(str(int(p)) for p in config.proportions)} within each stratum: a campaign with >= "
+             f"{config.min_sessions_per_stratum} sessions, else the pool of such campaigns of its kind); "
+             f"no session spans two splits.", ""]
     n = {k: len(v) for k, v in splits.items()}
     lines += ["| split | rows | sessions |", "|---|---|---|"]
     for k in SPLITS:
@@ -204,7 +220,8 @@ def run_stage(root: Path | None = None) -> dict:
         frames[cid] = pd.read_parquet(path)
         per_metrics[cid] = json.loads((folder / "label_metrics.json").read_text(encoding="utf-8"))
     ledger = Ledger("all", "dataset")
-    splits, notes = build_dataset(frames, config, seed, ledger)
+    kinds = {c: (e or {}).get("kind", "unknown") for c, e in (params.get("campaigns") or {}).items()}
+    splits, notes = build_dataset(frames, config, seed, ledger, kinds)
     for s in SPLITS:
         atomicio.write_parquet(paths.dataset / f"{s}.parquet", splits[s])
     label_metrics = combine_label_metrics(per_metrics)

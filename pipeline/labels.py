@@ -26,7 +26,8 @@ equality is imposed:
 
 The effective resolutions written to the metrics are the grid's delta step (``grid_ddelta_deg``), the
 largest |omega| change in the last exact thrust iteration (``grid_domega_rpm``, the speed resolution the
-search reached), and the refinement's final delta bracket.
+search reached), and the width of the delta bracket left where the optimum sits on a feasibility boundary
+(``boundary_bracket_deg``, 0.1°/2^boundary_iter).
 
 Where no delta of the grid delivers T_req feasibly, ``label_feasible`` is False and the label is the
 *max-thrust feasible* pair (for each delta the largest feasible tip Mach on the table, then the exact
@@ -303,7 +304,7 @@ def _refine(inp: LabelInputs, best_i, omega_grid, params: PlantParams, table: Ro
     best = _merge(m, op_v, best)
     steps.append(np.where(vertex_ok, st_v, 0.0))
     # Feasibility boundary: between the centre (feasible) and an infeasible neighbour, bisect.
-    bracket = np.full(n, step_deg)
+    bracket = np.zeros(n)      # width of the bisected feasibility-boundary bracket (0: no boundary nearby)
     for side in (0, 2):
         need = ops[1].feasible & ~ops[side].feasible & (idx[side] != idx[1])
         if not need.any():
@@ -323,7 +324,7 @@ def _refine(inp: LabelInputs, best_i, omega_grid, params: PlantParams, table: Ro
             om = np.where(feas, op_mid.omega_rpm, om)
             mm = _better(op_mid, sub_best, sub.thrust_req_n, tol)
             sub_best = _merge(mm, op_mid, sub_best)
-        bracket[sel] = np.abs(good_p - bad_p)
+        bracket[sel] = np.maximum(bracket[sel], np.abs(good_p - bad_p))
         best = type(best)(*(np.asarray(b).copy() for b in best))
         for b, s in zip(best, sub_best):
             b[sel] = s
@@ -584,7 +585,7 @@ def label_metrics(labeled: pd.DataFrame, stats: dict, config: LabelConfig, secon
         "search_missed": int((labeled["label_reason"] == "search_missed").sum()) if n else 0,
         "grid_ddelta_deg": config.pitch_step_deg,
         "grid_domega_rpm": stats.get("domega_rpm", 0.0),
-        "refine_bracket_deg": stats.get("bracket_deg", 0.0),
+        "boundary_bracket_deg": stats.get("bracket_deg", 0.0),
         "table_mach_step": config.mach_step,
         "thrust_tol_frac": config.thrust_tol_frac,
         # throughput of the search itself (table built once per stage and the audit are timed apart)

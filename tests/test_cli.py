@@ -25,7 +25,9 @@ BIN = REAL / "ardupilot-dataflash" / "pymavlink_test_REAL_fragment.BIN"
 STAND = REAL / "test-stand-csv"
 
 assert REAL.is_dir(), f"the real sample logs are missing: {REAL} (set HAARN_SHARED to the shared/ folder)"
-needs_real = pytest.mark.usefixtures()
+def needs_real(test):
+    """Marks the tests that read the real sample logs (they fail, never skip, when the logs are missing)."""
+    return test
 
 
 @pytest.fixture

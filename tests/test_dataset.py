@@ -50,6 +50,19 @@ def test_no_session_spans_two_splits_and_proportions_hold():
         assert col in splits["train"].columns
 
 
+def test_small_campaigns_are_pooled_by_kind_and_each_large_campaign_is_split():
+    frames = dict(FRAMES)
+    for k in range(4):                                   # four sites with three flights each
+        frames[f"flight_{k}"] = _labeled(f"flight_{k}", 3, 900, 10 + k)
+    kinds = {c: "chamber" if c.startswith("chamber") else "flight" for c in frames}
+    splits, _ = dataset.build_dataset(frames, dataset.DatasetConfig(), seed=5, kinds=kinds)
+    ch = {s: int((v["campaign"] == "chamber_b").sum()) for s, v in splits.items()}
+    assert all(ch[s] > 0 for s in dataset.SPLITS)       # the 90-session campaign lies in every split
+    small = {s: int(v["campaign"].isin([f"flight_{k}" for k in range(4)] + ["flight_a"]).sum())
+             for s, v in splits.items()}
+    assert small["train"] > 0 and small["val"] + small["test"] > 0
+
+
 def test_split_is_deterministic_and_seeded():
     a, _ = dataset.build_dataset(FRAMES, dataset.DatasetConfig(), seed=5)
     b, _ = dataset.build_dataset({k: FRAMES[k] for k in reversed(list(FRAMES))}, dataset.DatasetConfig(), seed=5)

@@ -4,11 +4,11 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
-from scipy import integrate, optimize
+from scipy import integrate
 
 from pipeline import labels, thermal_limit
 from pipeline.ledger import Ledger
-from pipeline.physics import atmosphere, motor, plant, rotor, thermal
+from pipeline.physics import atmosphere, motor, plant
 from pipeline.physics.params import G0_MPS2, PlantParams
 
 # The labeler works on a *calibrated* plant: use one that differs from the simulator's truth, as a fit would.
