@@ -87,6 +87,7 @@ class LabelConfig:
     chunk: int = 1000
     workers: int = 2
     audit_samples: int = 20          # labels per campaign re-checked by a continuous optimizer (metrics)
+    thin: dict = field(default_factory=lambda: {"chamber": 1, "flight": 1})   # label every k-th tick, by kind
     thermal: ThermalLimitConfig = field(default_factory=ThermalLimitConfig)
 
     @classmethod
@@ -100,6 +101,12 @@ class LabelConfig:
         for key in ("density_range_kgm3", "temp_range_c"):
             if key in section:
                 section[key] = tuple(float(v) for v in section[key])
+        if "thin" in section:
+            thin = {"chamber": 1, "flight": 1, **dict(section["thin"] or {})}
+            bad = {k: v for k, v in thin.items() if k not in ("chamber", "flight") or int(v) < 1}
+            if bad:
+                raise ValueError(f"params.yaml labels.thin: need {{chamber: k, flight: k}} with k >= 1, got {bad}")
+            section["thin"] = {k: int(v) for k, v in thin.items()}
         return cls(**section, thermal=ThermalLimitConfig.from_params(thermal_section))
 
 
@@ -519,6 +526,23 @@ def thrust_required(df: pd.DataFrame, kind: str, mass_kg: float | None, params: 
     return vehicle.thrust_required_per_rotor_n(mass_kg, accel, 0.0, params.vehicle)
 
 
+def thin_ticks(df: pd.DataFrame, every: int, ledger: Ledger) -> pd.DataFrame:
+    """Keep every ``every``-th tick of each session (counted in the ledger as ``thinned``).
+
+    A chamber holds each static point for seconds, so its neighbouring 20 Hz ticks are near-duplicates: labelling
+    one in ten keeps every operating point and transient at 2 Hz for a tenth of the cost (``labels.thin``).
+    Flights are not thinned by default.
+    """
+    if every <= 1 or df.empty:
+        ledger.remove("thinned", 0)
+        return df
+    position = df.groupby("session", sort=False).cumcount().to_numpy() if "session" in df.columns \
+        else np.arange(len(df))
+    keep = position % every == 0
+    ledger.remove("thinned", int((~keep).sum()))
+    return df.loc[keep].reset_index(drop=True)
+
+
 def label_frame(df: pd.DataFrame, params: PlantParams, config: LabelConfig, kind: str,
                 mass_kg: float | None = None, ledger: Ledger | None = None, where: str = "frame",
                 progress: bool = False):
@@ -528,6 +552,7 @@ def label_frame(df: pd.DataFrame, params: PlantParams, config: LabelConfig, kind
     """
     ledger = ledger or Ledger(where, "label")
     ledger.start(len(df))
+    df = thin_ticks(df, int(config.thin.get(kind, 1)), ledger)
     _require(df, ["pressure_pa", "amb_temp_c", "rh_pct", "motor_temp_c", "omega_rpm"], where)
     bus = "battery_voltage_v" if kind == "flight" and "battery_voltage_v" in df.columns else "voltage_v"
     _require(df, [bus], where)

@@ -186,3 +186,16 @@ def test_stage_writes_labels_and_metrics(tmp_path):
     led = json.loads((root / "data" / "labeled" / "f2" / "ledger" / "label.json").read_text())
     assert led["skipped"] and led["rows_in"] == 250 and led["removed"]["campaign_skipped"] == 250
     assert len(pd.read_parquet(root / "data" / "labeled" / "f1" / "labeled.parquet")) == 250
+
+
+def test_thinning_keeps_every_kth_tick_per_session_and_counts_the_rest():
+    from pipeline.labels import thin_ticks
+
+    df = pd.DataFrame({"session": ["a"] * 25 + ["b"] * 7, "t_ns": np.arange(32, dtype=np.int64)})
+    led = Ledger("c", "label").start(len(df))
+    out = thin_ticks(df, 10, led)
+    assert out["t_ns"].tolist() == [0, 10, 20, 25]          # positions 0, 10, 20 of a; 0 of b
+    assert led.removed["thinned"] == 28
+    led.finish(len(out))                                      # rows in = rows out + removed, or it raises
+    led1 = Ledger("c", "label").start(len(df))
+    assert len(thin_ticks(df, 1, led1)) == len(df) and led1.removed["thinned"] == 0
