@@ -119,7 +119,8 @@ labels:                        # pipeline/labels.py + thermal_limit.py
   chunk: 1000
   workers: 2
   audit_samples: 20            # labels per campaign re-checked by a continuous optimizer
-  thin: {chamber: 10, flight: 1}   # label every k-th 20 Hz tick (chamber holds: neighbours are near-duplicates)
+  thin_chamber: 10             # label every 10th chamber tick (a held point's 20 Hz neighbours are near-duplicates)
+  thin_flight: 1
   thermal:
     t_max_safe_c: 90.0         # T_max,safe on the motor surface (paper 5.4)
     margin_c: 5.0              # I_limit keeps this headroom; I_safe (loss) uses none

@@ -87,7 +87,8 @@ class LabelConfig:
     chunk: int = 1000
     workers: int = 2
     audit_samples: int = 20          # labels per campaign re-checked by a continuous optimizer (metrics)
-    thin: dict = field(default_factory=lambda: {"chamber": 1, "flight": 1})   # label every k-th tick, by kind
+    thin_chamber: int = 1            # label every k-th tick of chamber sessions (holds: near-duplicate ticks)
+    thin_flight: int = 1             # ... and of flights
     thermal: ThermalLimitConfig = field(default_factory=ThermalLimitConfig)
 
     @classmethod
@@ -101,12 +102,9 @@ class LabelConfig:
         for key in ("density_range_kgm3", "temp_range_c"):
             if key in section:
                 section[key] = tuple(float(v) for v in section[key])
-        if "thin" in section:
-            thin = {"chamber": 1, "flight": 1, **dict(section["thin"] or {})}
-            bad = {k: v for k, v in thin.items() if k not in ("chamber", "flight") or int(v) < 1}
-            if bad:
-                raise ValueError(f"params.yaml labels.thin: need {{chamber: k, flight: k}} with k >= 1, got {bad}")
-            section["thin"] = {k: int(v) for k, v in thin.items()}
+        for key in ("thin_chamber", "thin_flight"):
+            if key in section and int(section[key]) < 1:
+                raise ValueError(f"params.yaml labels.{key}: must be a whole number >= 1, got {section[key]}")
         return cls(**section, thermal=ThermalLimitConfig.from_params(thermal_section))
 
 
@@ -530,7 +528,7 @@ def thin_ticks(df: pd.DataFrame, every: int, ledger: Ledger) -> pd.DataFrame:
     """Keep every ``every``-th tick of each session (counted in the ledger as ``thinned``).
 
     A chamber holds each static point for seconds, so its neighbouring 20 Hz ticks are near-duplicates: labelling
-    one in ten keeps every operating point and transient at 2 Hz for a tenth of the cost (``labels.thin``).
+    one in ten keeps every operating point and transient at 2 Hz for a tenth of the cost (``labels.thin_chamber``).
     Flights are not thinned by default.
     """
     if every <= 1 or df.empty:
@@ -552,7 +550,7 @@ def label_frame(df: pd.DataFrame, params: PlantParams, config: LabelConfig, kind
     """
     ledger = ledger or Ledger(where, "label")
     ledger.start(len(df))
-    df = thin_ticks(df, int(config.thin.get(kind, 1)), ledger)
+    df = thin_ticks(df, config.thin_chamber if kind == "chamber" else config.thin_flight, ledger)
     _require(df, ["pressure_pa", "amb_temp_c", "rh_pct", "motor_temp_c", "omega_rpm"], where)
     bus = "battery_voltage_v" if kind == "flight" and "battery_voltage_v" in df.columns else "voltage_v"
     _require(df, [bus], where)
