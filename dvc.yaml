@@ -139,7 +139,7 @@ stages:
       - data/interim/chamber_thermal/aligned.parquet
     params: [seed, calibrate, campaigns]
     outs:
-      - models/plant_calibrated.json
+      - models/plant_calibrated.json: {cache: false}    # small and reviewable: versioned in git
 
   calibration_report:
     cmd: python -m pipeline.calibration_report
