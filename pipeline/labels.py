@@ -643,6 +643,10 @@ def _campaign_mass(campaign: str, paths: Paths, entry: dict) -> float | None:
     return float(mass) if mass is not None else None
 
 
+def _has_values(df: pd.DataFrame, column: str) -> bool:
+    return column in df.columns and bool(df[column].notna().any())
+
+
 def run_stage(campaign: str, root: Path | None = None) -> dict:
     paths = Paths(root)
     params = load_params(paths.root / "params.yaml")
@@ -666,14 +670,17 @@ def run_stage(campaign: str, root: Path | None = None) -> dict:
         df = pd.DataFrame()
     else:
         df = pd.read_parquet(src)
+        missing = []                     # every reason, so the user can fix them all at once
         if kind == "flight":
             mass = _campaign_mass(campaign, paths, entry)
             if mass is None:
-                skip = "no vehicle.mass_kg in the manifest: no thrust source for flight labels"
-        elif "thrust_n" not in df.columns:
-            skip = f"{src}: no thrust_n (load cell) column"
-        if "omega_rpm" not in df.columns or "current_a" not in df.columns:
-            skip = f"{src}: no ESC stream (omega_rpm/current_a)"
+                missing.append("no vehicle.mass_kg in the manifest: no thrust source for flight labels")
+        elif not _has_values(df, "thrust_n"):
+            missing.append("no thrust_n (load cell) values")
+        esc = [c for c in ("omega_rpm", "current_a") if not _has_values(df, c)]
+        if esc:
+            missing.append(f"no ESC stream ({'/'.join(esc)} without values)")
+        skip = f"{src}: " + "; ".join(missing) if missing else None
     t0 = time.perf_counter()
     if skip:
         ledger.start(len(df))

@@ -1,4 +1,4 @@
-"""The guide docs/ADDING_A_CAMPAIGN.md, followed end to end in a temporary copy of the repository.
+"""The README's guide "Adding a flight campaign", followed end to end in a temporary copy of the repository.
 
 A data engineer clones the repository, runs ``dvc repro`` (the simulated default), copies a real PX4 log
 with ``haarn campaign add``, runs ``dvc repro`` again. The second run must rerun only the new campaign's
@@ -106,11 +106,11 @@ def test_guide_end_to_end(tmp_path):
     interim = copy / "data" / "interim" / NAME
     assert (interim / "fused.parquet").is_file(), "the campaign did not flow through fusion"
     assert (copy / "reports" / "quality" / f"{NAME}.md").is_file(), "no quality report for the campaign"
-    ledgers = sorted(interim.glob("ledger/label*.json")) + sorted(
-        (copy / "data" / "processed" / NAME).glob("ledger/label*.json"))
+    ledgers = sorted((copy / "data" / "labeled" / NAME).glob("ledger/label*.json"))
     assert ledgers, f"no label ledger for {NAME}"
     skipped = json.loads(ledgers[0].read_text()).get("skipped")
-    assert skipped and "esc" in skipped.lower(), f"the label ledger does not say why it skipped: {skipped!r}"
+    assert skipped and "esc" in skipped.lower() and "mass_kg" in skipped, \
+        f"the label ledger does not say why it skipped: {skipped!r}"
 
     proc, _ = run_cmd(haarn_cmd("campaign", "list"), copy, env)
     assert proc.returncode == 0 and NAME in proc.stdout, fail_message("`haarn campaign list`", proc)
