@@ -426,7 +426,10 @@ def split_for_fits(df: pd.DataFrame, config: CalibrateConfig):
     """(steady rows for rotor/motor, whole sessions with large temperature swings for the thermal fit)."""
     steady = steady_rows(df, config)
     swing = df.groupby("session")["motor_temp_c"].agg(lambda s: s.max() - s.min())
-    thermal_sessions_ = swing[swing >= 10.0].index
+    # A heating run swings tens of kelvin; a short (scaled-down) campaign less: take the sessions that swing
+    # at least half the largest swing, 10 K at most and 2 K at least (below that there is no transient to fit).
+    threshold = max(2.0, min(10.0, 0.5 * float(swing.max()))) if len(swing) else 10.0
+    thermal_sessions_ = swing[swing >= threshold].index
     return steady, df[df["session"].isin(thermal_sessions_)]
 
 

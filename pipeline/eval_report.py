@@ -31,9 +31,9 @@ PAPER = {
 }
 FIGURES = {
     "table1": ["thrust_loss_pct", "ff_thrust_deficit_pct", "avg_speed_rpm", "avg_current_a", "response_time_ms", "rpi_n",
-               "ete_g_per_w", "pitch_deg"],
+               "ete_g_per_w", "pitch_deg", "climb_rate_mps"],
     "table2": ["overshoot_pct", "rise_time_s", "settling_time_s", "thrust_loss_pct", "ss_current_a"],
-    "table3": ["motor_temp_peak_c", "time_to_protection_min", "temp_rise_rate_c_per_min", "protection_triggered"],
+    "table3": ["motor_temp_peak_c", "time_to_protection_min", "temp_rise_rate_c_per_min", "protection_triggered", "climb_rate_mps"],
     "table4": ["thrust_loss_pct", "ete_g_per_w", "response_time_ms", "overshoot_pct", "motor_temp_peak_c",
                "inference_ms_median"],
 }
@@ -54,81 +54,262 @@ def table_frame(metrics: dict, table: str) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def markdown(metrics: dict, cfg: dict) -> str:
-    L = ["# Closed-loop evaluation (paper §5: Tables 1–4, Fig. 4–6)", "",
-         "**Read this first.** Columns marked *paper (hardware)* are the numbers printed in the paper (Sensors 2026, "
-         "26, 389), measured on the authors' hardware. Columns marked *this simulation* are measured here, in closed "
-         "loop on the project's physics-based plant, with sensor noise and gusts, "
-         f"over {cfg['seeds']} seeds (mean ± 95 % CI half-width). They are not the same experiment.", "",
-         "Definitions: see `pipeline/evaluate.py` (thrust loss = signed mean of (T_req − T)/T_req over the steady window; "
-         "feed-forward deficit = the loss of the controller's open-loop command before any feedback; response time = "
-         "time from engagement until thrust stays within ±5 % of T_req; ETE = Σ thrust (gf) / Σ bus power (W)).", ""]
-    for table, title in (("table1", "Table 1 — steady hover, 4000 m, 10 °C"),
-                         ("table2", "Table 2 / Fig. 4, 5a, 5b — step from hover to 80 % of maximum thrust, 4000 m (load-cell rig)"),
-                         ("table3", "Table 3 / Fig. 5c — max-load hover, 4500 m, 5 °C, 90 °C threshold"),
-                         ("table4", "Table 4 — FP32 vs INT8")):
-        vals = metrics["scenarios"].get(table, {})
-        if not vals:
-            continue
-        figs = FIGURES[table]
-        L += [f"## {title}", "", "| controller | " + " | ".join(f"{f} (this simulation)" for f in figs) + " | paper (hardware) |",
-              "|---|" + "---|" * (len(figs) + 1)]
-        for ctrl, v in vals.items():
-            paper = PAPER.get(table, {}).get(ctrl)
-            ptxt = ", ".join(f"{k} {val}" for k, val in paper.items()) if paper else "—"
-            L.append(f"| {ctrl} | " + " | ".join(f"{_fmt(v.get(f))} ± {_fmt(v.get(f + '_ci95'))}" for f in figs)
-                     + f" | {ptxt} |")
-        L.append("")
+def ete_share_of_oracle(metrics: dict, controller: str = "haarn_fp32") -> dict[str, float]:
+    """100 · ETE_controller / ETE_oracle at each altitude of the sweep (NaN where either is missing)."""
     by = metrics.get("by_altitude", {})
-    if by:
-        alts = sorted({a for c in by.values() for a in c}, key=float)
-        L += ["## Fig. 6 — by altitude (max-load hover at ISA temperature)", "",
-              "| controller | figure | " + " | ".join(f"{a} m" for a in alts) + " |", "|---|---|" + "---|" * len(alts)]
-        for ctrl, per in by.items():
-            for f in ("ete_g_per_w", "thrust_loss_pct", "motor_temp_peak_c"):
-                L.append(f"| {ctrl} | {f} | " + " | ".join(_fmt(per.get(a, {}).get(f)) for a in alts) + " |")
-        if "oracle" in by:
-            L += ["", "HAARN's ETE as a share of the oracle's (this simulation):", ""]
-            for ctrl in ("haarn_fp32", "haarn_int8", "pid", "lookup", "autopilot"):
-                if ctrl in by:
-                    shares = [100 * by[ctrl][a]["ete_g_per_w"] / by["oracle"][a]["ete_g_per_w"] for a in alts
-                              if a in by[ctrl] and a in by["oracle"]]
-                    L.append(f"- {ctrl}: " + ", ".join(f"{a} m {s:.1f} %" for a, s in zip(alts, shares)))
-        L.append("")
-    if metrics.get("guard_fallbacks"):
-        L += ["## Faults — guard behaviour", "", "| fault | fallbacks (trips) | runs | crashed | reasons | max |ΔH| (m) |",
-              "|---|---|---|---|---|---|"]
-        for k, n in metrics["guard_fallbacks"].items():
-            o = metrics.get("fault_outcomes", {}).get(k, {})
-            L.append(f"| {k} | {n} | {o.get('runs')} | {o.get('crashed')} | {o.get('fallback_reasons')} | "
-                     f"{_fmt(o.get('max_alt_error_m'), 1)} |")
-        L.append("")
-    L += ["## Where this simulation disagrees with the paper", ""]
-    L += honest_notes(metrics)
-    L += ["", f"Crashed runs: {metrics.get('crashed_runs', 0)}. Wall time: {_fmt(metrics.get('wall_s'), 1)} s.", ""]
-    return "\n".join(L)
-
-
-def honest_notes(metrics: dict) -> list[str]:
-    out = []
-    t1 = metrics["scenarios"].get("table1", {})
-    if "pid" in t1:
-        out.append(f"- Steady hover thrust loss: with an altitude-hold loop that has integral action, every controller "
-                   f"delivers the weight in steady state (PID {_fmt(t1['pid']['thrust_loss_pct'])} %, paper 15.0 %). The paper's "
-                   f"loss only appears as the open-loop feed-forward deficit here (PID {_fmt(t1['pid']['ff_thrust_deficit_pct'])} %, "
-                   f"lookup {_fmt(t1.get('lookup', {}).get('ff_thrust_deficit_pct'))} %), which the integrator makes up.")
-    by = metrics.get("by_altitude", {})
-    if "oracle" in by and "pid" in by and "4000" in by["oracle"]:
-        o, p = by["oracle"]["4000"]["ete_g_per_w"], by["pid"]["4000"]["ete_g_per_w"]
-        out.append(f"- ETE headroom at 4000 m: the oracle (true plant, exhaustive pitch search) beats the fixed-pitch PID by "
-                   f"{_fmt(100 * (o / p - 1))} % — the paper claims +15.2 % for HAARN over PID. The room to gain ETE by "
-                   f"pitch is this small in this plant; fixed-pitch controllers share the same steady ETE.")
-    out.append("- Step-response overshoot and settling come from the shared sea-level speed loop; no gain was tuned per "
-               "controller, none to favour HAARN.")
+    if controller not in by or "oracle" not in by:
+        return {}
+    out = {}
+    for alt in sorted(by[controller], key=float):
+        o = by["oracle"].get(alt, {}).get("ete_g_per_w")
+        c = by[controller][alt].get("ete_g_per_w")
+        out[alt] = 100.0 * c / o if (o and c is not None and math.isfinite(o) and math.isfinite(c)) else float("nan")
     return out
 
 
-def write_outputs(metrics: dict, specs: dict, results: dict, cfg: dict, root: Path, mlflow_log: bool = True) -> None:
+DEFINITIONS = [
+    "**T** = true total thrust of the six rotors (plant truth, mean over the 10 ms plant steps of each 50 ms tick); "
+    "**T_req** = the thrust the mission needs: m·g in hover (50 kg MTOW), the demand profile on the rig; "
+    "**P** = electrical power at the battery bus (V·I, ESC and motor losses included).",
+    "**thrust loss rate (closed loop)** `thrust_loss_pct` = 100 · mean((T_req − T)/T_req) over the steady window "
+    "(Table 1: t ≥ {t1_from} s of {t1_dur} s; Fig. 6 sweep: t ≥ {sw_from} s, full-rate ticks only; Table 2: the last "
+    "second). Signed: negative = more thrust than required.",
+    "**feed-forward deficit (open loop)** `ff_thrust_deficit_pct` = 100 · (T_req − T_ff)/T_req, T_ff = the true "
+    "plant's steady thrust at the controller's own open-loop command for T_req at the scenario's air, before any "
+    "feedback. This is the quantity closest to the paper's 'thrust loss': what the altitude loop's integrator must make up.",
+    "**average speed / current** = mean rotor speed (rpm) / mean motor phase current (A) over the steady window (truth).",
+    "**response time** `response_time_ms` = time from engagement (t = 0, every controller starting from the SAME "
+    "neutral trim: the sea-level PID's command ω_SL(T_req) at the fixed pitch, steady on the true plant) until T "
+    "stays within ±5 % of T_req to the end of the run.",
+    "**RPI** `rpi_n` = RMSE of T_req − T (N) over the steady window.",
+    "**ETE** `ete_g_per_w` = Σ(T/g·1000) / Σ P over the steady window: grams-force of thrust per watt at the bus.",
+    "**step response** (Table 2, load-cell rig, v_z = 0): y = (T − T_0)/(T_ss − T_0), T_0 = mean of the 0.5 s before "
+    "the step, T_ss = mean of the last second; overshoot = 100·(max y − 1) %; rise time = t(y ≥ 0.9) − t(y ≥ 0.1); "
+    "settling time = from the step to the last exit from |y − 1| ≤ 2 %.",
+    "**thermal** (Table 3 and Fig. 6): `motor_temp_peak_c` = peak PT1000 reading on the motor housing (what the "
+    "flight computer sees; `winding_temp_peak_c` is the winding truth); time to protection = first reading ≥ "
+    "threshold (censored at the duration when never reached); rise rate = (peak − T_env)/t_end in °C/min.",
+    "**95 % CI** = Student-t half-width t_0.975,n−1 · s/√n over the n = {seeds} seeds (sensor noise, clocks, gusts); "
+    "every controller meets the same seeds (common random numbers).",
+]
+
+
+def _sim_paper_table(vals: dict, figs: list[str], paper: dict) -> list[str]:
+    head = "| controller | " + " | ".join(f"{f} — sim | paper" for f in figs) + " |"
+    L = [head, "|---|" + "---|---|" * len(figs)]
+    for ctrl, v in vals.items():
+        p = paper.get(ctrl, {})
+        cells = []
+        for f in figs:
+            cells.append(f"{_fmt(v.get(f))} ± {_fmt(v.get(f + '_ci95'))}")
+            cells.append(str(p[f]) if f in p else "—")
+        L.append(f"| {ctrl} | " + " | ".join(cells) + " |")
+    return L
+
+
+def markdown(metrics: dict, cfg: dict) -> str:
+    t1, sw, t3 = cfg["table1"], cfg["sweep"], cfg["table3"]
+    L = ["# Closed-loop evaluation (paper §5: Tables 1–4, Fig. 4–6)", "",
+         "**Read this first.** Columns marked *paper* are the numbers printed in the paper (Sensors 2026, 26, 389), "
+         "measured on the authors' hardware. Columns marked *sim* are measured here, in closed loop on the project's "
+         "physics-based plant (true plant = `PlantParams()`; the controllers' maps use the *calibrated* plant "
+         "`models/plant_calibrated.json`), at 20 Hz on sensor readings with noise, clock jitter, latency and gusts "
+         "passed through the online EKF — never truth, except for the oracle. "
+         f"{cfg['seeds']} seeds, mean ± 95 % CI half-width. **They are not the same experiment**; the paper's figures "
+         "are shown for orientation only.", "",
+         "## Definitions", ""]
+    L += ["- " + d.format(t1_from=t1["steady_from_s"], t1_dur=t1["duration_s"], sw_from=sw["steady_from_s"],
+                          seeds=cfg["seeds"]) for d in DEFINITIONS]
+    L += ["", "Controllers: `pid` sea-level map ω_SL(T_dem), fixed pitch, static current limit "
+          f"{cfg['static_current_limit_a']:.0f} A; `lookup` ω_SL · sqrt(ρ0/ρ_ISA(H)) from a 1-D table at "
+          f"{cfg['lookup_altitudes_m']} m, interpolated; `autopilot` ArduPilot's gain 1/clamp(ρ_baro/ρ0, 0.5, 1.25) "
+          "(lift_max = 1, see `pipeline/control/autopilot.py`); `haarn_fp32` / `haarn_int8` the trained model "
+          "(INT8 through the integer reference) as feed-forward of ω_opt, δ_pitch over the PID with I_limit as the ESC's "
+          "dynamic bound, guarded; `oracle` exhaustive pitch search on the TRUE plant at every tick (the upper bound). "
+          "All share the same altitude-hold and speed loops with sea-level gains; no gain is tuned per controller.", ""]
+    titles = (("table1", f"Table 1 — steady hover, {t1['alt_m']:.0f} m, {t1['temp_c']:.0f} °C, {t1['duration_s']:.0f} s"),
+              ("table2", "Table 2 / Fig. 4, 5a, 5b — step from hover to 80 % of maximum thrust, 4000 m (load-cell rig)"),
+              ("table3", f"Table 3 / Fig. 5c — maximum-load hover, {t3['alt_m']:.0f} m, {t3['temp_c']:.0f} °C, "
+                         f"{t3['duration_s'] / 60:.0f} min, {t3['threshold_c']:.0f} °C threshold"),
+              ("table4", "Table 4 — FP32 vs INT8 (Table 1–3 figures of the two models; inference = median wall ms per call on this CPU)"))
+    for table, title in titles:
+        vals = metrics["scenarios"].get(table, {})
+        if vals:
+            L += [f"## {title}", ""] + _sim_paper_table(vals, FIGURES[table], PAPER.get(table, {})) + [""]
+    if "table2" in metrics["scenarios"]:
+        L += [f"Maximum thrust per rotor at 4000 m, 10 °C (true plant, static current limit): "
+              f"{_fmt(metrics.get('t_max_per_rotor_n_table2'), 1)} N; the step goes to 80 % of it. "
+              "Figure: `reports/figures/evaluation/fig5a_step.png` (thrust, current, speed; first seed).", ""]
+    by = metrics.get("by_altitude", {})
+    if by:
+        alts = sorted({a for c in by.values() for a in c}, key=float)
+        L += [f"## Fig. 6 — by altitude (maximum-load hover, {sw['duration_s'] / 60:.0f} min, ISA temperature at each altitude)", "",
+              f"Each altitude is hovered at MTOW for {sw['duration_s']:.0f} s at the ISA temperature of that altitude "
+              "(4500 m: −14.3 °C), not at Table 3's 5 °C: the `\"4500\"` entry of `by_altitude` is therefore colder air "
+              "than Table 3 and its motor temperatures are lower. Figure: `reports/figures/evaluation/fig6_by_altitude.png`.", "",
+              "| controller | figure | " + " | ".join(f"{a} m" for a in alts) + " |", "|---|---|" + "---|" * len(alts)]
+        for ctrl, per in by.items():
+            for f in SCALAR_FIGURES:
+                L.append(f"| {ctrl} | {f} | " + " | ".join(
+                    f"{_fmt(per.get(a, {}).get(f))} ± {_fmt(per.get(a, {}).get(f + '_ci95'))}" for a in alts) + " |")
+        if "oracle" in by:
+            L += ["", "**ETE as a share of the oracle's** (100 · ETE / ETE_oracle, this simulation):", "",
+                  "| controller | " + " | ".join(f"{a} m" for a in alts) + " |", "|---|" + "---|" * len(alts)]
+            for ctrl in ("haarn_fp32", "haarn_int8", "pid", "lookup", "autopilot"):
+                if ctrl in by:
+                    sh = ete_share_of_oracle(metrics, ctrl)
+                    L.append(f"| {ctrl} | " + " | ".join(
+                        f"{_fmt(sh.get(a), 1)} %{' †' if _descends(by, ctrl, a) else ''}" for a in alts) + " |")
+            L += ["", f"† the vehicle does not hold altitude there (mean climb rate below −{SINK_MPS} m/s over the window): "
+                  "a descending rotor gains from the descent inflow, so its ETE is not a hover figure and a share above "
+                  "100 % is that artefact, not efficiency. Climb rates (m/s):", "",
+                  "| controller | " + " | ".join(f"{a} m" for a in alts) + " |", "|---|" + "---|" * len(alts)]
+            for ctrl, per in by.items():
+                L.append(f"| {ctrl} | " + " | ".join(_fmt(per.get(a, {}).get("climb_rate_mps")) for a in alts) + " |")
+            for ctrl in ("haarn_fp32", "haarn_int8"):
+                if ctrl in by:
+                    L.append("")
+                    L.append(f"Share of ticks on which the guard let {ctrl} act: " + ", ".join(
+                        f"{a} m {_fmt(100 * by[ctrl][a].get('haarn_active_share', float('nan')), 0)} %" for a in alts) + ".")
+        L.append("")
+    gn = metrics.get("guard_nominal", {})
+    if gn:
+        L += ["## Guard in the nominal scenarios (no injected fault)", "",
+              "| model | scenario | runs | trips by reason | ticks in pure PID |", "|---|---|---|---|---|"]
+        for ctrl, per in gn.items():
+            for table, d in per.items():
+                L.append(f"| {ctrl} | {table} | {d['runs']} | {d['trips'] or '—'} | {d['pid_ticks']} |")
+        L.append("")
+    if metrics.get("guard_fallbacks"):
+        L += ["## Faults — guard behaviour", "",
+              f"HAARN FP32 at {cfg['faults']['alt_m']:.0f} m; fault from t = {cfg['faults']['start_s']} s for "
+              f"{cfg['faults']['length_s']} s of a {cfg['faults']['duration_s']} s hover. Trips = HAARN → PID transitions "
+              "(guard_fallbacks); ticks = 50 ms ticks spent in pure PID.", "",
+              "| fault | trips | runs | runs with a trip | crashed | trip reasons | PID ticks | max |ΔH| (m) |",
+              "|---|---|---|---|---|---|---|---|"]
+        for k, n in metrics["guard_fallbacks"].items():
+            o = metrics.get("fault_outcomes", {}).get(k, {})
+            L.append(f"| {k} | {n} | {o.get('runs')} | {o.get('runs_with_fallback')} | {o.get('crashed')} | "
+                     f"{o.get('fallback_reasons')} | {o.get('fallback_ticks')} | {_fmt(o.get('max_alt_error_m'), 1)} |")
+        L.append("")
+    L += ["## Where this simulation disagrees with the paper", ""]
+    L += honest_notes(metrics, cfg)
+    L += ["", "## Method notes", "",
+          f"- Thermal runs (Table 3 and the sweep) use quasi-static leaps: after {t3['leap']['settle_s']} s of full-rate "
+          f"loop the command is held for {t3['leap']['leap_s']} s (sweep: {sw['leap']['leap_s']} s) while only the slow "
+          f"states (winding, ESC, housing temperature, SOC) advance exactly, then {t3['leap']['burst_s']} s of full-rate "
+          "closed loop re-equilibrates. The fast loop is at equilibrium during a leap; leap ticks are excluded from "
+          "thrust and ETE averages.",
+          "- The guard counters of the nominal scenarios are in `reports/metrics/evaluate.json` (`guard_nominal`).",
+          "", f"Runs: {metrics.get('runs')}; crashed runs: {metrics.get('crashed_runs', 0)}"
+          + (f" ({metrics.get('crash_errors')})" if metrics.get('crashed_runs') else "")
+          + f". Simulation wall time: {_fmt(metrics.get('wall_s'), 1)} s.", ""]
+    return "\n".join(L)
+
+
+SINK_MPS = 0.2
+
+
+def _descends(by: dict, ctrl: str, alt: str) -> bool:
+    v = by.get(ctrl, {}).get(alt, {}).get("climb_rate_mps")
+    return v is not None and math.isfinite(v) and v < -SINK_MPS
+
+
+def _get(d: dict, *keys, default=float("nan")):
+    for k in keys:
+        if not isinstance(d, dict) or k not in d:
+            return default
+        d = d[k]
+    return d
+
+
+def honest_notes(metrics: dict, cfg: dict | None = None) -> list[str]:
+    out = []
+    sc = metrics["scenarios"]
+    t1 = sc.get("table1", {})
+    if "pid" in t1:
+        loss = ", ".join(f"{c} {_fmt(v['thrust_loss_pct'])} %" for c, v in t1.items())
+        ff = ", ".join(f"{c} {_fmt(v['ff_thrust_deficit_pct'])} %" for c, v in t1.items())
+        out.append(f"- **Thrust loss (Table 1).** The paper reports PID 15.0 %, lookup 9.8 %, HAARN 2.5 %. Here, in closed "
+                   f"loop with an altitude-hold loop that has integral action, every controller delivers the weight in "
+                   f"steady state: {loss}. The paper's loss appears only as the open-loop feed-forward deficit: {ff}. "
+                   "The closed-loop ranking of the paper is not reproduced: a held altitude implies T ≈ m g for any controller.")
+        if "haarn_fp32" in t1 and "pid" in t1:
+            out.append(f"- **Current and speed (Table 1).** HAARN FP32 {_fmt(t1['haarn_fp32']['avg_current_a'])} A at "
+                       f"{_fmt(t1['haarn_fp32']['avg_speed_rpm'], 0)} rpm and pitch {_fmt(t1['haarn_fp32']['pitch_deg'], 1)}°, "
+                       f"PID {_fmt(t1['pid']['avg_current_a'])} A at {_fmt(t1['pid']['avg_speed_rpm'], 0)} rpm "
+                       f"(paper: 13.0 A at 5050 rpm vs 12.5 A at 4800 rpm). Response time from the neutral trim: HAARN "
+                       f"{_fmt(t1['haarn_fp32']['response_time_ms'], 0)} ms, PID {_fmt(t1['pid']['response_time_ms'], 0)} ms "
+                       "(paper 40 vs 150 ms).")
+        h = t1.get("haarn_fp32")
+        dg = metrics.get("haarn_diagnostics") or {}
+        if h is not None:
+            out.append(
+                f"- **HAARN in closed loop (Table 1).** Thrust RMSE {_fmt(h['rpi_n'], 1)} N "
+                f"(PID {_fmt(t1['pid']['rpi_n'], 1)} N, oracle {_fmt(t1.get('oracle', {}).get('rpi_n'), 1)} N), response "
+                f"time {_fmt(h['response_time_ms'], 0)} ms (— = thrust never stays within ±5 %), mean climb "
+                f"{_fmt(h['climb_rate_mps'])} m/s; the guard let the model act on only "
+                f"{_fmt(100 * h.get('haarn_active_share', float('nan')), 0)} % of the ticks (trips by reason: "
+                f"{(metrics.get('guard_nominal', {}).get('haarn_fp32', {}).get('table1', {}) or {}).get('trips')}). "
+                "The measured motor current leaves the model's training range whenever the vehicle climbs or recovers "
+                f"from the neutral trim (training split's current tops out at {_fmt(dg.get('training_current_max_a'), 1)} A; "
+                "hover at 4000 m already needs ~47 A), the guard falls back to the PID and waits its recovery time, so most "
+                "of the run is flown by the PID. Sensitivity of the feed-forward to its own measurements at the 4000 m "
+                f"fixed-pitch hover point: ∂ω_opt/∂ω = {_fmt(dg.get('domega_opt_domega'))}, ∂ω_opt/∂I = "
+                f"{_fmt(dg.get('domega_opt_dcurrent_rpm_per_a'), 1)} rpm/A (a loop through the plant that the feed-forward "
+                f"structure of §3.5 does not model); I_limit output there {_fmt((dg.get('y_hover') or [0, 0, float('nan')])[2], 1)} A. "
+                "Nothing was tuned to suppress this; the paper's 2.5 % / 40 ms are not reproduced.")
+    by = metrics.get("by_altitude", {})
+    if by.get("pid") and any(_descends(by, "pid", a) for a in by["pid"]):
+        sinks = [a for a in sorted(by["pid"], key=float) if _descends(by, "pid", a)]
+        out.append(f"- **The sea-level PID cannot hold altitude at {', '.join(sinks)} m** (climb rate "
+                   + ", ".join(f"{_fmt(by['pid'][a]['climb_rate_mps'])} m/s" for a in sinks)
+                   + "): its altitude loop saturates at the acceleration clamp and ω_SL of the clamped demand is not enough "
+                     "thrust in that air. This is the paper's 'insufficient compensation', seen here as a descent, not as "
+                     "a thrust-loss percentage. HAARN falls back to the PID there (inputs outside the training range), so it "
+                     "descends too.")
+    if "oracle" in by and "pid" in by and "4000" in by["oracle"]:
+        o, p = by["oracle"]["4000"]["ete_g_per_w"], by["pid"]["4000"]["ete_g_per_w"]
+        txt = (f"- **ETE at 4000 m (Fig. 6).** The paper claims HAARN +15.2 % over PID and +8.3 % over lookup. Here the "
+               f"oracle (true plant, exhaustive pitch search, the upper bound) is {_fmt(100 * (o / p - 1))} % above PID")
+        for c in ("haarn_fp32", "haarn_int8", "lookup", "autopilot"):
+            if "4000" in by.get(c, {}):
+                txt += f"; {c} {_fmt(100 * (by[c]['4000']['ete_g_per_w'] / p - 1))} %"
+        lk = _get(by, "lookup", "4000", "ete_g_per_w")
+        h = _get(by, "haarn_fp32", "4000", "ete_g_per_w")
+        txt += (f" (HAARN vs lookup {_fmt(100 * (h / lk - 1))} %). The room to gain ETE by pitch at hover thrust is this "
+                "large in this plant; fixed-pitch controllers that hold altitude fly the same operating point.")
+        out.append(txt)
+        sh = ete_share_of_oracle(metrics, "haarn_fp32")
+        if sh:
+            out.append("- **HAARN FP32 ETE as a share of the oracle's:** " + ", ".join(f"{a} m {_fmt(v, 1)} %" for a, v in sh.items()) + ".")
+    t3 = sc.get("table3", {})
+    if t3:
+        parts = ", ".join(f"{c} {_fmt(v['motor_temp_peak_c'], 1)} °C / {_fmt(v['time_to_protection_min'], 1)} min"
+                          f"{' (protection)' if v.get('protection_triggered', 0) > 0.5 else ''}" for c, v in t3.items())
+        out.append(f"- **Thermal (Table 3).** Paper: PID 98 °C and protection at 15.5 min, lookup 88 °C, HAARN 81 °C without "
+                   f"protection in 30 min. Here (peak PT1000 / time to protection, censored at the duration): {parts}. "
+                   "A controller that sinks (negative climb_rate_mps in the table) draws less power and runs cooler; "
+                   "the ranking by temperature is not a ranking of thermal management.")
+    t2 = sc.get("table2", {})
+    if t2:
+        parts = ", ".join(f"{c} {_fmt(v['overshoot_pct'], 1)} % / {_fmt(v['settling_time_s'], 2)} s" for c, v in t2.items())
+        out.append(f"- **Step (Table 2).** Paper overshoot / settling: PID 18 % / 1.5 s, lookup 10 % / 1.2 s, HAARN 3.5 % / 0.6 s. "
+                   f"Here: {parts}. The step response is set by the shared sea-level speed loop and the rotor's inertia; "
+                   "no gain was tuned per controller, none to favour HAARN.")
+    t4 = sc.get("table4", {})
+    if "haarn_fp32" in t4 and "haarn_int8" in t4:
+        a, b = t4["haarn_fp32"], t4["haarn_int8"]
+        out.append(f"- **INT8 vs FP32 (Table 4).** ETE {_fmt(a['ete_g_per_w'])} vs {_fmt(b['ete_g_per_w'])} g/W, peak motor "
+                   f"temperature {_fmt(a['motor_temp_peak_c'], 1)} vs {_fmt(b['motor_temp_peak_c'], 1)} °C; inference "
+                   f"{_fmt(a['inference_ms_median'], 3)} vs {_fmt(b['inference_ms_median'], 3)} ms median on this x86 CPU in Python "
+                   "(paper 35 vs 7 ms on the flight controller — not comparable).")
+    return out
+
+
+def write_outputs(metrics: dict, specs: dict, results: dict, cfg: dict, root: Path, mlflow_log: bool = True,
+                  run_file: Path | None = None) -> None:
+    """Write every output under ``root``; log onto the MLflow run named in ``run_file`` (default root/models/haarn_run.json)."""
     from .physics.params import G0_MPS2
 
     out_dir = root / "reports" / "evaluation"
@@ -152,7 +333,7 @@ def write_outputs(metrics: dict, specs: dict, results: dict, cfg: dict, root: Pa
     figures = _figures(series, fig6, fig_dir)
     atomicio.write_text(root / "reports" / "evaluation.md", markdown(metrics, cfg))
     if mlflow_log:
-        log_mlflow(metrics, tables, fig6, figures, root)
+        log_mlflow(metrics, tables, fig6, figures, root, run_file=run_file)
 
 
 def _figures(series: dict, fig6: pd.DataFrame, fig_dir: Path) -> list[Path]:
@@ -191,13 +372,40 @@ def _figures(series: dict, fig6: pd.DataFrame, fig_dir: Path) -> list[Path]:
     return paths
 
 
-def log_mlflow(metrics: dict, tables: dict, fig6: pd.DataFrame, figures: list[Path], root: Path) -> str | None:
-    """Log tables, figures and per-altitude scalars onto the model's run (models/haarn_run.json)."""
-    run_file = root / "models" / "haarn_run.json"
+SCALAR_FIGURES = ("ete_g_per_w", "thrust_loss_pct", "motor_temp_peak_c")
+
+
+def altitude_scalars(metrics: dict, model_controller: str = "haarn_fp32") -> dict[str, float]:
+    """Per-altitude scalar metrics for MLflow: ``<figure>_<alt>m`` for the run's own model (HAARN FP32) and
+    ``<controller>.<figure>_<alt>m`` for every controller, plus ``haarn_ete_share_of_oracle_pct_<alt>m``."""
+    out: dict[str, float] = {}
+    by = metrics.get("by_altitude", {})
+    for ctrl, per in by.items():
+        for alt, vals in per.items():
+            for f in SCALAR_FIGURES:
+                v = vals.get(f)
+                if v is not None and math.isfinite(v):
+                    out[f"{ctrl}.{f}_{alt}m"] = float(v)
+                    if ctrl == model_controller:
+                        out[f"{f}_{alt}m"] = float(v)
+    for alt, share in ete_share_of_oracle(metrics, model_controller).items():
+        if math.isfinite(share):
+            out[f"haarn_ete_share_of_oracle_pct_{alt}m"] = share
+    return out
+
+
+def log_mlflow(metrics: dict, tables: dict, fig6: pd.DataFrame, figures: list[Path], root: Path,
+               run_file: Path | None = None) -> str | None:
+    """Log tables (``mlflow.log_table``), figures and per-altitude scalars onto the model's training run (the
+    ``run_id`` in ``models/haarn_run.json``). The store is the project's (``HAARN_MLFLOW_URI`` overrides)."""
+    run_file = Path(run_file or root / "models" / "haarn_run.json")
     if not run_file.is_file():
         print(f"evaluate: {run_file} missing — MLflow logging skipped")
         return None
-    run_id = json.loads(run_file.read_text()).get("run_id")
+    try:
+        run_id = json.loads(run_file.read_text())["run_id"]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{run_file}: field run_id missing or unreadable ({exc})") from None
     from .tracking import setup
     mlflow = setup(root)
     with mlflow.start_run(run_id=run_id):
@@ -207,12 +415,6 @@ def log_mlflow(metrics: dict, tables: dict, fig6: pd.DataFrame, figures: list[Pa
             mlflow.log_table(fig6, artifact_file="evaluation/fig6_by_altitude.json")
         for p in figures:
             mlflow.log_artifact(str(p), artifact_path="evaluation/figures")
-        scalars = {}
-        for ctrl, per in metrics.get("by_altitude", {}).items():
-            for alt, vals in per.items():
-                for f in ("ete_g_per_w", "thrust_loss_pct", "motor_temp_peak_c"):
-                    v = vals.get(f)
-                    if v is not None and math.isfinite(v):
-                        scalars[f"{ctrl}.{f}_{alt}m"] = float(v)
-        mlflow.log_metrics(scalars)
+        mlflow.log_metrics(altitude_scalars(metrics))
+        mlflow.set_tag("evaluate.seeds", str(metrics.get("seeds", "")))
     return run_id

@@ -19,6 +19,7 @@ mission demands: m g in hover, the demand profile on the rig):
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -85,7 +86,26 @@ def steady_metrics(ticks: pd.DataFrame, steady_from_s: float) -> dict:
         "ete_g_per_w": float(np.sum(thr / G0_MPS2 * 1000.0) / np.sum(d.p_elec_w)),
         "pitch_deg": float(d.pitch_deg.mean()),
         "alt_error_rms_m": float(np.sqrt(np.mean((d.alt_m - ticks.alt_m.iloc[0]) ** 2))),
+        "climb_rate_mps": _climb_rate(d),
     }
+
+
+def _climb_rate(d: pd.DataFrame) -> float:
+    """Mean climb rate (m/s) over consecutive full-rate ticks (leaps freeze the altitude, so they are skipped):
+    a vehicle that cannot hold altitude shows a steady negative value, and its ETE is then flattered by the
+    descent inflow — it is not a hover figure."""
+    t, h = d.t_s.to_numpy(), d.alt_m.to_numpy()
+    if len(t) < 2:
+        return float("nan")
+    dt, dh = np.diff(t), np.diff(h)
+    ok = dt < 0.075
+    return float(dh[ok].sum() / dt[ok].sum()) if ok.any() else float("nan")
+
+
+def _active_share(ticks: pd.DataFrame) -> float:
+    """Share of full-rate ticks on which the HAARN guard let the model act (0 for the other controllers)."""
+    d = ticks[~ticks.leap]
+    return float(d.haarn_active.mean()) if len(d) else float("nan")
 
 
 def thermal_metrics(ticks: pd.DataFrame, t_env_c: float, duration_s: float, protection_s: float | None) -> dict:
@@ -108,9 +128,11 @@ DEFAULTS: dict[str, Any] = {
     "table2": {"alt_m": 4000.0, "temp_c": 10.0, "hover_s": 1.5, "step_s": 4.0, "step_fraction": 0.8},
     "table3": {"alt_m": 4500.0, "temp_c": 5.0, "duration_s": 1800.0, "threshold_c": 90.0,
                "tether_voltage_v": 44.4, "leap": {"settle_s": 10.0, "leap_s": 60.0, "burst_s": 1.0}},
+    # settle_s > steady_from_s: the engagement transient from the neutral trim (up to ~4 s for the PID at
+    # 4000 m, plus the altitude recovery) is outside the window over which ETE and thrust loss are averaged.
     "sweep": {"altitudes_m": [0, 1000, 2000, 3000, 4000, 4500, 5000, 5500], "duration_s": 600.0,
-              "tether_voltage_v": 44.4, "leap": {"settle_s": 10.0, "leap_s": 120.0, "burst_s": 1.0},
-              "steady_from_s": 5.0},
+              "tether_voltage_v": 44.4, "leap": {"settle_s": 20.0, "leap_s": 120.0, "burst_s": 1.0},
+              "steady_from_s": 10.0},
     "faults": {"alt_m": 4000.0, "temp_c": 10.0, "duration_s": 12.0, "start_s": 4.0, "length_s": 4.0,
                "baro_spike_pa": 3000.0, "controllers": ["haarn_fp32"]},
     "lookup_altitudes_m": [0, 1000, 2000, 3000, 4000, 5000, 6000],
@@ -183,16 +205,33 @@ def scenarios(cfg: dict, true_params: PlantParams) -> dict[str, list]:
     return out
 
 
-def _job(args):
+# Shared by every job of one run_all call. Set before the worker pool forks, so the models and plant parameters
+# are inherited by the workers instead of being pickled into every job.
+_SHARED: dict[str, Any] = {}
+
+
+def _job(job):
     from .scenarios import run
-    sc, name, seed, cfg, calibrated, true_params, models, fusion = args
-    ctrl = build_controller(name, cfg, calibrated, true_params, models, sc.mass_kg)
-    return run(sc, ctrl, true_params, seed, fusion_params=fusion, model_params=calibrated)
+
+    sc, name, seed = job
+    g = _SHARED
+    ctrl = build_controller(name, g["cfg"], g["calibrated"], g["true_params"], g["models"], sc.mass_kg)
+    return run(sc, ctrl, g["true_params"], seed, fusion_params=g["fusion"], model_params=g["calibrated"])
+
+
+def _worker_init():
+    try:                     # one intra-op thread per worker: the pool already uses every core
+        import torch
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
 
 
 def run_all(cfg: dict, calibrated: PlantParams, true_params: PlantParams, models: Models, base_seed: int,
             fusion: dict | None = None, controllers=CONTROLLERS, tables=("table1", "table2", "table3", "sweep", "faults"),
             workers: int = 1):
+    """Every (scenario, controller, seed) run; seeds are ``base_seed·1000 + k``, k < ``cfg["seeds"]``, the same
+    for every controller (common random numbers: each controller meets the same noise and gusts)."""
     specs = scenarios(cfg, true_params)
     jobs = []
     for table in tables:
@@ -202,18 +241,33 @@ def run_all(cfg: dict, calibrated: PlantParams, true_params: PlantParams, models
                 if name not in controllers:
                     continue
                 for k in range(int(cfg["seeds"])):
-                    jobs.append((table, (sc, name, base_seed * 1000 + k, cfg, calibrated, true_params, models, fusion)))
-    results: dict[str, list] = {t: [] for t in tables}
+                    jobs.append((table, (sc, name, base_seed * 1000 + k)))
+    # Longest jobs first so the pool's tail is short (thermal and sweep runs dominate).
+    order = sorted(range(len(jobs)), key=lambda i: -_cost(jobs[i][1][0], jobs[i][1][1]))
+    _SHARED.clear()
+    _SHARED.update(cfg=cfg, calibrated=calibrated, true_params=true_params, models=models, fusion=fusion)
+    todo = [jobs[i][1] for i in order]
     if workers > 1 and len(jobs) > 1:
         import multiprocessing as mp
-        with mp.get_context("fork").Pool(workers) as pool:
-            outs = pool.map(_job, [j for _, j in jobs], chunksize=1)
+        with mp.get_context("fork").Pool(workers, initializer=_worker_init) as pool:
+            done = pool.map(_job, todo, chunksize=1)
     else:
         from tqdm import tqdm
-        outs = [_job(j) for _, j in tqdm(jobs, disable=None, desc="evaluate")]
+        done = [_job(j) for j in tqdm(todo, disable=None, desc="evaluate")]
+    outs = [None] * len(jobs)
+    for i, r in zip(order, done):
+        outs[i] = r
+    results: dict[str, list] = {t: [] for t in tables}
     for (table, _), r in zip(jobs, outs):
         results[table].append(r)
     return specs, results
+
+
+def _cost(sc, name: str) -> float:
+    """Rough relative cost of one run (full-rate simulated seconds; the oracle's search costs ~2x)."""
+    from .scenarios import _windows
+    full = sum(b - a for a, b in _windows(sc))
+    return full * (2.0 if name == "oracle" else 1.0)
 
 
 # ------------------------------------------------------------------------------------------- aggregate
@@ -235,7 +289,8 @@ def summarise(specs: dict, results: dict, cfg: dict) -> dict:
         t1 = cfg["table1"]
         metrics["scenarios"]["table1"] = {c: _agg([{**steady_metrics(r.ticks, t1["steady_from_s"]),
                                                     "response_time_ms": 1e3 * settle_time(r.ticks.t_s, r.ticks.thrust_n, r.ticks.thrust_req_n, band=0.05),
-                                                    "ff_thrust_deficit_pct": r.ff_thrust_deficit_pct} for r in rs])
+                                                    "ff_thrust_deficit_pct": r.ff_thrust_deficit_pct,
+                                                    "haarn_active_share": _active_share(r.ticks)} for r in rs])
                                           for c, rs in by(results["table1"]).items()}
     if "table2" in results:
         sc = specs["table2"][0]
@@ -253,7 +308,9 @@ def summarise(specs: dict, results: dict, cfg: dict) -> dict:
         metrics["scenarios"]["table2"] = rows
     if "table3" in results:
         sc = specs["table3"][0]
-        metrics["scenarios"]["table3"] = {c: _agg([thermal_metrics(r.ticks, sc.temp_c, sc.duration_s, r.protection_s)
+        settle = float((sc.leap or {}).get("settle_s", 0.0))
+        metrics["scenarios"]["table3"] = {c: _agg([{**thermal_metrics(r.ticks, sc.temp_c, sc.duration_s, r.protection_s),
+                                                    "climb_rate_mps": _climb_rate(r.ticks[(r.ticks.t_s >= settle / 2) & ~r.ticks.leap])}
                                                    for r in rs]) for c, rs in by(results["table3"]).items()}
     if all(k in metrics["scenarios"] for k in ("table1", "table2", "table3")):
         t4 = {}
@@ -281,7 +338,8 @@ def summarise(specs: dict, results: dict, cfg: dict) -> dict:
                     th = thermal_metrics(r.ticks, sc.temp_c, sc.duration_s, r.protection_s)
                     per.append({"ete_g_per_w": s["ete_g_per_w"], "thrust_loss_pct": s["thrust_loss_pct"],
                                 "motor_temp_peak_c": th["motor_temp_peak_c"], "pitch_deg": s["pitch_deg"],
-                                "avg_current_a": s["avg_current_a"]})
+                                "avg_current_a": s["avg_current_a"], "climb_rate_mps": s["climb_rate_mps"],
+                                "alt_error_rms_m": s["alt_error_rms_m"], "haarn_active_share": _active_share(r.ticks)})
                 metrics["by_altitude"].setdefault(c, {})[str(int(sc.alt_m))] = _agg(per)
     if "faults" in results:
         for sc in specs["faults"]:
@@ -295,8 +353,50 @@ def summarise(specs: dict, results: dict, cfg: dict) -> dict:
                                              __import__("collections").Counter())),
                 "max_alt_error_m": float(max(np.max(np.abs(r.ticks.alt_m - sc.alt_m)) for r in rs)),
                 "fallback_ticks": int(sum(sum(v for k, v in r.fallback_ticks.items() if k != "recovering") for r in rs))}
+    nominal = {}
+    for table in ("table1", "table2", "table3", "sweep"):
+        for r in results.get(table, []):
+            if r.controller.startswith("haarn"):
+                d = nominal.setdefault(r.controller, {}).setdefault(table, {"runs": 0, "trips": {}, "pid_ticks": 0})
+                d["runs"] += 1
+                for k, v in r.fallback_events.items():
+                    d["trips"][k] = d["trips"].get(k, 0) + int(v)
+                d["pid_ticks"] += int(sum(v for k, v in r.fallback_ticks.items() if k != "recovering"))
+    metrics["guard_nominal"] = nominal
     metrics["t_max_per_rotor_n_table2"] = float(specs.get("_t_max_n", float("nan")))
     return metrics
+
+
+def feedforward_sensitivity(models: Models, calibrated: PlantParams, cfg: dict) -> dict:
+    """HAARN FP32 at the Table 1 hover point (the calibrated fixed-pitch trim): outputs and the sensitivity of
+    ω_opt to its own measured ω and I (central differences). Nonzero ∂ω_opt/∂ω, ∂ω_opt/∂I close a loop through
+    the plant that the feed-forward design does not account for (reported, not corrected)."""
+    from .control import SeaLevelThrustMap
+    from .physics import atmosphere, plant
+
+    if models.haarn_fp32 is None:
+        return {}
+    t1 = cfg["table1"]
+    m = calibrated.vehicle.mtow_kg
+    env = plant.Environment.from_pressure(float(atmosphere.isa(t1["alt_m"]).pressure_pa), t1["temp_c"], 40.0)
+    t_rotor = m * G0_MPS2 / calibrated.vehicle.n_rotors
+    w = float(plant.solve_omega_for_thrust(t_rotor, calibrated.vehicle.fixed_pitch_deg, env.density_kgm3,
+                                           env.temp_c, calibrated.rotor))
+    op = plant.steady_state(w, calibrated.vehicle.fixed_pitch_deg, env.density_kgm3, env.temp_c, t1["temp_c"], 44.4,
+                            calibrated)
+    x = np.array([[t1["alt_m"], t1["temp_c"], env.pressure_pa, 40.0, float(op.current_a), w, t1["temp_c"]]])
+    f = models.haarn_fp32
+    y = np.asarray(f(x), float)[0]
+    out = {"x_hover": x[0].tolist(), "y_hover": y.tolist()}
+    for j, key, h in ((5, "domega_opt_domega", 50.0), (4, "domega_opt_dcurrent_rpm_per_a", 2.0)):
+        xp, xm = x.copy(), x.copy()
+        xp[0, j] += h
+        xm[0, j] -= h
+        out[key] = float((np.asarray(f(xp))[0, 0] - np.asarray(f(xm))[0, 0]) / (2 * h))
+    rng = models.training_range
+    out["training_current_max_a"] = float(rng.x_max[4])
+    out["training_amb_temp_min_c"] = float(rng.x_min[1])
+    return out
 
 
 def load_models(root: Path):
@@ -309,31 +409,79 @@ def load_models(root: Path):
     return Models(fp32, int8, TrainingRange.from_model(fp32))
 
 
-def main(argv=None) -> int:
+QUICK = {"seeds": 2, "table3": {"duration_s": 300.0}, "sweep": {"duration_s": 120.0}}
+
+
+def stage_config(params: dict, quick: bool = False, overrides: dict | None = None) -> dict:
+    """DEFAULTS ← params.yaml ``evaluate`` ← (``--quick``) ← ``overrides``."""
+    cfg = merge(DEFAULTS, params.get("evaluate") or {})
+    if quick:
+        cfg = merge(cfg, QUICK)
+    return merge(cfg, overrides or {})
+
+
+def run_stage(root: Path, params: dict, quick: bool = False, overrides: dict | None = None,
+              out_root: Path | None = None, models: Models | None = None, calibrated: PlantParams | None = None,
+              true_params: PlantParams | None = None, mlflow_log: bool = True) -> dict:
+    """The stage: artifacts from ``root`` (models/), outputs under ``out_root`` (default ``root``): reports/evaluation.md,
+    reports/evaluation/*.csv, reports/figures/evaluation/*.png, reports/metrics/evaluate.json; MLflow on the model's run."""
     from . import atomicio
-    from .config import Paths, load_params, repo_root
+    from .config import Paths
     from .control import load_calibrated
+    from .eval_report import write_outputs
+
+    out_root = Path(out_root or root)
+    cfg = stage_config(params, quick, overrides)
+    if int(cfg["seeds"]) < 1:
+        raise ValueError("params.yaml evaluate.seeds: must be >= 1")
+    calibrated = calibrated or load_calibrated(root / "models" / "plant_calibrated.json")
+    models = models or load_models(root)
+    t0 = time.perf_counter()
+    specs, results = run_all(cfg, calibrated, true_params or PlantParams(), models, int(params.get("seed", 0)),
+                             params.get("fusion") or {}, workers=int(cfg["workers"]))
+    metrics = summarise(specs, results, cfg)
+    metrics["wall_s"] = time.perf_counter() - t0
+    metrics["runs"] = int(sum(len(v) for v in results.values()))
+    metrics["seeds"] = int(cfg["seeds"])
+    metrics["haarn_diagnostics"] = feedforward_sensitivity(models, calibrated, cfg)
+    write_outputs(metrics, specs, results, cfg, out_root, mlflow_log=mlflow_log, run_file=root / "models" / "haarn_run.json")
+    atomicio.write_json(Paths(out_root).metrics("evaluate"), json_safe(metrics))
+    return metrics
+
+
+def json_safe(obj):
+    """NaN/inf → None (JSON null: a figure that is undefined for this run, e.g. no overshoot without a step);
+    numpy scalars → Python numbers."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def main(argv=None) -> int:
+    from .config import load_params, repo_root
 
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="2 seeds, short durations (smoke run)")
     args = ap.parse_args(argv)
-    root = repo_root()
-    params = load_params()
-    cfg = merge(DEFAULTS, params.get("evaluate") or {})
-    if args.quick:
-        cfg = merge(cfg, {"seeds": 2, "table3": {"duration_s": 300.0}, "sweep": {"duration_s": 120.0}})
-    calibrated = load_calibrated(root / "models" / "plant_calibrated.json")
-    models = load_models(root)
+    try:
+        import torch
+        torch.set_num_threads(1)       # before any inference and before the pool forks
+    except ImportError:
+        pass
     t0 = time.perf_counter()
-    specs, results = run_all(cfg, calibrated, PlantParams(), models, int(params.get("seed", 0)),
-                             params.get("fusion") or {}, workers=int(cfg["workers"]))
-    metrics = summarise(specs, results, cfg)
-    metrics["wall_s"] = time.perf_counter() - t0
-    paths = Paths(root)
-    from .eval_report import write_outputs
-    write_outputs(metrics, specs, results, cfg, root)
-    atomicio.write_json(paths.metrics("evaluate"), metrics)
-    print(f"evaluate: {sum(len(v) for v in results.values())} runs in {metrics['wall_s']:.1f} s")
+    try:
+        metrics = run_stage(repo_root(), load_params(), quick=args.quick)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"evaluate: {exc}", file=sys.stderr)
+        return 2
+    print(f"evaluate: {metrics['runs']} runs, simulation {metrics['wall_s']:.1f} s, stage {time.perf_counter() - t0:.1f} s, "
+          f"crashed {metrics['crashed_runs']}")
     return 0
 
 

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .control import Observation
+from .control import Observation, SeaLevelThrustMap
 from .control.pid import AltitudeHold, SpeedLoop
 from .fusion import AltitudeEKF, FusionParams
 from .physics import atmosphere, plant, thermal, vehicle
@@ -199,18 +199,26 @@ def run(sc: Scenario, controller, true_params: PlantParams, seed: int, fusion_pa
     env0 = _environment(sc.alt_m, sc, 0.0)
     v_nom = sc.tether_voltage_v or 44.4
 
-    # Initial state: the rotors at the controller's own feed-forward for the mission thrust (engagement).
-    obs0 = Observation(0.0, sc.alt_m, 0.0, env0.pressure_pa, sc.temp_c + 6.0, sc.temp_c, sc.rh_pct, np.nan, np.nan,
-                       v_nom, sc.temp_c, t_req_rotor)
+    # Initial state: every controller engages from the SAME neutral trim — the sea-level PID's command for the
+    # mission thrust (ω_SL(T_req) on the calibrated map, fixed pitch), in steady state on the true plant. The
+    # ESC telemetry seen at the first tick is therefore the same for every controller (no favourable start).
+    trim_params = model_params if model_params is not None else P
+    w_trim = float(SeaLevelThrustMap(trim_params).omega_rpm(t_req_rotor))
+    pitch_trim = float(trim_params.vehicle.fixed_pitch_deg)
+    op_trim = plant.steady_state(w_trim, pitch_trim, env0.density_kgm3, env0.temp_c, sc.temp_c, v_nom, P)
+    # Open-loop feed-forward deficit: the controller's own command for T_req, evaluated at steady state on the
+    # true plant, before any feedback (reported beside the closed-loop thrust loss; it does not set the start).
+    obs0 = Observation(0.0, sc.alt_m, 0.0, env0.pressure_pa, sc.temp_c + 6.0, sc.temp_c, sc.rh_pct,
+                       float(op_trim.omega_rpm), float(op_trim.current_a), v_nom, sc.temp_c, t_req_rotor)
     if getattr(controller, "uses_truth", False):
         st0 = plant.PlantState.initial(P, alt_m=sc.alt_m, temp_c=sc.temp_c)
         act0 = controller.actuation_truth(t_req_rotor, env0, st0, v_nom)
     else:
-        act0 = _probe_actuation(controller, obs0, P, env0, sc)
-    op0 = plant.steady_state(act0.omega_sp_rpm, act0.pitch_deg, env0.density_kgm3, env0.temp_c, sc.temp_c, v_nom, P)
-    ff_deficit = 100.0 * (t_req_rotor - float(op0.thrust_n)) / t_req_rotor
-    state = plant.PlantState.initial(P, alt_m=sc.alt_m, temp_c=sc.temp_c, omega_rpm=float(op0.omega_rpm),
-                                     pitch_deg=float(op0.pitch_deg))
+        act0 = _probe_actuation(controller, obs0)
+    op_ff = plant.steady_state(act0.omega_sp_rpm, act0.pitch_deg, env0.density_kgm3, env0.temp_c, sc.temp_c, v_nom, P)
+    ff_deficit = 100.0 * (t_req_rotor - float(op_ff.thrust_n)) / t_req_rotor
+    op0 = op_trim
+    state = plant.PlantState.initial(P, alt_m=sc.alt_m, temp_c=sc.temp_c, omega_rpm=w_trim, pitch_deg=pitch_trim)
     if sc.mode == "rig":
         state = plant.replace_state(state, ground_alt_m=sc.alt_m)
     nominal = dict(pressure_pa=env0.pressure_pa, temp_c=sc.temp_c, alt_m=sc.alt_m, omega_rpm=max(float(op0.omega_rpm), 100.0),
@@ -387,15 +395,12 @@ def _leap(state, out, env, P, span, surface, f_surf, tau_surf, t_env):
                                soc_frac=soc, time_s=state.time_s + span), surface
 
 
-def _probe_actuation(controller, obs0, P, env0, sc):
-    """The controller's open-loop (feed-forward) command for the mission thrust, read without side effects."""
+def _probe_actuation(controller, obs0):
+    """The controller's open-loop (feed-forward) command for the mission thrust at the neutral trim's
+    telemetry, read on a copy (no side effect on the controller's guard or counters)."""
     import copy
 
-    probe = copy.deepcopy(controller)
-    op = plant.best_pitch_for_thrust(obs0.thrust_demand_n, env0.density_kgm3, env0.temp_c, sc.temp_c, 44.4, P)
-    obs0.omega_rpm, obs0.current_a = float(op.omega_rpm), float(op.current_a)
-    act = probe.actuation(obs0, sc.dt_ctrl_s)
-    return act
+    return copy.deepcopy(controller).actuation(obs0, 0.05)
 
 
 def max_thrust_per_rotor_n(alt_m: float, temp_c: float, rh_pct: float, true_params: PlantParams,

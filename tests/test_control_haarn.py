@@ -6,6 +6,7 @@ import pytest
 
 from pipeline import scenarios as S
 from pipeline.control import Observation
+from pipeline.control.autopilot import AutopilotController
 from pipeline.control.haarn import GuardConfig, HaarnController, TrainingRange
 from pipeline.control.lookup import LookupTableController
 from pipeline.control.oracle import OracleController
@@ -81,7 +82,36 @@ def test_guard_hysteresis_and_stale_esc():
     assert c.guard.events["stale_input"] == 1
 
 
+@pytest.mark.parametrize("p_pa, t_c, expected", [
+    (61640.0, 16.0, 1.0 / ((61640.0 / (287.058 * 289.15)) / 1.225)),   # 4000 m: ρ/ρ0 = 0.606 → gain 1.649
+    (101325.0, 15.0, 1.0 / ((101325.0 / (287.058 * 288.15)) / 1.225)),  # sea level: gain ≈ 1
+    (40000.0, 10.0, 2.0),      # ρ/ρ0 = 0.402: clamped at 0.5 → gain 2
+    (140000.0, -20.0, 1.0),    # ρ/ρ0 = 1.57 ≥ 1.5: outside ArduPilot's window, compensation not applied
+    (20000.0, 15.0, 1.0),      # ρ/ρ0 = 0.197 ≤ 0.3: compensation not applied
+])
+def test_autopilot_gain_against_hand_computation(p_pa, t_c, expected):
+    """g = 1/clamp(ρ/ρ0, 0.5, 1.25) with ρ = p/(R_d T) of dry air from the barometer (hand computation)."""
+    ratio = p_pa / (287.058 * (t_c + 273.15)) / 1.225
+    g = AutopilotController.compensation_gain(p_pa, t_c)
+    assert abs(g - expected) < 2e-3 * expected, (g, expected, ratio)
+
+
+def test_autopilot_gain_clamps_high_density_and_scales_the_thrust_demand():
+    # ρ/ρ0 = 1.35 (dense cold air, inside the 0.3–1.5 window): clamped at 1.25 → gain 0.8
+    p = 1.35 * 1.225 * 287.058 * 263.15
+    assert abs(AutopilotController.compensation_gain(p, -10.0) - 0.8) < 1e-9
+    c = AutopilotController(P, 80.0)
+    o = obs()
+    a = c.actuation(o, 0.05)
+    g = AutopilotController.compensation_gain(o.pressure_pa, o.baro_temp_c)
+    assert abs(a.omega_sp_rpm - float(c.map.omega_rpm(T_MISSION * g))) < 1e-9
+    assert a.omega_sp_rpm > float(c.map.omega_rpm(T_MISSION)) * 1.2        # thin air → more speed
+    assert a.pitch_deg == P.vehicle.fixed_pitch_deg and a.current_limit_a == 80.0
+    assert AutopilotController.compensation_gain(np.nan, 10.0) == 1.0       # barometer lost: no compensation
+
+
 @pytest.mark.parametrize("make", [lambda: PidController(P, 80), lambda: LookupTableController(P, 80),
+                                  lambda: AutopilotController(P, 80),
                                   lambda: ctrl(), lambda: OracleController(P, 80)])
 def test_controllers_hold_altitude_short_hover(make):
     sc = S.Scenario("t", 4000.0, 10.0, 6.0)

@@ -1,6 +1,10 @@
 """Metric functions on synthetic series with known answers; the oracle bounds the others' ETE; contract keys."""
+import json
+import os
+
 import numpy as np
 import pandas as pd
+import pytest
 
 from pipeline import evaluate as E
 from pipeline import scenarios as S
@@ -40,23 +44,95 @@ def test_oracle_ete_at_least_pid_in_steady_hover():
     assert ete["oracle"] >= ete["pid"] * 0.995, ete
 
 
-def test_summary_has_contract_keys(tmp_path):
-    P = PlantParams()
+ALTS = ["0", "1000", "2000", "3000", "4000", "4500", "5000", "5500"]
+
+
+@pytest.fixture(scope="module")
+def quick_stage(tmp_path_factory):
+    """One reduced stage run (stand-in HAARN, true plant as the calibrated one, 2 seeds, 2 worker processes),
+    logging onto a run of a temporary MLflow store; outputs under a tmp root."""
+    import mlflow
     from tests.test_control_haarn import RANGE, physics_standin
-    models = E.Models(physics_standin, physics_standin, RANGE)
-    cfg = E.merge(E.DEFAULTS, {"seeds": 1, "gust_sigma_mps": 0.0, "table1": {"duration_s": 4.0, "steady_from_s": 2.0},
-                               "table2": {"hover_s": 0.5, "step_s": 1.5}, "table3": {"duration_s": 40.0, "leap": {"settle_s": 3.0, "leap_s": 20.0, "burst_s": 0.5}},
-                               "sweep": {"altitudes_m": [0, 4500], "duration_s": 30.0, "leap": {"settle_s": 3.0, "leap_s": 20.0, "burst_s": 0.5}},
-                               "faults": {"duration_s": 4.0, "start_s": 1.0, "length_s": 2.5}})
-    specs, res = E.run_all(cfg, P, P, models, 1, {}, workers=1)
-    m = E.summarise(specs, res, cfg)
+
+    root = tmp_path_factory.mktemp("stage")
+    old = os.environ.get("HAARN_MLFLOW_URI")
+    os.environ["HAARN_MLFLOW_URI"] = f"sqlite:///{root / 'mlflow.db'}"
+    os.environ["MLFLOW_DISABLE_TELEMETRY"] = "true"
+    try:
+        from pipeline.tracking import setup
+        setup(root)
+        with mlflow.start_run(run_name="train-standin") as run:
+            mlflow.log_metric("val_loss", 1.0)
+        (root / "models").mkdir()
+        (root / "models" / "haarn_run.json").write_text(json.dumps({"run_id": run.info.run_id}))
+        leap = {"settle_s": 2.0, "leap_s": 20.0, "burst_s": 0.5}
+        params = {"seed": 1, "evaluate": {
+            "seeds": 2, "workers": 2, "gust_sigma_mps": 0.2,
+            "table1": {"duration_s": 4.0, "steady_from_s": 2.0}, "table2": {"hover_s": 0.5, "step_s": 1.5},
+            "table3": {"duration_s": 30.0, "leap": leap},
+            "sweep": {"duration_s": 4.0, "steady_from_s": 2.0, "leap": leap},
+            "faults": {"duration_s": 6.0, "start_s": 1.0, "length_s": 4.0}}}   # > gps_timeout_s
+        P = PlantParams()
+        metrics = E.run_stage(root, params, models=E.Models(physics_standin, physics_standin, RANGE),
+                              calibrated=P, true_params=P, out_root=root)
+        yield root, metrics, run.info.run_id
+    finally:
+        if old is None:
+            os.environ.pop("HAARN_MLFLOW_URI", None)
+        else:
+            os.environ["HAARN_MLFLOW_URI"] = old
+
+
+def test_stage_json_has_contract_keys(quick_stage):
+    root, _, _ = quick_stage
+    m = json.loads((root / "reports" / "metrics" / "evaluate.json").read_text())
+    assert m["crashed_runs"] == 0, m.get("crash_errors")
+    assert set(m["by_altitude"]) == set(E.CONTROLLERS)
     for c in E.CONTROLLERS:
-        for a in ("0", "4500"):
-            assert {"ete_g_per_w", "thrust_loss_pct", "motor_temp_peak_c"} <= set(m["by_altitude"][c][a])
-    for t in ("table1", "table2", "table3", "table4"):
-        assert m["scenarios"][t]
-    assert "thrust_loss_pct_ci95" in m["scenarios"]["table1"]["pid"]
+        assert set(ALTS) <= set(m["by_altitude"][c]), (c, sorted(m["by_altitude"][c]))
+        for a in ALTS:
+            for f in ("ete_g_per_w", "thrust_loss_pct", "motor_temp_peak_c"):
+                assert isinstance(m["by_altitude"][c][a][f], float), (c, a, f)
+                assert f"{f}_ci95" in m["by_altitude"][c][a]
+    for t in ("table1", "table2", "table3"):
+        assert set(m["scenarios"][t]) == set(E.CONTROLLERS), t
+    assert set(m["scenarios"]["table4"]) == {"haarn_fp32", "haarn_int8"}
+    for t, figs in (("table1", ["thrust_loss_pct", "avg_speed_rpm", "avg_current_a", "response_time_ms", "rpi_n"]),
+                    ("table2", ["overshoot_pct", "rise_time_s", "settling_time_s"]),
+                    ("table3", ["motor_temp_peak_c", "time_to_protection_min", "temp_rise_rate_c_per_min"]),
+                    ("table4", ["thrust_loss_pct", "ete_g_per_w", "overshoot_pct", "motor_temp_peak_c"])):
+        for c, vals in m["scenarios"][t].items():
+            for f in figs:
+                assert f in vals and f"{f}_ci95" in vals, (t, c, f)
     assert set(m["guard_fallbacks"]) == {"gps_outage", "baro_spike", "nan_sensor", "stuck_esc"}
-    from pipeline.eval_report import write_outputs
-    write_outputs(m, specs, res, cfg, tmp_path, mlflow_log=False)
-    assert (tmp_path / "reports" / "evaluation.md").is_file()
+    assert all(isinstance(v, int) and v >= 1 for v in m["guard_fallbacks"].values()), m["guard_fallbacks"]
+    assert all(o["crashed"] == 0 for o in m["fault_outcomes"].values())
+    md = (root / "reports" / "evaluation.md").read_text()
+    assert "share of the oracle" in md and "paper" in md
+    for csv in ("table1", "table2", "table3", "table4", "fig6_by_altitude", "fig5ab_step", "fig5c_thermal"):
+        assert (root / "reports" / "evaluation" / f"{csv}.csv").is_file(), csv
+    for png in ("fig5a_step", "fig5c_thermal", "fig6_by_altitude"):
+        assert (root / "reports" / "figures" / "evaluation" / f"{png}.png").stat().st_size > 1000, png
+
+
+def test_mlflow_run_has_tables_figures_and_altitude_metrics(quick_stage):
+    from mlflow.tracking import MlflowClient
+
+    root, m, run_id = quick_stage
+    client = MlflowClient(tracking_uri=f"sqlite:///{root / 'mlflow.db'}")
+    run = client.get_run(run_id)
+    metrics = run.data.metrics
+    assert metrics["val_loss"] == 1.0                      # logged onto the existing model run, not a new one
+    for a in ALTS:
+        assert abs(metrics[f"ete_g_per_w_{a}m"] - m["by_altitude"]["haarn_fp32"][a]["ete_g_per_w"]) < 1e-9
+        for c in E.CONTROLLERS:
+            for f in ("ete_g_per_w", "thrust_loss_pct", "motor_temp_peak_c"):
+                assert f"{c}.{f}_{a}m" in metrics, (c, f, a)
+        assert f"haarn_ete_share_of_oracle_pct_{a}m" in metrics
+    arts = {f.path for f in client.list_artifacts(run_id, "evaluation")}
+    for t in ("table1", "table2", "table3", "table4", "fig6_by_altitude"):
+        assert f"evaluation/{t}.json" in arts, arts
+    figs = {f.path for f in client.list_artifacts(run_id, "evaluation/figures")}
+    assert {"evaluation/figures/fig5a_step.png", "evaluation/figures/fig6_by_altitude.png"} <= figs, figs
+    table = json.loads(open(client.download_artifacts(run_id, "evaluation/table1.json", str(root / "dl"))).read())
+    assert "pid" in [row[table["columns"].index("controller")] for row in table["data"]]
