@@ -19,7 +19,7 @@ simulation:
       description: "static (pitch x thrust) points at -10..20 C x 100..50 kPa, 3 repeats, speed steps"
       temps_c: [-10, 0, 10, 20]
       pressures_kpa: [100, 90, 80, 70, 60, 50]
-      thrust_n: [30, 50, 70, 90]
+      thrust_n: [30, 50, 70, 90, 110, 130]   # up to the max-load regime (infeasible points are skipped)
       pitch_deg: [6, 9, 12, 15, 18]
       hold_s: 10
       repeats: 3
@@ -37,7 +37,7 @@ simulation:
       kind: flight
       description: "hover, climb, heavy-load transport and gusts at 2000 m"
       site: {name: Qinling-2000, alt_m: 2000.0, lat_deg: 33.95, lon_deg: 108.30}
-      mass_kg: 50.0
+      mass_kg: 30.0
       flights: 3
     flight_3000m:
       kind: flight
@@ -49,13 +49,13 @@ simulation:
       kind: flight
       description: "hover, climb, heavy-load transport and gusts at 4000 m"
       site: {name: Qinling-4000, alt_m: 4000.0, lat_deg: 33.99, lon_deg: 107.76}
-      mass_kg: 42.0
+      mass_kg: 50.0
       flights: 3
     flight_4500m:
       kind: flight
       description: "hover, climb, heavy-load transport and gusts at 4500 m"
       site: {name: Qinling-4500, alt_m: 4500.0, lat_deg: 34.00, lon_deg: 107.75}
-      mass_kg: 30.0
+      mass_kg: 50.0
       flights: 3
 
 # Every campaign the pipeline ingests, keyed by id. `haarn campaign add` appends real ones here.
