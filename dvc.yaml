@@ -143,8 +143,9 @@ stages:
 
   calibration_report:
     cmd: python -m pipeline.calibration_report
-    deps: [pipeline/calibration_report.py, pipeline/calibrate.py, models/plant_calibrated.json, data/truth]
-    params: [campaigns]
+    deps: [pipeline/calibration_report.py, pipeline/calibrate.py, pipeline/sim/sensors.py,
+           models/plant_calibrated.json, data/truth]
+    params: [campaigns, simulation.sensors]
     outs:
       - reports/calibration.md: {cache: false}
     metrics:

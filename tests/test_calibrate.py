@@ -156,3 +156,16 @@ def test_calibration_report_table_and_metrics(recovered):
     assert len(passed) == len(TOLERANCE) and "| FAIL |" not in md
     metrics, md = calibration_report.build_report({"plant": fitted.to_dict(), "fit": meta}, None, None)
     assert all(v["true"] is None for v in metrics["parameters"].values()) and "not available" in md
+
+
+def test_sensor_side_truth_is_what_a_lagged_surface_fit_recovers():
+    """C/f and f·R: the one-node model seen through T_s = T_env + f (T_w - T_env)."""
+    from pipeline.calibration_report import sensor_side
+    from pipeline.physics.params import PlantParams
+
+    true = PlantParams()
+    side = sensor_side(true, 0.8)
+    assert side["thermal.c_th_j_per_k"] == pytest.approx(true.thermal.c_th_j_per_k / 0.8)
+    assert side["thermal.r_nat_k_per_w"] == pytest.approx(true.thermal.r_nat_k_per_w * 0.8)
+    assert side["thermal.r_forced_k_per_w"] == pytest.approx(true.thermal.r_forced_k_per_w * 0.8)
+    assert sensor_side(true, None) == {} and sensor_side(None, 0.9) == {}
