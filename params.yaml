@@ -152,5 +152,6 @@ evaluate:                 # closed-loop scenarios (pipeline/evaluate.py DEFAULTS
   static_current_limit_a: 80.0
   dt_plant_s: 0.01
   workers: 2
+  batched: true          # each scenario's controllers x seeds as one batch of vehicles (bit-identical)
   table3: {duration_s: 1800.0}
   sweep: {duration_s: 600.0}

@@ -1,8 +1,14 @@
 """Closed-loop simulation speed: simulated seconds per wall second for one controller (the sea-level PID,
-4000 m, 10 °C hover at MTOW, full-rate loop: 100 Hz plant, 20 Hz sensors + EKF + controller), median of 3 seeds.
+4000 m, 10 °C hover at MTOW, full-rate loop: 100 Hz plant, 20 Hz sensors + EKF + controller), median of 3 seeds,
+through the per-run loop ``scenarios.run`` (``closed_loop_sim_s_per_s``); and the same hover for a batch of
+30 vehicles (30 seeds — the size of one evaluation work unit, 6 controllers x 5 seeds) through
+``scenarios.run_batch``, as vehicle-seconds simulated per wall second (``closed_loop_batched_sim_s_per_s``,
+median of 3 repeats; ``closed_loop_batch_speedup`` = batched / per-run, same process).
 The true plant stands in for the calibrated one so the bench needs no pipeline artifact."""
 import statistics
 import time
+
+BATCH = 30
 
 
 def run() -> dict:
@@ -19,7 +25,16 @@ def run() -> dict:
         r = S.run(sc, PidController(P, 80.0), P, seed, model_params=P)
         rates.append(sc.duration_s / (time.perf_counter() - t0))
         assert not r.crashed, r.error
-    return {"closed_loop_sim_s_per_s": statistics.median(rates)}
+    batched = []
+    for rep in range(3):
+        members = [(PidController(P, 80.0), 1000 * rep + k) for k in range(BATCH)]
+        t0 = time.perf_counter()
+        res = S.run_batch(sc, members, P, model_params=P)
+        batched.append(BATCH * sc.duration_s / (time.perf_counter() - t0))
+        assert not any(r.crashed for r in res)
+    single, batch = statistics.median(rates), statistics.median(batched)
+    return {"closed_loop_sim_s_per_s": single, "closed_loop_batched_sim_s_per_s": batch,
+            "closed_loop_batch_size": BATCH, "closed_loop_batch_speedup": batch / single}
 
 
 if __name__ == "__main__":

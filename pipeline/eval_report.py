@@ -131,7 +131,8 @@ def markdown(metrics: dict, cfg: dict) -> str:
               ("table2", "Table 2 / Fig. 4, 5a, 5b — step from hover to 80 % of maximum thrust, 4000 m (load-cell rig)"),
               ("table3", f"Table 3 / Fig. 5c — maximum-load hover, {t3['alt_m']:.0f} m, {t3['temp_c']:.0f} °C, "
                          f"{t3['duration_s'] / 60:.0f} min, {t3['threshold_c']:.0f} °C threshold"),
-              ("table4", "Table 4 — FP32 vs INT8 (Table 1–3 figures of the two models; inference = median wall ms per call on this CPU)"))
+              ("table4", "Table 4 — FP32 vs INT8 (Table 1–3 figures of the two models; inference = median wall ms per vehicle "
+                         "and tick on this CPU — see the INT8 vs FP32 note for how each was timed)"))
     for table, title in titles:
         vals = metrics["scenarios"].get(table, {})
         if vals:
@@ -303,7 +304,10 @@ def honest_notes(metrics: dict, cfg: dict | None = None) -> list[str]:
         out.append(f"- **INT8 vs FP32 (Table 4).** ETE {_fmt(a['ete_g_per_w'])} vs {_fmt(b['ete_g_per_w'])} g/W, peak motor "
                    f"temperature {_fmt(a['motor_temp_peak_c'], 1)} vs {_fmt(b['motor_temp_peak_c'], 1)} °C; inference "
                    f"{_fmt(a['inference_ms_median'], 3)} vs {_fmt(b['inference_ms_median'], 3)} ms median on this x86 CPU in Python "
-                   "(paper 35 vs 7 ms on the flight controller — not comparable).")
+                   "(paper 35 vs 7 ms on the flight controller — not comparable). Timing: "
+                   + "; ".join(f"{k} {v}" for k, v in metrics.get("inference_timing", {}).items())
+                   + (" — timed differently, so the two figures are per-vehicle costs, not comparable latencies."
+                      if len(set(metrics.get("inference_timing", {}).values())) > 1 else "."))
     return out
 
 

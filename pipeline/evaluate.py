@@ -124,6 +124,8 @@ DEFAULTS: dict[str, Any] = {
     "dt_plant_s": 0.01,
     "gust_sigma_mps": 0.3,
     "workers": 2,
+    # all controllers and seeds of a scenario as one batch of vehicles (bit-identical to the per-run loop)
+    "batched": True,
     "table1": {"alt_m": 4000.0, "temp_c": 10.0, "duration_s": 20.0, "steady_from_s": 10.0},
     "table2": {"alt_m": 4000.0, "temp_c": 10.0, "hover_s": 1.5, "step_s": 4.0, "step_fraction": 0.8},
     "table3": {"alt_m": 4500.0, "temp_c": 5.0, "duration_s": 1800.0, "threshold_c": 90.0,
@@ -211,12 +213,24 @@ _SHARED: dict[str, Any] = {}
 
 
 def _job(job):
+    """One (scenario, controller, seed) run through the per-run loop (``scenarios.run``, the reference)."""
     from .scenarios import run
 
     sc, name, seed = job
     g = _SHARED
     ctrl = build_controller(name, g["cfg"], g["calibrated"], g["true_params"], g["models"], sc.mass_kg)
     return run(sc, ctrl, g["true_params"], seed, fusion_params=g["fusion"], model_params=g["calibrated"])
+
+
+def _unit(unit):
+    """One work unit: every (controller, seed) of one scenario as one batch (``scenarios.run_batch``)."""
+    from .scenarios import run_batch
+
+    sc, pairs = unit
+    g = _SHARED
+    members = [(build_controller(name, g["cfg"], g["calibrated"], g["true_params"], g["models"], sc.mass_kg), seed)
+               for name, seed in pairs]
+    return run_batch(sc, members, g["true_params"], fusion_params=g["fusion"], model_params=g["calibrated"])
 
 
 def _worker_init():
@@ -229,9 +243,13 @@ def _worker_init():
 
 def run_all(cfg: dict, calibrated: PlantParams, true_params: PlantParams, models: Models, base_seed: int,
             fusion: dict | None = None, controllers=CONTROLLERS, tables=("table1", "table2", "table3", "sweep", "faults"),
-            workers: int = 1):
+            workers: int = 1, batched: bool = True):
     """Every (scenario, controller, seed) run; seeds are ``base_seed·1000 + k``, k < ``cfg["seeds"]``, the same
-    for every controller (common random numbers: each controller meets the same noise and gusts)."""
+    for every controller (common random numbers: each controller meets the same noise and gusts).
+
+    ``batched`` (default): one work unit per scenario — all its controllers and seeds advance as one batch of
+    vehicles (``scenarios.run_batch``, results bit-identical to the per-run loop); otherwise one unit per run
+    (``scenarios.run``). Units go to ``workers`` forked processes, longest first (the pool's tail stays short)."""
     specs = scenarios(cfg, true_params)
     jobs = []
     for table in tables:
@@ -242,25 +260,49 @@ def run_all(cfg: dict, calibrated: PlantParams, true_params: PlantParams, models
                     continue
                 for k in range(int(cfg["seeds"])):
                     jobs.append((table, (sc, name, base_seed * 1000 + k)))
-    # Longest jobs first so the pool's tail is short (thermal and sweep runs dominate).
-    order = sorted(range(len(jobs)), key=lambda i: -_cost(jobs[i][1][0], jobs[i][1][1]))
+    if batched:
+        groups: dict[int, list[int]] = {}
+        for i, (_, (sc, _, _)) in enumerate(jobs):
+            groups.setdefault(id(sc), []).append(i)
+        units = [(jobs[ix[0]][1][0], [(jobs[i][1][1], jobs[i][1][2]) for i in ix]) for ix in groups.values()]
+        unit_jobs = list(groups.values())
+        cost = [sum(_cost(sc, name) for name, _ in pairs) for sc, pairs in units]
+        fn = _unit
+    else:
+        units = [j for _, j in jobs]
+        unit_jobs = [[i] for i in range(len(jobs))]
+        cost = [_cost(sc, name) for sc, name, _ in units]
+        fn = _job
+    order = sorted(range(len(units)), key=lambda i: -cost[i])
     _SHARED.clear()
     _SHARED.update(cfg=cfg, calibrated=calibrated, true_params=true_params, models=models, fusion=fusion)
-    todo = [jobs[i][1] for i in order]
-    if workers > 1 and len(jobs) > 1:
+    todo = [units[i] for i in order]
+    if workers > 1 and len(units) > 1:
         import multiprocessing as mp
-        with mp.get_context("fork").Pool(workers, initializer=_worker_init) as pool:
-            done = pool.map(_job, todo, chunksize=1)
+        _warm_up(calibrated, true_params)     # compiled kernels and the thrust map, inherited by the forks
+        with mp.get_context("fork").Pool(min(workers, len(units)), initializer=_worker_init) as pool:
+            done = pool.map(fn, todo, chunksize=1)
     else:
         from tqdm import tqdm
-        done = [_job(j) for j in tqdm(todo, disable=None, desc="evaluate")]
-    outs = [None] * len(jobs)
+        done = [fn(u) for u in tqdm(todo, disable=None, desc="evaluate")]
+    outs: list = [None] * len(jobs)
     for i, r in zip(order, done):
-        outs[i] = r
+        for job_index, res in zip(unit_jobs[i], r if batched else [r]):
+            outs[job_index] = res
     results: dict[str, list] = {t: [] for t in tables}
     for (table, _), r in zip(jobs, outs):
         results[table].append(r)
     return specs, results
+
+
+def _warm_up(calibrated: PlantParams, true_params: PlantParams) -> None:
+    """A 0.1 s run in the parent before the pool forks: the numba kernels (plant step, BEMT, EKF) are loaded and
+    verified once, and the sea-level thrust map of the calibrated plant is built once, instead of in each worker."""
+    from .control.pid import PidController
+    from .scenarios import Scenario, run_batch
+
+    run_batch(Scenario("warm_up", 1000.0, 10.0, 0.1), [(PidController(calibrated, 80.0), 0)], true_params,
+              model_params=calibrated)
 
 
 def _cost(sc, name: str) -> float:
@@ -438,12 +480,22 @@ def run_stage(root: Path, params: dict, quick: bool = False, overrides: dict | N
     models = models or load_models(root)
     t0 = time.perf_counter()
     specs, results = run_all(cfg, calibrated, true_params or PlantParams(), models, int(params.get("seed", 0)),
-                             params.get("fusion") or {}, workers=int(cfg["workers"]))
+                             params.get("fusion") or {}, workers=int(cfg["workers"]),
+                             batched=bool(cfg["batched"]))
     metrics = summarise(specs, results, cfg)
     metrics["wall_s"] = time.perf_counter() - t0
     metrics["runs"] = int(sum(len(v) for v in results.values()))
     metrics["seeds"] = int(cfg["seeds"])
     metrics["haarn_diagnostics"] = feedforward_sensitivity(models, calibrated, cfg)
+    # How Table 4's inference time was measured per model: a batch-invariant model is called once per tick for all
+    # vehicles of a work unit, each charged the call's wall time / rows (its amortised per-vehicle cost, lower than
+    # a single-row call's latency); the others once per vehicle and tick (single-row latency).
+    from .scenarios import batch_invariant
+    metrics["inference_timing"] = {
+        name: ("batched: one call per tick for all vehicles of a scenario, time / rows"
+               if bool(cfg["batched"]) and getattr(models, name) is not None
+               and batch_invariant(getattr(models, name), models.training_range) else "one single-row call per tick")
+        for name in ("haarn_fp32", "haarn_int8")}
     write_outputs(metrics, specs, results, cfg, out_root, mlflow_log=mlflow_log, run_file=root / "models" / "haarn_run.json")
     atomicio.write_json(Paths(out_root).metrics("evaluate"), json_safe(metrics))
     return metrics

@@ -23,9 +23,19 @@ use quasi-static *leaps*: after ``settle_s`` of full-rate loop, the command is h
 only the slow states advance exactly (``thermal.temperature_after`` with the losses of the last step),
 then ``burst_s`` of full-rate closed loop re-equilibrates — the fast loop is at equilibrium during a leap,
 so this costs little accuracy and ~30x less time (documented in the report).
+
+Two harnesses, same runs: :func:`run` is the per-run loop (one controller, one seed — the reference);
+:func:`run_batch` runs several (controller, seed) pairs of one scenario together, each with its own RNG stream
+and its own sensors/EKF/loops, while their plants advance in one batched ``plant.step`` per 10 ms (vehicles on
+a leading axis) — bit-identical to :func:`run` (tests/test_control_haarn.py). Cost (2-core machine, 30
+vehicles): the step kernel's BEMT, ~36 µs per vehicle-step (6 identical rotors at ~6 µs), is ~45 % of the
+evaluation's CPU; the oracle's exhaustive pitch search (~3.5 ms per memo miss) ~25 %; the per-vehicle Python
+of a 20 Hz tick (sensors, EKF, controller, ~50 µs) most of the rest.
 """
 from __future__ import annotations
 
+import math
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -412,3 +422,435 @@ def max_thrust_per_rotor_n(alt_m: float, temp_c: float, rh_pct: float, true_para
     op = plant.steady_state(w, d, env.density_kgm3, env.temp_c, temp_c, voltage_v, true_params,
                             current_limit_a=current_limit_a)
     return float(np.max(np.where(op.feasible, op.thrust_n, 0.0)))
+
+
+# ------------------------------------------------------------------------------------------- batched harness
+class _Member:
+    """The per-run part of :func:`run_batch`: one (controller, seed) with its own RNG stream, sensors, gusts,
+    EKF, altitude hold, speed loop and truth record — the same objects, drawn in the same order, as :func:`run`."""
+
+    def __init__(self, sc: Scenario, controller, seed: int, P: PlantParams, setup: dict, fusion_params,
+                 sensor_overrides, model_params):
+        n = P.vehicle.n_rotors
+        self.controller, self.seed = controller, seed
+        self.truth_ctrl = bool(getattr(controller, "uses_truth", False))
+        rng = np.random.default_rng(seed)
+        env0, t_req_rotor, v_nom = setup["env0"], setup["t_req_rotor"], setup["v_nom"]
+        if self.truth_ctrl:
+            st0 = plant.PlantState.initial(P, alt_m=sc.alt_m, temp_c=sc.temp_c)
+            act0 = controller.actuation_truth(t_req_rotor, env0, st0, v_nom)
+        else:
+            act0 = _probe_actuation(controller, setup["obs0"])
+        op_ff = plant.steady_state(act0.omega_sp_rpm, act0.pitch_deg, env0.density_kgm3, env0.temp_c, sc.temp_c,
+                                   v_nom, P)
+        self.ff_deficit = 100.0 * (t_req_rotor - float(op_ff.thrust_n)) / t_req_rotor
+        self.sens = OnlineSensors(sc, setup["nominal"], rng, sensors.sensor_specs(sensor_overrides), n)
+        gust_t = np.arange(0.0, sc.duration_s + sc.dt_ctrl_s, sc.dt_ctrl_s)
+        self.gust = sensors.gauss_markov(gust_t, sc.gust_sigma_mps, sc.gust_tau_s, rng)
+        self.ekf = AltitudeEKF(FusionParams.from_dict(fusion_params))
+        self.hold = AltitudeHold(sc.mass_kg, n, sc.alt_m)
+        self.speed = SpeedLoop(P if self.truth_ctrl or model_params is None else model_params)
+        controller.reset()
+        self.guard_flag = getattr(controller, "guard", None) is not None
+        self.rows: list[tuple] = []
+        self.protection_s = None
+        self.last_gps_t = 0.0
+        self.bias_set = False
+        self.stuck: dict | None = None
+        self.crashed, self.error = False, None
+        self.done = False
+        self.surf_meas = np.nan
+        self.act = self.duty = self.env = None
+
+    def result(self, sc: Scenario) -> RunResult:
+        c = self.controller
+        guard = getattr(c, "guard", None)
+        return RunResult(sc.name, c.name, self.seed, pd.DataFrame(self.rows, columns=_COLUMNS), self.protection_s,
+                         dict(guard.events) if guard else {}, dict(guard.ticks) if guard else {},
+                         list(getattr(c, "inference_ms", [])), self.ff_deficit, self.crashed, self.error)
+
+
+class _BatchTruth:
+    """:class:`_Truth` for a batch: one row per member, written for all members at once."""
+
+    def __init__(self, duration_s: float, dt: float, b: int):
+        n = int(np.ceil(duration_s / dt)) + 2
+        self.dt, self.n = dt, n
+        self.cols = {k: np.full((b, n), np.nan) for k in
+                     ("pressure_pa", "alt_m", "omega_rpm", "current_a", "voltage_v", "surface_c")}
+
+    def at(self, key: str, j: int, t: float) -> float:
+        i = int(t / self.dt)
+        arr = self.cols[key][j]
+        i = min(max(i, 0), self.n - 1)
+        v = float(arr[i])
+        if not math.isfinite(v) and i > 0:      # a sample inside a leap: the last simulated value
+            back = np.flatnonzero(np.isfinite(arr[:i]))
+            v = float(arr[back[-1]]) if len(back) else float(arr[0])
+        return v
+
+
+_BATCH_INVARIANT: dict[int, bool] = {}
+
+
+def batch_invariant(model, training_range) -> bool:
+    """True when ``model`` returns bit-identical rows for a batch and for each row alone (checked once per model
+    on rows spread over the training range). Only such a model is called once per tick for all vehicles of a
+    batch: batching must not change a single result (the FP32 torch model does not qualify — its GEMM rounds
+    differently for different batch sizes; the integer INT8 core does)."""
+    key = id(model)
+    if key not in _BATCH_INVARIANT:
+        rng = np.random.default_rng(0)
+        lo, hi = np.asarray(training_range.x_min, float), np.asarray(training_range.x_max, float)
+        x = lo + (hi - lo) * rng.random((12, len(lo)))
+        try:
+            whole = np.asarray(model(x), float)
+            ok = all(np.array_equal(np.asarray(model(x[:k]), float), whole[:k]) for k in (2, 5)) and \
+                all(np.array_equal(np.asarray(model(x[i:i + 1]), float), whole[i:i + 1]) for i in range(len(x)))
+        except Exception:
+            ok = False
+        _BATCH_INVARIANT[key] = bool(ok)
+    return _BATCH_INVARIANT[key]
+
+
+def _scenario_setup(sc: Scenario, true_params: PlantParams, model_params: PlantParams | None) -> dict:
+    """The controller-independent start of a run (the same neutral trim for every controller and seed)."""
+    P = true_params
+    if sc.tether_voltage_v is not None:
+        P = P.replace(battery={"tether_voltage_v": float(sc.tether_voltage_v)})
+    P = P.replace(vehicle={"mass_kg": float(sc.mass_kg)})
+    n = P.vehicle.n_rotors
+    t_req_rotor = sc.mass_kg * G0_MPS2 / n
+    env0 = _environment(sc.alt_m, sc, 0.0)
+    v_nom = sc.tether_voltage_v or 44.4
+    trim_params = model_params if model_params is not None else P
+    w_trim = float(SeaLevelThrustMap(trim_params).omega_rpm(t_req_rotor))
+    pitch_trim = float(trim_params.vehicle.fixed_pitch_deg)
+    op_trim = plant.steady_state(w_trim, pitch_trim, env0.density_kgm3, env0.temp_c, sc.temp_c, v_nom, P)
+    obs0 = Observation(0.0, sc.alt_m, 0.0, env0.pressure_pa, sc.temp_c + 6.0, sc.temp_c, sc.rh_pct,
+                       float(op_trim.omega_rpm), float(op_trim.current_a), v_nom, sc.temp_c, t_req_rotor)
+    nominal = dict(pressure_pa=env0.pressure_pa, temp_c=sc.temp_c, alt_m=sc.alt_m,
+                   omega_rpm=max(float(op_trim.omega_rpm), 100.0), current_a=max(float(op_trim.current_a), 1.0),
+                   voltage_v=v_nom, rh_pct=sc.rh_pct, motor_temp_c=sc.temp_c)
+    return dict(P=P, n=n, t_req_rotor=t_req_rotor, env0=env0, v_nom=v_nom, w_trim=w_trim, pitch_trim=pitch_trim,
+                op0=op_trim, obs0=obs0, nominal=nominal)
+
+
+def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantParams,
+              fusion_params: dict | None = None, sensor_overrides: dict | None = None,
+              model_params: PlantParams | None = None) -> list[RunResult]:
+    """:func:`run` for several (controller, seed) pairs of one scenario at once; returns their RunResults in order.
+
+    Every member is the run :func:`run` would make — its own ``default_rng(seed)`` stream drawn in the same
+    order, its own sensors, gusts, EKF, loops and controller instance — and the results are bit-identical to
+    :func:`run` (tested). What is shared is the work: the plant of all members advances in ONE batched
+    ``plant.step`` call per 10 ms step (vehicles on a leading axis), the per-step truth record, the housing-
+    surface lag and the tick's air state are computed on member arrays, and a HAARN model that is
+    :func:`batch_invariant` is called once per tick for all members using it (each member's inference time is
+    then the batch's wall time divided by the number of rows — the per-vehicle cost of that call). Oracles keep
+    their own memo (its entries depend on the first conditions that filled them, so sharing would change
+    results). A member that
+    crashes or stops on protection leaves the batch; the others go on.
+    """
+    from .control.haarn import HaarnController
+
+    if not members:
+        return []
+    su = _scenario_setup(sc, true_params, model_params)
+    P, n, t_req_rotor, v_nom, op0 = su["P"], su["n"], su["t_req_rotor"], su["v_nom"], su["op0"]
+    M = [_Member(sc, c, seed, P, su, fusion_params, sensor_overrides, model_params) for c, seed in members]
+    b = len(M)
+    w_trim, pitch_trim = su["w_trim"], su["pitch_trim"]
+    ground = sc.alt_m if sc.mode == "rig" else -np.inf
+    # batched plant state, one row per ACTIVE member (``act_idx`` maps rows to members)
+    omega = np.full((b, n), w_trim)
+    pitch = np.full((b, n), pitch_trim)
+    mtemp = np.full((b, n), float(sc.temp_c))
+    etemp = np.full((b, n), float(sc.temp_c))
+    soc = np.full(b, 1.0)
+    alt = np.full(b, float(sc.alt_m))
+    vz = np.zeros(b)
+    ibus = np.zeros(b)
+    time_s = 0.0
+    state = plant.PlantState(omega, pitch, mtemp, etemp, soc, alt, vz, time_s, ibus, ground)
+    act_idx = list(range(b))
+    truth = _BatchTruth(sc.duration_s, sc.dt_plant_s, b)
+    surface = np.full((b, n), sc.temp_c)
+    pt = M[0].sens.pt
+    f_surf, tau_surf = pt.surface_fraction, pt.housing_tau_s
+    n_sub = max(1, int(round(sc.dt_ctrl_s / sc.dt_plant_s)))
+    dt = sc.dt_ctrl_s / n_sub
+    decay = np.exp(-dt / tau_surf)
+    last_out = None
+    gusts = np.stack([m.gust for m in M])         # (members, ticks): every member's own gust series
+    rows_idx = lambda: np.asarray(act_idx, dtype=int)
+    # HAARN members whose model may be called once for all of them
+    batchable = {id(m.controller.model) for m in M if isinstance(m.controller, HaarnController)
+                 and batch_invariant(m.controller.model, m.controller.training_range)}
+
+    def drop(rows_to_drop: set[int]):
+        """Remove batch rows (members that crashed or stopped) from every batched array."""
+        nonlocal state, surface, last_out, act_idx
+        keep = [r for r in range(len(act_idx)) if r not in rows_to_drop]
+        k = np.asarray(keep, dtype=int)
+        state = plant.PlantState(state.omega_rpm[k], state.pitch_deg[k], state.motor_temp_c[k], state.esc_temp_c[k],
+                                 state.soc_frac[k], state.alt_m[k], state.vz_mps[k], state.time_s,
+                                 state.bus_current_a[k], state.ground_alt_m)
+        surface = surface[k]
+        if last_out is not None:
+            last_out = plant.StepOutputs(*[np.asarray(v)[k] for v in last_out])
+        act_idx = [act_idx[r] for r in keep]
+
+    for (w0, w1) in _windows(sc):
+        if not act_idx:
+            break
+        if w0 > state.time_s + 1e-9:               # leap (per member, exactly as run())
+            span = w0 - state.time_s
+            new_mt, new_et, new_soc = state.motor_temp_c.copy(), state.esc_temp_c.copy(), state.soc_frac.copy()
+            new_surface = surface.copy()
+            rows_state = []
+            for r, j in enumerate(act_idx):
+                m = M[j]
+                st_r = _member_state(state, r)
+                out_r = plant.StepOutputs(*[np.asarray(v)[r] for v in last_out])
+                st_r, surf_r = _leap(st_r, out_r, m.env, P, span, surface[r].copy(), f_surf, tau_surf, sc.temp_c)
+                new_mt[r], new_et[r], new_soc[r], new_surface[r] = st_r.motor_temp_c, st_r.esc_temp_c, st_r.soc_frac, surf_r
+                rows_state.append((st_r, out_r, surf_r))
+            state = plant.PlantState(state.omega_rpm, state.pitch_deg, new_mt, new_et, new_soc, state.alt_m,
+                                     state.vz_mps, state.time_s + span, state.bus_current_a, state.ground_alt_m)
+            surface = new_surface
+            for r, j in enumerate(act_idx):
+                m = M[j]
+                st_r, out_r, surf_r = rows_state[r]
+                m.rows.append(_row(st_r, out_r, t_req_rotor * n, None, surf_r, m.surf_meas, np.nan, m.act, m.duty,
+                                   leap=True))
+        t = state.time_s
+        while t < w1 - 1e-9 and act_idx:
+            k = int(round(t / sc.dt_ctrl_s))
+            B = len(act_idx)
+            alt_now, vz_now = state.alt_m, state.vz_mps
+            omega_mean = state.omega_rpm.mean(axis=1)
+            surf_max = surface.max(axis=1)
+            envs: list = [None] * B
+            obs_l: list = [None] * B
+            acts: list = [None] * B
+            pending: dict[int, list] = {}
+            failed: dict[int, str] = {}
+            gust_now = gusts[rows_idx(), min(k, gusts.shape[1] - 1)]
+            p_env, rho_env = _air_now(alt_now, sc)
+            for r, j in enumerate(act_idx):
+                m = M[j]
+                try:
+                    if p_env is None:                   # an altitude outside the ISA range: raises for this member
+                        env = _environment(float(alt_now[r]), sc, float(gust_now[r]))
+                    else:
+                        env = plant.Environment(float(rho_env[r]), float(sc.temp_c), float(p_env[r]),
+                                                float(sc.rh_pct), float(gust_now[r]))
+                    envs[r] = env
+                    m.env = env
+                    obs = _observe(m, sc, t, env, j, truth, float(alt_now[r]), float(omega_mean[r]),
+                                   float(surf_max[r]), op0, v_nom)
+                    if sc.mode == "hover":
+                        if m.truth_ctrl:
+                            t_dem = m.hold.thrust_demand_n(float(alt_now[r]), float(vz_now[r]), sc.dt_ctrl_s)
+                        else:
+                            t_dem = m.hold.thrust_demand_n(obs[0], obs[1], sc.dt_ctrl_s)
+                        t_req_now = t_req_rotor
+                    else:
+                        t_dem = sc.step_thrust_n if (sc.step_at_s is not None and t >= sc.step_at_s) else t_req_rotor
+                        t_req_now = t_dem
+                    alt_est, vz_est, p_meas, baro_temp, amb_t, rh, esc, surf_meas = obs
+                    o = Observation(t, alt_est, vz_est, p_meas, baro_temp, amb_t, rh, esc[0], esc[1], esc[2],
+                                    surf_meas, t_dem, t - m.last_gps_t)
+                    obs_l[r] = (o, t_req_now, t_dem, alt_est)
+                    c = m.controller
+                    if m.truth_ctrl:
+                        acts[r] = c.actuation_truth(t_dem, env, _member_state(state, r), float(esc[2]))
+                    elif isinstance(c, HaarnController) and id(c.model) in batchable:
+                        pid_omega, x, reasons = c.begin(o)
+                        if reasons:
+                            acts[r] = c.finish(o, pid_omega, None, 0.0, reasons)
+                        else:
+                            pending.setdefault(id(c.model), []).append((r, pid_omega, x))
+                    else:
+                        acts[r] = c.actuation(o, sc.dt_ctrl_s)
+                except Exception as exc:  # recorded, never swallowed silently: the run is marked crashed
+                    failed[r] = f"{type(exc).__name__}: {exc}"
+            for key, items in pending.items():          # one model call for the members sharing a model
+                model = M[act_idx[items[0][0]]].controller.model
+                xs = np.stack([x for _, _, x in items])
+                t0 = time.perf_counter()
+                try:
+                    ys = np.asarray(model(xs), dtype=float).reshape(len(items), -1)[:, :3]
+                except Exception:      # a crashing model is a fallback, never a crashed loop
+                    ys = np.full((len(items), 3), np.nan)
+                per_row_ms = (time.perf_counter() - t0) * 1e3 / len(items)
+                for (r, pid_omega, _), y in zip(items, ys):
+                    c = M[act_idx[r]].controller
+                    try:
+                        acts[r] = c.finish(obs_l[r][0], pid_omega, y.copy(), per_row_ms, [])
+                    except Exception as exc:
+                        failed[r] = f"{type(exc).__name__}: {exc}"
+            duty_v = np.zeros(B)
+            pitch_v = np.zeros(B)
+            ilim_v = np.zeros(B)
+            for r, j in enumerate(act_idx):
+                if r in failed:
+                    continue
+                m = M[j]
+                try:
+                    a = acts[r]
+                    m.act = a
+                    m.duty = m.speed.duty(a.omega_sp_rpm, obs_l[r][0], sc.dt_ctrl_s)
+                    duty_v[r], pitch_v[r], ilim_v[r] = m.duty, a.pitch_deg, a.current_limit_a
+                except Exception as exc:
+                    failed[r] = f"{type(exc).__name__}: {exc}"
+            if failed:                                  # these members end here (no row for this tick, as run())
+                for r, err in failed.items():
+                    M[act_idx[r]].crashed, M[act_idx[r]].error = True, err
+                keep = [r for r in range(B) if r not in failed]
+                drop(set(failed))
+                envs = [envs[r] for r in keep]
+                obs_l = [obs_l[r] for r in keep]
+                duty_v, pitch_v, ilim_v = duty_v[keep], pitch_v[keep], ilim_v[keep]
+                B = len(act_idx)
+                if not B:
+                    break
+            env_b = plant.Environment(np.array([e.density_kgm3 for e in envs]), float(sc.temp_c),
+                                      np.array([e.pressure_pa for e in envs]), float(sc.rh_pct),
+                                      np.array([e.gust_mps for e in envs]))
+            cmd = plant.Command(duty_v[:, None], pitch_v[:, None], ilim_v[:, None])
+            rows_b = np.asarray(act_idx)
+            thrust_acc = np.zeros(B)
+            p_acc = np.zeros(B)
+            for _ in range(n_sub):
+                state, out = plant.step(state, cmd, env_b, dt, P)
+                if sc.mode == "rig":
+                    state = plant.replace_state(state, vz_mps=np.zeros(B), alt_m=np.full(B, float(sc.alt_m)))
+                target = sc.temp_c + f_surf * (state.motor_temp_c - sc.temp_c)
+                surface = target - (target - surface) * decay
+                i = int(round(state.time_s / sc.dt_plant_s))
+                tc = truth.cols
+                tc["pressure_pa"][rows_b, i] = env_b.pressure_pa
+                tc["alt_m"][rows_b, i] = state.alt_m
+                tc["omega_rpm"][rows_b, i] = state.omega_rpm.mean(axis=1)
+                tc["current_a"][rows_b, i] = out.motor_current_a.mean(axis=1)
+                tc["voltage_v"][rows_b, i] = out.bus_voltage_v
+                tc["surface_c"][rows_b, i] = surface.max(axis=1)
+                thrust_acc = thrust_acc + out.total_thrust_n
+                p_acc = p_acc + out.p_elec_w
+            last_out = out
+            t = state.time_s
+            row_vals = _batch_row_values(state, out, surface)
+            stop: set[int] = set()
+            for r, j in enumerate(act_idx):
+                m = M[j]
+                o, t_req_now, t_dem, alt_est = obs_l[r]
+                a = m.act
+                haarn = m.guard_flag and m.controller.guard.enabled
+                m.rows.append((t, t_req_now * n, t_dem * n, float(thrust_acc[r] / n_sub), float(p_acc[r] / n_sub))
+                              + tuple(v[r] for v in row_vals[:5]) + (m.surf_meas, row_vals[5][r])
+                              + (alt_est, a.omega_sp_rpm, a.pitch_deg, a.current_limit_a, m.duty, bool(haarn), False))
+                if not np.isfinite(state.alt_m[r]) or not np.all(np.isfinite(state.omega_rpm[r])):
+                    m.crashed, m.error = True, "FloatingPointError: plant state became non-finite"
+                    stop.add(r)
+                elif sc.threshold_c is not None and m.protection_s is None and m.surf_meas >= sc.threshold_c:
+                    m.protection_s = t
+                    if sc.stop_on_protection:
+                        stop.add(r)
+            if stop:
+                drop(stop)
+    return [m.result(sc) for m in M]
+
+
+def _air_now(alt_m: np.ndarray, sc: Scenario):
+    """ISA pressure at each member's altitude and the air density there (scenario temperature and humidity):
+    ``_environment`` for all members at once, bit-identical to it — the power of ``atmosphere.isa`` is taken
+    per element with the scalar ``pow`` that its scalar path uses (numpy's array power rounds differently in
+    the last bit for a few per cent of inputs). (None, None) if an altitude is outside the ISA range."""
+    h = np.asarray(alt_m, dtype=float)
+    if not (np.all(np.isfinite(h)) and np.all(h >= -1000.0) and np.all(h <= atmosphere.TROPOPAUSE_M)):
+        return None, None
+    ratio = (atmosphere.T0_K - atmosphere.LAPSE_K_PER_M * h) / atmosphere.T0_K
+    e = atmosphere.PRESSURE_EXPONENT
+    p = atmosphere.P0_PA * np.array([math.pow(x, e) for x in ratio.tolist()])
+    return p, atmosphere.air_density(p, sc.temp_c, sc.rh_pct)
+
+
+def _member_state(state: plant.PlantState, r: int) -> plant.PlantState:
+    """Row ``r`` of a batched plant state as a single-vehicle state (the types :func:`run` would hold)."""
+    return plant.PlantState(state.omega_rpm[r].copy(), state.pitch_deg[r].copy(), state.motor_temp_c[r].copy(),
+                            state.esc_temp_c[r].copy(), float(state.soc_frac[r]), float(state.alt_m[r]),
+                            float(state.vz_mps[r]), state.time_s, float(state.bus_current_a[r]), state.ground_alt_m)
+
+
+def _batch_row_values(state, out, surface) -> list:
+    """The state/output columns of a tick's row, for every member (as :func:`_row` computes them)."""
+    return [state.omega_rpm.mean(axis=1).tolist(), out.motor_current_a.mean(axis=1).tolist(),
+            state.pitch_deg.mean(axis=1).tolist(), state.motor_temp_c.max(axis=1).tolist(),
+            surface.max(axis=1).tolist(), state.alt_m.tolist()]
+
+
+def _observe(m: _Member, sc: Scenario, t: float, env, j: int, truth: _BatchTruth, alt_true: float,
+             omega_mean: float, surface_max: float, op0, v_nom: float):
+    """Sensors (newest arrived sample of each stream), faults and the EKF for member ``j`` —
+    the statements of :func:`run`'s tick, in the same order."""
+    sens = m.sens
+    ib = sens.latest("baro", t)
+    ig = sens.latest("gps", t)
+    ie = sens.latest("esc", t)
+    ia = sens.latest("ambient", t)
+    im = sens.latest("motor_temp", t)
+    S = sens.streams
+    tb = S["baro"]["t"][ib] if ib >= 0 else t
+    p_meas = truth.at("pressure_pa", j, tb) + S["baro"]["dp"][ib] if ib >= 0 else env.pressure_pa
+    if not math.isfinite(p_meas):
+        p_meas = env.pressure_pa + (S["baro"]["dp"][ib] if ib >= 0 else 0.0)
+    baro_temp = sc.temp_c + (S["baro"]["dtemp"][ib] if ib >= 0 else 6.0)
+    gps_alt, hdop = np.nan, np.nan
+    if ig >= 0 and S["gps"]["keep"][ig] and S["gps"]["fix"][ig] == 3 and S["gps"]["hdop"][ig] < 2.0:
+        if ig != getattr(sens, "_last_gps_used", -1):
+            ta_ = truth.at("alt_m", j, S["gps"]["t"][ig])
+            gps_alt = (ta_ if math.isfinite(ta_) else alt_true) + S["gps"]["dalt"][ig]
+            hdop = S["gps"]["hdop"][ig]
+            sens._last_gps_used = ig
+    if ie >= 0 and math.isfinite(truth.at("omega_rpm", j, S["esc"]["t"][ie])):
+        te = S["esc"]["t"][ie]
+        esc = (truth.at("omega_rpm", j, te) * S["esc"]["rpm_ratio"][ie],
+               truth.at("current_a", j, te) * S["esc"]["cur_ratio"][ie],
+               truth.at("voltage_v", j, te) + S["esc"]["dv"][ie])
+    else:
+        esc = (omega_mean, float(op0.current_a), v_nom)
+    amb_t = sc.temp_c + (S["ambient"]["dtemp"][ia] if ia >= 0 else 0.0)
+    rh = sc.rh_pct + (S["ambient"]["drh"][ia] if ia >= 0 else 0.0)
+    if im >= 0:
+        s_true = truth.at("surface_c", j, S["motor_temp"]["t"][im])
+        surf_meas = (s_true if math.isfinite(s_true) else surface_max) + S["motor_temp"]["dtemp"][im]
+    else:
+        surf_meas = surface_max
+    m.surf_meas = surf_meas
+    for f in sc.faults:
+        if not f.active(t):
+            continue
+        if f.kind == "gps_outage":
+            gps_alt = np.nan
+        elif f.kind == "baro_spike":
+            p_meas -= f.magnitude
+        elif f.kind == "nan_sensor":
+            amb_t = np.nan
+        elif f.kind == "stuck_esc":
+            m.stuck = m.stuck or {"esc": esc}
+            esc = m.stuck["esc"]
+        else:
+            raise ValueError(f"scenario {sc.name}: unknown fault kind {f.kind!r}")
+    z_baro = float(atmosphere.pressure_altitude(p_meas))
+    if not m.bias_set and math.isfinite(gps_alt):
+        m.ekf = AltitudeEKF(m.ekf.params, baro_bias_m=z_baro - gps_alt)
+        m.bias_set = True
+    if math.isfinite(gps_alt):
+        m.last_gps_t = t
+    alt_est = m.ekf.step(z_baro, gps_alt, hdop, sc.dt_ctrl_s)
+    vz_est = float(m.ekf.state[1]) if m.ekf.initialized else 0.0
+    if not math.isfinite(alt_est):
+        alt_est = z_baro
+    return alt_est, vz_est, p_meas, baro_temp, amb_t, rh, esc, surf_meas

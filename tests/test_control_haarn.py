@@ -2,6 +2,7 @@
 import time
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from pipeline import scenarios as S
@@ -129,3 +130,74 @@ def test_fault_cases_end_in_pid_fallback_without_crash(kind):
     assert not r.crashed, r.error
     assert sum(r.fallback_events.values()) >= 1, r.fallback_ticks
     assert np.max(np.abs(r.ticks.alt_m - 4000.0)) < 50.0
+
+
+# ------------------------------------------------------------------------------ batched harness = per-run loop
+def rowwise_standin(x):
+    """A batch-invariant stand-in (elementwise arithmetic only): every row's output depends on that row alone,
+    bit for bit, whatever the batch — so run_batch calls it once per tick for all its members."""
+    x = np.atleast_2d(np.asarray(x, float))
+    return np.stack([2600.0 + 0.02 * x[:, 0] + 0.5 * x[:, 4], 8.0 + 0.001 * x[:, 0], np.full(len(x), 70.0)], 1)
+
+
+def _assert_same_runs(ref, bat):
+    for a, b in zip(ref, bat):
+        assert (a.scenario, a.controller, a.seed) == (b.scenario, b.controller, b.seed)
+        assert a.crashed == b.crashed and a.error == b.error
+        assert a.protection_s == b.protection_s
+        assert a.fallback_events == b.fallback_events and a.fallback_ticks == b.fallback_ticks
+        assert a.ff_thrust_deficit_pct == b.ff_thrust_deficit_pct
+        assert len(a.inference_ms) == len(b.inference_ms)
+        pd.testing.assert_frame_equal(a.ticks, b.ticks, check_exact=True)     # bit-identical, every tick
+
+
+def _makers():
+    return [lambda: PidController(P, 80), lambda: LookupTableController(P, 80), lambda: AutopilotController(P, 80),
+            lambda: ctrl(), lambda: HaarnController("haarn_int8", rowwise_standin, RANGE, P, 80.0, T_MISSION),
+            lambda: OracleController(P, 80)]
+
+
+@pytest.mark.parametrize("sc", [
+    S.Scenario("hover", 4000.0, 10.0, 3.0),
+    S.Scenario("rig", 4000.0, 10.0, 2.0, mode="rig", step_at_s=0.8, step_thrust_n=100.0),
+    S.Scenario("fault", 4000.0, 10.0, 3.0, faults=[S.Fault("stuck_esc", 0.5, 2.0)]),
+    # leaps, and members leaving the batch at different times (protection at a low threshold)
+    S.Scenario("thermal", 4500.0, 5.0, 120.0, tether_voltage_v=44.4, threshold_c=12.0, stop_on_protection=True,
+               leap={"settle_s": 1.0, "leap_s": 20.0, "burst_s": 0.5}),
+], ids=lambda s: s.name)
+def test_batched_runs_equal_the_per_run_loop(sc):
+    """run_batch (6 controllers x 2 seeds as one batch of vehicles) gives exactly what run() gives per seed."""
+    seeds = (3, 4)
+    ref = [S.run(sc, make(), P, s, model_params=P) for make in _makers() for s in seeds]
+    bat = S.run_batch(sc, [(make(), s) for make in _makers() for s in seeds], P, model_params=P)
+    _assert_same_runs(ref, bat)
+    assert not any(r.crashed for r in bat), [r.error for r in bat]
+    if sc.name == "thermal":
+        stops = {r.protection_s for r in bat}
+        assert None not in stops and len(stops) > 1       # members did leave the batch at different times
+
+
+def test_batched_inference_is_one_call_per_tick_and_timed_per_row():
+    """A batch-invariant model is called once per tick for all members; each member's inference time is that
+    call's wall time / rows. The torch-free physics stand-in and the FP32 torch model are checked, not assumed."""
+    calls = []
+
+    def counted(x):
+        calls.append(len(x))
+        return rowwise_standin(x)
+
+    assert S.batch_invariant(counted, RANGE)
+    calls.clear()
+    sc = S.Scenario("hover", 4000.0, 10.0, 1.0)
+    members = [(HaarnController("haarn_int8", counted, RANGE, P, 80.0, T_MISSION), s) for s in range(3)]
+    res = S.run_batch(sc, members, P, model_params=P)
+    assert calls[:3] == [1, 1, 1]                        # each member's open-loop feed-forward probe
+    ticks = calls[3:]
+    assert ticks and max(ticks) == 3 and len(ticks) <= round(sc.duration_s / sc.dt_ctrl_s)
+    for r in res:
+        assert 0 < len(r.inference_ms) <= len(ticks) and all(v > 0 for v in r.inference_ms)
+
+    def batch_dependent(x):              # a model whose rows change with the batch size is never batched
+        x = np.atleast_2d(x)
+        return rowwise_standin(x) + 1e-9 * len(x)
+    assert not S.batch_invariant(batch_dependent, RANGE)

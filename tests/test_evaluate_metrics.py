@@ -136,3 +136,25 @@ def test_mlflow_run_has_tables_figures_and_altitude_metrics(quick_stage):
     assert {"evaluation/figures/fig5a_step.png", "evaluation/figures/fig6_by_altitude.png"} <= figs, figs
     table = json.loads(open(client.download_artifacts(run_id, "evaluation/table1.json", str(root / "dl"))).read())
     assert "pid" in [row[table["columns"].index("controller")] for row in table["data"]]
+
+
+def test_run_all_batched_units_equal_per_run_jobs():
+    """The stage's batched work units (one per scenario, all controllers and seeds) return, in the same order,
+    exactly the runs of the per-run jobs — through a 2-worker pool, longest unit first."""
+    from tests.test_control_haarn import RANGE, physics_standin, rowwise_standin
+
+    P = PlantParams()
+    cfg = E.merge(E.DEFAULTS, {"seeds": 2, "table1": {"duration_s": 1.5, "steady_from_s": 0.5},
+                               "table2": {"hover_s": 0.5, "step_s": 0.5},
+                               "faults": {"duration_s": 1.5, "start_s": 0.5, "length_s": 0.5}})
+    models = E.Models(physics_standin, rowwise_standin, RANGE)
+    kw = dict(controllers=("pid", "haarn_fp32", "haarn_int8", "oracle"), tables=("table1", "table2", "faults"))
+    _, ref = E.run_all(cfg, P, P, models, 2, workers=1, batched=False, **kw)
+    _, bat = E.run_all(cfg, P, P, models, 2, workers=2, batched=True, **kw)
+    assert list(ref) == list(bat)
+    for table in ref:
+        assert len(ref[table]) == len(bat[table]) > 0
+        for a, b in zip(ref[table], bat[table]):
+            assert (a.scenario, a.controller, a.seed, a.crashed) == (b.scenario, b.controller, b.seed, b.crashed)
+            pd.testing.assert_frame_equal(a.ticks, b.ticks, check_exact=True)
+            assert a.fallback_events == b.fallback_events

@@ -56,13 +56,27 @@ class SeaLevelThrustMap:
     """ω_SL(T): the rotor speed that gives thrust T at the fixed pitch in sea-level ISA air, on the given
     (calibrated) plant. Tabulated once (thrust grid) and interpolated: the map a sea-level-tuned vehicle flies."""
 
+    # Tables already built, by (rotor parameters, pitch): every controller of an evaluation builds the same map
+    # from the same calibrated plant (a 701-point BEMT sweep each time otherwise). Keyed on the RotorParams
+    # value (a frozen dataclass), so a different plant never reuses a table.
+    _tables: dict = {}
+
     def __init__(self, params: PlantParams, pitch_deg: float | None = None, t_max_n: float = 400.0):
         self.pitch_deg = params.vehicle.fixed_pitch_deg if pitch_deg is None else float(pitch_deg)
-        omega = np.linspace(0.0, 7000.0, 701)
-        loads = _plant.rotor.rotor_loads(omega, self.pitch_deg, RHO0_KGM3, SEA_LEVEL_TEMP_C, params.rotor)
-        thrust = np.maximum.accumulate(np.maximum(loads.thrust_n, 0.0))
-        keep = np.concatenate([[True], np.diff(thrust) > 1e-9])
-        self._t, self._w = thrust[keep], omega[keep]
+        try:
+            key = (params.rotor, self.pitch_deg)
+            hit = self._tables.get(key)
+        except TypeError:            # unhashable parameters: no caching
+            key, hit = None, None
+        if hit is None:
+            omega = np.linspace(0.0, 7000.0, 701)
+            loads = _plant.rotor.rotor_loads(omega, self.pitch_deg, RHO0_KGM3, SEA_LEVEL_TEMP_C, params.rotor)
+            thrust = np.maximum.accumulate(np.maximum(loads.thrust_n, 0.0))
+            keep = np.concatenate([[True], np.diff(thrust) > 1e-9])
+            hit = (thrust[keep], omega[keep])
+            if key is not None and len(self._tables) < 64:
+                self._tables[key] = hit
+        self._t, self._w = hit
 
     def omega_rpm(self, thrust_n):
         return np.interp(np.maximum(thrust_n, 0.0), self._t, self._w)

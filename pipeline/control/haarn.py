@@ -176,10 +176,8 @@ class HaarnController:
                          obs.motor_temp_c], dtype=float)
 
     def actuation(self, obs: Observation, dt_s: float) -> Actuation:
-        pid_omega = float(self.map.omega_rpm(obs.thrust_demand_n))
-        x = self.inputs(obs)
-        reasons = self.guard.check_inputs(x, obs)
-        y = None
+        pid_omega, x, reasons = self.begin(obs)
+        y, elapsed = None, 0.0
         if not reasons:
             t0 = time.perf_counter()
             try:
@@ -187,8 +185,23 @@ class HaarnController:
             except Exception:          # a crashing model is a fallback, never a crashed loop
                 y = np.full(3, np.nan)
             elapsed = (time.perf_counter() - t0) * 1e3
-            self.inference_ms.append(elapsed)
-            reasons = self.guard.check_outputs(y, elapsed)
+        return self.finish(obs, pid_omega, y, elapsed, reasons)
+
+    # The tick in two halves, so that a batched harness (pipeline.scenarios.run_batch) can run one model call
+    # for the inputs of several vehicles between them: begin → model(X) → finish is exactly actuation().
+    def begin(self, obs: Observation) -> tuple[float, np.ndarray, list[str]]:
+        """PID speed for the demand, the model input X and the input checks' failures (empty: run the model)."""
+        pid_omega = float(self.map.omega_rpm(obs.thrust_demand_n))
+        x = self.inputs(obs)
+        return pid_omega, x, self.guard.check_inputs(x, obs)
+
+    def finish(self, obs: Observation, pid_omega: float, y: np.ndarray | None, elapsed_ms: float,
+               reasons: list[str]) -> Actuation:
+        """Output checks on the model's result ``y`` (None: the model was not run) that took ``elapsed_ms`` of
+        wall time (in a batch: the batch's time divided by its size), the guard's decision, the actuation."""
+        if y is not None:
+            self.inference_ms.append(elapsed_ms)
+            reasons = self.guard.check_outputs(y, elapsed_ms)
         if not self.guard.decide(reasons, obs.t_s) or y is None:
             return Actuation(pid_omega, self.pitch_fixed, self.current_limit_a)
         self.active_ticks += 1

@@ -15,6 +15,7 @@ Three pieces, all tuned once at sea level and never rescheduled:
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,6 +33,20 @@ class AltitudeHoldGains:
     a_max_mps2: float = 6.0
 
 
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``float(np.clip(x, lo, hi))`` for a scalar (same result, NaN passes through), without numpy's overhead."""
+    if x != x:
+        return x
+    return hi if x > hi else (lo if x < lo else x)
+
+
+def _sign(x: float) -> float:
+    """``np.sign`` of a scalar (NaN for NaN)."""
+    if x != x:
+        return x
+    return 1.0 if x > 0 else (-1.0 if x < 0 else 0.0)
+
+
 class AltitudeHold:
     def __init__(self, mass_kg: float, n_rotors: int, alt_ref_m: float, gains: AltitudeHoldGains | None = None):
         self.mass_kg, self.n_rotors, self.alt_ref_m = float(mass_kg), int(n_rotors), float(alt_ref_m)
@@ -40,12 +55,12 @@ class AltitudeHold:
 
     def thrust_demand_n(self, alt_m: float, vz_mps: float, dt_s: float) -> float:
         """Per-rotor thrust demand; holds the last integral while the estimate is NaN."""
-        if not (np.isfinite(alt_m) and np.isfinite(vz_mps)):
+        if not (math.isfinite(alt_m) and math.isfinite(vz_mps)):
             alt_m, vz_mps = self.alt_ref_m, 0.0
         e = self.alt_ref_m - alt_m
         a = self.g.kp_per_s2 * e + self.g.ki_per_s3 * self.integral - self.g.kd_per_s * vz_mps
-        a_sat = float(np.clip(a, self.g.a_min_mps2, self.g.a_max_mps2))
-        if a == a_sat or np.sign(e) != np.sign(a):        # anti-windup: integrate only when not saturated
+        a_sat = float(_clip(a, self.g.a_min_mps2, self.g.a_max_mps2))
+        if a == a_sat or _sign(e) != _sign(a):        # anti-windup: integrate only when not saturated
             self.integral += e * dt_s
         return self.mass_kg * (G0_MPS2 + a_sat) / self.n_rotors
 
@@ -67,15 +82,15 @@ class SpeedLoop:
         self.integral = 0.0
 
     def duty(self, omega_sp_rpm: float, obs: Observation, dt_s: float) -> float:
-        v = obs.voltage_v if np.isfinite(obs.voltage_v) and obs.voltage_v > 1.0 else 44.4
-        w = obs.omega_rpm if np.isfinite(obs.omega_rpm) else omega_sp_rpm
+        v = obs.voltage_v if math.isfinite(obs.voltage_v) and obs.voltage_v > 1.0 else 44.4
+        w = obs.omega_rpm if math.isfinite(obs.omega_rpm) else omega_sp_rpm
         # Back-EMF feed-forward only: adding the measured I·R drop would close a unit-gain positive current
         # loop (duty ↑ → I ↑ → duty ↑); the integrator supplies the resistive share instead.
-        d_ff = self.kt * omega_sp_rpm * np.pi / 30.0 / v
+        d_ff = self.kt * omega_sp_rpm * math.pi / 30.0 / v
         e = omega_sp_rpm - w
         d = d_ff + self.g.kp_per_rpm * e + self.g.ki_per_rpm_s * self.integral
-        d_sat = float(np.clip(d, 0.0, self.max_duty))
-        if d == d_sat or np.sign(e) != np.sign(d - d_sat):
+        d_sat = float(_clip(d, 0.0, self.max_duty))
+        if d == d_sat or _sign(e) != _sign(d - d_sat):
             self.integral += e * dt_s
         return d_sat
 
