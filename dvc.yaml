@@ -126,10 +126,10 @@ stages:
       - reports/evaluation/fig5ab_step.csv: {x: t_s, y: thrust_n, cache: false}
       - reports/evaluation/fig5c_thermal.csv: {x: t_s, y: surface_meas_c, cache: false}
 
-  # Calibration (issue #4). The chamber campaigns' aligned frames are listed one by one (DVC cannot filter
-  # `campaigns` by kind); `campaigns` is a params dependency, so registering a campaign reruns the fit, and the
-  # model JSON is byte-stable, so an unchanged fit does not rerun the labels. A new chamber campaign must add
-  # its aligned.parquet here.
+  # Calibration (issue #4). DVC cannot filter `campaigns` by kind, so the chamber campaigns are listed one by
+  # one, in deps (their aligned frames) and params (their entries): adding a flight campaign does not rerun the
+  # fit. A new chamber campaign is added to both lists (README: "Adding a flight campaign", chamber data).
+  # The model JSON is byte-stable, so an unchanged fit does not rerun the labels.
   calibrate:
     cmd: python -m pipeline.calibrate
     deps:
@@ -137,7 +137,7 @@ stages:
       - pipeline/physics
       - data/interim/chamber_env/aligned.parquet
       - data/interim/chamber_thermal/aligned.parquet
-    params: [seed, calibrate, campaigns]
+    params: [seed, calibrate, campaigns.chamber_env, campaigns.chamber_thermal]
     outs:
       - models/plant_calibrated.json: {cache: false}    # small and reviewable: versioned in git
 
@@ -145,7 +145,7 @@ stages:
     cmd: python -m pipeline.calibration_report
     deps: [pipeline/calibration_report.py, pipeline/calibrate.py, pipeline/sim/sensors.py,
            models/plant_calibrated.json, data/truth]
-    params: [campaigns, simulation.sensors]
+    params: [campaigns.chamber_env, campaigns.chamber_thermal, simulation.sensors]
     outs:
       - reports/calibration.md: {cache: false}
     metrics:
