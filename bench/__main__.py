@@ -43,7 +43,9 @@ def _rows(prefix: str, value) -> list[tuple[str, str]]:
 def to_markdown(results: dict) -> str:
     lines = ["# Benchmarks", "",
              f"Measured by `make bench` on {results.get('_machine', {}).get('cpus', '?')} cores "
-             f"({results.get('_machine', {}).get('platform', '?')}). Times are medians of repeats in one run.", "",
+             f"({results.get('_machine', {}).get('platform', '?')}). Timings are medians of repeats where a benchmark "
+             "repeats (each `bench/bench_*.py` docstring says how it measures; `simulate_*` and `repro_*` are single "
+             "runs, minutes each); ratios compare figures measured in the same run.", "",
              "| key | value |", "|---|---|"]
     for key, val in _rows("", {k: v for k, v in results.items() if not k.startswith("_")}):
         lines.append(f"| `{key}` | {val} |")
