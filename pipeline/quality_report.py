@@ -179,8 +179,9 @@ def build_markdown(cid: str, metrics: dict, prepare: dict, figures: list[str]) -
     led = prepare.get("ledger")
     if led:
         L += ["## Ledger (20 Hz ticks)", "", f"rows in {led['rows_in']} = rows out {led['rows_out']} + removed "
-              f"{led['removed_total']}", "", "| reason | rows |", "|---|---|"]
-        L += [f"| {k} | {v} |" for k, v in led["removed"].items()]
+              f"{led['removed_total']}", ""]
+        if led["removed"]:
+            L += ["| reason | rows |", "|---|---|", *[f"| {k} | {v} |" for k, v in led["removed"].items()], ""]
         L += [f"- {n}" for n in led.get("notes", [])]
         L.append("")
     fl = prepare.get("fuse_ledger")
@@ -196,10 +197,10 @@ def build_markdown(cid: str, metrics: dict, prepare: dict, figures: list[str]) -
         reasons = [r for r in checks if any(d["removed"].get(r, 0) for d in sl.values())]
         L += ["## Ledger (messages per stream, before resampling)", "",
               f"Checks run (zero where not shown): {', '.join(checks)}.", "",
-              "| stream | in | out | " + " | ".join(reasons) + " |", "|---|---|---|" + "---|" * len(reasons)]
+              "| " + " | ".join(["stream", "in", "out", *reasons]) + " |", "|---" * (3 + len(reasons)) + "|"]
         for s, d in sorted(sl.items()):
-            L.append(f"| {s} | {d['rows_in']} | {d['rows_out']} | " +
-                     " | ".join(str(d["removed"].get(r, 0)) for r in reasons) + " |")
+            L.append("| " + " | ".join([s, str(d["rows_in"]), str(d["rows_out"]),
+                                        *(str(d["removed"].get(r, 0)) for r in reasons)]) + " |")
         L.append("")
     al = prepare.get("alignment") or {}
     if al:
