@@ -234,8 +234,8 @@ def load_manifest(folder: str | Path) -> Manifest:
     if not path.is_file():
         present = sorted(p.name for p in folder.iterdir())
         what = "the folder is empty" if not present else f"it holds {', '.join(present[:8])}"
-        raise ManifestError(f"{folder}: no {MANIFEST_NAME} manifest ({what}); write one, or propose one with "
-                            f"pipeline.io.propose_manifest")
+        raise ManifestError(f"{folder}: no {MANIFEST_NAME} manifest ({what}); add the files with "
+                            f"`haarn campaign add`, which proposes one (README: Adding a flight campaign)")
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except yaml.YAMLError as e:
