@@ -200,26 +200,12 @@ def run(sc: Scenario, controller, true_params: PlantParams, seed: int, fusion_pa
         sensor_overrides: dict | None = None, model_params: PlantParams | None = None) -> RunResult:
     """Run one controller through one scenario with one seed (sensor noise, clocks and gusts)."""
     rng = np.random.default_rng(seed)
-    P = true_params
-    if sc.tether_voltage_v is not None:
-        P = P.replace(battery={"tether_voltage_v": float(sc.tether_voltage_v)})
-    P = P.replace(vehicle={"mass_kg": float(sc.mass_kg)})
-    n = P.vehicle.n_rotors
-    t_req_rotor = sc.mass_kg * G0_MPS2 / n
-    env0 = _environment(sc.alt_m, sc, 0.0)
-    v_nom = sc.tether_voltage_v or 44.4
-
-    # Initial state: every controller engages from the SAME neutral trim — the sea-level PID's command for the
-    # mission thrust (ω_SL(T_req) on the calibrated map, fixed pitch), in steady state on the true plant. The
-    # ESC telemetry seen at the first tick is therefore the same for every controller (no favourable start).
-    trim_params = model_params if model_params is not None else P
-    w_trim = float(SeaLevelThrustMap(trim_params).omega_rpm(t_req_rotor))
-    pitch_trim = float(trim_params.vehicle.fixed_pitch_deg)
-    op_trim = plant.steady_state(w_trim, pitch_trim, env0.density_kgm3, env0.temp_c, sc.temp_c, v_nom, P)
+    # Every controller engages from the SAME neutral trim (see _scenario_setup): no favourable start.
+    setup = _scenario_setup(sc, true_params, model_params)
+    P, n, t_req_rotor, env0, v_nom = (setup[k] for k in ("P", "n", "t_req_rotor", "env0", "v_nom"))
+    w_trim, pitch_trim, op_trim, obs0 = (setup[k] for k in ("w_trim", "pitch_trim", "op0", "obs0"))
     # Open-loop feed-forward deficit: the controller's own command for T_req, evaluated at steady state on the
     # true plant, before any feedback (reported beside the closed-loop thrust loss; it does not set the start).
-    obs0 = Observation(0.0, sc.alt_m, 0.0, env0.pressure_pa, sc.temp_c + 6.0, sc.temp_c, sc.rh_pct,
-                       float(op_trim.omega_rpm), float(op_trim.current_a), v_nom, sc.temp_c, t_req_rotor)
     if getattr(controller, "uses_truth", False):
         st0 = plant.PlantState.initial(P, alt_m=sc.alt_m, temp_c=sc.temp_c)
         act0 = controller.actuation_truth(t_req_rotor, env0, st0, v_nom)
@@ -231,9 +217,7 @@ def run(sc: Scenario, controller, true_params: PlantParams, seed: int, fusion_pa
     state = plant.PlantState.initial(P, alt_m=sc.alt_m, temp_c=sc.temp_c, omega_rpm=w_trim, pitch_deg=pitch_trim)
     if sc.mode == "rig":
         state = plant.replace_state(state, ground_alt_m=sc.alt_m)
-    nominal = dict(pressure_pa=env0.pressure_pa, temp_c=sc.temp_c, alt_m=sc.alt_m, omega_rpm=max(float(op0.omega_rpm), 100.0),
-                   current_a=max(float(op0.current_a), 1.0), voltage_v=v_nom, rh_pct=sc.rh_pct, motor_temp_c=sc.temp_c)
-    sens = OnlineSensors(sc, nominal, rng, sensors.sensor_specs(sensor_overrides), n)
+    sens = OnlineSensors(sc, setup["nominal"], rng, sensors.sensor_specs(sensor_overrides), n)
     gust_t = np.arange(0.0, sc.duration_s + sc.dt_ctrl_s, sc.dt_ctrl_s)
     gust = sensors.gauss_markov(gust_t, sc.gust_sigma_mps, sc.gust_tau_s, rng)
 
