@@ -53,6 +53,7 @@ from . import atomicio
 from .config import Paths, load_params
 from .physics import atmosphere, esc, motor, rotor, thermal, vehicle
 from .physics.params import PlantParams
+from .config import reject_unknown_keys
 
 
 class CalibrationError(ValueError):
@@ -127,10 +128,7 @@ class CalibrateConfig:
     @classmethod
     def from_params(cls, section: dict | None, seed: int = 0) -> "CalibrateConfig":
         section = dict(section or {})
-        known = set(cls.__dataclass_fields__)
-        unknown = sorted(set(section) - known)
-        if unknown:
-            raise ValueError(f"params.yaml calibrate: unknown key(s) {unknown}; known: {sorted(known)}")
+        reject_unknown_keys(section, cls, "params.yaml calibrate")
         section.setdefault("seed", seed)
         return cls(**section)
 

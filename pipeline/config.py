@@ -96,3 +96,15 @@ def shared_dir() -> Path:
 def real_data_dir() -> Path:
     """``shared/data/real``: small real PX4, ArduPilot and test-stand files for the reader tests."""
     return shared_dir() / "data" / "real"
+
+
+def reject_unknown_keys(section: dict, cls, where: str, error: type[Exception] = ValueError,
+                        exclude: tuple[str, ...] = ()) -> None:
+    """Raise ``error`` naming ``where`` when ``section`` has keys that are not fields of dataclass ``cls``.
+
+    Every params section is read into a dataclass; a misspelt key must fail loudly, not fall back to a default.
+    """
+    known = set(cls.__dataclass_fields__) - set(exclude)
+    unknown = sorted(set(section) - known)
+    if unknown:
+        raise error(f"{where}: unknown key(s) {unknown}; known: {sorted(known)}")

@@ -33,6 +33,7 @@ from .config import Paths, load_params
 from .labels import labeled_dir
 from .ledger import Ledger
 from .physics import atmosphere
+from .config import reject_unknown_keys
 
 INPUTS = ["alt_fused_m", "amb_temp_c", "pressure_pa", "rh_pct", "current_a", "omega_rpm", "motor_temp_c"]
 TARGETS = ["omega_opt_rpm", "pitch_opt_deg", "current_limit_a"]
@@ -54,9 +55,7 @@ class DatasetConfig:
     @classmethod
     def from_params(cls, section: dict | None) -> "DatasetConfig":
         section = dict(section or {})
-        unknown = sorted(set(section) - set(cls.__dataclass_fields__))
-        if unknown:
-            raise ValueError(f"params.yaml dataset: unknown key(s) {unknown}")
+        reject_unknown_keys(section, cls, "params.yaml dataset")
         if "proportions" in section:
             section["proportions"] = tuple(float(v) for v in section["proportions"])
         return cls(**section)

@@ -32,6 +32,7 @@ import pandas as pd
 from numba import njit
 
 from .ledger import Ledger
+from .config import reject_unknown_keys
 
 DEFAULT_RANGES: dict[str, list[float]] = {
     "pressure_pa": [20_000.0, 110_000.0], "temp_c": [-60.0, 150.0], "rh_pct": [0.0, 100.0],
@@ -58,10 +59,7 @@ class FilterParams:
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> "FilterParams":
         d = dict(d or {})
-        names = set(cls.__dataclass_fields__)
-        unknown = set(d) - names
-        if unknown:
-            raise FilterError(f"params.yaml filters: unknown keys {sorted(unknown)} (known: {sorted(names)})")
+        reject_unknown_keys(d, cls, "params.yaml filters", FilterError)
         return cls(**d)
 
     def range_for(self, stream: str, column: str) -> tuple[float, float] | None:

@@ -43,7 +43,7 @@ time, for the closed loop). Both call the same compiled step, so they agree exac
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -51,6 +51,7 @@ import pandas as pd
 from numba import njit
 
 from .physics.atmosphere import pressure_altitude
+from .config import reject_unknown_keys
 
 NS_PER_S = 1_000_000_000
 
@@ -85,10 +86,7 @@ class FusionParams:
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> "FusionParams":
         d = dict(d or {})
-        names = {f.name for f in fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise FusionError(f"params.yaml fusion: unknown keys {sorted(unknown)} (known: {sorted(names)})")
+        reject_unknown_keys(d, cls, "params.yaml fusion", FusionError)
         out = cls(**d)
         if out.bias_mode not in ("state", "calibrated"):
             raise FusionError(f"params.yaml fusion.bias_mode: {out.bias_mode!r} is not 'state' or 'calibrated'")

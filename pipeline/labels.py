@@ -61,6 +61,7 @@ from .ledger import Ledger
 from .physics import atmosphere, esc, motor, plant, rotor, vehicle
 from .physics.params import G0_MPS2, PlantParams
 from .thermal_limit import ThermalLimitConfig, current_limit
+from .config import reject_unknown_keys
 
 LABEL_COLUMNS = ["thrust_req_n", "omega_opt_rpm", "pitch_opt_deg", "current_limit_a", "current_safe_a",
                  "label_feasible", "ete_opt_g_per_w"]
@@ -95,10 +96,7 @@ class LabelConfig:
     def from_params(cls, section: dict | None) -> "LabelConfig":
         section = dict(section or {})
         thermal_section = section.pop("thermal", None)
-        known = set(cls.__dataclass_fields__) - {"thermal"}
-        unknown = sorted(set(section) - known)
-        if unknown:
-            raise ValueError(f"params.yaml labels: unknown key(s) {unknown}; known: {sorted(known)}")
+        reject_unknown_keys(section, cls, "params.yaml labels", exclude=("thermal",))
         for key in ("density_range_kgm3", "temp_range_c"):
             if key in section:
                 section[key] = tuple(float(v) for v in section[key])

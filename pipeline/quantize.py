@@ -37,7 +37,7 @@ import pandas as pd
 import torch
 
 from . import atomicio, codegen
-from .config import Paths, load_params, repo_root
+from .config import Paths, load_params, reject_unknown_keys, repo_root
 from .int8_reference import NPZ_NAME, Int8Layer, Int8Model, Int8Reference, quantize_multiplier, save_int8_model
 from .model import (INPUT_COLUMNS, LAYER_SIZES, TARGET_COLUMNS, Haarn, HaarnCore, count_macs, count_parameters,
                     folded_parameter_count, load_haarn_module, output_errors)
@@ -65,9 +65,7 @@ class QuantizeConfig:
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> "QuantizeConfig":
         section = dict(params.get("quantize") or {})
-        unknown = sorted(set(section) - set(cls.__dataclass_fields__))
-        if unknown:
-            raise ValueError(f"params.yaml: quantize: unknown keys {unknown}")
+        reject_unknown_keys(section, cls, "params.yaml quantize")
         if "seed" in params:
             section.setdefault("seed", params["seed"])
         return cls(**section)

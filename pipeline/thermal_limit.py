@@ -35,6 +35,7 @@ import numpy as np
 
 from .physics import motor, thermal, vehicle
 from .physics.params import PlantParams
+from .config import reject_unknown_keys
 
 STATE_INTERIOR, STATE_FLOOR, STATE_CAP = "interior", "floor", "cap"
 
@@ -52,10 +53,7 @@ class ThermalLimitConfig:
     @classmethod
     def from_params(cls, section: dict | None) -> "ThermalLimitConfig":
         section = dict(section or {})
-        known = set(cls.__dataclass_fields__)
-        unknown = sorted(set(section) - known)
-        if unknown:
-            raise ValueError(f"params.yaml labels.thermal: unknown key(s) {unknown}; known: {sorted(known)}")
+        reject_unknown_keys(section, cls, "params.yaml labels.thermal")
         return cls(**section)
 
 

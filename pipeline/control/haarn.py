@@ -37,6 +37,7 @@ import numpy as np
 from ..physics import atmosphere
 from ..physics.params import PlantParams
 from . import Actuation, Observation, SeaLevelThrustMap
+from ..config import reject_unknown_keys
 
 
 @dataclass
@@ -51,9 +52,7 @@ class GuardConfig:
     @classmethod
     def from_dict(cls, d: dict | None) -> "GuardConfig":
         d = dict(d or {})
-        unknown = set(d) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise ValueError(f"params.yaml evaluate.guard: unknown keys {sorted(unknown)}")
+        reject_unknown_keys(d, cls, "params.yaml evaluate.guard")
         return cls(**d)
 
 

@@ -27,6 +27,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from ..config import reject_unknown_keys
 
 NS_PER_S = 1_000_000_000
 
@@ -62,9 +63,7 @@ class ClockSpec:
     @classmethod
     def from_dict(cls, d: dict | None) -> "ClockSpec":
         d = dict(d or {})
-        unknown = set(d) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise ValueError(f"simulation clock spec: unknown keys {sorted(unknown)}")
+        reject_unknown_keys(d, cls, "simulation clock spec")
         return cls(**{k: float(v) for k, v in d.items()})
 
     def draw(self, rng: np.random.Generator) -> ClockModel:

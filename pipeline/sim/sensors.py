@@ -13,10 +13,11 @@ sourced it is marked as an assumption.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.signal import lfilter
+from ..config import reject_unknown_keys
 
 
 # ---------------------------------------------------------------------------------------------- primitives
@@ -78,10 +79,7 @@ class _Spec:
     @classmethod
     def from_dict(cls, d: dict | None):
         d = dict(d or {})
-        names = {f.name for f in fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"simulation sensor spec {cls.__name__}: unknown keys {sorted(unknown)}")
+        reject_unknown_keys(d, cls, f"simulation sensor spec {cls.__name__}")
         return cls(**{k: float(v) for k, v in d.items()})
 
 
