@@ -23,6 +23,8 @@ writes ``models/haarn_int8/`` (``haarn_int8_torch.pt`` state_dict, ``haarn_int8.
 """
 from __future__ import annotations
 
+import sys
+
 import copy
 import io
 import tempfile
@@ -490,12 +492,17 @@ def log_quantize_run(metrics: dict[str, Any], cfg: QuantizeConfig, paths: Paths,
     return holder[0]
 
 
-def main() -> None:
+def main() -> int:
     root = repo_root()
-    m = run_stage(root, load_params(root / "params.yaml"))
+    try:
+        m = run_stage(root, load_params(root / "params.yaml"))
+    except (FileNotFoundError, ValueError) as exc:   # missing inputs and bad params: a sentence, not a traceback
+        print(f"quantize: {exc}", file=sys.stderr)
+        return 2
     print(f"HAARN INT8: ω RMSE {m['fp32']['omega_rmse_rpm']:.1f} -> {m['int8']['omega_rmse_rpm']:.1f} rpm, "
           f"C vs numpy bit-identical: {m['c_vs_numpy_bit_identical']}, flash {m['flash_bytes']} B, RAM {m['ram_bytes']} B")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

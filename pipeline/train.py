@@ -23,6 +23,8 @@ bit-identical weights. Early stopping keeps the weights of the epoch with the lo
 """
 from __future__ import annotations
 
+import sys
+
 import copy
 import time
 from dataclasses import asdict, dataclass, field
@@ -382,14 +384,19 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
     return metrics
 
 
-def main() -> None:
+def main() -> int:
     root = repo_root()
-    metrics = run_stage(root, load_params(root / "params.yaml"))
+    try:
+        metrics = run_stage(root, load_params(root / "params.yaml"))
+    except (FileNotFoundError, ValueError) as exc:   # missing inputs and bad params: a sentence, not a traceback
+        print(f"train: {exc}", file=sys.stderr)
+        return 2
     t = metrics["test"]
     print(f"HAARN trained: {metrics['epochs_run']} epochs, test ω RMSE {t['omega_rmse_rpm']:.1f} rpm, "
           f"δ RMSE {t['pitch_rmse_deg']:.2f} deg, I_limit RMSE {t['current_limit_rmse_a']:.2f} A, "
           f"violations {100 * t['thermal_violation_rate']:.2f} %")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

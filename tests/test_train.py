@@ -133,3 +133,19 @@ def test_stage_outputs_and_mlflow_run(tmp_path, small):
     np.testing.assert_allclose(loaded(x).detach().numpy(), predictor(x.numpy()), rtol=1e-5, atol=1e-4)
     artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
     assert {"train.json", "haarn_fp32.pt", "train"} <= artifacts
+
+
+def test_stages_say_what_is_missing_instead_of_a_traceback(tmp_path, monkeypatch, capsys):
+    """train and quantize on a checkout without their inputs: exit 2 and one sentence naming the file."""
+    import shutil
+
+    from pipeline import quantize, train
+    from pipeline.config import repo_root
+
+    for name in ("params.yaml", "dvc.yaml"):
+        shutil.copy(repo_root() / name, tmp_path / name)
+    monkeypatch.setenv("HAARN_ROOT", str(tmp_path))
+    assert train.main() == 2
+    assert "train.parquet" in capsys.readouterr().err
+    assert quantize.main() == 2
+    assert "haarn_fp32.pt" in capsys.readouterr().err
