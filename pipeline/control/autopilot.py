@@ -15,20 +15,15 @@ from __future__ import annotations
 import numpy as np
 
 from ..physics import atmosphere
-from ..physics.params import PlantParams, RHO0_KGM3
-from . import Actuation, Observation, SeaLevelThrustMap
+from ..physics.params import RHO0_KGM3
+from . import Actuation, Observation
+from .pid import PidController
 
 
-class AutopilotController:
+class AutopilotController(PidController):
+    """The sea-level PID baseline (same map, fixed pitch, static current limit) with ArduPilot's gain."""
+
     name = "autopilot"
-
-    def __init__(self, params: PlantParams, static_current_limit_a: float):
-        self.map = SeaLevelThrustMap(params)
-        self.pitch_deg = params.vehicle.fixed_pitch_deg
-        self.current_limit_a = float(static_current_limit_a)
-
-    def reset(self) -> None:
-        pass
 
     @staticmethod
     def compensation_gain(pressure_pa: float, baro_temp_c: float) -> float:
