@@ -8,7 +8,7 @@ export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 export PYTHONHASHSEED := 0
 
-.PHONY: install repro test ui bench clean-venv
+.PHONY: install repro test ui bench mcu clean-venv
 
 install: $(STAMP)
 
@@ -32,6 +32,12 @@ ui: $(STAMP)
 
 bench: $(STAMP)
 	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m bench
+
+# Cross-compile models/haarn_int8 for Cortex-M7/M4, run the whole test split in QEMU bit-exact against the numpy
+# reference, count instructions: reports/metrics/mcu.json (committed; not a DVC stage, README "make mcu").
+mcu: $(STAMP)
+	mcu/install_toolchain.sh
+	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m pipeline.mcu
 
 clean-venv:
 	rm -rf $(VENV)
