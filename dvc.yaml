@@ -46,7 +46,7 @@ stages:
 
   quantize:
     cmd: python -m pipeline.quantize
-    deps: [pipeline/model.py, pipeline/quantize.py, pipeline/int8_reference.py, pipeline/codegen,
+    deps: [pipeline/model.py, pipeline/quantize.py, pipeline/int8_reference.py, pipeline/codegen, pipeline/mcu.py,
            models/haarn_fp32.pt, models/haarn_run.json, data/processed/dataset]
     params: [seed, quantize]
     outs:

@@ -421,6 +421,68 @@ def budget_note(m7: dict[str, Any]) -> str:
     return "; ".join(parts)
 
 
+def artifact_digest(c_folder: str | Path) -> str:
+    """sha256 of the generated header + source: which artifact an ``mcu.json`` describes."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for name in (HEADER_NAME, SOURCE_NAME):
+        h.update((Path(c_folder) / name).read_bytes())
+    return h.hexdigest()
+
+
+def fresh_metrics(metrics_file: str | Path, c_folder: str | Path) -> dict[str, Any] | None:
+    """``reports/metrics/mcu.json`` if it exists; ``fresh`` says whether it was measured on this very artifact."""
+    import json
+
+    metrics_file = Path(metrics_file)
+    if not metrics_file.is_file():
+        return None
+    try:
+        m = json.loads(metrics_file.read_text())
+        m["fresh"] = m.get("artifact_sha256") == artifact_digest(c_folder)
+    except (ValueError, OSError):
+        return None
+    return m
+
+
+def quantization_rows(m: dict[str, Any]) -> list[tuple[str, str, str]]:
+    """The Table-4 rows of ``reports/quantization.md`` from the MCU measurements (replacing host proxies)."""
+    d = m["m7"]
+    return [
+        ("Inference on Cortex-M7 @ 480 MHz", "7 ms (Table 4; §3.5: 8–10 ms @ 400 MHz)",
+         f"{d['us_per_inference_at_480mhz_low']:.0f}–{d['us_per_inference_at_480mhz_high']:.0f} µs "
+         f"({d['instructions_per_inference']:,.0f} instructions per inference counted in QEMU × stated CPI "
+         f"{d['cpi_low']}–{d['cpi_high']}; `make mcu`)"),
+        ("RAM", "28 kB", f"{d['ram_b']:,} B on Cortex-M7 (.data {d['data_b']} + .bss {d['bss_b']} + stack "
+                         f"{d['stack_b']}: arm-none-eabi-gcc -Os, linker map and -fstack-usage)"),
+        ("Flash", "48 kB", f"{d['flash_b']:,} B on Cortex-M7 (.text {d['text_b']:,} + .rodata {d['rodata_b']:,} "
+                           f"+ .data {d['data_b']}, model object only)"),
+    ]
+
+
+def quantization_section(m: dict[str, Any] | None) -> list[str]:
+    """Markdown lines of the MCU section of ``reports/quantization.md``."""
+    head = ["## On the microcontroller (`make mcu`)", ""]
+    if m is None:
+        return head + ["`reports/metrics/mcu.json` is absent: the figures above are host (x86-64) proxies. "
+                       "`make mcu` cross-compiles the C for Cortex-M7/M4 and runs it in QEMU.", ""]
+    if not m.get("fresh"):
+        return head + ["`reports/metrics/mcu.json` was measured on another build of the artifact (its sha256 "
+                       "differs from `models/haarn_int8/haarn_int8.{h,c}`): the figures above are host proxies; "
+                       "rerun `make mcu`, then this stage.", ""]
+    return head + [
+        f"The generated C cross-compiled with {m['gcc_version'].split(' (')[0]} and run in {m['qemu_version'].split(' (')[0]} "
+        f"on the whole test split: **{m['bit_exact_rows']:,} / {m['rows']:,} rows bit-exact** with the numpy integer "
+        "reference on both cores (int8 input codes, int8 output codes, float32 output bit patterns). Sizes are the "
+        "model object's sections in the linker map (harness, startup and libc excluded); stack is the deepest call "
+        "chain from `haarn_infer` (`-fstack-usage`), and the painted-stack measurement in QEMU agrees. "
+        f"Instructions: {m['instruction_counter']}. µs at 480 MHz = instructions × stated CPI / 480 MHz "
+        "(QEMU is not cycle-accurate; see `cpi_basis` in the JSON).", "",
+        render_table(m), "",
+        f"Budget (Cortex-M7, 16 kB flash / 4 kB RAM): {m['budget']['note']}.", ""]
+
+
 def load_test_inputs(root: Path, columns: Sequence[str]) -> np.ndarray:
     from .train import load_splits
 
@@ -452,6 +514,7 @@ def run(root: Path, rows: int | None = None, trace_rows: int = 16, cores: Sequen
                   file=sys.stderr, flush=True)
             result[name] = evaluate_core(CORES[name], c_folder, reference, x, base, trace_rows)
     m7 = result.get("m7") or next(iter(result.values()))
+    result["artifact_sha256"] = artifact_digest(c_folder)
     result["rows"] = m7["rows"]
     result["bit_exact_rows"] = min(result[c]["bit_exact_rows"] for c in cores)
     result["paper_us_per_inference"] = PAPER_US_PER_INFERENCE

@@ -38,7 +38,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from . import atomicio, codegen
+from . import atomicio, codegen, mcu
 from .config import Paths, load_params, reject_unknown_keys, repo_root
 from .int8_reference import NPZ_NAME, Int8Layer, Int8Model, Int8Reference, quantize_multiplier, save_int8_model
 from .model import (INPUT_COLUMNS, LAYER_SIZES, TARGET_COLUMNS, Haarn, HaarnCore, count_macs, count_parameters,
@@ -323,6 +323,9 @@ def render_report(m: dict[str, Any], fp32_file_bytes: int | None) -> str:
         ("RAM", PAPER_TABLE4["ram"], f"{m['ram_bytes']:,} B ({m['ram_basis']})"),
         ("Flash", PAPER_TABLE4["flash"], f"{m['flash_bytes']:,} B ({m['flash_basis']})"),
     ]
+    mcu_m = m.get("mcu")
+    if mcu_m and mcu_m.get("fresh"):     # measured on the target (reports/metrics/mcu.json) beats host proxies
+        rows[-3:] = mcu.quantization_rows(mcu_m)
     acc = []
     for key, label, unit in (("omega_rmse_rpm", "ω_opt RMSE", "rpm"), ("pitch_rmse_deg", "δ_pitch RMSE", "deg"),
                              ("current_limit_rmse_a", "I_limit RMSE", "A")):
@@ -356,6 +359,7 @@ def render_report(m: dict[str, Any], fp32_file_bytes: int | None) -> str:
         "(`latency_us` in `reports/benchmarks.json`) measures batch 1 and 1024 for every implementation.", "",
         "| figure | paper (Table 4 / §3.5) | this implementation |", "|---|---|---|",
         *[f"| {a} | {b} | {c_} |" for a, b, c_ in rows], "",
+        *mcu.quantization_section(mcu_m),
         "## Where the paper's figures cannot hold", "",
         f"A 7-128-64-32-3 network has 7·128+128 + 128·64+64 + 64·32+32 + 32·3+3 = **{folded:,} weights and biases** "
         f"(+ {p - folded} BatchNorm γ/β, {p:,} trainable parameters). In FP32 that is ≈ {fp32_bytes/1000:.1f} kB and in "
@@ -444,7 +448,8 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
             pass
     fp32_file = model_path.stat().st_size if model_path.is_file() else None
     report_path = paths.reports / "quantization.md"
-    atomicio.write_text(report_path, render_report({**metrics, "latency_us_host": lat}, fp32_file))
+    mcu_m = mcu.fresh_metrics(paths.metrics("mcu"), out_dir)
+    atomicio.write_text(report_path, render_report({**metrics, "latency_us_host": lat, "mcu": mcu_m}, fp32_file))
     if track:
         log_quantize_run(metrics, cfg, paths, [metrics_path, report_path, out_dir])
     return metrics

@@ -151,3 +151,29 @@ def test_budget_note_names_the_larger_part():
     big = {**small, "flash_b": 20_000, "rodata_b": 19_400, "ram_b": 5000, "stack_b": 5000}
     note = mcu.budget_note(big)
     assert "flash 20,000 B > 16 kB: .rodata 19,400 B" in note and "RAM 5,000 B > 4 kB: stack 5,000 B" in note
+
+
+def test_quantization_report_uses_mcu_json_only_for_the_same_artifact(tmp_path):
+    model = random_int8_model(seed=2)
+    codegen.write_c(model, tmp_path / "c")
+    core = {"text_b": 650, "rodata_b": 15_000, "data_b": 0, "bss_b": 0, "stack_b": 330, "flash_b": 15_650,
+            "ram_b": 330, "instructions_per_inference": 88_000.0, "instructions_min": 88_000,
+            "instructions_max": 88_001, "trace_rows": 16, "cpi_low": 0.6, "cpi_high": 2.0,
+            "us_per_inference_at_480mhz_low": 110.0, "us_per_inference_at_480mhz_high": 366.7, "rows": 10,
+            "bit_exact_rows": 10, "stack_chain": ["haarn_infer", "haarn_infer_q"], "stack_measured_b": 330,
+            "qemu_machine": "mps2-an500"}
+    m = {"m7": core, "m4": {**core, "qemu_machine": "mps2-an386"}, "rows": 10, "bit_exact_rows": 10,
+         "paper_us_per_inference": 7000.0, "instruction_counter": "trace", "gcc_version": "arm-none-eabi-gcc 12",
+         "qemu_version": "QEMU emulator version 7.2", "artifact_sha256": mcu.artifact_digest(tmp_path / "c"),
+         "budget": {"note": mcu.budget_note(core)}}
+    from pipeline import atomicio
+    atomicio.write_json(tmp_path / "mcu.json", m)
+    fresh = mcu.fresh_metrics(tmp_path / "mcu.json", tmp_path / "c")
+    assert fresh["fresh"] is True
+    text = "\n".join(mcu.quantization_section(fresh))
+    assert "10 / 10 rows bit-exact" in text and "110.0–366.7" in text
+    assert "110–367 µs" in mcu.quantization_rows(fresh)[0][2]
+    codegen.write_c(random_int8_model(seed=3), tmp_path / "c")          # another artifact: the JSON is stale
+    stale = mcu.fresh_metrics(tmp_path / "mcu.json", tmp_path / "c")
+    assert stale["fresh"] is False and "another build" in "\n".join(mcu.quantization_section(stale))
+    assert mcu.fresh_metrics(tmp_path / "absent.json", tmp_path / "c") is None
