@@ -46,8 +46,10 @@ stages:
 
   quantize:
     cmd: python -m pipeline.quantize
+    # reports/metrics/mcu.json: written by `make mcu` (not a stage: it needs the ARM toolchain and QEMU), committed
+    # to git; the report uses it when its artifact sha256 matches the C this stage writes (the C is byte-stable).
     deps: [pipeline/model.py, pipeline/quantize.py, pipeline/int8_reference.py, pipeline/codegen, pipeline/mcu.py,
-           models/haarn_fp32.pt, models/haarn_run.json, data/processed/dataset]
+           models/haarn_fp32.pt, models/haarn_run.json, data/processed/dataset, reports/metrics/mcu.json]
     params: [seed, quantize]
     outs:
       - models/haarn_int8

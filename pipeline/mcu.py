@@ -478,7 +478,12 @@ def quantization_section(m: dict[str, Any] | None) -> list[str]:
         "model object's sections in the linker map (harness, startup and libc excluded); stack is the deepest call "
         "chain from `haarn_infer` (`-fstack-usage`), and the painted-stack measurement in QEMU agrees. "
         f"Instructions: {m['instruction_counter']}. µs at 480 MHz = instructions × stated CPI / 480 MHz "
-        "(QEMU is not cycle-accurate; see `cpi_basis` in the JSON).", "",
+        "(QEMU is not cycle-accurate; see `cpi_basis` in the JSON). "
+        + (f"That is {m['m7']['instructions_per_inference'] / m['macs']:.1f} instructions per MAC overall "
+           f"({m['macs']:,} MACs): GCC's -Os inner loop in plain C is two sign-extending byte loads, the zero-point "
+           "add, a multiply-accumulate, the loop compare and branch (and a spilled loop bound), more than the "
+           "~1–4 cycles per MAC of CMSIS-NN-style kernels assumed by the estimate below." if m.get("macs") else ""),
+        "",
         render_table(m), "",
         f"Budget (Cortex-M7, 16 kB flash / 4 kB RAM): {m['budget']['note']}.", ""]
 
@@ -519,13 +524,19 @@ def run(root: Path, rows: int | None = None, trace_rows: int = 16, cores: Sequen
     result["bit_exact_rows"] = min(result[c]["bit_exact_rows"] for c in cores)
     result["paper_us_per_inference"] = PAPER_US_PER_INFERENCE
     result["clock_hz"] = CLOCK_HZ
+    result["macs"] = int(sum(l.weight.size for l in int8.layers))
     result["architecture"] = "-".join(map(str, [int8.n_inputs] + [int(l.weight.shape[0]) for l in int8.layers]))
     result["budget"] = {"flash_b": FLASH_BUDGET_B, "ram_b": RAM_BUDGET_B,
                         "m7_flash_within": m7["flash_b"] <= FLASH_BUDGET_B, "m7_ram_within": m7["ram_b"] <= RAM_BUDGET_B,
                         "note": budget_note(m7)}
-    result["instruction_counter"] = ("QEMU instruction trace (-singlestep -d exec,nochain -dfilter <model .text>): "
-                                     "no TCG plugin shipped by Debian's QEMU, DWT CYCCNT not implemented by QEMU")
     result.update(plugin_status())
+    dwt_works = any(result[c]["dwt"]["dwt_cyccnt_works"] for c in cores)
+    result["instruction_counter"] = (
+        "QEMU instruction trace (-singlestep -d exec,nochain -dfilter <model .text>): "
+        + ("Debian's QEMU ships no TCG plugin" if not result["tcg_plugins_shipped"] else
+           f"TCG plugins {result['tcg_plugins_shipped']} shipped but not used")
+        + (", and the emulated DWT CYCCNT does not count (reads 0)" if not dwt_works else
+           ", DWT CYCCNT counts in this emulator (see dwt) but is not cycle-accurate"))
     result["qemu_version"] = subprocess.run(["qemu-system-arm", "--version"], capture_output=True,
                                             text=True).stdout.splitlines()[0]
     result["gcc_version"] = subprocess.run(["arm-none-eabi-gcc", "--version"], capture_output=True,
@@ -576,9 +587,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     out = Path(args.out) if args.out else root / "reports" / "metrics" / "mcu.json"
     atomicio.write_json(out, m)
+    print(f"wrote {out}\n")
     print(render_table(m))
-    print(f"\nbit_exact_rows {m['bit_exact_rows']} / rows {m['rows']}; {m['budget']['note']}")
-    print(f"wrote {out}")
+    print(f"\nbit_exact_rows {m['bit_exact_rows']:,} / rows {m['rows']:,}; {m['budget']['note']}")
     return 0 if m["bit_exact_rows"] == m["rows"] else 1
 
 
