@@ -138,7 +138,7 @@ class Build:
 
 def build(c_folder: str | Path, out_folder: str | Path, core: Core) -> Build:
     """Cross-compile the generated C (strict: ``-std=c99 -Wall -Werror``) and link it with the harness."""
-    c_folder, out = Path(c_folder), Path(out_folder)
+    c_folder, out = Path(c_folder).resolve(), Path(out_folder).resolve()     # the compiler runs in ``out``
     out.mkdir(parents=True, exist_ok=True)
     for name in (HEADER_NAME, SOURCE_NAME):
         if not (c_folder / name).is_file():
@@ -289,7 +289,7 @@ def _read_stats(path: Path) -> dict[str, int]:
 def run_qemu(b: Build, x: np.ndarray, work: str | Path, mode: int = 0, extra: Sequence[str] = (),
              timeout: float = 1800) -> dict[str, Any]:
     """Run the harness on ``x`` (N, n_in) in QEMU. Mode 0 returns outputs, output codes and input codes."""
-    work = Path(work)
+    work = Path(work).resolve()
     work.mkdir(parents=True, exist_ok=True)
     x = np.asarray(x, np.float32)
     n, n_in = x.shape
@@ -336,7 +336,8 @@ def count_instructions(b: Build, x: np.ndarray, work: str | Path, text_ranges: S
     """
     if not text_ranges:
         raise McuError("no model .text ranges in the linker map")
-    work = Path(work)
+    work = Path(work).resolve()
+    work.mkdir(parents=True, exist_ok=True)
     log = work / f"trace_{b.core.name}.log"
     dfilter = ",".join(f"0x{a:x}+0x{s:x}" for a, s in text_ranges)
     per_row = []

@@ -115,14 +115,14 @@ def test_compile_error_is_reported(tmp_path):
 
 def test_generic_in_input_and_layer_sizes_on_host(tmp_path):
     """Other input counts and depths (issue 11 may change the default model's inputs) compile and stay exact."""
-    from tests.test_mcu import random_int8_model, test_inputs
+    from tests.test_mcu import random_int8_model, make_inputs
 
     for n_in, hidden in ((5, (48, 24)), (9, (32,)), (7, (16, 16, 16, 16))):
         model = random_int8_model(n_in=n_in, hidden=hidden, seed=n_in)
         c_dir = tmp_path / f"c{n_in}_{len(hidden)}"
         codegen.write_c(model, c_dir)
         exe = codegen.compile_harness(c_dir, c_dir / "build")
-        x = test_inputs(model, 300)
+        x = make_inputs(model, 300)
         c = codegen.run_harness(exe, x, c_dir / "build")
         ref = Int8Reference(model)
         x_q, y_q = ref.codes(x)

@@ -40,7 +40,7 @@ def random_int8_model(n_in: int = 7, hidden: tuple[int, ...] = (128, 64, 32), se
                      np.array([1500.0, 10.0], np.float32), lut)
 
 
-def test_inputs(model: Int8Model, n: int, seed: int = 1) -> np.ndarray:
+def make_inputs(model: Int8Model, n: int, seed: int = 1) -> np.ndarray:
     rng = np.random.default_rng(seed)
     # spans the int8 input range and a little beyond (saturation)
     x = model.input_min + rng.uniform(-20.0, 270.0, size=(n, model.n_inputs)) / model.input_gain
@@ -48,7 +48,6 @@ def test_inputs(model: Int8Model, n: int, seed: int = 1) -> np.ndarray:
     return np.concatenate([x, special]).astype(np.float32)
 
 
-test_inputs.__test__ = False
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +74,7 @@ def _size_tool(obj) -> dict[str, int]:
 @needs_toolchain
 def test_m7_bit_exact_in_qemu_every_row(m7, tmp_path):
     model = m7["model"]
-    x = test_inputs(model, 600)
+    x = make_inputs(model, 600)
     r = mcu.run_qemu(m7["build"], x, tmp_path)
     cmp = mcu.compare_rows(r, Int8Reference(model), x)
     assert cmp["rows"] == len(x) == 606
@@ -91,7 +90,7 @@ def test_m7_bit_exact_in_qemu_every_row(m7, tmp_path):
 def test_qemu_output_differs_for_another_model(m7, tmp_path):
     """A model with other weights gives other codes: the bit-exact check can fail."""
     other = random_int8_model(seed=5)
-    x = test_inputs(m7["model"], 50)
+    x = make_inputs(m7["model"], 50)
     r = mcu.run_qemu(m7["build"], x, tmp_path)
     cmp = mcu.compare_rows(r, Int8Reference(other), x)
     assert cmp["bit_exact_rows"] < cmp["rows"]
@@ -117,7 +116,7 @@ def test_model_sections_from_map_match_the_object(m7):
 def test_instruction_count_from_trace(m7, tmp_path):
     b = m7["build"]
     sec = mcu.model_sections(b.map_file)
-    x = test_inputs(m7["model"], 2)[:2]
+    x = make_inputs(m7["model"], 2)[:2]
     c = mcu.count_instructions(b, x, tmp_path, sec["ranges"]["text"])
     macs = int(sum(l.weight.size for l in m7["model"].layers))
     # every MAC needs at least a load pair and a multiply-accumulate; a plain-C loop stays under ~12 per MAC
@@ -131,7 +130,7 @@ def test_m4_and_other_input_count(tmp_path):
     model = random_int8_model(n_in=5, hidden=(48, 24), seed=3)
     codegen.write_c(model, tmp_path / "c")
     b = mcu.build(tmp_path / "c", tmp_path / "m4", mcu.CORES["m4"])
-    x = test_inputs(model, 200)
+    x = make_inputs(model, 200)
     r = mcu.run_qemu(b, x, tmp_path / "run")
     cmp = mcu.compare_rows(r, Int8Reference(model), x)
     assert cmp["bit_exact_rows"] == cmp["rows"] == len(x)
@@ -177,3 +176,44 @@ def test_quantization_report_uses_mcu_json_only_for_the_same_artifact(tmp_path):
     stale = mcu.fresh_metrics(tmp_path / "mcu.json", tmp_path / "c")
     assert stale["fresh"] is False and "another build" in "\n".join(mcu.quantization_section(stale))
     assert mcu.fresh_metrics(tmp_path / "absent.json", tmp_path / "c") is None
+
+
+ROOT = mcu.MCU_DIR.parent
+CONTRACT = ("text_b", "rodata_b", "data_b", "bss_b", "stack_b", "instructions_per_inference",
+            "us_per_inference_at_480mhz_low", "us_per_inference_at_480mhz_high")
+
+
+def test_committed_mcu_json_has_the_contract_keys():
+    import json
+
+    path = ROOT / "reports" / "metrics" / "mcu.json"
+    if not path.is_file():
+        pytest.skip(f"{path} absent (written by `make mcu`)")
+    m = json.loads(path.read_text())
+    assert {"rows", "bit_exact_rows", "m7", "m4"} <= set(m)
+    for core in ("m7", "m4"):
+        assert set(CONTRACT) <= set(m[core]), core
+        d = m[core]
+        assert d["us_per_inference_at_480mhz_low"] == pytest.approx(
+            d["instructions_per_inference"] * d["cpi_low"] / 480.0, abs=0.01)
+        assert d["us_per_inference_at_480mhz_high"] == pytest.approx(
+            d["instructions_per_inference"] * d["cpi_high"] / 480.0, abs=0.01)
+
+
+@needs_toolchain
+def test_committed_artifact_on_real_test_rows(tmp_path):
+    """The pipeline's own artifact (after `dvc checkout`) on the first rows of the real test split."""
+    c_dir = ROOT / "models" / "haarn_int8"
+    if not (c_dir / "haarn_int8.npz").is_file() or not (ROOT / "data/processed/dataset/test.parquet").is_file():
+        pytest.skip("models/haarn_int8 or the dataset is absent (dvc checkout / dvc repro)")
+    from pipeline.int8_reference import load_int8_model
+    from pipeline.model import INPUT_COLUMNS
+
+    model = load_int8_model(c_dir)
+    import pandas as pd
+
+    test = pd.read_parquet(ROOT / "data/processed/dataset/test.parquet")
+    x = test[list(model.meta.get("input_columns") or INPUT_COLUMNS)].to_numpy(np.float32)[:300]
+    b = mcu.build(c_dir, tmp_path / "m7", mcu.CORES["m7"])
+    cmp = mcu.compare_rows(mcu.run_qemu(b, x, tmp_path / "run"), Int8Reference(model), x)
+    assert cmp["bit_exact_rows"] == cmp["rows"] == len(x)
