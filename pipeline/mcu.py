@@ -503,12 +503,13 @@ def load_test_inputs(root: Path, columns: Sequence[str]) -> np.ndarray:
 
 def run(root: Path, rows: int | None = None, trace_rows: int = 16, cores: Sequence[str] = ("m7", "m4"),
         work: Path | None = None) -> dict[str, Any]:
-    from .model import INPUT_COLUMNS
-
     c_folder = root / "models" / "haarn_int8"
     int8 = load_int8_model(c_folder)
     reference = Int8Reference(int8)
-    columns = int8.meta.get("input_columns") or list(INPUT_COLUMNS)
+    columns = int8.meta.get("input_columns")
+    if not columns:
+        from .model import INPUT_COLUMNS
+        columns = list(INPUT_COLUMNS)
     x = load_test_inputs(root, columns)
     if rows is not None and rows < len(x):
         x = x[:rows]

@@ -207,13 +207,13 @@ def test_committed_artifact_on_real_test_rows(tmp_path):
     if not (c_dir / "haarn_int8.npz").is_file() or not (ROOT / "data/processed/dataset/test.parquet").is_file():
         pytest.skip("models/haarn_int8 or the dataset is absent (dvc checkout / dvc repro)")
     from pipeline.int8_reference import load_int8_model
-    from pipeline.model import INPUT_COLUMNS
 
     model = load_int8_model(c_dir)
+    assert model.meta.get("input_columns"), "the artifact names its input columns"
     import pandas as pd
 
     test = pd.read_parquet(ROOT / "data/processed/dataset/test.parquet")
-    x = test[list(model.meta.get("input_columns") or INPUT_COLUMNS)].to_numpy(np.float32)[:300]
+    x = test[list(model.meta["input_columns"])].to_numpy(np.float32)[:300]
     b = mcu.build(c_dir, tmp_path / "m7", mcu.CORES["m7"])
     cmp = mcu.compare_rows(mcu.run_qemu(b, x, tmp_path / "run"), Int8Reference(model), x)
     assert cmp["bit_exact_rows"] == cmp["rows"] == len(x)
