@@ -326,6 +326,8 @@ def render_report(m: dict[str, Any], fp32_file_bytes: int | None) -> str:
     mcu_m = m.get("mcu")
     if mcu_m and mcu_m.get("fresh"):     # measured on the target (reports/metrics/mcu.json) beats host proxies
         rows[-3:] = mcu.quantization_rows(mcu_m)
+    flash_b, ram_b = ((mcu_m["m7"]["flash_b"], mcu_m["m7"]["ram_b"]) if mcu_m and mcu_m.get("fresh")
+                      else (m["flash_bytes"], m["ram_bytes"]))
     acc = []
     for key, label, unit in (("omega_rmse_rpm", "ω_opt RMSE", "rpm"), ("pitch_rmse_deg", "δ_pitch RMSE", "deg"),
                              ("current_limit_rmse_a", "I_limit RMSE", "A")):
@@ -374,7 +376,7 @@ def render_report(m: dict[str, Any], fp32_file_bytes: int | None) -> str:
         f"for requantisation (227 channels), so ≈ {lo_cyc:,}–{hi_cyc:,} cycles ≈ {lo_cyc/400e3:.2f}–{hi_cyc/400e3:.2f} ms "
         "(estimate, not measured on hardware). The paper's latency is 2 orders of magnitude too high for this topology; "
         "likewise 28 kB RAM and 48 kB flash are far above what this network needs "
-        f"(flash ≈ {m['flash_bytes']/1000:.1f} kB incl. code, RAM ≈ {m['ram_bytes']} B here).", "",
+        f"(flash ≈ {flash_b/1000:.1f} kB incl. code, RAM ≈ {ram_b} B here).", "",
         "## Arithmetic (what is bit-identical)", "",
         "int8 activations with zero points, int8 per-channel symmetric weights, int32 bias and accumulators, "
         "requantisation `arm_nn_requantize` (Q31 doubling high multiply, rounding shift); ReLU as the clamp at the "
