@@ -171,6 +171,7 @@ def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None
                                 f"(rows kept, re-sorted; the filter stage decides)")
         for name, why in fr.missing_streams.items():
             warnings.append(why)
+        warnings.extend(fr.info.get("warnings", []))  # reader's sentences (e.g. ROS 2: ellipsoidal altitude)
         file_reports.append(frep)
     for r, n in reasons_seen.items():
         if r not in ledger.removed:

@@ -15,9 +15,11 @@ def read_file(path, fmt: str, manifest: Manifest) -> FileRead:
 def _readers():
     from .dataflash import read_dataflash
     from .mcap_reader import read_mcap
+    from .ros2_bag import read_ros2
     from .stand_csv import read_stand_csv
     from .ulog import read_ulog
-    return {"mcap": read_mcap, "stand_csv": read_stand_csv, "ulog": read_ulog, "dataflash": read_dataflash}
+    return {"mcap": read_mcap, "stand_csv": read_stand_csv, "ulog": read_ulog, "dataflash": read_dataflash,
+            "ros2": read_ros2}
 
 
 READERS = _readers()

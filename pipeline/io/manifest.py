@@ -18,7 +18,7 @@ from schemas.streams import STREAM_COLUMNS
 from . import units
 
 MANIFEST_NAME = "campaign.yaml"
-FORMATS = ("mcap", "stand_csv", "ulog", "dataflash")
+FORMATS = ("mcap", "stand_csv", "ulog", "dataflash", "ros2")
 KINDS = ("flight", "chamber")
 SENSOR_TIME_KEYWORDS = ("publish_time", "none")
 

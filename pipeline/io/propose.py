@@ -130,12 +130,18 @@ def propose_manifest(folder: str | Path, kind: str, campaign_id: str | None = No
     notes: list[str] = []
     if not files:
         raise ValueError(f"{folder}: no file with a known ending ({', '.join(EXTENSIONS)})")
+    from .ros2_bag import detect_format  # ROS 2 bags: .db3, and .mcap holding CDR messages
+    fmt_of = {p: detect_format(p) or EXTENSIONS[p.suffix.lower()] for p in files}
     by_format: dict[str, list[Path]] = {}
     for p in files:
-        by_format.setdefault(EXTENSIONS[p.suffix.lower()], []).append(p)
+        by_format.setdefault(fmt_of[p], []).append(p)
     streams: dict[str, Any] = {}
     sign: dict[str, int] = {}
     for fmt, paths in by_format.items():
+        if fmt == "ros2":
+            from .ros2_bag import propose_ros2_streams
+            streams.update({k: v for k, v in propose_ros2_streams(paths, notes).items() if k not in streams})
+            continue
         inspected: list[tuple[Path, dict]] = []
         for path in paths:
             try:
@@ -198,7 +204,7 @@ def propose_manifest(folder: str | Path, kind: str, campaign_id: str | None = No
         "schema_version": 1, "id": campaign_id or folder.name, "kind": kind,
         "description": f"proposed from {len(files)} file(s) in {folder.name}",
         "site": {}, "vehicle": {}, "rig": {},
-        "files": [{"path": str(p.relative_to(folder)), "format": EXTENSIONS[p.suffix.lower()]} for p in files],
+        "files": [{"path": str(p.relative_to(folder)), "format": fmt_of[p]} for p in files],
         "streams": streams,
     }
     if sign:

@@ -101,4 +101,5 @@ VOCABULARIES: dict[str, dict[str, tuple[Candidate, ...]]] = {
 }
 
 # File name endings -> format (for proposals over a folder of foreign files).
-EXTENSIONS: dict[str, str] = {".mcap": "mcap", ".ulg": "ulog", ".bin": "dataflash", ".csv": "stand_csv"}
+EXTENSIONS: dict[str, str] = {".mcap": "mcap", ".ulg": "ulog", ".bin": "dataflash", ".csv": "stand_csv",
+                             ".db3": "ros2"}  # a ROS 2 bag's .mcap is told apart by ros2_bag.detect_format
