@@ -159,7 +159,9 @@ def open_bag(path: str | Path, first_messages: dict[str, bytes] | None = None) -
             _choose_decoder(t, first.get(t.name))
         if first_messages is not None:
             first_messages.update(first)
-        return Bag(path, "mcap" if path.is_dir() and any(path.glob("*.mcap")) else _storage_of(path),
+        storage = _storage_of(path) if path.is_file() else \
+            ("mcap" if any(path.glob("*.mcap")) else "sqlite3" if any(path.glob("*.db3")) else "unknown")
+        return Bag(path, storage,
                    topics, int(reader.start_time) if reader.message_count else 0,
                    int(reader.end_time) if reader.message_count else 0, int(reader.message_count))
     finally:
@@ -676,7 +678,9 @@ def propose_ros2_streams(paths: list[Path], notes: list[str]) -> dict[str, Any]:
 
 def _propose_one(stream: str, cand: RosCandidate, by_type: dict[str, list[str]], taken: set[str],
                  notes: list[str]) -> dict[str, Any] | None:
-    topics = [t for t in _hinted(by_type.get(cand.msgtype, []), cand.hints) if t not in taken]
+    # A topic of a single-quantity type (Temperature ...) serves one stream; a multi-field one (EscStatus) several.
+    exclusive = bool(cand.hints) or cand.per_motor_topic
+    topics = [t for t in _hinted(by_type.get(cand.msgtype, []), cand.hints) if not (exclusive and t in taken)]
     if not topics:
         return None
     if cand.per_motor_topic:
@@ -730,3 +734,46 @@ def _propose_one(stream: str, cand: RosCandidate, by_type: dict[str, list[str]],
         entry["sensor_time_unit"] = cand.sensor_time_unit
     entry["fields"] = fields
     return entry
+
+
+def bag_summary(path: str | Path) -> dict[str, Any]:
+    """What a bag holds and which canonical streams it lacks (``python -m pipeline.io.ros2_bag PATH``)."""
+    path = Path(path)
+    bag = open_bag(path)
+    notes: list[str] = []
+    found = propose_ros2_streams([path], notes)
+    lacking = [s for s in ROS2_VOCABULARY if s not in found]
+    topics = {n: {"type": t.msgtype, "messages": t.count, "definition": t.definition}
+              for n, t in sorted(bag.topics.items())}
+    listing = ", ".join(f"{n} [{v['type']}]" for n, v in topics.items())
+    sentence = (f"{path}: ROS 2 bag ({bag.storage}), {bag.messages} messages on {len(topics)} topics "
+                f"({listing}); "
+                + ("maps " + ", ".join(f"{s} <- {e['source']}" for s, e in found.items()) + "; " if found else "")
+                + (f"lacks canonical streams {', '.join(lacking)}" if lacking else "lacks no canonical stream"))
+    if bag.unknown_types:
+        sentence += f"; types it cannot decode: {', '.join(sorted(bag.unknown_types))}"
+    return {"path": str(path), "storage": bag.storage, "messages": bag.messages, "topics": topics,
+            "unknown_types": bag.unknown_types, "streams_found": found, "streams_lacking": lacking,
+            "notes": notes, "sentence": sentence}
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+    import sys
+
+    ap = argparse.ArgumentParser(prog="python -m pipeline.io.ros2_bag",
+                                 description="list a ROS 2 bag's topics and the canonical streams it has or lacks")
+    ap.add_argument("paths", nargs="+", help="bag folders (with metadata.yaml) or .mcap/.db3 files")
+    args = ap.parse_args(argv)
+    rc = 0
+    for p in args.paths:
+        try:
+            print(bag_summary(p)["sentence"])
+        except (ReaderError, FileNotFoundError) as e:
+            print(f"ros2_bag: {e}", file=sys.stderr)
+            rc = 2
+    return rc
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
