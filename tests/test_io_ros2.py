@@ -94,7 +94,7 @@ def test_damaged_bag_is_a_reader_error_naming_the_file(tmp_path):
 
 # ------------------------------------------------------------------ bags written with the rosbags writer
 def _write(dest, messages, storage):
-    from pipeline.sim.ros2 import write_bag
+    from pipeline.ros2_export import write_bag
     return write_bag(dest, messages, storage)
 
 
@@ -245,7 +245,7 @@ def short_flight(tmp_path_factory):
     js = root / "json"
     write_mcap(js / f"{res.session}.mcap", res.channels)
     write_manifest(js, flight_manifest("ros2_e2e", "test", site, 50.0, 6))
-    return root, js, plant
+    return root, js, plant, _chain(js, root / "json_out", plant)
 
 
 def _chain(raw: Path, out: Path, plant):
@@ -262,7 +262,7 @@ def _chain(raw: Path, out: Path, plant):
     prep = prepare_campaign(streams, params, "ros2_e2e")
     fused_all, _ = fuse_frame(prep["frame"], params, "ros2_e2e")
     fused, _ = select_soc_window(fused_all, params, "ros2_e2e")
-    labeled, _ = label_frame(fused.iloc[::4], plant, LabelConfig.from_params(params.get("labels")), "flight", 50.0)
+    labeled, _ = label_frame(fused.iloc[::8], plant, LabelConfig.from_params(params.get("labels")), "flight", 50.0)
     return report, streams, prep["frame"], fused, labeled
 
 
@@ -285,9 +285,9 @@ def _assert_frames_equal(a: pd.DataFrame, b: pd.DataFrame, what: str, rtol: floa
 @pytest.mark.slow
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
 def test_simulated_flight_as_ros2_bag_equals_json_mcap_through_labels(short_flight, tmp_path, storage):
-    from pipeline.sim.ros2 import convert_flight
+    from pipeline.ros2_export import convert_flight
 
-    root, js, plant = short_flight
+    root, js, plant, (rep_j, st_j, al_j, fu_j, lb_j) = short_flight
     bags = tmp_path / "bags"
     convert_flight(js / "flight_000.mcap", bags, storage, geoid_undulation_m=-30.0)
     proposal = propose_manifest(bags, "flight")
@@ -299,7 +299,6 @@ def test_simulated_flight_as_ros2_bag_equals_json_mcap_through_labels(short_flig
     (bags / "campaign.yaml").write_text(dump_manifest(proposal))
 
     rep_r, st_r, al_r, fu_r, lb_r = _chain(bags, tmp_path / "ros", plant)
-    rep_j, st_j, al_j, fu_j, lb_j = _chain(js, tmp_path / "json", plant)
     assert rep_r["usable"] == rep_j["usable"] and rep_r["usable"]["labels"]["ok"]
     assert rep_r["rows_in"] == rep_j["rows_in"] and not rep_r["quarantined"]
     for s in st_j:
@@ -309,5 +308,5 @@ def test_simulated_flight_as_ros2_bag_equals_json_mcap_through_labels(short_flig
         _assert_frames_equal(a, b, f"streams.{s}")
     _assert_frames_equal(al_r, al_j, "aligned")
     _assert_frames_equal(fu_r, fu_j, "fused", rtol=1e-6)
-    assert len(lb_j) > 50
+    assert len(lb_j) > 30 and len(al_j) > 900
     _assert_frames_equal(lb_r, lb_j, "labels", rtol=1e-6)

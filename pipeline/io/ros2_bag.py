@@ -213,13 +213,14 @@ def _as_number(v) -> float | int:
     return v
 
 
-def _parse_path(path: str) -> list[tuple[str, str | None]]:
+@lru_cache(maxsize=256)
+def _parse_path(path: str) -> tuple[tuple[str, str | None], ...]:
     """``esc[{motor}].esc_rpm`` -> [("esc", "{motor}"), ("esc_rpm", None)]."""
     out = []
     for part in path.split("."):
         m = _INDEX.search(part)
         out.append((part[:m.start()], m.group(1)) if m else (part, None))
-    return out
+    return tuple(out)
 
 
 def get_value(msg, path: str, motor: int | None = None):

@@ -186,7 +186,7 @@ uint8 esc_online_flags
 px4_msgs/EscReport[8] esc
 """, "PX4/px4_msgs msg/EscStatus.msg (constants other than CONNECTED_ESC_MAX omitted)"),
     # Our own, for what no standard interface carries: the flight computer's rotor commands. A bag written
-    # by pipeline/sim/ros2.py embeds this definition (as any rosbag2 >= Iron does for its types).
+    # by pipeline/ros2_export.py embeds this definition (as any rosbag2 >= Iron does for its types).
     "haarn_msgs/msg/RotorCommand": ("""\
 std_msgs/Header header
 float64 duty

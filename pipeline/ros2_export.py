@@ -1,6 +1,6 @@
 """Write a simulated flight as the ROS 2 bag a companion computer running MAVROS would record (``rosbags`` writer).
 
-``python -m pipeline.sim.ros2 SRC DEST [--storage mcap|sqlite3] [--geoid-undulation-m N]`` reads the
+``python -m pipeline.ros2_export SRC DEST [--storage mcap|sqlite3] [--geoid-undulation-m N]`` reads the
 simulator's JSON-MCAP flight files in ``SRC`` (``flight_*.mcap``, as ``simulate`` writes them) and writes one
 rosbag2 bag per file under ``DEST/<session>/`` (``<session>.mcap`` or ``<session>.db3`` + ``metadata.yaml``),
 with every message's definition embedded (as rosbag2 >= Iron does). No ``campaign.yaml`` is written:
@@ -43,8 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io.mcap_reader import decode_payloads, scan_mcap
-from ..io.ros2_bag import library_store
+from .io.mcap_reader import decode_payloads, scan_mcap
+from .io.ros2_bag import library_store
 
 DEFAULT_GEOID_UNDULATION_M = -30.0
 STORAGES = ("mcap", "sqlite3")
