@@ -310,3 +310,20 @@ def test_simulated_flight_as_ros2_bag_equals_json_mcap_through_labels(short_flig
     _assert_frames_equal(fu_r, fu_j, "fused", rtol=1e-6)
     assert len(lb_j) > 30 and len(al_j) > 900
     _assert_frames_equal(lb_r, lb_j, "labels", rtol=1e-6)
+
+
+def test_ingest_reports_ellipsoidal_altitude_and_a_ros2_mcap_given_as_json_mcap(tmp_path):
+    from pipeline.ingest import ingest_campaign
+    from pipeline.io.mcap_reader import read_mcap
+
+    _write(tmp_path / "raw" / "nav", _px4_and_navsat_messages(5), "mcap")
+    gps = {"source": "/gps/fix", "sensor_time": "header.stamp", "fields": {"alt_m": {"field": "altitude", "unit": "m"}}}
+    manifest = {"schema_version": 1, "id": "nav", "kind": "flight", "site": {}, "vehicle": {},
+                "files": [{"path": "nav/nav.mcap", "format": "ros2"}], "streams": {"gps": gps}}
+    (tmp_path / "raw" / "campaign.yaml").write_text(dump_manifest(manifest))
+    report = ingest_campaign(tmp_path / "raw", tmp_path / "out", show_progress=False)
+    assert report["streams"]["gps"]["rows"] == 5
+    assert any("ellipsoidal height" in w and "nav.mcap" in w for w in report["warnings"])
+    m = _manifest(tmp_path / "raw", {"gps": gps})
+    with pytest.raises(ReaderError, match="format ros2"):
+        read_mcap(tmp_path / "raw" / "nav" / "nav.mcap", m)

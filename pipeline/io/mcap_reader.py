@@ -232,7 +232,8 @@ def decode_payloads(payloads: list, channel: Channel, schema: Schema | None) -> 
         return dicts, ok
     if channel.message_encoding != "json":
         raise ReaderError(f"topic {channel.topic}: message encoding {channel.message_encoding!r} "
-                          f"is not supported (json, protobuf)")
+                          f"is not supported (json, protobuf)" + ("; a ROS 2 bag: give it format ros2"
+                                                          if channel.message_encoding == "cdr" else ""))
     try:
         dicts = orjson.loads(b"[" + b",".join(payloads) + b"]")
         if len(dicts) == n:
