@@ -1,7 +1,6 @@
 """ROS 2 bags (pipeline/io/ros2_bag.py): the real rosbag2 test bags, bags written with the same library's writer
 (both storages), the vocabulary's conventions, bad input, and a simulated flight through
 ingest -> prepare -> fuse -> label equal to the same flight written as the simulator's JSON MCAP."""
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -327,3 +326,17 @@ def test_ingest_reports_ellipsoidal_altitude_and_a_ros2_mcap_given_as_json_mcap(
     m = _manifest(tmp_path / "raw", {"gps": gps})
     with pytest.raises(ReaderError, match="format ros2"):
         read_mcap(tmp_path / "raw" / "nav" / "nav.mcap", m)
+
+
+def test_session_is_the_bag_folder_when_metadata_splits_the_recording(tmp_path):
+    from pipeline.io.ros2_bag import session_of
+    bag = tmp_path / "sortie_7"
+    bag.mkdir()
+    for i in range(2):
+        (bag / f"sortie_7_{i}.mcap").write_bytes((REAL / "talker_mcap" / "talker.mcap").read_bytes())
+    meta = yaml.safe_load((REAL / "talker_mcap" / "metadata.yaml").read_text())
+    meta["rosbag2_bagfile_information"]["relative_file_paths"] = ["sortie_7_0.mcap", "sortie_7_1.mcap"]
+    (bag / "metadata.yaml").write_text(yaml.safe_dump(meta))
+    assert session_of(bag / "sortie_7_1.mcap") == "sortie_7"
+    assert session_of(REAL / "talker_mcap" / "talker.mcap") == "talker"       # one file: its stem
+    assert session_of(REAL / "sqlite3_talker_talker.db3") == "sqlite3_talker_talker"

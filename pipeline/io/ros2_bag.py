@@ -253,33 +253,6 @@ def has_path(msg, path: str) -> bool:
     return True
 
 
-def flatten(msg, prefix: str = "", out: dict | None = None, max_items: int = 16) -> dict[str, Any]:
-    """Scalar leaves of a message as ``{path: value}`` (arrays as ``name[i]``; Time as ns)."""
-    out = {} if out is None else out
-    if hasattr(msg, "sec") and hasattr(msg, "nanosec"):
-        out[prefix.rstrip(".")] = _as_number(msg)
-        return out
-    fields = getattr(msg, "__dataclass_fields__", None)
-    if fields is None:
-        out[prefix.rstrip(".")] = msg
-        return out
-    for name in fields:
-        if name == "__msgtype__":
-            continue
-        v = getattr(msg, name)
-        if isinstance(v, (list, tuple, np.ndarray)):
-            for i, item in enumerate(list(v)[:max_items]):
-                if hasattr(item, "__dataclass_fields__"):
-                    flatten(item, f"{prefix}{name}[{i}].", out, max_items)
-                elif not isinstance(item, (str, bytes)):
-                    out[f"{prefix}{name}[{i}]"] = item
-        elif hasattr(v, "__dataclass_fields__"):
-            flatten(v, f"{prefix}{name}.", out, max_items)
-        elif isinstance(v, (int, float, np.number, bool, np.bool_)):
-            out[f"{prefix}{name}"] = float(v)
-    return out
-
-
 # ------------------------------------------------------------------ reading streams
 def session_of(path: Path) -> str:
     """File stem; the bag folder's name when its metadata.yaml splits the recording over several files."""
@@ -419,7 +392,6 @@ def read_ros2(path: str | Path, manifest: Manifest) -> FileRead:
     specs = manifest.streams_for("mcap")          # every non-CSV stream; sources are topics here
     wanted: dict[str, list[tuple[Topic, int]]] = {}
     needed: set[str] = set()
-    used: set[str] = set()
     for name, spec in specs.items():
         hits = _topics_of(spec, bag)
         if not hits:
@@ -439,10 +411,9 @@ def read_ros2(path: str | Path, manifest: Manifest) -> FileRead:
                     jt = alt.field.split(":", 1)[0]
                     if jt in bag.topics and bag.topics[jt].decode is not None:
                         needed.add(jt)
-    used = needed
     data = _load(path, bag, needed) if needed else {}
     for n, t in bag.topics.items():
-        if n not in used:
+        if n not in needed:
             out.ignored_sources[n] = t.count
     for name, hits in wanted.items():
         out.streams[name] = _stream(path, session, specs[name], hits, data, bag, manifest, out)
@@ -597,42 +568,6 @@ def detect_format(path: str | Path) -> str | None:
     if p.suffix.lower() == ".mcap" and is_ros2_mcap(p):
         return "ros2"
     return None
-
-
-def inspect_bag(path: str | Path, n: int = 200) -> dict[str, dict[str, Any]]:
-    """topic -> {'__type__': msgtype, path: values of the first ``n`` messages} (for proposals)."""
-    path = Path(path)
-    bag = open_bag(path)
-    names = {t for t, v in bag.topics.items() if v.decode is not None and v.count}
-    out: dict[str, dict[str, Any]] = {t: {"__type__": v.msgtype} for t, v in bag.topics.items()}
-    if names:
-        data = _load_head(path, bag, names, n)
-        for t, msgs in data.items():
-            flat = [flatten(m) for m in msgs]
-            keys = sorted({k for d in flat for k in d})
-            for k in keys:
-                out[t][k] = np.asarray([_float(d.get(k)) for d in flat])
-            out[t]["__first__"] = msgs[0] if msgs else None
-    return out
-
-
-def _load_head(path: Path, bag: Bag, names: set[str], n: int) -> dict[str, list]:
-    reader = _reader(path)
-    reader.open()
-    out: dict[str, list] = {t: [] for t in names}
-    try:
-        conns = [c for t in names for c in bag.topics[t].connections]
-        for c, _ts, raw in reader.messages(connections=conns):
-            if len(out[c.topic]) < n:
-                try:
-                    out[c.topic].append(bag.topics[c.topic].decode(raw))
-                except Exception:  # noqa: BLE001
-                    pass
-            if all(len(v) >= min(n, bag.topics[t].count) for t, v in out.items()):
-                break
-    finally:
-        reader.close()
-    return out
 
 
 _MOTOR_TOPIC = re.compile(r"^(?P<prefix>.*?)(?P<motor>\d+)$")
