@@ -340,3 +340,29 @@ def test_session_is_the_bag_folder_when_metadata_splits_the_recording(tmp_path):
     assert session_of(bag / "sortie_7_1.mcap") == "sortie_7"
     assert session_of(REAL / "talker_mcap" / "talker.mcap") == "talker"       # one file: its stem
     assert session_of(REAL / "sqlite3_talker_talker.db3") == "sqlite3_talker_talker"
+
+
+def test_cut_ros2_mcap_is_salvaged_up_to_its_last_whole_chunk(tmp_path):
+    T = library_store().types
+    t0 = 1_700_000_000 * NS
+    msgs = []
+    for i in range(3000):                                   # ~1 kB each: three 1 MiB chunks
+        t = t0 + i * 100_000_000
+        h = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=t // NS, nanosec=t % NS),
+                                     frame_id="x" * 1000)
+        msgs.append(("/baro", "sensor_msgs/msg/FluidPressure", t,
+                     T["sensor_msgs/msg/FluidPressure"](header=h, fluid_pressure=60000.0 + i, variance=0.0)))
+    full = _write(tmp_path / "full", msgs, "mcap")
+    cut = tmp_path / "cut" / "cut.mcap"
+    cut.parent.mkdir()
+    cut.write_bytes(full.read_bytes()[:int(full.stat().st_size * 0.8)])
+    baro = {"source": "/baro", "sensor_time": "header.stamp", "fields": {"pressure_pa": {"field": "fluid_pressure"}}}
+    whole = read_ros2(full, _manifest(tmp_path, {"baro": baro})).streams["baro"].frame
+    fr = read_ros2(cut, _manifest(tmp_path, {"baro": baro}))
+    part = fr.streams["baro"].frame
+    assert fr.salvaged and "cut short" in fr.salvaged["reason"] and fr.salvaged["messages_recovered"] == len(part)
+    assert 0 < len(part) < 3000
+    pd.testing.assert_frame_equal(part.drop(columns="session"),
+                                  whole.iloc[:len(part)].drop(columns="session").reset_index(drop=True))
+    s = bag_summary(cut)
+    assert "damaged" in s["sentence"] and s["streams_found"]["baro"]["source"] == "/baro"

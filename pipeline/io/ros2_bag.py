@@ -21,6 +21,9 @@ Manifest streams (docs/CONTRACTS.md section 4) for a ``ros2`` file:
   ``timestamp_sample``, us), or ``none``. ``t_ns`` is the bag's receive time. An unset stamp (0) falls back
   to ``t_ns`` and is counted under ``sentinels_to_null.t_sensor_ns``.
 
+Damage: an MCAP bag rosbags refuses (cut short, no footer) is read up to its last whole record with
+``mcap_reader.scan_mcap`` and marked salvaged; anything else unreadable is a :class:`ReaderError` (quarantined).
+
 Type semantics (``ros2_types``): ``BatteryState.current`` is negated (ROS: negative when discharging);
 GPSRAW ``eph`` is divided by 100; ellipsoidal heights (``NavSatFix.altitude``) become MSL with the manifest's
 ``site.geoid_undulation_m`` or stay ellipsoidal with a warning (``info['warnings']``).
@@ -304,6 +307,70 @@ def _load(path: Path, bag: Bag, topic_names: set[str]) -> dict[str, tuple[np.nda
     return {n: (np.asarray(t, dtype=np.int64), m, b) for n, (t, m, b) in out.items()}
 
 
+def open_or_salvage(path: Path):
+    """(bag, loader, salvage info or None): rosbags where it opens the file, else what a cut MCAP still holds."""
+    try:
+        bag = open_bag(path)
+        return bag, (lambda names: _load(path, bag, names)), None
+    except ReaderError:
+        if path.suffix.lower() != ".mcap" or (found := salvage_mcap(path)) is None:
+            raise
+        return found
+
+
+def salvage_mcap(path: Path):
+    """A ROS 2 MCAP that rosbags refuses (cut short: no footer): (bag, loader, salvage info) from the records
+    up to the last whole one (``mcap_reader.scan_mcap``), or None if nothing is left to read."""
+    from types import SimpleNamespace
+
+    from rosbags.interfaces import MessageDefinition, MessageDefinitionFormat
+
+    from .mcap_reader import scan_mcap
+
+    scan = scan_mcap(path)                      # ReaderError if not MCAP at all
+    if not scan.n_messages:
+        return None
+    topics: dict[str, Topic] = {}
+    first: dict[str, bytes] = {}
+    chans: dict[str, list[int]] = {}
+    for cid, ch in sorted(scan.channels.items()):
+        schema = scan.schemas.get(ch.schema_id)
+        fmt = {"ros2msg": MessageDefinitionFormat.MSG, "ros2idl": MessageDefinitionFormat.IDL}.get(
+            schema.encoding if schema else "", MessageDefinitionFormat.NONE)
+        conn = SimpleNamespace(msgtype=schema.name if schema else "unknown",
+                               msgdef=MessageDefinition(fmt, schema.data.decode("utf-8", "replace") if schema else ""),
+                               ext=SimpleNamespace(serialization_format=ch.message_encoding), msgcount=0)
+        t = topics.setdefault(ch.topic, Topic(ch.topic, conn.msgtype, 0))
+        t.count += len(scan.payloads[cid])
+        t.connections.append(conn)
+        chans.setdefault(ch.topic, []).append(cid)
+        if scan.payloads[cid] and ch.topic not in first:
+            first[ch.topic] = bytes(scan.payloads[cid][0])
+    for t in topics.values():
+        _choose_decoder(t, first.get(t.name))
+    times = [x for v in scan.log_time.values() for x in v]
+    bag = Bag(path, "mcap", topics, min(times), max(times), scan.n_messages)
+
+    def loader(names: set[str]) -> dict[str, tuple[np.ndarray, list, int]]:
+        out = {}
+        for n in names:
+            rows = sorted(((lt, i, cid) for cid in chans[n] for i, lt in enumerate(scan.log_time[cid])),
+                          key=lambda r: r[0])
+            ts, msgs, bad = [], [], 0
+            for lt, i, cid in rows:
+                try:
+                    msgs.append(topics[n].decode(bytes(scan.payloads[cid][i])))
+                    ts.append(lt)
+                except Exception:  # noqa: BLE001 - one damaged message: counted
+                    bad += 1
+            out[n] = (np.asarray(ts, dtype=np.int64), msgs, bad)
+        return out
+
+    info = {"reason": scan.stop_reason or "rosbags could not open it", "stopped_at_byte": scan.stop_offset,
+            "messages_recovered": scan.n_messages, "corrupt_chunks": scan.corrupt_chunks}
+    return bag, loader, info
+
+
 def _sensor_times(msgs: list, t_ns: np.ndarray, spec: StreamSpec, read: StreamRead) -> np.ndarray:
     if spec.sensor_time in ("none", "publish_time") or not msgs:
         return t_ns.copy()
@@ -377,9 +444,10 @@ def _factor(msgtype: str, fld: str, col: str, read: StreamRead, info: dict) -> f
 def read_ros2(path: str | Path, manifest: Manifest) -> FileRead:
     """Read one ROS 2 bag storage file (or bag folder) into the manifest's canonical streams."""
     path = Path(path)
-    bag = open_bag(path)
+    bag, loader, salvaged = open_or_salvage(path)
     session = session_of(path) if path.is_file() else path.name
     out = FileRead(str(path), "ros2", session)
+    out.salvaged = salvaged
     out.info.update(storage=bag.storage, messages=bag.messages,
                     topics={n: {"type": t.msgtype, "messages": t.count, "definition": t.definition}
                             for n, t in sorted(bag.topics.items())})
@@ -411,7 +479,7 @@ def read_ros2(path: str | Path, manifest: Manifest) -> FileRead:
                     jt = alt.field.split(":", 1)[0]
                     if jt in bag.topics and bag.topics[jt].decode is not None:
                         needed.add(jt)
-    data = _load(path, bag, needed) if needed else {}
+    data = loader(needed) if needed else {}
     for n, t in bag.topics.items():
         if n not in needed:
             out.ignored_sources[n] = t.count
@@ -585,10 +653,13 @@ def propose_ros2_streams(paths: list[Path], notes: list[str]) -> dict[str, Any]:
     unknown: dict[str, str] = {}
     for p in paths:
         try:
-            bag = open_bag(p)
+            bag, _loader, salvaged = open_or_salvage(Path(p))
         except ReaderError as e:
             notes.append(f"{p.name}: could not be opened ({e})")
             continue
+        if salvaged:
+            notes.append(f"{p.name}: damaged ({salvaged['reason']}); {salvaged['messages_recovered']} messages "
+                         f"readable up to byte {salvaged['stopped_at_byte']}")
         for t, v in bag.topics.items():
             types.setdefault(t, v.msgtype)
         unknown.update(bag.unknown_types)
@@ -675,7 +746,7 @@ def _propose_one(stream: str, cand: RosCandidate, by_type: dict[str, list[str]],
 def bag_summary(path: str | Path) -> dict[str, Any]:
     """What a bag holds and which canonical streams it lacks (``python -m pipeline.io.ros2_bag PATH``)."""
     path = Path(path)
-    bag = open_bag(path)
+    bag, _loader, salvaged = open_or_salvage(path)
     notes: list[str] = []
     found = propose_ros2_streams([path], notes)
     lacking = [s for s in ROS2_VOCABULARY if s not in found]
@@ -688,9 +759,11 @@ def bag_summary(path: str | Path) -> dict[str, Any]:
                 + (f"lacks canonical streams {', '.join(lacking)}" if lacking else "lacks no canonical stream"))
     if bag.unknown_types:
         sentence += f"; types it cannot decode: {', '.join(sorted(bag.unknown_types))}"
+    if salvaged:
+        sentence += f"; damaged: {salvaged['reason']}, {salvaged['messages_recovered']} messages readable"
     return {"path": str(path), "storage": bag.storage, "messages": bag.messages, "topics": topics,
             "unknown_types": bag.unknown_types, "streams_found": found, "streams_lacking": lacking,
-            "notes": notes, "sentence": sentence}
+            "notes": notes, "salvaged": salvaged, "sentence": sentence}
 
 
 def main(argv: list[str] | None = None) -> int:
