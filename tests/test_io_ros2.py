@@ -169,9 +169,11 @@ def test_px4_msgs_bag_maps_to_canonical_streams(tmp_path, storage):
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
 def test_navsatfix_is_ellipsoidal_converted_with_stated_undulation_or_flagged(tmp_path, storage):
     path = _write(tmp_path / "nav", _px4_and_navsat_messages(5), storage)
-    gps = {"source": "/gps/fix", "sensor_time": "header.stamp", "fields": {"alt_m": {"field": "altitude", "unit": "m"}}}
+    gps = {"source": "/gps/fix", "sensor_time": "header.stamp", "fields": {"alt_m": {"field": "altitude", "unit": "m"},
+                                                                           "fix": {"field": "status.status"}}}
     fr = read_ros2(path, _manifest(tmp_path, {"gps": gps}, site={"geoid_undulation_m": -30.0}))
     g = fr.streams["gps"].frame
+    assert (g["fix"] == 3).all() and "NavSatStatus" in fr.info["conventions"]["fix"]   # STATUS_FIX -> 3D fix
     assert g["alt_m"].iloc[0] == pytest.approx(4000.125, abs=1e-9)           # h - N
     assert g["t_sensor_ns"].iloc[0] == g["t_ns"].iloc[0] - 1000               # header stamp, exact ns
     assert "converted to MSL" in fr.info["conventions"]["alt_m"] and "warnings" not in fr.info
@@ -366,3 +368,13 @@ def test_cut_ros2_mcap_is_salvaged_up_to_its_last_whole_chunk(tmp_path):
                                   whole.iloc[:len(part)].drop(columns="session").reset_index(drop=True))
     s = bag_summary(cut)
     assert "damaged" in s["sentence"] and s["streams_found"]["baro"]["source"] == "/baro"
+
+
+def test_navsatfix_only_bag_proposal_flags_ellipsoid_and_missing_hdop(tmp_path):
+    msgs = [m for m in _px4_and_navsat_messages(5) if m[0] == "/gps/fix"]
+    _write(tmp_path / "fixonly", msgs, "sqlite3")
+    prop = propose_manifest(tmp_path, "flight")
+    assert prop["streams"]["gps"]["source"] == "/gps/fix"
+    assert prop["streams"]["gps"]["fields"]["fix"] == {"field": "status.status"}
+    assert any("WGS-84 ellipsoid" in n and "geoid_undulation_m" in n for n in prop["notes"])
+    assert any("no HDOP" in n for n in prop["notes"])

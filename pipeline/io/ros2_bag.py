@@ -41,7 +41,7 @@ import numpy as np
 from . import units
 from .canonical import FileRead, ReaderError, StreamRead, assemble, convert_field
 from .manifest import Manifest, StreamSpec
-from .ros2_types import ELLIPSOIDAL, EXTRA_DEFINITIONS, FIELD_FACTORS, ROS2_VOCABULARY, RosCandidate
+from .ros2_types import ELLIPSOIDAL, EXTRA_DEFINITIONS, FIELD_FACTORS, FIELD_MAPS, ROS2_VOCABULARY, RosCandidate
 
 ROS2_SUFFIXES = (".mcap", ".db3")
 _SPLIT = re.compile(r"^(?P<bag>.+)_\d+$")
@@ -537,6 +537,10 @@ def _stream(path: Path, session: str, spec: StreamSpec, hits: list[tuple[Topic, 
                 vals = widen(np.asarray([_float(get_value(m, fld, mo)) for m in msgs for mo in motors]),
                              leaf_type(topic.store, topic.msgtype, fld))
                 msgtype, leaf = topic.msgtype, fld
+            if (msgtype, leaf) in FIELD_MAPS:
+                table, why = FIELD_MAPS[(msgtype, leaf)]
+                vals = np.array([table.get(float(v), np.nan) for v in vals])
+                out.info.setdefault("conventions", {})[col] = why
             arr = convert_field(vals, fspec, fspec.unit, read) * _factor(msgtype, leaf, col, read, out.info)
             if (msgtype, leaf.split(".")[-1]) in ELLIPSOIDAL and col == "alt_m":
                 arr = _to_msl(arr, geoid, path, spec, out)
@@ -722,6 +726,12 @@ def _propose_one(stream: str, cand: RosCandidate, by_type: dict[str, list[str]],
                          f"stays ellipsoidal (the ingest report warns)")
         if (cand.msgtype, fld) in FIELD_FACTORS:
             notes.append(f"{stream}.{col}: {FIELD_FACTORS[(cand.msgtype, fld)][1]} (done by the reader)")
+        if (cand.msgtype, fld) in FIELD_MAPS:
+            notes.append(f"{stream}.{col}: {FIELD_MAPS[(cand.msgtype, fld)][1]} (done by the reader)")
+    if stream == "gps" and "hdop" not in cand.fields:
+        notes.append(f"gps: {cand.msgtype} carries no HDOP, and the GPS gate needs one (hdop < filters.hdop_max): "
+                     f"record mavros_msgs/GPSRAW or px4_msgs/SensorGps too, or give a checked constant "
+                     f"(fields.hdop: {{value: ...}}); otherwise fusion uses the barometer alone")
     ns = source.rsplit("/", 1)[0] if "/" in source else ""
     for col, join in cand.joins.items():
         partners = [t for t in _hinted(by_type.get(join.msgtype, []), join.hints) if t not in taken]

@@ -209,6 +209,13 @@ FIELD_FACTORS: dict[tuple[str, str], tuple[float, str]] = {
     ("mavros_msgs/msg/GPSRAW", "eph"): (0.01, "GPSRAW.eph is HDOP x 100 (MAVLink GPS_RAW_INT): divided by 100"),
     ("mavros_msgs/msg/GPSRAW", "epv"): (0.01, "GPSRAW.epv is VDOP x 100 (MAVLink GPS_RAW_INT): divided by 100"),
 }
+#: (type, field path) -> ({source value: canonical value}, why): enumerations recoded to the canonical ones
+FIELD_MAPS: dict[tuple[str, str], tuple[dict[float, float], str]] = {
+    ("sensor_msgs/msg/NavSatFix", "status.status"): (
+        {-1.0: 0.0, 0.0: 3.0, 1.0: 4.0, 2.0: 4.0},
+        "NavSatStatus -1 no fix / 0 fix / 1 SBAS / 2 GBAS recoded to GPS fix types 0 / 3 / 4 / 4 (NavSatFix "
+        "does not tell 2D from 3D: a fix counts as 3D)"),
+}
 #: (type, field) holding heights above the WGS-84 ellipsoid (converted with site.geoid_undulation_m)
 ELLIPSOIDAL: set[tuple[str, str]] = {
     ("sensor_msgs/msg/NavSatFix", "altitude"), ("mavros_msgs/msg/GPSRAW", "alt_ellipsoid"),
@@ -257,7 +264,7 @@ ROS2_VOCABULARY: dict[str, tuple[RosCandidate, ...]] = {
         RosCandidate("px4_msgs/msg/SensorGps", _GPS_PX4, sensor_time="timestamp_sample", sensor_time_unit="us"),
         RosCandidate("px4_msgs/msg/VehicleGpsPosition", _GPS_PX4, sensor_time="timestamp_sample",
                      sensor_time_unit="us"),
-        RosCandidate("sensor_msgs/msg/NavSatFix", {"alt_m": ("altitude", "m")}),
+        RosCandidate("sensor_msgs/msg/NavSatFix", {"alt_m": ("altitude", "m"), "fix": ("status.status", "1")}),
     ),
     "battery": (
         RosCandidate("sensor_msgs/msg/BatteryState", {"voltage_v": ("voltage", "V"), "current_a": ("current", "A"),
