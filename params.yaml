@@ -57,6 +57,24 @@ simulation:
       site: {name: Qinling-4500, alt_m: 4500.0, lat_deg: 34.00, lon_deg: 107.75}
       mass_kg: 50.0
       flights: 3
+    # Stress campaign for the clock alignment (issue 14): one short flight whose clocks carry every fault.
+    flight_clockfault:
+      kind: flight
+      description: "one short flight at 3000 m with clock faults on every sensor stream (alignment stress test)"
+      site: {name: Qinling-3000, alt_m: 3000.0, lat_deg: 33.96, lon_deg: 107.77}
+      mass_kg: 40.0
+      flights: 1
+      soc_start: [0.74, 0.76]
+      soc_stop: 0.66
+      max_duration_s: 240.0
+      clock_faults:
+        baro: {steps_ms: [[60, 2.0], [150, -1.0]], drift_ramp_ppm: 20.0}
+        gps: {drop_frac: 0.3, resets_s: [120]}
+        esc: {congestion_bursts: 2, congestion_s: 8.0, early_outliers: 50, late_outliers: 50}
+        battery: {stamp_noise_ms: 0.5, latency_floor_ms: 25.0}
+        ambient: {drop_frac: 0.5}
+        motor_temp: {steps_ms: [[100, 4.0]], stamp_noise_ms: 0.1}
+        pitch: {stamp_noise_ms: 2.0}
 
 # Every campaign the pipeline ingests, keyed by id. `haarn campaign add` appends real ones here.
 campaigns:
@@ -66,6 +84,7 @@ campaigns:
   flight_3000m: {kind: flight, raw: data/raw/sim/flight_3000m}
   flight_4000m: {kind: flight, raw: data/raw/sim/flight_4000m}
   flight_4500m: {kind: flight, raw: data/raw/sim/flight_4500m}
+  flight_clockfault: {kind: flight, raw: data/raw/sim/flight_clockfault}
 
 # Clock alignment and 20 Hz resampling (pipeline/align.py, pipeline/resample.py).
 align:
@@ -74,9 +93,12 @@ align:
   # the FC's own command messages 0.05 ms. Real campaigns: set campaigns.<id>.align.latency_floor_ms.
   latency_floor_ms: {default: 3.0, command: 0.05}
   block_size: 25          # messages per block of the block-minimum robust reference
-  jump_min_ms: 5.0        # smallest clock step taken as a jump
-  outlier_min_ms: 2.0     # a message this far below the envelope has a corrupt stamp
+  jump_min_ms: 0.5        # smallest clock step searched for (the residuals' noise floor raises it; reported)
+  outlier_min_ms: 2.0     # a stamp this far off its grid / below the envelope is corrupt (two-sided)
   max_latency_ms: 500.0   # ... or this far above it
+  goal_ms: 1.0            # verdict: truth-free p99 bound <= goal ok, <= failed_ms degraded, else failed
+  failed_ms: 3.0
+  label_if_failed: false  # the label stage skips a campaign whose alignment verdict is failed
   rate_hz: 20.0
   max_gap_s: {default: 0.5, battery: 1.0, ambient: 1.0}
   gap_factor: 2.5         # max gap is at least this many median sample intervals

@@ -44,6 +44,7 @@ import pandas as pd
 from numba import njit
 
 NS_PER_MS = 1_000_000
+NS_PER_S_ALIGN = 1_000_000_000
 GROUP_KEYS = ("session", "motor")
 
 
@@ -58,12 +59,23 @@ class AlignParams:
     latency_floor_ms: dict = field(default_factory=lambda: {"default": 0.0})
     block_size: int = 25
     min_samples: int = 20
-    jump_min_ms: float = 5.0
-    jump_mad_k: float = 10.0
+    jump_min_ms: float = 0.5          # smallest clock step searched for; the noise floor raises it (stated)
+    jump_mad_k: float = 8.0
     jump_window_blocks: int = 5
     outlier_min_ms: float = 2.0
-    outlier_mad_k: float = 10.0
+    outlier_mad_k: float = 8.0
     max_latency_ms: float = 500.0
+    stamp_window: int = 31            # messages of the running median of the stamp-grid check
+    piece_min_s: float = 30.0         # shortest piece of the piecewise-linear drift
+    max_pieces: int = 8
+    congestion_spread_ratio: float = 1.5
+    goal_ms: float = 1.0              # verdict: bound <= goal ok, <= failed_ms degraded, above failed
+    failed_ms: float = 3.0
+    xcorr_max_lag_ms: float = 40.0
+    xcorr_systematic_frac: float = 0.1   # systematic lag budget: this fraction of the slower sample interval
+    xcorr_chunks: int = 8
+    xcorr_min_sigma: float = 3.0      # a latency disagreement counts when |lag| > goal and > this many SE
+    label_if_failed: bool = False     # label a campaign whose alignment verdict is `failed` anyway
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> "AlignParams":
@@ -87,6 +99,7 @@ class ClockFit:
     outlier: np.ndarray             # bool per message
     segments: list[dict]            # per segment: start, stop (message indices), offset_ns, drift_ppm
     method: str                     # "envelope" | "constant" | "none"
+    quality: dict = field(default_factory=dict)   # bound_p99_ms, stamp noise, steps, congestion, outliers
 
     @property
     def n_jumps(self) -> int:
@@ -132,54 +145,91 @@ def envelope_line(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     return float(ys[i] - slope * xs[i]), float(slope)
 
 
-def _block_minima(x: np.ndarray, y: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(x, y, start index) of the minimum of y in consecutive blocks of ``block`` messages."""
+# ------------------------------------------------------------------------------------------- faults
+def stamp_outliers(ts: np.ndarray, p: AlignParams) -> tuple[np.ndarray, float | None]:
+    """Two-sided check of the publish stamps against the sender's own sampling grid.
+
+    A sensor samples every ``T`` on its own clock, so its stamps sit on a grid ``t_0 + m·T`` (plus its sample
+    jitter; dropped packets skip grid points). ``T`` is the smallest common spacing of the stamps,
+    ``m`` the running count of grid steps, and ``u = t_sensor - m·T`` must stay level: its deviation from a
+    running median (``stamp_window`` messages; a clock step moves the median with it) beyond
+    ``max(outlier_min_ms, outlier_mad_k·σ_u)`` is a corrupt stamp, early *or* late. An early stamp looks like
+    extra latency to the envelope fit and cannot be caught there; here it can. Streams whose stamps are not
+    on a grid (σ_u > T/8: irregular senders, real logs) are not checked: returns (no outliers, None).
+    Limit: a stamp off by a whole number of periods lands on the grid and passes.
+    """
+    from scipy.ndimage import median_filter
+
+    n = len(ts)
+    none = np.zeros(n, dtype=bool)
+    if n < 4 * p.stamp_window:
+        return none, None
+    d = np.diff(ts).astype(np.float64)
+    pos = d[d > 0]
+    if len(pos) < n // 2:
+        return none, None
+    t0 = float(np.percentile(pos, 5))
+    if t0 <= 0:
+        return none, None
+    m = np.rint(d / t0)
+    one = (m == 1) & (np.abs(d - t0) < 0.25 * t0)
+    period = float(np.median(d[one])) if one.sum() > 10 else t0
+    steps = np.rint(d / period)
+    idx = np.concatenate([[0.0], np.cumsum(steps)])
+    u = (ts - ts[0]).astype(np.float64) - idx * period
+    dev = u - median_filter(u, size=p.stamp_window, mode="nearest")
+    sigma = 1.4826 * float(np.median(np.abs(dev - np.median(dev))))
+    if not sigma < period / 8.0:
+        return none, None
+    thr = max(p.outlier_min_ms * NS_PER_MS, p.outlier_mad_k * sigma)
+    return np.abs(dev) > thr, sigma
+
+
+def _block_stats(x: np.ndarray, y: np.ndarray, block: int):
+    """Per block of ``block`` consecutive messages: x and y at the minimum of y, and the spread q75-q25."""
     n = len(y)
     nb = n // block
     if nb == 0:
-        return x[:0], y[:0], np.zeros(0, dtype=np.int64)
+        return x[:0], y[:0], np.zeros(0), np.zeros(0, dtype=np.int64)
     yb = y[: nb * block].reshape(nb, block)
     arg = yb.argmin(axis=1) + np.arange(nb) * block
-    return x[arg], y[arg], np.arange(nb) * block
+    q = np.percentile(yb, [25, 75], axis=1)
+    return x[arg], y[arg], q[1] - q[0], np.arange(nb) * block
 
 
-def _robust_line(x: np.ndarray, y: np.ndarray, iters: int = 4) -> tuple[float, float, float]:
-    """Trimmed least squares (3·MAD rejection, a few passes): (intercept, slope, robust σ of residuals)."""
-    keep = np.ones(len(x), dtype=bool)
-    a, b = float(np.median(y)), 0.0
-    for _ in range(iters):
-        if keep.sum() >= 2 and np.ptp(x[keep]) > 0:
-            b, a = np.polyfit(x[keep], y[keep], 1)
-        else:
-            a, b = float(np.median(y[keep])) if keep.any() else a, 0.0
-        r = y - (a + b * x)
-        sigma = 1.4826 * float(np.median(np.abs(r[keep] - np.median(r[keep])))) if keep.any() else 0.0
-        new = np.abs(r - np.median(r[keep])) <= max(3.0 * sigma, 1.0)
-        if new.sum() < 2 or np.array_equal(new, keep):
-            break
-        keep = new
-    r = y - (a + b * x)
-    sigma = 1.4826 * float(np.median(np.abs(r[keep] - np.median(r[keep])))) if keep.any() else 0.0
-    return float(a), float(b), sigma
+def _running_median(v: np.ndarray, size: int) -> np.ndarray:
+    from scipy.ndimage import median_filter
+    return median_filter(v, size=max(1, min(size, len(v) | 1)), mode="nearest") if len(v) else v
 
 
-def detect_jumps(x: np.ndarray, y: np.ndarray, p: AlignParams) -> list[int]:
-    """Message indices (in arrival order) where a clock step starts; see the module docstring."""
+def change_points(x: np.ndarray, y: np.ndarray, p: AlignParams) -> tuple[list[dict], float]:
+    """Persistent level changes of the detrended block minima of ``y`` (messages in arrival order).
+
+    ``D_j = median(e_{j+1..j+k}) - median(e_{j-k+1..j})`` (``k = jump_window_blocks``) is compared with the
+    threshold ``max(jump_min_ms, jump_mad_k·σ_D)``, σ_D the robust spread of ``D`` itself: steps of
+    ``jump_min_ms`` (0.5 ms) are found when the residuals are clean, and the threshold rises with the noise
+    floor, which is reported (``step_threshold_ms``). Returns ([{block, step_ns, index, spread}], threshold).
+    """
     k = p.jump_window_blocks
-    xb, yb, starts = _block_minima(x, y, p.block_size)
+    xb, yb, spread, starts = _block_stats(x, y, p.block_size)
     nb = len(yb)
     if nb < 2 * k + 1:
-        return []
-    slopes = np.diff(yb) / np.where(np.diff(xb) == 0, 1.0, np.diff(xb))
-    e = yb - float(np.median(slopes)) * xb
-    de = np.diff(e)
-    sigma = 1.4826 * float(np.median(np.abs(de - np.median(de))))
-    thr = max(p.jump_min_ms * NS_PER_MS, p.jump_mad_k * sigma)
-    d = np.zeros(nb - 1)
-    for j in range(nb - 1):
-        d[j] = np.median(e[j + 1: j + 1 + k]) - np.median(e[max(j - k + 1, 0): j + 1])
+        return [], float("nan")
+    m = max(1, nb // 8)                  # long-baseline pairs: a robust slope little moved by the steps
+    dx = xb[m:] - xb[:-m]
+    ok = dx > 0
+    slope = float(np.median((yb[m:] - yb[:-m])[ok] / dx[ok])) if ok.any() else 0.0
+    e = yb - slope * xb
+    # D_j for every boundary (vectorised medians over sliding windows, edge windows shorter)
+    pad = np.concatenate([np.full(k - 1, np.nan), e, np.full(k, np.nan)])
+    win = np.lib.stride_tricks.sliding_window_view(pad, k)
+    before = np.nanmedian(win[: nb - 1], axis=1)          # e[j-k+1 .. j]
+    after = np.nanmedian(win[k: k + nb - 1], axis=1)      # e[j+1 .. j+k]
+    d = after - before
+    sigma_d = 1.4826 * float(np.median(np.abs(d - np.median(d))))
+    thr = max(p.jump_min_ms * NS_PER_MS, p.jump_mad_k * sigma_d)
     above = np.abs(d) > thr
-    found = []                                   # (block boundary, step, message index)
+    found = []
     j = 0
     while j < nb - 1:
         if not above[j]:
@@ -192,96 +242,352 @@ def detect_jumps(x: np.ndarray, y: np.ndarray, p: AlignParams) -> list[int]:
         step = float(d[best])
         lo = int(starts[max(j - 1, 0)]) + 1
         hi = min(int(starts[min(run_end + 2, nb - 1)]) + p.block_size, len(y))
-        found.append((best, step, _split_index(x, y, lo, hi, float(np.median(slopes)),
-                                               float(np.median(e[max(best - k + 1, 0): best + 1])), step)))
+        level = float(np.median(e[max(best - k + 1, 0): best + 1]))
+        found.append({"block": best, "step_ns": step, "index": _split_index(x, y, lo, hi, slope, level, step)})
         j = run_end + 1
-    # A burst of corrupt stamps looks like a step down and straight back up: not a clock jump.
-    jumps = []
-    i = 0
-    while i < len(found):
-        if i + 1 < len(found) and found[i + 1][0] - found[i][0] <= 2 * k \
-                and abs(found[i][1] + found[i + 1][1]) < thr:
-            i += 2
-            continue
-        jumps.append(found[i][2])
-        i += 1
-    return sorted(set(i for i in jumps if 0 < i < len(y)))
+    for f in found:
+        f["block_spread"] = spread
+        f["levels"] = e
+    return found, thr
 
 
 def _split_index(x, y, lo, hi, slope, level_before, step):
     """The first message after a clock step of ``step`` (ns in y) inside messages ``[lo, hi)``.
 
-    With r = y - slope·x: an upward step leaves pre-step messages below the new level, so the split
-    follows the last message with r < level_before + step/2; a downward step puts post-step messages
-    below the old level, so the split is the first message with r < level_before + step/2.
+    With r = y - slope·x and the floor ``level_before`` before the step: after a downward step a message
+    with r below the old floor (by a margin ``max(0.15·|step|, 0.1 ms)``) can only come after the step, so
+    the split is the first such message; after an upward step a message below the new floor can only come
+    before it, so the split follows the last such message. (Messages in between are consistent with both
+    clocks; there are ~exp(-|step|/λ)/(1-exp(-|step|/λ)) of them per step, λ the mean jitter.)
     """
     r = y[lo:hi] - slope * x[lo:hi]
-    mid = level_before + step / 2.0
-    below = np.flatnonzero(r < mid)
+    margin = max(0.15 * abs(step), 0.1 * NS_PER_MS)
     if step > 0:
+        below = np.flatnonzero(r < level_before + step - margin)
         return lo + (int(below[-1]) + 1 if below.size else 0)
+    below = np.flatnonzero(r < level_before - margin)
     return lo + (int(below[0]) if below.size else 0)
 
 
-def _fit_segment(x: np.ndarray, y: np.ndarray, p: AlignParams) -> tuple[float, float, np.ndarray, str]:
-    """(intercept, slope, outlier mask, method) of one jump-free segment."""
+def classify_changes(found: list[dict], thr: float, p: AlignParams, n: int, e: np.ndarray | None = None,
+                     ) -> tuple[list[int], list[tuple[int, int, float]], list[dict]]:
+    """Turn change points into clock steps, congestion bursts and stamp bursts.
+
+    The change points cut the block minima into level stretches. A stretch whose latency spread (median
+    block q75-q25) exceeds ``congestion_spread_ratio`` times the stream's typical spread is congestion:
+    the link's floor was not reached there, so its messages are left out of the fit and take the clock
+    of the stretch before them. Between the remaining (clean) stretches:
+
+    * levels equal within the threshold: the same clock, no split (a short stretch between them that lies
+      lower is a burst of late stamps, left to the outlier test; one that lies higher without a wider spread
+      is a constant extra latency *or* two opposite clock steps: taken as two steps, reported ``ambiguous``);
+    * levels differ: a clock step (or reset); the stream is split at the first change point after the
+      earlier stretch.
+
+    Returns (split message indices, congestion [(start, stop, level_ns)], ambiguous [{start, stop, level_ms}]).
+    """
+    if not found:
+        return [], [], []
+    k = p.jump_window_blocks
+    spread = found[0]["block_spread"]
+    nb = len(spread)
+    typical = float(np.median(spread)) if nb else 0.0
+    cuts = [0] + [f["block"] + 1 for f in found] + [nb]
+    idx = [0] + [int(f["index"]) for f in found] + [n]
+    stretches = []
+    for i in range(len(cuts) - 1):
+        b0, b1 = cuts[i], max(cuts[i + 1], cuts[i] + 1)
+        lvl = float(np.median(e[b0:b1])) if e is not None and b1 > b0 else 0.0
+        head = float(np.median(e[b0:min(b1, b0 + k)])) if e is not None else 0.0   # level next to each end
+        tail = float(np.median(e[max(b0, b1 - k):b1])) if e is not None else 0.0
+        ratio = float(np.median(spread[b0:b1])) / typical if typical > 0 and b1 > b0 else 0.0
+        stretches.append({"b0": b0, "b1": b1, "start": idx[i], "stop": idx[i + 1], "level": lvl, "head": head,
+                          "tail": tail, "congested": ratio > p.congestion_spread_ratio, "ratio": ratio})
+    congestion = [(s["start"], s["stop"], s["level"]) for s in stretches if s["congested"]]
+    clean = [s for s in stretches if not s["congested"]]
+    for c in congestion:                       # level of a burst relative to the clean stretch before it
+        before = [s for s in clean if s["stop"] <= c[0]]
+        congestion[congestion.index(c)] = (c[0], c[1], c[2] - (before[-1]["level"] if before else 0.0))
+    splits, ambiguous = [], []
+    i = 0
+    while i + 1 < len(clean):
+        a, b = clean[i], clean[i + 1]
+        c = clean[i + 2] if i + 2 < len(clean) else None
+        jump = b["head"] - a["tail"]                     # levels compared next to the boundary
+        short = (b["b1"] - b["b0"]) <= 2 * k
+        same_ac = c is not None and abs(c["head"] - a["tail"]) < thr
+        if short and same_ac and abs(jump) >= thr and jump < 0:     # late-stamp burst: no clock change
+            clean.pop(i + 1)
+            continue
+        if abs(jump) >= thr:
+            if short and same_ac and jump > 0:
+                ambiguous.append({"start": b["start"], "stop": b["stop"], "level_ms": jump / NS_PER_MS,
+                                  "spread_ratio": b["ratio"]})
+            # split where the earlier stretch ends (a congested run in between goes with the earlier clock)
+            splits.append(b["start"])
+        i += 1
+    return sorted(set(s for s in splits if 0 < s < n)), congestion, ambiguous
+
+
+# ------------------------------------------------------------------------------------------- fits
+def _local_outliers(x: np.ndarray, y: np.ndarray, p: AlignParams) -> np.ndarray:
+    """Stamps far below (or latencies far above) a running median of the block minima of one segment."""
     n = len(x)
-    outlier = np.zeros(n, dtype=bool)
-    if n < p.min_samples:
-        # Too few messages for a drift: a constant offset at the lowest plausible delay.
-        return float(np.median(np.sort(y)[: max(1, n // 4)])), 0.0, outlier, "constant"
     block = max(2, min(p.block_size, n // 8))
-    xb, yb, _ = _block_minima(x, y, block)
-    a0, b0, sigma = _robust_line(xb, yb)
-    r = y - (a0 + b0 * x)
-    outlier = (r < -max(p.outlier_min_ms * NS_PER_MS, p.outlier_mad_k * sigma)) | \
-              (r > p.max_latency_ms * NS_PER_MS)
-    if (~outlier).sum() < 2:
-        return a0, b0, outlier, "constant"
-    a, b = envelope_line(x[~outlier], y[~outlier])
-    return a, b, outlier, "envelope"
+    xb, yb, _, _ = _block_stats(x, y, block)
+    if len(xb) < 3:
+        return y > np.min(y) + p.max_latency_ms * NS_PER_MS
+    ref_b = _running_median(yb, 9)
+    res = yb - ref_b
+    sigma = 1.4826 * float(np.median(np.abs(res - np.median(res))))
+    order = np.argsort(xb, kind="stable")
+    ref = np.interp(x, xb[order], ref_b[order])
+    r = y - ref
+    return (r < -max(p.outlier_min_ms * NS_PER_MS, p.outlier_mad_k * sigma)) | (r > p.max_latency_ms * NS_PER_MS)
+
+
+@dataclass
+class Piecewise:
+    """A piecewise-linear clock model in one segment: ``y ≈ a_i + b_i x`` for ``x`` in piece i."""
+
+    edges: np.ndarray               # K+1 piece edges in x (ns since the segment's first stamp)
+    a: np.ndarray
+    b: np.ndarray
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        i = np.clip(np.searchsorted(self.edges, x, side="right") - 1, 0, len(self.a) - 1)
+        return self.a[i] + self.b[i] * x
+
+
+def fit_piecewise(x: np.ndarray, y: np.ndarray, p: AlignParams) -> tuple[Piecewise, dict]:
+    """Lower-envelope fit with a drift that may vary: K equal pieces, K in {1, 2, 4, ...}.
+
+    Criterion (stated): BIC on the block minima, ``nb·ln(mean r²) + 2K·ln(nb)`` (r = block minimum minus the
+    model, two parameters per piece), pieces at least ``piece_min_s`` long and with ``min_samples``
+    messages. A constant drift wins unless the curvature shows above the noise of the block minima.
+    """
+    lo, hi = float(x.min()), float(x.max())
+    span_s = (hi - lo) / 1e9
+    kmax = int(max(1, min(p.max_pieces, span_s // max(p.piece_min_s, 1e-9))))
+    best = None
+    k = 1
+    while k <= kmax:
+        edges = np.linspace(lo, hi, k + 1)
+        edges[-1] = np.nextafter(hi, np.inf)
+        a, b = np.zeros(k), np.zeros(k)
+        ok = True
+        which = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, k - 1)
+        for i in range(k):
+            m = which == i
+            if m.sum() < p.min_samples:
+                ok = False
+                break
+            a[i], b[i] = envelope_line(x[m], y[m])
+        if not ok:
+            break
+        model = Piecewise(edges, a, b)
+        xb, yb, _, _ = _block_stats(x, y, max(2, min(p.block_size, len(x) // 8)))
+        r = yb - model(xb)
+        nb = max(len(r), 1)
+        bic = nb * np.log(float(np.mean(r * r)) + (1e-3 * NS_PER_MS) ** 2) + 2 * k * np.log(nb)
+        if best is None or bic < best[0]:
+            best = (bic, model)
+        k *= 2
+    if best is None:
+        a, b = envelope_line(x, y)
+        best = (0.0, Piecewise(np.array([lo, np.nextafter(hi, np.inf)]), np.array([a]), np.array([b])))
+    model = best[1]
+    return model, {"pieces": int(len(model.a)), "criterion": "BIC on block minima"}
+
+
+#: Quantile levels of the latency residuals used to fit exp-latency + Gaussian stamp noise (EMG).
+_EMG_Q = (0.02, 0.10, 0.40)
+
+
+def _emg_table():
+    from scipy import stats
+    s = np.r_[0.0, np.geomspace(0.005, 30.0, 400)]
+    q = np.array([stats.expon.ppf(_EMG_Q) if v == 0 else stats.exponnorm.ppf(_EMG_Q, 1.0 / v, scale=v) for v in s])
+    ratio = (q[:, 2] - q[:, 1]) / (q[:, 1] - q[:, 0])
+    ratio = np.minimum.accumulate(ratio)       # monotone (flat below s ≈ 0.01: not resolvable)
+    return s, q, ratio
+
+
+_EMG = None
+
+
+def stamp_noise(r: np.ndarray) -> dict[str, float]:
+    """Fit latency residuals ``r`` (ns) as ``μ + Exp(λ) - N(0, σ²)``: exponential link jitter above the
+    floor plus Gaussian noise on the stamps, from three quantiles (2 %, 10 %, 40 %: the spikes above do
+    not matter). Returns σ (stamp noise), λ (mean jitter) and μ (where the noise-free floor lies, relative
+    to the envelope; the envelope of noisy stamps sits on their lowest noise, below the floor)."""
+    global _EMG
+    if _EMG is None:
+        _EMG = _emg_table()
+    s_grid, q_unit, ratio = _EMG
+    if len(r) < 50:
+        return {"sigma_ns": float("nan"), "lambda_ns": float("nan"), "mu_ns": 0.0}
+    q = np.quantile(r, _EMG_Q)
+    if q[1] - q[0] <= 0:
+        return {"sigma_ns": 0.0, "lambda_ns": float(q[2] - q[0]), "mu_ns": 0.0}
+    rho = (q[2] - q[1]) / (q[1] - q[0])
+    # ratio decreases with s: find s with ratio(s) = rho
+    i = int(np.clip(np.searchsorted(-ratio, -rho), 1, len(s_grid) - 1))
+    r0, r1 = ratio[i - 1], ratio[i]
+    w = 0.0 if r0 == r1 else float(np.clip((r0 - rho) / (r0 - r1), 0.0, 1.0))
+    s = s_grid[i - 1] + w * (s_grid[i] - s_grid[i - 1])
+    qu = q_unit[i - 1] + w * (q_unit[i] - q_unit[i - 1])
+    lam = float((q[2] - q[0]) / (qu[2] - qu[0]))
+    mu = float(q[1] - lam * qu[1])
+    return {"sigma_ns": float(s * lam), "lambda_ns": lam, "mu_ns": mu}
+
+
+def _constant(y: np.ndarray) -> float:
+    """Too few messages for a drift: a constant offset at the lowest plausible delay."""
+    return float(np.median(np.sort(y)[: max(1, len(y) // 4)]))
 
 
 def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams | None = None,
               floor_ns: int = 0) -> ClockFit:
-    """Fit the clock of one channel from its (publish, log) stamp pairs, in arrival order."""
+    """Fit the clock of one channel from its (publish, log) stamp pairs, in arrival order.
+
+    Order: stamp-grid outliers (:func:`stamp_outliers`), change points of the block minima
+    (:func:`change_points`, :func:`classify_changes`), per segment a local outlier test and the piecewise
+    lower envelope (:func:`fit_piecewise`), then the stamp-noise fit of the pooled residuals
+    (:func:`stamp_noise`) shifts the envelope to the noise-free floor, and the p99 error bound follows
+    from the residuals (module docstring, "What it knows about its own error").
+    """
     p = params or AlignParams()
     ts = np.asarray(t_sensor_ns, dtype=np.int64)
     tl = np.asarray(t_log_ns, dtype=np.int64)
     n = len(ts)
     if n == 0:
-        return ClockFit(np.zeros(0, np.int64), np.zeros(0), np.zeros(0, bool), [], "none")
+        return ClockFit(np.zeros(0, np.int64), np.zeros(0), np.zeros(0, bool), [], "none", _empty_quality())
     if np.array_equal(ts, tl):
+        q = _empty_quality()
+        q["bound_p99_ms"] = 0.0
         return ClockFit(tl.copy(), np.zeros(n), np.zeros(n, bool), [{"start": 0, "stop": n, "offset_ns": 0,
-                        "drift_ppm": 0.0}], "none")
+                        "drift_ppm": 0.0}], "none", q)
     y_int = tl - ts
     y0 = int(y_int[0])
     yf = (y_int - y0).astype(np.float64)
-    bounds = [0, *detect_jumps((ts - ts[0]).astype(np.float64), yf, p), n]
-    t_hat = np.empty(n, dtype=np.int64)
-    lat = np.full(n, np.nan)
-    outlier = np.zeros(n, dtype=bool)
-    segments = []
-    methods = set()
+    xg = (ts - ts[0]).astype(np.float64)
+    bad_stamp, sigma_grid = stamp_outliers(ts, p)
+    gi = np.flatnonzero(~bad_stamp)
+    found, thr = change_points(xg[gi], yf[gi], p)
+    splits_g, cong_g, amb_g = classify_changes(found, thr, p, len(gi), found[0]["levels"] if found else None)
+    step_of = {int(f["index"]): f["step_ns"] for f in found}
+    splits = sorted({int(gi[s]) for s in splits_g})
+    congested = np.zeros(n, dtype=bool)
+    congestion = []
+    for a, b, level in cong_g:
+        lo, hi = int(gi[a]), int(gi[b]) if b < len(gi) else n
+        # a burst starts and ends inside a block: the neighbouring block on each side is partly congested
+        congested[max(lo - p.block_size, 0):min(hi + p.block_size, n)] = True
+        congestion.append({"start_ns": int(tl[lo]), "stop_ns": int(tl[hi - 1]), "messages": hi - lo,
+                           "extra_latency_ms": round(level / NS_PER_MS, 3)})
+    ambiguous = np.zeros(n)
+    amb_report = []
+    for a in amb_g:
+        lo, hi = int(gi[a["start"]]), int(gi[a["stop"]]) if a["stop"] < len(gi) else n
+        ambiguous[lo:hi] = abs(a["level_ms"])
+        amb_report.append({"start_ns": int(tl[lo]), "stop_ns": int(tl[hi - 1]), "level_ms": round(a["level_ms"], 3),
+                           "spread_ratio": round(a["spread_ratio"], 2)})
+    bounds = [0, *[s for s in splits if 0 < s < n], n]
+    env = np.zeros(n)
+    fitted = np.zeros(n, dtype=bool)
+    outlier = bad_stamp.copy()
+    constant_seg = np.zeros(n, dtype=bool)
+    segments, methods = [], set()
+    models = []
     for s, e in zip(bounds[:-1], bounds[1:]):
         xs0 = int(ts[s:e].min())
         x = (ts[s:e] - xs0).astype(np.float64)
         y = yf[s:e]
-        a, b, out, method = _fit_segment(x, y, p)
-        methods.add(method)
-        env = a + b * x
-        t_hat[s:e] = ts[s:e] + y0 + np.rint(env).astype(np.int64) - floor_ns
-        lat[s:e] = np.where(out, np.nan, y - env)
-        outlier[s:e] = out
-        segments.append({"start": int(s), "stop": int(e), "n": int(e - s), "outliers": int(out.sum()),
-                         "offset_ns": int(-(y0 + round(a) - floor_ns)),
-                         "drift_ppm": float(-b / (1.0 + b) * 1e6), "t_sensor0_ns": xs0, "method": method})
+        cand = ~bad_stamp[s:e] & ~congested[s:e]
+        if cand.sum() < p.min_samples:
+            c = _constant(y[cand] if cand.any() else y)
+            env[s:e] = c
+            constant_seg[s:e] = True
+            methods.add("constant")
+            models.append(None)
+            segments.append({"start": int(s), "stop": int(e), "n": int(e - s), "method": "constant",
+                             "offset_ns": int(-(y0 + round(c) - floor_ns)), "drift_ppm": 0.0, "t_sensor0_ns": xs0,
+                             "pieces": 1})
+            continue
+        ci = np.flatnonzero(cand)
+        local = _local_outliers(x[ci], y[ci], p)
+        outlier[s + ci[local]] = True
+        fi = ci[~local]
+        if len(fi) < 2:
+            fi = ci
+        model, info = fit_piecewise(x[fi], y[fi], p)
+        env[s:e] = model(x)
+        fitted[s + fi] = True
+        methods.add("envelope")
+        models.append(model)
+        span = max(float(x[fi].max() - x[fi].min()), 1.0)
+        b_mean = float(model(np.array([x[fi].max()]))[0] - model(np.array([x[fi].min()]))[0]) / span
+        a0, b0 = float(model.a[0]), float(model.b[0])
+        segments.append({"start": int(s), "stop": int(e), "n": int(e - s), "method": "envelope",
+                         "offset_ns": int(-(y0 + round(a0) - floor_ns)), "drift_ppm": float(-b_mean / (1.0 + b_mean) * 1e6),
+                         "t_sensor0_ns": xs0, "pieces": info["pieces"],
+                         "piece_drift_ppm": [round(float(-b / (1.0 + b) * 1e6), 3) for b in model.b]})
+        if s > 0 and s in step_of:
+            segments[-1]["step_ms"] = round(-step_of[s] / NS_PER_MS, 3)
+    r = yf - env
+    noise = stamp_noise(r[fitted])
+    mu = noise["mu_ns"] if np.isfinite(noise["sigma_ns"]) else 0.0
+    t_hat = ts + y0 + np.rint(env + mu).astype(np.int64) - floor_ns
+    lat = np.where(outlier, np.nan, r - mu)
     if outlier.any():
         # Salvage: a message whose stamps disagree keeps its FC stamp minus the typical latency.
         typical = np.nanmedian(lat) if np.isfinite(lat).any() else 0.0
-        t_hat[outlier] = tl[outlier] - floor_ns - int(round(typical))
+        t_hat[outlier] = tl[outlier] - floor_ns - int(round(y0 * 0 + typical))
+    quality = _quality(yf, env + mu, fitted, outlier, constant_seg, ambiguous, noise, sigma_grid, thr, p)
+    quality.update(congestion=congestion, ambiguous=amb_report,
+                   steps=[{"at_ns": int(tl[sg["start"]]), "size_ms": sg.get("step_ms")} for sg in segments[1:]],
+                   outliers_early=int((outlier & (r - mu > 0)).sum()), outliers_late=int((outlier & (r - mu <= 0)).sum()))
     method = "envelope" if "envelope" in methods else "constant"
-    return ClockFit(t_hat, lat, outlier, segments, method)
+    for sg in segments:
+        sg["outliers"] = int(outlier[sg["start"]:sg["stop"]].sum())
+        sg["mu_ns"] = float(mu)
+    return ClockFit(t_hat, lat, outlier, segments, method, quality)
+
+
+def _empty_quality() -> dict[str, Any]:
+    return {"bound_p99_ms": None, "stamp_noise_ms": None, "latency_jitter_ms": None, "stamp_grid_sigma_ms": None,
+            "step_threshold_ms": None, "misfit_p99_ms": None, "steps": [], "congestion": [], "ambiguous": [],
+            "outliers_early": 0, "outliers_late": 0}
+
+
+def _quality(y, model, fitted, outlier, constant_seg, ambiguous, noise, sigma_grid, thr, p) -> dict[str, Any]:
+    """The truth-free p99 error bound of one channel (see the module docstring)."""
+    r = y - model
+    rf = r[fitted]
+    sigma = noise["sigma_ns"] if np.isfinite(noise["sigma_ns"]) else 0.0
+    # misfit: how far the block minima of the residuals wander around their median (missed steps, drift
+    # curvature, envelope pinning); the noise-free floor should give a level line
+    fi = np.flatnonzero(fitted)
+    _, bm, _, _ = _block_stats(fi.astype(np.float64), rf, max(2, min(p.block_size, max(len(rf) // 8, 2))))
+    if len(bm) >= 5:
+        misfit = float(np.percentile(np.abs(bm - np.median(bm)), 99))
+    else:
+        misfit = float(np.percentile(rf, 50)) if len(rf) else 0.0
+    inlier_b = misfit + 2.576 * sigma
+    outlier_b = (float(np.percentile(rf, 99)) if len(rf) else 0.0) + misfit
+    const_b = float(np.percentile(np.abs(r[constant_seg] - np.median(r[constant_seg])), 99)) \
+        if constant_seg.any() else 0.0
+    b = np.full(len(y), inlier_b)
+    b[outlier] = outlier_b
+    b[constant_seg] = np.maximum(b[constant_seg], const_b + 2.576 * sigma)
+    b += ambiguous * NS_PER_MS
+    return {"bound_p99_ms": float(np.percentile(b, 99)) / NS_PER_MS,
+            "stamp_noise_ms": sigma / NS_PER_MS,
+            "latency_jitter_ms": noise["lambda_ns"] / NS_PER_MS if np.isfinite(noise["lambda_ns"]) else None,
+            "stamp_grid_sigma_ms": None if sigma_grid is None else sigma_grid / NS_PER_MS,
+            "step_threshold_ms": None if not np.isfinite(thr) else thr / NS_PER_MS,
+            "misfit_p99_ms": misfit / NS_PER_MS}
 
 
 # ------------------------------------------------------------------------------------------- streams
@@ -328,12 +634,25 @@ def align_stream(df: pd.DataFrame, stream: str, params: AlignParams | None = Non
         name = "/".join(str(k) for k in (key if isinstance(key, tuple) else (key,)))
         channels[name] = {"method": fit.method, "n": int(len(idx)), "jumps": fit.n_jumps,
                           "outliers": int(fit.outlier.sum()), "segments": fit.segments,
-                          **_percentiles(lat_ms)}
+                          **_percentiles(lat_ms), **fit.quality}
     lat = np.concatenate(all_lat) if all_lat else np.zeros(0)
+    ch = list(channels.values())
+    bounds = [c["bound_p99_ms"] for c in ch if c.get("bound_p99_ms") is not None]
     report = {"stream": stream, "latency_floor_ms": floor / NS_PER_MS, "channels": channels,
-              "n": int(len(out)), "jumps": int(sum(c["jumps"] for c in channels.values())),
-              "outliers": int(sum(c["outliers"] for c in channels.values())),
-              "method": sorted({c["method"] for c in channels.values()}), **_percentiles(lat)}
+              "n": int(len(out)), "jumps": int(sum(c["jumps"] for c in ch)),
+              "outliers": int(sum(c["outliers"] for c in ch)),
+              "outliers_early": int(sum(c.get("outliers_early", 0) for c in ch)),
+              "outliers_late": int(sum(c.get("outliers_late", 0) for c in ch)),
+              "congestion_bursts": int(sum(len(c.get("congestion", [])) for c in ch)),
+              "ambiguous": int(sum(len(c.get("ambiguous", [])) for c in ch)),
+              "stamp_noise_ms": max((c["stamp_noise_ms"] for c in ch if c.get("stamp_noise_ms") is not None),
+                                    default=None),
+              "step_threshold_ms": max((c["step_threshold_ms"] for c in ch if c.get("step_threshold_ms") is not None),
+                                       default=None),
+              "pieces_max": max((sg.get("pieces", 1) for c in ch for sg in c["segments"]), default=0),
+              "method": sorted({c["method"] for c in ch}), **_percentiles(lat),
+              "bound_p99_ms": max(bounds) if bounds else None}
+    report.update(stream_verdict(report, p))
     out["t_ns"] = out["t_ns"].astype(np.int64)
     sort_keys = ["session", *(["motor"] if "motor" in out.columns else []), "t_ns"]
     out = out.sort_values(sort_keys, kind="stable").reset_index(drop=True)
@@ -347,15 +666,181 @@ def _percentiles(lat_ms: np.ndarray) -> dict[str, float | None]:
             "residual_max_ms": float(lat_ms.max())}
 
 
-def apply_clock_model(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, channel_report: dict,
-                      floor_ns: int = 0) -> np.ndarray:
-    """Re-evaluate a channel's fitted model (from ``align_stream``'s report) on its messages in arrival
-    order: used by validation to compare with independent clocks without re-fitting."""
-    ts = np.asarray(t_sensor_ns, np.int64)
-    out = np.asarray(t_log_ns, np.int64).copy()
-    for seg in channel_report["segments"]:
-        s, e = seg["start"], seg["stop"]
-        beta = -seg["drift_ppm"] * 1e-6 / (1.0 + seg["drift_ppm"] * 1e-6)
-        x = (ts[s:e] - seg["t_sensor0_ns"]).astype(np.float64) if "t_sensor0_ns" in seg else 0.0
-        out[s:e] = ts[s:e] - seg["offset_ns"] + np.rint(beta * x).astype(np.int64)
+def stream_verdict(report: dict[str, Any], p: AlignParams) -> dict[str, Any]:
+    """``ok`` / ``degraded`` / ``failed`` against the ±``goal_ms`` goal, from the truth-free bound.
+
+    failed: bound > ``failed_ms`` (or no bound: nothing could be fitted); degraded: bound > ``goal_ms``,
+    or an up-down plateau that could be congestion or two clock steps, or a latency disagreement found
+    by cross-correlation (:func:`cross_check`); ok otherwise. Streams without a sender clock are ``ok``
+    with a bound of 0 (their only time is the logger's).
+    """
+    reasons = []
+    bound = report.get("bound_p99_ms")
+    extra = float(report.get("xcorr_disagreement_ms") or 0.0)
+    if bound is not None:
+        bound = float(bound) + extra
+    if bound is None:
+        verdict = "failed" if report.get("n") else "ok"
+        if report.get("n"):
+            reasons.append("no clock fit")
+    elif bound > p.failed_ms:
+        verdict = "failed"
+        reasons.append(f"p99 error bound {bound:.2f} ms > {p.failed_ms:g} ms")
+    elif bound > p.goal_ms:
+        verdict = "degraded"
+        reasons.append(f"p99 error bound {bound:.2f} ms > {p.goal_ms:g} ms")
+    else:
+        verdict = "ok"
+    if report.get("ambiguous") and verdict == "ok":
+        verdict = "degraded"
+        reasons.append(f"{report['ambiguous']} latency plateau(s): congestion or two clock steps")
+    if extra > 0 and verdict == "ok":
+        verdict = "degraded"
+    if extra > 0:
+        reasons.append(f"relative latency against {report.get('xcorr_partner')} disagrees with the declared "
+                       f"floors by {extra:.2f} ms")
+    return {"alignment_bound_p99_ms": bound, "verdict": verdict, "verdict_reasons": reasons}
+
+
+VERDICT_ORDER = ("ok", "degraded", "failed")
+
+
+def campaign_verdict(reports: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The campaign's verdict is its worst stream's (the file the label stage and ``haarn campaign list`` read)."""
+    per = {s: r.get("verdict", "ok") for s, r in sorted(reports.items())}
+    worst = max(per.values(), key=VERDICT_ORDER.index, default="ok")
+    return {"verdict": worst, "streams": per,
+            "bound_p99_ms": {s: r.get("alignment_bound_p99_ms") for s, r in sorted(reports.items())},
+            "reasons": {s: r.get("verdict_reasons", []) for s, r in sorted(reports.items()) if r.get("verdict_reasons")}}
+
+
+# ------------------------------------------------------------------------------------------- cross-checks
+#: Stream pairs that see one physical event, and how each becomes a comparable series (stream, value).
+#: The battery current is the sum of the ESC input currents (plus avionics); the barometric altitude
+#: follows the GPS altitude (through climbs and descents).
+CROSS_PAIRS = (("esc", "battery"), ("baro", "gps"))
+
+
+def _pair_series(df: pd.DataFrame, stream: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per session: (t_ns, value) of the quantity a cross-check compares (None if the columns are missing)."""
+    out = {}
+    good = ~df["clock_outlier"].to_numpy(bool) if "clock_outlier" in df.columns else np.ones(len(df), bool)
+    df = df[good]
+    for sess, part in df.groupby("session", sort=True):
+        if stream == "esc" and "current_a" in part.columns:
+            if "motor" in part.columns:
+                motors = [g.sort_values("t_ns", kind="stable") for _m, g in part.groupby("motor", sort=True)]
+                t = motors[0]["t_ns"].to_numpy(np.int64)
+                base = t[0]
+                v = np.zeros(len(t))
+                for g in motors:
+                    tg = g["t_ns"].to_numpy(np.int64)
+                    v += np.interp((t - base).astype(float), (tg - base).astype(float), g["current_a"].to_numpy(float))
+            else:
+                part = part.sort_values("t_ns", kind="stable")
+                t, v = part["t_ns"].to_numpy(np.int64), part["current_a"].to_numpy(float)
+        elif stream == "battery" and "current_a" in part.columns:
+            part = part.sort_values("t_ns", kind="stable")
+            t, v = part["t_ns"].to_numpy(np.int64), part["current_a"].to_numpy(float)
+        elif stream == "baro" and "pressure_pa" in part.columns:
+            part = part.sort_values("t_ns", kind="stable")
+            t = part["t_ns"].to_numpy(np.int64)
+            v = 44330.8 * (1.0 - (part["pressure_pa"].to_numpy(float) / 101325.0) ** 0.190263)   # ISA altitude
+        elif stream == "gps" and "alt_m" in part.columns:
+            part = part.sort_values("t_ns", kind="stable")
+            t, v = part["t_ns"].to_numpy(np.int64), part["alt_m"].to_numpy(float)
+        else:
+            continue
+        ok = np.isfinite(v)
+        if ok.sum() > 10:
+            out[str(sess)] = (t[ok], v[ok])
+    return out
+
+
+def relative_latency(a: dict, b: dict, p: AlignParams) -> dict[str, Any] | None:
+    """Relative latency ``e_B - e_A`` (ms) of two streams that see the same event, from their aligned times.
+
+    The increments of B (at its own samples) are correlated with the increments of A interpolated at B's
+    times shifted by τ (0.25 ms grid within ±``xcorr_max_lag_ms``); the peak (parabolic refinement) gives
+    τ* = e_A - e_B. The data are cut into ``xcorr_chunks`` pieces per session; the spread of their peaks
+    gives the standard error (SE). Interpolating A between its samples, and B's sampling of content above
+    its Nyquist frequency, bias the peak by a fixed amount that depends on the sampling phases (measured:
+    up to ~6 ms for a 10 Hz battery against 50 Hz ESC telemetry, 0 with both sampled at the same instants);
+    it is budgeted as ``xcorr_systematic_frac`` of the slower stream's sample interval. Criterion (stated):
+    a lag is a *disagreement with the declared floors* when ``|lag| > max(goal_ms, xcorr_min_sigma·SE +
+    systematic)``; otherwise the pair only bounds it (``resolution_ms``).
+    """
+    lags = np.arange(-p.xcorr_max_lag_ms, p.xcorr_max_lag_ms + 1e-9, 0.25) * NS_PER_MS
+    chunks = []
+    intervals = []
+    for sess in sorted(set(a) & set(b)):
+        ta, va = a[sess]
+        tb, vb = b[sess]
+        intervals += [float(np.median(np.diff(ta))), float(np.median(np.diff(tb)))]
+        base = int(min(ta[0], tb[0]))
+        xa, xb = (ta - base).astype(float), (tb - base).astype(float)
+        inside = (xb > xa[0] + lags[-1]) & (xb < xa[-1] - lags[-1])
+        xb, vb = xb[inside], vb[inside]
+        if len(xb) < 20:
+            continue
+        for piece in np.array_split(np.arange(len(xb)), max(1, p.xcorr_chunks)):
+            if len(piece) >= 10:
+                chunks.append((xa, va, xb[piece], vb[piece]))
+    if len(chunks) < 2:
+        return None
+
+    def curve(xa, va, xb, vb):
+        db = np.diff(vb)
+        db = db - db.mean()
+        out = np.empty(len(lags))
+        for i, tau in enumerate(lags):
+            da = np.diff(np.interp(xb + tau, xa, va))
+            da = da - da.mean()
+            out[i] = float(da @ db) / max(float(np.sqrt((da @ da) * (db @ db))), 1e-300)
+        return out
+
+    def peak(c):
+        i = int(np.argmax(c))
+        off = 0.0
+        if 0 < i < len(c) - 1:
+            den = c[i - 1] - 2 * c[i] + c[i + 1]
+            off = 0.5 * (c[i - 1] - c[i + 1]) / den if den < 0 else 0.0
+        return float((lags[i] + off * (lags[1] - lags[0])) / NS_PER_MS), float(c[i]), i in (0, len(c) - 1)
+
+    per_chunk = [curve(*c) for c in chunks]
+    tau, rho, at_edge = peak(np.mean(per_chunk, axis=0))
+    taus = np.array([peak(c)[0] for c in per_chunk])
+    k = len(taus)
+    se = float(1.2533 * 1.4826 * np.median(np.abs(taus - np.median(taus))) / np.sqrt(k)) if k > 2 else float("inf")
+    systematic = p.xcorr_systematic_frac * max(intervals) / NS_PER_MS
+    resolution = max(p.goal_ms, p.xcorr_min_sigma * se + systematic)
+    rel = -tau
+    return {"relative_latency_ms": round(rel, 3), "se_ms": round(se, 3), "systematic_ms": round(systematic, 3),
+            "resolution_ms": round(resolution, 3), "correlation": round(rho, 3), "chunks": k,
+            "disagreement": bool((not at_edge) and abs(rel) > resolution), "peak_at_search_edge": bool(at_edge)}
+
+
+def cross_check(aligned: dict[str, pd.DataFrame], reports: dict[str, dict], p: AlignParams) -> dict[str, Any]:
+    """Cross-correlate the stream pairs of :data:`CROSS_PAIRS` present in ``aligned`` and fold a latency
+    disagreement into both streams' reports (their bound grows by it, their verdict is at best degraded:
+    which of the two floors is wrong cannot be told). Returns ``{"A~B": result}``."""
+    out = {}
+    for sa, sb in CROSS_PAIRS:
+        if sa not in aligned or sb not in aligned or not len(aligned[sa]) or not len(aligned[sb]):
+            continue
+        res = relative_latency(_pair_series(aligned[sa], sa), _pair_series(aligned[sb], sb), p)
+        if res is None:
+            continue
+        res.update(streams=[sa, sb], declared_floor_ms={sa: p.floor_ns(sa) / NS_PER_MS, sb: p.floor_ns(sb) / NS_PER_MS})
+        out[f"{sa}~{sb}"] = res
+        for s, other in ((sa, sb), (sb, sa)):
+            r = reports.get(s)
+            if r is None:
+                continue
+            r.setdefault("cross_checks", {})[other] = res
+            if res["disagreement"]:
+                r["xcorr_disagreement_ms"] = max(float(r.get("xcorr_disagreement_ms") or 0.0),
+                                                 abs(res["relative_latency_ms"]))
+                r["xcorr_partner"] = other
+            r.update(stream_verdict(r, p))
     return out

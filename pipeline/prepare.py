@@ -3,7 +3,9 @@
 ``python -m pipeline.prepare --campaign ID`` reads ``data/interim/<id>/streams/*.parquet`` and writes
 ``data/interim/<id>/aligned.parquet`` (CONTRACTS §6) and ``data/interim/<id>/prepare/``:
 ``ledger.json`` (ticks: in = out + removed), ``ledger_streams.json`` (messages per stream, same identity),
-``alignment.json`` (clock fit per stream and channel) and ``quality.json`` (gaps, GPS gate, SOC range).
+``alignment.json`` (clock fit per stream and channel: error bound, steps, outliers, congestion, verdict),
+``alignment_verdict.json`` (the campaign's verdict ok/degraded/failed, read by the label stage and
+``haarn campaign list``) and ``quality.json`` (gaps, GPS gate, SOC range).
 
 Order, and why: timestamps are cleaned first (a duplicate or a corrupt stamp would distort the clock fit),
 then values (NaN rows, physical ranges), then each stream is put on the FC clock (``pipeline.align``),
@@ -22,7 +24,7 @@ import numpy as np
 import pandas as pd
 
 from . import atomicio
-from .align import AlignParams, align_stream
+from .align import AlignParams, align_stream, campaign_verdict, cross_check
 from .config import Paths, load_params
 from .filters import FilterParams, gps_gate, mark_soc_window, timestamp_filter, value_filter
 from .ledger import Ledger
@@ -81,11 +83,27 @@ def clean_and_align(streams: dict[str, pd.DataFrame], campaign: str, ap: AlignPa
             led.remove("duplicate_aligned_timestamp", int(dup.sum()))
             df = df[~dup].reset_index(drop=True)
         else:
-            rep = {"stream": name, "n": 0, "channels": {}, "jumps": 0, "outliers": 0}
+            rep = {"stream": name, "n": 0, "channels": {}, "jumps": 0, "outliers": 0, "verdict": "ok",
+                   "alignment_bound_p99_ms": None, "verdict_reasons": []}
             led.remove("duplicate_aligned_timestamp", 0)
         led.finish(len(df))
         aligned[name], ledgers[name], report[name] = df, led, rep
+    cross_check(aligned, report, ap)       # shared physical events: relative latency vs the declared floors
     return aligned, ledgers, report
+
+
+def alignment_verdict(alignment: dict[str, Any], ap: AlignParams, campaign: str) -> dict[str, Any]:
+    """``prepare/alignment_verdict.json``: the campaign's verdict (its worst stream's), per stream verdicts,
+    bounds and reasons, the cross-checks, and whether the label stage may label it (``labels_allowed``:
+    not when ``failed``, unless ``align.label_if_failed``)."""
+    v = campaign_verdict(alignment)
+    checks = {}
+    for r in alignment.values():
+        for other, res in (r.get("cross_checks") or {}).items():
+            checks["~".join(res["streams"])] = res
+    v.update(campaign=campaign, goal_ms=ap.goal_ms, failed_ms=ap.failed_ms, cross_checks=dict(sorted(checks.items())),
+             labels_allowed=bool(v["verdict"] != "failed" or ap.label_if_failed))
+    return v
 
 
 def build_aligned_frame(streams: dict[str, pd.DataFrame], campaign: str, rp: ResampleParams,
@@ -149,7 +167,8 @@ def prepare_campaign(streams: dict[str, pd.DataFrame], params: dict[str, Any], c
     aligned, stream_ledgers, alignment = clean_and_align(streams, campaign, ap, fp)
     frame, ledger, quality = build_aligned_frame(aligned, campaign, rp, fp, kind)
     return {"frame": frame, "ledger": ledger, "stream_ledgers": stream_ledgers, "alignment": alignment,
-            "quality": quality, "aligned_streams": aligned}
+            "quality": quality, "aligned_streams": aligned,
+            "alignment_verdict": alignment_verdict(alignment, ap, campaign)}
 
 
 def write_outputs(result: dict[str, Any], interim: Path) -> None:
@@ -159,6 +178,8 @@ def write_outputs(result: dict[str, Any], interim: Path) -> None:
     atomicio.write_json(out / "ledger_streams.json", {k: v.to_dict() for k, v in result["stream_ledgers"].items()})
     atomicio.write_json(out / "alignment.json", result["alignment"])
     atomicio.write_json(out / "quality.json", result["quality"])
+    if "alignment_verdict" in result:
+        atomicio.write_json(out / "alignment_verdict.json", result["alignment_verdict"])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -187,8 +208,12 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     write_outputs(result, paths.interim(args.campaign))
     led = result["ledger"]
+    v = result["alignment_verdict"]
     print(f"prepare {args.campaign}: {led.rows_in} ticks -> {led.rows_out} (removed {led.removed}); "
-          f"streams {', '.join(sorted(result['alignment']))}")
+          f"streams {', '.join(sorted(result['alignment']))}; alignment {v['verdict']}")
+    for stream, why in v["reasons"].items():
+        print(f"prepare {args.campaign}: alignment of {stream} {v['streams'][stream]}: {'; '.join(why)}",
+              file=sys.stderr)
     return 0
 
 

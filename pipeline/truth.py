@@ -48,6 +48,21 @@ def write_truth(folder: Path, meta: dict[str, Any], frame: pd.DataFrame) -> list
     return [atomicio.write_json(folder / TRUTH_JSON, meta), atomicio.write_parquet(folder / TRUTH_PARQUET, frame)]
 
 
+TRUTH_STAMPS = "stamps.parquet"
+
+
+def write_stamps(folder: Path, frame: pd.DataFrame) -> Path:
+    """``stamps.parquet``: ``session, stream, publish_ns, t_true_ns`` of messages whose clock was faulted."""
+    frame = frame.sort_values(["session", "stream", "publish_ns"], kind="stable").reset_index(drop=True)
+    return atomicio.write_parquet(Path(folder) / TRUTH_STAMPS, frame)
+
+
+def load_stamps(campaign_id: str, root: Path | None = None) -> pd.DataFrame | None:
+    """The true instants of faulted messages, or None when the campaign has no clock faults."""
+    p = truth_dir(campaign_id, root) / TRUTH_STAMPS
+    return pd.read_parquet(p) if p.is_file() else None
+
+
 def load_truth(campaign_id: str, root: Path | None = None) -> tuple[dict[str, Any], pd.DataFrame]:
     """Return ``(truth.json as dict, truth.parquet as DataFrame)`` of one campaign."""
     folder = truth_dir(campaign_id, root)

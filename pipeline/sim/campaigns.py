@@ -136,11 +136,14 @@ class FlightCampaign:
     current_limit_a: float = 80.0
     mission: tuple = ("hover", "climb", "hover", "descent", "transport", "gusts")
     segment_s: float = 12.0
+    clock_faults: dict = field(default_factory=dict)   # stream -> ClockFaults keys (pipeline/sim/clocks.py)
 
     def __post_init__(self):
         for key in ("name", "alt_m"):
             if key not in self.site:
                 raise ValueError(f"site needs {key!r} (got {dict(self.site)})")
+        from .clocks import faults_by_stream
+        faults_by_stream(self.clock_faults, DEFAULT_RATES_HZ)      # a misspelt fault key fails here
         if not 0.0 < self.soc_stop < min(self.soc_start) <= max(self.soc_start) <= 1.0:
             raise ValueError(f"need 0 < soc_stop < soc_start <= 1, got {self.soc_stop}, {self.soc_start}")
         if self.flights < 1:

@@ -21,6 +21,24 @@ and the FC logs it at ``log_time_k = max(t_k + L_k, log_time_{k-1})``: a FIFO li
     publish_time_k - log_time_k = offset_s + drift_s·1e-6·(t_k - t_ref) - L_k,
 
 which is what clock alignment (``pipeline/align.py``) estimates and what ``truth.json`` records.
+
+Clock faults (:class:`ClockFaults`, ``simulation.campaigns.<id>.clock_faults``, off unless configured; the
+default campaigns have none, so their files are unchanged). They act on the stamps and the link, not on the
+sampling schedule (the sample instants ``t_k`` stay as above), and are drawn from their own RNG:
+
+* ``steps_ms: [[t_s, size_ms], ...]``: the sender clock steps by ``size_ms`` at ``t_s`` after the session start;
+* ``resets_s: [t_s, ...]``: the sender clock restarts from its boot value (a step of minus the elapsed time);
+* ``stamp_noise_ms``: Gaussian noise on every publish stamp (a stamp taken in software after the sample);
+* ``drift_ramp_ppm``, ``drift_ramp_tau_s``: the oscillator warms up, its drift moves by
+  ``A·(1 - exp(-t/τ))`` (temperature-driven; the clock offset is its integral);
+* ``congestion_bursts``, ``congestion_s``, ``congestion_ms: [lo, hi]``: bursts during which every message
+  gets an extra ``U(lo, hi)`` latency (a congested bus: the floor is never reached inside a burst);
+* ``early_outliers``, ``late_outliers``, ``outlier_ms``: that many stamps ``outlier_ms`` early / late;
+* ``drop_frac``: that fraction of messages is lost (never logged);
+* ``latency_floor_ms``: the link's true floor, differing from the declared one (``align.latency_floor_ms``).
+
+With faults, the publish stamp is no longer the clock formula of the true instant, so the simulator records
+each faulted message's true instant (``data/truth/<id>/stamps.parquet``, read by validation only).
 """
 from __future__ import annotations
 
@@ -81,6 +99,67 @@ class ClockSpec:
         )
 
 
+@dataclass(frozen=True)
+class ClockFaults:
+    """Faults of one stream's clock and link (see the module docstring). All off by default."""
+
+    steps_ms: tuple = ()
+    resets_s: tuple = ()
+    stamp_noise_ms: float = 0.0
+    drift_ramp_ppm: float = 0.0
+    drift_ramp_tau_s: float = 120.0
+    congestion_bursts: int = 0
+    congestion_s: float = 10.0
+    congestion_ms: tuple = (2.0, 10.0)
+    early_outliers: int = 0
+    late_outliers: int = 0
+    outlier_ms: float = 30.0
+    drop_frac: float = 0.0
+    latency_floor_ms: float | None = None
+
+    @classmethod
+    def from_dict(cls, d: dict | None, where: str = "clock_faults") -> "ClockFaults":
+        d = dict(d or {})
+        reject_unknown_keys(d, cls, where)
+        kw = {}
+        for k, v in d.items():
+            if k == "steps_ms":
+                kw[k] = tuple((float(t), float(s)) for t, s in v)
+            elif k in ("resets_s", "congestion_ms"):
+                kw[k] = tuple(float(x) for x in v)
+            elif k in ("congestion_bursts", "early_outliers", "late_outliers"):
+                kw[k] = int(v)
+            else:
+                kw[k] = None if v is None else float(v)
+        f = cls(**kw)
+        if not 0.0 <= f.drop_frac < 0.95:
+            raise ValueError(f"{where}.drop_frac must be within 0..0.95, got {f.drop_frac}")
+        if f.stamp_noise_ms < 0:
+            raise ValueError(f"{where}.stamp_noise_ms must be >= 0, got {f.stamp_noise_ms}")
+        return f
+
+    @property
+    def active(self) -> bool:
+        return self != ClockFaults()
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def faults_by_stream(table: dict | None, streams) -> dict[str, ClockFaults]:
+    """``clock_faults`` of a campaign: ``{stream: {...}}`` (``all`` applies to every stream but commands)."""
+    table = dict(table or {})
+    unknown = sorted(set(table) - set(streams) - {"all"})
+    if unknown:
+        raise ValueError(f"clock_faults: unknown streams {unknown}; known: {sorted(streams)} or 'all'")
+    out = {}
+    for s in streams:
+        d = {**(table.get("all") or {} if s != "command" else {}), **(table.get(s) or {})}
+        if d:
+            out[s] = ClockFaults.from_dict(d, f"clock_faults.{s}")
+    return out
+
+
 #: The flight computer's own messages (commands): its clock, no drift, a tiny in-process latency.
 FC_CLOCK = ClockModel(offset_ns=0, drift_ppm=0.0, jitter_ns=0.0, latency_ns=50_000,
                       latency_jitter_ns=20_000.0)
@@ -103,7 +182,8 @@ def sensor_clock_ns(t_ns: np.ndarray, clock: ClockModel, t_ref_ns: int) -> np.nd
 
 
 def sample_instants(t_start_ns: int, t_end_ns: int, rate_hz: float, clock: ClockModel,
-                    rng: np.random.Generator) -> StampedSamples:
+                    rng: np.random.Generator, faults: ClockFaults | None = None,
+                    fault_rng: np.random.Generator | None = None) -> StampedSamples:
     """Sample a sensor at ``rate_hz`` of *its own* clock over FC times ``[t_start_ns, t_end_ns)``.
 
     The first tick falls a random fraction of a period after the start (sensors are not phase-locked).
@@ -123,9 +203,50 @@ def sample_instants(t_start_ns: int, t_end_ns: int, rate_hz: float, clock: Clock
     t_k = np.int64(t_start_ns) + np.sort(np.rint(t_rel).astype(np.int64), kind="stable")
     t_k = t_k[(t_k >= t_start_ns) & (t_k < t_end_ns)]
     publish = sensor_clock_ns(t_k, clock, t_start_ns)
+    if faults is not None and faults.active:
+        return _faulty(t_k, publish, t_start_ns, clock, rng, faults,
+                       fault_rng if fault_rng is not None else np.random.default_rng(0))
     log = t_k + transport_latency_ns(len(t_k), clock, rng)
     log = np.maximum.accumulate(log)                             # FIFO link: no overtaking
     return StampedSamples(t_true_ns=t_k, publish_time_ns=publish, log_time_ns=log)
+
+
+def _faulty(t_k: np.ndarray, publish: np.ndarray, t_start_ns: int, clock: ClockModel,
+            rng: np.random.Generator, f: ClockFaults, frng: np.random.Generator) -> StampedSamples:
+    """Apply :class:`ClockFaults` to the stamps and the link of one stream (module docstring)."""
+    n = len(t_k)
+    t_s = (t_k - np.int64(t_start_ns)).astype(np.float64) / NS_PER_S
+    pub = publish.astype(np.int64).copy()
+    if f.drift_ramp_ppm:
+        tau = max(f.drift_ramp_tau_s, 1e-3)
+        integral_s = t_s - tau * (1.0 - np.exp(-t_s / tau))
+        pub += np.rint(f.drift_ramp_ppm * 1e-6 * integral_s * NS_PER_S).astype(np.int64)
+    for t0, size in f.steps_ms:
+        pub[t_s >= t0] += int(round(size * 1e6))
+    for t0 in f.resets_s:
+        after = t_s >= t0
+        if after.any():
+            pub[after] -= int(pub[after][0] - t_start_ns) - int(round(frng.uniform(0.0, 1.0) * 1e9))
+    if f.stamp_noise_ms > 0:
+        pub += np.rint(frng.normal(0.0, f.stamp_noise_ms * 1e6, n)).astype(np.int64)
+    for count, sign in ((f.early_outliers, -1), (f.late_outliers, 1)):
+        if count > 0 and n:
+            idx = frng.choice(n, min(count, n), replace=False)
+            pub[idx] += sign * int(round(f.outlier_ms * 1e6))
+    link = clock if f.latency_floor_ms is None else ClockModel(**{**clock.to_dict(),
+                                                                  "latency_ns": int(round(f.latency_floor_ms * 1e6))})
+    lat = transport_latency_ns(n, link, rng)
+    if f.congestion_bursts > 0 and n:
+        span = float(t_s[-1]) if n else 0.0
+        lo, hi = float(f.congestion_ms[0]), float(f.congestion_ms[-1])
+        for start in np.sort(frng.uniform(0.0, max(span - f.congestion_s, 0.0), f.congestion_bursts)):
+            inside = (t_s >= start) & (t_s < start + f.congestion_s)
+            lat[inside] += np.rint(frng.uniform(lo, hi, int(inside.sum())) * 1e6).astype(np.int64)
+    log = np.maximum.accumulate(t_k + lat)
+    keep = np.ones(n, dtype=bool)
+    if f.drop_frac > 0 and n:
+        keep = frng.random(n) >= f.drop_frac
+    return StampedSamples(t_true_ns=t_k[keep], publish_time_ns=pub[keep], log_time_ns=log[keep])
 
 
 def transport_latency_ns(n: int, clock: ClockModel, rng: np.random.Generator) -> np.ndarray:

@@ -37,6 +37,7 @@ class FlightResult:
     truth: pd.DataFrame
     info: dict
     n_messages: int
+    stamps: pd.DataFrame | None = None      # true instants of messages with clock faults (validation only)
 
 
 def _trim(params: PlantParams, mass_kg: float, pitch_deg: float, rho: float, temp_c: float, v_bus: float):
@@ -153,8 +154,14 @@ def _interp(t_query_s: np.ndarray, t_s: np.ndarray, y: np.ndarray) -> np.ndarray
 
 
 def sense(sig: dict, spec: FlightCampaign, cfg: SimConfig, specs: dict, t0_ns: int,
-          rngs: dict[str, np.random.Generator], clocks: dict[str, C.ClockModel]) -> list[Channel]:
-    """Sample every stream on its own clock and build the MCAP channels."""
+          rngs: dict[str, np.random.Generator], clocks: dict[str, C.ClockModel],
+          faults: dict | None = None, fault_rngs: dict | None = None,
+          stamp_log: dict | None = None) -> list[Channel]:
+    """Sample every stream on its own clock and build the MCAP channels.
+
+    ``faults`` (stream -> :class:`.clocks.ClockFaults`) applies clock faults; the true instant of every
+    faulted message is then recorded in ``stamp_log`` (stream -> (publish_ns, t_true_ns))."""
+    faults = faults or {}
     t_s = sig["t_s"]
     t_end_ns = t0_ns + int(round((t_s[-1] + (t_s[1] - t_s[0])) * NS_PER_S))
     n_rot = sig["omega_rpm"].shape[1]
@@ -162,7 +169,11 @@ def sense(sig: dict, spec: FlightCampaign, cfg: SimConfig, specs: dict, t0_ns: i
     out: list[Channel] = []
 
     def stamps(stream):
-        st = C.sample_instants(t0_ns, t_end_ns, cfg.rates_hz[stream], clocks[stream], rngs[stream])
+        f = faults.get(stream)
+        st = C.sample_instants(t0_ns, t_end_ns, cfg.rates_hz[stream], clocks[stream], rngs[stream],
+                               f, (fault_rngs or {}).get(stream))
+        if f is not None and stamp_log is not None:
+            stamp_log[stream] = (st.publish_time_ns, st.t_true_ns)
         return st, (st.t_true_ns - t0_ns) / NS_PER_S
 
     st, tq = stamps("baro")
@@ -268,12 +279,20 @@ def simulate_flight(spec: FlightCampaign, index: int, cfg: SimConfig, params: Pl
     rngs = {s: np.random.default_rng(children[1 + i]) for i, s in enumerate(STREAMS)}
     clock_rng = np.random.default_rng(children[-1])
     clocks = {s: (C.FC_CLOCK if s == "command" else cfg.clocks.draw(clock_rng)) for s in STREAMS}
+    faults = C.faults_by_stream(getattr(spec, "clock_faults", None), STREAMS)
+    fault_rngs = {s: np.random.default_rng(c) for s, c in zip(STREAMS, seed_seq.spawn(len(STREAMS)))} \
+        if faults else None
+    stamp_log: dict = {}
     sig = fly(spec, cfg, params, dyn_rng)
-    channels = sense(sig, spec, cfg, specs, t0_ns, rngs, clocks)
+    channels = sense(sig, spec, cfg, specs, t0_ns, rngs, clocks, faults, fault_rngs, stamp_log)
     session = f"flight_{index:03d}"
     truth = truth_frame(sig, t0_ns, max(1, int(round(cfg.sim_rate_hz / cfg.truth_rate_hz))))
     truth.insert(1, "session", session)
     info = dict(sig["meta"])
     info.update(t0_ns=int(t0_ns), clocks={s: {**c.to_dict(), "t_ref_ns": int(t0_ns)} for s, c in clocks.items()},
                 n_sim_steps=len(sig["t_s"]))
-    return FlightResult(session, channels, truth, info, sum(ch.n for ch in channels))
+    if faults:
+        info["clock_faults"] = {s: f.to_dict() for s, f in faults.items()}
+    stamps = pd.concat([pd.DataFrame({"session": session, "stream": s, "publish_ns": pub, "t_true_ns": tt})
+                        for s, (pub, tt) in sorted(stamp_log.items())], ignore_index=True) if stamp_log else None
+    return FlightResult(session, channels, truth, info, sum(ch.n for ch in channels), stamps)

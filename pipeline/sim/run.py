@@ -52,6 +52,7 @@ def _flight_unit(args) -> dict[str, Any]:
     writers.write_mcap(path, res.channels, metadata={"campaign": cid, "session": res.session,
                                                      "generator": "haarn simulator"})
     return {"session": res.session, "truth": res.truth, "info": res.info, "messages": res.n_messages,
+            "stamps": res.stamps,
             "files": [path.name], "duration_s": res.info["duration_s"]}
 
 
@@ -151,6 +152,9 @@ def _finish_campaign(cid: str, spec, cfg: SimConfig, plant: PlantParams, root: P
             "truth_rate_hz": cfg.truth_rate_hz if spec.kind == "flight" else spec.rate_hz,
             "sessions": sessions}
     truth_store.write_truth(root / "data" / "truth" / cid, meta, truth)
+    stamps = [r["stamps"] for r in results if r.get("stamps") is not None]
+    if stamps:                  # clock faults: the true instant of each faulted message (issue 14)
+        truth_store.write_stamps(root / "data" / "truth" / cid, pd.concat(stamps, ignore_index=True))
     return {"kind": spec.kind, "files": len(files), "sessions": len(sessions),
             "mcap_messages": mcap_messages, "csv_rows": csv_rows, "messages": mcap_messages + csv_rows,
             "duration_s": round(float(sum(durations)), 3),
