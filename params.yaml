@@ -64,9 +64,9 @@ simulation:
       site: {name: Qinling-3000, alt_m: 3000.0, lat_deg: 33.96, lon_deg: 107.77}
       mass_kg: 40.0
       flights: 1
-      soc_start: [0.74, 0.76]
-      soc_stop: 0.66
-      max_duration_s: 240.0
+      soc_start: [0.90, 0.92]
+      soc_stop: 0.55
+      max_duration_s: 180.0
       clock_faults:
         baro: {steps_ms: [[60, 2.0], [150, -1.0]], drift_ramp_ppm: 20.0}
         gps: {drop_frac: 0.3, resets_s: [120]}

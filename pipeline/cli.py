@@ -295,9 +295,16 @@ def campaign_status(root: Path, name: str, entry: dict[str, Any]) -> dict[str, A
         done["labeled"] = False  # an empty output written to keep DVC happy is not a labeled campaign
     lacks = _declared_lacks(raw, entry.get("kind", "flight")) if done["raw"] else [
         "not simulated yet (run dvc repro)" if reg.is_simulated(entry) else f"{entry.get('raw')}/campaign.yaml missing"]
+    alignment = None                 # issue 14: prepare's truth-free clock-alignment verdict
+    vfile = interim / "prepare" / "alignment_verdict.json"
+    if vfile.is_file():
+        try:
+            alignment = json.loads(vfile.read_text()).get("verdict")
+        except (OSError, ValueError):
+            alignment = None
     return {"id": name, "kind": entry.get("kind", "?"), "raw": entry.get("raw", "?"),
             "source": "sim" if reg.is_simulated(entry) else "real", "done": done, "skipped": skipped,
-            "lacks": lacks}
+            "lacks": lacks, "alignment": alignment}
 
 
 def _declared_lacks(folder: Path, kind: str) -> list[str]:
@@ -343,6 +350,8 @@ def cmd_list(args: argparse.Namespace) -> int:
         status = " ".join(("✓" if r["done"][s] else "·") + s for s in stages)
         missing = "; ".join(r["lacks"]) or "-"
         print(f"{r['id']:<28} {r['kind']:<8} {r['source']:<6} {status:<42} {missing}")
+        if r.get("alignment") and r["alignment"] != "ok":
+            print(f"{'':<28} {'':<8} {'':<6} clock alignment {r['alignment']} (prepare/alignment_verdict.json)")
         for stage, why in r["skipped"].items():
             print(f"{'':<28} {'':<8} {'':<6} skipped by {stage}: {why}")
     print(f"\n{len(rows)} campaign(s). ✓ = output present (run `dvc repro` to update), raw path: "

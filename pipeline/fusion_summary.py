@@ -2,8 +2,10 @@
 ``reports/metrics/fusion.json`` = ``{"overall": {...}, "campaigns": {"<id>": {...}}}``.
 
 Per campaign: ``alignment_p99_ms`` (stream -> ms, against the simulator's clocks; null without truth),
+``alignment_bound_p99_ms`` (stream -> ms, the truth-free bound of ``pipeline.align``; it must be >= the
+former), ``alignment_verdict`` (ok / degraded / failed),
 ``rmse_fused_m``, ``rmse_gps_m``, ``rmse_baro_m`` (against truth, same ticks) and the fusion counts.
-Overall: ``alignment_p99_ms`` = the worst campaign per stream; RMSEs pooled over campaigns (root of the
+Overall: ``alignment_p99_ms`` and ``alignment_bound_p99_ms`` = the worst campaign per stream; RMSEs pooled over campaigns (root of the
 tick-weighted mean square); ``rmse_reduction_vs_gps_pct`` from the pooled RMSEs; ``fused_beats_both``
 true only if it holds in every campaign that has GPS and truth.
 """
@@ -16,7 +18,7 @@ from typing import Any
 from . import atomicio
 from .config import Paths, load_params
 
-KEYS = ("alignment_p99_ms", "rmse_fused_m", "rmse_gps_m", "rmse_baro_m", "rmse_reduction_vs_gps_pct",
+KEYS = ("alignment_p99_ms", "alignment_bound_p99_ms", "alignment_verdict", "rmse_fused_m", "rmse_gps_m", "rmse_baro_m", "rmse_reduction_vs_gps_pct",
         "fused_beats_both", "rmse_ticks", "alignment_residual_p99_ms", "gps_gated_ticks", "gps_used_ticks",
         "gps_ok_ticks", "ticks", "filter_restarts", "truth_available")
 
@@ -38,8 +40,15 @@ def summarise(per_campaign: dict[str, dict[str, Any]]) -> dict[str, Any]:
         for s, v in (m.get("alignment_p99_ms") or {}).items():
             if v is not None:
                 worst[s] = max(worst.get(s, 0.0), float(v))
+    bound: dict[str, float] = {}
+    for m in campaigns.values():
+        for s, v in (m.get("alignment_bound_p99_ms") or {}).items():
+            if v is not None:
+                bound[s] = max(bound.get(s, 0.0), float(v))
     with_gps = {c: m for c, m in campaigns.items() if m.get("rmse_gps_m") is not None}
     overall = {"alignment_p99_ms": dict(sorted(worst.items())),
+               "alignment_bound_p99_ms": dict(sorted(bound.items())),
+               "alignment_verdicts": {c: m.get("alignment_verdict") for c, m in campaigns.items()},
                "rmse_fused_m": _pooled(with_gps, "rmse_fused_m"),
                "rmse_gps_m": _pooled(with_gps, "rmse_gps_m"),
                "rmse_baro_m": _pooled(with_gps, "rmse_baro_m"),

@@ -679,6 +679,14 @@ def run_stage(campaign: str, root: Path | None = None) -> dict:
         if esc:
             missing.append(f"no ESC stream ({'/'.join(esc)} without values)")
         skip = f"{src}: " + "; ".join(missing) if missing else None
+        # issue 14: a campaign whose clock alignment failed is not labeled unless params allow it
+        verdict_file = paths.interim(campaign) / "prepare" / "alignment_verdict.json"
+        if skip is None and verdict_file.is_file():
+            v = json.loads(verdict_file.read_text(encoding="utf-8"))
+            if not v.get("labels_allowed", True):
+                bad = [s for s, x in (v.get("streams") or {}).items() if x == "failed"]
+                skip = (f"{verdict_file}: clock alignment verdict failed (streams {', '.join(bad)}); "
+                        "set align.label_if_failed: true to label it anyway")
     t0 = time.perf_counter()
     if skip:
         ledger.start(len(df))

@@ -8,7 +8,8 @@ alone and barometer alone (the paper reports -68 % RMSE against GPS alone, §5).
 
 Validation definitions (simulated campaigns only, truth read through ``pipeline.truth``):
 
-* alignment error of a message = aligned time t̂ - true sample instant, with the true instant recovered
+* alignment error of a message = aligned time t̂ - true sample instant, with the true instant looked up in
+  ``stamps.parquet`` for messages whose clock the simulator faulted, else recovered
   exactly from its ``publish_time`` by inverting the simulator's clock ``c(t) = t + offset + drift·1e-6·(t -
   t_ref)``; ``alignment_p99_ms`` = p99 of |error| per stream.
 * RMSE against the true altitude interpolated at each tick, over the ticks where fused, GPS, barometer and
@@ -94,9 +95,19 @@ def true_sample_time_ns(publish_ns: np.ndarray, clock: dict[str, Any]) -> np.nda
     return t_ref + np.rint(u / (1.0 + d)).astype(np.int64)
 
 
-def alignment_errors_ms(aligned_streams: dict[str, pd.DataFrame], meta: dict[str, Any]) -> dict[str, dict]:
-    """Per stream: p50/p99/max of |t̂ - t_true| in ms over all messages of all sessions."""
+def alignment_errors_ms(aligned_streams: dict[str, pd.DataFrame], meta: dict[str, Any],
+                        stamps: pd.DataFrame | None = None) -> dict[str, dict]:
+    """Per stream: p50/p99/max of |t̂ - t_true| in ms over all messages of all sessions.
+
+    ``stamps`` (``data/truth/<id>/stamps.parquet``: session, stream, publish_ns, t_true_ns) gives the true
+    instant of messages whose clock the simulator faulted (their stamps no longer follow the clock formula)."""
     sessions = meta.get("sessions", {})
+    faulted = {}
+    if stamps is not None and len(stamps):
+        for (sess, stream), g in stamps.groupby(["session", "stream"], sort=True):
+            g = g.drop_duplicates("publish_ns")
+            faulted[(str(sess), str(stream))] = pd.Series(g["t_true_ns"].to_numpy(np.int64),
+                                                          index=g["publish_ns"].to_numpy(np.int64))
     out = {}
     for name, df in sorted(aligned_streams.items()):
         errs = []
@@ -104,7 +115,14 @@ def alignment_errors_ms(aligned_streams: dict[str, pd.DataFrame], meta: dict[str
             clock = (sessions.get(str(sess), {}).get("clocks", {}) or {}).get(name)
             if clock is None:
                 continue
-            t_true = true_sample_time_ns(part["t_sensor_ns"].to_numpy(np.int64), clock)
+            pub = part["t_sensor_ns"].to_numpy(np.int64)
+            table = faulted.get((str(sess), name))
+            if table is not None:
+                t_true = table.reindex(pub).to_numpy()
+                ok = np.isfinite(t_true.astype(float))
+                errs.append((part["t_ns"].to_numpy(np.int64)[ok] - t_true[ok].astype(np.int64)) / 1e6)
+                continue
+            t_true = true_sample_time_ns(pub, clock)
             errs.append((part["t_ns"].to_numpy(np.int64) - t_true) / 1e6)
         if errs:
             e = np.abs(np.concatenate(errs))
@@ -205,15 +223,28 @@ def build_markdown(cid: str, metrics: dict, prepare: dict, figures: list[str]) -
     al = prepare.get("alignment") or {}
     if al:
         err = metrics.get("alignment_error") or {}
+        verdict = prepare.get("alignment_verdict") or {}
         L += ["## Clock alignment", "",
-              "Residual = estimated latency above the declared floor (ms). Error = aligned time − true sample "
-              "time (simulated campaigns).", "",
-              "| stream | method | floor ms | jumps | outliers | residual p50 | residual p99 | error p99 ms |",
-              "|---|---|---|---|---|---|---|---|"]
+              f"Campaign verdict: **{verdict.get('verdict', '—')}** (goal ±{_fmt(verdict.get('goal_ms'), 1)} ms). "
+              "Bound = truth-free p99 error bound from the residuals (pipeline/align.py). Residual = estimated "
+              "latency above the declared floor (ms). Error = aligned time − true sample time (simulated "
+              "campaigns only; it must stay below the bound).", "",
+              "| stream | verdict | bound p99 ms | error p99 ms | floor ms | steps | outliers early/late | "
+              "congestion | stamp noise ms | pieces | residual p99 |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
         for s, r in sorted(al.items()):
-            L.append(f"| {s} | {','.join(r.get('method', []))} | {_fmt(r.get('latency_floor_ms'), 2)} | "
-                     f"{r.get('jumps', 0)} | {r.get('outliers', 0)} | {_fmt(r.get('residual_p50_ms'))} | "
-                     f"{_fmt(r.get('residual_p99_ms'))} | {_fmt((err.get(s) or {}).get('p99_ms'), 4)} |")
+            L.append(f"| {s} | {r.get('verdict', '—')} | {_fmt(r.get('alignment_bound_p99_ms'))} | "
+                     f"{_fmt((err.get(s) or {}).get('p99_ms'), 4)} | {_fmt(r.get('latency_floor_ms'), 2)} | "
+                     f"{r.get('jumps', 0)} | {r.get('outliers_early', 0)}/{r.get('outliers_late', 0)} | "
+                     f"{r.get('congestion_bursts', 0)} | {_fmt(r.get('stamp_noise_ms'))} | {r.get('pieces_max', '—')} | "
+                     f"{_fmt(r.get('residual_p99_ms'))} |")
+        L.append("")
+        for s, why in (verdict.get("reasons") or {}).items():
+            L.append(f"- {s}: {'; '.join(why)}")
+        for pair, c in (verdict.get("cross_checks") or {}).items():
+            L.append(f"- cross-check {pair}: relative latency {_fmt(c.get('relative_latency_ms'), 2)} ms "
+                     f"(resolution ±{_fmt(c.get('resolution_ms'), 1)} ms, correlation {_fmt(c.get('correlation'), 2)})"
+                     f"{' — disagrees with the declared floors' if c.get('disagreement') else ''}")
         L.append("")
     q = prepare.get("quality") or {}
     if q:
@@ -252,7 +283,8 @@ def write_report(cid: str, fused: pd.DataFrame, counts: dict, params: dict, path
     interim = paths.interim(cid)
     prepare = {}
     for key, fname in (("ledger", "ledger.json"), ("ledger_streams", "ledger_streams.json"),
-                       ("alignment", "alignment.json"), ("quality", "quality.json")):
+                       ("alignment", "alignment.json"), ("quality", "quality.json"),
+                       ("alignment_verdict", "alignment_verdict.json")):
         f = interim / "prepare" / fname
         if f.is_file():
             prepare[key] = json.loads(f.read_text(encoding="utf-8"))
@@ -263,6 +295,9 @@ def write_report(cid: str, fused: pd.DataFrame, counts: dict, params: dict, path
     metrics["alignment_residual_p99_ms"] = {s: r.get("residual_p99_ms") for s, r in
                                             (prepare.get("alignment") or {}).items()}
     metrics["alignment_p99_ms"] = {s: None for s in metrics["alignment_residual_p99_ms"]}
+    metrics["alignment_bound_p99_ms"] = {s: r.get("alignment_bound_p99_ms") for s, r in
+                                         (prepare.get("alignment") or {}).items()}
+    metrics["alignment_verdict"] = (prepare.get("alignment_verdict") or {}).get("verdict")
     truth_alt = None
     try:
         from . import truth as truth_mod  # validation path only
@@ -276,7 +311,7 @@ def write_report(cid: str, fused: pd.DataFrame, counts: dict, params: dict, path
         streams_dir = interim / "streams"
         if streams_dir.is_dir():
             aligned, _, _ = clean_and_align(load_streams(streams_dir), cid, ap, filt)
-            err = alignment_errors_ms(aligned, meta)
+            err = alignment_errors_ms(aligned, meta, truth_mod.load_stamps(cid, paths.root))
             metrics["alignment_error"] = err
             metrics["alignment_p99_ms"] = {s: err[s]["p99_ms"] for s in err}
         truth_alt = truth_altitude_at_ticks(fused, truth_frame)
