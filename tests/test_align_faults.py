@@ -1,0 +1,124 @@
+"""Fault matrix of the clock alignment (issue 14): every injected clock fault, alone and combined, is either
+aligned to p99 <= 1 ms against the simulator's true instants or flagged degraded/failed by the truth-free
+verdict; a clean stream is never flagged. The aligner is always given the *declared* floor (3 ms), which in
+the floor cases differs from the simulated one."""
+import json
+
+import numpy as np
+import pytest
+
+from pipeline.align import AlignParams, fit_clock, relative_latency, stream_verdict
+from pipeline.sim.clocks import ClockFaults, ClockSpec, sample_instants
+
+NS = 1_000_000_000
+DECLARED_FLOOR_NS = 3_000_000
+SPEC = ClockSpec(offset_ms=40, drift_ppm=40, jitter_us=200, latency_ms=3, latency_jitter_ms=1.5, spike_prob=0.003,
+                 spike_ms=30)
+CASES = {
+    "clean": {},
+    "step_1ms": {"steps_ms": [[100, 1.0]]},
+    "step_2ms": {"steps_ms": [[100, 2.0]]},
+    "step_-4ms": {"steps_ms": [[120, -4.0]]},
+    "step_5ms": {"steps_ms": [[60, 5.0]]},
+    "reset": {"resets_s": [150]},
+    "noise_0.1ms": {"stamp_noise_ms": 0.1},
+    "noise_0.5ms": {"stamp_noise_ms": 0.5},
+    "noise_2ms": {"stamp_noise_ms": 2.0},
+    "drift_ramp_20ppm": {"drift_ramp_ppm": 20.0, "drift_ramp_tau_s": 120.0},
+    "drift_ramp_-40ppm": {"drift_ramp_ppm": -40.0, "drift_ramp_tau_s": 200.0},
+    "congestion": {"congestion_bursts": 3, "congestion_s": 10.0},
+    "early_30ms": {"early_outliers": 100},
+    "late_30ms": {"late_outliers": 100},
+    "drop_50pct": {"drop_frac": 0.5},
+    "drop_90pct": {"drop_frac": 0.9},
+    "combined": {"steps_ms": [[100, 2.0]], "stamp_noise_ms": 0.1, "drift_ramp_ppm": 20.0, "congestion_bursts": 2,
+                 "early_outliers": 50, "late_outliers": 50, "drop_frac": 0.2},
+    "combined_noisy": {"steps_ms": [[80, 3.0]], "stamp_noise_ms": 0.5, "congestion_bursts": 2, "early_outliers": 50},
+}
+
+
+def _run(faults: dict, seed: int, rate: float = 50.0, dur_s: float = 300.0):
+    rng = np.random.default_rng(seed)
+    clock = SPEC.draw(rng)
+    s = sample_instants(0, int(dur_s * NS), rate, clock, rng, ClockFaults.from_dict(faults),
+                        np.random.default_rng(1000 + seed))
+    p = AlignParams()
+    fit = fit_clock(s.publish_time_ns, s.log_time_ns, p, floor_ns=DECLARED_FLOOR_NS)
+    true_p99 = float(np.percentile(np.abs(fit.t_hat_ns - s.t_true_ns) / 1e6, 99))
+    v = stream_verdict({"bound_p99_ms": fit.quality["bound_p99_ms"], "n": len(s.t_true_ns),
+                        "ambiguous": len(fit.quality["ambiguous"])}, p)
+    return fit, true_p99, v
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+@pytest.mark.parametrize("rate,seed", [(50.0, 0), (50.0, 1), (10.0, 2)])
+def test_no_fault_is_silently_wrong(case, rate, seed):
+    fit, true_p99, v = _run(CASES[case], seed, rate, 300.0 if rate == 50.0 else 600.0)
+    silent = v["verdict"] == "ok" and true_p99 > 1.0
+    assert not silent, f"{case}: verdict ok but true p99 {true_p99:.3f} ms (bound {v['alignment_bound_p99_ms']:.3f})"
+    if v["verdict"] == "ok":                           # an ok bound is an upper bound of the true error
+        assert v["alignment_bound_p99_ms"] >= true_p99
+    if case == "clean":
+        assert v["verdict"] == "ok" and v["alignment_bound_p99_ms"] <= 1.0
+
+
+def test_detections_are_reported():
+    fit, _, _ = _run(CASES["step_1ms"], 0)
+    assert fit.n_jumps == 1 and fit.quality["steps"][0]["size_ms"] == pytest.approx(1.0, abs=0.15)
+    assert fit.quality["step_threshold_ms"] == pytest.approx(0.5)          # the stated detection limit
+    fit, _, _ = _run(CASES["early_30ms"], 0)
+    assert fit.quality["outliers_early"] >= 60                           # early stamps caught (two-sided)
+    fit, _, _ = _run(CASES["late_30ms"], 0)
+    assert fit.quality["outliers_late"] >= 95
+    fit, _, _ = _run(CASES["congestion"], 1)
+    assert fit.quality["congestion"] and fit.n_jumps == 0
+    fit, _, v = _run(CASES["noise_0.5ms"], 0)
+    assert fit.quality["stamp_noise_ms"] == pytest.approx(0.5, rel=0.3) and v["verdict"] == "degraded"
+    _, _, v = _run(CASES["noise_2ms"], 0)
+    assert v["verdict"] == "failed"
+    fit, _, _ = _run(CASES["drift_ramp_20ppm"], 0)
+    assert max(sg["pieces"] for sg in fit.segments) > 1                  # the drift was allowed to vary
+
+
+def _pair(floor_b_ms: float, seed: int = 3, dur_s: float = 600.0):
+    """A 50 Hz stream A and a 10 Hz stream B that see one signal (ESC and battery current), each on its own
+    faulty-free clock; B's link floor is ``floor_b_ms`` while 3 ms is declared for both."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0, dur_s, 0.01)
+    sig = np.cumsum(rng.normal(0, 1.0, len(t)))
+    sig = np.convolve(sig, np.ones(5) / 5, mode="same") + 5.0 * np.sin(2 * np.pi * t / 7.0)
+    p = AlignParams()
+    out = []
+    for rate, faults in ((50.0, {}), (10.0, {"latency_floor_ms": floor_b_ms})):
+        c = SPEC.draw(rng)
+        s = sample_instants(0, int(dur_s * NS), rate, c, rng, ClockFaults.from_dict(faults),
+                            np.random.default_rng(seed + 7))
+        fit = fit_clock(s.publish_time_ns, s.log_time_ns, p, floor_ns=DECLARED_FLOOR_NS)
+        v = np.interp(s.t_true_ns / NS, t, sig) + rng.normal(0, 0.3, len(s.t_true_ns))
+        out.append({"f": (fit.t_hat_ns, v)})
+    return relative_latency(out[0], out[1], p)
+
+
+def test_cross_check_finds_a_wrong_floor_and_not_a_right_one():
+    right = _pair(3.0)
+    assert not right["disagreement"] and abs(right["relative_latency_ms"]) < right["resolution_ms"]
+    wrong = _pair(28.0)                        # 25 ms above the declared floor
+    assert wrong["disagreement"]
+    assert wrong["relative_latency_ms"] == pytest.approx(25.0, abs=wrong["resolution_ms"])
+    assert wrong["resolution_ms"] < 25.0
+
+
+def test_verdict_file_gates_labels_and_shows_in_campaign_list(tmp_path):
+    from pipeline.cli import campaign_status
+    from pipeline.prepare import alignment_verdict
+
+    reports = {"baro": {"verdict": "ok", "alignment_bound_p99_ms": 0.3},
+               "esc": {"verdict": "failed", "alignment_bound_p99_ms": 5.0, "verdict_reasons": ["bound"]}}
+    v = alignment_verdict(reports, AlignParams(), "x")
+    assert v["verdict"] == "failed" and v["labels_allowed"] is False
+    assert alignment_verdict(reports, AlignParams(label_if_failed=True), "x")["labels_allowed"] is True
+    folder = tmp_path / "data" / "interim" / "x" / "prepare"
+    folder.mkdir(parents=True)
+    (folder / "alignment_verdict.json").write_text(json.dumps(v))
+    row = campaign_status(tmp_path, "x", {"kind": "flight", "raw": "data/raw/x"})
+    assert row["alignment"] == "failed"
