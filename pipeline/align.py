@@ -69,6 +69,7 @@ class AlignParams:
     piece_min_s: float = 30.0         # shortest piece of the piecewise-linear drift
     max_pieces: int = 8
     congestion_spread_ratio: float = 1.5
+    noise_min_ms: float = 0.05        # stamp noise below this is not resolved: the envelope is not shifted
     goal_ms: float = 1.0              # verdict: bound <= goal ok, <= failed_ms degraded, above failed
     failed_ms: float = 3.0
     xcorr_max_lag_ms: float = 40.0
@@ -185,16 +186,20 @@ def stamp_outliers(ts: np.ndarray, p: AlignParams) -> tuple[np.ndarray, float | 
     return np.abs(dev) > thr, sigma
 
 
-def _block_stats(x: np.ndarray, y: np.ndarray, block: int):
-    """Per block of ``block`` consecutive messages: x and y at the minimum of y, and the spread q75-q25."""
+def _block_stats(x: np.ndarray, y: np.ndarray, block: int, spread: bool = False):
+    """Per block of ``block`` consecutive messages: x and y at the minimum of y, and (``spread``) q75-q25."""
     n = len(y)
     nb = n // block
     if nb == 0:
         return x[:0], y[:0], np.zeros(0), np.zeros(0, dtype=np.int64)
     yb = y[: nb * block].reshape(nb, block)
     arg = yb.argmin(axis=1) + np.arange(nb) * block
-    q = np.percentile(yb, [25, 75], axis=1)
-    return x[arg], y[arg], q[1] - q[0], np.arange(nb) * block
+    if spread:
+        q = np.percentile(yb, [25, 75], axis=1)
+        sp = q[1] - q[0]
+    else:
+        sp = np.zeros(nb)
+    return x[arg], y[arg], sp, np.arange(nb) * block
 
 
 def _running_median(v: np.ndarray, size: int) -> np.ndarray:
@@ -211,7 +216,7 @@ def change_points(x: np.ndarray, y: np.ndarray, p: AlignParams) -> tuple[list[di
     floor, which is reported (``step_threshold_ms``). Returns ([{block, step_ns, index, spread}], threshold).
     """
     k = p.jump_window_blocks
-    xb, yb, spread, starts = _block_stats(x, y, p.block_size)
+    xb, yb, spread, starts = _block_stats(x, y, p.block_size, spread=True)
     nb = len(yb)
     if nb < 2 * k + 1:
         return [], float("nan")
@@ -370,6 +375,7 @@ def fit_piecewise(x: np.ndarray, y: np.ndarray, p: AlignParams) -> tuple[Piecewi
     span_s = (hi - lo) / 1e9
     kmax = int(max(1, min(p.max_pieces, span_s // max(p.piece_min_s, 1e-9))))
     best = None
+    xb, yb, _, _ = _block_stats(x, y, max(2, min(p.block_size, len(x) // 8)))
     k = 1
     while k <= kmax:
         edges = np.linspace(lo, hi, k + 1)
@@ -386,7 +392,6 @@ def fit_piecewise(x: np.ndarray, y: np.ndarray, p: AlignParams) -> tuple[Piecewi
         if not ok:
             break
         model = Piecewise(edges, a, b)
-        xb, yb, _, _ = _block_stats(x, y, max(2, min(p.block_size, len(x) // 8)))
         r = yb - model(xb)
         nb = max(len(r), 1)
         bic = nb * np.log(float(np.mean(r * r)) + (1e-3 * NS_PER_MS) ** 2) + 2 * k * np.log(nb)
@@ -405,9 +410,19 @@ _EMG_Q = (0.02, 0.10, 0.40)
 
 
 def _emg_table():
-    from scipy import stats
-    s = np.r_[0.0, np.geomspace(0.005, 30.0, 400)]
-    q = np.array([stats.expon.ppf(_EMG_Q) if v == 0 else stats.exponnorm.ppf(_EMG_Q, 1.0 / v, scale=v) for v in s])
+    """Quantiles of the unit-λ EMG ``Exp(1) + N(0, s²)`` at :data:`_EMG_Q` for a grid of s, by inverting its
+    closed-form CDF ``F(x) = Φ(x/s) - exp(s²/2 - x)·Φ(x/s - s)`` on a fine grid (log-space for the product)."""
+    from scipy import special
+    s = np.r_[0.0, np.geomspace(0.005, 30.0, 160)]
+    q = np.empty((len(s), len(_EMG_Q)))
+    q[0] = -np.log1p(-np.asarray(_EMG_Q))
+    v = s[1:, None]
+    u = np.linspace(0.0, 1.0, 6000)[None, :]
+    x = -8.0 * v + u * (16.0 * v + 3.0)
+    cdf = special.ndtr(x / v) - np.exp(v * v / 2.0 - x + special.log_ndtr(x / v - v))
+    cdf = np.maximum.accumulate(np.clip(cdf, 0.0, 1.0), axis=1)
+    for i in range(len(s) - 1):
+        q[i + 1] = np.interp(_EMG_Q, cdf[i], x[i])
     ratio = (q[:, 2] - q[:, 1]) / (q[:, 1] - q[:, 0])
     ratio = np.minimum.accumulate(ratio)       # monotone (flat below s ≈ 0.01: not resolvable)
     return s, q, ratio
@@ -537,7 +552,12 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
             segments[-1]["step_ms"] = round(-step_of[s] / NS_PER_MS, 3)
     r = yf - env
     noise = stamp_noise(r[fitted])
-    mu = noise["mu_ns"] if np.isfinite(noise["sigma_ns"]) else 0.0
+    # Shift to the noise-free floor only where stamp noise is resolved: σ̂ above noise_min_ms and above the
+    # scatter of σ̂ itself on clean stamps (measured: up to ~5·λ/√n); otherwise the shift would only add error.
+    n_fit = max(int(fitted.sum()), 1)
+    resolved = np.isfinite(noise["sigma_ns"]) and noise["sigma_ns"] > max(
+        p.noise_min_ms * NS_PER_MS, 5.0 * noise["lambda_ns"] / np.sqrt(n_fit))
+    mu = noise["mu_ns"] if resolved else 0.0
     t_hat = ts + y0 + np.rint(env + mu).astype(np.int64) - floor_ns
     lat = np.where(outlier, np.nan, r - mu)
     if outlier.any():
@@ -622,13 +642,20 @@ def align_stream(df: pd.DataFrame, stream: str, params: AlignParams | None = Non
     keys = _channels(out)
     channels = {}
     all_lat = []
+    ts_all, tl_all = out["t_sensor_ns"].to_numpy(), out["t_log_ns"].to_numpy()
+    previous = None          # motors of one bus share stamps: one fit serves them all
+    t_new = out["t_ns"].to_numpy(np.int64).copy()
+    out_new = np.zeros(len(out), dtype=bool)
     for key, idx in out.groupby(keys, sort=True).indices.items():
         idx = np.sort(idx)
-        fit = fit_clock(out["t_sensor_ns"].to_numpy()[idx], out["t_log_ns"].to_numpy()[idx], p,
-                        floor if not np.array_equal(out["t_sensor_ns"].to_numpy()[idx],
-                                                    out["t_log_ns"].to_numpy()[idx]) else 0)
-        out.loc[idx, "t_ns"] = fit.t_hat_ns
-        out.loc[idx, "clock_outlier"] = fit.outlier
+        ts_c, tl_c = ts_all[idx], tl_all[idx]
+        if previous is not None and np.array_equal(previous[0], ts_c) and np.array_equal(previous[1], tl_c):
+            fit = previous[2]
+        else:
+            fit = fit_clock(ts_c, tl_c, p, floor if not np.array_equal(ts_c, tl_c) else 0)
+            previous = (ts_c, tl_c, fit)
+        t_new[idx] = fit.t_hat_ns
+        out_new[idx] = fit.outlier
         lat_ms = fit.latency_ns[np.isfinite(fit.latency_ns)] / NS_PER_MS
         all_lat.append(lat_ms)
         name = "/".join(str(k) for k in (key if isinstance(key, tuple) else (key,)))
@@ -653,7 +680,8 @@ def align_stream(df: pd.DataFrame, stream: str, params: AlignParams | None = Non
               "method": sorted({c["method"] for c in ch}), **_percentiles(lat),
               "bound_p99_ms": max(bounds) if bounds else None}
     report.update(stream_verdict(report, p))
-    out["t_ns"] = out["t_ns"].astype(np.int64)
+    out["t_ns"] = t_new
+    out["clock_outlier"] = out_new
     sort_keys = ["session", *(["motor"] if "motor" in out.columns else []), "t_ns"]
     out = out.sort_values(sort_keys, kind="stable").reset_index(drop=True)
     return out, report
@@ -761,7 +789,8 @@ def relative_latency(a: dict, b: dict, p: AlignParams) -> dict[str, Any] | None:
     """Relative latency ``e_B - e_A`` (ms) of two streams that see the same event, from their aligned times.
 
     The increments of B (at its own samples) are correlated with the increments of A interpolated at B's
-    times shifted by τ (0.25 ms grid within ±``xcorr_max_lag_ms``); the peak (parabolic refinement) gives
+    times shifted by τ (1 ms grid within ±``xcorr_max_lag_ms``, then 0.1 ms around the peak); the peak (parabolic
+    refinement) gives
     τ* = e_A - e_B. The data are cut into ``xcorr_chunks`` pieces per session; the spread of their peaks
     gives the standard error (SE). Interpolating A between its samples, and B's sampling of content above
     its Nyquist frequency, bias the peak by a fixed amount that depends on the sampling phases (measured:
@@ -770,7 +799,7 @@ def relative_latency(a: dict, b: dict, p: AlignParams) -> dict[str, Any] | None:
     a lag is a *disagreement with the declared floors* when ``|lag| > max(goal_ms, xcorr_min_sigma·SE +
     systematic)``; otherwise the pair only bounds it (``resolution_ms``).
     """
-    lags = np.arange(-p.xcorr_max_lag_ms, p.xcorr_max_lag_ms + 1e-9, 0.25) * NS_PER_MS
+    lags = np.arange(-p.xcorr_max_lag_ms, p.xcorr_max_lag_ms + 1e-9, 1.0) * NS_PER_MS     # coarse: 1 ms
     chunks = []
     intervals = []
     for sess in sorted(set(a) & set(b)):
@@ -779,7 +808,7 @@ def relative_latency(a: dict, b: dict, p: AlignParams) -> dict[str, Any] | None:
         intervals += [float(np.median(np.diff(ta))), float(np.median(np.diff(tb)))]
         base = int(min(ta[0], tb[0]))
         xa, xb = (ta - base).astype(float), (tb - base).astype(float)
-        inside = (xb > xa[0] + lags[-1]) & (xb < xa[-1] - lags[-1])
+        inside = (xb > xa[0] + lags[-1] + NS_PER_MS) & (xb < xa[-1] - lags[-1] - NS_PER_MS)
         xb, vb = xb[inside], vb[inside]
         if len(xb) < 20:
             continue
@@ -789,27 +818,29 @@ def relative_latency(a: dict, b: dict, p: AlignParams) -> dict[str, Any] | None:
     if len(chunks) < 2:
         return None
 
-    def curve(xa, va, xb, vb):
+    def curve(xa, va, xb, vb, grid):
         db = np.diff(vb)
         db = db - db.mean()
-        out = np.empty(len(lags))
-        for i, tau in enumerate(lags):
+        out = np.empty(len(grid))
+        for i, tau in enumerate(grid):
             da = np.diff(np.interp(xb + tau, xa, va))
             da = da - da.mean()
             out[i] = float(da @ db) / max(float(np.sqrt((da @ da) * (db @ db))), 1e-300)
         return out
 
-    def peak(c):
+    def peak(c, grid):
         i = int(np.argmax(c))
         off = 0.0
         if 0 < i < len(c) - 1:
             den = c[i - 1] - 2 * c[i] + c[i + 1]
             off = 0.5 * (c[i - 1] - c[i + 1]) / den if den < 0 else 0.0
-        return float((lags[i] + off * (lags[1] - lags[0])) / NS_PER_MS), float(c[i]), i in (0, len(c) - 1)
+        return float((grid[i] + off * (grid[1] - grid[0])) / NS_PER_MS), float(c[i]), i in (0, len(c) - 1)
 
-    per_chunk = [curve(*c) for c in chunks]
-    tau, rho, at_edge = peak(np.mean(per_chunk, axis=0))
-    taus = np.array([peak(c)[0] for c in per_chunk])
+    per_chunk = [curve(*c, lags) for c in chunks]
+    tau0, _, at_edge = peak(np.mean(per_chunk, axis=0), lags)
+    fine = (tau0 + np.arange(-1.5, 1.5 + 1e-9, 0.1)) * NS_PER_MS                             # fine: 0.1 ms
+    tau, rho, _ = peak(np.mean([curve(*c, fine) for c in chunks], axis=0), fine)
+    taus = np.array([peak(c, lags)[0] for c in per_chunk])
     k = len(taus)
     se = float(1.2533 * 1.4826 * np.median(np.abs(taus - np.median(taus))) / np.sqrt(k)) if k > 2 else float("inf")
     systematic = p.xcorr_systematic_frac * max(intervals) / NS_PER_MS

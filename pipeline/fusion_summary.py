@@ -5,7 +5,8 @@ Per campaign: ``alignment_p99_ms`` (stream -> ms, against the simulator's clocks
 ``alignment_bound_p99_ms`` (stream -> ms, the truth-free bound of ``pipeline.align``; it must be >= the
 former), ``alignment_verdict`` (ok / degraded / failed),
 ``rmse_fused_m``, ``rmse_gps_m``, ``rmse_baro_m`` (against truth, same ticks) and the fusion counts.
-Overall: ``alignment_p99_ms`` and ``alignment_bound_p99_ms`` = the worst campaign per stream; RMSEs pooled over campaigns (root of the
+Overall (over the campaigns whose alignment verdict is ok; the others are listed in
+``campaigns_alignment_flagged``): ``alignment_p99_ms`` and ``alignment_bound_p99_ms`` = the worst campaign per stream; RMSEs pooled over campaigns (root of the
 tick-weighted mean square); ``rmse_reduction_vs_gps_pct`` from the pooled RMSEs; ``fused_beats_both``
 true only if it holds in every campaign that has GPS and truth.
 """
@@ -35,26 +36,31 @@ def _pooled(per: dict[str, dict], key: str) -> float | None:
 
 def summarise(per_campaign: dict[str, dict[str, Any]]) -> dict[str, Any]:
     campaigns = {cid: {k: m.get(k) for k in KEYS if k in m} for cid, m in sorted(per_campaign.items())}
+    # A campaign whose own (truth-free) alignment verdict is not ok -- the clock-fault stress campaign, or a
+    # real one with bad clocks -- is reported per campaign but left out of the overall figures.
+    flagged = sorted(c for c, m in campaigns.items() if m.get("alignment_verdict") not in (None, "ok"))
+    pool = {c: m for c, m in campaigns.items() if c not in flagged}
     worst: dict[str, float] = {}
-    for m in campaigns.values():
+    for m in pool.values():
         for s, v in (m.get("alignment_p99_ms") or {}).items():
             if v is not None:
                 worst[s] = max(worst.get(s, 0.0), float(v))
     bound: dict[str, float] = {}
-    for m in campaigns.values():
+    for m in pool.values():
         for s, v in (m.get("alignment_bound_p99_ms") or {}).items():
             if v is not None:
                 bound[s] = max(bound.get(s, 0.0), float(v))
-    with_gps = {c: m for c, m in campaigns.items() if m.get("rmse_gps_m") is not None}
+    with_gps = {c: m for c, m in pool.items() if m.get("rmse_gps_m") is not None}
     overall = {"alignment_p99_ms": dict(sorted(worst.items())),
                "alignment_bound_p99_ms": dict(sorted(bound.items())),
                "alignment_verdicts": {c: m.get("alignment_verdict") for c, m in campaigns.items()},
+               "campaigns_alignment_flagged": flagged,
                "rmse_fused_m": _pooled(with_gps, "rmse_fused_m"),
                "rmse_gps_m": _pooled(with_gps, "rmse_gps_m"),
                "rmse_baro_m": _pooled(with_gps, "rmse_baro_m"),
                "campaigns_with_truth_and_gps": sorted(with_gps),
                "fused_beats_both": bool(with_gps) and all(m.get("fused_beats_both") for m in with_gps.values()),
-               "ticks": sum(int(m.get("ticks") or 0) for m in campaigns.values())}
+               "ticks": sum(int(m.get("ticks") or 0) for m in pool.values())}
     if overall["rmse_fused_m"] is not None and overall["rmse_gps_m"]:
         overall["rmse_reduction_vs_gps_pct"] = 100.0 * (overall["rmse_fused_m"] / overall["rmse_gps_m"] - 1.0)
     return {"overall": overall, "campaigns": campaigns}
