@@ -163,10 +163,12 @@ stages:
         - pipeline/physics
         - models/plant_calibrated.json
         - data/interim/${key}/fused.parquet
+        - data/interim/${key}/prepare/alignment_verdict.json
         - ${item.raw}/campaign.yaml
       params:
         - campaigns.${key}
         - labels
+        - align.label_if_failed
       outs:
         - data/labeled/${key}
 
