@@ -27,6 +27,7 @@ CASES = {
     "drift_ramp_20ppm": {"drift_ramp_ppm": 20.0, "drift_ramp_tau_s": 120.0},
     "drift_ramp_-40ppm": {"drift_ramp_ppm": -40.0, "drift_ramp_tau_s": 200.0},
     "congestion": {"congestion_bursts": 3, "congestion_s": 10.0},
+    "congestion_always": {"congestion_bursts": 1, "congestion_s": 1000.0},   # the whole session: 2-10 ms above the floor
     "early_30ms": {"early_outliers": 100},
     "late_30ms": {"late_outliers": 100},
     "drop_50pct": {"drop_frac": 0.5},
