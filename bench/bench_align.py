@@ -3,7 +3,8 @@
 Keys: ``align_s_per_flight_hour`` (``pipeline.align.align_stream`` on every stream of one simulated hour at
 the simulator's rates, six motors, default clocks, plus the cross-checks ``pipeline.align.cross_check``;
 median of ``REPEATS`` after one warm-up run that pays the numba compile), ``align_messages_per_flight_hour``,
-``align_messages_per_s``, ``align_cross_check_s``.
+``align_messages_per_s``, ``align_cross_check_s``, ``align_cpu_s_per_flight_hour`` (process CPU time of the
+same runs: less sensitive to other jobs on a shared machine than the wall time).
 """
 from __future__ import annotations
 
@@ -53,20 +54,21 @@ def run() -> dict:
     n = sum(len(df) for df in streams.values())
 
     def once():
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         aligned, reports = {}, {}
         for name, df in streams.items():
             aligned[name], reports[name] = align_stream(df, name, p)
         t1 = time.perf_counter()
         cross_check(aligned, reports, p)
-        return time.perf_counter() - t0, time.perf_counter() - t1
+        return time.perf_counter() - t0, time.perf_counter() - t1, time.process_time() - c0
 
     once()
     runs = [once() for _ in range(REPEATS)]
     total = statistics.median(r[0] for r in runs)
     return {"align_s_per_flight_hour": round(total, 3), "align_messages_per_flight_hour": int(n),
             "align_messages_per_s": round(n / total, 1),
-            "align_cross_check_s": round(statistics.median(r[1] for r in runs), 3)}
+            "align_cross_check_s": round(statistics.median(r[1] for r in runs), 3),
+            "align_cpu_s_per_flight_hour": round(statistics.median(r[2] for r in runs), 3)}
 
 
 if __name__ == "__main__":
