@@ -16,21 +16,30 @@ is the *lower envelope* of the points (x, y). It is fitted as the linear program
 (Moon, Skelly & Towsley, "Estimation and removal of clock skew from network delay measurements",
 INFOCOM 1999). Its optimum is the edge of the lower convex hull of the points above the mean ``x̄``, so it
 is solved exactly by a monotone-chain hull of the x-sorted points (O(n log n), no iterative solver; a
-test checks it against ``scipy.optimize.linprog``). Positive outliers (latency spikes)
-cannot move a lower envelope; negative ones (a corrupt stamp arriving "before it was sent") are removed
-first: a trimmed least-squares line through block minima gives a robust reference and samples below it by
-more than ``max(outlier_min_ms, outlier_mad_k·σ)`` are outliers. Messages with an implausible latency (above
-``max_latency_ms``) are outliers too. An outlier keeps its FC stamp minus the stream's median latency.
+test checks it against ``scipy.optimize.linprog``). Positive outliers (latency spikes) cannot move a lower
+envelope; corrupt stamps are removed first, two-sided: by the sender's sampling grid (:func:`stamp_outliers`,
+catches early stamps, which look like latency) and below a running reference of the block minima (late
+stamps), beyond ``max(outlier_min_ms, outlier_mad_k·σ)``; latencies above ``max_latency_ms`` too. An outlier
+keeps its FC stamp minus the stream's median latency.
 
 The floor ``L_0`` is not identifiable from the stamps (it shifts every ``t`` by the same amount): it is
 declared per stream (``align.latency_floor_ms``, e.g. from a link bench test or the campaign's notes) and
-subtracted: ``t̂ = t_sensor + c' + β x - L_0``.
+subtracted: ``t̂ = t_sensor + c' + β x - L_0``. Streams that see one physical event are cross-correlated
+afterwards (:func:`cross_check`) to test the declared floors against each other.
 
-Clock jumps (a sender clock reset or step) show as a persistent step in the block minima of ``y``: the
-step statistic ``D_j = median(e_{j+1..j+k}) - median(e_{j-k+1..j})`` of the detrended block minima
-exceeds ``max(jump_min_ms, jump_mad_k·σ_Δ)``; the exact message is the one whose ``Δy`` is closest to the
-step. The stream is split there and each segment gets its own line. Streams without a sender clock
-(``t_sensor == t_log``: test stands, CSV) are taken as they are.
+Clock steps and resets show as persistent level changes of the block minima of ``y``
+(:func:`change_points`: steps down to ``jump_min_ms`` = 0.5 ms, or the reported noise floor); congestion
+bursts (wider latency spread) and stamp bursts are told apart from steps (:func:`classify_changes`). Each
+segment gets a lower envelope with a drift that may vary (:func:`fit_piecewise`: K equal pieces by BIC).
+Gaussian noise on the stamps is estimated from the residual quantiles (:func:`stamp_noise`) and, where
+resolved, the envelope is moved from the lowest noise to the noise-free floor. Streams without a sender
+clock (``t_sensor == t_log``: test stands, CSV) are taken as they are.
+
+What it knows about its own error: per channel a p99 error *bound* from the residuals, not from truth
+(:func:`_quality`): the misfit (how far the block minima of the residuals wander: missed steps, curvature,
+pinning) plus 2.576 σ of the stamp noise, more for salvaged outliers, ambiguous plateaus and cross-check
+disagreements; and a verdict ok / degraded / failed against ``goal_ms`` (:func:`stream_verdict`). See
+``docs/alignment.md`` for the sizes each check resolves and what stays invisible.
 
 Residuals reported per stream are the estimated latencies above the floor, ``ℓ̂ = y - envelope(x)``.
 """
@@ -44,7 +53,6 @@ import pandas as pd
 from numba import njit
 
 NS_PER_MS = 1_000_000
-NS_PER_S_ALIGN = 1_000_000_000
 GROUP_KEYS = ("session", "motor")
 
 
@@ -563,7 +571,7 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
     if outlier.any():
         # Salvage: a message whose stamps disagree keeps its FC stamp minus the typical latency.
         typical = np.nanmedian(lat) if np.isfinite(lat).any() else 0.0
-        t_hat[outlier] = tl[outlier] - floor_ns - int(round(y0 * 0 + typical))
+        t_hat[outlier] = tl[outlier] - floor_ns - int(round(typical))
     quality = _quality(yf, env + mu, fitted, outlier, constant_seg, ambiguous, noise, sigma_grid, thr, p)
     quality.update(congestion=congestion, ambiguous=amb_report,
                    steps=[{"at_ns": int(tl[sg["start"]]), "size_ms": sg.get("step_ms")} for sg in segments[1:]],
