@@ -46,6 +46,10 @@ class PrepareError(RuntimeError):
 def merged_params(params: dict[str, Any], campaign: str) -> tuple[AlignParams, ResampleParams, FilterParams]:
     entry = (params.get("campaigns") or {}).get(campaign) or {}
     align = {**(params.get("align") or {}), **(entry.get("align") or {})}
+    known = set(AlignParams.__dataclass_fields__) | set(ResampleParams.__dataclass_fields__)
+    unknown = sorted(set(align) - known)
+    if unknown:      # the section is shared by the clock fit and the resampler: a key neither knows is a typo
+        raise PrepareError(f"params.yaml align (campaign {campaign}): unknown key(s) {unknown}; known: {sorted(known)}")
     filt = {**(params.get("filters") or {}), **(entry.get("filters") or {})}
     return AlignParams.from_dict(align), ResampleParams.from_dict(align), FilterParams.from_dict(filt)
 

@@ -123,3 +123,11 @@ def test_verdict_file_gates_labels_and_shows_in_campaign_list(tmp_path):
     (folder / "alignment_verdict.json").write_text(json.dumps(v))
     row = campaign_status(tmp_path, "x", {"kind": "flight", "raw": "data/raw/x"})
     assert row["alignment"] == "failed"
+
+
+def test_misspelt_align_key_is_rejected():
+    from pipeline.prepare import PrepareError, merged_params
+
+    with pytest.raises(PrepareError, match="jmp_min_ms"):
+        merged_params({"align": {"jmp_min_ms": 1.0}, "campaigns": {"x": {"kind": "flight"}}}, "x")
+    assert merged_params({"align": {"jump_min_ms": 1.0, "rate_hz": 20.0}}, "x")[0].jump_min_ms == 1.0
