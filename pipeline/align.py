@@ -597,7 +597,12 @@ def _quality(y, model, fitted, outlier, constant_seg, ambiguous, noise, sigma_gr
     # misfit: how far the block minima of the residuals wander around their median (missed steps, drift
     # curvature, envelope pinning); the noise-free floor should give a level line
     fi = np.flatnonzero(fitted)
-    _, bm, _, _ = _block_stats(fi.astype(np.float64), rf, max(2, min(p.block_size, max(len(rf) // 8, 2))))
+    _, bm, spread, _ = _block_stats(fi.astype(np.float64), rf, max(2, min(p.block_size, max(len(rf) // 8, 2))),
+                                    spread=True)
+    # blocks whose latency spread is wide (the congestion criterion) lie high through latency, not clock error
+    calm = spread <= p.congestion_spread_ratio * float(np.median(spread)) if len(spread) else spread
+    if calm.sum() >= 5:
+        bm = bm[calm]
     if len(bm) >= 5:
         misfit = float(np.percentile(np.abs(bm - np.median(bm)), 99))
     else:
