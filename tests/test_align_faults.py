@@ -131,3 +131,31 @@ def test_misspelt_align_key_is_rejected():
     with pytest.raises(PrepareError, match="jmp_min_ms"):
         merged_params({"align": {"jmp_min_ms": 1.0}, "campaigns": {"x": {"kind": "flight"}}}, "x")
     assert merged_params({"align": {"jump_min_ms": 1.0, "rate_hz": 20.0}}, "x")[0].jump_min_ms == 1.0
+
+
+def test_sim_clock_faults_do_what_they_say():
+    c = SPEC.draw(np.random.default_rng(4))
+
+    def draw(faults=None):
+        return sample_instants(0, 100 * NS, 50.0, c, np.random.default_rng(8),
+                               ClockFaults.from_dict(faults) if faults is not None else None,
+                               np.random.default_rng(9))
+
+    base = draw()
+    none = draw({})                                                   # no faults: the default path, unchanged
+    assert np.array_equal(base.publish_time_ns, none.publish_time_ns)
+    assert np.array_equal(base.log_time_ns, none.log_time_ns)
+    step = draw({"steps_ms": [[40, 3.0]]})
+    d = (step.publish_time_ns - base.publish_time_ns) / 1e6
+    t_s = base.t_true_ns / NS
+    assert np.allclose(d[t_s >= 40], 3.0) and np.allclose(d[t_s < 40], 0.0)
+    floor = draw({"latency_floor_ms": 10.0})
+    assert (floor.log_time_ns - floor.t_true_ns).min() >= 10_000_000 > (base.log_time_ns - base.t_true_ns).min()
+    drop = draw({"drop_frac": 0.5})
+    assert 0.4 < len(drop.t_true_ns) / len(base.t_true_ns) < 0.6
+    out = draw({"early_outliers": 20})
+    assert int(np.sum(np.abs(out.publish_time_ns - base.publish_time_ns) == 30_000_000)) == 20
+    noisy = draw({"stamp_noise_ms": 0.5})
+    assert np.std((noisy.publish_time_ns - base.publish_time_ns) / 1e6) == pytest.approx(0.5, rel=0.1)
+    with pytest.raises(ValueError, match="stamp_nois"):
+        ClockFaults.from_dict({"stamp_nois_ms": 0.5})
