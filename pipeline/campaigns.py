@@ -334,6 +334,9 @@ def format_report(report: dict[str, Any], folder: str, notes: list[str] | None =
     from schemas.streams import STREAM_COLUMNS
 
     raw = Path(report.get("raw", folder))
+    if not raw.is_absolute():
+        from .config import repo_root
+        raw = repo_root() / raw
     lines = [f"Campaign {report['campaign']!r} ({report['kind']}) in {folder}", "", "Files:"]
     for f in report["files"]:
         size = (raw / f["file"]).stat().st_size if (raw / f["file"]).is_file() else 0
@@ -369,3 +372,54 @@ def format_report(report: dict[str, Any], folder: str, notes: list[str] | None =
         lines += ["", "Notes:"] + [f"  {m}" for m in dict.fromkeys(messages)]
     lines += ["", f"=> {verdict(report.get('usable', {}))}."]
     return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------ content hashes
+
+def file_sha256(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _data_files(folder: Path) -> list[Path]:
+    if folder.is_file():
+        return [folder]
+    return sorted(p for p in folder.rglob("*") if p.is_file() and p.name != "campaign.yaml"
+                  and not any(part.startswith(".") or part == "__pycache__" for part in p.relative_to(folder).parts))
+
+
+def content_holder(root: Path, source: Path) -> str | None:
+    """A sentence naming the registered campaign that already holds a file of ``source`` (same SHA-256), or None.
+
+    Only real campaigns are compared (simulated ones are rewritten by ``dvc repro``); the same bytes added twice
+    would enter the dataset twice under two ids and leak between the splits.
+    """
+    root = Path(root)
+    new = {}
+    for p in _data_files(Path(source)):
+        new.setdefault(file_sha256(p), p)
+    if not new:
+        return None
+    try:
+        campaigns = registered(root / "params.yaml")
+    except CampaignError:
+        return None
+    for cid, entry in sorted(campaigns.items()):
+        entry = entry or {}
+        if is_simulated(entry) or not entry.get("raw"):
+            continue
+        folder = root / entry["raw"]
+        if not folder.is_dir():
+            continue
+        for held in _data_files(folder):
+            digest = file_sha256(held)
+            if digest in new:
+                return (f"{new[digest]}: the same content (sha256 {digest[:12]}) is already in campaign {cid!r} as "
+                        f"{held.relative_to(root)}; adding it again would count its rows twice. Use that campaign "
+                        f"(`haarn campaign check {cid}`), or `haarn campaign remove {cid}` first.")
+    return None

@@ -92,14 +92,48 @@ def _propose(folder: Path, kind: str, display: str) -> dict[str, Any]:
         raise reg.CampaignError(str(exc).replace(str(folder), display)) from None
 
 
-def manifest_text(manifest: dict[str, Any], notes: list[str], source: Path) -> str:
-    """The ``campaign.yaml`` to write: the proposal's notes become comments above the mapping."""
+def _commented(block: str, indent: str = "") -> list[str]:
+    return [f"{indent}# {ln}" if ln.strip() else "#" for ln in block.rstrip().splitlines()]
+
+
+AMBIENT_SUGGESTION = {"source": "csv", "fields": {"temp_c": {"value": 21.0}, "pressure_pa": {"value": 101325.0},
+                                                  "rh_pct": {"value": 40.0}}}
+
+
+def manifest_text(manifest: dict[str, Any], notes: list[str], source: Path,
+                  failed: dict[str, tuple[Any, str]] | None = None) -> str:
+    """The ``campaign.yaml`` to write: the proposal's notes become comments above the mapping.
+
+    Streams that were proposed but could not be read (``failed``: stream -> (spec, reason)) stay in the file
+    as commented blocks under ``streams:`` with their reason; a chamber campaign without ambient conditions
+    gets a commented constant-conditions block to fill in (labels need the air temperature).
+    """
     from .io.manifest import dump_manifest
 
     head = [f"# Proposed by `haarn campaign add` from {source.name}. Review the stream mapping, units and",
             "# signs, then run `haarn campaign check <id>` (README, section Adding a flight campaign)."]
     head += [f"# note: {n}" for n in notes]
-    return "\n".join(head) + "\n" + dump_manifest(manifest)
+    body = dict(manifest)
+    sign = body.pop("sign", None)
+    extra: list[str] = []
+    for name, (spec, why) in (failed or {}).items():
+        extra.append(f"  # {name}: left out, it could not be read: {why}")
+        if spec is not None:
+            extra += _commented(dump_manifest({name: spec}), "  ")
+    streams = body.get("streams") or {}
+    if manifest.get("kind") == "chamber" and "ambient" not in streams:
+        extra.append("  # ambient: the files hold no air temperature, pressure or humidity, which labels need. If the")
+        extra.append("  # lab's conditions were constant, uncomment this block and put in the measured values:")
+        extra += _commented(dump_manifest({"ambient": AMBIENT_SUGGESTION}), "  ")
+    text = dump_manifest(body)
+    if extra:
+        if not streams:
+            text = text.replace("streams: {}\n", "streams:\n")
+            extra.append("  {}  # (no stream could be proposed; replace this line by a stream block)")
+        text += "\n".join(extra) + "\n"
+    if sign:
+        text += dump_manifest({"sign": sign})
+    return "\n".join(head) + "\n" + text
 
 
 # ------------------------------------------------------------------------------------ commands
@@ -141,6 +175,9 @@ def cmd_add(args: argparse.Namespace) -> int:
         raise reg.CampaignError(f"{dest}: folder already exists; it would be overwritten. Choose another --name "
                                 f"or remove the folder.")
 
+    holder = reg.content_holder(root, source)
+    if holder is not None:
+        raise reg.CampaignError(holder)
     display = _rel(dest, root)
     staging = Path(tempfile.mkdtemp(prefix="haarn-add-")) / name if args.dry_run else \
         reg.staging_folder(dest.parent, name)
@@ -185,19 +222,35 @@ def cmd_add(args: argparse.Namespace) -> int:
         else:
             text = dump_manifest(manifest) if prepared else manifest_text(manifest, comments, source)
             (staging / MANIFEST_NAME).write_text(text, encoding="utf-8")
-        report = inspect_folder(staging, display)
-        if not report.get("streams"):  # pragma: no cover - ingest raises first
-            raise reg.CampaignError(f"{display}/{MANIFEST_NAME}: streams: no canonical stream could be read.")
+        from .ingest import IngestError
+
+        def show_manifest(t: str) -> None:
+            print(f"{'Your' if prepared else 'Proposed'} {MANIFEST_NAME}:")
+            print("  " + t.rstrip().replace("\n", "\n  "))
+
+        try:
+            report = inspect_folder(staging, display)
+        except IngestError:
+            if args.dry_run or args.verbose:
+                show_manifest(text)        # the manifest to edit, even when it cannot be read as is
+            raise
+        if not prepared and report.get("missing_streams"):
+            # A stream proposed but unreadable is commented out with its reason, so the user can edit and retry.
+            failed = {n: ((manifest.get("streams") or {}).pop(n, None), why)
+                      for n, why in report["missing_streams"].items()}
+            text = manifest_text(manifest, comments, source, failed=failed)
+            (staging / MANIFEST_NAME).write_text(text, encoding="utf-8")
         where = "a temporary folder (dry run)" if args.dry_run else display
         print(f"Copied {len(copied)} file(s) from {source} into {where}.")
         if args.dry_run or args.verbose:
-            print(f"{'Your' if prepared else 'Proposed'} {MANIFEST_NAME}:")
-            print("  " + text.rstrip().replace("\n", "\n  "))
+            show_manifest(text)
         else:
             print(f"Wrote {display}/{MANIFEST_NAME} ({'yours, kept' if prepared else 'proposed from the files'}; "
                   f"edit it, then run `haarn campaign check {name}`).")
         print()
         print(reg.format_report(report, display, notes))
+        if report.get("skipped"):
+            print(f"\nNothing downstream can use this campaign as it is: {report['skipped']}")
         if args.dry_run:
             print("\nDry run: nothing was copied, registered or tracked.")
             return EXIT_OK
@@ -208,26 +261,35 @@ def cmd_add(args: argparse.Namespace) -> int:
         if args.dry_run:
             shutil.rmtree(staging.parent, ignore_errors=True)
 
+    # Ctrl-C-safe order: files, then DVC tracking (the .dvc file), then the registration in params.yaml
+    # (one atomic write) last. Any interruption before the registration rolls back the folder and the .dvc
+    # file, so params.yaml never names a campaign without its files and .dvc file.
     entry = {"kind": kind, "raw": _rel(dest, root)}
-    try:
-        reg.register(params_path, name, entry)
-    except BaseException:
-        shutil.rmtree(dest, ignore_errors=True)  # nothing half-added: no folder without its registration
-        raise
-    print(f"\nRegistered in params.yaml: campaigns.{name}: {reg._flow(entry)}")
     to_git = ["params.yaml"]
-    if args.no_dvc:
-        print(f"Not tracked by DVC (--no-dvc): run `dvc add {_rel(dest, root)}` before committing.")
-    else:
-        result = reg.dvc_track(root, _rel(dest, root))
-        print(result.message)
-        to_git += result.tracked
-        if not result.ok:
-            print(f"The campaign is registered; fix DVC and run `dvc add {_rel(dest, root)}`.", file=sys.stderr)
+    registered = False
+    try:
+        if args.no_dvc:
+            dvc_message = f"Not tracked by DVC (--no-dvc): run `dvc add {_rel(dest, root)}` before committing."
+            dvc_ok = True
+        else:
+            result = reg.dvc_track(root, _rel(dest, root))
+            dvc_message, dvc_ok = result.message, result.ok
+            to_git += result.tracked
+        reg.register(params_path, name, entry)
+        registered = True
+    finally:
+        if not registered:
+            if not args.no_dvc:
+                reg.dvc_untrack(root, _rel(dest, root))
+            shutil.rmtree(dest, ignore_errors=True)
+    print(f"\nRegistered in params.yaml: campaigns.{name}: {reg._flow(entry)}")
+    print(dvc_message)
+    if not dvc_ok:
+        print(f"The campaign is registered; fix DVC and run `dvc add {_rel(dest, root)}`.", file=sys.stderr)
     print("\nNext:")
     print(f"  git add {' '.join(to_git)}")
-    print("  dvc repro                # runs this campaign's stages and the combining ones")
-    print(f"  cat reports/quality/{name}.md")
+    print(f"  dvc repro label@{name}    # this campaign's stages (ingest, prepare, fuse, label)")
+    print(f"  haarn campaign list       # rows per stage, and why a stage skipped it")
     return EXIT_OK
 
 
@@ -269,35 +331,81 @@ def cmd_check(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def _parquet_rows(path: Path) -> int | None:
+    if not path.is_file():
+        return None
+    try:
+        import pyarrow.parquet as pq
+        return int(pq.ParquetFile(path).metadata.num_rows)
+    except Exception:  # noqa: BLE001 - a broken file shows as unknown, never as a traceback
+        return None
+
+
 def campaign_status(root: Path, name: str, entry: dict[str, Any]) -> dict[str, Any]:
-    """Status of one campaign from the files on disk: which stage outputs exist, what the ledgers skipped."""
+    """Status of one campaign from the files on disk: rows each stage produced, and why a stage skipped it.
+
+    ``rows`` holds, per stage, the rows of its output (``None``: not run yet); ``done`` is true only for a
+    stage whose output holds rows, so an empty output written to keep DVC happy never shows as done.
+    """
     raw = root / entry.get("raw", f"data/raw/{name}")
     data = root / "data"
     interim = data / "interim" / name
-    done = {
-        "raw": (raw / "campaign.yaml").is_file(),
-        "ingested": any((interim / "streams").glob("*.parquet")),
-        "prepared": (interim / "aligned.parquet").is_file(),
-        "fused": (interim / "fused.parquet").is_file(),
-        # The label stage's output folder is its own business (data/labeled/<id>/ today): look for it.
-        "labeled": any(p.is_file() for p in data.glob(f"*/{name}/labeled.parquet")),
+    ingest_rep = _read_json(interim / "ingest" / "report.json") or {}
+    quality = _read_json(interim / "prepare" / "quality.json") or {}
+    label_m = _read_json(data / "labeled" / name / "label_metrics.json") or {}
+    rows: dict[str, int | None] = {
+        "ingested": (ingest_rep.get("rows_out") if ingest_rep else None),
+        "prepared": (quality.get("ticks_out") if quality else _parquet_rows(interim / "aligned.parquet")),
+        "fused": _parquet_rows(interim / "fused.parquet"),
+        "labeled": (label_m.get("samples") if label_m else _parquet_rows(data / "labeled" / name / "labeled.parquet")),
     }
+    done = {"raw": (raw / "campaign.yaml").is_file(), **{k: bool(v) for k, v in rows.items()}}
     skipped: dict[str, str] = {}
     for ledger in sorted(data.glob(f"*/{name}/**/ledger*.json")) + sorted(data.glob(f"*/{name}/**/ledger/*.json")):
-        try:
-            content = json.loads(ledger.read_text())
-        except (OSError, ValueError):
-            continue
+        content = _read_json(ledger)
         for led in (content.values() if isinstance(content, dict) and "stage" not in content else [content]):
             if isinstance(led, dict) and led.get("skipped"):
                 skipped[str(led.get("stage", ledger.stem))] = str(led["skipped"])
-    if skipped.get("label") or skipped.get("labels"):
-        done["labeled"] = False  # an empty output written to keep DVC happy is not a labeled campaign
+    if label_m.get("skipped"):
+        skipped["label"] = str(label_m["skipped"])
+    if ingest_rep.get("skipped"):
+        skipped["ingest"] = str(ingest_rep["skipped"])
     lacks = _declared_lacks(raw, entry.get("kind", "flight")) if done["raw"] else [
         "not simulated yet (run dvc repro)" if reg.is_simulated(entry) else f"{entry.get('raw')}/campaign.yaml missing"]
+    notes = []
+    for f in ingest_rep.get("files", []):
+        if f.get("status") == "salvaged":
+            notes.append(f"{f['file']} salvaged ({(f.get('salvaged') or {}).get('messages_recovered', '?')} messages)")
+    for q in ingest_rep.get("quarantined", []):
+        notes.append(f"{q['file']} quarantined")
+    zero = sorted({k for f in ingest_rep.get("files", []) for k in ((f.get("info") or {}).get("all_zero") or {})})
+    if zero:
+        notes.append("all-zero (absent): " + ", ".join(zero))
     return {"id": name, "kind": entry.get("kind", "?"), "raw": entry.get("raw", "?"),
-            "source": "sim" if reg.is_simulated(entry) else "real", "done": done, "skipped": skipped,
-            "lacks": lacks}
+            "source": "sim" if reg.is_simulated(entry) else "real", "done": done, "rows": rows,
+            "skipped": skipped, "lacks": lacks, "notes": notes}
+
+
+def status_text(r: dict[str, Any]) -> str:
+    """``ingested 2,441 · prepared 0 · fused 0 · labeled 0 (no ESC stream ...)`` for one campaign."""
+    parts = ["raw ✓" if r["done"]["raw"] else "raw ·"]
+    for stage in ("ingested", "prepared", "fused", "labeled"):
+        n = r["rows"].get(stage)
+        text = f"{stage} {'-' if n is None else f'{n:,}'}"
+        why = r["skipped"].get({"labeled": "label", "ingested": "ingest"}.get(stage, stage[:-2]))
+        if stage == "labeled" and why is None:
+            why = r["skipped"].get("labels")
+        if why and not n:
+            text += f" ({why})"
+        parts.append(text)
+    return " · ".join(parts)
 
 
 def _declared_lacks(folder: Path, kind: str) -> list[str]:
@@ -335,18 +443,20 @@ def cmd_list(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(rows, indent=2))
         return EXIT_OK
-    stages = ["raw", "ingested", "prepared", "fused", "labeled"]
-    head = f"{'id':<28} {'kind':<8} {'source':<6} {'status':<42} missing"
+    head = f"{'id':<28} {'kind':<8} {'source':<6} rows per stage (- = not run yet)"
     print(head)
-    print("-" * len(head))
+    print("-" * 100)
     for r in rows:
-        status = " ".join(("✓" if r["done"][s] else "·") + s for s in stages)
-        missing = "; ".join(r["lacks"]) or "-"
-        print(f"{r['id']:<28} {r['kind']:<8} {r['source']:<6} {status:<42} {missing}")
+        print(f"{r['id']:<28} {r['kind']:<8} {r['source']:<6} {status_text(r)}")
         for stage, why in r["skipped"].items():
-            print(f"{'':<28} {'':<8} {'':<6} skipped by {stage}: {why}")
-    print(f"\n{len(rows)} campaign(s). ✓ = output present (run `dvc repro` to update), raw path: "
-          f"campaigns.<id>.raw in params.yaml.")
+            if stage not in ("label", "labels", "ingest"):
+                print(f"{'':<44} skipped by {stage}: {why}")
+        if r["lacks"]:
+            print(f"{'':<44} manifest lacks: {'; '.join(r['lacks'])}")
+        if r["notes"]:
+            print(f"{'':<44} notes: {'; '.join(r['notes'])}")
+    print(f"\n{len(rows)} campaign(s). Rows are those of each stage's output on disk (run `dvc repro` to "
+          f"update); raw path: campaigns.<id>.raw in params.yaml.")
     return EXIT_OK
 
 

@@ -94,8 +94,17 @@ def shared_dir() -> Path:
 
 
 def real_data_dir() -> Path:
-    """``shared/data/real``: small real PX4, ArduPilot and test-stand files for the reader tests."""
-    return shared_dir() / "data" / "real"
+    """``shared/data/real``: small real PX4, ArduPilot and test-stand files for the reader tests.
+
+    Without ``shared/`` beside the checkout, the licence-clear copies in ``tests/data/real/`` (same layout).
+    """
+    shared = shared_dir() / "data" / "real"
+    return shared if shared.is_dir() else vendored_real_dir()
+
+
+def vendored_real_dir() -> Path:
+    """``tests/data/real``: the licence-clear real files vendored into the repository (SOURCES.md there)."""
+    return Path(__file__).resolve().parent.parent / "tests" / "data" / "real"
 
 
 def reject_unknown_keys(section: dict, cls, where: str, error: type[Exception] = ValueError,

@@ -55,6 +55,15 @@ REQUIREMENTS: dict[str, dict[str, tuple[tuple[str, str], ...]]] = {
 GAP_REPORT_S = 1.0  # gaps longer than this are listed (a GPS outage, a dropped logger)
 
 
+def _display(path: Path) -> str:
+    """``path`` relative to the repository root when inside it (reports never hold machine paths)."""
+    from .config import repo_root
+    try:
+        return str(Path(path).resolve().relative_to(repo_root().resolve()))
+    except ValueError:
+        return str(path)
+
+
 class IngestError(RuntimeError):
     """The campaign cannot be ingested; the message is a sentence naming the folder or file."""
 
@@ -170,7 +179,11 @@ def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None
                 warnings.append(f"{rel}: stream {name}: {sr.backwards_t} backwards timestamp step(s) "
                                 f"(rows kept, re-sorted; the filter stage decides)")
         for name, why in fr.missing_streams.items():
-            warnings.append(why)
+            warnings.append(str(why).replace(str(raw) + "/", ""))
+        for key, why in sorted((fr.info.get("all_zero") or {}).items()):
+            warnings.append(f"{rel}: {key}: {why}")
+        for key, why in sorted((fr.info.get("esc_slots") or {}).items()):
+            warnings.append(f"{rel}: {why}")
         file_reports.append(frep)
     for r, n in reasons_seen.items():
         if r not in ledger.removed:
@@ -200,17 +213,29 @@ def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None
         if rep.get("max_gap_s", 0) > GAP_REPORT_S:
             warnings.append(f"{manifest.id}: stream {name}: largest gap {rep['max_gap_s']:.2f} s")
         stream_reports[name] = rep
-    missing = {n: f"stream {n!r} (source {s.source!r}) is named in {manifest.path.name} but found in no file"
+    # Why each stream the manifest names was not read: the readers' own sentences (never "found in no
+    # file" for a source the file holds but could not be used).
+    why_missing: dict[str, list[str]] = {}
+    for f in file_reports:
+        for n, why in f["missing_streams"].items():
+            why_missing.setdefault(n, []).append(str(why).replace(str(raw) + "/", ""))
+    missing = {n: ("; ".join(dict.fromkeys(why_missing[n])) if n in why_missing else
+                   f"stream {n!r} (source {s.source!r}) is named in {manifest.path.name} but found in no file"
+                   + (" (the only files were quarantined)" if quarantine and not file_reports else ""))
                for n, s in manifest.streams.items() if n not in found_somewhere}
     warnings.extend(f"{manifest.id}: {m}" for m in missing.values())
     usable = _usable(manifest, streams)
     n_out = sum(len(df) for df in streams.values())
     ledger.finish(n_out)
-    report = {"campaign": manifest.id, "kind": manifest.kind, "raw": str(raw), "files": file_reports,
+    report: dict[str, Any] = {"campaign": manifest.id, "kind": manifest.kind, "raw": _display(raw), "files": file_reports,
               "streams": stream_reports, "missing_streams": missing, "quarantined": quarantine,
               "salvaged": [f["file"] for f in file_reports if f["status"] == "salvaged"],
               "usable": usable, "summary": _summary_sentence(manifest.id, usable), "warnings": warnings,
               "rows_in": ledger.rows_in, "rows_out": n_out}
+    report["skipped"] = no_stream_sentence(report)
+    if report["skipped"]:
+        ledger.skip(report["skipped"])
+        report["summary"] = f"{manifest.id}: {report['skipped']}"
 
     # Write: stale stream files from an earlier run are removed so the folder matches this report.
     stream_dir = out / "streams"
@@ -223,11 +248,17 @@ def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None
     atomicio.write_json(out / "ingest" / "report.json", report)
     atomicio.write_json(out / "ingest" / "quarantine.json", quarantine)
     atomicio.write_json(out / "ingest" / "ledger.json", ledger.to_dict())
-    if not streams:
-        raise IngestError(f"{raw}: no stream could be read from {len(files)} file(s)"
-                          + (f"; quarantined: " + "; ".join(q["reason"] for q in quarantine) if quarantine else "")
-                          + (f"; {'; '.join(missing.values())}" if missing else ""))
     return report
+
+
+def no_stream_sentence(report: dict[str, Any]) -> str | None:
+    """Why a campaign yielded no stream at all (None when it has streams): one sentence for list and reports."""
+    if report.get("streams"):
+        return None
+    parts = [f"{q['file']} quarantined ({q['reason']})" for q in report.get("quarantined", [])]
+    parts += list(report.get("missing_streams", {}).values())
+    return ("no stream could be read from " + f"{len(report.get('files', [])) + len(report.get('quarantined', []))} "
+            "file(s)" + (": " + "; ".join(parts) if parts else ""))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -453,16 +453,21 @@ def continuous_best_power(k: int, inp: LabelInputs, params: PlantParams, n_start
 def optimality_gaps(inp: LabelInputs, out: dict, params: PlantParams, idx) -> dict:
     """ETE gap (%) of the continuous optimizer over the label at samples ``idx`` (positive: label beaten);
     and whether the optimizer agrees with every infeasible flag."""
-    gaps, disagree = [], 0
+    gaps, disagree, errors = [], 0, {}
     for k in idx:
-        best = continuous_best_power(int(k), inp, params)
+        try:
+            best = continuous_best_power(int(k), inp, params)
+        except (ValueError, ArithmeticError) as exc:   # e.g. brentq: f(a) and f(b) must have different signs
+            reason = f"{type(exc).__name__}: {str(exc)[:80]}"
+            errors[reason] = errors.get(reason, 0) + 1
+            continue
         if not out["label_feasible"][k]:
             disagree += int(best < 1e9)
             continue
         ete = inp.thrust_req_n[k] / G0_MPS2 * 1000.0 / best
         gaps.append((ete / out["ete_opt_g_per_w"][k] - 1.0) * 100.0)
-    return {"checked": len(idx), "gaps_pct": gaps, "max_pct": max(gaps) if gaps else None,
-            "infeasible_disagreements": disagree}
+    return {"checked": len(idx) - sum(errors.values()), "gaps_pct": gaps, "max_pct": max(gaps) if gaps else None,
+            "infeasible_disagreements": disagree, "audit_errors": errors}
 
 
 # ----------------------------------------------------------------------------------------- parallel
@@ -645,6 +650,26 @@ def _has_values(df: pd.DataFrame, column: str) -> bool:
     return column in df.columns and bool(df[column].notna().any())
 
 
+# What the label inputs are, where they come from and what a user can do when a campaign lacks them.
+LABEL_INPUTS: dict[str, str] = {
+    "amb_temp_c": "no ambient temperature: add ambient.temp_c (a constant {value: 21} for a lab at steady conditions)",
+    "pressure_pa": "no air pressure: add baro.pressure_pa or ambient.pressure_pa (a constant {value: 101325} for a lab)",
+    "rh_pct": "no humidity: add ambient.rh_pct (a constant {value: 40} if unmeasured)",
+    "motor_temp_c": "no motor temperature: add motor_temp.temp_c (a constant for a short cold run)",
+}
+
+
+def label_input_gaps(df: pd.DataFrame, kind: str) -> list[str]:
+    """One sentence per label input the frame lacks entirely (a column absent or null throughout)."""
+    if len(df) == 0:
+        return []
+    out = [why for col, why in LABEL_INPUTS.items() if not _has_values(df, col)]
+    bus = "battery_voltage_v" if kind == "flight" and _has_values(df, "battery_voltage_v") else "voltage_v"
+    if not _has_values(df, bus):
+        out.append("no bus voltage: add battery.voltage_v (flight) or stand.voltage_v (chamber)")
+    return out
+
+
 def run_stage(campaign: str, root: Path | None = None) -> dict:
     paths = Paths(root)
     params = load_params(paths.root / "params.yaml")
@@ -664,7 +689,7 @@ def run_stage(campaign: str, root: Path | None = None) -> dict:
     skip = None
     mass = None
     if not src.is_file():
-        skip = f"{src} does not exist"
+        skip = f"{src.relative_to(paths.root) if paths.root in src.parents else src} does not exist (no fused frame)"
         df = pd.DataFrame()
     else:
         df = pd.read_parquet(src)
@@ -678,7 +703,10 @@ def run_stage(campaign: str, root: Path | None = None) -> dict:
         esc = [c for c in ("omega_rpm", "current_a") if not _has_values(df, c)]
         if esc:
             missing.append(f"no ESC stream ({'/'.join(esc)} without values)")
-        skip = f"{src}: " + "; ".join(missing) if missing else None
+        missing += label_input_gaps(df, kind)
+        if len(df) == 0:
+            missing.append(f"{src.name} has 0 rows (see the prepare and fuse ledgers)")
+        skip = "; ".join(missing) if missing else None
     t0 = time.perf_counter()
     if skip:
         ledger.start(len(df))
@@ -688,7 +716,16 @@ def run_stage(campaign: str, root: Path | None = None) -> dict:
         labeled = pd.DataFrame(columns=LABEL_COLUMNS + EXTRA_COLUMNS)
         stats = {}
     else:
-        labeled, stats = label_frame(df, plant_params, config, kind, mass, ledger, where=str(src), progress=True)
+        try:
+            labeled, stats = label_frame(df, plant_params, config, kind, mass, ledger, where=str(src),
+                                         progress=True)
+        except LabelError as exc:        # an input the checks above did not foresee: skip, never crash
+            skip = str(exc).replace(str(paths.root) + "/", "")
+            ledger = Ledger(campaign, "label").start(len(df))
+            ledger.skip(skip)
+            ledger.remove("campaign_skipped", len(df))
+            ledger.finish(0)
+            labeled, stats = pd.DataFrame(columns=LABEL_COLUMNS + EXTRA_COLUMNS), {}
     seconds = time.perf_counter() - t0
     metrics = label_metrics(labeled, stats, config, seconds, kind)
     metrics.update(campaign=campaign, skipped=skip, source=str(src.relative_to(paths.root)) if src.is_absolute()

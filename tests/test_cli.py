@@ -182,7 +182,10 @@ def test_add_dataflash_bin(repo, tmp_path, capsys):
 
 @needs_real
 def test_add_stand_csv_folder_as_chamber(repo, tmp_path, capsys):
-    src = _user_copy(tmp_path, STAND, "stand_a1")
+    src = tmp_path / "user" / "stand_a1"          # the two top-level exports (not the rcbenchmark subfolder)
+    src.mkdir(parents=True)
+    for p in STAND.glob("*.csv"):
+        shutil.copy2(p, src / p.name)
     code, out, err = _add(capsys, str(src), "--kind", "chamber", "--no-dvc")
     assert code == 0, err
     folder = repo / "data/raw/stand_a1"
@@ -269,8 +272,9 @@ def test_check_and_list(repo, tmp_path, capsys):
     assert cli.main(["campaign", "list"]) == 0
     out = capsys.readouterr().out
     line = next(ln for ln in out.splitlines() if ln.startswith("cube "))
-    assert "flight" in line and "real" in line and "✓raw" in line and "·ingested" in line
-    assert "labels: esc.omega_rpm" in line and "vehicle.mass_kg" in line
+    assert "flight" in line and "real" in line and "raw ✓" in line and "ingested -" in line
+    block = out[out.index(line):].split("\n\n")[0]
+    assert "labels: esc.omega_rpm" in block and "vehicle.mass_kg" in block
 
 
 # ------------------------------------------------------------------------------ DVC and removal

@@ -67,8 +67,9 @@ def test_mcap_missing_a_channel_and_manifest_naming_absent_stream(good, tmp_path
     rep = ingest_campaign(raw, tmp_path / "out", show_progress=False)
     f1 = next(f for f in rep["files"] if f["file"] == "flight_01.mcap")
     assert "esc" in f1["missing_streams"]
-    assert "stream 'command' (source '/cmd/{motor}') is named in campaign.yaml but found in no file" \
-        == rep["missing_streams"]["command"]
+    # The reason is the reader's own sentence per file (never "found in no file" for a file that was read).
+    why = rep["missing_streams"]["command"]
+    assert "flight_00.mcap: no channel matches topic '/cmd/{motor}'" in why and "found in no file" not in why
     assert rep["streams"]["esc"]["sessions"] == ["flight_00"]
     assert not (tmp_path / "out" / "streams" / "command.parquet").exists()
 
@@ -126,8 +127,12 @@ def test_empty_folder_and_all_files_unreadable_fail_with_sentences(tmp_path, goo
     raw = _copy(good, tmp_path)
     for p in raw.glob("*.mcap"):
         p.write_bytes(b"junk")
-    with pytest.raises(IngestError, match="no stream could be read from 2 file"):
-        ingest_campaign(raw, tmp_path / "o2", show_progress=False)
+    # Every file unreadable: the campaign is not an error that stops the pipeline but a skip with its reason
+    # (each file quarantined with its own sentence); no stream file is written.
+    rep = ingest_campaign(raw, tmp_path / "o2", show_progress=False)
+    assert rep["skipped"].startswith("no stream could be read from 2 file(s): ") and not rep["streams"]
+    assert all(q["file"] in rep["skipped"] for q in rep["quarantined"]) and len(rep["quarantined"]) == 2
+    assert not list((tmp_path / "o2" / "streams").glob("*.parquet"))
     # The CLI: a sentence and exit status 2, no traceback; a good campaign afterwards still ingests.
     assert main(["--campaign", "x", "--raw", str(tmp_path / "empty"), "--out", str(tmp_path / "o3")]) == 2
     err = capsys.readouterr().err

@@ -21,6 +21,24 @@ from .manifest import KINDS, MANIFEST_NAME
 from .vocabulary import EXTENSIONS, VOCABULARIES, Candidate
 
 
+# Streams labels or fusion need, per kind, and what a user can do when the files lack them.
+NEEDED: dict[str, dict[str, str]] = {
+    "chamber": {
+        "stand": "Labels need thrust, torque, RPM, current and voltage from a stand export (Time (s), Thrust (N) ...).",
+        "ambient": ("Labels need the air temperature (and pressure, humidity): if the lab's conditions were "
+                    "constant, give them as constants, e.g. `ambient: {source: csv, fields: {temp_c: {value: 21}, "
+                    "pressure_pa: {value: 101325}}}` with the real values (the commented block at the end of "
+                    "campaign.yaml); without them the label stage skips this campaign."),
+    },
+    "flight": {
+        "baro": "Fusion needs barometric pressure (ULog vehicle_air_data/sensor_baro, DataFlash BARO).",
+        "gps": "Fusion needs GPS altitude (ULog vehicle_gps_position/sensor_gps, DataFlash GPS).",
+        "esc": "Labels need per-motor RPM and current (ULog esc_status, DataFlash ESC): without ESC telemetry "
+               "the label stage skips this campaign.",
+    },
+}
+
+
 def plausible_range(stream: str, column: str) -> tuple[float, float] | None:
     col = STREAM_MODELS[stream].to_schema().columns.get(column)
     for check in (col.checks if col is not None else []):
@@ -83,6 +101,9 @@ def _degenerate(v: np.ndarray | None) -> bool:
     return bool(np.all(np.isnan(v)) or np.all(v[~np.isnan(v)] == 0))
 
 
+ZERO: dict[str, Any] = {"__all_zero__": True}   # _choose_field: the field is there but holds no data
+
+
 def _choose_field(stream: str, column: str, alts, data: dict, log_units: dict, notes: list[str],
                   where: str, csv: bool = False) -> dict[str, Any] | None:
     """First alternative present, not all zero/null, whose converted median is physically plausible."""
@@ -94,7 +115,12 @@ def _choose_field(stream: str, column: str, alts, data: dict, log_units: dict, n
             present.append((fld, unit, data[sample_key]))
     if not present:
         return None
-    lively = [p for p in present if not _degenerate(p[2])] or present
+    lively = [p for p in present if not _degenerate(p[2])]
+    if not lively:
+        n = len(np.asarray(present[0][2]))
+        notes.append(f"{where}: {'/'.join(dict.fromkeys(f for f, _u, _v in present))} is 0 (or empty) in all "
+                     f"{n:,} messages: a sensor that was not fitted; {stream}.{column} left out")
+        return ZERO
     rng = plausible_range(stream, column)
     for fld, unit, vals in lively:
         key = fld.lower() if csv else fld
@@ -135,6 +161,7 @@ def propose_manifest(folder: str | Path, kind: str, campaign_id: str | None = No
         by_format.setdefault(EXTENSIONS[p.suffix.lower()], []).append(p)
     streams: dict[str, Any] = {}
     sign: dict[str, int] = {}
+    absent: dict[tuple[str, str, str, str], list[str]] = {}   # (source, stream, column, tried) -> files
     for fmt, paths in by_format.items():
         inspected: list[tuple[Path, dict]] = []
         for path in paths:
@@ -159,8 +186,10 @@ def propose_manifest(folder: str | Path, kind: str, campaign_id: str | None = No
                         spec = _choose_field(stream, column, alts, data, log_units, notes, f"{path.name}: {hit}",
                                              csv=fmt == "stand_csv")
                         if spec is None:
-                            notes.append(f"{path.name}: {hit} has no field for {stream}.{column} "
-                                         f"(tried {', '.join(f for f, _u in alts)})")
+                            absent.setdefault((hit, stream, column, ", ".join(f for f, _u in alts)),
+                                              []).append(path.name)
+                            continue
+                        if spec is ZERO:
                             continue
                         if column in cand.invalid:
                             spec["invalid"] = list(cand.invalid[column])
@@ -194,6 +223,27 @@ def propose_manifest(folder: str | Path, kind: str, campaign_id: str | None = No
                                 sign[col] = -1
                                 notes.append(f"{col} is mostly negative: proposing sign -1")
                 break
+    for (hit, stream, column, tried), names in absent.items():
+        if stream in streams:
+            where = names[0] if len(names) == 1 else f"{len(names)} files ({', '.join(names[:3])}"\
+                + (", ..." if len(names) > 3 else "") + ")"
+            notes.append(f"{stream}.{column}: {hit} in {where} has no such field (tried {tried})")
+    for fmt, paths in by_format.items():
+        if fmt == "ulog":
+            from .ulog import instances_of
+            for path in paths:
+                try:
+                    inst = instances_of(path, sorted({st["source"] for st in streams.values()}))
+                except ReaderError:
+                    continue
+                for stream, st in streams.items():
+                    ids = inst.get(st["source"], [])
+                    if len(ids) > 1:
+                        notes.append(f"{path.name}: {st['source']} has instances {ids}: the reader keeps "
+                                     f"{ids[0]} (set streams.{stream}.instance to choose another)")
+    missing_needed = [s_ for s_ in NEEDED.get(kind, ()) if s_ not in streams]
+    for stream in missing_needed:
+        notes.append(f"{stream}: not in the files. {NEEDED[kind][stream]}")
     proposal: dict[str, Any] = {
         "schema_version": 1, "id": campaign_id or folder.name, "kind": kind,
         "description": f"proposed from {len(files)} file(s) in {folder.name}",

@@ -1,13 +1,25 @@
 """PX4 ULog reader (pyulog): topics named in the manifest -> canonical streams.
 
 ``timestamp`` is µs since boot on the flight computer: ``t_ns = timestamp * 1000``. ``sensor_time`` may
-name a field such as ``timestamp_sample`` (unit from ``sensor_time_unit``, ``us`` for ULog). A topic with
-several instances (``multi_id``: two barometers, two batteries) keeps ``streams.<s>.instance`` (default 0,
-noted). A field holding ``{motor}`` (``esc[{motor}].esc_rpm``) expands over the ESC array: one canonical row
-per message and ESC, for the ESCs the message says it has (``esc_count``).
+name a field such as ``timestamp_sample`` (unit from ``sensor_time_unit``, ``us`` for ULog).
+
+- **Each topic on its own.** A stream whose topic is absent, empty, malformed or (``esc_status``) has no
+  ESCs is reported by name in ``missing_streams`` and left out; the other streams go on.
+- **Multi-instance rule.** A topic with several instances (``multi_id``: two barometers, two batteries)
+  keeps ``streams.<s>.instance`` (default: the lowest ``multi_id`` present, normally 0); which one was kept
+  and which were left is written to ``info.instances``.
+- **ESC arrays.** A field holding ``{motor}`` (``esc[{motor}].esc_rpm``) expands over the ESC array: one
+  canonical row per message and ESC, for the ESCs each message says it has (``esc_count``, per message);
+  an ESC slot whose RPM, current and voltage are zero in every message is an unused slot (reported, left out).
+- **All-zero columns.** A mapped field that is zero in every message is a sensor that was not fitted: it is
+  stored null and named in ``info.all_zero``, never used as data.
+- **Truncated files.** The message headers are walked; a file whose last message is cut is read to its last
+  whole message and reported as salvaged (bytes lost, messages recovered), as MCAP salvage is.
+- **Appended and tagged logs** are read whole (pyulog merges appended data sections).
 """
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +27,25 @@ import numpy as np
 from .canonical import FileRead, ReaderError, StreamRead, assemble, convert_field
 from .manifest import Manifest, StreamSpec
 from . import units
+
+ULOG_MAGIC = b"ULog\x01\x12\x35"
+# Columns where zero in every message means "no sensor" (a real reading is never exactly 0 throughout).
+ZERO_MEANS_ABSENT = {"pressure_pa", "voltage_v", "current_a", "omega_rpm", "alt_m", "temp_c", "soc_pct"}
+
+
+def scan_messages(path: Path) -> dict:
+    """Walk the ULog message headers: whole messages, and the bytes of a cut last message (0 if whole)."""
+    raw = path.read_bytes()
+    if not raw.startswith(ULOG_MAGIC[:4]):
+        raise ReaderError(f"{path}: not a ULog file (the first bytes are {raw[:8]!r}, not 'ULog')")
+    size, off, n = len(raw), 16, 0
+    while off + 3 <= size:
+        (msg_size,) = struct.unpack_from("<H", raw, off)
+        end = off + 3 + msg_size
+        if end > size:
+            break
+        off, n = end, n + 1
+    return {"messages": n, "bytes": size, "whole_bytes": off, "cut_bytes": size - off}
 
 
 def _open(path: Path, topics: list[str] | None):
@@ -27,6 +58,7 @@ def _open(path: Path, topics: list[str] | None):
 
 
 def motor_indices(data: dict, field_pattern: str) -> list[int]:
+    """ESC slots the topic has (``esc[0]..esc[k]``), limited to the largest ``esc_count`` of any message."""
     idx = []
     i = 0
     while field_pattern.format(motor=i) in data:
@@ -40,45 +72,100 @@ def motor_indices(data: dict, field_pattern: str) -> list[int]:
 def read_ulog(path: str | Path, manifest: Manifest) -> FileRead:
     path = Path(path)
     specs = manifest.streams_for("ulog")
+    scan = scan_messages(path)
     ulog = _open(path, sorted({s.source for s in specs.values()}))
     out = FileRead(str(path), "ulog", path.stem)
     out.info["topics"] = sorted({d.name for d in ulog.data_list})
+    if scan["cut_bytes"]:
+        out.salvaged = {"reason": f"the file ends inside a message ({scan['cut_bytes']} byte(s) after the last "
+                                  f"whole message at byte {scan['whole_bytes']:,} of {scan['bytes']:,})",
+                        "messages_recovered": scan["messages"], "bytes_lost": scan["cut_bytes"]}
+    if getattr(ulog, "file_corruption", False):
+        out.info["corruption"] = "pyulog found corrupt data inside the file and skipped it"
     for name, spec in specs.items():
         datasets = sorted((d for d in ulog.data_list if d.name == spec.source), key=lambda d: d.multi_id)
         if not datasets:
-            out.missing_streams[name] = f"{path}: no ULog topic {spec.source!r} for stream {name!r}"
+            have = f" (the file's topics: {', '.join(out.info['topics'][:12])})" if out.info["topics"] else \
+                " (the file holds no data messages)"
+            out.missing_streams[name] = f"{path}: stream {name!r}: no ULog topic {spec.source!r}{have}"
             continue
-        inst = 0 if spec.instance is None else spec.instance
+        ids = [d.multi_id for d in datasets]
+        inst = ids[0] if spec.instance is None else spec.instance
         chosen = [d for d in datasets if d.multi_id == inst]
         if not chosen:
-            out.missing_streams[name] = (f"{path}: topic {spec.source!r} has no instance {inst} "
-                                         f"(instances: {[d.multi_id for d in datasets]})")
+            out.missing_streams[name] = (f"{path}: stream {name!r}: topic {spec.source!r} has no instance {inst} "
+                                         f"(instances: {ids}); set streams.{name}.instance")
             continue
         if len(datasets) > 1:
             out.info.setdefault("instances", {})[name] = (
-                f"{spec.source} has instances {[d.multi_id for d in datasets]}; kept {inst}")
-        out.streams[name] = _stream(path, spec, chosen[0].data)
+                f"{spec.source} has instances {ids}; kept {inst} "
+                f"({'streams.' + name + '.instance' if spec.instance is not None else 'the lowest'})")
+        try:
+            read = _stream(path, spec, chosen[0].data, out)
+        except ReaderError as e:
+            out.missing_streams[name] = str(e)
+            continue
+        except Exception as e:  # noqa: BLE001 - one malformed topic must not take the others down
+            out.missing_streams[name] = (f"{path}: stream {name!r}: topic {spec.source!r} could not be read "
+                                         f"({type(e).__name__}: {e})")
+            continue
+        out.streams[name] = read
     return out
 
 
-def _stream(path: Path, spec: StreamSpec, data: dict) -> StreamRead:
+def _stream(path: Path, spec: StreamSpec, data: dict, out: FileRead) -> StreamRead:
+    where = f"{path}: stream {spec.name!r}: topic {spec.source!r}"
+    if "timestamp" not in data:
+        raise ReaderError(f"{where} has no 'timestamp' field")
     n_msg = len(data["timestamp"])
+    if n_msg == 0:
+        raise ReaderError(f"{where} has 0 messages")
     fields = {c: f.pick(lambda name: name.format(motor=0) in data) for c, f in spec.fields.items()}
     patterns = [f.field for f in fields.values() if f.field and "{motor}" in f.field]
-    motors = motor_indices(data, patterns[0]) if patterns else [None]
+    motors: list[int | None] = [None]
+    per_msg_count = None
+    if patterns:
+        slots = motor_indices(data, patterns[0])
+        if "esc_count" in data:
+            per_msg_count = np.asarray(data["esc_count"]).astype(np.int64)
+        if not slots:
+            cnt = int(np.max(per_msg_count)) if per_msg_count is not None else 0
+            raise ReaderError(f"{where}: no ESCs (esc_count = {cnt} in all {n_msg} message(s)); "
+                              f"the vehicle logged no ESC telemetry")
+        # An ESC slot that is zero in every message (rpm, current, voltage) is not a fitted ESC.
+        live = []
+        for m in slots:
+            vals = [data.get(f.field.format(motor=m)) for f in fields.values() if f.field and "{motor}" in f.field]
+            if any(v is not None and np.any(np.asarray(v, dtype=np.float64) != 0) for v in vals):
+                live.append(m)
+        if len(live) < len(slots):
+            out.info.setdefault("esc_slots", {})[spec.name] = (
+                f"{spec.source}: ESC slot(s) {sorted(set(slots) - set(live))} are zero in every message "
+                f"(esc_count up to {len(slots)}): left out as unfitted")
+        if not live:
+            raise ReaderError(f"{where}: every ESC slot {slots} is zero in all {n_msg} message(s) "
+                              f"(no ESC telemetry)")
+        motors = live
     n_m = len(motors)
-    read = StreamRead(frame=None, rows_in=n_msg * n_m)  # type: ignore[arg-type]
-    t_us = data["timestamp"].astype(np.int64)
+    # Per message, the ESCs it says it has: slot m is valid where m < esc_count.
+    if motors != [None] and per_msg_count is not None:
+        valid = (np.asarray(motors)[None, :] < per_msg_count[:, None]).ravel()
+    else:
+        valid = np.ones(n_msg * n_m, dtype=bool)
+    read = StreamRead(frame=None, rows_in=int(valid.sum()))  # type: ignore[arg-type]
+    if not valid.any():
+        raise ReaderError(f"{where}: esc_count is 0 in all {n_msg} message(s) (no ESCs)")
+    t_us = np.asarray(data["timestamp"]).astype(np.int64)
     t_ns = np.repeat(t_us * 1000, n_m)
     if spec.sensor_time in ("none", "publish_time"):
         ts = t_ns.copy()
     elif spec.sensor_time in data:
         scale = units.UNITS[spec.sensor_time_unit].scale * 1e9
         ts = np.repeat(np.round(data[spec.sensor_time].astype(np.float64) * scale).astype(np.int64), n_m)
-        unset = ts == 0  # PX4 leaves timestamp_sample 0 when the driver does not know it
+        unset = (ts == 0) & valid  # PX4 leaves timestamp_sample 0 when the driver does not know it
         if unset.any():
             read.sentinels["t_sensor_ns"] = int(unset.sum())
-            ts = np.where(unset, t_ns, ts)
+        ts = np.where(ts == 0, t_ns, ts)
     else:
         ts = t_ns.copy()
         read.missing_fields["t_sensor_ns"] = spec.sensor_time
@@ -93,24 +180,42 @@ def _stream(path: Path, spec: StreamSpec, data: dict) -> StreamRead:
                 read.missing_fields[col] = fspec.field
                 read.unmapped_columns.append(col)
                 continue
-            vals = np.stack([data[nm].astype(np.float64) for nm in names], axis=1).ravel()
+            vals = np.stack([np.asarray(data[nm], dtype=np.float64) for nm in names], axis=1).ravel()
         elif fspec.field in data:
-            vals = np.repeat(data[fspec.field].astype(np.float64), n_m)
+            vals = np.repeat(np.asarray(data[fspec.field], dtype=np.float64), n_m)
         else:
             read.missing_fields[col] = fspec.field
+            read.unmapped_columns.append(col)
+            continue
+        if col in ZERO_MEANS_ABSENT and len(vals[valid]) and np.all(vals[valid] == 0):
+            out.info.setdefault("all_zero", {})[f"{spec.name}.{col}"] = (
+                f"{spec.source}.{fspec.field} is 0 in all {int(valid.sum())} message(s): no sensor, stored null")
             read.unmapped_columns.append(col)
             continue
         cols[col] = convert_field(vals, fspec, fspec.unit, read)
     if motors != [None] and "motor" not in cols:
         cols["motor"] = np.tile(np.asarray(motors, dtype=np.float64), n_msg)
+    if (~valid).any():
+        t_ns, ts = t_ns[valid], ts[valid]
+        cols = {c: v[valid] for c, v in cols.items()}
     read.frame = assemble(spec.name, path.stem, t_ns, ts, cols, read)
     return read
 
 
 def inspect_ulog(path: str | Path, topics: list[str]) -> dict[str, dict[str, np.ndarray]]:
-    """topic -> {field: values} for instance 0 of each of ``topics`` present (for manifest proposals)."""
+    """topic -> {field: values} for the lowest instance of each of ``topics`` present (for proposals)."""
     ulog = _open(Path(path), topics)
     out: dict[str, dict[str, np.ndarray]] = {}
     for d in sorted(ulog.data_list, key=lambda d: d.multi_id):
-        out.setdefault(d.name, d.data)
+        if len(d.data.get("timestamp", ())):
+            out.setdefault(d.name, d.data)
     return out
+
+
+def instances_of(path: str | Path, topics: list[str]) -> dict[str, list[int]]:
+    """topic -> the multi_ids present (for the proposal's multi-instance note)."""
+    ulog = _open(Path(path), topics)
+    out: dict[str, list[int]] = {}
+    for d in ulog.data_list:
+        out.setdefault(d.name, []).append(d.multi_id)
+    return {k: sorted(v) for k, v in out.items()}

@@ -42,6 +42,9 @@ _UNIT_TABLE: tuple[Unit, ...] = (
     Unit("N·m", "torque", 1.0),
     Unit("W", "power", 1.0), Unit("kW", "power", 1e3),
     Unit("%", "fraction", 1.0), Unit("frac", "fraction", 100.0),
+    # Pressure altitude in the ISA (QNH 1013.25 hPa) that old PX4 logs give instead of pressure
+    # (sensor_combined.baro_alt_meter): converted back to pressure by the ISA law (not affine).
+    Unit("m_isa", "pressure", float("nan")),
     Unit("s", "time", 1.0), Unit("ms", "time", 1e-3), Unit("us", "time", 1e-6), Unit("ns", "time", 1e-9),
     Unit("m/s", "speed", 1.0), Unit("m/s2", "acceleration", 1.0), Unit("kg/m3", "density", 1.0),
     Unit("1", "count", 1.0),
@@ -64,7 +67,7 @@ _ALIASES: dict[str, str] = {
     "%": "%", "pct": "%", "percent": "%", "frac": "frac", "fraction": "frac", "ratio": "frac",
     "s": "s", "sec": "s", "ms": "ms", "us": "us", "µs": "us", "μs": "us", "ns": "ns",
     "m/s": "m/s", "m/s/s": "m/s2", "m/s2": "m/s2", "m/s^2": "m/s2", "kg/m3": "kg/m3", "kg/m^3": "kg/m3",
-    "1": "1", "": "1", "-": "1",
+    "1": "1", "": "1", "-": "1", "m_isa": "m_isa", "m (isa)": "m_isa",
 }
 
 # Canonical unit of a column, by its suffix (longest suffix first).
@@ -106,6 +109,10 @@ def conversion(unit: str, column: str) -> tuple[float, float]:
     """Return ``(scale, offset)`` so that ``scale * value + offset`` is ``value`` in ``column``'s unit."""
     src = UNITS[normalize_unit(unit)]
     dst = UNITS[canonical_unit(column)]
+    if src.name == "m_isa":
+        if dst.name != "Pa":
+            raise UnitError(f"unit 'm_isa' (ISA pressure altitude) converts to a pressure column only, not {column!r}")
+        return float("nan"), float("nan")
     if src.dimension != dst.dimension:
         raise UnitError(f"unit {unit!r} ({src.dimension}) cannot be converted to {dst.name!r} "
                         f"({dst.dimension}) for column {column!r}")
@@ -117,6 +124,10 @@ def convert(values, unit: str, column: str) -> np.ndarray:
     """Convert ``values`` given in ``unit`` into ``column``'s canonical unit (float64 array)."""
     scale, offset = conversion(unit, column)
     out = np.asarray(values, dtype=np.float64)
+    if normalize_unit(unit) == "m_isa":
+        from pipeline.physics.atmosphere import LAPSE_K_PER_M, P0_PA, PRESSURE_EXPONENT, T0_K
+        with np.errstate(invalid="ignore"):
+            return P0_PA * (1.0 - LAPSE_K_PER_M * out / T0_K) ** PRESSURE_EXPONENT
     if scale == 1.0 and offset == 0.0:
         return out
     return out * scale + offset

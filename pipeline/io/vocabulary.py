@@ -34,6 +34,9 @@ PX4_ULOG: dict[str, tuple[Candidate, ...]] = {
         _c("sensor_baro", {"pressure_pa": [("pressure", "Pa"), ("pressure", "mbar")],
                            "temp_c": [("temperature", "degC")]},
            sensor_time="timestamp_sample", sensor_time_unit="us"),
+        # PX4 before v1.7 (2016-2017): no pressure, only the ISA pressure altitude in sensor_combined.
+        _c("sensor_combined", {"pressure_pa": [("baro_alt_meter", "m_isa")],
+                               "temp_c": [("baro_temp_celcius", "degC")]}),
     ),
     "gps": tuple(
         _c(topic, {"alt_m": [("altitude_msl_m", "m"), ("alt", "mm")], "hdop": [("hdop", "1")],
@@ -54,14 +57,21 @@ PX4_ULOG: dict[str, tuple[Candidate, ...]] = {
 
 # ArduPilot DataFlash (pymavlink): message names and columns; FMTU units override these where present.
 ARDUPILOT_DATAFLASH: dict[str, tuple[Candidate, ...]] = {
-    "baro": (_c("BARO", {"pressure_pa": [("Press", "Pa")], "temp_c": [("Temp", "degC")]}),),
-    "gps": (_c("GPS", {"alt_m": [("Alt", "m")], "hdop": [("HDop", "1")], "fix": [("Status", "1")],
-                       "sats": [("NSats", "1")]}),),
+    # First present wins (a second sensor, BAR2/GPS2, is proposed only when the first is absent).
+    "baro": tuple(_c(m, {"pressure_pa": [("Press", "Pa")], "temp_c": [("Temp", "degC")]}) for m in ("BARO", "BAR2")),
+    "gps": tuple(_c(m, {"alt_m": [("Alt", "m")], "hdop": [("HDop", "1")], "fix": [("Status", "1")],
+                        "sats": [("NSats", "1")]}) for m in ("GPS", "GPS2")),
+    # Battery: BAT (>= 3.6), BATT (3.4-3.5), CURR (3.x; Volt in V or, in 3.1, cV: the plausible one is kept).
     "battery": (_c("BAT", {"voltage_v": [("Volt", "V")], "current_a": [("Curr", "A")],
-                           "soc_pct": [("RemPct", "%")]}),),
+                           "soc_pct": [("RemPct", "%")]}),
+                _c("BATT", {"voltage_v": [("Volt", "V")], "current_a": [("Curr", "A")]}),
+                _c("CURR", {"voltage_v": [("Volt", "V"), ("Volt", "cV")], "current_a": [("Curr", "A"), ("Curr", "cA")]}),
+                _c("BAT2", {"voltage_v": [("Volt", "V")], "current_a": [("Curr", "A")]}),
+                _c("CURR2", {"voltage_v": [("Volt", "V")], "current_a": [("Curr", "A")]})),
     "esc": (_c("ESC", {"motor": [("Instance", "1")], "omega_rpm": [("RPM", "rpm")],
                        "current_a": [("Curr", "A")], "voltage_v": [("Volt", "V")]}),),
-    "motor_temp": (_c("ESC", {"motor": [("Instance", "1")], "temp_c": [("MotTemp", "degC")]}),),
+    "motor_temp": (_c("ESC", {"motor": [("Instance", "1")], "temp_c": [("MotTemp", "degC")]}),
+                   _c("ESCX", {"motor": [("Instance", "1")], "temp_c": [("MotTemp", "degC")]})),
 }
 
 # RCbenchmark / Tyto test-stand exports and the simulator's chamber CSV: header names without units
