@@ -35,7 +35,7 @@ EXIT_OK, EXIT_UNEXPECTED, EXIT_USER = 0, 1, 2
 def _user_error_types() -> tuple[type[BaseException], ...]:
     """The project's error classes that describe bad input (printed as sentences, exit code 2)."""
     types: list[type[BaseException]] = [reg.CampaignError]
-    for module, name in (("pipeline.io.manifest", "ManifestError"), ("pipeline.io.canonical", "ReaderError"),
+    for module, name in (("pipeline.config", "ParamsError"), ("pipeline.io.manifest", "ManifestError"), ("pipeline.io.canonical", "ReaderError"),
                          ("pipeline.io.units", "UnitError"), ("pipeline.ingest", "IngestError"),
                          ("pandera.errors", "SchemaError"), ("pandera.errors", "SchemaErrors")):
         try:
@@ -304,8 +304,37 @@ def _entry(root: Path, name: str) -> dict[str, Any]:
     return entry
 
 
+def check_param_sections(params: dict[str, Any]) -> None:
+    """Read each section of params.yaml (and each campaign's overrides) into its stage's typed config, so a
+    misspelt key fails here with the nearest valid key rather than at ``dvc repro`` time."""
+    from .align import AlignParams
+    from .config import ParamsError
+    from .dataset import DatasetConfig
+    from .filters import FilterParams
+    from .fusion import FusionParams
+    from .labels import LabelConfig
+    from .resample import ResampleParams
+
+    errors = []
+    checks = [("align", lambda d: (AlignParams.from_dict(d), ResampleParams.from_dict(d))),
+              ("filters", FilterParams.from_dict), ("fusion", FusionParams.from_dict),
+              ("labels", LabelConfig.from_params), ("dataset", DatasetConfig.from_params)]
+    for section, parse in checks:
+        for where, d in [(section, params.get(section))] + [
+                (f"campaigns.{cid}.{section}", {**(params.get(section) or {}), **((e or {}).get(section) or {})})
+                for cid, e in (params.get("campaigns") or {}).items() if (e or {}).get(section)]:
+            try:
+                parse(d or {})
+            except (ValueError, TypeError) as exc:
+                errors.append(str(exc).replace(f"params.yaml {section}", f"params.yaml: {where}"))
+    if errors:
+        raise ParamsError("\n".join(errors))
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     root = repo_root()
+    from .config import load_params
+    check_param_sections(load_params(root / "params.yaml"))  # every key of params.yaml, nearest valid key
     entry = _entry(root, args.name)
     folder = root / entry["raw"]
     report = inspect_folder(folder, entry["raw"])

@@ -33,7 +33,9 @@ def load_params(path: Path | None = None) -> dict[str, Any]:
     """Load ``params.yaml`` (from the repository root unless ``path`` is given)."""
     path = path or repo_root() / "params.yaml"
     with open(path, encoding="utf-8") as fh:
-        return yaml.safe_load(fh) or {}
+        data = yaml.safe_load(fh) or {}
+    check_params(data, str(path.name) if Path(path).parent == repo_root() else str(path))
+    return data
 
 
 @lru_cache(maxsize=None)
@@ -107,13 +109,54 @@ def vendored_real_dir() -> Path:
     return Path(__file__).resolve().parent.parent / "tests" / "data" / "real"
 
 
+def nearest_key(key: str, known) -> str | None:
+    """The known key closest to a misspelt ``key`` (difflib ratio >= 0.6), or None."""
+    import difflib
+
+    hits = difflib.get_close_matches(str(key), sorted(str(k) for k in known), n=1, cutoff=0.6)
+    return hits[0] if hits else None
+
+
+def unknown_key_sentence(where: str, key: str, known) -> str:
+    """``<where>: unknown key 'vehicel' (did you mean 'vehicle'?; valid: ...)``."""
+    near = nearest_key(key, known)
+    hint = f" (did you mean {near!r}?)" if near else ""
+    return f"{where}: unknown key {key!r}{hint}; valid keys: {', '.join(sorted(str(k) for k in known))}"
+
+
 def reject_unknown_keys(section: dict, cls, where: str, error: type[Exception] = ValueError,
                         exclude: tuple[str, ...] = ()) -> None:
-    """Raise ``error`` naming ``where`` when ``section`` has keys that are not fields of dataclass ``cls``.
+    """Raise ``error`` naming ``where``, the key and the nearest valid key, when ``section`` has keys that are
+    not fields of dataclass ``cls``.
 
     Every params section is read into a dataclass; a misspelt key must fail loudly, not fall back to a default.
     """
     known = set(cls.__dataclass_fields__) - set(exclude)
     unknown = sorted(set(section) - known)
     if unknown:
-        raise error(f"{where}: unknown key(s) {unknown}; known: {sorted(known)}")
+        raise error("; ".join(unknown_key_sentence(where, k, known) for k in unknown))
+
+
+# Top-level sections of params.yaml and the keys a campaigns.<id> entry may hold.
+PARAMS_SECTIONS = ("seed", "simulation", "campaigns", "align", "filters", "fusion", "calibrate", "labels",
+                   "dataset", "train", "quantize", "evaluate")
+CAMPAIGN_KEYS = ("kind", "raw", "source", "description", "align", "filters", "fusion")
+
+
+class ParamsError(ValueError):
+    """params.yaml holds a key no stage reads (a misspelling): one sentence per key, with the nearest one."""
+
+
+def check_params(params: dict[str, Any], where: str = "params.yaml") -> None:
+    """Reject unknown top-level sections and unknown ``campaigns.<id>`` keys (stages check their own sections)."""
+    errors = [unknown_key_sentence(where, k, PARAMS_SECTIONS) for k in params if k not in PARAMS_SECTIONS]
+    for cid, entry in (params.get("campaigns") or {}).items():
+        if not isinstance(entry, dict):
+            errors.append(f"{where}: campaigns.{cid}: expected a mapping like {{kind: flight, raw: data/raw/{cid}}}")
+            continue
+        errors += [unknown_key_sentence(f"{where}: campaigns.{cid}", k, CAMPAIGN_KEYS)
+                   for k in entry if k not in CAMPAIGN_KEYS]
+        if entry.get("kind") not in (None, "flight", "chamber"):
+            errors.append(f"{where}: campaigns.{cid}.kind: {entry['kind']!r} is not flight or chamber")
+    if errors:
+        raise ParamsError("\n".join(errors))

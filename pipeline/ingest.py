@@ -35,6 +35,7 @@ from schemas.streams import STREAM_MODELS
 from . import atomicio
 from .config import Paths, load_params
 from .io import READERS, FileRead, ManifestError, ReaderError, load_manifest
+from .io.canonical import ManifestFieldError
 from .io.units import UnitError
 from .ledger import Ledger
 
@@ -136,6 +137,8 @@ def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None
         rel = str(path.relative_to(raw))
         try:
             fr: FileRead = READERS[fmt](path, manifest)
+        except ManifestFieldError as e:
+            raise IngestError(str(e).replace(str(raw) + "/", f"{manifest.path.parent.name}/")) from None
         except (ReaderError, UnitError, OSError) as e:
             quarantine.append({"file": rel, "format": fmt, "reason": str(e)})
             warnings.append(f"quarantined {rel}: {e}")

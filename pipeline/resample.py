@@ -71,6 +71,12 @@ class ResampleParams:
     def from_dict(cls, d: dict[str, Any] | None) -> "ResampleParams":
         d = dict(d or {})
         names = set(cls.__dataclass_fields__)
+        from .align import AlignParams            # the params' align section feeds both dataclasses
+        from .config import reject_unknown_keys
+
+        class _Both:  # the union of the keys the two dataclasses read
+            __dataclass_fields__ = {**AlignParams.__dataclass_fields__, **cls.__dataclass_fields__}
+        reject_unknown_keys(d, _Both, "params.yaml align")
         kw = {k: v for k, v in d.items() if k in names}
         if "required_streams" in kw:
             kw["required_streams"] = tuple(kw["required_streams"])

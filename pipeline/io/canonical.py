@@ -23,6 +23,11 @@ class ReaderError(RuntimeError):
     """A file cannot be read at all (it is quarantined with this message as its reason)."""
 
 
+class ManifestFieldError(ReaderError):
+    """The manifest names a field the file's source does not have and that cannot be optional (a misspelling,
+    e.g. ``sensor_time: timestamp_smaple``): an error of the manifest, raised for the whole campaign."""
+
+
 @dataclass
 class StreamRead:
     """One stream read from one file."""

@@ -15,12 +15,21 @@ import yaml
 
 from schemas.streams import STREAM_COLUMNS
 
+from pipeline.config import nearest_key, unknown_key_sentence
+
 from . import units
 
 MANIFEST_NAME = "campaign.yaml"
 FORMATS = ("mcap", "stand_csv", "ulog", "dataflash")
 KINDS = ("flight", "chamber")
 SENSOR_TIME_KEYWORDS = ("publish_time", "none")
+TOP_KEYS = ("schema_version", "id", "kind", "description", "site", "vehicle", "rig", "files", "streams", "sign",
+            "notes")
+SITE_KEYS = ("name", "alt_m", "lat_deg", "lon_deg", "description")
+VEHICLE_KEYS = ("name", "mass_kg", "n_rotors", "description")
+STREAM_KEYS = ("source", "sensor_time", "sensor_time_unit", "fields", "instance")
+FIELD_KEYS = ("field", "unit", "value", "invalid")
+SIGNED_COLUMNS = ("thrust_n", "torque_nm", "current_a", "omega_rpm", "voltage_v", "pitch_deg")
 
 
 class ManifestError(ValueError):
@@ -109,9 +118,9 @@ def _field_spec(where: str, column: str, raw: Any, errors: list[str]) -> FieldSp
     if not isinstance(raw, dict):
         errors.append(f"{where}: expected a mapping like {{field: name, unit: U}}, got {raw!r}")
         return None
-    unknown = set(raw) - {"field", "unit", "value", "invalid"}
-    if unknown:
-        errors.append(f"{where}: unknown key(s) {sorted(unknown)} (allowed: field, unit, value, invalid)")
+    for k in raw:
+        if k not in FIELD_KEYS:
+            errors.append(unknown_key_sentence(where, k, FIELD_KEYS))
     if ("field" in raw) == ("value" in raw):
         errors.append(f"{where}: give exactly one of 'field' or 'value'")
         return None
@@ -136,14 +145,16 @@ def _field_spec(where: str, column: str, raw: Any, errors: list[str]) -> FieldSp
 
 def _stream_spec(where: str, name: str, raw: Any, errors: list[str]) -> StreamSpec | None:
     if name not in STREAM_COLUMNS:
-        errors.append(f"{where}: {name!r} is not a canonical stream (known: {', '.join(STREAM_COLUMNS)})")
+        near = nearest_key(name, STREAM_COLUMNS)
+        errors.append(f"{where}: {name!r} is not a canonical stream{f' (did you mean {near!r}?)' if near else ''}"
+                      f" (known: {', '.join(STREAM_COLUMNS)})")
         return None
     if not isinstance(raw, dict):
         errors.append(f"{where}: expected a mapping with 'source' and 'fields'")
         return None
-    unknown = set(raw) - {"source", "sensor_time", "sensor_time_unit", "fields", "instance"}
-    if unknown:
-        errors.append(f"{where}: unknown key(s) {sorted(unknown)}")
+    for k in raw:
+        if k not in STREAM_KEYS:
+            errors.append(unknown_key_sentence(where, k, STREAM_KEYS))
     source = raw.get("source")
     if not isinstance(source, str) or not source:
         errors.append(f"{where}.source: missing (an MCAP topic, ULog topic, DataFlash message or 'csv')")
@@ -155,7 +166,9 @@ def _stream_spec(where: str, name: str, raw: Any, errors: list[str]) -> StreamSp
     fields: dict[str, FieldSpec] = {}
     for column, fraw in fields_raw.items():
         if column not in STREAM_COLUMNS[name]:
-            errors.append(f"{where}.fields.{column}: not a column of stream {name!r} "
+            near = nearest_key(column, STREAM_COLUMNS[name])
+            errors.append(f"{where}.fields.{column}: not a column of stream {name!r}"
+                          f"{f' (did you mean {near!r}?)' if near else ''} "
                           f"(columns: {', '.join(STREAM_COLUMNS[name])})")
             continue
         spec = _field_spec(f"{where}.fields.{column}", column, fraw, errors)
@@ -183,6 +196,16 @@ def parse_manifest(data: Any, folder: Path, path: Path) -> Manifest:
     errors: list[str] = []
     if not isinstance(data, dict):
         raise ManifestError(f"{path}: expected a YAML mapping at the top level")
+    for key in data:
+        if key not in TOP_KEYS:
+            errors.append(unknown_key_sentence("", str(key), TOP_KEYS).lstrip(": "))
+    for section, keys in (("site", SITE_KEYS), ("vehicle", VEHICLE_KEYS)):
+        sec = data.get(section)
+        if sec is not None and not isinstance(sec, dict):
+            errors.append(f"{section}: expected a mapping, got {sec!r}")
+        for k in (sec or {}) if isinstance(sec, dict) else ():
+            if k not in keys:
+                errors.append(unknown_key_sentence(section, str(k), keys))
     for key in ("id", "kind", "files", "streams"):
         if key not in data:
             errors.append(f"{key}: missing (required keys: id, kind, files, streams)")
@@ -210,13 +233,19 @@ def parse_manifest(data: Any, folder: Path, path: Path) -> Manifest:
     sign = data.get("sign") or {}
     clean_sign: dict[str, float] = {}
     for col, s in (sign.items() if isinstance(sign, dict) else []):
-        if s not in (-1, 1):
+        if col not in SIGNED_COLUMNS:
+            errors.append(unknown_key_sentence("sign", str(col), SIGNED_COLUMNS))
+        elif s not in (-1, 1):
             errors.append(f"sign.{col}: {s!r} must be +1 or -1")
         else:
             clean_sign[str(col)] = float(s)
     vehicle = data.get("vehicle") or {}
-    if "mass_kg" in vehicle and not isinstance(vehicle["mass_kg"], (int, float)):
-        errors.append(f"vehicle.mass_kg: {vehicle['mass_kg']!r} is not a number")
+    vehicle = vehicle if isinstance(vehicle, dict) else {}
+    mass = vehicle.get("mass_kg")
+    if mass is not None and (isinstance(mass, bool) or not isinstance(mass, (int, float))):
+        errors.append(f"vehicle.mass_kg: {mass!r} is not a number (take-off mass in kg)")
+    elif mass is not None and not (mass > 0 and mass < float("inf")):
+        errors.append(f"vehicle.mass_kg: {mass!r} must be a positive, finite mass in kg")
     if errors:
         raise ManifestError("\n".join(f"{path}: {e}" for e in errors))
     return Manifest(id=str(data["id"]), kind=str(kind), folder=folder, path=path, files=files,

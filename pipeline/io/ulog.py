@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .canonical import FileRead, ReaderError, StreamRead, assemble, convert_field
+from .canonical import FileRead, ManifestFieldError, ReaderError, StreamRead, assemble, convert_field
 from .manifest import Manifest, StreamSpec
 from . import units
 
@@ -102,6 +102,8 @@ def read_ulog(path: str | Path, manifest: Manifest) -> FileRead:
                 f"({'streams.' + name + '.instance' if spec.instance is not None else 'the lowest'})")
         try:
             read = _stream(path, spec, chosen[0].data, out)
+        except ManifestFieldError:
+            raise
         except ReaderError as e:
             out.missing_streams[name] = str(e)
             continue
@@ -167,8 +169,12 @@ def _stream(path: Path, spec: StreamSpec, data: dict, out: FileRead) -> StreamRe
             read.sentinels["t_sensor_ns"] = int(unset.sum())
         ts = np.where(ts == 0, t_ns, ts)
     else:
-        ts = t_ns.copy()
-        read.missing_fields["t_sensor_ns"] = spec.sensor_time
+        from pipeline.config import nearest_key
+        fields_ = [k for k in data if "timestamp" in k] or list(data)
+        near = nearest_key(spec.sensor_time, fields_)
+        raise ManifestFieldError(
+            f"{path}: streams.{spec.name}.sensor_time: {spec.sensor_time!r} is not a field of topic {spec.source!r}"
+            + (f" (did you mean {near!r}?)" if near else "") + f"; its time fields: {', '.join(fields_[:8])}")
     cols: dict[str, np.ndarray] = {}
     for col, fspec in fields.items():
         if fspec.value is not None:
