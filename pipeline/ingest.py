@@ -169,7 +169,14 @@ def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None
                                      "units": sr.units, "unmapped_columns": sr.unmapped_columns,
                                      "missing_fields": sr.missing_fields, "nan_counts": sr.nan_counts,
                                      "sentinels_to_null": sr.sentinels, "duplicate_t": sr.duplicate_t,
-                                     "backwards_t": sr.backwards_t}
+                                     "backwards_t": sr.backwards_t, "nonfinite": sr.nonfinite,
+                                     "signs": sr.signs}
+            for c, n in sr.nonfinite.items():
+                warnings.append(f"{rel}: stream {name}: column {c}: {n} infinite value(s), stored null (bad values)")
+            for c, sg in sr.signs.items():
+                if sg["sign"] < 0 or sg["rows_disagreeing"]:
+                    warnings.append(f"{rel}: {c} sign {sg['sign']:+d} for this session ({sg['decided_by']}); "
+                                    f"{sg['rows_disagreeing']} row(s) disagree with it (kept, counted)")
             acc = stream_acc.setdefault(name, {"duplicate_t": 0, "backwards_t": 0, "nan_counts": {},
                                                "unmapped_columns": set(), "files": []})
             acc["duplicate_t"] += sr.duplicate_t

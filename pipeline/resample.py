@@ -20,7 +20,13 @@ steeper). With N = 4, f_c = 8 Hz and a 50 Hz barometer (``scipy.signal.sosfreqz`
 Δ instead (|H(f)| = |sinc(f Δ)|: first null at 20 Hz).
 
 Gaps. A tick gets a value only if the samples that bracket it are at most ``max_gap`` apart, or a sample
-lies within half a tick of it; ``max_gap = max(align.max_gap_s[stream], gap_factor · median interval)``.
+lies within half a tick of it; ``max_gap = align.max_gap_s[stream]`` where the stream has its own entry (a
+hard limit), else ``max(align.max_gap_s.default, gap_factor · median interval)``.
+
+Sparse streams (median interval > ``SPARSE_PERIODS`` = 5 ticks, e.g. a 0.5 Hz test-stand step export): a
+tick with a sample within half a tick takes that sample's value (no blend of two step plateaus); and when
+such a stream defines the grid, the grid is the ticks nearest its samples, so N samples give N rows, not
+the 40 × N an interpolated 20 Hz grid would invent.
 Otherwise the stream's columns are NaN at that tick and ``gap_<stream>`` is True: no value is invented
 across a gap. Per-motor streams are resampled per motor and then reduced over motors (mean, or max for
 the motor temperature); a tick is a gap if any motor's value is.
@@ -87,8 +93,12 @@ class ResampleParams:
         return int(round(NS_PER_S / self.rate_hz))
 
     def gap_ns(self, stream: str, median_dt_ns: float) -> int:
+        """Longest interval interpolated across: ``max_gap_s[stream]`` when the stream has its own entry (a hard
+        limit), else ``max(max_gap_s.default, gap_factor · median interval)``."""
         table = self.max_gap_s or {}
-        s = float(table.get(stream, table.get("default", 0.5)))
+        if stream in table:
+            return int(float(table[stream]) * NS_PER_S)
+        s = float(table.get("default", 0.5))
         return int(max(s * NS_PER_S, self.gap_factor * median_dt_ns))
 
 
@@ -99,8 +109,27 @@ def grid(t_start_ns: int, t_end_ns: int, period_ns: int) -> np.ndarray:
     return np.arange(k0, k1 + 1, dtype=np.int64) * period_ns
 
 
+#: a stream whose median interval exceeds this many grid periods is sparse (slower than 4 Hz at 20 Hz):
+#: a tick takes the sample at it rather than an interpolation, and a sparse grid stream is not inflated.
+SPARSE_PERIODS = 5.0
+
+
+def sparse_ticks(t_ns: np.ndarray, lo: int, hi: int, period_ns: int) -> np.ndarray | None:
+    """For a sparse stream (e.g. a 0.5 Hz test-stand step export), the ticks nearest its samples (what it
+    holds), instead of every tick of its span; None when the stream is not sparse."""
+    t = np.sort(np.asarray(t_ns, dtype=np.int64))
+    if len(t) < 2 or float(np.median(np.diff(t))) <= SPARSE_PERIODS * period_ns:
+        return None
+    ticks = np.unique(np.round(t / period_ns).astype(np.int64) * period_ns)
+    return ticks[(ticks >= lo - period_ns // 2) & (ticks <= hi + period_ns // 2)]
+
+
 def session_grids(streams: dict[str, pd.DataFrame], p: ResampleParams) -> dict[str, np.ndarray]:
-    """Per session, the ticks over the overlap of the required streams present (else of all streams)."""
+    """Per session, the ticks over the overlap of the required streams present (else of all streams).
+
+    When the first such stream is sparse (median interval > ``SPARSE_PERIODS`` ticks: a step export at
+    0.5 Hz), the session's ticks are those nearest its samples, so that 1 sample stays 1 row (no 40 ticks
+    interpolated between two step plateaus)."""
     required = [s for s in p.required_streams if s in streams and len(streams[s])]
     use = required or [s for s in streams if len(streams[s])]
     if not use:
@@ -115,7 +144,13 @@ def session_grids(streams: dict[str, pd.DataFrame], p: ResampleParams) -> dict[s
                 lo, hi = 1, 0
                 break
             lo, hi = max(lo, int(t.min())), min(hi, int(t.max()))
-        out[sess] = grid(lo, hi, p.period_ns) if hi >= lo else np.zeros(0, dtype=np.int64)
+        if hi < lo:
+            out[sess] = np.zeros(0, dtype=np.int64)
+            continue
+        first = streams[use[0]]
+        sparse = sparse_ticks(first.loc[first["session"].astype(str) == sess, "t_ns"].to_numpy(), lo, hi,
+                              p.period_ns)
+        out[sess] = sparse if sparse is not None else grid(lo, hi, p.period_ns)
     return out
 
 
@@ -190,6 +225,13 @@ def resample_channel(t_ns: np.ndarray, values: dict[str, np.ndarray], ticks: np.
         valid = _valid_ticks(t, ticks, limit, tol)
         if col in HOLD_COLUMNS:
             res = _hold(t, vv, ticks)
+        elif len(t) > 1 and median_dt > SPARSE_PERIODS * p.period_ns:
+            # Sparse: the sample at the tick (within half a tick) is the value, never a blend of two plateaus.
+            j = np.clip(np.searchsorted(t, ticks), 1, len(t) - 1)
+            nearest = np.where(np.abs(t[j - 1] - ticks) <= np.abs(t[j] - ticks), j - 1, j)
+            at_tick = np.abs(t[nearest] - ticks) <= tol
+            interp = np.interp((ticks - t[0]).astype(np.float64), (t - t[0]).astype(np.float64), vv)
+            res = np.where(at_tick, vv[nearest], interp)
         elif len(t) > 1 and median_dt < p.period_ns * 0.999:
             res = _antialiased(t, vv, ticks, median_dt, limit, p)
         elif len(t) > 1:

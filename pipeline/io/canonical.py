@@ -42,6 +42,8 @@ class StreamRead:
     duplicate_t: int = 0                       # rows whose (motor, t_ns) repeats the previous row's
     backwards_t: int = 0                       # rows whose t_ns is below the previous row's, file order
     units: dict[str, str] = field(default_factory=dict)          # column -> source unit converted from
+    nonfinite: dict[str, int] = field(default_factory=dict)      # +-inf cells stored null (bad values)
+    signs: dict[str, dict] = field(default_factory=dict)          # stand: sign decided for this session
 
 
 @dataclass
@@ -105,6 +107,10 @@ def assemble(stream: str, session: str, t_ns: np.ndarray, t_sensor_ns: np.ndarra
                 vals = np.full(n, np.nan)
                 if col not in read.unmapped_columns:
                     read.unmapped_columns.append(col)
+        inf = np.isinf(vals)
+        if inf.any():   # an infinite cell is a bad value: stored null and counted, never a traceback
+            read.nonfinite[col] = read.nonfinite.get(col, 0) + int(inf.sum())
+            vals = np.where(inf, np.nan, vals)
         nan = int(np.isnan(vals).sum())
         if nan and col in columns:
             read.nan_counts[col] = read.nan_counts.get(col, 0) + nan

@@ -108,6 +108,30 @@ def _to_float(cells: list[str], decimal_comma: bool) -> np.ndarray:
     return out
 
 
+# Columns where zero throughout means "no sensor" (RPM 0 while the thrust is 9 N: no RPM probe).
+ZERO_MEANS_ABSENT = {"omega_rpm", "torque_nm", "thrust_n", "voltage_v", "current_a"}
+SIGNED = ("thrust_n", "torque_nm")
+
+
+def _session_sign(vals: np.ndarray, col: str, declared: float | None, read: StreamRead) -> np.ndarray:
+    """Decide the sign of ``col`` for this session (one file) and apply it; count rows that disagree.
+
+    The manifest's ``sign.<col>`` wins when given; otherwise the sign of the median of the non-zero values
+    decides (a stand that logs thrust negative). Rows whose sign then disagrees with the session's (a
+    negative thrust in a positive session) are counted in ``read.signs`` and kept as they are, never flipped.
+    """
+    fin = np.isfinite(vals) & (vals != 0)
+    if declared is not None:
+        sign, by = float(declared), "manifest sign"
+    else:
+        sign = -1.0 if fin.any() and float(np.median(vals[fin])) < 0 else 1.0
+        by = f"median of {int(fin.sum())} non-zero value(s)"
+    out = vals * sign
+    disagree = int((np.isfinite(out) & (out < 0)).sum())
+    read.signs[col] = {"sign": int(sign), "decided_by": by, "rows_disagreeing": disagree}
+    return out
+
+
 def read_stand_csv(path: str | Path, manifest: Manifest) -> FileRead:
     path = Path(path)
     raw = path.read_bytes()
@@ -165,7 +189,16 @@ def read_stand_csv(path: str | Path, manifest: Manifest) -> FileRead:
                 raise StandCsvError(f"{path}: column {heads[i][0]!r} (-> {col}): {e}") from None
             vals = floats[i][good_t]
             vals = convert_field(vals, fspec, unit, read)
-            cols[col] = vals * manifest.sign.get(col, 1.0)
+            if col in ZERO_MEANS_ABSENT and len(vals) and np.all(vals[np.isfinite(vals)] == 0):
+                out.info.setdefault("all_zero", {})[f"{name}.{col}"] = (
+                    f"column {heads[i][0]!r} is 0 in all {len(vals)} rows: a sensor that was absent, stored null")
+                read.unmapped_columns.append(col)
+                continue
+            if col in SIGNED:
+                vals = _session_sign(vals, col, manifest.sign.get(col), read)
+            else:
+                vals = vals * manifest.sign.get(col, 1.0)
+            cols[col] = vals
         read.frame = assemble(name, path.stem, t_ns, t_ns.copy(), cols, read)
         out.streams[name] = read
     return out
