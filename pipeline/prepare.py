@@ -60,6 +60,8 @@ def load_streams(folder: Path) -> dict[str, pd.DataFrame]:
                 raise PrepareError(f"{path}: column {col!r} missing (CONTRACTS §4 canonical stream)")
         out[path.stem] = df
     if not out:
+        if (folder.parent / "ingest" / "report.json").is_file():
+            return {}   # ingest ran and read no stream (its report says why): 0 ticks flow on, counted
         raise PrepareError(f"{folder}: no stream Parquet files")
     return out
 

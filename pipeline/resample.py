@@ -133,7 +133,7 @@ def session_grids(streams: dict[str, pd.DataFrame], p: ResampleParams) -> dict[s
     required = [s for s in p.required_streams if s in streams and len(streams[s])]
     use = required or [s for s in streams if len(streams[s])]
     if not use:
-        raise ResampleError("no stream with rows: nothing to resample")
+        return {}      # no stream with rows: an empty grid (the campaign flows on with 0 ticks, counted)
     sessions = sorted(set().union(*(set(streams[s]["session"].astype(str)) for s in use)))
     out = {}
     for sess in sessions:
