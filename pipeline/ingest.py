@@ -242,7 +242,7 @@ def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None
               "salvaged": [f["file"] for f in file_reports if f["status"] == "salvaged"],
               "usable": usable, "summary": _summary_sentence(manifest.id, usable), "warnings": warnings,
               "rows_in": ledger.rows_in, "rows_out": n_out}
-    report["skipped"] = no_stream_sentence(report)
+    report["skipped"] = no_stream_sentence(report, manifest_notes(manifest.path) if not manifest.streams else [])
     if report["skipped"]:
         ledger.skip(report["skipped"])
         report["summary"] = f"{manifest.id}: {report['skipped']}"
@@ -261,12 +261,24 @@ def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None
     return report
 
 
-def no_stream_sentence(report: dict[str, Any]) -> str | None:
+def manifest_notes(path: Path) -> list[str]:
+    """The proposal's notes kept as ``# note:`` comments in campaign.yaml that say why a stream is absent."""
+    try:
+        lines = Path(path).read_text(encoding="utf-8").splitlines()
+    except OSError:
+        return []
+    keys = ("is 0 (or empty)", "could not be inspected", "no such field")
+    return [ln.split("# note:", 1)[1].strip() for ln in lines if "# note:" in ln and any(k in ln for k in keys)]
+
+
+def no_stream_sentence(report: dict[str, Any], notes: list[str] | None = None) -> str | None:
     """Why a campaign yielded no stream at all (None when it has streams): one sentence for list and reports."""
     if report.get("streams"):
         return None
     parts = [f"{q['file']} quarantined ({q['reason']})" for q in report.get("quarantined", [])]
     parts += list(report.get("missing_streams", {}).values())
+    if notes:
+        parts.append("campaign.yaml maps no stream: " + "; ".join(notes[:4]))
     return ("no stream could be read from " + f"{len(report.get('files', [])) + len(report.get('quarantined', []))} "
             "file(s)" + (": " + "; ".join(parts) if parts else ""))
 

@@ -694,6 +694,8 @@ def run_stage(campaign: str, root: Path | None = None) -> dict:
     else:
         df = pd.read_parquet(src)
         missing = []                     # every reason, so the user can fix them all at once
+        if len(df) == 0:                 # the first cause: nothing reached this stage
+            missing.append(f"{src.name} has 0 rows (the ingest report and the prepare and fuse ledgers say why)")
         if kind == "flight":
             mass = _campaign_mass(campaign, paths, entry)
             if mass is None:
@@ -704,8 +706,6 @@ def run_stage(campaign: str, root: Path | None = None) -> dict:
         if esc:
             missing.append(f"no ESC stream ({'/'.join(esc)} without values)")
         missing += label_input_gaps(df, kind)
-        if len(df) == 0:
-            missing.append(f"{src.name} has 0 rows (see the prepare and fuse ledgers)")
         skip = "; ".join(missing) if missing else None
     t0 = time.perf_counter()
     if skip:

@@ -27,7 +27,7 @@ from .manifest import Manifest
 from . import units
 
 INSTANCE_FIELDS = ("Instance", "Inst", "I", "C")
-ZERO_MEANS_ABSENT = {"pressure_pa", "voltage_v", "current_a", "omega_rpm", "alt_m", "temp_c", "soc_pct"}
+ZERO_MEANS_ABSENT = {"pressure_pa", "voltage_v", "current_a", "omega_rpm", "alt_m", "temp_c", "soc_pct", "hdop"}
 
 
 def _open(path: Path):
@@ -75,11 +75,11 @@ def collect(path: Path, types: set[str]) -> tuple[dict[str, dict[str, list]], di
         d = cols.setdefault(t, {c: [] for c in fmt})
         for c in d:
             d[c].append(getattr(m, c, np.nan))
-    size = getattr(log, "data_len", None)
-    off = getattr(log, "offset", None)
-    if salvage is None and size is not None and off is not None and size - off > 0:
-        salvage = {"reason": f"the file ends inside a record ({size - off} byte(s) after the last whole "
-                             f"message at byte {off:,} of {size:,})", "bytes_lost": int(size - off)}
+    if salvage is None:
+        end, size = last_whole_record(path, log.formats)
+        if size - end > 0:
+            salvage = {"reason": f"the file ends inside a record ({size - end} byte(s) after the last whole "
+                                 f"message at byte {end:,} of {size:,})", "bytes_lost": int(size - end)}
     if salvage is not None:
         salvage["messages_recovered"] = n
     unit_of: dict[str, dict[str, str]] = {}
@@ -88,6 +88,24 @@ def collect(path: Path, types: set[str]) -> tuple[dict[str, dict[str, list]], di
         if fmt.units:
             unit_of[t] = {c: fmt.get_unit(c) for c in fmt.columns if fmt.get_unit(c)}
     return cols, unit_of, salvage
+
+
+def last_whole_record(path: Path, formats: dict) -> tuple[int, int]:
+    """(end of the last whole record, file size): walks the record headers ``A3 95 <id>`` with each type's
+    length from the log's FMT records; bytes that are not a header are skipped, as DFReader does."""
+    raw = Path(path).read_bytes()
+    size, off, end = len(raw), 0, 0
+    lengths = {i: getattr(f, "len", 0) for i, f in formats.items()}
+    while off + 3 <= size:
+        if raw[off] != 0xA3 or raw[off + 1] != 0x95 or not lengths.get(raw[off + 2]):
+            off += 1
+            continue
+        n = lengths[raw[off + 2]]
+        if off + n > size:
+            break
+        off += n
+        end = off
+    return end, size
 
 
 def read_dataflash(path: str | Path, manifest: Manifest) -> FileRead:

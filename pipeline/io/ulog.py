@@ -30,7 +30,7 @@ from . import units
 
 ULOG_MAGIC = b"ULog\x01\x12\x35"
 # Columns where zero in every message means "no sensor" (a real reading is never exactly 0 throughout).
-ZERO_MEANS_ABSENT = {"pressure_pa", "voltage_v", "current_a", "omega_rpm", "alt_m", "temp_c", "soc_pct"}
+ZERO_MEANS_ABSENT = {"pressure_pa", "voltage_v", "current_a", "omega_rpm", "alt_m", "temp_c", "soc_pct", "hdop"}
 
 
 def scan_messages(path: Path) -> dict:
@@ -186,14 +186,23 @@ def _stream(path: Path, spec: StreamSpec, data: dict, out: FileRead) -> StreamRe
                 read.missing_fields[col] = fspec.field
                 read.unmapped_columns.append(col)
                 continue
-            vals = np.stack([np.asarray(data[nm], dtype=np.float64) for nm in names], axis=1).ravel()
+            per = np.stack([np.asarray(data[nm], dtype=np.float64) for nm in names], axis=1)
+            if col in ZERO_MEANS_ABSENT:   # one ESC whose e.g. RPM is 0 in every message: no RPM sensor there
+                dead = [m for j, m in enumerate(motors) if np.all(per[:, j] == 0)]
+                if dead and len(dead) < len(motors):
+                    per[:, [motors.index(m) for m in dead]] = np.nan
+                    out.info.setdefault("all_zero", {})[f"{spec.name}.{col}[{','.join(map(str, dead))}]"] = (
+                        f"{spec.source}.{fspec.field.format(motor=dead[0])}"
+                        f"{' (and ' + str(len(dead) - 1) + ' more ESC)' if len(dead) > 1 else ''} is 0 in all "
+                        f"{n_msg} message(s): no sensor on ESC {dead}, stored null")
+            vals = per.ravel()
         elif fspec.field in data:
             vals = np.repeat(np.asarray(data[fspec.field], dtype=np.float64), n_m)
         else:
             read.missing_fields[col] = fspec.field
             read.unmapped_columns.append(col)
             continue
-        if col in ZERO_MEANS_ABSENT and len(vals[valid]) and np.all(vals[valid] == 0):
+        if col in ZERO_MEANS_ABSENT and len(vals[valid]) and np.all(vals[valid][np.isfinite(vals[valid])] == 0):
             out.info.setdefault("all_zero", {})[f"{spec.name}.{col}"] = (
                 f"{spec.source}.{fspec.field} is 0 in all {int(valid.sum())} message(s): no sensor, stored null")
             read.unmapped_columns.append(col)
