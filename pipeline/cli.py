@@ -423,18 +423,16 @@ def campaign_status(root: Path, name: str, entry: dict[str, Any]) -> dict[str, A
 
 
 def status_text(r: dict[str, Any]) -> str:
-    """``ingested 2,441 · prepared 0 · fused 0 · labeled 0 (no ESC stream ...)`` for one campaign."""
-    parts = ["raw ✓" if r["done"]["raw"] else "raw ·"]
-    for stage in ("ingested", "prepared", "fused", "labeled"):
+    """``ingested 2,441 → fused 0 → labeled 0 (no ESC stream ...)``: rows per stage, and why a stage gave none."""
+    parts = [] if r["done"]["raw"] else ["raw missing"]
+    for stage, key in (("ingested", "ingest"), ("fused", "fuse"), ("labeled", "label")):
         n = r["rows"].get(stage)
         text = f"{stage} {'-' if n is None else f'{n:,}'}"
-        why = r["skipped"].get({"labeled": "label", "ingested": "ingest"}.get(stage, stage[:-2]))
-        if stage == "labeled" and why is None:
-            why = r["skipped"].get("labels")
+        why = r["skipped"].get(key) or (r["skipped"].get("labels") if key == "label" else None)
         if why and not n:
             text += f" ({why})"
         parts.append(text)
-    return " · ".join(parts)
+    return " → ".join(parts)
 
 
 def _declared_lacks(folder: Path, kind: str) -> list[str]:
@@ -472,18 +470,21 @@ def cmd_list(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(rows, indent=2))
         return EXIT_OK
-    head = f"{'id':<28} {'kind':<8} {'source':<6} rows per stage (- = not run yet)"
-    print(head)
+    w = max(len(r["id"]) for r in rows)
+    print(f"{'id':<{w}} {'kind':<7} {'source':<6} rows per stage (- = not run yet)")
     print("-" * 100)
     for r in rows:
-        print(f"{r['id']:<28} {r['kind']:<8} {r['source']:<6} {status_text(r)}")
+        print(f"{r['id']:<{w}} {r['kind']:<7} {r['source']:<6} {status_text(r)}")
+        pad = " " * (w + 16)
         for stage, why in r["skipped"].items():
-            if stage not in ("label", "labels", "ingest"):
-                print(f"{'':<44} skipped by {stage}: {why}")
+            if stage not in ("label", "labels", "ingest", "fuse"):
+                print(f"{pad}skipped by {stage}: {why}")
+        if r["rows"].get("prepared") is not None:
+            print(f"{pad}prepared {r['rows']['prepared']:,} tick(s) at 20 Hz")
         if r["lacks"]:
-            print(f"{'':<44} manifest lacks: {'; '.join(r['lacks'])}")
+            print(f"{pad}manifest lacks: {'; '.join(r['lacks'])}")
         if r["notes"]:
-            print(f"{'':<44} notes: {'; '.join(r['notes'])}")
+            print(f"{pad}notes: {'; '.join(r['notes'])}")
     print(f"\n{len(rows)} campaign(s). Rows are those of each stage's output on disk (run `dvc repro` to "
           f"update); raw path: campaigns.<id>.raw in params.yaml.")
     return EXIT_OK

@@ -272,7 +272,7 @@ def test_check_and_list(repo, tmp_path, capsys):
     assert cli.main(["campaign", "list"]) == 0
     out = capsys.readouterr().out
     line = next(ln for ln in out.splitlines() if ln.startswith("cube "))
-    assert "flight" in line and "real" in line and "raw ✓" in line and "ingested -" in line
+    assert "flight" in line and "real" in line and "ingested -" in line and "labeled -" in line
     block = out[out.index(line):].split("\n\n")[0]
     assert "labels: esc.omega_rpm" in block and "vehicle.mass_kg" in block
 
