@@ -8,7 +8,7 @@ export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 export PYTHONHASHSEED := 0
 
-.PHONY: install repro test ui bench clean-venv
+.PHONY: install repro test ui bench corpus clean-venv
 
 install: $(STAMP)
 
@@ -32,6 +32,11 @@ ui: $(STAMP)
 
 bench: $(STAMP)
 	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m bench
+
+# Every real file of ../shared/data/real (or, without it, tests/data/real) through campaign add, check and the
+# ingest..label stages in a scratch repository: reports/metrics/campaigns.json (committed; not a DVC stage).
+corpus: $(STAMP)
+	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m pipeline.real_corpus
 
 clean-venv:
 	rm -rf $(VENV)

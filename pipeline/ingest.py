@@ -140,11 +140,12 @@ def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None
         except ManifestFieldError as e:
             raise IngestError(str(e).replace(str(raw) + "/", f"{manifest.path.parent.name}/")) from None
         except (ReaderError, UnitError, OSError) as e:
-            quarantine.append({"file": rel, "format": fmt, "reason": str(e)})
-            warnings.append(f"quarantined {rel}: {e}")
+            reason = str(e).replace(str(raw) + "/", "")
+            quarantine.append({"file": rel, "format": fmt, "reason": reason})
+            warnings.append(f"quarantined {rel}: {reason}")
             continue
         except Exception as e:  # noqa: BLE001 - one bad file must not stop the campaign
-            reason = f"{path}: unexpected reader failure ({type(e).__name__}: {e})"
+            reason = f"{rel}: unexpected reader failure ({type(e).__name__}: {e})"
             quarantine.append({"file": rel, "format": fmt, "reason": reason})
             warnings.append(f"quarantined {rel}: {reason}")
             continue

@@ -540,6 +540,14 @@ def thin_ticks(df: pd.DataFrame, every: int, ledger: Ledger) -> pd.DataFrame:
     position = df.groupby("session", sort=False).cumcount().to_numpy() if "session" in df.columns \
         else np.arange(len(df))
     keep = position % every == 0
+    if "session" in df.columns and "t_ns" in df.columns:
+        # A sparse session (a 0.5 Hz step export: each tick is its own operating point) is not thinned.
+        from .resample import NS_PER_S, SPARSE_PERIODS
+        period = NS_PER_S / 20.0
+        for _s, idx in df.groupby("session", sort=False).indices.items():
+            t = df["t_ns"].to_numpy()[idx]
+            if len(t) > 1 and float(np.median(np.diff(np.sort(t)))) > SPARSE_PERIODS * period:
+                keep[idx] = True
     ledger.remove("thinned", int((~keep).sum()))
     return df.loc[keep].reset_index(drop=True)
 

@@ -282,7 +282,7 @@ pitch, no current limit) ends at {s['table3_temp_30min_c']:.1f} °C after 30 min
 ## Plant parameters and their sources
 
 `CALIBRATE` marks parameters the calibration stage fits from chamber data; `[physics.md]` values come from
-`/work/shared/reference/physics.md`; `[assumption]` values are ours.
+`../shared/reference/physics.md`; `[assumption]` values are ours.
 
 {parameter_table(params)}
 """

@@ -156,6 +156,10 @@ def main(argv: list[str] | None = None) -> int:
     real = shared if shared.is_dir() else vendored_real_dir()
     with tempfile.TemporaryDirectory(prefix="haarn-corpus-") as tmp:
         rows = run_corpus(real, Path(tmp))
+        # No machine paths in a committed report: the corpus and the scratch repository by name only.
+        text = json.dumps(rows).replace(str(real) + "/", "").replace(str(Path(tmp).resolve()) + "/repo/", "") \
+            .replace(str(Path(tmp)) + "/repo/", "")
+        rows = json.loads(text)
     out = Path(args.out) if args.out else repo_root() / "reports" / "metrics" / "campaigns.json"
     doc = {"corpus": "../shared/data/real" if real == shared else "tests/data/real",
            "workflow": "haarn campaign add --no-dvc -> campaign check -> ingest, prepare, fuse, label -> campaign list",

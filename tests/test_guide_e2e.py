@@ -115,7 +115,7 @@ def test_guide_end_to_end(tmp_path):
     proc, _ = run_cmd(haarn_cmd("campaign", "list"), copy, env)
     assert proc.returncode == 0 and NAME in proc.stdout, fail_message("`haarn campaign list`", proc)
     line = next(ln for ln in proc.stdout.splitlines() if ln.startswith(NAME))
-    assert "✓fused" in line, line
+    assert " fused " in line and " fused 0" not in line and " fused -" not in line, line   # rows, not a tick
 
 
 def test_copy_repo_leaves_out_data_and_stores(tmp_path):
