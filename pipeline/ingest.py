@@ -49,6 +49,8 @@ REQUIREMENTS: dict[str, dict[str, tuple[tuple[str, str], ...]]] = {
                      ("ambient", "temp_c"), ("ambient", "rh_pct"), ("motor_temp", "temp_c")),
     },
     "chamber": {
+        "labels": (("stand", "thrust_n"), ("stand", "omega_rpm"), ("stand", "voltage_v"), ("ambient", "temp_c"),
+                   ("ambient", "rh_pct"), ("motor_temp", "temp_c")),
         "calibration": (("stand", "thrust_n"), ("stand", "torque_nm"), ("stand", "omega_rpm"),
                         ("stand", "current_a"), ("stand", "voltage_v"), ("ambient", "temp_c")),
     },
@@ -102,7 +104,7 @@ def _usable(manifest, streams: dict[str, pd.DataFrame]) -> dict[str, dict[str, A
     for use, needs in REQUIREMENTS[manifest.kind].items():
         lacks = [f"{s}.{c}" if s in streams else f"{s} stream" for s, c in needs if not has(s, c)]
         lacks = list(dict.fromkeys(lacks))
-        if use in ("labels", "training") and "mass_kg" not in manifest.vehicle:
+        if use in ("labels", "training") and manifest.kind == "flight" and "mass_kg" not in manifest.vehicle:
             lacks.append("thrust source (vehicle.mass_kg in the manifest)")
         out[use] = {"ok": not lacks, "lacks": lacks}
     return out
