@@ -87,6 +87,7 @@ stages:
         - data/interim/${key}/aligned.parquet
         - data/interim/${key}/prepare
         - data/interim/${key}/streams
+        - data/interim/${key}/ingest
       params:
         - campaigns.${key}
         - fusion

@@ -176,6 +176,16 @@ def _fmt(v: Any, nd: int = 3) -> str:
 
 def build_markdown(cid: str, metrics: dict, prepare: dict, figures: list[str]) -> str:
     L = [f"# Fusion quality: {cid}", ""]
+    ing = prepare.get("ingest") or {}
+    inputs = [f"- skipped: {ing['skipped']}"] if ing.get("skipped") else []
+    inputs += [f"- salvaged {f['file']}: {f['salvaged'].get('reason')}; "
+               f"{f['salvaged'].get('messages_recovered', '?')} messages recovered"
+               for f in ing.get("files", []) if f.get("salvaged")]
+    inputs += [f"- quarantined {q['file']}: {q['reason']}" for q in ing.get("quarantined", [])]
+    inputs += [f"- absent (all zero): {k}: {v}" for f in ing.get("files", [])
+               for k, v in sorted(((f.get("info") or {}).get("all_zero") or {}).items())]
+    if inputs:
+        L += ["## Input files (ingest)", "", *inputs, ""]
     led = prepare.get("ledger")
     if led:
         L += ["## Ledger (20 Hz ticks)", "", f"rows in {led['rows_in']} = rows out {led['rows_out']} + removed "
@@ -258,6 +268,9 @@ def write_report(cid: str, fused: pd.DataFrame, counts: dict, params: dict, path
             prepare[key] = json.loads(f.read_text(encoding="utf-8"))
     if fuse_ledger is not None:
         prepare["fuse_ledger"] = fuse_ledger
+    ingest_report = interim / "ingest" / "report.json"
+    if ingest_report.is_file():
+        prepare["ingest"] = json.loads(ingest_report.read_text(encoding="utf-8"))
     fp = fusion_params(params, cid)
     metrics: dict[str, Any] = {k: v for k, v in counts.items() if k != "sessions"}
     metrics["alignment_residual_p99_ms"] = {s: r.get("residual_p99_ms") for s, r in

@@ -34,8 +34,13 @@ def _check(row: dict) -> None:
 
 @pytest.mark.parametrize("rel", vendored)
 def test_vendored_real_file_flows_or_says_why(rel, tmp_path):
-    row = run_input(VENDORED / rel, scratch_repo(tmp_path), "corpus")
+    root = scratch_repo(tmp_path)
+    row = run_input(VENDORED / rel, root, "corpus")
     _check(row)
+    if "SITL" in rel:   # ESCs 4 and 5 log RPM 0 throughout: absent, said in the CLI data and the quality report
+        assert "esc.omega_rpm[4,5]" in row["all_zero"]
+        report = (root / "reports" / "quality" / "corpus.md").read_text()
+        assert "absent (all zero): esc.omega_rpm[4,5]" in report
     if rel.endswith(".ulg") and "cubeorange" in rel:
         assert row["streams"] == {"baro": 120, "gps": 32, "battery": 21} and row["fused_rows"] > 0
         assert "no vehicle.mass_kg" in row["skip_reason"]
