@@ -153,7 +153,8 @@ def test_an_audit_sample_that_cannot_be_solved_is_counted_not_raised(monkeypatch
         return 1e9 + 1.0
 
     monkeypatch.setattr(labels, "continuous_best_power", flaky)
-    config = labels.LabelConfig.from_params({"audit_samples": 6, "thin_chamber": 1, "workers": 1})
+    config = labels.LabelConfig.from_params({"audit_samples": 6, "thin_chamber": 1, "workers": 1, "pitch_step_deg": 1.0,
+                                             "mach_step": 0.02, "n_kappa": 3})   # a coarse, quick table
     led = Ledger("st", "label")
     out, stats = labels.label_frame(df, labels.PlantParams(), config, "chamber", ledger=led)
     assert len(out) == 30 and led.rows_out == 30
