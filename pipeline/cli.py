@@ -9,6 +9,12 @@
 Exit codes: 0 success; 2 a usage or validation error (printed as sentences naming the file and the field,
 never a traceback); 1 an unexpected failure (with the traceback, so it can be reported).
 The commands only prepare and describe campaigns; the data flows through ``dvc repro``.
+
+``add`` always helps: ``--dry-run -v`` prints the proposed manifest even when streams fail (each failed stream
+commented with its reason), names the streams labels or fusion need and how to supply them, refuses a file
+another campaign already holds (same SHA-256), and registers last, so Ctrl-C leaves nothing half-added.
+``check`` validates every key of ``params.yaml`` (nearest valid key suggested). ``list`` shows the rows each
+stage produced and why a stage produced none.
 """
 from __future__ import annotations
 
