@@ -727,8 +727,10 @@ def run_stage(campaign: str, root: Path | None = None) -> dict:
         try:
             labeled, stats = label_frame(df, plant_params, config, kind, mass, ledger, where=str(src),
                                          progress=True)
-        except LabelError as exc:        # an input the checks above did not foresee: skip, never crash
-            skip = str(exc).replace(str(paths.root) + "/", "")
+        except (LabelError, ValueError, ArithmeticError) as exc:   # an input the checks did not foresee:
+            skip = str(exc).replace(str(paths.root) + "/", "")     # skip with the reason, never crash
+            if not isinstance(exc, LabelError):
+                skip = f"the label search failed on this campaign's inputs ({type(exc).__name__}: {skip})"
             ledger = Ledger(campaign, "label").start(len(df))
             ledger.skip(skip)
             ledger.remove("campaign_skipped", len(df))

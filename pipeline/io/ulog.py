@@ -29,6 +29,7 @@ from .manifest import Manifest, StreamSpec
 from . import units
 
 ULOG_MAGIC = b"ULog\x01\x12\x35"
+KNOWN_SENSOR_TIMES = ("timestamp_sample",)   # sensor-clock fields some PX4 versions log and others do not
 # Columns where zero in every message means "no sensor" (a real reading is never exactly 0 throughout).
 ZERO_MEANS_ABSENT = {"pressure_pa", "voltage_v", "current_a", "omega_rpm", "alt_m", "temp_c", "soc_pct", "hdop"}
 
@@ -168,6 +169,10 @@ def _stream(path: Path, spec: StreamSpec, data: dict, out: FileRead) -> StreamRe
         if unset.any():
             read.sentinels["t_sensor_ns"] = int(unset.sum())
         ts = np.where(ts == 0, t_ns, ts)
+    elif spec.sensor_time in KNOWN_SENSOR_TIMES:
+        # A field older firmware does not log (timestamp_sample): the log time stands in, counted.
+        ts = t_ns.copy()
+        read.missing_fields["t_sensor_ns"] = spec.sensor_time
     else:
         from pipeline.config import nearest_key
         fields_ = [k for k in data if "timestamp" in k] or list(data)
