@@ -286,7 +286,12 @@ def cmd_add(args: argparse.Namespace) -> int:
     finally:
         if not registered:
             if not args.no_dvc:
-                reg.dvc_untrack(root, _rel(dest, root))
+                try:
+                    reg.dvc_untrack(root, _rel(dest, root))
+                finally:
+                    dvc_file = dest.with_name(dest.name + ".dvc")
+                    if dvc_file.exists():
+                        dvc_file.unlink()
             shutil.rmtree(dest, ignore_errors=True)
     print(f"\nRegistered in params.yaml: campaigns.{name}: {reg._flow(entry)}")
     print(dvc_message)
