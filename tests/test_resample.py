@@ -48,3 +48,30 @@ def test_motor_reduction_mean_and_max_and_strict_gaps():
     ok = ~out["gap_motor_temp"].to_numpy()
     assert (out.loc[ok, "motor_temp_c"] == 42.0).all()
     assert out.loc[~ok, "motor_temp_c"].isna().all() and (~ok).sum() > 10
+
+
+def test_sparse_step_export_is_not_inflated_and_keeps_its_plateaus():
+    """A 0.5 Hz stand export (samples 2.3 s apart): one tick per sample, each the sample's own value."""
+    from pipeline.resample import session_grids
+    p = ResampleParams()
+    t = np.array([0.0, 2.31, 4.62, 6.93, 9.24, 11.55]) * NS
+    thrust = np.array([0.15, 0.40, 0.72, 1.11, 1.52, 2.00])
+    df = pd.DataFrame({"session": "c3", "t_ns": t.astype(np.int64), "thrust_n": thrust})
+    grids = session_grids({"stand": df}, p)
+    assert len(grids["c3"]) == 6                                  # not the 232 ticks of a full 20 Hz grid
+    out = resample_stream(df, "stand", grids, p)
+    assert np.allclose(out["thrust_n"], thrust)                    # no blend of two step plateaus
+    assert not out["gap_stand"].any()
+
+
+def test_an_explicit_max_gap_is_a_hard_limit():
+    """max_gap_s.<stream> caps the gap bridged even when gap_factor x median interval is larger."""
+    p = ResampleParams(max_gap_s={"default": 0.5, "battery": 1.0}, gap_factor=2.5)
+    t = np.arange(0, 20 * NS, 2 * NS // 5)                        # 2.5 Hz: gap_factor would allow 1.0 s
+    t = t[(t < 8 * NS) | (t > 9_900_000_000)]                     # a 2 s hole
+    ticks = grid(0, 19 * NS, p.period_ns)
+    out, gap = resample_channel(t, {"v": np.ones(len(t))}, ticks, "battery", p)
+    before, after = t[t < 8 * NS].max(), t[t > 9_900_000_000].min()   # 7.6 s and 10.0 s: 2.4 s apart
+    hole = (ticks > before + p.period_ns // 2) & (ticks < after - p.period_ns // 2)
+    assert gap[hole].all() and np.isnan(out["v"][hole]).all()
+    assert int(gap.sum()) == int(hole.sum())                      # counted: the hole's ticks, nothing else
