@@ -66,12 +66,14 @@ def test_sparse_step_export_is_not_inflated_and_keeps_its_plateaus():
 
 def test_an_explicit_max_gap_is_a_hard_limit():
     """max_gap_s.<stream> caps the gap bridged even when gap_factor x median interval is larger."""
-    p = ResampleParams(max_gap_s={"default": 0.5, "battery": 1.0}, gap_factor=2.5)
-    t = np.arange(0, 20 * NS, 2 * NS // 5)                        # 2.5 Hz: gap_factor would allow 1.0 s
-    t = t[(t < 8 * NS) | (t > 9_900_000_000)]                     # a 2 s hole
+    p = ResampleParams(max_gap_s={"default": 0.5, "battery": 0.5}, gap_factor=2.5)
+    t = np.arange(0, 20 * NS, 2 * NS // 5)                        # 2.5 Hz: gap_factor x 0.4 s would bridge 1.0 s
+    t = t[t != 8 * NS]                                            # one sample lost: 7.6 s .. 8.4 s, a 0.8 s gap
     ticks = grid(0, 19 * NS, p.period_ns)
     out, gap = resample_channel(t, {"v": np.ones(len(t))}, ticks, "battery", p)
-    before, after = t[t < 8 * NS].max(), t[t > 9_900_000_000].min()   # 7.6 s and 10.0 s: 2.4 s apart
-    hole = (ticks > before + p.period_ns // 2) & (ticks < after - p.period_ns // 2)
-    assert gap[hole].all() and np.isnan(out["v"][hole]).all()
+    hole = (ticks > 7_600_000_000 + p.period_ns // 2) & (ticks < 8_400_000_000 - p.period_ns // 2)
+    assert hole.sum() == 15 and gap[hole].all() and np.isnan(out["v"][hole]).all()
     assert int(gap.sum()) == int(hole.sum())                      # counted: the hole's ticks, nothing else
+    loose = ResampleParams(max_gap_s={"default": 0.5}, gap_factor=2.5)   # no entry: the median rule bridges it
+    _, gap2 = resample_channel(t, {"v": np.ones(len(t))}, ticks, "battery", loose)
+    assert not gap2.any()
