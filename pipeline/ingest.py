@@ -35,6 +35,7 @@ from schemas.streams import STREAM_MODELS
 from . import atomicio
 from .config import Paths, load_params
 from .io import READERS, FileRead, ManifestError, ReaderError, load_manifest
+from .io.canonical import ManifestFieldError
 from .io.units import UnitError
 from .ledger import Ledger
 
@@ -48,11 +49,22 @@ REQUIREMENTS: dict[str, dict[str, tuple[tuple[str, str], ...]]] = {
                      ("ambient", "temp_c"), ("ambient", "rh_pct"), ("motor_temp", "temp_c")),
     },
     "chamber": {
+        "labels": (("stand", "thrust_n"), ("stand", "omega_rpm"), ("stand", "voltage_v"), ("ambient", "temp_c"),
+                   ("ambient", "rh_pct"), ("motor_temp", "temp_c")),
         "calibration": (("stand", "thrust_n"), ("stand", "torque_nm"), ("stand", "omega_rpm"),
                         ("stand", "current_a"), ("stand", "voltage_v"), ("ambient", "temp_c")),
     },
 }
 GAP_REPORT_S = 1.0  # gaps longer than this are listed (a GPS outage, a dropped logger)
+
+
+def _display(path: Path) -> str:
+    """``path`` relative to the repository root when inside it (reports never hold machine paths)."""
+    from .config import repo_root
+    try:
+        return str(Path(path).resolve().relative_to(repo_root().resolve()))
+    except ValueError:
+        return str(path)
 
 
 class IngestError(RuntimeError):
@@ -92,7 +104,7 @@ def _usable(manifest, streams: dict[str, pd.DataFrame]) -> dict[str, dict[str, A
     for use, needs in REQUIREMENTS[manifest.kind].items():
         lacks = [f"{s}.{c}" if s in streams else f"{s} stream" for s, c in needs if not has(s, c)]
         lacks = list(dict.fromkeys(lacks))
-        if use in ("labels", "training") and "mass_kg" not in manifest.vehicle:
+        if use in ("labels", "training") and manifest.kind == "flight" and "mass_kg" not in manifest.vehicle:
             lacks.append("thrust source (vehicle.mass_kg in the manifest)")
         out[use] = {"ok": not lacks, "lacks": lacks}
     return out
@@ -127,12 +139,15 @@ def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None
         rel = str(path.relative_to(raw))
         try:
             fr: FileRead = READERS[fmt](path, manifest)
+        except ManifestFieldError as e:
+            raise IngestError(str(e).replace(str(raw) + "/", f"{manifest.path.parent.name}/")) from None
         except (ReaderError, UnitError, OSError) as e:
-            quarantine.append({"file": rel, "format": fmt, "reason": str(e)})
-            warnings.append(f"quarantined {rel}: {e}")
+            reason = str(e).replace(str(raw) + "/", "")
+            quarantine.append({"file": rel, "format": fmt, "reason": reason})
+            warnings.append(f"quarantined {rel}: {reason}")
             continue
         except Exception as e:  # noqa: BLE001 - one bad file must not stop the campaign
-            reason = f"{path}: unexpected reader failure ({type(e).__name__}: {e})"
+            reason = f"{rel}: unexpected reader failure ({type(e).__name__}: {e})"
             quarantine.append({"file": rel, "format": fmt, "reason": reason})
             warnings.append(f"quarantined {rel}: {reason}")
             continue
@@ -157,7 +172,14 @@ def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None
                                      "units": sr.units, "unmapped_columns": sr.unmapped_columns,
                                      "missing_fields": sr.missing_fields, "nan_counts": sr.nan_counts,
                                      "sentinels_to_null": sr.sentinels, "duplicate_t": sr.duplicate_t,
-                                     "backwards_t": sr.backwards_t}
+                                     "backwards_t": sr.backwards_t, "nonfinite": sr.nonfinite,
+                                     "signs": sr.signs}
+            for c, n in sr.nonfinite.items():
+                warnings.append(f"{rel}: stream {name}: column {c}: {n} infinite value(s), stored null (bad values)")
+            for c, sg in sr.signs.items():
+                if sg["sign"] < 0 or sg["rows_disagreeing"]:
+                    warnings.append(f"{rel}: {c} sign {sg['sign']:+d} for this session ({sg['decided_by']}); "
+                                    f"{sg['rows_disagreeing']} row(s) disagree with it (kept, counted)")
             acc = stream_acc.setdefault(name, {"duplicate_t": 0, "backwards_t": 0, "nan_counts": {},
                                                "unmapped_columns": set(), "files": []})
             acc["duplicate_t"] += sr.duplicate_t
@@ -170,7 +192,11 @@ def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None
                 warnings.append(f"{rel}: stream {name}: {sr.backwards_t} backwards timestamp step(s) "
                                 f"(rows kept, re-sorted; the filter stage decides)")
         for name, why in fr.missing_streams.items():
-            warnings.append(why)
+            warnings.append(str(why).replace(str(raw) + "/", ""))
+        for key, why in sorted((fr.info.get("all_zero") or {}).items()):
+            warnings.append(f"{rel}: {key}: {why}")
+        for key, why in sorted((fr.info.get("esc_slots") or {}).items()):
+            warnings.append(f"{rel}: {why}")
         warnings.extend(fr.info.get("warnings", []))  # reader's sentences (e.g. ROS 2: ellipsoidal altitude)
         file_reports.append(frep)
     for r, n in reasons_seen.items():
@@ -201,17 +227,29 @@ def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None
         if rep.get("max_gap_s", 0) > GAP_REPORT_S:
             warnings.append(f"{manifest.id}: stream {name}: largest gap {rep['max_gap_s']:.2f} s")
         stream_reports[name] = rep
-    missing = {n: f"stream {n!r} (source {s.source!r}) is named in {manifest.path.name} but found in no file"
+    # Why each stream the manifest names was not read: the readers' own sentences (never "found in no
+    # file" for a source the file holds but could not be used).
+    why_missing: dict[str, list[str]] = {}
+    for f in file_reports:
+        for n, why in f["missing_streams"].items():
+            why_missing.setdefault(n, []).append(str(why).replace(str(raw) + "/", ""))
+    missing = {n: ("; ".join(dict.fromkeys(why_missing[n])) if n in why_missing else
+                   f"stream {n!r} (source {s.source!r}) is named in {manifest.path.name} but found in no file"
+                   + (" (the only files were quarantined)" if quarantine and not file_reports else ""))
                for n, s in manifest.streams.items() if n not in found_somewhere}
     warnings.extend(f"{manifest.id}: {m}" for m in missing.values())
     usable = _usable(manifest, streams)
     n_out = sum(len(df) for df in streams.values())
     ledger.finish(n_out)
-    report = {"campaign": manifest.id, "kind": manifest.kind, "raw": str(raw), "files": file_reports,
+    report: dict[str, Any] = {"campaign": manifest.id, "kind": manifest.kind, "raw": _display(raw), "files": file_reports,
               "streams": stream_reports, "missing_streams": missing, "quarantined": quarantine,
               "salvaged": [f["file"] for f in file_reports if f["status"] == "salvaged"],
               "usable": usable, "summary": _summary_sentence(manifest.id, usable), "warnings": warnings,
               "rows_in": ledger.rows_in, "rows_out": n_out}
+    report["skipped"] = no_stream_sentence(report, manifest_notes(manifest.path) if not manifest.streams else [])
+    if report["skipped"]:
+        ledger.skip(report["skipped"])
+        report["summary"] = f"{manifest.id}: {report['skipped']}"
 
     # Write: stale stream files from an earlier run are removed so the folder matches this report.
     stream_dir = out / "streams"
@@ -224,11 +262,29 @@ def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None
     atomicio.write_json(out / "ingest" / "report.json", report)
     atomicio.write_json(out / "ingest" / "quarantine.json", quarantine)
     atomicio.write_json(out / "ingest" / "ledger.json", ledger.to_dict())
-    if not streams:
-        raise IngestError(f"{raw}: no stream could be read from {len(files)} file(s)"
-                          + (f"; quarantined: " + "; ".join(q["reason"] for q in quarantine) if quarantine else "")
-                          + (f"; {'; '.join(missing.values())}" if missing else ""))
     return report
+
+
+def manifest_notes(path: Path) -> list[str]:
+    """The proposal's notes kept as ``# note:`` comments in campaign.yaml that say why a stream is absent."""
+    try:
+        lines = Path(path).read_text(encoding="utf-8").splitlines()
+    except OSError:
+        return []
+    keys = ("is 0 (or empty)", "could not be inspected", "no such field")
+    return [ln.split("# note:", 1)[1].strip() for ln in lines if "# note:" in ln and any(k in ln for k in keys)]
+
+
+def no_stream_sentence(report: dict[str, Any], notes: list[str] | None = None) -> str | None:
+    """Why a campaign yielded no stream at all (None when it has streams): one sentence for list and reports."""
+    if report.get("streams"):
+        return None
+    parts = [f"{q['file']} quarantined ({q['reason']})" for q in report.get("quarantined", [])]
+    parts += list(report.get("missing_streams", {}).values())
+    if notes:
+        parts.append("campaign.yaml maps no stream: " + "; ".join(notes[:4]))
+    return ("no stream could be read from " + f"{len(report.get('files', [])) + len(report.get('quarantined', []))} "
+            "file(s)" + (": " + "; ".join(parts) if parts else ""))
 
 
 def main(argv: list[str] | None = None) -> int:
