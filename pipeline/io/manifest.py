@@ -25,7 +25,8 @@ KINDS = ("flight", "chamber")
 SENSOR_TIME_KEYWORDS = ("publish_time", "none")
 TOP_KEYS = ("schema_version", "id", "kind", "description", "site", "vehicle", "rig", "files", "streams", "sign",
             "notes")
-SITE_KEYS = ("name", "alt_m", "lat_deg", "lon_deg", "description")
+SITE_KEYS = ("name", "alt_m", "lat_deg", "lon_deg", "description",
+             "geoid_undulation_m")   # m, geoid above the WGS-84 ellipsoid (ROS 2 NavSatFix altitude -> MSL)
 VEHICLE_KEYS = ("name", "mass_kg", "n_rotors", "description")
 STREAM_KEYS = ("source", "sensor_time", "sensor_time_unit", "fields", "instance")
 FIELD_KEYS = ("field", "unit", "value", "invalid")
