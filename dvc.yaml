@@ -12,8 +12,9 @@ stages:
     cmd: python -m pipeline.simulate
     deps: [pipeline/sim, pipeline/physics, pipeline/simulate.py, pipeline/truth.py]
     params: [seed, simulation]
-    outs: [data/raw/sim, data/truth]
-    metrics:
+    outs:
+      - data/raw/sim
+      - data/truth
       - reports/metrics/simulate.json: {cache: false}
 
   # One stage per campaign: a campaign whose files cannot be read fails alone; the others go on.
@@ -34,12 +35,11 @@ stages:
 
   train:
     cmd: python -m pipeline.train
-    deps: [pipeline/model.py, pipeline/train.py, data/processed/dataset]
-    params: [seed, train]
+    deps: [pipeline/model.py, pipeline/train.py, pipeline/tracking.py, pipeline/progress.py, data/processed/dataset]
+    params: [seed, train, tracking]
     outs:
       - models/haarn_fp32.pt
       - models/haarn_run.json: {cache: false}
-    metrics:
       - reports/metrics/train.json: {cache: false}
     plots:
       - reports/figures/train: {cache: false}
@@ -47,12 +47,12 @@ stages:
   quantize:
     cmd: python -m pipeline.quantize
     deps: [pipeline/model.py, pipeline/quantize.py, pipeline/int8_reference.py, pipeline/codegen,
+           pipeline/tracking.py, pipeline/int8_pyfunc.py,
            models/haarn_fp32.pt, models/haarn_run.json, data/processed/dataset]
     params: [seed, quantize]
     outs:
       - models/haarn_int8
       - reports/quantization.md: {cache: false}
-    metrics:
       - reports/metrics/quantize.json: {cache: false}
 
   prepare:
@@ -107,24 +107,21 @@ stages:
       - data/interim
     params:
       - campaigns
-    metrics:
+    outs:
       - reports/metrics/fusion.json:
           cache: false
 
   evaluate:
     cmd: python -m pipeline.evaluate
     deps: [pipeline/control, pipeline/evaluate.py, pipeline/eval_report.py, pipeline/scenarios.py, pipeline/physics,
-           pipeline/sim, pipeline/fusion.py, models/haarn_fp32.pt, models/haarn_int8, models/plant_calibrated.json]
+           pipeline/sim, pipeline/fusion.py, pipeline/tracking.py, pipeline/plotting.py,
+           models/haarn_fp32.pt, models/haarn_int8, models/plant_calibrated.json]
     params: [evaluate, seed, fusion]
     outs:
       - reports/evaluation.md: {cache: false}
       - reports/figures/evaluation: {cache: false}
-    metrics:
+      - reports/evaluation: {cache: false}
       - reports/metrics/evaluate.json: {cache: false}
-    plots:
-      - reports/evaluation/fig6_by_altitude.csv: {x: alt_m, y: ete_g_per_w, cache: false}
-      - reports/evaluation/fig5ab_step.csv: {x: t_s, y: thrust_n, cache: false}
-      - reports/evaluation/fig5c_thermal.csv: {x: t_s, y: surface_meas_c, cache: false}
 
   # Calibration (issue #4). DVC cannot filter `campaigns` by kind, so the chamber campaigns are listed one by
   # one, in deps (their aligned frames) and params (their entries): adding a flight campaign does not rerun the
@@ -148,7 +145,6 @@ stages:
     params: [campaigns.chamber_env, campaigns.chamber_thermal, simulation.sensors]
     outs:
       - reports/calibration.md: {cache: false}
-    metrics:
       - reports/metrics/calibration.json: {cache: false}
 
   # One label stage per campaign: a new campaign labels only itself. Outputs live in data/labeled/<id>/ (not
@@ -177,6 +173,78 @@ stages:
     outs:
       - data/processed/dataset
       - reports/dataset.md: {cache: false}
-    metrics:
       - reports/metrics/labels.json: {cache: false}
       - reports/metrics/dataset.json: {cache: false}
+
+  # The model's MLflow runs own their evaluation: logs the (possibly cached) evaluation onto the runs in
+  # models/haarn_run.json — a retrained byte-identical model leaves `evaluate` skipped but is a new run.
+  # Idempotent: a run `evaluate` already logged is left alone (pipeline/track.py).
+  track:
+    cmd: python -m pipeline.track
+    deps: [pipeline/track.py, pipeline/tracking.py, pipeline/plotting.py, models/haarn_run.json,
+           models/haarn_int8, reports/metrics/evaluate.json, reports/evaluation, reports/figures/evaluation]
+
+  # What `dvc metrics show/diff` and `dvc exp show` read: a few headline figures per stage (no timings:
+  # those are in reports/benchmarks.json), and wide by-altitude tables for `dvc plots` (one column per
+  # controller). The full reports/metrics/<stage>.json files keep every contract key (plain outputs).
+  summary:
+    cmd: python -m pipeline.summary
+    deps: [pipeline/summary.py, pipeline/tracking.py, reports/metrics/simulate.json, reports/metrics/fusion.json,
+           reports/metrics/calibration.json, reports/metrics/labels.json, reports/metrics/dataset.json,
+           reports/metrics/train.json, reports/metrics/quantize.json, reports/metrics/evaluate.json,
+           reports/evaluation]
+    outs:
+      - reports/plots: {cache: false}
+    metrics:
+      - reports/metrics/headline/simulate.json: {cache: false}
+      - reports/metrics/headline/fusion.json: {cache: false}
+      - reports/metrics/headline/calibration.json: {cache: false}
+      - reports/metrics/headline/labels.json: {cache: false}
+      - reports/metrics/headline/dataset.json: {cache: false}
+      - reports/metrics/headline/train.json: {cache: false}
+      - reports/metrics/headline/quantize.json: {cache: false}
+      - reports/metrics/headline/evaluate.json: {cache: false}
+
+# `dvc plots show` / `dvc plots diff`: one line per controller (a column of the wide CSVs written by
+# `summary`), titled, with axis labels and units. A new controller is a new column: add it to `y`.
+plots:
+  - ETE by altitude (hover, closed loop):
+      template: linear
+      x: alt_m
+      y:
+        reports/plots/by_altitude_ete.csv: &controllers [autopilot, haarn_fp32, haarn_int8, lookup, oracle, pid]
+      title: Energy-to-thrust efficiency by altitude, one line per controller
+      x_label: altitude (m)
+      y_label: ETE (g/W)
+  - Thrust loss by altitude:
+      template: linear
+      x: alt_m
+      y:
+        reports/plots/by_altitude_thrust_loss.csv: *controllers
+      title: Thrust loss by altitude, one line per controller
+      x_label: altitude (m)
+      y_label: thrust loss (%)
+  - Peak motor temperature by altitude:
+      template: linear
+      x: alt_m
+      y:
+        reports/plots/by_altitude_motor_temp.csv: *controllers
+      title: Peak motor temperature by altitude, one line per controller
+      x_label: altitude (m)
+      y_label: peak motor temperature (°C)
+  - Step response thrust (Table 2, 4000 m):
+      template: linear
+      x: t_s
+      y:
+        reports/plots/step_thrust.csv: *controllers
+      title: Thrust during the 80 % step at 4000 m, one line per controller
+      x_label: time (s)
+      y_label: thrust (N)
+  - Motor surface temperature (Table 3):
+      template: linear
+      x: t_s
+      y:
+        reports/plots/thermal_surface_temp.csv: *controllers
+      title: Measured motor surface temperature, max-load hover at 4500 m, one line per controller
+      x_label: time (s)
+      y_label: PT1000 surface temperature (°C)

@@ -155,3 +155,7 @@ evaluate:                 # closed-loop scenarios (pipeline/evaluate.py DEFAULTS
   batched: true          # each scenario's controllers x seeds as one batch of vehicles (bit-identical)
   table3: {duration_s: 1800.0}
   sweep: {duration_s: 600.0}
+
+tracking:                      # pipeline/tracking.py: who moves the `champion` alias of the registered models
+  champion_rule: beats_champion  # beats_champion | never | always; `dvc exp run` never moves it (`haarn promote RUN` does)
+  champion_metric: test.omega_rmse_rpm   # MLflow metric of the train run, lower is better

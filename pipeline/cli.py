@@ -400,12 +400,27 @@ def cmd_ui(args: argparse.Namespace) -> int:
     return EXIT_UNEXPECTED  # pragma: no cover - execv does not return
 
 
+def cmd_promote(args: argparse.Namespace) -> int:
+    """``haarn promote RUN``: point the ``champion`` alias (of ``haarn`` and ``haarn_int8``) at RUN's models."""
+    from .tracking import promote, tracking_uri
+
+    try:
+        moved = promote(args.run, alias=args.alias, root=repo_root())
+    except ValueError as exc:
+        print(str(exc), file=sys.stderr)
+        return EXIT_USER
+    for name, version in moved.items():
+        print(f"{name}@{args.alias} -> version {version}")
+    print(f"(store: {tracking_uri(repo_root())})")
+    return EXIT_OK
+
+
 # ------------------------------------------------------------------------------------ parser
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="haarn", description="HAARN pipeline: campaigns and tracking. "
                                      "The data itself flows through `dvc repro`.")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="{campaign,ui}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="{campaign,ui,promote}")
 
     camp = sub.add_parser("campaign", help="add, check, list or remove raw campaigns")
     csub = camp.add_subparsers(dest="action", required=True, metavar="{add,check,list,remove}")
@@ -444,6 +459,11 @@ def build_parser() -> argparse.ArgumentParser:
     ui.add_argument("--host", default="127.0.0.1")
     ui.add_argument("--print-only", action="store_true", help="print the command instead of running it")
     ui.set_defaults(func=cmd_ui)
+
+    prom = sub.add_parser("promote", help="make a training run's models the champion (MLflow registry alias)")
+    prom.add_argument("run", metavar="RUN", help="run id or run name (train fp32 ..., quantize int8 ... or their parent)")
+    prom.add_argument("--alias", default="champion", help="the alias to move (default: champion)")
+    prom.set_defaults(func=cmd_promote)
     return parser
 
 

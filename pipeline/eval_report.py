@@ -400,25 +400,11 @@ def altitude_scalars(metrics: dict, model_controller: str = "haarn_fp32") -> dic
 
 def log_mlflow(metrics: dict, tables: dict, fig6: pd.DataFrame, figures: list[Path], root: Path,
                run_file: Path | None = None) -> str | None:
-    """Log tables (``mlflow.log_table``), figures and per-altitude scalars onto the model's training run (the
-    ``run_id`` in ``models/haarn_run.json``). The store is the project's (``HAARN_MLFLOW_URI`` overrides)."""
-    run_file = Path(run_file or root / "models" / "haarn_run.json")
-    if not run_file.is_file():
-        print(f"evaluate: {run_file} missing — MLflow logging skipped")
-        return None
-    try:
-        run_id = json.loads(run_file.read_text())["run_id"]
-    except (ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"{run_file}: field run_id missing or unreadable ({exc})") from None
-    from .tracking import setup
-    mlflow = setup(root)
-    with mlflow.start_run(run_id=run_id):
-        for t, df in tables.items():
-            mlflow.log_table(df, artifact_file=f"evaluation/{t}.json")
-        if len(fig6):
-            mlflow.log_table(fig6, artifact_file="evaluation/fig6_by_altitude.json")
-        for p in figures:
-            mlflow.log_artifact(str(p), artifact_path="evaluation/figures")
-        mlflow.log_metrics(altitude_scalars(metrics))
-        mlflow.set_tag("evaluate.seeds", str(metrics.get("seeds", "")))
-    return run_id
+    """Log the evaluation onto the model's runs named in ``models/haarn_run.json`` (``tracking.log_evaluation``:
+    tidy by-altitude table, figures, ``by_alt.<figure>`` metrics with step = altitude; idempotent)."""
+    from .tracking import log_evaluation
+
+    written = log_evaluation(metrics.get("by_altitude", {}), Path(run_file or root / "models" / "haarn_run.json"),
+                             root, tables=tables, figures=figures,
+                             extra_tags={"evaluate.seeds": str(metrics.get("seeds", ""))})
+    return written.get("fp32")

@@ -451,45 +451,12 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
 
 
 def log_quantize_run(metrics: dict[str, Any], cfg: QuantizeConfig, paths: Paths, artifacts: list[Path]) -> str:
-    """A child run of the training run (``models/haarn_run.json``), or a standalone run if there is none."""
-    import json
-
+    """``quantize int8 <md5>``, a sibling of the FP32 run under the training's parent, registered as
+    ``haarn_int8`` with its C sources (``pipeline.tracking.log_int8_run``)."""
     from . import tracking
 
-    mlflow = tracking.setup(paths.root)
-    run_file = paths.models / "haarn_run.json"
-    parent = None
-    if run_file.is_file():
-        parent = (json.loads(run_file.read_text()) or {}).get("run_id")
-    flat = {}
-    for group in ("fp32", "int8", "int8_torch", "int8_vs_torch_max_abs_diff"):
-        for k, v in metrics[group].items():
-            flat[f"{group}.{k}"] = float(v)
-    for k in ("params", "params_folded", "macs", "weight_bytes_int8", "flash_bytes", "ram_bytes",
-              "int8_vs_torch_max_code_diff", "int8_vs_torch_code_match_rate"):
-        flat[k] = float(metrics[k])
-    if metrics.get("c_vs_numpy_bit_identical") is not None:
-        flat["c_vs_numpy_bit_identical"] = float(bool(metrics["c_vs_numpy_bit_identical"]))
-
-    def _log(run_id_holder: list[str]) -> None:
-        with mlflow.start_run(run_name="quantize", nested=parent is not None) as run:
-            mlflow.set_tags(tracking.run_tags("quantize", paths.root))
-            mlflow.log_params({f"quantize.{k}": v for k, v in asdict(cfg).items()})
-            mlflow.log_metrics(flat)
-            for p in artifacts:
-                if p.is_dir():
-                    mlflow.log_artifacts(str(p), artifact_path=p.name)
-                elif p.is_file():
-                    mlflow.log_artifact(str(p))
-            run_id_holder.append(run.info.run_id)
-
-    holder: list[str] = []
-    if parent:
-        with mlflow.start_run(run_id=parent):
-            _log(holder)
-    else:
-        _log(holder)
-    return holder[0]
+    return tracking.log_int8_run(metrics, cfg, paths.root, artifacts, paths.models / "haarn_int8",
+                                 run_file=paths.models / "haarn_run.json")
 
 
 def main() -> int:

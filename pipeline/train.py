@@ -34,9 +34,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import torch
-from tqdm import tqdm
 
 from . import atomicio
+from .progress import done as _done, progress as _progress
 from .config import Paths, load_params, repo_root
 from .model import (INPUT_COLUMNS, LAYER_SIZES, SAFE_CURRENT_COLUMN, TARGET_COLUMNS, Haarn, Normaliser,
                     build_haarn, count_macs, count_parameters, folded_parameter_count, output_errors, save_haarn)
@@ -196,7 +196,7 @@ def train_haarn(train_df: pd.DataFrame, val_df: pd.DataFrame, cfg: TrainConfig,
         best_state = copy.deepcopy(model.state_dict())
         stale = 0
         n = len(xt)
-        bar = tqdm(range(1, int(cfg.epochs) + 1), desc="train HAARN", disable=None if progress is None else not progress)
+        bar = _progress(range(1, int(cfg.epochs) + 1), desc="train HAARN epoch", enabled=progress)
         for epoch in bar:
             model.train()
             perm = torch.randperm(n, generator=gen)
@@ -258,10 +258,12 @@ def plot_history(history: list[dict[str, float]], best_epoch: int):
         axes[0].plot(h["epoch"], h[key], style, label=key)
     axes[0].set_yscale("log")
     axes[0].set_xlabel("epoch")
+    axes[0].set_ylabel("loss (normalised units, log)")
     axes[0].set_title("hybrid loss L and L_ETE (normalised units)")
     axes[1].plot(h["epoch"], h["train_heat"], label="train L_Heat")
     axes[1].plot(h["epoch"], h["val_heat"], label="val L_Heat")
     axes[1].set_xlabel("epoch")
+    axes[1].set_ylabel("L_Heat (normalised units)")
     axes[1].set_title("thermal penalty (before λ_H)")
     for ax in axes:
         ax.axvline(best_epoch, color="grey", lw=0.8, ls=":")
@@ -290,62 +292,11 @@ def dataset_digest(dataset_folder: Path, root: Path) -> tuple[str, str]:
 
 
 def log_training_run(result: TrainResult, splits: dict[str, pd.DataFrame], cfg: TrainConfig, metrics: dict,
-                     root: Path, dataset_folder: Path, artifacts: list[Path]) -> dict[str, Any]:
-    """One MLflow run: params, per-epoch metrics, dataset inputs, tags, test metrics, registered model."""
-    import mlflow.data
-    from mlflow import MlflowClient
-
+                     root: Path, dataset_folder: Path, artifacts: list[Path], **kwargs) -> dict[str, Any]:
+    """The MLflow runs of a training (``pipeline.tracking.log_training_run``)."""
     from . import tracking
 
-    mlflow = tracking.setup(root)
-    digest, files_md5 = dataset_digest(dataset_folder, root)
-    with mlflow.start_run(run_name="train") as run:
-        tags = tracking.run_tags("train", root)
-        tags.update({"dataset.digest": digest, "dataset.files_md5": files_md5})
-        mlflow.set_tags(tags)
-        mlflow.log_params({**{f"train.{k}": v for k, v in asdict(cfg).items()},
-                           "architecture": "-".join(map(str, LAYER_SIZES)), "bn_layers": "1,3",
-                           "dropout": "0.2@2", "params": metrics["params"], "macs": metrics["macs"],
-                           **{f"rows.{s}": len(df) for s, df in splits.items()}})
-        for h in result.history:
-            mlflow.log_metrics({k: float(v) for k, v in h.items() if k != "epoch"}, step=int(h["epoch"]))
-        import warnings
-
-        for split, context in (("train", "training"), ("val", "validation"), ("test", "testing")):
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)   # source-type guess and int-column hints
-                ds = mlflow.data.from_pandas(splits[split], source=str(dataset_folder / f"{split}.parquet"),
-                                             name=f"haarn_dataset_{split}", digest=digest[:36])
-                mlflow.log_input(ds, context=context)
-        mlflow.log_metrics({f"test.{k}": float(v) for k, v in metrics["test"].items()})
-        mlflow.log_metrics({"best_val_loss": metrics["best_val_loss"], "epochs_run": metrics["epochs_run"],
-                            "best_epoch": metrics["best_epoch"], "train_seconds": result.seconds})
-        for path in artifacts:
-            if path.is_dir():
-                mlflow.log_artifacts(str(path), artifact_path=path.name)
-            elif path.is_file():
-                mlflow.log_artifact(str(path))
-        import mlflow.pytorch
-        from mlflow.models import infer_signature
-
-        example = np.array(splits["test"][list(INPUT_COLUMNS)].to_numpy(np.float32)[:5], copy=True)
-        with torch.inference_mode():
-            signature = infer_signature(example, result.model(torch.from_numpy(example)).numpy())
-        # pt2 (torch.export) needs no pickled Python classes to load: any MLflow client can serve it.
-        info = mlflow.pytorch.log_model(
-            result.model.eval(), name="haarn", signature=signature, input_example=example,
-            serialization_format="pt2", registered_model_name=REGISTERED_MODEL,
-            pip_requirements=[f"torch=={torch.__version__.split('+')[0]}", f"numpy=={np.__version__}",
-                              f"mlflow=={mlflow.__version__}"])
-        version = getattr(info, "registered_model_version", None)
-        client = MlflowClient()
-        if version is None:
-            version = max(int(v.version) for v in client.search_model_versions(f"name='{REGISTERED_MODEL}'"))
-        client.set_registered_model_alias(REGISTERED_MODEL, cfg.register_alias, str(version))
-        return {"run_id": run.info.run_id, "experiment_id": run.info.experiment_id,
-                "model_uri": info.model_uri, "registered_model": REGISTERED_MODEL,
-                "registered_version": int(version), "alias": cfg.register_alias,
-                "tracking_uri": tracking.tracking_uri(root)}
+    return tracking.log_training_run(result, splits, cfg, metrics, root, dataset_folder, artifacts, **kwargs)
 
 
 # ---------------------------------------------------------------------------------------------- stage
@@ -355,6 +306,10 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
     """Train, evaluate, write the stage outputs under ``root``; return the train.json metrics."""
     paths = Paths(root)
     cfg = TrainConfig.from_params(params)
+    if track:   # tags now, before DVC rewrites dvc.lock; a bad `tracking` section fails before training
+        from . import tracking
+        tracking.TrackingConfig.from_params(params)
+        tags = tracking.run_tags("train", paths.root, params, ("seed", "train", "tracking"))
     dataset_folder = paths.dataset
     splits = splits if splits is not None else load_splits(dataset_folder)
     result = train_haarn(splits["train"], splits["val"], cfg)
@@ -379,13 +334,15 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
     run_info: dict[str, Any] = {"run_id": None}
     if track:
         run_info = log_training_run(result, splits, cfg, metrics, paths.root, dataset_folder,
-                                    [metrics_path, fig_dir, model_path])
+                                    [metrics_path, fig_dir, model_path], tags=tags, params=params,
+                                    model_path=model_path)
     atomicio.write_json(paths.models / "haarn_run.json", run_info)
     return metrics
 
 
 def main() -> int:
     root = repo_root()
+    t0 = time.perf_counter()
     try:
         metrics = run_stage(root, load_params(root / "params.yaml"))
     except (FileNotFoundError, ValueError) as exc:   # missing inputs and bad params: a sentence, not a traceback
@@ -395,6 +352,7 @@ def main() -> int:
     print(f"HAARN trained: {metrics['epochs_run']} epochs, test ω RMSE {t['omega_rmse_rpm']:.1f} rpm, "
           f"δ RMSE {t['pitch_rmse_deg']:.2f} deg, I_limit RMSE {t['current_limit_rmse_a']:.2f} A, "
           f"violations {100 * t['thermal_violation_rate']:.2f} %")
+    _done("train", t0)
     return 0
 
 

@@ -138,12 +138,25 @@ def test_quantize_logs_child_run_of_training(tmp_path):
     params = {"seed": 389, "train": {"epochs": 2, "batch_size": 128}, "quantize": {"check_c": False}}
     train.run_stage(root, params, splits=splits)
     quantize.run_stage(root, params, splits=splits)
-    parent = json.loads((root / "models/haarn_run.json").read_text())["run_id"]
+    info = json.loads((root / "models/haarn_run.json").read_text())
+    parent = info["parent_run_id"]
     client = MlflowClient()
     exp = client.get_run(parent).info.experiment_id
     children = client.search_runs([exp], filter_string=f"tags.mlflow.parentRunId = '{parent}'")
-    assert len(children) == 1
-    child = children[0]
+    kinds = {c.data.tags["haarn.kind"]: c for c in children}
+    assert sorted(kinds) == ["fp32", "int8"] and kinds["fp32"].info.run_id == info["run_id"]   # siblings
+    child = kinds["int8"]
+    assert child.info.run_name.startswith("quantize int8 ") and kinds["fp32"].info.run_name.startswith("train fp32 ")
+    # INT8 is its own registered model, following its FP32 model's champion alias, and predicts by column name
+    import mlflow.pyfunc
+    v = client.get_model_version_by_alias("haarn_int8", "champion")
+    assert v.run_id == child.info.run_id
+    pyf = mlflow.pyfunc.load_model("models:/haarn_int8@champion")
+    cols = [c.name for c in pyf.metadata.get_input_schema().inputs]
+    assert cols == list(train.INPUT_COLUMNS)
+    from pipeline.int8_reference import load_int8_reference
+    x = splits["test"][cols].iloc[:5].astype("float32")
+    np.testing.assert_array_equal(pyf.predict(x).to_numpy(), load_int8_reference(root / "models/haarn_int8")(x.to_numpy()))
     assert child.data.tags["stage"] == "quantize"
     assert "int8.omega_rmse_rpm" in child.data.metrics and "fp32.omega_rmse_rpm" in child.data.metrics
     arts = {a.path for a in client.list_artifacts(child.info.run_id, "haarn_int8")}

@@ -1,0 +1,40 @@
+"""Figure styling shared by the tracking and report figures: titles, axis labels with units, and series
+that stay visible when they coincide (each controller has its own marker, line style and z-order, drawn
+semi-transparent, so HAARN INT8 on top of FP32 still shows both)."""
+from __future__ import annotations
+
+from typing import Sequence
+
+STYLES = ("-", "--", "-.", ":")
+MARKERS = ("o", "s", "^", "D", "v", "x", "P", "*")
+
+
+def series_style(i: int) -> dict:
+    """Distinct style of the i-th series: marker, line style, decreasing z-order, alpha < 1."""
+    return {"marker": MARKERS[i % len(MARKERS)], "ls": STYLES[i % len(STYLES)], "alpha": 0.85,
+            "zorder": 10 - (i % 10), "markersize": 6 - (i % 3), "lw": 1.6}
+
+
+def altitude_figure(table, figures: Sequence[str] | None = None, title: str = "Closed-loop figures by altitude"):
+    """One panel per figure against altitude, one line per controller (``tracking.altitude_table`` frame)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .tracking import ALTITUDE_FIGURES, FIGURE_LABELS
+
+    figures = [f for f in (figures or ALTITUDE_FIGURES) if f in table.columns]
+    fig, axes = plt.subplots(1, max(len(figures), 1), figsize=(4.6 * max(len(figures), 1), 4.0), squeeze=False)
+    for ax, f in zip(axes[0], figures):
+        for i, (ctrl, d) in enumerate(table.groupby("controller", sort=True)):
+            d = d.sort_values("alt_m")
+            ax.plot(d["alt_m"], d[f], label=ctrl, **series_style(i))
+        ax.set_title(FIGURE_LABELS.get(f, f).split(" (")[0] + " vs altitude")
+        ax.set_xlabel("altitude (m)")
+        ax.set_ylabel(FIGURE_LABELS.get(f, f))
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
