@@ -15,6 +15,15 @@ from typing import Any, Iterator
 import numpy as np
 
 
+FILE_MODE = 0o666
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask & 0o022      # never stricter than group/other read: outputs are shared
+
+
 @contextmanager
 def atomic_path(target: str | os.PathLike, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path in ``target``'s folder; on success rename it onto ``target``."""
@@ -26,6 +35,8 @@ def atomic_path(target: str | os.PathLike, suffix: str | None = None) -> Iterato
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        if tmp_path.exists():          # mkstemp makes 0600: outputs are world-readable (0666 minus umask)
+            os.chmod(tmp_path, FILE_MODE & ~_umask())
         os.replace(tmp_path, target)
     finally:
         if tmp_path.exists():

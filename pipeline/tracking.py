@@ -603,6 +603,12 @@ def log_evaluation(by_altitude: dict, run_file: Path, root: Path | None = None, 
                         steps.append((f"by_alt.{f}", v, rec["alt_m"]))
                     if kind != "int8":
                         steps.append((f"by_alt.{rec['controller']}.{f}", v, rec["alt_m"]))
+            oracle = {r["alt_m"]: r.get("ete_g_per_w") for r in table.to_dict(orient="records")
+                      if r["controller"] == "oracle"}
+            for rec in table.to_dict(orient="records"):
+                o, v = oracle.get(rec["alt_m"]), rec.get("ete_g_per_w")
+                if rec["controller"] == own and o and v is not None and math.isfinite(v) and math.isfinite(o):
+                    steps.append(("by_alt.ete_share_of_oracle_pct", 100.0 * v / o, rec["alt_m"]))
             from mlflow.entities import Metric
             import time as _time
 

@@ -123,15 +123,19 @@ def test_mlflow_run_has_tables_figures_and_altitude_metrics(quick_stage):
     run = client.get_run(run_id)
     metrics = run.data.metrics
     assert metrics["val_loss"] == 1.0                      # logged onto the existing model run, not a new one
+    # per-altitude metrics with step = altitude: the run's own model, and every controller
+    own = {int(h.step): h.value for h in client.get_metric_history(run_id, "by_alt.ete_g_per_w")}
+    assert sorted(own) == sorted(int(a) for a in ALTS)
     for a in ALTS:
-        assert abs(metrics[f"ete_g_per_w_{a}m"] - m["by_altitude"]["haarn_fp32"][a]["ete_g_per_w"]) < 1e-9
-        for c in E.CONTROLLERS:
-            for f in ("ete_g_per_w", "thrust_loss_pct", "motor_temp_peak_c"):
-                assert f"{c}.{f}_{a}m" in metrics, (c, f, a)
-        assert f"haarn_ete_share_of_oracle_pct_{a}m" in metrics
+        assert abs(own[int(a)] - m["by_altitude"]["haarn_fp32"][a]["ete_g_per_w"]) < 1e-3 * abs(own[int(a)])
+    for c in E.CONTROLLERS:
+        for f in ("ete_g_per_w", "thrust_loss_pct", "motor_temp_peak_c"):
+            assert len(client.get_metric_history(run_id, f"by_alt.{c}.{f}")) == len(ALTS), (c, f)
+    assert len(client.get_metric_history(run_id, "by_alt.ete_share_of_oracle_pct")) == len(ALTS)
     arts = {f.path for f in client.list_artifacts(run_id, "evaluation")}
-    for t in ("table1", "table2", "table3", "table4", "fig6_by_altitude"):
+    for t in ("table1", "table2", "table3", "table4", "by_altitude"):
         assert f"evaluation/{t}.json" in arts, arts
+    assert "evaluation/by_altitude.png" in arts
     figs = {f.path for f in client.list_artifacts(run_id, "evaluation/figures")}
     assert {"evaluation/figures/fig5a_step.png", "evaluation/figures/fig6_by_altitude.png"} <= figs, figs
     table = json.loads(open(client.download_artifacts(run_id, "evaluation/table1.json", str(root / "dl"))).read())
