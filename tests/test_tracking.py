@@ -243,3 +243,52 @@ def test_progress_prints_lines_off_a_terminal(capsys):
         bar.set_postfix(val=f"{i}")
     lines = buf.getvalue().splitlines()
     assert len(lines) == 3 and lines[-1].startswith("train HAARN epoch: 3/3 [") and lines[-1].endswith("val=2")
+
+
+@pytest.mark.slow
+def test_dvc_exp_run_temp_lands_in_the_project_store(tmp_path):
+    """`dvc exp run --temp` on a tiny one-stage project: the run is in <project>/mlflow.db afterwards, tagged
+    with the experiment's name, and did not move the champion alias."""
+    import shutil
+
+    from mlflow import MlflowClient
+
+    if not shutil.which("dvc", path=str(Path(sys.executable).parent)) and not shutil.which("dvc"):
+        pytest.skip("dvc is not installed")
+    dvc = shutil.which("dvc", path=str(Path(sys.executable).parent)) or shutil.which("dvc")
+    proj = tmp_path / "proj"
+    data = proj / "data/processed/dataset"
+    data.mkdir(parents=True)
+    for split, df in train.synthetic_dataset(400, seed=5).items():
+        df.to_parquet(data / f"{split}.parquet", index=False)
+    (proj / "params.yaml").write_text("seed: 389\ntrain:\n  epochs: 1\n  batch_size: 64\n"
+                                      "tracking:\n  champion_rule: beats_champion\n")
+    (proj / "dvc.yaml").write_text(
+        "stages:\n  train:\n    cmd: python -m pipeline.train\n    deps: [data/processed/dataset]\n"
+        "    params: [seed, train, tracking]\n    outs:\n      - models/haarn_fp32.pt\n"
+        "      - models/haarn_run.json: {cache: false}\n      - reports/metrics/train.json: {cache: false}\n"
+        "      - reports/figures/train: {cache: false}\n")
+    (proj / ".gitignore").write_text("mlflow.db\nmlruns/\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("HAARN_MLFLOW_URI", "HAARN_ROOT", "DVC_EXP_NAME")}
+    env.update({"PYTHONPATH": str(REPO), "PATH": f"{Path(sys.executable).parent}:{env.get('PATH', '')}",
+                "DVC_NO_ANALYTICS": "1", "GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t",
+                "GIT_COMMITTER_NAME": "t", "GIT_COMMITTER_EMAIL": "t@t"})
+
+    def run(*cmd, timeout=300):
+        p = subprocess.run(list(cmd), cwd=proj, env=env, capture_output=True, text=True, timeout=timeout)
+        assert p.returncode == 0, f"{' '.join(cmd)}:\n{p.stdout[-2000:]}\n{p.stderr[-3000:]}"
+        return p
+
+    run("git", "init", "-q")
+    run(dvc, "init", "-q")
+    run("git", "add", ".")
+    run("git", "commit", "-qm", "tiny project")
+    run(dvc, "exp", "run", "--temp", "-n", "tiny-exp", "-S", "train.epochs=2")
+    assert not list((proj / ".dvc" / "tmp" / "exps").glob("tmp*/mlflow.db"))
+    client = MlflowClient(tracking_uri=f"sqlite:///{proj / 'mlflow.db'}")
+    runs = client.search_runs([client.get_experiment_by_name("haarn").experiment_id],
+                              filter_string="tags.`haarn.kind` = 'fp32'")
+    assert len(runs) == 1 and runs[0].info.run_name.startswith("train fp32 ")
+    assert runs[0].data.tags["dvc.exp_name"] == "tiny-exp"
+    assert runs[0].data.metrics["epochs_run"] == 2                     # the experiment's params, not the workspace's
+    assert runs[0].data.tags["champion.moved"] == "false"
