@@ -8,7 +8,7 @@ export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 export PYTHONHASHSEED := 0
 
-.PHONY: install repro test ui bench clean-venv
+.PHONY: install repro test ui ui-check bench clean-venv
 
 install: $(STAMP)
 
@@ -27,8 +27,15 @@ repro: $(STAMP)
 test: $(STAMP)
 	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m pytest -q -n 2 --dist loadfile
 
+# The project's store (HAARN_MLFLOW_URI overrides it): `haarn ui` resolves it like the stages do.
+UI_PORT ?= 5000
 ui: $(STAMP)
-	$(BIN)/mlflow ui --backend-store-uri "sqlite:///$(CURDIR)/mlflow.db" --host 127.0.0.1 --port 5000 --workers 1
+	$(BIN)/haarn ui --port $(UI_PORT)
+
+# Headless-browser check of the MLflow UI: by-altitude table and altitude chart, screenshots in
+# reports/figures/ui/. Installs Debian's chromium (apt-get, as root) when missing; skips with the reason if it cannot.
+ui-check: $(STAMP)
+	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m pipeline.ui_check
 
 bench: $(STAMP)
 	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m bench
