@@ -10,7 +10,7 @@ stages:
 
   simulate:
     cmd: python -m pipeline.simulate
-    deps: [pipeline/sim, pipeline/physics, pipeline/simulate.py, pipeline/truth.py]
+    deps: [pipeline/sim, pipeline/physics, pipeline/simulate.py, pipeline/truth.py, pipeline/progress.py]
     params: [seed, simulation]
     outs:
       - data/raw/sim
@@ -156,6 +156,7 @@ stages:
       deps:
         - pipeline/labels.py
         - pipeline/thermal_limit.py
+        - pipeline/progress.py
         - pipeline/physics
         - models/plant_calibrated.json
         - data/interim/${key}/fused.parquet

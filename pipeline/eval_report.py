@@ -345,13 +345,15 @@ def _figures(series: dict, fig6: pd.DataFrame, fig_dir: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from .plotting import FIGURE_LABELS, series_style
+
     paths = []
     if "table2" in series:
         fig, ax = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
-        for c, d in series["table2"].groupby("controller", sort=False):
-            ax[0].plot(d.t_s, d.thrust_n, label=c)
-            ax[1].plot(d.t_s, d.current_a, label=c)
-            ax[2].plot(d.t_s, d.omega_rpm, label=c)
+        for i, (c, d) in enumerate(series["table2"].groupby("controller", sort=False)):
+            ax[0].plot(d.t_s, d.thrust_n, label=c, **series_style(i, markers=False))
+            ax[1].plot(d.t_s, d.current_a, label=c, **series_style(i, markers=False))
+            ax[2].plot(d.t_s, d.omega_rpm, label=c, **series_style(i, markers=False))
         ax[0].plot(d.t_s, d.thrust_req_n, "k--", label="demand")
         ax[0].set_ylabel("thrust (N)"); ax[1].set_ylabel("motor current (A)"); ax[2].set_ylabel("speed (rpm)")
         ax[2].set_xlabel("t (s)"); ax[0].legend(fontsize=7)
@@ -359,18 +361,20 @@ def _figures(series: dict, fig6: pd.DataFrame, fig_dir: Path) -> list[Path]:
         paths.append(atomicio.save_figure(fig_dir / "fig5a_step.png", fig))
     if "table3" in series:
         fig, ax = plt.subplots(figsize=(7, 4))
-        for c, d in series["table3"].groupby("controller", sort=False):
-            ax.plot(d.t_s / 60, d.surface_meas_c, label=c)
+        for i, (c, d) in enumerate(series["table3"].groupby("controller", sort=False)):
+            ax.plot(d.t_s / 60, d.surface_meas_c, label=c, **series_style(i, markers=False))
         ax.axhline(90, color="r", ls="--", label="threshold")
+        ax.set_ylim(top=max(ax.get_ylim()[1], 95.0))        # the threshold inside the frame, not on its edge
         ax.set_xlabel("t (min)"); ax.set_ylabel("PT1000 (°C)"); ax.legend(fontsize=7)
         ax.set_title("Fig. 5c (this simulation): max-load hover, 4500 m, 5 °C")
         paths.append(atomicio.save_figure(fig_dir / "fig5c_thermal.png", fig))
     if len(fig6):
         fig, ax = plt.subplots(1, 3, figsize=(13, 4))
-        for c, d in fig6.groupby("controller", sort=False):
+        for i, (c, d) in enumerate(fig6.groupby("controller", sort=False)):
             for a, f in zip(ax, ("ete_g_per_w", "thrust_loss_pct", "motor_temp_peak_c")):
-                a.plot(d.alt_m, d[f], marker="o", label=c)
-                a.set_title(f); a.set_xlabel("altitude (m)")
+                a.plot(d.alt_m, d[f], label=c, **series_style(i))
+                a.set_title(FIGURE_LABELS[f].split(" (")[0] + " vs altitude"); a.set_xlabel("altitude (m)")
+                a.set_ylabel(FIGURE_LABELS[f])
         ax[0].legend(fontsize=7)
         paths.append(atomicio.save_figure(fig_dir / "fig6_by_altitude.png", fig))
     return paths

@@ -475,7 +475,7 @@ def _work(batch: LabelInputs):
 
 def label_all(inp: LabelInputs, params: PlantParams, config: LabelConfig, progress: bool = True):
     """Label all samples in chunks, in ``config.workers`` processes when there is more than one chunk."""
-    from tqdm import tqdm
+    from .progress import progress as _progress
 
     table = rotor_table(params, config)
     n = len(inp)
@@ -484,12 +484,12 @@ def label_all(inp: LabelInputs, params: PlantParams, config: LabelConfig, progre
     if config.workers > 1 and len(batches) > 1:
         _WORKER.update(params=params, config=config, table=table)
         with mp.get_context("fork").Pool(min(config.workers, len(batches))) as pool:
-            results = list(tqdm(pool.imap(_work, batches), total=len(batches), disable=None if progress else True,
-                                desc="labels"))
+            results = list(_progress(pool.imap(_work, batches), "labels chunk", total=len(batches),
+                                     every=max(1, len(batches) // 10), enabled=progress))
         _WORKER.clear()
     else:
         results = [label_arrays(b, params, config, table) for b in
-                   tqdm(batches, disable=None if progress else True, desc="labels")]
+                   _progress(batches, "labels chunk", every=max(1, len(batches) // 10), enabled=progress)]
     if not results:
         return label_arrays(inp, params, config, table)
     out = {k: np.concatenate([r[0][k] for r in results]) for k in results[0][0]}

@@ -5,14 +5,19 @@ from __future__ import annotations
 
 from typing import Sequence
 
+from .tracking import ALTITUDE_FIGURES, FIGURE_LABELS  # noqa: F401  (re-exported for the report figures)
+
 STYLES = ("-", "--", "-.", ":")
 MARKERS = ("o", "s", "^", "D", "v", "x", "P", "*")
 
 
-def series_style(i: int) -> dict:
-    """Distinct style of the i-th series: marker, line style, decreasing z-order, alpha < 1."""
-    return {"marker": MARKERS[i % len(MARKERS)], "ls": STYLES[i % len(STYLES)], "alpha": 0.85,
-            "zorder": 10 - (i % 10), "markersize": 6 - (i % 3), "lw": 1.6}
+def series_style(i: int, markers: bool = True) -> dict:
+    """Distinct style of the i-th series: line style (and marker), decreasing z-order and width, alpha < 1,
+    so that a series lying exactly on another one still shows."""
+    style = {"ls": STYLES[i % len(STYLES)], "alpha": 0.85, "zorder": 10 - (i % 10), "lw": 2.2 - 0.25 * (i % 4)}
+    if markers:
+        style.update(marker=MARKERS[i % len(MARKERS)], markersize=7 - (i % 3))
+    return style
 
 
 def altitude_figure(table, figures: Sequence[str] | None = None, title: str = "Closed-loop figures by altitude"):
@@ -21,8 +26,6 @@ def altitude_figure(table, figures: Sequence[str] | None = None, title: str = "C
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from .tracking import ALTITUDE_FIGURES, FIGURE_LABELS
 
     figures = [f for f in (figures or ALTITUDE_FIGURES) if f in table.columns]
     fig, axes = plt.subplots(1, max(len(figures), 1), figsize=(4.6 * max(len(figures), 1), 4.0), squeeze=False)

@@ -82,7 +82,7 @@ def _samples_20hz(duration_s: float) -> int:
 def simulate_all(cfg: SimConfig, root: Path, plant: PlantParams | None = None, workers: int = 1,
                  clean: bool = True, progress: bool | None = None) -> dict[str, Any]:
     """Simulate every campaign of ``cfg`` under ``root``; return the metrics dict."""
-    from tqdm import tqdm
+    from ..progress import progress as _progress
 
     root = Path(root)
     plant = plant or PlantParams()
@@ -102,9 +102,11 @@ def simulate_all(cfg: SimConfig, root: Path, plant: PlantParams | None = None, w
     if workers > 1 and len(units) > 1:
         with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("fork")) as pool:
             futures = [pool.submit(fn, args) for _cid, fn, args in units]
-            results = [f.result() for f in tqdm(futures, desc="simulate", disable=progress is False or None)]
+            results = [f.result() for f in _progress(futures, "simulate unit", every=max(1, len(futures) // 20),
+                                                     enabled=progress is not False)]
     else:
-        results = [fn(args) for _cid, fn, args in tqdm(units, desc="simulate", disable=progress is False or None)]
+        results = [fn(args) for _cid, fn, args in _progress(units, "simulate unit", every=max(1, len(units) // 20),
+                                                             enabled=progress is not False)]
 
     by_campaign: dict[str, Any] = {}
     for cid, spec in cfg.campaigns.items():
