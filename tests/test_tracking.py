@@ -245,17 +245,14 @@ def test_progress_prints_lines_off_a_terminal(capsys):
     assert len(lines) == 3 and lines[-1].startswith("train HAARN epoch: 3/3 [") and lines[-1].endswith("val=2")
 
 
-@pytest.mark.slow
-def test_dvc_exp_run_temp_lands_in_the_project_store(tmp_path):
-    """`dvc exp run --temp` on a tiny one-stage project: the run is in <project>/mlflow.db afterwards, tagged
-    with the experiment's name, and did not move the champion alias."""
+def _tiny_project(tmp_path: Path, with_track: bool = False):
+    """A git + DVC project with the real ``train`` stage on a small synthetic data set (and, with_track, a
+    stand-in ``evaluate`` that writes made-up by-altitude figures, plus the real ``track`` stage)."""
     import shutil
 
-    from mlflow import MlflowClient
-
-    if not shutil.which("dvc", path=str(Path(sys.executable).parent)) and not shutil.which("dvc"):
-        pytest.skip("dvc is not installed")
     dvc = shutil.which("dvc", path=str(Path(sys.executable).parent)) or shutil.which("dvc")
+    if not dvc:
+        pytest.skip("dvc is not installed")
     proj = tmp_path / "proj"
     data = proj / "data/processed/dataset"
     data.mkdir(parents=True)
@@ -263,11 +260,24 @@ def test_dvc_exp_run_temp_lands_in_the_project_store(tmp_path):
         df.to_parquet(data / f"{split}.parquet", index=False)
     (proj / "params.yaml").write_text("seed: 389\ntrain:\n  epochs: 1\n  batch_size: 64\n"
                                       "tracking:\n  champion_rule: beats_champion\n")
-    (proj / "dvc.yaml").write_text(
-        "stages:\n  train:\n    cmd: python -m pipeline.train\n    deps: [data/processed/dataset]\n"
-        "    params: [seed, train, tracking]\n    outs:\n      - models/haarn_fp32.pt\n"
-        "      - models/haarn_run.json: {cache: false}\n      - reports/metrics/train.json: {cache: false}\n"
-        "      - reports/figures/train: {cache: false}\n")
+    stages = ("stages:\n  train:\n    cmd: python -m pipeline.train\n    deps: [data/processed/dataset]\n"
+              "    params: [seed, train, tracking]\n    outs:\n      - models/haarn_fp32.pt\n"
+              "      - models/haarn_run.json: {cache: false}\n      - reports/metrics/train.json: {cache: false}\n"
+              "      - reports/figures/train: {cache: false}\n")
+    if with_track:
+        (proj / "standin_eval.py").write_text(
+            "import json, pathlib\n"
+            f"by = {json.dumps(_by_altitude())}\n"
+            "p = pathlib.Path('reports'); (p / 'metrics').mkdir(parents=True, exist_ok=True)\n"
+            "(p / 'metrics/evaluate.json').write_text(json.dumps({'by_altitude': by}))\n"
+            "(p / 'evaluation').mkdir(exist_ok=True); (p / 'evaluation/table1.csv').write_text('controller,x\\npid,1\\n')\n"
+            "(p / 'figures/evaluation').mkdir(parents=True, exist_ok=True)\n")
+        stages += ("  evaluate:\n    cmd: python standin_eval.py\n    deps: [standin_eval.py, models/haarn_fp32.pt]\n"
+                   "    outs:\n      - reports/metrics/evaluate.json: {cache: false}\n"
+                   "      - reports/evaluation: {cache: false}\n      - reports/figures/evaluation: {cache: false}\n"
+                   "  track:\n    cmd: python -m pipeline.track\n    deps: [models/haarn_run.json, "
+                   "reports/metrics/evaluate.json, reports/evaluation, reports/figures/evaluation]\n")
+    (proj / "dvc.yaml").write_text(stages)
     (proj / ".gitignore").write_text("mlflow.db\nmlruns/\n")
     env = {k: v for k, v in os.environ.items() if k not in ("HAARN_MLFLOW_URI", "HAARN_ROOT", "DVC_EXP_NAME")}
     env.update({"PYTHONPATH": str(REPO), "PATH": f"{Path(sys.executable).parent}:{env.get('PATH', '')}",
@@ -275,20 +285,56 @@ def test_dvc_exp_run_temp_lands_in_the_project_store(tmp_path):
                 "GIT_COMMITTER_NAME": "t", "GIT_COMMITTER_EMAIL": "t@t"})
 
     def run(*cmd, timeout=300):
+        cmd = [dvc if c == "dvc" else c for c in cmd]
         p = subprocess.run(list(cmd), cwd=proj, env=env, capture_output=True, text=True, timeout=timeout)
         assert p.returncode == 0, f"{' '.join(cmd)}:\n{p.stdout[-2000:]}\n{p.stderr[-3000:]}"
         return p
 
     run("git", "init", "-q")
-    run(dvc, "init", "-q")
+    run("dvc", "init", "-q")
     run("git", "add", ".")
     run("git", "commit", "-qm", "tiny project")
-    run(dvc, "exp", "run", "--temp", "-n", "tiny-exp", "-S", "train.epochs=2")
-    assert not list((proj / ".dvc" / "tmp" / "exps").glob("tmp*/mlflow.db"))
+    return proj, run
+
+
+def _fp32_runs(proj: Path):
+    from mlflow import MlflowClient
+
     client = MlflowClient(tracking_uri=f"sqlite:///{proj / 'mlflow.db'}")
-    runs = client.search_runs([client.get_experiment_by_name("haarn").experiment_id],
-                              filter_string="tags.`haarn.kind` = 'fp32'")
+    exp = client.get_experiment_by_name("haarn")
+    return client, client.search_runs([exp.experiment_id], filter_string="tags.`haarn.kind` = 'fp32'",
+                                      order_by=["attributes.start_time ASC"])
+
+
+@pytest.mark.slow
+def test_dvc_exp_run_temp_lands_in_the_project_store(tmp_path):
+    """`dvc exp run --temp` on a tiny one-stage project: the run is in <project>/mlflow.db afterwards, tagged
+    with the experiment's name, and did not move the champion alias."""
+    proj, run = _tiny_project(tmp_path)
+    run("dvc", "exp", "run", "--temp", "-n", "tiny-exp", "-S", "train.epochs=2")
+    assert not list((proj / ".dvc" / "tmp" / "exps").glob("tmp*/mlflow.db"))
+    _, runs = _fp32_runs(proj)
     assert len(runs) == 1 and runs[0].info.run_name.startswith("train fp32 ")
     assert runs[0].data.tags["dvc.exp_name"] == "tiny-exp"
     assert runs[0].data.metrics["epochs_run"] == 2                     # the experiment's params, not the workspace's
     assert runs[0].data.tags["champion.moved"] == "false"
+
+
+@pytest.mark.slow
+def test_retrained_identical_model_run_gets_the_cached_evaluation(tmp_path):
+    """`dvc repro`, then a forced retrain that gives byte-identical weights: DVC skips `evaluate`, and the
+    new training run (the one `dvc.lock` points at) still holds the by-altitude table and metrics."""
+    proj, run = _tiny_project(tmp_path, with_track=True)
+    run("dvc", "repro")
+    md5 = tracking.file_md5(proj / "models/haarn_fp32.pt")
+    out = run("dvc", "repro", "-f", "-s", "train").stdout + run("dvc", "repro").stdout
+    assert tracking.file_md5(proj / "models/haarn_fp32.pt") == md5            # byte-reproducible training
+    assert "Running stage 'evaluate'" not in out and "Running stage 'track'" in out, out
+    client, runs = _fp32_runs(proj)
+    assert len(runs) == 2
+    newest = json.loads((proj / "models/haarn_run.json").read_text())["run_id"]
+    assert runs[-1].info.run_id == newest
+    assert runs[-1].data.tags["evaluation.source"] == "track"
+    steps = sorted(m.step for m in client.get_metric_history(newest, "by_alt.ete_g_per_w"))
+    assert steps == ALTS
+    assert "evaluation/by_altitude.json" in {a.path for a in client.list_artifacts(newest, "evaluation")}
