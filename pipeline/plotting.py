@@ -12,11 +12,12 @@ MARKERS = ("o", "s", "^", "D", "v", "x", "P", "*")
 
 
 def series_style(i: int, markers: bool = True) -> dict:
-    """Distinct style of the i-th series: line style (and marker), decreasing z-order and width, alpha < 1,
-    so that a series lying exactly on another one still shows."""
-    style = {"ls": STYLES[i % len(STYLES)], "alpha": 0.85, "zorder": 10 - (i % 10), "lw": 2.2 - 0.25 * (i % 4)}
+    """Distinct style of the i-th series: line style and marker, each later series drawn on top, thinner
+    and with smaller markers, so that a series lying exactly on another one still shows around it."""
+    k = i % 8
+    style = {"ls": STYLES[i % len(STYLES)], "alpha": 0.9, "zorder": 2 + k, "lw": max(3.2 - 0.4 * k, 0.8)}
     if markers:
-        style.update(marker=MARKERS[i % len(MARKERS)], markersize=7 - (i % 3))
+        style.update(marker=MARKERS[i % len(MARKERS)], markersize=max(10 - 1.2 * k, 3))
     return style
 
 
