@@ -165,7 +165,6 @@ def check(uri: str, out_dir: Path, install: bool = True) -> list[str]:
             return "alt_m" in d and "controller" in d and any(c in d for c in ("haarn_fp32", "pid", "oracle"))
 
         dom, ok = browse_until(browser, table_url, table_ok, out_dir / "run_by_altitude_table.png")
-        (out_dir / "run_by_altitude_table.html").write_text(dom)
         if not ok:
             failures.append(f"run page {table_url}: the by-altitude table (columns controller, alt_m) is not shown")
         ids = [r.info.run_id for r in compared]
@@ -179,7 +178,6 @@ def check(uri: str, out_dir: Path, install: bool = True) -> list[str]:
             return ("js-plotly-plot" in d or "main-svg" in d) and all(n in d for n in names)
 
         dom, _ = browse_until(browser, metric_url, chart_ok, out_dir / "compare_by_altitude_chart.png")
-        (out_dir / "compare_by_altitude_chart.html").write_text(dom)
         if "js-plotly-plot" not in dom and "main-svg" not in dom:
             failures.append(f"metric page {metric_url}: no chart of {METRIC} against altitude (step) was drawn")
         if not all(n in dom for n in names):
