@@ -345,13 +345,15 @@ def _figures(series: dict, fig6: pd.DataFrame, fig_dir: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from .plotting import FIGURE_LABELS, series_style
+
     paths = []
     if "table2" in series:
         fig, ax = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
-        for c, d in series["table2"].groupby("controller", sort=False):
-            ax[0].plot(d.t_s, d.thrust_n, label=c)
-            ax[1].plot(d.t_s, d.current_a, label=c)
-            ax[2].plot(d.t_s, d.omega_rpm, label=c)
+        for i, (c, d) in enumerate(series["table2"].groupby("controller", sort=False)):
+            ax[0].plot(d.t_s, d.thrust_n, label=c, **series_style(i, markers=False))
+            ax[1].plot(d.t_s, d.current_a, label=c, **series_style(i, markers=False))
+            ax[2].plot(d.t_s, d.omega_rpm, label=c, **series_style(i, markers=False))
         ax[0].plot(d.t_s, d.thrust_req_n, "k--", label="demand")
         ax[0].set_ylabel("thrust (N)"); ax[1].set_ylabel("motor current (A)"); ax[2].set_ylabel("speed (rpm)")
         ax[2].set_xlabel("t (s)"); ax[0].legend(fontsize=7)
@@ -359,18 +361,20 @@ def _figures(series: dict, fig6: pd.DataFrame, fig_dir: Path) -> list[Path]:
         paths.append(atomicio.save_figure(fig_dir / "fig5a_step.png", fig))
     if "table3" in series:
         fig, ax = plt.subplots(figsize=(7, 4))
-        for c, d in series["table3"].groupby("controller", sort=False):
-            ax.plot(d.t_s / 60, d.surface_meas_c, label=c)
+        for i, (c, d) in enumerate(series["table3"].groupby("controller", sort=False)):
+            ax.plot(d.t_s / 60, d.surface_meas_c, label=c, **series_style(i, markers=False))
         ax.axhline(90, color="r", ls="--", label="threshold")
+        ax.set_ylim(top=max(ax.get_ylim()[1], 95.0))        # the threshold inside the frame, not on its edge
         ax.set_xlabel("t (min)"); ax.set_ylabel("PT1000 (°C)"); ax.legend(fontsize=7)
         ax.set_title("Fig. 5c (this simulation): max-load hover, 4500 m, 5 °C")
         paths.append(atomicio.save_figure(fig_dir / "fig5c_thermal.png", fig))
     if len(fig6):
         fig, ax = plt.subplots(1, 3, figsize=(13, 4))
-        for c, d in fig6.groupby("controller", sort=False):
+        for i, (c, d) in enumerate(fig6.groupby("controller", sort=False)):
             for a, f in zip(ax, ("ete_g_per_w", "thrust_loss_pct", "motor_temp_peak_c")):
-                a.plot(d.alt_m, d[f], marker="o", label=c)
-                a.set_title(f); a.set_xlabel("altitude (m)")
+                a.plot(d.alt_m, d[f], label=c, **series_style(i))
+                a.set_title(FIGURE_LABELS[f].split(" (")[0] + " vs altitude"); a.set_xlabel("altitude (m)")
+                a.set_ylabel(FIGURE_LABELS[f])
         ax[0].legend(fontsize=7)
         paths.append(atomicio.save_figure(fig_dir / "fig6_by_altitude.png", fig))
     return paths
@@ -400,25 +404,11 @@ def altitude_scalars(metrics: dict, model_controller: str = "haarn_fp32") -> dic
 
 def log_mlflow(metrics: dict, tables: dict, fig6: pd.DataFrame, figures: list[Path], root: Path,
                run_file: Path | None = None) -> str | None:
-    """Log tables (``mlflow.log_table``), figures and per-altitude scalars onto the model's training run (the
-    ``run_id`` in ``models/haarn_run.json``). The store is the project's (``HAARN_MLFLOW_URI`` overrides)."""
-    run_file = Path(run_file or root / "models" / "haarn_run.json")
-    if not run_file.is_file():
-        print(f"evaluate: {run_file} missing — MLflow logging skipped")
-        return None
-    try:
-        run_id = json.loads(run_file.read_text())["run_id"]
-    except (ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"{run_file}: field run_id missing or unreadable ({exc})") from None
-    from .tracking import setup
-    mlflow = setup(root)
-    with mlflow.start_run(run_id=run_id):
-        for t, df in tables.items():
-            mlflow.log_table(df, artifact_file=f"evaluation/{t}.json")
-        if len(fig6):
-            mlflow.log_table(fig6, artifact_file="evaluation/fig6_by_altitude.json")
-        for p in figures:
-            mlflow.log_artifact(str(p), artifact_path="evaluation/figures")
-        mlflow.log_metrics(altitude_scalars(metrics))
-        mlflow.set_tag("evaluate.seeds", str(metrics.get("seeds", "")))
-    return run_id
+    """Log the evaluation onto the model's runs named in ``models/haarn_run.json`` (``tracking.log_evaluation``:
+    tidy by-altitude table, figures, ``by_alt.<figure>`` metrics with step = altitude; idempotent)."""
+    from .tracking import log_evaluation
+
+    written = log_evaluation(metrics.get("by_altitude", {}), Path(run_file or root / "models" / "haarn_run.json"),
+                             root, tables=tables, figures=figures,
+                             extra_tags={"evaluate.seeds": str(metrics.get("seeds", ""))})
+    return written.get("fp32")
