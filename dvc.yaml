@@ -38,6 +38,7 @@ stages:
     params: [seed, train]
     outs:
       - models/haarn_fp32.pt
+      - models/haarn_paper_fp32.pt
       - models/haarn_run.json: {cache: false}
     metrics:
       - reports/metrics/train.json: {cache: false}
@@ -113,8 +114,9 @@ stages:
 
   evaluate:
     cmd: python -m pipeline.evaluate
-    deps: [pipeline/control, pipeline/evaluate.py, pipeline/eval_report.py, pipeline/scenarios.py, pipeline/physics,
-           pipeline/sim, pipeline/fusion.py, models/haarn_fp32.pt, models/haarn_int8, models/plant_calibrated.json]
+    deps: [pipeline/control, pipeline/closedloop, pipeline/evaluate.py, pipeline/eval_report.py, pipeline/scenarios.py,
+           pipeline/physics, pipeline/sim, pipeline/fusion.py, pipeline/model.py, pipeline/int8_reference.py,
+           models/haarn_fp32.pt, models/haarn_paper_fp32.pt, models/haarn_int8, models/plant_calibrated.json]
     params: [evaluate, seed, fusion]
     outs:
       - reports/evaluation.md: {cache: false}

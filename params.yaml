@@ -16,8 +16,8 @@ simulation:
     chamber_env:
       kind: chamber
       protocol: sweep
-      description: "static (pitch x thrust) points at -10..20 C x 100..50 kPa, 3 repeats, speed steps"
-      temps_c: [-10, 0, 10, 20]
+      description: "static (pitch x thrust) points at -25..20 C x 100..50 kPa, 3 repeats, speed steps"
+      temps_c: [-25, -10, 0, 10, 20]        # down to -25 C: the 5500 m ISA air (-20.8 C) is inside the data
       pressures_kpa: [100, 90, 80, 70, 60, 50]
       thrust_n: [30, 50, 70, 90, 110, 130]   # up to the max-load regime (infeasible points are skipped)
       pitch_deg: [6, 9, 12, 15, 18]
@@ -28,7 +28,7 @@ simulation:
       kind: chamber
       protocol: thermal
       description: "thermal transients: heat at ~65 A motor current, then cool, at five densities"
-      conditions: [[20, 100], [10, 80], [0, 70], [-10, 60], [5, 50]]
+      conditions: [[20, 100], [10, 80], [0, 70], [-10, 60], [5, 50], [-25, 50]]
       heat_s: 360
       cool_s: 150
       repeats: 3
@@ -57,6 +57,19 @@ simulation:
       site: {name: Qinling-4500, alt_m: 4500.0, lat_deg: 34.00, lon_deg: 107.75}
       mass_kg: 50.0
       flights: 3
+    # Envelope coverage (issue 11): the evaluation flies 50 kg from 0 to 5500 m.
+    flight_1000m:
+      kind: flight
+      description: "hover, climb, heavy-load transport and gusts at 1000 m (envelope coverage)"
+      site: {name: Qinling-1000, alt_m: 1000.0, lat_deg: 33.90, lon_deg: 108.40}
+      mass_kg: 50.0
+      flights: 2
+    flight_5500m:
+      kind: flight
+      description: "hover, climb, heavy-load transport and gusts at 5500 m (envelope coverage)"
+      site: {name: Qinling-5500, alt_m: 5500.0, lat_deg: 34.02, lon_deg: 107.74}
+      mass_kg: 50.0
+      flights: 2
 
 # Every campaign the pipeline ingests, keyed by id. `haarn campaign add` appends real ones here.
 campaigns:
@@ -66,6 +79,8 @@ campaigns:
   flight_3000m: {kind: flight, raw: data/raw/sim/flight_3000m}
   flight_4000m: {kind: flight, raw: data/raw/sim/flight_4000m}
   flight_4500m: {kind: flight, raw: data/raw/sim/flight_4500m}
+  flight_1000m: {kind: flight, raw: data/raw/sim/flight_1000m}
+  flight_5500m: {kind: flight, raw: data/raw/sim/flight_5500m}
 
 # Clock alignment and 20 Hz resampling (pipeline/align.py, pipeline/resample.py).
 align:

@@ -194,6 +194,8 @@ def combine_label_metrics(per_campaign: dict) -> dict:
     return {
         "samples": samples,
         "infeasible": sum(m.get("infeasible", 0) for m in per_campaign.values()),
+        "thermal_bound": sum(m.get("thermal_bound", 0) for m in per_campaign.values()),
+        "thermal_conflict": sum(m.get("thermal_conflict", 0) for m in per_campaign.values()),
         "grid_domega_rpm": max([m.get("grid_domega_rpm", 0.0) for m in per_campaign.values()] or [0.0]),
         "grid_ddelta_deg": max(ddelta) if ddelta else None,
         "labels_per_s": samples / seconds if seconds > 0 else 0.0,

@@ -31,11 +31,11 @@ PAPER = {
 }
 FIGURES = {
     "table1": ["thrust_loss_pct", "ff_thrust_deficit_pct", "avg_speed_rpm", "avg_current_a", "response_time_ms", "rpi_n",
-               "ete_g_per_w", "pitch_deg", "climb_rate_mps"],
+               "ete_g_per_w", "ete_share_of_bound_pct", "pitch_deg", "climb_rate_mps", "omega_sp_std_rpm"],
     "table2": ["overshoot_pct", "rise_time_s", "settling_time_s", "thrust_loss_pct", "ss_current_a"],
     "table3": ["motor_temp_peak_c", "time_to_protection_min", "temp_rise_rate_c_per_min", "protection_triggered", "climb_rate_mps"],
-    "table4": ["thrust_loss_pct", "ete_g_per_w", "response_time_ms", "overshoot_pct", "motor_temp_peak_c",
-               "inference_ms_median"],
+    "table4": ["thrust_loss_pct", "ete_g_per_w", "ete_share_of_bound_pct", "response_time_ms", "overshoot_pct",
+               "motor_temp_peak_c", "inference_ms_median"],
 }
 
 
@@ -52,6 +52,14 @@ def table_frame(metrics: dict, table: str) -> pd.DataFrame:
             row[f"{f}_ci95"] = vals.get(f"{f}_ci95", float("nan"))
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def ete_share_of_bound(metrics: dict, controller: str = "haarn_fp32") -> dict[str, float]:
+    """100 · ETE_controller / ETE_bound at each altitude of the sweep: each run against its own per-tick static
+    bound (pipeline.closedloop.bound), averaged over seeds (NaN where missing)."""
+    by = metrics.get("by_altitude", {}).get(controller, {})
+    return {a: float(v.get("ete_share_of_bound_pct", float("nan")) if v.get("ete_share_of_bound_pct") is not None
+                     else float("nan")) for a, v in sorted(by.items(), key=lambda kv: float(kv[0]))}
 
 
 def ete_share_of_oracle(metrics: dict, controller: str = "haarn_fp32") -> dict[str, float]:
@@ -78,6 +86,13 @@ DEFINITIONS = [
     "plant's steady thrust at the controller's own open-loop command for T_req at the scenario's air, before any "
     "feedback. This is the quantity closest to the paper's 'thrust loss': what the altitude loop's integrator must make up.",
     "**average speed / current** = mean rotor speed (rpm) / mean motor phase current (A) over the steady window (truth).",
+    "**bound** `ete_bound_g_per_w` = Σ(T/g·1000) / Σ P*, with P* at each tick the least bus power that delivers the "
+    "thrust actually delivered at that tick's true air, inflow, motor temperature and bus voltage (static optimum over "
+    "the collective, the flown pitch always a candidate: `pipeline/closedloop/bound.py`); `ete_share_of_bound_pct` = "
+    "100 · ETE / ETE_bound per run, ≤ 100 by construction in steady state. Every share in this report is of the bound. "
+    "The `oracle` row is an *in-loop* truth-fed controller, not a bound: it flies its own trajectory.",
+    "**ω_sp spread** `omega_sp_std_rpm` = standard deviation of the speed set-point over the steady window (a limit "
+    "cycle shows here).",
     "**response time** `response_time_ms` = time from engagement (t = 0, every controller starting from the SAME "
     "neutral trim: the sea-level PID's command ω_SL(T_req) at the fixed pitch, steady on the true plant) until T "
     "stays within ±5 % of T_req to the end of the run.",
@@ -123,9 +138,11 @@ def markdown(metrics: dict, cfg: dict) -> str:
     L += ["", "Controllers: `pid` sea-level map ω_SL(T_dem), fixed pitch, static current limit "
           f"{cfg['static_current_limit_a']:.0f} A; `lookup` ω_SL · sqrt(ρ0/ρ_ISA(H)) from a 1-D table at "
           f"{cfg['lookup_altitudes_m']} m, interpolated; `autopilot` ArduPilot's gain 1/clamp(ρ_baro/ρ0, 0.5, 1.25) "
-          "(lift_max = 1, see `pipeline/control/autopilot.py`); `haarn_fp32` / `haarn_int8` the trained model "
-          "(INT8 through the integer reference) as feed-forward of ω_opt, δ_pitch over the PID with I_limit as the ESC's "
-          "dynamic bound, guarded; `oracle` exhaustive pitch search on the TRUE plant at every tick (the upper bound). "
+          "(lift_max = 1, see `pipeline/control/autopilot.py`); `haarn_fp32` / `haarn_int8` the default learned "
+          "controller `haarn` (inputs: thrust demand, pressure, ambient temperature, humidity, motor temperature; its "
+          "output is the set-point; I_lim = max(I_limit, 1.1·I_need); INT8 through the integer reference); `haarn_paper` "
+          "the paper's 7 inputs (with the ESC input current and speed) as feed-forward over the PID (§3.5); both "
+          "guarded on the training support; `oracle` an in-loop exhaustive pitch search on the TRUE plant. "
           "All share the same altitude-hold and speed loops with sea-level gains; no gain is tuned per controller.", ""]
     titles = (("table1", f"Table 1 — steady hover, {t1['alt_m']:.0f} m, {t1['temp_c']:.0f} °C, {t1['duration_s']:.0f} s"),
               ("table2", "Table 2 / Fig. 4, 5a, 5b — step from hover to 80 % of maximum thrust, 4000 m (load-cell rig)"),
@@ -153,21 +170,21 @@ def markdown(metrics: dict, cfg: dict) -> str:
             for f in SCALAR_FIGURES:
                 L.append(f"| {ctrl} | {f} | " + " | ".join(
                     f"{_fmt(per.get(a, {}).get(f))} ± {_fmt(per.get(a, {}).get(f + '_ci95'))}" for a in alts) + " |")
-        if "oracle" in by:
-            L += ["", "**ETE as a share of the oracle's** (100 · ETE / ETE_oracle, this simulation):", "",
+        if any("ete_share_of_bound_pct" in v for per in by.values() for v in per.values()):
+            L += ["", "**ETE as a share of the bound** (100 · ETE / ETE_bound, each run against its own per-tick static "
+                  "bound; ≤ 100 by construction):", "",
                   "| controller | " + " | ".join(f"{a} m" for a in alts) + " |", "|---|" + "---|" * len(alts)]
-            for ctrl in ("haarn_fp32", "haarn_int8", "pid", "lookup", "autopilot"):
-                if ctrl in by:
-                    sh = ete_share_of_oracle(metrics, ctrl)
-                    L.append(f"| {ctrl} | " + " | ".join(
-                        f"{_fmt(sh.get(a), 1)} %{' †' if _descends(by, ctrl, a) else ''}" for a in alts) + " |")
+            for ctrl in by:
+                sh = ete_share_of_bound(metrics, ctrl)
+                L.append(f"| {ctrl} | " + " | ".join(
+                    f"{_fmt(sh.get(a), 2)} %{' †' if _descends(by, ctrl, a) else ''}" for a in alts) + " |")
             L += ["", f"† the vehicle does not hold altitude there (mean climb rate below −{SINK_MPS} m/s over the window): "
                   "a descending rotor gains from the descent inflow, so its ETE is not a hover figure and a share above "
                   "100 % is that artefact, not efficiency. Climb rates (m/s):", "",
                   "| controller | " + " | ".join(f"{a} m" for a in alts) + " |", "|---|" + "---|" * len(alts)]
             for ctrl, per in by.items():
                 L.append(f"| {ctrl} | " + " | ".join(_fmt(per.get(a, {}).get("climb_rate_mps")) for a in alts) + " |")
-            for ctrl in ("haarn_fp32", "haarn_int8"):
+            for ctrl in ("haarn_paper", "haarn_fp32", "haarn_int8"):
                 if ctrl in by:
                     L.append("")
                     L.append(f"Share of ticks on which the guard let {ctrl} act: " + ", ".join(
@@ -176,11 +193,37 @@ def markdown(metrics: dict, cfg: dict) -> str:
     gn = metrics.get("guard_nominal", {})
     if gn:
         L += ["## Guard in the nominal scenarios (no injected fault)", "",
-              "| model | scenario | runs | trips by reason | ticks in pure PID |", "|---|---|---|---|---|"]
+              "| model | scenario | runs | trips by reason | ticks in pure PID (share) | I_limit/thrust conflicts (ticks) |",
+              "|---|---|---|---|---|---|"]
         for ctrl, per in gn.items():
             for table, d in per.items():
-                L.append(f"| {ctrl} | {table} | {d['runs']} | {d['trips'] or '—'} | {d['pid_ticks']} |")
+                L.append(f"| {ctrl} | {table} | {d['runs']} | {d['trips'] or '—'} | {d['pid_ticks']} "
+                         f"({_fmt(100 * d.get('pid_tick_share', float('nan')), 1)} %) | {d.get('conflicts', 0)} "
+                         f"({d.get('conflict_ticks', 0)}) |")
         L.append("")
+    bc = metrics.get("bound_check")
+    if bc:
+        L += ["## The bound by construction", "",
+              f"{bc['runs']} runs of Table 1 and the sweep, each against its own per-tick static bound: highest share "
+              f"{_fmt(bc['max_share_pct'], 4)} % ({bc['max_share_run']}), runs above 100 %: {bc['runs_above_bound']}, "
+              f"runs without a bound: {bc['runs_without_bound']}.", ""]
+    dg = metrics.get("haarn_diagnostics") or {}
+    if dg:
+        L += ["## Loop gain of the learned controllers (Table 1 hover point, 4000 m)", "",
+              "G = Δω_sp/Δω along the fixed-pitch steady states of the calibrated plant (the ESC telemetry a speed "
+              "change produces fed back to the model): G near 1 is a marginal loop through the plant — the network "
+              "reads the thrust it is producing and answers the speed that produces it.", "",
+              "| controller | mode | inputs | G | ∂ω_opt/∂ω | ∂ω_opt/∂I (rpm/A) | ω_sp spread, Table 1 (rpm) |",
+              "|---|---|---|---|---|---|---|"]
+        t1v = metrics["scenarios"].get("table1", {})
+        for c, d in dg.items():
+            L.append(f"| {c} | {d.get('mode')} | {', '.join(d.get('inputs', []))} | {_fmt(d.get('static_loop_gain'), 3)} | "
+                     f"{_fmt(d.get('domega_opt_domega'), 3)} | {_fmt(d.get('domega_opt_dcurrent_rpm_per_a'), 2)} | "
+                     f"{_fmt(t1v.get(c, {}).get('omega_sp_std_rpm'), 0)} |")
+        L.append("")
+    env = metrics.get("envelope")
+    if env:
+        L += envelope_markdown(env)
     if metrics.get("guard_fallbacks"):
         L += ["## Faults — guard behaviour", "",
               f"HAARN FP32 at {cfg['faults']['alt_m']:.0f} m; fault from t = {cfg['faults']['start_s']} s for "
@@ -242,24 +285,17 @@ def honest_notes(metrics: dict, cfg: dict | None = None) -> list[str]:
                        f"(paper: 13.0 A at 5050 rpm vs 12.5 A at 4800 rpm). Response time from the neutral trim: HAARN "
                        f"{_fmt(t1['haarn_fp32']['response_time_ms'], 0)} ms, PID {_fmt(t1['pid']['response_time_ms'], 0)} ms "
                        "(paper 40 vs 150 ms).")
-        h = t1.get("haarn_fp32")
-        dg = metrics.get("haarn_diagnostics") or {}
-        if h is not None:
-            out.append(
-                f"- **HAARN in closed loop (Table 1).** Thrust RMSE {_fmt(h['rpi_n'], 1)} N "
-                f"(PID {_fmt(t1['pid']['rpi_n'], 1)} N, oracle {_fmt(t1.get('oracle', {}).get('rpi_n'), 1)} N), response "
-                f"time {_fmt(h['response_time_ms'], 0)} ms (— = thrust never stays within ±5 %), mean climb "
-                f"{_fmt(h['climb_rate_mps'])} m/s; the guard let the model act on only "
-                f"{_fmt(100 * h.get('haarn_active_share', float('nan')), 0)} % of the ticks (trips by reason: "
-                f"{(metrics.get('guard_nominal', {}).get('haarn_fp32', {}).get('table1', {}) or {}).get('trips')}). "
-                "The measured motor current leaves the model's training range whenever the vehicle climbs or recovers "
-                f"from the neutral trim (training split's current tops out at {_fmt(dg.get('training_current_max_a'), 1)} A; "
-                "hover at 4000 m already needs ~47 A), the guard falls back to the PID and waits its recovery time, so most "
-                "of the run is flown by the PID. Sensitivity of the feed-forward to its own measurements at the 4000 m "
-                f"fixed-pitch hover point: ∂ω_opt/∂ω = {_fmt(dg.get('domega_opt_domega'))}, ∂ω_opt/∂I = "
-                f"{_fmt(dg.get('domega_opt_dcurrent_rpm_per_a'), 1)} rpm/A (a loop through the plant that the feed-forward "
-                f"structure of §3.5 does not model); I_limit output there {_fmt((dg.get('y_hover') or [0, 0, float('nan')])[2], 1)} A. "
-                "Nothing was tuned to suppress this; the paper's 2.5 % / 40 ms are not reproduced.")
+        for c in ("haarn_paper", "haarn_fp32"):
+            h = t1.get(c)
+            dg = (metrics.get("haarn_diagnostics") or {}).get(c, {})
+            if h is not None:
+                out.append(
+                    f"- **{c} in closed loop (Table 1).** Thrust RMSE {_fmt(h['rpi_n'], 1)} N (PID "
+                    f"{_fmt(t1['pid']['rpi_n'], 1)} N, oracle {_fmt(t1.get('oracle', {}).get('rpi_n'), 1)} N), ETE "
+                    f"{_fmt(h.get('ete_share_of_bound_pct'), 2)} % of the bound, mean climb {_fmt(h['climb_rate_mps'])} m/s, "
+                    f"set-point spread {_fmt(h.get('omega_sp_std_rpm'), 0)} rpm, model active on "
+                    f"{_fmt(100 * h.get('haarn_active_share', float('nan')), 0)} % of the ticks; static loop gain "
+                    f"{_fmt(dg.get('static_loop_gain'), 3)} (inputs: {', '.join(dg.get('inputs', []))}).")
     by = metrics.get("by_altitude", {})
     if by.get("pid") and any(_descends(by, "pid", a) for a in by["pid"]):
         sinks = [a for a in sorted(by["pid"], key=float) if _descends(by, "pid", a)]
@@ -267,12 +303,11 @@ def honest_notes(metrics: dict, cfg: dict | None = None) -> list[str]:
                    + ", ".join(f"{_fmt(by['pid'][a]['climb_rate_mps'])} m/s" for a in sinks)
                    + "): its altitude loop saturates at the acceleration clamp and ω_SL of the clamped demand is not enough "
                      "thrust in that air. This is the paper's 'insufficient compensation', seen here as a descent, not as "
-                     "a thrust-loss percentage. HAARN falls back to the PID there (inputs outside the training range), so it "
-                     "descends too.")
+                     "a thrust-loss percentage.")
     if "oracle" in by and "pid" in by and "4000" in by["oracle"]:
         o, p = by["oracle"]["4000"]["ete_g_per_w"], by["pid"]["4000"]["ete_g_per_w"]
         txt = (f"- **ETE at 4000 m (Fig. 6).** The paper claims HAARN +15.2 % over PID and +8.3 % over lookup. Here the "
-               f"oracle (true plant, exhaustive pitch search, the upper bound) is {_fmt(100 * (o / p - 1))} % above PID")
+               f"in-loop oracle (true plant, exhaustive pitch search) is {_fmt(100 * (o / p - 1))} % above PID")
         for c in ("haarn_fp32", "haarn_int8", "lookup", "autopilot"):
             if "4000" in by.get(c, {}):
                 txt += f"; {c} {_fmt(100 * (by[c]['4000']['ete_g_per_w'] / p - 1))} %"
@@ -281,9 +316,9 @@ def honest_notes(metrics: dict, cfg: dict | None = None) -> list[str]:
         txt += (f" (HAARN vs lookup {_fmt(100 * (h / lk - 1))} %). The room to gain ETE by pitch at hover thrust is this "
                 "large in this plant; fixed-pitch controllers that hold altitude fly the same operating point.")
         out.append(txt)
-        sh = ete_share_of_oracle(metrics, "haarn_fp32")
+        sh = ete_share_of_bound(metrics, "haarn_fp32")
         if sh:
-            out.append("- **HAARN FP32 ETE as a share of the oracle's:** " + ", ".join(f"{a} m {_fmt(v, 1)} %" for a, v in sh.items()) + ".")
+            out.append("- **haarn FP32 ETE as a share of the bound:** " + ", ".join(f"{a} m {_fmt(v, 2)} %" for a, v in sh.items()) + ".")
     t3 = sc.get("table3", {})
     if t3:
         parts = ", ".join(f"{c} {_fmt(v['motor_temp_peak_c'], 1)} °C / {_fmt(v['time_to_protection_min'], 1)} min"
@@ -311,6 +346,26 @@ def honest_notes(metrics: dict, cfg: dict | None = None) -> list[str]:
     return out
 
 
+def envelope_markdown(env: dict) -> list[str]:
+    """The envelope section (issue 11): closed loop beside the static bound, per controller."""
+    keys = ("ceiling_m_at_50kg", "mtom_kg_at_4000m", "mtom_kg_at_4500m", "thermal_mass_kg_4500m_5c")
+    L = ["## Envelope — where variable pitch pays", "",
+         env.get("_method", ""), "",
+         "| controller | " + " | ".join(f"{k} (closed loop / static)" for k in keys) + " |",
+         "|---|" + "---|" * len(keys)]
+    for c, v in env.items():
+        if c.startswith("_"):
+            continue
+        L.append(f"| {c} | " + " | ".join(f"{_fmt((v.get('closed_loop') or {}).get(k), 0)} / "
+                                           f"{_fmt((v.get('static') or {}).get(k), 0)}" for k in keys) + " |")
+    g = env.get("_mtom_gain_4500m")
+    if g:
+        L += ["", f"MTOM gain at 4500 m over the best fixed-pitch baseline ({g.get('best_fixed')}): "
+              + ", ".join(f"{c} {_fmt(x, 1)} kg" for c, x in g.get("gain_kg", {}).items())
+              + f"; haarn's share of the oracle's gain: {_fmt(g.get('haarn_share_of_oracle_gain_pct'), 0)} %."]
+    return L + [""]
+
+
 def write_outputs(metrics: dict, specs: dict, results: dict, cfg: dict, root: Path, mlflow_log: bool = True,
                   run_file: Path | None = None) -> None:
     """Write every output under ``root``; log onto the MLflow run named in ``run_file`` (default root/models/haarn_run.json)."""
@@ -327,7 +382,7 @@ def write_outputs(metrics: dict, specs: dict, results: dict, cfg: dict, root: Pa
         columns=["controller", "alt_m", "ete_g_per_w"])
     atomicio.write_text(out_dir / "fig6_by_altitude.csv", fig6.to_csv(index=False))
     series = {}
-    for t, cols in (("table2", ["t_s", "thrust_n", "thrust_req_n", "current_a", "omega_rpm"]),
+    for t, cols in (("table2", ["t_s", "thrust_n", "thrust_req_n", "motor_phase_current_a", "omega_rpm"]),
                     ("table3", ["t_s", "surface_meas_c", "motor_temp_c"])):
         rs = [r for r in results.get(t, []) if r.seed == min(x.seed for x in results[t])] if results.get(t) else []
         if rs:
@@ -350,7 +405,7 @@ def _figures(series: dict, fig6: pd.DataFrame, fig_dir: Path) -> list[Path]:
         fig, ax = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
         for c, d in series["table2"].groupby("controller", sort=False):
             ax[0].plot(d.t_s, d.thrust_n, label=c)
-            ax[1].plot(d.t_s, d.current_a, label=c)
+            ax[1].plot(d.t_s, d.motor_phase_current_a, label=c)
             ax[2].plot(d.t_s, d.omega_rpm, label=c)
         ax[0].plot(d.t_s, d.thrust_req_n, "k--", label="demand")
         ax[0].set_ylabel("thrust (N)"); ax[1].set_ylabel("motor current (A)"); ax[2].set_ylabel("speed (rpm)")
@@ -395,6 +450,9 @@ def altitude_scalars(metrics: dict, model_controller: str = "haarn_fp32") -> dic
     for alt, share in ete_share_of_oracle(metrics, model_controller).items():
         if math.isfinite(share):
             out[f"haarn_ete_share_of_oracle_pct_{alt}m"] = share
+    for alt, share in ete_share_of_bound(metrics, model_controller).items():
+        if math.isfinite(share):
+            out[f"haarn_ete_share_of_bound_pct_{alt}m"] = share
     return out
 
 

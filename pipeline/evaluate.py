@@ -31,7 +31,11 @@ from scipy import stats
 
 from .physics.params import G0_MPS2, PlantParams
 
-CONTROLLERS = ("pid", "lookup", "autopilot", "haarn_fp32", "haarn_int8", "oracle")
+# haarn_fp32 / haarn_int8: the default learned controller `haarn` (direct set-point, non-looping inputs) in
+# FP32 and through the integer INT8 reference; haarn_paper: the paper's 7-input feed-forward (§3.5), measured.
+CONTROLLERS = ("pid", "lookup", "autopilot", "haarn_paper", "haarn_fp32", "haarn_int8", "oracle")
+HAARN_CONTROLLERS = ("haarn_paper", "haarn_fp32", "haarn_int8")
+BOUND_TABLES = ("table1", "sweep")     # tables whose ETE is stated against the per-tick static bound
 
 
 # ------------------------------------------------------------------------------------------- metrics
@@ -87,7 +91,19 @@ def steady_metrics(ticks: pd.DataFrame, steady_from_s: float) -> dict:
         "pitch_deg": float(d.pitch_deg.mean()),
         "alt_error_rms_m": float(np.sqrt(np.mean((d.alt_m - ticks.alt_m.iloc[0]) ** 2))),
         "climb_rate_mps": _climb_rate(d),
+        # the set-point's spread over the window: a limit cycle shows here (a steady hover: tens of rpm)
+        "omega_sp_std_rpm": float(d.omega_sp_rpm.std(ddof=0)),
+        **_bound_figures(d),
     }
+
+
+def _bound_figures(d: pd.DataFrame) -> dict:
+    """ETE of the per-tick static bound over the same ticks and the controller's share of it (NaN without it)."""
+    if "p_bound_w" not in d or not np.isfinite(d.p_bound_w.to_numpy(float)).all() or not len(d):
+        return {"ete_bound_g_per_w": float("nan"), "ete_share_of_bound_pct": float("nan")}
+    thr = d.thrust_n.to_numpy(float) / G0_MPS2 * 1000.0
+    ete, ete_b = thr.sum() / d.p_elec_w.sum(), thr.sum() / d.p_bound_w.sum()
+    return {"ete_bound_g_per_w": float(ete_b), "ete_share_of_bound_pct": float(100.0 * ete / ete_b)}
 
 
 def _climb_rate(d: pd.DataFrame) -> float:
@@ -151,9 +167,13 @@ def merge(base: dict, over: dict | None) -> dict:
 
 @dataclass
 class Models:
-    haarn_fp32: Callable | None
-    haarn_int8: Callable | None
-    training_range: Any
+    haarn_fp32: Callable | None            # the default `haarn` (FP32)
+    haarn_int8: Callable | None            # the same model through the integer INT8 reference
+    training_range: Any                    # of haarn_fp32 (and its INT8), with the guard's support set
+    haarn_paper: Callable | None = None    # the paper's 7-input variant (FP32)
+    paper_training_range: Any = None
+    input_quantities: tuple | None = None        # Observation fields of haarn's inputs (default: the model's)
+    paper_input_quantities: tuple | None = None
 
 
 def build_controller(name: str, cfg: dict, calibrated: PlantParams, true_params: PlantParams, models: Models,
@@ -173,12 +193,18 @@ def build_controller(name: str, cfg: dict, calibrated: PlantParams, true_params:
         return AutopilotController(calibrated, ilim)
     if name == "oracle":
         return OracleController(true_params, ilim)
-    if name in ("haarn_fp32", "haarn_int8"):
+    if name in HAARN_CONTROLLERS:
         model = getattr(models, name)
         if model is None:
             raise FileNotFoundError(f"evaluate: no {name} model loaded")
-        return HaarnController(name, model, models.training_range, calibrated, ilim,
-                               mass_kg * G0_MPS2 / calibrated.vehicle.n_rotors, GuardConfig.from_dict(cfg["guard"]))
+        paper = name == "haarn_paper"
+        rng = models.paper_training_range if paper else models.training_range
+        q = models.paper_input_quantities if paper else models.input_quantities
+        if q is None:
+            q = getattr(models.haarn_paper if paper else models.haarn_fp32, "input_quantities", None)
+        return HaarnController(name, model, rng, calibrated, ilim, mass_kg * G0_MPS2 / calibrated.vehicle.n_rotors,
+                               GuardConfig.from_dict(cfg["guard"]), mode="feedforward" if paper else "direct",
+                               input_quantities=q)
     raise ValueError(f"evaluate: unknown controller {name!r} (known: {CONTROLLERS})")
 
 
@@ -186,21 +212,26 @@ def scenarios(cfg: dict, true_params: PlantParams) -> dict[str, list]:
     """Scenario specs by table (each a list of Scenario; the sweep one per altitude)."""
     from .scenarios import Fault, Scenario, max_thrust_per_rotor_n
 
-    common = {"dt_plant_s": cfg["dt_plant_s"], "gust_sigma_mps": cfg["gust_sigma_mps"]}
+    base = {"dt_plant_s": cfg["dt_plant_s"], "gust_sigma_mps": cfg["gust_sigma_mps"]}
+    common = {**base, "table": "table1"}
     m = true_params.vehicle.mtow_kg
     t1, t2, t3, sw, fa = cfg["table1"], cfg["table2"], cfg["table3"], cfg["sweep"], cfg["faults"]
     out = {"table1": [Scenario("table1", t1["alt_m"], t1["temp_c"], t1["duration_s"], mass_kg=m, **common)]}
     t_max = max_thrust_per_rotor_n(t2["alt_m"], t2["temp_c"], 40.0, true_params, cfg["static_current_limit_a"])
+    common = {**base, "table": "table2"}
     out["table2"] = [Scenario("table2", t2["alt_m"], t2["temp_c"], t2["hover_s"] + t2["step_s"], mode="rig", mass_kg=m,
                               step_at_s=t2["hover_s"], step_thrust_n=t2["step_fraction"] * t_max, **common)]
+    common = {**base, "table": "table3"}
     out["table3"] = [Scenario("table3", t3["alt_m"], t3["temp_c"], t3["duration_s"], mass_kg=m,
                               tether_voltage_v=t3["tether_voltage_v"], leap=t3["leap"], threshold_c=t3["threshold_c"],
                               stop_on_protection=True, **common)]
+    common = {**base, "table": "sweep"}
     from .physics import atmosphere
     out["sweep"] = [Scenario(f"sweep_{int(a)}", float(a), float(atmosphere.isa(float(a)).temp_k) - 273.15,
                              sw["duration_s"], mass_kg=m, tether_voltage_v=sw["tether_voltage_v"], leap=sw["leap"],
                              threshold_c=t3["threshold_c"], **common) for a in sw["altitudes_m"]]
     kinds = {"gps_outage": 0.0, "baro_spike": fa["baro_spike_pa"], "nan_sensor": 0.0, "stuck_esc": 0.0}
+    common = {**base, "table": "faults"}
     out["faults"] = [Scenario(f"fault_{k}", fa["alt_m"], fa["temp_c"], fa["duration_s"], mass_kg=m,
                               faults=[Fault(k, fa["start_s"], fa["length_s"], mag)], **common) for k, mag in kinds.items()]
     out["_t_max_n"] = t_max
@@ -219,7 +250,23 @@ def _job(job):
     sc, name, seed = job
     g = _SHARED
     ctrl = build_controller(name, g["cfg"], g["calibrated"], g["true_params"], g["models"], sc.mass_kg)
-    return run(sc, ctrl, g["true_params"], seed, fusion_params=g["fusion"], model_params=g["calibrated"])
+    r = run(sc, ctrl, g["true_params"], seed, fusion_params=g["fusion"], model_params=g["calibrated"])
+    return _with_bound(sc, [r])[0]
+
+
+def _with_bound(sc, results: list) -> list:
+    """Add each run's per-tick static bound (``p_bound_w``, pipeline.closedloop.bound) over its steady window
+    for the tables whose ETE is stated against it (NaN elsewhere)."""
+    from .closedloop.bound import bound_power_w
+
+    g = _SHARED
+    table = getattr(sc, "table", None)
+    for r in results:
+        r.ticks["p_bound_w"] = np.nan
+        if table in BOUND_TABLES and len(r.ticks):
+            r.ticks["p_bound_w"] = bound_power_w(r.ticks, g["true_params"],
+                                                 from_s=float(g["cfg"][table]["steady_from_s"]))
+    return results
 
 
 def _unit(unit):
@@ -230,7 +277,8 @@ def _unit(unit):
     g = _SHARED
     members = [(build_controller(name, g["cfg"], g["calibrated"], g["true_params"], g["models"], sc.mass_kg), seed)
                for name, seed in pairs]
-    return run_batch(sc, members, g["true_params"], fusion_params=g["fusion"], model_params=g["calibrated"])
+    return _with_bound(sc, run_batch(sc, members, g["true_params"], fusion_params=g["fusion"],
+                                     model_params=g["calibrated"]))
 
 
 def _worker_init():
@@ -361,6 +409,8 @@ def summarise(specs: dict, results: dict, cfg: dict) -> dict:
                 continue
             s1, s2, s3 = (metrics["scenarios"][k][c] for k in ("table1", "table2", "table3"))
             t4[c] = {"thrust_loss_pct": s1["thrust_loss_pct"], "thrust_loss_pct_ci95": s1["thrust_loss_pct_ci95"],
+                     "ete_share_of_bound_pct": s1["ete_share_of_bound_pct"],
+                     "ete_share_of_bound_pct_ci95": s1["ete_share_of_bound_pct_ci95"],
                      "ete_g_per_w": s1["ete_g_per_w"], "ete_g_per_w_ci95": s1["ete_g_per_w_ci95"],
                      "response_time_ms": s1["response_time_ms"], "response_time_ms_ci95": s1["response_time_ms_ci95"],
                      "overshoot_pct": s2["overshoot_pct"], "overshoot_pct_ci95": s2["overshoot_pct_ci95"],
@@ -379,6 +429,9 @@ def summarise(specs: dict, results: dict, cfg: dict) -> dict:
                     s = steady_metrics(r.ticks, sw["steady_from_s"])
                     th = thermal_metrics(r.ticks, sc.temp_c, sc.duration_s, r.protection_s)
                     per.append({"ete_g_per_w": s["ete_g_per_w"], "thrust_loss_pct": s["thrust_loss_pct"],
+                                "ete_bound_g_per_w": s["ete_bound_g_per_w"],
+                                "ete_share_of_bound_pct": s["ete_share_of_bound_pct"],
+                                "omega_sp_std_rpm": s["omega_sp_std_rpm"],
                                 "motor_temp_peak_c": th["motor_temp_peak_c"], "pitch_deg": s["pitch_deg"],
                                 "avg_current_a": s["avg_current_a"], "climb_rate_mps": s["climb_rate_mps"],
                                 "alt_error_rms_m": s["alt_error_rms_m"], "haarn_active_share": _active_share(r.ticks)})
@@ -399,56 +452,102 @@ def summarise(specs: dict, results: dict, cfg: dict) -> dict:
     for table in ("table1", "table2", "table3", "sweep"):
         for r in results.get(table, []):
             if r.controller.startswith("haarn"):
-                d = nominal.setdefault(r.controller, {}).setdefault(table, {"runs": 0, "trips": {}, "pid_ticks": 0})
+                d = nominal.setdefault(r.controller, {}).setdefault(
+                    table, {"runs": 0, "trips": {}, "pid_ticks": 0, "ticks": 0, "conflicts": 0, "conflict_ticks": 0})
                 d["runs"] += 1
                 for k, v in r.fallback_events.items():
                     d["trips"][k] = d["trips"].get(k, 0) + int(v)
-                d["pid_ticks"] += int(sum(v for k, v in r.fallback_ticks.items() if k != "recovering"))
+                # ticks the PID flew (failed checks and the recovery hysteresis), over full-rate ticks
+                d["pid_ticks"] += int((~r.ticks.haarn_active[~r.ticks.leap]).sum())
+                d["ticks"] += int((~r.ticks.leap).sum())
+                d["conflicts"] += int(r.conflicts.get("thermal_thrust_conflict", 0))
+                d["conflict_ticks"] += int(r.conflicts.get("thermal_thrust_conflict_ticks", 0))
+        for c, tabs in nominal.items():
+            if table in tabs:
+                tabs[table]["pid_tick_share"] = tabs[table]["pid_ticks"] / max(tabs[table]["ticks"], 1)
     metrics["guard_nominal"] = nominal
+    # The bound by construction: every run's ETE over its steady window against its own per-tick static bound.
+    shares = []
+    for table in BOUND_TABLES:
+        frm = float(cfg[table]["steady_from_s"])
+        for r in results.get(table, []):
+            if not r.crashed and "p_bound_w" in r.ticks:
+                shares.append((steady_metrics(r.ticks, frm)["ete_share_of_bound_pct"], table, r.scenario,
+                               r.controller, r.seed))
+    fin = [x for x in shares if np.isfinite(x[0])]
+    worst = max(fin, key=lambda x: x[0]) if fin else None
+    metrics["bound_check"] = {
+        "runs": len(shares), "runs_without_bound": len(shares) - len(fin),
+        "max_share_pct": float(worst[0]) if worst else float("nan"),
+        "max_share_run": list(worst[1:]) if worst else None,
+        "runs_above_bound": int(sum(x[0] > 100.0 for x in fin))}
     metrics["t_max_per_rotor_n_table2"] = float(specs.get("_t_max_n", float("nan")))
     return metrics
 
 
-def feedforward_sensitivity(models: Models, calibrated: PlantParams, cfg: dict) -> dict:
-    """HAARN FP32 at the Table 1 hover point (the calibrated fixed-pitch trim): outputs and the sensitivity of
-    ω_opt to its own measured ω and I (central differences). Nonzero ∂ω_opt/∂ω, ∂ω_opt/∂I close a loop through
-    the plant that the feed-forward design does not account for (reported, not corrected)."""
-    from .control import SeaLevelThrustMap
+def loop_gain(model, controller, calibrated: PlantParams, cfg: dict, d_omega_rpm: float = 50.0) -> dict:
+    """The static loop gain of a learned controller at the Table 1 hover point, measured on the model itself.
+
+    Along the fixed-pitch steady states of the calibrated plant around the hover trim, speed ω and the ESC input
+    current I(ω) move together; the controller's commanded speed is read at ω ± Δω with the telemetry those
+    steady states produce (everything else held), and
+
+        G = Δω_sp / Δω          (0 if no input sees ω or I; G → 1 means the set-point follows the measured speed)
+
+    A gain near 1 makes the measured-speed loop marginal: the network reads the thrust it is producing and
+    answers the speed that produces it (issue 11). Reported with ∂ω_opt/∂ω and ∂ω_opt/∂I separately."""
+    from .control import Observation
     from .physics import atmosphere, plant
 
-    if models.haarn_fp32 is None:
-        return {}
     t1 = cfg["table1"]
     m = calibrated.vehicle.mtow_kg
     env = plant.Environment.from_pressure(float(atmosphere.isa(t1["alt_m"]).pressure_pa), t1["temp_c"], 40.0)
     t_rotor = m * G0_MPS2 / calibrated.vehicle.n_rotors
-    w = float(plant.solve_omega_for_thrust(t_rotor, calibrated.vehicle.fixed_pitch_deg, env.density_kgm3,
-                                           env.temp_c, calibrated.rotor))
-    op = plant.steady_state(w, calibrated.vehicle.fixed_pitch_deg, env.density_kgm3, env.temp_c, t1["temp_c"], 44.4,
-                            calibrated)
-    x = np.array([[t1["alt_m"], t1["temp_c"], env.pressure_pa, 40.0, float(op.current_a), w, t1["temp_c"]]])
-    f = models.haarn_fp32
-    y = np.asarray(f(x), float)[0]
-    out = {"x_hover": x[0].tolist(), "y_hover": y.tolist()}
-    for j, key, h in ((5, "domega_opt_domega", 50.0), (4, "domega_opt_dcurrent_rpm_per_a", 2.0)):
-        xp, xm = x.copy(), x.copy()
-        xp[0, j] += h
-        xm[0, j] -= h
-        out[key] = float((np.asarray(f(xp))[0, 0] - np.asarray(f(xm))[0, 0]) / (2 * h))
-    rng = models.training_range
-    out["training_current_max_a"] = float(rng.x_max[4])
-    out["training_amb_temp_min_c"] = float(rng.x_min[1])
+    pitch = calibrated.vehicle.fixed_pitch_deg
+    w0 = float(plant.solve_omega_for_thrust(t_rotor, pitch, env.density_kgm3, env.temp_c, calibrated.rotor))
+
+    def obs_at(w):
+        op = plant.steady_state(w, pitch, env.density_kgm3, env.temp_c, t1["temp_c"], 44.4, calibrated)
+        return Observation(1.0, t1["alt_m"], 0.0, env.pressure_pa, t1["temp_c"] + 6.0, t1["temp_c"], 40.0, w,
+                           float(op.bus_current_a), 44.4, t1["temp_c"], t_rotor,
+                           motor_phase_current_a=float(op.current_a))
+
+    def y_of(o):
+        return np.asarray(model(controller.inputs(o)[None, :]), float)[0]
+
+    o0, op_, om_ = obs_at(w0), obs_at(w0 + d_omega_rpm), obs_at(w0 - d_omega_rpm)
+    y0 = y_of(o0)
+    gain = float((y_of(op_)[0] - y_of(om_)[0]) / (2 * d_omega_rpm))
+    out = {"mode": controller.mode, "inputs": list(controller.input_quantities), "omega_hover_rpm": w0,
+           "x_hover": controller.inputs(o0).tolist(), "y_hover": y0.tolist(), "static_loop_gain": gain}
+    for field_, key, h in (("omega_rpm", "domega_opt_domega", d_omega_rpm),
+                           ("esc_input_current_a", "domega_opt_dcurrent_rpm_per_a", 2.0)):
+        a_, b_ = copy_obs(o0, **{field_: getattr(o0, field_) + h}), copy_obs(o0, **{field_: getattr(o0, field_) - h})
+        out[key] = float((y_of(a_)[0] - y_of(b_)[0]) / (2 * h))
     return out
 
 
+def copy_obs(o, **changes):
+    from dataclasses import replace
+    return replace(o, **changes)
+
+
 def load_models(root: Path):
+    """The default ``haarn`` (FP32 and its INT8 integer reference: two distinct models, one set of inputs) and
+    the paper's variant."""
     from .control.haarn import TrainingRange
     from .int8_reference import load_int8_reference
     from .model import load_haarn
 
     fp32 = load_haarn(root / "models" / "haarn_fp32.pt")
     int8 = load_int8_reference(root / "models" / "haarn_int8")
-    return Models(fp32, int8, TrainingRange.from_model(fp32))
+    meta_cols = (getattr(getattr(int8, "model", None), "meta", None) or {}).get("input_columns")
+    if meta_cols is not None and tuple(meta_cols) != tuple(fp32.input_columns):
+        raise ValueError(f"models/haarn_int8: inputs {meta_cols} differ from models/haarn_fp32.pt's "
+                         f"{list(fp32.input_columns)} (run `dvc repro quantize`)")
+    paper = load_haarn(root / "models" / "haarn_paper_fp32.pt")
+    return Models(fp32, int8, TrainingRange.from_model(fp32), paper, TrainingRange.from_model(paper),
+                  tuple(fp32.input_quantities), tuple(paper.input_quantities))
 
 
 QUICK = {"seeds": 2, "table3": {"duration_s": 300.0}, "sweep": {"duration_s": 120.0}}
@@ -486,7 +585,9 @@ def run_stage(root: Path, params: dict, quick: bool = False, overrides: dict | N
     metrics["wall_s"] = time.perf_counter() - t0
     metrics["runs"] = int(sum(len(v) for v in results.values()))
     metrics["seeds"] = int(cfg["seeds"])
-    metrics["haarn_diagnostics"] = feedforward_sensitivity(models, calibrated, cfg)
+    metrics["haarn_diagnostics"] = {c: loop_gain(getattr(models, c), build_controller(
+        c, cfg, calibrated, true_params or PlantParams(), models, calibrated.vehicle.mtow_kg), calibrated, cfg)
+        for c in HAARN_CONTROLLERS if getattr(models, c) is not None}
     # How Table 4's inference time was measured per model: a batch-invariant model is called once per tick for all
     # vehicles of a work unit, each charged the call's wall time / rows (its amortised per-vehicle cost, lower than
     # a single-row call's latency); the others once per vehicle and tick (single-row latency).

@@ -191,9 +191,15 @@ class LabelInputs:
     motor_temp_c: np.ndarray
     bus_voltage_v: np.ndarray
     omega_rpm: np.ndarray        # measured speed: the thermal limit's iron loss
+    current_cap_a: np.ndarray | None = None   # per-sample motor-current cap of the search (the thermal limit)
 
     def take(self, idx) -> "LabelInputs":
-        return LabelInputs(*(getattr(self, f)[idx] for f in self.__dataclass_fields__))
+        return LabelInputs(*(None if getattr(self, f) is None else getattr(self, f)[idx]
+                             for f in self.__dataclass_fields__))
+
+    def cap(self):
+        """The per-sample current cap for ``steady_state(current_limit_a=...)`` (inf: rating only)."""
+        return np.inf if self.current_cap_a is None else self.current_cap_a
 
     def __len__(self):
         return len(self.thrust_req_n)
@@ -209,7 +215,7 @@ def _exact_solve(thrust_req, pitch, omega0, inp: LabelInputs, params: PlantParam
         step = np.abs(new - omega)
         omega = new
     op = plant.steady_state(omega, pitch, inp.density_kgm3, inp.temp_c, inp.motor_temp_c, inp.bus_voltage_v,
-                            params)
+                            params, current_limit_a=inp.cap())
     return op, step
 
 
@@ -254,6 +260,8 @@ def _electrical_cost(omega_rpm, torque, mach, alpha, pitch, inp: LabelInputs, pa
     mpt = motor.motor_point(omega_rpm, torque, tm, params.motor)
     ep = esc.esc_point(mpt.current_a, mpt.voltage_v, params.esc, bus_voltage_v=vb)
     i_lim = min(params.motor.i_max_a, params.esc.current_limit_a)
+    if inp.current_cap_a is not None:
+        i_lim = np.minimum(i_lim, inp.current_cap_a[ex])
     ok = ((mpt.voltage_v <= params.esc.max_duty * vb) & (mpt.current_a <= i_lim)
           & (mach <= params.rotor.tip_mach_max) & (alpha <= params.rotor.alpha_stall_deg)
           & (pitch >= params.rotor.pitch_min_deg) & (pitch <= params.rotor.pitch_max_deg))
@@ -369,20 +377,60 @@ def _max_thrust(inp: LabelInputs, params: PlantParams, table: RotorTable, k_idx,
     om = omega[r, best_i]
     om = np.where(np.isfinite(thrust[r, best_i]), om, 0.0)
     # Exact plant check: back the speed off until the exact plant calls it feasible.
-    op = plant.steady_state(om, pitch, inp.density_kgm3, inp.temp_c, inp.motor_temp_c, inp.bus_voltage_v, params)
+    op = plant.steady_state(om, pitch, inp.density_kgm3, inp.temp_c, inp.motor_temp_c, inp.bus_voltage_v, params,
+                            current_limit_a=inp.cap())
     for _ in range(40):
         bad = ~op.feasible & (om > 0)
         if not bad.any():
             break
         om = np.where(bad, om * 0.995, om)
         op = plant.steady_state(om, pitch, inp.density_kgm3, inp.temp_c, inp.motor_temp_c, inp.bus_voltage_v,
-                                params)
+                                params, current_limit_a=inp.cap())
     return op
 
 
 def label_arrays(inp: LabelInputs, params: PlantParams, config: LabelConfig, table: RotorTable | None = None):
-    """Label a batch of samples; returns (dict of label arrays, stats dict)."""
+    """Label a batch of samples; returns (dict of label arrays, stats dict).
+
+    The ETE optimum is searched under I ≤ min(I_rating, I_thermal) with I_thermal the sample's own thermal
+    limit (``current_limit_a``): first under the rating alone; the samples whose optimum draws more than their
+    thermal limit are searched again with the limit as a per-sample cap. Where a capped optimum exists it is the
+    label (``label_reason`` "thermal_bound"); where no feasible pair delivers T_req under the thermal limit the
+    rating-limited optimum stays the label and the sample is flagged "thermal_conflict" (the thrust the sample
+    needs exceeds what the thermal limit allows: the controller reports such a conflict in flight)."""
     table = table or rotor_table(params, config)
+    n = len(inp)
+    if n and inp.current_cap_a is None:
+        i_lim0, _ = current_limit(inp.omega_rpm, inp.motor_temp_c, inp.temp_c, inp.density_kgm3,
+                                  inp.thrust_req_n, params, config.thermal)
+        out, stats = _label_arrays_capped(inp, params, config, table)      # the rating only
+        over = np.asarray(out["label_feasible"], bool) & (out["current_opt_a"] > i_lim0)
+        stats["thermal_bound"] = 0
+        stats["thermal_conflict"] = 0
+        if over.any():
+            sel = np.flatnonzero(over)
+            sub = inp.take(sel)
+            sub = LabelInputs(*(getattr(sub, f) for f in list(sub.__dataclass_fields__)[:-1]),
+                              current_cap_a=np.asarray(i_lim0[sel], float))
+            capped, _ = _label_arrays_capped(sub, params, config, table)
+            ok = np.asarray(capped["label_feasible"], bool)
+            for k in ("omega_opt_rpm", "pitch_opt_deg", "ete_opt_g_per_w", "thrust_opt_n", "p_elec_opt_w",
+                      "current_opt_a"):
+                col = np.asarray(out[k], float).copy()
+                col[sel[ok]] = np.asarray(capped[k], float)[ok]
+                out[k] = col
+            reason = np.asarray(out["label_reason"], object).copy()
+            reason[sel[ok]] = "thermal_bound"
+            reason[sel[~ok]] = "thermal_conflict"
+            out["label_reason"] = reason
+            stats["thermal_bound"] = int(ok.sum())
+            stats["thermal_conflict"] = int((~ok).sum())
+        return out, stats
+    return _label_arrays_capped(inp, params, config, table)
+
+
+def _label_arrays_capped(inp: LabelInputs, params: PlantParams, config: LabelConfig, table: RotorTable):
+    """The search under the rating and ``inp.current_cap_a`` (None: the rating only)."""
     n = len(inp)
     if n == 0:
         return {c: np.array([]) for c in LABEL_COLUMNS + EXTRA_COLUMNS}, {"domega_rpm": 0.0, "bracket_deg": 0.0}
@@ -429,7 +477,8 @@ def label_arrays(inp: LabelInputs, params: PlantParams, config: LabelConfig, tab
 
 
 # ----------------------------------------------------------------------------------------- audit
-def continuous_best_power(k: int, inp: LabelInputs, params: PlantParams, n_starts: int = 6) -> float:
+def continuous_best_power(k: int, inp: LabelInputs, params: PlantParams, n_starts: int = 6,
+                          current_cap_a: float = np.inf) -> float:
     """Least bus power delivering exactly T_req for sample ``k``, by a continuous optimizer independent of the
     grid search: bounded Brent in delta from ``n_starts`` sub-intervals of the pitch range, omega solved by
     ``brentq`` to machine precision at each delta; an infeasible point costs +1e9 (so >= 1e9 means none)."""
@@ -442,7 +491,8 @@ def continuous_best_power(k: int, inp: LabelInputs, params: PlantParams, n_start
         if f(12000.0) < 0:
             return 2e9
         w = optimize.brentq(f, 100.0, 12000.0, xtol=1e-10, rtol=1e-13)
-        op = plant.steady_state(w, d, rho, tc, inp.motor_temp_c[k], inp.bus_voltage_v[k], params)
+        op = plant.steady_state(w, d, rho, tc, inp.motor_temp_c[k], inp.bus_voltage_v[k], params,
+                                current_limit_a=current_cap_a)
         return float(op.p_elec_w) + (0.0 if bool(op.feasible) else 1e9)
 
     edges = np.linspace(params.rotor.pitch_min_deg, params.rotor.pitch_max_deg, n_starts + 1)
@@ -454,8 +504,11 @@ def optimality_gaps(inp: LabelInputs, out: dict, params: PlantParams, idx) -> di
     """ETE gap (%) of the continuous optimizer over the label at samples ``idx`` (positive: label beaten);
     and whether the optimizer agrees with every infeasible flag."""
     gaps, disagree = [], 0
+    reasons = out.get("label_reason")
     for k in idx:
-        best = continuous_best_power(int(k), inp, params)
+        # a label the thermal limit bound is audited under the same cap
+        cap = float(out["current_limit_a"][k]) if reasons is not None and reasons[k] == "thermal_bound" else np.inf
+        best = continuous_best_power(int(k), inp, params, current_cap_a=cap)
         if not out["label_feasible"][k]:
             disagree += int(best < 1e9)
             continue
@@ -604,6 +657,10 @@ def label_metrics(labeled: pd.DataFrame, stats: dict, config: LabelConfig, secon
         "samples": n,
         "infeasible": int((~labeled["label_feasible"]).sum()) if n else 0,
         "search_missed": int((labeled["label_reason"] == "search_missed").sum()) if n else 0,
+        # labels whose optimum the thermal limit bound (searched under I <= min(I_rating, I_thermal)), and
+        # those where no pair delivers T_req under the thermal limit (the rating-limited optimum kept, flagged)
+        "thermal_bound": int((labeled["label_reason"] == "thermal_bound").sum()) if n else 0,
+        "thermal_conflict": int((labeled["label_reason"] == "thermal_conflict").sum()) if n else 0,
         "grid_ddelta_deg": config.pitch_step_deg,
         "grid_domega_rpm": stats.get("domega_rpm", 0.0),
         "boundary_bracket_deg": stats.get("bracket_deg", 0.0),

@@ -38,11 +38,38 @@ import numpy as np
 import torch
 from torch import nn
 
-INPUT_COLUMNS: tuple[str, ...] = ("alt_fused_m", "amb_temp_c", "pressure_pa", "rh_pct", "current_a",
-                                  "omega_rpm", "motor_temp_c")
+# The paper's seven inputs as printed (Table/§3.3). The dataset's ``current_a`` is ESC telemetry (flights) and
+# the stand's supply current (chamber): the ESC *input* (bus-side) current, never the motor phase current.
+PAPER_INPUT_COLUMNS: tuple[str, ...] = ("alt_fused_m", "amb_temp_c", "pressure_pa", "rh_pct", "current_a",
+                                        "omega_rpm", "motor_temp_c")
+# The default variant (issue 11): inputs that do not close a loop through the plant — the per-rotor thrust
+# demand (label: T_req; in flight: the altitude loop's demand), the air state and the motor temperature.
+HAARN_INPUT_COLUMNS: tuple[str, ...] = ("thrust_req_n", "pressure_pa", "amb_temp_c", "rh_pct", "motor_temp_c")
+VARIANTS: dict[str, tuple[str, ...]] = {"haarn": HAARN_INPUT_COLUMNS, "haarn_paper": PAPER_INPUT_COLUMNS}
+DEFAULT_VARIANT = "haarn"
+INPUT_COLUMNS: tuple[str, ...] = VARIANTS[DEFAULT_VARIANT]     # the deployed (default) model's inputs
+# The physical quantity of each dataset input column, named as the controller's Observation names it. One
+# vocabulary: a model trained on the ESC input current is fed the ESC input current (tests/test_control_haarn.py).
+INPUT_QUANTITIES: dict[str, str] = {"alt_fused_m": "alt_m", "amb_temp_c": "amb_temp_c", "pressure_pa": "pressure_pa",
+                                    "rh_pct": "rh_pct", "current_a": "esc_input_current_a", "omega_rpm": "omega_rpm",
+                                    "motor_temp_c": "motor_temp_c", "thrust_req_n": "thrust_demand_n"}
 TARGET_COLUMNS: tuple[str, ...] = ("omega_opt_rpm", "pitch_opt_deg", "current_limit_a")
 SAFE_CURRENT_COLUMN = "current_safe_a"
-LAYER_SIZES: tuple[int, ...] = (7, 128, 64, 32, 3)
+HIDDEN_SIZES: tuple[int, ...] = (128, 64, 32)
+LAYER_SIZES: tuple[int, ...] = (len(INPUT_COLUMNS), *HIDDEN_SIZES, 3)
+PAPER_LAYER_SIZES: tuple[int, ...] = (len(PAPER_INPUT_COLUMNS), *HIDDEN_SIZES, 3)
+
+
+def layer_sizes(input_columns: Sequence[str] = INPUT_COLUMNS) -> tuple[int, ...]:
+    return (len(input_columns), *HIDDEN_SIZES, 3)
+
+
+def input_quantities(input_columns: Sequence[str]) -> tuple[str, ...]:
+    """The Observation field of each input column; an unknown column is an error, never a guess."""
+    unknown = [c for c in input_columns if c not in INPUT_QUANTITIES]
+    if unknown:
+        raise ValueError(f"HAARN input columns {unknown} have no declared physical quantity (model.INPUT_QUANTITIES)")
+    return tuple(INPUT_QUANTITIES[c] for c in input_columns)
 DROPOUT_P = 0.2
 FORMAT = "haarn_fp32/1"
 
@@ -57,17 +84,20 @@ class Normaliser:
     y_max: tuple[float, float]
     current_min_a: float                # I_min
     current_max_a: float                # I_max
+    input_columns: tuple[str, ...] = PAPER_INPUT_COLUMNS   # files written before variants had the paper's 7
 
     @classmethod
-    def fit(cls, train_df, current_min_a: float, current_max_a: float) -> "Normaliser":
+    def fit(cls, train_df, current_min_a: float, current_max_a: float,
+            input_columns: Sequence[str] = INPUT_COLUMNS) -> "Normaliser":
         if not current_max_a > current_min_a:
             raise ValueError(f"train.current_limit_max_a ({current_max_a}) must exceed "
                              f"train.current_limit_min_a ({current_min_a})")
-        x = train_df[list(INPUT_COLUMNS)].to_numpy(np.float64)
+        input_quantities(input_columns)
+        x = train_df[list(input_columns)].to_numpy(np.float64)
         y = train_df[list(TARGET_COLUMNS[:2])].to_numpy(np.float64)
         return cls(tuple(map(float, x.min(0))), tuple(map(float, x.max(0))),
                    tuple(map(float, y.min(0))), tuple(map(float, y.max(0))),
-                   float(current_min_a), float(current_max_a))
+                   float(current_min_a), float(current_max_a), tuple(input_columns))
 
     @property
     def x_range(self) -> np.ndarray:
@@ -100,15 +130,16 @@ class Normaliser:
     def from_dict(cls, d: dict[str, Any]) -> "Normaliser":
         return cls(tuple(map(float, d["x_min"])), tuple(map(float, d["x_max"])),
                    tuple(map(float, d["y_min"])), tuple(map(float, d["y_max"])),
-                   float(d["current_min_a"]), float(d["current_max_a"]))
+                   float(d["current_min_a"]), float(d["current_max_a"]),
+                   tuple(d.get("input_columns") or PAPER_INPUT_COLUMNS))
 
 
 class HaarnCore(nn.Module):
-    """Normalised inputs (N,7) -> pre-activation outputs z (N,3). Layer names are used by quantization."""
+    """Normalised inputs (N,n_in) -> pre-activation outputs z (N,3). Layer names are used by quantization."""
 
-    def __init__(self):
+    def __init__(self, n_inputs: int = len(INPUT_COLUMNS)):
         super().__init__()
-        n0, n1, n2, n3, n4 = LAYER_SIZES
+        n0, n1, n2, n3, n4 = (int(n_inputs), *HIDDEN_SIZES, 3)
         self.quant = torch.ao.quantization.QuantStub()
         self.fc1 = nn.Linear(n0, n1)
         self.bn1 = nn.BatchNorm1d(n1)
@@ -131,18 +162,23 @@ class HaarnCore(nn.Module):
 
 
 class Haarn(nn.Module):
-    """Physical inputs (N,7) in INPUT_COLUMNS order -> physical outputs (N,3) in TARGET_COLUMNS order."""
+    """Physical inputs (N,n_in) in ``normaliser.input_columns`` order -> physical outputs (N,3) in TARGET_COLUMNS
+    order. ``support``: normalised training inputs and the distance threshold of the runtime guard (or None)."""
 
-    def __init__(self, normaliser: Normaliser, core: nn.Module | None = None):
+    def __init__(self, normaliser: Normaliser, core: nn.Module | None = None, support: dict | None = None):
         super().__init__()
         self.normaliser = normaliser
+        self.input_columns = tuple(normaliser.input_columns)
+        self.input_quantities = input_quantities(self.input_columns)
+        self.support = support
         self.register_buffer("x_min", torch.tensor(normaliser.x_min, dtype=torch.float32))
         self.register_buffer("x_inv_range", torch.tensor(1.0 / normaliser.x_range, dtype=torch.float32))
         self.register_buffer("y_min", torch.tensor(normaliser.y_min, dtype=torch.float32))
         self.register_buffer("y_range", torch.tensor(normaliser.y_range, dtype=torch.float32))
         self.register_buffer("current_band", torch.tensor(
             [normaliser.current_min_a, normaliser.current_max_a - normaliser.current_min_a], dtype=torch.float32))
-        self.core = core if core is not None else HaarnCore()
+        self.core = core if core is not None else HaarnCore(len(self.input_columns))
+        self.core_sizes = layer_sizes(self.input_columns)
 
     def normalise(self, x: torch.Tensor) -> torch.Tensor:
         return (x - self.x_min) * self.x_inv_range
@@ -177,6 +213,24 @@ def count_macs(sizes: Sequence[int] = LAYER_SIZES) -> int:
     return int(sum(a * b for a, b in zip(sizes[:-1], sizes[1:])))
 
 
+def fit_support(train_x_n: np.ndarray, val_x_n: np.ndarray, max_points: int = 4000, quantile: float = 0.999,
+                factor: float = 1.5, seed: int = 0) -> dict:
+    """The guard's training support: up to ``max_points`` normalised training inputs (seeded subsample) and the
+    distance threshold ``factor`` × the ``quantile`` of the validation rows' distances to their nearest support
+    point (validation sessions are not in the training split: the distance a new session at familiar
+    conditions has)."""
+    from scipy.spatial import cKDTree
+
+    x = np.asarray(train_x_n, np.float64)
+    rng = np.random.default_rng(seed)
+    if len(x) > max_points:
+        x = x[np.sort(rng.choice(len(x), max_points, replace=False))]
+    d, _ = cKDTree(x).query(np.asarray(val_x_n, np.float64), k=1)
+    q = float(np.quantile(d, quantile)) if len(d) else 0.0
+    return {"points": x.astype(np.float32), "threshold": float(factor * q), "val_quantile": q,
+            "quantile": float(quantile), "factor": float(factor)}
+
+
 def build_haarn(normaliser: Normaliser, seed: int | None = None) -> Haarn:
     if seed is not None:
         torch.manual_seed(int(seed))
@@ -190,9 +244,14 @@ def save_haarn(model: Haarn, path: str | Path, metadata: dict[str, Any] | None =
     from . import atomicio
 
     buf = io.BytesIO()
+    sup = None
+    if model.support is not None:
+        sup = {k: (torch.from_numpy(np.asarray(v, np.float32)) if k == "points" else float(v))
+               for k, v in model.support.items()}
     torch.save({"format": FORMAT, "state_dict": {k: v.detach().clone() for k, v in model.state_dict().items()},
                 "normaliser": model.normaliser.to_dict(), "metadata": dict(metadata or {}),
-                "input_columns": list(INPUT_COLUMNS), "target_columns": list(TARGET_COLUMNS)}, buf)
+                "input_columns": list(model.input_columns), "input_quantities": list(model.input_quantities),
+                "target_columns": list(TARGET_COLUMNS), "support": sup}, buf)
     return atomicio.write_bytes(path, buf.getvalue())
 
 
@@ -204,27 +263,39 @@ def load_haarn_module(path: str | Path) -> tuple[Haarn, dict[str, Any]]:
     blob = torch.load(path, map_location="cpu", weights_only=True)
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise ValueError(f"{path}: not a HAARN FP32 model file (format {blob.get('format') if isinstance(blob, dict) else type(blob)!r}, expected {FORMAT!r})")
-    model = Haarn(Normaliser.from_dict(blob["normaliser"]))
+    sup = blob.get("support")
+    if sup is not None:
+        sup = {k: (v.numpy() if isinstance(v, torch.Tensor) else v) for k, v in sup.items()}
+    model = Haarn(Normaliser.from_dict(blob["normaliser"]), support=sup)
+    saved_q = blob.get("input_quantities")
+    if saved_q is not None and tuple(saved_q) != model.input_quantities:
+        raise ValueError(f"{path}: the file says its inputs are {saved_q}, the code maps its columns to "
+                         f"{list(model.input_quantities)}: one vocabulary (model.INPUT_QUANTITIES)")
     model.load_state_dict(blob["state_dict"])
     model.eval()
     return model, dict(blob.get("metadata", {}))
 
 
 class HaarnPredictor:
-    """Callable: (N,7) float array in INPUT_COLUMNS order -> (N,3) float64 (ω_opt rpm, δ_pitch deg, I_limit A)."""
+    """Callable: (N,n_in) float array in the model's input order -> (N,3) float64 (ω_opt rpm, δ_pitch deg,
+    I_limit A). ``input_quantities`` names the Observation field of each input (the controller reads them)."""
 
     def __init__(self, model: Haarn, metadata: dict[str, Any] | None = None):
         self.model = model.eval()
         self.metadata = metadata or {}
-        self.input_columns = INPUT_COLUMNS
+        self.input_columns = model.input_columns
+        self.input_quantities = model.input_quantities
+        self.normaliser = model.normaliser
+        self.support = model.support
         self.output_columns = TARGET_COLUMNS
 
     def __call__(self, x) -> np.ndarray:
         arr = np.asarray(x, dtype=np.float32)
         if arr.ndim == 1:
             arr = arr[None, :]
-        if arr.ndim != 2 or arr.shape[1] != len(INPUT_COLUMNS):
-            raise ValueError(f"HAARN expects an (N, {len(INPUT_COLUMNS)}) array of {INPUT_COLUMNS}, got shape {arr.shape}")
+        if arr.ndim != 2 or arr.shape[1] != len(self.input_columns):
+            raise ValueError(f"HAARN expects an (N, {len(self.input_columns)}) array of {self.input_columns}, "
+                             f"got shape {arr.shape}")
         with torch.inference_mode():
             return self.model(torch.from_numpy(np.ascontiguousarray(arr))).numpy().astype(np.float64)
 

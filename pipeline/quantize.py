@@ -41,7 +41,7 @@ import torch
 from . import atomicio, codegen
 from .config import Paths, load_params, reject_unknown_keys, repo_root
 from .int8_reference import NPZ_NAME, Int8Layer, Int8Model, Int8Reference, quantize_multiplier, save_int8_model
-from .model import (INPUT_COLUMNS, LAYER_SIZES, TARGET_COLUMNS, Haarn, HaarnCore, count_macs, count_parameters,
+from .model import (INPUT_COLUMNS, LAYER_SIZES, layer_sizes, TARGET_COLUMNS, Haarn, HaarnCore, count_macs, count_parameters,
                     folded_parameter_count, load_haarn_module, output_errors)
 
 LINEAR_LAYERS = ("fc1", "fc2", "fc3", "out")
@@ -138,7 +138,7 @@ def load_torch_int8(path: str | Path) -> "TorchInt8":
     if not isinstance(blob, dict) or blob.get("format") != "haarn_int8_torch/1":
         raise ValueError(f"{path}: not a HAARN torch INT8 file")
     model = Haarn(Normaliser.from_dict(blob["normaliser"])).eval()
-    qcore = quantize_core(model, np.zeros((2, len(INPUT_COLUMNS)), np.float32), blob["engine"])
+    qcore = quantize_core(model, np.zeros((2, len(model.input_columns)), np.float32), blob["engine"])
     qcore.load_state_dict(blob["state_dict"])
     return TorchInt8(model, qcore)
 
@@ -151,13 +151,13 @@ class TorchInt8:
 
     def __call__(self, x) -> np.ndarray:
         with torch.inference_mode():
-            xt = torch.from_numpy(np.array(x, np.float32, copy=True).reshape(-1, len(INPUT_COLUMNS)))
+            xt = torch.from_numpy(np.array(x, np.float32, copy=True).reshape(-1, len(self.model.input_columns)))
             return self.model.head(self.qcore(self.model.normalise(xt))).numpy().astype(np.float64)
 
     def codes(self, x) -> tuple[np.ndarray, np.ndarray]:
         """int8 (CMSIS convention) input codes and output codes of torch's quantized core."""
         with torch.inference_mode():
-            xt = torch.from_numpy(np.array(x, np.float32, copy=True).reshape(-1, len(INPUT_COLUMNS)))
+            xt = torch.from_numpy(np.array(x, np.float32, copy=True).reshape(-1, len(self.model.input_columns)))
             q_in = self.qcore.quant(self.model.normalise(xt))
             h = q_in
             for name in LINEAR_LAYERS:
@@ -206,7 +206,8 @@ def extract_int8_model(qcore: HaarnCore, model: Haarn) -> Int8Model:
         output_gain=(s_out * norm.y_range).astype(np.float32),
         output_offset=np.asarray(norm.y_min, np.float32),
         current_lut=lut.astype(np.float32),
-        meta={"architecture": "-".join(map(str, LAYER_SIZES)), "input_columns": list(INPUT_COLUMNS),
+        meta={"architecture": "-".join(map(str, layer_sizes(model.input_columns))), "input_columns": list(model.input_columns),
+              "input_quantities": list(model.input_quantities),
               "output_columns": list(TARGET_COLUMNS), "normaliser": norm.to_dict()})
 
 
@@ -278,7 +279,7 @@ def size_estimates(int8: Int8Model, c_folder: Path | None) -> dict[str, Any]:
 
 
 def compare(model: Haarn, torch_int8: TorchInt8, reference: Int8Reference, test: pd.DataFrame) -> dict[str, Any]:
-    x = test[list(INPUT_COLUMNS)].to_numpy(np.float32)
+    x = test[list(model.input_columns)].to_numpy(np.float32)
     fp32 = model(torch.from_numpy(np.array(x, copy=True))).detach().numpy().astype(np.float64)
     y_torch = torch_int8(x)
     y_ref = reference(x)
@@ -394,7 +395,8 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
     model_path = paths.models / "haarn_fp32.pt"
     model, _meta = load_haarn_module(model_path)
     splits = splits if splits is not None else load_splits(paths.dataset)
-    calib = splits["train"][list(INPUT_COLUMNS)].to_numpy(np.float32)
+    cols = list(model.input_columns)
+    calib = splits["train"][cols].to_numpy(np.float32)
     if cfg.calibration_rows and cfg.calibration_rows < len(calib):
         idx = np.sort(np.random.default_rng(cfg.seed).choice(len(calib), cfg.calibration_rows, replace=False))
         calib = calib[idx]
@@ -406,7 +408,7 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
     save_torch_int8(qcore, model, out_dir / TORCH_INT8_NAME, cfg.engine)
     save_int8_model(int8, out_dir / NPZ_NAME)
     codegen.write_c(int8, out_dir, source=str(model_path.relative_to(paths.root)) if model_path.is_relative_to(paths.root) else str(model_path),
-                    input_columns=INPUT_COLUMNS, output_columns=TARGET_COLUMNS)
+                    input_columns=cols, output_columns=TARGET_COLUMNS)
     torch_int8 = TorchInt8(model, qcore)
     test = splits["test"]
     metrics: dict[str, Any] = {"params": count_parameters(model), "params_folded": folded_parameter_count(),
@@ -415,18 +417,23 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
     c_ok = None
     if cfg.check_c:
         try:
-            metrics["c_vs_numpy"] = c_vs_numpy(out_dir, reference, test[list(INPUT_COLUMNS)].to_numpy(np.float32))
+            metrics["c_vs_numpy"] = c_vs_numpy(out_dir, reference, test[cols].to_numpy(np.float32))
             c_ok = metrics["c_vs_numpy"]["bit_identical"]
         except codegen.HarnessError as exc:
             metrics["c_vs_numpy"] = {"error": str(exc).splitlines()[0]}
     metrics["c_vs_numpy_bit_identical"] = c_ok
+    if cfg.check_c and c_ok is not True:       # a C that was asked for and does not match is a failed stage
+        atomicio.write_json(paths.metrics("quantize"), metrics)
+        raise ValueError(f"quantize: the generated C is not bit-identical to the integer reference "
+                         f"(c_vs_numpy: {metrics.get('c_vs_numpy')}); set quantize.check_c: false only where no "
+                         f"host compiler exists")
     metrics.update(size_estimates(int8, out_dir if cfg.check_c else None))
     metrics["output_scale"] = int8.output_scale
     metrics["output_lsb"] = {"omega_rpm": float(int8.output_gain[0]), "pitch_deg": float(int8.output_gain[1])}
     metrics_path = paths.metrics("quantize")
     atomicio.write_json(metrics_path, metrics)
     # Latency goes into the report only (metrics stay deterministic); `make bench` is the benchmark proper.
-    x1 = np.array(test[list(INPUT_COLUMNS)].to_numpy(np.float32)[:1], copy=True)
+    x1 = np.array(test[cols].to_numpy(np.float32)[:1], copy=True)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)      # a thread pool spinning on a shared 2-core machine distorts batch-1 timings
     try:

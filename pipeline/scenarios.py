@@ -24,10 +24,10 @@ only the slow states advance exactly (``thermal.temperature_after`` with the los
 then ``burst_s`` of full-rate closed loop re-equilibrates — the fast loop is at equilibrium during a leap,
 so this costs little accuracy and ~30x less time (documented in the report).
 
-Two harnesses, same runs: :func:`run` is the per-run loop (one controller, one seed — the reference);
-:func:`run_batch` runs several (controller, seed) pairs of one scenario together, each with its own RNG stream
-and its own sensors/EKF/loops, while their plants advance in one batched ``plant.step`` per 10 ms (vehicles on
-a leading axis) — bit-identical to :func:`run` (tests/test_control_haarn.py). Cost (2-core machine, 30
+One harness: :func:`run_batch` runs several (controller, seed) pairs of one scenario together, each with its own
+RNG stream and its own sensors/EKF/loops, while their plants advance in one batched ``plant.step`` per 10 ms
+(vehicles on a leading axis); :func:`run` is a batch of one. A member's result does not depend on the batch it
+is in (tests/test_control_haarn.py). After a leap the fusion is re-initialised (EKF restarted, GPS age reset). Cost (2-core machine, 30
 vehicles): the step kernel's BEMT, ~36 µs per vehicle-step (6 identical rotors at ~6 µs), is ~45 % of the
 evaluation's CPU; the oracle's exhaustive pitch search (~3.5 ms per memo miss) ~25 %; the per-vehicle Python
 of a 20 Hz tick (sensors, EKF, controller, ~50 µs) most of the rest.
@@ -83,6 +83,7 @@ class Scenario:
     threshold_c: float | None = None     # thermal protection (PT1000 reading)
     stop_on_protection: bool = False
     faults: list[Fault] = field(default_factory=list)
+    table: str | None = None             # the evaluation table it belongs to (metadata only)
 
 
 @dataclass
@@ -98,6 +99,7 @@ class RunResult:
     ff_thrust_deficit_pct: float
     crashed: bool
     error: str | None = None
+    conflicts: dict[str, int] = field(default_factory=dict)   # thermal-limit / thrust-need conflicts (haarn)
 
 
 def _windows(sc: Scenario) -> list[tuple[float, float]]:
@@ -167,30 +169,6 @@ class OnlineSensors:
         return i
 
 
-class _Truth:
-    """True signals per plant step, looked up at sensor sample instants (step resolution)."""
-
-    def __init__(self, duration_s: float, dt: float):
-        n = int(np.ceil(duration_s / dt)) + 2
-        self.dt = dt
-        self.cols = {k: np.full(n, np.nan) for k in
-                     ("pressure_pa", "alt_m", "omega_rpm", "current_a", "voltage_v", "surface_c")}
-
-    def put(self, i: int, **vals):
-        for k, v in vals.items():
-            self.cols[k][i] = v
-
-    def at(self, key: str, t: float) -> float:
-        i = int(t / self.dt)
-        arr = self.cols[key]
-        i = min(max(i, 0), len(arr) - 1)
-        v = arr[i]
-        while not np.isfinite(v) and i > 0:        # a sample inside a leap: the last simulated value
-            i -= 1
-            v = arr[i]
-        return float(v)
-
-
 def _environment(alt_m: float, sc: Scenario, gust: float) -> plant.Environment:
     p = float(atmosphere.isa(alt_m).pressure_pa)
     return plant.Environment.from_pressure(p, sc.temp_c, sc.rh_pct, gust)
@@ -198,180 +176,40 @@ def _environment(alt_m: float, sc: Scenario, gust: float) -> plant.Environment:
 
 def run(sc: Scenario, controller, true_params: PlantParams, seed: int, fusion_params: dict | None = None,
         sensor_overrides: dict | None = None, model_params: PlantParams | None = None) -> RunResult:
-    """Run one controller through one scenario with one seed (sensor noise, clocks and gusts)."""
-    rng = np.random.default_rng(seed)
-    # Every controller engages from the SAME neutral trim (see _scenario_setup): no favourable start.
-    setup = _scenario_setup(sc, true_params, model_params)
-    P, n, t_req_rotor, env0, v_nom = (setup[k] for k in ("P", "n", "t_req_rotor", "env0", "v_nom"))
-    w_trim, pitch_trim, op_trim, obs0 = (setup[k] for k in ("w_trim", "pitch_trim", "op0", "obs0"))
-    # Open-loop feed-forward deficit: the controller's own command for T_req, evaluated at steady state on the
-    # true plant, before any feedback (reported beside the closed-loop thrust loss; it does not set the start).
-    if getattr(controller, "uses_truth", False):
-        st0 = plant.PlantState.initial(P, alt_m=sc.alt_m, temp_c=sc.temp_c)
-        act0 = controller.actuation_truth(t_req_rotor, env0, st0, v_nom)
-    else:
-        act0 = _probe_actuation(controller, obs0)
-    op_ff = plant.steady_state(act0.omega_sp_rpm, act0.pitch_deg, env0.density_kgm3, env0.temp_c, sc.temp_c, v_nom, P)
-    ff_deficit = 100.0 * (t_req_rotor - float(op_ff.thrust_n)) / t_req_rotor
-    op0 = op_trim
-    state = plant.PlantState.initial(P, alt_m=sc.alt_m, temp_c=sc.temp_c, omega_rpm=w_trim, pitch_deg=pitch_trim)
-    if sc.mode == "rig":
-        state = plant.replace_state(state, ground_alt_m=sc.alt_m)
-    sens = OnlineSensors(sc, setup["nominal"], rng, sensors.sensor_specs(sensor_overrides), n)
-    gust_t = np.arange(0.0, sc.duration_s + sc.dt_ctrl_s, sc.dt_ctrl_s)
-    gust = sensors.gauss_markov(gust_t, sc.gust_sigma_mps, sc.gust_tau_s, rng)
-
-    ekf = AltitudeEKF(FusionParams.from_dict(fusion_params))
-    hold = AltitudeHold(sc.mass_kg, n, sc.alt_m)
-    # The speed loop's motor constants: the calibrated model (the oracle: the true plant).
-    speed = SpeedLoop(P if getattr(controller, "uses_truth", False) or model_params is None else model_params)
-    controller.reset()
-    truth = _Truth(sc.duration_s, sc.dt_plant_s)
-    surface = np.full(n, sc.temp_c)
-    f_surf, tau_surf = sens.pt.surface_fraction, sens.pt.housing_tau_s
-    n_sub = max(1, int(round(sc.dt_ctrl_s / sc.dt_plant_s)))
-    dt = sc.dt_ctrl_s / n_sub
-    rows: list[tuple] = []
-    protection_s = None
-    last_gps_t = 0.0
-    bias_set = False
-    stuck: dict | None = None
-    crashed, error = False, None
-    last_out = None
-    try:
-        for (w0, w1) in _windows(sc):
-            if w0 > state.time_s + 1e-9:           # leap: hold the command, advance the slow states exactly
-                span = w0 - state.time_s
-                state, surface = _leap(state, last_out, env, P, span, surface, f_surf, tau_surf, sc.temp_c)
-                rows.append(_row(state, last_out, t_req_rotor * n, None, surface, sens_meas_surface, np.nan, act, duty,
-                                 leap=True))
-            t = state.time_s
-            while t < w1 - 1e-9:
-                k = int(round(t / sc.dt_ctrl_s))
-                env = _environment(state.alt_m, sc, float(gust[min(k, len(gust) - 1)]))
-                # ---- sensors (newest arrived sample of each stream)
-                ib = sens.latest("baro", t)
-                ig = sens.latest("gps", t)
-                ie = sens.latest("esc", t)
-                ia = sens.latest("ambient", t)
-                im = sens.latest("motor_temp", t)
-                S = sens.streams
-                tb = S["baro"]["t"][ib] if ib >= 0 else t
-                p_meas = truth.at("pressure_pa", tb) + S["baro"]["dp"][ib] if ib >= 0 else env.pressure_pa
-                if not np.isfinite(p_meas):
-                    p_meas = env.pressure_pa + (S["baro"]["dp"][ib] if ib >= 0 else 0.0)
-                baro_temp = sc.temp_c + (S["baro"]["dtemp"][ib] if ib >= 0 else 6.0)
-                gps_alt, hdop = np.nan, np.nan
-                if ig >= 0 and S["gps"]["keep"][ig] and S["gps"]["fix"][ig] == 3 and S["gps"]["hdop"][ig] < 2.0:
-                    if ig != getattr(sens, "_last_gps_used", -1):
-                        ta_ = truth.at("alt_m", S["gps"]["t"][ig])
-                        gps_alt = (ta_ if np.isfinite(ta_) else state.alt_m) + S["gps"]["dalt"][ig]
-                        hdop = S["gps"]["hdop"][ig]
-                        sens._last_gps_used = ig
-                if ie >= 0 and np.isfinite(truth.at("omega_rpm", S["esc"]["t"][ie])):
-                    te = S["esc"]["t"][ie]
-                    esc = (truth.at("omega_rpm", te) * S["esc"]["rpm_ratio"][ie],
-                           truth.at("current_a", te) * S["esc"]["cur_ratio"][ie],
-                           truth.at("voltage_v", te) + S["esc"]["dv"][ie])
-                else:
-                    esc = (float(np.mean(state.omega_rpm)), float(op0.current_a), v_nom)
-                amb_t = sc.temp_c + (S["ambient"]["dtemp"][ia] if ia >= 0 else 0.0)
-                rh = sc.rh_pct + (S["ambient"]["drh"][ia] if ia >= 0 else 0.0)
-                if im >= 0:
-                    s_true = truth.at("surface_c", S["motor_temp"]["t"][im])
-                    sens_meas_surface = (s_true if np.isfinite(s_true) else float(surface.max())) + S["motor_temp"]["dtemp"][im]
-                else:
-                    sens_meas_surface = float(surface.max())
-                # ---- faults
-                for f in sc.faults:
-                    if not f.active(t):
-                        continue
-                    if f.kind == "gps_outage":
-                        gps_alt = np.nan
-                    elif f.kind == "baro_spike":
-                        p_meas -= f.magnitude
-                    elif f.kind == "nan_sensor":
-                        amb_t = np.nan
-                    elif f.kind == "stuck_esc":
-                        stuck = stuck or {"esc": esc}
-                        esc = stuck["esc"]
-                    else:
-                        raise ValueError(f"scenario {sc.name}: unknown fault kind {f.kind!r}")
-                # ---- EKF
-                z_baro = float(atmosphere.pressure_altitude(p_meas))
-                if not bias_set and np.isfinite(gps_alt):
-                    ekf = AltitudeEKF(ekf.params, baro_bias_m=z_baro - gps_alt)
-                    bias_set = True
-                if np.isfinite(gps_alt):
-                    last_gps_t = t
-                alt_est = ekf.step(z_baro, gps_alt, hdop, sc.dt_ctrl_s)
-                vz_est = float(ekf.state[1]) if ekf.initialized else 0.0
-                if not np.isfinite(alt_est):
-                    alt_est = z_baro
-                # ---- demand and controller
-                if sc.mode == "hover":
-                    if getattr(controller, "uses_truth", False):
-                        t_dem = hold.thrust_demand_n(state.alt_m, state.vz_mps, sc.dt_ctrl_s)
-                    else:
-                        t_dem = hold.thrust_demand_n(alt_est, vz_est, sc.dt_ctrl_s)
-                    t_req_now = t_req_rotor
-                else:
-                    t_dem = sc.step_thrust_n if (sc.step_at_s is not None and t >= sc.step_at_s) else t_req_rotor
-                    t_req_now = t_dem
-                obs = Observation(t, alt_est, vz_est, p_meas, baro_temp, amb_t, rh, esc[0], esc[1], esc[2],
-                                  sens_meas_surface, t_dem, t - last_gps_t)
-                if getattr(controller, "uses_truth", False):
-                    act = controller.actuation_truth(t_dem, env, state, float(esc[2]))
-                else:
-                    act = controller.actuation(obs, sc.dt_ctrl_s)
-                duty = speed.duty(act.omega_sp_rpm, obs, sc.dt_ctrl_s)
-                cmd = plant.Command(duty, act.pitch_deg, act.current_limit_a)
-                thrust_acc = p_acc = 0.0
-                for _ in range(n_sub):
-                    state, out = plant.step(state, cmd, env, dt, P)
-                    if sc.mode == "rig":
-                        state = plant.replace_state(state, vz_mps=0.0, alt_m=sc.alt_m)
-                    target = env.temp_c + f_surf * (state.motor_temp_c - env.temp_c)
-                    surface = target - (target - surface) * np.exp(-dt / tau_surf)
-                    truth.put(int(round(state.time_s / sc.dt_plant_s)), pressure_pa=env.pressure_pa, alt_m=state.alt_m,
-                              omega_rpm=float(np.mean(state.omega_rpm)), current_a=float(np.mean(out.motor_current_a)),
-                              voltage_v=out.bus_voltage_v, surface_c=float(surface.max()))
-                    thrust_acc += out.total_thrust_n
-                    p_acc += out.p_elec_w
-                last_out = out
-                rows.append(_row(state, out, t_req_now * n, thrust_acc / n_sub, surface, sens_meas_surface,
-                                 alt_est, act, duty, p_mean=p_acc / n_sub, t_dem=t_dem * n,
-                                 haarn=getattr(controller, "guard", None) is not None and controller.guard.enabled))
-                t = state.time_s
-                if not np.isfinite(state.alt_m) or not np.all(np.isfinite(state.omega_rpm)):
-                    raise FloatingPointError("plant state became non-finite")
-                if sc.threshold_c is not None and protection_s is None and sens_meas_surface >= sc.threshold_c:
-                    protection_s = t
-                    if sc.stop_on_protection:
-                        raise StopIteration
-    except StopIteration:
-        pass
-    except Exception as exc:  # recorded, never swallowed silently: the run is marked crashed
-        crashed, error = True, f"{type(exc).__name__}: {exc}"
-    ticks = pd.DataFrame(rows, columns=_COLUMNS)
-    guard = getattr(controller, "guard", None)
-    return RunResult(sc.name, controller.name, seed, ticks, protection_s,
-                     dict(guard.events) if guard else {}, dict(guard.ticks) if guard else {},
-                     list(getattr(controller, "inference_ms", [])), ff_deficit, crashed, error)
+    """Run one controller through one scenario with one seed (sensor noise, clocks and gusts): a batch of one
+    member of :func:`run_batch` — one loop for both (a member's result does not depend on its batch; tested)."""
+    return run_batch(sc, [(controller, seed)], true_params, fusion_params, sensor_overrides, model_params)[0]
 
 
-_COLUMNS = ["t_s", "thrust_req_n", "thrust_dem_n", "thrust_n", "p_elec_w", "omega_rpm", "current_a", "pitch_deg",
-            "motor_temp_c", "surface_c", "surface_meas_c", "alt_m", "alt_est_m", "omega_sp_rpm", "pitch_cmd_deg",
-            "current_limit_a", "duty", "haarn_active", "leap"]
+# Tick columns. Per-tick means over the plant steps: thrust_n, p_elec_w, climb_air_mps (v_z − gust, the rotor's
+# axial inflow speed), bus_voltage_v, pitch_deg; at the tick's end: the speeds, currents and temperatures.
+# motor_phase_current_a is the motor (DC-equivalent) winding current, esc_input_current_a the ESC's bus-side input
+# current (what ESC telemetry reports): two quantities, two names.
+_COLUMNS = ["t_s", "thrust_req_n", "thrust_dem_n", "thrust_n", "p_elec_w", "omega_rpm", "motor_phase_current_a",
+            "esc_input_current_a", "pitch_deg", "motor_temp_c", "motor_temp_mean_c", "surface_c", "surface_meas_c",
+            "alt_m", "alt_est_m", "omega_sp_rpm", "pitch_cmd_deg", "current_limit_a", "duty", "density_kgm3",
+            "air_temp_c", "climb_air_mps", "bus_voltage_v", "haarn_active", "leap"]
 
 
-def _row(state, out, t_req_total, thrust_mean, surface, surf_meas, alt_est, act, duty, p_mean=None, t_dem=np.nan,
-         haarn=False, leap=False):
-    thrust = out.total_thrust_n if thrust_mean is None else thrust_mean
-    return (state.time_s, t_req_total, t_dem, thrust, out.p_elec_w if p_mean is None else p_mean,
-            float(np.mean(state.omega_rpm)), float(np.mean(out.motor_current_a)), float(np.mean(state.pitch_deg)),
-            float(np.max(state.motor_temp_c)), float(np.max(surface)), surf_meas, state.alt_m, alt_est,
-            act.omega_sp_rpm, act.pitch_deg, act.current_limit_a, duty, bool(haarn), bool(leap))
+def esc_input_current_a(out) -> np.ndarray:
+    """Per-motor ESC input (bus-side) current of a step's outputs: (V_motor·I_motor + P_ESC,loss)/V_bus, as the
+    simulator's ESC telemetry writes it (``pipeline.sim.flight``)."""
+    num = np.asarray(out.motor_voltage_v) * np.asarray(out.motor_current_a) + np.asarray(out.esc_loss_w)
+    v = np.asarray(out.bus_voltage_v, float)
+    if num.ndim > v.ndim:
+        v = v[..., None]
+    return num / np.maximum(v, 1e-9)
+
+
+def _leap_row(state, out, t_req_total, surface, surf_meas, act, duty, env, t_air):
+    """The row of a leap (the held operating point at the leap's end; excluded from every steady metric)."""
+    return (state.time_s, t_req_total, np.nan, float(out.total_thrust_n), float(out.p_elec_w),
+            float(np.mean(state.omega_rpm)), float(np.mean(out.motor_current_a)),
+            float(np.mean(esc_input_current_a(out))), float(np.mean(state.pitch_deg)),
+            float(np.max(state.motor_temp_c)), float(np.mean(state.motor_temp_c)), float(np.max(surface)), surf_meas,
+            state.alt_m, np.nan, act.omega_sp_rpm, act.pitch_deg, act.current_limit_a, duty,
+            float(env.density_kgm3), float(t_air), float(state.vz_mps - env.gust_mps), float(out.bus_voltage_v),
+            False, True)
 
 
 def _leap(state, out, env, P, span, surface, f_surf, tau_surf, t_env):
@@ -451,17 +289,25 @@ class _Member:
         guard = getattr(c, "guard", None)
         return RunResult(sc.name, c.name, self.seed, pd.DataFrame(self.rows, columns=_COLUMNS), self.protection_s,
                          dict(guard.events) if guard else {}, dict(guard.ticks) if guard else {},
-                         list(getattr(c, "inference_ms", [])), self.ff_deficit, self.crashed, self.error)
+                         list(getattr(c, "inference_ms", [])), self.ff_deficit, self.crashed, self.error,
+                         dict(getattr(c, "conflicts", {}) or {}))
 
 
 class _BatchTruth:
-    """:class:`_Truth` for a batch: one row per member, written for all members at once."""
+    """True signals per plant step, one row per member (written for all members at once), looked up at sensor
+    sample instants (step resolution). The last control tick may end up to one tick after the duration (a tick
+    that starts before the end runs whole), so the buffer holds ``duration + dt_ctrl`` plus two steps; an index
+    beyond it (accumulated rounding of the time) is clamped, never an IndexError."""
 
-    def __init__(self, duration_s: float, dt: float, b: int):
-        n = int(np.ceil(duration_s / dt)) + 2
+    def __init__(self, duration_s: float, dt: float, b: int, dt_ctrl_s: float = 0.05):
+        n = int(np.ceil((duration_s + dt_ctrl_s) / dt)) + 3
         self.dt, self.n = dt, n
         self.cols = {k: np.full((b, n), np.nan) for k in
-                     ("pressure_pa", "alt_m", "omega_rpm", "current_a", "voltage_v", "surface_c")}
+                     ("pressure_pa", "alt_m", "omega_rpm", "esc_input_current_a", "motor_phase_current_a",
+                      "voltage_v", "surface_c")}
+
+    def index(self, time_s: float) -> int:
+        return min(int(round(time_s / self.dt)), self.n - 1)
 
     def at(self, key: str, j: int, t: float) -> float:
         i = int(t / self.dt)
@@ -512,9 +358,11 @@ def _scenario_setup(sc: Scenario, true_params: PlantParams, model_params: PlantP
     pitch_trim = float(trim_params.vehicle.fixed_pitch_deg)
     op_trim = plant.steady_state(w_trim, pitch_trim, env0.density_kgm3, env0.temp_c, sc.temp_c, v_nom, P)
     obs0 = Observation(0.0, sc.alt_m, 0.0, env0.pressure_pa, sc.temp_c + 6.0, sc.temp_c, sc.rh_pct,
-                       float(op_trim.omega_rpm), float(op_trim.current_a), v_nom, sc.temp_c, t_req_rotor)
+                       float(op_trim.omega_rpm), float(op_trim.bus_current_a), v_nom, sc.temp_c, t_req_rotor,
+                       motor_phase_current_a=float(op_trim.current_a))
+    # ESC telemetry's nominal current: the ESC input current of the trim (relative error model)
     nominal = dict(pressure_pa=env0.pressure_pa, temp_c=sc.temp_c, alt_m=sc.alt_m,
-                   omega_rpm=max(float(op_trim.omega_rpm), 100.0), current_a=max(float(op_trim.current_a), 1.0),
+                   omega_rpm=max(float(op_trim.omega_rpm), 100.0), current_a=max(float(op_trim.bus_current_a), 1.0),
                    voltage_v=v_nom, rh_pct=sc.rh_pct, motor_temp_c=sc.temp_c)
     return dict(P=P, n=n, t_req_rotor=t_req_rotor, env0=env0, v_nom=v_nom, w_trim=w_trim, pitch_trim=pitch_trim,
                 op0=op_trim, obs0=obs0, nominal=nominal)
@@ -558,7 +406,7 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
     time_s = 0.0
     state = plant.PlantState(omega, pitch, mtemp, etemp, soc, alt, vz, time_s, ibus, ground)
     act_idx = list(range(b))
-    truth = _BatchTruth(sc.duration_s, sc.dt_plant_s, b)
+    truth = _BatchTruth(sc.duration_s, sc.dt_plant_s, b, sc.dt_ctrl_s)
     surface = np.full((b, n), sc.temp_c)
     pt = M[0].sens.pt
     f_surf, tau_surf = pt.surface_fraction, pt.housing_tau_s
@@ -606,8 +454,13 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
             for r, j in enumerate(act_idx):
                 m = M[j]
                 st_r, out_r, surf_r = rows_state[r]
-                m.rows.append(_row(st_r, out_r, t_req_rotor * n, None, surf_r, m.surf_meas, np.nan, m.act, m.duty,
-                                   leap=True))
+                m.rows.append(_leap_row(st_r, out_r, t_req_rotor * n, surf_r, m.surf_meas, m.act, m.duty, m.env,
+                                        sc.temp_c))
+                # After a leap the flight computer re-initialises its fusion (the EKF restarts and re-fits the
+                # baro bias on the next fix): a leap is not a GPS outage and must not trip the guard.
+                m.ekf = AltitudeEKF(m.ekf.params)
+                m.bias_set = False
+                m.last_gps_t = state.time_s
         t = state.time_s
         while t < w1 - 1e-9 and act_idx:
             k = int(round(t / sc.dt_ctrl_s))
@@ -645,7 +498,7 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
                         t_req_now = t_dem
                     alt_est, vz_est, p_meas, baro_temp, amb_t, rh, esc, surf_meas = obs
                     o = Observation(t, alt_est, vz_est, p_meas, baro_temp, amb_t, rh, esc[0], esc[1], esc[2],
-                                    surf_meas, t_dem, t - m.last_gps_t)
+                                    surf_meas, t_dem, t - m.last_gps_t, motor_phase_current_a=esc[3])
                     obs_l[r] = (o, t_req_now, t_dem, alt_est)
                     c = m.controller
                     if m.truth_ctrl:
@@ -661,14 +514,15 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
                 except Exception as exc:  # recorded, never swallowed silently: the run is marked crashed
                     failed[r] = f"{type(exc).__name__}: {exc}"
             for key, items in pending.items():          # one model call for the members sharing a model
-                model = M[act_idx[items[0][0]]].controller.model
+                first = M[act_idx[items[0][0]]].controller
+                model, clock = first.model, first.clock
                 xs = np.stack([x for _, _, x in items])
-                t0 = time.perf_counter()
+                t0 = clock()
                 try:
                     ys = np.asarray(model(xs), dtype=float).reshape(len(items), -1)[:, :3]
                 except Exception:      # a crashing model is a fallback, never a crashed loop
                     ys = np.full((len(items), 3), np.nan)
-                per_row_ms = (time.perf_counter() - t0) * 1e3 / len(items)
+                per_row_ms = (clock() - t0) * 1e3 / len(items)
                 for (r, pid_omega, _), y in zip(items, ys):
                     c = M[act_idx[r]].controller
                     try:
@@ -707,34 +561,46 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
             rows_b = np.asarray(act_idx)
             thrust_acc = np.zeros(B)
             p_acc = np.zeros(B)
+            climb_acc = np.zeros(B)
+            v_acc = np.zeros(B)
+            pitch_acc = np.zeros(B)
             for _ in range(n_sub):
                 state, out = plant.step(state, cmd, env_b, dt, P)
                 if sc.mode == "rig":
                     state = plant.replace_state(state, vz_mps=np.zeros(B), alt_m=np.full(B, float(sc.alt_m)))
                 target = sc.temp_c + f_surf * (state.motor_temp_c - sc.temp_c)
                 surface = target - (target - surface) * decay
-                i = int(round(state.time_s / sc.dt_plant_s))
+                i = truth.index(state.time_s)
                 tc = truth.cols
                 tc["pressure_pa"][rows_b, i] = env_b.pressure_pa
                 tc["alt_m"][rows_b, i] = state.alt_m
                 tc["omega_rpm"][rows_b, i] = state.omega_rpm.mean(axis=1)
-                tc["current_a"][rows_b, i] = out.motor_current_a.mean(axis=1)
+                tc["esc_input_current_a"][rows_b, i] = esc_input_current_a(out).mean(axis=1)
+                tc["motor_phase_current_a"][rows_b, i] = out.motor_current_a.mean(axis=1)
                 tc["voltage_v"][rows_b, i] = out.bus_voltage_v
                 tc["surface_c"][rows_b, i] = surface.max(axis=1)
                 thrust_acc = thrust_acc + out.total_thrust_n
                 p_acc = p_acc + out.p_elec_w
+                climb_acc = climb_acc + (state.vz_mps - env_b.gust_mps)
+                v_acc = v_acc + out.bus_voltage_v
+                pitch_acc = pitch_acc + state.pitch_deg.mean(axis=1)
             last_out = out
             t = state.time_s
             row_vals = _batch_row_values(state, out, surface)
+            esc_in = esc_input_current_a(out).mean(axis=1)
+            mt_mean = state.motor_temp_c.mean(axis=1)
             stop: set[int] = set()
             for r, j in enumerate(act_idx):
                 m = M[j]
                 o, t_req_now, t_dem, alt_est = obs_l[r]
                 a = m.act
                 haarn = m.guard_flag and m.controller.guard.enabled
-                m.rows.append((t, t_req_now * n, t_dem * n, float(thrust_acc[r] / n_sub), float(p_acc[r] / n_sub))
-                              + tuple(v[r] for v in row_vals[:5]) + (m.surf_meas, row_vals[5][r])
-                              + (alt_est, a.omega_sp_rpm, a.pitch_deg, a.current_limit_a, m.duty, bool(haarn), False))
+                m.rows.append((t, t_req_now * n, t_dem * n, float(thrust_acc[r] / n_sub), float(p_acc[r] / n_sub),
+                               row_vals[0][r], row_vals[1][r], float(esc_in[r]), float(pitch_acc[r] / n_sub),
+                               row_vals[3][r], float(mt_mean[r]), row_vals[4][r], m.surf_meas, row_vals[5][r],
+                               alt_est, a.omega_sp_rpm, a.pitch_deg, a.current_limit_a, m.duty,
+                               float(env_b.density_kgm3[r]), float(sc.temp_c), float(climb_acc[r] / n_sub),
+                               float(v_acc[r] / n_sub), bool(haarn), False))
                 if not np.isfinite(state.alt_m[r]) or not np.all(np.isfinite(state.omega_rpm[r])):
                     m.crashed, m.error = True, "FloatingPointError: plant state became non-finite"
                     stop.add(r)
@@ -801,10 +667,11 @@ def _observe(m: _Member, sc: Scenario, t: float, env, j: int, truth: _BatchTruth
     if ie >= 0 and math.isfinite(truth.at("omega_rpm", j, S["esc"]["t"][ie])):
         te = S["esc"]["t"][ie]
         esc = (truth.at("omega_rpm", j, te) * S["esc"]["rpm_ratio"][ie],
-               truth.at("current_a", j, te) * S["esc"]["cur_ratio"][ie],
-               truth.at("voltage_v", j, te) + S["esc"]["dv"][ie])
+               truth.at("esc_input_current_a", j, te) * S["esc"]["cur_ratio"][ie],
+               truth.at("voltage_v", j, te) + S["esc"]["dv"][ie],
+               truth.at("motor_phase_current_a", j, te))
     else:
-        esc = (omega_mean, float(op0.current_a), v_nom)
+        esc = (omega_mean, float(op0.bus_current_a), v_nom, float(op0.current_a))
     amb_t = sc.temp_c + (S["ambient"]["dtemp"][ia] if ia >= 0 else 0.0)
     rh = sc.rh_pct + (S["ambient"]["drh"][ia] if ia >= 0 else 0.0)
     if im >= 0:

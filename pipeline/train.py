@@ -38,11 +38,15 @@ from tqdm import tqdm
 
 from . import atomicio
 from .config import Paths, load_params, repo_root
-from .model import (INPUT_COLUMNS, LAYER_SIZES, SAFE_CURRENT_COLUMN, TARGET_COLUMNS, Haarn, Normaliser,
-                    build_haarn, count_macs, count_parameters, folded_parameter_count, output_errors, save_haarn)
+from .model import (DEFAULT_VARIANT, INPUT_COLUMNS, LAYER_SIZES, SAFE_CURRENT_COLUMN, TARGET_COLUMNS, VARIANTS,
+                    Haarn, Normaliser, build_haarn, count_macs, count_parameters, fit_support,
+                    folded_parameter_count, output_errors, save_haarn)
 
 SPLITS = ("train", "val", "test")
-REQUIRED_COLUMNS = (*INPUT_COLUMNS, *TARGET_COLUMNS, SAFE_CURRENT_COLUMN)
+REQUIRED_COLUMNS = (*dict.fromkeys(c for cols in VARIANTS.values() for c in cols), *TARGET_COLUMNS,
+                    SAFE_CURRENT_COLUMN)
+# Model file of each variant (the default is the one quantize, codegen and the registry take).
+MODEL_FILES = {"haarn": "haarn_fp32.pt", "haarn_paper": "haarn_paper_fp32.pt"}
 REGISTERED_MODEL = "haarn"
 MODEL_ALIAS = "champion"
 
@@ -63,6 +67,10 @@ class TrainConfig:
     current_limit_min_a: float = 10.0
     current_limit_max_a: float = 80.0
     register_alias: str = MODEL_ALIAS
+    variants: tuple = ("haarn", "haarn_paper")   # model.VARIANTS trained (haarn: the default, deployed)
+    support_points: int = 4000       # guard support: training inputs kept (seeded subsample)
+    support_quantile: float = 0.999  # ... threshold = factor x this quantile of validation distances
+    support_factor: float = 1.5
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> "TrainConfig":
@@ -73,6 +81,12 @@ class TrainConfig:
             raise ValueError(f"params.yaml: train: unknown keys {unknown} (known: {sorted(known)})")
         if "seed" in params:
             section.setdefault("seed", params["seed"])
+        if "variants" in section:
+            section["variants"] = tuple(section["variants"])
+            bad = [v for v in section["variants"] if v not in VARIANTS]
+            if bad or DEFAULT_VARIANT not in section["variants"]:
+                raise ValueError(f"params.yaml: train.variants: {list(section['variants'])} must include "
+                                 f"{DEFAULT_VARIANT!r} and only {sorted(VARIANTS)}")
         return cls(**section)
 
 
@@ -125,16 +139,17 @@ def synthetic_dataset(n_rows: int = 3000, seed: int = 0, current_min_a: float = 
     rh = rng.uniform(10, 90, n)
     current = rng.uniform(5, 60, n)
     omega = rng.uniform(1500, 4000, n)
+    thrust = rng.uniform(40, 120, n)
     motor_temp = rng.uniform(0, 100, n)
     sigma = pressure / (287.05 * (temp + 273.15)) / 1.225
-    omega_opt = np.clip(2300.0 / np.sqrt(sigma) + 8.0 * (current - 30.0), 1500, 4000)
+    omega_opt = np.clip(2300.0 / np.sqrt(sigma) * np.sqrt(thrust / 80.0) + 8.0 * (current - 30.0), 1500, 4000)
     pitch_opt = np.clip(12.0 + 14.0 * (1.0 - sigma) + 0.002 * (omega - 2750.0), 5, 30)
     band = current_max_a - current_min_a
     safe = current_min_a + band * np.clip((115.0 - motor_temp) / 115.0 * sigma ** 0.3, 0.02, 1.05)
     limit = np.clip(0.95 * safe, current_min_a, current_max_a)
     session = np.array([f"syn_{i % 10:02d}" for i in range(n)])
     df = pd.DataFrame({"alt_fused_m": alt, "amb_temp_c": temp, "pressure_pa": pressure, "rh_pct": rh,
-                       "current_a": current, "omega_rpm": omega, "motor_temp_c": motor_temp,
+                       "current_a": current, "omega_rpm": omega, "motor_temp_c": motor_temp, "thrust_req_n": thrust,
                        "omega_opt_rpm": omega_opt, "pitch_opt_deg": pitch_opt, "current_limit_a": limit,
                        "current_safe_a": safe, "campaign": "synthetic", "session": session,
                        "t_ns": np.arange(n, dtype=np.int64) * 50_000_000})
@@ -164,7 +179,7 @@ class TrainResult:
 
 
 def _tensors(df: pd.DataFrame, norm: Normaliser) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    x = torch.from_numpy(np.array(df[list(INPUT_COLUMNS)].to_numpy(np.float32), copy=True))
+    x = torch.from_numpy(np.array(df[list(norm.input_columns)].to_numpy(np.float32), copy=True))
     y = torch.from_numpy(norm.normalise_targets(df[list(TARGET_COLUMNS)].to_numpy(np.float64)))
     s = torch.from_numpy(norm.normalise_current(df[SAFE_CURRENT_COLUMN].to_numpy(np.float64)).astype(np.float32))
     return x, y, s
@@ -178,15 +193,17 @@ def _evaluate_loss(model: Haarn, x, y, s, lam: float) -> tuple[float, float, flo
 
 
 def train_haarn(train_df: pd.DataFrame, val_df: pd.DataFrame, cfg: TrainConfig,
-                progress: bool | None = None) -> TrainResult:
-    """Fit HAARN (Adam, mini-batches, early stopping on the validation loss); deterministic for a seed."""
+                progress: bool | None = None, input_columns=INPUT_COLUMNS) -> TrainResult:
+    """Fit HAARN (Adam, mini-batches, early stopping on the validation loss); deterministic for a seed.
+    ``input_columns``: the variant's inputs (default: the deployed ``haarn``). The fitted model carries the
+    guard's training support (:func:`pipeline.model.fit_support`)."""
     prev_threads = torch.get_num_threads()
     prev_det = torch.are_deterministic_algorithms_enabled()
     torch.set_num_threads(int(cfg.num_threads))
     torch.use_deterministic_algorithms(True)
     try:
         t0 = time.perf_counter()
-        norm = Normaliser.fit(train_df, cfg.current_limit_min_a, cfg.current_limit_max_a)
+        norm = Normaliser.fit(train_df, cfg.current_limit_min_a, cfg.current_limit_max_a, input_columns)
         model = build_haarn(norm, seed=cfg.seed)
         gen = torch.Generator().manual_seed(int(cfg.seed))
         xt, yt, st = _tensors(train_df, norm)
@@ -196,7 +213,7 @@ def train_haarn(train_df: pd.DataFrame, val_df: pd.DataFrame, cfg: TrainConfig,
         best_state = copy.deepcopy(model.state_dict())
         stale = 0
         n = len(xt)
-        bar = tqdm(range(1, int(cfg.epochs) + 1), desc="train HAARN", disable=None if progress is None else not progress)
+        bar = tqdm(range(1, int(cfg.epochs) + 1), desc=f"train {len(input_columns)}-input HAARN", disable=None if progress is None else not progress)
         for epoch in bar:
             model.train()
             perm = torch.randperm(n, generator=gen)
@@ -228,6 +245,9 @@ def train_haarn(train_df: pd.DataFrame, val_df: pd.DataFrame, cfg: TrainConfig,
                     break
         model.load_state_dict(best_state)
         model.eval()
+        model.support = fit_support(norm.normalise_inputs(train_df[list(input_columns)].to_numpy(np.float64)),
+                                    norm.normalise_inputs(val_df[list(input_columns)].to_numpy(np.float64)),
+                                    cfg.support_points, cfg.support_quantile, cfg.support_factor, cfg.seed)
         result.seconds = time.perf_counter() - t0
         return result
     finally:
@@ -238,7 +258,7 @@ def train_haarn(train_df: pd.DataFrame, val_df: pd.DataFrame, cfg: TrainConfig,
 def predict(model: Haarn, df: pd.DataFrame) -> np.ndarray:
     model.eval()
     with torch.inference_mode():
-        return model(torch.from_numpy(np.array(df[list(INPUT_COLUMNS)].to_numpy(np.float32), copy=True))).numpy().astype(np.float64)
+        return model(torch.from_numpy(np.array(df[list(model.input_columns)].to_numpy(np.float32), copy=True))).numpy().astype(np.float64)
 
 
 def unavoidable_violation_rate(df: pd.DataFrame, cfg: TrainConfig) -> float:
@@ -357,21 +377,34 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
     cfg = TrainConfig.from_params(params)
     dataset_folder = paths.dataset
     splits = splits if splits is not None else load_splits(dataset_folder)
-    result = train_haarn(splits["train"], splits["val"], cfg)
-    test = output_errors(predict(result.model, splits["test"]), splits["test"])
-    val = output_errors(predict(result.model, splits["val"]), splits["val"])
+    variants: dict[str, dict[str, Any]] = {}
+    results: dict[str, TrainResult] = {}
+    for name in cfg.variants:          # the default first: its figures are the stage's top-level contract keys
+        res = train_haarn(splits["train"], splits["val"], cfg, input_columns=VARIANTS[name])
+        results[name] = res
+        variants[name] = {
+            "input_columns": list(VARIANTS[name]), "architecture": "-".join(map(str, res.model.core_sizes)),
+            "test": output_errors(predict(res.model, splits["test"]), splits["test"]),
+            "val": output_errors(predict(res.model, splits["val"]), splits["val"]),
+            "epochs_run": res.epochs_run, "best_epoch": res.best_epoch, "best_val_loss": res.best_val_loss,
+            "train_seconds": res.seconds, "support_threshold": res.model.support["threshold"],
+            "support_points": int(len(res.model.support["points"])), "model_file": f"models/{MODEL_FILES[name]}"}
+        save_haarn(res.model, paths.models / MODEL_FILES[name],
+                   {"seed": cfg.seed, "variant": name, "epochs_run": res.epochs_run, "best_epoch": res.best_epoch,
+                    "train_config": asdict(cfg)})
+    result = results[DEFAULT_VARIANT]
+    d = variants[DEFAULT_VARIANT]
     metrics = {
         "params": count_parameters(result.model), "params_folded": folded_parameter_count(),
         "macs": count_macs(), "architecture": "-".join(map(str, LAYER_SIZES)),
-        "test": test, "val": val, "epochs_run": result.epochs_run, "best_epoch": result.best_epoch,
+        "test": d["test"], "val": d["val"], "epochs_run": result.epochs_run, "best_epoch": result.best_epoch,
         "best_val_loss": result.best_val_loss, "lambda_heat": cfg.lambda_heat, "seed": cfg.seed,
         "rows": {s: len(df) for s, df in splits.items()},
         "test_unavoidable_violation_rate": unavoidable_violation_rate(splits["test"], cfg),
         "loss_units": "normalised (min-max targets; currents in (I-I_min)/(I_max-I_min))",
+        "variant": DEFAULT_VARIANT, "variants": variants,
     }
-    model_path = paths.models / "haarn_fp32.pt"
-    save_haarn(result.model, model_path, {"seed": cfg.seed, "epochs_run": result.epochs_run,
-                                          "best_epoch": result.best_epoch, "train_config": asdict(cfg)})
+    model_path = paths.models / MODEL_FILES[DEFAULT_VARIANT]
     fig_dir = paths.figures / "train"
     atomicio.save_figure(fig_dir / "loss.png", plot_history(result.history, result.best_epoch))
     metrics_path = paths.metrics("train")

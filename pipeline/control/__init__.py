@@ -9,8 +9,10 @@ speed set-point into the ESC duty. The controllers differ only in how they map t
     PID        ω_sp = ω_SL(T_dem)                                (sea-level thrust curve, fixed pitch)
     lookup     ω_sp = ω_SL(T_dem) · f_LT(H),  f_LT = sqrt(ρ0/ρ_ISA(H)) at discrete H, interpolated
     autopilot  ω_sp = ω_SL(T_dem / clamp(ρ_baro/ρ0, 0.5, 1.25))  (ArduPilot's compensation gain)
-    HAARN      ω_sp = ω_opt + [ω_SL(T_dem) − ω_SL(T_mission)],  δ = δ_pitch,  I_lim = I_limit
-    oracle     (ω*, δ*) = argmax ETE on the TRUE plant delivering T_dem (exhaustive pitch search)
+    haarn_paper ω_sp = ω_opt + [ω_SL(T_dem) − ω_SL(T_mission)],  δ = δ_pitch,  I_lim = I_limit  (paper §3.5)
+    haarn      ω_sp = ω_opt(T_dem, air, T_motor),  δ = δ_pitch,  I_lim = max(I_limit, I_need)     (issue 11)
+    oracle     (ω*, δ*) = argmax ETE on the TRUE plant delivering T_dem (an in-loop, truth-fed controller;
+               not a bound: the bound is the per-tick static optimum of pipeline.closedloop.bound)
 
 ω_SL is built from the *calibrated* plant (models/plant_calibrated.json), never the true one.
 """
@@ -38,11 +40,14 @@ class Observation:
     amb_temp_c: float         # ambient sensor
     rh_pct: float
     omega_rpm: float          # ESC telemetry, mean over motors
-    current_a: float          # ESC telemetry, mean over motors
+    esc_input_current_a: float  # ESC telemetry: the ESC's INPUT (bus-side) current, mean over motors
     voltage_v: float          # ESC bus voltage
     motor_temp_c: float       # PT1000 surface temperature, max over motors
     thrust_demand_n: float    # per rotor, from the altitude-hold loop or the demand profile
     gps_age_s: float = 0.0    # time since the last usable GPS fix reached the EKF
+    # The motor PHASE (DC-equivalent winding) current: not in the telemetry of the rigs modelled here; the
+    # harness fills it from the plant so that a test can show which one a controller reads (NaN: unknown).
+    motor_phase_current_a: float = float("nan")
 
 
 @dataclass

@@ -1,25 +1,41 @@
-"""HAARN as feed-forward over the PID (paper §3.5), with the runtime guard that falls back to pure PID.
+"""The learned controllers (paper §3.5 and issue 11), with the runtime guard that falls back to pure PID.
 
-Each 20 Hz tick the model maps X = (H_fusion, T_env, P_abs, RH, I_motor, ω_motor, T_surface) to
-Y = (ω_opt, δ_pitch, I_limit). The commands are
+Two deployments of a model Y = (ω_opt, δ_pitch, I_limit) = f(X):
 
-    ω_sp = ω_opt + [ω_SL(T_dem) − ω_SL(T_mission)]      (HAARN feed-forward + the PID's correction)
-    δ    = δ_pitch,    I_lim = I_limit                   (sent to the ESC as a dynamic upper bound)
+* ``mode="feedforward"`` (``haarn_paper``, the paper's §3.5 as printed): X = (H_fusion, T_env, P_abs, RH,
+  I_ESC,in, ω_motor, T_surface) and
 
-The bracket is the part of the baseline PID's speed command caused by the altitude loop (zero when the
-thrust demand equals the mission's nominal thrust), so the PID remains the primary loop.
+      ω_sp = ω_opt + [ω_SL(T_dem) − ω_SL(T_mission)],   δ = δ_pitch,   I_lim = I_limit
+
+  Measured current and speed among the inputs close a loop through the plant (the network reads the thrust it
+  produces); its static loop gain is measured by ``pipeline.evaluate.loop_gain`` and reported.
+* ``mode="direct"`` (``haarn``, the default): X = (T_dem, P_abs, T_env, RH, T_surface) — no input that the
+  set-point moves within a tick — and the output is the set-point itself:
+
+      ω_sp = ω_opt,   δ = δ_pitch,   I_lim = max(I_limit, k·I_need)
+
+  where I_need is the motor current the commanded (ω_sp, δ) needs at the sensed air on the *calibrated* plant
+  (k = ``need_margin``). When the learned thermal limit is below that need the controller does not sink
+  silently: it raises the limit to the need and counts a ``thermal_thrust_conflict`` event (``conflicts``);
+  the thermal protection (PT1000 threshold) remains the hard stop.
+
+Which Observation field feeds each model input is the model's own declaration (``input_quantities``, from
+``pipeline.model.INPUT_QUANTITIES``): a model trained on the ESC input current reads ``esc_input_current_a``.
 
 Guard (checked before every use; any failure → pure PID for this tick, counted by reason):
 
 * ``nonfinite_input``  — NaN/inf in X;
-* ``input_range``      — X outside the training range [x_min − m·r, x_max + m·r] (the model's normaliser,
-  r = x_max − x_min, m = ``range_margin``);
+* ``out_of_support``   — X farther from the training set than the model's support threshold (Euclidean distance,
+  min-max-normalised inputs, to the nearest of a seeded subsample of training inputs; threshold = factor × a
+  high quantile of the validation rows' distances, saved with the model). A model without a support set
+  (test stand-ins) falls back to ``input_range``: X outside [x_min − m·r, x_max + m·r];
 * ``stale_input``      — ESC telemetry (I, ω) bit-identical for ``stale_ticks`` ticks (real telemetry is noisy);
 * ``fusion_degraded``  — no GPS update for ``gps_timeout_s`` (H_fusion is dead-reckoned on the barometer) or
   |H_baro(P) − H_fusion| > ``baro_consistency_m`` (barometer and fusion disagree);
 * ``nonfinite_output`` / ``implausible_output`` — Y not finite, ω_opt or δ outside actuator limits or the
   model's target range ±``range_margin``, I_limit outside [I_min, I_max];
-* ``deadline``         — the inference wall time exceeded ``deadline_ms`` (the late result is discarded).
+* ``deadline``         — the inference time exceeded ``deadline_ms`` (the late result is discarded). The time
+  is read from the controller's ``clock`` (injectable; tests pass a fake clock and never read the wall clock).
 
 Hysteresis: after a trip HAARN stays disabled until ``recover_s`` seconds of consecutive clean checks have
 passed (no chattering between HAARN and PID). ``fallback_events`` counts trips (HAARN → PID transitions) by
@@ -30,7 +46,7 @@ from __future__ import annotations
 import time
 from collections import Counter
 from dataclasses import dataclass
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -63,25 +79,57 @@ class TrainingRange:
     omega_range_rpm: tuple[float, float]
     pitch_range_deg: tuple[float, float]
     current_range_a: tuple[float, float]
+    support_points: np.ndarray | None = None    # (K, n_in) min-max-normalised training inputs
+    support_threshold: float | None = None      # distance to the nearest support point beyond which: no model
 
     @classmethod
-    def from_normaliser(cls, norm) -> "TrainingRange":
+    def from_normaliser(cls, norm, support: dict | None = None) -> "TrainingRange":
+        pts = thr = None
+        if support is not None:
+            pts, thr = np.asarray(support["points"], float), float(support["threshold"])
         return cls(np.asarray(norm.x_min, float), np.asarray(norm.x_max, float),
                    (float(norm.y_min[0]), float(norm.y_max[0])), (float(norm.y_min[1]), float(norm.y_max[1])),
-                   (float(norm.current_min_a), float(norm.current_max_a)))
+                   (float(norm.current_min_a), float(norm.current_max_a)), pts, thr)
 
     @classmethod
     def from_model(cls, model) -> "TrainingRange":
-        """The range saved with the model's normaliser (``HaarnPredictor.model.normaliser``)."""
-        norm = getattr(getattr(model, "model", None), "normaliser", None) or getattr(model, "normaliser", None)
+        """The range (and support set) saved with the model (``HaarnPredictor`` or ``Haarn``)."""
+        inner = getattr(model, "model", None)
+        norm = getattr(inner, "normaliser", None) or getattr(model, "normaliser", None)
         if norm is None:
             raise ValueError("HAARN callable carries no normaliser: pass the training range explicitly")
-        return cls.from_normaliser(norm)
+        support = getattr(model, "support", None)
+        if support is None:
+            support = getattr(inner, "support", None)
+        return cls.from_normaliser(norm, support)
+
+    def normalise(self, x: np.ndarray) -> np.ndarray:
+        r = self.x_max - self.x_min
+        return (np.asarray(x, float) - self.x_min) / np.where(r > 1e-12, r, 1.0)
+
+
+_TREES: dict[int, Any] = {}
+
+
+def _support_tree(rng: TrainingRange):
+    key = id(rng.support_points)
+    if key not in _TREES:
+        from scipy.spatial import cKDTree
+        _TREES[key] = (cKDTree(rng.support_points), rng.support_points)   # keep the array alive with its id
+    return _TREES[key][0]
+
+
+def support_distance(rng: TrainingRange, x: np.ndarray) -> np.ndarray:
+    """Distance of each row of ``x`` (physical inputs) to the nearest training support point (normalised)."""
+    d, _ = _support_tree(rng).query(np.atleast_2d(rng.normalise(x)), k=1)
+    return np.asarray(d, float)
 
 
 class Guard:
     def __init__(self, rng: TrainingRange, params: PlantParams, config: GuardConfig | None = None):
         self.cfg = config or GuardConfig()
+        self.rng = rng
+        self.use_support = rng.support_points is not None and rng.support_threshold is not None
         span = rng.x_max - rng.x_min
         m = self.cfg.range_margin
         self.lo, self.hi = rng.x_min - m * span, rng.x_max + m * span
@@ -102,9 +150,12 @@ class Guard:
         bad = []
         if not np.all(np.isfinite(x)):
             bad.append("nonfinite_input")
+        elif self.use_support:
+            if float(support_distance(self.rng, x)[0]) > self.rng.support_threshold:
+                bad.append("out_of_support")
         elif np.any(x < self.lo) or np.any(x > self.hi):
             bad.append("input_range")
-        esc = (obs.current_a, obs.omega_rpm)
+        esc = (obs.esc_input_current_a, obs.omega_rpm)
         self._same_esc = self._same_esc + 1 if esc == self._last_esc else 0
         self._last_esc = esc
         if self._same_esc >= self.cfg.stale_ticks:
@@ -148,13 +199,20 @@ class Guard:
 
 
 class HaarnController:
-    """HAARN feed-forward over the sea-level PID map, guarded. ``model``: (N,7) -> (N,3) physical outputs."""
+    """A guarded learned controller. ``model``: (N, n_in) -> (N, 3) physical outputs; ``mode``: "direct" (the
+    default ``haarn``) or "feedforward" (``haarn_paper``, §3.5). ``input_quantities``: the Observation field of
+    each model input (default: the model's own ``input_quantities``). ``clock``: seconds, for the deadline."""
 
     def __init__(self, name: str, model: Callable[[np.ndarray], np.ndarray], training_range: TrainingRange,
                  params: PlantParams, static_current_limit_a: float, mission_thrust_n: float,
-                 guard: GuardConfig | None = None):
+                 guard: GuardConfig | None = None, mode: str = "feedforward",
+                 input_quantities: tuple[str, ...] | None = None, clock: Callable[[], float] = time.perf_counter,
+                 need_margin: float = 1.1):
+        if mode not in ("direct", "feedforward"):
+            raise ValueError(f"HaarnController {name}: mode must be 'direct' or 'feedforward', got {mode!r}")
         self.name = name
         self.model = model
+        self.mode = mode
         self.map = SeaLevelThrustMap(params)
         self.pitch_fixed = params.vehicle.fixed_pitch_deg
         self.current_limit_a = float(static_current_limit_a)
@@ -162,28 +220,44 @@ class HaarnController:
         self.training_range = training_range
         self.params = params
         self.guard_config = guard or GuardConfig()
+        q = input_quantities if input_quantities is not None else getattr(model, "input_quantities", None)
+        if q is None:
+            from ..model import PAPER_INPUT_COLUMNS, input_quantities as _iq
+            q = _iq(PAPER_INPUT_COLUMNS)
+        known = set(Observation.__dataclass_fields__)
+        unknown = [f for f in q if f not in known]
+        if unknown:
+            raise ValueError(f"HaarnController {name}: model inputs {unknown} are not Observation fields "
+                             f"({sorted(known)})")
+        if len(q) != len(training_range.x_min):
+            raise ValueError(f"HaarnController {name}: {len(q)} input quantities but a training range of "
+                             f"{len(training_range.x_min)} inputs")
+        self.input_quantities = tuple(q)
+        self.clock = clock
+        self.need_margin = float(need_margin)
+        self._need_memo: dict = {}
         self.reset()
 
     def reset(self) -> None:
         self.guard = Guard(self.training_range, self.params, self.guard_config)
         self.inference_ms: list[float] = []
         self.active_ticks = 0
+        self.conflicts: Counter = Counter()
+        self._in_conflict = False
 
-    @staticmethod
-    def inputs(obs: Observation) -> np.ndarray:
-        return np.array([obs.alt_m, obs.amb_temp_c, obs.pressure_pa, obs.rh_pct, obs.current_a, obs.omega_rpm,
-                         obs.motor_temp_c], dtype=float)
+    def inputs(self, obs: Observation) -> np.ndarray:
+        return np.array([getattr(obs, f) for f in self.input_quantities], dtype=float)
 
     def actuation(self, obs: Observation, dt_s: float) -> Actuation:
         pid_omega, x, reasons = self.begin(obs)
         y, elapsed = None, 0.0
         if not reasons:
-            t0 = time.perf_counter()
+            t0 = self.clock()
             try:
                 y = np.asarray(self.model(x[None, :]), dtype=float).reshape(-1)[:3]
             except Exception:          # a crashing model is a fallback, never a crashed loop
                 y = np.full(3, np.nan)
-            elapsed = (time.perf_counter() - t0) * 1e3
+            elapsed = (self.clock() - t0) * 1e3
         return self.finish(obs, pid_omega, y, elapsed, reasons)
 
     # The tick in two halves, so that a batched harness (pipeline.scenarios.run_batch) can run one model call
@@ -194,15 +268,44 @@ class HaarnController:
         x = self.inputs(obs)
         return pid_omega, x, self.guard.check_inputs(x, obs)
 
+    def current_need_a(self, obs: Observation, omega_rpm: float, pitch_deg: float) -> float:
+        """Motor current the steady operating point (ω, δ) needs at the sensed air, on the calibrated plant."""
+        from ..physics import plant as _pl
+        t_air = obs.amb_temp_c if np.isfinite(obs.amb_temp_c) else obs.baro_temp_c
+        rho = float(atmosphere.air_density(obs.pressure_pa, t_air, obs.rh_pct if np.isfinite(obs.rh_pct) else 0.0))
+        v = obs.voltage_v if np.isfinite(obs.voltage_v) and obs.voltage_v > 1.0 else 44.4
+        key = (round(omega_rpm), round(pitch_deg, 2), round(rho, 4), round(t_air), round(obs.motor_temp_c), round(v))
+        hit = self._need_memo.get(key)
+        if hit is None:
+            op = _pl.steady_state(float(key[0]), key[1], key[2], float(key[3]), float(key[4]), float(key[5]),
+                                  self.params)
+            hit = float(op.current_a)
+            if len(self._need_memo) < 100_000:
+                self._need_memo[key] = hit
+        return hit
+
     def finish(self, obs: Observation, pid_omega: float, y: np.ndarray | None, elapsed_ms: float,
                reasons: list[str]) -> Actuation:
         """Output checks on the model's result ``y`` (None: the model was not run) that took ``elapsed_ms`` of
-        wall time (in a batch: the batch's time divided by its size), the guard's decision, the actuation."""
+        inference time (in a batch: the batch's time divided by its size), the guard's decision, the actuation."""
         if y is not None:
             self.inference_ms.append(elapsed_ms)
             reasons = self.guard.check_outputs(y, elapsed_ms)
         if not self.guard.decide(reasons, obs.t_s) or y is None:
+            self._in_conflict = False
             return Actuation(pid_omega, self.pitch_fixed, self.current_limit_a)
         self.active_ticks += 1
-        correction = pid_omega - float(self.map.omega_rpm(self.mission_thrust_n))
-        return Actuation(float(y[0]) + correction, float(y[1]), float(y[2]))
+        if self.mode == "feedforward":
+            correction = pid_omega - float(self.map.omega_rpm(self.mission_thrust_n))
+            return Actuation(float(y[0]) + correction, float(y[1]), float(y[2]))
+        omega, pitch, i_lim = float(y[0]), float(y[1]), float(y[2])
+        need = self.need_margin * self.current_need_a(obs, omega, pitch)
+        if np.isfinite(need) and need > i_lim:
+            self.conflicts["thermal_thrust_conflict_ticks"] += 1
+            if not self._in_conflict:
+                self.conflicts["thermal_thrust_conflict"] += 1
+            self._in_conflict = True
+            i_lim = min(need, self.current_limit_a)
+        else:
+            self._in_conflict = False
+        return Actuation(omega, pitch, i_lim)

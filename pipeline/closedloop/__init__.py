@@ -1,0 +1,2 @@
+"""Closed-loop evaluation helpers on top of the harness (``pipeline.scenarios``): the per-tick static bound
+(:mod:`.bound`) and the flight envelope (:mod:`.envelope`)."""
