@@ -1,5 +1,5 @@
 """Guard of the HAARN controller and the controllers' closed-loop behaviour (short runs, stand-in models)."""
-import time
+import itertools
 
 import numpy as np
 import pandas as pd
@@ -32,13 +32,14 @@ def physics_standin(x):
 
 def obs(**kw):
     base = dict(t_s=1.0, alt_m=4000.0, vz_mps=0.0, pressure_pa=61640.0, baro_temp_c=16.0, amb_temp_c=10.0, rh_pct=40.0,
-                omega_rpm=3000.0, current_a=50.0, voltage_v=44.4, motor_temp_c=40.0, thrust_demand_n=T_MISSION)
+                omega_rpm=3000.0, esc_input_current_a=50.0, voltage_v=44.4, motor_temp_c=40.0, thrust_demand_n=T_MISSION)
     base.update(kw)
     return Observation(**base)
 
 
 def ctrl(model=physics_standin, **guard):
-    return HaarnController("haarn_fp32", model, RANGE, P, 80.0, T_MISSION, GuardConfig(**guard))
+    # the clock is injected: the deadline never depends on this machine's load
+    return HaarnController("haarn_fp32", model, RANGE, P, 80.0, T_MISSION, GuardConfig(**guard), clock=fake_clock(0.0))
 
 
 @pytest.mark.parametrize("bad, reason", [
@@ -54,29 +55,38 @@ def test_guard_falls_back_on_bad_input(bad, reason):
     assert a.pitch_deg == P.vehicle.fixed_pitch_deg and a.current_limit_a == 80.0   # pure PID
 
 
+def fake_clock(step_s):
+    """An injected clock: every read advances ``step_s`` (no wall clock in any decision)."""
+    ticks = itertools.count()
+    return lambda: next(ticks) * step_s
+
+
 def test_guard_implausible_and_nan_output_and_slow_model():
     c = ctrl(model=lambda x: np.array([[99999.0, 10.0, 50.0]]))
     c.actuation(obs(), 0.05)
-    assert c.guard.events["implausible_output"] == 1
+    assert dict(c.guard.events) == {"implausible_output": 1}
     c = ctrl(model=lambda x: np.array([[np.nan, 10.0, 50.0]]))
     c.actuation(obs(), 0.05)
-    assert c.guard.events["nonfinite_output"] == 1
-
-    def slow(x):
-        time.sleep(0.02)
-        return physics_standin(x)
-    c = ctrl(model=slow, deadline_ms=5.0)
-    a = c.actuation(obs(), 0.05)
-    assert c.guard.events["deadline"] == 1 and a.pitch_deg == P.vehicle.fixed_pitch_deg
+    assert dict(c.guard.events) == {"nonfinite_output": 1}
+    # a model "taking" 20 ms on the injected clock against a 5 ms deadline: discarded; 4 ms: used
+    slow = HaarnController("haarn_fp32", physics_standin, RANGE, P, 80.0, T_MISSION, GuardConfig(deadline_ms=5.0),
+                           clock=fake_clock(0.020))
+    a = slow.actuation(obs(), 0.05)
+    assert dict(slow.guard.events) == {"deadline": 1} and a.pitch_deg == P.vehicle.fixed_pitch_deg
+    assert slow.inference_ms == [20.0]
+    fast = HaarnController("haarn_fp32", physics_standin, RANGE, P, 80.0, T_MISSION, GuardConfig(deadline_ms=5.0),
+                           clock=fake_clock(0.004))
+    fast.actuation(obs(), 0.05)
+    assert not fast.guard.events and fast.active_ticks == 1
 
 
 def test_guard_hysteresis_and_stale_esc():
     c = ctrl(recover_s=1.0, stale_ticks=5)
     c.actuation(obs(t_s=0.0, amb_temp_c=np.nan), 0.05)
     assert not c.guard.enabled
-    c.actuation(obs(t_s=0.5, current_a=50.1), 0.05)
+    c.actuation(obs(t_s=0.5, esc_input_current_a=50.1), 0.05)
     assert not c.guard.enabled                      # still recovering
-    c.actuation(obs(t_s=1.6, current_a=50.2), 0.05)
+    c.actuation(obs(t_s=1.6, esc_input_current_a=50.2), 0.05)
     assert c.guard.enabled and c.active_ticks == 1
     for k in range(7):
         c.actuation(obs(t_s=2 + k * 0.05), 0.05)     # bit-identical ESC telemetry
@@ -122,14 +132,25 @@ def test_controllers_hold_altitude_short_hover(make):
     assert np.max(np.abs(r.ticks.alt_m - 4000.0)) < 25.0
 
 
-@pytest.mark.parametrize("kind", ["gps_outage", "baro_spike", "nan_sensor", "stuck_esc"])
-def test_fault_cases_end_in_pid_fallback_without_crash(kind):
+@pytest.mark.parametrize("kind, reason", [("gps_outage", "fusion_degraded"), ("baro_spike", "fusion_degraded"),
+                                          ("nan_sensor", "nonfinite_input"), ("stuck_esc", "stale_input")])
+def test_fault_cases_end_in_pid_fallback_without_crash(kind, reason):
+    """Each fault trips the guard for its own reason only, and while the guard holds the PID the
+    commanded speed IS the PID's (ω_SL of the demand), at the fixed pitch and the static current limit."""
     sc = S.Scenario("f", 4000.0, 10.0, 6.0, faults=[S.Fault(kind, 1.5, 4.0)])
     c = ctrl(stale_ticks=10, gps_timeout_s=2.0)
     r = S.run(sc, c, P, 5, model_params=P)
     assert not r.crashed, r.error
-    assert sum(r.fallback_events.values()) >= 1, r.fallback_ticks
+    # exactly this reason (a baro spike trips twice: when it starts, and when it ends after the EKF followed it)
+    assert set(r.fallback_events) == {reason} and 1 <= r.fallback_events[reason] <= 2, r.fallback_events
+    assert set(r.fallback_ticks) <= {reason, "recovering"}, r.fallback_ticks
     assert np.max(np.abs(r.ticks.alt_m - 4000.0)) < 50.0
+    d = r.ticks[~r.ticks.haarn_active & ~r.ticks.leap]
+    assert len(d) >= 20 and (d.t_s >= 1.5).all()           # no fallback before the fault
+    pid = PidController(P, 80.0)
+    expected = np.array([pid.actuation(obs(thrust_demand_n=t), 0.05).omega_sp_rpm for t in d.thrust_dem_n / 6])
+    np.testing.assert_allclose(d.omega_sp_rpm.to_numpy(), expected, rtol=1e-12, atol=0)
+    assert (d.pitch_cmd_deg == P.vehicle.fixed_pitch_deg).all() and (d.current_limit_a == 80.0).all()
 
 
 # ------------------------------------------------------------------------------ batched harness = per-run loop
@@ -153,8 +174,9 @@ def _assert_same_runs(ref, bat):
 
 def _makers():
     return [lambda: PidController(P, 80), lambda: LookupTableController(P, 80), lambda: AutopilotController(P, 80),
-            lambda: ctrl(), lambda: HaarnController("haarn_int8", rowwise_standin, RANGE, P, 80.0, T_MISSION),
-            lambda: OracleController(P, 80)]
+            lambda: ctrl(), lambda: HaarnController("haarn_int8", rowwise_standin, RANGE, P, 80.0, T_MISSION,
+                                                    clock=fake_clock(0.0)),
+            lambda: direct_ctrl(), lambda: OracleController(P, 80)]
 
 
 @pytest.mark.parametrize("sc", [
@@ -166,7 +188,8 @@ def _makers():
                leap={"settle_s": 1.0, "leap_s": 20.0, "burst_s": 0.5}),
 ], ids=lambda s: s.name)
 def test_batched_runs_equal_the_per_run_loop(sc):
-    """run_batch (6 controllers x 2 seeds as one batch of vehicles) gives exactly what run() gives per seed."""
+    """A member's result does not depend on its batch: run_batch of 7 controllers x 2 seeds gives exactly what
+    each gives alone (run() = a batch of one)."""
     seeds = (3, 4)
     ref = [S.run(sc, make(), P, s, model_params=P) for make in _makers() for s in seeds]
     bat = S.run_batch(sc, [(make(), s) for make in _makers() for s in seeds], P, model_params=P)
@@ -189,15 +212,131 @@ def test_batched_inference_is_one_call_per_tick_and_timed_per_row():
     assert S.batch_invariant(counted, RANGE)
     calls.clear()
     sc = S.Scenario("hover", 4000.0, 10.0, 1.0)
-    members = [(HaarnController("haarn_int8", counted, RANGE, P, 80.0, T_MISSION), s) for s in range(3)]
+    members = [(HaarnController("haarn_int8", counted, RANGE, P, 80.0, T_MISSION, clock=fake_clock(1e-4)), s)
+               for s in range(3)]
     res = S.run_batch(sc, members, P, model_params=P)
     assert calls[:3] == [1, 1, 1]                        # each member's open-loop feed-forward probe
     ticks = calls[3:]
     assert ticks and max(ticks) == 3 and len(ticks) <= round(sc.duration_s / sc.dt_ctrl_s)
     for r in res:
-        assert 0 < len(r.inference_ms) <= len(ticks) and all(v > 0 for v in r.inference_ms)
+        assert 0 < len(r.inference_ms) <= len(ticks)
+        # one call of 0.1 ms (injected clock) shared by the rows of the batch
+        assert all(min(abs(v - 0.1 / k) for k in (1, 2, 3)) < 1e-12 for v in r.inference_ms), set(r.inference_ms)
 
     def batch_dependent(x):              # a model whose rows change with the batch size is never batched
         x = np.atleast_2d(x)
         return rowwise_standin(x) + 1e-9 * len(x)
     assert not S.batch_invariant(batch_dependent, RANGE)
+
+
+# ------------------------------------------------------------------------------ the default `haarn` (direct)
+DIRECT_RANGE = TrainingRange(np.array([20.0, 40000.0, -30.0, 0.0, -30.0]), np.array([200.0, 102000.0, 40.0, 100.0, 150.0]),
+                             (1000, 5000), (0, 30), (20, 80))
+DIRECT_Q = ("thrust_demand_n", "pressure_pa", "amb_temp_c", "rh_pct", "motor_temp_c")
+
+
+def direct_standin(x):
+    """Stand-in for `haarn`: the best-ETE point of the plant for the DEMANDED thrust at the sensed air."""
+    x = np.atleast_2d(x)
+    rho = atmosphere.air_density(x[:, 1], x[:, 2], x[:, 3])
+    op = plant.best_pitch_for_thrust(x[:, 0], rho, x[:, 2], x[:, 4], 44.4, P, pitch_grid_deg=np.arange(0, 30.1, 1.0))
+    return np.stack([op.omega_rpm, op.pitch_deg, np.full(len(x), 70.0)], 1)
+
+
+def direct_ctrl(model=direct_standin, rng=DIRECT_RANGE, **guard):
+    return HaarnController("haarn_fp32", model, rng, P, 80.0, T_MISSION, GuardConfig(**guard), mode="direct",
+                           input_quantities=DIRECT_Q, clock=fake_clock(0.0))
+
+
+def test_model_is_fed_the_quantity_it_was_trained_on():
+    """One vocabulary: the model declares the ESC input current; the harness's observation carries the ESC input
+    (bus-side) current of the plant — not the motor phase current — and the controller feeds exactly that."""
+    from pipeline.model import PAPER_INPUT_COLUMNS, input_quantities
+
+    q = input_quantities(PAPER_INPUT_COLUMNS)
+    assert q[4] == "esc_input_current_a"
+    seen = []
+
+    def recording(x):
+        seen.append(np.array(x[0]))
+        return physics_standin(x)
+    c = HaarnController("haarn_paper", recording, RANGE, P, 80.0, T_MISSION, input_quantities=q, clock=fake_clock(0.0))
+    o = obs(esc_input_current_a=28.5, motor_phase_current_a=47.5)
+    c.actuation(o, 0.05)
+    assert seen[0][4] == 28.5
+    # the harness: at steady state the fed current is the plant's ESC input current, far from the phase current
+    sc = S.Scenario("v", 4000.0, 10.0, 3.0, gust_sigma_mps=0.0)
+    seen.clear()
+    r = S.run(sc, HaarnController("haarn_paper", recording, RANGE, P, 80.0, T_MISSION, input_quantities=q,
+                                  clock=fake_clock(0.0)), P, 2, model_params=P)
+    fed = np.array([s[4] for s in seen[-20:]])
+    esc_in, phase = r.ticks.esc_input_current_a.iloc[-20:].mean(), r.ticks.motor_phase_current_a.iloc[-20:].mean()
+    assert phase > 1.3 * esc_in                                  # two different quantities at this point
+    assert abs(fed.mean() - esc_in) < 0.05 * esc_in              # telemetry noise only
+    # a model declaring a quantity the observation does not have is refused, never silently fed another
+    with pytest.raises(ValueError, match="not Observation fields"):
+        HaarnController("x", recording, RANGE, P, 80.0, T_MISSION, input_quantities=q[:4] + ("current_a",) + q[5:])
+    with pytest.raises(ValueError, match="no declared physical quantity"):
+        input_quantities(("alt_fused_m", "phase_current"))
+
+
+def test_direct_haarn_holds_altitude_and_uses_its_output_as_the_set_point():
+    sc = S.Scenario("d", 4000.0, 10.0, 8.0)
+    r = S.run(sc, direct_ctrl(), P, 3, model_params=P)
+    assert not r.crashed, r.error and not r.fallback_events
+    d = r.ticks[r.ticks.t_s > 1.0]
+    assert d.haarn_active.all() and np.max(np.abs(r.ticks.alt_m - 4000.0)) < 10.0
+    assert (d.pitch_cmd_deg != P.vehicle.fixed_pitch_deg).any()         # the model's pitch, not the PID's
+
+
+def test_support_guard_trips_off_the_training_set_not_on_the_box():
+    """Inside the per-feature box but far from every training point: out_of_support; near a point: used."""
+    pts = np.array([[0.2, 0.2, 0.2, 0.2, 0.2], [0.8, 0.8, 0.8, 0.8, 0.8]])
+    rng = TrainingRange(DIRECT_RANGE.x_min, DIRECT_RANGE.x_max, (1000, 5000), (0, 30), (20, 80), pts, 0.05)
+    def at(u):      # an observation at normalised inputs u, its fused altitude consistent with its pressure
+        f = dict(zip(DIRECT_Q, DIRECT_RANGE.x_min + np.asarray(u) * (DIRECT_RANGE.x_max - DIRECT_RANGE.x_min)))
+        return obs(alt_m=float(atmosphere.pressure_altitude(f["pressure_pa"])), **f)
+    c = direct_ctrl(rng=rng)
+    c.actuation(at([0.5] * 5), 0.05)
+    assert dict(c.guard.events) == {"out_of_support": 1}
+    c = direct_ctrl(rng=rng)
+    c.actuation(at([0.21, 0.2, 0.2, 0.2, 0.19]), 0.05)
+    assert not c.guard.events and c.active_ticks == 1
+
+
+def test_current_limit_never_below_the_need_and_the_conflict_is_counted():
+    """A learned I_limit below what the commanded point needs is raised to the need, and said (an event)."""
+    low = lambda x: direct_standin(x) * np.array([1.0, 1.0, 0.0]) + np.array([0.0, 0.0, 20.0])
+    c = direct_ctrl(model=low)
+    o = obs(**dict(zip(DIRECT_Q, (T_MISSION, 61640.0, 10.0, 40.0, 40.0))))
+    a = c.actuation(o, 0.05)
+    need = c.current_need_a(o, a.omega_sp_rpm, a.pitch_deg)
+    assert need > 20.0 and a.current_limit_a == pytest.approx(min(1.1 * need, 80.0))
+    c.actuation(o, 0.05)
+    assert c.conflicts == {"thermal_thrust_conflict": 1, "thermal_thrust_conflict_ticks": 2}
+    ok = direct_ctrl()                                           # I_limit 70 A: above the need, no event
+    assert ok.actuation(o, 0.05).current_limit_a == 70.0 and not ok.conflicts
+
+
+def test_short_run_whose_last_tick_overshoots_the_duration_does_not_raise():
+    """The last tick starts before the end and runs whole (0.10 -> 0.15 s of a 0.12 s run): the truth buffer
+    holds it (it raised IndexError in _BatchTruth before), for one member and for several."""
+    sc = S.Scenario("short", 4000.0, 10.0, 0.12)
+    r = S.run(sc, PidController(P, 80), P, 1, model_params=P)
+    assert not r.crashed, r.error
+    assert len(r.ticks) == 3 and r.ticks.t_s.iloc[-1] == pytest.approx(0.15)
+    rs = S.run_batch(S.Scenario("short", 4000.0, 10.0, 1.234), [(PidController(P, 80), s) for s in (1, 2)], P,
+                     model_params=P)
+    assert not any(x.crashed for x in rs), [x.error for x in rs]
+    tr = S._BatchTruth(0.12, 0.01, 1)
+    assert tr.index(0.15) < tr.n and tr.index(99.0) == tr.n - 1
+
+
+def test_a_leap_reinitialises_the_fusion_and_does_not_trip_the_guard():
+    sc = S.Scenario("leap", 4500.0, 5.0, 70.0, tether_voltage_v=44.4,
+                    leap={"settle_s": 4.0, "leap_s": 30.0, "burst_s": 2.0})
+    r = S.run(sc, direct_ctrl(), P, 4, model_params=P)
+    assert not r.crashed, r.error
+    assert r.fallback_events == {}, r.fallback_events
+    live = r.ticks[~r.ticks.leap & (r.ticks.t_s > 1.0)]
+    assert live.haarn_active.all()
