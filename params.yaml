@@ -58,6 +58,12 @@ simulation:
       mass_kg: 50.0
       flights: 3
     # Envelope coverage (issue 11): the evaluation flies 50 kg from 0 to 5500 m.
+    flight_0000m:
+      kind: flight
+      description: "hover, climb, heavy-load transport and gusts near sea level (envelope coverage)"
+      site: {name: Lowland-0, alt_m: 0.0, lat_deg: 34.26, lon_deg: 108.94}
+      mass_kg: 50.0
+      flights: 2
     flight_1000m:
       kind: flight
       description: "hover, climb, heavy-load transport and gusts at 1000 m (envelope coverage)"
@@ -79,6 +85,7 @@ campaigns:
   flight_3000m: {kind: flight, raw: data/raw/sim/flight_3000m}
   flight_4000m: {kind: flight, raw: data/raw/sim/flight_4000m}
   flight_4500m: {kind: flight, raw: data/raw/sim/flight_4500m}
+  flight_0000m: {kind: flight, raw: data/raw/sim/flight_0000m}
   flight_1000m: {kind: flight, raw: data/raw/sim/flight_1000m}
   flight_5500m: {kind: flight, raw: data/raw/sim/flight_5500m}
 

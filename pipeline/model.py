@@ -46,6 +46,13 @@ PAPER_INPUT_COLUMNS: tuple[str, ...] = ("alt_fused_m", "amb_temp_c", "pressure_p
 # demand (label: T_req; in flight: the altitude loop's demand), the air state and the motor temperature.
 HAARN_INPUT_COLUMNS: tuple[str, ...] = ("thrust_req_n", "pressure_pa", "amb_temp_c", "rh_pct", "motor_temp_c")
 VARIANTS: dict[str, tuple[str, ...]] = {"haarn": HAARN_INPUT_COLUMNS, "haarn_paper": PAPER_INPUT_COLUMNS}
+# The inputs the guard's support distance is measured on: the ones that set the operating point (demand or
+# telemetry, and the air). Humidity and motor temperature are left to their own checks: the sessions of a
+# campaign each have their own (a validation flight is "far" in them while its air and thrust are well covered),
+# and their effect on the set-point is small; the I_limit they drive is floored at the need in flight.
+SUPPORT_COLUMNS: dict[str, tuple[str, ...]] = {
+    "haarn": ("thrust_req_n", "pressure_pa", "amb_temp_c"),
+    "haarn_paper": ("alt_fused_m", "amb_temp_c", "pressure_pa", "current_a", "omega_rpm")}
 DEFAULT_VARIANT = "haarn"
 INPUT_COLUMNS: tuple[str, ...] = VARIANTS[DEFAULT_VARIANT]     # the deployed (default) model's inputs
 # The physical quantity of each dataset input column, named as the controller's Observation names it. One
@@ -213,22 +220,33 @@ def count_macs(sizes: Sequence[int] = LAYER_SIZES) -> int:
     return int(sum(a * b for a, b in zip(sizes[:-1], sizes[1:])))
 
 
-def fit_support(train_x_n: np.ndarray, val_x_n: np.ndarray, max_points: int = 4000, quantile: float = 0.999,
-                factor: float = 1.5, seed: int = 0) -> dict:
+def support_dims(input_columns: Sequence[str]) -> tuple[int, ...]:
+    """Indices of the support columns among ``input_columns`` (all of them for an unknown variant)."""
+    for cols in VARIANTS.values():
+        if tuple(cols) == tuple(input_columns):
+            name = [k for k, v in VARIANTS.items() if tuple(v) == tuple(input_columns)][0]
+            return tuple(input_columns.index(c) for c in SUPPORT_COLUMNS[name])
+    return tuple(range(len(input_columns)))
+
+
+def fit_support(train_x_n: np.ndarray, val_x_n: np.ndarray, max_points: int = 4000, quantile: float = 0.99,
+                factor: float = 1.5, seed: int = 0, dims: Sequence[int] | None = None) -> dict:
     """The guard's training support: up to ``max_points`` normalised training inputs (seeded subsample) and the
     distance threshold ``factor`` × the ``quantile`` of the validation rows' distances to their nearest support
     point (validation sessions are not in the training split: the distance a new session at familiar
     conditions has)."""
     from scipy.spatial import cKDTree
 
-    x = np.asarray(train_x_n, np.float64)
+    dims = tuple(range(np.shape(train_x_n)[1])) if dims is None else tuple(int(d) for d in dims)
+    x = np.asarray(train_x_n, np.float64)[:, list(dims)]
+    val_x_n = np.asarray(val_x_n, np.float64)[:, list(dims)]
     rng = np.random.default_rng(seed)
     if len(x) > max_points:
         x = x[np.sort(rng.choice(len(x), max_points, replace=False))]
     d, _ = cKDTree(x).query(np.asarray(val_x_n, np.float64), k=1)
     q = float(np.quantile(d, quantile)) if len(d) else 0.0
     return {"points": x.astype(np.float32), "threshold": float(factor * q), "val_quantile": q,
-            "quantile": float(quantile), "factor": float(factor)}
+            "quantile": float(quantile), "factor": float(factor), "dims": np.asarray(dims, np.float32)}
 
 
 def build_haarn(normaliser: Normaliser, seed: int | None = None) -> Haarn:

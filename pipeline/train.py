@@ -40,7 +40,7 @@ from . import atomicio
 from .config import Paths, load_params, repo_root
 from .model import (DEFAULT_VARIANT, INPUT_COLUMNS, LAYER_SIZES, SAFE_CURRENT_COLUMN, TARGET_COLUMNS, VARIANTS,
                     Haarn, Normaliser, build_haarn, count_macs, count_parameters, fit_support,
-                    folded_parameter_count, output_errors, save_haarn)
+                    folded_parameter_count, output_errors, save_haarn, support_dims)
 
 SPLITS = ("train", "val", "test")
 REQUIRED_COLUMNS = (*dict.fromkeys(c for cols in VARIANTS.values() for c in cols), *TARGET_COLUMNS,
@@ -69,7 +69,7 @@ class TrainConfig:
     register_alias: str = MODEL_ALIAS
     variants: tuple = ("haarn", "haarn_paper")   # model.VARIANTS trained (haarn: the default, deployed)
     support_points: int = 4000       # guard support: training inputs kept (seeded subsample)
-    support_quantile: float = 0.999  # ... threshold = factor x this quantile of validation distances
+    support_quantile: float = 0.99   # ... threshold = factor x this quantile of validation distances
     support_factor: float = 1.5
 
     @classmethod
@@ -247,7 +247,8 @@ def train_haarn(train_df: pd.DataFrame, val_df: pd.DataFrame, cfg: TrainConfig,
         model.eval()
         model.support = fit_support(norm.normalise_inputs(train_df[list(input_columns)].to_numpy(np.float64)),
                                     norm.normalise_inputs(val_df[list(input_columns)].to_numpy(np.float64)),
-                                    cfg.support_points, cfg.support_quantile, cfg.support_factor, cfg.seed)
+                                    cfg.support_points, cfg.support_quantile, cfg.support_factor, cfg.seed,
+                                    support_dims(tuple(input_columns)))
         result.seconds = time.perf_counter() - t0
         return result
     finally:

@@ -79,17 +79,20 @@ class TrainingRange:
     omega_range_rpm: tuple[float, float]
     pitch_range_deg: tuple[float, float]
     current_range_a: tuple[float, float]
-    support_points: np.ndarray | None = None    # (K, n_in) min-max-normalised training inputs
+    support_points: np.ndarray | None = None    # (K, len(dims)) min-max-normalised training inputs
     support_threshold: float | None = None      # distance to the nearest support point beyond which: no model
+    support_dims: tuple | None = None           # the inputs the distance is measured on (None: all)
 
     @classmethod
     def from_normaliser(cls, norm, support: dict | None = None) -> "TrainingRange":
-        pts = thr = None
+        pts = thr = dims = None
         if support is not None:
             pts, thr = np.asarray(support["points"], float), float(support["threshold"])
+            if support.get("dims") is not None:
+                dims = tuple(int(d) for d in np.asarray(support["dims"]).ravel())
         return cls(np.asarray(norm.x_min, float), np.asarray(norm.x_max, float),
                    (float(norm.y_min[0]), float(norm.y_max[0])), (float(norm.y_min[1]), float(norm.y_max[1])),
-                   (float(norm.current_min_a), float(norm.current_max_a)), pts, thr)
+                   (float(norm.current_min_a), float(norm.current_max_a)), pts, thr, dims)
 
     @classmethod
     def from_model(cls, model) -> "TrainingRange":
@@ -121,7 +124,10 @@ def _support_tree(rng: TrainingRange):
 
 def support_distance(rng: TrainingRange, x: np.ndarray) -> np.ndarray:
     """Distance of each row of ``x`` (physical inputs) to the nearest training support point (normalised)."""
-    d, _ = _support_tree(rng).query(np.atleast_2d(rng.normalise(x)), k=1)
+    xn = np.atleast_2d(rng.normalise(x))
+    if rng.support_dims is not None:
+        xn = xn[:, list(rng.support_dims)]
+    d, _ = _support_tree(rng).query(xn, k=1)
     return np.asarray(d, float)
 
 
