@@ -155,6 +155,8 @@ DEFAULTS: dict[str, Any] = {
                "baro_spike_pa": 3000.0, "controllers": ["haarn_fp32"]},
     "lookup_altitudes_m": [0, 1000, 2000, 3000, 4000, 5000, 6000],
     "guard": {},
+    # the envelope (pipeline.closedloop.envelope): static figures always; closed loop by bisection if enabled
+    "envelope": {"closed_loop": True, "rounds": 5},
 }
 
 
@@ -341,6 +343,60 @@ def run_all(cfg: dict, calibrated: PlantParams, true_params: PlantParams, models
     for (table, _), r in zip(jobs, outs):
         results[table].append(r)
     return specs, results
+
+
+def envelope(cfg: dict, calibrated: PlantParams, true_params: PlantParams, models: Models, base_seed: int,
+             fusion: dict | None, workers: int, controllers=CONTROLLERS) -> dict:
+    """``evaluate.json.envelope.<controller>.{closed_loop, static}`` (pipeline.closedloop.envelope) and the MTOM
+    gain at 4500 m over the best fixed-pitch baseline."""
+    from .closedloop import envelope as EV
+    from .config import reject_unknown_keys
+
+    ecfg_d = dict(cfg.get("envelope") or {})
+    closed, rounds = bool(ecfg_d.pop("closed_loop", True)), int(ecfg_d.pop("rounds", 5))
+    reject_unknown_keys(ecfg_d, EV.EnvelopeConfig, "params.yaml evaluate.envelope")
+    ecfg = EV.EnvelopeConfig(**ecfg_d)
+    names = [c for c in controllers if c not in HAARN_CONTROLLERS or getattr(models, c) is not None]
+    thr = float(cfg["table3"]["threshold_c"])
+    ilim = float(cfg["static_current_limit_a"])
+    by_policy = {}      # the static figures depend only on the pitch policy: fixed or variable
+    for c in names:
+        pol = c in EV.FIXED_PITCH
+        if pol not in by_policy:
+            by_policy[pol] = EV.static_envelope(c, true_params, ecfg, thr, ilim)
+    static = {c: dict(by_policy[c in EV.FIXED_PITCH]) for c in names}
+    cl = {c: {k: float("nan") for k in EV.KEYS} for c in names}
+    if closed:
+        seeds = [base_seed * 1000 + k for k in range(min(ecfg.seeds, int(cfg["seeds"])))]
+
+        def run_units(units):
+            _SHARED.clear()
+            _SHARED.update(cfg=cfg, calibrated=calibrated, true_params=true_params, models=models, fusion=fusion)
+            if workers > 1 and len(units) > 1:
+                import multiprocessing as mp
+                with mp.get_context("fork").Pool(min(workers, len(units)), initializer=_worker_init) as pool:
+                    return pool.map(_unit, units, chunksize=1)
+            return [_unit(u) for u in units]
+        cl = EV.closed_loop_envelope(names, static, run_units, ecfg, cfg, seeds, rounds)
+    out: dict = {c: {"closed_loop": cl[c], "static": static[c]} for c in names}
+    fixed = [c for c in names if c in EV.FIXED_PITCH]
+    out["_method"] = (f"Closed loop: bisection ({rounds} rounds) with {ecfg.hover_s:.0f} s hovers (30 min with "
+                      f"leaps for the thermal mass), {min(ecfg.seeds, int(cfg['seeds']))} seeds, |mean climb| < "
+                      f"{ecfg.climb_tol_mps} m/s from t = {ecfg.steady_from_s:.0f} s and no protection on every seed; "
+                      "static: the steady-state capability of each pitch policy on the true plant "
+                      "(pipeline/closedloop/envelope.py). ISA air, tether voltage 44.4 V.")
+    if fixed:
+        for mode in ("closed_loop", "static"):
+            vals = {c: out[c][mode]["mtom_kg_at_4500m"] for c in fixed}
+            best = max(vals, key=lambda c: vals[c] if np.isfinite(vals[c]) else -1.0)
+            base = vals[best]
+            gain = {c: out[c][mode]["mtom_kg_at_4500m"] - base for c in names if c not in fixed}
+            og = gain.get("oracle", float("nan"))
+            share = 100.0 * gain.get("haarn_fp32", float("nan")) / og if np.isfinite(og) and og > 0 else float("nan")
+            out.setdefault("_mtom_gain_4500m", {})[mode] = {"best_fixed": best, "gain_kg": gain,
+                                                            "haarn_share_of_oracle_gain_pct": share}
+        out["_mtom_gain_4500m"].update(out["_mtom_gain_4500m"]["closed_loop"])
+    return out
 
 
 def _warm_up(calibrated: PlantParams, true_params: PlantParams) -> None:
@@ -582,6 +638,8 @@ def run_stage(root: Path, params: dict, quick: bool = False, overrides: dict | N
                              params.get("fusion") or {}, workers=int(cfg["workers"]),
                              batched=bool(cfg["batched"]))
     metrics = summarise(specs, results, cfg)
+    metrics["envelope"] = envelope(cfg, calibrated, true_params or PlantParams(), models,
+                                   int(params.get("seed", 0)), params.get("fusion") or {}, int(cfg["workers"]))
     metrics["wall_s"] = time.perf_counter() - t0
     metrics["runs"] = int(sum(len(v) for v in results.values()))
     metrics["seeds"] = int(cfg["seeds"])

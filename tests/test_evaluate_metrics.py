@@ -1,4 +1,6 @@
-"""Metric functions on synthetic series with known answers; the oracle bounds the others' ETE; contract keys."""
+"""Metric functions on synthetic series with known answers; the per-tick static bound bounds every controller's
+ETE with no slack; contract values (not types) of a reduced stage with a real FP32 model and its INT8 integer
+reference in closed loop."""
 import json
 import os
 
@@ -34,25 +36,111 @@ def test_ci_and_settle():
     assert abs(E.settle_time(t, y, 1.0) - 3.0) < 1e-9
 
 
-def test_oracle_ete_at_least_pid_in_steady_hover():
+def _all_controllers():
+    from pipeline.control.autopilot import AutopilotController
+    from pipeline.control.lookup import LookupTableController
+    from tests.test_control_haarn import ctrl, direct_ctrl
     P = PlantParams()
-    sc = S.Scenario("t", 4000.0, 10.0, 35.0, gust_sigma_mps=0.0)
-    ete = {}
-    for c in (PidController(P, 80), OracleController(P, 80)):
-        r = S.run(sc, c, P, 11, model_params=P)
-        ete[c.name] = E.steady_metrics(r.ticks, 25.0)["ete_g_per_w"]   # both settled
-    assert ete["oracle"] >= ete["pid"] * 0.995, ete
+    return [PidController(P, 80), LookupTableController(P, 80), AutopilotController(P, 80), ctrl(), direct_ctrl(),
+            OracleController(P, 80)]
+
+
+@pytest.mark.parametrize("alt_m, temp_c", [(4000.0, 10.0), (0.0, 15.0), (5500.0, -20.8)])
+def test_static_bound_bounds_every_controller_with_no_slack(alt_m, temp_c):
+    """ETE_controller / ETE_bound <= 1 in steady hover for every controller (gusts on), with no slack at all; and
+    the bound is tight: the in-loop oracle and the PID (fixed pitch, near-optimal in hover) come within 1 %."""
+    from pipeline.closedloop.bound import bound_power_w
+
+    P = PlantParams()
+    sc = S.Scenario("t", alt_m, temp_c, 25.0)
+    members = [(c, 11) for c in _all_controllers()]
+    shares = {}
+    for r in S.run_batch(sc, members, P, model_params=P):
+        assert not r.crashed, r.error
+        r.ticks["p_bound_w"] = bound_power_w(r.ticks, P, from_s=12.0)
+        m = E.steady_metrics(r.ticks, 12.0)
+        shares[r.controller + ("_direct" if r.controller == "haarn_fp32" and len(shares) > 3 else "")] = \
+            m["ete_share_of_bound_pct"]
+        d = r.ticks[r.ticks.t_s >= 12.0]
+        assert np.isfinite(d.p_bound_w).all()
+    assert all(v <= 100.0 for v in shares.values()), shares
+    assert shares["oracle"] > 99.0 and shares["pid"] > 98.0, shares
+
+
+def test_bound_candidate_is_the_flown_pitch_when_the_search_has_none():
+    """Per tick, P* <= the static power of the point flown (the flown pitch is always a candidate), exactly."""
+    from pipeline.closedloop.bound import bound_power_w
+    from pipeline.physics import plant
+
+    P = PlantParams()
+    r = S.run(S.Scenario("t", 4000.0, 10.0, 6.0), PidController(P, 80), P, 3, model_params=P)
+    pb = bound_power_w(r.ticks, P, from_s=3.0)
+    d = r.ticks[r.ticks.t_s >= 3.0]
+    T = d.thrust_n.to_numpy() / 6
+    w = plant.solve_omega_for_thrust(T, d.pitch_deg.to_numpy(), d.density_kgm3.to_numpy(), d.air_temp_c.to_numpy(),
+                                     P.rotor, d.climb_air_mps.to_numpy(), n_iter=20)
+    op = plant.steady_state(w, d.pitch_deg.to_numpy(), d.density_kgm3.to_numpy(), d.air_temp_c.to_numpy(),
+                            d.motor_temp_mean_c.to_numpy(), d.bus_voltage_v.to_numpy(), P,
+                            climb_mps=d.climb_air_mps.to_numpy())
+    flown = 6 * op.p_elec_w
+    assert np.all(pb[r.ticks.t_s.to_numpy() >= 3.0] <= flown * (1 + 1e-9))
+    assert np.all(np.isnan(pb[r.ticks.t_s.to_numpy() < 3.0]))
 
 
 ALTS = ["0", "1000", "2000", "3000", "4000", "4500", "5000", "5500"]
 
 
+def tiny_models():
+    """A real (small) `haarn` trained on physics labels of the true plant — (T_req, P, T_env, RH, T_motor) ->
+    best-ETE (ω, δ) — and its INT8 model through the integer reference: two distinct models with one set of
+    inputs, both flown in closed loop. The paper variant is the test stand-in."""
+    import pandas as pd
+    from pipeline.control.haarn import TrainingRange
+    from pipeline.int8_reference import Int8Reference
+    from pipeline.model import HaarnPredictor
+    from pipeline.physics import atmosphere, plant
+    from pipeline.quantize import extract_int8_model, quantize_core
+    from pipeline.train import TrainConfig, train_haarn
+    from tests.test_control_haarn import RANGE, physics_standin
+
+    P = PlantParams()
+    rng = np.random.default_rng(5)
+    n = 1500
+    alt = rng.uniform(-200.0, 5800.0, n)
+    isa = atmosphere.isa(alt)
+    temp = isa.temp_k - 273.15 + rng.uniform(-8.0, 8.0, n)
+    df = pd.DataFrame({"thrust_req_n": rng.uniform(55.0, 115.0, n), "pressure_pa": isa.pressure_pa,
+                       "amb_temp_c": temp, "rh_pct": rng.uniform(20.0, 60.0, n),
+                       "motor_temp_c": rng.uniform(-20.0, 95.0, n)})
+    rho = atmosphere.air_density(df.pressure_pa.to_numpy(), temp, df.rh_pct.to_numpy())
+    op = plant.best_pitch_for_thrust(df.thrust_req_n.to_numpy(), rho, temp, df.motor_temp_c.to_numpy(), 44.4, P,
+                                     pitch_grid_deg=np.arange(0.0, 30.1, 0.5))
+    df["omega_opt_rpm"], df["pitch_opt_deg"] = op.omega_rpm, op.pitch_deg
+    df["current_limit_a"], df["current_safe_a"] = 70.0, 75.0
+    cfg = TrainConfig(seed=3, epochs=25, batch_size=64, early_stopping_patience=25)
+    res = train_haarn(df.iloc[:1200].reset_index(drop=True), df.iloc[1200:].reset_index(drop=True), cfg,
+                      progress=False)
+    fp32 = HaarnPredictor(res.model)
+    qcore = quantize_core(res.model, df[list(fp32.input_columns)].to_numpy(np.float32), "qnnpack")
+    int8 = Int8Reference(extract_int8_model(qcore, res.model))
+    return E.Models(fp32, int8, TrainingRange.from_model(fp32), physics_standin, RANGE)
+
+
+def test_tiny_fp32_and_int8_are_distinct_models_of_the_same_inputs():
+    m = tiny_models()
+    x = np.array([[81.7, 61640.0, -11.0, 40.0, 30.0], [60.0, 101325.0, 15.0, 40.0, 20.0]])
+    y32, y8 = m.haarn_fp32(x), m.haarn_int8(x)
+    assert not np.array_equal(y32, y8)                        # not one stand-in twice
+    assert np.all(np.abs(y32[:, 0] - y8[:, 0]) < 150.0)       # ... but the same model, quantized
+    assert type(m.haarn_int8).__name__ == "Int8Reference"
+
+
 @pytest.fixture(scope="module")
 def quick_stage(tmp_path_factory):
-    """One reduced stage run (stand-in HAARN, true plant as the calibrated one, 2 seeds, 2 worker processes),
-    logging onto a run of a temporary MLflow store; outputs under a tmp root."""
+    """One reduced stage run (a small real `haarn` FP32 + its INT8 integer reference, the paper variant as the
+    stand-in, true plant as the calibrated one, 2 seeds, 2 worker processes), logging onto a run of a temporary
+    MLflow store; outputs under a tmp root."""
     import mlflow
-    from tests.test_control_haarn import RANGE, physics_standin
 
     root = tmp_path_factory.mktemp("stage")
     old = os.environ.get("HAARN_MLFLOW_URI")
@@ -71,10 +159,10 @@ def quick_stage(tmp_path_factory):
             "table1": {"duration_s": 4.0, "steady_from_s": 2.0}, "table2": {"hover_s": 0.5, "step_s": 1.5},
             "table3": {"duration_s": 30.0, "leap": leap},
             "sweep": {"duration_s": 4.0, "steady_from_s": 2.0, "leap": leap},
-            "faults": {"duration_s": 6.0, "start_s": 1.0, "length_s": 4.0}}}   # > gps_timeout_s
+            "faults": {"duration_s": 6.0, "start_s": 1.0, "length_s": 4.0},    # > gps_timeout_s
+            "envelope": {"rounds": 1, "hover_s": 4.0, "steady_from_s": 2.0, "thermal_duration_s": 30.0, "seeds": 1}}}
         P = PlantParams()
-        metrics = E.run_stage(root, params, models=E.Models(physics_standin, physics_standin, RANGE),
-                              calibrated=P, true_params=P, out_root=root)
+        metrics = E.run_stage(root, params, models=tiny_models(), calibrated=P, true_params=P, out_root=root)
         yield root, metrics, run.info.run_id
     finally:
         if old is None:
@@ -88,27 +176,45 @@ def test_stage_json_has_contract_keys(quick_stage):
     m = json.loads((root / "reports" / "metrics" / "evaluate.json").read_text())
     assert m["crashed_runs"] == 0, m.get("crash_errors")
     assert set(m["by_altitude"]) == set(E.CONTROLLERS)
+    def finite(v):     # a value, not a type: NaN (written as null) or inf fails
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
+
     for c in E.CONTROLLERS:
         assert set(ALTS) <= set(m["by_altitude"][c]), (c, sorted(m["by_altitude"][c]))
         for a in ALTS:
-            for f in ("ete_g_per_w", "thrust_loss_pct", "motor_temp_peak_c"):
-                assert isinstance(m["by_altitude"][c][a][f], float), (c, a, f)
-                assert f"{f}_ci95" in m["by_altitude"][c][a]
+            v = m["by_altitude"][c][a]
+            for f in ("ete_g_per_w", "thrust_loss_pct", "motor_temp_peak_c", "ete_share_of_bound_pct"):
+                assert finite(v[f]) and finite(v[f"{f}_ci95"]) and v[f"{f}_ci95"] >= 0, (c, a, f, v.get(f))
+            assert 2.0 < v["ete_g_per_w"] < 20.0 and -50.0 < v["motor_temp_peak_c"] < 150.0, (c, a, v)
+            assert 50.0 < v["ete_share_of_bound_pct"], (c, a, v)
     for t in ("table1", "table2", "table3"):
         assert set(m["scenarios"][t]) == set(E.CONTROLLERS), t
     assert set(m["scenarios"]["table4"]) == {"haarn_fp32", "haarn_int8"}
-    for t, figs in (("table1", ["thrust_loss_pct", "avg_speed_rpm", "avg_current_a", "response_time_ms", "rpi_n"]),
-                    ("table2", ["overshoot_pct", "rise_time_s", "settling_time_s"]),
+    for t, figs in (("table1", ["thrust_loss_pct", "avg_speed_rpm", "avg_current_a", "rpi_n", "ete_share_of_bound_pct"]),
+                    ("table2", ["rise_time_s"]),
                     ("table3", ["motor_temp_peak_c", "time_to_protection_min", "temp_rise_rate_c_per_min"]),
-                    ("table4", ["thrust_loss_pct", "ete_g_per_w", "overshoot_pct", "motor_temp_peak_c"])):
+                    ("table4", ["thrust_loss_pct", "ete_g_per_w", "motor_temp_peak_c", "ete_share_of_bound_pct"])):
         for c, vals in m["scenarios"][t].items():
             for f in figs:
-                assert f in vals and f"{f}_ci95" in vals, (t, c, f)
+                assert finite(vals[f]) and finite(vals[f"{f}_ci95"]), (t, c, f, vals.get(f))
+    # FP32 and INT8 are two models: Table 4 does not compare a model with itself
+    t4 = m["scenarios"]["table4"]
+    assert t4["haarn_fp32"]["ete_g_per_w"] != t4["haarn_int8"]["ete_g_per_w"]
+    assert m["bound_check"]["runs"] > 0 and m["bound_check"]["runs_without_bound"] == 0
+    dg = m["haarn_diagnostics"]
+    assert dg["haarn_fp32"]["static_loop_gain"] == 0.0 and dg["haarn_fp32"]["mode"] == "direct"
+    assert finite(dg["haarn_paper"]["static_loop_gain"]) and dg["haarn_paper"]["mode"] == "feedforward"
     assert set(m["guard_fallbacks"]) == {"gps_outage", "baro_spike", "nan_sensor", "stuck_esc"}
     assert all(isinstance(v, int) and v >= 1 for v in m["guard_fallbacks"].values()), m["guard_fallbacks"]
     assert all(o["crashed"] == 0 for o in m["fault_outcomes"].values())
+    for c in E.CONTROLLERS:
+        for mode in ("closed_loop", "static"):
+            assert set(m["envelope"][c][mode]) == {"ceiling_m_at_50kg", "mtom_kg_at_4000m", "mtom_kg_at_4500m",
+                                                   "thermal_mass_kg_4500m_5c"}, (c, mode)
+        assert all(finite(v) for v in m["envelope"][c]["static"].values()), m["envelope"][c]
+    assert m["envelope"]["oracle"]["static"]["mtom_kg_at_4500m"] > m["envelope"]["pid"]["static"]["mtom_kg_at_4500m"]
     md = (root / "reports" / "evaluation.md").read_text()
-    assert "share of the oracle" in md and "paper" in md
+    assert "share of the bound" in md and "paper" in md and "Loop gain" in md
     for csv in ("table1", "table2", "table3", "table4", "fig6_by_altitude", "fig5ab_step", "fig5c_thermal"):
         assert (root / "reports" / "evaluation" / f"{csv}.csv").is_file(), csv
     for png in ("fig5a_step", "fig5c_thermal", "fig6_by_altitude"):
@@ -128,7 +234,7 @@ def test_mlflow_run_has_tables_figures_and_altitude_metrics(quick_stage):
         for c in E.CONTROLLERS:
             for f in ("ete_g_per_w", "thrust_loss_pct", "motor_temp_peak_c"):
                 assert f"{c}.{f}_{a}m" in metrics, (c, f, a)
-        assert f"haarn_ete_share_of_oracle_pct_{a}m" in metrics
+        assert f"haarn_ete_share_of_oracle_pct_{a}m" in metrics and f"haarn_ete_share_of_bound_pct_{a}m" in metrics
     arts = {f.path for f in client.list_artifacts(run_id, "evaluation")}
     for t in ("table1", "table2", "table3", "table4", "fig6_by_altitude"):
         assert f"evaluation/{t}.json" in arts, arts
@@ -147,8 +253,9 @@ def test_run_all_batched_units_equal_per_run_jobs():
     cfg = E.merge(E.DEFAULTS, {"seeds": 2, "table1": {"duration_s": 1.5, "steady_from_s": 0.5},
                                "table2": {"hover_s": 0.5, "step_s": 0.5},
                                "faults": {"duration_s": 1.5, "start_s": 0.5, "length_s": 0.5}})
-    models = E.Models(physics_standin, rowwise_standin, RANGE)
-    kw = dict(controllers=("pid", "haarn_fp32", "haarn_int8", "oracle"), tables=("table1", "table2", "faults"))
+    models = E.Models(physics_standin, rowwise_standin, RANGE, physics_standin, RANGE)
+    kw = dict(controllers=("pid", "haarn_paper", "haarn_fp32", "haarn_int8", "oracle"),
+              tables=("table1", "table2", "faults"))
     _, ref = E.run_all(cfg, P, P, models, 2, workers=1, batched=False, **kw)
     _, bat = E.run_all(cfg, P, P, models, 2, workers=2, batched=True, **kw)
     assert list(ref) == list(bat)
