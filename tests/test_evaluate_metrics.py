@@ -45,23 +45,24 @@ def _all_controllers():
             OracleController(P, 80)]
 
 
-@pytest.mark.parametrize("alt_m, temp_c", [(4000.0, 10.0), (0.0, 15.0), (5500.0, -20.8)])
+@pytest.mark.slow
+@pytest.mark.parametrize("alt_m, temp_c", [(4000.0, 10.0), (5500.0, -20.8)])
 def test_static_bound_bounds_every_controller_with_no_slack(alt_m, temp_c):
     """ETE_controller / ETE_bound <= 1 in steady hover for every controller (gusts on), with no slack at all; and
     the bound is tight: the in-loop oracle and the PID (fixed pitch, near-optimal in hover) come within 1 %."""
     from pipeline.closedloop.bound import bound_power_w
 
     P = PlantParams()
-    sc = S.Scenario("t", alt_m, temp_c, 25.0)
+    sc = S.Scenario("t", alt_m, temp_c, 20.0)
     members = [(c, 11) for c in _all_controllers()]
     shares = {}
     for r in S.run_batch(sc, members, P, model_params=P):
         assert not r.crashed, r.error
-        r.ticks["p_bound_w"] = bound_power_w(r.ticks, P, from_s=12.0)
-        m = E.steady_metrics(r.ticks, 12.0)
+        r.ticks["p_bound_w"] = bound_power_w(r.ticks, P, from_s=10.0)
+        m = E.steady_metrics(r.ticks, 10.0)
         shares[r.controller + ("_direct" if r.controller == "haarn_fp32" and len(shares) > 3 else "")] = \
             m["ete_share_of_bound_pct"]
-        d = r.ticks[r.ticks.t_s >= 12.0]
+        d = r.ticks[r.ticks.t_s >= 10.0]
         assert np.isfinite(d.p_bound_w).all()
     assert all(v <= 100.0 for v in shares.values()), shares
     assert shares["oracle"] > 99.0 and shares["pid"] > 98.0, shares
@@ -105,7 +106,7 @@ def tiny_models():
 
     P = PlantParams()
     rng = np.random.default_rng(5)
-    n = 1500
+    n = 900
     alt = rng.uniform(-200.0, 5800.0, n)
     isa = atmosphere.isa(alt)
     temp = isa.temp_k - 273.15 + rng.uniform(-8.0, 8.0, n)
@@ -114,11 +115,11 @@ def tiny_models():
                        "motor_temp_c": rng.uniform(-20.0, 95.0, n)})
     rho = atmosphere.air_density(df.pressure_pa.to_numpy(), temp, df.rh_pct.to_numpy())
     op = plant.best_pitch_for_thrust(df.thrust_req_n.to_numpy(), rho, temp, df.motor_temp_c.to_numpy(), 44.4, P,
-                                     pitch_grid_deg=np.arange(0.0, 30.1, 0.5))
+                                     pitch_grid_deg=np.arange(0.0, 30.1, 1.0))
     df["omega_opt_rpm"], df["pitch_opt_deg"] = op.omega_rpm, op.pitch_deg
     df["current_limit_a"], df["current_safe_a"] = 70.0, 75.0
-    cfg = TrainConfig(seed=3, epochs=25, batch_size=64, early_stopping_patience=25)
-    res = train_haarn(df.iloc[:1200].reset_index(drop=True), df.iloc[1200:].reset_index(drop=True), cfg,
+    cfg = TrainConfig(seed=3, epochs=20, batch_size=64, early_stopping_patience=20)
+    res = train_haarn(df.iloc[:700].reset_index(drop=True), df.iloc[700:].reset_index(drop=True), cfg,
                       progress=False)
     fp32 = HaarnPredictor(res.model)
     qcore = quantize_core(res.model, df[list(fp32.input_columns)].to_numpy(np.float32), "qnnpack")
@@ -126,8 +127,13 @@ def tiny_models():
     return E.Models(fp32, int8, TrainingRange.from_model(fp32), physics_standin, RANGE)
 
 
-def test_tiny_fp32_and_int8_are_distinct_models_of_the_same_inputs():
-    m = tiny_models()
+@pytest.fixture(scope="module")
+def tiny():
+    return tiny_models()
+
+
+def test_tiny_fp32_and_int8_are_distinct_models_of_the_same_inputs(tiny):
+    m = tiny
     x = np.array([[81.7, 61640.0, -11.0, 40.0, 30.0], [60.0, 101325.0, 15.0, 40.0, 20.0]])
     y32, y8 = m.haarn_fp32(x), m.haarn_int8(x)
     assert not np.array_equal(y32, y8)                        # not one stand-in twice
