@@ -264,7 +264,7 @@ def save_haarn(model: Haarn, path: str | Path, metadata: dict[str, Any] | None =
     buf = io.BytesIO()
     sup = None
     if model.support is not None:
-        sup = {k: (torch.from_numpy(np.asarray(v, np.float32)) if k == "points" else float(v))
+        sup = {k: (torch.from_numpy(np.asarray(v, np.float32)) if np.ndim(v) else float(v))
                for k, v in model.support.items()}
     torch.save({"format": FORMAT, "state_dict": {k: v.detach().clone() for k, v in model.state_dict().items()},
                 "normaliser": model.normaliser.to_dict(), "metadata": dict(metadata or {}),

@@ -7,9 +7,9 @@ import pytest
 import torch
 from torch import nn
 
-from pipeline.model import (INPUT_COLUMNS, TARGET_COLUMNS, Normaliser, build_haarn, count_macs,
-                            count_parameters, folded_parameter_count, load_haarn, load_haarn_module, output_errors,
-                            save_haarn)
+from pipeline.model import (INPUT_COLUMNS, PAPER_INPUT_COLUMNS, TARGET_COLUMNS, Normaliser, build_haarn,
+                            count_macs, count_parameters, folded_parameter_count, input_quantities, layer_sizes,
+                            load_haarn, load_haarn_module, output_errors, save_haarn)
 from pipeline.train import synthetic_dataset
 
 
@@ -20,7 +20,19 @@ def splits():
 
 @pytest.fixture(scope="module")
 def norm(splits):
-    return Normaliser.fit(splits["train"], 10.0, 80.0)
+    """The paper's 7-input variant (the topology tests are the paper's Figure 3)."""
+    return Normaliser.fit(splits["train"], 10.0, 80.0, PAPER_INPUT_COLUMNS)
+
+
+def test_default_variant_has_non_looping_inputs_and_the_paper_hidden_layers(splits):
+    """`haarn` (the default): thrust demand, air, motor temperature — no measured current or speed."""
+    assert INPUT_COLUMNS == ("thrust_req_n", "pressure_pa", "amb_temp_c", "rh_pct", "motor_temp_c")
+    assert not {"current_a", "omega_rpm"} & set(INPUT_COLUMNS)
+    model = build_haarn(Normaliser.fit(splits["train"], 10.0, 80.0), seed=0)
+    linears = [m for m in model.core.modules() if isinstance(m, nn.Linear)]
+    assert [(l.in_features, l.out_features) for l in linears] == [(5, 128), (128, 64), (64, 32), (32, 3)]
+    assert layer_sizes() == (5, 128, 64, 32, 3) and model.input_quantities[0] == "thrust_demand_n"
+    assert input_quantities(PAPER_INPUT_COLUMNS)[4] == "esc_input_current_a"
 
 
 def test_topology_matches_paper(norm):
@@ -34,9 +46,9 @@ def test_topology_matches_paper(norm):
     assert sum(isinstance(m, nn.BatchNorm1d) for m in core.modules()) == 2
     assert sum(isinstance(m, nn.Dropout) for m in core.modules()) == 1
     # 7*128+128 + 128*64+64 + 64*32+32 + 32*3+3 = 11,459 weights+biases, + 2*(128+32) BN gamma/beta.
-    assert folded_parameter_count() == 11_459
+    assert folded_parameter_count(layer_sizes(PAPER_INPUT_COLUMNS)) == 11_459
     assert count_parameters(model) == 11_459 + 320
-    assert count_macs() == 11_232
+    assert count_macs(layer_sizes(PAPER_INPUT_COLUMNS)) == 11_232
 
 
 def test_bn_and_dropout_positions_in_forward(norm):
@@ -72,20 +84,20 @@ def test_linear_outputs_denormalised_with_training_range(norm):
 
 def test_normaliser_is_fitted_on_training_split_only(splits, norm):
     train, test = splits["train"], splits["test"]
-    assert norm.x_min == tuple(train[list(INPUT_COLUMNS)].min())
-    assert norm.x_max == tuple(train[list(INPUT_COLUMNS)].max())
-    xn = norm.normalise_inputs(train[list(INPUT_COLUMNS)].to_numpy())
+    assert norm.x_min == tuple(train[list(PAPER_INPUT_COLUMNS)].min())
+    assert norm.x_max == tuple(train[list(PAPER_INPUT_COLUMNS)].max())
+    xn = norm.normalise_inputs(train[list(PAPER_INPUT_COLUMNS)].to_numpy())
     assert xn.min() == pytest.approx(0.0, abs=1e-6) and xn.max() == pytest.approx(1.0, abs=1e-6)
     # the test split is not part of the fit: its own extremes generally fall outside [0, 1]
-    assert norm.x_min != tuple(pd.concat([train, test])[list(INPUT_COLUMNS)].min()) or \
-        norm.x_max != tuple(pd.concat([train, test])[list(INPUT_COLUMNS)].max())
+    assert norm.x_min != tuple(pd.concat([train, test])[list(PAPER_INPUT_COLUMNS)].min()) or \
+        norm.x_max != tuple(pd.concat([train, test])[list(PAPER_INPUT_COLUMNS)].max())
 
 
 def test_constant_feature_does_not_divide_by_zero(splits):
     df = splits["train"].copy()
     df["rh_pct"] = 50.0
-    norm = Normaliser.fit(df, 10.0, 80.0)
-    assert np.all(np.isfinite(norm.normalise_inputs(df[list(INPUT_COLUMNS)].to_numpy())))
+    norm = Normaliser.fit(df, 10.0, 80.0, PAPER_INPUT_COLUMNS)
+    assert np.all(np.isfinite(norm.normalise_inputs(df[list(PAPER_INPUT_COLUMNS)].to_numpy())))
 
 
 def test_bad_current_band_is_refused(splits):
@@ -97,7 +109,7 @@ def test_save_load_roundtrip(tmp_path, splits, norm):
     model = build_haarn(norm, seed=2).eval()
     path = save_haarn(model, tmp_path / "haarn_fp32.pt", {"note": "test"})
     predictor = load_haarn(path)
-    x = splits["test"][list(INPUT_COLUMNS)].to_numpy()
+    x = splits["test"][list(PAPER_INPUT_COLUMNS)].to_numpy()
     with torch.no_grad():
         expected = model(torch.tensor(x, dtype=torch.float32)).numpy()
     got = predictor(x)
@@ -108,6 +120,19 @@ def test_save_load_roundtrip(tmp_path, splits, norm):
     assert meta == {"note": "test"} and module.normaliser == norm
     with pytest.raises(ValueError, match=r"\(N, 7\)"):
         predictor(np.zeros((2, 6)))
+    assert predictor.input_quantities == input_quantities(PAPER_INPUT_COLUMNS)
+
+
+def test_a_file_declaring_other_input_quantities_is_refused(tmp_path, norm):
+    """The saved vocabulary must match the code's: a file saying its current input is the phase current fails."""
+    model = build_haarn(norm, seed=2).eval()
+    path = save_haarn(model, tmp_path / "m.pt")
+    blob = torch.load(path, weights_only=True)
+    blob["input_quantities"] = [q.replace("esc_input_current_a", "motor_phase_current_a")
+                                for q in blob["input_quantities"]]
+    torch.save(blob, path)
+    with pytest.raises(ValueError, match="one vocabulary"):
+        load_haarn(path)
 
 
 def test_load_errors_name_the_file(tmp_path):

@@ -111,7 +111,14 @@ def test_stage_outputs_and_mlflow_run(tmp_path, small):
     assert saved == json.loads(json.dumps(metrics))
     for key in ("omega_rmse_rpm", "pitch_rmse_deg", "current_limit_rmse_a", "thermal_violation_rate"):
         assert np.isfinite(saved["test"][key])
-    assert saved["params"] == 11_779 and saved["macs"] == 11_232 and saved["epochs_run"] == 3
+    # the default `haarn`: 5-128-64-32-3 (5·128+128 + 128·64+64 + 64·32+32 + 32·3+3 = 11,203 + 320 BN γ/β)
+    assert saved["params"] == 11_523 and saved["macs"] == 10_976 and saved["epochs_run"] == 3
+    # both variants trained, each with its support set; the paper's is a 7-input model file of its own
+    assert set(saved["variants"]) == {"haarn", "haarn_paper"}
+    assert saved["variants"]["haarn_paper"]["architecture"] == "7-128-64-32-3"
+    assert all(v["support_threshold"] > 0 and np.isfinite(v["test"]["omega_rmse_rpm"]) for v in saved["variants"].values())
+    paper = load_haarn(root / "models/haarn_paper_fp32.pt")
+    assert paper.input_quantities[4] == "esc_input_current_a" and paper.support["points"].shape[1] == 5
     assert (root / "reports/figures/train/loss.png").stat().st_size > 0
     predictor = load_haarn(root / "models/haarn_fp32.pt")
     assert predictor(small["test"][list(INPUT_COLUMNS)].to_numpy()[:4]).shape == (4, 3)
@@ -119,7 +126,7 @@ def test_stage_outputs_and_mlflow_run(tmp_path, small):
     # MLflow: params, per-epoch metrics, dataset inputs, tags, test metrics, registered model with alias
     client = MlflowClient()
     run = client.get_run(run_info["run_id"])
-    assert run.data.params["train.lambda_heat"] == "10.0" and run.data.params["architecture"] == "7-128-64-32-3"
+    assert run.data.params["train.lambda_heat"] == "10.0" and run.data.params["architecture"] == "5-128-64-32-3"
     assert len(client.get_metric_history(run.info.run_id, "val_loss")) == 3
     assert run.data.metrics["test.omega_rmse_rpm"] == pytest.approx(saved["test"]["omega_rmse_rpm"])
     assert "git_commit" in run.data.tags and "dataset.digest" in run.data.tags
