@@ -157,9 +157,9 @@ train:                         # HAARN training (pipeline/train.py): hybrid loss
   lambda_heat: 10.0            # lambda_H; L_Heat in normalised current units (I - I_min)/(I_max - I_min)
   learning_rate: 0.001         # Adam
   weight_decay: 0.0
-  batch_size: 256
-  epochs: 60                   # upper bound; early stopping on the validation loss
-  early_stopping_patience: 8
+  batch_size: 512              # two variants are trained (haarn, haarn_paper): kept cheap for the default repro
+  epochs: 30                   # upper bound; early stopping on the validation loss
+  early_stopping_patience: 6
   early_stopping_min_delta: 1.0e-6
   num_threads: 1               # fixed for bit-reproducible weights on CPU
   current_limit_min_a: 10.0    # I_min of the I_limit sigmoid band
