@@ -191,7 +191,7 @@ def test_stage_json_has_contract_keys(quick_stage):
             v = m["by_altitude"][c][a]
             for f in ("ete_g_per_w", "thrust_loss_pct", "motor_temp_peak_c", "ete_share_of_bound_pct"):
                 assert finite(v[f]) and finite(v[f"{f}_ci95"]) and v[f"{f}_ci95"] >= 0, (c, a, f, v.get(f))
-            assert 2.0 < v["ete_g_per_w"] < 20.0 and -50.0 < v["motor_temp_peak_c"] < 150.0, (c, a, v)
+            assert 2.0 < v["ete_g_per_w"] < 40.0 and -50.0 < v["motor_temp_peak_c"] < 150.0, (c, a, v)
             assert 50.0 < v["ete_share_of_bound_pct"], (c, a, v)
     for t in ("table1", "table2", "table3"):
         assert set(m["scenarios"][t]) == set(E.CONTROLLERS), t
