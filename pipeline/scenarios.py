@@ -27,7 +27,7 @@ so this costs little accuracy and ~30x less time (documented in the report).
 One harness: :func:`run_batch` runs several (controller, seed) pairs of one scenario together, each with its own
 RNG stream and its own sensors/EKF/loops, while their plants advance in one batched ``plant.step`` per 10 ms
 (vehicles on a leading axis); :func:`run` is a batch of one. A member's result does not depend on the batch it
-is in (tests/test_control_haarn.py). After a leap the fusion is re-initialised (EKF restarted, GPS age reset). Cost (2-core machine, 30
+is in (tests/test_control_haarn.py). After a leap the fusion's GPS age is reset (no fusion_degraded trip). Cost (2-core machine, 30
 vehicles): the step kernel's BEMT, ~36 µs per vehicle-step (6 identical rotors at ~6 µs), is ~45 % of the
 evaluation's CPU; the oracle's exhaustive pitch search (~3.5 ms per memo miss) ~25 %; the per-vehicle Python
 of a 20 Hz tick (sensors, EKF, controller, ~50 µs) most of the rest.
@@ -456,10 +456,9 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
                 st_r, out_r, surf_r = rows_state[r]
                 m.rows.append(_leap_row(st_r, out_r, t_req_rotor * n, surf_r, m.surf_meas, m.act, m.duty, m.env,
                                         sc.temp_c))
-                # After a leap the flight computer re-initialises its fusion (the EKF restarts and re-fits the
-                # baro bias on the next fix): a leap is not a GPS outage and must not trip the guard.
-                m.ekf = AltitudeEKF(m.ekf.params)
-                m.bias_set = False
+                # After a leap the fusion's GPS age restarts (a leap is not a GPS outage and must not trip the
+                # guard); the EKF keeps its state — the altitude did not change during the leap, and restarting
+                # it (bias re-fit) kicks every altitude loop.
                 m.last_gps_t = state.time_s
         t = state.time_s
         while t < w1 - 1e-9 and act_idx:

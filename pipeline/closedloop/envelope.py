@@ -33,8 +33,8 @@ KEYS = ("ceiling_m_at_50kg", "mtom_kg_at_4000m", "mtom_kg_at_4500m", "thermal_ma
 
 @dataclass(frozen=True)
 class EnvelopeConfig:
-    hover_s: float = 30.0            # closed-loop hover per test point ...
-    steady_from_s: float = 15.0      # ... climb rate averaged from here
+    hover_s: float = 45.0            # closed-loop hover per test point (from the neutral trim) ...
+    steady_from_s: float = 25.0      # ... climb rate averaged from here (the altitude transient has settled)
     climb_tol_mps: float = 0.05
     mass_tol_kg: float = 0.5
     alt_tol_m: float = 100.0
@@ -133,7 +133,7 @@ def closed_loop_envelope(controllers, static: dict, run_units, ecfg: EnvelopeCon
                          seeds: list[int], rounds: int = 5) -> dict:
     """Bisection of the four figures for every controller at once: each round is one batch of work units
     (scenario, [(controller, seed)...]) given to ``run_units`` (the stage's worker pool), one per
-    (controller, figure). Brackets: masses [static − 16 kg, static + 1 kg], ceiling [2000 m, static + 200 m]."""
+    (controller, figure). Brackets: masses [static − 24 kg, static + 1 kg], ceiling [2000 m, static + 200 m]."""
     from ..scenarios import Scenario
 
     t3 = stage_cfg["table3"]
@@ -163,7 +163,7 @@ def closed_loop_envelope(controllers, static: dict, run_units, ecfg: EnvelopeCon
             elif k == "ceiling_m_at_50kg":
                 br[(c, k)] = [2000.0, min(s0 + 200.0, 10500.0)]
             else:
-                br[(c, k)] = [max(s0 - 16.0, 20.0), s0 + 1.0]
+                br[(c, k)] = [max(s0 - 24.0, 20.0), s0 + 1.0]
     passed = {ck: None for ck in br}
     for _ in range(rounds):
         todo = [(ck, 0.5 * (lo + hi)) for ck, (lo, hi) in br.items() if np.isfinite(lo)]
