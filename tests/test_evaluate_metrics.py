@@ -109,7 +109,7 @@ def tiny_models():
     n = 900
     alt = rng.uniform(-200.0, 5800.0, n)
     isa = atmosphere.isa(alt)
-    temp = isa.temp_k - 273.15 + rng.uniform(-8.0, 8.0, n)
+    temp = isa.temp_k - 273.15 + rng.uniform(-8.0, 25.0, n)      # covers Table 1's 10 °C at 4000 m (ISA + 21)
     df = pd.DataFrame({"thrust_req_n": rng.uniform(55.0, 115.0, n), "pressure_pa": isa.pressure_pa,
                        "amb_temp_c": temp, "rh_pct": rng.uniform(20.0, 60.0, n),
                        "motor_temp_c": rng.uniform(-20.0, 95.0, n)})
