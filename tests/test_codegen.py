@@ -101,7 +101,7 @@ def test_emission_is_deterministic_and_exact(built):
 
 def test_object_sizes_and_bench(built):
     sizes = codegen.object_sizes(built["c_dir"], built["build"])
-    assert sizes["rodata"] >= 11_232 and sizes["text"] > 0 and sizes["stack_bytes"] > 0
+    assert sizes["rodata"] >= 10_976 and sizes["text"] > 0 and sizes["stack_bytes"] > 0
     x = built["splits"]["test"][list(INPUT_COLUMNS)].to_numpy(np.float32)[:16]
     lat = codegen.bench_harness(built["exe"], x, built["build"], repeats=3)
     assert lat["batch_1_ns"] > 0 and lat["batch_1024_ns"] > 0

@@ -86,8 +86,9 @@ def test_metrics_contract_and_int8_close_to_fp32(stage):
     for group in ("fp32", "int8"):
         assert set(saved[group]) >= {"omega_rmse_rpm", "pitch_rmse_deg", "current_limit_rmse_a",
                                      "thermal_violation_rate"}
-    assert saved["weight_bytes_int8"] == 11_232 and saved["macs"] == 11_232
-    assert saved["params"] == 11_779 and saved["params_folded"] == 11_459
+    # the default `haarn` is 5-128-64-32-3 (issue 11): 5·128 + 128·64 + 64·32 + 32·3 = 10,976 weights
+    assert saved["weight_bytes_int8"] == 10_976 and saved["macs"] == 10_976
+    assert saved["params"] == 11_523 and saved["params_folded"] == 11_203
     assert saved["flash_bytes"] > saved["weight_bytes_int8"] and 0 < saved["ram_bytes"] < 4096
     # INT8 costs at most ~two output codes of RMSE over FP32 (one code = output_lsb)
     lsb = saved["output_lsb"]
@@ -95,7 +96,7 @@ def test_metrics_contract_and_int8_close_to_fp32(stage):
     assert saved["int8"]["pitch_rmse_deg"] <= saved["fp32"]["pitch_rmse_deg"] + 2 * lsb["pitch_deg"]
     assert saved["int8"]["current_limit_rmse_a"] <= saved["fp32"]["current_limit_rmse_a"] + 2.0
     report = (root / "reports/quantization.md").read_text()
-    assert "1.2 MB" in report and "11,459" in report and "cannot be this network" in report
+    assert "1.2 MB" in report and "11,203" in report and "cannot be this network" in report
 
 
 def test_integer_reference_against_torch_quantized(stage):
