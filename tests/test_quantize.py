@@ -124,7 +124,7 @@ def test_int8_reference_outputs(stage):
     assert y.shape == (len(x), 3) and y.dtype == np.float64
     assert np.all((y[:, 2] >= 10.0) & (y[:, 2] <= 80.0))
     np.testing.assert_array_equal(ref(x[:1]), y[:1])                  # row-independent
-    extreme = np.array([[np.nan, 1e9, -1e9, np.inf, -np.inf, 0.0, 1e30]])
+    extreme = np.array([[np.nan, 1e9, -1e9, np.inf, -np.inf, 0.0, 1e30][:len(INPUT_COLUMNS)]])
     assert np.all(np.isfinite(ref(extreme)))                          # saturates, never overflows
     with pytest.raises(FileNotFoundError, match="haarn_int8.npz"):
         load_int8_reference(root / "missing")
