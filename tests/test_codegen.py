@@ -53,7 +53,8 @@ def _edge_inputs(x: np.ndarray) -> np.ndarray:
     lo, hi = x.min(0), x.max(0)
     span = hi - lo
     edge = np.stack([lo, hi, lo - span, hi + span, lo - 10 * span, (lo + hi) / 2])
-    special = np.array([[np.nan] * 7, [np.inf] * 7, [-np.inf] * 7, [0.0] * 7, [1e30] * 7, [-1e30] * 7])
+    k = x.shape[1]
+    special = np.array([[np.nan] * k, [np.inf] * k, [-np.inf] * k, [0.0] * k, [1e30] * k, [-1e30] * k])
     return np.concatenate([edge, special]).astype(np.float32)
 
 
