@@ -39,6 +39,7 @@ stages:
     params: [seed, train, tracking]
     outs:
       - models/haarn_fp32.pt
+      - models/haarn_paper_fp32.pt
       - models/haarn_run.json: {cache: false}
       - reports/metrics/train.json: {cache: false}
     plots:
@@ -116,9 +117,10 @@ stages:
 
   evaluate:
     cmd: python -m pipeline.evaluate
-    deps: [pipeline/control, pipeline/evaluate.py, pipeline/eval_report.py, pipeline/scenarios.py, pipeline/physics,
-           pipeline/sim, pipeline/fusion.py, pipeline/tracking.py, pipeline/plotting.py,
-           models/haarn_fp32.pt, models/haarn_int8, models/plant_calibrated.json]
+    deps: [pipeline/control, pipeline/closedloop, pipeline/evaluate.py, pipeline/eval_report.py, pipeline/scenarios.py,
+           pipeline/physics, pipeline/sim, pipeline/fusion.py, pipeline/model.py, pipeline/int8_reference.py,
+           pipeline/tracking.py, pipeline/plotting.py,
+           models/haarn_fp32.pt, models/haarn_paper_fp32.pt, models/haarn_int8, models/plant_calibrated.json]
     params: [evaluate, seed, fusion]
     outs:
       - reports/evaluation.md: {cache: false}

@@ -16,8 +16,8 @@ simulation:
     chamber_env:
       kind: chamber
       protocol: sweep
-      description: "static (pitch x thrust) points at -10..20 C x 100..50 kPa, 3 repeats, speed steps"
-      temps_c: [-10, 0, 10, 20]
+      description: "static (pitch x thrust) points at -25..20 C x 100..50 kPa, 3 repeats, speed steps"
+      temps_c: [-25, -10, 0, 10, 20]        # down to -25 C: the 5500 m ISA air (-20.8 C) is inside the data
       pressures_kpa: [100, 90, 80, 70, 60, 50]
       thrust_n: [30, 50, 70, 90, 110, 130]   # up to the max-load regime (infeasible points are skipped)
       pitch_deg: [6, 9, 12, 15, 18]
@@ -28,7 +28,7 @@ simulation:
       kind: chamber
       protocol: thermal
       description: "thermal transients: heat at ~65 A motor current, then cool, at five densities"
-      conditions: [[20, 100], [10, 80], [0, 70], [-10, 60], [5, 50]]
+      conditions: [[20, 100], [10, 80], [0, 70], [-10, 60], [5, 50], [-25, 50]]
       heat_s: 360
       cool_s: 150
       repeats: 3
@@ -75,6 +75,25 @@ simulation:
         ambient: {drop_frac: 0.5}
         motor_temp: {steps_ms: [[100, 4.0]], stamp_noise_ms: 0.1}
         pitch: {stamp_noise_ms: 2.0}
+    # Envelope coverage (issue 11): the evaluation flies 50 kg from 0 to 5500 m.
+    flight_0000m:
+      kind: flight
+      description: "hover, climb, heavy-load transport and gusts near sea level (envelope coverage)"
+      site: {name: Lowland-0, alt_m: 0.0, lat_deg: 34.26, lon_deg: 108.94}
+      mass_kg: 50.0
+      flights: 2
+    flight_1000m:
+      kind: flight
+      description: "hover, climb, heavy-load transport and gusts at 1000 m (envelope coverage)"
+      site: {name: Qinling-1000, alt_m: 1000.0, lat_deg: 33.90, lon_deg: 108.40}
+      mass_kg: 50.0
+      flights: 2
+    flight_5500m:
+      kind: flight
+      description: "hover, climb, heavy-load transport and gusts at 5500 m (envelope coverage)"
+      site: {name: Qinling-5500, alt_m: 5500.0, lat_deg: 34.02, lon_deg: 107.74}
+      mass_kg: 50.0
+      flights: 2
 
 # Every campaign the pipeline ingests, keyed by id. `haarn campaign add` appends real ones here.
 campaigns:
@@ -85,6 +104,9 @@ campaigns:
   flight_4000m: {kind: flight, raw: data/raw/sim/flight_4000m}
   flight_4500m: {kind: flight, raw: data/raw/sim/flight_4500m}
   flight_clockfault: {kind: flight, raw: data/raw/sim/flight_clockfault}
+  flight_0000m: {kind: flight, raw: data/raw/sim/flight_0000m}
+  flight_1000m: {kind: flight, raw: data/raw/sim/flight_1000m}
+  flight_5500m: {kind: flight, raw: data/raw/sim/flight_5500m}
 
 # Clock alignment and 20 Hz resampling (pipeline/align.py, pipeline/resample.py).
 align:
@@ -157,9 +179,9 @@ train:                         # HAARN training (pipeline/train.py): hybrid loss
   lambda_heat: 10.0            # lambda_H; L_Heat in normalised current units (I - I_min)/(I_max - I_min)
   learning_rate: 0.001         # Adam
   weight_decay: 0.0
-  batch_size: 256
-  epochs: 60                   # upper bound; early stopping on the validation loss
-  early_stopping_patience: 8
+  batch_size: 512              # two variants are trained (haarn, haarn_paper): kept cheap for the default repro
+  epochs: 30                   # upper bound; early stopping on the validation loss
+  early_stopping_patience: 6
   early_stopping_min_delta: 1.0e-6
   num_threads: 1               # fixed for bit-reproducible weights on CPU
   current_limit_min_a: 10.0    # I_min of the I_limit sigmoid band
@@ -175,6 +197,13 @@ evaluate:                 # closed-loop scenarios (pipeline/evaluate.py DEFAULTS
   dt_plant_s: 0.01
   workers: 2
   batched: true          # each scenario's controllers x seeds as one batch of vehicles (bit-identical)
+  # The 50 ms inference deadline is the flight controller's (make mcu measures 0.11-0.37 ms per inference on a
+  # Cortex-M7); host Python time on a loaded machine is not that latency and made the results depend on load.
+  # The deadline path is tested with an injected clock (tests/test_control_haarn.py).
+  guard: {deadline_ms: .inf}
+  # Static envelope always; the closed-loop bisection (closed_loop: true) costs ~15 min and is too noisy at
+  # 5 seeds to separate the controllers (see reports/evaluation.md).
+  envelope: {closed_loop: false}
   table3: {duration_s: 1800.0}
   sweep: {duration_s: 600.0}
 

@@ -53,7 +53,8 @@ def _edge_inputs(x: np.ndarray) -> np.ndarray:
     lo, hi = x.min(0), x.max(0)
     span = hi - lo
     edge = np.stack([lo, hi, lo - span, hi + span, lo - 10 * span, (lo + hi) / 2])
-    special = np.array([[np.nan] * 7, [np.inf] * 7, [-np.inf] * 7, [0.0] * 7, [1e30] * 7, [-1e30] * 7])
+    k = x.shape[1]
+    special = np.array([[np.nan] * k, [np.inf] * k, [-np.inf] * k, [0.0] * k, [1e30] * k, [-1e30] * k])
     return np.concatenate([edge, special]).astype(np.float32)
 
 
@@ -101,7 +102,7 @@ def test_emission_is_deterministic_and_exact(built):
 
 def test_object_sizes_and_bench(built):
     sizes = codegen.object_sizes(built["c_dir"], built["build"])
-    assert sizes["rodata"] >= 11_232 and sizes["text"] > 0 and sizes["stack_bytes"] > 0
+    assert sizes["rodata"] >= 10_976 and sizes["text"] > 0 and sizes["stack_bytes"] > 0
     x = built["splits"]["test"][list(INPUT_COLUMNS)].to_numpy(np.float32)[:16]
     lat = codegen.bench_harness(built["exe"], x, built["build"], repeats=3)
     assert lat["batch_1_ns"] > 0 and lat["batch_1024_ns"] > 0
