@@ -51,16 +51,94 @@ def test_values_match_payloads(tmp_path):
     assert "no channel matches topic '/sensors/gps'" in fr.missing_streams["gps"]
 
 
-def test_truncated_file_is_salvaged_up_to_last_whole_chunk(campaign, tmp_path):
-    data = (campaign / "flight_00.mcap").read_bytes()
-    full = scan_mcap(campaign / "flight_00.mcap").n_messages
+def _chunks(data: bytes):
+    """Independent of the reader under test: (start, length, compressed-data offset, size, messages) per
+    chunk, from the official ``mcap`` library's summary (offsets) and its own chunk decoding (counts)."""
+    import io
+
+    from mcap.reader import make_reader
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    index = sorted(make_reader(io.BytesIO(data)).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    chunks = [r for r in StreamReader(io.BytesIO(data), emit_chunks=True).records if isinstance(r, Chunk)]
+    assert len(index) == len(chunks) > 3
+    out = []
+    for ci, ch in zip(index, chunks):
+        n = sum(isinstance(r, Message) for r in breakup_chunk(ch))
+        data_at = ci.chunk_start_offset + 9 + 28 + 4 + len(ci.compression) + 8
+        out.append((ci.chunk_start_offset, ci.chunk_length, data_at, ci.compressed_size, n))
+    return out
+
+
+@pytest.fixture(scope="module")
+def many_chunks(tmp_path_factory):
+    data = mcap_bytes(flight_messages(10.0, 4, 389), chunk_size=16384)
+    return data, _chunks(data)
+
+
+@pytest.mark.parametrize("frac", [0.31, 0.5, 0.7, 0.93])
+def test_truncated_file_is_salvaged_exactly_up_to_last_whole_chunk(campaign, many_chunks, tmp_path, frac):
+    data, chunks = many_chunks
+    full = sum(c[4] for c in chunks)
+    cut_at = int(len(data) * frac)
+    expected = sum(n for start, length, _d, _s, n in chunks if start + length <= cut_at)
+    assert 0 < expected < full
     cut = tmp_path / "flight_cut.mcap"
-    cut.write_bytes(data[: int(len(data) * 0.7)])
+    cut.write_bytes(data[:cut_at])
     fr = read_mcap(cut, load_manifest(campaign))
     assert fr.salvaged is not None and "cut short" in fr.salvaged["reason"]
-    got = fr.salvaged["messages_recovered"]
-    assert 0.3 * full < got < full
-    assert sum(len(s.frame) for s in fr.streams.values()) == got
+    assert fr.salvaged["messages_recovered"] == expected
+    assert fr.salvaged["corrupt_chunks"] == 0
+    # it stops at the record the cut falls in: after the last whole chunk (its message-index records
+    # follow it), at the latest at the first chunk that is not whole
+    first_partial = next(start for start, length, _d, _s, _n in chunks if start + length > cut_at)
+    last_whole_end = max([start + length for start, length, _d, _s, _n in chunks if start + length <= cut_at])
+    assert last_whole_end <= fr.salvaged["stopped_at_byte"] <= min(first_partial, cut_at)
+    assert sum(s.rows_in for s in fr.streams.values()) == expected
+    assert sum(len(s.frame) for s in fr.streams.values()) == expected
+
+
+def test_whole_file_reads_every_message_the_library_counts(campaign, many_chunks, tmp_path):
+    data, chunks = many_chunks
+    f = tmp_path / "flight_00.mcap"
+    f.write_bytes(data)
+    fr = read_mcap(f, load_manifest(campaign))
+    assert fr.salvaged is None
+    assert sum(s.rows_in for s in fr.streams.values()) == sum(c[4] for c in chunks)
+
+
+@pytest.mark.parametrize("k", [0, 2, -2])
+def test_corrupt_chunk_is_skipped_counted_and_the_rest_kept(campaign, many_chunks, tmp_path, k):
+    data, chunks = many_chunks
+    start, length, data_at, size, n_bad = chunks[k]
+    bad = bytearray(data)
+    bad[data_at:data_at + size] = b"\xff" * size     # framing intact, content not decompressible
+    f = tmp_path / "flight_00.mcap"
+    f.write_bytes(bytes(bad))
+    fr = read_mcap(f, load_manifest(campaign))
+    full = sum(c[4] for c in chunks)
+    assert fr.salvaged == {"reason": "1 corrupt chunk(s) skipped", "messages_recovered": full - n_bad,
+                           "corrupt_chunks": 1}
+    assert sum(len(s.frame) for s in fr.streams.values()) == full - n_bad
+    # the messages lost are exactly those of the corrupt chunk: the times around it survive
+    esc = fr.streams["esc"].frame
+    assert esc["t_ns"].is_monotonic_increasing
+
+
+def test_two_corrupt_chunks_and_a_cut(campaign, many_chunks, tmp_path):
+    data, chunks = many_chunks
+    bad = bytearray(data)
+    for k in (1, 3):
+        _s, _l, data_at, size, _n = chunks[k]
+        bad[data_at:data_at + size] = b"\x00" * size
+    cut_at = chunks[-2][0] + chunks[-2][1] // 2
+    f = tmp_path / "flight_00.mcap"
+    f.write_bytes(bytes(bad[:cut_at]))
+    fr = read_mcap(f, load_manifest(campaign))
+    expected = sum(c[4] for i, c in enumerate(chunks[:-2]) if i not in (1, 3))
+    assert "cut short" in fr.salvaged["reason"]
+    assert fr.salvaged["corrupt_chunks"] == 2 and fr.salvaged["messages_recovered"] == expected
 
 
 def test_not_an_mcap_raises_reader_error(campaign, tmp_path):

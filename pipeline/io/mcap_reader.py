@@ -105,6 +105,8 @@ def _scan_records(buf, start: int, end: int, scan: McapScan, wanted: set[int] | 
         body = pos + 9
         nxt = body + ln
         if nxt > end:
+            if top_level and scan.complete:   # cut inside the summary: every data record was read
+                return pos
             if top_level:
                 scan.stop_reason = f"record at byte {pos} (opcode {op}) is cut short: needs {ln} bytes, " \
                                    f"{end - body} left"
@@ -115,9 +117,10 @@ def _scan_records(buf, start: int, end: int, scan: McapScan, wanted: set[int] | 
         if op == OP_MESSAGE:
             cid, _seq, lt, pt = msg_unpack(buf, body)
             if wanted is None or cid in wanted:
-                lt_of[cid].append(lt)
-                pt_of[cid].append(pt)
-                pl_of[cid].append(buf[body + 22:nxt])
+                # setdefault: a channel whose record was in a lost chunk is known again from the summary
+                lt_of.setdefault(cid, []).append(lt)
+                pt_of.setdefault(cid, []).append(pt)
+                pl_of.setdefault(cid, []).append(buf[body + 22:nxt])
             scan.n_messages += 1
         elif op == OP_CHUNK:
             _scan_chunk(buf, body, nxt, scan, wanted)
@@ -131,10 +134,11 @@ def _scan_records(buf, start: int, end: int, scan: McapScan, wanted: set[int] | 
             scan.complete = True
             return nxt
         elif op == OP_DATA_END and top_level:
+            # Data complete; read on through the summary, which repeats every schema and channel (so a
+            # corrupt chunk that held them does not cost the messages of the chunks after it).
             scan.complete = True
-            return nxt
         pos = nxt
-    if top_level and pos < end:
+    if top_level and pos < end and not scan.complete:
         scan.stop_reason = f"file ends inside a record header at byte {pos}"
         scan.stop_offset = pos
     return pos

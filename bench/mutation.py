@@ -1,0 +1,171 @@
+"""Mutation score of the data-core modules (``make mutation`` -> ``reports/metrics/mutation.json``).
+
+For each module below, a throw-away copy of the repository is made under a temporary folder, ``mutmut`` (3.x)
+mutates that one file there and runs only the module's own fast tests against each mutant (mutmut also narrows
+every mutant to the tests that call the mutated function).  The working tree is never modified.
+
+Counted per module: ``killed`` (a test failed), ``survived`` (every selected test passed), ``timeout``,
+``no_tests`` (no selected test reaches the mutated function: counts against the score), ``other``
+(suspicious / segfault / not checked).  ``score = (killed + timeout) / (all mutants)``.
+
+Known limit: mutmut does not mutate decorated functions, so the numba ``@njit`` kernels are not mutated here;
+each of them is checked against its numpy reference by the unit tests, and the numpy reference *is* mutated.
+
+This is a benchmark, not part of ``make test``: it runs under ``nice -n 15`` with one child at a time and
+takes tens of minutes on two cores.  ``python -m bench.mutation [module ...]`` runs a subset and merges the
+result into the existing JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "reports" / "metrics" / "mutation.json"
+
+# module name -> (file to mutate, test files that make up its fast targeted selection, functions counted)
+# ``functions`` None: every function of the file counts; otherwise only mutants of those functions are counted
+# (the label *search*, not the stage's I/O wrapper around it).
+MODULES: dict[str, dict] = {
+    "ledger": {"path": "pipeline/ledger.py", "tests": ["tests/test_ledger.py"]},
+    "filters": {"path": "pipeline/filters.py", "tests": ["tests/test_filters.py"]},
+    "resample": {"path": "pipeline/resample.py", "tests": ["tests/test_resample.py"]},
+    "align": {"path": "pipeline/align.py", "tests": ["tests/test_align.py", "tests/test_align_floor.py"]},
+    "fusion": {"path": "pipeline/fusion.py", "tests": ["tests/test_fusion.py"]},
+    "manifest": {"path": "pipeline/io/manifest.py", "tests": ["tests/test_io_units_manifest.py"]},
+    "units": {"path": "pipeline/io/units.py", "tests": ["tests/test_io_units_manifest.py"]},
+    "labels_search": {"path": "pipeline/labels.py", "tests": ["tests/test_labels.py"],
+                      "functions": ["kappa_of", "build_rotor_table", "rotor_table", "_table_lookup",
+                                    "_exact_solve", "_grid_stage", "_electrical_cost", "_better", "_merge",
+                                    "_refine", "_max_thrust", "label_arrays", "thrust_required"]},
+}
+
+STATUS = {1: "killed", 3: "killed", 0: "survived", 5: "no_tests", 33: "no_tests", 34: "skipped",
+          36: "timeout", -24: "timeout", 24: "timeout", 152: "timeout", 255: "timeout"}
+
+
+def _mutant_function(key: str, module_dotted: str) -> str:
+    """``pipeline.labels.x__grid_stage__mutmut_3`` -> ``_grid_stage``; methods ``xǁClsǁmeth__mutmut_1`` -> ``Cls.meth``."""
+    name = key[len(module_dotted) + 1:]
+    name = re.sub(r"__mutmut_\d+$", "", name)
+    if name.startswith("xǁ"):
+        return ".".join(name[2:].split("ǁ"))
+    return name[2:] if name.startswith("x_") else name
+
+
+def _copy_tree(dst: Path, tests: list[str]) -> None:
+    for sub in ("pipeline", "schemas"):
+        shutil.copytree(ROOT / sub, dst / sub, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    (dst / "tests").mkdir()
+    for f in ["tests/__init__.py", "tests/conftest.py", *tests]:
+        if (ROOT / f).exists():
+            shutil.copy2(ROOT / f, dst / f)
+    if (ROOT / "tests" / "data").exists():
+        shutil.copytree(ROOT / "tests" / "data", dst / "tests" / "data")
+    for f in ("params.yaml", "dvc.yaml"):
+        if (ROOT / f).exists():
+            shutil.copy2(ROOT / f, dst / f)
+
+
+def _pyproject(path: str, tests: list[str]) -> str:
+    base = (ROOT / "pyproject.toml").read_text()
+    base = re.sub(r"(?ms)^\[tool\.mutmut\].*?(?=^\[|\Z)", "", base)
+    return base + "\n[tool.mutmut]\n" + "\n".join([
+        'source_paths = ["pipeline"]',
+        f'only_mutate = ["{path}"]',
+        'also_copy = ["schemas", "params.yaml", "dvc.yaml"]',
+        f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
+        'pytest_add_cli_args = ["-p", "no:cacheprovider", "-p", "no:timeout", "-q", "-x"]',
+        "timeout_multiplier = 10.0",
+        "timeout_constant = 5.0",
+        "use_git_change_detection = false",
+        "track_dependencies = false",
+    ]) + "\n"
+
+
+def run_module(name: str, spec: dict, workdir: Path, max_children: int) -> dict:
+    dst = workdir / name
+    if dst.exists():
+        shutil.rmtree(dst)
+    dst.mkdir(parents=True)
+    tests = [t for t in spec["tests"] if (ROOT / t).exists()]
+    _copy_tree(dst, tests)
+    (dst / "pyproject.toml").write_text(_pyproject(spec["path"], tests))
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH",)}
+    env.update(PYTHONHASHSEED="0", NUMBA_CACHE_DIR=str(dst / ".numba_cache"), MPLBACKEND="Agg",
+               HAARN_MUTATION="1")
+    mutmut = Path(sys.executable).with_name("mutmut")
+    t0 = time.monotonic()
+    log = dst / "mutmut.log"
+    with open(log, "w") as fh:
+        proc = subprocess.run([str(mutmut), "run", "--max-children", str(max_children)], cwd=dst, env=env,
+                              stdout=fh, stderr=subprocess.STDOUT)
+    seconds = time.monotonic() - t0
+    meta = dst / "mutants" / (spec["path"] + ".meta")
+    if not meta.exists():
+        tail = log.read_text()[-3000:]
+        raise RuntimeError(f"mutation run of {name} ({spec['path']}) produced no {meta.name} "
+                           f"(mutmut exit {proc.returncode}); log tail:\n{tail}")
+    data = json.loads(meta.read_text())
+    dotted = spec["path"][:-3].replace("/", ".")
+    counts = {"killed": 0, "survived": 0, "timeout": 0, "no_tests": 0, "other": 0}
+    survivors = []
+    functions = spec.get("functions")
+    for key, code in sorted(data["exit_code_by_key"].items()):
+        fn = _mutant_function(key, dotted)
+        if functions and fn.split(".")[0] not in functions:
+            continue
+        status = STATUS.get(code, "other")
+        if status == "skipped":
+            continue
+        counts[status if status in counts else "other"] += 1
+        if status in ("survived", "no_tests"):
+            survivors.append(key)
+    total = sum(counts.values())
+    return {"module": spec["path"], "tests": tests, **counts, "total": total,
+            "score": round((counts["killed"] + counts["timeout"]) / total, 4) if total else None,
+            "functions": functions or "all", "surviving_mutants": survivors,
+            "mutmut_exit": proc.returncode, "seconds": round(seconds, 1)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("modules", nargs="*", help=f"subset of {sorted(MODULES)} (default: all)")
+    ap.add_argument("--workdir", default=None, help="where the throw-away copies go (default: a temp dir)")
+    ap.add_argument("--max-children", type=int, default=1)
+    ap.add_argument("--out", default=str(OUT))
+    args = ap.parse_args(argv)
+    names = args.modules or list(MODULES)
+    unknown = sorted(set(names) - set(MODULES))
+    if unknown:
+        ap.error(f"unknown module(s) {unknown}; known: {sorted(MODULES)}")
+    workdir = Path(args.workdir or tempfile.mkdtemp(prefix="haarn-mutation-"))
+    out = Path(args.out)
+    result = json.loads(out.read_text()) if out.exists() else {"modules": {}}
+    import importlib.metadata as md
+
+    result["tool"] = f"mutmut {md.version('mutmut')}"
+    for name in names:
+        print(f"[mutation] {name}: {MODULES[name]['path']} ...", flush=True)
+        r = run_module(name, MODULES[name], workdir, args.max_children)
+        result["modules"][name] = r
+        print(f"[mutation] {name}: killed {r['killed']} survived {r['survived']} timeout {r['timeout']} "
+              f"no_tests {r['no_tests']} other {r['other']} score {r['score']} ({r['seconds']} s)", flush=True)
+        result["min_score"] = min((m["score"] or 0.0) for m in result["modules"].values())
+        sys.path.insert(0, str(ROOT))
+        from pipeline import atomicio
+
+        atomicio.write_json(out, result)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
