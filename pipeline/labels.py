@@ -55,7 +55,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from . import atomicio
+from . import atomicio, procutil
 from .config import Paths, load_params
 from .ledger import Ledger
 from .physics import atmosphere, esc, motor, plant, rotor, vehicle
@@ -483,7 +483,8 @@ def label_all(inp: LabelInputs, params: PlantParams, config: LabelConfig, progre
     batches = [inp.take(slice(s, e)) for s, e in bounds]
     if config.workers > 1 and len(batches) > 1:
         _WORKER.update(params=params, config=config, table=table)
-        with mp.get_context("fork").Pool(min(config.workers, len(batches))) as pool:
+        with mp.get_context("fork").Pool(min(config.workers, len(batches)), initializer=procutil.die_with_parent,
+                                         initargs=procutil.pool_initargs()) as pool:
             results = list(tqdm(pool.imap(_work, batches), total=len(batches), disable=None if progress else True,
                                 desc="labels"))
         _WORKER.clear()

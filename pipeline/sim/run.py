@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from .. import procutil
 from .. import truth as truth_store
 from ..physics.params import PlantParams
 from . import chamber, flight, manifests, sensors, writers
@@ -100,7 +101,9 @@ def simulate_all(cfg: SimConfig, root: Path, plant: PlantParams | None = None, w
             for i in range(len(spec.grid_conditions())):
                 units.append((cid, _chamber_unit, (cid, spec, i, cfg, plant.to_dict(), root)))
     if workers > 1 and len(units) > 1:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("fork")) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("fork"),
+                                 initializer=procutil.die_with_parent,
+                                 initargs=procutil.pool_initargs()) as pool:
             futures = [pool.submit(fn, args) for _cid, fn, args in units]
             results = [f.result() for f in tqdm(futures, desc="simulate", disable=progress is False or None)]
     else:
