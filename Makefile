@@ -8,7 +8,7 @@ export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 export PYTHONHASHSEED := 0
 
-.PHONY: install repro test ui bench clean-venv
+.PHONY: install repro test ui bench mutation clean-venv
 
 install: $(STAMP)
 
@@ -32,6 +32,11 @@ ui: $(STAMP)
 
 bench: $(STAMP)
 	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m bench
+
+# Mutation score of the data-core modules -> reports/metrics/mutation.json (a benchmark, not part of `make test`;
+# tens of minutes on two cores). `make mutation MODULES="ledger fusion"` runs a subset and merges it in.
+mutation: $(STAMP)
+	PATH="$(CURDIR)/$(BIN):$$PATH" nice -n 15 $(BIN)/python -m bench.mutation $(MODULES)
 
 clean-venv:
 	rm -rf $(VENV)

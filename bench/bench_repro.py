@@ -62,8 +62,9 @@ def copy_repo(dest: Path, root: Path = ROOT, keep_lock: bool = False) -> Path:
     return dest
 
 
-def set_params(params_path: Path, overrides: dict[str, Any]) -> dict[str, Any]:
-    """Set dotted keys (``simulation.scale``) in a copy's params.yaml; keys absent from the file are ignored.
+def set_params(params_path: Path, overrides: dict[str, Any], strict: bool = False) -> dict[str, Any]:
+    """Set dotted keys (``simulation.scale``) in a copy's params.yaml; keys absent from the file are ignored,
+    or with ``strict`` rejected (``ValueError`` naming them, nothing written), like a stage's unknown-key check.
 
     Returns the overrides that applied. Only for temporary copies: the file is rewritten by ``yaml``.
     """
@@ -80,6 +81,9 @@ def set_params(params_path: Path, overrides: dict[str, Any]) -> dict[str, Any]:
         if isinstance(node, dict) and leaf in node:
             node[leaf] = value
             applied[dotted] = value
+    unknown = sorted(set(overrides) - set(applied))
+    if strict and unknown:
+        raise ValueError(f"{params_path}: unknown key(s) {unknown}; an override must name a key the file has")
     params_path.write_text(yaml.safe_dump(data, sort_keys=False))
     return applied
 

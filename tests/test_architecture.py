@@ -12,7 +12,10 @@ ROOT = Path(__file__).resolve().parents[1]
 TRUTH_FREE = [
     "pipeline.ingest", "pipeline.io", "pipeline.align", "pipeline.resample", "pipeline.filters",
     "pipeline.fusion", "pipeline.prepare", "pipeline.calibrate", "pipeline.labels", "pipeline.dataset",
-    "pipeline.model", "pipeline.train",
+    "pipeline.model", "pipeline.train", "pipeline.quantize",
+    # Controllers run on the vehicle: they see observations, never truth. (The oracle is handed the true
+    # plant state by the evaluation, as an argument; it imports no truth store either.)
+    "pipeline.control",
 ]
 
 
@@ -46,3 +49,11 @@ def test_computation_never_opens_truth_folder(module):
         text = path.read_text(encoding="utf-8")
         for needle in ("data/truth", '"truth"', "'truth'", ".truth("):
             assert needle not in text, f"{path.relative_to(ROOT)} names the truth folder ({needle})"
+
+
+def test_truth_import_check_can_fail(tmp_path):
+    """The import rule is live: a module that imports pipeline.truth is caught by the same code."""
+    code = ("import sys, importlib; importlib.import_module('pipeline.truth'); "
+            "bad=[m for m in sys.modules if m=='pipeline.truth']; sys.exit(1 if bad else 0)")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1

@@ -345,13 +345,15 @@ def test_added_sample_flows_through_the_stage_functions(repo, tmp_path, capsys, 
     assert expected <= set(report["streams"]), report["streams"].keys()
     ledgers = [json.loads(p.read_text()) for p in sorted(interim.rglob("*.json")) if "ledger" in str(p)]
     ledger = next(d for d in ledgers if isinstance(d, dict) and d.get("stage") == "ingest")
-    assert ledger["rows_in"] == ledger["rows_out"] + ledger["removed_total"]
+    import pandas as pd
+    written = sum(len(pd.read_parquet(f)) for f in (interim / "streams").glob("*.parquet"))
+    assert ledger["rows_out"] == written == report["rows_out"]     # the ledger counts what was written
     # The CLI's summary is the ingest report: same verdict as the stage will write.
     assert report["usable"]["fusion" if kind == "flight" else "calibration"]["ok"] == (
         ("fusion" if kind == "flight" else "calibration") in out.split("=> ")[-1].split(", not for")[0])
     result = prepare_campaign(load_streams(interim / "streams"), load_params(repo / "params.yaml"), name)
     frame, led = result["frame"], result["ledger"]
-    assert led.rows_in == led.rows_out + led.removed_total
+    assert led.rows_out == len(frame)
     assert len(frame) > 0 and {"session", "t_ns"} <= set(frame.columns)
     if kind == "flight":
         assert frame["pressure_pa"].notna().any() and frame["gps_alt_m"].notna().any()

@@ -21,17 +21,22 @@ import yaml
 from bench.bench_repro import (REAL_ULOG, copy_repo, dvc_cmd, env_for, fail_message, haarn_cmd, run_cmd,
                                set_params, stages_run)
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
 
-#: Small sizes for the copy's params.yaml (a key the file does not have is ignored).
+#: Small sizes for the copy's params.yaml. Every key must exist (``set_params(strict=True)`` rejects the
+#: rest) and the sections are then parsed by the stages' own typed configs, which reject unknown keys.
 SMALL = {
     "simulation.scale": 0.05,
     "train.epochs": 3,
-    "train.max_epochs": 3,
-    "evaluate.duration_s": 20.0,
-    "evaluate.n_scenarios": 2,
-    "evaluate.repeats": 1,
+    "evaluate.seeds": 1,
+    "evaluate.table3.duration_s": 20.0,
+    "evaluate.sweep.duration_s": 20.0,
 }
+#: Besides the new campaign's own ``<stage>@<id>`` stages, exactly these rerun after adding a flight that
+#: has no ESC data: the fusion summary (reads every campaign's fused output) and the dataset (reads every
+#: campaign's label folder). Not calibrate (chamber data only), not train/quantize/evaluate (the dataset's
+#: content does not change: the new campaign contributes no labelled rows).
+COMBINING_AFTER_ADD = {"fusion_summary", "dataset"}
 NAME = "cubeorange_vtol"
 ONCE_ONLY = {"simulate", "plant_report"}
 
@@ -49,10 +54,36 @@ def _stale(copy: Path, env: dict) -> set[str]:
     return set(json.loads(text)) if text.startswith("{") else set()
 
 
+def _typed_configs_accept(params_path: Path) -> None:
+    """Parse the shrunk params with the stages' own loaders (each rejects unknown keys)."""
+    from pipeline.evaluate import DEFAULTS as EVAL_DEFAULTS
+    from pipeline.sim.campaigns import parse_sim_config
+
+    params = yaml.safe_load(params_path.read_text())
+    parse_sim_config(params)
+    unknown_eval = sorted(set(params["evaluate"]) - set(EVAL_DEFAULTS))
+    assert not unknown_eval, f"evaluate keys not in pipeline.evaluate.DEFAULTS: {unknown_eval}"
+    for sub in ("table3", "sweep"):
+        assert set(params["evaluate"][sub]) <= set(EVAL_DEFAULTS[sub]), sub
+
+
+def test_small_overrides_name_only_existing_keys(tmp_path):
+    """The shrink is real: a misspelt override fails instead of being dropped silently."""
+    p = tmp_path / "params.yaml"
+    shutil.copy2(Path(__file__).resolve().parents[1] / "params.yaml", p)
+    assert set_params(p, SMALL, strict=True) == SMALL
+    _typed_configs_accept(p)
+    before = p.read_text()
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['train.max_epochs'\]"):
+        set_params(p, {"train.epochs": 2, "train.max_epochs": 3}, strict=True)
+    assert p.read_text() == before
+
+
 def test_guide_end_to_end(tmp_path):
     copy = copy_repo(tmp_path / "repo")
-    applied = set_params(copy / "params.yaml", SMALL)
-    assert "simulation.scale" in applied, "params.yaml has no simulation.scale to shrink the test with"
+    applied = set_params(copy / "params.yaml", SMALL, strict=True)
+    assert applied == SMALL
+    _typed_configs_accept(copy / "params.yaml")
     env = env_for(copy, f"sqlite:///{tmp_path / 'mlflow.db'}")
 
     # Step 0 of the guide: the default pipeline, from a clean clone.
@@ -100,6 +131,8 @@ def test_guide_end_to_end(tmp_path):
     assert not ran & other_campaign_stages, f"other campaigns' stages reran: {sorted(ran & other_campaign_stages)}"
     assert not ran & ONCE_ONLY, f"the simulation reran: {sorted(ran & ONCE_ONLY)}"
     assert ran <= new_stages | combining, f"unexpected stages ran: {sorted(ran - new_stages - combining)}"
+    assert ran == new_stages | COMBINING_AFTER_ADD, \
+        f"stages that reran: {sorted(ran)}; expected exactly {sorted(new_stages | COMBINING_AFTER_ADD)}"
     assert _stale(copy, env) == set(), "the pipeline is not up to date after the second `dvc repro`"
 
     # Step 4: check the results the guide points at. Fusion ran; labels skipped the campaign, saying why.

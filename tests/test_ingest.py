@@ -23,6 +23,14 @@ def _copy(good, tmp_path, name="c"):
     return dst
 
 
+def _mcap_messages(path):
+    """Messages in an MCAP file counted by the official ``mcap`` library (independent of our reader)."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return sum(1 for _ in make_reader(f).iter_messages())
+
+
 def _ledger(out):
     return json.loads((out / "ingest" / "ledger.json").read_text())
 
@@ -32,7 +40,10 @@ def test_good_campaign(good, tmp_path):
     rep = ingest_campaign(good, out, show_progress=False)
     assert rep["usable"]["fusion"]["ok"] and rep["usable"]["labels"]["ok"] and rep["usable"]["training"]["ok"]
     led = _ledger(out)
-    assert led["rows_in"] == led["rows_out"] == rep["rows_out"]
+    n_messages = sum(_mcap_messages(p) for p in sorted(good.glob("*.mcap")))
+    assert n_messages > 0 and led["rows_in"] == n_messages    # every message of the files is one row in
+    written = sum(len(pd.read_parquet(p)) for p in (out / "streams").glob("*.parquet"))
+    assert led["rows_out"] == rep["rows_out"] == written == n_messages and led["removed_total"] == 0
     esc = pd.read_parquet(out / "streams" / "esc.parquet")
     assert esc["session"].unique().tolist() == ["flight_00", "flight_01"]
     assert rep["streams"]["esc"]["rate_hz"] == pytest.approx(50.0, rel=0.01)
@@ -54,7 +65,14 @@ def test_truncated_mcap_salvaged_and_garbage_quarantined(good, tmp_path):
     n0 = (baro["session"] == "flight_00").sum()
     n1 = (baro["session"] == "flight_01").sum()
     assert n0 == 400 and 0 < n1 < n0
-    assert led["rows_in"] == led["rows_out"] + led["removed_total"]
+    # rows in = every message of the whole files + exactly the messages of flight_01's whole chunks
+    from tests.test_io_mcap import _chunks
+    cut_at = len(data) // 2
+    recovered = sum(n for start, length, _d, _s, n in _chunks(data) if start + length <= cut_at)
+    assert rep["files"][1]["salvaged"]["messages_recovered"] == recovered
+    assert led["rows_in"] == _mcap_messages(raw / "flight_00.mcap") + recovered
+    written = sum(len(pd.read_parquet(p)) for p in (tmp_path / "out" / "streams").glob("*.parquet"))
+    assert led["rows_out"] == written
 
 
 def test_mcap_missing_a_channel_and_manifest_naming_absent_stream(good, tmp_path):

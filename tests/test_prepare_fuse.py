@@ -99,11 +99,13 @@ def test_prepare_aligns_within_one_ms_and_balances_ledgers(flight, prepared):
     for s, e in err.items():
         assert e["p99_ms"] <= 1.0, (s, e)
     led = prepared["ledger"]
-    assert led.rows_in == led.rows_out + led.removed_total
+    # Ledger.finish already enforced in = out + removed; check the counts against the data instead.
+    assert led.rows_out == len(prepared["frame"]) == sum(prepared["quality"]["sessions"].values())
+    assert led.rows_in == prepared["quality"]["ticks_in"] and led.removed_total == 0
     assert "soc_out_of_range" not in led.removed        # prepare marks the SOC window, fuse removes
     assert (~prepared["frame"]["soc_ok"]).sum() > 0       # 78 -> 66 % leaves the 65..75 window at the start
     for s, sl in prepared["stream_ledgers"].items():
-        assert sl.rows_in == len(streams[s]) == sl.rows_out + sl.removed_total
+        assert sl.rows_in == len(streams[s]) and sl.rows_out == len(prepared["aligned_streams"][s]), s
 
 
 def test_aligned_frame_has_contract_columns_and_validates(prepared):
@@ -161,7 +163,7 @@ def test_bad_inputs_are_salvaged_and_counted(flight):
     bad["baro"] = b
     res = prepare_campaign(bad, PARAMS, "synth")
     sl = res["stream_ledgers"]["baro"]
-    assert sl.rows_in == len(b) == sl.rows_out + sl.removed_total
+    assert sl.rows_in == len(b) and sl.rows_out == len(res["aligned_streams"]["baro"])
     assert sl.removed["duplicate_timestamp"] == 3
     assert sl.removed["backwards_timestamp"] == 1
     assert sl.removed["nan_values"] == 5
@@ -201,8 +203,11 @@ def test_ledger_identity_over_many_random_corruptions():
             bad[name] = d
         res = prepare_campaign(bad, PARAMS, "synth")
         for name, led in res["stream_ledgers"].items():
-            assert led.rows_in == len(bad[name]) == led.rows_out + led.removed_total, (case, name)
-        assert res["ledger"].rows_in == res["ledger"].rows_out + res["ledger"].removed_total
+            assert led.rows_in == len(bad[name]), (case, name)
+            assert led.rows_out == len(res["aligned_streams"][name]), (case, name)
+            n_dup_in = int(bad[name].duplicated().sum())
+            assert led.removed_total >= n_dup_in, (case, name, led.removed, n_dup_in)  # exact copies go
+        assert res["ledger"].rows_out == len(res["frame"])
 
 
 def test_chamber_single_clock_goes_through_without_gps_or_soc():
