@@ -1,4 +1,10 @@
-"""Parameter recovery: chamber-like data from the physics with known parameters + noise -> fit -> truth."""
+"""Parameter recovery: chamber-like data from the physics with known parameters + noise -> fit -> truth.
+
+The data come from a plant whose free parameters are *not* the simulator's defaults (``TRUE`` below), and
+the fit starts from the production initial guess, which lies outside the recovery tolerance of every one of
+the 14 parameters (checked by ``test_initial_guess_is_outside_every_tolerance``): a fit that did not move a
+parameter, or moved it back to a default, fails.
+"""
 import json
 
 import numpy as np
@@ -9,7 +15,22 @@ from pipeline import calibrate
 from pipeline.physics import atmosphere, plant, thermal, vehicle
 from pipeline.physics.params import PlantParams
 
-TRUE = PlantParams()
+NOMINAL = PlantParams()
+#: The plant the synthetic chamber data come from: every free parameter moved off the defaults (and off the
+#: initial guess, beyond its tolerance); forced-convection exponents tied (n = m) as the model ties them.
+TRUE = NOMINAL.replace(
+    rotor={"lift_slope_per_rad": 6.0, "alpha_zero_lift_deg": -3.4, "cd0": 0.020, "cd2_per_rad2": 1.35,
+           "reynolds_exponent": 0.45, "alpha_stall_deg": 13.6},
+    motor={"r20_ohm": 0.033, "k_h_nm": 0.044, "k_e_nms": 2.2e-4},
+    thermal={"r_nat_k_per_w": 4.2, "r_forced_k_per_w": 0.64, "forced_density_exponent": 0.8,
+             "forced_velocity_exponent": 0.8, "c_th_j_per_k": 880.0})
+
+
+def start_plant():
+    """The production initial guess, with the tied exponent set as the fit ties it."""
+    start = calibrate.initial_plant()
+    m = calibrate.INITIAL_GUESS["thermal"]["forced_density_exponent"]
+    return start.replace(thermal={"forced_velocity_exponent": m})
 HOUSING_TAU_S = 25.0
 TOLERANCE = calibrate.RECOVERY_TOLERANCE   # stated in pipeline/calibrate.py, reported in reports/calibration.md
 
@@ -71,14 +92,26 @@ def recovered():
     rng = np.random.default_rng(7)
     steady, transients = synthetic_steady(3000, rng), synthetic_thermal(rng)
     cfg = calibrate.CalibrateConfig(max_rows=3000)
-    return calibrate.calibrate(steady, transients, calibrate.initial_plant(), cfg)
+    return calibrate.calibrate(steady, transients, start_plant(), cfg)
 
 
-def test_initial_guess_is_not_the_truth():
-    start = calibrate.initial_plant()
-    for part, values in calibrate.INITIAL_GUESS.items():
-        for name in values:
-            assert getattr(getattr(start, part), name) != getattr(getattr(TRUE, part), name)
+def test_initial_guess_is_outside_every_tolerance():
+    start = start_plant()
+    assert len(TOLERANCE) == 14
+    for key in TOLERANCE:
+        part, name = key.split(".")
+        got, true = getattr(getattr(start, part), name), getattr(getattr(TRUE, part), name)
+        err, ok = calibrate.within_tolerance(key, got, true)
+        assert not ok, f"{key}: the initial guess {got} already passes (true {true}, error {err})"
+        # and the truth is not the simulator's default either
+        assert true != getattr(getattr(NOMINAL, part), name), key
+
+
+def test_within_tolerance_relative_and_absolute():
+    assert calibrate.within_tolerance("rotor.cd0", 0.0189, 0.018) == (pytest.approx(0.05), True)
+    assert calibrate.within_tolerance("rotor.cd0", 0.0199, 0.018)[1] is False
+    assert calibrate.within_tolerance("rotor.alpha_zero_lift_deg", -3.29, -3.0) == (pytest.approx(0.29), True)
+    assert calibrate.within_tolerance("rotor.alpha_zero_lift_deg", -3.31, -3.0)[1] is False
 
 
 @pytest.mark.parametrize("key", sorted(TOLERANCE))
