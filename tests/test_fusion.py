@@ -1,4 +1,5 @@
-"""The EKF: agreement with filterpy (3-state, gating off), step == batch, gating, missing measurements."""
+"""The EKF: agreement with filterpy (3-state without gating, and the shipped 4-state gated filter), step ==
+batch, gating, missing measurements."""
 import numpy as np
 import pandas as pd
 import pytest
@@ -48,6 +49,68 @@ def test_agrees_with_filterpy_to_1e6_m():
     ref = _filterpy(p, zb, zg, hd, dts)
     assert np.max(np.abs(ours[:, 0] - ref[:, 0])) <= 1e-6
     assert np.max(np.abs(ours[:, 1] - ref[:, 1])) <= 1e-6
+
+
+def _filterpy_4state_gated(p, zb, zg, hd, dts, bias0):
+    """Reference of the shipped default: state [H, v, a, b], baro row [1 0 0 1], then GPS row [1 0 0 0]
+    through filterpy's KalmanFilter (two sequential scalar updates); the GPS innovation gate and its reset
+    are applied here, on filterpy's own state and covariance. Returns (states, GPS decision per tick)."""
+    kf = KalmanFilter(dim_x=4, dim_z=1)
+    kf.x = np.array([[zb[0] - bias0], [0.0], [0.0], [bias0]])
+    kf.P = np.diag([p.p0_h_m2, p.p0_v_m2ps2, p.p0_a_m2ps4, p.p0_b_m2])
+    hb, hg = np.array([[1.0, 0, 0, 1.0]]), np.array([[1.0, 0, 0, 0]])
+    gated_s, out, used = 0.0, [], []
+    for i in range(len(zb)):
+        if i:
+            dt = dts[i]
+            F = np.array([[1, dt, 0.5 * dt * dt, 0], [0, 1, dt, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+            kf.predict(F=F, Q=np.diag([p.q_h_m2ps, p.q_v_m2ps3, p.q_a_m2ps5, p.q_b_m2ps]) * dt)
+        kf.update(np.array([[zb[i]]]), R=np.array([[p.sigma_baro_m ** 2]]), H=hb)
+        flag = 0
+        if np.isfinite(zg[i]):
+            h = max(hd[i], p.hdop_min)
+            nu = zg[i] - kf.x[0, 0]
+            d2 = nu * nu / (kf.P[0, 0] + (p.gate_sigma_gps0_m * h) ** 2)
+            if gated_s >= p.gate_reset_s or d2 <= p.gate_chi2:
+                kf.update(np.array([[zg[i]]]), R=np.array([[(p.sigma_gps0_m * h) ** 2]]), H=hg)
+                gated_s, flag = 0.0, 1
+            else:
+                gated_s += dts[i] if i else 0.0
+                flag = 2
+        out.append(kf.x[:, 0].copy())
+        used.append(flag)
+    return np.array(out), np.array(used)
+
+
+def test_shipped_4state_gated_filter_agrees_with_filterpy():
+    p = FusionParams()                                   # the shipped default: 4 states, gating on
+    assert p.bias_mode == "state" and p.n_state == 4 and p.gate_chi2 > 0
+    rng = np.random.default_rng(11)
+    n = 3000
+    h = 3000 + np.cumsum(rng.normal(0, 0.05, n))
+    bias_true = 4.0 + np.cumsum(rng.normal(0, 0.01, n))          # a baro bias that wanders
+    zb = h + bias_true + rng.normal(0, 0.3, n)
+    zg = h + rng.normal(0, 1.5, n)
+    zg[rng.random(n) < 0.15] = np.nan
+    zg[700:760] += 25.0                                          # a GPS jump: gated
+    zg[1500:] += np.where(np.arange(n - 1500) < 400, 18.0, 0.0)  # gated long enough to be trusted again
+    hd = rng.uniform(0.4, 2.0, n)
+    dts = np.full(n, 0.05)
+    bias0 = 4.2
+    ekf = AltitudeEKF(p, baro_bias_m=bias0)
+    ours, flags = [], []
+    for i in range(n):
+        ekf.step(zb[i], zg[i], hd[i], dts[i] if i else 0.0)
+        ours.append(ekf.state.copy())
+        flags.append(ekf.last_gps)
+    ours, flags = np.array(ours), np.array(flags)
+    ref, ref_flags = _filterpy_4state_gated(p, zb, zg, hd, dts, bias0)
+    assert (flags == ref_flags).all(), np.flatnonzero(flags != ref_flags)[:10]
+    assert (flags == 2).sum() >= 60 and (flags[700:760] == 2).sum() >= 50         # gating was exercised
+    assert (flags[1500 + int(p.gate_reset_s / 0.05) + 5:1900] == 1).any()        # ... and its reset
+    for k in range(4):
+        assert np.max(np.abs(ours[:, k] - ref[:, k])) <= 1e-6, k
+    assert np.allclose(ekf.covariance, ekf.covariance.T)
 
 
 def _frame(zb, zg, hd, dts, session="s"):
