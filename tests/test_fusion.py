@@ -171,3 +171,103 @@ def test_missing_measurements_and_sessions():
         run_ekf(bad, {})
     with pytest.raises(FusionError, match=r"fusion: unknown key\(s\) \[.sigma_gps.\]"):
         run_ekf(f, {"sigma_gps": 1.0})
+
+
+# ---- exact behaviour of the Python layer (claims a mutant of pipeline/fusion.py broke while the suite passed)
+from pipeline.fusion import initial_bias_m
+
+
+def test_params_defaults_validation_and_kernel_vector():
+    p = FusionParams.from_dict(None)
+    assert p == FusionParams() and p.bias_mode == "state" and p.n_state == 4
+    assert FusionParams(bias_mode="calibrated").n_state == 3
+    assert FusionParams.from_dict({"bias_mode": "calibrated"}).n_state == 3
+    with pytest.raises(FusionError, match=r"fusion.bias_mode: 'kalman' is not 'state' or 'calibrated'"):
+        FusionParams.from_dict({"bias_mode": "kalman"})
+    q = FusionParams(q_h_m2ps=1.0, q_v_m2ps3=2.0, q_a_m2ps5=3.0, q_b_m2ps=4.0, sigma_baro_m=5.0,
+                     sigma_gps0_m=6.0, hdop_min=7.0, gate_chi2=8.0, gate_reset_s=9.0, p0_h_m2=10.0,
+                     p0_v_m2ps2=11.0, p0_a_m2ps4=12.0, p0_b_m2=13.0, gate_sigma_gps0_m=14.0)
+    assert q.cfg().tolist() == [1.0, 2.0, 3.0, 4.0, 25.0, 6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0, 13.0, 14.0]
+    assert q.cfg().dtype == np.float64
+    d = FusionParams()
+    assert (d.sigma_baro_m, d.sigma_gps0_m, d.gate_sigma_gps0_m, d.hdop_min, d.gate_chi2, d.gate_reset_s,
+            d.reset_gap_s, d.bias_init_s, d.p_ref_pa) == (0.35, 10.0, 1.5, 0.5, 9.0, 10.0, 1.0, 30.0, 101325.0)
+
+
+def test_step_filter_state_and_flags():
+    ekf = AltitudeEKF({"bias_mode": "calibrated"}, baro_bias_m=2.0)
+    assert not ekf.initialized and ekf.state.shape == (3,) and ekf.covariance.shape == (3, 3)
+    assert np.isnan(ekf.step(np.nan, np.nan, 1.0, 0.05)) and not ekf.initialized and ekf.last_gps == 0
+    h = ekf.step(102.0, np.nan, np.nan, 0.0)
+    assert ekf.initialized and h == pytest.approx(100.0) and ekf.last_gps == 0   # baro minus its bias
+    assert ekf.covariance[0, 0] < FusionParams().p0_h_m2
+    ekf.step(102.0, 100.0, 1.0, 0.05)
+    assert ekf.last_gps == 1
+    ekf.step(102.0, 180.0, 1.0, 0.05)
+    assert ekf.last_gps == 2                                                      # an 80 m jump is gated
+    e4 = AltitudeEKF(None)
+    assert e4.state.shape == (4,) and e4.covariance.shape == (4, 4) and e4.params == FusionParams()
+    e4.step(np.nan, 50.0, np.nan, 0.0)                                           # GPS only: starts from it
+    assert e4.initialized and e4.state[0] == pytest.approx(50.0) and e4.last_gps == 1
+    s = e4.state
+    s[0] = -1.0
+    assert e4.state[0] != -1.0                                                   # copies, not views
+
+
+def test_initial_bias_exact():
+    t = np.arange(10.0)
+    baro = np.full(10, 105.0)
+    gps = np.array([np.nan, 100.0, 101.0, 99.0, 50.0, 50.0, 50.0, 50.0, 50.0, 50.0])
+    ok = np.isfinite(gps)
+    assert initial_bias_m(t, baro, gps, ok, 2.0) == (5.0, 3)                 # ticks 1..3 (1 + 2 s, inclusive)
+    assert initial_bias_m(t, baro, gps, ok, 1.0) == (4.5, 2)
+    assert initial_bias_m(t, baro, gps, np.zeros(10, bool), 2.0) == (0.0, 0)
+    b, n = initial_bias_m(t, baro, gps, ok, 100.0)
+    assert (b, n) == (55.0, 9)
+    ok2 = ok.copy()
+    ok2[1] = False
+    assert initial_bias_m(t, baro, gps, ok2, 0.5) == (4.0, 1)
+    baro2 = baro.copy()
+    baro2[1] = np.nan
+    assert initial_bias_m(t, baro2, gps, ok, 0.5) == (4.0, 1)
+    assert isinstance(initial_bias_m(t, baro, gps, ok, 2.0)[0], float)
+
+
+def test_run_ekf_counts_columns_restarts_and_errors():
+    n = 200
+    t = (np.arange(n) * 0.05 * NS).astype(np.int64) + 7 * NS
+    t[120:] += 3 * NS                                                       # a 3 s hole: restart H, v, a
+    zb = np.full(n, 1000.0)
+    f = pd.DataFrame({"session": "s", "t_ns": t, "pressure_pa": isa(zb).pressure_pa, "gps_alt_m": 995.0,
+                      "hdop": 1.0, "gps_ok": True})
+    f.loc[[3, 4], "gps_ok"] = False
+    f.loc[5, "gps_alt_m"] = np.nan
+    f.loc[150, "gps_alt_m"] = 2000.0                                        # gated
+    out, c = run_ekf(f, {"bias_init_s": 1.0})
+    assert c["ticks"] == n and c["gps_ok_ticks"] == n - 2 and c["filter_restarts"] == 1
+    assert c["gps_used_ticks"] == n - 4 and c["gps_gated_ticks"] == 1 and c["ticks_without_estimate"] == 0
+    assert c["bias_mode"] == "state" and c["sessions"]["s"]["bias_ticks"] == 18
+    assert c["sessions"]["s"]["baro_bias_init_m"] == pytest.approx(5.0, abs=1e-6)
+    assert list(out.columns) == list(f.columns) + ["alt_baro_m", "alt_fused_m", "vz_mps", "az_mps2",
+                                                   "baro_bias_m", "gps_used"]
+    assert out["gps_used"].dtype == bool and not out["gps_used"].iloc[[3, 4, 5, 150]].any()
+    assert np.allclose(out["alt_baro_m"], 1000.0, atol=1e-6)
+    assert np.allclose(out["alt_fused_m"], 995.0, atol=0.05) and np.allclose(out["baro_bias_m"], 5.0, atol=0.05)
+    cal, cc = run_ekf(f, {"bias_mode": "calibrated", "bias_init_s": 1.0})
+    assert cc["bias_mode"] == "calibrated" and (cal["baro_bias_m"] == cc["sessions"]["s"]["baro_bias_init_m"]).all()
+    # p_ref: a different reference pressure shifts the baro altitude, not the GPS-anchored estimate much
+    shifted, _ = run_ekf(f, {"p_ref_pa": 100000.0})
+    assert (shifted["alt_baro_m"] < out["alt_baro_m"] - 50).all()
+    for col in ("session", "t_ns", "pressure_pa", "gps_alt_m", "gps_ok", "hdop"):
+        with pytest.raises(FusionError, match=f"aligned frame: column '{col}' missing"):
+            run_ekf(f.drop(columns=[col]), {})
+    two = pd.concat([f.iloc[:50], f.iloc[:50].assign(session="t")], ignore_index=True)
+    o2, c2 = run_ekf(two, {})                                                # sessions restart, no error
+    assert set(c2["sessions"]) == {"s", "t"} and c2["filter_restarts"] == 0 and len(o2) == 100
+    assert o2["alt_fused_m"].iloc[50] == pytest.approx(o2["alt_fused_m"].iloc[0])
+    back = f.copy()
+    back.loc[7, "t_ns"] = back.loc[6, "t_ns"] - 1
+    with pytest.raises(FusionError, match=r"not increasing within session 's' at row 7 \(t_ns="):
+        run_ekf(back, {})
+    one, c1 = run_ekf(f.iloc[:1], {})
+    assert c1["ticks"] == 1 and np.isfinite(one["alt_fused_m"].iloc[0])
