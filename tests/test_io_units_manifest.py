@@ -75,3 +75,62 @@ def test_empty_folder_and_no_matching_files(tmp_path):
     (folder / "campaign.yaml").write_text(yaml.safe_dump(manifest_dict("c", 4)))
     with pytest.raises(ManifestError, match="flight_\\*.mcap match no file"):
         load_manifest(folder)
+
+
+# ---- units: exact behaviour of every function (claims a mutant of pipeline/io/units.py could break)
+def test_normalize_unit_every_path():
+    assert units.normalize_unit("hPa") == "hPa"                     # canonical spelling as it is
+    assert units.normalize_unit("  kPa ") == "kPa"                  # stripped
+    assert units.normalize_unit("HPA") == "hPa" and units.normalize_unit("Celsius") == "degC"
+    assert units.normalize_unit("Î¼s") == "us"                      # mojibake of the Greek mu
+    assert units.normalize_unit("μs") == "us" and units.normalize_unit("µs") == "us"
+    assert units.normalize_unit("µsec") == "us" and units.normalize_unit("\ufffdsec") == "us"
+    assert units.normalize_unit("") == "1" and units.normalize_unit("-") == "1"
+    assert units.normalize_unit("m/s^2") == "m/s2" and units.normalize_unit("rev/min") == "rpm"
+    with pytest.raises(units.UnitError) as e:
+        units.normalize_unit("µm")
+    assert "unit 'µm' is not a known unit (known: Pa, hPa," in str(e.value)
+    for name in units.UNITS:
+        assert units.normalize_unit(name) == name
+
+
+def test_canonical_unit_by_suffix():
+    cases = {"density_kgm3": "kg/m3", "az_mps2": "m/s2", "vz_mps": "m/s", "omega_rpm": "rpm", "pitch_deg": "deg",
+             "soc_pct": "%", "torque_nm": "N·m", "t_ns": "ns", "pressure_pa": "Pa", "alt_m": "m",
+             "current_a": "A", "voltage_v": "V", "temp_c": "degC", "temp_k": "K", "thrust_n": "N",
+             "power_w": "W", "duration_s": "s", "fix": "1", "hdop": "1"}
+    for col, unit in cases.items():
+        assert units.canonical_unit(col) == unit, col
+
+
+def test_conversion_scale_offset_and_errors():
+    assert units.conversion("Pa", "pressure_pa") == (1.0, 0.0)
+    assert units.conversion("kPa", "pressure_pa") == (1000.0, 0.0)
+    assert units.conversion("K", "temp_c") == (1.0, -273.15)
+    assert units.conversion("degC", "temp_k") == (1.0, 273.15)
+    assert units.conversion("mm", "alt_m") == (1e-3, 0.0)
+    s, o = units.conversion("rpm", "omega_rpm")
+    assert (s, o) == (1.0, 0.0)
+    with pytest.raises(units.UnitError, match=r"unit 'V' \(voltage\) cannot be converted to 'Pa' \(pressure\) "
+                                              r"for column 'pressure_pa'"):
+        units.conversion("V", "pressure_pa")
+    with pytest.raises(units.UnitError, match="not a known unit"):
+        units.conversion("furlong", "alt_m")
+
+
+def test_convert_identity_is_float64_and_affine_applies():
+    ident = units.convert([1, 2, 3], "Pa", "pressure_pa")
+    assert ident.dtype == np.float64 and ident.tolist() == [1.0, 2.0, 3.0]
+    assert units.convert(np.array([0.0, 100.0]), "K", "temp_c").tolist() == [-273.15, 100.0 - 273.15]
+    assert units.convert([2.0], "kPa", "pressure_pa").tolist() == [2000.0]
+    assert units.convert([5.0], "cdeg", "pitch_deg").tolist() == [0.05]
+
+
+def test_split_header():
+    assert units.split_header("Thrust (kgf)") == ("Thrust", "kgf")
+    assert units.split_header("  Torque [N·m] ") == ("Torque", "N·m")
+    assert units.split_header("Voltage ( V )") == ("Voltage", "V")
+    assert units.split_header("ESC signal (µs)") == ("ESC signal", "µs")
+    assert units.split_header(" Time ") == ("Time", None)
+    assert units.split_header("a (b) c") == ("a (b) c", None)
+    assert units.split_header("Rate ()") == ("Rate", "")
