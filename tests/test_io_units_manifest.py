@@ -134,3 +134,133 @@ def test_split_header():
     assert units.split_header(" Time ") == ("Time", None)
     assert units.split_header("a (b) c") == ("a (b) c", None)
     assert units.split_header("Rate ()") == ("Rate", "")
+
+
+# ---- manifest: exact parsing, every error sentence, file resolution
+from pathlib import Path
+
+from pipeline.io.manifest import FieldSpec, dump_manifest, parse_manifest
+
+
+def _m(**over):
+    d = {"id": "c", "kind": "flight", "files": [{"path": "*.mcap", "format": "mcap"}],
+         "streams": {"baro": {"source": "/baro", "fields": {"pressure_pa": {"field": "p", "unit": "hPa"}}}}}
+    d.update(over)
+    return d
+
+
+def _errors(data):
+    with pytest.raises(ManifestError) as e:
+        parse_manifest(data, Path("/f"), Path("/f/campaign.yaml"))
+    return str(e.value).splitlines()
+
+
+def test_parse_manifest_values_and_defaults():
+    m = parse_manifest(_m(description="d", site={"alt_m": 5}, vehicle={"mass_kg": 40}, rig={"r": 1},
+                          sign={"thrust_n": -1}, schema_version=2), Path("/f"), Path("/f/campaign.yaml"))
+    assert (m.id, m.kind, m.description, m.site, m.vehicle, m.rig, m.schema_version) == \
+        ("c", "flight", "d", {"alt_m": 5}, {"mass_kg": 40}, {"r": 1}, 2)
+    assert m.sign == {"thrust_n": -1.0} and isinstance(m.sign["thrust_n"], float)
+    assert m.files[0].path == "*.mcap" and m.files[0].format == "mcap"
+    s = m.streams["baro"]
+    assert (s.name, s.source, s.sensor_time, s.sensor_time_unit, s.instance) == ("baro", "/baro", "none", "ns", None)
+    assert s.fields["pressure_pa"] == FieldSpec("pressure_pa", "p", "hPa", None, ())
+    d = parse_manifest(_m(), Path("/f"), Path("/f/campaign.yaml"))
+    assert d.description == "" and d.site == {} and d.vehicle == {} and d.sign == {} and d.schema_version == 1
+
+
+def test_field_spec_forms():
+    st = {"source": "/x", "sensor_time": "publish_time", "sensor_time_unit": "us", "instance": 1, "fields": {
+        "pressure_pa": "press", "temp_c": {"value": 5, "invalid": -999},
+    }}
+    m = parse_manifest(_m(streams={"baro": st}), Path("/f"), Path("/f/campaign.yaml"))
+    s = m.streams["baro"]
+    assert s.fields["pressure_pa"] == FieldSpec("pressure_pa", "press")
+    assert s.fields["temp_c"] == FieldSpec("temp_c", None, None, 5.0, (-999.0,))
+    assert (s.sensor_time, s.sensor_time_unit, s.instance) == ("publish_time", "us", 1)
+    alt = {"source": "/x", "fields": {"pressure_pa": [{"field": "old", "unit": "Pa"}, "new"]}}
+    f = parse_manifest(_m(streams={"baro": alt}), Path("/f"), Path("/f/c.yaml")).streams["baro"].fields["pressure_pa"]
+    assert f.field == "old" and f.unit == "Pa" and [a.field for a in f.alternatives] == ["old", "new"]
+    assert f.pick(lambda name: name == "new").field == "new"
+    assert f.pick(lambda name: False).field == "old"
+    plain = FieldSpec("x", "a")
+    assert plain.pick(lambda n: False) is plain
+    assert FieldSpec("x", alternatives=(FieldSpec("x", None, value=1.0), FieldSpec("x", "b"))).pick(
+        lambda n: True).field == "b"
+    for false_like in ("null", "False"):
+        st2 = {"source": "/x", "sensor_time": false_like, "fields": {"pressure_pa": "p"}}
+        assert parse_manifest(_m(streams={"baro": st2}), Path("/f"), Path("/f/c")).streams["baro"].sensor_time == "none"
+
+
+def test_every_manifest_error_sentence():
+    assert _errors([1]) == ["/f/campaign.yaml: expected a YAML mapping at the top level"]
+    e = _errors({})
+    assert e[:4] == [f"/f/campaign.yaml: {k}: missing (required keys: id, kind, files, streams)"
+                     for k in ("id", "kind", "files", "streams")]
+    e = _errors(_m(files=["x", {"path": "a", "format": "zip"}], sign={"a": 2}, vehicle={"mass_kg": "heavy"},
+                   streams=[1]))
+    assert "/f/campaign.yaml: files[0]: expected {path: ..., format: ...}, got 'x'" in e
+    assert "/f/campaign.yaml: files[1].format: 'zip' is not one of " + ", ".join(__import__(
+        "pipeline.io.manifest", fromlist=["FORMATS"]).FORMATS) in e
+    assert "/f/campaign.yaml: sign.a: 2 must be +1 or -1" in e
+    assert "/f/campaign.yaml: vehicle.mass_kg: 'heavy' is not a number" in e
+    assert "/f/campaign.yaml: streams: expected a mapping of canonical stream -> spec" in e
+    bad = {
+        "baro": "nope",
+        "gps": {"fields": {"alt_m": "a"}},
+        "esc": {"source": "/e", "fields": {}},
+        "battery": {"source": "/b", "colour": 1, "sensor_time_unit": "m", "instance": "two",
+                    "fields": {"voltage_v": {"field": "v", "value": 1}, "current_a": {"unit": "A"},
+                               "soc_pct": 5, "bogus": "x"}},
+        "pitch": {"source": "/p", "fields": {"pitch_deg": {"field": "p", "scale": 2}}},
+        "ambient": {"source": "/a", "fields": {"temp_c": {"value": "warm"}, "rh_pct": []}},
+    }
+    e = _errors(_m(streams=bad))
+    p = "/f/campaign.yaml: "
+    assert p + "streams.baro: expected a mapping with 'source' and 'fields'" in e
+    assert p + "streams.gps.source: missing (an MCAP topic, ULog topic, DataFlash message or 'csv')" in e
+    assert p + "streams.esc.fields: missing or empty (canonical column -> {field, unit})" in e
+    assert p + "streams.battery: unknown key(s) ['colour']" in e
+    assert any(x.startswith(p + "streams.battery.sensor_time_unit: unit 'm' is not a time unit") for x in e)
+    assert p + "streams.battery.instance: 'two' is not an integer" in e
+    assert p + "streams.battery.fields.voltage_v: give exactly one of 'field' or 'value'" in e
+    assert p + "streams.battery.fields.current_a: give exactly one of 'field' or 'value'" in e
+    assert p + "streams.battery.fields.soc_pct: expected a mapping like {field: name, unit: U}, got 5" in e
+    assert any(x.startswith(p + "streams.battery.fields.bogus: not a column of stream 'battery' (columns: ") for x in e)
+    assert p + "streams.pitch.fields.pitch_deg: unknown key(s) ['scale'] (allowed: field, unit, value, invalid)" in e
+    assert p + "streams.ambient.fields.temp_c: value 'warm' is not a number" in e
+    assert p + "streams.ambient.fields.rh_pct: an empty list of alternatives" in e
+    e = _errors(_m(streams={"baro": {"source": "/b", "sensor_time_unit": "furlong", "fields": {"pressure_pa": "p"}}}))
+    assert any("streams.baro.sensor_time_unit: unit 'furlong' is not a known unit" in x for x in e)
+
+
+def test_resolve_files_and_streams_for(tmp_path):
+    for name in ("b.mcap", "a.mcap", "sub/c.mcap", "t.csv"):
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_bytes(b"x")
+    (tmp_path / "d.mcap").mkdir()                                 # a folder that matches is not a file
+    data = _m(files=[{"path": "*.mcap", "format": "mcap"}, {"path": "**/*.mcap", "format": "mcap"},
+                     {"path": "t.csv", "format": "stand_csv"}],
+              streams={"baro": {"source": "/b", "fields": {"pressure_pa": "p"}},
+                       "stand": {"source": "csv", "fields": {"thrust_n": "T"}}})
+    m = parse_manifest(data, tmp_path, tmp_path / "campaign.yaml")
+    got = [(p.relative_to(tmp_path).as_posix(), f) for p, f in m.resolve_files()]
+    assert got == [("a.mcap", "mcap"), ("b.mcap", "mcap"), ("sub/c.mcap", "mcap"), ("t.csv", "stand_csv")]
+    assert list(m.streams_for("stand_csv")) == ["stand"] and list(m.streams_for("mcap")) == ["baro"]
+
+
+def test_load_manifest_folder_errors(tmp_path):
+    with pytest.raises(ManifestError, match="campaign folder does not exist"):
+        load_manifest(tmp_path / "missing")
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / "log.ulg").write_bytes(b"")
+    with pytest.raises(ManifestError, match=r"no campaign.yaml manifest \(it holds log.ulg\); add the files with "
+                                            r"`haarn campaign add`"):
+        load_manifest(tmp_path / "x")
+    (tmp_path / "x" / "campaign.yaml").write_text("id: [unclosed\n")
+    with pytest.raises(ManifestError, match=r"campaign.yaml: not valid YAML"):
+        load_manifest(tmp_path / "x")
+    (tmp_path / "x" / "campaign.yaml").write_text(yaml.safe_dump(_m(files=[])))
+    with pytest.raises(ManifestError, match=r"files: \(none\) match no file in"):
+        load_manifest(tmp_path / "x")
+    assert dump_manifest({"b": 1, "a": "µ"}) == "b: 1\na: µ\n"
