@@ -156,6 +156,9 @@ def main(argv=None) -> int:
     for name in names:
         print(f"[mutation] {name}: {MODULES[name]['path']} ...", flush=True)
         r = run_module(name, MODULES[name], workdir, args.max_children)
+        # re-read before writing: another ``bench.mutation`` may have merged its modules meanwhile
+        result = json.loads(out.read_text()) if out.exists() else {"modules": {}}
+        result["tool"] = f"mutmut {md.version('mutmut')}"
         result["modules"][name] = r
         print(f"[mutation] {name}: killed {r['killed']} survived {r['survived']} timeout {r['timeout']} "
               f"no_tests {r['no_tests']} other {r['other']} score {r['score']} ({r['seconds']} s)", flush=True)
