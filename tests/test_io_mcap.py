@@ -200,3 +200,35 @@ def test_protobuf_channel(tmp_path):
     (tmp_path / "c" / "flight_00.mcap").write_bytes(buf.getvalue())
     fr = read_mcap(tmp_path / "c" / "flight_00.mcap", load_manifest(tmp_path / "c"))
     assert fr.streams["baro"].frame["pressure_pa"].tolist() == [70000.0, 70001.0, 70002.0, 70003.0]
+
+
+def _real_mcaps():
+    from pipeline.config import real_data_dir
+    return sorted((real_data_dir() / "ros2-bags").glob("*.mcap"))
+
+
+@pytest.mark.skipif(not _real_mcaps(), reason="shared/data/real/ros2-bags not beside the checkout")
+def test_real_ros2_mcaps_count_like_the_library_and_salvage_exactly(tmp_path):
+    import io
+
+    from mcap.reader import make_reader
+    for path in _real_mcaps():
+        data = path.read_bytes()
+        with open(path, "rb") as f:
+            n_lib = sum(1 for _ in make_reader(f).iter_messages())
+        scan = scan_mcap(path)
+        assert scan.complete and scan.corrupt_chunks == 0 and scan.n_messages == n_lib > 0, path.name
+        index = sorted(make_reader(io.BytesIO(data)).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+        first = index[0]
+        cut = tmp_path / path.name
+        cut.write_bytes(data[: first.chunk_start_offset + first.chunk_length // 2])
+        s = scan_mcap(cut)
+        assert not s.complete and "cut short" in s.stop_reason and s.n_messages == 0, path.name
+        data_at = first.chunk_start_offset + 9 + 28 + 4 + len(first.compression) + 8
+        bad = bytearray(data)
+        bad[data_at:data_at + first.compressed_size] = b"\xff" * first.compressed_size
+        cut.write_bytes(bytes(bad))
+        s = scan_mcap(cut)
+        assert len(index) == 1 and s.corrupt_chunks == 1 and s.n_messages == 0    # these bags hold one chunk
+        # the summary still names every channel: a lost chunk does not lose the file's layout
+        assert {c.topic for c in s.channels.values()} == {c.topic for c in scan.channels.values()}, path.name
