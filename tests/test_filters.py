@@ -197,3 +197,20 @@ def test_soc_filter_removes_exactly_and_resets_index():
         got = soc_filter(frame, FilterParams(), led, battery_present=present)
         assert got is frame and led.removed == {"soc_out_of_range": 0}
         assert led.notes == ["soc filter: not applicable (no battery stream)"]
+
+
+def test_filters_keep_columns_and_a_session_that_is_nan():
+    df = pd.DataFrame({"t_ns": [3, 1, 2, 2, 5], "session": ["a", np.nan, np.nan, np.nan, "a"],
+                       "v": [1.0, 2.0, 3.0, 4.0, 5.0]}, index=[7, 8, 9, 10, 11])
+    led = Ledger("c", "x").start(5)
+    out = timestamp_filter(df, "x", led)
+    assert list(out.columns) == ["t_ns", "session", "v"] and out.index.tolist() == [0, 1, 2, 3]
+    assert out["v"].tolist() == [1.0, 2.0, 3.0, 5.0] and led.removed["duplicate_timestamp"] == 1   # NaN session: a channel
+    led2 = Ledger("c", "x").start(4)
+    vf = value_filter(out.assign(pressure_pa=[1e3, 6e4, 6e4, 6e4]), "baro", FilterParams(), led2)
+    assert list(vf.columns) == ["t_ns", "session", "v", "pressure_pa"] and vf.index.tolist() == [0, 1, 2]
+    f = pd.DataFrame({"soc_pct": [80.0, 70.0]}, index=[5, 6])
+    assert list(soc_filter(f, FilterParams(), Ledger("c", "x").start(2)).columns) == ["soc_pct"]
+    missing = pd.DataFrame({"t_ns": [1.0, np.nan, 2.0], "session": "s"}, index=[4, 5, 6])
+    m = timestamp_filter(missing, "x", Ledger("c", "x").start(3))
+    assert list(m.columns) == ["t_ns", "session"] and m["t_ns"].tolist() == [1, 2]
