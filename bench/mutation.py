@@ -43,6 +43,7 @@ MODULES: dict[str, dict] = {
     "manifest": {"path": "pipeline/io/manifest.py", "tests": ["tests/test_io_units_manifest.py"]},
     "units": {"path": "pipeline/io/units.py", "tests": ["tests/test_io_units_manifest.py"]},
     "labels_search": {"path": "pipeline/labels.py", "tests": ["tests/test_label_search.py"],
+                      "support": ["tests/test_labels.py"],
                       "functions": ["kappa_of", "build_rotor_table", "rotor_table", "_table_lookup",
                                     "_exact_solve", "_grid_stage", "_electrical_cost", "_better", "_merge",
                                     "_refine", "_max_thrust", "label_arrays", "thrust_required"]},
@@ -61,11 +62,11 @@ def _mutant_function(key: str, module_dotted: str) -> str:
     return name[2:] if name.startswith("x_") else name
 
 
-def _copy_tree(dst: Path, tests: list[str]) -> None:
+def _copy_tree(dst: Path, tests: list[str], support: list[str] = ()) -> None:
     for sub in ("pipeline", "schemas"):
         shutil.copytree(ROOT / sub, dst / sub, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
     (dst / "tests").mkdir()
-    for f in ["tests/__init__.py", "tests/conftest.py", *tests]:
+    for f in ["tests/__init__.py", "tests/conftest.py", *tests, *support]:   # support: imported, not run
         if (ROOT / f).exists():
             shutil.copy2(ROOT / f, dst / f)
     if (ROOT / "tests" / "data").exists():
@@ -97,7 +98,7 @@ def run_module(name: str, spec: dict, workdir: Path, max_children: int) -> dict:
         shutil.rmtree(dst)
     dst.mkdir(parents=True)
     tests = [t for t in spec["tests"] if (ROOT / t).exists()]
-    _copy_tree(dst, tests)
+    _copy_tree(dst, tests, spec.get("support", []))
     (dst / "pyproject.toml").write_text(_pyproject(spec["path"], tests))
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH",)}
     env.update(PYTHONHASHSEED="0", NUMBA_CACHE_DIR=str(dst / ".numba_cache"), MPLBACKEND="Agg",
