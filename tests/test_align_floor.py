@@ -239,3 +239,41 @@ def test_align_stream_channel_report_fields():
     assert ch["residual_p50_ms"] == rep["residual_p50_ms"]
     assert list(out.columns) == ["t_ns", "t_sensor_ns", "session", "t_log_ns", "clock_outlier"]
     assert out["t_ns"].dtype == np.int64 and out["t_sensor_ns"].dtype == np.int64
+
+
+from pipeline.align import detect_jumps
+
+
+def _y_with_steps(n=3000, steps=(), seed=0, slope=0.0):
+    """Detrended-delay series: floor + exponential jitter (ns), with persistent steps at given messages."""
+    rng = np.random.default_rng(seed)
+    x = np.arange(n, dtype=float) * 5e7                       # 20 Hz, ns
+    y = slope * x + rng.exponential(1e6, n)
+    for at, size_ms in steps:
+        y[at:] += size_ms * NS_PER_MS
+    return x, y
+
+
+@pytest.mark.parametrize("at,size_ms", [(1000, 40.0), (1537, -12.0), (2222, 300.0), (812, 6.0)])
+def test_detect_jumps_finds_the_exact_message(at, size_ms):
+    x, y = _y_with_steps(steps=[(at, size_ms)], seed=at, slope=3e-5)
+    assert detect_jumps(x, y, AlignParams()) == [at]
+
+
+def test_detect_jumps_two_steps_and_none_below_threshold():
+    x, y = _y_with_steps(steps=[(700, 20.0), (2000, -30.0)], seed=4)
+    assert detect_jumps(x, y, AlignParams()) == [700, 2000]
+    x, y = _y_with_steps(steps=[(1500, 3.0)], seed=5)         # below jump_min_ms (5 ms): no jump
+    assert detect_jumps(x, y, AlignParams()) == []
+    assert detect_jumps(x, y, AlignParams(jump_min_ms=2.0)) == [1500]
+    x, y = _y_with_steps(seed=6)
+    assert detect_jumps(x, y, AlignParams()) == []
+
+
+def test_detect_jumps_ignores_a_down_and_up_burst_and_short_series():
+    x, y = _y_with_steps(seed=7)
+    y[1200:1260] -= 50 * NS_PER_MS                             # corrupt stamps for 3 s, then back
+    assert detect_jumps(x, y, AlignParams()) == []
+    x, y = _y_with_steps(n=25 * 10, steps=[(125, 50.0)], seed=8)   # 10 blocks < 2k+1 = 11: too short to judge
+    assert detect_jumps(x, y, AlignParams()) == []
+    assert detect_jumps(x, y, AlignParams(block_size=10)) == [125]
