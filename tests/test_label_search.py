@@ -171,7 +171,11 @@ def test_optimal_against_a_continuous_optimizer_small():
     inp = random_states(16, seed=21, thrust_range=(30.0, 240.0))
     out, _ = labels.label_arrays(inp, CALIBRATED, CONFIG)
     audit = labels.optimality_gaps(inp, out, CALIBRATED, range(len(inp)))
-    assert len(audit["gaps_pct"]) >= 8 and max(audit["gaps_pct"]) <= 0.1
+    # The optimizer beats no label by more than 1e-4 % (measured: at most 1.2e-5 %, and the optimizer's own
+    # noise is of that order: it is beaten by up to 8e-5 %). The best grid pitch alone, without the exact
+    # refinement (neighbours, parabola vertex, boundary bisection), is off by up to 9.5e-4 % on these samples
+    # (test_refinement_is_what_closes_the_gap), so this bound checks the refinement, not just the grid.
+    assert len(audit["gaps_pct"]) >= 8 and max(audit["gaps_pct"]) <= 1e-4
     assert audit["infeasible_disagreements"] == 0
     op = plant.steady_state(out["omega_opt_rpm"], out["pitch_opt_deg"], inp.density_kgm3, inp.temp_c,
                             inp.motor_temp_c, inp.bus_voltage_v, CALIBRATED)
@@ -180,3 +184,18 @@ def test_optimal_against_a_continuous_optimizer_small():
     assert (np.abs(op.thrust_n[ok] / inp.thrust_req_n[ok] - 1) <= CONFIG.thrust_tol_frac).all()
     assert (out["thrust_opt_n"][~ok] < inp.thrust_req_n[~ok]).all()
     assert set(out["label_reason"][~ok]) <= {"thrust_unreachable"} and (out["label_reason"][ok] == "ok").all()
+
+
+def test_refinement_is_what_closes_the_gap():
+    """The grid stage alone (best grid pitch, exact thrust there) costs measurably more than the label."""
+    inp = random_states(16, seed=21, thrust_range=(30.0, 240.0))
+    table = labels.rotor_table(CALIBRATED, CONFIG)
+    om, cost, _k, _w, _a = labels._grid_stage(inp, CALIBRATED, table, CONFIG)
+    bi = np.argmin(cost, axis=1)
+    op, _ = labels._exact_solve(inp.thrust_req_n, table.pitch_deg[bi], om[np.arange(len(inp)), bi], inp,
+                                CALIBRATED, CONFIG.exact_iter)
+    out, _ = labels.label_arrays(inp, CALIBRATED, CONFIG)
+    ok = out["label_feasible"]
+    excess = op.p_elec_w[ok] / out["p_elec_opt_w"][ok] - 1.0
+    assert (excess >= -1e-12).all()                  # the refinement never ends worse than its start
+    assert excess.max() > 1e-6                       # and it matters at the 1e-4 % bound above
