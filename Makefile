@@ -8,7 +8,7 @@ export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 export PYTHONHASHSEED := 0
 
-.PHONY: install repro test ui ui-check bench mcu corpus clean-venv
+.PHONY: install repro test ui ui-check bench mcu corpus mutation clean-venv
 
 install: $(STAMP)
 
@@ -50,6 +50,11 @@ mcu: $(STAMP)
 # ingest..label stages in a scratch repository: reports/metrics/campaigns.json (committed; not a DVC stage).
 corpus: $(STAMP)
 	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m pipeline.real_corpus
+
+# Mutation score of the data-core modules -> reports/metrics/mutation.json (a benchmark, not part of `make test`;
+# tens of minutes on two cores). `make mutation MODULES="ledger fusion"` runs a subset and merges it in.
+mutation: $(STAMP)
+	PATH="$(CURDIR)/$(BIN):$$PATH" nice -n 15 $(BIN)/python -m bench.mutation $(MODULES)
 
 clean-venv:
 	rm -rf $(VENV)

@@ -10,7 +10,7 @@ stages:
 
   simulate:
     cmd: python -m pipeline.simulate
-    deps: [pipeline/sim, pipeline/physics, pipeline/simulate.py, pipeline/truth.py, pipeline/progress.py]
+    deps: [pipeline/sim, pipeline/physics, pipeline/simulate.py, pipeline/truth.py, pipeline/progress.py, pipeline/procutil.py]
     params: [seed, simulation]
     outs:
       - data/raw/sim
@@ -117,7 +117,7 @@ stages:
 
   evaluate:
     cmd: python -m pipeline.evaluate
-    deps: [pipeline/control, pipeline/closedloop, pipeline/evaluate.py, pipeline/eval_report.py, pipeline/scenarios.py,
+    deps: [pipeline/control, pipeline/closedloop, pipeline/procutil.py, pipeline/evaluate.py, pipeline/eval_report.py, pipeline/scenarios.py,
            pipeline/physics, pipeline/sim, pipeline/fusion.py, pipeline/model.py, pipeline/int8_reference.py,
            pipeline/tracking.py, pipeline/plotting.py,
            models/haarn_fp32.pt, models/haarn_paper_fp32.pt, models/haarn_int8, models/plant_calibrated.json]
@@ -160,6 +160,7 @@ stages:
       cmd: python -m pipeline.labels --campaign ${key}
       deps:
         - pipeline/labels.py
+        - pipeline/procutil.py
         - pipeline/thermal_limit.py
         - pipeline/progress.py
         - pipeline/physics

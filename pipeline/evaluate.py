@@ -29,6 +29,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from . import procutil
 from .physics.params import G0_MPS2, PlantParams
 
 # haarn_fp32 / haarn_int8: the default learned controller `haarn` (direct set-point, non-looping inputs) in
@@ -283,7 +284,9 @@ def _unit(unit):
                                      model_params=g["calibrated"]))
 
 
-def _worker_init():
+def _die_with_parent_one_thread(parent_pid: int):
+    """Pool initializer: the worker exits when the stage dies (procutil), and runs torch on one thread."""
+    procutil.die_with_parent(parent_pid)
     try:                     # one intra-op thread per worker: the pool already uses every core
         import torch
         torch.set_num_threads(1)
@@ -330,7 +333,8 @@ def run_all(cfg: dict, calibrated: PlantParams, true_params: PlantParams, models
     if workers > 1 and len(units) > 1:
         import multiprocessing as mp
         _warm_up(calibrated, true_params)     # compiled kernels and the thrust map, inherited by the forks
-        with mp.get_context("fork").Pool(min(workers, len(units)), initializer=_worker_init) as pool:
+        with mp.get_context("fork").Pool(min(workers, len(units)), initializer=_die_with_parent_one_thread,
+                                  initargs=procutil.pool_initargs()) as pool:
             done = pool.map(fn, todo, chunksize=1)
     else:
         from tqdm import tqdm
@@ -374,7 +378,8 @@ def envelope(cfg: dict, calibrated: PlantParams, true_params: PlantParams, model
             _SHARED.update(cfg=cfg, calibrated=calibrated, true_params=true_params, models=models, fusion=fusion)
             if workers > 1 and len(units) > 1:
                 import multiprocessing as mp
-                with mp.get_context("fork").Pool(min(workers, len(units)), initializer=_worker_init) as pool:
+                with mp.get_context("fork").Pool(min(workers, len(units)), initializer=_die_with_parent_one_thread,
+                                  initargs=procutil.pool_initargs()) as pool:
                     return pool.map(_unit, units, chunksize=1)
             return [_unit(u) for u in units]
         cl = EV.closed_loop_envelope(names, static, run_units, ecfg, cfg, seeds, rounds)
@@ -622,7 +627,7 @@ def run_stage(root: Path, params: dict, quick: bool = False, overrides: dict | N
               true_params: PlantParams | None = None, mlflow_log: bool = True) -> dict:
     """The stage: artifacts from ``root`` (models/), outputs under ``out_root`` (default ``root``): reports/evaluation.md,
     reports/evaluation/*.csv, reports/figures/evaluation/*.png, reports/metrics/evaluate.json; MLflow on the model's run."""
-    from . import atomicio
+    from . import atomicio, procutil
     from .config import Paths
     from .control import load_calibrated
     from .eval_report import write_outputs
