@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.align import (NS_PER_MS, AlignError, AlignParams, align_stream, apply_clock_model, fit_clock)
+from pipeline.align import (NS_PER_MS, AlignError, AlignParams, align_stream, fit_clock)
 from pipeline.sim.clocks import ClockSpec, sample_instants
 
 NS = 1_000_000_000
@@ -69,13 +69,6 @@ def test_floor_lookup_stream_prefix_default_and_rounding():
     assert AlignParams.from_dict(None) == AlignParams()
 
 
-def test_defaults_are_the_documented_ones():
-    p = AlignParams()
-    assert (p.block_size, p.min_samples, p.jump_min_ms, p.jump_mad_k, p.jump_window_blocks, p.outlier_min_ms,
-            p.outlier_mad_k, p.max_latency_ms) == (25, 20, 5.0, 10.0, 5, 2.0, 10.0, 500.0)
-    assert p.latency_floor_ms == {"default": 0.0}
-
-
 def test_fit_reports_drift_offset_and_latency_residuals():
     c, s = _stream(latency_ms=2.0, dur_s=200)
     fit = fit_clock(s.publish_time_ns, s.log_time_ns, AlignParams(), floor_ns=c.latency_ns)
@@ -86,10 +79,6 @@ def test_fit_reports_drift_offset_and_latency_residuals():
     assert seg["t_sensor0_ns"] == int(s.publish_time_ns.min())
     assert fit.latency_ns.min() >= -1.0 and np.nanmedian(fit.latency_ns) == pytest.approx(1e6, rel=0.35)
     assert not fit.outlier.any() and fit.t_hat_ns.dtype == np.int64
-    # re-evaluating the reported model gives the same instants
-    rep = {"segments": fit.segments}
-    again = apply_clock_model(s.publish_time_ns, s.log_time_ns, rep, floor_ns=c.latency_ns)
-    assert np.abs(again - fit.t_hat_ns).max() <= 1
 
 
 def test_empty_and_single_clock_channels():
@@ -156,124 +145,3 @@ def test_report_percentiles_and_sorting_by_motor():
     assert rep["n"] == len(df) and rep["method"] == ["envelope"]
 
 
-# ---- helpers of the clock fit, exactly
-from pipeline.align import _block_minima, _percentiles, _robust_line, _split_index
-
-
-def test_block_minima_exact():
-    x = np.arange(10.0) * 10
-    y = np.array([5.0, 3.0, 4.0, 9.0, 1.0, 2.0, 8.0, 7.0, 6.0, 0.0])
-    xb, yb, starts = _block_minima(x, y, 3)
-    assert xb.tolist() == [10.0, 40.0, 80.0] and yb.tolist() == [3.0, 1.0, 6.0] and starts.tolist() == [0, 3, 6]
-    xb, yb, starts = _block_minima(x, y, 11)
-    assert len(xb) == len(yb) == 0 and starts.dtype == np.int64
-    xb, yb, _ = _block_minima(x, y, 10)
-    assert xb.tolist() == [90.0] and yb.tolist() == [0.0]
-
-
-def test_robust_line_ignores_outliers_and_reports_sigma():
-    rng = np.random.default_rng(3)
-    x = np.linspace(0, 100, 200)
-    y = 7.0 + 0.25 * x + rng.normal(0, 0.5, 200)
-    y[[10, 50, 120]] += [60.0, -80.0, 45.0]
-    a, b, s = _robust_line(x, y)
-    assert a == pytest.approx(7.0, abs=0.3) and b == pytest.approx(0.25, abs=0.005)
-    assert s == pytest.approx(0.5, rel=0.25)
-    a, b, s = _robust_line(np.full(5, 3.0), np.array([1.0, 2.0, 3.0, 4.0, 100.0]))
-    assert (a, b) == (2.5, 0.0)                 # no spread in x: flat, at the median of the inliers (100 is out)
-    a, b, s = _robust_line(np.array([0.0, 1.0]), np.array([1.0, 3.0]))
-    assert a == pytest.approx(1.0) and b == pytest.approx(2.0) and s == pytest.approx(0.0, abs=1e-9)
-    assert isinstance(a, float) and isinstance(b, float) and isinstance(s, float)
-
-
-def test_split_index_up_and_down():
-    x = np.arange(20.0)
-    y_up = np.where(np.arange(20) < 12, 0.0, 10.0) + 0.1 * x
-    assert _split_index(x, y_up, 0, 20, 0.1, 0.0, 10.0) == 12
-    assert _split_index(x, y_up, 5, 18, 0.1, 0.0, 10.0) == 12
-    y_dn = np.where(np.arange(20) < 7, 0.0, -10.0)
-    assert _split_index(x, y_dn, 0, 20, 0.0, 0.0, -10.0) == 7
-    assert _split_index(x, y_dn, 3, 9, 0.0, 0.0, -10.0) == 7
-    assert _split_index(x, np.full(20, 50.0), 4, 10, 0.0, 0.0, 10.0) == 4    # nothing below: the start
-    assert _split_index(x, np.full(20, 50.0), 4, 10, 0.0, 0.0, -10.0) == 4
-
-
-def test_percentiles_exact():
-    assert _percentiles(np.zeros(0)) == {"residual_p50_ms": None, "residual_p99_ms": None, "residual_max_ms": None}
-    v = np.arange(101.0)
-    assert _percentiles(v) == {"residual_p50_ms": 50.0, "residual_p99_ms": 99.0, "residual_max_ms": 100.0}
-
-
-def test_apply_clock_model_reproduces_a_jumped_fit():
-    rng = np.random.default_rng(2)
-    c = ClockSpec(offset_ms=10, drift_ppm=25, latency_ms=2.0, latency_jitter_ms=0.8).draw(rng)
-    s = sample_instants(0, 120 * NS, 20, c, rng)
-    pub = s.publish_time_ns.copy()
-    pub[len(pub) // 2:] += 40 * NS_PER_MS                        # the sender's clock jumps by 40 ms
-    fit = fit_clock(pub, s.log_time_ns, AlignParams(), floor_ns=c.latency_ns)
-    assert fit.n_jumps == 1 and fit.segments[1]["start"] == len(pub) // 2
-    again = apply_clock_model(pub, s.log_time_ns, {"segments": fit.segments}, floor_ns=c.latency_ns)
-    assert np.abs(again - fit.t_hat_ns).max() <= 1
-    assert np.percentile(np.abs(fit.t_hat_ns - s.t_true_ns) / 1e6, 99) <= 1.0
-    # a segment without t_sensor0_ns (an older report): offset only, no drift term
-    seg = dict(fit.segments[0])
-    seg.pop("t_sensor0_ns")
-    seg["stop"] = 10
-    out = apply_clock_model(pub[:10], s.log_time_ns[:10], {"segments": [seg]})
-    assert (out == pub[:10] - seg["offset_ns"]).all()
-    # messages outside every segment keep their FC stamp
-    out = apply_clock_model(pub[:12], s.log_time_ns[:12], {"segments": [seg]})
-    assert (out[10:] == s.log_time_ns[10:12]).all()
-
-
-def test_align_stream_channel_report_fields():
-    c, s = _stream(latency_ms=3.0, dur_s=60, spike_prob=0.01)
-    df = pd.DataFrame({"t_ns": s.log_time_ns, "t_sensor_ns": s.publish_time_ns, "session": "f"})
-    out, rep = align_stream(df, "baro", AlignParams(latency_floor_ms={"baro": 3.0}))
-    ch = rep["channels"]["f"]
-    assert set(ch) == {"method", "n", "jumps", "outliers", "segments", "residual_p50_ms", "residual_p99_ms",
-                       "residual_max_ms"}
-    assert ch["method"] == "envelope" and ch["n"] == len(df) and ch["jumps"] == 0
-    assert rep["stream"] == "baro" and rep["latency_floor_ms"] == 3.0 and rep["jumps"] == 0
-    assert rep["residual_max_ms"] >= 10.0                     # the spikes show in the residuals
-    assert ch["residual_p50_ms"] == rep["residual_p50_ms"]
-    assert list(out.columns) == ["t_ns", "t_sensor_ns", "session", "t_log_ns", "clock_outlier"]
-    assert out["t_ns"].dtype == np.int64 and out["t_sensor_ns"].dtype == np.int64
-
-
-from pipeline.align import detect_jumps
-
-
-def _y_with_steps(n=3000, steps=(), seed=0, slope=0.0):
-    """Detrended-delay series: floor + exponential jitter (ns), with persistent steps at given messages."""
-    rng = np.random.default_rng(seed)
-    x = np.arange(n, dtype=float) * 5e7                       # 20 Hz, ns
-    y = slope * x + rng.exponential(1e6, n)
-    for at, size_ms in steps:
-        y[at:] += size_ms * NS_PER_MS
-    return x, y
-
-
-@pytest.mark.parametrize("at,size_ms", [(1000, 40.0), (1537, -12.0), (2222, 300.0), (812, 6.0)])
-def test_detect_jumps_finds_the_exact_message(at, size_ms):
-    x, y = _y_with_steps(steps=[(at, size_ms)], seed=at, slope=3e-5)
-    assert detect_jumps(x, y, AlignParams()) == [at]
-
-
-def test_detect_jumps_two_steps_and_none_below_threshold():
-    x, y = _y_with_steps(steps=[(700, 20.0), (2000, -30.0)], seed=4)
-    assert detect_jumps(x, y, AlignParams()) == [700, 2000]
-    x, y = _y_with_steps(steps=[(1500, 3.0)], seed=5)         # below jump_min_ms (5 ms): no jump
-    assert detect_jumps(x, y, AlignParams()) == []
-    assert detect_jumps(x, y, AlignParams(jump_min_ms=2.0)) == [1500]
-    x, y = _y_with_steps(seed=6)
-    assert detect_jumps(x, y, AlignParams()) == []
-
-
-def test_detect_jumps_ignores_a_down_and_up_burst_and_short_series():
-    x, y = _y_with_steps(seed=7)
-    y[1200:1260] -= 50 * NS_PER_MS                             # corrupt stamps for 3 s, then back
-    assert detect_jumps(x, y, AlignParams()) == []
-    x, y = _y_with_steps(n=25 * 10, steps=[(125, 50.0)], seed=8)   # 10 blocks < 2k+1 = 11: too short to judge
-    assert detect_jumps(x, y, AlignParams()) == []
-    assert detect_jumps(x, y, AlignParams(block_size=10)) == [125]

@@ -169,7 +169,7 @@ def test_missing_measurements_and_sessions():
     bad.loc[50, "t_ns"] = bad.loc[49, "t_ns"]
     with pytest.raises(FusionError, match="row 50"):
         run_ekf(bad, {})
-    with pytest.raises(FusionError, match=r"fusion: unknown key\(s\) \[.sigma_gps.\]"):
+    with pytest.raises(FusionError, match=r"fusion: unknown key 'sigma_gps' \(did you mean 'sigma_gps0_m'\?\)"):
         run_ekf(f, {"sigma_gps": 1.0})
 
 

@@ -118,31 +118,35 @@ def _s(session, t):
     return pd.DataFrame({"session": session, "t_ns": np.asarray(t, dtype=np.int64)})
 
 
+def _d(session, a, b):
+    """A dense (20 Hz) stream from a to b inclusive."""
+    return _s(session, np.arange(a, b + 1, 50_000_000))
+
+
 def test_session_grids_overlap_of_required_streams():
+    """Dense (20 Hz) streams: the grid is the overlap of the required streams (sparse ones are tested above)."""
     p = ResampleParams(rate_hz=10.0)                                      # 100 ms
-    streams = {"baro": pd.concat([_s("a", [0, 1_000_000_000]), _s("b", [0, 300_000_000])]),
-               "stand": pd.concat([_s("a", [250_000_000, 2_000_000_000]), _s("b", [100_000_000, 200_000_000])]),
-               "gps": _s("a", [-5_000_000_000, 9_000_000_000])}
+    streams = {"baro": pd.concat([_d("a", 0, 1_000_000_000), _d("b", 0, 300_000_000)]),
+               "stand": pd.concat([_d("a", 250_000_000, 2_000_000_000), _d("b", 100_000_000, 200_000_000)]),
+               "gps": _d("a", -5_000_000_000, 9_000_000_000)}
     g = session_grids(streams, p)
     assert sorted(g) == ["a", "b"]
     assert g["a"].tolist() == [300_000_000 + k * 100_000_000 for k in range(8)]     # 0.3 .. 1.0 s
     assert g["b"].tolist() == [100_000_000, 200_000_000]
     # a session missing from one required stream has no ticks
-    g2 = session_grids({"baro": pd.concat([_s("a", [0, 10**9]), _s("c", [0, 10**9])]),
-                        "stand": _s("a", [0, 10**9])}, p)
+    g2 = session_grids({"baro": pd.concat([_d("a", 0, 10**9), _d("c", 0, 10**9)]),
+                        "stand": _d("a", 0, 10**9)}, p)
     assert g2["c"].tolist() == [] and g2["c"].dtype == np.int64 and len(g2["a"]) == 11
     # no required stream present: the overlap of all streams with rows
-    g3 = session_grids({"gps": _s("a", [0, 500_000_000]), "esc": _s("a", [200_000_000, 900_000_000]),
+    g3 = session_grids({"gps": _d("a", 0, 500_000_000), "esc": _d("a", 200_000_000, 900_000_000),
                         "baro": _s("a", [])}, p)
     assert g3["a"].tolist() == [200_000_000, 300_000_000, 400_000_000, 500_000_000]
     # one required stream is enough (stand alone, a chamber): its own span
-    assert len(session_grids({"stand": _s("r", [0, 10**9]), "gps": _s("r", [0, 10])}, p)["r"]) == 11
+    assert len(session_grids({"stand": _d("r", 0, 10**9), "gps": _d("r", 0, 10)}, p)["r"]) == 11
     # disjoint streams: no ticks
-    assert session_grids({"baro": _s("a", [0, 10]), "stand": _s("a", [10**9, 2 * 10**9])}, p)["a"].tolist() == []
-    with pytest.raises(ResampleError, match="no stream with rows"):
-        session_grids({"baro": _s("a", [])}, p)
-    with pytest.raises(ResampleError):
-        session_grids({}, p)
+    assert session_grids({"baro": _d("a", 0, 10), "stand": _d("a", 10**9, 2 * 10**9)}, p)["a"].tolist() == []
+    # nothing to resample (a campaign whose ingest read no stream): no sessions, not an error
+    assert session_grids({"baro": _s("a", [])}, p) == {} and session_grids({}, p) == {}
 
 
 def test_valid_ticks_exact():
