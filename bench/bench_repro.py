@@ -30,6 +30,9 @@ from pipeline.config import real_data_dir
 
 ROOT = Path(__file__).resolve().parents[1]
 REAL_ULOG = real_data_dir() / "px4-ulog" / "pyulog_sample_log_small_REAL_cubeorange_vtol.ulg"
+#: Committed files under an excluded folder that a stage reads as an input (not an output): quantize depends on
+#: the MCU figures that `make mcu` writes (it needs the ARM toolchain, so it is not a stage).
+KEEP_INPUTS = {"reports/metrics/mcu.json"}
 #: Never copied: the environment, data and stores a clean clone does not have.
 EXCLUDE_TOP = {".venv", "data", "mlflow.db", "mlflow.db-journal", "mlruns", ".git", "models", "reports",
                ".pytest_cache", ".numba_cache", "tmp", "dvc.lock"}
@@ -41,7 +44,7 @@ def repo_files(root: Path = ROOT) -> list[str]:
     out = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=root,
                          capture_output=True, check=True)
     files = sorted({f for f in out.stdout.decode().split("\0") if f})
-    return [f for f in files if f.split("/", 1)[0] not in EXCLUDE_TOP and (root / f).is_file()
+    return [f for f in files if (f.split("/", 1)[0] not in EXCLUDE_TOP or f in KEEP_INPUTS) and (root / f).is_file()
             and "__pycache__" not in f]
 
 

@@ -25,14 +25,15 @@ from typing import Any
 from . import atomicio
 from .config import repo_root, shared_dir, vendored_real_dir
 
-SUFFIX_KIND = {".ulg": "flight", ".bin": "flight"}
+SUFFIX_KIND = {".ulg": "flight", ".bin": "flight", ".mcap": "flight", ".db3": "flight"}
 
 
 def corpus_inputs(real: Path) -> list[Path]:
     """The corpus's inputs: each log file, the stand folder and each stand sub-folder (as the shared tool)."""
     real = Path(real)
     out = sorted(real.glob("px4-ulog/*.ulg")) + sorted(real.glob("ardupilot-dataflash/*.BIN")) + \
-        sorted(real.glob("ardupilot-dataflash/*/*.BIN"))
+        sorted(real.glob("ardupilot-dataflash/*/*.BIN")) + sorted(real.glob("ros2-bags/*.mcap")) + \
+        sorted(real.glob("ros2-bags/*.db3"))
     stand = real / "test-stand-csv"
     if stand.is_dir():
         out += [stand] + sorted(p for p in stand.iterdir() if p.is_dir())

@@ -146,7 +146,7 @@ def test_an_audit_sample_that_cannot_be_solved_is_counted_not_raised(monkeypatch
     df["amb_temp_c"], df["rh_pct"], df["motor_temp_c"] = 15.0, 40.0, 30.0
     calls = []
 
-    def flaky(k, inp, params, n_starts=6):
+    def flaky(k, inp, params, n_starts=6, current_cap_a=float("inf")):
         calls.append(k)
         if len(calls) % 2:
             raise ValueError("f(a) and f(b) must have different signs")

@@ -59,7 +59,7 @@ def test_params_defaults_and_unknown_keys():
     p = FilterParams.from_dict(None)
     assert (p.soc_center_pct, p.soc_halfwidth_pct, p.hdop_max, p.gps_min_fix, p.ranges) == (70.0, 5.0, 2.0, 3, {})
     assert FilterParams.from_dict({"hdop_max": 1.5}).hdop_max == 1.5
-    with pytest.raises(FilterError, match=r"params.yaml filters: unknown key\(s\) \['hdop'\]"):
+    with pytest.raises(FilterError, match=r"params.yaml filters: unknown key 'hdop' \(did you mean 'hdop_max'\?\)"):
         FilterParams.from_dict({"hdop": 1.0})
 
 

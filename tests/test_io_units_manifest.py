@@ -197,13 +197,15 @@ def test_every_manifest_error_sentence():
     e = _errors({})
     assert e[:4] == [f"/f/campaign.yaml: {k}: missing (required keys: id, kind, files, streams)"
                      for k in ("id", "kind", "files", "streams")]
-    e = _errors(_m(files=["x", {"path": "a", "format": "zip"}], sign={"a": 2}, vehicle={"mass_kg": "heavy"},
+    e = _errors(_m(files=["x", {"path": "a", "format": "zip"}], sign={"a": 1, "thrust_n": 2}, vehicle={"mass_kg": "heavy"},
                    streams=[1]))
     assert "/f/campaign.yaml: files[0]: expected {path: ..., format: ...}, got 'x'" in e
     assert "/f/campaign.yaml: files[1].format: 'zip' is not one of " + ", ".join(__import__(
         "pipeline.io.manifest", fromlist=["FORMATS"]).FORMATS) in e
-    assert "/f/campaign.yaml: sign.a: 2 must be +1 or -1" in e
-    assert "/f/campaign.yaml: vehicle.mass_kg: 'heavy' is not a number" in e
+    assert "/f/campaign.yaml: sign.thrust_n: 2 must be +1 or -1" in e
+    assert "/f/campaign.yaml: sign: unknown key 'a'; valid keys: current_a, omega_rpm, pitch_deg, thrust_n, " \
+        "torque_nm, voltage_v" in e
+    assert "/f/campaign.yaml: vehicle.mass_kg: 'heavy' is not a number (take-off mass in kg)" in e
     assert "/f/campaign.yaml: streams: expected a mapping of canonical stream -> spec" in e
     bad = {
         "baro": "nope",
@@ -220,14 +222,16 @@ def test_every_manifest_error_sentence():
     assert p + "streams.baro: expected a mapping with 'source' and 'fields'" in e
     assert p + "streams.gps.source: missing (an MCAP topic, ULog topic, DataFlash message or 'csv')" in e
     assert p + "streams.esc.fields: missing or empty (canonical column -> {field, unit})" in e
-    assert p + "streams.battery: unknown key(s) ['colour']" in e
+    assert p + ("streams.battery: unknown key 'colour'; valid keys: fields, instance, sensor_time, "
+                "sensor_time_unit, source") in e
     assert any(x.startswith(p + "streams.battery.sensor_time_unit: unit 'm' is not a time unit") for x in e)
     assert p + "streams.battery.instance: 'two' is not an integer" in e
     assert p + "streams.battery.fields.voltage_v: give exactly one of 'field' or 'value'" in e
     assert p + "streams.battery.fields.current_a: give exactly one of 'field' or 'value'" in e
     assert p + "streams.battery.fields.soc_pct: expected a mapping like {field: name, unit: U}, got 5" in e
     assert any(x.startswith(p + "streams.battery.fields.bogus: not a column of stream 'battery' (columns: ") for x in e)
-    assert p + "streams.pitch.fields.pitch_deg: unknown key(s) ['scale'] (allowed: field, unit, value, invalid)" in e
+    assert p + ("streams.pitch.fields.pitch_deg: unknown key 'scale' (did you mean 'value'?); valid keys: field, "
+                "invalid, unit, value") in e
     assert p + "streams.ambient.fields.temp_c: value 'warm' is not a number" in e
     assert p + "streams.ambient.fields.rh_pct: an empty list of alternatives" in e
     e = _errors(_m(streams={"baro": {"source": "/b", "sensor_time_unit": "furlong", "fields": {"pressure_pa": "p"}}}))

@@ -128,11 +128,14 @@ def test_search_matches_brute_force_on_the_exact_plant():
     """At a few states, the label's power is within 0.02 % of a dense exact sweep over (pitch, omega)."""
     inp = random_states(6, seed=5, thrust_range=(40.0, 150.0))
     out, stats = labels.label_arrays(inp, CALIBRATED, CONFIG)
-    assert set(stats) == {"domega_rpm", "bracket_deg", "grid_unreachable"}
+    assert set(stats) == {"domega_rpm", "bracket_deg", "grid_unreachable", "thermal_bound", "thermal_conflict"}
     from scipy import optimize
+    checked = 0
     for k in range(len(inp)):
-        if not out["label_feasible"][k]:
+        # the brute force is unconstrained: labels the thermal current limit bound are audited elsewhere
+        if not out["label_feasible"][k] or out["label_reason"][k] != "ok":
             continue
+        checked += 1
         best = np.inf
         for d in np.arange(CALIBRATED.rotor.pitch_min_deg, CALIBRATED.rotor.pitch_max_deg + 1e-9, 0.05):
             f = lambda w: float(rotor_mod.rotor_loads(w, d, inp.density_kgm3[k], inp.temp_c[k],
@@ -146,6 +149,7 @@ def test_search_matches_brute_force_on_the_exact_plant():
                 best = min(best, float(op.p_elec_w))
         assert out["p_elec_opt_w"][k] <= best * (1 + 2e-4), (k, out["p_elec_opt_w"][k], best)
         assert out["label_reason"][k] == "ok"
+    assert checked >= 3, checked
     empty, st0 = labels.label_arrays(inp.take(slice(0, 0)), CALIBRATED, CONFIG)
     assert st0 == {"domega_rpm": 0.0, "bracket_deg": 0.0} and all(len(v) == 0 for v in empty.values())
 
@@ -183,7 +187,7 @@ def test_optimal_against_a_continuous_optimizer_small():
     assert np.allclose(op.p_elec_w, out["p_elec_opt_w"], rtol=1e-12) and op.feasible.all()
     assert (np.abs(op.thrust_n[ok] / inp.thrust_req_n[ok] - 1) <= CONFIG.thrust_tol_frac).all()
     assert (out["thrust_opt_n"][~ok] < inp.thrust_req_n[~ok]).all()
-    assert set(out["label_reason"][~ok]) <= {"thrust_unreachable"} and (out["label_reason"][ok] == "ok").all()
+    assert set(out["label_reason"][~ok]) <= {"thrust_unreachable"} and np.isin(out["label_reason"][ok], ["ok", "thermal_bound", "thermal_conflict"]).all()
 
 
 def test_refinement_is_what_closes_the_gap():
@@ -195,7 +199,8 @@ def test_refinement_is_what_closes_the_gap():
     op, _ = labels._exact_solve(inp.thrust_req_n, table.pitch_deg[bi], om[np.arange(len(inp)), bi], inp,
                                 CALIBRATED, CONFIG.exact_iter)
     out, _ = labels.label_arrays(inp, CALIBRATED, CONFIG)
-    ok = out["label_feasible"]
+    # unconstrained labels only: a label the thermal limit bound costs more than the free grid optimum
+    ok = out["label_feasible"] & (out["label_reason"] == "ok")
     excess = op.p_elec_w[ok] / out["p_elec_opt_w"][ok] - 1.0
     assert (excess >= -1e-12).all()                  # the refinement never ends worse than its start
     assert excess.max() > 1e-6                       # and it matters at the 1e-4 % bound above

@@ -259,9 +259,11 @@ def test_default_params_define_the_paper_campaigns():
     cfg = parse_sim_config(params)
     assert check_registered(params, cfg) == []
     flights = {c.site["alt_m"] for c in cfg.campaigns.values() if c.kind == "flight"}
-    assert flights == {2000.0, 3000.0, 4000.0, 4500.0}
+    # the paper's four plateau sites, plus 0, 1000 and 5500 m so that the evaluation's 0-5500 m sweep flies
+    # inside the training data (issue 11)
+    assert {2000.0, 3000.0, 4000.0, 4500.0} <= flights and min(flights) <= 0.0 and max(flights) >= 5500.0
     masses = [c.mass_kg for c in cfg.campaigns.values() if c.kind == "flight"]
     assert 20.0 <= min(masses) and max(masses) <= 50.0
     sweep = [c for c in cfg.campaigns.values() if c.kind == "chamber" and c.protocol == "sweep"]
-    assert sweep and set(sweep[0].temps_c) == {-10, 0, 10, 20}
+    assert sweep and set(sweep[0].temps_c) == {-25, -10, 0, 10, 20}   # down to the 5500 m ISA air (-20.8 C)
     assert max(sweep[0].pressures_kpa) == 100 and min(sweep[0].pressures_kpa) == 50 and sweep[0].repeats >= 3

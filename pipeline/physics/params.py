@@ -6,7 +6,7 @@ temperature and humidity, motor temperature) and writes another ``PlantParams`` 
 :meth:`PlantParams.to_dict`; every consumer uses the same equations with whichever numbers it is given.
 
 Each field's comment says where its value comes from: ``[physics.md]`` for a value from
-``/work/shared/reference/physics.md``, ``[assumption]`` for our own choice, ``[geometry]`` for the
+``../shared/reference/physics.md`` (the project's shared folder), ``[assumption]`` for our own choice, ``[geometry]`` for the
 32-inch propeller and the vehicle as specified by the issue. Fields marked ``CALIBRATE`` are the ones the
 calibration stage is meant to fit; they were chosen to be identifiable from chamber data:
 

@@ -8,7 +8,7 @@ it is given. Error processes are built from three pieces:
   uneven) steps Δt:  ``b_k = φ_k b_{k-1} + σ_b sqrt(1 - φ_k²) n_k``,  ``φ_k = exp(-Δt_k / τ)``;
 * a constant per-unit calibration error (offset or gain) drawn once per session.
 
-Values come from public datasheets (see /work/shared/reference/physics.md, "Sensors"); where a figure is not
+Values come from public datasheets (see ../shared/reference/physics.md, "Sensors"); where a figure is not
 sourced it is marked as an assumption.
 """
 from __future__ import annotations
