@@ -119,7 +119,7 @@ stages:
     cmd: python -m pipeline.evaluate
     deps: [pipeline/control, pipeline/closedloop, pipeline/procutil.py, pipeline/evaluate.py, pipeline/eval_report.py, pipeline/scenarios.py,
            pipeline/physics, pipeline/sim, pipeline/fusion.py, pipeline/model.py, pipeline/int8_reference.py,
-           pipeline/tracking.py, pipeline/plotting.py,
+           pipeline/tracking.py, pipeline/plotting.py, pipeline/progress.py,
            models/haarn_fp32.pt, models/haarn_paper_fp32.pt, models/haarn_int8, models/plant_calibrated.json]
     params: [evaluate, seed, fusion]
     outs:

@@ -30,6 +30,7 @@ import pandas as pd
 from scipy import stats
 
 from . import procutil
+from .progress import progress as _progress
 from .physics.params import G0_MPS2, PlantParams
 
 # haarn_fp32 / haarn_int8: the default learned controller `haarn` (direct set-point, non-looping inputs) in
@@ -335,10 +336,11 @@ def run_all(cfg: dict, calibrated: PlantParams, true_params: PlantParams, models
         _warm_up(calibrated, true_params)     # compiled kernels and the thrust map, inherited by the forks
         with mp.get_context("fork").Pool(min(workers, len(units)), initializer=_die_with_parent_one_thread,
                                   initargs=procutil.pool_initargs()) as pool:
-            done = pool.map(fn, todo, chunksize=1)
+            # imap keeps the order of map; a line per ~5 % of the work when not on a terminal
+            done = list(_progress(pool.imap(fn, todo, chunksize=1), "evaluate scenario batch", total=len(todo),
+                                  every=max(1, len(todo) // 20)))
     else:
-        from tqdm import tqdm
-        done = [fn(u) for u in tqdm(todo, disable=None, desc="evaluate")]
+        done = [fn(u) for u in _progress(todo, "evaluate scenario batch", every=max(1, len(todo) // 20))]
     outs: list = [None] * len(jobs)
     for i, r in zip(order, done):
         for job_index, res in zip(unit_jobs[i], r if batched else [r]):

@@ -260,9 +260,12 @@ def test_run_all_batched_units_equal_per_run_jobs():
     from tests.test_control_haarn import RANGE, physics_standin, rowwise_standin
 
     P = PlantParams()
+    # no wall-clock deadline: a loaded machine must not make the two paths differ (the deadline path is tested
+    # with an injected clock in tests/test_control_haarn.py)
     cfg = E.merge(E.DEFAULTS, {"seeds": 2, "table1": {"duration_s": 1.5, "steady_from_s": 0.5},
                                "table2": {"hover_s": 0.5, "step_s": 0.5},
-                               "faults": {"duration_s": 1.5, "start_s": 0.5, "length_s": 0.5}})
+                               "faults": {"duration_s": 1.5, "start_s": 0.5, "length_s": 0.5},
+                               "guard": {"deadline_ms": float("inf")}})
     models = E.Models(physics_standin, rowwise_standin, RANGE, physics_standin, RANGE)
     kw = dict(controllers=("pid", "haarn_paper", "haarn_fp32", "haarn_int8", "oracle"),
               tables=("table1", "table2", "faults"))
