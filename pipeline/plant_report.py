@@ -173,7 +173,8 @@ def build_report(params: PlantParams, out_md: Path, fig_dir: Path) -> dict:
     ax.plot(alt_m, t_fixed, label="fixed pitch"); ax.plot(alt_m, t_var, "--", label="variable pitch")
     ax.axhline(hc["thrust_n"], color="grey", ls=":", label="50 kg hover")
     ax.set_xlabel("altitude (m, ISA)"); ax.set_ylabel("max feasible thrust per rotor (N)"); ax.grid(alpha=0.3)
-    ax.legend(); ax.set_title(f"within current, voltage ({BUS_V:g} V bus), Mach and stall limits")
+    ax.legend(); ax.set_title(f"Max thrust per rotor vs altitude\n(current, {BUS_V:g} V bus voltage, Mach and stall limits)",
+                              fontsize=10)
     figs["max_thrust"] = atomicio.save_figure(fig_dir / "max_thrust_vs_altitude.png", fig)
 
     # steady motor temperature
@@ -192,6 +193,8 @@ def build_report(params: PlantParams, out_md: Path, fig_dir: Path) -> dict:
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(minutes, temps_fixed, label=f"fixed pitch {params.vehicle.fixed_pitch_deg:g}°, no current limit")
     ax.axhline(90, color="red", ls=":", label="90 °C threshold")
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo, max(hi, 90.0 + 0.08 * (max(hi, 90.0) - lo)))   # the threshold inside the frame, not on its edge
     ax.set_xlabel("time (min)"); ax.set_ylabel("winding temperature (°C)"); ax.grid(alpha=0.3); ax.legend()
     ax.set_title("50 kg hover at 4500 m, 5 °C (paper Table 3 condition)")
     figs["table3"] = atomicio.save_figure(fig_dir / "table3_hover_temperature.png", fig)
