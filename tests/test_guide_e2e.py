@@ -33,10 +33,11 @@ SMALL = {
     "evaluate.sweep.duration_s": 20.0,
 }
 #: Besides the new campaign's own ``<stage>@<id>`` stages, exactly these rerun after adding a flight that
-#: has no ESC data: the fusion summary (reads every campaign's fused output) and the dataset (reads every
-#: campaign's label folder). Not calibrate (chamber data only), not train/quantize/evaluate (the dataset's
-#: content does not change: the new campaign contributes no labelled rows).
-COMBINING_AFTER_ADD = {"fusion_summary", "dataset"}
+#: has no ESC data: the fusion summary (reads every campaign's fused output), the dataset (reads every
+#: campaign's label folder) and the headline metrics (`summary`, reads fusion.json and dataset.json). Not
+#: calibrate (chamber data only), not train/quantize/evaluate (the dataset's content does not change: the new
+#: campaign contributes no labelled rows).
+COMBINING_AFTER_ADD = {"fusion_summary", "dataset", "summary"}
 NAME = "cubeorange_vtol"
 ONCE_ONLY = {"simulate", "plant_report"}
 
