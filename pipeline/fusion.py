@@ -38,8 +38,10 @@ tens of seconds, so treating each as independent at σ_g would over-trust GPS. A
 drifted, not the GPS). ``gate_chi2 <= 0`` switches gating off. A missing measurement (NaN, or
 ``gps_ok`` False) is skipped; a time step longer than ``fusion.reset_gap_s`` re-initialises H, v, a.
 
-Use: :func:`run_ekf` (batch over an aligned frame, per session) and :class:`AltitudeEKF` (one tick at a
-time, for the closed loop). Both call the same compiled step, so they agree exactly.
+Use: :func:`run_ekf` (batch over an aligned frame, per session), :class:`AltitudeEKF` (one tick at a
+time) and :class:`AltitudeEKFBatch` (one tick of many independent filters in one call: the closed loop's
+batch of vehicles, ``pipeline.scenarios.run_batch``). All three call the same compiled step, so they agree
+exactly (tested bit for bit).
 """
 from __future__ import annotations
 
@@ -295,6 +297,32 @@ def _online_step(buf, z_baro_m, z_gps_m, hdop, dt_s):
     return buf[_B_X]
 
 
+@njit(cache=True, nogil=True)
+def _batch_online_step(bufs, rows, z_baro_m, z_gps_m, hdop, dt_s, out_h, out_v):
+    """:func:`_online_step` for the filters ``bufs[rows[k]]`` (one row of ``bufs`` per filter), inputs and
+    outputs indexed by k: ``out_h`` the fused altitude, ``out_v`` the vertical speed (both NaN until that
+    filter is initialised). The filters are independent: the same arithmetic as one call per filter.
+    Returns -1, or the first k whose row is outside ``bufs`` (nothing done from there on)."""
+    for k in range(rows.shape[0]):
+        if rows[k] < 0 or rows[k] >= bufs.shape[0]:
+            return k
+        buf = bufs[rows[k]]
+        zg = z_gps_m[k]
+        # n as a literal in each branch: the compiler specialises the step's loops over the state
+        if buf[_B_N] == 4.0:
+            flag = _step(buf, 4, dt_s, z_baro_m[k], zg, not np.isnan(zg), hdop[k])
+        else:
+            flag = _step(buf, int(buf[_B_N]), dt_s, z_baro_m[k], zg, not np.isnan(zg), hdop[k])
+        buf[_B_FLAG] = flag
+        if buf[_B_ST + _S_INIT] == 0.0:
+            out_h[k] = np.nan
+            out_v[k] = np.nan
+        else:
+            out_h[k] = buf[_B_X]
+            out_v[k] = buf[_B_X + 1]
+    return -1
+
+
 class AltitudeEKF:
     """The filter one tick at a time (closed-loop use). Same compiled step as :func:`run_ekf`.
 
@@ -304,11 +332,14 @@ class AltitudeEKF:
     call: the Python-to-numba call is most of the cost of a step).
     """
 
-    def __init__(self, params: FusionParams | dict | None = None, baro_bias_m: float = 0.0):
+    def __init__(self, params: FusionParams | dict | None = None, baro_bias_m: float = 0.0,
+                 _buffer: np.ndarray | None = None):
         self.params = params if isinstance(params, FusionParams) else FusionParams.from_dict(params)
         self.n = self.params.n_state
         self._cfg = self.params.cfg()
-        self._buf = np.zeros(_B_SIZE)
+        # ``_buffer``: a row of an :class:`AltitudeEKFBatch` (this object is then a view of that member)
+        self._buf = np.zeros(_B_SIZE) if _buffer is None else _buffer
+        self._buf[:] = 0.0
         self._buf[_B_CFG:_B_CFG + 14] = self._cfg
         self._buf[_B_N] = self.n
         self.x = self._buf[_B_X:_B_X + 4]
@@ -343,6 +374,56 @@ class AltitudeEKF:
     def __setstate__(self, state):
         self.__init__(state["params"])
         self._buf[:] = state["buf"]
+
+
+class AltitudeEKFBatch:
+    """``n_filters`` independent :class:`AltitudeEKF` filters (same params) advanced one tick in ONE compiled
+    call: the closed loop's vehicles of a batch (``pipeline.scenarios.run_batch``). The Python-to-numba call
+    of a single step (~0.5 µs) is most of its cost, so one call per tick for the whole batch divides it by the
+    batch size. Filter i is exactly the filter one :class:`AltitudeEKF` would be (same compiled ``_step`` on
+    the same buffer layout; tested bit for bit against it and to 1e-9 m against filterpy).
+
+    ``step(rows, z_baro_m, z_gps_m, hdop, dt_s)``: ``rows`` the filters to advance (int array), the three
+    inputs arrays aligned with ``rows`` (``z_gps_m`` NaN where there is no usable fix), one ``dt_s`` for all.
+    Returns (H, v) arrays aligned with ``rows``, NaN for a filter not yet initialised. ``reset(i, bias)``
+    restarts filter i as ``AltitudeEKF(params, baro_bias_m=bias)`` would; ``member(i)`` is an
+    :class:`AltitudeEKF` view of filter i (its ``state``, ``covariance``, ``last_gps``, ``initialized``).
+    """
+
+    def __init__(self, n_filters: int, params: FusionParams | dict | None = None, baro_bias_m=0.0):
+        self.params = params if isinstance(params, FusionParams) else FusionParams.from_dict(params)
+        self._bufs = np.zeros((int(n_filters), _B_SIZE))
+        bias = np.broadcast_to(np.asarray(baro_bias_m, dtype=float), (int(n_filters),))
+        self._members = [AltitudeEKF(self.params, float(bias[i]), _buffer=self._bufs[i])
+                         for i in range(int(n_filters))]
+
+    def __len__(self) -> int:
+        return len(self._members)
+
+    def member(self, i: int) -> AltitudeEKF:
+        return self._members[i]
+
+    def reset(self, i: int, baro_bias_m: float = 0.0) -> None:
+        self._members[i] = AltitudeEKF(self.params, baro_bias_m, _buffer=self._bufs[i])
+
+    def initialized(self, rows) -> np.ndarray:
+        return self._bufs[np.asarray(rows, dtype=np.int64), _B_ST + _S_INIT] != 0.0
+
+    def step(self, rows, z_baro_m, z_gps_m, hdop, dt_s: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+        rows = np.asarray(rows, dtype=np.int64)
+        zb = np.asarray(z_baro_m, dtype=np.float64)
+        zg = np.asarray(z_gps_m, dtype=np.float64)
+        hd = np.asarray(hdop, dtype=np.float64)
+        if not (zb.shape == zg.shape == hd.shape == rows.shape):
+            raise ValueError(f"AltitudeEKFBatch.step: rows {rows.shape}, z_baro_m {zb.shape}, z_gps_m {zg.shape} "
+                             f"and hdop {hd.shape} must have one shape")
+        out_h = np.empty(rows.shape[0])
+        out_v = np.empty(rows.shape[0])
+        bad = _batch_online_step(self._bufs, rows, zb, zg, hd, float(dt_s), out_h, out_v)
+        if bad >= 0:
+            raise IndexError(f"AltitudeEKFBatch.step: row {int(rows[bad])} (position {bad}) is not a filter "
+                             f"0..{len(self._members) - 1} (filters before it were advanced)")
+        return out_h, out_v
 
 
 def initial_bias_m(t_s: np.ndarray, alt_baro_m: np.ndarray, gps_alt_m: np.ndarray, gps_ok: np.ndarray,

@@ -44,7 +44,7 @@ import pandas as pd
 
 from .control import Observation, SeaLevelThrustMap
 from .control.pid import AltitudeHold, SpeedLoop
-from .fusion import AltitudeEKF, FusionParams
+from .fusion import AltitudeEKFBatch, FusionParams
 from .physics import atmosphere, plant, quasistatic
 from .physics.params import G0_MPS2, PlantParams
 from .sim import clocks, sensors
@@ -261,7 +261,7 @@ class _Member:
         self.sens = OnlineSensors(sc, setup["nominal"], rng, sensors.sensor_specs(sensor_overrides), n)
         gust_t = np.arange(0.0, sc.duration_s + sc.dt_ctrl_s, sc.dt_ctrl_s)
         self.gust = sensors.gauss_markov(gust_t, sc.gust_sigma_mps, sc.gust_tau_s, rng)
-        self.ekf = AltitudeEKF(FusionParams.from_dict(fusion_params))
+        self.fusion = FusionParams.from_dict(fusion_params)   # its filter: row j of run_batch's EKF batch
         self.hold = AltitudeHold(sc.mass_kg, n, sc.alt_m)
         self.speed = SpeedLoop(P if self.truth_ctrl or model_params is None else model_params)
         controller.reset()
@@ -394,6 +394,7 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
     P, n, t_req_rotor, v_nom, op0 = su["P"], su["n"], su["t_req_rotor"], su["v_nom"], su["op0"]
     M = [_Member(sc, c, seed, P, su, fusion_params, sensor_overrides, model_params) for c, seed in members]
     b = len(M)
+    ekf = AltitudeEKFBatch(b, M[0].fusion)         # filter j is member j's (rows never move: no compaction)
     w_trim, pitch_trim = su["w_trim"], su["pitch_trim"]
     ground = sc.alt_m if sc.mode == "rig" else -np.inf
     # batched plant state, one row per ACTIVE member (``act_idx`` maps rows to members)
@@ -477,7 +478,8 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
             failed: dict[int, str] = {}
             gust_now = gusts[rows_idx(), min(k, gusts.shape[1] - 1)]
             p_env, rho_env = _air_now(alt_now, sc)
-            for r, j in enumerate(act_idx):
+            sensed: list = [None] * B
+            for r, j in enumerate(act_idx):          # sensors of every member (the EKF inputs)
                 m = M[j]
                 try:
                     if p_env is None:                   # an altitude outside the ISA range: raises for this member
@@ -487,8 +489,24 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
                                                 float(sc.rh_pct), float(gust_now[r]))
                     envs[r] = env
                     m.env = env
-                    obs = _observe(m, sc, t, env, j, truth, float(alt_now[r]), float(omega_mean[r]),
-                                   float(surf_max[r]), op0, v_nom)
+                    sensed[r] = _sense(m, sc, t, env, j, truth, float(alt_now[r]), float(omega_mean[r]),
+                                       float(surf_max[r]), op0, v_nom, ekf)
+                except Exception as exc:  # recorded, never swallowed silently: the run is marked crashed
+                    failed[r] = f"{type(exc).__name__}: {exc}"
+            ok_r = [r for r in range(B) if r not in failed]
+            # every member's EKF in one compiled call (each filter exactly as AltitudeEKF.step would run it)
+            ekf_h, ekf_v = ekf.step([act_idx[r] for r in ok_r], [sensed[r][0] for r in ok_r],
+                                    [sensed[r][1] for r in ok_r], [sensed[r][2] for r in ok_r], sc.dt_ctrl_s)
+            ekf_h, ekf_v = ekf_h.tolist(), ekf_v.tolist()
+            for q, r in enumerate(ok_r):
+                j = act_idx[r]
+                m = M[j]
+                env = envs[r]
+                try:
+                    v = ekf_v[q]
+                    if v != v and not ekf.member(j).initialized:
+                        v = 0.0                         # no estimate yet: vertical speed 0
+                    obs = _estimate(sensed[r], ekf_h[q], v)
                     if sc.mode == "hover":
                         if m.truth_ctrl:
                             t_dem = m.hold.thrust_demand_n(float(alt_now[r]), float(vz_now[r]), sc.dt_ctrl_s)
@@ -651,10 +669,11 @@ def _batch_row_values(state, out, surface) -> list:
             surface.max(axis=1).tolist(), state.alt_m.tolist()]
 
 
-def _observe(m: _Member, sc: Scenario, t: float, env, j: int, truth: _BatchTruth, alt_true: float,
-             omega_mean: float, surface_max: float, op0, v_nom: float):
-    """Sensors (newest arrived sample of each stream), faults and the EKF for member ``j`` —
-    the statements of :func:`run`'s tick, in the same order."""
+def _sense(m: _Member, sc: Scenario, t: float, env, j: int, truth: _BatchTruth, alt_true: float,
+           omega_mean: float, surface_max: float, op0, v_nom: float, ekf: AltitudeEKFBatch):
+    """Sensors (newest arrived sample of each stream) and faults for member ``j``, and the EKF's inputs:
+    (z_baro, gps_alt, hdop, p_meas, baro_temp, amb_t, rh, esc, surf_meas). Its filter (row ``j`` of ``ekf``)
+    is restarted with the baro bias at the first GPS fix; the step itself is batched (:func:`_estimate`)."""
     sens = m.sens
     ib = sens.latest("baro", t)
     ig = sens.latest("gps", t)
@@ -711,12 +730,15 @@ def _observe(m: _Member, sc: Scenario, t: float, env, j: int, truth: _BatchTruth
             raise ValueError(f"scenario {sc.name}: unknown fault kind {f.kind!r}")
     z_baro = float(atmosphere.pressure_altitude(p_meas))
     if not m.bias_set and math.isfinite(gps_alt):
-        m.ekf = AltitudeEKF(m.ekf.params, baro_bias_m=z_baro - gps_alt)
+        ekf.reset(j, z_baro - gps_alt)
         m.bias_set = True
     if math.isfinite(gps_alt):
         m.last_gps_t = t
-    alt_est = m.ekf.step(z_baro, gps_alt, hdop, sc.dt_ctrl_s)
-    vz_est = float(m.ekf.state[1]) if m.ekf.initialized else 0.0
-    if not math.isfinite(alt_est):
-        alt_est = z_baro
-    return alt_est, vz_est, p_meas, baro_temp, amb_t, rh, esc, surf_meas
+    return z_baro, float(gps_alt), float(hdop), p_meas, baro_temp, amb_t, rh, esc, surf_meas
+
+
+def _estimate(sensed: tuple, ekf_h: float, vz_est: float) -> tuple:
+    """The observation tuple (alt_est, vz_est, p_meas, baro_temp, amb_t, rh, esc, surf_meas) from a member's
+    sensed values and its EKF's altitude (NaN until initialised: then the barometer's) and vertical speed."""
+    alt_est = ekf_h if math.isfinite(ekf_h) else sensed[0]
+    return (alt_est, vz_est) + tuple(sensed[3:])
