@@ -216,3 +216,75 @@ def test_self_check_detects_a_diverged_kernel_and_recovers_from_a_stale_cache(mo
         warnings.simplefilter("always")
         assert plant._verified_kernel() is _CACHED_KERNEL
     assert any("stale" in str(w.message) for w in caught)
+
+
+# ---- one BEMT per vehicle whose rotors are identical (the closed loop's vehicles): identical results
+def _unshared(*args):
+    """The cached kernel with the sharing switched off: every rotor's BEMT evaluated on its own."""
+    return _CACHED_KERNEL(*args, False)
+
+
+def _bits(result):
+    return [np.asarray(v, dtype=float) for v in plant._flatten_step(*result)]
+
+
+def _assert_bit_identical(a, b, where=""):
+    for name, x, y in zip(FIELDS, _bits(a), _bits(b)):
+        assert x.shape == y.shape and np.array_equal(x.view(np.int64), y.view(np.int64)), f"{where} {name}"
+
+
+def _identical_rotor_batch(rng, n_veh):
+    """Vehicles whose rotors all share speed and collective (other per-rotor fields differ), a few with one
+    rotor different (speed, collective, or only the sign of a zero collective)."""
+    omega = np.repeat(rng.uniform(0.0, 5000.0, (n_veh, 1)), N, axis=1)
+    pitch = np.repeat(rng.uniform(-2.0, 30.0, (n_veh, 1)), N, axis=1)
+    omega[1, 3] += 1e-9 * omega[1, 3] + 1e-300     # one rotor a hair faster
+    pitch[2, 5] = np.nextafter(pitch[2, 5], 99.0)
+    pitch[3, :] = 0.0
+    pitch[3, 2] = -0.0
+    omega[4, :] = 0.0                               # stopped vehicle, identical rotors
+    state = plant.PlantState(omega, pitch, rng.uniform(-10.0, 120.0, (n_veh, N)), rng.uniform(-10.0, 90.0, (n_veh, N)),
+                             rng.uniform(0.1, 1.0, n_veh), rng.uniform(0.0, 5000.0, n_veh), rng.normal(0, 2, n_veh),
+                             0.0, rng.uniform(0.0, 300.0, n_veh), -np.inf)
+    cmd = plant.Command(rng.uniform(0.0, 1.0, (n_veh, N)), rng.uniform(0.0, 30.0, (n_veh, 1)),
+                        rng.uniform(20.0, 200.0, (n_veh, 1)), rng.uniform(0.0, 10.0, n_veh))
+    env = plant.Environment(rng.uniform(0.6, 1.3, n_veh), 5.0, 60000.0, 30.0, rng.normal(0, 1, n_veh))
+    return state, cmd, env
+
+
+def test_bemt_points_one_per_identical_vehicle():
+    rng = np.random.default_rng(5)
+    state, _, _ = _identical_rotor_batch(rng, 8)
+    rot = np.stack([state.omega_rpm.reshape(-1), state.pitch_deg.reshape(-1)] + [np.zeros(8 * N)] * 5)
+    point_of, n_pt = _step_kernel.bemt_points(rot, 8, N, True)
+    assert n_pt == 8 - 3 + 3 * N                    # vehicles 1, 2, 3 (-0.0) are evaluated per rotor
+    assert (point_of[:N] == 0).all() and len(set(point_of[N:2 * N].tolist())) == N
+    point_of, n_pt = _step_kernel.bemt_points(rot, 8, N, False)
+    assert n_pt == 8 * N and (point_of == np.arange(8 * N)).all()
+
+
+def test_shared_rotor_step_is_bit_identical_to_the_six_rotor_computation(monkeypatch):
+    rng = np.random.default_rng(17)
+    for params in (P, TETHER, ODD):
+        state, cmd, env = _identical_rotor_batch(rng, 9)
+        monkeypatch.setattr(plant, "_kernel", _CACHED_KERNEL)
+        shared = plant.step(state, cmd, env, 0.01, params)
+        monkeypatch.setattr(plant, "_kernel", _unshared)
+        each = plant.step(state, cmd, env, 0.01, params)
+        _assert_bit_identical(shared, each, where=str(params.vehicle.mass_kg))
+    # a closed-loop trajectory (one command per vehicle, as scenarios.run_batch sends it), 300 steps
+    state = plant.PlantState(np.full((4, N), 2400.0), np.full((4, N), 10.0), np.full((4, N), 5.0),
+                             np.full((4, N), 5.0), np.ones(4), np.full(4, 4000.0), np.zeros(4), 0.0, np.zeros(4),
+                             -np.inf)
+    a = b = state
+    for k in range(300):
+        env = plant.Environment(np.full(4, 0.82), 5.0, 61600.0, 40.0, 0.5 * np.sin(k / 30.0 + np.arange(4)))
+        cmd = plant.Command((0.5 + 0.1 * np.sin(k / 40.0 + np.arange(4)))[:, None], np.full((4, 1), 12.0),
+                            np.full((4, 1), 80.0))
+        monkeypatch.setattr(plant, "_kernel", _CACHED_KERNEL)
+        ra = plant.step(a, cmd, env, 0.01, P)
+        monkeypatch.setattr(plant, "_kernel", _unshared)
+        rb = plant.step(b, cmd, env, 0.01, P)
+        _assert_bit_identical(ra, rb, where=f"step {k}")
+        a, b = ra[0], rb[0]
+    assert (np.ptp(a.omega_rpm, axis=1) == 0).all() and np.ptp(a.omega_rpm[:, 0]) > 1.0

@@ -27,6 +27,8 @@ needs no reshape); the field indices are the module constants below. ``prm`` is 
 """
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
@@ -151,8 +153,43 @@ def _thermal_resistance(rho_ratio, v_ratio, m_nat, m_forced, n_forced, r_nat, r_
     return 1.0 / (rho_ratio ** m_nat / r_nat + rho_ratio ** m_forced * v_ratio ** n_forced / r_forced)
 
 
-def _step_core(rot_in, veh_in, dt, n, prm, ocv_soc, ocv_cell_v, r_st, bc, rot_out, flag_out, veh_out):
-    """The step of the module docstring for M = veh_in.shape[1] vehicles of n rotors each."""
+@numba.njit(cache=True, nogil=True, inline="always")
+def _same_bits(a, b):
+    """a and b are the same float, sign of zero included (``==`` would equate -0.0 and 0.0)."""
+    return a == b and (a != 0.0 or math.copysign(1.0, a) == math.copysign(1.0, b))
+
+
+@numba.njit(cache=True, nogil=True)
+def bemt_points(rot_in, m_veh, n, share_identical):
+    """The BEMT evaluation points of a step: (point_of, n_points), ``point_of[k]`` the point of rotor column k.
+    One point per vehicle whose n rotors have the same speed and collective (bit for bit) when
+    ``share_identical``, else one per rotor."""
+    point_of = np.empty(m_veh * n, dtype=np.int64)
+    n_pt = 0
+    for m in range(m_veh):
+        base = m * n
+        shared = share_identical
+        if shared:
+            for j in range(1, n):
+                if not (_same_bits(rot_in[R_OMEGA_RPM, base + j], rot_in[R_OMEGA_RPM, base])
+                        and _same_bits(rot_in[R_PITCH_DEG, base + j], rot_in[R_PITCH_DEG, base])):
+                    shared = False
+                    break
+        for j in range(n):
+            point_of[base + j] = n_pt if shared else n_pt + j
+        n_pt += 1 if shared else n
+    return point_of, n_pt
+
+
+def _step_core(rot_in, veh_in, dt, n, prm, ocv_soc, ocv_cell_v, r_st, bc, rot_out, flag_out, veh_out,
+               share_identical=True):
+    """The step of the module docstring for M = veh_in.shape[1] vehicles of n rotors each.
+
+    ``share_identical``: the rotor loads (the BEMT, most of the step's cost) are computed once per vehicle
+    whose rotors all have the same speed and collective (bit for bit) and copied to its other rotors. The
+    BEMT is a pure function of (speed, collective, and the vehicle's air and climb), evaluated point by
+    point, so the copies are exactly what the other rotors' own evaluations give (tested against
+    ``share_identical=False``); a vehicle with any rotor different has every rotor evaluated."""
     m_veh = veh_in.shape[0] // N_VEH_IN
     total = m_veh * n
     kt = prm[P_KT]
@@ -167,32 +204,48 @@ def _step_core(rot_in, veh_in, dt, n, prm, ocv_soc, ocv_cell_v, r_st, bc, rot_ou
 
     # rotor loads of all rotors at the start-of-step state, by the rotor module's BEMT kernel
     omega_b = np.empty(total)
-    pitch_b = np.empty(total)
-    rho_b = np.empty(total)
-    tk_b = np.empty(total)
-    climb_b = np.empty(total)
+    for k in range(total):
+        omega_b[k] = rot_in[R_OMEGA_RPM, k] * (np.pi / 30.0)
+    point_of, n_pt = bemt_points(rot_in, m_veh, n, share_identical)
+    omega_p = np.empty(n_pt)
+    pitch_p = np.empty(n_pt)
+    rho_p = np.empty(n_pt)
+    tk_p = np.empty(n_pt)
+    climb_p = np.empty(n_pt)
     for m in range(m_veh):
         rho = veh_in[V_DENSITY * m_veh + m]
         tk = veh_in[V_TEMP_C * m_veh + m] + 273.15
         climb = veh_in[V_VZ_MPS * m_veh + m] - veh_in[V_GUST_MPS * m_veh + m]
         for j in range(n):
             k = m * n + j
-            omega_b[k] = rot_in[R_OMEGA_RPM, k] * (np.pi / 30.0)
-            pitch_b[k] = rot_in[R_PITCH_DEG, k] * (np.pi / 180.0)
-            rho_b[k] = rho
-            tk_b[k] = tk
-            climb_b[k] = climb
+            i = point_of[k]
+            omega_p[i] = omega_b[k]
+            pitch_p[i] = rot_in[R_PITCH_DEG, k] * (np.pi / 180.0)
+            rho_p[i] = rho
+            tk_p[i] = tk
+            climb_p[i] = climb
+    thrust_p = np.empty(n_pt)
+    torque_p = np.empty(n_pt)
+    tip_mach_p = np.empty(n_pt)
+    power = np.empty(n_pt)
+    ct = np.empty(n_pt)
+    cp = np.empty(n_pt)
+    re75 = np.empty(n_pt)
+    alpha75_p = np.empty(n_pt)
+    rotor._bemt_kernel(omega_p, pitch_p, rho_p, tk_p, climb_p, bc[0], bc[1], bc[2], r_st, bc[3], int(bc[4]),
+                       bc[5], bc[6], bc[7], bc[8], bc[9], bc[10], bc[11], bc[12], bc[13], bc[14], bc[15], bc[16],
+                       bc[17], bc[18], int(bc[19]), thrust_p, torque_p, power, ct, cp, tip_mach_p, re75,
+                       alpha75_p)
     thrust = rot_out[O_THRUST_N]
     torque = rot_out[O_TORQUE_NM]
     tip_mach = rot_out[O_TIP_MACH]
-    power = np.empty(total)
-    ct = np.empty(total)
-    cp = np.empty(total)
-    re75 = np.empty(total)
     alpha75 = np.empty(total)
-    rotor._bemt_kernel(omega_b, pitch_b, rho_b, tk_b, climb_b, bc[0], bc[1], bc[2], r_st, bc[3], int(bc[4]),
-                       bc[5], bc[6], bc[7], bc[8], bc[9], bc[10], bc[11], bc[12], bc[13], bc[14], bc[15], bc[16],
-                       bc[17], bc[18], int(bc[19]), thrust, torque, power, ct, cp, tip_mach, re75, alpha75)
+    for k in range(total):
+        i = point_of[k]
+        thrust[k] = thrust_p[i]
+        torque[k] = torque_p[i]
+        tip_mach[k] = tip_mach_p[i]
+        alpha75[k] = alpha75_p[i]
 
     duty = np.empty(n)
     i_lim = np.empty(n)
