@@ -271,3 +271,87 @@ def test_run_ekf_counts_columns_restarts_and_errors():
         run_ekf(back, {})
     one, c1 = run_ekf(f.iloc[:1], {})
     assert c1["ticks"] == 1 and np.isfinite(one["alt_fused_m"].iloc[0])
+
+
+# ---- the batched online filter (closed loop: every vehicle of a batch in one call per tick)
+from pipeline.fusion import AltitudeEKFBatch
+
+
+def _member_inputs(n_members, n, seed):
+    """Per member: baro with a wandering bias, GPS with gaps, jumps (gated) and per-fix HDOP."""
+    rng = np.random.default_rng(seed)
+    h = 3000 + np.cumsum(rng.normal(0, 0.05, (n, n_members)), axis=0)
+    zb = h + 3.0 + np.cumsum(rng.normal(0, 0.01, (n, n_members)), axis=0) + rng.normal(0, 0.3, (n, n_members))
+    zg = h + rng.normal(0, 1.5, (n, n_members))
+    zg[rng.random((n, n_members)) < 0.3] = np.nan
+    zg[300:340, ::2] += 25.0
+    zb[:4, 1] = np.nan                       # a member whose baro starts late
+    zb[500:520, 2] = np.nan
+    hd = rng.uniform(0.4, 2.2, (n, n_members))
+    hd[rng.random((n, n_members)) < 0.05] = np.nan
+    return zb, zg, hd
+
+
+@pytest.mark.parametrize("mode", ["state", "calibrated"])
+def test_batched_online_filter_is_bit_identical_to_one_filter_per_member(mode):
+    """Members that start late, leave (crash) and are restarted with a new bias at any tick, in any row order:
+    every member's estimate, covariance and GPS decision equal, bit for bit, its own AltitudeEKF's."""
+    p = FusionParams(bias_mode=mode)
+    k, n = 7, 900
+    zb, zg, hd = _member_inputs(k, n, seed=21)
+    bias0 = np.linspace(-1.0, 4.0, k)
+    batch = AltitudeEKFBatch(k, p, baro_bias_m=bias0)
+    single = [AltitudeEKF(p, baro_bias_m=float(b)) for b in bias0]
+    rng = np.random.default_rng(3)
+    gated = 0
+    for i in range(n):
+        rows = [j for j in range(k) if not (j == 5 and i >= 400)]          # member 5 leaves at tick 400
+        rows = list(rng.permutation(rows))
+        if i == 200:
+            batch.reset(3, 1.25)
+            single[3] = AltitudeEKF(p, baro_bias_m=1.25)
+        dt = 0.05 if i else 0.0
+        h, v = batch.step(rows, zb[i, rows], zg[i, rows], hd[i, rows], dt)
+        for q, j in enumerate(rows):
+            hs = single[j].step(zb[i, j], zg[i, j], hd[i, j], dt)
+            m = batch.member(j)
+            assert np.array_equal([h[q]], [hs], equal_nan=True), (i, j)
+            vs = single[j].state[1] if single[j].initialized else np.nan
+            assert np.array_equal([v[q]], [vs], equal_nan=True), (i, j)
+            assert m.last_gps == single[j].last_gps and m.initialized == single[j].initialized
+            assert np.array_equal(m.state, single[j].state) and np.array_equal(m.covariance, single[j].covariance)
+            gated += single[j].last_gps == 2
+    assert gated > 20                                                      # gating was exercised
+    assert batch.initialized([5, 1]).tolist() == [True, True]              # a member that left keeps its state
+
+
+def test_batched_online_filter_agrees_with_filterpy_to_1e9_m():
+    p = FusionParams(bias_mode="calibrated", gate_chi2=0.0)
+    k = 4
+    runs = [_inputs(1200, seed=30 + j) for j in range(k)]
+    batch = AltitudeEKFBatch(k, p)
+    rows = np.arange(k)
+    ours = []
+    for i in range(1200):
+        zb, zg, hd = (np.array([r[c][i] for r in runs]) for c in range(3))
+        h, v = batch.step(rows, zb, zg, hd, runs[0][3][i] if i else 0.0)
+        ours.append(np.stack([h, v]))
+    ours = np.array(ours)
+    dts = runs[0][3]
+    for j, (zb, zg, hd, _) in enumerate(runs):
+        ref = _filterpy(p, zb, zg, hd, dts)
+        assert np.max(np.abs(ours[:, 0, j] - ref[:, 0])) <= 1e-9, j
+        assert np.max(np.abs(ours[:, 1, j] - ref[:, 1])) <= 1e-9, j
+
+
+def test_batched_online_filter_rejects_bad_rows_and_shapes():
+    batch = AltitudeEKFBatch(3, None)
+    assert len(batch) == 3 and batch.member(0).params == FusionParams()
+    with pytest.raises(IndexError, match=r"row 3 \(position 1\) is not a filter 0..2"):
+        batch.step([0, 3], [1.0, 1.0], [np.nan, np.nan], [1.0, 1.0], 0.05)
+    with pytest.raises(IndexError, match="row -1"):
+        batch.step([-1], [1.0], [np.nan], [1.0], 0.05)
+    with pytest.raises(ValueError, match="must have one shape"):
+        batch.step([0, 1], [1.0], [np.nan, np.nan], [1.0, 1.0], 0.05)
+    h, v = batch.step([], [], [], [], 0.05)
+    assert h.shape == v.shape == (0,)
