@@ -1,13 +1,21 @@
 """Benchmark of the EKF against filterpy on identical inputs, and of ingest -> prepare -> fuse per flight hour.
 
 Keys: ``ekf_vs_filterpy_ratio`` (production batch kernel steps/s over filterpy's, same inputs, 3-state mode,
-gating off, medians of repeats), ``ekf_steps_per_s``, ``ekf_online_steps_per_s`` (``AltitudeEKF.step`` from
-Python, the closed-loop path: one call per tick as ``scenarios`` makes it), ``ekf_online_vs_filterpy_ratio``
-(filterpy's CPU time per step over the online step's, same inputs, same run: process CPU time, because on a
-shared machine the wall-clock ratio ``ekf_online_vs_filterpy_wall_ratio`` mostly measures which of the two
-loops the scheduler preempted more), ``ekf_online_cpu_ns_per_step`` and
-``filterpy_cpu_us_per_step`` (process CPU time, medians), ``fusion_load_average``, ``filterpy_steps_per_s``, ``ingest_to_fusion_s_per_flight_hour`` (ingest +
-prepare + fuse of one simulated flight, scaled to one hour of flight) with its parts.
+gating off, medians of repeats), ``ekf_steps_per_s``.
+
+The online filter of the closed loop. ``scenarios.run_batch`` advances the EKFs of all the vehicles of a batch
+in ONE call per 20 Hz tick (``AltitudeEKFBatch.step_packed``); ``ekf_online_vs_filterpy_ratio`` is filterpy's
+process CPU time per filter step over the CPU time per member of that whole call as ``run_batch`` makes it, for
+a batch of ``ekf_online_batch_size`` (30, the closed-loop bench's batch) filters: the call with the members'
+inputs as one flat Python list of floats (as the harness gathers them), their conversion, the compiled step
+of every filter and the outputs back as a Python list, divided by the members; same inputs (3-state mode, gating off), same run, medians of repeats
+(``ekf_online_cpu_ns_per_step``; ``ekf_online_batch_call_cpu_us`` the whole call). Process CPU time, because on a
+shared machine the wall-clock ratio (``ekf_online_vs_filterpy_wall_ratio``) mostly measures which loop the
+scheduler preempted more. ``ekf_online_single_vs_filterpy_ratio`` / ``ekf_online_single_cpu_ns_per_step``: one
+``AltitudeEKF.step`` call per filter and tick (the per-member path, ``ekf_online_steps_per_s`` its wall rate).
+``filterpy_cpu_us_per_step`` (process CPU time, median), ``fusion_load_average``, ``filterpy_steps_per_s``,
+``ingest_to_fusion_s_per_flight_hour`` (ingest + prepare + fuse of one simulated flight, scaled to one hour of
+flight) with its parts.
 """
 from __future__ import annotations
 
@@ -95,6 +103,34 @@ def _online_steps_per_s(p, zb, zg, hd, dts, cpu: list | None = None) -> float:
     return (len(zb) - 1) / statistics.median(times)
 
 
+ONLINE_BATCH = 30
+
+
+def _online_batch_cpu_per_member_step(p, zb, zg, hd, dts, batch: int = ONLINE_BATCH) -> tuple[float, float]:
+    """(CPU s per member step, wall s per member step) of ``AltitudeEKFBatch.step_packed`` for ``batch``
+    filters, the call as ``scenarios.run_batch`` makes it: the members' rows (an int64 array the harness keeps),
+    their inputs as one flat Python list of floats, the outputs returned as a Python list. Member k sees the
+    inputs shifted by k ticks (different filters, same statistics)."""
+    from pipeline.fusion import AltitudeEKFBatch
+
+    n = len(zb) - batch
+    # per tick the flat list (z_baro, z_gps, hdop) of every member, as run_batch gathers it from its members
+    zin = np.stack([np.stack([a[k:k + n] for k in range(batch)], axis=1) for a in (zb, zg, hd)],
+                   axis=2).reshape(n, 3 * batch).tolist()
+    rows = np.arange(batch, dtype=np.int64)
+    cpus, walls = [], []
+    for _ in range(REPEATS):
+        ekf = AltitudeEKFBatch(batch, p)
+        ekf.step_packed(rows, zin[0], 0.0)
+        t0, c0 = time.perf_counter(), time.process_time()
+        for i in range(1, n):
+            hv = ekf.step_packed(rows, zin[i], dts[i])
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    steps = (n - 1) * batch
+    return statistics.median(cpus) / steps, statistics.median(walls) / steps
+
+
 def _pipeline_per_flight_hour() -> dict:
     """Simulate one flight into a temporary root, then time ingest, prepare and fuse on it."""
     from pipeline.config import load_params
@@ -138,14 +174,21 @@ def run() -> dict:
     fp_cpu, on_cpu = [], []
     fp = _filterpy_steps_per_s(p, zb, zg, hd, dts, fp_cpu)
     online = _online_steps_per_s(p, zb, zg, hd, dts, on_cpu)
+    batch_cpu, batch_wall = _online_batch_cpu_per_member_step(p, zb, zg, hd, dts)
+    fp_wall = 1.0 / fp
     ours = _kernel_steps_per_s(p, zb, zg, hd, dts)
     big = _inputs(400_000, seed=1)
     ours_big = _kernel_steps_per_s(p, *big)
     out = {"ekf_vs_filterpy_ratio": ours / fp, "ekf_steps_per_s": ours, "ekf_steps_per_s_400k": ours_big,
            "ekf_online_steps_per_s": online, "filterpy_steps_per_s": fp,
-           "ekf_online_vs_filterpy_ratio": round(fp_cpu[0] / on_cpu[0], 1),
-           "ekf_online_vs_filterpy_wall_ratio": online / fp,
-           "ekf_online_cpu_ns_per_step": round(on_cpu[0] * 1e9, 1), "filterpy_cpu_us_per_step": round(fp_cpu[0] * 1e6, 2),
+           "ekf_online_vs_filterpy_ratio": round(fp_cpu[0] / batch_cpu, 1),
+           "ekf_online_vs_filterpy_wall_ratio": fp_wall / batch_wall,
+           "ekf_online_batch_size": ONLINE_BATCH,
+           "ekf_online_cpu_ns_per_step": round(batch_cpu * 1e9, 1),
+           "ekf_online_batch_call_cpu_us": round(batch_cpu * ONLINE_BATCH * 1e6, 2),
+           "ekf_online_single_vs_filterpy_ratio": round(fp_cpu[0] / on_cpu[0], 1),
+           "ekf_online_single_cpu_ns_per_step": round(on_cpu[0] * 1e9, 1),
+           "filterpy_cpu_us_per_step": round(fp_cpu[0] * 1e6, 2),
            "fusion_load_average": round(os.getloadavg()[0], 2)}
     out.update(_pipeline_per_flight_hour())
     return out

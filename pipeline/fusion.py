@@ -45,6 +45,7 @@ exactly (tested bit for bit).
 """
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 from typing import Any
 
@@ -308,18 +309,218 @@ def _batch_online_step(bufs, rows, z_baro_m, z_gps_m, hdop, dt_s, out_h, out_v):
             return k
         buf = bufs[rows[k]]
         zg = z_gps_m[k]
-        # n as a literal in each branch: the compiler specialises the step's loops over the state
-        if buf[_B_N] == 4.0:
-            flag = _step(buf, 4, dt_s, z_baro_m[k], zg, not np.isnan(zg), hdop[k])
-        else:
-            flag = _step(buf, int(buf[_B_N]), dt_s, z_baro_m[k], zg, not np.isnan(zg), hdop[k])
-        buf[_B_FLAG] = flag
+        buf[_B_FLAG] = _step_s(buf, buf[_B_N] == 4.0, dt_s, z_baro_m[k], zg, not np.isnan(zg), hdop[k])
         if buf[_B_ST + _S_INIT] == 0.0:
             out_h[k] = np.nan
             out_v[k] = np.nan
         else:
             out_h[k] = buf[_B_X]
             out_v[k] = buf[_B_X + 1]
+    return -1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _upd_s(four, with_bias, x0, x1, x2, x3, p00, p01, p02, p03, p10, p11, p12, p13, p20, p21, p22, p23,
+           p30, p31, p32, p33, z, r, gate_chi2, r_gate):
+    """:func:`_scalar_update` on scalars (registers, not the buffer): the same operations in the same order.
+    ``four``: the 4-state filter (n == 4). Returns (used, x0..x3, p00..p33)."""
+    ph0 = p00
+    ph1 = p10
+    ph2 = p20
+    ph3 = 0.0
+    if four:
+        ph3 = p30
+    hx = x0
+    if with_bias:
+        ph0 += p03
+        ph1 += p13
+        ph2 += p23
+        ph3 += p33
+        hx += x3
+    s = (ph0 + ph3 if with_bias else ph0) + r
+    nu = z - hx
+    if gate_chi2 > 0.0 and nu * nu / (s - r + r_gate) > gate_chi2:
+        return (False, x0, x1, x2, x3, p00, p01, p02, p03, p10, p11, p12, p13, p20, p21, p22, p23,
+                p30, p31, p32, p33)
+    k0 = ph0 / s
+    k1 = ph1 / s
+    k2 = ph2 / s
+    k3 = ph3 / s
+    x0 += k0 * nu
+    x1 += k1 * nu
+    x2 += k2 * nu
+    if four:
+        x3 += k3 * nu
+    p00 -= k0 * ph0
+    p01 -= k0 * ph1
+    p02 -= k0 * ph2
+    p11 -= k1 * ph1
+    p12 -= k1 * ph2
+    p22 -= k2 * ph2
+    p10 = p01
+    p20 = p02
+    p21 = p12
+    if four:
+        p03 -= k0 * ph3
+        p13 -= k1 * ph3
+        p23 -= k2 * ph3
+        p33 -= k3 * ph3
+        p30 = p03
+        p31 = p13
+        p32 = p23
+    return (True, x0, x1, x2, x3, p00, p01, p02, p03, p10, p11, p12, p13, p20, p21, p22, p23,
+            p30, p31, p32, p33)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _step_s(b, four, dt, z_baro, z_gps, gps_ok, hdop):
+    """:func:`_step` with the state held in scalars: the buffer is read once and written once, the loops over
+    the state unrolled, every arithmetic operation the one ``_step`` makes, in the same order (so the result is
+    bit-identical: no fast-math, tested against :class:`AltitudeEKF`). Entries ``_step`` does not touch (the
+    bias row and column of the 3-state filter) are written back unchanged."""
+    have_b = not np.isnan(z_baro)
+    have_g = gps_ok and not np.isnan(z_gps)
+    bias = b[_B_ST + _S_BIAS]
+    x0 = b[_B_X]
+    x1 = b[_B_X + 1]
+    x2 = b[_B_X + 2]
+    x3 = b[_B_X + 3]
+    p00 = b[_B_P]
+    p01 = b[_B_P + 1]
+    p02 = b[_B_P + 2]
+    p03 = b[_B_P + 3]
+    p10 = b[_B_P + 4]
+    p11 = b[_B_P + 5]
+    p12 = b[_B_P + 6]
+    p13 = b[_B_P + 7]
+    p20 = b[_B_P + 8]
+    p21 = b[_B_P + 9]
+    p22 = b[_B_P + 10]
+    p23 = b[_B_P + 11]
+    p30 = b[_B_P + 12]
+    p31 = b[_B_P + 13]
+    p32 = b[_B_P + 14]
+    p33 = b[_B_P + 15]
+    if b[_B_ST + _S_INIT] == 0.0:
+        if have_b:
+            h0 = z_baro - bias
+        elif have_g:
+            h0 = z_gps
+        else:
+            return 0
+        # _init_state
+        x0 = h0
+        x1 = 0.0
+        x2 = 0.0
+        p00 = p01 = p02 = p10 = p11 = p12 = p20 = p21 = p22 = 0.0
+        if four:
+            p03 = p13 = p23 = p30 = p31 = p32 = 0.0
+        p00 = b[_B_CFG + _C_P0H]
+        p11 = b[_B_CFG + _C_P0V]
+        p22 = b[_B_CFG + _C_P0A]
+        if four and not (b[_B_ST + _S_KEEPB] != 0.0):
+            x3 = bias
+            p33 = b[_B_CFG + _C_P0B]
+        b[_B_ST + _S_INIT] = 1.0
+        b[_B_ST + _S_GATED_S] = 0.0
+    elif dt > 0.0:
+        # _predict: x = F x; rows 0, 1 of A = F P, then columns 0, 1 of A Fᵀ
+        h = 0.5 * dt * dt
+        x0 = x0 + dt * x1 + h * x2
+        x1 = x1 + dt * x2
+        p00 = p00 + dt * p10 + h * p20
+        p10 = p10 + dt * p20
+        p01 = p01 + dt * p11 + h * p21
+        p11 = p11 + dt * p21
+        p02 = p02 + dt * p12 + h * p22
+        p12 = p12 + dt * p22
+        if four:
+            p03 = p03 + dt * p13 + h * p23
+            p13 = p13 + dt * p23
+        p00 = p00 + dt * p01 + h * p02
+        p01 = p01 + dt * p02
+        p10 = p10 + dt * p11 + h * p12
+        p11 = p11 + dt * p12
+        p20 = p20 + dt * p21 + h * p22
+        p21 = p21 + dt * p22
+        if four:
+            p30 = p30 + dt * p31 + h * p32
+            p31 = p31 + dt * p32
+        p00 += b[_B_CFG + _C_QH] * dt
+        p11 += b[_B_CFG + _C_QV] * dt
+        p22 += b[_B_CFG + _C_QA] * dt
+        if four:
+            p33 += b[_B_CFG + _C_QB] * dt
+    if have_b:
+        if four:
+            r = _upd_s(four, True, x0, x1, x2, x3, p00, p01, p02, p03, p10, p11, p12, p13, p20, p21, p22, p23,
+                       p30, p31, p32, p33, z_baro, b[_B_CFG + _C_RB], 0.0, 0.0)
+        else:
+            r = _upd_s(four, False, x0, x1, x2, x3, p00, p01, p02, p03, p10, p11, p12, p13, p20, p21, p22, p23,
+                       p30, p31, p32, p33, z_baro - bias, b[_B_CFG + _C_RB], 0.0, 0.0)
+        (_, x0, x1, x2, x3, p00, p01, p02, p03, p10, p11, p12, p13, p20, p21, p22, p23,
+         p30, p31, p32, p33) = r
+    flag = 0
+    if have_g:
+        hd = max(hdop if not np.isnan(hdop) else 1.0, b[_B_CFG + _C_HMIN])
+        sg = b[_B_CFG + _C_SG0] * hd
+        sgg = b[_B_CFG + _C_GSG0] * hd
+        gate = b[_B_CFG + _C_GATE]
+        if b[_B_ST + _S_GATED_S] >= b[_B_CFG + _C_GRESET]:
+            gate = 0.0
+        r = _upd_s(four, False, x0, x1, x2, x3, p00, p01, p02, p03, p10, p11, p12, p13, p20, p21, p22, p23,
+                   p30, p31, p32, p33, z_gps, sg * sg, gate, sgg * sgg)
+        (used, x0, x1, x2, x3, p00, p01, p02, p03, p10, p11, p12, p13, p20, p21, p22, p23,
+         p30, p31, p32, p33) = r
+        if used:
+            b[_B_ST + _S_GATED_S] = 0.0
+            flag = 1
+        else:
+            b[_B_ST + _S_GATED_S] += dt
+            flag = 2
+    b[_B_X] = x0
+    b[_B_X + 1] = x1
+    b[_B_X + 2] = x2
+    b[_B_X + 3] = x3
+    b[_B_P] = p00
+    b[_B_P + 1] = p01
+    b[_B_P + 2] = p02
+    b[_B_P + 3] = p03
+    b[_B_P + 4] = p10
+    b[_B_P + 5] = p11
+    b[_B_P + 6] = p12
+    b[_B_P + 7] = p13
+    b[_B_P + 8] = p20
+    b[_B_P + 9] = p21
+    b[_B_P + 10] = p22
+    b[_B_P + 11] = p23
+    b[_B_P + 12] = p30
+    b[_B_P + 13] = p31
+    b[_B_P + 14] = p32
+    b[_B_P + 15] = p33
+    return flag
+
+
+@njit(cache=True, nogil=True)
+def _batch_online_step_packed(bufs, rows, zin, dt_s, out):
+    """:func:`_batch_online_step` with the inputs interleaved, ``zin[3k:3k+3]`` = (z_baro, z_gps, hdop) of
+    filter ``rows[k]``, and the outputs interleaved, ``out[2k:2k+2]`` = (H, v): one array each way, the
+    cheapest call from Python. Returns -1, -2 if ``zin`` or ``out`` does not hold 3 (2) values per row, or
+    the first k whose row is outside ``bufs`` (the filters before it were advanced)."""
+    if zin.shape[0] != 3 * rows.shape[0] or out.shape[0] != 2 * rows.shape[0]:
+        return -2
+    for k in range(rows.shape[0]):
+        if rows[k] < 0 or rows[k] >= bufs.shape[0]:
+            return k
+        buf = bufs[rows[k]]
+        zg = zin[3 * k + 1]
+        buf[_B_FLAG] = _step_s(buf, buf[_B_N] == 4.0, dt_s, zin[3 * k], zg, not np.isnan(zg), zin[3 * k + 2])
+        if buf[_B_ST + _S_INIT] == 0.0:
+            out[2 * k] = np.nan
+            out[2 * k + 1] = np.nan
+        else:
+            out[2 * k] = buf[_B_X]
+            out[2 * k + 1] = buf[_B_X + 1]
     return -1
 
 
@@ -376,6 +577,9 @@ class AltitudeEKF:
         self._buf[:] = state["buf"]
 
 
+_PACKERS: dict = {}       # struct packers of n doubles (AltitudeEKFBatch.step_packed)
+
+
 class AltitudeEKFBatch:
     """``n_filters`` independent :class:`AltitudeEKF` filters (same params) advanced one tick in ONE compiled
     call: the closed loop's vehicles of a batch (``pipeline.scenarios.run_batch``). The Python-to-numba call
@@ -424,6 +628,32 @@ class AltitudeEKFBatch:
             raise IndexError(f"AltitudeEKFBatch.step: row {int(rows[bad])} (position {bad}) is not a filter "
                              f"0..{len(self._members) - 1} (filters before it were advanced)")
         return out_h, out_v
+
+    def step_packed(self, rows: np.ndarray, zin, dt_s: float = 0.05) -> list:
+        """:meth:`step` with interleaved inputs and outputs — the closed loop's call, one conversion each way:
+        ``rows`` an int64 array, ``zin`` the flat sequence (z_baro, z_gps, hdop) per row (e.g. a list of
+        floats), returns the flat list (H, v) per row."""
+        out = np.empty(2 * len(rows))
+        if type(zin) is list:
+            # a list of floats packed by struct (a C loop) and read through a memoryview: ~2x cheaper than
+            # np.asarray, which inspects every element
+            pack = _PACKERS.get(len(zin))
+            if pack is None:
+                pack = _PACKERS[len(zin)] = struct.Struct(f"={len(zin)}d").pack
+            try:
+                z = memoryview(pack(*zin)).cast("d")
+            except struct.error as exc:
+                raise ValueError(f"AltitudeEKFBatch.step_packed: zin must hold numbers: {exc}") from None
+        else:
+            z = np.asarray(zin, dtype=np.float64)
+        bad = _batch_online_step_packed(self._bufs, rows, z, float(dt_s), out)
+        if bad == -2:
+            raise ValueError(f"AltitudeEKFBatch.step_packed: zin holds {len(zin)} values, not 3 per row of the "
+                             f"{len(rows)} rows")
+        if bad >= 0:
+            raise IndexError(f"AltitudeEKFBatch.step_packed: row {int(rows[bad])} (position {bad}) is not a "
+                             f"filter 0..{len(self._members) - 1} (filters before it were advanced)")
+        return out.tolist()
 
 
 def initial_bias_m(t_s: np.ndarray, alt_baro_m: np.ndarray, gps_alt_m: np.ndarray, gps_ok: np.ndarray,

@@ -409,6 +409,7 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
     time_s = 0.0
     state = plant.PlantState(omega, pitch, mtemp, etemp, soc, alt, vz, time_s, ibus, ground)
     act_idx = list(range(b))
+    ekf_rows = np.arange(b, dtype=np.int64)     # the EKF rows of the active members (act_idx as an array)
     truth = _BatchTruth(sc.duration_s, sc.dt_plant_s, b, sc.dt_ctrl_s)
     surface = np.full((b, n), sc.temp_c)
     pt = M[0].sens.pt
@@ -426,7 +427,7 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
 
     def drop(rows_to_drop: set[int]):
         """Remove batch rows (members that crashed or stopped) from every batched array."""
-        nonlocal state, surface, last_out, act_idx
+        nonlocal state, surface, last_out, act_idx, ekf_rows
         keep = [r for r in range(len(act_idx)) if r not in rows_to_drop]
         k = np.asarray(keep, dtype=int)
         state = plant.PlantState(state.omega_rpm[k], state.pitch_deg[k], state.motor_temp_c[k], state.esc_temp_c[k],
@@ -436,6 +437,7 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
         if last_out is not None:
             last_out = plant.StepOutputs(*[np.asarray(v)[k] for v in last_out])
         act_idx = [act_idx[r] for r in keep]
+        ekf_rows = np.asarray(act_idx, dtype=np.int64)
 
     for (w0, w1) in _windows(sc):
         if not act_idx:
@@ -479,6 +481,7 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
             gust_now = gusts[rows_idx(), min(k, gusts.shape[1] - 1)]
             p_env, rho_env = _air_now(alt_now, sc)
             sensed: list = [None] * B
+            zin: list = []                           # the EKF inputs (z_baro, z_gps, hdop) of the sensed members
             for r, j in enumerate(act_idx):          # sensors of every member (the EKF inputs)
                 m = M[j]
                 try:
@@ -489,24 +492,24 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
                                                 float(sc.rh_pct), float(gust_now[r]))
                     envs[r] = env
                     m.env = env
-                    sensed[r] = _sense(m, sc, t, env, j, truth, float(alt_now[r]), float(omega_mean[r]),
-                                       float(surf_max[r]), op0, v_nom, ekf)
+                    sr = sensed[r] = _sense(m, sc, t, env, j, truth, float(alt_now[r]), float(omega_mean[r]),
+                                            float(surf_max[r]), op0, v_nom, ekf)
+                    zin += sr[:3]
                 except Exception as exc:  # recorded, never swallowed silently: the run is marked crashed
                     failed[r] = f"{type(exc).__name__}: {exc}"
-            ok_r = [r for r in range(B) if r not in failed]
+            ok_r = [r for r in range(B) if r not in failed] if failed else range(B)
             # every member's EKF in one compiled call (each filter exactly as AltitudeEKF.step would run it)
-            ekf_h, ekf_v = ekf.step([act_idx[r] for r in ok_r], [sensed[r][0] for r in ok_r],
-                                    [sensed[r][1] for r in ok_r], [sensed[r][2] for r in ok_r], sc.dt_ctrl_s)
-            ekf_h, ekf_v = ekf_h.tolist(), ekf_v.tolist()
+            hv = ekf.step_packed(np.asarray([act_idx[r] for r in ok_r], dtype=np.int64) if failed else ekf_rows,
+                                 zin, sc.dt_ctrl_s)
             for q, r in enumerate(ok_r):
                 j = act_idx[r]
                 m = M[j]
                 env = envs[r]
                 try:
-                    v = ekf_v[q]
+                    v = hv[2 * q + 1]
                     if v != v and not ekf.member(j).initialized:
                         v = 0.0                         # no estimate yet: vertical speed 0
-                    obs = _estimate(sensed[r], ekf_h[q], v)
+                    obs = _estimate(sensed[r], hv[2 * q], v)
                     if sc.mode == "hover":
                         if m.truth_ctrl:
                             t_dem = m.hold.thrust_demand_n(float(alt_now[r]), float(vz_now[r]), sc.dt_ctrl_s)

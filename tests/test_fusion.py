@@ -311,7 +311,12 @@ def test_batched_online_filter_is_bit_identical_to_one_filter_per_member(mode):
             batch.reset(3, 1.25)
             single[3] = AltitudeEKF(p, baro_bias_m=1.25)
         dt = 0.05 if i else 0.0
-        h, v = batch.step(rows, zb[i, rows], zg[i, rows], hd[i, rows], dt)
+        if i % 2:                                                           # both entry points
+            h, v = batch.step(rows, zb[i, rows], zg[i, rows], hd[i, rows], dt)
+        else:
+            zin = np.stack([zb[i, rows], zg[i, rows], hd[i, rows]], axis=1).reshape(-1).tolist()
+            hv = batch.step_packed(np.asarray(rows, dtype=np.int64), zin, dt)
+            h, v = hv[0::2], hv[1::2]
         for q, j in enumerate(rows):
             hs = single[j].step(zb[i, j], zg[i, j], hd[i, j], dt)
             m = batch.member(j)
@@ -355,3 +360,8 @@ def test_batched_online_filter_rejects_bad_rows_and_shapes():
         batch.step([0, 1], [1.0], [np.nan, np.nan], [1.0, 1.0], 0.05)
     h, v = batch.step([], [], [], [], 0.05)
     assert h.shape == v.shape == (0,)
+    with pytest.raises(ValueError, match="zin holds 5 values, not 3 per row of the 2 rows"):
+        batch.step_packed(np.array([0, 1]), [1.0] * 5, 0.05)
+    with pytest.raises(IndexError, match=r"row 7 \(position 0\)"):
+        batch.step_packed(np.array([7]), [1.0, np.nan, 1.0], 0.05)
+    assert batch.step_packed(np.zeros(0, dtype=np.int64), [], 0.05) == []
