@@ -584,8 +584,10 @@ class AltitudeEKFBatch:
     """``n_filters`` independent :class:`AltitudeEKF` filters (same params) advanced one tick in ONE compiled
     call: the closed loop's vehicles of a batch (``pipeline.scenarios.run_batch``). The Python-to-numba call
     of a single step (~0.5 µs) is most of its cost, so one call per tick for the whole batch divides it by the
-    batch size. Filter i is exactly the filter one :class:`AltitudeEKF` would be (same compiled ``_step`` on
-    the same buffer layout; tested bit for bit against it and to 1e-9 m against filterpy).
+    batch size. Filter i is exactly the filter one :class:`AltitudeEKF` would be: the same buffer layout, and
+    ``_step_s``, the scalar transcription of ``_step`` (same operations in the same order, the state in
+    registers; tested bit for bit against :class:`AltitudeEKF` and to 1e-9 m against filterpy).
+    ``step_packed(rows, zin, dt_s)`` is the closed loop's cheaper form (one flat list in, one out).
 
     ``step(rows, z_baro_m, z_gps_m, hdop, dt_s)``: ``rows`` the filters to advance (int array), the three
     inputs arrays aligned with ``rows`` (``z_gps_m`` NaN where there is no usable fix), one ``dt_s`` for all.
