@@ -166,10 +166,13 @@ class OnlineSensors:
         s["motor_temp"]["dtemp"] = (m["temperature"] - nominal["motor_temp_c"]).reshape(len(tm), n_rotors).max(1)
         self.pt = specs["motor_temp"]
         self.ptr = {k: -1 for k in s}
+        # the same samples as Python lists (the loop reads them one value at a time: a list item is a float,
+        # ~5x cheaper to read than a numpy element, and the same double)
+        self.lists = {name: {k: v.tolist() for k, v in d.items()} for name, d in s.items()}
 
     def latest(self, name: str, t: float) -> int:
         """Index of the newest sample of ``name`` that has arrived by ``t`` (-1 if none)."""
-        log = self.streams[name]["log"]
+        log = self.lists[name]["log"]
         i = self.ptr[name]
         while i + 1 < len(log) and log[i + 1] <= t:
             i += 1
@@ -683,7 +686,7 @@ def _sense(m: _Member, sc: Scenario, t: float, env, j: int, truth: _BatchTruth, 
     ie = sens.latest("esc", t)
     ia = sens.latest("ambient", t)
     im = sens.latest("motor_temp", t)
-    S = sens.streams
+    S = sens.lists
     tb = S["baro"]["t"][ib] if ib >= 0 else t
     p_meas = truth.at("pressure_pa", j, tb) + S["baro"]["dp"][ib] if ib >= 0 else env.pressure_pa
     if not math.isfinite(p_meas):
@@ -695,7 +698,7 @@ def _sense(m: _Member, sc: Scenario, t: float, env, j: int, truth: _BatchTruth, 
     # online it dropped valid fixes whenever the receiver's HDOP wandered above 2.0 (a Gauss–Markov process with a
     # 45 s correlation time: seconds at a time) and the guard then saw a GPS outage in nominal flight (issue 11).
     # A 2-D fix (fix loss: stale altitude) or a missing message is still no fix.
-    if ig >= 0 and S["gps"]["keep"][ig] and S["gps"]["fix"][ig] == 3 and np.isfinite(S["gps"]["hdop"][ig]):
+    if ig >= 0 and S["gps"]["keep"][ig] and S["gps"]["fix"][ig] == 3 and math.isfinite(S["gps"]["hdop"][ig]):
         if ig != getattr(sens, "_last_gps_used", -1):
             ta_ = truth.at("alt_m", j, S["gps"]["t"][ig])
             gps_alt = (ta_ if math.isfinite(ta_) else alt_true) + S["gps"]["dalt"][ig]
