@@ -584,7 +584,8 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
                                       np.array([e.pressure_pa for e in envs]), float(sc.rh_pct),
                                       np.array([e.gust_mps for e in envs]))
             cmd = plant.Command(duty_v[:, None], pitch_v[:, None], ilim_v[:, None])
-            rows_b = np.asarray(act_idx)
+            # the truth rows of the active members: a slice while no member has left (cheaper than an index array)
+            rows_b = slice(0, B) if B == b else np.asarray(act_idx)
             thrust_acc = np.zeros(B)
             p_acc = np.zeros(B)
             climb_acc = np.zeros(B)
