@@ -4,7 +4,10 @@ through the per-run loop ``scenarios.run`` (``closed_loop_sim_s_per_s``); and th
 30 vehicles (30 seeds — the size of one evaluation work unit, 6 controllers x 5 seeds) through
 ``scenarios.run_batch``, as vehicle-seconds simulated per wall second (``closed_loop_batched_sim_s_per_s``,
 median of 3 repeats; ``closed_loop_batch_speedup`` = batched / per-run, same process).
+``closed_loop_batched_sim_s_per_cpu_s``: the same per process CPU second (on a shared machine the wall rate
+mostly measures the other jobs; ``closed_loop_load_average`` the 1-min load average at the end).
 The true plant stands in for the calibrated one so the bench needs no pipeline artifact."""
+import os
 import statistics
 import time
 
@@ -25,16 +28,19 @@ def run() -> dict:
         r = S.run(sc, PidController(P, 80.0), P, seed, model_params=P)
         rates.append(sc.duration_s / (time.perf_counter() - t0))
         assert not r.crashed, r.error
-    batched = []
+    batched, batched_cpu = [], []
     for rep in range(3):
         members = [(PidController(P, 80.0), 1000 * rep + k) for k in range(BATCH)]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = S.run_batch(sc, members, P, model_params=P)
         batched.append(BATCH * sc.duration_s / (time.perf_counter() - t0))
+        batched_cpu.append(BATCH * sc.duration_s / (time.process_time() - c0))
         assert not any(r.crashed for r in res)
     single, batch = statistics.median(rates), statistics.median(batched)
     return {"closed_loop_sim_s_per_s": single, "closed_loop_batched_sim_s_per_s": batch,
-            "closed_loop_batch_size": BATCH, "closed_loop_batch_speedup": batch / single}
+            "closed_loop_batched_sim_s_per_cpu_s": statistics.median(batched_cpu),
+            "closed_loop_batch_size": BATCH, "closed_loop_batch_speedup": batch / single,
+            "closed_loop_load_average": round(os.getloadavg()[0], 2)}
 
 
 if __name__ == "__main__":
