@@ -3,7 +3,7 @@
 Loop (per 50 ms tick, zero-order hold of the command between ticks)::
 
     sensor samples that have *arrived* by t (log_time ≤ t)  →  readings (true value + sensor error)
-    → AltitudeEKF.step(H_baro(P), H_gps, HDOP)  →  Observation  →  T_dem  →  controller  →  (ω_sp, δ, I_lim)
+    → EKF step(H_baro(P), H_gps, HDOP)  →  Observation  →  T_dem  →  controller  →  (ω_sp, δ, I_lim)
     → SpeedLoop → duty  →  plant.step × (50 ms / dt_plant) on the TRUE plant
 
 Sensors. Sample instants, publish/log stamps and transport latency come from ``pipeline.sim.clocks``
@@ -27,10 +27,14 @@ so this costs little accuracy and ~30x less time (documented in the report).
 One harness: :func:`run_batch` runs several (controller, seed) pairs of one scenario together, each with its own
 RNG stream and its own sensors/EKF/loops, while their plants advance in one batched ``plant.step`` per 10 ms
 (vehicles on a leading axis); :func:`run` is a batch of one. A member's result does not depend on the batch it
-is in (tests/test_control_haarn.py). After a leap the fusion's GPS age is reset (no fusion_degraded trip). Cost (2-core machine, 30
-vehicles): the step kernel's BEMT, ~36 µs per vehicle-step (6 identical rotors at ~6 µs), is ~45 % of the
-evaluation's CPU; the oracle's exhaustive pitch search (~3.5 ms per memo miss) ~25 %; the per-vehicle Python
-of a 20 Hz tick (sensors, EKF, controller, ~50 µs) most of the rest.
+is in (tests/test_control_haarn.py). After a leap the fusion's GPS age is reset (no fusion_degraded trip). The
+members' EKFs advance in one compiled call per tick (``fusion.AltitudeEKFBatch``, each filter bit-identical to its
+own ``AltitudeEKF``), and the plant step evaluates the BEMT once per vehicle whose rotors are identical — every
+vehicle here, since each gets one command for its six rotors (bit-identical to six evaluations, tested).
+Cost (2-core machine, closed-loop bench: 30 PID vehicles, cProfile): the step kernel ~7.5 µs per vehicle-step
+(one rotor's BEMT ~6 µs; it was ~45 µs with six) is now ~30 % of the CPU; the per-member Python of a 20 Hz tick
+(sensors ~25 µs, controller, speed loop, rows) most of the rest. In an evaluation batch (all 7 controllers), the
+oracle's exhaustive pitch search and the HAARN controllers' Python (feature checks, torch call) dominate.
 """
 from __future__ import annotations
 
