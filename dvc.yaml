@@ -3,7 +3,8 @@
 stages:
   plant_report:
     cmd: python -m pipeline.plant_report
-    deps: [pipeline/physics, pipeline/plant_report.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py]
+    deps: [pipeline/physics, pipeline/plant_report.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
+          pipeline/paper.py, pipeline/paper_figures.yaml]
     outs:
       - reports/plant.md: {cache: false}
       - reports/figures/plant: {cache: false}
@@ -63,7 +64,8 @@ stages:
     deps: [pipeline/model.py, pipeline/quantize.py, pipeline/int8_reference.py, pipeline/codegen, pipeline/mcu.py,
           pipeline/tracking.py, pipeline/int8_pyfunc.py, models/haarn_fp32.pt, models/haarn_run.json,
           data/processed/dataset, reports/metrics/mcu.json, pipeline/physics, pipeline/__init__.py,
-          pipeline/atomicio.py, pipeline/config.py, pipeline/plotting.py, pipeline/progress.py, pipeline/train.py]
+          pipeline/atomicio.py, pipeline/config.py, pipeline/plotting.py, pipeline/progress.py, pipeline/train.py,
+          pipeline/paper.py, pipeline/paper_figures.yaml]
     params: [seed, quantize]
     outs:
       - models/haarn_int8
@@ -118,6 +120,8 @@ stages:
         - pipeline/prepare.py
         - pipeline/resample.py
         - pipeline/truth.py
+        - pipeline/paper.py
+        - pipeline/paper_figures.yaml
       params:
         - campaigns.${key}
         - fusion
@@ -152,7 +156,7 @@ stages:
           pipeline/int8_reference.py, pipeline/tracking.py, pipeline/plotting.py, pipeline/progress.py,
           models/haarn_fp32.pt, models/haarn_paper_fp32.pt, models/haarn_int8, 'models/vehicles/${simulation.vehicle}.json',
           pipeline/vehicles.py, 'vehicles/${simulation.vehicle}.yaml', pipeline/__init__.py, pipeline/atomicio.py,
-          pipeline/config.py, pipeline/int8_pyfunc.py, pipeline/train.py]
+          pipeline/config.py, pipeline/int8_pyfunc.py, pipeline/train.py, pipeline/paper.py, pipeline/paper_figures.yaml]
     params: [evaluate, seed, fusion, simulation.vehicle, 'vehicles.${simulation.vehicle}']
     outs:
       - reports/evaluation.md: {cache: false}

@@ -12,23 +12,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import atomicio
+from . import atomicio, paper
+from .paper import num
 
-PAPER = {
-    "table1": {"pid": {"thrust_loss_pct": 15.0, "avg_speed_rpm": 4800, "avg_current_a": 12.5, "response_time_ms": 150},
-               "lookup": {"thrust_loss_pct": 9.8, "avg_speed_rpm": 5100, "avg_current_a": 14.2, "response_time_ms": 100},
-               "haarn_fp32": {"thrust_loss_pct": 2.5, "avg_speed_rpm": 5050, "avg_current_a": 13.0, "response_time_ms": 40}},
-    "table2": {"pid": {"overshoot_pct": 18.0, "settling_time_s": 1.5, "rise_time_s": 0.6},
-               "lookup": {"overshoot_pct": 10.0, "settling_time_s": 1.2, "rise_time_s": 0.5},
-               "haarn_fp32": {"overshoot_pct": 3.5, "settling_time_s": 0.6, "rise_time_s": 0.3}},
-    "table3": {"pid": {"motor_temp_peak_c": 98, "time_to_protection_min": 15.5, "temp_rise_rate_c_per_min": 5.9},
-               "lookup": {"motor_temp_peak_c": 88, "time_to_protection_min": 25.0, "temp_rise_rate_c_per_min": 3.3},
-               "haarn_fp32": {"motor_temp_peak_c": 81, "time_to_protection_min": 30.0, "temp_rise_rate_c_per_min": 2.5}},
-    "table4": {"haarn_fp32": {"thrust_loss_pct": 2.4, "ete_g_per_w": 9.2, "response_time_ms": 38, "overshoot_pct": 3.4,
-                              "motor_temp_peak_c": 80, "inference_ms_median": 35},
-               "haarn_int8": {"thrust_loss_pct": 2.5, "ete_g_per_w": 9.1, "response_time_ms": 40, "overshoot_pct": 3.5,
-                              "motor_temp_peak_c": 81, "inference_ms_median": 7}},
-}
+PAPER = paper.FIGURES["tables"]     # the paper's Tables 1-4 (pipeline/paper_figures.yaml)
 FIGURES = {
     "table1": ["thrust_loss_pct", "ff_thrust_deficit_pct", "avg_speed_rpm", "avg_current_a", "response_time_ms", "rpi_n",
                "ete_g_per_w", "ete_share_of_bound_pct", "pitch_deg", "climb_rate_mps", "omega_sp_std_rpm"],
@@ -271,12 +258,15 @@ def _get(d: dict, *keys, default=float("nan")):
 
 def honest_notes(metrics: dict, cfg: dict | None = None) -> list[str]:
     out = []
+    P1, P2, P3, P4 = (PAPER[t] for t in ("table1", "table2", "table3", "table4"))
+    gain = paper.FIGURES["ete_gain_4000m_pct"]
     sc = metrics["scenarios"]
     t1 = sc.get("table1", {})
     if "pid" in t1:
         loss = ", ".join(f"{c} {_fmt(v['thrust_loss_pct'])} %" for c, v in t1.items())
         ff = ", ".join(f"{c} {_fmt(v['ff_thrust_deficit_pct'])} %" for c, v in t1.items())
-        out.append(f"- **Thrust loss (Table 1).** The paper reports PID 15.0 %, lookup 9.8 %, HAARN 2.5 %. Here, in closed "
+        out.append(f"- **Thrust loss (Table 1).** The paper reports PID {P1['pid']['thrust_loss_pct']:.1f} %, lookup "
+                   f"{P1['lookup']['thrust_loss_pct']:.1f} %, HAARN {P1['haarn_fp32']['thrust_loss_pct']:.1f} %. Here, in closed "
                    f"loop with an altitude-hold loop that has integral action, every controller delivers the weight in "
                    f"steady state: {loss}. The paper's loss appears only as the open-loop feed-forward deficit: {ff}. "
                    "The closed-loop ranking of the paper is not reproduced: a held altitude implies T ≈ m g for any controller.")
@@ -284,9 +274,10 @@ def honest_notes(metrics: dict, cfg: dict | None = None) -> list[str]:
             out.append(f"- **Current and speed (Table 1).** HAARN FP32 {_fmt(t1['haarn_fp32']['avg_current_a'])} A at "
                        f"{_fmt(t1['haarn_fp32']['avg_speed_rpm'], 0)} rpm and pitch {_fmt(t1['haarn_fp32']['pitch_deg'], 1)}°, "
                        f"PID {_fmt(t1['pid']['avg_current_a'])} A at {_fmt(t1['pid']['avg_speed_rpm'], 0)} rpm "
-                       f"(paper: 13.0 A at 5050 rpm vs 12.5 A at 4800 rpm). Response time from the neutral trim: HAARN "
+                       f"(paper: {P1['haarn_fp32']['avg_current_a']:.1f} A at {P1['haarn_fp32']['avg_speed_rpm']} rpm vs "
+                       f"{P1['pid']['avg_current_a']:.1f} A at {P1['pid']['avg_speed_rpm']} rpm). Response time from the neutral trim: HAARN "
                        f"{_fmt(t1['haarn_fp32']['response_time_ms'], 0)} ms, PID {_fmt(t1['pid']['response_time_ms'], 0)} ms "
-                       "(paper 40 vs 150 ms).")
+                       f"(paper {P1['haarn_fp32']['response_time_ms']} vs {P1['pid']['response_time_ms']} ms).")
         for c in ("haarn_paper", "haarn_fp32"):
             h = t1.get(c)
             dg = (metrics.get("haarn_diagnostics") or {}).get(c, {})
@@ -308,7 +299,8 @@ def honest_notes(metrics: dict, cfg: dict | None = None) -> list[str]:
                      "a thrust-loss percentage.")
     if "oracle" in by and "pid" in by and "4000" in by["oracle"]:
         o, p = by["oracle"]["4000"]["ete_g_per_w"], by["pid"]["4000"]["ete_g_per_w"]
-        txt = (f"- **ETE at 4000 m (Fig. 6).** The paper claims HAARN +15.2 % over PID and +8.3 % over lookup. Here the "
+        txt = (f"- **ETE at 4000 m (Fig. 6).** The paper claims HAARN +{num(gain['vs_pid'])} % over PID and "
+               f"+{num(gain['vs_lookup'])} % over lookup. Here the "
                f"in-loop oracle (true plant, exhaustive pitch search) is {_fmt(100 * (o / p - 1))} % above PID")
         for c in ("haarn_fp32", "haarn_int8", "lookup", "autopilot"):
             if "4000" in by.get(c, {}):
@@ -325,14 +317,18 @@ def honest_notes(metrics: dict, cfg: dict | None = None) -> list[str]:
     if t3:
         parts = ", ".join(f"{c} {_fmt(v['motor_temp_peak_c'], 1)} °C / {_fmt(v['time_to_protection_min'], 1)} min"
                           f"{' (protection)' if v.get('protection_triggered', 0) > 0.5 else ''}" for c, v in t3.items())
-        out.append(f"- **Thermal (Table 3).** Paper: PID 98 °C and protection at 15.5 min, lookup 88 °C, HAARN 81 °C without "
-                   f"protection in 30 min. Here (peak PT1000 / time to protection, censored at the duration): {parts}. "
+        out.append(f"- **Thermal (Table 3).** Paper: PID {P3['pid']['motor_temp_peak_c']} °C and protection at "
+                   f"{num(P3['pid']['time_to_protection_min'])} min, lookup {P3['lookup']['motor_temp_peak_c']} °C, HAARN "
+                   f"{P3['haarn_fp32']['motor_temp_peak_c']} °C without protection in "
+                   f"{num(P3['haarn_fp32']['time_to_protection_min'])} min. Here (peak PT1000 / time to protection, censored at the duration): {parts}. "
                    "A controller that sinks (negative climb_rate_mps in the table) draws less power and runs cooler; "
                    "the ranking by temperature is not a ranking of thermal management.")
     t2 = sc.get("table2", {})
     if t2:
         parts = ", ".join(f"{c} {_fmt(v['overshoot_pct'], 1)} % / {_fmt(v['settling_time_s'], 2)} s" for c, v in t2.items())
-        out.append(f"- **Step (Table 2).** Paper overshoot / settling: PID 18 % / 1.5 s, lookup 10 % / 1.2 s, HAARN 3.5 % / 0.6 s. "
+        out.append(f"- **Step (Table 2).** Paper overshoot / settling: "
+                   + ", ".join(f"{lbl} {num(P2[c]['overshoot_pct'])} % / {num(P2[c]['settling_time_s'])} s"
+                               for c, lbl in (("pid", "PID"), ("lookup", "lookup"), ("haarn_fp32", "HAARN"))) + ". "
                    f"Here: {parts}. The step response is set by the shared sea-level speed loop and the rotor's inertia; "
                    "no gain was tuned per controller, none to favour HAARN.")
     t4 = sc.get("table4", {})
@@ -341,7 +337,8 @@ def honest_notes(metrics: dict, cfg: dict | None = None) -> list[str]:
         out.append(f"- **INT8 vs FP32 (Table 4).** ETE {_fmt(a['ete_g_per_w'])} vs {_fmt(b['ete_g_per_w'])} g/W, peak motor "
                    f"temperature {_fmt(a['motor_temp_peak_c'], 1)} vs {_fmt(b['motor_temp_peak_c'], 1)} °C; inference "
                    f"{_fmt(a['inference_ms_median'], 3)} vs {_fmt(b['inference_ms_median'], 3)} ms median on this x86 CPU in Python "
-                   "(paper 35 vs 7 ms on the flight controller — not comparable). Timing: "
+                   f"(paper {P4['haarn_fp32']['inference_ms_median']} vs {P4['haarn_int8']['inference_ms_median']} ms on the flight "
+                   "controller — not comparable). Timing: "
                    + "; ".join(f"{k} {v}" for k, v in metrics.get("inference_timing", {}).items())
                    + (" — timed differently, so the two figures are per-vehicle costs, not comparable latencies."
                       if len(set(metrics.get("inference_timing", {}).values())) > 1 else "."))

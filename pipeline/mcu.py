@@ -38,14 +38,15 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from . import atomicio
+from . import atomicio, paper
 from .codegen import HEADER_NAME, SOURCE_NAME
 from .int8_reference import Int8Reference, load_int8_model
 
 MCU_DIR = Path(__file__).resolve().parent.parent / "mcu"
 APT_PACKAGES = ("gcc-arm-none-eabi", "libnewlib-arm-none-eabi", "qemu-system-arm")
 MODEL_OBJECT = "haarn_int8.o"
-PAPER_US_PER_INFERENCE = 7000.0          # paper Table 4: INT8 inference 7 ms
+# paper Table 4: INT8 inference (pipeline/paper_figures.yaml)
+PAPER_US_PER_INFERENCE = 1000.0 * paper.FIGURES["tables"]["table4"]["haarn_int8"]["inference_ms_median"]
 CLOCK_HZ = 480e6
 FLASH_BUDGET_B = 16 * 1024
 RAM_BUDGET_B = 4 * 1024

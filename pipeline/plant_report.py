@@ -24,11 +24,16 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from pipeline import atomicio  # noqa: E402
+from pipeline import atomicio, paper  # noqa: E402
 from pipeline.config import Paths  # noqa: E402
 from pipeline.physics import atmosphere, battery, plant, thermal, vehicle  # noqa: E402
 from pipeline.physics import params as params_mod  # noqa: E402
 from pipeline.physics.params import PlantParams  # noqa: E402
+
+# The paper's figures this report quotes (pipeline/paper_figures.yaml): Table 3's ranges over its controllers.
+_T3 = paper.FIGURES["tables"]["table3"].values()
+PAPER_T3_PEAKS_C = "-".join(paper.num(f(v["motor_temp_peak_c"] for v in _T3)) for f in (min, max))
+PAPER_T3_RISE_C_PER_MIN = "-".join(paper.num(f(v["temp_rise_rate_c_per_min"] for v in _T3)) for f in (min, max))
 
 BUS_V = 44.4               # 3.7 V/cell nominal, 12S
 MOTOR_TEMP_C = 60.0        # winding temperature assumed for the power curves
@@ -251,14 +256,14 @@ to 0.01 %. Humid-air density by virtual temperature and Tetens.
   altitude-independent and the power rises as ρ^-1/2 (physics.md invariant). Its speed follows the paper's
   Eq. (3), ω_comp = ω_req √(ρ0/ρ), which is exactly this fixed-pitch case.
 * **What the physics says about the paper.** The paper states that thrust falls with ρ ("thrust loss typically
-  exceeds 35 % at 4000 m"): that is true only at *fixed speed and pitch* (here {100 * s['thrust_loss_4000_fixed_speed_pitch']:.1f} %
+  exceeds {paper.FIGURES['thrust_loss_4000m_pct']} % at 4000 m"): that is true only at *fixed speed and pitch* (here {100 * s['thrust_loss_4000_fixed_speed_pitch']:.1f} %
   at 4000 m at the sea-level hover speed). With speed or pitch free the thrust is recovered, and in *hover* the
   best pitch saves little over a well-chosen fixed pitch: at the same thrust a fixed-pitch rotor keeps C_T and
   the blade's angles of attack, so only non-similar effects move the optimum (the Reynolds-number drag rise, the
   tip-Mach drag rise, iron losses rising with speed). Here the saving is
   {100 * (s['hover_4000_p_elec_fixed_w'] / s['hover_4000_p_elec_best_w'] - 1):.2f} % at 4000 m and
   {100 * (s['hover_5500_p_elec_fixed_w'] / s['hover_5500_p_elec_best_w'] - 1):.2f} % at 5500 m, the best pitch moving from
-  {s['best_pitch_sl_deg']:.2f}° (sea level) to {s['best_pitch_5500_deg']:.2f}° (5500 m). The paper's 8.3 % ETE gain at
+  {s['best_pitch_sl_deg']:.2f}° (sea level) to {s['best_pitch_5500_deg']:.2f}° (5500 m). The paper's {paper.num(paper.FIGURES['ete_gain_4000m_pct']['vs_lookup'])} % ETE gain at
   4000 m therefore cannot come from hover aerodynamics alone in this plant; where variable pitch does matter
   is the thrust envelope (below) and the thermal/current limits.
 
@@ -279,8 +284,8 @@ tip Mach ≤ {params.rotor.tip_mach_max:g}, no stall: sea level {s['max_thrust_0
 
 Steady winding temperature of a 50 kg fixed-pitch hover (self-consistent with R(T)); at 4500 m and 5 °C it is
 {s['steady_temp_4500_5c']:.1f} °C. The paper's Table 3 condition (30 min maximum-load hover at 4500 m, 5 °C, fixed
-pitch, no current limit) ends at {s['table3_temp_30min_c']:.1f} °C after 30 min (paper: peaks 81-98 °C), rising
-{s['table3_rise_first_10min_c_per_min']:.1f} °C/min over the first 10 min (paper: 2.5-5.9 °C/min averages). One
+pitch, no current limit) ends at {s['table3_temp_30min_c']:.1f} °C after 30 min (paper: peaks {PAPER_T3_PEAKS_C} °C), rising
+{s['table3_rise_first_10min_c_per_min']:.1f} °C/min over the first 10 min (paper: {PAPER_T3_RISE_C_PER_MIN} °C/min averages). One
 22 Ah pack cannot supply this hover for 30 min (the paper's Fig. 5d shows a tether):
 `BatteryParams.tether_voltage_v` models a tethered supply.
 

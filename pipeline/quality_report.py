@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from . import atomicio
+from . import atomicio, paper
 from .config import Paths
 from .fusion import initial_bias_m
 
@@ -273,7 +273,7 @@ def build_markdown(cid: str, metrics: dict, prepare: dict, figures: list[str]) -
               f"| GPS alone | {_fmt(metrics.get('rmse_gps_m'))} |",
               f"| barometer alone (calibrated once) | {_fmt(metrics.get('rmse_baro_m'))} |", "",
               f"Fused vs GPS alone: {_fmt(metrics.get('rmse_reduction_vs_gps_pct'), 1)} % RMSE "
-              f"(paper: -68 % at 4000 m), over {metrics.get('rmse_ticks')} ticks.", ""]
+              f"(paper: {paper.FIGURES['fusion_rmse_vs_gps_pct']} % at {paper.FIGURES['fusion_rmse_alt_m']} m), over {metrics.get('rmse_ticks')} ticks.", ""]
     else:
         L += ["No truth for this campaign (a real one): RMSE against truth is not available.", ""]
     L += [f"![{f}]({cid}/{f})" for f in figures]

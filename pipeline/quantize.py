@@ -38,9 +38,10 @@ import numpy as np
 import pandas as pd
 import torch
 
-from . import atomicio, codegen, mcu
+from . import atomicio, codegen, mcu, paper
 from .config import Paths, load_params, reject_unknown_keys, repo_root
 from .int8_reference import NPZ_NAME, Int8Layer, Int8Model, Int8Reference, quantize_multiplier, save_int8_model
+from .paper import num
 from .model import (INPUT_COLUMNS, LAYER_SIZES, layer_sizes, TARGET_COLUMNS, Haarn, HaarnCore, count_macs, count_parameters,
                     folded_parameter_count, load_haarn_module, output_errors)
 
@@ -300,8 +301,12 @@ def compare(model: Haarn, torch_int8: TorchInt8, reference: Int8Reference, test:
 
 # ----------------------------------------------------------------------------------------- report
 
-PAPER_TABLE4 = {"size_fp32": "1.2 MB", "size_int8": "0.3 MB", "latency_fp32": "35 ms", "latency_int8": "7 ms",
-                "ram": "28 kB", "flash": "48 kB", "mcu_latency": "8–10 ms"}
+_PM, _P4 = paper.FIGURES["model"], paper.FIGURES["tables"]["table4"]     # pipeline/paper_figures.yaml
+PAPER_TABLE4 = {"size_fp32": f"{num(_PM['size_fp32_mb'])} MB", "size_int8": f"{num(_PM['size_int8_mb'])} MB",
+                "latency_fp32": f"{_P4['haarn_fp32']['inference_ms_median']} ms",
+                "latency_int8": f"{_P4['haarn_int8']['inference_ms_median']} ms",
+                "ram": f"{_PM['ram_kb']} kB", "flash": f"{_PM['flash_kb']} kB",
+                "mcu_latency": "–".join(map(num, _PM["mcu_inference_ms"])) + " ms"}
 
 
 def render_report(m: dict[str, Any], fp32_file_bytes: int | None) -> str:
@@ -367,16 +372,17 @@ def render_report(m: dict[str, Any], fp32_file_bytes: int | None) -> str:
         f"A 7-128-64-32-3 network has 7·128+128 + 128·64+64 + 64·32+32 + 32·3+3 = **{folded:,} weights and biases** "
         f"(+ {p - folded} BatchNorm γ/β, {p:,} trainable parameters). In FP32 that is ≈ {fp32_bytes/1000:.1f} kB and in "
         f"INT8 ≈ {m['weight_bytes_int8']/1000:.1f} kB of weights (+ {m['constant_bytes']['biases_int32']} B of int32 biases). "
-        f"The paper's **1.2 MB (FP32) and 0.3 MB (INT8) cannot be this network**: 1.2 MB of FP32 is ~300,000 parameters, "
+        f"The paper's **{PAPER_TABLE4['size_fp32']} (FP32) and {PAPER_TABLE4['size_int8']} (INT8) cannot be this network**: "
+        f"{PAPER_TABLE4['size_fp32']} of FP32 is ~300,000 parameters, "
         f"about 26× more. The 4:1 ratio is right; the absolute sizes are not.", "",
-        f"One inference is **{macs:,} multiply-accumulates**. 35 ms for that is 3.1 µs per MAC, ~10,000 cycles per MAC "
+        f"One inference is **{macs:,} multiply-accumulates**. {PAPER_TABLE4['latency_fp32']} for that is 3.1 µs per MAC, ~10,000 cycles per MAC "
         f"on a 3 GHz CPU; the host measures {f(lat.get('torch_fp32'))} µs per call in torch FP32 (almost all of it "
         f"framework call overhead) and {f(lat.get('c_int8_ref_host'))} µs for the generated C. "
-        f"On a 400 MHz Cortex-M7, 8–10 ms is 3.2–4.0 M cycles, i.e. ~285–355 cycles per MAC; CMSIS-NN-style int8 "
+        f"On a 400 MHz Cortex-M7, {PAPER_TABLE4['mcu_latency']} is 3.2–4.0 M cycles, i.e. ~285–355 cycles per MAC; CMSIS-NN-style int8 "
         f"kernels need ~1–2 cycles per MAC with the DSP extension (~4 in plain C), plus ~10 cycles per output channel "
         f"for requantisation (227 channels), so ≈ {lo_cyc:,}–{hi_cyc:,} cycles ≈ {lo_cyc/400e3:.2f}–{hi_cyc/400e3:.2f} ms "
         "(estimate, not measured on hardware). The paper's latency is 2 orders of magnitude too high for this topology; "
-        "likewise 28 kB RAM and 48 kB flash are far above what this network needs "
+        f"likewise {PAPER_TABLE4['ram']} RAM and {PAPER_TABLE4['flash']} flash are far above what this network needs "
         f"(flash ≈ {flash_b/1000:.1f} kB incl. code, RAM ≈ {ram_b} B here).", "",
         "## Arithmetic (what is bit-identical)", "",
         "int8 activations with zero points, int8 per-channel symmetric weights, int32 bias and accumulators, "
