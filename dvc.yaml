@@ -292,6 +292,20 @@ stages:
       - reports/metrics/headline/quantize.json: {cache: false}
       - reports/metrics/headline/evaluate.json: {cache: false}
 
+  # docs/results.md: the results and the paper comparison rendered from the committed metrics (issue 16), so the
+  # numbers in the docs cannot drift. cache: false: it is committed to git like the other docs.
+  results_doc:
+    cmd: python -m pipeline.stages.results_doc
+    deps: [pipeline/stages/results_doc.py, pipeline/stages/__init__.py, pipeline/reports, pipeline/paper.py,
+          pipeline/paper_figures.yaml, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
+          reports/metrics/simulate.json, reports/metrics/fusion.json, reports/metrics/calibration.json,
+          reports/metrics/labels.json, reports/metrics/dataset.json, reports/metrics/train.json,
+          reports/metrics/quantize.json, reports/metrics/mcu.json, reports/metrics/evaluate.json,
+          reports/benchmarks.json]
+    outs:
+      - docs/results.md: {cache: false}
+      - reports/metrics/results_doc.json: {cache: false}
+
 # `dvc plots show` / `dvc plots diff`: one line per controller (a column of the wide CSVs written by
 # `summary`), titled, with axis labels and units. A new controller is a new column: add it to `y`.
 plots:

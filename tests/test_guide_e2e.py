@@ -1,4 +1,4 @@
-"""The README's guide "Adding a flight campaign", followed end to end in a temporary copy of the repository.
+"""The guide "Adding a flight campaign" (docs/campaigns.md), followed end to end in a temporary copy of the repository.
 
 A data engineer clones the repository, runs ``dvc repro`` (the simulated default), copies a real PX4 log
 with ``haarn campaign add``, runs ``dvc repro`` again. The second run must rerun only the new campaign's
@@ -34,10 +34,11 @@ SMALL = {
 }
 #: Besides the new campaign's own ``<stage>@<id>`` stages, exactly these rerun after adding a flight that
 #: has no ESC data: the fusion summary (reads every campaign's fused output), the dataset (reads every
-#: campaign's label folder) and the headline metrics (`summary`, reads fusion.json and dataset.json). Not
+#: campaign's label folder), the headline metrics (`summary`, reads fusion.json and dataset.json) and docs/results.md
+#: (`results_doc`, renders fusion.json, calibration.json and dataset.json among the others). Not
 #: calibrate (chamber data only), not train/quantize/evaluate (the dataset's content does not change: the new
 #: campaign contributes no labelled rows).
-COMBINING_AFTER_ADD = {"fusion_summary", "dataset", "summary", "calibration_report"} | {
+COMBINING_AFTER_ADD = {"fusion_summary", "dataset", "summary", "calibration_report", "results_doc"} | {
     f"calibrate@{v}" for v in yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())["vehicles"]}
 #: calibrate@<vehicle> depends on data/interim as a whole (DVC cannot filter campaigns by vehicle): it reruns, but
 #: its JSON is byte-stable, so the labels do not; calibration_report reads every campaign's labels (label error).

@@ -1,0 +1,22 @@
+"""Stage ``results_doc``: reports/metrics/*.json + reports/benchmarks.json -> docs/results.md.
+
+The numbers in docs/results.md are rendered from the committed metrics (``pipeline.reports.results``), so they
+cannot drift from them; ``reports/metrics/results_doc.json`` counts the figures that were missing (``n/a``).
+"""
+from __future__ import annotations
+
+import sys
+
+from ..config import Paths
+from ..reports import results
+
+
+def main() -> int:
+    summary = results.write(Paths())
+    print(f"results_doc: wrote {summary['output']} ({summary['bytes']:,} B, {summary['na_cells']} n/a cells; "
+          f"missing metrics: {', '.join(summary['metrics_missing']) or 'none'})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
