@@ -41,7 +41,7 @@ bench: $(STAMP)
 	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m bench
 
 # Cross-compile models/haarn_int8 for Cortex-M7/M4, run the whole test split in QEMU bit-exact against the numpy
-# reference, count instructions: reports/metrics/mcu.json (committed; not a DVC stage, README "make mcu").
+# reference, count instructions: reports/metrics/mcu.json (committed; not a DVC stage, docs/model.md).
 mcu: $(STAMP)
 	mcu/install_toolchain.sh
 	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m pipeline.mcu

@@ -8,6 +8,7 @@ stages:
     outs:
       - reports/plant.md: {cache: false}
       - reports/figures/plant: {cache: false}
+      - reports/metrics/plant_report.json: {cache: false}
 
   simulate:
     cmd: python -m pipeline.simulate
@@ -298,7 +299,8 @@ stages:
     cmd: python -m pipeline.stages.results_doc
     deps: [pipeline/stages/results_doc.py, pipeline/stages/__init__.py, pipeline/reports, pipeline/paper.py,
           pipeline/paper_figures.yaml, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
-          reports/metrics/simulate.json, reports/metrics/fusion.json, reports/metrics/calibration.json,
+          reports/metrics/plant_report.json, reports/metrics/simulate.json, reports/metrics/fusion.json,
+          reports/metrics/calibration.json,
           reports/metrics/labels.json, reports/metrics/dataset.json, reports/metrics/train.json,
           reports/metrics/quantize.json, reports/metrics/mcu.json, reports/metrics/evaluate.json,
           reports/benchmarks.json]

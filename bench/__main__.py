@@ -1,6 +1,6 @@
 """Run the benchmarks and merge their figures into ``reports/benchmarks.json`` and ``benchmarks.md``.
 
-Each ``bench/bench_<topic>.py`` exposes ``run() -> dict``; its keys are a public contract (see the README).
+Each ``bench/bench_<topic>.py`` exposes ``run() -> dict``; its keys are a public contract (docs/results.md, section Benchmarks).
 ``python -m bench`` runs all of them; ``python -m bench fusion labels`` runs only those topics and keeps
 the other keys already in ``reports/benchmarks.json``. Timings are medians measured in this run on this
 machine; ratios compare figures measured in the same run.

@@ -117,7 +117,7 @@ def manifest_text(manifest: dict[str, Any], notes: list[str], source: Path,
     from .io.manifest import dump_manifest
 
     head = [f"# Proposed by `haarn campaign add` from {source.name}. Review the stream mapping, units and",
-            "# signs, then run `haarn campaign check <id>` (README, section Adding a flight campaign)."]
+            "# signs, then run `haarn campaign check <id>` (docs/campaigns.md)."]
     head += [f"# note: {n}" for n in notes]
     body = dict(manifest)
     sign = body.pop("sign", None)

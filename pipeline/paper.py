@@ -12,7 +12,7 @@ import yaml
 
 FILE = Path(__file__).with_name("paper_figures.yaml")
 SECTIONS = ("tables", "ete_gain_4000m_pct", "model", "fusion_rmse_vs_gps_pct", "fusion_rmse_alt_m",
-            "thrust_loss_4000m_pct", "dataset")
+            "thrust_loss_4000m_pct", "dataset", "text")
 
 
 def load(path: Path = FILE) -> dict[str, Any]:

@@ -44,3 +44,14 @@ thrust_loss_4000m_pct: 35
 
 # §4: the data set.
 dataset: {samples: 12000, train: 10000, val_test: 2000}
+
+# Figures the paper's text gives beside (and against) its tables.
+text:
+  control_rate_hz: 20                                   # §3.5
+  steady_current_4000m_a: [150, 180]                    # §5.2.2
+  settling_time_s: {pid: 1.3, lookup: 1.0, haarn_fp32: 0.5}   # §5.2.3 (PID, lookup), §5.2.2 (HAARN)
+  rise_time_s: {lookup: 0.3}                            # §5.2.3
+  pid_shutdown_min: 10                                  # §5.2.4 "shutting down at 10 min"
+  haarn_stable_temp_c: 80                               # §5.2.4 "stabilizes at 80 °C"
+  sampling_hz: 50                                       # §4.1.3 "collected synchronously at 50 Hz"
+  resample_hz: 20                                       # §3.2

@@ -56,6 +56,32 @@ def hover_curves(params: PlantParams, alt_m: np.ndarray, mass_kg: float = 50.0) 
     return {"alt_m": alt_m, "thrust_n": thrust, "fixed": fixed, "best": best}
 
 
+def paper_check_figures(params: PlantParams, mass_kg: float = 50.0, light_kg: float = 20.0) -> dict[str, float]:
+    """The plant's side of docs/results.md "Where the paper's figures cannot hold": ISA, fixed pitch, BUS_V.
+
+    Hover of ``mass_kg`` at 4000 m (per rotor: thrust, ideal induced power T^1.5/sqrt(2 rho A), speed, bus
+    current, ETE) and of ``light_kg``; the tip Mach of the paper's Table 1 speeds at 4000 m; the whole
+    vehicle's hover power at 4500 m against the pack's nominal energy.
+    """
+    rho, tc = isa_conditions(np.array([4000.0, 4500.0]))
+    heavy, light = hover_curves(params, np.array([4000.0, 4500.0]), mass_kg), hover_curves(params, np.array([4000.0]), light_kg)
+    fx, thrust = heavy["fixed"], heavy["thrust_n"]
+    radius, sound = params.rotor.radius_m, float(atmosphere.speed_of_sound(tc[0] + 273.15))
+    rpm = [v["avg_speed_rpm"] for v in paper.FIGURES["tables"]["table1"].values()]
+    pack_wh = BUS_V * params.battery.capacity_ah * params.battery.n_parallel
+    hover_4500_w = params.vehicle.n_rotors * float(fx.p_elec_w[1])
+    return {"hover_mass_kg": mass_kg, "hover_thrust_per_rotor_n": thrust, "bus_v": BUS_V,
+            "hover_4000_ideal_induced_w": float(thrust ** 1.5 / np.sqrt(2 * rho[0] * params.rotor.disk_area_m2)),
+            "hover_4000_rpm_fixed": float(fx.omega_rpm[0]), "hover_4000_bus_current_a": float(fx.bus_current_a[0]),
+            "hover_4000_ete_g_per_w": float(fx.ete_g_per_w[0]),
+            "light_hover_kg": light_kg, "light_hover_4000_ete_g_per_w": float(light["fixed"].ete_g_per_w[0]),
+            "light_hover_4000_fm": float(light["fixed"].figure_of_merit[0]),
+            "tip_mach_4000_paper_rpm_min": min(rpm) * 2 * np.pi / 60 * radius / sound,
+            "tip_mach_4000_paper_rpm_max": max(rpm) * 2 * np.pi / 60 * radius / sound,
+            "hover_4500_vehicle_p_elec_w": hover_4500_w, "pack_energy_wh": pack_wh,
+            "pack_minutes_hover_4500": 60.0 * pack_wh / hover_4500_w}
+
+
 def max_thrust(params: PlantParams, alt_m: np.ndarray, bus_v: float = BUS_V):
     """Largest feasible thrust per rotor (current, voltage, Mach, pitch, stall limits), fixed vs variable pitch."""
     rho, tc = isa_conditions(alt_m)
@@ -303,6 +329,7 @@ pitch, no current limit) ends at {s['table3_temp_30min_c']:.1f} °C after 30 min
 def main() -> None:
     paths = Paths()
     summary = build_report(PlantParams(), paths.reports / "plant.md", paths.figures / "plant")
+    atomicio.write_json(paths.metrics("plant_report"), {**summary, **paper_check_figures(PlantParams())})
     for key, value in summary.items():
         print(f"{key}: {value:.4g}")
 

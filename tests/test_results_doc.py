@@ -147,3 +147,38 @@ def test_paper_file_is_checked(tmp_path):
     bad.write_text(yaml.safe_dump({**paper.FIGURES, "tabels": {}}))
     with pytest.raises(ValueError, match=r"paper_figures\.yaml: missing key\(s\) \[\], unknown key\(s\) \['tabels'\]"):
         paper.load(bad)
+
+
+def test_dense_counts_match_the_measured_model_and_the_paper_arithmetic():
+    # 7·128+128 + 128·64+64 + 64·32+32 + 32·3+3 = 11,459; BatchNorm γ/β after hidden layers 1 and 3: + 2·(128+32)
+    assert results.dense_counts("7-128-64-32-3") == {"folded": 11459, "params": 11779, "macs": 11232}
+    q = json.loads((ROOT / "reports" / "metrics" / "quantize.json").read_text())
+    arch = json.loads((ROOT / "reports" / "metrics" / "train.json").read_text())["architecture"]
+    assert results.dense_counts(arch) == {"folded": q["params_folded"], "params": q["params"], "macs": q["macs"]}
+    assert results.dense_counts("7-128-64") is None and results.dense_counts(None) is None
+
+
+def test_contradictions_quote_the_plant_and_refuse_a_wrong_count():
+    m = small_metrics()
+    m["plant_report"] = {"thrust_loss_4000_fixed_speed_pitch": 0.3306, "hover_mass_kg": 50.0, "bus_v": 44.4,
+                         "hover_4000_bus_current_a": 28.87, "pack_energy_wh": 976.8, "pack_minutes_hover_4500": 7.42,
+                         "hover_4000_p_elec_fixed_w": 1281.9, "hover_4000_p_elec_best_w": 1280.5}
+    text = "\n".join(results.contradictions(m, paper.FIGURES))
+    assert "gives 33.1 % at 4000 m" in text and "28.9 A of bus current per motor at 44.4 V" in text
+    assert "~977 Wh at 44.4 V" in text and "7.4 minutes" in text and "saves 0.11 % at 4000 m" in text
+    assert "11,779 parameters" in text and "(≈ 0.56–0.63 kW)" in text     # 12.5–14.2 A at 44.4 V
+    m["quantize"]["params"] = 999          # the formula no longer matches the measured model: print nothing
+    assert "n/a parameters" in "\n".join(results.contradictions(m, paper.FIGURES))
+
+
+def test_plant_figures_for_the_paper_check():
+    from pipeline.physics.params import PlantParams
+    from pipeline.plant_report import paper_check_figures
+
+    pc = paper_check_figures(PlantParams())
+    # 5100 rpm, 32-inch (R = 0.4064 m) tips at 4000 m ISA (T = 262.17 K, a = 324.6 m/s): Mach 0.669
+    assert pc["tip_mach_4000_paper_rpm_max"] == pytest.approx(5100 * 2 * 3.14159265 / 60 * 0.4064 / 324.6, rel=2e-3)
+    assert pc["hover_thrust_per_rotor_n"] == pytest.approx(50 * 9.80665 / 6, rel=1e-3)
+    assert pc["hover_4000_ideal_induced_w"] < pc["hover_4000_bus_current_a"] * pc["bus_v"]   # losses on top of ideal
+    assert pc["pack_minutes_hover_4500"] == pytest.approx(60 * pc["pack_energy_wh"] / pc["hover_4500_vehicle_p_elec_w"])
+    assert pc["light_hover_4000_ete_g_per_w"] > pc["hover_4000_ete_g_per_w"]

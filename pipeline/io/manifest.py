@@ -265,7 +265,7 @@ def load_manifest(folder: str | Path) -> Manifest:
         present = sorted(p.name for p in folder.iterdir())
         what = "the folder is empty" if not present else f"it holds {', '.join(present[:8])}"
         raise ManifestError(f"{folder}: no {MANIFEST_NAME} manifest ({what}); add the files with "
-                            f"`haarn campaign add`, which proposes one (README: Adding a flight campaign)")
+                            f"`haarn campaign add`, which proposes one (docs/campaigns.md)")
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except yaml.YAMLError as e:

@@ -682,8 +682,7 @@ def propose_ros2_streams(paths: list[Path], notes: list[str]) -> dict[str, Any]:
                 break
     lacking = [s for s in ROS2_VOCABULARY if s not in streams]
     if lacking:
-        notes.append(f"no topic for stream(s) {', '.join(lacking)} (message types understood: see README, "
-                     f"ROS 2 bags)")
+        notes.append(f"no topic for stream(s) {', '.join(lacking)} (message types understood: docs/ROS2.md)")
     return streams
 
 

@@ -306,7 +306,7 @@ ROS2_VOCABULARY: dict[str, tuple[RosCandidate, ...]] = {
 
 
 def understood_types() -> list[str]:
-    """Every message type the vocabulary maps (for the README's format table and reports)."""
+    """Every message type the vocabulary maps (for the format table of docs/campaigns.md and reports)."""
     out = {c.msgtype for cands in ROS2_VOCABULARY.values() for c in cands}
     out |= {j.msgtype for cands in ROS2_VOCABULARY.values() for c in cands for j in c.joins.values()}
     return sorted(out)

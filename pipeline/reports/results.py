@@ -18,7 +18,7 @@ from .. import atomicio, paper
 from ..config import Paths
 
 #: The metrics files the document reads (``reports/metrics/<name>.json``); the stage's dvc.yaml deps list them.
-METRICS = ("simulate", "fusion", "calibration", "labels", "dataset", "train", "quantize", "mcu", "evaluate")
+METRICS = ("plant_report", "simulate", "fusion", "calibration", "labels", "dataset", "train", "quantize", "mcu", "evaluate")
 NA = "n/a"
 OUT = Path("docs") / "results.md"
 
@@ -205,6 +205,92 @@ def _model_rows(m: dict, paper: dict) -> list[tuple[str, str, str]]:
     ]
 
 
+def dense_counts(arch: str) -> dict[str, int] | None:
+    """Parameters of an ``a-b-c-d-e`` HAARN (pipeline/model.py: Linear layers, BatchNorm after hidden layers 1 and
+    3): weights+biases (BN folded), trainable parameters (+ BN γ/β) and MACs per inference; None if not 5 sizes."""
+    try:
+        n = [int(x) for x in arch.split("-")]
+    except (AttributeError, ValueError):
+        return None
+    if len(n) != 5:
+        return None
+    folded = sum(a * b + b for a, b in zip(n, n[1:]))
+    return {"folded": folded, "params": folded + 2 * (n[1] + n[3]), "macs": sum(a * b for a, b in zip(n, n[1:]))}
+
+
+def _counts_check(m: dict) -> bool:
+    """dense_counts agrees with what quantize measured on the trained model (else its figures are not printed)."""
+    c, q = dense_counts(get(m, "train", "architecture") or ""), m.get("quantize", {})
+    return c is not None and (c["folded"], c["params"], c["macs"]) == (q.get("params_folded"), q.get("params"), q.get("macs"))
+
+
+def contradictions(m: dict, paper: dict) -> list[str]:
+    """Where the paper contradicts itself or physics: the paper's figures beside this plant's (plant_report.json)."""
+    pr, P, T, pm = m.get("plant_report", {}), paper["tables"], paper["text"], paper["model"]
+    t1 = list(P["table1"].values())
+    rng = lambda vals, nd=0: f"{f(min(vals), nd)}–{f(max(vals), nd)}"
+    v = pr.get("bus_v")
+    arch = get(m, "train", "variants", "haarn_paper", "architecture") or "7-128-64-32-3"
+    c = dense_counts(arch) if _counts_check(m) else None
+    cn = lambda k, nd=0, scale=1.0: f(c[k] * scale, nd) if c else NA
+    gain = paper["ete_gain_4000m_pct"]
+    return [
+        f"1. **Thrust loss \"exceeds {g(paper['thrust_loss_4000m_pct'])} %\" at 4000 m** (§2.1). Its own Eq. (2), "
+        f"η_T = 1 − ρ(H)/ρ0, gives {f(100 * (pr.get('thrust_loss_4000_fixed_speed_pitch') or math.nan), 1)} % at 4000 m "
+        "ISA, and only at *fixed speed and pitch*; with speed or pitch free the thrust is recovered (Eq. (3) itself is "
+        "the fixed-pitch, constant-thrust speed rule).",
+        f"2. **Speeds and currents of Table 1 cannot belong to a {g(pr.get('hover_mass_kg'))} kg hover with 32-inch "
+        f"rotors.** It needs {f(pr.get('hover_thrust_per_rotor_n'), 1)} N per rotor; momentum theory alone asks "
+        f"{f(pr.get('hover_4000_ideal_induced_w'), 0)} W per rotor at 4000 m (ideal), "
+        f"{f((pr.get('hover_4000_p_elec_fixed_w') or math.nan) / 1000)} kW electrical here, i.e. "
+        f"{f(pr.get('hover_4000_bus_current_a'), 1)} A of bus current per motor at {f(v, 1)} V, at "
+        f"{f(pr.get('hover_4000_rpm_fixed'), 0)} rpm (fixed pitch). Table 1's {rng([r['avg_speed_rpm'] for r in t1])} rpm "
+        f"would put the tips at Mach {f(pr.get('tip_mach_4000_paper_rpm_min'))}–{f(pr.get('tip_mach_4000_paper_rpm_max'))} "
+        f"and far more thrust than the vehicle needs, and {rng([r['avg_current_a'] for r in t1], 1)} A "
+        f"(≈ {rng([r['avg_current_a'] * (v or math.nan) / 1000 for r in t1], 2)} kW) is below the ideal induced power. "
+        f"The paper also contradicts itself: §5.2.2 quotes steady currents of "
+        f"{'–'.join(map(g, T['steady_current_4000m_a']))} A for the same vehicle at 4000 m.",
+        f"3. **Response times below one control period.** Table 1 gives regulation response times of "
+        f"{rng([r['response_time_ms'] for r in t1])} ms for a controller that runs at {g(T['control_rate_hz'])} Hz "
+        f"({g(1000 / T['control_rate_hz'])} ms per cycle, §3.5); a {g(min(r['response_time_ms'] for r in t1))} ms "
+        "closed-loop thrust response is not possible at that rate (it is about HAARN's inference latency).",
+        f"4. **Model size and latency (Table 4).** {g(pm['size_fp32_mb'])} MB FP32 / {g(pm['size_int8_mb'])} MB INT8 and "
+        f"{g(P['table4']['haarn_fp32']['inference_ms_median'])} ms / {g(P['table4']['haarn_int8']['inference_ms_median'])} ms "
+        f"per inference cannot be a {arch} network: it has {cn('params')} parameters with BatchNorm ({cn('folded')} after "
+        f"folding): {cn('folded', 1, 4e-3)} kB in FP32, {cn('macs', 1, 1e-3)} kB of INT8 weights, {cn('macs')} MACs per "
+        f"inference (the default `{get(m, 'train', 'architecture') or NA}`: `reports/quantization.md`). §3.5 itself says "
+        f"{'–'.join(map(g, pm['mcu_inference_ms']))} ms, {g(pm['ram_kb'])} kB RAM and {g(pm['flash_kb'])} kB flash.",
+        "5. **Dynamic figures disagree between Table 2 and the text.** Settling times "
+        + ", ".join(f"{lbl} {g(P['table2'][k]['settling_time_s'])} s (Table 2) vs {g(T['settling_time_s'][k])} s"
+                    for k, lbl in (("pid", "PID"), ("lookup", "lookup"), ("haarn_fp32", "HAARN")))
+        + f" (§5.2.2–5.2.3); lookup rise time {g(P['table2']['lookup']['rise_time_s'])} s vs {g(T['rise_time_s']['lookup'])} s.",
+        f"6. **Table 3 and §5.2.4 disagree**: PID hovers {g(P['table3']['pid']['time_to_protection_min'])} min before "
+        f"protection (Table 3) vs \"shutting down at {g(T['pid_shutdown_min'])} min\" (§5.2.4); HAARN peaks at "
+        f"{g(P['table3']['haarn_fp32']['motor_temp_peak_c'])} °C (Table 3) vs \"stabilizes at {g(T['haarn_stable_temp_c'])} °C\".",
+        f"7. **A 30-minute maximum-load hover on one pack is impossible**: the 12S 22 Ah pack holds "
+        f"~{f(pr.get('pack_energy_wh'), 0)} Wh at {f(v, 1)} V; a {g(pr.get('hover_mass_kg'))} kg hover at 4500 m draws "
+        f"~{f((pr.get('hover_4500_vehicle_p_elec_w') or math.nan) / 1000, 1)} kW, i.e. "
+        f"{f(pr.get('pack_minutes_hover_4500'), 1)} minutes. Fig. 5d shows a tether; the evaluation's Table 3 uses a "
+        "tethered supply.",
+        "8. **The ETE gain from pitch in hover is small in honest physics.** At the same thrust a fixed-pitch rotor "
+        "keeps its thrust coefficient and blade angles at every density, so only non-similar effects (Reynolds-number "
+        "drag rise, tip-Mach drag, iron losses rising with speed) move the optimum: the best pitch saves "
+        f"{f(pct_over(pr.get('hover_4000_p_elec_fixed_w'), pr.get('hover_4000_p_elec_best_w')))} % at 4000 m and "
+        f"{f(pct_over(pr.get('hover_5500_p_elec_fixed_w'), pr.get('hover_5500_p_elec_best_w')))} % at 5500 m over a "
+        f"well-chosen fixed pitch (`reports/plant.md`). The paper's +{g(gain['vs_lookup'])} % (vs lookup) and "
+        f"+{g(gain['vs_pid'])} % (vs PID) ETE at 4000 m cannot come from hover aerodynamics; variable pitch does widen "
+        f"the thrust envelope ({f(pr.get('max_thrust_0_fixed_n'), 0)} → {f(pr.get('max_thrust_0_variable_n'), 0)} N per "
+        "rotor at sea level).",
+        f"9. **ETE of {g(P['table4']['haarn_fp32']['ete_g_per_w'])} g/W** (Table 4) needs a figure of merit near 1 with "
+        f"lossless motors at maximum load; at 4000 m this plant gives {f(pr.get('light_hover_4000_ete_g_per_w'), 1)} g/W "
+        f"at {g(pr.get('light_hover_kg'))} kg (figure of merit {f(pr.get('light_hover_4000_fm'))}) and "
+        f"{f(pr.get('hover_4000_ete_g_per_w'), 1)} g/W at {g(pr.get('hover_mass_kg'))} kg.",
+        f"10. Smaller inconsistencies: data \"collected synchronously at {g(T['sampling_hz'])} Hz\" (§4.1.3) vs resampled "
+        f"to {g(T['resample_hz'])} Hz (§3.2); an octocopter in Fig. 5d vs the hexacopter of §4.1.1; the \"EKF\" of §3.1 "
+        "has linear models, so it is a Kalman filter (its Jacobians are F and H themselves).",
+    ]
+
+
 # (keys, what, value formatter, goal) of the benchmark table; the formatter gets reports/benchmarks.json.
 BENCH: list[tuple[str, str, Callable[[dict], str], str]] = [
     ("`simulate_default_s`, `simulate_10x_s`", "simulator wall time at the default and 10× scale",
@@ -220,12 +306,16 @@ BENCH: list[tuple[str, str, Callable[[dict], str], str]] = [
     ("`ingest_to_fusion_s_per_flight_hour`", "ingest + prepare + fuse, per flight hour",
      lambda b: f(b.get("ingest_to_fusion_s_per_flight_hour"), 1, " s"), ""),
     ("`align_s_per_flight_hour`, `align_cpu_s_per_flight_hour`", "clock alignment + cross-checks of one flight hour: "
-     "wall and process CPU s, with the load average they ran at", lambda b: f"{f(b.get('align_cpu_s_per_flight_hour'))} s "
+     "wall and process CPU s, medians, with the load average they ran at",
+     lambda b: f"{f(b.get('align_cpu_s_per_flight_hour'))} s "
      f"CPU; {f(b.get('align_s_per_flight_hour'))} s wall at a load average of {f(get(b, 'align_loadavg_1min', 0), 1)} on "
-     f"{b.get('align_cpus', NA)} cores", "< 2 s"),
+     f"{b.get('align_cpus', NA)} cores ({f((b.get('align_messages_per_flight_hour') or math.nan) / 1e6)} M messages, "
+     f"{b.get('align_repeats', NA)} repeats)", "< 2 s"),
     ("`labels_per_s`, `labels_per_cpu_s`", "labels per wall second and per CPU second, default grid",
      lambda b: f"{f(b.get('labels_per_s'), 0)} with {b.get('labels_workers', NA)} workers at load "
-     f"{f(b.get('labels_load_average'), 1)} ({f(b.get('labels_per_cpu_s'), 0)} per CPU s)", "≥ 20,000"),
+     f"{f(b.get('labels_load_average'), 1)} ({f(b.get('labels_per_cpu_s'), 0)} per CPU s; "
+     f"{f(b.get('labels_bench_samples'), 0)} states, Δδ {g(b.get('grid_ddelta_deg'))}°, ω resolved to "
+     f"{f(b.get('grid_domega_rpm'), 3)} rpm)", "≥ 20,000"),
     ("`latency_us`", "per-inference µs, batch 1 / 1024: torch FP32, torch INT8, numpy int reference, C (host)",
      lambda b: ", ".join(f"{f(get(b, 'latency_us', k, 'batch_1'), 2)} / {f(get(b, 'latency_us', k, 'batch_1024'), 2)}"
                          for k in ("torch_fp32", "torch_int8", "numpy_int8_ref", "c_int8_ref_host")), ""),
@@ -250,9 +340,9 @@ def render(metrics: dict[str, dict], benchmarks: dict, paper: dict) -> str:
          "<!-- Generated by the DVC stage `results_doc` (`python -m pipeline.stages.results_doc`) from "
          "reports/metrics/*.json, reports/benchmarks.json and pipeline/paper_figures.yaml. Do not edit: "
          "`make repro` rewrites it. -->", "",
-         "Measured on the embedded default (simulated campaigns) as committed with this code. Each stage's markdown "
-         "report in `reports/` explains its figures; [paper.md](paper.md) says where the paper contradicts itself "
-         "or physics.", "", "## At a glance", "",
+         f"Measured on the embedded default (simulated campaigns, seed {get(metrics, 'simulate', 'seed') or NA}) as "
+         "committed with this code. Each stage's markdown "
+         "report in `reports/` explains its figures.", "", "## At a glance", "",
          *_table(("what", "this pipeline", "paper / goal"), glance_rows(metrics, paper)), "",
          "## What the numbers say", "", *findings(metrics, paper), "",
          *_table(("controller", "ETE share of the per-step bound", "mean climb rate", "peak motor temperature"),
@@ -261,6 +351,11 @@ def render(metrics: dict[str, dict], benchmarks: dict, paper: dict) -> str:
          "The paper's figures were measured on the authors' hardware; these in closed loop on this project's plant "
          "(`reports/evaluation.md` says how). They are not the same experiment.", "",
          *_table(("figure", "paper", "this pipeline"), paper_rows(metrics, paper)), "",
+         "## Where the paper contradicts itself or physics", "",
+         "Where an issue and the paper disagree, the issues were followed. Where the paper contradicts itself or "
+         "physics, this is what we found (this plant's figures from `reports/metrics/plant_report.json`, computed "
+         "by `pipeline/physics` on the datasheet vehicle, ISA, fixed pitch, unless quoted from the paper):", "",
+         *contradictions(metrics, paper), "",
          "## Benchmarks", "",
          "`make bench` (`reports/benchmarks.json`; every key in `reports/benchmarks.md`). Timings are medians of "
          "repeats on a shared 2-core machine; never asserted in tests.", "",
