@@ -6,7 +6,6 @@ from DVC's temporary experiment folders as well as from the checkout.
 from __future__ import annotations
 
 import os
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -36,11 +35,6 @@ def load_params(path: Path | None = None) -> dict[str, Any]:
         data = yaml.safe_load(fh) or {}
     check_params(data, str(path.name) if Path(path).parent == repo_root() else str(path))
     return data
-
-
-@lru_cache(maxsize=None)
-def _root() -> Path:
-    return repo_root()
 
 
 class Paths:

@@ -1,7 +1,7 @@
 """Outputs of the evaluate stage: reports/evaluation.md, reports/evaluation/*.csv, PNG figures, MLflow logging.
 
-Every table puts the paper's hardware figures beside this simulation's, clearly labelled; HAARN's ETE is
-stated as a share of the oracle's at each altitude.
+Every table puts the paper's hardware figures (pipeline/paper_figures.yaml) beside this simulation's, clearly
+labelled; HAARN's ETE is stated as a share of the per-step bound (pipeline.closedloop.bound) at each altitude.
 """
 from __future__ import annotations
 
@@ -47,19 +47,6 @@ def ete_share_of_bound(metrics: dict, controller: str = "haarn_fp32") -> dict[st
     by = metrics.get("by_altitude", {}).get(controller, {})
     return {a: float(v.get("ete_share_of_bound_pct", float("nan")) if v.get("ete_share_of_bound_pct") is not None
                      else float("nan")) for a, v in sorted(by.items(), key=lambda kv: float(kv[0]))}
-
-
-def ete_share_of_oracle(metrics: dict, controller: str = "haarn_fp32") -> dict[str, float]:
-    """100 · ETE_controller / ETE_oracle at each altitude of the sweep (NaN where either is missing)."""
-    by = metrics.get("by_altitude", {})
-    if controller not in by or "oracle" not in by:
-        return {}
-    out = {}
-    for alt in sorted(by[controller], key=float):
-        o = by["oracle"].get(alt, {}).get("ete_g_per_w")
-        c = by[controller][alt].get("ete_g_per_w")
-        out[alt] = 100.0 * c / o if (o and c is not None and math.isfinite(o) and math.isfinite(c)) else float("nan")
-    return out
 
 
 DEFINITIONS = [
@@ -487,28 +474,6 @@ def _figures(series: dict, fig6: pd.DataFrame, fig_dir: Path) -> list[Path]:
 
 
 SCALAR_FIGURES = ("ete_g_per_w", "thrust_loss_pct", "motor_temp_peak_c")
-
-
-def altitude_scalars(metrics: dict, model_controller: str = "haarn_fp32") -> dict[str, float]:
-    """Per-altitude scalar metrics for MLflow: ``<figure>_<alt>m`` for the run's own model (HAARN FP32) and
-    ``<controller>.<figure>_<alt>m`` for every controller, plus ``haarn_ete_share_of_oracle_pct_<alt>m``."""
-    out: dict[str, float] = {}
-    by = metrics.get("by_altitude", {})
-    for ctrl, per in by.items():
-        for alt, vals in per.items():
-            for f in SCALAR_FIGURES:
-                v = vals.get(f)
-                if v is not None and math.isfinite(v):
-                    out[f"{ctrl}.{f}_{alt}m"] = float(v)
-                    if ctrl == model_controller:
-                        out[f"{f}_{alt}m"] = float(v)
-    for alt, share in ete_share_of_oracle(metrics, model_controller).items():
-        if math.isfinite(share):
-            out[f"haarn_ete_share_of_oracle_pct_{alt}m"] = share
-    for alt, share in ete_share_of_bound(metrics, model_controller).items():
-        if math.isfinite(share):
-            out[f"haarn_ete_share_of_bound_pct_{alt}m"] = share
-    return out
 
 
 def log_mlflow(metrics: dict, tables: dict, fig6: pd.DataFrame, figures: list[Path], root: Path,

@@ -89,18 +89,6 @@ def load_plant(campaign_id: str, root: Path | None = None):
     return PlantParams.from_dict(meta["plant"])
 
 
-def clock_table(meta: dict[str, Any]) -> pd.DataFrame:
-    """Per (session, stream) true clock parameters as a DataFrame, sorted."""
-    rows = []
-    for session, info in meta.get("sessions", {}).items():
-        for stream, clock in info.get("clocks", {}).items():
-            rows.append({"session": session, "stream": stream, **clock})
-    cols = ["session", "stream", "offset_ns", "drift_ppm", "jitter_ns", "latency_ns", "latency_jitter_ns",
-            "spike_prob", "spike_ns", "t_ref_ns"]
-    df = pd.DataFrame(rows, columns=cols) if rows else pd.DataFrame(columns=cols)
-    return df.sort_values(["session", "stream"], kind="stable").reset_index(drop=True)
-
-
 def campaigns_with_truth(root: Path | None = None) -> list[str]:
     base = Paths(root).root / "data" / "truth"
     if not base.is_dir():

@@ -24,7 +24,6 @@ and ``vehicle.name`` in its ``campaign.yaml``).
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import re
 import zlib
@@ -353,6 +352,3 @@ def scaffold(name: str, base: Vehicle) -> str:
               "Fixed-pitch propeller: pitch_min_deg = pitch_max_deg = fixed_pitch_deg.")
     return vehicle_text(name, f"TODO: describe {name}", base.datasheet, sources, None, header)
 
-
-def plant_dict_equal(a: PlantParams, b: PlantParams) -> bool:
-    return dataclasses.asdict(a) == dataclasses.asdict(b)

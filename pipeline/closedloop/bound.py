@@ -226,14 +226,3 @@ def bound_ticks(ticks: pd.DataFrame, steps: dict, params: PlantParams, from_s: f
             # from the first logged step's start to the last one's start (one step short of the window's end)
             "delta_ke_j": float(0.5 * J * (np.sum(w[-1] ** 2) - np.sum(w[0] ** 2)))}
     return p_bound, p_trans, diag
-
-
-def ete_share(ticks: pd.DataFrame, steady_from_s: float) -> dict:
-    """ETE of the run, ETE of its bound and their ratio over the steady window (ticks need ``p_bound_w``)."""
-    from ..physics.params import G0_MPS2
-
-    d = ticks[(ticks.t_s >= steady_from_s) & ~ticks.leap]
-    thr = d.thrust_n.to_numpy(float) / G0_MPS2 * 1000.0
-    ete = float(thr.sum() / d.p_elec_w.sum())
-    ete_b = float(thr.sum() / d.p_bound_w.sum())
-    return {"ete_bound_g_per_w": ete_b, "ete_share_of_bound": ete / ete_b}

@@ -152,7 +152,7 @@ def _thermal_resistance(rho_ratio, v_ratio, m_nat, m_forced, n_forced, r_nat, r_
 
 
 def _step_core(rot_in, veh_in, dt, n, prm, ocv_soc, ocv_cell_v, r_st, bc, rot_out, flag_out, veh_out):
-    """The step of the module docstring for M = veh_in.shape[1] vehicles of n rotors each."""
+    """The step of the module docstring for M = veh_in.shape[0] // N_VEH_IN vehicles of n rotors each."""
     m_veh = veh_in.shape[0] // N_VEH_IN
     total = m_veh * n
     kt = prm[P_KT]

@@ -39,7 +39,3 @@ def soc_after(soc_frac, current_a, dt_s, params: BatteryParams):
         return np.asarray(soc_frac, dtype=float)
     charge_as = 3600.0 * params.capacity_ah * params.n_parallel
     return np.clip(np.asarray(soc_frac, dtype=float) - np.asarray(current_a, dtype=float) * dt_s / charge_as, 0.0, 1.0)
-
-
-def cutoff_voltage(params: BatteryParams) -> float:
-    return params.n_series * params.cutoff_cell_v

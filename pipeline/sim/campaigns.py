@@ -25,11 +25,6 @@ class SimConfigError(ValueError):
     """A ``simulation:`` entry of params.yaml is missing or invalid."""
 
 
-def campaign_seed(seed: int, campaign_id: str) -> np.random.SeedSequence:
-    """Stable per-campaign seed: ``(seed, crc32(id))`` (never Python's salted ``hash``)."""
-    return np.random.SeedSequence([int(seed), zlib.crc32(campaign_id.encode("utf-8"))])
-
-
 def session_rng(seed: int, campaign_id: str, session_index: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(
         [int(seed), zlib.crc32(campaign_id.encode("utf-8")), int(session_index)]))
