@@ -26,6 +26,9 @@ def small_metrics() -> dict[str, dict]:
                                "campaigns_alignment_flagged": ["c"], "rmse_fused_m": 0.5, "rmse_gps_m": 2.25,
                                "rmse_baro_m": 1.75, "rmse_reduction_vs_gps_pct": -77.7},
                    "campaigns": {"flight_4000m": {"rmse_reduction_vs_gps_pct": -61.25}}},
+        "calibration": {"parameters": {"rotor.cd0": {"rel_error": 0.01}, "motor.r20_ohm": {"rel_error": 0.2},
+                                       "thermal.r_nat_k_per_w": {"rel_error": 0.05}},
+                        "label_error": {"ete_pct_p50": 0.00034, "ete_pct_p95": 0.00065, "ete_pct_max": 7.82}},
         "labels": {"samples": 12345, "infeasible": 6, "thermal_bound": 789, "optimality_gap_max_pct": 0.00123,
                    "optimality_checked": 42},
         "dataset": {"rows": {"train": 1000, "val": 200, "test": 150}},
@@ -54,7 +57,8 @@ def test_values_land_in_the_text():
     text = results.render(small_metrics(), {"repro_full_s": 244.4, "labels_per_s": 12198.2}, paper.FIGURES)
     for needle in ("3 campaigns (1 chamber, 2 flight), 7 files, 1.23 M messages", "4,321 flight ticks",
                    "0.046 ms (truth-free bound ≤ 0.77 ms); verdict failed: c", "0.50 / 2.25 / 1.75 m",
-                   "12,345, 6 infeasible", "789 bound by the thermal limit", "0.0012 % vs scipy on 42",
+                   "12,345, 6 infeasible", "3 parameters fitted, median error 5.0 %, worst `motor.r20_ohm` 20.0 %; "
+                   "ETE lost by the labels p50 / p95 / max 0.00034 / 0.00065 / 7.8 %", "789 bound by the thermal limit", "0.0012 % vs scipy on 42",
                    "1,000 / 200 / 150", "ω 111 rpm, δ 0.32°, I_limit 9.88 A (val 1.23 A); thermal violations 2.5 %",
                    "15,416 B flash, 328 B RAM, bit-exact on 150 / 150", "6.00 / 6.60 / 4.50 g/W",
                    "`haarn_fp32` flies at 10.0 % ETE against the PID", "at -25.0 %", "0 of 315 runs",

@@ -44,6 +44,11 @@ def f(x: Any, nd: int = 2, unit: str = "") -> str:
     return f"{x:,.{nd}f}{unit}" if _ok(x) else NA
 
 
+def sig(x: Any, digits: int = 2) -> str:
+    """``digits`` significant digits (``0.00034``), or ``n/a``."""
+    return f"{x:.{digits}g}" if _ok(x) else NA
+
+
 def g(x: Any) -> str:
     """A paper figure as printed (``15.2``, ``98``)."""
     return f"{x:g}" if _ok(x) else NA
@@ -109,7 +114,19 @@ def glance_rows(m: dict, paper: dict) -> list[tuple[str, str, str]]:
          f"{g(paper['model']['size_int8_mb'])} MB, {g(get(paper, 'tables', 'table4', 'haarn_int8', 'inference_ms_median'))} ms "
          "(paper)"),
     ]
-    return rows + [_closed_loop_row(m.get("evaluate", {}), paper)]
+    return rows + [_calibration_row(m.get("calibration", {})), _closed_loop_row(m.get("evaluate", {}), paper)]
+
+
+def _calibration_row(cal: dict) -> tuple[str, str, str]:
+    errs = {k: v["rel_error"] for k, v in (cal.get("parameters") or {}).items()
+            if isinstance(v, dict) and _ok(v.get("rel_error"))}
+    worst = max(errs, key=errs.get) if errs else None
+    le = cal.get("label_error") or {}
+    return ("calibration of the simulated vehicle (fit vs the simulator's true unit; label error on the true unit)",
+            f"{len(errs)} parameters fitted, median error {f(100 * sorted(errs.values())[len(errs) // 2], 1) if errs else NA} %, "
+            f"worst `{worst or NA}` {f(100 * errs[worst], 1) if worst else NA} %; ETE lost by the labels p50 / p95 / max "
+            f"{sig(le.get('ete_pct_p50'))} / {sig(le.get('ete_pct_p95'))} / {f(le.get('ete_pct_max'), 1)} % "
+            f"([vehicles.md](vehicles.md))", "")
 
 
 def _closed_loop_row(ev: dict, paper: dict) -> tuple[str, str, str]:
