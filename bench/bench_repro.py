@@ -32,7 +32,9 @@ ROOT = Path(__file__).resolve().parents[1]
 REAL_ULOG = real_data_dir() / "px4-ulog" / "pyulog_sample_log_small_REAL_cubeorange_vtol.ulg"
 #: Committed files under an excluded folder that a stage reads as an input (not an output): quantize depends on
 #: the MCU figures that `make mcu` writes (it needs the ARM toolchain, so it is not a stage).
-KEEP_INPUTS = {"reports/metrics/mcu.json"}
+#: Committed outputs of make targets that are not DVC stages (`make mcu`, `make bench`): inputs of quantize and
+#: results_doc, in git like the code, so a clean clone has them.
+KEEP_INPUTS = {"reports/metrics/mcu.json", "reports/benchmarks.json"}
 #: Never copied: the environment, data and stores a clean clone does not have.
 EXCLUDE_TOP = {".venv", "data", "mlflow.db", "mlflow.db-journal", "mlruns", ".git", "models", "reports",
                ".pytest_cache", ".numba_cache", "tmp", "dvc.lock"}
