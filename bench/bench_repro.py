@@ -30,10 +30,9 @@ from pipeline.config import real_data_dir
 
 ROOT = Path(__file__).resolve().parents[1]
 REAL_ULOG = real_data_dir() / "px4-ulog" / "pyulog_sample_log_small_REAL_cubeorange_vtol.ulg"
-#: Committed files under an excluded folder that a stage reads as an input (not an output): quantize depends on
-#: the MCU figures that `make mcu` writes (it needs the ARM toolchain, so it is not a stage).
-#: Committed outputs of make targets that are not DVC stages (`make mcu`, `make bench`): inputs of quantize and
-#: results_doc, in git like the code, so a clean clone has them.
+#: Committed files under an excluded folder that a stage reads as an input (not an output): the figures of make
+#: targets that are not stages (`make mcu` needs the ARM toolchain; `make bench` takes minutes), read by quantize
+#: (mcu.json) and results_doc (both).
 KEEP_INPUTS = {"reports/metrics/mcu.json", "reports/benchmarks.json"}
 #: Never copied: the environment, data and stores a clean clone does not have.
 EXCLUDE_TOP = {".venv", "data", "mlflow.db", "mlflow.db-journal", "mlruns", ".git", "models", "reports",
