@@ -3,10 +3,12 @@
 stages:
   plant_report:
     cmd: python -m pipeline.plant_report
-    deps: [pipeline/physics, pipeline/plant_report.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py]
+    deps: [pipeline/physics, pipeline/plant_report.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
+          pipeline/paper.py, pipeline/paper_figures.yaml]
     outs:
       - reports/plant.md: {cache: false}
       - reports/figures/plant: {cache: false}
+      - reports/metrics/plant_report.json: {cache: false}
 
   simulate:
     cmd: python -m pipeline.simulate
@@ -63,7 +65,8 @@ stages:
     deps: [pipeline/model.py, pipeline/quantize.py, pipeline/int8_reference.py, pipeline/codegen, pipeline/mcu.py,
           pipeline/tracking.py, pipeline/int8_pyfunc.py, models/haarn_fp32.pt, models/haarn_run.json,
           data/processed/dataset, reports/metrics/mcu.json, pipeline/physics, pipeline/__init__.py,
-          pipeline/atomicio.py, pipeline/config.py, pipeline/plotting.py, pipeline/progress.py, pipeline/train.py]
+          pipeline/atomicio.py, pipeline/config.py, pipeline/plotting.py, pipeline/progress.py, pipeline/train.py,
+          pipeline/paper.py, pipeline/paper_figures.yaml]
     params: [seed, quantize]
     outs:
       - models/haarn_int8
@@ -118,6 +121,8 @@ stages:
         - pipeline/prepare.py
         - pipeline/resample.py
         - pipeline/truth.py
+        - pipeline/paper.py
+        - pipeline/paper_figures.yaml
       params:
         - campaigns.${key}
         - fusion
@@ -152,7 +157,7 @@ stages:
           pipeline/int8_reference.py, pipeline/tracking.py, pipeline/plotting.py, pipeline/progress.py,
           models/haarn_fp32.pt, models/haarn_paper_fp32.pt, models/haarn_int8, 'models/vehicles/${simulation.vehicle}.json',
           pipeline/vehicles.py, 'vehicles/${simulation.vehicle}.yaml', pipeline/__init__.py, pipeline/atomicio.py,
-          pipeline/config.py, pipeline/int8_pyfunc.py, pipeline/train.py]
+          pipeline/config.py, pipeline/int8_pyfunc.py, pipeline/train.py, pipeline/paper.py, pipeline/paper_figures.yaml]
     params: [evaluate, seed, fusion, simulation.vehicle, 'vehicles.${simulation.vehicle}']
     outs:
       - reports/evaluation.md: {cache: false}
@@ -287,6 +292,21 @@ stages:
       - reports/metrics/headline/train.json: {cache: false}
       - reports/metrics/headline/quantize.json: {cache: false}
       - reports/metrics/headline/evaluate.json: {cache: false}
+
+  # docs/results.md: the results and the paper comparison rendered from the committed metrics (issue 16), so the
+  # numbers in the docs cannot drift. cache: false: it is committed to git like the other docs.
+  results_doc:
+    cmd: python -m pipeline.stages.results_doc
+    deps: [pipeline/stages/results_doc.py, pipeline/stages/__init__.py, pipeline/reports, pipeline/paper.py,
+          pipeline/paper_figures.yaml, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
+          reports/metrics/plant_report.json, reports/metrics/simulate.json, reports/metrics/fusion.json,
+          reports/metrics/calibration.json,
+          reports/metrics/labels.json, reports/metrics/dataset.json, reports/metrics/train.json,
+          reports/metrics/quantize.json, reports/metrics/mcu.json, reports/metrics/evaluate.json,
+          reports/benchmarks.json]
+    outs:
+      - docs/results.md: {cache: false}
+      - reports/metrics/results_doc.json: {cache: false}
 
 # `dvc plots show` / `dvc plots diff`: one line per controller (a column of the wide CSVs written by
 # `summary`), titled, with axis labels and units. A new controller is a new column: add it to `y`.

@@ -24,11 +24,16 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from pipeline import atomicio  # noqa: E402
+from pipeline import atomicio, paper  # noqa: E402
 from pipeline.config import Paths  # noqa: E402
 from pipeline.physics import atmosphere, battery, plant, thermal, vehicle  # noqa: E402
 from pipeline.physics import params as params_mod  # noqa: E402
 from pipeline.physics.params import PlantParams  # noqa: E402
+
+# The paper's figures this report quotes (pipeline/paper_figures.yaml): Table 3's ranges over its controllers.
+_T3 = paper.FIGURES["tables"]["table3"].values()
+PAPER_T3_PEAKS_C = "-".join(paper.num(f(v["motor_temp_peak_c"] for v in _T3)) for f in (min, max))
+PAPER_T3_RISE_C_PER_MIN = "-".join(paper.num(f(v["temp_rise_rate_c_per_min"] for v in _T3)) for f in (min, max))
 
 BUS_V = 44.4               # 3.7 V/cell nominal, 12S
 MOTOR_TEMP_C = 60.0        # winding temperature assumed for the power curves
@@ -49,6 +54,32 @@ def hover_curves(params: PlantParams, alt_m: np.ndarray, mass_kg: float = 50.0) 
     best = plant.best_pitch_for_thrust(thrust, rho, tc, MOTOR_TEMP_C, BUS_V, params,
                                        pitch_grid_deg=np.arange(4.0, 20.0 + 1e-9, 0.05))
     return {"alt_m": alt_m, "thrust_n": thrust, "fixed": fixed, "best": best}
+
+
+def paper_check_figures(params: PlantParams, mass_kg: float = 50.0, light_kg: float = 20.0) -> dict[str, float]:
+    """The plant's side of docs/results.md "Where the paper's figures cannot hold": ISA, fixed pitch, BUS_V.
+
+    Hover of ``mass_kg`` at 4000 m (per rotor: thrust, ideal induced power T^1.5/sqrt(2 rho A), speed, bus
+    current, ETE) and of ``light_kg``; the tip Mach of the paper's Table 1 speeds at 4000 m; the whole
+    vehicle's hover power at 4500 m against the pack's nominal energy.
+    """
+    rho, tc = isa_conditions(np.array([4000.0, 4500.0]))
+    heavy, light = hover_curves(params, np.array([4000.0, 4500.0]), mass_kg), hover_curves(params, np.array([4000.0]), light_kg)
+    fx, thrust = heavy["fixed"], heavy["thrust_n"]
+    radius, sound = params.rotor.radius_m, float(atmosphere.speed_of_sound(tc[0] + 273.15))
+    rpm = [v["avg_speed_rpm"] for v in paper.FIGURES["tables"]["table1"].values()]
+    pack_wh = BUS_V * params.battery.capacity_ah * params.battery.n_parallel
+    hover_4500_w = params.vehicle.n_rotors * float(fx.p_elec_w[1])
+    return {"hover_mass_kg": mass_kg, "hover_thrust_per_rotor_n": thrust, "bus_v": BUS_V,
+            "hover_4000_ideal_induced_w": float(thrust ** 1.5 / np.sqrt(2 * rho[0] * params.rotor.disk_area_m2)),
+            "hover_4000_rpm_fixed": float(fx.omega_rpm[0]), "hover_4000_bus_current_a": float(fx.bus_current_a[0]),
+            "hover_4000_ete_g_per_w": float(fx.ete_g_per_w[0]),
+            "light_hover_kg": light_kg, "light_hover_4000_ete_g_per_w": float(light["fixed"].ete_g_per_w[0]),
+            "light_hover_4000_fm": float(light["fixed"].figure_of_merit[0]),
+            "tip_mach_4000_paper_rpm_min": min(rpm) * 2 * np.pi / 60 * radius / sound,
+            "tip_mach_4000_paper_rpm_max": max(rpm) * 2 * np.pi / 60 * radius / sound,
+            "hover_4500_vehicle_p_elec_w": hover_4500_w, "pack_energy_wh": pack_wh,
+            "pack_minutes_hover_4500": 60.0 * pack_wh / hover_4500_w}
 
 
 def max_thrust(params: PlantParams, alt_m: np.ndarray, bus_v: float = BUS_V):
@@ -251,14 +282,14 @@ to 0.01 %. Humid-air density by virtual temperature and Tetens.
   altitude-independent and the power rises as ρ^-1/2 (physics.md invariant). Its speed follows the paper's
   Eq. (3), ω_comp = ω_req √(ρ0/ρ), which is exactly this fixed-pitch case.
 * **What the physics says about the paper.** The paper states that thrust falls with ρ ("thrust loss typically
-  exceeds 35 % at 4000 m"): that is true only at *fixed speed and pitch* (here {100 * s['thrust_loss_4000_fixed_speed_pitch']:.1f} %
+  exceeds {paper.FIGURES['thrust_loss_4000m_pct']} % at 4000 m"): that is true only at *fixed speed and pitch* (here {100 * s['thrust_loss_4000_fixed_speed_pitch']:.1f} %
   at 4000 m at the sea-level hover speed). With speed or pitch free the thrust is recovered, and in *hover* the
   best pitch saves little over a well-chosen fixed pitch: at the same thrust a fixed-pitch rotor keeps C_T and
   the blade's angles of attack, so only non-similar effects move the optimum (the Reynolds-number drag rise, the
   tip-Mach drag rise, iron losses rising with speed). Here the saving is
   {100 * (s['hover_4000_p_elec_fixed_w'] / s['hover_4000_p_elec_best_w'] - 1):.2f} % at 4000 m and
   {100 * (s['hover_5500_p_elec_fixed_w'] / s['hover_5500_p_elec_best_w'] - 1):.2f} % at 5500 m, the best pitch moving from
-  {s['best_pitch_sl_deg']:.2f}° (sea level) to {s['best_pitch_5500_deg']:.2f}° (5500 m). The paper's 8.3 % ETE gain at
+  {s['best_pitch_sl_deg']:.2f}° (sea level) to {s['best_pitch_5500_deg']:.2f}° (5500 m). The paper's {paper.num(paper.FIGURES['ete_gain_4000m_pct']['vs_lookup'])} % ETE gain at
   4000 m therefore cannot come from hover aerodynamics alone in this plant; where variable pitch does matter
   is the thrust envelope (below) and the thermal/current limits.
 
@@ -279,8 +310,8 @@ tip Mach ≤ {params.rotor.tip_mach_max:g}, no stall: sea level {s['max_thrust_0
 
 Steady winding temperature of a 50 kg fixed-pitch hover (self-consistent with R(T)); at 4500 m and 5 °C it is
 {s['steady_temp_4500_5c']:.1f} °C. The paper's Table 3 condition (30 min maximum-load hover at 4500 m, 5 °C, fixed
-pitch, no current limit) ends at {s['table3_temp_30min_c']:.1f} °C after 30 min (paper: peaks 81-98 °C), rising
-{s['table3_rise_first_10min_c_per_min']:.1f} °C/min over the first 10 min (paper: 2.5-5.9 °C/min averages). One
+pitch, no current limit) ends at {s['table3_temp_30min_c']:.1f} °C after 30 min (paper: peaks {PAPER_T3_PEAKS_C} °C), rising
+{s['table3_rise_first_10min_c_per_min']:.1f} °C/min over the first 10 min (paper: {PAPER_T3_RISE_C_PER_MIN} °C/min averages). One
 22 Ah pack cannot supply this hover for 30 min (the paper's Fig. 5d shows a tether):
 `BatteryParams.tether_voltage_v` models a tethered supply.
 
@@ -298,6 +329,7 @@ pitch, no current limit) ends at {s['table3_temp_30min_c']:.1f} °C after 30 min
 def main() -> None:
     paths = Paths()
     summary = build_report(PlantParams(), paths.reports / "plant.md", paths.figures / "plant")
+    atomicio.write_json(paths.metrics("plant_report"), {**summary, **paper_check_figures(PlantParams())})
     for key, value in summary.items():
         print(f"{key}: {value:.4g}")
 

@@ -183,7 +183,7 @@ def bemt_points(rot_in, m_veh, n, share_identical):
 
 def _step_core(rot_in, veh_in, dt, n, prm, ocv_soc, ocv_cell_v, r_st, bc, rot_out, flag_out, veh_out,
                share_identical=True):
-    """The step of the module docstring for M = veh_in.shape[1] vehicles of n rotors each.
+    """The step of the module docstring for M = veh_in.shape[0] // N_VEH_IN vehicles of n rotors each.
 
     ``share_identical``: the rotor loads (the BEMT, most of the step's cost) are computed once per vehicle
     whose rotors all have the same speed and collective (bit for bit) and copied to its other rotors. The
