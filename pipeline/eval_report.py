@@ -54,6 +54,23 @@ def table_frame(metrics: dict, table: str) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _haarn_head_text(cfg: dict) -> str:
+    """How `haarn`'s outputs become the actuation, in the words of the configuration used."""
+    src = cfg.get("haarn_omega_source", "rotor_map")
+    lim = cfg.get("haarn_current_limit", "sustained")
+    cap = cfg.get("haarn_demand_cap", "capacity")
+    speed = ("The network chooses the collective δ and the current limit; the speed set-point is the speed at which "
+             "the CALIBRATED rotor delivers the demand at that collective in the sensed air, capped at the tip-Mach "
+             "limit (a physics-guided head: the rotor map is part of the controller)" if src == "rotor_map" else
+             "Its ω output is the speed set-point")
+    limit = ("the learned I_limit is a sustained (thermal) limit, checked against the steady current the commanded "
+             "point needs (a conflict event when it is below), while the ESC clamp stays at the static limit as for "
+             "every baseline" if lim == "sustained" else "I_lim = max(I_limit, 1.1·I_need) is the ESC clamp")
+    demand = ("; above the calibrated plant's capacity in the sensed air the network is asked for that capacity "
+              "(counted: demand above capacity)" if cap == "capacity" else "")
+    return f"{speed}; {limit}{demand}."
+
+
 def ete_share_of_bound(metrics: dict, controller: str = "haarn_fp32") -> dict[str, float]:
     """100 · ETE_controller / ETE_bound at each altitude of the sweep: each run against its own per-tick static
     bound (pipeline.closedloop.bound), averaged over seeds (NaN where missing)."""
@@ -141,8 +158,8 @@ def markdown(metrics: dict, cfg: dict) -> str:
           f"{cfg['static_current_limit_a']:.0f} A; `lookup` ω_SL · sqrt(ρ0/ρ_ISA(H)) from a 1-D table at "
           f"{cfg['lookup_altitudes_m']} m, interpolated; `autopilot` ArduPilot's gain 1/clamp(ρ_baro/ρ0, 0.5, 1.25) "
           "(lift_max = 1, see `pipeline/control/autopilot.py`); `haarn_fp32` / `haarn_int8` the default learned "
-          "controller `haarn` (inputs: thrust demand, pressure, ambient temperature, humidity, motor temperature; its "
-          "output is the set-point; I_lim = max(I_limit, 1.1·I_need); INT8 through the integer reference); `haarn_paper` "
+          "controller `haarn` (inputs: thrust demand, pressure, ambient temperature, humidity, motor temperature). "
+          + _haarn_head_text(cfg) + " INT8 through the integer reference; `haarn_paper` "
           "the paper's 7 inputs (with the ESC input current and speed) as feed-forward over the PID (§3.5); both "
           "guarded on the training support; `oracle` an in-loop exhaustive pitch search on the TRUE plant. "
           "All share the same altitude-hold and speed loops with sea-level gains; no gain is tuned per controller.", ""]
@@ -195,13 +212,14 @@ def markdown(metrics: dict, cfg: dict) -> str:
     gn = metrics.get("guard_nominal", {})
     if gn:
         L += ["## Guard in the nominal scenarios (no injected fault)", "",
-              "| model | scenario | runs | trips by reason | ticks in pure PID (share) | I_limit/thrust conflicts (ticks) |",
-              "|---|---|---|---|---|---|"]
+              "| model | scenario | runs | trips by reason | ticks in pure PID (share) | I_limit/thrust conflicts (ticks) "
+              "| ticks with the demand above capacity |",
+              "|---|---|---|---|---|---|---|"]
         for ctrl, per in gn.items():
             for table, d in per.items():
                 L.append(f"| {ctrl} | {table} | {d['runs']} | {d['trips'] or '—'} | {d['pid_ticks']} "
                          f"({_fmt(100 * d.get('pid_tick_share', float('nan')), 1)} %) | {d.get('conflicts', 0)} "
-                         f"({d.get('conflict_ticks', 0)}) |")
+                         f"({d.get('conflict_ticks', 0)}) | {d.get('demand_saturated_ticks', 0)} |")
         L.append("")
     bc = metrics.get("bound_check")
     if bc:

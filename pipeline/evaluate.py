@@ -210,6 +210,15 @@ class EvaluateConfig:
     faults: FaultsConfig = field(default_factory=FaultsConfig)
     lookup_altitudes_m: tuple = (0, 1000, 2000, 3000, 4000, 5000, 6000)
     guard: dict = field(default_factory=dict)        # pipeline.control.haarn.GuardConfig (checked there)
+    # where `haarn` (FP32 and INT8, not haarn_paper) takes its speed set-point: "rotor_map" = the calibrated rotor's
+    # speed for the demand at the network's collective (physics-guided head), "network" = the network's ω output
+    haarn_omega_source: str = "rotor_map"
+    # how `haarn`'s learned I_limit acts (pipeline.control.haarn.CURRENT_LIMIT_MODES): "sustained" = checked against
+    # the commanded point's steady need (conflict events), the ESC clamp stays static; "instantaneous" = the ESC clamp
+    haarn_current_limit: str = "sustained"
+    # what `haarn` is asked for above the vehicle's capacity (pipeline.control.haarn.DEMAND_CAPS): "capacity" =
+    # min(T_dem, the calibrated plant's max steady thrust in the sensed air), "none" = T_dem as it is
+    haarn_demand_cap: str = "capacity"
     # the flight envelope (pipeline.closedloop.envelope.EnvelopeConfig, checked there): static always, closed loop
     # (capacity at the saturated altitude-hold demand, one pool of batches) unless closed_loop: false
     envelope: dict = field(default_factory=dict)
@@ -223,6 +232,15 @@ class EvaluateConfig:
         from .control.haarn import GuardConfig
         GuardConfig.from_dict(cfg.guard)                          # same check, same sentence (evaluate.guard)
         EnvelopeConfig.from_dict(cfg.envelope, f"{where}.envelope")
+        from .control.haarn import CURRENT_LIMIT_MODES, OMEGA_SOURCES
+        if cfg.haarn_omega_source not in OMEGA_SOURCES:
+            raise ValueError(f"{where}.haarn_omega_source: {cfg.haarn_omega_source!r} is not one of {OMEGA_SOURCES}")
+        from .control.haarn import DEMAND_CAPS
+        if cfg.haarn_demand_cap not in DEMAND_CAPS:
+            raise ValueError(f"{where}.haarn_demand_cap: {cfg.haarn_demand_cap!r} is not one of {DEMAND_CAPS}")
+        if cfg.haarn_current_limit not in CURRENT_LIMIT_MODES:
+            raise ValueError(f"{where}.haarn_current_limit: {cfg.haarn_current_limit!r} is not one of "
+                             f"{CURRENT_LIMIT_MODES}")
         return cfg
 
     def to_dict(self) -> dict:
@@ -279,7 +297,11 @@ def build_controller(name: str, cfg: dict, calibrated: PlantParams, true_params:
             q = getattr(models.haarn_paper if paper else models.haarn_fp32, "input_quantities", None)
         return HaarnController(name, model, rng, calibrated, ilim, mass_kg * G0_MPS2 / calibrated.vehicle.n_rotors,
                                GuardConfig.from_dict(cfg["guard"]), mode="feedforward" if paper else "direct",
-                               input_quantities=q)
+                               input_quantities=q,
+                               omega_source="network" if paper else cfg.get("haarn_omega_source", "rotor_map"),
+                               current_limit_mode="instantaneous" if paper
+                               else cfg.get("haarn_current_limit", "sustained"),
+                               demand_cap="none" if paper else cfg.get("haarn_demand_cap", "capacity"))
     raise ValueError(f"evaluate: unknown controller {name!r} (known: {CONTROLLERS})")
 
 
@@ -625,7 +647,8 @@ def summarise(specs: dict, results: dict, cfg: dict) -> dict:
         for r in results.get(table, []):
             if r.controller.startswith("haarn"):
                 d = nominal.setdefault(r.controller, {}).setdefault(
-                    table, {"runs": 0, "trips": {}, "pid_ticks": 0, "ticks": 0, "conflicts": 0, "conflict_ticks": 0})
+                    table, {"runs": 0, "trips": {}, "pid_ticks": 0, "ticks": 0, "conflicts": 0, "conflict_ticks": 0,
+                            "demand_saturated_ticks": 0})
                 d["runs"] += 1
                 for k, v in r.fallback_events.items():
                     d["trips"][k] = d["trips"].get(k, 0) + int(v)
@@ -634,6 +657,7 @@ def summarise(specs: dict, results: dict, cfg: dict) -> dict:
                 d["ticks"] += int((~r.ticks.leap).sum())
                 d["conflicts"] += int(r.conflicts.get("thermal_thrust_conflict", 0))
                 d["conflict_ticks"] += int(r.conflicts.get("thermal_thrust_conflict_ticks", 0))
+                d["demand_saturated_ticks"] += int(r.conflicts.get("demand_saturated_ticks", 0))
         for c, tabs in nominal.items():
             if table in tabs:
                 tabs[table]["pid_tick_share"] = tabs[table]["pid_ticks"] / max(tabs[table]["ticks"], 1)

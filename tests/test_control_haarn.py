@@ -377,3 +377,130 @@ def test_derived_inputs_are_computed_from_the_sensors_as_in_the_dataset():
     bad = obs(pressure_pa=np.nan, thrust_demand_n=81.7)
     assert np.isnan(c.inputs(bad)[[1, 4]]).all()
     assert "nonfinite_input" in c.begin(bad)[2]
+
+
+# ------------------------------------------------------------------ physics-guided speed and the sustained limit
+def test_rotor_speed_map_delivers_the_demanded_thrust_on_its_plant():
+    """ω from the (calibrated) rotor map gives the demanded thrust at the given collective and air within 1e-3."""
+    from pipeline.control.haarn import RotorSpeedMap
+    from pipeline.physics import rotor
+
+    m = RotorSpeedMap(P)
+    rng = np.random.default_rng(7)
+    capped = 0
+    for _ in range(40):
+        alt, tc = rng.uniform(0, 5500), rng.uniform(-25, 30)
+        rho = float(atmosphere.air_density(atmosphere.isa(alt).pressure_pa, tc, 40.0))
+        pitch, t = rng.uniform(6, 18), rng.uniform(40, 200)
+        w = m.omega_rpm(t, pitch, rho, tc)
+        got = float(rotor.rotor_loads(w, pitch, rho, tc, P.rotor).thrust_n)
+        if w < m.tip_mach_omega_rpm(tc) - 1e-9:
+            assert abs(got - t) < 1e-3 * t, (alt, tc, pitch, t, w, got)
+        else:                                            # beyond the tip-Mach limit: capped there, short of T
+            assert w == m.tip_mach_omega_rpm(tc) and got < t
+            capped += 1
+    assert capped < 20
+    assert np.isnan(m.omega_rpm(80.0, np.nan, 1.0, 10.0)) and np.isnan(m.omega_rpm(80.0, 10.0, 0.0, 10.0))
+
+
+def wrong_speed_standin(x):
+    """`haarn` stand-in whose pitch is right and whose speed is 400 rpm off."""
+    return direct_standin(x) + np.array([400.0, 0.0, 0.0])
+
+
+def test_rotor_map_head_flies_the_calibrated_speed_at_the_network_pitch():
+    o = obs(**dict(zip(DIRECT_Q, (T_MISSION, 61640.0, 10.0, 40.0, 40.0))))
+    net = direct_ctrl(model=wrong_speed_standin)
+    a_net = net.actuation(o, 0.05)
+    c = HaarnController("haarn_fp32", wrong_speed_standin, DIRECT_RANGE, P, 80.0, T_MISSION, mode="direct",
+                        input_quantities=DIRECT_Q, clock=fake_clock(0.0), omega_source="rotor_map")
+    a = c.actuation(o, 0.05)
+    y = wrong_speed_standin(np.array([[T_MISSION, 61640.0, 10.0, 40.0, 40.0]]))[0]
+    assert a.pitch_deg == a_net.pitch_deg == y[1] and a_net.omega_sp_rpm == y[0]
+    rho, t_air = c.sensed_air(o)
+    assert a.omega_sp_rpm == pytest.approx(c.speed_map.omega_rpm(T_MISSION, y[1], rho, t_air), abs=1e-9)
+    assert abs(a.omega_sp_rpm - (y[0] - 400.0)) < 30.0            # the plant's own best speed, not the +400 rpm
+    with pytest.raises(ValueError, match="needs mode 'direct'"):
+        HaarnController("p", wrong_speed_standin, RANGE, P, 80.0, T_MISSION, omega_source="rotor_map")
+    # in closed loop it holds altitude where the network's own speed would climb
+    sc = S.Scenario("d", 4000.0, 10.0, 8.0)
+    r = S.run(sc, HaarnController("haarn_fp32", wrong_speed_standin, DIRECT_RANGE, P, 80.0, T_MISSION,
+                                  mode="direct", input_quantities=DIRECT_Q, clock=fake_clock(0.0),
+                                  omega_source="rotor_map"), P, 3, model_params=P)
+    assert not r.crashed and np.max(np.abs(r.ticks.alt_m - 4000.0)) < 5.0
+
+
+def test_sustained_limit_keeps_the_static_clamp_and_still_counts_the_conflict():
+    low = lambda x: direct_standin(x) * np.array([1.0, 1.0, 0.0]) + np.array([0.0, 0.0, 20.0])
+    o = obs(**dict(zip(DIRECT_Q, (T_MISSION, 61640.0, 10.0, 40.0, 40.0))))
+    c = HaarnController("haarn_fp32", low, DIRECT_RANGE, P, 80.0, T_MISSION, mode="direct",
+                        input_quantities=DIRECT_Q, clock=fake_clock(0.0), current_limit_mode="sustained")
+    assert c.actuation(o, 0.05).current_limit_a == 80.0
+    assert c.conflicts == {"thermal_thrust_conflict": 1, "thermal_thrust_conflict_ticks": 1}
+    with pytest.raises(ValueError, match="current_limit_mode"):
+        HaarnController("x", low, DIRECT_RANGE, P, 80.0, T_MISSION, mode="direct", input_quantities=DIRECT_Q,
+                        current_limit_mode="soft")
+
+
+def test_evaluate_config_checks_the_haarn_head_keys():
+    from pipeline.evaluate import EvaluateConfig
+
+    cfg = EvaluateConfig.from_dict({})
+    assert (cfg.haarn_omega_source, cfg.haarn_current_limit) == ("rotor_map", "sustained")
+    with pytest.raises(ValueError, match="haarn_omega_source"):
+        EvaluateConfig.from_dict({"haarn_omega_source": "lookup"})
+    with pytest.raises(ValueError, match="haarn_current_limit"):
+        EvaluateConfig.from_dict({"haarn_current_limit": "soft"})
+
+
+def test_speed_map_never_commands_past_the_tip_mach_limit():
+    from pipeline.control.haarn import RotorSpeedMap
+    from pipeline.physics import rotor
+
+    m = RotorSpeedMap(P)
+    rho = float(atmosphere.air_density(atmosphere.isa(4500.0).pressure_pa, -14.0, 40.0))
+    w = m.omega_rpm(400.0, 8.0, rho, -14.0)                     # far beyond what the rotor gives at the limit
+    mach = float(rotor.rotor_loads(w, 8.0, rho, -14.0, P.rotor).tip_mach)
+    assert w == pytest.approx(m.tip_mach_omega_rpm(-14.0)) and mach == pytest.approx(P.rotor.tip_mach_max, rel=1e-6)
+    assert m.tip_mach_omega_rpm(30.0) > m.tip_mach_omega_rpm(-14.0)       # warmer air, faster sound
+
+
+def test_demand_above_capacity_is_asked_as_the_capacity_and_counted():
+    """At the altitude hold's clamp the network is asked for the calibrated plant's capacity in the sensed air
+    (inside its support), not for an impossible thrust; below capacity the demand passes unchanged."""
+    from pipeline.physics import quasistatic
+
+    seen = []
+
+    def recording(x):
+        seen.append(np.array(x[0]))
+        return direct_standin(x)
+    c = HaarnController("haarn_fp32", recording, DIRECT_RANGE, P, 80.0, T_MISSION, mode="direct",
+                        input_quantities=DIRECT_Q, clock=fake_clock(0.0), omega_source="rotor_map",
+                        current_limit_mode="sustained", demand_cap="capacity")
+    p = 57800.0
+    o = obs(alt_m=float(atmosphere.pressure_altitude(p)), pressure_pa=p, amb_temp_c=-14.0, motor_temp_c=40.0,
+            thrust_demand_n=400.0)
+    a = c.actuation(o, 0.05)
+    cap = quasistatic.max_thrust_per_rotor_n(plant.Environment.from_pressure(p, -14.0, 40.0), P, 80.0, 44.0,
+                                             motor_temp_c=40.0)
+    assert seen[-1][0] == pytest.approx(cap) and 100.0 < cap < 200.0
+    assert c.conflicts["demand_saturated_ticks"] == 1 and a.current_limit_a == 80.0
+    c.actuation(obs(alt_m=float(atmosphere.pressure_altitude(p)), pressure_pa=p, amb_temp_c=-14.0,
+                    motor_temp_c=40.0, thrust_demand_n=90.0), 0.05)
+    assert seen[-1][0] == 90.0 and c.conflicts["demand_saturated_ticks"] == 1
+    with pytest.raises(ValueError, match="demand_cap"):
+        HaarnController("p", recording, RANGE, P, 80.0, T_MISSION, demand_cap="capacity")
+
+
+def test_gps_loss_trips_only_a_model_that_reads_the_fused_altitude_and_a_baro_spike_trips_both():
+    """`haarn` reads no fused quantity: a GPS outage (H_fusion dead-reckoned) does not hand it to the PID, while a
+    barometer spike (its pressure input suspect) still does; the paper's model (it reads H_fusion) trips on both."""
+    sc = S.Scenario("out", 4000.0, 10.0, 6.0, faults=[S.Fault("gps_outage", 1.5, 4.0)])
+    r = S.run(sc, direct_ctrl(gps_timeout_s=2.0), P, 5, model_params=P)
+    assert not r.crashed and not r.fallback_events, r.fallback_events
+    r = S.run(sc, ctrl(gps_timeout_s=2.0), P, 5, model_params=P)
+    assert r.fallback_events.get("fusion_degraded", 0) >= 1
+    spike = S.Scenario("spike", 4000.0, 10.0, 6.0, faults=[S.Fault("baro_spike", 1.5, 4.0)])
+    r = S.run(spike, direct_ctrl(gps_timeout_s=2.0), P, 5, model_params=P)
+    assert r.fallback_events.get("fusion_degraded", 0) >= 1, r.fallback_events

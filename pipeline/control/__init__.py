@@ -10,7 +10,8 @@ speed set-point into the ESC duty. The controllers differ only in how they map t
     lookup     ω_sp = ω_SL(T_dem) · f_LT(H),  f_LT = sqrt(ρ0/ρ_ISA(H)) at discrete H, interpolated
     autopilot  ω_sp = ω_SL(T_dem / clamp(ρ_baro/ρ0, 0.5, 1.25))  (ArduPilot's compensation gain)
     haarn_paper ω_sp = ω_opt + [ω_SL(T_dem) − ω_SL(T_mission)],  δ = δ_pitch,  I_lim = I_limit  (paper §3.5)
-    haarn      ω_sp = ω_opt(T_dem, air, T_motor),  δ = δ_pitch,  I_lim = max(I_limit, I_need)     (issue 11)
+    haarn      δ = δ_pitch(T_dem, air, T_motor),  ω_sp = ω_cal(T_dem, δ, ρ_sensed) (calibrated rotor map; or the
+               network's ω_opt with evaluate.haarn_omega_source: network),  I_lim = max(I_limit, I_need)  (issue 11)
     oracle     (ω*, δ*) = argmax ETE on the TRUE plant delivering T_dem (an in-loop, truth-fed controller;
                not a bound: the bound is the per-step static optimum of pipeline.closedloop.bound)
 

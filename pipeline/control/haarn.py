@@ -14,10 +14,20 @@ Two deployments of a model Y = (ω_opt, δ_pitch, I_limit) = f(X):
 
       ω_sp = ω_opt,   δ = δ_pitch,   I_lim = max(I_limit, k·I_need)
 
+  or, with ``omega_source="rotor_map"`` (the default of ``evaluate.haarn_omega_source``: a physics-guided head),
+  the network's speed output is replaced by the speed at which the CALIBRATED rotor delivers the demand at the
+  network's collective in the sensed air: ω_sp = ω_cal(T_dem, δ_pitch, ρ_sensed, T_env) (:class:`RotorSpeedMap`).
+  The network chooses the collective (where the ETE optimum is) and the current limit; the calibrated rotor map,
+  part of the controller, turns the demand into a speed. The network's ω is still computed (and checked by the
+  guard), only not flown;
+
   where I_need is the motor current the commanded (ω_sp, δ) needs at the sensed air on the *calibrated* plant
   (k = ``need_margin``). When the learned thermal limit is below that need the controller does not sink
   silently: it raises the limit to the need and counts a ``thermal_thrust_conflict`` event (``conflicts``);
-  the thermal protection (PT1000 threshold) remains the hard stop.
+  the thermal protection (PT1000 threshold) remains the hard stop. With ``current_limit_mode="sustained"`` (the
+  default of ``evaluate.haarn_current_limit``) that check is all the learned limit does: it is a sustained
+  (thermal) limit, and the ESC's instantaneous clamp stays at the static limit, as for every baseline (see
+  CURRENT_LIMIT_MODES).
 
 Which Observation field feeds each model input is the model's own declaration (``input_quantities``, from
 ``pipeline.model.INPUT_QUANTITIES``): a model trained on the ESC input current reads ``esc_input_current_a``.
@@ -30,8 +40,11 @@ Guard (checked before every use; any failure → pure PID for this tick, counted
   high quantile of the validation rows' distances, saved with the model). A model without a support set
   (test stand-ins) falls back to ``input_range``: X outside [x_min − m·r, x_max + m·r];
 * ``stale_input``      — ESC telemetry (I, ω) bit-identical for ``stale_ticks`` ticks (real telemetry is noisy);
-* ``fusion_degraded``  — no GPS update for ``gps_timeout_s`` (H_fusion is dead-reckoned on the barometer) or
-  |H_baro(P) − H_fusion| > ``baro_consistency_m`` (barometer and fusion disagree);
+* ``fusion_degraded``  — no GPS update for ``gps_timeout_s`` (H_fusion is dead-reckoned on the barometer: checked
+  only for a model that reads H_fusion, i.e. ``haarn_paper``; `haarn` reads no fused quantity) or, while GPS
+  fixes arrive, |H_baro(P) − H_fusion| > ``baro_consistency_m`` (barometer and fusion disagree: the pressure
+  input is suspect, for every model). Without fixes the barometer cannot be cross-checked (the fusion follows
+  it), so a barometer fault during a GPS outage goes unseen by `haarn`'s guard;
 * ``nonfinite_output`` / ``implausible_output`` — Y not finite, ω_opt or δ outside actuator limits or the
   model's target range ±``range_margin``, I_limit outside [I_min, I_max];
 * ``deadline``         — the inference time exceeded ``deadline_ms`` (the late result is discarded). The time
@@ -132,8 +145,12 @@ def support_distance(rng: TrainingRange, x: np.ndarray) -> np.ndarray:
 
 
 class Guard:
-    def __init__(self, rng: TrainingRange, params: PlantParams, config: GuardConfig | None = None):
+    def __init__(self, rng: TrainingRange, params: PlantParams, config: GuardConfig | None = None,
+                 reads_fused_altitude: bool = True):
         self.cfg = config or GuardConfig()
+        # the GPS-age check guards H_fusion (dead-reckoned on the barometer without fixes): only a model that
+        # reads it. The barometer-consistency check guards the pressure too, and stays for every model.
+        self.reads_fused_altitude = bool(reads_fused_altitude)
         self.rng = rng
         self.use_support = rng.support_points is not None and rng.support_threshold is not None
         span = rng.x_max - rng.x_min
@@ -166,9 +183,9 @@ class Guard:
         self._last_esc = esc
         if self._same_esc >= self.cfg.stale_ticks:
             bad.append("stale_input")
-        if obs.gps_age_s > self.cfg.gps_timeout_s:
+        if self.reads_fused_altitude and obs.gps_age_s > self.cfg.gps_timeout_s:
             bad.append("fusion_degraded")
-        elif np.isfinite(obs.pressure_pa) and obs.pressure_pa > 0 and np.isfinite(obs.alt_m):
+        elif obs.gps_age_s <= self.cfg.gps_timeout_s and np.isfinite(obs.pressure_pa) and obs.pressure_pa > 0 and np.isfinite(obs.alt_m):
             if abs(float(atmosphere.pressure_altitude(obs.pressure_pa)) - obs.alt_m) > self.cfg.baro_consistency_m:
                 bad.append("fusion_degraded")
         return bad
@@ -226,6 +243,99 @@ DERIVED_QUANTITIES: dict[str, Callable[[Observation], float]] = {"air_density_kg
                                                                  "induced_velocity_mps": sensed_induced_velocity_mps}
 
 
+class RotorSpeedMap:
+    """ω(T, δ, ρ, T_air) on the CALIBRATED rotor (never the true one): the speed at which the rotor delivers thrust
+    T at collective δ in air of density ρ and temperature T_air.
+
+    A thrust table T_0(ω, δ) at sea-level density ρ0 and 15 °C (ω every 25 rpm, δ every 0.25°), built once per
+    rotor-parameter value, gives the start ω_0 = T_0⁻¹(T ρ0/ρ) at δ (linear in δ, monotone envelope in ω); one
+    exact fixed-point step ω ← ω √(T / T(ω, δ, ρ, T_air)) of ``physics.plant.solve_omega_for_thrust`` (Reynolds
+    and Mach at the true air) follows. Measured on 300 random (T 40–200 N, δ 6–18°, 0–5500 m, −25…30 °C) points:
+    thrust within 6.3e-4 relative of the demand (1.4 rpm from a 20-step solve), 0.08 ms per call. The speed is
+    capped at the rotor's tip-Mach operating limit (``tip_mach_max``), which the static envelope respects and the
+    plant does not enforce."""
+
+    _tables: dict = {}
+    D_OMEGA_RPM, D_PITCH_DEG, OMEGA_MAX_RPM = 25.0, 0.25, 7000.0
+
+    def __init__(self, params: PlantParams, n_exact: int = 1):
+        from ..physics import rotor
+        from ..physics.params import RHO0_KGM3
+        self.rotor, self.rho0, self.n_exact = params.rotor, RHO0_KGM3, int(n_exact)
+        self._w = np.arange(0.0, self.OMEGA_MAX_RPM + 1e-9, self.D_OMEGA_RPM)
+        self._d = np.arange(self.rotor.pitch_min_deg, self.rotor.pitch_max_deg + 1e-9, self.D_PITCH_DEG)
+        try:
+            hit = self._tables.get(self.rotor)
+        except TypeError:
+            hit = None
+        if hit is None:
+            hit = np.asarray(rotor.rotor_loads(self._w[:, None], self._d[None, :], RHO0_KGM3, 15.0,
+                                               self.rotor).thrust_n, float)
+            try:
+                if len(self._tables) < 16:
+                    self._tables[self.rotor] = hit
+            except TypeError:
+                pass
+        self._t = hit
+        self._mach: dict = {}
+
+    def omega_rpm(self, thrust_n: float, pitch_deg: float, density_kgm3: float, temp_c: float) -> float:
+        """Rotor speed for ``thrust_n`` (NaN if an input is not finite or the collective gives no thrust)."""
+        from ..physics import rotor
+        if not all(np.isfinite(v) for v in (thrust_n, pitch_deg, density_kgm3, temp_c)) or density_kgm3 <= 0:
+            return float("nan")
+        d = float(np.clip(pitch_deg, self._d[0], self._d[-1]))
+        j = min((d - self._d[0]) / self.D_PITCH_DEG, len(self._d) - 1.000001)
+        j0 = int(j)
+        f = j - j0
+        col = np.maximum.accumulate(np.maximum((1.0 - f) * self._t[:, j0] + f * self._t[:, j0 + 1], 0.0))
+        keep = np.concatenate([[True], np.diff(col) > 1e-9])
+        if keep.sum() < 2:
+            return float("nan")
+        target = max(float(thrust_n), 0.0)
+        om = float(np.interp(target * self.rho0 / density_kgm3, col[keep], self._w[keep]))
+        for _ in range(self.n_exact):
+            t = float(rotor.rotor_loads(om, d, density_kgm3, temp_c, self.rotor).thrust_n)
+            if not t > 0.0:
+                return float("nan")
+            om *= float(np.sqrt(np.clip(target / t, 0.25, 4.0)))
+        return float(min(om, self.OMEGA_MAX_RPM, self.tip_mach_omega_rpm(temp_c)))
+
+    def tip_mach_omega_rpm(self, temp_c: float) -> float:
+        """The speed at which the tip reaches the rotor's operating limit ``tip_mach_max`` in air at ``temp_c``
+        (the tip Mach number is proportional to ω at a given temperature): the map never commands past it."""
+        from ..physics import rotor
+        key = round(float(temp_c), 1)
+        hit = self._mach.get(key)
+        if hit is None:
+            m = float(rotor.rotor_loads(1000.0, 10.0, self.rho0, key, self.rotor).tip_mach)
+            hit = 1000.0 * float(self.rotor.tip_mach_max) / m if m > 0 else self.OMEGA_MAX_RPM
+            if len(self._mach) < 2000:
+                self._mach[key] = hit
+        return hit
+
+
+OMEGA_SOURCES = ("network", "rotor_map")
+# How the learned I_limit acts (direct mode):
+#   "sustained"     — it is the SUSTAINED (thermal) current limit: the steady current the commanded point needs is
+#                     checked against it (a thermal_thrust_conflict event when the need exceeds it), and the ESC's
+#                     instantaneous clamp is the hardware/static limit, as for every baseline. A speed change draws
+#                     current above the steady need for a second or two, against a winding time constant of minutes.
+#   "instantaneous" — the ESC clamp itself is max(I_limit, k·I_need) (issue 11's first design): it leaves the
+#                     speed loop no headroom to accelerate, and the altitude hold limit-cycles on it (measured: a
+#                     ~4 s thrust cycle of ±130 N in Table 1).
+CURRENT_LIMIT_MODES = ("sustained", "instantaneous")
+# What `haarn` is asked for when the demand exceeds what the vehicle can deliver (direct mode):
+#   "none"     — the demand as it is (at the altitude hold's clamp, ~1.6 × weight: outside the training support,
+#                the guard hands the tick to the PID);
+#   "capacity" — min(T_dem, T_cap): T_cap is the largest steady thrust of the CALIBRATED plant in the sensed air
+#                at the static current limit, the bus voltage and the motor temperature read
+#                (physics.quasistatic.max_thrust_per_rotor_n, memoised on binned conditions). The network's input and
+#                the rotor map's target are the thrust the vehicle can give; ``demand_saturated_ticks`` counts it.
+DEMAND_CAPS = ("none", "capacity")
+_CAPACITY_MEMO: dict = {}
+
+
 class HaarnController:
     """A guarded learned controller. ``model``: (N, n_in) -> (N, 3) physical outputs; ``mode``: "direct" (the
     default ``haarn``) or "feedforward" (``haarn_paper``, §3.5). ``input_quantities``: the Observation field of
@@ -235,9 +345,27 @@ class HaarnController:
                  params: PlantParams, static_current_limit_a: float, mission_thrust_n: float,
                  guard: GuardConfig | None = None, mode: str = "feedforward",
                  input_quantities: tuple[str, ...] | None = None, clock: Callable[[], float] = time.perf_counter,
-                 need_margin: float = 1.1):
+                 need_margin: float = 1.1, omega_source: str = "network", current_limit_mode: str = "instantaneous",
+                 demand_cap: str = "none"):
         if mode not in ("direct", "feedforward"):
             raise ValueError(f"HaarnController {name}: mode must be 'direct' or 'feedforward', got {mode!r}")
+        if omega_source not in OMEGA_SOURCES:
+            raise ValueError(f"HaarnController {name}: omega_source must be one of {OMEGA_SOURCES}, "
+                             f"got {omega_source!r}")
+        if omega_source == "rotor_map" and mode != "direct":
+            raise ValueError(f"HaarnController {name}: omega_source 'rotor_map' needs mode 'direct' (the "
+                             f"feed-forward deployment adds a bracket to the network's speed)")
+        if current_limit_mode not in CURRENT_LIMIT_MODES:
+            raise ValueError(f"HaarnController {name}: current_limit_mode must be one of {CURRENT_LIMIT_MODES}, "
+                             f"got {current_limit_mode!r}")
+        self.current_limit_mode = current_limit_mode
+        if demand_cap not in DEMAND_CAPS:
+            raise ValueError(f"HaarnController {name}: demand_cap must be one of {DEMAND_CAPS}, got {demand_cap!r}")
+        if demand_cap != "none" and mode != "direct":
+            raise ValueError(f"HaarnController {name}: demand_cap {demand_cap!r} needs mode 'direct'")
+        self.demand_cap = demand_cap
+        self.omega_source = omega_source
+        self.speed_map = RotorSpeedMap(params) if omega_source == "rotor_map" else None
         self.name = name
         self.model = model
         self.mode = mode
@@ -267,14 +395,47 @@ class HaarnController:
         self.reset()
 
     def reset(self) -> None:
-        self.guard = Guard(self.training_range, self.params, self.guard_config)
+        self.guard = Guard(self.training_range, self.params, self.guard_config,
+                           reads_fused_altitude="alt_m" in self.input_quantities)
         self.inference_ms: list[float] = []
         self.active_ticks = 0
         self.conflicts: Counter = Counter()
         self._in_conflict = False
 
+    def thrust_capacity_n(self, obs: Observation) -> float:
+        """T_cap: the calibrated plant's largest steady thrust per rotor in the sensed air (static current limit,
+        the bus voltage and motor temperature read; binned: 200 Pa, 1 °C, 10 % RH, 5 °C, 1 V). NaN if unknown."""
+        from ..physics import plant as _pl, quasistatic
+        p, t, rh = obs.pressure_pa, obs.amb_temp_c if np.isfinite(obs.amb_temp_c) else obs.baro_temp_c, obs.rh_pct
+        if not (np.isfinite(p) and p > 0 and np.isfinite(t)):
+            return float("nan")
+        v = obs.voltage_v if np.isfinite(obs.voltage_v) and obs.voltage_v > 1.0 else 44.4
+        tm = obs.motor_temp_c if np.isfinite(obs.motor_temp_c) else t
+        key = (id(self.params), round(p / 200.0), round(t), round((rh if np.isfinite(rh) else 0.0) / 10.0),
+               round(tm / 5.0), round(v), self.current_limit_a)
+        hit = _CAPACITY_MEMO.get(key)
+        if hit is None:
+            env = _pl.Environment.from_pressure(key[1] * 200.0, float(key[2]), key[3] * 10.0)
+            hit = float(quasistatic.max_thrust_per_rotor_n(env, self.params, self.current_limit_a, float(key[5]),
+                                                          motor_temp_c=key[4] * 5.0))
+            if len(_CAPACITY_MEMO) < 100_000:
+                _CAPACITY_MEMO[key] = (hit, self.params)          # keep the params alive with their id
+            return hit
+        return hit[0]
+
+    def demand_n(self, obs: Observation) -> float:
+        """The thrust `haarn` is asked for: T_dem, or min(T_dem, T_cap) with ``demand_cap="capacity"``."""
+        t = obs.thrust_demand_n
+        if self.demand_cap == "capacity" and np.isfinite(t):
+            cap = self.thrust_capacity_n(obs)
+            if np.isfinite(cap) and t > cap:
+                return cap
+        return t
+
     def inputs(self, obs: Observation) -> np.ndarray:
-        return np.array([DERIVED_QUANTITIES[f](obs) if f in DERIVED_QUANTITIES else getattr(obs, f)
+        capped = self.demand_cap != "none"
+        return np.array([DERIVED_QUANTITIES[f](obs) if f in DERIVED_QUANTITIES
+                         else (self.demand_n(obs) if capped and f == "thrust_demand_n" else getattr(obs, f))
                          for f in self.input_quantities], dtype=float)
 
     def actuation(self, obs: Observation, dt_s: float) -> Actuation:
@@ -297,11 +458,17 @@ class HaarnController:
         x = self.inputs(obs)
         return pid_omega, x, self.guard.check_inputs(x, obs)
 
+    @staticmethod
+    def sensed_air(obs: Observation) -> tuple[float, float]:
+        """(density kg/m³, temperature °C) of the air from the sensors (ambient, else the barometer's sensor)."""
+        t_air = obs.amb_temp_c if np.isfinite(obs.amb_temp_c) else obs.baro_temp_c
+        rho = float(atmosphere.air_density(obs.pressure_pa, t_air, obs.rh_pct if np.isfinite(obs.rh_pct) else 0.0))
+        return rho, float(t_air)
+
     def current_need_a(self, obs: Observation, omega_rpm: float, pitch_deg: float) -> float:
         """Motor current the steady operating point (ω, δ) needs at the sensed air, on the calibrated plant."""
         from ..physics import plant as _pl
-        t_air = obs.amb_temp_c if np.isfinite(obs.amb_temp_c) else obs.baro_temp_c
-        rho = float(atmosphere.air_density(obs.pressure_pa, t_air, obs.rh_pct if np.isfinite(obs.rh_pct) else 0.0))
+        rho, t_air = self.sensed_air(obs)
         v = obs.voltage_v if np.isfinite(obs.voltage_v) and obs.voltage_v > 1.0 else 44.4
         key = (round(omega_rpm), round(pitch_deg, 2), round(rho, 4), round(t_air), round(obs.motor_temp_c), round(v))
         hit = self._need_memo.get(key)
@@ -328,6 +495,16 @@ class HaarnController:
             correction = pid_omega - float(self.map.omega_rpm(self.mission_thrust_n))
             return Actuation(float(y[0]) + correction, float(y[1]), float(y[2]))
         omega, pitch, i_lim = float(y[0]), float(y[1]), float(y[2])
+        if self.speed_map is not None:
+            rho, t_air = self.sensed_air(obs)
+            t_ask = self.demand_n(obs)
+            if t_ask < obs.thrust_demand_n:
+                self.conflicts["demand_saturated_ticks"] += 1
+            w_map = self.speed_map.omega_rpm(t_ask, pitch, rho, t_air)
+            if np.isfinite(w_map):
+                omega = w_map
+            else:
+                self.conflicts["rotor_map_unsolved_ticks"] += 1
         need = self.need_margin * self.current_need_a(obs, omega, pitch)
         if np.isfinite(need) and need > i_lim:
             self.conflicts["thermal_thrust_conflict_ticks"] += 1
@@ -337,4 +514,6 @@ class HaarnController:
             i_lim = min(need, self.current_limit_a)
         else:
             self._in_conflict = False
+        if self.current_limit_mode == "sustained":
+            i_lim = self.current_limit_a
         return Actuation(omega, pitch, i_lim)
