@@ -293,6 +293,28 @@ def predict(model: Haarn, df: pd.DataFrame) -> np.ndarray:
         return model(torch.from_numpy(np.array(df[list(model.input_columns)].to_numpy(np.float32), copy=True))).numpy().astype(np.float64)
 
 
+def current_limit_by_session(pred: np.ndarray, df: pd.DataFrame, top: int = 5) -> dict[str, dict[str, float]]:
+    """The ``top`` sessions of ``df`` with the largest I_limit RMSE: rows, RMSE [A], mean label and prediction [A]
+    and the motor-temperature range [°C] (where a split's I_limit error comes from)."""
+    err = np.asarray(pred, np.float64)[:, 2] - df["current_limit_a"].to_numpy(np.float64)
+    keys = (df["campaign"].astype(str) + "/" + df["session"].astype(str)).to_numpy() if "session" in df else \
+        np.full(len(df), "all")
+    out = {}
+    for k in np.unique(keys):
+        m = keys == k
+        out[str(k)] = {"rows": int(m.sum()), "rmse_a": float(np.sqrt(np.mean(err[m] ** 2))),
+                       "label_mean_a": float(df["current_limit_a"].to_numpy(np.float64)[m].mean()),
+                       "pred_mean_a": float(np.asarray(pred, np.float64)[m, 2].mean()),
+                       "motor_temp_min_c": float(df["motor_temp_c"].to_numpy(np.float64)[m].min()),
+                       "motor_temp_max_c": float(df["motor_temp_c"].to_numpy(np.float64)[m].max())}
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]["rmse_a"])[:top])
+
+
+def labels_below_band(df: pd.DataFrame, cfg: TrainConfig) -> int:
+    """Rows whose I_limit label lies below I_min: the sigmoid band cannot reach them (an irreducible error)."""
+    return int(np.sum(df["current_limit_a"].to_numpy(np.float64) < cfg.current_limit_min_a - 1e-9))
+
+
 def unavoidable_violation_rate(df: pd.DataFrame, cfg: TrainConfig) -> float:
     """Share of samples whose I_safe lies below I_min: no I_limit in the sigmoid band can respect them."""
     return float(np.mean(df[SAFE_CURRENT_COLUMN].to_numpy(np.float64) < cfg.current_limit_min_a))
@@ -390,6 +412,9 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
         "best_val_loss": result.best_val_loss, "lambda_heat": cfg.lambda_heat, "seed": cfg.seed,
         "rows": {s: len(df) for s, df in splits.items()},
         "test_unavoidable_violation_rate": unavoidable_violation_rate(splits["test"], cfg),
+        "current_limit_labels_below_band": {s: labels_below_band(df, cfg) for s, df in splits.items()},
+        "test_current_limit_worst_sessions": current_limit_by_session(predict(result.model, splits["test"]),
+                                                                      splits["test"]),
         "loss_units": "normalised (min-max targets; currents in (I-I_min)/(I_max-I_min))",
         "variant": DEFAULT_VARIANT, "variants": variants,
     }
