@@ -432,6 +432,16 @@ def envelope_markdown(env: dict) -> list[str]:
             L.append(f"| {mode.replace('_', ' ')} | {m.get('best_fixed')} {_fmt(m.get('best_fixed_mtom_kg'), 1)} | "
                      + " | ".join(f"{_fmt(x, 1)} / {_fmt(share.get(c), 0)}" for c, x in m.get("gain_kg", {}).items())
                      + " |")
+        cl = g.get("closed_loop") or {}
+        beyond = [c for c, x in (cl.get("share_of_oracle_gain_pct") or {}).items()
+                  if c != "oracle" and _finite(x) and x > 100.0]
+        if beyond:
+            L += ["", f"A share above 100 % ({', '.join(beyond)}) is not a learned controller beating the optimum: at the "
+                  "altitude hold's clamped demand no steady point delivers the demand, and the oracle then returns its "
+                  "least-power point for that demand (`plant.best_pitch_for_thrust`), which is not the most thrust the "
+                  "current limit allows; `haarn` is asked for the calibrated plant's capacity (`evaluate.haarn_demand_cap`) "
+                  "and flies the network's collective for it. Both stay below the static bound (the variable-pitch row's "
+                  "static column)."]
     if env.get("_wall_s") is not None:
         L += ["", f"Envelope cost in this stage: {_fmt(env.get('_wall_s'), 0)} s wall, {_fmt(env.get('_cpu_s'), 0)} s "
                   "CPU (static figures and every closed-loop test point; the pool's workers included)."]

@@ -289,7 +289,11 @@ def test_stage_json_has_contract_keys(quick_stage):
     assert dg["haarn_fp32"]["static_loop_gain"] == 0.0 and dg["haarn_fp32"]["mode"] == "direct"
     assert finite(dg["haarn_paper"]["static_loop_gain"]) and dg["haarn_paper"]["mode"] == "feedforward"
     assert set(m["guard_fallbacks"]) == {"gps_outage", "baro_spike", "nan_sensor", "stuck_esc"}
-    assert all(isinstance(v, int) and v >= 1 for v in m["guard_fallbacks"].values()), m["guard_fallbacks"]
+    # every fault of a quantity `haarn` reads trips its guard; a GPS outage does not (`haarn` reads no fused
+    # quantity: the GPS-age check guards H_fusion, tests/test_control_haarn.py), and the vehicle still holds altitude
+    assert all(isinstance(v, int) and v >= 1 for k, v in m["guard_fallbacks"].items() if k != "gps_outage"), \
+        m["guard_fallbacks"]
+    assert m["guard_fallbacks"]["gps_outage"] == 0 and m["fault_outcomes"]["gps_outage"]["max_alt_error_m"] < 10.0
     assert all(o["crashed"] == 0 for o in m["fault_outcomes"].values())
     for c in E.CONTROLLERS:
         for mode in ("closed_loop", "static"):
