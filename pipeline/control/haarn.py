@@ -334,6 +334,11 @@ CURRENT_LIMIT_MODES = ("sustained", "instantaneous")
 #                the rotor map's target are the thrust the vehicle can give; ``demand_saturated_ticks`` counts it.
 DEMAND_CAPS = ("none", "capacity")
 _CAPACITY_MEMO: dict = {}
+_ROUGH_CAPACITY: dict = {}
+# Below this share of the coarse capacity T_cap(ρ) the demand is passed without the exact (binned) capacity: air
+# temperature, motor temperature and voltage move the capacity by far less than this (measured on the default
+# vehicle at 0 and 4500 m, −25…30 °C air, 15…90 °C motor, 40–50.4 V: 0.925–1.009 of the coarse table).
+CAPACITY_SCREEN = 0.8
 
 
 class HaarnController:
@@ -423,10 +428,27 @@ class HaarnController:
             return hit
         return hit[0]
 
+    def rough_capacity_n(self, density_kgm3: float) -> float:
+        """A coarse T_cap(ρ) (15 °C air and motor, 44.4 V; 13 densities, interpolated), built once per plant: the
+        exact binned capacity is computed only when the demand comes within ``CAPACITY_SCREEN`` of it."""
+        from ..physics import plant as _pl, quasistatic
+        key = id(self.params)
+        hit = _ROUGH_CAPACITY.get(key)
+        if hit is None:
+            rho = np.linspace(0.3, 1.5, 13)
+            t = [quasistatic.max_thrust_per_rotor_n(_pl.Environment(float(r), 15.0, 101325.0 * r / 1.225, 0.0, 0.0),
+                                                    self.params, self.current_limit_a, 44.4, motor_temp_c=15.0,
+                                                    refine=False) for r in rho]
+            hit = _ROUGH_CAPACITY[key] = (rho, np.asarray(t, float), self.params)
+        return float(np.interp(density_kgm3, hit[0], hit[1]))
+
     def demand_n(self, obs: Observation) -> float:
         """The thrust `haarn` is asked for: T_dem, or min(T_dem, T_cap) with ``demand_cap="capacity"``."""
         t = obs.thrust_demand_n
         if self.demand_cap == "capacity" and np.isfinite(t):
+            rho, _ = self.sensed_air(obs)
+            if np.isfinite(rho) and t < CAPACITY_SCREEN * self.rough_capacity_n(rho):
+                return t
             cap = self.thrust_capacity_n(obs)
             if np.isfinite(cap) and t > cap:
                 return cap
