@@ -108,25 +108,20 @@ stages:
         - pipeline/filters.py
         - pipeline/quality_report.py
         - data/interim/${key}/aligned.parquet
-        - data/interim/${key}/prepare
-        - data/interim/${key}/streams
+        - data/interim/${key}/prepare      # incl. aligned_stamps.parquet: the report never re-aligns
         - data/interim/${key}/ingest
         - pipeline/physics
         - schemas
         - pipeline/__init__.py
-        - pipeline/align.py
         - pipeline/atomicio.py
         - pipeline/config.py
         - pipeline/ledger.py
-        - pipeline/prepare.py
-        - pipeline/resample.py
         - pipeline/truth.py
         - pipeline/paper.py
         - pipeline/paper_figures.yaml
       params:
         - campaigns.${key}
         - fusion
-        - align
         - filters
       outs:
         - data/interim/${key}/fused.parquet

@@ -37,6 +37,12 @@ def load_params(path: Path | None = None) -> dict[str, Any]:
     return data
 
 
+def campaign_section(params: dict[str, Any], campaign: str, section: str) -> dict[str, Any]:
+    """``params[section]`` with ``campaigns.<campaign>.<section>`` laid over it (the per-campaign override rule)."""
+    entry = (params.get("campaigns") or {}).get(campaign) or {}
+    return {**(params.get(section) or {}), **(entry.get(section) or {})}
+
+
 class Paths:
     """The data layout of docs/CONTRACTS.md, relative to a repository root."""
 

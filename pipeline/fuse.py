@@ -21,16 +21,15 @@ from typing import Any
 import pandas as pd
 
 from . import atomicio
-from .config import Paths, load_params
-from .filters import soc_filter
+from .config import Paths, campaign_section, load_params
+from .filters import FilterParams, soc_filter
 from .fusion import FusionError, FusionParams, run_ekf
 from .ledger import Ledger
-from .prepare import merged_params
+from .quality_report import write_report     # the report may read truth; the fusion below never does
 
 
 def fusion_params(params: dict[str, Any], campaign: str) -> FusionParams:
-    entry = (params.get("campaigns") or {}).get(campaign) or {}
-    return FusionParams.from_dict({**(params.get("fusion") or {}), **(entry.get("fusion") or {})})
+    return FusionParams.from_dict(campaign_section(params, campaign, "fusion"))
 
 
 def fuse_frame(aligned: pd.DataFrame, params: dict[str, Any], campaign: str) -> tuple[pd.DataFrame, dict]:
@@ -40,7 +39,7 @@ def fuse_frame(aligned: pd.DataFrame, params: dict[str, Any], campaign: str) -> 
 
 def select_soc_window(fused: pd.DataFrame, params: dict[str, Any], campaign: str) -> tuple[pd.DataFrame, Ledger]:
     """Remove the ticks outside the SOC window after fusion; the ledger counts them (stage ``fuse``)."""
-    _, _, fp = merged_params(params, campaign)        # campaigns.<id>.filters override the defaults
+    fp = FilterParams.from_dict(campaign_section(params, campaign, "filters"))   # campaigns.<id>.filters override
     led = Ledger(campaign, "fuse").start(len(fused))
     has_battery = "soc_pct" in fused.columns and fused["soc_pct"].notna().any()
     out = soc_filter(fused, fp, led, battery_present=has_battery)
@@ -78,9 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"fuse {cid}: the fused frame fails its schema, nothing written:\n{exc}", file=sys.stderr)
         return 1
     atomicio.write_parquet(interim / "fused.parquet", fused)
-    from . import quality_report      # the report may read truth; the fusion above never does
-
-    metrics = quality_report.write_report(cid, fused_all, counts, params, paths, fuse_ledger=ledger.to_dict())
+    metrics = write_report(cid, fused_all, counts, fusion_params(params, cid), paths, fuse_ledger=ledger.to_dict())
     atomicio.write_json(interim / "fuse" / "metrics.json", metrics)
     atomicio.write_json(interim / "fuse" / "ledger.json", ledger.to_dict())
     print(f"fuse {cid}: {len(fused_all)} ticks fused, {len(fused)} kept in the SOC window, GPS used {counts['gps_used_ticks']}, gated {counts['gps_gated_ticks']}; "

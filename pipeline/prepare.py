@@ -5,7 +5,9 @@
 ``ledger.json`` (ticks: in = out + removed), ``ledger_streams.json`` (messages per stream, same identity),
 ``alignment.json`` (clock fit per stream and channel: error bound, steps, outliers, congestion, verdict),
 ``alignment_verdict.json`` (the campaign's verdict ok/degraded/failed, read by the label stage and
-``haarn campaign list``) and ``quality.json`` (gaps, GPS gate, SOC range).
+``haarn campaign list``), ``quality.json`` (gaps, GPS gate, SOC range) and ``aligned_stamps.parquet`` (every
+kept message's sender stamp and aligned time: stream, session, t_sensor_ns, t_ns; the fuse stage's quality
+report compares them with the simulator's true instants instead of re-running the alignment).
 
 Order, and why: timestamps are cleaned first (a duplicate or a corrupt stamp would distort the clock fit),
 then values (NaN rows, physical ranges), then each stream is put on the FC clock (``pipeline.align``),
@@ -25,7 +27,7 @@ import pandas as pd
 
 from . import atomicio
 from .align import AlignParams, align_stream, campaign_verdict, cross_check
-from .config import Paths, load_params
+from .config import Paths, campaign_section, load_params
 from .filters import FilterParams, gps_gate, mark_soc_window, timestamp_filter, value_filter
 from .ledger import Ledger
 from .resample import STREAM_COLUMNS, ResampleParams, resample_stream, session_grids
@@ -44,13 +46,12 @@ class PrepareError(RuntimeError):
 
 
 def merged_params(params: dict[str, Any], campaign: str) -> tuple[AlignParams, ResampleParams, FilterParams]:
-    entry = (params.get("campaigns") or {}).get(campaign) or {}
-    align = {**(params.get("align") or {}), **(entry.get("align") or {})}
+    align = campaign_section(params, campaign, "align")
     known = set(AlignParams.__dataclass_fields__) | set(ResampleParams.__dataclass_fields__)
     unknown = sorted(set(align) - known)
     if unknown:      # the section is shared by the clock fit and the resampler: a key neither knows is a typo
         raise PrepareError(f"params.yaml align (campaign {campaign}): unknown key(s) {unknown}; known: {sorted(known)}")
-    filt = {**(params.get("filters") or {}), **(entry.get("filters") or {})}
+    filt = campaign_section(params, campaign, "filters")
     return AlignParams.from_dict(align), ResampleParams.from_dict(align), FilterParams.from_dict(filt)
 
 
@@ -177,6 +178,22 @@ def prepare_campaign(streams: dict[str, pd.DataFrame], params: dict[str, Any], c
             "alignment_verdict": alignment_verdict(alignment, ap, campaign)}
 
 
+#: Columns of ``prepare/aligned_stamps.parquet``.
+STAMP_COLUMNS = ["stream", "session", "t_sensor_ns", "t_ns"]
+
+
+def aligned_stamps(aligned: dict[str, pd.DataFrame]) -> pd.DataFrame:
+    """Every kept message's sender stamp and aligned time, per stream (streams without ``t_sensor_ns`` have
+    no sender clock and are left out), in the aligned streams' row order."""
+    parts = [pd.DataFrame({"stream": name, "session": df["session"].astype(str).to_numpy(),
+                           "t_sensor_ns": df["t_sensor_ns"].to_numpy(np.int64), "t_ns": df["t_ns"].to_numpy(np.int64)})
+             for name, df in sorted(aligned.items()) if "t_sensor_ns" in df.columns and len(df)]
+    if not parts:
+        return pd.DataFrame({"stream": pd.Series([], dtype=object), "session": pd.Series([], dtype=object),
+                             "t_sensor_ns": np.zeros(0, np.int64), "t_ns": np.zeros(0, np.int64)})
+    return pd.concat(parts, ignore_index=True)[STAMP_COLUMNS]
+
+
 def write_outputs(result: dict[str, Any], interim: Path) -> None:
     out = Path(interim) / "prepare"
     atomicio.write_parquet(Path(interim) / "aligned.parquet", result["frame"])
@@ -184,6 +201,7 @@ def write_outputs(result: dict[str, Any], interim: Path) -> None:
     atomicio.write_json(out / "ledger_streams.json", {k: v.to_dict() for k, v in result["stream_ledgers"].items()})
     atomicio.write_json(out / "alignment.json", result["alignment"])
     atomicio.write_json(out / "quality.json", result["quality"])
+    atomicio.write_parquet(out / "aligned_stamps.parquet", aligned_stamps(result["aligned_streams"]))
     if "alignment_verdict" in result:
         atomicio.write_json(out / "alignment_verdict.json", result["alignment_verdict"])
 

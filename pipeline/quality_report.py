@@ -8,7 +8,8 @@ alone and barometer alone (the paper reports -68 % RMSE against GPS alone, §5).
 
 Validation definitions (simulated campaigns only, truth read through ``pipeline.truth``):
 
-* alignment error of a message = aligned time t̂ - true sample instant, with the true instant looked up in
+* alignment error of a message = aligned time t̂ (``prepare/aligned_stamps.parquet``, written by the prepare
+  stage, never recomputed here) - true sample instant, with the true instant looked up in
   ``stamps.parquet`` for messages whose clock the simulator faulted, else recovered
   exactly from its ``publish_time`` by inverting the simulator's clock ``c(t) = t + offset + drift·1e-6·(t -
   t_ref)``; ``alignment_p99_ms`` = p99 of |error| per stream.
@@ -28,7 +29,7 @@ import pandas as pd
 
 from . import atomicio, paper
 from .config import Paths
-from .fusion import initial_bias_m
+from .fusion import FusionParams, initial_bias_m
 
 NS_PER_S = 1_000_000_000
 
@@ -280,15 +281,24 @@ def build_markdown(cid: str, metrics: dict, prepare: dict, figures: list[str]) -
     return "\n".join(L) + "\n"
 
 
-def write_report(cid: str, fused: pd.DataFrame, counts: dict, params: dict, paths: Paths | None = None,
+def load_aligned_stamps(path: Path) -> dict[str, pd.DataFrame]:
+    """``prepare/aligned_stamps.parquet`` (written by the prepare stage) as {stream: session, t_sensor_ns, t_ns}."""
+    df = pd.read_parquet(path)
+    missing = sorted({"stream", "session", "t_sensor_ns", "t_ns"} - set(df.columns))
+    if missing:
+        raise ValueError(f"{path}: column(s) {missing} missing (rerun the prepare stage)")
+    return {str(name): g[["session", "t_sensor_ns", "t_ns"]].reset_index(drop=True)
+            for name, g in df.groupby("stream", sort=True)}
+
+
+def write_report(cid: str, fused: pd.DataFrame, counts: dict, fusion: FusionParams, paths: Paths | None = None,
                  fuse_ledger: dict | None = None) -> dict[str, Any]:
     """Compute the campaign's metrics, write the markdown and figures; return the metrics dict.
 
-    ``fused`` is the whole fused frame (before the SOC window); ``fuse_ledger`` the SOC filter's ledger.
+    ``fused`` is the whole fused frame (before the SOC window); ``fusion`` the campaign's EKF params (its
+    ``bias_init_s`` calibrates 'baro alone'); ``fuse_ledger`` the SOC filter's ledger. Everything of the prepare
+    stage is read from its outputs in ``data/interim/<id>/prepare/``, never recomputed.
     """
-    from .fuse import fusion_params
-    from .prepare import clean_and_align, load_streams, merged_params
-
     paths = paths or Paths()
     interim = paths.interim(cid)
     prepare = {}
@@ -303,7 +313,7 @@ def write_report(cid: str, fused: pd.DataFrame, counts: dict, params: dict, path
     ingest_report = interim / "ingest" / "report.json"
     if ingest_report.is_file():
         prepare["ingest"] = json.loads(ingest_report.read_text(encoding="utf-8"))
-    fp = fusion_params(params, cid)
+    fp = fusion
     metrics: dict[str, Any] = {k: v for k, v in counts.items() if k != "sessions"}
     metrics["alignment_residual_p99_ms"] = {s: r.get("residual_p99_ms") for s, r in
                                             (prepare.get("alignment") or {}).items()}
@@ -320,10 +330,9 @@ def write_report(cid: str, fused: pd.DataFrame, counts: dict, params: dict, path
         metrics["truth_note"] = str(exc)
     metrics["truth_available"] = meta is not None
     if meta is not None:
-        ap, _, filt = merged_params(params, cid)
-        streams_dir = interim / "streams"
-        if streams_dir.is_dir():
-            aligned, _, _ = clean_and_align(load_streams(streams_dir), cid, ap, filt)
+        stamps_file = interim / "prepare" / "aligned_stamps.parquet"
+        if stamps_file.is_file():
+            aligned = load_aligned_stamps(stamps_file)
             err = alignment_errors_ms(aligned, meta, truth_mod.load_stamps(cid, paths.root))
             metrics["alignment_error"] = err
             metrics["alignment_p99_ms"] = {s: err[s]["p99_ms"] for s in err}
