@@ -31,7 +31,7 @@ from typing import Any
 import yaml
 
 from . import campaigns as reg
-from .config import repo_root
+from .config import Paths, repo_root
 
 EXIT_OK, EXIT_UNEXPECTED, EXIT_USER = 0, 1, 2
 
@@ -176,7 +176,7 @@ def cmd_add(args: argparse.Namespace) -> int:
     if name in reg.registered(params_path):
         raise reg.CampaignError(f"{params_path}: campaign {name!r} is already registered under 'campaigns'; "
                                 f"choose another --name, or run `haarn campaign remove {name}` first.")
-    dest = root / "data" / "raw" / name
+    dest = Paths(root).raw(name)
     if dest.exists():
         raise reg.CampaignError(f"{dest}: folder already exists; it would be overwritten. Choose another --name "
                                 f"or remove the folder.")
@@ -489,17 +489,18 @@ def campaign_status(root: Path, name: str, entry: dict[str, Any]) -> dict[str, A
     ``rows`` holds, per stage, the rows of its output (``None``: not run yet); ``done`` is true only for a
     stage whose output holds rows, so an empty output written to keep DVC happy never shows as done.
     """
-    raw = root / entry.get("raw", f"data/raw/{name}")
-    data = root / "data"
-    interim = data / "interim" / name
+    paths = Paths(root)
+    raw = root / entry["raw"] if "raw" in entry else paths.raw(name)
+    data = paths.data
+    interim = paths.interim(name)
     ingest_rep = _read_json(interim / "ingest" / "report.json") or {}
     quality = _read_json(interim / "prepare" / "quality.json") or {}
-    label_m = _read_json(data / "labeled" / name / "label_metrics.json") or {}
+    label_m = _read_json(paths.labeled(name) / "label_metrics.json") or {}
     rows: dict[str, int | None] = {
         "ingested": (ingest_rep.get("rows_out") if ingest_rep else None),
         "prepared": (quality.get("ticks_out") if quality else _parquet_rows(interim / "aligned.parquet")),
         "fused": _parquet_rows(interim / "fused.parquet"),
-        "labeled": (label_m.get("samples") if label_m else _parquet_rows(data / "labeled" / name / "labeled.parquet")),
+        "labeled": (label_m.get("samples") if label_m else _parquet_rows(paths.labeled(name) / "labeled.parquet")),
     }
     done = {"raw": (raw / "campaign.yaml").is_file(), **{k: bool(v) for k, v in rows.items()}}
     skipped: dict[str, str] = {}
@@ -645,8 +646,6 @@ def cmd_remove(args: argparse.Namespace) -> int:
             return EXIT_USER
     reg.unregister(root / "params.yaml", args.name)
     print(f"Removed campaigns.{args.name} from params.yaml.")
-    from .config import Paths
-
     paths = Paths(root)
     targets = [paths.interim(args.name), paths.processed(args.name)]
     if not args.keep_files:

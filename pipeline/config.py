@@ -49,21 +49,37 @@ class Paths:
     def __init__(self, root: Path | None = None):
         self.root = Path(root) if root else repo_root()
 
+    @property
+    def data(self) -> Path:
+        return self.root / "data"
+
     def raw(self, campaign: str) -> Path:
-        return self.root / "data" / "raw" / campaign
+        return self.data / "raw" / campaign
+
+    @property
+    def sim_raw(self) -> Path:
+        """``data/raw/sim``: the simulator's raw campaigns (one DVC output)."""
+        return self.data / "raw" / "sim"
+
+    @property
+    def truth_root(self) -> Path:
+        return self.data / "truth"
 
     def truth(self, campaign: str) -> Path:
-        return self.root / "data" / "truth" / campaign
+        return self.truth_root / campaign
 
     def interim(self, campaign: str) -> Path:
-        return self.root / "data" / "interim" / campaign
+        return self.data / "interim" / campaign
+
+    def labeled(self, campaign: str) -> Path:
+        return self.data / "labeled" / campaign
 
     def processed(self, campaign: str) -> Path:
-        return self.root / "data" / "processed" / campaign
+        return self.data / "processed" / campaign
 
     @property
     def dataset(self) -> Path:
-        return self.root / "data" / "processed" / "dataset"
+        return self.data / "processed" / "dataset"
 
     @property
     def models(self) -> Path:

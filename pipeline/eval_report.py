@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 
 from . import atomicio, paper
+from .config import Paths
 from .paper import num
 
 PAPER = paper.FIGURES["tables"]     # the paper's Tables 1-4 (pipeline/paper_figures.yaml)
@@ -409,8 +410,8 @@ def write_outputs(metrics: dict, specs: dict, results: dict, cfg: dict, root: Pa
     """Write every output under ``root``; log onto the MLflow run named in ``run_file`` (default root/models/haarn_run.json)."""
     from .physics.params import G0_MPS2
 
-    out_dir = root / "reports" / "evaluation"
-    fig_dir = root / "reports" / "figures" / "evaluation"
+    out_dir = Paths(root).reports / "evaluation"
+    fig_dir = Paths(root).figures / "evaluation"
     tables = {t: table_frame(metrics, t) for t in FIGURES if metrics["scenarios"].get(t)}
     for t, df in tables.items():
         atomicio.write_text(out_dir / f"{t}.csv", df.to_csv(index=False))
@@ -428,7 +429,7 @@ def write_outputs(metrics: dict, specs: dict, results: dict, cfg: dict, root: Pa
             series[t] = df
             atomicio.write_text(out_dir / f"{'fig5ab_step' if t == 'table2' else 'fig5c_thermal'}.csv", df.to_csv(index=False))
     figures = _figures(series, fig6, fig_dir)
-    atomicio.write_text(root / "reports" / "evaluation.md", markdown(metrics, cfg))
+    atomicio.write_text(Paths(root).reports / "evaluation.md", markdown(metrics, cfg))
     if mlflow_log:
         log_mlflow(metrics, tables, fig6, figures, root, run_file=run_file)
 
@@ -482,7 +483,7 @@ def log_mlflow(metrics: dict, tables: dict, fig6: pd.DataFrame, figures: list[Pa
     tidy by-altitude table, figures, ``by_alt.<figure>`` metrics with step = altitude; idempotent)."""
     from .tracking import log_evaluation
 
-    written = log_evaluation(metrics.get("by_altitude", {}), Path(run_file or root / "models" / "haarn_run.json"),
+    written = log_evaluation(metrics.get("by_altitude", {}), Path(run_file or Paths(root).models / "haarn_run.json"),
                              root, tables=tables, figures=figures,
                              extra_tags={"evaluate.seeds": str(metrics.get("seeds", ""))})
     return written.get("fp32")

@@ -40,6 +40,7 @@ import numpy as np
 
 from . import atomicio, paper
 from .codegen import HEADER_NAME, SOURCE_NAME
+from .config import Paths
 from .int8_reference import Int8Reference, load_int8_model
 
 MCU_DIR = Path(__file__).resolve().parent.parent / "mcu"
@@ -494,7 +495,7 @@ def quantization_section(m: dict[str, Any] | None) -> list[str]:
 def load_test_inputs(root: Path, columns: Sequence[str]) -> np.ndarray:
     from .train import load_splits
 
-    dataset = root / "data" / "processed" / "dataset"
+    dataset = Paths(root).dataset
     splits = load_splits(dataset)
     test = splits["test"]
     missing = [c for c in columns if c not in test.columns]
@@ -505,7 +506,7 @@ def load_test_inputs(root: Path, columns: Sequence[str]) -> np.ndarray:
 
 def run(root: Path, rows: int | None = None, trace_rows: int = 16, cores: Sequence[str] = ("m7", "m4"),
         work: Path | None = None) -> dict[str, Any]:
-    c_folder = root / "models" / "haarn_int8"
+    c_folder = Paths(root).models / "haarn_int8"
     int8 = load_int8_model(c_folder)
     reference = Int8Reference(int8)
     columns = int8.meta.get("input_columns")
@@ -589,7 +590,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (McuError, FileNotFoundError, ValueError) as exc:
         print(f"mcu: {exc}", file=sys.stderr)
         return 2
-    out = Path(args.out) if args.out else root / "reports" / "metrics" / "mcu.json"
+    out = Path(args.out) if args.out else Paths(root).metrics("mcu")
     atomicio.write_json(out, m)
     print(f"wrote {out}\n")
     print(render_table(m))

@@ -28,14 +28,14 @@ from pipeline import atomicio, paper  # noqa: E402
 from pipeline.config import Paths  # noqa: E402
 from pipeline.physics import atmosphere, battery, plant, thermal, vehicle  # noqa: E402
 from pipeline.physics import params as params_mod  # noqa: E402
-from pipeline.physics.params import PlantParams  # noqa: E402
+from pipeline.physics.params import NOMINAL_BUS_V, PlantParams  # noqa: E402
 
 # The paper's figures this report quotes (pipeline/paper_figures.yaml): Table 3's ranges over its controllers.
 _T3 = paper.FIGURES["tables"]["table3"].values()
 PAPER_T3_PEAKS_C = "-".join(paper.num(f(v["motor_temp_peak_c"] for v in _T3)) for f in (min, max))
 PAPER_T3_RISE_C_PER_MIN = "-".join(paper.num(f(v["temp_rise_rate_c_per_min"] for v in _T3)) for f in (min, max))
 
-BUS_V = 44.4               # 3.7 V/cell nominal, 12S
+BUS_V = NOMINAL_BUS_V      # 3.7 V/cell nominal, 12S
 MOTOR_TEMP_C = 60.0        # winding temperature assumed for the power curves
 
 

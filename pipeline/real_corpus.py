@@ -26,7 +26,7 @@ from typing import Any
 import yaml
 
 from . import atomicio
-from .config import repo_root, shared_dir, vendored_real_dir
+from .config import Paths, repo_root, shared_dir, vendored_real_dir
 
 SUFFIX_KIND = {".ulg": "flight", ".bin": "flight", ".mcap": "flight", ".db3": "flight"}
 
@@ -137,10 +137,10 @@ def summarise(root: Path, name: str) -> dict[str, Any]:
     """Streams read, rows, salvaged files, fused and labeled rows, skip reasons: from the stages' outputs."""
     import pandas as pd
 
-    interim = root / "data" / "interim" / name
+    interim = Paths(root).interim(name)
     rep = json.loads((interim / "ingest" / "report.json").read_text())
     fused = interim / "fused.parquet"
-    lab = root / "data" / "labeled" / name
+    lab = Paths(root).labeled(name)
     metrics = json.loads((lab / "label_metrics.json").read_text()) if (lab / "label_metrics.json").is_file() else {}
     ledger = json.loads((lab / "ledger" / "label.json").read_text()) if (lab / "ledger" / "label.json").is_file() else {}
     return {
@@ -181,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
         text = json.dumps(rows).replace(str(real) + "/", "").replace(str(Path(tmp).resolve()) + "/repo/", "") \
             .replace(str(Path(tmp)) + "/repo/", "")
         rows = json.loads(text)
-    out = Path(args.out) if args.out else repo_root() / "reports" / "metrics" / "campaigns.json"
+    out = Path(args.out) if args.out else Paths().metrics("campaigns")
     doc = {"corpus": "../shared/data/real" if real == shared else "tests/data/real",
            "workflow": "haarn campaign add --no-dvc -> campaign check -> ingest, prepare, fuse, label -> campaign list",
            "inputs": rows}

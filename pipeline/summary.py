@@ -18,7 +18,7 @@ from typing import Any, Callable
 import pandas as pd
 
 from . import atomicio
-from .config import repo_root
+from .config import Paths, repo_root
 
 ALTITUDE_PLOTS = {"ete_g_per_w": "by_altitude_ete", "thrust_loss_pct": "by_altitude_thrust_loss",
                   "motor_temp_peak_c": "by_altitude_motor_temp"}
@@ -112,9 +112,9 @@ def wide(tidy: pd.DataFrame, x: str, y: str) -> pd.DataFrame:
 
 
 def plot_tables(root: Path) -> dict[str, pd.DataFrame]:
-    ev = root / "reports" / "evaluation"
+    ev = Paths(root).reports / "evaluation"
     out = {}
-    by = root / "reports" / "metrics" / "evaluate.json"
+    by = Paths(root).metrics("evaluate")
     if by.is_file():
         from .tracking import altitude_table
 
@@ -133,12 +133,13 @@ def plot_tables(root: Path) -> dict[str, pd.DataFrame]:
 
 
 def run_stage(root: Path) -> dict[str, Any]:
-    heads = headline(root / "reports" / "metrics")
+    paths = Paths(root)
+    heads = headline(paths.reports / "metrics")
     for stage, vals in heads.items():
-        atomicio.write_json(root / "reports" / "metrics" / "headline" / f"{stage}.json", vals)
+        atomicio.write_json(paths.reports / "metrics" / "headline" / f"{stage}.json", vals)
     tables = plot_tables(root)
     for name, df in tables.items():
-        atomicio.write_text(root / "reports" / "plots" / f"{name}.csv", df.to_csv(index=False, float_format="%.6g"))
+        atomicio.write_text(paths.reports / "plots" / f"{name}.csv", df.to_csv(index=False, float_format="%.6g"))
     return {"headline": heads, "plots": sorted(tables)}
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from .config import repo_root
+from .config import Paths, repo_root
 
 TABLES = ("table1", "table2", "table3", "table4")
 
@@ -28,14 +28,15 @@ def evaluated_model_md5(root: Path) -> str | None:
 def run_stage(root: Path) -> dict[str, str]:
     from . import tracking
 
-    metrics_path = root / "reports" / "metrics" / "evaluate.json"
-    run_file = root / "models" / "haarn_run.json"
+    paths = Paths(root)
+    metrics_path = paths.metrics("evaluate")
+    run_file = paths.models / "haarn_run.json"
     if not metrics_path.is_file():
         raise FileNotFoundError(f"{metrics_path}: missing (run `dvc repro evaluate`)")
     if not tracking.read_run_file(run_file).get("run_id"):
         print(f"track: {run_file} names no MLflow run (training was not tracked) — nothing to log")
         return {}
-    model = root / "models" / "haarn_fp32.pt"
+    model = paths.models / "haarn_fp32.pt"
     locked = evaluated_model_md5(root)
     actual = tracking.file_md5(model) if model.is_file() else None
     tags = {"evaluation.model_md5": str(locked)}
@@ -43,9 +44,9 @@ def run_stage(root: Path) -> dict[str, str]:
         print(f"track: reports/metrics/evaluate.json was made with models/haarn_fp32.pt md5 {locked}, the model "
               f"is now {actual}: not logged (run `dvc repro evaluate`)", file=sys.stderr)
         return {}
-    ev = root / "reports" / "evaluation"
+    ev = paths.reports / "evaluation"
     tables = {t: pd.read_csv(ev / f"{t}.csv") for t in TABLES if (ev / f"{t}.csv").is_file()}
-    figures = sorted((root / "reports" / "figures" / "evaluation").glob("*.png"))
+    figures = sorted((paths.figures / "evaluation").glob("*.png"))
     by = json.loads(metrics_path.read_text()).get("by_altitude") or {}
     return tracking.log_evaluation(by, run_file, root, tables=tables, figures=figures, extra_tags=tags,
                                    source="track")

@@ -36,7 +36,7 @@ from typing import Any, Iterable, Sequence
 
 import yaml
 
-from .config import repo_root
+from .config import Paths, repo_root
 
 EXPERIMENT = "haarn"
 REGISTERED_MODEL = "haarn"
@@ -404,7 +404,7 @@ def log_int8_run(metrics: dict[str, Any], cfg, root: Path, artifacts: list[Path]
     from mlflow import MlflowClient
 
     mlflow = setup(root)
-    info = read_run_file(run_file or Path(root) / "models" / "haarn_run.json")
+    info = read_run_file(run_file or Paths(Path(root)).models / "haarn_run.json")
     parent, fp32_run = info.get("parent_run_id"), info.get("run_id")
     if parent is None and fp32_run:           # a run file from before parent runs: nest under the FP32 run
         parent = fp32_run

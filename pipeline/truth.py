@@ -90,7 +90,7 @@ def load_plant(campaign_id: str, root: Path | None = None):
 
 
 def campaigns_with_truth(root: Path | None = None) -> list[str]:
-    base = Paths(root).root / "data" / "truth"
+    base = Paths(root).truth_root
     if not base.is_dir():
         return []
     return sorted(p.name for p in base.iterdir() if (p / TRUTH_JSON).is_file())

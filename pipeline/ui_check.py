@@ -28,7 +28,7 @@ import urllib.request
 from pathlib import Path
 
 from . import tracking
-from .config import repo_root
+from .config import Paths, repo_root
 
 BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -203,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     root = repo_root()
     uri = tracking.tracking_uri(root)
-    out = Path(args.out) if args.out else root / "reports" / "figures" / "ui"
+    out = Path(args.out) if args.out else Paths(root).figures / "ui"
     try:
         failures = check(uri, out, install=not args.no_install)
     except Skip as exc:

@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..physics import atmosphere, plant, quasistatic, thermal, vehicle
-from ..physics.params import G0_MPS2, PlantParams
+from ..physics.params import G0_MPS2, NOMINAL_BUS_V, PlantParams
 
 FIXED_PITCH = ("pid", "lookup", "autopilot")
 KEYS = ("ceiling_m_at_50kg", "mtom_kg_at_4000m", "mtom_kg_at_4500m", "thermal_mass_kg_4500m_5c")
@@ -99,7 +99,7 @@ def _air(alt_m: float, temp_c: float | None = None):
 
 
 def static_max_thrust_n(alt_m: float, params: PlantParams, pitch_deg=None, current_limit_a: float = 80.0,
-                        voltage_v: float = 44.4, temp_c: float | None = None) -> float:
+                        voltage_v: float = NOMINAL_BUS_V, temp_c: float | None = None) -> float:
     """Largest feasible steady thrust per rotor (refined ω × collective grid, or at ``pitch_deg``)."""
     env, _ = _air(alt_m, temp_c)
     return quasistatic.max_thrust_per_rotor_n(env, params, current_limit_a, voltage_v, pitch_deg=pitch_deg)
@@ -139,7 +139,7 @@ def _static_thermal_mass(params: PlantParams, pitch, cfg: EnvelopeConfig, thresh
         tm = np.full(len(grid), t)
         for _ in range(3):            # the loss at the end temperature (resistance rises with temperature)
             w = plant.solve_omega_for_thrust(t_rotor, grid, env.density_kgm3, t, r)
-            op = plant.steady_state(np.nan_to_num(w, nan=0.0), grid, env.density_kgm3, t, tm, 44.4, params,
+            op = plant.steady_state(np.nan_to_num(w, nan=0.0), grid, env.density_kgm3, t, tm, NOMINAL_BUS_V, params,
                                     current_limit_a=current_limit_a)
             v_dw = vehicle.downwash_mps(op.thrust_n, env.density_kgm3, r)
             r_th = thermal.thermal_resistance(env.density_kgm3, v_dw, params.thermal)
@@ -186,7 +186,7 @@ def envelope_points(static: dict, ecfg: EnvelopeConfig, stage_cfg: dict) -> list
     from ..scenarios import Scenario
 
     common = {"dt_plant_s": stage_cfg["dt_plant_s"], "gust_sigma_mps": ecfg.gust_sigma_mps,
-              "tether_voltage_v": 44.4, "table": "envelope"}
+              "tether_voltage_v": NOMINAL_BUS_V, "table": "envelope"}
     P = PlantParams()
     n = P.vehicle.n_rotors
     a_max = _a_max_mps2()

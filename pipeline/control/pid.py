@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..physics.params import G0_MPS2, PlantParams
+from ..physics.params import G0_MPS2, NOMINAL_BUS_V, PlantParams
 from . import Actuation, Observation, SeaLevelThrustMap
 
 
@@ -82,7 +82,7 @@ class SpeedLoop:
         self.integral = 0.0
 
     def duty(self, omega_sp_rpm: float, obs: Observation, dt_s: float) -> float:
-        v = obs.voltage_v if math.isfinite(obs.voltage_v) and obs.voltage_v > 1.0 else 44.4
+        v = obs.voltage_v if math.isfinite(obs.voltage_v) and obs.voltage_v > 1.0 else NOMINAL_BUS_V
         w = obs.omega_rpm if math.isfinite(obs.omega_rpm) else omega_sp_rpm
         # Back-EMF feed-forward only: adding the measured I·R drop would close a unit-gain positive current
         # loop (duty ↑ → I ↑ → duty ↑); the integrator supplies the resistive share instead.

@@ -32,6 +32,9 @@ from typing import Any
 
 RHO0_KGM3 = 1.225          # ISA sea-level density [physics.md]
 G0_MPS2 = 9.80665          # standard gravity [physics.md]
+#: Nominal bus voltage of the 12S pack (3.7 V/cell): the voltage used wherever none is measured or set (plant
+#: tables, the envelope's tether, a controller's fallback). The one home of this figure (tests/test_one_home.py).
+NOMINAL_BUS_V = 44.4
 
 
 @dataclass(frozen=True)

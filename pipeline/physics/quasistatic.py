@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import atmosphere, battery, plant, thermal, vehicle
-from .params import PlantParams
+from .params import NOMINAL_BUS_V, PlantParams
 
 OMEGA_MIN_RPM, OMEGA_MAX_RPM = 500.0, 7000.0
 
@@ -43,7 +43,7 @@ def leap(state, out, env, P: PlantParams, span: float, surface, f_surf: float, t
 
 
 def max_thrust_per_rotor_n(env: plant.Environment, params: PlantParams, current_limit_a: float,
-                           voltage_v: float = 44.4, pitch_deg=None, motor_temp_c: float | None = None,
+                           voltage_v: float = NOMINAL_BUS_V, pitch_deg=None, motor_temp_c: float | None = None,
                            refine: bool = True) -> float:
     """Largest feasible steady thrust of one rotor in ``env``: over the collective range (0.5° grid) or at
     ``pitch_deg``, ω on a 25-rpm grid, then (``refine``) 1-rpm steps and 0.05° around the best point."""

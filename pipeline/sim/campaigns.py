@@ -16,6 +16,9 @@ from .clocks import ClockSpec
 
 DEFAULT_RATES_HZ = {"baro": 50.0, "gps": 10.0, "esc": 50.0, "battery": 10.0, "ambient": 5.0,
                     "motor_temp": 10.0, "pitch": 20.0, "command": 20.0}
+#: Where a flight site of params.yaml gives no ``lat_deg``/``lon_deg``: the Qinling test area (the GPS model's
+#: latitude/longitude origin; the sites of params.yaml are the home of their own coordinates).
+DEFAULT_SITE_LAT_DEG, DEFAULT_SITE_LON_DEG = 33.9, 107.8
 RATE_LIMITS_HZ = {"baro": (50.0, 100.0), "gps": (5.0, 10.0), "esc": (10.0, 100.0), "battery": (1.0, 50.0),
                   "ambient": (1.0, 10.0), "motor_temp": (1.0, 20.0), "pitch": (5.0, 100.0),
                   "command": (5.0, 100.0)}

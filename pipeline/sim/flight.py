@@ -21,7 +21,7 @@ from ..physics import atmosphere, battery, plant, thermal, vehicle
 from ..physics.params import PlantParams
 from . import clocks as C
 from . import sensors as S
-from .campaigns import FlightCampaign, SimConfig
+from .campaigns import DEFAULT_SITE_LAT_DEG, DEFAULT_SITE_LON_DEG, FlightCampaign, SimConfig
 from .pilot import AltitudeHold, plan_mission
 from .writers import Channel
 
@@ -185,8 +185,8 @@ def sense(sig: dict, spec: FlightCampaign, cfg: SimConfig, specs: dict, t0_ns: i
 
     st, tq = stamps("gps")
     m = S.measure_gps(tq, _interp(tq, t_s, sig["alt_m"]), _interp(tq, t_s, sig["north_m"]),
-                      _interp(tq, t_s, sig["east_m"]), float(site.get("lat_deg", 33.9)),
-                      float(site.get("lon_deg", 107.8)), specs["gps"], rngs["gps"])
+                      _interp(tq, t_s, sig["east_m"]), float(site.get("lat_deg", DEFAULT_SITE_LAT_DEG)),
+                      float(site.get("lon_deg", DEFAULT_SITE_LON_DEG)), specs["gps"], rngs["gps"])
     keep = m.pop("keep")
     out.append(Channel("/sensors/gps", "haarn.GnssFix",
                        {"alt": (m["alt"][keep], "m MSL", 3), "lat": (m["lat"][keep], "deg", 7),

@@ -16,6 +16,7 @@ import pandas as pd
 
 from .. import procutil
 from .. import truth as truth_store
+from ..config import Paths
 from ..physics.params import PlantParams
 from . import chamber, flight, manifests, sensors, writers
 from .campaigns import ChamberCampaign, FlightCampaign, SimConfig, session_rng
@@ -30,7 +31,7 @@ CLOCK_MODEL_TEXT = ("publish_time - t_true = offset_ns + drift_ppm*1e-6*(t_true 
 
 
 def raw_dir(root: Path, cid: str) -> Path:
-    return Path(root) / "data" / "raw" / "sim" / cid
+    return Paths(root).sim_raw / cid
 
 
 def n_flights(spec: FlightCampaign, scale: float) -> int:
@@ -91,7 +92,7 @@ def simulate_all(cfg: SimConfig, root: Path, plant: PlantParams | None = None, w
     root = Path(root)
     plant = plant or PlantParams()
     if clean:
-        for folder in (root / "data" / "raw" / "sim", root / "data" / "truth"):
+        for folder in (Paths(root).sim_raw, Paths(root).truth_root):
             if folder.exists():
                 shutil.rmtree(folder)
     units: list[tuple[str, Any, tuple]] = []
@@ -161,10 +162,10 @@ def _finish_campaign(cid: str, spec, cfg: SimConfig, plant: PlantParams, root: P
             "plant": params.to_dict(), "clock_model": CLOCK_MODEL_TEXT,
             "truth_rate_hz": cfg.truth_rate_hz if spec.kind == "flight" else spec.rate_hz,
             "sessions": sessions}
-    truth_store.write_truth(root / "data" / "truth" / cid, meta, truth)
+    truth_store.write_truth(Paths(root).truth(cid), meta, truth)
     stamps = [r["stamps"] for r in results if r.get("stamps") is not None]
     if stamps:                  # clock faults: the true instant of each faulted message (issue 14)
-        truth_store.write_stamps(root / "data" / "truth" / cid, pd.concat(stamps, ignore_index=True))
+        truth_store.write_stamps(Paths(root).truth(cid), pd.concat(stamps, ignore_index=True))
     return {"kind": spec.kind, "files": len(files), "sessions": len(sessions),
             "mcap_messages": mcap_messages, "csv_rows": csv_rows, "messages": mcap_messages + csv_rows,
             "duration_s": round(float(sum(durations)), 3),

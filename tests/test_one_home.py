@@ -1,0 +1,116 @@
+"""Issue 16 "one home per fact": the nominal bus voltage, the data layout and the simulator's default site have
+one definition each in ``pipeline/``; the others read it. The checks scan the source (numeric literals with
+``tokenize``, path joins with a regular expression), so a new copy fails here.
+
+``REMAINING`` lists the copies that sit in files another piece of work owns (issue 16's report names them); a
+file may only lose entries, never gain them.
+"""
+from __future__ import annotations
+
+import io
+import re
+import tokenize
+from pathlib import Path
+
+import pytest
+
+from pipeline.config import Paths
+from pipeline.physics.params import NOMINAL_BUS_V
+from pipeline.sim.campaigns import DEFAULT_SITE_LAT_DEG, DEFAULT_SITE_LON_DEG
+
+ROOT = Path(__file__).resolve().parents[1]
+SOURCES = sorted((ROOT / "pipeline").rglob("*.py"))
+
+
+def _numbers(path: Path) -> list[tuple[float, int]]:
+    out = []
+    for tok in tokenize.generate_tokens(io.StringIO(path.read_text(encoding="utf-8")).readline):
+        if tok.type == tokenize.NUMBER:
+            try:
+                out.append((float(tok.string.replace("_", "")), tok.start[0]))
+            except ValueError:
+                pass
+    return out
+
+
+def _literal_counts(value: float) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for p in SOURCES:
+        n = sum(1 for v, _ in _numbers(p) if v == value)
+        if n:
+            counts[p.relative_to(ROOT).as_posix()] = n
+    return counts
+
+
+def _within(found: dict[str, int], home: dict[str, int], remaining: dict[str, int]) -> list[str]:
+    bad = []
+    for f, n in sorted(found.items()):
+        allowed = home.get(f, 0) + remaining.get(f, 0)
+        if n > allowed:
+            bad.append(f"{f}: {n} literal(s), {allowed} allowed")
+    return bad
+
+
+def test_bus_voltage_has_one_home():
+    assert NOMINAL_BUS_V == 44.4
+    remaining = {"pipeline/scenarios.py": 2, "pipeline/control/haarn.py": 1, "pipeline/evaluate.py": 4}
+    found = _literal_counts(44.4)
+    assert found.get("pipeline/physics/params.py") == 1
+    assert not _within(found, {"pipeline/physics/params.py": 1}, remaining), _within(
+        found, {"pipeline/physics/params.py": 1}, remaining)
+
+
+def test_default_site_has_one_home():
+    home = {"pipeline/sim/campaigns.py": 1}
+    for value in (DEFAULT_SITE_LAT_DEG, DEFAULT_SITE_LON_DEG):
+        found = _literal_counts(value)
+        assert found.get("pipeline/sim/campaigns.py", 0) >= 1
+        assert not _within(found, home, {}), (value, found)
+
+
+#: ``<something> / "data"`` (or reports, models) builds the layout by hand: ``Paths`` is its home.
+LAYOUT_JOIN = re.compile(r'/\s*"(data|reports|models)"(?=\s*(/|\)|$))', re.M)
+LAYOUT_REMAINING = {"pipeline/evaluate.py": 4, "pipeline/labels.py": 1,
+                    # builds a scratch repository (copies models/vehicles/ into it) and reads shared/data/real
+                    "pipeline/real_corpus.py": 6}
+
+
+def test_data_layout_is_built_by_paths_only():
+    found = {}
+    for p in SOURCES:
+        rel = p.relative_to(ROOT).as_posix()
+        n = len(LAYOUT_JOIN.findall(p.read_text(encoding="utf-8")))
+        if n and rel != "pipeline/config.py":
+            found[rel] = n
+    assert not _within(found, {}, LAYOUT_REMAINING), _within(found, {}, LAYOUT_REMAINING)
+
+
+def test_the_checker_catches_a_copy(tmp_path):
+    f = tmp_path / "x.py"
+    f.write_text('V = 44.4\nroot = base / "data" / "interim"\n')
+    assert [v for v, _ in _numbers(f)] == [44.4]
+    assert len(LAYOUT_JOIN.findall(f.read_text())) == 1
+    assert _within({"x.py": 1}, {}, {}) == ["x.py: 1 literal(s), 0 allowed"]
+
+
+@pytest.mark.parametrize("attr,rel", [("data", "data"), ("sim_raw", "data/raw/sim"), ("truth_root", "data/truth"),
+                                      ("dataset", "data/processed/dataset"), ("models", "models"),
+                                      ("figures", "reports/figures")])
+def test_paths_layout(tmp_path, attr, rel):
+    assert getattr(Paths(tmp_path), attr) == tmp_path / rel
+    assert Paths(tmp_path).labeled("c") == tmp_path / "data" / "labeled" / "c"
+    assert Paths(tmp_path).truth("c") == tmp_path / "data" / "truth" / "c"
+    assert Paths(tmp_path).metrics("mcu") == tmp_path / "reports" / "metrics" / "mcu.json"
+
+
+def test_rate_defaults_agree_with_params_yaml():
+    """Sample rates live in params.yaml (``simulation.rates_hz``, ``align.rate_hz``); the dataclass defaults that
+    stand in when a key is omitted must be the same figures (scenarios.RATES_HZ, which disagrees, is another
+    piece of work's file: issue 16's report)."""
+    from pipeline.config import load_params
+    from pipeline.resample import ResampleParams
+    from pipeline.sim.campaigns import DEFAULT_RATES_HZ
+
+    params = load_params(ROOT / "params.yaml")
+    assert {k: float(v) for k, v in params["simulation"]["rates_hz"].items()} == DEFAULT_RATES_HZ
+    assert float(params["align"]["rate_hz"]) == ResampleParams().rate_hz
