@@ -20,7 +20,8 @@ Gusts: a vertical Gauss–Markov air velocity (σ ``gust_sigma_mps``, τ ``gust_
 Modes: ``hover`` (altitude hold at the start altitude; T_req = m g), ``rig`` (the vehicle clamped to the
 load cell, paper Fig. 5d: v_z = 0 after every step; T_dem is the demand profile). The thermal scenarios
 use quasi-static *leaps*: after ``settle_s`` of full-rate loop, the command is held for ``leap_s`` while
-only the slow states advance exactly (``thermal.temperature_after`` with the losses of the last step),
+only the slow states advance exactly (``thermal.temperature_after`` with the steady hover's losses at the
+held collective, ``quasistatic.held_losses``; the burst's mean where that hover is infeasible),
 then ``burst_s`` of full-rate closed loop re-equilibrates — the fast loop is at equilibrium during a leap,
 so this costs little accuracy and ~30x less time (documented in the report).
 
@@ -458,7 +459,16 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
                 m = M[j]
                 st_r = _member_state(state, r)
                 out_r = plant.StepOutputs(*[np.asarray(v)[r] for v in last_out])
-                st_r, surf_r = _leap(st_r, out_r, m.env, P, span, surface[r].copy(), f_surf, tau_surf, sc.temp_c)
+                # the losses held: the steady hover's at the held collective (the burst's mean where that hover is
+                # infeasible), never the last step's transient (quasistatic.leap, issue 11)
+                burst = quasistatic.burst_mean({"motor_loss_w": acc["motor_loss_w"][j], "esc_loss_w":
+                                                acc["esc_loss_w"][j], "thrust_n": acc["thrust_n"][j],
+                                                "bus_current_a": acc["bus_current_a"][j]}, int(acc["steps"][j]))
+                climb = float(acc["climb_mps"][j] / max(acc["steps"][j], 1.0))
+                held = quasistatic.held_losses(st_r, out_r, m.env, P, span, float(m.act.current_limit_a), burst,
+                                               sc.temp_c, climb)
+                st_r, surf_r = _leap(st_r, out_r, m.env, P, span, surface[r].copy(), f_surf, tau_surf, sc.temp_c,
+                                     held)
                 new_mt[r], new_et[r], new_soc[r], new_surface[r] = st_r.motor_temp_c, st_r.esc_temp_c, st_r.soc_frac, surf_r
                 rows_state.append((st_r, out_r, surf_r))
             state = plant.PlantState(state.omega_rpm, state.pitch_deg, new_mt, new_et, new_soc, state.alt_m,
@@ -474,6 +484,9 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
                 # it (bias re-fit) kicks every altitude loop.
                 m.last_gps_t = state.time_s
         t = state.time_s
+        # per member: sums over this window's plant steps (the burst mean a following leap may hold)
+        acc = {"motor_loss_w": np.zeros((b, n)), "esc_loss_w": np.zeros((b, n)), "thrust_n": np.zeros((b, n)),
+               "bus_current_a": np.zeros(b), "climb_mps": np.zeros(b), "steps": np.zeros(b)}
         while t < w1 - 1e-9 and act_idx:
             k = int(round(t / sc.dt_ctrl_s))
             B = len(act_idx)
@@ -618,6 +631,13 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
                 tc["motor_phase_current_a"][rows_b, i] = out.motor_current_a.mean(axis=1)
                 tc["voltage_v"][rows_b, i] = out.bus_voltage_v
                 tc["surface_c"][rows_b, i] = surface.max(axis=1)
+                if sc.leap:
+                    acc["motor_loss_w"][rows_b] += out.motor_loss_w
+                    acc["esc_loss_w"][rows_b] += out.esc_loss_w
+                    acc["thrust_n"][rows_b] += out.thrust_n
+                    acc["bus_current_a"][rows_b] += out.bus_current_a
+                    acc["climb_mps"][rows_b] += state.vz_mps - env_b.gust_mps
+                    acc["steps"][rows_b] += 1.0
                 thrust_acc = thrust_acc + out.total_thrust_n
                 p_acc = p_acc + out.p_elec_w
                 climb_acc = climb_acc + (state.vz_mps - env_b.gust_mps)
