@@ -113,3 +113,27 @@ def test_harness_leap_matches_full_rate_winding_temperature():
     rise = ref - T_AIR
     err = float(lp.ticks.motor_temp_c.iloc[-1]) - ref
     assert abs(err) < 0.02 * rise, (err, rise)
+
+
+def test_the_housing_surface_follows_the_winding_exactly_through_a_leap():
+    """The surface after a 60 s leap equals the harness's own 10 ms lag update driven by the winding's exact
+    one-node trajectory (to 0.005 °C); lagging toward the span's end target (the old rule) overstates it."""
+    P, env, state, cmd, op, t_hover = _hover_setup(motor_temp=60.0)
+    tp = P.thermal
+    h, _ = quasistatic.hover_losses(state, env, P, 44.4, 80.0)
+    r_m = thermal.thermal_resistance(env.density_kgm3, vehicle.downwash_mps(h.thrust_n, env.density_kgm3, P.rotor), tp)
+    f, tau, span, s0 = 0.92, 25.0, 60.0, np.full(6, 50.0)
+    got = quasistatic.housing_after(s0, state.motor_temp_c, h.motor_loss_w, T_AIR, r_m, tp.c_th_j_per_k, f, tau, span)
+    tm, s, dt = np.full(6, 60.0), s0.copy(), 0.01
+    for _ in range(int(round(span / dt))):
+        tm = thermal.temperature_after(tm, h.motor_loss_w, T_AIR, r_m, tp.c_th_j_per_k, dt)
+        target = T_AIR + f * (tm - T_AIR)
+        s = target - (target - s) * np.exp(-dt / tau)
+    assert got == pytest.approx(s, abs=0.005)
+    end_target = T_AIR + f * (tm - T_AIR)
+    old = end_target - (end_target - s0) * np.exp(-span / tau)
+    assert np.all(old - s > 0.2), old - s
+    # the equal-time-constant branch is the limit of the general one
+    e1 = quasistatic.housing_after(s0, 60.0, 100.0, T_AIR, 0.25, 100.0, f, 25.0, span)
+    e2 = quasistatic.housing_after(s0, 60.0, 100.0, T_AIR, 0.25, 100.0, f, 25.0 * (1 + 1e-4), span)
+    assert e1 == pytest.approx(e2, abs=1e-3)

@@ -98,6 +98,32 @@ def held_losses(state, out, env, P: PlantParams, span: float, current_limit_a: f
                       np.asarray(out.thrust_n, float), float(np.asarray(out.bus_current_a, float)), "last_step")
 
 
+def housing_after(surface, motor_temp_c, p_loss_w, t_env, r_th, c_th, f_surf: float, tau_surf: float, span: float):
+    """The housing surface after ``span`` s, exactly, while the winding follows its one-node solution at a constant
+    loss: T(t) = T_ss + (T0 − T_ss) e^(−t/τ_w), τ_w = R_th C_th, and the surface lags τ_s dS/dt = g(t) − S toward
+    g(t) = T_env + f (T(t) − T_env) = A + B e^(−t/τ_w), A = T_env + f (T_ss − T_env), B = f (T0 − T_ss):
+
+        S(t) = A + K e^(−t/τ_w) + (S0 − A − K) e^(−t/τ_s),   K = B τ_w / (τ_w − τ_s)
+        (τ_w = τ_s: S(t) = A + (S0 − A) e^(−t/τ) + B (t/τ) e^(−t/τ)).
+
+    Lagging toward the span's END target instead (S0 pulled toward g(Δ) for the whole span) ignores that the
+    target was lower during the span: it overstates the surface by about B'·[τ_s (1 − e^(−Δ/τ_s)) − Δ e^(−Δ/τ_s)]
+    for a target ramping at B' K/s — ~0.3 °C at 1 °C/min with a 25 s housing lag and 60 s leaps, the PT1000
+    margin that decides a Table 3 trip."""
+    t0 = np.asarray(motor_temp_c, float)
+    tw = np.asarray(r_th, float) * float(c_th)
+    t_ss = thermal.steady_temperature_c(p_loss_w, t_env, r_th)
+    a = t_env + f_surf * (t_ss - t_env)
+    b = f_surf * (t0 - t_ss)
+    s0 = np.asarray(surface, float)
+    ew, es = np.exp(-span / tw), np.exp(-span / tau_surf)
+    near = np.abs(tw - tau_surf) < 1e-6 * tau_surf
+    k = np.where(near, 0.0, b * tw / np.where(near, 1.0, tw - tau_surf))
+    general = a + k * ew + (s0 - a - k) * es
+    equal = a + (s0 - a) * es + b * (span / tau_surf) * es
+    return np.where(near, equal, general)
+
+
 def leap(state, out, env, P: PlantParams, span: float, surface, f_surf: float, tau_surf: float, t_env: float,
          held: HeldLosses | None = None):
     """(state after ``span`` s at the held command, housing surface temperature): only the slow states move.
@@ -131,7 +157,7 @@ def leap(state, out, env, P: PlantParams, span: float, surface, f_surf: float, t
 
     ``held`` given (from :func:`held_losses`): those losses; None: the last step's outputs (the old rule,
     kept for callers without a burst). ESC temperature likewise with its own R and C; the SOC with the held
-    bus current; the housing lag toward T_env + f (T_winding − T_env) with the span's end temperature."""
+    bus current; the housing surface exactly along the winding's exponential (:func:`housing_after`)."""
     tp, rp = P.thermal, P.rotor
     if held is None:
         held = HeldLosses(np.asarray(out.motor_loss_w, float), np.asarray(out.esc_loss_w, float),
@@ -141,8 +167,8 @@ def leap(state, out, env, P: PlantParams, span: float, surface, f_surf: float, t
     r_e = thermal.esc_thermal_resistance(env.density_kgm3, v_dw, tp)
     tm = thermal.temperature_after(state.motor_temp_c, held.motor_loss_w, env.temp_c, r_m, tp.c_th_j_per_k, span)
     te = thermal.temperature_after(state.esc_temp_c, held.esc_loss_w, env.temp_c, r_e, tp.esc_c_th_j_per_k, span)
-    target = t_env + f_surf * (tm - t_env)
-    surface = target - (target - surface) * np.exp(-span / tau_surf)
+    surface = housing_after(surface, state.motor_temp_c, held.motor_loss_w, t_env, r_m, tp.c_th_j_per_k, f_surf,
+                            tau_surf, span)
     soc = float(battery.soc_after(state.soc_frac, held.bus_current_a, span, P.battery))
     return plant.replace_state(state, motor_temp_c=np.asarray(tm, float), esc_temp_c=np.asarray(te, float),
                                soc_frac=soc, time_s=state.time_s + span), surface
