@@ -20,8 +20,9 @@ Gusts: a vertical Gauss–Markov air velocity (σ ``gust_sigma_mps``, τ ``gust_
 Modes: ``hover`` (altitude hold at the start altitude; T_req = m g), ``rig`` (the vehicle clamped to the
 load cell, paper Fig. 5d: v_z = 0 after every step; T_dem is the demand profile). The thermal scenarios
 use quasi-static *leaps*: after ``settle_s`` of full-rate loop, the command is held for ``leap_s`` while
-only the slow states advance exactly (``thermal.temperature_after`` with the steady hover's losses at the
-held collective, ``quasistatic.held_losses``; the burst's mean where that hover is infeasible),
+only the slow states advance exactly (``thermal.temperature_after`` with the losses of steady flight at the
+held collective and the burst's mean climb — thrust = weight + drag — ``quasistatic.held_losses``; the
+burst's mean losses where that point is infeasible; never the last 10 ms step's transient),
 then ``burst_s`` of full-rate closed loop re-equilibrates — the fast loop is at equilibrium during a leap,
 so this costs little accuracy and ~30x less time (documented in the report).
 
@@ -459,8 +460,8 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
                 m = M[j]
                 st_r = _member_state(state, r)
                 out_r = plant.StepOutputs(*[np.asarray(v)[r] for v in last_out])
-                # the losses held: the steady hover's at the held collective (the burst's mean where that hover is
-                # infeasible), never the last step's transient (quasistatic.leap, issue 11)
+                # the losses held: steady flight at the held collective and the burst's mean climb (the burst's
+                # mean losses where that point is infeasible), never the last step's transient (quasistatic.leap)
                 burst = quasistatic.burst_mean({"motor_loss_w": acc["motor_loss_w"][j], "esc_loss_w":
                                                 acc["esc_loss_w"][j], "thrust_n": acc["thrust_n"][j],
                                                 "bus_current_a": acc["bus_current_a"][j]}, int(acc["steps"][j]))
