@@ -31,7 +31,7 @@ from scipy import stats
 
 from . import procutil
 from .progress import progress as _progress
-from .physics.params import G0_MPS2, PlantParams
+from .physics.params import G0_MPS2, NOMINAL_BUS_V, PlantParams
 
 # haarn_fp32 / haarn_int8: the default learned controller `haarn` (direct set-point, non-looping inputs) in
 # FP32 and through the integer INT8 reference; haarn_paper: the paper's 7-input feed-forward (§3.5), measured.
@@ -168,7 +168,7 @@ class Table3Config:
     temp_c: float = 5.0
     duration_s: float = 1800.0
     threshold_c: float = 90.0
-    tether_voltage_v: float = 44.4
+    tether_voltage_v: float = NOMINAL_BUS_V
     leap: LeapConfig = field(default_factory=LeapConfig)
 
 
@@ -176,7 +176,7 @@ class Table3Config:
 class SweepConfig:
     altitudes_m: tuple = (0, 1000, 2000, 3000, 4000, 4500, 5000, 5500)
     duration_s: float = 600.0
-    tether_voltage_v: float = 44.4
+    tether_voltage_v: float = NOMINAL_BUS_V
     # settle_s > steady_from_s: the engagement transient from the neutral trim (up to ~4 s for the PID at
     # 4000 m, plus the altitude recovery) is outside the window over which ETE and thrust loss are averaged.
     leap: LeapConfig = field(default_factory=lambda: LeapConfig(20.0, 120.0, 1.0))
@@ -713,9 +713,9 @@ def loop_gain(model, controller, calibrated: PlantParams, cfg: dict, d_omega_rpm
     w0 = float(plant.solve_omega_for_thrust(t_rotor, pitch, env.density_kgm3, env.temp_c, calibrated.rotor))
 
     def obs_at(w):
-        op = plant.steady_state(w, pitch, env.density_kgm3, env.temp_c, t1["temp_c"], 44.4, calibrated)
+        op = plant.steady_state(w, pitch, env.density_kgm3, env.temp_c, t1["temp_c"], NOMINAL_BUS_V, calibrated)
         return Observation(1.0, t1["alt_m"], 0.0, env.pressure_pa, t1["temp_c"] + 6.0, t1["temp_c"], 40.0, w,
-                           float(op.bus_current_a), 44.4, t1["temp_c"], t_rotor,
+                           float(op.bus_current_a), NOMINAL_BUS_V, t1["temp_c"], t_rotor,
                            motor_phase_current_a=float(op.current_a))
 
     def y_of(o):

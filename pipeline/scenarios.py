@@ -52,7 +52,7 @@ from .control import Observation, SeaLevelThrustMap
 from .control.pid import AltitudeHold, SpeedLoop
 from .fusion import AltitudeEKFBatch, FusionParams
 from .physics import atmosphere, plant, quasistatic
-from .physics.params import G0_MPS2, PlantParams
+from .physics.params import G0_MPS2, NOMINAL_BUS_V, PlantParams
 from .sim import clocks, sensors
 
 RATES_HZ = {"baro": 50.0, "gps": 5.0, "esc": 50.0, "ambient": 10.0, "motor_temp": 10.0}
@@ -240,7 +240,7 @@ def _probe_actuation(controller, obs0):
 
 
 def max_thrust_per_rotor_n(alt_m: float, temp_c: float, rh_pct: float, true_params: PlantParams,
-                           current_limit_a: float, voltage_v: float = 44.4) -> float:
+                           current_limit_a: float, voltage_v: float = NOMINAL_BUS_V) -> float:
     """Largest feasible steady thrust of one rotor of the TRUE plant (grid over ω and δ; the motor at the air
     temperature): :func:`pipeline.physics.quasistatic.max_thrust_per_rotor_n` on its 25-rpm grid."""
     env = quasistatic.isa_environment(alt_m, temp_c, rh_pct)
@@ -363,7 +363,7 @@ def _scenario_setup(sc: Scenario, true_params: PlantParams, model_params: PlantP
     n = P.vehicle.n_rotors
     t_req_rotor = sc.mass_kg * G0_MPS2 / n
     env0 = _environment(sc.alt_m, sc, 0.0)
-    v_nom = sc.tether_voltage_v or 44.4
+    v_nom = sc.tether_voltage_v or NOMINAL_BUS_V
     trim_params = model_params if model_params is not None else P
     w_trim = float(SeaLevelThrustMap(trim_params).omega_rpm(t_req_rotor))
     pitch_trim = float(trim_params.vehicle.fixed_pitch_deg)

@@ -53,7 +53,7 @@ def _within(found: dict[str, int], home: dict[str, int], remaining: dict[str, in
 
 def test_bus_voltage_has_one_home():
     assert NOMINAL_BUS_V == 44.4
-    remaining = {"pipeline/scenarios.py": 2, "pipeline/control/haarn.py": 1, "pipeline/evaluate.py": 4}
+    remaining: dict[str, int] = {}
     found = _literal_counts(44.4)
     assert found.get("pipeline/physics/params.py") == 1
     assert not _within(found, {"pipeline/physics/params.py": 1}, remaining), _within(

@@ -64,7 +64,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..physics import atmosphere
-from ..physics.params import PlantParams
+from ..physics.params import NOMINAL_BUS_V, PlantParams
 from . import Actuation, Observation, SeaLevelThrustMap
 from ..config import reject_unknown_keys
 
@@ -414,7 +414,7 @@ class HaarnController:
         p, t, rh = obs.pressure_pa, obs.amb_temp_c if np.isfinite(obs.amb_temp_c) else obs.baro_temp_c, obs.rh_pct
         if not (np.isfinite(p) and p > 0 and np.isfinite(t)):
             return float("nan")
-        v = obs.voltage_v if np.isfinite(obs.voltage_v) and obs.voltage_v > 1.0 else 44.4
+        v = obs.voltage_v if np.isfinite(obs.voltage_v) and obs.voltage_v > 1.0 else NOMINAL_BUS_V
         tm = obs.motor_temp_c if np.isfinite(obs.motor_temp_c) else t
         key = (id(self.params), round(p / 200.0), round(t), round((rh if np.isfinite(rh) else 0.0) / 10.0),
                round(tm / 5.0), round(v), self.current_limit_a)
@@ -437,7 +437,7 @@ class HaarnController:
         if hit is None:
             rho = np.linspace(0.3, 1.5, 13)
             t = [quasistatic.max_thrust_per_rotor_n(_pl.Environment(float(r), 15.0, 101325.0 * r / 1.225, 0.0, 0.0),
-                                                    self.params, self.current_limit_a, 44.4, motor_temp_c=15.0,
+                                                    self.params, self.current_limit_a, NOMINAL_BUS_V, motor_temp_c=15.0,
                                                     refine=False) for r in rho]
             hit = _ROUGH_CAPACITY[key] = (rho, np.asarray(t, float), self.params)
         return float(np.interp(density_kgm3, hit[0], hit[1]))
@@ -491,7 +491,7 @@ class HaarnController:
         """Motor current the steady operating point (ω, δ) needs at the sensed air, on the calibrated plant."""
         from ..physics import plant as _pl
         rho, t_air = self.sensed_air(obs)
-        v = obs.voltage_v if np.isfinite(obs.voltage_v) and obs.voltage_v > 1.0 else 44.4
+        v = obs.voltage_v if np.isfinite(obs.voltage_v) and obs.voltage_v > 1.0 else NOMINAL_BUS_V
         key = (round(omega_rpm), round(pitch_deg, 2), round(rho, 4), round(t_air), round(obs.motor_temp_c), round(v))
         hit = self._need_memo.get(key)
         if hit is None:
