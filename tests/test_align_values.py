@@ -474,3 +474,583 @@ def test_cross_check_keeps_the_larger_disagreement_and_skips_what_it_cannot_pair
     res = align.cross_check(far, rep, p)["esc~battery"]
     assert res["peak_at_search_edge"] is True and "floor_checked_to_ms" not in rep["esc"]
     assert rep["battery"]["floor_checked_to_ms"] == 5.0 and rep["esc"]["verdict"] == "ok"
+
+
+# ------------------------------------------------------------------------------------------- exact fits
+# A stream built so that the right answer is known exactly: stamps on a 20 ms grid, a drift of -10 ppm with
+# βx an integer number of ns, a floor of 3 ms and exponential jitter that is exactly 0 on every 5th message.
+# The lower envelope then passes through those messages, so every aligned time is the true instant to the ns
+# and every residual is the jitter.
+BETA = -1e-5
+T_GRID = 20 * MS
+OFF = 5 * MS
+LAT0 = 3 * MS
+
+
+def grid_stream(n=3000, step_at=None, step_ns=0, seed=1):
+    rng = np.random.default_rng(seed)
+    ts = 10**12 + np.arange(n, dtype=np.int64) * T_GRID
+    x = ts - ts[0]
+    jit = (rng.exponential(1.0, n) * MS).astype(np.int64)
+    jit[::5] = 0
+    clock = OFF + (BETA * x).astype(np.int64)              # t_true - t_sensor
+    if step_at is not None:
+        clock[step_at:] += step_ns                          # the sender clock steps by -step_ns
+    truth = ts + clock
+    return ts, truth + LAT0 + jit, truth, jit
+
+
+DRIFT_PPM = -BETA / (1.0 + BETA) * 1e6
+
+
+def test_fit_clock_of_an_exact_stream_recovers_every_instant_and_reports_it():
+    ts, tl, truth, jit = grid_stream()
+    p = AlignParams(jump_min_ms=0.7)
+    f = align.fit_clock(ts, tl, p, floor_ns=LAT0)
+    assert f.method == "envelope" and f.n_jumps == 0 and not f.outlier.any()
+    assert np.array_equal(f.t_hat_ns, truth) and f.t_hat_ns.dtype == np.int64
+    assert np.max(np.abs(f.latency_ns - jit)) < 1e-6
+    assert f.segments == [{"start": 0, "stop": 3000, "n": 3000, "method": "envelope", "offset_ns": -OFF,
+                           "drift_ppm": pytest.approx(DRIFT_PPM, rel=1e-9), "t_sensor0_ns": int(ts[0]),
+                           "pieces": 1, "piece_drift_ppm": [10.0], "outliers": 0, "mu_ns": 0.0}]
+    q = f.quality
+    noise = align.stamp_noise(f.latency_ns)            # the report is the noise fit of these residuals
+    assert q["stamp_noise_ms"] == 0.0 and q["stamp_grid_sigma_ms"] == 0.0 and q["step_threshold_ms"] == 0.7
+    assert q["latency_jitter_ms"] == pytest.approx(noise["lambda_ns"] / MS, rel=1e-9)
+    assert abs(q["bound_p99_ms"]) < 1e-9 and abs(q["misfit_p99_ms"]) < 1e-9
+    assert q["steps"] == [] and q["congestion"] == [] and q["ambiguous"] == []
+    assert q["outliers_early"] == 0 and q["outliers_late"] == 0
+
+
+@pytest.mark.parametrize("step_ms", [-4.0, 3.0])
+def test_fit_clock_splits_at_an_exact_clock_step(step_ms):
+    k = 1700
+    ts, tl, truth, jit = grid_stream(step_at=k, step_ns=int(step_ms * MS))
+    f = align.fit_clock(ts, tl, AlignParams(), floor_ns=LAT0)
+    assert np.array_equal(f.t_hat_ns, truth) and not f.outlier.any()
+    assert [(s["start"], s["stop"], s["n"]) for s in f.segments] == [(0, k, k), (k, 3000, 3000 - k)]
+    s1 = f.segments[1]
+    # the second segment's offset is the clock at its first stamp: OFF + β·x_k + step
+    assert s1["offset_ns"] == -(OFF + int(BETA * (ts[k] - ts[0])) + int(step_ms * MS))
+    assert s1["t_sensor0_ns"] == int(ts[k]) and s1["step_ms"] == -step_ms and "step_ms" not in f.segments[0]
+    assert s1["drift_ppm"] == pytest.approx(DRIFT_PPM, rel=1e-6)
+    assert f.quality["steps"] == [{"at_ns": int(tl[k]), "size_ms": -step_ms}]
+    assert f.quality["step_threshold_ms"] == 0.5 and f.n_jumps == 1
+
+
+def test_fit_clock_salvages_early_late_and_stale_outliers_exactly():
+    ts, tl, truth, jit = grid_stream()
+    tl = tl.copy()
+    ts = ts.copy()
+    early, late, stale = 1001, 2002, 1503
+    ts[early] -= 6 * MS                      # stamp 6 ms early: off the sender's grid
+    tl[late] = ts[late] + OFF - 8 * MS       # logged 8 ms before its true instant plus floor: a late stamp
+    tl[stale] += 700 * MS                    # a latency above max_latency_ms (500 ms)
+    p = AlignParams()
+    f = align.fit_clock(ts, tl, p, floor_ns=LAT0)
+    assert np.flatnonzero(f.outlier).tolist() == [early, stale, late]
+    assert np.isnan(f.latency_ns[[early, late, stale]]).all()
+    good = ~f.outlier
+    assert np.array_equal(f.t_hat_ns[good], truth[good])
+    typical = int(round(np.median(jit[good])))
+    assert np.array_equal(f.t_hat_ns[f.outlier], tl[f.outlier] - LAT0 - typical)
+    # early: the stamp is early, so y = t_log - t_sensor is high (r > 0); late and stale differ in sign
+    assert f.quality["outliers_early"] == 2 and f.quality["outliers_late"] == 1
+    assert f.segments[0]["outliers"] == 3
+    assert f.quality["stamp_grid_sigma_ms"] == 0.0
+
+
+def test_fit_clock_short_segment_is_a_constant_and_too_short_a_stream_too():
+    ts, tl, truth, jit = grid_stream(n=15)
+    f = align.fit_clock(ts, tl, AlignParams(), floor_ns=LAT0)
+    y = (tl - ts).astype(float)
+    c = float(np.median(np.sort(y - y[0])[:3]))           # the lowest quarter's median (15 // 4 = 3)
+    assert f.method == "constant" and f.segments[0]["method"] == "constant"
+    assert f.segments[0]["offset_ns"] == -(int(y[0]) + round(c) - LAT0) and f.segments[0]["drift_ppm"] == 0.0
+    assert np.array_equal(f.t_hat_ns, ts + int(y[0]) + int(round(c)) - LAT0)
+    assert f.segments[0]["pieces"] == 1 and f.segments[0]["n"] == 15
+    r = y - y[0] - c
+    const_b = float(np.percentile(np.abs(r - np.median(r)), 99))
+    assert f.quality["bound_p99_ms"] == pytest.approx(const_b / MS, rel=1e-9)
+
+
+# ------------------------------------------------------------------------------------------- streams
+def _bus_frame():
+    """Session a: two motors on one bus (shared stamps) with an early, a stale and a late outlier; session b:
+    a stand without sender stamps (NaN ``t_sensor_ns``)."""
+    ts, tl, truth, jit = grid_stream(n=1000)
+    ts, tl = ts.copy(), tl.copy()
+    ts[301] -= 6 * MS
+    tl[503] += 700 * MS
+    tl[702] = ts[702] + OFF - 8 * MS
+    rows = []
+    for i in range(len(ts)):
+        for m in (0, 1):
+            rows.append({"t_ns": tl[i], "t_sensor_ns": float(ts[i]), "session": "a", "motor": m, "v": 10.0 * i + m})
+    tb = np.arange(50, dtype=np.int64) * 10 * MS + 7
+    rows += [{"t_ns": t, "t_sensor_ns": np.nan, "session": "b", "motor": 0, "v": -1.0} for t in tb]
+    return pd.DataFrame(rows), ts, tl, truth, tb
+
+
+def test_align_stream_report_and_frame_exactly():
+    df, ts, tl, truth, tb = _bus_frame()
+    p = AlignParams(latency_floor_ms={"default": 3.0, "esc": 3.0}, jump_min_ms=0.7)
+    out, rep = align.align_stream(df, "esc", p)
+    fit = align.fit_clock(ts, tl, p, floor_ns=LAT0)
+    assert fit.outlier.sum() == 3 and fit.quality["step_threshold_ms"] == 0.7
+    lat_a = fit.latency_ns[np.isfinite(fit.latency_ns)] / MS
+    assert list(out.columns) == ["t_ns", "t_sensor_ns", "session", "motor", "v", "t_log_ns", "clock_outlier"]
+    assert out["t_ns"].dtype == np.int64 and out["t_log_ns"].dtype == np.int64
+    assert out["t_sensor_ns"].dtype == np.int64 and out["clock_outlier"].dtype == bool
+    a0 = out[(out["session"] == "a") & (out["motor"] == 0)]
+    order = np.argsort(fit.t_hat_ns, kind="stable")
+    assert np.array_equal(a0["t_ns"].to_numpy(), fit.t_hat_ns[order])
+    assert np.array_equal(a0["t_log_ns"].to_numpy(), tl[order])
+    assert np.array_equal(a0["clock_outlier"].to_numpy(), fit.outlier[order])
+    assert np.array_equal(a0["v"].to_numpy(), 10.0 * order)                    # rows travel with their stamps
+    assert out["session"].tolist() == ["a"] * 2000 + ["b"] * 50
+    assert out["motor"].tolist()[:2000] == [0] * 1000 + [1] * 1000
+    b = out[out["session"] == "b"]
+    assert np.array_equal(b["t_ns"].to_numpy(), tb) and np.array_equal(b["t_sensor_ns"].to_numpy(), tb)
+    ch = rep["channels"]
+    assert list(ch) == ["a/0", "a/1", "b/0"]
+    assert ch["a/0"] == {"method": "envelope", "n": 1000, "jumps": 0, "outliers": 3, "segments": fit.segments,
+                         **align._percentiles(lat_a), **fit.quality}
+    assert ch["a/1"] == ch["a/0"]
+    assert ch["b/0"]["method"] == "none" and ch["b/0"]["n"] == 50 and ch["b/0"]["bound_p99_ms"] == 0.0
+    lat = np.concatenate([lat_a, np.zeros(50)])              # each distinct fit once
+    p50, p99 = np.percentile(lat, [50, 99])
+    expect = {"stream": "esc", "latency_floor_ms": 3.0, "channels": ch, "n": 2050, "jumps": 0, "outliers": 6,
+              "outliers_early": 4, "outliers_late": 2, "congestion_bursts": 0, "ambiguous": 0,
+              "stamp_noise_ms": 0.0, "step_threshold_ms": 0.7, "pieces_max": 1, "method": ["envelope", "none"],
+              "residual_p50_ms": float(p50), "residual_p99_ms": float(p99), "residual_max_ms": float(lat.max()),
+              "bound_p99_ms": fit.quality["bound_p99_ms"]}
+    expect.update(align.stream_verdict(expect, p))
+    assert rep == expect
+
+
+def test_align_stream_of_nothing_and_of_rows_without_a_session():
+    empty = pd.DataFrame({"t_ns": np.zeros(0, np.int64), "session": np.zeros(0, object)})
+    out, rep = align.align_stream(empty, "x", AlignParams())
+    assert len(out) == 0 and list(out.columns) == ["t_ns", "session", "t_log_ns", "t_sensor_ns", "clock_outlier"]
+    assert rep == {"stream": "x", "latency_floor_ms": 0.0, "channels": {}, "n": 0, "jumps": 0, "outliers": 0,
+                   "outliers_early": 0, "outliers_late": 0, "congestion_bursts": 0, "ambiguous": 0,
+                   "stamp_noise_ms": None, "step_threshold_ms": None, "pieces_max": 0, "method": [],
+                   "residual_p50_ms": None, "residual_p99_ms": None, "residual_max_ms": None, "bound_p99_ms": None,
+                   "alignment_bound_p99_ms": None, "verdict": "ok", "verdict_reasons": []}
+    # a row whose session is NaN has no channel: it keeps its stamp and pandas places it (last)
+    df = pd.DataFrame({"t_ns": [5, 1, 3, 2, 4], "session": ["s", "s", None, "s", "s"], "motor": [0, 1, 0, 1, 0]})
+    out, rep = align.align_stream(df, "stand", AlignParams())
+    assert list(out.columns) == ["t_ns", "session", "motor", "t_log_ns", "t_sensor_ns", "clock_outlier"]
+    assert out["t_ns"].tolist() == [4, 5, 1, 2, 3] and out["motor"].tolist() == [0, 0, 1, 1, 0]
+    assert out["session"].tolist()[:4] == ["s"] * 4 and pd.isna(out["session"].iloc[4])
+    assert rep["n"] == 5 and list(rep["channels"]) == ["s/0", "s/1"]
+
+
+def test_campaign_verdict_is_the_worst_stream_with_bounds_checks_and_reasons():
+    reports = {"gps": {"verdict": "degraded", "alignment_bound_p99_ms": 1.5, "n": 10, "floor_checked_to_ms": 4.0,
+                       "verdict_reasons": ["p99 error bound 1.50 ms > 1 ms"]},
+               "baro": {"verdict": "ok", "alignment_bound_p99_ms": 0.2, "n": 5},
+               "stand": {"alignment_bound_p99_ms": 0.0, "n": 7},                  # bound 0: no sender clock
+               "empty": {"verdict": "ok", "alignment_bound_p99_ms": 0.5, "n": 0, "verdict_reasons": []}}
+    v = align.campaign_verdict(reports)
+    assert v == {"verdict": "degraded", "streams": {"baro": "ok", "empty": "ok", "gps": "degraded", "stand": "ok"},
+                 "bound_p99_ms": {"baro": 0.2, "empty": 0.5, "gps": 1.5, "stand": 0.0},
+                 "floor_checked_to_ms": {"baro": None, "gps": 4.0},
+                 "reasons": {"gps": ["p99 error bound 1.50 ms > 1 ms"]}}
+    reports["baro"]["verdict"] = "failed"
+    assert align.campaign_verdict(reports)["verdict"] == "failed"
+    assert align.campaign_verdict({}) == {"verdict": "ok", "streams": {}, "bound_p99_ms": {},
+                                          "floor_checked_to_ms": {}, "reasons": {}}
+
+
+# ------------------------------------------------------------------------------------------- change points
+def _found(blocks_levels_ms, nb=40):
+    """``found`` records as ``change_points`` makes them, for block levels given as [(first block, ms), ...]."""
+    e = np.zeros(nb)
+    for b0, lvl in blocks_levels_ms:
+        e[b0:] = lvl * MS
+    return e
+
+
+def _cp(block, index, spread, e):
+    return {"block": block, "index": index, "step_ns": 0.0, "block_spread": spread, "levels": e}
+
+
+def test_classify_changes_steps_bursts_and_plateaus():
+    p, thr, n = AlignParams(), 0.5 * MS, 1000
+    k = p.jump_window_blocks
+    ones = np.ones(40)
+    # a step of exactly the threshold is a step; two steps are two splits
+    e = _found([(20, -0.5)])
+    assert align.classify_changes([_cp(19, 500, ones, e)], thr, p, n, e) == ([500], [], [])
+    e = _found([(15, -2.0), (30, -4.0)])
+    assert align.classify_changes([_cp(14, 375, ones, e), _cp(29, 750, ones, e)], thr, p, n, e) == ([375, 750], [], [])
+    # without levels every stretch lies at 0: no step
+    assert align.classify_changes([_cp(19, 500, ones, e)], thr, p, n, None) == ([], [], [])
+    assert align.classify_changes([], thr, p, n, e) == ([], [], [])
+    # a short stretch (2k blocks) below its equal neighbours: late stamps, no clock change
+    e = _found([(20, -3.0), (20 + 2 * k, 0.0)])
+    f = [_cp(19, 500, ones, e), _cp(19 + 2 * k, 750, ones, e)]
+    assert align.classify_changes(f, thr, p, n, e) == ([], [], [])
+    # ... above them: two steps or a constant extra latency, reported ambiguous
+    e = _found([(20, 3.0), (20 + 2 * k, 0.0)])
+    f = [_cp(19, 500, ones, e), _cp(19 + 2 * k, 750, ones, e)]
+    assert align.classify_changes(f, thr, p, n, e) == ([500, 750], [], [{"start": 500, "stop": 750, "level_ms": 3.0,
+                                                                         "spread_ratio": 1.0}])
+    # a longer plateau is two plain steps
+    e = _found([(20, 3.0), (21 + 2 * k, 0.0)])
+    f = [_cp(19, 500, ones, e), _cp(20 + 2 * k, 775, ones, e)]
+    assert align.classify_changes(f, thr, p, n, e) == ([500, 775], [], [])
+    # splits at the ends of the stream are no splits
+    e = _found([(20, -2.0)])
+    assert align.classify_changes([_cp(19, 0, ones, e)], thr, p, n, e) == ([], [], [])
+    assert align.classify_changes([_cp(19, n, ones, e)], thr, p, n, e) == ([], [], [])
+
+
+def test_classify_changes_congestion_level_is_relative_to_the_clean_stretch_before():
+    p, thr, n = AlignParams(), 0.5 * MS, 1000
+    spread = np.ones(40)                 # typical spread 1 ns (above 0: ratios count)
+    spread[20:30] = 3.0
+    e = _found([(0, 1.0), (20, 3.0), (30, 1.0)])
+    f = [_cp(19, 500, spread, e), _cp(29, 750, spread, e)]
+    assert align.classify_changes(f, thr, p, n, e) == ([], [(500, 750, 2.0 * MS)], [])
+    # at the start: nothing before it; its level is the median of its blocks
+    spread = np.ones(40)
+    spread[:10] = 3.0
+    e = np.zeros(40)
+    e[:10] = np.array([3, 3, 3, 3, 3, 5, 5, 5, 5, 5]) * MS
+    assert align.classify_changes([_cp(9, 250, spread, e)], thr, p, n, e) == ([], [(0, 250, 4.0 * MS)], [])
+    # a spread of exactly the ratio is not congestion; a zero typical spread gives no ratios
+    spread = np.ones(40)
+    spread[20:30] = 1.5
+    e = _found([(0, 1.0), (20, 3.0), (30, 1.0)])
+    f = [_cp(19, 500, spread, e), _cp(29, 750, spread, e)]
+    assert align.classify_changes(f, thr, p, n, e)[1] == []
+    spread = np.zeros(40)
+    spread[20:25] = 1.0
+    assert align.classify_changes(f[:1], thr, p, n, e)[1] == []
+
+
+def _floor_blocks(n=3000, steps=(), seed=1):
+    """y at the floor on every 5th message plus exponential jitter, with level steps [(index, ns)]."""
+    rng = np.random.default_rng(seed)
+    x = np.arange(n, dtype=float) * T_GRID
+    jit = np.floor(rng.exponential(1.0, n) * MS)
+    jit[::5] = 0.0
+    y = jit.copy()
+    for i, s in steps:
+        y[i:] += s
+    return x, y
+
+
+@pytest.mark.parametrize("step_ms", [-2.0, 2.0])
+def test_change_points_finds_a_step_at_its_message(step_ms):
+    p = AlignParams()
+    x, y = _floor_blocks(steps=[(1000, step_ms * MS)])
+    found, thr = align.change_points(x, y, p)
+    assert thr == 0.5 * MS and len(found) == 1
+    f = found[0]
+    assert f["step_ns"] == pytest.approx(step_ms * MS, abs=1.0) and f["block"] in (37, 38, 39)
+    # down: the first message below the old floor; up: after the last one below the new floor
+    up_last = int(np.flatnonzero(y[:1000] < y[1000:].min() - 0.15 * 2 * MS)[-1]) + 1 if step_ms > 0 else 1000
+    assert f["index"] == up_last
+    assert len(f["levels"]) == 120 and len(f["block_spread"]) == 120
+    assert np.allclose(f["levels"][:35], 0.0) and np.allclose(f["levels"][45:], step_ms * MS)
+
+
+def test_change_points_two_steps_and_the_minimum_block_count():
+    p = AlignParams()
+    x, y = _floor_blocks(steps=[(1000, -2.0 * MS), (2000, 3.0 * MS)])
+    found, thr = align.change_points(x, y, p)
+    assert [f["index"] for f in found][0] == 1000 and len(found) == 2
+    assert [round(f["step_ns"] / MS, 3) for f in found] == [-2.0, 3.0]
+    k = p.jump_window_blocks
+    x, y = _floor_blocks(n=(2 * k + 1) * p.block_size)
+    assert align.change_points(x, y, p) == ([], 0.5 * MS)
+    found, thr = align.change_points(x[:-p.block_size], y[:-p.block_size], p)
+    assert found == [] and np.isnan(thr)
+
+
+def test_split_index_margins_and_directions():
+    z = np.zeros(8)
+    y = np.array([0, 0, 0, -2, -2, -2, -2, -2]) * MS
+    assert align._split_index(z, y, 0, 8, 0.0, 0.0, -2.0 * MS) == 3
+    assert align._split_index(z, y, 2, 8, 0.0, 0.0, -2.0 * MS) == 3
+    y = np.array([0, 0, 0, 2, 2, 2, 2, 2]) * MS
+    assert align._split_index(z, y, 0, 8, 0.0, 0.0, 2.0 * MS) == 3
+    y = np.array([0, 1.7, 0, 2, 1.7, 2, 2, 2]) * MS           # exactly at level + step - margin: not below
+    assert align._split_index(z, y, 0, 8, 0.0, 0.0, 2.0 * MS) == 3
+    assert align._split_index(z, np.full(8, 2.0 * MS), 1, 8, 0.0, 0.0, 2.0 * MS) == 1      # none below: lo
+    assert align._split_index(z, np.zeros(8), 1, 8, 0.0, 0.0, -2.0 * MS) == 1
+    y = np.array([0, 0, -0.08, -0.3, -0.3, -0.3, -0.3, -0.3]) * MS   # margin 0.1 ms for small steps
+    assert align._split_index(z, y, 0, 8, 0.0, 0.0, -0.3 * MS) == 3
+    y = np.array([0, 0, -1, -1, 0, 0, 0, 0]) * MS              # a zero step goes the downward way
+    assert align._split_index(z, y, 0, 8, 0.0, 0.0, 0.0) == 2
+    x = np.arange(8, dtype=float) * MS                         # r = y - slope x
+    assert align._split_index(x, x * 0.5 + np.array([0, 0, 0, -2, -2, -2, -2, -2]) * MS, 0, 8, 0.5, 0.0, -2 * MS) == 3
+
+
+# ------------------------------------------------------------------------------------------- small helpers
+def test_block_stats_minima_spread_and_starts():
+    x = np.arange(10, dtype=float)
+    y = np.array([5, 1, 7, 3, 9, 2, 8, 4, 6, 0], dtype=float)
+    xb, yb, sp, st = align._block_stats(x, y, 4)
+    assert xb.tolist() == [1.0, 5.0] and yb.tolist() == [1.0, 2.0] and st.tolist() == [0, 4]
+    assert sp.tolist() == [0.0, 0.0] and st.dtype == np.int64
+    _, _, sp, _ = align._block_stats(x, y, 4, spread=True)
+    q = np.percentile(y[:8].reshape(2, 4), [25, 75], axis=1)
+    assert sp.tolist() == (q[1] - q[0]).tolist() and sp.tolist() == [3.0, 4.75]
+    xb, yb, sp, st = align._block_stats(x[:4], y[:4], 4)                       # one block exactly
+    assert xb.tolist() == [1.0] and st.tolist() == [0]
+    xb, yb, sp, st = align._block_stats(x[:3], y[:3], 4, spread=True)          # none
+    assert (len(xb), len(yb), len(sp), len(st)) == (0, 0, 0, 0) and st.dtype == np.int64
+    y = np.array([0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20], dtype=float)
+    _, _, sp, _ = align._block_stats(y, y, 21, spread=True)
+    assert sp.tolist() == [10.0]                                               # q75 - q25 of 0..20
+
+
+def test_percentiles_and_running_median():
+    assert align._percentiles(np.zeros(0)) == {"residual_p50_ms": None, "residual_p99_ms": None,
+                                               "residual_max_ms": None}
+    assert align._percentiles(np.array([2.5])) == {"residual_p50_ms": 2.5, "residual_p99_ms": 2.5,
+                                                   "residual_max_ms": 2.5}
+    assert align._percentiles(np.arange(101.0)) == {"residual_p50_ms": 50.0, "residual_p99_ms": 99.0,
+                                                    "residual_max_ms": 100.0}
+    v = np.array([0.0, 10.0, 0.0, 0.0, 7.0, 0.0])
+    assert align._running_median(v, 3).tolist() == [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    assert align._running_median(v, 1).tolist() == v.tolist()
+    assert align._running_median(np.array([1.0, 5.0]), 9).tolist() == [1.0, 5.0]   # size 2|1 = 3, edges nearest
+    assert align._running_median(np.array([3.0, 1.0, 2.0, 9.0]), 9).tolist() == [3.0, 3.0, 3.0, 9.0]   # size 5
+    assert len(align._running_median(np.zeros(0), 9)) == 0
+
+
+def test_constant_is_the_median_of_the_lowest_quarter():
+    assert align._constant(np.array([9.0, 1.0, 7.0, 3.0, 5.0, 2.0, 8.0, 4.0])) == 1.5
+    assert align._constant(np.array([4.0, 2.0, 3.0])) == 2.0
+    assert align._constant(np.arange(20.0)[::-1]) == 2.0
+
+
+def test_piecewise_model_picks_its_piece_at_and_beyond_the_edges():
+    m = align.Piecewise(np.array([0.0, 10.0, 20.0, 30.0]), np.array([0.0, 1.0, 2.0]), np.array([0.0, 0.5, 0.0]))
+    x = np.array([-1.0, 0.0, 5.0, 10.0, 15.0, 25.0, 30.0, 35.0])
+    assert m(x).tolist() == [0.0, 0.0, 0.0, 6.0, 8.5, 2.0, 2.0, 2.0]
+
+
+def test_local_outliers_small_and_noisy_segments():
+    p = AlignParams()
+    x = np.arange(5, dtype=float)
+    y = np.array([0.0, 1.0, 500.0, 2.0, 600.0]) * MS                  # two blocks: only the latency cap
+    assert align._local_outliers(x, y, p).tolist() == [False, False, False, False, True]
+    x = np.arange(6, dtype=float)
+    y = np.array([0.0, 0.0, 0.0, -5.0, 0.0, 0.0]) * MS                # three blocks: the running median
+    assert align._local_outliers(x, y, p).tolist() == [False, False, False, True, False, False]
+    rng = np.random.default_rng(5)
+    lv = rng.normal(0.0, 0.5, 60) * MS                                # block minima scatter of 0.5 ms
+    y = np.repeat(lv, 25)
+    y[1010] = lv[40] - 7.1 * MS                                       # ~6 ms below: beyond 8σ ≈ 4.4 ms, not 1.67·8σ
+    y[510] = lv[20] - 2.5 * MS                                        # inside 8σ
+    x = np.arange(len(y), dtype=float) * T_GRID
+    out = align._local_outliers(x, y, p)
+    assert np.flatnonzero(out).tolist() == [1010]
+
+
+# ------------------------------------------------------------------------------------------- piecewise drift
+def _curved(n, dt_s, lo_ns=10**12, curv=0.0, seed=2):
+    """Floors on every 5th message of a latency that curves as ``curv``·(x/1 s)² ns, plus 1 ms jitter."""
+    rng = np.random.default_rng(seed)
+    x = lo_ns + np.arange(n, dtype=float) * dt_s * 1e9
+    jit = np.floor(rng.exponential(1.0, n) * MS)
+    jit[::5] = 0.0
+    return x, curv * ((x - lo_ns) / 1e9) ** 2 + jit
+
+
+def _pieces_are_envelopes(model, x, y, k):
+    lo, hi = x.min(), x.max()
+    edges = np.linspace(lo, hi, k + 1)
+    edges[-1] = np.nextafter(hi, np.inf)
+    assert len(model.a) == k and np.array_equal(model.edges, edges)
+    which = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, k - 1)
+    for i in range(k):
+        assert (model.a[i], model.b[i]) == align.envelope_line(x[which == i], y[which == i])
+
+
+def test_fit_piecewise_a_straight_floor_is_one_piece():
+    x, y = _curved(3000, 0.1)                          # 300 s: up to 8 pieces allowed, none needed
+    model, info = align.fit_piecewise(x, y, AlignParams())
+    assert info == {"pieces": 1, "criterion": "BIC on block minima"}
+    _pieces_are_envelopes(model, x, y, 1)
+
+
+@pytest.mark.parametrize("dur_s, k", [(600.0, 8), (100.0, 2), (50.0, 1)])
+def test_fit_piecewise_curvature_takes_as_many_pieces_as_the_span_allows(dur_s, k):
+    # 50 ms of curvature over the span: far above the noise of the block minima (0)
+    x, y = _curved(3000, dur_s / 3000, curv=50.0 * MS / dur_s ** 2)
+    model, info = align.fit_piecewise(x, y, AlignParams())
+    assert info["pieces"] == k
+    _pieces_are_envelopes(model, x, y, k)
+
+
+def test_fit_piecewise_needs_min_samples_per_piece():
+    p = AlignParams()
+    x, y = _curved(40, 2.0, curv=50.0 * MS / 78.0 ** 2)   # 78 s: two pieces of exactly 20 messages
+    model, info = align.fit_piecewise(x, y, p)
+    assert info["pieces"] == 2
+    _pieces_are_envelopes(model, x, y, 2)
+    model, info = align.fit_piecewise(x[:39], y[:39], p)    # 19 in the second piece: one piece
+    assert info["pieces"] == 1
+    _pieces_are_envelopes(model, x[:39], y[:39], 1)
+    model, info = align.fit_piecewise(x[:10], y[:10], p)    # fewer than min_samples at all: one envelope
+    assert info["pieces"] == 1
+    _pieces_are_envelopes(model, x[:10], y[:10], 1)
+
+
+# ------------------------------------------------------------------------------------------- stamp grid
+def test_stamp_outliers_on_an_exact_grid():
+    p = AlignParams()
+    n = 4 * p.stamp_window
+    ts = np.arange(n, dtype=np.int64) * T_GRID + 10**12
+    ts = np.delete(ts, [40, 41, 90])                          # dropped packets skip grid points
+    ts = np.concatenate([ts, ts[-1] + T_GRID * np.arange(1, 4)])
+    assert len(ts) == n
+    ts[60] -= 3 * MS                                          # early
+    ts[70] += int(2.5 * MS)                                   # late
+    ts[80] += 2 * MS                                          # exactly the threshold: kept
+    bad, sigma = align.stamp_outliers(ts, p)
+    assert bad.dtype == bool and np.flatnonzero(bad).tolist() == [60, 70] and sigma == 0.0
+    short, s = align.stamp_outliers(ts[:-1], p)             # fewer than 4 windows: not checked
+    assert s is None and short.dtype == bool and not short.any() and len(short) == n - 1
+
+
+def test_stamp_outliers_needs_positive_spacings_and_a_grid():
+    p = AlignParams()
+    base = np.arange(63, dtype=np.int64) * T_GRID
+    pairs = np.repeat(base, 2)[:125]                          # half the spacings are 0: still a grid
+    bad, sigma = align.stamp_outliers(pairs, p)
+    assert sigma == 0.0 and not bad.any()
+    triples = np.repeat(base, 3)[:126]                        # a third positive: not checked
+    bad, sigma = align.stamp_outliers(triples, p)
+    assert sigma is None and not bad.any() and bad.dtype == bool
+    rng = np.random.default_rng(4)
+    irregular = np.cumsum(rng.uniform(10, 30, 400) * MS).astype(np.int64)
+    bad, sigma = align.stamp_outliers(irregular, p)
+    assert sigma is None and not bad.any()
+
+
+def test_stamp_outliers_sigma_is_the_stamp_jitter():
+    p = AlignParams()
+    rng = np.random.default_rng(6)
+    ts = (np.arange(2000) * T_GRID + rng.normal(0, 0.1 * MS, 2000)).astype(np.int64) + 10**12
+    ts[500] -= int(2.5 * MS)
+    ts[900] += int(1.5 * MS)                                  # inside max(2 ms, 8σ)
+    bad, sigma = align.stamp_outliers(ts, p)
+    assert sigma == pytest.approx(0.1 * MS, rel=0.1)
+    assert np.flatnonzero(bad).tolist() == [500]
+
+
+# ------------------------------------------------------------------------------------------- noise and bound
+def _with_quantiles(q, n=51):
+    """n sorted values whose 2 %, 10 %, 40 % quantiles (linear, n = 51: ranks 1, 5, 20) are exactly ``q``."""
+    r = np.empty(n)
+    r[:2] = [q[0] - 1.0, q[0]]
+    r[2:6] = np.linspace(q[0], q[1], 5)[1:]
+    r[6:21] = np.linspace(q[1], q[2], 16)[1:]
+    r[21:] = q[2] + np.arange(1, n - 20)
+    assert np.allclose(np.quantile(r, align._EMG_Q), q, rtol=0, atol=1e-6)
+    return r
+
+
+@pytest.mark.parametrize("w", [1.0, 0.5, 0.25])
+def test_stamp_noise_inverts_the_table_exactly(w):
+    s_grid, q_unit, ratio = align._emg_table()
+    i = 80                                                    # mid-grid: the ratio falls strictly there
+    assert ratio[i - 1] > ratio[i]
+    s = s_grid[i - 1] + w * (s_grid[i] - s_grid[i - 1])
+    qu = q_unit[i - 1] + w * (q_unit[i] - q_unit[i - 1])
+    rho = ratio[i - 1] + w * (ratio[i] - ratio[i - 1])
+    lam, mu = 1.3 * MS, -0.2 * MS
+    q = mu + lam * qu
+    q[2] = q[1] + rho * (q[1] - q[0])                         # the table is interpolated in rho, not q
+    r = _with_quantiles(q)
+    out = align.stamp_noise(r)
+    lam_x = (q[2] - q[0]) / (qu[2] - qu[0])
+    assert out["sigma_ns"] == pytest.approx(s * lam_x, rel=1e-6)
+    assert out["lambda_ns"] == pytest.approx(lam_x, rel=1e-6)
+    assert out["mu_ns"] == pytest.approx(q[1] - lam_x * qu[1], rel=1e-6, abs=1e-3)
+
+
+def test_stamp_noise_needs_50_residuals_and_a_spread_at_the_bottom():
+    r = np.random.default_rng(1).exponential(MS, 50)
+    assert np.isfinite(align.stamp_noise(r)["sigma_ns"])
+    nan = align.stamp_noise(r[:49])
+    assert np.isnan(nan["sigma_ns"]) and np.isnan(nan["lambda_ns"]) and nan["mu_ns"] == 0.0
+    flat = np.r_[np.zeros(20), np.arange(1.0, 81.0) * MS]    # 20 % at one value: q2 == q10
+    q = np.quantile(flat, align._EMG_Q)
+    assert align.stamp_noise(flat) == {"sigma_ns": 0.0, "lambda_ns": float(q[2] - q[0]), "mu_ns": 0.0}
+
+
+def test_quality_bound_of_each_kind_of_message():
+    p = AlignParams()
+    n = 400
+    rng = np.random.default_rng(8)
+    r = np.floor(rng.exponential(1.0, n) * MS)
+    r[::5] = 0.0
+    r[100:130] += 0.4 * MS                                    # one block 0.4 ms up: the misfit
+    fitted = np.ones(n, bool)
+    outlier = np.zeros(n, bool)
+    outlier[[7, 301]] = True
+    fitted[[7, 301]] = False
+    constant = np.zeros(n, bool)
+    constant[380:] = True
+    fitted[380:] = False
+    amb = np.zeros(n)
+    amb[200:210] = 2.0
+    y = r + 5.0
+    model = np.full(n, 5.0)
+    noise = {"sigma_ns": 0.1 * MS, "lambda_ns": 0.8 * MS, "mu_ns": 0.0}
+    q = align._quality(y, model, fitted, outlier, constant, amb, noise, 0.02 * MS, 0.6 * MS, p)
+    rf = r[fitted]
+    fi = np.flatnonzero(fitted)
+    block = max(2, min(p.block_size, len(rf) // 8))
+    _, bm, sp, _ = align._block_stats(fi.astype(float), rf, block, spread=True)
+    calm = sp <= p.congestion_spread_ratio * np.median(sp)
+    bm = bm[calm] if calm.sum() >= 5 else bm
+    misfit = np.percentile(np.abs(bm - np.median(bm)), 99)
+    assert misfit > 0.3 * MS
+    b = np.full(n, misfit + 2.576 * 0.1 * MS)
+    b[outlier] = np.percentile(rf, 99) + misfit
+    rc = r[constant]
+    b[constant] = np.maximum(b[constant], np.percentile(np.abs(rc - np.median(rc)), 99) + 2.576 * 0.1 * MS)
+    b += amb * MS
+    assert q == {"bound_p99_ms": pytest.approx(np.percentile(b, 99) / MS, rel=1e-12), "stamp_noise_ms": 0.1,
+                 "latency_jitter_ms": 0.8, "stamp_grid_sigma_ms": 0.02, "step_threshold_ms": 0.6,
+                 "misfit_p99_ms": pytest.approx(misfit / MS, rel=1e-12)}
+    # unresolved noise counts 0, unknown jitter, grid and threshold are None
+    nan = {"sigma_ns": float("nan"), "lambda_ns": float("nan"), "mu_ns": 0.0}
+    q2 = align._quality(y, model, fitted, outlier, constant, amb * 0, nan, None, float("nan"), p)
+    assert q2["stamp_noise_ms"] == 0.0 and q2["latency_jitter_ms"] is None
+    assert q2["stamp_grid_sigma_ms"] is None and q2["step_threshold_ms"] is None
+    # too few blocks: the misfit is the median residual
+    few = np.zeros(n, bool)
+    few[:8] = True                                            # 4 blocks of 2
+    q3 = align._quality(y, model, few, outlier, constant, amb * 0, noise, None, 0.6 * MS, p)
+    assert q3["misfit_p99_ms"] == pytest.approx(np.percentile(r[:8], 50) / MS, rel=1e-12)
+
+
+def test_envelope_line_edge_cases():
+    assert align.envelope_line(np.array([3.0]), np.array([7.0])) == (7.0, 0.0)
+    assert align.envelope_line(np.full(4, 2.0), np.array([5.0, 1.0, 3.0, 2.0])) == (1.0, 0.0)
+    assert align.envelope_line(np.array([2.0, 0.0]), np.array([5.0, 1.0])) == (1.0, 2.0)      # unsorted input
+    # the hull edge that spans the mean of x (here mean 2: the edge from x = 1 to x = 3)
+    x = np.array([0.0, 1.0, 3.0, 4.0])
+    y = np.array([4.0, 1.0, 2.0, 8.0])
+    assert align.envelope_line(x, y) == (0.5, 0.5)
+    # mean exactly at a hull vertex: the edge starting there
+    x = np.array([0.0, 2.0, 4.0])
+    y = np.array([1.0, 0.0, 3.0])
+    assert align.envelope_line(x, y) == (-3.0, 1.5)
+    # points to the right of the mean only on the last edge
+    x = np.array([0.0, 0.0, 1.0, 10.0])
+    y = np.array([2.0, 0.0, 0.0, 0.0])
+    a, b = align.envelope_line(x, y)
+    assert (a, b) == (0.0, 0.0)
