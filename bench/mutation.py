@@ -6,7 +6,8 @@ every mutant to the tests that call the mutated function).  The working tree is 
 
 Counted per module: ``killed`` (a test failed), ``survived`` (every selected test passed), ``timeout``,
 ``no_tests`` (no selected test reaches the mutated function: counts against the score), ``other``
-(suspicious / segfault / not checked).  ``score = (killed + timeout) / (all mutants)``.
+(suspicious / segfault / not checked).  ``score = (killed + timeout) / (all mutants)``.  Where a module lists its
+counted ``functions``, only their mutants are run.
 
 Known limit: mutmut does not mutate decorated functions, so the numba ``@njit`` kernels are not mutated here;
 each of them is checked against its numpy reference by the unit tests, and the numpy reference *is* mutated.
@@ -76,6 +77,7 @@ def _copy_tree(dst: Path, tests: list[str], support: list[str] = ()) -> None:
     for f in ("params.yaml", "dvc.yaml"):
         if (ROOT / f).exists():
             shutil.copy2(ROOT / f, dst / f)
+    shutil.copy2(ROOT / "bench" / "mutation_order.py", dst / "mutation_order.py")   # fastest tests first (-x)
 
 
 def _pyproject(path: str, tests: list[str]) -> str:
@@ -84,14 +86,22 @@ def _pyproject(path: str, tests: list[str]) -> str:
     return base + "\n[tool.mutmut]\n" + "\n".join([
         'source_paths = ["pipeline"]',
         f'only_mutate = ["{path}"]',
-        'also_copy = ["schemas", "params.yaml", "dvc.yaml"]',
+        'also_copy = ["schemas", "params.yaml", "dvc.yaml", "mutation_order.py"]',
         f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
-        'pytest_add_cli_args = ["-p", "no:cacheprovider", "-p", "no:timeout", "-q", "-x", "-m", "not slow"]',
+        'pytest_add_cli_args = ["-p", "no:cacheprovider", "-p", "no:timeout", "-p", "mutation_order", "-q", "-x", '
+        '"-m", "not slow"]',
         "timeout_multiplier = 10.0",
         "timeout_constant = 5.0",
         "use_git_change_detection = false",
         "track_dependencies = false",
     ]) + "\n"
+
+
+def _patterns(spec: dict) -> list[str]:
+    """mutmut name patterns of the counted functions (none: every mutant of the file): mutants of functions that
+    are not counted are not run at all (they would cost time and are left out of the score anyway)."""
+    dotted = spec["path"][:-3].replace("/", ".")
+    return [f"{dotted}.x_{fn}__mutmut_*" for fn in spec.get("functions") or []]
 
 
 def run_module(name: str, spec: dict, workdir: Path, max_children: int) -> dict:
@@ -109,8 +119,8 @@ def run_module(name: str, spec: dict, workdir: Path, max_children: int) -> dict:
     t0 = time.monotonic()
     log = dst / "mutmut.log"
     with open(log, "w") as fh:
-        proc = subprocess.run([str(mutmut), "run", "--max-children", str(max_children)], cwd=dst, env=env,
-                              stdout=fh, stderr=subprocess.STDOUT)
+        proc = subprocess.run([str(mutmut), "run", "--max-children", str(max_children), *_patterns(spec)],
+                              cwd=dst, env=env, stdout=fh, stderr=subprocess.STDOUT)
     seconds = time.monotonic() - t0
     meta = dst / "mutants" / (spec["path"] + ".meta")
     if not meta.exists():

@@ -14,6 +14,25 @@ from pipeline.physics import rotor as rotor_mod
 
 COARSE = labels.LabelConfig(pitch_step_deg=1.0, mach_step=0.02, n_kappa=4)
 
+# The continuous optimizer is the slow, fixed reference of the optimality audits (~10 s of this file's 13 s):
+# it calls only the rotor and plant models, never the search, so its value for one sample's inputs and cap is
+# memoised per process. A mutation run computes it once before forking its mutants instead of once per mutant;
+# what each test asserts is unchanged.
+_REFERENCE: dict = {}
+_continuous_best_power = labels.continuous_best_power
+
+
+@pytest.fixture(autouse=True)
+def _memo_reference(monkeypatch):
+    def memo(k, inp, params, n_starts=6, current_cap_a=np.inf):
+        key = (int(k), id(params), int(n_starts), float(current_cap_a),
+               *(float(np.asarray(getattr(inp, f))[k]) for f in ("thrust_req_n", "density_kgm3", "temp_c",
+                                                                  "motor_temp_c", "bus_voltage_v")))
+        if key not in _REFERENCE:
+            _REFERENCE[key] = _continuous_best_power(k, inp, params, n_starts=n_starts, current_cap_a=current_cap_a)
+        return _REFERENCE[key]
+    monkeypatch.setattr(labels, "continuous_best_power", memo)
+
 
 def test_kappa_of_is_rho_a_c_over_mu():
     from pipeline.physics import atmosphere as atm
