@@ -374,3 +374,48 @@ def test_thermal_cap_relabels_exactly_the_samples_over_their_limit():
             <= out["current_limit_a"][capped["label_feasible"]] * (1 + 1e-9)).all()
     rest = ~over & free["label_feasible"]
     assert set(reason[rest]) == {"ok"}
+
+
+def test_thrust_required_of_a_flight_is_mass_times_acceleration_plus_drag_exactly():
+    from pipeline.physics import atmosphere, vehicle
+    f = pd.DataFrame({"az_mps2": [0.5, -1.0, 2.0], "pressure_pa": [90000.0, 70000.0, 101325.0],
+                      "amb_temp_c": [30.0, -10.0, 15.0], "rh_pct": [np.nan, 80.0, 20.0], "vz_mps": [4.0, -6.0, 0.0]})
+    m = 0.8                                            # below 1 kg is a mass too
+    rho = atmosphere.air_density(np.array([90000.0, 70000.0, 101325.0]), np.array([30.0, -10.0, 15.0]),
+                                 np.array([0.0, 80.0, 20.0]))
+    drag = vehicle.vertical_drag_n(np.array([4.0, -6.0, 0.0]), 0.0, rho, CALIBRATED.vehicle)
+    assert drag[0] != 0.0 and drag[1] != 0.0
+    want = vehicle.thrust_required_per_rotor_n(m, np.array([0.5, -1.0, 2.0]) + drag / m, 0.0, CALIBRATED.vehicle)
+    got = labels.thrust_required(f, "flight", m, CALIBRATED, "w")
+    assert got.dtype == np.float64 and np.allclose(got, want, rtol=1e-14, atol=0.0)
+    assert labels.thrust_required(pd.DataFrame({"thrust_n": [3, 4]}), "chamber", None, CALIBRATED, "w").dtype \
+        == np.float64                                  # an integer load-cell column becomes float
+    with pytest.raises(labels.LabelError, match=r"^w: column\(s\) \['az_mps2'\] missing"):
+        labels.thrust_required(f.drop(columns="az_mps2"), "flight", m, CALIBRATED, "w")
+
+
+def test_rotor_table_in_threads_is_the_same_table():
+    cfg = labels.LabelConfig(pitch_step_deg=2.0, mach_step=0.05, n_kappa=2)
+    one = labels.build_rotor_table(CALIBRATED.rotor, cfg, threads=1)
+    two = labels.build_rotor_table(CALIBRATED.rotor, cfg, threads=2)
+    assert np.allclose(np.diff(one.pitch_deg), 2.0) and one.pitch_deg[0] == CALIBRATED.rotor.pitch_min_deg
+    for f in ("pitch_deg", "mach", "log_kappa", "ct", "cp", "alpha_75_deg"):
+        assert np.array_equal(getattr(one, f), getattr(two, f)), f
+    assert len(one.ct) == np.prod(one.shape) and np.isfinite(one.ct).all()
+
+
+def test_max_thrust_backs_off_an_optimistic_table_to_the_exact_plant():
+    """A table that underrates the power (cp · 0.8) calls faster speeds feasible than the exact plant: the
+    max-thrust pair is backed off in 0.5 % steps until the exact plant accepts it, and not one step further."""
+    table = labels.rotor_table(CALIBRATED, CONFIG)
+    optimistic = labels.RotorTable(table.pitch_deg, table.mach, table.log_kappa, table.ct, table.cp * 0.8,
+                                   table.alpha_75_deg)
+    inp = _inputs(np.full(6, 1000.0), cap=None)
+    k_idx, k_w, a = labels._air_weights(inp, CALIBRATED, optimistic)
+    op = labels._max_thrust(inp, CALIBRATED, optimistic, k_idx, k_w, a, CONFIG)
+    om, pitch = np.asarray(op.omega_rpm, float), np.asarray(op.pitch_deg, float)
+    assert np.asarray(op.feasible, bool).all() and (om > 0).all()
+    assert np.isin(np.round(pitch, 9), _PITCH).all()
+    up = plant.steady_state(om / 0.995, pitch, inp.density_kgm3, inp.temp_c, inp.motor_temp_c, inp.bus_voltage_v,
+                            CALIBRATED)
+    assert not np.asarray(up.feasible, bool).any()               # one step less backing off is infeasible
