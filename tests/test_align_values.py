@@ -1054,3 +1054,35 @@ def test_envelope_line_edge_cases():
     y = np.array([2.0, 0.0, 0.0, 0.0])
     a, b = align.envelope_line(x, y)
     assert (a, b) == (0.0, 0.0)
+
+
+def test_quality_bound_where_the_p99_falls_on_inliers_and_plateaus():
+    """No outliers, no constant segment: the p99 of the per-message bound is the inlier bound (misfit + 2.576 σ)
+    plus the plateau level of the 2 % of messages on an ambiguous plateau."""
+    p = AlignParams()
+    n = 500
+    r = np.zeros(n)
+    fitted = np.ones(n, bool)
+    none = np.zeros(n, bool)
+    noise = {"sigma_ns": 0.2 * MS, "lambda_ns": 0.8 * MS, "mu_ns": 0.0}
+    q = align._quality(r, np.zeros(n), fitted, none, none, np.zeros(n), noise, None, 0.5 * MS, p)
+    assert q["misfit_p99_ms"] == 0.0 and q["bound_p99_ms"] == pytest.approx(2.576 * 0.2, rel=1e-12)
+    amb = np.zeros(n)
+    amb[100:110] = 1.5                                        # 2 % of the messages: the p99 falls on them
+    q = align._quality(r, np.zeros(n), fitted, none, none, amb, noise, None, 0.5 * MS, p)
+    assert q["bound_p99_ms"] == pytest.approx(2.576 * 0.2 + 1.5, rel=1e-12)
+    # nothing fitted at all: the misfit is 0 and the bound the noise term
+    q = align._quality(r, np.zeros(n), none, none, none, np.zeros(n), noise, None, 0.5 * MS, p)
+    assert q["misfit_p99_ms"] == 0.0 and q["bound_p99_ms"] == pytest.approx(2.576 * 0.2, rel=1e-12)
+
+
+def test_align_stream_reports_the_most_pieces_and_sorts_rows_without_a_session_and_motor():
+    x, y = _curved(3000, 0.2, lo_ns=0, curv=50.0 * MS / 600.0 ** 2)     # 600 s of curving drift: 8 pieces
+    ts = (10**12 + x).astype(np.int64)
+    df = pd.DataFrame({"t_ns": ts + LAT0 + y.astype(np.int64), "t_sensor_ns": ts, "session": "c"})
+    _, rep = align.align_stream(df, "gps", AlignParams())
+    assert rep["pieces_max"] == 8 and rep["channels"]["c"]["segments"][0]["pieces"] == 8
+    stand = pd.DataFrame({"t_ns": [5, 1, 3, 2], "session": ["s", "s", None, "s"]})
+    out, _ = align.align_stream(stand, "stand", AlignParams())
+    assert list(out.columns) == ["t_ns", "session", "t_log_ns", "t_sensor_ns", "clock_outlier"]
+    assert out["t_ns"].tolist() == [1, 2, 5, 3]
