@@ -52,9 +52,10 @@ corpus: $(STAMP)
 	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m pipeline.real_corpus
 
 # Mutation score of the data-core modules -> reports/metrics/mutation.json (a benchmark, not part of `make test`;
-# tens of minutes on two cores). `make mutation MODULES="ledger fusion"` runs a subset and merges it in.
+# tens of minutes on two cores). `make mutation MODULES="ledger fusion"` runs a subset and merges it in;
+# MUTATION_ARGS="--workdir DIR --max-seconds S [--resume]" runs a long module in sittings (docs/development.md).
 mutation: $(STAMP)
-	PATH="$(CURDIR)/$(BIN):$$PATH" nice -n 15 $(BIN)/python -m bench.mutation $(MODULES)
+	PATH="$(CURDIR)/$(BIN):$$PATH" nice -n 15 $(BIN)/python -m bench.mutation $(MODULES) $(MUTATION_ARGS)
 
 clean-venv:
 	rm -rf $(VENV)

@@ -104,49 +104,93 @@ def _patterns(spec: dict) -> list[str]:
     return [f"{dotted}.x_{fn}__mutmut_*" for fn in spec.get("functions") or []]
 
 
-def run_module(name: str, spec: dict, workdir: Path, max_children: int) -> dict:
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def run_module(name: str, spec: dict, workdir: Path, max_children: int, resume: bool = False,
+               max_seconds: float | None = None, collect_only: bool = False) -> dict:
+    """Mutate ``spec['path']`` in ``workdir/name`` and count the outcomes.
+
+    ``resume``: reuse ``workdir/name`` as a previous (interrupted) run left it; mutmut skips the mutants it has
+    already decided, so a run of hours can be done in several sittings. Refused when the mutated file there is
+    not the repository's. ``max_seconds``: stop mutmut after that long (its whole process group); the mutants it
+    did not reach are counted as ``not_run`` and the entry says ``complete: false``. ``collect_only``: only count
+    what ``workdir/name`` holds."""
     dst = workdir / name
-    if dst.exists():
-        shutil.rmtree(dst)
-    dst.mkdir(parents=True)
     tests = [t for t in spec["tests"] if (ROOT / t).exists()]
-    _copy_tree(dst, tests, spec.get("support", []))
-    (dst / "pyproject.toml").write_text(_pyproject(spec["path"], tests))
+    meta = dst / "mutants" / (spec["path"] + ".meta")
+    if (resume or collect_only) and meta.exists():
+        if _sha256(dst / spec["path"]) != _sha256(ROOT / spec["path"]):
+            raise RuntimeError(f"{dst / spec['path']} is not the repository's {spec['path']}: the run there is of "
+                               "other code; run without --resume")
+    elif collect_only:
+        raise RuntimeError(f"{meta} does not exist: nothing to collect")
+    else:
+        if dst.exists():
+            shutil.rmtree(dst)
+        dst.mkdir(parents=True)
+        _copy_tree(dst, tests, spec.get("support", []))
+        (dst / "pyproject.toml").write_text(_pyproject(spec["path"], tests))
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH",)}
     env.update(PYTHONHASHSEED="0", NUMBA_CACHE_DIR=str(dst / ".numba_cache"), MPLBACKEND="Agg",
                HAARN_MUTATION="1")
     mutmut = Path(sys.executable).with_name("mutmut")
     t0 = time.monotonic()
-    log = dst / "mutmut.log"
-    with open(log, "w") as fh:
-        proc = subprocess.run([str(mutmut), "run", "--max-children", str(max_children), *_patterns(spec)],
-                              cwd=dst, env=env, stdout=fh, stderr=subprocess.STDOUT)
+    returncode = None
+    if not collect_only:
+        with open(dst / "mutmut.log", "a" if resume else "w") as fh:
+            proc = subprocess.Popen([str(mutmut), "run", "--max-children", str(max_children), *_patterns(spec)],
+                                    cwd=dst, env=env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+            try:
+                returncode = proc.wait(timeout=max_seconds)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, 9)          # mutmut and its forked children
+                returncode = proc.wait()
     seconds = time.monotonic() - t0
-    meta = dst / "mutants" / (spec["path"] + ".meta")
     if not meta.exists():
-        tail = log.read_text()[-3000:]
+        tail = (dst / "mutmut.log").read_text()[-3000:]
         raise RuntimeError(f"mutation run of {name} ({spec['path']}) produced no {meta.name} "
-                           f"(mutmut exit {proc.returncode}); log tail:\n{tail}")
+                           f"(mutmut exit {returncode}); log tail:\n{tail}")
     data = json.loads(meta.read_text())
     dotted = spec["path"][:-3].replace("/", ".")
-    counts = {"killed": 0, "survived": 0, "timeout": 0, "no_tests": 0, "other": 0}
+    counts = {"killed": 0, "survived": 0, "timeout": 0, "no_tests": 0, "other": 0, "not_run": 0}
     survivors = []
     functions = spec.get("functions")
     for key, code in sorted(data["exit_code_by_key"].items()):
         fn = _mutant_function(key, dotted)
         if functions and fn.split(".")[0] not in functions:
             continue
-        status = STATUS.get(code, "other")
+        status = "not_run" if code is None else STATUS.get(code, "other")
         if status == "skipped":
             continue
         counts[status if status in counts else "other"] += 1
         if status in ("survived", "no_tests"):
             survivors.append(key)
-    total = sum(counts.values())
-    return {"module": spec["path"], "tests": tests, **counts, "total": total,
-            "score": round((counts["killed"] + counts["timeout"]) / total, 4) if total else None,
+    run = sum(v for k, v in counts.items() if k != "not_run")
+    tests_match = all((dst / t).exists() and _sha256(dst / t) == _sha256(ROOT / t) for t in tests)
+    return {"module": spec["path"], "source_sha256": _sha256(ROOT / spec["path"]), "tests": tests,
+            "tests_match_repo": tests_match, **counts, "total": run + counts["not_run"],
+            "complete": counts["not_run"] == 0,
+            # of the mutants decided so far; with ``complete: false`` it is not the module's score
+            "score": round((counts["killed"] + counts["timeout"]) / run, 4) if run else None,
             "functions": functions or "all", "surviving_mutants": survivors,
-            "mutmut_exit": proc.returncode, "seconds": round(seconds, 1)}
+            "mutmut_exit": returncode, "seconds": round(seconds, 1)}
+
+
+def _summarise(result: dict) -> None:
+    """``min_score`` over the modules whose entry is complete and of the repository's current file; the others
+    are listed in ``incomplete_modules`` / ``stale_modules`` (and count as 0 in ``min_score``); an entry without
+    ``complete`` is of the older bench, which wrote only finished runs."""
+    for name, m in result["modules"].items():
+        path = ROOT / (MODULES.get(name, {}).get("path") or m["module"])
+        m["current"] = path.exists() and m.get("source_sha256") == _sha256(path)
+    ok = {k: m for k, m in result["modules"].items() if m.get("complete", True) and m["current"]}
+    result["min_score"] = min((result["modules"][k]["score"] or 0.0) if k in ok else 0.0 for k in result["modules"])
+    result["incomplete_modules"] = sorted(k for k, m in result["modules"].items() if not m.get("complete", True))
+    result["stale_modules"] = sorted(k for k, m in result["modules"].items() if not m["current"])
 
 
 def main(argv=None) -> int:
@@ -155,11 +199,18 @@ def main(argv=None) -> int:
     ap.add_argument("--workdir", default=None, help="where the throw-away copies go (default: a temp dir)")
     ap.add_argument("--max-children", type=int, default=1)
     ap.add_argument("--out", default=str(OUT))
+    ap.add_argument("--resume", action="store_true",
+                    help="go on with the interrupted run in --workdir (mutants already decided are not rerun)")
+    ap.add_argument("--max-seconds", type=float, default=None,
+                    help="stop each module's run after this long; its entry then says complete: false")
+    ap.add_argument("--collect-only", action="store_true", help="only count what --workdir holds")
     args = ap.parse_args(argv)
     names = args.modules or list(MODULES)
     unknown = sorted(set(names) - set(MODULES))
     if unknown:
         ap.error(f"unknown module(s) {unknown}; known: {sorted(MODULES)}")
+    if (args.resume or args.collect_only) and not args.workdir:
+        ap.error("--resume and --collect-only need --workdir (the folder of the earlier run)")
     workdir = Path(args.workdir or tempfile.mkdtemp(prefix="haarn-mutation-"))
     out = Path(args.out)
     result = json.loads(out.read_text()) if out.exists() else {"modules": {}}
@@ -168,14 +219,16 @@ def main(argv=None) -> int:
     result["tool"] = f"mutmut {md.version('mutmut')}"
     for name in names:
         print(f"[mutation] {name}: {MODULES[name]['path']} ...", flush=True)
-        r = run_module(name, MODULES[name], workdir, args.max_children)
+        r = run_module(name, MODULES[name], workdir, args.max_children, resume=args.resume,
+                       max_seconds=args.max_seconds, collect_only=args.collect_only)
         # re-read before writing: another ``bench.mutation`` may have merged its modules meanwhile
         result = json.loads(out.read_text()) if out.exists() else {"modules": {}}
         result["tool"] = f"mutmut {md.version('mutmut')}"
         result["modules"][name] = r
         print(f"[mutation] {name}: killed {r['killed']} survived {r['survived']} timeout {r['timeout']} "
-              f"no_tests {r['no_tests']} other {r['other']} score {r['score']} ({r['seconds']} s)", flush=True)
-        result["min_score"] = min((m["score"] or 0.0) for m in result["modules"].values())
+              f"no_tests {r['no_tests']} other {r['other']} not_run {r['not_run']} score {r['score']}"
+              f"{'' if r['complete'] else ' (incomplete)'} ({r['seconds']} s)", flush=True)
+        _summarise(result)
         sys.path.insert(0, str(ROOT))
         from pipeline import atomicio
 
