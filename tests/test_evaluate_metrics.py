@@ -233,6 +233,9 @@ def quick_stage(tmp_path_factory):
         leap = {"settle_s": 2.0, "leap_s": 20.0, "burst_s": 0.5}
         params = {"seed": 1, "evaluate": {
             "seeds": 2, "workers": 2, "gust_sigma_mps": 0.2,
+            # as the stage runs (params.yaml): no wall-clock deadline, so a loaded machine cannot change what
+            # the guard decides; the deadline itself is tested with an injected clock (test_control_haarn)
+            "guard": {"deadline_ms": float("inf")},
             "table1": {"duration_s": 4.0, "steady_from_s": 2.0}, "table2": {"hover_s": 0.5, "step_s": 1.5},
             "table3": {"duration_s": 30.0, "leap": leap},
             "sweep": {"duration_s": 4.0, "steady_from_s": 2.0, "leap": leap},

@@ -268,3 +268,35 @@ def test_load_manifest_folder_errors(tmp_path):
     with pytest.raises(ManifestError, match=r"files: \(none\) match no file in"):
         load_manifest(tmp_path / "x")
     assert dump_manifest({"b": 1, "a": "µ"}) == "b: 1\na: µ\n"
+
+
+def test_isa_pressure_altitude_converts_to_pressure_by_the_isa_law():
+    """Old PX4 logs give baro_alt_meter (ISA pressure altitude), converted back by p = p0 (1 - L h / T0)^(g M / R L)."""
+    import warnings
+
+    from pipeline.physics.atmosphere import LAPSE_K_PER_M, P0_PA, PRESSURE_EXPONENT, T0_K
+
+    h = np.array([0.0, 1000.0, 4000.0, 11000.0])
+    expect = P0_PA * (1.0 - LAPSE_K_PER_M * h / T0_K) ** PRESSURE_EXPONENT
+    for spelling in ("m_isa", "M_ISA", "m (ISA)"):
+        got = units.convert(h, spelling, "pressure_pa")
+        np.testing.assert_array_equal(got, expect)
+    assert units.convert([0.0], "m_isa", "pressure_pa")[0] == P0_PA == 101325.0
+    assert 89870.0 < units.convert([1000.0], "m_isa", "pressure_pa")[0] < 89880.0     # ISA table: 89,875 Pa
+    # above the troposphere law's zero (h > T0/L = 44.3 km) the base is negative: NaN, and no warning
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert np.isnan(units.convert([50000.0], "m_isa", "pressure_pa")[0])
+    scale, offset = units.conversion("m_isa", "pressure_pa")       # not affine: no scale/offset to give
+    assert np.isnan(scale) and np.isnan(offset)
+    with pytest.raises(units.UnitError, match=r"^unit 'm_isa' \(ISA pressure altitude\) converts to a pressure "
+                                              r"column only, not 'alt_baro_m'$"):
+        units.conversion("m_isa", "alt_baro_m")
+
+
+def test_conversion_divides_by_the_column_units_scale():
+    """canonical = (src.scale / dst.scale) v: seconds into a nanosecond column is x 1e9, not x 1e-9."""
+    scale, offset = units.conversion("s", "t_ns")
+    assert scale == pytest.approx(1e9, rel=1e-12) and offset == 0.0
+    assert units.convert([2.5], "ms", "t_ns")[0] == pytest.approx(2.5e6, rel=1e-12)
+    assert units.normalize_unit("µsec") == "us" and units.normalize_unit("\u00b5SEC") == "us"

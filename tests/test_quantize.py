@@ -116,6 +116,28 @@ def test_a_c_that_differs_from_the_integer_reference_fails_the_stage(stage, monk
     assert saved["c_vs_numpy_bit_identical"] is False
 
 
+def test_a_c_that_cannot_be_checked_fails_the_stage(stage, monkeypatch, tmp_path):
+    """check_c on and the harness failing (no compiler, a crash): ``c_ok`` stays None, and None is not a pass."""
+    import shutil
+
+    from pipeline import codegen
+
+    src, splits, _ = stage
+    root = tmp_path / "repo"
+    shutil.copytree(src, root)
+
+    def no_compiler(*a, **k):
+        raise codegen.HarnessError("cc: command not found\nmore")
+
+    monkeypatch.setattr(quantize, "c_vs_numpy", no_compiler)
+    params = {"seed": 389, "train": {"epochs": 6, "batch_size": 128}, "quantize": {}}
+    with pytest.raises(ValueError, match=r"not bit-identical to the integer reference \(c_vs_numpy: "
+                                         r"\{'error': 'cc: command not found'\}\)"):
+        quantize.run_stage(root, params, splits=splits, track=False)
+    saved = json.loads((root / "reports/metrics/quantize.json").read_text())
+    assert saved["c_vs_numpy_bit_identical"] is None
+    assert saved["c_vs_numpy"] == {"error": "cc: command not found"}
+
 def test_integer_reference_against_torch_quantized(stage):
     root, splits, _ = stage
     ref = load_int8_reference(root / "models/haarn_int8")

@@ -1,7 +1,7 @@
 """No worker process of a stage outlives its parent: SIGKILL the parent, every pool worker is gone in <= 5 s.
 
-The stage's own pool code runs (``simulate_all``'s ProcessPoolExecutor, ``label_all``'s multiprocessing
-Pool); only the unit of work is replaced by one that records its pid and sleeps, so the test is fast.
+The stage's own pool code runs (``simulate_all``'s ProcessPoolExecutor, ``label_all``'s and evaluate ``run_all``'s
+multiprocessing Pools); only the unit of work is replaced by one that records its pid and sleeps, so the test is fast.
 """
 import ast
 import os
@@ -47,6 +47,23 @@ labels._work = sleeper
 labels.rotor_table = lambda params, config: None
 inp = labels.LabelInputs(*(np.zeros(8) for _ in range(6)))
 labels.label_all(inp, PlantParams(), labels.LabelConfig(workers=2, chunk=2), progress=False)
+"""
+
+EVAL_CHILD = """
+import os, sys, time
+from pathlib import Path
+sys.path.insert(0, {root!r})
+import pipeline.evaluate as E
+from pipeline.config import load_params
+from pipeline.physics.params import PlantParams
+out = Path({out!r})
+def sleeper(unit):
+    (out / f"w{{os.getpid()}}").write_text("x")
+    time.sleep(120)
+E._unit = sleeper
+E._warm_up = lambda *a: None
+cfg = E.stage_config(load_params(), False, None)
+E.run_all(cfg, PlantParams(), PlantParams(), None, 1, {{}}, tables=("table1", "sweep"), workers=2, batched=True)
 """
 
 
@@ -100,6 +117,11 @@ def test_simulate_pool_workers_die_with_parent(tmp_path):
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc and fork: Linux")
 def test_label_pool_workers_die_with_parent(tmp_path):
     _workers_die_with_parent(LABELS_CHILD, tmp_path)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc and fork: Linux")
+def test_evaluate_pool_workers_die_with_parent(tmp_path):
+    _workers_die_with_parent(EVAL_CHILD, tmp_path)
 
 
 def test_watch_thread_alone_ends_an_orphan(tmp_path):
