@@ -347,7 +347,7 @@ BENCH: list[tuple[str, str, Callable[[dict], str], str]] = [
      f"at load {f(b.get('closed_loop_load_average'), 1)}", "1,000 batched"),
     ("`repro_full_s`, `repro_incremental_s`", "full `dvc repro` from a clean copy; after adding one flight campaign",
      lambda b: f"{f(b.get('repro_full_s'), 0)} s; {f(b.get('repro_incremental_s'), 0)} s (ratio "
-     f"{f(b.get('repro_incremental_ratio'))})", "≤ 300 s; ≤ 40 %"),
+     f"{f(b.get('repro_incremental_ratio'))})", "≤ 150 s; ≤ 20 % (issue 15)"),
     ("`physics_step_us`, `physics_rotor_us_per_point_station`", "plant step (6 identical rotors: one BEMT, copied) and rotor kernel costs",
      lambda b: f"{f(b.get('physics_step_us'), 1)} µs, {f(b.get('physics_rotor_us_per_point_station'))} µs", ""),
     ("`scaling.<stage>.exponent`, `.peak_rss_mb_16x`", "growth k of CPU s = start-up + c·hours^k of ingest, prepare, "
