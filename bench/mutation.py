@@ -177,7 +177,7 @@ def run_module(name: str, spec: dict, workdir: Path, max_children: int, resume: 
             # of the mutants decided so far; with ``complete: false`` it is not the module's score
             "score": round((counts["killed"] + counts["timeout"]) / run, 4) if run else None,
             "functions": functions or "all", "surviving_mutants": survivors,
-            "mutmut_exit": returncode, "seconds": round(seconds, 1)}
+            "mutmut_exit": returncode, "seconds": None if collect_only else round(seconds, 1)}   # collected: unknown
 
 
 def _summarise(result: dict) -> None:
