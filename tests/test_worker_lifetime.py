@@ -16,56 +16,45 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-SIM_CHILD = """
+# Every child script starts with this: the stage's unit of work becomes ``sleeper``, which records its pid.
+_PREAMBLE = """
 import os, sys, time
 from pathlib import Path
 sys.path.insert(0, {root!r})
+out = Path({out!r})
+def sleeper(*args):
+    (out / f"w{{os.getpid()}}").write_text("x")
+    time.sleep(120)
+"""
+
+SIM_CHILD = _PREAMBLE + """
 import pipeline.sim.run as run
 from pipeline.sim.campaigns import parse_sim_config
 from tests.test_sim_core import tiny_params, SMALL_PACK
-out = Path({out!r})
-def sleeper(args):
-    (out / f"w{{os.getpid()}}").write_text("x")
-    time.sleep(120)
 run._flight_unit = sleeper
 run._chamber_unit = sleeper
 run.simulate_all(parse_sim_config(tiny_params()), out / "root", plant=SMALL_PACK, workers=2, progress=False)
 """
 
-LABELS_CHILD = """
-import os, sys, time
-from pathlib import Path
+LABELS_CHILD = _PREAMBLE + """
 import numpy as np
-sys.path.insert(0, {root!r})
 import pipeline.labels as labels
 from pipeline.physics.params import PlantParams
-out = Path({out!r})
-def sleeper(batch):
-    (out / f"w{{os.getpid()}}").write_text("x")
-    time.sleep(120)
 labels._work = sleeper
 labels.rotor_table = lambda params, config: None
 inp = labels.LabelInputs(*(np.zeros(8) for _ in range(6)))
 labels.label_all(inp, PlantParams(), labels.LabelConfig(workers=2, chunk=2), progress=False)
 """
 
-EVAL_CHILD = """
-import os, sys, time
-from pathlib import Path
-sys.path.insert(0, {root!r})
+EVAL_CHILD = _PREAMBLE + """
 import pipeline.evaluate as E
 from pipeline.config import load_params
 from pipeline.physics.params import PlantParams
-out = Path({out!r})
-def sleeper(unit):
-    (out / f"w{{os.getpid()}}").write_text("x")
-    time.sleep(120)
 E._unit = sleeper
 E._warm_up = lambda *a: None
 cfg = E.stage_config(load_params(), False, None)
 E.run_all(cfg, PlantParams(), PlantParams(), None, 1, {{}}, tables=("table1", "sweep"), workers=2, batched=True)
 """
-
 
 def _alive(pid: int) -> bool:
     try:
