@@ -231,12 +231,24 @@ def _leap_row(state, out, t_req_total, surface, surf_meas, act, duty, env, t_air
 _leap = quasistatic.leap        # the quasi-static hold of the thermal runs (pipeline.physics.quasistatic)
 
 
+# Read-only parts of a controller that its probe copy shares instead of copying: the (frozen) plant parameters,
+# the training range, the thrust/speed maps and the model. Copying them cost seconds per HAARN member (a torch model,
+# and the plant parameters on which the capacity tables are keyed by identity: each copy rebuilt them, ~13 envelope
+# grids of 16,000 BEMT points) and changed nothing: they are never written, only read.
+_PROBE_SHARED_ATTRS = ("params", "training_range", "map", "speed_map", "model", "clock")
+
+
 def _probe_actuation(controller, obs0):
     """The controller's open-loop (feed-forward) command for the mission thrust at the neutral trim's
     telemetry, read on a copy (no side effect on the controller's guard or counters)."""
     import copy
 
-    return copy.deepcopy(controller).actuation(obs0, 0.05)
+    memo = {}
+    for name in _PROBE_SHARED_ATTRS:
+        v = getattr(controller, name, None)
+        if v is not None:
+            memo[id(v)] = v
+    return copy.deepcopy(controller, memo).actuation(obs0, 0.05)
 
 
 def max_thrust_per_rotor_n(alt_m: float, temp_c: float, rh_pct: float, true_params: PlantParams,

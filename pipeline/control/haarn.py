@@ -315,6 +315,17 @@ class RotorSpeedMap:
         return hit
 
 
+def steady_current_a(omega_rpm: float, pitch_deg: float, density_kgm3: float, temp_c: float, motor_temp_c: float,
+                     params: PlantParams) -> float:
+    """``float(plant.steady_state(ω, δ, ρ, T, T_motor, V, params).current_a)`` without the rest of the operating
+    point: the motor current is the rotor torque (the same BEMT call, hover) plus the loss torque over K_t
+    (``motor.motor_point``), independent of the bus voltage — the same functions on the same arguments, so the
+    same bits (tested), at a fraction of the cost (no ESC point, masks or figure of merit)."""
+    from ..physics import motor, rotor
+    loads = rotor.rotor_loads(omega_rpm, pitch_deg, density_kgm3, temp_c, params.rotor, 0.0)
+    return float(motor.motor_point(omega_rpm, loads.torque_nm, motor_temp_c, params.motor).current_a)
+
+
 OMEGA_SOURCES = ("network", "rotor_map")
 # How the learned I_limit acts (direct mode):
 #   "sustained"     — it is the SUSTAINED (thermal) current limit: the steady current the commanded point needs is
@@ -397,6 +408,7 @@ class HaarnController:
         self.clock = clock
         self.need_margin = float(need_margin)
         self._need_memo: dict = {}
+        self._obs_cache: dict = {}
         self.reset()
 
     def reset(self) -> None:
@@ -443,10 +455,27 @@ class HaarnController:
         return float(np.interp(density_kgm3, hit[0], hit[1]))
 
     def demand_n(self, obs: Observation) -> float:
-        """The thrust `haarn` is asked for: T_dem, or min(T_dem, T_cap) with ``demand_cap="capacity"``."""
+        """The thrust `haarn` is asked for: T_dem, or min(T_dem, T_cap) with ``demand_cap="capacity"``. A tick asks
+        twice (the model input in :meth:`begin`, the rotor map's target in :meth:`finish`) for the same Observation:
+        the second answer is the first one, reused (:meth:`_per_obs`)."""
+        return self._per_obs("demand", obs, self._demand_n)
+
+    def _per_obs(self, what: str, obs: Observation, fn):
+        """``fn(obs)``, computed once per Observation: reused while the same object with the same fields that
+        ``sensed_air``/``demand_n`` read is asked again (the harness builds one Observation per tick)."""
+        key = (obs.pressure_pa, obs.amb_temp_c, obs.baro_temp_c, obs.rh_pct, obs.thrust_demand_n, obs.voltage_v,
+               obs.motor_temp_c)
+        hit = self._obs_cache.get(what)
+        if hit is not None and hit[0] is obs and hit[1] == key:
+            return hit[2]
+        val = fn(obs)
+        self._obs_cache[what] = (obs, key, val)
+        return val
+
+    def _demand_n(self, obs: Observation) -> float:
         t = obs.thrust_demand_n
         if self.demand_cap == "capacity" and np.isfinite(t):
-            rho, _ = self.sensed_air(obs)
+            rho, _ = self.air(obs)
             if np.isfinite(rho) and t < CAPACITY_SCREEN * self.rough_capacity_n(rho):
                 return t
             cap = self.thrust_capacity_n(obs)
@@ -480,6 +509,10 @@ class HaarnController:
         x = self.inputs(obs)
         return pid_omega, x, self.guard.check_inputs(x, obs)
 
+    def air(self, obs: Observation) -> tuple[float, float]:
+        """:meth:`sensed_air`, computed once per Observation (a tick reads it up to three times)."""
+        return self._per_obs("air", obs, self.sensed_air)
+
     @staticmethod
     def sensed_air(obs: Observation) -> tuple[float, float]:
         """(density kg/m³, temperature °C) of the air from the sensors (ambient, else the barometer's sensor)."""
@@ -489,15 +522,12 @@ class HaarnController:
 
     def current_need_a(self, obs: Observation, omega_rpm: float, pitch_deg: float) -> float:
         """Motor current the steady operating point (ω, δ) needs at the sensed air, on the calibrated plant."""
-        from ..physics import plant as _pl
-        rho, t_air = self.sensed_air(obs)
+        rho, t_air = self.air(obs)
         v = obs.voltage_v if np.isfinite(obs.voltage_v) and obs.voltage_v > 1.0 else NOMINAL_BUS_V
         key = (round(omega_rpm), round(pitch_deg, 2), round(rho, 4), round(t_air), round(obs.motor_temp_c), round(v))
         hit = self._need_memo.get(key)
         if hit is None:
-            op = _pl.steady_state(float(key[0]), key[1], key[2], float(key[3]), float(key[4]), float(key[5]),
-                                  self.params)
-            hit = float(op.current_a)
+            hit = steady_current_a(float(key[0]), key[1], key[2], float(key[3]), float(key[4]), self.params)
             if len(self._need_memo) < 100_000:
                 self._need_memo[key] = hit
         return hit
@@ -518,7 +548,7 @@ class HaarnController:
             return Actuation(float(y[0]) + correction, float(y[1]), float(y[2]))
         omega, pitch, i_lim = float(y[0]), float(y[1]), float(y[2])
         if self.speed_map is not None:
-            rho, t_air = self.sensed_air(obs)
+            rho, t_air = self.air(obs)
             t_ask = self.demand_n(obs)
             if t_ask < obs.thrust_demand_n:
                 self.conflicts["demand_saturated_ticks"] += 1
