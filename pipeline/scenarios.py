@@ -48,8 +48,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .control import Observation, SeaLevelThrustMap
-from .control.pid import AltitudeHold, SpeedLoop
+from .control import Actuation, Observation, SeaLevelThrustMap
+from .control.pid import AltitudeHold, SpeedLoop, speed_duty_batch
 from .fusion import AltitudeEKFBatch, FusionParams
 from .physics import atmosphere, plant, quasistatic
 from .physics.params import G0_MPS2, NOMINAL_BUS_V, PlantParams
@@ -287,7 +287,6 @@ class _Member:
         self.speed = SpeedLoop(P if self.truth_ctrl or model_params is None else model_params)
         controller.reset()
         self.guard_flag = getattr(controller, "guard", None) is not None
-        self.rows: list[tuple] = []
         self.protection_s = None
         self.last_gps_t = 0.0
         self.bias_set = False
@@ -298,7 +297,7 @@ class _Member:
         self.act = self.duty = self.env = None
         self.sub: list[tuple] = []       # (row of the batch step record, tick index) per logged plant step
 
-    def result(self, sc: Scenario, steps: list | None = None) -> RunResult:
+    def result(self, sc: Scenario, ticks: pd.DataFrame, steps: list | None = None) -> RunResult:
         c = self.controller
         guard = getattr(c, "guard", None)
         sub = None
@@ -310,7 +309,7 @@ class _Member:
                 vals = [steps[s][i][r] for s, r, _ in self.sub]
                 sub[key] = np.array(vals, float) if vals else np.zeros((0,) if i >= 4 else (0, 1))
             sub["air_temp_c"] = np.full(len(self.sub), float(sc.temp_c))
-        return RunResult(sc.name, c.name, self.seed, pd.DataFrame(self.rows, columns=_COLUMNS), self.protection_s,
+        return RunResult(sc.name, c.name, self.seed, ticks, self.protection_s,
                          dict(guard.events) if guard else {}, dict(guard.ticks) if guard else {},
                          list(getattr(c, "inference_ms", [])), self.ff_deficit, self.crashed, self.error,
                          dict(getattr(c, "conflicts", {}) or {}), sub)
@@ -340,6 +339,20 @@ class _BatchTruth:
         if not math.isfinite(v) and i > 0:      # a sample inside a leap: the last simulated value
             back = np.flatnonzero(np.isfinite(arr[:i]))
             v = float(arr[back[-1]]) if len(back) else float(arr[0])
+        return v
+
+
+    def at_many(self, key: str, rows: np.ndarray, t: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`at` for members ``rows`` at times ``t`` (arrays); the fallback of a non-finite value (a sample
+        inside a leap) is taken where ``mask`` is True (everywhere without it)."""
+        i = np.asarray(t / self.dt).astype(np.int64)
+        np.clip(i, 0, self.n - 1, out=i)
+        v = self.cols[key][rows, i]
+        bad = ~np.isfinite(v) & (i > 0)
+        if mask is not None:
+            bad &= mask
+        for q in np.flatnonzero(bad):
+            v[q] = self.at(key, int(rows[q]), float(t[q]))
         return v
 
 
@@ -391,6 +404,538 @@ def _scenario_setup(sc: Scenario, true_params: PlantParams, model_params: PlantP
                 op0=op_trim, obs0=obs0, nominal=nominal)
 
 
+class _SensorBank:
+    """Every member's sensor streams (``OnlineSensors.streams``) as (members, samples + 1) arrays, the arrival
+    times padded with +inf, and one read pointer per member and stream: the newest arrived sample of every
+    member in a few array operations per tick (``OnlineSensors.latest`` for all members at once)."""
+
+    FIELDS = {"baro": ("t", "dp", "dtemp"), "gps": ("t", "dalt", "hdop", "fix", "keep"),
+              "esc": ("t", "rpm_ratio", "cur_ratio", "dv"), "ambient": ("t", "dtemp", "drh"), "motor_temp": ("t", "dtemp")}
+
+    def __init__(self, sens: list):
+        b = len(sens)
+        self.log, self.f, self.ptr = {}, {}, {}
+        for name, fields in self.FIELDS.items():
+            length = max(len(s.streams[name]["log"]) for s in sens)
+            log = np.full((b, length + 1), np.inf)
+            cols = {}
+            for k in fields:
+                a0 = np.asarray(sens[0].streams[name][k])
+                cols[k] = np.zeros((b, length + 1), dtype=bool if k == "keep" else a0.dtype)
+            for j, s in enumerate(sens):
+                st = s.streams[name]
+                m = len(st["log"])
+                log[j, :m] = st["log"]
+                for k in fields:
+                    cols[k][j, :m] = st[k]
+            self.log[name], self.f[name], self.ptr[name] = log, cols, np.full(b, -1, dtype=np.int64)
+
+    def latest(self, name: str, rows: np.ndarray, t: float) -> np.ndarray:
+        """Per member of ``rows``: the index of the newest sample of ``name`` arrived by ``t`` (-1 if none)."""
+        log = self.log[name]
+        p = self.ptr[name][rows]
+        while True:
+            adv = log[rows, p + 1] <= t
+            if not adv.any():
+                break
+            p = p + adv
+        self.ptr[name][rows] = p
+        return p
+
+
+def _mean1(x: np.ndarray) -> np.ndarray:
+    """``x.mean(axis=1)`` of a 2-D float array: the sum over the axis divided by its length, as ``mean`` computes
+    it (the same bits), without its Python overhead (it runs several times per plant step)."""
+    return np.add.reduce(x, axis=1) / x.shape[1]
+
+
+def _max1(x: np.ndarray) -> np.ndarray:
+    """``x.max(axis=1)`` (the same reduction)."""
+    return np.maximum.reduce(x, axis=1)
+
+
+def _pressure_altitude(p: np.ndarray) -> np.ndarray:
+    """``atmosphere.pressure_altitude`` of each element, with the scalar ``pow`` its scalar call uses (numpy's
+    array power differs in the last bit for some inputs; see :func:`_air_now`): the same bits (tested)."""
+    c = atmosphere.T0_K / atmosphere.LAPSE_K_PER_M
+    e = 1.0 / atmosphere.PRESSURE_EXPONENT
+    ratio = (np.asarray(p, dtype=float) / atmosphere.P0_PA).tolist()
+    return np.array([c * (1.0 - math.pow(x, e)) if x >= 0.0 else math.nan for x in ratio])
+
+
+class _Batch:
+    """The state of :func:`run_batch`: the batched plant and, per member (index ``j``), the loop's state as arrays
+    (altitude-hold and speed-loop integrals, GPS bookkeeping, the last command). ``rows`` (``act_idx``) are the
+    active members; every per-tick array is aligned with them."""
+
+    def __init__(self, sc: Scenario, members, true_params, fusion_params, sensor_overrides, model_params):
+        su = _scenario_setup(sc, true_params, model_params)
+        self.sc, self.su, self.P, self.n = sc, su, su["P"], su["n"]
+        P, n = self.P, self.n
+        self.M = M = [_Member(sc, c, seed, P, su, fusion_params, sensor_overrides, model_params) for c, seed in members]
+        b = self.b = len(M)
+        self.ekf = AltitudeEKFBatch(b, M[0].fusion)        # filter j is member j's (rows never move)
+        ground = sc.alt_m if sc.mode == "rig" else -np.inf
+        self.state = plant.PlantState(np.full((b, n), su["w_trim"]), np.full((b, n), su["pitch_trim"]),
+                                      np.full((b, n), float(sc.temp_c)), np.full((b, n), float(sc.temp_c)),
+                                      np.full(b, 1.0), np.full(b, float(sc.alt_m)), np.zeros(b), 0.0, np.zeros(b), ground)
+        self.rows = np.arange(b, dtype=np.int64)
+        self.truth = _BatchTruth(sc.duration_s, sc.dt_plant_s, b, sc.dt_ctrl_s)
+        self.surface = np.full((b, n), sc.temp_c)
+        pt = M[0].sens.pt
+        self.f_surf, self.tau_surf = pt.surface_fraction, pt.housing_tau_s
+        self.n_sub = max(1, int(round(sc.dt_ctrl_s / sc.dt_plant_s)))
+        self.dt = sc.dt_ctrl_s / self.n_sub
+        self.decay = np.exp(-self.dt / self.tau_surf)
+        self.last_out = None
+        self.steps: list[tuple] = []                # the logged plant steps (Scenario.substeps_from_s), batched
+        self.gusts = np.stack([m.gust for m in M])
+        self.bank = _SensorBank([m.sens for m in M])
+        self.hold = M[0].hold                       # every member's hold has the same mass, reference and gains
+        self.hold_i, self.speed_i = np.zeros(b), np.zeros(b)
+        self.speed_gains = M[0].speed.g
+        self.kt = np.array([m.speed.kt for m in M])
+        self.max_duty = np.array([m.speed.max_duty for m in M])
+        self.truth_m = np.array([m.truth_ctrl for m in M], dtype=bool)
+        self.last_gps_t, self.bias_set = np.zeros(b), np.zeros(b, dtype=bool)
+        self.gps_used = np.full(b, -1, dtype=np.int64)
+        self.stuck, self.stuck_set = np.full((b, 4), np.nan), np.zeros(b, dtype=bool)
+        self.surf_meas = np.full(b, np.nan)
+        self.cmd = np.full((4, b), np.nan)          # per member: ω_sp, δ, I_lim, duty of its last tick
+        self.env = np.full((3, b), np.nan)          # per member: density, pressure, gust of its last tick
+        self.blocks: list[tuple] = []               # (members, float values, haarn_active, leap) per tick or leap
+        self.n_rows = np.zeros(b, dtype=np.int64)
+        self.acc: dict = {}
+        self._groups()
+
+    def _groups(self):
+        """How each member's controller is called: a shared ``actuation_batch`` (equal ``batch_key``), one model
+        call per tick for the HAARN members of a batch-invariant model, or one ``actuation`` call each."""
+        from .control.haarn import HaarnController
+
+        self.vec: dict = {}
+        self.haarn_batch = np.zeros(self.b, dtype=bool)
+        for j, m in enumerate(self.M):
+            c = m.controller
+            key = None if m.truth_ctrl else getattr(c, "batch_key", lambda: None)()
+            if key is not None:
+                self.vec.setdefault(key, []).append(j)
+            elif isinstance(c, HaarnController) and batch_invariant(c.model, c.training_range):
+                self.haarn_batch[j] = True
+        self.vec_m = np.zeros(self.b, dtype=bool)
+        for js in self.vec.values():
+            self.vec_m[js] = True
+        self.guarded = [j for j, m in enumerate(self.M) if m.guard_flag]
+
+    def drop(self, gone: np.ndarray):
+        """Remove batch rows (a boolean mask over the active rows: members that crashed or stopped)."""
+        keep = np.flatnonzero(~gone)
+        s = self.state
+        self.state = plant.PlantState(s.omega_rpm[keep], s.pitch_deg[keep], s.motor_temp_c[keep], s.esc_temp_c[keep],
+                                      s.soc_frac[keep], s.alt_m[keep], s.vz_mps[keep], s.time_s, s.bus_current_a[keep],
+                                      s.ground_alt_m)
+        self.surface = self.surface[keep]
+        if self.last_out is not None:
+            self.last_out = plant.StepOutputs(*[np.asarray(v)[keep] for v in self.last_out])
+        self.rows = self.rows[keep]
+        return keep
+
+    def fail(self, errors: dict[int, str]):
+        """Members (by row) whose tick raised: marked crashed (no row for this tick, as run()) and dropped."""
+        gone = np.zeros(len(self.rows), dtype=bool)
+        for r, err in errors.items():
+            self.M[int(self.rows[r])].crashed, self.M[int(self.rows[r])].error = True, err
+            gone[r] = True
+        return self.drop(gone)
+
+    def member_env(self, j: int) -> plant.Environment:
+        rho, p, g = self.env[:, j].tolist()
+        return plant.Environment(rho, float(self.sc.temp_c), p, float(self.sc.rh_pct), g)
+
+    def member_act(self, j: int) -> Actuation:
+        w, d, i, _ = self.cmd[:, j].tolist()
+        return Actuation(w, d, i)
+
+    # ------------------------------------------------------------------------------------------ leap
+    def leap(self, span: float):
+        """The quasi-static hold of every active member over ``span`` seconds (exactly as run() holds it)."""
+        sc, P, st, acc = self.sc, self.P, self.state, self.acc
+        new_mt, new_et, new_soc = st.motor_temp_c.copy(), st.esc_temp_c.copy(), st.soc_frac.copy()
+        new_surface = self.surface.copy()
+        held_rows = []
+        for r, j in enumerate(self.rows.tolist()):
+            st_r = _member_state(st, r)
+            out_r = plant.StepOutputs(*[np.asarray(v)[r] for v in self.last_out])
+            env, act = self.member_env(j), self.member_act(j)
+            # the losses held: steady flight at the held collective and the burst's mean climb (the burst's mean
+            # losses where that point is infeasible), never the last step's transient (quasistatic.leap)
+            burst = quasistatic.burst_mean({"motor_loss_w": acc["motor_loss_w"][j], "esc_loss_w": acc["esc_loss_w"][j],
+                                            "thrust_n": acc["thrust_n"][j], "bus_current_a": acc["bus_current_a"][j]},
+                                           int(acc["steps"][j]))
+            climb = float(acc["climb_mps"][j] / max(acc["steps"][j], 1.0))
+            held = quasistatic.held_losses(st_r, out_r, env, P, span, float(act.current_limit_a), burst, sc.temp_c,
+                                           climb)
+            st_r, surf_r = _leap(st_r, out_r, env, P, span, self.surface[r].copy(), self.f_surf, self.tau_surf,
+                                 sc.temp_c, held)
+            new_mt[r], new_et[r], new_soc[r], new_surface[r] = st_r.motor_temp_c, st_r.esc_temp_c, st_r.soc_frac, surf_r
+            held_rows.append(_leap_row(st_r, out_r, self.su["t_req_rotor"] * self.n, surf_r, float(self.surf_meas[j]),
+                                       act, float(self.cmd[3, j]), env, sc.temp_c))
+        self.state = plant.PlantState(st.omega_rpm, st.pitch_deg, new_mt, new_et, new_soc, st.alt_m, st.vz_mps,
+                                      st.time_s + span, st.bus_current_a, st.ground_alt_m)
+        self.surface = new_surface
+        vals = np.array([row[:-2] for row in held_rows], dtype=float).reshape(len(held_rows), len(_COLUMNS) - 2)
+        self._add_block(vals, np.zeros(len(self.rows), dtype=bool), True)
+        # After a leap the fusion's GPS age restarts (a leap is not a GPS outage and must not trip the guard); the
+        # EKF keeps its state — the altitude did not change during the leap, and restarting it kicks every loop.
+        self.last_gps_t[self.rows] = self.state.time_s
+
+    def _add_block(self, vals: np.ndarray, haarn: np.ndarray, leap: bool):
+        self.blocks.append((self.rows.copy(), vals, haarn, leap))
+        self.n_rows[self.rows] += 1
+
+    # ------------------------------------------------------------------------------------------ window
+    def window(self, w1: float):
+        """Full-rate ticks up to ``w1`` (the burst sums restart: what a following leap may hold)."""
+        b, n = self.b, self.n
+        self.acc = {"motor_loss_w": np.zeros((b, n)), "esc_loss_w": np.zeros((b, n)), "thrust_n": np.zeros((b, n)),
+                    "bus_current_a": np.zeros(b), "climb_mps": np.zeros(b), "steps": np.zeros(b)}
+        t = self.state.time_s
+        while t < w1 - 1e-9 and len(self.rows):
+            self.tick(t)
+            t = self.state.time_s
+
+    def tick(self, t: float):
+        """One 20 Hz tick of every active member: air, sensors, EKF, demand, controller, speed loop, plant."""
+        sc = self.sc
+        air = self._air(t)
+        if not len(self.rows):
+            return
+        try:
+            s = self._sense(t, air)
+        except Exception as exc:       # e.g. an unknown fault kind: every member's tick raised it, as in run()
+            self.fail({r: f"{type(exc).__name__}: {exc}" for r in range(len(self.rows))})
+            return
+        s["alt_est"], s["vz_est"] = self._estimate(s)
+        s["t_dem"], s["t_req"] = self._demand(t, s)
+        errors = self._control(t, s, air)
+        rows = self.rows
+        cmd = self.cmd[:, rows]
+        integral = self.speed_i[rows]
+        cmd[3] = speed_duty_batch(self.speed_gains, self.kt[rows], self.max_duty[rows], cmd[0], s["esc"][2],
+                                  s["esc"][0], integral, sc.dt_ctrl_s)
+        self.speed_i[rows] = integral
+        self.cmd[3, rows] = cmd[3]
+        if errors:
+            keep = self.fail(errors)
+            cmd, air = cmd[:, keep], air[:, keep]
+            s = {k: (v[..., keep] if isinstance(v, np.ndarray) else v) for k, v in s.items()}
+            if not len(self.rows):
+                return
+        sums = self._advance(t, cmd, air)
+        self._record(s, cmd, sums)
+
+    def _air(self, t: float) -> np.ndarray:
+        """(density, pressure, gust) of every active member's air at the tick (``_environment``; a member whose
+        altitude is outside the ISA range fails here, as in run())."""
+        sc, st = self.sc, self.state
+        k = int(round(t / sc.dt_ctrl_s))
+        gust = self.gusts[self.rows, min(k, self.gusts.shape[1] - 1)]
+        p, rho = _air_now(st.alt_m, sc)
+        if p is None:
+            p, rho, errors = np.empty(len(self.rows)), np.empty(len(self.rows)), {}
+            for r in range(len(self.rows)):
+                try:
+                    e = _environment(float(st.alt_m[r]), sc, float(gust[r]))
+                    p[r], rho[r] = e.pressure_pa, e.density_kgm3
+                except Exception as exc:  # recorded, never swallowed silently: the run is marked crashed
+                    errors[r] = f"{type(exc).__name__}: {exc}"
+            if errors:
+                keep = self.fail(errors)
+                p, rho, gust = p[keep], rho[keep], gust[keep]
+        air = np.stack([rho, p, gust])
+        self.env[:, self.rows] = air
+        return air
+
+    def _sense(self, t: float, air: np.ndarray) -> dict:
+        """Sensors (newest arrived sample of each stream) and faults of every active member, and the EKF's inputs
+        — ``_sense`` of the per-member loop, elementwise over the members (the same operations, the same bits)."""
+        sc, bank, tr, rows, st = self.sc, self.bank, self.truth, self.rows, self.state
+        F = bank.f
+        ib, ig, ie, ia, im = (bank.latest(k, rows, t) for k in ("baro", "gps", "esc", "ambient", "motor_temp"))
+        vb, ibc = ib >= 0, np.maximum(ib, 0)
+        dp = F["baro"]["dp"][rows, ibc]
+        tb = np.where(vb, F["baro"]["t"][rows, ibc], t)
+        p_meas = np.where(vb, tr.at_many("pressure_pa", rows, tb, vb) + dp, air[1])
+        bad = ~np.isfinite(p_meas)
+        if bad.any():
+            p_meas = np.where(bad, air[1] + np.where(vb, dp, 0.0), p_meas)
+        baro_temp = sc.temp_c + np.where(vb, F["baro"]["dtemp"][rows, ibc], 6.0)
+        gps_alt, hdop = self._gps(t, ig)
+        esc = self._esc(ie)
+        va, iac = ia >= 0, np.maximum(ia, 0)
+        amb_t = sc.temp_c + np.where(va, F["ambient"]["dtemp"][rows, iac], 0.0)
+        rh = sc.rh_pct + np.where(va, F["ambient"]["drh"][rows, iac], 0.0)
+        vm, imc = im >= 0, np.maximum(im, 0)
+        surf_max = self.surface.max(axis=1)
+        s_true = tr.at_many("surface_c", rows, F["motor_temp"]["t"][rows, imc], vm)
+        surf = np.where(vm, np.where(np.isfinite(s_true), s_true, surf_max) + F["motor_temp"]["dtemp"][rows, imc],
+                        surf_max)
+        self.surf_meas[rows] = surf
+        for f in sc.faults:
+            if not f.active(t):
+                continue
+            if f.kind == "gps_outage":
+                gps_alt = np.full(len(rows), np.nan)
+            elif f.kind == "baro_spike":
+                p_meas = p_meas - f.magnitude
+            elif f.kind == "nan_sensor":
+                amb_t = np.full(len(rows), np.nan)
+            elif f.kind == "stuck_esc":
+                new = ~self.stuck_set[rows]
+                self.stuck[rows[new]] = esc.T[new]
+                self.stuck_set[rows[new]] = True
+                esc = self.stuck[rows].T.copy()
+            else:
+                raise ValueError(f"scenario {sc.name}: unknown fault kind {f.kind!r}")
+        z_baro = _pressure_altitude(p_meas)
+        fin = np.isfinite(gps_alt)
+        for q in np.flatnonzero(fin & ~self.bias_set[rows]):
+            self.ekf.reset(int(rows[q]), float(z_baro[q] - gps_alt[q]))
+            self.bias_set[rows[q]] = True
+        self.last_gps_t[rows[fin]] = t
+        return dict(z_baro=z_baro, gps_alt=gps_alt, hdop=hdop, p_meas=p_meas, baro_temp=baro_temp, amb_t=amb_t, rh=rh,
+                    esc=esc, surf=surf)
+
+    def _gps(self, t: float, ig: np.ndarray):
+        """A new 3-D fix reaches the EKF with its HDOP (σ_gps = σ_gps0·HDOP; see the per-member ``_sense`` of issue 11:
+        HDOP < 2 is the training data's filter, not an online gate); a 2-D fix or a missing message is no fix."""
+        rows, G = self.rows, self.bank.f["gps"]
+        igc = np.maximum(ig, 0)
+        hd = G["hdop"][rows, igc]
+        new = (ig >= 0) & G["keep"][rows, igc] & (G["fix"][rows, igc] == 3) & np.isfinite(hd) & (ig != self.gps_used[rows])
+        gps_alt, hdop = np.full(len(rows), np.nan), np.full(len(rows), np.nan)
+        if new.any():
+            q = np.flatnonzero(new)
+            ta = self.truth.at_many("alt_m", rows[q], G["t"][rows[q], igc[q]])
+            gps_alt[q] = np.where(np.isfinite(ta), ta, self.state.alt_m[q]) + G["dalt"][rows[q], igc[q]]
+            hdop[q] = hd[q]
+            self.gps_used[rows[q]] = ig[q]
+        return gps_alt, hdop
+
+    def _esc(self, ie: np.ndarray) -> np.ndarray:
+        """ESC telemetry (ω, I_in, V, I_phase) rows: the truth at the sample times × the sensor errors; the trim's
+        values before the first sample."""
+        rows, tr, E, op0 = self.rows, self.truth, self.bank.f["esc"], self.su["op0"]
+        iec = np.maximum(ie, 0)
+        te = E["t"][rows, iec]
+        w_true = tr.at_many("omega_rpm", rows, te, ie >= 0)
+        ok = (ie >= 0) & np.isfinite(w_true)
+        return np.stack([np.where(ok, w_true * E["rpm_ratio"][rows, iec], self.state.omega_rpm.mean(axis=1)),
+                         np.where(ok, tr.at_many("esc_input_current_a", rows, te, ok) * E["cur_ratio"][rows, iec],
+                                  float(op0.bus_current_a)),
+                         np.where(ok, tr.at_many("voltage_v", rows, te, ok) + E["dv"][rows, iec], self.su["v_nom"]),
+                         np.where(ok, tr.at_many("motor_phase_current_a", rows, te, ok), float(op0.current_a))])
+
+    def _estimate(self, s: dict):
+        """Every member's EKF in one compiled call (each filter exactly as AltitudeEKF.step runs it): the altitude
+        estimate (the barometer's until the filter is initialised) and the vertical speed (0 until then)."""
+        zin = np.empty(3 * len(self.rows))
+        zin[0::3], zin[1::3], zin[2::3] = s["z_baro"], s["gps_alt"], s["hdop"]
+        hv = np.asarray(self.ekf.step_packed(self.rows, zin, self.sc.dt_ctrl_s))
+        h, v = hv[0::2], hv[1::2]
+        nan_v = np.flatnonzero(v != v)
+        if len(nan_v):
+            v[nan_v[~self.ekf.initialized(self.rows[nan_v])]] = 0.0
+        return np.where(np.isfinite(h), h, s["z_baro"]), v
+
+    def _demand(self, t: float, s: dict):
+        """Per-rotor thrust demand (altitude hold in hover: on the truth for a truth-fed controller) and request."""
+        sc, rows = self.sc, self.rows
+        if sc.mode == "hover":
+            tm = self.truth_m[rows]
+            alt = np.where(tm, self.state.alt_m, s["alt_est"]) if tm.any() else s["alt_est"]
+            vz = np.where(tm, self.state.vz_mps, s["vz_est"]) if tm.any() else s["vz_est"]
+            integral = self.hold_i[rows]
+            t_dem = self.hold.thrust_demand_batch(alt, vz, integral, sc.dt_ctrl_s)
+            self.hold_i[rows] = integral
+            return t_dem, np.full(len(rows), self.su["t_req_rotor"])
+        step = sc.step_thrust_n if (sc.step_at_s is not None and t >= sc.step_at_s) else self.su["t_req_rotor"]
+        t_dem = np.full(len(rows), float(step))
+        return t_dem, t_dem
+
+    def _control(self, t: float, s: dict, air: np.ndarray) -> dict[int, str]:
+        """Every active member's command (ω_sp, δ, I_lim) into ``self.cmd``: one ``actuation_batch`` per group of
+        equal controllers, the others one by one (:meth:`_control_each`). Returns the rows whose controller raised."""
+        rows, M = self.rows, self.M
+        cmd = np.full((3, len(rows)), np.nan)
+        errors: dict[int, str] = {}
+        pos = {j: r for r, j in enumerate(rows.tolist())}
+        for js in self.vec.values():
+            rr = np.asarray([pos[j] for j in js if j in pos], dtype=np.int64)
+            if not len(rr):
+                continue
+            try:
+                cmd[0, rr], cmd[1, rr], cmd[2, rr] = M[js[0]].controller.actuation_batch(s["t_dem"][rr],
+                                                                                         s["alt_est"][rr])
+            except Exception as exc:  # recorded, never swallowed silently: the runs are marked crashed
+                errors.update({int(r): f"{type(exc).__name__}: {exc}" for r in rr})
+        single = np.flatnonzero(~self.vec_m[rows])
+        if len(single):
+            errors.update(self._control_each(t, s, single, cmd))
+        self.cmd[:3, rows] = cmd
+        return errors
+
+    def _control_each(self, t: float, s: dict, idx: np.ndarray, cmd: np.ndarray) -> dict[int, str]:
+        """The members of rows ``idx`` one by one, each with its own Observation: a truth-fed controller on the
+        true state, a HAARN controller of a batch-invariant model in two halves around one model call per tick
+        for all its members (:meth:`_haarn_calls`), any other through ``actuation``."""
+        rows, M, st = self.rows, self.M, self.state
+        L = {k: s[k].tolist() for k in ("alt_est", "vz_est", "p_meas", "baro_temp", "amb_t", "rh", "surf", "t_dem")}
+        esc = s["esc"].tolist()
+        age = (t - self.last_gps_t[rows]).tolist()
+        errors: dict[int, str] = {}
+        pending: dict[tuple, list] = {}
+        for r in idx.tolist():
+            j = int(rows[r])
+            m, c = M[j], M[j].controller
+            try:
+                o = Observation(t, L["alt_est"][r], L["vz_est"][r], L["p_meas"][r], L["baro_temp"][r], L["amb_t"][r],
+                                L["rh"][r], esc[0][r], esc[1][r], esc[2][r], L["surf"][r], L["t_dem"][r], age[r],
+                                motor_phase_current_a=esc[3][r])
+                if m.truth_ctrl:
+                    a = c.actuation_truth(L["t_dem"][r], self.member_env(j), _member_state(st, r), esc[2][r])
+                elif self.haarn_batch[j]:
+                    pid_omega, x, reasons = c.begin(o)
+                    if not reasons:
+                        pending.setdefault((id(c.model), len(x)), []).append((r, pid_omega, x, o))
+                        continue
+                    a = c.finish(o, pid_omega, None, 0.0, reasons)
+                else:
+                    a = c.actuation(o, self.sc.dt_ctrl_s)
+                cmd[:, r] = (a.omega_sp_rpm, a.pitch_deg, a.current_limit_a)
+            except Exception as exc:  # recorded, never swallowed silently: the run is marked crashed
+                errors[r] = f"{type(exc).__name__}: {exc}"
+        for items in pending.values():
+            errors.update(self._haarn_calls(items, cmd))
+        return errors
+
+    def _haarn_calls(self, items: list, cmd: np.ndarray) -> dict[int, str]:
+        """One model call for the members sharing a batch-invariant model; each member is charged the call's wall
+        time / rows (its amortised per-vehicle inference time)."""
+        first = self.M[int(self.rows[items[0][0]])].controller
+        xs = np.stack([x for _, _, x, _ in items])
+        t0 = first.clock()
+        try:
+            ys = np.asarray(first.model(xs), dtype=float).reshape(len(items), -1)[:, :3]
+        except Exception:      # a crashing model is a fallback, never a crashed loop
+            ys = np.full((len(items), 3), np.nan)
+        per_row_ms = (first.clock() - t0) * 1e3 / len(items)
+        errors = {}
+        for (r, pid_omega, _, o), y in zip(items, ys):
+            try:
+                a = self.M[int(self.rows[r])].controller.finish(o, pid_omega, y.copy(), per_row_ms, [])
+                cmd[:, r] = (a.omega_sp_rpm, a.pitch_deg, a.current_limit_a)
+            except Exception as exc:
+                errors[r] = f"{type(exc).__name__}: {exc}"
+        return errors
+
+    def _advance(self, t: float, cmd: np.ndarray, air: np.ndarray) -> dict:
+        """The plant steps of one tick for all active members (one batched ``plant.step`` each), the truth record,
+        the housing-surface lag and the sums of the tick's means and of the window's burst."""
+        sc, n, rows, tr, acc = self.sc, self.n, self.rows, self.truth, self.acc
+        B = len(rows)
+        env_b = plant.Environment(air[0].copy(), float(sc.temp_c), air[1].copy(), float(sc.rh_pct), air[2].copy())
+        command = plant.Command(cmd[3][:, None], cmd[1][:, None], cmd[2][:, None])
+        rows_b = slice(0, B) if B == self.b else rows    # a slice while no member has left (cheaper)
+        sums = {k: np.zeros(B) for k in ("thrust", "p", "climb", "v", "pitch")}
+        log_sub = sc.substeps_from_s is not None and t + sc.dt_ctrl_s >= sc.substeps_from_s - 1e-9
+        state, surface = self.state, self.surface
+        for _ in range(self.n_sub):
+            before = state
+            state, out = plant.step_batch(state, command, env_b, self.dt, self.P)
+            if log_sub:                          # the step's conditions (its outputs are at its start state)
+                self.steps.append((before.omega_rpm, before.pitch_deg, before.motor_temp_c, out.thrust_n,
+                                   np.asarray(out.p_elec_w, float), np.asarray(out.bus_voltage_v, float),
+                                   np.asarray(before.vz_mps - env_b.gust_mps, float), env_b.density_kgm3))
+                for r, j in enumerate(rows.tolist()):
+                    self.M[j].sub.append((len(self.steps) - 1, r, int(self.n_rows[j])))
+            if sc.mode == "rig":
+                state = plant.replace_state(state, vz_mps=np.zeros(B), alt_m=np.full(B, float(sc.alt_m)))
+            target = sc.temp_c + self.f_surf * (state.motor_temp_c - sc.temp_c)
+            surface = target - (target - surface) * self.decay
+            i, tc = tr.index(state.time_s), tr.cols
+            tc["pressure_pa"][rows_b, i] = env_b.pressure_pa
+            tc["alt_m"][rows_b, i] = state.alt_m
+            tc["omega_rpm"][rows_b, i] = _mean1(state.omega_rpm)
+            tc["esc_input_current_a"][rows_b, i] = _mean1(esc_input_current_a(out))
+            tc["motor_phase_current_a"][rows_b, i] = _mean1(out.motor_current_a)
+            tc["voltage_v"][rows_b, i] = out.bus_voltage_v
+            tc["surface_c"][rows_b, i] = _max1(surface)
+            if sc.leap:
+                for key, v in (("motor_loss_w", out.motor_loss_w), ("esc_loss_w", out.esc_loss_w),
+                               ("thrust_n", out.thrust_n), ("bus_current_a", out.bus_current_a),
+                               ("climb_mps", state.vz_mps - env_b.gust_mps), ("steps", 1.0)):
+                    acc[key][rows_b] += v
+            sums["thrust"] = sums["thrust"] + out.total_thrust_n
+            sums["p"] = sums["p"] + out.p_elec_w
+            sums["climb"] = sums["climb"] + (state.vz_mps - env_b.gust_mps)
+            sums["v"] = sums["v"] + out.bus_voltage_v
+            sums["pitch"] = sums["pitch"] + _mean1(state.pitch_deg)
+        self.state, self.surface, self.last_out = state, surface, out
+        sums["out"], sums["rho"] = out, env_b.density_kgm3
+        return sums
+
+    def _record(self, s: dict, cmd: np.ndarray, sums: dict):
+        """The tick's row of every active member; members whose plant became non-finite, or that stop on the
+        thermal protection, leave the batch."""
+        sc, st, out, k, n, rows = self.sc, self.state, sums["out"], self.n_sub, self.n, self.rows
+        B = len(rows)
+        vals = np.column_stack([np.full(B, st.time_s), s["t_req"] * n, s["t_dem"] * n, sums["thrust"] / k, sums["p"] / k,
+                                st.omega_rpm.mean(axis=1), out.motor_current_a.mean(axis=1),
+                                esc_input_current_a(out).mean(axis=1), sums["pitch"] / k, st.motor_temp_c.max(axis=1),
+                                st.motor_temp_c.mean(axis=1), self.surface.max(axis=1), self.surf_meas[rows], st.alt_m,
+                                s["alt_est"], cmd[0], cmd[1], cmd[2], cmd[3], sums["rho"], np.full(B, float(sc.temp_c)),
+                                sums["climb"] / k, sums["v"] / k])
+        haarn = np.zeros(B, dtype=bool)
+        if self.guarded:
+            for r, j in enumerate(rows.tolist()):
+                m = self.M[j]
+                haarn[r] = bool(m.guard_flag and m.controller.guard.enabled)
+        self._add_block(vals, haarn, False)
+        crash = ~np.isfinite(st.alt_m) | ~np.all(np.isfinite(st.omega_rpm), axis=1)
+        stop = crash.copy()
+        for r in np.flatnonzero(crash):
+            self.M[int(rows[r])].crashed = True
+            self.M[int(rows[r])].error = "FloatingPointError: plant state became non-finite"
+        if sc.threshold_c is not None:
+            for r in np.flatnonzero(~crash & (self.surf_meas[rows] >= sc.threshold_c)):
+                m = self.M[int(rows[r])]
+                if m.protection_s is None:
+                    m.protection_s = st.time_s
+                    stop[r] = bool(sc.stop_on_protection)
+        if stop.any():
+            self.drop(stop)
+
+    def frames(self) -> list[pd.DataFrame]:
+        """Every member's ticks (its rows of every block, in order) as the DataFrame the per-run loop built."""
+        if not self.blocks:
+            return [pd.DataFrame([], columns=_COLUMNS) for _ in self.M]
+        ids = np.concatenate([b[0] for b in self.blocks])
+        vals = np.concatenate([b[1] for b in self.blocks])
+        haarn = np.concatenate([b[2] for b in self.blocks])
+        leap = np.concatenate([np.full(len(b[0]), b[3]) for b in self.blocks])
+        out = []
+        for j in range(self.b):
+            sel = np.flatnonzero(ids == j)
+            if not len(sel):
+                out.append(pd.DataFrame([], columns=_COLUMNS))
+                continue
+            cols = {c: vals[sel, i] for i, c in enumerate(_COLUMNS[:-2])}
+            cols["haarn_active"], cols["leap"] = haarn[sel], leap[sel]
+            out.append(pd.DataFrame(cols, columns=_COLUMNS))
+        return out
+
+
 def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantParams,
               fusion_params: dict | None = None, sensor_overrides: dict | None = None,
               model_params: PlantParams | None = None) -> list[RunResult]:
@@ -398,291 +943,25 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
 
     Every member is the run :func:`run` would make — its own ``default_rng(seed)`` stream drawn in the same
     order, its own sensors, gusts, EKF, loops and controller instance — and the results are bit-identical to
-    :func:`run` (tested). What is shared is the work: the plant of all members advances in ONE batched
-    ``plant.step`` call per 10 ms step (vehicles on a leading axis), the per-step truth record, the housing-
-    surface lag and the tick's air state are computed on member arrays, and a HAARN model that is
-    :func:`batch_invariant` is called once per tick for all members using it (each member's inference time is
-    then the batch's wall time divided by the number of rows — the per-vehicle cost of that call). Oracles keep
-    their own memo (its entries depend on the first conditions that filled them, so sharing would change
-    results). A member that
-    crashes or stops on protection leaves the batch; the others go on.
+    :func:`run` (tested). What is shared is the work (:class:`_Batch`): the plant of all members advances in ONE
+    batched ``plant.step`` call per 10 ms step (vehicles on a leading axis); the sensors, the truth record, the
+    housing-surface lag, the air, the altitude holds and the speed loops are computed on member arrays (the same
+    operations, elementwise); controllers with one ``batch_key`` (PID, lookup) act in one ``actuation_batch``
+    call; a HAARN model that is :func:`batch_invariant` is called once per tick for all members using it (each
+    member's inference time is then the batch's wall time divided by the number of rows — the per-vehicle cost of
+    that call). Oracles keep their own memo (its entries depend on the first conditions that filled them, so
+    sharing would change results). A member that crashes or stops on protection leaves the batch; the others go on.
     """
-    from .control.haarn import HaarnController
-
     if not members:
         return []
-    su = _scenario_setup(sc, true_params, model_params)
-    P, n, t_req_rotor, v_nom, op0 = su["P"], su["n"], su["t_req_rotor"], su["v_nom"], su["op0"]
-    M = [_Member(sc, c, seed, P, su, fusion_params, sensor_overrides, model_params) for c, seed in members]
-    b = len(M)
-    ekf = AltitudeEKFBatch(b, M[0].fusion)         # filter j is member j's (rows never move: no compaction)
-    w_trim, pitch_trim = su["w_trim"], su["pitch_trim"]
-    ground = sc.alt_m if sc.mode == "rig" else -np.inf
-    # batched plant state, one row per ACTIVE member (``act_idx`` maps rows to members)
-    omega = np.full((b, n), w_trim)
-    pitch = np.full((b, n), pitch_trim)
-    mtemp = np.full((b, n), float(sc.temp_c))
-    etemp = np.full((b, n), float(sc.temp_c))
-    soc = np.full(b, 1.0)
-    alt = np.full(b, float(sc.alt_m))
-    vz = np.zeros(b)
-    ibus = np.zeros(b)
-    time_s = 0.0
-    state = plant.PlantState(omega, pitch, mtemp, etemp, soc, alt, vz, time_s, ibus, ground)
-    act_idx = list(range(b))
-    ekf_rows = np.arange(b, dtype=np.int64)     # the EKF rows of the active members (act_idx as an array)
-    truth = _BatchTruth(sc.duration_s, sc.dt_plant_s, b, sc.dt_ctrl_s)
-    surface = np.full((b, n), sc.temp_c)
-    pt = M[0].sens.pt
-    f_surf, tau_surf = pt.surface_fraction, pt.housing_tau_s
-    n_sub = max(1, int(round(sc.dt_ctrl_s / sc.dt_plant_s)))
-    dt = sc.dt_ctrl_s / n_sub
-    decay = np.exp(-dt / tau_surf)
-    last_out = None
-    steps: list[tuple] = []                       # the logged plant steps (Scenario.substeps_from_s), batched
-    gusts = np.stack([m.gust for m in M])         # (members, ticks): every member's own gust series
-    rows_idx = lambda: np.asarray(act_idx, dtype=int)
-    # HAARN members whose model may be called once for all of them
-    batchable = {id(m.controller.model) for m in M if isinstance(m.controller, HaarnController)
-                 and batch_invariant(m.controller.model, m.controller.training_range)}
-
-    def drop(rows_to_drop: set[int]):
-        """Remove batch rows (members that crashed or stopped) from every batched array."""
-        nonlocal state, surface, last_out, act_idx, ekf_rows
-        keep = [r for r in range(len(act_idx)) if r not in rows_to_drop]
-        k = np.asarray(keep, dtype=int)
-        state = plant.PlantState(state.omega_rpm[k], state.pitch_deg[k], state.motor_temp_c[k], state.esc_temp_c[k],
-                                 state.soc_frac[k], state.alt_m[k], state.vz_mps[k], state.time_s,
-                                 state.bus_current_a[k], state.ground_alt_m)
-        surface = surface[k]
-        if last_out is not None:
-            last_out = plant.StepOutputs(*[np.asarray(v)[k] for v in last_out])
-        act_idx = [act_idx[r] for r in keep]
-        ekf_rows = np.asarray(act_idx, dtype=np.int64)
-
+    bt = _Batch(sc, members, true_params, fusion_params, sensor_overrides, model_params)
     for (w0, w1) in _windows(sc):
-        if not act_idx:
+        if not len(bt.rows):
             break
-        if w0 > state.time_s + 1e-9:               # leap (per member, exactly as run())
-            span = w0 - state.time_s
-            new_mt, new_et, new_soc = state.motor_temp_c.copy(), state.esc_temp_c.copy(), state.soc_frac.copy()
-            new_surface = surface.copy()
-            rows_state = []
-            for r, j in enumerate(act_idx):
-                m = M[j]
-                st_r = _member_state(state, r)
-                out_r = plant.StepOutputs(*[np.asarray(v)[r] for v in last_out])
-                # the losses held: steady flight at the held collective and the burst's mean climb (the burst's
-                # mean losses where that point is infeasible), never the last step's transient (quasistatic.leap)
-                burst = quasistatic.burst_mean({"motor_loss_w": acc["motor_loss_w"][j], "esc_loss_w":
-                                                acc["esc_loss_w"][j], "thrust_n": acc["thrust_n"][j],
-                                                "bus_current_a": acc["bus_current_a"][j]}, int(acc["steps"][j]))
-                climb = float(acc["climb_mps"][j] / max(acc["steps"][j], 1.0))
-                held = quasistatic.held_losses(st_r, out_r, m.env, P, span, float(m.act.current_limit_a), burst,
-                                               sc.temp_c, climb)
-                st_r, surf_r = _leap(st_r, out_r, m.env, P, span, surface[r].copy(), f_surf, tau_surf, sc.temp_c,
-                                     held)
-                new_mt[r], new_et[r], new_soc[r], new_surface[r] = st_r.motor_temp_c, st_r.esc_temp_c, st_r.soc_frac, surf_r
-                rows_state.append((st_r, out_r, surf_r))
-            state = plant.PlantState(state.omega_rpm, state.pitch_deg, new_mt, new_et, new_soc, state.alt_m,
-                                     state.vz_mps, state.time_s + span, state.bus_current_a, state.ground_alt_m)
-            surface = new_surface
-            for r, j in enumerate(act_idx):
-                m = M[j]
-                st_r, out_r, surf_r = rows_state[r]
-                m.rows.append(_leap_row(st_r, out_r, t_req_rotor * n, surf_r, m.surf_meas, m.act, m.duty, m.env,
-                                        sc.temp_c))
-                # After a leap the fusion's GPS age restarts (a leap is not a GPS outage and must not trip the
-                # guard); the EKF keeps its state — the altitude did not change during the leap, and restarting
-                # it (bias re-fit) kicks every altitude loop.
-                m.last_gps_t = state.time_s
-        t = state.time_s
-        # per member: sums over this window's plant steps (the burst mean a following leap may hold)
-        acc = {"motor_loss_w": np.zeros((b, n)), "esc_loss_w": np.zeros((b, n)), "thrust_n": np.zeros((b, n)),
-               "bus_current_a": np.zeros(b), "climb_mps": np.zeros(b), "steps": np.zeros(b)}
-        while t < w1 - 1e-9 and act_idx:
-            k = int(round(t / sc.dt_ctrl_s))
-            B = len(act_idx)
-            alt_now, vz_now = state.alt_m, state.vz_mps
-            omega_mean = state.omega_rpm.mean(axis=1)
-            surf_max = surface.max(axis=1)
-            envs: list = [None] * B
-            obs_l: list = [None] * B
-            acts: list = [None] * B
-            pending: dict[int, list] = {}
-            failed: dict[int, str] = {}
-            gust_now = gusts[rows_idx(), min(k, gusts.shape[1] - 1)]
-            p_env, rho_env = _air_now(alt_now, sc)
-            sensed: list = [None] * B
-            zin: list = []                           # the EKF inputs (z_baro, z_gps, hdop) of the sensed members
-            for r, j in enumerate(act_idx):          # sensors of every member (the EKF inputs)
-                m = M[j]
-                try:
-                    if p_env is None:                   # an altitude outside the ISA range: raises for this member
-                        env = _environment(float(alt_now[r]), sc, float(gust_now[r]))
-                    else:
-                        env = plant.Environment(float(rho_env[r]), float(sc.temp_c), float(p_env[r]),
-                                                float(sc.rh_pct), float(gust_now[r]))
-                    envs[r] = env
-                    m.env = env
-                    sr = sensed[r] = _sense(m, sc, t, env, j, truth, float(alt_now[r]), float(omega_mean[r]),
-                                            float(surf_max[r]), op0, v_nom, ekf)
-                    zin += sr[:3]
-                except Exception as exc:  # recorded, never swallowed silently: the run is marked crashed
-                    failed[r] = f"{type(exc).__name__}: {exc}"
-            ok_r = [r for r in range(B) if r not in failed] if failed else range(B)
-            # every member's EKF in one compiled call (each filter exactly as AltitudeEKF.step would run it)
-            hv = ekf.step_packed(np.asarray([act_idx[r] for r in ok_r], dtype=np.int64) if failed else ekf_rows,
-                                 zin, sc.dt_ctrl_s)
-            for q, r in enumerate(ok_r):
-                j = act_idx[r]
-                m = M[j]
-                env = envs[r]
-                try:
-                    v = hv[2 * q + 1]
-                    if v != v and not ekf.member(j).initialized:
-                        v = 0.0                         # no estimate yet: vertical speed 0
-                    obs = _estimate(sensed[r], hv[2 * q], v)
-                    if sc.mode == "hover":
-                        if m.truth_ctrl:
-                            t_dem = m.hold.thrust_demand_n(float(alt_now[r]), float(vz_now[r]), sc.dt_ctrl_s)
-                        else:
-                            t_dem = m.hold.thrust_demand_n(obs[0], obs[1], sc.dt_ctrl_s)
-                        t_req_now = t_req_rotor
-                    else:
-                        t_dem = sc.step_thrust_n if (sc.step_at_s is not None and t >= sc.step_at_s) else t_req_rotor
-                        t_req_now = t_dem
-                    alt_est, vz_est, p_meas, baro_temp, amb_t, rh, esc, surf_meas = obs
-                    o = Observation(t, alt_est, vz_est, p_meas, baro_temp, amb_t, rh, esc[0], esc[1], esc[2],
-                                    surf_meas, t_dem, t - m.last_gps_t, motor_phase_current_a=esc[3])
-                    obs_l[r] = (o, t_req_now, t_dem, alt_est)
-                    c = m.controller
-                    if m.truth_ctrl:
-                        acts[r] = c.actuation_truth(t_dem, env, _member_state(state, r), float(esc[2]))
-                    elif isinstance(c, HaarnController) and id(c.model) in batchable:
-                        pid_omega, x, reasons = c.begin(o)
-                        if reasons:
-                            acts[r] = c.finish(o, pid_omega, None, 0.0, reasons)
-                        else:
-                            pending.setdefault(id(c.model), []).append((r, pid_omega, x))
-                    else:
-                        acts[r] = c.actuation(o, sc.dt_ctrl_s)
-                except Exception as exc:  # recorded, never swallowed silently: the run is marked crashed
-                    failed[r] = f"{type(exc).__name__}: {exc}"
-            for key, items in pending.items():          # one model call for the members sharing a model
-                first = M[act_idx[items[0][0]]].controller
-                model, clock = first.model, first.clock
-                xs = np.stack([x for _, _, x in items])
-                t0 = clock()
-                try:
-                    ys = np.asarray(model(xs), dtype=float).reshape(len(items), -1)[:, :3]
-                except Exception:      # a crashing model is a fallback, never a crashed loop
-                    ys = np.full((len(items), 3), np.nan)
-                per_row_ms = (clock() - t0) * 1e3 / len(items)
-                for (r, pid_omega, _), y in zip(items, ys):
-                    c = M[act_idx[r]].controller
-                    try:
-                        acts[r] = c.finish(obs_l[r][0], pid_omega, y.copy(), per_row_ms, [])
-                    except Exception as exc:
-                        failed[r] = f"{type(exc).__name__}: {exc}"
-            duty_v = np.zeros(B)
-            pitch_v = np.zeros(B)
-            ilim_v = np.zeros(B)
-            for r, j in enumerate(act_idx):
-                if r in failed:
-                    continue
-                m = M[j]
-                try:
-                    a = acts[r]
-                    m.act = a
-                    m.duty = m.speed.duty(a.omega_sp_rpm, obs_l[r][0], sc.dt_ctrl_s)
-                    duty_v[r], pitch_v[r], ilim_v[r] = m.duty, a.pitch_deg, a.current_limit_a
-                except Exception as exc:
-                    failed[r] = f"{type(exc).__name__}: {exc}"
-            if failed:                                  # these members end here (no row for this tick, as run())
-                for r, err in failed.items():
-                    M[act_idx[r]].crashed, M[act_idx[r]].error = True, err
-                keep = [r for r in range(B) if r not in failed]
-                drop(set(failed))
-                envs = [envs[r] for r in keep]
-                obs_l = [obs_l[r] for r in keep]
-                duty_v, pitch_v, ilim_v = duty_v[keep], pitch_v[keep], ilim_v[keep]
-                B = len(act_idx)
-                if not B:
-                    break
-            env_b = plant.Environment(np.array([e.density_kgm3 for e in envs]), float(sc.temp_c),
-                                      np.array([e.pressure_pa for e in envs]), float(sc.rh_pct),
-                                      np.array([e.gust_mps for e in envs]))
-            cmd = plant.Command(duty_v[:, None], pitch_v[:, None], ilim_v[:, None])
-            # the truth rows of the active members: a slice while no member has left (cheaper than an index array)
-            rows_b = slice(0, B) if B == b else np.asarray(act_idx)
-            thrust_acc = np.zeros(B)
-            p_acc = np.zeros(B)
-            climb_acc = np.zeros(B)
-            v_acc = np.zeros(B)
-            pitch_acc = np.zeros(B)
-            log_sub = sc.substeps_from_s is not None and t + sc.dt_ctrl_s >= sc.substeps_from_s - 1e-9
-            for _ in range(n_sub):
-                before = state
-                state, out = plant.step(state, cmd, env_b, dt, P)
-                if log_sub:                      # the step's conditions (its outputs are at its start state)
-                    steps.append((before.omega_rpm, before.pitch_deg, before.motor_temp_c, out.thrust_n,
-                                  np.asarray(out.p_elec_w, float), np.asarray(out.bus_voltage_v, float),
-                                  np.asarray(before.vz_mps - env_b.gust_mps, float), env_b.density_kgm3))
-                    for r, j in enumerate(act_idx):
-                        M[j].sub.append((len(steps) - 1, r, len(M[j].rows)))
-                if sc.mode == "rig":
-                    state = plant.replace_state(state, vz_mps=np.zeros(B), alt_m=np.full(B, float(sc.alt_m)))
-                target = sc.temp_c + f_surf * (state.motor_temp_c - sc.temp_c)
-                surface = target - (target - surface) * decay
-                i = truth.index(state.time_s)
-                tc = truth.cols
-                tc["pressure_pa"][rows_b, i] = env_b.pressure_pa
-                tc["alt_m"][rows_b, i] = state.alt_m
-                tc["omega_rpm"][rows_b, i] = state.omega_rpm.mean(axis=1)
-                tc["esc_input_current_a"][rows_b, i] = esc_input_current_a(out).mean(axis=1)
-                tc["motor_phase_current_a"][rows_b, i] = out.motor_current_a.mean(axis=1)
-                tc["voltage_v"][rows_b, i] = out.bus_voltage_v
-                tc["surface_c"][rows_b, i] = surface.max(axis=1)
-                if sc.leap:
-                    acc["motor_loss_w"][rows_b] += out.motor_loss_w
-                    acc["esc_loss_w"][rows_b] += out.esc_loss_w
-                    acc["thrust_n"][rows_b] += out.thrust_n
-                    acc["bus_current_a"][rows_b] += out.bus_current_a
-                    acc["climb_mps"][rows_b] += state.vz_mps - env_b.gust_mps
-                    acc["steps"][rows_b] += 1.0
-                thrust_acc = thrust_acc + out.total_thrust_n
-                p_acc = p_acc + out.p_elec_w
-                climb_acc = climb_acc + (state.vz_mps - env_b.gust_mps)
-                v_acc = v_acc + out.bus_voltage_v
-                pitch_acc = pitch_acc + state.pitch_deg.mean(axis=1)
-            last_out = out
-            t = state.time_s
-            row_vals = _batch_row_values(state, out, surface)
-            esc_in = esc_input_current_a(out).mean(axis=1)
-            mt_mean = state.motor_temp_c.mean(axis=1)
-            stop: set[int] = set()
-            for r, j in enumerate(act_idx):
-                m = M[j]
-                o, t_req_now, t_dem, alt_est = obs_l[r]
-                a = m.act
-                haarn = m.guard_flag and m.controller.guard.enabled
-                m.rows.append((t, t_req_now * n, t_dem * n, float(thrust_acc[r] / n_sub), float(p_acc[r] / n_sub),
-                               row_vals[0][r], row_vals[1][r], float(esc_in[r]), float(pitch_acc[r] / n_sub),
-                               row_vals[3][r], float(mt_mean[r]), row_vals[4][r], m.surf_meas, row_vals[5][r],
-                               alt_est, a.omega_sp_rpm, a.pitch_deg, a.current_limit_a, m.duty,
-                               float(env_b.density_kgm3[r]), float(sc.temp_c), float(climb_acc[r] / n_sub),
-                               float(v_acc[r] / n_sub), bool(haarn), False))
-                if not np.isfinite(state.alt_m[r]) or not np.all(np.isfinite(state.omega_rpm[r])):
-                    m.crashed, m.error = True, "FloatingPointError: plant state became non-finite"
-                    stop.add(r)
-                elif sc.threshold_c is not None and m.protection_s is None and m.surf_meas >= sc.threshold_c:
-                    m.protection_s = t
-                    if sc.stop_on_protection:
-                        stop.add(r)
-            if stop:
-                drop(stop)
-    return [m.result(sc, steps) for m in M]
+        if w0 > bt.state.time_s + 1e-9:               # leap (per member, exactly as run())
+            bt.leap(w0 - bt.state.time_s)
+        bt.window(w1)
+    return [m.result(sc, ticks, bt.steps) for m, ticks in zip(bt.M, bt.frames())]
 
 
 def _air_now(alt_m: np.ndarray, sc: Scenario):
@@ -704,85 +983,3 @@ def _member_state(state: plant.PlantState, r: int) -> plant.PlantState:
     return plant.PlantState(state.omega_rpm[r].copy(), state.pitch_deg[r].copy(), state.motor_temp_c[r].copy(),
                             state.esc_temp_c[r].copy(), float(state.soc_frac[r]), float(state.alt_m[r]),
                             float(state.vz_mps[r]), state.time_s, float(state.bus_current_a[r]), state.ground_alt_m)
-
-
-def _batch_row_values(state, out, surface) -> list:
-    """The state/output columns of a tick's row, for every member (as :func:`_row` computes them)."""
-    return [state.omega_rpm.mean(axis=1).tolist(), out.motor_current_a.mean(axis=1).tolist(),
-            state.pitch_deg.mean(axis=1).tolist(), state.motor_temp_c.max(axis=1).tolist(),
-            surface.max(axis=1).tolist(), state.alt_m.tolist()]
-
-
-def _sense(m: _Member, sc: Scenario, t: float, env, j: int, truth: _BatchTruth, alt_true: float,
-           omega_mean: float, surface_max: float, op0, v_nom: float, ekf: AltitudeEKFBatch):
-    """Sensors (newest arrived sample of each stream) and faults for member ``j``, and the EKF's inputs:
-    (z_baro, gps_alt, hdop, p_meas, baro_temp, amb_t, rh, esc, surf_meas). Its filter (row ``j`` of ``ekf``)
-    is restarted with the baro bias at the first GPS fix; the step itself is batched (:func:`_estimate`)."""
-    sens = m.sens
-    ib = sens.latest("baro", t)
-    ig = sens.latest("gps", t)
-    ie = sens.latest("esc", t)
-    ia = sens.latest("ambient", t)
-    im = sens.latest("motor_temp", t)
-    S = sens.lists
-    tb = S["baro"]["t"][ib] if ib >= 0 else t
-    p_meas = truth.at("pressure_pa", j, tb) + S["baro"]["dp"][ib] if ib >= 0 else env.pressure_pa
-    if not math.isfinite(p_meas):
-        p_meas = env.pressure_pa + (S["baro"]["dp"][ib] if ib >= 0 else 0.0)
-    baro_temp = sc.temp_c + (S["baro"]["dtemp"][ib] if ib >= 0 else 6.0)
-    gps_alt, hdop = np.nan, np.nan
-    # Every 3-D fix reaches the EKF with its HDOP, which scales the fix's noise (σ_gps = σ_gps0·HDOP) and gates its
-    # innovation. The paper's HDOP < 2.0 is the *training data's* quality filter (params filters.hdop_max); applied
-    # online it dropped valid fixes whenever the receiver's HDOP wandered above 2.0 (a Gauss–Markov process with a
-    # 45 s correlation time: seconds at a time) and the guard then saw a GPS outage in nominal flight (issue 11).
-    # A 2-D fix (fix loss: stale altitude) or a missing message is still no fix.
-    if ig >= 0 and S["gps"]["keep"][ig] and S["gps"]["fix"][ig] == 3 and math.isfinite(S["gps"]["hdop"][ig]):
-        if ig != getattr(sens, "_last_gps_used", -1):
-            ta_ = truth.at("alt_m", j, S["gps"]["t"][ig])
-            gps_alt = (ta_ if math.isfinite(ta_) else alt_true) + S["gps"]["dalt"][ig]
-            hdop = S["gps"]["hdop"][ig]
-            sens._last_gps_used = ig
-    if ie >= 0 and math.isfinite(truth.at("omega_rpm", j, S["esc"]["t"][ie])):
-        te = S["esc"]["t"][ie]
-        esc = (truth.at("omega_rpm", j, te) * S["esc"]["rpm_ratio"][ie],
-               truth.at("esc_input_current_a", j, te) * S["esc"]["cur_ratio"][ie],
-               truth.at("voltage_v", j, te) + S["esc"]["dv"][ie],
-               truth.at("motor_phase_current_a", j, te))
-    else:
-        esc = (omega_mean, float(op0.bus_current_a), v_nom, float(op0.current_a))
-    amb_t = sc.temp_c + (S["ambient"]["dtemp"][ia] if ia >= 0 else 0.0)
-    rh = sc.rh_pct + (S["ambient"]["drh"][ia] if ia >= 0 else 0.0)
-    if im >= 0:
-        s_true = truth.at("surface_c", j, S["motor_temp"]["t"][im])
-        surf_meas = (s_true if math.isfinite(s_true) else surface_max) + S["motor_temp"]["dtemp"][im]
-    else:
-        surf_meas = surface_max
-    m.surf_meas = surf_meas
-    for f in sc.faults:
-        if not f.active(t):
-            continue
-        if f.kind == "gps_outage":
-            gps_alt = np.nan
-        elif f.kind == "baro_spike":
-            p_meas -= f.magnitude
-        elif f.kind == "nan_sensor":
-            amb_t = np.nan
-        elif f.kind == "stuck_esc":
-            m.stuck = m.stuck or {"esc": esc}
-            esc = m.stuck["esc"]
-        else:
-            raise ValueError(f"scenario {sc.name}: unknown fault kind {f.kind!r}")
-    z_baro = float(atmosphere.pressure_altitude(p_meas))
-    if not m.bias_set and math.isfinite(gps_alt):
-        ekf.reset(j, z_baro - gps_alt)
-        m.bias_set = True
-    if math.isfinite(gps_alt):
-        m.last_gps_t = t
-    return z_baro, float(gps_alt), float(hdop), p_meas, baro_temp, amb_t, rh, esc, surf_meas
-
-
-def _estimate(sensed: tuple, ekf_h: float, vz_est: float) -> tuple:
-    """The observation tuple (alt_est, vz_est, p_meas, baro_temp, amb_t, rh, esc, surf_meas) from a member's
-    sensed values and its EKF's altitude (NaN until initialised: then the barometer's) and vertical speed."""
-    alt_est = ekf_h if math.isfinite(ekf_h) else sensed[0]
-    return (alt_est, vz_est) + tuple(sensed[3:])

@@ -40,3 +40,19 @@ class LookupTableController:
     def actuation(self, obs: Observation, dt_s: float) -> Actuation:
         w = self.map.omega_rpm(obs.thrust_demand_n) * self.speed_factor(obs.alt_m)
         return Actuation(float(w), self.pitch_deg, self.current_limit_a)
+
+    def batch_key(self):
+        """See ``PidController.batch_key``."""
+        if type(self) is not LookupTableController:
+            return None
+        return ("lookup", id(self.map._t), id(self.map._w), self.pitch_deg, self.current_limit_a,
+                self.alt_m.tobytes(), self.factor.tobytes())
+
+    def actuation_batch(self, thrust_demand_n: np.ndarray, alt_m: np.ndarray):
+        """:meth:`actuation` for several vehicles: (ω_sp, δ, I_lim) arrays (the same bits)."""
+        alt_m = np.asarray(alt_m, dtype=float)
+        f = np.ones(len(alt_m))
+        fin = np.isfinite(alt_m)
+        f[fin] = np.interp(alt_m[fin], self.alt_m, self.factor)
+        w = np.asarray(self.map.omega_rpm(thrust_demand_n), dtype=float) * f
+        return w, np.full(len(w), self.pitch_deg), np.full(len(w), self.current_limit_a)

@@ -65,6 +65,22 @@ class AltitudeHold:
         return self.mass_kg * (G0_MPS2 + a_sat) / self.n_rotors
 
 
+    def thrust_demand_batch(self, alt_m: np.ndarray, vz_mps: np.ndarray, integral: np.ndarray, dt_s: float):
+        """:meth:`thrust_demand_n` for several vehicles with this hold's mass, reference and gains, each with its
+        own integral (``integral`` is updated in place): the same operations in the same order, elementwise (the
+        same bits as one call per vehicle; tested through the closed loop)."""
+        bad = ~(np.isfinite(alt_m) & np.isfinite(vz_mps))
+        if bad.any():
+            alt_m, vz_mps = np.where(bad, self.alt_ref_m, alt_m), np.where(bad, 0.0, vz_mps)
+        g = self.g
+        e = self.alt_ref_m - alt_m
+        a = g.kp_per_s2 * e + g.ki_per_s3 * integral - g.kd_per_s * vz_mps
+        a_sat = np.where(a > g.a_max_mps2, g.a_max_mps2, np.where(a < g.a_min_mps2, g.a_min_mps2, a))
+        grow = (a == a_sat) | (np.sign(e) != np.sign(a))
+        integral[grow] += e[grow] * dt_s
+        return self.mass_kg * (G0_MPS2 + a_sat) / self.n_rotors
+
+
 @dataclass
 class SpeedLoopGains:
     kp_per_rpm: float = 6e-5
@@ -95,6 +111,22 @@ class SpeedLoop:
         return d_sat
 
 
+def speed_duty_batch(gains: "SpeedLoopGains", kt: np.ndarray, max_duty: np.ndarray, omega_sp_rpm: np.ndarray,
+                     voltage_v: np.ndarray, omega_rpm: np.ndarray, integral: np.ndarray, dt_s: float) -> np.ndarray:
+    """:meth:`SpeedLoop.duty` for several vehicles (each its own ``kt``, ``max_duty`` and integral, updated in
+    place; ``voltage_v``/``omega_rpm`` the telemetry of their Observations): the same operations in the same order,
+    elementwise."""
+    v = np.where(np.isfinite(voltage_v) & (voltage_v > 1.0), voltage_v, NOMINAL_BUS_V)
+    w = np.where(np.isfinite(omega_rpm), omega_rpm, omega_sp_rpm)
+    d_ff = kt * omega_sp_rpm * math.pi / 30.0 / v
+    e = omega_sp_rpm - w
+    d = d_ff + gains.kp_per_rpm * e + gains.ki_per_rpm_s * integral
+    d_sat = np.where(d > max_duty, max_duty, np.where(d < 0.0, 0.0, d))
+    grow = (d == d_sat) | (np.sign(e) != np.sign(d - d_sat))
+    integral[grow] += e[grow] * dt_s
+    return d_sat
+
+
 class PidController:
     """Sea-level PID baseline: ω_SL(T_dem), fixed pitch, static current limit."""
 
@@ -110,3 +142,15 @@ class PidController:
 
     def actuation(self, obs: Observation, dt_s: float) -> Actuation:
         return Actuation(float(self.map.omega_rpm(obs.thrust_demand_n)), self.pitch_deg, self.current_limit_a)
+
+    def batch_key(self):
+        """Controllers with one key act alike: one :meth:`actuation_batch` call serves them all (None: this
+        controller is not batched — a subclass that changes :meth:`actuation`)."""
+        if type(self) is not PidController:
+            return None
+        return ("pid", id(self.map._t), id(self.map._w), self.pitch_deg, self.current_limit_a)
+
+    def actuation_batch(self, thrust_demand_n: np.ndarray, alt_m: np.ndarray):
+        """:meth:`actuation` for the demands of several vehicles: (ω_sp, δ, I_lim) arrays (the same bits)."""
+        w = np.asarray(self.map.omega_rpm(thrust_demand_n), dtype=float)
+        return w, np.full(len(w), self.pitch_deg), np.full(len(w), self.current_limit_a)

@@ -405,6 +405,39 @@ def step(state: PlantState, command: Command, environment: Environment, dt_s: fl
     return new_state, out
 
 
+def step_batch(state: PlantState, command: Command, environment: Environment, dt_s: float,
+               params: PlantParams) -> tuple[PlantState, StepOutputs]:
+    """:func:`step` for a batch of vehicles whose fields are already arrays of the batch shapes — per-rotor state
+    fields (B, n_rotors), per-rotor commands broadcasting to it (e.g. (B, 1)), per-vehicle fields (B,) or scalars
+    — with the same kernel and the same inputs, so the same results (tested), without :func:`step`'s shape
+    inference and checks (~half of its Python cost per call; the closed-loop harness calls it 100 times per
+    simulated second)."""
+    kc = _step_kernel.constants_for(params)
+    n = kc.n_rotors
+    b = np.shape(state.alt_m)[0]
+    rot_in = np.empty((_step_kernel.N_ROT_IN, b, n))
+    for i, value in enumerate((state.omega_rpm, state.pitch_deg, state.motor_temp_c, state.esc_temp_c,
+                               command.duty, command.pitch_cmd_deg, command.current_limit_a)):
+        rot_in[i] = value
+    veh_in = np.empty((_step_kernel.N_VEH_IN, b))
+    for i, value in enumerate((state.soc_frac, state.alt_m, state.vz_mps, state.bus_current_a, state.ground_alt_m,
+                               environment.density_kgm3, environment.temp_c, environment.gust_mps, command.tilt_deg)):
+        veh_in[i] = value
+    rot_out = np.empty((_step_kernel.N_ROT_OUT, b, n))
+    flag_out = np.empty((2, b, n), dtype=np.bool_)
+    veh_out = np.empty((_step_kernel.N_VEH_OUT, b))
+    kernel = _kernel if _kernel is not None else _verified_kernel()
+    kernel(rot_in.reshape(_step_kernel.N_ROT_IN, b * n), veh_in.reshape(-1), float(dt_s), n, kc.prm, kc.ocv_soc,
+           kc.ocv_cell_v, kc.stations, kc.bemt, rot_out.reshape(_step_kernel.N_ROT_OUT, -1), flag_out.reshape(2, -1),
+           veh_out.reshape(-1))
+    v_bus, i_bus, p_elec, thrust_total, az, soc, alt, vz = veh_out
+    new_state = PlantState(rot_out[0], rot_out[1], rot_out[2], rot_out[3], soc, alt, vz, state.time_s + dt_s,
+                           i_bus, state.ground_alt_m)
+    out = StepOutputs(rot_out[4], rot_out[5], rot_out[6], rot_out[7], rot_out[8], flag_out[0], rot_out[9],
+                      rot_out[10], rot_out[11], rot_out[12], flag_out[1], v_bus, i_bus, p_elec, thrust_total, az)
+    return new_state, out
+
+
 def _batch_shape(rotor_vals: list, vehicle_vals: list) -> tuple:
     """Leading batch shape B: the per-rotor fields' shapes without their rotor axis and the per-vehicle
     fields' shapes, broadcast together (() for a single vehicle). Lists and tuples become arrays in place."""
