@@ -27,16 +27,22 @@ then ``burst_s`` of full-rate closed loop re-equilibrates — the fast loop is a
 so this costs little accuracy and ~30x less time (documented in the report).
 
 One harness: :func:`run_batch` runs several (controller, seed) pairs of one scenario together, each with its own
-RNG stream and its own sensors/EKF/loops, while their plants advance in one batched ``plant.step`` per 10 ms
+RNG stream and its own sensors/EKF/loops, while their plants advance in one batched ``plant.step_batch`` per 10 ms
 (vehicles on a leading axis); :func:`run` is a batch of one. A member's result does not depend on the batch it
 is in (tests/test_control_haarn.py). After a leap the fusion's GPS age is reset (no fusion_degraded trip). The
-members' EKFs advance in one compiled call per tick (``fusion.AltitudeEKFBatch``, each filter bit-identical to its
-own ``AltitudeEKF``), and the plant step evaluates the BEMT once per vehicle whose rotors are identical — every
-vehicle here, since each gets one command for its six rotors (bit-identical to six evaluations, tested).
-Cost (2-core machine, closed-loop bench: 30 PID vehicles, cProfile): the step kernel ~7.5 µs per vehicle-step
-(one rotor's BEMT ~6 µs; it was ~45 µs with six) is now ~30 % of the CPU; the per-member Python of a 20 Hz tick
-(sensors ~25 µs, controller, speed loop, rows) most of the rest. In an evaluation batch (all 7 controllers), the
-oracle's exhaustive pitch search and the HAARN controllers' Python (feature checks, torch call) dominate.
+loop's per-member state lives in member arrays (:class:`_Batch`): the sensor streams (:class:`_SensorBank`), the
+truth look-ups, the air, the altitude holds and speed loops are computed elementwise over the members with the
+operations of the per-member loop in the same order (the same bits: tests/test_closed_loop_batch.py); controllers
+with one ``batch_key`` (PID, lookup) act in one ``actuation_batch`` call; the others (autopilot, HAARN, oracle) get
+an Observation each. The members' EKFs advance in one compiled call per tick (``fusion.AltitudeEKFBatch``, each
+filter bit-identical to its own ``AltitudeEKF``), and the plant step evaluates the BEMT once per vehicle whose
+rotors are identical — every vehicle here, since each gets one command for its six rotors (bit-identical to six
+evaluations, tested).
+Cost (2-core machine, closed-loop bench: 30 PID vehicles): the step kernel, ~8 µs per vehicle-step (one rotor's
+BEMT ~6 µs), bounds the batch at ~1,250 simulated s per CPU s; the loop's Python is now a fixed cost per tick
+(tens of array operations) instead of ~25 µs of sensors, controller, speed loop and row per member. In an
+evaluation batch (all 7 controllers), the oracle's exhaustive pitch search and the HAARN controllers' Python
+(feature checks, torch call, rotor map) dominate.
 """
 from __future__ import annotations
 
