@@ -178,9 +178,14 @@ class OnlineSensors:
         s["motor_temp"]["dtemp"] = (m["temperature"] - nominal["motor_temp_c"]).reshape(len(tm), n_rotors).max(1)
         self.pt = specs["motor_temp"]
         self.ptr = {k: -1 for k in s}
-        # the same samples as Python lists (the loop reads them one value at a time: a list item is a float,
-        # ~5x cheaper to read than a numpy element, and the same double)
-        self.lists = {name: {k: v.tolist() for k, v in d.items()} for name, d in s.items()}
+        self._lists = None
+
+    @property
+    def lists(self) -> dict:
+        """The samples as Python lists (built on first use: the batched loop reads the arrays, not these)."""
+        if self._lists is None:
+            self._lists = {name: {k: v.tolist() for k, v in d.items()} for name, d in self.streams.items()}
+        return self._lists
 
     def latest(self, name: str, t: float) -> int:
         """Index of the newest sample of ``name`` that has arrived by ``t`` (-1 if none)."""
@@ -351,8 +356,7 @@ class _BatchTruth:
     def at_many(self, key: str, rows: np.ndarray, t: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """:meth:`at` for members ``rows`` at times ``t`` (arrays); the fallback of a non-finite value (a sample
         inside a leap) is taken where ``mask`` is True (everywhere without it)."""
-        i = np.asarray(t / self.dt).astype(np.int64)
-        np.clip(i, 0, self.n - 1, out=i)
+        i = np.minimum(np.maximum(np.asarray(t / self.dt).astype(np.int64), 0), self.n - 1)
         v = self.cols[key][rows, i]
         bad = ~np.isfinite(v) & (i > 0)
         if mask is not None:
@@ -682,7 +686,7 @@ class _Batch:
         amb_t = sc.temp_c + np.where(va, F["ambient"]["dtemp"][rows, iac], 0.0)
         rh = sc.rh_pct + np.where(va, F["ambient"]["drh"][rows, iac], 0.0)
         vm, imc = im >= 0, np.maximum(im, 0)
-        surf_max = self.surface.max(axis=1)
+        surf_max = _max1(self.surface)
         s_true = tr.at_many("surface_c", rows, F["motor_temp"]["t"][rows, imc], vm)
         surf = np.where(vm, np.where(np.isfinite(s_true), s_true, surf_max) + F["motor_temp"]["dtemp"][rows, imc],
                         surf_max)
@@ -736,7 +740,7 @@ class _Batch:
         te = E["t"][rows, iec]
         w_true = tr.at_many("omega_rpm", rows, te, ie >= 0)
         ok = (ie >= 0) & np.isfinite(w_true)
-        return np.stack([np.where(ok, w_true * E["rpm_ratio"][rows, iec], self.state.omega_rpm.mean(axis=1)),
+        return np.stack([np.where(ok, w_true * E["rpm_ratio"][rows, iec], _mean1(self.state.omega_rpm)),
                          np.where(ok, tr.at_many("esc_input_current_a", rows, te, ok) * E["cur_ratio"][rows, iec],
                                   float(op0.bus_current_a)),
                          np.where(ok, tr.at_many("voltage_v", rows, te, ok) + E["dv"][rows, iec], self.su["v_nom"]),
@@ -897,9 +901,9 @@ class _Batch:
         sc, st, out, k, n, rows = self.sc, self.state, sums["out"], self.n_sub, self.n, self.rows
         B = len(rows)
         vals = np.column_stack([np.full(B, st.time_s), s["t_req"] * n, s["t_dem"] * n, sums["thrust"] / k, sums["p"] / k,
-                                st.omega_rpm.mean(axis=1), out.motor_current_a.mean(axis=1),
-                                esc_input_current_a(out).mean(axis=1), sums["pitch"] / k, st.motor_temp_c.max(axis=1),
-                                st.motor_temp_c.mean(axis=1), self.surface.max(axis=1), self.surf_meas[rows], st.alt_m,
+                                _mean1(st.omega_rpm), _mean1(out.motor_current_a),
+                                _mean1(esc_input_current_a(out)), sums["pitch"] / k, _max1(st.motor_temp_c),
+                                _mean1(st.motor_temp_c), _max1(self.surface), self.surf_meas[rows], st.alt_m,
                                 s["alt_est"], cmd[0], cmd[1], cmd[2], cmd[3], sums["rho"], np.full(B, float(sc.temp_c)),
                                 sums["climb"] / k, sums["v"] / k])
         haarn = np.zeros(B, dtype=bool)
