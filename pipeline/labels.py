@@ -51,22 +51,27 @@ import json
 import multiprocessing as mp
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
 import pandas as pd
+import yaml
+from scipy import optimize
 
 from . import atomicio, procutil
-from .config import Paths, load_params
+from .config import Paths, load_params, reject_unknown_keys
 from .ledger import Ledger
 from .physics import atmosphere, esc, motor, plant, rotor, vehicle
 from .physics.params import G0_MPS2, PlantParams
+from .progress import progress as _progress
+from .resample import NS_PER_S, SPARSE_PERIODS
 from .thermal_limit import ThermalLimitConfig, current_limit
-from .config import reject_unknown_keys
+from .vehicles import calibrated_path, campaign_vehicle
 
 LABEL_COLUMNS = ["thrust_req_n", "omega_opt_rpm", "pitch_opt_deg", "current_limit_a", "current_safe_a",
                  "label_feasible", "ete_opt_g_per_w"]
@@ -160,8 +165,6 @@ def build_rotor_table(rotor_params, config: LabelConfig, threads: int = 1) -> Ro
         ct[i], cp[i], alpha[i] = loads.ct, loads.cp, loads.alpha_75_deg
 
     if threads > 1:
-        from concurrent.futures import ThreadPoolExecutor
-
         with ThreadPoolExecutor(threads) as pool:
             list(pool.map(row, range(len(pitch))))
     else:
@@ -284,19 +287,43 @@ def _air_weights(inp: LabelInputs, params: PlantParams, table: RotorTable):
 def _grid_stage(inp: LabelInputs, params: PlantParams, table: RotorTable, config: LabelConfig):
     """Exact-thrust points for every sample x every grid pitch on the table; returns the guide arrays
     (omega_rpm (n, n_pitch), cost (n, n_pitch) with inf where infeasible, k_idx, k_w, speed of sound)."""
-    omega_rpm, cost, _slope, k_idx, k_w, a = _grid_stage_full(inp, params, table, config)
-    return omega_rpm, cost, k_idx, k_w, a
+    grid = _run_grid_kernel(inp, params, table, config, full=True)
+    return grid.omega_full, grid.cost_full, grid.k_idx, grid.k_w, grid.a
 
 
-def _grid_stage_full(inp: LabelInputs, params: PlantParams, table: RotorTable, config: LabelConfig):
-    """:func:`_grid_stage` in the numba kernel :func:`_grid_kernel`, plus the table's local slope
-    s = d ln C_T/d ln M at each point (the exact thrust solve's Newton step uses it)."""
+@dataclass
+class GridGuide:
+    """What the refinement needs of the grid stage, per sample: the least-cost pitch index ``best_i``
+    (np.argmin semantics: the first minimum; 0 where none is feasible), ``any_ok``, the table speed
+    ``omega3`` and slope s = d ln C_T/d ln M ``slope3`` at the pitch indices best_i - 1, best_i, best_i + 1
+    (clipped to the grid), and the samples' kappa cell and speed of sound. ``omega_full``/``cost_full``:
+    the (n, n_pitch) arrays, only when asked for (tests, :func:`_grid_stage`)."""
+
+    best_i: np.ndarray
+    any_ok: np.ndarray
+    omega3: np.ndarray
+    slope3: np.ndarray
+    k_idx: np.ndarray
+    k_w: np.ndarray
+    a: np.ndarray
+    omega_full: np.ndarray | None = None
+    cost_full: np.ndarray | None = None
+
+
+def _run_grid_kernel(inp: LabelInputs, params: PlantParams, table: RotorTable, config: LabelConfig,
+                     full: bool = False) -> GridGuide:
+    """:func:`_grid_stage` in the numba kernel :func:`_grid_kernel`: the argmin over the pitches and the
+    neighbours' speeds and slopes are taken in the kernel (the (n, n_pitch) arrays are written only if
+    ``full``)."""
     rp, mp, ep = params.rotor, params.motor, params.esc
     n = len(inp)
     n_p, n_m, n_k = table.shape
     k_idx, k_w, a = _air_weights(inp, params, table)
     cap = np.full(n, np.inf) if inp.current_cap_a is None else np.asarray(inp.current_cap_a, dtype=float)
-    out = [np.empty((n, n_p)) for _ in range(3)]
+    n_full = n if full else 0
+    omega_full, cost_full = np.empty((n_full, n_p)), np.empty((n_full, n_p))
+    best_i, any_ok = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.bool_)
+    omega3, slope3 = np.empty((n, 3)), np.empty((n, 3))
     c = lambda x: np.ascontiguousarray(x, dtype=float)
     _grid_kernel(c(inp.thrust_req_n), c(inp.density_kgm3), c(a), c(inp.motor_temp_c), c(inp.bus_voltage_v), c(cap),
                  np.ascontiguousarray(k_idx[:, 0]), c(k_w[:, 0]), table.ct, table.cp, table.alpha_75_deg,
@@ -306,8 +333,10 @@ def _grid_stage_full(inp: LabelInputs, params: PlantParams, table: RotorTable, c
                  float(mp.k_e_nms), float(mp.friction_omega_rad_s), float(ep.r_on_ohm), float(ep.k_switch),
                  float(ep.p_fixed_w), float(ep.max_duty), float(min(mp.i_max_a, ep.current_limit_a)),
                  float(rp.tip_mach_max), float(rp.alpha_stall_deg), float(rp.pitch_min_deg), float(rp.pitch_max_deg),
-                 np.lexsort((inp.thrust_req_n / inp.density_kgm3, k_idx[:, 0])), *out)
-    return out[0], out[1], out[2], k_idx, k_w, a
+                 np.lexsort((inp.thrust_req_n / inp.density_kgm3, k_idx[:, 0])), omega_full, cost_full,
+                 best_i, any_ok, omega3, slope3)
+    return GridGuide(best_i, any_ok, omega3, slope3, k_idx, k_w, a, omega_full if full else None,
+                     cost_full if full else None)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -319,29 +348,53 @@ def _lookup(arr, base, n_k, k_w, f):
     return lo + f * (hi - lo), lo, hi
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _table_mach(t_ct, tau, kk, kw, n_p, n_m, n_k, m0, dm, m_last, table_iter, machs):
+    """The fixed point M <- sqrt(tau/C_T(M)) at every pitch row, all pitches per sweep (independent: the
+    CPU overlaps them). ``error_model="numpy"``: a division raises no Python error (none can divide by
+    zero here: dm > 0, ct > 1e-6), which lets LLVM vectorise the sweep."""
+    for i in range(n_p):
+        machs[i] = 0.3
+    for _ in range(table_iter):
+        for i in range(n_p):
+            pos = (machs[i] - m0) / dm
+            j = min(max(int(np.floor(pos)), 0), n_m - 2)
+            ct, _lo, _hi = _lookup(t_ct, (i * n_m + j) * n_k + kk, n_k, kw, pos - j)
+            mach = np.sqrt(tau / max(ct, 1e-6)) if ct > 1e-6 else np.inf
+            machs[i] = min(mach, m_last + 1.0)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _table_slope(t_ct, mach, i, kk, kw, n_m, n_k, m0, dm, m_last):
+    """s = d ln C_T/d ln M of the table at pitch row ``i`` and tip Mach ``mach`` (clipped to the table)."""
+    mach_c = min(mach, m_last)
+    pos = (mach_c - m0) / dm
+    j = min(max(int(np.floor(pos)), 0), n_m - 2)
+    ct, lo, hi = _lookup(t_ct, (i * n_m + j) * n_k + kk, n_k, kw, pos - j)
+    return (hi - lo) / dm * mach_c / ct if ct > 1e-6 else 0.0
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _grid_kernel(treq, rho, a, tm, vb, cap, k_idx, k_w, t_ct, t_cp, t_alpha, pitch, n_m, n_k, m0, dm, m_last,
                  table_iter, area, radius, kt, r20, alpha_cu, k_h, k_e, omega_s, r_on, k_sw, p_fixed, max_duty,
-                 i_rating, mach_max, alpha_stall, pitch_min, pitch_max, order, omega_out, cost_out, slope_out):
+                 i_rating, mach_max, alpha_stall, pitch_min, pitch_max, order, omega_out, cost_out,
+                 best_out, any_out, omega3, slope3):
     """Scalar form of :func:`_grid_stage_reference` (same operations, same order) for one sample at a time,
-    the samples in the sequence ``order`` (similar air and thrust after one another: the same table cells)."""
+    the samples in the sequence ``order`` (similar air and thrust after one another: the same table cells).
+    Per sample the least-cost pitch (first minimum, as np.argmin) and its neighbours' speeds and slopes;
+    ``omega_out``/``cost_out`` are written when they have a row per sample (else pass shape (0, n_pitch))."""
     n_p = pitch.shape[0]
+    full = omega_out.shape[0] > 0
     machs = np.empty(n_p)
+    omegas = np.empty(n_p)
     for q in range(order.shape[0]):
         k = order[q]
         tau = treq[k] / (rho[k] * area * a[k] * a[k])
         r_w = r20 * (1.0 + alpha_cu * (tm[k] - 20.0))
         i_lim = min(i_rating, cap[k])
         kk, kw = k_idx[k], k_w[k]
-        # the fixed point pitch by pitch, all pitches per sweep (independent: the CPU overlaps them)
-        machs[:] = 0.3
-        for _ in range(table_iter):
-            for i in range(n_p):
-                pos = (machs[i] - m0) / dm
-                j = min(max(int(np.floor(pos)), 0), n_m - 2)
-                ct, _lo, _hi = _lookup(t_ct, (i * n_m + j) * n_k + kk, n_k, kw, pos - j)
-                mach = np.sqrt(tau / max(ct, 1e-6)) if ct > 1e-6 else np.inf
-                machs[i] = min(mach, m_last + 1.0)
+        _table_mach(t_ct, tau, kk, kw, n_p, n_m, n_k, m0, dm, m_last, table_iter, machs)
+        best, best_cost = 0, np.inf
         for i in range(n_p):
             mach = machs[i]
             reachable = mach <= m_last
@@ -350,37 +403,43 @@ def _grid_kernel(treq, rho, a, tm, vb, cap, k_idx, k_w, t_ct, t_cp, t_alpha, pit
             j = min(max(int(np.floor(pos)), 0), n_m - 2)
             base = (i * n_m + j) * n_k + kk
             f = pos - j
-            cp, _lo, _hi = _lookup(t_cp, base, n_k, kw, f)
-            alpha, _lo, _hi = _lookup(t_alpha, base, n_k, kw, f)
-            ct, lo, hi = _lookup(t_ct, base, n_k, kw, f)
-            slope_out[k, i] = (hi - lo) / dm * mach_c / ct if ct > 1e-6 else 0.0
             v_tip = mach_c * a[k]
             omega_rad = v_tip / radius
-            torque = cp * rho[k] * area * radius ** 3 * omega_rad ** 2
             omega_rpm = omega_rad * (30.0 / np.pi)
-            # motor.motor_point, esc.esc_point
-            omega = omega_rpm * (np.pi / 30.0)
-            q_loss = k_h * np.tanh(omega / omega_s) + k_e * omega
-            current = (torque + q_loss) / kt
-            voltage = kt * omega + current * r_w
-            i_pos = max(current, 0.0)
-            p_in = voltage * current + (i_pos * i_pos * r_on + k_sw * vb[k] * i_pos + p_fixed)
-            ok = (reachable and voltage <= max_duty * vb[k] and current <= i_lim and mach_c <= mach_max
-                  and alpha <= alpha_stall and pitch[i] >= pitch_min and pitch[i] <= pitch_max)
-            omega_out[k, i] = omega_rpm
-            cost_out[k, i] = p_in if ok else np.inf
+            omegas[i] = omega_rpm
+            cost = np.inf
+            # the limits that need no table value first: an infeasible point costs inf whatever its power
+            if reachable and mach_c <= mach_max and pitch[i] >= pitch_min and pitch[i] <= pitch_max:
+                cp, _lo, _hi = _lookup(t_cp, base, n_k, kw, f)
+                alpha, _lo, _hi = _lookup(t_alpha, base, n_k, kw, f)
+                torque = cp * rho[k] * area * radius ** 3 * omega_rad ** 2
+                # motor.motor_point, esc.esc_point
+                omega = omega_rpm * (np.pi / 30.0)
+                q_loss = k_h * np.tanh(omega / omega_s) + k_e * omega
+                current = (torque + q_loss) / kt
+                voltage = kt * omega + current * r_w
+                i_pos = max(current, 0.0)
+                p_in = voltage * current + (i_pos * i_pos * r_on + k_sw * vb[k] * i_pos + p_fixed)
+                if voltage <= max_duty * vb[k] and current <= i_lim and alpha <= alpha_stall:
+                    cost = p_in
+            if cost < best_cost:
+                best, best_cost = i, cost
+            if full:
+                omega_out[k, i] = omega_rpm
+                cost_out[k, i] = cost
+        best_out[k] = best
+        any_out[k] = best_cost < np.inf
+        for t in range(3):
+            i = min(max(best + t - 1, 0), n_p - 1)
+            omega3[k, t] = omegas[i]
+            slope3[k, t] = _table_slope(t_ct, machs[i], i, kk, kw, n_m, n_k, m0, dm, m_last)
 
 
 def _grid_stage_reference(inp: LabelInputs, params: PlantParams, table: RotorTable, config: LabelConfig):
     """numpy reference of :func:`_grid_stage` (every sample x every grid pitch as 2-D arrays)."""
     rp = params.rotor
-    n_p, n_m, n_k = table.shape
-    temp_k = inp.temp_c + 273.15
-    a = atmosphere.speed_of_sound(temp_k)
-    lk = np.log(kappa_of(inp.density_kgm3, inp.temp_c, rp.chord_m))
-    kpos = np.clip((lk - table.log_kappa[0]) / (table.log_kappa[1] - table.log_kappa[0]), 0.0, n_k - 1 - 1e-9)
-    k_idx = np.floor(kpos).astype(np.int64)[:, None]
-    k_w = (kpos - k_idx[:, 0])[:, None]
+    n_p = table.shape[0]
+    k_idx, k_w, a = _air_weights(inp, params, table)
     tau = (inp.thrust_req_n / (inp.density_kgm3 * rp.disk_area_m2 * a * a))[:, None]
     rows = np.arange(n_p)[None, :]
     mach = np.full((len(inp), n_p), 0.3)
@@ -434,43 +493,70 @@ def _merge(mask, new, best):
     return type(new)(*(np.where(mask, n, b) for n, b in zip(new, best)))
 
 
-def _refine(inp: LabelInputs, best_i, omega_grid, params: PlantParams, table: RotorTable, config: LabelConfig,
-            slope_grid=None):
-    """Exact refinement around grid index ``best_i``; returns (op, max |Δω| of the last iteration, bracket)."""
+def _take(op, sel):
+    """The rows ``sel`` of an OperatingPoint."""
+    return type(op)(*(np.asarray(x)[sel] for x in op))
+
+
+def _assign(op, sel, sub):
+    """A copy of OperatingPoint ``op`` with rows ``sel`` replaced by those of ``sub``."""
+    out = type(op)(*(np.asarray(b).copy() for b in op))
+    for b, s in zip(out, sub):
+        b[sel] = s
+    return out
+
+
+def _refine(inp: LabelInputs, grid: GridGuide, params: PlantParams, table: RotorTable, config: LabelConfig):
+    """Exact refinement around grid index ``grid.best_i``; returns (op, ok, speed resolution, bracket)."""
     n_p = table.shape[0]
-    step_deg = config.pitch_step_deg
-    treq = inp.thrust_req_n
+    treq, tol = inp.thrust_req_n, config.thrust_tol_frac
     pitch_of = table.pitch_deg
-    n = len(inp)
-    rows = np.arange(n)
-    idx = [np.clip(best_i + k, 0, n_p - 1) for k in (-1, 0, 1)]
-    pts, ops, steps = [], [], []
-    for ii in idx:
-        om0 = omega_grid[rows, ii]
-        om0 = np.where(np.isfinite(om0), om0, omega_grid[rows, best_i])
-        sl = None if slope_grid is None else slope_grid[rows, ii]
-        op, st = _exact_solve(treq, pitch_of[ii], om0, inp, params, config.exact_iter, sl)
-        pts.append(pitch_of[ii]); ops.append(op); steps.append(st)
-    tol = config.thrust_tol_frac
+    idx = [np.clip(grid.best_i + k, 0, n_p - 1) for k in (-1, 0, 1)]
+    ops, steps = [], []
+    for t, ii in enumerate(idx):
+        om0 = grid.omega3[:, t]
+        om0 = np.where(np.isfinite(om0), om0, grid.omega3[:, 1])
+        op, st = _exact_solve(treq, pitch_of[ii], om0, inp, params, config.exact_iter, grid.slope3[:, t])
+        ops.append(op)
+        steps.append(st)
     best = ops[1]
-    best_ok = _better(best, None, treq, tol)
     for op in (ops[0], ops[2]):
-        m = _better(op, best, treq, tol)
-        best = _merge(m, op, best)
-    # Parabola through the three exact powers (interior points only).
+        best = _merge(_better(op, best, treq, tol), op, best)
+    best, st_v = _vertex_step(inp, ops, idx, best, grid.slope3[:, 1], params, table, config)
+    steps.append(st_v)
+    best, bracket = _boundary_step(inp, ops, idx, best, grid.slope3[:, 1], params, table, config)
+    best_ok = best.feasible & (np.abs(best.thrust_n - treq) <= tol * treq)
+    return best, best_ok, np.maximum.reduce(steps), bracket
+
+
+def _vertex_step(inp: LabelInputs, ops, idx, best, slope_c, params: PlantParams, table: RotorTable,
+                 config: LabelConfig):
+    """The vertex of the parabola through the three exact powers (interior points only), solved exactly
+    where it exists and kept where it is better; returns (best, speed resolution of the vertex or 0)."""
+    treq, tol = inp.thrust_req_n, config.thrust_tol_frac
     p_m, p_0, p_p = (np.where(o.feasible, o.p_elec_w, np.nan) for o in ops)
     denom = p_m - 2.0 * p_0 + p_p
     with np.errstate(invalid="ignore", divide="ignore"):
         shift = 0.5 * (p_m - p_p) / denom
     vertex_ok = np.isfinite(shift) & (denom > 0) & (np.abs(shift) < 1.0) & (idx[0] != idx[1]) & (idx[2] != idx[1])
-    pitch_v = pitch_of[idx[1]] + np.where(vertex_ok, shift, 0.0) * step_deg
-    slope_c = None if slope_grid is None else slope_grid[rows, idx[1]]
-    op_v, st_v = _exact_solve(treq, pitch_v, best.omega_rpm, inp, params, config.exact_iter, slope_c)
-    m = _better(op_v, best, treq, tol) & vertex_ok
-    best = _merge(m, op_v, best)
-    steps.append(np.where(vertex_ok, st_v, 0.0))
-    # Feasibility boundary: between the centre (feasible) and an infeasible neighbour, bisect.
-    bracket = np.zeros(n)      # width of the bisected feasibility-boundary bracket (0: no boundary nearby)
+    steps = np.zeros(len(inp))
+    sel = np.flatnonzero(vertex_ok)      # only where a vertex exists: each sample's solve is its own
+    if not sel.size:
+        return best, steps
+    pitch_v = table.pitch_deg[idx[1][sel]] + shift[sel] * config.pitch_step_deg
+    sub_best = _take(best, sel)
+    op_v, steps[sel] = _exact_solve(treq[sel], pitch_v, sub_best.omega_rpm, inp.take(sel), params,
+                                    config.exact_iter, slope_c[sel])
+    return _assign(best, sel, _merge(_better(op_v, sub_best, treq[sel], tol), op_v, sub_best)), steps
+
+
+def _boundary_step(inp: LabelInputs, ops, idx, best, slope_c, params: PlantParams, table: RotorTable,
+                   config: LabelConfig):
+    """Between the centre (feasible) and an infeasible neighbour, bisect the feasibility boundary
+    (constrained optima sit on it); returns (best, width of the bisected bracket, 0 where no boundary)."""
+    tol = config.thrust_tol_frac
+    pitch_of = table.pitch_deg
+    bracket = np.zeros(len(inp))
     for side in (0, 2):
         need = ops[1].feasible & ~ops[side].feasible & (idx[side] != idx[1])
         if not need.any():
@@ -480,23 +566,173 @@ def _refine(inp: LabelInputs, best_i, omega_grid, params: PlantParams, table: Ro
         good_p = pitch_of[idx[1][sel]].astype(float)
         bad_p = pitch_of[idx[side][sel]].astype(float)
         om = ops[1].omega_rpm[sel]
-        sub_best = type(best)(*(x[sel] for x in best))
+        sub_best = _take(best, sel)
         for _ in range(config.boundary_iter):
             mid = 0.5 * (good_p + bad_p)
-            op_mid, st = _exact_solve(sub.thrust_req_n, mid, om, sub, params, config.exact_iter,
-                                      None if slope_c is None else slope_c[sel])
+            op_mid, _st = _exact_solve(sub.thrust_req_n, mid, om, sub, params, config.exact_iter, slope_c[sel])
             feas = op_mid.feasible & (np.abs(op_mid.thrust_n - sub.thrust_req_n) <= tol * sub.thrust_req_n)
             good_p = np.where(feas, mid, good_p)
             bad_p = np.where(feas, bad_p, mid)
             om = np.where(feas, op_mid.omega_rpm, om)
-            mm = _better(op_mid, sub_best, sub.thrust_req_n, tol)
-            sub_best = _merge(mm, op_mid, sub_best)
+            sub_best = _merge(_better(op_mid, sub_best, sub.thrust_req_n, tol), op_mid, sub_best)
         bracket[sel] = np.maximum(bracket[sel], np.abs(good_p - bad_p))
-        best = type(best)(*(np.asarray(b).copy() for b in best))
-        for b, s in zip(best, sub_best):
-            b[sel] = s
-    best_ok = best.feasible & (np.abs(best.thrust_n - treq) <= tol * treq)
-    return best, best_ok, np.maximum.reduce(steps), bracket
+        best = _assign(best, sel, sub_best)
+    return best, bracket
+
+
+# ----------------------------------------------------------------------------------------- refinement kernel
+# One exact point of the refinement, a row of 8 floats: speed, pitch, thrust, bus power, motor current, ETE,
+# feasible (1/0) and the speed resolution of its thrust solve.
+_OMEGA, _PITCH, _THRUST, _POWER, _CURRENT, _ETE, _FEASIBLE, _STEP = range(8)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _exact_point(omega_rpm, pitch_deg, rho, temp_c, motor_temp_c, bus_v, i_lim, rc, mc, buf, out):
+    """:func:`pipeline.physics.plant.steady_state` of one point (the rotor by the BEMT kernel itself, on the
+    one-element rows of ``buf``: the same loads as ``rotor.rotor_loads``) into ``out``; returns the thrust."""
+    buf[0, 0], buf[1, 0] = omega_rpm * (np.pi / 30.0), pitch_deg * (np.pi / 180.0)
+    buf[2, 0], buf[3, 0], buf[4, 0] = rho, temp_c + 273.15, 0.0
+    rotor._bemt_kernel(buf[0], buf[1], buf[2], buf[3], buf[4], rc[0], rc[1], rc[2], rc[3], rc[4], rc[5], rc[6],
+                       rc[7], rc[8], rc[9], rc[10], rc[11], rc[12], rc[13], rc[14], rc[15], rc[16], rc[17], rc[18],
+                       rc[19], rc[20], buf[5], buf[6], buf[7], buf[8], buf[9], buf[10], buf[11], buf[12])
+    thrust, torque, tip_mach, alpha75_deg = buf[5, 0], buf[6, 0], buf[10, 0], buf[12, 0] * (180.0 / np.pi)
+    kt, r20, alpha_cu, k_h, k_e, omega_s, r_on, k_sw, p_fixed, max_duty, mach_max, stall_deg, p_min, p_max = mc
+    omega = omega_rpm * (np.pi / 30.0)                     # motor.motor_point, esc.esc_point
+    r_w = r20 * (1.0 + alpha_cu * (motor_temp_c - 20.0))
+    current = (torque + (k_h * np.tanh(omega / omega_s) + k_e * omega)) / kt
+    voltage = kt * omega + current * r_w
+    i_pos = max(current, 0.0)
+    p_in = voltage * current + (i_pos * i_pos * r_on + k_sw * bus_v * i_pos + p_fixed)
+    feasible = (voltage <= max_duty * bus_v and current <= i_lim and tip_mach <= mach_max
+                and pitch_deg >= p_min and pitch_deg <= p_max and not alpha75_deg > stall_deg)
+    out[_OMEGA], out[_PITCH], out[_THRUST], out[_POWER], out[_CURRENT] = omega_rpm, pitch_deg, thrust, p_in, current
+    out[_ETE] = (thrust / G0_MPS2 * 1000.0) / max(p_in, 1e-9)
+    out[_FEASIBLE] = 1.0 if feasible else 0.0
+    return thrust
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _solve_point(treq, pitch_deg, omega0, slope, env, n_iter, rtol, rc, mc, buf, out):
+    """:func:`_exact_solve` of one sample (the same Newton/secant steps and stopping rule) into ``out``."""
+    rho, temp_c, motor_temp_c, bus_v, i_lim = env
+    omega = omega0
+    thrust = _exact_point(omega, pitch_deg, rho, temp_c, motor_temp_c, bus_v, i_lim, rc, mc, buf, out)
+    g0 = 2.0 + min(max(0.0 if np.isnan(slope) else slope, -1.0), 2.0)
+    prev_w, prev_t = omega, thrust
+    for it in range(n_iter):
+        if abs(thrust / treq - 1.0) <= rtol:
+            break
+        g = g0
+        if it:
+            sec = np.log(max(thrust, 1e-9) / max(prev_t, 1e-9)) / np.log(omega / prev_w)
+            if np.isfinite(sec) and sec > 1.0 and sec < 4.0:
+                g = sec
+        new = omega * min(max(treq / max(thrust, 1e-9), 0.25), 4.0) ** (1.0 / g)
+        prev_w, prev_t = omega, thrust
+        omega = new
+        thrust = _exact_point(omega, pitch_deg, rho, temp_c, motor_temp_c, bus_v, i_lim, rc, mc, buf, out)
+    out[_STEP] = abs(omega) * abs(thrust / treq - 1.0) / g0
+
+
+@numba.njit(cache=True, nogil=True)
+def _on_thrust(pt, treq, tol):
+    return pt[_FEASIBLE] > 0.0 and abs(pt[_THRUST] - treq) <= tol * treq
+
+
+@numba.njit(cache=True, nogil=True)
+def _keep_better(new, best, treq, tol):
+    """:func:`_better` and :func:`_merge` of one sample: ``best`` becomes ``new`` where that is better."""
+    if _on_thrust(new, treq, tol) and np.isfinite(new[_POWER]) and (
+            not _on_thrust(best, treq, tol) or new[_POWER] < best[_POWER]):
+        best[:] = new
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _refine_one(treq, env, best_i, omega3, slope3, pitch, step_deg, n_iter, rtol, boundary_iter, tol, rc, mc, buf,
+                pts, best):
+    """:func:`_refine` of one sample: the exact solves at the best grid pitch and its neighbours (``pts``
+    rows 0-2), the parabola vertex (row 3), the bisection of a feasibility boundary (row 4); the best exact
+    point into ``best``. Returns the width of the bisected bracket (0: no boundary)."""
+    n_p = pitch.shape[0]
+    idx = (max(best_i - 1, 0), best_i, min(best_i + 1, n_p - 1))
+    for t in range(3):
+        om0 = omega3[t] if np.isfinite(omega3[t]) else omega3[1]
+        _solve_point(treq, pitch[idx[t]], om0, slope3[t], env, n_iter, rtol, rc, mc, buf, pts[t])
+    best[:] = pts[1]
+    _keep_better(pts[0], best, treq, tol)
+    _keep_better(pts[2], best, treq, tol)
+    p_m = pts[0, _POWER] if pts[0, _FEASIBLE] > 0.0 else np.nan
+    p_0 = pts[1, _POWER] if pts[1, _FEASIBLE] > 0.0 else np.nan
+    p_p = pts[2, _POWER] if pts[2, _FEASIBLE] > 0.0 else np.nan
+    denom = p_m - 2.0 * p_0 + p_p
+    shift = 0.5 * (p_m - p_p) / denom
+    pts[3, _STEP] = 0.0
+    if np.isfinite(shift) and denom > 0 and abs(shift) < 1.0 and idx[0] != idx[1] and idx[2] != idx[1]:
+        _solve_point(treq, pitch[idx[1]] + shift * step_deg, best[_OMEGA], slope3[1], env, n_iter, rtol, rc, mc,
+                     buf, pts[3])
+        _keep_better(pts[3], best, treq, tol)
+    bracket = 0.0
+    for side in (0, 2):
+        if not (pts[1, _FEASIBLE] > 0.0 and not pts[side, _FEASIBLE] > 0.0 and idx[side] != idx[1]):
+            continue
+        good_p, bad_p, om = pitch[idx[1]], pitch[idx[side]], pts[1, _OMEGA]
+        for _ in range(boundary_iter):
+            mid = 0.5 * (good_p + bad_p)
+            _solve_point(treq, mid, om, slope3[1], env, n_iter, rtol, rc, mc, buf, pts[4])
+            if _on_thrust(pts[4], treq, tol):
+                good_p, om = mid, pts[4, _OMEGA]
+            else:
+                bad_p = mid
+            _keep_better(pts[4], best, treq, tol)
+        bracket = max(bracket, abs(good_p - bad_p))
+    return bracket
+
+
+@numba.njit(cache=True, nogil=True)
+def _refine_kernel(treq, rho, temp_c, motor_temp_c, bus_v, i_lim, best_i, omega3, slope3, pitch, step_deg, n_iter,
+                   rtol, boundary_iter, tol, rc, mc, best_out, domega_out, bracket_out):
+    """:func:`_refine` sample by sample (rows of ``best_out``: the point layout of :func:`_exact_point`)."""
+    buf = np.empty((13, 1))
+    pts = np.empty((5, 8))
+    for k in range(treq.shape[0]):
+        env = (rho[k], temp_c[k], motor_temp_c[k], bus_v[k], i_lim[k])
+        bracket_out[k] = _refine_one(treq[k], env, best_i[k], omega3[k], slope3[k], pitch, step_deg, n_iter, rtol,
+                                     boundary_iter, tol, rc, mc, buf, pts, best_out[k])
+        domega_out[k] = max(pts[0, _STEP], pts[1, _STEP], pts[2, _STEP], pts[3, _STEP])
+
+
+class BestPoint(NamedTuple):
+    """The label's exact point (the fields of :class:`pipeline.physics.plant.OperatingPoint` it uses)."""
+
+    omega_rpm: np.ndarray
+    pitch_deg: np.ndarray
+    thrust_n: np.ndarray
+    p_elec_w: np.ndarray
+    current_a: np.ndarray
+    ete_g_per_w: np.ndarray
+    feasible: np.ndarray
+
+
+def _refine_fast(inp: LabelInputs, grid: GridGuide, params: PlantParams, table: RotorTable, config: LabelConfig):
+    """:func:`_refine` in the numba kernel :func:`_refine_kernel` (the same solves, stopping rules and choices,
+    sample by sample); returns (BestPoint, ok, speed resolution, bracket)."""
+    rp, mp, ep = params.rotor, params.motor, params.esc
+    n = len(inp)
+    c = lambda x: np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float), (n,)))
+    i_lim = np.minimum(min(mp.i_max_a, ep.current_limit_a), c(inp.cap()))
+    mc = (float(mp.kt_nm_per_a), float(mp.r20_ohm), float(mp.alpha_cu_per_k), float(mp.k_h_nm), float(mp.k_e_nms),
+          float(mp.friction_omega_rad_s), float(ep.r_on_ohm), float(ep.k_switch), float(ep.p_fixed_w),
+          float(ep.max_duty), float(rp.tip_mach_max), float(rp.alpha_stall_deg), float(rp.pitch_min_deg),
+          float(rp.pitch_max_deg))
+    best, domega, bracket = np.empty((n, 8)), np.empty(n), np.empty(n)
+    _refine_kernel(c(inp.thrust_req_n), c(inp.density_kgm3), c(inp.temp_c), c(inp.motor_temp_c),
+                   c(inp.bus_voltage_v), i_lim, grid.best_i, grid.omega3, grid.slope3,
+                   np.ascontiguousarray(table.pitch_deg, dtype=float), float(config.pitch_step_deg),
+                   int(config.exact_iter), float(EXACT_THRUST_RTOL), int(config.boundary_iter),
+                   float(config.thrust_tol_frac), rotor._kernel_constants(rp), mc, best, domega, bracket)
+    point = BestPoint(*(best[:, j] for j in range(_FEASIBLE)), best[:, _FEASIBLE] > 0.0)
+    treq, tol = inp.thrust_req_n, config.thrust_tol_frac
+    return point, point.feasible & (np.abs(point.thrust_n - treq) <= tol * treq), domega, bracket
 
 
 def _max_thrust(inp: LabelInputs, params: PlantParams, table: RotorTable, k_idx, k_w, a, config: LabelConfig):
@@ -601,22 +837,18 @@ def _label_arrays_capped(inp: LabelInputs, params: PlantParams, config: LabelCon
     n = len(inp)
     if n == 0:
         return {c: np.array([]) for c in LABEL_COLUMNS + EXTRA_COLUMNS}, {"domega_rpm": 0.0, "bracket_deg": 0.0}
-    omega_grid, cost, slope_grid, k_idx, k_w, a = _grid_stage_full(inp, params, table, config)
-    any_ok = np.isfinite(cost).any(axis=1)
-    best_i = np.argmin(cost, axis=1)
-    best, best_ok, domega, bracket = _refine(inp, best_i, omega_grid, params, table, config, slope_grid)
+    grid = _run_grid_kernel(inp, params, table, config)
+    best, best_ok, domega, bracket = _refine_fast(inp, grid, params, table, config)
     reason = np.where(best_ok, "ok", "thrust_unreachable").astype(object)
     # Samples the grid or the refinement could not serve: the max-thrust feasible pair, flagged.
     bad = ~best_ok
     if bad.any():
         sel = np.flatnonzero(bad)
-        op_max = _max_thrust(inp.take(sel), params, table, k_idx[sel], k_w[sel], a[sel], config)
+        op_max = _max_thrust(inp.take(sel), params, table, grid.k_idx[sel], grid.k_w[sel], grid.a[sel], config)
         # A sample whose max thrust exceeds T_req but the search missed would be a bug: say so.
         missed = op_max.feasible & (op_max.thrust_n >= inp.thrust_req_n[sel] * (1 + config.thrust_tol_frac))
         reason[sel[missed]] = "search_missed"
-        best = type(best)(*(np.asarray(b).copy() for b in best))
-        for b, s in zip(best, op_max):
-            b[sel] = s
+        best = _assign(best, sel, BestPoint(*(getattr(op_max, f) for f in BestPoint._fields)))
     i_lim, state, i_safe = thermal if thermal is not None else _thermal_labels(inp, params, config)
     out = {
         "thrust_req_n": inp.thrust_req_n,
@@ -636,7 +868,7 @@ def _label_arrays_capped(inp: LabelInputs, params: PlantParams, config: LabelCon
     ok_dom = domega[best_ok]
     stats = {"domega_rpm": float(ok_dom.max()) if ok_dom.size else 0.0,
              "bracket_deg": float(bracket[best_ok].max()) if best_ok.any() else 0.0,
-             "grid_unreachable": int((~any_ok).sum())}
+             "grid_unreachable": int((~grid.any_ok).sum())}
     return out, stats
 
 
@@ -646,8 +878,6 @@ def continuous_best_power(k: int, inp: LabelInputs, params: PlantParams, n_start
     """Least bus power delivering exactly T_req for sample ``k``, by a continuous optimizer independent of the
     grid search: bounded Brent in delta from ``n_starts`` sub-intervals of the pitch range, omega solved by
     ``brentq`` to machine precision at each delta; an infeasible point costs +1e9 (so >= 1e9 means none)."""
-    from scipy import optimize
-
     treq, rho, tc = float(inp.thrust_req_n[k]), float(inp.density_kgm3[k]), float(inp.temp_c[k])
 
     def cost(d):
@@ -697,8 +927,6 @@ def _work(batch: LabelInputs):
 
 def label_all(inp: LabelInputs, params: PlantParams, config: LabelConfig, progress: bool = True):
     """Label all samples in chunks, in ``config.workers`` processes when there is more than one chunk."""
-    from .progress import progress as _progress
-
     table = rotor_table(params, config)
     n = len(inp)
     bounds = [(s, min(s + config.chunk, n)) for s in range(0, n, max(config.chunk, 1))]
@@ -760,7 +988,6 @@ def thin_ticks(df: pd.DataFrame, every: int, ledger: Ledger) -> pd.DataFrame:
     keep = position % every == 0
     if "session" in df.columns and "t_ns" in df.columns:
         # A sparse session (a 0.5 Hz step export: each tick is its own operating point) is not thinned.
-        from .resample import NS_PER_S, SPARSE_PERIODS
         period = NS_PER_S / 20.0
         for _s, idx in df.groupby("session", sort=False).indices.items():
             t = df["t_ns"].to_numpy()[idx]
@@ -863,16 +1090,17 @@ def labeled_dir(paths: Paths, campaign: str) -> Path:
     return paths.root / "data" / "labeled" / campaign
 
 
-def _campaign_mass(campaign: str, paths: Paths, entry: dict) -> float | None:
+def _manifest_vehicle(campaign: str, paths: Paths, entry: dict) -> tuple[Path, dict]:
+    """(path of the campaign's ``campaign.yaml``, its ``vehicle`` section: {} when there is no manifest)."""
     raw = Path(entry.get("raw") or paths.raw(campaign))
-    raw = raw if raw.is_absolute() else paths.root / raw
-    manifest = raw / "campaign.yaml"
+    manifest = (raw if raw.is_absolute() else paths.root / raw) / "campaign.yaml"
     if not manifest.is_file():
-        return None
-    import yaml
+        return manifest, {}
+    return manifest, (yaml.safe_load(manifest.read_text(encoding="utf-8")) or {}).get("vehicle") or {}
 
-    data = yaml.safe_load(manifest.read_text(encoding="utf-8")) or {}
-    mass = (data.get("vehicle") or {}).get("mass_kg")
+
+def _campaign_mass(campaign: str, paths: Paths, entry: dict) -> float | None:
+    mass = _manifest_vehicle(campaign, paths, entry)[1].get("mass_kg")
     return float(mass) if mass is not None else None
 
 
@@ -880,19 +1108,13 @@ def campaign_plant(campaign: str, params: dict, paths: Paths) -> tuple[str, Plan
     """(vehicle name, plant, one sentence for the ledger, calibrated?) of a campaign: its vehicle's
     ``models/vehicles/<name>.json`` (the calibrate@<name> stage), which is the datasheet when no chamber campaign
     names the vehicle. The manifest's ``vehicle.name``, where given, must agree with params.yaml."""
-    from .vehicles import calibrated_path, campaign_vehicle
-
     name = campaign_vehicle(params, campaign)
     entry = (params.get("campaigns") or {}).get(campaign) or {}
-    raw = Path(entry.get("raw") or paths.raw(campaign))
-    manifest = (raw if raw.is_absolute() else paths.root / raw) / "campaign.yaml"
-    if manifest.is_file():
-        import yaml
-
-        declared = ((yaml.safe_load(manifest.read_text(encoding="utf-8")) or {}).get("vehicle") or {}).get("name")
-        if declared is not None and str(declared) != name:
-            raise LabelError(f"{manifest}: vehicle.name {declared!r} but params.yaml campaigns.{campaign}.vehicle is "
-                             f"{name!r}; make them agree")
+    manifest, declared = _manifest_vehicle(campaign, paths, entry)
+    declared = declared.get("name")
+    if declared is not None and str(declared) != name:
+        raise LabelError(f"{manifest}: vehicle.name {declared!r} but params.yaml campaigns.{campaign}.vehicle is "
+                         f"{name!r}; make them agree")
     path = calibrated_path(name, paths.root)
     if not path.is_file():
         raise LabelError(f"{path}: missing; run `dvc repro calibrate@{name}` first")

@@ -35,6 +35,46 @@ def test_grid_kernel_under_a_per_sample_current_cap(states):
     assert np.isinf(fast[1]).sum() > np.isinf(labels._grid_stage(states, CALIBRATED, table, CONFIG)[1]).sum()
 
 
+def test_grid_kernel_reduction_is_the_argmin_of_its_full_arrays(states):
+    """The kernel's per-sample reduction (the refinement's guide) is what np.argmin etc. make of the arrays."""
+    table = labels.rotor_table(CALIBRATED, CONFIG)
+    grid = labels._run_grid_kernel(states, CALIBRATED, table, CONFIG, full=True)
+    np.testing.assert_array_equal(grid.best_i, np.argmin(grid.cost_full, axis=1))
+    np.testing.assert_array_equal(grid.any_ok, np.isfinite(grid.cost_full).any(axis=1))
+    assert grid.any_ok.any() and (~grid.any_ok).any()
+    rows = np.arange(len(states))[:, None]
+    nbr = np.clip(grid.best_i[:, None] + np.array([-1, 0, 1]), 0, table.shape[0] - 1)
+    np.testing.assert_array_equal(grid.omega3, grid.omega_full[rows, nbr])
+    assert np.isfinite(grid.slope3).all() and (np.abs(grid.slope3) < 2.0).all()
+    reduced = labels._run_grid_kernel(states, CALIBRATED, table, CONFIG)        # without the full arrays
+    assert reduced.omega_full is None
+    for name in ("best_i", "any_ok", "omega3", "slope3"):
+        np.testing.assert_array_equal(getattr(reduced, name), getattr(grid, name))
+
+
+@pytest.mark.parametrize("capped", [False, True])
+def test_refine_kernel_equals_the_numpy_reference(states, capped):
+    """The refinement kernel (per sample: the neighbours' exact solves, the parabola vertex, the boundary
+    bisection) picks the same exact point as its numpy form, to rounding (the same BEMT kernel underneath)."""
+    inp = states
+    if capped:
+        inp = labels.LabelInputs(*(getattr(states, f) for f in list(states.__dataclass_fields__)[:-1]),
+                                 current_cap_a=np.linspace(20.0, 80.0, len(states)))
+    table = labels.rotor_table(CALIBRATED, CONFIG)
+    grid = labels._run_grid_kernel(inp, CALIBRATED, table, CONFIG)
+    fast, fast_ok, fast_dw, fast_br = labels._refine_fast(inp, grid, CALIBRATED, table, CONFIG)
+    ref, ref_ok, ref_dw, ref_br = labels._refine(inp, grid, CALIBRATED, table, CONFIG)
+    np.testing.assert_array_equal(fast_ok, ref_ok)
+    np.testing.assert_array_equal(fast.feasible, np.asarray(ref.feasible, bool))
+    assert fast_ok.sum() > 50 and (~fast_ok).sum() > 10                  # both regimes
+    assert (fast_br > 0).sum() >= (3 if capped else 1)                   # the boundary bisection ran
+    for name in labels.BestPoint._fields[:-1]:
+        np.testing.assert_allclose(getattr(fast, name), np.asarray(getattr(ref, name), float), rtol=1e-12, atol=0,
+                                   err_msg=name)
+    np.testing.assert_allclose(fast_dw, ref_dw, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(fast_br, ref_br, rtol=0, atol=1e-15)
+
+
 @pytest.mark.parametrize("margin", [None, 0.0])
 def test_thermal_kernel_equals_the_numpy_reference(states, margin):
     cfg = CONFIG.thermal
@@ -54,7 +94,7 @@ def test_converged_thrust_solve_is_within_the_audit_tolerance_of_a_tight_one(sta
     inp = states.take(slice(0, 120))
     out, stats = labels.label_arrays(inp, CALIBRATED, CONFIG)
     tight_cfg = labels.replace(CONFIG, exact_iter=8)
-    monkeypatch.setattr(labels._exact_solve, "__defaults__", (None, 1e-12))
+    monkeypatch.setattr(labels, "EXACT_THRUST_RTOL", 1e-12)         # read by the refinement kernel's caller
     ref, ref_stats = labels.label_arrays(inp, CALIBRATED, tight_cfg)
     np.testing.assert_array_equal(out["label_feasible"], ref["label_feasible"])
     np.testing.assert_array_equal(out["label_reason"], ref["label_reason"])
