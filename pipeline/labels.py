@@ -19,14 +19,18 @@ equality is imposed:
    (fixed point M <- sqrt(tau/C_T(M)), bilinear in (M, log kappa)); motor, ESC and limits are evaluated with
    the physics at those exact-thrust points and the least-power feasible delta is kept. This stage runs in
    the numba kernel :func:`_grid_kernel` (sample by sample, all pitches of a sample per fixed-point sweep,
-   the samples in the order of their air cell so that neighbours reuse the same table rows); its numpy
+   the samples in the order of their air cell so that neighbours reuse the same table rows; it keeps only
+   what the refinement needs, the least-power pitch and its neighbours' speeds and slopes); its numpy
    form :func:`_grid_stage_reference` is the reference it is tested against (tests/test_label_kernels.py).
 2. *Exact local refinement.* At that delta and its two grid neighbours omega is re-solved on the exact
    rotor (Newton on ln T(ln omega) from the table's speed, with the table's slope d ln C_T/d ln M, then
    secant steps; a sample stops once |T/T_req - 1| <= 1e-5, ``EXACT_THRUST_RTOL``, at most ``exact_iter``
    steps), the three exact powers give a parabola whose vertex is evaluated too; if a neighbour is
    infeasible the feasibility boundary between them is bisected (``boundary_iter`` halvings) because
-   constrained optima sit on it. The best exact feasible point is the label.
+   constrained optima sit on it. The best exact feasible point is the label. This stage runs in the numba
+   kernel :func:`_refine_kernel` (sample by sample, each exact point through the rotor's own BEMT kernel,
+   stopping per sample); its numpy form :func:`_refine` (all samples at once) is the reference it is tested
+   against (tests/test_label_kernels.py: the same points to rounding).
 
 The effective resolutions written to the metrics are the grid's delta step (``grid_ddelta_deg``), the
 speed error the labels' final thrust residual implies, omega |T/T_req - 1|/(2 + s) (``grid_domega_rpm``, the
@@ -655,7 +659,10 @@ def _refine_one(treq, env, best_i, omega3, slope3, pitch, step_deg, n_iter, rtol
     point into ``best``. Returns the width of the bisected bracket (0: no boundary)."""
     n_p = pitch.shape[0]
     idx = (max(best_i - 1, 0), best_i, min(best_i + 1, n_p - 1))
-    for t in range(3):
+    for t in (1, 0, 2):
+        if t != 1 and idx[t] == idx[1]:     # a neighbour clipped onto the centre: the same solve, its result
+            pts[t, :] = pts[1, :]
+            continue
         om0 = omega3[t] if np.isfinite(omega3[t]) else omega3[1]
         _solve_point(treq, pitch[idx[t]], om0, slope3[t], env, n_iter, rtol, rc, mc, buf, pts[t])
     best[:] = pts[1]

@@ -75,6 +75,29 @@ def test_refine_kernel_equals_the_numpy_reference(states, capped):
     np.testing.assert_allclose(fast_br, ref_br, rtol=0, atol=1e-15)
 
 
+def test_labels_through_the_kernels_equal_the_numpy_reference_path(states, monkeypatch):
+    """label_arrays as the stage runs it (both kernels) against the same search with the numpy refinement (the
+    former path): the same labels, reasons and statistics, to rounding."""
+    inp = states.take(slice(0, 150))
+    fast, fast_stats = labels.label_arrays(inp, CALIBRATED, CONFIG)
+
+    def numpy_refine(inp, grid, params, table, config):
+        op, ok, domega, bracket = labels._refine(inp, grid, params, table, config)
+        return labels.BestPoint(*(np.asarray(getattr(op, f)) for f in labels.BestPoint._fields)), ok, domega, bracket
+
+    monkeypatch.setattr(labels, "_refine_fast", numpy_refine)
+    ref, ref_stats = labels.label_arrays(inp, CALIBRATED, CONFIG)
+    assert set(fast) == set(ref) and set(ref["label_reason"]) >= {"ok", "thrust_unreachable"}
+    for k, v in ref.items():
+        if np.asarray(v).dtype.kind in "fc":
+            np.testing.assert_allclose(fast[k], v, rtol=1e-12, atol=0, err_msg=k)
+        else:
+            np.testing.assert_array_equal(fast[k], v, err_msg=k)
+    assert fast_stats.keys() == ref_stats.keys()
+    for k, v in ref_stats.items():
+        assert fast_stats[k] == pytest.approx(v, rel=1e-9, abs=1e-12), k
+
+
 @pytest.mark.parametrize("margin", [None, 0.0])
 def test_thermal_kernel_equals_the_numpy_reference(states, margin):
     cfg = CONFIG.thermal
