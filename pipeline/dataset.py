@@ -10,11 +10,22 @@ would give), stated in the card.
 Split rule (never by random rows: 20 Hz neighbours are nearly identical and would leak): the unit is a
 session (one flight or one chamber run). Sessions are split within strata so that every campaign (or, for
 campaigns with fewer than ``min_sessions_per_stratum`` sessions, every pool of such campaigns of one kind)
-is represented in the splits in the target proportions. Sessions are ordered by md5(seed, campaign, session) (stable,
+is represented in the splits in the target proportions. Within a stratum, sessions are taken campaign by
+campaign in the order of ``params.yaml: campaigns`` (the order ``haarn campaign add`` appends to; campaigns
+not listed there follow, by name), and within a campaign in md5(seed, campaign, session) order (stable,
 independent of file order); each in turn goes to the split whose row count is furthest below its target
 share (train : val : test = 10000 : 1000 : 1000 by default, the paper's 10,000 : 2,000 with val and test
 each half of the rest), measured as target_share * rows_so_far_plus_this - rows_in_split. Every session
 therefore lies in exactly one split; the proportions are met to within one session's rows.
+
+Stable membership (issue 15): because a stratum is filled campaign by campaign, a campaign appended to
+``params.yaml`` is assigned after every existing one and **no existing session changes split**; the new
+campaign's sessions go, one by one, to the split then furthest below its share. A split that receives none
+of them is written byte-identical (rows sorted by campaign, session, t_ns), so DVC sees it unchanged.
+(The whole-pool md5 order used before interleaved a new campaign's sessions with the old ones and moved
+the later ones to other splits.) What this buys downstream is stated in docs/scaling.md ("What reruns when
+a campaign is added"): ``train`` reads all three splits (val for early stopping, test for its metrics), so
+it reruns whenever the new campaign contributes rows to any split.
 """
 from __future__ import annotations
 
@@ -71,13 +82,21 @@ def _session_key(seed: int, campaign: str, session: str) -> str:
     return hashlib.md5(f"{seed}:{campaign}/{session}".encode()).hexdigest()
 
 
-def assign_splits(sizes: pd.DataFrame, proportions, seed: int) -> dict:
-    """sizes: rows per (campaign, session) in column ``rows``. Returns {(campaign, session): split}."""
+def assign_splits(sizes: pd.DataFrame, proportions, seed: int, campaign_order=None) -> dict:
+    """sizes: rows per (campaign, session) in column ``rows``. Returns {(campaign, session): split}.
+
+    Sessions are taken campaign by campaign in ``campaign_order`` (campaigns not in it follow, by name), and
+    within a campaign in seeded md5 order: appending a campaign to the order never moves an existing session."""
     share = np.asarray(proportions, float) / float(np.sum(proportions))
-    order = sorted(((_session_key(seed, c, s), c, s, int(n)) for (c, s), n in sizes["rows"].items()))
+    rank = {c: i for i, c in enumerate(campaign_order or [])}
+
+    def campaign_key(c):
+        return (rank[c], "") if c in rank else (len(rank), c)
+
+    order = sorted(((campaign_key(c), _session_key(seed, c, s), c, s, int(n)) for (c, s), n in sizes["rows"].items()))
     counts = np.zeros(len(SPLITS))
     out = {}
-    for _, c, s, n in order:
+    for _, _, c, s, n in order:
         deficit = share * (counts.sum() + n) - counts
         k = int(np.argmax(deficit))
         out[(c, s)] = SPLITS[k]
@@ -94,10 +113,11 @@ def strata_of(sizes: pd.DataFrame, kinds: dict, min_sessions: int) -> np.ndarray
 
 
 def build_dataset(frames: dict, config: DatasetConfig, seed: int, ledger: Ledger | None = None,
-                  kinds: dict | None = None, vehicles: dict | None = None):
+                  kinds: dict | None = None, vehicles: dict | None = None, campaign_order=None):
     """frames: campaign -> labeled frame; kinds: campaign -> flight|chamber; vehicles: campaign -> vehicle name
-    (default: the paper's vehicle). Campaigns of a vehicle not in ``config.vehicles`` are left out (counted as
-    ``other_vehicle``). Returns ({split: frame}, notes)."""
+    (default: the paper's vehicle); campaign_order: the order of ``params.yaml: campaigns`` (stable membership,
+    module docstring; default: by name). Campaigns of a vehicle not in ``config.vehicles`` are left out
+    (counted as ``other_vehicle``). Returns ({split: frame}, notes)."""
     ledger = ledger or Ledger("dataset", "dataset")
     parts, notes = [], []
     for cid in sorted(frames):
@@ -138,7 +158,7 @@ def build_dataset(frames: dict, config: DatasetConfig, seed: int, ledger: Ledger
     sizes = allrows.groupby(["campaign", "session"]).size().to_frame("rows")
     which = {}
     for _, group in sizes.groupby(strata_of(sizes, kinds or {}, config.min_sessions_per_stratum)):
-        which.update(assign_splits(group, config.proportions, seed))
+        which.update(assign_splits(group, config.proportions, seed, campaign_order))
     keys = list(zip(allrows["campaign"], allrows["session"]))
     split_col = np.array([which[k] for k in keys])
     out = {}
@@ -157,7 +177,8 @@ def _band(alt):
 def dataset_card(splits: dict, notes: list, label_metrics: dict, config: DatasetConfig, seed: int) -> str:
     allrows = pd.concat([v.assign(split=k) for k, v in splits.items()], ignore_index=True)
     lines = ["# Dataset card", "",
-             f"Splits by session (seeded md5 order, seed {seed}, greedy to proportions "
+             f"Splits by session (campaigns in params.yaml order, sessions in seeded md5 order, seed {seed}, "
+             f"greedy to proportions "
              f"{':'.join(str(int(p)) for p in config.proportions)} within each stratum: a campaign with >= "
              f"{config.min_sessions_per_stratum} sessions, else the pool of such campaigns of its kind); "
              f"no session spans two splits.", ""]
@@ -240,7 +261,8 @@ def run_stage(root: Path | None = None) -> dict:
     from .vehicles import campaign_vehicle
 
     vehicles = {c: campaign_vehicle(params, c) for c in frames}
-    splits, notes = build_dataset(frames, config, seed, ledger, kinds, vehicles)
+    splits, notes = build_dataset(frames, config, seed, ledger, kinds, vehicles,
+                                 campaign_order=list(params.get("campaigns") or {}))
     for s in SPLITS:
         atomicio.write_parquet(paths.dataset / f"{s}.parquet", splits[s])
     label_metrics = combine_label_metrics(per_metrics)

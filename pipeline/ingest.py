@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -122,95 +123,100 @@ def _summary_sentence(campaign: str, usable: dict[str, dict[str, Any]]) -> str:
     return f"{campaign}: " + "; ".join(parts)
 
 
-def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None = None) -> dict[str, Any]:
-    """Ingest the campaign in ``raw`` into ``out`` (see module docstring); return the report."""
-    raw, out = Path(raw), Path(out)
-    try:
-        manifest = load_manifest(raw)
-    except ManifestError as e:
-        raise IngestError(str(e)) from None
-    files = manifest.resolve_files()
-    ledger = Ledger(manifest.id, "ingest")
-    parts: dict[str, list[pd.DataFrame]] = {}
-    file_reports: list[dict[str, Any]] = []
-    stream_acc: dict[str, dict[str, Any]] = {}
-    quarantine: list[dict[str, str]] = []
-    warnings: list[str] = []
-    found_somewhere: set[str] = set()
-    reasons_seen: dict[str, int] = {"unparseable": 0}
-    for path, fmt in tqdm(files, desc=f"ingest {manifest.id}", disable=show_progress is False or None):
-        rel = str(path.relative_to(raw))
-        try:
-            fr: FileRead = READERS[fmt](path, manifest)
-        except ManifestFieldError as e:
-            raise IngestError(str(e).replace(str(raw) + "/", f"{manifest.path.parent.name}/")) from None
-        except (ReaderError, UnitError, OSError) as e:
-            reason = str(e).replace(str(raw) + "/", "")
-            quarantine.append({"file": rel, "format": fmt, "reason": reason})
-            warnings.append(f"quarantined {rel}: {reason}")
-            continue
-        except Exception as e:  # noqa: BLE001 - one bad file must not stop the campaign
-            reason = f"{rel}: unexpected reader failure ({type(e).__name__}: {e})"
-            quarantine.append({"file": rel, "format": fmt, "reason": reason})
-            warnings.append(f"quarantined {rel}: {reason}")
-            continue
-        frep: dict[str, Any] = {"file": rel, "format": fmt, "session": fr.session,
-                                "status": "salvaged" if fr.salvaged else "ok", "info": fr.info,
-                                "streams": {}, "missing_streams": fr.missing_streams,
-                                "ignored_sources": fr.ignored_sources}
-        if fr.salvaged:
-            frep["salvaged"] = fr.salvaged
-            warnings.append(f"salvaged {rel}: {fr.salvaged.get('reason')}; "
-                            f"{fr.salvaged.get('messages_recovered', 'some')} messages recovered")
-            ledger.note(f"{rel}: salvaged ({fr.salvaged.get('reason')}); rows after the cut are unrecoverable "
-                        f"and not counted")
-        for name, sr in fr.streams.items():
-            found_somewhere.add(name)
-            ledger.start(sr.rows_in)
-            for reason, n in sr.removed.items():
-                ledger.remove(reason, n)
-                reasons_seen[reason] = reasons_seen.get(reason, 0) + n
-            parts.setdefault(name, []).append(sr.frame)
-            frep["streams"][name] = {"rows_in": sr.rows_in, "rows_out": int(len(sr.frame)), "removed": sr.removed,
-                                     "units": sr.units, "unmapped_columns": sr.unmapped_columns,
-                                     "missing_fields": sr.missing_fields, "nan_counts": sr.nan_counts,
-                                     "sentinels_to_null": sr.sentinels, "duplicate_t": sr.duplicate_t,
-                                     "backwards_t": sr.backwards_t, "nonfinite": sr.nonfinite,
-                                     "signs": sr.signs}
-            for c, n in sr.nonfinite.items():
-                warnings.append(f"{rel}: stream {name}: column {c}: {n} infinite value(s), stored null (bad values)")
-            for c, sg in sr.signs.items():
-                if sg["sign"] < 0 or sg["rows_disagreeing"]:
-                    warnings.append(f"{rel}: {c} sign {sg['sign']:+d} for this session ({sg['decided_by']}); "
-                                    f"{sg['rows_disagreeing']} row(s) disagree with it (kept, counted)")
-            acc = stream_acc.setdefault(name, {"duplicate_t": 0, "backwards_t": 0, "nan_counts": {},
-                                               "unmapped_columns": set(), "files": []})
-            acc["duplicate_t"] += sr.duplicate_t
-            acc["backwards_t"] += sr.backwards_t
-            acc["files"].append(rel)
-            acc["unmapped_columns"].update(sr.unmapped_columns)
-            for c, n in sr.nan_counts.items():
-                acc["nan_counts"][c] = acc["nan_counts"].get(c, 0) + n
-            if sr.backwards_t:
-                warnings.append(f"{rel}: stream {name}: {sr.backwards_t} backwards timestamp step(s) "
-                                f"(rows kept, re-sorted; the filter stage decides)")
-        for name, why in fr.missing_streams.items():
-            warnings.append(str(why).replace(str(raw) + "/", ""))
-        for key, why in sorted((fr.info.get("all_zero") or {}).items()):
-            warnings.append(f"{rel}: {key}: {why}")
-        for key, why in sorted((fr.info.get("esc_slots") or {}).items()):
-            warnings.append(f"{rel}: {why}")
-        warnings.extend(fr.info.get("warnings", []))  # reader's sentences (e.g. ROS 2: ellipsoidal altitude)
-        file_reports.append(frep)
-    for r, n in reasons_seen.items():
-        if r not in ledger.removed:
-            ledger.remove(r, 0)
-    for q in quarantine:
-        ledger.note(f"{q['file']}: quarantined, no rows read ({q['reason']})")
+@dataclass
+class _Accumulator:
+    """What the per-file loop of :func:`ingest_campaign` collects: frames per stream, reports, warnings."""
 
+    raw: Path
+    ledger: Ledger
+    parts: dict[str, list[pd.DataFrame]] = field(default_factory=dict)
+    file_reports: list[dict[str, Any]] = field(default_factory=list)
+    stream_acc: dict[str, dict[str, Any]] = field(default_factory=dict)
+    quarantine: list[dict[str, str]] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    found_somewhere: set[str] = field(default_factory=set)
+    reasons_seen: dict[str, int] = field(default_factory=lambda: {"unparseable": 0})
+
+
+def _read_file(path: Path, fmt: str, manifest, acc: _Accumulator) -> FileRead | None:
+    """One file through its reader; None (and a quarantine entry) when it cannot be read."""
+    rel = str(path.relative_to(acc.raw))
+    try:
+        return READERS[fmt](path, manifest)
+    except ManifestFieldError as e:
+        raise IngestError(str(e).replace(str(acc.raw) + "/", f"{manifest.path.parent.name}/")) from None
+    except (ReaderError, UnitError, OSError) as e:
+        reason = str(e).replace(str(acc.raw) + "/", "")
+    except Exception as e:  # noqa: BLE001 - one bad file must not stop the campaign
+        reason = f"{rel}: unexpected reader failure ({type(e).__name__}: {e})"
+    acc.quarantine.append({"file": rel, "format": fmt, "reason": reason})
+    acc.warnings.append(f"quarantined {rel}: {reason}")
+    return None
+
+
+def _add_stream(rel: str, name: str, sr, frep: dict[str, Any], acc: _Accumulator) -> None:
+    """Count one stream of one file into the ledger, the file report and the per-stream accumulator."""
+    acc.found_somewhere.add(name)
+    acc.ledger.start(sr.rows_in)
+    for reason, n in sr.removed.items():
+        acc.ledger.remove(reason, n)
+        acc.reasons_seen[reason] = acc.reasons_seen.get(reason, 0) + n
+    acc.parts.setdefault(name, []).append(sr.frame)
+    frep["streams"][name] = {"rows_in": sr.rows_in, "rows_out": int(len(sr.frame)), "removed": sr.removed,
+                             "units": sr.units, "unmapped_columns": sr.unmapped_columns,
+                             "missing_fields": sr.missing_fields, "nan_counts": sr.nan_counts,
+                             "sentinels_to_null": sr.sentinels, "duplicate_t": sr.duplicate_t,
+                             "backwards_t": sr.backwards_t, "nonfinite": sr.nonfinite,
+                             "signs": sr.signs}
+    for c, n in sr.nonfinite.items():
+        acc.warnings.append(f"{rel}: stream {name}: column {c}: {n} infinite value(s), stored null (bad values)")
+    for c, sg in sr.signs.items():
+        if sg["sign"] < 0 or sg["rows_disagreeing"]:
+            acc.warnings.append(f"{rel}: {c} sign {sg['sign']:+d} for this session ({sg['decided_by']}); "
+                                f"{sg['rows_disagreeing']} row(s) disagree with it (kept, counted)")
+    sa = acc.stream_acc.setdefault(name, {"duplicate_t": 0, "backwards_t": 0, "nan_counts": {},
+                                          "unmapped_columns": set(), "files": []})
+    sa["duplicate_t"] += sr.duplicate_t
+    sa["backwards_t"] += sr.backwards_t
+    sa["files"].append(rel)
+    sa["unmapped_columns"].update(sr.unmapped_columns)
+    for c, n in sr.nan_counts.items():
+        sa["nan_counts"][c] = sa["nan_counts"].get(c, 0) + n
+    if sr.backwards_t:
+        acc.warnings.append(f"{rel}: stream {name}: {sr.backwards_t} backwards timestamp step(s) "
+                            f"(rows kept, re-sorted; the filter stage decides)")
+
+
+def _add_file(path: Path, fmt: str, fr: FileRead, acc: _Accumulator) -> None:
+    """The file report of one read file, its streams counted (:func:`_add_stream`), its warnings."""
+    rel = str(path.relative_to(acc.raw))
+    frep: dict[str, Any] = {"file": rel, "format": fmt, "session": fr.session,
+                            "status": "salvaged" if fr.salvaged else "ok", "info": fr.info,
+                            "streams": {}, "missing_streams": fr.missing_streams,
+                            "ignored_sources": fr.ignored_sources}
+    if fr.salvaged:
+        frep["salvaged"] = fr.salvaged
+        acc.warnings.append(f"salvaged {rel}: {fr.salvaged.get('reason')}; "
+                            f"{fr.salvaged.get('messages_recovered', 'some')} messages recovered")
+        acc.ledger.note(f"{rel}: salvaged ({fr.salvaged.get('reason')}); rows after the cut are unrecoverable "
+                        f"and not counted")
+    for name, sr in fr.streams.items():
+        _add_stream(rel, name, sr, frep, acc)
+    for name, why in fr.missing_streams.items():
+        acc.warnings.append(str(why).replace(str(acc.raw) + "/", ""))
+    for key, why in sorted((fr.info.get("all_zero") or {}).items()):
+        acc.warnings.append(f"{rel}: {key}: {why}")
+    for key, why in sorted((fr.info.get("esc_slots") or {}).items()):
+        acc.warnings.append(f"{rel}: {why}")
+    acc.warnings.extend(fr.info.get("warnings", []))  # reader's sentences (e.g. ROS 2: ellipsoidal altitude)
+    acc.file_reports.append(frep)
+
+
+def _assemble_streams(manifest, acc: _Accumulator) -> tuple[dict[str, pd.DataFrame], dict[str, Any]]:
+    """Per stream: the files' frames concatenated, sorted by (session, t_ns), validated, summarised."""
     streams: dict[str, pd.DataFrame] = {}
     stream_reports: dict[str, Any] = {}
-    for name, frames in parts.items():
+    for name, frames in acc.parts.items():
         df = pd.concat(frames, ignore_index=True)
         df = df.sort_values(["session", "t_ns"], kind="stable").reset_index(drop=True)
         try:
@@ -220,41 +226,35 @@ def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None
             raise IngestError(f"{manifest.id}: stream {name} is malformed after reading (a reader bug or an "
                               f"unreadable source):\n{e}") from None
         streams[name] = df
-        acc = stream_acc[name]
+        sa = acc.stream_acc[name]
         rep = _stream_summary(df)
-        rep.update({"files": acc["files"], "duplicate_t": acc["duplicate_t"], "backwards_t": acc["backwards_t"],
-                    "nan_counts": acc["nan_counts"], "unmapped_columns": sorted(acc["unmapped_columns"]),
+        rep.update({"files": sa["files"], "duplicate_t": sa["duplicate_t"], "backwards_t": sa["backwards_t"],
+                    "nan_counts": sa["nan_counts"], "unmapped_columns": sorted(sa["unmapped_columns"]),
                     "range_failures": [f.__dict__ for f in vrep.ranges]})
         for f in vrep.ranges:
-            warnings.append(f.sentence(f"{manifest.id}/streams/{name}") + " (kept; the filter stage removes them)")
+            acc.warnings.append(f.sentence(f"{manifest.id}/streams/{name}") + " (kept; the filter stage removes them)")
         if rep.get("max_gap_s", 0) > GAP_REPORT_S:
-            warnings.append(f"{manifest.id}: stream {name}: largest gap {rep['max_gap_s']:.2f} s")
+            acc.warnings.append(f"{manifest.id}: stream {name}: largest gap {rep['max_gap_s']:.2f} s")
         stream_reports[name] = rep
-    # Why each stream the manifest names was not read: the readers' own sentences (never "found in no
-    # file" for a source the file holds but could not be used).
-    why_missing: dict[str, list[str]] = {}
-    for f in file_reports:
-        for n, why in f["missing_streams"].items():
-            why_missing.setdefault(n, []).append(str(why).replace(str(raw) + "/", ""))
-    missing = {n: ("; ".join(dict.fromkeys(why_missing[n])) if n in why_missing else
-                   f"stream {n!r} (source {s.source!r}) is named in {manifest.path.name} but found in no file"
-                   + (" (the only files were quarantined)" if quarantine and not file_reports else ""))
-               for n, s in manifest.streams.items() if n not in found_somewhere}
-    warnings.extend(f"{manifest.id}: {m}" for m in missing.values())
-    usable = _usable(manifest, streams)
-    n_out = sum(len(df) for df in streams.values())
-    ledger.finish(n_out)
-    report: dict[str, Any] = {"campaign": manifest.id, "kind": manifest.kind, "raw": _display(raw), "files": file_reports,
-              "streams": stream_reports, "missing_streams": missing, "quarantined": quarantine,
-              "salvaged": [f["file"] for f in file_reports if f["status"] == "salvaged"],
-              "usable": usable, "summary": _summary_sentence(manifest.id, usable), "warnings": warnings,
-              "rows_in": ledger.rows_in, "rows_out": n_out}
-    report["skipped"] = no_stream_sentence(report, manifest_notes(manifest.path) if not manifest.streams else [])
-    if report["skipped"]:
-        ledger.skip(report["skipped"])
-        report["summary"] = f"{manifest.id}: {report['skipped']}"
+    return streams, stream_reports
 
-    # Write: stale stream files from an earlier run are removed so the folder matches this report.
+
+def _missing_streams(manifest, acc: _Accumulator) -> dict[str, str]:
+    """Why each stream the manifest names was not read: the readers' own sentences (never "found in no
+    file" for a source the file holds but could not be used)."""
+    why_missing: dict[str, list[str]] = {}
+    for f in acc.file_reports:
+        for n, why in f["missing_streams"].items():
+            why_missing.setdefault(n, []).append(str(why).replace(str(acc.raw) + "/", ""))
+    return {n: ("; ".join(dict.fromkeys(why_missing[n])) if n in why_missing else
+                f"stream {n!r} (source {s.source!r}) is named in {manifest.path.name} but found in no file"
+                + (" (the only files were quarantined)" if acc.quarantine and not acc.file_reports else ""))
+            for n, s in manifest.streams.items() if n not in acc.found_somewhere}
+
+
+def _write_ingest(out: Path, streams: dict[str, pd.DataFrame], report: dict[str, Any],
+                  quarantine: list[dict[str, str]], ledger: Ledger) -> None:
+    """Write: stale stream files from an earlier run are removed so the folder matches this report."""
     stream_dir = out / "streams"
     stream_dir.mkdir(parents=True, exist_ok=True)
     for old in stream_dir.glob("*.parquet"):
@@ -265,6 +265,46 @@ def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None
     atomicio.write_json(out / "ingest" / "report.json", report)
     atomicio.write_json(out / "ingest" / "quarantine.json", quarantine)
     atomicio.write_json(out / "ingest" / "ledger.json", ledger.to_dict())
+
+
+def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None = None) -> dict[str, Any]:
+    """Ingest the campaign in ``raw`` into ``out`` (see module docstring); return the report."""
+    raw, out = Path(raw), Path(out)
+    try:
+        manifest = load_manifest(raw)
+    except ManifestError as e:
+        raise IngestError(str(e)) from None
+    files = manifest.resolve_files()
+    ledger = Ledger(manifest.id, "ingest")
+    acc = _Accumulator(raw=raw, ledger=ledger)
+    for path, fmt in tqdm(files, desc=f"ingest {manifest.id}", disable=show_progress is False or None):
+        fr = _read_file(path, fmt, manifest, acc)
+        if fr is not None:
+            _add_file(path, fmt, fr, acc)
+    for r in acc.reasons_seen:
+        if r not in ledger.removed:
+            ledger.remove(r, 0)
+    for q in acc.quarantine:
+        ledger.note(f"{q['file']}: quarantined, no rows read ({q['reason']})")
+
+    streams, stream_reports = _assemble_streams(manifest, acc)
+    missing = _missing_streams(manifest, acc)
+    warnings = acc.warnings
+    warnings.extend(f"{manifest.id}: {m}" for m in missing.values())
+    usable = _usable(manifest, streams)
+    n_out = sum(len(df) for df in streams.values())
+    ledger.finish(n_out)
+    file_reports, quarantine = acc.file_reports, acc.quarantine
+    report: dict[str, Any] = {"campaign": manifest.id, "kind": manifest.kind, "raw": _display(raw), "files": file_reports,
+              "streams": stream_reports, "missing_streams": missing, "quarantined": quarantine,
+              "salvaged": [f["file"] for f in file_reports if f["status"] == "salvaged"],
+              "usable": usable, "summary": _summary_sentence(manifest.id, usable), "warnings": warnings,
+              "rows_in": ledger.rows_in, "rows_out": n_out}
+    report["skipped"] = no_stream_sentence(report, manifest_notes(manifest.path) if not manifest.streams else [])
+    if report["skipped"]:
+        ledger.skip(report["skipped"])
+        report["summary"] = f"{manifest.id}: {report['skipped']}"
+    _write_ingest(out, streams, report, quarantine, ledger)
     return report
 
 

@@ -110,3 +110,67 @@ def test_stage_writes_splits_card_and_metrics(tmp_path):
     assert "altitude band" in card and "chamber_b" in card and "skipped empty_c" in card
     for s in dataset.SPLITS:
         assert (root / "data" / "processed" / "dataset" / f"{s}.parquet").is_file()
+
+
+def _pool_frames():
+    frames = {"chamber_b": FRAMES["chamber_b"]}
+    for k in range(4):                                   # four sites with three flights each: one pooled stratum
+        frames[f"flight_{k}"] = _labeled(f"flight_{k}", 3, 900, 10 + k)
+    return frames
+
+
+def test_appending_a_campaign_moves_no_existing_session():
+    """Stable membership (issue 15): a campaign appended to the order is assigned after the existing ones, so
+    every existing session keeps its split; the new campaign's rows are all in some split (none dropped)."""
+    frames = _pool_frames()
+    kinds = {c: "chamber" if c.startswith("chamber") else "flight" for c in list(frames) + ["flight_new"]}
+    order = list(frames)
+    before, _ = dataset.build_dataset(frames, dataset.DatasetConfig(), seed=5, kinds=kinds, campaign_order=order)
+    grown = dict(frames, flight_new=_labeled("flight_new", 3, 900, 99))
+    after, _ = dataset.build_dataset(grown, dataset.DatasetConfig(), seed=5, kinds=kinds,
+                                     campaign_order=order + ["flight_new"])
+
+    def owner(splits):
+        return {k: s for s, df in splits.items() for k in set(zip(df["campaign"], df["session"]))}
+
+    old, new = owner(before), owner(after)
+    assert {k: new[k] for k in old} == old
+    assert sum(len(v) for v in after.values()) == sum(len(v) for v in before.values()) + len(grown["flight_new"])
+    # The same campaign put first in the order is assigned before the others: then existing sessions move (the
+    # rule is what keeps them, not luck of the fixture).
+    first, _ = dataset.build_dataset(grown, dataset.DatasetConfig(), seed=5, kinds=kinds,
+                                     campaign_order=["flight_new"] + order)
+    moved = {k for k, s in owner(first).items() if k in old and old[k] != s}
+    assert moved, "putting the new campaign first moved no session: the fixture does not exercise the order"
+
+
+def test_stage_split_without_new_sessions_is_byte_identical(tmp_path):
+    """Through the stage: params.yaml order is the campaign order; after `campaign add` appends a flight, the
+    split files that received none of its sessions are byte-identical (DVC sees them unchanged)."""
+    frames = _pool_frames()
+    frames["flight_new"] = _labeled("flight_new", 3, 900, 99)
+    (tmp_path / "dvc.yaml").write_text("stages: {}\n")
+    for cid, frame in frames.items():
+        folder = tmp_path / "data" / "labeled" / cid
+        folder.mkdir(parents=True)
+        frame.to_parquet(folder / "labeled.parquet")
+        (folder / "label_metrics.json").write_text(json.dumps({"samples": len(frame), "infeasible": 0, "grid_ddelta_deg": 0.1}))
+    entries = {c: "{kind: %s}" % ("chamber" if c.startswith("chamber") else "flight") for c in frames}
+
+    def run(cids):
+        (tmp_path / "params.yaml").write_text("seed: 5\ncampaigns:\n" + "".join(f"  {c}: {entries[c]}\n" for c in cids))
+        dataset.run_stage(tmp_path)
+        folder = tmp_path / "data" / "processed" / "dataset"
+        return {s: (folder / f"{s}.parquet").read_bytes() for s in dataset.SPLITS}, \
+            {s: set(pd.read_parquet(folder / f"{s}.parquet")["campaign"]) for s in dataset.SPLITS}
+
+    old = [c for c in frames if c != "flight_new"]
+    b0, _ = run(old)
+    b1, campaigns1 = run(old + ["flight_new"])
+    received = {s for s in dataset.SPLITS if "flight_new" in campaigns1[s]}
+    unchanged = set(dataset.SPLITS) - received
+    assert received and unchanged, (received, unchanged)
+    for s in unchanged:
+        assert b1[s] == b0[s], f"split {s} got no new session but its file changed"
+    for s in received:
+        assert b1[s] != b0[s]
