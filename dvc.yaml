@@ -44,9 +44,12 @@ stages:
         - data/interim/${key}/streams
         - data/interim/${key}/ingest
 
+  # The split files, not the dataset folder (its ledger.json changes with every campaign's counts): train reads
+  # all three (val: early stopping, test: its metrics), quantize too (load_splits); docs/scaling.md says what reruns.
   train:
     cmd: python -m pipeline.train
-    deps: [pipeline/model.py, pipeline/train.py, pipeline/tracking.py, pipeline/progress.py, data/processed/dataset,
+    deps: [pipeline/model.py, pipeline/train.py, pipeline/tracking.py, pipeline/progress.py,
+          data/processed/dataset/train.parquet, data/processed/dataset/val.parquet, data/processed/dataset/test.parquet,
           pipeline/physics, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py, pipeline/int8_pyfunc.py,
           pipeline/int8_reference.py, pipeline/plotting.py]
     params: [seed, train, tracking]
@@ -64,7 +67,8 @@ stages:
     # to git; the report uses it when its artifact sha256 matches the C this stage writes (the C is byte-stable).
     deps: [pipeline/model.py, pipeline/quantize.py, pipeline/int8_reference.py, pipeline/codegen, pipeline/mcu.py,
           pipeline/tracking.py, pipeline/int8_pyfunc.py, models/haarn_fp32.pt, models/haarn_run.json,
-          data/processed/dataset, reports/metrics/mcu.json, pipeline/physics, pipeline/__init__.py,
+          data/processed/dataset/train.parquet, data/processed/dataset/val.parquet,
+          data/processed/dataset/test.parquet, reports/metrics/mcu.json, pipeline/physics, pipeline/__init__.py,
           pipeline/atomicio.py, pipeline/config.py, pipeline/plotting.py, pipeline/progress.py, pipeline/train.py,
           pipeline/paper.py, pipeline/paper_figures.yaml]
     params: [seed, quantize]
