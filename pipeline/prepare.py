@@ -113,22 +113,55 @@ def alignment_verdict(alignment: dict[str, Any], ap: AlignParams, campaign: str)
     return v
 
 
+def _split_sessions(streams: dict[str, pd.DataFrame]) -> dict[str, dict[str, pd.DataFrame]]:
+    """{stream: {session: that session's rows}}, one pass over each stream (``groupby``)."""
+    return {name: {str(k): g for k, g in df.groupby(df["session"].astype(str), sort=False)}
+            for name, df in streams.items()}
+
+
+def resample_by_session(usable: dict[str, pd.DataFrame], rp: ResampleParams,
+                        ) -> tuple[dict[str, np.ndarray], pd.DataFrame]:
+    """(grids, frame): ``session_grids`` and ``resample_stream`` of every stream, applied one session at a time.
+
+    The same result as calling them on the whole campaign (tested), in linear time: called on the whole
+    campaign they select each session with a boolean mask over all rows (sessions x rows, quadratic in the
+    campaign's length: issue 15's super-linear prepare). Here the streams are split by session once and each
+    call sees one session's rows. The grid's session set and rule are the campaign-level ones: the sessions of
+    the streams the grid is built on (the required streams present, else all), and an empty grid for a session
+    missing one of them."""
+    required = [s for s in rp.required_streams if s in usable and len(usable[s])]
+    use = required or [s for s in usable if len(usable[s])]
+    parts = _split_sessions(usable)
+    sessions = sorted(set().union(*(set(parts[s]) for s in use))) if use else []
+    empty = {name: df.iloc[:0] for name, df in usable.items()}
+    grids: dict[str, np.ndarray] = {}
+    frames = []
+    for sess in sessions:
+        sub = {name: parts[name].get(sess, empty[name]) for name in usable}
+        if all(len(sub[s]) for s in use):
+            grids.update(session_grids({s: sub[s] for s in use}, rp))
+        else:
+            grids[sess] = np.zeros(0, dtype=np.int64)
+        one = {sess: grids[sess]}
+        frame = pd.DataFrame({"session": sess, "t_ns": grids[sess]})
+        for name in sorted(usable):
+            res = resample_stream(sub[name], name, one, rp)
+            for c in res.columns:
+                if c not in ("session", "t_ns"):
+                    frame[c] = res[c].to_numpy()
+        frames.append(frame)
+    if not frames:
+        return grids, pd.DataFrame({"session": [], "t_ns": np.zeros(0, np.int64)})
+    return grids, pd.concat(frames, ignore_index=True)
+
+
 def build_aligned_frame(streams: dict[str, pd.DataFrame], campaign: str, rp: ResampleParams,
                         fp: FilterParams, kind: str = "flight") -> tuple[pd.DataFrame, Ledger, dict[str, Any]]:
     """Resample aligned streams to the grid, gate GPS, mark the SOC window; returns (frame, tick ledger, quality)."""
     usable = {k: v for k, v in streams.items() if k in STREAM_COLUMNS and len(v)}
-    grids = session_grids(usable, rp)
-    base = pd.concat([pd.DataFrame({"session": s, "t_ns": t}) for s, t in grids.items()], ignore_index=True) \
-        if grids else pd.DataFrame({"session": [], "t_ns": np.zeros(0, np.int64)})
-    frame = base.copy()
-    gap_cols = []
-    for name in sorted(usable):
-        res = resample_stream(usable[name], name, grids, rp)
-        for c in res.columns:
-            if c not in ("session", "t_ns"):
-                frame[c] = res[c].to_numpy()
-        if name not in GAP_EXEMPT:
-            gap_cols.append(f"gap_{name}")
+    grids, frame = resample_by_session(usable, rp)
+    base = frame[["session", "t_ns"]]
+    gap_cols = [f"gap_{name}" for name in sorted(usable) if name not in GAP_EXEMPT]
     if "amb_pressure_pa" in frame.columns and "baro" not in usable:
         frame["pressure_pa"] = frame.pop("amb_pressure_pa")     # chamber: its pressure is the ambient one
     columns = ALIGNED_COLUMNS + (CHAMBER_COLUMNS if kind == "chamber" or "stand" in usable else [])
