@@ -6,7 +6,8 @@ For each scale a scratch root gets the repository's ``params.yaml`` with one sim
 ``python -m pipeline.simulate --scale``), the calibrated plant of ``models/`` and an empty ``dvc.yaml``;
 the simulator writes the raw data (not timed), then ``python -m pipeline.<stage> --campaign <id>`` runs
 stage by stage with ``HAARN_ROOT`` at the scratch root, each stage ``REPEATS`` times (the minimum time and
-the maximum RSS are kept: on a shared machine the minimum is the least disturbed run). Per stage and scale:
+the maximum RSS are kept: on a shared machine the minimum is the least disturbed run; other jobs only ever add
+CPU time through contention, never remove it). Per stage and scale:
 wall seconds, CPU seconds
 (user + system of the stage and of the worker processes it waited for, from ``os.wait4``: less sensitive
 to the other jobs on a shared machine than the wall time) and the peak RSS of the stage's process (VmHWM
@@ -20,7 +21,15 @@ audit, the fuse stage's report figures) does not pass for sub-linear growth; ``e
 wall seconds (noisier on a shared machine). None where noise exceeds the growth (a cost increment <= 0). ``rss_mb_per_flight_hour`` is the slope of the linear fit of the peak RSS, and
 ``flight_hours_in_24gb`` the campaign length whose extrapolated peak RSS reaches 24 GB.
 
-Keys: ``scaling.<stage>.{exponent, exponent_wall, startup_cpu_s, peak_rss_mb_16x, rss_mb_per_flight_hour,
+``import_cpu_s`` is measured, not fitted: the CPU seconds of the stage's process when its module is imported and
+``main`` not yet called (interpreter start, pandas, pandera, scipy, numba caches) — a floor under the fitted
+``startup_cpu_s`` (which also holds the fixed work inside ``main``: schema objects, the label stage's table).
+Why three repeats: the fit's k comes from the ratio of the two cost increments, and the 1x -> 4x increment of
+ingest and prepare is 2-3 CPU s, of the size of the load-induced scatter of one run; with two repeats k
+scattered by +-0.3 between runs (docs/scaling.md), the profile of ingest at 1x and 16x shows per-file costs
+equal within 5 %.
+
+Keys: ``scaling.<stage>.{exponent, exponent_wall, startup_cpu_s, import_cpu_s, peak_rss_mb_16x, rss_mb_per_flight_hour,
 flight_hours_in_24gb, seconds, cpu_seconds, peak_rss_mb}`` (the last three: lists over the scales),
 ``scaling.labels.search.{samples, label_seconds, table_seconds, exponent_vs_samples}`` (the label search
 alone, wall seconds from the stage's metrics, log-log slope against the labeled samples: no fixed cost to
@@ -47,7 +56,7 @@ SCALES = (1, 4, 16)
 STAGES = ("ingest", "prepare", "fuse", "labels")
 FIGURE = Path("reports") / "figures" / "bench" / "scaling.png"
 TICKS_PER_HOUR = 20 * 3600
-REPEATS = 2        # each stage runs twice at each scale (the second on its own outputs' inputs, the same work)
+REPEATS = 3        # each stage runs three times at each scale (the later ones on the same inputs, the same work)
 
 
 def _scratch_root(base: Path, params: dict, scale: int, repo: Path) -> Path:
@@ -74,17 +83,19 @@ def _scratch_root(base: Path, params: dict, scale: int, repo: Path) -> Path:
 # Runs ``python -m pipeline.<stage>`` and writes the process's own peak RSS (VmHWM of its address space) to a
 # file: ``ru_maxrss`` of a child would start at the RSS of the (large) bench process it was forked from.
 _WRAPPER = """
-import os, runpy, sys
+import importlib, os, resource, sys
 stage = sys.argv[1]
-sys.argv = ["pipeline." + stage] + sys.argv[2:]
-code = 0
+code, imported = 0, float("nan")
+cpu = lambda: sum(resource.getrusage(resource.RUSAGE_SELF)[:2])
 try:
-    runpy.run_module("pipeline." + stage, run_name="__main__", alter_sys=True)
+    mod = importlib.import_module("pipeline." + stage)
+    imported = cpu()          # CPU s of the interpreter start and the stage's imports: no data touched yet
+    code = mod.main(sys.argv[2:])
 except SystemExit as exc:
     code = exc.code
 finally:
     hwm = [line.split()[1] for line in open("/proc/self/status") if line.startswith("VmHWM:")]
-    open(os.environ["HAARN_BENCH_HWM_FILE"], "w").write(hwm[0] if hwm else "nan")
+    open(os.environ["HAARN_BENCH_HWM_FILE"], "w").write((hwm[0] if hwm else "nan") + " " + repr(imported))
 sys.exit(code)
 """
 
@@ -101,8 +112,9 @@ def _run_stage(stage: str, root: Path, repo: Path) -> dict:
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise RuntimeError(f"{stage} at {root.name} failed ({proc.returncode}): {err.decode()[-800:]}")
+    hwm, imported = hwm_file.read_text().split()
     return {"seconds": wall, "cpu_seconds": usage.ru_utime + usage.ru_stime,
-            "peak_rss_mb": float(hwm_file.read_text()) / 1024.0}
+            "peak_rss_mb": float(hwm) / 1024.0, "import_cpu_s": float(imported)}
 
 
 def _slope(x, y) -> float:
@@ -201,7 +213,8 @@ def run() -> dict:
                 runs = [_run_stage(stage, root, repo) for _ in range(REPEATS)]
                 rows[stage].append({"seconds": min(r["seconds"] for r in runs),
                                     "cpu_seconds": min(r["cpu_seconds"] for r in runs),
-                                    "peak_rss_mb": max(r["peak_rss_mb"] for r in runs)})
+                                    "peak_rss_mb": max(r["peak_rss_mb"] for r in runs),
+                                    "import_cpu_s": min(r["import_cpu_s"] for r in runs)})
                 print(f"[bench scaling] x{scale} {stage}: {rows[stage][-1]}", flush=True)
             lm = json.loads((root / "data" / "labeled" / CAMPAIGN / "label_metrics.json").read_text())
             search.append({k: lm.get(k) for k in ("samples", "label_seconds", "table_seconds", "seconds")})
@@ -217,6 +230,7 @@ def run() -> dict:
         result[stage] = {
             "exponent": _exponent(hours, cpu), "exponent_wall": _exponent(hours, wall),
             "startup_cpu_s": _startup(hours, cpu),
+            "import_cpu_s": round(float(np.median([x["import_cpu_s"] for x in r])), 2),
             "peak_rss_mb_16x": round(rss[-1], 1), "rss_mb_per_flight_hour": round(float(per_hour), 1),
             "flight_hours_in_24gb": (round(float((24 * 1024 - base) / per_hour), 1) if per_hour > 0 else None),
             "seconds": [round(x, 2) for x in wall], "cpu_seconds": [round(x, 2) for x in cpu],
