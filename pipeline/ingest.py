@@ -212,13 +212,32 @@ def _add_file(path: Path, fmt: str, fr: FileRead, acc: _Accumulator) -> None:
     acc.file_reports.append(frep)
 
 
+def _concat_sorted(frames: list[pd.DataFrame]) -> pd.DataFrame:
+    """The frames concatenated and stably sorted by (session, t_ns).
+
+    The usual case — each file one session, sessions distinct, each file's rows already in time order (the
+    readers sort) — is sorted by putting the files in session order: the same rows in the same order as the
+    stable sort, without its O(n log n) pass and its extra copy of the stream. Anything else (a session split
+    over files, a backwards step) takes the stable sort."""
+    keyed: list | None = []
+    for df in frames:
+        s, t = df["session"], df["t_ns"].to_numpy()
+        if not len(df) or (s.iloc[0] != s).any() or (len(t) > 1 and (np.diff(t) < 0).any()):
+            keyed = None     # an empty frame too: its dtypes take part in the concat's, keep that path
+            break
+        keyed.append((str(s.iloc[0]), df))
+    if keyed is not None and len({k for k, _ in keyed}) == len(keyed):
+        return pd.concat([df for _, df in sorted(keyed, key=lambda kv: kv[0])], ignore_index=True)
+    df = pd.concat(frames, ignore_index=True)
+    return df.sort_values(["session", "t_ns"], kind="stable").reset_index(drop=True)
+
+
 def _assemble_streams(manifest, acc: _Accumulator) -> tuple[dict[str, pd.DataFrame], dict[str, Any]]:
     """Per stream: the files' frames concatenated, sorted by (session, t_ns), validated, summarised."""
     streams: dict[str, pd.DataFrame] = {}
     stream_reports: dict[str, Any] = {}
-    for name, frames in acc.parts.items():
-        df = pd.concat(frames, ignore_index=True)
-        df = df.sort_values(["session", "t_ns"], kind="stable").reset_index(drop=True)
+    for name in list(acc.parts):
+        df = _concat_sorted(acc.parts.pop(name))     # popped: the per-file frames are freed once concatenated
         try:
             df, vrep = validate(STREAM_MODELS[name], df, source=f"{manifest.id}/streams/{name}",
                                 fatal_ranges=False)
