@@ -22,9 +22,18 @@ same order, in numpy and in C; C compiled without FMA contraction, which ``-std=
 
 * input: t = (x − x_min)·a with a = 1/((x_max − x_min)·s_in) (min-max normalisation and quantisation in one
   scale), clamped to [−512, 512] (NaN → −512), rounded half away from zero, + z_in, clamped to int8;
-* output: ω_opt and δ_pitch = float32(y_q − z_out)·k + y_min with k = s_out·(y_max − y_min);
-  I_limit = LUT[y_q + 128], a 256-entry float32 table of I_min + (I_max − I_min)·σ(s_out·(q − z_out))
+* output: ω_opt and δ_pitch = float32(y_q[c] − z_out[c])·k[c] + y_min[c] with k[c] = s_out[c]·(y_max − y_min)[c];
+  I_limit = LUT[y_q[2] + 128], a 256-entry float32 table of I_min + (I_max − I_min)·σ(s_out[2]·(q − z_out[2]))
   (so no ``expf`` is needed and the sigmoid is exact to float32 rounding).
+
+The output layer is quantised **per output channel** (scale s_out[c] and zero point z_out[c] of its own
+calibration range): its three outputs have unrelated ranges (the I_limit logit spans several units, the
+normalised ω and δ about one), and one per-tensor scale would give δ_pitch the resolution of the logit's range
+(measured on the committed model: 0.75° per code, the main INT8 error). The kernel stays the per-channel one
+above with output offset 0: the zero point is folded into the int32 bias, b_q[c] = round((b[c] + z_out[c]·
+s_out[c]) / (s_in·s_w[c])) (the bias in real units shifted by z_out[c] codes, exact to one accumulator LSB,
+i.e. to s_in·s_w[c]/s_out[c] ≪ 1 code). ``Int8Model.output_zero_point`` / ``output_scale`` are then arrays of
+n_out values (a scalar, the per-tensor case, is broadcast).
 
 ``load_int8_reference(folder)`` returns a callable (N,7) float -> (N,3) float64 physical outputs; its
 ``.codes(x)`` gives the int8 input and output codes. The parameters live in ``haarn_int8.npz``.
@@ -60,9 +69,9 @@ class Int8Model:
     input_gain: np.ndarray     # float32 (7,)  a = 1/((x_max − x_min)·s_in)
     input_zero_point: int
     input_scale: float         # s_in (for documentation / torch comparison)
-    output_scale: float        # s_out of the last layer
-    output_zero_point: int
-    output_gain: np.ndarray    # float32 (2,)  k = s_out·(y_max − y_min)
+    output_scale: Any          # s_out of the last layer: float (per tensor) or (n_out,) float64 (per channel)
+    output_zero_point: Any     # z_out of the last layer: int (per tensor) or (n_out,) int32 (per channel)
+    output_gain: np.ndarray    # float32 (2,)  k = s_out[c]·(y_max − y_min)[c]
     output_offset: np.ndarray  # float32 (2,)  y_min
     current_lut: np.ndarray    # float32 (256,) I_limit for q = −128..127
     meta: dict[str, Any] = field(default_factory=dict)
@@ -75,6 +84,16 @@ class Int8Model:
     def n_outputs(self) -> int:
         return int(self.layers[-1].weight.shape[0])
 
+    @property
+    def output_zero_points(self) -> np.ndarray:
+        """(n_out,) int32 z_out[c] of the output codes (a per-tensor zero point broadcast)."""
+        return np.broadcast_to(np.asarray(self.output_zero_point, np.int32).reshape(-1), (self.n_outputs,)).copy()
+
+    @property
+    def output_scales(self) -> np.ndarray:
+        """(n_out,) float64 s_out[c] of the output codes (a per-tensor scale broadcast)."""
+        return np.broadcast_to(np.asarray(self.output_scale, np.float64).reshape(-1), (self.n_outputs,)).copy()
+
     def weight_bytes(self) -> int:
         return int(sum(l.weight.size for l in self.layers))
 
@@ -85,6 +104,7 @@ class Int8Model:
                 "requant_multiplier_shift_int32": int(sum(8 * l.multiplier.size for l in self.layers)),
                 "io_scaling_float32": int(4 * (self.input_min.size + self.input_gain.size
                                                + self.output_gain.size + self.output_offset.size)),
+                "output_zero_points_int32": int(4 * self.output_gain.size),
                 "current_lut_float32": int(4 * self.current_lut.size)}
 
 
@@ -147,7 +167,7 @@ def core_codes(x_q: np.ndarray, model: Int8Model) -> np.ndarray:
 def dequantize_outputs(y_q: np.ndarray, model: Int8Model) -> np.ndarray:
     """int8 output codes -> float32 physical (ω_opt rpm, δ_pitch deg, I_limit A)."""
     y_q = np.asarray(y_q, np.int8)
-    centred = (y_q[:, :2].astype(np.int32) - np.int32(model.output_zero_point)).astype(np.float32)
+    centred = (y_q[:, :2].astype(np.int32) - model.output_zero_points[:2]).astype(np.float32)
     lin = centred * model.output_gain + model.output_offset
     current = model.current_lut[y_q[:, 2].astype(np.int32) + 128]
     return np.concatenate([lin, current[:, None]], axis=1).astype(np.float32)
@@ -162,8 +182,9 @@ def save_int8_model(model: Int8Model, path: str | Path) -> Path:
     arrays: dict[str, np.ndarray] = {
         "input_min": model.input_min, "input_gain": model.input_gain, "output_gain": model.output_gain,
         "output_offset": model.output_offset, "current_lut": model.current_lut,
-        "scalars": np.array([model.input_zero_point, model.output_zero_point, len(model.layers)], np.int32),
-        "scales": np.array([model.input_scale, model.output_scale], np.float64),
+        "scalars": np.array([model.input_zero_point, int(model.output_zero_points[0]), len(model.layers)], np.int32),
+        "scales": np.array([model.input_scale, float(model.output_scales[0])], np.float64),
+        "output_zero_points": model.output_zero_points, "output_scales": model.output_scales,
         "meta_json": np.frombuffer(json.dumps(model.meta, sort_keys=True).encode(), np.uint8)}
     for i, l in enumerate(model.layers):
         arrays[f"l{i}_weight"] = l.weight
@@ -197,8 +218,12 @@ def load_int8_model(path: str | Path) -> Int8Model:
                                     z[f"l{i}_multiplier"].astype(np.int32), z[f"l{i}_shift"].astype(np.int32),
                                     izp, ozp, amin, amax))
         meta = json.loads(bytes(z["meta_json"]).decode()) if "meta_json" in z.files else {}
+        out_scale: Any = float(z["scales"][1])
+        if "output_zero_points" in z.files:          # per-channel output (files before it: one zero point)
+            out_zp = z["output_zero_points"].astype(np.int32)
+            out_scale = z["output_scales"].astype(np.float64)
         return Int8Model(tuple(layers), z["input_min"].astype(np.float32), z["input_gain"].astype(np.float32),
-                         in_zp, float(z["scales"][0]), float(z["scales"][1]), out_zp,
+                         in_zp, float(z["scales"][0]), out_scale, out_zp,
                          z["output_gain"].astype(np.float32), z["output_offset"].astype(np.float32),
                          z["current_lut"].astype(np.float32), meta)
 
@@ -219,14 +244,25 @@ class Int8Reference:
         check_accumulator_bounds(model)
         self.model = model
 
-    def codes(self, x) -> tuple[np.ndarray, np.ndarray]:
+    def codes_in(self, x) -> np.ndarray:
+        """int8 input codes of (N, n_in) physical inputs."""
         arr = np.asarray(x, np.float32)
         if arr.ndim == 1:
             arr = arr[None, :]
         if arr.ndim != 2 or arr.shape[1] != self.model.n_inputs:
             raise ValueError(f"HAARN INT8 expects an (N, {self.model.n_inputs}) array, got shape {arr.shape}")
-        x_q = quantize_inputs(arr, self.model)
+        return quantize_inputs(arr, self.model)
+
+    def codes(self, x) -> tuple[np.ndarray, np.ndarray]:
+        x_q = self.codes_in(x)
         return x_q, core_codes(x_q, self.model)
+
+    def hidden_codes(self, x) -> np.ndarray:
+        """int8 codes of the last hidden layer (the input of the output layer)."""
+        h = self.codes_in(x)
+        for layer in self.model.layers[:-1]:
+            h = fully_connected(h, layer)
+        return h
 
     def outputs_float32(self, x) -> np.ndarray:
         return dequantize_outputs(self.codes(x)[1], self.model)

@@ -7,13 +7,19 @@ calibrated on the *training* split's normalised inputs; the ``qnnpack`` engine (
 full-range activations are safe). Torch's uint8 activation codes map onto CMSIS-NN's int8 ones by
 q_s8 = q_u8 − 128 and z_s8 = z_u8 − 128 (same real values). The integer parameters are then extracted
 into :class:`~pipeline.int8_reference.Int8Model`: b_q = round(b / (s_in·s_w[c])) and the requantisation
-multiplier M[c] = s_in·s_w[c]/s_out as Q31 mantissa + shift (see that module for the arithmetic).
+multiplier M[c] = s_in·s_w[c]/s_out as Q31 mantissa + shift (see that module for the arithmetic). The output
+layer is then requantised per output channel (s_out[c], z_out[c] from each output's own range over the
+calibration rows, :func:`output_ranges`): torch's per-tensor output scale is set by the I_limit logit's range
+and gave δ_pitch 0.75° and ω 225 rpm per code on the committed model, the main INT8 error.
 
 What is compared on the test set:
 * FP32 (``Haarn``), torch INT8 (quantized core + float head) and the integer reference: per-output RMSE and
   thermal-violation rate (I_limit,pred > I_safe);
-* the integer reference against torch INT8: max |Δ| per output and max |Δ code| of the int8 outputs
-  (torch requantises in float, CMSIS in fixed point, and its bias is float: codes may differ by a few LSB);
+* the integer reference against torch INT8: max |Δ code| of the last hidden layer's int8 codes (torch
+  requantises in float, CMSIS in fixed point, and its bias is float: codes may differ by a few LSB) and max |Δ|
+  per output (torch's per-tensor output layer against the per-channel one);
+* the same integer core with torch's per-tensor output scale (``int8_per_tensor_output``), and the RMS
+  difference of each against FP32 (``int8_vs_fp32_rms_diff``, ``int8_per_tensor_output_vs_fp32_rms_diff``);
 * the compiled C against the numpy reference: int8 input codes, int8 output codes and the float32 outputs'
   bit patterns, all rows (``c_vs_numpy_bit_identical``).
 
@@ -155,13 +161,14 @@ class TorchInt8:
             xt = torch.from_numpy(np.array(x, np.float32, copy=True).reshape(-1, len(self.model.input_columns)))
             return self.model.head(self.qcore(self.model.normalise(xt))).numpy().astype(np.float64)
 
-    def codes(self, x) -> tuple[np.ndarray, np.ndarray]:
-        """int8 (CMSIS convention) input codes and output codes of torch's quantized core."""
+    def codes(self, x, layers: tuple[str, ...] = LINEAR_LAYERS) -> tuple[np.ndarray, np.ndarray]:
+        """int8 (CMSIS convention) input codes and the codes after ``layers`` of torch's quantized core (all:
+        its per-tensor output codes; ``LINEAR_LAYERS[:-1]``: the last hidden layer's)."""
         with torch.inference_mode():
             xt = torch.from_numpy(np.array(x, np.float32, copy=True).reshape(-1, len(self.model.input_columns)))
             q_in = self.qcore.quant(self.model.normalise(xt))
             h = q_in
-            for name in LINEAR_LAYERS:
+            for name in layers:
                 h = getattr(self.qcore, name)(h)
         to_s8 = lambda q: (q.int_repr().numpy().astype(np.int16) - 128).astype(np.int8)
         return to_s8(q_in), to_s8(h)
@@ -169,8 +176,36 @@ class TorchInt8:
 
 # ----------------------------------------------------------------------------------------- extraction
 
-def extract_int8_model(qcore: HaarnCore, model: Haarn) -> Int8Model:
-    """Integer parameters of the converted core in CMSIS-NN form, plus the float32 I/O scaling."""
+def output_ranges(model: Haarn, calibration_x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-output (min, max) of the FP32 core's pre-activation outputs z over ``calibration_x`` (physical inputs),
+    widened to contain 0 (as torch's MinMaxObserver does): the calibration range of each output channel."""
+    x = torch.from_numpy(np.array(calibration_x, np.float32, copy=True))
+    core = model.core.eval()
+    lo = hi = None
+    with torch.no_grad():
+        for start in range(0, len(x), 8192):
+            z = core(model.normalise(x[start:start + 8192])).numpy().astype(np.float64)
+            lo = z.min(0) if lo is None else np.minimum(lo, z.min(0))
+            hi = z.max(0) if hi is None else np.maximum(hi, z.max(0))
+    return np.minimum(lo, 0.0), np.maximum(hi, 0.0)
+
+
+def per_channel_output_qparams(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """int8 scale and zero point of each output channel for the real range [lo, hi] (0 inside it): the affine
+    map of torch's MinMaxObserver (quint8, 0..255) shifted to CMSIS's int8 (z_s8 = z_u8 − 128)."""
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    scale = np.maximum((hi - lo) / 255.0, np.finfo(np.float32).eps)
+    zero = np.clip(-128 - np.round(lo / scale), -128, 127).astype(np.int32)
+    return scale, zero
+
+
+def extract_int8_model(qcore: HaarnCore, model: Haarn,
+                       output_range: tuple[np.ndarray, np.ndarray] | None = None) -> Int8Model:
+    """Integer parameters of the converted core in CMSIS-NN form, plus the float32 I/O scaling.
+
+    ``output_range``: per-output calibration range (:func:`output_ranges`) — the output layer is then requantised
+    per output channel (its own s_out[c], z_out[c]; the zero point folded into the int32 bias, kernel output
+    offset 0). None: torch's per-tensor output scale (one scale for ω, δ and the I_limit logit)."""
     norm = model.normaliser
     s_in = float(qcore.quant.scale)
     z_in = int(qcore.quant.zero_point) - 128
@@ -188,28 +223,38 @@ def extract_int8_model(qcore: HaarnCore, model: Haarn) -> Int8Model:
         b = q.bias()
         b = np.zeros(w_q.shape[0]) if b is None else b.detach().numpy().astype(np.float64)
         s_out, z_out = float(q.scale), int(q.zero_point) - 128
+        kernel_zp = z_out
+        if name == "out" and output_range is not None:
+            s_out, z_out = per_channel_output_qparams(*output_range)
+            b = b + z_out * s_out                # the zero point in real units: requantised as part of the bias
+            kernel_zp = 0
         bias_q = np.round(b / (in_scale * s_w))
         if np.abs(bias_q).max() >= 2 ** 31:
             raise OverflowError(f"{name}: int32 bias overflow")
         mult, shift = quantize_multiplier(in_scale * s_w / s_out)
-        act_min = max(-128, z_out) if name in RELU_LAYERS else -128
-        layers.append(Int8Layer(w_q, bias_q.astype(np.int32), mult, shift, in_zp, z_out, act_min, 127))
+        act_min = max(-128, kernel_zp) if name in RELU_LAYERS else -128
+        layers.append(Int8Layer(w_q, bias_q.astype(np.int32), mult, shift, in_zp, kernel_zp, act_min, 127))
         in_scale, in_zp = s_out, z_out
     s_out, z_out = in_scale, in_zp
+    s_vec = np.broadcast_to(np.asarray(s_out, np.float64).reshape(-1), (3,))
+    z_vec = np.broadcast_to(np.asarray(z_out, np.int64).reshape(-1), (3,))
     codes = np.arange(-128, 128, dtype=np.float64)
-    z = s_out * (codes - z_out)
+    z = s_vec[2] * (codes - z_vec[2])
     lut = norm.current_min_a + (norm.current_max_a - norm.current_min_a) / (1.0 + np.exp(-z))
+    per_channel = output_range is not None
     return Int8Model(
         layers=tuple(layers),
         input_min=np.asarray(norm.x_min, np.float32),
         input_gain=(1.0 / (norm.x_range * s_in)).astype(np.float32),
-        input_zero_point=z_in, input_scale=s_in, output_scale=s_out, output_zero_point=z_out,
-        output_gain=(s_out * norm.y_range).astype(np.float32),
+        input_zero_point=z_in, input_scale=s_in,
+        output_scale=s_vec.astype(np.float64) if per_channel else float(s_out),
+        output_zero_point=z_vec.astype(np.int32) if per_channel else int(z_out),
+        output_gain=(s_vec[:2] * norm.y_range).astype(np.float32),
         output_offset=np.asarray(norm.y_min, np.float32),
         current_lut=lut.astype(np.float32),
         meta={"architecture": "-".join(map(str, layer_sizes(model.input_columns))), "input_columns": list(model.input_columns),
-              "input_quantities": list(model.input_quantities),
-              "output_columns": list(TARGET_COLUMNS), "normaliser": norm.to_dict()})
+              "input_quantities": list(model.input_quantities), "output_quantisation": "per_channel" if per_channel
+              else "per_tensor", "output_columns": list(TARGET_COLUMNS), "normaliser": norm.to_dict()})
 
 
 # ----------------------------------------------------------------------------------------- comparisons
@@ -231,6 +276,11 @@ def c_vs_numpy(c_folder: Path, reference: Int8Reference, x: np.ndarray) -> dict[
 
 def _max_abs_diff(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
     d = np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64)).max(axis=0)
+    return {k: float(v) for k, v in zip(OUTPUT_KEYS, d)}
+
+
+def _rms_diff(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
+    d = np.sqrt(np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2, axis=0))
     return {k: float(v) for k, v in zip(OUTPUT_KEYS, d)}
 
 
@@ -279,16 +329,24 @@ def size_estimates(int8: Int8Model, c_folder: Path | None) -> dict[str, Any]:
     return out
 
 
-def compare(model: Haarn, torch_int8: TorchInt8, reference: Int8Reference, test: pd.DataFrame) -> dict[str, Any]:
+def compare(model: Haarn, torch_int8: TorchInt8, reference: Int8Reference, test: pd.DataFrame,
+            per_tensor: Int8Reference | None = None) -> dict[str, Any]:
     x = test[list(model.input_columns)].to_numpy(np.float32)
     fp32 = model(torch.from_numpy(np.array(x, copy=True))).detach().numpy().astype(np.float64)
     y_torch = torch_int8(x)
     y_ref = reference(x)
-    _, codes_torch = torch_int8.codes(x)
-    _, codes_ref = reference.codes(x)
+    # The integer core up to the output layer is torch's arithmetic (in fixed point): compare the last hidden
+    # layer's codes. The output layer differs by design where the reference quantises it per channel.
+    _, codes_torch = torch_int8.codes(x, LINEAR_LAYERS[:-1])
+    codes_ref = reference.hidden_codes(x)
     code_diff = np.abs(codes_torch.astype(np.int16) - codes_ref.astype(np.int16))
+    out: dict[str, Any] = {"int8_vs_fp32_rms_diff": _rms_diff(y_ref, fp32)}
+    if per_tensor is not None:           # the same integer core with torch's per-tensor output scale
+        y_pt = per_tensor(x)
+        out["int8_per_tensor_output"] = output_errors(y_pt, test)
+        out["int8_per_tensor_output_vs_fp32_rms_diff"] = _rms_diff(y_pt, fp32)
     return {
-        "fp32": output_errors(fp32, test), "int8": output_errors(y_ref, test),
+        "fp32": output_errors(fp32, test), "int8": output_errors(y_ref, test), **out,
         "int8_torch": output_errors(y_torch, test),
         "int8_vs_torch_max_abs_diff": _max_abs_diff(y_ref, y_torch),
         "int8_vs_fp32_max_abs_diff": _max_abs_diff(y_ref, fp32),
@@ -309,21 +367,30 @@ PAPER_TABLE4 = {"size_fp32": f"{num(_PM['size_fp32_mb'])} MB", "size_int8": f"{n
                 "mcu_latency": "–".join(map(num, _PM["mcu_inference_ms"])) + " ms"}
 
 
-def render_report(m: dict[str, Any], fp32_file_bytes: int | None) -> str:
-    p, folded, macs = m["params"], m["params_folded"], m["macs"]
+def _fmt(v, d: int = 2) -> str:
+    return "n/a" if v is None else f"{v:.{d}f}"
+
+
+def _mcu_cycle_estimate(macs: int) -> tuple[int, int]:
+    """Cortex-M7 cycles of one inference: 1.3–4 cycles per MAC + ~10 per output channel (227 channels)."""
+    return int(1.3 * macs + 10 * 227), int(4 * macs + 10 * 227)
+
+
+def _table4_rows(m: dict[str, Any], fp32_file_bytes: int | None) -> tuple[list[tuple[str, str, str]], int, int]:
+    """The rows beside the paper's Table 4, and the flash / RAM bytes quoted (target-measured when fresh)."""
+    folded = m["params_folded"]
     fp32_bytes = 4 * folded
     int8_bytes = m["weight_bytes_int8"] + m["constant_bytes"]["biases_int32"]
     lat = m.get("latency_us_host", {})
-    lo_cyc, hi_cyc = int(1.3 * macs + 10 * 227), int(4 * macs + 10 * 227)
-    f = lambda v, d=2: "n/a" if v is None else f"{v:.{d}f}"
+    lo_cyc, hi_cyc = _mcu_cycle_estimate(m["macs"])
     rows = [
         ("Model size FP32", PAPER_TABLE4["size_fp32"],
          f"{fp32_bytes:,} B ({folded:,} weights+biases × 4 B, BN folded); file {fp32_file_bytes:,} B" if fp32_file_bytes else f"{fp32_bytes:,} B"),
         ("Model size INT8", PAPER_TABLE4["size_int8"],
          f"{int8_bytes:,} B ({m['weight_bytes_int8']:,} int8 weights + {m['constant_bytes']['biases_int32']:,} B int32 biases)"),
-        ("Inference, single sample, FP32", PAPER_TABLE4["latency_fp32"], f"{f(lat.get('torch_fp32'))} µs (torch, host CPU, measured)"),
+        ("Inference, single sample, FP32", PAPER_TABLE4["latency_fp32"], f"{_fmt(lat.get('torch_fp32'))} µs (torch, host CPU, measured)"),
         ("Inference, single sample, INT8", PAPER_TABLE4["latency_int8"],
-         f"{f(lat.get('torch_int8'))} µs torch / {f(lat.get('c_int8_ref_host'))} µs generated C (host, measured)"),
+         f"{_fmt(lat.get('torch_int8'))} µs torch / {_fmt(lat.get('c_int8_ref_host'))} µs generated C (host, measured)"),
         ("Inference on Cortex-M7 @ 400 MHz", PAPER_TABLE4["mcu_latency"],
          f"≈ {lo_cyc/400e3:.3f}–{hi_cyc/400e3:.3f} ms ({lo_cyc:,}–{hi_cyc:,} cycles, estimate)"),
         ("RAM", PAPER_TABLE4["ram"], f"{m['ram_bytes']:,} B ({m['ram_basis']})"),
@@ -332,42 +399,54 @@ def render_report(m: dict[str, Any], fp32_file_bytes: int | None) -> str:
     mcu_m = m.get("mcu")
     if mcu_m and mcu_m.get("fresh"):     # measured on the target (reports/metrics/mcu.json) beats host proxies
         rows[-3:] = mcu.quantization_rows(mcu_m)
-    flash_b, ram_b = ((mcu_m["m7"]["flash_b"], mcu_m["m7"]["ram_b"]) if mcu_m and mcu_m.get("fresh")
-                      else (m["flash_bytes"], m["ram_bytes"]))
-    acc = []
+        return rows, mcu_m["m7"]["flash_b"], mcu_m["m7"]["ram_b"]
+    return rows, m["flash_bytes"], m["ram_bytes"]
+
+
+def _accuracy_section(m: dict[str, Any]) -> list[str]:
+    """The test-set accuracy table and the integer reference's agreement with the C and with torch."""
+    groups = [("FP32", m["fp32"]), ("INT8 (torch, per-tensor output)", m["int8_torch"])]
+    if "int8_per_tensor_output" in m:
+        groups.append(("INT8 integer, per-tensor output", m["int8_per_tensor_output"]))
+    groups.append(("INT8 (integer reference = C)", m["int8"]))
+    acc = ["| metric | " + " | ".join(g for g, _ in groups) + " |", "|---" * (len(groups) + 1) + "|"]
     for key, label, unit in (("omega_rmse_rpm", "ω_opt RMSE", "rpm"), ("pitch_rmse_deg", "δ_pitch RMSE", "deg"),
                              ("current_limit_rmse_a", "I_limit RMSE", "A")):
-        acc.append(f"| {label} [{unit}] | {m['fp32'][key]:.3f} | {m['int8_torch'][key]:.3f} | {m['int8'][key]:.3f} |")
-    acc.append(f"| thermal-violation rate (I_limit > I_safe) | {100*m['fp32']['thermal_violation_rate']:.2f} % | "
-               f"{100*m['int8_torch']['thermal_violation_rate']:.2f} % | {100*m['int8']['thermal_violation_rate']:.2f} % |")
+        acc.append(f"| {label} [{unit}] | " + " | ".join(f"{g[key]:.3f}" for _, g in groups) + " |")
+    acc.append("| thermal-violation rate (I_limit > I_safe) | "
+               + " | ".join(f"{100*g['thermal_violation_rate']:.2f} %" for _, g in groups) + " |")
     c = m.get("c_vs_numpy") or {}
     c_line = ("not checked (no host compiler)" if not c else
               f"{'**bit-identical**' if c.get('bit_identical') else '**NOT bit-identical**'} over {c['rows']:,} test rows "
               f"(int8 input codes {c['input_codes_identical']}, int8 output codes {c['output_codes_identical']}, "
               f"float32 output bit patterns {c['float32_outputs_bit_identical']})")
     d = m["int8_vs_torch_max_abs_diff"]
-    return "\n".join([
-        "# HAARN INT8 quantization", "",
-        "Post-training static quantization (BN folded, per-channel symmetric int8 weights, per-tensor int8 activations "
-        "calibrated on the training split), an integer-only numpy reference with CMSIS-NN arithmetic, and a generated "
-        "dependency-free C implementation (`models/haarn_int8/haarn_int8.{h,c}`).", "",
+    scales = ", ".join(f"{v:.5f}" for v in np.ravel(m["output_scale"]))
+    return [
         "## Accuracy on the test set", "",
         f"Test rows: {m['fp32']['n_samples']:,}.", "",
-        "| metric | FP32 | INT8 (torch) | INT8 (integer reference = C) |", "|---|---|---|---|", *acc, "",
+        *acc, "",
         f"- Generated C vs numpy integer reference: {c_line}.",
-        f"- Integer reference vs torch's quantized model: int8 output codes differ by at most "
-        f"{m['int8_vs_torch_max_code_diff']} (stated tolerance {m['int8_vs_torch_tolerance_codes']} codes; "
-        f"{100*m['int8_vs_torch_code_match_rate']:.2f} % identical); max |Δ| ω {d['omega_rpm']:.2f} rpm, "
-        f"δ {d['pitch_deg']:.3f} deg, I_limit {d['current_limit_a']:.3f} A. Torch requantises in float with a float "
-        "bias; CMSIS-NN uses a Q31 multiplier and an int32 bias, so a code can move by one at a rounding boundary.",
-        f"- One output code is s_out = {m['output_scale']:.5f} in normalised units: ≈ {m['output_lsb']['omega_rpm']:.1f} rpm, "
-        f"{m['output_lsb']['pitch_deg']:.3f} deg; this 8-bit output resolution is the main INT8 error.", "",
-        "## Beside the paper's Table 4", "",
-        "Host latencies below are single quick measurements taken by this stage; `make bench` "
-        "(`latency_us` in `reports/benchmarks.json`) measures batch 1 and 1024 for every implementation.", "",
-        "| figure | paper (Table 4 / §3.5) | this implementation |", "|---|---|---|",
-        *[f"| {a} | {b} | {c_} |" for a, b, c_ in rows], "",
-        *mcu.quantization_section(mcu_m),
+        f"- Integer reference vs torch's quantized model, up to the output layer (the last hidden layer's int8 codes): "
+        f"they differ by at most {m['int8_vs_torch_max_code_diff']} (stated tolerance {m['int8_vs_torch_tolerance_codes']} "
+        f"codes; {100*m['int8_vs_torch_code_match_rate']:.2f} % identical). Torch requantises in float with a float "
+        "bias; CMSIS-NN uses a Q31 multiplier and an int32 bias, so a code can move by one at a rounding boundary. "
+        f"Outputs: max |Δ| ω {d['omega_rpm']:.2f} rpm, δ {d['pitch_deg']:.3f} deg, I_limit {d['current_limit_a']:.3f} A "
+        "(torch's output layer has one per-tensor scale).",
+        f"- Output quantisation: {m.get('output_quantisation', 'per_tensor').replace('_', ' ')}; s_out = {scales} in "
+        f"normalised units; one code ≈ {m['output_lsb']['omega_rpm']:.1f} rpm, {m['output_lsb']['pitch_deg']:.3f} deg. "
+        "One per-tensor scale for the three outputs gives ω and δ the resolution of the I_limit logit's range; "
+        "per channel, each output has its own.", "",
+    ]
+
+
+def _limits_section(m: dict[str, Any], flash_b: int, ram_b: int) -> list[str]:
+    """Why the paper's sizes and latencies cannot be this network's."""
+    p, folded, macs = m["params"], m["params_folded"], m["macs"]
+    fp32_bytes = 4 * folded
+    lat = m.get("latency_us_host", {})
+    lo_cyc, hi_cyc = _mcu_cycle_estimate(macs)
+    return [
         "## Where the paper's figures cannot hold", "",
         f"A 7-128-64-32-3 network has 7·128+128 + 128·64+64 + 64·32+32 + 32·3+3 = **{folded:,} weights and biases** "
         f"(+ {p - folded} BatchNorm γ/β, {p:,} trainable parameters). In FP32 that is ≈ {fp32_bytes/1000:.1f} kB and in "
@@ -376,23 +455,48 @@ def render_report(m: dict[str, Any], fp32_file_bytes: int | None) -> str:
         f"{PAPER_TABLE4['size_fp32']} of FP32 is ~300,000 parameters, "
         f"about 26× more. The 4:1 ratio is right; the absolute sizes are not.", "",
         f"One inference is **{macs:,} multiply-accumulates**. {PAPER_TABLE4['latency_fp32']} for that is 3.1 µs per MAC, ~10,000 cycles per MAC "
-        f"on a 3 GHz CPU; the host measures {f(lat.get('torch_fp32'))} µs per call in torch FP32 (almost all of it "
-        f"framework call overhead) and {f(lat.get('c_int8_ref_host'))} µs for the generated C. "
+        f"on a 3 GHz CPU; the host measures {_fmt(lat.get('torch_fp32'))} µs per call in torch FP32 (almost all of it "
+        f"framework call overhead) and {_fmt(lat.get('c_int8_ref_host'))} µs for the generated C. "
         f"On a 400 MHz Cortex-M7, {PAPER_TABLE4['mcu_latency']} is 3.2–4.0 M cycles, i.e. ~285–355 cycles per MAC; CMSIS-NN-style int8 "
         f"kernels need ~1–2 cycles per MAC with the DSP extension (~4 in plain C), plus ~10 cycles per output channel "
         f"for requantisation (227 channels), so ≈ {lo_cyc:,}–{hi_cyc:,} cycles ≈ {lo_cyc/400e3:.2f}–{hi_cyc/400e3:.2f} ms "
         "(estimate, not measured on hardware). The paper's latency is 2 orders of magnitude too high for this topology; "
         f"likewise {PAPER_TABLE4['ram']} RAM and {PAPER_TABLE4['flash']} flash are far above what this network needs "
         f"(flash ≈ {flash_b/1000:.1f} kB incl. code, RAM ≈ {ram_b} B here).", "",
-        "## Arithmetic (what is bit-identical)", "",
-        "int8 activations with zero points, int8 per-channel symmetric weights, int32 bias and accumulators, "
-        "requantisation `arm_nn_requantize` (Q31 doubling high multiply, rounding shift); ReLU as the clamp at the "
-        "output zero point. Input min-max normalisation is folded into one float32 gain per input "
-        "(`(x − x_min)·a`, rounded half away from zero); ω_opt and δ_pitch are `float32(q − z)·k + y_min`; I_limit is a "
-        "256-entry float32 table of the scaled sigmoid. The C and numpy perform the same IEEE float32 operations in "
-        "the same order (no FMA contraction), so the int8 codes *and* the float32 outputs are bit-identical. "
-        "The input quantiser was calibrated on the training split's normalised range [0, 1]: an input outside the "
-        "training range saturates at the int8 limits (as it does in torch's quantized model).", "",
+    ]
+
+
+ARITHMETIC_SECTION = [
+    "## Arithmetic (what is bit-identical)", "",
+    "int8 activations with zero points, int8 per-channel symmetric weights, int32 bias and accumulators, "
+    "requantisation `arm_nn_requantize` (Q31 doubling high multiply, rounding shift); ReLU as the clamp at the "
+    "output zero point. The output layer is requantised per output channel (its own scale and zero point; the zero "
+    "point folded into the int32 bias, so the kernel is the same). Input min-max normalisation is folded into one "
+    "float32 gain per input (`(x − x_min)·a`, rounded half away from zero); ω_opt and δ_pitch are "
+    "`float32(q − z[c])·k[c] + y_min[c]`; I_limit is a "
+    "256-entry float32 table of the scaled sigmoid. The C and numpy perform the same IEEE float32 operations in "
+    "the same order (no FMA contraction), so the int8 codes *and* the float32 outputs are bit-identical. "
+    "The input quantiser was calibrated on the training split's normalised range [0, 1]: an input outside the "
+    "training range saturates at the int8 limits (as it does in torch's quantized model).", ""]
+
+
+def render_report(m: dict[str, Any], fp32_file_bytes: int | None) -> str:
+    rows, flash_b, ram_b = _table4_rows(m, fp32_file_bytes)
+    return "\n".join([
+        "# HAARN INT8 quantization", "",
+        "Post-training static quantization (BN folded, per-channel symmetric int8 weights, per-tensor int8 activations "
+        "calibrated on the training split, the output layer per output channel), an integer-only numpy reference with "
+        "CMSIS-NN arithmetic, and a generated "
+        "dependency-free C implementation (`models/haarn_int8/haarn_int8.{h,c}`).", "",
+        *_accuracy_section(m),
+        "## Beside the paper's Table 4", "",
+        "Host latencies below are single quick measurements taken by this stage; `make bench` "
+        "(`latency_us` in `reports/benchmarks.json`) measures batch 1 and 1024 for every implementation.", "",
+        "| figure | paper (Table 4 / §3.5) | this implementation |", "|---|---|---|",
+        *[f"| {a} | {b} | {c_} |" for a, b, c_ in rows], "",
+        *mcu.quantization_section(m.get("mcu")),
+        *_limits_section(m, flash_b, ram_b),
+        *ARITHMETIC_SECTION,
     ])
 
 
@@ -413,7 +517,7 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
         idx = np.sort(np.random.default_rng(cfg.seed).choice(len(calib), cfg.calibration_rows, replace=False))
         calib = calib[idx]
     qcore = quantize_core(model, calib, cfg.engine)
-    int8 = extract_int8_model(qcore, model)
+    int8 = extract_int8_model(qcore, model, output_ranges(model, calib))
     reference = Int8Reference(int8)
     out_dir = paths.models / "haarn_int8"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -425,7 +529,7 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
     test = splits["test"]
     metrics: dict[str, Any] = {"params": count_parameters(model), "params_folded": folded_parameter_count(),
                                "macs": count_macs(), "engine": cfg.engine, "calibration_rows": int(len(calib))}
-    metrics.update(compare(model, torch_int8, reference, test))
+    metrics.update(compare(model, torch_int8, reference, test, Int8Reference(extract_int8_model(qcore, model))))
     c_ok = None
     if cfg.check_c:
         try:
@@ -440,7 +544,8 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
                          f"(c_vs_numpy: {metrics.get('c_vs_numpy')}); set quantize.check_c: false only where no "
                          f"host compiler exists")
     metrics.update(size_estimates(int8, out_dir if cfg.check_c else None))
-    metrics["output_scale"] = int8.output_scale
+    metrics["output_scale"] = [float(v) for v in int8.output_scales]
+    metrics["output_quantisation"] = int8.meta["output_quantisation"]
     metrics["output_lsb"] = {"omega_rpm": float(int8.output_gain[0]), "pitch_deg": float(int8.output_gain[1])}
     metrics_path = paths.metrics("quantize")
     atomicio.write_json(metrics_path, metrics)

@@ -1,7 +1,8 @@
 """Generated C for HAARN INT8: compiles alone, and is bit-identical to the numpy integer reference.
 
-Stated tolerance against torch's quantized model: int8 output codes within
-``quantize.TORCH_CODE_TOLERANCE`` (3) codes, hence ω_opt/δ_pitch within 3 output LSB.
+Stated tolerance against torch's quantized model: the last hidden layer's int8 codes within
+``quantize.TORCH_CODE_TOLERANCE`` (3) codes; the outputs (torch: one per-tensor output scale, the C: one per
+output channel) within TORCH_CODE_TOLERANCE + 1 of torch's output LSB.
 """
 from __future__ import annotations
 
@@ -26,8 +27,9 @@ def built(tmp_path_factory):
     params = {"seed": 389, "train": {"epochs": 5, "batch_size": 128}, "quantize": {"check_c": False}}
     train.run_stage(root, params, splits=splits, track=False)
     model, _ = load_haarn_module(root / "models/haarn_fp32.pt")
-    qcore = quantize.quantize_core(model, splits["train"][list(INPUT_COLUMNS)].to_numpy(np.float32))
-    int8 = quantize.extract_int8_model(qcore, model)
+    calib = splits["train"][list(INPUT_COLUMNS)].to_numpy(np.float32)
+    qcore = quantize.quantize_core(model, calib)
+    int8 = quantize.extract_int8_model(qcore, model, quantize.output_ranges(model, calib))
     c_dir = tmp_path_factory.mktemp("c")
     codegen.write_c(int8, c_dir, input_columns=INPUT_COLUMNS)
     build = tmp_path_factory.mktemp("build")
@@ -77,15 +79,18 @@ def test_c_within_tolerance_of_torch_quantized(built):
     x = built["splits"]["test"][list(INPUT_COLUMNS)].to_numpy(np.float32)
     c = codegen.run_harness(built["exe"], x, built["build"])
     torch_int8 = quantize.TorchInt8(built["model"], built["qcore"])
-    _, codes_t = torch_int8.codes(x)
-    diff = np.abs(c["output_codes"].astype(int) - codes_t.astype(int))
+    _, hidden_t = torch_int8.codes(x, quantize.LINEAR_LAYERS[:-1])
+    diff = np.abs(Int8Reference(built["int8"]).hidden_codes(x).astype(int) - hidden_t.astype(int))
     assert diff.max() <= quantize.TORCH_CODE_TOLERANCE
-    lsb = built["int8"].output_gain
+    lsb_t = float(built["qcore"].out.scale) * np.asarray(built["model"].normaliser.y_range)
     y_t = torch_int8(x)
-    assert np.all(np.abs(c["outputs"][:, :2] - y_t[:, :2]) <= quantize.TORCH_CODE_TOLERANCE * lsb + 1e-3)
-    # the current limit passes through a sigmoid: bounded by the LUT's steepest step times the tolerance
-    lut_step = np.abs(np.diff(built["int8"].current_lut)).max()
-    assert np.all(np.abs(c["outputs"][:, 2] - y_t[:, 2]) <= quantize.TORCH_CODE_TOLERANCE * lut_step + 1e-3)
+    assert np.all(np.abs(c["outputs"][:, :2] - y_t[:, :2]) <= (quantize.TORCH_CODE_TOLERANCE + 1) * lsb_t + 1e-3)
+    # the current limit passes through a sigmoid: bounded by the steepest step of torch's per-tensor LUT
+    n = built["model"].normaliser
+    zs = float(built["qcore"].out.scale) * np.arange(-128, 128)
+    lut_t = n.current_min_a + (n.current_max_a - n.current_min_a) / (1 + np.exp(-zs))
+    lut_step = np.abs(np.diff(lut_t)).max()
+    assert np.all(np.abs(c["outputs"][:, 2] - y_t[:, 2]) <= (quantize.TORCH_CODE_TOLERANCE + 1) * lut_step + 1e-3)
 
 
 def test_emission_is_deterministic_and_exact(built):

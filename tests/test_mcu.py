@@ -30,13 +30,16 @@ def random_int8_model(n_in: int = 7, hidden: tuple[int, ...] = (128, 64, 32), se
         # the bias cancels the mean input offset, so about half of the ReLU channels are active
         bias = (-w.astype(np.int64).sum(1) * 60 + rng.integers(-3000, 3000, n)).astype(np.int32)
         last = j == len(sizes) - 2
-        zp_out = int(rng.integers(-20, 20)) if last else int(rng.integers(-128, -90))
+        # the output layer as the quantize stage emits it: kernel offset 0, a zero point per output channel
+        # (folded into the bias) that the dequantisation subtracts
+        zp_out = 0 if last else int(rng.integers(-128, -90))
         layers.append(Int8Layer(w, bias, mult, shift, zp_in, zp_out, -128 if last else zp_out, 127))
         zp_in = zp_out
     lut = np.sort(rng.uniform(10.0, 80.0, 256)).astype(np.float32)
     return Int8Model(tuple(layers), rng.uniform(-10, 10, n_in).astype(np.float32),
                      rng.uniform(5.0, 60.0, n_in).astype(np.float32), layers[0].input_zero_point, 0.01,
-                     0.02, layers[-1].output_zero_point, np.array([37.5, 0.11], np.float32),
+                     np.array([0.02, 0.015, 0.03]), rng.integers(-20, 20, 3).astype(np.int32),
+                     np.array([37.5, 0.11], np.float32),
                      np.array([1500.0, 10.0], np.float32), lut)
 
 

@@ -143,16 +143,63 @@ def test_integer_reference_against_torch_quantized(stage):
     ref = load_int8_reference(root / "models/haarn_int8")
     tq = quantize.load_torch_int8(root / "models/haarn_int8")
     x = splits["test"][list(INPUT_COLUMNS)].to_numpy(np.float32)
-    xq_ref, yq_ref = ref.codes(x)
-    xq_t, yq_t = tq.codes(x)
+    xq_ref, _ = ref.codes(x)
+    xq_t, _ = tq.codes(x)
     in_diff = np.abs(xq_ref.astype(int) - xq_t.astype(int))
-    out_diff = np.abs(yq_ref.astype(int) - yq_t.astype(int))
     assert in_diff.max() <= 1 and np.mean(in_diff == 0) > 0.99
-    assert out_diff.max() <= quantize.TORCH_CODE_TOLERANCE
-    assert np.mean(out_diff == 0) > 0.9
+    # up to the output layer the integer core is torch's arithmetic in fixed point
+    h_ref = ref.hidden_codes(x)
+    _, h_t = tq.codes(x, quantize.LINEAR_LAYERS[:-1])
+    h_diff = np.abs(h_ref.astype(int) - h_t.astype(int))
+    assert h_diff.max() <= quantize.TORCH_CODE_TOLERANCE
+    assert np.mean(h_diff == 0) > 0.9
+    # the output layer: torch has one per-tensor scale, the reference one per channel (finer); both are within
+    # torch's own rounding of the same real outputs
     y_ref, y_t = ref(x), tq(x)
-    lsb = ref.model.output_gain
-    assert np.all(np.abs(y_ref[:, :2] - y_t[:, :2]) <= quantize.TORCH_CODE_TOLERANCE * lsb + 1e-3)
+    _, yq_t = tq.codes(x)
+    lsb_torch = float(tq.qcore.out.scale) * np.asarray(tq.model.normaliser.y_range)
+    assert np.all(np.abs(y_ref[:, :2] - y_t[:, :2]) <= (quantize.TORCH_CODE_TOLERANCE + 1) * lsb_torch + 1e-3)
+    assert np.all(ref.model.output_gain < lsb_torch)       # per channel is finer than per tensor for ω and δ
+
+
+def test_per_channel_output_is_the_real_output_rounded_per_channel(stage):
+    """The zero point folded into the int32 bias: each output code is round(z/s_out[c]) + z_out[c] of the real
+    output z of the same integer core, to one code (the requantisation's double rounding)."""
+    from pipeline.int8_reference import dequantize_outputs, fully_connected
+
+    root, splits, m = stage
+    ref = load_int8_reference(root / "models/haarn_int8")
+    assert m["output_quantisation"] == "per_channel" and ref.model.meta["output_quantisation"] == "per_channel"
+    assert ref.model.layers[-1].output_zero_point == 0 and ref.model.output_zero_points.shape == (3,)
+    x = splits["test"][list(INPUT_COLUMNS)].to_numpy(np.float32)
+    h = ref.hidden_codes(x)
+    last = ref.model.layers[-1]
+    s_in_w = last.multiplier.astype(np.float64) * 2.0 ** (last.shift.astype(np.float64) - 31)   # s_in·s_w/s_out
+    acc = (h.astype(np.int64) - last.input_zero_point) @ last.weight.astype(np.int64).T + last.bias
+    real_codes = acc * s_in_w                         # = z/s_out[c] + z_out[c]
+    _, y_q = ref.codes(x)
+    inside = (real_codes > -127.5) & (real_codes < 126.5)
+    assert np.all(np.abs(y_q[inside] - real_codes[inside]) <= 1.0)
+    assert np.array_equal(fully_connected(h, last), y_q)
+    # the per-channel outputs are closer to FP32 than the per-tensor ones of the same core (metrics of the stage)
+    for key in ("omega_rpm", "pitch_deg"):
+        assert m["int8_vs_fp32_rms_diff"][key] < m["int8_per_tensor_output_vs_fp32_rms_diff"][key]
+    # and dequantisation uses each channel's zero point
+    y = dequantize_outputs(y_q, ref.model)
+    zq = (y_q[:, :2].astype(np.float64) - ref.model.output_zero_points[:2]) * ref.model.output_gain + ref.model.output_offset
+    np.testing.assert_allclose(y[:, :2], zq, rtol=1e-6, atol=1e-3)
+
+
+def test_npz_round_trip_keeps_per_channel_output(stage, tmp_path):
+    from pipeline.int8_reference import load_int8_model, save_int8_model
+
+    root, splits, _ = stage
+    model = load_int8_reference(root / "models/haarn_int8").model
+    save_int8_model(model, tmp_path / "m.npz")
+    back = load_int8_model(tmp_path / "m.npz")
+    np.testing.assert_array_equal(back.output_zero_points, model.output_zero_points)
+    np.testing.assert_array_equal(back.output_scales, model.output_scales)
+    assert len(set(model.output_zero_points.tolist())) > 1 or len(set(model.output_scales.tolist())) > 1
 
 
 def test_int8_reference_outputs(stage):
