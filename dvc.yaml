@@ -2,8 +2,9 @@
 # one campaign reruns only its own stages and the combining ones.
 stages:
   plant_report:
-    cmd: python -m pipeline.plant_report
-    deps: [pipeline/physics, pipeline/plant_report.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
+    cmd: python -m pipeline.stages.plant_report
+    deps: [pipeline/stages/plant_report.py, pipeline/stages/__init__.py,
+          pipeline/physics, pipeline/plant_report.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
           pipeline/paper.py, pipeline/paper_figures.yaml]
     outs:
       - reports/plant.md: {cache: false}
@@ -11,9 +12,10 @@ stages:
       - reports/metrics/plant_report.json: {cache: false}
 
   simulate:
-    cmd: python -m pipeline.simulate
+    cmd: python -m pipeline.stages.simulate
     # The simulated vehicle's file (simulation.vehicle): the true plant is one production unit drawn from it.
-    deps: [pipeline/sim, pipeline/physics, pipeline/simulate.py, pipeline/truth.py, pipeline/progress.py,
+    deps: [pipeline/stages/simulate.py, pipeline/stages/__init__.py,
+          pipeline/sim, pipeline/physics, pipeline/simulate.py, pipeline/truth.py, pipeline/progress.py,
           pipeline/procutil.py, pipeline/vehicles.py, 'vehicles/${simulation.vehicle}.yaml', pipeline/__init__.py,
           pipeline/atomicio.py, pipeline/config.py]
     # Only the simulated vehicle's entry: registering another vehicle does not rerun the simulator.
@@ -27,8 +29,10 @@ stages:
   ingest:
     foreach: ${campaigns}
     do:
-      cmd: python -m pipeline.ingest --campaign ${key}
+      cmd: python -m pipeline.stages.ingest --campaign ${key}
       deps:
+        - pipeline/stages/ingest.py
+        - pipeline/stages/__init__.py
         - pipeline/io
         - pipeline/ingest.py
         - schemas
@@ -45,8 +49,9 @@ stages:
         - data/interim/${key}/ingest
 
   train:
-    cmd: python -m pipeline.train
-    deps: [pipeline/model.py, pipeline/train.py, pipeline/tracking.py, pipeline/progress.py, data/processed/dataset,
+    cmd: python -m pipeline.stages.train
+    deps: [pipeline/stages/train.py, pipeline/stages/__init__.py,
+          pipeline/model.py, pipeline/train.py, pipeline/tracking.py, pipeline/progress.py, data/processed/dataset,
           pipeline/physics, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py, pipeline/int8_pyfunc.py,
           pipeline/int8_reference.py, pipeline/plotting.py]
     params: [seed, train, tracking]
@@ -59,10 +64,11 @@ stages:
       - reports/figures/train: {cache: false}
 
   quantize:
-    cmd: python -m pipeline.quantize
+    cmd: python -m pipeline.stages.quantize
     # reports/metrics/mcu.json: written by `make mcu` (not a stage: it needs the ARM toolchain and QEMU), committed
     # to git; the report uses it when its artifact sha256 matches the C this stage writes (the C is byte-stable).
-    deps: [pipeline/model.py, pipeline/quantize.py, pipeline/int8_reference.py, pipeline/codegen, pipeline/mcu.py,
+    deps: [pipeline/stages/quantize.py, pipeline/stages/__init__.py,
+          pipeline/model.py, pipeline/quantize.py, pipeline/int8_reference.py, pipeline/codegen, pipeline/mcu.py,
           pipeline/tracking.py, pipeline/int8_pyfunc.py, models/haarn_fp32.pt, models/haarn_run.json,
           data/processed/dataset, reports/metrics/mcu.json, pipeline/physics, pipeline/__init__.py,
           pipeline/atomicio.py, pipeline/config.py, pipeline/plotting.py, pipeline/progress.py, pipeline/train.py,
@@ -76,8 +82,10 @@ stages:
   prepare:
     foreach: ${campaigns}
     do:
-      cmd: python -m pipeline.prepare --campaign ${key}
+      cmd: python -m pipeline.stages.prepare --campaign ${key}
       deps:
+        - pipeline/stages/prepare.py
+        - pipeline/stages/__init__.py
         - pipeline/align.py
         - pipeline/resample.py
         - pipeline/filters.py
@@ -101,8 +109,10 @@ stages:
   fuse:
     foreach: ${campaigns}
     do:
-      cmd: python -m pipeline.fuse --campaign ${key}
+      cmd: python -m pipeline.stages.fuse --campaign ${key}
       deps:
+        - pipeline/stages/fuse.py
+        - pipeline/stages/__init__.py
         - pipeline/fusion.py
         - pipeline/fuse.py
         - pipeline/filters.py
@@ -132,8 +142,10 @@ stages:
             cache: false
 
   fusion_summary:
-    cmd: python -m pipeline.fusion_summary
+    cmd: python -m pipeline.stages.fusion_summary
     deps:
+      - pipeline/stages/fusion_summary.py
+      - pipeline/stages/__init__.py
       - pipeline/fusion_summary.py
       - data/interim
       - pipeline/__init__.py
@@ -146,8 +158,9 @@ stages:
           cache: false
 
   evaluate:
-    cmd: python -m pipeline.evaluate
-    deps: [pipeline/control, pipeline/closedloop, pipeline/procutil.py, pipeline/evaluate.py, pipeline/eval_report.py,
+    cmd: python -m pipeline.stages.evaluate
+    deps: [pipeline/stages/evaluate.py, pipeline/stages/__init__.py,
+          pipeline/control, pipeline/closedloop, pipeline/procutil.py, pipeline/evaluate.py, pipeline/eval_report.py,
           pipeline/scenarios.py, pipeline/physics, pipeline/sim, pipeline/fusion.py, pipeline/model.py,
           pipeline/int8_reference.py, pipeline/tracking.py, pipeline/plotting.py, pipeline/progress.py,
           models/haarn_fp32.pt, models/haarn_paper_fp32.pt, models/haarn_int8, 'models/vehicles/${simulation.vehicle}.json',
@@ -168,8 +181,10 @@ stages:
   calibrate:
     foreach: ${vehicles}
     do:
-      cmd: python -m pipeline.calibrate --vehicle ${key}
+      cmd: python -m pipeline.stages.calibrate --vehicle ${key}
       deps:
+        - pipeline/stages/calibrate.py
+        - pipeline/stages/__init__.py
         - pipeline/calibrate.py
         - pipeline/vehicles.py
         - pipeline/physics
@@ -200,8 +215,9 @@ stages:
   # label error the remaining model mismatch causes (labels on the calibrated plant vs the true plant's optimum,
   # on a sample of the simulated campaigns' labels). The only calibration module that reads truth.
   calibration_report:
-    cmd: python -m pipeline.calibration_report
-    deps: [pipeline/calibration_report.py, pipeline/calibrate.py, pipeline/vehicles.py, pipeline/labels.py,
+    cmd: python -m pipeline.stages.calibration_report
+    deps: [pipeline/stages/calibration_report.py, pipeline/stages/__init__.py,
+          pipeline/calibration_report.py, pipeline/calibrate.py, pipeline/vehicles.py, pipeline/labels.py,
           pipeline/thermal_limit.py, pipeline/sim/sensors.py, pipeline/plotting.py, models/vehicles, data/truth,
           data/labeled, pipeline/physics, pipeline/__init__.py, pipeline/align.py, pipeline/atomicio.py,
           pipeline/config.py, pipeline/int8_pyfunc.py, pipeline/int8_reference.py, pipeline/ledger.py,
@@ -219,8 +235,10 @@ stages:
   label:
     foreach: ${campaigns}
     do:
-      cmd: python -m pipeline.labels --campaign ${key}
+      cmd: python -m pipeline.stages.label --campaign ${key}
       deps:
+        - pipeline/stages/label.py
+        - pipeline/stages/__init__.py
         - pipeline/labels.py
         - pipeline/procutil.py
         - pipeline/thermal_limit.py
@@ -245,8 +263,9 @@ stages:
         - data/labeled/${key}
 
   dataset:
-    cmd: python -m pipeline.dataset
-    deps: [pipeline/dataset.py, data/labeled, pipeline/physics, pipeline/__init__.py, pipeline/align.py,
+    cmd: python -m pipeline.stages.dataset
+    deps: [pipeline/stages/dataset.py, pipeline/stages/__init__.py,
+          pipeline/dataset.py, data/labeled, pipeline/physics, pipeline/__init__.py, pipeline/align.py,
           pipeline/atomicio.py, pipeline/config.py, pipeline/labels.py, pipeline/ledger.py, pipeline/procutil.py,
           pipeline/progress.py, pipeline/resample.py, pipeline/thermal_limit.py, pipeline/vehicles.py]
     params: [seed, dataset, campaigns]
@@ -260,8 +279,9 @@ stages:
   # models/haarn_run.json — a retrained byte-identical model leaves `evaluate` skipped but is a new run.
   # Idempotent: a run `evaluate` already logged is left alone (pipeline/track.py).
   track:
-    cmd: python -m pipeline.track
-    deps: [pipeline/track.py, pipeline/tracking.py, pipeline/plotting.py, models/haarn_run.json, models/haarn_int8,
+    cmd: python -m pipeline.stages.track
+    deps: [pipeline/stages/track.py, pipeline/stages/__init__.py,
+          pipeline/track.py, pipeline/tracking.py, pipeline/plotting.py, models/haarn_run.json, models/haarn_int8,
           reports/metrics/evaluate.json, reports/evaluation, reports/figures/evaluation, pipeline/physics,
           pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py, pipeline/int8_pyfunc.py,
           pipeline/int8_reference.py, pipeline/model.py, pipeline/progress.py, pipeline/train.py]
@@ -270,8 +290,9 @@ stages:
   # those are in reports/benchmarks.json), and wide by-altitude tables for `dvc plots` (one column per
   # controller). The full reports/metrics/<stage>.json files keep every contract key (plain outputs).
   summary:
-    cmd: python -m pipeline.summary
-    deps: [pipeline/summary.py, pipeline/tracking.py, reports/metrics/simulate.json, reports/metrics/fusion.json,
+    cmd: python -m pipeline.stages.summary
+    deps: [pipeline/stages/summary.py, pipeline/stages/__init__.py,
+          pipeline/summary.py, pipeline/tracking.py, reports/metrics/simulate.json, reports/metrics/fusion.json,
           reports/metrics/calibration.json, reports/metrics/labels.json, reports/metrics/dataset.json,
           reports/metrics/train.json, reports/metrics/quantize.json, reports/metrics/evaluate.json, reports/evaluation,
       pipeline/physics, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py, pipeline/int8_pyfunc.py,
@@ -292,7 +313,8 @@ stages:
   # numbers in the docs cannot drift. cache: false: it is committed to git like the other docs.
   results_doc:
     cmd: python -m pipeline.stages.results_doc
-    deps: [pipeline/stages/results_doc.py, pipeline/stages/__init__.py, pipeline/reports, pipeline/paper.py,
+    deps: [pipeline/stages/results_doc.py, pipeline/stages/__init__.py,
+          pipeline/reports, pipeline/paper.py,
           pipeline/paper_figures.yaml, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
           reports/metrics/plant_report.json, reports/metrics/simulate.json, reports/metrics/fusion.json,
           reports/metrics/calibration.json,

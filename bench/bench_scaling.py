@@ -3,7 +3,7 @@ default flight hours of one flight campaign, each stage as its own process (its 
 
 For each scale a scratch root gets the repository's ``params.yaml`` with one simulated flight campaign
 (``CAMPAIGN``, ``simulation.scale`` = 1, 4, 16: the number of flights times the scale, as
-``python -m pipeline.simulate --scale``), the calibrated plant of ``models/`` and an empty ``dvc.yaml``;
+``python -m pipeline.stages.simulate --scale``), the calibrated plant of ``models/`` and an empty ``dvc.yaml``;
 the simulator writes the raw data (not timed), then ``python -m pipeline.<stage> --campaign <id>`` runs
 stage by stage with ``HAARN_ROOT`` at the scratch root, each stage ``REPEATS`` times (the minimum time and
 the maximum RSS are kept: on a shared machine the minimum is the least disturbed run). Per stage and scale:

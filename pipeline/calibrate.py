@@ -38,9 +38,7 @@ against the simulator's truth is :mod:`pipeline.calibration_report` (this module
 """
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -589,23 +587,3 @@ def _log_mlflow(paths: Paths, out: dict, config: CalibrateConfig) -> None:
             for name, v in info["residual_rms"].items():
                 mlflow.log_metric(f"{part}.rms.{name}", v)
         mlflow.log_artifact(str(calibrated_path(out["vehicle"], paths.root)))
-
-
-def main(argv=None) -> int:
-    from .vehicles import VehicleError
-
-    ap = argparse.ArgumentParser(description="calibrate one vehicle's plant model from its chamber campaigns")
-    ap.add_argument("--vehicle", default=None, help="vehicle name (default: haarn-hex-50kg)")
-    args = ap.parse_args(argv)
-    try:
-        out = run_stage(args.vehicle)
-    except (CalibrationError, VehicleError) as exc:
-        print(f"calibrate: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps({"vehicle": out["vehicle"], "calibrated": out["fit"]["calibrated"],
-                      **{p: v["residual_rms"] for p, v in out["fit"]["parts"].items()}}))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -367,7 +367,3 @@ def run_stage(root: Path | None = None) -> dict:
     atomicio.write_json(paths.metrics("calibration"), out)
     atomicio.write_text(paths.reports / "calibration.md", "\n".join(md) + "\n")
     return out
-
-
-if __name__ == "__main__":
-    run_stage()

@@ -18,10 +18,8 @@ therefore lies in exactly one split; the proportions are met to within one sessi
 """
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -254,18 +252,3 @@ def run_stage(root: Path | None = None) -> dict:
     atomicio.write_json(paths.dataset / "ledger.json", ledger.to_dict())
     atomicio.write_text(paths.reports / "dataset.md", dataset_card(splits, notes, label_metrics, config, seed))
     return ds_metrics
-
-
-def main(argv=None) -> int:
-    argparse.ArgumentParser(description="build train/val/test from all labeled campaigns").parse_args(argv)
-    try:
-        m = run_stage()
-    except DatasetError as exc:
-        print(f"dataset: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps(m["rows"]))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

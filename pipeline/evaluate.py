@@ -18,8 +18,6 @@ mission demands: m g in hover, the demand profile on the rig):
 """
 from __future__ import annotations
 
-import argparse
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -831,29 +829,3 @@ def json_safe(obj):
     if isinstance(obj, np.integer):
         return int(obj)
     return obj
-
-
-def main(argv=None) -> int:
-    from .config import load_params, repo_root
-
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--quick", action="store_true", help="2 seeds, short durations (smoke run)")
-    args = ap.parse_args(argv)
-    try:
-        import torch
-        torch.set_num_threads(1)       # before any inference and before the pool forks
-    except ImportError:
-        pass
-    t0 = time.perf_counter()
-    try:
-        metrics = run_stage(repo_root(), load_params(), quick=args.quick)
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"evaluate: {exc}", file=sys.stderr)
-        return 2
-    print(f"evaluate: {metrics['runs']} runs, simulation {metrics['wall_s']:.1f} s, stage {time.perf_counter() - t0:.1f} s, "
-          f"crashed {metrics['crashed_runs']}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -13,11 +13,8 @@ true only if it holds in every campaign that has GPS and truth.
 from __future__ import annotations
 
 import json
-import sys
 from typing import Any
 
-from . import atomicio
-from .config import Paths, load_params
 
 KEYS = ("alignment_p99_ms", "alignment_bound_p99_ms", "alignment_verdict", "rmse_fused_m", "rmse_gps_m", "rmse_baro_m", "rmse_reduction_vs_gps_pct",
         "fused_beats_both", "rmse_ticks", "alignment_residual_p99_ms", "gps_gated_ticks", "gps_used_ticks",
@@ -64,29 +61,3 @@ def summarise(per_campaign: dict[str, dict[str, Any]]) -> dict[str, Any]:
     if overall["rmse_fused_m"] is not None and overall["rmse_gps_m"]:
         overall["rmse_reduction_vs_gps_pct"] = 100.0 * (overall["rmse_fused_m"] / overall["rmse_gps_m"] - 1.0)
     return {"overall": overall, "campaigns": campaigns}
-
-
-def main(argv: list[str] | None = None) -> int:
-    paths = Paths()
-    params = load_params()
-    per = {}
-    missing = []
-    for cid in sorted(params.get("campaigns") or {}):
-        f = paths.interim(cid) / "fuse" / "metrics.json"
-        if f.is_file():
-            per[cid] = json.loads(f.read_text(encoding="utf-8"))
-        else:
-            missing.append(str(f))
-    if missing:
-        print("fusion_summary: missing fuse metrics (run the fuse stages): " + ", ".join(missing), file=sys.stderr)
-        return 1
-    out = summarise(per)
-    atomicio.write_json(paths.metrics("fusion"), out)
-    o = out["overall"]
-    print(f"fusion_summary: {len(per)} campaigns; RMSE fused {o['rmse_fused_m']} m, GPS {o['rmse_gps_m']} m, "
-          f"baro {o['rmse_baro_m']} m; alignment p99 {o['alignment_p99_ms']}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,6 +1,6 @@
 """Stage ``ingest@<campaign>``: raw campaign files -> canonical streams (docs/CONTRACTS.md section 4).
 
-``python -m pipeline.ingest --campaign ID`` reads ``params.yaml: campaigns.ID.raw`` (default
+``python -m pipeline.stages.ingest --campaign ID`` reads ``params.yaml: campaigns.ID.raw`` (default
 ``data/raw/ID``) and writes, under ``data/interim/ID/``:
 
 - ``streams/<stream>.parquet`` — canonical streams, all sessions, sorted by (session, t_ns), validated
@@ -20,8 +20,6 @@ stage with a one-sentence error (exit status 2); each campaign is its own DVC st
 """
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +31,6 @@ from schemas.report import SchemaValidationError, validate
 from schemas.streams import STREAM_MODELS
 
 from . import atomicio
-from .config import Paths, load_params
 from .io import READERS, FileRead, ManifestError, ReaderError, load_manifest
 from .io.canonical import ManifestFieldError
 from .io.units import UnitError
@@ -288,34 +285,3 @@ def no_stream_sentence(report: dict[str, Any], notes: list[str] | None = None) -
         parts.append("campaign.yaml maps no stream: " + "; ".join(notes[:4]))
     return ("no stream could be read from " + f"{len(report.get('files', [])) + len(report.get('quarantined', []))} "
             "file(s)" + (": " + "; ".join(parts) if parts else ""))
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description="ingest one raw campaign into canonical streams")
-    ap.add_argument("--campaign", required=True, help="campaign id (a key of params.yaml: campaigns)")
-    ap.add_argument("--raw", help="raw campaign folder (default: params campaigns.<id>.raw or data/raw/<id>)")
-    ap.add_argument("--out", help="output folder (default: data/interim/<id>)")
-    args = ap.parse_args(argv)
-    paths = Paths()
-    raw = args.raw
-    if raw is None:
-        entry = (load_params().get("campaigns") or {}).get(args.campaign)
-        if entry is None:
-            print(f"ingest: campaign {args.campaign!r} is not in params.yaml: campaigns", file=sys.stderr)
-            return 2
-        raw = entry.get("raw") if isinstance(entry, dict) else None
-        raw = paths.root / raw if raw else paths.raw(args.campaign)
-    out = Path(args.out) if args.out else paths.interim(args.campaign)
-    try:
-        report = ingest_campaign(raw, out)
-    except IngestError as e:
-        print(f"ingest: {e}", file=sys.stderr)
-        return 2
-    for w in report["warnings"]:
-        print(f"ingest: warning: {w}", file=sys.stderr)
-    print(report["summary"])
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -46,10 +46,8 @@ the climb rate, and the label is the quasi-steady optimum for the thrust the sam
 """
 from __future__ import annotations
 
-import argparse
 import json
 import multiprocessing as mp
-import sys
 import time
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
@@ -1007,20 +1005,3 @@ def run_stage(campaign: str, root: Path | None = None) -> dict:
     atomicio.write_json(out_dir / "label_metrics.json", metrics)
     ledger.write(out_dir / "ledger")     # inside this stage's own output (DVC: no writes into others' outs)
     return metrics
-
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description="ETE and thermal-limit labels of one campaign")
-    ap.add_argument("--campaign", required=True)
-    args = ap.parse_args(argv)
-    try:
-        m = run_stage(args.campaign)
-    except LabelError as exc:
-        print(f"labels: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps({k: m[k] for k in ("campaign", "samples", "infeasible", "labels_per_s", "skipped")}))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,6 +1,6 @@
 """Stage ``plant_report``: figures and tables of the true plant, ``reports/plant.md``.
 
-``python -m pipeline.plant_report`` evaluates :mod:`pipeline.physics` with ``PlantParams()`` and writes
+``python -m pipeline.stages.plant_report`` evaluates :mod:`pipeline.physics` with ``PlantParams()`` and writes
 ``reports/plant.md`` and ``reports/figures/plant/*.png``:
 
 * density vs altitude (ISA, the paper's Fig. 1A);
@@ -25,9 +25,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from pipeline import atomicio, paper  # noqa: E402
-from pipeline.config import Paths  # noqa: E402
 from pipeline.physics import atmosphere, battery, plant, thermal, vehicle  # noqa: E402
-from pipeline.physics import params as params_mod  # noqa: E402
 from pipeline.physics.params import NOMINAL_BUS_V, PlantParams  # noqa: E402
 
 # The paper's figures this report quotes (pipeline/paper_figures.yaml): Table 3's ranges over its controllers.
@@ -324,15 +322,3 @@ pitch, no current limit) ends at {s['table3_temp_30min_c']:.1f} °C after 30 min
 """
     atomicio.write_text(out_md, text)
     return summary
-
-
-def main() -> None:
-    paths = Paths()
-    summary = build_report(PlantParams(), paths.reports / "plant.md", paths.figures / "plant")
-    atomicio.write_json(paths.metrics("plant_report"), {**summary, **paper_check_figures(PlantParams())})
-    for key, value in summary.items():
-        print(f"{key}: {value:.4g}")
-
-
-if __name__ == "__main__":
-    main()

@@ -1,6 +1,6 @@
 """Stage ``prepare``: canonical streams -> clock alignment -> 20 Hz resampling -> filters -> aligned frame.
 
-``python -m pipeline.prepare --campaign ID`` reads ``data/interim/<id>/streams/*.parquet`` and writes
+``python -m pipeline.stages.prepare --campaign ID`` reads ``data/interim/<id>/streams/*.parquet`` and writes
 ``data/interim/<id>/aligned.parquet`` (CONTRACTS §6) and ``data/interim/<id>/prepare/``:
 ``ledger.json`` (ticks: in = out + removed), ``ledger_streams.json`` (messages per stream, same identity),
 ``alignment.json`` (clock fit per stream and channel: error bound, steps, outliers, congestion, verdict),
@@ -17,8 +17,6 @@ resampled onto the session grid (``pipeline.resample``), gated (GPS) and filtere
 """
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +25,7 @@ import pandas as pd
 
 from . import atomicio
 from .align import AlignParams, align_stream, campaign_verdict, cross_check
-from .config import Paths, campaign_section, load_params
+from .config import campaign_section
 from .filters import FilterParams, gps_gate, mark_soc_window, timestamp_filter, value_filter
 from .ledger import Ledger
 from .resample import STREAM_COLUMNS, ResampleParams, resample_stream, session_grids
@@ -204,42 +202,3 @@ def write_outputs(result: dict[str, Any], interim: Path) -> None:
     atomicio.write_parquet(out / "aligned_stamps.parquet", aligned_stamps(result["aligned_streams"]))
     if "alignment_verdict" in result:
         atomicio.write_json(out / "alignment_verdict.json", result["alignment_verdict"])
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pipeline.prepare", description=__doc__.splitlines()[0])
-    ap.add_argument("--campaign", required=True)
-    args = ap.parse_args(argv)
-    paths = Paths()
-    params = load_params()
-    if args.campaign not in (params.get("campaigns") or {}):
-        print(f"prepare: campaign {args.campaign!r} is not under 'campaigns' in params.yaml", file=sys.stderr)
-        return 2
-    try:
-        streams = load_streams(paths.interim(args.campaign) / "streams")
-        result = prepare_campaign(streams, params, args.campaign)
-    except (PrepareError, ValueError) as exc:
-        print(f"prepare {args.campaign}: {exc}", file=sys.stderr)
-        return 1
-    from schemas.frames import AlignedFrame
-    from schemas.report import SchemaValidationError, validate
-
-    target = paths.interim(args.campaign) / "aligned.parquet"
-    try:
-        validate(AlignedFrame, result["frame"], source=str(target))
-    except SchemaValidationError as exc:
-        print(f"prepare {args.campaign}: the aligned frame fails its schema, nothing written:\n{exc}", file=sys.stderr)
-        return 1
-    write_outputs(result, paths.interim(args.campaign))
-    led = result["ledger"]
-    v = result["alignment_verdict"]
-    print(f"prepare {args.campaign}: {led.rows_in} ticks -> {led.rows_out} (removed {led.removed}); "
-          f"streams {', '.join(sorted(result['alignment']))}; alignment {v['verdict']}")
-    for stream, why in v["reasons"].items():
-        print(f"prepare {args.campaign}: alignment of {stream} {v['streams'][stream]}: {'; '.join(why)}",
-              file=sys.stderr)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -17,13 +17,11 @@ What is compared on the test set:
 * the compiled C against the numpy reference: int8 input codes, int8 output codes and the float32 outputs'
   bit patterns, all rows (``c_vs_numpy_bit_identical``).
 
-``python -m pipeline.quantize`` reads ``params.yaml: quantize``, ``models/haarn_fp32.pt`` and the dataset, and
+``python -m pipeline.stages.quantize`` reads ``params.yaml: quantize``, ``models/haarn_fp32.pt`` and the dataset, and
 writes ``models/haarn_int8/`` (``haarn_int8_torch.pt`` state_dict, ``haarn_int8.npz``, ``haarn_int8.h/.c``),
 ``reports/metrics/quantize.json`` and ``reports/quantization.md``; MLflow: a child run of the training run.
 """
 from __future__ import annotations
-
-import sys
 
 import copy
 import io
@@ -39,7 +37,7 @@ import pandas as pd
 import torch
 
 from . import atomicio, codegen, mcu, paper
-from .config import Paths, load_params, reject_unknown_keys, repo_root
+from .config import Paths, reject_unknown_keys
 from .int8_reference import NPZ_NAME, Int8Layer, Int8Model, Int8Reference, quantize_multiplier, save_int8_model
 from .paper import num
 from .model import (INPUT_COLUMNS, LAYER_SIZES, layer_sizes, TARGET_COLUMNS, Haarn, HaarnCore, count_macs, count_parameters,
@@ -477,19 +475,3 @@ def log_quantize_run(metrics: dict[str, Any], cfg: QuantizeConfig, paths: Paths,
 
     return tracking.log_int8_run(metrics, cfg, paths.root, artifacts, paths.models / "haarn_int8",
                                  run_file=paths.models / "haarn_run.json")
-
-
-def main() -> int:
-    root = repo_root()
-    try:
-        m = run_stage(root, load_params(root / "params.yaml"))
-    except (FileNotFoundError, ValueError) as exc:   # missing inputs and bad params: a sentence, not a traceback
-        print(f"quantize: {exc}", file=sys.stderr)
-        return 2
-    print(f"HAARN INT8: ω RMSE {m['fp32']['omega_rmse_rpm']:.1f} -> {m['int8']['omega_rmse_rpm']:.1f} rpm, "
-          f"C vs numpy bit-identical: {m['c_vs_numpy_bit_identical']}, flash {m['flash_bytes']} B, RAM {m['ram_bytes']} B")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

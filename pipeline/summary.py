@@ -11,14 +11,13 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 from typing import Any, Callable
 
 import pandas as pd
 
 from . import atomicio
-from .config import Paths, repo_root
+from .config import Paths
 
 ALTITUDE_PLOTS = {"ete_g_per_w": "by_altitude_ete", "thrust_loss_pct": "by_altitude_thrust_loss",
                   "motor_temp_peak_c": "by_altitude_motor_temp"}
@@ -141,14 +140,3 @@ def run_stage(root: Path) -> dict[str, Any]:
     for name, df in tables.items():
         atomicio.write_text(paths.reports / "plots" / f"{name}.csv", df.to_csv(index=False, float_format="%.6g"))
     return {"headline": heads, "plots": sorted(tables)}
-
-
-def main() -> int:
-    out = run_stage(repo_root())
-    n = sum(len(v) for v in out["headline"].values())
-    print(f"summary: {n} headline metrics in {len(out['headline'])} files, plots {out['plots']}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

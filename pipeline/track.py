@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from .config import Paths, repo_root
+from .config import Paths
 
 TABLES = ("table1", "table2", "table3", "table4")
 
@@ -50,17 +50,3 @@ def run_stage(root: Path) -> dict[str, str]:
     by = json.loads(metrics_path.read_text()).get("by_altitude") or {}
     return tracking.log_evaluation(by, run_file, root, tables=tables, figures=figures, extra_tags=tags,
                                    source="track")
-
-
-def main() -> int:
-    try:
-        written = run_stage(repo_root())
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"track: {exc}", file=sys.stderr)
-        return 2
-    print(f"track: evaluation logged onto {written or 'no new run (already logged)'}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

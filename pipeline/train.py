@@ -16,14 +16,12 @@ Determinism: ``torch.manual_seed(seed)``, ``torch.use_deterministic_algorithms(T
 threads and a seeded ``torch.Generator`` for the mini-batch permutation: the same seed on CPU gives
 bit-identical weights. Early stopping keeps the weights of the epoch with the lowest validation loss.
 
-``python -m pipeline.train`` reads ``params.yaml`` (``seed``, ``train``) and
+``python -m pipeline.stages.train`` reads ``params.yaml`` (``seed``, ``train``) and
 ``data/processed/dataset/{train,val,test}.parquet``, and writes ``models/haarn_fp32.pt``,
 ``models/haarn_run.json`` (the MLflow run id for the quantize and evaluate stages),
 ``reports/metrics/train.json`` and ``reports/figures/train/loss.png``.
 """
 from __future__ import annotations
-
-import sys
 
 import copy
 import time
@@ -36,8 +34,8 @@ import pandas as pd
 import torch
 
 from . import atomicio
-from .progress import done as _done, progress as _progress
-from .config import Paths, load_params, repo_root
+from .progress import progress as _progress
+from .config import Paths
 from .model import (DEFAULT_VARIANT, add_derived_inputs, INPUT_COLUMNS, LAYER_SIZES, SAFE_CURRENT_COLUMN, TARGET_COLUMNS, VARIANTS,
                     Haarn, Normaliser, build_haarn, count_macs, count_parameters, fit_support,
                     folded_parameter_count, output_errors, save_haarn, support_dims)
@@ -430,23 +428,3 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
                                     model_path=model_path)
     atomicio.write_json(paths.models / "haarn_run.json", run_info)
     return metrics
-
-
-def main() -> int:
-    root = repo_root()
-    t0 = time.perf_counter()
-    try:
-        metrics = run_stage(root, load_params(root / "params.yaml"))
-    except (FileNotFoundError, ValueError) as exc:   # missing inputs and bad params: a sentence, not a traceback
-        print(f"train: {exc}", file=sys.stderr)
-        return 2
-    t = metrics["test"]
-    print(f"HAARN trained: {metrics['epochs_run']} epochs, test ω RMSE {t['omega_rmse_rpm']:.1f} rpm, "
-          f"δ RMSE {t['pitch_rmse_deg']:.2f} deg, I_limit RMSE {t['current_limit_rmse_a']:.2f} A, "
-          f"violations {100 * t['thermal_violation_rate']:.2f} %")
-    _done("train", t0)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -75,7 +75,7 @@ def test_quality_report_reads_prepare_outputs_and_never_realigns(tmp_path, monke
 
 
 def test_fuse_stage_runs_no_prepare_code():
-    closure = {p.relative_to(ROOT).as_posix() for p in import_closure("pipeline.fuse")}
+    closure = {p.relative_to(ROOT).as_posix() for p in import_closure("pipeline.stages.fuse")}
     assert "pipeline/quality_report.py" in closure and "pipeline/fusion.py" in closure
     for mod in ("pipeline/prepare.py", "pipeline/align.py", "pipeline/resample.py"):
         assert mod not in closure, mod

@@ -249,7 +249,7 @@ def test_summary_shape():
 def test_stages_write_outputs_and_summary(tmp_path, monkeypatch):
     import yaml
 
-    from pipeline import fuse, fusion_summary, prepare
+    from pipeline.stages import fuse, fusion_summary, prepare
     from pipeline.atomicio import write_parquet
     from pipeline.truth import write_truth
 

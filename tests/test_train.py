@@ -146,7 +146,7 @@ def test_stages_say_what_is_missing_instead_of_a_traceback(tmp_path, monkeypatch
     """train and quantize on a checkout without their inputs: exit 2 and one sentence naming the file."""
     import shutil
 
-    from pipeline import quantize, train
+    from pipeline.stages import quantize, train
     from pipeline.config import repo_root
 
     for name in ("params.yaml", "dvc.yaml"):

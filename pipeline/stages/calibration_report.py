@@ -1,0 +1,15 @@
+"""Stage ``calibration_report``: every vehicle's fit vs datasheet (and the simulator's truth) -> reports/calibration.md."""
+from __future__ import annotations
+
+import sys
+
+from ..calibration_report import run_stage
+
+
+def main() -> int:
+    run_stage()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

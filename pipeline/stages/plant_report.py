@@ -1,0 +1,22 @@
+"""Stage ``plant_report``: the physics with ``PlantParams()`` -> reports/plant.md, figures, plant_report.json."""
+from __future__ import annotations
+
+import sys
+
+from .. import atomicio
+from ..config import Paths
+from ..physics.params import PlantParams
+from ..plant_report import build_report, paper_check_figures
+
+
+def main() -> int:
+    paths = Paths()
+    summary = build_report(PlantParams(), paths.reports / "plant.md", paths.figures / "plant")
+    atomicio.write_json(paths.metrics("plant_report"), {**summary, **paper_check_figures(PlantParams())})
+    for key, value in summary.items():
+        print(f"{key}: {value:.4g}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
