@@ -377,7 +377,11 @@ def _step_s(b, four, dt, z_baro, z_gps, gps_ok, hdop):
     """:func:`_step` with the state held in scalars: the buffer is read once and written once, the loops over
     the state unrolled, every arithmetic operation the one ``_step`` makes, in the same order (so the result is
     bit-identical: no fast-math, tested against :class:`AltitudeEKF`). Entries ``_step`` does not touch (the
-    bias row and column of the 3-state filter) are written back unchanged."""
+    bias row and column of the 3-state filter) are written back unchanged.
+
+    One function, not split (longer than the 80 lines of the rest of ``pipeline/``): the unrolled update keeps
+    its 20 state scalars in one compiled frame; a split would pass them through tuples and break the one-to-one
+    reading against ``_step``."""
     have_b = not np.isnan(z_baro)
     have_g = gps_ok and not np.isnan(z_gps)
     bias = b[_B_ST + _S_BIAS]

@@ -159,12 +159,8 @@ def parameter_table(params: PlantParams) -> str:
     return "\n".join(rows)
 
 
-def build_report(params: PlantParams, out_md: Path, fig_dir: Path) -> dict:
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    rel = lambda p: Path(p).relative_to(out_md.parent).as_posix()
-    figs = {}
-
-    # Fig 1A: density vs altitude
+def _plot_density(fig_dir: Path) -> Path:
+    """Fig 1A: ISA density vs altitude."""
     alt = np.linspace(0, 5500, 111)
     isa = atmosphere.isa(alt)
     fig, ax = plt.subplots(figsize=(6, 4))
@@ -172,11 +168,11 @@ def build_report(params: PlantParams, out_md: Path, fig_dir: Path) -> dict:
     ax.set_xlabel("altitude H (m)"); ax.set_ylabel("density ρ (kg/m³)"); ax.grid(alpha=0.3)
     ax2 = ax.twinx(); ax2.plot(alt, isa.density_kgm3 / atmosphere.RHO0_KGM3, alpha=0); ax2.set_ylabel("ρ/ρ0")
     ax.set_title("ISA density vs altitude (paper Fig. 1A)")
-    figs["density"] = atomicio.save_figure(fig_dir / "density_vs_altitude.png", fig)
+    return atomicio.save_figure(fig_dir / "density_vs_altitude.png", fig)
 
-    # hover power and speed
-    alt_h = np.linspace(0, 5500, 23)
-    hc = hover_curves(params, alt_h)
+
+def _plot_hover(params: PlantParams, alt_h: np.ndarray, hc: dict, fig_dir: Path) -> Path:
+    """Hover power and speed vs altitude, fixed vs best pitch."""
     fixed, best = hc["fixed"], hc["best"]
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
     axes[0].plot(alt_h, fixed.p_elec_w, label=f"fixed pitch {params.vehicle.fixed_pitch_deg:g}°")
@@ -193,32 +189,32 @@ def build_report(params: PlantParams, out_md: Path, fig_dir: Path) -> dict:
         a.set_xlabel("altitude (m, ISA)"); a.grid(alpha=0.3)
     axes[0].legend(); axes[1].legend()
     fig.suptitle(f"50 kg hover ({hc['thrust_n']:.1f} N per rotor), winding {MOTOR_TEMP_C:g} °C, bus {BUS_V:g} V")
-    figs["hover"] = atomicio.save_figure(fig_dir / "hover_power_speed_vs_altitude.png", fig)
+    return atomicio.save_figure(fig_dir / "hover_power_speed_vs_altitude.png", fig)
 
-    # max thrust within limits
-    alt_m = np.linspace(0, 5500, 12)
-    t_fixed, t_var = max_thrust(params, alt_m)
+
+def _plot_max_thrust(alt_m: np.ndarray, t_fixed, t_var, hover_thrust_n: float, fig_dir: Path) -> Path:
+    """Max thrust per rotor within the limits vs altitude."""
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(alt_m, t_fixed, label="fixed pitch"); ax.plot(alt_m, t_var, "--", label="variable pitch")
-    ax.axhline(hc["thrust_n"], color="grey", ls=":", label="50 kg hover")
+    ax.axhline(hover_thrust_n, color="grey", ls=":", label="50 kg hover")
     ax.set_xlabel("altitude (m, ISA)"); ax.set_ylabel("max feasible thrust per rotor (N)"); ax.grid(alpha=0.3)
     ax.legend(); ax.set_title(f"Max thrust per rotor vs altitude\n(current, {BUS_V:g} V bus voltage, Mach and stall limits)",
                               fontsize=10)
-    figs["max_thrust"] = atomicio.save_figure(fig_dir / "max_thrust_vs_altitude.png", fig)
+    return atomicio.save_figure(fig_dir / "max_thrust_vs_altitude.png", fig)
 
-    # steady motor temperature
-    _, tc_isa = isa_conditions(alt_h)
-    t_ss_isa, r_isa = steady_motor_temperature(params, alt_h, tc_isa)
-    t_ss_5, _ = steady_motor_temperature(params, alt_h, np.full_like(alt_h, 5.0))
+
+def _plot_steady_temperature(alt_h: np.ndarray, t_ss_isa, t_ss_5, fig_dir: Path) -> Path:
+    """Steady motor temperature of a fixed-pitch hover, ISA and 5 °C ambient."""
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(alt_h, t_ss_isa, label="ISA ambient"); ax.plot(alt_h, t_ss_5, "--", label="5 °C ambient")
     ax.axhline(90, color="red", ls=":", label="paper's 90 °C threshold")
     ax.set_xlabel("altitude (m)"); ax.set_ylabel("steady winding temperature (°C)"); ax.grid(alpha=0.3)
     ax.legend(); ax.set_title("50 kg hover, fixed pitch: steady motor temperature")
-    figs["temp"] = atomicio.save_figure(fig_dir / "motor_temperature_vs_altitude.png", fig)
+    return atomicio.save_figure(fig_dir / "motor_temperature_vs_altitude.png", fig)
 
-    # Table 3 condition
-    minutes, temps_fixed = hover_temperature_series(params, 4500.0, 5.0, params.vehicle.fixed_pitch_deg)
+
+def _plot_table3(params: PlantParams, minutes, temps_fixed, fig_dir: Path) -> Path:
+    """The paper's Table 3 condition: winding temperature of a 4500 m, 5 °C hover over time."""
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(minutes, temps_fixed, label=f"fixed pitch {params.vehicle.fixed_pitch_deg:g}°, no current limit")
     ax.axhline(90, color="red", ls=":", label="90 °C threshold")
@@ -226,13 +222,17 @@ def build_report(params: PlantParams, out_md: Path, fig_dir: Path) -> dict:
     ax.set_ylim(lo, max(hi, 90.0 + 0.08 * (max(hi, 90.0) - lo)))   # the threshold inside the frame, not on its edge
     ax.set_xlabel("time (min)"); ax.set_ylabel("winding temperature (°C)"); ax.grid(alpha=0.3); ax.legend()
     ax.set_title("50 kg hover at 4500 m, 5 °C (paper Table 3 condition)")
-    figs["table3"] = atomicio.save_figure(fig_dir / "table3_hover_temperature.png", fig)
+    return atomicio.save_figure(fig_dir / "table3_hover_temperature.png", fig)
 
+
+def _summary(params: PlantParams, alt_h, hc: dict, t_fixed, t_var, t_ss_5, temps_fixed) -> dict:
+    """The report's headline numbers (reports/metrics/plant_report.json)."""
+    fixed, best = hc["fixed"], hc["best"]
     i4000 = int(np.argmin(np.abs(alt_h - 4000)))
     thrust_loss_fixed_speed = 1 - float(plant.steady_state(fixed.omega_rpm[0], params.vehicle.fixed_pitch_deg,
                                                            *isa_conditions(4000.0), MOTOR_TEMP_C, BUS_V, params).thrust_n) / hc["thrust_n"]
     rate_first_10 = (temps_fixed[int(600 / 5)] - temps_fixed[0]) / 10.0
-    summary = {
+    return {
         "hover_sl_p_elec_w": float(fixed.p_elec_w[0]), "hover_sl_rpm": float(fixed.omega_rpm[0]),
         "hover_sl_fm": float(fixed.figure_of_merit[0]), "hover_sl_current_a": float(fixed.current_a[0]),
         "hover_4000_p_elec_fixed_w": float(fixed.p_elec_w[i4000]), "hover_4000_p_elec_best_w": float(best.p_elec_w[i4000]),
@@ -245,7 +245,11 @@ def build_report(params: PlantParams, out_md: Path, fig_dir: Path) -> dict:
         "torque_sl_nm": float(fixed.torque_nm[0]), "torque_5500_nm": float(fixed.torque_nm[-1]),
         "steady_temp_4500_5c": float(np.interp(4500, alt_h, t_ss_5)),
     }
-    s = summary
+
+
+def _hover_rows(alt_h: np.ndarray, hc: dict) -> list[str]:
+    """The hover table (every other altitude of ``alt_h``)."""
+    fixed, best = hc["fixed"], hc["best"]
     hover_rows = ["| altitude (m) | ρ (kg/m³) | fixed: rpm | fixed: P_elec (W) | fixed: I_motor (A) | FM | "
                   "best pitch (°) | best: rpm | best: P_elec (W) | saving (%) |", "|---|---|---|---|---|---|---|---|---|---|"]
     rho_h, _ = isa_conditions(alt_h)
@@ -253,23 +257,51 @@ def build_report(params: PlantParams, out_md: Path, fig_dir: Path) -> dict:
         hover_rows.append(f"| {alt_h[i]:.0f} | {rho_h[i]:.4f} | {fixed.omega_rpm[i]:.0f} | {fixed.p_elec_w[i]:.0f} | "
                           f"{fixed.current_a[i]:.1f} | {fixed.figure_of_merit[i]:.3f} | {best.pitch_deg[i]:.2f} | "
                           f"{best.omega_rpm[i]:.0f} | {best.p_elec_w[i]:.0f} | {100 * (fixed.p_elec_w[i] / best.p_elec_w[i] - 1):.2f} |")
-    text = f"""# The plant (`PlantParams()`: the datasheet of the default vehicle `haarn-hex-50kg`)
+    return hover_rows
 
-Generated by `python -m pipeline.plant_report` from `pipeline/physics` (equations in each module's docstring).
+
+def build_report(params: PlantParams, out_md: Path, fig_dir: Path) -> dict:
+    """reports/plant.md and its figures from ``params``; returns the headline numbers."""
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    figs = {"density": _plot_density(fig_dir)}
+    alt_h = np.linspace(0, 5500, 23)
+    hc = hover_curves(params, alt_h)
+    figs["hover"] = _plot_hover(params, alt_h, hc, fig_dir)
+    alt_m = np.linspace(0, 5500, 12)
+    t_fixed, t_var = max_thrust(params, alt_m)
+    figs["max_thrust"] = _plot_max_thrust(alt_m, t_fixed, t_var, hc["thrust_n"], fig_dir)
+    _, tc_isa = isa_conditions(alt_h)
+    t_ss_isa, r_isa = steady_motor_temperature(params, alt_h, tc_isa)
+    t_ss_5, _ = steady_motor_temperature(params, alt_h, np.full_like(alt_h, 5.0))
+    figs["temp"] = _plot_steady_temperature(alt_h, t_ss_isa, t_ss_5, fig_dir)
+    minutes, temps_fixed = hover_temperature_series(params, 4500.0, 5.0, params.vehicle.fixed_pitch_deg)
+    figs["table3"] = _plot_table3(params, minutes, temps_fixed, fig_dir)
+    summary = _summary(params, alt_h, hc, t_fixed, t_var, t_ss_5, temps_fixed)
+    rel = {k: Path(v).relative_to(out_md.parent).as_posix() for k, v in figs.items()}
+    atomicio.write_text(out_md, _report_text(params, summary, hc["thrust_n"], rel, _hover_rows(alt_h, hc)))
+    return summary
+
+
+def _report_text(params: PlantParams, s: dict, hover_thrust_n: float, figs: dict[str, str],
+                 hover_rows: list[str]) -> str:
+    """The markdown of reports/plant.md (``figs``: figure paths relative to it)."""
+    return f"""# The plant (`PlantParams()`: the datasheet of the default vehicle `haarn-hex-50kg`)
+
+Generated by `python -m pipeline.stages.plant_report` from `pipeline/physics` (equations in each module's docstring).
 These are the datasheet values (`vehicles/haarn-hex-50kg.yaml`); the simulator flies one production unit drawn
 around them (`pipeline/sim/true_plant.py`, docs/vehicles.md), within a few per cent.
 Hexacopter, 50 kg MTOW (20-50 kg), six 32-inch two-blade variable-pitch rotors, KV120 motors, 12S 22 Ah LiPo.
 
 ## Atmosphere (paper Fig. 1A)
 
-![density]({rel(figs['density'])})
+![density]({figs['density']})
 
 ISA troposphere (US Standard Atmosphere 1976); the test suite checks it against the 1976 table at 0-5500 m
 to 0.01 %. Humid-air density by virtual temperature and Tetens.
 
 ## Hover: power and speed vs altitude, fixed vs best pitch
 
-![hover]({rel(figs['hover'])})
+![hover]({figs['hover']})
 
 {chr(10).join(hover_rows)}
 
@@ -293,18 +325,18 @@ to 0.01 %. Humid-air density by virtual temperature and Tetens.
 
 ## Thrust envelope within limits
 
-![max thrust]({rel(figs['max_thrust'])})
+![max thrust]({figs['max_thrust']})
 
 Largest thrust per rotor with motor current ≤ {params.motor.i_max_a:g} A, back-EMF + IR ≤ {params.esc.max_duty:g} × {BUS_V:g} V,
 tip Mach ≤ {params.rotor.tip_mach_max:g}, no stall: sea level {s['max_thrust_0_fixed_n']:.0f} N fixed pitch vs
 {s['max_thrust_0_variable_n']:.0f} N variable pitch; 5500 m {s['max_thrust_5500_fixed_n']:.0f} N vs {s['max_thrust_5500_variable_n']:.0f} N
-(hover needs {hc['thrust_n']:.1f} N).
+(hover needs {hover_thrust_n:.1f} N).
 
 ## Motor temperature
 
-![steady temperature]({rel(figs['temp'])})
+![steady temperature]({figs['temp']})
 
-![Table 3 condition]({rel(figs['table3'])})
+![Table 3 condition]({figs['table3']})
 
 Steady winding temperature of a 50 kg fixed-pitch hover (self-consistent with R(T)); at 4500 m and 5 °C it is
 {s['steady_temp_4500_5c']:.1f} °C. The paper's Table 3 condition (30 min maximum-load hover at 4500 m, 5 °C, fixed
@@ -320,5 +352,3 @@ pitch, no current limit) ends at {s['table3_temp_30min_c']:.1f} °C after 30 min
 
 {parameter_table(params)}
 """
-    atomicio.write_text(out_md, text)
-    return summary

@@ -189,7 +189,12 @@ def _step_core(rot_in, veh_in, dt, n, prm, ocv_soc, ocv_cell_v, r_st, bc, rot_ou
     whose rotors all have the same speed and collective (bit for bit) and copied to its other rotors. The
     BEMT is a pure function of (speed, collective, and the vehicle's air and climb), evaluated point by
     point, so the copies are exactly what the other rotors' own evaluations give (tested against
-    ``share_identical=False``); a vehicle with any rotor different has every rotor evaluated."""
+    ``share_identical=False``); a vehicle with any rotor different has every rotor evaluated.
+
+    One function, not split (longer than the 80 lines of the rest of ``pipeline/``): it is the numba kernel,
+    written out in the order of operations of the numpy reference so the two read side by side and stay
+    bit-comparable, and the once-per-process self-check in ``plant`` compares it against the reference as one
+    unit."""
     m_veh = veh_in.shape[0] // N_VEH_IN
     total = m_veh * n
     kt = prm[P_KT]
