@@ -88,7 +88,7 @@ def _load_yaml(path: Path) -> dict[str, Any]:
         raise CampaignError(f"{path}: not valid YAML ({exc}).") from None
 
 
-def _flow(value: Any) -> str:
+def inline_yaml(value: Any) -> str:
     """One-line YAML (flow style) for a campaign entry."""
     return yaml.safe_dump(value, default_flow_style=True, sort_keys=False, width=10_000).strip()
 
@@ -113,7 +113,7 @@ def insert_campaign_text(text: str, name: str, entry: dict[str, Any]) -> str:
     index = next((i for i, line in enumerate(lines) if _TOP_KEY_RE.match(line.rstrip("\r\n"))), None)
     if index is None:
         tail = "" if not text or text.endswith(("\n", "\r")) else newline
-        return text + tail + f"{newline}campaigns:{newline}  {name}: {_flow(entry)}{newline}"
+        return text + tail + f"{newline}campaigns:{newline}  {name}: {inline_yaml(entry)}{newline}"
 
     value, comment = _split_comment(_TOP_KEY_RE.match(lines[index].rstrip("\r\n"))["rest"])
     if value in ("", "{}", "null", "~"):
@@ -138,7 +138,7 @@ def insert_campaign_text(text: str, name: str, entry: dict[str, Any]) -> str:
             raise CampaignError("params.yaml: field 'campaigns' is '{}' but has indented lines under it; "
                                 "fix the file by hand.")
         head = f"campaigns:{comment}{newline}"
-        new_line = f"{indent}{name}: {_flow(entry)}{newline}"
+        new_line = f"{indent}{name}: {inline_yaml(entry)}{newline}"
         if not lines[end - 1].endswith(("\n", "\r")):
             lines[end - 1] += newline
         return "".join(lines[:index] + [head] + lines[index + 1:end] + [new_line] + lines[end:])
@@ -151,7 +151,7 @@ def insert_campaign_text(text: str, name: str, entry: dict[str, Any]) -> str:
     if not isinstance(existing, dict):
         raise CampaignError("params.yaml: field 'campaigns' must be a mapping of campaign id to {kind, raw}.")
     existing[name] = entry
-    block = [f"campaigns:{comment}{newline}"] + [f"  {k}: {_flow(v)}{newline}" for k, v in existing.items()]
+    block = [f"campaigns:{comment}{newline}"] + [f"  {k}: {inline_yaml(v)}{newline}" for k, v in existing.items()]
     return "".join(lines[:index] + block + lines[index + 1:])
 
 

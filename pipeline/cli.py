@@ -19,6 +19,7 @@ stage produced and why a stage produced none.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import shutil
@@ -33,6 +34,9 @@ import yaml
 from . import campaigns as reg
 from .config import Paths, repo_root
 
+# Imports inside the command functions below are on purpose: the readers, the ingest and the physics pull in
+# numba and pandas (about 4 s), which `haarn --help`, `haarn ui` and `haarn campaign list` do not need (under 1 s).
+
 EXIT_OK, EXIT_UNEXPECTED, EXIT_USER = 0, 1, 2
 
 
@@ -45,7 +49,7 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
                          ("pipeline.io.units", "UnitError"), ("pipeline.ingest", "IngestError"), ("pipeline.vehicles", "VehicleError"),
                          ("pandera.errors", "SchemaError"), ("pandera.errors", "SchemaErrors")):
         try:
-            types.append(getattr(__import__(module, fromlist=[name]), name))
+            types.append(getattr(importlib.import_module(module), name))
         except (ImportError, AttributeError):
             continue
     return tuple(types)
@@ -151,20 +155,21 @@ def _rel(path: Path, root: Path) -> str:
         return str(path)
 
 
-def cmd_add(args: argparse.Namespace) -> int:
-    from .io.manifest import MANIFEST_NAME, dump_manifest
-
-    root = repo_root()
-    source = Path(args.path).expanduser()
-    if not source.exists():
-        raise reg.CampaignError(f"{source}: no such file or folder.")
+def _own_manifest(source: Path) -> tuple[Path | None, dict[str, Any] | None]:
+    """The campaign.yaml the source folder brings (and its content), else (None, None)."""
+    from .io.manifest import MANIFEST_NAME
     own_manifest = source / MANIFEST_NAME if source.is_dir() and (source / MANIFEST_NAME).is_file() else None
-    prepared: dict[str, Any] | None = None
-    if own_manifest is not None:
-        try:
-            prepared = yaml.safe_load(own_manifest.read_text(encoding="utf-8")) or {}
-        except yaml.YAMLError as exc:
-            raise reg.CampaignError(f"{own_manifest}: not valid YAML ({exc}).") from None
+    if own_manifest is None:
+        return None, None
+    try:
+        return own_manifest, yaml.safe_load(own_manifest.read_text(encoding="utf-8")) or {}
+    except yaml.YAMLError as exc:
+        raise reg.CampaignError(f"{own_manifest}: not valid YAML ({exc}).") from None
+
+
+def _new_campaign(args: argparse.Namespace, root: Path, source: Path, own_manifest: Path | None,
+                  prepared: dict[str, Any] | None) -> tuple[str, str, Path]:
+    """(name, kind, destination folder) of the campaign to add; a user error if it clashes or is unclear."""
     name = args.name or (str(prepared["id"]) if prepared and prepared.get("id") else reg.default_name(source))
     reg.validate_name(name)
     kind = args.kind or (prepared or {}).get("kind")
@@ -180,101 +185,117 @@ def cmd_add(args: argparse.Namespace) -> int:
     if dest.exists():
         raise reg.CampaignError(f"{dest}: folder already exists; it would be overwritten. Choose another --name "
                                 f"or remove the folder.")
-
     holder = reg.content_holder(root, source)
     if holder is not None:
         raise reg.CampaignError(holder)
-    display = _rel(dest, root)
-    staging = Path(tempfile.mkdtemp(prefix="haarn-add-")) / name if args.dry_run else \
-        reg.staging_folder(dest.parent, name)
+    return name, kind, dest
+
+
+def _apply_options(args: argparse.Namespace, manifest: dict[str, Any], kind: str, notes: list[str]) -> list[str]:
+    """--description, --site-*, --mass-kg/--n-rotors into ``manifest``; returns the notes still true."""
+    if args.description:
+        manifest["description"] = args.description
+    if args.site_alt is not None or args.site_name:
+        site = dict(manifest.get("site") or {})
+        if args.site_alt is not None:
+            site["alt_m"] = float(args.site_alt)
+        if args.site_name:
+            site["name"] = args.site_name
+        manifest["site"] = site
+    if args.mass_kg is not None or args.n_rotors is not None:
+        if kind != "flight":
+            raise reg.CampaignError("--mass-kg/--n-rotors describe a vehicle: they apply to --kind flight only.")
+        vehicle = dict(manifest.get("vehicle") or {})
+        if args.mass_kg is not None:
+            vehicle["mass_kg"] = float(args.mass_kg)
+        if args.n_rotors is not None:
+            vehicle["n_rotors"] = int(args.n_rotors)
+        manifest["vehicle"] = vehicle
+        notes = [n for n in notes if "mass_kg" not in n]
+    return notes
+
+
+def _campaign_manifest(args: argparse.Namespace, root: Path, staging: Path, source: Path, name: str, kind: str,
+                       prepared: dict[str, Any] | None, display: str):
+    """(manifest, notes, comments, vehicle name) of the campaign copied into ``staging``."""
+    notes: list[str] = []
+    if prepared:
+        manifest = dict(prepared)
+    else:
+        manifest = _propose(staging, kind, display)
+        notes = [str(n).replace(str(staging), display) for n in manifest.pop("notes", [])]
+    manifest["id"] = name
+    manifest["kind"] = kind
+    notes = _apply_options(args, manifest, kind, notes)
+    vehicle_name = _campaign_vehicle_choice(root, args.vehicle, (manifest.get("vehicle") or {}).get("name"))
+    if not prepared or args.vehicle:      # a manifest of the user's own is kept byte for byte unless --vehicle
+        manifest["vehicle"] = {"name": vehicle_name, **{k: v for k, v in (manifest.get("vehicle") or {}).items()
+                                                        if k != "name"}}
+    if not prepared and (not manifest.get("description") or "proposed from" in str(manifest["description"])):
+        manifest["description"] = f"proposed by haarn campaign add from {source.name}"
+    comments = list(notes)
+    if kind == "flight" and not (manifest.get("vehicle") or {}).get("mass_kg"):
+        notes = [n for n in notes if "mass_kg" not in n]  # the ingest report says it under 'Ready for'
+        comments = notes + ["vehicle.mass_kg is unknown: the label stage will skip this campaign (no thrust "
+                            "source); add it here (take-off mass in kg)"]
+    return manifest, notes, comments, vehicle_name
+
+
+def _show_manifest(text: str, prepared: dict[str, Any] | None) -> None:
+    from .io.manifest import MANIFEST_NAME
+    print(f"{'Your' if prepared else 'Proposed'} {MANIFEST_NAME}:")
+    print("  " + text.rstrip().replace("\n", "\n  "))
+
+
+def _stage_campaign(args: argparse.Namespace, root: Path, source: Path, staging: Path, name: str, kind: str,
+                    prepared: dict[str, Any] | None, display: str) -> str:
+    """Copy ``source`` into ``staging``, write its campaign.yaml, read it like ingest and print the report.
+
+    Returns the vehicle name of the campaign."""
+    from .ingest import IngestError
+    from .io.manifest import MANIFEST_NAME, dump_manifest
+    copied = reg.copy_into(source, staging)
+    manifest, notes, comments, vehicle_name = _campaign_manifest(args, root, staging, source, name, kind,
+                                                                 prepared, display)
+    if prepared and manifest == prepared:
+        text = (staging / MANIFEST_NAME).read_text(encoding="utf-8")  # yours, byte for byte
+    else:
+        text = dump_manifest(manifest) if prepared else manifest_text(manifest, comments, source)
+        (staging / MANIFEST_NAME).write_text(text, encoding="utf-8")
     try:
-        copied = reg.copy_into(source, staging)
-        notes: list[str] = []
-        if prepared:
-            manifest = dict(prepared)
-        else:
-            manifest = _propose(staging, kind, display)
-            notes = [str(n).replace(str(staging), display) for n in manifest.pop("notes", [])]
-        manifest["id"] = name
-        manifest["kind"] = kind
-        if args.description:
-            manifest["description"] = args.description
-        if args.site_alt is not None or args.site_name:
-            site = dict(manifest.get("site") or {})
-            if args.site_alt is not None:
-                site["alt_m"] = float(args.site_alt)
-            if args.site_name:
-                site["name"] = args.site_name
-            manifest["site"] = site
-        if args.mass_kg is not None or args.n_rotors is not None:
-            if kind != "flight":
-                raise reg.CampaignError("--mass-kg/--n-rotors describe a vehicle: they apply to --kind flight only.")
-            vehicle = dict(manifest.get("vehicle") or {})
-            if args.mass_kg is not None:
-                vehicle["mass_kg"] = float(args.mass_kg)
-            if args.n_rotors is not None:
-                vehicle["n_rotors"] = int(args.n_rotors)
-            manifest["vehicle"] = vehicle
-            notes = [n for n in notes if "mass_kg" not in n]
-        vehicle_name = _campaign_vehicle_choice(root, args.vehicle, (manifest.get("vehicle") or {}).get("name"))
-        if not prepared or args.vehicle:      # a manifest of the user's own is kept byte for byte unless --vehicle
-            manifest["vehicle"] = {"name": vehicle_name, **{k: v for k, v in (manifest.get("vehicle") or {}).items()
-                                                            if k != "name"}}
-        if not prepared and (not manifest.get("description") or "proposed from" in str(manifest["description"])):
-            manifest["description"] = f"proposed by haarn campaign add from {source.name}"
-        comments = list(notes)
-        if kind == "flight" and not (manifest.get("vehicle") or {}).get("mass_kg"):
-            notes = [n for n in notes if "mass_kg" not in n]  # the ingest report says it under 'Ready for'
-            comments = notes + ["vehicle.mass_kg is unknown: the label stage will skip this campaign (no thrust "
-                                "source); add it here (take-off mass in kg)"]
-        if prepared and manifest == prepared:
-            text = (staging / MANIFEST_NAME).read_text(encoding="utf-8")  # yours, byte for byte
-        else:
-            text = dump_manifest(manifest) if prepared else manifest_text(manifest, comments, source)
-            (staging / MANIFEST_NAME).write_text(text, encoding="utf-8")
-        from .ingest import IngestError
-
-        def show_manifest(t: str) -> None:
-            print(f"{'Your' if prepared else 'Proposed'} {MANIFEST_NAME}:")
-            print("  " + t.rstrip().replace("\n", "\n  "))
-
-        try:
-            report = inspect_folder(staging, display)
-        except IngestError:
-            if args.dry_run or args.verbose:
-                show_manifest(text)        # the manifest to edit, even when it cannot be read as is
-            raise
-        if not prepared and report.get("missing_streams"):
-            # A stream proposed but unreadable is commented out with its reason, so the user can edit and retry.
-            failed = {n: ((manifest.get("streams") or {}).pop(n, None), why)
-                      for n, why in report["missing_streams"].items()}
-            text = manifest_text(manifest, comments, source, failed=failed)
-            (staging / MANIFEST_NAME).write_text(text, encoding="utf-8")
-        where = "a temporary folder (dry run)" if args.dry_run else display
-        print(f"Copied {len(copied)} file(s) from {source} into {where}.")
+        report = inspect_folder(staging, display)
+    except IngestError:
         if args.dry_run or args.verbose:
-            show_manifest(text)
-        else:
-            print(f"Wrote {display}/{MANIFEST_NAME} ({'yours, kept' if prepared else 'proposed from the files'}; "
-                  f"edit it, then run `haarn campaign check {name}`).")
-        print()
-        print(reg.format_report(report, display, notes))
-        if report.get("skipped"):
-            print(f"\nNothing downstream can use this campaign as it is: {report['skipped']}")
-        if args.dry_run:
-            print("\nDry run: nothing was copied, registered or tracked.")
-            return EXIT_OK
-        os.replace(staging, dest)
-    finally:
-        if staging.exists():
-            shutil.rmtree(staging, ignore_errors=True)
-        if args.dry_run:
-            shutil.rmtree(staging.parent, ignore_errors=True)
+            _show_manifest(text, prepared)        # the manifest to edit, even when it cannot be read as is
+        raise
+    if not prepared and report.get("missing_streams"):
+        # A stream proposed but unreadable is commented out with its reason, so the user can edit and retry.
+        failed = {n: ((manifest.get("streams") or {}).pop(n, None), why)
+                  for n, why in report["missing_streams"].items()}
+        text = manifest_text(manifest, comments, source, failed=failed)
+        (staging / MANIFEST_NAME).write_text(text, encoding="utf-8")
+    where = "a temporary folder (dry run)" if args.dry_run else display
+    print(f"Copied {len(copied)} file(s) from {source} into {where}.")
+    if args.dry_run or args.verbose:
+        _show_manifest(text, prepared)
+    else:
+        print(f"Wrote {display}/{MANIFEST_NAME} ({'yours, kept' if prepared else 'proposed from the files'}; "
+              f"edit it, then run `haarn campaign check {name}`).")
+    print()
+    print(reg.format_report(report, display, notes))
+    if report.get("skipped"):
+        print(f"\nNothing downstream can use this campaign as it is: {report['skipped']}")
+    return vehicle_name
 
-    # Ctrl-C-safe order: files, then DVC tracking (the .dvc file), then the registration in params.yaml
-    # (one atomic write) last. Any interruption before the registration rolls back the folder and the .dvc
-    # file, so params.yaml never names a campaign without its files and .dvc file.
-    entry = {"kind": kind, "raw": _rel(dest, root), "vehicle": vehicle_name}
+
+def _track_and_register(args: argparse.Namespace, root: Path, dest: Path, name: str,
+                        entry: dict[str, Any]) -> tuple[str, bool, list[str]]:
+    """DVC-track ``dest`` and register ``entry`` in params.yaml; rolls both back if either fails.
+
+    Ctrl-C-safe order: files, then DVC tracking (the .dvc file), then the registration in params.yaml
+    (one atomic write) last. Any interruption before the registration rolls back the folder and the .dvc
+    file, so params.yaml never names a campaign without its files and .dvc file.
+    Returns (DVC message, DVC ok, files for git add)."""
     to_git = ["params.yaml"]
     registered = False
     try:
@@ -285,7 +306,7 @@ def cmd_add(args: argparse.Namespace) -> int:
             result = reg.dvc_track(root, _rel(dest, root))
             dvc_message, dvc_ok = result.message, result.ok
             to_git += result.tracked
-        reg.register(params_path, name, entry)
+        reg.register(root / "params.yaml", name, entry)
         registered = True
     finally:
         if not registered:
@@ -297,7 +318,33 @@ def cmd_add(args: argparse.Namespace) -> int:
                     if dvc_file.exists():
                         dvc_file.unlink()
             shutil.rmtree(dest, ignore_errors=True)
-    print(f"\nRegistered in params.yaml: campaigns.{name}: {reg._flow(entry)}")
+    return dvc_message, dvc_ok, to_git
+
+
+def cmd_add(args: argparse.Namespace) -> int:
+    root = repo_root()
+    source = Path(args.path).expanduser()
+    if not source.exists():
+        raise reg.CampaignError(f"{source}: no such file or folder.")
+    own_manifest, prepared = _own_manifest(source)
+    name, kind, dest = _new_campaign(args, root, source, own_manifest, prepared)
+    display = _rel(dest, root)
+    staging = Path(tempfile.mkdtemp(prefix="haarn-add-")) / name if args.dry_run else \
+        reg.staging_folder(dest.parent, name)
+    try:
+        vehicle_name = _stage_campaign(args, root, source, staging, name, kind, prepared, display)
+        if args.dry_run:
+            print("\nDry run: nothing was copied, registered or tracked.")
+            return EXIT_OK
+        os.replace(staging, dest)
+    finally:
+        if staging.exists():
+            shutil.rmtree(staging, ignore_errors=True)
+        if args.dry_run:
+            shutil.rmtree(staging.parent, ignore_errors=True)
+    entry = {"kind": kind, "raw": _rel(dest, root), "vehicle": vehicle_name}
+    dvc_message, dvc_ok, to_git = _track_and_register(args, root, dest, name, entry)
+    print(f"\nRegistered in params.yaml: campaigns.{name}: {reg.inline_yaml(entry)}")
     if not args.vehicle:
         print(f"Vehicle: {vehicle_name} (no --vehicle given). If these files are not that vehicle, its labels use "
               f"the wrong rotor, motor and limits: `haarn vehicle new NAME --from {vehicle_name}`, then set "
