@@ -116,7 +116,8 @@ def _sim_paper_table(vals: dict, figs: list[str], paper: dict) -> list[str]:
     return L
 
 
-def markdown(metrics: dict, cfg: dict) -> str:
+def _md_intro(cfg: dict) -> list[str]:
+    """Title, the read-this-first paragraph, the definitions and the controllers."""
     t1, sw, t3 = cfg["table1"], cfg["sweep"], cfg["table3"]
     L = ["# Closed-loop evaluation (paper §5: Tables 1–4, Fig. 4–6)", "",
          "**Read this first.** Columns marked *paper* are the numbers printed in the paper (Sensors 2026, 26, 389), "
@@ -138,6 +139,13 @@ def markdown(metrics: dict, cfg: dict) -> str:
           "the paper's 7 inputs (with the ESC input current and speed) as feed-forward over the PID (§3.5); both "
           "guarded on the training support; `oracle` an in-loop exhaustive pitch search on the TRUE plant. "
           "All share the same altitude-hold and speed loops with sea-level gains; no gain is tuned per controller.", ""]
+    return L
+
+
+def _md_tables(metrics: dict, cfg: dict) -> list[str]:
+    """Tables 1-4, sim next to paper."""
+    t1, t3 = cfg["table1"], cfg["table3"]
+    L: list[str] = []
     titles = (("table1", f"Table 1 — steady hover, {t1['alt_m']:.0f} m, {t1['temp_c']:.0f} °C, {t1['duration_s']:.0f} s"),
               ("table2", "Table 2 / Fig. 4, 5a, 5b — step from hover to 80 % of maximum thrust, 4000 m (load-cell rig)"),
               ("table3", f"Table 3 / Fig. 5c — maximum-load hover, {t3['alt_m']:.0f} m, {t3['temp_c']:.0f} °C, "
@@ -152,6 +160,13 @@ def markdown(metrics: dict, cfg: dict) -> str:
         L += [f"Maximum thrust per rotor at 4000 m, 10 °C (true plant, static current limit): "
               f"{_fmt(metrics.get('t_max_per_rotor_n_table2'), 1)} N; the step goes to 80 % of it. "
               "Figure: `reports/figures/evaluation/fig5a_step.png` (thrust, current, speed; first seed).", ""]
+    return L
+
+
+def _md_by_altitude(metrics: dict, cfg: dict) -> list[str]:
+    """Fig. 6: the sweep by altitude, the share of the bound, the climb rates, the guard's share."""
+    sw = cfg["sweep"]
+    L: list[str] = []
     by = metrics.get("by_altitude", {})
     if by:
         alts = sorted({a for c in by.values() for a in c}, key=float)
@@ -184,6 +199,12 @@ def markdown(metrics: dict, cfg: dict) -> str:
                     L.append(f"Share of ticks on which the guard let {ctrl} act: " + ", ".join(
                         f"{a} m {_fmt(100 * by[ctrl][a].get('haarn_active_share', float('nan')), 0)} %" for a in alts) + ".")
         L.append("")
+    return L
+
+
+def _md_guard_and_bound(metrics: dict) -> list[str]:
+    """The guard in the nominal scenarios and the bound check."""
+    L: list[str] = []
     gn = metrics.get("guard_nominal", {})
     if gn:
         L += ["## Guard in the nominal scenarios (no injected fault)", "",
@@ -202,6 +223,12 @@ def markdown(metrics: dict, cfg: dict) -> str:
               f"{bc['runs']} runs of Table 1 and the sweep, each against its own per-tick static bound: highest share "
               f"{_fmt(bc['max_share_pct'], 4)} % ({bc['max_share_run']}), runs above 100 %: {bc['runs_above_bound']}, "
               f"runs without a bound: {bc['runs_without_bound']}.", ""]
+    return L
+
+
+def _md_diagnostics(metrics: dict) -> list[str]:
+    """Loop gain of the learned controllers; the envelope."""
+    L: list[str] = []
     dg = metrics.get("haarn_diagnostics") or {}
     if dg:
         L += ["## Loop gain of the learned controllers (Table 1 hover point, 4000 m)", "",
@@ -219,6 +246,12 @@ def markdown(metrics: dict, cfg: dict) -> str:
     env = metrics.get("envelope")
     if env:
         L += envelope_markdown(env)
+    return L
+
+
+def _md_faults(metrics: dict, cfg: dict) -> list[str]:
+    """Faults: the guard's behaviour."""
+    L: list[str] = []
     if metrics.get("guard_fallbacks"):
         L += ["## Faults — guard behaviour", "",
               f"HAARN FP32 at {cfg['faults']['alt_m']:.0f} m; fault from t = {cfg['faults']['start_s']} s for "
@@ -231,6 +264,13 @@ def markdown(metrics: dict, cfg: dict) -> str:
             L.append(f"| {k} | {n} | {o.get('runs')} | {o.get('runs_with_fallback')} | {o.get('crashed')} | "
                      f"{o.get('fallback_reasons')} | {o.get('fallback_ticks')} | {_fmt(o.get('max_alt_error_m'), 1)} |")
         L.append("")
+    return L
+
+
+def _md_closing(metrics: dict, cfg: dict) -> list[str]:
+    """Where the simulation disagrees with the paper; the method notes."""
+    sw, t3 = cfg["sweep"], cfg["table3"]
+    L: list[str] = []
     L += ["## Where this simulation disagrees with the paper", ""]
     L += honest_notes(metrics, cfg)
     L += ["", "## Method notes", "",
@@ -243,8 +283,14 @@ def markdown(metrics: dict, cfg: dict) -> str:
           "", f"Runs: {metrics.get('runs')}; crashed runs: {metrics.get('crashed_runs', 0)}"
           + (f" ({metrics.get('crash_errors')})" if metrics.get('crashed_runs') else "")
           + f". Simulation wall time: {_fmt(metrics.get('wall_s'), 1)} s.", ""]
-    return "\n".join(L)
+    return L
 
+
+def markdown(metrics: dict, cfg: dict) -> str:
+    """reports/evaluation.md from the stage's metrics and its config."""
+    parts = (_md_intro(cfg), _md_tables(metrics, cfg), _md_by_altitude(metrics, cfg), _md_guard_and_bound(metrics),
+             _md_diagnostics(metrics), _md_faults(metrics, cfg), _md_closing(metrics, cfg))
+    return "\n".join(line for part in parts for line in part)
 
 SINK_MPS = 0.2
 
@@ -262,11 +308,11 @@ def _get(d: dict, *keys, default=float("nan")):
     return d
 
 
-def honest_notes(metrics: dict, cfg: dict | None = None) -> list[str]:
+def _notes_table1(metrics: dict) -> list[str]:
+    """Table 1: thrust loss, current and speed, the learned controllers in closed loop."""
     out = []
-    P1, P2, P3, P4 = (PAPER[t] for t in ("table1", "table2", "table3", "table4"))
-    gain = paper.FIGURES["ete_gain_4000m_pct"]
     sc = metrics["scenarios"]
+    P1 = PAPER["table1"]
     t1 = sc.get("table1", {})
     if "pid" in t1:
         loss = ", ".join(f"{c} {_fmt(v['thrust_loss_pct'])} %" for c, v in t1.items())
@@ -295,6 +341,13 @@ def honest_notes(metrics: dict, cfg: dict | None = None) -> list[str]:
                     f"set-point spread {_fmt(h.get('omega_sp_std_rpm'), 0)} rpm, model active on "
                     f"{_fmt(100 * h.get('haarn_active_share', float('nan')), 0)} % of the ticks; static loop gain "
                     f"{_fmt(dg.get('static_loop_gain'), 3)} (inputs: {', '.join(dg.get('inputs', []))}).")
+    return out
+
+
+def _notes_by_altitude(metrics: dict) -> list[str]:
+    """Fig. 6: the PID's descent, ETE at 4000 m against the paper's claimed gain."""
+    out = []
+    gain = paper.FIGURES["ete_gain_4000m_pct"]
     by = metrics.get("by_altitude", {})
     if by.get("pid") and any(_descends(by, "pid", a) for a in by["pid"]):
         sinks = [a for a in sorted(by["pid"], key=float) if _descends(by, "pid", a)]
@@ -319,6 +372,14 @@ def honest_notes(metrics: dict, cfg: dict | None = None) -> list[str]:
         sh = ete_share_of_bound(metrics, "haarn_fp32")
         if sh:
             out.append("- **haarn FP32 ETE as a share of the bound:** " + ", ".join(f"{a} m {_fmt(v, 2)} %" for a, v in sh.items()) + ".")
+    return out
+
+
+def _notes_table3(metrics: dict) -> list[str]:
+    """Table 3: peak temperature and time to protection."""
+    out = []
+    sc = metrics["scenarios"]
+    P3 = PAPER["table3"]
     t3 = sc.get("table3", {})
     if t3:
         parts = ", ".join(f"{c} {_fmt(v['motor_temp_peak_c'], 1)} °C / {_fmt(v['time_to_protection_min'], 1)} min"
@@ -329,6 +390,14 @@ def honest_notes(metrics: dict, cfg: dict | None = None) -> list[str]:
                    f"{num(P3['haarn_fp32']['time_to_protection_min'])} min. Here (peak PT1000 / time to protection, censored at the duration): {parts}. "
                    "A controller that sinks (negative climb_rate_mps in the table) draws less power and runs cooler; "
                    "the ranking by temperature is not a ranking of thermal management.")
+    return out
+
+
+def _notes_table2(metrics: dict) -> list[str]:
+    """Table 2: overshoot and settling."""
+    out = []
+    sc = metrics["scenarios"]
+    P2 = PAPER["table2"]
     t2 = sc.get("table2", {})
     if t2:
         parts = ", ".join(f"{c} {_fmt(v['overshoot_pct'], 1)} % / {_fmt(v['settling_time_s'], 2)} s" for c, v in t2.items())
@@ -337,6 +406,14 @@ def honest_notes(metrics: dict, cfg: dict | None = None) -> list[str]:
                                for c, lbl in (("pid", "PID"), ("lookup", "lookup"), ("haarn_fp32", "HAARN"))) + ". "
                    f"Here: {parts}. The step response is set by the shared sea-level speed loop and the rotor's inertia; "
                    "no gain was tuned per controller, none to favour HAARN.")
+    return out
+
+
+def _notes_table4(metrics: dict) -> list[str]:
+    """Table 4: INT8 vs FP32."""
+    out = []
+    sc = metrics["scenarios"]
+    P4 = PAPER["table4"]
     t4 = sc.get("table4", {})
     if "haarn_fp32" in t4 and "haarn_int8" in t4:
         a, b = t4["haarn_fp32"], t4["haarn_int8"]
@@ -350,6 +427,12 @@ def honest_notes(metrics: dict, cfg: dict | None = None) -> list[str]:
                       if len(set(metrics.get("inference_timing", {}).values())) > 1 else "."))
     return out
 
+
+def honest_notes(metrics: dict, cfg: dict | None = None) -> list[str]:
+    """Where the simulation disagrees with the paper: one bullet per finding, the paper's figures from
+    ``paper_figures.yaml``."""
+    return [*_notes_table1(metrics), *_notes_by_altitude(metrics), *_notes_table3(metrics), *_notes_table2(metrics),
+            *_notes_table4(metrics)]
 
 def _finite(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
