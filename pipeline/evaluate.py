@@ -18,18 +18,40 @@ mission demands: m g in hover, the demand profile on the rig):
 """
 from __future__ import annotations
 
+import multiprocessing as mp
+import resource
 import time
-from dataclasses import dataclass, field
+from collections import Counter
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 import pandas as pd
+import torch
 from scipy import stats
 
-from . import procutil
-from .progress import progress as _progress
+from . import atomicio, procutil
+from .closedloop import envelope as EV
+from .closedloop.bound import bound_ticks
+from .closedloop.envelope import EnvelopeConfig
+from .config import Paths, dataclass_from_dict
+from .control import Observation, load_calibrated
+from .control.autopilot import AutopilotController
+from .control.haarn import (CURRENT_LIMIT_MODES, DEMAND_CAPS, OMEGA_SOURCES, GuardConfig, HaarnController,
+                            TrainingRange)
+from .control.lookup import LookupTableController
+from .control.oracle import OracleController
+from .control.pid import PidController
+from .eval_report import write_outputs
+from .int8_reference import load_int8_reference
+from .model import load_haarn
+from .physics import atmosphere, plant
 from .physics.params import G0_MPS2, NOMINAL_BUS_V, PlantParams
+from .progress import progress as _progress
+from .scenarios import Fault, Scenario, _windows, batch_invariant, max_thrust_per_rotor_n, run, run_batch
+from .sim.true_plant import simulated_vehicle, true_plant as _sim_true_plant
+from .vehicles import calibrated_path
 
 # haarn_fp32 / haarn_int8: the default learned controller `haarn` (direct set-point, non-looping inputs) in
 # FP32 and through the integer INT8 reference; haarn_paper: the paper's 7-input feed-forward (§3.5), measured.
@@ -223,17 +245,12 @@ class EvaluateConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None, where: str = "params.yaml evaluate") -> "EvaluateConfig":
-        from .closedloop.envelope import EnvelopeConfig
-        from .config import dataclass_from_dict
 
         cfg = dataclass_from_dict(cls, d, where)
-        from .control.haarn import GuardConfig
         GuardConfig.from_dict(cfg.guard)                          # same check, same sentence (evaluate.guard)
         EnvelopeConfig.from_dict(cfg.envelope, f"{where}.envelope")
-        from .control.haarn import CURRENT_LIMIT_MODES, OMEGA_SOURCES
         if cfg.haarn_omega_source not in OMEGA_SOURCES:
             raise ValueError(f"{where}.haarn_omega_source: {cfg.haarn_omega_source!r} is not one of {OMEGA_SOURCES}")
-        from .control.haarn import DEMAND_CAPS
         if cfg.haarn_demand_cap not in DEMAND_CAPS:
             raise ValueError(f"{where}.haarn_demand_cap: {cfg.haarn_demand_cap!r} is not one of {DEMAND_CAPS}")
         if cfg.haarn_current_limit not in CURRENT_LIMIT_MODES:
@@ -242,7 +259,6 @@ class EvaluateConfig:
         return cfg
 
     def to_dict(self) -> dict:
-        from dataclasses import asdict
         return asdict(self)
 
 
@@ -269,11 +285,6 @@ class Models:
 
 def build_controller(name: str, cfg: dict, calibrated: PlantParams, true_params: PlantParams, models: Models,
                      mass_kg: float):
-    from .control.autopilot import AutopilotController
-    from .control.haarn import GuardConfig, HaarnController
-    from .control.lookup import LookupTableController
-    from .control.oracle import OracleController
-    from .control.pid import PidController
 
     ilim = float(cfg["static_current_limit_a"])
     if name == "pid":
@@ -305,7 +316,6 @@ def build_controller(name: str, cfg: dict, calibrated: PlantParams, true_params:
 
 def scenarios(cfg: dict, true_params: PlantParams) -> dict[str, list]:
     """Scenario specs by table (each a list of Scenario; the sweep one per altitude)."""
-    from .scenarios import Fault, Scenario, max_thrust_per_rotor_n
 
     base = {"dt_plant_s": cfg["dt_plant_s"], "gust_sigma_mps": cfg["gust_sigma_mps"]}
     common = {**base, "table": "table1"}
@@ -322,7 +332,6 @@ def scenarios(cfg: dict, true_params: PlantParams) -> dict[str, list]:
                               tether_voltage_v=t3["tether_voltage_v"], leap=t3["leap"], threshold_c=t3["threshold_c"],
                               stop_on_protection=True, **common)]
     common = {**base, "table": "sweep"}
-    from .physics import atmosphere
     out["sweep"] = [Scenario(f"sweep_{int(a)}", float(a), float(atmosphere.isa(float(a)).temp_k) - 273.15,
                              sw["duration_s"], mass_kg=m, tether_voltage_v=sw["tether_voltage_v"], leap=sw["leap"],
                              threshold_c=t3["threshold_c"], substeps_from_s=float(sw["steady_from_s"]), **common)
@@ -342,7 +351,6 @@ _SHARED: dict[str, Any] = {}
 
 def _job(job):
     """One (scenario, controller, seed) run through the per-run loop (``scenarios.run``, the reference)."""
-    from .scenarios import run
 
     sc, name, seed = job
     g = _SHARED
@@ -355,7 +363,6 @@ def _with_bound(sc, results: list) -> list:
     """Add each run's per-step static bound (``p_bound_w``, and the transient bus power ``p_transient_w``,
     pipeline.closedloop.bound) over its steady window for the tables whose ETE is stated against it (NaN
     elsewhere), from the run's logged plant steps (dropped afterwards: they stay in the worker)."""
-    from .closedloop.bound import bound_ticks
 
     g = _SHARED
     table = getattr(sc, "table", None)
@@ -372,7 +379,6 @@ def _with_bound(sc, results: list) -> list:
 
 def _unit(unit):
     """One work unit: every (controller, seed) of one scenario as one batch (``scenarios.run_batch``)."""
-    from .scenarios import run_batch
 
     sc, pairs = unit
     g = _SHARED
@@ -385,11 +391,7 @@ def _unit(unit):
 def _die_with_parent_one_thread(parent_pid: int):
     """Pool initializer: the worker exits when the stage dies (procutil), and runs torch on one thread."""
     procutil.die_with_parent(parent_pid)
-    try:                     # one intra-op thread per worker: the pool already uses every core
-        import torch
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
+    torch.set_num_threads(1)     # one intra-op thread per worker: the pool already uses every core
 
 
 def run_all(cfg: dict, calibrated: PlantParams, true_params: PlantParams, models: Models, base_seed: int,
@@ -429,7 +431,6 @@ def run_all(cfg: dict, calibrated: PlantParams, true_params: PlantParams, models
     _SHARED.update(cfg=cfg, calibrated=calibrated, true_params=true_params, models=models, fusion=fusion)
     todo = [units[i] for i in order]
     if workers > 1 and len(units) > 1:
-        import multiprocessing as mp
         _warm_up(calibrated, true_params)     # compiled kernels and the thrust map, inherited by the forks
         with mp.get_context("fork").Pool(min(workers, len(units)), initializer=_die_with_parent_one_thread,
                                   initargs=procutil.pool_initargs()) as pool:
@@ -452,7 +453,6 @@ def envelope(cfg: dict, calibrated: PlantParams, true_params: PlantParams, model
              fusion: dict | None, workers: int, controllers=CONTROLLERS) -> dict:
     """``evaluate.json.envelope.<controller>.{closed_loop, static}`` (pipeline.closedloop.envelope), the MTOM
     gain at 4500 m over the best fixed-pitch baseline, the method, the grid's margins and the wall time."""
-    from .closedloop import envelope as EV
 
     t0, c0 = time.perf_counter(), _cpu_s()
     ecfg = EV.EnvelopeConfig.from_dict(cfg.get("envelope"))
@@ -477,7 +477,6 @@ def envelope(cfg: dict, calibrated: PlantParams, true_params: PlantParams, model
             order = sorted(range(len(units)), key=lambda i: -cost[i])
             todo = [units[i] for i in order]
             if workers > 1 and len(units) > 1:
-                import multiprocessing as mp
                 _warm_up(calibrated, true_params)
                 with mp.get_context("fork").Pool(min(workers, len(units)), initializer=_die_with_parent_one_thread,
                                                  initargs=procutil.pool_initargs()) as pool:
@@ -529,7 +528,6 @@ def envelope(cfg: dict, calibrated: PlantParams, true_params: PlantParams, model
 
 
 def _cpu_s() -> float:
-    import resource
 
     a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
@@ -538,8 +536,6 @@ def _cpu_s() -> float:
 def _warm_up(calibrated: PlantParams, true_params: PlantParams) -> None:
     """A 0.1 s run in the parent before the pool forks: the numba kernels (plant step, BEMT, EKF) are loaded and
     verified once, and the sea-level thrust map of the calibrated plant is built once, instead of in each worker."""
-    from .control.pid import PidController
-    from .scenarios import Scenario, run_batch
 
     run_batch(Scenario("warm_up", 1000.0, 10.0, 0.1), [(PidController(calibrated, 80.0), 0)], true_params,
               model_params=calibrated)
@@ -547,7 +543,6 @@ def _warm_up(calibrated: PlantParams, true_params: PlantParams) -> None:
 
 def _cost(sc, name: str) -> float:
     """Rough relative cost of one run (full-rate simulated seconds; the oracle's search costs ~2x)."""
-    from .scenarios import _windows
     full = sum(b - a for a, b in _windows(sc))
     return full * (2.0 if name == "oracle" else 1.0)
 
@@ -561,86 +556,102 @@ def _agg(per_seed: list[dict]) -> dict:
     return out
 
 
-def summarise(specs: dict, results: dict, cfg: dict) -> dict:
-    by = lambda rs: {c: [r for r in rs if r.controller == c] for c in dict.fromkeys(r.controller for r in rs)}
-    metrics: dict[str, Any] = {"scenarios": {}, "by_altitude": {}, "guard_fallbacks": {}, "crashed_runs": 0}
-    all_runs = [r for rs in results.values() for r in rs]
-    metrics["crashed_runs"] = int(sum(r.crashed for r in all_runs))
-    metrics["crash_errors"] = sorted({r.error for r in all_runs if r.crashed})[:5]
-    if "table1" in results:
-        t1 = cfg["table1"]
-        metrics["scenarios"]["table1"] = {c: _agg([{**steady_metrics(r.ticks, t1["steady_from_s"]),
-                                                    "response_time_ms": 1e3 * settle_time(r.ticks.t_s, r.ticks.thrust_n, r.ticks.thrust_req_n, band=0.05),
-                                                    "ff_thrust_deficit_pct": r.ff_thrust_deficit_pct,
-                                                    "haarn_active_share": _active_share(r.ticks)} for r in rs])
-                                          for c, rs in by(results["table1"]).items()}
-    if "table2" in results:
-        sc = specs["table2"][0]
-        rows = {}
-        for c, rs in by(results["table2"]).items():
+def _by_controller(rs: list) -> dict[str, list]:
+    """Runs grouped by controller, in the order the controllers first appear."""
+    return {c: [r for r in rs if r.controller == c] for c in dict.fromkeys(r.controller for r in rs)}
+
+
+def _table1(results: dict, cfg: dict) -> dict:
+    t1 = cfg["table1"]
+    return {c: _agg([{**steady_metrics(r.ticks, t1["steady_from_s"]),
+                      "response_time_ms": 1e3 * settle_time(r.ticks.t_s, r.ticks.thrust_n, r.ticks.thrust_req_n, band=0.05),
+                      "ff_thrust_deficit_pct": r.ff_thrust_deficit_pct,
+                      "haarn_active_share": _active_share(r.ticks)} for r in rs])
+            for c, rs in _by_controller(results["table1"]).items()}
+
+
+def _table2(specs: dict, results: dict) -> dict:
+    sc = specs["table2"][0]
+    rows = {}
+    for c, rs in _by_controller(results["table2"]).items():
+        per = []
+        for r in rs:
+            d = r.ticks
+            sr = step_response(d.t_s, d.thrust_n, sc.step_at_s)
+            final = d[d.t_s >= d.t_s.max() - 1.0]
+            sr["thrust_loss_pct"] = float(100 * np.mean((final.thrust_req_n - final.thrust_n) / final.thrust_req_n))
+            sr["ss_current_a"] = float(final.motor_phase_current_a.mean())
+            per.append(sr)
+        rows[c] = _agg(per)
+    return rows
+
+
+def _table3(specs: dict, results: dict) -> dict:
+    sc = specs["table3"][0]
+    settle = float((sc.leap or {}).get("settle_s", 0.0))
+    return {c: _agg([{**thermal_metrics(r.ticks, sc.temp_c, sc.duration_s, r.protection_s),
+                      "climb_rate_mps": _climb_rate(r.ticks[(r.ticks.t_s >= settle / 2) & ~r.ticks.leap])}
+                     for r in rs]) for c, rs in _by_controller(results["table3"]).items()}
+
+
+TABLE4_FROM = (("table1", ("thrust_loss_pct", "ete_share_of_bound_pct", "ete_g_per_w", "response_time_ms")),
+               ("table2", ("overshoot_pct",)), ("table3", ("motor_temp_peak_c",)))
+
+
+def _table4(scenarios: dict, results: dict) -> dict:
+    """Table 4: the FP32 and INT8 models' Table 1-3 figures and their median inference time."""
+    t4 = {}
+    for c in ("haarn_fp32", "haarn_int8"):
+        if c not in scenarios["table1"]:
+            continue
+        t4[c] = {f"{k}{ci}": scenarios[table][c][f"{k}{ci}"] for table, keys in TABLE4_FROM for k in keys
+                 for ci in ("", "_ci95")}
+        inf = [x for r in results["table1"] if r.controller == c for x in r.inference_ms]
+        t4[c]["inference_ms_median"] = float(np.median(inf)) if inf else float("nan")
+        t4[c]["inference_ms_median_ci95"] = 0.0
+    return t4
+
+
+SWEEP_STEADY = ("ete_g_per_w", "thrust_loss_pct", "ete_bound_g_per_w", "ete_share_of_bound_pct", "omega_sp_std_rpm")
+SWEEP_STEADY_2 = ("pitch_deg", "avg_current_a", "climb_rate_mps", "alt_error_rms_m")
+
+
+def _by_altitude(specs: dict, results: dict, cfg: dict) -> dict:
+    """Fig. 6: controller -> altitude (m, as a string) -> figures over the seeds."""
+    sw = cfg["sweep"]
+    out: dict[str, dict] = {}
+    for sc in specs["sweep"]:
+        rs_alt = [r for r in results["sweep"] if r.scenario == sc.name]
+        for c, rs in _by_controller(rs_alt).items():
             per = []
             for r in rs:
-                d = r.ticks
-                sr = step_response(d.t_s, d.thrust_n, sc.step_at_s)
-                final = d[d.t_s >= d.t_s.max() - 1.0]
-                sr["thrust_loss_pct"] = float(100 * np.mean((final.thrust_req_n - final.thrust_n) / final.thrust_req_n))
-                sr["ss_current_a"] = float(final.motor_phase_current_a.mean())
-                per.append(sr)
-            rows[c] = _agg(per)
-        metrics["scenarios"]["table2"] = rows
-    if "table3" in results:
-        sc = specs["table3"][0]
-        settle = float((sc.leap or {}).get("settle_s", 0.0))
-        metrics["scenarios"]["table3"] = {c: _agg([{**thermal_metrics(r.ticks, sc.temp_c, sc.duration_s, r.protection_s),
-                                                    "climb_rate_mps": _climb_rate(r.ticks[(r.ticks.t_s >= settle / 2) & ~r.ticks.leap])}
-                                                   for r in rs]) for c, rs in by(results["table3"]).items()}
-    if all(k in metrics["scenarios"] for k in ("table1", "table2", "table3")):
-        t4 = {}
-        for c in ("haarn_fp32", "haarn_int8"):
-            if c not in metrics["scenarios"]["table1"]:
-                continue
-            s1, s2, s3 = (metrics["scenarios"][k][c] for k in ("table1", "table2", "table3"))
-            t4[c] = {"thrust_loss_pct": s1["thrust_loss_pct"], "thrust_loss_pct_ci95": s1["thrust_loss_pct_ci95"],
-                     "ete_share_of_bound_pct": s1["ete_share_of_bound_pct"],
-                     "ete_share_of_bound_pct_ci95": s1["ete_share_of_bound_pct_ci95"],
-                     "ete_g_per_w": s1["ete_g_per_w"], "ete_g_per_w_ci95": s1["ete_g_per_w_ci95"],
-                     "response_time_ms": s1["response_time_ms"], "response_time_ms_ci95": s1["response_time_ms_ci95"],
-                     "overshoot_pct": s2["overshoot_pct"], "overshoot_pct_ci95": s2["overshoot_pct_ci95"],
-                     "motor_temp_peak_c": s3["motor_temp_peak_c"], "motor_temp_peak_c_ci95": s3["motor_temp_peak_c_ci95"]}
-            inf = [x for r in results["table1"] if r.controller == c for x in r.inference_ms]
-            t4[c]["inference_ms_median"] = float(np.median(inf)) if inf else float("nan")
-            t4[c]["inference_ms_median_ci95"] = 0.0
-        metrics["scenarios"]["table4"] = t4
-    if "sweep" in results:
-        sw = cfg["sweep"]
-        for sc in specs["sweep"]:
-            rs_alt = [r for r in results["sweep"] if r.scenario == sc.name]
-            for c, rs in by(rs_alt).items():
-                per = []
-                for r in rs:
-                    s = steady_metrics(r.ticks, sw["steady_from_s"])
-                    th = thermal_metrics(r.ticks, sc.temp_c, sc.duration_s, r.protection_s)
-                    per.append({"ete_g_per_w": s["ete_g_per_w"], "thrust_loss_pct": s["thrust_loss_pct"],
-                                "ete_bound_g_per_w": s["ete_bound_g_per_w"],
-                                "ete_share_of_bound_pct": s["ete_share_of_bound_pct"],
-                                "omega_sp_std_rpm": s["omega_sp_std_rpm"],
-                                "motor_temp_peak_c": th["motor_temp_peak_c"], "pitch_deg": s["pitch_deg"],
-                                "avg_current_a": s["avg_current_a"], "climb_rate_mps": s["climb_rate_mps"],
-                                "alt_error_rms_m": s["alt_error_rms_m"], "haarn_active_share": _active_share(r.ticks)})
-                metrics["by_altitude"].setdefault(c, {})[str(int(sc.alt_m))] = _agg(per)
-    if "faults" in results:
-        for sc in specs["faults"]:
-            kind = sc.faults[0].kind
-            rs = [r for r in results["faults"] if r.scenario == sc.name]
-            metrics["guard_fallbacks"][kind] = int(sum(sum(r.fallback_events.values()) for r in rs))
-            metrics.setdefault("fault_outcomes", {})[kind] = {
-                "runs": len(rs), "crashed": int(sum(r.crashed for r in rs)),
-                "runs_with_fallback": int(sum(bool(r.fallback_events) for r in rs)),
-                "fallback_reasons": dict(sum((__import__("collections").Counter(r.fallback_events) for r in rs),
-                                             __import__("collections").Counter())),
-                "max_alt_error_m": float(max(np.max(np.abs(r.ticks.alt_m - sc.alt_m)) for r in rs)),
-                "fallback_ticks": int(sum(sum(v for k, v in r.fallback_ticks.items() if k != "recovering") for r in rs))}
-    nominal = {}
+                s = steady_metrics(r.ticks, sw["steady_from_s"])
+                th = thermal_metrics(r.ticks, sc.temp_c, sc.duration_s, r.protection_s)
+                per.append({**{k: s[k] for k in SWEEP_STEADY}, "motor_temp_peak_c": th["motor_temp_peak_c"],
+                            **{k: s[k] for k in SWEEP_STEADY_2}, "haarn_active_share": _active_share(r.ticks)})
+            out.setdefault(c, {})[str(int(sc.alt_m))] = _agg(per)
+    return out
+
+
+def _faults(specs: dict, results: dict) -> tuple[dict, dict]:
+    """(guard_fallbacks, fault_outcomes) per injected fault kind."""
+    fallbacks, outcomes = {}, {}
+    for sc in specs["faults"]:
+        kind = sc.faults[0].kind
+        rs = [r for r in results["faults"] if r.scenario == sc.name]
+        fallbacks[kind] = int(sum(sum(r.fallback_events.values()) for r in rs))
+        outcomes[kind] = {
+            "runs": len(rs), "crashed": int(sum(r.crashed for r in rs)),
+            "runs_with_fallback": int(sum(bool(r.fallback_events) for r in rs)),
+            "fallback_reasons": dict(sum((Counter(r.fallback_events) for r in rs), Counter())),
+            "max_alt_error_m": float(max(np.max(np.abs(r.ticks.alt_m - sc.alt_m)) for r in rs)),
+            "fallback_ticks": int(sum(sum(v for k, v in r.fallback_ticks.items() if k != "recovering") for r in rs))}
+    return fallbacks, outcomes
+
+
+def _guard_nominal(results: dict) -> dict:
+    """The learned controllers' guard in the nominal scenarios: trips, ticks in pure PID, conflicts."""
+    nominal: dict[str, dict] = {}
     for table in ("table1", "table2", "table3", "sweep"):
         for r in results.get(table, []):
             if r.controller.startswith("haarn"):
@@ -659,8 +670,11 @@ def summarise(specs: dict, results: dict, cfg: dict) -> dict:
         for c, tabs in nominal.items():
             if table in tabs:
                 tabs[table]["pid_tick_share"] = tabs[table]["pid_ticks"] / max(tabs[table]["ticks"], 1)
-    metrics["guard_nominal"] = nominal
-    # The bound by construction: every run's ETE over its steady window against its own per-tick static bound.
+    return nominal
+
+
+def _bound_check(results: dict, cfg: dict) -> dict:
+    """The bound by construction: every run's ETE over its steady window against its own per-tick static bound."""
     shares = []
     for table in BOUND_TABLES:
         frm = float(cfg[table]["steady_from_s"])
@@ -673,7 +687,7 @@ def summarise(specs: dict, results: dict, cfg: dict) -> dict:
     fin = [x for x in shares if np.isfinite(x[0])]
     worst = max(fin, key=lambda x: x[0]) if fin else None
     most = max(fin, key=lambda x: abs(x[5]) if np.isfinite(x[5]) else -1.0) if fin else None
-    metrics["bound_check"] = {
+    return {
         "runs": len(shares), "runs_without_bound": len(shares) - len(fin),
         "max_share_pct": float(worst[0]) if worst else float("nan"),
         "max_share_run": list(worst[1:5]) if worst else None,
@@ -685,9 +699,33 @@ def summarise(specs: dict, results: dict, cfg: dict) -> dict:
         "per_run": [{"table": x[1], "scenario": x[2], "controller": x[3], "seed": int(x[4]),
                      "share_of_bound_pct": float(x[0]), "transient_pct": float(x[5]), "delta_ke_j": float(x[6])}
                     for x in shares]}
+
+
+def summarise(specs: dict, results: dict, cfg: dict) -> dict:
+    """evaluate.json from the runs: Tables 1-4, Fig. 6 by altitude, faults, the guard, the bound check."""
+    metrics: dict[str, Any] = {"scenarios": {}, "by_altitude": {}, "guard_fallbacks": {}, "crashed_runs": 0}
+    all_runs = [r for rs in results.values() for r in rs]
+    metrics["crashed_runs"] = int(sum(r.crashed for r in all_runs))
+    metrics["crash_errors"] = sorted({r.error for r in all_runs if r.crashed})[:5]
+    sc = metrics["scenarios"]
+    if "table1" in results:
+        sc["table1"] = _table1(results, cfg)
+    if "table2" in results:
+        sc["table2"] = _table2(specs, results)
+    if "table3" in results:
+        sc["table3"] = _table3(specs, results)
+    if all(k in sc for k in ("table1", "table2", "table3")):
+        sc["table4"] = _table4(sc, results)
+    if "sweep" in results:
+        metrics["by_altitude"] = _by_altitude(specs, results, cfg)
+    if "faults" in results:
+        metrics["guard_fallbacks"], outcomes = _faults(specs, results)
+        if outcomes:
+            metrics["fault_outcomes"] = outcomes
+    metrics["guard_nominal"] = _guard_nominal(results)
+    metrics["bound_check"] = _bound_check(results, cfg)
     metrics["t_max_per_rotor_n_table2"] = float(specs.get("_t_max_n", float("nan")))
     return metrics
-
 
 def loop_gain(model, controller, calibrated: PlantParams, cfg: dict, d_omega_rpm: float = 50.0) -> dict:
     """The static loop gain of a learned controller at the Table 1 hover point, measured on the model itself.
@@ -700,8 +738,6 @@ def loop_gain(model, controller, calibrated: PlantParams, cfg: dict, d_omega_rpm
 
     A gain near 1 makes the measured-speed loop marginal: the network reads the thrust it is producing and
     answers the speed that produces it (issue 11). Reported with ∂ω_opt/∂ω and ∂ω_opt/∂I separately."""
-    from .control import Observation
-    from .physics import atmosphere, plant
 
     t1 = cfg["table1"]
     m = calibrated.vehicle.mtow_kg
@@ -732,16 +768,12 @@ def loop_gain(model, controller, calibrated: PlantParams, cfg: dict, d_omega_rpm
 
 
 def copy_obs(o, **changes):
-    from dataclasses import replace
     return replace(o, **changes)
 
 
 def load_models(root: Path):
     """The default ``haarn`` (FP32 and its INT8 integer reference: two distinct models, one set of inputs) and
     the paper's variant."""
-    from .control.haarn import TrainingRange
-    from .int8_reference import load_int8_reference
-    from .model import load_haarn
 
     fp32 = load_haarn(root / "models" / "haarn_fp32.pt")
     int8 = load_int8_reference(root / "models" / "haarn_int8")
@@ -773,17 +805,11 @@ def run_stage(root: Path, params: dict, quick: bool = False, overrides: dict | N
               true_params: PlantParams | None = None, mlflow_log: bool = True) -> dict:
     """The stage: artifacts from ``root`` (models/), outputs under ``out_root`` (default ``root``): reports/evaluation.md,
     reports/evaluation/*.csv, reports/figures/evaluation/*.png, reports/metrics/evaluate.json; MLflow on the model's run."""
-    from . import atomicio, procutil
-    from .config import Paths
-    from .control import load_calibrated
-    from .eval_report import write_outputs
 
     out_root = Path(out_root or root)
     cfg = stage_config(params, quick, overrides)
     if int(cfg["seeds"]) < 1:
         raise ValueError("params.yaml evaluate.seeds: must be >= 1")
-    from .sim.true_plant import simulated_vehicle, true_plant as _sim_true_plant
-    from .vehicles import calibrated_path
 
     # The closed loop flies the simulated vehicle's production unit (issue 12), controlled from its calibration.
     calibrated = calibrated or load_calibrated(calibrated_path(simulated_vehicle(params), root))
@@ -806,7 +832,6 @@ def run_stage(root: Path, params: dict, quick: bool = False, overrides: dict | N
     # How Table 4's inference time was measured per model: a batch-invariant model is called once per tick for all
     # vehicles of a work unit, each charged the call's wall time / rows (its amortised per-vehicle cost, lower than
     # a single-row call's latency); the others once per vehicle and tick (single-row latency).
-    from .scenarios import batch_invariant
     metrics["inference_timing"] = {
         name: ("batched: one call per tick for all vehicles of a scenario, time / rows"
                if bool(cfg["batched"]) and getattr(models, name) is not None
