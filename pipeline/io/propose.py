@@ -17,7 +17,12 @@ from schemas.streams import STREAM_MODELS
 
 from . import units
 from .canonical import ReaderError
+from .dataflash import inspect_dataflash
 from .manifest import KINDS, MANIFEST_NAME
+from .mcap_reader import decode_payloads, field_values, scan_mcap, topic_pattern
+from .ros2_bag import detect_format, propose_ros2_streams
+from .stand_csv import _to_float, decode_text, parse_table, sniff_separator
+from .ulog import inspect_ulog, instances_of
 from .vocabulary import EXTENSIONS, VOCABULARIES, Candidate
 
 
@@ -51,18 +56,15 @@ def plausible_range(stream: str, column: str) -> tuple[float, float] | None:
 def _inspect(path: Path, fmt: str) -> dict[str, dict[str, np.ndarray]]:
     """source -> {field: sample values} for one file."""
     if fmt == "ulog":
-        from .ulog import inspect_ulog
         topics = sorted({c.source for cands in VOCABULARIES["ulog"].values() for c in cands})
         return inspect_ulog(path, topics)
     if fmt == "dataflash":
-        from .dataflash import inspect_dataflash
         types = {c.source for cands in VOCABULARIES["dataflash"].values() for c in cands}
         data, unit_of = inspect_dataflash(path, types)
         for t, cols in unit_of.items():
             data.setdefault(t, {})["__units__"] = cols  # type: ignore[assignment]
         return data
     if fmt == "stand_csv":
-        from .stand_csv import _to_float, decode_text, parse_table, sniff_separator
         text, _enc, _eol = decode_text(path.read_bytes())
         sep = sniff_separator(text.split("\n", 1)[0])
         heads, body = parse_table(text, sep, path)
@@ -71,7 +73,6 @@ def _inspect(path: Path, fmt: str) -> dict[str, dict[str, np.ndarray]]:
         out["__units__"] = {n.strip().lower(): u for n, u in heads}  # type: ignore[assignment]
         return {"csv": out}
     if fmt == "mcap":
-        from .mcap_reader import decode_payloads, field_values, scan_mcap
         scan = scan_mcap(path)
         out: dict[str, dict[str, np.ndarray]] = {}
         for cid, ch in scan.channels.items():
@@ -85,7 +86,6 @@ def _inspect(path: Path, fmt: str) -> dict[str, dict[str, np.ndarray]]:
 
 def _source_present(cand: Candidate, sources: dict[str, dict]) -> str | None:
     if "{motor}" in cand.source:
-        from .mcap_reader import topic_pattern
         pat = topic_pattern(cand.source)
         hits = sorted(s for s in sources if pat.match(s))
         return hits[0] if hits else None
@@ -146,6 +146,105 @@ def _choose_field(stream: str, column: str, alts, data: dict, log_units: dict, n
     return spec
 
 
+def _propose_fields(stream: str, cand: Candidate, per_file: list, notes: list[str], absent: dict,
+                    csv: bool) -> tuple[dict[str, Any], bool]:
+    """(fields of ``cand`` found in the files, whether its sensor time is in them); unmatched fields -> ``absent``."""
+    fields: dict[str, Any] = {}
+    for column, alts in cand.fields.items():
+        chosen: list[dict[str, Any]] = []
+        for path, hit, data in per_file:
+            log_units = {k: v for k, v in (data.get("__units__") or {}).items() if v}
+            spec = _choose_field(stream, column, alts, data, log_units, notes, f"{path.name}: {hit}", csv=csv)
+            if spec is None:
+                absent.setdefault((hit, stream, column, ", ".join(f for f, _u in alts)), []).append(path.name)
+                continue
+            if spec is ZERO:
+                continue
+            if column in cand.invalid:
+                spec["invalid"] = list(cand.invalid[column])
+            if spec not in chosen:
+                chosen.append(spec)
+        if chosen:
+            fields[column] = chosen[0] if len(chosen) == 1 else chosen
+    has_sensor_time = any(cand.sensor_time in data for _p, _hit, data in per_file)
+    return fields, has_sensor_time
+
+
+def _stream_entry(cand: Candidate, fields: dict[str, Any], has_sensor_time: bool) -> dict[str, Any]:
+    entry: dict[str, Any] = {"source": cand.source, "sensor_time": cand.sensor_time}
+    if cand.sensor_time not in ("none", "publish_time"):
+        if has_sensor_time:
+            entry["sensor_time_unit"] = cand.sensor_time_unit
+        else:
+            entry["sensor_time"] = "none"
+    entry["fields"] = fields
+    return entry
+
+
+def _stand_signs(fields: dict[str, Any], per_file: list, sign: dict[str, int], notes: list[str]) -> None:
+    """A stand's thrust or torque column that is mostly negative: propose sign -1."""
+    for col in ("thrust_n", "torque_nm"):
+        spec = fields.get(col)
+        if isinstance(spec, dict):
+            v = np.concatenate([np.asarray(d.get(spec["field"].lower(), []), dtype=np.float64)
+                                for _p, _h, d in per_file])
+            v = v[np.isfinite(v) & (v != 0)]
+            if len(v) and np.median(v) < 0:
+                sign[col] = -1
+                notes.append(f"{col} is mostly negative: proposing sign -1")
+
+
+def _propose_format(fmt: str, paths: list[Path], streams: dict[str, Any], sign: dict[str, int], absent: dict,
+                    notes: list[str]) -> None:
+    """Add to ``streams`` the streams the files of one format hold (first matching candidate per stream)."""
+    inspected: list[tuple[Path, dict]] = []
+    for path in paths:
+        try:
+            inspected.append((path, _inspect(path, fmt)))
+        except (ReaderError, ValueError, OSError) as e:
+            notes.append(f"{path.name}: could not be inspected ({e})")
+    for stream, cands in VOCABULARIES[fmt].items():
+        if stream in streams:
+            continue
+        for cand in cands:
+            per_file = [(p, _source_present(cand, src), src) for p, src in inspected]
+            per_file = [(p, hit, src[hit]) for p, hit, src in per_file if hit is not None]
+            if not per_file:
+                continue
+            fields, has_sensor_time = _propose_fields(stream, cand, per_file, notes, absent, csv=fmt == "stand_csv")
+            if not fields or set(fields) <= {"motor"}:
+                continue
+            streams[stream] = _stream_entry(cand, fields, has_sensor_time)
+            if len(per_file) < len(inspected):
+                lacking = sorted({p.name for p, _ in inspected} - {p.name for p, _h, _d in per_file})
+                notes.append(f"{stream}: {cand.source} is absent from {', '.join(lacking)}")
+            if fmt == "stand_csv" and stream == "stand":
+                _stand_signs(fields, per_file, sign, notes)
+            break
+
+
+def _absent_notes(absent: dict, streams: dict[str, Any], notes: list[str]) -> None:
+    for (hit, stream, column, tried), names in absent.items():
+        if stream in streams:
+            where = names[0] if len(names) == 1 else f"{len(names)} files ({', '.join(names[:3])}"\
+                + (", ..." if len(names) > 3 else "") + ")"
+            notes.append(f"{stream}.{column}: {hit} in {where} has no such field (tried {tried})")
+
+
+def _ulog_instance_notes(paths: list[Path], streams: dict[str, Any], notes: list[str]) -> None:
+    """A ULog topic with several instances: say which one the reader keeps."""
+    for path in paths:
+        try:
+            inst = instances_of(path, sorted({st["source"] for st in streams.values()}))
+        except ReaderError:
+            continue
+        for stream, st in streams.items():
+            ids = inst.get(st["source"], [])
+            if len(ids) > 1:
+                notes.append(f"{path.name}: {st['source']} has instances {ids}: the reader keeps "
+                             f"{ids[0]} (set streams.{stream}.instance to choose another)")
+
+
 def propose_manifest(folder: str | Path, kind: str, campaign_id: str | None = None) -> dict[str, Any]:
     """A manifest mapping for the files in ``folder``; ``notes`` says what was decided and what is missing."""
     folder = Path(folder)
@@ -156,8 +255,7 @@ def propose_manifest(folder: str | Path, kind: str, campaign_id: str | None = No
     notes: list[str] = []
     if not files:
         raise ValueError(f"{folder}: no file with a known ending ({', '.join(EXTENSIONS)})")
-    from .ros2_bag import detect_format  # ROS 2 bags: .db3, and .mcap holding CDR messages
-    fmt_of = {p: detect_format(p) or EXTENSIONS[p.suffix.lower()] for p in files}
+    fmt_of = {p: detect_format(p) or EXTENSIONS[p.suffix.lower()] for p in files}  # ROS 2 bags: .db3, CDR .mcap
     by_format: dict[str, list[Path]] = {}
     for p in files:
         by_format.setdefault(fmt_of[p], []).append(p)
@@ -166,89 +264,12 @@ def propose_manifest(folder: str | Path, kind: str, campaign_id: str | None = No
     absent: dict[tuple[str, str, str, str], list[str]] = {}   # (source, stream, column, tried) -> files
     for fmt, paths in by_format.items():
         if fmt == "ros2":
-            from .ros2_bag import propose_ros2_streams
             streams.update({k: v for k, v in propose_ros2_streams(paths, notes).items() if k not in streams})
-            continue
-        inspected: list[tuple[Path, dict]] = []
-        for path in paths:
-            try:
-                inspected.append((path, _inspect(path, fmt)))
-            except (ReaderError, ValueError, OSError) as e:
-                notes.append(f"{path.name}: could not be inspected ({e})")
-        for stream, cands in VOCABULARIES[fmt].items():
-            if stream in streams:
-                continue
-            for cand in cands:
-                per_file = [(p, _source_present(cand, src), src) for p, src in inspected]
-                per_file = [(p, hit, src[hit]) for p, hit, src in per_file if hit is not None]
-                if not per_file:
-                    continue
-                fields: dict[str, Any] = {}
-                has_sensor_time = False
-                for column, alts in cand.fields.items():
-                    chosen: list[dict[str, Any]] = []
-                    for path, hit, data in per_file:
-                        log_units = {k: v for k, v in (data.get("__units__") or {}).items() if v}
-                        spec = _choose_field(stream, column, alts, data, log_units, notes, f"{path.name}: {hit}",
-                                             csv=fmt == "stand_csv")
-                        if spec is None:
-                            absent.setdefault((hit, stream, column, ", ".join(f for f, _u in alts)),
-                                              []).append(path.name)
-                            continue
-                        if spec is ZERO:
-                            continue
-                        if column in cand.invalid:
-                            spec["invalid"] = list(cand.invalid[column])
-                        if spec not in chosen:
-                            chosen.append(spec)
-                    if chosen:
-                        fields[column] = chosen[0] if len(chosen) == 1 else chosen
-                for _p, _hit, data in per_file:
-                    has_sensor_time |= cand.sensor_time in data
-                if not fields or set(fields) <= {"motor"}:
-                    continue
-                entry: dict[str, Any] = {"source": cand.source, "sensor_time": cand.sensor_time}
-                if cand.sensor_time not in ("none", "publish_time"):
-                    if has_sensor_time:
-                        entry["sensor_time_unit"] = cand.sensor_time_unit
-                    else:
-                        entry["sensor_time"] = "none"
-                entry["fields"] = fields
-                streams[stream] = entry
-                if len(per_file) < len(inspected):
-                    lacking = sorted({p.name for p, _ in inspected} - {p.name for p, _h, _d in per_file})
-                    notes.append(f"{stream}: {cand.source} is absent from {', '.join(lacking)}")
-                if fmt == "stand_csv" and stream == "stand":
-                    for col in ("thrust_n", "torque_nm"):
-                        spec = fields.get(col)
-                        if isinstance(spec, dict):
-                            v = np.concatenate([np.asarray(d.get(spec["field"].lower(), []), dtype=np.float64)
-                                                for _p, _h, d in per_file])
-                            v = v[np.isfinite(v) & (v != 0)]
-                            if len(v) and np.median(v) < 0:
-                                sign[col] = -1
-                                notes.append(f"{col} is mostly negative: proposing sign -1")
-                break
-    for (hit, stream, column, tried), names in absent.items():
-        if stream in streams:
-            where = names[0] if len(names) == 1 else f"{len(names)} files ({', '.join(names[:3])}"\
-                + (", ..." if len(names) > 3 else "") + ")"
-            notes.append(f"{stream}.{column}: {hit} in {where} has no such field (tried {tried})")
-    for fmt, paths in by_format.items():
-        if fmt == "ulog":
-            from .ulog import instances_of
-            for path in paths:
-                try:
-                    inst = instances_of(path, sorted({st["source"] for st in streams.values()}))
-                except ReaderError:
-                    continue
-                for stream, st in streams.items():
-                    ids = inst.get(st["source"], [])
-                    if len(ids) > 1:
-                        notes.append(f"{path.name}: {st['source']} has instances {ids}: the reader keeps "
-                                     f"{ids[0]} (set streams.{stream}.instance to choose another)")
-    missing_needed = [s_ for s_ in NEEDED.get(kind, ()) if s_ not in streams]
-    for stream in missing_needed:
+        else:
+            _propose_format(fmt, paths, streams, sign, absent, notes)
+    _absent_notes(absent, streams, notes)
+    _ulog_instance_notes(by_format.get("ulog", []), streams, notes)
+    for stream in [s_ for s_ in NEEDED.get(kind, ()) if s_ not in streams]:
         notes.append(f"{stream}: not in the files. {NEEDED[kind][stream]}")
     proposal: dict[str, Any] = {
         "schema_version": 1, "id": campaign_id or folder.name, "kind": kind,

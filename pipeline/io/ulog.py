@@ -24,9 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.config import nearest_key
+
+from . import units
 from .canonical import FileRead, ManifestFieldError, ReaderError, StreamRead, assemble, convert_field
 from .manifest import Manifest, StreamSpec
-from . import units
 
 ULOG_MAGIC = b"ULog\x01\x12\x35"
 KNOWN_SENSOR_TIMES = ("timestamp_sample",)   # sensor-clock fields some PX4 versions log and others do not
@@ -116,6 +118,105 @@ def read_ulog(path: str | Path, manifest: Manifest) -> FileRead:
     return out
 
 
+def _live_motors(where: str, spec: StreamSpec, data: dict, fields: dict, out: FileRead,
+                 n_msg: int) -> tuple[list[int | None], np.ndarray | None]:
+    """(the ESC slots with telemetry, or [None] for a topic without {motor} fields; per-message esc_count)."""
+    patterns = [f.field for f in fields.values() if f.field and "{motor}" in f.field]
+    if not patterns:
+        return [None], None
+    per_msg_count = None
+    slots = motor_indices(data, patterns[0])
+    if "esc_count" in data:
+        per_msg_count = np.asarray(data["esc_count"]).astype(np.int64)
+    if not slots:
+        cnt = int(np.max(per_msg_count)) if per_msg_count is not None else 0
+        raise ReaderError(f"{where}: no ESCs (esc_count = {cnt} in all {n_msg} message(s)); "
+                          f"the vehicle logged no ESC telemetry")
+    # An ESC slot that is zero in every message (rpm, current, voltage) is not a fitted ESC.
+    live = []
+    for m in slots:
+        vals = [data.get(f.field.format(motor=m)) for f in fields.values() if f.field and "{motor}" in f.field]
+        if any(v is not None and np.any(np.asarray(v, dtype=np.float64) != 0) for v in vals):
+            live.append(m)
+    if len(live) < len(slots):
+        out.info.setdefault("esc_slots", {})[spec.name] = (
+            f"{spec.source}: ESC slot(s) {sorted(set(slots) - set(live))} are zero in every message "
+            f"(esc_count up to {len(slots)}): left out as unfitted")
+    if not live:
+        raise ReaderError(f"{where}: every ESC slot {slots} is zero in all {n_msg} message(s) "
+                          f"(no ESC telemetry)")
+    return live, per_msg_count
+
+
+def _sensor_times(path: Path, spec: StreamSpec, data: dict, t_ns: np.ndarray, n_m: int, valid: np.ndarray,
+                  read: StreamRead) -> np.ndarray:
+    """t_sensor_ns per row: the topic's sample time field, else the log time (counted where it stands in)."""
+    if spec.sensor_time in ("none", "publish_time"):
+        return t_ns.copy()
+    if spec.sensor_time in data:
+        scale = units.UNITS[spec.sensor_time_unit].scale * 1e9
+        ts = np.repeat(np.round(data[spec.sensor_time].astype(np.float64) * scale).astype(np.int64), n_m)
+        unset = (ts == 0) & valid  # PX4 leaves timestamp_sample 0 when the driver does not know it
+        if unset.any():
+            read.sentinels["t_sensor_ns"] = int(unset.sum())
+        return np.where(ts == 0, t_ns, ts)
+    if spec.sensor_time in KNOWN_SENSOR_TIMES:
+        # A field older firmware does not log (timestamp_sample): the log time stands in, counted.
+        read.missing_fields["t_sensor_ns"] = spec.sensor_time
+        return t_ns.copy()
+    fields_ = [k for k in data if "timestamp" in k] or list(data)
+    near = nearest_key(spec.sensor_time, fields_)
+    raise ManifestFieldError(
+        f"{path}: streams.{spec.name}.sensor_time: {spec.sensor_time!r} is not a field of topic {spec.source!r}"
+        + (f" (did you mean {near!r}?)" if near else "") + f"; its time fields: {', '.join(fields_[:8])}")
+
+
+def _per_motor_values(spec: StreamSpec, col: str, fspec, data: dict, motors: list, n_msg: int,
+                      out: FileRead) -> np.ndarray | None:
+    """A {motor} field of every live ESC, message-major; an ESC whose sensor reads 0 throughout -> null."""
+    names = [fspec.field.format(motor=m) for m in motors]
+    if not all(nm in data for nm in names):
+        return None
+    per = np.stack([np.asarray(data[nm], dtype=np.float64) for nm in names], axis=1)
+    if col in ZERO_MEANS_ABSENT:   # one ESC whose e.g. RPM is 0 in every message: no RPM sensor there
+        dead = [m for j, m in enumerate(motors) if np.all(per[:, j] == 0)]
+        if dead and len(dead) < len(motors):
+            per[:, [motors.index(m) for m in dead]] = np.nan
+            out.info.setdefault("all_zero", {})[f"{spec.name}.{col}[{','.join(map(str, dead))}]"] = (
+                f"{spec.source}.{fspec.field.format(motor=dead[0])}"
+                f"{' (and ' + str(len(dead) - 1) + ' more ESC)' if len(dead) > 1 else ''} is 0 in all "
+                f"{n_msg} message(s): no sensor on ESC {dead}, stored null")
+    return per.ravel()
+
+
+def _columns(spec: StreamSpec, fields: dict, data: dict, motors: list, n_msg: int, n_rows: int,
+             valid: np.ndarray, read: StreamRead, out: FileRead) -> dict[str, np.ndarray]:
+    """The stream's canonical columns (converted to canonical units); unmapped ones are counted in ``read``."""
+    n_m = len(motors)
+    cols: dict[str, np.ndarray] = {}
+    for col, fspec in fields.items():
+        if fspec.value is not None:
+            cols[col] = np.full(n_rows, fspec.value)
+            continue
+        if "{motor}" in fspec.field:
+            vals = _per_motor_values(spec, col, fspec, data, motors, n_msg, out)
+        elif fspec.field in data:
+            vals = np.repeat(np.asarray(data[fspec.field], dtype=np.float64), n_m)
+        else:
+            vals = None
+        if vals is None:
+            read.missing_fields[col] = fspec.field
+            read.unmapped_columns.append(col)
+            continue
+        if col in ZERO_MEANS_ABSENT and len(vals[valid]) and np.all(vals[valid][np.isfinite(vals[valid])] == 0):
+            out.info.setdefault("all_zero", {})[f"{spec.name}.{col}"] = (
+                f"{spec.source}.{fspec.field} is 0 in all {int(valid.sum())} message(s): no sensor, stored null")
+            read.unmapped_columns.append(col)
+            continue
+        cols[col] = convert_field(vals, fspec, fspec.unit, read)
+    return cols
+
+
 def _stream(path: Path, spec: StreamSpec, data: dict, out: FileRead) -> StreamRead:
     where = f"{path}: stream {spec.name!r}: topic {spec.source!r}"
     if "timestamp" not in data:
@@ -124,31 +225,7 @@ def _stream(path: Path, spec: StreamSpec, data: dict, out: FileRead) -> StreamRe
     if n_msg == 0:
         raise ReaderError(f"{where} has 0 messages")
     fields = {c: f.pick(lambda name: name.format(motor=0) in data) for c, f in spec.fields.items()}
-    patterns = [f.field for f in fields.values() if f.field and "{motor}" in f.field]
-    motors: list[int | None] = [None]
-    per_msg_count = None
-    if patterns:
-        slots = motor_indices(data, patterns[0])
-        if "esc_count" in data:
-            per_msg_count = np.asarray(data["esc_count"]).astype(np.int64)
-        if not slots:
-            cnt = int(np.max(per_msg_count)) if per_msg_count is not None else 0
-            raise ReaderError(f"{where}: no ESCs (esc_count = {cnt} in all {n_msg} message(s)); "
-                              f"the vehicle logged no ESC telemetry")
-        # An ESC slot that is zero in every message (rpm, current, voltage) is not a fitted ESC.
-        live = []
-        for m in slots:
-            vals = [data.get(f.field.format(motor=m)) for f in fields.values() if f.field and "{motor}" in f.field]
-            if any(v is not None and np.any(np.asarray(v, dtype=np.float64) != 0) for v in vals):
-                live.append(m)
-        if len(live) < len(slots):
-            out.info.setdefault("esc_slots", {})[spec.name] = (
-                f"{spec.source}: ESC slot(s) {sorted(set(slots) - set(live))} are zero in every message "
-                f"(esc_count up to {len(slots)}): left out as unfitted")
-        if not live:
-            raise ReaderError(f"{where}: every ESC slot {slots} is zero in all {n_msg} message(s) "
-                              f"(no ESC telemetry)")
-        motors = live
+    motors, per_msg_count = _live_motors(where, spec, data, fields, out, n_msg)
     n_m = len(motors)
     # Per message, the ESCs it says it has: slot m is valid where m < esc_count.
     if motors != [None] and per_msg_count is not None:
@@ -160,59 +237,8 @@ def _stream(path: Path, spec: StreamSpec, data: dict, out: FileRead) -> StreamRe
         raise ReaderError(f"{where}: esc_count is 0 in all {n_msg} message(s) (no ESCs)")
     t_us = np.asarray(data["timestamp"]).astype(np.int64)
     t_ns = np.repeat(t_us * 1000, n_m)
-    if spec.sensor_time in ("none", "publish_time"):
-        ts = t_ns.copy()
-    elif spec.sensor_time in data:
-        scale = units.UNITS[spec.sensor_time_unit].scale * 1e9
-        ts = np.repeat(np.round(data[spec.sensor_time].astype(np.float64) * scale).astype(np.int64), n_m)
-        unset = (ts == 0) & valid  # PX4 leaves timestamp_sample 0 when the driver does not know it
-        if unset.any():
-            read.sentinels["t_sensor_ns"] = int(unset.sum())
-        ts = np.where(ts == 0, t_ns, ts)
-    elif spec.sensor_time in KNOWN_SENSOR_TIMES:
-        # A field older firmware does not log (timestamp_sample): the log time stands in, counted.
-        ts = t_ns.copy()
-        read.missing_fields["t_sensor_ns"] = spec.sensor_time
-    else:
-        from pipeline.config import nearest_key
-        fields_ = [k for k in data if "timestamp" in k] or list(data)
-        near = nearest_key(spec.sensor_time, fields_)
-        raise ManifestFieldError(
-            f"{path}: streams.{spec.name}.sensor_time: {spec.sensor_time!r} is not a field of topic {spec.source!r}"
-            + (f" (did you mean {near!r}?)" if near else "") + f"; its time fields: {', '.join(fields_[:8])}")
-    cols: dict[str, np.ndarray] = {}
-    for col, fspec in fields.items():
-        if fspec.value is not None:
-            cols[col] = np.full(len(t_ns), fspec.value)
-            continue
-        if "{motor}" in fspec.field:
-            names = [fspec.field.format(motor=m) for m in motors]
-            if not all(nm in data for nm in names):
-                read.missing_fields[col] = fspec.field
-                read.unmapped_columns.append(col)
-                continue
-            per = np.stack([np.asarray(data[nm], dtype=np.float64) for nm in names], axis=1)
-            if col in ZERO_MEANS_ABSENT:   # one ESC whose e.g. RPM is 0 in every message: no RPM sensor there
-                dead = [m for j, m in enumerate(motors) if np.all(per[:, j] == 0)]
-                if dead and len(dead) < len(motors):
-                    per[:, [motors.index(m) for m in dead]] = np.nan
-                    out.info.setdefault("all_zero", {})[f"{spec.name}.{col}[{','.join(map(str, dead))}]"] = (
-                        f"{spec.source}.{fspec.field.format(motor=dead[0])}"
-                        f"{' (and ' + str(len(dead) - 1) + ' more ESC)' if len(dead) > 1 else ''} is 0 in all "
-                        f"{n_msg} message(s): no sensor on ESC {dead}, stored null")
-            vals = per.ravel()
-        elif fspec.field in data:
-            vals = np.repeat(np.asarray(data[fspec.field], dtype=np.float64), n_m)
-        else:
-            read.missing_fields[col] = fspec.field
-            read.unmapped_columns.append(col)
-            continue
-        if col in ZERO_MEANS_ABSENT and len(vals[valid]) and np.all(vals[valid][np.isfinite(vals[valid])] == 0):
-            out.info.setdefault("all_zero", {})[f"{spec.name}.{col}"] = (
-                f"{spec.source}.{fspec.field} is 0 in all {int(valid.sum())} message(s): no sensor, stored null")
-            read.unmapped_columns.append(col)
-            continue
-        cols[col] = convert_field(vals, fspec, fspec.unit, read)
+    ts = _sensor_times(path, spec, data, t_ns, n_m, valid, read)
+    cols = _columns(spec, fields, data, motors, n_msg, len(t_ns), valid, read, out)
     if motors != [None] and "motor" not in cols:
         cols["motor"] = np.tile(np.asarray(motors, dtype=np.float64), n_msg)
     if (~valid).any():
@@ -220,7 +246,6 @@ def _stream(path: Path, spec: StreamSpec, data: dict, out: FileRead) -> StreamRe
         cols = {c: v[valid] for c, v in cols.items()}
     read.frame = assemble(spec.name, path.stem, t_ns, ts, cols, read)
     return read
-
 
 def inspect_ulog(path: str | Path, topics: list[str]) -> dict[str, dict[str, np.ndarray]]:
     """topic -> {field: values} for the lowest instance of each of ``topics`` present (for proposals)."""
