@@ -24,6 +24,7 @@ and ``vehicle.name`` in its ``campaign.yaml``).
 """
 from __future__ import annotations
 
+import json
 import math
 import re
 import zlib
@@ -32,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from .config import Paths, unknown_key_sentence
 from .physics.params import (BatteryParams, EscParams, MotorParams, PlantParams, RotorParams, ThermalParams,
@@ -125,24 +127,38 @@ def _number(value: Any, where: str, errors: list[str], integer: bool = False):
     return float(value)
 
 
-def parse_vehicle(data: Any, path: Path) -> Vehicle:
-    """A :class:`Vehicle` from a loaded YAML mapping; every problem of the file in one :class:`VehicleError`."""
-    where = str(path)
-    if not isinstance(data, dict):
-        raise VehicleError(f"{where}: expected a mapping with name, description, datasheet")
-    errors = [unknown_key_sentence(where, str(k), TOP_KEYS) for k in data if k not in TOP_KEYS]
-    name = data.get("name")
-    try:
-        validate_name(name)
-    except VehicleError as exc:
-        errors.append(f"{where}: name: {exc}")
-    if isinstance(name, str) and path.suffix == ".yaml" and path.stem != name:
-        errors.append(f"{where}: name {name!r} differs from the file name {path.stem!r}")
-    sheet = data.get("datasheet")
-    if not isinstance(sheet, dict):
-        raise VehicleError("\n".join(errors + [f"{where}: datasheet: missing (a mapping of the parts "
-                                               f"{', '.join(PARTS)})"]))
-    errors += [unknown_key_sentence(f"{where}: datasheet", str(k), PARTS) for k in sheet if k not in PARTS]
+def _datasheet_field(e: Any, fname: str, fdef, key: str, where: str, errors: list[str],
+                     sources: dict[str, str], source_key: str, values: dict[str, Any]) -> None:
+    """One ``{value, unit, source}`` entry of the datasheet into ``values`` (problems into ``errors``)."""
+    if not isinstance(e, dict):
+        errors.append(f"{where}: {key}: expected {{value, unit, source}}, got {e!r}")
+        return
+    errors += [unknown_key_sentence(f"{where}: {key}", str(k), FIELD_KEYS) for k in e if k not in FIELD_KEYS]
+    unit, src = e.get("unit"), e.get("source")
+    want = expected_unit(fname)
+    if str(unit) != want:
+        errors.append(f"{where}: {key}: unit {unit!r}, but this field is in {want!r} "
+                      "(convert the value; units are not guessed)")
+    if not isinstance(src, str) or not src.strip():
+        errors.append(f"{where}: {key}: source missing (datasheet, measurement or [assumption] note)")
+    else:
+        sources[source_key] = src.strip()
+    value = e.get("value")
+    default = fdef.default
+    if fname == "tether_voltage_v":
+        values[fname] = None if value is None else _number(value, f"{where}: {key}", errors)
+    elif isinstance(default, tuple):
+        if not isinstance(value, list) or not value:
+            errors.append(f"{where}: {key}: value must be a list of numbers")
+            return
+        nums = [_number(v, f"{where}: {key}", errors) for v in value]
+        values[fname] = tuple(nums) if None not in nums else None
+    else:
+        values[fname] = _number(value, f"{where}: {key}", errors, integer=isinstance(default, int))
+
+
+def _datasheet(sheet: dict, where: str, errors: list[str]) -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
+    """(part -> field values, 'part.field' -> source) of the datasheet."""
     kwargs: dict[str, dict[str, Any]] = {}
     sources: dict[str, str] = {}
     for part, cls in PARTS.items():
@@ -153,41 +169,20 @@ def parse_vehicle(data: Any, path: Path) -> Vehicle:
         known = {f.name: f for f in fields(cls)}
         errors += [unknown_key_sentence(f"{where}: datasheet.{part}", str(k), known) for k in entries
                    if k not in known]
-        values = {}
+        values: dict[str, Any] = {}
         for fname, fdef in known.items():
             key = f"datasheet.{part}.{fname}"
             if fname not in entries:
                 errors.append(f"{where}: {key}: missing ({{value, unit: {expected_unit(fname)}, source}})")
                 continue
-            e = entries[fname]
-            if not isinstance(e, dict):
-                errors.append(f"{where}: {key}: expected {{value, unit, source}}, got {e!r}")
-                continue
-            errors += [unknown_key_sentence(f"{where}: {key}", str(k), FIELD_KEYS) for k in e if k not in FIELD_KEYS]
-            unit, src = e.get("unit"), e.get("source")
-            want = expected_unit(fname)
-            if str(unit) != want:
-                errors.append(f"{where}: {key}: unit {unit!r}, but this field is in {want!r} "
-                              "(convert the value; units are not guessed)")
-            if not isinstance(src, str) or not src.strip():
-                errors.append(f"{where}: {key}: source missing (datasheet, measurement or [assumption] note)")
-            else:
-                sources[f"{part}.{fname}"] = src.strip()
-            value = e.get("value")
-            default = fdef.default
-            if fname == "tether_voltage_v":
-                values[fname] = None if value is None else _number(value, f"{where}: {key}", errors)
-            elif isinstance(default, tuple):
-                if not isinstance(value, list) or not value:
-                    errors.append(f"{where}: {key}: value must be a list of numbers")
-                    continue
-                nums = [_number(v, f"{where}: {key}", errors) for v in value]
-                values[fname] = tuple(nums) if None not in nums else None
-            else:
-                values[fname] = _number(value, f"{where}: {key}", errors, integer=isinstance(default, int))
+            _datasheet_field(entries[fname], fname, fdef, key, where, errors, sources, f"{part}.{fname}", values)
         kwargs[part] = values
+    return kwargs, sources
+
+
+def _spreads(uu: Any, where: str, errors: list[str]) -> dict[str, Spread]:
+    """``unit_to_unit``: 'part.field' -> the production spread of that parameter."""
     spreads: dict[str, Spread] = {}
-    uu = data.get("unit_to_unit") or {}
     if not isinstance(uu, dict):
         errors.append(f"{where}: unit_to_unit: expected a mapping 'part.field': {{rel_sigma, source}}")
         uu = {}
@@ -215,6 +210,29 @@ def parse_vehicle(data: Any, path: Path) -> Vehicle:
         if sig is not None:
             spreads[str(key)] = Spread(sig if rel is not None else None, sig if ab is not None else None,
                                        str(e.get("source", "")).strip())
+    return spreads
+
+
+def parse_vehicle(data: Any, path: Path) -> Vehicle:
+    """A :class:`Vehicle` from a loaded YAML mapping; every problem of the file in one :class:`VehicleError`."""
+    where = str(path)
+    if not isinstance(data, dict):
+        raise VehicleError(f"{where}: expected a mapping with name, description, datasheet")
+    errors = [unknown_key_sentence(where, str(k), TOP_KEYS) for k in data if k not in TOP_KEYS]
+    name = data.get("name")
+    try:
+        validate_name(name)
+    except VehicleError as exc:
+        errors.append(f"{where}: name: {exc}")
+    if isinstance(name, str) and path.suffix == ".yaml" and path.stem != name:
+        errors.append(f"{where}: name {name!r} differs from the file name {path.stem!r}")
+    sheet = data.get("datasheet")
+    if not isinstance(sheet, dict):
+        raise VehicleError("\n".join(errors + [f"{where}: datasheet: missing (a mapping of the parts "
+                                               f"{', '.join(PARTS)})"]))
+    errors += [unknown_key_sentence(f"{where}: datasheet", str(k), PARTS) for k in sheet if k not in PARTS]
+    kwargs, sources = _datasheet(sheet, where, errors)
+    spreads = _spreads(data.get("unit_to_unit") or {}, where, errors)
     if errors:
         raise VehicleError("\n".join(errors))
     try:
@@ -230,8 +248,6 @@ def parse_vehicle(data: Any, path: Path) -> Vehicle:
 
 
 def load_vehicle_file(path: Path) -> Vehicle:
-    import yaml
-
     path = Path(path)
     if not path.is_file():
         raise VehicleError(f"{path}: no such vehicle file (`haarn vehicle new NAME --from {DEFAULT_VEHICLE}` "
@@ -303,10 +319,6 @@ def perturbed_plant(vehicle: Vehicle, seed: int) -> tuple[PlantParams, dict[str,
 
 # ------------------------------------------------------------------------------------------- writing files
 def _yaml_scalar(v: Any) -> str:
-    import json
-
-    import yaml
-
     if isinstance(v, str):          # JSON strings are valid YAML inside a flow mapping (commas, colons)
         return json.dumps(v, ensure_ascii=False)
     return yaml.safe_dump(v, default_flow_style=True, width=10_000).strip().removesuffix("...").strip()
