@@ -193,8 +193,9 @@ def _fmt(v: Any, nd: int = 3) -> str:
     return str(v)
 
 
-def build_markdown(cid: str, metrics: dict, prepare: dict, figures: list[str]) -> str:
-    L = [f"# Fusion quality: {cid}", ""]
+def _md_inputs_and_ledgers(prepare: dict) -> list[str]:
+    """Input files (ingest), the 20 Hz ledger, the SOC window's ledger."""
+    L: list[str] = []
     ing = prepare.get("ingest") or {}
     inputs = [f"- skipped: {ing['skipped']}"] if ing.get("skipped") else []
     inputs += [f"- salvaged {f['file']}: {f['salvaged'].get('reason')}; "
@@ -220,6 +221,12 @@ def build_markdown(cid: str, metrics: dict, prepare: dict, figures: list[str]) -
               "errors below are over whole flights; fused.parquet keeps the window only.", ""]
         L += [f"- {n}" for n in fl.get("notes", [])]
         L.append("")
+    return L
+
+
+def _md_stream_ledger(prepare: dict) -> list[str]:
+    """Messages per stream before resampling, one column per check that removed any."""
+    L: list[str] = []
     sl = prepare.get("ledger_streams") or {}
     if sl:
         checks = sorted({r for d in sl.values() for r in d["removed"]})
@@ -231,6 +238,12 @@ def build_markdown(cid: str, metrics: dict, prepare: dict, figures: list[str]) -
             L.append("| " + " | ".join([s, str(d["rows_in"]), str(d["rows_out"]),
                                         *(str(d["removed"].get(r, 0)) for r in reasons)]) + " |")
         L.append("")
+    return L
+
+
+def _md_alignment(metrics: dict, prepare: dict) -> list[str]:
+    """Clock alignment per stream: verdict, bound, error against truth, reasons, cross-checks."""
+    L: list[str] = []
     al = prepare.get("alignment") or {}
     if al:
         err = metrics.get("alignment_error") or {}
@@ -257,6 +270,12 @@ def build_markdown(cid: str, metrics: dict, prepare: dict, figures: list[str]) -
                      f"(resolution ±{_fmt(c.get('resolution_ms'), 1)} ms, correlation {_fmt(c.get('correlation'), 2)})"
                      f"{' — disagrees with the declared floors' if c.get('disagreement') else ''}")
         L.append("")
+    return L
+
+
+def _md_gps_and_altitude(metrics: dict, prepare: dict) -> list[str]:
+    """GPS gate and SOC; the altitude error against truth (simulated campaigns)."""
+    L: list[str] = []
     q = prepare.get("quality") or {}
     if q:
         g = q.get("gps_gate", {})
@@ -277,9 +296,15 @@ def build_markdown(cid: str, metrics: dict, prepare: dict, figures: list[str]) -
               f"(paper: {paper.FIGURES['fusion_rmse_vs_gps_pct']} % at {paper.FIGURES['fusion_rmse_alt_m']} m), over {metrics.get('rmse_ticks')} ticks.", ""]
     else:
         L += ["No truth for this campaign (a real one): RMSE against truth is not available.", ""]
+    return L
+
+
+def build_markdown(cid: str, metrics: dict, prepare: dict, figures: list[str]) -> str:
+    """reports/quality/<id>.md from the fuse metrics, the prepare stage's outputs and the figure names."""
+    L = [f"# Fusion quality: {cid}", "", *_md_inputs_and_ledgers(prepare), *_md_stream_ledger(prepare),
+         *_md_alignment(metrics, prepare), *_md_gps_and_altitude(metrics, prepare)]
     L += [f"![{f}]({cid}/{f})" for f in figures]
     return "\n".join(L) + "\n"
-
 
 def load_aligned_stamps(path: Path) -> dict[str, pd.DataFrame]:
     """``prepare/aligned_stamps.parquet`` (written by the prepare stage) as {stream: session, t_sensor_ns, t_ns}."""

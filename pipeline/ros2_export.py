@@ -42,6 +42,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from rosbags.rosbag2 import StoragePlugin, Writer
 
 from .io.mcap_reader import decode_payloads, scan_mcap
 from .io.ros2_bag import library_store
@@ -71,31 +72,24 @@ def _per_motor(channels: dict, prefix: str) -> list[dict]:
     return [channels[f"{prefix}{j}"] for j in js]
 
 
-def flight_messages(channels: dict, geoid_undulation_m: float) -> list[tuple[str, str, int, object]]:
-    """(topic, type, receive time ns, message) for every ROS message of one flight, in receive order."""
-    ts = library_store()
-    T = ts.types
-    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
+def _header(T, pub, frame):
+    pub = int(pub)
+    return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=pub // 1_000_000_000,
+                                                                          nanosec=pub % 1_000_000_000), frame_id=frame)
 
-    def header(pub, frame):
-        pub = int(pub)
-        return Header(stamp=Time(sec=pub // 1_000_000_000, nanosec=pub % 1_000_000_000), frame_id=frame)
 
-    out: list[tuple[int, int, str, str, object]] = []   # (log, order, topic, type, msg)
-
-    def add(order, topic, typ, log, msg):
-        out.append((int(log), order, topic, typ, msg))
-
+def _baro_gps_messages(T, channels: dict, add, geoid_undulation_m: float) -> None:
+    """MAVROS static pressure, baro temperature, GPSRAW and NavSatFix."""
     b = channels["/sensors/baro"]
     for i in range(len(b["log"])):
-        h = header(b["pub"][i], "baro")
+        h = _header(T, b["pub"][i], "baro")
         add(0, "/mavros/imu/static_pressure", "sensor_msgs/msg/FluidPressure", b["log"][i],
             T["sensor_msgs/msg/FluidPressure"](header=h, fluid_pressure=float(b["pressure"][i]), variance=0.0))
         add(1, "/mavros/imu/temperature_baro", "sensor_msgs/msg/Temperature", b["log"][i],
             T["sensor_msgs/msg/Temperature"](header=h, temperature=float(b["temperature"][i]), variance=0.0))
     g = channels["/sensors/gps"]
     for i in range(len(g["log"])):
-        h = header(g["pub"][i], "gps")
+        h = _header(T, g["pub"][i], "gps")
         alt, hdop, vdop = float(g["alt"][i]), float(g["hdop"][i]), float(g["vdop"][i])
         fix = int(g["fix_type"][i])
         add(2, "/mavros/gpsstatus/gps1/raw", "mavros_msgs/msg/GPSRAW", g["log"][i], T["mavros_msgs/msg/GPSRAW"](
@@ -112,11 +106,15 @@ def flight_messages(channels: dict, geoid_undulation_m: float) -> list[tuple[str
                 header=h, status=T["sensor_msgs/msg/NavSatStatus"](status=0 if fix >= 2 else -1, service=1),
                 latitude=float(g["lat"][i]), longitude=float(g["lon"][i]), altitude=alt + geoid_undulation_m,
                 position_covariance=cov, position_covariance_type=1))
+
+
+def _battery_esc_messages(T, channels: dict, add) -> None:
+    """MAVROS BatteryState and ESCTelemetry (every ESC of one bus instant in one message)."""
     bt = channels["/battery"]
     empty32 = np.zeros(0, dtype=np.float32)
     for i in range(len(bt["log"])):
         add(4, "/mavros/battery", "sensor_msgs/msg/BatteryState", bt["log"][i], T["sensor_msgs/msg/BatteryState"](
-            header=header(bt["pub"][i], "battery"), voltage=float(bt["voltage"][i]), temperature=float("nan"),
+            header=_header(T, bt["pub"][i], "battery"), voltage=float(bt["voltage"][i]), temperature=float("nan"),
             current=-float(bt["current"][i]), charge=float("nan"), capacity=float("nan"),
             design_capacity=float("nan"), percentage=float(bt["remaining"][i]), power_supply_status=2,
             power_supply_health=0, power_supply_technology=3, present=True, cell_voltage=empty32,
@@ -129,14 +127,18 @@ def flight_messages(channels: dict, geoid_undulation_m: float) -> list[tuple[str
                              "into ESCTelemetry messages")
         Item = T["mavros_msgs/msg/ESCTelemetryItem"]
         for i in range(n):
-            items = [Item(header=header(e["pub"][i], f"esc{j}"), temperature=float("nan"),
+            items = [Item(header=_header(T, e["pub"][i], f"esc{j}"), temperature=float("nan"),
                           voltage=float(e["voltage"][i]), current=float(e["current"][i]), totalcurrent=0.0,
                           rpm=int(round(float(e["rpm"][i]))), count=i % 65536) for j, e in enumerate(escs)]
             add(5, "/mavros/esc_telemetry/telemetry", "mavros_msgs/msg/ESCTelemetry", escs[0]["log"][i],
-                T["mavros_msgs/msg/ESCTelemetry"](header=header(escs[0]["pub"][i], "esc"), esc_telemetry=items))
+                T["mavros_msgs/msg/ESCTelemetry"](header=_header(T, escs[0]["pub"][i], "esc"), esc_telemetry=items))
+
+
+def _ambient_motor_messages(T, channels: dict, add) -> None:
+    """Ambient temperature and humidity; one Temperature topic per motor."""
     a = channels["/sensors/ambient"]
     for i in range(len(a["log"])):
-        h = header(a["pub"][i], "ambient")
+        h = _header(T, a["pub"][i], "ambient")
         add(6, "/ambient/temperature", "sensor_msgs/msg/Temperature", a["log"][i],
             T["sensor_msgs/msg/Temperature"](header=h, temperature=float(a["temperature"][i]), variance=0.0))
         add(7, "/ambient/relative_humidity", "sensor_msgs/msg/RelativeHumidity", a["log"][i],
@@ -145,8 +147,12 @@ def flight_messages(channels: dict, geoid_undulation_m: float) -> list[tuple[str
     for j, m in enumerate(_per_motor(channels, "/motor_temp/")):
         for i in range(len(m["log"])):
             add(8 + j, f"/motor_temp/{j}", "sensor_msgs/msg/Temperature", m["log"][i],
-                T["sensor_msgs/msg/Temperature"](header=header(m["pub"][i], f"motor{j}"),
+                T["sensor_msgs/msg/Temperature"](header=_header(T, m["pub"][i], f"motor{j}"),
                                                  temperature=float(m["temperature"][i]), variance=0.0))
+
+
+def _pitch_command_messages(T, channels: dict, add) -> None:
+    """Rotor pitch as one JointState per instant; one RotorCommand topic per rotor."""
     pitches = _per_motor(channels, "/pitch/")
     if pitches:
         n = len(pitches[0]["log"])
@@ -156,22 +162,34 @@ def flight_messages(channels: dict, geoid_undulation_m: float) -> list[tuple[str
         for i in range(n):
             add(40, "/pitch/joint_states", "sensor_msgs/msg/JointState", pitches[0]["log"][i],
                 T["sensor_msgs/msg/JointState"](
-                    header=header(pitches[0]["pub"][i], "rotors"), name=names,
+                    header=_header(T, pitches[0]["pub"][i], "rotors"), name=names,
                     position=np.deg2rad(np.array([float(p["angle"][i]) for p in pitches])),
                     velocity=np.zeros(0), effort=np.zeros(0)))
     for j, c in enumerate(_per_motor(channels, "/cmd/")):
         for i in range(len(c["log"])):
             add(50 + j, f"/cmd/{j}", "haarn_msgs/msg/RotorCommand", c["log"][i], T["haarn_msgs/msg/RotorCommand"](
-                header=header(c["pub"][i], f"rotor{j}"), duty=float(c["duty"][i]),
+                header=_header(T, c["pub"][i], f"rotor{j}"), duty=float(c["duty"][i]),
                 pitch_cmd_deg=float(c["pitch_cmd"][i]), current_limit_a=float(c["current_limit"][i])))
+
+
+def flight_messages(channels: dict, geoid_undulation_m: float) -> list[tuple[str, str, int, object]]:
+    """(topic, type, receive time ns, message) for every ROS message of one flight, in receive order."""
+    T = library_store().types
+    out: list[tuple[int, int, str, str, object]] = []   # (log, order, topic, type, msg)
+
+    def add(order, topic, typ, log, msg):
+        out.append((int(log), order, topic, typ, msg))
+
+    _baro_gps_messages(T, channels, add, geoid_undulation_m)
+    _battery_esc_messages(T, channels, add)
+    _ambient_motor_messages(T, channels, add)
+    _pitch_command_messages(T, channels, add)
     out.sort(key=lambda r: (r[0], r[1]))
     return [(topic, typ, log, msg) for log, _o, topic, typ, msg in out]
 
 
 def write_bag(dest: Path, messages: list[tuple[str, str, int, object]], storage: str = "mcap") -> Path:
     """Write ``messages`` as a rosbag2 bag at ``dest`` (a new folder) with the rosbags writer; return the storage file."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
-
     if storage not in STORAGES:
         raise ValueError(f"storage {storage!r} is not one of {', '.join(STORAGES)}")
     ts = library_store()

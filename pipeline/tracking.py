@@ -38,6 +38,10 @@ import yaml
 
 from .config import Paths, repo_root
 
+# mlflow, torch, numpy, pandas and the model/train modules are imported inside the functions that log: the
+# modules that only need the store URI, the tags or the config (cli, summary, the stages' import of this one)
+# stay light, and train/quantize import this module without a circle back to them.
+
 EXPERIMENT = "haarn"
 REGISTERED_MODEL = "haarn"
 REGISTERED_MODEL_INT8 = "haarn_int8"
@@ -288,28 +292,68 @@ def _output_columns(model) -> tuple[str, ...]:
     return tuple(model_module.TARGET_COLUMNS)
 
 
+def _log_split_inputs(mlflow, splits, dataset_folder: Path, digest: str) -> None:
+    """The train/val/test splits as MLflow dataset inputs (one digest: the dataset's)."""
+    import warnings
+
+    import mlflow.data
+
+    for split, context in (("train", "training"), ("val", "validation"), ("test", "testing")):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            ds = mlflow.data.from_pandas(splits[split], source=str(dataset_folder / f"{split}.parquet"),
+                                         name=f"haarn_dataset_{split}", digest=digest[:36])
+            mlflow.log_input(ds, context=context)
+
+
+def _log_fp32_model(mlflow, model, test_frame, in_cols, out_cols):
+    """Log and register the FP32 model with a named-column signature and a 5-row input example."""
+    import shutil
+    import tempfile
+    import warnings
+
+    import mlflow.pytorch
+    import numpy as np
+    import pandas as pd
+    import torch
+    from mlflow.models import infer_signature
+
+    example = pd.DataFrame(np.array(test_frame[list(in_cols)].to_numpy(np.float32)[:5], copy=True),
+                           columns=list(in_cols))
+    with torch.inference_mode():
+        out = model(torch.from_numpy(example.to_numpy(np.float32).copy())).numpy()
+    signature = infer_signature(example, pd.DataFrame(out, columns=list(out_cols)))
+    # A named-column signature (units in the names) needs the pickle format (pt2 takes tensor specs
+    # only); the model's class travels with it as code (a copy of this package), so any MLflow client
+    # loads it with `mlflow.pytorch.load_model` or as a pyfunc taking a DataFrame with these columns.
+    with tempfile.TemporaryDirectory() as code, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        shutil.copytree(Path(__file__).resolve().parent, Path(code) / "pipeline",
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        return mlflow.pytorch.log_model(
+            model, name="haarn", signature=signature, input_example=example,
+            serialization_format="pickle", code_paths=[str(Path(code) / "pipeline")],
+            registered_model_name=REGISTERED_MODEL,
+            pip_requirements=[f"torch=={torch.__version__.split('+')[0]}", f"numpy=={np.__version__}",
+                              f"pandas=={pd.__version__}", f"mlflow=={mlflow.__version__}"])
+
+
 def log_training_run(result, splits, cfg, metrics: dict, root: Path, dataset_folder: Path,
                      artifacts: list[Path], tags: dict[str, str] | None = None,
                      params: dict[str, Any] | None = None, model_path: Path | None = None) -> dict[str, Any]:
     """Parent run ``haarn <params hash>`` with the child ``train fp32 <model md5>``: params, per-epoch
     metrics, dataset inputs, tags, test metrics and the model registered as ``haarn`` with a named-column
     signature (the model's own input columns, units in the names) and an input example."""
-    import warnings
     from dataclasses import asdict
 
-    import mlflow.data
-    import numpy as np
-    import pandas as pd
-    import torch
     from mlflow import MlflowClient
-    from mlflow.models import infer_signature
+
+    from .train import dataset_digest
 
     mlflow = setup(root)
     params = params if params is not None else {"seed": cfg.seed, "train": asdict(cfg)}
     tags = dict(tags or run_tags("train", root, params, ("seed", "train")))
     tags.setdefault("params.hash", params_hash(params, ("seed", "train")))
-    from .train import dataset_digest
-
     digest, files_md5 = dataset_digest(dataset_folder, root)
     model_md5 = file_md5(model_path) if model_path and Path(model_path).is_file() else tags["params.hash"]
     tcfg = TrackingConfig.from_params(params)
@@ -328,12 +372,7 @@ def log_training_run(result, splits, cfg, metrics: dict, root: Path, dataset_fol
                                **{f"rows.{s}": len(df) for s, df in splits.items()}})
             for h in result.history:
                 mlflow.log_metrics({k: float(v) for k, v in h.items() if k != "epoch"}, step=int(h["epoch"]))
-            for split, context in (("train", "training"), ("val", "validation"), ("test", "testing")):
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", UserWarning)
-                    ds = mlflow.data.from_pandas(splits[split], source=str(dataset_folder / f"{split}.parquet"),
-                                                 name=f"haarn_dataset_{split}", digest=digest[:36])
-                    mlflow.log_input(ds, context=context)
+            _log_split_inputs(mlflow, splits, dataset_folder, digest)
             mlflow.log_metrics(flat_test)
             mlflow.log_metrics({"best_val_loss": metrics["best_val_loss"], "epochs_run": metrics["epochs_run"],
                                 "best_epoch": metrics["best_epoch"]})
@@ -342,29 +381,7 @@ def log_training_run(result, splits, cfg, metrics: dict, root: Path, dataset_fol
                     mlflow.log_artifacts(str(path), artifact_path=path.name)
                 elif path.is_file():
                     mlflow.log_artifact(str(path))
-            import mlflow.pytorch
-
-            example = pd.DataFrame(np.array(splits["test"][list(in_cols)].to_numpy(np.float32)[:5], copy=True),
-                                   columns=list(in_cols))
-            with torch.inference_mode():
-                out = model(torch.from_numpy(example.to_numpy(np.float32).copy())).numpy()
-            signature = infer_signature(example, pd.DataFrame(out, columns=list(out_cols)))
-            # A named-column signature (units in the names) needs the pickle format (pt2 takes tensor specs
-            # only); the model's class travels with it as code (a copy of this package), so any MLflow client
-            # loads it with `mlflow.pytorch.load_model` or as a pyfunc taking a DataFrame with these columns.
-            import shutil
-            import tempfile
-
-            with tempfile.TemporaryDirectory() as code, warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                shutil.copytree(Path(__file__).resolve().parent, Path(code) / "pipeline",
-                                ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
-                info = mlflow.pytorch.log_model(
-                    model, name="haarn", signature=signature, input_example=example,
-                    serialization_format="pickle", code_paths=[str(Path(code) / "pipeline")],
-                    registered_model_name=REGISTERED_MODEL,
-                    pip_requirements=[f"torch=={torch.__version__.split('+')[0]}", f"numpy=={np.__version__}",
-                                      f"pandas=={pd.__version__}", f"mlflow=={mlflow.__version__}"])
+            info = _log_fp32_model(mlflow, model, splits["test"], in_cols, out_cols)
             client = MlflowClient()
             version = getattr(info, "registered_model_version", None) or _latest_version(
                 client, REGISTERED_MODEL, run.info.run_id)
@@ -379,7 +396,6 @@ def log_training_run(result, splits, cfg, metrics: dict, root: Path, dataset_fol
             "experiment_id": run.info.experiment_id, "model_uri": info.model_uri,
             "registered_model": REGISTERED_MODEL, "registered_version": int(version), "alias": alias,
             "champion": bool(move), "tracking_uri": tracking_uri(root)}
-
 
 # ---------------------------------------------------------------------------------------------- INT8
 
