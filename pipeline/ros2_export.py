@@ -78,15 +78,22 @@ def _header(T, pub, frame):
                                                                           nanosec=pub % 1_000_000_000), frame_id=frame)
 
 
+def _per_sample(T, ch: dict, frame: str, add, messages) -> None:
+    """Per sample of channel ``ch``: one message per (order, topic, type, fields(i)), sharing one header."""
+    for i in range(len(ch["log"])):
+        h = _header(T, ch["pub"][i], frame)
+        for order, topic, typ, fields_of in messages:
+            add(order, topic, typ, ch["log"][i], T[typ](header=h, **fields_of(i)))
+
+
 def _baro_gps_messages(T, channels: dict, add, geoid_undulation_m: float) -> None:
     """MAVROS static pressure, baro temperature, GPSRAW and NavSatFix."""
     b = channels["/sensors/baro"]
-    for i in range(len(b["log"])):
-        h = _header(T, b["pub"][i], "baro")
-        add(0, "/mavros/imu/static_pressure", "sensor_msgs/msg/FluidPressure", b["log"][i],
-            T["sensor_msgs/msg/FluidPressure"](header=h, fluid_pressure=float(b["pressure"][i]), variance=0.0))
-        add(1, "/mavros/imu/temperature_baro", "sensor_msgs/msg/Temperature", b["log"][i],
-            T["sensor_msgs/msg/Temperature"](header=h, temperature=float(b["temperature"][i]), variance=0.0))
+    _per_sample(T, b, "baro", add, (
+        (0, "/mavros/imu/static_pressure", "sensor_msgs/msg/FluidPressure",
+         lambda i: {"fluid_pressure": float(b["pressure"][i]), "variance": 0.0}),
+        (1, "/mavros/imu/temperature_baro", "sensor_msgs/msg/Temperature",
+         lambda i: {"temperature": float(b["temperature"][i]), "variance": 0.0})))
     g = channels["/sensors/gps"]
     for i in range(len(g["log"])):
         h = _header(T, g["pub"][i], "gps")
@@ -137,13 +144,11 @@ def _battery_esc_messages(T, channels: dict, add) -> None:
 def _ambient_motor_messages(T, channels: dict, add) -> None:
     """Ambient temperature and humidity; one Temperature topic per motor."""
     a = channels["/sensors/ambient"]
-    for i in range(len(a["log"])):
-        h = _header(T, a["pub"][i], "ambient")
-        add(6, "/ambient/temperature", "sensor_msgs/msg/Temperature", a["log"][i],
-            T["sensor_msgs/msg/Temperature"](header=h, temperature=float(a["temperature"][i]), variance=0.0))
-        add(7, "/ambient/relative_humidity", "sensor_msgs/msg/RelativeHumidity", a["log"][i],
-            T["sensor_msgs/msg/RelativeHumidity"](header=h, relative_humidity=float(a["humidity"][i]) / 100.0,
-                                                  variance=0.0))
+    _per_sample(T, a, "ambient", add, (
+        (6, "/ambient/temperature", "sensor_msgs/msg/Temperature",
+         lambda i: {"temperature": float(a["temperature"][i]), "variance": 0.0}),
+        (7, "/ambient/relative_humidity", "sensor_msgs/msg/RelativeHumidity",
+         lambda i: {"relative_humidity": float(a["humidity"][i]) / 100.0, "variance": 0.0})))
     for j, m in enumerate(_per_motor(channels, "/motor_temp/")):
         for i in range(len(m["log"])):
             add(8 + j, f"/motor_temp/{j}", "sensor_msgs/msg/Temperature", m["log"][i],

@@ -103,13 +103,20 @@ def sample_thermal_resistance(density_kgm3, thrust_req_n, params: PlantParams):
     return thermal.thermal_resistance(density_kgm3, v_dw, params.thermal)
 
 
+def _limit_and_inputs(omega_rpm, temp0_c, t_env_c, density_kgm3, thrust_req_n, config: ThermalLimitConfig,
+                      margin_c: float | None):
+    """(temperature the horizon must end below, the five inputs broadcast to one float shape)."""
+    margin = config.margin_c if margin_c is None else margin_c
+    arrays = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in
+                                   (omega_rpm, temp0_c, t_env_c, density_kgm3, thrust_req_n)))
+    return config.t_max_safe_c - margin, arrays
+
+
 def current_limit_reference(omega_rpm, temp0_c, t_env_c, density_kgm3, thrust_req_n, params: PlantParams,
                             config: ThermalLimitConfig, margin_c: float | None = None):
     """numpy reference of :func:`current_limit` (vectorised bisection over all samples)."""
-    margin = config.margin_c if margin_c is None else margin_c
-    limit_c = config.t_max_safe_c - margin
-    om, t0, tenv, rho, treq = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in
-                                                   (omega_rpm, temp0_c, t_env_c, density_kgm3, thrust_req_n)))
+    limit_c, (om, t0, tenv, rho, treq) = _limit_and_inputs(omega_rpm, temp0_c, t_env_c, density_kgm3, thrust_req_n,
+                                                            config, margin_c)
     r_th = sample_thermal_resistance(rho, treq, params)
     i_max = params.motor.i_max_a if config.i_max_a is None else config.i_max_a
     lo = np.full(om.shape, float(config.i_min_a))
@@ -212,10 +219,8 @@ def _current_limit_kernel(omega_rpm, t0, tenv, r_th, kt, r20, alpha_cu, k_h, k_e
 def current_limit(omega_rpm, temp0_c, t_env_c, density_kgm3, thrust_req_n, params: PlantParams,
                   config: ThermalLimitConfig, margin_c: float | None = None):
     """(I_limit, state) per sample; ``margin_c`` overrides the configured margin (0 gives I_safe)."""
-    margin = config.margin_c if margin_c is None else margin_c
-    limit_c = config.t_max_safe_c - margin
-    om, t0, tenv, rho, treq = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in
-                                                   (omega_rpm, temp0_c, t_env_c, density_kgm3, thrust_req_n)))
+    limit_c, (om, t0, tenv, rho, treq) = _limit_and_inputs(omega_rpm, temp0_c, t_env_c, density_kgm3, thrust_req_n,
+                                                            config, margin_c)
     shape = om.shape
     r_th = sample_thermal_resistance(rho, treq, params)
     i_max = params.motor.i_max_a if config.i_max_a is None else config.i_max_a

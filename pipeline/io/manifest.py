@@ -116,12 +116,8 @@ def _field_spec(where: str, column: str, raw: Any, errors: list[str]) -> FieldSp
         return FieldSpec(column, first.field, first.unit, first.value, first.invalid, tuple(alts))
     if isinstance(raw, str):
         raw = {"field": raw}
-    if not isinstance(raw, dict):
-        errors.append(f"{where}: expected a mapping like {{field: name, unit: U}}, got {raw!r}")
+    if not _mapping_with_keys(raw, where, FIELD_KEYS, f"a mapping like {{field: name, unit: U}}, got {raw!r}", errors):
         return None
-    for k in raw:
-        if k not in FIELD_KEYS:
-            errors.append(unknown_key_sentence(where, k, FIELD_KEYS))
     if ("field" in raw) == ("value" in raw):
         errors.append(f"{where}: give exactly one of 'field' or 'value'")
         return None
@@ -144,18 +140,23 @@ def _field_spec(where: str, column: str, raw: Any, errors: list[str]) -> FieldSp
                      None if value is None else float(value), tuple(float(v) for v in invalid))
 
 
+def _mapping_with_keys(raw: Any, where: str, keys, expected: str, errors: list[str]) -> bool:
+    """Whether ``raw`` is a mapping (else "expected <expected>"); each key not in ``keys`` is an error too."""
+    if not isinstance(raw, dict):
+        errors.append(f"{where}: expected {expected}")
+        return False
+    errors += [unknown_key_sentence(where, k, keys) for k in raw if k not in keys]
+    return True
+
+
 def _stream_spec(where: str, name: str, raw: Any, errors: list[str]) -> StreamSpec | None:
     if name not in STREAM_COLUMNS:
         near = nearest_key(name, STREAM_COLUMNS)
         errors.append(f"{where}: {name!r} is not a canonical stream{f' (did you mean {near!r}?)' if near else ''}"
                       f" (known: {', '.join(STREAM_COLUMNS)})")
         return None
-    if not isinstance(raw, dict):
-        errors.append(f"{where}: expected a mapping with 'source' and 'fields'")
+    if not _mapping_with_keys(raw, where, STREAM_KEYS, "a mapping with 'source' and 'fields'", errors):
         return None
-    for k in raw:
-        if k not in STREAM_KEYS:
-            errors.append(unknown_key_sentence(where, k, STREAM_KEYS))
     source = raw.get("source")
     if not isinstance(source, str) or not source:
         errors.append(f"{where}.source: missing (an MCAP topic, ULog topic, DataFlash message or 'csv')")

@@ -335,6 +335,16 @@ _VEHICLE_FIELDS = ("state.soc_frac", "state.alt_m", "state.vz_mps", "state.bus_c
 _kernel = None          # the verified compiled kernel (chosen on the first call, see _verified_kernel)
 
 
+def _fill(dest: np.ndarray, values: list, names: tuple, target: str) -> None:
+    """``dest[i] = values[i]`` for each field; a value that does not broadcast is named in the error."""
+    for i, value in enumerate(values):
+        try:
+            dest[i] = value
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"plant.step: {names[i]} of shape {np.shape(value)} does not broadcast to "
+                             f"{target}: {exc}") from None
+
+
 def step(state: PlantState, command: Command, environment: Environment, dt_s: float,
          params: PlantParams) -> tuple[PlantState, StepOutputs]:
     """Advance the plant by ``dt_s`` seconds (see the module docstring for the equations).
@@ -359,20 +369,10 @@ def step(state: PlantState, command: Command, environment: Environment, dt_s: fl
                     environment.density_kgm3, environment.temp_c, environment.gust_mps, command.tilt_deg]
     batch = _batch_shape(rotor_vals, vehicle_vals)
     rot_in = np.empty((_step_kernel.N_ROT_IN,) + batch + (n,))
-    for i, value in enumerate(rotor_vals):
-        try:
-            rot_in[i] = value
-        except (ValueError, TypeError) as exc:
-            raise ValueError(f"plant.step: {_ROTOR_FIELDS[i]} of shape {np.shape(value)} does not broadcast to "
-                             f"the (batch..., n_rotors) shape {batch + (n,)}: {exc}") from None
+    _fill(rot_in, rotor_vals, _ROTOR_FIELDS, f"the (batch..., n_rotors) shape {batch + (n,)}")
     if batch:
         veh_in = np.empty((_step_kernel.N_VEH_IN,) + batch)
-        for i, value in enumerate(vehicle_vals):
-            try:
-                veh_in[i] = value
-            except (ValueError, TypeError) as exc:
-                raise ValueError(f"plant.step: {_VEHICLE_FIELDS[i]} of shape {np.shape(value)} does not "
-                                 f"broadcast to the batch shape {batch}: {exc}") from None
+        _fill(veh_in, vehicle_vals, _VEHICLE_FIELDS, f"the batch shape {batch}")
         m_veh = veh_in[0].size
         rot_flat = rot_in.reshape(_step_kernel.N_ROT_IN, m_veh * n)
     else:
