@@ -69,7 +69,7 @@ def load_truth(campaign_id: str, root: Path | None = None) -> tuple[dict[str, An
     jpath, ppath = folder / TRUTH_JSON, folder / TRUTH_PARQUET
     for p in (jpath, ppath):
         if not p.is_file():
-            raise TruthError(f"truth of campaign {campaign_id!r}: {p} does not exist (run `python -m pipeline.simulate`)")
+            raise TruthError(f"truth of campaign {campaign_id!r}: {p} does not exist (run `python -m pipeline.stages.simulate`)")
     try:
         meta = json.loads(jpath.read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:

@@ -260,7 +260,7 @@ def _tiny_project(tmp_path: Path, with_track: bool = False):
         df.to_parquet(data / f"{split}.parquet", index=False)
     (proj / "params.yaml").write_text("seed: 389\ntrain:\n  epochs: 1\n  batch_size: 64\n"
                                       "tracking:\n  champion_rule: beats_champion\n")
-    stages = ("stages:\n  train:\n    cmd: python -m pipeline.train\n    deps: [data/processed/dataset]\n"
+    stages = ("stages:\n  train:\n    cmd: python -m pipeline.stages.train\n    deps: [data/processed/dataset]\n"
               "    params: [seed, train, tracking]\n    outs:\n      - models/haarn_fp32.pt\n"
               "      - models/haarn_run.json: {cache: false}\n      - reports/metrics/train.json: {cache: false}\n"
               "      - reports/figures/train: {cache: false}\n")
@@ -275,7 +275,7 @@ def _tiny_project(tmp_path: Path, with_track: bool = False):
         stages += ("  evaluate:\n    cmd: python standin_eval.py\n    deps: [standin_eval.py, models/haarn_fp32.pt]\n"
                    "    outs:\n      - reports/metrics/evaluate.json: {cache: false}\n"
                    "      - reports/evaluation: {cache: false}\n      - reports/figures/evaluation: {cache: false}\n"
-                   "  track:\n    cmd: python -m pipeline.track\n    deps: [models/haarn_run.json, "
+                   "  track:\n    cmd: python -m pipeline.stages.track\n    deps: [models/haarn_run.json, "
                    "reports/metrics/evaluate.json, reports/evaluation, reports/figures/evaluation]\n")
     (proj / "dvc.yaml").write_text(stages)
     (proj / ".gitignore").write_text("mlflow.db\nmlruns/\n")
