@@ -85,6 +85,12 @@ class AlignParams:
     xcorr_chunk_s: float = 20.0       # cross-check chunk length (s): the statistical SE from their spread
     xcorr_min_sigma: float = 3.0      # a latency disagreement counts when |lag| > goal and > this many SE
     label_if_failed: bool = False     # label a campaign whose alignment verdict is `failed` anyway
+    tick_search_ms: float = 25.0      # tick check: lags searched (± ms) against the FC's control ticks
+    tick_step_ms: float = 0.5
+    tick_model_ms: float = 1.0        # tick check: model error of the in-interval line per session (measured)
+    tick_guard_ms: float = 0.6        # tick check: samples this close to a tick are not used (3σ sample jitter)
+    tick_min_contrast: float = 2.0    # tick check: the ESC's rss must vary this much over the shifts (steps seen)
+    tick_check: bool = True           # commands are logged at the tick that applies them (off: no tick check)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> "AlignParams":
@@ -470,6 +476,74 @@ def _constant(y: np.ndarray) -> float:
     return float(np.median(np.sort(y)[: max(1, len(y) // 4)]))
 
 
+def _fit_segments(ts, yf, y0, bounds, bad_stamp, congested, step_of, floor_ns, p: AlignParams):
+    """Per segment between clock steps: a local outlier test and the piecewise lower envelope of ``yf``
+    (a constant where too few clean messages remain). Returns (envelope, fitted, outlier, constant, segments,
+    methods)."""
+    n = len(ts)
+    env = np.zeros(n)
+    fitted = np.zeros(n, dtype=bool)
+    outlier = bad_stamp.copy()
+    constant_seg = np.zeros(n, dtype=bool)
+    segments, methods = [], set()
+    for s, e in zip(bounds[:-1], bounds[1:]):
+        xs0 = int(ts[s:e].min())
+        x = (ts[s:e] - xs0).astype(np.float64)
+        y = yf[s:e]
+        cand = ~bad_stamp[s:e] & ~congested[s:e]
+        if cand.sum() < p.min_samples:
+            c = _constant(y[cand] if cand.any() else y)
+            env[s:e] = c
+            constant_seg[s:e] = True
+            methods.add("constant")
+            segments.append({"start": int(s), "stop": int(e), "n": int(e - s), "method": "constant",
+                             "offset_ns": int(-(y0 + round(c) - floor_ns)), "drift_ppm": 0.0, "t_sensor0_ns": xs0,
+                             "pieces": 1})
+            continue
+        ci = np.flatnonzero(cand)
+        local = _local_outliers(x[ci], y[ci], p)
+        outlier[s + ci[local]] = True
+        fi = ci[~local]
+        if len(fi) < 2:
+            fi = ci
+        model, info = fit_piecewise(x[fi], y[fi], p)
+        env[s:e] = model(x)
+        fitted[s + fi] = True
+        methods.add("envelope")
+        span = max(float(x[fi].max() - x[fi].min()), 1.0)
+        b_mean = float(model(np.array([x[fi].max()]))[0] - model(np.array([x[fi].min()]))[0]) / span
+        a0, b0 = float(model.a[0]), float(model.b[0])
+        segments.append({"start": int(s), "stop": int(e), "n": int(e - s), "method": "envelope",
+                         "offset_ns": int(-(y0 + round(a0) - floor_ns)), "drift_ppm": float(-b_mean / (1.0 + b_mean) * 1e6),
+                         "t_sensor0_ns": xs0, "pieces": info["pieces"],
+                         "piece_drift_ppm": [round(float(-b / (1.0 + b) * 1e6), 3) for b in model.b]})
+        if s > 0 and s in step_of:
+            segments[-1]["step_ms"] = round(-step_of[s] / NS_PER_MS, 3)
+    return env, fitted, outlier, constant_seg, segments, methods
+
+
+def _fault_spans(tl, gi, cong_g, amb_g, p: AlignParams):
+    """Message spans of the congestion bursts and ambiguous plateaus found on the grid-clean messages ``gi``:
+    (congested mask, congestion report, ambiguous height per message (ms), ambiguous report)."""
+    n = len(tl)
+    congested = np.zeros(n, dtype=bool)
+    congestion = []
+    for a, b, level in cong_g:
+        lo, hi = int(gi[a]), int(gi[b]) if b < len(gi) else n
+        # a burst starts and ends inside a block: the neighbouring block on each side is partly congested
+        congested[max(lo - p.block_size, 0):min(hi + p.block_size, n)] = True
+        congestion.append({"start_ns": int(tl[lo]), "stop_ns": int(tl[hi - 1]), "messages": hi - lo,
+                           "extra_latency_ms": round(level / NS_PER_MS, 3)})
+    ambiguous = np.zeros(n)
+    amb_report = []
+    for a in amb_g:
+        lo, hi = int(gi[a["start"]]), int(gi[a["stop"]]) if a["stop"] < len(gi) else n
+        ambiguous[lo:hi] = abs(a["level_ms"])
+        amb_report.append({"start_ns": int(tl[lo]), "stop_ns": int(tl[hi - 1]), "level_ms": round(a["level_ms"], 3),
+                           "spread_ratio": round(a["spread_ratio"], 2)})
+    return congested, congestion, ambiguous, amb_report
+
+
 def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams | None = None,
               floor_ns: int = 0) -> ClockFit:
     """Fit the clock of one channel from its (publish, log) stamp pairs, in arrival order.
@@ -501,63 +575,10 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
     splits_g, cong_g, amb_g = classify_changes(found, thr, p, len(gi), found[0]["levels"] if found else None)
     step_of = {int(f["index"]): f["step_ns"] for f in found}
     splits = sorted({int(gi[s]) for s in splits_g})
-    congested = np.zeros(n, dtype=bool)
-    congestion = []
-    for a, b, level in cong_g:
-        lo, hi = int(gi[a]), int(gi[b]) if b < len(gi) else n
-        # a burst starts and ends inside a block: the neighbouring block on each side is partly congested
-        congested[max(lo - p.block_size, 0):min(hi + p.block_size, n)] = True
-        congestion.append({"start_ns": int(tl[lo]), "stop_ns": int(tl[hi - 1]), "messages": hi - lo,
-                           "extra_latency_ms": round(level / NS_PER_MS, 3)})
-    ambiguous = np.zeros(n)
-    amb_report = []
-    for a in amb_g:
-        lo, hi = int(gi[a["start"]]), int(gi[a["stop"]]) if a["stop"] < len(gi) else n
-        ambiguous[lo:hi] = abs(a["level_ms"])
-        amb_report.append({"start_ns": int(tl[lo]), "stop_ns": int(tl[hi - 1]), "level_ms": round(a["level_ms"], 3),
-                           "spread_ratio": round(a["spread_ratio"], 2)})
+    congested, congestion, ambiguous, amb_report = _fault_spans(tl, gi, cong_g, amb_g, p)
     bounds = [0, *[s for s in splits if 0 < s < n], n]
-    env = np.zeros(n)
-    fitted = np.zeros(n, dtype=bool)
-    outlier = bad_stamp.copy()
-    constant_seg = np.zeros(n, dtype=bool)
-    segments, methods = [], set()
-    models = []
-    for s, e in zip(bounds[:-1], bounds[1:]):
-        xs0 = int(ts[s:e].min())
-        x = (ts[s:e] - xs0).astype(np.float64)
-        y = yf[s:e]
-        cand = ~bad_stamp[s:e] & ~congested[s:e]
-        if cand.sum() < p.min_samples:
-            c = _constant(y[cand] if cand.any() else y)
-            env[s:e] = c
-            constant_seg[s:e] = True
-            methods.add("constant")
-            models.append(None)
-            segments.append({"start": int(s), "stop": int(e), "n": int(e - s), "method": "constant",
-                             "offset_ns": int(-(y0 + round(c) - floor_ns)), "drift_ppm": 0.0, "t_sensor0_ns": xs0,
-                             "pieces": 1})
-            continue
-        ci = np.flatnonzero(cand)
-        local = _local_outliers(x[ci], y[ci], p)
-        outlier[s + ci[local]] = True
-        fi = ci[~local]
-        if len(fi) < 2:
-            fi = ci
-        model, info = fit_piecewise(x[fi], y[fi], p)
-        env[s:e] = model(x)
-        fitted[s + fi] = True
-        methods.add("envelope")
-        models.append(model)
-        span = max(float(x[fi].max() - x[fi].min()), 1.0)
-        b_mean = float(model(np.array([x[fi].max()]))[0] - model(np.array([x[fi].min()]))[0]) / span
-        a0, b0 = float(model.a[0]), float(model.b[0])
-        segments.append({"start": int(s), "stop": int(e), "n": int(e - s), "method": "envelope",
-                         "offset_ns": int(-(y0 + round(a0) - floor_ns)), "drift_ppm": float(-b_mean / (1.0 + b_mean) * 1e6),
-                         "t_sensor0_ns": xs0, "pieces": info["pieces"],
-                         "piece_drift_ppm": [round(float(-b / (1.0 + b) * 1e6), 3) for b in model.b]})
-        if s > 0 and s in step_of:
-            segments[-1]["step_ms"] = round(-step_of[s] / NS_PER_MS, 3)
+    env, fitted, outlier, constant_seg, segments, methods = _fit_segments(ts, yf, y0, bounds, bad_stamp, congested,
+                                                                          step_of, floor_ns, p)
     r = yf - env
     noise = stamp_noise(r[fitted])
     # Shift to the noise-free floor only where stamp noise is resolved: σ̂ above noise_min_ms and above the
@@ -818,6 +839,116 @@ def _lattice_ms(interval_ms: float, period_ms: float) -> float:
     return g / 10.0 if g > 0 else period_ms
 
 
+def _xcorr_chunks(a: dict, b: dict, p: AlignParams, max_lag_ns: float):
+    """Cut the sessions both streams have into chunks of ``xcorr_chunk_s`` (B's samples, kept clear of A's
+    ends by the search span). Returns (chunks [(session, xa, va, xb, vb)], sessions, span_s, intervals_ms)."""
+    chunks, sessions, span_s, ivals = [], [], {}, {}
+    for sess in sorted(set(a) & set(b)):
+        ta, va = a[sess]
+        tb, vb = b[sess]
+        if len(ta) < 2 or len(tb) < 2:
+            continue
+        base = int(min(ta[0], tb[0]))
+        xa, xb = (ta - base).astype(float), (tb - base).astype(float)
+        inside = (xb > xa[0] + max_lag_ns + NS_PER_MS) & (xb < xa[-1] - max_lag_ns - NS_PER_MS)
+        xb, vb = xb[inside], vb[inside]
+        if len(xb) < 20:
+            continue
+        n_chunks = int(max(2, round((xb[-1] - xb[0]) / 1e9 / max(p.xcorr_chunk_s, 1e-3))))
+        edges = np.searchsorted(xb, np.linspace(xb[0], xb[-1], n_chunks + 1)[1:-1])
+        mine = 0
+        for piece in np.split(np.arange(len(xb)), edges):
+            if len(piece) >= 10:
+                chunks.append((sess, xa, va, xb[piece], vb[piece]))
+                mine += 1
+        if mine:
+            sessions.append(sess)
+            span_s[sess] = (xb[-1] - xb[0]) / 1e9
+            ivals[sess] = (float(np.median(np.diff(ta))) / NS_PER_MS, float(np.median(np.diff(tb))) / NS_PER_MS)
+    return chunks, sessions, span_s, ivals
+
+
+def _xcorr_curve(xa, va, xb, vb, grid):
+    """Correlation of B's increments with A's increments at B's times shifted by each lag of ``grid``."""
+    db = np.diff(vb)
+    db = db - db.mean()
+    sh = np.diff(np.interp(xb[None, :] + grid[:, None], xa, va), axis=1)
+    sh = sh - sh.mean(axis=1, keepdims=True)
+    den = np.sqrt(np.einsum("ij,ij->i", sh, sh) * float(db @ db))
+    return (sh @ db) / np.maximum(den, 1e-300)
+
+
+def _xcorr_peak(c, grid):
+    """(lag ms, value, at the search edge) of a correlation curve, parabolic refinement."""
+    i = int(np.argmax(c))
+    off = 0.0
+    if 0 < i < len(c) - 1:
+        den = c[i - 1] - 2 * c[i] + c[i + 1]
+        off = 0.5 * (c[i - 1] - c[i + 1]) / den if den < 0 else 0.0
+    return float((grid[i] + off * (grid[1] - grid[0])) / NS_PER_MS), float(c[i]), i in (0, len(c) - 1)
+
+
+class _ChunkNoise:
+    """Noise models of per-chunk values whose slowly varying part (the sampling-phase bias) is not noise;
+    ``same[i]``: chunks i and i+1 belong to one session."""
+
+    def __init__(self, owner: list):
+        self.k = len(owner)
+        self.same = np.array([owner[i] == owner[i + 1] for i in range(self.k - 1)], dtype=bool)
+
+    def white_se(self, v: np.ndarray) -> float:
+        """SE of the mean from differences of neighbouring chunks of one session (von Neumann), over √k."""
+        k = self.k
+        d = np.diff(v)[self.same] if k > 1 else np.zeros(0)
+        if len(d) >= 2:
+            return float(np.sqrt(np.mean(d * d) / 2.0) / np.sqrt(k))
+        return float(np.std(v, ddof=1) / np.sqrt(k)) if k > 1 else float("inf")
+
+    def ar1(self, v: np.ndarray) -> float:
+        dv = v - v.mean()
+        num = float(np.sum((dv[:-1] * dv[1:])[self.same])) / max(int(self.same.sum()), 1)
+        return float(np.clip(num / max(float(dv @ dv) / self.k, 1e-300), 0.0, 0.95))
+
+    def ar1_se(self, v: np.ndarray) -> float:
+        """SE of the mean with the chunks' serial correlation (AR(1) within sessions: k·(1-ρ)/(1+ρ) chunks)."""
+        if self.k < 3:
+            return float("inf")
+        r1 = self.ar1(v)
+        return float(np.std(v, ddof=1) / np.sqrt(max(1.0, self.k * (1.0 - r1) / (1.0 + r1))))
+
+
+def _phase_design(chunks, sessions, d_of, ivals, span_s, period):
+    """Design of the harmonic phase model (intercept; per session and stream, cos/sin of h = 1, 2 cycles of
+    each pattern period) and whether every term sweeps at least one whole cycle."""
+    owner = [c[0] for c in chunks]
+    t_mid = np.array([c[3].mean() / 1e9 for c in chunks])
+    cols, ok = [np.ones(len(chunks))], True
+    for s in sessions:
+        mine = np.array([o == s for o in owner])
+        for d, iv in zip(d_of[s], ivals[s]):
+            for q in sorted({_lattice_ms(iv, period), period}):
+                ok &= d * 1e-6 * span_s[s] * 1e3 / q >= 1.0
+                for h in (1, 2):
+                    w = 2.0 * np.pi * h * d * 1e-6 * t_mid * 1e3 / q
+                    cols += [np.where(mine, np.cos(w), 0.0), np.where(mine, np.sin(w), 0.0)]
+    return np.array(cols).T, bool(ok)
+
+
+def _phase_lag(taus, design, noise: _ChunkNoise, cover: dict, period: float, tau_pooled: float, harmonic: bool):
+    """(lag, se_stat, se_phase): the harmonic regression's intercept and its AR(1)-inflated OLS SE, or the
+    pooled peak with the white scatter and the uniform bias left after the sweep (module docstring)."""
+    if harmonic:
+        coef, *_ = np.linalg.lstsq(design, taus, rcond=None)
+        resid = taus - design @ coef
+        dof = max(len(taus) - design.shape[1], 1)
+        r1 = noise.ar1(resid)
+        cov = float(resid @ resid) / dof * np.linalg.pinv(design.T @ design)
+        return float(coef[0]), float(np.sqrt(max(cov[0, 0], 0.0) * (1.0 + r1) / (1.0 - r1))), 0.0
+    left = {s: max(1.0 - c, 1.0 / (1.0 + 2.0 * c)) for s, c in cover.items()}   # bias left after the sweep
+    se_phase = float(np.sqrt(sum((f * period / (2.0 * np.sqrt(3.0))) ** 2 for f in left.values())) / len(left))
+    return tau_pooled, noise.white_se(taus), se_phase
+
+
 def relative_latency(a: dict, b: dict, p: AlignParams, drift_ppm: dict[str, tuple[float, float]] | None = None,
                      event_period_ms: float | None = None) -> dict[str, Any] | None:
     """Relative latency ``e_B - e_A`` (ms) of two streams that see the same event, from their aligned times.
@@ -851,113 +982,29 @@ def relative_latency(a: dict, b: dict, p: AlignParams, drift_ppm: dict[str, tupl
     Neumann and the AR(1) estimate: a flat or noisy curve, e.g. baro against GPS, does not count).
     """
     lags = np.arange(-p.xcorr_max_lag_ms, p.xcorr_max_lag_ms + 1e-9, 2.0) * NS_PER_MS     # coarse: 2 ms
-    chunks, sessions, span_s, ivals = [], [], {}, {}
-    for sess in sorted(set(a) & set(b)):
-        ta, va = a[sess]
-        tb, vb = b[sess]
-        if len(ta) < 2 or len(tb) < 2:
-            continue
-        base = int(min(ta[0], tb[0]))
-        xa, xb = (ta - base).astype(float), (tb - base).astype(float)
-        inside = (xb > xa[0] + lags[-1] + NS_PER_MS) & (xb < xa[-1] - lags[-1] - NS_PER_MS)
-        xb, vb = xb[inside], vb[inside]
-        if len(xb) < 20:
-            continue
-        n_chunks = int(max(2, round((xb[-1] - xb[0]) / 1e9 / max(p.xcorr_chunk_s, 1e-3))))
-        edges = np.searchsorted(xb, np.linspace(xb[0], xb[-1], n_chunks + 1)[1:-1])
-        mine = 0
-        for piece in np.split(np.arange(len(xb)), edges):
-            if len(piece) >= 10:
-                chunks.append((sess, xa, va, xb[piece], vb[piece]))
-                mine += 1
-        if mine:
-            sessions.append(sess)
-            span_s[sess] = (xb[-1] - xb[0]) / 1e9
-            ivals[sess] = (float(np.median(np.diff(ta))) / NS_PER_MS, float(np.median(np.diff(tb))) / NS_PER_MS)
+    chunks, sessions, span_s, ivals = _xcorr_chunks(a, b, p, lags[-1])
     if len(chunks) < 2:
         return None
-
-    def curve(xa, va, xb, vb, grid):
-        db = np.diff(vb)
-        db = db - db.mean()
-        sh = np.diff(np.interp(xb[None, :] + grid[:, None], xa, va), axis=1)
-        sh = sh - sh.mean(axis=1, keepdims=True)
-        den = np.sqrt(np.einsum("ij,ij->i", sh, sh) * float(db @ db))
-        return (sh @ db) / np.maximum(den, 1e-300)
-
-    def peak(c, grid):
-        i = int(np.argmax(c))
-        off = 0.0
-        if 0 < i < len(c) - 1:
-            den = c[i - 1] - 2 * c[i] + c[i + 1]
-            off = 0.5 * (c[i - 1] - c[i + 1]) / den if den < 0 else 0.0
-        return float((grid[i] + off * (grid[1] - grid[0])) / NS_PER_MS), float(c[i]), i in (0, len(c) - 1)
-
-    per_chunk = [curve(*c[1:], lags) for c in chunks]
-    tau0, _, at_edge = peak(np.mean(per_chunk, axis=0), lags)
+    per_chunk = [_xcorr_curve(*c[1:], lags) for c in chunks]
+    tau0, _, at_edge = _xcorr_peak(np.mean(per_chunk, axis=0), lags)
     fine = (tau0 + np.arange(-2.5, 2.5 + 1e-9, 0.1)) * NS_PER_MS                             # fine: 0.1 ms
-    tau, rho, _ = peak(np.mean([curve(*c[1:], fine) for c in chunks], axis=0), fine)
-    taus = np.array([peak(c, lags)[0] for c in per_chunk])
+    tau, rho, _ = _xcorr_peak(np.mean([_xcorr_curve(*c[1:], fine) for c in chunks], axis=0), fine)
+    taus = np.array([_xcorr_peak(c, lags)[0] for c in per_chunk])
     k = len(taus)
-    owner = [c[0] for c in chunks]
-    same = np.array([owner[i] == owner[i + 1] for i in range(k - 1)], dtype=bool)
-
-    def noise_se(v: np.ndarray) -> float:
-        """SE of the mean of per-chunk values whose slowly varying part (the sampling-phase bias) is not noise:
-        the white part from differences of neighbouring chunks of one session (von Neumann), over √k."""
-        d = np.diff(v)[same] if k > 1 else np.zeros(0)
-        if len(d) >= 2:
-            return float(np.sqrt(np.mean(d * d) / 2.0) / np.sqrt(k))
-        return float(np.std(v, ddof=1) / np.sqrt(k)) if k > 1 else float("inf")
-
-    def ar1(v: np.ndarray) -> float:
-        dv = v - v.mean()
-        num = float(np.sum((dv[:-1] * dv[1:])[same])) / max(int(same.sum()), 1)
-        return float(np.clip(num / max(float(dv @ dv) / k, 1e-300), 0.0, 0.95))
-
-    def ar1_se(v: np.ndarray) -> float:
-        """SE of the mean with the chunks' serial correlation (AR(1) within sessions: k·(1-ρ)/(1+ρ) chunks)."""
-        if k < 3:
-            return float("inf")
-        r1 = ar1(v)
-        return float(np.std(v, ddof=1) / np.sqrt(max(1.0, k * (1.0 - r1) / (1.0 + r1))))
-
+    noise = _ChunkNoise([c[0] for c in chunks])
     period = float(event_period_ms) if event_period_ms else max(max(iv) for iv in ivals.values())
     drift_ppm = drift_ppm or {}
     d_of = {s: tuple(abs(float(x)) for x in drift_ppm.get(s, (0.0, 0.0))) for s in sessions}
     cover = {s: min(d_of[s]) * 1e-6 * span_s[s] * 1e3 / period for s in sessions}
-    # harmonic model of the phase bias where every session's phases sweep whole cycles of every pattern
-    t_mid = np.array([c[3].mean() / 1e9 for c in chunks])
-    cols, ok = [np.ones(k)], True
-    for s in sessions:
-        mine = np.array([o == s for o in owner])
-        for d, iv in zip(d_of[s], ivals[s]):
-            for q in sorted({_lattice_ms(iv, period), period}):
-                ok &= d * 1e-6 * span_s[s] * 1e3 / q >= 1.0
-                for h in (1, 2):
-                    w = 2.0 * np.pi * h * d * 1e-6 * t_mid * 1e3 / q
-                    cols += [np.where(mine, np.cos(w), 0.0), np.where(mine, np.sin(w), 0.0)]
-    design = np.array(cols).T
+    design, ok = _phase_design(chunks, sessions, d_of, ivals, span_s, period)
     harmonic = bool(ok and k >= 4 * design.shape[1])
-    if harmonic:
-        coef, *_ = np.linalg.lstsq(design, taus, rcond=None)
-        resid = taus - design @ coef
-        dof = max(k - design.shape[1], 1)
-        r1 = ar1(resid)
-        cov = float(resid @ resid) / dof * np.linalg.pinv(design.T @ design)
-        se_stat = float(np.sqrt(max(cov[0, 0], 0.0) * (1.0 + r1) / (1.0 - r1)))
-        se_phase = 0.0
-        tau = float(coef[0])
-    else:
-        se_stat = noise_se(taus)
-        left = {s: max(1.0 - c, 1.0 / (1.0 + 2.0 * c)) for s, c in cover.items()}   # bias left after the sweep
-        se_phase = float(np.sqrt(sum((f * period / (2.0 * np.sqrt(3.0))) ** 2 for f in left.values())) / len(left))
+    tau, se_stat, se_phase = _phase_lag(taus, design, noise, cover, period, tau, harmonic)
     se = float(np.hypot(se_stat, se_phase))
     resolution = max(p.goal_ms, p.xcorr_min_sigma * se)
     # Does the data prefer the lag over lag 0 (the declared floors)? Paired over chunks, same noise model.
     i_pk, i_0 = int(np.argmin(np.abs(lags - tau * NS_PER_MS))), int(np.argmin(np.abs(lags)))
     gain = np.array([c[i_pk] - c[i_0] for c in per_chunk])
-    g_se = max(noise_se(gain), ar1_se(gain))      # the conservative of the two: slow noise (GPS) counts
+    g_se = max(noise.white_se(gain), noise.ar1_se(gain))      # the conservative of the two: slow noise (GPS) counts
     pref_t = float(gain.mean() / g_se) if g_se > 0 else (1e6 if gain.mean() > 0 else 0.0)
     pref_t = min(pref_t, 1e6) if np.isfinite(pref_t) else 0.0          # the verdict files are strict JSON
     rel = -tau
@@ -997,7 +1044,8 @@ def _event_period_ms(aligned: dict[str, pd.DataFrame]) -> float | None:
 def cross_check(aligned: dict[str, pd.DataFrame], reports: dict[str, dict], p: AlignParams) -> dict[str, Any]:
     """Cross-correlate the stream pairs of :data:`CROSS_PAIRS` present in ``aligned`` and fold a latency
     disagreement into both streams' reports (their bound grows by it, their verdict is at best degraded:
-    which of the two floors is wrong cannot be told). Returns ``{"A~B": result}``."""
+    which of the two floors is wrong cannot be told), then checks the ESC and the battery against the flight
+    computer's ticks (:func:`tick_check`). Returns ``{"A~B": result}``."""
     out = {}
     period = _event_period_ms(aligned)
     for sa, sb in CROSS_PAIRS:
@@ -1013,15 +1061,265 @@ def cross_check(aligned: dict[str, pd.DataFrame], reports: dict[str, dict], p: A
         res.update(streams=[sa, sb], declared_floor_ms={sa: p.floor_ns(sa) / NS_PER_MS, sb: p.floor_ns(sb) / NS_PER_MS})
         out[f"{sa}~{sb}"] = res
         for s, other in ((sa, sb), (sb, sa)):
-            r = reports.get(s)
-            if r is None:
-                continue
-            r.setdefault("cross_checks", {})[other] = res
-            if not res["peak_at_search_edge"]:
-                r["floor_checked_to_ms"] = min(float(r.get("floor_checked_to_ms") or np.inf), res["resolution_ms"])
-            if res["disagreement"]:
-                r["xcorr_disagreement_ms"] = max(float(r.get("xcorr_disagreement_ms") or 0.0),
-                                                 abs(res["relative_latency_ms"]))
-                r["xcorr_partner"] = other
-            r.update(stream_verdict(r, p))
+            _fold_check(reports.get(s), other, res, p)
+    out.update(tick_check(aligned, reports, p))
+    return out
+
+
+# ------------------------------------------------------------------------------------------- tick check
+#: Streams checked against the flight computer's control tick: the ESC (the reference of the shape of the
+#: current inside a tick interval) and the battery, both seeing the current the loop's duty update steps.
+TICK_PAIR = ("esc", "battery")
+
+
+def tick_grid(cmd: pd.DataFrame | None) -> dict[str, np.ndarray]:
+    """Per session: the flight computer's control ticks (ns, sorted, unique), the aligned instants of its
+    command log (stamped at the loop iteration that applies each command; motors share one tick)."""
+    if cmd is None or not len(cmd) or "t_ns" not in cmd.columns or "session" not in cmd.columns:
+        return {}
+    out = {}
+    for sess, t in cmd.groupby("session", sort=True)["t_ns"]:
+        ticks = np.unique(t.to_numpy(np.int64))
+        if len(ticks) >= 100:
+            out[str(sess)] = ticks
+    return out
+
+
+def _tick_phase(ticks: np.ndarray, t_ns: np.ndarray, guard_ms: float):
+    """(interval index, ms since its tick, usable) per sample; a sample within ``guard_ms`` of a tick is not
+    usable: its sampling jitter (the instant moves, not the stamp) may put it on either side of the step."""
+    j = np.searchsorted(ticks, t_ns, side="right") - 1
+    ok = (j >= 0) & (j < len(ticks) - 1)
+    jj = np.where(ok, j, 0)
+    s = (t_ns - ticks[jj]) / NS_PER_MS
+    ok &= (s >= guard_ms) & (s <= (ticks[np.minimum(jj + 1, len(ticks) - 1)] - ticks[jj]) / NS_PER_MS - guard_ms)
+    return jj, s, ok
+
+
+def _interval_lines(ticks: np.ndarray, t_ns: np.ndarray, v: np.ndarray, guard_ms: float = 0.0):
+    """Per tick interval: count, mean time since the tick (ms), mean value, Σ(s-s̄)², Σ(s-s̄)(v-v̄), Σ(v-v̄)²:
+    the least-squares line of ``v`` against the time since the interval's tick (samples off the guard)."""
+    j, s, ok = _tick_phase(ticks, t_ns, guard_ms)
+    j, s, v = j[ok], s[ok], v[ok]
+    m = len(ticks)
+    n = np.bincount(j, minlength=m).astype(float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sbar, vbar = np.bincount(j, s, m) / n, np.bincount(j, v, m) / n
+        sss = np.bincount(j, s * s, m) - n * sbar ** 2
+        ssv = np.bincount(j, s * v, m) - n * sbar * vbar
+        svv = np.bincount(j, v * v, m) - n * vbar ** 2
+    return n, sbar, vbar, sss, ssv, svv
+
+
+def _within_tick_rss(ticks: np.ndarray, t_ns: np.ndarray, v: np.ndarray, guard_ms: float = 0.0
+                     ) -> tuple[float, float]:
+    """(Σ rss, dof) of ``v`` about one line per tick interval, over intervals with >= 3 samples. A sample put
+    on the wrong side of a tick brings the tick's step into its interval: the rss jumps."""
+    n, _, _, sss, ssv, svv = _interval_lines(ticks, t_ns, v, guard_ms)
+    g = (n >= 3) & (sss > 1e-9)
+    return float(np.sum((svv - ssv ** 2 / np.where(g, sss, 1.0))[g])), float(np.sum(n[g] - 2))
+
+
+def _tick_prediction_cost(ticks, lines, t_b, v_b, s2_ref: float, guard_ms: float = 0.0
+                          ) -> tuple[float, int, float, float]:
+    """Mean squared misfit of B against the line of the reference inside B's tick interval, evaluated at B's
+    instant (B = α + β·line), minus the part the reference's noise contributes (β²·s2_ref·leverage, which
+    depends on where B falls against the reference's samples and would pull B's instant toward them).
+    ``lines``: the reference's :func:`_interval_lines`. Returns (cost, samples, residual variance, correction)."""
+    n, sbar, vbar, sss, ssv, _ = lines
+    jb, s, ok = _tick_phase(ticks, t_b, guard_ms)
+    ok &= (n[jb] >= 2) & (sss[jb] > 1e-9)
+    if ok.sum() < 20:
+        return float("nan"), 0, float("nan"), float("nan")
+    jb, s = jb[ok], s[ok]
+    slope = ssv[jb] / sss[jb]
+    x = vbar[jb] + slope * (s - sbar[jb])
+    lev = 1.0 / n[jb] + (s - sbar[jb]) ** 2 / sss[jb]
+    a = np.c_[np.ones(len(x)), x]
+    coef, *_ = np.linalg.lstsq(a, v_b[ok], rcond=None)
+    r = v_b[ok] - a @ coef
+    mse = float(np.mean(r * r))
+    corr = float(coef[1] ** 2 * s2_ref * np.mean(lev))
+    return mse - corr, len(r), mse, corr
+
+
+def _lag_grid(p: AlignParams) -> np.ndarray:
+    return np.arange(-p.tick_search_ms, p.tick_search_ms + 1e-9, p.tick_step_ms)
+
+
+def _run_around(good: np.ndarray, best: int) -> tuple[int, int]:
+    """First and last index of the run of ``good`` that contains ``best``."""
+    lo = hi = best
+    while lo > 0 and good[lo - 1]:
+        lo -= 1
+    while hi < len(good) - 1 and good[hi + 1]:
+        hi += 1
+    return lo, hi
+
+
+def _refine_min(cf: np.ndarray, fine: np.ndarray) -> tuple[float, float]:
+    """(lag at the parabolic minimum, curvature κ of the cost there) on the fine grid."""
+    k = int(np.clip(np.argmin(cf), 1, len(fine) - 2))
+    h = float(fine[1] - fine[0])
+    den = cf[k - 1] - 2.0 * cf[k] + cf[k + 1]
+    off = 0.5 * (cf[k - 1] - cf[k + 1]) / den if den > 0 else 0.0
+    return float(fine[k] + np.clip(off, -1.0, 1.0) * h), float(den / (2.0 * h * h))
+
+
+def ref_tick_consistency(ser: dict, ticks: dict, p: AlignParams) -> dict[str, Any] | None:
+    """Which shifts ``d`` of the reference stream's (ESC's) aligned times keep every sample on its side of the
+    flight computer's ticks: the within-interval rss ``R(d)`` (pooled over sessions, per dof) stays within
+    ``xcorr_min_sigma·sqrt(2/dof)`` of its minimum. The consistent set is a lattice gap (the stream's sampling
+    phases against the tick, 2-6 ms wide sweeps every 10 ms for 50 Hz on a 50 ms tick); its centre is the lag,
+    and the declared floor disagrees when 0 lies outside it. No result where ``R`` varies by less than
+    ``tick_min_contrast`` (no steps at these ticks: a smooth current, or commands not logged at the tick)."""
+    grid = _lag_grid(p)
+    rss, dof = np.zeros(len(grid)), np.zeros(len(grid))
+    sessions = sorted(set(ser) & set(ticks))
+    for sess in sessions:
+        t, v = ser[sess]
+        for i, d in enumerate(grid):
+            r, f = _within_tick_rss(ticks[sess], t - int(round(d * NS_PER_MS)), v, p.tick_guard_ms)
+            rss[i] += r
+            dof[i] += f
+    if not sessions or dof.min() < 50:
+        return None
+    ratio = rss / dof
+    if ratio.max() < p.tick_min_contrast * ratio.min():
+        return None                 # no steps at these ticks (a smooth signal, or commands not stamped at the tick)
+    best = int(np.argmin(ratio))
+    thr = p.xcorr_min_sigma * math.sqrt(2.0 / float(dof[best]))
+    good = ratio <= ratio[best] * (1.0 + thr)
+    lo, hi = _run_around(good, best)
+    at_edge = lo == 0 or hi == len(grid) - 1
+    lag = 0.5 * float(grid[lo] + grid[hi])
+    i0 = int(np.argmin(np.abs(grid)))
+    return {"relative_latency_ms": round(lag, 3), "consistent_ms": [float(grid[lo]), float(grid[hi])],
+            "resolution_ms": round(max(p.goal_ms, 0.5 * float(grid[hi] - grid[lo])), 3),
+            "excess_at_declared": round(float(ratio[i0] / ratio[best] - 1.0), 4), "excess_threshold": round(thr, 4),
+            "sessions": len(sessions), "peak_at_search_edge": bool(at_edge), "method": "tick step positions",
+            "disagreement": bool(not at_edge and not good[i0])}
+
+
+def _pooled_cost(ser_ref, ser_b, ticks, sessions, shift_ref_ns: int, lags_ms, s2, guard_ms: float):
+    """The tick prediction cost of B against the reference over ``lags_ms``, pooled over sessions (weighted by
+    samples); returns (cost per lag, noise correction per lag, samples, mean residual variance at the first lag)."""
+    tot, cor, n_tot, mse0 = np.zeros(len(lags_ms)), np.zeros(len(lags_ms)), 0, 0.0
+    for sess in sessions:
+        tr, vr = ser_ref[sess]
+        tb, vb = ser_b[sess]
+        lines = _interval_lines(ticks[sess], tr - shift_ref_ns, vr, guard_ms)
+        for i, d in enumerate(lags_ms):
+            c, n, mse, corr = _tick_prediction_cost(ticks[sess], lines, tb - int(round(d * NS_PER_MS)), vb,
+                                                    s2[sess], guard_ms)
+            if not n:
+                return np.full(len(lags_ms), np.nan), cor, 0, float("nan")
+            tot[i] += c * n
+            cor[i] += corr * n
+            if i == 0:
+                n_tot += n
+                mse0 += mse * n
+    return tot / max(n_tot, 1), cor / max(n_tot, 1), n_tot, mse0 / max(n_tot, 1)
+
+
+def tick_latency(ser_ref: dict, ser_b: dict, ticks: dict, p: AlignParams, ref_shift_ms: float = 0.0,
+                 ref_halfwidth_ms: float = 0.0) -> dict[str, Any] | None:
+    """Latency of stream B (the battery) against the flight computer's ticks, above its declared floor (ms).
+
+    Inside one tick interval the duty is constant and the current moves continuously (the motors' response to
+    the last step), so the reference (ESC) samples of the interval give a line, B's sample must lie on it at
+    B's true instant: the lag minimises B's misfit (:func:`_tick_prediction_cost`; a sample moved across a
+    tick meets the step). Grid ``±2·tick_search_ms`` by ``2·tick_step_ms`` (the cost is not periodic in the
+    tick), then 0.05 of that step. Uncertainty:
+    ``se_stat = sqrt(mse / (N·κ))`` (κ the cost's curvature at the minimum) and the model error of the
+    line, ``tick_model_ms`` per session (measured on simulated flights, docs/alignment.md), over √sessions.
+    The consistent set: the lags whose cost is within ``k²·mse/N`` of the best, plus k SE of the noise
+    correction (``s²_ref`` is known to ``sqrt(2/dof)``; k = ``xcorr_min_sigma``; wide where the cost is flat).
+    A disagreement when 0 lies more than ``k·sqrt(se_model² + se_ref²)`` outside it (the set holds the
+    statistical part), off the search edge; ``resolution`` = that margin + half the set (at least ``goal_ms``).
+    A reference moved off its declared floor (``ref_shift_ms``, it disagreed with the ticks) is placed only
+    within its consistent shifts: ``se_ref = ref_halfwidth_ms/√3``."""
+    sessions = sorted(set(ser_ref) & set(ser_b) & set(ticks))
+    if not sessions:
+        return None
+    shift = int(round(ref_shift_ms * NS_PER_MS))
+    s2, dof = {}, 0.0
+    for sess in sessions:
+        tr, vr = ser_ref[sess]
+        r, f = _within_tick_rss(ticks[sess], tr - shift, vr, p.tick_guard_ms)
+        s2[sess] = r / f if f > 0 else 0.0
+        dof += f
+    step = 2.0 * p.tick_step_ms            # not periodic in the tick: twice the ESC's span, at twice its step
+    grid = np.arange(-2.0 * p.tick_search_ms, 2.0 * p.tick_search_ms + 1e-9, step)
+    coarse, corr, n, _ = _pooled_cost(ser_ref, ser_b, ticks, sessions, shift, grid, s2, p.tick_guard_ms)
+    if not n or not np.isfinite(coarse).all():
+        return None
+    i = int(np.argmin(coarse))
+    fine = grid[i] + np.arange(-1.0, 1.0 + 1e-9, 0.05) * step
+    cf, _, n, mse = _pooled_cost(ser_ref, ser_b, ticks, sessions, shift, fine, s2, p.tick_guard_ms)
+    lag, curv = _refine_min(cf, fine)
+    se_stat = float(np.sqrt(mse / (n * curv))) if curv > 0 else float("inf")
+    se_model = p.tick_model_ms / math.sqrt(len(sessions))
+    se_ref = ref_halfwidth_ms / math.sqrt(3.0)
+    se = float(np.sqrt(se_stat ** 2 + se_model ** 2 + se_ref ** 2))
+    # the lags the data cannot tell from the best: cost within k²·mse/N, plus k SE of the noise correction
+    # (s²_ref known to sqrt(2/dof)); a flat cost (no continuous content inside the intervals) gives a wide set
+    kk = p.xcorr_min_sigma
+    tol = kk ** 2 * mse / n + kk * math.sqrt(2.0 / max(dof, 1.0)) * np.abs(corr - corr[i])
+    lo, hi = _run_around(coarse <= coarse[i] + tol, i)
+    at_edge = lo == 0 or hi == len(grid) - 1
+    margin = p.xcorr_min_sigma * math.hypot(se_model, se_ref)      # the set already holds the statistical part
+    resolution = max(p.goal_ms, margin + 0.5 * float(grid[hi] - grid[lo]))
+    i0 = int(np.argmin(np.abs(grid)))
+    agree = grid[lo] - margin <= 0.0 <= grid[hi] + margin
+    return {"relative_latency_ms": round(lag, 3), "se_ms": round(se, 3), "se_stat_ms": round(se_stat, 3),
+            "se_model_ms": round(se_model, 3), "se_reference_ms": round(se_ref, 3), "resolution_ms": round(resolution, 3),
+            "cost_gain_at_declared": round(float(coarse[i0] - coarse[i]), 4), "samples": int(n),
+            "sessions": len(sessions), "reference_shift_ms": ref_shift_ms, "peak_at_search_edge": bool(at_edge),
+            "consistent_ms": [float(grid[lo]), float(grid[hi])], "method": "tick-interval prediction",
+            "disagreement": bool(not at_edge and not agree)}
+
+
+def _fold_check(r: dict | None, other: str, res: dict, p: AlignParams) -> None:
+    """Put a check's result into a stream's report: its floor is verified to the check's resolution, a
+    disagreement adds its size to the bound and makes the verdict at best degraded."""
+    if r is None:
+        return
+    r.setdefault("cross_checks", {})[other] = res
+    if not res["peak_at_search_edge"]:
+        r["floor_checked_to_ms"] = min(float(r.get("floor_checked_to_ms") or np.inf), res["resolution_ms"])
+    if res["disagreement"]:
+        r["xcorr_disagreement_ms"] = max(float(r.get("xcorr_disagreement_ms") or 0.0), abs(res["relative_latency_ms"]))
+        r["xcorr_partner"] = other
+    r.update(stream_verdict(r, p))
+
+
+def tick_check(aligned: dict[str, pd.DataFrame], reports: dict[str, dict], p: AlignParams) -> dict[str, Any]:
+    """Check the ESC's and the battery's declared floors against the flight computer's own clock: its command
+    log, stamped at the tick where each duty takes effect (:func:`tick_grid`). First the ESC
+    (:func:`ref_tick_consistency`: which shifts keep its samples on their side of the ticks), then the battery
+    against the ESC's line inside each tick interval, the ESC at its declared floor when that is consistent,
+    else at the centre of its consistent shifts (:func:`tick_latency`). Each result names the stream whose
+    floor it tests (``streams: [stream, "command"]``) and is folded into that stream's report only: unlike a
+    cross-check between two sensors, the tick tells which floor is wrong. Returns ``{"X~command": result}``."""
+    sa, sb = TICK_PAIR
+    ticks = tick_grid(aligned.get("command")) if p.tick_check else {}
+    if not ticks or sa not in aligned or not len(aligned[sa]):
+        return {}
+    ser_a = _pair_series(aligned[sa], sa)
+    out = {}
+    ref = ref_tick_consistency(ser_a, ticks, p)
+    if ref is None:
+        return {}
+    ref.update(streams=[sa, "command"])
+    out[f"{sa}~command"] = ref
+    _fold_check(reports.get(sa), "command", ref, p)
+    if sb in aligned and len(aligned[sb]):
+        shift, half = (ref["relative_latency_ms"], 0.5 * float(np.diff(ref["consistent_ms"])[0])) \
+            if ref["disagreement"] else (0.0, 0.0)
+        res = tick_latency(ser_a, _pair_series(aligned[sb], sb), ticks, p, shift, half)
+        if res is not None:
+            res.update(streams=[sb, "command"], reference=sa)
+            out[f"{sb}~command"] = res
+            _fold_check(reports.get(sb), "command", res, p)
     return out

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pipeline.align import AlignParams, fit_clock, relative_latency, stream_verdict
-from pipeline.sim.clocks import ClockFaults, ClockSpec, sample_instants
+from pipeline.sim.clocks import FC_CLOCK, ClockFaults, ClockSpec, sample_instants
 
 NS = 1_000_000_000
 DECLARED_FLOOR_NS = 3_000_000
@@ -51,12 +51,13 @@ def _run(faults: dict, seed: int, rate: float = 50.0, dur_s: float = 300.0):
     return fit, true_p99, v
 
 
-#: Undetectable from one stream's stamps (the floor shifts every instant alike): shown, not hidden. The
-#: cross-checks below are the only truth-free test of a floor, and they do not resolve 7 ms on default flights.
+#: Undetectable from one stream's stamps (the floor shifts every instant alike): shown, not hidden. Only a second
+#: stream can test a floor: the tick check (tests/test_align_tick.py) flags 7 ms on the ESC or the battery against
+#: the FC's command log; streams without a partner (baro, GPS, ambient, ...) stay as this single-stream case.
 #: (Combined with other faults it is flagged or not by those, so only the clean stream shows it purely.)
 SILENT = {"floor_+7ms": {"latency_floor_ms": 10.0}}
 MATRIX = [*sorted(CASES), *[pytest.param(c, marks=pytest.mark.xfail(strict=True, reason="known silent: a floor error "
-                                                                    "is invisible in one stream (docs/alignment.md)"))
+                                                                    "is invisible in one stream alone (docs/alignment.md)"))
                             for c in sorted(SILENT)]]
 
 
@@ -129,11 +130,17 @@ def test_cross_check_finds_a_large_floor_error(seed):
     assert r["relative_latency_ms"] == pytest.approx(100.0, abs=r["resolution_ms"])
 
 
-@pytest.mark.xfail(strict=True, reason="known silent case (docs/alignment.md): on 160 s flights a 7 ms floor error "
-                   "is inside the sampling-phase resolution (~23 ms) of ESC~battery; no other pair resolves it")
 @pytest.mark.parametrize("seed", range(2))
 def test_floor_error_of_7ms_on_default_flights_is_flagged(seed):
-    assert _stair_pair(10.0, seed)["disagreement"]
+    """160 s flights: the increment cross-correlation of ESC~battery cannot resolve 7 ms (the bias of fixed
+    sampling phases against the 20 Hz tick, ~23 ms), the tick check can: the FC's command log is stamped at the
+    tick, the ESC's samples must stay on their side of it and the battery on the ESC's line inside it."""
+    from tests.test_align_tick import _check
+
+    assert not _stair_pair(10.0, seed)["disagreement"]            # the cross-correlation alone: still silent
+    checks, reports = _check(seed, {"battery": 10.0})
+    assert checks["battery~command"]["disagreement"]
+    assert reports["battery"]["verdict"] in ("degraded", "failed")
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -160,13 +167,15 @@ def test_cross_check_on_frames_states_how_far_each_floor_was_checked():
     p = AlignParams(latency_floor_ms={"default": 3.0, "command": 0.05})
     grid = np.arange(0, 161, 0.01)
     ticks = np.cumsum(rng.normal(0, 2.0, len(grid) // 5 + 1)) + rng.normal(0, 7.0, len(grid) // 5 + 1)
-    current = np.repeat(ticks, 5)[: len(grid)] + 160.0
     frames = {}
     for name, rate, motors in (("esc", 50.0, 6), ("battery", 10.0, 0), ("ambient", 5.0, 0), ("command", 20.0, 6)):
-        s = sample_instants(0, 160 * NS, rate, SPEC.draw(rng), rng)
+        # the FC logs its commands at the tick that applies them (its clock, phase 0), as the simulator does
+        s = sample_instants(0, 160 * NS, rate, FC_CLOCK if name == "command" else SPEC.draw(rng), rng,
+                            phase_frac=0.0 if name == "command" else None)
         parts = []
         for m in range(max(motors, 1)):
-            v = np.interp(s.t_true_ns / NS, grid, current) / max(motors, 1) + rng.normal(0, 0.3, len(s.t_true_ns))
+            step = ticks[np.minimum(s.t_true_ns // (NS // 20), len(ticks) - 1)] + 160.0     # steps at the tick
+            v = step / max(motors, 1) + rng.normal(0, 0.3, len(s.t_true_ns))
             df = pd.DataFrame({"t_ns": s.log_time_ns, "t_sensor_ns": s.publish_time_ns, "session": "f",
                                "current_a": v})
             if motors:
@@ -182,7 +191,11 @@ def test_cross_check_on_frames_states_how_far_each_floor_was_checked():
     assert 0.0 <= res["phase_cover"]["f"] < 0.2                           # 160 s: the phases barely slide
     assert not res["disagreement"]
     v = campaign_verdict(reports)
-    assert v["floor_checked_to_ms"]["esc"] == v["floor_checked_to_ms"]["battery"] == res["resolution_ms"]
+    for s in ("esc", "battery"):               # the finest check that verified it: the tick check's or this one's
+        tick = checks[f"{s}~command"]
+        assert not tick["disagreement"]
+        assert v["floor_checked_to_ms"][s] == min(res["resolution_ms"], tick["resolution_ms"])
+    assert v["floor_checked_to_ms"]["battery"] < res["resolution_ms"]     # pure steps: the cliff pins the battery
     assert v["floor_checked_to_ms"]["ambient"] is None and v["verdict"] == "ok"
 
 

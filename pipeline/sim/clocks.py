@@ -183,18 +183,21 @@ def sensor_clock_ns(t_ns: np.ndarray, clock: ClockModel, t_ref_ns: int) -> np.nd
 
 def sample_instants(t_start_ns: int, t_end_ns: int, rate_hz: float, clock: ClockModel,
                     rng: np.random.Generator, faults: ClockFaults | None = None,
-                    fault_rng: np.random.Generator | None = None) -> StampedSamples:
+                    fault_rng: np.random.Generator | None = None,
+                    phase_frac: float | None = None) -> StampedSamples:
     """Sample a sensor at ``rate_hz`` of *its own* clock over FC times ``[t_start_ns, t_end_ns)``.
 
-    The first tick falls a random fraction of a period after the start (sensors are not phase-locked).
-    Returns true instants (for interpolating the true signal), publish_time and log_time.
+    The first tick falls a random fraction of a period after the start (sensors are not phase-locked), or
+    ``phase_frac`` of a period (0: on the start; the flight computer's own loop, whose command log is stamped
+    at the iteration that applies the command). Returns true instants (for interpolating the true signal),
+    publish_time and log_time.
     """
     if rate_hz <= 0:
         raise ValueError(f"sample rate must be positive, got {rate_hz}")
     period_ns = NS_PER_S / float(rate_hz)
     span = t_end_ns - t_start_ns
     n = int(np.floor(span / period_ns * (1.0 + abs(clock.drift_ppm) * 1e-6))) + 2
-    phase = rng.uniform(0.0, 1.0) * period_ns
+    phase = (rng.uniform(0.0, 1.0) if phase_frac is None else float(phase_frac)) * period_ns
     # Work relative to t_start: float64 cannot resolve nanoseconds at a Unix epoch (~1e18 ns).
     ticks_rel = clock.offset_ns + phase + np.arange(n, dtype=np.float64) * period_ns   # sensor clock - t_start
     t_rel = (ticks_rel - clock.offset_ns) / (1.0 + clock.drift_ppm * 1e-6)

@@ -147,10 +147,115 @@ def fly(spec: FlightCampaign, cfg: SimConfig, params: PlantParams, rng: np.rando
     return sig
 
 
-def _interp(t_query_s: np.ndarray, t_s: np.ndarray, y: np.ndarray) -> np.ndarray:
-    if y.ndim == 1:
-        return np.interp(t_query_s, t_s, y)
-    return np.stack([np.interp(t_query_s, t_s, y[:, j]) for j in range(y.shape[1])], axis=1)
+def _interp(t_query_s: np.ndarray, t_s: np.ndarray, y: np.ndarray, tick_every: int | None = None) -> np.ndarray:
+    """The true signal at ``t_query_s`` from the simulation grid: linear between grid points, or (``tick_every``:
+    a signal the loop's duty update changes in a step, currents and the bus voltage) linear except across a
+    control tick (every ``tick_every`` grid steps): there the value steps *at* the tick (the grid value at a
+    tick is the one after the new duty), and the interval before it continues its own slope."""
+    if y.ndim > 1:
+        return np.stack([_interp(t_query_s, t_s, y[:, j], tick_every) for j in range(y.shape[1])], axis=1)
+    out = np.interp(t_query_s, t_s, y)
+    if not tick_every or tick_every <= 1 or len(t_s) < 3:
+        return out
+    dt = float(t_s[1] - t_s[0])
+    i = np.clip(np.floor((t_query_s - t_s[0]) / dt).astype(np.int64), 1, len(t_s) - 2)
+    before_tick = ((i + 1) % tick_every == 0) & (t_query_s >= t_s[i]) & (t_query_s < t_s[i + 1])
+    frac = (t_query_s - t_s[i]) / dt
+    held = y[i] + frac * (y[i] - y[i - 1])
+    return np.where(before_tick, held, out)
+
+
+def _sense_air(stamps, sig, spec, specs, rngs) -> list[Channel]:
+    """Barometer and GNSS."""
+    t_s = sig["t_s"]
+    site = spec.site
+    st, tq = stamps("baro")
+    m = S.measure_baro(tq, _interp(tq, t_s, sig["pressure_pa"]), _interp(tq, t_s, sig["temp_c"]),
+                       specs["baro"], rngs["baro"])
+    out = [Channel("/sensors/baro", "haarn.Barometer",
+                   {"pressure": (m["pressure"], "Pa", 2), "temperature": (m["temperature"], "degC", 2)},
+                   st.log_time_ns, st.publish_time_ns, "MS5611 barometer")]
+    st, tq = stamps("gps")
+    m = S.measure_gps(tq, _interp(tq, t_s, sig["alt_m"]), _interp(tq, t_s, sig["north_m"]),
+                      _interp(tq, t_s, sig["east_m"]), float(site.get("lat_deg", DEFAULT_SITE_LAT_DEG)),
+                      float(site.get("lon_deg", DEFAULT_SITE_LON_DEG)), specs["gps"], rngs["gps"])
+    keep = m.pop("keep")
+    out.append(Channel("/sensors/gps", "haarn.GnssFix",
+                       {"alt": (m["alt"][keep], "m MSL", 3), "lat": (m["lat"][keep], "deg", 7),
+                        "lon": (m["lon"][keep], "deg", 7), "hdop": (m["hdop"][keep], "1", 2),
+                        "vdop": (m["vdop"][keep], "1", 2), "fix_type": (m["fix_type"][keep], "enum 0-3", None),
+                        "satellites_used": (m["satellites_used"][keep], "count", None)},
+                       st.log_time_ns[keep], st.publish_time_ns[keep], "u-blox NEO-M8N"))
+    return out
+
+
+def _sense_power(stamps, sig, specs, rngs, tick: int) -> list[Channel]:
+    """ESC telemetry (one frame per ESC on one bus: one clock) and the battery monitor; currents and the bus
+    voltage step at the control tick (``tick`` grid steps)."""
+    t_s = sig["t_s"]
+    n_rot = sig["omega_rpm"].shape[1]
+    st, tq = stamps("esc")
+    omega = _interp(tq, t_s, sig["omega_rpm"])
+    cur = _interp(tq, t_s, sig["esc_current_a"], tick)
+    volt = _interp(tq, t_s, sig["bus_voltage_v"], tick)
+    out = []
+    for j in range(n_rot):
+        m = S.measure_esc(omega[:, j], cur[:, j], volt, specs["esc"], rngs["esc"])
+        out.append(Channel(f"/esc/{j}", "haarn.EscTelemetry",
+                           {"rpm": (m["rpm"], "rpm", 0), "current": (m["current"], "A", 2),
+                            "voltage": (m["voltage"], "V", 2)},
+                           st.log_time_ns, st.publish_time_ns, "ESC telemetry (input current)"))
+    st, tq = stamps("battery")
+    m = S.measure_battery(_interp(tq, t_s, sig["bus_voltage_v"], tick), _interp(tq, t_s, sig["bus_current_a"], tick),
+                          _interp(tq, t_s, sig["soc_frac"]), specs["battery"], rngs["battery"])
+    out.append(Channel("/battery", "haarn.BatteryStatus",
+                       {"voltage": (m["voltage"], "V", 2), "current": (m["current"], "A", 2),
+                        "remaining": (m["remaining"], "frac 0-1", 3)},
+                       st.log_time_ns, st.publish_time_ns, "battery monitor"))
+    return out
+
+
+def _sense_slow(stamps, sig, specs, rngs) -> list[Channel]:
+    """Ambient temperature/humidity, motor housing temperatures, pitch actuator feedback."""
+    t_s = sig["t_s"]
+    n_rot = sig["omega_rpm"].shape[1]
+    st, tq = stamps("ambient")
+    dt = float(t_s[1] - t_s[0])
+    amb = specs["ambient"]
+    m = S.measure_ambient(_interp(tq, t_s, S.first_order_lag(sig["temp_c"], dt, amb.lag_tau_s)),
+                          _interp(tq, t_s, S.first_order_lag(sig["rh_pct"], dt, amb.lag_tau_s)), amb, rngs["ambient"])
+    out = [Channel("/sensors/ambient", "haarn.Ambient",
+                   {"temperature": (m["temperature"], "degC", 2), "humidity": (m["humidity"], "%", 2)},
+                   st.log_time_ns, st.publish_time_ns, "ambient temperature / humidity")]
+    st, tq = stamps("motor_temp")
+    pt = specs["motor_temp"]
+    for j in range(n_rot):
+        surface = sig["temp_c"] + pt.surface_fraction * (sig["motor_temp_c"][:, j] - sig["temp_c"])
+        surface = S.first_order_lag(surface, dt, pt.housing_tau_s)
+        m = S.measure_pt1000(np.interp(tq, t_s, surface), pt, rngs["motor_temp"])
+        out.append(Channel(f"/motor_temp/{j}", "haarn.MotorTemperature", {"temperature": (m["temperature"], "degC", 2)},
+                           st.log_time_ns, st.publish_time_ns, "PT1000 class A on the motor housing"))
+    st, tq = stamps("pitch")
+    pitch = _interp(tq, t_s, sig["pitch_deg"])
+    for j in range(n_rot):
+        m = S.measure_pitch(pitch[:, j], specs["pitch"], rngs["pitch"])
+        out.append(Channel(f"/pitch/{j}", "haarn.PitchActuator", {"angle": (m["angle"], "deg", 2)},
+                           st.log_time_ns, st.publish_time_ns, "pitch actuator feedback"))
+    return out
+
+
+def _sense_command(stamps, sig) -> list[Channel]:
+    """The FC's own messages, logged at the loop iteration that applies them (the tick, phase 0: the duty takes
+    effect on that grid step), as a flight computer logs its actuator outputs."""
+    t_s = sig["t_s"]
+    st, tq = stamps("command")
+    idx = np.clip(np.searchsorted(t_s, tq + 1e-9, side="right") - 1, 0, len(t_s) - 1)   # 1 ns: float of a tick
+    return [Channel(f"/cmd/{j}", "haarn.RotorCommand",
+                    {"duty": (sig["duty_cmd"][idx, j], "frac 0-1", 4),
+                     "pitch_cmd": (sig["pitch_cmd_deg"][idx], "deg", 2),
+                     "current_limit": (sig["current_limit_a"][idx], "A", 1)},
+                    st.log_time_ns, st.publish_time_ns, "flight-computer commands")
+            for j in range(sig["omega_rpm"].shape[1])]
 
 
 def sense(sig: dict, spec: FlightCampaign, cfg: SimConfig, specs: dict, t0_ns: int,
@@ -164,91 +269,18 @@ def sense(sig: dict, spec: FlightCampaign, cfg: SimConfig, specs: dict, t0_ns: i
     faults = faults or {}
     t_s = sig["t_s"]
     t_end_ns = t0_ns + int(round((t_s[-1] + (t_s[1] - t_s[0])) * NS_PER_S))
-    n_rot = sig["omega_rpm"].shape[1]
-    site = spec.site
-    out: list[Channel] = []
+    tick = max(1, int(round(cfg.sim_rate_hz / cfg.rates_hz["command"])))    # grid steps per control tick
 
     def stamps(stream):
         f = faults.get(stream)
         st = C.sample_instants(t0_ns, t_end_ns, cfg.rates_hz[stream], clocks[stream], rngs[stream],
-                               f, (fault_rngs or {}).get(stream))
+                               f, (fault_rngs or {}).get(stream), 0.0 if stream == "command" else None)
         if f is not None and stamp_log is not None:
             stamp_log[stream] = (st.publish_time_ns, st.t_true_ns)
         return st, (st.t_true_ns - t0_ns) / NS_PER_S
 
-    st, tq = stamps("baro")
-    m = S.measure_baro(tq, _interp(tq, t_s, sig["pressure_pa"]), _interp(tq, t_s, sig["temp_c"]),
-                       specs["baro"], rngs["baro"])
-    out.append(Channel("/sensors/baro", "haarn.Barometer",
-                       {"pressure": (m["pressure"], "Pa", 2), "temperature": (m["temperature"], "degC", 2)},
-                       st.log_time_ns, st.publish_time_ns, "MS5611 barometer"))
-
-    st, tq = stamps("gps")
-    m = S.measure_gps(tq, _interp(tq, t_s, sig["alt_m"]), _interp(tq, t_s, sig["north_m"]),
-                      _interp(tq, t_s, sig["east_m"]), float(site.get("lat_deg", DEFAULT_SITE_LAT_DEG)),
-                      float(site.get("lon_deg", DEFAULT_SITE_LON_DEG)), specs["gps"], rngs["gps"])
-    keep = m.pop("keep")
-    out.append(Channel("/sensors/gps", "haarn.GnssFix",
-                       {"alt": (m["alt"][keep], "m MSL", 3), "lat": (m["lat"][keep], "deg", 7),
-                        "lon": (m["lon"][keep], "deg", 7), "hdop": (m["hdop"][keep], "1", 2),
-                        "vdop": (m["vdop"][keep], "1", 2), "fix_type": (m["fix_type"][keep], "enum 0-3", None),
-                        "satellites_used": (m["satellites_used"][keep], "count", None)},
-                       st.log_time_ns[keep], st.publish_time_ns[keep], "u-blox NEO-M8N"))
-
-    st, tq = stamps("esc")
-    omega = _interp(tq, t_s, sig["omega_rpm"])
-    cur = _interp(tq, t_s, sig["esc_current_a"])
-    volt = _interp(tq, t_s, sig["bus_voltage_v"])
-    for j in range(n_rot):     # one telemetry frame per ESC, interleaved on one bus: same clock
-        m = S.measure_esc(omega[:, j], cur[:, j], volt, specs["esc"], rngs["esc"])
-        out.append(Channel(f"/esc/{j}", "haarn.EscTelemetry",
-                           {"rpm": (m["rpm"], "rpm", 0), "current": (m["current"], "A", 2),
-                            "voltage": (m["voltage"], "V", 2)},
-                           st.log_time_ns, st.publish_time_ns, "ESC telemetry (input current)"))
-
-    st, tq = stamps("battery")
-    m = S.measure_battery(_interp(tq, t_s, sig["bus_voltage_v"]), _interp(tq, t_s, sig["bus_current_a"]),
-                          _interp(tq, t_s, sig["soc_frac"]), specs["battery"], rngs["battery"])
-    out.append(Channel("/battery", "haarn.BatteryStatus",
-                       {"voltage": (m["voltage"], "V", 2), "current": (m["current"], "A", 2),
-                        "remaining": (m["remaining"], "frac 0-1", 3)},
-                       st.log_time_ns, st.publish_time_ns, "battery monitor"))
-
-    st, tq = stamps("ambient")
-    dt = float(t_s[1] - t_s[0])
-    amb = specs["ambient"]
-    m = S.measure_ambient(_interp(tq, t_s, S.first_order_lag(sig["temp_c"], dt, amb.lag_tau_s)),
-                          _interp(tq, t_s, S.first_order_lag(sig["rh_pct"], dt, amb.lag_tau_s)), amb, rngs["ambient"])
-    out.append(Channel("/sensors/ambient", "haarn.Ambient",
-                       {"temperature": (m["temperature"], "degC", 2), "humidity": (m["humidity"], "%", 2)},
-                       st.log_time_ns, st.publish_time_ns, "ambient temperature / humidity"))
-
-    st, tq = stamps("motor_temp")
-    pt = specs["motor_temp"]
-    for j in range(n_rot):
-        surface = sig["temp_c"] + pt.surface_fraction * (sig["motor_temp_c"][:, j] - sig["temp_c"])
-        surface = S.first_order_lag(surface, dt, pt.housing_tau_s)
-        m = S.measure_pt1000(np.interp(tq, t_s, surface), pt, rngs["motor_temp"])
-        out.append(Channel(f"/motor_temp/{j}", "haarn.MotorTemperature", {"temperature": (m["temperature"], "degC", 2)},
-                           st.log_time_ns, st.publish_time_ns, "PT1000 class A on the motor housing"))
-
-    st, tq = stamps("pitch")
-    pitch = _interp(tq, t_s, sig["pitch_deg"])
-    for j in range(n_rot):
-        m = S.measure_pitch(pitch[:, j], specs["pitch"], rngs["pitch"])
-        out.append(Channel(f"/pitch/{j}", "haarn.PitchActuator", {"angle": (m["angle"], "deg", 2)},
-                           st.log_time_ns, st.publish_time_ns, "pitch actuator feedback"))
-
-    # Commands are the FC's own messages: sampled where the loop issued them (zero-order hold).
-    st, tq = stamps("command")
-    idx = np.clip(np.searchsorted(t_s, tq, side="right") - 1, 0, len(t_s) - 1)
-    for j in range(n_rot):
-        out.append(Channel(f"/cmd/{j}", "haarn.RotorCommand",
-                           {"duty": (sig["duty_cmd"][idx, j], "frac 0-1", 4),
-                            "pitch_cmd": (sig["pitch_cmd_deg"][idx], "deg", 2),
-                            "current_limit": (sig["current_limit_a"][idx], "A", 1)},
-                           st.log_time_ns, st.publish_time_ns, "flight-computer commands"))
-    return out
+    return [*_sense_air(stamps, sig, spec, specs, rngs), *_sense_power(stamps, sig, specs, rngs, tick),
+            *_sense_slow(stamps, sig, specs, rngs), *_sense_command(stamps, sig)]
 
 
 def truth_frame(sig: dict, t0_ns: int, every: int) -> pd.DataFrame:
