@@ -1172,21 +1172,27 @@ def ref_tick_consistency(ser: dict, ticks: dict, p: AlignParams) -> dict[str, An
     ``xcorr_min_sigma·sqrt(2/dof)`` of its minimum. The consistent set is a lattice gap (the stream's sampling
     phases against the tick, 2-6 ms wide sweeps every 10 ms for 50 Hz on a 50 ms tick); its centre is the lag,
     and the declared floor disagrees when 0 lies outside it. No result where ``R`` varies by less than
-    ``tick_min_contrast`` (no steps at these ticks: a smooth current, or commands not logged at the tick)."""
-    grid = _lag_grid(p)
-    rss, dof = np.zeros(len(grid)), np.zeros(len(grid))
+    ``tick_min_contrast`` over every tenth shift (no steps at these ticks: a smooth current, or commands not
+    logged at the tick)."""
     sessions = sorted(set(ser) & set(ticks))
-    for sess in sessions:
-        t, v = ser[sess]
-        for i, d in enumerate(grid):
-            r, f = _within_tick_rss(ticks[sess], t - int(round(d * NS_PER_MS)), v, p.tick_guard_ms)
-            rss[i] += r
-            dof[i] += f
-    if not sessions or dof.min() < 50:
+    if not sessions:
         return None
-    ratio = rss / dof
-    if ratio.max() < p.tick_min_contrast * ratio.min():
+
+    def rss_per_dof(grid):
+        rss, dof = np.zeros(len(grid)), np.zeros(len(grid))
+        for sess in sessions:
+            t, v = ser[sess]
+            for i, d in enumerate(grid):
+                r, f = _within_tick_rss(ticks[sess], t - int(round(d * NS_PER_MS)), v, p.tick_guard_ms)
+                rss[i] += r
+                dof[i] += f
+        return rss / np.maximum(dof, 1.0), dof
+
+    grid = _lag_grid(p)
+    ratio, dof = rss_per_dof(grid[::10])          # first a sparse look: are there steps at these ticks at all?
+    if dof.min() < 50 or ratio.max() < p.tick_min_contrast * ratio.min():
         return None                 # no steps at these ticks (a smooth signal, or commands not stamped at the tick)
+    ratio, dof = rss_per_dof(grid)
     best = int(np.argmin(ratio))
     thr = p.xcorr_min_sigma * math.sqrt(2.0 / float(dof[best]))
     good = ratio <= ratio[best] * (1.0 + thr)
