@@ -1264,7 +1264,8 @@ def tick_latency(ser_ref: dict, ser_b: dict, ticks: dict, p: AlignParams, ref_sh
     fine = grid[i] + np.arange(-1.0, 1.0 + 1e-9, 0.05) * step
     cf, _, n, mse = _pooled_cost(ser_ref, ser_b, ticks, sessions, shift, fine, s2, p.tick_guard_ms)
     lag, curv = _refine_min(cf, fine)
-    se_stat = float(np.sqrt(mse / (n * curv))) if curv > 0 else float("inf")
+    # no curvature (a flat cost): the statistical part is carried by the consistent set alone
+    se_stat = float(np.sqrt(mse / (n * curv))) if curv > 0 else 0.0
     se_model = p.tick_model_ms / math.sqrt(len(sessions))
     se_ref = ref_halfwidth_ms / math.sqrt(3.0)
     se = float(np.sqrt(se_stat ** 2 + se_model ** 2 + se_ref ** 2))
