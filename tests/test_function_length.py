@@ -1,8 +1,7 @@
 """No function in pipeline/ over 80 lines (issue 16), and every stage entry point under 80 lines.
 
 A function is counted from its ``def`` (decorators excluded) to its last line, docstring and comments included.
-``ALLOWED`` names the exceptions: the numba kernels (one compiled body each; their docstrings say why) and, until
-their branches merge, the functions other engineers are splitting (the integrator removes those entries).
+``ALLOWED`` names the exceptions: the numba kernels (one compiled body each; their docstrings say why).
 """
 from __future__ import annotations
 
@@ -16,18 +15,6 @@ ALLOWED = {
     # numba kernels: one @njit body each, split would cost a call per sample in the hot loop (docstrings say why)
     "pipeline/physics/_step_kernel.py::_step_core",
     "pipeline/fusion.py::_step_s",
-    # split by branch of the closed-loop/scenarios engineer (issue: scenarios.run_batch)
-    "pipeline/scenarios.py::run_batch",
-    # split by branch of the align engineer
-    "pipeline/align.py::relative_latency",
-    "pipeline/align.py::fit_clock",
-    # split by branch of the ingest engineer
-    "pipeline/ingest.py::ingest_campaign",
-    # split by branch of the sim/flight engineer
-    "pipeline/sim/flight.py::sense",
-    "pipeline/sim/flight.py::fly",
-    # split by branch of the quantize engineer
-    "pipeline/quantize.py::render_report",
 }
 
 

@@ -52,6 +52,36 @@ def _trim(params: PlantParams, mass_kg: float, pitch_deg: float, rho: float, tem
     return omega, float(op.duty), float(t_motor), float(t_esc)
 
 
+def _warm_start(params: PlantParams, mission, t0: float, omega0: float, soc0: float, site_alt: float,
+                t_motor: float, t_esc: float, rng: np.random.Generator):
+    """The plant state where the log starts: minutes after take-off (the pack is already at soc0), the motors
+    part-way to their hover temperature (a few minutes of a thermal time constant of several minutes)."""
+    n_rot = params.vehicle.n_rotors
+    warm = rng.uniform(0.6, 0.95)
+    state = plant.PlantState.initial(params, alt_m=float(mission.alt_ref_m[0]), temp_c=t0,
+                                     omega_rpm=omega0, pitch_deg=float(mission.pitch_cmd_deg[0]),
+                                     soc_frac=soc0, ground_alt_m=site_alt)
+    return plant.replace_state(state, motor_temp_c=np.full(n_rot, t0 + warm * (t_motor - t0)),
+                               esc_temp_c=np.full(n_rot, t0 + warm * (t_esc - t0)))
+
+
+def _record(rec: dict, k: int, prev, out, env, *, duty_cmd, pitch_cmd_deg: float, pressure_pa: float,
+            temp_c: float, rh_pct: float, current_limit_a: float) -> None:
+    """Row ``k`` of the true signals: the state before the step (``prev``), the step's outputs, the command."""
+    for key in ("omega_rpm", "pitch_deg", "motor_temp_c", "alt_m", "vz_mps", "soc_frac"):
+        rec[key][k] = getattr(prev, key)
+    for key in ("thrust_n", "torque_nm", "motor_current_a", "duty", "bus_voltage_v", "bus_current_a"):
+        rec[key][k] = getattr(out, key)
+    rec["esc_current_a"][k] = (out.motor_voltage_v * out.motor_current_a + out.esc_loss_w) / out.bus_voltage_v
+    rec["duty_cmd"][k] = duty_cmd
+    rec["pressure_pa"][k] = pressure_pa
+    rec["temp_c"][k] = temp_c
+    rec["rh_pct"][k] = rh_pct
+    rec["density_kgm3"][k] = env.density_kgm3
+    rec["pitch_cmd_deg"][k] = pitch_cmd_deg
+    rec["current_limit_a"][k] = current_limit_a
+
+
 def fly(spec: FlightCampaign, cfg: SimConfig, params: PlantParams, rng: np.random.Generator) -> dict:
     """Integrate one flight; returns the true signals on the simulation grid (dict of arrays)."""
     dt = 1.0 / cfg.sim_rate_hz
@@ -80,14 +110,7 @@ def fly(spec: FlightCampaign, cfg: SimConfig, params: PlantParams, rng: np.rando
     v_bus0 = float(battery.terminal_voltage(soc0, 0.0, params.battery))
     omega0, duty0, t_motor, t_esc = _trim(params, params.vehicle.mass_kg, mission.pitch_cmd_deg[0],
                                           env.density_kgm3, t0, v_bus0)
-    # The log starts minutes after take-off (the pack is already at soc0): motors part-way to their hover
-    # temperature (a few minutes of a thermal time constant of several minutes).
-    warm = rng.uniform(0.6, 0.95)
-    state = plant.PlantState.initial(params, alt_m=float(mission.alt_ref_m[0]), temp_c=t0,
-                                     omega_rpm=omega0, pitch_deg=float(mission.pitch_cmd_deg[0]),
-                                     soc_frac=soc0, ground_alt_m=site_alt)
-    state = plant.replace_state(state, motor_temp_c=np.full(n_rot, t0 + warm * (t_motor - t0)),
-                                esc_temp_c=np.full(n_rot, t0 + warm * (t_esc - t0)))
+    state = _warm_start(params, mission, t0, omega0, soc0, site_alt, t_motor, t_esc, rng)
     pilot = AltitudeHold(trim_duty=duty0)
     cmd_every = max(1, int(round(cfg.sim_rate_hz / cfg.rates_hz["command"])))
 
@@ -114,26 +137,8 @@ def fly(spec: FlightCampaign, cfg: SimConfig, params: PlantParams, rng: np.rando
                                 tilt_deg=float(mission.tilt_deg[k]))
         prev = state
         state, out = plant.step(state, command, env, dt, params)
-        rec["omega_rpm"][k] = prev.omega_rpm
-        rec["pitch_deg"][k] = prev.pitch_deg
-        rec["motor_temp_c"][k] = prev.motor_temp_c
-        rec["thrust_n"][k] = out.thrust_n
-        rec["torque_nm"][k] = out.torque_nm
-        rec["motor_current_a"][k] = out.motor_current_a
-        rec["esc_current_a"][k] = (out.motor_voltage_v * out.motor_current_a + out.esc_loss_w) / out.bus_voltage_v
-        rec["duty"][k] = out.duty
-        rec["duty_cmd"][k] = duty_cmd
-        rec["alt_m"][k] = prev.alt_m
-        rec["vz_mps"][k] = prev.vz_mps
-        rec["soc_frac"][k] = prev.soc_frac
-        rec["bus_voltage_v"][k] = out.bus_voltage_v
-        rec["bus_current_a"][k] = out.bus_current_a
-        rec["pressure_pa"][k] = p
-        rec["temp_c"][k] = temp
-        rec["rh_pct"][k] = rh_series[k]
-        rec["density_kgm3"][k] = env.density_kgm3
-        rec["pitch_cmd_deg"][k] = pitch_cmd
-        rec["current_limit_a"][k] = spec.current_limit_a
+        _record(rec, k, prev, out, env, duty_cmd=duty_cmd, pitch_cmd_deg=pitch_cmd, pressure_pa=p, temp_c=temp,
+                rh_pct=rh_series[k], current_limit_a=spec.current_limit_a)
         if state.soc_frac < spec.soc_stop:
             n = k + 1
             break
