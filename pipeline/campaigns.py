@@ -9,6 +9,7 @@ them with ``dvc add``. It knows nothing about file formats: that is ``pipeline.i
 """
 from __future__ import annotations
 
+import hashlib
 import os
 import re
 import shutil
@@ -22,6 +23,7 @@ from typing import Any
 import yaml
 
 from . import atomicio
+from .config import repo_root
 
 #: Names a campaign may not take: folders the pipeline already uses for other things.
 RESERVED_NAMES = frozenset({"sim", "dataset", "truth", "interim", "processed", "raw"})
@@ -331,11 +333,10 @@ def _size(n: int) -> str:
 
 def format_report(report: dict[str, Any], folder: str, notes: list[str] | None = None) -> str:
     """The readable summary of an ingest report (``pipeline.ingest.ingest_campaign``) for the terminal."""
-    from schemas.streams import STREAM_COLUMNS
+    from schemas.streams import STREAM_COLUMNS   # lazy: schemas loads pandera (seconds); `haarn --help` must not
 
     raw = Path(report.get("raw", folder))
     if not raw.is_absolute():
-        from .config import repo_root
         raw = repo_root() / raw
     lines = [f"Campaign {report['campaign']!r} ({report['kind']}) in {folder}", "", "Files:"]
     for f in report["files"]:
@@ -377,8 +378,6 @@ def format_report(report: dict[str, Any], folder: str, notes: list[str] | None =
 # ------------------------------------------------------------------------------ content hashes
 
 def file_sha256(path: Path) -> str:
-    import hashlib
-
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):

@@ -15,6 +15,7 @@ import pandas as pd
 from . import atomicio, paper
 from .config import Paths
 from .paper import num
+from .physics.params import G0_MPS2
 
 PAPER = paper.FIGURES["tables"]     # the paper's Tables 1-4 (pipeline/paper_figures.yaml)
 FIGURES = {
@@ -519,7 +520,6 @@ def envelope_markdown(env: dict) -> list[str]:
 def write_outputs(metrics: dict, specs: dict, results: dict, cfg: dict, root: Path, mlflow_log: bool = True,
                   run_file: Path | None = None) -> None:
     """Write every output under ``root``; log onto the MLflow run named in ``run_file`` (default root/models/haarn_run.json)."""
-    from .physics.params import G0_MPS2
 
     out_dir = Paths(root).reports / "evaluation"
     fig_dir = Paths(root).figures / "evaluation"
@@ -546,6 +546,7 @@ def write_outputs(metrics: dict, specs: dict, results: dict, cfg: dict, root: Pa
 
 
 def _figures(series: dict, fig6: pd.DataFrame, fig_dir: Path) -> list[Path]:
+    # matplotlib here, not at module top: the Agg backend is chosen before pyplot loads, and only the stage draws
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -592,7 +593,7 @@ def log_mlflow(metrics: dict, tables: dict, fig6: pd.DataFrame, figures: list[Pa
                run_file: Path | None = None) -> str | None:
     """Log the evaluation onto the model's runs named in ``models/haarn_run.json`` (``tracking.log_evaluation``:
     tidy by-altitude table, figures, ``by_alt.<figure>`` metrics with step = altitude; idempotent)."""
-    from .tracking import log_evaluation
+    from .tracking import log_evaluation   # lazy: mlflow/torch load only when the stage logs (tracking's docstring)
 
     written = log_evaluation(metrics.get("by_altitude", {}), Path(run_file or Paths(root).models / "haarn_run.json"),
                              root, tables=tables, figures=figures,

@@ -134,6 +134,7 @@ def alignment_errors_ms(aligned_streams: dict[str, pd.DataFrame], meta: dict[str
 
 def _figures(cid: str, fused: pd.DataFrame, truth_alt: np.ndarray | None, baro: np.ndarray, folder: Path,
              ) -> list[str]:
+    # matplotlib here, not at module top: the Agg backend is chosen before pyplot loads, and only the stage draws
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

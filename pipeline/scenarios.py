@@ -60,8 +60,11 @@ from .fusion import AltitudeEKFBatch, FusionParams
 from .physics import atmosphere, plant, quasistatic
 from .physics.params import G0_MPS2, NOMINAL_BUS_V, PlantParams
 from .sim import clocks, sensors
+from .sim.campaigns import DEFAULT_RATES_HZ, DEFAULT_SITE_LAT_DEG, DEFAULT_SITE_LON_DEG
 
-RATES_HZ = {"baro": 50.0, "gps": 5.0, "esc": 50.0, "ambient": 10.0, "motor_temp": 10.0}
+#: The closed loop's sensors sample at the simulator's default rates (one home: pipeline/sim/campaigns.py;
+#: tests/test_one_home.py checks params.yaml's simulation.rates_hz agrees).
+RATES_HZ = {k: float(DEFAULT_RATES_HZ[k]) for k in ("baro", "gps", "esc", "ambient", "motor_temp")}
 
 
 @dataclass
@@ -159,7 +162,7 @@ class OnlineSensors:
         s["baro"]["dtemp"] = b["temperature"] - nominal["temp_c"]
         tg = s["gps"]["t"]
         g = sensors.measure_gps(tg, np.full(len(tg), nominal["alt_m"]), np.zeros(len(tg)), np.zeros(len(tg)),
-                                34.0, 108.0, specs["gps"], rng)
+                                DEFAULT_SITE_LAT_DEG, DEFAULT_SITE_LON_DEG, specs["gps"], rng)
         s["gps"].update(dalt=g["alt"] - nominal["alt_m"], hdop=g["hdop"], fix=g["fix_type"], keep=g["keep"])
         te = s["esc"]["t"]
         n = len(te) * n_rotors

@@ -105,12 +105,14 @@ def test_paths_layout(tmp_path, attr, rel):
 
 def test_rate_defaults_agree_with_params_yaml():
     """Sample rates live in params.yaml (``simulation.rates_hz``, ``align.rate_hz``); the dataclass defaults that
-    stand in when a key is omitted must be the same figures (scenarios.RATES_HZ, which disagrees, is another
-    piece of work's file: issue 16's report)."""
+    stand in when a key is omitted must be the same figures, and the closed loop's sensors (scenarios.RATES_HZ,
+    once gps 5 / ambient 10 Hz against the rig's 10 / 5) sample at them."""
     from pipeline.config import load_params
     from pipeline.resample import ResampleParams
+    from pipeline.scenarios import RATES_HZ
     from pipeline.sim.campaigns import DEFAULT_RATES_HZ
 
     params = load_params(ROOT / "params.yaml")
     assert {k: float(v) for k, v in params["simulation"]["rates_hz"].items()} == DEFAULT_RATES_HZ
     assert float(params["align"]["rate_hz"]) == ResampleParams().rate_hz
+    assert RATES_HZ and all(RATES_HZ[k] == DEFAULT_RATES_HZ[k] for k in RATES_HZ)

@@ -52,7 +52,7 @@ def scan_messages(path: Path) -> dict:
 
 
 def _open(path: Path, topics: list[str] | None):
-    from pyulog import ULog
+    from pyulog import ULog   # lazy: only a .ulg file needs pyulog (0.2 s to import, measured)
 
     try:
         return ULog(str(path), message_name_filter_list=topics)
