@@ -214,6 +214,33 @@ stages:
       - reports/figures/calibration: {cache: false}
       - reports/metrics/calibration.json: {cache: false}
 
+  # The rotor table of the label search, once per vehicle (issue 15): it depends on the vehicle's calibrated rotor
+  # and the labels' table settings only, not on a campaign's data, so every label@<campaign> of the vehicle reads
+  # it instead of rebuilding it. A foreach over `vehicles` like calibrate@: a vehicle registered by
+  # `haarn vehicle new` gets its own. Not under data/interim (calibrate@ depends on all of it: a cycle).
+  label_table:
+    foreach: ${vehicles}
+    do:
+      cmd: python -m pipeline.labels --table ${key}
+      deps:
+        - pipeline/labels.py
+        - pipeline/procutil.py
+        - pipeline/thermal_limit.py
+        - pipeline/progress.py
+        - pipeline/physics
+        - pipeline/vehicles.py
+        - models/vehicles/${key}.json
+        - pipeline/__init__.py
+        - pipeline/align.py
+        - pipeline/atomicio.py
+        - pipeline/config.py
+        - pipeline/ledger.py
+        - pipeline/resample.py
+      params:
+        - labels
+      outs:
+        - data/label_tables/${key}.npz
+
   # One label stage per campaign: a new campaign labels only itself. Outputs live in data/labeled/<id>/ (not
   # data/processed/) so that the dataset stage can depend on the whole folder without overlapping its own out.
   label:
@@ -228,6 +255,7 @@ stages:
         - pipeline/physics
         - pipeline/vehicles.py
         - models/vehicles/${item.vehicle}.json
+        - data/label_tables/${item.vehicle}.npz
         - data/interim/${key}/fused.parquet
         - data/interim/${key}/prepare/alignment_verdict.json
         - ${item.raw}/campaign.yaml

@@ -56,7 +56,7 @@ import multiprocessing as mp
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -76,6 +76,7 @@ from .progress import progress as _progress
 from .resample import NS_PER_S, SPARSE_PERIODS
 from .thermal_limit import ThermalLimitConfig, current_limit
 from .vehicles import calibrated_path, campaign_vehicle
+from .vehicles import validate_name as validate_vehicle_name
 
 LABEL_COLUMNS = ["thrust_req_n", "omega_opt_rpm", "pitch_opt_deg", "current_limit_a", "current_safe_a",
                  "label_feasible", "ete_opt_g_per_w"]
@@ -185,6 +186,50 @@ def _cached_table(rotor_params, config_key, threads: int = 1):
 def rotor_table(params: PlantParams, config: LabelConfig) -> RotorTable:
     return _cached_table(params.rotor, replace(config, chunk=0, workers=0, thermal=ThermalLimitConfig()),
                          max(1, int(config.workers)))
+
+
+#: the LabelConfig fields :func:`build_rotor_table` reads (with the rotor's parameters, all the table depends on)
+TABLE_FIELDS = ("pitch_step_deg", "mach_step", "n_kappa", "density_range_kgm3", "temp_range_c", "mach_min")
+_TABLE_ARRAYS = ("pitch_deg", "mach", "log_kappa", "ct", "cp", "alpha_75_deg")
+
+
+def table_key(rotor_params, config: LabelConfig) -> str:
+    """What a table was built from (the rotor's parameters and :data:`TABLE_FIELDS`), as canonical JSON."""
+    return json.dumps({"rotor": asdict(rotor_params), "config": {k: getattr(config, k) for k in TABLE_FIELDS}},
+                      sort_keys=True)
+
+
+def label_table_path(paths: Paths, vehicle_name: str) -> Path:
+    """The label_table@<vehicle> stage's output: ``data/label_tables/<vehicle>.npz`` (not under data/interim,
+    which calibrate@ depends on as a whole: that would be a cycle)."""
+    return paths.data / "label_tables" / f"{validate_vehicle_name(vehicle_name)}.npz"
+
+
+def save_rotor_table(path: Path, table: RotorTable, key: str) -> Path:
+    """Write ``table`` and the key it was built from (:func:`table_key`) atomically as one .npz."""
+    with atomicio.atomic_path(path, suffix=".npz.tmp") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, key=np.array(key), **{f: getattr(table, f) for f in _TABLE_ARRAYS})
+    return Path(path)
+
+
+def load_rotor_table(path: Path, rotor_params, config: LabelConfig) -> tuple[RotorTable | None, str]:
+    """(the table in ``path``, "file") when it was built from ``rotor_params`` and ``config``'s table fields;
+    (None, why not) when the file is missing or was built from other values (the caller builds it then)."""
+    if not Path(path).is_file():
+        return None, f"{path.name} missing"
+    with np.load(path, allow_pickle=False) as z:
+        if str(z["key"]) != table_key(rotor_params, config):
+            return None, f"{path.name} was built from other rotor parameters or table settings"
+        return RotorTable(*(z[f] for f in _TABLE_ARRAYS)), "file"
+
+
+def stage_table(paths: Paths, vehicle_name: str, params: PlantParams, config: LabelConfig) -> tuple[RotorTable, str]:
+    """The label stage's table: the vehicle's label_table@ file, else built here (and cached) saying why."""
+    table, source = load_rotor_table(label_table_path(paths, vehicle_name), params.rotor, config)
+    if table is None:
+        return rotor_table(params, config), f"built in the stage ({source})"
+    return table, source
 
 
 def _table_lookup(table: RotorTable, flat_row, mach, k_idx, k_w, arrays):
@@ -932,9 +977,11 @@ def _work(batch: LabelInputs):
     return label_arrays(batch, _WORKER["params"], _WORKER["config"], _WORKER["table"])
 
 
-def label_all(inp: LabelInputs, params: PlantParams, config: LabelConfig, progress: bool = True):
-    """Label all samples in chunks, in ``config.workers`` processes when there is more than one chunk."""
-    table = rotor_table(params, config)
+def label_all(inp: LabelInputs, params: PlantParams, config: LabelConfig, progress: bool = True,
+              table: RotorTable | None = None):
+    """Label all samples in chunks, in ``config.workers`` processes when there is more than one chunk
+    (``table``: the rotor table, e.g. loaded from the label_table@ stage; None builds it)."""
+    table = table or rotor_table(params, config)
     n = len(inp)
     bounds = [(s, min(s + config.chunk, n)) for s in range(0, n, max(config.chunk, 1))]
     batches = [inp.take(slice(s, e)) for s, e in bounds]
@@ -1006,8 +1053,9 @@ def thin_ticks(df: pd.DataFrame, every: int, ledger: Ledger) -> pd.DataFrame:
 
 def label_frame(df: pd.DataFrame, params: PlantParams, config: LabelConfig, kind: str,
                 mass_kg: float | None = None, ledger: Ledger | None = None, where: str = "frame",
-                progress: bool = False):
-    """Fused (or aligned) frame in, labeled frame out (rows with unusable inputs removed and counted).
+                progress: bool = False, table: RotorTable | None = None):
+    """Fused (or aligned) frame in, labeled frame out (rows with unusable inputs removed and counted);
+    ``table``: the rotor table (None: built here, once per process).
 
     Returns (labeled frame, stats).
     """
@@ -1040,9 +1088,9 @@ def label_frame(df: pd.DataFrame, params: PlantParams, config: LabelConfig, kind
                       sub["motor_temp_c"].to_numpy(float), sub[bus].to_numpy(float),
                       sub["omega_rpm"].to_numpy(float))
     t0 = time.perf_counter()
-    rotor_table(params, config)                 # built once per stage (cached); timed apart from the search
+    table = table or rotor_table(params, config)   # built once per process (cached); timed apart from the search
     t1 = time.perf_counter()
-    labels, stats = label_all(inp, params, config, progress=progress)
+    labels, stats = label_all(inp, params, config, progress=progress, table=table)
     stats["table_seconds"] = t1 - t0
     stats["label_seconds"] = time.perf_counter() - t1
     for k, v in labels.items():
@@ -1082,6 +1130,7 @@ def label_metrics(labeled: pd.DataFrame, stats: dict, config: LabelConfig, secon
         "labels_per_s": n / stats["label_seconds"] if n and stats.get("label_seconds") else 0.0,
         "label_seconds": stats.get("label_seconds", 0.0),
         "table_seconds": stats.get("table_seconds", 0.0),
+        "table_source": stats.get("table_source"),     # "file" (label_table@<vehicle>) or why it was built here
         "seconds": seconds,
         "current_limit_states": ({s: int(c) for s, c in labeled["current_limit_state"].value_counts().items()}
                                  if n else {}),
@@ -1213,8 +1262,12 @@ def run_stage(campaign: str, root: Path | None = None) -> dict:
         stats = {}
     else:
         try:
+            t_table = time.perf_counter()
+            table, table_source = stage_table(paths, vehicle_name, plant_params, config)
+            t_table = time.perf_counter() - t_table
             labeled, stats = label_frame(df, plant_params, config, kind, mass, ledger, where=str(src),
-                                         progress=True)
+                                         progress=True, table=table)
+            stats.update(table_seconds=t_table, table_source=table_source)
         except (LabelError, ValueError, ArithmeticError) as exc:   # an input the checks did not foresee:
             skip = str(exc).replace(str(paths.root) + "/", "")     # skip with the reason, never crash
             if not isinstance(exc, LabelError):
@@ -1238,11 +1291,35 @@ def run_stage(campaign: str, root: Path | None = None) -> dict:
     return metrics
 
 
+def run_table_stage(vehicle_name: str, root: Path | None = None) -> dict:
+    """label_table@<vehicle>: the rotor table of the vehicle's calibrated rotor, built once for all of its
+    campaigns' label stages (it depends on the rotor and :data:`TABLE_FIELDS` only, not on a campaign's data)."""
+    paths = Paths(root)
+    params = load_params(paths.root / "params.yaml")
+    config = LabelConfig.from_params(params.get("labels"))
+    path = calibrated_path(vehicle_name, paths.root)
+    if not path.is_file():
+        raise LabelError(f"{path}: missing; run `dvc repro calibrate@{vehicle_name}` first")
+    rotor_params = PlantParams.from_dict(json.loads(path.read_text(encoding="utf-8"))["plant"]).rotor
+    t0 = time.perf_counter()
+    table = build_rotor_table(rotor_params, config, threads=max(1, int(config.workers)))
+    seconds = time.perf_counter() - t0
+    out = save_rotor_table(label_table_path(paths, vehicle_name), table, table_key(rotor_params, config))
+    return {"vehicle": vehicle_name, "shape": list(table.shape), "table_seconds": seconds,
+            "path": str(out.relative_to(paths.root))}
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description="ETE and thermal-limit labels of one campaign")
-    ap.add_argument("--campaign", required=True)
+    ap = argparse.ArgumentParser(description="ETE and thermal-limit labels of one campaign (or the rotor table "
+                                             "of one vehicle, which every label stage of its campaigns reads)")
+    what = ap.add_mutually_exclusive_group(required=True)
+    what.add_argument("--campaign")
+    what.add_argument("--table", metavar="VEHICLE")
     args = ap.parse_args(argv)
     try:
+        if args.table:
+            print(json.dumps(run_table_stage(args.table)))
+            return 0
         m = run_stage(args.campaign)
     except LabelError as exc:
         print(f"labels: {exc}", file=sys.stderr)

@@ -79,7 +79,8 @@ def test_second_vehicle_from_yaml_and_one_stand_campaign(tmp_path):
     proc, _ = run_cmd(dvc_cmd("repro", f"label@{CAMPAIGN}"), copy, env, timeout=900)
     assert proc.returncode == 0, fail_message(f"`dvc repro label@{CAMPAIGN}`", proc)
     ran = set(stages_run(proc.stdout + proc.stderr))
-    assert {f"calibrate@{VEHICLE}", f"label@{CAMPAIGN}"} <= ran, ran
+    # the user vehicle gets its own rotor table stage (a foreach over `vehicles`, like calibrate@)
+    assert {f"calibrate@{VEHICLE}", f"label_table@{VEHICLE}", f"label@{CAMPAIGN}"} <= ran, ran
     assert "simulate" not in ran
 
     cal = json.loads((copy / "models" / "vehicles" / f"{VEHICLE}.json").read_text())
