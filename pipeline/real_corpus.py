@@ -97,7 +97,8 @@ def _call(fn, argv: list[str]) -> tuple[int, str]:
 
 def run_input(path: Path, root: Path, name: str, kind: str | None = None) -> dict[str, Any]:
     """One input through add, check and the four stages in the scratch repository ``root``."""
-    from . import cli, fuse, ingest, labels, prepare
+    from . import cli
+    from .stages import fuse, ingest, label, prepare
 
     path = Path(path)
     kind = kind or SUFFIX_KIND.get(path.suffix.lower(), "chamber")
@@ -115,7 +116,7 @@ def run_input(path: Path, root: Path, name: str, kind: str | None = None) -> dic
             return row
         exits = {}
         for stage, fn in (("ingest", ingest.main), ("prepare", prepare.main), ("fuse", fuse.main),
-                          ("label", labels.main)):
+                          ("label", label.main)):
             exits[stage], log = _call(fn, ["--campaign", name])
             if exits[stage] != 0:
                 row["error"] = f"{stage}: " + ([ln for ln in log.splitlines() if ln.strip()] or ["?"])[-1][:300]
