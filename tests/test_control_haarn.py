@@ -422,12 +422,20 @@ def test_rotor_map_head_flies_the_calibrated_speed_at_the_network_pitch():
     assert abs(a.omega_sp_rpm - (y[0] - 400.0)) < 30.0            # the plant's own best speed, not the +400 rpm
     with pytest.raises(ValueError, match="needs mode 'direct'"):
         HaarnController("p", wrong_speed_standin, RANGE, P, 80.0, T_MISSION, omega_source="rotor_map")
-    # in closed loop it holds altitude where the network's own speed would climb
+    # In closed loop it holds altitude where the network's own speed would climb. The true excursion also carries
+    # the shared EKF's altitude error (up to ~6 m in the first second on some seeds, the same for both heads), so
+    # each seed compares the two heads on common random numbers and counts the excursion beyond that error.
     sc = S.Scenario("d", 4000.0, 10.0, 8.0)
-    r = S.run(sc, HaarnController("haarn_fp32", wrong_speed_standin, DIRECT_RANGE, P, 80.0, T_MISSION,
-                                  mode="direct", input_quantities=DIRECT_Q, clock=fake_clock(0.0),
-                                  omega_source="rotor_map"), P, 3, model_params=P)
-    assert not r.crashed and np.max(np.abs(r.ticks.alt_m - 4000.0)) < 5.0
+    for seed in range(4):
+        beyond = {}
+        for source in ("rotor_map", "network"):
+            r = S.run(sc, HaarnController("haarn_fp32", wrong_speed_standin, DIRECT_RANGE, P, 80.0, T_MISSION,
+                                          mode="direct", input_quantities=DIRECT_Q, clock=fake_clock(0.0),
+                                          omega_source=source), P, seed, model_params=P)
+            assert not r.crashed
+            excursion = np.max(np.abs(r.ticks.alt_m - 4000.0))
+            beyond[source] = excursion - np.max(np.abs(r.ticks.alt_m - r.ticks.alt_est_m))
+        assert beyond["rotor_map"] < 3.0 and beyond["rotor_map"] < beyond["network"] - 1.0, (seed, beyond)
 
 
 def test_sustained_limit_keeps_the_static_clamp_and_still_counts_the_conflict():
