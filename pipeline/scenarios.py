@@ -509,7 +509,6 @@ class _Batch:
         self.speed_gains = M[0].speed.g
         self.kt = np.array([m.speed.kt for m in M])
         self.max_duty = np.array([m.speed.max_duty for m in M])
-        self.truth_m = np.array([m.truth_ctrl for m in M], dtype=bool)
         self.last_gps_t, self.bias_set = np.zeros(b), np.zeros(b, dtype=bool)
         self.gps_used = np.full(b, -1, dtype=np.int64)
         self.stuck, self.stuck_set = np.full((b, 4), np.nan), np.zeros(b, dtype=bool)
@@ -762,14 +761,13 @@ class _Batch:
         return np.where(np.isfinite(h), h, s["z_baro"]), v
 
     def _demand(self, t: float, s: dict):
-        """Per-rotor thrust demand (altitude hold in hover: on the truth for a truth-fed controller) and request."""
+        """Per-rotor thrust demand and request. In hover the altitude hold of EVERY member — the truth-fed oracle's
+        included — is fed its own EKF estimate (altitude, climb): the controllers differ in their set-point policy
+        only, under equal navigation (tests/test_hold_on_ekf.py)."""
         sc, rows = self.sc, self.rows
         if sc.mode == "hover":
-            tm = self.truth_m[rows]
-            alt = np.where(tm, self.state.alt_m, s["alt_est"]) if tm.any() else s["alt_est"]
-            vz = np.where(tm, self.state.vz_mps, s["vz_est"]) if tm.any() else s["vz_est"]
             integral = self.hold_i[rows]
-            t_dem = self.hold.thrust_demand_batch(alt, vz, integral, sc.dt_ctrl_s)
+            t_dem = self.hold.thrust_demand_batch(s["alt_est"], s["vz_est"], integral, sc.dt_ctrl_s)
             self.hold_i[rows] = integral
             return t_dem, np.full(len(rows), self.su["t_req_rotor"])
         step = sc.step_thrust_n if (sc.step_at_s is not None and t >= sc.step_at_s) else self.su["t_req_rotor"]

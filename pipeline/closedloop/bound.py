@@ -34,9 +34,12 @@ run — steady, limit cycle or transient alike, no applicability criterion —
 exactly, also in floating point (per tick the saving, a mean of non-negative numbers, is subtracted from the
 tick's own logged power, and floating-point sums are monotone). The bound is the least bus power that delivers
 the thrust actually delivered at each step's true state, given the rotor's own transient power. It is *not*
-the in-loop oracle (a truth-fed controller, ``pipeline.control.oracle``), which flies its own trajectory and
-can be beaten. Per run, :func:`bound_ticks` also reports the net rotor kinetic-energy change over the window
-(``delta_ke_j``) and ``transient_pct`` = Σ (P_i - P_static,i) / Σ P_i: how far from steady the run was.
+the in-loop oracle (a controller with a truth-fed set-point search, ``pipeline.control.oracle``), which flies its
+own trajectory and can be beaten. No navigation enters the bound: it is computed after the run from the run's own
+logged TRUE plant steps, the same way for every controller (the oracle's altitude hold, like every other's, is fed
+the EKF; ``pipeline.scenarios._Batch._demand``), so it carries no truth-versus-EKF asymmetry. Per run,
+:func:`bound_ticks` also reports the net rotor kinetic-energy change over the window (``delta_ke_j``) and
+``transient_pct`` = Σ (P_i - P_static,i) / Σ P_i: how far from steady the run was.
 """
 from __future__ import annotations
 

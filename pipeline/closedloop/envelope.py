@@ -18,6 +18,9 @@ seeds, common random numbers), the margin ``n T̄ / (m g) − 1``. A free-hover 
 by the approach: near the edge the vehicle sinks off the neutral trim and climbs back at a few cm/s for minutes,
 or limit-cycles on the clamp (tried: a 60 s hover of the oracle at 88 kg, within its capacity, swings ±6 m);
 the clamped capacity is a steady state reached in ~2 s and its margin is smooth in mass and altitude.
+Navigation is the same for every controller: the rig points have no altitude hold (the demand is the profile), and
+the thermal hovers' hold is fed each vehicle's own EKF — the oracle's too (``pipeline.scenarios._Batch._demand``);
+only the oracle's set-point search sees the truth (``pipeline.control.oracle``).
 
 Every candidate of every controller is ONE pool of batches (one per test point, all controllers × seeds as one
 batch of vehicles); no sequential bisection. The figure is the zero of the margin, linearly interpolated between
@@ -32,7 +35,8 @@ quasi-static leaps (``leap``, :func:`pipeline.physics.quasistatic.leap`), not st
 PT1000 reading (max over the run) is interpolated linearly to the threshold. A run that crashes or cannot hover
 (ends more than ``thermal_alt_band_m`` below its start) counts as over the limit.
 
-**Static** (the steady-state bound of each pitch policy on the TRUE plant, static current limit): fixed-pitch
+**Static** (the steady-state bound of each pitch policy on the TRUE plant, static current limit; no sensing, the
+same truth for every controller, so no navigation asymmetry): fixed-pitch
 controllers (pid, lookup, autopilot) at the fixed collective, variable-pitch ones (haarn*, oracle) over the whole
 collective range: the largest mass whose hover thrust a feasible steady point delivers (refined to 1 rpm /
 0.05°); the thermal figure also needs some such point whose winding after 30 min (one-node thermal model from

@@ -1,10 +1,11 @@
 """Closed-loop controllers of the evaluation (paper §5): PID, lookup table, autopilot, HAARN (+ guard), oracle.
 
 Every controller sees the same :class:`Observation` (sensor readings after the online EKF, never truth,
-except the oracle) at 20 Hz and returns an :class:`Actuation`: a rotor-speed set-point, a collective pitch
-and an ESC current limit. A common inner speed loop (:class:`pipeline.control.pid.SpeedLoop`) turns the
-speed set-point into the ESC duty. The controllers differ only in how they map the thrust demand T_dem
-(from the altitude-hold loop or a demand profile) onto (ω_sp, δ, I_lim):
+except the oracle's set-point search; every altitude hold, the oracle's too, is fed the EKF) at 20 Hz and
+returns an :class:`Actuation`: a rotor-speed set-point, a collective pitch and an ESC current limit. A common
+inner speed loop (:class:`pipeline.control.pid.SpeedLoop`) turns the speed set-point into the ESC duty. The
+controllers differ only in how they map the thrust demand T_dem (from the altitude-hold loop or a demand
+profile) onto (ω_sp, δ, I_lim):
 
     PID        ω_sp = ω_SL(T_dem)                                (sea-level thrust curve, fixed pitch)
     lookup     ω_sp = ω_SL(T_dem) · f_LT(H),  f_LT = sqrt(ρ0/ρ_ISA(H)) at discrete H, interpolated
@@ -12,8 +13,9 @@ speed set-point into the ESC duty. The controllers differ only in how they map t
     haarn_paper ω_sp = ω_opt + [ω_SL(T_dem) − ω_SL(T_mission)],  δ = δ_pitch,  I_lim = I_limit  (paper §3.5)
     haarn      δ = δ_pitch(T_dem, air, T_motor),  ω_sp = ω_cal(T_dem, δ, ρ_sensed) (calibrated rotor map; or the
                network's ω_opt with evaluate.haarn_omega_source: network),  I_lim = max(I_limit, I_need)  (issue 11)
-    oracle     (ω*, δ*) = argmax ETE on the TRUE plant delivering T_dem (an in-loop, truth-fed controller;
-               not a bound: the bound is the per-step static optimum of pipeline.closedloop.bound)
+    oracle     (ω*, δ*) = argmax ETE on the TRUE plant delivering T_dem (an in-loop controller with a truth-fed
+               set-point search and an EKF-fed altitude hold; not a bound: the bound is the per-step static
+               optimum of pipeline.closedloop.bound)
 
 ω_SL is built from the *calibrated* plant (models/plant_calibrated.json), never the true one.
 """

@@ -1,15 +1,26 @@
-"""The in-loop oracle: a truth-fed exhaustive-search controller (not flyable, and not a bound: it flies its own
-trajectory and can be beaten; the bound is ``pipeline.closedloop.bound``).
+"""The in-loop oracle: an exhaustive-search controller whose SET-POINT search is truth-fed (not flyable, and not a
+bound: it flies its own trajectory and can be beaten; the bound is ``pipeline.closedloop.bound``).
 
-At every 20 Hz tick it is told the TRUE environment (density, temperature), the true motor temperature, bus
-voltage and climb speed, and the thrust demand T_dem; it searches the TRUE plant exhaustively over the pitch
-grid (``plant.best_pitch_for_thrust``: ω solved for T_dem at each pitch, infeasible points excluded) for
+At every 20 Hz tick it is told the TRUE environment (density, temperature), the true motor temperature and the true
+axial inflow (climb speed minus gust) and the ESC telemetry's bus voltage, and the thrust demand T_dem; it searches
+the TRUE plant exhaustively over the pitch grid (``plant.best_pitch_for_thrust``: ω solved for T_dem at each pitch,
+infeasible points excluded) for
 
     (ω*, δ*) = argmin_{δ ∈ grid} P_elec(ω(δ), δ)   s.t. T(ω, δ) = T_dem, feasible     (= argmax ETE)
 
 Results are memoised on the rounded conditions (T_dem to ``thrust_step_n``, air temperature to 0.5 °C, motor
 temperature to 1 °C, voltage to 0.5 V, climb to 0.1 m/s; pitch grid ``pitch_step_deg``), which changes the answer by less than the grid does and keeps 30-min hovers cheap.
-Its altitude-hold loop is fed the true altitude and climb speed (no estimation error).
+
+Its altitude hold is NOT truth-fed: T_dem comes from the harness's altitude hold on the vehicle's own EKF estimate
+(altitude and climb), exactly as for every other controller (``pipeline.scenarios._Batch._demand``; tested in
+tests/test_hold_on_ekf.py). Product-owner decision (issue 11): the tables compare set-point policies under common
+random numbers and equal navigation; the oracle's truth is where it is the ETE reference — true air, plant, motor
+temperature — not in its navigation. (Fed the truth, its hold reached 6.0 N thrust RMSE in Table 1 against 15-17 N
+for the EKF-fed controllers that hold altitude; fed the EKF it is at 19.7 N: a navigation gap, not a set-point one;
+docs/evaluation.md.) ``uses_truth`` therefore
+means, in the harness: call :meth:`actuation_truth` (true environment and plant state) instead of ``actuation``
+(an Observation), and the speed loop's back-EMF feed-forward uses the true plant's motor constant instead of the
+calibrated one (the true plant, not navigation: the loop still runs on the ESC's measured speed and voltage).
 """
 from __future__ import annotations
 
