@@ -8,7 +8,7 @@ import time
 import torch
 
 from ..config import load_params, repo_root
-from ..evaluate import run_stage
+from ..evaluation.metrics import run_stage
 
 
 def main(argv=None) -> int:

@@ -31,27 +31,27 @@ import pandas as pd
 import torch
 from scipy import stats
 
-from . import atomicio, procutil
-from .closedloop import envelope as EV
-from .closedloop.bound import bound_ticks
-from .closedloop.envelope import EnvelopeConfig
-from .config import Paths, dataclass_from_dict
-from .control import Observation, load_calibrated
-from .control.autopilot import AutopilotController
-from .control.haarn import (CURRENT_LIMIT_MODES, DEMAND_CAPS, OMEGA_SOURCES, GuardConfig, HaarnController,
+from .. import atomicio, procutil
+from ..closedloop import envelope as EV
+from ..closedloop.bound import bound_ticks
+from ..closedloop.envelope import EnvelopeConfig
+from ..config import Paths, dataclass_from_dict
+from ..control import Observation, load_calibrated
+from ..control.autopilot import AutopilotController
+from ..control.haarn import (CURRENT_LIMIT_MODES, DEMAND_CAPS, OMEGA_SOURCES, GuardConfig, HaarnController,
                             TrainingRange)
-from .control.lookup import LookupTableController
-from .control.oracle import OracleController
-from .control.pid import PidController
-from .eval_report import write_outputs
-from .int8_reference import load_int8_reference
-from .model import load_haarn
-from .physics import atmosphere, plant
-from .physics.params import G0_MPS2, NOMINAL_BUS_V, PlantParams
-from .progress import progress as _progress
-from .scenarios import Fault, Scenario, _windows, batch_invariant, max_thrust_per_rotor_n, run, run_batch
-from .sim.true_plant import simulated_vehicle, true_plant as _sim_true_plant
-from .vehicles import calibrated_path
+from ..control.lookup import LookupTableController
+from ..control.oracle import OracleController
+from ..control.pid import PidController
+from .report import write_outputs
+from ..int8_reference import load_int8_reference
+from ..model import load_haarn
+from ..physics import atmosphere, plant
+from ..physics.params import G0_MPS2, NOMINAL_BUS_V, PlantParams
+from ..progress import progress as _progress
+from ..scenarios import Fault, Scenario, _windows, batch_invariant, max_thrust_per_rotor_n, run, run_batch
+from ..sim.true_plant import simulated_vehicle, true_plant as _sim_true_plant
+from ..vehicles import calibrated_path
 
 # haarn_fp32 / haarn_int8: the default learned controller `haarn` (direct set-point, non-looping inputs) in
 # FP32 and through the integer INT8 reference; haarn_paper: the paper's 7-input feed-forward (§3.5), measured.

@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import atomicio, paper
-from .config import Paths
-from .paper import num
-from .physics.params import G0_MPS2
+from .. import atomicio, paper
+from ..config import Paths
+from ..paper import num
+from ..physics.params import G0_MPS2
 
 PAPER = paper.FIGURES["tables"]     # the paper's Tables 1-4 (pipeline/paper_figures.yaml)
 FIGURES = {
@@ -551,7 +551,7 @@ def _figures(series: dict, fig6: pd.DataFrame, fig_dir: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .plotting import FIGURE_LABELS, series_style
+    from ..plotting import FIGURE_LABELS, series_style
 
     paths = []
     if "table2" in series:
@@ -593,7 +593,7 @@ def log_mlflow(metrics: dict, tables: dict, fig6: pd.DataFrame, figures: list[Pa
                run_file: Path | None = None) -> str | None:
     """Log the evaluation onto the model's runs named in ``models/haarn_run.json`` (``tracking.log_evaluation``:
     tidy by-altitude table, figures, ``by_alt.<figure>`` metrics with step = altitude; idempotent)."""
-    from .tracking import log_evaluation   # lazy: mlflow/torch load only when the stage logs (tracking's docstring)
+    from ..tracking import log_evaluation   # lazy: mlflow/torch load only when the stage logs (tracking's docstring)
 
     written = log_evaluation(metrics.get("by_altitude", {}), Path(run_file or Paths(root).models / "haarn_run.json"),
                              root, tables=tables, figures=figures,
