@@ -14,7 +14,7 @@ stages:
   simulate:
     cmd: python -m pipeline.stages.simulate
     # The simulated vehicle's file (simulation.vehicle): the true plant is one production unit drawn from it.
-    deps: [pipeline/stages/simulate.py, pipeline/stages/__init__.py,
+    deps: [pipeline/stages/simulate.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
           pipeline/sim, pipeline/physics, pipeline/simulate.py, pipeline/truth.py, pipeline/progress.py,
           pipeline/procutil.py, pipeline/vehicles.py, 'vehicles/${simulation.vehicle}.yaml', pipeline/__init__.py,
           pipeline/atomicio.py, pipeline/config.py]
@@ -33,6 +33,7 @@ stages:
       deps:
         - pipeline/stages/ingest.py
         - pipeline/stages/__init__.py
+        - pipeline/stages/_entry.py
         - pipeline/io
         - pipeline/ingest.py
         - schemas
@@ -52,7 +53,7 @@ stages:
   # all three (val: early stopping, test: its metrics), quantize too (load_splits); docs/scaling.md says what reruns.
   train:
     cmd: python -m pipeline.stages.train
-    deps: [pipeline/stages/train.py, pipeline/stages/__init__.py,
+    deps: [pipeline/stages/train.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
           pipeline/model.py, pipeline/train.py, pipeline/tracking.py, pipeline/progress.py,
           data/processed/dataset/train.parquet, data/processed/dataset/val.parquet, data/processed/dataset/test.parquet,
           pipeline/physics, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py, pipeline/int8_pyfunc.py,
@@ -70,7 +71,7 @@ stages:
     cmd: python -m pipeline.stages.quantize
     # reports/metrics/mcu.json: written by `make mcu` (not a stage: it needs the ARM toolchain and QEMU), committed
     # to git; the report uses it when its artifact sha256 matches the C this stage writes (the C is byte-stable).
-    deps: [pipeline/stages/quantize.py, pipeline/stages/__init__.py,
+    deps: [pipeline/stages/quantize.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
           pipeline/model.py, pipeline/quantize.py, pipeline/int8_reference.py, pipeline/codegen, pipeline/mcu.py,
           pipeline/tracking.py, pipeline/int8_pyfunc.py, models/haarn_fp32.pt, models/haarn_run.json,
           data/processed/dataset/train.parquet, data/processed/dataset/val.parquet,
@@ -90,6 +91,7 @@ stages:
       deps:
         - pipeline/stages/prepare.py
         - pipeline/stages/__init__.py
+        - pipeline/stages/_entry.py
         - pipeline/align.py
         - pipeline/resample.py
         - pipeline/filters.py
@@ -117,6 +119,7 @@ stages:
       deps:
         - pipeline/stages/fuse.py
         - pipeline/stages/__init__.py
+        - pipeline/stages/_entry.py
         - pipeline/fusion.py
         - pipeline/fuse.py
         - pipeline/filters.py
@@ -163,8 +166,8 @@ stages:
 
   evaluate:
     cmd: python -m pipeline.stages.evaluate
-    deps: [pipeline/stages/evaluate.py, pipeline/stages/__init__.py,
-          pipeline/control, pipeline/closedloop, pipeline/procutil.py, pipeline/evaluate.py, pipeline/eval_report.py,
+    deps: [pipeline/stages/evaluate.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
+          pipeline/control, pipeline/closedloop, pipeline/procutil.py, pipeline/evaluation,
           pipeline/scenarios.py, pipeline/physics, pipeline/sim, pipeline/fusion.py, pipeline/model.py,
           pipeline/int8_reference.py, pipeline/tracking.py, pipeline/plotting.py, pipeline/progress.py,
           models/haarn_fp32.pt, models/haarn_paper_fp32.pt, models/haarn_int8, 'models/vehicles/${simulation.vehicle}.json',
@@ -189,6 +192,7 @@ stages:
       deps:
         - pipeline/stages/calibrate.py
         - pipeline/stages/__init__.py
+        - pipeline/stages/_entry.py
         - pipeline/calibrate.py
         - pipeline/vehicles.py
         - pipeline/physics
@@ -298,7 +302,7 @@ stages:
 
   dataset:
     cmd: python -m pipeline.stages.dataset
-    deps: [pipeline/stages/dataset.py, pipeline/stages/__init__.py,
+    deps: [pipeline/stages/dataset.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
           pipeline/dataset.py, data/labeled, pipeline/physics, pipeline/__init__.py, pipeline/align.py,
           pipeline/atomicio.py, pipeline/config.py, pipeline/labels.py, pipeline/ledger.py, pipeline/procutil.py,
           pipeline/progress.py, pipeline/resample.py, pipeline/thermal_limit.py, pipeline/vehicles.py]
@@ -314,7 +318,7 @@ stages:
   # Idempotent: a run `evaluate` already logged is left alone (pipeline/track.py).
   track:
     cmd: python -m pipeline.stages.track
-    deps: [pipeline/stages/track.py, pipeline/stages/__init__.py,
+    deps: [pipeline/stages/track.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
           pipeline/track.py, pipeline/tracking.py, pipeline/plotting.py, models/haarn_run.json, models/haarn_int8,
           reports/metrics/evaluate.json, reports/evaluation, reports/figures/evaluation, pipeline/physics,
           pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py, pipeline/int8_pyfunc.py,

@@ -200,7 +200,7 @@ quantize:                      # INT8 PTQ + integer reference + C (pipeline/quan
   engine: qnnpack              # torch quantized engine (full 8-bit activations, no int16 saturation)
   calibration_rows: 0          # 0: calibrate on the whole training split
   check_c: true                # compile the generated C with the host gcc and compare bit for bit
-evaluate:                 # closed-loop scenarios (pipeline/evaluate.py DEFAULTS holds every key)
+evaluate:                 # closed-loop scenarios (pipeline/evaluation/schedule.py DEFAULTS holds every key)
   seeds: 5
   static_current_limit_a: 80.0
   dt_plant_s: 0.01

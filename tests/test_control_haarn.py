@@ -451,7 +451,7 @@ def test_sustained_limit_keeps_the_static_clamp_and_still_counts_the_conflict():
 
 
 def test_evaluate_config_checks_the_haarn_head_keys():
-    from pipeline.evaluate import EvaluateConfig
+    from pipeline.evaluation.schedule import EvaluateConfig
 
     cfg = EvaluateConfig.from_dict({})
     assert (cfg.haarn_omega_source, cfg.haarn_current_limit) == ("rotor_map", "sustained")

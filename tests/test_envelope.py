@@ -2,7 +2,10 @@
 import numpy as np
 import pytest
 
-from pipeline import evaluate as E
+from pipeline.evaluation import controllers as EC
+from pipeline.evaluation import metrics as EM
+from pipeline.evaluation import schedule as ES
+from pipeline.evaluation.envelope import envelope as evaluation_envelope
 from pipeline.closedloop import envelope as EV
 from pipeline.physics import quasistatic
 from pipeline.physics.params import G0_MPS2, PlantParams
@@ -22,25 +25,25 @@ from pipeline.physics.params import G0_MPS2, PlantParams
 ])
 def test_misspelt_evaluate_key_fails_naming_it_and_the_nearest(section, key, near):
     with pytest.raises(ValueError) as exc:
-        E.stage_config({"evaluate": section})
+        ES.stage_config({"evaluate": section})
     msg = str(exc.value)
     assert repr(key) in msg and f"did you mean {near!r}" in msg, msg
     assert "params.yaml evaluate" in msg
 
 
 def test_evaluate_config_is_the_defaults_and_keeps_partial_nested_sections():
-    assert E.stage_config({}) == E.DEFAULTS
-    cfg = E.stage_config({"evaluate": {"sweep": {"leap": {"leap_s": 60.0}}, "table3": {"duration_s": 300.0}}})
+    assert ES.stage_config({}) == ES.DEFAULTS
+    cfg = ES.stage_config({"evaluate": {"sweep": {"leap": {"leap_s": 60.0}}, "table3": {"duration_s": 300.0}}})
     assert cfg["sweep"]["leap"] == {"settle_s": 20.0, "leap_s": 60.0, "burst_s": 1.0}     # the sweep's own defaults
     assert cfg["table3"]["duration_s"] == 300.0 and cfg["table3"]["threshold_c"] == 90.0
     with pytest.raises(ValueError, match="expected a mapping"):
-        E.stage_config({"evaluate": {"table1": 5}})
+        ES.stage_config({"evaluate": {"table1": 5}})
 
 
 def test_repository_params_pass_the_evaluate_check():
     from pipeline.config import load_params
 
-    cfg = E.stage_config(load_params())
+    cfg = ES.stage_config(load_params())
     assert EV.EnvelopeConfig.from_dict(cfg["envelope"]).closed_loop      # the closed-loop envelope is on by default
 
 
@@ -81,12 +84,12 @@ def test_harness_uses_the_physics_helpers():
 @pytest.fixture(scope="module")
 def small_envelope():
     """The closed-loop envelope of the PID and the oracle on a coarse grid (short rig runs, one seed)."""
-    cfg = E.stage_config({}, overrides={"seeds": 1, "envelope": {
+    cfg = ES.stage_config({}, overrides={"seeds": 1, "envelope": {
         "rig_s": 3.0, "rig_steady_from_s": 2.0, "mass_step_kg": 3.0, "alt_step_m": 3000.0,
         "thermal_duration_s": 60.0, "thermal_mass_step_kg": 6.0, "leap": {"settle_s": 4.0, "leap_s": 20.0,
                                                                            "burst_s": 0.5}}})
     P = PlantParams()
-    return E.envelope(cfg, P, P, E.Models(None, None, None), 0, {}, workers=1, controllers=("pid", "oracle"))
+    return evaluation_envelope(cfg, P, P, EC.Models(None, None, None), 0, {}, workers=1, controllers=("pid", "oracle"))
 
 
 def test_closed_loop_capacity_is_below_the_static_bound_and_pitch_pays(small_envelope):
@@ -118,7 +121,7 @@ def test_capacity_margin_is_the_delivered_thrust_over_weight():
 
 
 def test_envelope_markdown_shows_closed_loop_beside_static(small_envelope):
-    from pipeline.eval_report import envelope_markdown
+    from pipeline.evaluation.report import envelope_markdown
 
     md = "\n".join(envelope_markdown(small_envelope))
     assert "closed loop" in md and "static" in md and "Method: Closed loop: can the controller hold altitude" in md
@@ -145,5 +148,5 @@ def test_rig_capacity_answers_the_free_hover_question():
     for m, sign in ((cap - 1.5, 1.0), (cap + 1.5, -1.0)):
         sc = Scenario("hover", alt, temp, 40.0, mass_kg=m, gust_sigma_mps=0.0, tether_voltage_v=44.4)
         r = run_batch(sc, [(PidController(P, 80.0), 0)], P, model_params=P)[0]
-        climb = E._climb_rate(r.ticks[r.ticks.t_s >= 25.0])
+        climb = EM._climb_rate(r.ticks[r.ticks.t_s >= 25.0])
         assert sign * climb > 0.05, (m, cap, climb)

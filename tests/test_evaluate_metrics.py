@@ -8,7 +8,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import evaluate as E
+from pipeline.evaluation import controllers as EC
+from pipeline.evaluation import metrics as EM
+from pipeline.evaluation import runner as ER
+from pipeline.evaluation import schedule as ES
+from pipeline.evaluation.run import run_stage
 from pipeline import scenarios as S
 from pipeline.control.oracle import OracleController
 from pipeline.control.pid import PidController
@@ -21,19 +25,19 @@ def test_step_response_known_second_order():
     wd = wn * np.sqrt(1 - zeta ** 2)
     tt = np.clip(t - 1.0, 0, None)
     y = np.where(t >= 1.0, 1 - np.exp(-zeta * wn * tt) * (np.cos(wd * tt) + zeta / np.sqrt(1 - zeta ** 2) * np.sin(wd * tt)), 0)
-    r = E.step_response(t, 10 + 5 * y, 1.0)
+    r = EM.step_response(t, 10 + 5 * y, 1.0)
     assert abs(r["overshoot_pct"] - 100 * np.exp(-np.pi * zeta / np.sqrt(1 - zeta ** 2))) < 0.2   # 16.3 %
     assert 0.2 < r["rise_time_s"] < 0.4
     assert abs(r["settling_time_s"] - 4 / (zeta * wn)) < 0.6
 
 
 def test_ci_and_settle():
-    m, h = E.ci95([1.0, 2.0, 3.0])
+    m, h = EM.ci95([1.0, 2.0, 3.0])
     assert m == 2.0 and abs(h - 4.302653 * 1 / np.sqrt(3)) < 1e-5
-    assert E.ci95([4.0]) == (4.0, 0.0)
+    assert EM.ci95([4.0]) == (4.0, 0.0)
     t = np.arange(0, 10, 0.1)
     y = np.where(t < 3, 0.5, 1.0)
-    assert abs(E.settle_time(t, y, 1.0) - 3.0) < 1e-9
+    assert abs(EM.settle_time(t, y, 1.0) - 3.0) < 1e-9
 
 
 def _all_controllers():
@@ -80,7 +84,7 @@ def test_static_bound_bounds_every_controller_with_no_slack(which):
     shares, transient = {}, {}
     for (r, diag), tag in zip(_bound_runs(sc, members, P, 10.0), ["pid", "lookup", "autopilot", "haarn_ff",
                                                                    "haarn_direct", "oracle"]):
-        m = E.steady_metrics(r.ticks, 10.0)
+        m = EM.steady_metrics(r.ticks, 10.0)
         d = r.ticks[(r.ticks.t_s >= 10.0) & ~r.ticks.leap]
         assert np.isfinite(d.p_bound_w).all() and np.isfinite(d.p_transient_w).all()
         assert (d.p_bound_w <= d.p_elec_w).all()                      # per tick, exactly
@@ -106,7 +110,7 @@ def test_bound_holds_through_a_transient_the_static_power_of_the_flown_points_do
     static_flown = d.p_elec_w - d.p_transient_w
     assert d.p_elec_w.sum() < static_flown.sum()                      # power below the static power flown
     assert diag["transient_pct"] < -0.5 and diag["delta_ke_j"] < -100.0, diag
-    assert E.steady_metrics(r.ticks, 1.0)["ete_share_of_bound_pct"] <= 100.0
+    assert EM.steady_metrics(r.ticks, 1.0)["ete_share_of_bound_pct"] <= 100.0
     # the transient power is the plant's, independently: a step's bus power minus the static power of its state
     st = r.substeps
     i = np.flatnonzero(st["tick"] == d.index[3])
@@ -195,7 +199,7 @@ def tiny_models():
     fp32 = HaarnPredictor(res.model)
     qcore = quantize_core(res.model, df[list(fp32.input_columns)].to_numpy(np.float32), "qnnpack")
     int8 = Int8Reference(extract_int8_model(qcore, res.model))
-    return E.Models(fp32, int8, TrainingRange.from_model(fp32), physics_standin, RANGE)
+    return EC.Models(fp32, int8, TrainingRange.from_model(fp32), physics_standin, RANGE)
 
 
 @pytest.fixture(scope="module")
@@ -244,7 +248,7 @@ def quick_stage(tmp_path_factory):
                          "thermal_duration_s": 30.0, "thermal_mass_step_kg": 8.0, "seeds": 1,
                          "leap": {"settle_s": 2.0, "leap_s": 20.0, "burst_s": 0.5}}}}
         P = PlantParams()
-        metrics = E.run_stage(root, params, models=tiny_models(), calibrated=P, true_params=P, out_root=root)
+        metrics = run_stage(root, params, models=tiny_models(), calibrated=P, true_params=P, out_root=root)
         yield root, metrics, run.info.run_id
     finally:
         if old is None:
@@ -257,11 +261,11 @@ def test_stage_json_has_contract_keys(quick_stage):
     root, _, _ = quick_stage
     m = json.loads((root / "reports" / "metrics" / "evaluate.json").read_text())
     assert m["crashed_runs"] == 0, m.get("crash_errors")
-    assert set(m["by_altitude"]) == set(E.CONTROLLERS)
+    assert set(m["by_altitude"]) == set(ES.CONTROLLERS)
     def finite(v):     # a value, not a type: NaN (written as null) or inf fails
         return isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
 
-    for c in E.CONTROLLERS:
+    for c in ES.CONTROLLERS:
         assert set(ALTS) <= set(m["by_altitude"][c]), (c, sorted(m["by_altitude"][c]))
         for a in ALTS:
             v = m["by_altitude"][c][a]
@@ -270,7 +274,7 @@ def test_stage_json_has_contract_keys(quick_stage):
             assert 2.0 < v["ete_g_per_w"] < 40.0 and -50.0 < v["motor_temp_peak_c"] < 150.0, (c, a, v)
             assert 50.0 < v["ete_share_of_bound_pct"], (c, a, v)
     for t in ("table1", "table2", "table3"):
-        assert set(m["scenarios"][t]) == set(E.CONTROLLERS), t
+        assert set(m["scenarios"][t]) == set(ES.CONTROLLERS), t
     assert set(m["scenarios"]["table4"]) == {"haarn_fp32", "haarn_int8"}
     for t, figs in (("table1", ["thrust_loss_pct", "avg_speed_rpm", "avg_current_a", "rpi_n", "ete_share_of_bound_pct"]),
                     ("table2", ["rise_time_s"]),
@@ -298,7 +302,7 @@ def test_stage_json_has_contract_keys(quick_stage):
         m["guard_fallbacks"]
     assert m["guard_fallbacks"]["gps_outage"] == 0 and m["fault_outcomes"]["gps_outage"]["max_alt_error_m"] < 10.0
     assert all(o["crashed"] == 0 for o in m["fault_outcomes"].values())
-    for c in E.CONTROLLERS:
+    for c in ES.CONTROLLERS:
         for mode in ("closed_loop", "static"):
             assert set(m["envelope"][c][mode]) == {"ceiling_m_at_50kg", "mtom_kg_at_4000m", "mtom_kg_at_4500m",
                                                    "thermal_mass_kg_4500m_5c"}, (c, mode)
@@ -325,7 +329,7 @@ def test_mlflow_run_has_tables_figures_and_altitude_metrics(quick_stage):
     assert sorted(own) == sorted(int(a) for a in ALTS)
     for a in ALTS:
         assert abs(own[int(a)] - m["by_altitude"]["haarn_fp32"][a]["ete_g_per_w"]) < 1e-3 * abs(own[int(a)])
-    for c in E.CONTROLLERS:
+    for c in ES.CONTROLLERS:
         for f in ("ete_g_per_w", "thrust_loss_pct", "motor_temp_peak_c"):
             assert len(client.get_metric_history(run_id, f"by_alt.{c}.{f}")) == len(ALTS), (c, f)
     assert len(client.get_metric_history(run_id, "by_alt.ete_share_of_oracle_pct")) == len(ALTS)
@@ -347,15 +351,15 @@ def test_run_all_batched_units_equal_per_run_jobs():
     P = PlantParams()
     # no wall-clock deadline: a loaded machine must not make the two paths differ (the deadline path is tested
     # with an injected clock in tests/test_control_haarn.py)
-    cfg = E.merge(E.DEFAULTS, {"seeds": 2, "table1": {"duration_s": 1.5, "steady_from_s": 0.5},
+    cfg = ES.merge(ES.DEFAULTS, {"seeds": 2, "table1": {"duration_s": 1.5, "steady_from_s": 0.5},
                                "table2": {"hover_s": 0.5, "step_s": 0.5},
                                "faults": {"duration_s": 1.5, "start_s": 0.5, "length_s": 0.5},
                                "guard": {"deadline_ms": float("inf")}})
-    models = E.Models(physics_standin, rowwise_standin, RANGE, physics_standin, RANGE)
+    models = EC.Models(physics_standin, rowwise_standin, RANGE, physics_standin, RANGE)
     kw = dict(controllers=("pid", "haarn_paper", "haarn_fp32", "haarn_int8", "oracle"),
               tables=("table1", "table2", "faults"))
-    _, ref = E.run_all(cfg, P, P, models, 2, workers=1, batched=False, **kw)
-    _, bat = E.run_all(cfg, P, P, models, 2, workers=2, batched=True, **kw)
+    _, ref = ER.run_all(cfg, P, P, models, 2, workers=1, batched=False, **kw)
+    _, bat = ER.run_all(cfg, P, P, models, 2, workers=2, batched=True, **kw)
     assert list(ref) == list(bat)
     for table in ref:
         assert len(ref[table]) == len(bat[table]) > 0

@@ -61,7 +61,7 @@ def _stale(copy: Path, env: dict) -> set[str]:
 
 def _typed_configs_accept(params_path: Path) -> None:
     """Parse the shrunk params with the stages' own loaders (each rejects unknown keys)."""
-    from pipeline.evaluate import stage_config
+    from pipeline.evaluation.schedule import stage_config
     from pipeline.sim.campaigns import parse_sim_config
 
     params = yaml.safe_load(params_path.read_text())

@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pipeline import eval_report, paper
+from pipeline import paper
+from pipeline.evaluation import report as eval_report
 from pipeline.config import Paths
 from pipeline.reports import results
 from tests.test_dvc_deps import STAGES, import_closure

@@ -47,12 +47,13 @@ labels.label_all(inp, PlantParams(), labels.LabelConfig(workers=2, chunk=2), pro
 """
 
 EVAL_CHILD = _PREAMBLE + """
-import pipeline.evaluate as E
+import pipeline.evaluation.runner as E
 from pipeline.config import load_params
+from pipeline.evaluation.schedule import stage_config
 from pipeline.physics.params import PlantParams
 E._unit = sleeper
 E._warm_up = lambda *a: None
-cfg = E.stage_config(load_params(), False, None)
+cfg = stage_config(load_params(), False, None)
 E.run_all(cfg, PlantParams(), PlantParams(), None, 1, {{}}, tables=("table1", "sweep"), workers=2, batched=True)
 """
 
@@ -156,8 +157,7 @@ def test_initializer_exits_when_parent_already_gone():
     assert r.returncode == 1 and "survived" not in r.stdout
 
 
-# Every pool a stage starts must pass the parent-death initializer. evaluate.py belongs to issue 11 (its
-# pool has its own _worker_init, which must call procutil.die_with_parent); listed here until it is wired.
+# Every pool a stage starts must pass the parent-death initializer (files still to be wired, if any, listed here).
 PENDING: set[str] = set()
 
 

@@ -8,7 +8,7 @@ Two deployments of a model Y = (ω_opt, δ_pitch, I_limit) = f(X):
       ω_sp = ω_opt + [ω_SL(T_dem) − ω_SL(T_mission)],   δ = δ_pitch,   I_lim = I_limit
 
   Measured current and speed among the inputs close a loop through the plant (the network reads the thrust it
-  produces); its static loop gain is measured by ``pipeline.evaluate.loop_gain`` and reported.
+  produces); its static loop gain is measured by ``pipeline.evaluation.diagnostics.loop_gain`` and reported.
 * ``mode="direct"`` (``haarn``, the default): X = (T_dem, P_abs, T_env, RH, T_surface) — no input that the
   set-point moves within a tick — and the output is the set-point itself:
 

@@ -5,7 +5,6 @@ labelled; HAARN's ETE is stated as a share of the per-step bound (pipeline.close
 """
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -15,7 +14,6 @@ import pandas as pd
 from .. import atomicio, paper
 from ..config import Paths
 from ..paper import num
-from ..physics.params import G0_MPS2
 
 PAPER = paper.FIGURES["tables"]     # the paper's Tables 1-4 (pipeline/paper_figures.yaml)
 FIGURES = {

@@ -2,13 +2,13 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 
 import torch
 
 from ..config import load_params, repo_root
-from ..evaluation.metrics import run_stage
+from ..evaluation.run import run_stage
+from ._entry import run_stage_call
 
 
 def main(argv=None) -> int:
@@ -17,14 +17,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(1)       # before any inference and before the pool forks
     t0 = time.perf_counter()
-    try:
-        metrics = run_stage(repo_root(), load_params(), quick=args.quick)
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"evaluate: {exc}", file=sys.stderr)
-        return 2
-    print(f"evaluate: {metrics['runs']} runs, simulation {metrics['wall_s']:.1f} s, stage "
-          f"{time.perf_counter() - t0:.1f} s, crashed {metrics['crashed_runs']}")
-    return 0
+    return run_stage_call(
+        "evaluate", lambda: run_stage(repo_root(), load_params(), quick=args.quick), (FileNotFoundError, ValueError),
+        lambda m: f"evaluate: {m['runs']} runs, simulation {m['wall_s']:.1f} s, stage "
+                  f"{time.perf_counter() - t0:.1f} s, crashed {m['crashed_runs']}")
 
 
 if __name__ == "__main__":

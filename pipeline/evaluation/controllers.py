@@ -1,0 +1,76 @@
+"""The controllers under test (paper §5: PID, lookup, autopilot, HAARN FP32 / INT8, the paper's 7-input variant,
+the truth-fed oracle) and the learned models they load."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from ..config import Paths
+from ..control.autopilot import AutopilotController
+from ..control.haarn import GuardConfig, HaarnController, TrainingRange
+from ..control.lookup import LookupTableController
+from ..control.oracle import OracleController
+from ..control.pid import PidController
+from ..int8_reference import load_int8_reference
+from ..model import load_haarn
+from ..physics.params import G0_MPS2, PlantParams
+from .schedule import CONTROLLERS, HAARN_CONTROLLERS
+
+
+@dataclass
+class Models:
+    haarn_fp32: Callable | None            # the default `haarn` (FP32)
+    haarn_int8: Callable | None            # the same model through the integer INT8 reference
+    training_range: Any                    # of haarn_fp32 (and its INT8), with the guard's support set
+    haarn_paper: Callable | None = None    # the paper's 7-input variant (FP32)
+    paper_training_range: Any = None
+    input_quantities: tuple | None = None        # Observation fields of haarn's inputs (default: the model's)
+    paper_input_quantities: tuple | None = None
+
+
+def build_controller(name: str, cfg: dict, calibrated: PlantParams, true_params: PlantParams, models: Models,
+                     mass_kg: float):
+
+    ilim = float(cfg["static_current_limit_a"])
+    if name == "pid":
+        return PidController(calibrated, ilim)
+    if name == "lookup":
+        return LookupTableController(calibrated, ilim, cfg["lookup_altitudes_m"])
+    if name == "autopilot":
+        return AutopilotController(calibrated, ilim)
+    if name == "oracle":
+        return OracleController(true_params, ilim)
+    if name in HAARN_CONTROLLERS:
+        model = getattr(models, name)
+        if model is None:
+            raise FileNotFoundError(f"evaluate: no {name} model loaded")
+        paper = name == "haarn_paper"
+        rng = models.paper_training_range if paper else models.training_range
+        q = models.paper_input_quantities if paper else models.input_quantities
+        if q is None:
+            q = getattr(models.haarn_paper if paper else models.haarn_fp32, "input_quantities", None)
+        return HaarnController(name, model, rng, calibrated, ilim, mass_kg * G0_MPS2 / calibrated.vehicle.n_rotors,
+                               GuardConfig.from_dict(cfg["guard"]), mode="feedforward" if paper else "direct",
+                               input_quantities=q,
+                               omega_source="network" if paper else cfg.get("haarn_omega_source", "rotor_map"),
+                               current_limit_mode="instantaneous" if paper
+                               else cfg.get("haarn_current_limit", "sustained"),
+                               demand_cap="none" if paper else cfg.get("haarn_demand_cap", "capacity"))
+    raise ValueError(f"evaluate: unknown controller {name!r} (known: {CONTROLLERS})")
+
+
+def load_models(root: Path):
+    """The default ``haarn`` (FP32 and its INT8 integer reference: two distinct models, one set of inputs) and
+    the paper's variant."""
+
+    models_dir = Paths(root).models
+    fp32 = load_haarn(models_dir / "haarn_fp32.pt")
+    int8 = load_int8_reference(models_dir / "haarn_int8")
+    meta_cols = (getattr(getattr(int8, "model", None), "meta", None) or {}).get("input_columns")
+    if meta_cols is not None and tuple(meta_cols) != tuple(fp32.input_columns):
+        raise ValueError(f"models/haarn_int8: inputs {meta_cols} differ from models/haarn_fp32.pt's "
+                         f"{list(fp32.input_columns)} (run `dvc repro quantize`)")
+    paper = load_haarn(models_dir / "haarn_paper_fp32.pt")
+    return Models(fp32, int8, TrainingRange.from_model(fp32), paper, TrainingRange.from_model(paper),
+                  tuple(fp32.input_quantities), tuple(paper.input_quantities))
