@@ -201,7 +201,7 @@ def _checked_write(params_path: Path, new_text: str, expected: dict[str, Any]) -
     except yaml.YAMLError as exc:  # pragma: no cover - a bug in the text edit, never the user's fault
         raise RuntimeError(f"editing {params_path} would produce invalid YAML ({exc}); file left unchanged")
     if got != expected:
-        raise RuntimeError(f"editing {params_path} would change more than the campaign entry; file left "
+        raise RuntimeError(f"editing {params_path} would change more than the one entry; file left "
                            f"unchanged (add the entry by hand)")
     atomicio.write_text(params_path, new_text)
 
@@ -232,6 +232,33 @@ def unregister(params_path: Path, name: str) -> None:
     text = params_path.read_text(encoding="utf-8")
     _checked_write(params_path, remove_campaign_text(text, name), expected)
 
+
+
+def insert_vehicle_text(text: str, name: str, file: str) -> str:
+    """``text`` of params.yaml with ``vehicles.<name>: {file: ...}`` appended to its ``vehicles:`` section (a new
+    section at the end if none), every other line as it was."""
+    lines = text.splitlines(keepends=True)
+    line = f"  {name}: {{file: {file}}}\n"
+    idx = next((i for i, ln in enumerate(lines) if ln.rstrip() == "vehicles:"), None)
+    if idx is None:
+        return text + ("" if text.endswith("\n") else "\n") + "vehicles:\n" + line
+    end = idx + 1
+    while end < len(lines) and lines[end].startswith("  "):
+        end += 1
+    return "".join(lines[:end] + [line] + lines[end:])
+
+
+def register_vehicle(params_path: Path, name: str, file: str) -> None:
+    """Add ``vehicles.<name>: {file: ...}`` to params.yaml keeping its comments (a new section if none); refuse
+    a duplicate."""
+    params_path = Path(params_path)
+    before = _load_yaml(params_path)
+    vehicles = before.get("vehicles") or {}
+    if name in vehicles:
+        raise CampaignError(f"{params_path}: vehicle {name!r} is already registered under 'vehicles'.")
+    expected = dict(before)
+    expected["vehicles"] = {**vehicles, name: {"file": file}}
+    _checked_write(params_path, insert_vehicle_text(params_path.read_text(encoding="utf-8"), name, file), expected)
 
 # ----------------------------------------------------------------------------------------- files
 

@@ -372,28 +372,6 @@ def _campaign_vehicle_choice(root: Path, given: str | None, declared: str | None
     return name
 
 
-def register_vehicle(params_path: Path, name: str, file: str) -> None:
-    """Add ``vehicles.<name>: {file: ...}`` to params.yaml keeping its comments (a new section if none)."""
-    before = reg._load_yaml(params_path)
-    vehicles = before.get("vehicles") or {}
-    if name in vehicles:
-        raise reg.CampaignError(f"{params_path}: vehicle {name!r} is already registered under 'vehicles'.")
-    text = params_path.read_text(encoding="utf-8")
-    lines = text.splitlines(keepends=True)
-    line = f"  {name}: {{file: {file}}}\n"
-    idx = next((i for i, ln in enumerate(lines) if ln.rstrip() == "vehicles:"), None)
-    if idx is None:
-        new_text = text + ("" if text.endswith("\n") else "\n") + "vehicles:\n" + line
-    else:
-        end = idx + 1
-        while end < len(lines) and lines[end].startswith("  "):
-            end += 1
-        new_text = "".join(lines[:end] + [line] + lines[end:])
-    expected = dict(before)
-    expected["vehicles"] = {**vehicles, name: {"file": file}}
-    reg._checked_write(params_path, new_text, expected)
-
-
 def cmd_vehicle_new(args: argparse.Namespace) -> int:
     from . import atomicio
     from . import vehicles as veh
@@ -410,7 +388,7 @@ def cmd_vehicle_new(args: argparse.Namespace) -> int:
         raise veh.VehicleError(f"{path}: already exists; edit it, or choose another name")
     atomicio.write_text(path, veh.scaffold(name, base))
     rel = _rel(path, root)
-    register_vehicle(root / "params.yaml", name, rel)
+    reg.register_vehicle(root / "params.yaml", name, rel)
     print(f"Wrote {rel}: every field of {base.name}, each source marked CHECK. Replace the values with your "
           f"unit's datasheet or measurements (units are fixed by the field names), then:")
     print(f"Registered in params.yaml: vehicles.{name}: {{file: {rel}}}")

@@ -3,20 +3,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 
 from ..dataset import DatasetError, run_stage
+from ._entry import run_stage_call
 
 
 def main(argv=None) -> int:
     argparse.ArgumentParser(description="build train/val/test from all labeled campaigns").parse_args(argv)
-    try:
-        m = run_stage()
-    except DatasetError as exc:
-        print(f"dataset: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps(m["rows"]))
-    return 0
+    return run_stage_call("dataset", run_stage, DatasetError, lambda m: json.dumps(m["rows"]))
 
 
 if __name__ == "__main__":

@@ -7,6 +7,24 @@ from pathlib import Path
 
 from ..config import Paths, load_params
 from ..ingest import IngestError, ingest_campaign
+from ._entry import run_stage_call
+
+
+def _ingest(cid: str, raw: str | None, out: str | None) -> dict:
+    paths = Paths()
+    if raw is None:
+        entry = (load_params().get("campaigns") or {}).get(cid)
+        if entry is None:
+            raise IngestError(f"campaign {cid!r} is not in params.yaml: campaigns")
+        raw = entry.get("raw") if isinstance(entry, dict) else None
+        raw = paths.root / raw if raw else paths.raw(cid)
+    return ingest_campaign(raw, Path(out) if out else paths.interim(cid))
+
+
+def _summary(report: dict) -> str:
+    for w in report["warnings"]:
+        print(f"ingest: warning: {w}", file=sys.stderr)
+    return report["summary"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -15,25 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--raw", help="raw campaign folder (default: params campaigns.<id>.raw or data/raw/<id>)")
     ap.add_argument("--out", help="output folder (default: data/interim/<id>)")
     args = ap.parse_args(argv)
-    paths = Paths()
-    raw = args.raw
-    if raw is None:
-        entry = (load_params().get("campaigns") or {}).get(args.campaign)
-        if entry is None:
-            print(f"ingest: campaign {args.campaign!r} is not in params.yaml: campaigns", file=sys.stderr)
-            return 2
-        raw = entry.get("raw") if isinstance(entry, dict) else None
-        raw = paths.root / raw if raw else paths.raw(args.campaign)
-    out = Path(args.out) if args.out else paths.interim(args.campaign)
-    try:
-        report = ingest_campaign(raw, out)
-    except IngestError as e:
-        print(f"ingest: {e}", file=sys.stderr)
-        return 2
-    for w in report["warnings"]:
-        print(f"ingest: warning: {w}", file=sys.stderr)
-    print(report["summary"])
-    return 0
+    return run_stage_call("ingest", lambda: _ingest(args.campaign, args.raw, args.out), IngestError, _summary)
 
 
 if __name__ == "__main__":

@@ -9,38 +9,40 @@ from schemas.report import SchemaValidationError, validate
 
 from ..config import Paths, load_params
 from ..prepare import PrepareError, load_streams, prepare_campaign, write_outputs
+from ._entry import run_stage_call
+
+
+def _prepare(cid: str) -> dict:
+    paths = Paths()
+    params = load_params()
+    if cid not in (params.get("campaigns") or {}):
+        raise PrepareError(f"campaign {cid!r} is not under 'campaigns' in params.yaml")
+    try:
+        result = prepare_campaign(load_streams(paths.interim(cid) / "streams"), params, cid)
+    except ValueError as exc:           # a bad params section: the same sentence as the stage's own errors
+        raise PrepareError(str(exc)) from exc
+    target = paths.interim(cid) / "aligned.parquet"
+    try:
+        validate(AlignedFrame, result["frame"], source=str(target))
+    except SchemaValidationError as exc:
+        raise PrepareError(f"the aligned frame fails its schema, nothing written:\n{exc}") from exc
+    write_outputs(result, paths.interim(cid))
+    return result
+
+
+def _summary(cid: str, result: dict) -> str:
+    led, v = result["ledger"], result["alignment_verdict"]
+    for stream, why in v["reasons"].items():
+        print(f"prepare {cid}: alignment of {stream} {v['streams'][stream]}: {'; '.join(why)}", file=sys.stderr)
+    return (f"prepare {cid}: {led.rows_in} ticks -> {led.rows_out} (removed {led.removed}); "
+            f"streams {', '.join(sorted(result['alignment']))}; alignment {v['verdict']}")
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pipeline.stages.prepare", description=__doc__.splitlines()[0])
     ap.add_argument("--campaign", required=True)
-    args = ap.parse_args(argv)
-    paths = Paths()
-    params = load_params()
-    if args.campaign not in (params.get("campaigns") or {}):
-        print(f"prepare: campaign {args.campaign!r} is not under 'campaigns' in params.yaml", file=sys.stderr)
-        return 2
-    try:
-        streams = load_streams(paths.interim(args.campaign) / "streams")
-        result = prepare_campaign(streams, params, args.campaign)
-    except (PrepareError, ValueError) as exc:
-        print(f"prepare {args.campaign}: {exc}", file=sys.stderr)
-        return 1
-    target = paths.interim(args.campaign) / "aligned.parquet"
-    try:
-        validate(AlignedFrame, result["frame"], source=str(target))
-    except SchemaValidationError as exc:
-        print(f"prepare {args.campaign}: the aligned frame fails its schema, nothing written:\n{exc}", file=sys.stderr)
-        return 1
-    write_outputs(result, paths.interim(args.campaign))
-    led = result["ledger"]
-    v = result["alignment_verdict"]
-    print(f"prepare {args.campaign}: {led.rows_in} ticks -> {led.rows_out} (removed {led.removed}); "
-          f"streams {', '.join(sorted(result['alignment']))}; alignment {v['verdict']}")
-    for stream, why in v["reasons"].items():
-        print(f"prepare {args.campaign}: alignment of {stream} {v['streams'][stream]}: {'; '.join(why)}",
-              file=sys.stderr)
-    return 0
+    cid = ap.parse_args(argv).campaign
+    return run_stage_call(f"prepare {cid}", lambda: _prepare(cid), PrepareError, lambda r: _summary(cid, r))
 
 
 if __name__ == "__main__":

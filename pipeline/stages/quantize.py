@@ -5,18 +5,17 @@ import sys
 
 from ..config import load_params, repo_root
 from ..quantize import run_stage
+from ._entry import run_stage_call
 
 
 def main() -> int:
     root = repo_root()
-    try:
-        m = run_stage(root, load_params(root / "params.yaml"))
-    except (FileNotFoundError, ValueError) as exc:   # missing inputs and bad params: a sentence, not a traceback
-        print(f"quantize: {exc}", file=sys.stderr)
-        return 2
-    print(f"HAARN INT8: ω RMSE {m['fp32']['omega_rmse_rpm']:.1f} -> {m['int8']['omega_rmse_rpm']:.1f} rpm, "
-          f"C vs numpy bit-identical: {m['c_vs_numpy_bit_identical']}, flash {m['flash_bytes']} B, RAM {m['ram_bytes']} B")
-    return 0
+    # missing inputs and bad params: a sentence, not a traceback
+    return run_stage_call(
+        "quantize", lambda: run_stage(root, load_params(root / "params.yaml")), (FileNotFoundError, ValueError),
+        lambda m: f"HAARN INT8: ω RMSE {m['fp32']['omega_rmse_rpm']:.1f} -> {m['int8']['omega_rmse_rpm']:.1f} rpm, "
+                  f"C vs numpy bit-identical: {m['c_vs_numpy_bit_identical']}, flash {m['flash_bytes']} B, "
+                  f"RAM {m['ram_bytes']} B")
 
 
 if __name__ == "__main__":

@@ -16,6 +16,28 @@ from ..sim.run import simulate_all
 from ..sim.true_plant import true_plant
 from ..simulate import check_registered
 from ..vehicles import VehicleError
+from ._entry import run_stage_call
+
+
+def _simulate(scale: float | None, workers: int | None) -> dict:
+    paths = Paths()
+    params = load_params(paths.root / "params.yaml")
+    if scale is not None:
+        params.setdefault("simulation", {})["scale"] = scale
+    try:
+        cfg = parse_sim_config(params)
+    except SimConfigError as exc:
+        raise SimConfigError(f"params.yaml: {exc}") from exc
+    for problem in check_registered(params, cfg):
+        print(f"warning: params.yaml {problem}", file=sys.stderr)
+    workers = max(1, min(workers or int(params["simulation"].get("workers", 1)), os.cpu_count() or 1))
+    t0 = time.perf_counter()
+    plant, vehicle_name, draw = true_plant(params, paths.root)
+    metrics = simulate_all(cfg, paths.root, plant=plant, workers=workers, vehicle_name=vehicle_name,
+                           unit_draw=draw)
+    metrics["vehicle"] = vehicle_name
+    atomicio.write_json(paths.metrics("simulate"), metrics)
+    return {**metrics, "_workers": workers, "_wall_s": time.perf_counter() - t0}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -23,33 +45,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scale", type=float, default=None, help="override simulation.scale")
     ap.add_argument("--workers", type=int, default=None, help="worker processes (default simulation.workers)")
     args = ap.parse_args(argv)
-    paths = Paths()
-    params = load_params(paths.root / "params.yaml")
-    if args.scale is not None:
-        params.setdefault("simulation", {})["scale"] = args.scale
-    try:
-        cfg = parse_sim_config(params)
-    except SimConfigError as exc:
-        print(f"params.yaml: {exc}", file=sys.stderr)
-        return 2
-    for problem in check_registered(params, cfg):
-        print(f"warning: params.yaml {problem}", file=sys.stderr)
-    workers = args.workers or int(params["simulation"].get("workers", 1))
-    workers = max(1, min(workers, os.cpu_count() or 1))
-    t0 = time.perf_counter()
-    try:
-        plant, vehicle_name, draw = true_plant(params, paths.root)
-    except VehicleError as exc:
-        print(f"simulate: {exc}", file=sys.stderr)
-        return 2
-    metrics = simulate_all(cfg, paths.root, plant=plant, workers=workers, vehicle_name=vehicle_name,
-                           unit_draw=draw)
-    metrics["vehicle"] = vehicle_name
-    atomicio.write_json(paths.metrics("simulate"), metrics)
-    print(f"simulate: {metrics['campaigns']} campaigns, {metrics['files']} files, {metrics['messages']} messages, "
-          f"{metrics['samples_20hz']} samples at 20 Hz ({metrics['samples_20hz_soc_window']} flight samples in "
-          f"SOC 65-75 %) in {time.perf_counter() - t0:.1f} s with {workers} worker(s)")
-    return 0
+    return run_stage_call(
+        "simulate", lambda: _simulate(args.scale, args.workers), (SimConfigError, VehicleError),
+        lambda m: f"simulate: {m['campaigns']} campaigns, {m['files']} files, {m['messages']} messages, "
+                  f"{m['samples_20hz']} samples at 20 Hz ({m['samples_20hz_soc_window']} flight samples in "
+                  f"SOC 65-75 %) in {m['_wall_s']:.1f} s with {m['_workers']} worker(s)")
 
 
 if __name__ == "__main__":

@@ -5,16 +5,12 @@ import sys
 
 from ..config import repo_root
 from ..track import run_stage
+from ._entry import run_stage_call
 
 
 def main() -> int:
-    try:
-        written = run_stage(repo_root())
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"track: {exc}", file=sys.stderr)
-        return 2
-    print(f"track: evaluation logged onto {written or 'no new run (already logged)'}")
-    return 0
+    return run_stage_call("track", lambda: run_stage(repo_root()), (FileNotFoundError, ValueError),
+                          lambda written: f"track: evaluation logged onto {written or 'no new run (already logged)'}")
 
 
 if __name__ == "__main__":

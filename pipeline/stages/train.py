@@ -7,22 +7,25 @@ import time
 from ..config import load_params, repo_root
 from ..progress import done
 from ..train import run_stage
+from ._entry import run_stage_call
+
+
+def _summary(metrics: dict) -> str:
+    t = metrics["test"]
+    return (f"HAARN trained: {metrics['epochs_run']} epochs, test ω RMSE {t['omega_rmse_rpm']:.1f} rpm, "
+            f"δ RMSE {t['pitch_rmse_deg']:.2f} deg, I_limit RMSE {t['current_limit_rmse_a']:.2f} A, "
+            f"violations {100 * t['thermal_violation_rate']:.2f} %")
 
 
 def main() -> int:
     root = repo_root()
     t0 = time.perf_counter()
-    try:
-        metrics = run_stage(root, load_params(root / "params.yaml"))
-    except (FileNotFoundError, ValueError) as exc:   # missing inputs and bad params: a sentence, not a traceback
-        print(f"train: {exc}", file=sys.stderr)
-        return 2
-    t = metrics["test"]
-    print(f"HAARN trained: {metrics['epochs_run']} epochs, test ω RMSE {t['omega_rmse_rpm']:.1f} rpm, "
-          f"δ RMSE {t['pitch_rmse_deg']:.2f} deg, I_limit RMSE {t['current_limit_rmse_a']:.2f} A, "
-          f"violations {100 * t['thermal_violation_rate']:.2f} %")
-    done("train", t0)
-    return 0
+    # missing inputs and bad params: a sentence, not a traceback
+    code = run_stage_call("train", lambda: run_stage(root, load_params(root / "params.yaml")),
+                          (FileNotFoundError, ValueError), _summary)
+    if code == 0:
+        done("train", t0)
+    return code
 
 
 if __name__ == "__main__":
