@@ -373,6 +373,13 @@ def _upd_s(four, with_bias, x0, x1, x2, x3, p00, p01, p02, p03, p10, p11, p12, p
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _fx(a, b, c, dt, h):
+    """(a + dt·b + h·c, b + dt·c), h = dt²/2: the first two entries of F·(a, b, c) for F = [[1, dt, h], [0, 1, dt],
+    [0, 0, 1]] — the state, rows 0 and 1 of one column of F·P, or columns 0 and 1 of one row of A·Fᵀ (inlined)."""
+    return a + dt * b + h * c, b + dt * c
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _step_s(b, four, dt, z_baro, z_gps, gps_ok, hdop):
     """:func:`_step` with the state held in scalars: the buffer is read once and written once, the loops over
     the state unrolled, every arithmetic operation the one ``_step`` makes, in the same order (so the result is
@@ -430,26 +437,17 @@ def _step_s(b, four, dt, z_baro, z_gps, gps_ok, hdop):
     elif dt > 0.0:
         # _predict: x = F x; rows 0, 1 of A = F P, then columns 0, 1 of A Fᵀ
         h = 0.5 * dt * dt
-        x0 = x0 + dt * x1 + h * x2
-        x1 = x1 + dt * x2
-        p00 = p00 + dt * p10 + h * p20
-        p10 = p10 + dt * p20
-        p01 = p01 + dt * p11 + h * p21
-        p11 = p11 + dt * p21
-        p02 = p02 + dt * p12 + h * p22
-        p12 = p12 + dt * p22
+        x0, x1 = _fx(x0, x1, x2, dt, h)
+        p00, p10 = _fx(p00, p10, p20, dt, h)
+        p01, p11 = _fx(p01, p11, p21, dt, h)
+        p02, p12 = _fx(p02, p12, p22, dt, h)
         if four:
-            p03 = p03 + dt * p13 + h * p23
-            p13 = p13 + dt * p23
-        p00 = p00 + dt * p01 + h * p02
-        p01 = p01 + dt * p02
-        p10 = p10 + dt * p11 + h * p12
-        p11 = p11 + dt * p12
-        p20 = p20 + dt * p21 + h * p22
-        p21 = p21 + dt * p22
+            p03, p13 = _fx(p03, p13, p23, dt, h)
+        p00, p01 = _fx(p00, p01, p02, dt, h)
+        p10, p11 = _fx(p10, p11, p12, dt, h)
+        p20, p21 = _fx(p20, p21, p22, dt, h)
         if four:
-            p30 = p30 + dt * p31 + h * p32
-            p31 = p31 + dt * p32
+            p30, p31 = _fx(p30, p31, p32, dt, h)
         p00 += b[_B_CFG + _C_QH] * dt
         p11 += b[_B_CFG + _C_QV] * dt
         p22 += b[_B_CFG + _C_QA] * dt

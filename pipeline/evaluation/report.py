@@ -307,6 +307,11 @@ def _get(d: dict, *keys, default=float("nan")):
     return d
 
 
+def _sim_paper(metrics: dict, table: str) -> tuple[dict, dict]:
+    """This simulation's figures of ``table`` by controller, and the paper's (``paper_figures.yaml``)."""
+    return metrics["scenarios"].get(table, {}), PAPER[table]
+
+
 def _notes_table1(metrics: dict) -> list[str]:
     """Table 1: thrust loss, current and speed, the learned controllers in closed loop."""
     out = []
@@ -377,9 +382,7 @@ def _notes_by_altitude(metrics: dict) -> list[str]:
 def _notes_table3(metrics: dict) -> list[str]:
     """Table 3: peak temperature and time to protection."""
     out = []
-    sc = metrics["scenarios"]
-    P3 = PAPER["table3"]
-    t3 = sc.get("table3", {})
+    t3, P3 = _sim_paper(metrics, "table3")
     if t3:
         parts = ", ".join(f"{c} {_fmt(v['motor_temp_peak_c'], 1)} °C / {_fmt(v['time_to_protection_min'], 1)} min"
                           f"{' (protection)' if v.get('protection_triggered', 0) > 0.5 else ''}" for c, v in t3.items())
@@ -395,9 +398,7 @@ def _notes_table3(metrics: dict) -> list[str]:
 def _notes_table2(metrics: dict) -> list[str]:
     """Table 2: overshoot and settling."""
     out = []
-    sc = metrics["scenarios"]
-    P2 = PAPER["table2"]
-    t2 = sc.get("table2", {})
+    t2, P2 = _sim_paper(metrics, "table2")
     if t2:
         parts = ", ".join(f"{c} {_fmt(v['overshoot_pct'], 1)} % / {_fmt(v['settling_time_s'], 2)} s" for c, v in t2.items())
         out.append(f"- **Step (Table 2).** Paper overshoot / settling: "
@@ -411,9 +412,7 @@ def _notes_table2(metrics: dict) -> list[str]:
 def _notes_table4(metrics: dict) -> list[str]:
     """Table 4: INT8 vs FP32."""
     out = []
-    sc = metrics["scenarios"]
-    P4 = PAPER["table4"]
-    t4 = sc.get("table4", {})
+    t4, P4 = _sim_paper(metrics, "table4")
     if "haarn_fp32" in t4 and "haarn_int8" in t4:
         a, b = t4["haarn_fp32"], t4["haarn_int8"]
         out.append(f"- **INT8 vs FP32 (Table 4).** ETE {_fmt(a['ete_g_per_w'])} vs {_fmt(b['ete_g_per_w'])} g/W, peak motor "

@@ -8,6 +8,7 @@ else is a bug and keeps its traceback.
 """
 from __future__ import annotations
 
+import argparse
 import sys
 from typing import Any, Callable
 
@@ -28,3 +29,14 @@ def run_stage_call(stage: str, call: Callable[[], Any],
     if line is not None:
         print(line)
     return EXIT_OK
+
+
+def run_campaign_stage(argv: list[str] | None, stage: str, doc: str, call: Callable[[str], Any],
+                       errors: type[BaseException] | tuple[type[BaseException], ...],
+                       summary: Callable[[str, Any], str | None]) -> int:
+    """A per-campaign stage ``python -m pipeline.stages.<stage> --campaign ID`` (its help: ``doc``'s first line):
+    :func:`run_stage_call` of ``call(ID)`` under the name ``<stage> ID``, summarised by ``summary(ID, result)``."""
+    ap = argparse.ArgumentParser(prog=f"python -m pipeline.stages.{stage}", description=doc.splitlines()[0])
+    ap.add_argument("--campaign", required=True)
+    cid = ap.parse_args(argv).campaign
+    return run_stage_call(f"{stage} {cid}", lambda: call(cid), errors, lambda out: summary(cid, out))

@@ -1,11 +1,10 @@
 """Stage ``fuse@<id>``: aligned.parquet -> fused.parquet, fuse/{metrics,ledger}.json, reports/quality/<id>.md."""
 from __future__ import annotations
 
-import argparse
 import sys
 
 from ..fuse import FuseError, run_stage
-from ._entry import run_stage_call
+from ._entry import run_campaign_stage
 
 
 def _summary(cid: str, m: dict) -> str:
@@ -16,10 +15,7 @@ def _summary(cid: str, m: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pipeline.stages.fuse", description=__doc__.splitlines()[0])
-    ap.add_argument("--campaign", required=True)
-    cid = ap.parse_args(argv).campaign
-    return run_stage_call(f"fuse {cid}", lambda: run_stage(cid), FuseError, lambda m: _summary(cid, m))
+    return run_campaign_stage(argv, "fuse", __doc__, run_stage, FuseError, _summary)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,6 @@
 """Stage ``prepare@<id>``: data/interim/<id>/streams -> aligned.parquet + prepare/ (ledgers, alignment, stamps)."""
 from __future__ import annotations
 
-import argparse
 import sys
 
 from schemas.frames import AlignedFrame
@@ -9,7 +8,7 @@ from schemas.report import SchemaValidationError, validate
 
 from ..config import Paths, load_params
 from ..prepare import PrepareError, load_streams, prepare_campaign, write_outputs
-from ._entry import run_stage_call
+from ._entry import run_campaign_stage
 
 
 def _prepare(cid: str) -> dict:
@@ -39,10 +38,7 @@ def _summary(cid: str, result: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pipeline.stages.prepare", description=__doc__.splitlines()[0])
-    ap.add_argument("--campaign", required=True)
-    cid = ap.parse_args(argv).campaign
-    return run_stage_call(f"prepare {cid}", lambda: _prepare(cid), PrepareError, lambda r: _summary(cid, r))
+    return run_campaign_stage(argv, "prepare", __doc__, _prepare, PrepareError, _summary)
 
 
 if __name__ == "__main__":
