@@ -157,6 +157,13 @@ def _predict(b, n, dt):
         b[_B_P + 4 * 3 + 3] += b[_B_CFG + _C_QB] * dt
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _downdate(b, i, j, d):
+    """P[i, j] -= d and its mirror P[j, i] = P[i, j] (i < j; P symmetric)."""
+    b[_B_P + 4 * i + j] -= d
+    b[_B_P + 4 * j + i] = b[_B_P + 4 * i + j]
+
+
 @njit(cache=True, nogil=True)
 def _scalar_update(b, n, with_bias, z, r, gate_chi2, r_gate):
     """One scalar measurement with row h = e_0 (+ e_3 if ``with_bias``). Returns False if gated out."""
@@ -186,24 +193,18 @@ def _scalar_update(b, n, with_bias, z, r, gate_chi2, r_gate):
     b[_B_X + 2] += k2 * nu
     if n == 4:
         b[_B_X + 3] += k3 * nu
-    # P -= K (h P) = K (P hᵀ)ᵀ  (P symmetric)
+    # P -= K (h P) = K (P hᵀ)ᵀ  (P symmetric): each entry of the upper triangle once, then its mirror
     b[_B_P + 4 * 0 + 0] -= k0 * ph0
-    b[_B_P + 4 * 0 + 1] -= k0 * ph1
-    b[_B_P + 4 * 0 + 2] -= k0 * ph2
+    _downdate(b, 0, 1, k0 * ph1)
+    _downdate(b, 0, 2, k0 * ph2)
     b[_B_P + 4 * 1 + 1] -= k1 * ph1
-    b[_B_P + 4 * 1 + 2] -= k1 * ph2
+    _downdate(b, 1, 2, k1 * ph2)
     b[_B_P + 4 * 2 + 2] -= k2 * ph2
-    b[_B_P + 4 * 1 + 0] = b[_B_P + 4 * 0 + 1]
-    b[_B_P + 4 * 2 + 0] = b[_B_P + 4 * 0 + 2]
-    b[_B_P + 4 * 2 + 1] = b[_B_P + 4 * 1 + 2]
     if n == 4:
-        b[_B_P + 4 * 0 + 3] -= k0 * ph3
-        b[_B_P + 4 * 1 + 3] -= k1 * ph3
-        b[_B_P + 4 * 2 + 3] -= k2 * ph3
+        _downdate(b, 0, 3, k0 * ph3)
+        _downdate(b, 1, 3, k1 * ph3)
+        _downdate(b, 2, 3, k2 * ph3)
         b[_B_P + 4 * 3 + 3] -= k3 * ph3
-        b[_B_P + 4 * 3 + 0] = b[_B_P + 4 * 0 + 3]
-        b[_B_P + 4 * 3 + 1] = b[_B_P + 4 * 1 + 3]
-        b[_B_P + 4 * 3 + 2] = b[_B_P + 4 * 2 + 3]
     return True
 
 
@@ -352,22 +353,16 @@ def _upd_s(four, with_bias, x0, x1, x2, x3, p00, p01, p02, p03, p10, p11, p12, p
     if four:
         x3 += k3 * nu
     p00 -= k0 * ph0
-    p01 -= k0 * ph1
-    p02 -= k0 * ph2
+    p01 = p10 = p01 - k0 * ph1
+    p02 = p20 = p02 - k0 * ph2
     p11 -= k1 * ph1
-    p12 -= k1 * ph2
+    p12 = p21 = p12 - k1 * ph2
     p22 -= k2 * ph2
-    p10 = p01
-    p20 = p02
-    p21 = p12
     if four:
-        p03 -= k0 * ph3
-        p13 -= k1 * ph3
-        p23 -= k2 * ph3
+        p03 = p30 = p03 - k0 * ph3
+        p13 = p31 = p13 - k1 * ph3
+        p23 = p32 = p23 - k2 * ph3
         p33 -= k3 * ph3
-        p30 = p03
-        p31 = p13
-        p32 = p23
     return (True, x0, x1, x2, x3, p00, p01, p02, p03, p10, p11, p12, p13, p20, p21, p22, p23,
             p30, p31, p32, p33)
 
