@@ -83,7 +83,8 @@ DEFINITIONS = [
     "the step's transient bus power (power drawn − static power of the same rotor state: the rotor's acceleration; "
     "`pipeline/closedloop/bound.py`); `ete_share_of_bound_pct` = 100 · ETE / ETE_bound per run, ≤ 100 by "
     "construction for every run, steady or not. Every share in this report is of the bound. "
-    "The `oracle` row is an *in-loop* truth-fed controller, not a bound: it flies its own trajectory.",
+    "The `oracle` row is an *in-loop* controller whose set-point search is truth-fed (true air, plant, motor "
+    "temperature; its altitude hold is fed the EKF like every controller's), not a bound: it flies its own trajectory.",
     "**ω_sp spread** `omega_sp_std_rpm` = standard deviation of the speed set-point over the steady window (a limit "
     "cycle shows here).",
     "**response time** `response_time_ms` = time from engagement (t = 0, every controller starting from the SAME "
@@ -123,7 +124,8 @@ def _md_intro(cfg: dict) -> list[str]:
          "measured on the authors' hardware. Columns marked *sim* are measured here, in closed loop on the project's "
          "physics-based plant (true plant = one production unit of the vehicle file, `pipeline/sim/true_plant.py`; the controllers' maps use "
          "the *calibrated* plant `models/vehicles/<vehicle>.json`), at 20 Hz on sensor readings with noise, clock jitter, latency and gusts "
-         "passed through the online EKF — never truth, except for the oracle. "
+         "passed through the online EKF — never truth, except for the oracle's set-point search (every controller's "
+         "altitude hold, the oracle's included, is fed the EKF). "
          f"{cfg['seeds']} seeds, mean ± 95 % CI half-width. **They are not the same experiment**; the paper's figures "
          "are shown for orientation only.", "",
          "## Definitions", ""]
