@@ -46,18 +46,21 @@ evaluation batch (all 7 controllers), the oracle's exhaustive pitch search and t
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
+import numba
 import numpy as np
 import pandas as pd
 
 from .control import Actuation, Observation, SeaLevelThrustMap
 from .control.pid import AltitudeHold, SpeedLoop, speed_duty_batch
 from .fusion import AltitudeEKFBatch, FusionParams
-from .physics import atmosphere, plant, quasistatic
+from .physics import _step_kernel, atmosphere, plant, quasistatic
 from .physics.params import G0_MPS2, NOMINAL_BUS_V, PlantParams
 from .sim import clocks, sensors
 from .sim.campaigns import DEFAULT_RATES_HZ, DEFAULT_SITE_LAT_DEG, DEFAULT_SITE_LON_DEG
@@ -338,9 +341,11 @@ class _BatchTruth:
     def __init__(self, duration_s: float, dt: float, b: int, dt_ctrl_s: float = 0.05):
         n = int(np.ceil((duration_s + dt_ctrl_s) / dt)) + 3
         self.dt, self.n = dt, n
-        self.cols = {k: np.full((b, n), np.nan) for k in
-                     ("pressure_pa", "alt_m", "omega_rpm", "esc_input_current_a", "motor_phase_current_a",
-                      "voltage_v", "surface_c")}
+        # one (7, members, steps) array in _step_kernel's T_* order (the fused tick writes it), the columns views
+        self.all = np.full((_step_kernel.N_TRUTH, b, n), np.nan)
+        self.cols = {k: self.all[i] for i, k in enumerate(
+            ("pressure_pa", "alt_m", "omega_rpm", "esc_input_current_a", "motor_phase_current_a", "voltage_v",
+             "surface_c"))}
 
     def index(self, time_s: float) -> int:
         return min(int(round(time_s / self.dt)), self.n - 1)
@@ -359,14 +364,139 @@ class _BatchTruth:
     def at_many(self, key: str, rows: np.ndarray, t: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """:meth:`at` for members ``rows`` at times ``t`` (arrays); the fallback of a non-finite value (a sample
         inside a leap) is taken where ``mask`` is True (everywhere without it)."""
-        i = np.minimum(np.maximum(np.asarray(t / self.dt).astype(np.int64), 0), self.n - 1)
-        v = self.cols[key][rows, i]
-        bad = ~np.isfinite(v) & (i > 0)
-        if mask is not None:
-            bad &= mask
-        for q in np.flatnonzero(bad):
-            v[q] = self.at(key, int(rows[q]), float(t[q]))
-        return v
+        return _truth_at(self.cols[key], np.asarray(rows, dtype=np.int64), np.asarray(t, dtype=float), self.dt,
+                         mask if mask is not None else _NO_MASK)
+
+
+_NO_MASK = np.zeros(0, dtype=bool)
+
+
+@numba.njit(cache=True, nogil=True)
+def _truth_at(col, rows, t, dt, mask):
+    """``_BatchTruth.at`` for each (rows[q], t[q]) of the column ``col`` (members, steps), compiled: the step
+    int(t/dt) clamped to the record, and where its value is not finite (a sample inside a leap) and ``mask[q]``
+    (everywhere for an empty mask), the last finite value before it (``col[row, 0]`` if none)."""
+    n = col.shape[1]
+    v = np.empty(rows.shape[0])
+    for q in range(rows.shape[0]):
+        i = min(max(np.int64(t[q] / dt), 0), n - 1)
+        x = col[rows[q], i]
+        if not np.isfinite(x) and i > 0 and (mask.shape[0] == 0 or mask[q]):
+            x = col[rows[q], 0]
+            for k in range(i - 1, -1, -1):
+                if np.isfinite(col[rows[q], k]):
+                    x = col[rows[q], k]
+                    break
+        v[q] = x
+    return v
+
+
+@numba.njit(cache=True, nogil=True)
+def _advance_pointers(log, ptr, rows, t):
+    """``_SensorBank.latest`` compiled: each member's pointer moves to its newest sample with ``log <= t`` (the
+    arrival times are non-decreasing and padded with +inf); returns the pointers of ``rows``."""
+    p = np.empty(rows.shape[0], dtype=np.int64)
+    for q in range(rows.shape[0]):
+        j = rows[q]
+        i = ptr[j]
+        while log[j, i + 1] <= t:
+            i += 1
+        ptr[j] = i
+        p[q] = i
+    return p
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _latest_one(log, ptr, j, t):
+    i = ptr[j]
+    while log[j, i + 1] <= t:
+        i += 1
+    ptr[j] = i
+    return i
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _truth_one(truth, key, j, t, dt, fallback):
+    """``_BatchTruth.at`` of member j (row ``key`` of the stacked record) at t; the leap fallback if asked."""
+    col = truth[key]
+    n = col.shape[1]
+    i = min(max(np.int64(t / dt), 0), n - 1)
+    x = col[j, i]
+    if not np.isfinite(x) and i > 0 and fallback:
+        x = col[j, 0]
+        for k in range(i - 1, -1, -1):
+            if np.isfinite(col[j, k]):
+                x = col[j, k]
+                break
+    return x
+
+
+_N_SENSED = 11      # rows of _read_sensors' output: p, baro T, gps alt, HDOP, ESC (w, I_in, V, I_phase), T, RH, surface
+
+
+@numba.njit(cache=True, nogil=True)
+def _read_sensors(rows, t, truth, dt, b_log, b_ptr, b_t, b_dp, b_dtemp, g_log, g_ptr, g_t, g_dalt, g_hdop, g_fix,
+                  g_keep, gps_used, e_log, e_ptr, e_t, e_rpm, e_cur, e_dv, a_log, a_ptr, a_dtemp, a_drh, m_log, m_ptr,
+                  m_t, m_dtemp, air_p, alt, omega, surface, temp_c, rh_pct, i_bus0, v_nom, i_phase0, out):
+    """The sensor readings of ``_Batch._sense`` before the faults, member by member in one compiled call: each
+    stream's newest arrived sample (``_SensorBank.latest``), the truth at its instant (``_BatchTruth.at``) and
+    its error; the GPS fix rule of the per-member loop (a new 3-D fix with a finite HDOP, each fix once). The
+    same operations on the same values as the array version it replaces (tests/test_closed_loop_batch.py)."""
+    n_rot = omega.shape[1]
+    for q in range(rows.shape[0]):
+        j = rows[q]
+        ib = _latest_one(b_log, b_ptr, j, t)
+        ig = _latest_one(g_log, g_ptr, j, t)
+        ie = _latest_one(e_log, e_ptr, j, t)
+        ia = _latest_one(a_log, a_ptr, j, t)
+        im = _latest_one(m_log, m_ptr, j, t)
+        if ib >= 0:
+            dp = b_dp[j, ib]
+            p = _truth_one(truth, 0, j, b_t[j, ib], dt, True) + dp
+        else:
+            dp = 0.0
+            p = air_p[q]
+        if not np.isfinite(p):
+            p = air_p[q] + dp
+        out[0, q] = p
+        out[1, q] = temp_c + (b_dtemp[j, ib] if ib >= 0 else 6.0)
+        igc = max(ig, 0)
+        hd = g_hdop[j, igc]
+        out[2, q] = np.nan
+        out[3, q] = np.nan
+        if ig >= 0 and g_keep[j, igc] and g_fix[j, igc] == 3 and np.isfinite(hd) and ig != gps_used[j]:
+            ta = _truth_one(truth, 1, j, g_t[j, igc], dt, True)
+            out[2, q] = (ta if np.isfinite(ta) else alt[q]) + g_dalt[j, igc]
+            out[3, q] = hd
+            gps_used[j] = ig
+        iec = max(ie, 0)
+        te = e_t[j, iec]
+        w_true = _truth_one(truth, 2, j, te, dt, ie >= 0)
+        ok = ie >= 0 and np.isfinite(w_true)
+        if ok:
+            out[4, q] = w_true * e_rpm[j, iec]
+            out[5, q] = _truth_one(truth, 3, j, te, dt, True) * e_cur[j, iec]
+            out[6, q] = _truth_one(truth, 5, j, te, dt, True) + e_dv[j, iec]
+            out[7, q] = _truth_one(truth, 4, j, te, dt, True)
+        else:
+            w = omega[q, 0]
+            for k in range(1, n_rot):
+                w += omega[q, k]
+            out[4, q] = w / n_rot
+            out[5, q] = i_bus0
+            out[6, q] = v_nom
+            out[7, q] = i_phase0
+        out[8, q] = temp_c + (a_dtemp[j, ia] if ia >= 0 else 0.0)
+        out[9, q] = rh_pct + (a_drh[j, ia] if ia >= 0 else 0.0)
+        s_max = surface[q, 0]
+        for k in range(1, n_rot):
+            if not (s_max >= surface[q, k] or s_max != s_max):     # np.maximum (NaN propagates)
+                s_max = surface[q, k]
+        if im >= 0:
+            s_true = _truth_one(truth, 6, j, m_t[j, im], dt, True)
+            out[10, q] = (s_true if np.isfinite(s_true) else s_max) + m_dtemp[j, im]
+        else:
+            out[10, q] = s_max
 
 
 _BATCH_INVARIANT: dict[int, bool] = {}
@@ -445,15 +575,7 @@ class _SensorBank:
 
     def latest(self, name: str, rows: np.ndarray, t: float) -> np.ndarray:
         """Per member of ``rows``: the index of the newest sample of ``name`` arrived by ``t`` (-1 if none)."""
-        log = self.log[name]
-        p = self.ptr[name][rows]
-        while True:
-            adv = log[rows, p + 1] <= t
-            if not adv.any():
-                break
-            p = p + adv
-        self.ptr[name][rows] = p
-        return p
+        return _advance_pointers(self.log[name], self.ptr[name], np.asarray(rows, dtype=np.int64), float(t))
 
 
 def _mean1(x: np.ndarray) -> np.ndarray:
@@ -474,6 +596,10 @@ def _pressure_altitude(p: np.ndarray) -> np.ndarray:
     e = 1.0 / atmosphere.PRESSURE_EXPONENT
     ratio = (np.asarray(p, dtype=float) / atmosphere.P0_PA).tolist()
     return np.array([c * (1.0 - math.pow(x, e)) if x >= 0.0 else math.nan for x in ratio])
+
+
+_SUM_KEYS = ("thrust", "p", "climb", "v", "pitch")
+_FUSED = {"ok": None}       # the fused tick kernel agrees with the per-step loop (checked on its first tick)
 
 
 class _Batch:
@@ -519,6 +645,7 @@ class _Batch:
         self.blocks: list[tuple] = []               # (members, float values, haarn_active, leap) per tick or leap
         self.n_rows = np.zeros(b, dtype=np.int64)
         self.acc: dict = {}
+        self.acc_rot = self.acc_veh = None
         self._groups()
 
     def _groups(self):
@@ -610,8 +737,10 @@ class _Batch:
     def window(self, w1: float):
         """Full-rate ticks up to ``w1`` (the burst sums restart: what a following leap may hold)."""
         b, n = self.b, self.n
-        self.acc = {"motor_loss_w": np.zeros((b, n)), "esc_loss_w": np.zeros((b, n)), "thrust_n": np.zeros((b, n)),
-                    "bus_current_a": np.zeros(b), "climb_mps": np.zeros(b), "steps": np.zeros(b)}
+        # stacked (the fused tick adds to them in place), the named sums views of them
+        self.acc_rot, self.acc_veh = np.zeros((3, b, n)), np.zeros((3, b))
+        self.acc = {"motor_loss_w": self.acc_rot[0], "esc_loss_w": self.acc_rot[1], "thrust_n": self.acc_rot[2],
+                    "bus_current_a": self.acc_veh[0], "climb_mps": self.acc_veh[1], "steps": self.acc_veh[2]}
         t = self.state.time_s
         while t < w1 - 1e-9 and len(self.rows):
             self.tick(t)
@@ -674,25 +803,19 @@ class _Batch:
         — ``_sense`` of the per-member loop, elementwise over the members (the same operations, the same bits)."""
         sc, bank, tr, rows, st = self.sc, self.bank, self.truth, self.rows, self.state
         F = bank.f
-        ib, ig, ie, ia, im = (bank.latest(k, rows, t) for k in ("baro", "gps", "esc", "ambient", "motor_temp"))
-        vb, ibc = ib >= 0, np.maximum(ib, 0)
-        dp = F["baro"]["dp"][rows, ibc]
-        tb = np.where(vb, F["baro"]["t"][rows, ibc], t)
-        p_meas = np.where(vb, tr.at_many("pressure_pa", rows, tb, vb) + dp, air[1])
-        bad = ~np.isfinite(p_meas)
-        if bad.any():
-            p_meas = np.where(bad, air[1] + np.where(vb, dp, 0.0), p_meas)
-        baro_temp = sc.temp_c + np.where(vb, F["baro"]["dtemp"][rows, ibc], 6.0)
-        gps_alt, hdop = self._gps(t, ig)
-        esc = self._esc(ie)
-        va, iac = ia >= 0, np.maximum(ia, 0)
-        amb_t = sc.temp_c + np.where(va, F["ambient"]["dtemp"][rows, iac], 0.0)
-        rh = sc.rh_pct + np.where(va, F["ambient"]["drh"][rows, iac], 0.0)
-        vm, imc = im >= 0, np.maximum(im, 0)
-        surf_max = _max1(self.surface)
-        s_true = tr.at_many("surface_c", rows, F["motor_temp"]["t"][rows, imc], vm)
-        surf = np.where(vm, np.where(np.isfinite(s_true), s_true, surf_max) + F["motor_temp"]["dtemp"][rows, imc],
-                        surf_max)
+        B, G, E, K = len(rows), F["gps"], F["esc"], _step_kernel
+        out = np.empty((_N_SENSED, B))
+        op0 = self.su["op0"]
+        _read_sensors(np.ascontiguousarray(rows, dtype=np.int64), float(t), tr.all, tr.dt, bank.log["baro"],
+                      bank.ptr["baro"], F["baro"]["t"], F["baro"]["dp"], F["baro"]["dtemp"], bank.log["gps"],
+                      bank.ptr["gps"], G["t"], G["dalt"], G["hdop"], G["fix"], G["keep"], self.gps_used,
+                      bank.log["esc"], bank.ptr["esc"], E["t"], E["rpm_ratio"], E["cur_ratio"], E["dv"],
+                      bank.log["ambient"], bank.ptr["ambient"], F["ambient"]["dtemp"], F["ambient"]["drh"],
+                      bank.log["motor_temp"], bank.ptr["motor_temp"], F["motor_temp"]["t"], F["motor_temp"]["dtemp"],
+                      np.ascontiguousarray(air[1]), st.alt_m, st.omega_rpm, self.surface, float(sc.temp_c),
+                      float(sc.rh_pct), float(op0.bus_current_a), float(self.su["v_nom"]), float(op0.current_a), out)
+        p_meas, baro_temp, gps_alt, hdop, amb_t, rh, surf = out[0], out[1], out[2], out[3], out[8], out[9], out[10]
+        esc = out[4:8]
         self.surf_meas[rows] = surf
         for f in sc.faults:
             if not f.active(t):
@@ -718,36 +841,6 @@ class _Batch:
         self.last_gps_t[rows[fin]] = t
         return dict(z_baro=z_baro, gps_alt=gps_alt, hdop=hdop, p_meas=p_meas, baro_temp=baro_temp, amb_t=amb_t, rh=rh,
                     esc=esc, surf=surf)
-
-    def _gps(self, t: float, ig: np.ndarray):
-        """A new 3-D fix reaches the EKF with its HDOP (σ_gps = σ_gps0·HDOP; see the per-member ``_sense`` of issue 11:
-        HDOP < 2 is the training data's filter, not an online gate); a 2-D fix or a missing message is no fix."""
-        rows, G = self.rows, self.bank.f["gps"]
-        igc = np.maximum(ig, 0)
-        hd = G["hdop"][rows, igc]
-        new = (ig >= 0) & G["keep"][rows, igc] & (G["fix"][rows, igc] == 3) & np.isfinite(hd) & (ig != self.gps_used[rows])
-        gps_alt, hdop = np.full(len(rows), np.nan), np.full(len(rows), np.nan)
-        if new.any():
-            q = np.flatnonzero(new)
-            ta = self.truth.at_many("alt_m", rows[q], G["t"][rows[q], igc[q]])
-            gps_alt[q] = np.where(np.isfinite(ta), ta, self.state.alt_m[q]) + G["dalt"][rows[q], igc[q]]
-            hdop[q] = hd[q]
-            self.gps_used[rows[q]] = ig[q]
-        return gps_alt, hdop
-
-    def _esc(self, ie: np.ndarray) -> np.ndarray:
-        """ESC telemetry (ω, I_in, V, I_phase) rows: the truth at the sample times × the sensor errors; the trim's
-        values before the first sample."""
-        rows, tr, E, op0 = self.rows, self.truth, self.bank.f["esc"], self.su["op0"]
-        iec = np.maximum(ie, 0)
-        te = E["t"][rows, iec]
-        w_true = tr.at_many("omega_rpm", rows, te, ie >= 0)
-        ok = (ie >= 0) & np.isfinite(w_true)
-        return np.stack([np.where(ok, w_true * E["rpm_ratio"][rows, iec], _mean1(self.state.omega_rpm)),
-                         np.where(ok, tr.at_many("esc_input_current_a", rows, te, ok) * E["cur_ratio"][rows, iec],
-                                  float(op0.bus_current_a)),
-                         np.where(ok, tr.at_many("voltage_v", rows, te, ok) + E["dv"][rows, iec], self.su["v_nom"]),
-                         np.where(ok, tr.at_many("motor_phase_current_a", rows, te, ok), float(op0.current_a))])
 
     def _estimate(self, s: dict):
         """Every member's EKF in one compiled call (each filter exactly as AltitudeEKF.step runs it): the altitude
@@ -853,15 +946,106 @@ class _Batch:
         return errors
 
     def _advance(self, t: float, cmd: np.ndarray, air: np.ndarray) -> dict:
-        """The plant steps of one tick for all active members (one batched ``plant.step`` each), the truth record,
-        the housing-surface lag and the sums of the tick's means and of the window's burst."""
+        """The plant steps of one tick for all active members, the truth record, the housing-surface lag and the
+        sums of the tick's means and of the window's burst: in one compiled call (:meth:`_advance_fused`) unless
+        the tick's plant steps are logged or the process's step kernel is not the cached one (then one batched
+        ``plant.step_batch`` per step, :meth:`_advance_steps`). The first fused tick of a process runs both ways
+        and compares every output bit for bit (:meth:`_advance_checked`)."""
+        sc = self.sc
+        log_sub = sc.substeps_from_s is not None and t + sc.dt_ctrl_s >= sc.substeps_from_s - 1e-9
+        if log_sub or _FUSED["ok"] is False or plant.verified_step_kernel() is not _step_kernel.step_kernel:
+            return self._advance_steps(t, cmd, air, log_sub)
+        if _FUSED["ok"] is None:
+            return self._advance_checked(t, cmd, air)
+        return self._advance_fused(cmd, air)
+
+    def _fused_snapshot(self):
+        acc = (self.acc_rot.copy(), self.acc_veh.copy()) if self.acc_rot is not None else None
+        return self.state, self.surface, self.last_out, self.truth.all.copy(), acc
+
+    def _fused_restore(self, snap):
+        self.state, self.surface, self.last_out, truth, acc = snap
+        self.truth.all[...] = truth
+        if acc is not None:
+            self.acc_rot[...], self.acc_veh[...] = acc
+
+    def _advance_checked(self, t: float, cmd: np.ndarray, air: np.ndarray) -> dict:
+        """One tick both ways (per-step ``plant.step_batch`` and the fused kernel) from the same start; the fused
+        path is used from then on only if every output is the same bits (else a warning and the per-step path)."""
+        before = self._fused_snapshot()
+        sums_ref = self._advance_steps(t, cmd, air, False)
+        ref = self._fused_snapshot()
+        self._fused_restore(before)
+        sums = self._advance_fused(cmd, air)
+        got = self._fused_snapshot()
+
+        def flat(snap, sm):
+            st, surf, out, truth, acc = snap
+            vals = [getattr(st, f.name) for f in dataclasses.fields(st)] + [surf, truth] + list(out)
+            return vals + (list(acc) if acc is not None else []) + [sm[k] for k in _SUM_KEYS]
+        same = all(np.shape(a) == np.shape(b) and np.asarray(a).tobytes() == np.asarray(b).tobytes()
+                   for a, b in zip(flat(ref, sums_ref), flat(got, sums)))
+        _FUSED["ok"] = same
+        if same:
+            return sums
+        warnings.warn("scenarios: the fused tick kernel (_step_kernel.tick_kernel) differs from the per-step loop; "
+                      "using the per-step loop", RuntimeWarning, stacklevel=2)
+        self._fused_restore(ref)
+        return sums_ref
+
+    def _advance_fused(self, cmd: np.ndarray, air: np.ndarray) -> dict:
+        """:meth:`_advance_steps` without logging in one ``_step_kernel.tick_kernel`` call (the same operations on
+        the same inputs, in the same order)."""
+        sc, n, rows, st, K = self.sc, self.n, self.rows, self.state, _step_kernel
+        B = len(rows)
+        kc = K.constants_for(self.P)
+        rot_in = np.empty((K.N_ROT_IN, B, n))
+        rot_in[K.R_OMEGA_RPM], rot_in[K.R_PITCH_DEG] = st.omega_rpm, st.pitch_deg
+        rot_in[K.R_MOTOR_TEMP_C], rot_in[K.R_ESC_TEMP_C] = st.motor_temp_c, st.esc_temp_c
+        rot_in[K.R_DUTY], rot_in[K.R_PITCH_CMD_DEG], rot_in[K.R_CURRENT_LIMIT_A] = \
+            cmd[3][:, None], cmd[1][:, None], cmd[2][:, None]
+        veh_in = np.empty((K.N_VEH_IN, B))
+        for i, v in enumerate((st.soc_frac, st.alt_m, st.vz_mps, st.bus_current_a, st.ground_alt_m, air[0],
+                               float(sc.temp_c), air[2], 0.0)):
+            veh_in[i] = v
+        rot_out = np.empty((K.N_ROT_OUT, B, n))
+        flag_out = np.empty((2, B, n), dtype=np.bool_)
+        veh_out = np.empty((K.N_VEH_OUT, B))
+        time_s, idx = st.time_s, np.empty(self.n_sub, dtype=np.int64)
+        for k in range(self.n_sub):                 # plant.step's time_s + dt_s, step by step
+            time_s = time_s + self.dt
+            idx[k] = self.truth.index(time_s)
+        surface = np.array(self.surface, dtype=float)
+        sums = np.zeros((5, B))
+        with_acc = bool(sc.leap)
+        acc_rot = self.acc_rot if with_acc else np.zeros((3, 1, n))
+        acc_veh = self.acc_veh if with_acc else np.zeros((3, 1))
+        K.tick_kernel(rot_in.reshape(K.N_ROT_IN, B * n), veh_in.reshape(-1), float(self.dt), self.n_sub, n, kc.prm,
+                      kc.ocv_soc, kc.ocv_cell_v, kc.stations, kc.bemt, rot_out.reshape(K.N_ROT_OUT, -1),
+                      flag_out.reshape(2, -1), veh_out.reshape(-1), sc.mode == "rig", float(sc.alt_m),
+                      np.ascontiguousarray(air[1]), surface.reshape(-1), np.ascontiguousarray(rows, dtype=np.int64),
+                      idx, self.truth.all, sums, acc_rot, acc_veh, with_acc, float(self.f_surf), float(sc.temp_c),
+                      float(self.decay))
+        v_bus, i_bus, p_elec, thrust_total, az, _, _, _ = veh_out
+        self.state = plant.PlantState(rot_in[0], rot_in[1], rot_in[2], rot_in[3], veh_in[K.V_SOC],
+                                      veh_in[K.V_ALT_M], veh_in[K.V_VZ_MPS], time_s, veh_in[K.V_BUS_CURRENT_A],
+                                      st.ground_alt_m)
+        out = plant.StepOutputs(rot_out[4], rot_out[5], rot_out[6], rot_out[7], rot_out[8], flag_out[0], rot_out[9],
+                                rot_out[10], rot_out[11], rot_out[12], flag_out[1], v_bus, i_bus, p_elec,
+                                thrust_total, az)
+        self.surface, self.last_out = surface, out
+        res = dict(zip(_SUM_KEYS, sums))
+        res["out"], res["rho"] = out, air[0].copy()
+        return res
+
+    def _advance_steps(self, t: float, cmd: np.ndarray, air: np.ndarray, log_sub: bool) -> dict:
+        """:meth:`_advance` as one batched ``plant.step_batch`` per plant step (and the logged steps)."""
         sc, n, rows, tr, acc = self.sc, self.n, self.rows, self.truth, self.acc
         B = len(rows)
         env_b = plant.Environment(air[0].copy(), float(sc.temp_c), air[1].copy(), float(sc.rh_pct), air[2].copy())
         command = plant.Command(cmd[3][:, None], cmd[1][:, None], cmd[2][:, None])
         rows_b = slice(0, B) if B == self.b else rows    # a slice while no member has left (cheaper)
-        sums = {k: np.zeros(B) for k in ("thrust", "p", "climb", "v", "pitch")}
-        log_sub = sc.substeps_from_s is not None and t + sc.dt_ctrl_s >= sc.substeps_from_s - 1e-9
+        sums = {k: np.zeros(B) for k in _SUM_KEYS}
         state, surface = self.state, self.surface
         for _ in range(self.n_sub):
             before = state

@@ -96,3 +96,143 @@ def test_hold_and_speed_loop_batches_equal_the_scalar_loops():
         ref_d = [lp.duty(float(a), _obs(0.0, v=float(b), w=float(c)), 0.05) for lp, a, b, c in zip(loops, w_sp, v, w)]
         got_d = speed_duty_batch(loops[0].g, kt, md, w_sp, v, w, si, 0.05)
         assert got_d.tolist() == ref_d and si.tolist() == [lp.integral for lp in loops]
+
+
+# ---- the fused tick (one compiled call for the plant steps of a tick) and the compiled sensor reading
+from pipeline.physics import _step_kernel  # noqa: E402
+from pipeline.sim import sensors  # noqa: E402
+
+FUSED_SCENARIOS = [
+    S.Scenario("hover", 4000.0, 10.0, 2.0),
+    S.Scenario("rig", 4000.0, 10.0, 1.5, mode="rig", step_at_s=0.6, step_thrust_n=100.0),
+    S.Scenario("thermal", 4500.0, 5.0, 120.0, tether_voltage_v=44.4, threshold_c=12.0, stop_on_protection=True,
+               leap={"settle_s": 1.0, "leap_s": 20.0, "burst_s": 0.5}, substeps_from_s=40.0),
+]
+
+
+def _members():
+    return [(PidController(P, 80.0), s) for s in (1, 2, 3)] + [(LookupTableController(P, 60.0), s) for s in (1, 2)]
+
+
+def _same_bits(ra, rb):
+    for a, b in zip(ra, rb):
+        assert (a.crashed, a.error, a.protection_s) == (b.crashed, b.error, b.protection_s)
+        assert list(a.ticks.columns) == list(b.ticks.columns) and len(a.ticks) == len(b.ticks)
+        for c in a.ticks.columns:
+            assert np.asarray(a.ticks[c]).tobytes() == np.asarray(b.ticks[c]).tobytes(), c
+        assert (a.substeps is None) == (b.substeps is None)
+        for k in (a.substeps or {}):
+            assert np.asarray(a.substeps[k]).tobytes() == np.asarray(b.substeps[k]).tobytes(), k
+
+
+@pytest.mark.parametrize("sc", FUSED_SCENARIOS, ids=lambda s: s.name)
+def test_fused_tick_equals_the_per_step_loop(sc, monkeypatch):
+    """The tick's plant steps in one ``_step_kernel.tick_kernel`` call give the bits of one ``plant.step_batch``
+    per step (state, truth record, housing lag, tick and burst sums; rig clamp; leaps; members leaving)."""
+    monkeypatch.setitem(S._FUSED, "ok", False)
+    ref = S.run_batch(sc, _members(), P, model_params=P)
+    calls = []
+    kernel = _step_kernel.tick_kernel
+
+    def counted(*args):
+        calls.append(1)
+        return kernel(*args)
+    monkeypatch.setattr(_step_kernel, "tick_kernel", counted)
+    monkeypatch.setitem(S._FUSED, "ok", True)
+    got = S.run_batch(sc, _members(), P, model_params=P)
+    assert len(calls) > 20                                 # the fused path did run
+    _same_bits(ref, got)
+    if sc.name == "thermal":
+        assert None not in {r.protection_s for r in got} and any(len(r.substeps["tick"]) for r in got)
+
+
+def test_fused_tick_is_checked_once_and_a_disagreeing_kernel_is_not_used(monkeypatch):
+    sc = FUSED_SCENARIOS[0]
+    monkeypatch.setitem(S._FUSED, "ok", False)
+    ref = S.run_batch(sc, _members(), P, model_params=P)
+    kernel = _step_kernel.tick_kernel
+
+    def broken(*args):
+        kernel(*args)
+        args[19][0] += 1e-9                                # a thrust sum the per-step loop does not have
+    monkeypatch.setattr(_step_kernel, "tick_kernel", broken)
+    monkeypatch.setitem(S._FUSED, "ok", None)
+    with pytest.warns(RuntimeWarning, match="fused tick kernel"):
+        got = S.run_batch(sc, _members(), P, model_params=P)
+    assert S._FUSED["ok"] is False
+    _same_bits(ref, got)
+    monkeypatch.setattr(_step_kernel, "tick_kernel", kernel)
+    monkeypatch.setitem(S._FUSED, "ok", None)
+    S.run_batch(sc, _members(), P, model_params=P)
+    assert S._FUSED["ok"] is True
+
+
+def _reference_reading(bt, sens, t, air_p):
+    """The readings member by member with the per-member APIs (OnlineSensors.latest, _BatchTruth.at)."""
+    tr, su, out = bt.truth, bt.su, np.empty((S._N_SENSED, len(bt.rows)))
+    for r, j in enumerate(bt.rows.tolist()):
+        s, st = sens[j], sens[j].streams
+        ib, ig, ie, ia, im = (s.latest(k, t) for k in ("baro", "gps", "esc", "ambient", "motor_temp"))
+        dp = st["baro"]["dp"][ib] if ib >= 0 else 0.0
+        p = tr.at("pressure_pa", j, st["baro"]["t"][ib]) + dp if ib >= 0 else air_p[r]
+        out[0, r] = p if np.isfinite(p) else air_p[r] + dp
+        out[1, r] = bt.sc.temp_c + (st["baro"]["dtemp"][ib] if ib >= 0 else 6.0)
+        g, gi = st["gps"], max(ig, 0)
+        out[2:4, r] = np.nan
+        if ig >= 0 and g["keep"][gi] and g["fix"][gi] == 3 and np.isfinite(g["hdop"][gi]) and ig != bt.gps_used[j]:
+            ta = tr.at("alt_m", j, g["t"][gi])
+            out[2, r] = (ta if np.isfinite(ta) else bt.state.alt_m[r]) + g["dalt"][gi]
+            out[3, r] = g["hdop"][gi]
+            bt.gps_used[j] = ig
+        e, ei = st["esc"], max(ie, 0)
+        w = tr.at("omega_rpm", j, e["t"][ei]) if ie >= 0 else np.nan
+        if ie >= 0 and np.isfinite(w):
+            out[4:8, r] = (w * e["rpm_ratio"][ei], tr.at("esc_input_current_a", j, e["t"][ei]) * e["cur_ratio"][ei],
+                           tr.at("voltage_v", j, e["t"][ei]) + e["dv"][ei], tr.at("motor_phase_current_a", j, e["t"][ei]))
+        else:
+            out[4:8, r] = (np.add.reduce(bt.state.omega_rpm[r]) / bt.n, su["op0"].bus_current_a, su["v_nom"],
+                           su["op0"].current_a)
+        out[8, r] = bt.sc.temp_c + (st["ambient"]["dtemp"][ia] if ia >= 0 else 0.0)
+        out[9, r] = bt.sc.rh_pct + (st["ambient"]["drh"][ia] if ia >= 0 else 0.0)
+        s_max = np.maximum.reduce(bt.surface[r])
+        s_true = tr.at("surface_c", j, st["motor_temp"]["t"][im]) if im >= 0 else np.nan
+        out[10, r] = ((s_true if np.isfinite(s_true) else s_max) + st["motor_temp"]["dtemp"][im]) if im >= 0 else s_max
+    return out
+
+
+def test_compiled_sensor_reading_equals_the_per_member_apis():
+    """``_read_sensors`` (every stream's newest arrived sample, the truth at its instant with the leap fallback,
+    the GPS fix rule, the trim's values before the first sample) equals the per-member reading."""
+    import copy
+    sc = S.Scenario("s", 4000.0, 10.0, 4.0)
+    bt = S._Batch(sc, _members(), P, None, None, P)
+    rng = np.random.default_rng(8)
+    bt.truth.all[...] = rng.normal(1.0, 0.2, bt.truth.all.shape) * np.array([6e4, 4e3, 3e3, 20, 25, 44, 30])[:, None, None]
+    bt.truth.all[:, 2, 150:260] = np.nan                      # member 2 in a leap
+    bt.truth.all[:, 4, :40] = np.nan                          # member 4: nothing finite before its samples
+    bt.truth.all[6, 1, 50:] = np.nan
+    sens = [copy.deepcopy(m.sens) for m in bt.M]
+    ref_gps_used = bt.gps_used.copy()
+    for k, t in enumerate(np.arange(0.0, 4.0, 0.05).tolist()):
+        bt.state = plant.replace_state(bt.state, omega_rpm=rng.uniform(2000, 4000, (bt.b, bt.n)))
+        bt.surface = rng.uniform(5.0, 60.0, (bt.b, bt.n))
+        air_p = rng.uniform(6e4, 6.2e4, bt.b)
+        got = np.empty((S._N_SENSED, bt.b))
+        saved, bt.gps_used = bt.gps_used, ref_gps_used
+        ref = _reference_reading(bt, sens, t, air_p)
+        ref_gps_used, bt.gps_used = bt.gps_used, saved
+        s = bt._sense(t, np.stack([np.full(bt.b, 0.8), air_p, np.zeros(bt.b)]))
+        got[0], got[1], got[2], got[3], got[4:8], got[8], got[9], got[10] = (
+            s["p_meas"], s["baro_temp"], s["gps_alt"], s["hdop"], s["esc"], s["amb_t"], s["rh"], s["surf"])
+        assert got.tobytes() == ref.tobytes(), t
+        assert (bt.gps_used == ref_gps_used).all()
+
+
+def test_compiled_ou_recursion_equals_the_python_loop():
+    rng = np.random.default_rng(9)
+    phi, kick = np.exp(-rng.uniform(0, 2, 5000)), rng.normal(size=5000) * 10.0 ** rng.uniform(-6, 6, 5000)
+    acc, ref = 0.0, []
+    for p, k in zip(phi.tolist(), kick.tolist()):
+        acc = p * acc + k
+        ref.append(acc)
+    assert sensors._ou_recursion(phi, kick).tobytes() == np.array(ref).tobytes()

@@ -288,3 +288,65 @@ def test_shared_rotor_step_is_bit_identical_to_the_six_rotor_computation(monkeyp
         _assert_bit_identical(ra, rb, where=f"step {k}")
         a, b = ra[0], rb[0]
     assert (np.ptp(a.omega_rpm, axis=1) == 0).all() and np.ptp(a.omega_rpm[:, 0]) > 1.0
+
+
+def _fully_identical_batch(rng, n_veh):
+    """Vehicles whose rotors have the same state and commands (every per-rotor input), and from vehicle 1 on one
+    rotor differing in one input each: speed, collective, winding temperature (a hot motor), ESC temperature,
+    duty, the current limit (a limited ESC: a motor fault), a -0.0 duty; and a vehicle in current limit."""
+    def same(lo, hi):
+        return np.repeat(rng.uniform(lo, hi, (n_veh, 1)), N, axis=1)
+    fields = [same(1500.0, 4500.0), same(2.0, 25.0), same(0.0, 110.0), same(0.0, 80.0), same(0.2, 0.95),
+              same(2.0, 25.0), same(40.0, 200.0)]
+    changes = [(0, 1.0), (1, 0.5), (2, 15.0), (3, -7.0), (4, 0.05), (6, -25.0)]
+    for v, (f, delta) in enumerate(changes, start=1):
+        fields[f][v, 2] += delta
+    fields[6][6, 2] = 10.0                          # that ESC in its current limit
+    fields[4][7, :] = 0.0
+    fields[4][7, 4] = -0.0
+    fields[0][8, :], fields[4][8, :], fields[6][8, :] = 1500.0, 0.95, 12.0   # every rotor current-limited, identical
+    omega, pitch, t_m, t_e, duty, pitch_cmd, i_lim = fields
+    state = plant.PlantState(omega, pitch, t_m, t_e, rng.uniform(0.1, 1.0, n_veh), rng.uniform(0.0, 5000.0, n_veh),
+                             rng.normal(0, 2, n_veh), 0.0, rng.uniform(0.0, 300.0, n_veh), -np.inf)
+    cmd = plant.Command(duty, pitch_cmd, i_lim, rng.uniform(0.0, 10.0, n_veh))
+    env = plant.Environment(rng.uniform(0.6, 1.3, n_veh), 5.0, 60000.0, 30.0, rng.normal(0, 1, n_veh))
+    return state, cmd, env, len(changes) + 2
+
+
+def test_one_rotor_per_vehicle_with_identical_rotors_is_bit_identical_to_six(monkeypatch):
+    """The motor/ESC/thermal work done once for a vehicle whose rotors have identical inputs (bit for bit) and
+    broadcast gives exactly the six-rotor computation; a vehicle with one rotor different (a hot motor, a limited
+    ESC, ...) is computed per rotor and that rotor's outputs differ from the others'; both agree with the numpy
+    reference vehicle by vehicle."""
+    rng = np.random.default_rng(23)
+    for params in (P, TETHER, ODD):
+        state, cmd, env, n_diff = _fully_identical_batch(rng, 11)
+        rot = np.stack([np.broadcast_to(np.asarray(v, float), (11, N)).reshape(-1) for v in
+                        (state.omega_rpm, state.pitch_deg, state.motor_temp_c, state.esc_temp_c, cmd.duty,
+                         cmd.pitch_cmd_deg, cmd.current_limit_a)])
+        ident = [_step_kernel.rotors_identical(rot, m * N, N) for m in range(11)]
+        assert ident == [True] + [False] * (n_diff - 2) + [False, True] + [True] * (11 - n_diff - 1)
+        monkeypatch.setattr(plant, "_kernel", _CACHED_KERNEL)
+        shared = plant.step(state, cmd, env, 0.01, params)
+        monkeypatch.setattr(plant, "_kernel", _unshared)
+        each = plant.step(state, cmd, env, 0.01, params)
+        _assert_bit_identical(shared, each, where=str(params.vehicle.mass_kg))
+        new, out = shared
+        assert out.current_limited[8].all() and (np.ptp(out.motor_current_a[8]) == 0)
+        assert new.motor_temp_c[3, 2] != new.motor_temp_c[3, 0]          # the hot motor stays hotter
+        assert out.motor_current_a[6, 2] < out.motor_current_a[6, 0]      # the limited ESC delivers less
+        for m in range(11):
+            ref = plant._step_reference(_member(state, m), plant.Command(cmd.duty[m], cmd.pitch_cmd_deg[m],
+                                                                        cmd.current_limit_a[m], cmd.tilt_deg[m]),
+                                        plant.Environment(env.density_kgm3[m], 5.0, 60000.0, 30.0, env.gust_mps[m]),
+                                        0.01, params)
+            got = [np.asarray(v)[m] if np.ndim(v) else v for v in plant._flatten_step(*shared)]
+            for name, a, b in zip(FIELDS, got, plant._flatten_step(*ref)):
+                if name != "state.time_s":
+                    assert np.allclose(a, b, rtol=1e-9, atol=1e-12), (m, name)
+
+
+def _member(state, m):
+    return plant.PlantState(state.omega_rpm[m].copy(), state.pitch_deg[m].copy(), state.motor_temp_c[m].copy(),
+                            state.esc_temp_c[m].copy(), float(state.soc_frac[m]), float(state.alt_m[m]),
+                            float(state.vz_mps[m]), state.time_s, float(state.bus_current_a[m]), state.ground_alt_m)

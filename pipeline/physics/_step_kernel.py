@@ -181,6 +181,16 @@ def bemt_points(rot_in, m_veh, n, share_identical):
     return point_of, n_pt
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def rotors_identical(rot_in, base, n):
+    """Rotors base..base+n-1 have the same inputs (every R_* row), bit for bit."""
+    for j in range(1, n):
+        for f in range(N_ROT_IN):
+            if not _same_bits(rot_in[f, base + j], rot_in[f, base]):
+                return False
+    return True
+
+
 def _step_core(rot_in, veh_in, dt, n, prm, ocv_soc, ocv_cell_v, r_st, bc, rot_out, flag_out, veh_out,
                share_identical=True):
     """The step of the module docstring for M = veh_in.shape[0] // N_VEH_IN vehicles of n rotors each.
@@ -262,7 +272,12 @@ def _step_core(rot_in, veh_in, dt, n, prm, ocv_soc, ocv_cell_v, r_st, bc, rot_ou
         base = m * n
         rho = veh_in[V_DENSITY * m_veh + m]
         t_env = veh_in[V_TEMP_C * m_veh + m]
-        for j in range(n):
+        # one rotor's motor/ESC/thermal work when all n rotors have the same inputs (bit for bit): the other
+        # rotors' values are the same operations on the same bits; every sum still adds n terms in rotor order
+        same = share_identical and rotors_identical(rot_in, base, n)
+        n_eval = 1 if same else n
+        reps = n if same else 1
+        for j in range(n_eval):
             k = base + j
             duty[j] = min(max(rot_in[R_DUTY, k], 0.0), prm[P_MAX_DUTY])
             i_lim[j] = min(rot_in[R_CURRENT_LIMIT_A, k], prm[P_ESC_I_LIMIT])
@@ -279,14 +294,18 @@ def _step_core(rot_in, veh_in, dt, n, prm, ocv_soc, ocv_cell_v, r_st, bc, rot_ou
             for _ in range(4):
                 p_sum = 0.0
                 g_sum = 0.0
-                for j in range(n):
+                for j in range(n_eval):
                     drive = duty[j] * v_bus - bemf[j]
                     cur = min(max(drive / r_w[j], 0.0), i_lim[j])
                     vm = bemf[j] + cur * r_w[j] if cur > 0.0 else 0.0
                     ic = max(cur, 0.0)
-                    p_sum += vm * cur + (ic * ic * r_on + k_sw * v_bus * ic + p_fixed)
-                    if drive > 0.0 and drive < i_lim[j] * r_w[j]:
-                        g_sum += duty[j] * duty[j] / r_w[j]
+                    p_term = vm * cur + (ic * ic * r_on + k_sw * v_bus * ic + p_fixed)
+                    g_on = drive > 0.0 and drive < i_lim[j] * r_w[j]
+                    g_term = duty[j] * duty[j] / r_w[j]
+                    for _r in range(reps):
+                        p_sum += p_term
+                        if g_on:
+                            g_sum += g_term
                 i_bus = p_sum / v_bus
                 slope = 1.0 + r_pack * g_sum
                 v_next = max(v_bus - (v_bus - ocv + r_pack * i_bus) / slope, 0.05 * ocv)
@@ -297,7 +316,7 @@ def _step_core(rot_in, veh_in, dt, n, prm, ocv_soc, ocv_cell_v, r_st, bc, rot_ou
 
         p_elec = 0.0
         total_thrust = 0.0
-        for j in range(n):
+        for j in range(n_eval):
             k = base + j
             omega = omega_b[k]
             i_free = (duty[j] * v_bus - bemf[j]) / r_w[j]
@@ -338,22 +357,25 @@ def _step_core(rot_in, veh_in, dt, n, prm, ocv_soc, ocv_cell_v, r_st, bc, rot_ou
             t_ss_e = t_env + esc_loss * r_esc
             t_e = rot_in[R_ESC_TEMP_C, k]
             esc_temp_new = t_ss_e + (t_e - t_ss_e) * np.exp(-dt / (r_esc * prm[P_ESC_C_TH]))
+            stalled = alpha75[k] * (180.0 / np.pi) > prm[P_ALPHA_STALL_DEG]
 
-            p_elec += vm * cur + esc_loss
-            total_thrust += thrust[k]
+            for r in range(reps):
+                kk = k + r
+                p_elec += vm * cur + esc_loss
+                total_thrust += thrust[kk]
 
-            rot_out[O_OMEGA_RPM, k] = omega_new * (30.0 / np.pi)
-            rot_out[O_PITCH_DEG, k] = pitch_new
-            rot_out[O_MOTOR_TEMP_C, k] = motor_temp_new
-            rot_out[O_ESC_TEMP_C, k] = esc_temp_new
-            rot_out[O_CURRENT_A, k] = cur
-            rot_out[O_VOLTAGE_V, k] = vm
-            rot_out[O_DUTY, k] = vm / v_bus
-            rot_out[O_P_SHAFT_W, k] = q * omega
-            rot_out[O_MOTOR_LOSS_W, k] = p_motor_loss
-            rot_out[O_ESC_LOSS_W, k] = esc_loss
-            flag_out[F_LIMITED, k] = limited
-            flag_out[F_STALLED, k] = alpha75[k] * (180.0 / np.pi) > prm[P_ALPHA_STALL_DEG]
+                rot_out[O_OMEGA_RPM, kk] = omega_new * (30.0 / np.pi)
+                rot_out[O_PITCH_DEG, kk] = pitch_new
+                rot_out[O_MOTOR_TEMP_C, kk] = motor_temp_new
+                rot_out[O_ESC_TEMP_C, kk] = esc_temp_new
+                rot_out[O_CURRENT_A, kk] = cur
+                rot_out[O_VOLTAGE_V, kk] = vm
+                rot_out[O_DUTY, kk] = vm / v_bus
+                rot_out[O_P_SHAFT_W, kk] = q * omega
+                rot_out[O_MOTOR_LOSS_W, kk] = p_motor_loss
+                rot_out[O_ESC_LOSS_W, kk] = esc_loss
+                flag_out[F_LIMITED, kk] = limited
+                flag_out[F_STALLED, kk] = stalled
 
         bus_current = p_elec / v_bus
         soc = veh_in[V_SOC * m_veh + m]
@@ -388,3 +410,94 @@ step_kernel = numba.njit(cache=True, nogil=True)(_step_core)
 def fresh_kernel():
     """The same kernel compiled without the on-disk cache (used when the cached one is stale)."""
     return numba.njit(cache=False, nogil=True)(_step_core)
+
+
+# rows of ``tick_kernel``'s per-step truth record (scenarios._BatchTruth columns, in its order)
+(T_PRESSURE, T_ALT, T_OMEGA, T_ESC_IN_CURRENT, T_MOTOR_CURRENT, T_VOLTAGE, T_SURFACE) = range(7)
+N_TRUTH = 7
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _row_mean(a, row, base, n):
+    """``a[row, base:base+n].mean()`` as numpy's axis-1 reduction of a (B, n) array adds it: in rotor order."""
+    s = a[row, base]
+    for j in range(1, n):
+        s += a[row, base + j]
+    return s / n
+
+
+@numba.njit(cache=True, nogil=True)
+def _record_step(rot_in, veh_in, rot_out, veh_out, n, m_veh, surface, rows, step_idx, truth, sums, acc_rot,
+                 acc_veh, with_acc, f_surf, temp_c, decay, pressure):
+    """The harness's per-step bookkeeping after one plant step (scenarios._Batch._advance, same operations):
+    the housing-surface lag, the truth record at ``step_idx``, the tick sums and the window's burst sums."""
+    for m in range(m_veh):
+        row = rows[m]
+        base = m * n
+        s_max = 0.0
+        e_sum = 0.0
+        for j in range(n):
+            k = base + j
+            target = temp_c + f_surf * (rot_in[R_MOTOR_TEMP_C, k] - temp_c)
+            surf = target - (target - surface[k]) * decay
+            surface[k] = surf
+            if j == 0 or not (s_max >= surf or s_max != s_max):      # np.maximum's choice (NaN propagates)
+                s_max = surf
+            v_bus = veh_out[W_BUS_VOLTAGE_V * m_veh + m]
+            if not (v_bus >= 1e-9 or v_bus != v_bus):                   # np.maximum(v, 1e-9)
+                v_bus = 1e-9
+            e = (rot_out[O_VOLTAGE_V, k] * rot_out[O_CURRENT_A, k] + rot_out[O_ESC_LOSS_W, k]) / v_bus
+            e_sum = e if j == 0 else e_sum + e
+            if with_acc:
+                acc_rot[0, row, j] += rot_out[O_MOTOR_LOSS_W, k]
+                acc_rot[1, row, j] += rot_out[O_ESC_LOSS_W, k]
+                acc_rot[2, row, j] += rot_out[O_THRUST_N, k]
+        climb = veh_in[V_VZ_MPS * m_veh + m] - veh_in[V_GUST_MPS * m_veh + m]
+        truth[T_PRESSURE, row, step_idx] = pressure[m]
+        truth[T_ALT, row, step_idx] = veh_in[V_ALT_M * m_veh + m]
+        truth[T_OMEGA, row, step_idx] = _row_mean(rot_in, R_OMEGA_RPM, base, n)
+        truth[T_ESC_IN_CURRENT, row, step_idx] = e_sum / n
+        truth[T_MOTOR_CURRENT, row, step_idx] = _row_mean(rot_out, O_CURRENT_A, base, n)
+        truth[T_VOLTAGE, row, step_idx] = veh_out[W_BUS_VOLTAGE_V * m_veh + m]
+        truth[T_SURFACE, row, step_idx] = s_max
+        if with_acc:
+            acc_veh[0, row] += veh_out[W_BUS_CURRENT_A * m_veh + m]
+            acc_veh[1, row] += climb
+            acc_veh[2, row] += 1.0
+        sums[0, m] = sums[0, m] + veh_out[W_TOTAL_THRUST_N * m_veh + m]
+        sums[1, m] = sums[1, m] + veh_out[W_P_ELEC_W * m_veh + m]
+        sums[2, m] = sums[2, m] + climb
+        sums[3, m] = sums[3, m] + veh_out[W_BUS_VOLTAGE_V * m_veh + m]
+        sums[4, m] = sums[4, m] + _row_mean(rot_in, R_PITCH_DEG, base, n)
+
+
+@numba.njit(cache=True, nogil=True)
+def tick_kernel(rot_in, veh_in, dt, n_steps, n, prm, ocv_soc, ocv_cell_v, r_st, bc, rot_out, flag_out, veh_out,
+                rig, rig_alt, pressure, surface, rows, step_idx, truth, sums, acc_rot, acc_veh, with_acc, f_surf,
+                temp_c, decay):
+    """``n_steps`` plant steps of one control tick of the closed-loop harness (scenarios._Batch._advance) in one
+    call: :func:`step_kernel` per step (commands held), the new state fed back into ``rot_in``/``veh_in`` (in the
+    rig, v_z = 0 and the altitude clamped after every step), then :func:`_record_step`. ``rot_out``/``flag_out``/
+    ``veh_out`` hold the last step's outputs; ``rot_in``/``veh_in`` the tick's end state. ``pressure`` (M,) the
+    held air's pressure (truth record); ``surface`` is the
+    (M*n,) housing-surface temperature, updated in place; ``truth`` (N_TRUTH, members, steps) the harness's truth
+    record, written at column ``step_idx[s]`` of member ``rows[m]``; ``sums`` (5, M) the tick sums (thrust,
+    p_elec, climb, bus voltage, mean pitch); ``acc_rot`` (3, members, n) / ``acc_veh`` (3, members) the window's
+    burst sums (motor loss, ESC loss, thrust / bus current, climb, steps), added when ``with_acc``."""
+    m_veh = veh_in.shape[0] // N_VEH_IN
+    for s in range(n_steps):
+        step_kernel(rot_in, veh_in, dt, n, prm, ocv_soc, ocv_cell_v, r_st, bc, rot_out, flag_out, veh_out)
+        for f in range(4):          # O_OMEGA_RPM..O_ESC_TEMP_C are R_OMEGA_RPM..R_ESC_TEMP_C
+            for k in range(m_veh * n):
+                rot_in[f, k] = rot_out[f, k]
+        for m in range(m_veh):
+            veh_in[V_SOC * m_veh + m] = veh_out[W_SOC * m_veh + m]
+            veh_in[V_BUS_CURRENT_A * m_veh + m] = veh_out[W_BUS_CURRENT_A * m_veh + m]
+            if rig:
+                veh_in[V_ALT_M * m_veh + m] = rig_alt
+                veh_in[V_VZ_MPS * m_veh + m] = 0.0
+            else:
+                veh_in[V_ALT_M * m_veh + m] = veh_out[W_ALT_M * m_veh + m]
+                veh_in[V_VZ_MPS * m_veh + m] = veh_out[W_VZ_MPS * m_veh + m]
+        _record_step(rot_in, veh_in, rot_out, veh_out, n, m_veh, surface, rows, step_idx[s], truth, sums, acc_rot,
+                     acc_veh, with_acc, f_surf, temp_c, decay, pressure)

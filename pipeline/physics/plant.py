@@ -438,6 +438,12 @@ def step_batch(state: PlantState, command: Command, environment: Environment, dt
     return new_state, out
 
 
+def verified_step_kernel():
+    """The compiled step kernel this process uses (checked against the reference on first use; see
+    :func:`_verified_kernel`): ``_step_kernel.step_kernel`` unless its on-disk cache was stale."""
+    return _kernel if _kernel is not None else _verified_kernel()
+
+
 def _batch_shape(rotor_vals: list, vehicle_vals: list) -> tuple:
     """Leading batch shape B: the per-rotor fields' shapes without their rotor axis and the per-vehicle
     fields' shapes, broadcast together (() for a single vehicle). Lists and tuples become arrays in place."""

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.signal import lfilter
 from ..config import reject_unknown_keys
@@ -32,9 +33,16 @@ def gauss_markov(t_s: np.ndarray, sigma: float, tau_s: float, rng: np.random.Gen
     phi = np.exp(-np.maximum(dt, 0.0) / tau_s)
     kick = sigma * np.sqrt(1.0 - phi ** 2) * rng.standard_normal(n)
     kick[0] = rng.normal(0.0, sigma) if start is None else start
-    out = np.empty(n)
+    return _ou_recursion(phi, kick)
+
+
+@numba.njit(cache=True, nogil=True)
+def _ou_recursion(phi: np.ndarray, kick: np.ndarray) -> np.ndarray:
+    """``b_k = φ_k b_{k-1} + kick_k`` from b_{-1} = 0, compiled (a scalar recursion; the same IEEE operations as
+    the Python loop it replaces: no fused multiply-add without fastmath; tests/test_closed_loop_batch.py)."""
+    out = np.empty(phi.shape[0])
     acc = 0.0
-    for i in range(n):          # a scalar recursion; n is at most a few tens of thousands
+    for i in range(phi.shape[0]):
         acc = phi[i] * acc + kick[i]
         out[i] = acc
     return out
