@@ -4,8 +4,9 @@ through the per-run loop ``scenarios.run`` (``closed_loop_sim_s_per_s``); and th
 30 vehicles (30 seeds — the size of one evaluation work unit, 6 controllers x 5 seeds) through
 ``scenarios.run_batch``, as vehicle-seconds simulated per wall second (``closed_loop_batched_sim_s_per_s``,
 median of 3 repeats; ``closed_loop_batch_speedup`` = batched / per-run, same process).
-``closed_loop_batched_sim_s_per_cpu_s``: the same per process CPU second (on a shared machine the wall rate
-mostly measures the other jobs; ``closed_loop_load_average`` the 1-min load average at the end).
+``closed_loop_batched_sim_s_per_cpu_s`` and ``closed_loop_sim_s_per_cpu_s``: the same per process CPU second (on a
+shared machine the wall rate mostly measures the other jobs; ``closed_loop_load_average`` the 1-min load average at
+the end).
 The true plant stands in for the calibrated one so the bench needs no pipeline artifact."""
 import os
 import statistics
@@ -22,11 +23,12 @@ def run() -> dict:
     P = PlantParams()
     sc = S.Scenario("bench", 4000.0, 10.0, 20.0, mass_kg=P.vehicle.mtow_kg)
     S.run(S.Scenario("warm", 4000.0, 10.0, 1.0), PidController(P, 80.0), P, 99, model_params=P)   # JIT, caches
-    rates = []
+    rates, rates_cpu = [], []
     for seed in range(3):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         r = S.run(sc, PidController(P, 80.0), P, seed, model_params=P)
         rates.append(sc.duration_s / (time.perf_counter() - t0))
+        rates_cpu.append(sc.duration_s / (time.process_time() - c0))
         assert not r.crashed, r.error
     batched, batched_cpu = [], []
     for rep in range(3):
@@ -39,6 +41,7 @@ def run() -> dict:
     single, batch = statistics.median(rates), statistics.median(batched)
     return {"closed_loop_sim_s_per_s": single, "closed_loop_batched_sim_s_per_s": batch,
             "closed_loop_batched_sim_s_per_cpu_s": statistics.median(batched_cpu),
+            "closed_loop_sim_s_per_cpu_s": statistics.median(rates_cpu),
             "closed_loop_batch_size": BATCH, "closed_loop_batch_speedup": batch / single,
             "closed_loop_load_average": round(os.getloadavg()[0], 2)}
 

@@ -27,7 +27,7 @@ then ``burst_s`` of full-rate closed loop re-equilibrates — the fast loop is a
 so this costs little accuracy and ~30x less time (documented in the report).
 
 One harness: :func:`run_batch` runs several (controller, seed) pairs of one scenario together, each with its own
-RNG stream and its own sensors/EKF/loops, while their plants advance in one batched ``plant.step_batch`` per 10 ms
+RNG stream and its own sensors/EKF/loops, while their plants advance together, one batched step per 10 ms
 (vehicles on a leading axis); :func:`run` is a batch of one. A member's result does not depend on the batch it
 is in (tests/test_control_haarn.py). After a leap the fusion's GPS age is reset (no fusion_degraded trip). The
 loop's per-member state lives in member arrays (:class:`_Batch`): the sensor streams (:class:`_SensorBank`), the
@@ -35,14 +35,20 @@ truth look-ups, the air, the altitude holds and speed loops are computed element
 operations of the per-member loop in the same order (the same bits: tests/test_closed_loop_batch.py); controllers
 with one ``batch_key`` (PID, lookup) act in one ``actuation_batch`` call; the others (autopilot, HAARN, oracle) get
 an Observation each. The members' EKFs advance in one compiled call per tick (``fusion.AltitudeEKFBatch``, each
-filter bit-identical to its own ``AltitudeEKF``), and the plant step evaluates the BEMT once per vehicle whose
-rotors are identical — every vehicle here, since each gets one command for its six rotors (bit-identical to six
-evaluations, tested).
-Cost (2-core machine, closed-loop bench: 30 PID vehicles): the step kernel, ~8 µs per vehicle-step (one rotor's
-BEMT ~6 µs), bounds the batch at ~1,250 simulated s per CPU s; the loop's Python is now a fixed cost per tick
-(tens of array operations) instead of ~25 µs of sensors, controller, speed loop and row per member. In an
-evaluation batch (all 7 controllers), the oracle's exhaustive pitch search and the HAARN controllers' Python
-(feature checks, torch call, rotor map) dominate.
+filter bit-identical to its own ``AltitudeEKF``). The plant steps of a tick run in one compiled call
+(``_step_kernel.tick_kernel``: the steps, the truth record, the housing lag and the sums; the first fused tick of a
+process is also run step by step and compared bit for bit, else the step-by-step path is used), and the sensor
+reading (every stream's newest arrived sample, the truth at its instant, its error) in another (``_read_sensors``).
+The step evaluates the rotor (BEMT) and the motor/ESC/thermal work once per vehicle whose rotors have identical
+inputs — every vehicle here, since each gets one command for its six rotors — bit-identical to six evaluations
+(tested, and per rotor as soon as one rotor differs: a motor fault, a different temperature).
+Cost (2-core machine, closed-loop bench: 30 PID vehicles x 20 s, ~0.8 CPU s): the step kernel ~7.5 µs per
+vehicle-step, of which one rotor's BEMT is ~6.5 µs (12 stations x 6 fixed-point iterations, each with exp, arccos
+and two pow), ~0.45 CPU s; the rest is Python per tick and per member (member setup ~70 ms: clocks and sensor
+errors drawn per seed; the tick record, air, demand, controller, EKF and DataFrames, ~15-60 ms each). The
+kernel alone bounds the batch at ~1,300 simulated s per CPU s. In an evaluation batch (all 7 controllers), the
+oracle's exhaustive pitch search and the HAARN controllers' Python (feature checks, torch call, rotor map)
+dominate.
 """
 from __future__ import annotations
 
@@ -293,10 +299,17 @@ class _Member:
             act0 = controller.actuation_truth(t_req_rotor, env0, st0, v_nom)
         else:
             act0 = _probe_actuation(controller, setup["obs0"])
-        op_ff = plant.steady_state(act0.omega_sp_rpm, act0.pitch_deg, env0.density_kgm3, env0.temp_c, sc.temp_c,
-                                   v_nom, P)
+        # members with the same feed-forward command share its (deterministic) steady state: the same bits
+        ff_key = (float(act0.omega_sp_rpm), float(act0.pitch_deg))
+        memo = setup.setdefault("ff_memo", {})
+        if ff_key not in memo:
+            memo[ff_key] = plant.steady_state(act0.omega_sp_rpm, act0.pitch_deg, env0.density_kgm3, env0.temp_c,
+                                              sc.temp_c, v_nom, P)
+        op_ff = memo[ff_key]
         self.ff_deficit = 100.0 * (t_req_rotor - float(op_ff.thrust_n)) / t_req_rotor
-        self.sens = OnlineSensors(sc, setup["nominal"], rng, sensors.sensor_specs(sensor_overrides), n)
+        if "specs" not in setup:          # read-only specs, built once per batch
+            setup["specs"] = sensors.sensor_specs(sensor_overrides)
+        self.sens = OnlineSensors(sc, setup["nominal"], rng, setup["specs"], n)
         gust_t = np.arange(0.0, sc.duration_s + sc.dt_ctrl_s, sc.dt_ctrl_s)
         self.gust = sensors.gauss_markov(gust_t, sc.gust_sigma_mps, sc.gust_tau_s, rng)
         self.fusion = FusionParams.from_dict(fusion_params)   # its filter: row j of run_batch's EKF batch

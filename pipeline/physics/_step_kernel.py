@@ -19,6 +19,13 @@ The equality with the reference is guarded twice: tests/test_physics_step_fast.p
 1000-step trajectories, <= 1e-9 relative) and a once-per-process self-check in ``plant`` that falls back
 to a freshly compiled kernel (numba's on-disk cache does not notice edits to rotor.py) or raises.
 
+Identical rotors: a vehicle whose n rotors have the same inputs (every ``R_*`` row, bit for bit: the closed
+loop sends one command to all six) gets one BEMT point (:func:`bemt_points`, speed and collective equal suffice)
+and one rotor's motor/ESC/thermal computation, copied to the others, with every sum over rotors still adding its
+n (equal) terms in rotor order: the same bits as n evaluations (tests/test_physics_step_fast.py). Any rotor
+different (a motor fault, a hotter winding, another current limit) and the vehicle is computed rotor by rotor.
+:func:`tick_kernel` runs the plant steps of one closed-loop control tick (scenarios._Batch) in one call.
+
 Layouts (all float64, C order): ``rot_in`` (N_ROT_IN, M*n) per-rotor inputs, ``rot_out`` (N_ROT_OUT, M*n),
 ``flag_out`` (2, M*n) bool, with rotor j of vehicle m in column m*n + j; ``veh_in`` (N_VEH_IN*M,) and
 ``veh_out`` (N_VEH_OUT*M,) per-vehicle fields, field f of vehicle m at f*M + m (flat, so that one vehicle

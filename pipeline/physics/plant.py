@@ -359,7 +359,8 @@ def step(state: PlantState, command: Command, environment: Environment, dt_s: fl
 
     Implementation: one compiled kernel (:mod:`._step_kernel`) over all vehicles and rotors, equal to the
     numpy reference ``_step_reference`` within 1e-9 (tested). Its cost is the BEMT, ~6 us per rotor (see
-    :mod:`.rotor`), plus ~10 us of Python per call, so batching vehicles amortises the per-call part.
+    :mod:`.rotor`) — once per vehicle whose rotors have identical inputs, see :mod:`._step_kernel` — plus ~10 us
+    of Python per call, so batching vehicles amortises the per-call part.
     """
     kc = _step_kernel.constants_for(params)
     n = kc.n_rotors
