@@ -512,6 +512,36 @@ def _read_sensors(rows, t, truth, dt, b_log, b_ptr, b_t, b_dp, b_dtemp, g_log, g
             out[10, q] = s_max
 
 
+@numba.njit(cache=True, nogil=True)
+def _tick_row(time_s, t_req, t_dem, n, k, sums, omega, i_motor, v_motor, esc_loss, v_bus, t_motor, surface, surf_meas,
+              alt, alt_est, cmd, rho, temp_c, vals, crash):
+    """The tick rows (``_COLUMNS`` without the two flags) of ``_Batch._record``, compiled: the same operations as
+    its array version (means added in rotor order as numpy's axis-1 reduction adds them, ``np.maximum``'s
+    choice for the maxima, ``esc_input_current_a``), and the crash flag (altitude or a speed not finite)."""
+    n_rot = omega.shape[1]
+    for r in range(vals.shape[0]):
+        w, i_m, t_sum, ok = omega[r, 0], i_motor[r, 0], t_motor[r, 0], np.isfinite(omega[r, 0])
+        vb = v_bus[r] if (v_bus[r] >= 1e-9 or v_bus[r] != v_bus[r]) else 1e-9
+        e_in = (v_motor[r, 0] * i_motor[r, 0] + esc_loss[r, 0]) / vb
+        t_max, s_max = t_motor[r, 0], surface[r, 0]
+        for j in range(1, n_rot):
+            w += omega[r, j]
+            i_m += i_motor[r, j]
+            t_sum += t_motor[r, j]
+            e_in += (v_motor[r, j] * i_motor[r, j] + esc_loss[r, j]) / vb
+            ok = ok and np.isfinite(omega[r, j])
+            if not (t_max >= t_motor[r, j] or t_max != t_max):
+                t_max = t_motor[r, j]
+            if not (s_max >= surface[r, j] or s_max != s_max):
+                s_max = surface[r, j]
+        row = (time_s, t_req[r] * n, t_dem[r] * n, sums[0, r] / k, sums[1, r] / k, w / n_rot, i_m / n_rot,
+               e_in / n_rot, sums[4, r] / k, t_max, t_sum / n_rot, s_max, surf_meas[r], alt[r], alt_est[r], cmd[0, r],
+               cmd[1, r], cmd[2, r], cmd[3, r], rho[r], temp_c, sums[2, r] / k, sums[3, r] / k)
+        for c in range(len(row)):
+            vals[r, c] = row[c]
+        crash[r] = not np.isfinite(alt[r]) or not ok
+
+
 _BATCH_INVARIANT: dict[int, bool] = {}
 
 
@@ -1100,19 +1130,21 @@ class _Batch:
         thermal protection, leave the batch."""
         sc, st, out, k, n, rows = self.sc, self.state, sums["out"], self.n_sub, self.n, self.rows
         B = len(rows)
-        vals = np.column_stack([np.full(B, st.time_s), s["t_req"] * n, s["t_dem"] * n, sums["thrust"] / k, sums["p"] / k,
-                                _mean1(st.omega_rpm), _mean1(out.motor_current_a),
-                                _mean1(esc_input_current_a(out)), sums["pitch"] / k, _max1(st.motor_temp_c),
-                                _mean1(st.motor_temp_c), _max1(self.surface), self.surf_meas[rows], st.alt_m,
-                                s["alt_est"], cmd[0], cmd[1], cmd[2], cmd[3], sums["rho"], np.full(B, float(sc.temp_c)),
-                                sums["climb"] / k, sums["v"] / k])
+        vals = np.empty((B, len(_COLUMNS) - 2))
+        crash = np.empty(B, dtype=np.bool_)
+        f64 = np.ascontiguousarray
+        _tick_row(float(st.time_s), f64(s["t_req"], dtype=float), f64(s["t_dem"], dtype=float), n, k,
+                  np.stack([sums[key] for key in _SUM_KEYS]), f64(st.omega_rpm), f64(out.motor_current_a),
+                  f64(out.motor_voltage_v), f64(out.esc_loss_w), f64(out.bus_voltage_v, dtype=float),
+                  f64(st.motor_temp_c), f64(self.surface, dtype=float), self.surf_meas[rows], f64(st.alt_m, dtype=float),
+                  f64(s["alt_est"], dtype=float), f64(cmd, dtype=float), f64(sums["rho"], dtype=float),
+                  float(sc.temp_c), vals, crash)
         haarn = np.zeros(B, dtype=bool)
         if self.guarded:
             for r, j in enumerate(rows.tolist()):
                 m = self.M[j]
                 haarn[r] = bool(m.guard_flag and m.controller.guard.enabled)
         self._add_block(vals, haarn, False)
-        crash = ~np.isfinite(st.alt_m) | ~np.all(np.isfinite(st.omega_rpm), axis=1)
         stop = crash.copy()
         for r in np.flatnonzero(crash):
             self.M[int(rows[r])].crashed = True

@@ -236,3 +236,26 @@ def test_compiled_ou_recursion_equals_the_python_loop():
         acc = p * acc + k
         ref.append(acc)
     assert sensors._ou_recursion(phi, kick).tobytes() == np.array(ref).tobytes()
+
+
+def test_compiled_tick_row_equals_the_array_formulas():
+    rng = np.random.default_rng(10)
+    B, n, k = 7, 6, 5
+    omega, i_m, v_m, loss = (rng.uniform(0.0, 4000.0, (B, n)) for _ in range(4))
+    t_m, surf = rng.uniform(0, 90, (B, n)), rng.uniform(0, 90, (B, n))
+    omega[2, 3], t_m[3, 1], surf[4, 0], i_m[5, 5] = np.nan, np.nan, np.nan, np.inf
+    v_bus, alt = rng.uniform(0.0, 50.0, B), rng.uniform(0, 5000, B)
+    v_bus[1], alt[6] = 0.0, np.nan
+    t_req, t_dem, alt_est, rho, meas = (rng.normal(size=B) for _ in range(5))
+    cmd, sums = rng.normal(size=(4, B)), rng.normal(size=(5, B))
+    vals, crash = np.empty((B, len(S._COLUMNS) - 2)), np.empty(B, dtype=bool)
+    S._tick_row(12.34, t_req, t_dem, n, k, sums, omega, i_m, v_m, loss, v_bus, t_m, surf, meas, alt, alt_est, cmd,
+                rho, 5.0, vals, crash)
+    S_ = dict(zip(S._SUM_KEYS, sums))
+    e_in = (v_m * i_m + loss) / np.maximum(v_bus, 1e-9)[:, None]
+    ref = np.column_stack([np.full(B, 12.34), t_req * n, t_dem * n, S_["thrust"] / k, S_["p"] / k, S._mean1(omega),
+                           S._mean1(i_m), S._mean1(e_in), S_["pitch"] / k, S._max1(t_m), S._mean1(t_m), S._max1(surf),
+                           meas, alt, alt_est, cmd[0], cmd[1], cmd[2], cmd[3], rho, np.full(B, 5.0), S_["climb"] / k,
+                           S_["v"] / k])
+    assert vals.tobytes() == ref.tobytes()
+    assert crash.tolist() == (~np.isfinite(alt) | ~np.all(np.isfinite(omega), axis=1)).tolist()
