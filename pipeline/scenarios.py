@@ -1211,13 +1211,24 @@ def _air_now(alt_m: np.ndarray, sc: Scenario):
     ``_environment`` for all members at once, bit-identical to it — the power of ``atmosphere.isa`` is taken
     per element with the scalar ``pow`` that its scalar path uses (numpy's array power rounds differently in
     the last bit for a few per cent of inputs). (None, None) if an altitude is outside the ISA range."""
-    h = np.asarray(alt_m, dtype=float)
-    if not (np.all(np.isfinite(h)) and np.all(h >= -1000.0) and np.all(h <= atmosphere.TROPOPAUSE_M)):
+    h = np.ascontiguousarray(alt_m, dtype=float)
+    p = np.empty(h.shape[0])
+    if not _isa_pressure(h, atmosphere.T0_K, atmosphere.LAPSE_K_PER_M, atmosphere.P0_PA, atmosphere.PRESSURE_EXPONENT,
+                         -1000.0, atmosphere.TROPOPAUSE_M, p):
         return None, None
-    ratio = (atmosphere.T0_K - atmosphere.LAPSE_K_PER_M * h) / atmosphere.T0_K
-    e = atmosphere.PRESSURE_EXPONENT
-    p = atmosphere.P0_PA * np.array([math.pow(x, e) for x in ratio.tolist()])
     return p, atmosphere.air_density(p, sc.temp_c, sc.rh_pct)
+
+
+@numba.njit(cache=True, nogil=True)
+def _isa_pressure(h, t0, lapse, p0, e, h_min, h_max, p):
+    """p = p0·((t0 − L·h)/t0)^e per element with the scalar libm ``pow`` (the call ``math.pow`` makes: the same
+    bits, tested); False (p unset) if an altitude is not finite or outside [h_min, h_max]."""
+    for i in range(h.shape[0]):
+        if not (np.isfinite(h[i]) and h[i] >= h_min and h[i] <= h_max):
+            return False
+    for i in range(h.shape[0]):
+        p[i] = p0 * math.pow((t0 - lapse * h[i]) / t0, e)
+    return True
 
 
 def _member_state(state: plant.PlantState, r: int) -> plant.PlantState:

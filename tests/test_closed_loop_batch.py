@@ -259,3 +259,17 @@ def test_compiled_tick_row_equals_the_array_formulas():
                            S_["v"] / k])
     assert vals.tobytes() == ref.tobytes()
     assert crash.tolist() == (~np.isfinite(alt) | ~np.all(np.isfinite(omega), axis=1)).tolist()
+
+
+def test_compiled_isa_pressure_equals_the_scalar_pow():
+    import math
+    rng = np.random.default_rng(11)
+    h = np.concatenate([rng.uniform(-1000.0, atmosphere.TROPOPAUSE_M, 20000), [-1000.0, 0.0, 4000.0, 11000.0]])
+    p = np.empty(len(h))
+    assert S._isa_pressure(h, atmosphere.T0_K, atmosphere.LAPSE_K_PER_M, atmosphere.P0_PA,
+                           atmosphere.PRESSURE_EXPONENT, -1000.0, atmosphere.TROPOPAUSE_M, p)
+    ratio = (atmosphere.T0_K - atmosphere.LAPSE_K_PER_M * h) / atmosphere.T0_K
+    ref = atmosphere.P0_PA * np.array([math.pow(x, atmosphere.PRESSURE_EXPONENT) for x in ratio.tolist()])
+    assert p.tobytes() == ref.tobytes()
+    assert S._air_now(np.array([4000.0, np.nan]), S.Scenario("s", 4000.0, 10.0, 1.0)) == (None, None)
+    assert S._air_now(np.array([4000.0, 12000.0]), S.Scenario("s", 4000.0, 10.0, 1.0)) == (None, None)
