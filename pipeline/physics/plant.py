@@ -359,7 +359,8 @@ def step(state: PlantState, command: Command, environment: Environment, dt_s: fl
 
     Implementation: one compiled kernel (:mod:`._step_kernel`) over all vehicles and rotors, equal to the
     numpy reference ``_step_reference`` within 1e-9 (tested). Its cost is the BEMT, ~6 us per rotor (see
-    :mod:`.rotor`), plus ~10 us of Python per call, so batching vehicles amortises the per-call part.
+    :mod:`.rotor`) — once per vehicle whose rotors have identical inputs, see :mod:`._step_kernel` — plus ~10 us
+    of Python per call, so batching vehicles amortises the per-call part.
     """
     kc = _step_kernel.constants_for(params)
     n = kc.n_rotors
@@ -436,6 +437,12 @@ def step_batch(state: PlantState, command: Command, environment: Environment, dt
     out = StepOutputs(rot_out[4], rot_out[5], rot_out[6], rot_out[7], rot_out[8], flag_out[0], rot_out[9],
                       rot_out[10], rot_out[11], rot_out[12], flag_out[1], v_bus, i_bus, p_elec, thrust_total, az)
     return new_state, out
+
+
+def verified_step_kernel():
+    """The compiled step kernel this process uses (checked against the reference on first use; see
+    :func:`_verified_kernel`): ``_step_kernel.step_kernel`` unless its on-disk cache was stale."""
+    return _kernel if _kernel is not None else _verified_kernel()
 
 
 def _batch_shape(rotor_vals: list, vehicle_vals: list) -> tuple:
