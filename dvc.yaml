@@ -221,7 +221,7 @@ stages:
   calibration_report:
     cmd: python -m pipeline.stages.calibration_report
     deps: [pipeline/stages/calibration_report.py, pipeline/stages/__init__.py,
-          pipeline/calibration_report.py, pipeline/calibrate.py, pipeline/vehicles.py, pipeline/labels.py,
+          pipeline/calibration_report.py, pipeline/calibrate.py, pipeline/vehicles.py, pipeline/labels,
           pipeline/thermal_limit.py, pipeline/sim/sensors.py, pipeline/plotting.py, models/vehicles, data/truth,
           data/labeled, pipeline/physics, pipeline/__init__.py, pipeline/align.py, pipeline/atomicio.py,
           pipeline/config.py, pipeline/int8_pyfunc.py, pipeline/int8_reference.py, pipeline/ledger.py,
@@ -245,7 +245,7 @@ stages:
       deps:
         - pipeline/stages/label_table.py
         - pipeline/stages/__init__.py
-        - pipeline/labels.py
+        - pipeline/labels
         - pipeline/procutil.py
         - pipeline/thermal_limit.py
         - pipeline/progress.py
@@ -272,7 +272,7 @@ stages:
       deps:
         - pipeline/stages/label.py
         - pipeline/stages/__init__.py
-        - pipeline/labels.py
+        - pipeline/labels
         - pipeline/procutil.py
         - pipeline/thermal_limit.py
         - pipeline/progress.py
@@ -300,7 +300,7 @@ stages:
     cmd: python -m pipeline.stages.dataset
     deps: [pipeline/stages/dataset.py, pipeline/stages/__init__.py,
           pipeline/dataset.py, data/labeled, pipeline/physics, pipeline/__init__.py, pipeline/align.py,
-          pipeline/atomicio.py, pipeline/config.py, pipeline/labels.py, pipeline/ledger.py, pipeline/procutil.py,
+          pipeline/atomicio.py, pipeline/config.py, pipeline/labels, pipeline/ledger.py, pipeline/procutil.py,
           pipeline/progress.py, pipeline/resample.py, pipeline/thermal_limit.py, pipeline/vehicles.py]
     params: [seed, dataset, campaigns]
     outs:

@@ -1,6 +1,6 @@
-"""Labeling throughput at the default grid (labels.LabelConfig from params.yaml: Δδ 0.1°, 2 workers, chunks of
-1000) on ``N`` random states (0-5500 m, ±ISA, hover to heavy load), through ``labels.label_all`` as the label
-stage runs it (pool start-up included), median of ``REPEATS``.
+"""Labeling throughput at the default grid (``LabelConfig`` from params.yaml: Δδ 0.1°, 2 workers, chunks of
+1000) on ``N`` random states (0-5500 m, ±ISA, hover to heavy load), through ``pipeline.labels.search.label_all``
+as the label stage runs it (pool start-up included), median of ``REPEATS``.
 
 Keys: ``labels_per_s`` (wall), ``labels_cpu_s`` (CPU seconds of one run: this process and its pool workers,
 ``os.times``), ``labels_per_cpu_s`` (labels per CPU second: what one free core does), ``labels_load_average``
@@ -11,23 +11,26 @@ from __future__ import annotations
 
 import os
 import time
+from dataclasses import replace
 
 import numpy as np
 
-from pipeline import labels
+from pipeline.labels.problem import LabelConfig, LabelInputs
+from pipeline.labels.search import label_all
+from pipeline.labels.table import rotor_table
 from pipeline.config import load_params
 from pipeline.physics import atmosphere
 from pipeline.physics.params import PlantParams
 
 
-def _states(n: int, seed: int = 0) -> labels.LabelInputs:
+def _states(n: int, seed: int = 0) -> LabelInputs:
     rng = np.random.default_rng(seed)
     isa = atmosphere.isa(rng.uniform(0.0, 5500.0, n))
     temp = isa.temp_k - 273.15 + rng.uniform(-10.0, 15.0, n)
     rho = np.asarray(atmosphere.air_density(isa.pressure_pa, temp, rng.uniform(10.0, 90.0, n)))
-    return labels.LabelInputs(rng.uniform(20.0, 55.0, n) * 9.80665 / 6.0 * rng.uniform(0.9, 1.15, n), rho, temp,
-                              temp + rng.uniform(0.0, 60.0, n), rng.uniform(40.0, 50.0, n),
-                              rng.uniform(1500.0, 3500.0, n))
+    return LabelInputs(rng.uniform(20.0, 55.0, n) * 9.80665 / 6.0 * rng.uniform(0.9, 1.15, n), rho, temp,
+                       temp + rng.uniform(0.0, 60.0, n), rng.uniform(40.0, 50.0, n),
+                       rng.uniform(1500.0, 3500.0, n))
 
 
 N = 20_000
@@ -40,16 +43,16 @@ def _cpu() -> float:
 
 
 def run(n: int = N, repeats: int = REPEATS) -> dict:
-    config = labels.LabelConfig.from_params(load_params().get("labels"))
-    config = labels.replace(config, audit_samples=0)
+    config = LabelConfig.from_params(load_params().get("labels"))
+    config = replace(config, audit_samples=0)
     params = PlantParams()     # the throughput does not depend on the numbers, only on the equations
-    labels.rotor_table(params, config)          # the table is built once per stage: not part of the rate
+    rotor_table(params, config)          # the table is built once per stage: not part of the rate
     inp = _states(n)
-    labels.label_all(inp.take(slice(0, 200)), params, replace_workers(config, 1), progress=False)   # JIT warm-up
+    label_all(inp.take(slice(0, 200)), params, replace_workers(config, 1), progress=False)   # JIT warm-up
     rates, cpus, loads, stats = [], [], [], {}
     for _ in range(repeats):
         t0, c0 = time.perf_counter(), _cpu()
-        _, stats = labels.label_all(inp, params, config, progress=False)
+        _, stats = label_all(inp, params, config, progress=False)
         rates.append(n / (time.perf_counter() - t0))
         cpus.append(_cpu() - c0)
         loads.append(os.getloadavg()[0])
@@ -62,7 +65,7 @@ def run(n: int = N, repeats: int = REPEATS) -> dict:
 
 
 def replace_workers(config, workers: int):
-    return labels.replace(config, workers=workers)
+    return replace(config, workers=workers)
 
 
 if __name__ == "__main__":

@@ -45,12 +45,20 @@ MODULES: dict[str, dict] = {
     "fusion": {"path": "pipeline/fusion.py", "tests": ["tests/test_fusion.py"]},
     "manifest": {"path": "pipeline/io/manifest.py", "tests": ["tests/test_io_units_manifest.py"]},
     "units": {"path": "pipeline/io/units.py", "tests": ["tests/test_io_units_manifest.py"]},
-    "labels_search": {"path": "pipeline/labels.py", "tests": ["tests/test_label_search.py"],
+    # the label search, one entry per module of pipeline/labels/ (its functions, not the stage's I/O wrapper)
+    "labels_table": {"path": "pipeline/labels/table.py", "tests": ["tests/test_label_search.py"],
+                     "support": ["tests/test_labels.py"],
+                     "functions": ["kappa_of", "build_rotor_table", "rotor_table", "table_lookup"]},
+    "labels_grid": {"path": "pipeline/labels/grid.py", "tests": ["tests/test_label_search.py"],
+                    "support": ["tests/test_labels.py"],
+                    "functions": ["grid_stage", "electrical_cost", "max_thrust_pair"]},
+    "labels_refine": {"path": "pipeline/labels/refine.py", "tests": ["tests/test_label_search.py"],
                       "support": ["tests/test_labels.py"],
-                      "functions": ["kappa_of", "build_rotor_table", "rotor_table", "_table_lookup",
-                                    "_exact_solve", "_grid_stage", "_electrical_cost", "_better", "_merge",
-                                    "_refine", "_max_thrust", "label_arrays", "_label_arrays_capped",
-                                    "thrust_required"]},
+                      "functions": ["exact_solve", "better", "merge", "refine_reference"]},
+    "labels_search": {"path": "pipeline/labels/search.py", "tests": ["tests/test_label_search.py"],
+                      "support": ["tests/test_labels.py"], "functions": ["label_arrays", "label_arrays_capped"]},
+    "labels_frame": {"path": "pipeline/labels/frame.py", "tests": ["tests/test_label_search.py"],
+                     "support": ["tests/test_labels.py"], "functions": ["thrust_required"]},
 }
 
 STATUS = {1: "killed", 3: "killed", 0: "survived", 5: "no_tests", 33: "no_tests", 34: "skipped",
@@ -58,7 +66,7 @@ STATUS = {1: "killed", 3: "killed", 0: "survived", 5: "no_tests", 33: "no_tests"
 
 
 def _mutant_function(key: str, module_dotted: str) -> str:
-    """``pipeline.labels.x__grid_stage__mutmut_3`` -> ``_grid_stage``; methods ``xǁClsǁmeth__mutmut_1`` -> ``Cls.meth``."""
+    """``pipeline.labels.grid.x_grid_stage__mutmut_3`` -> ``grid_stage``; methods ``xǁClsǁmeth__mutmut_1`` -> ``Cls.meth``."""
     name = key[len(module_dotted) + 1:]
     name = re.sub(r"__mutmut_\d+$", "", name)
     if name.startswith("xǁ"):

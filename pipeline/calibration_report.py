@@ -131,7 +131,9 @@ def label_error(paths: Paths, params: dict, vehicle: str, calibrated_plant, true
     import numpy as np
     import pandas as pd
 
-    from . import labels as lab
+    from .labels.problem import LabelConfig, LabelInputs
+    from .labels.run import labeled_dir
+    from .labels.search import label_arrays
     from .physics import plant as plant_mod
     from .truth import campaigns_with_truth
     from .vehicles import campaign_vehicle
@@ -139,7 +141,7 @@ def label_error(paths: Paths, params: dict, vehicle: str, calibrated_plant, true
     sim = set(campaigns_with_truth(paths.root))
     frames = []
     for cid in sorted(params.get("campaigns") or {}):
-        path = lab.labeled_dir(paths, cid) / "labeled.parquet"
+        path = labeled_dir(paths, cid) / "labeled.parquet"
         if cid in sim and campaign_vehicle(params, cid) == vehicle and path.is_file():
             df = pd.read_parquet(path)
             if len(df):
@@ -153,12 +155,12 @@ def label_error(paths: Paths, params: dict, vehicle: str, calibrated_plant, true
     nan = pd.Series(np.nan, index=df.index)
     batt, esc_v = df.get("battery_voltage_v", nan).astype(float), df.get("voltage_v", nan).astype(float)
     bus = np.where(batt.notna(), batt, esc_v)
-    inp = lab.LabelInputs(df["thrust_req_n"].to_numpy(float), df["density_kgm3"].to_numpy(float),
-                          df["amb_temp_c"].to_numpy(float), df["motor_temp_c"].to_numpy(float),
-                          np.asarray(bus, float), df["omega_rpm"].to_numpy(float))
-    config = lab.LabelConfig.from_params(params.get("labels"))
-    cal, _ = lab.label_arrays(inp, calibrated_plant, config)
-    tru, _ = lab.label_arrays(inp, true_plant, config)
+    inp = LabelInputs(df["thrust_req_n"].to_numpy(float), df["density_kgm3"].to_numpy(float),
+                      df["amb_temp_c"].to_numpy(float), df["motor_temp_c"].to_numpy(float),
+                      np.asarray(bus, float), df["omega_rpm"].to_numpy(float))
+    config = LabelConfig.from_params(params.get("labels"))
+    cal, _ = label_arrays(inp, calibrated_plant, config)
+    tru, _ = label_arrays(inp, true_plant, config)
     ok = np.asarray(cal["label_feasible"], bool) & np.asarray(tru["label_feasible"], bool)
     pitch_cal = np.asarray(cal["pitch_opt_deg"], float)
     om = plant_mod.solve_omega_for_thrust(inp.thrust_req_n, pitch_cal, inp.density_kgm3, inp.temp_c, true_plant.rotor)

@@ -439,7 +439,7 @@ def check_param_sections(params: dict[str, Any]) -> None:
     from .dataset import DatasetConfig
     from .filters import FilterParams
     from .fusion import FusionParams
-    from .labels import LabelConfig
+    from .labels.problem import LabelConfig
     from .resample import ResampleParams
 
     errors = []

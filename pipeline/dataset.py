@@ -39,7 +39,7 @@ import pandas as pd
 
 from . import atomicio
 from .config import Paths, load_params
-from .labels import labeled_dir
+from .labels.run import labeled_dir
 from .ledger import Ledger
 from .physics import atmosphere
 from .config import reject_unknown_keys

@@ -15,7 +15,12 @@ import pytest
 import yaml
 
 from pipeline import campaigns as reg
-from pipeline import cli, labels
+from pipeline import cli
+from pipeline.labels import audit as label_audit
+from pipeline.labels.frame import label_frame
+from pipeline.labels.problem import LabelConfig
+from pipeline.labels.run import run_stage
+from pipeline.physics.params import PlantParams
 from pipeline.config import vendored_real_dir
 from pipeline.ledger import Ledger
 from pipeline.real_corpus import scratch_repo
@@ -133,7 +138,7 @@ def test_label_stage_skips_a_stand_without_lab_conditions_with_the_fix(tmp_path)
     (root / "params.yaml").write_text(text)
     (root / "data" / "interim" / "st").mkdir(parents=True)
     _chamber_frame().to_parquet(root / "data" / "interim" / "st" / "fused.parquet")
-    m = labels.run_stage("st", root)
+    m = run_stage("st", root)
     assert m["samples"] == 0
     assert "no ambient temperature: add ambient.temp_c" in m["skipped"]
     assert "no motor temperature" in m["skipped"] and "no humidity" in m["skipped"]
@@ -152,11 +157,11 @@ def test_an_audit_sample_that_cannot_be_solved_is_counted_not_raised(monkeypatch
             raise ValueError("f(a) and f(b) must have different signs")
         return 1e9 + 1.0
 
-    monkeypatch.setattr(labels, "continuous_best_power", flaky)
-    config = labels.LabelConfig.from_params({"audit_samples": 6, "thin_chamber": 1, "workers": 1, "pitch_step_deg": 1.0,
-                                             "mach_step": 0.02, "n_kappa": 3})   # a coarse, quick table
+    monkeypatch.setattr(label_audit, "continuous_best_power", flaky)
+    config = LabelConfig.from_params({"audit_samples": 6, "thin_chamber": 1, "workers": 1, "pitch_step_deg": 1.0,
+                                      "mach_step": 0.02, "n_kappa": 3})   # a coarse, quick table
     led = Ledger("st", "label")
-    out, stats = labels.label_frame(df, labels.PlantParams(), config, "chamber", ledger=led)
+    out, stats = label_frame(df, PlantParams(), config, "chamber", ledger=led)
     assert len(out) == 30 and led.rows_out == 30
     assert stats["audit"]["audit_errors"] == {"ValueError: f(a) and f(b) must have different signs": 3}
     assert stats["audit"]["checked"] == 3

@@ -129,7 +129,7 @@ def test_checker_catches_a_removed_dep():
     st = STAGES["label"]
     assert not missing_deps(st["module"], st["deps"])
     closure = {f.relative_to(ROOT).as_posix() for f in import_closure(st["module"])}
-    assert "pipeline/labels.py" in closure and "pipeline/physics/plant.py" in closure
+    assert "pipeline/labels/refine.py" in closure and "pipeline/physics/plant.py" in closure
     without = [d for d in st["deps"] if d != "pipeline/physics"]
     miss = missing_deps(st["module"], without)
     assert "pipeline/physics/plant.py" in miss and all(m.startswith("pipeline/physics/") for m in miss)

@@ -253,7 +253,8 @@ def _chain(raw: Path, out: Path, plant):
     from pipeline.config import load_params
     from pipeline.fuse import fuse_frame, select_soc_window
     from pipeline.ingest import ingest_campaign
-    from pipeline.labels import LabelConfig, label_frame
+    from pipeline.labels.frame import label_frame
+    from pipeline.labels.problem import LabelConfig
     from pipeline.prepare import load_streams, prepare_campaign
 
     params = load_params(Path(__file__).parents[1] / "params.yaml")

@@ -1,8 +1,17 @@
 """The compiled kernels of the label search agree with their numpy references (issue 15)."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
-from pipeline import labels, thermal_limit
+from pipeline import thermal_limit
+from pipeline.labels import refine as label_refine
+from pipeline.labels import search as label_search
+from pipeline.labels.grid import grid_guide, grid_stage, grid_stage_reference
+from pipeline.labels.problem import LabelConfig, LabelInputs
+from pipeline.labels.refine import BestPoint, refine, refine_reference
+from pipeline.labels.search import label_arrays
+from pipeline.labels.table import build_rotor_table, rotor_table
 from tests.test_labels import CALIBRATED, CONFIG, random_states
 
 
@@ -12,9 +21,9 @@ def states():
 
 
 def test_grid_kernel_equals_the_numpy_reference(states):
-    table = labels.rotor_table(CALIBRATED, CONFIG)
-    fast = labels._grid_stage(states, CALIBRATED, table, CONFIG)
-    ref = labels._grid_stage_reference(states, CALIBRATED, table, CONFIG)
+    table = rotor_table(CALIBRATED, CONFIG)
+    fast = grid_stage(states, CALIBRATED, table, CONFIG)
+    ref = grid_stage_reference(states, CALIBRATED, table, CONFIG)
     np.testing.assert_array_equal(np.isinf(fast[1]), np.isinf(ref[1]))
     finite = np.isfinite(ref[1])
     assert finite.any() and (~finite).any()                      # feasible and infeasible points both occur
@@ -26,19 +35,19 @@ def test_grid_kernel_equals_the_numpy_reference(states):
 
 
 def test_grid_kernel_under_a_per_sample_current_cap(states):
-    table = labels.rotor_table(CALIBRATED, CONFIG)
-    capped = labels.LabelInputs(*(getattr(states, f) for f in list(states.__dataclass_fields__)[:-1]),
-                                current_cap_a=np.linspace(5.0, 80.0, len(states)))
-    fast = labels._grid_stage(capped, CALIBRATED, table, CONFIG)
-    ref = labels._grid_stage_reference(capped, CALIBRATED, table, CONFIG)
+    table = rotor_table(CALIBRATED, CONFIG)
+    capped = LabelInputs(*(getattr(states, f) for f in list(states.__dataclass_fields__)[:-1]),
+                         current_cap_a=np.linspace(5.0, 80.0, len(states)))
+    fast = grid_stage(capped, CALIBRATED, table, CONFIG)
+    ref = grid_stage_reference(capped, CALIBRATED, table, CONFIG)
     np.testing.assert_array_equal(np.isinf(fast[1]), np.isinf(ref[1]))
-    assert np.isinf(fast[1]).sum() > np.isinf(labels._grid_stage(states, CALIBRATED, table, CONFIG)[1]).sum()
+    assert np.isinf(fast[1]).sum() > np.isinf(grid_stage(states, CALIBRATED, table, CONFIG)[1]).sum()
 
 
 def test_grid_kernel_reduction_is_the_argmin_of_its_full_arrays(states):
     """The kernel's per-sample reduction (the refinement's guide) is what np.argmin etc. make of the arrays."""
-    table = labels.rotor_table(CALIBRATED, CONFIG)
-    grid = labels._run_grid_kernel(states, CALIBRATED, table, CONFIG, full=True)
+    table = rotor_table(CALIBRATED, CONFIG)
+    grid = grid_guide(states, CALIBRATED, table, CONFIG, full=True)
     np.testing.assert_array_equal(grid.best_i, np.argmin(grid.cost_full, axis=1))
     np.testing.assert_array_equal(grid.any_ok, np.isfinite(grid.cost_full).any(axis=1))
     assert grid.any_ok.any() and (~grid.any_ok).any()
@@ -46,7 +55,7 @@ def test_grid_kernel_reduction_is_the_argmin_of_its_full_arrays(states):
     nbr = np.clip(grid.best_i[:, None] + np.array([-1, 0, 1]), 0, table.shape[0] - 1)
     np.testing.assert_array_equal(grid.omega3, grid.omega_full[rows, nbr])
     assert np.isfinite(grid.slope3).all() and (np.abs(grid.slope3) < 2.0).all()
-    reduced = labels._run_grid_kernel(states, CALIBRATED, table, CONFIG)        # without the full arrays
+    reduced = grid_guide(states, CALIBRATED, table, CONFIG)        # without the full arrays
     assert reduced.omega_full is None
     for name in ("best_i", "any_ok", "omega3", "slope3"):
         np.testing.assert_array_equal(getattr(reduced, name), getattr(grid, name))
@@ -58,17 +67,17 @@ def test_refine_kernel_equals_the_numpy_reference(states, capped):
     bisection) picks the same exact point as its numpy form, to rounding (the same BEMT kernel underneath)."""
     inp = states
     if capped:
-        inp = labels.LabelInputs(*(getattr(states, f) for f in list(states.__dataclass_fields__)[:-1]),
-                                 current_cap_a=np.linspace(20.0, 80.0, len(states)))
-    table = labels.rotor_table(CALIBRATED, CONFIG)
-    grid = labels._run_grid_kernel(inp, CALIBRATED, table, CONFIG)
-    fast, fast_ok, fast_dw, fast_br = labels._refine_fast(inp, grid, CALIBRATED, table, CONFIG)
-    ref, ref_ok, ref_dw, ref_br = labels._refine(inp, grid, CALIBRATED, table, CONFIG)
+        inp = LabelInputs(*(getattr(states, f) for f in list(states.__dataclass_fields__)[:-1]),
+                          current_cap_a=np.linspace(20.0, 80.0, len(states)))
+    table = rotor_table(CALIBRATED, CONFIG)
+    grid = grid_guide(inp, CALIBRATED, table, CONFIG)
+    fast, fast_ok, fast_dw, fast_br = refine(inp, grid, CALIBRATED, table, CONFIG)
+    ref, ref_ok, ref_dw, ref_br = refine_reference(inp, grid, CALIBRATED, table, CONFIG)
     np.testing.assert_array_equal(fast_ok, ref_ok)
     np.testing.assert_array_equal(fast.feasible, np.asarray(ref.feasible, bool))
     assert fast_ok.sum() > 50 and (~fast_ok).sum() > 10                  # both regimes
     assert (fast_br > 0).sum() >= (3 if capped else 1)                   # the boundary bisection ran
-    for name in labels.BestPoint._fields[:-1]:
+    for name in BestPoint._fields[:-1]:
         np.testing.assert_allclose(getattr(fast, name), np.asarray(getattr(ref, name), float), rtol=1e-12, atol=0,
                                    err_msg=name)
     np.testing.assert_allclose(fast_dw, ref_dw, rtol=1e-9, atol=1e-12)
@@ -79,14 +88,14 @@ def test_labels_through_the_kernels_equal_the_numpy_reference_path(states, monke
     """label_arrays as the stage runs it (both kernels) against the same search with the numpy refinement (the
     former path): the same labels, reasons and statistics, to rounding."""
     inp = states.take(slice(0, 150))
-    fast, fast_stats = labels.label_arrays(inp, CALIBRATED, CONFIG)
+    fast, fast_stats = label_arrays(inp, CALIBRATED, CONFIG)
 
     def numpy_refine(inp, grid, params, table, config):
-        op, ok, domega, bracket = labels._refine(inp, grid, params, table, config)
-        return labels.BestPoint(*(np.asarray(getattr(op, f)) for f in labels.BestPoint._fields)), ok, domega, bracket
+        op, ok, domega, bracket = refine_reference(inp, grid, params, table, config)
+        return BestPoint(*(np.asarray(getattr(op, f)) for f in BestPoint._fields)), ok, domega, bracket
 
-    monkeypatch.setattr(labels, "_refine_fast", numpy_refine)
-    ref, ref_stats = labels.label_arrays(inp, CALIBRATED, CONFIG)
+    monkeypatch.setattr(label_search, "refine", numpy_refine)          # as search.label_arrays calls it
+    ref, ref_stats = label_arrays(inp, CALIBRATED, CONFIG)
     assert set(fast) == set(ref) and set(ref["label_reason"]) >= {"ok", "thrust_unreachable"}
     for k, v in ref.items():
         if np.asarray(v).dtype.kind in "fc":
@@ -115,10 +124,10 @@ def test_converged_thrust_solve_is_within_the_audit_tolerance_of_a_tight_one(sta
     """The thrust solve stops at |T/T_req - 1| <= 1e-5; solving to 1e-12 changes the labels by far less than
     the audit's 0.1 % gap and the grid's 0.1 deg step."""
     inp = states.take(slice(0, 120))
-    out, stats = labels.label_arrays(inp, CALIBRATED, CONFIG)
-    tight_cfg = labels.replace(CONFIG, exact_iter=8)
-    monkeypatch.setattr(labels, "EXACT_THRUST_RTOL", 1e-12)         # read by the refinement kernel's caller
-    ref, ref_stats = labels.label_arrays(inp, CALIBRATED, tight_cfg)
+    out, stats = label_arrays(inp, CALIBRATED, CONFIG)
+    tight_cfg = replace(CONFIG, exact_iter=8)
+    monkeypatch.setattr(label_refine, "EXACT_THRUST_RTOL", 1e-12)   # read by the refinement kernel's caller
+    ref, ref_stats = label_arrays(inp, CALIBRATED, tight_cfg)
     np.testing.assert_array_equal(out["label_feasible"], ref["label_feasible"])
     np.testing.assert_array_equal(out["label_reason"], ref["label_reason"])
     ok = ref["label_feasible"]
@@ -131,8 +140,8 @@ def test_converged_thrust_solve_is_within_the_audit_tolerance_of_a_tight_one(sta
 
 
 def test_rotor_table_does_not_depend_on_the_thread_count():
-    cfg = labels.LabelConfig(pitch_step_deg=2.0, mach_step=0.02, n_kappa=3)
-    one = labels.build_rotor_table(CALIBRATED.rotor, cfg, threads=1)
-    two = labels.build_rotor_table(CALIBRATED.rotor, cfg, threads=2)
+    cfg = LabelConfig(pitch_step_deg=2.0, mach_step=0.02, n_kappa=3)
+    one = build_rotor_table(CALIBRATED.rotor, cfg, threads=1)
+    two = build_rotor_table(CALIBRATED.rotor, cfg, threads=2)
     for name in ("pitch_deg", "mach", "log_kappa", "ct", "cp", "alpha_75_deg"):
         np.testing.assert_array_equal(getattr(one, name), getattr(two, name))

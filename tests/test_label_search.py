@@ -2,24 +2,33 @@
 
 Fast on purpose (a coarse table where the claim does not depend on the grid): it is also the test selection
 of the label search's mutation run (``make mutation``)."""
+from dataclasses import replace
+
 import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import labels
+from pipeline.labels import audit as label_audit
+from pipeline.labels.audit import continuous_best_power, optimality_gaps
+from pipeline.labels.frame import thrust_required
+from pipeline.labels.grid import electrical_cost, grid_stage, max_thrust_pair
+from pipeline.labels.problem import LabelConfig, LabelError, LabelInputs
+from pipeline.labels.refine import better, exact_solve, merge
+from pipeline.labels.search import label_arrays
+from pipeline.labels.table import RotorTable, air_weights, build_rotor_table, kappa_of, rotor_table, table_lookup
 from pipeline.physics import plant
 from tests.test_labels import CALIBRATED, CONFIG, random_states
 
 from pipeline.physics import rotor as rotor_mod
 
-COARSE = labels.LabelConfig(pitch_step_deg=1.0, mach_step=0.02, n_kappa=4)
+COARSE = LabelConfig(pitch_step_deg=1.0, mach_step=0.02, n_kappa=4)
 
 # The continuous optimizer is the slow, fixed reference of the optimality audits (~10 s of this file's 13 s):
 # it calls only the rotor and plant models, never the search, so its value for one sample's inputs and cap is
 # memoised per process. A mutation run computes it once before forking its mutants instead of once per mutant;
 # what each test asserts is unchanged.
 _REFERENCE: dict = {}
-_continuous_best_power = labels.continuous_best_power
+_continuous_best_power = continuous_best_power
 
 
 @pytest.fixture(autouse=True)
@@ -31,7 +40,7 @@ def _memo_reference(monkeypatch):
         if key not in _REFERENCE:
             _REFERENCE[key] = _continuous_best_power(k, inp, params, n_starts=n_starts, current_cap_a=current_cap_a)
         return _REFERENCE[key]
-    monkeypatch.setattr(labels, "continuous_best_power", memo)
+    monkeypatch.setattr(label_audit, "continuous_best_power", memo)
 
 
 def test_kappa_of_is_rho_a_c_over_mu():
@@ -39,19 +48,19 @@ def test_kappa_of_is_rho_a_c_over_mu():
     for rho, tc, c in ((1.2, 15.0, 0.05), (0.6, -20.0, 0.07)):
         tk = tc + 273.15
         want = rho * atm.speed_of_sound(tk) * c / atm.dynamic_viscosity(tk)
-        assert labels.kappa_of(rho, tc, c) == pytest.approx(want, rel=1e-14)
-    assert labels.kappa_of([1.0, 2.0], [0.0, 0.0], 0.1)[1] == pytest.approx(2 * labels.kappa_of(1.0, 0.0, 0.1))
+        assert kappa_of(rho, tc, c) == pytest.approx(want, rel=1e-14)
+    assert kappa_of([1.0, 2.0], [0.0, 0.0], 0.1)[1] == pytest.approx(2 * kappa_of(1.0, 0.0, 0.1))
 
 
 def test_rotor_table_axes_and_nodes_are_the_rotor_model():
     p = CALIBRATED.rotor
-    t = labels.build_rotor_table(p, COARSE)
+    t = build_rotor_table(p, COARSE)
     n_p, n_m, n_k = t.shape
     assert t.pitch_deg[0] == pytest.approx(p.pitch_min_deg) and t.pitch_deg[-1] == pytest.approx(p.pitch_max_deg)
     assert np.allclose(np.diff(t.pitch_deg), 1.0)
     assert t.mach[0] == pytest.approx(COARSE.mach_min) and np.allclose(np.diff(t.mach), 0.02)
     assert t.mach[-1] >= p.tip_mach_max + 0.02 - 0.02 - 1e-9 and t.mach[-1] <= p.tip_mach_max + 0.02 + 1e-9
-    corners = labels.kappa_of(np.array([0.45, 0.45, 1.45, 1.45]), np.array([-40.0, 50.0, -40.0, 50.0]), p.chord_m)
+    corners = kappa_of(np.array([0.45, 0.45, 1.45, 1.45]), np.array([-40.0, 50.0, -40.0, 50.0]), p.chord_m)
     assert n_k == 4 and t.log_kappa[0] == pytest.approx(np.log(corners.min()))
     assert t.log_kappa[-1] == pytest.approx(np.log(corners.max()))
     assert len(t.ct) == len(t.cp) == len(t.alpha_75_deg) == n_p * n_m * n_k
@@ -67,28 +76,28 @@ def test_rotor_table_axes_and_nodes_are_the_rotor_model():
         assert t.cp[flat] == pytest.approx(float(loads.cp[0]), rel=1e-12)
         assert t.alpha_75_deg[flat] == pytest.approx(float(loads.alpha_75_deg[0]), rel=1e-12)
     # the cached table is keyed on the rotor and the search grid only
-    assert labels.rotor_table(CALIBRATED, COARSE) is labels.rotor_table(CALIBRATED, labels.replace(COARSE, chunk=7))
+    assert rotor_table(CALIBRATED, COARSE) is rotor_table(CALIBRATED, replace(COARSE, chunk=7))
 
 
 def test_table_lookup_is_bilinear():
-    t = labels.build_rotor_table(CALIBRATED.rotor, COARSE)
+    t = build_rotor_table(CALIBRATED.rotor, COARSE)
     n_p, n_m, n_k = t.shape
     row = np.array([[2]])
     k_idx = np.array([[1]])
     node = lambda arr, j, k: arr[(2 * n_m + j) * n_k + k]
     for arr in (t.ct, t.cp):
-        (v,) = labels._table_lookup(t, row, np.array([[t.mach[5]]]), k_idx, np.array([[0.0]]), (arr,))
+        (v,) = table_lookup(t, row, np.array([[t.mach[5]]]), k_idx, np.array([[0.0]]), (arr,))
         assert v[0, 0] == pytest.approx(node(arr, 5, 1), rel=1e-12)
-        (v,) = labels._table_lookup(t, row, np.array([[t.mach[5]]]), k_idx, np.array([[1.0]]), (arr,))
+        (v,) = table_lookup(t, row, np.array([[t.mach[5]]]), k_idx, np.array([[1.0]]), (arr,))
         assert v[0, 0] == pytest.approx(node(arr, 5, 2), rel=1e-12)
         mid_m = 0.5 * (t.mach[5] + t.mach[6])
-        (v,) = labels._table_lookup(t, row, np.array([[mid_m]]), k_idx, np.array([[0.5]]), (arr,))
+        (v,) = table_lookup(t, row, np.array([[mid_m]]), k_idx, np.array([[0.5]]), (arr,))
         want = 0.25 * (node(arr, 5, 1) + node(arr, 5, 2) + node(arr, 6, 1) + node(arr, 6, 2))
         assert v[0, 0] == pytest.approx(want, rel=1e-10)
-        (v,) = labels._table_lookup(t, row, np.array([[t.mach[5] + 0.25 * 0.02]]), k_idx, np.array([[0.0]]), (arr,))
+        (v,) = table_lookup(t, row, np.array([[t.mach[5] + 0.25 * 0.02]]), k_idx, np.array([[0.0]]), (arr,))
         assert v[0, 0] == pytest.approx(0.75 * node(arr, 5, 1) + 0.25 * node(arr, 6, 1), rel=1e-10)
     # beyond the last Mach node: linear extrapolation from the last cell, never an index error
-    (v,) = labels._table_lookup(t, row, np.array([[t.mach[-1]]]), k_idx, np.array([[0.0]]), (t.ct,))
+    (v,) = table_lookup(t, row, np.array([[t.mach[-1]]]), k_idx, np.array([[0.0]]), (t.ct,))
     assert v[0, 0] == pytest.approx(node(t.ct, n_m - 1, 1), rel=1e-10)
 
 
@@ -101,26 +110,26 @@ def _op(**kw):
 def test_better_and_merge_semantics():
     treq = np.array([100.0, 100.0])
     new = _op(thrust_n=[100.4, 100.6], feasible=[True, True], p_elec_w=[500.0, 400.0])
-    assert labels._better(new, None, treq, 0.005).tolist() == [True, False]          # 0.5 % on thrust
+    assert better(new, None, treq, 0.005).tolist() == [True, False]          # 0.5 % on thrust
     best = _op(thrust_n=[100.0, 100.0], feasible=[True, True], p_elec_w=[450.0, 300.0])
     cheap = _op(thrust_n=[100.0, 100.0], feasible=[True, True], p_elec_w=[449.0, 301.0])
-    assert labels._better(cheap, best, treq, 0.005).tolist() == [True, False]
-    assert labels._better(best, best, treq, 0.005).tolist() == [False, False]         # not strictly cheaper
+    assert better(cheap, best, treq, 0.005).tolist() == [True, False]
+    assert better(best, best, treq, 0.005).tolist() == [False, False]         # not strictly cheaper
     infeasible_best = _op(thrust_n=[100.0, 90.0], feasible=[False, True], p_elec_w=[1.0, 1.0])
-    assert labels._better(cheap, infeasible_best, treq, 0.005).tolist() == [True, True]
+    assert better(cheap, infeasible_best, treq, 0.005).tolist() == [True, True]
     nan_cost = _op(thrust_n=[100.0, 100.0], feasible=[True, True], p_elec_w=[np.nan, 1.0])
-    assert labels._better(nan_cost, None, treq, 0.005).tolist() == [False, True]
-    m = labels._merge(np.array([True, False]), cheap, best)
+    assert better(nan_cost, None, treq, 0.005).tolist() == [False, True]
+    m = merge(np.array([True, False]), cheap, best)
     assert m.p_elec_w.tolist() == [449.0, 300.0] and type(m) is plant.OperatingPoint
 
 
 def test_electrical_cost_masks_each_limit():
     p = CALIBRATED
-    inp = labels.LabelInputs(np.array([100.0]), np.array([1.0]), np.array([15.0]), np.array([40.0]),
-                             np.array([48.0]), np.array([2500.0]))
+    inp = LabelInputs(np.array([100.0]), np.array([1.0]), np.array([15.0]), np.array([40.0]),
+                      np.array([48.0]), np.array([2500.0]))
     om, tq = np.array([[2500.0]]), np.array([[3.0]])
     mach, alpha, pitch = np.array([[0.4]]), np.array([[8.0]]), np.array([[12.0]])
-    cost, ok = labels._electrical_cost(om, tq, mach, alpha, pitch, inp, p, 1)
+    cost, ok = electrical_cost(om, tq, mach, alpha, pitch, inp, p, 1)
     assert ok.all() and np.isfinite(cost).all() and cost[0, 0] > 2500 * np.pi / 30 * 3.0   # above shaft power
     from pipeline.physics import esc as esc_mod, motor as motor_mod
     mpt = motor_mod.motor_point(om, tq, np.array([[40.0]]), p.motor)
@@ -134,11 +143,11 @@ def test_electrical_cost_masks_each_limit():
     for c in checks:
         args = dict(om=om, tq=tq, mach=mach, alpha=alpha, pitch=pitch)
         args.update(c)
-        _, ok = labels._electrical_cost(args["om"], args["tq"], args["mach"], args["alpha"], args["pitch"], inp, p, 1)
+        _, ok = electrical_cost(args["om"], args["tq"], args["mach"], args["alpha"], args["pitch"], inp, p, 1)
         assert not ok.any(), c
     edge = dict(mach=np.array([[p.rotor.tip_mach_max]]), alpha=np.array([[p.rotor.alpha_stall_deg]]),
                 pitch=np.array([[p.rotor.pitch_max_deg]]))
-    _, ok = labels._electrical_cost(om, tq, edge["mach"], edge["alpha"], edge["pitch"], inp, p, 1)
+    _, ok = electrical_cost(om, tq, edge["mach"], edge["alpha"], edge["pitch"], inp, p, 1)
     assert ok.all()                                                              # limits are inclusive
 
 
@@ -146,7 +155,7 @@ def test_electrical_cost_masks_each_limit():
 def test_search_matches_brute_force_on_the_exact_plant():
     """At a few states, the label's power is within 0.02 % of a dense exact sweep over (pitch, omega)."""
     inp = random_states(6, seed=5, thrust_range=(40.0, 150.0))
-    out, stats = labels.label_arrays(inp, CALIBRATED, CONFIG)
+    out, stats = label_arrays(inp, CALIBRATED, CONFIG)
     assert set(stats) == {"domega_rpm", "bracket_deg", "grid_unreachable", "thermal_bound", "thermal_conflict"}
     from scipy import optimize
     checked = 0
@@ -169,31 +178,31 @@ def test_search_matches_brute_force_on_the_exact_plant():
         assert out["p_elec_opt_w"][k] <= best * (1 + 2e-4), (k, out["p_elec_opt_w"][k], best)
         assert out["label_reason"][k] == "ok"
     assert checked >= 3, checked
-    empty, st0 = labels.label_arrays(inp.take(slice(0, 0)), CALIBRATED, CONFIG)
+    empty, st0 = label_arrays(inp.take(slice(0, 0)), CALIBRATED, CONFIG)
     assert st0 == {"domega_rpm": 0.0, "bracket_deg": 0.0} and all(len(v) == 0 for v in empty.values())
 
 
 def test_thrust_required_chamber_and_flight():
     df = pd.DataFrame({"thrust_n": [10.0, 20.0]})
-    assert labels.thrust_required(df, "chamber", None, CALIBRATED, "w").tolist() == [10.0, 20.0]
-    with pytest.raises(labels.LabelError, match=r"w: column\(s\) \['thrust_n'\] missing"):
-        labels.thrust_required(pd.DataFrame({"x": [1]}), "chamber", None, CALIBRATED, "w")
+    assert thrust_required(df, "chamber", None, CALIBRATED, "w").tolist() == [10.0, 20.0]
+    with pytest.raises(LabelError, match=r"w: column\(s\) \['thrust_n'\] missing"):
+        thrust_required(pd.DataFrame({"x": [1]}), "chamber", None, CALIBRATED, "w")
     f = pd.DataFrame({"az_mps2": [0.0, 1.0], "pressure_pa": 101325.0, "amb_temp_c": 15.0, "rh_pct": [np.nan, 0.0]})
     from pipeline.physics import vehicle
-    t = labels.thrust_required(f, "flight", 40.0, CALIBRATED, "w")
+    t = thrust_required(f, "flight", 40.0, CALIBRATED, "w")
     assert t[0] == pytest.approx(vehicle.thrust_required_per_rotor_n(40.0, 0.0, 0.0, CALIBRATED.vehicle))
     assert t[1] == pytest.approx(vehicle.thrust_required_per_rotor_n(40.0, 1.0, 0.0, CALIBRATED.vehicle))
     f2 = f.assign(vz_mps=[-3.0, 0.0])
-    assert labels.thrust_required(f2, "flight", 40.0, CALIBRATED, "w")[0] != pytest.approx(t[0])
+    assert thrust_required(f2, "flight", 40.0, CALIBRATED, "w")[0] != pytest.approx(t[0])
     for bad in (None, 0.0, -1.0, float("nan")):
-        with pytest.raises(labels.LabelError, match="vehicle.mass_kg"):
-            labels.thrust_required(f, "flight", bad, CALIBRATED, "w")
+        with pytest.raises(LabelError, match="vehicle.mass_kg"):
+            thrust_required(f, "flight", bad, CALIBRATED, "w")
 
 
 def test_optimal_against_a_continuous_optimizer_small():
     inp = random_states(16, seed=21, thrust_range=(30.0, 240.0))
-    out, _ = labels.label_arrays(inp, CALIBRATED, CONFIG)
-    audit = labels.optimality_gaps(inp, out, CALIBRATED, range(len(inp)))
+    out, _ = label_arrays(inp, CALIBRATED, CONFIG)
+    audit = optimality_gaps(inp, out, CALIBRATED, range(len(inp)))
     # The optimizer beats no label by more than 1e-4 % (measured: at most 1.2e-5 %, and the optimizer's own
     # noise is of that order: it is beaten by up to 8e-5 %). The best grid pitch alone, without the exact
     # refinement (neighbours, parabola vertex, boundary bisection), is off by up to 9.5e-4 % on these samples
@@ -212,12 +221,12 @@ def test_optimal_against_a_continuous_optimizer_small():
 def test_refinement_is_what_closes_the_gap():
     """The grid stage alone (best grid pitch, exact thrust there) costs measurably more than the label."""
     inp = random_states(16, seed=21, thrust_range=(30.0, 240.0))
-    table = labels.rotor_table(CALIBRATED, CONFIG)
-    om, cost, _k, _w, _a = labels._grid_stage(inp, CALIBRATED, table, CONFIG)
+    table = rotor_table(CALIBRATED, CONFIG)
+    om, cost, _k, _w, _a = grid_stage(inp, CALIBRATED, table, CONFIG)
     bi = np.argmin(cost, axis=1)
-    op, _ = labels._exact_solve(inp.thrust_req_n, table.pitch_deg[bi], om[np.arange(len(inp)), bi], inp,
-                                CALIBRATED, CONFIG.exact_iter)
-    out, _ = labels.label_arrays(inp, CALIBRATED, CONFIG)
+    op, _ = exact_solve(inp.thrust_req_n, table.pitch_deg[bi], om[np.arange(len(inp)), bi], inp,
+                        CALIBRATED, CONFIG.exact_iter)
+    out, _ = label_arrays(inp, CALIBRATED, CONFIG)
     # unconstrained labels only: a label the thermal limit bound costs more than the free grid optimum
     ok = out["label_feasible"] & (out["label_reason"] == "ok")
     excess = op.p_elec_w[ok] / out["p_elec_opt_w"][ok] - 1.0
@@ -236,9 +245,9 @@ _PITCH = np.round(np.arange(CALIBRATED.rotor.pitch_min_deg, CALIBRATED.rotor.pit
 
 
 def _inputs(thrust, env=_ENV, cap=_INF, motor_temp=None):
-    return labels.LabelInputs(np.asarray(thrust, float), env.density_kgm3, env.temp_c,
-                              env.motor_temp_c if motor_temp is None else motor_temp, env.bus_voltage_v,
-                              env.omega_rpm, current_cap_a=cap)
+    return LabelInputs(np.asarray(thrust, float), env.density_kgm3, env.temp_c,
+                       env.motor_temp_c if motor_temp is None else motor_temp, env.bus_voltage_v,
+                       env.omega_rpm, current_cap_a=cap)
 
 
 def _plant(inp, omega, pitch, k=slice(None)):
@@ -269,7 +278,7 @@ def test_unreachable_thrust_gets_the_max_thrust_pair(capability):
     The search backs the table's speed off in steps of 0.5 % until the exact plant accepts it, and thrust goes
     as ω², so it may lose at most one step, 1 - 0.995² = 0.9975 % of thrust, against the exact capability."""
     inp = _inputs(np.full(6, 1000.0), cap=None)       # the thermal wrapper: nothing feasible, nothing to cap
-    out, stats = labels.label_arrays(inp, CALIBRATED, CONFIG)
+    out, stats = label_arrays(inp, CALIBRATED, CONFIG)
     assert not out["label_feasible"].any() and set(out["label_reason"]) == {"thrust_unreachable"}
     assert stats == {"domega_rpm": 0.0, "bracket_deg": 0.0, "grid_unreachable": 6, "thermal_bound": 0,
                      "thermal_conflict": 0}
@@ -297,7 +306,7 @@ def test_unreachable_thrust_gets_the_max_thrust_pair(capability):
     assert np.array_equal(out["density_kgm3"], inp.density_kgm3)
     # just beyond the capability (0.2 %): still "thrust_unreachable", never "search_missed" — the max-thrust pair
     # (>= 99.4 % of the capability) is below T_req·(1 + thrust_tol_frac), so the search missed nothing
-    near, _ = labels.label_arrays(_inputs(capability * 1.002), CALIBRATED, CONFIG)
+    near, _ = label_arrays(_inputs(capability * 1.002), CALIBRATED, CONFIG)
     assert not near["label_feasible"].any() and set(near["label_reason"]) == {"thrust_unreachable"}
 
 
@@ -324,7 +333,7 @@ def test_labels_beat_every_exact_grid_point_near_the_limit(capability, frac):
     optimizer finds below it; near the limit the optimum lies on a feasibility boundary, bisected to
     0.1°/2^7."""
     inp = _inputs(capability * frac)
-    out, stats = labels.label_arrays(inp, CALIBRATED, CONFIG)
+    out, stats = label_arrays(inp, CALIBRATED, CONFIG)
     assert out["label_feasible"].all() and set(out["label_reason"]) == {"ok"}
     op = plant.steady_state(out["omega_opt_rpm"], out["pitch_opt_deg"], inp.density_kgm3, inp.temp_c,
                             inp.motor_temp_c, inp.bus_voltage_v, CALIBRATED)
@@ -339,7 +348,7 @@ def test_labels_beat_every_exact_grid_point_near_the_limit(capability, frac):
         # at least one optimum on a boundary: the bracket is the grid step halved boundary_iter times
         assert stats["bracket_deg"] == pytest.approx(CONFIG.pitch_step_deg / 2 ** CONFIG.boundary_iter, rel=1e-9)
         assert (out["p_elec_opt_w"] < grid_p * (1 - 1e-7)).any()          # the boundary search gains
-    audit = labels.optimality_gaps(inp, out, CALIBRATED, range(len(inp)))
+    audit = optimality_gaps(inp, out, CALIBRATED, range(len(inp)))
     # measured: at most 5.7e-4 % below the label (a boundary optimum is known to the bracket's width only)
     assert audit["infeasible_disagreements"] == 0 and max(audit["gaps_pct"]) <= 1e-3
 
@@ -351,11 +360,11 @@ def test_thermal_cap_relabels_exactly_the_samples_over_their_limit():
     env = random_states(24, seed=9, thrust_range=(60.0, 150.0))
     hot = env.motor_temp_c + 10.0                                   # warm motors: the thermal limit binds often
     inp = _inputs(env.thrust_req_n, env=env, cap=None, motor_temp=hot)
-    out, stats = labels.label_arrays(inp, CALIBRATED, CONFIG)
-    free, _ = labels.label_arrays(_inputs(env.thrust_req_n, env=env, cap=np.full(24, np.inf), motor_temp=hot),
-                                  CALIBRATED, CONFIG)
-    capped, _ = labels.label_arrays(_inputs(env.thrust_req_n, env=env, cap=out["current_limit_a"], motor_temp=hot),
-                                    CALIBRATED, CONFIG)
+    out, stats = label_arrays(inp, CALIBRATED, CONFIG)
+    free, _ = label_arrays(_inputs(env.thrust_req_n, env=env, cap=np.full(24, np.inf), motor_temp=hot),
+                           CALIBRATED, CONFIG)
+    capped, _ = label_arrays(_inputs(env.thrust_req_n, env=env, cap=out["current_limit_a"], motor_temp=hot),
+                             CALIBRATED, CONFIG)
     reason = out["label_reason"]
     over = free["label_feasible"] & (free["current_opt_a"] > out["current_limit_a"])
     assert stats["thermal_bound"] == int((reason == "thermal_bound").sum()) >= 2
@@ -386,18 +395,18 @@ def test_thrust_required_of_a_flight_is_mass_times_acceleration_plus_drag_exactl
     drag = vehicle.vertical_drag_n(np.array([4.0, -6.0, 0.0]), 0.0, rho, CALIBRATED.vehicle)
     assert drag[0] != 0.0 and drag[1] != 0.0
     want = vehicle.thrust_required_per_rotor_n(m, np.array([0.5, -1.0, 2.0]) + drag / m, 0.0, CALIBRATED.vehicle)
-    got = labels.thrust_required(f, "flight", m, CALIBRATED, "w")
+    got = thrust_required(f, "flight", m, CALIBRATED, "w")
     assert got.dtype == np.float64 and np.allclose(got, want, rtol=1e-14, atol=0.0)
-    assert labels.thrust_required(pd.DataFrame({"thrust_n": [3, 4]}), "chamber", None, CALIBRATED, "w").dtype \
+    assert thrust_required(pd.DataFrame({"thrust_n": [3, 4]}), "chamber", None, CALIBRATED, "w").dtype \
         == np.float64                                  # an integer load-cell column becomes float
-    with pytest.raises(labels.LabelError, match=r"^w: column\(s\) \['az_mps2'\] missing"):
-        labels.thrust_required(f.drop(columns="az_mps2"), "flight", m, CALIBRATED, "w")
+    with pytest.raises(LabelError, match=r"^w: column\(s\) \['az_mps2'\] missing"):
+        thrust_required(f.drop(columns="az_mps2"), "flight", m, CALIBRATED, "w")
 
 
 def test_rotor_table_in_threads_is_the_same_table():
-    cfg = labels.LabelConfig(pitch_step_deg=2.0, mach_step=0.05, n_kappa=2)
-    one = labels.build_rotor_table(CALIBRATED.rotor, cfg, threads=1)
-    two = labels.build_rotor_table(CALIBRATED.rotor, cfg, threads=2)
+    cfg = LabelConfig(pitch_step_deg=2.0, mach_step=0.05, n_kappa=2)
+    one = build_rotor_table(CALIBRATED.rotor, cfg, threads=1)
+    two = build_rotor_table(CALIBRATED.rotor, cfg, threads=2)
     assert np.allclose(np.diff(one.pitch_deg), 2.0) and one.pitch_deg[0] == CALIBRATED.rotor.pitch_min_deg
     for f in ("pitch_deg", "mach", "log_kappa", "ct", "cp", "alpha_75_deg"):
         assert np.array_equal(getattr(one, f), getattr(two, f)), f
@@ -407,12 +416,12 @@ def test_rotor_table_in_threads_is_the_same_table():
 def test_max_thrust_backs_off_an_optimistic_table_to_the_exact_plant():
     """A table that underrates the power (cp · 0.8) calls faster speeds feasible than the exact plant: the
     max-thrust pair is backed off in 0.5 % steps until the exact plant accepts it, and not one step further."""
-    table = labels.rotor_table(CALIBRATED, CONFIG)
-    optimistic = labels.RotorTable(table.pitch_deg, table.mach, table.log_kappa, table.ct, table.cp * 0.8,
-                                   table.alpha_75_deg)
+    table = rotor_table(CALIBRATED, CONFIG)
+    optimistic = RotorTable(table.pitch_deg, table.mach, table.log_kappa, table.ct, table.cp * 0.8,
+                            table.alpha_75_deg)
     inp = _inputs(np.full(6, 1000.0), cap=None)
-    k_idx, k_w, a = labels._air_weights(inp, CALIBRATED, optimistic)
-    op = labels._max_thrust(inp, CALIBRATED, optimistic, k_idx, k_w, a, CONFIG)
+    k_idx, k_w, a = air_weights(inp, CALIBRATED, optimistic)
+    op = max_thrust_pair(inp, CALIBRATED, optimistic, k_idx, k_w, a, CONFIG)
     om, pitch = np.asarray(op.omega_rpm, float), np.asarray(op.pitch_deg, float)
     assert np.asarray(op.feasible, bool).all() and (om > 0).all()
     assert np.isin(np.round(pitch, 9), _PITCH).all()

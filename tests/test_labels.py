@@ -6,7 +6,12 @@ import pandas as pd
 import pytest
 from scipy import integrate
 
-from pipeline import labels, thermal_limit
+from pipeline import thermal_limit
+from pipeline.labels.audit import optimality_gaps
+from pipeline.labels.frame import label_frame
+from pipeline.labels.problem import LABEL_COLUMNS, LabelConfig, LabelError, LabelInputs
+from pipeline.labels.run import run_stage
+from pipeline.labels.search import label_arrays
 from pipeline.ledger import Ledger
 from pipeline.physics import atmosphere, motor, plant
 from pipeline.physics.params import G0_MPS2, PlantParams
@@ -15,7 +20,7 @@ from pipeline.physics.params import G0_MPS2, PlantParams
 CALIBRATED = PlantParams().replace(rotor={"cd0": 0.0118, "lift_slope_per_rad": 5.55},
                                    motor={"r20_ohm": 0.032, "k_e_nms": 2.2e-4},
                                    thermal={"c_th_j_per_k": 760.0, "r_forced_k_per_w": 0.6})
-CONFIG = labels.LabelConfig()
+CONFIG = LabelConfig()
 
 
 def random_states(n, seed, thrust_range=(20.0, 260.0)):
@@ -24,21 +29,21 @@ def random_states(n, seed, thrust_range=(20.0, 260.0)):
     isa = atmosphere.isa(rng.uniform(0.0, 5500.0, n))
     temp = isa.temp_k - 273.15 + rng.uniform(-10.0, 15.0, n)
     rho = atmosphere.air_density(isa.pressure_pa, temp, rng.uniform(10.0, 90.0, n))
-    return labels.LabelInputs(rng.uniform(*thrust_range, n), np.asarray(rho), temp,
-                              temp + rng.uniform(0.0, 70.0, n), rng.uniform(36.0, 50.0, n),
-                              rng.uniform(1500.0, 3500.0, n))
+    return LabelInputs(rng.uniform(*thrust_range, n), np.asarray(rho), temp,
+                       temp + rng.uniform(0.0, 70.0, n), rng.uniform(36.0, 50.0, n),
+                       rng.uniform(1500.0, 3500.0, n))
 
 
 @pytest.fixture(scope="module")
 def labelled():
     inp = random_states(220, seed=11)
-    out, stats = labels.label_arrays(inp, CALIBRATED, CONFIG)
+    out, stats = label_arrays(inp, CALIBRATED, CONFIG)
     return inp, out, stats
 
 
 def test_labels_are_optimal_against_a_continuous_optimizer(labelled):
     inp, out, _ = labelled
-    audit = labels.optimality_gaps(inp, out, CALIBRATED, range(len(inp)))
+    audit = optimality_gaps(inp, out, CALIBRATED, range(len(inp)))
     gaps = audit["gaps_pct"]
     n_infeasible = int((~out["label_feasible"]).sum())
     assert len(gaps) >= 100 and n_infeasible >= 20      # both regimes are exercised
@@ -139,26 +144,26 @@ def test_label_frame_counts_removed_rows_and_computes_flight_thrust():
     df.loc[5, "az_mps2"] = np.nan
     df.loc[7, "motor_temp_c"] = np.nan
     led = Ledger("f", "label")
-    out, stats = labels.label_frame(df, CALIBRATED, CONFIG, "flight", mass_kg=42.0, ledger=led)
+    out, stats = label_frame(df, CALIBRATED, CONFIG, "flight", mass_kg=42.0, ledger=led)
     assert led.rows_in == 300 and led.rows_out == 297 == len(out)
     assert led.removed["missing_pressure_pa"] == 1 and led.removed["missing_motor_temp_c"] == 1
     assert led.removed["missing_thrust_req"] == 1
     hover = 42.0 * G0_MPS2 / 6
     assert abs(np.median(out["thrust_req_n"]) - hover) / hover < 0.02
-    for col in labels.LABEL_COLUMNS:
+    for col in LABEL_COLUMNS:
         assert col in out.columns
     assert stats["bus_voltage_column"] == "battery_voltage_v"
 
 
 def test_flight_without_mass_is_a_clear_error():
-    with pytest.raises(labels.LabelError, match="mass_kg"):
-        labels.label_frame(_flight_frame(20), CALIBRATED, CONFIG, "flight", mass_kg=None)
+    with pytest.raises(LabelError, match="mass_kg"):
+        label_frame(_flight_frame(20), CALIBRATED, CONFIG, "flight", mass_kg=None)
 
 
 def test_chamber_thrust_comes_from_the_load_cell():
     df = _flight_frame(50).drop(columns=["az_mps2"])
     df["thrust_n"] = 90.0
-    out, _ = labels.label_frame(df, CALIBRATED, CONFIG, "chamber")
+    out, _ = label_frame(df, CALIBRATED, CONFIG, "chamber")
     assert np.allclose(out["thrust_req_n"], 90.0)
     assert np.allclose(out["thrust_opt_n"][out["label_feasible"]], 90.0, rtol=1e-4)
 
@@ -177,12 +182,12 @@ def test_stage_writes_labels_and_metrics(tmp_path):
         _flight_frame(250).to_parquet(root / "data" / "interim" / cid / "fused.parquet")
         (root / "data" / "raw" / cid).mkdir(parents=True)
     (root / "data" / "raw" / "f1" / "campaign.yaml").write_text("vehicle: {mass_kg: 42.0, n_rotors: 6}\n")
-    m1 = labels.run_stage("f1", root)
+    m1 = run_stage("f1", root)
     assert m1["samples"] == 250 and m1["skipped"] is None
     for key in ("samples", "infeasible", "grid_domega_rpm", "grid_ddelta_deg", "labels_per_s",
                 "optimality_gap_max_pct"):
         assert key in m1
-    m2 = labels.run_stage("f2", root)              # no manifest mass: skipped, recorded, empty output
+    m2 = run_stage("f2", root)              # no manifest mass: skipped, recorded, empty output
     assert m2["samples"] == 0 and "mass_kg" in m2["skipped"]
     led = json.loads((root / "data" / "labeled" / "f2" / "ledger" / "label.json").read_text())
     assert led["skipped"] and led["rows_in"] == 250 and led["removed"]["campaign_skipped"] == 250
@@ -207,7 +212,7 @@ def test_labels_of_an_uncalibrated_vehicle_say_so_in_ledger_metrics_and_campaign
     _flight_frame(50).to_parquet(root / "data" / "interim" / "f1" / "fused.parquet")
     (root / "data" / "raw" / "f1").mkdir(parents=True)
     (root / "data" / "raw" / "f1" / "campaign.yaml").write_text("vehicle: {name: small, mass_kg: 42.0}\n")
-    m = labels.run_stage("f1", root)
+    m = run_stage("f1", root)
     assert m["samples"] == 50 and m["plant_calibrated"] is False and m["vehicle"] == "small"
     led = json.loads((root / "data" / "labeled" / "f1" / "ledger" / "label.json").read_text())
     assert any("NOT CALIBRATED" in n and "datasheet" in n for n in led["notes"]), led["notes"]
@@ -218,12 +223,12 @@ def test_labels_of_an_uncalibrated_vehicle_say_so_in_ledger_metrics_and_campaign
     assert "uncalibrated datasheet plant" in status["plant"]
     # The manifest and params.yaml must agree on the vehicle.
     (root / "data" / "raw" / "f1" / "campaign.yaml").write_text("vehicle: {name: other, mass_kg: 42.0}\n")
-    with pytest.raises(labels.LabelError, match="vehicle.name 'other'"):
-        labels.run_stage("f1", root)
+    with pytest.raises(LabelError, match="vehicle.name 'other'"):
+        run_stage("f1", root)
 
 
 def test_thinning_keeps_every_kth_tick_per_session_and_counts_the_rest():
-    from pipeline.labels import thin_ticks
+    from pipeline.labels.frame import thin_ticks
 
     df = pd.DataFrame({"session": ["a"] * 25 + ["b"] * 7, "t_ns": np.arange(32, dtype=np.int64)})
     led = Ledger("c", "label").start(len(df))

@@ -38,12 +38,13 @@ run.simulate_all(parse_sim_config(tiny_params()), out / "root", plant=SMALL_PACK
 
 LABELS_CHILD = _PREAMBLE + """
 import numpy as np
-import pipeline.labels as labels
+import pipeline.labels.search as search
+from pipeline.labels.problem import LabelConfig, LabelInputs
 from pipeline.physics.params import PlantParams
-labels._work = sleeper
-labels.rotor_table = lambda params, config: None
-inp = labels.LabelInputs(*(np.zeros(8) for _ in range(6)))
-labels.label_all(inp, PlantParams(), labels.LabelConfig(workers=2, chunk=2), progress=False)
+search._work = sleeper
+search.rotor_table = lambda params, config: None
+inp = LabelInputs(*(np.zeros(8) for _ in range(6)))
+search.label_all(inp, PlantParams(), LabelConfig(workers=2, chunk=2), progress=False)
 """
 
 EVAL_CHILD = _PREAMBLE + """

@@ -5,7 +5,8 @@ import argparse
 import json
 import sys
 
-from ..labels import LabelError, run_stage
+from ..labels.problem import LabelError
+from ..labels.run import run_stage
 
 
 def main(argv=None) -> int:

@@ -6,7 +6,8 @@ import argparse
 import json
 import sys
 
-from ..labels import LabelError, run_table_stage
+from ..labels.problem import LabelError
+from ..labels.run import run_table_stage
 
 
 def main(argv=None) -> int:
