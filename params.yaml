@@ -163,13 +163,13 @@ calibrate:                     # pipeline/calibrate.py: bounded robust least squ
   steady_pitch_deg: 0.3
   thermal_dt_s: 0.5            # step of the thermal-transient integration
   loss: soft_l1
-labels:                        # pipeline/labels.py + thermal_limit.py
+labels:                        # pipeline/labels/ + thermal_limit.py
   pitch_step_deg: 0.1          # exhaustive collective grid (the issue: <= 0.1 deg)
   mach_step: 0.002             # rotor-table step in tip Mach (~4.5 rpm); exact refinement follows
   n_kappa: 10
   thrust_tol_frac: 0.005       # a label delivers T_req within 0.5 % (it reaches < 1e-4)
   chunk: 1000
-  workers: 2
+  workers: 2                   # threads of the label search (the labels do not depend on it)
   audit_samples: 20            # labels per campaign re-checked by a continuous optimizer
   thin_chamber: 10             # label every 10th chamber tick (a held point's 20 Hz neighbours are near-duplicates)
   thin_flight: 1

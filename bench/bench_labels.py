@@ -1,6 +1,6 @@
 """Labeling throughput at the default grid (``LabelConfig`` from params.yaml: Δδ 0.1°, 2 workers, chunks of
 1000) on ``N`` random states (0-5500 m, ±ISA, hover to heavy load), through ``pipeline.labels.search.label_all``
-as the label stage runs it (pool start-up included), median of ``REPEATS``.
+as the label stage runs it (its thread pool included), median of ``REPEATS``.
 
 Keys: ``labels_per_s`` (wall), ``labels_cpu_s`` (CPU seconds of one run: this process and its pool workers,
 ``os.times``), ``labels_per_cpu_s`` (labels per CPU second: what one free core does), ``labels_load_average``

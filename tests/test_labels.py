@@ -238,3 +238,33 @@ def test_thinning_keeps_every_kth_tick_per_session_and_counts_the_rest():
     led.finish(len(out))                                      # rows in = rows out + removed, or it raises
     led1 = Ledger("c", "label").start(len(df))
     assert len(thin_ticks(df, 1, led1)) == len(df) and led1.removed["thinned"] == 0
+
+
+def test_label_all_runs_in_threads_and_its_labels_do_not_depend_on_workers_or_chunk(monkeypatch):
+    """label_all's threads (issue 15): the same labels, bit for bit, as one worker in one chunk, the chunks run
+    in the pool's threads, and no process is forked (there is no pool of processes to outlive the stage)."""
+    import os
+    import threading
+    from dataclasses import replace
+
+    from pipeline.labels import search
+
+    inp = random_states(480, seed=5)
+    one, stats_one = search.label_all(inp, CALIBRATED, replace(CONFIG, workers=1, chunk=480), progress=False)
+    assert {"ok", "thrust_unreachable"} <= set(one["label_reason"])       # fallback and search paths both run
+    threads = set()
+
+    def recording(batch, *args):
+        threads.add(threading.current_thread().name)
+        return label_arrays(batch, *args)
+
+    def no_fork(*_a, **_k):
+        raise AssertionError("label_all forked a process")
+
+    monkeypatch.setattr(search, "label_arrays", recording)
+    monkeypatch.setattr(os, "fork", no_fork)
+    two, stats_two = search.label_all(inp, CALIBRATED, replace(CONFIG, workers=2, chunk=70), progress=False)
+    assert threads and all(t.startswith("labels") for t in threads), threads
+    assert set(two) == set(one) and stats_two == stats_one
+    for k, v in one.items():
+        np.testing.assert_array_equal(two[k], v, err_msg=k)

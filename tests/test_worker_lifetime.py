@@ -1,7 +1,8 @@
 """No worker process of a stage outlives its parent: SIGKILL the parent, every pool worker is gone in <= 5 s.
 
-The stage's own pool code runs (``simulate_all``'s ProcessPoolExecutor, ``label_all``'s and evaluate ``run_all``'s
-multiprocessing Pools); only the unit of work is replaced by one that records its pid and sleeps, so the test is fast.
+The stage's own pool code runs (``simulate_all``'s ProcessPoolExecutor, evaluate ``run_all``'s multiprocessing
+Pool); only the unit of work is replaced by one that records its pid and sleeps, so the test is fast. The label
+search runs in threads, not processes (tests/test_labels.py checks it forks none).
 """
 import ast
 import os
@@ -34,17 +35,6 @@ from tests.test_sim_core import tiny_params, SMALL_PACK
 run._flight_unit = sleeper
 run._chamber_unit = sleeper
 run.simulate_all(parse_sim_config(tiny_params()), out / "root", plant=SMALL_PACK, workers=2, progress=False)
-"""
-
-LABELS_CHILD = _PREAMBLE + """
-import numpy as np
-import pipeline.labels.search as search
-from pipeline.labels.problem import LabelConfig, LabelInputs
-from pipeline.physics.params import PlantParams
-search._work = sleeper
-search.rotor_table = lambda params, config: None
-inp = LabelInputs(*(np.zeros(8) for _ in range(6)))
-search.label_all(inp, PlantParams(), LabelConfig(workers=2, chunk=2), progress=False)
 """
 
 EVAL_CHILD = _PREAMBLE + """
@@ -102,11 +92,6 @@ def _workers_die_with_parent(script: str, tmp_path: Path) -> None:
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc and fork: Linux")
 def test_simulate_pool_workers_die_with_parent(tmp_path):
     _workers_die_with_parent(SIM_CHILD, tmp_path)
-
-
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc and fork: Linux")
-def test_label_pool_workers_die_with_parent(tmp_path):
-    _workers_die_with_parent(LABELS_CHILD, tmp_path)
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc and fork: Linux")

@@ -89,18 +89,29 @@ def _lookup(arr, base, n_k, k_w, f):
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _table_mach(t_ct, tau, kk, kw, n_p, n_m, n_k, m0, dm, m_last, table_iter, machs):
-    """The fixed point M <- sqrt(tau/C_T(M)) at every pitch row, all pitches per sweep (independent: the
-    CPU overlaps them). ``error_model="numpy"``: a division raises no Python error (none can divide by
+    """The fixed point M <- sqrt(tau/C_T(M)) at every pitch row from M = 0.3, all pitches per sweep
+    (independent: the CPU overlaps them). The first sweep's cell and weight are those of M = 0.3 at every
+    pitch, computed once. ``error_model="numpy"``: a division raises no Python error (none can divide by
     zero here: dm > 0, ct > 1e-6), which lets LLVM vectorise the sweep."""
+    m_cap = m_last + 1.0
+    if table_iter < 1:
+        for i in range(n_p):
+            machs[i] = 0.3
+        return
+    pos0 = (0.3 - m0) / dm
+    j0 = min(max(int(np.floor(pos0)), 0), n_m - 2)
+    f0 = pos0 - j0
     for i in range(n_p):
-        machs[i] = 0.3
-    for _ in range(table_iter):
+        ct, _lo, _hi = _lookup(t_ct, (i * n_m + j0) * n_k + kk, n_k, kw, f0)
+        mach = np.sqrt(tau / max(ct, 1e-6)) if ct > 1e-6 else np.inf
+        machs[i] = min(mach, m_cap)
+    for _ in range(table_iter - 1):
         for i in range(n_p):
             pos = (machs[i] - m0) / dm
             j = min(max(int(np.floor(pos)), 0), n_m - 2)
             ct, _lo, _hi = _lookup(t_ct, (i * n_m + j) * n_k + kk, n_k, kw, pos - j)
             mach = np.sqrt(tau / max(ct, 1e-6)) if ct > 1e-6 else np.inf
-            machs[i] = min(mach, m_last + 1.0)
+            machs[i] = min(mach, m_cap)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -147,20 +158,23 @@ def _grid_kernel(treq, rho, a, tm, vb, cap, k_idx, k_w, t_ct, t_cp, t_alpha, pit
             omega_rpm = omega_rad * (30.0 / np.pi)
             omegas[i] = omega_rpm
             cost = np.inf
-            # the limits that need no table value first: an infeasible point costs inf whatever its power
+            # the limits in the order of their cost (an infeasible point costs inf whatever its power): those
+            # that need no table value, the stall (one table value), the current, the duty
             if reachable and mach_c <= mach_max and pitch[i] >= pitch_min and pitch[i] <= pitch_max:
-                cp, _lo, _hi = _lookup(t_cp, base, n_k, kw, f)
                 alpha, _lo, _hi = _lookup(t_alpha, base, n_k, kw, f)
-                torque = cp * rho[k] * area * radius ** 3 * omega_rad ** 2
-                # motor.motor_point, esc.esc_point
-                omega = omega_rpm * (np.pi / 30.0)
-                q_loss = k_h * np.tanh(omega / omega_s) + k_e * omega
-                current = (torque + q_loss) / kt
-                voltage = kt * omega + current * r_w
-                i_pos = max(current, 0.0)
-                p_in = voltage * current + (i_pos * i_pos * r_on + k_sw * vb[k] * i_pos + p_fixed)
-                if voltage <= max_duty * vb[k] and current <= i_lim and alpha <= alpha_stall:
-                    cost = p_in
+                if alpha <= alpha_stall:
+                    cp, _lo, _hi = _lookup(t_cp, base, n_k, kw, f)
+                    torque = cp * rho[k] * area * radius ** 3 * omega_rad ** 2
+                    # motor.motor_point, esc.esc_point
+                    omega = omega_rpm * (np.pi / 30.0)
+                    q_loss = k_h * np.tanh(omega / omega_s) + k_e * omega
+                    current = (torque + q_loss) / kt
+                    if current <= i_lim:
+                        voltage = kt * omega + current * r_w
+                        i_pos = max(current, 0.0)
+                        p_in = voltage * current + (i_pos * i_pos * r_on + k_sw * vb[k] * i_pos + p_fixed)
+                        if voltage <= max_duty * vb[k]:
+                            cost = p_in
             if cost < best_cost:
                 best, best_cost = i, cost
             if full:

@@ -1,14 +1,12 @@
 """The label search of a batch (paper §3.2): grid (:mod:`.grid`), exact refinement (:mod:`.refine`), the
 max-thrust fallback where T_req is out of reach, and the thermal bound (:mod:`.thermal`); and of many batches
-in ``config.workers`` processes (:func:`label_all`)."""
+in ``config.workers`` threads (:func:`label_all`)."""
 from __future__ import annotations
 
-import multiprocessing as mp
-from typing import Any
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from .. import procutil
 from ..physics.params import PlantParams
 from ..progress import progress as _progress
 from .grid import grid_guide, max_thrust_pair
@@ -87,31 +85,30 @@ def label_arrays_capped(inp: LabelInputs, params: PlantParams, config: LabelConf
     return out, stats
 
 
-_WORKER: dict[str, Any] = {}
-
-
-def _work(batch: LabelInputs):
-    return label_arrays(batch, _WORKER["params"], _WORKER["config"], _WORKER["table"])
-
-
 def label_all(inp: LabelInputs, params: PlantParams, config: LabelConfig, progress: bool = True,
               table: RotorTable | None = None):
-    """Label all samples in chunks, in ``config.workers`` processes when there is more than one chunk
-    (``table``: the rotor table, e.g. loaded from the label_table@ stage; None builds it)."""
+    """Label all samples in chunks of ``config.chunk``, in ``config.workers`` threads when there is more than
+    one chunk (``table``: the rotor table, e.g. loaded from the label_table@ stage; None builds it).
+
+    Threads, not processes: the search's time is in the numba kernels (grid, refinement, thermal limit, the
+    BEMT), which release the GIL, so the threads run in parallel; there is no pool to fork (~0.1 s per call
+    on this machine, more than the search of a short campaign) and nothing to pickle. A chunk's labels do
+    not depend on the other samples of its chunk, so they do not depend on ``chunk`` or ``workers`` either."""
     table = table or rotor_table(params, config)
     n = len(inp)
     bounds = [(s, min(s + config.chunk, n)) for s in range(0, n, max(config.chunk, 1))]
     batches = [inp.take(slice(s, e)) for s, e in bounds]
+
+    def work(batch: LabelInputs):
+        return label_arrays(batch, params, config, table)
+
+    every = max(1, len(batches) // 10)
     if config.workers > 1 and len(batches) > 1:
-        _WORKER.update(params=params, config=config, table=table)
-        with mp.get_context("fork").Pool(min(config.workers, len(batches)), initializer=procutil.die_with_parent,
-                                         initargs=procutil.pool_initargs()) as pool:
-            results = list(_progress(pool.imap(_work, batches), "labels chunk", total=len(batches),
-                                     every=max(1, len(batches) // 10), enabled=progress))
-        _WORKER.clear()
+        with ThreadPoolExecutor(min(config.workers, len(batches)), thread_name_prefix="labels") as pool:
+            results = list(_progress(pool.map(work, batches), "labels chunk", total=len(batches), every=every,
+                                     enabled=progress))
     else:
-        results = [label_arrays(b, params, config, table) for b in
-                   _progress(batches, "labels chunk", every=max(1, len(batches) // 10), enabled=progress)]
+        results = [work(b) for b in _progress(batches, "labels chunk", every=every, enabled=progress)]
     if not results:
         return label_arrays(inp, params, config, table)
     out = {k: np.concatenate([r[0][k] for r in results]) for k in results[0][0]}
