@@ -1,5 +1,8 @@
 """ETE labels are optimal on the model they come from; thermal limits bound the temperature; bad rows counted."""
 import json
+import os
+import threading
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
@@ -7,6 +10,7 @@ import pytest
 from scipy import integrate
 
 from pipeline import thermal_limit
+from pipeline.labels import search
 from pipeline.labels.audit import optimality_gaps
 from pipeline.labels.frame import label_frame
 from pipeline.labels.problem import LABEL_COLUMNS, LabelConfig, LabelError, LabelInputs
@@ -243,12 +247,6 @@ def test_thinning_keeps_every_kth_tick_per_session_and_counts_the_rest():
 def test_label_all_runs_in_threads_and_its_labels_do_not_depend_on_workers_or_chunk(monkeypatch):
     """label_all's threads (issue 15): the same labels, bit for bit, as one worker in one chunk, the chunks run
     in the pool's threads, and no process is forked (there is no pool of processes to outlive the stage)."""
-    import os
-    import threading
-    from dataclasses import replace
-
-    from pipeline.labels import search
-
     inp = random_states(480, seed=5)
     one, stats_one = search.label_all(inp, CALIBRATED, replace(CONFIG, workers=1, chunk=480), progress=False)
     assert {"ok", "thrust_unreachable"} <= set(one["label_reason"])       # fallback and search paths both run
