@@ -115,6 +115,7 @@ class ClockFit:
     segments: list[dict]            # per segment: start, stop (message indices), offset_ns, drift_ppm
     method: str                     # "envelope" | "constant" | "none"
     quality: dict = field(default_factory=dict)   # bound_p99_ms, stamp noise, steps, congestion, outliers
+    restamped: np.ndarray | None = None   # bool per message: a corrupt stamp given its unique grid slot
 
     @property
     def n_jumps(self) -> int:
@@ -161,43 +162,162 @@ def envelope_line(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 
 
 # ------------------------------------------------------------------------------------------- faults
+def _grid_period(ts: np.ndarray) -> float | None:
+    """The sender's sampling period (ns) from its stamp spacings, or None (too few positive spacings)."""
+    d = np.diff(ts).astype(np.float64)
+    pos = d[d > 0]
+    if len(pos) < len(ts) // 2:
+        return None
+    t0 = float(np.percentile(pos, 5))
+    if t0 <= 0:
+        return None
+    m = np.rint(d / t0)
+    one = (m == 1) & (np.abs(d - t0) < 0.25 * t0)
+    return float(np.median(d[one])) if one.sum() > 10 else t0
+
+
+def _wrap(v: np.ndarray | float, period: float):
+    """``v`` wrapped into ``[-period/2, period/2)``."""
+    return np.mod(np.asarray(v, dtype=np.float64) + 0.5 * period, period) - 0.5 * period
+
+
+def _grid_phase(ts: np.ndarray, period: float) -> np.ndarray:
+    """Phase of every stamp on the sender's grid, ``(t_sensor - t_sensor,0) mod T`` in ``[0, T)`` (ns)."""
+    return np.mod((ts - ts[0]).astype(np.float64), period)
+
+
+def _circular_median(phase: np.ndarray, period: float, size: int | None = None) -> np.ndarray | float:
+    """The median phase (ns in ``[-T/2, T/2)``) of ``phase``: the angle of the component-wise median of the
+    unit vectors (robust: a few stamps half a period off do not move it); ``size``: running, over that many
+    messages."""
+    from scipy.ndimage import median_filter
+
+    w = 2.0 * np.pi / period
+    c, s = np.cos(w * phase), np.sin(w * phase)
+    if size is None:
+        return float(np.arctan2(np.median(s), np.median(c)) / w) if len(phase) else 0.0
+    cm = median_filter(c, size=size, mode="nearest")
+    sm = median_filter(s, size=size, mode="nearest")
+    return np.arctan2(sm, cm) / w
+
+
+def _refine_period(ts: np.ndarray, period: float, window: int) -> tuple[float, np.ndarray, np.ndarray]:
+    """The period refined so that the grid phase does not rotate, and the stamps' phases and their running
+    circular median on it. The running median of the phases, unwrapped, is fitted by a line in the stamps; its
+    slope is the relative error of the period (the spacings alone give it to ~σ/√n, which over many periods,
+    e.g. with most packets lost, rotates the phase by more than the running median can follow). Refined (and
+    the median taken again) only where the rotation over one window exceeds 1 % of the period."""
+    phase = _grid_phase(ts, period)
+    med = _circular_median(phase, period, window)
+    x = (ts - ts[0]).astype(np.float64)
+    if len(x) < 3 or x[-1] <= 0:
+        return period, phase, med
+    slope = float(np.polyfit(x, np.unwrap(med, period=period), 1)[0])
+    if not abs(slope) < 0.1 or abs(slope) * x[-1] * window / len(x) < 0.01 * period:
+        return period, phase, med
+    period = period / (1.0 - slope)
+    phase = _grid_phase(ts, period)
+    return period, phase, _circular_median(phase, period, window)
+
+
 def stamp_outliers(ts: np.ndarray, p: AlignParams) -> tuple[np.ndarray, float | None]:
     """Two-sided check of the publish stamps against the sender's own sampling grid.
 
     A sensor samples every ``T`` on its own clock, so its stamps sit on a grid ``t_0 + m·T`` (plus its sample
-    jitter; dropped packets skip grid points). ``T`` is the smallest common spacing of the stamps,
-    ``m`` the running count of grid steps, and ``u = t_sensor - m·T`` must stay level: its deviation from a
-    running median (``stamp_window`` messages; a clock step moves the median with it) beyond
-    ``max(outlier_min_ms, outlier_mad_k·σ_u)`` is a corrupt stamp, early *or* late. An early stamp looks like
-    extra latency to the envelope fit and cannot be caught there; here it can. Streams whose stamps are not
-    on a grid (σ_u > T/8: irregular senders, real logs) are not checked: returns (no outliers, None).
-    Limit: a stamp off by a whole number of periods lands on the grid and passes.
+    jitter; dropped packets skip grid points). ``T`` is the smallest common spacing of the stamps. Each stamp's
+    phase on that grid, ``(t_sensor - t_0) mod T``, is compared with the circular running median of the phases
+    (``stamp_window`` messages; a clock step or a slowly drifting phase moves the median with it): a deviation
+    (wrapped into ``±T/2``) beyond ``max(outlier_min_ms, outlier_mad_k·σ)`` (σ the deviations' robust spread)
+    is a corrupt stamp, early *or* late, symmetric by construction. An early stamp looks like extra latency to
+    the envelope fit and cannot be caught there; here it can. The phase needs no count of grid steps, so an
+    outlier cannot make the count slip by a period (the earlier version counted steps by rounding the spacings,
+    and an outlier 1.5 periods early could shift every later stamp by a period and hide itself behind the
+    running median: 17-45 of 100 early stamps escaped). Streams whose stamps are not on a grid (σ > T/8:
+    irregular senders, real logs) are not checked: returns (no outliers, None). Limit: a stamp off by a whole
+    number of periods lands on the grid and passes; one off by exactly half a period is caught either way.
     """
-    from scipy.ndimage import median_filter
-
     n = len(ts)
     none = np.zeros(n, dtype=bool)
     if n < 4 * p.stamp_window:
         return none, None
-    d = np.diff(ts).astype(np.float64)
-    pos = d[d > 0]
-    if len(pos) < n // 2:
+    period = _grid_period(ts)
+    if period is None:
         return none, None
-    t0 = float(np.percentile(pos, 5))
-    if t0 <= 0:
-        return none, None
-    m = np.rint(d / t0)
-    one = (m == 1) & (np.abs(d - t0) < 0.25 * t0)
-    period = float(np.median(d[one])) if one.sum() > 10 else t0
-    steps = np.rint(d / period)
-    idx = np.concatenate([[0.0], np.cumsum(steps)])
-    u = (ts - ts[0]).astype(np.float64) - idx * period
-    dev = u - median_filter(u, size=p.stamp_window, mode="nearest")
+    period, phase, med = _refine_period(ts, period, p.stamp_window)
+    dev = _wrap(phase - med, period)
     sigma = 1.4826 * float(np.median(np.abs(dev - np.median(dev))))
     if not sigma < period / 8.0:
         return none, None
     thr = max(p.outlier_min_ms * NS_PER_MS, p.outlier_mad_k * sigma)
     return np.abs(dev) > thr, sigma
+
+
+def restamp_on_grid(ts: np.ndarray, bad: np.ndarray, sigma: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """Give a corrupt stamp (off the sender's grid, :func:`stamp_outliers`) the stamp of its grid slot where
+    that slot is unique: its good neighbours are exactly as many periods apart as there are messages from one
+    to the other (no packet lost in between; a FIFO link keeps the sampling order), so the message was sampled
+    at the slot between them, which is interpolated from their stamps. Such an outlier is then an inlier with
+    the neighbours' stamp error. Where packets were lost in between, the slot is not known and the message
+    stays an outlier (salvaged from its FC stamp, with the salvaged bound). Returns (stamps, re-stamped mask)."""
+    ts = np.asarray(ts, dtype=np.int64)
+    fixed = ts.copy()
+    done = np.zeros(len(ts), dtype=bool)
+    if sigma is None or not bad.any():
+        return fixed, done
+    period = _grid_period(ts[~bad]) if (~bad).sum() > 10 else None
+    if period is None:
+        return fixed, done
+    good = np.flatnonzero(~bad)
+    bi = np.flatnonzero(bad)
+    k = np.searchsorted(good, bi)
+    inside = (k > 0) & (k < len(good))
+    bi, k = bi[inside], k[inside]
+    i0, i1 = good[k - 1], good[k]
+    span = (ts[i1] - ts[i0]).astype(np.float64)
+    unique = np.abs(span - (i1 - i0) * period) < 0.25 * period
+    bi, i0, i1, span = bi[unique], i0[unique], i1[unique], span[unique]
+    fixed[bi] = ts[i0] + np.rint(span * (bi - i0) / (i1 - i0)).astype(np.int64)
+    done[bi] = True
+    return fixed, done
+
+
+def locate_step_on_grid(ts: np.ndarray, lo: int, hi: int, bad: np.ndarray, sigma: float | None,
+                        p: AlignParams, reach: int = 50, size_ns: float | None = None) -> int | None:
+    """The first message of a clock step somewhere in messages ``[lo, hi)`` (e.g. inside a congestion burst,
+    where the latencies cannot place it), from the sender's stamp grid alone: the stamps' grid phase moves by
+    the step there, whatever the link does. The phase levels before (``reach`` messages before ``lo``) and
+    after (from ``hi``) are circular medians; the split minimises the summed distance of the messages in
+    between to the level on their side. None when the grid shows no step there (no grid, or a phase change
+    below ``max(0.25 ms, 6·σ_level)``, σ_level = 1.25·σ·sqrt(2/reach) the levels' precision, or below half
+    the step the latencies show, ``size_ns``): then the step's place is not known."""
+    if sigma is None or hi <= lo:
+        return None
+    period = _grid_period(ts)
+    if period is None:
+        return None
+    period, phase, _ = _refine_period(ts, period, p.stamp_window)
+    good = ~bad
+    b_idx = np.flatnonzero(good[max(lo - reach, 0):lo]) + max(lo - reach, 0)
+    a_idx = np.flatnonzero(good[hi:hi + reach]) + hi
+    if len(b_idx) < 5 or len(a_idx) < 5:
+        return None
+    before = _circular_median(phase[b_idx], period)
+    after = _circular_median(phase[a_idx], period)
+    delta = abs(float(_wrap(after - before, period)))
+    if delta <= max(0.25 * NS_PER_MS, 6.0 * 1.2533 * sigma * math.sqrt(2.0 / min(len(b_idx), len(a_idx)))):
+        return None
+    if size_ns is not None and delta < 0.5 * abs(size_ns):
+        return None
+    mid = np.arange(lo, hi)
+    mid = mid[good[lo:hi]]
+    if not len(mid):
+        return hi
+    d_b = np.abs(_wrap(phase[mid] - before, period))
+    d_a = np.abs(_wrap(phase[mid] - after, period))
+    # cost of splitting before mid[k]: messages before it on the old level, from it on the new
+    cost = np.concatenate([[0.0], np.cumsum(d_b)]) + np.concatenate([np.cumsum(d_a[::-1])[::-1], [0.0]])
+    k = int(np.argmin(cost))
+    return int(mid[k]) if k < len(mid) else hi
 
 
 def _block_stats(x: np.ndarray, y: np.ndarray, block: int, spread: bool = False):
@@ -289,7 +409,7 @@ def _split_index(x, y, lo, hi, slope, level_before, step):
 
 
 def classify_changes(found: list[dict], thr: float, p: AlignParams, n: int, e: np.ndarray | None = None,
-                     ) -> tuple[list[int], list[tuple[int, int, float]], list[dict]]:
+                     detail: list | None = None) -> tuple[list[int], list[tuple[int, int, float]], list[dict]]:
     """Turn change points into clock steps, congestion bursts and stamp bursts.
 
     The change points cut the block minima into level stretches. A stretch whose latency spread (median
@@ -304,6 +424,8 @@ def classify_changes(found: list[dict], thr: float, p: AlignParams, n: int, e: n
       earlier stretch.
 
     Returns (split message indices, congestion [(start, stop, level_ns)], ambiguous [{start, stop, level_ms}]).
+    ``detail`` (a list, if given) receives per split ``{split, jump_ns, lo, hi}``: the step lies somewhere in
+    messages ``[lo, hi)`` (the congested run between the two clean stretches; ``lo == hi`` when they adjoin).
     """
     if not found:
         return [], [], []
@@ -344,6 +466,8 @@ def classify_changes(found: list[dict], thr: float, p: AlignParams, n: int, e: n
                                   "spread_ratio": b["ratio"]})
             # split where the earlier stretch ends (a congested run in between goes with the earlier clock)
             splits.append(b["start"])
+            if detail is not None:
+                detail.append({"split": b["start"], "jump_ns": jump, "lo": a["stop"], "hi": b["start"]})
         i += 1
     return sorted(set(s for s in splits if 0 < s < n)), congestion, ambiguous
 
@@ -544,6 +668,51 @@ def _fault_spans(tl, gi, cong_g, amb_g, p: AlignParams):
     return congested, congestion, ambiguous, amb_report
 
 
+def _place_steps(ts, tl, gi, detail, bad_stamp, sigma_grid, ambiguous, p: AlignParams):
+    """Message indices of the clock steps (splits), their sizes (ns in y) and the steps hidden in congestion.
+
+    The latencies place a step only to within the change-point window (``jump_window_blocks`` blocks each
+    side), and not at all inside a congested run between the two clean stretches (the link never reached its
+    floor there). Where the sender's stamps lie on a grid, the grid places it (:func:`locate_step_on_grid`:
+    the stamps' grid phase moves by the step, whatever the link does) within the window and the congested run,
+    kept clear of the neighbouring steps. Where the grid cannot (no grid, or no phase change there: a step of a
+    clock that also schedules the sampling keeps the phase), the split stays where the latencies put it (after
+    a congested run: at its end). If there was a congested run and no grid to check it against, every message
+    of the run may be on the wrong clock by the step: its bound grows by ``|step|`` (``ambiguous``, in ms,
+    updated in place). ``steps_in_congestion`` reports each step next to a congested run (``located``:
+    ``stamp grid``, ``no grid``, ``no phase change``)."""
+    n = len(ts)
+    w = p.jump_window_blocks * p.block_size
+    raw = []
+    for d in detail:
+        s = int(gi[d["split"]]) if d["split"] < len(gi) else n
+        if 0 < s < n:
+            lo = int(gi[d["lo"]]) if d["lo"] < len(gi) else n
+            raw.append((s, lo if d["hi"] > d["lo"] else s, d["jump_ns"]))
+    raw.sort()
+    splits, step_of, hidden = set(), {}, []
+    for i, (s, run_lo, jump) in enumerate(raw):
+        prev = raw[i - 1][0] if i else 0
+        nxt = raw[i + 1][1] if i + 1 < len(raw) else n
+        gl = int(np.searchsorted(gi, s)) if len(gi) else 0
+        lo = max(min(run_lo, int(gi[max(gl - w, 0)]) if len(gi) else s), prev + 1)
+        hi = min(int(gi[min(gl + w, len(gi) - 1)]) if len(gi) else s, nxt - 1, n - 1)
+        reach = max(5, min(50, lo - prev - 1, nxt - hi - 1))
+        at = locate_step_on_grid(ts, lo, hi, bad_stamp, sigma_grid, p, reach=reach, size_ns=jump)
+        located = at is not None and 0 < at < n
+        if run_lo < s:
+            how = "stamp grid" if located else ("no grid" if sigma_grid is None else "no phase change")
+            if how == "no grid":
+                ambiguous[run_lo:s] = np.maximum(ambiguous[run_lo:s], abs(jump) / NS_PER_MS)
+            hidden.append({"start_ns": int(tl[run_lo]), "stop_ns": int(tl[s - 1]),
+                           "size_ms": round(-jump / NS_PER_MS, 3), "located": how})
+        if located:
+            s = at
+        splits.add(s)
+        step_of[s] = jump
+    return sorted(splits), step_of, hidden
+
+
 def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams | None = None,
               floor_ns: int = 0) -> ClockFit:
     """Fit the clock of one channel from its (publish, log) stamp pairs, in arrival order.
@@ -561,21 +730,24 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
     if n == 0:
         return ClockFit(np.zeros(0, np.int64), np.zeros(0), np.zeros(0, bool), [], "none", _empty_quality())
     if np.array_equal(ts, tl):
-        q = _empty_quality()
-        q["bound_p99_ms"] = 0.0
+        q = _empty_quality()            # no sender clock: nothing fitted, no bound (None, not a verified 0)
         return ClockFit(tl.copy(), np.zeros(n), np.zeros(n, bool), [{"start": 0, "stop": n, "offset_ns": 0,
                         "drift_ppm": 0.0}], "none", q)
+    bad_stamp, sigma_grid = stamp_outliers(ts, p)
+    ts_raw = ts
+    ts, restamped = restamp_on_grid(ts, bad_stamp, sigma_grid)
+    bad_stamp = bad_stamp & ~restamped
     y_int = tl - ts
     y0 = int(y_int[0])
     yf = (y_int - y0).astype(np.float64)
     xg = (ts - ts[0]).astype(np.float64)
-    bad_stamp, sigma_grid = stamp_outliers(ts, p)
     gi = np.flatnonzero(~bad_stamp)
     found, thr = change_points(xg[gi], yf[gi], p)
-    splits_g, cong_g, amb_g = classify_changes(found, thr, p, len(gi), found[0]["levels"] if found else None)
-    step_of = {int(f["index"]): f["step_ns"] for f in found}
-    splits = sorted({int(gi[s]) for s in splits_g})
+    detail: list[dict] = []
+    splits_g, cong_g, amb_g = classify_changes(found, thr, p, len(gi), found[0]["levels"] if found else None,
+                                               detail)
     congested, congestion, ambiguous, amb_report = _fault_spans(tl, gi, cong_g, amb_g, p)
+    splits, step_of, hidden = _place_steps(ts, tl, gi, detail, bad_stamp, sigma_grid, ambiguous, p)
     bounds = [0, *[s for s in splits if 0 < s < n], n]
     env, fitted, outlier, constant_seg, segments, methods = _fit_segments(ts, yf, y0, bounds, bad_stamp, congested,
                                                                           step_of, floor_ns, p)
@@ -594,19 +766,22 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
         typical = np.nanmedian(lat) if np.isfinite(lat).any() else 0.0
         t_hat[outlier] = tl[outlier] - floor_ns - int(round(typical))
     quality = _quality(yf, env + mu, fitted, outlier, constant_seg, ambiguous, noise, sigma_grid, thr, p)
-    quality.update(congestion=congestion, ambiguous=amb_report,
+    quality.update(congestion=congestion, ambiguous=amb_report, steps_in_congestion=hidden,
                    steps=[{"at_ns": int(tl[sg["start"]]), "size_ms": sg.get("step_ms")} for sg in segments[1:]],
-                   outliers_early=int((outlier & (r - mu > 0)).sum()), outliers_late=int((outlier & (r - mu <= 0)).sum()))
+                   outliers_early=int((outlier & (r - mu > 0)).sum() + (restamped & (ts_raw < ts)).sum()),
+                   outliers_late=int((outlier & (r - mu <= 0)).sum() + (restamped & (ts_raw > ts)).sum()),
+                   outliers_restamped=int(restamped.sum()))
     method = "envelope" if "envelope" in methods else "constant"
     for sg in segments:
         sg["outliers"] = int(outlier[sg["start"]:sg["stop"]].sum())
         sg["mu_ns"] = float(mu)
-    return ClockFit(t_hat, lat, outlier, segments, method, quality)
+    return ClockFit(t_hat, lat, outlier, segments, method, quality, restamped)
 
 
 def _empty_quality() -> dict[str, Any]:
     return {"bound_p99_ms": None, "stamp_noise_ms": None, "latency_jitter_ms": None, "stamp_grid_sigma_ms": None,
             "step_threshold_ms": None, "misfit_p99_ms": None, "steps": [], "congestion": [], "ambiguous": [],
+            "steps_in_congestion": [], "outliers_restamped": 0,
             "outliers_early": 0, "outliers_late": 0}
 
 
@@ -678,6 +853,7 @@ def align_stream(df: pd.DataFrame, stream: str, params: AlignParams | None = Non
     all_lat = []
     ts_all, tl_all = out["t_sensor_ns"].to_numpy(), out["t_log_ns"].to_numpy()
     previous = None          # motors of one bus share stamps: one fit serves them all
+    distinct = []            # the channel records of distinct fits: the stream's counts take each once
     t_new = out["t_ns"].to_numpy(np.int64).copy()
     out_new = np.zeros(len(out), dtype=bool)
     order = []               # rows sorted by (session, [motor,] aligned t_ns), built from the groups
@@ -700,16 +876,20 @@ def align_stream(df: pd.DataFrame, stream: str, params: AlignParams | None = Non
         channels[name] = {"method": fit.method, "n": int(len(idx)), "jumps": fit.n_jumps,
                           "outliers": int(fit.outlier.sum()), "segments": fit.segments,
                           **pct, **fit.quality}
+        if previous[2] is fit and previous[0] is ts_c:
+            distinct.append(channels[name])
     lat = np.concatenate(all_lat) if all_lat else np.zeros(0)
     ch = list(channels.values())
     bounds = [c["bound_p99_ms"] for c in ch if c.get("bound_p99_ms") is not None]
+    # counts per stream: each distinct clock fit once (six motors on one bus share one fit and its events)
     report = {"stream": stream, "latency_floor_ms": floor / NS_PER_MS, "channels": channels,
-              "n": int(len(out)), "jumps": int(sum(c["jumps"] for c in ch)),
-              "outliers": int(sum(c["outliers"] for c in ch)),
-              "outliers_early": int(sum(c.get("outliers_early", 0) for c in ch)),
-              "outliers_late": int(sum(c.get("outliers_late", 0) for c in ch)),
-              "congestion_bursts": int(sum(len(c.get("congestion", [])) for c in ch)),
-              "ambiguous": int(sum(len(c.get("ambiguous", [])) for c in ch)),
+              "n": int(len(out)), "fits": len(distinct), "jumps": int(sum(c["jumps"] for c in distinct)),
+              "outliers": int(sum(c["outliers"] for c in distinct)),
+              "outliers_early": int(sum(c.get("outliers_early", 0) for c in distinct)),
+              "outliers_late": int(sum(c.get("outliers_late", 0) for c in distinct)),
+              "outliers_restamped": int(sum(c.get("outliers_restamped", 0) for c in distinct)),
+              "congestion_bursts": int(sum(len(c.get("congestion", [])) for c in distinct)),
+              "ambiguous": int(sum(len(c.get("ambiguous", [])) for c in distinct)),
               "stamp_noise_ms": max((c["stamp_noise_ms"] for c in ch if c.get("stamp_noise_ms") is not None),
                                     default=None),
               "step_threshold_ms": max((c["step_threshold_ms"] for c in ch if c.get("step_threshold_ms") is not None),
@@ -741,10 +921,14 @@ def stream_verdict(report: dict[str, Any], p: AlignParams) -> dict[str, Any]:
 
     failed: bound > ``failed_ms`` (or no bound: nothing could be fitted); degraded: bound > ``goal_ms``,
     or an up-down plateau that could be congestion or two clock steps, or a latency disagreement found
-    by cross-correlation (:func:`cross_check`); ok otherwise. Streams without a sender clock are ``ok``
-    with a bound of 0 (their only time is the logger's).
+    by cross-correlation (:func:`cross_check`); ok otherwise. Streams without a sender clock (every channel
+    ``method: none``) are ``ok`` with no bound (``None``: nothing was fitted, which is not a verified 0; their
+    only time is the logger's), and say so in their reasons.
     """
     reasons = []
+    if report.get("method") == ["none"] and report.get("bound_p99_ms") is None:
+        return {"alignment_bound_p99_ms": None, "verdict": "ok",
+                "verdict_reasons": ["no sender clock: not fitted (the logger's time is taken as it is, no bound)"]}
     bound = report.get("bound_p99_ms")
     extra = float(report.get("xcorr_disagreement_ms") or 0.0)
     if bound is not None:
@@ -874,8 +1058,9 @@ def _xcorr_curve(xa, va, xb, vb, grid):
     db = db - db.mean()
     sh = np.diff(np.interp(xb[None, :] + grid[:, None], xa, va), axis=1)
     sh = sh - sh.mean(axis=1, keepdims=True)
-    den = np.sqrt(np.einsum("ij,ij->i", sh, sh) * float(db @ db))
-    return (sh @ db) / np.maximum(den, 1e-300)
+    # einsum, not BLAS: on a loaded machine a threaded BLAS dot of 10⁴-10⁵ elements waits for its threads
+    den = np.sqrt(np.einsum("ij,ij->i", sh, sh) * float(np.einsum("i,i->", db, db)))
+    return np.einsum("ij,j->i", sh, db) / np.maximum(den, 1e-300)
 
 
 def _xcorr_peak(c, grid):
@@ -1085,29 +1270,71 @@ def tick_grid(cmd: pd.DataFrame | None) -> dict[str, np.ndarray]:
     return out
 
 
+@njit(cache=True)
+def _tick_walk(ticks, t_ns, guard_ns):
+    """For samples ``t_ns`` (int64; sorted, as the pair series are, or not: then slower), the interval of the
+    ``ticks`` each falls in (``searchsorted(ticks, t, "right") - 1``) by a merge walk, O(n + m) instead of a
+    binary search per sample; returns (interval, ns since its tick, usable)."""
+    n, m = len(t_ns), len(ticks)
+    j = np.zeros(n, dtype=np.int64)
+    s = np.zeros(n, dtype=np.float64)
+    ok = np.zeros(n, dtype=np.bool_)
+    k = 0
+    for i in range(n):
+        x = t_ns[i]
+        while k + 1 < m and ticks[k + 1] <= x:
+            k += 1
+        while k > 0 and ticks[k] > x:
+            k -= 1
+        if x < ticks[0] or k >= m - 1:
+            s[i] = x - ticks[0]
+            continue
+        j[i] = k
+        d = x - ticks[k]
+        s[i] = d
+        ok[i] = d >= guard_ns and d <= ticks[k + 1] - ticks[k] - guard_ns
+    return j, s, ok
+
+
+@njit(cache=True)
+def _interval_sums(ticks, t_ns, v, guard_ns):
+    """Per tick interval: count and sums of s, v, s², s·v, v² (s = ms since the interval's tick) of the usable
+    samples (:func:`_tick_walk`), accumulated in sample order (as ``np.bincount`` does)."""
+    j, s, ok = _tick_walk(ticks, t_ns, guard_ns)
+    m = len(ticks)
+    out = np.zeros((6, m))
+    for i in range(len(t_ns)):
+        if ok[i]:
+            jj = j[i]
+            si = s[i] / 1e6
+            out[0, jj] += 1.0
+            out[1, jj] += si
+            out[2, jj] += v[i]
+            out[3, jj] += si * si
+            out[4, jj] += si * v[i]
+            out[5, jj] += v[i] * v[i]
+    return out
+
+
 def _tick_phase(ticks: np.ndarray, t_ns: np.ndarray, guard_ms: float):
     """(interval index, ms since its tick, usable) per sample; a sample within ``guard_ms`` of a tick is not
     usable: its sampling jitter (the instant moves, not the stamp) may put it on either side of the step."""
-    j = np.searchsorted(ticks, t_ns, side="right") - 1
-    ok = (j >= 0) & (j < len(ticks) - 1)
-    jj = np.where(ok, j, 0)
-    s = (t_ns - ticks[jj]) / NS_PER_MS
-    ok &= (s >= guard_ms) & (s <= (ticks[np.minimum(jj + 1, len(ticks) - 1)] - ticks[jj]) / NS_PER_MS - guard_ms)
-    return jj, s, ok
+    j, s, ok = _tick_walk(np.ascontiguousarray(ticks, dtype=np.int64), np.ascontiguousarray(t_ns, dtype=np.int64),
+                          guard_ms * NS_PER_MS)
+    return j, s / NS_PER_MS, ok
 
 
 def _interval_lines(ticks: np.ndarray, t_ns: np.ndarray, v: np.ndarray, guard_ms: float = 0.0):
     """Per tick interval: count, mean time since the tick (ms), mean value, Σ(s-s̄)², Σ(s-s̄)(v-v̄), Σ(v-v̄)²:
     the least-squares line of ``v`` against the time since the interval's tick (samples off the guard)."""
-    j, s, ok = _tick_phase(ticks, t_ns, guard_ms)
-    j, s, v = j[ok], s[ok], v[ok]
-    m = len(ticks)
-    n = np.bincount(j, minlength=m).astype(float)
+    n, ss, sv1, s2, sv, v2 = _interval_sums(np.ascontiguousarray(ticks, dtype=np.int64),
+                                            np.ascontiguousarray(t_ns, dtype=np.int64),
+                                            np.ascontiguousarray(v, dtype=np.float64), guard_ms * NS_PER_MS)
     with np.errstate(divide="ignore", invalid="ignore"):
-        sbar, vbar = np.bincount(j, s, m) / n, np.bincount(j, v, m) / n
-        sss = np.bincount(j, s * s, m) - n * sbar ** 2
-        ssv = np.bincount(j, s * v, m) - n * sbar * vbar
-        svv = np.bincount(j, v * v, m) - n * vbar ** 2
+        sbar, vbar = ss / n, sv1 / n
+        sss = s2 - n * sbar ** 2
+        ssv = sv - n * sbar * vbar
+        svv = v2 - n * vbar ** 2
     return n, sbar, vbar, sss, ssv, svv
 
 
@@ -1135,11 +1362,14 @@ def _tick_prediction_cost(ticks, lines, t_b, v_b, s2_ref: float, guard_ms: float
     slope = ssv[jb] / sss[jb]
     x = vbar[jb] + slope * (s - sbar[jb])
     lev = 1.0 / n[jb] + (s - sbar[jb]) ** 2 / sss[jb]
-    a = np.c_[np.ones(len(x)), x]
-    coef, *_ = np.linalg.lstsq(a, v_b[ok], rcond=None)
-    r = v_b[ok] - a @ coef
+    vb = v_b[ok]
+    xm, vm = float(x.mean()), float(vb.mean())
+    dx = x - xm
+    sxx = float(np.einsum("i,i->", dx, dx))          # einsum, not BLAS (threads on a loaded machine)
+    beta = float(np.einsum("i,i->", dx, vb - vm)) / sxx if sxx > 0 else 0.0
+    r = (vb - vm) - beta * dx
     mse = float(np.mean(r * r))
-    corr = float(coef[1] ** 2 * s2_ref * np.mean(lev))
+    corr = float(beta ** 2 * s2_ref * np.mean(lev))
     return mse - corr, len(r), mse, corr
 
 

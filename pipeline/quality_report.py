@@ -253,25 +253,42 @@ def _md_alignment(metrics: dict, prepare: dict) -> list[str]:
               f"Campaign verdict: **{verdict.get('verdict', '—')}** (goal ±{_fmt(verdict.get('goal_ms'), 1)} ms). "
               "Bound = truth-free p99 error bound from the residuals (pipeline/align.py). Residual = estimated "
               "latency above the declared floor (ms). Error = aligned time − true sample time (simulated "
-              "campaigns only; it must stay below the bound).", "",
-              "| stream | verdict | bound p99 ms | error p99 ms | floor ms | steps | outliers early/late | "
-              "congestion | stamp noise ms | pieces | residual p99 |",
+              "campaigns only; it must stay below the bound). n/a = not fitted (no sender clock: the logger's "
+              "time is taken as it is; no bound). Steps, outliers and congestion are counted per stream (each "
+              "distinct clock fit once: six motors on one bus share one); re-stamped = corrupt stamps given their "
+              "grid slot.", "",
+              "| stream | verdict | bound p99 ms | error p99 ms | floor ms | steps | outliers early/late "
+              "(re-stamped) | congestion | stamp noise ms | pieces | residual p99 |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]
         for s, r in sorted(al.items()):
-            L.append(f"| {s} | {r.get('verdict', '—')} | {_fmt(r.get('alignment_bound_p99_ms'))} | "
+            fitted = r.get("method") != ["none"]
+            bound = _fmt(r.get("alignment_bound_p99_ms")) if fitted else "n/a (not fitted)"
+            L.append(f"| {s} | {r.get('verdict', '—')} | {bound} | "
                      f"{_fmt((err.get(s) or {}).get('p99_ms'), 4)} | {_fmt(r.get('latency_floor_ms'), 2)} | "
-                     f"{r.get('jumps', 0)} | {r.get('outliers_early', 0)}/{r.get('outliers_late', 0)} | "
+                     f"{r.get('jumps', 0)} | {r.get('outliers_early', 0)}/{r.get('outliers_late', 0)} "
+                     f"({r.get('outliers_restamped', 0)}) | "
                      f"{r.get('congestion_bursts', 0)} | {_fmt(r.get('stamp_noise_ms'))} | {r.get('pieces_max', '—')} | "
                      f"{_fmt(r.get('residual_p99_ms'))} |")
         L.append("")
         for s, why in (verdict.get("reasons") or {}).items():
             L.append(f"- {s}: {'; '.join(why)}")
         for pair, c in (verdict.get("cross_checks") or {}).items():
-            L.append(f"- cross-check {pair}: relative latency {_fmt(c.get('relative_latency_ms'), 2)} ms "
-                     f"(resolution ±{_fmt(c.get('resolution_ms'), 1)} ms, correlation {_fmt(c.get('correlation'), 2)})"
-                     f"{' — disagrees with the declared floors' if c.get('disagreement') else ''}")
+            L.append(_md_cross_check(pair, c))
         L.append("")
     return L
+
+
+def _md_cross_check(pair: str, c: dict) -> str:
+    """One cross-check's line: its lag, or "no peak" where the best lag lies at the search edge (the data
+    have no maximum inside the search: nothing is measured, and nothing was checked)."""
+    if c.get("peak_at_search_edge"):
+        return (f"- cross-check {pair}: no peak (the best lag, {_fmt(c.get('relative_latency_ms'), 2)} ms, lies at "
+                f"the search edge: no relative latency measured, the declared floors not checked)")
+    what = f"correlation {_fmt(c.get('correlation'), 2)}" if c.get("correlation") is not None \
+        else f"{c.get('method', 'tick check')}"
+    return (f"- cross-check {pair}: relative latency {_fmt(c.get('relative_latency_ms'), 2)} ms "
+            f"(resolution ±{_fmt(c.get('resolution_ms'), 1)} ms, {what})"
+            f"{' — disagrees with the declared floors' if c.get('disagreement') else ''}")
 
 
 def _md_gps_and_altitude(metrics: dict, prepare: dict) -> list[str]:
@@ -344,8 +361,9 @@ def write_report(cid: str, fused: pd.DataFrame, counts: dict, fusion: FusionPara
     metrics["alignment_residual_p99_ms"] = {s: r.get("residual_p99_ms") for s, r in
                                             (prepare.get("alignment") or {}).items()}
     metrics["alignment_p99_ms"] = {s: None for s in metrics["alignment_residual_p99_ms"]}
-    metrics["alignment_bound_p99_ms"] = {s: r.get("alignment_bound_p99_ms") for s, r in
-                                         (prepare.get("alignment") or {}).items()}
+    # null for a stream with nothing fitted (no sender clock): it has no bound, which is not a verified 0
+    metrics["alignment_bound_p99_ms"] = {s: (None if r.get("method") == ["none"] else r.get("alignment_bound_p99_ms"))
+                                         for s, r in (prepare.get("alignment") or {}).items()}
     metrics["alignment_verdict"] = (prepare.get("alignment_verdict") or {}).get("verdict")
     truth_alt = None
     try:

@@ -59,10 +59,15 @@ def test_corrupt_stamps_are_outliers_not_jumps():
     pub[bad] += rng.integers(10, 2000, 25) * 1_000_000
     fit = fit_clock(pub, s.log_time_ns, AlignParams(), floor_ns=c.latency_ns)
     assert fit.n_jumps == 0
-    assert set(np.flatnonzero(fit.outlier)) == set(bad)
+    # every corrupt stamp is caught: given its grid slot (unique: no packet lost next to it) or salvaged
+    assert set(np.flatnonzero(fit.outlier | fit.restamped)) == set(bad)
+    assert not (fit.outlier & fit.restamped).any()
+    assert fit.restamped.sum() >= 15                 # the ones off the grid (not a whole number of periods off)
     good = ~fit.outlier
     assert np.percentile(np.abs(fit.t_hat_ns[good] - s.t_true_ns[good]) / 1e6, 99) <= 1.0
-    assert np.abs(fit.t_hat_ns[bad] - s.t_true_ns[bad]).max() / 1e6 < 20.0   # salvaged, roughly
+    err = np.abs(fit.t_hat_ns - s.t_true_ns) / 1e6
+    assert err[fit.restamped].max() < 1.0           # re-stamped: an inlier's error
+    assert err[bad].max() < 20.0                    # salvaged, roughly
 
 
 def test_align_stream_per_motor_and_single_clock():

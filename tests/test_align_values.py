@@ -84,7 +84,8 @@ def test_empty_quality_is_the_full_record_of_nothing_fitted():
     q = align._empty_quality()
     assert q == {"bound_p99_ms": None, "stamp_noise_ms": None, "latency_jitter_ms": None,
                  "stamp_grid_sigma_ms": None, "step_threshold_ms": None, "misfit_p99_ms": None, "steps": [],
-                 "congestion": [], "ambiguous": [], "outliers_early": 0, "outliers_late": 0}
+                 "congestion": [], "ambiguous": [], "outliers_early": 0, "outliers_late": 0,
+                 "steps_in_congestion": [], "outliers_restamped": 0}
     q["steps"].append(1)
     assert align._empty_quality()["steps"] == []                                    # a fresh record each call
 
@@ -548,15 +549,17 @@ def test_fit_clock_salvages_early_late_and_stale_outliers_exactly():
     tl[stale] += 700 * MS                    # a latency above max_latency_ms (500 ms)
     p = AlignParams()
     f = align.fit_clock(ts, tl, p, floor_ns=LAT0)
-    assert np.flatnonzero(f.outlier).tolist() == [early, stale, late]
-    assert np.isnan(f.latency_ns[[early, late, stale]]).all()
+    # the early stamp is off the grid with both neighbours one period away: given its grid slot, exactly
+    assert np.flatnonzero(f.restamped).tolist() == [early] and f.quality["outliers_restamped"] == 1
+    assert np.flatnonzero(f.outlier).tolist() == [stale, late]
+    assert np.isnan(f.latency_ns[[late, stale]]).all() and np.isfinite(f.latency_ns[early])
     good = ~f.outlier
     assert np.array_equal(f.t_hat_ns[good], truth[good])
     typical = int(round(np.median(jit[good])))
     assert np.array_equal(f.t_hat_ns[f.outlier], tl[f.outlier] - LAT0 - typical)
-    # early: the stamp is early, so y = t_log - t_sensor is high (r > 0); late and stale differ in sign
+    # early: the stamp is early (re-stamped later), and the stale one's y = t_log - t_sensor is high (r > 0)
     assert f.quality["outliers_early"] == 2 and f.quality["outliers_late"] == 1
-    assert f.segments[0]["outliers"] == 3
+    assert f.segments[0]["outliers"] == 2
     assert f.quality["stamp_grid_sigma_ms"] == 0.0
 
 
@@ -597,7 +600,7 @@ def test_align_stream_report_and_frame_exactly():
     p = AlignParams(latency_floor_ms={"default": 3.0, "esc": 3.0}, jump_min_ms=0.7)
     out, rep = align.align_stream(df, "esc", p)
     fit = align.fit_clock(ts, tl, p, floor_ns=LAT0)
-    assert fit.outlier.sum() == 3 and fit.quality["step_threshold_ms"] == 0.7
+    assert fit.outlier.sum() == 2 and fit.restamped.sum() == 1 and fit.quality["step_threshold_ms"] == 0.7
     lat_a = fit.latency_ns[np.isfinite(fit.latency_ns)] / MS
     assert list(out.columns) == ["t_ns", "t_sensor_ns", "session", "motor", "v", "t_log_ns", "clock_outlier"]
     assert out["t_ns"].dtype == np.int64 and out["t_log_ns"].dtype == np.int64
@@ -614,14 +617,17 @@ def test_align_stream_report_and_frame_exactly():
     assert np.array_equal(b["t_ns"].to_numpy(), tb) and np.array_equal(b["t_sensor_ns"].to_numpy(), tb)
     ch = rep["channels"]
     assert list(ch) == ["a/0", "a/1", "b/0"]
-    assert ch["a/0"] == {"method": "envelope", "n": 1000, "jumps": 0, "outliers": 3, "segments": fit.segments,
+    assert ch["a/0"] == {"method": "envelope", "n": 1000, "jumps": 0, "outliers": 2, "segments": fit.segments,
                          **align._percentiles(lat_a), **fit.quality}
     assert ch["a/1"] == ch["a/0"]
-    assert ch["b/0"]["method"] == "none" and ch["b/0"]["n"] == 50 and ch["b/0"]["bound_p99_ms"] == 0.0
+    # no sender clock: nothing fitted, no bound (None, not a verified 0.0)
+    assert ch["b/0"]["method"] == "none" and ch["b/0"]["n"] == 50 and ch["b/0"]["bound_p99_ms"] is None
     lat = np.concatenate([lat_a, np.zeros(50)])              # each distinct fit once
     p50, p99 = np.percentile(lat, [50, 99])
-    expect = {"stream": "esc", "latency_floor_ms": 3.0, "channels": ch, "n": 2050, "jumps": 0, "outliers": 6,
-              "outliers_early": 4, "outliers_late": 2, "congestion_bursts": 0, "ambiguous": 0,
+    # per stream, each distinct fit once: the two motors share one fit (2 outliers, 1 re-stamped), session b one
+    expect = {"stream": "esc", "latency_floor_ms": 3.0, "channels": ch, "n": 2050, "fits": 2, "jumps": 0,
+              "outliers": 2, "outliers_early": 2, "outliers_late": 1, "outliers_restamped": 1,
+              "congestion_bursts": 0, "ambiguous": 0,
               "stamp_noise_ms": 0.0, "step_threshold_ms": 0.7, "pieces_max": 1, "method": ["envelope", "none"],
               "residual_p50_ms": float(p50), "residual_p99_ms": float(p99), "residual_max_ms": float(lat.max()),
               "bound_p99_ms": fit.quality["bound_p99_ms"]}
@@ -633,8 +639,9 @@ def test_align_stream_of_nothing_and_of_rows_without_a_session():
     empty = pd.DataFrame({"t_ns": np.zeros(0, np.int64), "session": np.zeros(0, object)})
     out, rep = align.align_stream(empty, "x", AlignParams())
     assert len(out) == 0 and list(out.columns) == ["t_ns", "session", "t_log_ns", "t_sensor_ns", "clock_outlier"]
-    assert rep == {"stream": "x", "latency_floor_ms": 0.0, "channels": {}, "n": 0, "jumps": 0, "outliers": 0,
-                   "outliers_early": 0, "outliers_late": 0, "congestion_bursts": 0, "ambiguous": 0,
+    assert rep == {"stream": "x", "latency_floor_ms": 0.0, "channels": {}, "n": 0, "fits": 0, "jumps": 0,
+                   "outliers": 0, "outliers_early": 0, "outliers_late": 0, "outliers_restamped": 0,
+                   "congestion_bursts": 0, "ambiguous": 0,
                    "stamp_noise_ms": None, "step_threshold_ms": None, "pieces_max": 0, "method": [],
                    "residual_p50_ms": None, "residual_p99_ms": None, "residual_max_ms": None, "bound_p99_ms": None,
                    "alignment_bound_p99_ms": None, "verdict": "ok", "verdict_reasons": []}
