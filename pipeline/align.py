@@ -950,13 +950,21 @@ def stream_verdict(report: dict[str, Any], p: AlignParams) -> dict[str, Any]:
         reasons.append(f"{report['ambiguous']} latency plateau(s): congestion or two clock steps")
     if extra > 0 and verdict == "ok":
         verdict = "degraded"
-    if extra > 0:
+    if extra > 0 and report.get("xcorr_partner") == "command":
+        reasons.append(f"tick check: the latency of {report.get('stream', 'this stream')} against the flight "
+                       f"computer's command ticks (stream 'command') disagrees with its declared floor by "
+                       f"{extra:.2f} ms; if this log's commands are not stamped at the tick that applies them "
+                       f"(e.g. at a fixed phase of the loop) the check misreads that as a floor error: turn it off "
+                       f"with `{TICK_CHECK_SETTING}`")
+    elif extra > 0:
         reasons.append(f"relative latency against {report.get('xcorr_partner')} disagrees with the declared "
                        f"floors by {extra:.2f} ms")
     return {"alignment_bound_p99_ms": bound, "verdict": verdict, "verdict_reasons": reasons}
 
 
 VERDICT_ORDER = ("ok", "degraded", "failed")
+#: The setting that turns the tick check off, named in every tick-check disagreement (:func:`stream_verdict`).
+TICK_CHECK_SETTING = "align.tick_check: false"
 
 
 def campaign_verdict(reports: dict[str, dict[str, Any]]) -> dict[str, Any]:

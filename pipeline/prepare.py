@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 
 from . import atomicio
-from .align import AlignParams, align_stream, campaign_verdict, cross_check
+from .align import TICK_CHECK_SETTING, AlignParams, align_stream, campaign_verdict, cross_check
 from .config import campaign_section
 from .filters import FilterParams, gps_gate, mark_soc_window, timestamp_filter, value_filter
 from .ledger import Ledger
@@ -94,6 +94,11 @@ def clean_and_align(streams: dict[str, pd.DataFrame], campaign: str, ap: AlignPa
         led.finish(len(df))
         aligned[name], ledgers[name], report[name] = df, led, rep
     cross_check(aligned, report, ap)       # shared physical events: relative latency vs the declared floors
+    for rep in report.values():            # a tick-check disagreement names where to turn the check off
+        rep["verdict_reasons"] = [why + (f" (params.yaml `campaigns.{campaign}.align`; the command log: "
+                                         f"data/interim/{campaign}/streams/command.parquet)"
+                                         if TICK_CHECK_SETTING in why else "")
+                                  for why in rep.get("verdict_reasons", [])]
     return aligned, ledgers, report
 
 

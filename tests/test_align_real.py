@@ -35,3 +35,30 @@ def test_real_px4_stamp_pairs_one_clock():
         v = stream_verdict({"bound_p99_ms": bound, "n": len(t_log), "ambiguous": len(fit.quality["ambiguous"])}, p)
         assert v["verdict"] == "ok", (d.name, v)
     assert seen == set(TOPICS)
+
+
+@pytest.mark.skipif(not CUBE.is_file(), reason=f"real PX4 log not available ({CUBE})")
+def test_px4_timestamp_sample_is_the_aligned_time(tmp_path):
+    """PX4's ``timestamp_sample`` is on the flight computer's own clock: the reader makes it the stream's time
+    (one clock), and the alignment leaves it as it is (nothing fitted, no bound, not a verified 0). Mapped as a
+    sender clock instead, the fit took the processing delay for a clock offset: the cube orange's baro landed
+    14.6 ms from its own sample stamps with verdict ok."""
+    from pyulog import ULog
+
+    from pipeline.align import align_stream
+    from pipeline.io import load_manifest
+    from pipeline.io.ulog import read_ulog
+    from tests.test_io_real_logs import _folder
+
+    folder, proposal = _folder(tmp_path, CUBE)
+    assert proposal["streams"]["baro"]["sensor_time"] == "timestamp_sample"
+    fr = read_ulog(folder / CUBE.name, load_manifest(folder))
+    assert "baro" in fr.info["sample_time_on_fc_clock"]
+    baro = fr.streams["baro"].frame
+    raw = next(d for d in ULog(str(CUBE), message_name_filter_list=["vehicle_air_data"]).data_list if d.multi_id == 0)
+    sample_ns = raw.data["timestamp_sample"].astype(np.int64) * 1000
+    assert np.array_equal(baro["t_ns"].to_numpy(), np.sort(sample_ns))
+    aligned, rep = align_stream(baro, "baro", AlignParams(latency_floor_ms={"default": 3.0}))
+    assert np.array_equal(aligned["t_ns"].to_numpy(), np.sort(sample_ns))       # 0 ms from its sample stamps
+    assert rep["method"] == ["none"] and rep["alignment_bound_p99_ms"] is None and rep["verdict"] == "ok"
+    assert any("not fitted" in why for why in rep["verdict_reasons"])

@@ -48,8 +48,9 @@ def _at(t_s, cur):
     return u[j] + (u[j] - w[j]) * np.exp(-s / TAU_S) + np.interp(t_s * 1000.0, np.arange(len(g)), g)
 
 
-def _frames(seed, floor_ms=None, dur_s=160.0, sessions=1):
-    """Raw frames of ``sessions`` flights; ``floor_ms`` = {stream: true floor} (declared: 3 ms)."""
+def _frames(seed, floor_ms=None, dur_s=160.0, sessions=1, cmd_phase=0.0):
+    """Raw frames of ``sessions`` flights; ``floor_ms`` = {stream: true floor} (declared: 3 ms); ``cmd_phase``:
+    the fraction of the loop period after the tick at which the commands are stamped (0: at the tick)."""
     rng = np.random.default_rng(seed)
     floor_ms = floor_ms or {}
     parts = {"esc": [], "battery": [], "command": []}
@@ -60,7 +61,7 @@ def _frames(seed, floor_ms=None, dur_s=160.0, sessions=1):
             faults = ClockFaults.from_dict({"latency_floor_ms": floor_ms[name]} if name in floor_ms else {})
             clock = FC_CLOCK if name == "command" else SPEC.draw(rng)
             s = sample_instants(0, int(dur_s * NS), rate, clock, rng, faults, np.random.default_rng(seed + si),
-                                0.0 if name == "command" else None)
+                                cmd_phase if name == "command" else None)
             cur = _at(s.t_true_ns / NS, cur_model)
             for m in range(max(motors, 1)):
                 df = pd.DataFrame({"t_ns": s.log_time_ns, "t_sensor_ns": s.publish_time_ns, "session": sess})
@@ -141,3 +142,27 @@ def test_command_stamps_sit_on_the_loop_ticks():
     s = sample_instants(0, 10 * NS, 20.0, FC_CLOCK, np.random.default_rng(0), phase_frac=0.0)
     assert np.array_equal(s.t_true_ns, np.arange(len(s.t_true_ns)) * (NS // 20))
     assert np.array_equal(s.publish_time_ns, s.t_true_ns)
+
+
+def test_commands_at_a_fixed_loop_phase_name_the_setting_that_turns_the_check_off():
+    """A logger that stamps its commands at the end of the loop (+17 ms after the tick that applies them) makes
+    the tick check misread the offset as floor errors: the disagreement must say which setting turns it off and
+    which stream it used; with the setting off there is no tick check and nothing is flagged by it."""
+    from pipeline.align import TICK_CHECK_SETTING
+    from pipeline.filters import FilterParams
+    from pipeline.prepare import clean_and_align
+
+    checks, reports = _check(4, cmd_phase=0.34)
+    flagged = [s for s in ("esc", "battery") if checks.get(f"{s}~command", {}).get("disagreement")]
+    assert flagged                                              # misread as a floor error ...
+    for s in flagged:                                           # ... and the message says what to do about it
+        why = " ".join(reports[s]["verdict_reasons"])
+        assert TICK_CHECK_SETTING in why and "'command'" in why and s in why
+    off = AlignParams(latency_floor_ms={"default": 3.0, "command": 0.05}, tick_check=False)
+    checks, reports = _check(4, params=off, cmd_phase=0.34)
+    assert not any(k.endswith("~command") for k in checks)
+    assert reports["esc"]["verdict"] == reports["battery"]["verdict"] == "ok"
+    # through the prepare stage, the reason names the campaign's params section and the command log's file
+    _, _, rep = clean_and_align(_frames(4, cmd_phase=0.34), "flight_x", P, FilterParams())
+    why = " ".join(r for s in flagged for r in rep[s]["verdict_reasons"])
+    assert "campaigns.flight_x.align" in why and "data/interim/flight_x/streams/command.parquet" in why

@@ -41,7 +41,7 @@ def test_px4_real_cubeorange_old_field_names(tmp_path):
     assert (gps["fix"] == 3).all() and gps["sats"].between(14, 15).all()
     assert bat["voltage_v"].between(23.3, 23.5).all()          # instance 0 kept (instance 1 is ~49.7 V)
     assert bat["soc_pct"].between(73.9, 74.1).all()            # remaining 0.74 -> %
-    assert baro["t_ns"].iloc[0] == 20328449 * 1000
+    assert baro["t_ns"].iloc[0] == 20305864 * 1000     # timestamp_sample: the FC's clock (publish: 20328449)
     assert "instances" in fr.info and "battery" in fr.info["instances"]
 
 

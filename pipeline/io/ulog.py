@@ -3,6 +3,14 @@
 ``timestamp`` is µs since boot on the flight computer: ``t_ns = timestamp * 1000``. ``sensor_time`` may
 name a field such as ``timestamp_sample`` (unit from ``sensor_time_unit``, ``us`` for ULog).
 
+- **PX4's ``timestamp_sample`` is the flight computer's own clock** (the driver stamps the sample with
+  ``hrt_absolute_time()``), not a sender clock: there is no second clock to fit, and fitting one would take
+  the processing delay (``timestamp - timestamp_sample``, 10-25 ms on the cube orange's baro) for a clock
+  offset and subtract the declared link floor from it. So the sample time *is* the aligned time:
+  ``t_ns = t_sensor_ns = timestamp_sample`` (a single-clock stream, as CONTRACTS §4 writes single-clock
+  sources; the alignment leaves it as it is, ``method: none``). Where PX4 left it 0 (unknown) the publish
+  ``timestamp`` stands in, counted (``sentinels``). Named in ``info.sample_time_on_fc_clock``.
+
 - **Each topic on its own.** A stream whose topic is absent, empty, malformed or (``esc_status``) has no
   ESCs is reported by name in ``missing_streams`` and left out; the other streams go on.
 - **Multi-instance rule.** A topic with several instances (``multi_id``: two barometers, two batteries)
@@ -32,6 +40,9 @@ from .manifest import Manifest, StreamSpec
 
 ULOG_MAGIC = b"ULog\x01\x12\x35"
 KNOWN_SENSOR_TIMES = ("timestamp_sample",)   # sensor-clock fields some PX4 versions log and others do not
+#: Sample-time fields that PX4 stamps on the flight computer's own clock: the sample instant itself, not a
+#: sender clock (module docstring).
+FC_CLOCK_SENSOR_TIMES = ("timestamp_sample",)
 # Columns where zero in every message means "no sensor" (a real reading is never exactly 0 throughout).
 ZERO_MEANS_ABSENT = {"pressure_pa", "voltage_v", "current_a", "omega_rpm", "alt_m", "temp_c", "soc_pct", "hdop"}
 
@@ -238,6 +249,11 @@ def _stream(path: Path, spec: StreamSpec, data: dict, out: FileRead) -> StreamRe
     t_us = np.asarray(data["timestamp"]).astype(np.int64)
     t_ns = np.repeat(t_us * 1000, n_m)
     ts = _sensor_times(path, spec, data, t_ns, n_m, valid, read)
+    if spec.sensor_time in FC_CLOCK_SENSOR_TIMES and spec.sensor_time in data:
+        t_ns = ts.copy()            # the sample instant on the FC's clock: the aligned time, one clock
+        out.info.setdefault("sample_time_on_fc_clock", {})[spec.name] = (
+            f"{spec.source}.{spec.sensor_time} is on the flight computer's clock: t_ns = t_sensor_ns = it "
+            f"(no sender clock to fit)")
     cols = _columns(spec, fields, data, motors, n_msg, len(t_ns), valid, read, out)
     if motors != [None] and "motor" not in cols:
         cols["motor"] = np.tile(np.asarray(motors, dtype=np.float64), n_msg)
