@@ -201,19 +201,22 @@ def _circular_median(phase: np.ndarray, period: float, size: int | None = None) 
     return np.arctan2(sm, cm) / w
 
 
-def _refine_period(ts: np.ndarray, period: float, window: int) -> tuple[float, np.ndarray, np.ndarray]:
+def _refine_period(ts: np.ndarray, period: float, window: int, force: bool = False,
+                   ) -> tuple[float, np.ndarray, np.ndarray]:
     """The period refined so that the grid phase does not rotate, and the stamps' phases and their running
     circular median on it. The running median of the phases, unwrapped, is fitted by a line in the stamps; its
     slope is the relative error of the period (the spacings alone give it to ~σ/√n, which over many periods,
     e.g. with most packets lost, rotates the phase by more than the running median can follow). Refined (and
-    the median taken again) only where the rotation over one window exceeds 1 % of the period."""
+    the median taken again) only where the rotation over one window exceeds 1 % of the period, or ``force``
+    (placing a step compares phase levels hundreds of messages apart: at 10 Hz with 0.3 ms spacing noise the
+    spacings give the period to ~6 µs, 2 ms of rotation over 330 periods)."""
     phase = _grid_phase(ts, period)
     med = _circular_median(phase, period, window)
     x = (ts - ts[0]).astype(np.float64)
     if len(x) < 3 or x[-1] <= 0:
         return period, phase, med
     slope = float(np.polyfit(x, np.unwrap(med, period=period), 1)[0])
-    if not abs(slope) < 0.1 or abs(slope) * x[-1] * window / len(x) < 0.01 * period:
+    if not abs(slope) < 0.1 or (not force and abs(slope) * x[-1] * window / len(x) < 0.01 * period):
         return period, phase, med
     period = period / (1.0 - slope)
     phase = _grid_phase(ts, period)
@@ -295,7 +298,7 @@ def locate_step_on_grid(ts: np.ndarray, lo: int, hi: int, bad: np.ndarray, sigma
     period = _grid_period(ts)
     if period is None:
         return None
-    period, phase, _ = _refine_period(ts, period, p.stamp_window)
+    period, phase, _ = _refine_period(ts, period, p.stamp_window, force=True)
     good = ~bad
     b_idx = np.flatnonzero(good[max(lo - reach, 0):lo]) + max(lo - reach, 0)
     a_idx = np.flatnonzero(good[hi:hi + reach]) + hi
@@ -1241,10 +1244,14 @@ def cross_check(aligned: dict[str, pd.DataFrame], reports: dict[str, dict], p: A
     computer's ticks (:func:`tick_check`). Returns ``{"A~B": result}``."""
     out = {}
     period = _event_period_ms(aligned)
+    series: dict[str, dict] = {}           # each stream's series once (the tick check reuses the ESC's, battery's)
     for sa, sb in CROSS_PAIRS:
         if sa not in aligned or sb not in aligned or not len(aligned[sa]) or not len(aligned[sb]):
             continue
-        ser_a, ser_b = _pair_series(aligned[sa], sa), _pair_series(aligned[sb], sb)
+        for x in (sa, sb):
+            if x not in series:
+                series[x] = _pair_series(aligned[x], x)
+        ser_a, ser_b = series[sa], series[sb]
         both = sorted(set(ser_a) & set(ser_b))
         d_a, d_b = _session_drift_ppm(reports.get(sa), both), _session_drift_ppm(reports.get(sb), both)
         res = relative_latency(ser_a, ser_b, p, drift_ppm={s: (d_a[s], d_b[s]) for s in both},
@@ -1255,7 +1262,7 @@ def cross_check(aligned: dict[str, pd.DataFrame], reports: dict[str, dict], p: A
         out[f"{sa}~{sb}"] = res
         for s, other in ((sa, sb), (sb, sa)):
             _fold_check(reports.get(s), other, res, p)
-    out.update(tick_check(aligned, reports, p))
+    out.update(tick_check(aligned, reports, p, series))
     return out
 
 
@@ -1355,6 +1362,53 @@ def _within_tick_rss(ticks: np.ndarray, t_ns: np.ndarray, v: np.ndarray, guard_m
     return float(np.sum((svv - ssv ** 2 / np.where(g, sss, 1.0))[g])), float(np.sum(n[g] - 2))
 
 
+@njit(cache=True)
+def _rss_over_shifts(ticks, t_ns, v, shifts_ns, guard_ns):
+    """:func:`_within_tick_rss` of ``t_ns - shift`` for every shift of ``shifts_ns`` in one compiled pass each
+    (the same sums and formulas; the ESC's consistency scan evaluates ~110 shifts of ~10⁵ samples)."""
+    m = len(ticks)
+    rss = np.zeros(len(shifts_ns))
+    dof = np.zeros(len(shifts_ns))
+    acc = np.zeros((6, m))
+    for q in range(len(shifts_ns)):
+        acc[:] = 0.0
+        k = 0
+        for i in range(len(t_ns)):          # the merge walk of _tick_walk, fused
+            x = t_ns[i] - shifts_ns[q]
+            while k + 1 < m and ticks[k + 1] <= x:
+                k += 1
+            while k > 0 and ticks[k] > x:
+                k -= 1
+            if x < ticks[0] or k >= m - 1:
+                continue
+            d = x - ticks[k]
+            if d < guard_ns or d > ticks[k + 1] - ticks[k] - guard_ns:
+                continue
+            si = d / 1e6
+            acc[0, k] += 1.0
+            acc[1, k] += si
+            acc[2, k] += v[i]
+            acc[3, k] += si * si
+            acc[4, k] += si * v[i]
+            acc[5, k] += v[i] * v[i]
+        r, f = 0.0, 0.0
+        for jj in range(m):
+            n = acc[0, jj]
+            if n < 3:
+                continue
+            sbar, vbar = acc[1, jj] / n, acc[2, jj] / n
+            sss = acc[3, jj] - n * sbar ** 2
+            if not sss > 1e-9:
+                continue
+            ssv = acc[4, jj] - n * sbar * vbar
+            svv = acc[5, jj] - n * vbar ** 2
+            r += svv - ssv ** 2 / sss
+            f += n - 2
+        rss[q] = r
+        dof[q] = f
+    return rss, dof
+
+
 def _tick_prediction_cost(ticks, lines, t_b, v_b, s2_ref: float, guard_ms: float = 0.0
                           ) -> tuple[float, int, float, float]:
     """Mean squared misfit of B against the line of the reference inside B's tick interval, evaluated at B's
@@ -1418,12 +1472,14 @@ def ref_tick_consistency(ser: dict, ticks: dict, p: AlignParams) -> dict[str, An
 
     def rss_per_dof(grid):
         rss, dof = np.zeros(len(grid)), np.zeros(len(grid))
+        shifts = np.array([int(round(d * NS_PER_MS)) for d in grid], dtype=np.int64)
         for sess in sessions:
             t, v = ser[sess]
-            for i, d in enumerate(grid):
-                r, f = _within_tick_rss(ticks[sess], t - int(round(d * NS_PER_MS)), v, p.tick_guard_ms)
-                rss[i] += r
-                dof[i] += f
+            r, f = _rss_over_shifts(np.ascontiguousarray(ticks[sess], dtype=np.int64),
+                                    np.ascontiguousarray(t, dtype=np.int64), np.ascontiguousarray(v, dtype=np.float64),
+                                    shifts, p.tick_guard_ms * NS_PER_MS)
+            rss += r
+            dof += f
         return rss / np.maximum(dof, 1.0), dof
 
     grid = _lag_grid(p)
@@ -1539,7 +1595,8 @@ def _fold_check(r: dict | None, other: str, res: dict, p: AlignParams) -> None:
     r.update(stream_verdict(r, p))
 
 
-def tick_check(aligned: dict[str, pd.DataFrame], reports: dict[str, dict], p: AlignParams) -> dict[str, Any]:
+def tick_check(aligned: dict[str, pd.DataFrame], reports: dict[str, dict], p: AlignParams,
+               series: dict[str, dict] | None = None) -> dict[str, Any]:
     """Check the ESC's and the battery's declared floors against the flight computer's own clock: its command
     log, stamped at the tick where each duty takes effect (:func:`tick_grid`). First the ESC
     (:func:`ref_tick_consistency`: which shifts keep its samples on their side of the ticks), then the battery
@@ -1551,7 +1608,8 @@ def tick_check(aligned: dict[str, pd.DataFrame], reports: dict[str, dict], p: Al
     ticks = tick_grid(aligned.get("command")) if p.tick_check else {}
     if not ticks or sa not in aligned or not len(aligned[sa]):
         return {}
-    ser_a = _pair_series(aligned[sa], sa)
+    series = series if series is not None else {}
+    ser_a = series[sa] if sa in series else _pair_series(aligned[sa], sa)
     out = {}
     ref = ref_tick_consistency(ser_a, ticks, p)
     if ref is None:
@@ -1562,7 +1620,7 @@ def tick_check(aligned: dict[str, pd.DataFrame], reports: dict[str, dict], p: Al
     if sb in aligned and len(aligned[sb]):
         shift, half = (ref["relative_latency_ms"], 0.5 * float(np.diff(ref["consistent_ms"])[0])) \
             if ref["disagreement"] else (0.0, 0.0)
-        res = tick_latency(ser_a, _pair_series(aligned[sb], sb), ticks, p, shift, half)
+        res = tick_latency(ser_a, series[sb] if sb in series else _pair_series(aligned[sb], sb), ticks, p, shift, half)
         if res is not None:
             res.update(streams=[sb, "command"], reference=sa)
             out[f"{sb}~command"] = res

@@ -278,6 +278,13 @@ def _md_alignment(metrics: dict, prepare: dict) -> list[str]:
     return L
 
 
+def alignment_bound_metrics(alignment: dict[str, Any]) -> dict[str, float | None]:
+    """Per stream the truth-free bound for ``fusion.json``; null for a stream with nothing fitted (no sender
+    clock, ``method: none``): it has no bound, which is not a verified 0 ms."""
+    return {s: (None if r.get("method") == ["none"] else r.get("alignment_bound_p99_ms"))
+            for s, r in alignment.items()}
+
+
 def _md_cross_check(pair: str, c: dict) -> str:
     """One cross-check's line: its lag, or "no peak" where the best lag lies at the search edge (the data
     have no maximum inside the search: nothing is measured, and nothing was checked)."""
@@ -361,9 +368,7 @@ def write_report(cid: str, fused: pd.DataFrame, counts: dict, fusion: FusionPara
     metrics["alignment_residual_p99_ms"] = {s: r.get("residual_p99_ms") for s, r in
                                             (prepare.get("alignment") or {}).items()}
     metrics["alignment_p99_ms"] = {s: None for s in metrics["alignment_residual_p99_ms"]}
-    # null for a stream with nothing fitted (no sender clock): it has no bound, which is not a verified 0
-    metrics["alignment_bound_p99_ms"] = {s: (None if r.get("method") == ["none"] else r.get("alignment_bound_p99_ms"))
-                                         for s, r in (prepare.get("alignment") or {}).items()}
+    metrics["alignment_bound_p99_ms"] = alignment_bound_metrics(prepare.get("alignment") or {})
     metrics["alignment_verdict"] = (prepare.get("alignment_verdict") or {}).get("verdict")
     truth_alt = None
     try:

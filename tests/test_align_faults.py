@@ -73,12 +73,100 @@ def test_no_fault_is_silently_wrong(case, rate, seed):
         assert v["verdict"] == "ok" and v["alignment_bound_p99_ms"] <= 1.0
 
 
+#: Seeds on which a case was found silent (verdict ok, true p99 > 1 ms) or under-bounded (ok, bound < true p99)
+#: in a 30-seed scan (docs/alignment.md): `combined` at 50 Hz, 7 and 27 silent (a clock step inside a congestion
+#: burst, split at the burst's end: 5-10 s on the wrong clock), 19 and 26 under-bounded; at 10 Hz seed 14 was
+#: silent in an intermediate version (the step placed 11 s early by a burst just before it).
+FOUND_SILENT = [(50.0, 7), (50.0, 27), (50.0, 19), (50.0, 26), (10.0, 14)]
+
+
+@pytest.mark.parametrize("rate,seed", FOUND_SILENT)
+def test_seeds_once_found_silent(rate, seed):
+    fit, true_p99, v = _run(CASES["combined"], seed, rate, 300.0 if rate == 50.0 else 600.0)
+    assert not (v["verdict"] == "ok" and true_p99 > 1.0), (true_p99, v)
+    if v["verdict"] == "ok":
+        assert v["alignment_bound_p99_ms"] >= true_p99
+
+
+def test_combined_on_30_seeds_none_silent():
+    """The 30-seed scan of the `combined` case at 50 Hz (5 s): no seed silent, every ok bound covers the truth."""
+    bad = []
+    for seed in range(30):
+        _, true_p99, v = _run(CASES["combined"], seed)
+        if v["verdict"] == "ok" and (true_p99 > 1.0 or v["alignment_bound_p99_ms"] < true_p99):
+            bad.append((seed, round(true_p99, 3), round(v["alignment_bound_p99_ms"], 3)))
+    assert not bad
+
+
+def test_step_inside_a_congestion_burst_is_placed_by_the_stamp_grid():
+    """Seed 7: the 2 ms step at 100 s lies inside a burst (98.5-108.5 s); the latencies cannot place it, the
+    sender's stamp grid does (its phase moves by the step whatever the link does)."""
+    fit, true_p99, v = _run(CASES["combined"], 7)
+    hidden = fit.quality["steps_in_congestion"]
+    assert len(hidden) == 1 and hidden[0]["located"] == "stamp grid"
+    assert hidden[0]["start_ns"] < 100 * NS < hidden[0]["stop_ns"]
+    (step,) = fit.quality["steps"]
+    assert abs(step["at_ns"] - 100 * NS) < 0.1 * NS and step["size_ms"] == pytest.approx(2.0, abs=0.2)
+    assert true_p99 < 1.0 and v["verdict"] == "ok"
+
+
+def test_a_step_in_congestion_without_a_grid_widens_the_bound():
+    """No grid to place it (stamps not on a grid: the check is off for them): every message of the burst may be
+    on the wrong clock by the step, and the bound says so."""
+    from pipeline import align
+
+    p = AlignParams()
+    rng = np.random.default_rng(3)
+    n = 15000
+    x = np.arange(n) * 20_000_000 + rng.integers(0, 9_000_000, n)          # irregular stamps: no grid
+    lat = 3_000_000 + rng.exponential(1_500_000, n)
+    burst = (x > 95 * NS) & (x < 105 * NS)
+    lat[burst] += rng.uniform(2e6, 10e6, burst.sum())
+    ts = x + np.where(x >= 100 * NS, 2_000_000, 0)                           # +2 ms step at 100 s
+    tl = np.maximum.accumulate((x + lat).astype(np.int64))
+    fit = align.fit_clock(ts.astype(np.int64), tl, p, floor_ns=3_000_000)
+    assert fit.quality["stamp_grid_sigma_ms"] is None
+    hidden = fit.quality["steps_in_congestion"]
+    assert hidden and hidden[0]["located"] == "no grid"
+    assert fit.quality["bound_p99_ms"] >= 2.0
+
+
+def test_early_stamps_are_all_caught():
+    """100 stamps 30 ms early (1.5 periods at 50 Hz): all caught, none invented. The grid phase needs no count of
+    periods, so an early stamp cannot make the count slip and hide itself (before: 17-45 of 100 escaped)."""
+    from pipeline.sim.clocks import sensor_clock_ns
+
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        clock = SPEC.draw(rng)
+        s = sample_instants(0, 300 * NS, 50.0, clock, rng, ClockFaults.from_dict({"early_outliers": 100}),
+                            np.random.default_rng(1000 + seed))
+        early = sensor_clock_ns(s.t_true_ns, clock, 0) - s.publish_time_ns == 30_000_000
+        fit = fit_clock(s.publish_time_ns, s.log_time_ns, AlignParams(), floor_ns=DECLARED_FLOOR_NS)
+        caught = fit.outlier | fit.restamped
+        assert early.sum() == 100 and (caught & early).sum() == 100 and not (caught & ~early).any(), seed
+        assert fit.quality["outliers_early"] == 100 and fit.quality["outliers_late"] == 0
+
+
+def test_a_few_percent_of_outliers_do_not_fail_a_good_stream():
+    """3 % corrupt stamps (150 early, 150 late of 10,000): each has a unique grid slot (no packet lost next to
+    it), is re-stamped there and is an inlier again; the stream is ok and its bound covers the truth. Before,
+    the salvaged outliers' bound (latency p99) made any share above ~1 % fail a good stream."""
+    for seed in range(3):
+        fit, true_p99, v = _run({"early_outliers": 150, "late_outliers": 150}, seed, 50.0, 200.0)
+        assert fit.quality["outliers_restamped"] >= 290 and true_p99 < 1.0
+        assert v["verdict"] == "ok" and v["alignment_bound_p99_ms"] >= true_p99
+    # with packets lost next to them the slot is not known: salvaged from the FC stamp, and counted in the bound
+    fit, true_p99, v = _run({"early_outliers": 300, "late_outliers": 300, "drop_frac": 0.5}, 0, 50.0, 200.0)
+    assert fit.outlier.sum() > 100 and v["verdict"] != "ok" and true_p99 > 1.0
+
+
 def test_detections_are_reported():
     fit, _, _ = _run(CASES["step_1ms"], 0)
     assert fit.n_jumps == 1 and fit.quality["steps"][0]["size_ms"] == pytest.approx(1.0, abs=0.15)
     assert fit.quality["step_threshold_ms"] == pytest.approx(0.5)          # the stated detection limit
     fit, _, _ = _run(CASES["early_30ms"], 0)
-    assert fit.quality["outliers_early"] >= 60                           # early stamps caught (two-sided)
+    assert fit.quality["outliers_early"] == 100                          # early stamps caught (two-sided)
     fit, _, _ = _run(CASES["late_30ms"], 0)
     assert fit.quality["outliers_late"] >= 95
     fit, _, _ = _run(CASES["congestion"], 1)

@@ -929,6 +929,36 @@ def test_stamp_outliers_on_an_exact_grid():
     assert s is None and short.dtype == bool and not short.any() and len(short) == n - 1
 
 
+def test_stamp_outliers_an_early_stamp_cannot_slip_the_period_count():
+    """A stamp 1.5 periods early whose next spacing rounds up (2.502 periods): counting grid steps by rounding
+    the spacings put every later stamp one period off, the running median sat on the outlier and it passed.
+    The grid phase has no count to slip: exactly that stamp is flagged, early and late alike."""
+    p = AlignParams()
+    ts = np.arange(400, dtype=np.int64) * T_GRID + 10**12
+    ts[100] -= int(1.5 * T_GRID)              # early by 1.5 periods ...
+    ts[101] += int(0.002 * T_GRID)            # ... and the next stamp's jitter rounds its spacing up to 3
+    ts[300] += int(1.5 * T_GRID)              # late by 1.5 periods
+    ts[301] -= int(0.002 * T_GRID)
+    bad, sigma = align.stamp_outliers(ts, p)
+    assert np.flatnonzero(bad).tolist() == [100, 300]
+
+
+def test_restamp_on_grid_only_where_the_slot_is_unique():
+    p = AlignParams()
+    ts = np.arange(400, dtype=np.int64) * T_GRID + 10**12
+    truth = ts.copy()
+    ts[100] -= int(1.5 * T_GRID)
+    ts[200] += 3 * MS
+    ts = np.delete(ts, [301])                 # a packet lost next to the next outlier: its slot is not unique
+    truth = np.delete(truth, [301])
+    ts[300] += 3 * MS                         # (index 300 is now next to the gap)
+    bad, sigma = align.stamp_outliers(ts, p)
+    assert np.flatnonzero(bad).tolist() == [100, 200, 300]
+    fixed, done = align.restamp_on_grid(ts, bad, sigma)
+    assert np.flatnonzero(done).tolist() == [100, 200]
+    assert np.array_equal(fixed[done], truth[done]) and fixed[300] == ts[300]
+
+
 def test_stamp_outliers_needs_positive_spacings_and_a_grid():
     p = AlignParams()
     base = np.arange(63, dtype=np.int64) * T_GRID
