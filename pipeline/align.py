@@ -1501,6 +1501,60 @@ def ref_tick_consistency(ser: dict, ticks: dict, p: AlignParams) -> dict[str, An
             "disagreement": bool(not at_edge and not good[i0])}
 
 
+@njit(cache=True)
+def _prediction_costs(ticks, n, sbar, vbar, sss, ssv, t_b, v_b, shifts_ns, guard_ns, s2_ref):
+    """:func:`_tick_prediction_cost` for every shift of ``shifts_ns`` (B's times ``t_b - shift``), compiled, the
+    same two-pass arithmetic. Returns (cost, samples, mse, correction) per shift (samples 0: too few)."""
+    m = len(ticks)
+    q_n = len(shifts_ns)
+    cost, cnt = np.full(q_n, np.nan), np.zeros(q_n, dtype=np.int64)
+    mse_o, corr_o = np.full(q_n, np.nan), np.full(q_n, np.nan)
+    xs = np.empty(len(t_b))
+    vs = np.empty(len(t_b))
+    for q in range(q_n):
+        k, c = 0, 0
+        lev_sum = 0.0
+        for i in range(len(t_b)):
+            x = t_b[i] - shifts_ns[q]
+            while k + 1 < m and ticks[k + 1] <= x:
+                k += 1
+            while k > 0 and ticks[k] > x:
+                k -= 1
+            if x < ticks[0] or k >= m - 1:
+                continue
+            d = x - ticks[k]
+            if d < guard_ns or d > ticks[k + 1] - ticks[k] - guard_ns:
+                continue
+            if not (n[k] >= 2 and sss[k] > 1e-9):
+                continue
+            si = d / 1e6
+            xs[c] = vbar[k] + ssv[k] / sss[k] * (si - sbar[k])
+            vs[c] = v_b[i]
+            lev_sum += 1.0 / n[k] + (si - sbar[k]) ** 2 / sss[k]
+            c += 1
+        if c < 20:
+            continue
+        xm, vm = 0.0, 0.0
+        for i in range(c):
+            xm += xs[i]
+            vm += vs[i]
+        xm /= c
+        vm /= c
+        sxx, sxv = 0.0, 0.0
+        for i in range(c):
+            sxx += (xs[i] - xm) ** 2
+            sxv += (xs[i] - xm) * (vs[i] - vm)
+        beta = sxv / sxx if sxx > 0 else 0.0
+        rr = 0.0
+        for i in range(c):
+            r = (vs[i] - vm) - beta * (xs[i] - xm)
+            rr += r * r
+        mse = rr / c
+        corr = beta ** 2 * s2_ref * lev_sum / c
+        cost[q], cnt[q], mse_o[q], corr_o[q] = mse - corr, c, mse, corr
+    return cost, cnt, mse_o, corr_o
+
+
 def _pooled_cost(ser_ref, ser_b, ticks, sessions, shift_ref_ns: int, lags_ms, s2, guard_ms: float):
     """The tick prediction cost of B against the reference over ``lags_ms``, pooled over sessions (weighted by
     samples); returns (cost per lag, noise correction per lag, samples, mean residual variance at the first lag)."""
@@ -1508,17 +1562,18 @@ def _pooled_cost(ser_ref, ser_b, ticks, sessions, shift_ref_ns: int, lags_ms, s2
     for sess in sessions:
         tr, vr = ser_ref[sess]
         tb, vb = ser_b[sess]
-        lines = _interval_lines(ticks[sess], tr - shift_ref_ns, vr, guard_ms)
-        for i, d in enumerate(lags_ms):
-            c, n, mse, corr = _tick_prediction_cost(ticks[sess], lines, tb - int(round(d * NS_PER_MS)), vb,
-                                                    s2[sess], guard_ms)
-            if not n:
-                return np.full(len(lags_ms), np.nan), cor, 0, float("nan")
-            tot[i] += c * n
-            cor[i] += corr * n
-            if i == 0:
-                n_tot += n
-                mse0 += mse * n
+        n_l, sbar, vbar, sss, ssv, _ = _interval_lines(ticks[sess], tr - shift_ref_ns, vr, guard_ms)
+        shifts = np.array([int(round(d * NS_PER_MS)) for d in lags_ms], dtype=np.int64)
+        c_q, n_q, mse_q, corr_q = _prediction_costs(np.ascontiguousarray(ticks[sess], dtype=np.int64), n_l, sbar,
+                                                    vbar, sss, ssv, np.ascontiguousarray(tb, dtype=np.int64),
+                                                    np.ascontiguousarray(vb, dtype=np.float64), shifts,
+                                                    guard_ms * NS_PER_MS, float(s2[sess]))
+        if (n_q == 0).any():
+            return np.full(len(lags_ms), np.nan), cor, 0, float("nan")
+        tot += c_q * n_q
+        cor += corr_q * n_q
+        n_tot += int(n_q[0])
+        mse0 += float(mse_q[0]) * int(n_q[0])
     return tot / max(n_tot, 1), cor / max(n_tot, 1), n_tot, mse0 / max(n_tot, 1)
 
 
