@@ -18,9 +18,10 @@ INFOCOM 1999). Its optimum is the edge of the lower convex hull of the points ab
 is solved exactly by a monotone-chain hull of the x-sorted points (O(n log n), no iterative solver; a
 test checks it against ``scipy.optimize.linprog``). Positive outliers (latency spikes) cannot move a lower
 envelope; corrupt stamps are removed first, two-sided: by the sender's sampling grid (:func:`stamp_outliers`,
-catches early stamps, which look like latency) and below a running reference of the block minima (late
-stamps), beyond ``max(outlier_min_ms, outlier_mad_k·σ)``; latencies above ``max_latency_ms`` too. An outlier
-keeps its FC stamp minus the stream's median latency.
+the stamps' phase on the grid: catches early stamps, which look like latency) and below a running reference of
+the block minima (late stamps), beyond ``max(outlier_min_ms, outlier_mad_k·σ)``; latencies above
+``max_latency_ms`` too. A grid outlier whose slot is unique is re-stamped there (:func:`restamp_on_grid`) and is
+an inlier again; any other outlier keeps its FC stamp minus the stream's median latency (salvaged).
 
 The floor ``L_0`` is not identifiable from the stamps (it shifts every ``t`` by the same amount): it is
 declared per stream (``align.latency_floor_ms``, e.g. from a link bench test or the campaign's notes) and
