@@ -11,7 +11,9 @@ same runs: what the alignment costs, whatever else the machine runs), ``align_cr
 start and the end of the runs, and ``align_cpus``: a wall time measured with a load above the core count is
 the machine's, not the aligner's), ``align_repeats``, ``align_tick_checks`` (the tick checks that ran: the
 hour's current steps at the flight computer's 20 Hz control ticks and its command log is stamped at the tick,
-as the simulator writes them, so ``esc~command`` and ``battery~command`` must be listed).
+as the simulator writes them, so ``esc~command`` and ``battery~command`` must be listed), ``align_verdicts``
+(each stream's verdict on the hour; every stream is at its declared floor, so all must be ``ok``) and
+``align_cross_check_flags`` (the cross-checks that found a disagreement: none on this clean hour).
 """
 from __future__ import annotations
 
@@ -120,9 +122,13 @@ def run() -> dict:
         checks = cross_check(aligned, reports, p)
         t2, c2 = time.perf_counter(), time.process_time()
         ran.update(k for k in checks if k.endswith("~command"))
+        verdicts.update({name: r["verdict"] for name, r in reports.items()})
+        flagged.update(k for k, c in checks.items() if c.get("disagreement"))
         return t2 - t0, t2 - t1, c2 - c0, c2 - c1
 
     ran: set = set()
+    verdicts: dict = {}
+    flagged: set = set()
     once()
     load0 = os.getloadavg()[0]
     runs = [once() for _ in range(REPEATS)]
@@ -132,7 +138,8 @@ def run() -> dict:
             "align_cross_check_s": round(med[1], 3), "align_cross_check_cpu_s": round(med[3], 3),
             "align_messages_per_flight_hour": int(n), "align_messages_per_s": round(n / med[0], 1),
             "align_loadavg_1min": [round(load0, 2), round(load1, 2)], "align_cpus": os.cpu_count(),
-            "align_repeats": REPEATS, "align_tick_checks": sorted(ran)}
+            "align_repeats": REPEATS, "align_tick_checks": sorted(ran),
+            "align_verdicts": dict(sorted(verdicts.items())), "align_cross_check_flags": sorted(flagged)}
 
 if __name__ == "__main__":
     print(run())

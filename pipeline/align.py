@@ -1132,18 +1132,20 @@ def _phase_design(chunks, sessions, d_of, ivals, span_s, period):
 
 
 def _phase_lag(taus, design, noise: _ChunkNoise, cover: dict, period: float, tau_pooled: float, harmonic: bool):
-    """(lag, se_stat, se_phase): the harmonic regression's intercept and its AR(1)-inflated OLS SE, or the
-    pooled peak with the white scatter and the uniform bias left after the sweep (module docstring)."""
+    """(lag, se_stat, se_phase, scatter): the harmonic regression's intercept, its AR(1)-inflated OLS SE and
+    the robust scatter of the chunks' lags about the model (1.4826·MAD of the residuals, ms), or the pooled
+    peak with the white scatter, the uniform bias left after the sweep and ``None`` (module docstring)."""
     if harmonic:
         coef, *_ = np.linalg.lstsq(design, taus, rcond=None)
         resid = taus - design @ coef
         dof = max(len(taus) - design.shape[1], 1)
         r1 = noise.ar1(resid)
         cov = float(resid @ resid) / dof * np.linalg.pinv(design.T @ design)
-        return float(coef[0]), float(np.sqrt(max(cov[0, 0], 0.0) * (1.0 + r1) / (1.0 - r1))), 0.0
+        scatter = float(1.4826 * np.median(np.abs(resid - np.median(resid))))
+        return float(coef[0]), float(np.sqrt(max(cov[0, 0], 0.0) * (1.0 + r1) / (1.0 - r1))), 0.0, scatter
     left = {s: max(1.0 - c, 1.0 / (1.0 + 2.0 * c)) for s, c in cover.items()}   # bias left after the sweep
     se_phase = float(np.sqrt(sum((f * period / (2.0 * np.sqrt(3.0))) ** 2 for f in left.values())) / len(left))
-    return tau_pooled, noise.white_se(taus), se_phase
+    return tau_pooled, noise.white_se(taus), se_phase, None
 
 
 def relative_latency(a: dict, b: dict, p: AlignParams, drift_ppm: dict[str, tuple[float, float]] | None = None,
@@ -1173,10 +1175,25 @@ def relative_latency(a: dict, b: dict, p: AlignParams, drift_ppm: dict[str, tupl
       sessions (each draws its own phases): ``se_phase = sqrt(Σ_s (f_s·P/(2√3))²) / n_sessions``.
 
     ``se = sqrt(se_stat² + se_phase²)``; a lag is a *disagreement with the declared floors* when
-    ``|lag| > resolution = max(goal_ms, xcorr_min_sigma·se)``, the peak is not at the search edge and (bounded
-    model only: the harmonic regression is itself the test) the data prefer the lag over lag 0 (the chunks'
-    correlation gain ``c(τ*) - c(0)``, paired, more than ``xcorr_min_sigma`` of its SE, the larger of the von
-    Neumann and the AR(1) estimate: a flat or noisy curve, e.g. baro against GPS, does not count).
+    ``|lag| > resolution = max(goal_ms, xcorr_min_sigma·se)``, the peak is not at the search edge and the peak
+    is significant, by the test of its model:
+
+    * *bounded*: the data prefer the lag over lag 0 (the chunks' correlation gain ``c(τ*) - c(0)``, paired,
+      more than ``xcorr_min_sigma`` of its SE, the larger of the von Neumann and the AR(1) estimate: a flat or
+      noisy curve, e.g. baro against GPS, does not count);
+    * *harmonic*: the chunks carry a peak: the robust scatter of their lags about the harmonic model
+      (``lag_scatter_ms`` = 1.4826·MAD of the residuals) is at most ``P/√12`` (``lag_scatter_max_ms``, 14.4 ms
+      on the 50 ms tick), the scatter the phase bias alone (uniform on ±P/2) would leave unmodelled. Lags placed
+      by noise spread over the whole search window (uniform on ±``xcorr_max_lag_ms``: 2·120/√12 = 69 ms). The
+      preference test cannot serve here: over an hour each chunk's peak moves with its phase bias (±P/2), the
+      mean curve is flat within it and a real 7 ms floor error has preference t 0.5–1.1 (ESC~battery, one
+      synthetic hour, seeds 0–4), while the regression on the phases resolves it (lag 5.97–7.11 ms, se
+      0.64–1.29 ms). Measured ``lag_scatter_ms`` on one hour: synthetic ESC~battery 3.3–6.8 ms (correlation
+      0.95–0.98, seeds 0–4, with and without the 7 ms error), a synthetic pair without a common event
+      84–102 ms (seeds 0–7); the benchmark hour (``bench/bench_align.py``, seeds 0, 1): ESC~battery 2.4 and
+      4.9 ms, baro~GPS 82 and 100 ms (correlation 0.02 and 0.01: the altitude's increments barely rise above
+      the GPS noise; on seed 0 it was flagged at 19.0 ms against a resolution of 18.3 ms before this test and
+      failed both clean streams).
     """
     lags = np.arange(-p.xcorr_max_lag_ms, p.xcorr_max_lag_ms + 1e-9, 2.0) * NS_PER_MS     # coarse: 2 ms
     chunks, sessions, span_s, ivals = _xcorr_chunks(a, b, p, lags[-1])
@@ -1195,7 +1212,11 @@ def relative_latency(a: dict, b: dict, p: AlignParams, drift_ppm: dict[str, tupl
     cover = {s: min(d_of[s]) * 1e-6 * span_s[s] * 1e3 / period for s in sessions}
     design, ok = _phase_design(chunks, sessions, d_of, ivals, span_s, period)
     harmonic = bool(ok and k >= 4 * design.shape[1])
-    tau, se_stat, se_phase = _phase_lag(taus, design, noise, cover, period, tau, harmonic)
+    tau, se_stat, se_phase, scatter = _phase_lag(taus, design, noise, cover, period, tau, harmonic)
+    # Harmonic model: do the chunks carry a peak at all? Lags that scatter about the model by more than the
+    # phase bias alone would leave (uniform on ±P/2: P/√12) are placed by noise, not by a shared event.
+    scatter_max = period / math.sqrt(12.0)
+    peaked = bool(scatter is not None and scatter <= scatter_max)
     se = float(np.hypot(se_stat, se_phase))
     resolution = max(p.goal_ms, p.xcorr_min_sigma * se)
     # Does the data prefer the lag over lag 0 (the declared floors)? Paired over chunks, same noise model.
@@ -1210,8 +1231,10 @@ def relative_latency(a: dict, b: dict, p: AlignParams, drift_ppm: dict[str, tupl
             "phase_cover": {s: round(c, 3) for s, c in cover.items()}, "phase_model": "harmonic" if harmonic
             else "bounded", "resolution_ms": round(resolution, 3), "correlation": round(rho, 3), "chunks": k,
             "preference_t": round(pref_t, 2), "peak_at_search_edge": bool(at_edge),
+            "lag_scatter_ms": None if scatter is None else round(scatter, 3),
+            "lag_scatter_max_ms": round(scatter_max, 3) if harmonic else None,
             "disagreement": bool((not at_edge) and abs(rel) > resolution
-                                 and (harmonic or pref_t > p.xcorr_min_sigma))}
+                                 and (peaked if harmonic else pref_t > p.xcorr_min_sigma))}
 
 
 def _session_drift_ppm(report: dict | None, sessions) -> dict[str, float]:

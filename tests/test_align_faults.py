@@ -179,11 +179,12 @@ def test_detections_are_reported():
     assert max(sg["pieces"] for sg in fit.segments) > 1                  # the drift was allowed to vary
 
 
-def _stair_pair(floor_b_ms: float, seed: int, dur_s: float = 160.0, sessions: int = 3):
+def _stair_pair(floor_b_ms: float, seed: int, dur_s: float = 160.0, sessions: int = 3, shared: bool = True):
     """The default flights' geometry: a 50 Hz stream A (ESC) and a 10 Hz stream B (battery) sample one current
     that changes in steps on the flight computer's 20 Hz control tick (the simulator's duty update, on its
     100 Hz grid), each on its own drawn clock; B's true link floor is ``floor_b_ms`` while 3 ms is declared for
-    both. The drifts come from the clock fits, as in ``cross_check``."""
+    both. The drifts come from the clock fits, as in ``cross_check``. ``shared=False``: B samples a current of
+    its own (same statistics, drawn independently): the pair carries no common event."""
     rng = np.random.default_rng(seed)
     p = AlignParams()
     a, b, drift = {}, {}, {}
@@ -193,6 +194,9 @@ def _stair_pair(floor_b_ms: float, seed: int, dur_s: float = 160.0, sessions: in
         current = np.repeat(ticks, 5)[: len(grid)] + 160.0
         series, d = [], []
         for rate, faults, noise in ((50.0, {}, 1.0), (10.0, {"latency_floor_ms": floor_b_ms}, 0.3)):
+            if rate == 10.0 and not shared:             # drawn only here: the shared pairs' draws are unchanged
+                other = np.cumsum(rng.normal(0, 2.0, len(ticks))) + rng.normal(0, 7.0, len(ticks))
+                current = np.repeat(other, 5)[: len(grid)] + 160.0
             s = sample_instants(0, int(dur_s * NS), rate, SPEC.draw(rng), rng, ClockFaults.from_dict(faults),
                                 np.random.default_rng(seed + 7 + si))
             fit = fit_clock(s.publish_time_ns, s.log_time_ns, p, floor_ns=DECLARED_FLOOR_NS)
@@ -337,3 +341,35 @@ def test_sim_clock_faults_do_what_they_say():
     assert np.std((noisy.publish_time_ns - base.publish_time_ns) / 1e6) == pytest.approx(0.5, rel=0.1)
     with pytest.raises(ValueError, match="stamp_nois"):
         ClockFaults.from_dict({"stamp_nois_ms": 0.5})
+
+
+def test_clean_flight_hour_has_no_false_cross_check_flag():
+    """The benchmark's clean flight hour (``bench/bench_align.py``, seed 0: one 3600 s session, every stream at
+    its declared floor). Its baro~GPS pair carries no usable peak (correlation 0.02: the altitude's increments
+    barely rise above the GPS noise), the chunks' lags spread over the whole ±120 ms search; the harmonic model
+    once flagged it at 19.0 ms (resolution 18.3 ms) and failed both clean streams. Now a harmonic lag counts
+    only when the chunks carry a peak (lag scatter about the model ≤ P/√12): every stream is ``ok``, and the
+    ESC~battery pair, which does carry one, passes that test."""
+    from bench.bench_align import flight_hour
+    from pipeline.align import align_stream, cross_check
+
+    p = AlignParams(latency_floor_ms={"default": 3.0, "command": 0.05})
+    aligned, reports = {}, {}
+    for name, df in flight_hour(0).items():
+        aligned[name], reports[name] = align_stream(df, name, p)
+    checks = cross_check(aligned, reports, p)
+    bg, eb = checks["baro~gps"], checks["esc~battery"]
+    assert bg["phase_model"] == eb["phase_model"] == "harmonic"
+    assert {name: r["verdict"] for name, r in reports.items()} == {name: "ok" for name in reports}
+    assert not bg["disagreement"] and not eb["disagreement"]
+    assert bg["lag_scatter_ms"] > 3 * bg["lag_scatter_max_ms"]          # spread by noise (uniform: 69 ms)
+    assert eb["lag_scatter_ms"] < bg["lag_scatter_max_ms"]              # a real peak, moved by the phase bias
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_hour_without_a_common_event_carries_no_peak(seed):
+    """One hour, B sampling a current of its own: the chunks' lags are placed by noise over the whole search
+    (their scatter about the harmonic model ~4-7× P/√12), so the lag never counts, whatever its size."""
+    r = _stair_pair(3.0, seed, 3600.0, 1, shared=False)
+    assert r["phase_model"] == "harmonic" and abs(r["correlation"]) < 0.05
+    assert r["lag_scatter_ms"] > 3 * r["lag_scatter_max_ms"] and not r["disagreement"]
