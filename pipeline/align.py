@@ -1188,9 +1188,9 @@ def relative_latency(a: dict, b: dict, p: AlignParams, drift_ppm: dict[str, tupl
       preference test cannot serve here: over an hour each chunk's peak moves with its phase bias (±P/2), the
       mean curve is flat within it and a real 7 ms floor error has preference t 0.5–1.1 (ESC~battery, one
       synthetic hour, seeds 0–4), while the regression on the phases resolves it (lag 5.97–7.11 ms, se
-      0.64–1.29 ms). Measured ``lag_scatter_ms`` on one hour: synthetic ESC~battery 3.3–6.8 ms (correlation
-      0.95–0.98, seeds 0–4, with and without the 7 ms error), a synthetic pair without a common event
-      84–102 ms (seeds 0–7); the benchmark hour (``bench/bench_align.py``, seeds 0, 1): ESC~battery 2.4 and
+      0.64–1.29 ms). Measured ``lag_scatter_ms`` on one hour: synthetic ESC~battery 2.1–6.9 ms (correlation
+      0.93–0.98; seeds 0–23 at the right floors, none flagged; seeds 0–7 with the 7 ms error, all flagged), a
+      synthetic pair without a common event 84–102 ms (seeds 0–7); the benchmark hour (``bench/bench_align.py``, seeds 0, 1): ESC~battery 2.4 and
       4.9 ms, baro~GPS 82 and 100 ms (correlation 0.02 and 0.01: the altitude's increments barely rise above
       the GPS noise; on seed 0 it was flagged at 19.0 ms against a resolution of 18.3 ms before this test and
       failed both clean streams).
