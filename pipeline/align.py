@@ -18,9 +18,10 @@ INFOCOM 1999). Its optimum is the edge of the lower convex hull of the points ab
 is solved exactly by a monotone-chain hull of the x-sorted points (O(n log n), no iterative solver; a
 test checks it against ``scipy.optimize.linprog``). Positive outliers (latency spikes) cannot move a lower
 envelope; corrupt stamps are removed first, two-sided: by the sender's sampling grid (:func:`stamp_outliers`,
-catches early stamps, which look like latency) and below a running reference of the block minima (late
-stamps), beyond ``max(outlier_min_ms, outlier_mad_k·σ)``; latencies above ``max_latency_ms`` too. An outlier
-keeps its FC stamp minus the stream's median latency.
+the stamps' phase on the grid: catches early stamps, which look like latency) and below a running reference of
+the block minima (late stamps), beyond ``max(outlier_min_ms, outlier_mad_k·σ)``; latencies above
+``max_latency_ms`` too. A grid outlier whose slot is unique is re-stamped there (:func:`restamp_on_grid`) and is
+an inlier again; any other outlier keeps its FC stamp minus the stream's median latency (salvaged).
 
 The floor ``L_0`` is not identifiable from the stamps (it shifts every ``t`` by the same amount): it is
 declared per stream (``align.latency_floor_ms``, e.g. from a link bench test or the campaign's notes) and
@@ -115,6 +116,7 @@ class ClockFit:
     segments: list[dict]            # per segment: start, stop (message indices), offset_ns, drift_ppm
     method: str                     # "envelope" | "constant" | "none"
     quality: dict = field(default_factory=dict)   # bound_p99_ms, stamp noise, steps, congestion, outliers
+    restamped: np.ndarray | None = None   # bool per message: a corrupt stamp given its unique grid slot
 
     @property
     def n_jumps(self) -> int:
@@ -161,43 +163,165 @@ def envelope_line(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 
 
 # ------------------------------------------------------------------------------------------- faults
+def _grid_period(ts: np.ndarray) -> float | None:
+    """The sender's sampling period (ns) from its stamp spacings, or None (too few positive spacings)."""
+    d = np.diff(ts).astype(np.float64)
+    pos = d[d > 0]
+    if len(pos) < len(ts) // 2:
+        return None
+    t0 = float(np.percentile(pos, 5))
+    if t0 <= 0:
+        return None
+    m = np.rint(d / t0)
+    one = (m == 1) & (np.abs(d - t0) < 0.25 * t0)
+    return float(np.median(d[one])) if one.sum() > 10 else t0
+
+
+def _wrap(v: np.ndarray | float, period: float):
+    """``v`` wrapped into ``[-period/2, period/2)``."""
+    return np.mod(np.asarray(v, dtype=np.float64) + 0.5 * period, period) - 0.5 * period
+
+
+def _grid_phase(ts: np.ndarray, period: float) -> np.ndarray:
+    """Phase of every stamp on the sender's grid, ``(t_sensor - t_sensor,0) mod T`` in ``[0, T)`` (ns)."""
+    return np.mod((ts - ts[0]).astype(np.float64), period)
+
+
+def _circular_median(phase: np.ndarray, period: float, size: int | None = None) -> np.ndarray | float:
+    """The median phase (ns in ``[-T/2, T/2)``) of ``phase``: the angle of the component-wise median of the
+    unit vectors (robust: a few stamps half a period off do not move it); ``size``: running, over that many
+    messages."""
+    from scipy.ndimage import median_filter
+
+    w = 2.0 * np.pi / period
+    c, s = np.cos(w * phase), np.sin(w * phase)
+    if size is None:
+        return float(np.arctan2(np.median(s), np.median(c)) / w) if len(phase) else 0.0
+    cm = median_filter(c, size=size, mode="nearest")
+    sm = median_filter(s, size=size, mode="nearest")
+    return np.arctan2(sm, cm) / w
+
+
+def _refine_period(ts: np.ndarray, period: float, window: int, force: bool = False,
+                   ) -> tuple[float, np.ndarray, np.ndarray]:
+    """The period refined so that the grid phase does not rotate, and the stamps' phases and their running
+    circular median on it. The running median of the phases, unwrapped, is fitted by a line in the stamps; its
+    slope is the relative error of the period (the spacings alone give it to ~σ/√n, which over many periods,
+    e.g. with most packets lost, rotates the phase by more than the running median can follow). Refined (and
+    the median taken again) only where the rotation over one window exceeds 1 % of the period, or ``force``
+    (placing a step compares phase levels hundreds of messages apart: at 10 Hz with 0.3 ms spacing noise the
+    spacings give the period to ~6 µs, 2 ms of rotation over 330 periods)."""
+    phase = _grid_phase(ts, period)
+    med = _circular_median(phase, period, window)
+    x = (ts - ts[0]).astype(np.float64)
+    if len(x) < 3 or x[-1] <= 0:
+        return period, phase, med
+    slope = float(np.polyfit(x, np.unwrap(med, period=period), 1)[0])
+    if not abs(slope) < 0.1 or (not force and abs(slope) * x[-1] * window / len(x) < 0.01 * period):
+        return period, phase, med
+    period = period / (1.0 - slope)
+    phase = _grid_phase(ts, period)
+    return period, phase, _circular_median(phase, period, window)
+
+
 def stamp_outliers(ts: np.ndarray, p: AlignParams) -> tuple[np.ndarray, float | None]:
     """Two-sided check of the publish stamps against the sender's own sampling grid.
 
     A sensor samples every ``T`` on its own clock, so its stamps sit on a grid ``t_0 + m·T`` (plus its sample
-    jitter; dropped packets skip grid points). ``T`` is the smallest common spacing of the stamps,
-    ``m`` the running count of grid steps, and ``u = t_sensor - m·T`` must stay level: its deviation from a
-    running median (``stamp_window`` messages; a clock step moves the median with it) beyond
-    ``max(outlier_min_ms, outlier_mad_k·σ_u)`` is a corrupt stamp, early *or* late. An early stamp looks like
-    extra latency to the envelope fit and cannot be caught there; here it can. Streams whose stamps are not
-    on a grid (σ_u > T/8: irregular senders, real logs) are not checked: returns (no outliers, None).
-    Limit: a stamp off by a whole number of periods lands on the grid and passes.
+    jitter; dropped packets skip grid points). ``T`` is the smallest common spacing of the stamps. Each stamp's
+    phase on that grid, ``(t_sensor - t_0) mod T``, is compared with the circular running median of the phases
+    (``stamp_window`` messages; a clock step or a slowly drifting phase moves the median with it): a deviation
+    (wrapped into ``±T/2``) beyond ``max(outlier_min_ms, outlier_mad_k·σ)`` (σ the deviations' robust spread)
+    is a corrupt stamp, early *or* late, symmetric by construction. An early stamp looks like extra latency to
+    the envelope fit and cannot be caught there; here it can. The phase needs no count of grid steps, so an
+    outlier cannot make the count slip by a period (the earlier version counted steps by rounding the spacings,
+    and an outlier 1.5 periods early could shift every later stamp by a period and hide itself behind the
+    running median: 17-45 of 100 early stamps escaped). Streams whose stamps are not on a grid (σ > T/8:
+    irregular senders, real logs) are not checked: returns (no outliers, None). Limit: a stamp off by a whole
+    number of periods lands on the grid and passes; one off by exactly half a period is caught either way.
     """
-    from scipy.ndimage import median_filter
-
     n = len(ts)
     none = np.zeros(n, dtype=bool)
     if n < 4 * p.stamp_window:
         return none, None
-    d = np.diff(ts).astype(np.float64)
-    pos = d[d > 0]
-    if len(pos) < n // 2:
+    period = _grid_period(ts)
+    if period is None:
         return none, None
-    t0 = float(np.percentile(pos, 5))
-    if t0 <= 0:
-        return none, None
-    m = np.rint(d / t0)
-    one = (m == 1) & (np.abs(d - t0) < 0.25 * t0)
-    period = float(np.median(d[one])) if one.sum() > 10 else t0
-    steps = np.rint(d / period)
-    idx = np.concatenate([[0.0], np.cumsum(steps)])
-    u = (ts - ts[0]).astype(np.float64) - idx * period
-    dev = u - median_filter(u, size=p.stamp_window, mode="nearest")
+    period, phase, med = _refine_period(ts, period, p.stamp_window)
+    dev = _wrap(phase - med, period)
     sigma = 1.4826 * float(np.median(np.abs(dev - np.median(dev))))
     if not sigma < period / 8.0:
         return none, None
     thr = max(p.outlier_min_ms * NS_PER_MS, p.outlier_mad_k * sigma)
     return np.abs(dev) > thr, sigma
+
+
+def restamp_on_grid(ts: np.ndarray, bad: np.ndarray, sigma: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """Give a corrupt stamp (off the sender's grid, :func:`stamp_outliers`) the stamp of its grid slot where
+    that slot is unique: its good neighbours are exactly as many periods apart as there are messages from one
+    to the other (no packet lost in between; a FIFO link keeps the sampling order), so the message was sampled
+    at the slot between them, which is interpolated from their stamps. Such an outlier is then an inlier with
+    the neighbours' stamp error. Where packets were lost in between, the slot is not known and the message
+    stays an outlier (salvaged from its FC stamp, with the salvaged bound). Returns (stamps, re-stamped mask)."""
+    ts = np.asarray(ts, dtype=np.int64)
+    fixed = ts.copy()
+    done = np.zeros(len(ts), dtype=bool)
+    if sigma is None or not bad.any():
+        return fixed, done
+    period = _grid_period(ts[~bad]) if (~bad).sum() > 10 else None
+    if period is None:
+        return fixed, done
+    good = np.flatnonzero(~bad)
+    bi = np.flatnonzero(bad)
+    k = np.searchsorted(good, bi)
+    inside = (k > 0) & (k < len(good))
+    bi, k = bi[inside], k[inside]
+    i0, i1 = good[k - 1], good[k]
+    span = (ts[i1] - ts[i0]).astype(np.float64)
+    unique = np.abs(span - (i1 - i0) * period) < 0.25 * period
+    bi, i0, i1, span = bi[unique], i0[unique], i1[unique], span[unique]
+    fixed[bi] = ts[i0] + np.rint(span * (bi - i0) / (i1 - i0)).astype(np.int64)
+    done[bi] = True
+    return fixed, done
+
+
+def locate_step_on_grid(ts: np.ndarray, lo: int, hi: int, bad: np.ndarray, sigma: float | None,
+                        p: AlignParams, reach: int = 50, size_ns: float | None = None) -> int | None:
+    """The first message of a clock step somewhere in messages ``[lo, hi)`` (e.g. inside a congestion burst,
+    where the latencies cannot place it), from the sender's stamp grid alone: the stamps' grid phase moves by
+    the step there, whatever the link does. The phase levels before (``reach`` messages before ``lo``) and
+    after (from ``hi``) are circular medians; the split minimises the summed distance of the messages in
+    between to the level on their side. None when the grid shows no step there (no grid, or a phase change
+    below ``max(0.25 ms, 6·σ_level)``, σ_level = 1.25·σ·sqrt(2/reach) the levels' precision, or below half
+    the step the latencies show, ``size_ns``): then the step's place is not known."""
+    if sigma is None or hi <= lo:
+        return None
+    period = _grid_period(ts)
+    if period is None:
+        return None
+    period, phase, _ = _refine_period(ts, period, p.stamp_window, force=True)
+    good = ~bad
+    b_idx = np.flatnonzero(good[max(lo - reach, 0):lo]) + max(lo - reach, 0)
+    a_idx = np.flatnonzero(good[hi:hi + reach]) + hi
+    if len(b_idx) < 5 or len(a_idx) < 5:
+        return None
+    before = _circular_median(phase[b_idx], period)
+    after = _circular_median(phase[a_idx], period)
+    delta = abs(float(_wrap(after - before, period)))
+    if delta <= max(0.25 * NS_PER_MS, 6.0 * 1.2533 * sigma * math.sqrt(2.0 / min(len(b_idx), len(a_idx)))):
+        return None
+    if size_ns is not None and delta < 0.5 * abs(size_ns):
+        return None
+    mid = np.arange(lo, hi)
+    mid = mid[good[lo:hi]]
+    if not len(mid):
+        return hi
+    d_b = np.abs(_wrap(phase[mid] - before, period))
+    d_a = np.abs(_wrap(phase[mid] - after, period))
+    # cost of splitting before mid[k]: messages before it on the old level, from it on the new
+    cost = np.concatenate([[0.0], np.cumsum(d_b)]) + np.concatenate([np.cumsum(d_a[::-1])[::-1], [0.0]])
+    k = int(np.argmin(cost))
+    return int(mid[k]) if k < len(mid) else hi
 
 
 def _block_stats(x: np.ndarray, y: np.ndarray, block: int, spread: bool = False):
@@ -289,7 +413,7 @@ def _split_index(x, y, lo, hi, slope, level_before, step):
 
 
 def classify_changes(found: list[dict], thr: float, p: AlignParams, n: int, e: np.ndarray | None = None,
-                     ) -> tuple[list[int], list[tuple[int, int, float]], list[dict]]:
+                     detail: list | None = None) -> tuple[list[int], list[tuple[int, int, float]], list[dict]]:
     """Turn change points into clock steps, congestion bursts and stamp bursts.
 
     The change points cut the block minima into level stretches. A stretch whose latency spread (median
@@ -304,6 +428,8 @@ def classify_changes(found: list[dict], thr: float, p: AlignParams, n: int, e: n
       earlier stretch.
 
     Returns (split message indices, congestion [(start, stop, level_ns)], ambiguous [{start, stop, level_ms}]).
+    ``detail`` (a list, if given) receives per split ``{split, jump_ns, lo, hi}``: the step lies somewhere in
+    messages ``[lo, hi)`` (the congested run between the two clean stretches; ``lo == hi`` when they adjoin).
     """
     if not found:
         return [], [], []
@@ -344,6 +470,8 @@ def classify_changes(found: list[dict], thr: float, p: AlignParams, n: int, e: n
                                   "spread_ratio": b["ratio"]})
             # split where the earlier stretch ends (a congested run in between goes with the earlier clock)
             splits.append(b["start"])
+            if detail is not None:
+                detail.append({"split": b["start"], "jump_ns": jump, "lo": a["stop"], "hi": b["start"]})
         i += 1
     return sorted(set(s for s in splits if 0 < s < n)), congestion, ambiguous
 
@@ -544,6 +672,51 @@ def _fault_spans(tl, gi, cong_g, amb_g, p: AlignParams):
     return congested, congestion, ambiguous, amb_report
 
 
+def _place_steps(ts, tl, gi, detail, bad_stamp, sigma_grid, ambiguous, p: AlignParams):
+    """Message indices of the clock steps (splits), their sizes (ns in y) and the steps hidden in congestion.
+
+    The latencies place a step only to within the change-point window (``jump_window_blocks`` blocks each
+    side), and not at all inside a congested run between the two clean stretches (the link never reached its
+    floor there). Where the sender's stamps lie on a grid, the grid places it (:func:`locate_step_on_grid`:
+    the stamps' grid phase moves by the step, whatever the link does) within the window and the congested run,
+    kept clear of the neighbouring steps. Where the grid cannot (no grid, or no phase change there: a step of a
+    clock that also schedules the sampling keeps the phase), the split stays where the latencies put it (after
+    a congested run: at its end). If there was a congested run and no grid to check it against, every message
+    of the run may be on the wrong clock by the step: its bound grows by ``|step|`` (``ambiguous``, in ms,
+    updated in place). ``steps_in_congestion`` reports each step next to a congested run (``located``:
+    ``stamp grid``, ``no grid``, ``no phase change``)."""
+    n = len(ts)
+    w = p.jump_window_blocks * p.block_size
+    raw = []
+    for d in detail:
+        s = int(gi[d["split"]]) if d["split"] < len(gi) else n
+        if 0 < s < n:
+            lo = int(gi[d["lo"]]) if d["lo"] < len(gi) else n
+            raw.append((s, lo if d["hi"] > d["lo"] else s, d["jump_ns"]))
+    raw.sort()
+    splits, step_of, hidden = set(), {}, []
+    for i, (s, run_lo, jump) in enumerate(raw):
+        prev = raw[i - 1][0] if i else 0
+        nxt = raw[i + 1][1] if i + 1 < len(raw) else n
+        gl = int(np.searchsorted(gi, s)) if len(gi) else 0
+        lo = max(min(run_lo, int(gi[max(gl - w, 0)]) if len(gi) else s), prev + 1)
+        hi = min(int(gi[min(gl + w, len(gi) - 1)]) if len(gi) else s, nxt - 1, n - 1)
+        reach = max(5, min(50, lo - prev - 1, nxt - hi - 1))
+        at = locate_step_on_grid(ts, lo, hi, bad_stamp, sigma_grid, p, reach=reach, size_ns=jump)
+        located = at is not None and 0 < at < n
+        if run_lo < s:
+            how = "stamp grid" if located else ("no grid" if sigma_grid is None else "no phase change")
+            if how == "no grid":
+                ambiguous[run_lo:s] = np.maximum(ambiguous[run_lo:s], abs(jump) / NS_PER_MS)
+            hidden.append({"start_ns": int(tl[run_lo]), "stop_ns": int(tl[s - 1]),
+                           "size_ms": round(-jump / NS_PER_MS, 3), "located": how})
+        if located:
+            s = at
+        splits.add(s)
+        step_of[s] = jump
+    return sorted(splits), step_of, hidden
+
+
 def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams | None = None,
               floor_ns: int = 0) -> ClockFit:
     """Fit the clock of one channel from its (publish, log) stamp pairs, in arrival order.
@@ -561,21 +734,24 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
     if n == 0:
         return ClockFit(np.zeros(0, np.int64), np.zeros(0), np.zeros(0, bool), [], "none", _empty_quality())
     if np.array_equal(ts, tl):
-        q = _empty_quality()
-        q["bound_p99_ms"] = 0.0
+        q = _empty_quality()            # no sender clock: nothing fitted, no bound (None, not a verified 0)
         return ClockFit(tl.copy(), np.zeros(n), np.zeros(n, bool), [{"start": 0, "stop": n, "offset_ns": 0,
                         "drift_ppm": 0.0}], "none", q)
+    bad_stamp, sigma_grid = stamp_outliers(ts, p)
+    ts_raw = ts
+    ts, restamped = restamp_on_grid(ts, bad_stamp, sigma_grid)
+    bad_stamp = bad_stamp & ~restamped
     y_int = tl - ts
     y0 = int(y_int[0])
     yf = (y_int - y0).astype(np.float64)
     xg = (ts - ts[0]).astype(np.float64)
-    bad_stamp, sigma_grid = stamp_outliers(ts, p)
     gi = np.flatnonzero(~bad_stamp)
     found, thr = change_points(xg[gi], yf[gi], p)
-    splits_g, cong_g, amb_g = classify_changes(found, thr, p, len(gi), found[0]["levels"] if found else None)
-    step_of = {int(f["index"]): f["step_ns"] for f in found}
-    splits = sorted({int(gi[s]) for s in splits_g})
+    detail: list[dict] = []
+    splits_g, cong_g, amb_g = classify_changes(found, thr, p, len(gi), found[0]["levels"] if found else None,
+                                               detail)
     congested, congestion, ambiguous, amb_report = _fault_spans(tl, gi, cong_g, amb_g, p)
+    splits, step_of, hidden = _place_steps(ts, tl, gi, detail, bad_stamp, sigma_grid, ambiguous, p)
     bounds = [0, *[s for s in splits if 0 < s < n], n]
     env, fitted, outlier, constant_seg, segments, methods = _fit_segments(ts, yf, y0, bounds, bad_stamp, congested,
                                                                           step_of, floor_ns, p)
@@ -594,19 +770,22 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
         typical = np.nanmedian(lat) if np.isfinite(lat).any() else 0.0
         t_hat[outlier] = tl[outlier] - floor_ns - int(round(typical))
     quality = _quality(yf, env + mu, fitted, outlier, constant_seg, ambiguous, noise, sigma_grid, thr, p)
-    quality.update(congestion=congestion, ambiguous=amb_report,
+    quality.update(congestion=congestion, ambiguous=amb_report, steps_in_congestion=hidden,
                    steps=[{"at_ns": int(tl[sg["start"]]), "size_ms": sg.get("step_ms")} for sg in segments[1:]],
-                   outliers_early=int((outlier & (r - mu > 0)).sum()), outliers_late=int((outlier & (r - mu <= 0)).sum()))
+                   outliers_early=int((outlier & (r - mu > 0)).sum() + (restamped & (ts_raw < ts)).sum()),
+                   outliers_late=int((outlier & (r - mu <= 0)).sum() + (restamped & (ts_raw > ts)).sum()),
+                   outliers_restamped=int(restamped.sum()))
     method = "envelope" if "envelope" in methods else "constant"
     for sg in segments:
         sg["outliers"] = int(outlier[sg["start"]:sg["stop"]].sum())
         sg["mu_ns"] = float(mu)
-    return ClockFit(t_hat, lat, outlier, segments, method, quality)
+    return ClockFit(t_hat, lat, outlier, segments, method, quality, restamped)
 
 
 def _empty_quality() -> dict[str, Any]:
     return {"bound_p99_ms": None, "stamp_noise_ms": None, "latency_jitter_ms": None, "stamp_grid_sigma_ms": None,
             "step_threshold_ms": None, "misfit_p99_ms": None, "steps": [], "congestion": [], "ambiguous": [],
+            "steps_in_congestion": [], "outliers_restamped": 0,
             "outliers_early": 0, "outliers_late": 0}
 
 
@@ -678,6 +857,7 @@ def align_stream(df: pd.DataFrame, stream: str, params: AlignParams | None = Non
     all_lat = []
     ts_all, tl_all = out["t_sensor_ns"].to_numpy(), out["t_log_ns"].to_numpy()
     previous = None          # motors of one bus share stamps: one fit serves them all
+    distinct = []            # the channel records of distinct fits: the stream's counts take each once
     t_new = out["t_ns"].to_numpy(np.int64).copy()
     out_new = np.zeros(len(out), dtype=bool)
     order = []               # rows sorted by (session, [motor,] aligned t_ns), built from the groups
@@ -700,16 +880,20 @@ def align_stream(df: pd.DataFrame, stream: str, params: AlignParams | None = Non
         channels[name] = {"method": fit.method, "n": int(len(idx)), "jumps": fit.n_jumps,
                           "outliers": int(fit.outlier.sum()), "segments": fit.segments,
                           **pct, **fit.quality}
+        if previous[2] is fit and previous[0] is ts_c:
+            distinct.append(channels[name])
     lat = np.concatenate(all_lat) if all_lat else np.zeros(0)
     ch = list(channels.values())
     bounds = [c["bound_p99_ms"] for c in ch if c.get("bound_p99_ms") is not None]
+    # counts per stream: each distinct clock fit once (six motors on one bus share one fit and its events)
     report = {"stream": stream, "latency_floor_ms": floor / NS_PER_MS, "channels": channels,
-              "n": int(len(out)), "jumps": int(sum(c["jumps"] for c in ch)),
-              "outliers": int(sum(c["outliers"] for c in ch)),
-              "outliers_early": int(sum(c.get("outliers_early", 0) for c in ch)),
-              "outliers_late": int(sum(c.get("outliers_late", 0) for c in ch)),
-              "congestion_bursts": int(sum(len(c.get("congestion", [])) for c in ch)),
-              "ambiguous": int(sum(len(c.get("ambiguous", [])) for c in ch)),
+              "n": int(len(out)), "fits": len(distinct), "jumps": int(sum(c["jumps"] for c in distinct)),
+              "outliers": int(sum(c["outliers"] for c in distinct)),
+              "outliers_early": int(sum(c.get("outliers_early", 0) for c in distinct)),
+              "outliers_late": int(sum(c.get("outliers_late", 0) for c in distinct)),
+              "outliers_restamped": int(sum(c.get("outliers_restamped", 0) for c in distinct)),
+              "congestion_bursts": int(sum(len(c.get("congestion", [])) for c in distinct)),
+              "ambiguous": int(sum(len(c.get("ambiguous", [])) for c in distinct)),
               "stamp_noise_ms": max((c["stamp_noise_ms"] for c in ch if c.get("stamp_noise_ms") is not None),
                                     default=None),
               "step_threshold_ms": max((c["step_threshold_ms"] for c in ch if c.get("step_threshold_ms") is not None),
@@ -741,10 +925,14 @@ def stream_verdict(report: dict[str, Any], p: AlignParams) -> dict[str, Any]:
 
     failed: bound > ``failed_ms`` (or no bound: nothing could be fitted); degraded: bound > ``goal_ms``,
     or an up-down plateau that could be congestion or two clock steps, or a latency disagreement found
-    by cross-correlation (:func:`cross_check`); ok otherwise. Streams without a sender clock are ``ok``
-    with a bound of 0 (their only time is the logger's).
+    by cross-correlation (:func:`cross_check`); ok otherwise. Streams without a sender clock (every channel
+    ``method: none``) are ``ok`` with no bound (``None``: nothing was fitted, which is not a verified 0; their
+    only time is the logger's), and say so in their reasons.
     """
     reasons = []
+    if report.get("method") == ["none"] and report.get("bound_p99_ms") is None:
+        return {"alignment_bound_p99_ms": None, "verdict": "ok",
+                "verdict_reasons": ["no sender clock: not fitted (the logger's time is taken as it is, no bound)"]}
     bound = report.get("bound_p99_ms")
     extra = float(report.get("xcorr_disagreement_ms") or 0.0)
     if bound is not None:
@@ -766,13 +954,21 @@ def stream_verdict(report: dict[str, Any], p: AlignParams) -> dict[str, Any]:
         reasons.append(f"{report['ambiguous']} latency plateau(s): congestion or two clock steps")
     if extra > 0 and verdict == "ok":
         verdict = "degraded"
-    if extra > 0:
+    if extra > 0 and report.get("xcorr_partner") == "command":
+        reasons.append(f"tick check: the latency of {report.get('stream', 'this stream')} against the flight "
+                       f"computer's command ticks (stream 'command') disagrees with its declared floor by "
+                       f"{extra:.2f} ms; if this log's commands are not stamped at the tick that applies them "
+                       f"(e.g. at a fixed phase of the loop) the check misreads that as a floor error: turn it off "
+                       f"with `{TICK_CHECK_SETTING}`")
+    elif extra > 0:
         reasons.append(f"relative latency against {report.get('xcorr_partner')} disagrees with the declared "
                        f"floors by {extra:.2f} ms")
     return {"alignment_bound_p99_ms": bound, "verdict": verdict, "verdict_reasons": reasons}
 
 
 VERDICT_ORDER = ("ok", "degraded", "failed")
+#: The setting that turns the tick check off, named in every tick-check disagreement (:func:`stream_verdict`).
+TICK_CHECK_SETTING = "align.tick_check: false"
 
 
 def campaign_verdict(reports: dict[str, dict[str, Any]]) -> dict[str, Any]:
@@ -874,8 +1070,9 @@ def _xcorr_curve(xa, va, xb, vb, grid):
     db = db - db.mean()
     sh = np.diff(np.interp(xb[None, :] + grid[:, None], xa, va), axis=1)
     sh = sh - sh.mean(axis=1, keepdims=True)
-    den = np.sqrt(np.einsum("ij,ij->i", sh, sh) * float(db @ db))
-    return (sh @ db) / np.maximum(den, 1e-300)
+    # einsum, not BLAS: on a loaded machine a threaded BLAS dot of 10⁴-10⁵ elements waits for its threads
+    den = np.sqrt(np.einsum("ij,ij->i", sh, sh) * float(np.einsum("i,i->", db, db)))
+    return np.einsum("ij,j->i", sh, db) / np.maximum(den, 1e-300)
 
 
 def _xcorr_peak(c, grid):
@@ -935,18 +1132,20 @@ def _phase_design(chunks, sessions, d_of, ivals, span_s, period):
 
 
 def _phase_lag(taus, design, noise: _ChunkNoise, cover: dict, period: float, tau_pooled: float, harmonic: bool):
-    """(lag, se_stat, se_phase): the harmonic regression's intercept and its AR(1)-inflated OLS SE, or the
-    pooled peak with the white scatter and the uniform bias left after the sweep (module docstring)."""
+    """(lag, se_stat, se_phase, scatter): the harmonic regression's intercept, its AR(1)-inflated OLS SE and
+    the robust scatter of the chunks' lags about the model (1.4826·MAD of the residuals, ms), or the pooled
+    peak with the white scatter, the uniform bias left after the sweep and ``None`` (module docstring)."""
     if harmonic:
         coef, *_ = np.linalg.lstsq(design, taus, rcond=None)
         resid = taus - design @ coef
         dof = max(len(taus) - design.shape[1], 1)
         r1 = noise.ar1(resid)
         cov = float(resid @ resid) / dof * np.linalg.pinv(design.T @ design)
-        return float(coef[0]), float(np.sqrt(max(cov[0, 0], 0.0) * (1.0 + r1) / (1.0 - r1))), 0.0
+        scatter = float(1.4826 * np.median(np.abs(resid - np.median(resid))))
+        return float(coef[0]), float(np.sqrt(max(cov[0, 0], 0.0) * (1.0 + r1) / (1.0 - r1))), 0.0, scatter
     left = {s: max(1.0 - c, 1.0 / (1.0 + 2.0 * c)) for s, c in cover.items()}   # bias left after the sweep
     se_phase = float(np.sqrt(sum((f * period / (2.0 * np.sqrt(3.0))) ** 2 for f in left.values())) / len(left))
-    return tau_pooled, noise.white_se(taus), se_phase
+    return tau_pooled, noise.white_se(taus), se_phase, None
 
 
 def relative_latency(a: dict, b: dict, p: AlignParams, drift_ppm: dict[str, tuple[float, float]] | None = None,
@@ -976,10 +1175,25 @@ def relative_latency(a: dict, b: dict, p: AlignParams, drift_ppm: dict[str, tupl
       sessions (each draws its own phases): ``se_phase = sqrt(Σ_s (f_s·P/(2√3))²) / n_sessions``.
 
     ``se = sqrt(se_stat² + se_phase²)``; a lag is a *disagreement with the declared floors* when
-    ``|lag| > resolution = max(goal_ms, xcorr_min_sigma·se)``, the peak is not at the search edge and (bounded
-    model only: the harmonic regression is itself the test) the data prefer the lag over lag 0 (the chunks'
-    correlation gain ``c(τ*) - c(0)``, paired, more than ``xcorr_min_sigma`` of its SE, the larger of the von
-    Neumann and the AR(1) estimate: a flat or noisy curve, e.g. baro against GPS, does not count).
+    ``|lag| > resolution = max(goal_ms, xcorr_min_sigma·se)``, the peak is not at the search edge and the peak
+    is significant, by the test of its model:
+
+    * *bounded*: the data prefer the lag over lag 0 (the chunks' correlation gain ``c(τ*) - c(0)``, paired,
+      more than ``xcorr_min_sigma`` of its SE, the larger of the von Neumann and the AR(1) estimate: a flat or
+      noisy curve, e.g. baro against GPS, does not count);
+    * *harmonic*: the chunks carry a peak: the robust scatter of their lags about the harmonic model
+      (``lag_scatter_ms`` = 1.4826·MAD of the residuals) is at most ``P/√12`` (``lag_scatter_max_ms``, 14.4 ms
+      on the 50 ms tick), the scatter the phase bias alone (uniform on ±P/2) would leave unmodelled. Lags placed
+      by noise spread over the whole search window (uniform on ±``xcorr_max_lag_ms``: 2·120/√12 = 69 ms). The
+      preference test cannot serve here: over an hour each chunk's peak moves with its phase bias (±P/2), the
+      mean curve is flat within it and a real 7 ms floor error has preference t 0.5–1.1 (ESC~battery, one
+      synthetic hour, seeds 0–4), while the regression on the phases resolves it (lag 5.97–7.11 ms, se
+      0.64–1.29 ms). Measured ``lag_scatter_ms`` on one hour: synthetic ESC~battery 2.1–6.9 ms (correlation
+      0.93–0.98; seeds 0–23 at the right floors, none flagged; seeds 0–7 with the 7 ms error, all flagged), a
+      synthetic pair without a common event 84–102 ms (seeds 0–7); the benchmark hour (``bench/bench_align.py``, seeds 0, 1): ESC~battery 2.4 and
+      4.9 ms, baro~GPS 82 and 100 ms (correlation 0.02 and 0.01: the altitude's increments barely rise above
+      the GPS noise; on seed 0 it was flagged at 19.0 ms against a resolution of 18.3 ms before this test and
+      failed both clean streams).
     """
     lags = np.arange(-p.xcorr_max_lag_ms, p.xcorr_max_lag_ms + 1e-9, 2.0) * NS_PER_MS     # coarse: 2 ms
     chunks, sessions, span_s, ivals = _xcorr_chunks(a, b, p, lags[-1])
@@ -998,7 +1212,11 @@ def relative_latency(a: dict, b: dict, p: AlignParams, drift_ppm: dict[str, tupl
     cover = {s: min(d_of[s]) * 1e-6 * span_s[s] * 1e3 / period for s in sessions}
     design, ok = _phase_design(chunks, sessions, d_of, ivals, span_s, period)
     harmonic = bool(ok and k >= 4 * design.shape[1])
-    tau, se_stat, se_phase = _phase_lag(taus, design, noise, cover, period, tau, harmonic)
+    tau, se_stat, se_phase, scatter = _phase_lag(taus, design, noise, cover, period, tau, harmonic)
+    # Harmonic model: do the chunks carry a peak at all? Lags that scatter about the model by more than the
+    # phase bias alone would leave (uniform on ±P/2: P/√12) are placed by noise, not by a shared event.
+    scatter_max = period / math.sqrt(12.0)
+    peaked = bool(scatter is not None and scatter <= scatter_max)
     se = float(np.hypot(se_stat, se_phase))
     resolution = max(p.goal_ms, p.xcorr_min_sigma * se)
     # Does the data prefer the lag over lag 0 (the declared floors)? Paired over chunks, same noise model.
@@ -1013,8 +1231,10 @@ def relative_latency(a: dict, b: dict, p: AlignParams, drift_ppm: dict[str, tupl
             "phase_cover": {s: round(c, 3) for s, c in cover.items()}, "phase_model": "harmonic" if harmonic
             else "bounded", "resolution_ms": round(resolution, 3), "correlation": round(rho, 3), "chunks": k,
             "preference_t": round(pref_t, 2), "peak_at_search_edge": bool(at_edge),
+            "lag_scatter_ms": None if scatter is None else round(scatter, 3),
+            "lag_scatter_max_ms": round(scatter_max, 3) if harmonic else None,
             "disagreement": bool((not at_edge) and abs(rel) > resolution
-                                 and (harmonic or pref_t > p.xcorr_min_sigma))}
+                                 and (peaked if harmonic else pref_t > p.xcorr_min_sigma))}
 
 
 def _session_drift_ppm(report: dict | None, sessions) -> dict[str, float]:
@@ -1048,10 +1268,14 @@ def cross_check(aligned: dict[str, pd.DataFrame], reports: dict[str, dict], p: A
     computer's ticks (:func:`tick_check`). Returns ``{"A~B": result}``."""
     out = {}
     period = _event_period_ms(aligned)
+    series: dict[str, dict] = {}           # each stream's series once (the tick check reuses the ESC's, battery's)
     for sa, sb in CROSS_PAIRS:
         if sa not in aligned or sb not in aligned or not len(aligned[sa]) or not len(aligned[sb]):
             continue
-        ser_a, ser_b = _pair_series(aligned[sa], sa), _pair_series(aligned[sb], sb)
+        for x in (sa, sb):
+            if x not in series:
+                series[x] = _pair_series(aligned[x], x)
+        ser_a, ser_b = series[sa], series[sb]
         both = sorted(set(ser_a) & set(ser_b))
         d_a, d_b = _session_drift_ppm(reports.get(sa), both), _session_drift_ppm(reports.get(sb), both)
         res = relative_latency(ser_a, ser_b, p, drift_ppm={s: (d_a[s], d_b[s]) for s in both},
@@ -1062,7 +1286,7 @@ def cross_check(aligned: dict[str, pd.DataFrame], reports: dict[str, dict], p: A
         out[f"{sa}~{sb}"] = res
         for s, other in ((sa, sb), (sb, sa)):
             _fold_check(reports.get(s), other, res, p)
-    out.update(tick_check(aligned, reports, p))
+    out.update(tick_check(aligned, reports, p, series))
     return out
 
 
@@ -1085,29 +1309,71 @@ def tick_grid(cmd: pd.DataFrame | None) -> dict[str, np.ndarray]:
     return out
 
 
+@njit(cache=True)
+def _tick_walk(ticks, t_ns, guard_ns):
+    """For samples ``t_ns`` (int64; sorted, as the pair series are, or not: then slower), the interval of the
+    ``ticks`` each falls in (``searchsorted(ticks, t, "right") - 1``) by a merge walk, O(n + m) instead of a
+    binary search per sample; returns (interval, ns since its tick, usable)."""
+    n, m = len(t_ns), len(ticks)
+    j = np.zeros(n, dtype=np.int64)
+    s = np.zeros(n, dtype=np.float64)
+    ok = np.zeros(n, dtype=np.bool_)
+    k = 0
+    for i in range(n):
+        x = t_ns[i]
+        while k + 1 < m and ticks[k + 1] <= x:
+            k += 1
+        while k > 0 and ticks[k] > x:
+            k -= 1
+        if x < ticks[0] or k >= m - 1:
+            s[i] = x - ticks[0]
+            continue
+        j[i] = k
+        d = x - ticks[k]
+        s[i] = d
+        ok[i] = d >= guard_ns and d <= ticks[k + 1] - ticks[k] - guard_ns
+    return j, s, ok
+
+
+@njit(cache=True)
+def _interval_sums(ticks, t_ns, v, guard_ns):
+    """Per tick interval: count and sums of s, v, s², s·v, v² (s = ms since the interval's tick) of the usable
+    samples (:func:`_tick_walk`), accumulated in sample order (as ``np.bincount`` does)."""
+    j, s, ok = _tick_walk(ticks, t_ns, guard_ns)
+    m = len(ticks)
+    out = np.zeros((6, m))
+    for i in range(len(t_ns)):
+        if ok[i]:
+            jj = j[i]
+            si = s[i] / 1e6
+            out[0, jj] += 1.0
+            out[1, jj] += si
+            out[2, jj] += v[i]
+            out[3, jj] += si * si
+            out[4, jj] += si * v[i]
+            out[5, jj] += v[i] * v[i]
+    return out
+
+
 def _tick_phase(ticks: np.ndarray, t_ns: np.ndarray, guard_ms: float):
     """(interval index, ms since its tick, usable) per sample; a sample within ``guard_ms`` of a tick is not
     usable: its sampling jitter (the instant moves, not the stamp) may put it on either side of the step."""
-    j = np.searchsorted(ticks, t_ns, side="right") - 1
-    ok = (j >= 0) & (j < len(ticks) - 1)
-    jj = np.where(ok, j, 0)
-    s = (t_ns - ticks[jj]) / NS_PER_MS
-    ok &= (s >= guard_ms) & (s <= (ticks[np.minimum(jj + 1, len(ticks) - 1)] - ticks[jj]) / NS_PER_MS - guard_ms)
-    return jj, s, ok
+    j, s, ok = _tick_walk(np.ascontiguousarray(ticks, dtype=np.int64), np.ascontiguousarray(t_ns, dtype=np.int64),
+                          guard_ms * NS_PER_MS)
+    return j, s / NS_PER_MS, ok
 
 
 def _interval_lines(ticks: np.ndarray, t_ns: np.ndarray, v: np.ndarray, guard_ms: float = 0.0):
     """Per tick interval: count, mean time since the tick (ms), mean value, Σ(s-s̄)², Σ(s-s̄)(v-v̄), Σ(v-v̄)²:
     the least-squares line of ``v`` against the time since the interval's tick (samples off the guard)."""
-    j, s, ok = _tick_phase(ticks, t_ns, guard_ms)
-    j, s, v = j[ok], s[ok], v[ok]
-    m = len(ticks)
-    n = np.bincount(j, minlength=m).astype(float)
+    n, ss, sv1, s2, sv, v2 = _interval_sums(np.ascontiguousarray(ticks, dtype=np.int64),
+                                            np.ascontiguousarray(t_ns, dtype=np.int64),
+                                            np.ascontiguousarray(v, dtype=np.float64), guard_ms * NS_PER_MS)
     with np.errstate(divide="ignore", invalid="ignore"):
-        sbar, vbar = np.bincount(j, s, m) / n, np.bincount(j, v, m) / n
-        sss = np.bincount(j, s * s, m) - n * sbar ** 2
-        ssv = np.bincount(j, s * v, m) - n * sbar * vbar
-        svv = np.bincount(j, v * v, m) - n * vbar ** 2
+        sbar, vbar = ss / n, sv1 / n
+        sss = s2 - n * sbar ** 2
+        ssv = sv - n * sbar * vbar
+        svv = v2 - n * vbar ** 2
     return n, sbar, vbar, sss, ssv, svv
 
 
@@ -1118,6 +1384,53 @@ def _within_tick_rss(ticks: np.ndarray, t_ns: np.ndarray, v: np.ndarray, guard_m
     n, _, _, sss, ssv, svv = _interval_lines(ticks, t_ns, v, guard_ms)
     g = (n >= 3) & (sss > 1e-9)
     return float(np.sum((svv - ssv ** 2 / np.where(g, sss, 1.0))[g])), float(np.sum(n[g] - 2))
+
+
+@njit(cache=True)
+def _rss_over_shifts(ticks, t_ns, v, shifts_ns, guard_ns):
+    """:func:`_within_tick_rss` of ``t_ns - shift`` for every shift of ``shifts_ns`` in one compiled pass each
+    (the same sums and formulas; the ESC's consistency scan evaluates ~110 shifts of ~10⁵ samples)."""
+    m = len(ticks)
+    rss = np.zeros(len(shifts_ns))
+    dof = np.zeros(len(shifts_ns))
+    acc = np.zeros((6, m))
+    for q in range(len(shifts_ns)):
+        acc[:] = 0.0
+        k = 0
+        for i in range(len(t_ns)):          # the merge walk of _tick_walk, fused
+            x = t_ns[i] - shifts_ns[q]
+            while k + 1 < m and ticks[k + 1] <= x:
+                k += 1
+            while k > 0 and ticks[k] > x:
+                k -= 1
+            if x < ticks[0] or k >= m - 1:
+                continue
+            d = x - ticks[k]
+            if d < guard_ns or d > ticks[k + 1] - ticks[k] - guard_ns:
+                continue
+            si = d / 1e6
+            acc[0, k] += 1.0
+            acc[1, k] += si
+            acc[2, k] += v[i]
+            acc[3, k] += si * si
+            acc[4, k] += si * v[i]
+            acc[5, k] += v[i] * v[i]
+        r, f = 0.0, 0.0
+        for jj in range(m):
+            n = acc[0, jj]
+            if n < 3:
+                continue
+            sbar, vbar = acc[1, jj] / n, acc[2, jj] / n
+            sss = acc[3, jj] - n * sbar ** 2
+            if not sss > 1e-9:
+                continue
+            ssv = acc[4, jj] - n * sbar * vbar
+            svv = acc[5, jj] - n * vbar ** 2
+            r += svv - ssv ** 2 / sss
+            f += n - 2
+        rss[q] = r
+        dof[q] = f
+    return rss, dof
 
 
 def _tick_prediction_cost(ticks, lines, t_b, v_b, s2_ref: float, guard_ms: float = 0.0
@@ -1135,11 +1448,14 @@ def _tick_prediction_cost(ticks, lines, t_b, v_b, s2_ref: float, guard_ms: float
     slope = ssv[jb] / sss[jb]
     x = vbar[jb] + slope * (s - sbar[jb])
     lev = 1.0 / n[jb] + (s - sbar[jb]) ** 2 / sss[jb]
-    a = np.c_[np.ones(len(x)), x]
-    coef, *_ = np.linalg.lstsq(a, v_b[ok], rcond=None)
-    r = v_b[ok] - a @ coef
+    vb = v_b[ok]
+    xm, vm = float(x.mean()), float(vb.mean())
+    dx = x - xm
+    sxx = float(np.einsum("i,i->", dx, dx))          # einsum, not BLAS (threads on a loaded machine)
+    beta = float(np.einsum("i,i->", dx, vb - vm)) / sxx if sxx > 0 else 0.0
+    r = (vb - vm) - beta * dx
     mse = float(np.mean(r * r))
-    corr = float(coef[1] ** 2 * s2_ref * np.mean(lev))
+    corr = float(beta ** 2 * s2_ref * np.mean(lev))
     return mse - corr, len(r), mse, corr
 
 
@@ -1180,12 +1496,14 @@ def ref_tick_consistency(ser: dict, ticks: dict, p: AlignParams) -> dict[str, An
 
     def rss_per_dof(grid):
         rss, dof = np.zeros(len(grid)), np.zeros(len(grid))
+        shifts = np.array([int(round(d * NS_PER_MS)) for d in grid], dtype=np.int64)
         for sess in sessions:
             t, v = ser[sess]
-            for i, d in enumerate(grid):
-                r, f = _within_tick_rss(ticks[sess], t - int(round(d * NS_PER_MS)), v, p.tick_guard_ms)
-                rss[i] += r
-                dof[i] += f
+            r, f = _rss_over_shifts(np.ascontiguousarray(ticks[sess], dtype=np.int64),
+                                    np.ascontiguousarray(t, dtype=np.int64), np.ascontiguousarray(v, dtype=np.float64),
+                                    shifts, p.tick_guard_ms * NS_PER_MS)
+            rss += r
+            dof += f
         return rss / np.maximum(dof, 1.0), dof
 
     grid = _lag_grid(p)
@@ -1207,6 +1525,60 @@ def ref_tick_consistency(ser: dict, ticks: dict, p: AlignParams) -> dict[str, An
             "disagreement": bool(not at_edge and not good[i0])}
 
 
+@njit(cache=True)
+def _prediction_costs(ticks, n, sbar, vbar, sss, ssv, t_b, v_b, shifts_ns, guard_ns, s2_ref):
+    """:func:`_tick_prediction_cost` for every shift of ``shifts_ns`` (B's times ``t_b - shift``), compiled, the
+    same two-pass arithmetic. Returns (cost, samples, mse, correction) per shift (samples 0: too few)."""
+    m = len(ticks)
+    q_n = len(shifts_ns)
+    cost, cnt = np.full(q_n, np.nan), np.zeros(q_n, dtype=np.int64)
+    mse_o, corr_o = np.full(q_n, np.nan), np.full(q_n, np.nan)
+    xs = np.empty(len(t_b))
+    vs = np.empty(len(t_b))
+    for q in range(q_n):
+        k, c = 0, 0
+        lev_sum = 0.0
+        for i in range(len(t_b)):
+            x = t_b[i] - shifts_ns[q]
+            while k + 1 < m and ticks[k + 1] <= x:
+                k += 1
+            while k > 0 and ticks[k] > x:
+                k -= 1
+            if x < ticks[0] or k >= m - 1:
+                continue
+            d = x - ticks[k]
+            if d < guard_ns or d > ticks[k + 1] - ticks[k] - guard_ns:
+                continue
+            if not (n[k] >= 2 and sss[k] > 1e-9):
+                continue
+            si = d / 1e6
+            xs[c] = vbar[k] + ssv[k] / sss[k] * (si - sbar[k])
+            vs[c] = v_b[i]
+            lev_sum += 1.0 / n[k] + (si - sbar[k]) ** 2 / sss[k]
+            c += 1
+        if c < 20:
+            continue
+        xm, vm = 0.0, 0.0
+        for i in range(c):
+            xm += xs[i]
+            vm += vs[i]
+        xm /= c
+        vm /= c
+        sxx, sxv = 0.0, 0.0
+        for i in range(c):
+            sxx += (xs[i] - xm) ** 2
+            sxv += (xs[i] - xm) * (vs[i] - vm)
+        beta = sxv / sxx if sxx > 0 else 0.0
+        rr = 0.0
+        for i in range(c):
+            r = (vs[i] - vm) - beta * (xs[i] - xm)
+            rr += r * r
+        mse = rr / c
+        corr = beta ** 2 * s2_ref * lev_sum / c
+        cost[q], cnt[q], mse_o[q], corr_o[q] = mse - corr, c, mse, corr
+    return cost, cnt, mse_o, corr_o
+
+
 def _pooled_cost(ser_ref, ser_b, ticks, sessions, shift_ref_ns: int, lags_ms, s2, guard_ms: float):
     """The tick prediction cost of B against the reference over ``lags_ms``, pooled over sessions (weighted by
     samples); returns (cost per lag, noise correction per lag, samples, mean residual variance at the first lag)."""
@@ -1214,17 +1586,18 @@ def _pooled_cost(ser_ref, ser_b, ticks, sessions, shift_ref_ns: int, lags_ms, s2
     for sess in sessions:
         tr, vr = ser_ref[sess]
         tb, vb = ser_b[sess]
-        lines = _interval_lines(ticks[sess], tr - shift_ref_ns, vr, guard_ms)
-        for i, d in enumerate(lags_ms):
-            c, n, mse, corr = _tick_prediction_cost(ticks[sess], lines, tb - int(round(d * NS_PER_MS)), vb,
-                                                    s2[sess], guard_ms)
-            if not n:
-                return np.full(len(lags_ms), np.nan), cor, 0, float("nan")
-            tot[i] += c * n
-            cor[i] += corr * n
-            if i == 0:
-                n_tot += n
-                mse0 += mse * n
+        n_l, sbar, vbar, sss, ssv, _ = _interval_lines(ticks[sess], tr - shift_ref_ns, vr, guard_ms)
+        shifts = np.array([int(round(d * NS_PER_MS)) for d in lags_ms], dtype=np.int64)
+        c_q, n_q, mse_q, corr_q = _prediction_costs(np.ascontiguousarray(ticks[sess], dtype=np.int64), n_l, sbar,
+                                                    vbar, sss, ssv, np.ascontiguousarray(tb, dtype=np.int64),
+                                                    np.ascontiguousarray(vb, dtype=np.float64), shifts,
+                                                    guard_ms * NS_PER_MS, float(s2[sess]))
+        if (n_q == 0).any():
+            return np.full(len(lags_ms), np.nan), cor, 0, float("nan")
+        tot += c_q * n_q
+        cor += corr_q * n_q
+        n_tot += int(n_q[0])
+        mse0 += float(mse_q[0]) * int(n_q[0])
     return tot / max(n_tot, 1), cor / max(n_tot, 1), n_tot, mse0 / max(n_tot, 1)
 
 
@@ -1301,7 +1674,8 @@ def _fold_check(r: dict | None, other: str, res: dict, p: AlignParams) -> None:
     r.update(stream_verdict(r, p))
 
 
-def tick_check(aligned: dict[str, pd.DataFrame], reports: dict[str, dict], p: AlignParams) -> dict[str, Any]:
+def tick_check(aligned: dict[str, pd.DataFrame], reports: dict[str, dict], p: AlignParams,
+               series: dict[str, dict] | None = None) -> dict[str, Any]:
     """Check the ESC's and the battery's declared floors against the flight computer's own clock: its command
     log, stamped at the tick where each duty takes effect (:func:`tick_grid`). First the ESC
     (:func:`ref_tick_consistency`: which shifts keep its samples on their side of the ticks), then the battery
@@ -1313,7 +1687,8 @@ def tick_check(aligned: dict[str, pd.DataFrame], reports: dict[str, dict], p: Al
     ticks = tick_grid(aligned.get("command")) if p.tick_check else {}
     if not ticks or sa not in aligned or not len(aligned[sa]):
         return {}
-    ser_a = _pair_series(aligned[sa], sa)
+    series = series if series is not None else {}
+    ser_a = series[sa] if sa in series else _pair_series(aligned[sa], sa)
     out = {}
     ref = ref_tick_consistency(ser_a, ticks, p)
     if ref is None:
@@ -1324,7 +1699,7 @@ def tick_check(aligned: dict[str, pd.DataFrame], reports: dict[str, dict], p: Al
     if sb in aligned and len(aligned[sb]):
         shift, half = (ref["relative_latency_ms"], 0.5 * float(np.diff(ref["consistent_ms"])[0])) \
             if ref["disagreement"] else (0.0, 0.0)
-        res = tick_latency(ser_a, _pair_series(aligned[sb], sb), ticks, p, shift, half)
+        res = tick_latency(ser_a, series[sb] if sb in series else _pair_series(aligned[sb], sb), ticks, p, shift, half)
         if res is not None:
             res.update(streams=[sb, "command"], reference=sa)
             out[f"{sb}~command"] = res
