@@ -231,7 +231,7 @@ stages:
           pipeline/config.py, pipeline/int8_pyfunc.py, pipeline/int8_reference.py, pipeline/ledger.py,
           pipeline/model.py, pipeline/procutil.py, pipeline/progress.py, pipeline/resample.py,
           pipeline/sim/__init__.py, pipeline/sim/true_plant.py, pipeline/tracking.py, pipeline/train.py,
-          pipeline/truth.py]
+          pipeline/truth.py, pipeline/io, schemas]
     params: [campaigns, vehicles, labels, simulation.sensors, simulation.vehicle]
     outs:
       - reports/calibration.md: {cache: false}
@@ -262,6 +262,8 @@ stages:
         - pipeline/config.py
         - pipeline/ledger.py
         - pipeline/resample.py
+        - pipeline/io
+        - schemas
       params:
         - labels
       outs:
@@ -293,6 +295,8 @@ stages:
         - pipeline/config.py
         - pipeline/ledger.py
         - pipeline/resample.py
+        - pipeline/io                 # io.manifest.load_manifest reads campaign.yaml
+        - schemas
       params:
         - campaigns.${key}
         - labels
@@ -305,7 +309,8 @@ stages:
     deps: [pipeline/stages/dataset.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
           pipeline/dataset.py, data/labeled, pipeline/physics, pipeline/__init__.py, pipeline/align.py,
           pipeline/atomicio.py, pipeline/config.py, pipeline/labels, pipeline/ledger.py, pipeline/procutil.py,
-          pipeline/progress.py, pipeline/resample.py, pipeline/thermal_limit.py, pipeline/vehicles.py]
+          pipeline/progress.py, pipeline/resample.py, pipeline/thermal_limit.py, pipeline/vehicles.py,
+          pipeline/io, schemas]
     params: [seed, dataset, campaigns]
     outs:
       - data/processed/dataset

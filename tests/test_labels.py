@@ -10,6 +10,7 @@ import pytest
 from scipy import integrate
 
 from pipeline import thermal_limit
+from pipeline.io.manifest import ManifestError
 from pipeline.labels import search
 from pipeline.labels.audit import optimality_gaps
 from pipeline.labels.frame import label_frame
@@ -172,6 +173,11 @@ def test_chamber_thrust_comes_from_the_load_cell():
     assert np.allclose(out["thrust_opt_n"][out["label_feasible"]], 90.0, rtol=1e-4)
 
 
+def _manifest(cid, vehicle):
+    """A valid campaign.yaml (its files need not exist for the label stage) with the given vehicle section."""
+    return f"id: {cid}\nkind: flight\nfiles: [{{path: '*.mcap', format: mcap}}]\nstreams: {{}}\nvehicle: {vehicle}\n"
+
+
 def test_stage_writes_labels_and_metrics(tmp_path):
     root = tmp_path
     (root / "dvc.yaml").write_text("stages: {}\n")
@@ -185,7 +191,8 @@ def test_stage_writes_labels_and_metrics(tmp_path):
         (root / "data" / "interim" / cid).mkdir(parents=True)
         _flight_frame(250).to_parquet(root / "data" / "interim" / cid / "fused.parquet")
         (root / "data" / "raw" / cid).mkdir(parents=True)
-    (root / "data" / "raw" / "f1" / "campaign.yaml").write_text("vehicle: {mass_kg: 42.0, n_rotors: 6}\n")
+    # the label stage reads the manifest through io.manifest.load_manifest; it needs no raw file (none here)
+    (root / "data" / "raw" / "f1" / "campaign.yaml").write_text(_manifest("f1", "{mass_kg: 42.0, n_rotors: 6}"))
     m1 = run_stage("f1", root)
     assert m1["samples"] == 250 and m1["skipped"] is None
     for key in ("samples", "infeasible", "grid_domega_rpm", "grid_ddelta_deg", "labels_per_s",
@@ -215,7 +222,7 @@ def test_labels_of_an_uncalibrated_vehicle_say_so_in_ledger_metrics_and_campaign
     (root / "data" / "interim" / "f1").mkdir(parents=True)
     _flight_frame(50).to_parquet(root / "data" / "interim" / "f1" / "fused.parquet")
     (root / "data" / "raw" / "f1").mkdir(parents=True)
-    (root / "data" / "raw" / "f1" / "campaign.yaml").write_text("vehicle: {name: small, mass_kg: 42.0}\n")
+    (root / "data" / "raw" / "f1" / "campaign.yaml").write_text(_manifest("f1", "{name: small, mass_kg: 42.0}"))
     m = run_stage("f1", root)
     assert m["samples"] == 50 and m["plant_calibrated"] is False and m["vehicle"] == "small"
     led = json.loads((root / "data" / "labeled" / "f1" / "ledger" / "label.json").read_text())
@@ -226,8 +233,17 @@ def test_labels_of_an_uncalibrated_vehicle_say_so_in_ledger_metrics_and_campaign
     assert status["plant_calibrated"] is False and "NOT CALIBRATED" in status["plant"]
     assert "uncalibrated datasheet plant" in status["plant"]
     # The manifest and params.yaml must agree on the vehicle.
-    (root / "data" / "raw" / "f1" / "campaign.yaml").write_text("vehicle: {name: other, mass_kg: 42.0}\n")
+    (root / "data" / "raw" / "f1" / "campaign.yaml").write_text(_manifest("f1", "{name: other, mass_kg: 42.0}"))
     with pytest.raises(LabelError, match="vehicle.name 'other'"):
+        run_stage("f1", root)
+    # A manifest the ingest would refuse is refused here too, with the manifest loader's sentence (not a bare
+    # float() error): one reader of campaign.yaml for every stage.
+    (root / "data" / "raw" / "f1" / "campaign.yaml").write_text(_manifest("f1", "{name: small, mass_kg: heavy}"))
+    with pytest.raises(ManifestError, match=r"campaign.yaml: vehicle.mass_kg: 'heavy' is not a number"):
+        run_stage("f1", root)
+    (root / "data" / "raw" / "f1" / "campaign.yaml").write_text(_manifest("f1", "{name: small, mass_kg: 42.0, "
+                                                                            "wheels: 4}"))
+    with pytest.raises(ManifestError, match="vehicle: unknown key .wheels."):
         run_stage("f1", root)
 
 

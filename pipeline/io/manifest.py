@@ -256,8 +256,11 @@ def parse_manifest(data: Any, folder: Path, path: Path) -> Manifest:
                     sign=clean_sign, schema_version=int(data.get("schema_version", 1)))
 
 
-def load_manifest(folder: str | Path) -> Manifest:
-    """Read and validate ``<folder>/campaign.yaml``; raise :class:`ManifestError` with sentences."""
+def load_manifest(folder: str | Path, *, require_files: bool = True) -> Manifest:
+    """Read and validate ``<folder>/campaign.yaml``; raise :class:`ManifestError` with sentences.
+
+    ``require_files=False`` skips the check that ``files`` match files in the folder: for a reader of the
+    manifest alone (the label stage reads ``vehicle``; it depends on ``campaign.yaml``, not on the raw files)."""
     folder = Path(folder)
     path = folder / MANIFEST_NAME
     if not folder.is_dir():
@@ -272,7 +275,7 @@ def load_manifest(folder: str | Path) -> Manifest:
     except yaml.YAMLError as e:
         raise ManifestError(f"{path}: not valid YAML: {e}") from None
     m = parse_manifest(data, folder, path)
-    if not m.resolve_files():
+    if require_files and not m.resolve_files():
         raise ManifestError(f"{path}: files: {', '.join(f.path for f in m.files) or '(none)'} match no file "
                             f"in {folder}")
     return m

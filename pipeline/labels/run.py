@@ -8,10 +8,10 @@ import time
 from pathlib import Path
 
 import pandas as pd
-import yaml
 
 from .. import atomicio
 from ..config import Paths, load_params
+from ..io.manifest import MANIFEST_NAME, load_manifest
 from ..ledger import Ledger
 from ..physics.params import PlantParams
 from ..vehicles import calibrated_path, campaign_vehicle
@@ -27,12 +27,14 @@ def labeled_dir(paths: Paths, campaign: str) -> Path:
 
 
 def _manifest_vehicle(campaign: str, paths: Paths, entry: dict) -> tuple[Path, dict]:
-    """(path of the campaign's ``campaign.yaml``, its ``vehicle`` section: {} when there is no manifest)."""
+    """(path of the campaign's ``campaign.yaml``, its ``vehicle`` section: {} when there is no manifest), read
+    and validated by :func:`~pipeline.io.manifest.load_manifest` (a bad manifest raises its sentences)."""
     raw = Path(entry.get("raw") or paths.raw(campaign))
-    manifest = (raw if raw.is_absolute() else paths.root / raw) / "campaign.yaml"
+    folder = raw if raw.is_absolute() else paths.root / raw
+    manifest = folder / MANIFEST_NAME
     if not manifest.is_file():
         return manifest, {}
-    return manifest, (yaml.safe_load(manifest.read_text(encoding="utf-8")) or {}).get("vehicle") or {}
+    return manifest, load_manifest(folder, require_files=False).vehicle
 
 
 def _campaign_mass(campaign: str, paths: Paths, entry: dict) -> float | None:
