@@ -106,10 +106,14 @@ def sample_thermal_resistance(density_kgm3, thrust_req_n, params: PlantParams):
 def _limit_and_inputs(omega_rpm, temp0_c, t_env_c, density_kgm3, thrust_req_n, config: ThermalLimitConfig,
                       margin_c: float | None):
     """(temperature the horizon must end below, the five inputs broadcast to one float shape)."""
-    margin = config.margin_c if margin_c is None else margin_c
     arrays = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in
                                    (omega_rpm, temp0_c, t_env_c, density_kgm3, thrust_req_n)))
-    return config.t_max_safe_c - margin, arrays
+    return _limit_c(config, margin_c), arrays
+
+
+def _limit_c(config: ThermalLimitConfig, margin_c: float | None) -> float:
+    """The temperature the horizon must end below: T_max_safe minus the margin (None: the configured one)."""
+    return config.t_max_safe_c - (config.margin_c if margin_c is None else margin_c)
 
 
 def current_limit_reference(omega_rpm, temp0_c, t_env_c, density_kgm3, thrust_req_n, params: PlantParams,
@@ -219,18 +223,30 @@ def _current_limit_kernel(omega_rpm, t0, tenv, r_th, kt, r20, alpha_cu, k_h, k_e
 def current_limit(omega_rpm, temp0_c, t_env_c, density_kgm3, thrust_req_n, params: PlantParams,
                   config: ThermalLimitConfig, margin_c: float | None = None):
     """(I_limit, state) per sample; ``margin_c`` overrides the configured margin (0 gives I_safe)."""
-    limit_c, (om, t0, tenv, rho, treq) = _limit_and_inputs(omega_rpm, temp0_c, t_env_c, density_kgm3, thrust_req_n,
-                                                            config, margin_c)
+    return current_limits(omega_rpm, temp0_c, t_env_c, density_kgm3, thrust_req_n, params, config, (margin_c,))[0]
+
+
+def current_limits(omega_rpm, temp0_c, t_env_c, density_kgm3, thrust_req_n, params: PlantParams,
+                   config: ThermalLimitConfig, margins_c=(None,)):
+    """[(I_limit, state) per sample for each margin of ``margins_c``] (None: the configured margin; 0 gives
+    I_safe): the inputs and R_th are prepared once, the bisection runs once per margin (each is
+    :func:`current_limit` of that margin, bit for bit)."""
+    _, (om, t0, tenv, rho, treq) = _limit_and_inputs(omega_rpm, temp0_c, t_env_c, density_kgm3, thrust_req_n,
+                                                      config, None)
     shape = om.shape
     r_th = sample_thermal_resistance(rho, treq, params)
     i_max = params.motor.i_max_a if config.i_max_a is None else config.i_max_a
     n_iter = int(np.ceil(np.log2(max(i_max - config.i_min_a, 1e-9) / config.tol_a))) + 1
     mp = params.motor
     flat = [np.ascontiguousarray(x, dtype=float).reshape(-1) for x in (om, t0, tenv, np.broadcast_to(r_th, shape))]
-    out = np.empty(flat[0].shape[0])
-    state = np.empty(flat[0].shape[0], dtype=np.int64)
-    _current_limit_kernel(*flat, float(mp.kt_nm_per_a), float(mp.r20_ohm), float(mp.alpha_cu_per_k),
-                          float(mp.k_h_nm), float(mp.k_e_nms), float(mp.friction_omega_rad_s),
-                          float(params.thermal.c_th_j_per_k), float(config.horizon_s), int(config.steps),
-                          float(limit_c), float(config.i_min_a), float(i_max), n_iter, out, state)
-    return out.reshape(shape), _STATES[state].reshape(shape)
+    results = []
+    for margin_c in margins_c:
+        limit_c = _limit_c(config, margin_c)
+        out = np.empty(flat[0].shape[0])
+        state = np.empty(flat[0].shape[0], dtype=np.int64)
+        _current_limit_kernel(*flat, float(mp.kt_nm_per_a), float(mp.r20_ohm), float(mp.alpha_cu_per_k),
+                              float(mp.k_h_nm), float(mp.k_e_nms), float(mp.friction_omega_rad_s),
+                              float(params.thermal.c_th_j_per_k), float(config.horizon_s), int(config.steps),
+                              float(limit_c), float(config.i_min_a), float(i_max), n_iter, out, state)
+        results.append((out.reshape(shape), _STATES[state].reshape(shape)))
+    return results

@@ -120,6 +120,27 @@ def test_thermal_kernel_equals_the_numpy_reference(states, margin):
     assert np.abs(i_fast - i_ref).max() <= cfg.tol_a
 
 
+def test_thermal_labels_prepare_the_inputs_once_for_both_margins(states, monkeypatch):
+    """I_limit and I_safe of a batch: one :func:`thermal_limit.current_limits` call (R_th from the downwash once),
+    equal bit for bit to the two single-margin limits."""
+    from pipeline.labels.thermal import thermal_labels
+
+    calls = []
+    real = thermal_limit.sample_thermal_resistance
+    monkeypatch.setattr(thermal_limit, "sample_thermal_resistance", lambda *a: calls.append(1) or real(*a))
+    i_lim, state, i_safe = thermal_labels(states, CALIBRATED, CONFIG)
+    assert len(calls) == 1
+    monkeypatch.undo()
+    args = (states.omega_rpm, states.motor_temp_c, states.temp_c, states.density_kgm3, states.thrust_req_n,
+            CALIBRATED, CONFIG.thermal)
+    want_lim, want_state = thermal_limit.current_limit(*args)
+    want_safe, _ = thermal_limit.current_limit(*args, margin_c=0.0)
+    np.testing.assert_array_equal(i_lim, want_lim)
+    np.testing.assert_array_equal(state, want_state)
+    np.testing.assert_array_equal(i_safe, want_safe)
+    assert (i_safe > i_lim).any()          # two different limits, not one computed twice
+
+
 def test_converged_thrust_solve_is_within_the_audit_tolerance_of_a_tight_one(states, monkeypatch):
     """The thrust solve stops at |T/T_req - 1| <= 1e-5; solving to 1e-12 changes the labels by far less than
     the audit's 0.1 % gap and the grid's 0.1 deg step."""

@@ -6,16 +6,15 @@ from __future__ import annotations
 import numpy as np
 
 from ..physics.params import PlantParams
-from ..thermal_limit import current_limit
+from ..thermal_limit import current_limits
 from .problem import LabelConfig, LabelInputs
 
 
 def thermal_labels(inp: LabelInputs, params: PlantParams, config: LabelConfig):
-    """(I_limit, its state, I_safe) of every sample (:mod:`pipeline.thermal_limit`)."""
-    i_lim, state = current_limit(inp.omega_rpm, inp.motor_temp_c, inp.temp_c, inp.density_kgm3,
-                                 inp.thrust_req_n, params, config.thermal)
-    i_safe, _ = current_limit(inp.omega_rpm, inp.motor_temp_c, inp.temp_c, inp.density_kgm3,
-                              inp.thrust_req_n, params, config.thermal, margin_c=0.0)
+    """(I_limit, its state, I_safe) of every sample (:mod:`pipeline.thermal_limit`): one call, inputs and R_th
+    prepared once for both margins (the configured one, and 0 for I_safe)."""
+    (i_lim, state), (i_safe, _) = current_limits(inp.omega_rpm, inp.motor_temp_c, inp.temp_c, inp.density_kgm3,
+                                                 inp.thrust_req_n, params, config.thermal, (None, 0.0))
     return i_lim, state, i_safe
 
 
