@@ -203,21 +203,25 @@ def _md_by_altitude(metrics: dict, cfg: dict) -> list[str]:
     return L
 
 
+def _md_section_table(title: str, intro: list[str], header: list[str], rows: list[list]) -> list[str]:
+    """A markdown section: ``## title``, a blank line, the ``intro`` lines, the table (cells as str()), a blank line."""
+    return ([f"## {title}", "", *intro, "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+            + ["| " + " | ".join(str(c) for c in row) + " |" for row in rows] + [""])
+
+
 def _md_guard_and_bound(metrics: dict) -> list[str]:
     """The guard in the nominal scenarios and the bound check."""
     L: list[str] = []
     gn = metrics.get("guard_nominal", {})
     if gn:
-        L += ["## Guard in the nominal scenarios (no injected fault)", "",
-              "| model | scenario | runs | trips by reason | ticks in pure PID (share) | I_limit/thrust conflicts (ticks) "
-              "| ticks with the demand above capacity |",
-              "|---|---|---|---|---|---|---|"]
-        for ctrl, per in gn.items():
-            for table, d in per.items():
-                L.append(f"| {ctrl} | {table} | {d['runs']} | {d['trips'] or '—'} | {d['pid_ticks']} "
-                         f"({_fmt(100 * d.get('pid_tick_share', float('nan')), 1)} %) | {d.get('conflicts', 0)} "
-                         f"({d.get('conflict_ticks', 0)}) | {d.get('demand_saturated_ticks', 0)} |")
-        L.append("")
+        L += _md_section_table(
+            "Guard in the nominal scenarios (no injected fault)", [],
+            ["model", "scenario", "runs", "trips by reason", "ticks in pure PID (share)",
+             "I_limit/thrust conflicts (ticks)", "ticks with the demand above capacity"],
+            [[ctrl, table, d["runs"], d["trips"] or "—", f"{d['pid_ticks']} "
+              f"({_fmt(100 * d.get('pid_tick_share', float('nan')), 1)} %)",
+              f"{d.get('conflicts', 0)} ({d.get('conflict_ticks', 0)})", d.get("demand_saturated_ticks", 0)]
+             for ctrl, per in gn.items() for table, d in per.items()])
     bc = metrics.get("bound_check")
     if bc:
         L += ["## The bound by construction", "",
@@ -232,18 +236,16 @@ def _md_diagnostics(metrics: dict) -> list[str]:
     L: list[str] = []
     dg = metrics.get("haarn_diagnostics") or {}
     if dg:
-        L += ["## Loop gain of the learned controllers (Table 1 hover point, 4000 m)", "",
-              "G = Δω_sp/Δω along the fixed-pitch steady states of the calibrated plant (the ESC telemetry a speed "
-              "change produces fed back to the model): G near 1 is a marginal loop through the plant — the network "
-              "reads the thrust it is producing and answers the speed that produces it.", "",
-              "| controller | mode | inputs | G | ∂ω_opt/∂ω | ∂ω_opt/∂I (rpm/A) | ω_sp spread, Table 1 (rpm) |",
-              "|---|---|---|---|---|---|---|"]
         t1v = metrics["scenarios"].get("table1", {})
-        for c, d in dg.items():
-            L.append(f"| {c} | {d.get('mode')} | {', '.join(d.get('inputs', []))} | {_fmt(d.get('static_loop_gain'), 3)} | "
-                     f"{_fmt(d.get('domega_opt_domega'), 3)} | {_fmt(d.get('domega_opt_dcurrent_rpm_per_a'), 2)} | "
-                     f"{_fmt(t1v.get(c, {}).get('omega_sp_std_rpm'), 0)} |")
-        L.append("")
+        L += _md_section_table(
+            "Loop gain of the learned controllers (Table 1 hover point, 4000 m)",
+            ["G = Δω_sp/Δω along the fixed-pitch steady states of the calibrated plant (the ESC telemetry a speed "
+             "change produces fed back to the model): G near 1 is a marginal loop through the plant — the network "
+             "reads the thrust it is producing and answers the speed that produces it.", ""],
+            ["controller", "mode", "inputs", "G", "∂ω_opt/∂ω", "∂ω_opt/∂I (rpm/A)", "ω_sp spread, Table 1 (rpm)"],
+            [[c, d.get("mode"), ", ".join(d.get("inputs", [])), _fmt(d.get("static_loop_gain"), 3),
+              _fmt(d.get("domega_opt_domega"), 3), _fmt(d.get("domega_opt_dcurrent_rpm_per_a"), 2),
+              _fmt(t1v.get(c, {}).get("omega_sp_std_rpm"), 0)] for c, d in dg.items()])
     env = metrics.get("envelope")
     if env:
         L += envelope_markdown(env)
