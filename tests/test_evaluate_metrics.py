@@ -367,3 +367,24 @@ def test_run_all_batched_units_equal_per_run_jobs():
             assert (a.scenario, a.controller, a.seed, a.crashed) == (b.scenario, b.controller, b.seed, b.crashed)
             pd.testing.assert_frame_equal(a.ticks, b.ticks, check_exact=True)
             assert a.fallback_events == b.fallback_events
+
+
+def test_guard_and_loop_gain_tables_render_line_for_line():
+    """The nominal-guard and loop-gain sections of reports/evaluation.md (one table helper), cell for cell."""
+    from pipeline.evaluation.report import _md_diagnostics, _md_guard_and_bound
+
+    gn = {"haarn_fp32": {"table1": {"runs": 5, "trips": {}, "pid_ticks": 3, "pid_tick_share": 0.0125,
+                                    "conflicts": 29, "conflict_ticks": 161, "demand_saturated_ticks": 2}}}
+    assert _md_guard_and_bound({"guard_nominal": gn}) == [
+        "## Guard in the nominal scenarios (no injected fault)", "",
+        "| model | scenario | runs | trips by reason | ticks in pure PID (share) | I_limit/thrust conflicts (ticks) "
+        "| ticks with the demand above capacity |", "|---|---|---|---|---|---|---|",
+        "| haarn_fp32 | table1 | 5 | — | 3 (1.2 %) | 29 (161) | 2 |", ""]
+    dg = {"haarn_paper": {"mode": "feedforward", "inputs": ["alt_m", "omega_rpm"], "static_loop_gain": 1.1875,
+                          "domega_opt_domega": 0.246, "domega_opt_dcurrent_rpm_per_a": float("nan")}}
+    lines = _md_diagnostics({"haarn_diagnostics": dg, "scenarios": {"table1": {"haarn_paper": {"omega_sp_std_rpm": 60.2}}}})
+    assert lines[0] == "## Loop gain of the learned controllers (Table 1 hover point, 4000 m)" and lines[1] == ""
+    assert lines[2].startswith("G = Δω_sp/Δω") and lines[3] == ""
+    assert lines[4:] == ["| controller | mode | inputs | G | ∂ω_opt/∂ω | ∂ω_opt/∂I (rpm/A) | ω_sp spread, Table 1 (rpm) |",
+                         "|---|---|---|---|---|---|---|",
+                         "| haarn_paper | feedforward | alt_m, omega_rpm | 1.188 | 0.246 | — | 60 |", ""]
