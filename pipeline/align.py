@@ -828,6 +828,48 @@ def _channels(df: pd.DataFrame) -> list[str]:
     return [k for k in GROUP_KEYS if k in df.columns]
 
 
+def _with_stamps(df: pd.DataFrame) -> pd.DataFrame:
+    """A copy of ``df`` with ``t_log_ns`` (the FC reception stamp), an int64 ``t_sensor_ns`` (the sender's stamp;
+    rows without one keep their FC stamp: single clock) and ``clock_outlier`` False."""
+    out = df.reset_index(drop=True).copy()
+    out["t_log_ns"] = out["t_ns"].astype(np.int64)
+    if "t_sensor_ns" not in out.columns:
+        out["t_sensor_ns"] = out["t_log_ns"]
+    tsens = out["t_sensor_ns"]
+    if tsens.isna().any():
+        # No sender stamp on some rows: they keep their FC stamp (single clock).
+        out["t_sensor_ns"] = tsens.fillna(out["t_log_ns"])
+    out["t_sensor_ns"] = out["t_sensor_ns"].astype(np.int64)
+    out["clock_outlier"] = False
+    return out
+
+
+def _stream_report(stream: str, floor: int, n_rows: int, channels: dict, distinct: list, lat: np.ndarray,
+                   p: AlignParams) -> dict[str, Any]:
+    """The stream's report from its channel records (``distinct``: each distinct clock fit once) and the residuals
+    ``lat`` (ms) of its distinct fits, with the verdict of :func:`stream_verdict`."""
+    ch = list(channels.values())
+    bounds = [c["bound_p99_ms"] for c in ch if c.get("bound_p99_ms") is not None]
+    # counts per stream: each distinct clock fit once (six motors on one bus share one fit and its events)
+    report = {"stream": stream, "latency_floor_ms": floor / NS_PER_MS, "channels": channels,
+              "n": int(n_rows), "fits": len(distinct), "jumps": int(sum(c["jumps"] for c in distinct)),
+              "outliers": int(sum(c["outliers"] for c in distinct)),
+              "outliers_early": int(sum(c.get("outliers_early", 0) for c in distinct)),
+              "outliers_late": int(sum(c.get("outliers_late", 0) for c in distinct)),
+              "outliers_restamped": int(sum(c.get("outliers_restamped", 0) for c in distinct)),
+              "congestion_bursts": int(sum(len(c.get("congestion", [])) for c in distinct)),
+              "ambiguous": int(sum(len(c.get("ambiguous", [])) for c in distinct)),
+              "stamp_noise_ms": max((c["stamp_noise_ms"] for c in ch if c.get("stamp_noise_ms") is not None),
+                                    default=None),
+              "step_threshold_ms": max((c["step_threshold_ms"] for c in ch if c.get("step_threshold_ms") is not None),
+                                       default=None),
+              "pieces_max": max((sg.get("pieces", 1) for c in ch for sg in c["segments"]), default=0),
+              "method": sorted({c["method"] for c in ch}), **_percentiles(lat),
+              "bound_p99_ms": max(bounds) if bounds else None}
+    report.update(stream_verdict(report, p))
+    return report
+
+
 def align_stream(df: pd.DataFrame, stream: str, params: AlignParams | None = None,
                  ) -> tuple[pd.DataFrame, dict[str, Any]]:
     """Replace ``t_ns`` by the aligned time (per session and motor channel); return (frame, report).
@@ -841,16 +883,7 @@ def align_stream(df: pd.DataFrame, stream: str, params: AlignParams | None = Non
         raise AlignError(f"stream {stream!r}: column 't_ns' missing")
     if "session" not in df.columns:
         raise AlignError(f"stream {stream!r}: column 'session' missing")
-    out = df.reset_index(drop=True).copy()
-    out["t_log_ns"] = out["t_ns"].astype(np.int64)
-    if "t_sensor_ns" not in out.columns:
-        out["t_sensor_ns"] = out["t_log_ns"]
-    tsens = out["t_sensor_ns"]
-    if tsens.isna().any():
-        # No sender stamp on some rows: they keep their FC stamp (single clock).
-        out["t_sensor_ns"] = tsens.fillna(out["t_log_ns"])
-    out["t_sensor_ns"] = out["t_sensor_ns"].astype(np.int64)
-    out["clock_outlier"] = False
+    out = _with_stamps(df)
     floor = p.floor_ns(stream)
     keys = _channels(out)
     channels = {}
@@ -883,25 +916,7 @@ def align_stream(df: pd.DataFrame, stream: str, params: AlignParams | None = Non
         if previous[2] is fit and previous[0] is ts_c:
             distinct.append(channels[name])
     lat = np.concatenate(all_lat) if all_lat else np.zeros(0)
-    ch = list(channels.values())
-    bounds = [c["bound_p99_ms"] for c in ch if c.get("bound_p99_ms") is not None]
-    # counts per stream: each distinct clock fit once (six motors on one bus share one fit and its events)
-    report = {"stream": stream, "latency_floor_ms": floor / NS_PER_MS, "channels": channels,
-              "n": int(len(out)), "fits": len(distinct), "jumps": int(sum(c["jumps"] for c in distinct)),
-              "outliers": int(sum(c["outliers"] for c in distinct)),
-              "outliers_early": int(sum(c.get("outliers_early", 0) for c in distinct)),
-              "outliers_late": int(sum(c.get("outliers_late", 0) for c in distinct)),
-              "outliers_restamped": int(sum(c.get("outliers_restamped", 0) for c in distinct)),
-              "congestion_bursts": int(sum(len(c.get("congestion", [])) for c in distinct)),
-              "ambiguous": int(sum(len(c.get("ambiguous", [])) for c in distinct)),
-              "stamp_noise_ms": max((c["stamp_noise_ms"] for c in ch if c.get("stamp_noise_ms") is not None),
-                                    default=None),
-              "step_threshold_ms": max((c["step_threshold_ms"] for c in ch if c.get("step_threshold_ms") is not None),
-                                       default=None),
-              "pieces_max": max((sg.get("pieces", 1) for c in ch for sg in c["segments"]), default=0),
-              "method": sorted({c["method"] for c in ch}), **_percentiles(lat),
-              "bound_p99_ms": max(bounds) if bounds else None}
-    report.update(stream_verdict(report, p))
+    report = _stream_report(stream, floor, len(out), channels, distinct, lat, p)
     out["t_ns"] = t_new
     out["clock_outlier"] = out_new
     order = np.concatenate(order) if order else np.zeros(0, np.int64)
@@ -1148,6 +1163,27 @@ def _phase_lag(taus, design, noise: _ChunkNoise, cover: dict, period: float, tau
     return tau_pooled, noise.white_se(taus), se_phase, None
 
 
+def _chunk_peaks(chunks: list, lags: np.ndarray):
+    """The chunks' correlation curves on the coarse ``lags``, the mean curve's peak refined on a 0.1 ms grid
+    (±2.5 ms): (per-chunk curves, τ* ms, ρ at τ*, peak at the search edge, each chunk's own coarse peak ms)."""
+    per_chunk = [_xcorr_curve(*c[1:], lags) for c in chunks]
+    tau0, _, at_edge = _xcorr_peak(np.mean(per_chunk, axis=0), lags)
+    fine = (tau0 + np.arange(-2.5, 2.5 + 1e-9, 0.1)) * NS_PER_MS                             # fine: 0.1 ms
+    tau, rho, _ = _xcorr_peak(np.mean([_xcorr_curve(*c[1:], fine) for c in chunks], axis=0), fine)
+    taus = np.array([_xcorr_peak(c, lags)[0] for c in per_chunk])
+    return per_chunk, tau, rho, at_edge, taus
+
+
+def _preference_t(per_chunk: list, lags: np.ndarray, tau: float, noise) -> float:
+    """Does the data prefer the lag τ over lag 0 (the declared floors)? The chunks' paired correlation gain
+    c(τ) − c(0) over its SE (the larger of the white and the AR(1) estimate: slow noise, GPS, counts); finite."""
+    i_pk, i_0 = int(np.argmin(np.abs(lags - tau * NS_PER_MS))), int(np.argmin(np.abs(lags)))
+    gain = np.array([c[i_pk] - c[i_0] for c in per_chunk])
+    g_se = max(noise.white_se(gain), noise.ar1_se(gain))
+    pref_t = float(gain.mean() / g_se) if g_se > 0 else (1e6 if gain.mean() > 0 else 0.0)
+    return min(pref_t, 1e6) if np.isfinite(pref_t) else 0.0          # the verdict files are strict JSON
+
+
 def relative_latency(a: dict, b: dict, p: AlignParams, drift_ppm: dict[str, tuple[float, float]] | None = None,
                      event_period_ms: float | None = None) -> dict[str, Any] | None:
     """Relative latency ``e_B - e_A`` (ms) of two streams that see the same event, from their aligned times.
@@ -1199,11 +1235,7 @@ def relative_latency(a: dict, b: dict, p: AlignParams, drift_ppm: dict[str, tupl
     chunks, sessions, span_s, ivals = _xcorr_chunks(a, b, p, lags[-1])
     if len(chunks) < 2:
         return None
-    per_chunk = [_xcorr_curve(*c[1:], lags) for c in chunks]
-    tau0, _, at_edge = _xcorr_peak(np.mean(per_chunk, axis=0), lags)
-    fine = (tau0 + np.arange(-2.5, 2.5 + 1e-9, 0.1)) * NS_PER_MS                             # fine: 0.1 ms
-    tau, rho, _ = _xcorr_peak(np.mean([_xcorr_curve(*c[1:], fine) for c in chunks], axis=0), fine)
-    taus = np.array([_xcorr_peak(c, lags)[0] for c in per_chunk])
+    per_chunk, tau, rho, at_edge, taus = _chunk_peaks(chunks, lags)
     k = len(taus)
     noise = _ChunkNoise([c[0] for c in chunks])
     period = float(event_period_ms) if event_period_ms else max(max(iv) for iv in ivals.values())
@@ -1219,12 +1251,7 @@ def relative_latency(a: dict, b: dict, p: AlignParams, drift_ppm: dict[str, tupl
     peaked = bool(scatter is not None and scatter <= scatter_max)
     se = float(np.hypot(se_stat, se_phase))
     resolution = max(p.goal_ms, p.xcorr_min_sigma * se)
-    # Does the data prefer the lag over lag 0 (the declared floors)? Paired over chunks, same noise model.
-    i_pk, i_0 = int(np.argmin(np.abs(lags - tau * NS_PER_MS))), int(np.argmin(np.abs(lags)))
-    gain = np.array([c[i_pk] - c[i_0] for c in per_chunk])
-    g_se = max(noise.white_se(gain), noise.ar1_se(gain))      # the conservative of the two: slow noise (GPS) counts
-    pref_t = float(gain.mean() / g_se) if g_se > 0 else (1e6 if gain.mean() > 0 else 0.0)
-    pref_t = min(pref_t, 1e6) if np.isfinite(pref_t) else 0.0          # the verdict files are strict JSON
+    pref_t = _preference_t(per_chunk, lags, tau, noise)
     rel = -tau
     return {"relative_latency_ms": round(rel, 3), "se_ms": round(se, 3), "se_stat_ms": round(se_stat, 3),
             "se_phase_ms": round(se_phase, 3), "event_period_ms": round(period, 3),
@@ -1310,6 +1337,42 @@ def tick_grid(cmd: pd.DataFrame | None) -> dict[str, np.ndarray]:
 
 
 @njit(cache=True)
+def _walk(ticks, x, k):
+    """The merge walk of the tick scans: from interval ``k`` to the interval of ``ticks`` holding ``x``
+    (``searchsorted(ticks, x, "right") - 1``, clipped to 0), O(1) per sample when the samples are sorted."""
+    m = len(ticks)
+    while k + 1 < m and ticks[k + 1] <= x:
+        k += 1
+    while k > 0 and ticks[k] > x:
+        k -= 1
+    return k
+
+
+@njit(cache=True)
+def _slot(ticks, x, k, guard_ns):
+    """(interval, ns since its tick) of ``x`` after :func:`_walk` from ``k``; the ns is −1 when ``x`` lies outside
+    the ticks or within ``guard_ns`` of its interval's edges (unusable: a valid offset is ≥ 0)."""
+    k = _walk(ticks, x, k)
+    if x < ticks[0] or k >= len(ticks) - 1:
+        return k, -1
+    d = x - ticks[k]
+    if d < guard_ns or d > ticks[k + 1] - ticks[k] - guard_ns:
+        return k, -1
+    return k, d
+
+
+@njit(cache=True)
+def _accumulate(acc, k, si, vi):
+    """Add one sample (``si`` ms since its tick, value ``vi``) to interval ``k``'s sums n, Σs, Σv, Σs², Σsv, Σv²."""
+    acc[0, k] += 1.0
+    acc[1, k] += si
+    acc[2, k] += vi
+    acc[3, k] += si * si
+    acc[4, k] += si * vi
+    acc[5, k] += vi * vi
+
+
+@njit(cache=True)
 def _tick_walk(ticks, t_ns, guard_ns):
     """For samples ``t_ns`` (int64; sorted, as the pair series are, or not: then slower), the interval of the
     ``ticks`` each falls in (``searchsorted(ticks, t, "right") - 1``) by a merge walk, O(n + m) instead of a
@@ -1321,10 +1384,7 @@ def _tick_walk(ticks, t_ns, guard_ns):
     k = 0
     for i in range(n):
         x = t_ns[i]
-        while k + 1 < m and ticks[k + 1] <= x:
-            k += 1
-        while k > 0 and ticks[k] > x:
-            k -= 1
+        k = _walk(ticks, x, k)
         if x < ticks[0] or k >= m - 1:
             s[i] = x - ticks[0]
             continue
@@ -1344,14 +1404,7 @@ def _interval_sums(ticks, t_ns, v, guard_ns):
     out = np.zeros((6, m))
     for i in range(len(t_ns)):
         if ok[i]:
-            jj = j[i]
-            si = s[i] / 1e6
-            out[0, jj] += 1.0
-            out[1, jj] += si
-            out[2, jj] += v[i]
-            out[3, jj] += si * si
-            out[4, jj] += si * v[i]
-            out[5, jj] += v[i] * v[i]
+            _accumulate(out, j[i], s[i] / 1e6, v[i])
     return out
 
 
@@ -1399,22 +1452,10 @@ def _rss_over_shifts(ticks, t_ns, v, shifts_ns, guard_ns):
         k = 0
         for i in range(len(t_ns)):          # the merge walk of _tick_walk, fused
             x = t_ns[i] - shifts_ns[q]
-            while k + 1 < m and ticks[k + 1] <= x:
-                k += 1
-            while k > 0 and ticks[k] > x:
-                k -= 1
-            if x < ticks[0] or k >= m - 1:
+            k, d = _slot(ticks, x, k, guard_ns)
+            if d < 0:
                 continue
-            d = x - ticks[k]
-            if d < guard_ns or d > ticks[k + 1] - ticks[k] - guard_ns:
-                continue
-            si = d / 1e6
-            acc[0, k] += 1.0
-            acc[1, k] += si
-            acc[2, k] += v[i]
-            acc[3, k] += si * si
-            acc[4, k] += si * v[i]
-            acc[5, k] += v[i] * v[i]
+            _accumulate(acc, k, d / 1e6, v[i])
         r, f = 0.0, 0.0
         for jj in range(m):
             n = acc[0, jj]
@@ -1540,14 +1581,8 @@ def _prediction_costs(ticks, n, sbar, vbar, sss, ssv, t_b, v_b, shifts_ns, guard
         lev_sum = 0.0
         for i in range(len(t_b)):
             x = t_b[i] - shifts_ns[q]
-            while k + 1 < m and ticks[k + 1] <= x:
-                k += 1
-            while k > 0 and ticks[k] > x:
-                k -= 1
-            if x < ticks[0] or k >= m - 1:
-                continue
-            d = x - ticks[k]
-            if d < guard_ns or d > ticks[k + 1] - ticks[k] - guard_ns:
+            k, d = _slot(ticks, x, k, guard_ns)
+            if d < 0:
                 continue
             if not (n[k] >= 2 and sss[k] > 1e-9):
                 continue
