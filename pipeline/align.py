@@ -650,6 +650,12 @@ def _fit_segments(ts, yf, y0, bounds, bad_stamp, congested, step_of, floor_ns, p
     return env, fitted, outlier, constant_seg, segments, methods
 
 
+def _span(gi, a: int, b: int, n: int) -> tuple[int, int]:
+    """Message span [lo, hi) of the grid-clean positions [a, b) (``gi``: their message indices); a position past
+    the last grid-clean message maps to ``n`` (the end of the stream)."""
+    return (int(gi[a]) if a < len(gi) else n), (int(gi[b]) if b < len(gi) else n)
+
+
 def _fault_spans(tl, gi, cong_g, amb_g, p: AlignParams):
     """Message spans of the congestion bursts and ambiguous plateaus found on the grid-clean messages ``gi``:
     (congested mask, congestion report, ambiguous height per message (ms), ambiguous report)."""
@@ -657,7 +663,9 @@ def _fault_spans(tl, gi, cong_g, amb_g, p: AlignParams):
     congested = np.zeros(n, dtype=bool)
     congestion = []
     for a, b, level in cong_g:
-        lo, hi = int(gi[a]), int(gi[b]) if b < len(gi) else n
+        lo, hi = _span(gi, a, b, n)
+        if lo >= hi:         # a run that begins past the last grid-clean message holds no message
+            continue
         # a burst starts and ends inside a block: the neighbouring block on each side is partly congested
         congested[max(lo - p.block_size, 0):min(hi + p.block_size, n)] = True
         congestion.append({"start_ns": int(tl[lo]), "stop_ns": int(tl[hi - 1]), "messages": hi - lo,
@@ -665,7 +673,9 @@ def _fault_spans(tl, gi, cong_g, amb_g, p: AlignParams):
     ambiguous = np.zeros(n)
     amb_report = []
     for a in amb_g:
-        lo, hi = int(gi[a["start"]]), int(gi[a["stop"]]) if a["stop"] < len(gi) else n
+        lo, hi = _span(gi, a["start"], a["stop"], n)
+        if lo >= hi:
+            continue
         ambiguous[lo:hi] = abs(a["level_ms"])
         amb_report.append({"start_ns": int(tl[lo]), "stop_ns": int(tl[hi - 1]), "level_ms": round(a["level_ms"], 3),
                            "spread_ratio": round(a["spread_ratio"], 2)})

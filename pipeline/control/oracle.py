@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..physics import plant
+from ..physics import plant, quasistatic
 from ..physics.params import PlantParams
 from . import Actuation
 
@@ -52,12 +52,29 @@ class OracleController:
                round(motor_temp_c), round(bus_voltage_v * 2), round(climb_mps * 10))
         hit = self._memo.get(key)
         if hit is None:
-            op = plant.best_pitch_for_thrust(key[0] * self.thrust_step_n, density_kgm3, key[2] / 2, float(key[3]),
-                                             key[4] / 2, self.params, pitch_grid_deg=self.grid,
-                                             climb_mps=key[5] / 10)
+            t_n, rho, t_air, t_mot, v_bus, climb = (key[0] * self.thrust_step_n, density_kgm3, key[2] / 2,
+                                                     float(key[3]), key[4] / 2, key[5] / 10)
+            op = plant.best_pitch_for_thrust(t_n, rho, t_air, t_mot, v_bus, self.params, pitch_grid_deg=self.grid,
+                                             climb_mps=climb)
+            if not bool(np.all(op.feasible)):
+                op = self._at_capacity(op, t_n, rho, t_air, t_mot, v_bus, climb)
             hit = (float(op.omega_rpm), float(op.pitch_deg))
             self._memo[key] = hit
         return hit
+
+    def _at_capacity(self, op, t_n, rho, t_air, t_mot, v_bus, climb):
+        """A demand beyond the true plant (the envelope's edge): the search has no feasible point and its answer is
+        the least-power one, which delivers less than the plant can. Like the other controllers at their limits,
+        the oracle then flies the most thrust the true plant can give at this air, motor temperature and voltage
+        (``quasistatic.max_thrust_per_rotor_n``, 0.5° × 25 rpm grid, under the static current limit), searched
+        at that thrust; if even that point is infeasible at the climb speed, the original answer stands."""
+        cap = quasistatic.max_thrust_per_rotor_n(plant.Environment(rho, t_air, float("nan")), self.params,
+                                                 self.current_limit_a, v_bus, motor_temp_c=t_mot, refine=False)
+        if not (np.isfinite(cap) and 0.0 < cap < t_n):
+            return op
+        at_cap = plant.best_pitch_for_thrust(cap, rho, t_air, t_mot, v_bus, self.params, pitch_grid_deg=self.grid,
+                                             climb_mps=climb)
+        return at_cap if bool(np.all(at_cap.feasible)) else op
 
     def actuation_truth(self, thrust_demand_n, env: plant.Environment, state: plant.PlantState,
                         bus_voltage_v: float) -> Actuation:
