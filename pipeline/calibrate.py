@@ -47,11 +47,12 @@ import numpy as np
 import pandas as pd
 from scipy import optimize
 
-from . import atomicio
-from .config import Paths, load_params
+from . import atomicio, tracking
+from .config import Paths, load_params, reject_unknown_keys
 from .physics import atmosphere, esc, motor, rotor, thermal, vehicle
 from .physics.params import PlantParams
-from .config import reject_unknown_keys
+from .physics.plant import steady_state
+from .vehicles import DEFAULT_VEHICLE, calibrated_path, load_vehicle, chamber_campaigns
 
 
 class CalibrationError(ValueError):
@@ -445,7 +446,6 @@ STAND_FREE = [("rotor", "lift_slope_per_rad", 1.0, 9.0), ("rotor", "cd0", 0.002,
 
 def stand_model(rows: pd.DataFrame, plant: PlantParams) -> tuple[np.ndarray, np.ndarray]:
     """(thrust N, bus power W) of ``plant`` at the rows' measured speed, pitch, air and bus voltage."""
-    from .physics.plant import steady_state
 
     op = steady_state(rows["omega_rpm"].to_numpy(float), rows["pitch_deg"].to_numpy(float), _density(rows),
                       rows["amb_temp_c"].to_numpy(float), rows["motor_temp_c"].to_numpy(float),
@@ -495,7 +495,6 @@ def stand_steady_rows(df: pd.DataFrame) -> pd.DataFrame:
 def calibrate_vehicle(paths: Paths, params: dict, vehicle, config: CalibrateConfig) -> dict:
     """models/vehicles/<name>.json of one vehicle: the fit from its own chamber campaigns, or its datasheet
     (``calibrated: false`` with the reason) when no chamber campaign names it."""
-    from .vehicles import chamber_campaigns
 
     chambers = chamber_campaigns(params, vehicle.name)
     base = {"vehicle": vehicle.name, "vehicle_file": str(vehicle.path.relative_to(paths.root))
@@ -552,7 +551,6 @@ def calibrate_vehicle(paths: Paths, params: dict, vehicle, config: CalibrateConf
 
 
 def run_stage(vehicle_name: str | None = None, root: Path | None = None) -> dict:
-    from .vehicles import DEFAULT_VEHICLE, calibrated_path, load_vehicle
 
     paths = Paths(root)
     params = load_params(paths.root / "params.yaml")
@@ -569,8 +567,6 @@ def run_stage(vehicle_name: str | None = None, root: Path | None = None) -> dict
 
 
 def _log_mlflow(paths: Paths, out: dict, config: CalibrateConfig) -> None:
-    from . import tracking
-    from .vehicles import calibrated_path
 
     meta = out["fit"]
     mlflow = tracking.setup(paths.root)

@@ -25,9 +25,19 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from . import atomicio
-from .calibrate import RECOVERY_TOLERANCE, within_tolerance
+import numpy as np
+import pandas as pd
+
+from . import atomicio, truth
+from .calibrate import RECOVERY_TOLERANCE, within_tolerance, load_chamber, stand_model, stand_steady_rows
 from .config import Paths, load_params
+from . import labels as lab
+from .physics import plant as plant_mod
+from .physics.params import PlantParams
+from .sim.sensors import sensor_specs
+from .sim.true_plant import simulated_vehicle
+from .truth import campaigns_with_truth
+from .vehicles import calibrated_path, load_vehicle, registered, campaign_vehicle
 
 
 def sensor_side(true_plant, surface_fraction: float | None) -> dict[str, float]:
@@ -46,7 +56,6 @@ def sensor_side(true_plant, surface_fraction: float | None) -> dict[str, float]:
 
 def _surface_fraction(params: dict) -> float | None:
     """The simulated PT1000's surface fraction (the simulator's sensor spec, with params overrides)."""
-    from .sim.sensors import sensor_specs
 
     specs = sensor_specs((params.get("simulation") or {}).get("sensors"))
     return next((float(s.surface_fraction) for s in specs.values() if hasattr(s, "surface_fraction")), None)
@@ -128,13 +137,7 @@ def label_error(paths: Paths, params: dict, vehicle: str, calibrated_plant, true
     The calibrated label's pitch is flown on the true unit at the speed that delivers the required thrust; its ETE
     is compared with the true plant's own optimum at the same inputs (thermal caps as each label search sets them).
     """
-    import numpy as np
-    import pandas as pd
 
-    from . import labels as lab
-    from .physics import plant as plant_mod
-    from .truth import campaigns_with_truth
-    from .vehicles import campaign_vehicle
 
     sim = set(campaigns_with_truth(paths.root))
     frames = []
@@ -187,8 +190,6 @@ def label_error(paths: Paths, params: dict, vehicle: str, calibrated_plant, true
 
 def _truth_of_vehicle(paths: Paths, params: dict, vehicle: str, calibrated: dict):
     """The true plant of a simulated vehicle (from the truth of its chamber campaigns, else its flights)."""
-    from . import truth
-    from .vehicles import campaign_vehicle
 
     have = set(truth.campaigns_with_truth(paths.root))
     cids = [c for c in (calibrated["fit"].get("campaigns") or []) if c in have]
@@ -199,7 +200,6 @@ def _truth_of_vehicle(paths: Paths, params: dict, vehicle: str, calibrated: dict
 
 
 def _unseen_deviations(paths: Paths, params: dict, vehicle: str, calibrated: dict, true_plant, metrics: dict) -> dict:
-    from .physics.params import PlantParams
 
     sheet = PlantParams.from_dict(calibrated["datasheet"]) if calibrated.get("datasheet") else None
     if sheet is None:
@@ -220,11 +220,10 @@ def _unseen_deviations(paths: Paths, params: dict, vehicle: str, calibrated: dic
 
 def recovery_figure(paths: Paths, vehicle: str, metrics: dict) -> str | None:
     """Per fitted parameter: |datasheet - true| / true and |fitted - true| / true (log scale)."""
-    import matplotlib
+    import matplotlib  # lazy: matplotlib is loaded only when a figure is drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
+    import matplotlib.pyplot as plt  # lazy: matplotlib is loaded only when a figure is drawn
 
     rows = [(k, v["datasheet_rel_error"], v["rel_error"]) for k, v in sorted((metrics.get("parameters") or {}).items())
             if v.get("rel_error") is not None and v.get("datasheet_rel_error") is not None]
@@ -253,11 +252,7 @@ def recovery_figure(paths: Paths, vehicle: str, metrics: dict) -> str | None:
 
 def calibration_figure(paths: Paths, params: dict, vehicle: str, calibrated: dict) -> str | None:
     """Thrust and bus power of a torque-less stand's fit against its measured points (issue 12)."""
-    import numpy as np
 
-    from .calibrate import load_chamber, stand_model, stand_steady_rows
-    from .physics.params import PlantParams
-    from .vehicles import load_vehicle
 
     fit = calibrated["fit"]
     if "stand" not in (fit.get("parts") or {}):
@@ -270,10 +265,10 @@ def calibration_figure(paths: Paths, params: dict, vehicle: str, calibrated: dic
     grid["omega_rpm"] = np.linspace(rows["omega_rpm"].min() * 0.9, rows["omega_rpm"].max() * 1.05, 60)
     for c in ("voltage_v", "amb_temp_c", "pressure_pa", "rh_pct", "motor_temp_c", "pitch_deg"):
         grid[c] = float(rows[c].median())
-    import matplotlib
+    import matplotlib  # lazy: matplotlib is loaded only when a figure is drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib is loaded only when a figure is drawn
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     meas_p = rows["voltage_v"] * rows["current_a"]
@@ -295,9 +290,6 @@ def calibration_figure(paths: Paths, params: dict, vehicle: str, calibrated: dic
 
 
 def run_stage(root: Path | None = None) -> dict:
-    from .physics.params import PlantParams
-    from .sim.true_plant import simulated_vehicle
-    from .vehicles import calibrated_path, load_vehicle, registered
 
     paths = Paths(root)
     params = load_params(paths.root / "params.yaml")

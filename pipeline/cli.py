@@ -32,7 +32,9 @@ from typing import Any
 import yaml
 
 from . import campaigns as reg
-from .config import Paths, repo_root
+from .config import Paths, repo_root, ParamsError, load_params
+from . import atomicio
+from .tracking import promote, tracking_uri
 
 # Imports inside the command functions below are on purpose: the readers, the ingest and the physics pull in
 # numba and pandas (about 4 s), which `haarn --help`, `haarn ui` and `haarn campaign list` do not need (under 1 s).
@@ -80,7 +82,7 @@ def inspect_folder(folder: Path, display: str) -> dict[str, Any]:
     Returns the ingest report. Paths of ``folder`` in error messages are shown as ``display`` (the
     campaign's place in the repository, not a temporary folder).
     """
-    from .ingest import IngestError, ingest_campaign
+    from .ingest import IngestError, ingest_campaign  # lazy: ingest pulls pandas at import; only this path needs it
 
     with tempfile.TemporaryDirectory(prefix="haarn-inspect-") as out:
         try:
@@ -90,8 +92,8 @@ def inspect_folder(folder: Path, display: str) -> dict[str, Any]:
 
 
 def _propose(folder: Path, kind: str, display: str) -> dict[str, Any]:
-    from .io import propose_manifest
-    from .io.units import UnitError
+    from .io import propose_manifest  # lazy: io pulls pandas at import; only this path needs it
+    from .io.units import UnitError  # lazy: io.units pulls pandas at import; only this path needs it
 
     try:
         return propose_manifest(folder, kind)
@@ -118,7 +120,7 @@ def manifest_text(manifest: dict[str, Any], notes: list[str], source: Path,
     as commented blocks under ``streams:`` with their reason; a chamber campaign without ambient conditions
     gets a commented constant-conditions block to fill in (labels need the air temperature).
     """
-    from .io.manifest import dump_manifest
+    from .io.manifest import dump_manifest  # lazy: io.manifest pulls pandas at import; only this path needs it
 
     head = [f"# Proposed by `haarn campaign add` from {source.name}. Review the stream mapping, units and",
             "# signs, then run `haarn campaign check <id>` (docs/campaigns.md)."]
@@ -157,7 +159,7 @@ def _rel(path: Path, root: Path) -> str:
 
 def _own_manifest(source: Path) -> tuple[Path | None, dict[str, Any] | None]:
     """The campaign.yaml the source folder brings (and its content), else (None, None)."""
-    from .io.manifest import MANIFEST_NAME
+    from .io.manifest import MANIFEST_NAME  # lazy: io.manifest pulls pandas at import; only this path needs it
     own_manifest = source / MANIFEST_NAME if source.is_dir() and (source / MANIFEST_NAME).is_file() else None
     if own_manifest is None:
         return None, None
@@ -242,7 +244,7 @@ def _campaign_manifest(args: argparse.Namespace, root: Path, staging: Path, sour
 
 
 def _show_manifest(text: str, prepared: dict[str, Any] | None) -> None:
-    from .io.manifest import MANIFEST_NAME
+    from .io.manifest import MANIFEST_NAME  # lazy: io.manifest pulls pandas at import; only this path needs it
     print(f"{'Your' if prepared else 'Proposed'} {MANIFEST_NAME}:")
     print("  " + text.rstrip().replace("\n", "\n  "))
 
@@ -252,8 +254,8 @@ def _stage_campaign(args: argparse.Namespace, root: Path, source: Path, staging:
     """Copy ``source`` into ``staging``, write its campaign.yaml, read it like ingest and print the report.
 
     Returns the vehicle name of the campaign."""
-    from .ingest import IngestError
-    from .io.manifest import MANIFEST_NAME, dump_manifest
+    from .ingest import IngestError  # lazy: ingest pulls pandas at import; only this path needs it
+    from .io.manifest import MANIFEST_NAME, dump_manifest  # lazy: io.manifest pulls pandas at import; only this path needs it
     copied = reg.copy_into(source, staging)
     manifest, notes, comments, vehicle_name = _campaign_manifest(args, root, staging, source, name, kind,
                                                                  prepared, display)
@@ -361,8 +363,7 @@ def cmd_add(args: argparse.Namespace) -> int:
 
 def _campaign_vehicle_choice(root: Path, given: str | None, declared: str | None) -> str:
     """--vehicle, else the manifest's vehicle.name, else the default; it must be a registered vehicle."""
-    from . import vehicles as veh
-    from .config import load_params
+    from . import vehicles as veh  # lazy: vehicles pulls numba at import; only this path needs it
 
     if given and declared and given != declared:
         raise reg.CampaignError(f"--vehicle {given!r} but the campaign's own campaign.yaml says vehicle.name "
@@ -373,9 +374,7 @@ def _campaign_vehicle_choice(root: Path, given: str | None, declared: str | None
 
 
 def cmd_vehicle_new(args: argparse.Namespace) -> int:
-    from . import atomicio
-    from . import vehicles as veh
-    from .config import load_params
+    from . import vehicles as veh  # lazy: vehicles pulls numba at import; only this path needs it
 
     root = repo_root()
     name = veh.validate_name(args.name)
@@ -412,13 +411,12 @@ def _entry(root: Path, name: str) -> dict[str, Any]:
 def check_param_sections(params: dict[str, Any]) -> None:
     """Read each section of params.yaml (and each campaign's overrides) into its stage's typed config, so a
     misspelt key fails here with the nearest valid key rather than at ``dvc repro`` time."""
-    from .align import AlignParams
-    from .config import ParamsError
-    from .dataset import DatasetConfig
-    from .filters import FilterParams
-    from .fusion import FusionParams
-    from .labels import LabelConfig
-    from .resample import ResampleParams
+    from .align import AlignParams  # lazy: align pulls numba, pandas at import; only this path needs it
+    from .dataset import DatasetConfig  # lazy: dataset pulls numba, pandas, scipy at import; only this path needs it
+    from .filters import FilterParams  # lazy: filters pulls numba, pandas at import; only this path needs it
+    from .fusion import FusionParams  # lazy: fusion pulls numba, pandas at import; only this path needs it
+    from .labels import LabelConfig  # lazy: labels pulls numba, pandas, scipy at import; only this path needs it
+    from .resample import ResampleParams  # lazy: resample pulls pandas, scipy at import; only this path needs it
 
     errors = []
     checks = [("align", lambda d: (AlignParams.from_dict(d), ResampleParams.from_dict(d))),
@@ -439,9 +437,8 @@ def check_param_sections(params: dict[str, Any]) -> None:
 def _check_vehicle(root: Path, name: str, entry: dict[str, Any], folder: Path, manifest_path: str) -> None:
     """The campaign's vehicle as the label and calibrate stages will see it: registered, the same name in
     params.yaml and campaign.yaml, and a valid vehicle file (each problem: one sentence, before any stage runs)."""
-    from .config import load_params
-    from .io.manifest import ManifestError, load_manifest
-    from .vehicles import DEFAULT_VEHICLE, VehicleError, load_vehicle
+    from .io.manifest import ManifestError, load_manifest  # lazy: io.manifest pulls pandas at import; only this path needs it
+    from .vehicles import DEFAULT_VEHICLE, VehicleError, load_vehicle  # lazy: vehicles pulls numba at import; only this path needs it
 
     params = load_params(root / "params.yaml")
     vehicle = str(entry.get("vehicle") or DEFAULT_VEHICLE)
@@ -450,7 +447,7 @@ def _check_vehicle(root: Path, name: str, entry: dict[str, Any], folder: Path, m
     except ManifestError:
         declared = None                     # inspect_folder has reported the manifest already
     if declared is not None and str(declared) != vehicle:
-        from .vehicles import registered
+        from .vehicles import registered  # lazy: vehicles pulls numba at import; only this path needs it
         known = ", ".join(sorted(registered(params)))
         raise reg.CampaignError(f"{manifest_path}: vehicle.name {declared!r} but params.yaml campaigns.{name}.vehicle "
                                 f"is {vehicle!r}; make them agree (registered vehicles: {known}; the label stage "
@@ -463,7 +460,6 @@ def _check_vehicle(root: Path, name: str, entry: dict[str, Any], folder: Path, m
 
 def cmd_check(args: argparse.Namespace) -> int:
     root = repo_root()
-    from .config import load_params
     check_param_sections(load_params(root / "params.yaml"))  # every key of params.yaml, nearest valid key
     entry = _entry(root, args.name)
     folder = root / entry["raw"]
@@ -502,7 +498,7 @@ def _parquet_rows(path: Path) -> int | None:
     if not path.is_file():
         return None
     try:
-        import pyarrow.parquet as pq
+        import pyarrow.parquet as pq  # lazy: pyarrow is loaded only on this path
         return int(pq.ParquetFile(path).metadata.num_rows)
     except Exception:  # noqa: BLE001 - a broken file shows as unknown, never as a traceback
         return None
@@ -556,12 +552,12 @@ def campaign_status(root: Path, name: str, entry: dict[str, Any]) -> dict[str, A
             alignment = json.loads(vfile.read_text()).get("verdict")
         except (OSError, ValueError):
             alignment = None
-    from .vehicles import DEFAULT_VEHICLE, calibrated_path
+    from .vehicles import DEFAULT_VEHICLE, calibrated_path  # lazy: vehicles pulls numba at import; only this path needs it
 
     vehicle = str(entry.get("vehicle") or DEFAULT_VEHICLE)
     cal = _read_json(calibrated_path(vehicle, root)) if vehicle else None
     fit = (cal or {}).get("fit") or {}
-    from .vehicles import VehicleError, registered
+    from .vehicles import VehicleError, registered  # lazy: vehicles pulls numba at import; only this path needs it
 
     try:      # the raw file: one campaign naming an unknown vehicle must not hide the others' vehicles
         known = vehicle in registered(yaml.safe_load((root / "params.yaml").read_text(encoding="utf-8")) or {})
@@ -605,8 +601,8 @@ def _declared_lacks(folder: Path, kind: str) -> list[str]:
     The needs are the ingest stage's own table (``pipeline.ingest.REQUIREMENTS``); the data may still
     lack a mapped field, which ``haarn campaign check`` finds.
     """
-    from .ingest import REQUIREMENTS
-    from .io.manifest import ManifestError, load_manifest
+    from .ingest import REQUIREMENTS  # lazy: ingest pulls pandas at import; only this path needs it
+    from .io.manifest import ManifestError, load_manifest  # lazy: io.manifest pulls pandas at import; only this path needs it
 
     try:
         m = load_manifest(folder)
@@ -685,7 +681,6 @@ def cmd_remove(args: argparse.Namespace) -> int:
 
 def ui_command(port: int = 5000, host: str = "127.0.0.1") -> list[str]:
     """The MLflow UI command against the project's store (``pipeline.tracking.tracking_uri``)."""
-    from .tracking import tracking_uri
 
     exe = Path(sys.executable).with_name("mlflow")
     base = [str(exe)] if exe.exists() else [sys.executable, "-m", "mlflow"]
@@ -707,7 +702,6 @@ def cmd_ui(args: argparse.Namespace) -> int:
 
 def cmd_promote(args: argparse.Namespace) -> int:
     """``haarn promote RUN``: point the ``champion`` alias (of ``haarn`` and ``haarn_int8``) at RUN's models."""
-    from .tracking import promote, tracking_uri
 
     try:
         moved = promote(args.run, alias=args.alias, root=repo_root())

@@ -38,11 +38,11 @@ import numpy as np
 import pandas as pd
 
 from . import atomicio
-from .config import Paths, load_params
+from .config import Paths, load_params, reject_unknown_keys
 from .labels import labeled_dir
 from .ledger import Ledger
 from .physics import atmosphere
-from .config import reject_unknown_keys
+from .vehicles import campaign_vehicle
 
 INPUTS = ["alt_fused_m", "amb_temp_c", "pressure_pa", "rh_pct", "current_a", "omega_rpm", "motor_temp_c"]
 TARGETS = ["omega_opt_rpm", "pitch_opt_deg", "current_limit_a"]
@@ -256,7 +256,6 @@ def run_stage(root: Path | None = None) -> dict:
         per_metrics[cid] = json.loads((folder / "label_metrics.json").read_text(encoding="utf-8"))
     ledger = Ledger("all", "dataset")
     kinds = {c: (e or {}).get("kind", "unknown") for c, e in (params.get("campaigns") or {}).items()}
-    from .vehicles import campaign_vehicle
 
     vehicles = {c: campaign_vehicle(params, c) for c in frames}
     splits, notes = build_dataset(frames, config, seed, ledger, kinds, vehicles,

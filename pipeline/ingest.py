@@ -30,12 +30,12 @@ from tqdm import tqdm
 
 from schemas.report import SchemaValidationError, validate
 from schemas.streams import STREAM_MODELS
-
 from . import atomicio
 from .io import READERS, FileRead, ManifestError, ReaderError, load_manifest
 from .io.canonical import ManifestFieldError
 from .io.units import UnitError
 from .ledger import Ledger
+from .config import repo_root
 
 # What each use of a campaign needs, by campaign kind: (stream, column) pairs. The thrust source of
 # labels (a stand for chamber runs, the vehicle mass for flights) is checked in _usable.
@@ -61,7 +61,6 @@ GAP_REPORT_S = 1.0  # gaps longer than this are listed (a GPS outage, a dropped 
 
 def _display(path: Path) -> str:
     """``path`` relative to the repository root when inside it (reports never hold machine paths)."""
-    from .config import repo_root
     try:
         return str(Path(path).resolve().relative_to(repo_root().resolve()))
     except ValueError:

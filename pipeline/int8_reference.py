@@ -43,8 +43,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+import io
+import json
 
 import numpy as np
+
+from . import atomicio
 
 NPZ_NAME = "haarn_int8.npz"
 INPUT_CLAMP = 512.0
@@ -174,10 +178,7 @@ def dequantize_outputs(y_q: np.ndarray, model: Int8Model) -> np.ndarray:
 
 
 def save_int8_model(model: Int8Model, path: str | Path) -> Path:
-    import io
-    import json
 
-    from . import atomicio
 
     arrays: dict[str, np.ndarray] = {
         "input_min": model.input_min, "input_gain": model.input_gain, "output_gain": model.output_gain,
@@ -198,7 +199,6 @@ def save_int8_model(model: Int8Model, path: str | Path) -> Path:
 
 
 def load_int8_model(path: str | Path) -> Int8Model:
-    import json
 
     path = Path(path)
     if path.is_dir() or path.suffix != ".npz":

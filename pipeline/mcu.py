@@ -35,12 +35,14 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
+import hashlib
+import json
 
 import numpy as np
 
 from . import atomicio, paper
 from .codegen import HEADER_NAME, SOURCE_NAME
-from .config import Paths
+from .config import Paths, repo_root
 from .int8_reference import Int8Reference, load_int8_model
 
 MCU_DIR = Path(__file__).resolve().parent.parent / "mcu"
@@ -426,7 +428,6 @@ def budget_note(m7: dict[str, Any]) -> str:
 
 def artifact_digest(c_folder: str | Path) -> str:
     """sha256 of the generated header + source: which artifact an ``mcu.json`` describes."""
-    import hashlib
 
     h = hashlib.sha256()
     for name in (HEADER_NAME, SOURCE_NAME):
@@ -436,7 +437,6 @@ def artifact_digest(c_folder: str | Path) -> str:
 
 def fresh_metrics(metrics_file: str | Path, c_folder: str | Path) -> dict[str, Any] | None:
     """``reports/metrics/mcu.json`` if it exists; ``fresh`` says whether it was measured on this very artifact."""
-    import json
 
     metrics_file = Path(metrics_file)
     if not metrics_file.is_file():
@@ -493,7 +493,7 @@ def quantization_section(m: dict[str, Any] | None) -> list[str]:
 
 
 def load_test_inputs(root: Path, columns: Sequence[str]) -> np.ndarray:
-    from .train import load_splits
+    from .train import load_splits  # lazy: train pulls pandas, torch at import; only this path needs it
 
     dataset = Paths(root).dataset
     splits = load_splits(dataset)
@@ -511,7 +511,7 @@ def run(root: Path, rows: int | None = None, trace_rows: int = 16, cores: Sequen
     reference = Int8Reference(int8)
     columns = int8.meta.get("input_columns")
     if not columns:
-        from .model import INPUT_COLUMNS
+        from .model import INPUT_COLUMNS  # lazy: model pulls torch at import; only this path needs it
         columns = list(INPUT_COLUMNS)
     x = load_test_inputs(root, columns)
     if rows is not None and rows < len(x):
@@ -575,7 +575,6 @@ def render_table(m: dict[str, Any]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from .config import repo_root
 
     ap = argparse.ArgumentParser(prog="python -m pipeline.mcu", description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=int, default=None, help="test rows to run in QEMU (default: all)")

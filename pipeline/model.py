@@ -34,10 +34,13 @@ import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
+import io
 
 import numpy as np
 import torch
 from torch import nn
+
+from . import atomicio
 
 # The paper's seven inputs as printed (Table/§3.3). The dataset's ``current_a`` is ESC telemetry (flights) and
 # the stand's supply current (chamber): the ESC *input* (bus-side) current, never the motor phase current.
@@ -68,7 +71,7 @@ DERIVED_INPUTS: dict[str, tuple[str, ...]] = {"air_density_kgm3": ("pressure_pa"
 
 
 def air_density_kgm3(pressure_pa, amb_temp_c, rh_pct):
-    from .physics import atmosphere
+    from .physics import atmosphere  # lazy: physics.atmosphere pulls numba at import; only this path needs it
     return atmosphere.air_density(pressure_pa, amb_temp_c, rh_pct)
 
 
@@ -277,7 +280,7 @@ def fit_support(train_x_n: np.ndarray, val_x_n: np.ndarray, max_points: int = 40
     distance threshold ``factor`` × the ``quantile`` of the validation rows' distances to their nearest support
     point (validation sessions are not in the training split: the distance a new session at familiar
     conditions has)."""
-    from scipy.spatial import cKDTree
+    from scipy.spatial import cKDTree  # lazy: scipy is loaded only on this path
 
     dims = tuple(range(np.shape(train_x_n)[1])) if dims is None else tuple(int(d) for d in dims)
     x = np.asarray(train_x_n, np.float64)[:, list(dims)]
@@ -299,9 +302,7 @@ def build_haarn(normaliser: Normaliser, seed: int | None = None) -> Haarn:
 
 def save_haarn(model: Haarn, path: str | Path, metadata: dict[str, Any] | None = None) -> Path:
     """Write state_dict + normaliser + metadata (a plain dict: loadable with ``weights_only=True``)."""
-    import io
 
-    from . import atomicio
 
     buf = io.BytesIO()
     sup = None

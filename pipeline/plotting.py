@@ -5,7 +5,10 @@ from __future__ import annotations
 
 from typing import Sequence
 
-from .tracking import ALTITUDE_FIGURES, FIGURE_LABELS  # noqa: F401  (re-exported for the report figures)
+#: the by-altitude figures logged as per-altitude metrics (``by_alt.<figure>``, step = altitude in m)
+ALTITUDE_FIGURES = ("ete_g_per_w", "thrust_loss_pct", "motor_temp_peak_c")
+FIGURE_LABELS = {"ete_g_per_w": "ETE (g/W)", "thrust_loss_pct": "thrust loss (%)",
+                 "motor_temp_peak_c": "peak motor temperature (°C)"}
 
 STYLES = ("-", "--", "-.", ":")
 MARKERS = ("o", "s", "^", "D", "v", "x", "P", "*")
@@ -23,10 +26,10 @@ def series_style(i: int, markers: bool = True) -> dict:
 
 def altitude_figure(table, figures: Sequence[str] | None = None, title: str = "Closed-loop figures by altitude"):
     """One panel per figure against altitude, one line per controller (``tracking.altitude_table`` frame)."""
-    import matplotlib
+    import matplotlib  # lazy: matplotlib is loaded only when a figure is drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib is loaded only when a figure is drawn
 
     figures = [f for f in (figures or ALTITUDE_FIGURES) if f in table.columns]
     fig, axes = plt.subplots(1, max(len(figures), 1), figsize=(4.6 * max(len(figures), 1), 4.0), squeeze=False)

@@ -25,7 +25,7 @@ from typing import Any
 
 import yaml
 
-from . import atomicio
+from . import atomicio, cli
 from .config import Paths, repo_root, shared_dir, vendored_real_dir
 
 SUFFIX_KIND = {".ulg": "flight", ".bin": "flight", ".mcap": "flight", ".db3": "flight"}
@@ -76,8 +76,8 @@ def scratch_repo(base: Path) -> Path:
     # Keep every section; the campaigns block starts empty (the scratch repo holds only the corpus inputs).
     text = empty_campaigns_text(text)
     (root / "params.yaml").write_text(text, encoding="utf-8")
-    from . import calibrate
-    from .vehicles import calibrated_path, registered
+    from . import calibrate  # lazy: calibrate pulls numba, pandas, scipy at import; only this path needs it
+    from .vehicles import calibrated_path, registered  # lazy: vehicles pulls numba at import; only this path needs it
 
     for name in registered(yaml.safe_load(text) or {}):
         if not calibrated_path(name, root).is_file():
@@ -97,8 +97,7 @@ def _call(fn, argv: list[str]) -> tuple[int, str]:
 
 def run_input(path: Path, root: Path, name: str, kind: str | None = None) -> dict[str, Any]:
     """One input through add, check and the four stages in the scratch repository ``root``."""
-    from . import cli
-    from .stages import fuse, ingest, label, prepare
+    from .stages import fuse, ingest, label, prepare  # lazy: stages.fuse pulls numba, pandas at import; only this path needs it
 
     path = Path(path)
     kind = kind or SUFFIX_KIND.get(path.suffix.lower(), "chamber")
@@ -136,7 +135,7 @@ def run_input(path: Path, root: Path, name: str, kind: str | None = None) -> dic
 
 def summarise(root: Path, name: str) -> dict[str, Any]:
     """Streams read, rows, salvaged files, fused and labeled rows, skip reasons: from the stages' outputs."""
-    import pandas as pd
+    import pandas as pd  # lazy: pandas is not loaded at this module's top (it stays light to import)
 
     interim = Paths(root).interim(name)
     rep = json.loads((interim / "ingest" / "report.json").read_text())

@@ -40,6 +40,8 @@ import numpy as np
 import pandas as pd
 from scipy import signal
 
+from .config import reject_unknown_keys
+
 NS_PER_S = 1_000_000_000
 
 #: canonical stream -> {stream column: aligned-frame column} (CONTRACTS §6)
@@ -78,7 +80,6 @@ class ResampleParams:
         d = dict(d or {})
         names = set(cls.__dataclass_fields__)
         from .align import AlignParams            # the params' align section feeds both dataclasses
-        from .config import reject_unknown_keys
 
         class _Both:  # the union of the keys the two dataclasses read
             __dataclass_fields__ = {**AlignParams.__dataclass_fields__, **cls.__dataclass_fields__}

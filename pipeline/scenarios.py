@@ -58,6 +58,7 @@ import time
 import warnings
 from dataclasses import dataclass, field
 from typing import Any
+import copy
 
 import numba
 import numpy as np
@@ -70,6 +71,7 @@ from .physics import _step_kernel, atmosphere, plant, quasistatic
 from .physics.params import G0_MPS2, NOMINAL_BUS_V, PlantParams
 from .sim import clocks, sensors
 from .sim.campaigns import DEFAULT_RATES_HZ, DEFAULT_SITE_LAT_DEG, DEFAULT_SITE_LON_DEG
+from .control.haarn import HaarnController
 
 #: The closed loop's sensors sample at the simulator's default rates (one home: pipeline/sim/campaigns.py;
 #: tests/test_one_home.py checks params.yaml's simulation.rates_hz agrees).
@@ -264,7 +266,6 @@ _PROBE_SHARED_ATTRS = ("params", "training_range", "map", "speed_map", "model", 
 def _probe_actuation(controller, obs0):
     """The controller's open-loop (feed-forward) command for the mission thrust at the neutral trim's
     telemetry, read on a copy (no side effect on the controller's guard or counters)."""
-    import copy
 
     memo = {}
     for name in _PROBE_SHARED_ATTRS:
@@ -693,7 +694,6 @@ class _Batch:
     def _groups(self):
         """How each member's controller is called: a shared ``actuation_batch`` (equal ``batch_key``), one model
         call per tick for the HAARN members of a batch-invariant model, or one ``actuation`` call each."""
-        from .control.haarn import HaarnController
 
         self.vec: dict = {}
         self.haarn_batch = np.zeros(self.b, dtype=bool)

@@ -18,6 +18,7 @@ import pandas as pd
 
 from . import atomicio
 from .config import Paths
+from .tracking import altitude_table
 
 ALTITUDE_PLOTS = {"ete_g_per_w": "by_altitude_ete", "thrust_loss_pct": "by_altitude_thrust_loss",
                   "motor_temp_peak_c": "by_altitude_motor_temp"}
@@ -115,8 +116,6 @@ def plot_tables(root: Path) -> dict[str, pd.DataFrame]:
     out = {}
     by = Paths(root).metrics("evaluate")
     if by.is_file():
-        from .tracking import altitude_table
-
         tidy = altitude_table(json.loads(by.read_text()).get("by_altitude") or {})
         for f, name in ALTITUDE_PLOTS.items():
             if f in tidy.columns and len(tidy):

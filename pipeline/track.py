@@ -15,18 +15,18 @@ from pathlib import Path
 import pandas as pd
 
 from .config import Paths
+from . import tracking
+from .tracking import dvc_lock_hashes
 
 TABLES = ("table1", "table2", "table3", "table4")
 
 
 def evaluated_model_md5(root: Path) -> str | None:
-    from .tracking import dvc_lock_hashes
 
     return dvc_lock_hashes("evaluate", root).get("models/haarn_fp32.pt")
 
 
 def run_stage(root: Path) -> dict[str, str]:
-    from . import tracking
 
     paths = Paths(root)
     metrics_path = paths.metrics("evaluate")

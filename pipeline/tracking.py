@@ -30,26 +30,28 @@ import math
 import numbers
 import os
 import subprocess
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, asdict
 from pathlib import Path
 from typing import Any, Iterable, Sequence
+import shutil
+import tempfile
+import warnings
 
 import yaml
 
-from .config import Paths, repo_root
+from .config import Paths, repo_root, reject_unknown_keys
+from .plotting import ALTITUDE_FIGURES, FIGURE_LABELS, altitude_figure  # noqa: F401  (FIGURE_LABELS re-exported)
 
 # mlflow, torch, numpy, pandas and the model/train modules are imported inside the functions that log: the
 # modules that only need the store URI, the tags or the config (cli, summary, the stages' import of this one)
-# stay light, and train/quantize import this module without a circle back to them.
+# stay light, and train/quantize import this module without a circle back to them (the dataset digest lives
+# here, not in train).
 
 EXPERIMENT = "haarn"
 REGISTERED_MODEL = "haarn"
 REGISTERED_MODEL_INT8 = "haarn_int8"
 ALIAS = "champion"
-#: the by-altitude figures logged as per-altitude metrics (``by_alt.<figure>``, step = altitude in m)
-ALTITUDE_FIGURES = ("ete_g_per_w", "thrust_loss_pct", "motor_temp_peak_c")
-FIGURE_LABELS = {"ete_g_per_w": "ETE (g/W)", "thrust_loss_pct": "thrust loss (%)",
-                 "motor_temp_peak_c": "peak motor temperature (°C)"}
 CHAMPION_RULES = ("beats_champion", "never", "always")
 _EXPS_MARK = os.sep.join(("", ".dvc", "tmp", "exps", ""))
 
@@ -76,7 +78,7 @@ def tracking_uri(root: Path | None = None) -> str:
 def setup(root: Path | None = None, experiment: str = EXPERIMENT):
     """Point MLflow at the project's store and experiment; return the ``mlflow`` module."""
     os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
-    import mlflow
+    import mlflow  # lazy: mlflow takes seconds to import; only the logging paths need it
 
     mlflow.set_tracking_uri(tracking_uri(root))
     if mlflow.get_experiment_by_name(experiment) is None:
@@ -177,6 +179,20 @@ def input_digest(paths: Iterable[Path]) -> str:
     return h.hexdigest()
 
 
+def dataset_digest(dataset_folder: Path, root: Path, splits: Sequence[str]) -> tuple[str, str]:
+    """(digest for ``mlflow.data``, its origin): the DVC hash of the dataset out if locked, else md5 of the
+    split files (``<split>.parquet`` of ``splits`` that exist)."""
+    files_md5 = input_digest(dataset_folder / f"{s}.parquet" for s in splits if (dataset_folder / f"{s}.parquet").is_file())
+    lock = root / "dvc.lock"
+    if lock.is_file():
+        data = yaml.safe_load(lock.read_text()) or {}
+        for stage in (data.get("stages") or {}).values():
+            for out in (stage or {}).get("outs", []) or []:
+                if Path(out.get("path", "")) == Path("data/processed/dataset") and out.get("md5"):
+                    return str(out["md5"]), files_md5
+    return files_md5, files_md5
+
+
 def file_md5(path: Path) -> str:
     path = Path(path)
     if path.is_dir():
@@ -195,8 +211,6 @@ class TrackingConfig:
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> "TrackingConfig":
-        from .config import reject_unknown_keys
-
         section = dict(params.get("tracking") or {})
         reject_unknown_keys(section, cls, "params.yaml: tracking")
         cfg = cls(**section)
@@ -239,7 +253,7 @@ def promote(run: str, alias: str = ALIAS, root: Path | None = None) -> dict[str,
     """Point ``alias`` of ``haarn`` (and of ``haarn_int8``) at the versions logged by ``run``.
 
     ``run`` is a run id or run name: the FP32 run, the INT8 run or their parent. Returns {model: version}."""
-    from mlflow import MlflowClient
+    from mlflow import MlflowClient  # lazy: mlflow takes seconds to import; only the logging paths need it
 
     mlflow = setup(root)
     client = MlflowClient()
@@ -278,7 +292,7 @@ def _input_columns(model) -> tuple[str, ...]:
     cols = getattr(model, "input_columns", None)
     if cols:
         return tuple(cols)
-    from . import model as model_module
+    from . import model as model_module  # lazy: model pulls numpy, torch at import; only this path needs it
 
     return tuple(model_module.INPUT_COLUMNS)
 
@@ -287,16 +301,15 @@ def _output_columns(model) -> tuple[str, ...]:
     cols = getattr(model, "output_columns", None)
     if cols:
         return tuple(cols)
-    from . import model as model_module
+    from . import model as model_module  # lazy: model pulls numpy, torch at import; only this path needs it
 
     return tuple(model_module.TARGET_COLUMNS)
 
 
 def _log_split_inputs(mlflow, splits, dataset_folder: Path, digest: str) -> None:
     """The train/val/test splits as MLflow dataset inputs (one digest: the dataset's)."""
-    import warnings
 
-    import mlflow.data
+    import mlflow.data  # lazy: mlflow takes seconds to import; only the logging paths need it
 
     for split, context in (("train", "training"), ("val", "validation"), ("test", "testing")):
         with warnings.catch_warnings():
@@ -308,15 +321,12 @@ def _log_split_inputs(mlflow, splits, dataset_folder: Path, digest: str) -> None
 
 def _log_fp32_model(mlflow, model, test_frame, in_cols, out_cols):
     """Log and register the FP32 model with a named-column signature and a 5-row input example."""
-    import shutil
-    import tempfile
-    import warnings
 
-    import mlflow.pytorch
-    import numpy as np
-    import pandas as pd
-    import torch
-    from mlflow.models import infer_signature
+    import mlflow.pytorch  # lazy: mlflow takes seconds to import; only the logging paths need it
+    import numpy as np  # lazy: numpy is not loaded at this module's top (it stays light to import)
+    import pandas as pd  # lazy: pandas is not loaded at this module's top (it stays light to import)
+    import torch  # lazy: torch takes seconds to import; only the model paths need it
+    from mlflow.models import infer_signature  # lazy: mlflow takes seconds to import; only the logging paths need it
 
     example = pd.DataFrame(np.array(test_frame[list(in_cols)].to_numpy(np.float32)[:5], copy=True),
                            columns=list(in_cols))
@@ -344,17 +354,14 @@ def log_training_run(result, splits, cfg, metrics: dict, root: Path, dataset_fol
     """Parent run ``haarn <params hash>`` with the child ``train fp32 <model md5>``: params, per-epoch
     metrics, dataset inputs, tags, test metrics and the model registered as ``haarn`` with a named-column
     signature (the model's own input columns, units in the names) and an input example."""
-    from dataclasses import asdict
 
-    from mlflow import MlflowClient
-
-    from .train import dataset_digest
+    from mlflow import MlflowClient  # lazy: mlflow takes seconds to import; only the logging paths need it
 
     mlflow = setup(root)
     params = params if params is not None else {"seed": cfg.seed, "train": asdict(cfg)}
     tags = dict(tags or run_tags("train", root, params, ("seed", "train")))
     tags.setdefault("params.hash", params_hash(params, ("seed", "train")))
-    digest, files_md5 = dataset_digest(dataset_folder, root)
+    digest, files_md5 = dataset_digest(dataset_folder, root, tuple(splits))
     model_md5 = file_md5(model_path) if model_path and Path(model_path).is_file() else tags["params.hash"]
     tcfg = TrackingConfig.from_params(params)
     model = result.model.eval()
@@ -414,10 +421,8 @@ def log_int8_run(metrics: dict[str, Any], cfg, root: Path, artifacts: list[Path]
     """``quantize int8 <md5>``: a sibling of ``train fp32`` under the training's parent run, with the INT8
     metrics, the C sources and the integer model registered as ``haarn_int8`` (a pyfunc over the integer
     reference, the same arithmetic as the C). Without a training run: a standalone run."""
-    import warnings
-    from dataclasses import asdict
 
-    from mlflow import MlflowClient
+    from mlflow import MlflowClient  # lazy: mlflow takes seconds to import; only the logging paths need it
 
     mlflow = setup(root)
     info = read_run_file(run_file or Paths(Path(root)).models / "haarn_run.json")
@@ -471,14 +476,14 @@ def log_int8_run(metrics: dict[str, Any], cfg, root: Path, artifacts: list[Path]
 
 
 def _register_int8(mlflow, folder: Path, run_id: str) -> str | None:
-    import numpy as np
-    import pandas as pd
-    from mlflow import MlflowClient
-    from mlflow.models import infer_signature
+    import numpy as np  # lazy: numpy is not loaded at this module's top (it stays light to import)
+    import pandas as pd  # lazy: pandas is not loaded at this module's top (it stays light to import)
+    from mlflow import MlflowClient  # lazy: mlflow takes seconds to import; only the logging paths need it
+    from mlflow.models import infer_signature  # lazy: mlflow takes seconds to import; only the logging paths need it
 
-    from .int8_pyfunc import HaarnInt8PyFunc
-    from .int8_reference import load_int8_reference
-    from .model import INPUT_COLUMNS, TARGET_COLUMNS
+    from .int8_pyfunc import HaarnInt8PyFunc  # lazy: int8_pyfunc pulls mlflow at import; only this path needs it
+    from .int8_reference import load_int8_reference  # lazy: int8_reference pulls numpy at import; only this path needs it
+    from .model import INPUT_COLUMNS, TARGET_COLUMNS  # lazy: model pulls numpy, torch at import; only this path needs it
 
     ref = load_int8_reference(folder)
     in_cols = list(getattr(ref, "input_columns", None) or INPUT_COLUMNS)[:ref.model.n_inputs]
@@ -512,7 +517,7 @@ def _sig(v: Any, digits: int = 4) -> float | None:
 
 def altitude_table(by_altitude: dict) -> "pd.DataFrame":
     """Tidy by-altitude frame: ``controller``, ``alt_m`` (int), one column per figure (4 significant digits)."""
-    import pandas as pd
+    import pandas as pd  # lazy: pandas is not loaded at this module's top (it stays light to import)
 
     rows = []
     for ctrl, per in sorted(by_altitude.items()):
@@ -544,7 +549,6 @@ def _log_table_replace(mlflow, client, run_id: str, df, artifact_file: str) -> N
     if artifact_file not in existing:
         mlflow.log_table(df, artifact_file=artifact_file)
         return
-    import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
         p = Path(tmp) / name
@@ -554,7 +558,7 @@ def _log_table_replace(mlflow, client, run_id: str, df, artifact_file: str) -> N
 
 def find_runs(run_file: Path, root: Path | None = None) -> dict[str, str]:
     """{kind: run_id} of the training in ``run_file``: ``fp32``, ``parent`` and (if logged) ``int8``."""
-    from mlflow import MlflowClient
+    from mlflow import MlflowClient  # lazy: mlflow takes seconds to import; only the logging paths need it
 
     info = read_run_file(run_file)
     if not info.get("run_id"):
@@ -581,9 +585,8 @@ def log_evaluation(by_altitude: dict, run_file: Path, root: Path | None = None, 
     the by-altitude figure (``log_figure``) and ``figures`` (PNG files), per-altitude metrics
     ``by_alt.<figure>`` of the run's own controller and ``by_alt.<controller>.<figure>`` (FP32 and parent
     runs) with ``step = alt_m``."""
-    from mlflow import MlflowClient
+    from mlflow import MlflowClient  # lazy: mlflow takes seconds to import; only the logging paths need it
 
-    from .plotting import altitude_figure
 
     runs = find_runs(Path(run_file), root)
     if not runs:
@@ -625,10 +628,9 @@ def log_evaluation(by_altitude: dict, run_file: Path, root: Path | None = None, 
                 o, v = oracle.get(rec["alt_m"]), rec.get("ete_g_per_w")
                 if rec["controller"] == own and o and v is not None and math.isfinite(v) and math.isfinite(o):
                     steps.append(("by_alt.ete_share_of_oracle_pct", 100.0 * v / o, rec["alt_m"]))
-            from mlflow.entities import Metric
-            import time as _time
+            from mlflow.entities import Metric  # lazy: mlflow takes seconds to import; only the logging paths need it
 
-            now = int(_time.time() * 1000)
+            now = int(time.time() * 1000)
             ms = [Metric(k, float(v), now, int(s)) for k, v, s in steps]
             for i in range(0, len(ms), 900):
                 client.log_batch(run_id, metrics=ms[i:i + 900])
@@ -636,7 +638,7 @@ def log_evaluation(by_altitude: dict, run_file: Path, root: Path | None = None, 
                              "evaluation.controller": own, **(extra_tags or {})})
         written[kind] = run_id
     if fig is not None:
-        import matplotlib.pyplot as plt
+        import matplotlib.pyplot as plt  # lazy: matplotlib is loaded only when a figure is drawn
 
         plt.close(fig)
     return written

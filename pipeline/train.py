@@ -33,7 +33,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from . import atomicio
+from . import atomicio, tracking
 from .progress import progress as _progress
 from .config import Paths
 from .model import (DEFAULT_VARIANT, add_derived_inputs, INPUT_COLUMNS, LAYER_SIZES, SAFE_CURRENT_COLUMN, TARGET_COLUMNS, VARIANTS,
@@ -319,10 +319,10 @@ def unavoidable_violation_rate(df: pd.DataFrame, cfg: TrainConfig) -> float:
 
 
 def plot_history(history: list[dict[str, float]], best_epoch: int):
-    import matplotlib
+    import matplotlib  # lazy: matplotlib is loaded only when a figure is drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib is loaded only when a figure is drawn
 
     h = pd.DataFrame(history)
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
@@ -346,27 +346,9 @@ def plot_history(history: list[dict[str, float]], best_epoch: int):
 
 # ---------------------------------------------------------------------------------------------- MLflow
 
-def dataset_digest(dataset_folder: Path, root: Path) -> tuple[str, str]:
-    """(digest for ``mlflow.data``, its origin): the DVC hash of the dataset out if locked, else md5 of files."""
-    from .tracking import input_digest
-
-    files_md5 = input_digest(dataset_folder / f"{s}.parquet" for s in SPLITS if (dataset_folder / f"{s}.parquet").is_file())
-    lock = root / "dvc.lock"
-    if lock.is_file():
-        import yaml
-
-        data = yaml.safe_load(lock.read_text()) or {}
-        for stage in (data.get("stages") or {}).values():
-            for out in (stage or {}).get("outs", []) or []:
-                if Path(out.get("path", "")) == Path("data/processed/dataset") and out.get("md5"):
-                    return str(out["md5"]), files_md5
-    return files_md5, files_md5
-
-
 def log_training_run(result: TrainResult, splits: dict[str, pd.DataFrame], cfg: TrainConfig, metrics: dict,
                      root: Path, dataset_folder: Path, artifacts: list[Path], **kwargs) -> dict[str, Any]:
     """The MLflow runs of a training (``pipeline.tracking.log_training_run``)."""
-    from . import tracking
 
     return tracking.log_training_run(result, splits, cfg, metrics, root, dataset_folder, artifacts, **kwargs)
 
@@ -379,7 +361,6 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
     paths = Paths(root)
     cfg = TrainConfig.from_params(params)
     if track:   # tags now, before DVC rewrites dvc.lock; a bad `tracking` section fails before training
-        from . import tracking
         tracking.TrackingConfig.from_params(params)
         tags = tracking.run_tags("train", paths.root, params, ("seed", "train", "tracking"))
         # issue 12: the vehicle(s) whose labels the model learned (dataset.vehicles)

@@ -83,7 +83,7 @@ def load_truth(campaign_id: str, root: Path | None = None) -> tuple[dict[str, An
 
 def load_plant(campaign_id: str, root: Path | None = None):
     """The true ``PlantParams`` the campaign was simulated with."""
-    from .physics.params import PlantParams
+    from .physics.params import PlantParams  # lazy: physics.params pulls numba at import; only this path needs it
 
     meta, _ = load_truth(campaign_id, root)
     return PlantParams.from_dict(meta["plant"])

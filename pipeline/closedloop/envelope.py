@@ -50,6 +50,8 @@ import numpy as np
 
 from ..physics import atmosphere, plant, quasistatic, thermal, vehicle
 from ..physics.params import G0_MPS2, NOMINAL_BUS_V, PlantParams
+from ..config import reject_unknown_keys, unknown_key_sentence
+from ..control.pid import AltitudeHoldGains
 
 FIXED_PITCH = ("pid", "lookup", "autopilot")
 KEYS = ("ceiling_m_at_50kg", "mtom_kg_at_4000m", "mtom_kg_at_4500m", "thermal_mass_kg_4500m_5c")
@@ -81,8 +83,6 @@ class EnvelopeConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None, where: str = "params.yaml evaluate.envelope") -> "EnvelopeConfig":
-        from ..config import reject_unknown_keys
-
         d = dict(d or {})
         reject_unknown_keys(d, cls, where)
         if "leap" in d:
@@ -90,7 +90,6 @@ class EnvelopeConfig:
             known = ("settle_s", "leap_s", "burst_s")
             bad = [k for k in leap if k not in known]
             if bad:
-                from ..config import unknown_key_sentence
                 raise ValueError("; ".join(unknown_key_sentence(f"{where}.leap", k, known) for k in bad))
             d["leap"] = {**cls().leap, **leap}
         return cls(**d)
@@ -129,7 +128,7 @@ def static_envelope(controller: str, params: PlantParams, cfg: EnvelopeConfig, t
 
 def _static_thermal_mass(params: PlantParams, pitch, cfg: EnvelopeConfig, threshold_c: float,
                          current_limit_a: float) -> float:
-    from ..sim.sensors import sensor_specs
+    from ..sim.sensors import sensor_specs  # lazy: sim.sensors pulls scipy at import; only this path needs it
 
     f_surf = sensor_specs(None)["motor_temp"].surface_fraction
     env, t = _air(cfg.thermal_alt_m, cfg.thermal_temp_c)
@@ -187,7 +186,7 @@ def _grid(lo: float, hi: float, step: float) -> np.ndarray:
 def envelope_points(static: dict, ecfg: EnvelopeConfig, stage_cfg: dict) -> list:
     """[(figure, x, Scenario)]: the capacity test points (rig) and the thermal hovers, one grid for every
     controller (built from the static figures of all of them)."""
-    from ..scenarios import Scenario
+    from ..scenarios import Scenario  # lazy: scenarios pulls pandas, scipy at import; only this path needs it
 
     common = {"dt_plant_s": stage_cfg["dt_plant_s"], "gust_sigma_mps": ecfg.gust_sigma_mps,
               "tether_voltage_v": NOMINAL_BUS_V, "table": "envelope"}
@@ -222,7 +221,6 @@ def envelope_points(static: dict, ecfg: EnvelopeConfig, stage_cfg: dict) -> list
 
 
 def _a_max_mps2() -> float:
-    from ..control.pid import AltitudeHoldGains
     return float(AltitudeHoldGains().a_max_mps2)
 
 

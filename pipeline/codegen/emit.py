@@ -19,6 +19,7 @@ from typing import Sequence
 import numpy as np
 
 from ..int8_reference import INPUT_CLAMP, Int8Model
+from .. import atomicio
 
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 HEADER_NAME = "haarn_int8.h"
@@ -119,7 +120,6 @@ def emit_c(model: Int8Model, source: str = "models/haarn_fp32.pt",
 
 
 def write_c(model: Int8Model, folder: str | Path, **kwargs) -> list[Path]:
-    from .. import atomicio
 
     return [atomicio.write_text(Path(folder) / name, text) for name, text in emit_c(model, **kwargs).items()]
 

@@ -22,6 +22,8 @@ profile) onto (ω_sp, δ, I_lim):
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
+import json
 
 import numpy as np
 
@@ -92,8 +94,6 @@ class SeaLevelThrustMap:
 
 def load_calibrated(path) -> PlantParams:
     """``models/plant_calibrated.json`` -> PlantParams (the file holds ``to_dict()``, possibly under ``params``)."""
-    import json
-    from pathlib import Path
 
     p = Path(path)
     if not p.is_file():

@@ -63,10 +63,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..physics import atmosphere
-from ..physics.params import NOMINAL_BUS_V, PlantParams
+from ..physics import atmosphere, motor, rotor
+from ..physics.params import NOMINAL_BUS_V, PlantParams, RHO0_KGM3
 from . import Actuation, Observation, SeaLevelThrustMap
 from ..config import reject_unknown_keys
+from ..physics import plant as _pl, quasistatic
 
 
 @dataclass
@@ -130,7 +131,7 @@ _TREES: dict[int, Any] = {}
 def _support_tree(rng: TrainingRange):
     key = id(rng.support_points)
     if key not in _TREES:
-        from scipy.spatial import cKDTree
+        from scipy.spatial import cKDTree  # lazy: scipy is loaded only on this path
         _TREES[key] = (cKDTree(rng.support_points), rng.support_points)   # keep the array alive with its id
     return _TREES[key][0]
 
@@ -224,7 +225,7 @@ class Guard:
 def sensed_air_density_kgm3(obs: Observation) -> float:
     """Humid-air density from the SENSORS (barometer pressure, ambient temperature and humidity), by the formula
     the labels use (``model.air_density_kgm3``): a derived model input, never truth. NaN if an input is."""
-    from ..model import air_density_kgm3
+    from ..model import air_density_kgm3  # lazy: model pulls torch at import; only this path needs it
     p, t, rh = obs.pressure_pa, obs.amb_temp_c, obs.rh_pct
     if not (np.isfinite(p) and np.isfinite(t) and np.isfinite(rh)) or p <= 0:
         return float("nan")
@@ -233,7 +234,7 @@ def sensed_air_density_kgm3(obs: Observation) -> float:
 
 def sensed_induced_velocity_mps(obs: Observation) -> float:
     """v_h = sqrt(T_dem / (2 ρ A)) of the thrust demand at the sensed air density (``model.induced_velocity_mps``)."""
-    from ..model import induced_velocity_mps
+    from ..model import induced_velocity_mps  # lazy: model pulls torch at import; only this path needs it
     return float(induced_velocity_mps(obs.thrust_demand_n, sensed_air_density_kgm3(obs)))
 
 
@@ -259,8 +260,6 @@ class RotorSpeedMap:
     D_OMEGA_RPM, D_PITCH_DEG, OMEGA_MAX_RPM = 25.0, 0.25, 7000.0
 
     def __init__(self, params: PlantParams, n_exact: int = 1):
-        from ..physics import rotor
-        from ..physics.params import RHO0_KGM3
         self.rotor, self.rho0, self.n_exact = params.rotor, RHO0_KGM3, int(n_exact)
         self._w = np.arange(0.0, self.OMEGA_MAX_RPM + 1e-9, self.D_OMEGA_RPM)
         self._d = np.arange(self.rotor.pitch_min_deg, self.rotor.pitch_max_deg + 1e-9, self.D_PITCH_DEG)
@@ -281,7 +280,6 @@ class RotorSpeedMap:
 
     def omega_rpm(self, thrust_n: float, pitch_deg: float, density_kgm3: float, temp_c: float) -> float:
         """Rotor speed for ``thrust_n`` (NaN if an input is not finite or the collective gives no thrust)."""
-        from ..physics import rotor
         if not all(np.isfinite(v) for v in (thrust_n, pitch_deg, density_kgm3, temp_c)) or density_kgm3 <= 0:
             return float("nan")
         d = float(np.clip(pitch_deg, self._d[0], self._d[-1]))
@@ -304,7 +302,6 @@ class RotorSpeedMap:
     def tip_mach_omega_rpm(self, temp_c: float) -> float:
         """The speed at which the tip reaches the rotor's operating limit ``tip_mach_max`` in air at ``temp_c``
         (the tip Mach number is proportional to ω at a given temperature): the map never commands past it."""
-        from ..physics import rotor
         key = round(float(temp_c), 1)
         hit = self._mach.get(key)
         if hit is None:
@@ -321,7 +318,6 @@ def steady_current_a(omega_rpm: float, pitch_deg: float, density_kgm3: float, te
     point: the motor current is the rotor torque (the same BEMT call, hover) plus the loss torque over K_t
     (``motor.motor_point``), independent of the bus voltage — the same functions on the same arguments, so the
     same bits (tested), at a fraction of the cost (no ESC point, masks or figure of merit)."""
-    from ..physics import motor, rotor
     loads = rotor.rotor_loads(omega_rpm, pitch_deg, density_kgm3, temp_c, params.rotor, 0.0)
     return float(motor.motor_point(omega_rpm, loads.torque_nm, motor_temp_c, params.motor).current_a)
 
@@ -394,7 +390,7 @@ class HaarnController:
         self.guard_config = guard or GuardConfig()
         q = input_quantities if input_quantities is not None else getattr(model, "input_quantities", None)
         if q is None:
-            from ..model import PAPER_INPUT_COLUMNS, input_quantities as _iq
+            from ..model import PAPER_INPUT_COLUMNS, input_quantities as _iq  # lazy: model pulls torch at import; only this path needs it
             q = _iq(PAPER_INPUT_COLUMNS)
         known = set(Observation.__dataclass_fields__) | set(DERIVED_QUANTITIES)
         unknown = [f for f in q if f not in known]
@@ -422,7 +418,6 @@ class HaarnController:
     def thrust_capacity_n(self, obs: Observation) -> float:
         """T_cap: the calibrated plant's largest steady thrust per rotor in the sensed air (static current limit,
         the bus voltage and motor temperature read; binned: 200 Pa, 1 °C, 10 % RH, 5 °C, 1 V). NaN if unknown."""
-        from ..physics import plant as _pl, quasistatic
         p, t, rh = obs.pressure_pa, obs.amb_temp_c if np.isfinite(obs.amb_temp_c) else obs.baro_temp_c, obs.rh_pct
         if not (np.isfinite(p) and p > 0 and np.isfinite(t)):
             return float("nan")
@@ -443,7 +438,6 @@ class HaarnController:
     def rough_capacity_n(self, density_kgm3: float) -> float:
         """A coarse T_cap(ρ) (15 °C air and motor, 44.4 V; 13 densities, interpolated), built once per plant: the
         exact binned capacity is computed only when the demand comes within ``CAPACITY_SCREEN`` of it."""
-        from ..physics import plant as _pl, quasistatic
         key = id(self.params)
         hit = _ROUGH_CAPACITY.get(key)
         if hit is None:

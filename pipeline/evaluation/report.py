@@ -14,6 +14,7 @@ import pandas as pd
 from .. import atomicio, paper
 from ..config import Paths
 from ..paper import num
+from ..plotting import FIGURE_LABELS, series_style
 
 PAPER = paper.FIGURES["tables"]     # the paper's Tables 1-4 (pipeline/paper_figures.yaml)
 FIGURES = {
@@ -548,9 +549,8 @@ def _figures(series: dict, fig6: pd.DataFrame, fig_dir: Path) -> list[Path]:
     # matplotlib here, not at module top: the Agg backend is chosen before pyplot loads, and only the stage draws
     import matplotlib
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib is loaded only when a figure is drawn
 
-    from ..plotting import FIGURE_LABELS, series_style
 
     paths = []
     if "table2" in series:

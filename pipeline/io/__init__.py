@@ -13,11 +13,11 @@ def read_file(path, fmt: str, manifest: Manifest) -> FileRead:
 
 
 def _readers():
-    from .dataflash import read_dataflash
-    from .mcap_reader import read_mcap
-    from .ros2_bag import read_ros2
-    from .stand_csv import read_stand_csv
-    from .ulog import read_ulog
+    from .dataflash import read_dataflash  # lazy: io.dataflash imports this module at its top (a top-level import would be circular)
+    from .mcap_reader import read_mcap  # lazy: io.mcap_reader imports this module at its top (a top-level import would be circular)
+    from .ros2_bag import read_ros2  # lazy: io.ros2_bag imports this module at its top (a top-level import would be circular)
+    from .stand_csv import read_stand_csv  # lazy: io.stand_csv imports this module at its top (a top-level import would be circular)
+    from .ulog import read_ulog  # lazy: io.ulog imports this module at its top (a top-level import would be circular)
     return {"mcap": read_mcap, "stand_csv": read_stand_csv, "ulog": read_ulog, "dataflash": read_dataflash,
             "ros2": read_ros2}
 

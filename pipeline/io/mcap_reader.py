@@ -152,7 +152,7 @@ def _scan_chunk(buf, body: int, end: int, scan: McapScan, wanted) -> None:
         (n,) = _U64.unpack_from(buf, p)
         data = buf[p + 8:p + 8 + n]
         if compression == "zstd":
-            import zstandard
+            import zstandard  # lazy: zstandard is optional; only zstd-compressed chunks need it
             data = zstandard.ZstdDecompressor().decompress(bytes(data), max_output_size=usize)
         elif compression == "lz4":
             import lz4.frame  # type: ignore[import-not-found]
@@ -191,7 +191,7 @@ def scan_mcap(path: str | Path) -> McapScan:
 
 # ---------------------------------------------------------------- decoding payloads
 def _proto_class(schema: Schema):
-    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory  # lazy: protobuf is needed only for protobuf-encoded MCAP channels
 
     fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
     pool = descriptor_pool.DescriptorPool()

@@ -35,8 +35,12 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 from typing import Any, Callable
+from types import SimpleNamespace
+import argparse
+import sys
 
 import numpy as np
+import yaml
 
 from . import units
 from .canonical import FileRead, ReaderError, StreamRead, assemble, convert_field
@@ -52,7 +56,7 @@ _INDEX = re.compile(r"\[(\{motor\}|\d+)\]")
 @lru_cache(maxsize=1)
 def library_store():
     """The rosbags store of the newest ROS 2 distro plus the px4_msgs / mavros_msgs / haarn_msgs definitions."""
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore  # lazy: rosbags is optional; only ROS 2 bags need it
 
     store = get_typestore(Stores.LATEST)
     typs: dict = {}
@@ -73,8 +77,8 @@ def definition_source(msgtype: str) -> str | None:
 
 def _own_store(connection):
     """A store holding the bag's own definition of this connection's type (None: the bag has none)."""
-    from rosbags.interfaces import MessageDefinitionFormat
-    from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
+    from rosbags.interfaces import MessageDefinitionFormat  # lazy: rosbags is optional; only ROS 2 bags need it
+    from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore  # lazy: rosbags is optional; only ROS 2 bags need it
 
     md = connection.msgdef
     if md is None or md.format == MessageDefinitionFormat.NONE or not (md.data or "").strip():
@@ -124,7 +128,7 @@ def _storage_of(path: Path) -> str:
 
 
 def _reader(path: Path):
-    from rosbags.rosbag2 import Reader
+    from rosbags.rosbag2 import Reader  # lazy: rosbags is optional; only ROS 2 bags need it
 
     try:
         return Reader(path)
@@ -262,7 +266,6 @@ def session_of(path: Path) -> str:
     meta = path.parent / "metadata.yaml"
     if meta.is_file():
         try:
-            import yaml
             info = (yaml.safe_load(meta.read_text(encoding="utf-8")) or {}).get("rosbag2_bagfile_information", {})
             files = info.get("relative_file_paths") or []
             if len(files) > 1 and path.name in {Path(f).name for f in files}:
@@ -273,7 +276,7 @@ def session_of(path: Path) -> str:
 
 
 def _topics_of(spec: StreamSpec, bag: Bag) -> list[tuple[Topic, int]]:
-    from .mcap_reader import topic_pattern
+    from .mcap_reader import topic_pattern  # lazy: io.mcap_reader imports this module at its top (a top-level import would be circular)
 
     pat = topic_pattern(spec.source)
     out = []
@@ -321,11 +324,10 @@ def open_or_salvage(path: Path):
 def salvage_mcap(path: Path):
     """A ROS 2 MCAP that rosbags refuses (cut short: no footer): (bag, loader, salvage info) from the records
     up to the last whole one (``mcap_reader.scan_mcap``), or None if nothing is left to read."""
-    from types import SimpleNamespace
 
-    from rosbags.interfaces import MessageDefinition, MessageDefinitionFormat
+    from rosbags.interfaces import MessageDefinition, MessageDefinitionFormat  # lazy: rosbags is optional; only ROS 2 bags need it
 
-    from .mcap_reader import scan_mcap
+    from .mcap_reader import scan_mcap  # lazy: io.mcap_reader imports this module at its top (a top-level import would be circular)
 
     scan = scan_mcap(path)                      # ReaderError if not MCAP at all
     if not scan.n_messages:
@@ -611,7 +613,7 @@ def _to_msl(arr: np.ndarray, geoid, path: Path, spec: StreamSpec, out: FileRead)
 # ------------------------------------------------------------------ format detection and proposals
 def is_ros2_mcap(path: str | Path) -> bool:
     """An MCAP file whose header profile is ``ros2`` or whose channels carry CDR messages."""
-    from .mcap_reader import MAGIC
+    from .mcap_reader import MAGIC  # lazy: io.mcap_reader imports this module at its top (a top-level import would be circular)
 
     path = Path(path)
     try:
@@ -776,8 +778,6 @@ def bag_summary(path: str | Path) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import argparse
-    import sys
 
     ap = argparse.ArgumentParser(prog="python -m pipeline.io.ros2_bag",
                                  description="list a ROS 2 bag's topics and the canonical streams it has or lacks")

@@ -125,7 +125,7 @@ def convert(values, unit: str, column: str) -> np.ndarray:
     scale, offset = conversion(unit, column)
     out = np.asarray(values, dtype=np.float64)
     if normalize_unit(unit) == "m_isa":
-        from pipeline.physics.atmosphere import LAPSE_K_PER_M, P0_PA, PRESSURE_EXPONENT, T0_K
+        from pipeline.physics.atmosphere import LAPSE_K_PER_M, P0_PA, PRESSURE_EXPONENT, T0_K  # lazy: physics.atmosphere pulls numba at import; only this path needs it
         with np.errstate(invalid="ignore"):
             return P0_PA * (1.0 - LAPSE_K_PER_M * out / T0_K) ** PRESSURE_EXPONENT
     if scale == 1.0 and offset == 0.0:

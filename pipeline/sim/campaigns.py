@@ -9,10 +9,11 @@ import math
 import zlib
 from dataclasses import dataclass, field, fields
 from typing import Any
+import datetime as dt
 
 import numpy as np
 
-from .clocks import ClockSpec
+from .clocks import ClockSpec, faults_by_stream
 
 DEFAULT_RATES_HZ = {"baro": 50.0, "gps": 10.0, "esc": 50.0, "battery": 10.0, "ambient": 5.0,
                     "motor_temp": 10.0, "pitch": 20.0, "command": 20.0}
@@ -140,7 +141,6 @@ class FlightCampaign:
         for key in ("name", "alt_m"):
             if key not in self.site:
                 raise ValueError(f"site needs {key!r} (got {dict(self.site)})")
-        from .clocks import faults_by_stream
         faults_by_stream(self.clock_faults, DEFAULT_RATES_HZ)      # a misspelt fault key fails here
         if not 0.0 < self.soc_stop < min(self.soc_start) <= max(self.soc_start) <= 1.0:
             raise ValueError(f"need 0 < soc_stop < soc_start <= 1, got {self.soc_stop}, {self.soc_start}")
@@ -172,7 +172,6 @@ class SimConfig:
 
 
 def _epoch_ns(text: str) -> int:
-    import datetime as dt
 
     try:
         stamp = dt.datetime.fromisoformat(str(text).replace("Z", "+00:00"))

@@ -21,6 +21,7 @@ from ..physics.params import PlantParams
 from . import chamber, flight, manifests, sensors, writers
 from .campaigns import ChamberCampaign, FlightCampaign, SimConfig, session_rng
 from .clocks import ClockModel
+from ..progress import progress as _progress
 
 NS_PER_S = 1_000_000_000
 SOC_WINDOW = (0.65, 0.75)
@@ -87,7 +88,6 @@ def simulate_all(cfg: SimConfig, root: Path, plant: PlantParams | None = None, w
                  unit_draw: dict | None = None) -> dict[str, Any]:
     """Simulate every campaign of ``cfg`` under ``root``; return the metrics dict. ``vehicle_name`` goes into
     each manifest's ``vehicle.name`` and ``unit_draw`` (the production unit's deviations) into the truth."""
-    from ..progress import progress as _progress
 
     root = Path(root)
     plant = plant or PlantParams()

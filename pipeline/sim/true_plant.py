@@ -12,17 +12,16 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..physics.params import PlantParams
+from ..vehicles import DEFAULT_VEHICLE, load_vehicle, perturbed_plant
 
 
 def simulated_vehicle(params: dict) -> str:
-    from ..vehicles import DEFAULT_VEHICLE
 
     return str((params.get("simulation") or {}).get("vehicle") or DEFAULT_VEHICLE)
 
 
 def true_plant(params: dict, root: Path | None = None) -> tuple[PlantParams, str, dict[str, float]]:
     """(true plant, vehicle name, the draw {field: relative or absolute deviation}) of the simulated vehicle."""
-    from ..vehicles import load_vehicle, perturbed_plant
 
     name = simulated_vehicle(params)
     vehicle = load_vehicle(name, params, root)
