@@ -84,7 +84,7 @@ def write_parquet(target: str | os.PathLike, df) -> Path:
 
 def save_figure(target: str | os.PathLike, fig) -> Path:
     """Save a matplotlib figure as PNG atomically and close it."""
-    import matplotlib.pyplot as plt  # lazy: matplotlib is loaded only when a figure is drawn
+    import matplotlib.pyplot as plt  # lazy: matplotlib costs ~0.7 s to import; only drawing a figure needs it
 
     with atomic_path(target, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=110, bbox_inches="tight", metadata={"Software": None})

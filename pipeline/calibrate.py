@@ -446,7 +446,6 @@ STAND_FREE = [("rotor", "lift_slope_per_rad", 1.0, 9.0), ("rotor", "cd0", 0.002,
 
 def stand_model(rows: pd.DataFrame, plant: PlantParams) -> tuple[np.ndarray, np.ndarray]:
     """(thrust N, bus power W) of ``plant`` at the rows' measured speed, pitch, air and bus voltage."""
-
     op = steady_state(rows["omega_rpm"].to_numpy(float), rows["pitch_deg"].to_numpy(float), _density(rows),
                       rows["amb_temp_c"].to_numpy(float), rows["motor_temp_c"].to_numpy(float),
                       rows["voltage_v"].to_numpy(float), plant)
@@ -495,7 +494,6 @@ def stand_steady_rows(df: pd.DataFrame) -> pd.DataFrame:
 def calibrate_vehicle(paths: Paths, params: dict, vehicle, config: CalibrateConfig) -> dict:
     """models/vehicles/<name>.json of one vehicle: the fit from its own chamber campaigns, or its datasheet
     (``calibrated: false`` with the reason) when no chamber campaign names it."""
-
     chambers = chamber_campaigns(params, vehicle.name)
     base = {"vehicle": vehicle.name, "vehicle_file": str(vehicle.path.relative_to(paths.root))
             if paths.root in vehicle.path.parents else str(vehicle.path),
@@ -551,7 +549,6 @@ def calibrate_vehicle(paths: Paths, params: dict, vehicle, config: CalibrateConf
 
 
 def run_stage(vehicle_name: str | None = None, root: Path | None = None) -> dict:
-
     paths = Paths(root)
     params = load_params(paths.root / "params.yaml")
     config = CalibrateConfig.from_params(params.get("calibrate"), int(params.get("seed", 0)))
@@ -567,7 +564,6 @@ def run_stage(vehicle_name: str | None = None, root: Path | None = None) -> dict
 
 
 def _log_mlflow(paths: Paths, out: dict, config: CalibrateConfig) -> None:
-
     meta = out["fit"]
     mlflow = tracking.setup(paths.root)
     tags = {**tracking.run_tags("calibrate", paths.root), "vehicle": out["vehicle"],

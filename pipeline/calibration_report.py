@@ -56,7 +56,6 @@ def sensor_side(true_plant, surface_fraction: float | None) -> dict[str, float]:
 
 def _surface_fraction(params: dict) -> float | None:
     """The simulated PT1000's surface fraction (the simulator's sensor spec, with params overrides)."""
-
     specs = sensor_specs((params.get("simulation") or {}).get("sensors"))
     return next((float(s.surface_fraction) for s in specs.values() if hasattr(s, "surface_fraction")), None)
 
@@ -138,7 +137,6 @@ def label_error(paths: Paths, params: dict, vehicle: str, calibrated_plant, true
     is compared with the true plant's own optimum at the same inputs (thermal caps as each label search sets them).
     """
 
-
     sim = set(campaigns_with_truth(paths.root))
     frames = []
     for cid in sorted(params.get("campaigns") or {}):
@@ -190,7 +188,6 @@ def label_error(paths: Paths, params: dict, vehicle: str, calibrated_plant, true
 
 def _truth_of_vehicle(paths: Paths, params: dict, vehicle: str, calibrated: dict):
     """The true plant of a simulated vehicle (from the truth of its chamber campaigns, else its flights)."""
-
     have = set(truth.campaigns_with_truth(paths.root))
     cids = [c for c in (calibrated["fit"].get("campaigns") or []) if c in have]
     cids += [c for c in sorted(params.get("campaigns") or {}) if c in have and campaign_vehicle(params, c) == vehicle]
@@ -200,7 +197,6 @@ def _truth_of_vehicle(paths: Paths, params: dict, vehicle: str, calibrated: dict
 
 
 def _unseen_deviations(paths: Paths, params: dict, vehicle: str, calibrated: dict, true_plant, metrics: dict) -> dict:
-
     sheet = PlantParams.from_dict(calibrated["datasheet"]) if calibrated.get("datasheet") else None
     if sheet is None:
         return {}
@@ -220,10 +216,10 @@ def _unseen_deviations(paths: Paths, params: dict, vehicle: str, calibrated: dic
 
 def recovery_figure(paths: Paths, vehicle: str, metrics: dict) -> str | None:
     """Per fitted parameter: |datasheet - true| / true and |fitted - true| / true (log scale)."""
-    import matplotlib  # lazy: matplotlib is loaded only when a figure is drawn
+    import matplotlib  # lazy: matplotlib costs ~0.7 s to import; only drawing a figure needs it
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # lazy: matplotlib is loaded only when a figure is drawn
+    import matplotlib.pyplot as plt  # lazy: matplotlib costs ~0.7 s to import; only drawing a figure needs it
 
     rows = [(k, v["datasheet_rel_error"], v["rel_error"]) for k, v in sorted((metrics.get("parameters") or {}).items())
             if v.get("rel_error") is not None and v.get("datasheet_rel_error") is not None]
@@ -253,7 +249,6 @@ def recovery_figure(paths: Paths, vehicle: str, metrics: dict) -> str | None:
 def calibration_figure(paths: Paths, params: dict, vehicle: str, calibrated: dict) -> str | None:
     """Thrust and bus power of a torque-less stand's fit against its measured points (issue 12)."""
 
-
     fit = calibrated["fit"]
     if "stand" not in (fit.get("parts") or {}):
         return None
@@ -265,10 +260,10 @@ def calibration_figure(paths: Paths, params: dict, vehicle: str, calibrated: dic
     grid["omega_rpm"] = np.linspace(rows["omega_rpm"].min() * 0.9, rows["omega_rpm"].max() * 1.05, 60)
     for c in ("voltage_v", "amb_temp_c", "pressure_pa", "rh_pct", "motor_temp_c", "pitch_deg"):
         grid[c] = float(rows[c].median())
-    import matplotlib  # lazy: matplotlib is loaded only when a figure is drawn
+    import matplotlib  # lazy: matplotlib costs ~0.7 s to import; only drawing a figure needs it
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # lazy: matplotlib is loaded only when a figure is drawn
+    import matplotlib.pyplot as plt  # lazy: matplotlib costs ~0.7 s to import; only drawing a figure needs it
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     meas_p = rows["voltage_v"] * rows["current_a"]
@@ -290,7 +285,6 @@ def calibration_figure(paths: Paths, params: dict, vehicle: str, calibrated: dic
 
 
 def run_stage(root: Path | None = None) -> dict:
-
     paths = Paths(root)
     params = load_params(paths.root / "params.yaml")
     sim_vehicle = simulated_vehicle(params)

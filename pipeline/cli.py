@@ -31,9 +31,9 @@ from typing import Any
 
 import yaml
 
-from . import campaigns as reg
-from .config import Paths, repo_root, ParamsError, load_params
 from . import atomicio
+from . import campaigns as reg
+from .config import ParamsError, Paths, load_params, repo_root
 from .tracking import promote, tracking_uri
 
 # Imports inside the command functions below are on purpose: the readers, the ingest and the physics pull in
@@ -498,7 +498,7 @@ def _parquet_rows(path: Path) -> int | None:
     if not path.is_file():
         return None
     try:
-        import pyarrow.parquet as pq  # lazy: pyarrow is loaded only on this path
+        import pyarrow.parquet as pq  # lazy: pyarrow.parquet costs ~65 ms; `haarn --help` and most commands do not need it
         return int(pq.ParquetFile(path).metadata.num_rows)
     except Exception:  # noqa: BLE001 - a broken file shows as unknown, never as a traceback
         return None
@@ -681,7 +681,6 @@ def cmd_remove(args: argparse.Namespace) -> int:
 
 def ui_command(port: int = 5000, host: str = "127.0.0.1") -> list[str]:
     """The MLflow UI command against the project's store (``pipeline.tracking.tracking_uri``)."""
-
     exe = Path(sys.executable).with_name("mlflow")
     base = [str(exe)] if exe.exists() else [sys.executable, "-m", "mlflow"]
     return base + ["ui", "--backend-store-uri", tracking_uri(repo_root()), "--host", host,
@@ -702,7 +701,6 @@ def cmd_ui(args: argparse.Namespace) -> int:
 
 def cmd_promote(args: argparse.Namespace) -> int:
     """``haarn promote RUN``: point the ``champion`` alias (of ``haarn`` and ``haarn_int8``) at RUN's models."""
-
     try:
         moved = promote(args.run, alias=args.alias, root=repo_root())
     except ValueError as exc:

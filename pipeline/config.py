@@ -5,11 +5,11 @@ from DVC's temporary experiment folders as well as from the checkout.
 """
 from __future__ import annotations
 
+import dataclasses
+import difflib
 import os
 from pathlib import Path
 from typing import Any
-import dataclasses
-import difflib
 
 import yaml
 
@@ -129,7 +129,6 @@ def vendored_real_dir() -> Path:
 
 def nearest_key(key: str, known) -> str | None:
     """The known key closest to a misspelt ``key`` (difflib ratio >= 0.6), or None."""
-
     hits = difflib.get_close_matches(str(key), sorted(str(k) for k in known), n=1, cutoff=0.6)
     return hits[0] if hits else None
 
@@ -187,7 +186,6 @@ def dataclass_from_dict(cls, section: dict | None, where: str, error: type[Excep
     """``cls(**section)`` with the unknown-key check at every level: a field whose default is itself a dataclass
     is read the same way from its sub-mapping (``where.field``), so a misspelt nested key fails with the nearest
     valid one, never falls back to a default. Missing keys take the field's default."""
-
     if section is not None and not isinstance(section, dict):
         raise error(f"{where}: expected a mapping, got {type(section).__name__}")
     section = dict(section or {})

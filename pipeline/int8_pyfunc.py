@@ -8,6 +8,10 @@ from __future__ import annotations
 from typing import Sequence
 
 import mlflow.pyfunc
+import numpy as np
+import pandas as pd
+
+from pipeline.int8_reference import load_int8_reference
 
 
 class HaarnInt8PyFunc(mlflow.pyfunc.PythonModel):
@@ -17,14 +21,9 @@ class HaarnInt8PyFunc(mlflow.pyfunc.PythonModel):
         self._ref = None
 
     def load_context(self, context):
-        from pipeline.int8_reference import load_int8_reference  # lazy: int8_reference pulls numpy at import; only this path needs it
-
         self._ref = load_int8_reference(context.artifacts["int8"])
 
     def predict(self, context, model_input, params=None):
-        import numpy as np  # lazy: numpy is not loaded at this module's top (it stays light to import)
-        import pandas as pd  # lazy: pandas is not loaded at this module's top (it stays light to import)
-
         if self._ref is None:
             self.load_context(context)
         if isinstance(model_input, pd.DataFrame):

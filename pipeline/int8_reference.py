@@ -40,11 +40,11 @@ n_out values (a scalar, the per-tensor case, is broadcast).
 """
 from __future__ import annotations
 
+import io
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-import io
-import json
 
 import numpy as np
 
@@ -199,7 +199,6 @@ def save_int8_model(model: Int8Model, path: str | Path) -> Path:
 
 
 def load_int8_model(path: str | Path) -> Int8Model:
-
     path = Path(path)
     if path.is_dir() or path.suffix != ".npz":
         path = path / NPZ_NAME

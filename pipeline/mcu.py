@@ -26,6 +26,8 @@ require; ``reports/metrics/mcu.json`` is committed to git and ``reports/quantiza
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import os
 import re
 import shutil
@@ -35,8 +37,6 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
-import hashlib
-import json
 
 import numpy as np
 
@@ -428,7 +428,6 @@ def budget_note(m7: dict[str, Any]) -> str:
 
 def artifact_digest(c_folder: str | Path) -> str:
     """sha256 of the generated header + source: which artifact an ``mcu.json`` describes."""
-
     h = hashlib.sha256()
     for name in (HEADER_NAME, SOURCE_NAME):
         h.update((Path(c_folder) / name).read_bytes())
@@ -437,7 +436,6 @@ def artifact_digest(c_folder: str | Path) -> str:
 
 def fresh_metrics(metrics_file: str | Path, c_folder: str | Path) -> dict[str, Any] | None:
     """``reports/metrics/mcu.json`` if it exists; ``fresh`` says whether it was measured on this very artifact."""
-
     metrics_file = Path(metrics_file)
     if not metrics_file.is_file():
         return None
@@ -575,7 +573,6 @@ def render_table(m: dict[str, Any]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-
     ap = argparse.ArgumentParser(prog="python -m pipeline.mcu", description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=int, default=None, help="test rows to run in QEMU (default: all)")
     ap.add_argument("--trace-rows", type=int, default=16, help="rows traced for the instruction count")

@@ -30,11 +30,11 @@ saved with the weights) and the output head, and takes and returns physical unit
 """
 from __future__ import annotations
 
+import io
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
-import io
 
 import numpy as np
 import torch
@@ -280,7 +280,7 @@ def fit_support(train_x_n: np.ndarray, val_x_n: np.ndarray, max_points: int = 40
     distance threshold ``factor`` × the ``quantile`` of the validation rows' distances to their nearest support
     point (validation sessions are not in the training split: the distance a new session at familiar
     conditions has)."""
-    from scipy.spatial import cKDTree  # lazy: scipy is loaded only on this path
+    from scipy.spatial import cKDTree  # lazy: scipy.spatial costs ~0.4 s to import; only the support check needs it
 
     dims = tuple(range(np.shape(train_x_n)[1])) if dims is None else tuple(int(d) for d in dims)
     x = np.asarray(train_x_n, np.float64)[:, list(dims)]
@@ -302,7 +302,6 @@ def build_haarn(normaliser: Normaliser, seed: int | None = None) -> Haarn:
 
 def save_haarn(model: Haarn, path: str | Path, metadata: dict[str, Any] | None = None) -> Path:
     """Write state_dict + normaliser + metadata (a plain dict: loadable with ``weights_only=True``)."""
-
 
     buf = io.BytesIO()
     sup = None

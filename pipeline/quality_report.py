@@ -137,7 +137,7 @@ def _figures(cid: str, fused: pd.DataFrame, truth_alt: np.ndarray | None, baro: 
     # matplotlib here, not at module top: the Agg backend is chosen before pyplot loads, and only the stage draws
     import matplotlib
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # lazy: matplotlib is loaded only when a figure is drawn
+    import matplotlib.pyplot as plt  # lazy: matplotlib costs ~0.7 s to import; only drawing a figure needs it
 
     names = []
     sessions = list(fused["session"].astype(str).unique())

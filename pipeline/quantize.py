@@ -41,14 +41,14 @@ from typing import Any, Callable
 import numpy as np
 import pandas as pd
 import torch
+from torch.ao import quantization as tq
 
 from . import atomicio, codegen, mcu, paper, tracking
 from .config import Paths, reject_unknown_keys
 from .int8_reference import NPZ_NAME, Int8Layer, Int8Model, Int8Reference, quantize_multiplier, save_int8_model
 from .paper import num
 from .model import (INPUT_COLUMNS, LAYER_SIZES, layer_sizes, TARGET_COLUMNS, Haarn, HaarnCore, count_macs, count_parameters,
-                    folded_parameter_count, load_haarn_module, output_errors)
-from .model import Normaliser
+                    folded_parameter_count, load_haarn_module, output_errors, Normaliser)
 from .train import load_splits
 
 LINEAR_LAYERS = ("fc1", "fc2", "fc3", "out")
@@ -83,16 +83,12 @@ class QuantizeConfig:
 # ----------------------------------------------------------------------------------------- torch PTQ
 
 def _qconfig():
-    from torch.ao import quantization as tq  # lazy: torch takes seconds to import; only the model paths need it
-
     return tq.QConfig(
         activation=tq.MinMaxObserver.with_args(dtype=torch.quint8, qscheme=torch.per_tensor_affine, reduce_range=False),
         weight=tq.PerChannelMinMaxObserver.with_args(dtype=torch.qint8, qscheme=torch.per_channel_symmetric))
 
 
 def _prepared_core(core: HaarnCore, engine: str) -> HaarnCore:
-    from torch.ao import quantization as tq  # lazy: torch takes seconds to import; only the model paths need it
-
     if engine not in torch.backends.quantized.supported_engines:
         raise ValueError(f"params.yaml: quantize.engine {engine!r} not supported here "
                          f"({torch.backends.quantized.supported_engines})")
@@ -109,8 +105,6 @@ def _prepared_core(core: HaarnCore, engine: str) -> HaarnCore:
 
 def quantize_core(model: Haarn, calibration_x: np.ndarray, engine: str = "qnnpack") -> HaarnCore:
     """Static PTQ of ``model.core``, observers calibrated on ``calibration_x`` (physical inputs)."""
-    from torch.ao import quantization as tq  # lazy: torch takes seconds to import; only the model paths need it
-
     core = _prepared_core(model.core, engine)
     x = torch.from_numpy(np.array(calibration_x, np.float32, copy=True))
     with torch.no_grad():
@@ -132,7 +126,6 @@ def save_torch_int8(qcore: HaarnCore, model: Haarn, path: Path, engine: str) -> 
 
 def load_torch_int8(path: str | Path) -> "TorchInt8":
     """Rebuild the converted torch model from :func:`save_torch_int8` (skeleton + state_dict)."""
-
     path = Path(path)
     if path.is_dir():
         path = path / TORCH_INT8_NAME
@@ -575,6 +568,5 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
 def log_quantize_run(metrics: dict[str, Any], cfg: QuantizeConfig, paths: Paths, artifacts: list[Path]) -> str:
     """``quantize int8 <md5>``, a sibling of the FP32 run under the training's parent, registered as
     ``haarn_int8`` with its C sources (``pipeline.tracking.log_int8_run``)."""
-
     return tracking.log_int8_run(metrics, cfg, paths.root, artifacts, paths.models / "haarn_int8",
                                  run_file=paths.models / "haarn_run.json")

@@ -135,7 +135,7 @@ def run_input(path: Path, root: Path, name: str, kind: str | None = None) -> dic
 
 def summarise(root: Path, name: str) -> dict[str, Any]:
     """Streams read, rows, salvaged files, fused and labeled rows, skip reasons: from the stages' outputs."""
-    import pandas as pd  # lazy: pandas is not loaded at this module's top (it stays light to import)
+    import pandas as pd  # lazy: pandas costs ~0.4 s to import; only this summary needs it
 
     interim = Paths(root).interim(name)
     rep = json.loads((interim / "ingest" / "report.json").read_text())

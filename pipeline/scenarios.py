@@ -52,13 +52,13 @@ dominate.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import time
 import warnings
 from dataclasses import dataclass, field
 from typing import Any
-import copy
 
 import numba
 import numpy as np
@@ -266,7 +266,6 @@ _PROBE_SHARED_ATTRS = ("params", "training_range", "map", "speed_map", "model", 
 def _probe_actuation(controller, obs0):
     """The controller's open-loop (feed-forward) command for the mission thrust at the neutral trim's
     telemetry, read on a copy (no side effect on the controller's guard or counters)."""
-
     memo = {}
     for name in _PROBE_SHARED_ATTRS:
         v = getattr(controller, name, None)
@@ -694,7 +693,6 @@ class _Batch:
     def _groups(self):
         """How each member's controller is called: a shared ``actuation_batch`` (equal ``batch_key``), one model
         call per tick for the HAARN members of a batch-invariant model, or one ``actuation`` call each."""
-
         self.vec: dict = {}
         self.haarn_batch = np.zeros(self.b, dtype=bool)
         for j, m in enumerate(self.M):

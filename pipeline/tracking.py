@@ -29,14 +29,14 @@ import json
 import math
 import numbers
 import os
+import shutil
 import subprocess
+import tempfile
 import time
+import warnings
 from dataclasses import dataclass, asdict
 from pathlib import Path
 from typing import Any, Iterable, Sequence
-import shutil
-import tempfile
-import warnings
 
 import yaml
 
@@ -78,7 +78,7 @@ def tracking_uri(root: Path | None = None) -> str:
 def setup(root: Path | None = None, experiment: str = EXPERIMENT):
     """Point MLflow at the project's store and experiment; return the ``mlflow`` module."""
     os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
-    import mlflow  # lazy: mlflow takes seconds to import; only the logging paths need it
+    import mlflow  # lazy: mlflow costs ~3 s to import; only the logging paths need it
 
     mlflow.set_tracking_uri(tracking_uri(root))
     if mlflow.get_experiment_by_name(experiment) is None:
@@ -253,7 +253,7 @@ def promote(run: str, alias: str = ALIAS, root: Path | None = None) -> dict[str,
     """Point ``alias`` of ``haarn`` (and of ``haarn_int8``) at the versions logged by ``run``.
 
     ``run`` is a run id or run name: the FP32 run, the INT8 run or their parent. Returns {model: version}."""
-    from mlflow import MlflowClient  # lazy: mlflow takes seconds to import; only the logging paths need it
+    from mlflow import MlflowClient  # lazy: mlflow costs ~3 s to import; only the logging paths need it
 
     mlflow = setup(root)
     client = MlflowClient()
@@ -308,8 +308,7 @@ def _output_columns(model) -> tuple[str, ...]:
 
 def _log_split_inputs(mlflow, splits, dataset_folder: Path, digest: str) -> None:
     """The train/val/test splits as MLflow dataset inputs (one digest: the dataset's)."""
-
-    import mlflow.data  # lazy: mlflow takes seconds to import; only the logging paths need it
+    import mlflow.data  # lazy: mlflow costs ~3 s to import; only the logging paths need it
 
     for split, context in (("train", "training"), ("val", "validation"), ("test", "testing")):
         with warnings.catch_warnings():
@@ -321,12 +320,11 @@ def _log_split_inputs(mlflow, splits, dataset_folder: Path, digest: str) -> None
 
 def _log_fp32_model(mlflow, model, test_frame, in_cols, out_cols):
     """Log and register the FP32 model with a named-column signature and a 5-row input example."""
-
-    import mlflow.pytorch  # lazy: mlflow takes seconds to import; only the logging paths need it
-    import numpy as np  # lazy: numpy is not loaded at this module's top (it stays light to import)
-    import pandas as pd  # lazy: pandas is not loaded at this module's top (it stays light to import)
-    import torch  # lazy: torch takes seconds to import; only the model paths need it
-    from mlflow.models import infer_signature  # lazy: mlflow takes seconds to import; only the logging paths need it
+    import mlflow.pytorch  # lazy: mlflow costs ~3 s to import; only the logging paths need it
+    import numpy as np  # lazy: numpy costs ~0.1-0.3 s to import; this module's top stays without it (cli imports it)
+    import pandas as pd  # lazy: pandas costs ~0.4 s to import; this module's top stays without it (cli imports it)
+    import torch  # lazy: torch costs ~2 s to import; only the model paths need it
+    from mlflow.models import infer_signature  # lazy: mlflow costs ~3 s to import; only the logging paths need it
 
     example = pd.DataFrame(np.array(test_frame[list(in_cols)].to_numpy(np.float32)[:5], copy=True),
                            columns=list(in_cols))
@@ -354,8 +352,7 @@ def log_training_run(result, splits, cfg, metrics: dict, root: Path, dataset_fol
     """Parent run ``haarn <params hash>`` with the child ``train fp32 <model md5>``: params, per-epoch
     metrics, dataset inputs, tags, test metrics and the model registered as ``haarn`` with a named-column
     signature (the model's own input columns, units in the names) and an input example."""
-
-    from mlflow import MlflowClient  # lazy: mlflow takes seconds to import; only the logging paths need it
+    from mlflow import MlflowClient  # lazy: mlflow costs ~3 s to import; only the logging paths need it
 
     mlflow = setup(root)
     params = params if params is not None else {"seed": cfg.seed, "train": asdict(cfg)}
@@ -421,8 +418,7 @@ def log_int8_run(metrics: dict[str, Any], cfg, root: Path, artifacts: list[Path]
     """``quantize int8 <md5>``: a sibling of ``train fp32`` under the training's parent run, with the INT8
     metrics, the C sources and the integer model registered as ``haarn_int8`` (a pyfunc over the integer
     reference, the same arithmetic as the C). Without a training run: a standalone run."""
-
-    from mlflow import MlflowClient  # lazy: mlflow takes seconds to import; only the logging paths need it
+    from mlflow import MlflowClient  # lazy: mlflow costs ~3 s to import; only the logging paths need it
 
     mlflow = setup(root)
     info = read_run_file(run_file or Paths(Path(root)).models / "haarn_run.json")
@@ -476,10 +472,10 @@ def log_int8_run(metrics: dict[str, Any], cfg, root: Path, artifacts: list[Path]
 
 
 def _register_int8(mlflow, folder: Path, run_id: str) -> str | None:
-    import numpy as np  # lazy: numpy is not loaded at this module's top (it stays light to import)
-    import pandas as pd  # lazy: pandas is not loaded at this module's top (it stays light to import)
-    from mlflow import MlflowClient  # lazy: mlflow takes seconds to import; only the logging paths need it
-    from mlflow.models import infer_signature  # lazy: mlflow takes seconds to import; only the logging paths need it
+    import numpy as np  # lazy: numpy costs ~0.1-0.3 s to import; this module's top stays without it (cli imports it)
+    import pandas as pd  # lazy: pandas costs ~0.4 s to import; this module's top stays without it (cli imports it)
+    from mlflow import MlflowClient  # lazy: mlflow costs ~3 s to import; only the logging paths need it
+    from mlflow.models import infer_signature  # lazy: mlflow costs ~3 s to import; only the logging paths need it
 
     from .int8_pyfunc import HaarnInt8PyFunc  # lazy: int8_pyfunc pulls mlflow at import; only this path needs it
     from .int8_reference import load_int8_reference  # lazy: int8_reference pulls numpy at import; only this path needs it
@@ -517,7 +513,7 @@ def _sig(v: Any, digits: int = 4) -> float | None:
 
 def altitude_table(by_altitude: dict) -> "pd.DataFrame":
     """Tidy by-altitude frame: ``controller``, ``alt_m`` (int), one column per figure (4 significant digits)."""
-    import pandas as pd  # lazy: pandas is not loaded at this module's top (it stays light to import)
+    import pandas as pd  # lazy: pandas costs ~0.4 s to import; this module's top stays without it (cli imports it)
 
     rows = []
     for ctrl, per in sorted(by_altitude.items()):
@@ -558,7 +554,7 @@ def _log_table_replace(mlflow, client, run_id: str, df, artifact_file: str) -> N
 
 def find_runs(run_file: Path, root: Path | None = None) -> dict[str, str]:
     """{kind: run_id} of the training in ``run_file``: ``fp32``, ``parent`` and (if logged) ``int8``."""
-    from mlflow import MlflowClient  # lazy: mlflow takes seconds to import; only the logging paths need it
+    from mlflow import MlflowClient  # lazy: mlflow costs ~3 s to import; only the logging paths need it
 
     info = read_run_file(run_file)
     if not info.get("run_id"):
@@ -585,7 +581,7 @@ def log_evaluation(by_altitude: dict, run_file: Path, root: Path | None = None, 
     the by-altitude figure (``log_figure``) and ``figures`` (PNG files), per-altitude metrics
     ``by_alt.<figure>`` of the run's own controller and ``by_alt.<controller>.<figure>`` (FP32 and parent
     runs) with ``step = alt_m``."""
-    from mlflow import MlflowClient  # lazy: mlflow takes seconds to import; only the logging paths need it
+    from mlflow import MlflowClient  # lazy: mlflow costs ~3 s to import; only the logging paths need it
 
 
     runs = find_runs(Path(run_file), root)
@@ -628,7 +624,7 @@ def log_evaluation(by_altitude: dict, run_file: Path, root: Path | None = None, 
                 o, v = oracle.get(rec["alt_m"]), rec.get("ete_g_per_w")
                 if rec["controller"] == own and o and v is not None and math.isfinite(v) and math.isfinite(o):
                     steps.append(("by_alt.ete_share_of_oracle_pct", 100.0 * v / o, rec["alt_m"]))
-            from mlflow.entities import Metric  # lazy: mlflow takes seconds to import; only the logging paths need it
+            from mlflow.entities import Metric  # lazy: mlflow costs ~3 s to import; only the logging paths need it
 
             now = int(time.time() * 1000)
             ms = [Metric(k, float(v), now, int(s)) for k, v, s in steps]
@@ -638,7 +634,7 @@ def log_evaluation(by_altitude: dict, run_file: Path, root: Path | None = None, 
                              "evaluation.controller": own, **(extra_tags or {})})
         written[kind] = run_id
     if fig is not None:
-        import matplotlib.pyplot as plt  # lazy: matplotlib is loaded only when a figure is drawn
+        import matplotlib.pyplot as plt  # lazy: matplotlib costs ~0.7 s to import; only drawing a figure needs it
 
         plt.close(fig)
     return written

@@ -18,6 +18,7 @@ import argparse
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -26,7 +27,6 @@ import time
 import urllib.parse
 import urllib.request
 from pathlib import Path
-import signal
 
 from . import tracking
 from .config import Paths, repo_root
@@ -70,7 +70,7 @@ def find_browser(install: bool) -> str:
 
 def pick_runs(uri: str) -> tuple[object, list[object]]:
     """(run whose table is shown, [two runs compared by altitude])."""
-    from mlflow import MlflowClient  # lazy: mlflow takes seconds to import; only the logging paths need it
+    from mlflow import MlflowClient  # lazy: mlflow costs ~3 s to import; only the logging paths need it
 
     client = MlflowClient(tracking_uri=uri)
     exp = client.get_experiment_by_name(tracking.EXPERIMENT)
@@ -130,7 +130,6 @@ def browse_until(browser: str, url: str, ok, screenshot: Path, tries: int = 3) -
 
 def stop(server: subprocess.Popen) -> None:
     """Stop the server this check started (its own process group): SIGTERM, then SIGKILL after 20 s."""
-
     for sig, wait_s in ((signal.SIGTERM, 20), (signal.SIGKILL, 10)):
         try:
             os.killpg(server.pid, sig)

@@ -120,7 +120,6 @@ def emit_c(model: Int8Model, source: str = "models/haarn_fp32.pt",
 
 
 def write_c(model: Int8Model, folder: str | Path, **kwargs) -> list[Path]:
-
     return [atomicio.write_text(Path(folder) / name, text) for name, text in emit_c(model, **kwargs).items()]
 
 

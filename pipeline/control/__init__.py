@@ -21,9 +21,9 @@ profile) onto (ω_sp, δ, I_lim):
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
-import json
 
 import numpy as np
 
@@ -94,7 +94,6 @@ class SeaLevelThrustMap:
 
 def load_calibrated(path) -> PlantParams:
     """``models/plant_calibrated.json`` -> PlantParams (the file holds ``to_dict()``, possibly under ``params``)."""
-
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"{p}: calibrated plant not found (run `dvc repro calibrate`)")

@@ -131,7 +131,7 @@ _TREES: dict[int, Any] = {}
 def _support_tree(rng: TrainingRange):
     key = id(rng.support_points)
     if key not in _TREES:
-        from scipy.spatial import cKDTree  # lazy: scipy is loaded only on this path
+        from scipy.spatial import cKDTree  # lazy: scipy.spatial costs ~0.4 s to import; only the support check needs it
         _TREES[key] = (cKDTree(rng.support_points), rng.support_points)   # keep the array alive with its id
     return _TREES[key][0]
 

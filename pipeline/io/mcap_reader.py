@@ -152,10 +152,10 @@ def _scan_chunk(buf, body: int, end: int, scan: McapScan, wanted) -> None:
         (n,) = _U64.unpack_from(buf, p)
         data = buf[p + 8:p + 8 + n]
         if compression == "zstd":
-            import zstandard  # lazy: zstandard is optional; only zstd-compressed chunks need it
+            import zstandard  # lazy: only zstd-compressed chunks need zstandard
             data = zstandard.ZstdDecompressor().decompress(bytes(data), max_output_size=usize)
         elif compression == "lz4":
-            import lz4.frame  # type: ignore[import-not-found]
+            import lz4.frame  # type: ignore[import-not-found]  # lazy: lz4 is not a dependency; only lz4 chunks need it
             data = lz4.frame.decompress(bytes(data))
         elif compression not in ("", "none"):
             raise ValueError(f"unsupported chunk compression {compression!r}")
@@ -191,7 +191,7 @@ def scan_mcap(path: str | Path) -> McapScan:
 
 # ---------------------------------------------------------------- decoding payloads
 def _proto_class(schema: Schema):
-    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory  # lazy: protobuf is needed only for protobuf-encoded MCAP channels
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory  # lazy: only protobuf-encoded MCAP channels need protobuf
 
     fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
     pool = descriptor_pool.DescriptorPool()

@@ -30,14 +30,14 @@ GPSRAW ``eph`` is divided by 100; ellipsoidal heights (``NavSatFix.altitude``) b
 """
 from __future__ import annotations
 
+import argparse
 import re
+import sys
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, Callable
 from types import SimpleNamespace
-import argparse
-import sys
+from typing import Any, Callable
 
 import numpy as np
 import yaml
@@ -45,6 +45,7 @@ import yaml
 from . import units
 from .canonical import FileRead, ReaderError, StreamRead, assemble, convert_field
 from .manifest import Manifest, StreamSpec
+from .mcap_reader import MAGIC, scan_mcap, topic_pattern
 from .ros2_types import ELLIPSOIDAL, EXTRA_DEFINITIONS, FIELD_FACTORS, FIELD_MAPS, ROS2_VOCABULARY, RosCandidate
 
 ROS2_SUFFIXES = (".mcap", ".db3")
@@ -56,7 +57,7 @@ _INDEX = re.compile(r"\[(\{motor\}|\d+)\]")
 @lru_cache(maxsize=1)
 def library_store():
     """The rosbags store of the newest ROS 2 distro plus the px4_msgs / mavros_msgs / haarn_msgs definitions."""
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore  # lazy: rosbags is optional; only ROS 2 bags need it
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore  # lazy: rosbags costs ~20-60 ms to import; only ROS 2 bags need it
 
     store = get_typestore(Stores.LATEST)
     typs: dict = {}
@@ -77,8 +78,8 @@ def definition_source(msgtype: str) -> str | None:
 
 def _own_store(connection):
     """A store holding the bag's own definition of this connection's type (None: the bag has none)."""
-    from rosbags.interfaces import MessageDefinitionFormat  # lazy: rosbags is optional; only ROS 2 bags need it
-    from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore  # lazy: rosbags is optional; only ROS 2 bags need it
+    from rosbags.interfaces import MessageDefinitionFormat  # lazy: rosbags costs ~20-60 ms to import; only ROS 2 bags need it
+    from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore  # lazy: rosbags costs ~20-60 ms to import; only ROS 2 bags need it
 
     md = connection.msgdef
     if md is None or md.format == MessageDefinitionFormat.NONE or not (md.data or "").strip():
@@ -128,7 +129,7 @@ def _storage_of(path: Path) -> str:
 
 
 def _reader(path: Path):
-    from rosbags.rosbag2 import Reader  # lazy: rosbags is optional; only ROS 2 bags need it
+    from rosbags.rosbag2 import Reader  # lazy: rosbags costs ~20-60 ms to import; only ROS 2 bags need it
 
     try:
         return Reader(path)
@@ -276,8 +277,6 @@ def session_of(path: Path) -> str:
 
 
 def _topics_of(spec: StreamSpec, bag: Bag) -> list[tuple[Topic, int]]:
-    from .mcap_reader import topic_pattern  # lazy: io.mcap_reader imports this module at its top (a top-level import would be circular)
-
     pat = topic_pattern(spec.source)
     out = []
     for name in sorted(bag.topics):
@@ -324,10 +323,7 @@ def open_or_salvage(path: Path):
 def salvage_mcap(path: Path):
     """A ROS 2 MCAP that rosbags refuses (cut short: no footer): (bag, loader, salvage info) from the records
     up to the last whole one (``mcap_reader.scan_mcap``), or None if nothing is left to read."""
-
-    from rosbags.interfaces import MessageDefinition, MessageDefinitionFormat  # lazy: rosbags is optional; only ROS 2 bags need it
-
-    from .mcap_reader import scan_mcap  # lazy: io.mcap_reader imports this module at its top (a top-level import would be circular)
+    from rosbags.interfaces import MessageDefinition, MessageDefinitionFormat  # lazy: rosbags costs ~20-60 ms to import; only ROS 2 bags need it
 
     scan = scan_mcap(path)                      # ReaderError if not MCAP at all
     if not scan.n_messages:
@@ -613,8 +609,6 @@ def _to_msl(arr: np.ndarray, geoid, path: Path, spec: StreamSpec, out: FileRead)
 # ------------------------------------------------------------------ format detection and proposals
 def is_ros2_mcap(path: str | Path) -> bool:
     """An MCAP file whose header profile is ``ros2`` or whose channels carry CDR messages."""
-    from .mcap_reader import MAGIC  # lazy: io.mcap_reader imports this module at its top (a top-level import would be circular)
-
     path = Path(path)
     try:
         with path.open("rb") as fh:
@@ -778,7 +772,6 @@ def bag_summary(path: str | Path) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-
     ap = argparse.ArgumentParser(prog="python -m pipeline.io.ros2_bag",
                                  description="list a ROS 2 bag's topics and the canonical streams it has or lacks")
     ap.add_argument("paths", nargs="+", help="bag folders (with metadata.yaml) or .mcap/.db3 files")

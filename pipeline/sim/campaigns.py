@@ -5,11 +5,11 @@ flight modules say *how* it is simulated. Every error names the campaign and the
 """
 from __future__ import annotations
 
+import datetime as dt
 import math
 import zlib
 from dataclasses import dataclass, field, fields
 from typing import Any
-import datetime as dt
 
 import numpy as np
 
@@ -172,7 +172,6 @@ class SimConfig:
 
 
 def _epoch_ns(text: str) -> int:
-
     try:
         stamp = dt.datetime.fromisoformat(str(text).replace("Z", "+00:00"))
     except ValueError as exc:

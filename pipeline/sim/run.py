@@ -88,7 +88,6 @@ def simulate_all(cfg: SimConfig, root: Path, plant: PlantParams | None = None, w
                  unit_draw: dict | None = None) -> dict[str, Any]:
     """Simulate every campaign of ``cfg`` under ``root``; return the metrics dict. ``vehicle_name`` goes into
     each manifest's ``vehicle.name`` and ``unit_draw`` (the production unit's deviations) into the truth."""
-
     root = Path(root)
     plant = plant or PlantParams()
     if clean:

@@ -16,13 +16,11 @@ from ..vehicles import DEFAULT_VEHICLE, load_vehicle, perturbed_plant
 
 
 def simulated_vehicle(params: dict) -> str:
-
     return str((params.get("simulation") or {}).get("vehicle") or DEFAULT_VEHICLE)
 
 
 def true_plant(params: dict, root: Path | None = None) -> tuple[PlantParams, str, dict[str, float]]:
     """(true plant, vehicle name, the draw {field: relative or absolute deviation}) of the simulated vehicle."""
-
     name = simulated_vehicle(params)
     vehicle = load_vehicle(name, params, root)
     plant, drawn = perturbed_plant(vehicle, int(params.get("seed", 0)))
