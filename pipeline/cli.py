@@ -415,7 +415,7 @@ def check_param_sections(params: dict[str, Any]) -> None:
     from .dataset import DatasetConfig  # lazy: dataset pulls numba, pandas, scipy at import; only this path needs it
     from .filters import FilterParams  # lazy: filters pulls numba, pandas at import; only this path needs it
     from .fusion import FusionParams  # lazy: fusion pulls numba, pandas at import; only this path needs it
-    from .labels import LabelConfig  # lazy: labels pulls numba, pandas, scipy at import; only this path needs it
+    from .labels.problem import LabelConfig  # lazy: labels pulls numba, pandas, scipy at import; only this path needs it
     from .resample import ResampleParams  # lazy: resample pulls pandas, scipy at import; only this path needs it
 
     errors = []
