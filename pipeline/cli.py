@@ -34,7 +34,6 @@ import yaml
 from . import atomicio
 from . import campaigns as reg
 from .config import ParamsError, Paths, load_params, repo_root
-from .tracking import promote, tracking_uri
 
 # Imports inside the command functions below are on purpose: the readers, the ingest and the physics pull in
 # numba and pandas (about 4 s), which `haarn --help`, `haarn ui` and `haarn campaign list` do not need (under 1 s).
@@ -681,6 +680,8 @@ def cmd_remove(args: argparse.Namespace) -> int:
 
 def ui_command(port: int = 5000, host: str = "127.0.0.1") -> list[str]:
     """The MLflow UI command against the project's store (``pipeline.tracking.tracking_uri``)."""
+    from .tracking import tracking_uri  # lazy: tracking costs ~18 ms to import; `haarn --help` does not need it
+
     exe = Path(sys.executable).with_name("mlflow")
     base = [str(exe)] if exe.exists() else [sys.executable, "-m", "mlflow"]
     return base + ["ui", "--backend-store-uri", tracking_uri(repo_root()), "--host", host,
@@ -701,6 +702,8 @@ def cmd_ui(args: argparse.Namespace) -> int:
 
 def cmd_promote(args: argparse.Namespace) -> int:
     """``haarn promote RUN``: point the ``champion`` alias (of ``haarn`` and ``haarn_int8``) at RUN's models."""
+    from .tracking import promote, tracking_uri  # lazy: tracking costs ~18 ms to import; `haarn --help` does not need it
+
     try:
         moved = promote(args.run, alias=args.alias, root=repo_root())
     except ValueError as exc:
