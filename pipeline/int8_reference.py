@@ -40,11 +40,15 @@ n_out values (a scalar, the per-tensor case, is broadcast).
 """
 from __future__ import annotations
 
+import io
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from . import atomicio
 
 NPZ_NAME = "haarn_int8.npz"
 INPUT_CLAMP = 512.0
@@ -174,10 +178,7 @@ def dequantize_outputs(y_q: np.ndarray, model: Int8Model) -> np.ndarray:
 
 
 def save_int8_model(model: Int8Model, path: str | Path) -> Path:
-    import io
-    import json
 
-    from . import atomicio
 
     arrays: dict[str, np.ndarray] = {
         "input_min": model.input_min, "input_gain": model.input_gain, "output_gain": model.output_gain,
@@ -198,8 +199,6 @@ def save_int8_model(model: Int8Model, path: str | Path) -> Path:
 
 
 def load_int8_model(path: str | Path) -> Int8Model:
-    import json
-
     path = Path(path)
     if path.is_dir() or path.suffix != ".npz":
         path = path / NPZ_NAME
