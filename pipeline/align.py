@@ -53,6 +53,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from numba import njit
+from scipy import special
+from scipy.ndimage import median_filter
 
 NS_PER_MS = 1_000_000
 GROUP_KEYS = ("session", "motor")
@@ -191,8 +193,6 @@ def _circular_median(phase: np.ndarray, period: float, size: int | None = None) 
     """The median phase (ns in ``[-T/2, T/2)``) of ``phase``: the angle of the component-wise median of the
     unit vectors (robust: a few stamps half a period off do not move it); ``size``: running, over that many
     messages."""
-    from scipy.ndimage import median_filter
-
     w = 2.0 * np.pi / period
     c, s = np.cos(w * phase), np.sin(w * phase)
     if size is None:
@@ -341,7 +341,6 @@ def _block_stats(x: np.ndarray, y: np.ndarray, block: int, spread: bool = False)
 
 
 def _running_median(v: np.ndarray, size: int) -> np.ndarray:
-    from scipy.ndimage import median_filter
     return median_filter(v, size=max(1, min(size, len(v) | 1)), mode="nearest") if len(v) else v
 
 
@@ -554,7 +553,6 @@ _EMG_Q = (0.02, 0.10, 0.40)
 def _emg_table():
     """Quantiles of the unit-λ EMG ``Exp(1) + N(0, s²)`` at :data:`_EMG_Q` for a grid of s, by inverting its
     closed-form CDF ``F(x) = Φ(x/s) - exp(s²/2 - x)·Φ(x/s - s)`` on a fine grid (log-space for the product)."""
-    from scipy import special
     s = np.r_[0.0, np.geomspace(0.005, 30.0, 160)]
     q = np.empty((len(s), len(_EMG_Q)))
     q[0] = -np.log1p(-np.asarray(_EMG_Q))

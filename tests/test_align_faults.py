@@ -373,3 +373,12 @@ def test_hour_without_a_common_event_carries_no_peak(seed):
     r = _stair_pair(3.0, seed, 3600.0, 1, shared=False)
     assert r["phase_model"] == "harmonic" and abs(r["correlation"]) < 0.05
     assert r["lag_scatter_ms"] > 3 * r["lag_scatter_max_ms"] and not r["disagreement"]
+
+
+@pytest.mark.parametrize("seed", [65, 122])
+def test_congestion_at_the_end_of_a_10hz_stream_does_not_crash(seed):
+    """A reviewer's seeds: a congestion run found past the last grid-clean message raised IndexError in
+    ``_fault_spans`` (an uncaught crash of the prepare stage); now the run is empty and the fit completes."""
+    fit, true_p99, v = _run(CASES["congestion"], seed, 10.0, 600.0)
+    assert v["verdict"] in ("ok", "degraded", "failed")
+    assert not (v["verdict"] == "ok" and true_p99 > 1.0), (true_p99, v)
