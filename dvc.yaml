@@ -153,6 +153,7 @@ stages:
     deps:
       - pipeline/stages/fusion_summary.py
       - pipeline/stages/__init__.py
+      - pipeline/stages/_entry.py
       - pipeline/fusion_summary.py
       - data/interim
       - pipeline/__init__.py

@@ -32,7 +32,6 @@ from . import atomicio, truth
 from .calibrate import RECOVERY_TOLERANCE, within_tolerance, load_chamber, stand_model, stand_steady_rows
 from .config import Paths, load_params
 from .labels.problem import LabelConfig, LabelInputs
-from .labels.run import labeled_dir
 from .labels.search import label_arrays
 from .physics import plant as plant_mod
 from .physics.params import PlantParams
@@ -142,7 +141,7 @@ def label_error(paths: Paths, params: dict, vehicle: str, calibrated_plant, true
     sim = set(campaigns_with_truth(paths.root))
     frames = []
     for cid in sorted(params.get("campaigns") or {}):
-        path = labeled_dir(paths, cid) / "labeled.parquet"
+        path = paths.labeled(cid) / "labeled.parquet"
         if cid in sim and campaign_vehicle(params, cid) == vehicle and path.is_file():
             df = pd.read_parquet(path)
             if len(df):

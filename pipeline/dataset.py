@@ -39,7 +39,6 @@ import pandas as pd
 
 from . import atomicio
 from .config import Paths, load_params, reject_unknown_keys
-from .labels.run import labeled_dir
 from .ledger import Ledger
 from .physics import atmosphere
 from .vehicles import campaign_vehicle
@@ -248,7 +247,7 @@ def run_stage(root: Path | None = None) -> dict:
     config = DatasetConfig.from_params(params.get("dataset"))
     frames, per_metrics = {}, {}
     for cid in sorted(params.get("campaigns") or {}):
-        folder = labeled_dir(paths, cid)
+        folder = paths.labeled(cid)
         path = folder / "labeled.parquet"
         if not path.is_file():
             raise DatasetError(f"{path}: missing; run `dvc repro label@{cid}`")

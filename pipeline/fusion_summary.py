@@ -13,7 +13,11 @@ true only if it holds in every campaign that has GPS and truth.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Any
+
+from . import atomicio
+from .config import Paths
 
 
 KEYS = ("alignment_p99_ms", "alignment_bound_p99_ms", "alignment_verdict", "rmse_fused_m", "rmse_gps_m", "rmse_baro_m", "rmse_reduction_vs_gps_pct",
@@ -61,3 +65,22 @@ def summarise(per_campaign: dict[str, dict[str, Any]]) -> dict[str, Any]:
     if overall["rmse_fused_m"] is not None and overall["rmse_gps_m"]:
         overall["rmse_reduction_vs_gps_pct"] = 100.0 * (overall["rmse_fused_m"] / overall["rmse_gps_m"] - 1.0)
     return {"overall": overall, "campaigns": campaigns}
+
+
+def run_stage(params: dict, root: Path | None = None) -> dict[str, Any]:
+    """Read every campaign's fuse metrics (``params["campaigns"]``, sorted), write ``reports/metrics/fusion.json``
+    (:func:`summarise`) and return it. A campaign without its fuse metrics is named in one FileNotFoundError."""
+    paths = Paths(root)
+    per, missing = {}, []
+    for cid in sorted(params.get("campaigns") or {}):
+        f = paths.interim(cid) / "fuse" / "metrics.json"
+        if f.is_file():
+            per[cid] = json.loads(f.read_text(encoding="utf-8"))
+        else:
+            missing.append(str(f))
+    if missing:
+        raise FileNotFoundError("missing fuse metrics (run the fuse stages first, e.g. `dvc repro fuse@<id>`): "
+                                + ", ".join(missing))
+    out = summarise(per)
+    atomicio.write_json(paths.metrics("fusion"), out)
+    return out

@@ -450,14 +450,17 @@ def fresh_metrics(metrics_file: str | Path, c_folder: str | Path) -> dict[str, A
 def quantization_rows(m: dict[str, Any]) -> list[tuple[str, str, str]]:
     """The Table-4 rows of ``reports/quantization.md`` from the MCU measurements (replacing host proxies)."""
     d = m["m7"]
+    pm, p4 = paper.FIGURES["model"], paper.FIGURES["tables"]["table4"]
+    paper_latency = (f"{paper.num(p4['haarn_int8']['inference_ms_median'])} ms (Table 4; §3.5: "
+                     f"{'–'.join(map(paper.num, pm['mcu_inference_ms']))} ms @ {paper.num(pm['mcu_clock_mhz'])} MHz)")
     return [
-        ("Inference on Cortex-M7 @ 480 MHz", "7 ms (Table 4; §3.5: 8–10 ms @ 400 MHz)",
+        ("Inference on Cortex-M7 @ 480 MHz", paper_latency,
          f"{d['us_per_inference_at_480mhz_low']:.0f}–{d['us_per_inference_at_480mhz_high']:.0f} µs "
          f"({d['instructions_per_inference']:,.0f} instructions per inference counted in QEMU × stated CPI "
          f"{d['cpi_low']}–{d['cpi_high']}; `make mcu`)"),
-        ("RAM", "28 kB", f"{d['ram_b']:,} B on Cortex-M7 (.data {d['data_b']} + .bss {d['bss_b']} + stack "
+        ("RAM", f"{paper.num(pm['ram_kb'])} kB", f"{d['ram_b']:,} B on Cortex-M7 (.data {d['data_b']} + .bss {d['bss_b']} + stack "
                          f"{d['stack_b']}: arm-none-eabi-gcc -Os, linker map and -fstack-usage)"),
-        ("Flash", "48 kB", f"{d['flash_b']:,} B on Cortex-M7 (.text {d['text_b']:,} + .rodata {d['rodata_b']:,} "
+        ("Flash", f"{paper.num(pm['flash_kb'])} kB", f"{d['flash_b']:,} B on Cortex-M7 (.text {d['text_b']:,} + .rodata {d['rodata_b']:,} "
                            f"+ .data {d['data_b']}, model object only)"),
     ]
 

@@ -33,7 +33,8 @@ model:
   size_int8_mb: 0.3
   ram_kb: 28
   flash_kb: 48
-  mcu_inference_ms: [8, 10]      # §3.5, Cortex-M7 at 400 MHz
+  mcu_inference_ms: [8, 10]      # §3.5, on the Cortex-M7 at mcu_clock_mhz
+  mcu_clock_mhz: 400             # §3.5
 
 # §5 (fusion): H_fusion's RMSE against GPS alone.
 fusion_rmse_vs_gps_pct: -68

@@ -383,8 +383,9 @@ def _table4_rows(m: dict[str, Any], fp32_file_bytes: int | None) -> tuple[list[t
         ("Inference, single sample, FP32", PAPER_TABLE4["latency_fp32"], f"{_fmt(lat.get('torch_fp32'))} µs (torch, host CPU, measured)"),
         ("Inference, single sample, INT8", PAPER_TABLE4["latency_int8"],
          f"{_fmt(lat.get('torch_int8'))} µs torch / {_fmt(lat.get('c_int8_ref_host'))} µs generated C (host, measured)"),
-        ("Inference on Cortex-M7 @ 400 MHz", PAPER_TABLE4["mcu_latency"],
-         f"≈ {lo_cyc/400e3:.3f}–{hi_cyc/400e3:.3f} ms ({lo_cyc:,}–{hi_cyc:,} cycles, estimate)"),
+        (f"Inference on Cortex-M7 @ {num(_PM['mcu_clock_mhz'])} MHz", PAPER_TABLE4["mcu_latency"],
+         f"≈ {lo_cyc / (_PM['mcu_clock_mhz'] * 1e3):.3f}–{hi_cyc / (_PM['mcu_clock_mhz'] * 1e3):.3f} ms "
+         f"({lo_cyc:,}–{hi_cyc:,} cycles, estimate)"),
         ("RAM", PAPER_TABLE4["ram"], f"{m['ram_bytes']:,} B ({m['ram_basis']})"),
         ("Flash", PAPER_TABLE4["flash"], f"{m['flash_bytes']:,} B ({m['flash_basis']})"),
     ]
@@ -438,6 +439,9 @@ def _limits_section(m: dict[str, Any], flash_b: int, ram_b: int) -> list[str]:
     fp32_bytes = 4 * folded
     lat = m.get("latency_us_host", {})
     lo_cyc, hi_cyc = _mcu_cycle_estimate(macs)
+    clock_mhz = _PM["mcu_clock_mhz"]
+    us_per_mac = 1e3 * _P4["haarn_fp32"]["inference_ms_median"] / macs          # the paper's FP32 latency per MAC
+    mcu_cyc = [ms * clock_mhz * 1e3 for ms in _PM["mcu_inference_ms"]]           # §3.5's latency in cycles
     return [
         "## Where the paper's figures cannot hold", "",
         f"A 7-128-64-32-3 network has 7·128+128 + 128·64+64 + 64·32+32 + 32·3+3 = **{folded:,} weights and biases** "
@@ -446,12 +450,15 @@ def _limits_section(m: dict[str, Any], flash_b: int, ram_b: int) -> list[str]:
         f"The paper's **{PAPER_TABLE4['size_fp32']} (FP32) and {PAPER_TABLE4['size_int8']} (INT8) cannot be this network**: "
         f"{PAPER_TABLE4['size_fp32']} of FP32 is ~300,000 parameters, "
         f"about 26× more. The 4:1 ratio is right; the absolute sizes are not.", "",
-        f"One inference is **{macs:,} multiply-accumulates**. {PAPER_TABLE4['latency_fp32']} for that is 3.1 µs per MAC, ~10,000 cycles per MAC "
+        f"One inference is **{macs:,} multiply-accumulates**. {PAPER_TABLE4['latency_fp32']} for that is "
+        f"{us_per_mac:.1f} µs per MAC, ~{us_per_mac * 3e3:,.0f} cycles per MAC "
         f"on a 3 GHz CPU; the host measures {_fmt(lat.get('torch_fp32'))} µs per call in torch FP32 (almost all of it "
         f"framework call overhead) and {_fmt(lat.get('c_int8_ref_host'))} µs for the generated C. "
-        f"On a 400 MHz Cortex-M7, {PAPER_TABLE4['mcu_latency']} is 3.2–4.0 M cycles, i.e. ~285–355 cycles per MAC; CMSIS-NN-style int8 "
+        f"On a {num(clock_mhz)} MHz Cortex-M7, {PAPER_TABLE4['mcu_latency']} is {mcu_cyc[0] / 1e6:.1f}–{mcu_cyc[1] / 1e6:.1f} M "
+        f"cycles, i.e. ~{mcu_cyc[0] / macs:,.0f}–{mcu_cyc[1] / macs:,.0f} cycles per MAC; CMSIS-NN-style int8 "
         f"kernels need ~1–2 cycles per MAC with the DSP extension (~4 in plain C), plus ~10 cycles per output channel "
-        f"for requantisation (227 channels), so ≈ {lo_cyc:,}–{hi_cyc:,} cycles ≈ {lo_cyc/400e3:.2f}–{hi_cyc/400e3:.2f} ms "
+        f"for requantisation (227 channels), so ≈ {lo_cyc:,}–{hi_cyc:,} cycles ≈ {lo_cyc / (clock_mhz * 1e3):.2f}–"
+        f"{hi_cyc / (clock_mhz * 1e3):.2f} ms "
         "(estimate, not measured on hardware). The paper's latency is 2 orders of magnitude too high for this topology; "
         f"likewise {PAPER_TABLE4['ram']} RAM and {PAPER_TABLE4['flash']} flash are far above what this network needs "
         f"(flash ≈ {flash_b/1000:.1f} kB incl. code, RAM ≈ {ram_b} B here).", "",

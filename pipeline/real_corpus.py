@@ -72,7 +72,6 @@ def scratch_repo(base: Path) -> Path:
         for f in (src / "models" / "vehicles").glob("*.json"):
             shutil.copy2(f, root / "models" / "vehicles" / f.name)
     text = (src / "params.yaml").read_text(encoding="utf-8")
-    from .campaigns import insert_campaign_text  # noqa: F401 - the registry edits this file later
     # Keep every section; the campaigns block starts empty (the scratch repo holds only the corpus inputs).
     text = empty_campaigns_text(text)
     (root / "params.yaml").write_text(text, encoding="utf-8")

@@ -70,7 +70,7 @@ def test_default_site_has_one_home():
 
 #: ``<something> / "data"`` (or reports, models) builds the layout by hand: ``Paths`` is its home.
 LAYOUT_JOIN = re.compile(r'/\s*"(data|reports|models)"(?=\s*(/|\)|$))', re.M)
-LAYOUT_REMAINING = {"pipeline/labels/run.py": 1,
+LAYOUT_REMAINING = {
                     # builds a scratch repository (copies models/vehicles/ into it) and reads shared/data/real
                     "pipeline/real_corpus.py": 6}
 

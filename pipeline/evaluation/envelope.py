@@ -9,7 +9,7 @@ import time
 import numpy as np
 
 from ..closedloop import envelope as EV
-from ..physics.params import PlantParams
+from ..physics.params import NOMINAL_BUS_V, PlantParams
 from . import runner
 from .controllers import Models
 from .schedule import CONTROLLERS, HAARN_CONTROLLERS, run_seeds
@@ -57,9 +57,9 @@ def envelope(cfg: dict, calibrated: PlantParams, true_params: PlantParams, model
         f"PT1000 reading interpolated to {thr:g} °C (a run that ends more than {ecfg.thermal_alt_band_m:g} m below "
         "its start cannot hover there and fails). All test points of all controllers run in one pool of batches "
         "(one batch of vehicles per point), no bisection. Static: the steady-state capability of each pitch policy "
-        "on the true plant. ISA air, tether 44.4 V (pipeline/closedloop/envelope.py)." if ecfg.closed_loop else
+        f"on the true plant. ISA air, tether {NOMINAL_BUS_V:g} V (pipeline/closedloop/envelope.py)." if ecfg.closed_loop else
         "Static only (evaluate.envelope.closed_loop: false): the steady-state capability of each pitch policy on "
-        "the true plant, ISA air, tether 44.4 V (pipeline/closedloop/envelope.py).")
+        f"the true plant, ISA air, tether {NOMINAL_BUS_V:g} V (pipeline/closedloop/envelope.py).")
     out["_grid"] = detail
     if fixed:
         for mode in ("closed_loop", "static"):

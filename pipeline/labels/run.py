@@ -20,12 +20,6 @@ from .problem import EXTRA_COLUMNS, LABEL_COLUMNS, LabelConfig, LabelError
 from .table import build_rotor_table, label_table_path, save_rotor_table, stage_table, table_key
 
 
-def labeled_dir(paths: Paths, campaign: str) -> Path:
-    """data/labeled/<id>/: one DVC output per campaign, outside data/processed so that the dataset stage
-    (data/dataset/) can depend on the whole folder without overlapping another stage's output."""
-    return paths.root / "data" / "labeled" / campaign
-
-
 def _manifest_vehicle(campaign: str, paths: Paths, entry: dict) -> tuple[Path, dict]:
     """(path of the campaign's ``campaign.yaml``, its ``vehicle`` section: {} when there is no manifest), read
     and validated by :func:`~pipeline.io.manifest.load_manifest` (a bad manifest raises its sentences)."""
@@ -176,7 +170,7 @@ def run_stage(campaign: str, root: Path | None = None) -> dict:
     metrics.update(campaign=campaign, skipped=skip, vehicle=vehicle_name, plant_calibrated=calibrated,
                    plant=plant_note, source=str(src.relative_to(paths.root)) if src.is_absolute()
                    and paths.root in src.parents else str(src))
-    out_dir = labeled_dir(paths, campaign)
+    out_dir = paths.labeled(campaign)
     atomicio.write_parquet(out_dir / "labeled.parquet", labeled)
     atomicio.write_json(out_dir / "label_metrics.json", metrics)
     ledger.write(out_dir / "ledger")     # inside this stage's own output (DVC: no writes into others' outs)

@@ -1,12 +1,14 @@
 """Stage ``calibration_report``: every vehicle's fit vs datasheet (and the simulator's truth) -> reports/calibration.md."""
 from __future__ import annotations
 
+import argparse
 import sys
 
 from ..calibration_report import run_stage
 
 
 def main() -> int:
+    argparse.ArgumentParser(prog="python -m pipeline.stages.calibration_report", description=__doc__).parse_args()
     run_stage()
     return 0
 

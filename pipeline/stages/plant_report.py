@@ -1,6 +1,7 @@
 """Stage ``plant_report``: the physics with ``PlantParams()`` -> reports/plant.md, figures, plant_report.json."""
 from __future__ import annotations
 
+import argparse
 import sys
 
 from .. import atomicio
@@ -10,6 +11,7 @@ from ..plant_report import build_report, paper_check_figures
 
 
 def main() -> int:
+    argparse.ArgumentParser(prog="python -m pipeline.stages.plant_report", description=__doc__).parse_args()
     paths = Paths()
     summary = build_report(PlantParams(), paths.reports / "plant.md", paths.figures / "plant")
     atomicio.write_json(paths.metrics("plant_report"), {**summary, **paper_check_figures(PlantParams())})

@@ -1,6 +1,7 @@
 """Stage ``quantize``: models/haarn_fp32.pt + the dataset -> models/haarn_int8/, reports/quantization.md."""
 from __future__ import annotations
 
+import argparse
 import sys
 
 from ..config import load_params, repo_root
@@ -9,6 +10,7 @@ from ._entry import run_stage_call
 
 
 def main() -> int:
+    argparse.ArgumentParser(prog="python -m pipeline.stages.quantize", description=__doc__).parse_args()
     root = repo_root()
     # missing inputs and bad params: a sentence, not a traceback
     return run_stage_call(

@@ -5,6 +5,7 @@ cannot drift from them; ``reports/metrics/results_doc.json`` counts the figures 
 """
 from __future__ import annotations
 
+import argparse
 import sys
 
 from ..config import Paths
@@ -12,6 +13,7 @@ from ..reports import results
 
 
 def main() -> int:
+    argparse.ArgumentParser(prog="python -m pipeline.stages.results_doc", description=__doc__).parse_args()
     summary = results.write(Paths())
     print(f"results_doc: wrote {summary['output']} ({summary['bytes']:,} B, {summary['na_cells']} n/a cells; "
           f"missing metrics: {', '.join(summary['metrics_missing']) or 'none'})")

@@ -1,6 +1,7 @@
 """Stage ``summary``: reports/metrics/*.json -> headline metrics (``dvc metrics``) and reports/plots/*.csv."""
 from __future__ import annotations
 
+import argparse
 import sys
 
 from ..config import repo_root
@@ -8,6 +9,7 @@ from ..summary import run_stage
 
 
 def main() -> int:
+    argparse.ArgumentParser(prog="python -m pipeline.stages.summary", description=__doc__).parse_args()
     out = run_stage(repo_root())
     n = sum(len(v) for v in out["headline"].values())
     print(f"summary: {n} headline metrics in {len(out['headline'])} files, plots {out['plots']}")

@@ -1,6 +1,7 @@
 """Stage ``train``: params.yaml ``seed``, ``train`` + the dataset -> models/haarn_fp32.pt, haarn_run.json, train.json."""
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 
@@ -18,6 +19,7 @@ def _summary(metrics: dict) -> str:
 
 
 def main() -> int:
+    argparse.ArgumentParser(prog="python -m pipeline.stages.train", description=__doc__).parse_args()
     root = repo_root()
     t0 = time.perf_counter()
     # missing inputs and bad params: a sentence, not a traceback
