@@ -279,6 +279,7 @@ stages:
       deps:
         - pipeline/stages/label.py
         - pipeline/stages/__init__.py
+        - pipeline/stages/_entry.py
         - pipeline/labels
         - pipeline/procutil.py
         - pipeline/thermal_limit.py

@@ -45,3 +45,18 @@ def test_register_vehicle_keeps_comments_and_refuses_a_duplicate(tmp_path):
     q.write_text("seed: 1")
     reg.register_vehicle(q, "c", "vehicles/c.yaml")
     assert yaml.safe_load(q.read_text()) == {"seed": 1, "vehicles": {"c": {"file": "vehicles/c.yaml"}}}
+
+
+def test_label_stage_turns_a_bad_manifest_into_one_sentence(monkeypatch, capsys):
+    """A campaign.yaml the loader refuses reaches the label stage as ManifestError: exit 2 and its sentence on
+    stderr, not a traceback (the stage used to catch LabelError only)."""
+    from pipeline.io.manifest import ManifestError
+    from pipeline.stages import label
+
+    def bad(cid):
+        raise ManifestError(f"data/raw/{cid}/campaign.yaml: vehicle.mass_kg: 'heavy' is not a number")
+
+    monkeypatch.setattr(label, "run_stage", bad)
+    assert label.main(["--campaign", "f1"]) == 2
+    err = capsys.readouterr().err
+    assert "label f1: data/raw/f1/campaign.yaml: vehicle.mass_kg: 'heavy' is not a number" in err
