@@ -44,7 +44,7 @@ bench: $(STAMP)
 # reference, count instructions: reports/metrics/mcu.json (committed; not a DVC stage, docs/model.md).
 mcu: $(STAMP)
 	mcu/install_toolchain.sh
-	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m pipeline.mcu
+	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m pipeline.deploy.mcu
 
 # Every real file of ../shared/data/real (or, without it, tests/data/real) through campaign add, check and the
 # ingest..label stages in a scratch repository: reports/metrics/campaigns.json (committed; not a DVC stage).

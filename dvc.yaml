@@ -4,7 +4,7 @@ stages:
   plant_report:
     cmd: python -m pipeline.stages.plant_report
     deps: [pipeline/stages/plant_report.py, pipeline/stages/__init__.py,
-          pipeline/physics, pipeline/plant_report.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
+          pipeline/physics, pipeline/reports/plant.py, pipeline/reports/__init__.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
           pipeline/paper.py, pipeline/paper_figures.yaml]
     outs:
       - reports/plant.md: {cache: false}
@@ -56,8 +56,9 @@ stages:
     deps: [pipeline/stages/train.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
           pipeline/model.py, pipeline/train.py, pipeline/tracking.py, pipeline/progress.py,
           data/processed/dataset/train.parquet, data/processed/dataset/val.parquet, data/processed/dataset/test.parquet,
-          pipeline/physics, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py, pipeline/int8_pyfunc.py,
-          pipeline/int8_reference.py, pipeline/plotting.py]
+          pipeline/physics, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
+          pipeline/deploy/int8_pyfunc.py, pipeline/deploy/__init__.py, pipeline/deploy/int8_reference.py,
+          pipeline/reports/plotting.py, pipeline/reports/__init__.py]
     params: [seed, train, tracking]
     outs:
       - models/haarn_fp32.pt
@@ -72,11 +73,11 @@ stages:
     # reports/metrics/mcu.json: written by `make mcu` (not a stage: it needs the ARM toolchain and QEMU), committed
     # to git; the report uses it when its artifact sha256 matches the C this stage writes (the C is byte-stable).
     deps: [pipeline/stages/quantize.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
-          pipeline/model.py, pipeline/quantize.py, pipeline/int8_reference.py, pipeline/codegen, pipeline/mcu.py,
-          pipeline/tracking.py, pipeline/int8_pyfunc.py, models/haarn_fp32.pt, models/haarn_run.json,
+          pipeline/model.py, pipeline/deploy,
+          pipeline/tracking.py, models/haarn_fp32.pt, models/haarn_run.json,
           data/processed/dataset/train.parquet, data/processed/dataset/val.parquet,
           data/processed/dataset/test.parquet, reports/metrics/mcu.json, pipeline/physics, pipeline/__init__.py,
-          pipeline/atomicio.py, pipeline/config.py, pipeline/plotting.py, pipeline/progress.py, pipeline/train.py,
+          pipeline/atomicio.py, pipeline/config.py, pipeline/reports/plotting.py, pipeline/reports/__init__.py, pipeline/progress.py, pipeline/train.py,
           pipeline/paper.py, pipeline/paper_figures.yaml]
     params: [seed, quantize]
     outs:
@@ -123,7 +124,8 @@ stages:
         - pipeline/fusion.py
         - pipeline/fuse.py
         - pipeline/filters.py
-        - pipeline/quality_report.py
+        - pipeline/reports/quality.py
+        - pipeline/reports/__init__.py
         - data/interim/${key}/aligned.parquet
         - data/interim/${key}/prepare      # incl. aligned_stamps.parquet: the report never re-aligns
         - data/interim/${key}/ingest
@@ -154,7 +156,8 @@ stages:
       - pipeline/stages/fusion_summary.py
       - pipeline/stages/__init__.py
       - pipeline/stages/_entry.py
-      - pipeline/fusion_summary.py
+      - pipeline/reports/fusion_summary.py
+      - pipeline/reports/__init__.py
       - data/interim
       - pipeline/__init__.py
       - pipeline/atomicio.py
@@ -170,10 +173,11 @@ stages:
     deps: [pipeline/stages/evaluate.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
           pipeline/control, pipeline/closedloop, pipeline/procutil.py, pipeline/evaluation,
           pipeline/scenarios.py, pipeline/physics, pipeline/sim, pipeline/fusion.py, pipeline/model.py,
-          pipeline/int8_reference.py, pipeline/tracking.py, pipeline/plotting.py, pipeline/progress.py,
+          pipeline/deploy/int8_reference.py, pipeline/deploy/__init__.py, pipeline/tracking.py, pipeline/reports/plotting.py,
+          pipeline/reports/__init__.py, pipeline/progress.py,
           models/haarn_fp32.pt, models/haarn_paper_fp32.pt, models/haarn_int8, 'models/vehicles/${simulation.vehicle}.json',
           pipeline/vehicles.py, 'vehicles/${simulation.vehicle}.yaml', pipeline/__init__.py, pipeline/atomicio.py,
-          pipeline/config.py, pipeline/int8_pyfunc.py, pipeline/train.py, pipeline/paper.py, pipeline/paper_figures.yaml]
+          pipeline/config.py, pipeline/deploy/int8_pyfunc.py, pipeline/train.py, pipeline/paper.py, pipeline/paper_figures.yaml]
     params: [evaluate, seed, fusion, simulation.vehicle, 'vehicles.${simulation.vehicle}']
     outs:
       - reports/evaluation.md: {cache: false}
@@ -194,7 +198,7 @@ stages:
         - pipeline/stages/calibrate.py
         - pipeline/stages/__init__.py
         - pipeline/stages/_entry.py
-        - pipeline/calibrate.py
+        - pipeline/calibration
         - pipeline/vehicles.py
         - pipeline/physics
         - ${item.file}
@@ -202,10 +206,12 @@ stages:
         - pipeline/__init__.py
         - pipeline/atomicio.py
         - pipeline/config.py
-        - pipeline/int8_pyfunc.py
-        - pipeline/int8_reference.py
+        - pipeline/deploy/int8_pyfunc.py
+        - pipeline/deploy/int8_reference.py
+        - pipeline/deploy/__init__.py
         - pipeline/model.py
-        - pipeline/plotting.py
+        - pipeline/reports/plotting.py
+        - pipeline/reports/__init__.py
         - pipeline/progress.py
         - pipeline/tracking.py
         - pipeline/train.py
@@ -226,10 +232,11 @@ stages:
   calibration_report:
     cmd: python -m pipeline.stages.calibration_report
     deps: [pipeline/stages/calibration_report.py, pipeline/stages/__init__.py,
-          pipeline/calibration_report.py, pipeline/calibrate.py, pipeline/vehicles.py, pipeline/labels,
-          pipeline/thermal_limit.py, pipeline/sim/sensors.py, pipeline/plotting.py, models/vehicles, data/truth,
+          pipeline/reports/calibration.py, pipeline/reports/__init__.py, pipeline/calibration, pipeline/vehicles.py, pipeline/labels,
+          pipeline/thermal_limit.py, pipeline/sim/sensors.py, pipeline/reports/plotting.py, models/vehicles, data/truth,
           data/labeled, pipeline/physics, pipeline/__init__.py, pipeline/align.py, pipeline/atomicio.py,
-          pipeline/config.py, pipeline/int8_pyfunc.py, pipeline/int8_reference.py, pipeline/ledger.py,
+          pipeline/config.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/int8_reference.py, pipeline/deploy/__init__.py,
+          pipeline/ledger.py,
           pipeline/model.py, pipeline/procutil.py, pipeline/progress.py, pipeline/resample.py,
           pipeline/sim/__init__.py, pipeline/sim/true_plant.py, pipeline/tracking.py, pipeline/train.py,
           pipeline/truth.py, pipeline/io, schemas]
@@ -326,10 +333,11 @@ stages:
   track:
     cmd: python -m pipeline.stages.track
     deps: [pipeline/stages/track.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
-          pipeline/track.py, pipeline/tracking.py, pipeline/plotting.py, models/haarn_run.json, models/haarn_int8,
+          pipeline/track.py, pipeline/tracking.py, pipeline/reports/plotting.py, pipeline/reports/__init__.py, models/haarn_run.json, models/haarn_int8,
           reports/metrics/evaluate.json, reports/evaluation, reports/figures/evaluation, pipeline/physics,
-          pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py, pipeline/int8_pyfunc.py,
-          pipeline/int8_reference.py, pipeline/model.py, pipeline/progress.py, pipeline/train.py]
+          pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py, pipeline/deploy/int8_pyfunc.py,
+          pipeline/deploy/int8_reference.py, pipeline/deploy/__init__.py, pipeline/model.py, pipeline/progress.py,
+          pipeline/train.py]
 
   # What `dvc metrics show/diff` and `dvc exp show` read: a few headline figures per stage (no timings:
   # those are in reports/benchmarks.json), and wide by-altitude tables for `dvc plots` (one column per
@@ -337,11 +345,12 @@ stages:
   summary:
     cmd: python -m pipeline.stages.summary
     deps: [pipeline/stages/summary.py, pipeline/stages/__init__.py,
-          pipeline/summary.py, pipeline/tracking.py, reports/metrics/simulate.json, reports/metrics/fusion.json,
+          pipeline/reports/summary.py, pipeline/reports/__init__.py, pipeline/tracking.py, reports/metrics/simulate.json, reports/metrics/fusion.json,
           reports/metrics/calibration.json, reports/metrics/labels.json, reports/metrics/dataset.json,
           reports/metrics/train.json, reports/metrics/quantize.json, reports/metrics/evaluate.json, reports/evaluation,
-      pipeline/physics, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py, pipeline/int8_pyfunc.py,
-          pipeline/int8_reference.py, pipeline/model.py, pipeline/plotting.py, pipeline/progress.py, pipeline/train.py]
+      pipeline/physics, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py, pipeline/deploy/int8_pyfunc.py,
+          pipeline/deploy/int8_reference.py, pipeline/deploy/__init__.py, pipeline/model.py, pipeline/reports/plotting.py,
+          pipeline/progress.py, pipeline/train.py]
     outs:
       - reports/plots: {cache: false}
     metrics:

@@ -156,7 +156,7 @@ fusion:
   q_b_m2ps: 1.0e-3
   reset_gap_s: 1.0
   bias_init_s: 30.0
-calibrate:                     # pipeline/calibrate.py: bounded robust least squares on chamber data
+calibrate:                     # pipeline/calibration/fit.py: bounded robust least squares on chamber data
   max_rows: 4000               # steady rows per rotor/motor fit (seeded subsample)
   steady_window: 21            # samples (~1 s) over which omega and pitch must hold still
   steady_rpm_frac: 0.01
@@ -196,7 +196,7 @@ train:                         # HAARN training (pipeline/train.py): hybrid loss
   current_limit_min_a: 10.0    # I_min of the I_limit sigmoid band
   current_limit_max_a: 80.0    # I_max
   register_alias: champion     # MLflow registered model "haarn" alias
-quantize:                      # INT8 PTQ + integer reference + C (pipeline/quantize.py)
+quantize:                      # INT8 PTQ + integer reference + C (pipeline/deploy/quantize.py)
   engine: qnnpack              # torch quantized engine (full 8-bit activations, no int16 saturation)
   calibration_rows: 0          # 0: calibrate on the whole training split
   check_c: true                # compile the generated C with the host gcc and compare bit for bit

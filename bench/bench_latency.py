@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pipeline import codegen, quantize
+from pipeline.deploy import codegen, quantize
 from pipeline.config import repo_root
-from pipeline.int8_reference import Int8Reference, load_int8_model
+from pipeline.deploy.int8_reference import Int8Reference, load_int8_model
 from pipeline.model import INPUT_COLUMNS, Haarn, Normaliser, build_haarn, load_haarn_module
 from pipeline.train import synthetic_dataset
 

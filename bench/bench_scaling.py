@@ -160,7 +160,7 @@ def figure(result: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pipeline.plotting import series_style
+    from pipeline.reports.plotting import series_style
 
     from matplotlib.ticker import FixedLocator, NullLocator, ScalarFormatter
 

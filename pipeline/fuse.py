@@ -5,7 +5,7 @@
 alt_fused_m, vz_mps, az_mps2``, plus ``baro_bias_m, gps_used``), ``data/interim/<id>/fuse/metrics.json``,
 ``data/interim/<id>/fuse/ledger.json`` (ticks removed by the SOC filter) and the quality report
 ``reports/quality/<id>.md`` with its figures in ``reports/quality/<id>/``. The fusion itself never sees the
-simulator's truth; the report (``pipeline.quality_report``) compares with it where a campaign has one.
+simulator's truth; the report (``pipeline.reports.quality``) compares with it where a campaign has one.
 Params: ``fusion`` (overridden per campaign by ``campaigns.<id>.fusion``), ``filters`` (the SOC window).
 
 The EKF runs over every tick of a flight and the SOC window (70 ± 5 %) is applied afterwards: the filter's
@@ -27,7 +27,7 @@ from .config import Paths, campaign_section, load_params
 from .filters import FilterParams, soc_filter
 from .fusion import FusionError, FusionParams, run_ekf
 from .ledger import Ledger
-from .quality_report import write_report     # the report may read truth; the fusion never does
+from .reports.quality import write_report     # the report may read truth; the fusion never does
 
 
 class FuseError(Exception):

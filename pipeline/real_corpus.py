@@ -75,7 +75,7 @@ def scratch_repo(base: Path) -> Path:
     # Keep every section; the campaigns block starts empty (the scratch repo holds only the corpus inputs).
     text = empty_campaigns_text(text)
     (root / "params.yaml").write_text(text, encoding="utf-8")
-    from . import calibrate  # lazy: calibrate pulls numba, pandas, scipy at import; only this path needs it
+    from .calibration import fit as calibrate  # lazy: calibrate pulls numba, pandas, scipy at import; only this path needs it
     from .vehicles import calibrated_path, registered  # lazy: vehicles pulls numba at import; only this path needs it
 
     for name in registered(yaml.safe_load(text) or {}):

@@ -41,7 +41,7 @@ from typing import Any, Iterable, Sequence
 import yaml
 
 from .config import Paths, repo_root, reject_unknown_keys
-from .plotting import ALTITUDE_FIGURES, FIGURE_LABELS, altitude_figure  # noqa: F401  (FIGURE_LABELS re-exported)
+from .reports.plotting import ALTITUDE_FIGURES, FIGURE_LABELS, altitude_figure  # noqa: F401  (FIGURE_LABELS re-exported)
 
 # mlflow, torch, numpy, pandas and the model/train modules are imported inside the functions that log: the
 # modules that only need the store URI, the tags or the config (cli, summary, the stages' import of this one)
@@ -477,8 +477,8 @@ def _register_int8(mlflow, folder: Path, run_id: str) -> str | None:
     from mlflow import MlflowClient  # lazy: mlflow costs ~3 s to import; only the logging paths need it
     from mlflow.models import infer_signature  # lazy: mlflow costs ~3 s to import; only the logging paths need it
 
-    from .int8_pyfunc import HaarnInt8PyFunc  # lazy: int8_pyfunc pulls mlflow at import; only this path needs it
-    from .int8_reference import load_int8_reference  # lazy: int8_reference pulls numpy at import; only this path needs it
+    from .deploy.int8_pyfunc import HaarnInt8PyFunc  # lazy: int8_pyfunc pulls mlflow at import; only this path needs it
+    from .deploy.int8_reference import load_int8_reference  # lazy: int8_reference pulls numpy at import; only this path needs it
     from .model import INPUT_COLUMNS, TARGET_COLUMNS  # lazy: model pulls numpy, torch at import; only this path needs it
 
     ref = load_int8_reference(folder)

@@ -5,7 +5,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.align import AlignParams, align_stream
-from pipeline.quality_report import _md_alignment, _md_cross_check, alignment_bound_metrics
+from pipeline.reports.quality import _md_alignment, _md_cross_check, alignment_bound_metrics
 from pipeline.sim.clocks import ClockFaults, ClockSpec, sample_instants
 
 NS = 1_000_000_000

@@ -12,8 +12,8 @@ ROOT = Path(__file__).resolve().parents[1]
 # not even through another import. Reporting and evaluation modules may read it.
 TRUTH_FREE = [
     "pipeline.ingest", "pipeline.io", "pipeline.align", "pipeline.resample", "pipeline.filters",
-    "pipeline.fusion", "pipeline.prepare", "pipeline.calibrate", "pipeline.labels", "pipeline.dataset",
-    "pipeline.model", "pipeline.train", "pipeline.quantize",
+    "pipeline.fusion", "pipeline.prepare", "pipeline.calibration.fit", "pipeline.labels", "pipeline.dataset",
+    "pipeline.model", "pipeline.train", "pipeline.deploy.quantize",
     # Controllers run on the vehicle: they see observations, never truth. (The oracle is handed the true
     # plant state by the evaluation, as an argument; it imports no truth store either.)
     "pipeline.control",

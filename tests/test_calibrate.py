@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import calibrate
+from pipeline.calibration import fit as calibrate
 from pipeline.physics import atmosphere, plant, thermal, vehicle
 from pipeline.physics.params import PlantParams
 
@@ -32,7 +32,7 @@ def start_plant():
     m = calibrate.INITIAL_GUESS["thermal"]["forced_density_exponent"]
     return start.replace(thermal={"forced_velocity_exponent": m})
 HOUSING_TAU_S = 25.0
-TOLERANCE = calibrate.RECOVERY_TOLERANCE   # stated in pipeline/calibrate.py, reported in reports/calibration.md
+TOLERANCE = calibrate.RECOVERY_TOLERANCE   # stated in pipeline/calibration/fit.py, reported in reports/calibration.md
 
 
 def synthetic_steady(n, rng, params=TRUE):
@@ -222,7 +222,7 @@ def test_stand_fit_recovers_lift_slope_cd0_and_kh_of_a_torqueless_stand():
 
 
 def test_calibration_report_table_and_metrics(recovered):
-    from pipeline import calibration_report
+    from pipeline.reports import calibration as calibration_report
 
     fitted, meta = recovered
     metrics, md = calibration_report.build_report({"plant": fitted.to_dict(), "fit": meta}, TRUE, "synthetic")
@@ -238,7 +238,7 @@ def test_calibration_report_table_and_metrics(recovered):
 
 def test_sensor_side_truth_is_what_a_lagged_surface_fit_recovers():
     """C/f and f·R: the one-node model seen through T_s = T_env + f (T_w - T_env)."""
-    from pipeline.calibration_report import sensor_side
+    from pipeline.reports.calibration import sensor_side
     from pipeline.physics.params import PlantParams
 
     true = PlantParams()

@@ -172,10 +172,10 @@ def tiny_models():
     inputs, both flown in closed loop. The paper variant is the test stand-in."""
     import pandas as pd
     from pipeline.control.haarn import TrainingRange
-    from pipeline.int8_reference import Int8Reference
+    from pipeline.deploy.int8_reference import Int8Reference
     from pipeline.model import HaarnPredictor
     from pipeline.physics import atmosphere, plant
-    from pipeline.quantize import extract_int8_model, quantize_core
+    from pipeline.deploy.quantize import extract_int8_model, quantize_core
     from pipeline.train import TrainConfig, train_haarn
     from tests.test_control_haarn import RANGE, physics_standin
 

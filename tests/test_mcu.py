@@ -11,8 +11,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from pipeline import codegen, mcu
-from pipeline.int8_reference import Int8Layer, Int8Model, Int8Reference, quantize_multiplier
+from pipeline.deploy import codegen, mcu
+from pipeline.deploy.int8_reference import Int8Layer, Int8Model, Int8Reference, quantize_multiplier
 
 needs_toolchain = pytest.mark.skipif(bool(mcu.missing_tools()), reason=mcu.missing_sentence())
 
@@ -209,7 +209,7 @@ def test_committed_artifact_on_real_test_rows(tmp_path):
     c_dir = ROOT / "models" / "haarn_int8"
     if not (c_dir / "haarn_int8.npz").is_file() or not (ROOT / "data/processed/dataset/test.parquet").is_file():
         pytest.skip("models/haarn_int8 or the dataset is absent (dvc checkout / dvc repro)")
-    from pipeline.int8_reference import load_int8_model
+    from pipeline.deploy.int8_reference import load_int8_model
 
     model = load_int8_model(c_dir)
     assert model.meta.get("input_columns"), "the artifact names its input columns"

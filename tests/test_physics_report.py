@@ -1,6 +1,6 @@
 """The plant report stage writes its Markdown and figures (into tmp_path)."""
 from pipeline.physics import PlantParams
-from pipeline.plant_report import build_report, parameter_table
+from pipeline.reports.plant import build_report, parameter_table
 
 
 def test_plant_report_writes_markdown_and_figures(tmp_path):

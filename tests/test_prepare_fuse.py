@@ -8,10 +8,10 @@ import pytest
 from pipeline.fusion import run_ekf
 from pipeline.physics.atmosphere import isa
 from pipeline.prepare import build_aligned_frame, clean_and_align, merged_params, prepare_campaign
-from pipeline.quality_report import alignment_errors_ms, altitude_errors, truth_altitude_at_ticks
+from pipeline.reports.quality import alignment_errors_ms, altitude_errors, truth_altitude_at_ticks
 from pipeline.sim import sensors as SS
 from pipeline.sim.clocks import ClockSpec, sample_instants
-from pipeline.fusion_summary import summarise
+from pipeline.reports.fusion_summary import summarise
 
 NS = 1_000_000_000
 PARAMS = {"campaigns": {"synth": {"kind": "flight"}},
@@ -172,7 +172,7 @@ def test_bad_inputs_are_salvaged_and_counted(flight):
     # the jump is modelled: the true instants are still recovered within 1 ms (shift the truth too)
     al = res["aligned_streams"]["baro"].copy()
     clock = meta["sessions"]["flight_000"]["clocks"]["baro"]
-    from pipeline.quality_report import true_sample_time_ns
+    from pipeline.reports.quality import true_sample_time_ns
     jumped = al["t_log_ns"].to_numpy() >= b.loc[j, "t_ns"]
     pub = al["t_sensor_ns"].to_numpy() - np.where(jumped, 40_000_000, 0)
     e = np.abs(al["t_ns"].to_numpy() - true_sample_time_ns(pub, clock)) / 1e6

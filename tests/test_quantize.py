@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline import quantize, train
-from pipeline.int8_reference import (load_int8_reference, quantize_multiplier, requantize)
+from pipeline import train
+from pipeline.deploy import quantize
+from pipeline.deploy.int8_reference import (load_int8_reference, quantize_multiplier, requantize)
 from pipeline.model import INPUT_COLUMNS
 
 
@@ -120,7 +121,7 @@ def test_a_c_that_cannot_be_checked_fails_the_stage(stage, monkeypatch, tmp_path
     """check_c on and the harness failing (no compiler, a crash): ``c_ok`` stays None, and None is not a pass."""
     import shutil
 
-    from pipeline import codegen
+    from pipeline.deploy import codegen
 
     src, splits, _ = stage
     root = tmp_path / "repo"
@@ -165,7 +166,7 @@ def test_integer_reference_against_torch_quantized(stage):
 def test_per_channel_output_is_the_real_output_rounded_per_channel(stage):
     """The zero point folded into the int32 bias: each output code is round(z/s_out[c]) + z_out[c] of the real
     output z of the same integer core, to one code (the requantisation's double rounding)."""
-    from pipeline.int8_reference import dequantize_outputs, fully_connected
+    from pipeline.deploy.int8_reference import dequantize_outputs, fully_connected
 
     root, splits, m = stage
     ref = load_int8_reference(root / "models/haarn_int8")
@@ -191,7 +192,7 @@ def test_per_channel_output_is_the_real_output_rounded_per_channel(stage):
 
 
 def test_npz_round_trip_keeps_per_channel_output(stage, tmp_path):
-    from pipeline.int8_reference import load_int8_model, save_int8_model
+    from pipeline.deploy.int8_reference import load_int8_model, save_int8_model
 
     root, splits, _ = stage
     model = load_int8_reference(root / "models/haarn_int8").model
@@ -241,7 +242,7 @@ def test_quantize_logs_child_run_of_training(tmp_path):
     pyf = mlflow.pyfunc.load_model("models:/haarn_int8@champion")
     cols = [c.name for c in pyf.metadata.get_input_schema().inputs]
     assert cols == list(train.INPUT_COLUMNS)
-    from pipeline.int8_reference import load_int8_reference
+    from pipeline.deploy.int8_reference import load_int8_reference
     x = splits["test"][cols].iloc[:5].astype("float32")
     np.testing.assert_array_equal(pyf.predict(x).to_numpy(), load_int8_reference(root / "models/haarn_int8")(x.to_numpy()))
     assert child.data.tags["stage"] == "quantize"

@@ -178,7 +178,7 @@ def test_contradictions_quote_the_plant_and_refuse_a_wrong_count():
 
 def test_plant_figures_for_the_paper_check():
     from pipeline.physics.params import PlantParams
-    from pipeline.plant_report import paper_check_figures
+    from pipeline.reports.plant import paper_check_figures
 
     pc = paper_check_figures(PlantParams())
     # 5100 rpm, 32-inch (R = 0.4064 m) tips at 4000 m ISA (T = 262.17 K, a = 324.6 m/s): Mach 0.669

@@ -16,7 +16,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import atomicio, summary, track, tracking, train
+from pipeline import atomicio, track, tracking, train
+from pipeline.reports import summary
 from pipeline import model as model_module
 
 REPO = Path(__file__).resolve().parent.parent
@@ -37,7 +38,7 @@ def _by_altitude(offset: float = 0.0) -> dict:
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
     """A project root with a tracked training + INT8 quantization, and a second training made 'in a dvc exp'."""
-    from pipeline import quantize
+    from pipeline.deploy import quantize
 
     root = tmp_path_factory.mktemp("repo")
     old = {k: os.environ.get(k) for k in ("HAARN_MLFLOW_URI", "DVC_EXP_NAME")}

@@ -14,7 +14,7 @@ import pandas as pd
 from .. import atomicio, paper
 from ..config import Paths
 from ..paper import num
-from ..plotting import FIGURE_LABELS, series_style
+from ..reports.plotting import FIGURE_LABELS, series_style
 
 PAPER = paper.FIGURES["tables"]     # the paper's Tables 1-4 (pipeline/paper_figures.yaml)
 FIGURES = {

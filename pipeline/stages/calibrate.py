@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from ..calibrate import CalibrationError, run_stage
+from ..calibration.fit import CalibrationError, run_stage
 from ..vehicles import VehicleError
 from ._entry import run_stage_call
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..calibration_report import run_stage
+from ..reports.calibration import run_stage
 
 
 def main() -> int:

@@ -5,7 +5,7 @@ import argparse
 import sys
 
 from ..config import load_params
-from ..fusion_summary import run_stage
+from ..reports.fusion_summary import run_stage
 from ._entry import run_stage_call
 
 

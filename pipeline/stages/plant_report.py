@@ -7,7 +7,7 @@ import sys
 from .. import atomicio
 from ..config import Paths
 from ..physics.params import PlantParams
-from ..plant_report import build_report, paper_check_figures
+from ..reports.plant import build_report, paper_check_figures
 
 
 def main() -> int:

@@ -5,7 +5,7 @@ import argparse
 import sys
 
 from ..config import load_params, repo_root
-from ..quantize import run_stage
+from ..deploy.quantize import run_stage
 from ._entry import run_stage_call
 
 

@@ -5,7 +5,7 @@ import argparse
 import sys
 
 from ..config import repo_root
-from ..summary import run_stage
+from ..reports.summary import run_stage
 
 
 def main() -> int:

@@ -16,9 +16,9 @@ from typing import Any, Callable
 
 import pandas as pd
 
-from . import atomicio
-from .config import Paths
-from .tracking import altitude_table
+from .. import atomicio
+from ..config import Paths
+from ..tracking import altitude_table
 
 ALTITUDE_PLOTS = {"ete_g_per_w": "by_altitude_ete", "thrust_loss_pct": "by_altitude_thrust_loss",
                   "motor_temp_peak_c": "by_altitude_motor_temp"}

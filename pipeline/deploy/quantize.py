@@ -6,7 +6,7 @@ activations 8-bit per tensor asymmetric with the full 0..255 range (``MinMaxObse
 calibrated on the *training* split's normalised inputs; the ``qnnpack`` engine (no int16 saturation, so
 full-range activations are safe). Torch's uint8 activation codes map onto CMSIS-NN's int8 ones by
 q_s8 = q_u8 − 128 and z_s8 = z_u8 − 128 (same real values). The integer parameters are then extracted
-into :class:`~pipeline.int8_reference.Int8Model`: b_q = round(b / (s_in·s_w[c])) and the requantisation
+into :class:`~pipeline.deploy.int8_reference.Int8Model`: b_q = round(b / (s_in·s_w[c])) and the requantisation
 multiplier M[c] = s_in·s_w[c]/s_out as Q31 mantissa + shift (see that module for the arithmetic). The output
 layer is then requantised per output channel (s_out[c], z_out[c] from each output's own range over the
 calibration rows, :func:`output_ranges`): torch's per-tensor output scale is set by the I_limit logit's range
@@ -43,13 +43,14 @@ import pandas as pd
 import torch
 from torch.ao import quantization as tq
 
-from . import atomicio, codegen, mcu, paper, tracking
-from .config import Paths, reject_unknown_keys
+from .. import atomicio, paper, tracking
+from . import codegen, mcu
+from ..config import Paths, reject_unknown_keys
 from .int8_reference import NPZ_NAME, Int8Layer, Int8Model, Int8Reference, quantize_multiplier, save_int8_model
-from .paper import num
-from .model import (INPUT_COLUMNS, LAYER_SIZES, layer_sizes, TARGET_COLUMNS, Haarn, HaarnCore, count_macs, count_parameters,
+from ..paper import num
+from ..model import (INPUT_COLUMNS, LAYER_SIZES, layer_sizes, TARGET_COLUMNS, Haarn, HaarnCore, count_macs, count_parameters,
                     folded_parameter_count, load_haarn_module, output_errors, Normaliser)
-from .train import load_splits
+from ..train import load_splits
 
 LINEAR_LAYERS = ("fc1", "fc2", "fc3", "out")
 RELU_LAYERS = ("fc1", "fc2", "fc3")

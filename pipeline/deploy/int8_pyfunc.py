@@ -1,5 +1,5 @@
 """HAARN INT8 as an MLflow pyfunc: a DataFrame with the model's named input columns -> its named outputs,
-computed by the integer-only reference (``pipeline.int8_reference``, bit-identical to the generated C).
+computed by the integer-only reference (``pipeline.deploy.int8_reference``, bit-identical to the generated C).
 
 Loading the registered ``haarn_int8`` model needs this package installed (``pip install`` the repository);
 the C sources logged beside it need nothing but a C compiler."""
@@ -11,7 +11,7 @@ import mlflow.pyfunc
 import numpy as np
 import pandas as pd
 
-from pipeline.int8_reference import load_int8_reference
+from pipeline.deploy.int8_reference import load_int8_reference
 
 
 class HaarnInt8PyFunc(mlflow.pyfunc.PythonModel):

@@ -34,7 +34,7 @@ information:
 Uncertainties: sigma = sqrt(diag((J^T J)^-1) s^2), s^2 = 2 cost/(m - p), J the (loss-weighted) Jacobian at
 the solution. Residual scales s_* are set robustly (1.4826 MAD of a first pass) and the fit is repeated.
 Output: ``models/plant_calibrated.json`` = {"plant": PlantParams.to_dict(), "fit": metadata}; comparison
-against the simulator's truth is :mod:`pipeline.calibration_report` (this module never sees the truth).
+against the simulator's truth is :mod:`pipeline.reports.calibration` (this module never sees the truth).
 """
 from __future__ import annotations
 
@@ -47,12 +47,12 @@ import numpy as np
 import pandas as pd
 from scipy import optimize
 
-from . import atomicio, tracking
-from .config import Paths, load_params, reject_unknown_keys
-from .physics import atmosphere, esc, motor, rotor, thermal, vehicle
-from .physics.params import PlantParams
-from .physics.plant import steady_state
-from .vehicles import DEFAULT_VEHICLE, calibrated_path, load_vehicle, chamber_campaigns
+from .. import atomicio, tracking
+from ..config import Paths, load_params, reject_unknown_keys
+from ..physics import atmosphere, esc, motor, rotor, thermal, vehicle
+from ..physics.params import PlantParams
+from ..physics.plant import steady_state
+from ..vehicles import DEFAULT_VEHICLE, calibrated_path, load_vehicle, chamber_campaigns
 
 
 class CalibrationError(ValueError):

@@ -27,9 +27,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from . import atomicio, paper
-from .config import Paths
-from .fusion import FusionParams, initial_bias_m
+from .. import atomicio, paper
+from ..config import Paths
+from ..fusion import FusionParams, initial_bias_m
 
 NS_PER_S = 1_000_000_000
 
@@ -372,7 +372,7 @@ def write_report(cid: str, fused: pd.DataFrame, counts: dict, fusion: FusionPara
     metrics["alignment_verdict"] = (prepare.get("alignment_verdict") or {}).get("verdict")
     truth_alt = None
     try:
-        from . import truth as truth_mod  # validation path only
+        from .. import truth as truth_mod  # validation path only
         meta, truth_frame = truth_mod.load_truth(cid, paths.root)
     except Exception as exc:  # noqa: BLE001 - a real campaign has no truth: say so, carry on
         meta, truth_frame = None, None

@@ -16,8 +16,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from . import atomicio
-from .config import Paths
+from .. import atomicio
+from ..config import Paths
 
 
 KEYS = ("alignment_p99_ms", "alignment_bound_p99_ms", "alignment_verdict", "rmse_fused_m", "rmse_gps_m", "rmse_baro_m", "rmse_reduction_vs_gps_pct",

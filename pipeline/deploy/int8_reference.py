@@ -48,7 +48,7 @@ from typing import Any
 
 import numpy as np
 
-from . import atomicio
+from .. import atomicio
 
 NPZ_NAME = "haarn_int8.npz"
 INPUT_CLAMP = 512.0

@@ -1,6 +1,6 @@
 """The INT8 artifact on a microcontroller target: Cortex-M7/M4 builds, sizes, and a bit-exact run in QEMU.
 
-``make mcu`` (``python -m pipeline.mcu``) takes the committed C in ``models/haarn_int8/`` and
+``make mcu`` (``python -m pipeline.deploy.mcu``) takes the committed C in ``models/haarn_int8/`` and
 
 1. cross-compiles it with ``arm-none-eabi-gcc`` for a Cortex-M7 (``-mcpu=cortex-m7 -mthumb -mfpu=fpv5-d16
    -mfloat-abi=hard -Os``) and a Cortex-M4 (``-mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard -Os``),
@@ -11,7 +11,7 @@
    stack in the emulator as well (painted stack);
 3. runs the M7 build under ``qemu-system-arm -M mps2-an500`` (and the M4 build under ``-M mps2-an386``) on the
    whole test split, fed from the host through semihosting files, and compares every row with the numpy
-   integer reference (``pipeline/int8_reference.py``): int8 input codes, int8 output codes and the float32
+   integer reference (``pipeline/deploy/int8_reference.py``): int8 input codes, int8 output codes and the float32
    outputs' bit patterns;
 4. counts instructions per inference. Debian's QEMU 7.2 loads TCG plugins but ships none (no ``libinsn.so``,
    no ``qemu-plugin.h``), and QEMU does not implement the DWT cycle counter (``CYCCNT`` does not advance; the
@@ -40,12 +40,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from . import atomicio, paper
+from .. import atomicio, paper
 from .codegen import HEADER_NAME, SOURCE_NAME
-from .config import Paths, repo_root
+from ..config import Paths, repo_root
 from .int8_reference import Int8Reference, load_int8_model
 
-MCU_DIR = Path(__file__).resolve().parent.parent / "mcu"
+MCU_DIR = Path(__file__).resolve().parents[2] / "mcu"
 APT_PACKAGES = ("gcc-arm-none-eabi", "libnewlib-arm-none-eabi", "qemu-system-arm")
 MODEL_OBJECT = "haarn_int8.o"
 # paper Table 4: INT8 inference (pipeline/paper_figures.yaml)
@@ -494,7 +494,7 @@ def quantization_section(m: dict[str, Any] | None) -> list[str]:
 
 
 def load_test_inputs(root: Path, columns: Sequence[str]) -> np.ndarray:
-    from .train import load_splits  # lazy: train pulls pandas, torch at import; only this path needs it
+    from ..train import load_splits  # lazy: train pulls pandas, torch at import; only this path needs it
 
     dataset = Paths(root).dataset
     splits = load_splits(dataset)
@@ -512,7 +512,7 @@ def run(root: Path, rows: int | None = None, trace_rows: int = 16, cores: Sequen
     reference = Int8Reference(int8)
     columns = int8.meta.get("input_columns")
     if not columns:
-        from .model import INPUT_COLUMNS  # lazy: model pulls torch at import; only this path needs it
+        from ..model import INPUT_COLUMNS  # lazy: model pulls torch at import; only this path needs it
         columns = list(INPUT_COLUMNS)
     x = load_test_inputs(root, columns)
     if rows is not None and rows < len(x):
@@ -576,7 +576,7 @@ def render_table(m: dict[str, Any]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pipeline.mcu", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m pipeline.deploy.mcu", description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=int, default=None, help="test rows to run in QEMU (default: all)")
     ap.add_argument("--trace-rows", type=int, default=16, help="rows traced for the instruction count")
     ap.add_argument("--no-install", action="store_true", help="do not apt-get install a missing toolchain")

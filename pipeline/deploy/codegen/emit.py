@@ -1,6 +1,6 @@
-"""Emit ``haarn_int8.h`` / ``haarn_int8.c`` from an :class:`~pipeline.int8_reference.Int8Model`.
+"""Emit ``haarn_int8.h`` / ``haarn_int8.c`` from an :class:`~pipeline.deploy.int8_reference.Int8Model`.
 
-The C implements exactly the arithmetic documented in :mod:`pipeline.int8_reference` (and nothing else):
+The C implements exactly the arithmetic documented in :mod:`pipeline.deploy.int8_reference` (and nothing else):
 constant tables are ``static const`` (flash), floats are written as C99 hexadecimal literals so every
 float32 constant is bit-exact, activations live in two ping-pong stack buffers. Templates are in
 ``templates/`` (``string.Template`` placeholders ``${name}``).
@@ -19,7 +19,7 @@ from typing import Sequence
 import numpy as np
 
 from ..int8_reference import INPUT_CLAMP, Int8Model
-from .. import atomicio
+from ... import atomicio
 
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 HEADER_NAME = "haarn_int8.h"
