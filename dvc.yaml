@@ -95,6 +95,7 @@ stages:
         - pipeline/stages/_entry.py
         - pipeline/align.py
         - pipeline/resample.py
+        - pipeline/timebase.py
         - pipeline/filters.py
         - pipeline/prepare.py
         - data/interim/${key}/streams
@@ -234,10 +235,10 @@ stages:
     deps: [pipeline/stages/calibration_report.py, pipeline/stages/__init__.py,
           pipeline/reports/calibration.py, pipeline/reports/__init__.py, pipeline/calibration, pipeline/vehicles.py, pipeline/labels,
           pipeline/thermal_limit.py, pipeline/sim/sensors.py, pipeline/reports/plotting.py, models/vehicles, data/truth,
-          data/labeled, pipeline/physics, pipeline/__init__.py, pipeline/align.py, pipeline/atomicio.py,
+          data/labeled, pipeline/physics, pipeline/__init__.py, pipeline/atomicio.py,
           pipeline/config.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/int8_reference.py, pipeline/deploy/__init__.py,
           pipeline/ledger.py,
-          pipeline/model.py, pipeline/procutil.py, pipeline/progress.py, pipeline/resample.py,
+          pipeline/model.py, pipeline/procutil.py, pipeline/progress.py,
           pipeline/sim/__init__.py, pipeline/sim/true_plant.py, pipeline/tracking.py, pipeline/train.py,
           pipeline/truth.py, pipeline/io, schemas]
     params: [campaigns, vehicles, labels, simulation.sensors, simulation.vehicle]
@@ -265,11 +266,10 @@ stages:
         - pipeline/vehicles.py
         - models/vehicles/${key}.json
         - pipeline/__init__.py
-        - pipeline/align.py
         - pipeline/atomicio.py
         - pipeline/config.py
         - pipeline/ledger.py
-        - pipeline/resample.py
+        - pipeline/timebase.py
         - pipeline/io
         - schemas
       params:
@@ -299,11 +299,10 @@ stages:
         - data/interim/${key}/prepare/alignment_verdict.json
         - ${item.raw}/campaign.yaml
         - pipeline/__init__.py
-        - pipeline/align.py
         - pipeline/atomicio.py
         - pipeline/config.py
         - pipeline/ledger.py
-        - pipeline/resample.py
+        - pipeline/timebase.py
         - pipeline/io                 # io.manifest.load_manifest reads campaign.yaml
         - schemas
       params:
@@ -316,9 +315,9 @@ stages:
   dataset:
     cmd: python -m pipeline.stages.dataset
     deps: [pipeline/stages/dataset.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
-          pipeline/dataset.py, data/labeled, pipeline/physics, pipeline/__init__.py, pipeline/align.py,
+          pipeline/dataset.py, data/labeled, pipeline/physics, pipeline/__init__.py,
           pipeline/atomicio.py, pipeline/config.py, pipeline/labels, pipeline/ledger.py, pipeline/procutil.py,
-          pipeline/progress.py, pipeline/resample.py, pipeline/thermal_limit.py, pipeline/vehicles.py,
+          pipeline/progress.py, pipeline/thermal_limit.py, pipeline/vehicles.py,
           pipeline/io, schemas]
     params: [seed, dataset, campaigns]
     outs:

@@ -34,6 +34,7 @@ import yaml
 from . import atomicio
 from . import campaigns as reg
 from .config import ParamsError, Paths, load_params, repo_root
+from .reports.campaign import format_report
 
 # Imports inside the command functions below are on purpose: the readers, the ingest and the physics pull in
 # numba and pandas (about 4 s), which `haarn --help`, `haarn ui` and `haarn campaign list` do not need (under 1 s).
@@ -158,14 +159,12 @@ def _rel(path: Path, root: Path) -> str:
 
 def _own_manifest(source: Path) -> tuple[Path | None, dict[str, Any] | None]:
     """The campaign.yaml the source folder brings (and its content), else (None, None)."""
-    from .io.manifest import MANIFEST_NAME  # lazy: io.manifest pulls pandas at import; only this path needs it
+    # lazy: io.manifest pulls pandas at import; only this path needs it
+    from .io.manifest import MANIFEST_NAME, read_manifest_data
     own_manifest = source / MANIFEST_NAME if source.is_dir() and (source / MANIFEST_NAME).is_file() else None
     if own_manifest is None:
         return None, None
-    try:
-        return own_manifest, yaml.safe_load(own_manifest.read_text(encoding="utf-8")) or {}
-    except yaml.YAMLError as exc:
-        raise reg.CampaignError(f"{own_manifest}: not valid YAML ({exc}).") from None
+    return own_manifest, read_manifest_data(own_manifest) or {}
 
 
 def _new_campaign(args: argparse.Namespace, root: Path, source: Path, own_manifest: Path | None,
@@ -283,7 +282,7 @@ def _stage_campaign(args: argparse.Namespace, root: Path, source: Path, staging:
         print(f"Wrote {display}/{MANIFEST_NAME} ({'yours, kept' if prepared else 'proposed from the files'}; "
               f"edit it, then run `haarn campaign check {name}`).")
     print()
-    print(reg.format_report(report, display, notes))
+    print(format_report(report, display, notes))
     if report.get("skipped"):
         print(f"\nNothing downstream can use this campaign as it is: {report['skipped']}")
     return vehicle_name
@@ -471,7 +470,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         raise reg.CampaignError(f"{manifest_path}: field 'kind' is {report['kind']!r} but params.yaml says "
                                 f"campaigns.{args.name}.kind: {entry.get('kind')!r}; make them equal.")
     _check_vehicle(root, args.name, entry, folder, manifest_path)
-    print(reg.format_report(report, entry["raw"]))
+    print(format_report(report, entry["raw"]))
     rel = entry["raw"]
     dvc_file = root / (rel.rstrip("/") + ".dvc")
     if not args.no_dvc and not reg.is_simulated(entry) and dvc_file.is_file():

@@ -76,6 +76,11 @@ class Paths:
     def labeled(self, campaign: str) -> Path:
         return self.data / "labeled" / campaign
 
+    def label_table(self, vehicle: str) -> Path:
+        """``data/label_tables/<vehicle>.npz``: the label_table@<vehicle> stage's rotor table (not under
+        data/interim, which calibrate@ depends on as a whole: that would be a cycle)."""
+        return self.data / "label_tables" / f"{vehicle}.npz"
+
     def processed(self, campaign: str) -> Path:
         return self.data / "processed" / campaign
 

@@ -40,9 +40,9 @@ import numpy as np
 import pandas as pd
 from scipy import signal
 
+from .align import AlignParams
 from .config import reject_unknown_keys
-
-NS_PER_S = 1_000_000_000
+from .timebase import NS_PER_S, SPARSE_PERIODS, is_sparse
 
 #: canonical stream -> {stream column: aligned-frame column} (CONTRACTS §6)
 STREAM_COLUMNS: dict[str, dict[str, str]] = {
@@ -79,9 +79,8 @@ class ResampleParams:
     def from_dict(cls, d: dict[str, Any] | None) -> "ResampleParams":
         d = dict(d or {})
         names = set(cls.__dataclass_fields__)
-        from .align import AlignParams            # the params' align section feeds both dataclasses
 
-        class _Both:  # the union of the keys the two dataclasses read
+        class _Both:  # the params' align section feeds both dataclasses: the union of the keys the two read
             __dataclass_fields__ = {**AlignParams.__dataclass_fields__, **cls.__dataclass_fields__}
         reject_unknown_keys(d, _Both, "params.yaml align")
         kw = {k: v for k, v in d.items() if k in names}
@@ -110,17 +109,12 @@ def grid(t_start_ns: int, t_end_ns: int, period_ns: int) -> np.ndarray:
     return np.arange(k0, k1 + 1, dtype=np.int64) * period_ns
 
 
-#: a stream whose median interval exceeds this many grid periods is sparse (slower than 4 Hz at 20 Hz):
-#: a tick takes the sample at it rather than an interpolation, and a sparse grid stream is not inflated.
-SPARSE_PERIODS = 5.0
-
-
 def sparse_ticks(t_ns: np.ndarray, lo: int, hi: int, period_ns: int) -> np.ndarray | None:
     """For a sparse stream (e.g. a 0.5 Hz test-stand step export), the ticks nearest its samples (what it
     holds), instead of every tick of its span; None when the stream is not sparse."""
-    t = np.sort(np.asarray(t_ns, dtype=np.int64))
-    if len(t) < 2 or float(np.median(np.diff(t))) <= SPARSE_PERIODS * period_ns:
+    if not is_sparse(t_ns, period_ns):
         return None
+    t = np.sort(np.asarray(t_ns, dtype=np.int64))
     ticks = np.unique(np.round(t / period_ns).astype(np.int64) * period_ns)
     return ticks[(ticks >= lo - period_ns // 2) & (ticks <= hi + period_ns // 2)]
 

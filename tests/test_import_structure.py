@@ -32,8 +32,8 @@ PACKAGE = "pipeline"
 # ``pipeline/`` that is not named here is on the top floor (stages, reports, CLI) and may import anything.
 # A name covers the module and, for a package, everything under it.
 FLOORS: list[tuple[str, ...]] = [
-    # 0: helpers with no knowledge of the domain, and the typed configs
-    ("pipeline.atomicio", "pipeline.procutil", "pipeline.progress", "pipeline.config"),
+    # 0: helpers with no knowledge of the domain, the typed configs, and the streams' time base
+    ("pipeline.atomicio", "pipeline.procutil", "pipeline.progress", "pipeline.config", "pipeline.timebase"),
     # 1: the plant's physics and the typed configs it reads
     ("pipeline.physics",),
     # 2: reading and writing logs (units, vocabulary, manifests), the controllers that run on the vehicle and

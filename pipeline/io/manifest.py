@@ -22,7 +22,6 @@ from . import units
 MANIFEST_NAME = "campaign.yaml"
 FORMATS = ("mcap", "stand_csv", "ulog", "dataflash", "ros2")
 KINDS = ("flight", "chamber")
-SENSOR_TIME_KEYWORDS = ("publish_time", "none")
 TOP_KEYS = ("schema_version", "id", "kind", "description", "site", "vehicle", "rig", "files", "streams", "sign",
             "notes")
 SITE_KEYS = ("name", "alt_m", "lat_deg", "lon_deg", "description",
@@ -256,6 +255,16 @@ def parse_manifest(data: Any, folder: Path, path: Path) -> Manifest:
                     sign=clean_sign, schema_version=int(data.get("schema_version", 1)))
 
 
+def read_manifest_data(path: str | Path) -> Any:
+    """The content of a ``campaign.yaml`` as written, not validated (None for an empty file); raise
+    :class:`ManifestError` when it is not YAML. :func:`load_manifest` validates it; ``haarn campaign add`` reads
+    a user's own manifest with it (kept byte for byte, checked by the ingest that follows)."""
+    try:
+        return yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except yaml.YAMLError as e:
+        raise ManifestError(f"{path}: not valid YAML: {e}") from None
+
+
 def load_manifest(folder: str | Path, *, require_files: bool = True) -> Manifest:
     """Read and validate ``<folder>/campaign.yaml``; raise :class:`ManifestError` with sentences.
 
@@ -270,11 +279,7 @@ def load_manifest(folder: str | Path, *, require_files: bool = True) -> Manifest
         what = "the folder is empty" if not present else f"it holds {', '.join(present[:8])}"
         raise ManifestError(f"{folder}: no {MANIFEST_NAME} manifest ({what}); add the files with "
                             f"`haarn campaign add`, which proposes one (docs/campaigns.md)")
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as e:
-        raise ManifestError(f"{path}: not valid YAML: {e}") from None
-    m = parse_manifest(data, folder, path)
+    m = parse_manifest(read_manifest_data(path), folder, path)
     if require_files and not m.resolve_files():
         raise ManifestError(f"{path}: files: {', '.join(f.path for f in m.files) or '(none)'} match no file "
                             f"in {folder}")

@@ -48,8 +48,6 @@ from .manifest import Manifest, StreamSpec
 from .mcap_reader import MAGIC, scan_mcap, topic_pattern
 from .ros2_types import ELLIPSOIDAL, EXTRA_DEFINITIONS, FIELD_FACTORS, FIELD_MAPS, ROS2_VOCABULARY, RosCandidate
 
-ROS2_SUFFIXES = (".mcap", ".db3")
-_SPLIT = re.compile(r"^(?P<bag>.+)_\d+$")
 _INDEX = re.compile(r"\[(\{motor\}|\d+)\]")
 
 

@@ -34,7 +34,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 # ------------------------------------------------------------------ definitions registered from text
-_HEADER_NOTE = "std_msgs/Header comes from the library's store"
 
 #: type -> (.msg text, where it was transcribed from)
 EXTRA_DEFINITIONS: dict[str, tuple[str, str]] = {

@@ -11,7 +11,7 @@ import pandas as pd
 from ..ledger import Ledger
 from ..physics import atmosphere, vehicle
 from ..physics.params import PlantParams
-from ..resample import NS_PER_S, SPARSE_PERIODS
+from ..timebase import NS_PER_S, is_sparse
 from .audit import optimality_gaps
 from .problem import LabelConfig, LabelError, LabelInputs
 from .search import label_all
@@ -58,7 +58,7 @@ def thin_ticks(df: pd.DataFrame, every: int, ledger: Ledger) -> pd.DataFrame:
         period = NS_PER_S / 20.0
         for _s, idx in df.groupby("session", sort=False).indices.items():
             t = df["t_ns"].to_numpy()[idx]
-            if len(t) > 1 and float(np.median(np.diff(np.sort(t)))) > SPARSE_PERIODS * period:
+            if is_sparse(t, period):
                 keep[idx] = True
     ledger.remove("thinned", int((~keep).sum()))
     return df.loc[keep].reset_index(drop=True)

@@ -99,9 +99,8 @@ def table_key(rotor_params, config: LabelConfig) -> str:
 
 
 def label_table_path(paths: Paths, vehicle_name: str) -> Path:
-    """The label_table@<vehicle> stage's output: ``data/label_tables/<vehicle>.npz`` (not under data/interim,
-    which calibrate@ depends on as a whole: that would be a cycle)."""
-    return paths.data / "label_tables" / f"{validate_vehicle_name(vehicle_name)}.npz"
+    """The label_table@<vehicle> stage's output (:meth:`Paths.label_table`) of a valid vehicle name."""
+    return paths.label_table(validate_vehicle_name(vehicle_name))
 
 
 def save_rotor_table(path: Path, table: RotorTable, key: str) -> Path:
