@@ -152,9 +152,9 @@ def test_stages_say_what_is_missing_instead_of_a_traceback(tmp_path, monkeypatch
     for name in ("params.yaml", "dvc.yaml"):
         shutil.copy(repo_root() / name, tmp_path / name)
     monkeypatch.setenv("HAARN_ROOT", str(tmp_path))
-    assert train.main() == 2
+    assert train.main([]) == 2
     assert "train.parquet" in capsys.readouterr().err
-    assert quantize.main() == 2
+    assert quantize.main([]) == 2
     assert "haarn_fp32.pt" in capsys.readouterr().err
 
 

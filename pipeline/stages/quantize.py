@@ -9,8 +9,8 @@ from ..deploy.quantize import run_stage
 from ._entry import run_stage_call
 
 
-def main() -> int:
-    argparse.ArgumentParser(prog="python -m pipeline.stages.quantize", description=__doc__).parse_args()
+def main(argv: list[str] | None = None) -> int:
+    argparse.ArgumentParser(prog="python -m pipeline.stages.quantize", description=__doc__).parse_args(argv)
     root = repo_root()
     # missing inputs and bad params: a sentence, not a traceback
     return run_stage_call(

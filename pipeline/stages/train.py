@@ -18,8 +18,8 @@ def _summary(metrics: dict) -> str:
             f"violations {100 * t['thermal_violation_rate']:.2f} %")
 
 
-def main() -> int:
-    argparse.ArgumentParser(prog="python -m pipeline.stages.train", description=__doc__).parse_args()
+def main(argv: list[str] | None = None) -> int:
+    argparse.ArgumentParser(prog="python -m pipeline.stages.train", description=__doc__).parse_args(argv)
     root = repo_root()
     t0 = time.perf_counter()
     # missing inputs and bad params: a sentence, not a traceback
