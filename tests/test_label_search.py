@@ -287,7 +287,7 @@ def test_unreachable_thrust_gets_the_max_thrust_pair(capability):
     assert op.feasible.all()
     for f in ("thrust_n", "p_elec_w", "current_a"):
         want = np.asarray(getattr(op, f), float)
-        got = out[{"thrust_n": "thrust_opt_n", "p_elec_w": "p_elec_opt_w", "current_a": "current_opt_a"}[f]]
+        got = out[{"thrust_n": "thrust_opt_n", "p_elec_w": "p_elec_opt_w", "current_a": "motor_phase_current_opt_a"}[f]]
         assert np.allclose(got, want, rtol=1e-12), f
     assert np.isin(np.round(out["pitch_opt_deg"], 9), _PITCH).all()          # a grid pitch
     t = out["thrust_opt_n"]
@@ -366,20 +366,20 @@ def test_thermal_cap_relabels_exactly_the_samples_over_their_limit():
     capped, _ = label_arrays(_inputs(env.thrust_req_n, env=env, cap=out["current_limit_a"], motor_temp=hot),
                              CALIBRATED, CONFIG)
     reason = out["label_reason"]
-    over = free["label_feasible"] & (free["current_opt_a"] > out["current_limit_a"])
+    over = free["label_feasible"] & (free["motor_phase_current_opt_a"] > out["current_limit_a"])
     assert stats["thermal_bound"] == int((reason == "thermal_bound").sum()) >= 2
     assert stats["thermal_conflict"] == int((reason == "thermal_conflict").sum()) >= 2
     assert np.array_equal(np.isin(reason, ["thermal_bound", "thermal_conflict"]), over)
     assert np.array_equal(reason == "thermal_bound", over & capped["label_feasible"])
-    cols = ("omega_opt_rpm", "pitch_opt_deg", "ete_opt_g_per_w", "thrust_opt_n", "p_elec_opt_w", "current_opt_a")
+    cols = ("omega_opt_rpm", "pitch_opt_deg", "ete_opt_g_per_w", "thrust_opt_n", "p_elec_opt_w", "motor_phase_current_opt_a")
     tb = reason == "thermal_bound"
     for c in cols:
         assert np.array_equal(out[c][tb], capped[c][tb]), c
         assert np.array_equal(out[c][~tb], free[c][~tb]), c
     assert np.array_equal(out["label_feasible"], free["label_feasible"])
-    assert (out["current_opt_a"][tb] <= out["current_limit_a"][tb] * (1 + 1e-9)).all()
+    assert (out["motor_phase_current_opt_a"][tb] <= out["current_limit_a"][tb] * (1 + 1e-9)).all()
     assert (out["p_elec_opt_w"][tb] > free["p_elec_opt_w"][tb]).all()    # the cap costs power
-    assert (capped["current_opt_a"][capped["label_feasible"]]
+    assert (capped["motor_phase_current_opt_a"][capped["label_feasible"]]
             <= out["current_limit_a"][capped["label_feasible"]] * (1 + 1e-9)).all()
     rest = ~over & free["label_feasible"]
     assert set(reason[rest]) == {"ok"}

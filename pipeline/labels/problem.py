@@ -13,7 +13,7 @@ from ..thermal_limit import ThermalLimitConfig
 
 LABEL_COLUMNS = ["thrust_req_n", "omega_opt_rpm", "pitch_opt_deg", "current_limit_a", "current_safe_a",
                  "label_feasible", "ete_opt_g_per_w"]
-EXTRA_COLUMNS = ["thrust_opt_n", "p_elec_opt_w", "current_opt_a", "label_reason", "current_limit_state",
+EXTRA_COLUMNS = ["thrust_opt_n", "p_elec_opt_w", "motor_phase_current_opt_a", "label_reason", "current_limit_state",
                  "density_kgm3"]
 
 

@@ -31,7 +31,7 @@ def label_arrays(inp: LabelInputs, params: PlantParams, config: LabelConfig, tab
         thermal = thermal_labels(inp, params, config)
         i_lim0 = thermal[0]
         out, stats = label_arrays_capped(inp, params, config, table, thermal)      # the rating only
-        over = np.asarray(out["label_feasible"], bool) & (out["current_opt_a"] > i_lim0)
+        over = np.asarray(out["label_feasible"], bool) & (out["motor_phase_current_opt_a"] > i_lim0)
         stats["thermal_bound"] = 0
         stats["thermal_conflict"] = 0
         if over.any():
@@ -73,7 +73,7 @@ def label_arrays_capped(inp: LabelInputs, params: PlantParams, config: LabelConf
         "ete_opt_g_per_w": best.ete_g_per_w.astype(float),
         "thrust_opt_n": best.thrust_n.astype(float),
         "p_elec_opt_w": best.p_elec_w.astype(float),
-        "current_opt_a": best.current_a.astype(float),
+        "motor_phase_current_opt_a": best.current_a.astype(float),
         "label_reason": reason,
         "current_limit_state": state,
         "density_kgm3": inp.density_kgm3,

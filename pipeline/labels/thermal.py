@@ -27,7 +27,7 @@ def capped_inputs(inp: LabelInputs, sel, i_cap) -> LabelInputs:
 
 #: the label columns a capped optimum replaces
 BOUND_COLUMNS = ("omega_opt_rpm", "pitch_opt_deg", "ete_opt_g_per_w", "thrust_opt_n", "p_elec_opt_w",
-                 "current_opt_a")
+                 "motor_phase_current_opt_a")
 
 
 def apply_thermal_bound(out: dict, capped: dict, sel) -> tuple[int, int]:
