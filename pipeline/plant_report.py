@@ -70,7 +70,7 @@ def paper_check_figures(params: PlantParams, mass_kg: float = 50.0, light_kg: fl
     hover_4500_w = params.vehicle.n_rotors * float(fx.p_elec_w[1])
     return {"hover_mass_kg": mass_kg, "hover_thrust_per_rotor_n": thrust, "bus_v": BUS_V,
             "hover_4000_ideal_induced_w": float(thrust ** 1.5 / np.sqrt(2 * rho[0] * params.rotor.disk_area_m2)),
-            "hover_4000_rpm_fixed": float(fx.omega_rpm[0]), "hover_4000_bus_current_a": float(fx.bus_current_a[0]),
+            "hover_4000_rpm_fixed": float(fx.omega_rpm[0]), "hover_4000_esc_input_current_a": float(fx.bus_current_a[0]),
             "hover_4000_ete_g_per_w": float(fx.ete_g_per_w[0]),
             "light_hover_kg": light_kg, "light_hover_4000_ete_g_per_w": float(light["fixed"].ete_g_per_w[0]),
             "light_hover_4000_fm": float(light["fixed"].figure_of_merit[0]),
@@ -234,7 +234,7 @@ def _summary(params: PlantParams, alt_h, hc: dict, t_fixed, t_var, t_ss_5, temps
     rate_first_10 = (temps_fixed[int(600 / 5)] - temps_fixed[0]) / 10.0
     return {
         "hover_sl_p_elec_w": float(fixed.p_elec_w[0]), "hover_sl_rpm": float(fixed.omega_rpm[0]),
-        "hover_sl_fm": float(fixed.figure_of_merit[0]), "hover_sl_current_a": float(fixed.current_a[0]),
+        "hover_sl_fm": float(fixed.figure_of_merit[0]), "hover_sl_motor_phase_current_a": float(fixed.current_a[0]),
         "hover_4000_p_elec_fixed_w": float(fixed.p_elec_w[i4000]), "hover_4000_p_elec_best_w": float(best.p_elec_w[i4000]),
         "hover_5500_p_elec_fixed_w": float(fixed.p_elec_w[-1]), "hover_5500_p_elec_best_w": float(best.p_elec_w[-1]),
         "best_pitch_sl_deg": float(best.pitch_deg[0]), "best_pitch_5500_deg": float(best.pitch_deg[-1]),
@@ -250,7 +250,7 @@ def _summary(params: PlantParams, alt_h, hc: dict, t_fixed, t_var, t_ss_5, temps
 def _hover_rows(alt_h: np.ndarray, hc: dict) -> list[str]:
     """The hover table (every other altitude of ``alt_h``)."""
     fixed, best = hc["fixed"], hc["best"]
-    hover_rows = ["| altitude (m) | ρ (kg/m³) | fixed: rpm | fixed: P_elec (W) | fixed: I_motor (A) | FM | "
+    hover_rows = ["| altitude (m) | ρ (kg/m³) | fixed: rpm | fixed: P_elec (W) | fixed: I_phase (A) | FM | "
                   "best pitch (°) | best: rpm | best: P_elec (W) | saving (%) |", "|---|---|---|---|---|---|---|---|---|---|"]
     rho_h, _ = isa_conditions(alt_h)
     for i in range(0, len(alt_h), 2):
@@ -306,7 +306,7 @@ to 0.01 %. Humid-air density by virtual temperature and Tetens.
 {chr(10).join(hover_rows)}
 
 * A 50 kg sea-level hover needs {s['hover_sl_p_elec_w']:.0f} W electrical per rotor at {s['hover_sl_rpm']:.0f} rpm
-  (figure of merit {s['hover_sl_fm']:.3f}, motor current {s['hover_sl_current_a']:.1f} A).
+  (figure of merit {s['hover_sl_fm']:.3f}, motor phase current {s['hover_sl_motor_phase_current_a']:.1f} A).
 * At constant thrust the fixed-pitch rotor needs nearly the same torque at every altitude
   ({s['torque_sl_nm']:.2f} N m at sea level, {s['torque_5500_nm']:.2f} N m at 5500 m): the motor current is nearly
   altitude-independent and the power rises as ρ^-1/2 (physics.md invariant). Its speed follows the paper's

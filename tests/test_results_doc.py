@@ -166,7 +166,7 @@ def test_dense_counts_match_the_measured_model_and_the_paper_arithmetic():
 def test_contradictions_quote_the_plant_and_refuse_a_wrong_count():
     m = small_metrics()
     m["plant_report"] = {"thrust_loss_4000_fixed_speed_pitch": 0.3306, "hover_mass_kg": 50.0, "bus_v": 44.4,
-                         "hover_4000_bus_current_a": 28.87, "pack_energy_wh": 976.8, "pack_minutes_hover_4500": 7.42,
+                         "hover_4000_esc_input_current_a": 28.87, "pack_energy_wh": 976.8, "pack_minutes_hover_4500": 7.42,
                          "hover_4000_p_elec_fixed_w": 1281.9, "hover_4000_p_elec_best_w": 1280.5}
     text = "\n".join(results.contradictions(m, paper.FIGURES))
     assert "gives 33.1 % at 4000 m" in text and "28.9 A of bus current per motor at 44.4 V" in text
@@ -184,6 +184,6 @@ def test_plant_figures_for_the_paper_check():
     # 5100 rpm, 32-inch (R = 0.4064 m) tips at 4000 m ISA (T = 262.17 K, a = 324.6 m/s): Mach 0.669
     assert pc["tip_mach_4000_paper_rpm_max"] == pytest.approx(5100 * 2 * 3.14159265 / 60 * 0.4064 / 324.6, rel=2e-3)
     assert pc["hover_thrust_per_rotor_n"] == pytest.approx(50 * 9.80665 / 6, rel=1e-3)
-    assert pc["hover_4000_ideal_induced_w"] < pc["hover_4000_bus_current_a"] * pc["bus_v"]   # losses on top of ideal
+    assert pc["hover_4000_ideal_induced_w"] < pc["hover_4000_esc_input_current_a"] * pc["bus_v"]   # losses on top of ideal
     assert pc["pack_minutes_hover_4500"] == pytest.approx(60 * pc["pack_energy_wh"] / pc["hover_4500_vehicle_p_elec_w"])
     assert pc["light_hover_4000_ete_g_per_w"] > pc["hover_4000_ete_g_per_w"]

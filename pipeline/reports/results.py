@@ -260,7 +260,7 @@ def contradictions(m: dict, paper: dict) -> list[str]:
         f"rotors.** It needs {f(pr.get('hover_thrust_per_rotor_n'), 1)} N per rotor; momentum theory alone asks "
         f"{f(pr.get('hover_4000_ideal_induced_w'), 0)} W per rotor at 4000 m (ideal), "
         f"{f((pr.get('hover_4000_p_elec_fixed_w') or math.nan) / 1000)} kW electrical here, i.e. "
-        f"{f(pr.get('hover_4000_bus_current_a'), 1)} A of bus current per motor at {f(v, 1)} V, at "
+        f"{f(pr.get('hover_4000_esc_input_current_a', pr.get('hover_4000_bus_current_a')), 1)} A of bus current per motor at {f(v, 1)} V, at "
         f"{f(pr.get('hover_4000_rpm_fixed'), 0)} rpm (fixed pitch). Table 1's {rng([r['avg_speed_rpm'] for r in t1])} rpm "
         f"would put the tips at Mach {f(pr.get('tip_mach_4000_paper_rpm_min'))}–{f(pr.get('tip_mach_4000_paper_rpm_max'))} "
         f"and far more thrust than the vehicle needs, and {rng([r['avg_current_a'] for r in t1], 1)} A "
