@@ -14,7 +14,9 @@ Layout (docs/CONTRACTS.md §5):
   ``log_time - t_true = latency > 0``.
 * ``truth.parquet``: one row per truth tick, ``t_ns`` on the flight computer's clock, ``session``,
   ``alt_m`` (true altitude MSL; chamber: pressure altitude of the chamber), ``thrust_n`` (per-rotor mean),
-  ``torque_nm``, ``omega_rpm``, ``pitch_deg``, ``current_a`` (per-motor mean), ``motor_temp_c`` (hottest
+  ``torque_nm``, ``omega_rpm``, ``pitch_deg``, ``esc_input_current_a`` (ESC input current, per-motor mean; what
+  the ESC telemetry and, on a stand, the supply current report), ``motor_phase_current_a`` (motor winding current,
+  per-motor mean), ``motor_temp_c`` (hottest
   winding), ``density_kgm3``, ``pressure_pa``, ``temp_c``, ``rh_pct`` and, for flights, ``vz_mps``,
   ``soc_frac``, ``battery_voltage_v``, ``battery_current_a``, ``tilt_deg``, ``gust_mps``.
 """

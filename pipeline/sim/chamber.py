@@ -173,7 +173,7 @@ def simulate_run(spec: ChamberCampaign, set_temp_c: float, set_pressure_kpa: flo
         "torque_nm": np.asarray(op.torque_nm, float) * np.ones(n),
         "omega_rpm": omega, "omega_cmd_rpm": schedule.omega_cmd_rpm,
         "pitch_deg": pitch, "pitch_cmd_deg": schedule.pitch_cmd_deg,
-        "current_a": bus_i, "motor_current_a": np.asarray(op.current_a, float) * np.ones(n),
+        "esc_input_current_a": bus_i, "motor_phase_current_a": np.asarray(op.current_a, float) * np.ones(n),
         "voltage_v": bus_v, "motor_temp_c": winding, "surface_temp_c": surface,
         "density_kgm3": np.asarray(rho, float), "pressure_pa": pressure_pa, "temp_c": temp_c, "rh_pct": rh_pct,
         "phase": schedule.phase, "point": schedule.point,

@@ -72,7 +72,7 @@ def _record(rec: dict, k: int, prev, out, env, *, duty_cmd, pitch_cmd_deg: float
         rec[key][k] = getattr(prev, key)
     for key in ("thrust_n", "torque_nm", "motor_current_a", "duty", "bus_voltage_v", "bus_current_a"):
         rec[key][k] = getattr(out, key)
-    rec["esc_current_a"][k] = (out.motor_voltage_v * out.motor_current_a + out.esc_loss_w) / out.bus_voltage_v
+    rec["esc_input_current_a"][k] = (out.motor_voltage_v * out.motor_current_a + out.esc_loss_w) / out.bus_voltage_v
     rec["duty_cmd"][k] = duty_cmd
     rec["pressure_pa"][k] = pressure_pa
     rec["temp_c"][k] = temp_c
@@ -115,7 +115,7 @@ def fly(spec: FlightCampaign, cfg: SimConfig, params: PlantParams, rng: np.rando
     cmd_every = max(1, int(round(cfg.sim_rate_hz / cfg.rates_hz["command"])))
 
     keys_rotor = ("omega_rpm", "pitch_deg", "motor_temp_c", "thrust_n", "torque_nm", "motor_current_a",
-                  "esc_current_a", "duty", "duty_cmd")
+                  "esc_input_current_a", "duty", "duty_cmd")
     keys_scalar = ("alt_m", "vz_mps", "soc_frac", "bus_voltage_v", "bus_current_a", "pressure_pa", "temp_c",
                    "rh_pct", "density_kgm3", "pitch_cmd_deg", "current_limit_a")
     rec = {k: np.empty((n_max, n_rot)) for k in keys_rotor}
@@ -201,7 +201,7 @@ def _sense_power(stamps, sig, specs, rngs, tick: int) -> list[Channel]:
     n_rot = sig["omega_rpm"].shape[1]
     st, tq = stamps("esc")
     omega = _interp(tq, t_s, sig["omega_rpm"])
-    cur = _interp(tq, t_s, sig["esc_current_a"], tick)
+    cur = _interp(tq, t_s, sig["esc_input_current_a"], tick)
     volt = _interp(tq, t_s, sig["bus_voltage_v"], tick)
     out = []
     for j in range(n_rot):
@@ -297,8 +297,8 @@ def truth_frame(sig: dict, t0_ns: int, every: int) -> pd.DataFrame:
         "alt_m": sig["alt_m"][sl], "alt_ref_m": sig["alt_ref_m"][sl], "vz_mps": sig["vz_mps"][sl],
         "thrust_n": sig["thrust_n"][sl].mean(axis=1), "torque_nm": sig["torque_nm"][sl].mean(axis=1),
         "omega_rpm": sig["omega_rpm"][sl].mean(axis=1), "pitch_deg": sig["pitch_deg"][sl].mean(axis=1),
-        "current_a": sig["esc_current_a"][sl].mean(axis=1),
-        "motor_current_a": sig["motor_current_a"][sl].mean(axis=1),
+        "esc_input_current_a": sig["esc_input_current_a"][sl].mean(axis=1),
+        "motor_phase_current_a": sig["motor_current_a"][sl].mean(axis=1),
         "motor_temp_c": sig["motor_temp_c"][sl].max(axis=1),
         "duty": sig["duty"][sl].mean(axis=1), "pitch_cmd_deg": sig["pitch_cmd_deg"][sl],
         "density_kgm3": sig["density_kgm3"][sl], "pressure_pa": sig["pressure_pa"][sl],

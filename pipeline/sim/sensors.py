@@ -198,10 +198,10 @@ class EscSpec(_Spec):
     voltage_resolution_v: float = 0.01
 
 
-def measure_esc(omega_rpm, current_a, voltage_v, spec: EscSpec, rng) -> dict[str, np.ndarray]:
+def measure_esc(omega_rpm, esc_input_current_a, voltage_v, spec: EscSpec, rng) -> dict[str, np.ndarray]:
     n = len(omega_rpm)
     rpm = omega_rpm * (1 + rng.normal(0, spec.rpm_rel_noise, n)) + rng.normal(0, spec.rpm_abs_noise, n)
-    cur = current_a * (1 + rng.normal(0, spec.current_gain_sigma)) + rng.normal(0, spec.current_noise_a, n)
+    cur = esc_input_current_a * (1 + rng.normal(0, spec.current_gain_sigma)) + rng.normal(0, spec.current_noise_a, n)
     volt = voltage_v + rng.normal(0, spec.voltage_noise_v, n)
     return {"rpm": quantise(np.maximum(rpm, 0), spec.rpm_resolution),
             "current": quantise(cur, spec.current_resolution_a),
