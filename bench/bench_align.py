@@ -28,7 +28,8 @@ REPEATS = 5
 NS = 1_000_000_000
 #: stream -> (rate Hz, motors, value columns) as the simulator writes them
 STREAMS = {"baro": (50.0, 0, ["pressure_pa", "temp_c"]), "gps": (10.0, 0, ["alt_m", "hdop"]),
-           "esc": (50.0, 6, ["omega_rpm", "current_a", "voltage_v"]), "battery": (10.0, 0, ["voltage_v", "current_a"]),
+           "esc": (50.0, 6, ["omega_rpm", "esc_input_current_a", "voltage_v"]),
+           "battery": (10.0, 0, ["voltage_v", "battery_current_a"]),
            "ambient": (5.0, 0, ["temp_c", "rh_pct"]), "motor_temp": (10.0, 6, ["temp_c"]),
            "pitch": (20.0, 6, ["pitch_deg"]), "command": (20.0, 6, ["duty"])}
 
@@ -90,7 +91,7 @@ def flight_hour(seed: int = 0, ticks: bool = True) -> dict[str, pd.DataFrame]:
             for c in cols:
                 if not ticks:
                     df[c] = cur + rng.normal(0, 0.3, len(df))
-                elif c == "current_a":
+                elif c in ("esc_input_current_a", "battery_current_a"):
                     df[c] = cur / max(motors, 1) + rng.normal(0, 0.4 if motors else 0.3, len(df))
                 elif c == "pressure_pa":
                     df[c] = 101325.0 * (1.0 - alt / 44330.8) ** (1.0 / 0.190263) + rng.normal(0, 2.0, len(df))

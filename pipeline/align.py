@@ -1015,7 +1015,7 @@ CROSS_PAIRS = (("esc", "battery"), ("baro", "gps"))
 
 def _pair_series(df: pd.DataFrame, stream: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Per session: (t_ns, value) of the quantity a cross-check compares (None if the columns are missing)."""
-    col = {"esc": "current_a", "battery": "current_a", "baro": "pressure_pa", "gps": "alt_m"}.get(stream)
+    col = {"esc": "esc_input_current_a", "battery": "battery_current_a", "baro": "pressure_pa", "gps": "alt_m"}.get(stream)
     if col is None or col not in df.columns or "session" not in df.columns or not len(df):
         return {}
     good = ~df["clock_outlier"].to_numpy(bool) if "clock_outlier" in df.columns else np.ones(len(df), bool)

@@ -175,7 +175,7 @@ def _density(df):
 
 # ----------------------------------------------------------------------------------------- rows
 STEADY_COLUMNS = ["omega_rpm", "pitch_deg", "pressure_pa", "amb_temp_c", "rh_pct", "thrust_n", "torque_nm",
-                  "current_a", "voltage_v", "motor_temp_c"]
+                  "esc_input_current_a", "voltage_v", "motor_temp_c"]
 
 
 def steady_rows(df: pd.DataFrame, config: CalibrateConfig) -> pd.DataFrame:
@@ -238,7 +238,7 @@ def fit_motor(rows: pd.DataFrame, nominal: PlantParams, config: CalibrateConfig)
     q_meas = rows["torque_nm"].to_numpy(float)
     temp = rows["motor_temp_c"].to_numpy(float)
     v_bus = rows["voltage_v"].to_numpy(float)
-    i_meas = rows["current_a"].to_numpy(float)
+    i_meas = rows["esc_input_current_a"].to_numpy(float)
     names = [n for n, _, _ in MOTOR_FREE]
     lb, ub = np.array([b[1] for b in MOTOR_FREE]), np.array([b[2] for b in MOTOR_FREE])
 
@@ -439,8 +439,8 @@ def split_for_fits(df: pd.DataFrame, config: CalibrateConfig):
 # the shaft-plus-loss power are what the data hold. Free: the lift slope (thrust at the fixed pitch; alpha_0 and
 # the slope are collinear at one pitch, alpha_0 stays at its datasheet value), cd0 (profile power) and the motor's
 # speed-independent loss torque k_h (the low-speed power). Everything else stays at the vehicle's datasheet.
-STAND_COLUMNS = ["omega_rpm", "pitch_deg", "pressure_pa", "amb_temp_c", "rh_pct", "thrust_n", "current_a",
-                 "voltage_v", "motor_temp_c"]
+STAND_COLUMNS = ["omega_rpm", "pitch_deg", "pressure_pa", "amb_temp_c", "rh_pct", "thrust_n",
+                 "esc_input_current_a", "voltage_v", "motor_temp_c"]
 STAND_FREE = [("rotor", "lift_slope_per_rad", 1.0, 9.0), ("rotor", "cd0", 0.002, 0.2), ("motor", "k_h_nm", 0.0, 0.2)]
 
 
@@ -455,7 +455,7 @@ def stand_model(rows: pd.DataFrame, plant: PlantParams) -> tuple[np.ndarray, np.
 def fit_stand(rows: pd.DataFrame, nominal: PlantParams, config: CalibrateConfig) -> SubFit:
     """Thrust and bus power of a torque-less stand: residuals (T - T_lc)/s_T and (P - V I)/s_P."""
     t_meas = rows["thrust_n"].to_numpy(float)
-    p_meas = (rows["voltage_v"] * rows["current_a"]).to_numpy(float)
+    p_meas = (rows["voltage_v"] * rows["esc_input_current_a"]).to_numpy(float)
     names = [f"{part}.{n}" for part, n, _, _ in STAND_FREE]
     lb, ub = np.array([b[2] for b in STAND_FREE]), np.array([b[3] for b in STAND_FREE])
 
@@ -488,7 +488,8 @@ def fit_stand(rows: pd.DataFrame, nominal: PlantParams, config: CalibrateConfig)
 def stand_steady_rows(df: pd.DataFrame) -> pd.DataFrame:
     """Rows of a stepped stand export (one row per throttle step): spinning (omega > 300 rpm), thrust > 0."""
     rows = df.dropna(subset=STAND_COLUMNS)
-    return rows[(rows["omega_rpm"] > 300) & (rows["thrust_n"] > 0) & (rows["current_a"] > 0)].reset_index(drop=True)
+    keep = (rows["omega_rpm"] > 300) & (rows["thrust_n"] > 0) & (rows["esc_input_current_a"] > 0)
+    return rows[keep].reset_index(drop=True)
 
 
 def calibrate_vehicle(paths: Paths, params: dict, vehicle, config: CalibrateConfig) -> dict:

@@ -267,7 +267,7 @@ def calibration_figure(paths: Paths, params: dict, vehicle: str, calibrated: dic
     import matplotlib.pyplot as plt  # lazy: matplotlib costs ~0.7 s to import; only drawing a figure needs it
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    meas_p = rows["voltage_v"] * rows["current_a"]
+    meas_p = rows["voltage_v"] * rows["esc_input_current_a"]
     for ax, meas, idx, ylabel in ((axes[0], rows["thrust_n"], 0, "thrust (N)"), (axes[1], meas_p, 1, "bus power (W)")):
         ax.scatter(rows["omega_rpm"], meas, s=14, c="k", label="measured (" + ", ".join(fit["campaigns"]) + ")")
         ax.plot(grid["omega_rpm"], stand_model(grid, fitted)[idx], label="fitted")

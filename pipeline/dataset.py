@@ -1,7 +1,8 @@
 """Dataset stage: all labeled campaigns -> train / val / test splits by session, and the dataset card.
 
 Inputs X (paper §3.2, 7 dimensions): H_fusion ``alt_fused_m``, T_env ``amb_temp_c``, P_abs ``pressure_pa``,
-RH ``rh_pct``, I_motor ``current_a``, omega_motor ``omega_rpm``, T_surface ``motor_temp_c``. Targets Y:
+RH ``rh_pct``, I_motor ``esc_input_current_a`` (the ESC input current: flight ESC telemetry, the stand's supply
+current; not the motor phase current), omega_motor ``omega_rpm``, T_surface ``motor_temp_c``. Targets Y:
 ``omega_opt_rpm``, ``pitch_opt_deg``, ``current_limit_a``; plus ``current_safe_a`` (I_safe of the loss),
 ``campaign``, ``session``, ``t_ns``. Chamber frames have no EKF altitude; where ``alt_fused_m`` is absent
 H_fusion is the ISA pressure altitude of the chamber pressure (what the barometric channel of the fusion
@@ -43,7 +44,7 @@ from .ledger import Ledger
 from .physics import atmosphere
 from .vehicles import campaign_vehicle
 
-INPUTS = ["alt_fused_m", "amb_temp_c", "pressure_pa", "rh_pct", "current_a", "omega_rpm", "motor_temp_c"]
+INPUTS = ["alt_fused_m", "amb_temp_c", "pressure_pa", "rh_pct", "esc_input_current_a", "omega_rpm", "motor_temp_c"]
 TARGETS = ["omega_opt_rpm", "pitch_opt_deg", "current_limit_a"]
 EXTRA = ["current_safe_a", "campaign", "session", "t_ns", "label_feasible", "thrust_req_n", "vehicle"]
 SPLITS = ("train", "val", "test")

@@ -37,7 +37,8 @@ from .config import reject_unknown_keys
 DEFAULT_RANGES: dict[str, list[float]] = {
     "pressure_pa": [20_000.0, 110_000.0], "temp_c": [-60.0, 150.0], "rh_pct": [0.0, 100.0],
     "alt_m": [-500.0, 9_000.0], "hdop": [0.0, 100.0], "fix": [0.0, 8.0], "sats": [0.0, 64.0],
-    "omega_rpm": [0.0, 30_000.0], "current_a": [-100.0, 500.0], "voltage_v": [0.0, 120.0],
+    "omega_rpm": [0.0, 30_000.0], "esc_input_current_a": [-100.0, 500.0],
+    "battery_current_a": [-100.0, 500.0], "voltage_v": [0.0, 120.0],
     "soc_pct": [0.0, 100.0], "pitch_deg": [-45.0, 60.0], "thrust_n": [-100.0, 5_000.0],
     "torque_nm": [-50.0, 500.0], "ambient.temp_c": [-60.0, 70.0], "duty": [0.0, 1.0],
 }
@@ -60,6 +61,10 @@ class FilterParams:
     def from_dict(cls, d: dict[str, Any] | None) -> "FilterParams":
         d = dict(d or {})
         reject_unknown_keys(d, cls, "params.yaml filters", FilterError)
+        for key in d.get("ranges") or {}:
+            if key.split(".")[-1] == "current_a":
+                raise FilterError(f"params.yaml filters.ranges.{key}: 'current_a' was renamed; use "
+                                  f"'esc_input_current_a' (ESC, stand) or 'battery_current_a' (battery)")
         return cls(**d)
 
     def range_for(self, stream: str, column: str) -> tuple[float, float] | None:

@@ -42,8 +42,8 @@ from .config import repo_root
 REQUIREMENTS: dict[str, dict[str, tuple[tuple[str, str], ...]]] = {
     "flight": {
         "fusion": (("baro", "pressure_pa"), ("gps", "alt_m")),
-        "labels": (("esc", "omega_rpm"), ("esc", "current_a"), ("ambient", "temp_c")),
-        "training": (("baro", "pressure_pa"), ("gps", "alt_m"), ("esc", "omega_rpm"), ("esc", "current_a"),
+        "labels": (("esc", "omega_rpm"), ("esc", "esc_input_current_a"), ("ambient", "temp_c")),
+        "training": (("baro", "pressure_pa"), ("gps", "alt_m"), ("esc", "omega_rpm"), ("esc", "esc_input_current_a"),
                      ("ambient", "temp_c"), ("ambient", "rh_pct"), ("motor_temp", "temp_c")),
     },
     "chamber": {
@@ -51,7 +51,7 @@ REQUIREMENTS: dict[str, dict[str, tuple[tuple[str, str], ...]]] = {
                    ("ambient", "rh_pct"), ("motor_temp", "temp_c")),
         # calibrate@<vehicle>: a torque-less stand fits the rotor's thrust level and the drag/loss terms through
         # the bus power (pipeline/calibrate.py); with a torque cell the rotor and motor are fitted apart.
-        "calibration": (("stand", "thrust_n"), ("stand", "omega_rpm"), ("stand", "current_a"),
+        "calibration": (("stand", "thrust_n"), ("stand", "omega_rpm"), ("stand", "esc_input_current_a"),
                         ("stand", "voltage_v"), ("ambient", "temp_c")),
         "torque fit": (("stand", "torque_nm"),),
     },
@@ -304,7 +304,9 @@ def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None
 
     streams, stream_reports = _assemble_streams(manifest, acc)
     missing = _missing_streams(manifest, acc)
-    warnings = acc.warnings
+    # a retired canonical name in campaign.yaml: one sentence each, the file named as reports name files
+    warnings = [d.replace(str(manifest.path), _display(manifest.path), 1) for d in manifest.deprecations]
+    warnings += acc.warnings
     warnings.extend(f"{manifest.id}: {m}" for m in missing.values())
     usable = _usable(manifest, streams)
     n_out = sum(len(df) for df in streams.values())

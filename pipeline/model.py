@@ -42,9 +42,10 @@ from torch import nn
 
 from . import atomicio
 
-# The paper's seven inputs as printed (Table/§3.3). The dataset's ``current_a`` is ESC telemetry (flights) and
-# the stand's supply current (chamber): the ESC *input* (bus-side) current, never the motor phase current.
-PAPER_INPUT_COLUMNS: tuple[str, ...] = ("alt_fused_m", "amb_temp_c", "pressure_pa", "rh_pct", "current_a",
+# The paper's seven inputs as printed (Table/§3.3). The paper's I_motor is, in its data, ESC telemetry (flights)
+# and the stand's supply current (chamber): the ESC *input* (bus-side) current ``esc_input_current_a``, never the
+# motor phase current ``motor_phase_current_a``.
+PAPER_INPUT_COLUMNS: tuple[str, ...] = ("alt_fused_m", "amb_temp_c", "pressure_pa", "rh_pct", "esc_input_current_a",
                                         "omega_rpm", "motor_temp_c")
 # The default variant (issue 11): inputs that do not close a loop through the plant — the per-rotor thrust
 # demand (label: T_req; in flight: the altitude loop's demand), the air state and the motor temperature.
@@ -56,7 +57,7 @@ VARIANTS: dict[str, tuple[str, ...]] = {"haarn": HAARN_INPUT_COLUMNS, "haarn_pap
 # and their effect on the set-point is small; the I_limit they drive is floored at the need in flight.
 SUPPORT_COLUMNS: dict[str, tuple[str, ...]] = {
     "haarn": ("thrust_req_n", "pressure_pa", "amb_temp_c"),
-    "haarn_paper": ("alt_fused_m", "amb_temp_c", "pressure_pa", "current_a", "omega_rpm")}
+    "haarn_paper": ("alt_fused_m", "amb_temp_c", "pressure_pa", "esc_input_current_a", "omega_rpm")}
 DEFAULT_VARIANT = "haarn"
 # Inputs derived from the sensed ones by physics (computed the same way in the dataset splits — train.load_splits —
 # and in flight from the Observation — control.haarn.DERIVED_QUANTITIES; never from truth):
@@ -93,9 +94,12 @@ def add_derived_inputs(df):
     return df
 INPUT_COLUMNS: tuple[str, ...] = VARIANTS[DEFAULT_VARIANT]     # the deployed (default) model's inputs
 # The physical quantity of each dataset input column, named as the controller's Observation names it. One
-# vocabulary: a model trained on the ESC input current is fed the ESC input current (tests/test_control_haarn.py).
+# vocabulary: a current column has the same name in the data and in the Observation (``esc_input_current_a``,
+# ``motor_phase_current_a``); a model trained on the ESC input current is fed the ESC input current
+# (tests/test_control_haarn.py). The other names differ only where the frame says where a value comes from.
 INPUT_QUANTITIES: dict[str, str] = {"alt_fused_m": "alt_m", "amb_temp_c": "amb_temp_c", "pressure_pa": "pressure_pa",
-                                    "rh_pct": "rh_pct", "current_a": "esc_input_current_a", "omega_rpm": "omega_rpm",
+                                    "rh_pct": "rh_pct", "esc_input_current_a": "esc_input_current_a",
+                                    "motor_phase_current_a": "motor_phase_current_a", "omega_rpm": "omega_rpm",
                                     "motor_temp_c": "motor_temp_c", "thrust_req_n": "thrust_demand_n",
                                     "air_density_kgm3": "air_density_kgm3", "induced_velocity_mps": "induced_velocity_mps"}
 TARGET_COLUMNS: tuple[str, ...] = ("omega_opt_rpm", "pitch_opt_deg", "current_limit_a")
@@ -117,6 +121,9 @@ def input_quantities(input_columns: Sequence[str]) -> tuple[str, ...]:
     return tuple(INPUT_QUANTITIES[c] for c in input_columns)
 DROPOUT_P = 0.2
 FORMAT = "haarn_fp32/1"
+# Input column names of model files written before the data side named its currents: their ``current_a`` was the
+# dataset's ESC input current (such files also declare ``input_quantities``, which load_haarn_module checks).
+LEGACY_INPUT_COLUMNS: dict[str, str] = {"current_a": "esc_input_current_a"}
 
 
 @dataclass(frozen=True)
@@ -176,7 +183,7 @@ class Normaliser:
         return cls(tuple(map(float, d["x_min"])), tuple(map(float, d["x_max"])),
                    tuple(map(float, d["y_min"])), tuple(map(float, d["y_max"])),
                    float(d["current_min_a"]), float(d["current_max_a"]),
-                   tuple(d.get("input_columns") or PAPER_INPUT_COLUMNS))
+                   tuple(LEGACY_INPUT_COLUMNS.get(c, c) for c in (d.get("input_columns") or PAPER_INPUT_COLUMNS)))
 
 
 class HaarnCore(nn.Module):

@@ -33,7 +33,7 @@ from .resample import STREAM_COLUMNS, ResampleParams, resample_stream, session_g
 #: Columns of the aligned frame, in order (CONTRACTS §6); chamber adds thrust_n, torque_nm.
 ALIGNED_COLUMNS = ["session", "t_ns", "pressure_pa", "baro_temp_c", "gps_alt_m", "hdop", "fix", "sats", "gps_ok",
                    "amb_temp_c", "rh_pct", "battery_voltage_v", "battery_current_a", "soc_pct", "omega_rpm",
-                   "current_a", "voltage_v", "motor_temp_c", "pitch_deg"]
+                   "esc_input_current_a", "voltage_v", "motor_temp_c", "pitch_deg"]
 CHAMBER_COLUMNS = ["thrust_n", "torque_nm"]
 #: Streams whose gap makes the tick a ``gap`` row. GPS outages are not: the EKF bridges them (gps_ok).
 GAP_EXEMPT = {"gps", "command"}

@@ -49,12 +49,12 @@ STREAM_COLUMNS: dict[str, dict[str, str]] = {
     "baro": {"pressure_pa": "pressure_pa", "temp_c": "baro_temp_c"},
     "gps": {"alt_m": "gps_alt_m", "hdop": "hdop", "fix": "fix", "sats": "sats"},
     "ambient": {"temp_c": "amb_temp_c", "rh_pct": "rh_pct", "pressure_pa": "amb_pressure_pa"},
-    "battery": {"voltage_v": "battery_voltage_v", "current_a": "battery_current_a", "soc_pct": "soc_pct"},
-    "esc": {"omega_rpm": "omega_rpm", "current_a": "current_a", "voltage_v": "voltage_v"},
+    "battery": {"voltage_v": "battery_voltage_v", "battery_current_a": "battery_current_a", "soc_pct": "soc_pct"},
+    "esc": {"omega_rpm": "omega_rpm", "esc_input_current_a": "esc_input_current_a", "voltage_v": "voltage_v"},
     "motor_temp": {"temp_c": "motor_temp_c"},
     "pitch": {"pitch_deg": "pitch_deg"},
     "stand": {"thrust_n": "thrust_n", "torque_nm": "torque_nm", "voltage_v": "voltage_v",
-              "current_a": "current_a", "omega_rpm": "omega_rpm", "pitch_deg": "pitch_deg"},
+              "esc_input_current_a": "esc_input_current_a", "omega_rpm": "omega_rpm", "pitch_deg": "pitch_deg"},
 }
 #: columns that hold their last value instead of being interpolated or filtered
 HOLD_COLUMNS = {"fix", "sats"}

@@ -177,10 +177,11 @@ class OnlineSensors:
         s["gps"].update(dalt=g["alt"] - nominal["alt_m"], hdop=g["hdop"], fix=g["fix_type"], keep=g["keep"])
         te = s["esc"]["t"]
         n = len(te) * n_rotors
-        e = sensors.measure_esc(np.full(n, nominal["omega_rpm"]), np.full(n, nominal["current_a"]),
+        e = sensors.measure_esc(np.full(n, nominal["omega_rpm"]), np.full(n, nominal["esc_input_current_a"]),
                                 np.full(n, nominal["voltage_v"]), specs["esc"], rng)
         s["esc"]["rpm_ratio"] = (e["rpm"] / nominal["omega_rpm"]).reshape(len(te), n_rotors).mean(1)
-        s["esc"]["cur_ratio"] = (e["current"] / max(nominal["current_a"], 1e-6)).reshape(len(te), n_rotors).mean(1)
+        s["esc"]["cur_ratio"] = (e["current"] / max(nominal["esc_input_current_a"], 1e-6)
+                                 ).reshape(len(te), n_rotors).mean(1)
         s["esc"]["dv"] = (e["voltage"] - nominal["voltage_v"]).reshape(len(te), n_rotors).mean(1)
         ta = s["ambient"]["t"]
         a = sensors.measure_ambient(np.full(len(ta), nominal["temp_c"]), np.full(len(ta), nominal["rh_pct"]),
@@ -584,7 +585,8 @@ def _scenario_setup(sc: Scenario, true_params: PlantParams, model_params: PlantP
                        motor_phase_current_a=float(op_trim.current_a))
     # ESC telemetry's nominal current: the ESC input current of the trim (relative error model)
     nominal = dict(pressure_pa=env0.pressure_pa, temp_c=sc.temp_c, alt_m=sc.alt_m,
-                   omega_rpm=max(float(op_trim.omega_rpm), 100.0), current_a=max(float(op_trim.bus_current_a), 1.0),
+                   omega_rpm=max(float(op_trim.omega_rpm), 100.0),
+                   esc_input_current_a=max(float(op_trim.bus_current_a), 1.0),
                    voltage_v=v_nom, rh_pct=sc.rh_pct, motor_temp_c=sc.temp_c)
     return dict(P=P, n=n, t_req_rotor=t_req_rotor, env0=env0, v_nom=v_nom, w_trim=w_trim, pitch_trim=pitch_trim,
                 op0=op_trim, obs0=obs0, nominal=nominal)

@@ -167,7 +167,8 @@ def synthetic_dataset(n_rows: int = 3000, seed: int = 0, current_min_a: float = 
     limit = np.clip(0.95 * safe, current_min_a, current_max_a)
     session = np.array([f"syn_{i % 10:02d}" for i in range(n)])
     df = pd.DataFrame({"alt_fused_m": alt, "amb_temp_c": temp, "pressure_pa": pressure, "rh_pct": rh,
-                       "current_a": current, "omega_rpm": omega, "motor_temp_c": motor_temp, "thrust_req_n": thrust,
+                       "esc_input_current_a": current, "omega_rpm": omega, "motor_temp_c": motor_temp,
+                       "thrust_req_n": thrust,
                        "omega_opt_rpm": omega_opt, "pitch_opt_deg": pitch_opt, "current_limit_a": limit,
                        "current_safe_a": safe, "campaign": "synthetic", "session": session,
                        "t_ns": np.arange(n, dtype=np.int64) * 50_000_000})

@@ -37,7 +37,8 @@ class AlignedFrame(pa.DataFrameModel):
     battery_current_a: Series[float] = _v(-50.0, 1000.0, "pack current [A]")
     soc_pct: Series[float] = _v(0.0, 100.0, "state of charge [%]")
     omega_rpm: Series[float] = _v(0.0, 30000.0, "mean rotor speed [rpm]")
-    current_a: Series[float] = _v(-10.0, 300.0, "mean motor current [A]")
+    esc_input_current_a: Series[float] = _v(-10.0, 300.0, "mean ESC input (bus-side) current per motor: ESC "
+                                            "telemetry in flight, the supply current on a stand [A]")
     voltage_v: Series[float] = _v(0.0, 100.0, "mean ESC voltage [V]")
     motor_temp_c: Series[float] = _v(-60.0, 200.0, "hottest motor temperature [degC]")
     pitch_deg: Series[float] = _v(-30.0, 60.0, "mean blade pitch [deg]")

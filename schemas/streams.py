@@ -22,13 +22,20 @@ from pandera.typing import Series
 STREAM_COLUMNS: dict[str, tuple[str, ...]] = {
     "baro": ("pressure_pa", "temp_c"),
     "gps": ("alt_m", "hdop", "fix", "sats"),
-    "esc": ("motor", "omega_rpm", "current_a", "voltage_v"),
-    "battery": ("voltage_v", "current_a", "soc_pct"),
+    "esc": ("motor", "omega_rpm", "esc_input_current_a", "voltage_v"),
+    "battery": ("voltage_v", "battery_current_a", "soc_pct"),
     "ambient": ("temp_c", "rh_pct", "pressure_pa"),
     "motor_temp": ("motor", "temp_c"),
     "pitch": ("motor", "pitch_deg"),
-    "stand": ("thrust_n", "torque_nm", "voltage_v", "current_a", "omega_rpm", "pitch_deg"),
+    "stand": ("thrust_n", "torque_nm", "voltage_v", "esc_input_current_a", "omega_rpm", "pitch_deg"),
     "command": ("motor", "duty", "pitch_cmd_deg", "current_limit_a"),
+}
+#: Canonical names retired for one that says which current it is: (stream, old column) -> new column. A
+#: campaign.yaml that still maps the old name keeps working; the manifest loader says so in one sentence.
+DEPRECATED_COLUMNS: dict[tuple[str, str], str] = {
+    ("esc", "current_a"): "esc_input_current_a",        # ESC telemetry reports its input (bus-side) current
+    ("battery", "current_a"): "battery_current_a",      # pack current
+    ("stand", "current_a"): "esc_input_current_a",      # the stand's supply current feeds the ESC
 }
 TIME_COLUMNS: tuple[str, ...] = ("t_ns", "t_sensor_ns", "session")
 INT_COLUMNS: frozenset[str] = frozenset({"motor"})
@@ -82,13 +89,14 @@ class GpsStream(StreamBase):
 class EscStream(StreamBase):
     motor: Series[np.int64] = pa.Field(ge=0, le=63, nullable=False, description="motor index [1]")
     omega_rpm: Series[np.float64] = _p(0.0, 30000.0, "rotor speed [rpm]")
-    current_a: Series[np.float64] = _p(-10.0, 300.0, "motor phase/ESC current [A]")
+    esc_input_current_a: Series[np.float64] = _p(-10.0, 300.0, "ESC input (bus-side) current, as ESC telemetry "
+                                                              "reports it; not the motor phase current [A]")
     voltage_v: Series[np.float64] = _p(0.0, 100.0, "ESC supply voltage [V]")
 
 
 class BatteryStream(StreamBase):
     voltage_v: Series[np.float64] = _p(0.0, 100.0, "pack voltage [V]")
-    current_a: Series[np.float64] = _p(-50.0, 1000.0, "pack current, discharge positive [A]")
+    battery_current_a: Series[np.float64] = _p(-50.0, 1000.0, "pack current, discharge positive [A]")
     soc_pct: Series[np.float64] = _p(0.0, 100.0, "state of charge [%]")
 
 
@@ -112,7 +120,8 @@ class StandStream(StreamBase):
     thrust_n: Series[np.float64] = _p(-50.0, 5000.0, "thrust, positive lifting [N]")
     torque_nm: Series[np.float64] = _p(-50.0, 500.0, "shaft torque, positive resisting [N·m]")
     voltage_v: Series[np.float64] = _p(0.0, 100.0, "supply voltage [V]")
-    current_a: Series[np.float64] = _p(-10.0, 500.0, "supply current [A]")
+    esc_input_current_a: Series[np.float64] = _p(-10.0, 500.0, "supply current into the ESC (the stand's current "
+                                                              "sensor sits between supply and ESC) [A]")
     omega_rpm: Series[np.float64] = _p(0.0, 30000.0, "rotor speed [rpm]")
     pitch_deg: Series[np.float64] = _p(-30.0, 60.0, "blade pitch [deg]")
 

@@ -269,7 +269,7 @@ def test_cross_check_on_frames_states_how_far_each_floor_was_checked():
             step = ticks[np.minimum(s.t_true_ns // (NS // 20), len(ticks) - 1)] + 160.0     # steps at the tick
             v = step / max(motors, 1) + rng.normal(0, 0.3, len(s.t_true_ns))
             df = pd.DataFrame({"t_ns": s.log_time_ns, "t_sensor_ns": s.publish_time_ns, "session": "f",
-                               "current_a": v})
+                               "esc_input_current_a" if name == "esc" else "battery_current_a": v})
             if motors:
                 df["motor"] = m
             parts.append(df)

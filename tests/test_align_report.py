@@ -17,7 +17,7 @@ def _reports():
                         ClockFaults.from_dict({"steps_ms": [[60, 3.0]], "early_outliers": 10}),
                         np.random.default_rng(3))
     esc = pd.concat([pd.DataFrame({"t_ns": s.log_time_ns, "t_sensor_ns": s.publish_time_ns, "session": "f",
-                                   "motor": m, "current_a": 1.0}) for m in range(6)], ignore_index=True)
+                                   "motor": m, "esc_input_current_a": 1.0}) for m in range(6)], ignore_index=True)
     t = np.arange(0, 60 * NS, NS // 10)
     stand = pd.DataFrame({"t_ns": t, "t_sensor_ns": t, "session": "f", "thrust_n": 1.0})
     p = AlignParams(latency_floor_ms={"default": 2.0})

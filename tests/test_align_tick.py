@@ -68,7 +68,7 @@ def _frames(seed, floor_ms=None, dur_s=160.0, sessions=1, cmd_phase=0.0):
                 if name == "command":
                     df["duty"] = 0.5
                 else:
-                    df["current_a"] = cur / max(motors, 1) + rng.normal(0, noise, len(cur))
+                    df["esc_input_current_a" if name == "esc" else "battery_current_a"] = cur / max(motors, 1) + rng.normal(0, noise, len(cur))
                 if motors:
                     df["motor"] = m
                 parts[name].append(df)

@@ -318,7 +318,7 @@ def test_relative_latency_edge_and_too_little_data():
 
 # ------------------------------------------------------------------------------------------- pair series
 def test_pair_series_missing_columns_give_nothing():
-    df = pd.DataFrame({"t_ns": np.arange(20), "session": "s", "current_a": 1.0})
+    df = pd.DataFrame({"t_ns": np.arange(20), "session": "s", "battery_current_a": 1.0})
     assert align._pair_series(df, "ambient") == {}
     assert align._pair_series(df, "gps") == {}                                     # no alt_m
     assert align._pair_series(df.drop(columns="session"), "battery") == {}
@@ -331,7 +331,7 @@ def test_pair_series_drops_outliers_and_nan_sorts_and_needs_eleven():
     v[3] = np.nan                                                                   # t = 2 ms
     out = np.zeros(13, bool)
     out[0] = True                                                                   # t = 5 ms
-    df = pd.DataFrame({"t_ns": t, "session": 7, "current_a": v, "clock_outlier": out})
+    df = pd.DataFrame({"t_ns": t, "session": 7, "battery_current_a": v, "clock_outlier": out})
     res = align._pair_series(df, "battery")
     assert list(res) == ["7"]
     tt, vv = res["7"]
@@ -355,10 +355,10 @@ def test_pair_series_baro_is_isa_altitude_and_gps_passes_through():
 def test_pair_series_esc_sums_motors_at_the_first_motors_times():
     t0 = np.arange(15, dtype=np.int64) * 20 * MS + 1_000 * MS
     t1 = t0 + 10 * MS
-    rows = [pd.DataFrame({"t_ns": t0, "session": "s", "motor": 0, "current_a": 1.0 + (t0 - t0[0]) / MS * 0.01}),
+    rows = [pd.DataFrame({"t_ns": t0, "session": "s", "motor": 0, "esc_input_current_a": 1.0 + (t0 - t0[0]) / MS * 0.01}),
             pd.DataFrame({"t_ns": t1[::-1], "session": "s", "motor": 1,
-                          "current_a": 5.0 - (t1[::-1] - t0[0]) / MS * 0.02}),
-            pd.DataFrame({"t_ns": t0, "session": "u", "motor": 0, "current_a": 2.0})]
+                          "esc_input_current_a": 5.0 - (t1[::-1] - t0[0]) / MS * 0.02}),
+            pd.DataFrame({"t_ns": t0, "session": "u", "motor": 0, "esc_input_current_a": 2.0})]
     df = pd.concat(rows, ignore_index=True)
     res = align._pair_series(df, "esc")
     assert sorted(res) == ["s", "u"]
@@ -381,10 +381,10 @@ def _frames(lag_esc_batt_ms: float, dur_s: float = 100.0):
     t_esc = np.arange(0, int(dur_s * 1e9), 20 * MS, dtype=np.int64)
     t_bat = np.arange(0, int(dur_s * 1e9), 100 * MS, dtype=np.int64) + 3 * MS
     esc = pd.concat([pd.DataFrame({"t_ns": t_esc + m * 5 * MS, "session": "f", "motor": m,
-                                   "current_a": smooth(t_esc + m * 5 * MS) / 2 + 10.0}) for m in (0, 1)],
+                                   "esc_input_current_a": smooth(t_esc + m * 5 * MS) / 2 + 10.0}) for m in (0, 1)],
                     ignore_index=True)
     bat = pd.DataFrame({"t_ns": t_bat, "session": "f",
-                        "current_a": smooth(t_bat - int(lag_esc_batt_ms * MS)) + 20.0})
+                        "battery_current_a": smooth(t_bat - int(lag_esc_batt_ms * MS)) + 20.0})
     t_cmd = np.arange(0, int(dur_s * 1e9), 50 * MS, dtype=np.int64)
     cmd = pd.concat([pd.DataFrame({"t_ns": t_cmd + m * 7 * MS, "session": "f", "motor": m}) for m in (0, 1)]
                     + [pd.DataFrame({"t_ns": t_cmd, "session": "f", "motor": 0})] * 3,  # repeated stamps: not a tick

@@ -187,9 +187,9 @@ def case_dataflash_timems_curr(tmp_path):
     gps = pd.read_parquet(out / "gps.parquet")
     assert gps["t_ns"].iloc[0] == 60_000 * 1_000_000
     bat = pd.read_parquet(out / "battery.parquet")
-    assert np.allclose(bat["voltage_v"], 11.5) and bat["current_a"].isna().all()   # cV; no current sensor
+    assert np.allclose(bat["voltage_v"], 11.5) and bat["battery_current_a"].isna().all()   # cV; no current sensor
     notes = (tmp_path / "notes.txt").read_text()
-    assert "old.BIN: CURR: Curr is 0 (or empty) in all 200 messages" in notes and "battery.current_a left out" in notes
+    assert "old.BIN: CURR: Curr is 0 (or empty) in all 200 messages" in notes and "battery.battery_current_a left out" in notes
 
 
 def case_dataflash_all_zero_battery(tmp_path):

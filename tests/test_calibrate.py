@@ -50,7 +50,7 @@ def synthetic_steady(n, rng, params=TRUE):
         "session": "s", "t_ns": np.arange(n), "omega_rpm": omega + rng.normal(0, 2, n), "pitch_deg": pitch,
         "pressure_pa": pres, "amb_temp_c": temp, "rh_pct": rh,
         "thrust_n": op.thrust_n + rng.normal(0, 0.15, n), "torque_nm": op.torque_nm + rng.normal(0, 0.004, n),
-        "current_a": op.bus_current_a + rng.normal(0, 0.15, n), "voltage_v": v_bus + rng.normal(0, 0.02, n),
+        "esc_input_current_a": op.bus_current_a + rng.normal(0, 0.15, n), "voltage_v": v_bus + rng.normal(0, 0.02, n),
         "motor_temp_c": mtemp + rng.normal(0, 0.03, n)})
 
 
@@ -83,7 +83,7 @@ def synthetic_thermal(rng, params=TRUE, rate_hz=20.0, conditions=((20, 100), (10
             "session": f"th{i}", "t_ns": (np.arange(n) * 1e9 / rate_hz).astype(np.int64),
             "omega_rpm": om, "pitch_deg": pitch, "pressure_pa": pk * 1e3, "amb_temp_c": float(tc), "rh_pct": 30.0,
             "thrust_n": op.thrust_n + rng.normal(0, 0.15, n), "torque_nm": op.torque_nm + rng.normal(0, 0.004, n),
-            "current_a": op.bus_current_a, "voltage_v": 48.0, "motor_temp_c": temps + rng.normal(0, 0.03, n)}))
+            "esc_input_current_a": op.bus_current_a, "voltage_v": 48.0, "motor_temp_c": temps + rng.normal(0, 0.03, n)}))
     return pd.concat(frames, ignore_index=True)
 
 
@@ -213,7 +213,7 @@ def test_stand_fit_recovers_lift_slope_cd0_and_kh_of_a_torqueless_stand():
                          "voltage_v": rng.choice([7.4, 11.1], n)})
     t, pw = calibrate.stand_model(rows, true)
     rows["thrust_n"] = t + rng.normal(0, 0.01, n)
-    rows["current_a"] = pw / rows["voltage_v"] + rng.normal(0, 0.01, n)
+    rows["esc_input_current_a"] = pw / rows["voltage_v"] + rng.normal(0, 0.01, n)
     fit = calibrate.fit_stand(rows, sheet, calibrate.CalibrateConfig())
     got = dict(zip(fit.names, fit.values))
     assert got["rotor.lift_slope_per_rad"] == pytest.approx(4.4, rel=0.03)
@@ -256,7 +256,7 @@ def test_a_chamber_campaign_the_fit_cannot_use_is_left_out_with_its_reason(tmp_p
     (tmp_path / "params.yaml").write_text("campaigns:\n  stand: {kind: chamber}\n")
     _install_vehicles(tmp_path)
     (tmp_path / "data" / "interim" / "stand").mkdir(parents=True)
-    pd.DataFrame({"session": "s", "t_ns": np.arange(5), "thrust_n": 1.0, "omega_rpm": 5000.0, "current_a": 1.0,
+    pd.DataFrame({"session": "s", "t_ns": np.arange(5), "thrust_n": 1.0, "omega_rpm": 5000.0, "esc_input_current_a": 1.0,
                   "voltage_v": 11.0}).to_parquet(tmp_path / "data" / "interim" / "stand" / "aligned.parquet")
     out = calibrate.run_stage(None, tmp_path)
     assert out["fit"]["calibrated"] is False and "pitch_deg" in out["fit"]["skipped_campaigns"]["stand"]

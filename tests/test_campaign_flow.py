@@ -127,7 +127,7 @@ def _chamber_frame(n=40):
     rng = np.random.default_rng(1)
     return pd.DataFrame({"session": ["s"] * n, "t_ns": np.arange(n, dtype=np.int64) * 50_000_000,
                          "pressure_pa": np.full(n, 101325.0), "thrust_n": rng.uniform(20, 60, n),
-                         "omega_rpm": rng.uniform(2000, 3000, n), "current_a": rng.uniform(10, 30, n),
+                         "omega_rpm": rng.uniform(2000, 3000, n), "esc_input_current_a": rng.uniform(10, 30, n),
                          "voltage_v": np.full(n, 44.0), "rh_pct": np.full(n, np.nan),
                          "amb_temp_c": np.full(n, np.nan), "motor_temp_c": np.full(n, np.nan)})
 

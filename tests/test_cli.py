@@ -376,7 +376,7 @@ def test_a_folder_with_its_own_manifest_is_kept(repo, tmp_path, capsys):
     src = _user_copy(tmp_path, STAND, "rig")
     manifest = ("# my own comments survive\nschema_version: 1\nid: rig\nkind: chamber\n"
                 "files:\n  - {path: '*.csv', format: stand_csv}\n"
-                "streams:\n  stand:\n    source: csv\n    fields: {thrust_n: {field: Thrust}, current_a: {field: Current}}\n")
+                "streams:\n  stand:\n    source: csv\n    fields: {thrust_n: {field: Thrust}, esc_input_current_a: {field: Current}}\n")
     (src / "campaign.yaml").write_text(manifest)
     code, out, err = _add(capsys, str(src), "--no-dvc")
     assert code == 0, err

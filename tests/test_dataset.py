@@ -16,7 +16,7 @@ def _labeled(campaign, n_sessions, rows, seed, infeasible_every=0, with_alt=True
             "session": f"{campaign}_s{s}", "t_ns": np.arange(n, dtype=np.int64) * 50_000_000,
             "alt_fused_m": rng.uniform(0, 4500, n), "amb_temp_c": rng.uniform(-10, 20, n),
             "pressure_pa": rng.uniform(55e3, 100e3, n), "rh_pct": rng.uniform(10, 90, n),
-            "current_a": rng.uniform(10, 60, n), "omega_rpm": rng.uniform(1500, 3500, n),
+            "esc_input_current_a": rng.uniform(10, 60, n), "omega_rpm": rng.uniform(1500, 3500, n),
             "motor_temp_c": rng.uniform(10, 80, n), "omega_opt_rpm": rng.uniform(1500, 3500, n),
             "pitch_opt_deg": rng.uniform(5, 15, n), "current_limit_a": rng.uniform(20, 80, n),
             "current_safe_a": rng.uniform(20, 80, n), "thrust_req_n": rng.uniform(30, 120, n),

@@ -69,10 +69,15 @@ def test_range_for_lookup_order_and_validation():
     assert p.range_for("ambient", "temp_c") == (-60.0, 70.0)        # stream-qualified entry wins
     assert p.range_for("baro", "temp_c") == (-60.0, 150.0)
     assert p.range_for("baro", "no_such_column") is None
-    q = FilterParams(ranges={"temp_c": [-10, 40], "esc.current_a": [0, 90]})
+    q = FilterParams(ranges={"temp_c": [-10, 40], "esc.esc_input_current_a": [0, 90]})
     assert q.range_for("baro", "temp_c") == (-10.0, 40.0) and q.range_for("ambient", "temp_c") == (-60.0, 70.0)
-    assert q.range_for("esc", "current_a") == (0.0, 90.0) and q.range_for("battery", "current_a") == (-100.0, 500.0)
+    assert q.range_for("esc", "esc_input_current_a") == (0.0, 90.0) \
+        and q.range_for("battery", "battery_current_a") == (-100.0, 500.0)
     assert type(q.range_for("baro", "temp_c")[0]) is float
+    for old in ("current_a", "esc.current_a"):   # the retired name: refused with the new ones, never ignored
+        with pytest.raises(FilterError, match=rf"params.yaml filters.ranges.{old}: 'current_a' was renamed; use "
+                                              r"'esc_input_current_a' \(ESC, stand\) or 'battery_current_a'"):
+            FilterParams.from_dict({"ranges": {old: [0, 90]}})
     assert FilterParams(ranges={"x": [1, 1]}).range_for("s", "x") == (1.0, 1.0)       # lo == hi is allowed
     with pytest.raises(FilterError, match=r"filters.ranges: s.x must be \[lo, hi\], got \[2, 1\]"):
         FilterParams(ranges={"x": [2, 1]}).range_for("s", "x")

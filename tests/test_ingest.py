@@ -171,3 +171,31 @@ def test_campaign_id_from_params(tmp_path, good, monkeypatch, capsys):
     assert (root / "data" / "interim" / "fx" / "ingest" / "ledger.json").is_file()
     assert main(["--campaign", "nope"]) == 2
     assert "campaign 'nope' is not in params.yaml" in capsys.readouterr().err
+
+
+def test_a_campaign_yaml_with_the_retired_current_a_ingests_the_same_and_says_so_once(good, tmp_path, capsys):
+    """A data engineer's campaign.yaml written before the currents were named (``esc.current_a``,
+    ``battery.current_a``) ingests to the same streams as one with the new names, with one warning sentence per
+    retired name naming the file, the field and the new name (stderr and report.json)."""
+    raw = _copy(good, tmp_path, "old")
+    m = yaml.safe_load((raw / "campaign.yaml").read_text())
+    fields = {s: m["streams"][s]["fields"] for s in ("esc", "battery")}
+    fields["esc"]["current_a"] = fields["esc"].pop("esc_input_current_a")
+    fields["battery"]["current_a"] = fields["battery"].pop("battery_current_a")
+    (raw / "campaign.yaml").write_text(yaml.safe_dump(m, sort_keys=False))
+    new = ingest_campaign(good, tmp_path / "new", show_progress=False)
+    assert main(["--campaign", "old", "--raw", str(raw), "--out", str(tmp_path / "out")]) == 0
+    old = json.loads((tmp_path / "out" / "ingest" / "report.json").read_text())
+    dep = [w for w in old["warnings"] if "deprecated" in w]
+    assert [w.split(": ", 1)[1] for w in dep] == [
+        "streams.esc.fields.current_a: 'current_a' is a deprecated canonical name, read as 'esc_input_current_a'; "
+        "rename it to 'esc_input_current_a' in the file",
+        "streams.battery.fields.current_a: 'current_a' is a deprecated canonical name, read as 'battery_current_a'; "
+        "rename it to 'battery_current_a' in the file"]
+    assert all(w.split(": ", 1)[0].endswith("old/campaign.yaml") for w in dep)
+    assert not [w for w in new["warnings"] if "deprecated" in w]
+    assert capsys.readouterr().err.count("deprecated canonical name") == 2
+    for s in ("esc", "battery"):
+        pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "out" / "streams" / f"{s}.parquet"),
+                                      pd.read_parquet(tmp_path / "new" / "streams" / f"{s}.parquet"))
+    assert "esc_input_current_a" in pd.read_parquet(tmp_path / "out" / "streams" / "esc.parquet")

@@ -19,7 +19,7 @@ def test_reads_canonical_streams(campaign):
     fr = read_mcap(campaign / "flight_00.mcap", m)
     assert fr.salvaged is None and not fr.missing_streams
     esc = fr.streams["esc"].frame
-    assert list(esc.columns) == ["t_ns", "t_sensor_ns", "session", "motor", "omega_rpm", "current_a", "voltage_v"]
+    assert list(esc.columns) == ["t_ns", "t_sensor_ns", "session", "motor", "omega_rpm", "esc_input_current_a", "voltage_v"]
     assert esc["t_ns"].dtype == np.int64 and esc["motor"].dtype == np.int64
     assert sorted(esc["motor"].unique()) == [0, 1, 2, 3]
     assert len(esc) == 4 * 500 and (np.diff(esc["t_ns"].to_numpy()) >= 0).all()

@@ -68,7 +68,7 @@ def test_px4_sitl_esc_new_field_names(tmp_path):
     gps = fr.streams["gps"].frame
     assert gps["alt_m"].between(487.9, 490.2).all()
     bat = fr.streams["battery"].frame
-    assert bat["current_a"].isna().all() and fr.streams["battery"].sentinels["current_a"] == len(bat)  # -1 = unknown
+    assert bat["battery_current_a"].isna().all() and fr.streams["battery"].sentinels["battery_current_a"] == len(bat)  # -1 = unknown
     assert (gps["t_sensor_ns"] > 0).all()   # timestamp_sample 0 (unset) falls back to t_ns
 
 

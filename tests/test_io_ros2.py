@@ -158,8 +158,8 @@ def test_px4_msgs_bag_maps_to_canonical_streams(tmp_path, storage):
     gps = fr.streams["gps"].frame
     assert gps["alt_m"].iloc[0] == pytest.approx(4000.125) and gps["hdop"].iloc[0] == 0.8   # float32 0.8 widened
     bat = fr.streams["battery"]
-    assert bat.frame["soc_pct"].iloc[1] == 70.0 and np.isnan(bat.frame["current_a"].iloc[0])
-    assert bat.sentinels == {"current_a": 1}                   # PX4's -1 "unknown" became null, counted
+    assert bat.frame["soc_pct"].iloc[1] == 70.0 and np.isnan(bat.frame["battery_current_a"].iloc[0])
+    assert bat.sentinels == {"battery_current_a": 1}                   # PX4's -1 "unknown" became null, counted
     esc = fr.streams["esc"].frame
     assert len(esc) == 50 * 6 and sorted(esc["motor"].unique()) == list(range(6))   # esc_count, not 8
     assert esc.loc[esc.motor == 5, "omega_rpm"].iloc[0] == 3050.0
@@ -207,9 +207,9 @@ def test_sensor_msgs_conventions_battery_sign_rh_fraction_and_join(tmp_path):
     assert amb.frame["rh_pct"].iloc[0] == pytest.approx(42.0) and amb.frame["temp_c"].iloc[0] == -3.25
     assert np.isnan(amb.frame["rh_pct"].iloc[7]) and amb.nan_counts == {"rh_pct": 1}   # no partner: null, counted
     bat = fr.streams["battery"].frame
-    assert bat["current_a"].iloc[0] == 61.5                   # ROS: negative while discharging -> negated
+    assert bat["battery_current_a"].iloc[0] == 61.5                   # ROS: negative while discharging -> negated
     assert bat["voltage_v"].iloc[0] == 44.41 and bat["soc_pct"].iloc[0] == 65.0       # float32 widened exactly
-    assert "negative while discharging" in fr.info["conventions"]["current_a"]
+    assert "negative while discharging" in fr.info["conventions"]["battery_current_a"]
 
 
 def test_understood_types_cover_the_issue_list():

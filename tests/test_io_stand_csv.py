@@ -21,7 +21,7 @@ def _campaign(tmp_path, files: dict[str, bytes], fields=None, sign=None):
     m = {"schema_version": 1, "id": "stand", "kind": "chamber", "files": [{"path": "*.csv", "format": "stand_csv"}],
          "streams": {"stand": {"source": "csv", "fields": fields or {
              "thrust_n": {"field": "Thrust"}, "voltage_v": {"field": "Voltage"},
-             "current_a": {"field": "Current"}, "omega_rpm": {"field": "Motor Electrical Speed"}}}}}
+             "esc_input_current_a": {"field": "Current"}, "omega_rpm": {"field": "Motor Electrical Speed"}}}}}
     if sign:
         m["sign"] = sign
     (folder / "campaign.yaml").write_text(yaml.safe_dump(m, sort_keys=False))
@@ -80,7 +80,7 @@ BASE = """Time (s),Thrust (kgf),Torque (N·m),Voltage (V),Current (A),Motor Elec
 def test_separator_decimal_eol_encoding_and_sign(tmp_path, sep, dec, eol, enc):
     data = _variant(BASE, sep, dec, eol, enc)
     fields = {"thrust_n": {"field": "Thrust"}, "torque_nm": {"field": "Torque"}, "voltage_v": {"field": "voltage"},
-              "current_a": {"field": "Current"}, "omega_rpm": {"field": "Motor Electrical Speed"}}
+              "esc_input_current_a": {"field": "Current"}, "omega_rpm": {"field": "Motor Electrical Speed"}}
     folder = _campaign(tmp_path, {"run_1.csv": data}, fields, sign={"thrust_n": -1, "torque_nm": -1})
     df = read_stand_csv(folder / "run_1.csv", load_manifest(folder)).streams["stand"].frame
     assert df["thrust_n"].tolist() == pytest.approx([1.5 * G0, 1.6 * G0, 1.7 * G0])
@@ -115,7 +115,7 @@ def test_missing_column_and_nan_and_bad_time(tmp_path):
     folder = _campaign(tmp_path, {"run_1.csv": text.encode()})
     sr = read_stand_csv(folder / "run_1.csv", load_manifest(folder)).streams["stand"]
     assert sr.rows_in == 3 and sr.removed == {"unparseable_time": 1} and len(sr.frame) == 2
-    assert sr.missing_fields == {"current_a": "Current"} and sr.frame["current_a"].isna().all()
+    assert sr.missing_fields == {"esc_input_current_a": "Current"} and sr.frame["esc_input_current_a"].isna().all()
     assert sr.nan_counts == {"thrust_n": 1}
 
 

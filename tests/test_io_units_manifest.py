@@ -139,7 +139,8 @@ def test_split_header():
 # ---- manifest: exact parsing, every error sentence, file resolution
 from pathlib import Path
 
-from pipeline.io.manifest import FieldSpec, dump_manifest, parse_manifest
+from pipeline.io.manifest import SIGNED_COLUMNS, FieldSpec, dump_manifest, parse_manifest
+from schemas.streams import STREAM_COLUMNS
 
 
 def _m(**over):
@@ -203,8 +204,8 @@ def test_every_manifest_error_sentence():
     assert "/f/campaign.yaml: files[1].format: 'zip' is not one of " + ", ".join(__import__(
         "pipeline.io.manifest", fromlist=["FORMATS"]).FORMATS) in e
     assert "/f/campaign.yaml: sign.thrust_n: 2 must be +1 or -1" in e
-    assert "/f/campaign.yaml: sign: unknown key 'a'; valid keys: current_a, omega_rpm, pitch_deg, thrust_n, " \
-        "torque_nm, voltage_v" in e
+    assert "/f/campaign.yaml: sign: unknown key 'a'; valid keys: esc_input_current_a, omega_rpm, pitch_deg, " \
+        "thrust_n, torque_nm, voltage_v" in e
     assert "/f/campaign.yaml: vehicle.mass_kg: 'heavy' is not a number (take-off mass in kg)" in e
     assert "/f/campaign.yaml: streams: expected a mapping of canonical stream -> spec" in e
     bad = {
@@ -212,7 +213,7 @@ def test_every_manifest_error_sentence():
         "gps": {"fields": {"alt_m": "a"}},
         "esc": {"source": "/e", "fields": {}},
         "battery": {"source": "/b", "colour": 1, "sensor_time_unit": "m", "instance": "two",
-                    "fields": {"voltage_v": {"field": "v", "value": 1}, "current_a": {"unit": "A"},
+                    "fields": {"voltage_v": {"field": "v", "value": 1}, "battery_current_a": {"unit": "A"},
                                "soc_pct": 5, "bogus": "x"}},
         "pitch": {"source": "/p", "fields": {"pitch_deg": {"field": "p", "scale": 2}}},
         "ambient": {"source": "/a", "fields": {"temp_c": {"value": "warm"}, "rh_pct": []}},
@@ -227,7 +228,7 @@ def test_every_manifest_error_sentence():
     assert any(x.startswith(p + "streams.battery.sensor_time_unit: unit 'm' is not a time unit") for x in e)
     assert p + "streams.battery.instance: 'two' is not an integer" in e
     assert p + "streams.battery.fields.voltage_v: give exactly one of 'field' or 'value'" in e
-    assert p + "streams.battery.fields.current_a: give exactly one of 'field' or 'value'" in e
+    assert p + "streams.battery.fields.battery_current_a: give exactly one of 'field' or 'value'" in e
     assert p + "streams.battery.fields.soc_pct: expected a mapping like {field: name, unit: U}, got 5" in e
     assert any(x.startswith(p + "streams.battery.fields.bogus: not a column of stream 'battery' (columns: ") for x in e)
     assert p + ("streams.pitch.fields.pitch_deg: unknown key 'scale' (did you mean 'value'?); valid keys: field, "
@@ -300,3 +301,40 @@ def test_conversion_divides_by_the_column_units_scale():
     assert scale == pytest.approx(1e9, rel=1e-12) and offset == 0.0
     assert units.convert([2.5], "ms", "t_ns")[0] == pytest.approx(2.5e6, rel=1e-12)
     assert units.normalize_unit("µsec") == "us" and units.normalize_unit("\u00b5SEC") == "us"
+
+
+def test_a_retired_current_name_keeps_working_with_one_sentence_naming_file_field_and_new_name():
+    """campaign.yaml files written before the currents were named (``current_a`` in esc, battery, stand and
+    ``sign``) still parse: each old name is read as its new column, and the manifest says so once per use."""
+    from pipeline.io.manifest import DEPRECATED_SIGN
+    from schemas.streams import DEPRECATED_COLUMNS
+    m = parse_manifest(_m(streams={
+        "esc": {"source": "/esc/{motor}", "fields": {"omega_rpm": "rpm", "current_a": {"field": "current", "unit": "A"}}},
+        "battery": {"source": "/battery", "fields": {"voltage_v": "v", "current_a": "i"}},
+        "stand": {"source": "csv", "fields": {"thrust_n": "Thrust", "current_a": "Current"}}},
+        sign={"current_a": -1}), Path("/f"), Path("/f/campaign.yaml"))
+    assert set(m.streams["esc"].fields) == {"omega_rpm", "esc_input_current_a"}
+    assert m.streams["esc"].fields["esc_input_current_a"].field == "current"
+    assert m.streams["esc"].fields["esc_input_current_a"].column == "esc_input_current_a"
+    assert set(m.streams["battery"].fields) == {"voltage_v", "battery_current_a"}
+    assert set(m.streams["stand"].fields) == {"thrust_n", "esc_input_current_a"}
+    assert m.sign == {"esc_input_current_a": -1.0}
+    assert m.deprecations == [
+        "/f/campaign.yaml: streams.esc.fields.current_a: 'current_a' is a deprecated canonical name, read as "
+        "'esc_input_current_a'; rename it to 'esc_input_current_a' in the file",
+        "/f/campaign.yaml: streams.battery.fields.current_a: 'current_a' is a deprecated canonical name, read as "
+        "'battery_current_a'; rename it to 'battery_current_a' in the file",
+        "/f/campaign.yaml: streams.stand.fields.current_a: 'current_a' is a deprecated canonical name, read as "
+        "'esc_input_current_a'; rename it to 'esc_input_current_a' in the file",
+        "/f/campaign.yaml: sign.current_a: 'current_a' is a deprecated canonical name, read as "
+        "'esc_input_current_a'; rename it to 'esc_input_current_a' in the file"]
+    # the new names: no sentence; every retired name maps to a column of its stream
+    assert parse_manifest(_m(), Path("/f"), Path("/f/campaign.yaml")).deprecations == []
+    assert all(new in STREAM_COLUMNS[s] for (s, _old), new in DEPRECATED_COLUMNS.items())
+    assert all(new in SIGNED_COLUMNS for new in DEPRECATED_SIGN.values())
+    # both names for one column is ambiguous: refused, one sentence
+    e = _errors(_m(streams={"esc": {"source": "/e", "fields": {"current_a": "c", "esc_input_current_a": "c2"}}}))
+    assert "/f/campaign.yaml: streams.esc.fields: both 'current_a' (deprecated) and 'esc_input_current_a' are " \
+           "mapped; keep 'esc_input_current_a'" in e
+    # no current column of the old name is left in any stream
+    assert not any("current_a" == c for cols in STREAM_COLUMNS.values() for c in cols)

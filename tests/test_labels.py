@@ -138,7 +138,7 @@ def _flight_frame(n=300, seed=3):
         "session": ["f1"] * n, "t_ns": np.arange(n, dtype=np.int64) * 50_000_000,
         "pressure_pa": isa.pressure_pa + rng.normal(0, 10, n), "amb_temp_c": rng.normal(0.0, 1.0, n),
         "rh_pct": rng.uniform(20, 80, n), "motor_temp_c": rng.uniform(20, 70, n),
-        "omega_rpm": rng.uniform(2200, 2800, n), "current_a": rng.uniform(20, 40, n),
+        "omega_rpm": rng.uniform(2200, 2800, n), "esc_input_current_a": rng.uniform(20, 40, n),
         "battery_voltage_v": rng.uniform(42, 48, n), "voltage_v": rng.uniform(42, 48, n),
         "az_mps2": rng.normal(0, 0.3, n), "vz_mps": rng.normal(0, 0.5, n), "alt_fused_m": np.full(n, 4000.0)})
 

@@ -56,7 +56,7 @@ def synth_flight(seed=0, duration_s=160.0, session="flight_000", t0_ns=1_700_000
     s, t = stamped("battery", 10)
     soc = 78.0 - 12.0 * t / duration_s                 # 78 % -> 66 %: the start is outside 70 ± 5 %
     streams["battery"] = pd.DataFrame({"t_ns": s.log_time_ns, "t_sensor_ns": s.publish_time_ns, "session": session,
-                                       "voltage_v": 46.0 - t / 100, "current_a": 60.0, "soc_pct": soc})
+                                       "voltage_v": 46.0 - t / 100, "battery_current_a": 60.0, "soc_pct": soc})
     s, t = stamped("ambient", 5)
     streams["ambient"] = pd.DataFrame({"t_ns": s.log_time_ns, "t_sensor_ns": s.publish_time_ns, "session": session,
                                        "temp_c": 0.0, "rh_pct": 40.0})
@@ -65,7 +65,7 @@ def synth_flight(seed=0, duration_s=160.0, session="flight_000", t0_ns=1_700_000
     for m in range(4):
         parts.append(pd.DataFrame({"t_ns": s.log_time_ns, "t_sensor_ns": s.publish_time_ns, "session": session,
                                    "motor": m, "omega_rpm": 3000.0 + 10 * m + rng.normal(0, 5, len(t)),
-                                   "current_a": 20.0 + m, "voltage_v": 45.0}))
+                                   "esc_input_current_a": 20.0 + m, "voltage_v": 45.0}))
     streams["esc"] = pd.concat(parts, ignore_index=True).sort_values(["session", "t_ns"], kind="stable") \
         .reset_index(drop=True)
     parts = []
@@ -214,7 +214,7 @@ def test_chamber_single_clock_goes_through_without_gps_or_soc():
     rng = np.random.default_rng(1)
     t = (np.arange(0, 60, 0.1) * NS).astype(np.int64)
     stand = pd.DataFrame({"t_ns": t, "t_sensor_ns": t, "session": "run_000", "thrust_n": 50 + rng.normal(0, 1, len(t)),
-                          "torque_nm": 2.0, "voltage_v": 44.0, "current_a": 20.0, "omega_rpm": 3000.0,
+                          "torque_nm": 2.0, "voltage_v": 44.0, "esc_input_current_a": 20.0, "omega_rpm": 3000.0,
                           "pitch_deg": 12.0})
     amb = pd.DataFrame({"t_ns": t[::10], "t_sensor_ns": t[::10], "session": "run_000", "temp_c": -10.0,
                         "rh_pct": 30.0, "pressure_pa": 60_000.0})

@@ -221,12 +221,12 @@ def test_resample_stream_mapping_sessions_and_motor_mean():
     p = ResampleParams()
     t = np.arange(0, NS + 1, NS // 10)
     df = pd.concat([pd.DataFrame({"t_ns": t, "session": "s", "motor": m, "omega_rpm": 1000.0 * (m + 1),
-                                  "current_a": 2.0, "extra": 5.0}) for m in range(2)])
+                                  "esc_input_current_a": 2.0, "extra": 5.0}) for m in range(2)])
     ticks = grid(0, NS, p.period_ns)
     out = resample_stream(df, "esc", {"s": ticks, "empty": ticks[:3]}, p)
-    assert list(out.columns) == ["session", "t_ns", "omega_rpm", "current_a", "gap_esc"]
+    assert list(out.columns) == ["session", "t_ns", "omega_rpm", "esc_input_current_a", "gap_esc"]
     s = out[out["session"] == "s"]
-    assert (s["omega_rpm"] == 1500.0).all() and (s["current_a"] == 2.0).all() and not s["gap_esc"].any()
+    assert (s["omega_rpm"] == 1500.0).all() and (s["esc_input_current_a"] == 2.0).all() and not s["gap_esc"].any()
     e = out[out["session"] == "empty"]
     assert len(e) == 3 and e["gap_esc"].all() and e["omega_rpm"].isna().all()
     assert out["t_ns"].tolist() == ticks.tolist() + ticks[:3].tolist()

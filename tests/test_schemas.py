@@ -58,7 +58,7 @@ def test_fatal_failures_make_a_readable_error():
 def test_esc_motor_must_be_int():
     df = pd.DataFrame({"t_ns": np.array([1, 2], dtype=np.int64), "t_sensor_ns": np.array([1, 2], dtype=np.int64),
                        "session": ["s", "s"], "motor": [0.0, 1.0], "omega_rpm": [1.0, 2.0],
-                       "current_a": [1.0, 1.0], "voltage_v": [40.0, 40.0]})
+                       "esc_input_current_a": [1.0, 1.0], "voltage_v": [40.0, 40.0]})
     with pytest.raises(SchemaValidationError, match="motor"):
         validate(EscStream, df, "x", fatal_ranges=False)
 
@@ -72,7 +72,7 @@ def _aligned(n=4, chamber=False):
     d.update(gps_alt_m=np.full(n, 4000.0), hdop=np.full(n, 1.0), fix=np.full(n, 3), sats=np.full(n, 12),
              gps_ok=np.ones(n, bool), rh_pct=np.full(n, np.nan), battery_voltage_v=np.full(n, 48.0),
              battery_current_a=np.full(n, 60.0), soc_pct=np.full(n, 80.0), omega_rpm=np.full(n, 3000.0),
-             current_a=np.full(n, 10.0), voltage_v=np.full(n, 47.0), pitch_deg=np.full(n, 14.0),
+             esc_input_current_a=np.full(n, 10.0), voltage_v=np.full(n, 47.0), pitch_deg=np.full(n, 14.0),
              gap=np.zeros(n, bool))
     if chamber:
         d.update(thrust_n=np.full(n, 100.0), torque_nm=np.full(n, 3.0))
@@ -96,7 +96,7 @@ def test_frames_are_permissive_where_documented():
 def test_dataset_frame_rejects_nulls_in_inputs():
     n = 3
     d = pd.DataFrame({"alt_fused_m": [4000.0] * n, "amb_temp_c": [0.0] * n, "pressure_pa": [6e4] * n,
-                      "rh_pct": [40.0, np.nan, 40.0], "current_a": [10.0] * n, "omega_rpm": [3000.0] * n,
+                      "rh_pct": [40.0, np.nan, 40.0], "esc_input_current_a": [10.0] * n, "omega_rpm": [3000.0] * n,
                       "motor_temp_c": [50.0] * n, "omega_opt_rpm": [2900.0] * n, "pitch_opt_deg": [15.0] * n,
                       "current_limit_a": [30.0] * n, "current_safe_a": [35.0] * n, "campaign": ["c"] * n,
                       "session": ["s"] * n, "t_ns": np.arange(n, dtype=np.int64)})

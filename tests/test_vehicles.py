@@ -123,7 +123,7 @@ def test_dataset_mixes_vehicles_only_when_params_say_so():
 
     def frame(n):
         rng = np.random.default_rng(n)
-        cols = ["alt_fused_m", "amb_temp_c", "pressure_pa", "rh_pct", "current_a", "omega_rpm", "motor_temp_c",
+        cols = ["alt_fused_m", "amb_temp_c", "pressure_pa", "rh_pct", "esc_input_current_a", "omega_rpm", "motor_temp_c",
                 "omega_opt_rpm", "pitch_opt_deg", "current_limit_a", "current_safe_a", "thrust_req_n"]
         df = pd.DataFrame(rng.uniform(1, 2, (n, len(cols))), columns=cols)
         df["session"] = [f"s{i % 30}" for i in range(n)]

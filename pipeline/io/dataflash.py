@@ -27,7 +27,8 @@ from .manifest import Manifest
 from . import units
 
 INSTANCE_FIELDS = ("Instance", "Inst", "I", "C")
-ZERO_MEANS_ABSENT = {"pressure_pa", "voltage_v", "current_a", "omega_rpm", "alt_m", "temp_c", "soc_pct", "hdop"}
+ZERO_MEANS_ABSENT = {"pressure_pa", "voltage_v", "esc_input_current_a", "battery_current_a", "omega_rpm", "alt_m",
+                     "temp_c", "soc_pct", "hdop"}
 
 
 def _open(path: Path):

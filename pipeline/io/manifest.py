@@ -13,7 +13,7 @@ from typing import Any
 
 import yaml
 
-from schemas.streams import STREAM_COLUMNS
+from schemas.streams import DEPRECATED_COLUMNS, STREAM_COLUMNS
 
 from pipeline.config import nearest_key, unknown_key_sentence
 
@@ -30,7 +30,9 @@ SITE_KEYS = ("name", "alt_m", "lat_deg", "lon_deg", "description",
 VEHICLE_KEYS = ("name", "mass_kg", "n_rotors", "description")
 STREAM_KEYS = ("source", "sensor_time", "sensor_time_unit", "fields", "instance")
 FIELD_KEYS = ("field", "unit", "value", "invalid")
-SIGNED_COLUMNS = ("thrust_n", "torque_nm", "current_a", "omega_rpm", "voltage_v", "pitch_deg")
+SIGNED_COLUMNS = ("thrust_n", "torque_nm", "esc_input_current_a", "omega_rpm", "voltage_v", "pitch_deg")
+#: ``sign:`` keys retired for the new canonical name (the stand's current).
+DEPRECATED_SIGN = {"current_a": "esc_input_current_a"}
 
 
 class ManifestError(ValueError):
@@ -84,6 +86,7 @@ class Manifest:
     rig: dict[str, Any] = field(default_factory=dict)
     sign: dict[str, float] = field(default_factory=dict)
     schema_version: int = 1
+    deprecations: list[str] = field(default_factory=list)   # one sentence per retired name still used
 
     def resolve_files(self) -> list[tuple[Path, str]]:
         """Every (file, format) the manifest names, globs expanded, sorted, each file once."""
@@ -149,7 +152,13 @@ def _mapping_with_keys(raw: Any, where: str, keys, expected: str, errors: list[s
     return True
 
 
-def _stream_spec(where: str, name: str, raw: Any, errors: list[str]) -> StreamSpec | None:
+def _deprecated(where: str, old: str, new: str) -> str:
+    return (f"{where}.{old}: '{old}' is a deprecated canonical name, read as '{new}'; rename it to '{new}' "
+            f"in the file")
+
+
+def _stream_spec(where: str, name: str, raw: Any, errors: list[str],
+                 deprecations: list[str] | None = None) -> StreamSpec | None:
     if name not in STREAM_COLUMNS:
         near = nearest_key(name, STREAM_COLUMNS)
         errors.append(f"{where}: {name!r} is not a canonical stream{f' (did you mean {near!r}?)' if near else ''}"
@@ -167,6 +176,14 @@ def _stream_spec(where: str, name: str, raw: Any, errors: list[str]) -> StreamSp
         return None
     fields: dict[str, FieldSpec] = {}
     for column, fraw in fields_raw.items():
+        if (name, column) in DEPRECATED_COLUMNS:
+            new = DEPRECATED_COLUMNS[(name, column)]
+            if deprecations is not None:
+                deprecations.append(_deprecated(f"{where}.fields", column, new))
+            if new in fields_raw:
+                errors.append(f"{where}.fields: both '{column}' (deprecated) and '{new}' are mapped; keep '{new}'")
+                continue
+            column = new
         if column not in STREAM_COLUMNS[name]:
             near = nearest_key(column, STREAM_COLUMNS[name])
             errors.append(f"{where}.fields.{column}: not a column of stream {name!r}"
@@ -196,6 +213,7 @@ def _stream_spec(where: str, name: str, raw: Any, errors: list[str]) -> StreamSp
 def parse_manifest(data: Any, folder: Path, path: Path) -> Manifest:
     """Validate the mapping read from ``path``; raise :class:`ManifestError` listing every problem."""
     errors: list[str] = []
+    deprecations: list[str] = []
     if not isinstance(data, dict):
         raise ManifestError(f"{path}: expected a YAML mapping at the top level")
     for key in data:
@@ -229,12 +247,15 @@ def parse_manifest(data: Any, folder: Path, path: Path) -> Manifest:
         errors.append("streams: expected a mapping of canonical stream -> spec")
         raw_streams = {}
     for name, raw in raw_streams.items():
-        spec = _stream_spec(f"streams.{name}", str(name), raw, errors)
+        spec = _stream_spec(f"streams.{name}", str(name), raw, errors, deprecations)
         if spec is not None:
             streams[str(name)] = spec
     sign = data.get("sign") or {}
     clean_sign: dict[str, float] = {}
     for col, s in (sign.items() if isinstance(sign, dict) else []):
+        if col in DEPRECATED_SIGN:
+            deprecations.append(_deprecated("sign", col, DEPRECATED_SIGN[col]))
+            col = DEPRECATED_SIGN[col]
         if col not in SIGNED_COLUMNS:
             errors.append(unknown_key_sentence("sign", str(col), SIGNED_COLUMNS))
         elif s not in (-1, 1):
@@ -253,7 +274,8 @@ def parse_manifest(data: Any, folder: Path, path: Path) -> Manifest:
     return Manifest(id=str(data["id"]), kind=str(kind), folder=folder, path=path, files=files,
                     streams=streams, description=str(data.get("description", "")),
                     site=dict(data.get("site") or {}), vehicle=dict(vehicle), rig=dict(data.get("rig") or {}),
-                    sign=clean_sign, schema_version=int(data.get("schema_version", 1)))
+                    sign=clean_sign, schema_version=int(data.get("schema_version", 1)),
+                    deprecations=[f"{path}: {d}" for d in deprecations])
 
 
 def load_manifest(folder: str | Path, *, require_files: bool = True) -> Manifest:

@@ -16,7 +16,7 @@ Units and conventions the vocabulary below encodes (each from the message's own 
 
 - ``sensor_msgs/FluidPressure.fluid_pressure`` Pa; ``Temperature.temperature`` °C;
   ``RelativeHumidity.relative_humidity`` 0-1 (not %); ``BatteryState.percentage`` 0-1;
-  ``BatteryState.current`` A, *negative while discharging* (the reader negates it: canonical ``current_a`` is
+  ``BatteryState.current`` A, *negative while discharging* (the reader negates it: canonical ``battery_current_a`` is
   positive out of the pack, as MAVROS publishes ``-current_battery``).
 - ``sensor_msgs/NavSatFix.altitude`` is metres above the **WGS-84 ellipsoid**, not MSL; so are
   ``GPSRAW.alt_ellipsoid`` and ``SensorGps.alt_ellipsoid``. The reader converts to MSL as
@@ -267,19 +267,21 @@ ROS2_VOCABULARY: dict[str, tuple[RosCandidate, ...]] = {
         RosCandidate("sensor_msgs/msg/NavSatFix", {"alt_m": ("altitude", "m"), "fix": ("status.status", "1")}),
     ),
     "battery": (
-        RosCandidate("sensor_msgs/msg/BatteryState", {"voltage_v": ("voltage", "V"), "current_a": ("current", "A"),
+        RosCandidate("sensor_msgs/msg/BatteryState", {"voltage_v": ("voltage", "V"),
+                                                      "battery_current_a": ("current", "A"),
                                                       "soc_pct": ("percentage", "frac")}),
-        RosCandidate("px4_msgs/msg/BatteryStatus", {"voltage_v": ("voltage_v", "V"), "current_a": ("current_a", "A"),
+        RosCandidate("px4_msgs/msg/BatteryStatus", {"voltage_v": ("voltage_v", "V"),
+                                                    "battery_current_a": ("current_a", "A"),
                                                     "soc_pct": ("remaining", "frac")},
                      sensor_time="timestamp", sensor_time_unit="us",
-                     invalid={"current_a": (-1.0,), "soc_pct": (-1.0,)}),
+                     invalid={"battery_current_a": (-1.0,), "soc_pct": (-1.0,)}),
     ),
     "esc": (
         RosCandidate("mavros_msgs/msg/ESCTelemetry", {"omega_rpm": ("esc_telemetry[{motor}].rpm", "rpm"),
-                                                      "current_a": ("esc_telemetry[{motor}].current", "A"),
+                                                      "esc_input_current_a": ("esc_telemetry[{motor}].current", "A"),
                                                       "voltage_v": ("esc_telemetry[{motor}].voltage", "V")}),
         RosCandidate("px4_msgs/msg/EscStatus", {"omega_rpm": ("esc[{motor}].esc_rpm", "rpm"),
-                                                "current_a": ("esc[{motor}].esc_current", "A"),
+                                                "esc_input_current_a": ("esc[{motor}].esc_current", "A"),
                                                 "voltage_v": ("esc[{motor}].esc_voltage", "V")},
                      sensor_time="timestamp", sensor_time_unit="us"),
     ),

@@ -109,7 +109,7 @@ def _to_float(cells: list[str], decimal_comma: bool) -> np.ndarray:
 
 
 # Columns where zero throughout means "no sensor" (RPM 0 while the thrust is 9 N: no RPM probe).
-ZERO_MEANS_ABSENT = {"omega_rpm", "torque_nm", "thrust_n", "voltage_v", "current_a"}
+ZERO_MEANS_ABSENT = {"omega_rpm", "torque_nm", "thrust_n", "voltage_v", "esc_input_current_a"}
 SIGNED = ("thrust_n", "torque_nm")
 
 

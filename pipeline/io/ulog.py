@@ -44,7 +44,8 @@ KNOWN_SENSOR_TIMES = ("timestamp_sample",)   # sensor-clock fields some PX4 vers
 #: sender clock (module docstring).
 FC_CLOCK_SENSOR_TIMES = ("timestamp_sample",)
 # Columns where zero in every message means "no sensor" (a real reading is never exactly 0 throughout).
-ZERO_MEANS_ABSENT = {"pressure_pa", "voltage_v", "current_a", "omega_rpm", "alt_m", "temp_c", "soc_pct", "hdop"}
+ZERO_MEANS_ABSENT = {"pressure_pa", "voltage_v", "esc_input_current_a", "battery_current_a", "omega_rpm", "alt_m",
+                     "temp_c", "soc_pct", "hdop"}
 
 
 def scan_messages(path: Path) -> dict:

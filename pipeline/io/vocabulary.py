@@ -44,13 +44,13 @@ PX4_ULOG: dict[str, tuple[Candidate, ...]] = {
            sensor_time="timestamp_sample", sensor_time_unit="us")
         for topic in ("vehicle_gps_position", "sensor_gps")),
     "battery": (
-        _c("battery_status", {"voltage_v": [("voltage_v", "V")], "current_a": [("current_a", "A")],
+        _c("battery_status", {"voltage_v": [("voltage_v", "V")], "battery_current_a": [("current_a", "A")],
                               "soc_pct": [("remaining", "frac")]},
-           invalid={"current_a": (-1.0,), "soc_pct": (-1.0,)}),
+           invalid={"battery_current_a": (-1.0,), "soc_pct": (-1.0,)}),
     ),
     "esc": (
         _c("esc_status", {"omega_rpm": [("esc[{motor}].esc_rpm", "rpm")],
-                          "current_a": [("esc[{motor}].esc_current", "A")],
+                          "esc_input_current_a": [("esc[{motor}].esc_current", "A")],
                           "voltage_v": [("esc[{motor}].esc_voltage", "V")]}),
     ),
 }
@@ -62,14 +62,15 @@ ARDUPILOT_DATAFLASH: dict[str, tuple[Candidate, ...]] = {
     "gps": tuple(_c(m, {"alt_m": [("Alt", "m")], "hdop": [("HDop", "1")], "fix": [("Status", "1")],
                         "sats": [("NSats", "1")]}) for m in ("GPS", "GPS2")),
     # Battery: BAT (>= 3.6), BATT (3.4-3.5), CURR (3.x; Volt in V or, in 3.1, cV: the plausible one is kept).
-    "battery": (_c("BAT", {"voltage_v": [("Volt", "V")], "current_a": [("Curr", "A")],
+    "battery": (_c("BAT", {"voltage_v": [("Volt", "V")], "battery_current_a": [("Curr", "A")],
                            "soc_pct": [("RemPct", "%")]}),
-                _c("BATT", {"voltage_v": [("Volt", "V")], "current_a": [("Curr", "A")]}),
-                _c("CURR", {"voltage_v": [("Volt", "V"), ("Volt", "cV")], "current_a": [("Curr", "A"), ("Curr", "cA")]}),
-                _c("BAT2", {"voltage_v": [("Volt", "V")], "current_a": [("Curr", "A")]}),
-                _c("CURR2", {"voltage_v": [("Volt", "V")], "current_a": [("Curr", "A")]})),
+                _c("BATT", {"voltage_v": [("Volt", "V")], "battery_current_a": [("Curr", "A")]}),
+                _c("CURR", {"voltage_v": [("Volt", "V"), ("Volt", "cV")],
+                            "battery_current_a": [("Curr", "A"), ("Curr", "cA")]}),
+                _c("BAT2", {"voltage_v": [("Volt", "V")], "battery_current_a": [("Curr", "A")]}),
+                _c("CURR2", {"voltage_v": [("Volt", "V")], "battery_current_a": [("Curr", "A")]})),
     "esc": (_c("ESC", {"motor": [("Instance", "1")], "omega_rpm": [("RPM", "rpm")],
-                       "current_a": [("Curr", "A")], "voltage_v": [("Volt", "V")]}),),
+                       "esc_input_current_a": [("Curr", "A")], "voltage_v": [("Volt", "V")]}),),
     "motor_temp": (_c("ESC", {"motor": [("Instance", "1")], "temp_c": [("MotTemp", "degC")]}),
                    _c("ESCX", {"motor": [("Instance", "1")], "temp_c": [("MotTemp", "degC")]})),
 }
@@ -78,7 +79,7 @@ ARDUPILOT_DATAFLASH: dict[str, tuple[Candidate, ...]] = {
 # (units are read from the headers).
 STAND_CSV: dict[str, tuple[Candidate, ...]] = {
     "stand": (_c("csv", {"thrust_n": [("Thrust", "")], "torque_nm": [("Torque", "")],
-                         "voltage_v": [("Voltage", "")], "current_a": [("Current", "")],
+                         "voltage_v": [("Voltage", "")], "esc_input_current_a": [("Current", "")],
                          "omega_rpm": [("Motor Optical Speed", ""), ("Motor Electrical Speed", ""),
                                        ("Rotation speed", "")],
                          "pitch_deg": [("Pitch", "")]}),),
@@ -94,9 +95,9 @@ SIM_MCAP: dict[str, tuple[Candidate, ...]] = {
                 sensor_time="publish_time"),),
     "gps": (_c("/sensors/gps", {"alt_m": [("alt", "m")], "hdop": [("hdop", "1")], "fix": [("fix_type", "1")],
                                 "sats": [("satellites_used", "1")]}, sensor_time="publish_time"),),
-    "esc": (_c("/esc/{motor}", {"omega_rpm": [("rpm", "rpm")], "current_a": [("current", "A")],
+    "esc": (_c("/esc/{motor}", {"omega_rpm": [("rpm", "rpm")], "esc_input_current_a": [("current", "A")],
                                 "voltage_v": [("voltage", "V")]}, sensor_time="publish_time"),),
-    "battery": (_c("/battery", {"voltage_v": [("voltage", "V")], "current_a": [("current", "A")],
+    "battery": (_c("/battery", {"voltage_v": [("voltage", "V")], "battery_current_a": [("current", "A")],
                                 "soc_pct": [("remaining", "frac")]}, sensor_time="publish_time"),),
     "ambient": (_c("/sensors/ambient", {"temp_c": [("temperature", "degC")], "rh_pct": [("humidity", "%")],
                                         "pressure_pa": [("pressure", "Pa")]}, sensor_time="publish_time"),),

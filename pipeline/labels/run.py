@@ -98,7 +98,7 @@ def _skip_reason(campaign: str, kind: str, df: pd.DataFrame, src: Path, paths: P
             missing.append("no vehicle.mass_kg in the manifest: no thrust source for flight labels")
     elif not _has_values(df, "thrust_n"):
         missing.append("no thrust_n (load cell) values")
-    esc = [c for c in ("omega_rpm", "current_a") if not _has_values(df, c)]
+    esc = [c for c in ("omega_rpm", "esc_input_current_a") if not _has_values(df, c)]
     if esc:
         missing.append(f"no ESC stream ({'/'.join(esc)} without values)")
     missing += label_input_gaps(df, kind)

@@ -19,9 +19,9 @@ FLIGHT_STREAMS: dict[str, tuple[str, dict[str, tuple[str, str | None]]]] = {
     "baro": ("/sensors/baro", {"pressure_pa": ("pressure", "Pa"), "temp_c": ("temperature", "degC")}),
     "gps": ("/sensors/gps", {"alt_m": ("alt", "m"), "hdop": ("hdop", None), "fix": ("fix_type", None),
                              "sats": ("satellites_used", None)}),
-    "esc": ("/esc/{motor}", {"omega_rpm": ("rpm", "rpm"), "current_a": ("current", "A"),
+    "esc": ("/esc/{motor}", {"omega_rpm": ("rpm", "rpm"), "esc_input_current_a": ("current", "A"),
                              "voltage_v": ("voltage", "V")}),
-    "battery": ("/battery", {"voltage_v": ("voltage", "V"), "current_a": ("current", "A"),
+    "battery": ("/battery", {"voltage_v": ("voltage", "V"), "battery_current_a": ("current", "A"),
                              "soc_pct": ("remaining", "frac")}),
     "ambient": ("/sensors/ambient", {"temp_c": ("temperature", "degC"), "rh_pct": ("humidity", "%")}),
     "motor_temp": ("/motor_temp/{motor}", {"temp_c": ("temperature", "degC")}),
@@ -33,7 +33,7 @@ FLIGHT_STREAMS: dict[str, tuple[str, dict[str, tuple[str, str | None]]]] = {
 #: Test-stand CSV columns: canonical stream -> {canonical column: header name without its unit}.
 #: Units are not repeated here: the reader takes them from the headers (CONTRACTS.md §4).
 CHAMBER_STREAMS: dict[str, dict[str, str | dict]] = {
-    "stand": {"thrust_n": "Thrust", "torque_nm": "Torque", "voltage_v": "Voltage", "current_a": "Current",
+    "stand": {"thrust_n": "Thrust", "torque_nm": "Torque", "voltage_v": "Voltage", "esc_input_current_a": "Current",
               "omega_rpm": "Motor Electrical Speed", "pitch_deg": "Pitch"},
     "ambient": {"temp_c": "Chamber Temperature", "rh_pct": "Relative Humidity",
                 "pressure_pa": "Chamber Pressure"},

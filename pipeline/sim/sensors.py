@@ -222,10 +222,10 @@ class BatterySpec(_Spec):
     soc_resolution: float = 0.001
 
 
-def measure_battery(voltage_v, current_a, soc_frac, spec: BatterySpec, rng) -> dict[str, np.ndarray]:
+def measure_battery(voltage_v, battery_current_a, soc_frac, spec: BatterySpec, rng) -> dict[str, np.ndarray]:
     n = len(voltage_v)
     volt = voltage_v + rng.normal(0, spec.voltage_noise_v, n)
-    cur = current_a * (1 + rng.normal(0, spec.current_gain_sigma)) + rng.normal(0, spec.current_noise_a, n)
+    cur = battery_current_a * (1 + rng.normal(0, spec.current_gain_sigma)) + rng.normal(0, spec.current_noise_a, n)
     soc = np.clip(soc_frac + rng.normal(0, spec.soc_offset_sigma), 0.0, 1.0)
     return {"voltage": quantise(volt, spec.voltage_resolution_v),
             "current": quantise(cur, spec.current_resolution_a),
@@ -306,7 +306,7 @@ class LoadCellSpec(_Spec):
     rpm_noise: float = 2.0
 
 
-def measure_stand(thrust_n, torque_nm, voltage_v, current_a, omega_rpm, spec: LoadCellSpec, rng):
+def measure_stand(thrust_n, torque_nm, voltage_v, esc_input_current_a, omega_rpm, spec: LoadCellSpec, rng):
     """Load-cell gain errors drawn uniformly within ±accuracy once per run; white noise; resolution."""
     n = len(thrust_n)
     g_t = 1 + rng.uniform(-1, 1) * spec.thrust_gain_pct / 100
@@ -315,7 +315,7 @@ def measure_stand(thrust_n, torque_nm, voltage_v, current_a, omega_rpm, spec: Lo
         "thrust": quantise(thrust_n * g_t + rng.normal(0, spec.thrust_noise_n, n), spec.thrust_resolution_n),
         "torque": quantise(torque_nm * g_q + rng.normal(0, spec.torque_noise_nm, n), spec.torque_resolution_nm),
         "voltage": quantise(voltage_v + rng.normal(0, spec.voltage_noise_v, n), 0.01),
-        "current": quantise(current_a + rng.normal(0, spec.current_noise_a, n), 0.01),
+        "current": quantise(esc_input_current_a + rng.normal(0, spec.current_noise_a, n), 0.01),
         "rpm": quantise(np.maximum(omega_rpm + rng.normal(0, spec.rpm_noise, n), 0.0), 1.0),
     }
 
