@@ -80,7 +80,7 @@ def steady_metrics(ticks: pd.DataFrame, steady_from_s: float) -> dict:
         "thrust_loss_pct": float(100.0 * np.mean((req - thr) / req)),
         "rpi_n": float(np.sqrt(np.mean((req - thr) ** 2))),
         "avg_speed_rpm": float(d.omega_rpm.mean()),
-        "avg_current_a": float(d.motor_phase_current_a.mean()),
+        "avg_current_a": float(d.motor_phase_current_a.mean()),   # the paper's Table 1 key: motor PHASE current
         "ete_g_per_w": float(np.sum(thr / G0_MPS2 * 1000.0) / np.sum(d.p_elec_w)),
         "pitch_deg": float(d.pitch_deg.mean()),
         "alt_error_rms_m": float(np.sqrt(np.mean((d.alt_m - ticks.alt_m.iloc[0]) ** 2))),
@@ -160,7 +160,7 @@ def _table2(specs: dict, results: dict) -> dict:
             sr = step_response(d.t_s, d.thrust_n, sc.step_at_s)
             final = d[d.t_s >= d.t_s.max() - 1.0]
             sr["thrust_loss_pct"] = float(100 * np.mean((final.thrust_req_n - final.thrust_n) / final.thrust_req_n))
-            sr["ss_current_a"] = float(final.motor_phase_current_a.mean())
+            sr["ss_current_a"] = float(final.motor_phase_current_a.mean())    # Table 2 key: motor PHASE current
             per.append(sr)
         rows[c] = _agg(per)
     return rows
