@@ -50,7 +50,7 @@ REQUIREMENTS: dict[str, dict[str, tuple[tuple[str, str], ...]]] = {
         "labels": (("stand", "thrust_n"), ("stand", "omega_rpm"), ("stand", "voltage_v"), ("ambient", "temp_c"),
                    ("ambient", "rh_pct"), ("motor_temp", "temp_c")),
         # calibrate@<vehicle>: a torque-less stand fits the rotor's thrust level and the drag/loss terms through
-        # the bus power (pipeline/calibrate.py); with a torque cell the rotor and motor are fitted apart.
+        # the bus power (pipeline/calibration/fit.py); with a torque cell the rotor and motor are fitted apart.
         "calibration": (("stand", "thrust_n"), ("stand", "omega_rpm"), ("stand", "esc_input_current_a"),
                         ("stand", "voltage_v"), ("ambient", "temp_c")),
         "torque fit": (("stand", "torque_nm"),),
