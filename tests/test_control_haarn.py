@@ -8,6 +8,7 @@ import pytest
 from pipeline import scenarios as S
 from pipeline.control import Observation
 from pipeline.control.autopilot import AutopilotController
+from pipeline.control.capacity import CapacityRule
 from pipeline.control.haarn import GuardConfig, HaarnController, TrainingRange
 from pipeline.control.lookup import LookupTableController
 from pipeline.control.oracle import OracleController
@@ -490,15 +491,48 @@ def test_demand_above_capacity_is_asked_as_the_capacity_and_counted():
     o = obs(alt_m=float(atmosphere.pressure_altitude(p)), pressure_pa=p, amb_temp_c=-14.0, motor_temp_c=40.0,
             thrust_demand_n=400.0)
     a = c.actuation(o, 0.05)
-    cap = quasistatic.max_thrust_per_rotor_n(plant.Environment.from_pressure(p, -14.0, 40.0), P, 80.0, 44.0,
-                                             motor_temp_c=40.0)
-    assert seen[-1][0] == pytest.approx(cap) and 100.0 < cap < 200.0
+    exact = quasistatic.max_thrust_per_rotor_n(plant.Environment.from_pressure(p, -14.0, 40.0), P, 80.0, 44.0,
+                                               motor_temp_c=40.0)
+    rho, t_air = c.sensed_air(o)
+    cap = CapacityRule(P, 80.0).point(rho, t_air, 40.0, 44.0)[0]       # the capacity rule, binned
+    assert seen[-1][0] == cap and 100.0 < cap < 200.0
+    assert cap == pytest.approx(exact, rel=2e-3)                          # the binning moves it by < 0.2 %
     assert c.conflicts["demand_saturated_ticks"] == 1 and a.current_limit_a == 80.0
     c.actuation(obs(alt_m=float(atmosphere.pressure_altitude(p)), pressure_pa=p, amb_temp_c=-14.0,
                     motor_temp_c=40.0, thrust_demand_n=90.0), 0.05)
     assert seen[-1][0] == 90.0 and c.conflicts["demand_saturated_ticks"] == 1
     with pytest.raises(ValueError, match="demand_cap"):
         HaarnController("p", recording, RANGE, P, 80.0, T_MISSION, demand_cap="capacity")
+
+
+def test_above_capacity_haarn_flies_the_capacity_rules_max_thrust_setpoint():
+    """demand_cap="max_thrust" (the default of evaluate): above the calibrated plant's capacity in the sensed air
+    the set-point is the capacity rule's max-thrust point (not the network's collective nor the rotor map), which
+    is feasible in the sensed air and gives at least the thrust of the network's collective at the capped demand;
+    below capacity the network and the rotor map fly as before."""
+    kw = dict(mode="direct", input_quantities=DIRECT_Q, omega_source="rotor_map", current_limit_mode="sustained")
+    rule = HaarnController("haarn_fp32", direct_standin, DIRECT_RANGE, P, 80.0, T_MISSION, clock=fake_clock(0.0),
+                           demand_cap="max_thrust", **kw)
+    old = HaarnController("haarn_fp32", direct_standin, DIRECT_RANGE, P, 80.0, T_MISSION, clock=fake_clock(0.0),
+                          demand_cap="capacity", **kw)
+    p = 57800.0
+    mk = lambda t: obs(alt_m=float(atmosphere.pressure_altitude(p)), pressure_pa=p, amb_temp_c=-14.0,
+                       motor_temp_c=40.0, thrust_demand_n=t)
+    o = mk(400.0)
+    a, b = rule.actuation(o, 0.05), old.actuation(mk(400.0), 0.05)
+    rho, t_air = rule.sensed_air(o)
+    w, d = CapacityRule(P, 80.0).setpoint(rho, t_air, 40.0, 44.0)
+    assert (a.omega_sp_rpm, a.pitch_deg) == (w, d) and rule.conflicts["demand_saturated_ticks"] == 1
+    op = plant.steady_state(w, d, rho, t_air, 40.0, 44.0, P, current_limit_a=80.0)
+    assert bool(op.feasible)
+    # the old rule's set-point, held at the current limit (the ESC clamps it): never more thrust than the rule's
+    ws = np.arange(2000.0, b.omega_sp_rpm + 1.0)
+    ob = plant.steady_state(ws, b.pitch_deg, rho, t_air, 40.0, 44.0, P, current_limit_a=80.0)
+    t_old = float(np.max(np.where(np.asarray(ob.feasible, bool), np.asarray(ob.thrust_n, float), 0.0)))
+    assert float(op.thrust_n) >= t_old - 1e-9, (float(op.thrust_n), t_old)
+    lo_a, lo_b = rule.actuation(mk(90.0), 0.05), old.actuation(mk(90.0), 0.05)
+    assert (lo_a.omega_sp_rpm, lo_a.pitch_deg) == (lo_b.omega_sp_rpm, lo_b.pitch_deg)
+    assert rule.conflicts["demand_saturated_ticks"] == 1
 
 
 def test_gps_loss_trips_only_a_model_that_reads_the_fused_altitude_and_a_baro_spike_trips_both():

@@ -62,7 +62,7 @@ ALT_MAX_M = 11000.0
 @dataclass(frozen=True)
 class EnvelopeConfig:
     closed_loop: bool = True         # the closed-loop figures (the static ones are always computed)
-    seeds: int = 2                   # the first seeds of the stage's common random numbers
+    seeds: int = 5                   # the first seeds of the stage's common random numbers
     gust_sigma_mps: float = 0.0      # capacity, not gust rejection (see the module docstring)
     rig_s: float = 6.0               # each capacity test point: demand stepped to T_sat at t = 0 ...
     rig_steady_from_s: float = 3.0   # ... thrust averaged from here (the speed loop has settled)
@@ -75,7 +75,7 @@ class EnvelopeConfig:
     thermal_alt_m: float = 4500.0
     thermal_temp_c: float = 5.0
     thermal_duration_s: float = 1800.0
-    thermal_seeds: int = 1
+    thermal_seeds: int = 5
     thermal_mass_step_kg: float = 4.0
     thermal_mass_span_kg: float = 6.0   # grid from min(static) − span to max(static) + span
     leap: dict = field(default_factory=lambda: {"settle_s": 10.0, "leap_s": 120.0, "burst_s": 1.0})

@@ -12,10 +12,14 @@ profile) onto (ω_sp, δ, I_lim):
     autopilot  ω_sp = ω_SL(T_dem / clamp(ρ_baro/ρ0, 0.5, 1.25))  (ArduPilot's compensation gain)
     haarn_paper ω_sp = ω_opt + [ω_SL(T_dem) − ω_SL(T_mission)],  δ = δ_pitch,  I_lim = I_limit  (paper §3.5)
     haarn      δ = δ_pitch(T_dem, air, T_motor),  ω_sp = ω_cal(T_dem, δ, ρ_sensed) (calibrated rotor map; or the
-               network's ω_opt with evaluate.haarn_omega_source: network),  I_lim = max(I_limit, I_need)  (issue 11)
+               network's ω_opt with evaluate.haarn_omega_source: network),  I_lim = max(I_limit, I_need)  (issue 11);
+               above the calibrated plant's capacity in the sensed air: the capacity rule (control.capacity)
     oracle     (ω*, δ*) = argmax ETE on the TRUE plant delivering T_dem (an in-loop controller with a truth-fed
                set-point search and an EKF-fed altitude hold; not a bound: the bound is the per-step static
-               optimum of pipeline.closedloop.bound)
+               optimum of pipeline.closedloop.bound); above the true plant's capacity: the capacity rule on it
+
+The capacity rule (pipeline.control.capacity) is ONE rule for haarn and the oracle: a demand beyond the capacity flies
+the max-thrust set-point of the controller's own plant model in its own air estimate.
 
 ω_SL is built from the *calibrated* plant (models/plant_calibrated.json), never the true one.
 """

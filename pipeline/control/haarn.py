@@ -68,6 +68,7 @@ from ..physics.params import NOMINAL_BUS_V, PlantParams, RHO0_KGM3
 from . import Actuation, Observation, SeaLevelThrustMap
 from ..config import reject_unknown_keys
 from ..physics import plant as _pl, quasistatic
+from .capacity import CapacityRule
 
 
 @dataclass
@@ -332,15 +333,18 @@ OMEGA_SOURCES = ("network", "rotor_map")
 #                     speed loop no headroom to accelerate, and the altitude hold limit-cycles on it (measured: a
 #                     ~4 s thrust cycle of ±130 N in Table 1).
 CURRENT_LIMIT_MODES = ("sustained", "instantaneous")
-# What `haarn` is asked for when the demand exceeds what the vehicle can deliver (direct mode):
-#   "none"     — the demand as it is (at the altitude hold's clamp, ~1.6 × weight: outside the training support,
-#                the guard hands the tick to the PID);
-#   "capacity" — min(T_dem, T_cap): T_cap is the largest steady thrust of the CALIBRATED plant in the sensed air
-#                at the static current limit, the bus voltage and the motor temperature read
-#                (physics.quasistatic.max_thrust_per_rotor_n, memoised on binned conditions). The network's input and
-#                the rotor map's target are the thrust the vehicle can give; ``demand_saturated_ticks`` counts it.
-DEMAND_CAPS = ("none", "capacity")
-_CAPACITY_MEMO: dict = {}
+# What `haarn` does when the demand exceeds what the vehicle can deliver (direct mode):
+#   "none"       — the demand as it is (at the altitude hold's clamp, ~1.6 × weight: outside the training support,
+#                  the guard hands the tick to the PID);
+#   "capacity"   — the network and the rotor map are asked min(T_dem, T_cap) and fly the network's collective for
+#                  it (the rule before 2026-12-24, kept to measure what the network alone does at the edge);
+#   "max_thrust" — (the default) the network is asked min(T_dem, T_cap) (its guard checks stay as they are), and
+#                  above T_cap the set-point is the capacity rule's max-thrust point (pipeline.control.capacity:
+#                  the one rule of every variable-pitch controller, the oracle's too).
+# T_cap: the largest steady thrust of the CALIBRATED plant in the SENSED air at the static current limit, the bus
+# voltage and the motor temperature read (CapacityRule, memoised on binned conditions); ``demand_saturated_ticks``
+# counts the ticks above it.
+DEMAND_CAPS = ("none", "capacity", "max_thrust")
 _ROUGH_CAPACITY: dict = {}
 # Below this share of the coarse capacity T_cap(ρ) the demand is passed without the exact (binned) capacity: air
 # temperature, motor temperature and voltage move the capacity by far less than this (measured on the default
@@ -376,6 +380,7 @@ class HaarnController:
         if demand_cap != "none" and mode != "direct":
             raise ValueError(f"HaarnController {name}: demand_cap {demand_cap!r} needs mode 'direct'")
         self.demand_cap = demand_cap
+        self.capacity = CapacityRule(params, static_current_limit_a)
         self.omega_source = omega_source
         self.speed_map = RotorSpeedMap(params) if omega_source == "rotor_map" else None
         self.name = name
@@ -415,25 +420,15 @@ class HaarnController:
         self.conflicts: Counter = Counter()
         self._in_conflict = False
 
+    def capacity_point(self, obs: Observation) -> tuple[float, float, float]:
+        """(T_cap, ω, δ): the capacity rule's max-thrust set-point of the calibrated plant in the sensed air (the
+        static current limit, the bus voltage and the motor temperature read). NaNs if unknown."""
+        rho, t_air = self.air(obs)
+        return self.capacity.point(rho, t_air, obs.motor_temp_c, obs.voltage_v)
+
     def thrust_capacity_n(self, obs: Observation) -> float:
-        """T_cap: the calibrated plant's largest steady thrust per rotor in the sensed air (static current limit,
-        the bus voltage and motor temperature read; binned: 200 Pa, 1 °C, 10 % RH, 5 °C, 1 V). NaN if unknown."""
-        p, t, rh = obs.pressure_pa, obs.amb_temp_c if np.isfinite(obs.amb_temp_c) else obs.baro_temp_c, obs.rh_pct
-        if not (np.isfinite(p) and p > 0 and np.isfinite(t)):
-            return float("nan")
-        v = obs.voltage_v if np.isfinite(obs.voltage_v) and obs.voltage_v > 1.0 else NOMINAL_BUS_V
-        tm = obs.motor_temp_c if np.isfinite(obs.motor_temp_c) else t
-        key = (id(self.params), round(p / 200.0), round(t), round((rh if np.isfinite(rh) else 0.0) / 10.0),
-               round(tm / 5.0), round(v), self.current_limit_a)
-        hit = _CAPACITY_MEMO.get(key)
-        if hit is None:
-            env = _pl.Environment.from_pressure(key[1] * 200.0, float(key[2]), key[3] * 10.0)
-            hit = float(quasistatic.max_thrust_per_rotor_n(env, self.params, self.current_limit_a, float(key[5]),
-                                                          motor_temp_c=key[4] * 5.0))
-            if len(_CAPACITY_MEMO) < 100_000:
-                _CAPACITY_MEMO[key] = (hit, self.params)          # keep the params alive with their id
-            return hit
-        return hit[0]
+        """T_cap: the calibrated plant's largest steady thrust per rotor in the sensed air (:meth:`capacity_point`)."""
+        return self.capacity_point(obs)[0]
 
     def rough_capacity_n(self, density_kgm3: float) -> float:
         """A coarse T_cap(ρ) (15 °C air and motor, 44.4 V; 13 densities, interpolated), built once per plant: the
@@ -449,7 +444,7 @@ class HaarnController:
         return float(np.interp(density_kgm3, hit[0], hit[1]))
 
     def demand_n(self, obs: Observation) -> float:
-        """The thrust `haarn` is asked for: T_dem, or min(T_dem, T_cap) with ``demand_cap="capacity"``. A tick asks
+        """The thrust `haarn` is asked for: T_dem, or min(T_dem, T_cap) with ``demand_cap`` "capacity" or "max_thrust". A tick asks
         twice (the model input in :meth:`begin`, the rotor map's target in :meth:`finish`) for the same Observation:
         the second answer is the first one, reused (:meth:`_per_obs`)."""
         return self._per_obs("demand", obs, self._demand_n)
@@ -468,7 +463,7 @@ class HaarnController:
 
     def _demand_n(self, obs: Observation) -> float:
         t = obs.thrust_demand_n
-        if self.demand_cap == "capacity" and np.isfinite(t):
+        if self.demand_cap != "none" and np.isfinite(t):
             rho, _ = self.air(obs)
             if np.isfinite(rho) and t < CAPACITY_SCREEN * self.rough_capacity_n(rho):
                 return t
@@ -541,11 +536,15 @@ class HaarnController:
             correction = pid_omega - float(self.map.omega_rpm(self.mission_thrust_n))
             return Actuation(float(y[0]) + correction, float(y[1]), float(y[2]))
         omega, pitch, i_lim = float(y[0]), float(y[1]), float(y[2])
-        if self.speed_map is not None:
+        t_ask = self.demand_n(obs)
+        saturated = t_ask < obs.thrust_demand_n
+        if saturated:
+            self.conflicts["demand_saturated_ticks"] += 1
+        if saturated and self.demand_cap == "max_thrust":
+            rho, t_air = self.air(obs)                           # the capacity rule (pipeline.control.capacity)
+            omega, pitch = self.capacity.setpoint(rho, t_air, obs.motor_temp_c, obs.voltage_v)
+        elif self.speed_map is not None:
             rho, t_air = self.air(obs)
-            t_ask = self.demand_n(obs)
-            if t_ask < obs.thrust_demand_n:
-                self.conflicts["demand_saturated_ticks"] += 1
             w_map = self.speed_map.omega_rpm(t_ask, pitch, rho, t_air)
             if np.isfinite(w_map):
                 omega = w_map

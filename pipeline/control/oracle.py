@@ -26,9 +26,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..physics import plant, quasistatic
+from ..physics import plant
 from ..physics.params import PlantParams
 from . import Actuation
+from .capacity import CapacityRule
+
+
+class _Point:
+    """The (ω, δ) of a set-point, shaped like the search's answer."""
+
+    def __init__(self, omega_rpm: float, pitch_deg: float):
+        self.omega_rpm, self.pitch_deg = omega_rpm, pitch_deg
 
 
 class OracleController:
@@ -43,6 +51,7 @@ class OracleController:
         self.grid = np.arange(r.pitch_min_deg, r.pitch_max_deg + 1e-9, pitch_step_deg)
         self.thrust_step_n = float(thrust_step_n)
         self._memo: dict[tuple, tuple[float, float]] = {}
+        self.capacity = CapacityRule(true_params, self.current_limit_a)
 
     def reset(self) -> None:
         pass
@@ -64,17 +73,14 @@ class OracleController:
 
     def _at_capacity(self, op, t_n, rho, t_air, t_mot, v_bus, climb):
         """A demand beyond the true plant (the envelope's edge): the search has no feasible point and its answer is
-        the least-power one, which delivers less than the plant can. Like the other controllers at their limits,
-        the oracle then flies the most thrust the true plant can give at this air, motor temperature and voltage
-        (``quasistatic.max_thrust_per_rotor_n``, 0.5° × 25 rpm grid, under the static current limit), searched
-        at that thrust; if even that point is infeasible at the climb speed, the original answer stands."""
-        cap = quasistatic.max_thrust_per_rotor_n(plant.Environment(rho, t_air, float("nan")), self.params,
-                                                 self.current_limit_a, v_bus, motor_temp_c=t_mot, refine=False)
-        if not (np.isfinite(cap) and 0.0 < cap < t_n):
+        the least-power one, which delivers less than the plant can. The oracle then flies the capacity rule of
+        every variable-pitch controller (:class:`pipeline.control.capacity.CapacityRule`): the max-thrust set-point
+        of its plant (the TRUE one) in its air, motor temperature and voltage (the true ones), under the static
+        current limit, when the demand exceeds that capacity; otherwise the search's answer stands."""
+        hit = self.capacity.at_capacity(t_n, rho, t_air, t_mot, v_bus)
+        if hit is None:
             return op
-        at_cap = plant.best_pitch_for_thrust(cap, rho, t_air, t_mot, v_bus, self.params, pitch_grid_deg=self.grid,
-                                             climb_mps=climb)
-        return at_cap if bool(np.all(at_cap.feasible)) else op
+        return _Point(*hit)
 
     def actuation_truth(self, thrust_demand_n, env: plant.Environment, state: plant.PlantState,
                         bus_voltage_v: float) -> Actuation:

@@ -56,7 +56,7 @@ def build_controller(name: str, cfg: dict, calibrated: PlantParams, true_params:
                                omega_source="network" if paper else cfg.get("haarn_omega_source", "rotor_map"),
                                current_limit_mode="instantaneous" if paper
                                else cfg.get("haarn_current_limit", "sustained"),
-                               demand_cap="none" if paper else cfg.get("haarn_demand_cap", "capacity"))
+                               demand_cap="none" if paper else cfg.get("haarn_demand_cap", "max_thrust"))
     raise ValueError(f"evaluate: unknown controller {name!r} (known: {CONTROLLERS})")
 
 

@@ -46,7 +46,7 @@ def _haarn_head_text(cfg: dict) -> str:
     """How `haarn`'s outputs become the actuation, in the words of the configuration used."""
     src = cfg.get("haarn_omega_source", "rotor_map")
     lim = cfg.get("haarn_current_limit", "sustained")
-    cap = cfg.get("haarn_demand_cap", "capacity")
+    cap = cfg.get("haarn_demand_cap", "max_thrust")
     speed = ("The network chooses the collective δ and the current limit; the speed set-point is the speed at which "
              "the CALIBRATED rotor delivers the demand at that collective in the sensed air, capped at the tip-Mach "
              "limit (a physics-guided head: the rotor map is part of the controller)" if src == "rotor_map" else
@@ -54,8 +54,11 @@ def _haarn_head_text(cfg: dict) -> str:
     limit = ("the learned I_limit is a sustained (thermal) limit, checked against the steady current the commanded "
              "point needs (a conflict event when it is below), while the ESC clamp stays at the static limit as for "
              "every baseline" if lim == "sustained" else "I_lim = max(I_limit, 1.1·I_need) is the ESC clamp")
-    demand = ("; above the calibrated plant's capacity in the sensed air the network is asked for that capacity "
-              "(counted: demand above capacity)" if cap == "capacity" else "")
+    demand = {"capacity": "; above the calibrated plant's capacity in the sensed air the network is asked for that "
+                          "capacity and its collective is flown (counted: demand above capacity)",
+              "max_thrust": "; above the calibrated plant's capacity in the sensed air the set-point is that plant's "
+                            "max-thrust point (the capacity rule of every variable-pitch controller, "
+                            "pipeline/control/capacity.py; counted: demand above capacity)"}.get(cap, "")
     return f"{speed}; {limit}{demand}."
 
 
@@ -508,11 +511,10 @@ def envelope_markdown(env: dict) -> list[str]:
                   if c != "oracle" and _finite(x) and x > 100.0]
         if beyond:
             L += ["", f"A share above 100 % ({', '.join(beyond)}) is not a learned controller beating the optimum: at the "
-                  "altitude hold's clamped demand no steady point delivers the demand, and the oracle then returns its "
-                  "least-power point for that demand (`plant.best_pitch_for_thrust`), which is not the most thrust the "
-                  "current limit allows; `haarn` is asked for the calibrated plant's capacity (`evaluate.haarn_demand_cap`) "
-                  "and flies the network's collective for it. Both stay below the static bound (the variable-pitch row's "
-                  "static column)."]
+                  "altitude hold's clamped demand every variable-pitch controller flies the capacity rule's max-thrust "
+                  "set-point (pipeline/control/capacity.py), the oracle on the true plant and air, `haarn` on the "
+                  "calibrated plant and the sensed air; two closed loops at their capacity, both below the static "
+                  "bound (the variable-pitch row's static column)."]
     if env.get("_wall_s") is not None:
         L += ["", f"Envelope cost in this stage: {_fmt(env.get('_wall_s'), 0)} s wall, {_fmt(env.get('_cpu_s'), 0)} s "
                   "CPU (static figures and every closed-loop test point; the pool's workers included)."]

@@ -103,9 +103,11 @@ class EvaluateConfig:
     # how `haarn`'s learned I_limit acts (pipeline.control.haarn.CURRENT_LIMIT_MODES): "sustained" = checked against
     # the commanded point's steady need (conflict events), the ESC clamp stays static; "instantaneous" = the ESC clamp
     haarn_current_limit: str = "sustained"
-    # what `haarn` is asked for above the vehicle's capacity (pipeline.control.haarn.DEMAND_CAPS): "capacity" =
+    # what `haarn` does above the vehicle's capacity (pipeline.control.haarn.DEMAND_CAPS): "max_thrust" = the
+    # capacity rule of every variable-pitch controller (pipeline.control.capacity: the calibrated plant's max-thrust
+    # set-point in the sensed air), "capacity" =
     # min(T_dem, the calibrated plant's max steady thrust in the sensed air), "none" = T_dem as it is
-    haarn_demand_cap: str = "capacity"
+    haarn_demand_cap: str = "max_thrust"
     # the flight envelope (pipeline.closedloop.envelope.EnvelopeConfig, checked there): static always, closed loop
     # (capacity at the saturated altitude-hold demand, one pool of batches) unless closed_loop: false
     envelope: dict = field(default_factory=dict)

@@ -179,6 +179,14 @@ def max_thrust_per_rotor_n(env: plant.Environment, params: PlantParams, current_
                            refine: bool = True) -> float:
     """Largest feasible steady thrust of one rotor in ``env``: over the collective range (0.5° grid) or at
     ``pitch_deg``, ω on a 25-rpm grid, then (``refine``) 1-rpm steps and 0.05° around the best point."""
+    return max_thrust_point(env, params, current_limit_a, voltage_v, pitch_deg, motor_temp_c, refine)[0]
+
+
+def max_thrust_point(env: plant.Environment, params: PlantParams, current_limit_a: float,
+                     voltage_v: float = NOMINAL_BUS_V, pitch_deg=None, motor_temp_c: float | None = None,
+                     refine: bool = True) -> tuple[float, float, float]:
+    """(thrust N, ω rpm, δ °) of the largest feasible steady thrust of one rotor (:func:`max_thrust_per_rotor_n`,
+    the same search): the max-thrust set-point. (0, ω, δ) of the first grid point if no point is feasible."""
     r = params.rotor
     tm = env.temp_c if motor_temp_c is None else float(motor_temp_c)
 
@@ -192,10 +200,12 @@ def max_thrust_per_rotor_n(env: plant.Environment, params: PlantParams, current_
     w = np.linspace(OMEGA_MIN_RPM, OMEGA_MAX_RPM, 261)[:, None]
     d = (np.arange(r.pitch_min_deg, r.pitch_max_deg + 1e-9, 0.5) if pitch_deg is None
          else np.array([float(pitch_deg)]))[None, :]
-    t0, w0, d0 = best(w, d)
+    coarse = best(w, d)
+    t0, w0, d0 = coarse
     if not refine or t0 <= 0.0:
-        return t0
+        return coarse
     wf = np.clip(np.arange(w0 - 30.0, w0 + 30.0 + 1e-9, 1.0), OMEGA_MIN_RPM, OMEGA_MAX_RPM)[:, None]
     df = (np.clip(np.arange(d0 - 0.5, d0 + 0.5 + 1e-9, 0.05), r.pitch_min_deg, r.pitch_max_deg)
           if pitch_deg is None else np.array([float(pitch_deg)]))[None, :]
-    return max(t0, best(wf, df)[0])
+    fine = best(wf, df)
+    return fine if fine[0] > t0 else coarse
