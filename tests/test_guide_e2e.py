@@ -31,6 +31,9 @@ SMALL = {
     "evaluate.seeds": 1,
     "evaluate.table3.duration_s": 20.0,
     "evaluate.sweep.duration_s": 20.0,
+    # the flight envelope's closed-loop capacity runs (5 seeds x 4 figures x 7 controllers) are the single largest
+    # cost of `evaluate` and say nothing about which stages rerun; tests/test_envelope.py covers them
+    "evaluate.envelope.closed_loop": False,
 }
 #: Besides the new campaign's own ``<stage>@<id>`` stages, exactly these rerun after adding a flight that
 #: has no ESC data: the fusion summary (reads every campaign's fused output), the dataset (reads every
