@@ -74,8 +74,11 @@ class AlignParams:
     jump_min_ms: float = 0.5          # smallest clock step searched for; the noise floor raises it (stated)
     jump_mad_k: float = 8.0
     jump_window_blocks: int = 5
-    outlier_min_ms: float = 2.0
+    outlier_min_ms: float = 2.0       # latency test: a latency this far below the envelope is a late stamp
     outlier_mad_k: float = 8.0
+    grid_outlier_min_ms: float = 1.0  # grid test: a stamp this far off its grid (at least k·σ_grid) is corrupt
+    grid_outlier_k: float = 5.0
+    stamp_check_max_ms: float = 1.5   # a channel whose stamps cannot be checked to this is at best degraded
     max_latency_ms: float = 500.0
     stamp_window: int = 31            # messages of the running median of the stamp-grid check
     piece_min_s: float = 30.0         # shortest piece of the piecewise-linear drift
@@ -224,7 +227,7 @@ def _refine_period(ts: np.ndarray, period: float, window: int, force: bool = Fal
     return period, phase, _circular_median(phase, period, window)
 
 
-def stamp_outliers(ts: np.ndarray, p: AlignParams) -> tuple[np.ndarray, float | None]:
+def stamp_outliers(ts: np.ndarray, p: AlignParams, tl: np.ndarray | None = None) -> tuple[np.ndarray, float | None]:
     """Two-sided check of the publish stamps against the sender's own sampling grid.
 
     A sensor samples every ``T`` on its own clock, so its stamps sit on a grid ``t_0 + m·T`` (plus its sample
@@ -243,17 +246,56 @@ def stamp_outliers(ts: np.ndarray, p: AlignParams) -> tuple[np.ndarray, float | 
     n = len(ts)
     none = np.zeros(n, dtype=bool)
     if n < 4 * p.stamp_window:
-        return none, None
+        return (none if tl is None else order_outliers(ts, tl, none, 0.0)), None
     period = _grid_period(ts)
     if period is None:
-        return none, None
+        return (none if tl is None else order_outliers(ts, tl, none, 0.0)), None
     period, phase, med = _refine_period(ts, period, p.stamp_window)
     dev = _wrap(phase - med, period)
-    sigma = 1.4826 * float(np.median(np.abs(dev - np.median(dev))))
+    # robust spread; the 95 % quantile keeps it from collapsing on quantised stamps (whole-ms stamps that mostly
+    # repeat one spacing: the MAD is 0 while 30 % of them sit 1 ms off, erle 2014 BARO)
+    ad = np.abs(dev - np.median(dev))
+    sigma = max(1.4826 * float(np.median(ad)), float(np.quantile(ad, 0.95)) / 1.96)
     if not sigma < period / 8.0:
-        return none, None
-    thr = max(p.outlier_min_ms * NS_PER_MS, p.outlier_mad_k * sigma)
-    return np.abs(dev) > thr, sigma
+        return (none if tl is None else order_outliers(ts, tl, none, 0.0)), None
+    thr = max(p.grid_outlier_min_ms * NS_PER_MS, p.grid_outlier_k * sigma)
+    bad = np.abs(dev) > thr
+    if tl is not None:
+        bad |= order_outliers(ts, tl, bad, 0.5 * period)
+    return bad, sigma
+
+
+def order_outliers(ts: np.ndarray, tl: np.ndarray, bad: np.ndarray, min_gap: float, window: int = 31,
+                   rounds: int = 6) -> np.ndarray:
+    """Stamps out of the sampling order: a FIFO link keeps the order in which the sender sampled, so consecutive
+    stamps (``bad`` ones left out) must be at least ``min_gap`` apart (half a period on a grid, > 0 without one).
+    A stamp off by a whole number of periods lands on the grid and passes :func:`stamp_outliers`, but it
+    collides with its neighbour's slot (or goes behind it) unless a packet was lost there. Of the two stamps of
+    a collision the corrupt one is the one whose ``log - publish`` lies farther from the local median (an early
+    stamp reads as a latency of a whole period more, a late one as less). Returns the new corrupt stamps."""
+    n = len(ts)
+    new = np.zeros(n, dtype=bool)
+    d = (tl - ts).astype(np.float64)
+    for _ in range(rounds):
+        good = np.flatnonzero(~(bad | new))
+        if len(good) < 3:
+            break
+        gap = np.diff(ts[good]).astype(np.float64)
+        # a stamp equal to its predecessor's is the same sample sent twice (PX4 republishes a topic with its
+        # timestamp_sample): not a violation (an early stamp on an exact, jitter-free grid passes: stated)
+        viol = np.flatnonzero((gap < min_gap) & (gap != 0))
+        if not len(viol):
+            break
+        last = -2
+        for v in viol:
+            if v <= last + 1:            # a pair that shares a message with the one just decided: next round
+                continue
+            i, j = good[v], good[v + 1]
+            lo, hi = max(v - window // 2, 0), min(v + window // 2 + 2, len(good))
+            ref = float(np.median(d[good[lo:hi]]))
+            new[i if abs(d[i] - ref) > abs(d[j] - ref) else j] = True
+            last = v
+    return new
 
 
 def restamp_on_grid(ts: np.ndarray, bad: np.ndarray, sigma: float | None) -> tuple[np.ndarray, np.ndarray]:
@@ -286,7 +328,8 @@ def restamp_on_grid(ts: np.ndarray, bad: np.ndarray, sigma: float | None) -> tup
 
 
 def locate_step_on_grid(ts: np.ndarray, lo: int, hi: int, bad: np.ndarray, sigma: float | None,
-                        p: AlignParams, reach: int = 50, size_ns: float | None = None) -> int | None:
+                        p: AlignParams, reach: int = 50, size_ns: float | None = None,
+                        info: dict | None = None) -> int | None:
     """The first message of a clock step somewhere in messages ``[lo, hi)`` (e.g. inside a congestion burst,
     where the latencies cannot place it), from the sender's stamp grid alone: the stamps' grid phase moves by
     the step there, whatever the link does. The phase levels before (``reach`` messages before ``lo``) and
@@ -305,6 +348,8 @@ def locate_step_on_grid(ts: np.ndarray, lo: int, hi: int, bad: np.ndarray, sigma
     a_idx = np.flatnonzero(good[hi:hi + reach]) + hi
     if len(b_idx) < 5 or len(a_idx) < 5:
         return None
+    if info is not None:         # enough messages on both sides: the grid was looked at
+        info["checked"] = True
     before = _circular_median(phase[b_idx], period)
     after = _circular_median(phase[a_idx], period)
     delta = abs(float(_wrap(after - before, period)))
@@ -680,7 +725,7 @@ def _fault_spans(tl, gi, cong_g, amb_g, p: AlignParams):
     return congested, congestion, ambiguous, amb_report
 
 
-def _place_steps(ts, tl, gi, detail, bad_stamp, sigma_grid, ambiguous, p: AlignParams):
+def _place_steps(ts, tl, gi, detail, bad_stamp, sigma_grid, ambiguous, p: AlignParams, unplaced: list | None = None):
     """Message indices of the clock steps (splits), their sizes (ns in y) and the steps hidden in congestion.
 
     The latencies place a step only to within the change-point window (``jump_window_blocks`` blocks each
@@ -703,21 +748,33 @@ def _place_steps(ts, tl, gi, detail, bad_stamp, sigma_grid, ambiguous, p: AlignP
             raw.append((s, lo if d["hi"] > d["lo"] else s, d["jump_ns"]))
     raw.sort()
     splits, step_of, hidden = set(), {}, []
+    # the grid phase tells a step from a latency change only for steps well inside half a period
+    period = (_grid_period(ts) or 0.0) if sigma_grid is not None and raw else 0.0
     for i, (s, run_lo, jump) in enumerate(raw):
         prev = raw[i - 1][0] if i else 0
         nxt = raw[i + 1][1] if i + 1 < len(raw) else n
         gl = int(np.searchsorted(gi, s)) if len(gi) else 0
-        lo = max(min(run_lo, int(gi[max(gl - w, 0)]) if len(gi) else s), prev + 1)
+        # the change-point window on both sides of the split and of a congested run before it: a burst found
+        # from block minima may begin a few blocks after the step (or end before it)
+        lo = max(min(run_lo, int(gi[max(gl - w, 0)]) if len(gi) else s) - (w if run_lo < s else 0), prev + 1)
         hi = min(int(gi[min(gl + w, len(gi) - 1)]) if len(gi) else s, nxt - 1, n - 1)
         reach = max(5, min(50, lo - prev - 1, nxt - hi - 1))
-        at = locate_step_on_grid(ts, lo, hi, bad_stamp, sigma_grid, p, reach=reach, size_ns=jump)
+        info: dict = {}
+        at = locate_step_on_grid(ts, lo, hi, bad_stamp, sigma_grid, p, reach=reach, size_ns=jump, info=info)
         located = at is not None and 0 < at < n
         if run_lo < s:
             how = "stamp grid" if located else ("no grid" if sigma_grid is None else "no phase change")
-            if how == "no grid":
+            if how != "stamp grid":       # the step may lie anywhere in the run: its messages may be off by it
                 ambiguous[run_lo:s] = np.maximum(ambiguous[run_lo:s], abs(jump) / NS_PER_MS)
             hidden.append({"start_ns": int(tl[run_lo]), "stop_ns": int(tl[s - 1]),
                            "size_ms": round(-jump / NS_PER_MS, 3), "located": how})
+        if not located and info.get("checked") and unplaced is not None and abs(jump) < 0.25 * period:
+            # the latencies change level but the stamps' grid phase does not: a change of the link (a long
+            # congestion the spread test missed), or a step of a clock that also schedules the sampling.
+            # Which one cannot be told: reported as ambiguous (verdict at best degraded).
+            unplaced.append({"start_ns": int(tl[max(lo, 0)]), "stop_ns": int(tl[min(max(hi, lo), n - 1)]),
+                             "level_ms": round(-jump / NS_PER_MS, 3), "spread_ratio": None,
+                             "why": "latency level change without a phase change of the stamp grid"})
         if located:
             s = at
         splits.add(s)
@@ -745,7 +802,7 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
         q = _empty_quality()            # no sender clock: nothing fitted, no bound (None, not a verified 0)
         return ClockFit(tl.copy(), np.zeros(n), np.zeros(n, bool), [{"start": 0, "stop": n, "offset_ns": 0,
                         "drift_ppm": 0.0}], "none", q)
-    bad_stamp, sigma_grid = stamp_outliers(ts, p)
+    bad_stamp, sigma_grid = stamp_outliers(ts, p, tl)
     ts_raw = ts
     ts, restamped = restamp_on_grid(ts, bad_stamp, sigma_grid)
     bad_stamp = bad_stamp & ~restamped
@@ -759,7 +816,9 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
     splits_g, cong_g, amb_g = classify_changes(found, thr, p, len(gi), found[0]["levels"] if found else None,
                                                detail)
     congested, congestion, ambiguous, amb_report = _fault_spans(tl, gi, cong_g, amb_g, p)
-    splits, step_of, hidden = _place_steps(ts, tl, gi, detail, bad_stamp, sigma_grid, ambiguous, p)
+    unplaced: list[dict] = []
+    splits, step_of, hidden = _place_steps(ts, tl, gi, detail, bad_stamp, sigma_grid, ambiguous, p, unplaced)
+    amb_report = amb_report + unplaced
     bounds = [0, *[s for s in splits if 0 < s < n], n]
     env, fitted, outlier, constant_seg, segments, methods = _fit_segments(ts, yf, y0, bounds, bad_stamp, congested,
                                                                           step_of, floor_ns, p)
@@ -777,7 +836,19 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
         # Salvage: a message whose stamps disagree keeps its FC stamp minus the typical latency.
         typical = np.nanmedian(lat) if np.isfinite(lat).any() else 0.0
         t_hat[outlier] = tl[outlier] - floor_ns - int(round(typical))
-    quality = _quality(yf, env + mu, fitted, outlier, constant_seg, ambiguous, noise, sigma_grid, thr, p)
+    quality = _quality(yf, env + mu, fitted, outlier, constant_seg, ambiguous, noise, sigma_grid, thr, p, congested, tl)
+    # the smallest corrupt stamp the checks catch for sure: off its grid by max(grid_outlier_min_ms, k·σ_grid);
+    # without a grid (irregular sender, too few messages) only the latency tail test sees early stamps
+    check = (max(p.grid_outlier_min_ms * NS_PER_MS, p.grid_outlier_k * sigma_grid) if sigma_grid is not None
+             else (quality["tail_threshold_ms"] or float("inf")) * NS_PER_MS)
+    quality["stamp_check_ms"] = check / NS_PER_MS if np.isfinite(check) else None
+    if not check <= p.stamp_check_max_ms * NS_PER_MS:
+        amb_report = amb_report + [{"start_ns": int(tl[0]), "stop_ns": int(tl[-1]),
+                                    "level_ms": None if not np.isfinite(check) else round(check / NS_PER_MS, 3),
+                                    "spread_ratio": None,
+                                    "why": ("stamps not checked to the goal: no sampling grid" if sigma_grid is None
+                                            else "stamps not checked to the goal: the sampling grid is too noisy")
+                                    + f" (a corrupt stamp below {check / NS_PER_MS:.2f} ms would pass)"}]
     quality.update(congestion=congestion, ambiguous=amb_report, steps_in_congestion=hidden,
                    steps=[{"at_ns": int(tl[sg["start"]]), "size_ms": sg.get("step_ms")} for sg in segments[1:]],
                    outliers_early=int((outlier & (r - mu > 0)).sum() + (restamped & (ts_raw < ts)).sum()),
@@ -793,11 +864,31 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
 def _empty_quality() -> dict[str, Any]:
     return {"bound_p99_ms": None, "stamp_noise_ms": None, "latency_jitter_ms": None, "stamp_grid_sigma_ms": None,
             "step_threshold_ms": None, "misfit_p99_ms": None, "steps": [], "congestion": [], "ambiguous": [],
-            "steps_in_congestion": [], "outliers_restamped": 0,
+            "steps_in_congestion": [], "outliers_restamped": 0, "tail_unexplained": 0,
+            "tail_threshold_ms": None, "stamp_check_ms": None, "over_goal_ns": None, "over_goal_messages": 0,
+            "t_log_first_ns": None,
             "outliers_early": 0, "outliers_late": 0}
 
 
-def _quality(y, model, fitted, outlier, constant_seg, ambiguous, noise, sigma_grid, thr, p) -> dict[str, Any]:
+def tail_excess(r: np.ndarray, lam: float, sigma: float, extra: float = 2.0) -> tuple[np.ndarray, float]:
+    """Messages in the upper tail of the latency residuals ``r`` (ns, relative to the noise-free floor) that the
+    link's own jitter does not explain, and the height above which they lie: an early stamp (not caught on a
+    grid: a whole number of periods next to a lost packet, or a sender without a grid) reads as extra latency,
+    as a latency spike does; one message cannot tell them apart. With the fitted ``Exp(λ) + N(0, σ²)``, fewer
+    than ``e^-extra`` of ``n`` residuals are expected above ``x_c = λ·(ln n + extra) + 3σ``; those above it may be
+    early by their residual, which :func:`_quality` takes as their bound: spikes (and the queue behind them)
+    below 1 % of the messages leave the p99 bound alone (the simulator's 0.3 % spikes: 0.2-0.4 % above ``x_c``),
+    corrupt stamps above 1 % raise it to their size. Returns (mask, x_c in ns; inf when not fitted)."""
+    n = len(r)
+    if n < 50 or not (np.isfinite(lam) and lam > 0):
+        return np.zeros(n, dtype=bool), float("inf")
+    s = sigma if np.isfinite(sigma) and sigma > 0 else 0.0
+    x_c = lam * (math.log(n) + extra) + 3.0 * s
+    return r > x_c, float(x_c)
+
+
+def _quality(y, model, fitted, outlier, constant_seg, ambiguous, noise, sigma_grid, thr, p,
+             congested=None, tl=None) -> dict[str, Any]:
     """The truth-free p99 error bound of one channel (see the module docstring)."""
     r = y - model
     rf = r[fitted]
@@ -820,10 +911,23 @@ def _quality(y, model, fitted, outlier, constant_seg, ambiguous, noise, sigma_gr
     const_b = float(np.percentile(np.abs(r[constant_seg] - np.median(r[constant_seg])), 99)) \
         if constant_seg.any() else 0.0
     b = np.full(len(y), inlier_b)
+    # the latency tail the link does not explain (an early stamp reads as latency): bounded by its height
+    open_ = ~outlier & ~constant_seg & (~congested if congested is not None else True)
+    oi = np.flatnonzero(open_)
+    lam = noise["lambda_ns"]
+    t_mask, x_c = tail_excess(r[oi], lam, sigma) if len(oi) else (np.zeros(0, dtype=bool), float("inf"))
+    tail = oi[t_mask]
+    b[tail] = np.maximum(b[tail], r[tail] + misfit)
     b[outlier] = outlier_b
     b[constant_seg] = np.maximum(b[constant_seg], const_b + 2.576 * sigma)
     b += ambiguous * NS_PER_MS
-    return {"bound_p99_ms": float(np.percentile(b, 99)) / NS_PER_MS,
+    over = np.flatnonzero(b > p.goal_ms * NS_PER_MS) if tl is not None else np.zeros(0, np.int64)
+    return {"bound_p99_ms": float(np.percentile(b, 99)) / NS_PER_MS, "tail_unexplained": int(len(tail)),
+            # where the messages bounded above the goal lie (log time, ns): named in a failed stream's message
+            "over_goal_ns": [int(tl[over[0]]), int(tl[over[-1]])] if len(over) else None,
+            "over_goal_messages": int(len(over)),
+            "t_log_first_ns": int(tl[0]) if tl is not None and len(tl) else None,
+            "tail_threshold_ms": x_c / NS_PER_MS if np.isfinite(x_c) else None,
             "stamp_noise_ms": sigma / NS_PER_MS,
             "latency_jitter_ms": noise["lambda_ns"] / NS_PER_MS if np.isfinite(noise["lambda_ns"]) else None,
             "stamp_grid_sigma_ms": None if sigma_grid is None else sigma_grid / NS_PER_MS,

@@ -112,8 +112,36 @@ def alignment_verdict(alignment: dict[str, Any], ap: AlignParams, campaign: str)
         for other, res in (r.get("cross_checks") or {}).items():
             checks["~".join(res["streams"])] = res
     v.update(campaign=campaign, goal_ms=ap.goal_ms, failed_ms=ap.failed_ms, cross_checks=dict(sorted(checks.items())),
-             labels_allowed=bool(v["verdict"] != "failed" or ap.label_if_failed))
+             labels_allowed=bool(v["verdict"] != "failed" or ap.label_if_failed),
+             messages={s: alignment_message(s, r, campaign) for s, r in sorted(alignment.items())
+                       if r.get("verdict", "ok") != "ok"})
     return v
+
+
+def _worst_channel(report: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    chans = report.get("channels") or {}
+    if not chans:
+        return "", {}
+    name = max(chans, key=lambda c: (chans[c].get("bound_p99_ms") or 0.0, len(chans[c].get("ambiguous") or [])))
+    return name, chans[name]
+
+
+def alignment_message(stream: str, report: dict[str, Any], campaign: str) -> str:
+    """One sentence for a stream whose alignment is not ``ok``: the file, the stream and its channel (session,
+    motor) and stamp column, the log time where the bound exceeds the goal, and why."""
+    name, ch = _worst_channel(report)
+    span = ch.get("over_goal_ns")
+    if span is None and ch.get("ambiguous"):
+        span = [ch["ambiguous"][0]["start_ns"], ch["ambiguous"][0]["stop_ns"]]
+    where = ""
+    if span is not None:
+        t0 = ch.get("t_log_first_ns")
+        rel = f" ({(span[0] - t0) / 1e9:.3f}-{(span[1] - t0) / 1e9:.3f} s after the channel's first message)" \
+            if t0 is not None else ""
+        where = f" at log time t_ns {span[0]}-{span[1]}{rel}"
+    why = "; ".join(report.get("verdict_reasons") or []) or "no reason recorded"
+    return (f"alignment of stream {stream!r} (data/interim/{campaign}/streams/{stream}.parquet, sender stamps "
+            f"t_sensor_ns, channel {name or '-'}) {report.get('verdict')}{where}: {why}")
 
 
 def _split_sessions(streams: dict[str, pd.DataFrame]) -> dict[str, dict[str, pd.DataFrame]]:

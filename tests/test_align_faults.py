@@ -77,7 +77,9 @@ def test_no_fault_is_silently_wrong(case, rate, seed):
 #: in a 30-seed scan (docs/alignment.md): `combined` at 50 Hz, 7 and 27 silent (a clock step inside a congestion
 #: burst, split at the burst's end: 5-10 s on the wrong clock), 19 and 26 under-bounded; at 10 Hz seed 14 was
 #: silent in an intermediate version (the step placed 11 s early by a burst just before it).
-FOUND_SILENT = [(50.0, 7), (50.0, 27), (50.0, 19), (50.0, 26), (10.0, 14)]
+FOUND_SILENT = [(50.0, 7), (50.0, 27), (50.0, 19), (50.0, 26), (10.0, 14),
+                # the independent review (seeds 30-129): a 2 ms step in a burst the change points found late
+                (50.0, 39), (50.0, 51), (50.0, 109)]
 
 
 @pytest.mark.parametrize("rate,seed", FOUND_SILENT)
@@ -382,3 +384,128 @@ def test_congestion_at_the_end_of_a_10hz_stream_does_not_crash(seed):
     fit, true_p99, v = _run(CASES["congestion"], seed, 10.0, 600.0)
     assert v["verdict"] in ("ok", "degraded", "failed")
     assert not (v["verdict"] == "ok" and true_p99 > 1.0), (true_p99, v)
+
+
+# ------------------------------------------------------------------------------------------------------------
+# The independent review's silent classes (docs/alignment.md, "Independent review"): its matrix drew the faults
+# with their own RNG (7000 + seed) on the same clocks; each case below was silent there (verdict ok, true p99
+# > 1 ms) on the seed given, alone and combined. Now each is aligned (true p99 <= 1 ms) or flagged.
+def _run_review(faults: dict, seed: int, rate: float, dur_s: float):
+    rng = np.random.default_rng(seed)
+    clock = SPEC.draw(rng)
+    s = sample_instants(0, int(dur_s * NS), rate, clock, rng, ClockFaults.from_dict(faults),
+                        np.random.default_rng(7000 + seed))
+    p = AlignParams()
+    fit = fit_clock(s.publish_time_ns, s.log_time_ns, p, floor_ns=DECLARED_FLOOR_NS)
+    true_p99 = float(np.percentile(np.abs(fit.t_hat_ns - s.t_true_ns) / 1e6, 99))
+    v = stream_verdict({"bound_p99_ms": fit.quality["bound_p99_ms"], "n": len(s.t_true_ns),
+                        "ambiguous": len(fit.quality["ambiguous"])}, p)
+    return fit, true_p99, v
+
+
+REVIEW_SILENT = {
+    # a stamp early by a whole number of periods lands on the grid: it collides with its neighbour's slot
+    "early_20ms_x400@50Hz": ({"early_outliers": 400, "outlier_ms": 20.0}, 0, 50.0, 300.0),
+    "early_20ms_x400@100Hz": ({"early_outliers": 400, "outlier_ms": 20.0}, 0, 100.0, 180.0),
+    "early_100ms_x100@10Hz": ({"early_outliers": 100, "outlier_ms": 100.0}, 0, 10.0, 600.0),
+    "early_30ms_x300_drop30@100Hz": ({"early_outliers": 300, "outlier_ms": 30.0, "drop_frac": 0.3}, 0, 100.0, 180.0),
+    # late by whole periods: steps of +-10 ms were invented around them
+    "late_20ms_x100@50Hz": ({"late_outliers": 100, "outlier_ms": 20.0}, 7, 50.0, 300.0),
+    "late_30ms_x100@100Hz": ({"late_outliers": 100, "outlier_ms": 30.0}, 0, 100.0, 180.0),
+    # below the old outlier_min_ms = 2 ms
+    "early_1.5ms_x400@50Hz": ({"early_outliers": 400, "outlier_ms": 1.5}, 0, 50.0, 300.0),
+    "early_1.5ms_x100@10Hz": ({"early_outliers": 100, "outlier_ms": 1.5}, 0, 10.0, 600.0),
+    # steps invented inside congestion bursts; long 1-4 ms congestion that the spread test misses
+    "congestion_5x30s@50Hz": ({"congestion_bursts": 5, "congestion_s": 30.0}, 7, 50.0, 300.0),
+    "congestion_2x60s_1-4@20Hz": ({"congestion_bursts": 2, "congestion_s": 60.0, "congestion_ms": [1.0, 4.0]}, 0,
+                                  20.0, 1800.0),
+    "congestion_2x60s_1-4@5Hz": ({"congestion_bursts": 2, "congestion_s": 60.0, "congestion_ms": [1.0, 4.0]}, 0,
+                                 5.0, 900.0),
+    # a step inside a congestion burst the latencies found late
+    "step2_in_congestion@50Hz": ({"steps_ms": [[207.20459928630584, 2.0]], "congestion_bursts": 5,
+                                  "congestion_s": 20.0}, 10, 50.0, 300.0),
+    "step2_in_congestion@100Hz": ({"steps_ms": [[107.85088786067902, 2.0]], "congestion_bursts": 5,
+                                   "congestion_s": 20.0}, 11, 100.0, 180.0),
+    "all_combined@100Hz": ({"steps_ms": [[41.404826466428275, 2.0], [108.65025047559512, -1.0]],
+                            "stamp_noise_ms": 0.15, "drift_ramp_ppm": 25, "congestion_bursts": 3,
+                            "early_outliers": 60, "late_outliers": 60, "drop_frac": 0.25}, 7, 100.0, 180.0),
+    # the classes combined with each other (not in the review's matrix)
+    "whole_period_and_1.5ms_early@50Hz": ({"early_outliers": 400, "outlier_ms": 20.0, "steps_ms": [[150, 1.5]],
+                                           "congestion_bursts": 3, "congestion_s": 20.0, "drop_frac": 0.1}, 0,
+                                          50.0, 300.0),
+    "long_congestion_and_early@20Hz": ({"congestion_bursts": 2, "congestion_s": 60.0, "congestion_ms": [1.0, 4.0],
+                                        "early_outliers": 400, "outlier_ms": 50.0, "steps_ms": [[700, 2.0]]}, 1,
+                                       20.0, 1800.0),
+}
+
+
+@pytest.mark.parametrize("case", sorted(REVIEW_SILENT))
+def test_review_silent_classes_are_aligned_or_flagged(case):
+    faults, seed, rate, dur = REVIEW_SILENT[case]
+    fit, true_p99, v = _run_review(faults, seed, rate, dur)
+    assert not (v["verdict"] == "ok" and true_p99 > 1.0), \
+        f"{case}: ok with true p99 {true_p99:.3f} ms (bound {v['alignment_bound_p99_ms']:.3f})"
+    if v["verdict"] == "ok":
+        assert v["alignment_bound_p99_ms"] >= true_p99
+
+
+def test_whole_period_early_stamps_are_caught_by_the_sampling_order():
+    """400 stamps 20 ms early at 50 Hz (one period): each lands on the grid, on its predecessor's slot; the
+    order check (a FIFO link keeps the sampling order) catches every one of them, re-stamps it on its slot, and
+    invents none; the stream is aligned (before: 0 caught, true p99 20 ms, verdict ok)."""
+    from pipeline.sim.clocks import sensor_clock_ns
+
+    rng = np.random.default_rng(0)
+    clock = SPEC.draw(rng)
+    s = sample_instants(0, 300 * NS, 50.0, clock, rng, ClockFaults.from_dict({"early_outliers": 400,
+                                                                             "outlier_ms": 20.0}),
+                        np.random.default_rng(7000))
+    early = sensor_clock_ns(s.t_true_ns, clock, 0) - s.publish_time_ns == 20_000_000
+    fit = fit_clock(s.publish_time_ns, s.log_time_ns, AlignParams(), floor_ns=DECLARED_FLOOR_NS)
+    caught = fit.outlier | fit.restamped
+    # 389 / 400: an early stamp right after another one takes the slot that one left free and passes (stated)
+    assert early.sum() == 400 and (caught & early).sum() >= 380 and not (caught & ~early).any()
+    assert np.percentile(np.abs(fit.t_hat_ns - s.t_true_ns) / 1e6, 99) < 1.0
+
+
+def test_latency_tail_beyond_the_jitter_bounds_its_messages():
+    """A stream without a grid (irregular sender) with 3 % of its stamps 30 ms early: nothing marks them one by
+    one (a latency spike looks the same), but more than 1 % of the messages lie above λ·(ln n + 2) + 3σ, where the
+    link's jitter puts fewer than one; they are bounded by their height, and the stream is not ok. The same
+    stream without them: ok, its spikes (0.3 %) leave the bound alone."""
+    p = AlignParams()
+    out = {}
+    for frac in (0.0, 0.03):
+        rng = np.random.default_rng(11)
+        n = 20000
+        x = np.cumsum(rng.uniform(5e6, 35e6, n)).astype(np.int64)            # irregular: no grid
+        lat = 3e6 + rng.exponential(1.5e6, n) + (rng.random(n) < 0.003) * 30e6
+        tl = np.maximum.accumulate((x + lat).astype(np.int64))
+        ts = x.copy()
+        bad = rng.random(n) < frac
+        ts[bad] -= 30_000_000
+        fit = fit_clock(ts, tl, p, floor_ns=3_000_000)
+        true_p99 = float(np.percentile(np.abs(fit.t_hat_ns - x) / 1e6, 99))
+        out[frac] = (fit.quality, true_p99)
+    clean, early = out[0.0], out[0.03]
+    assert clean[0]["stamp_grid_sigma_ms"] is None and clean[0]["bound_p99_ms"] < 1.0 and clean[1] < 1.0
+    assert clean[0]["tail_unexplained"] < 0.01 * 20000
+    assert early[1] > 1.0 and early[0]["bound_p99_ms"] > 3.0                 # failed, truthfully
+
+
+def test_stamps_that_cannot_be_checked_to_the_goal_are_not_ok():
+    """A short channel (fewer messages than the grid check needs) or a jittery grid: a corrupt stamp of a few ms
+    would pass every check, so the channel says so (an ambiguous entry: verdict at best degraded) and states
+    its check floor (``stamp_check_ms``); a clean 50 Hz grid is checked to 1 ms."""
+    p = AlignParams()
+    rng = np.random.default_rng(2)
+    clock = SPEC.draw(rng)
+    s = sample_instants(0, int(12 * NS), 10.0, clock, rng)                       # 120 messages
+    fit = fit_clock(s.publish_time_ns, s.log_time_ns, p, floor_ns=DECLARED_FLOOR_NS)
+    assert fit.quality["stamp_grid_sigma_ms"] is None
+    assert any("not checked" in a.get("why", "") for a in fit.quality["ambiguous"])
+    v = stream_verdict({"bound_p99_ms": fit.quality["bound_p99_ms"], "n": 120,
+                        "ambiguous": len(fit.quality["ambiguous"])}, p)
+    assert v["verdict"] != "ok"
+    fit, true_p99, v = _run({}, 0)
+    assert fit.quality["stamp_check_ms"] == pytest.approx(1.0, abs=0.1) and v["verdict"] == "ok"

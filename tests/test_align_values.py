@@ -85,7 +85,9 @@ def test_empty_quality_is_the_full_record_of_nothing_fitted():
     assert q == {"bound_p99_ms": None, "stamp_noise_ms": None, "latency_jitter_ms": None,
                  "stamp_grid_sigma_ms": None, "step_threshold_ms": None, "misfit_p99_ms": None, "steps": [],
                  "congestion": [], "ambiguous": [], "outliers_early": 0, "outliers_late": 0,
-                 "steps_in_congestion": [], "outliers_restamped": 0}
+                 "steps_in_congestion": [], "outliers_restamped": 0, "tail_unexplained": 0,
+                 "tail_threshold_ms": None, "stamp_check_ms": None, "over_goal_ns": None, "over_goal_messages": 0,
+                 "t_log_first_ns": None}
     q["steps"].append(1)
     assert align._empty_quality()["steps"] == []                                    # a fresh record each call
 
@@ -922,7 +924,7 @@ def test_stamp_outliers_on_an_exact_grid():
     assert len(ts) == n
     ts[60] -= 3 * MS                                          # early
     ts[70] += int(2.5 * MS)                                   # late
-    ts[80] += 2 * MS                                          # exactly the threshold: kept
+    ts[80] += 1 * MS                                          # exactly the threshold (grid_outlier_min_ms): kept
     bad, sigma = align.stamp_outliers(ts, p)
     assert bad.dtype == bool and np.flatnonzero(bad).tolist() == [60, 70] and sigma == 0.0
     short, s = align.stamp_outliers(ts[:-1], p)             # fewer than 4 windows: not checked
@@ -979,7 +981,7 @@ def test_stamp_outliers_sigma_is_the_stamp_jitter():
     rng = np.random.default_rng(6)
     ts = (np.arange(2000) * T_GRID + rng.normal(0, 0.1 * MS, 2000)).astype(np.int64) + 10**12
     ts[500] -= int(2.5 * MS)
-    ts[900] += int(1.5 * MS)                                  # inside max(2 ms, 8σ)
+    ts[900] += int(0.8 * MS)                                  # inside max(grid_outlier_min_ms = 1 ms, 5σ)
     bad, sigma = align.stamp_outliers(ts, p)
     assert sigma == pytest.approx(0.1 * MS, rel=0.1)
     assert np.flatnonzero(bad).tolist() == [500]
@@ -1061,7 +1063,10 @@ def test_quality_bound_of_each_kind_of_message():
     b += amb * MS
     assert q == {"bound_p99_ms": pytest.approx(np.percentile(b, 99) / MS, rel=1e-12), "stamp_noise_ms": 0.1,
                  "latency_jitter_ms": 0.8, "stamp_grid_sigma_ms": 0.02, "step_threshold_ms": 0.6,
-                 "misfit_p99_ms": pytest.approx(misfit / MS, rel=1e-12)}
+                 "misfit_p99_ms": pytest.approx(misfit / MS, rel=1e-12),
+                 # the latency tail test: above λ·(ln n + 2) + 3σ over the 378 open messages (none here)
+                 "tail_unexplained": 0, "tail_threshold_ms": pytest.approx(0.8 * (np.log(378) + 2) + 0.3, rel=1e-12),
+                 "over_goal_ns": None, "over_goal_messages": 0, "t_log_first_ns": None}
     # unresolved noise counts 0, unknown jitter, grid and threshold are None
     nan = {"sigma_ns": float("nan"), "lambda_ns": float("nan"), "mu_ns": 0.0}
     q2 = align._quality(y, model, fitted, outlier, constant, amb * 0, nan, None, float("nan"), p)

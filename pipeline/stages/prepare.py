@@ -32,7 +32,8 @@ def _prepare(cid: str) -> dict:
 def _summary(cid: str, result: dict) -> str:
     led, v = result["ledger"], result["alignment_verdict"]
     for stream, why in v["reasons"].items():
-        print(f"prepare {cid}: alignment of {stream} {v['streams'][stream]}: {'; '.join(why)}", file=sys.stderr)
+        msg = (v.get("messages") or {}).get(stream) or f"alignment of {stream} {v['streams'][stream]}: {'; '.join(why)}"
+        print(f"prepare {cid}: {msg}", file=sys.stderr)
     return (f"prepare {cid}: {led.rows_in} ticks -> {led.rows_out} (removed {led.removed}); "
             f"streams {', '.join(sorted(result['alignment']))}; alignment {v['verdict']}")
 
