@@ -124,7 +124,10 @@ align:
   latency_floor_ms: {default: 3.0, command: 0.05}
   block_size: 25          # messages per block of the block-minimum robust reference
   jump_min_ms: 0.5        # smallest clock step searched for (the residuals' noise floor raises it; reported)
-  outlier_min_ms: 2.0     # a stamp this far off its grid / below the envelope is corrupt (two-sided)
+  outlier_min_ms: 2.0     # a latency this far below the envelope is a late stamp (latency test)
+  grid_outlier_min_ms: 1.0  # a stamp this far off its sampling grid (and beyond grid_outlier_k·σ_grid) is corrupt
+  grid_outlier_k: 5.0
+  stamp_check_max_ms: 1.5   # a channel whose stamps cannot be checked to this (no grid, noisy grid) is at best degraded
   max_latency_ms: 500.0   # ... or this far above it
   goal_ms: 1.0            # verdict: truth-free p99 bound <= goal ok, <= failed_ms degraded, else failed
   failed_ms: 3.0

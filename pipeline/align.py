@@ -19,8 +19,11 @@ is solved exactly by a monotone-chain hull of the x-sorted points (O(n log n), n
 test checks it against ``scipy.optimize.linprog``). Positive outliers (latency spikes) cannot move a lower
 envelope; corrupt stamps are removed first, two-sided: by the sender's sampling grid (:func:`stamp_outliers`,
 the stamps' phase on the grid: catches early stamps, which look like latency) and below a running reference of
-the block minima (late stamps), beyond ``max(outlier_min_ms, outlier_mad_k·σ)``; latencies above
-``max_latency_ms`` too. A grid outlier whose slot is unique is re-stamped there (:func:`restamp_on_grid`) and is
+the block minima (late stamps), beyond ``max(grid_outlier_min_ms, grid_outlier_k·σ_grid)`` on the grid and
+``max(outlier_min_ms, outlier_mad_k·σ)`` in the latencies; latencies above ``max_latency_ms`` too. A stamp off
+by a whole number of periods lands on the grid but breaks the sampling order a FIFO link keeps
+(:func:`order_outliers`). Latencies above ``λ·(ln n + 2) + 3σ``, which the link's jitter does not explain
+(:func:`tail_excess`: an early stamp reads as latency), are bounded by their height. A grid outlier whose slot is unique is re-stamped there (:func:`restamp_on_grid`) and is
 an inlier again; any other outlier keeps its FC stamp minus the stream's median latency (salvaged).
 
 The floor ``L_0`` is not identifiable from the stamps (it shifts every ``t`` by the same amount): it is
@@ -971,6 +974,8 @@ def _stream_report(stream: str, floor: int, n_rows: int, channels: dict, distinc
               "outliers_restamped": int(sum(c.get("outliers_restamped", 0) for c in distinct)),
               "congestion_bursts": int(sum(len(c.get("congestion", [])) for c in distinct)),
               "ambiguous": int(sum(len(c.get("ambiguous", [])) for c in distinct)),
+              "ambiguous_why": sorted({a.get("why") or "latency plateau: congestion or two clock steps"
+                                       for c in distinct for a in c.get("ambiguous", [])}),
               "stamp_noise_ms": max((c["stamp_noise_ms"] for c in ch if c.get("stamp_noise_ms") is not None),
                                     default=None),
               "step_threshold_ms": max((c["step_threshold_ms"] for c in ch if c.get("step_threshold_ms") is not None),
@@ -1078,7 +1083,8 @@ def stream_verdict(report: dict[str, Any], p: AlignParams) -> dict[str, Any]:
         verdict = "ok"
     if report.get("ambiguous") and verdict == "ok":
         verdict = "degraded"
-        reasons.append(f"{report['ambiguous']} latency plateau(s): congestion or two clock steps")
+        why = report.get("ambiguous_why") or ["latency plateau: congestion or two clock steps"]
+        reasons.append(f"{report['ambiguous']} ambiguous finding(s): {'; '.join(why)}")
     if extra > 0 and verdict == "ok":
         verdict = "degraded"
     if extra > 0 and report.get("xcorr_partner") == "command":

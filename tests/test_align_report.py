@@ -52,3 +52,21 @@ def test_cross_check_at_the_search_edge_says_no_peak():
     tick = {"relative_latency_ms": 21.8, "resolution_ms": 3.0, "peak_at_search_edge": False, "disagreement": True,
             "method": "tick-interval prediction"}
     assert "tick-interval prediction" in _md_cross_check("battery~command", tick)
+
+
+def test_a_failed_stream_names_its_file_channel_and_time():
+    """The review: "alignment of gps failed: p99 error bound 4.39 ms > 3 ms" named neither the file nor the time.
+    The campaign verdict's message for a stream that is not ok is one sentence with the stream's file, the
+    stamp column, the channel and the log-time span whose messages are bounded above the goal."""
+    from pipeline.prepare import alignment_verdict
+
+    rng = np.random.default_rng(4)
+    s = sample_instants(0, 120 * NS, 10.0, ClockSpec().draw(rng), rng,
+                        ClockFaults.from_dict({"stamp_noise_ms": 2.0}), np.random.default_rng(5))
+    gps = pd.DataFrame({"t_ns": s.log_time_ns, "t_sensor_ns": s.publish_time_ns, "session": "f1", "alt_m": 1.0})
+    _, rep = align_stream(gps, "gps", AlignParams(latency_floor_ms={"default": 3.0}))
+    assert rep["verdict"] == "failed"
+    msg = alignment_verdict({"gps": rep}, AlignParams(), "flight_x")["messages"]["gps"]
+    assert "data/interim/flight_x/streams/gps.parquet" in msg and "'gps'" in msg and "channel f1" in msg
+    assert "t_sensor_ns" in msg and "at log time t_ns" in msg and "failed" in msg and "> 3 ms" in msg
+    assert msg.count("\n") == 0

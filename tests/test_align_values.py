@@ -122,9 +122,13 @@ def test_stream_verdict_at_both_sides_of_goal_and_failed():
 
 
 def test_stream_verdict_ambiguous_plateaus_degrade_only_an_ok_stream():
-    plateau = "2 latency plateau(s): congestion or two clock steps"
+    plateau = "2 ambiguous finding(s): latency plateau: congestion or two clock steps"
     assert V(n=9, bound_p99_ms=0.5, ambiguous=2) == {"alignment_bound_p99_ms": 0.5, "verdict": "degraded",
                                                       "verdict_reasons": [plateau]}
+    # each kind of finding is named (the stamp-check floor, a level change the grid does not confirm)
+    why = ["stamps not checked to the goal: no sampling grid (a corrupt stamp below 17.00 ms would pass)"]
+    assert V(n=9, bound_p99_ms=0.5, ambiguous=1, ambiguous_why=why)["verdict_reasons"] == [
+        "1 ambiguous finding(s): " + why[0]]
     assert V(n=9, bound_p99_ms=0.5, ambiguous=0)["verdict"] == "ok"
     assert V(n=9, bound_p99_ms=2.0, ambiguous=2)["verdict_reasons"] == ["p99 error bound 2.00 ms > 1 ms"]
     assert V(n=9, bound_p99_ms=5.0, ambiguous=2)["verdict"] == "failed"
@@ -629,7 +633,7 @@ def test_align_stream_report_and_frame_exactly():
     # per stream, each distinct fit once: the two motors share one fit (2 outliers, 1 re-stamped), session b one
     expect = {"stream": "esc", "latency_floor_ms": 3.0, "channels": ch, "n": 2050, "fits": 2, "jumps": 0,
               "outliers": 2, "outliers_early": 2, "outliers_late": 1, "outliers_restamped": 1,
-              "congestion_bursts": 0, "ambiguous": 0,
+              "congestion_bursts": 0, "ambiguous": 0, "ambiguous_why": [],
               "stamp_noise_ms": 0.0, "step_threshold_ms": 0.7, "pieces_max": 1, "method": ["envelope", "none"],
               "residual_p50_ms": float(p50), "residual_p99_ms": float(p99), "residual_max_ms": float(lat.max()),
               "bound_p99_ms": fit.quality["bound_p99_ms"]}
@@ -643,7 +647,7 @@ def test_align_stream_of_nothing_and_of_rows_without_a_session():
     assert len(out) == 0 and list(out.columns) == ["t_ns", "session", "t_log_ns", "t_sensor_ns", "clock_outlier"]
     assert rep == {"stream": "x", "latency_floor_ms": 0.0, "channels": {}, "n": 0, "fits": 0, "jumps": 0,
                    "outliers": 0, "outliers_early": 0, "outliers_late": 0, "outliers_restamped": 0,
-                   "congestion_bursts": 0, "ambiguous": 0,
+                   "congestion_bursts": 0, "ambiguous": 0, "ambiguous_why": [],
                    "stamp_noise_ms": None, "step_threshold_ms": None, "pieces_max": 0, "method": [],
                    "residual_p50_ms": None, "residual_p99_ms": None, "residual_max_ms": None, "bound_p99_ms": None,
                    "alignment_bound_p99_ms": None, "verdict": "ok", "verdict_reasons": []}
