@@ -85,7 +85,9 @@ def test_empty_quality_is_the_full_record_of_nothing_fitted():
     assert q == {"bound_p99_ms": None, "stamp_noise_ms": None, "latency_jitter_ms": None,
                  "stamp_grid_sigma_ms": None, "step_threshold_ms": None, "misfit_p99_ms": None, "steps": [],
                  "congestion": [], "ambiguous": [], "outliers_early": 0, "outliers_late": 0,
-                 "steps_in_congestion": [], "outliers_restamped": 0}
+                 "steps_in_congestion": [], "outliers_restamped": 0, "tail_unexplained": 0,
+                 "tail_threshold_ms": None, "stamp_check_ms": None, "over_goal_ns": None, "over_goal_messages": 0,
+                 "t_log_first_ns": None}
     q["steps"].append(1)
     assert align._empty_quality()["steps"] == []                                    # a fresh record each call
 
@@ -120,9 +122,13 @@ def test_stream_verdict_at_both_sides_of_goal_and_failed():
 
 
 def test_stream_verdict_ambiguous_plateaus_degrade_only_an_ok_stream():
-    plateau = "2 latency plateau(s): congestion or two clock steps"
+    plateau = "2 ambiguous finding(s): latency plateau: congestion or two clock steps"
     assert V(n=9, bound_p99_ms=0.5, ambiguous=2) == {"alignment_bound_p99_ms": 0.5, "verdict": "degraded",
                                                       "verdict_reasons": [plateau]}
+    # each kind of finding is named (the stamp-check floor, a level change the grid does not confirm)
+    why = ["stamps not checked to the goal: no sampling grid (a corrupt stamp below 17.00 ms would pass)"]
+    assert V(n=9, bound_p99_ms=0.5, ambiguous=1, ambiguous_why=why)["verdict_reasons"] == [
+        "1 ambiguous finding(s): " + why[0]]
     assert V(n=9, bound_p99_ms=0.5, ambiguous=0)["verdict"] == "ok"
     assert V(n=9, bound_p99_ms=2.0, ambiguous=2)["verdict_reasons"] == ["p99 error bound 2.00 ms > 1 ms"]
     assert V(n=9, bound_p99_ms=5.0, ambiguous=2)["verdict"] == "failed"
@@ -627,7 +633,7 @@ def test_align_stream_report_and_frame_exactly():
     # per stream, each distinct fit once: the two motors share one fit (2 outliers, 1 re-stamped), session b one
     expect = {"stream": "esc", "latency_floor_ms": 3.0, "channels": ch, "n": 2050, "fits": 2, "jumps": 0,
               "outliers": 2, "outliers_early": 2, "outliers_late": 1, "outliers_restamped": 1,
-              "congestion_bursts": 0, "ambiguous": 0,
+              "congestion_bursts": 0, "ambiguous": 0, "ambiguous_why": [],
               "stamp_noise_ms": 0.0, "step_threshold_ms": 0.7, "pieces_max": 1, "method": ["envelope", "none"],
               "residual_p50_ms": float(p50), "residual_p99_ms": float(p99), "residual_max_ms": float(lat.max()),
               "bound_p99_ms": fit.quality["bound_p99_ms"]}
@@ -641,7 +647,7 @@ def test_align_stream_of_nothing_and_of_rows_without_a_session():
     assert len(out) == 0 and list(out.columns) == ["t_ns", "session", "t_log_ns", "t_sensor_ns", "clock_outlier"]
     assert rep == {"stream": "x", "latency_floor_ms": 0.0, "channels": {}, "n": 0, "fits": 0, "jumps": 0,
                    "outliers": 0, "outliers_early": 0, "outliers_late": 0, "outliers_restamped": 0,
-                   "congestion_bursts": 0, "ambiguous": 0,
+                   "congestion_bursts": 0, "ambiguous": 0, "ambiguous_why": [],
                    "stamp_noise_ms": None, "step_threshold_ms": None, "pieces_max": 0, "method": [],
                    "residual_p50_ms": None, "residual_p99_ms": None, "residual_max_ms": None, "bound_p99_ms": None,
                    "alignment_bound_p99_ms": None, "verdict": "ok", "verdict_reasons": []}
@@ -922,7 +928,7 @@ def test_stamp_outliers_on_an_exact_grid():
     assert len(ts) == n
     ts[60] -= 3 * MS                                          # early
     ts[70] += int(2.5 * MS)                                   # late
-    ts[80] += 2 * MS                                          # exactly the threshold: kept
+    ts[80] += 1 * MS                                          # exactly the threshold (grid_outlier_min_ms): kept
     bad, sigma = align.stamp_outliers(ts, p)
     assert bad.dtype == bool and np.flatnonzero(bad).tolist() == [60, 70] and sigma == 0.0
     short, s = align.stamp_outliers(ts[:-1], p)             # fewer than 4 windows: not checked
@@ -979,7 +985,7 @@ def test_stamp_outliers_sigma_is_the_stamp_jitter():
     rng = np.random.default_rng(6)
     ts = (np.arange(2000) * T_GRID + rng.normal(0, 0.1 * MS, 2000)).astype(np.int64) + 10**12
     ts[500] -= int(2.5 * MS)
-    ts[900] += int(1.5 * MS)                                  # inside max(2 ms, 8σ)
+    ts[900] += int(0.8 * MS)                                  # inside max(grid_outlier_min_ms = 1 ms, 5σ)
     bad, sigma = align.stamp_outliers(ts, p)
     assert sigma == pytest.approx(0.1 * MS, rel=0.1)
     assert np.flatnonzero(bad).tolist() == [500]
@@ -1061,7 +1067,10 @@ def test_quality_bound_of_each_kind_of_message():
     b += amb * MS
     assert q == {"bound_p99_ms": pytest.approx(np.percentile(b, 99) / MS, rel=1e-12), "stamp_noise_ms": 0.1,
                  "latency_jitter_ms": 0.8, "stamp_grid_sigma_ms": 0.02, "step_threshold_ms": 0.6,
-                 "misfit_p99_ms": pytest.approx(misfit / MS, rel=1e-12)}
+                 "misfit_p99_ms": pytest.approx(misfit / MS, rel=1e-12),
+                 # the latency tail test: above λ·(ln n + 2) + 3σ over the 378 open messages (none here)
+                 "tail_unexplained": 0, "tail_threshold_ms": pytest.approx(0.8 * (np.log(378) + 2) + 0.3, rel=1e-12),
+                 "over_goal_ns": None, "over_goal_messages": 0, "t_log_first_ns": None}
     # unresolved noise counts 0, unknown jitter, grid and threshold are None
     nan = {"sigma_ns": float("nan"), "lambda_ns": float("nan"), "mu_ns": 0.0}
     q2 = align._quality(y, model, fitted, outlier, constant, amb * 0, nan, None, float("nan"), p)
