@@ -165,6 +165,22 @@ stages:
       - reports/metrics/fusion.json:
           cache: false
 
+  # The model-independent half of the evaluation (issue 15): PID, lookup, autopilot and the oracle over the same
+  # schedule and envelope, no models/ dependency, so a retrained model does not refly them. `evaluate` reads their
+  # runs from data/evaluation/baselines.pkl (pipeline/evaluation/baselines.py) and flies only the HAARN controllers.
+  evaluate_baselines:
+    cmd: python -m pipeline.stages.evaluate_baselines
+    deps: [pipeline/stages/evaluate_baselines.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
+          pipeline/control, pipeline/closedloop, pipeline/procutil.py, pipeline/evaluation,
+          pipeline/scenarios.py, pipeline/physics, pipeline/sim, pipeline/fusion.py, pipeline/model.py,
+          pipeline/int8_reference.py, pipeline/progress.py, 'models/vehicles/${simulation.vehicle}.json',
+          pipeline/vehicles.py, 'vehicles/${simulation.vehicle}.yaml', pipeline/__init__.py, pipeline/atomicio.py,
+          pipeline/config.py, pipeline/int8_pyfunc.py, pipeline/plotting.py, pipeline/tracking.py, pipeline/train.py,
+          pipeline/paper.py, pipeline/paper_figures.yaml]
+    params: [evaluate, seed, fusion, simulation.vehicle, 'vehicles.${simulation.vehicle}']
+    outs:
+      - data/evaluation/baselines.pkl
+
   evaluate:
     cmd: python -m pipeline.stages.evaluate
     deps: [pipeline/stages/evaluate.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
@@ -172,6 +188,7 @@ stages:
           pipeline/scenarios.py, pipeline/physics, pipeline/sim, pipeline/fusion.py, pipeline/model.py,
           pipeline/int8_reference.py, pipeline/tracking.py, pipeline/plotting.py, pipeline/progress.py,
           models/haarn_fp32.pt, models/haarn_paper_fp32.pt, models/haarn_int8, 'models/vehicles/${simulation.vehicle}.json',
+          data/evaluation/baselines.pkl,
           pipeline/vehicles.py, 'vehicles/${simulation.vehicle}.yaml', pipeline/__init__.py, pipeline/atomicio.py,
           pipeline/config.py, pipeline/int8_pyfunc.py, pipeline/train.py, pipeline/paper.py, pipeline/paper_figures.yaml]
     params: [evaluate, seed, fusion, simulation.vehicle, 'vehicles.${simulation.vehicle}']

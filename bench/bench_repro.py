@@ -8,7 +8,17 @@ edits; no ``data/``, no DVC cache, no run-cache, no MLflow store), exactly what 
 - ``repro_incremental_s``: wall time of the next ``dvc repro`` after ``haarn campaign add`` of one flight
   campaign (a copy of one simulated flight, so it is the size of a real campaign; the real PX4 log
   when the simulator wrote no flight);
-- ``repro_incremental_ratio`` = incremental / full, measured in the same run.
+- ``repro_incremental_ratio`` = incremental / full, measured in the same run;
+- ``repro_stage_s.{full,incremental}.<stage>``: wall seconds of each stage of either run, from the moment
+  ``dvc repro`` prints ``Running stage '<stage>'`` to the next such line (or the end of the run): the stage's
+  command plus DVC's hashing and caching of its outputs, what the user waits for. ``_dvc_s`` is the rest (DVC's
+  start-up, the pipeline's status check, the stages it skips). Timestamps are taken as the lines arrive
+  (``dvc repro`` runs with ``PYTHONUNBUFFERED=1``);
+- ``repro_full_cpu_s`` / ``repro_incremental_cpu_s``: CPU seconds (user + system) of each ``dvc repro`` and
+  every process under it (``RUSAGE_CHILDREN``: reaped descendants count), and ``repro_incremental_cpu_ratio``:
+  less sensitive to other jobs on the machine than the wall times;
+- ``repro_load_average``: the 1-min load average before the full run, after it and after the incremental one
+  (on a shared machine the wall times include the other jobs' share of the cores).
 
 The helpers here (copy, run, stages that ran) are shared with ``tests/test_guide_e2e.py``, which follows
 the guide with a small simulation scale.
@@ -17,6 +27,7 @@ from __future__ import annotations
 
 import os
 import re
+import resource
 import shutil
 import subprocess
 import sys
@@ -112,6 +123,50 @@ def run_cmd(cmd: list[str], copy: Path, env: dict[str, str], timeout: float = 18
     return proc, time.perf_counter() - t0
 
 
+def run_timed(cmd: list[str], copy: Path, env: dict[str, str], timeout: float = 3600
+              ) -> tuple[subprocess.CompletedProcess, float, dict[str, float]]:
+    """:func:`run_cmd` for ``dvc repro``, with the wall seconds of each stage it ran (``repro_stage_s``).
+
+    The output is read line by line as it arrives and each ``Running stage '<name>'`` line is timestamped; a
+    stage lasts until the next one starts (or the command ends). ``_dvc_s`` is the time before the first stage
+    (DVC start-up, status of the whole pipeline). Returns the process (stdout and stderr merged), the total wall
+    time and the per-stage seconds in the order the stages ran."""
+    env = {**env, "PYTHONUNBUFFERED": "1"}
+    c0 = _children_cpu_s()
+    t0 = time.perf_counter()
+    marks: list[tuple[str, float]] = []
+    lines: list[str] = []
+    with subprocess.Popen(cmd, cwd=copy, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                          bufsize=1) as proc:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.append(line)
+            for name in _RUNNING.findall(line):
+                marks.append((name, time.perf_counter() - t0))
+            if time.perf_counter() - t0 > timeout:
+                proc.kill()
+                raise subprocess.TimeoutExpired(cmd, timeout)
+        code = proc.wait()
+    total = time.perf_counter() - t0
+    stages = stage_seconds(marks, total)
+    stages["_cpu_s"] = round(_children_cpu_s() - c0, 2)
+    return (subprocess.CompletedProcess(cmd, code, "".join(lines), ""), total, stages)
+
+
+def _children_cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def stage_seconds(marks: list[tuple[str, float]], total_s: float) -> dict[str, float]:
+    """``{stage: seconds}`` from ``[(stage, start s)]`` in order and the run's total; ``_dvc_s``: before the first."""
+    out = {"_dvc_s": round(marks[0][1] if marks else total_s, 2)}
+    for i, (name, start) in enumerate(marks):
+        end = marks[i + 1][1] if i + 1 < len(marks) else total_s
+        out[name] = round(end - start, 2)
+    return out
+
+
 def dvc_cmd(*args: str) -> list[str]:
     exe = Path(sys.executable).with_name("dvc")
     return ([str(exe)] if exe.exists() else [sys.executable, "-m", "dvc"]) + list(args)
@@ -140,11 +195,13 @@ def sim_flight(copy: Path) -> Path | None:
     return None
 
 
-def run_bench() -> dict[str, float]:
+def run_bench() -> dict:
     with tempfile.TemporaryDirectory(prefix="haarn-bench-repro-") as tmp:
         copy = copy_repo(Path(tmp) / "repo")
         env = env_for(copy)
-        proc, full_s = run_cmd(dvc_cmd("repro"), copy, env)
+        load = [os.getloadavg()[0]]
+        proc, full_s, full_stages = run_timed(dvc_cmd("repro"), copy, env)
+        load.append(os.getloadavg()[0])
         if proc.returncode != 0:
             raise RuntimeError(fail_message("full `dvc repro`", proc))
         flight = sim_flight(copy)
@@ -160,12 +217,18 @@ def run_bench() -> dict[str, float]:
         proc, _ = run_cmd(add, copy, env)
         if proc.returncode != 0:
             raise RuntimeError(fail_message("`haarn campaign add`", proc))
-        proc, inc_s = run_cmd(dvc_cmd("repro"), copy, env)
+        proc, inc_s, inc_stages = run_timed(dvc_cmd("repro"), copy, env)
+        load.append(os.getloadavg()[0])
         if proc.returncode != 0:
             raise RuntimeError(fail_message("incremental `dvc repro`", proc))
-        return {"repro_full_s": round(full_s, 2), "repro_incremental_s": round(inc_s, 2),
+        out = {"repro_full_s": round(full_s, 2), "repro_incremental_s": round(inc_s, 2),
                 "repro_incremental_ratio": round(inc_s / full_s, 4),
-                "repro_incremental_stages": len(stages_run(proc.stdout + proc.stderr))}
+                "repro_incremental_stages": len(stages_run(proc.stdout + proc.stderr)),
+                "repro_full_cpu_s": full_stages.pop("_cpu_s"), "repro_incremental_cpu_s": inc_stages.pop("_cpu_s"),
+                "repro_stage_s": {"full": full_stages, "incremental": inc_stages},
+                "repro_load_average": [round(x, 2) for x in load]}
+        out["repro_incremental_cpu_ratio"] = round(out["repro_incremental_cpu_s"] / out["repro_full_cpu_s"], 4)
+        return out
 
 
 def run() -> dict:

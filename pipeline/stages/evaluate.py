@@ -1,4 +1,7 @@
-"""Stage ``evaluate``: the controllers in closed loop over the scenarios -> reports/evaluation*, evaluate.json."""
+"""Stage ``evaluate``: the controllers in closed loop over the scenarios -> reports/evaluation*, evaluate.json.
+
+The baseline controllers' runs come from ``evaluate_baselines`` (data/evaluation/baselines.pkl): only the
+HAARN controllers are flown here, so a new model does not refly the baselines (docs/scaling.md)."""
 from __future__ import annotations
 
 import argparse
@@ -7,6 +10,7 @@ import time
 import torch
 
 from ..config import load_params, repo_root
+from ..evaluation.baselines import baselines_path
 from ..evaluation.run import run_stage
 from ._entry import run_stage_call
 
@@ -18,9 +22,11 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)       # before any inference and before the pool forks
     t0 = time.perf_counter()
     return run_stage_call(
-        "evaluate", lambda: run_stage(repo_root(), load_params(), quick=args.quick), (FileNotFoundError, ValueError),
+        "evaluate", lambda: run_stage(repo_root(), load_params(), quick=args.quick,
+                                      reuse=baselines_path(repo_root())), (FileNotFoundError, ValueError),
         lambda m: f"evaluate: {m['runs']} runs, simulation {m['wall_s']:.1f} s, stage "
-                  f"{time.perf_counter() - t0:.1f} s, crashed {m['crashed_runs']}")
+                  f"{time.perf_counter() - t0:.1f} s, crashed {m['crashed_runs']}, baseline members reused "
+                  f"{m['reuse']['members_reused']}, flown {m['reuse']['members_flown']}")
 
 
 if __name__ == "__main__":
