@@ -222,11 +222,11 @@ def run_bench() -> dict:
         if proc.returncode != 0:
             raise RuntimeError(fail_message("incremental `dvc repro`", proc))
         out = {"repro_full_s": round(full_s, 2), "repro_incremental_s": round(inc_s, 2),
-                "repro_incremental_ratio": round(inc_s / full_s, 4),
-                "repro_incremental_stages": len(stages_run(proc.stdout + proc.stderr)),
-                "repro_full_cpu_s": full_stages.pop("_cpu_s"), "repro_incremental_cpu_s": inc_stages.pop("_cpu_s"),
-                "repro_stage_s": {"full": full_stages, "incremental": inc_stages},
-                "repro_load_average": [round(x, 2) for x in load]}
+               "repro_incremental_ratio": round(inc_s / full_s, 4),
+               "repro_incremental_stages": len(stages_run(proc.stdout + proc.stderr)),
+               "repro_full_cpu_s": full_stages.pop("_cpu_s"), "repro_incremental_cpu_s": inc_stages.pop("_cpu_s"),
+               "repro_stage_s": {"full": full_stages, "incremental": inc_stages},
+               "repro_load_average": [round(x, 2) for x in load]}
         out["repro_incremental_cpu_ratio"] = round(out["repro_incremental_cpu_s"] / out["repro_full_cpu_s"], 4)
         return out
 

@@ -9,5 +9,6 @@ Modules, named after the parts of the paper they compute (imports run downwards 
 * ``metrics``     — Tables 1–4, the sweep by altitude, faults, guard, bound check from the run results
 * ``diagnostics`` — the learned controllers' static loop gain at the Table 1 hover point
 * ``report``      — reports/evaluation.md, its CSV tables and figures, MLflow logging
+* ``baselines``   — stage evaluate_baselines: the model-independent controllers' runs, kept for ``run`` to reuse
 * ``run``         — the stage's ``run_stage`` (called by ``pipeline/stages/evaluate.py``)
 """
