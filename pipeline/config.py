@@ -85,6 +85,11 @@ class Paths:
         return self.data / "processed" / campaign
 
     @property
+    def evaluation_baselines(self) -> Path:
+        """``data/evaluation/baselines.pkl``: the evaluate_baselines stage's recorded runs (read by evaluate)."""
+        return self.data / "evaluation" / "baselines.pkl"
+
+    @property
     def dataset(self) -> Path:
         return self.data / "processed" / "dataset"
 

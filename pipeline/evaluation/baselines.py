@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from .. import atomicio
+from ..config import Paths
 from ..control import load_calibrated
 from ..physics.params import PlantParams
 from ..sim.true_plant import simulated_vehicle, true_plant as _sim_true_plant
@@ -60,7 +61,7 @@ def plants(root: Path, params: dict, calibrated: PlantParams | None = None,
 
 
 def baselines_path(root: Path) -> Path:
-    return Path(root) / "data" / "evaluation" / "baselines.pkl"
+    return Paths(root).evaluation_baselines
 
 
 def scenario_key(sc) -> str:
