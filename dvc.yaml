@@ -176,7 +176,7 @@ stages:
     cmd: python -m pipeline.stages.evaluate_baselines
     deps: [pipeline/stages/evaluate_baselines.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
           pipeline/control, pipeline/closedloop, pipeline/procutil.py, pipeline/evaluation,
-          pipeline/scenarios.py, pipeline/physics, pipeline/sim, pipeline/fusion.py, pipeline/model.py,
+          pipeline/physics, pipeline/sim, pipeline/fusion.py, pipeline/model.py,
           pipeline/deploy/int8_reference.py, pipeline/progress.py, 'models/vehicles/${simulation.vehicle}.json',
           pipeline/vehicles.py, 'vehicles/${simulation.vehicle}.yaml', pipeline/__init__.py, pipeline/atomicio.py,
           pipeline/config.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/__init__.py, pipeline/reports/plotting.py, pipeline/reports/__init__.py, pipeline/tracking.py, pipeline/train.py,
@@ -189,7 +189,7 @@ stages:
     cmd: python -m pipeline.stages.evaluate
     deps: [pipeline/stages/evaluate.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
           pipeline/control, pipeline/closedloop, pipeline/procutil.py, pipeline/evaluation,
-          pipeline/scenarios.py, pipeline/physics, pipeline/sim, pipeline/fusion.py, pipeline/model.py,
+          pipeline/physics, pipeline/sim, pipeline/fusion.py, pipeline/model.py,
           pipeline/deploy/int8_reference.py, pipeline/deploy/__init__.py, pipeline/tracking.py, pipeline/reports/plotting.py,
           pipeline/reports/__init__.py, pipeline/progress.py,
           models/haarn_fp32.pt, models/haarn_paper_fp32.pt, models/haarn_int8, 'models/vehicles/${simulation.vehicle}.json',

@@ -1,8 +1,8 @@
 """Closed-loop simulation speed: simulated seconds per wall second for one controller (the sea-level PID,
 4000 m, 10 °C hover at MTOW, full-rate loop: 100 Hz plant, 20 Hz sensors + EKF + controller), median of 3 seeds,
-through the per-run loop ``scenarios.run`` (``closed_loop_sim_s_per_s``); and the same hover for a batch of
+through the per-run loop ``harness.run`` (``closed_loop_sim_s_per_s``); and the same hover for a batch of
 30 vehicles (30 seeds — the size of one evaluation work unit, 6 controllers x 5 seeds) through
-``scenarios.run_batch``, as vehicle-seconds simulated per wall second (``closed_loop_batched_sim_s_per_s``,
+``harness.run_batch``, as vehicle-seconds simulated per wall second (``closed_loop_batched_sim_s_per_s``,
 median of 3 repeats; ``closed_loop_batch_speedup`` = batched / per-run, same process).
 ``closed_loop_batched_sim_s_per_cpu_s`` and ``closed_loop_sim_s_per_cpu_s``: the same per process CPU second (on a
 shared machine the wall rate mostly measures the other jobs; ``closed_loop_load_average`` the 1-min load average at
@@ -16,7 +16,7 @@ BATCH = 30
 
 
 def run() -> dict:
-    from pipeline import scenarios as S
+    from pipeline.closedloop import harness as S
     from pipeline.control.pid import PidController
     from pipeline.physics.params import PlantParams
 

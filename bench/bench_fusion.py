@@ -3,7 +3,7 @@
 Keys: ``ekf_vs_filterpy_ratio`` (production batch kernel steps/s over filterpy's, same inputs, 3-state mode,
 gating off, medians of repeats), ``ekf_steps_per_s``.
 
-The online filter of the closed loop. ``scenarios.run_batch`` advances the EKFs of all the vehicles of a batch
+The online filter of the closed loop. ``harness.run_batch`` advances the EKFs of all the vehicles of a batch
 in ONE call per 20 Hz tick (``AltitudeEKFBatch.step_packed``); ``ekf_online_vs_filterpy_ratio`` is filterpy's
 process CPU time per filter step over the CPU time per member of that whole call as ``run_batch`` makes it, for
 a batch of ``ekf_online_batch_size`` (30, the closed-loop bench's batch) filters: the call with the members'
@@ -108,7 +108,7 @@ ONLINE_BATCH = 30
 
 def _online_batch_cpu_per_member_step(p, zb, zg, hd, dts, batch: int = ONLINE_BATCH) -> tuple[float, float]:
     """(CPU s per member step, wall s per member step) of ``AltitudeEKFBatch.step_packed`` for ``batch``
-    filters, the call as ``scenarios.run_batch`` makes it: the members' rows (an int64 array the harness keeps),
+    filters, the call as ``harness.run_batch`` makes it: the members' rows (an int64 array the harness keeps),
     their inputs as one flat Python list of floats, the outputs returned as a Python list. Member k sees the
     inputs shifted by k ticks (different filters, same statistics)."""
     from pipeline.fusion import AltitudeEKFBatch

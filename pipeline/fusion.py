@@ -40,7 +40,7 @@ drifted, not the GPS). ``gate_chi2 <= 0`` switches gating off. A missing measure
 
 Use: :func:`run_ekf` (batch over an aligned frame, per session), :class:`AltitudeEKF` (one tick at a
 time) and :class:`AltitudeEKFBatch` (one tick of many independent filters in one call: the closed loop's
-batch of vehicles, ``pipeline.scenarios.run_batch``). All three call the same compiled step, so they agree
+batch of vehicles, ``pipeline.closedloop.harness.run_batch``). All three call the same compiled step, so they agree
 exactly (tested bit for bit).
 """
 from __future__ import annotations
@@ -579,7 +579,7 @@ _PACKERS: dict = {}       # struct packers of n doubles (AltitudeEKFBatch.step_p
 
 class AltitudeEKFBatch:
     """``n_filters`` independent :class:`AltitudeEKF` filters (same params) advanced one tick in ONE compiled
-    call: the closed loop's vehicles of a batch (``pipeline.scenarios.run_batch``). The Python-to-numba call
+    call: the closed loop's vehicles of a batch (``pipeline.closedloop.harness.run_batch``). The Python-to-numba call
     of a single step (~0.5 µs) is most of its cost, so one call per tick for the whole batch divides it by the
     batch size. Filter i is exactly the filter one :class:`AltitudeEKF` would be: the same buffer layout, and
     ``_step_s``, the scalar transcription of ``_step`` (same operations in the same order, the state in

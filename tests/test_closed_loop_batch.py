@@ -1,10 +1,10 @@
-"""The member-array pieces of the batched closed loop (scenarios._Batch) give the same bits as the per-member
+"""The member-array pieces of the batched closed loop (harness._Batch) give the same bits as the per-member
 computations they replace (issue 15: closed loop batched); the whole loop's equality with one-member batches is
 tests/test_control_haarn.py::test_batched_runs_equal_the_per_run_loop."""
 import numpy as np
 import pytest
 
-from pipeline import scenarios as S
+from pipeline.closedloop import harness as S
 from pipeline.control import Observation
 from pipeline.control.lookup import LookupTableController
 from pipeline.control.pid import AltitudeHold, PidController, SpeedLoop, speed_duty_batch

@@ -5,7 +5,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import scenarios as S
+from pipeline.closedloop import harness as S
 from pipeline.control import Observation
 from pipeline.control.autopilot import AutopilotController
 from pipeline.control.capacity import CapacityRule

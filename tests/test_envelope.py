@@ -66,13 +66,13 @@ def test_refined_static_max_thrust_beats_the_coarse_grid_and_is_feasible():
     fixed = quasistatic.max_thrust_per_rotor_n(env, P, 80.0, pitch_deg=P.vehicle.fixed_pitch_deg)
     assert fixed < fine                                               # variable pitch can lift more
     # the scenario wrapper is the coarse grid (Table 2's step demand is unchanged by the move to physics/)
-    from pipeline.scenarios import max_thrust_per_rotor_n
+    from pipeline.closedloop.harness import max_thrust_per_rotor_n
     assert max_thrust_per_rotor_n(4500.0, env.temp_c, 40.0, P, 80.0) == coarse
 
 
 def test_harness_uses_the_physics_helpers():
     """Item 8: the air, the quasi-static leap and the max-thrust helpers live in physics/, the harness uses them."""
-    import pipeline.scenarios as S
+    import pipeline.closedloop.harness as S
 
     assert S._leap is quasistatic.leap
     sc = S.Scenario("x", 3000.0, -4.5, 1.0)
@@ -110,7 +110,7 @@ def test_closed_loop_capacity_is_below_the_static_bound_and_pitch_pays(small_env
 
 def test_capacity_margin_is_the_delivered_thrust_over_weight():
     import pandas as pd
-    from pipeline.scenarios import RunResult
+    from pipeline.closedloop.harness import RunResult
 
     t = np.arange(0.0, 3.0, 0.05)
     ticks = pd.DataFrame({"t_s": t, "thrust_n": np.where(t >= 1.0, 1.1 * 80.0 * G0_MPS2, 0.0), "leap": False})
@@ -132,7 +132,7 @@ def test_rig_capacity_answers_the_free_hover_question():
     """The criterion is the question: 1.5 kg below the PID's rig capacity a free hover (altitude hold, no gusts)
     climbs back once its loop is on the clamp; 1.5 kg above it sinks steadily."""
     from pipeline.control.pid import PidController
-    from pipeline.scenarios import Scenario, run_batch
+    from pipeline.closedloop.harness import Scenario, run_batch
 
     P = PlantParams()
     alt, temp = 4500.0, float(quasistatic.isa_environment(4500.0).temp_c)

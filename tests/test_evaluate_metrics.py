@@ -13,7 +13,7 @@ from pipeline.evaluation import metrics as EM
 from pipeline.evaluation import runner as ER
 from pipeline.evaluation import schedule as ES
 from pipeline.evaluation.run import run_stage
-from pipeline import scenarios as S
+from pipeline.closedloop import harness as S
 from pipeline.control.oracle import OracleController
 from pipeline.control.pid import PidController
 from pipeline.physics.params import PlantParams

@@ -3,7 +3,7 @@ import copy
 
 import numpy as np
 
-from pipeline import scenarios as S
+from pipeline.closedloop import harness as S
 from pipeline.control import Observation
 from pipeline.control.haarn import HaarnController, TrainingRange, steady_current_a
 from pipeline.physics import plant

@@ -4,7 +4,7 @@ sees the truth (pipeline/control/oracle.py)."""
 import numpy as np
 import pytest
 
-from pipeline import scenarios as S
+from pipeline.closedloop import harness as S
 from pipeline.control.oracle import OracleController
 from pipeline.control.lookup import LookupTableController
 from pipeline.control.pid import AltitudeHold

@@ -105,11 +105,11 @@ def test_paths_layout(tmp_path, attr, rel):
 
 def test_rate_defaults_agree_with_params_yaml():
     """Sample rates live in params.yaml (``simulation.rates_hz``, ``align.rate_hz``); the dataclass defaults that
-    stand in when a key is omitted must be the same figures, and the closed loop's sensors (scenarios.RATES_HZ,
+    stand in when a key is omitted must be the same figures, and the closed loop's sensors (harness.RATES_HZ,
     once gps 5 / ambient 10 Hz against the rig's 10 / 5) sample at them."""
     from pipeline.config import load_params
     from pipeline.resample import ResampleParams
-    from pipeline.scenarios import RATES_HZ
+    from pipeline.closedloop.harness import RATES_HZ
     from pipeline.sim.campaigns import DEFAULT_RATES_HZ
 
     params = load_params(ROOT / "params.yaml")

@@ -272,7 +272,7 @@ def test_shared_rotor_step_is_bit_identical_to_the_six_rotor_computation(monkeyp
         monkeypatch.setattr(plant, "_kernel", _unshared)
         each = plant.step(state, cmd, env, 0.01, params)
         _assert_bit_identical(shared, each, where=str(params.vehicle.mass_kg))
-    # a closed-loop trajectory (one command per vehicle, as scenarios.run_batch sends it), 300 steps
+    # a closed-loop trajectory (one command per vehicle, as harness.run_batch sends it), 300 steps
     state = plant.PlantState(np.full((4, N), 2400.0), np.full((4, N), 10.0), np.full((4, N), 5.0),
                              np.full((4, N), 5.0), np.ones(4), np.full(4, 4000.0), np.zeros(4), 0.0, np.zeros(4),
                              -np.inf)

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from pipeline import scenarios as S
+from pipeline.closedloop import harness as S
 from pipeline.control.pid import PidController
 from pipeline.physics import plant, quasistatic, thermal, vehicle
 from pipeline.physics.params import G0_MPS2, PlantParams

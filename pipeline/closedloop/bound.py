@@ -37,7 +37,7 @@ the thrust actually delivered at each step's true state, given the rotor's own t
 the in-loop oracle (a controller with a truth-fed set-point search, ``pipeline.control.oracle``), which flies its
 own trajectory and can be beaten. No navigation enters the bound: it is computed after the run from the run's own
 logged TRUE plant steps, the same way for every controller (the oracle's altitude hold, like every other's, is fed
-the EKF; ``pipeline.scenarios._Batch._demand``), so it carries no truth-versus-EKF asymmetry. Per run,
+the EKF; ``pipeline.closedloop.harness._Batch._demand``), so it carries no truth-versus-EKF asymmetry. Per run,
 :func:`bound_ticks` also reports the net rotor kinetic-energy change over the window (``delta_ke_j``) and
 ``transient_pct`` = Σ (P_i - P_static,i) / Σ P_i: how far from steady the run was.
 """

@@ -19,7 +19,7 @@ by the approach: near the edge the vehicle sinks off the neutral trim and climbs
 or limit-cycles on the clamp (tried: a 60 s hover of the oracle at 88 kg, within its capacity, swings ±6 m);
 the clamped capacity is a steady state reached in ~2 s and its margin is smooth in mass and altitude.
 Navigation is the same for every controller: the rig points have no altitude hold (the demand is the profile), and
-the thermal hovers' hold is fed each vehicle's own EKF — the oracle's too (``pipeline.scenarios._Batch._demand``);
+the thermal hovers' hold is fed each vehicle's own EKF — the oracle's too (``pipeline.closedloop.harness._Batch._demand``);
 only the oracle's set-point search sees the truth (``pipeline.control.oracle``).
 
 Every candidate of every controller is ONE pool of batches (one per test point, all controllers × seeds as one
@@ -186,7 +186,7 @@ def _grid(lo: float, hi: float, step: float) -> np.ndarray:
 def envelope_points(static: dict, ecfg: EnvelopeConfig, stage_cfg: dict) -> list:
     """[(figure, x, Scenario)]: the capacity test points (rig) and the thermal hovers, one grid for every
     controller (built from the static figures of all of them)."""
-    from ..scenarios import Scenario  # lazy: scenarios pulls pandas, scipy at import; only this path needs it
+    from .harness import Scenario  # lazy: the harness pulls pandas, scipy at import; only this path needs it
 
     common = {"dt_plant_s": stage_cfg["dt_plant_s"], "gust_sigma_mps": ecfg.gust_sigma_mps,
               "tether_voltage_v": NOMINAL_BUS_V, "table": "envelope"}

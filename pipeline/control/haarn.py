@@ -490,7 +490,7 @@ class HaarnController:
             elapsed = (self.clock() - t0) * 1e3
         return self.finish(obs, pid_omega, y, elapsed, reasons)
 
-    # The tick in two halves, so that a batched harness (pipeline.scenarios.run_batch) can run one model call
+    # The tick in two halves, so that a batched harness (pipeline.closedloop.harness.run_batch) can run one model call
     # for the inputs of several vehicles between them: begin → model(X) → finish is exactly actuation().
     def begin(self, obs: Observation) -> tuple[float, np.ndarray, list[str]]:
         """PID speed for the demand, the model input X and the input checks' failures (empty: run the model)."""

@@ -12,7 +12,7 @@ Results are memoised on the rounded conditions (T_dem to ``thrust_step_n``, air 
 temperature to 1 °C, voltage to 0.5 V, climb to 0.1 m/s; pitch grid ``pitch_step_deg``), which changes the answer by less than the grid does and keeps 30-min hovers cheap.
 
 Its altitude hold is NOT truth-fed: T_dem comes from the harness's altitude hold on the vehicle's own EKF estimate
-(altitude and climb), exactly as for every other controller (``pipeline.scenarios._Batch._demand``; tested in
+(altitude and climb), exactly as for every other controller (``pipeline.closedloop.harness._Batch._demand``; tested in
 tests/test_hold_on_ekf.py). Product-owner decision (issue 11): the tables compare set-point policies under common
 random numbers and equal navigation; the oracle's truth is where it is the ETE reference — true air, plant, motor
 temperature — not in its navigation. (Fed the truth, its hold reached 6.0 N thrust RMSE in Table 1 against 15-17 N

@@ -5,8 +5,8 @@ Why. The baselines read no model: their runs depend only on the scenarios, the s
 plants and the fusion settings. In one ``evaluate`` they were ~half of its closed-loop work (the oracle's
 exhaustive pitch search is the most expensive controller), yet they reran every time a new model was trained.
 
-How. A closed-loop member's result does not depend on the batch it is flown in (``scenarios.run_batch``:
-bit-identical to :func:`scenarios.run`, tests/test_closed_loop_batch.py, tests/test_control_haarn.py). So the work
+How. A closed-loop member's result does not depend on the batch it is flown in (``harness.run_batch``:
+bit-identical to :func:`harness.run`, tests/test_closed_loop_batch.py, tests/test_control_haarn.py). So the work
 units ``(scenario, [(controller, seed), ...])`` the evaluation asks :func:`runner.run_batches` for — Table 1-3, the
 sweep, the faults and the envelope's test points — can be served member by member from a store of earlier runs:
 

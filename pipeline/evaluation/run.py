@@ -12,7 +12,7 @@ from pathlib import Path
 from .. import atomicio
 from ..config import Paths
 from ..physics.params import PlantParams
-from ..scenarios import batch_invariant
+from ..closedloop.harness import batch_invariant
 from .baselines import fingerprint, load_store, plants, reusing
 from .controllers import Models, build_controller, load_models
 from .diagnostics import loop_gain

@@ -1,4 +1,4 @@
-"""The runs: every (scenario, controller, seed) of the schedule through the closed loop (``pipeline.scenarios``),
+"""The runs: every (scenario, controller, seed) of the schedule through the closed loop (``pipeline.closedloop.harness``),
 one batch of vehicles per scenario, in a pool of forked workers; each run of Table 1 and the sweep gets its
 per-tick static bound (``pipeline.closedloop.bound``)."""
 from __future__ import annotations
@@ -14,7 +14,7 @@ from ..closedloop.bound import bound_ticks
 from ..control.pid import PidController
 from ..physics.params import PlantParams
 from ..progress import progress as _progress
-from ..scenarios import Scenario, _windows, run, run_batch
+from ..closedloop.harness import Scenario, _windows, run, run_batch
 from .controllers import Models, build_controller
 from .schedule import BOUND_TABLES, CONTROLLERS, TABLES, jobs as schedule_jobs, scenarios
 
@@ -25,7 +25,7 @@ _SHARED: dict[str, Any] = {}
 
 
 def _job(job):
-    """One (scenario, controller, seed) run through the per-run loop (``scenarios.run``, the reference)."""
+    """One (scenario, controller, seed) run through the per-run loop (``harness.run``, the reference)."""
 
     sc, name, seed = job
     g = _SHARED
@@ -53,7 +53,7 @@ def _with_bound(sc, results: list) -> list:
 
 
 def _unit(unit):
-    """One work unit: every (controller, seed) of one scenario as one batch (``scenarios.run_batch``)."""
+    """One work unit: every (controller, seed) of one scenario as one batch (``harness.run_batch``)."""
 
     sc, pairs = unit
     g = _SHARED
@@ -108,8 +108,8 @@ def run_all(cfg: dict, calibrated: PlantParams, true_params: PlantParams, models
     for every controller (common random numbers: each controller meets the same noise and gusts).
 
     ``batched`` (default): one work unit per scenario — all its controllers and seeds advance as one batch of
-    vehicles (``scenarios.run_batch``, results bit-identical to the per-run loop); otherwise one unit per run
-    (``scenarios.run``). Units go to ``workers`` forked processes, longest first (the pool's tail stays short)."""
+    vehicles (``harness.run_batch``, results bit-identical to the per-run loop); otherwise one unit per run
+    (``harness.run``). Units go to ``workers`` forked processes, longest first (the pool's tail stays short)."""
     specs = scenarios(cfg, true_params)
     jobs = schedule_jobs(cfg, specs, base_seed, controllers, tables)
     if batched:

@@ -12,7 +12,7 @@ from ..config import dataclass_from_dict
 from ..control.haarn import CURRENT_LIMIT_MODES, DEMAND_CAPS, OMEGA_SOURCES, GuardConfig
 from ..physics import atmosphere
 from ..physics.params import NOMINAL_BUS_V, PlantParams
-from ..scenarios import Fault, Scenario, max_thrust_per_rotor_n
+from ..closedloop.harness import Fault, Scenario, max_thrust_per_rotor_n
 
 # haarn_fp32 / haarn_int8: the default learned controller `haarn` (direct set-point, non-looping inputs) in
 # FP32 and through the integer INT8 reference; haarn_paper: the paper's 7-input feed-forward (§3.5), measured.

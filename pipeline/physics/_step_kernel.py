@@ -24,7 +24,7 @@ loop sends one command to all six) gets one BEMT point (:func:`bemt_points`, spe
 and one rotor's motor/ESC/thermal computation, copied to the others, with every sum over rotors still adding its
 n (equal) terms in rotor order: the same bits as n evaluations (tests/test_physics_step_fast.py). Any rotor
 different (a motor fault, a hotter winding, another current limit) and the vehicle is computed rotor by rotor.
-:func:`tick_kernel` runs the plant steps of one closed-loop control tick (scenarios._Batch) in one call.
+:func:`tick_kernel` runs the plant steps of one closed-loop control tick (harness._Batch) in one call.
 
 Layouts (all float64, C order): ``rot_in`` (N_ROT_IN, M*n) per-rotor inputs, ``rot_out`` (N_ROT_OUT, M*n),
 ``flag_out`` (2, M*n) bool, with rotor j of vehicle m in column m*n + j; ``veh_in`` (N_VEH_IN*M,) and
@@ -419,7 +419,7 @@ def fresh_kernel():
     return numba.njit(cache=False, nogil=True)(_step_core)
 
 
-# rows of ``tick_kernel``'s per-step truth record (scenarios._BatchTruth columns, in its order)
+# rows of ``tick_kernel``'s per-step truth record (harness._BatchTruth columns, in its order)
 (T_PRESSURE, T_ALT, T_OMEGA, T_ESC_IN_CURRENT, T_MOTOR_CURRENT, T_VOLTAGE, T_SURFACE) = range(7)
 N_TRUTH = 7
 
@@ -436,7 +436,7 @@ def _row_mean(a, row, base, n):
 @numba.njit(cache=True, nogil=True)
 def _record_step(rot_in, veh_in, rot_out, veh_out, n, m_veh, surface, rows, step_idx, truth, sums, acc_rot,
                  acc_veh, with_acc, f_surf, temp_c, decay, pressure):
-    """The harness's per-step bookkeeping after one plant step (scenarios._Batch._advance, same operations):
+    """The harness's per-step bookkeeping after one plant step (harness._Batch._advance, same operations):
     the housing-surface lag, the truth record at ``step_idx``, the tick sums and the window's burst sums."""
     for m in range(m_veh):
         row = rows[m]
@@ -482,7 +482,7 @@ def _record_step(rot_in, veh_in, rot_out, veh_out, n, m_veh, surface, rows, step
 def tick_kernel(rot_in, veh_in, dt, n_steps, n, prm, ocv_soc, ocv_cell_v, r_st, bc, rot_out, flag_out, veh_out,
                 rig, rig_alt, pressure, surface, rows, step_idx, truth, sums, acc_rot, acc_veh, with_acc, f_surf,
                 temp_c, decay):
-    """``n_steps`` plant steps of one control tick of the closed-loop harness (scenarios._Batch._advance) in one
+    """``n_steps`` plant steps of one control tick of the closed-loop harness (harness._Batch._advance) in one
     call: :func:`step_kernel` per step (commands held), the new state fed back into ``rot_in``/``veh_in`` (in the
     rig, v_z = 0 and the altitude clamped after every step), then :func:`_record_step`. ``rot_out``/``flag_out``/
     ``veh_out`` hold the last step's outputs; ``rot_in``/``veh_in`` the tick's end state. ``pressure`` (M,) the

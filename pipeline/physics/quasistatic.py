@@ -1,5 +1,5 @@
 """Air, quasi-static hold (leap) and maximum-thrust helpers shared by the closed-loop harness
-(``pipeline.scenarios``) and the envelope (``pipeline.closedloop.envelope``): physics only, no controller.
+(``pipeline.closedloop.harness``) and the envelope (``pipeline.closedloop.envelope``): physics only, no controller.
 
 * :func:`isa_environment` — the air of an ISA altitude (optionally at another temperature), as the harness
   and the envelope both build it;

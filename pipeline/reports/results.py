@@ -318,7 +318,7 @@ BENCH: list[tuple[str, str, Callable[[dict], str], str]] = [
      lambda b: f"{f(b.get('ekf_vs_filterpy_ratio'), 0)} (wall, load {f(b.get('fusion_load_average'), 1)})", "≥ 20"),
     ("`ekf_online_vs_filterpy_ratio`", "filterpy's CPU time per step over the closed loop's EKF call per member: "
      "`AltitudeEKFBatch.step_packed` for the vehicles of a batch (one call per tick, a flat list of floats in and out, "
-     "as `scenarios.run_batch` makes it), same inputs; `ekf_online_single_vs_filterpy_ratio`: one `AltitudeEKF.step` "
+     "as `harness.run_batch` makes it), same inputs; `ekf_online_single_vs_filterpy_ratio`: one `AltitudeEKF.step` "
      "call per filter",
      lambda b: f"{f(b.get('ekf_online_vs_filterpy_ratio'), 0)} ({f(b.get('filterpy_cpu_us_per_step'), 1)} µs CPU per "
      f"filterpy step; {f(b.get('ekf_online_batch_call_cpu_us'), 1)} µs per {b.get('ekf_online_batch_size', NA)}-member "

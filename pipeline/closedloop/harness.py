@@ -64,14 +64,14 @@ import numba
 import numpy as np
 import pandas as pd
 
-from .control import Actuation, Observation, SeaLevelThrustMap
-from .control.pid import AltitudeHold, SpeedLoop, speed_duty_batch
-from .fusion import AltitudeEKFBatch, FusionParams
-from .physics import _step_kernel, atmosphere, plant, quasistatic
-from .physics.params import G0_MPS2, NOMINAL_BUS_V, PlantParams
-from .sim import clocks, sensors
-from .sim.campaigns import DEFAULT_RATES_HZ, DEFAULT_SITE_LAT_DEG, DEFAULT_SITE_LON_DEG
-from .control.haarn import HaarnController
+from ..control import Actuation, Observation, SeaLevelThrustMap
+from ..control.pid import AltitudeHold, SpeedLoop, speed_duty_batch
+from ..fusion import AltitudeEKFBatch, FusionParams
+from ..physics import _step_kernel, atmosphere, plant, quasistatic
+from ..physics.params import G0_MPS2, NOMINAL_BUS_V, PlantParams
+from ..sim import clocks, sensors
+from ..sim.campaigns import DEFAULT_RATES_HZ, DEFAULT_SITE_LAT_DEG, DEFAULT_SITE_LON_DEG
+from ..control.haarn import HaarnController
 
 #: The closed loop's sensors sample at the simulator's default rates (one home: pipeline/sim/campaigns.py;
 #: tests/test_one_home.py checks params.yaml's simulation.rates_hz agrees).
@@ -1029,7 +1029,7 @@ class _Batch:
         _FUSED["ok"] = same
         if same:
             return sums
-        warnings.warn("scenarios: the fused tick kernel (_step_kernel.tick_kernel) differs from the per-step loop; "
+        warnings.warn("closedloop.harness: the fused tick kernel (_step_kernel.tick_kernel) differs from the per-step loop; "
                       "using the per-step loop", RuntimeWarning, stacklevel=2)
         self._fused_restore(ref)
         return sums_ref
