@@ -8,7 +8,7 @@ from pipeline.closedloop import harness as S
 from pipeline.control import Observation
 from pipeline.control.lookup import LookupTableController
 from pipeline.control.pid import AltitudeHold, PidController, SpeedLoop, speed_duty_batch
-from pipeline.physics import atmosphere, plant
+from pipeline.physics import air_batch, atmosphere, plant
 from pipeline.physics.params import PlantParams
 
 P = PlantParams()
@@ -21,7 +21,7 @@ def _obs(thrust, alt=4000.0, v=44.4, w=3000.0):
 def test_pressure_altitude_per_element_equals_the_scalar_call():
     rng = np.random.default_rng(0)
     p = np.concatenate([rng.uniform(20000.0, 110000.0, 5000), [101325.0, 61640.0, np.nan]])
-    got = S._pressure_altitude(p)
+    got = air_batch.pressure_altitude(p)
     ref = np.array([float(atmosphere.pressure_altitude(float(x))) for x in p])
     assert np.array_equal(got, ref, equal_nan=True)
 
@@ -266,10 +266,27 @@ def test_compiled_isa_pressure_equals_the_scalar_pow():
     rng = np.random.default_rng(11)
     h = np.concatenate([rng.uniform(-1000.0, atmosphere.TROPOPAUSE_M, 20000), [-1000.0, 0.0, 4000.0, 11000.0]])
     p = np.empty(len(h))
-    assert S._isa_pressure(h, atmosphere.T0_K, atmosphere.LAPSE_K_PER_M, atmosphere.P0_PA,
-                           atmosphere.PRESSURE_EXPONENT, -1000.0, atmosphere.TROPOPAUSE_M, p)
+    assert air_batch.isa_pressure_kernel(h, atmosphere.T0_K, atmosphere.LAPSE_K_PER_M, atmosphere.P0_PA,
+                                         atmosphere.PRESSURE_EXPONENT, -1000.0, atmosphere.TROPOPAUSE_M, p)
     ratio = (atmosphere.T0_K - atmosphere.LAPSE_K_PER_M * h) / atmosphere.T0_K
     ref = atmosphere.P0_PA * np.array([math.pow(x, atmosphere.PRESSURE_EXPONENT) for x in ratio.tolist()])
     assert p.tobytes() == ref.tobytes()
-    assert S._air_now(np.array([4000.0, np.nan]), S.Scenario("s", 4000.0, 10.0, 1.0)) == (None, None)
-    assert S._air_now(np.array([4000.0, 12000.0]), S.Scenario("s", 4000.0, 10.0, 1.0)) == (None, None)
+    assert air_batch.isa_air(np.array([4000.0, np.nan]), 10.0, 40.0) == (None, None)
+    assert air_batch.isa_air(np.array([4000.0, 12000.0]), 10.0, 40.0) == (None, None)
+    assert air_batch.isa_air(np.array([-1000.5]), 10.0, 40.0) == (None, None)
+
+
+def test_batch_air_is_the_numpy_isa_per_vehicle():
+    """physics.air_batch.isa_air is atmosphere.isa + air_density called per vehicle (a scalar each, the
+    single-vehicle environment's path), bit for bit; and the numpy ISA on the whole array to the last bit."""
+    rng = np.random.default_rng(12)
+    h = np.concatenate([rng.uniform(-1000.0, atmosphere.TROPOPAUSE_M, 3000), [-1000.0, 0.0, 4500.0, 11000.0]])
+    for temp_c, rh in ((-17.5, 0.0), (5.0, 40.0), (30.0, 90.0)):
+        p, rho = air_batch.isa_air(h, temp_c, rh)
+        p_ref = np.array([float(atmosphere.isa(float(x)).pressure_pa) for x in h])
+        rho_ref = np.array([float(atmosphere.air_density(float(x), temp_c, rh)) for x in p_ref])
+        assert p.tobytes() == p_ref.tobytes() and rho.tobytes() == rho_ref.tobytes()
+        np.testing.assert_allclose(p, atmosphere.isa(h).pressure_pa, rtol=4e-16, atol=0.0)
+        # and the harness's environment is this air (the member's own, no gust)
+        env = S._environment(float(h[7]), S.Scenario("s", float(h[7]), temp_c, 1.0, rh_pct=rh), 0.0)
+        assert (env.pressure_pa, env.density_kgm3) == (p[7], rho[7])

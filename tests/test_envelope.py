@@ -65,9 +65,8 @@ def test_refined_static_max_thrust_beats_the_coarse_grid_and_is_feasible():
     assert coarse <= fine < coarse * 1.03
     fixed = quasistatic.max_thrust_per_rotor_n(env, P, 80.0, pitch_deg=P.vehicle.fixed_pitch_deg)
     assert fixed < fine                                               # variable pitch can lift more
-    # the scenario wrapper is the coarse grid (Table 2's step demand is unchanged by the move to physics/)
-    from pipeline.closedloop.harness import max_thrust_per_rotor_n
-    assert max_thrust_per_rotor_n(4500.0, env.temp_c, 40.0, P, 80.0) == coarse
+    # the ISA wrapper is the coarse grid (Table 2's step demand)
+    assert quasistatic.max_thrust_at_isa_n(4500.0, env.temp_c, 40.0, P, 80.0) == coarse
 
 
 def test_harness_uses_the_physics_helpers():

@@ -67,7 +67,7 @@ import pandas as pd
 from ..control import Actuation, Observation, SeaLevelThrustMap
 from ..control.pid import AltitudeHold, SpeedLoop, speed_duty_batch
 from ..fusion import AltitudeEKFBatch, FusionParams
-from ..physics import _step_kernel, atmosphere, plant, quasistatic
+from ..physics import _step_kernel, air_batch, plant, quasistatic
 from ..physics.params import G0_MPS2, NOMINAL_BUS_V, PlantParams
 from ..sim import clocks, sensors
 from ..sim.campaigns import DEFAULT_RATES_HZ, DEFAULT_SITE_LAT_DEG, DEFAULT_SITE_LON_DEG
@@ -273,14 +273,6 @@ def _probe_actuation(controller, obs0):
         if v is not None:
             memo[id(v)] = v
     return copy.deepcopy(controller, memo).actuation(obs0, 0.05)
-
-
-def max_thrust_per_rotor_n(alt_m: float, temp_c: float, rh_pct: float, true_params: PlantParams,
-                           current_limit_a: float, voltage_v: float = NOMINAL_BUS_V) -> float:
-    """Largest feasible steady thrust of one rotor of the TRUE plant (grid over ω and δ; the motor at the air
-    temperature): :func:`pipeline.physics.quasistatic.max_thrust_per_rotor_n` on its 25-rpm grid."""
-    env = quasistatic.isa_environment(alt_m, temp_c, rh_pct)
-    return quasistatic.max_thrust_per_rotor_n(env, true_params, current_limit_a, voltage_v, refine=False)
 
 
 # ------------------------------------------------------------------------------------------- batched harness
@@ -634,15 +626,6 @@ def _max1(x: np.ndarray) -> np.ndarray:
     return np.maximum.reduce(x, axis=1)
 
 
-def _pressure_altitude(p: np.ndarray) -> np.ndarray:
-    """``atmosphere.pressure_altitude`` of each element, with the scalar ``pow`` its scalar call uses (numpy's
-    array power differs in the last bit for some inputs; see :func:`_air_now`): the same bits (tested)."""
-    c = atmosphere.T0_K / atmosphere.LAPSE_K_PER_M
-    e = 1.0 / atmosphere.PRESSURE_EXPONENT
-    ratio = (np.asarray(p, dtype=float) / atmosphere.P0_PA).tolist()
-    return np.array([c * (1.0 - math.pow(x, e)) if x >= 0.0 else math.nan for x in ratio])
-
-
 _SUM_KEYS = ("thrust", "p", "climb", "v", "pitch")
 _FUSED = {"ok": None}       # the fused tick kernel agrees with the per-step loop (checked on its first tick)
 
@@ -824,7 +807,7 @@ class _Batch:
         sc, st = self.sc, self.state
         k = int(round(t / sc.dt_ctrl_s))
         gust = self.gusts[self.rows, min(k, self.gusts.shape[1] - 1)]
-        p, rho = _air_now(st.alt_m, sc)
+        p, rho = air_batch.isa_air(st.alt_m, sc.temp_c, sc.rh_pct)
         if p is None:
             p, rho, errors = np.empty(len(self.rows)), np.empty(len(self.rows)), {}
             for r in range(len(self.rows)):
@@ -875,7 +858,7 @@ class _Batch:
                 esc = self.stuck[rows].T.copy()
             else:
                 raise ValueError(f"scenario {sc.name}: unknown fault kind {f.kind!r}")
-        z_baro = _pressure_altitude(p_meas)
+        z_baro = air_batch.pressure_altitude(p_meas)
         fin = np.isfinite(gps_alt)
         for q in np.flatnonzero(fin & ~self.bias_set[rows]):
             self.ekf.reset(int(rows[q]), float(z_baro[q] - gps_alt[q]))
@@ -1202,31 +1185,6 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
             bt.leap(w0 - bt.state.time_s)
         bt.window(w1)
     return [m.result(sc, ticks, bt.steps) for m, ticks in zip(bt.M, bt.frames())]
-
-
-def _air_now(alt_m: np.ndarray, sc: Scenario):
-    """ISA pressure at each member's altitude and the air density there (scenario temperature and humidity):
-    ``_environment`` for all members at once, bit-identical to it — the power of ``atmosphere.isa`` is taken
-    per element with the scalar ``pow`` that its scalar path uses (numpy's array power rounds differently in
-    the last bit for a few per cent of inputs). (None, None) if an altitude is outside the ISA range."""
-    h = np.ascontiguousarray(alt_m, dtype=float)
-    p = np.empty(h.shape[0])
-    if not _isa_pressure(h, atmosphere.T0_K, atmosphere.LAPSE_K_PER_M, atmosphere.P0_PA, atmosphere.PRESSURE_EXPONENT,
-                         -1000.0, atmosphere.TROPOPAUSE_M, p):
-        return None, None
-    return p, atmosphere.air_density(p, sc.temp_c, sc.rh_pct)
-
-
-@numba.njit(cache=True, nogil=True)
-def _isa_pressure(h, t0, lapse, p0, e, h_min, h_max, p):
-    """p = p0·((t0 − L·h)/t0)^e per element with the scalar libm ``pow`` (the call ``math.pow`` makes: the same
-    bits, tested); False (p unset) if an altitude is not finite or outside [h_min, h_max]."""
-    for i in range(h.shape[0]):
-        if not (np.isfinite(h[i]) and h[i] >= h_min and h[i] <= h_max):
-            return False
-    for i in range(h.shape[0]):
-        p[i] = p0 * math.pow((t0 - lapse * h[i]) / t0, e)
-    return True
 
 
 def _member_state(state: plant.PlantState, r: int) -> plant.PlantState:

@@ -10,9 +10,9 @@ from typing import Any
 from ..closedloop.envelope import EnvelopeConfig
 from ..config import dataclass_from_dict
 from ..control.haarn import CURRENT_LIMIT_MODES, DEMAND_CAPS, OMEGA_SOURCES, GuardConfig
-from ..physics import atmosphere
+from ..physics import atmosphere, quasistatic
 from ..physics.params import NOMINAL_BUS_V, PlantParams
-from ..closedloop.harness import Fault, Scenario, max_thrust_per_rotor_n
+from ..closedloop.harness import Fault, Scenario
 
 # haarn_fp32 / haarn_int8: the default learned controller `haarn` (direct set-point, non-looping inputs) in
 # FP32 and through the integer INT8 reference; haarn_paper: the paper's 7-input feed-forward (§3.5), measured.
@@ -150,7 +150,7 @@ def scenarios(cfg: dict, true_params: PlantParams) -> dict[str, list]:
     t1, t2, t3, sw, fa = cfg["table1"], cfg["table2"], cfg["table3"], cfg["sweep"], cfg["faults"]
     out = {"table1": [Scenario("table1", t1["alt_m"], t1["temp_c"], t1["duration_s"], mass_kg=m,
                                substeps_from_s=float(t1["steady_from_s"]), **common)]}
-    t_max = max_thrust_per_rotor_n(t2["alt_m"], t2["temp_c"], 40.0, true_params, cfg["static_current_limit_a"])
+    t_max = quasistatic.max_thrust_at_isa_n(t2["alt_m"], t2["temp_c"], 40.0, true_params, cfg["static_current_limit_a"])
     common = {**base, "table": "table2"}
     out["table2"] = [Scenario("table2", t2["alt_m"], t2["temp_c"], t2["hover_s"] + t2["step_s"], mode="rig", mass_kg=m,
                               step_at_s=t2["hover_s"], step_thrust_n=t2["step_fraction"] * t_max, **common)]

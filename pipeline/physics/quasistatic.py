@@ -9,6 +9,7 @@
   collective, or the burst's time average where that hover is infeasible — never one step's transient;
 * :func:`max_thrust_per_rotor_n` — the largest feasible steady thrust of one rotor (ω × collective grid, or at
   one fixed collective), refined to a few rpm so that no closed-loop run can beat it by the grid's step.
+  :func:`max_thrust_at_isa_n` is it at an ISA altitude on the 25-rpm grid (the evaluation's Table 2 capacity).
 """
 from __future__ import annotations
 
@@ -180,6 +181,15 @@ def max_thrust_per_rotor_n(env: plant.Environment, params: PlantParams, current_
     """Largest feasible steady thrust of one rotor in ``env``: over the collective range (0.5° grid) or at
     ``pitch_deg``, ω on a 25-rpm grid, then (``refine``) 1-rpm steps and 0.05° around the best point."""
     return max_thrust_point(env, params, current_limit_a, voltage_v, pitch_deg, motor_temp_c, refine)[0]
+
+
+def max_thrust_at_isa_n(alt_m: float, temp_c: float, rh_pct: float, params: PlantParams, current_limit_a: float,
+                        voltage_v: float = NOMINAL_BUS_V) -> float:
+    """Largest feasible steady thrust of one rotor at ISA pressure at ``alt_m`` in air at ``temp_c`` / ``rh_pct``
+    (the motor at the air temperature): :func:`max_thrust_per_rotor_n` on its 25-rpm grid, no refinement (the
+    evaluation's Table 2 capacity)."""
+    env = isa_environment(alt_m, temp_c, rh_pct)
+    return max_thrust_per_rotor_n(env, params, current_limit_a, voltage_v, refine=False)
 
 
 def max_thrust_point(env: plant.Environment, params: PlantParams, current_limit_a: float,
