@@ -60,6 +60,11 @@ from scipy import special
 from scipy.ndimage import median_filter
 
 NS_PER_MS = 1_000_000
+NS_PER_S = 1_000_000_000
+_PAIR_TOL = 0.35      # a rise and a fall of the latency level this close (of the larger) pair up as one burst
+_BAND_MIN = 10        # stamps off their grid by goal..thr beyond which the grid test runs at the goal
+_BAND_K = 10.0        # ... and beyond this many times the count a normal grid would show
+_PAIR_MAX_S = 600.0   # ... when the fall follows the rise within this time
 GROUP_KEYS = ("session", "motor")
 
 
@@ -262,6 +267,16 @@ def stamp_outliers(ts: np.ndarray, p: AlignParams, tl: np.ndarray | None = None)
     if not sigma < period / 8.0:
         return (none if tl is None else order_outliers(ts, tl, none, 0.0)), None
     thr = max(p.grid_outlier_min_ms * NS_PER_MS, p.grid_outlier_k * sigma)
+    goal = p.goal_ms * NS_PER_MS
+    if thr > goal:
+        # stamps off their grid by more than the goal but below thr pass the test above; on a clean grid (normal
+        # deviations of spread sigma) they are a handful (n·erfc(goal/(√2·sigma)); 2 of 72 000 at sigma 0.24 ms).
+        # Many more are corrupt stamps the goal cannot afford (review 14b: 3 % early by 1.0-1.19 ms, ok with true
+        # p99 1.12-1.18 ms): then the test runs at the goal itself.
+        band = int(((np.abs(dev) > goal) & (np.abs(dev) <= thr)).sum())
+        expected = n * math.erfc(goal / (math.sqrt(2.0) * sigma))
+        if band > max(_BAND_MIN, _BAND_K * expected):
+            thr = goal
     bad = np.abs(dev) > thr
     if tl is not None:
         bad |= order_outliers(ts, tl, bad, 0.5 * period)
@@ -753,6 +768,7 @@ def _place_steps(ts, tl, gi, detail, bad_stamp, sigma_grid, ambiguous, p: AlignP
     splits, step_of, hidden = set(), {}, []
     # the grid phase tells a step from a latency change only for steps well inside half a period
     period = (_grid_period(ts) or 0.0) if sigma_grid is not None and raw else 0.0
+    no_phase = []           # (index in raw, lo, hi) of the steps the grid was checked for and showed no phase change
     for i, (s, run_lo, jump) in enumerate(raw):
         prev = raw[i - 1][0] if i else 0
         nxt = raw[i + 1][1] if i + 1 < len(raw) else n
@@ -778,10 +794,29 @@ def _place_steps(ts, tl, gi, detail, bad_stamp, sigma_grid, ambiguous, p: AlignP
             unplaced.append({"start_ns": int(tl[max(lo, 0)]), "stop_ns": int(tl[min(max(hi, lo), n - 1)]),
                              "level_ms": round(-jump / NS_PER_MS, 3), "spread_ratio": None,
                              "why": "latency level change without a phase change of the stamp grid"})
+        if not located and info.get("checked"):
+            no_phase.append((i, lo, hi))
         if located:
             s = at
         splits.add(s)
         step_of[s] = jump
+    if unplaced is not None:
+        # A rise of the latency level and an equal fall back (within ``pair_tol`` of the larger) soon after
+        # (``pair_max_s``), neither with a phase change of the checked stamp grid: a congestion burst, not two
+        # opposite clock steps, whatever the steps' size relative to the period (above a quarter period the
+        # test above is silent; measured: 200 Hz bursts of 1.3-2.2 ms passed as two steps, true p99 up to 10 ms).
+        # Reported as ambiguous (verdict at best degraded); the burst's messages carry its height in the bound.
+        for (i, lo_i, _), (j, _, hi_j) in zip(no_phase, no_phase[1:]):
+            ji, jj = raw[i][2], raw[j][2]
+            if (j != i + 1 or ji <= 0 or jj >= 0 or abs(ji + jj) > _PAIR_TOL * max(abs(ji), abs(jj))
+                    or abs(ji) < 0.25 * period or tl[raw[j][0]] - tl[raw[i][0]] > _PAIR_MAX_S * NS_PER_S):
+                continue
+            a, b = raw[i][0], raw[j][0]
+            ambiguous[a:b] = np.maximum(ambiguous[a:b], max(abs(ji), abs(jj)) / NS_PER_MS)
+            unplaced.append({"start_ns": int(tl[max(lo_i, 0)]), "stop_ns": int(tl[min(max(hi_j, lo_i), n - 1)]),
+                             "level_ms": round(-ji / NS_PER_MS, 3), "spread_ratio": None,
+                             "why": "latency level rises and falls back without a phase change of the stamp grid"
+                                    " (a congestion burst taken as two clock steps)"})
     return sorted(splits), step_of, hidden
 
 
@@ -852,6 +887,17 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
                                     "why": ("stamps not checked to the goal: no sampling grid" if sigma_grid is None
                                             else "stamps not checked to the goal: the sampling grid is too noisy")
                                     + f" (a corrupt stamp below {check / NS_PER_MS:.2f} ms would pass)"}]
+    if sigma_grid is not None and np.isfinite(check) and check > p.goal_ms * NS_PER_MS:
+        # many stamps off their grid by goal..check (stamp_outliers then ran its test at the goal and restamped
+        # them): corrupt stamps of that size are a population, and those of them the grid jitter moved under
+        # the goal passed unseen (review 14b: 3 % early by 1.0-1.19 ms left true p99 1.0-1.1 ms): at best degraded
+        moved = np.abs((ts_raw - ts)[restamped]).astype(np.float64)
+        near = int(((moved > p.goal_ms * NS_PER_MS) & (moved <= check)).sum())
+        if near > _BAND_MIN:
+            amb_report = amb_report + [{"start_ns": int(tl[0]), "stop_ns": int(tl[-1]), "level_ms": round(
+                check / NS_PER_MS, 3), "spread_ratio": None,
+                "why": f"{near} stamps off their grid by {p.goal_ms:g}-{check / NS_PER_MS:.2f} ms (restamped): "
+                       f"corrupt stamps just under the {p.goal_ms:g} ms goal pass the grid test"}]
     quality.update(congestion=congestion, ambiguous=amb_report, steps_in_congestion=hidden,
                    steps=[{"at_ns": int(tl[sg["start"]]), "size_ms": sg.get("step_ms")} for sg in segments[1:]],
                    outliers_early=int((outlier & (r - mu > 0)).sum() + (restamped & (ts_raw < ts)).sum()),

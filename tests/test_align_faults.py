@@ -509,3 +509,41 @@ def test_stamps_that_cannot_be_checked_to_the_goal_are_not_ok():
     assert v["verdict"] != "ok"
     fit, true_p99, v = _run({}, 0)
     assert fit.quality["stamp_check_ms"] == pytest.approx(1.0, abs=0.1) and v["verdict"] == "ok"
+
+
+# Review 14b: narrow congestion bursts taller than a quarter sample period (on the simulator's default clocks
+# and the align params of params.yaml) were taken as two opposite clock steps with no flag: ok with true p99
+# 1.35-10.6 ms (32/32 runs). Each burst edge is a latency level change the stamp grid does not confirm.
+def _default_clock_run(faults: dict, seed: int, rate: float, dur_s: float):
+    import pandas as pd
+    import yaml
+
+    from pipeline.align import align_stream
+
+    params = yaml.safe_load(open("params.yaml", encoding="utf-8"))
+    ap = AlignParams.from_dict(params["align"])
+    spec = ClockSpec.from_dict(params["simulation"]["clocks"])
+    rng = np.random.default_rng(9100 + seed)
+    clock = spec.draw(rng)
+    t0 = 10**18
+    s = sample_instants(t0, t0 + int(dur_s * NS), rate, clock, rng, ClockFaults.from_dict(faults),
+                        np.random.default_rng(seed + 5))
+    df = pd.DataFrame({"session": "s", "t_ns": s.log_time_ns, "t_sensor_ns": s.publish_time_ns,
+                       "row": np.arange(len(s.log_time_ns))})
+    out, rep = align_stream(df, "baro", ap)
+    t_hat = np.empty(len(out), np.int64)
+    t_hat[out["row"].to_numpy()] = out["t_ns"].to_numpy()
+    return float(np.percentile(np.abs(t_hat - s.t_true_ns) / 1e6, 99)), rep
+
+
+@pytest.mark.parametrize("rate,dur,bursts,burst_s,lo,hi,seed", [
+    (200.0, 120.0, 1, 30.0, 1.3, 2.0, 0), (200.0, 300.0, 2, 40.0, 1.5, 2.2, 1),
+    (100.0, 300.0, 2, 40.0, 2.6, 3.2, 2), (50.0, 400.0, 2, 60.0, 5.2, 6.0, 0)])
+def test_narrow_congestion_taller_than_a_quarter_period_is_not_silent(rate, dur, bursts, burst_s, lo, hi, seed):
+    true_p99, rep = _default_clock_run({"congestion_bursts": bursts, "congestion_s": burst_s,
+                                        "congestion_ms": [lo, hi]}, seed, rate, dur)
+    assert true_p99 > 1.0            # the case is a real fault (not aligned away)
+    assert rep["verdict"] != "ok", f"ok with true p99 {true_p99:.2f} ms, bound {rep['alignment_bound_p99_ms']}"
+    ch = next(iter(rep["channels"].values()))
+    assert any("rises and falls back" in (a.get("why") or "") for a in ch["ambiguous"])
+    assert rep["alignment_bound_p99_ms"] >= true_p99

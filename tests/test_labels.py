@@ -282,3 +282,41 @@ def test_label_all_runs_in_threads_and_its_labels_do_not_depend_on_workers_or_ch
     assert set(two) == set(one) and stats_two == stats_one
     for k, v in one.items():
         np.testing.assert_array_equal(two[k], v, err_msg=k)
+
+
+def _failed_alignment(root, cid, allowed):
+    d = root / "data" / "interim" / cid / "prepare"
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "alignment_verdict.json").write_text(json.dumps(
+        {"verdict": "failed", "streams": {"baro": "failed", "esc": "ok"}, "labels_allowed": allowed}))
+
+
+def test_failed_alignment_is_a_skip_reason_beside_the_others_and_labels_made_anyway_say_so(tmp_path):
+    root = tmp_path
+    (root / "dvc.yaml").write_text("stages: {}\n")
+    (root / "params.yaml").write_text(
+        "seed: 1\ncampaigns:\n  f1: {kind: flight, raw: data/raw/f1}\n  f2: {kind: flight, raw: data/raw/f2}\n"
+        "labels: {chunk: 100, workers: 1}\n")
+    (root / "models" / "vehicles").mkdir(parents=True)
+    (root / "models" / "vehicles" / "haarn-hex-50kg.json").write_text(json.dumps(
+        {"plant": CALIBRATED.to_dict(), "fit": {"calibrated": True, "campaigns": ["ch"]}}))
+    for cid in ("f1", "f2"):
+        (root / "data" / "interim" / cid).mkdir(parents=True)
+        _flight_frame(60).to_parquet(root / "data" / "interim" / cid / "fused.parquet")
+        (root / "data" / "raw" / cid).mkdir(parents=True)
+    # f2: no manifest mass AND a failed alignment: both reasons are given (the alignment one used to be dropped)
+    _failed_alignment(root, "f2", allowed=False)
+    m2 = run_stage("f2", root)
+    assert m2["samples"] == 0 and "mass_kg" in m2["skipped"] and "clock alignment verdict failed" in m2["skipped"]
+    assert "streams baro" in m2["skipped"]
+    # f1: labeled despite the failed alignment (label_if_failed: true): the ledger says so
+    (root / "data" / "raw" / "f1" / "campaign.yaml").write_text(_manifest("f1", "{mass_kg: 42.0, n_rotors: 6}"))
+    _failed_alignment(root, "f1", allowed=True)
+    m1 = run_stage("f1", root)
+    assert m1["samples"] == 60 and m1["skipped"] is None
+    led = json.loads((root / "data" / "labeled" / "f1" / "ledger" / "label.json").read_text())
+    assert any("FAILED clock alignment" in n and "baro" in n and "label_if_failed" in n for n in led["notes"])
+    # not allowed: skipped with the alignment reason alone
+    _failed_alignment(root, "f1", allowed=False)
+    m1 = run_stage("f1", root)
+    assert m1["samples"] == 0 and m1["skipped"].startswith("clock alignment verdict failed")

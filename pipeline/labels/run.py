@@ -86,8 +86,9 @@ def label_input_gaps(df: pd.DataFrame, kind: str) -> list[str]:
 
 
 def _skip_reason(campaign: str, kind: str, df: pd.DataFrame, src: Path, paths: Paths,
-                 entry: dict) -> tuple[str | None, float | None]:
-    """(why the campaign cannot be labeled, every reason joined, or None; the flight's take-off mass m)."""
+                 entry: dict) -> tuple[str | None, float | None, str | None]:
+    """(why the campaign cannot be labeled, every reason joined, or None; the flight's take-off mass m; the
+    ledger note when labels are made despite a failed clock alignment, or None)."""
     missing = []                     # every reason, so the user can fix them all at once
     mass = None
     if len(df) == 0:                 # the first cause: nothing reached this stage
@@ -102,16 +103,30 @@ def _skip_reason(campaign: str, kind: str, df: pd.DataFrame, src: Path, paths: P
     if esc:
         missing.append(f"no ESC stream ({'/'.join(esc)} without values)")
     missing += label_input_gaps(df, kind)
+    # issue 14: a campaign whose clock alignment failed is not labeled unless params allow it; the reason is
+    # listed with every other one (the user fixes them all at once), and labels made anyway say so (ledger)
+    failed_note = alignment_failed_note(paths, campaign, missing)
     skip = "; ".join(missing) if missing else None
-    # issue 14: a campaign whose clock alignment failed is not labeled unless params allow it
+    return skip, mass, failed_note
+
+
+def alignment_failed_note(paths: Paths, campaign: str, missing: list[str]) -> str | None:
+    """Read ``prepare/alignment_verdict.json``: when the alignment is ``failed`` and labels are not allowed,
+    append the skip reason to ``missing``; when they are allowed (``align.label_if_failed: true``), return
+    the ledger note that the labels were made despite a failed alignment. None otherwise."""
     verdict_file = paths.interim(campaign) / "prepare" / "alignment_verdict.json"
-    if skip is None and verdict_file.is_file():
-        v = json.loads(verdict_file.read_text(encoding="utf-8"))
-        if not v.get("labels_allowed", True):
-            bad = [s for s, x in (v.get("streams") or {}).items() if x == "failed"]
-            skip = (f"clock alignment verdict failed (streams {', '.join(bad)}); "
-                    "set align.label_if_failed: true to label it anyway")
-    return skip, mass
+    if not verdict_file.is_file():
+        return None
+    v = json.loads(verdict_file.read_text(encoding="utf-8"))
+    bad = [s for s, x in (v.get("streams") or {}).items() if x == "failed"]
+    if not v.get("labels_allowed", True):
+        missing.append(f"clock alignment verdict failed (streams {', '.join(bad)}); "
+                       "set align.label_if_failed: true to label it anyway")
+        return None
+    if v.get("verdict") == "failed":
+        return (f"labeled despite a FAILED clock alignment (streams {', '.join(bad) or '?'}): "
+                "align.label_if_failed: true")
+    return None
 
 
 def _skipped(campaign: str, n_rows: int, reason: str, notes: tuple[str, ...] = ()) -> tuple[Ledger, pd.DataFrame]:
@@ -140,10 +155,10 @@ def run_stage(campaign: str, root: Path | None = None) -> dict:
     vehicle_name, plant_params, plant_note, calibrated = campaign_plant(campaign, params, paths)
     if not src.is_file():
         skip = f"{src.relative_to(paths.root) if paths.root in src.parents else src} does not exist (no fused frame)"
-        df, mass = pd.DataFrame(), None
+        df, mass, failed_note = pd.DataFrame(), None, None
     else:
         df = pd.read_parquet(src)
-        skip, mass = _skip_reason(campaign, kind, df, src, paths, entry)
+        skip, mass, failed_note = _skip_reason(campaign, kind, df, src, paths, entry)
     t0 = time.perf_counter()
     stats: dict = {}
     if skip:
@@ -151,6 +166,8 @@ def run_stage(campaign: str, root: Path | None = None) -> dict:
     else:
         ledger = Ledger(campaign, "label")
         ledger.note(plant_note)
+        if failed_note:
+            ledger.note(failed_note)
         try:
             t_table = time.perf_counter()
             table, table_source = stage_table(paths, vehicle_name, plant_params, config)
