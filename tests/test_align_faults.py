@@ -547,3 +547,15 @@ def test_narrow_congestion_taller_than_a_quarter_period_is_not_silent(rate, dur,
     ch = next(iter(rep["channels"].values()))
     assert any("rises and falls back" in (a.get("why") or "") for a in ch["ambiguous"])
     assert rep["alignment_bound_p99_ms"] >= true_p99
+
+
+# Review 14b: 3 % of the stamps early by 1.0-1.19 ms (between the 1 ms goal and the grid test's threshold
+# max(grid_outlier_min_ms, k·σ_grid) ≈ 1.19 ms) passed every check: ok with true p99 1.12-1.18 ms (39/40 runs).
+@pytest.mark.parametrize("rate,dur,seed", [(50.0, 400.0, 0), (10.0, 900.0, 1), (5.0, 1200.0, 2)])
+def test_a_population_of_stamps_just_over_the_goal_is_restamped_and_flagged(rate, dur, seed):
+    n = int(rate * dur)
+    true_p99, rep = _default_clock_run({"early_outliers": 3 * n // 100, "outlier_ms": 1.1}, seed, rate, dur)
+    assert not (rep["verdict"] == "ok" and true_p99 > 1.0), f"silent: true p99 {true_p99:.3f} ms"
+    ch = next(iter(rep["channels"].values()))
+    assert any("pass the grid test" in (a.get("why") or "") for a in ch["ambiguous"]), ch["ambiguous"]
+    assert rep["outliers_restamped"] >= 0.5 * (3 * n // 100)     # most of them are caught and re-stamped
