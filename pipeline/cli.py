@@ -666,13 +666,17 @@ def cmd_remove(args: argparse.Namespace) -> int:
     reg.unregister(root / "params.yaml", args.name)
     print(f"Removed campaigns.{args.name} from params.yaml.")
     paths = Paths(root)
-    targets = [paths.interim(args.name), paths.processed(args.name)]
+    targets = paths.campaign_outputs(args.name)
     if not args.keep_files:
         targets.insert(0, root / rel)
-    for folder in targets:
-        if folder.exists():
-            shutil.rmtree(folder)
-            print(f"Deleted {_rel(folder, root)}")
+    for target in targets:
+        if target.is_dir():
+            shutil.rmtree(target)
+        elif target.exists():
+            target.unlink()
+        else:
+            continue
+        print(f"Deleted {_rel(target, root)}")
     print("Next: git add params.yaml (and the removed .dvc file), then `dvc repro`.")
     return EXIT_OK
 

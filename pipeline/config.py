@@ -81,8 +81,29 @@ class Paths:
         data/interim, which calibrate@ depends on as a whole: that would be a cycle)."""
         return self.data / "label_tables" / f"{vehicle}.npz"
 
-    def processed(self, campaign: str) -> Path:
-        return self.data / "processed" / campaign
+    def campaign_raw(self, entry: dict | None, campaign: str) -> Path:
+        """A registered campaign's raw folder: ``root/<entry['raw']>`` when its params.yaml entry names one, else
+        ``data/raw/<id>``."""
+        raw = (entry or {}).get("raw")
+        return self.root / raw if raw else self.raw(campaign)
+
+    def sim_campaign_raw(self, campaign: str) -> str:
+        """``data/raw/sim/<id>``, relative to the root: the ``raw`` a simulated campaign's registry entry holds."""
+        return self.sim_raw.relative_to(self.root).joinpath(campaign).as_posix()
+
+    def quality_report(self, campaign: str) -> Path:
+        """``reports/quality/<id>.md``: the fuse stage's quality report of a campaign."""
+        return self.reports / "quality" / f"{campaign}.md"
+
+    def quality_figures(self, campaign: str) -> Path:
+        """``reports/quality/<id>/``: the figures of that report."""
+        return self.reports / "quality" / campaign
+
+    def campaign_outputs(self, campaign: str) -> list[Path]:
+        """Every output the per-campaign stages of dvc.yaml write for a campaign (ingest@, prepare@, fuse@ under
+        data/interim/<id>/ and reports/quality/, label@ under data/labeled/<id>/): what removing it deletes."""
+        return [self.interim(campaign), self.labeled(campaign), self.quality_report(campaign),
+                self.quality_figures(campaign)]
 
     @property
     def evaluation_baselines(self) -> Path:

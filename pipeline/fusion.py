@@ -55,8 +55,7 @@ from numba import njit
 
 from .physics.atmosphere import pressure_altitude
 from .config import reject_unknown_keys
-
-NS_PER_S = 1_000_000_000
+from .timebase import NS_PER_S
 
 
 class FusionError(ValueError):

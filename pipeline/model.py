@@ -106,7 +106,6 @@ TARGET_COLUMNS: tuple[str, ...] = ("omega_opt_rpm", "pitch_opt_deg", "current_li
 SAFE_CURRENT_COLUMN = "current_safe_a"
 HIDDEN_SIZES: tuple[int, ...] = (128, 64, 32)
 LAYER_SIZES: tuple[int, ...] = (len(INPUT_COLUMNS), *HIDDEN_SIZES, 3)
-PAPER_LAYER_SIZES: tuple[int, ...] = (len(PAPER_INPUT_COLUMNS), *HIDDEN_SIZES, 3)
 
 
 def layer_sizes(input_columns: Sequence[str] = INPUT_COLUMNS) -> tuple[int, ...]:

@@ -62,10 +62,6 @@ HOLD_COLUMNS = {"fix", "sats"}
 MOTOR_REDUCE = {"motor_temp_c": "max"}
 
 
-class ResampleError(ValueError):
-    """The streams give no grid (no required stream, no overlap)."""
-
-
 @dataclass(frozen=True)
 class ResampleParams:
     rate_hz: float = 20.0

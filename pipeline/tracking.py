@@ -41,7 +41,7 @@ from typing import Any, Iterable, Sequence
 import yaml
 
 from .config import Paths, repo_root, reject_unknown_keys
-from .reports.plotting import ALTITUDE_FIGURES, FIGURE_LABELS, altitude_figure  # noqa: F401  (FIGURE_LABELS re-exported)
+from .reports.plotting import ALTITUDE_FIGURES, altitude_figure
 
 # mlflow, torch, numpy, pandas and the model/train modules are imported inside the functions that log: the
 # modules that only need the store URI, the tags or the config (cli, summary, the stages' import of this one)

@@ -305,6 +305,31 @@ def test_add_tracks_with_dvc_and_remove_undoes_it(repo, tmp_path, capsys):
     assert src.is_file()
 
 
+@needs_real
+def test_remove_deletes_every_per_campaign_output(repo, tmp_path, capsys):
+    """campaign remove deletes what ingest@/prepare@/fuse@/label@ wrote for the campaign (dvc.yaml's outs),
+    and nothing of another campaign."""
+    from pipeline.config import Paths
+    src = _user_copy(tmp_path, BIN, "plane.BIN")
+    code, out, err = _add(capsys, str(src), "--kind", "flight", "--no-dvc")
+    assert code == 0, err
+    written = [repo / "data/interim/plane/fused.parquet", repo / "data/labeled/plane/labels.parquet",
+               repo / "reports/quality/plane/alt.png"]
+    for f in written:
+        f.parent.mkdir(parents=True, exist_ok=True)
+        f.write_bytes(b"x")
+    (repo / "reports/quality/plane.md").write_text("report")
+    other = [repo / "data/labeled/other/labels.parquet", repo / "reports/quality/other.md"]
+    for f in other:
+        f.parent.mkdir(parents=True, exist_ok=True)
+        f.write_text("keep")
+    assert cli.main(["campaign", "remove", "plane", "--no-dvc"]) == 0
+    for p in [*written, repo / "reports/quality/plane.md", *Paths(repo).campaign_outputs("plane"),
+              repo / "data/raw/plane"]:
+        assert not p.exists(), p
+    assert all(f.is_file() for f in other)
+
+
 def test_ui_command_uses_the_project_store(repo, monkeypatch, capsys):
     monkeypatch.setenv("HAARN_MLFLOW_URI", "sqlite:////tmp/somewhere/mlflow.db")
     cmd = cli.ui_command(port=5123)

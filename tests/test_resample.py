@@ -82,7 +82,7 @@ def test_an_explicit_max_gap_is_a_hard_limit():
 # ---- exact behaviour (claims a mutant of pipeline/resample.py broke while the suite passed)
 import pytest
 
-from pipeline.resample import (HOLD_COLUMNS, MOTOR_REDUCE, STREAM_COLUMNS, ResampleError, _antialiased, _hold,
+from pipeline.resample import (HOLD_COLUMNS, MOTOR_REDUCE, STREAM_COLUMNS, _antialiased, _hold,
                                _moving_mean, _valid_ticks, session_grids)
 
 

@@ -34,7 +34,7 @@ import io
 import tempfile
 import time
 import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -48,7 +48,7 @@ from . import codegen, mcu
 from ..config import Paths, reject_unknown_keys
 from .int8_reference import NPZ_NAME, Int8Layer, Int8Model, Int8Reference, quantize_multiplier, save_int8_model
 from ..paper import num
-from ..model import (INPUT_COLUMNS, LAYER_SIZES, layer_sizes, TARGET_COLUMNS, Haarn, HaarnCore, count_macs, count_parameters,
+from ..model import (layer_sizes, TARGET_COLUMNS, Haarn, HaarnCore, count_macs, count_parameters,
                     folded_parameter_count, load_haarn_module, output_errors, Normaliser)
 from ..train import load_splits
 

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-G0 = 9.80665  # standard gravity, m/s^2: gram-force and kilogram-force are defined with it
+# standard gravity, m/s^2 (home: physics/atmosphere): gram-force and kilogram-force are defined with it
+from ..physics.atmosphere import G0
 
 
 class UnitError(ValueError):

@@ -30,8 +30,9 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-RHO0_KGM3 = 1.225          # ISA sea-level density [physics.md]
-G0_MPS2 = 9.80665          # standard gravity [physics.md]
+# ISA sea-level density and standard gravity: their home is physics/atmosphere (physics.md); re-exported here
+# under the names the plant code uses.
+from .atmosphere import G0 as G0_MPS2, RHO0_KGM3  # noqa: F401
 #: Nominal bus voltage of the 12S pack (3.7 V/cell): the voltage used wherever none is measured or set (plant
 #: tables, the envelope's tether, a controller's fallback). The one home of this figure (tests/test_one_home.py).
 NOMINAL_BUS_V = 44.4

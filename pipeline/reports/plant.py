@@ -25,7 +25,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from pipeline import atomicio, paper  # noqa: E402
-from pipeline.physics import atmosphere, battery, plant, thermal, vehicle  # noqa: E402
+from pipeline.physics import atmosphere, plant, thermal, vehicle  # noqa: E402
 from pipeline.physics.params import NOMINAL_BUS_V, PlantParams  # noqa: E402
 
 # The paper's figures this report quotes (pipeline/paper_figures.yaml): Table 3's ranges over its controllers.

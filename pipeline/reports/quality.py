@@ -30,8 +30,7 @@ import pandas as pd
 from .. import atomicio, paper
 from ..config import Paths
 from ..fusion import FusionParams, initial_bias_m
-
-NS_PER_S = 1_000_000_000
+from ..timebase import NS_PER_S
 
 
 def _rms(x: np.ndarray) -> float | None:
@@ -390,7 +389,7 @@ def write_report(cid: str, fused: pd.DataFrame, counts: dict, fusion: FusionPara
     else:
         metrics.update({"rmse_fused_m": None, "rmse_gps_m": None, "rmse_baro_m": None})
     baro = baro_alone_m(fused, fp.bias_init_s)
-    fig_dir = paths.reports / "quality" / cid
+    fig_dir = paths.quality_figures(cid)
     figures = _figures(cid, fused, truth_alt, baro, fig_dir)
-    atomicio.write_text(paths.reports / "quality" / f"{cid}.md", build_markdown(cid, metrics, prepare, figures))
+    atomicio.write_text(paths.quality_report(cid), build_markdown(cid, metrics, prepare, figures))
     return metrics

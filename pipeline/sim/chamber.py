@@ -26,9 +26,8 @@ import pandas as pd
 from ..physics import atmosphere, plant, thermal, vehicle
 from ..physics.params import PlantParams
 from . import sensors as S
+from ..timebase import NS_PER_S
 from .campaigns import ChamberCampaign
-
-NS_PER_S = 1_000_000_000
 
 
 @dataclass(frozen=True)

@@ -46,8 +46,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 from ..config import reject_unknown_keys
-
-NS_PER_S = 1_000_000_000
+from ..timebase import NS_PER_S
 
 
 @dataclass(frozen=True)

@@ -23,9 +23,8 @@ from . import clocks as C
 from . import sensors as S
 from .campaigns import DEFAULT_SITE_LAT_DEG, DEFAULT_SITE_LON_DEG, FlightCampaign, SimConfig
 from .pilot import AltitudeHold, plan_mission
+from ..timebase import NS_PER_S
 from .writers import Channel
-
-NS_PER_S = 1_000_000_000
 #: Streams and the RNG child each draws from (fixed order: adding a stream never reshuffles the others).
 STREAMS = ("baro", "gps", "esc", "battery", "ambient", "motor_temp", "pitch", "command")
 

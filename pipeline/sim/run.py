@@ -19,11 +19,10 @@ from .. import truth as truth_store
 from ..config import Paths
 from ..physics.params import PlantParams
 from . import chamber, flight, manifests, sensors, writers
-from .campaigns import ChamberCampaign, FlightCampaign, SimConfig, session_rng
+from .campaigns import FlightCampaign, SimConfig, session_rng
 from .clocks import ClockModel
 from ..progress import progress as _progress
-
-NS_PER_S = 1_000_000_000
+from ..timebase import NS_PER_S
 SOC_WINDOW = (0.65, 0.75)
 DAY_NS = 86_400 * NS_PER_S
 CLOCK_MODEL_TEXT = ("publish_time - t_true = offset_ns + drift_ppm*1e-6*(t_true - t_ref_ns); "

@@ -12,7 +12,7 @@ import argparse
 import sys
 from typing import Any, Callable
 
-EXIT_OK, EXIT_FAILED, EXIT_USER = 0, 1, 2
+EXIT_OK, EXIT_USER = 0, 2
 
 
 def run_stage_call(stage: str, call: Callable[[], Any],
