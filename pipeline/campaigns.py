@@ -23,6 +23,7 @@ from typing import Any
 import yaml
 
 from . import atomicio
+from .config import Paths
 
 #: Names a campaign may not take: folders the pipeline already uses for other things.
 RESERVED_NAMES = frozenset({"sim", "dataset", "truth", "interim", "processed", "raw"})
@@ -339,7 +340,7 @@ def dvc_untrack(root: Path, rel_folder: str) -> DvcResult:
 
 def is_simulated(entry: dict[str, Any]) -> bool:
     """A campaign written by the simulator lives under ``data/raw/sim/``."""
-    return str(entry.get("raw", "")).replace("\\", "/").startswith("data/raw/sim/") or entry.get("source") == "sim"
+    return Paths.is_sim_raw(entry.get("raw", "")) or entry.get("source") == "sim"
 
 
 # ------------------------------------------------------------------------------ content hashes
@@ -379,7 +380,7 @@ def content_holder(root: Path, source: Path) -> str | None:
         entry = entry or {}
         if is_simulated(entry) or not entry.get("raw"):
             continue
-        folder = root / entry["raw"]
+        folder = Paths(root).campaign_raw(entry, cid)
         if not folder.is_dir():
             continue
         for held in _data_files(folder):

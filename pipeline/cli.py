@@ -509,7 +509,7 @@ def campaign_status(root: Path, name: str, entry: dict[str, Any]) -> dict[str, A
     stage whose output holds rows, so an empty output written to keep DVC happy never shows as done.
     """
     paths = Paths(root)
-    raw = root / entry["raw"] if "raw" in entry else paths.raw(name)
+    raw = paths.campaign_raw(entry, name)
     data = paths.data
     interim = paths.interim(name)
     ingest_rep = _read_json(interim / "ingest" / "report.json") or {}

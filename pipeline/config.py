@@ -8,7 +8,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import os
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 import yaml
@@ -48,6 +48,9 @@ def campaign_section(params: dict[str, Any], campaign: str, section: str) -> dic
 class Paths:
     """The data layout of docs/CONTRACTS.md, relative to a repository root."""
 
+    #: the simulator's raw campaigns, relative to the root (the ``raw`` of a simulated campaign's entry is under it)
+    SIM_RAW = PurePosixPath("data", "raw", "sim")
+
     def __init__(self, root: Path | None = None):
         self.root = Path(root) if root else repo_root()
 
@@ -61,7 +64,7 @@ class Paths:
     @property
     def sim_raw(self) -> Path:
         """``data/raw/sim``: the simulator's raw campaigns (one DVC output)."""
-        return self.data / "raw" / "sim"
+        return self.root / self.SIM_RAW
 
     @property
     def truth_root(self) -> Path:
@@ -87,9 +90,20 @@ class Paths:
         raw = (entry or {}).get("raw")
         return self.root / raw if raw else self.raw(campaign)
 
-    def sim_campaign_raw(self, campaign: str) -> str:
+    @staticmethod
+    def sim_campaign_raw(campaign: str) -> str:
         """``data/raw/sim/<id>``, relative to the root: the ``raw`` a simulated campaign's registry entry holds."""
-        return self.sim_raw.relative_to(self.root).joinpath(campaign).as_posix()
+        return (Paths.SIM_RAW / campaign).as_posix()
+
+    @staticmethod
+    def is_sim_raw(raw: str | Path) -> bool:
+        """Whether a registry entry's ``raw`` (relative to the root) lies under ``data/raw/sim/``."""
+        parts = PurePosixPath(str(raw).replace("\\", "/")).parts
+        return len(parts) > len(Paths.SIM_RAW.parts) and parts[:len(Paths.SIM_RAW.parts)] == Paths.SIM_RAW.parts
+
+    def rel(self, path: Path) -> str:
+        """``path`` relative to the root, POSIX-spelled (how dvc.yaml/dvc.lock and the metrics name outputs)."""
+        return Path(path).relative_to(self.root).as_posix()
 
     def quality_report(self, campaign: str) -> Path:
         """``reports/quality/<id>.md``: the fuse stage's quality report of a campaign."""

@@ -22,7 +22,8 @@ TABLES = ("table1", "table2", "table3", "table4")
 
 
 def evaluated_model_md5(root: Path) -> str | None:
-    return dvc_lock_hashes("evaluate", root).get("models/haarn_fp32.pt")
+    paths = Paths(root)
+    return dvc_lock_hashes("evaluate", root).get(paths.rel(paths.models / "haarn_fp32.pt"))
 
 
 def run_stage(root: Path) -> dict[str, str]:

@@ -186,9 +186,10 @@ def dataset_digest(dataset_folder: Path, root: Path, splits: Sequence[str]) -> t
     lock = root / "dvc.lock"
     if lock.is_file():
         data = yaml.safe_load(lock.read_text()) or {}
+        dataset_out = Path(Paths(root).rel(Paths(root).dataset))
         for stage in (data.get("stages") or {}).values():
             for out in (stage or {}).get("outs", []) or []:
-                if Path(out.get("path", "")) == Path("data/processed/dataset") and out.get("md5"):
+                if Path(out.get("path", "")) == dataset_out and out.get("md5"):
                     return str(out["md5"]), files_md5
     return files_md5, files_md5
 

@@ -378,7 +378,7 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
             "val": output_errors(predict(res.model, splits["val"]), splits["val"]),
             "epochs_run": res.epochs_run, "best_epoch": res.best_epoch, "best_val_loss": res.best_val_loss,
             "train_seconds": res.seconds, "support_threshold": res.model.support["threshold"],
-            "support_points": int(len(res.model.support["points"])), "model_file": f"models/{MODEL_FILES[name]}"}
+            "support_points": int(len(res.model.support["points"])), "model_file": paths.rel(paths.models / MODEL_FILES[name])}
         save_haarn(res.model, paths.models / MODEL_FILES[name],
                    {"seed": cfg.seed, "variant": name, "epochs_run": res.epochs_run, "best_epoch": res.best_epoch,
                     "train_config": asdict(cfg)})

@@ -7,6 +7,7 @@ file may only lose entries, never gain them.
 """
 from __future__ import annotations
 
+import ast
 import io
 import re
 import tokenize
@@ -75,14 +76,60 @@ LAYOUT_REMAINING = {
                     "pipeline/real_corpus.py": 6}
 
 
+#: a string literal (or f-string) that spells a layout path: ``"data/..."``, ``"models/..."``, ``"reports/..."``
+LAYOUT_PREFIX = re.compile(r"^(data|models|reports)/")
+#: path-building methods and lookups a layout string is handed to
+_PATH_CALLS = {"Path", "PurePath", "PurePosixPath", "startswith", "endswith", "get", "joinpath", "glob", "rglob"}
+
+
+def _literal_text(node: ast.AST) -> str | None:
+    if isinstance(node, ast.Constant) and isinstance(node.value, str):
+        return node.value
+    if isinstance(node, ast.JoinedStr) and node.values and isinstance(node.values[0], ast.Constant):
+        return str(node.values[0].value)
+    return None
+
+
+def _layout_literals(source: str) -> int:
+    """Layout strings built as paths: an argument of ``Path(...)`` / ``.startswith`` / ``.get`` ..., an operand of
+    ``/`` or of a comparison, an assigned or returned value, a dict value. Messages (exception arguments,
+    ``print``, help texts) and docstrings are not paths and are not counted."""
+    n = 0
+    for node in ast.walk(ast.parse(source)):
+        cands: list[ast.AST] = []
+        if isinstance(node, ast.Call):
+            f = node.func
+            name = f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else ""
+            if name in _PATH_CALLS:
+                cands = list(node.args)
+        elif isinstance(node, ast.BinOp) and isinstance(node.op, ast.Div):
+            cands = [node.left, node.right]
+        elif isinstance(node, ast.Compare):
+            cands = [node.left, *node.comparators]
+        elif isinstance(node, (ast.Assign, ast.AnnAssign, ast.Return)) and node.value is not None:
+            cands = [node.value]
+        elif isinstance(node, ast.Dict):
+            cands = [v for v in node.values if v is not None]
+        n += sum(1 for c in cands if (t := _literal_text(c)) is not None and LAYOUT_PREFIX.match(t))
+    return n
+
+
 def test_data_layout_is_built_by_paths_only():
     found = {}
     for p in SOURCES:
         rel = p.relative_to(ROOT).as_posix()
-        n = len(LAYOUT_JOIN.findall(p.read_text(encoding="utf-8")))
+        text = p.read_text(encoding="utf-8")
+        n = len(LAYOUT_JOIN.findall(text)) + _layout_literals(text)
         if n and rel != "pipeline/config.py":
             found[rel] = n
     assert not _within(found, {}, LAYOUT_REMAINING), _within(found, {}, LAYOUT_REMAINING)
+
+
+def test_the_layout_checker_catches_literal_paths():
+    src = ('a = Path("data/processed/dataset")\nb = f"data/raw/sim/{cid}"\nc = str(x).startswith("data/raw/sim/")\n'
+           'd = {"model_file": f"models/{name}"}\nraise ValueError(f"models/haarn_int8: bad")\nprint("data/x")\n'
+           'e = root / "models/haarn.pt"\n')
+    assert _layout_literals(src) == 5
 
 
 def test_the_checker_catches_a_copy(tmp_path):

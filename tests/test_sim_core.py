@@ -253,7 +253,7 @@ def test_scale_multiplies_flights_and_hold_times():
 
 def test_default_params_define_the_paper_campaigns():
     from pipeline.config import load_params, repo_root
-    from pipeline.simulate import check_registered
+    from pipeline.sim.campaigns import check_registered
 
     params = load_params(repo_root(Path(__file__).parent) / "params.yaml")
     cfg = parse_sim_config(params)

@@ -23,8 +23,7 @@ from .table import build_rotor_table, label_table_path, save_rotor_table, stage_
 def _manifest_vehicle(campaign: str, paths: Paths, entry: dict) -> tuple[Path, dict]:
     """(path of the campaign's ``campaign.yaml``, its ``vehicle`` section: {} when there is no manifest), read
     and validated by :func:`~pipeline.io.manifest.load_manifest` (a bad manifest raises its sentences)."""
-    raw = Path(entry.get("raw") or paths.raw(campaign))
-    folder = raw if raw.is_absolute() else paths.root / raw
+    folder = paths.campaign_raw(entry, campaign)
     manifest = folder / MANIFEST_NAME
     if not manifest.is_file():
         return manifest, {}

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from ..config import Paths
 from .clocks import ClockSpec, faults_by_stream
 
 DEFAULT_RATES_HZ = {"baro": 50.0, "gps": 10.0, "esc": 50.0, "battery": 10.0, "ambient": 5.0,
@@ -215,3 +216,15 @@ def parse_sim_config(params: dict[str, Any]) -> SimConfig:
                      epoch_ns=_epoch_ns(sim.get("epoch_utc", "2025-06-02T08:00:00Z")),
                      rates_hz=rates, clocks=clocks, sensors=dict(sim.get("sensors") or {}),
                      campaigns=campaigns)
+
+
+def check_registered(params: dict, cfg: SimConfig) -> list[str]:
+    """Simulated campaigns missing from the top-level ``campaigns`` registry (or pointing elsewhere)."""
+    reg = params.get("campaigns") or {}
+    problems = []
+    for cid, spec in cfg.campaigns.items():
+        entry = reg.get(cid)
+        want = Paths.sim_campaign_raw(cid)
+        if not isinstance(entry, dict) or entry.get("raw") != want or entry.get("kind") != spec.kind:
+            problems.append(f"campaigns.{cid} should be {{kind: {spec.kind}, raw: {want}}}, got {entry!r}")
+    return problems

@@ -16,8 +16,7 @@ def _ingest(cid: str, raw: str | None, out: str | None) -> dict:
         entry = (load_params().get("campaigns") or {}).get(cid)
         if entry is None:
             raise IngestError(f"campaign {cid!r} is not in params.yaml: campaigns")
-        raw = entry.get("raw") if isinstance(entry, dict) else None
-        raw = paths.root / raw if raw else paths.raw(cid)
+        raw = paths.campaign_raw(entry if isinstance(entry, dict) else None, cid)
     return ingest_campaign(raw, Path(out) if out else paths.interim(cid))
 
 

@@ -11,10 +11,9 @@ import time
 
 from .. import atomicio
 from ..config import Paths, load_params
-from ..sim.campaigns import SimConfigError, parse_sim_config
+from ..sim.campaigns import SimConfigError, check_registered, parse_sim_config
 from ..sim.run import simulate_all
 from ..sim.true_plant import true_plant
-from ..simulate import check_registered
 from ..vehicles import VehicleError
 from ._entry import run_stage_call
 
