@@ -19,7 +19,6 @@ stage produced and why a stage produced none.
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import os
 import shutil
@@ -46,15 +45,17 @@ EXIT_OK, EXIT_UNEXPECTED, EXIT_USER = 0, 1, 2
 
 def _user_error_types() -> tuple[type[BaseException], ...]:
     """The project's error classes that describe bad input (printed as sentences, exit code 2)."""
-    types: list[type[BaseException]] = [reg.CampaignError]
-    for module, name in (("pipeline.config", "ParamsError"), ("pipeline.io.manifest", "ManifestError"), ("pipeline.io.canonical", "ReaderError"),
-                         ("pipeline.io.units", "UnitError"), ("pipeline.ingest", "IngestError"), ("pipeline.vehicles", "VehicleError"),
-                         ("pandera.errors", "SchemaError"), ("pandera.errors", "SchemaErrors")):
-        try:
-            types.append(getattr(importlib.import_module(module), name))
-        except (ImportError, AttributeError):
-            continue
-    return tuple(types)
+    # lazy: the readers and the ingest pull in numba and pandas (the module comment above); a missing one is a bug
+    from pandera.errors import SchemaError, SchemaErrors
+
+    from .ingest import IngestError
+    from .io.canonical import ReaderError
+    from .io.manifest import ManifestError
+    from .io.units import UnitError
+    from .vehicles import VehicleError
+
+    return (reg.CampaignError, ParamsError, ManifestError, ReaderError, UnitError, IngestError, VehicleError,
+            SchemaError, SchemaErrors)
 
 
 def describe_error(exc: BaseException) -> str:

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import re
+import struct
 import sys
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -616,7 +617,6 @@ def is_ros2_mcap(path: str | Path) -> bool:
     if not head.startswith(MAGIC):
         return False
     # Header record: opcode 1, u64 length, string profile, string library
-    import struct
     try:
         op, _ln = struct.unpack_from("<BQ", head, len(MAGIC))
         (n,) = struct.unpack_from("<I", head, len(MAGIC) + 9)

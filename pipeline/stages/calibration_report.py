@@ -7,8 +7,8 @@ import sys
 from ..reports.calibration import run_stage
 
 
-def main() -> int:
-    argparse.ArgumentParser(prog="python -m pipeline.stages.calibration_report", description=__doc__).parse_args()
+def main(argv: list[str] | None = None) -> int:
+    argparse.ArgumentParser(prog="python -m pipeline.stages.calibration_report", description=__doc__).parse_args(argv)
     run_stage()
     return 0
 

@@ -4,23 +4,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 
 from ..labels.problem import LabelError
 from ..labels.run import run_table_stage
+from ._entry import run_stage_call
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="The rotor table of one vehicle, which every label stage of its "
                                              "campaigns reads")
     ap.add_argument("--vehicle", required=True)
     args = ap.parse_args(argv)
-    try:
-        print(json.dumps(run_table_stage(args.vehicle)))
-    except LabelError as exc:
-        print(f"label_table: {exc}", file=sys.stderr)
-        return 2
-    return 0
+    return run_stage_call("label_table", lambda: run_table_stage(args.vehicle), LabelError, json.dumps)
 
 
 if __name__ == "__main__":

@@ -10,8 +10,8 @@ from ..physics.params import PlantParams
 from ..reports.plant import build_report, paper_check_figures
 
 
-def main() -> int:
-    argparse.ArgumentParser(prog="python -m pipeline.stages.plant_report", description=__doc__).parse_args()
+def main(argv: list[str] | None = None) -> int:
+    argparse.ArgumentParser(prog="python -m pipeline.stages.plant_report", description=__doc__).parse_args(argv)
     paths = Paths()
     summary = build_report(PlantParams(), paths.reports / "plant.md", paths.figures / "plant")
     atomicio.write_json(paths.metrics("plant_report"), {**summary, **paper_check_figures(PlantParams())})

@@ -12,8 +12,8 @@ from ..config import Paths
 from ..reports import results
 
 
-def main() -> int:
-    argparse.ArgumentParser(prog="python -m pipeline.stages.results_doc", description=__doc__).parse_args()
+def main(argv: list[str] | None = None) -> int:
+    argparse.ArgumentParser(prog="python -m pipeline.stages.results_doc", description=__doc__).parse_args(argv)
     summary = results.write(Paths())
     print(f"results_doc: wrote {summary['output']} ({summary['bytes']:,} B, {summary['na_cells']} n/a cells; "
           f"missing metrics: {', '.join(summary['metrics_missing']) or 'none'})")

@@ -8,8 +8,8 @@ from ..config import repo_root
 from ..reports.summary import run_stage
 
 
-def main() -> int:
-    argparse.ArgumentParser(prog="python -m pipeline.stages.summary", description=__doc__).parse_args()
+def main(argv: list[str] | None = None) -> int:
+    argparse.ArgumentParser(prog="python -m pipeline.stages.summary", description=__doc__).parse_args(argv)
     out = run_stage(repo_root())
     n = sum(len(v) for v in out["headline"].values())
     print(f"summary: {n} headline metrics in {len(out['headline'])} files, plots {out['plots']}")
