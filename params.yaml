@@ -43,7 +43,7 @@ simulation:
     flight_3000m:
       kind: flight
       description: "hover, climb, heavy-load transport and gusts at 3000 m"
-      site: {name: Qinling-3000, alt_m: 3000.0, lat_deg: 33.96, lon_deg: 107.77}
+      site: &site_qinling_3000 {name: Qinling-3000, alt_m: 3000.0, lat_deg: 33.96, lon_deg: 107.77}
       mass_kg: 40.0
       flights: 3
     flight_4000m:
@@ -62,7 +62,7 @@ simulation:
     flight_clockfault:
       kind: flight
       description: "one short flight at 3000 m with clock faults on every sensor stream (alignment stress test)"
-      site: {name: Qinling-3000, alt_m: 3000.0, lat_deg: 33.96, lon_deg: 107.77}
+      site: {<<: *site_qinling_3000}   # a copy (YAML merge key), not a shared object: overriding one leaves the other
       mass_kg: 40.0
       flights: 1
       soc_start: [0.90, 0.92]

@@ -163,3 +163,14 @@ def test_rate_defaults_agree_with_params_yaml():
     assert {k: float(v) for k, v in params["simulation"]["rates_hz"].items()} == DEFAULT_RATES_HZ
     assert float(params["align"]["rate_hz"]) == ResampleParams().rate_hz
     assert RATES_HZ and all(RATES_HZ[k] == DEFAULT_RATES_HZ[k] for k in RATES_HZ)
+
+
+def test_params_yaml_spells_each_site_once():
+    """A site two campaigns share is written once (a YAML anchor and merge key), and loads as two equal copies."""
+    from pipeline.config import load_params
+    text = (ROOT / "params.yaml").read_text(encoding="utf-8")
+    spelled = re.findall(r"\{name: ([\w-]+), alt_m", text)
+    assert len(spelled) == len(set(spelled)), sorted(spelled)
+    camp = load_params(ROOT / "params.yaml")["simulation"]["campaigns"]
+    a, b = camp["flight_3000m"]["site"], camp["flight_clockfault"]["site"]
+    assert a == b and a is not b and a["lat_deg"] == 33.96

@@ -111,5 +111,5 @@ def test_params_json_round_trip_and_clear_errors():
     assert PlantParams.from_dict({}) == PlantParams()
     with pytest.raises(ValueError, match="motor.*r_20"):
         PlantParams.from_dict({"motor": {"r_20": 0.03}})
-    with pytest.raises(ValueError, match="unknown part"):
+    with pytest.raises(ValueError, match="PlantParams.from_dict: unknown key 'propeller'"):
         PlantParams.from_dict({"propeller": {}})

@@ -30,6 +30,8 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+from ..config import reject_unknown_keys
+
 # ISA sea-level density and standard gravity: their home is physics/atmosphere (physics.md); re-exported here
 # under the names the plant code uses.
 from .atmosphere import G0 as G0_MPS2, RHO0_KGM3  # noqa: F401
@@ -171,10 +173,7 @@ class VehicleParams:
 def _from_dict(cls, data: dict[str, Any], where: str):
     if not isinstance(data, dict):
         raise TypeError(f"{where}: expected a mapping, got {type(data).__name__}")
-    known = {f.name: f for f in fields(cls)}
-    unknown = sorted(set(data) - set(known))
-    if unknown:
-        raise ValueError(f"{where}: unknown parameter(s) {unknown}; known: {sorted(known)}")
+    reject_unknown_keys(data, cls, where)
     kwargs = {}
     for name, value in data.items():
         if isinstance(value, list):
@@ -207,10 +206,7 @@ class PlantParams:
         """Build from :meth:`to_dict` output; missing parts/fields take their defaults, unknown ones raise."""
         if not isinstance(data, dict):
             raise TypeError(f"PlantParams.from_dict: expected a mapping, got {type(data).__name__}")
-        parts = {f.name: f for f in fields(cls)}
-        unknown = sorted(set(data) - set(parts))
-        if unknown:
-            raise ValueError(f"PlantParams.from_dict: unknown part(s) {unknown}; known: {sorted(parts)}")
+        reject_unknown_keys(data, cls, "PlantParams.from_dict")
         types = {"rotor": RotorParams, "motor": MotorParams, "esc": EscParams, "battery": BatteryParams,
                  "thermal": ThermalParams, "vehicle": VehicleParams}
         return cls(**{name: _from_dict(types[name], value, f"PlantParams.{name}") for name, value in data.items()})
