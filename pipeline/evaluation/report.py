@@ -149,10 +149,11 @@ def _md_intro(cfg: dict) -> list[str]:
 
 def _md_tables(metrics: dict, cfg: dict) -> list[str]:
     """Tables 1-4, sim next to paper."""
-    t1, t3 = cfg["table1"], cfg["table3"]
+    t1, t2, t3 = cfg["table1"], cfg["table2"], cfg["table3"]
     L: list[str] = []
     titles = (("table1", f"Table 1 — steady hover, {t1['alt_m']:.0f} m, {t1['temp_c']:.0f} °C, {t1['duration_s']:.0f} s"),
-              ("table2", "Table 2 / Fig. 4, 5a, 5b — step from hover to 80 % of maximum thrust, 4000 m (load-cell rig)"),
+              ("table2", f"Table 2 / Fig. 4, 5a, 5b — step from hover to {t2['step_fraction'] * 100:.0f} % of maximum "
+                         f"thrust, {t2['alt_m']:.0f} m (load-cell rig)"),
               ("table3", f"Table 3 / Fig. 5c — maximum-load hover, {t3['alt_m']:.0f} m, {t3['temp_c']:.0f} °C, "
                          f"{t3['duration_s'] / 60:.0f} min, {t3['threshold_c']:.0f} °C threshold"),
               ("table4", "Table 4 — FP32 vs INT8 (Table 1–3 figures of the two models; inference = median wall ms per vehicle "
@@ -543,13 +544,13 @@ def write_outputs(metrics: dict, specs: dict, results: dict, cfg: dict, root: Pa
             df = pd.concat([r.ticks[cols].assign(controller=r.controller) for r in rs], ignore_index=True)
             series[t] = df
             atomicio.write_text(out_dir / f"{'fig5ab_step' if t == 'table2' else 'fig5c_thermal'}.csv", df.to_csv(index=False))
-    figures = _figures(series, fig6, fig_dir)
+    figures = _figures(series, fig6, fig_dir, cfg)
     atomicio.write_text(Paths(root).reports / "evaluation.md", markdown(metrics, cfg))
     if mlflow_log:
         log_mlflow(metrics, tables, fig6, figures, root, run_file=run_file)
 
 
-def _figures(series: dict, fig6: pd.DataFrame, fig_dir: Path) -> list[Path]:
+def _figures(series: dict, fig6: pd.DataFrame, fig_dir: Path, cfg: dict) -> list[Path]:
     # matplotlib here, not at module top: the Agg backend is chosen before pyplot loads, and only the stage draws
     import matplotlib
     matplotlib.use("Agg")
@@ -566,16 +567,18 @@ def _figures(series: dict, fig6: pd.DataFrame, fig_dir: Path) -> list[Path]:
         ax[0].plot(d.t_s, d.thrust_req_n, "k--", label="demand")
         ax[0].set_ylabel("thrust (N)"); ax[1].set_ylabel("motor current (A)"); ax[2].set_ylabel("speed (rpm)")
         ax[2].set_xlabel("t (s)"); ax[0].legend(fontsize=7)
-        ax[0].set_title("Fig. 4/5a (this simulation): 80 % step at 4000 m")
+        t2 = cfg["table2"]
+        ax[0].set_title(f"Fig. 4/5a (this simulation): {t2['step_fraction'] * 100:.0f} % step at {t2['alt_m']:.0f} m")
         paths.append(atomicio.save_figure(fig_dir / "fig5a_step.png", fig))
     if "table3" in series:
         fig, ax = plt.subplots(figsize=(7, 4))
         for i, (c, d) in enumerate(series["table3"].groupby("controller", sort=False)):
             ax.plot(d.t_s / 60, d.surface_meas_c, label=c, **series_style(i, markers=False))
-        ax.axhline(90, color="r", ls="--", label="threshold")
+        t3 = cfg["table3"]
+        ax.axhline(t3["threshold_c"], color="r", ls="--", label="threshold")
         ax.set_ylim(top=max(ax.get_ylim()[1], 95.0))        # the threshold inside the frame, not on its edge
         ax.set_xlabel("t (min)"); ax.set_ylabel("PT1000 (°C)"); ax.legend(fontsize=7)
-        ax.set_title("Fig. 5c (this simulation): max-load hover, 4500 m, 5 °C")
+        ax.set_title(f"Fig. 5c (this simulation): max-load hover, {t3['alt_m']:.0f} m, {t3['temp_c']:.0f} °C")
         paths.append(atomicio.save_figure(fig_dir / "fig5c_thermal.png", fig))
     if len(fig6):
         fig, ax = plt.subplots(1, 3, figsize=(13, 4))
