@@ -161,7 +161,7 @@ def test_an_audit_sample_that_cannot_be_solved_is_counted_not_raised(monkeypatch
     config = LabelConfig.from_params({"audit_samples": 6, "thin_chamber": 1, "workers": 1, "pitch_step_deg": 1.0,
                                       "mach_step": 0.02, "n_kappa": 3})   # a coarse, quick table
     led = Ledger("st", "label")
-    out, stats = label_frame(df, PlantParams(), config, "chamber", ledger=led)
+    out, stats = label_frame(df, PlantParams(), config, "chamber", ledger=led, grid_period_ns=50_000_000)
     assert len(out) == 30 and led.rows_out == 30
     assert stats["audit"]["audit_errors"] == {"ValueError: f(a) and f(b) must have different signs": 3}
     assert stats["audit"]["checked"] == 3

@@ -264,7 +264,8 @@ def _chain(raw: Path, out: Path, plant):
     prep = prepare_campaign(streams, params, "ros2_e2e")
     fused_all, _ = fuse_frame(prep["frame"], params, "ros2_e2e")
     fused, _ = select_soc_window(fused_all, params, "ros2_e2e")
-    labeled, _ = label_frame(fused.iloc[::8], plant, LabelConfig.from_params(params.get("labels")), "flight", 50.0)
+    labeled, _ = label_frame(fused.iloc[::8], plant, LabelConfig.from_params(params.get("labels")), "flight", 50.0,
+                             grid_period_ns=50_000_000)
     return report, streams, prep["frame"], fused, labeled
 
 

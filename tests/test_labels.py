@@ -149,7 +149,7 @@ def test_label_frame_counts_removed_rows_and_computes_flight_thrust():
     df.loc[5, "az_mps2"] = np.nan
     df.loc[7, "motor_temp_c"] = np.nan
     led = Ledger("f", "label")
-    out, stats = label_frame(df, CALIBRATED, CONFIG, "flight", mass_kg=42.0, ledger=led)
+    out, stats = label_frame(df, CALIBRATED, CONFIG, "flight", mass_kg=42.0, ledger=led, grid_period_ns=50_000_000)
     assert led.rows_in == 300 and led.rows_out == 297 == len(out)
     assert led.removed["missing_pressure_pa"] == 1 and led.removed["missing_motor_temp_c"] == 1
     assert led.removed["missing_thrust_req"] == 1
@@ -162,13 +162,13 @@ def test_label_frame_counts_removed_rows_and_computes_flight_thrust():
 
 def test_flight_without_mass_is_a_clear_error():
     with pytest.raises(LabelError, match="mass_kg"):
-        label_frame(_flight_frame(20), CALIBRATED, CONFIG, "flight", mass_kg=None)
+        label_frame(_flight_frame(20), CALIBRATED, CONFIG, "flight", mass_kg=None, grid_period_ns=50_000_000)
 
 
 def test_chamber_thrust_comes_from_the_load_cell():
     df = _flight_frame(50).drop(columns=["az_mps2"])
     df["thrust_n"] = 90.0
-    out, _ = label_frame(df, CALIBRATED, CONFIG, "chamber")
+    out, _ = label_frame(df, CALIBRATED, CONFIG, "chamber", grid_period_ns=50_000_000)
     assert np.allclose(out["thrust_req_n"], 90.0)
     assert np.allclose(out["thrust_opt_n"][out["label_feasible"]], 90.0, rtol=1e-4)
 
@@ -252,12 +252,12 @@ def test_thinning_keeps_every_kth_tick_per_session_and_counts_the_rest():
 
     df = pd.DataFrame({"session": ["a"] * 25 + ["b"] * 7, "t_ns": np.arange(32, dtype=np.int64)})
     led = Ledger("c", "label").start(len(df))
-    out = thin_ticks(df, 10, led)
+    out = thin_ticks(df, 10, led, 50_000_000)
     assert out["t_ns"].tolist() == [0, 10, 20, 25]          # positions 0, 10, 20 of a; 0 of b
     assert led.removed["thinned"] == 28
     led.finish(len(out))                                      # rows in = rows out + removed, or it raises
     led1 = Ledger("c", "label").start(len(df))
-    assert len(thin_ticks(df, 1, led1)) == len(df) and led1.removed["thinned"] == 0
+    assert len(thin_ticks(df, 1, led1, 50_000_000)) == len(df) and led1.removed["thinned"] == 0
 
 
 def test_label_all_runs_in_threads_and_its_labels_do_not_depend_on_workers_or_chunk(monkeypatch):

@@ -27,7 +27,16 @@ def test_thinning_keeps_every_tick_of_a_sparse_session():
     sparse_t = np.arange(6, dtype=np.int64) * 2 * NS_PER_S
     df = pd.DataFrame({"session": ["dense"] * 30 + ["step"] * 6, "t_ns": np.concatenate([dense_t, sparse_t])})
     led = Ledger("c", "label").start(len(df))
-    out = thin_ticks(df, 10, led)
+    out = thin_ticks(df, 10, led, PERIOD_NS)
     assert out.groupby("session").size().to_dict() == {"dense": 3, "step": 6}
     assert led.removed["thinned"] == 27
     led.finish(len(out))
+
+
+def test_thinning_reads_the_grid_period_it_is_given():
+    """The sparse test is against the prepare stage's grid (align.rate_hz), not a fixed 20 Hz: ticks 0.5 s apart
+    are sparse on a 20 Hz grid (kept whole) but dense on a 2 Hz grid (thinned)."""
+    t = np.arange(30, dtype=np.int64) * (NS_PER_S // 2)
+    df = pd.DataFrame({"session": ["s"] * 30, "t_ns": t})
+    assert len(thin_ticks(df, 10, Ledger("c", "label").start(30), NS_PER_S / 20.0)) == 30
+    assert len(thin_ticks(df, 10, Ledger("c", "label").start(30), NS_PER_S / 2.0)) == 3

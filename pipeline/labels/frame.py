@@ -11,7 +11,7 @@ import pandas as pd
 from ..ledger import Ledger
 from ..physics import atmosphere, vehicle
 from ..physics.params import PlantParams
-from ..timebase import NS_PER_S, is_sparse
+from ..timebase import is_sparse
 from .audit import optimality_gaps
 from .problem import LabelConfig, LabelError, LabelInputs
 from .search import label_all
@@ -40,8 +40,9 @@ def thrust_required(df: pd.DataFrame, kind: str, mass_kg: float | None, params: 
     return vehicle.thrust_required_per_rotor_n(mass_kg, accel, 0.0, params.vehicle)
 
 
-def thin_ticks(df: pd.DataFrame, every: int, ledger: Ledger) -> pd.DataFrame:
-    """Keep every ``every``-th tick of each session (counted in the ledger as ``thinned``).
+def thin_ticks(df: pd.DataFrame, every: int, ledger: Ledger, grid_period_ns: float) -> pd.DataFrame:
+    """Keep every ``every``-th tick of each session (counted in the ledger as ``thinned``); ``grid_period_ns``:
+    the prepare stage's grid period (``NS_PER_S / align.rate_hz``), against which a session is sparse.
 
     A chamber holds each static point for seconds, so its neighbouring 20 Hz ticks are near-duplicates: labelling
     one in ten keeps every operating point and transient at 2 Hz for a tenth of the cost (``labels.thin_chamber``).
@@ -55,10 +56,9 @@ def thin_ticks(df: pd.DataFrame, every: int, ledger: Ledger) -> pd.DataFrame:
     keep = position % every == 0
     if "session" in df.columns and "t_ns" in df.columns:
         # A sparse session (a 0.5 Hz step export: each tick is its own operating point) is not thinned.
-        period = NS_PER_S / 20.0
         for _s, idx in df.groupby("session", sort=False).indices.items():
             t = df["t_ns"].to_numpy()[idx]
-            if is_sparse(t, period):
+            if is_sparse(t, grid_period_ns):
                 keep[idx] = True
     ledger.remove("thinned", int((~keep).sum()))
     return df.loc[keep].reset_index(drop=True)
@@ -66,15 +66,16 @@ def thin_ticks(df: pd.DataFrame, every: int, ledger: Ledger) -> pd.DataFrame:
 
 def label_frame(df: pd.DataFrame, params: PlantParams, config: LabelConfig, kind: str,
                 mass_kg: float | None = None, ledger: Ledger | None = None, where: str = "frame",
-                progress: bool = False, table: RotorTable | None = None):
+                progress: bool = False, table: RotorTable | None = None, *, grid_period_ns: float):
     """Fused (or aligned) frame in, labeled frame out (rows with unusable inputs removed and counted);
-    ``table``: the rotor table (None: built here, once per process).
+    ``table``: the rotor table (None: built here, once per process); ``grid_period_ns``: the frame's tick
+    period (the prepare stage's ``align.rate_hz``).
 
     Returns (labeled frame, stats).
     """
     ledger = ledger or Ledger(where, "label")
     ledger.start(len(df))
-    df = thin_ticks(df, config.thin_chamber if kind == "chamber" else config.thin_flight, ledger)
+    df = thin_ticks(df, config.thin_chamber if kind == "chamber" else config.thin_flight, ledger, grid_period_ns)
     require_columns(df, ["pressure_pa", "amb_temp_c", "rh_pct", "motor_temp_c", "omega_rpm"], where)
     bus = "battery_voltage_v" if kind == "flight" and "battery_voltage_v" in df.columns else "voltage_v"
     require_columns(df, [bus], where)

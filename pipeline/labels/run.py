@@ -10,10 +10,11 @@ from pathlib import Path
 import pandas as pd
 
 from .. import atomicio
-from ..config import Paths, load_params
+from ..config import Paths, campaign_section, load_params
 from ..io.manifest import MANIFEST_NAME, load_manifest
 from ..ledger import Ledger
 from ..physics.params import PlantParams
+from ..resample import ResampleParams
 from ..vehicles import calibrated_path, campaign_vehicle
 from .frame import label_frame, label_metrics
 from .problem import EXTRA_COLUMNS, LABEL_COLUMNS, LabelConfig, LabelError
@@ -154,8 +155,9 @@ def run_stage(campaign: str, root: Path | None = None) -> dict:
             t_table = time.perf_counter()
             table, table_source = stage_table(paths, vehicle_name, plant_params, config)
             t_table = time.perf_counter() - t_table
+            grid = ResampleParams.from_dict(campaign_section(params, campaign, "align")).period_ns
             labeled, stats = label_frame(df, plant_params, config, kind, mass, ledger, where=str(src),
-                                         progress=True, table=table)
+                                         progress=True, table=table, grid_period_ns=grid)
             stats.update(table_seconds=t_table, table_source=table_source)
         except (LabelError, ValueError, ArithmeticError) as exc:   # an input the checks did not foresee:
             skip = str(exc).replace(str(paths.root) + "/", "")     # skip with the reason, never crash

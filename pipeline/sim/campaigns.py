@@ -16,6 +16,9 @@ import numpy as np
 from ..config import Paths
 from .clocks import ClockSpec, faults_by_stream
 
+#: Sensor sample rates. Their home is params.yaml ``simulation.rates_hz``, read by :func:`parse_sim_config` into
+#: ``SimConfig.rates_hz`` (what code that samples a sensor must read). These figures are only the fallback for a
+#: stream that params.yaml omits (a test's minimal params); tests/test_one_home.py keeps them equal to params.yaml.
 DEFAULT_RATES_HZ = {"baro": 50.0, "gps": 10.0, "esc": 50.0, "battery": 10.0, "ambient": 5.0,
                     "motor_temp": 10.0, "pitch": 20.0, "command": 20.0}
 #: Where a flight site of params.yaml gives no ``lat_deg``/``lon_deg``: the Qinling test area (the GPS model's
