@@ -45,14 +45,13 @@ EXIT_OK, EXIT_UNEXPECTED, EXIT_USER = 0, 1, 2
 
 def _user_error_types() -> tuple[type[BaseException], ...]:
     """The project's error classes that describe bad input (printed as sentences, exit code 2)."""
-    # lazy: the readers and the ingest pull in numba and pandas (the module comment above); a missing one is a bug
-    from pandera.errors import SchemaError, SchemaErrors
-
-    from .ingest import IngestError
-    from .io.canonical import ReaderError
-    from .io.manifest import ManifestError
-    from .io.units import UnitError
-    from .vehicles import VehicleError
+    # The readers and the ingest pull in numba and pandas (the module comment above); a missing one is a bug.
+    from pandera.errors import SchemaError, SchemaErrors  # lazy: see above
+    from .ingest import IngestError  # lazy: see above
+    from .io.canonical import ReaderError  # lazy: see above
+    from .io.manifest import ManifestError  # lazy: see above
+    from .io.units import UnitError  # lazy: see above
+    from .vehicles import VehicleError  # lazy: see above
 
     return (reg.CampaignError, ParamsError, ManifestError, ReaderError, UnitError, IngestError, VehicleError,
             SchemaError, SchemaErrors)

@@ -42,7 +42,7 @@ from scipy import signal
 
 from .align import AlignParams
 from .config import reject_unknown_keys
-from .timebase import NS_PER_S, SPARSE_PERIODS, is_sparse
+from .timebase import DEFAULT_GRID_RATE_HZ, NS_PER_S, SPARSE_PERIODS, is_sparse
 
 #: canonical stream -> {stream column: aligned-frame column} (CONTRACTS §6)
 STREAM_COLUMNS: dict[str, dict[str, str]] = {
@@ -64,7 +64,7 @@ MOTOR_REDUCE = {"motor_temp_c": "max"}
 
 @dataclass(frozen=True)
 class ResampleParams:
-    rate_hz: float = 20.0
+    rate_hz: float = DEFAULT_GRID_RATE_HZ
     max_gap_s: dict = field(default_factory=lambda: {"default": 0.5})
     gap_factor: float = 2.5
     aa_cutoff_hz: float = 8.0

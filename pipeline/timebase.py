@@ -8,6 +8,9 @@ from __future__ import annotations
 import numpy as np
 
 NS_PER_S = 1_000_000_000
+#: The prepared grid's rate when params.yaml ``align.rate_hz`` is omitted (a test's minimal params): the fallback
+#: of ``resample.ResampleParams.rate_hz`` and of the label stage; params.yaml is the home of the rate itself.
+DEFAULT_GRID_RATE_HZ = 20.0
 
 #: a stream whose median interval exceeds this many grid periods is sparse (slower than 4 Hz at 20 Hz):
 #: a tick takes the sample at it rather than an interpolation, and a sparse grid stream is not inflated.

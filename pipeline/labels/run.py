@@ -14,7 +14,7 @@ from ..config import Paths, campaign_section, load_params
 from ..io.manifest import MANIFEST_NAME, load_manifest
 from ..ledger import Ledger
 from ..physics.params import PlantParams
-from ..resample import ResampleParams
+from ..timebase import DEFAULT_GRID_RATE_HZ, NS_PER_S
 from ..vehicles import calibrated_path, campaign_vehicle
 from .frame import label_frame, label_metrics
 from .problem import EXTRA_COLUMNS, LABEL_COLUMNS, LabelConfig, LabelError
@@ -114,6 +114,15 @@ def _skip_reason(campaign: str, kind: str, df: pd.DataFrame, src: Path, paths: P
     return skip, mass
 
 
+def _grid_period_ns(params: dict, campaign: str) -> float:
+    """The tick period of the campaign's prepared frame: ``NS_PER_S / align.rate_hz`` (params.yaml, with the
+    campaign's own ``align`` override; ``timebase.DEFAULT_GRID_RATE_HZ`` when omitted, as for the resampler)."""
+    rate = campaign_section(params, campaign, "align").get("rate_hz", DEFAULT_GRID_RATE_HZ)
+    if not float(rate) > 0:
+        raise LabelError(f"params.yaml align.rate_hz: {rate!r}; the label stage needs the prepared grid's rate")
+    return NS_PER_S / float(rate)
+
+
 def _skipped(campaign: str, n_rows: int, reason: str, notes: tuple[str, ...] = ()) -> tuple[Ledger, pd.DataFrame]:
     """A fresh ledger saying why the campaign's ``n_rows`` rows were not labeled, and the empty labeled frame."""
     ledger = Ledger(campaign, "label").start(n_rows)
@@ -155,7 +164,7 @@ def run_stage(campaign: str, root: Path | None = None) -> dict:
             t_table = time.perf_counter()
             table, table_source = stage_table(paths, vehicle_name, plant_params, config)
             t_table = time.perf_counter() - t_table
-            grid = ResampleParams.from_dict(campaign_section(params, campaign, "align")).period_ns
+            grid = _grid_period_ns(params, campaign)
             labeled, stats = label_frame(df, plant_params, config, kind, mass, ledger, where=str(src),
                                          progress=True, table=table, grid_period_ns=grid)
             stats.update(table_seconds=t_table, table_source=table_source)
