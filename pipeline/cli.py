@@ -19,7 +19,6 @@ stage produced and why a stage produced none.
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import os
 import shutil
@@ -46,15 +45,16 @@ EXIT_OK, EXIT_UNEXPECTED, EXIT_USER = 0, 1, 2
 
 def _user_error_types() -> tuple[type[BaseException], ...]:
     """The project's error classes that describe bad input (printed as sentences, exit code 2)."""
-    types: list[type[BaseException]] = [reg.CampaignError]
-    for module, name in (("pipeline.config", "ParamsError"), ("pipeline.io.manifest", "ManifestError"), ("pipeline.io.canonical", "ReaderError"),
-                         ("pipeline.io.units", "UnitError"), ("pipeline.ingest", "IngestError"), ("pipeline.vehicles", "VehicleError"),
-                         ("pandera.errors", "SchemaError"), ("pandera.errors", "SchemaErrors")):
-        try:
-            types.append(getattr(importlib.import_module(module), name))
-        except (ImportError, AttributeError):
-            continue
-    return tuple(types)
+    # The readers and the ingest pull in numba and pandas (the module comment above); a missing one is a bug.
+    from pandera.errors import SchemaError, SchemaErrors  # lazy: see above
+    from .ingest import IngestError  # lazy: see above
+    from .io.canonical import ReaderError  # lazy: see above
+    from .io.manifest import ManifestError  # lazy: see above
+    from .io.units import UnitError  # lazy: see above
+    from .vehicles import VehicleError  # lazy: see above
+
+    return (reg.CampaignError, ParamsError, ManifestError, ReaderError, UnitError, IngestError, VehicleError,
+            SchemaError, SchemaErrors)
 
 
 def describe_error(exc: BaseException) -> str:
@@ -509,7 +509,7 @@ def campaign_status(root: Path, name: str, entry: dict[str, Any]) -> dict[str, A
     stage whose output holds rows, so an empty output written to keep DVC happy never shows as done.
     """
     paths = Paths(root)
-    raw = root / entry["raw"] if "raw" in entry else paths.raw(name)
+    raw = paths.campaign_raw(entry, name)
     data = paths.data
     interim = paths.interim(name)
     ingest_rep = _read_json(interim / "ingest" / "report.json") or {}
@@ -666,13 +666,17 @@ def cmd_remove(args: argparse.Namespace) -> int:
     reg.unregister(root / "params.yaml", args.name)
     print(f"Removed campaigns.{args.name} from params.yaml.")
     paths = Paths(root)
-    targets = [paths.interim(args.name), paths.processed(args.name)]
+    targets = paths.campaign_outputs(args.name)
     if not args.keep_files:
         targets.insert(0, root / rel)
-    for folder in targets:
-        if folder.exists():
-            shutil.rmtree(folder)
-            print(f"Deleted {_rel(folder, root)}")
+    for target in targets:
+        if target.is_dir():
+            shutil.rmtree(target)
+        elif target.exists():
+            target.unlink()
+        else:
+            continue
+        print(f"Deleted {_rel(target, root)}")
     print("Next: git add params.yaml (and the removed .dvc file), then `dvc repro`.")
     return EXIT_OK
 

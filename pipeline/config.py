@@ -8,7 +8,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import os
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 import yaml
@@ -48,6 +48,9 @@ def campaign_section(params: dict[str, Any], campaign: str, section: str) -> dic
 class Paths:
     """The data layout of docs/CONTRACTS.md, relative to a repository root."""
 
+    #: the simulator's raw campaigns, relative to the root (the ``raw`` of a simulated campaign's entry is under it)
+    SIM_RAW = PurePosixPath("data", "raw", "sim")
+
     def __init__(self, root: Path | None = None):
         self.root = Path(root) if root else repo_root()
 
@@ -61,7 +64,7 @@ class Paths:
     @property
     def sim_raw(self) -> Path:
         """``data/raw/sim``: the simulator's raw campaigns (one DVC output)."""
-        return self.data / "raw" / "sim"
+        return self.root / self.SIM_RAW
 
     @property
     def truth_root(self) -> Path:
@@ -81,8 +84,40 @@ class Paths:
         data/interim, which calibrate@ depends on as a whole: that would be a cycle)."""
         return self.data / "label_tables" / f"{vehicle}.npz"
 
-    def processed(self, campaign: str) -> Path:
-        return self.data / "processed" / campaign
+    def campaign_raw(self, entry: dict | None, campaign: str) -> Path:
+        """A registered campaign's raw folder: ``root/<entry['raw']>`` when its params.yaml entry names one, else
+        ``data/raw/<id>``."""
+        raw = (entry or {}).get("raw")
+        return self.root / raw if raw else self.raw(campaign)
+
+    @staticmethod
+    def sim_campaign_raw(campaign: str) -> str:
+        """``data/raw/sim/<id>``, relative to the root: the ``raw`` a simulated campaign's registry entry holds."""
+        return (Paths.SIM_RAW / campaign).as_posix()
+
+    @staticmethod
+    def is_sim_raw(raw: str | Path) -> bool:
+        """Whether a registry entry's ``raw`` (relative to the root) lies under ``data/raw/sim/``."""
+        parts = PurePosixPath(str(raw).replace("\\", "/")).parts
+        return len(parts) > len(Paths.SIM_RAW.parts) and parts[:len(Paths.SIM_RAW.parts)] == Paths.SIM_RAW.parts
+
+    def rel(self, path: Path) -> str:
+        """``path`` relative to the root, POSIX-spelled (how dvc.yaml/dvc.lock and the metrics name outputs)."""
+        return Path(path).relative_to(self.root).as_posix()
+
+    def quality_report(self, campaign: str) -> Path:
+        """``reports/quality/<id>.md``: the fuse stage's quality report of a campaign."""
+        return self.reports / "quality" / f"{campaign}.md"
+
+    def quality_figures(self, campaign: str) -> Path:
+        """``reports/quality/<id>/``: the figures of that report."""
+        return self.reports / "quality" / campaign
+
+    def campaign_outputs(self, campaign: str) -> list[Path]:
+        """Every output the per-campaign stages of dvc.yaml write for a campaign (ingest@, prepare@, fuse@ under
+        data/interim/<id>/ and reports/quality/, label@ under data/labeled/<id>/): what removing it deletes."""
+        return [self.interim(campaign), self.labeled(campaign), self.quality_report(campaign),
+                self.quality_figures(campaign)]
 
     @property
     def evaluation_baselines(self) -> Path:

@@ -41,7 +41,7 @@ from typing import Any, Iterable, Sequence
 import yaml
 
 from .config import Paths, repo_root, reject_unknown_keys
-from .reports.plotting import ALTITUDE_FIGURES, FIGURE_LABELS, altitude_figure  # noqa: F401  (FIGURE_LABELS re-exported)
+from .reports.plotting import ALTITUDE_FIGURES, altitude_figure
 
 # mlflow, torch, numpy, pandas and the model/train modules are imported inside the functions that log: the
 # modules that only need the store URI, the tags or the config (cli, summary, the stages' import of this one)
@@ -186,9 +186,10 @@ def dataset_digest(dataset_folder: Path, root: Path, splits: Sequence[str]) -> t
     lock = root / "dvc.lock"
     if lock.is_file():
         data = yaml.safe_load(lock.read_text()) or {}
+        dataset_out = Path(Paths(root).rel(Paths(root).dataset))
         for stage in (data.get("stages") or {}).values():
             for out in (stage or {}).get("outs", []) or []:
-                if Path(out.get("path", "")) == Path("data/processed/dataset") and out.get("md5"):
+                if Path(out.get("path", "")) == dataset_out and out.get("md5"):
                     return str(out["md5"]), files_md5
     return files_md5, files_md5
 

@@ -10,10 +10,11 @@ from pathlib import Path
 import pandas as pd
 
 from .. import atomicio
-from ..config import Paths, load_params
+from ..config import Paths, campaign_section, load_params
 from ..io.manifest import MANIFEST_NAME, load_manifest
 from ..ledger import Ledger
 from ..physics.params import PlantParams
+from ..timebase import DEFAULT_GRID_RATE_HZ, NS_PER_S
 from ..vehicles import calibrated_path, campaign_vehicle
 from .frame import label_frame, label_metrics
 from .problem import EXTRA_COLUMNS, LABEL_COLUMNS, LabelConfig, LabelError
@@ -23,8 +24,7 @@ from .table import build_rotor_table, label_table_path, save_rotor_table, stage_
 def _manifest_vehicle(campaign: str, paths: Paths, entry: dict) -> tuple[Path, dict]:
     """(path of the campaign's ``campaign.yaml``, its ``vehicle`` section: {} when there is no manifest), read
     and validated by :func:`~pipeline.io.manifest.load_manifest` (a bad manifest raises its sentences)."""
-    raw = Path(entry.get("raw") or paths.raw(campaign))
-    folder = raw if raw.is_absolute() else paths.root / raw
+    folder = paths.campaign_raw(entry, campaign)
     manifest = folder / MANIFEST_NAME
     if not manifest.is_file():
         return manifest, {}
@@ -129,6 +129,15 @@ def alignment_failed_note(paths: Paths, campaign: str, missing: list[str]) -> st
     return None
 
 
+def _grid_period_ns(params: dict, campaign: str) -> float:
+    """The tick period of the campaign's prepared frame: ``NS_PER_S / align.rate_hz`` (params.yaml, with the
+    campaign's own ``align`` override; ``timebase.DEFAULT_GRID_RATE_HZ`` when omitted, as for the resampler)."""
+    rate = campaign_section(params, campaign, "align").get("rate_hz", DEFAULT_GRID_RATE_HZ)
+    if not float(rate) > 0:
+        raise LabelError(f"params.yaml align.rate_hz: {rate!r}; the label stage needs the prepared grid's rate")
+    return NS_PER_S / float(rate)
+
+
 def _skipped(campaign: str, n_rows: int, reason: str, notes: tuple[str, ...] = ()) -> tuple[Ledger, pd.DataFrame]:
     """A fresh ledger saying why the campaign's ``n_rows`` rows were not labeled, and the empty labeled frame."""
     ledger = Ledger(campaign, "label").start(n_rows)
@@ -172,8 +181,9 @@ def run_stage(campaign: str, root: Path | None = None) -> dict:
             t_table = time.perf_counter()
             table, table_source = stage_table(paths, vehicle_name, plant_params, config)
             t_table = time.perf_counter() - t_table
+            grid = _grid_period_ns(params, campaign)
             labeled, stats = label_frame(df, plant_params, config, kind, mass, ledger, where=str(src),
-                                         progress=True, table=table)
+                                         progress=True, table=table, grid_period_ns=grid)
             stats.update(table_seconds=t_table, table_source=table_source)
         except (LabelError, ValueError, ArithmeticError) as exc:   # an input the checks did not foresee:
             skip = str(exc).replace(str(paths.root) + "/", "")     # skip with the reason, never crash

@@ -30,8 +30,11 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-RHO0_KGM3 = 1.225          # ISA sea-level density [physics.md]
-G0_MPS2 = 9.80665          # standard gravity [physics.md]
+from ..config import reject_unknown_keys
+
+# ISA sea-level density and standard gravity: their home is physics/atmosphere (physics.md); re-exported here
+# under the names the plant code uses.
+from .atmosphere import G0 as G0_MPS2, RHO0_KGM3  # noqa: F401
 #: Nominal bus voltage of the 12S pack (3.7 V/cell): the voltage used wherever none is measured or set (plant
 #: tables, the envelope's tether, a controller's fallback). The one home of this figure (tests/test_one_home.py).
 NOMINAL_BUS_V = 44.4
@@ -170,10 +173,7 @@ class VehicleParams:
 def _from_dict(cls, data: dict[str, Any], where: str):
     if not isinstance(data, dict):
         raise TypeError(f"{where}: expected a mapping, got {type(data).__name__}")
-    known = {f.name: f for f in fields(cls)}
-    unknown = sorted(set(data) - set(known))
-    if unknown:
-        raise ValueError(f"{where}: unknown parameter(s) {unknown}; known: {sorted(known)}")
+    reject_unknown_keys(data, cls, where)
     kwargs = {}
     for name, value in data.items():
         if isinstance(value, list):
@@ -206,10 +206,7 @@ class PlantParams:
         """Build from :meth:`to_dict` output; missing parts/fields take their defaults, unknown ones raise."""
         if not isinstance(data, dict):
             raise TypeError(f"PlantParams.from_dict: expected a mapping, got {type(data).__name__}")
-        parts = {f.name: f for f in fields(cls)}
-        unknown = sorted(set(data) - set(parts))
-        if unknown:
-            raise ValueError(f"PlantParams.from_dict: unknown part(s) {unknown}; known: {sorted(parts)}")
+        reject_unknown_keys(data, cls, "PlantParams.from_dict")
         types = {"rotor": RotorParams, "motor": MotorParams, "esc": EscParams, "battery": BatteryParams,
                  "thermal": ThermalParams, "vehicle": VehicleParams}
         return cls(**{name: _from_dict(types[name], value, f"PlantParams.{name}") for name, value in data.items()})

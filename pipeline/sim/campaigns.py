@@ -13,8 +13,12 @@ from typing import Any
 
 import numpy as np
 
+from ..config import Paths
 from .clocks import ClockSpec, faults_by_stream
 
+#: Sensor sample rates. Their home is params.yaml ``simulation.rates_hz``, read by :func:`parse_sim_config` into
+#: ``SimConfig.rates_hz`` (what code that samples a sensor must read). These figures are only the fallback for a
+#: stream that params.yaml omits (a test's minimal params); tests/test_one_home.py keeps them equal to params.yaml.
 DEFAULT_RATES_HZ = {"baro": 50.0, "gps": 10.0, "esc": 50.0, "battery": 10.0, "ambient": 5.0,
                     "motor_temp": 10.0, "pitch": 20.0, "command": 20.0}
 #: Where a flight site of params.yaml gives no ``lat_deg``/``lon_deg``: the Qinling test area (the GPS model's
@@ -215,3 +219,15 @@ def parse_sim_config(params: dict[str, Any]) -> SimConfig:
                      epoch_ns=_epoch_ns(sim.get("epoch_utc", "2025-06-02T08:00:00Z")),
                      rates_hz=rates, clocks=clocks, sensors=dict(sim.get("sensors") or {}),
                      campaigns=campaigns)
+
+
+def check_registered(params: dict, cfg: SimConfig) -> list[str]:
+    """Simulated campaigns missing from the top-level ``campaigns`` registry (or pointing elsewhere)."""
+    reg = params.get("campaigns") or {}
+    problems = []
+    for cid, spec in cfg.campaigns.items():
+        entry = reg.get(cid)
+        want = Paths.sim_campaign_raw(cid)
+        if not isinstance(entry, dict) or entry.get("raw") != want or entry.get("kind") != spec.kind:
+            problems.append(f"campaigns.{cid} should be {{kind: {spec.kind}, raw: {want}}}, got {entry!r}")
+    return problems
