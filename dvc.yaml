@@ -35,7 +35,8 @@ stages:
         - pipeline/stages/__init__.py
         - pipeline/stages/_entry.py
         - pipeline/io
-        - pipeline/ingest.py
+        - pipeline/prep/ingest.py
+        - pipeline/prep/__init__.py
         - schemas
         - ${item.raw}
         - pipeline/physics
@@ -54,7 +55,7 @@ stages:
   train:
     cmd: python -m pipeline.stages.train
     deps: [pipeline/stages/train.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
-          pipeline/model.py, pipeline/train.py, pipeline/tracking.py, pipeline/progress.py,
+          pipeline/learn/model.py, pipeline/learn/__init__.py, pipeline/learn/train.py, pipeline/tracking.py, pipeline/progress.py,
           data/processed/dataset/train.parquet, data/processed/dataset/val.parquet, data/processed/dataset/test.parquet,
           pipeline/physics, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
           pipeline/deploy/int8_pyfunc.py, pipeline/deploy/__init__.py, pipeline/deploy/int8_reference.py,
@@ -73,11 +74,11 @@ stages:
     # reports/metrics/mcu.json: written by `make mcu` (not a stage: it needs the ARM toolchain and QEMU), committed
     # to git; the report uses it when its artifact sha256 matches the C this stage writes (the C is byte-stable).
     deps: [pipeline/stages/quantize.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
-          pipeline/model.py, pipeline/deploy,
+          pipeline/learn/model.py, pipeline/learn/__init__.py, pipeline/deploy,
           pipeline/tracking.py, models/haarn_fp32.pt, models/haarn_run.json,
           data/processed/dataset/train.parquet, data/processed/dataset/val.parquet,
           data/processed/dataset/test.parquet, reports/metrics/mcu.json, pipeline/physics, pipeline/__init__.py,
-          pipeline/atomicio.py, pipeline/config.py, pipeline/reports/plotting.py, pipeline/reports/__init__.py, pipeline/progress.py, pipeline/train.py,
+          pipeline/atomicio.py, pipeline/config.py, pipeline/reports/plotting.py, pipeline/reports/__init__.py, pipeline/progress.py, pipeline/learn/train.py,
           pipeline/paper.py, pipeline/paper_figures.yaml]
     params: [seed, quantize]
     outs:
@@ -93,11 +94,12 @@ stages:
         - pipeline/stages/prepare.py
         - pipeline/stages/__init__.py
         - pipeline/stages/_entry.py
-        - pipeline/align.py
-        - pipeline/resample.py
-        - pipeline/timebase.py
-        - pipeline/filters.py
-        - pipeline/prepare.py
+        - pipeline/prep/align.py
+        - pipeline/prep/__init__.py
+        - pipeline/prep/resample.py
+        - pipeline/prep/timebase.py
+        - pipeline/prep/filters.py
+        - pipeline/prep/prepare.py
         - data/interim/${key}/streams
         - schemas
         - pipeline/__init__.py
@@ -122,9 +124,10 @@ stages:
         - pipeline/stages/fuse.py
         - pipeline/stages/__init__.py
         - pipeline/stages/_entry.py
-        - pipeline/fusion.py
-        - pipeline/fuse.py
-        - pipeline/filters.py
+        - pipeline/prep/fusion.py
+        - pipeline/prep/__init__.py
+        - pipeline/prep/fuse.py
+        - pipeline/prep/filters.py
         - pipeline/reports/quality.py
         - pipeline/reports/__init__.py
         - data/interim/${key}/aligned.parquet
@@ -176,10 +179,10 @@ stages:
     cmd: python -m pipeline.stages.evaluate_baselines
     deps: [pipeline/stages/evaluate_baselines.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
           pipeline/control, pipeline/closedloop, pipeline/procutil.py, pipeline/evaluation,
-          pipeline/scenarios.py, pipeline/physics, pipeline/sim, pipeline/fusion.py, pipeline/model.py,
+          pipeline/scenarios.py, pipeline/physics, pipeline/sim, pipeline/prep/fusion.py, pipeline/prep/__init__.py, pipeline/learn/model.py, pipeline/learn/__init__.py,
           pipeline/deploy/int8_reference.py, pipeline/progress.py, 'models/vehicles/${simulation.vehicle}.json',
           pipeline/vehicles.py, 'vehicles/${simulation.vehicle}.yaml', pipeline/__init__.py, pipeline/atomicio.py,
-          pipeline/config.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/__init__.py, pipeline/reports/plotting.py, pipeline/reports/__init__.py, pipeline/tracking.py, pipeline/train.py,
+          pipeline/config.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/__init__.py, pipeline/reports/plotting.py, pipeline/reports/__init__.py, pipeline/tracking.py, pipeline/learn/train.py,
           pipeline/paper.py, pipeline/paper_figures.yaml]
     params: [evaluate, seed, fusion, simulation.vehicle, 'vehicles.${simulation.vehicle}']
     outs:
@@ -189,13 +192,13 @@ stages:
     cmd: python -m pipeline.stages.evaluate
     deps: [pipeline/stages/evaluate.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
           pipeline/control, pipeline/closedloop, pipeline/procutil.py, pipeline/evaluation,
-          pipeline/scenarios.py, pipeline/physics, pipeline/sim, pipeline/fusion.py, pipeline/model.py,
+          pipeline/scenarios.py, pipeline/physics, pipeline/sim, pipeline/prep/fusion.py, pipeline/prep/__init__.py, pipeline/learn/model.py, pipeline/learn/__init__.py,
           pipeline/deploy/int8_reference.py, pipeline/deploy/__init__.py, pipeline/tracking.py, pipeline/reports/plotting.py,
           pipeline/reports/__init__.py, pipeline/progress.py,
           models/haarn_fp32.pt, models/haarn_paper_fp32.pt, models/haarn_int8, 'models/vehicles/${simulation.vehicle}.json',
           data/evaluation/baselines.pkl,
           pipeline/vehicles.py, 'vehicles/${simulation.vehicle}.yaml', pipeline/__init__.py, pipeline/atomicio.py,
-          pipeline/config.py, pipeline/deploy/int8_pyfunc.py, pipeline/train.py, pipeline/paper.py, pipeline/paper_figures.yaml]
+          pipeline/config.py, pipeline/deploy/int8_pyfunc.py, pipeline/learn/train.py, pipeline/paper.py, pipeline/paper_figures.yaml]
     params: [evaluate, seed, fusion, simulation.vehicle, 'vehicles.${simulation.vehicle}']
     outs:
       - reports/evaluation.md: {cache: false}
@@ -227,12 +230,13 @@ stages:
         - pipeline/deploy/int8_pyfunc.py
         - pipeline/deploy/int8_reference.py
         - pipeline/deploy/__init__.py
-        - pipeline/model.py
+        - pipeline/learn/model.py
+        - pipeline/learn/__init__.py
         - pipeline/reports/plotting.py
         - pipeline/reports/__init__.py
         - pipeline/progress.py
         - pipeline/tracking.py
-        - pipeline/train.py
+        - pipeline/learn/train.py
       params:
         - seed
         - calibrate
@@ -251,12 +255,12 @@ stages:
     cmd: python -m pipeline.stages.calibration_report
     deps: [pipeline/stages/calibration_report.py, pipeline/stages/__init__.py,
           pipeline/reports/calibration.py, pipeline/reports/__init__.py, pipeline/calibration, pipeline/vehicles.py, pipeline/labels,
-          pipeline/thermal_limit.py, pipeline/sim/sensors.py, pipeline/reports/plotting.py, models/vehicles, data/truth,
+          pipeline/labels/thermal_limit.py, pipeline/sim/sensors.py, pipeline/reports/plotting.py, models/vehicles, data/truth,
           data/labeled, pipeline/physics, pipeline/__init__.py, pipeline/atomicio.py,
           pipeline/config.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/int8_reference.py, pipeline/deploy/__init__.py,
           pipeline/ledger.py,
-          pipeline/model.py, pipeline/procutil.py, pipeline/progress.py,
-          pipeline/sim/__init__.py, pipeline/sim/true_plant.py, pipeline/tracking.py, pipeline/train.py,
+          pipeline/learn/model.py, pipeline/learn/__init__.py, pipeline/procutil.py, pipeline/progress.py,
+          pipeline/sim/__init__.py, pipeline/sim/true_plant.py, pipeline/tracking.py, pipeline/learn/train.py,
           pipeline/truth.py, pipeline/io, schemas]
     params: [campaigns, vehicles, labels, simulation.sensors, simulation.vehicle]
     outs:
@@ -277,7 +281,7 @@ stages:
         - pipeline/stages/__init__.py
         - pipeline/labels
         - pipeline/procutil.py
-        - pipeline/thermal_limit.py
+        - pipeline/labels/thermal_limit.py
         - pipeline/progress.py
         - pipeline/physics
         - pipeline/vehicles.py
@@ -286,7 +290,8 @@ stages:
         - pipeline/atomicio.py
         - pipeline/config.py
         - pipeline/ledger.py
-        - pipeline/timebase.py
+        - pipeline/prep/timebase.py
+        - pipeline/prep/__init__.py
         - pipeline/io
         - schemas
       params:
@@ -306,7 +311,7 @@ stages:
         - pipeline/stages/_entry.py
         - pipeline/labels
         - pipeline/procutil.py
-        - pipeline/thermal_limit.py
+        - pipeline/labels/thermal_limit.py
         - pipeline/progress.py
         - pipeline/physics
         - pipeline/vehicles.py
@@ -319,7 +324,8 @@ stages:
         - pipeline/atomicio.py
         - pipeline/config.py
         - pipeline/ledger.py
-        - pipeline/timebase.py
+        - pipeline/prep/timebase.py
+        - pipeline/prep/__init__.py
         - pipeline/io                 # io.manifest.load_manifest reads campaign.yaml
         - schemas
       params:
@@ -332,9 +338,9 @@ stages:
   dataset:
     cmd: python -m pipeline.stages.dataset
     deps: [pipeline/stages/dataset.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
-          pipeline/dataset.py, data/labeled, pipeline/physics, pipeline/__init__.py,
+          pipeline/learn/dataset.py, pipeline/learn/__init__.py, data/labeled, pipeline/physics, pipeline/__init__.py,
           pipeline/atomicio.py, pipeline/config.py, pipeline/labels, pipeline/ledger.py, pipeline/procutil.py,
-          pipeline/progress.py, pipeline/thermal_limit.py, pipeline/vehicles.py,
+          pipeline/progress.py, pipeline/labels/thermal_limit.py, pipeline/vehicles.py,
           pipeline/io, schemas]
     params: [seed, dataset, campaigns]
     outs:
@@ -352,8 +358,8 @@ stages:
           pipeline/track.py, pipeline/tracking.py, pipeline/reports/plotting.py, pipeline/reports/__init__.py, models/haarn_run.json, models/haarn_int8,
           reports/metrics/evaluate.json, reports/evaluation, reports/figures/evaluation, pipeline/physics,
           pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py, pipeline/deploy/int8_pyfunc.py,
-          pipeline/deploy/int8_reference.py, pipeline/deploy/__init__.py, pipeline/model.py, pipeline/progress.py,
-          pipeline/train.py]
+          pipeline/deploy/int8_reference.py, pipeline/deploy/__init__.py, pipeline/learn/model.py, pipeline/learn/__init__.py, pipeline/progress.py,
+          pipeline/learn/train.py]
 
   # What `dvc metrics show/diff` and `dvc exp show` read: a few headline figures per stage (no timings:
   # those are in reports/benchmarks.json), and wide by-altitude tables for `dvc plots` (one column per
@@ -365,8 +371,8 @@ stages:
           reports/metrics/calibration.json, reports/metrics/labels.json, reports/metrics/dataset.json,
           reports/metrics/train.json, reports/metrics/quantize.json, reports/metrics/evaluate.json, reports/evaluation,
       pipeline/physics, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py, pipeline/deploy/int8_pyfunc.py,
-          pipeline/deploy/int8_reference.py, pipeline/deploy/__init__.py, pipeline/model.py, pipeline/reports/plotting.py,
-          pipeline/progress.py, pipeline/train.py]
+          pipeline/deploy/int8_reference.py, pipeline/deploy/__init__.py, pipeline/learn/model.py, pipeline/learn/__init__.py, pipeline/reports/plotting.py,
+          pipeline/progress.py, pipeline/learn/train.py]
     outs:
       - reports/plots: {cache: false}
     metrics:

@@ -116,7 +116,7 @@ campaigns:
   flight_1000m: {kind: flight, raw: data/raw/sim/flight_1000m, vehicle: haarn-hex-50kg}
   flight_5500m: {kind: flight, raw: data/raw/sim/flight_5500m, vehicle: haarn-hex-50kg}
 
-# Clock alignment and 20 Hz resampling (pipeline/align.py, pipeline/resample.py).
+# Clock alignment and 20 Hz resampling (pipeline/prep/align.py, pipeline/prep/resample.py).
 align:
   # Link latency floor L0 per stream (not identifiable from publish/log stamps; subtracted after the
   # lower-envelope fit). Declared: the simulated telemetry links' floor is simulation.clocks.latency_ms,
@@ -138,14 +138,14 @@ align:
   aa_cutoff_hz: 8.0       # zero-phase Butterworth anti-aliasing of streams faster than 20 Hz
   aa_order: 4
   required_streams: [baro, stand]
-# Quality filters (pipeline/filters.py). Paper: SOC 70 +- 5 %, HDOP < 2.0.
+# Quality filters (pipeline/prep/filters.py). Paper: SOC 70 +- 5 %, HDOP < 2.0.
 filters:
   soc_center_pct: 70.0
   soc_halfwidth_pct: 5.0
   hdop_max: 2.0
   gps_min_fix: 3
   ranges: {}              # overrides of filters.DEFAULT_RANGES: {column: [lo, hi]} or {stream.column: [lo, hi]}
-# The paper's EKF (pipeline/fusion.py). bias_mode: state (4 states, baro bias tracked) | calibrated (3).
+# The paper's EKF (pipeline/prep/fusion.py). bias_mode: state (4 states, baro bias tracked) | calibrated (3).
 fusion:
   bias_mode: state
   sigma_baro_m: 0.35
@@ -182,12 +182,12 @@ labels:                        # pipeline/labels/ + thermal_limit.py
     horizon_s: 600.0
     i_min_a: 5.0
     i_max_a: null              # null: the motor's continuous rating
-dataset:                       # pipeline/dataset.py: split by session, never by rows
+dataset:                       # pipeline/learn/dataset.py: split by session, never by rows
   proportions: [10000, 1000, 1000]   # train : val : test (the paper's 10,000 : 2,000)
   min_sessions_per_stratum: 12 # campaigns with fewer sessions are pooled by kind before splitting
   drop_infeasible: false       # infeasible labels keep the max-thrust pair as target
   vehicles: [haarn-hex-50kg]   # the data set takes these vehicles' labels only; more than one mixes them
-train:                         # HAARN training (pipeline/train.py): hybrid loss L = L_ETE + lambda_H * L_Heat
+train:                         # HAARN training (pipeline/learn/train.py): hybrid loss L = L_ETE + lambda_H * L_Heat
   lambda_heat: 10.0            # lambda_H; L_Heat in normalised current units (I - I_min)/(I_max - I_min)
   learning_rate: 0.001         # Adam
   weight_decay: 0.0

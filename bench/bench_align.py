@@ -1,7 +1,7 @@
 """Benchmark of the clock alignment of one flight hour (issue 14: must stay under 2 s on this machine).
 
-What is timed: ``pipeline.align.align_stream`` on every stream of one simulated hour at the simulator's rates
-(six motors, default clocks) plus the cross-checks ``pipeline.align.cross_check``; ``REPEATS`` runs after one
+What is timed: ``pipeline.prep.align.align_stream`` on every stream of one simulated hour at the simulator's rates
+(six motors, default clocks) plus the cross-checks ``pipeline.prep.align.cross_check``; ``REPEATS`` runs after one
 warm-up run that pays the numba compile; every figure is the median over the runs.
 
 Keys: ``align_s_per_flight_hour`` (wall seconds), ``align_cpu_s_per_flight_hour`` (process CPU seconds of the
@@ -108,7 +108,7 @@ def flight_hour(seed: int = 0, ticks: bool = True) -> dict[str, pd.DataFrame]:
 
 
 def run() -> dict:
-    from pipeline.align import AlignParams, align_stream, cross_check
+    from pipeline.prep.align import AlignParams, align_stream, cross_check
 
     p = AlignParams(latency_floor_ms={"default": 3.0, "command": 0.05})
     streams = flight_hour()

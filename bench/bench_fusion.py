@@ -68,7 +68,7 @@ def _filterpy_steps_per_s(p, zb, zg, hd, dts, cpu: list | None = None) -> float:
 
 
 def _kernel_steps_per_s(p, zb, zg, hd, dts) -> float:
-    from pipeline.fusion import _run
+    from pipeline.prep.fusion import _run
 
     n = len(zb)
     t_s = np.cumsum(dts) - dts[0]
@@ -87,7 +87,7 @@ def _kernel_steps_per_s(p, zb, zg, hd, dts) -> float:
 
 
 def _online_steps_per_s(p, zb, zg, hd, dts, cpu: list | None = None) -> float:
-    from pipeline.fusion import AltitudeEKF
+    from pipeline.prep.fusion import AltitudeEKF
 
     times, cpus = [], []
     for _ in range(REPEATS):
@@ -111,7 +111,7 @@ def _online_batch_cpu_per_member_step(p, zb, zg, hd, dts, batch: int = ONLINE_BA
     filters, the call as ``scenarios.run_batch`` makes it: the members' rows (an int64 array the harness keeps),
     their inputs as one flat Python list of floats, the outputs returned as a Python list. Member k sees the
     inputs shifted by k ticks (different filters, same statistics)."""
-    from pipeline.fusion import AltitudeEKFBatch
+    from pipeline.prep.fusion import AltitudeEKFBatch
 
     n = len(zb) - batch
     # per tick the flat list (z_baro, z_gps, hdop) of every member, as run_batch gathers it from its members
@@ -134,9 +134,9 @@ def _online_batch_cpu_per_member_step(p, zb, zg, hd, dts, batch: int = ONLINE_BA
 def _pipeline_per_flight_hour() -> dict:
     """Simulate one flight into a temporary root, then time ingest, prepare and fuse on it."""
     from pipeline.config import load_params
-    from pipeline.fuse import fuse_frame
-    from pipeline.ingest import ingest_campaign
-    from pipeline.prepare import load_streams, prepare_campaign
+    from pipeline.prep.fuse import fuse_frame
+    from pipeline.prep.ingest import ingest_campaign
+    from pipeline.prep.prepare import load_streams, prepare_campaign
     from pipeline.sim.campaigns import parse_sim_config
     from pipeline.sim.run import simulate_all
 
@@ -167,7 +167,7 @@ def _pipeline_per_flight_hour() -> dict:
 
 
 def run() -> dict:
-    from pipeline.fusion import FusionParams
+    from pipeline.prep.fusion import FusionParams
 
     p = FusionParams(bias_mode="calibrated", gate_chi2=0.0)
     zb, zg, hd, dts = _inputs(4000)

@@ -1,4 +1,4 @@
-"""Benchmark: raw MCAP messages per second through ``pipeline.ingest`` vs a bare ``mcap`` iteration
+"""Benchmark: raw MCAP messages per second through ``pipeline.prep.ingest`` vs a bare ``mcap`` iteration
 with ``json.loads`` per message, on the same file (medians of repeats, measured in the same run).
 
 ``ingest_vs_bare_mcap_ratio`` = ingest rate / bare rate (goal >= 1.0). The ingest time covers the whole
@@ -51,7 +51,7 @@ def _campaign(tmp: Path) -> tuple[Path, Path]:
 
 
 def run() -> dict:
-    from pipeline.ingest import ingest_campaign
+    from pipeline.prep.ingest import ingest_campaign
     from pipeline.io import load_manifest
     from pipeline.io.mcap_reader import read_mcap
 

@@ -18,8 +18,8 @@ import torch
 from pipeline.deploy import codegen, quantize
 from pipeline.config import repo_root
 from pipeline.deploy.int8_reference import Int8Reference, load_int8_model
-from pipeline.model import INPUT_COLUMNS, Haarn, Normaliser, build_haarn, load_haarn_module
-from pipeline.train import synthetic_dataset
+from pipeline.learn.model import INPUT_COLUMNS, Haarn, Normaliser, build_haarn, load_haarn_module
+from pipeline.learn.train import synthetic_dataset
 
 
 def _models(root: Path):

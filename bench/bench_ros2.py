@@ -2,7 +2,7 @@
 
 One simulated flight file (the largest under ``data/raw/sim/flight_*``, else a 50 s flight simulated here) is
 written as a ROS 2 bag in MCAP and sqlite3 storage (``pipeline.ros2_export``) and each is ingested with the
-campaign stage's function (``pipeline.ingest.ingest_campaign``); the JSON MCAP is ingested the same way.
+campaign stage's function (``pipeline.prep.ingest.ingest_campaign``); the JSON MCAP is ingested the same way.
 Keys: ``write_msgs_per_s.<storage>``, ``ingest_msgs_per_s.<storage>``, ``ingest_msgs_per_s.json_mcap``
 (bag messages / s and JSON messages / s, medians of ``REPEATS``), ``ros2_vs_json_ingest_ratio.<storage>``
 (time to ingest the JSON MCAP / time to ingest the bag: < 1 means the bag is slower), ``bag_messages``.
@@ -48,7 +48,7 @@ def _flight(tmp: Path) -> tuple[Path, dict]:
 
 
 def _ingest_seconds(folder: Path, out: Path) -> float:
-    from pipeline.ingest import ingest_campaign
+    from pipeline.prep.ingest import ingest_campaign
 
     times = []
     for _ in range(REPEATS):

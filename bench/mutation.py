@@ -37,12 +37,12 @@ OUT = ROOT / "reports" / "metrics" / "mutation.json"
 # (the label *search*, not the stage's I/O wrapper around it).
 MODULES: dict[str, dict] = {
     "ledger": {"path": "pipeline/ledger.py", "tests": ["tests/test_ledger.py"]},
-    "filters": {"path": "pipeline/filters.py", "tests": ["tests/test_filters.py"]},
-    "resample": {"path": "pipeline/resample.py", "tests": ["tests/test_resample.py"]},
-    "align": {"path": "pipeline/align.py", "tests": ["tests/test_align.py", "tests/test_align_floor.py",
+    "filters": {"path": "pipeline/prep/filters.py", "tests": ["tests/test_filters.py"]},
+    "resample": {"path": "pipeline/prep/resample.py", "tests": ["tests/test_resample.py"]},
+    "align": {"path": "pipeline/prep/align.py", "tests": ["tests/test_align.py", "tests/test_align_floor.py",
                                                    "tests/test_align_faults.py", "tests/test_align_values.py",
                                                    "tests/test_align_tick.py"]},
-    "fusion": {"path": "pipeline/fusion.py", "tests": ["tests/test_fusion.py"]},
+    "fusion": {"path": "pipeline/prep/fusion.py", "tests": ["tests/test_fusion.py"]},
     "manifest": {"path": "pipeline/io/manifest.py", "tests": ["tests/test_io_units_manifest.py"]},
     "units": {"path": "pipeline/io/units.py", "tests": ["tests/test_io_units_manifest.py"]},
     # the label search, one entry per module of pipeline/labels/ (its functions, not the stage's I/O wrapper)

@@ -48,7 +48,7 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
     """The project's error classes that describe bad input (printed as sentences, exit code 2)."""
     types: list[type[BaseException]] = [reg.CampaignError]
     for module, name in (("pipeline.config", "ParamsError"), ("pipeline.io.manifest", "ManifestError"), ("pipeline.io.canonical", "ReaderError"),
-                         ("pipeline.io.units", "UnitError"), ("pipeline.ingest", "IngestError"), ("pipeline.vehicles", "VehicleError"),
+                         ("pipeline.io.units", "UnitError"), ("pipeline.prep.ingest", "IngestError"), ("pipeline.vehicles", "VehicleError"),
                          ("pandera.errors", "SchemaError"), ("pandera.errors", "SchemaErrors")):
         try:
             types.append(getattr(importlib.import_module(module), name))
@@ -82,7 +82,7 @@ def inspect_folder(folder: Path, display: str) -> dict[str, Any]:
     Returns the ingest report. Paths of ``folder`` in error messages are shown as ``display`` (the
     campaign's place in the repository, not a temporary folder).
     """
-    from .ingest import IngestError, ingest_campaign  # lazy: ingest pulls pandas at import; only this path needs it
+    from .prep.ingest import IngestError, ingest_campaign  # lazy: ingest pulls pandas at import; only this path needs it
 
     with tempfile.TemporaryDirectory(prefix="haarn-inspect-") as out:
         try:
@@ -252,7 +252,7 @@ def _stage_campaign(args: argparse.Namespace, root: Path, source: Path, staging:
     """Copy ``source`` into ``staging``, write its campaign.yaml, read it like ingest and print the report.
 
     Returns the vehicle name of the campaign."""
-    from .ingest import IngestError  # lazy: ingest pulls pandas at import; only this path needs it
+    from .prep.ingest import IngestError  # lazy: ingest pulls pandas at import; only this path needs it
     from .io.manifest import MANIFEST_NAME, dump_manifest  # lazy: io.manifest pulls pandas at import; only this path needs it
     copied = reg.copy_into(source, staging)
     manifest, notes, comments, vehicle_name = _campaign_manifest(args, root, staging, source, name, kind,
@@ -409,12 +409,12 @@ def _entry(root: Path, name: str) -> dict[str, Any]:
 def check_param_sections(params: dict[str, Any]) -> None:
     """Read each section of params.yaml (and each campaign's overrides) into its stage's typed config, so a
     misspelt key fails here with the nearest valid key rather than at ``dvc repro`` time."""
-    from .align import AlignParams  # lazy: align pulls numba, pandas at import; only this path needs it
-    from .dataset import DatasetConfig  # lazy: dataset pulls numba, pandas, scipy at import; only this path needs it
-    from .filters import FilterParams  # lazy: filters pulls numba, pandas at import; only this path needs it
-    from .fusion import FusionParams  # lazy: fusion pulls numba, pandas at import; only this path needs it
+    from .prep.align import AlignParams  # lazy: align pulls numba, pandas at import; only this path needs it
+    from .learn.dataset import DatasetConfig  # lazy: dataset pulls numba, pandas, scipy at import; only this path needs it
+    from .prep.filters import FilterParams  # lazy: filters pulls numba, pandas at import; only this path needs it
+    from .prep.fusion import FusionParams  # lazy: fusion pulls numba, pandas at import; only this path needs it
     from .labels.problem import LabelConfig  # lazy: labels pulls numba, pandas, scipy at import; only this path needs it
-    from .resample import ResampleParams  # lazy: resample pulls pandas, scipy at import; only this path needs it
+    from .prep.resample import ResampleParams  # lazy: resample pulls pandas, scipy at import; only this path needs it
 
     errors = []
     checks = [("align", lambda d: (AlignParams.from_dict(d), ResampleParams.from_dict(d))),
@@ -596,10 +596,10 @@ def status_text(r: dict[str, Any]) -> str:
 def _declared_lacks(folder: Path, kind: str) -> list[str]:
     """What each use needs that the manifest does not map (cheap: reads the manifest only, no data).
 
-    The needs are the ingest stage's own table (``pipeline.ingest.REQUIREMENTS``); the data may still
+    The needs are the ingest stage's own table (``pipeline.prep.ingest.REQUIREMENTS``); the data may still
     lack a mapped field, which ``haarn campaign check`` finds.
     """
-    from .ingest import REQUIREMENTS  # lazy: ingest pulls pandas at import; only this path needs it
+    from .prep.ingest import REQUIREMENTS  # lazy: ingest pulls pandas at import; only this path needs it
     from .io.manifest import ManifestError, load_manifest  # lazy: io.manifest pulls pandas at import; only this path needs it
 
     try:

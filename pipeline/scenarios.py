@@ -66,7 +66,7 @@ import pandas as pd
 
 from .control import Actuation, Observation, SeaLevelThrustMap
 from .control.pid import AltitudeHold, SpeedLoop, speed_duty_batch
-from .fusion import AltitudeEKFBatch, FusionParams
+from .prep.fusion import AltitudeEKFBatch, FusionParams
 from .physics import _step_kernel, atmosphere, plant, quasistatic
 from .physics.params import G0_MPS2, NOMINAL_BUS_V, PlantParams
 from .sim import clocks, sensors

@@ -292,7 +292,7 @@ def _input_columns(model) -> tuple[str, ...]:
     cols = getattr(model, "input_columns", None)
     if cols:
         return tuple(cols)
-    from . import model as model_module  # lazy: model pulls numpy, torch at import; only this path needs it
+    from .learn import model as model_module  # lazy: model pulls numpy, torch at import; only this path needs it
 
     return tuple(model_module.INPUT_COLUMNS)
 
@@ -301,7 +301,7 @@ def _output_columns(model) -> tuple[str, ...]:
     cols = getattr(model, "output_columns", None)
     if cols:
         return tuple(cols)
-    from . import model as model_module  # lazy: model pulls numpy, torch at import; only this path needs it
+    from .learn import model as model_module  # lazy: model pulls numpy, torch at import; only this path needs it
 
     return tuple(model_module.TARGET_COLUMNS)
 
@@ -479,7 +479,7 @@ def _register_int8(mlflow, folder: Path, run_id: str) -> str | None:
 
     from .deploy.int8_pyfunc import HaarnInt8PyFunc  # lazy: int8_pyfunc pulls mlflow at import; only this path needs it
     from .deploy.int8_reference import load_int8_reference  # lazy: int8_reference pulls numpy at import; only this path needs it
-    from .model import INPUT_COLUMNS, TARGET_COLUMNS  # lazy: model pulls numpy, torch at import; only this path needs it
+    from .learn.model import INPUT_COLUMNS, TARGET_COLUMNS  # lazy: model pulls numpy, torch at import; only this path needs it
 
     ref = load_int8_reference(folder)
     in_cols = list(getattr(ref, "input_columns", None) or INPUT_COLUMNS)[:ref.model.n_inputs]

@@ -3,7 +3,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.align import AlignParams, align_stream, envelope_line, fit_clock
+from pipeline.prep.align import AlignParams, align_stream, envelope_line, fit_clock
 from pipeline.sim.clocks import ClockModel, ClockSpec, sample_instants
 
 NS = 1_000_000_000

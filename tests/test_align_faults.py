@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from pipeline.align import AlignParams, fit_clock, relative_latency, stream_verdict
+from pipeline.prep.align import AlignParams, fit_clock, relative_latency, stream_verdict
 from pipeline.sim.clocks import FC_CLOCK, ClockFaults, ClockSpec, sample_instants
 
 NS = 1_000_000_000
@@ -115,7 +115,7 @@ def test_step_inside_a_congestion_burst_is_placed_by_the_stamp_grid():
 def test_a_step_in_congestion_without_a_grid_widens_the_bound():
     """No grid to place it (stamps not on a grid: the check is off for them): every message of the burst may be
     on the wrong clock by the step, and the bound says so."""
-    from pipeline import align
+    from pipeline.prep import align
 
     p = AlignParams()
     rng = np.random.default_rng(3)
@@ -255,7 +255,7 @@ def test_cross_check_on_frames_states_how_far_each_floor_was_checked():
     how many ms each stream's declared floor was verified (None: nothing to check it against)."""
     import pandas as pd
 
-    from pipeline.align import align_stream, campaign_verdict, cross_check
+    from pipeline.prep.align import align_stream, campaign_verdict, cross_check
 
     rng = np.random.default_rng(5)
     p = AlignParams(latency_floor_ms={"default": 3.0, "command": 0.05})
@@ -295,7 +295,7 @@ def test_cross_check_on_frames_states_how_far_each_floor_was_checked():
 
 def test_verdict_file_gates_labels_and_shows_in_campaign_list(tmp_path):
     from pipeline.cli import campaign_status
-    from pipeline.prepare import alignment_verdict
+    from pipeline.prep.prepare import alignment_verdict
 
     reports = {"baro": {"verdict": "ok", "alignment_bound_p99_ms": 0.3},
                "esc": {"verdict": "failed", "alignment_bound_p99_ms": 5.0, "verdict_reasons": ["bound"]}}
@@ -310,7 +310,7 @@ def test_verdict_file_gates_labels_and_shows_in_campaign_list(tmp_path):
 
 
 def test_misspelt_align_key_is_rejected():
-    from pipeline.prepare import PrepareError, merged_params
+    from pipeline.prep.prepare import PrepareError, merged_params
 
     with pytest.raises(PrepareError, match="jmp_min_ms"):
         merged_params({"align": {"jmp_min_ms": 1.0}, "campaigns": {"x": {"kind": "flight"}}}, "x")
@@ -353,7 +353,7 @@ def test_clean_flight_hour_has_no_false_cross_check_flag():
     only when the chunks carry a peak (lag scatter about the model ≤ P/√12): every stream is ``ok``, and the
     ESC~battery pair, which does carry one, passes that test."""
     from bench.bench_align import flight_hour
-    from pipeline.align import align_stream, cross_check
+    from pipeline.prep.align import align_stream, cross_check
 
     p = AlignParams(latency_floor_ms={"default": 3.0, "command": 0.05})
     aligned, reports = {}, {}

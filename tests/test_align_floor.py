@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.align import (NS_PER_MS, AlignError, AlignParams, align_stream, fit_clock)
+from pipeline.prep.align import (NS_PER_MS, AlignError, AlignParams, align_stream, fit_clock)
 from pipeline.sim.clocks import ClockSpec, sample_instants
 
 NS = 1_000_000_000

@@ -5,7 +5,7 @@ the fit's own error, which the truth-free bound must cover; no clock step and no
 import numpy as np
 import pytest
 
-from pipeline.align import AlignParams, fit_clock, stream_verdict
+from pipeline.prep.align import AlignParams, fit_clock, stream_verdict
 from pipeline.config import real_data_dir
 
 CUBE = real_data_dir() / "px4-ulog" / "pyulog_sample_log_small_REAL_cubeorange_vtol.ulg"
@@ -53,7 +53,7 @@ def test_px4_timestamp_sample_is_the_aligned_time(tmp_path):
     14.6 ms from its own sample stamps with verdict ok."""
     from pyulog import ULog
 
-    from pipeline.align import align_stream
+    from pipeline.prep.align import align_stream
     from pipeline.io import load_manifest
     from pipeline.io.ulog import read_ulog
     from tests.test_io_real_logs import _folder

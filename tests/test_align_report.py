@@ -4,7 +4,7 @@ search edge says it found no peak."""
 import numpy as np
 import pandas as pd
 
-from pipeline.align import AlignParams, align_stream
+from pipeline.prep.align import AlignParams, align_stream
 from pipeline.reports.quality import _md_alignment, _md_cross_check, alignment_bound_metrics
 from pipeline.sim.clocks import ClockFaults, ClockSpec, sample_instants
 
@@ -58,7 +58,7 @@ def test_a_failed_stream_names_its_file_channel_and_time():
     """The review: "alignment of gps failed: p99 error bound 4.39 ms > 3 ms" named neither the file nor the time.
     The campaign verdict's message for a stream that is not ok is one sentence with the stream's file, the
     stamp column, the channel and the log-time span whose messages are bounded above the goal."""
-    from pipeline.prepare import alignment_verdict
+    from pipeline.prep.prepare import alignment_verdict
 
     rng = np.random.default_rng(4)
     s = sample_instants(0, 120 * NS, 10.0, ClockSpec().draw(rng), rng,

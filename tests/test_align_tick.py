@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.align import AlignParams, align_stream, campaign_verdict, cross_check, tick_check
+from pipeline.prep.align import AlignParams, align_stream, campaign_verdict, cross_check, tick_check
 from pipeline.sim.clocks import FC_CLOCK, ClockFaults, ClockSpec, sample_instants
 
 NS = 1_000_000_000
@@ -148,9 +148,9 @@ def test_commands_at_a_fixed_loop_phase_name_the_setting_that_turns_the_check_of
     """A logger that stamps its commands at the end of the loop (+17 ms after the tick that applies them) makes
     the tick check misread the offset as floor errors: the disagreement must say which setting turns it off and
     which stream it used; with the setting off there is no tick check and nothing is flagged by it."""
-    from pipeline.align import TICK_CHECK_SETTING
-    from pipeline.filters import FilterParams
-    from pipeline.prepare import clean_and_align
+    from pipeline.prep.align import TICK_CHECK_SETTING
+    from pipeline.prep.filters import FilterParams
+    from pipeline.prep.prepare import clean_and_align
 
     checks, reports = _check(4, cmd_phase=0.34)
     flagged = [s for s in ("esc", "battery") if checks.get(f"{s}~command", {}).get("disagreement")]

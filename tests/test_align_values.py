@@ -10,8 +10,8 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from pipeline import align
-from pipeline.align import AlignParams
+from pipeline.prep import align
+from pipeline.prep.align import AlignParams
 
 MS = 1_000_000
 SQRT12 = 2.0 * np.sqrt(3.0)

@@ -11,9 +11,9 @@ ROOT = Path(__file__).resolve().parents[1]
 # Modules that compute what the pipeline learns from. They must never see the simulator's truth,
 # not even through another import. Reporting and evaluation modules may read it.
 TRUTH_FREE = [
-    "pipeline.ingest", "pipeline.io", "pipeline.align", "pipeline.resample", "pipeline.filters",
-    "pipeline.fusion", "pipeline.prepare", "pipeline.calibration.fit", "pipeline.labels", "pipeline.dataset",
-    "pipeline.model", "pipeline.train", "pipeline.deploy.quantize",
+    "pipeline.prep.ingest", "pipeline.io", "pipeline.prep.align", "pipeline.prep.resample", "pipeline.prep.filters",
+    "pipeline.prep.fusion", "pipeline.prep.prepare", "pipeline.calibration.fit", "pipeline.labels", "pipeline.learn.dataset",
+    "pipeline.learn.model", "pipeline.learn.train", "pipeline.deploy.quantize",
     # Controllers run on the vehicle: they see observations, never truth. (The oracle is handed the true
     # plant state by the evaluation, as an argument; it imports no truth store either.)
     "pipeline.control",

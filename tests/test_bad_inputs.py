@@ -18,7 +18,7 @@ import pytest
 import yaml
 
 from pipeline.config import ParamsError, check_params, vendored_real_dir
-from pipeline.ingest import IngestError, ingest_campaign
+from pipeline.prep.ingest import IngestError, ingest_campaign
 from pipeline.io import ManifestError, parse_manifest, propose_manifest
 from pipeline.io.manifest import dump_manifest
 
@@ -342,7 +342,7 @@ def case_params_keys(tmp_path):
 
 
 def case_params_align_key(tmp_path):
-    from pipeline.resample import ResampleParams
+    from pipeline.prep.resample import ResampleParams
     with pytest.raises(ValueError, match=r"params.yaml align: unknown key 'max_gapp_s' \(did you mean 'max_gap_s'"):
         ResampleParams.from_dict({"max_gapp_s": {"default": 1.0}})
 

@@ -340,8 +340,8 @@ def test_added_sample_flows_through_the_stage_functions(repo, tmp_path, capsys, 
     import json
 
     from pipeline.config import load_params
-    from pipeline.ingest import ingest_campaign
-    from pipeline.prepare import load_streams, prepare_campaign
+    from pipeline.prep.ingest import ingest_campaign
+    from pipeline.prep.prepare import load_streams, prepare_campaign
 
     src = _user_copy(tmp_path, sample, name + ("" if sample.is_dir() else sample.suffix))
     code, out, err = _add(capsys, str(src), "--kind", kind, "--no-dvc")
@@ -363,7 +363,7 @@ def test_added_sample_flows_through_the_stage_functions(repo, tmp_path, capsys, 
     assert len(frame) > 0 and {"session", "t_ns"} <= set(frame.columns)
     if kind == "flight":
         assert frame["pressure_pa"].notna().any() and frame["gps_alt_m"].notna().any()
-        from pipeline.fuse import fuse_frame
+        from pipeline.prep.fuse import fuse_frame
 
         fused, _ = fuse_frame(frame, load_params(repo / "params.yaml"), name)
         assert len(fused) == len(frame) and fused["alt_fused_m"].notna().any()
@@ -437,7 +437,7 @@ def test_list_names_an_unregistered_vehicle_instead_of_a_missing_stage(repo, tmp
 
 
 def test_a_torque_less_stand_is_usable_for_calibration_not_for_the_torque_fit(repo, tmp_path, capsys):
-    from pipeline.ingest import ingest_campaign
+    from pipeline.prep.ingest import ingest_campaign
     _stand_campaign(repo, tmp_path, capsys)
     report = ingest_campaign(repo / "data/raw/stand_v", tmp_path / "interim", show_progress=False)
     # the exports carry no ambient stream (the README: declare the lab's constants); torque is not asked for

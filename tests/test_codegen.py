@@ -12,11 +12,11 @@ import subprocess
 import numpy as np
 import pytest
 
-from pipeline import train
+from pipeline.learn import train
 from pipeline.deploy import codegen, quantize
 from pipeline.deploy.codegen.emit import _f32
 from pipeline.deploy.int8_reference import Int8Reference
-from pipeline.model import INPUT_COLUMNS, load_haarn_module
+from pipeline.learn.model import INPUT_COLUMNS, load_haarn_module
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs the host gcc")
 

@@ -265,7 +265,7 @@ def direct_ctrl(model=direct_standin, rng=DIRECT_RANGE, **guard):
 def test_model_is_fed_the_quantity_it_was_trained_on():
     """One vocabulary: the model declares the ESC input current; the harness's observation carries the ESC input
     (bus-side) current of the plant — not the motor phase current — and the controller feeds exactly that."""
-    from pipeline.model import PAPER_INPUT_COLUMNS, input_quantities
+    from pipeline.learn.model import PAPER_INPUT_COLUMNS, input_quantities
 
     q = input_quantities(PAPER_INPUT_COLUMNS)
     assert q[4] == "esc_input_current_a"
@@ -360,7 +360,7 @@ def test_derived_inputs_are_computed_from_the_sensors_as_in_the_dataset():
     """A model declaring air density / hover induced velocity is fed them computed from the Observation's SENSED
     pressure, temperature, humidity and thrust demand — the same numbers model.add_derived_inputs gives the
     training rows — and a NaN sensor makes them NaN (the guard's nonfinite_input), never a default."""
-    from pipeline.model import add_derived_inputs, input_quantities
+    from pipeline.learn.model import add_derived_inputs, input_quantities
 
     cols = ("thrust_req_n", "air_density_kgm3", "amb_temp_c", "motor_temp_c", "induced_velocity_mps")
     q = input_quantities(cols)

@@ -10,7 +10,7 @@ import torch
 
 from pipeline.control import Observation
 from pipeline.control.haarn import HaarnController, TrainingRange
-from pipeline.model import (INPUT_QUANTITIES, PAPER_INPUT_COLUMNS, Normaliser, build_haarn, input_quantities,
+from pipeline.learn.model import (INPUT_QUANTITIES, PAPER_INPUT_COLUMNS, Normaliser, build_haarn, input_quantities,
                             load_haarn, save_haarn)
 from pipeline.physics.params import PlantParams
 from schemas.dataset import DATASET_INPUTS
@@ -98,8 +98,8 @@ def test_a_model_file_from_before_the_rename_loads_with_the_named_column(tmp_pat
 def sim_flight(tmp_path_factory):
     """A 40 s simulated flight at 4000 m: its MCAP, manifest and truth, through ingest and prepare."""
     from pipeline.config import load_params
-    from pipeline.ingest import ingest_campaign
-    from pipeline.prepare import load_streams, prepare_campaign
+    from pipeline.prep.ingest import ingest_campaign
+    from pipeline.prep.prepare import load_streams, prepare_campaign
     from pipeline.sim import sensors
     from pipeline.sim.campaigns import FlightCampaign, parse_sim_config
     from pipeline.sim.flight import simulate_flight

@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pandas as pd
 
-from pipeline import dataset
+from pipeline.learn import dataset
 
 
 def _labeled(campaign, n_sessions, rows, seed, infeasible_every=0, with_alt=True):

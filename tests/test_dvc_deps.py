@@ -139,5 +139,5 @@ def test_closure_follows_relative_and_function_level_imports(tmp_path):
     closure = {f.relative_to(ROOT).as_posix() for f in import_closure("pipeline.evaluation.run")}
     # the evaluation imports the model code and the physics through relative imports (``..model``: a module of
     # the parent package), and the report imports ``..tracking`` inside a function (mlflow loads only when it logs)
-    assert {"pipeline/model.py", "pipeline/physics/plant.py", "pipeline/__init__.py", "pipeline/tracking.py",
+    assert {"pipeline/learn/model.py", "pipeline/physics/plant.py", "pipeline/__init__.py", "pipeline/tracking.py",
             "pipeline/evaluation/__init__.py", "pipeline/evaluation/report.py"} <= closure

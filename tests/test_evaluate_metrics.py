@@ -173,10 +173,10 @@ def tiny_models():
     import pandas as pd
     from pipeline.control.haarn import TrainingRange
     from pipeline.deploy.int8_reference import Int8Reference
-    from pipeline.model import HaarnPredictor
+    from pipeline.learn.model import HaarnPredictor
     from pipeline.physics import atmosphere, plant
     from pipeline.deploy.quantize import extract_int8_model, quantize_core
-    from pipeline.train import TrainConfig, train_haarn
+    from pipeline.learn.train import TrainConfig, train_haarn
     from tests.test_control_haarn import RANGE, physics_standin
 
     P = PlantParams()

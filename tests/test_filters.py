@@ -2,7 +2,7 @@
 import numpy as np
 import pandas as pd
 
-from pipeline.filters import FilterParams, gps_gate, monotone_mask, soc_filter, timestamp_filter, value_filter
+from pipeline.prep.filters import FilterParams, gps_gate, monotone_mask, soc_filter, timestamp_filter, value_filter
 from pipeline.ledger import Ledger
 
 
@@ -49,10 +49,10 @@ def test_soc_window_and_gps_gate():
     assert "not applicable" in led2.notes[0]
 
 
-# ---- exact behaviour (each claim below is one a mutant of pipeline/filters.py broke while the suite passed)
+# ---- exact behaviour (each claim below is one a mutant of pipeline/prep/filters.py broke while the suite passed)
 import pytest
 
-from pipeline.filters import (DEFAULT_RANGES, FilterError, mark_soc_window, soc_outside_window)
+from pipeline.prep.filters import (DEFAULT_RANGES, FilterError, mark_soc_window, soc_outside_window)
 
 
 def test_params_defaults_and_unknown_keys():

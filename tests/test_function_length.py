@@ -14,7 +14,7 @@ MAX_LINES = 80
 ALLOWED = {
     # numba kernels: one @njit body each, split would cost a call per sample in the hot loop (docstrings say why)
     "pipeline/physics/_step_kernel.py::_step_core",
-    "pipeline/fusion.py::_step_s",
+    "pipeline/prep/fusion.py::_step_s",
 }
 
 
@@ -51,7 +51,7 @@ def test_allow_list_names_only_existing_long_functions():
 
 
 def test_kernels_say_why_they_are_long():
-    for entry in ("pipeline/physics/_step_kernel.py::_step_core", "pipeline/fusion.py::_step_s"):
+    for entry in ("pipeline/physics/_step_kernel.py::_step_core", "pipeline/prep/fusion.py::_step_s"):
         path, name = entry.split("::")
         tree = ast.parse((ROOT / path).read_text(encoding="utf-8"))
         fn = next(n for n in ast.walk(tree) if isinstance(n, ast.FunctionDef) and n.name == name)

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 from filterpy.kalman import KalmanFilter
 
-from pipeline.fusion import AltitudeEKF, FusionError, FusionParams, run_ekf
+from pipeline.prep.fusion import AltitudeEKF, FusionError, FusionParams, run_ekf
 from pipeline.physics.atmosphere import isa
 
 NS = 1_000_000_000
@@ -128,7 +128,7 @@ def test_batch_equals_step_by_step(mode):
     p = FusionParams(bias_mode=mode)
     ekf = AltitudeEKF(p, baro_bias_m=float(fused["baro_bias_m"].iloc[0]) if mode == "calibrated" else 0.0)
     if mode == "state":   # same initial bias as the batch
-        from pipeline.fusion import initial_bias_m
+        from pipeline.prep.fusion import initial_bias_m
         b, _ = initial_bias_m((f["t_ns"] - f["t_ns"].iloc[0]).to_numpy() / NS, fused["alt_baro_m"].to_numpy(),
                               zg, np.isfinite(zg), p.bias_init_s)
         ekf = AltitudeEKF(p, baro_bias_m=b)
@@ -173,8 +173,8 @@ def test_missing_measurements_and_sessions():
         run_ekf(f, {"sigma_gps": 1.0})
 
 
-# ---- exact behaviour of the Python layer (claims a mutant of pipeline/fusion.py broke while the suite passed)
-from pipeline.fusion import initial_bias_m
+# ---- exact behaviour of the Python layer (claims a mutant of pipeline/prep/fusion.py broke while the suite passed)
+from pipeline.prep.fusion import initial_bias_m
 
 
 def test_params_defaults_validation_and_kernel_vector():
@@ -274,7 +274,7 @@ def test_run_ekf_counts_columns_restarts_and_errors():
 
 
 # ---- the batched online filter (closed loop: every vehicle of a batch in one call per tick)
-from pipeline.fusion import AltitudeEKFBatch
+from pipeline.prep.fusion import AltitudeEKFBatch
 
 
 def _member_inputs(n_members, n, seed):

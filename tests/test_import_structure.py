@@ -33,12 +33,12 @@ PACKAGE = "pipeline"
 # A name covers the module and, for a package, everything under it.
 FLOORS: list[tuple[str, ...]] = [
     # 0: helpers with no knowledge of the domain, the typed configs, and the streams' time base
-    ("pipeline.atomicio", "pipeline.procutil", "pipeline.progress", "pipeline.config", "pipeline.timebase"),
+    ("pipeline.atomicio", "pipeline.procutil", "pipeline.progress", "pipeline.config", "pipeline.prep.timebase"),
     # 1: the plant's physics and the typed configs it reads
     ("pipeline.physics",),
     # 2: reading and writing logs (units, vocabulary, manifests), the controllers that run on the vehicle and
     # the network the HAARN controller runs
-    ("pipeline.io", "pipeline.control", "pipeline.model"),
+    ("pipeline.io", "pipeline.control", "pipeline.learn.model"),
 ]
 
 

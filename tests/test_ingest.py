@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from pipeline.ingest import IngestError, ingest_campaign
+from pipeline.prep.ingest import IngestError, ingest_campaign
 from pipeline.stages.ingest import main
 from pipeline.io.synthetic import flight_messages, mcap_bytes, write_flight_campaign
 

@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.ingest import _concat_sorted
+from pipeline.prep.ingest import _concat_sorted
 
 
 def _file(session, t, value=0.0):

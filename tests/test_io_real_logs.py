@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from pipeline.ingest import ingest_campaign
+from pipeline.prep.ingest import ingest_campaign
 from pipeline.io import load_manifest, propose_manifest
 from pipeline.io.dataflash import read_dataflash
 from pipeline.io.ulog import read_ulog

@@ -251,11 +251,11 @@ def short_flight(tmp_path_factory):
 
 def _chain(raw: Path, out: Path, plant):
     from pipeline.config import load_params
-    from pipeline.fuse import fuse_frame, select_soc_window
-    from pipeline.ingest import ingest_campaign
+    from pipeline.prep.fuse import fuse_frame, select_soc_window
+    from pipeline.prep.ingest import ingest_campaign
     from pipeline.labels.frame import label_frame
     from pipeline.labels.problem import LabelConfig
-    from pipeline.prepare import load_streams, prepare_campaign
+    from pipeline.prep.prepare import load_streams, prepare_campaign
 
     params = load_params(Path(__file__).parents[1] / "params.yaml")
     params["campaigns"] = {"ros2_e2e": {"kind": "flight", "raw": str(raw)}}
@@ -315,7 +315,7 @@ def test_simulated_flight_as_ros2_bag_equals_json_mcap_through_labels(short_flig
 
 
 def test_ingest_reports_ellipsoidal_altitude_and_a_ros2_mcap_given_as_json_mcap(tmp_path):
-    from pipeline.ingest import ingest_campaign
+    from pipeline.prep.ingest import ingest_campaign
     from pipeline.io.mcap_reader import read_mcap
 
     _write(tmp_path / "raw" / "nav", _px4_and_navsat_messages(5), "mcap")

@@ -4,7 +4,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from pipeline import thermal_limit
+from pipeline.labels import thermal_limit
 from pipeline.labels import refine as label_refine
 from pipeline.labels import search as label_search
 from pipeline.labels.grid import grid_guide, grid_stage, grid_stage_reference

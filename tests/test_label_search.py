@@ -296,7 +296,7 @@ def test_unreachable_thrust_gets_the_max_thrust_pair(capability):
     assert out["ete_opt_g_per_w"] == pytest.approx(t / 9.80665 * 1000.0 / out["p_elec_opt_w"], rel=1e-12)
     # the thrust the label asked for is kept, the thermal limit columns are the thermal model's
     assert (out["thrust_req_n"] == 1000.0).all()
-    from pipeline.thermal_limit import current_limit
+    from pipeline.labels.thermal_limit import current_limit
     i_lim, state = current_limit(inp.omega_rpm, inp.motor_temp_c, inp.temp_c, inp.density_kgm3, inp.thrust_req_n,
                                  CALIBRATED, CONFIG.thermal)
     assert np.array_equal(out["current_limit_a"], i_lim) and np.array_equal(out["current_limit_state"], state)

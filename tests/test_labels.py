@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 from scipy import integrate
 
-from pipeline import thermal_limit
+from pipeline.labels import thermal_limit
 from pipeline.io.manifest import ManifestError
 from pipeline.labels import search
 from pipeline.labels.audit import optimality_gaps

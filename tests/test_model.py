@@ -7,10 +7,10 @@ import pytest
 import torch
 from torch import nn
 
-from pipeline.model import (INPUT_COLUMNS, PAPER_INPUT_COLUMNS, TARGET_COLUMNS, Normaliser, build_haarn,
+from pipeline.learn.model import (INPUT_COLUMNS, PAPER_INPUT_COLUMNS, TARGET_COLUMNS, Normaliser, build_haarn,
                             count_macs, count_parameters, folded_parameter_count, input_quantities, layer_sizes,
                             load_haarn, load_haarn_module, output_errors, save_haarn)
-from pipeline.train import synthetic_dataset
+from pipeline.learn.train import synthetic_dataset
 
 
 @pytest.fixture(scope="module")
@@ -159,7 +159,7 @@ def test_output_errors_rmse_and_violation_rate():
 def test_support_dims_of_the_variants_and_of_a_derived_input_set():
     """The support distance is measured on the operating-point inputs: the listed ones for the two variants, and for
     another input set every input but humidity, motor temperature and the (thrust, density)-derived velocity."""
-    from pipeline.model import HAARN_INPUT_COLUMNS, SUPPORT_COLUMNS, support_dims
+    from pipeline.learn.model import HAARN_INPUT_COLUMNS, SUPPORT_COLUMNS, support_dims
 
     assert [HAARN_INPUT_COLUMNS[i] for i in support_dims(HAARN_INPUT_COLUMNS)] == list(SUPPORT_COLUMNS["haarn"])
     assert [PAPER_INPUT_COLUMNS[i] for i in support_dims(PAPER_INPUT_COLUMNS)] == list(SUPPORT_COLUMNS["haarn_paper"])

@@ -52,7 +52,7 @@ def test_min_score_counts_only_complete_and_current_entries():
     sha = mutation._sha256(ROOT / SPEC["path"])
     result = {"modules": {
         "ledger": {"module": SPEC["path"], "source_sha256": sha, "complete": True, "score": 0.9},
-        "filters": {"module": "pipeline/filters.py", "source_sha256": "0" * 64, "complete": True, "score": 0.95},
+        "filters": {"module": "pipeline/prep/filters.py", "source_sha256": "0" * 64, "complete": True, "score": 0.95},
         "units": {"module": "pipeline/io/units.py",
                   "source_sha256": mutation._sha256(ROOT / "pipeline/io/units.py"), "complete": False,
                   "score": 0.99},

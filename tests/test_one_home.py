@@ -108,7 +108,7 @@ def test_rate_defaults_agree_with_params_yaml():
     stand in when a key is omitted must be the same figures, and the closed loop's sensors (scenarios.RATES_HZ,
     once gps 5 / ambient 10 Hz against the rig's 10 / 5) sample at them."""
     from pipeline.config import load_params
-    from pipeline.resample import ResampleParams
+    from pipeline.prep.resample import ResampleParams
     from pipeline.scenarios import RATES_HZ
     from pipeline.sim.campaigns import DEFAULT_RATES_HZ
 

@@ -7,11 +7,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import prepare
+from pipeline.prep import prepare
 from pipeline.reports import quality as quality_report
 from pipeline.config import Paths, campaign_section
-from pipeline.fuse import fuse_frame, fusion_params, select_soc_window
-from pipeline.prepare import STAMP_COLUMNS, aligned_stamps, prepare_campaign, write_outputs
+from pipeline.prep.fuse import fuse_frame, fusion_params, select_soc_window
+from pipeline.prep.prepare import STAMP_COLUMNS, aligned_stamps, prepare_campaign, write_outputs
 from pipeline.reports.quality import alignment_errors_ms, load_aligned_stamps, write_report
 from tests.test_dvc_deps import ROOT, import_closure
 from tests.test_prepare_fuse import PARAMS, synth_flight
@@ -77,8 +77,8 @@ def test_quality_report_reads_prepare_outputs_and_never_realigns(tmp_path, monke
 
 def test_fuse_stage_runs_no_prepare_code():
     closure = {p.relative_to(ROOT).as_posix() for p in import_closure("pipeline.stages.fuse")}
-    assert "pipeline/reports/quality.py" in closure and "pipeline/fusion.py" in closure
-    for mod in ("pipeline/prepare.py", "pipeline/align.py", "pipeline/resample.py"):
+    assert "pipeline/reports/quality.py" in closure and "pipeline/prep/fusion.py" in closure
+    for mod in ("pipeline/prep/prepare.py", "pipeline/prep/align.py", "pipeline/prep/resample.py"):
         assert mod not in closure, mod
 
 

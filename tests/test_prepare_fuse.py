@@ -5,9 +5,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.fusion import run_ekf
+from pipeline.prep.fusion import run_ekf
 from pipeline.physics.atmosphere import isa
-from pipeline.prepare import build_aligned_frame, clean_and_align, merged_params, prepare_campaign
+from pipeline.prep.prepare import build_aligned_frame, clean_and_align, merged_params, prepare_campaign
 from pipeline.reports.quality import alignment_errors_ms, altitude_errors, truth_altitude_at_ticks
 from pipeline.sim import sensors as SS
 from pipeline.sim.clocks import ClockSpec, sample_instants
@@ -137,7 +137,7 @@ def test_fusion_beats_gps_and_baro_against_truth(flight, prepared):
 
 
 def test_fuse_removes_the_ticks_outside_the_soc_window_with_a_ledger(prepared):
-    from pipeline.fuse import select_soc_window
+    from pipeline.prep.fuse import select_soc_window
 
     fused, _ = run_ekf(prepared["frame"], PARAMS["fusion"])
     kept, led = select_soc_window(fused, PARAMS, "synth")

@@ -4,8 +4,8 @@ over all rows (sessions x rows)."""
 import numpy as np
 import pandas as pd
 
-from pipeline.prepare import clean_and_align, merged_params, resample_by_session
-from pipeline.resample import STREAM_COLUMNS, resample_stream, session_grids
+from pipeline.prep.prepare import clean_and_align, merged_params, resample_by_session
+from pipeline.prep.resample import STREAM_COLUMNS, resample_stream, session_grids
 from tests.test_prepare_fuse import PARAMS, synth_flight
 
 

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline import train
+from pipeline.learn import train
 from pipeline.deploy import quantize
 from pipeline.deploy.int8_reference import (load_int8_reference, quantize_multiplier, requantize)
-from pipeline.model import INPUT_COLUMNS
+from pipeline.learn.model import INPUT_COLUMNS
 
 
 @pytest.fixture(autouse=True)

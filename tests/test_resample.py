@@ -2,7 +2,7 @@
 import numpy as np
 import pandas as pd
 
-from pipeline.resample import ResampleParams, grid, resample_channel, resample_stream
+from pipeline.prep.resample import ResampleParams, grid, resample_channel, resample_stream
 
 NS = 1_000_000_000
 
@@ -52,7 +52,7 @@ def test_motor_reduction_mean_and_max_and_strict_gaps():
 
 def test_sparse_step_export_is_not_inflated_and_keeps_its_plateaus():
     """A 0.5 Hz stand export (samples 2.3 s apart): one tick per sample, each the sample's own value."""
-    from pipeline.resample import session_grids
+    from pipeline.prep.resample import session_grids
     p = ResampleParams()
     t = np.array([0.0, 2.31, 4.62, 6.93, 9.24, 11.55]) * NS
     thrust = np.array([0.15, 0.40, 0.72, 1.11, 1.52, 2.00])
@@ -79,10 +79,10 @@ def test_an_explicit_max_gap_is_a_hard_limit():
     assert not gap2.any()
 
 
-# ---- exact behaviour (claims a mutant of pipeline/resample.py broke while the suite passed)
+# ---- exact behaviour (claims a mutant of pipeline/prep/resample.py broke while the suite passed)
 import pytest
 
-from pipeline.resample import (HOLD_COLUMNS, MOTOR_REDUCE, STREAM_COLUMNS, ResampleError, _antialiased, _hold,
+from pipeline.prep.resample import (HOLD_COLUMNS, MOTOR_REDUCE, STREAM_COLUMNS, ResampleError, _antialiased, _hold,
                                _moving_mean, _valid_ticks, session_grids)
 
 

@@ -1,12 +1,12 @@
-"""The streams' time base (pipeline/timebase.py): one definition of a sparse stream, shared by the resampler and
+"""The streams' time base (pipeline/prep/timebase.py): one definition of a sparse stream, shared by the resampler and
 the label stage's chamber thinning (which no longer imports the resampler for it)."""
 import numpy as np
 import pandas as pd
 
 from pipeline.ledger import Ledger
 from pipeline.labels.frame import thin_ticks
-from pipeline.resample import sparse_ticks
-from pipeline.timebase import NS_PER_S, SPARSE_PERIODS, is_sparse
+from pipeline.prep.resample import sparse_ticks
+from pipeline.prep.timebase import NS_PER_S, SPARSE_PERIODS, is_sparse
 
 PERIOD_NS = NS_PER_S // 20
 

@@ -16,9 +16,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import atomicio, track, tracking, train
+from pipeline import atomicio, track, tracking
+from pipeline.learn import train
 from pipeline.reports import summary
-from pipeline import model as model_module
+from pipeline.learn import model as model_module
 
 REPO = Path(__file__).resolve().parent.parent
 ALTS = [0, 1000, 2000, 3000, 4000]

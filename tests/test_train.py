@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline import train
-from pipeline.model import INPUT_COLUMNS, load_haarn
-from pipeline.train import TrainConfig, hybrid_loss, synthetic_dataset, train_haarn
+from pipeline.learn import train
+from pipeline.learn.model import INPUT_COLUMNS, load_haarn
+from pipeline.learn.train import TrainConfig, hybrid_loss, synthetic_dataset, train_haarn
 
 
 @pytest.fixture(autouse=True)
@@ -187,7 +187,7 @@ def test_cosine_schedule_and_input_noise_are_seeded_options_and_bad_values_are_r
 
 def test_splits_carry_the_derived_inputs(small):
     """Air density and hover induced velocity are computed from the sensed columns of every split."""
-    from pipeline.model import DERIVED_INPUTS
+    from pipeline.learn.model import DERIVED_INPUTS
     from pipeline.physics import atmosphere
 
     for df in small.values():

@@ -118,7 +118,7 @@ def test_dataset_mixes_vehicles_only_when_params_say_so():
     import numpy as np
     import pandas as pd
 
-    from pipeline.dataset import DatasetConfig, build_dataset
+    from pipeline.learn.dataset import DatasetConfig, build_dataset
     from pipeline.ledger import Ledger
 
     def frame(n):

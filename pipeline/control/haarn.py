@@ -30,7 +30,7 @@ Two deployments of a model Y = (ω_opt, δ_pitch, I_limit) = f(X):
   CURRENT_LIMIT_MODES).
 
 Which Observation field feeds each model input is the model's own declaration (``input_quantities``, from
-``pipeline.model.INPUT_QUANTITIES``): a model trained on the ESC input current reads ``esc_input_current_a``.
+``pipeline.learn.model.INPUT_QUANTITIES``): a model trained on the ESC input current reads ``esc_input_current_a``.
 
 Guard (checked before every use; any failure → pure PID for this tick, counted by reason):
 
@@ -226,7 +226,7 @@ class Guard:
 def sensed_air_density_kgm3(obs: Observation) -> float:
     """Humid-air density from the SENSORS (barometer pressure, ambient temperature and humidity), by the formula
     the labels use (``model.air_density_kgm3``): a derived model input, never truth. NaN if an input is."""
-    from ..model import air_density_kgm3  # lazy: model pulls torch at import; only this path needs it
+    from ..learn.model import air_density_kgm3  # lazy: model pulls torch at import; only this path needs it
     p, t, rh = obs.pressure_pa, obs.amb_temp_c, obs.rh_pct
     if not (np.isfinite(p) and np.isfinite(t) and np.isfinite(rh)) or p <= 0:
         return float("nan")
@@ -235,7 +235,7 @@ def sensed_air_density_kgm3(obs: Observation) -> float:
 
 def sensed_induced_velocity_mps(obs: Observation) -> float:
     """v_h = sqrt(T_dem / (2 ρ A)) of the thrust demand at the sensed air density (``model.induced_velocity_mps``)."""
-    from ..model import induced_velocity_mps  # lazy: model pulls torch at import; only this path needs it
+    from ..learn.model import induced_velocity_mps  # lazy: model pulls torch at import; only this path needs it
     return float(induced_velocity_mps(obs.thrust_demand_n, sensed_air_density_kgm3(obs)))
 
 
@@ -395,7 +395,7 @@ class HaarnController:
         self.guard_config = guard or GuardConfig()
         q = input_quantities if input_quantities is not None else getattr(model, "input_quantities", None)
         if q is None:
-            from ..model import PAPER_INPUT_COLUMNS, input_quantities as _iq  # lazy: model pulls torch at import; only this path needs it
+            from ..learn.model import PAPER_INPUT_COLUMNS, input_quantities as _iq  # lazy: model pulls torch at import; only this path needs it
             q = _iq(PAPER_INPUT_COLUMNS)
         known = set(Observation.__dataclass_fields__) | set(DERIVED_QUANTITIES)
         unknown = [f for f in q if f not in known]

@@ -494,7 +494,7 @@ def quantization_section(m: dict[str, Any] | None) -> list[str]:
 
 
 def load_test_inputs(root: Path, columns: Sequence[str]) -> np.ndarray:
-    from ..train import load_splits  # lazy: train pulls pandas, torch at import; only this path needs it
+    from ..learn.train import load_splits  # lazy: train pulls pandas, torch at import; only this path needs it
 
     dataset = Paths(root).dataset
     splits = load_splits(dataset)
@@ -512,7 +512,7 @@ def run(root: Path, rows: int | None = None, trace_rows: int = 16, cores: Sequen
     reference = Int8Reference(int8)
     columns = int8.meta.get("input_columns")
     if not columns:
-        from ..model import INPUT_COLUMNS  # lazy: model pulls torch at import; only this path needs it
+        from ..learn.model import INPUT_COLUMNS  # lazy: model pulls torch at import; only this path needs it
         columns = list(INPUT_COLUMNS)
     x = load_test_inputs(root, columns)
     if rows is not None and rows < len(x):

@@ -48,9 +48,9 @@ from . import codegen, mcu
 from ..config import Paths, reject_unknown_keys
 from .int8_reference import NPZ_NAME, Int8Layer, Int8Model, Int8Reference, quantize_multiplier, save_int8_model
 from ..paper import num
-from ..model import (INPUT_COLUMNS, LAYER_SIZES, layer_sizes, TARGET_COLUMNS, Haarn, HaarnCore, count_macs, count_parameters,
+from ..learn.model import (INPUT_COLUMNS, LAYER_SIZES, layer_sizes, TARGET_COLUMNS, Haarn, HaarnCore, count_macs, count_parameters,
                     folded_parameter_count, load_haarn_module, output_errors, Normaliser)
-from ..train import load_splits
+from ..learn.train import load_splits
 
 LINEAR_LAYERS = ("fc1", "fc2", "fc3", "out")
 RELU_LAYERS = ("fc1", "fc2", "fc3")

@@ -13,7 +13,7 @@ from ..control.lookup import LookupTableController
 from ..control.oracle import OracleController
 from ..control.pid import PidController
 from ..deploy.int8_reference import load_int8_reference
-from ..model import load_haarn
+from ..learn.model import load_haarn
 from ..physics.params import G0_MPS2, PlantParams
 from .schedule import CONTROLLERS, HAARN_CONTROLLERS
 

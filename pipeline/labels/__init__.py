@@ -27,7 +27,7 @@ equality is imposed. The package follows the parts of the method:
   through the three exact powers gives a vertex that is evaluated too, and a feasibility boundary between
   them is bisected (``boundary_iter`` halvings) because constrained optima sit on it (numba kernel
   ``_refine_kernel``, tested against its numpy reference :func:`~.refine.refine_reference`).
-- :mod:`.thermal` — the thermal-limit bound: I_thermal of every sample (:mod:`pipeline.thermal_limit`),
+- :mod:`.thermal` — the thermal-limit bound: I_thermal of every sample (:mod:`pipeline.labels.thermal_limit`),
   and the re-search under I <= min(I_rating, I_thermal) where the rating-limited optimum draws more.
 - :mod:`.search` — a batch through grid, refinement, fallback and thermal bound; many batches in parallel.
 - :mod:`.audit` — the optimality audit: a continuous optimizer independent of the grid re-checks labels.

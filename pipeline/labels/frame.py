@@ -11,7 +11,7 @@ import pandas as pd
 from ..ledger import Ledger
 from ..physics import atmosphere, vehicle
 from ..physics.params import PlantParams
-from ..timebase import NS_PER_S, is_sparse
+from ..prep.timebase import NS_PER_S, is_sparse
 from .audit import optimality_gaps
 from .problem import LabelConfig, LabelError, LabelInputs
 from .search import label_all

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import reject_unknown_keys
-from ..thermal_limit import ThermalLimitConfig
+from .thermal_limit import ThermalLimitConfig
 
 
 LABEL_COLUMNS = ["thrust_req_n", "omega_opt_rpm", "pitch_opt_deg", "current_limit_a", "current_safe_a",

@@ -16,7 +16,7 @@ from .. import atomicio
 from ..config import Paths
 from ..physics import atmosphere, rotor
 from ..physics.params import PlantParams
-from ..thermal_limit import ThermalLimitConfig
+from .thermal_limit import ThermalLimitConfig
 from ..vehicles import validate_name as validate_vehicle_name
 from .problem import LabelConfig, LabelInputs
 

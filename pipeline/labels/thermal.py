@@ -1,17 +1,17 @@
 """The thermal-limit bound of the labels (paper §3.2): I_thermal of every sample from
-:mod:`pipeline.thermal_limit` (``current_limit_a`` with the margin, ``current_safe_a`` without), and how the
+:mod:`pipeline.labels.thermal_limit` (``current_limit_a`` with the margin, ``current_safe_a`` without), and how the
 optimum searched again under I <= min(I_rating, I_thermal) replaces the rating-limited one."""
 from __future__ import annotations
 
 import numpy as np
 
 from ..physics.params import PlantParams
-from ..thermal_limit import current_limits
+from .thermal_limit import current_limits
 from .problem import LabelConfig, LabelInputs
 
 
 def thermal_labels(inp: LabelInputs, params: PlantParams, config: LabelConfig):
-    """(I_limit, its state, I_safe) of every sample (:mod:`pipeline.thermal_limit`): one call, inputs and R_th
+    """(I_limit, its state, I_safe) of every sample (:mod:`pipeline.labels.thermal_limit`): one call, inputs and R_th
     prepared once for both margins (the configured one, and 0 for I_safe)."""
     (i_lim, state), (i_safe, _) = current_limits(inp.omega_rpm, inp.motor_temp_c, inp.temp_c, inp.density_kgm3,
                                                  inp.thrust_req_n, params, config.thermal, (None, 0.0))

@@ -1,5 +1,5 @@
 """What ``haarn campaign add`` / ``check`` print: the readable summary of a campaign's ingest report
-(``pipeline.ingest.ingest_campaign``) for the terminal. A writer of text, no computation of its own; the
+(``pipeline.prep.ingest.ingest_campaign``) for the terminal. A writer of text, no computation of its own; the
 registry (``pipeline.campaigns``) knows nothing of it."""
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ def _size(n: int) -> str:
 
 
 def format_report(report: dict[str, Any], folder: str, notes: list[str] | None = None) -> str:
-    """The readable summary of an ingest report (``pipeline.ingest.ingest_campaign``) for the terminal."""
+    """The readable summary of an ingest report (``pipeline.prep.ingest.ingest_campaign``) for the terminal."""
     from schemas.streams import STREAM_COLUMNS   # lazy: schemas loads pandera (seconds); `haarn --help` must not
 
     raw = Path(report.get("raw", folder))

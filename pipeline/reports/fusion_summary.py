@@ -2,7 +2,7 @@
 ``reports/metrics/fusion.json`` = ``{"overall": {...}, "campaigns": {"<id>": {...}}}``.
 
 Per campaign: ``alignment_p99_ms`` (stream -> ms, against the simulator's clocks; null without truth),
-``alignment_bound_p99_ms`` (stream -> ms, the truth-free bound of ``pipeline.align``; it must be >= the
+``alignment_bound_p99_ms`` (stream -> ms, the truth-free bound of ``pipeline.prep.align``; it must be >= the
 former), ``alignment_verdict`` (ok / degraded / failed),
 ``rmse_fused_m``, ``rmse_gps_m``, ``rmse_baro_m`` (against truth, same ticks) and the fusion counts.
 Overall (over the campaigns whose alignment verdict is ok; the others are listed in

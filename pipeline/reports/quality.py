@@ -15,7 +15,7 @@ Validation definitions (simulated campaigns only, truth read through ``pipeline.
   t_ref)``; ``alignment_p99_ms`` = p99 of |error| per stream.
 * RMSE against the true altitude interpolated at each tick, over the ticks where fused, GPS, barometer and
   truth all have a value (the same ticks for all three). "Barometer alone" = ISA pressure altitude minus the
-  session's initial bias calibration against GPS (``pipeline.fusion.initial_bias_m``); "GPS alone" = the GPS
+  session's initial bias calibration against GPS (``pipeline.prep.fusion.initial_bias_m``); "GPS alone" = the GPS
   altitude at the tick, whatever its HDOP.
 """
 from __future__ import annotations
@@ -29,7 +29,7 @@ import pandas as pd
 
 from .. import atomicio, paper
 from ..config import Paths
-from ..fusion import FusionParams, initial_bias_m
+from ..prep.fusion import FusionParams, initial_bias_m
 
 NS_PER_S = 1_000_000_000
 
@@ -251,7 +251,7 @@ def _md_alignment(metrics: dict, prepare: dict) -> list[str]:
         verdict = prepare.get("alignment_verdict") or {}
         L += ["## Clock alignment", "",
               f"Campaign verdict: **{verdict.get('verdict', '—')}** (goal ±{_fmt(verdict.get('goal_ms'), 1)} ms). "
-              "Bound = truth-free p99 error bound from the residuals (pipeline/align.py). Residual = estimated "
+              "Bound = truth-free p99 error bound from the residuals (pipeline/prep/align.py). Residual = estimated "
               "latency above the declared floor (ms). Error = aligned time − true sample time (simulated "
               "campaigns only; it must stay below the bound). n/a = not fitted (no sender clock: the logger's "
               "time is taken as it is; no bound). Steps, outliers and congestion are counted per stream (each "

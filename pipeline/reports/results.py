@@ -223,7 +223,7 @@ def _model_rows(m: dict, paper: dict) -> list[tuple[str, str, str]]:
 
 
 def dense_counts(arch: str) -> dict[str, int] | None:
-    """Parameters of an ``a-b-c-d-e`` HAARN (pipeline/model.py: Linear layers, BatchNorm after hidden layers 1 and
+    """Parameters of an ``a-b-c-d-e`` HAARN (pipeline/learn/model.py: Linear layers, BatchNorm after hidden layers 1 and
     3): weights+biases (BN folded), trainable parameters (+ BN γ/β) and MACs per inference; None if not 5 sizes."""
     try:
         n = [int(x) for x in arch.split("-")]

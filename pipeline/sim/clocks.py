@@ -20,7 +20,7 @@ and the FC logs it at ``log_time_k = max(t_k + L_k, log_time_{k-1})``: a FIFO li
 
     publish_time_k - log_time_k = offset_s + drift_s·1e-6·(t_k - t_ref) - L_k,
 
-which is what clock alignment (``pipeline/align.py``) estimates and what ``truth.json`` records.
+which is what clock alignment (``pipeline/prep/align.py``) estimates and what ``truth.json`` records.
 
 Clock faults (:class:`ClockFaults`, ``simulation.campaigns.<id>.clock_faults``, off unless configured; the
 default campaigns have none, so their files are unchanged). They act on the stamps and the link, not on the

@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from ..dataset import DatasetError, run_stage
+from ..learn.dataset import DatasetError, run_stage
 from ._entry import run_stage_call
 
 

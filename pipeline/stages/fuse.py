@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import sys
 
-from ..fuse import FuseError, run_stage
+from ..prep.fuse import FuseError, run_stage
 from ._entry import run_campaign_stage
 
 

@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from ..config import Paths, load_params
-from ..ingest import IngestError, ingest_campaign
+from ..prep.ingest import IngestError, ingest_campaign
 from ._entry import run_stage_call
 
 

@@ -7,7 +7,7 @@ from schemas.frames import AlignedFrame
 from schemas.report import SchemaValidationError, validate
 
 from ..config import Paths, load_params
-from ..prepare import PrepareError, load_streams, prepare_campaign, write_outputs
+from ..prep.prepare import PrepareError, load_streams, prepare_campaign, write_outputs
 from ._entry import run_campaign_stage
 
 

@@ -7,7 +7,7 @@ import time
 
 from ..config import load_params, repo_root
 from ..progress import done
-from ..train import run_stage
+from ..learn.train import run_stage
 from ._entry import run_stage_call
 
 

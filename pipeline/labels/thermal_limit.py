@@ -40,9 +40,9 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .physics import motor, thermal, vehicle
-from .physics.params import PlantParams
-from .config import reject_unknown_keys
+from ..physics import motor, thermal, vehicle
+from ..physics.params import PlantParams
+from ..config import reject_unknown_keys
 
 STATE_INTERIOR, STATE_FLOOR, STATE_CAP = "interior", "floor", "cap"
 

@@ -31,8 +31,8 @@ import numpy as np
 import pandas as pd
 from numba import njit
 
-from .ledger import Ledger
-from .config import reject_unknown_keys
+from ..ledger import Ledger
+from ..config import reject_unknown_keys
 
 DEFAULT_RANGES: dict[str, list[float]] = {
     "pressure_pa": [20_000.0, 110_000.0], "temp_c": [-60.0, 150.0], "rh_pct": [0.0, 100.0],

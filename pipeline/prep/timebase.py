@@ -1,6 +1,6 @@
 """The time base the canonical streams share (int64 ns) and what makes a stream sparse on the 20 Hz grid.
 
-One home for the two facts the resampler (``pipeline.resample``) and the label stage's chamber thinning
+One home for the two facts the resampler (``pipeline.prep.resample``) and the label stage's chamber thinning
 (``pipeline.labels.frame``) both need, so that the labels do not import the resampler (and, through it, the
 clock alignment) for a constant."""
 from __future__ import annotations

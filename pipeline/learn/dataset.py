@@ -38,11 +38,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import atomicio
-from .config import Paths, load_params, reject_unknown_keys
-from .ledger import Ledger
-from .physics import atmosphere
-from .vehicles import campaign_vehicle
+from .. import atomicio
+from ..config import Paths, load_params, reject_unknown_keys
+from ..ledger import Ledger
+from ..physics import atmosphere
+from ..vehicles import campaign_vehicle
 
 INPUTS = ["alt_fused_m", "amb_temp_c", "pressure_pa", "rh_pct", "esc_input_current_a", "omega_rpm", "motor_temp_c"]
 TARGETS = ["omega_opt_rpm", "pitch_opt_deg", "current_limit_a"]

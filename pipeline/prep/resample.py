@@ -41,7 +41,7 @@ import pandas as pd
 from scipy import signal
 
 from .align import AlignParams
-from .config import reject_unknown_keys
+from ..config import reject_unknown_keys
 from .timebase import NS_PER_S, SPARSE_PERIODS, is_sparse
 
 #: canonical stream -> {stream column: aligned-frame column} (CONTRACTS §6)

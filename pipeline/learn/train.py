@@ -33,9 +33,9 @@ import numpy as np
 import pandas as pd
 import torch
 
-from . import atomicio, tracking
-from .progress import progress as _progress
-from .config import Paths
+from .. import atomicio, tracking
+from ..progress import progress as _progress
+from ..config import Paths
 from .model import (DEFAULT_VARIANT, add_derived_inputs, INPUT_COLUMNS, LAYER_SIZES, SAFE_CURRENT_COLUMN, TARGET_COLUMNS, VARIANTS,
                     Haarn, Normaliser, build_haarn, count_macs, count_parameters, fit_support,
                     folded_parameter_count, output_errors, save_haarn, support_dims)
@@ -216,7 +216,7 @@ def train_haarn(train_df: pd.DataFrame, val_df: pd.DataFrame, cfg: TrainConfig,
                 progress: bool | None = None, input_columns=INPUT_COLUMNS) -> TrainResult:
     """Fit HAARN (Adam, mini-batches, early stopping on the validation loss); deterministic for a seed.
     ``input_columns``: the variant's inputs (default: the deployed ``haarn``). The fitted model carries the
-    guard's training support (:func:`pipeline.model.fit_support`)."""
+    guard's training support (:func:`pipeline.learn.model.fit_support`)."""
     prev_threads = torch.get_num_threads()
     prev_det = torch.are_deterministic_algorithms_enabled()
     torch.set_num_threads(int(cfg.num_threads))

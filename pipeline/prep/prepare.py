@@ -10,9 +10,9 @@ kept message's sender stamp and aligned time: stream, session, t_sensor_ns, t_ns
 report compares them with the simulator's true instants instead of re-running the alignment).
 
 Order, and why: timestamps are cleaned first (a duplicate or a corrupt stamp would distort the clock fit),
-then values (NaN rows, physical ranges), then each stream is put on the FC clock (``pipeline.align``),
-resampled onto the session grid (``pipeline.resample``), gated (GPS) and filtered (SOC) per tick
-(``pipeline.filters``). Params: ``align`` and ``filters`` sections, overridden per campaign by
+then values (NaN rows, physical ranges), then each stream is put on the FC clock (``pipeline.prep.align``),
+resampled onto the session grid (``pipeline.prep.resample``), gated (GPS) and filtered (SOC) per tick
+(``pipeline.prep.filters``). Params: ``align`` and ``filters`` sections, overridden per campaign by
 ``campaigns.<id>.align`` / ``campaigns.<id>.filters``.
 """
 from __future__ import annotations
@@ -23,11 +23,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from . import atomicio
+from .. import atomicio
 from .align import TICK_CHECK_SETTING, AlignParams, align_stream, campaign_verdict, cross_check
-from .config import campaign_section
+from ..config import campaign_section
 from .filters import FilterParams, gps_gate, mark_soc_window, timestamp_filter, value_filter
-from .ledger import Ledger
+from ..ledger import Ledger
 from .resample import STREAM_COLUMNS, ResampleParams, resample_stream, session_grids
 
 #: Columns of the aligned frame, in order (CONTRACTS §6); chamber adds thrust_n, torque_nm.

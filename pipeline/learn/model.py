@@ -40,7 +40,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from . import atomicio
+from .. import atomicio
 
 # The paper's seven inputs as printed (Table/§3.3). The paper's I_motor is, in its data, ESC telemetry (flights)
 # and the stand's supply current (chamber): the ESC *input* (bus-side) current ``esc_input_current_a``, never the
@@ -72,7 +72,7 @@ DERIVED_INPUTS: dict[str, tuple[str, ...]] = {"air_density_kgm3": ("pressure_pa"
 
 
 def air_density_kgm3(pressure_pa, amb_temp_c, rh_pct):
-    from .physics import atmosphere  # lazy: physics.atmosphere pulls numba at import; only this path needs it
+    from ..physics import atmosphere  # lazy: physics.atmosphere pulls numba at import; only this path needs it
     return atmosphere.air_density(pressure_pa, amb_temp_c, rh_pct)
 
 

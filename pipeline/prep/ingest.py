@@ -30,12 +30,12 @@ from tqdm import tqdm
 
 from schemas.report import SchemaValidationError, validate
 from schemas.streams import STREAM_MODELS
-from . import atomicio
-from .io import READERS, FileRead, ManifestError, ReaderError, load_manifest
-from .io.canonical import ManifestFieldError
-from .io.units import UnitError
-from .ledger import Ledger
-from .config import repo_root
+from .. import atomicio
+from ..io import READERS, FileRead, ManifestError, ReaderError, load_manifest
+from ..io.canonical import ManifestFieldError
+from ..io.units import UnitError
+from ..ledger import Ledger
+from ..config import repo_root
 
 # What each use of a campaign needs, by campaign kind: (stream, column) pairs. The thrust source of
 # labels (a stand for chamber runs, the vehicle mass for flights) is checked in _usable.

@@ -1,4 +1,4 @@
-"""Stage ``fuse``: aligned 20 Hz frame -> the paper's EKF (``pipeline.fusion``) -> H_fusion.
+"""Stage ``fuse``: aligned 20 Hz frame -> the paper's EKF (``pipeline.prep.fusion``) -> H_fusion.
 
 ``python -m pipeline.stages.fuse --campaign ID`` reads ``data/interim/<id>/aligned.parquet`` and writes
 ``data/interim/<id>/fused.parquet`` (one row per tick inside the SOC window: aligned + ``alt_baro_m,
@@ -22,12 +22,12 @@ import pandas as pd
 from schemas.frames import FusedFrame
 from schemas.report import SchemaValidationError, validate
 
-from . import atomicio
-from .config import Paths, campaign_section, load_params
+from .. import atomicio
+from ..config import Paths, campaign_section, load_params
 from .filters import FilterParams, soc_filter
 from .fusion import FusionError, FusionParams, run_ekf
-from .ledger import Ledger
-from .reports.quality import write_report     # the report may read truth; the fusion never does
+from ..ledger import Ledger
+from ..reports.quality import write_report     # the report may read truth; the fusion never does
 
 
 class FuseError(Exception):

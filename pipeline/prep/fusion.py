@@ -53,8 +53,8 @@ import numpy as np
 import pandas as pd
 from numba import njit
 
-from .physics.atmosphere import pressure_altitude
-from .config import reject_unknown_keys
+from ..physics.atmosphere import pressure_altitude
+from ..config import reject_unknown_keys
 
 NS_PER_S = 1_000_000_000
 
