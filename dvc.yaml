@@ -3,9 +3,13 @@
 stages:
   plant_report:
     cmd: python -m pipeline.stages.plant_report
-    deps: [pipeline/stages/plant_report.py, pipeline/stages/__init__.py,
-          pipeline/physics, pipeline/reports/plant.py, pipeline/reports/__init__.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
-          pipeline/paper.py, pipeline/paper_figures.yaml]
+    deps: [pipeline/stages/plant_report.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
+          pipeline/paper.py, pipeline/paper_figures.yaml, pipeline/physics/__init__.py,
+          pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py, pipeline/physics/battery.py,
+          pipeline/physics/esc.py, pipeline/physics/motor.py, pipeline/physics/params.py,
+          pipeline/physics/plant.py, pipeline/physics/rotor.py, pipeline/physics/thermal.py,
+          pipeline/physics/vehicle.py, pipeline/reports/__init__.py, pipeline/reports/plant.py,
+          pipeline/stages/__init__.py]
     outs:
       - reports/plant.md: {cache: false}
       - reports/figures/plant: {cache: false}
@@ -14,10 +18,13 @@ stages:
   simulate:
     cmd: python -m pipeline.stages.simulate
     # The simulated vehicle's file (simulation.vehicle): the true plant is one production unit drawn from it.
-    deps: [pipeline/stages/simulate.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
-          pipeline/sim, pipeline/physics, pipeline/simulate.py, pipeline/truth.py, pipeline/progress.py,
-          pipeline/procutil.py, pipeline/vehicles.py, 'vehicles/${simulation.vehicle}.yaml', pipeline/__init__.py,
-          pipeline/atomicio.py, pipeline/config.py]
+    deps: [pipeline/stages/simulate.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
+          pipeline/physics/__init__.py, pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py,
+          pipeline/physics/battery.py, pipeline/physics/esc.py, pipeline/physics/motor.py,
+          pipeline/physics/params.py, pipeline/physics/plant.py, pipeline/physics/rotor.py,
+          pipeline/physics/thermal.py, pipeline/physics/vehicle.py, pipeline/procutil.py, pipeline/progress.py,
+          pipeline/sim, pipeline/simulate.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
+          pipeline/truth.py, pipeline/vehicles.py, 'vehicles/${simulation.vehicle}.yaml']
     # Only the simulated vehicle's entry: registering another vehicle does not rerun the simulator.
     params: [seed, simulation, 'vehicles.${simulation.vehicle}']
     outs:
@@ -32,18 +39,41 @@ stages:
       cmd: python -m pipeline.stages.ingest --campaign ${key}
       deps:
         - pipeline/stages/ingest.py
-        - pipeline/stages/__init__.py
-        - pipeline/stages/_entry.py
-        - pipeline/io
-        - pipeline/prep/ingest.py
-        - pipeline/prep/__init__.py
-        - schemas
-        - ${item.raw}
-        - pipeline/physics
         - pipeline/__init__.py
         - pipeline/atomicio.py
         - pipeline/config.py
+        - pipeline/io/__init__.py
+        - pipeline/io/canonical.py
+        - pipeline/io/dataflash.py
+        - pipeline/io/manifest.py
+        - pipeline/io/mcap_reader.py
+        - pipeline/io/propose.py
+        - pipeline/io/ros2_bag.py
+        - pipeline/io/ros2_types.py
+        - pipeline/io/stand_csv.py
+        - pipeline/io/ulog.py
+        - pipeline/io/units.py
+        - pipeline/io/vocabulary.py
         - pipeline/ledger.py
+        - pipeline/physics/__init__.py
+        - pipeline/physics/_step_kernel.py
+        - pipeline/physics/atmosphere.py
+        - pipeline/physics/battery.py
+        - pipeline/physics/esc.py
+        - pipeline/physics/motor.py
+        - pipeline/physics/params.py
+        - pipeline/physics/plant.py
+        - pipeline/physics/rotor.py
+        - pipeline/physics/thermal.py
+        - pipeline/physics/vehicle.py
+        - pipeline/prep/__init__.py
+        - pipeline/prep/ingest.py
+        - pipeline/stages/__init__.py
+        - pipeline/stages/_entry.py
+        - schemas/__init__.py
+        - schemas/report.py
+        - schemas/streams.py
+        - ${item.raw}
       params:
         - campaigns.${key}
       outs:
@@ -54,12 +84,16 @@ stages:
   # all three (val: early stopping, test: its metrics), quantize too (load_splits); docs/scaling.md says what reruns.
   train:
     cmd: python -m pipeline.stages.train
-    deps: [pipeline/stages/train.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
-          pipeline/learn/model.py, pipeline/learn/__init__.py, pipeline/learn/train.py, pipeline/tracking.py, pipeline/progress.py,
-          data/processed/dataset/train.parquet, data/processed/dataset/val.parquet, data/processed/dataset/test.parquet,
-          pipeline/physics, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
-          pipeline/deploy/int8_pyfunc.py, pipeline/deploy/__init__.py, pipeline/deploy/int8_reference.py,
-          pipeline/reports/plotting.py, pipeline/reports/__init__.py]
+    deps: [pipeline/stages/train.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
+          pipeline/deploy/__init__.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/int8_reference.py,
+          pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/learn/train.py,
+          pipeline/physics/__init__.py, pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py,
+          pipeline/physics/battery.py, pipeline/physics/esc.py, pipeline/physics/motor.py,
+          pipeline/physics/params.py, pipeline/physics/plant.py, pipeline/physics/rotor.py,
+          pipeline/physics/thermal.py, pipeline/physics/vehicle.py, pipeline/progress.py,
+          pipeline/reports/__init__.py, pipeline/reports/plotting.py, pipeline/stages/__init__.py,
+          pipeline/stages/_entry.py, pipeline/tracking.py, data/processed/dataset/train.parquet,
+          data/processed/dataset/val.parquet, data/processed/dataset/test.parquet]
     params: [seed, train, tracking]
     outs:
       - models/haarn_fp32.pt
@@ -73,13 +107,16 @@ stages:
     cmd: python -m pipeline.stages.quantize
     # reports/metrics/mcu.json: written by `make mcu` (not a stage: it needs the ARM toolchain and QEMU), committed
     # to git; the report uses it when its artifact sha256 matches the C this stage writes (the C is byte-stable).
-    deps: [pipeline/stages/quantize.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
-          pipeline/learn/model.py, pipeline/learn/__init__.py, pipeline/deploy,
-          pipeline/tracking.py, models/haarn_fp32.pt, models/haarn_run.json,
-          data/processed/dataset/train.parquet, data/processed/dataset/val.parquet,
-          data/processed/dataset/test.parquet, reports/metrics/mcu.json, pipeline/physics, pipeline/__init__.py,
-          pipeline/atomicio.py, pipeline/config.py, pipeline/reports/plotting.py, pipeline/reports/__init__.py, pipeline/progress.py, pipeline/learn/train.py,
-          pipeline/paper.py, pipeline/paper_figures.yaml]
+    deps: [pipeline/stages/quantize.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
+          pipeline/deploy, pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/learn/train.py,
+          pipeline/paper.py, pipeline/paper_figures.yaml, pipeline/physics/__init__.py,
+          pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py, pipeline/physics/battery.py,
+          pipeline/physics/esc.py, pipeline/physics/motor.py, pipeline/physics/params.py,
+          pipeline/physics/plant.py, pipeline/physics/rotor.py, pipeline/physics/thermal.py,
+          pipeline/physics/vehicle.py, pipeline/progress.py, pipeline/reports/__init__.py,
+          pipeline/reports/plotting.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
+          pipeline/tracking.py, models/haarn_fp32.pt, models/haarn_run.json, data/processed/dataset/train.parquet,
+          data/processed/dataset/val.parquet, data/processed/dataset/test.parquet, reports/metrics/mcu.json]
     params: [seed, quantize]
     outs:
       - models/haarn_int8
@@ -92,20 +129,23 @@ stages:
       cmd: python -m pipeline.stages.prepare --campaign ${key}
       deps:
         - pipeline/stages/prepare.py
-        - pipeline/stages/__init__.py
-        - pipeline/stages/_entry.py
-        - pipeline/prep/align.py
-        - pipeline/prep/__init__.py
-        - pipeline/prep/resample.py
-        - pipeline/prep/timebase.py
-        - pipeline/prep/filters.py
-        - pipeline/prep/prepare.py
-        - data/interim/${key}/streams
-        - schemas
         - pipeline/__init__.py
         - pipeline/atomicio.py
         - pipeline/config.py
         - pipeline/ledger.py
+        - pipeline/prep/__init__.py
+        - pipeline/prep/align.py
+        - pipeline/prep/filters.py
+        - pipeline/prep/prepare.py
+        - pipeline/prep/resample.py
+        - pipeline/prep/timebase.py
+        - pipeline/stages/__init__.py
+        - pipeline/stages/_entry.py
+        - schemas/__init__.py
+        - schemas/frames.py
+        - schemas/report.py
+        - schemas/streams.py
+        - data/interim/${key}/streams
       params:
         - campaigns.${key}
         - align
@@ -122,26 +162,39 @@ stages:
       cmd: python -m pipeline.stages.fuse --campaign ${key}
       deps:
         - pipeline/stages/fuse.py
-        - pipeline/stages/__init__.py
-        - pipeline/stages/_entry.py
-        - pipeline/prep/fusion.py
-        - pipeline/prep/__init__.py
-        - pipeline/prep/fuse.py
-        - pipeline/prep/filters.py
-        - pipeline/reports/quality.py
-        - pipeline/reports/__init__.py
-        - data/interim/${key}/aligned.parquet
-        - data/interim/${key}/prepare      # incl. aligned_stamps.parquet: the report never re-aligns
-        - data/interim/${key}/ingest
-        - pipeline/physics
-        - schemas
         - pipeline/__init__.py
         - pipeline/atomicio.py
         - pipeline/config.py
         - pipeline/ledger.py
-        - pipeline/truth.py
         - pipeline/paper.py
         - pipeline/paper_figures.yaml
+        - pipeline/physics/__init__.py
+        - pipeline/physics/_step_kernel.py
+        - pipeline/physics/atmosphere.py
+        - pipeline/physics/battery.py
+        - pipeline/physics/esc.py
+        - pipeline/physics/motor.py
+        - pipeline/physics/params.py
+        - pipeline/physics/plant.py
+        - pipeline/physics/rotor.py
+        - pipeline/physics/thermal.py
+        - pipeline/physics/vehicle.py
+        - pipeline/prep/__init__.py
+        - pipeline/prep/filters.py
+        - pipeline/prep/fuse.py
+        - pipeline/prep/fusion.py
+        - pipeline/reports/__init__.py
+        - pipeline/reports/quality.py
+        - pipeline/stages/__init__.py
+        - pipeline/stages/_entry.py
+        - pipeline/truth.py
+        - schemas/__init__.py
+        - schemas/frames.py
+        - schemas/report.py
+        - schemas/streams.py
+        - data/interim/${key}/aligned.parquet
+        - data/interim/${key}/prepare      # incl. aligned_stamps.parquet: the report never re-aligns
+        - data/interim/${key}/ingest
       params:
         - campaigns.${key}
         - fusion
@@ -158,14 +211,14 @@ stages:
     cmd: python -m pipeline.stages.fusion_summary
     deps:
       - pipeline/stages/fusion_summary.py
-      - pipeline/stages/__init__.py
-      - pipeline/stages/_entry.py
-      - pipeline/reports/fusion_summary.py
-      - pipeline/reports/__init__.py
-      - data/interim
       - pipeline/__init__.py
       - pipeline/atomicio.py
       - pipeline/config.py
+      - pipeline/reports/__init__.py
+      - pipeline/reports/fusion_summary.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/_entry.py
+      - data/interim
     params:
       - campaigns
     outs:
@@ -177,28 +230,32 @@ stages:
   # runs from data/evaluation/baselines.pkl (pipeline/evaluation/baselines.py) and flies only the HAARN controllers.
   evaluate_baselines:
     cmd: python -m pipeline.stages.evaluate_baselines
-    deps: [pipeline/stages/evaluate_baselines.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
-          pipeline/control, pipeline/closedloop, pipeline/procutil.py, pipeline/evaluation,
-          pipeline/scenarios.py, pipeline/physics, pipeline/sim, pipeline/prep/fusion.py, pipeline/prep/__init__.py, pipeline/learn/model.py, pipeline/learn/__init__.py,
-          pipeline/deploy/int8_reference.py, pipeline/progress.py, 'models/vehicles/${simulation.vehicle}.json',
-          pipeline/vehicles.py, 'vehicles/${simulation.vehicle}.yaml', pipeline/__init__.py, pipeline/atomicio.py,
-          pipeline/config.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/__init__.py, pipeline/reports/plotting.py, pipeline/reports/__init__.py, pipeline/tracking.py, pipeline/learn/train.py,
-          pipeline/paper.py, pipeline/paper_figures.yaml]
+    deps: [pipeline/stages/evaluate_baselines.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/closedloop,
+          pipeline/config.py, pipeline/control, pipeline/deploy/__init__.py, pipeline/deploy/int8_reference.py,
+          pipeline/evaluation/__init__.py, pipeline/evaluation/baselines.py, pipeline/evaluation/controllers.py,
+          pipeline/evaluation/envelope.py, pipeline/evaluation/runner.py, pipeline/evaluation/schedule.py,
+          pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/physics, pipeline/prep/__init__.py,
+          pipeline/prep/fusion.py, pipeline/procutil.py, pipeline/progress.py, pipeline/scenarios.py,
+          pipeline/sim/__init__.py, pipeline/sim/campaigns.py, pipeline/sim/clocks.py, pipeline/sim/sensors.py,
+          pipeline/sim/true_plant.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/vehicles.py,
+          'models/vehicles/${simulation.vehicle}.json', 'vehicles/${simulation.vehicle}.yaml']
     params: [evaluate, seed, fusion, simulation.vehicle, 'vehicles.${simulation.vehicle}']
     outs:
       - data/evaluation/baselines.pkl
 
   evaluate:
     cmd: python -m pipeline.stages.evaluate
-    deps: [pipeline/stages/evaluate.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
-          pipeline/control, pipeline/closedloop, pipeline/procutil.py, pipeline/evaluation,
-          pipeline/scenarios.py, pipeline/physics, pipeline/sim, pipeline/prep/fusion.py, pipeline/prep/__init__.py, pipeline/learn/model.py, pipeline/learn/__init__.py,
-          pipeline/deploy/int8_reference.py, pipeline/deploy/__init__.py, pipeline/tracking.py, pipeline/reports/plotting.py,
-          pipeline/reports/__init__.py, pipeline/progress.py,
-          models/haarn_fp32.pt, models/haarn_paper_fp32.pt, models/haarn_int8, 'models/vehicles/${simulation.vehicle}.json',
-          data/evaluation/baselines.pkl,
-          pipeline/vehicles.py, 'vehicles/${simulation.vehicle}.yaml', pipeline/__init__.py, pipeline/atomicio.py,
-          pipeline/config.py, pipeline/deploy/int8_pyfunc.py, pipeline/learn/train.py, pipeline/paper.py, pipeline/paper_figures.yaml]
+    deps: [pipeline/stages/evaluate.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/closedloop,
+          pipeline/config.py, pipeline/control, pipeline/deploy/__init__.py, pipeline/deploy/int8_pyfunc.py,
+          pipeline/deploy/int8_reference.py, pipeline/evaluation, pipeline/learn/__init__.py,
+          pipeline/learn/model.py, pipeline/paper.py, pipeline/paper_figures.yaml, pipeline/physics,
+          pipeline/prep/__init__.py, pipeline/prep/fusion.py, pipeline/procutil.py, pipeline/progress.py,
+          pipeline/reports/__init__.py, pipeline/reports/plotting.py, pipeline/scenarios.py,
+          pipeline/sim/__init__.py, pipeline/sim/campaigns.py, pipeline/sim/clocks.py, pipeline/sim/sensors.py,
+          pipeline/sim/true_plant.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/tracking.py,
+          pipeline/vehicles.py, models/haarn_fp32.pt, models/haarn_paper_fp32.pt, models/haarn_int8,
+          'models/vehicles/${simulation.vehicle}.json', data/evaluation/baselines.pkl,
+          'vehicles/${simulation.vehicle}.yaml']
     params: [evaluate, seed, fusion, simulation.vehicle, 'vehicles.${simulation.vehicle}']
     outs:
       - reports/evaluation.md: {cache: false}
@@ -217,26 +274,34 @@ stages:
       cmd: python -m pipeline.stages.calibrate --vehicle ${key}
       deps:
         - pipeline/stages/calibrate.py
-        - pipeline/stages/__init__.py
-        - pipeline/stages/_entry.py
-        - pipeline/calibration
-        - pipeline/vehicles.py
-        - pipeline/physics
-        - ${item.file}
-        - data/interim
         - pipeline/__init__.py
         - pipeline/atomicio.py
+        - pipeline/calibration
         - pipeline/config.py
+        - pipeline/deploy/__init__.py
         - pipeline/deploy/int8_pyfunc.py
         - pipeline/deploy/int8_reference.py
-        - pipeline/deploy/__init__.py
-        - pipeline/learn/model.py
         - pipeline/learn/__init__.py
-        - pipeline/reports/plotting.py
+        - pipeline/learn/model.py
+        - pipeline/physics/__init__.py
+        - pipeline/physics/_step_kernel.py
+        - pipeline/physics/atmosphere.py
+        - pipeline/physics/battery.py
+        - pipeline/physics/esc.py
+        - pipeline/physics/motor.py
+        - pipeline/physics/params.py
+        - pipeline/physics/plant.py
+        - pipeline/physics/rotor.py
+        - pipeline/physics/thermal.py
+        - pipeline/physics/vehicle.py
         - pipeline/reports/__init__.py
-        - pipeline/progress.py
+        - pipeline/reports/plotting.py
+        - pipeline/stages/__init__.py
+        - pipeline/stages/_entry.py
         - pipeline/tracking.py
-        - pipeline/learn/train.py
+        - pipeline/vehicles.py
+        - ${item.file}
+        - data/interim
       params:
         - seed
         - calibrate
@@ -253,15 +318,19 @@ stages:
   # on a sample of the simulated campaigns' labels). The only calibration module that reads truth.
   calibration_report:
     cmd: python -m pipeline.stages.calibration_report
-    deps: [pipeline/stages/calibration_report.py, pipeline/stages/__init__.py,
-          pipeline/reports/calibration.py, pipeline/reports/__init__.py, pipeline/calibration, pipeline/vehicles.py, pipeline/labels,
-          pipeline/labels/thermal_limit.py, pipeline/sim/sensors.py, pipeline/reports/plotting.py, models/vehicles, data/truth,
-          data/labeled, pipeline/physics, pipeline/__init__.py, pipeline/atomicio.py,
-          pipeline/config.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/int8_reference.py, pipeline/deploy/__init__.py,
-          pipeline/ledger.py,
-          pipeline/learn/model.py, pipeline/learn/__init__.py, pipeline/procutil.py, pipeline/progress.py,
-          pipeline/sim/__init__.py, pipeline/sim/true_plant.py, pipeline/tracking.py, pipeline/learn/train.py,
-          pipeline/truth.py, pipeline/io, schemas]
+    deps: [pipeline/stages/calibration_report.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/calibration,
+          pipeline/config.py, pipeline/deploy/__init__.py, pipeline/deploy/int8_pyfunc.py,
+          pipeline/deploy/int8_reference.py, pipeline/labels/__init__.py, pipeline/labels/grid.py,
+          pipeline/labels/problem.py, pipeline/labels/refine.py, pipeline/labels/search.py,
+          pipeline/labels/table.py, pipeline/labels/thermal.py, pipeline/labels/thermal_limit.py,
+          pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/physics/__init__.py,
+          pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py, pipeline/physics/battery.py,
+          pipeline/physics/esc.py, pipeline/physics/motor.py, pipeline/physics/params.py,
+          pipeline/physics/plant.py, pipeline/physics/rotor.py, pipeline/physics/thermal.py,
+          pipeline/physics/vehicle.py, pipeline/progress.py, pipeline/reports/__init__.py,
+          pipeline/reports/calibration.py, pipeline/reports/plotting.py, pipeline/sim/__init__.py,
+          pipeline/sim/sensors.py, pipeline/sim/true_plant.py, pipeline/stages/__init__.py, pipeline/tracking.py,
+          pipeline/truth.py, pipeline/vehicles.py, models/vehicles, data/truth, data/labeled]
     params: [campaigns, vehicles, labels, simulation.sensors, simulation.vehicle]
     outs:
       - reports/calibration.md: {cache: false}
@@ -278,22 +347,43 @@ stages:
       cmd: python -m pipeline.stages.label_table --vehicle ${key}
       deps:
         - pipeline/stages/label_table.py
-        - pipeline/stages/__init__.py
-        - pipeline/labels
-        - pipeline/procutil.py
-        - pipeline/labels/thermal_limit.py
-        - pipeline/progress.py
-        - pipeline/physics
-        - pipeline/vehicles.py
-        - models/vehicles/${key}.json
         - pipeline/__init__.py
         - pipeline/atomicio.py
         - pipeline/config.py
+        - pipeline/io/__init__.py
+        - pipeline/io/canonical.py
+        - pipeline/io/dataflash.py
+        - pipeline/io/manifest.py
+        - pipeline/io/mcap_reader.py
+        - pipeline/io/propose.py
+        - pipeline/io/ros2_bag.py
+        - pipeline/io/ros2_types.py
+        - pipeline/io/stand_csv.py
+        - pipeline/io/ulog.py
+        - pipeline/io/units.py
+        - pipeline/io/vocabulary.py
+        - pipeline/labels
         - pipeline/ledger.py
-        - pipeline/prep/timebase.py
+        - pipeline/physics/__init__.py
+        - pipeline/physics/_step_kernel.py
+        - pipeline/physics/atmosphere.py
+        - pipeline/physics/battery.py
+        - pipeline/physics/esc.py
+        - pipeline/physics/motor.py
+        - pipeline/physics/params.py
+        - pipeline/physics/plant.py
+        - pipeline/physics/rotor.py
+        - pipeline/physics/thermal.py
+        - pipeline/physics/vehicle.py
         - pipeline/prep/__init__.py
-        - pipeline/io
-        - schemas
+        - pipeline/prep/timebase.py
+        - pipeline/progress.py
+        - pipeline/stages/__init__.py
+        - pipeline/vehicles.py
+        - schemas/__init__.py
+        - schemas/report.py
+        - schemas/streams.py
+        - models/vehicles/${key}.json
       params:
         - labels
       outs:
@@ -307,27 +397,48 @@ stages:
       cmd: python -m pipeline.stages.label --campaign ${key}
       deps:
         - pipeline/stages/label.py
+        - pipeline/__init__.py
+        - pipeline/atomicio.py
+        - pipeline/config.py
+        - pipeline/io/__init__.py
+        - pipeline/io/canonical.py
+        - pipeline/io/dataflash.py
+        - pipeline/io/manifest.py
+        - pipeline/io/mcap_reader.py
+        - pipeline/io/propose.py
+        - pipeline/io/ros2_bag.py
+        - pipeline/io/ros2_types.py
+        - pipeline/io/stand_csv.py
+        - pipeline/io/ulog.py
+        - pipeline/io/units.py
+        - pipeline/io/vocabulary.py
+        - pipeline/labels
+        - pipeline/ledger.py
+        - pipeline/physics/__init__.py
+        - pipeline/physics/_step_kernel.py
+        - pipeline/physics/atmosphere.py
+        - pipeline/physics/battery.py
+        - pipeline/physics/esc.py
+        - pipeline/physics/motor.py
+        - pipeline/physics/params.py
+        - pipeline/physics/plant.py
+        - pipeline/physics/rotor.py
+        - pipeline/physics/thermal.py
+        - pipeline/physics/vehicle.py
+        - pipeline/prep/__init__.py
+        - pipeline/prep/timebase.py
+        - pipeline/progress.py
         - pipeline/stages/__init__.py
         - pipeline/stages/_entry.py
-        - pipeline/labels
-        - pipeline/procutil.py
-        - pipeline/labels/thermal_limit.py
-        - pipeline/progress.py
-        - pipeline/physics
         - pipeline/vehicles.py
+        - schemas/__init__.py
+        - schemas/report.py
+        - schemas/streams.py
         - models/vehicles/${item.vehicle}.json
         - data/label_tables/${item.vehicle}.npz
         - data/interim/${key}/fused.parquet
         - data/interim/${key}/prepare/alignment_verdict.json
         - ${item.raw}/campaign.yaml
-        - pipeline/__init__.py
-        - pipeline/atomicio.py
-        - pipeline/config.py
-        - pipeline/ledger.py
-        - pipeline/prep/timebase.py
-        - pipeline/prep/__init__.py
-        - pipeline/io                 # io.manifest.load_manifest reads campaign.yaml
-        - schemas
       params:
         - campaigns.${key}
         - labels
@@ -337,11 +448,13 @@ stages:
 
   dataset:
     cmd: python -m pipeline.stages.dataset
-    deps: [pipeline/stages/dataset.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
-          pipeline/learn/dataset.py, pipeline/learn/__init__.py, data/labeled, pipeline/physics, pipeline/__init__.py,
-          pipeline/atomicio.py, pipeline/config.py, pipeline/labels, pipeline/ledger.py, pipeline/procutil.py,
-          pipeline/progress.py, pipeline/labels/thermal_limit.py, pipeline/vehicles.py,
-          pipeline/io, schemas]
+    deps: [pipeline/stages/dataset.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
+          pipeline/learn/__init__.py, pipeline/learn/dataset.py, pipeline/ledger.py, pipeline/physics/__init__.py,
+          pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py, pipeline/physics/battery.py,
+          pipeline/physics/esc.py, pipeline/physics/motor.py, pipeline/physics/params.py,
+          pipeline/physics/plant.py, pipeline/physics/rotor.py, pipeline/physics/thermal.py,
+          pipeline/physics/vehicle.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
+          pipeline/vehicles.py, data/labeled]
     params: [seed, dataset, campaigns]
     outs:
       - data/processed/dataset
@@ -354,25 +467,33 @@ stages:
   # Idempotent: a run `evaluate` already logged is left alone (pipeline/track.py).
   track:
     cmd: python -m pipeline.stages.track
-    deps: [pipeline/stages/track.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
-          pipeline/track.py, pipeline/tracking.py, pipeline/reports/plotting.py, pipeline/reports/__init__.py, models/haarn_run.json, models/haarn_int8,
-          reports/metrics/evaluate.json, reports/evaluation, reports/figures/evaluation, pipeline/physics,
-          pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py, pipeline/deploy/int8_pyfunc.py,
-          pipeline/deploy/int8_reference.py, pipeline/deploy/__init__.py, pipeline/learn/model.py, pipeline/learn/__init__.py, pipeline/progress.py,
-          pipeline/learn/train.py]
+    deps: [pipeline/stages/track.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
+          pipeline/deploy/__init__.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/int8_reference.py,
+          pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/physics/__init__.py,
+          pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py, pipeline/physics/battery.py,
+          pipeline/physics/esc.py, pipeline/physics/motor.py, pipeline/physics/params.py,
+          pipeline/physics/plant.py, pipeline/physics/rotor.py, pipeline/physics/thermal.py,
+          pipeline/physics/vehicle.py, pipeline/reports/__init__.py, pipeline/reports/plotting.py,
+          pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/track.py, pipeline/tracking.py,
+          models/haarn_run.json, models/haarn_int8, reports/metrics/evaluate.json, reports/evaluation,
+          reports/figures/evaluation]
 
   # What `dvc metrics show/diff` and `dvc exp show` read: a few headline figures per stage (no timings:
   # those are in reports/benchmarks.json), and wide by-altitude tables for `dvc plots` (one column per
   # controller). The full reports/metrics/<stage>.json files keep every contract key (plain outputs).
   summary:
     cmd: python -m pipeline.stages.summary
-    deps: [pipeline/stages/summary.py, pipeline/stages/__init__.py,
-          pipeline/reports/summary.py, pipeline/reports/__init__.py, pipeline/tracking.py, reports/metrics/simulate.json, reports/metrics/fusion.json,
-          reports/metrics/calibration.json, reports/metrics/labels.json, reports/metrics/dataset.json,
-          reports/metrics/train.json, reports/metrics/quantize.json, reports/metrics/evaluate.json, reports/evaluation,
-      pipeline/physics, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py, pipeline/deploy/int8_pyfunc.py,
-          pipeline/deploy/int8_reference.py, pipeline/deploy/__init__.py, pipeline/learn/model.py, pipeline/learn/__init__.py, pipeline/reports/plotting.py,
-          pipeline/progress.py, pipeline/learn/train.py]
+    deps: [pipeline/stages/summary.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
+          pipeline/deploy/__init__.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/int8_reference.py,
+          pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/physics/__init__.py,
+          pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py, pipeline/physics/battery.py,
+          pipeline/physics/esc.py, pipeline/physics/motor.py, pipeline/physics/params.py,
+          pipeline/physics/plant.py, pipeline/physics/rotor.py, pipeline/physics/thermal.py,
+          pipeline/physics/vehicle.py, pipeline/reports/__init__.py, pipeline/reports/plotting.py,
+          pipeline/reports/summary.py, pipeline/stages/__init__.py, pipeline/tracking.py,
+          reports/metrics/simulate.json, reports/metrics/fusion.json, reports/metrics/calibration.json,
+          reports/metrics/labels.json, reports/metrics/dataset.json, reports/metrics/train.json,
+          reports/metrics/quantize.json, reports/metrics/evaluate.json, reports/evaluation]
     outs:
       - reports/plots: {cache: false}
     metrics:
@@ -389,11 +510,10 @@ stages:
   # numbers in the docs cannot drift. cache: false: it is committed to git like the other docs.
   results_doc:
     cmd: python -m pipeline.stages.results_doc
-    deps: [pipeline/stages/results_doc.py, pipeline/stages/__init__.py,
-          pipeline/reports, pipeline/paper.py,
-          pipeline/paper_figures.yaml, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
-          reports/metrics/plant_report.json, reports/metrics/simulate.json, reports/metrics/fusion.json,
-          reports/metrics/calibration.json,
+    deps: [pipeline/stages/results_doc.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
+          pipeline/paper.py, pipeline/paper_figures.yaml, pipeline/reports/__init__.py,
+          pipeline/reports/results.py, pipeline/stages/__init__.py, reports/metrics/plant_report.json,
+          reports/metrics/simulate.json, reports/metrics/fusion.json, reports/metrics/calibration.json,
           reports/metrics/labels.json, reports/metrics/dataset.json, reports/metrics/train.json,
           reports/metrics/quantize.json, reports/metrics/mcu.json, reports/metrics/evaluate.json,
           reports/benchmarks.json]

@@ -121,7 +121,7 @@ def test_stage_lists_what_it_reads():
     stage = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]["results_doc"]
     deps = set(stage["deps"])
     assert {f"reports/metrics/{k}.json" for k in results.METRICS} | {"reports/benchmarks.json"} <= deps
-    assert {"pipeline/paper_figures.yaml", "pipeline/stages/results_doc.py", "pipeline/reports"} <= deps
+    assert {"pipeline/paper_figures.yaml", "pipeline/stages/results_doc.py", "pipeline/reports/results.py"} <= deps
     outs = {k: v for o in stage["outs"] for k, v in o.items()}
     assert outs == {"docs/results.md": {"cache": False}, "reports/metrics/results_doc.json": {"cache": False}}
 
