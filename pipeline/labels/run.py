@@ -14,7 +14,7 @@ from ..config import Paths, campaign_section, load_params
 from ..io.manifest import MANIFEST_NAME, load_manifest
 from ..ledger import Ledger
 from ..physics.params import PlantParams
-from ..timebase import DEFAULT_GRID_RATE_HZ, NS_PER_S
+from ..prep.timebase import DEFAULT_GRID_RATE_HZ, NS_PER_S
 from ..vehicles import calibrated_path, campaign_vehicle
 from .frame import label_frame, label_metrics
 from .problem import EXTRA_COLUMNS, LABEL_COLUMNS, LabelConfig, LabelError

@@ -26,7 +26,7 @@ import pandas as pd
 from ..physics import atmosphere, plant, thermal, vehicle
 from ..physics.params import PlantParams
 from . import sensors as S
-from ..timebase import NS_PER_S
+from ..prep.timebase import NS_PER_S
 from .campaigns import ChamberCampaign
 
 

@@ -22,7 +22,7 @@ from . import chamber, flight, manifests, sensors, writers
 from .campaigns import FlightCampaign, SimConfig, session_rng
 from .clocks import ClockModel
 from ..progress import progress as _progress
-from ..timebase import NS_PER_S
+from ..prep.timebase import NS_PER_S
 SOC_WINDOW = (0.65, 0.75)
 DAY_NS = 86_400 * NS_PER_S
 CLOCK_MODEL_TEXT = ("publish_time - t_true = offset_ns + drift_ppm*1e-6*(t_true - t_ref_ns); "

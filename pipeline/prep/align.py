@@ -875,29 +875,7 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
         typical = np.nanmedian(lat) if np.isfinite(lat).any() else 0.0
         t_hat[outlier] = tl[outlier] - floor_ns - int(round(typical))
     quality = _quality(yf, env + mu, fitted, outlier, constant_seg, ambiguous, noise, sigma_grid, thr, p, congested, tl)
-    # the smallest corrupt stamp the checks catch for sure: off its grid by max(grid_outlier_min_ms, k·σ_grid);
-    # without a grid (irregular sender, too few messages) only the latency tail test sees early stamps
-    check = (max(p.grid_outlier_min_ms * NS_PER_MS, p.grid_outlier_k * sigma_grid) if sigma_grid is not None
-             else (quality["tail_threshold_ms"] or float("inf")) * NS_PER_MS)
-    quality["stamp_check_ms"] = check / NS_PER_MS if np.isfinite(check) else None
-    if not check <= p.stamp_check_max_ms * NS_PER_MS:
-        amb_report = amb_report + [{"start_ns": int(tl[0]), "stop_ns": int(tl[-1]),
-                                    "level_ms": None if not np.isfinite(check) else round(check / NS_PER_MS, 3),
-                                    "spread_ratio": None,
-                                    "why": ("stamps not checked to the goal: no sampling grid" if sigma_grid is None
-                                            else "stamps not checked to the goal: the sampling grid is too noisy")
-                                    + f" (a corrupt stamp below {check / NS_PER_MS:.2f} ms would pass)"}]
-    if sigma_grid is not None and np.isfinite(check) and check > p.goal_ms * NS_PER_MS:
-        # many stamps off their grid by goal..check (stamp_outliers then ran its test at the goal and restamped
-        # them): corrupt stamps of that size are a population, and those of them the grid jitter moved under
-        # the goal passed unseen (review 14b: 3 % early by 1.0-1.19 ms left true p99 1.0-1.1 ms): at best degraded
-        moved = np.abs((ts_raw - ts)[restamped]).astype(np.float64)
-        near = int(((moved > p.goal_ms * NS_PER_MS) & (moved <= check)).sum())
-        if near > _BAND_MIN:
-            amb_report = amb_report + [{"start_ns": int(tl[0]), "stop_ns": int(tl[-1]), "level_ms": round(
-                check / NS_PER_MS, 3), "spread_ratio": None,
-                "why": f"{near} stamps off their grid by {p.goal_ms:g}-{check / NS_PER_MS:.2f} ms (restamped): "
-                       f"corrupt stamps just under the {p.goal_ms:g} ms goal pass the grid test"}]
+    amb_report = amb_report + _stamp_check_entries(ts_raw, ts, tl, restamped, sigma_grid, quality, p)
     quality.update(congestion=congestion, ambiguous=amb_report, steps_in_congestion=hidden,
                    steps=[{"at_ns": int(tl[sg["start"]]), "size_ms": sg.get("step_ms")} for sg in segments[1:]],
                    outliers_early=int((outlier & (r - mu > 0)).sum() + (restamped & (ts_raw < ts)).sum()),
@@ -908,6 +886,37 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
         sg["outliers"] = int(outlier[sg["start"]:sg["stop"]].sum())
         sg["mu_ns"] = float(mu)
     return ClockFit(t_hat, lat, outlier, segments, method, quality, restamped)
+
+
+def _stamp_check_entries(ts_raw: np.ndarray, ts: np.ndarray, tl: np.ndarray, restamped: np.ndarray,
+                         sigma_grid, quality: dict, p: AlignParams) -> list[dict]:
+    """The stamp check's own limits as ``ambiguous`` entries (each makes the verdict at best degraded), and
+    ``quality["stamp_check_ms"]``: the smallest corrupt stamp the checks catch for sure."""
+    entries: list[dict] = []
+    # the smallest corrupt stamp the checks catch for sure: off its grid by max(grid_outlier_min_ms, k·σ_grid);
+    # without a grid (irregular sender, too few messages) only the latency tail test sees early stamps
+    check = (max(p.grid_outlier_min_ms * NS_PER_MS, p.grid_outlier_k * sigma_grid) if sigma_grid is not None
+             else (quality["tail_threshold_ms"] or float("inf")) * NS_PER_MS)
+    quality["stamp_check_ms"] = check / NS_PER_MS if np.isfinite(check) else None
+    if not check <= p.stamp_check_max_ms * NS_PER_MS:
+        entries += [{"start_ns": int(tl[0]), "stop_ns": int(tl[-1]),
+                     "level_ms": None if not np.isfinite(check) else round(check / NS_PER_MS, 3),
+                     "spread_ratio": None,
+                     "why": ("stamps not checked to the goal: no sampling grid" if sigma_grid is None
+                             else "stamps not checked to the goal: the sampling grid is too noisy")
+                     + f" (a corrupt stamp below {check / NS_PER_MS:.2f} ms would pass)"}]
+    if sigma_grid is not None and np.isfinite(check) and check > p.goal_ms * NS_PER_MS:
+        # many stamps off their grid by goal..check (stamp_outliers then ran its test at the goal and restamped
+        # them): corrupt stamps of that size are a population, and those of them the grid jitter moved under
+        # the goal passed unseen (review 14b: 3 % early by 1.0-1.19 ms left true p99 1.0-1.1 ms): at best degraded
+        moved = np.abs((ts_raw - ts)[restamped]).astype(np.float64)
+        near = int(((moved > p.goal_ms * NS_PER_MS) & (moved <= check)).sum())
+        if near > _BAND_MIN:
+            entries += [{"start_ns": int(tl[0]), "stop_ns": int(tl[-1]), "level_ms": round(
+                check / NS_PER_MS, 3), "spread_ratio": None,
+                "why": f"{near} stamps off their grid by {p.goal_ms:g}-{check / NS_PER_MS:.2f} ms (restamped): "
+                       f"corrupt stamps just under the {p.goal_ms:g} ms goal pass the grid test"}]
+    return entries
 
 
 def _empty_quality() -> dict[str, Any]:
