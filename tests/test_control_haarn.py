@@ -346,7 +346,25 @@ def test_short_run_whose_last_tick_overshoots_the_duration_does_not_raise():
     assert tr.index(0.15) < tr.n and tr.index(99.0) == tr.n - 1
 
 
-def test_a_leap_reinitialises_the_fusion_and_does_not_trip_the_guard():
+def test_batch_truth_index_near_the_end_of_a_30_min_run_with_accumulated_rounding_stays_in_the_buffer():
+    """The reported case: a full-rate 1800 s run on a 0.01 s plant step, its time accumulated step by step (float
+    rounding), the last tick ending at 1800.05 s and a time a few steps past the buffer's end: every index is inside
+    the buffer (it raised IndexError in _BatchTruth before the clamp) and the write there lands in the buffer."""
+    tr = S._BatchTruth(1800.0, 0.01, 2)
+    t = 0.0
+    for _ in range(180_005):                       # 1800 s + one 0.05 s tick, summed as the loop sums its steps
+        t += 0.01
+    assert t != 1800.05 and abs(t - 1800.05) < 1e-6        # the accumulated rounding is there
+    for time_s in (t, t + 1e-9, 1800.05 + (tr.n - 180_005 + 2) * 0.01, t + 1.0):
+        i = tr.index(time_s)
+        assert 0 <= i < tr.n
+        tr.all[:, :, i] = 1.0                      # the write the fused tick does at that index
+        assert tr.cols["alt_m"][1][i] == 1.0
+
+
+def test_a_leap_restarts_the_gps_age_keeps_the_ekf_and_does_not_trip_the_guard():
+    """After a thermal leap the harness restarts the fusion's GPS age only (a leap is not a GPS outage); the EKF
+    keeps its state (harness: the altitude did not change during the leap). No fallback, HAARN active after."""
     sc = S.Scenario("leap", 4500.0, 5.0, 70.0, tether_voltage_v=44.4,
                     leap={"settle_s": 4.0, "leap_s": 30.0, "burst_s": 2.0})
     r = S.run(sc, direct_ctrl(), P, 4, model_params=P)

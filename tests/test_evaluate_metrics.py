@@ -387,4 +387,30 @@ def test_guard_and_loop_gain_tables_render_line_for_line():
     assert lines[2].startswith("G = Δω_sp/Δω") and lines[3] == ""
     assert lines[4:] == ["| controller | mode | inputs | G | ∂ω_opt/∂ω | ∂ω_opt/∂I (rpm/A) | ω_sp spread, Table 1 (rpm) |",
                          "|---|---|---|---|---|---|---|",
-                         "| haarn_paper | feedforward | alt_m, omega_rpm | 1.188 | 0.246 | — | 60 |", ""]
+                         "| haarn_paper | feedforward | alt_m, omega_rpm | 1.188 | 0.246 | — | 60 |", "",
+                         "- `haarn_paper`: G = 1.188 > 1 — a statically unstable set-point loop (a speed error comes "
+                         "back amplified). What cuts it is the current clamp: its learned I_limit used as the ESC clamp "
+                         "(§3.5 deployment) pins the current. The trace of one seed, and why Table 1's climb rate is "
+                         "the recovery: docs/evaluation.md.", ""]
+    # the sentence follows G: below 1 the loop contracts (no "unstable" claim)
+    dg["haarn_paper"]["static_loop_gain"] = 0.7
+    low = _md_diagnostics({"haarn_diagnostics": dg, "scenarios": {"table1": {}}})
+    assert low[-2] == "- `haarn_paper`: G = 0.700 < 1 — the loop through the plant contracts." and \
+        not any("unstable set-point loop (" in x for x in low)
+
+
+def test_envelope_gain_table_says_whose_set_point_haarn_flies_and_the_oracle_share_is_beside_the_bound():
+    """Review of issue 11: the MTOM gain note follows `haarn_demand_cap` (the rule's set-point at "max_thrust", the
+    network's at "capacity"), and the sweep's share of the oracle's ETE is computed from by_altitude."""
+    from pipeline.evaluation.report import envelope_markdown, ete_share_of_oracle
+
+    env = {"_mtom_gain_4500m": {"closed_loop": {"best_fixed": "pid", "best_fixed_mtom_kg": 80.0,
+                                                "gain_kg": {"haarn_fp32": 7.0, "oracle": 8.0},
+                                                "share_of_oracle_gain_pct": {"haarn_fp32": 87.5, "oracle": 100.0}}}}
+    rule = "\n".join(envelope_markdown(env, {"haarn_demand_cap": "max_thrust"}))
+    net = "\n".join(envelope_markdown(env, {"haarn_demand_cap": "capacity"}))
+    assert "flies the capacity rule's set-point" in rule and "not the network's" in rule and "docs/evaluation.md" in rule
+    assert "flies the capacity rule's set-point" not in net and "its network's collective is flown" in net
+    by = {"oracle": {"0": {"ete_g_per_w": 8.0}, "4000": {"ete_g_per_w": 6.0}},
+          "haarn_paper": {"0": {"ete_g_per_w": 7.0}, "4000": {"ete_g_per_w": 5.4}}}
+    assert ete_share_of_oracle({"by_altitude": by}, "haarn_paper") == pytest.approx({"0": 87.5, "4000": 90.0})

@@ -49,7 +49,8 @@ def small_metrics() -> dict[str, dict]:
                                                    "climb_rate_mps": 0.01, "motor_temp_peak_c": 30.0},
                                              "4000": {"ete_g_per_w": 5.0, "ete_share_of_bound_pct": 98.25,
                                                       "climb_rate_mps": -0.4, "motor_temp_peak_c": 50.0}},
-                                     "haarn_fp32": {"4000": {"ete_g_per_w": 5.5}}},
+                                     "haarn_fp32": {"4000": {"ete_g_per_w": 5.5}},
+                                     "oracle": {"0": {"ete_g_per_w": 6.1}, "4000": {"ete_g_per_w": 5.2}}},
                      "bound_check": {"runs": 315, "runs_above_bound": 0, "max_share_pct": 99.9991}},
     }
 
@@ -63,8 +64,9 @@ def test_values_land_in_the_text():
                    "1,000 / 200 / 150", "ω 111 rpm, δ 0.32°, I_limit 9.88 A (val 1.23 A); thermal violations 2.5 %",
                    "15,416 B flash, 328 B RAM, bit-exact on 150 / 150", "6.00 / 6.60 / 4.50 g/W",
                    "`haarn_fp32` flies at 10.0 % ETE against the PID", "at -25.0 %", "0 of 315 runs",
-                   "| `pid` | 98.25–99.50 % | -0.400–0.010 m/s | 30.0–50.0 °C |",
-                   "| ETE gain of HAARN at 4000 m over PID, % | +15.2 | 10.00 |",
+                   "| `pid` | 98.25–99.50 % | 96.15–100.00 % | -0.400–0.010 m/s | 30.0–50.0 °C |",
+                   "| ETE gain of HAARN at 4000 m over PID, % | +15.2 | n/a (`haarn_paper`, the paper's inputs); 10.00 "
+                   "(`haarn_fp32`, 5-input redesign) |",
                    "| Table 1 `pid` `thrust_loss_pct` | 15 | 0.25 |", "-61.2 (all flights: -77.7)",
                    "| `repro_full_s`, `repro_incremental_s` | full `dvc repro` from a clean copy; after adding one flight "
                    "campaign | 244 s; n/a s (ratio n/a) |", "12,198 with n/a workers"):

@@ -61,6 +61,8 @@ def envelope(cfg: dict, calibrated: PlantParams, true_params: PlantParams, model
         "Static only (evaluate.envelope.closed_loop: false): the steady-state capability of each pitch policy on "
         f"the true plant, ISA air, tether {NOMINAL_BUS_V:g} V (pipeline/closedloop/envelope.py).")
     out["_grid"] = detail
+    # what `haarn` flies at the clamped demand of the envelope's test points (the reports say whose set-point it is)
+    out["_haarn_demand_cap"] = cfg.get("haarn_demand_cap")
     if fixed:
         for mode in ("closed_loop", "static"):
             vals = {c: out[c][mode]["mtom_kg_at_4500m"] for c in fixed}

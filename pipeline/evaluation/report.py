@@ -70,6 +70,19 @@ def ete_share_of_bound(metrics: dict, controller: str = "haarn_fp32") -> dict[st
                      else float("nan")) for a, v in sorted(by.items(), key=lambda kv: float(kv[0]))}
 
 
+def ete_share_of_oracle(metrics: dict, controller: str) -> dict[str, float]:
+    """100 · ETE_controller / ETE_oracle at each altitude of the sweep (seed means of ``by_altitude``; NaN where
+    either is missing): the bound is per run, so a controller can sit near 100 % of its own bound and still fly a
+    costlier trajectory than the oracle's."""
+    by = metrics.get("by_altitude", {})
+    c, o = by.get(controller, {}), by.get("oracle", {})
+    out = {}
+    for a in sorted(c, key=float):
+        x, y = c[a].get("ete_g_per_w"), (o.get(a) or {}).get("ete_g_per_w")
+        out[a] = 100.0 * x / y if _finite(x) and _finite(y) and y else float("nan")
+    return out
+
+
 DEFINITIONS = [
     "**T** = true total thrust of the six rotors (plant truth, mean over the 10 ms plant steps of each 50 ms tick); "
     "**T_req** = the thrust the mission needs: m·g in hover (50 kg MTOW), the demand profile on the rig; "
@@ -162,6 +175,13 @@ def _md_tables(metrics: dict, cfg: dict) -> list[str]:
         vals = metrics["scenarios"].get(table, {})
         if vals:
             L += [f"## {title}", ""] + _sim_paper_table(vals, FIGURES[table], PAPER.get(table, {})) + [""]
+            keyed = [c for c in PAPER.get(table, {}) if c.startswith("haarn")]
+            if keyed:
+                L += [f"The paper's HAARN figures sit beside {', '.join(f'`{c}`' for c in keyed)}: "
+                      + ("the paper's 7-input network as printed, our `haarn_paper`; `haarn_fp32`/`haarn_int8` are "
+                         "this project's 5-input redesign, with no paper figure." if keyed == ["haarn_paper"] else
+                         "the paper's FP32/INT8 pair is of its 7-input network; ours are of the 5-input `haarn` "
+                         "redesign (no INT8 of haarn_paper is built), so these paper columns are not like with like."), ""]
     if "table2" in metrics["scenarios"]:
         L += [f"Maximum thrust per rotor at 4000 m, 10 °C (true plant, static current limit): "
               f"{_fmt(metrics.get('t_max_per_rotor_n_table2'), 1)} N; the step goes to 80 % of it. "
@@ -193,6 +213,14 @@ def _md_by_altitude(metrics: dict, cfg: dict) -> list[str]:
                 sh = ete_share_of_bound(metrics, ctrl)
                 L.append(f"| {ctrl} | " + " | ".join(
                     f"{_fmt(sh.get(a), 2)} %{' †' if _descends(by, ctrl, a) else ''}" for a in alts) + " |")
+            if "oracle" in by:
+                L += ["", "**ETE as a share of the oracle's** (100 · ETE / ETE_oracle, seed means at each altitude; the "
+                      "bound above is each run's own, so a share of the bound near 100 % does not say the trajectory "
+                      "was as cheap as the oracle's):", "",
+                      "| controller | " + " | ".join(f"{a} m" for a in alts) + " |", "|---|" + "---|" * len(alts)]
+                for ctrl in by:
+                    so = ete_share_of_oracle(metrics, ctrl)
+                    L.append(f"| {ctrl} | " + " | ".join(f"{_fmt(so.get(a), 2)} %" for a in alts) + " |")
             L += ["", f"† the vehicle does not hold altitude there (mean climb rate below −{SINK_MPS} m/s over the window): "
                   "a descending rotor gains from the descent inflow, so its ETE is not a hover figure and a share above "
                   "100 % is that artefact, not efficiency. Climb rates (m/s):", "",
@@ -236,7 +264,7 @@ def _md_guard_and_bound(metrics: dict) -> list[str]:
     return L
 
 
-def _md_diagnostics(metrics: dict) -> list[str]:
+def _md_diagnostics(metrics: dict, cfg: dict | None = None) -> list[str]:
     """Loop gain of the learned controllers; the envelope."""
     L: list[str] = []
     dg = metrics.get("haarn_diagnostics") or {}
@@ -245,16 +273,46 @@ def _md_diagnostics(metrics: dict) -> list[str]:
         L += _md_section_table(
             "Loop gain of the learned controllers (Table 1 hover point, 4000 m)",
             ["G = Δω_sp/Δω along the fixed-pitch steady states of the calibrated plant (the ESC telemetry a speed "
-             "change produces fed back to the model): G near 1 is a marginal loop through the plant — the network "
-             "reads the thrust it is producing and answers the speed that produces it.", ""],
+             "change produces fed back to the model): the network reads the thrust it is producing and answers the "
+             "speed that produces it; G < 1 contracts, G > 1 is a statically unstable set-point loop through the plant.",
+             ""],
             ["controller", "mode", "inputs", "G", "∂ω_opt/∂ω", "∂ω_opt/∂I (rpm/A)", "ω_sp spread, Table 1 (rpm)"],
             [[c, d.get("mode"), ", ".join(d.get("inputs", [])), _fmt(d.get("static_loop_gain"), 3),
               _fmt(d.get("domega_opt_domega"), 3), _fmt(d.get("domega_opt_dcurrent_rpm_per_a"), 2),
               _fmt(t1v.get(c, {}).get("omega_sp_std_rpm"), 0)] for c, d in dg.items()])
+        gl = _loop_gain_lines(dg, t1v)
+        L += [*gl, ""] if gl else []
     env = metrics.get("envelope")
     if env:
-        L += envelope_markdown(env)
+        L += envelope_markdown(env, cfg)
     return L
+
+
+def _loop_gain_lines(dg: dict, t1v: dict) -> list[str]:
+    """One sentence per learned controller, generated from its measured G (and, for G > 1, its Table 1 current
+    against the learned I_limit at the hover point)."""
+    out = []
+    for c, d in dg.items():
+        G = d.get("static_loop_gain")
+        if not _finite(G):
+            continue
+        if G > 1.0 and d.get("mode") != "feedforward":
+            out.append(f"- `{c}`: G = {_fmt(G, 3)} > 1 — a statically unstable set-point loop (a speed error comes back amplified).")
+        elif G > 1.0:
+            y = d.get("y_hover") or []
+            ilim = y[2] if len(y) > 2 and _finite(y[2]) else None
+            cur = (t1v.get(c) or {}).get("avg_current_a")
+            out.append(f"- `{c}`: G = {_fmt(G, 3)} > 1 — a statically unstable set-point loop (a speed error comes "
+                       "back amplified). What cuts it is the current clamp: its learned I_limit used as the ESC clamp "
+                       "(§3.5 deployment) pins the current"
+                       + (f" (Table 1 mean motor current {_fmt(cur, 1)} A; learned I_limit at the hover point "
+                          f"{_fmt(ilim, 1)} A)" if _finite(cur) and ilim is not None else "")
+                       + ". The trace of one seed, and why Table 1's climb rate is the recovery: docs/evaluation.md.")
+        elif G > 0.0:
+            out.append(f"- `{c}`: G = {_fmt(G, 3)} < 1 — the loop through the plant contracts.")
+        else:
+            out.append(f"- `{c}`: G = {_fmt(G, 3)} — no loop through the plant (inputs: {', '.join(d.get('inputs', []))}).")
+    return out
 
 
 def _md_faults(metrics: dict, cfg: dict) -> list[str]:
@@ -297,7 +355,7 @@ def _md_closing(metrics: dict, cfg: dict) -> list[str]:
 def markdown(metrics: dict, cfg: dict) -> str:
     """reports/evaluation.md from the stage's metrics and its config."""
     parts = (_md_intro(cfg), _md_tables(metrics, cfg), _md_by_altitude(metrics, cfg), _md_guard_and_bound(metrics),
-             _md_diagnostics(metrics), _md_faults(metrics, cfg), _md_closing(metrics, cfg))
+             _md_diagnostics(metrics, cfg), _md_faults(metrics, cfg), _md_closing(metrics, cfg))
     return "\n".join(line for part in parts for line in part)
 
 SINK_MPS = 0.2
@@ -331,18 +389,23 @@ def _notes_table1(metrics: dict) -> list[str]:
         loss = ", ".join(f"{c} {_fmt(v['thrust_loss_pct'])} %" for c, v in t1.items())
         ff = ", ".join(f"{c} {_fmt(v['ff_thrust_deficit_pct'])} %" for c, v in t1.items())
         out.append(f"- **Thrust loss (Table 1).** The paper reports PID {P1['pid']['thrust_loss_pct']:.1f} %, lookup "
-                   f"{P1['lookup']['thrust_loss_pct']:.1f} %, HAARN {P1['haarn_fp32']['thrust_loss_pct']:.1f} %. Here, in closed "
+                   f"{P1['lookup']['thrust_loss_pct']:.1f} %, HAARN {P1['haarn_paper']['thrust_loss_pct']:.1f} % (its 7-input network: our `haarn_paper` row). Here, in closed "
                    f"loop with an altitude-hold loop that has integral action, every controller delivers the weight in "
                    f"steady state: {loss}. The paper's loss appears only as the open-loop feed-forward deficit: {ff}. "
                    "The closed-loop ranking of the paper is not reproduced: a held altitude implies T ≈ m g for any controller.")
-        if "haarn_fp32" in t1 and "pid" in t1:
-            out.append(f"- **Current and speed (Table 1).** HAARN FP32 {_fmt(t1['haarn_fp32']['avg_current_a'])} A at "
-                       f"{_fmt(t1['haarn_fp32']['avg_speed_rpm'], 0)} rpm and pitch {_fmt(t1['haarn_fp32']['pitch_deg'], 1)}°, "
+        if "haarn_paper" in t1 and "pid" in t1:
+            hp = t1["haarn_paper"]
+            out.append(f"- **Current and speed (Table 1), the paper's 7-input HAARN beside our `haarn_paper` (the same "
+                       f"inputs as printed).** haarn_paper {_fmt(hp['avg_current_a'])} A at "
+                       f"{_fmt(hp['avg_speed_rpm'], 0)} rpm and pitch {_fmt(hp.get('pitch_deg'), 1)}°, "
                        f"PID {_fmt(t1['pid']['avg_current_a'])} A at {_fmt(t1['pid']['avg_speed_rpm'], 0)} rpm "
-                       f"(paper: {P1['haarn_fp32']['avg_current_a']:.1f} A at {P1['haarn_fp32']['avg_speed_rpm']} rpm vs "
-                       f"{P1['pid']['avg_current_a']:.1f} A at {P1['pid']['avg_speed_rpm']} rpm). Response time from the neutral trim: HAARN "
-                       f"{_fmt(t1['haarn_fp32']['response_time_ms'], 0)} ms, PID {_fmt(t1['pid']['response_time_ms'], 0)} ms "
-                       f"(paper {P1['haarn_fp32']['response_time_ms']} vs {P1['pid']['response_time_ms']} ms).")
+                       f"(paper: {P1['haarn_paper']['avg_current_a']:.1f} A at {P1['haarn_paper']['avg_speed_rpm']} rpm vs "
+                       f"{P1['pid']['avg_current_a']:.1f} A at {P1['pid']['avg_speed_rpm']} rpm). Response time from the neutral trim: haarn_paper "
+                       f"{_fmt(hp['response_time_ms'], 0)} ms, PID {_fmt(t1['pid']['response_time_ms'], 0)} ms "
+                       f"(paper {P1['haarn_paper']['response_time_ms']} vs {P1['pid']['response_time_ms']} ms)"
+                       + (f"; our 5-input `haarn_fp32` (no paper figure: a redesign) {_fmt(t1['haarn_fp32']['avg_current_a'])} A "
+                          f"at {_fmt(t1['haarn_fp32']['avg_speed_rpm'], 0)} rpm, {_fmt(t1['haarn_fp32']['response_time_ms'], 0)} ms"
+                          if "haarn_fp32" in t1 else "") + ".")
         for c in ("haarn_paper", "haarn_fp32"):
             h = t1.get(c)
             dg = (metrics.get("haarn_diagnostics") or {}).get(c, {})
@@ -350,7 +413,9 @@ def _notes_table1(metrics: dict) -> list[str]:
                 out.append(
                     f"- **{c} in closed loop (Table 1).** Thrust RMSE {_fmt(h['rpi_n'], 1)} N (PID "
                     f"{_fmt(t1['pid']['rpi_n'], 1)} N, oracle {_fmt(t1.get('oracle', {}).get('rpi_n'), 1)} N), ETE "
-                    f"{_fmt(h.get('ete_share_of_bound_pct'), 2)} % of the bound, mean climb {_fmt(h['climb_rate_mps'])} m/s, "
+                    f"{_fmt(h.get('ete_share_of_bound_pct'), 2)} % of the bound ("
+                    f"{_fmt(100 * h['ete_g_per_w'] / t1['oracle']['ete_g_per_w'] if _finite(h.get('ete_g_per_w')) and _finite(t1.get('oracle', {}).get('ete_g_per_w')) else None, 2)}"
+                    f" % of the oracle's ETE), mean climb {_fmt(h['climb_rate_mps'])} m/s, "
                     f"set-point spread {_fmt(h.get('omega_sp_std_rpm'), 0)} rpm, model active on "
                     f"{_fmt(100 * h.get('haarn_active_share', float('nan')), 0)} % of the ticks; static loop gain "
                     f"{_fmt(dg.get('static_loop_gain'), 3)} (inputs: {', '.join(dg.get('inputs', []))}).")
@@ -385,6 +450,14 @@ def _notes_by_altitude(metrics: dict) -> list[str]:
         sh = ete_share_of_bound(metrics, "haarn_fp32")
         if sh:
             out.append("- **haarn FP32 ETE as a share of the bound:** " + ", ".join(f"{a} m {_fmt(v, 2)} %" for a, v in sh.items()) + ".")
+        for c in ("haarn_fp32", "haarn_paper"):
+            sb, so = ete_share_of_bound(metrics, c), ete_share_of_oracle(metrics, c)
+            fb, fo = [v for v in sb.values() if _finite(v)], [v for v in so.values() if _finite(v)]
+            if fb and fo and min(fo) < min(fb) - 1.0:     # only where the two shares tell different stories
+                out.append(f"- **{c} over the sweep:** {_fmt(min(fb), 1)}–{_fmt(max(fb), 1)} % of its per-run bound but "
+                           f"{_fmt(min(fo), 1)}–{_fmt(max(fo), 1)} % of the oracle's ETE: the bound is of the thrust that "
+                           "run delivered on its own trajectory, so a run that flies a costlier trajectory (a limit cycle, a "
+                           "climb) can sit near its bound and still fall short of the oracle.")
     return out
 
 
@@ -397,8 +470,8 @@ def _notes_table3(metrics: dict) -> list[str]:
                           f"{' (protection)' if v.get('protection_triggered', 0) > 0.5 else ''}" for c, v in t3.items())
         out.append(f"- **Thermal (Table 3).** Paper: PID {P3['pid']['motor_temp_peak_c']} °C and protection at "
                    f"{num(P3['pid']['time_to_protection_min'])} min, lookup {P3['lookup']['motor_temp_peak_c']} °C, HAARN "
-                   f"{P3['haarn_fp32']['motor_temp_peak_c']} °C without protection in "
-                   f"{num(P3['haarn_fp32']['time_to_protection_min'])} min. Here (peak PT1000 / time to protection, censored at the duration): {parts}. "
+                   f"{P3['haarn_paper']['motor_temp_peak_c']} °C without protection in "
+                   f"{num(P3['haarn_paper']['time_to_protection_min'])} min (its 7-input network: our `haarn_paper` row). Here (peak PT1000 / time to protection, censored at the duration): {parts}. "
                    "A controller that sinks (negative climb_rate_mps in the table) draws less power and runs cooler; "
                    "the ranking by temperature is not a ranking of thermal management.")
     return out
@@ -412,7 +485,7 @@ def _notes_table2(metrics: dict) -> list[str]:
         parts = ", ".join(f"{c} {_fmt(v['overshoot_pct'], 1)} % / {_fmt(v['settling_time_s'], 2)} s" for c, v in t2.items())
         out.append(f"- **Step (Table 2).** Paper overshoot / settling: "
                    + ", ".join(f"{lbl} {num(P2[c]['overshoot_pct'])} % / {num(P2[c]['settling_time_s'])} s"
-                               for c, lbl in (("pid", "PID"), ("lookup", "lookup"), ("haarn_fp32", "HAARN"))) + ". "
+                               for c, lbl in (("pid", "PID"), ("lookup", "lookup"), ("haarn_paper", "HAARN (7 inputs: our haarn_paper)"))) + ". "
                    f"Here: {parts}. The step response is set by the shared sea-level speed loop and the rotor's inertia; "
                    "no gain was tuned per controller, none to favour HAARN.")
     return out
@@ -428,7 +501,8 @@ def _notes_table4(metrics: dict) -> list[str]:
                    f"temperature {_fmt(a['motor_temp_peak_c'], 1)} vs {_fmt(b['motor_temp_peak_c'], 1)} °C; inference "
                    f"{_fmt(a['inference_ms_median'], 3)} vs {_fmt(b['inference_ms_median'], 3)} ms median on this x86 CPU in Python "
                    f"(paper {P4['haarn_fp32']['inference_ms_median']} vs {P4['haarn_int8']['inference_ms_median']} ms on the flight "
-                   "controller — not comparable). Timing: "
+                   "controller — not comparable; and the paper's Table 4 is of its 7-input network, ours of the 5-input "
+                   "`haarn` redesign: no INT8 of haarn_paper is built here). Timing: "
                    + "; ".join(f"{k} {v}" for k, v in metrics.get("inference_timing", {}).items())
                    + (" — timed differently, so the two figures are per-vehicle costs, not comparable latencies."
                       if len(set(metrics.get("inference_timing", {}).values())) > 1 else "."))
@@ -459,7 +533,37 @@ def _env_cell(v, k: str, detail: dict | None) -> str:
     return _fmt(v, digits) + (f" ({_fmt(b[0], digits)}–{_fmt(b[1], digits)})" if b else "")
 
 
-def envelope_markdown(env: dict) -> list[str]:
+def _envelope_ceiling_note(env: dict, grid: dict) -> list[str]:
+    """When a learned controller's closed-loop ceiling at 50 kg is below a fixed-pitch controller's while its static
+    bound is not, the margin's jump between two grid points (from the envelope's own grid) is named."""
+    k = "ceiling_m_at_50kg"
+    cl = lambda c: ((env.get(c) or {}).get("closed_loop") or {}).get(k)
+    st = lambda c: ((env.get(c) or {}).get("static") or {}).get(k)
+    fixed = [c for c in ("pid", "lookup", "autopilot") if _finite(cl(c))]
+    if not fixed:
+        return []
+    best = max(fixed, key=cl)
+    out = []
+    for c in ("haarn_fp32",):              # the default learned controller (the review traced its hand-over)
+        d = (grid.get(c) or {}).get(k) or {}
+        m, gr = d.get("margin") or [], d.get("grid") or []
+        if not (_finite(cl(c)) and cl(c) < cl(best) and _finite(st(c)) and st(c) >= cl(best)) or len(m) != len(gr):
+            continue
+        drops = [(gr[i], gr[i + 1], m[i], m[i + 1]) for i in range(len(m) - 1)
+                 if _finite(m[i]) and _finite(m[i + 1]) and m[i] > 0 > m[i + 1]]
+        if not drops:
+            continue
+        a, b, ma, mb = drops[0]
+        out.append(f"`{c}`'s closed-loop ceiling at 50 kg ({_fmt(cl(c), 0)} m) is below `{best}`'s "
+                   f"({_fmt(cl(best), 0)} m) though its static bound is {'≥ ' if st(c) >= 11000.0 else ''}{_fmt(st(c), 0)} m: "
+                   f"its margin (thrust/weight − 1) jumps from {ma:+.2f} at {_fmt(a, 0)} m to {mb:+.2f} at {_fmt(b, 0)} m, "
+                   "not a gradual loss of thrust: per the independent review's trace (docs/evaluation.md) above its "
+                   "training support the guard says out_of_support and hands over to the PID, whose own ceiling is "
+                   f"{_fmt(cl('pid'), 0)} m (this envelope records no guard reasons).")
+    return ["", *out] if out else []
+
+
+def envelope_markdown(env: dict, cfg: dict | None = None) -> list[str]:
     """The envelope section (issue 11): closed loop beside the static bound, per controller, and the method."""
     keys = ("ceiling_m_at_50kg", "mtom_kg_at_4000m", "mtom_kg_at_4500m", "thermal_mass_kg_4500m_5c")
     heads = ("ceiling at 50 kg (m)", "MTOM at 4000 m (kg)", "MTOM at 4500 m (kg)", "thermal mass 30 min, 4500 m / 5 °C (kg)")
@@ -507,6 +611,16 @@ def envelope_markdown(env: dict) -> list[str]:
             L.append(f"| {mode.replace('_', ' ')} | {m.get('best_fixed')} {_fmt(m.get('best_fixed_mtom_kg'), 1)} | "
                      + " | ".join(f"{_fmt(x, 1)} / {_fmt(share.get(c), 0)}" for c, x in m.get("gain_kg", {}).items())
                      + " |")
+        cap = (cfg or {}).get("haarn_demand_cap", env.get("_haarn_demand_cap"))
+        if cap == "max_thrust":
+            L += ["", "At these test points the altitude hold's demand is clamped above capacity, and `haarn` (FP32 and "
+                  f"INT8; `haarn_demand_cap: {cap}`) then flies the capacity rule's set-point — the max-thrust point of "
+                  "the calibrated plant in the sensed air (pipeline/control/capacity.py) — not the network's: its gain "
+                  "and share above are the rule's. The share the network reaches alone (its own collective at the "
+                  "capped demand) is measured in docs/evaluation.md (\"Capacity at the envelope's edge\")."]
+        elif cap == "capacity":
+            L += ["", f"`haarn_demand_cap: {cap}`: at these test points `haarn` is asked for the calibrated plant's "
+                  "capacity and its network's collective is flown: the share above is the network's."]
         cl = g.get("closed_loop") or {}
         beyond = [c for c, x in (cl.get("share_of_oracle_gain_pct") or {}).items()
                   if c != "oracle" and _finite(x) and x > 100.0]
@@ -516,6 +630,7 @@ def envelope_markdown(env: dict) -> list[str]:
                   "set-point (pipeline/control/capacity.py), the oracle on the true plant and air, `haarn` on the "
                   "calibrated plant and the sensed air; two closed loops at their capacity, both below the static "
                   "bound (the variable-pitch row's static column)."]
+    L += _envelope_ceiling_note(env, grid)
     if env.get("_wall_s") is not None:
         L += ["", f"Envelope cost in this stage: {_fmt(env.get('_wall_s'), 0)} s wall, {_fmt(env.get('_cpu_s'), 0)} s "
                   "CPU (static figures and every closed-loop test point; the pool's workers included)."]

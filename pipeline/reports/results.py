@@ -138,11 +138,15 @@ def _closed_loop_row(ev: dict, paper: dict) -> tuple[str, str, str]:
 
 
 def sweep_rows(ev: dict) -> list[tuple[str, str, str, str]]:
-    """Per controller over the 0–5500 m sweep: ETE share of the per-step bound, mean climb rate, peak motor temp."""
+    """Per controller over the 0–5500 m sweep: ETE share of the per-step bound, ETE share of the oracle's (seed means
+    at each altitude), mean climb rate, peak motor temp."""
     rows = []
     for c, by in (ev.get("by_altitude") or {}).items():
         alts = sorted(by, key=float)
-        rows.append((f"`{c}`", span([by[a].get("ete_share_of_bound_pct") for a in alts], 2, " %"),
+        o = (ev.get("by_altitude") or {}).get("oracle") or {}
+        so = [100.0 * by[a]["ete_g_per_w"] / o[a]["ete_g_per_w"] if _ok(by[a].get("ete_g_per_w"))
+              and _ok(get(o, a, "ete_g_per_w")) and o[a]["ete_g_per_w"] else None for a in alts]
+        rows.append((f"`{c}`", span([by[a].get("ete_share_of_bound_pct") for a in alts], 2, " %"), span(so, 2, " %"),
                      span([by[a].get("climb_rate_mps") for a in alts], 3, " m/s"),
                      span([by[a].get("motor_temp_peak_c") for a in alts], 1, " °C")))
     return rows
@@ -165,16 +169,35 @@ def findings(m: dict, paper: dict) -> list[str]:
         f"- Against the per-step bound (the least static bus power for the thrust actually delivered, plus the rotor's "
         f"transient power) no run exceeds 100 %: {f(get(ev, 'bound_check', 'runs_above_bound'), 0)} of "
         f"{f(get(ev, 'bound_check', 'runs'), 0)} runs above it, the highest share "
-        f"{f(get(ev, 'bound_check', 'max_share_pct'), 3)} %. Per controller over the sweep: the table below.",
+        f"{f(get(ev, 'bound_check', 'max_share_pct'), 3)} %. Per controller over the sweep: the table below — the bound is "
+        "each run's own (the thrust it delivered on its own trajectory), so a controller near 100 % of its bound can "
+        "still fly a costlier trajectory than the oracle's: the share of the oracle's ETE sits beside it (above 100 % "
+        "only where a vehicle sinks and gains from the descent inflow: see its climb rate).",
         f"- Static envelope at 4500 m: maximum take-off mass {f(get(env, 'oracle', 'static', 'mtom_kg_at_4500m'), 1)} kg with "
         f"variable pitch against {f(get(gain, 'static', 'best_fixed_mtom_kg'), 1)} kg for the best fixed-pitch baseline "
         f"(`{get(gain, 'static', 'best_fixed') or NA}`). In closed loop the oracle lifts "
         f"{f(get(env, 'oracle', 'closed_loop', 'mtom_kg_at_4500m'), 1)} kg against "
         f"{f(get(gain, 'closed_loop', 'best_fixed_mtom_kg'), 1)} kg; `haarn_fp32` gains "
         f"{f(get(gain, 'closed_loop', 'gain_kg', 'haarn_fp32'), 1)} kg of it "
-        f"({f(get(gain, 'closed_loop', 'share_of_oracle_gain_pct', 'haarn_fp32'), 0)} % of the oracle's gain).",
+        f"({f(get(gain, 'closed_loop', 'share_of_oracle_gain_pct', 'haarn_fp32'), 0)} % of the oracle's gain)"
+        + _capacity_clause(env.get("_haarn_demand_cap")),
     ]
     return out
+
+
+def _capacity_clause(cap: Any) -> str:
+    """Whose set-point `haarn` flies at the envelope's clamped demand (evaluate.json ``envelope._haarn_demand_cap``)."""
+    if cap == "max_thrust":
+        return (". At that clamped demand `haarn` flies the capacity rule's set-point (`haarn_demand_cap: max_thrust`: "
+                "the calibrated plant's max-thrust point in the sensed air, `pipeline/control/capacity.py`), not the "
+                "network's: the share is the rule's; the network-only share is measured in "
+                "[evaluation.md](evaluation.md) (\"Capacity at the envelope's edge\").")
+    if cap == "capacity":
+        return ". At that clamped demand `haarn` flies its network's collective (`haarn_demand_cap: capacity`)."
+    if cap is None:
+        return (". Whose set-point `haarn` flies at that clamped demand is not recorded in this evaluate.json "
+                "(`envelope._haarn_demand_cap`; rerun `dvc repro evaluate`): see [evaluation.md](evaluation.md).")
+    return f" (`haarn_demand_cap: {cap}`)."
 
 
 def paper_rows(m: dict, paper: dict) -> list[tuple[str, str, str]]:
@@ -193,11 +216,12 @@ def paper_rows(m: dict, paper: dict) -> list[tuple[str, str, str]]:
                     nd = 3 if k == "inference_ms_median" else 2
                     rows.append((f"{table.replace('table', 'Table ')} `{ctrl}` `{k}`", g(vals[k]),
                                  f(get(sc, table, ctrl, k), nd)))
-    e = {c: get(by, c, "4000", "ete_g_per_w") for c in ("pid", "lookup", "haarn_fp32")}
+    e = {c: get(by, c, "4000", "ete_g_per_w") for c in ("pid", "lookup", "haarn_fp32", "haarn_paper")}
     gain = paper["ete_gain_4000m_pct"]
-    rows += [("ETE gain of HAARN at 4000 m over PID, %", f"+{g(gain['vs_pid'])}", f(pct_over(e["haarn_fp32"], e["pid"]))),
-             ("ETE gain of HAARN at 4000 m over lookup, %", f"+{g(gain['vs_lookup'])}",
-              f(pct_over(e["haarn_fp32"], e["lookup"])))]
+    both = lambda base: (f"{f(pct_over(e['haarn_paper'], e[base]))} (`haarn_paper`, the paper's inputs); "
+                         f"{f(pct_over(e['haarn_fp32'], e[base]))} (`haarn_fp32`, 5-input redesign)")
+    rows += [("ETE gain of HAARN at 4000 m over PID, %", f"+{g(gain['vs_pid'])}", both("pid")),
+             ("ETE gain of HAARN at 4000 m over lookup, %", f"+{g(gain['vs_lookup'])}", both("lookup"))]
     return rows + _model_rows(m, paper)
 
 
@@ -279,11 +303,11 @@ def contradictions(m: dict, paper: dict) -> list[str]:
         f"{'–'.join(map(g, pm['mcu_inference_ms']))} ms, {g(pm['ram_kb'])} kB RAM and {g(pm['flash_kb'])} kB flash.",
         "5. **Dynamic figures disagree between Table 2 and the text.** Settling times "
         + ", ".join(f"{lbl} {g(P['table2'][k]['settling_time_s'])} s (Table 2) vs {g(T['settling_time_s'][k])} s"
-                    for k, lbl in (("pid", "PID"), ("lookup", "lookup"), ("haarn_fp32", "HAARN")))
+                    for k, lbl in (("pid", "PID"), ("lookup", "lookup"), ("haarn_paper", "HAARN")))
         + f" (§5.2.2–5.2.3); lookup rise time {g(P['table2']['lookup']['rise_time_s'])} s vs {g(T['rise_time_s']['lookup'])} s.",
         f"6. **Table 3 and §5.2.4 disagree**: PID hovers {g(P['table3']['pid']['time_to_protection_min'])} min before "
         f"protection (Table 3) vs \"shutting down at {g(T['pid_shutdown_min'])} min\" (§5.2.4); HAARN peaks at "
-        f"{g(P['table3']['haarn_fp32']['motor_temp_peak_c'])} °C (Table 3) vs \"stabilizes at {g(T['haarn_stable_temp_c'])} °C\".",
+        f"{g(P['table3']['haarn_paper']['motor_temp_peak_c'])} °C (Table 3) vs \"stabilizes at {g(T['haarn_stable_temp_c'])} °C\".",
         f"7. **A 30-minute maximum-load hover on one pack is impossible**: the 12S 22 Ah pack holds "
         f"~{f(pr.get('pack_energy_wh'), 0)} Wh at {f(v, 1)} V; a {g(pr.get('hover_mass_kg'))} kg hover at 4500 m draws "
         f"~{f((pr.get('hover_4500_vehicle_p_elec_w') or math.nan) / 1000, 1)} kW, i.e. "
@@ -369,7 +393,8 @@ def render(metrics: dict[str, dict], benchmarks: dict, paper: dict) -> str:
          "report in `reports/` explains its figures.", "", "## At a glance", "",
          *_table(("what", "this pipeline", "paper / goal"), glance_rows(metrics, paper)), "",
          "## What the numbers say", "", *findings(metrics, paper), "",
-         *_table(("controller", "ETE share of the per-step bound", "mean climb rate", "peak motor temperature"),
+         *_table(("controller", "ETE share of the per-step bound", "ETE share of the oracle's", "mean climb rate",
+                  "peak motor temperature"),
                  sweep_rows(metrics.get("evaluate", {}))), "",
          "## Beside the paper", "",
          "The paper's figures were measured on the authors' hardware; these in closed loop on this project's plant "
