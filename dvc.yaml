@@ -19,13 +19,13 @@ stages:
     cmd: python -m pipeline.stages.simulate
     # The simulated vehicle's file (simulation.vehicle): the true plant is one production unit drawn from it.
     deps: [pipeline/stages/simulate.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
-          pipeline/physics/__init__.py, pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py,
-          pipeline/physics/battery.py, pipeline/physics/esc.py, pipeline/physics/motor.py,
-          pipeline/physics/params.py, pipeline/physics/plant.py, pipeline/physics/rotor.py,
-          pipeline/physics/thermal.py, pipeline/physics/vehicle.py, pipeline/prep/__init__.py,
-          pipeline/prep/timebase.py, pipeline/procutil.py, pipeline/progress.py, pipeline/sim,
-          pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/truth.py, pipeline/vehicles.py,
-          'vehicles/${simulation.vehicle}.yaml']
+          pipeline/ledger.py, pipeline/physics/__init__.py, pipeline/physics/_step_kernel.py,
+          pipeline/physics/atmosphere.py, pipeline/physics/battery.py, pipeline/physics/esc.py,
+          pipeline/physics/motor.py, pipeline/physics/params.py, pipeline/physics/plant.py,
+          pipeline/physics/rotor.py, pipeline/physics/thermal.py, pipeline/physics/vehicle.py,
+          pipeline/prep/__init__.py, pipeline/prep/filters.py, pipeline/prep/timebase.py, pipeline/procutil.py,
+          pipeline/progress.py, pipeline/sim, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
+          pipeline/truth.py, pipeline/vehicles.py, 'vehicles/${simulation.vehicle}.yaml']
     # Only the simulated vehicle's entry: registering another vehicle does not rerun the simulator.
     params: [seed, simulation, 'vehicles.${simulation.vehicle}']
     outs:

@@ -137,7 +137,12 @@ class Paths:
         return self.root / "reports"
 
     def metrics(self, stage: str) -> Path:
-        return self.root / "reports" / "metrics" / f"{stage}.json"
+        return self.metrics_dir / f"{stage}.json"
+
+    @property
+    def metrics_dir(self) -> Path:
+        """``reports/metrics``: every stage's ``<stage>.json`` (and ``headline/`` of the summary stage)."""
+        return self.root / "reports" / "metrics"
 
     @property
     def figures(self) -> Path:

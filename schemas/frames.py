@@ -13,6 +13,8 @@ import pandas as pd
 import pandera.pandas as pa
 from pandera.typing import Series
 
+from .streams import ordered_per_session
+
 
 def _v(lo, hi, desc, nullable=True, required=True):
     return pa.Field(in_range={"min_value": lo, "max_value": hi}, nullable=nullable,
@@ -52,13 +54,7 @@ class AlignedFrame(pa.DataFrameModel):
 
     @pa.dataframe_check
     def sorted_unique_ticks_per_session(cls, df: pd.DataFrame) -> pd.Series:
-        s = df["session"].to_numpy()
-        t = df["t_ns"].to_numpy()
-        ok = np.ones(len(df), dtype=bool)
-        if len(df) > 1:
-            same = s[1:] == s[:-1]
-            ok[1:] = np.where(same, t[1:] > t[:-1], s[1:] > s[:-1])
-        return pd.Series(ok, index=df.index)
+        return ordered_per_session(df, strict=True)
 
 
 class FusedFrame(AlignedFrame):

@@ -52,6 +52,19 @@ def _p(lo, hi, desc, nullable=True):
     return pa.Field(in_range={"min_value": lo, "max_value": hi}, nullable=nullable, description=desc)
 
 
+
+def ordered_per_session(df: pd.DataFrame, strict: bool) -> pd.Series:
+    """Row-wise check for a frame of several sessions: sessions in ascending order, and within a session
+    ``t_ns`` increasing (``strict``: no two rows at one instant) or non-decreasing."""
+    s = df["session"].to_numpy()
+    t = df["t_ns"].to_numpy()
+    ok = np.ones(len(df), dtype=bool)
+    if len(df) > 1:
+        same = s[1:] == s[:-1]
+        ok[1:] = np.where(same, t[1:] > t[:-1] if strict else t[1:] >= t[:-1], s[1:] > s[:-1])
+    return pd.Series(ok, index=df.index)
+
+
 class StreamBase(pa.DataFrameModel):
     """Columns and ordering shared by every canonical stream."""
 
@@ -65,13 +78,7 @@ class StreamBase(pa.DataFrameModel):
 
     @pa.dataframe_check
     def sorted_by_session_then_t_ns(cls, df: pd.DataFrame) -> pd.Series:
-        s = df["session"].to_numpy()
-        t = df["t_ns"].to_numpy()
-        ok = np.ones(len(df), dtype=bool)
-        if len(df) > 1:
-            same = s[1:] == s[:-1]
-            ok[1:] = np.where(same, t[1:] >= t[:-1], s[1:] > s[:-1])
-        return pd.Series(ok, index=df.index)
+        return ordered_per_session(df, strict=False)
 
 
 class BaroStream(StreamBase):

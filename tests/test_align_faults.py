@@ -38,11 +38,13 @@ CASES = {
 }
 
 
-def _run(faults: dict, seed: int, rate: float = 50.0, dur_s: float = 300.0):
+def _run(faults: dict, seed: int, rate: float = 50.0, dur_s: float = 300.0, fault_seed_base: int = 1000):
+    """One stream of ``dur_s`` at ``rate`` with ``faults`` (drawn with their own RNG, fault_seed_base + seed):
+    (the fit, the true p99 error in ms, the truth-free verdict)."""
     rng = np.random.default_rng(seed)
     clock = SPEC.draw(rng)
     s = sample_instants(0, int(dur_s * NS), rate, clock, rng, ClockFaults.from_dict(faults),
-                        np.random.default_rng(1000 + seed))
+                        np.random.default_rng(fault_seed_base + seed))
     p = AlignParams()
     fit = fit_clock(s.publish_time_ns, s.log_time_ns, p, floor_ns=DECLARED_FLOOR_NS)
     true_p99 = float(np.percentile(np.abs(fit.t_hat_ns - s.t_true_ns) / 1e6, 99))
@@ -391,16 +393,7 @@ def test_congestion_at_the_end_of_a_10hz_stream_does_not_crash(seed):
 # with their own RNG (7000 + seed) on the same clocks; each case below was silent there (verdict ok, true p99
 # > 1 ms) on the seed given, alone and combined. Now each is aligned (true p99 <= 1 ms) or flagged.
 def _run_review(faults: dict, seed: int, rate: float, dur_s: float):
-    rng = np.random.default_rng(seed)
-    clock = SPEC.draw(rng)
-    s = sample_instants(0, int(dur_s * NS), rate, clock, rng, ClockFaults.from_dict(faults),
-                        np.random.default_rng(7000 + seed))
-    p = AlignParams()
-    fit = fit_clock(s.publish_time_ns, s.log_time_ns, p, floor_ns=DECLARED_FLOOR_NS)
-    true_p99 = float(np.percentile(np.abs(fit.t_hat_ns - s.t_true_ns) / 1e6, 99))
-    v = stream_verdict({"bound_p99_ms": fit.quality["bound_p99_ms"], "n": len(s.t_true_ns),
-                        "ambiguous": len(fit.quality["ambiguous"])}, p)
-    return fit, true_p99, v
+    return _run(faults, seed, rate, dur_s, fault_seed_base=7000)
 
 
 REVIEW_SILENT = {

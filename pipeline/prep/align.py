@@ -59,8 +59,9 @@ from numba import njit
 from scipy import special
 from scipy.ndimage import median_filter
 
+from .timebase import NS_PER_S
+
 NS_PER_MS = 1_000_000
-NS_PER_S = 1_000_000_000
 _PAIR_TOL = 0.35      # a rise and a fall of the latency level this close (of the larger) pair up as one burst
 _BAND_MIN = 10        # stamps off their grid by goal..thr beyond which the grid test runs at the goal
 _BAND_K = 10.0        # ... and beyond this many times the count a normal grid would show

@@ -241,7 +241,7 @@ def recovery_figure(paths: Paths, vehicle: str, metrics: dict) -> str | None:
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="x")
     fig.tight_layout()
-    out = paths.reports / "figures" / "calibration" / f"{vehicle}_recovery.png"
+    out = paths.figures / "calibration" / f"{vehicle}_recovery.png"
     out.parent.mkdir(parents=True, exist_ok=True)
     atomicio.save_figure(out, fig)          # temp file + rename, world-readable, closes the figure
     return str(out.relative_to(paths.root))
@@ -279,7 +279,7 @@ def calibration_figure(paths: Paths, params: dict, vehicle: str, calibrated: dic
     fig.suptitle(f"{vehicle}: fitted thrust and bus power vs measured stand points "
                  f"(curves at the median bus voltage {grid['voltage_v'].iloc[0]:.2f} V)", fontsize=10)
     fig.tight_layout()
-    out = paths.reports / "figures" / "calibration" / f"{vehicle}_stand_fit.png"
+    out = paths.figures / "calibration" / f"{vehicle}_stand_fit.png"
     out.parent.mkdir(parents=True, exist_ok=True)
     atomicio.save_figure(out, fig)          # temp file + rename, world-readable, closes the figure
     return str(out.relative_to(paths.root))
@@ -295,7 +295,7 @@ def run_stage(root: Path | None = None) -> dict:
           "from and compared with its datasheet (`vehicles/<name>.yaml`); for the simulated vehicle also against the "
           "simulator's true unit (a production unit drawn from the file's `unit_to_unit` spread), with the label "
           "error the remaining model mismatch causes.", ""]
-    (paths.reports / "figures" / "calibration").mkdir(parents=True, exist_ok=True)
+    (paths.figures / "calibration").mkdir(parents=True, exist_ok=True)
     for name in sorted(registered(params)):
         path = calibrated_path(name, paths.root)
         if not path.is_file():

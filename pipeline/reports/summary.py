@@ -132,9 +132,9 @@ def plot_tables(root: Path) -> dict[str, pd.DataFrame]:
 
 def run_stage(root: Path) -> dict[str, Any]:
     paths = Paths(root)
-    heads = headline(paths.reports / "metrics")
+    heads = headline(paths.metrics_dir)
     for stage, vals in heads.items():
-        atomicio.write_json(paths.reports / "metrics" / "headline" / f"{stage}.json", vals)
+        atomicio.write_json(paths.metrics_dir / "headline" / f"{stage}.json", vals)
     tables = plot_tables(root)
     for name, df in tables.items():
         atomicio.write_text(paths.reports / "plots" / f"{name}.csv", df.to_csv(index=False, float_format="%.6g"))

@@ -22,8 +22,15 @@ from . import chamber, flight, manifests, sensors, writers
 from .campaigns import FlightCampaign, SimConfig, session_rng
 from .clocks import ClockModel
 from ..progress import progress as _progress
-from ..prep.timebase import NS_PER_S
-SOC_WINDOW = (0.65, 0.75)
+from ..prep.filters import FilterParams
+from ..prep.timebase import DEFAULT_GRID_RATE_HZ, NS_PER_S
+
+# The expected-count metrics (``samples_20hz``, ``samples_20hz_soc_window``: the keys keep the paper's 20 Hz) use
+# the pipeline's DEFAULT SOC window and grid rate (FilterParams, timebase), not params.yaml's: simulate does not
+# depend on the filters/align params, so that editing them does not re-simulate.
+_SOC = FilterParams()
+SOC_WINDOW = ((_SOC.soc_center_pct - _SOC.soc_halfwidth_pct) / 100.0,
+              (_SOC.soc_center_pct + _SOC.soc_halfwidth_pct) / 100.0)
 DAY_NS = 86_400 * NS_PER_S
 CLOCK_MODEL_TEXT = ("publish_time - t_true = offset_ns + drift_ppm*1e-6*(t_true - t_ref_ns); "
                     "log_time - t_true = latency_ns + Exp(latency_jitter_ns) (+ spike_ns*U(0.5,1.5) with "
@@ -79,7 +86,7 @@ def _chamber_unit(args) -> dict[str, Any]:
 
 
 def _samples_20hz(duration_s: float) -> int:
-    return int(np.floor(duration_s * 20.0 + 1e-9))
+    return int(np.floor(duration_s * DEFAULT_GRID_RATE_HZ + 1e-9))
 
 
 def simulate_all(cfg: SimConfig, root: Path, plant: PlantParams | None = None, workers: int = 1,

@@ -12,7 +12,8 @@ import time
 from .. import atomicio
 from ..config import Paths, load_params
 from ..sim.campaigns import SimConfigError, check_registered, parse_sim_config
-from ..sim.run import simulate_all
+from ..prep.timebase import DEFAULT_GRID_RATE_HZ
+from ..sim.run import SOC_WINDOW, simulate_all
 from ..sim.true_plant import true_plant
 from ..vehicles import VehicleError
 from ._entry import run_stage_call
@@ -47,8 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     return run_stage_call(
         "simulate", lambda: _simulate(args.scale, args.workers), (SimConfigError, VehicleError),
         lambda m: f"simulate: {m['campaigns']} campaigns, {m['files']} files, {m['messages']} messages, "
-                  f"{m['samples_20hz']} samples at 20 Hz ({m['samples_20hz_soc_window']} flight samples in "
-                  f"SOC 65-75 %) in {m['_wall_s']:.1f} s with {m['_workers']} worker(s)")
+                  f"{m['samples_20hz']} samples at {DEFAULT_GRID_RATE_HZ:g} Hz ({m['samples_20hz_soc_window']} flight "
+                  f"samples in SOC {100 * SOC_WINDOW[0]:g}-{100 * SOC_WINDOW[1]:g} %) in {m['_wall_s']:.1f} s with {m['_workers']} worker(s)")
 
 
 if __name__ == "__main__":
