@@ -23,6 +23,12 @@ from .runner import run_all
 from .schedule import HAARN_CONTROLLERS, stage_config
 
 
+def _named(path: Path, root: Path) -> str:
+    """``path`` as the metrics name it: relative to the repository when inside it (no machine paths in git)."""
+    p, r = Path(path).resolve(), Path(root).resolve()
+    return Paths(r).rel(p) if p.is_relative_to(r) else str(p)
+
+
 def run_stage(root: Path, params: dict, quick: bool = False, overrides: dict | None = None,
               out_root: Path | None = None, models: Models | None = None, calibrated: PlantParams | None = None,
               true_params: PlantParams | None = None, mlflow_log: bool = True, reuse: Path | None = None) -> dict:
@@ -54,7 +60,7 @@ def run_stage(root: Path, params: dict, quick: bool = False, overrides: dict | N
                                        int(params.get("seed", 0)), params.get("fusion") or {}, int(cfg["workers"]))
     metrics["wall_s"] = time.perf_counter() - t0
     if store is not None:
-        metrics["reuse"] = {**store.counts(), "store": str(reuse), "used": why is None,
+        metrics["reuse"] = {**store.counts(), "store": _named(reuse, root), "used": why is None,
                             "baselines_wall_s": store.meta.get("wall_s")}
     metrics["runs"] = int(sum(len(v) for v in results.values()))
     metrics["seeds"] = int(cfg["seeds"])
