@@ -66,6 +66,7 @@ import pandas as pd
 
 from ..control import Actuation, Observation, SeaLevelThrustMap
 from ..control.pid import AltitudeHold, SpeedLoop, speed_duty_batch
+from ..prep import fusion as _fusion
 from ..prep.fusion import AltitudeEKFBatch, FusionParams
 from ..physics import _step_kernel, air_batch, plant, quasistatic
 from ..physics.params import G0_MPS2, NOMINAL_BUS_V, PlantParams
@@ -437,6 +438,22 @@ def _truth_one(truth, key, j, t, dt, fallback):
     return x
 
 
+@numba.njit(cache=True, nogil=True)
+def _estimate_kernel(bufs, rows, z_baro, z_gps, hdop, dt_s, h, v):
+    """Every member's EKF step (``fusion._batch_online_step``: each filter exactly as AltitudeEKF.step runs it) and
+    the loop's reading of it: the altitude estimate (the barometer's where the filter gives none) and the vertical
+    speed (0 while the filter is not initialised). Returns -1, or the first position whose row is not a filter."""
+    bad = _fusion._batch_online_step(bufs, rows, z_baro, z_gps, hdop, dt_s, h, v)
+    if bad >= 0:
+        return bad
+    for k in range(rows.shape[0]):
+        if v[k] != v[k] and bufs[rows[k], _fusion._B_ST + _fusion._S_INIT] == 0.0:
+            v[k] = 0.0
+        if not np.isfinite(h[k]):
+            h[k] = z_baro[k]
+    return -1
+
+
 _N_SENSED = 11      # rows of _read_sensors' output: p, baro T, gps alt, HDOP, ESC (w, I_in, V, I_phase), T, RH, surface
 
 
@@ -691,6 +708,7 @@ class _Batch:
         for js in self.vec.values():
             self.vec_m[js] = True
         self.guarded = [j for j, m in enumerate(self.M) if m.guard_flag]
+        self._groups_of = None
 
     def drop(self, gone: np.ndarray):
         """Remove batch rows (a boolean mask over the active rows: members that crashed or stopped)."""
@@ -870,14 +888,14 @@ class _Batch:
     def _estimate(self, s: dict):
         """Every member's EKF in one compiled call (each filter exactly as AltitudeEKF.step runs it): the altitude
         estimate (the barometer's until the filter is initialised) and the vertical speed (0 until then)."""
-        zin = np.empty(3 * len(self.rows))
-        zin[0::3], zin[1::3], zin[2::3] = s["z_baro"], s["gps_alt"], s["hdop"]
-        hv = np.asarray(self.ekf.step_packed(self.rows, zin, self.sc.dt_ctrl_s))
-        h, v = hv[0::2], hv[1::2]
-        nan_v = np.flatnonzero(v != v)
-        if len(nan_v):
-            v[nan_v[~self.ekf.initialized(self.rows[nan_v])]] = 0.0
-        return np.where(np.isfinite(h), h, s["z_baro"]), v
+        B = len(self.rows)
+        h, v = np.empty(B), np.empty(B)
+        f64 = np.ascontiguousarray
+        bad = _estimate_kernel(self.ekf._bufs, self.rows, f64(s["z_baro"], dtype=float), f64(s["gps_alt"], dtype=float),
+                               f64(s["hdop"], dtype=float), float(self.sc.dt_ctrl_s), h, v)
+        if bad >= 0:
+            raise IndexError(f"closedloop.harness: row {int(self.rows[bad])} is not a filter of the batch")
+        return h, v
 
     def _demand(self, t: float, s: dict):
         """Per-rotor thrust demand and request. In hover the altitude hold of EVERY member — the truth-fed oracle's
@@ -899,21 +917,33 @@ class _Batch:
         rows, M = self.rows, self.M
         cmd = np.full((3, len(rows)), np.nan)
         errors: dict[int, str] = {}
-        pos = {j: r for r, j in enumerate(rows.tolist())}
-        for js in self.vec.values():
-            rr = np.asarray([pos[j] for j in js if j in pos], dtype=np.int64)
-            if not len(rr):
-                continue
+        groups, single = self._control_groups(rows)
+        for js, rr in groups:
             try:
                 cmd[0, rr], cmd[1, rr], cmd[2, rr] = M[js[0]].controller.actuation_batch(s["t_dem"][rr],
                                                                                          s["alt_est"][rr])
             except Exception as exc:  # recorded, never swallowed silently: the runs are marked crashed
                 errors.update({int(r): f"{type(exc).__name__}: {exc}" for r in rr})
-        single = np.flatnonzero(~self.vec_m[rows])
         if len(single):
             errors.update(self._control_each(t, s, single, cmd))
         self.cmd[:3, rows] = cmd
         return errors
+
+    def _control_groups(self, rows: np.ndarray):
+        """Per ``actuation_batch`` group, its members and their positions in ``rows``; and the positions of the
+        members called one by one — recomputed only when the active rows change (a member left)."""
+        hit = self._groups_of
+        if hit is not None and hit[0] is rows:
+            return hit[1], hit[2]
+        pos = {j: r for r, j in enumerate(rows.tolist())}
+        groups = []
+        for js in self.vec.values():
+            rr = np.asarray([pos[j] for j in js if j in pos], dtype=np.int64)
+            if len(rr):
+                groups.append((js, rr))
+        single = np.flatnonzero(~self.vec_m[rows])
+        self._groups_of = (rows, groups, single)
+        return groups, single
 
     def _control_each(self, t: float, s: dict, idx: np.ndarray, cmd: np.ndarray) -> dict[int, str]:
         """The members of rows ``idx`` one by one, each with its own Observation: a truth-fed controller on the

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from ..physics.params import G0_MPS2, NOMINAL_BUS_V, PlantParams
@@ -69,16 +70,35 @@ class AltitudeHold:
         """:meth:`thrust_demand_n` for several vehicles with this hold's mass, reference and gains, each with its
         own integral (``integral`` is updated in place): the same operations in the same order, elementwise (the
         same bits as one call per vehicle; tested through the closed loop)."""
-        bad = ~(np.isfinite(alt_m) & np.isfinite(vz_mps))
-        if bad.any():
-            alt_m, vz_mps = np.where(bad, self.alt_ref_m, alt_m), np.where(bad, 0.0, vz_mps)
         g = self.g
-        e = self.alt_ref_m - alt_m
-        a = g.kp_per_s2 * e + g.ki_per_s3 * integral - g.kd_per_s * vz_mps
-        a_sat = np.where(a > g.a_max_mps2, g.a_max_mps2, np.where(a < g.a_min_mps2, g.a_min_mps2, a))
-        grow = (a == a_sat) | (np.sign(e) != np.sign(a))
-        integral[grow] += e[grow] * dt_s
-        return self.mass_kg * (G0_MPS2 + a_sat) / self.n_rotors
+        out = np.empty(len(alt_m))
+        _hold_kernel(np.ascontiguousarray(alt_m, dtype=float), np.ascontiguousarray(vz_mps, dtype=float), integral,
+                     self.alt_ref_m, g.kp_per_s2, g.ki_per_s3, g.kd_per_s, g.a_min_mps2, g.a_max_mps2, float(dt_s),
+                     self.mass_kg, self.n_rotors, out)
+        return out
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _sign_nb(x):
+    """``np.sign`` of a float (NaN for NaN)."""
+    if x != x:
+        return x
+    return 1.0 if x > 0 else (-1.0 if x < 0 else 0.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def _hold_kernel(alt_m, vz_mps, integral, alt_ref, kp, ki, kd, a_min, a_max, dt_s, mass, n_rotors, out):
+    """:meth:`AltitudeHold.thrust_demand_n` per element (its operations in its order; ``integral`` in place)."""
+    for i in range(alt_m.shape[0]):
+        alt, vz = alt_m[i], vz_mps[i]
+        if not (np.isfinite(alt) and np.isfinite(vz)):
+            alt, vz = alt_ref, 0.0
+        e = alt_ref - alt
+        a = kp * e + ki * integral[i] - kd * vz
+        a_sat = a_max if a > a_max else (a_min if a < a_min else a)
+        if a == a_sat or _sign_nb(e) != _sign_nb(a):
+            integral[i] += e * dt_s
+        out[i] = mass * (G0_MPS2 + a_sat) / n_rotors
 
 
 @dataclass
@@ -116,15 +136,28 @@ def speed_duty_batch(gains: "SpeedLoopGains", kt: np.ndarray, max_duty: np.ndarr
     """:meth:`SpeedLoop.duty` for several vehicles (each its own ``kt``, ``max_duty`` and integral, updated in
     place; ``voltage_v``/``omega_rpm`` the telemetry of their Observations): the same operations in the same order,
     elementwise."""
-    v = np.where(np.isfinite(voltage_v) & (voltage_v > 1.0), voltage_v, NOMINAL_BUS_V)
-    w = np.where(np.isfinite(omega_rpm), omega_rpm, omega_sp_rpm)
-    d_ff = kt * omega_sp_rpm * math.pi / 30.0 / v
-    e = omega_sp_rpm - w
-    d = d_ff + gains.kp_per_rpm * e + gains.ki_per_rpm_s * integral
-    d_sat = np.where(d > max_duty, max_duty, np.where(d < 0.0, 0.0, d))
-    grow = (d == d_sat) | (np.sign(e) != np.sign(d - d_sat))
-    integral[grow] += e[grow] * dt_s
-    return d_sat
+    out = np.empty(len(omega_sp_rpm))
+    _speed_kernel(gains.kp_per_rpm, gains.ki_per_rpm_s, np.ascontiguousarray(kt, dtype=float),
+                  np.ascontiguousarray(max_duty, dtype=float), np.ascontiguousarray(omega_sp_rpm, dtype=float),
+                  np.ascontiguousarray(voltage_v, dtype=float), np.ascontiguousarray(omega_rpm, dtype=float), integral,
+                  float(dt_s), NOMINAL_BUS_V, out)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _speed_kernel(kp, ki, kt, max_duty, omega_sp_rpm, voltage_v, omega_rpm, integral, dt_s, v_nominal, out):
+    """:meth:`SpeedLoop.duty` per element (its operations in its order; ``integral`` in place)."""
+    for i in range(omega_sp_rpm.shape[0]):
+        v = voltage_v[i] if (np.isfinite(voltage_v[i]) and voltage_v[i] > 1.0) else v_nominal
+        w_sp = omega_sp_rpm[i]
+        w = omega_rpm[i] if np.isfinite(omega_rpm[i]) else w_sp
+        d_ff = kt[i] * w_sp * math.pi / 30.0 / v
+        e = w_sp - w
+        d = d_ff + kp * e + ki * integral[i]
+        d_sat = max_duty[i] if d > max_duty[i] else (0.0 if d < 0.0 else d)
+        if d == d_sat or _sign_nb(e) != _sign_nb(d - d_sat):
+            integral[i] += e * dt_s
+        out[i] = d_sat
 
 
 class PidController:
