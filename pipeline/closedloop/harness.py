@@ -65,7 +65,7 @@ import numpy as np
 import pandas as pd
 
 from ..control import Actuation, Observation, SeaLevelThrustMap
-from ..control.pid import AltitudeHold, SpeedLoop, speed_duty_batch
+from ..control.pid import AltitudeHold, SpeedLoop, speed_duty_rows
 from ..prep import fusion as _fusion
 from ..prep.fusion import AltitudeEKFBatch, FusionParams
 from ..physics import _step_kernel, air_batch, plant, quasistatic
@@ -644,6 +644,7 @@ def _max1(x: np.ndarray) -> np.ndarray:
 
 
 _SUM_KEYS = ("thrust", "p", "climb", "v", "pitch")
+_CMD_ROWS = np.array([3, 1, 2])     # the rows of _Batch.cmd that are _step_kernel's R_DUTY, R_PITCH_CMD_DEG, R_CURRENT_LIMIT_A
 _FUSED = {"ok": None}       # the fused tick kernel agrees with the per-step loop (checked on its first tick)
 
 
@@ -690,6 +691,8 @@ class _Batch:
         self.n_rows = np.zeros(b, dtype=np.int64)
         self.acc: dict = {}
         self.acc_rot = self.acc_veh = None
+        self.kc = _step_kernel.constants_for(self.P)      # the fused tick's parameters (self.P is never replaced)
+        self._no_acc = (np.zeros((3, 1, n)), np.zeros((3, 1)))   # the burst sums' stand-in when there is no leap
         self._groups()
 
     def _groups(self):
@@ -804,12 +807,9 @@ class _Batch:
         s["t_dem"], s["t_req"] = self._demand(t, s)
         errors = self._control(t, s, air)
         rows = self.rows
+        speed_duty_rows(self.speed_gains, self.kt, self.max_duty, self.cmd, rows, s["esc"][2], s["esc"][0],
+                        self.speed_i, sc.dt_ctrl_s)
         cmd = self.cmd[:, rows]
-        integral = self.speed_i[rows]
-        cmd[3] = speed_duty_batch(self.speed_gains, self.kt[rows], self.max_duty[rows], cmd[0], s["esc"][2],
-                                  s["esc"][0], integral, sc.dt_ctrl_s)
-        self.speed_i[rows] = integral
-        self.cmd[3, rows] = cmd[3]
         if errors:
             keep = self.fail(errors)
             cmd, air = cmd[:, keep], air[:, keep]
@@ -1052,19 +1052,19 @@ class _Batch:
         the same inputs, in the same order)."""
         sc, n, rows, st, K = self.sc, self.n, self.rows, self.state, _step_kernel
         B = len(rows)
-        kc = K.constants_for(self.P)
+        kc = self.kc
         rot_in = np.empty((K.N_ROT_IN, B, n))
         rot_in[K.R_OMEGA_RPM], rot_in[K.R_PITCH_DEG] = st.omega_rpm, st.pitch_deg
         rot_in[K.R_MOTOR_TEMP_C], rot_in[K.R_ESC_TEMP_C] = st.motor_temp_c, st.esc_temp_c
-        rot_in[K.R_DUTY], rot_in[K.R_PITCH_CMD_DEG], rot_in[K.R_CURRENT_LIMIT_A] = \
-            cmd[3][:, None], cmd[1][:, None], cmd[2][:, None]
+        # duty, pitch command, current limit (K.R_DUTY.. in cmd's rows 3, 1, 2): one copy, broadcast over the rotors
+        rot_in[K.R_DUTY:] = cmd[_CMD_ROWS, :, None]
         veh_in = np.empty((K.N_VEH_IN, B))
-        for i, v in enumerate((st.soc_frac, st.alt_m, st.vz_mps, st.bus_current_a, st.ground_alt_m, air[0],
-                               float(sc.temp_c), air[2], 0.0)):
-            veh_in[i] = v
-        rot_out = np.empty((K.N_ROT_OUT, B, n))
-        flag_out = np.empty((2, B, n), dtype=np.bool_)
-        veh_out = np.empty((K.N_VEH_OUT, B))
+        veh_in[:K.V_GROUND_ALT_M] = (st.soc_frac, st.alt_m, st.vz_mps, st.bus_current_a)
+        veh_in[K.V_GROUND_ALT_M], veh_in[K.V_DENSITY] = st.ground_alt_m, air[0]
+        veh_in[K.V_TEMP_C], veh_in[K.V_GUST_MPS], veh_in[K.V_TILT_DEG] = float(sc.temp_c), air[2], 0.0
+        rot_out = np.empty((K.N_ROT_OUT, B * n))
+        flag_out = np.empty((2, B * n), dtype=np.bool_)
+        veh_out = np.empty(K.N_VEH_OUT * B)
         time_s, idx = st.time_s, np.empty(self.n_sub, dtype=np.int64)
         for k in range(self.n_sub):                 # plant.step's time_s + dt_s, step by step
             time_s = time_s + self.dt
@@ -1072,14 +1072,13 @@ class _Batch:
         surface = np.array(self.surface, dtype=float)
         sums = np.zeros((5, B))
         with_acc = bool(sc.leap)
-        acc_rot = self.acc_rot if with_acc else np.zeros((3, 1, n))
-        acc_veh = self.acc_veh if with_acc else np.zeros((3, 1))
+        acc_rot, acc_veh = (self.acc_rot, self.acc_veh) if with_acc else self._no_acc
         K.tick_kernel(rot_in.reshape(K.N_ROT_IN, B * n), veh_in.reshape(-1), float(self.dt), self.n_sub, n, kc.prm,
-                      kc.ocv_soc, kc.ocv_cell_v, kc.stations, kc.bemt, rot_out.reshape(K.N_ROT_OUT, -1),
-                      flag_out.reshape(2, -1), veh_out.reshape(-1), sc.mode == "rig", float(sc.alt_m),
-                      np.ascontiguousarray(air[1]), surface.reshape(-1), np.ascontiguousarray(rows, dtype=np.int64),
-                      idx, self.truth.all, sums, acc_rot, acc_veh, with_acc, float(self.f_surf), float(sc.temp_c),
-                      float(self.decay))
+                      kc.ocv_soc, kc.ocv_cell_v, kc.stations, kc.bemt, rot_out, flag_out, veh_out, sc.mode == "rig",
+                      float(sc.alt_m), np.ascontiguousarray(air[1]), surface.reshape(-1), rows, idx, self.truth.all,
+                      sums, acc_rot, acc_veh, with_acc, float(self.f_surf), float(sc.temp_c), float(self.decay))
+        rot_out, flag_out, veh_out = rot_out.reshape(K.N_ROT_OUT, B, n), flag_out.reshape(2, B, n), \
+            veh_out.reshape(K.N_VEH_OUT, B)
         v_bus, i_bus, p_elec, thrust_total, az, _, _, _ = veh_out
         self.state = plant.PlantState(rot_in[0], rot_in[1], rot_in[2], rot_in[3], veh_in[K.V_SOC],
                                       veh_in[K.V_ALT_M], veh_in[K.V_VZ_MPS], time_s, veh_in[K.V_BUS_CURRENT_A],
@@ -1089,7 +1088,7 @@ class _Batch:
                                 thrust_total, az)
         self.surface, self.last_out = surface, out
         res = dict(zip(_SUM_KEYS, sums))
-        res["out"], res["rho"] = out, air[0].copy()
+        res["out"], res["rho"], res["stacked"] = out, air[0].copy(), sums
         return res
 
     def _advance_steps(self, t: float, cmd: np.ndarray, air: np.ndarray, log_sub: bool) -> dict:
@@ -1145,7 +1144,8 @@ class _Batch:
         crash = np.empty(B, dtype=np.bool_)
         f64 = np.ascontiguousarray
         _tick_row(float(st.time_s), f64(s["t_req"], dtype=float), f64(s["t_dem"], dtype=float), n, k,
-                  np.stack([sums[key] for key in _SUM_KEYS]), f64(st.omega_rpm), f64(out.motor_current_a),
+                  sums["stacked"] if "stacked" in sums else np.stack([sums[key] for key in _SUM_KEYS]),
+                  f64(st.omega_rpm), f64(out.motor_current_a),
                   f64(out.motor_voltage_v), f64(out.esc_loss_w), f64(out.bus_voltage_v, dtype=float),
                   f64(st.motor_temp_c), f64(self.surface, dtype=float), self.surf_meas[rows], f64(st.alt_m, dtype=float),
                   f64(s["alt_est"], dtype=float), f64(cmd, dtype=float), f64(sums["rho"], dtype=float),

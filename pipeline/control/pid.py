@@ -144,20 +144,44 @@ def speed_duty_batch(gains: "SpeedLoopGains", kt: np.ndarray, max_duty: np.ndarr
     return out
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _duty_one(kp, ki, kt, max_duty, w_sp, voltage_v, omega_rpm, integral, dt_s, v_nominal):
+    """:meth:`SpeedLoop.duty` of one vehicle (its operations in its order): (duty, the new integral)."""
+    v = voltage_v if (np.isfinite(voltage_v) and voltage_v > 1.0) else v_nominal
+    w = omega_rpm if np.isfinite(omega_rpm) else w_sp
+    d_ff = kt * w_sp * math.pi / 30.0 / v
+    e = w_sp - w
+    d = d_ff + kp * e + ki * integral
+    d_sat = max_duty if d > max_duty else (0.0 if d < 0.0 else d)
+    if d == d_sat or _sign_nb(e) != _sign_nb(d - d_sat):
+        integral += e * dt_s
+    return d_sat, integral
+
+
 @numba.njit(cache=True, nogil=True)
 def _speed_kernel(kp, ki, kt, max_duty, omega_sp_rpm, voltage_v, omega_rpm, integral, dt_s, v_nominal, out):
-    """:meth:`SpeedLoop.duty` per element (its operations in its order; ``integral`` in place)."""
+    """:meth:`SpeedLoop.duty` per element (``integral`` in place)."""
     for i in range(omega_sp_rpm.shape[0]):
-        v = voltage_v[i] if (np.isfinite(voltage_v[i]) and voltage_v[i] > 1.0) else v_nominal
-        w_sp = omega_sp_rpm[i]
-        w = omega_rpm[i] if np.isfinite(omega_rpm[i]) else w_sp
-        d_ff = kt[i] * w_sp * math.pi / 30.0 / v
-        e = w_sp - w
-        d = d_ff + kp * e + ki * integral[i]
-        d_sat = max_duty[i] if d > max_duty[i] else (0.0 if d < 0.0 else d)
-        if d == d_sat or _sign_nb(e) != _sign_nb(d - d_sat):
-            integral[i] += e * dt_s
-        out[i] = d_sat
+        out[i], integral[i] = _duty_one(kp, ki, kt[i], max_duty[i], omega_sp_rpm[i], voltage_v[i], omega_rpm[i],
+                                        integral[i], dt_s, v_nominal)
+
+
+def speed_duty_rows(gains: "SpeedLoopGains", kt: np.ndarray, max_duty: np.ndarray, cmd: np.ndarray, rows: np.ndarray,
+                    voltage_v: np.ndarray, omega_rpm: np.ndarray, integral: np.ndarray, dt_s: float) -> None:
+    """:func:`speed_duty_batch` for the vehicles ``rows`` of member arrays (the closed loop's batch): vehicle
+    ``rows[q]`` flies ``cmd[0, rows[q]]`` with its ``kt``, ``max_duty`` and ``integral`` (updated in place) and the
+    telemetry ``voltage_v[q]``, ``omega_rpm[q]``; its duty is written to ``cmd[3, rows[q]]``. The same bits."""
+    _speed_rows_kernel(gains.kp_per_rpm, gains.ki_per_rpm_s, kt, max_duty, cmd, np.ascontiguousarray(rows, dtype=np.int64),
+                       np.ascontiguousarray(voltage_v, dtype=float), np.ascontiguousarray(omega_rpm, dtype=float),
+                       integral, float(dt_s), NOMINAL_BUS_V)
+
+
+@numba.njit(cache=True, nogil=True)
+def _speed_rows_kernel(kp, ki, kt, max_duty, cmd, rows, voltage_v, omega_rpm, integral, dt_s, v_nominal):
+    for q in range(rows.shape[0]):
+        j = rows[q]
+        cmd[3, j], integral[j] = _duty_one(kp, ki, kt[j], max_duty[j], cmd[0, j], voltage_v[q], omega_rpm[q],
+                                           integral[j], dt_s, v_nominal)
 
 
 class PidController:
