@@ -683,6 +683,8 @@ class _Batch:
         self.max_duty = np.array([m.speed.max_duty for m in M])
         self.last_gps_t, self.bias_set = np.zeros(b), np.zeros(b, dtype=bool)
         self.gps_used = np.full(b, -1, dtype=np.int64)
+        self._sense_args = None                     # _read_sensors' fixed arguments (built on the first tick)
+        self._all_biased = False                    # every member's EKF has its barometer bias (set at its first fix)
         self.stuck, self.stuck_set = np.full((b, 4), np.nan), np.zeros(b, dtype=bool)
         self.surf_meas = np.full(b, np.nan)
         self.cmd = np.full((4, b), np.nan)          # per member: ω_sp, δ, I_lim, duty of its last tick
@@ -824,8 +826,10 @@ class _Batch:
         altitude is outside the ISA range fails here, as in run())."""
         sc, st = self.sc, self.state
         k = int(round(t / sc.dt_ctrl_s))
-        gust = self.gusts[self.rows, min(k, self.gusts.shape[1] - 1)]
-        p, rho = air_batch.isa_air(st.alt_m, sc.temp_c, sc.rh_pct)
+        air = np.empty((3, len(self.rows)))
+        gust = air[2]
+        np.take(self.gusts[:, min(k, self.gusts.shape[1] - 1)], self.rows, out=gust)
+        p, rho = air_batch.isa_air(st.alt_m, sc.temp_c, sc.rh_pct, air[1], air[0])
         if p is None:
             p, rho, errors = np.empty(len(self.rows)), np.empty(len(self.rows)), {}
             for r in range(len(self.rows)):
@@ -837,26 +841,20 @@ class _Batch:
             if errors:
                 keep = self.fail(errors)
                 p, rho, gust = p[keep], rho[keep], gust[keep]
-        air = np.stack([rho, p, gust])
+            air = np.stack([rho, p, gust])
         self.env[:, self.rows] = air
         return air
 
     def _sense(self, t: float, air: np.ndarray) -> dict:
         """Sensors (newest arrived sample of each stream) and faults of every active member, and the EKF's inputs
         — ``_sense`` of the per-member loop, elementwise over the members (the same operations, the same bits)."""
-        sc, bank, tr, rows, st = self.sc, self.bank, self.truth, self.rows, self.state
-        F = bank.f
-        B, G, E, K = len(rows), F["gps"], F["esc"], _step_kernel
-        out = np.empty((_N_SENSED, B))
-        op0 = self.su["op0"]
-        _read_sensors(np.ascontiguousarray(rows, dtype=np.int64), float(t), tr.all, tr.dt, bank.log["baro"],
-                      bank.ptr["baro"], F["baro"]["t"], F["baro"]["dp"], F["baro"]["dtemp"], bank.log["gps"],
-                      bank.ptr["gps"], G["t"], G["dalt"], G["hdop"], G["fix"], G["keep"], self.gps_used,
-                      bank.log["esc"], bank.ptr["esc"], E["t"], E["rpm_ratio"], E["cur_ratio"], E["dv"],
-                      bank.log["ambient"], bank.ptr["ambient"], F["ambient"]["dtemp"], F["ambient"]["drh"],
-                      bank.log["motor_temp"], bank.ptr["motor_temp"], F["motor_temp"]["t"], F["motor_temp"]["dtemp"],
-                      np.ascontiguousarray(air[1]), st.alt_m, st.omega_rpm, self.surface, float(sc.temp_c),
-                      float(sc.rh_pct), float(op0.bus_current_a), float(self.su["v_nom"]), float(op0.current_a), out)
+        sc, tr, rows, st = self.sc, self.truth, self.rows, self.state
+        out = np.empty((_N_SENSED, len(rows)))
+        if self._sense_args is None:
+            self._sense_args = self._sensor_arrays()
+        streams, consts = self._sense_args
+        _read_sensors(np.ascontiguousarray(rows, dtype=np.int64), float(t), tr.all, tr.dt, *streams,
+                      np.ascontiguousarray(air[1]), st.alt_m, st.omega_rpm, self.surface, *consts, out)
         p_meas, baro_temp, gps_alt, hdop, amb_t, rh, surf = out[0], out[1], out[2], out[3], out[8], out[9], out[10]
         esc = out[4:8]
         self.surf_meas[rows] = surf
@@ -878,12 +876,29 @@ class _Batch:
                 raise ValueError(f"scenario {sc.name}: unknown fault kind {f.kind!r}")
         z_baro = air_batch.pressure_altitude(p_meas)
         fin = np.isfinite(gps_alt)
-        for q in np.flatnonzero(fin & ~self.bias_set[rows]):
-            self.ekf.reset(int(rows[q]), float(z_baro[q] - gps_alt[q]))
-            self.bias_set[rows[q]] = True
+        if not self._all_biased:
+            for q in np.flatnonzero(fin & ~self.bias_set[rows]):
+                self.ekf.reset(int(rows[q]), float(z_baro[q] - gps_alt[q]))
+                self.bias_set[rows[q]] = True
+            self._all_biased = bool(self.bias_set.all())
         self.last_gps_t[rows[fin]] = t
         return dict(z_baro=z_baro, gps_alt=gps_alt, hdop=hdop, p_meas=p_meas, baro_temp=baro_temp, amb_t=amb_t, rh=rh,
                     esc=esc, surf=surf)
+
+    def _sensor_arrays(self):
+        """The arguments of ``_read_sensors`` that are the same arrays every tick (the streams, their read pointers and
+        the GPS bookkeeping, updated in place) and its constants: gathered once per batch."""
+        bank, sc, op0 = self.bank, self.sc, self.su["op0"]
+        F, lg, pt = bank.f, bank.log, bank.ptr
+        G, E = F["gps"], F["esc"]
+        streams = (lg["baro"], pt["baro"], F["baro"]["t"], F["baro"]["dp"], F["baro"]["dtemp"], lg["gps"], pt["gps"],
+                   G["t"], G["dalt"], G["hdop"], G["fix"], G["keep"], self.gps_used, lg["esc"], pt["esc"], E["t"],
+                   E["rpm_ratio"], E["cur_ratio"], E["dv"], lg["ambient"], pt["ambient"], F["ambient"]["dtemp"],
+                   F["ambient"]["drh"], lg["motor_temp"], pt["motor_temp"], F["motor_temp"]["t"],
+                   F["motor_temp"]["dtemp"])
+        consts = (float(sc.temp_c), float(sc.rh_pct), float(op0.bus_current_a), float(self.su["v_nom"]),
+                  float(op0.current_a))
+        return streams, consts
 
     def _estimate(self, s: dict):
         """Every member's EKF in one compiled call (each filter exactly as AltitudeEKF.step runs it): the altitude

@@ -20,11 +20,14 @@ from . import atmosphere
 ALT_MIN_M = -1000.0      # the ISA range of atmosphere.isa: -1000 m .. the tropopause
 
 
-def isa_air(alt_m: np.ndarray, temp_c: float, rh_pct: float):
+def isa_air(alt_m: np.ndarray, temp_c: float, rh_pct: float, p_out: np.ndarray | None = None,
+            rho_out: np.ndarray | None = None):
     """(pressure Pa, density kg/m³) arrays at each altitude of ``alt_m``, the air at ``temp_c`` and ``rh_pct``;
-    (None, None) if an altitude is not finite or outside the ISA range (atmosphere.isa would raise)."""
+    (None, None) if an altitude is not finite or outside the ISA range (atmosphere.isa would raise). ``p_out``,
+    ``rho_out``: contiguous float arrays of the altitudes' length to write them into (new arrays without)."""
     h = np.ascontiguousarray(alt_m, dtype=float)
-    p, rho = np.empty(h.shape[0]), np.empty(h.shape[0])
+    p = np.empty(h.shape[0]) if p_out is None else p_out
+    rho = np.empty(h.shape[0]) if rho_out is None else rho_out
     e_sat, temp_k = _vapour(float(temp_c), float(rh_pct))
     ok = isa_air_kernel(h, atmosphere.T0_K, atmosphere.LAPSE_K_PER_M, atmosphere.P0_PA, atmosphere.PRESSURE_EXPONENT,
                         ALT_MIN_M, atmosphere.TROPOPAUSE_M, e_sat, temp_k, atmosphere.EPSILON, atmosphere.R_AIR, p, rho)
