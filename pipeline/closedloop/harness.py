@@ -1080,10 +1080,11 @@ class _Batch:
         rot_out = np.empty((K.N_ROT_OUT, B * n))
         flag_out = np.empty((2, B * n), dtype=np.bool_)
         veh_out = np.empty(K.N_VEH_OUT * B)
-        time_s, idx = st.time_s, np.empty(self.n_sub, dtype=np.int64)
-        for k in range(self.n_sub):                 # plant.step's time_s + dt_s, step by step
-            time_s = time_s + self.dt
-            idx[k] = self.truth.index(time_s)
+        time_s, steps, dt, rec_dt, last = st.time_s, [], self.dt, self.truth.dt, self.truth.n - 1
+        for _ in range(self.n_sub):                 # plant.step's time_s + dt_s, step by step (_BatchTruth.index)
+            time_s = time_s + dt
+            steps.append(min(int(round(time_s / rec_dt)), last))
+        idx = np.array(steps, dtype=np.int64)
         surface = np.array(self.surface, dtype=float)
         sums = np.zeros((5, B))
         with_acc = bool(sc.leap)
