@@ -42,13 +42,15 @@ reading (every stream's newest arrived sample, the truth at its instant, its err
 The step evaluates the rotor (BEMT) and the motor/ESC/thermal work once per vehicle whose rotors have identical
 inputs — every vehicle here, since each gets one command for its six rotors — bit-identical to six evaluations
 (tested, and per rotor as soon as one rotor differs: a motor fault, a different temperature).
-Cost (2-core machine, closed-loop bench: 30 PID vehicles x 20 s, ~0.8 CPU s): the step kernel ~7.5 µs per
-vehicle-step, of which one rotor's BEMT is ~6.5 µs (12 stations x 6 fixed-point iterations, each with exp, arccos
-and two pow), ~0.45 CPU s; the rest is Python per tick and per member (member setup ~70 ms: clocks and sensor
-errors drawn per seed; the tick record, air, demand, controller, EKF and DataFrames, ~15-60 ms each). The
-kernel alone bounds the batch at ~1,300 simulated s per CPU s. In an evaluation batch (all 7 controllers), the
-oracle's exhaustive pitch search and the HAARN controllers' Python (feature checks, torch call, rotor map)
-dominate.
+Cost (2-core machine, closed-loop bench: 30 PID vehicles x 20 s): the step kernel ~7.5-8 µs per vehicle-step, of
+which one rotor's BEMT is ~6.6 µs (12 stations x 6 fixed-point iterations, each with exp, arccos and two pow),
+~0.45 CPU s of the batch's ~0.7; the rest is member setup (~85 ms: clocks and sensor errors drawn per seed in
+``pipeline.sim``), the DataFrames (~30 ms) and ~0.15 s of Python per tick (~10 compiled calls and their glue: the air
+``air_batch.isa_air``, the sensor reading ``_read_sensors``, ``air_batch.pressure_altitude``, the EKF
+``_estimate_kernel``, the altitude hold and speed loop ``pid._hold_kernel``/``speed_duty_rows``, the PID's thrust
+map, the fused tick, the row ``_tick_row``). The kernel alone bounds the batch at ~1,300 simulated s per CPU s.
+In an evaluation batch (all 7 controllers), the oracle's exhaustive pitch search and the HAARN controllers'
+Python (support-set query, torch call per member, rotor map, sensed air) dominate.
 """
 from __future__ import annotations
 
