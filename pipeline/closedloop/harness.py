@@ -716,6 +716,7 @@ class _Batch:
             self.vec_m[js] = True
         self.guarded = [j for j, m in enumerate(self.M) if m.guard_flag]
         self._groups_of = None
+        self._no_haarn: dict[int, np.ndarray] = {}
 
     def drop(self, gone: np.ndarray):
         """Remove batch rows (a boolean mask over the active rows: members that crashed or stopped)."""
@@ -1168,16 +1169,22 @@ class _Batch:
                   f64(st.motor_temp_c), f64(self.surface, dtype=float), self.surf_meas[rows], f64(st.alt_m, dtype=float),
                   f64(s["alt_est"], dtype=float), f64(cmd, dtype=float), f64(sums["rho"], dtype=float),
                   float(sc.temp_c), vals, crash)
-        haarn = np.zeros(B, dtype=bool)
         if self.guarded:
+            haarn = np.zeros(B, dtype=bool)
             for r, j in enumerate(rows.tolist()):
                 m = self.M[j]
                 haarn[r] = bool(m.guard_flag and m.controller.guard.enabled)
+        else:                       # no guarded member: one read-only all-False column shared by the blocks
+            haarn = self._no_haarn.get(B)
+            if haarn is None:
+                haarn = self._no_haarn[B] = np.zeros(B, dtype=bool)
+                haarn.flags.writeable = False
         self._add_block(vals, haarn, False)
         stop = crash.copy()
-        for r in np.flatnonzero(crash):
-            self.M[int(rows[r])].crashed = True
-            self.M[int(rows[r])].error = "FloatingPointError: plant state became non-finite"
+        if crash.any():
+            for r in np.flatnonzero(crash):
+                self.M[int(rows[r])].crashed = True
+                self.M[int(rows[r])].error = "FloatingPointError: plant state became non-finite"
         if sc.threshold_c is not None:
             for r in np.flatnonzero(~crash & (self.surf_meas[rows] >= sc.threshold_c)):
                 m = self.M[int(rows[r])]
