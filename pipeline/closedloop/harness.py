@@ -440,20 +440,28 @@ def _truth_one(truth, key, j, t, dt, fallback):
     return x
 
 
-@numba.njit(cache=True, nogil=True)
-def _estimate_kernel(bufs, rows, z_baro, z_gps, hdop, dt_s, h, v):
+def _estimate_kernel(bufs, rows, z_baro, z_gps, hdop, dt_s, h, v) -> int:
     """Every member's EKF step (``fusion._batch_online_step``: each filter exactly as AltitudeEKF.step runs it) and
-    the loop's reading of it: the altitude estimate (the barometer's where the filter gives none) and the vertical
-    speed (0 while the filter is not initialised). Returns -1, or the first position whose row is not a filter."""
+    the loop's reading of it (:func:`_estimate_readout`): the altitude estimate (the barometer's where the filter
+    gives none) and the vertical speed (0 while the filter is not initialised), into ``h`` and ``v``. Returns -1, or
+    the first position whose row is not a filter. Two compiled calls, not one calling the other: numba's on-disk
+    cache of a function does not notice an edit to another module's function it calls (``prep/fusion.py``)."""
     bad = _fusion._batch_online_step(bufs, rows, z_baro, z_gps, hdop, dt_s, h, v)
     if bad >= 0:
         return bad
+    _estimate_readout(bufs, rows, z_baro, _fusion._B_ST + _fusion._S_INIT, h, v)
+    return -1
+
+
+@numba.njit(cache=True, nogil=True)
+def _estimate_readout(bufs, rows, z_baro, init_col, h, v):
+    """v = 0 where it is NaN and the filter (``bufs[rows[k]]``, initialised flag at ``init_col``) is not initialised;
+    h = the barometer's altitude where it is not finite."""
     for k in range(rows.shape[0]):
-        if v[k] != v[k] and bufs[rows[k], _fusion._B_ST + _fusion._S_INIT] == 0.0:
+        if v[k] != v[k] and bufs[rows[k], init_col] == 0.0:
             v[k] = 0.0
         if not np.isfinite(h[k]):
             h[k] = z_baro[k]
-    return -1
 
 
 _N_SENSED = 11      # rows of _read_sensors' output: p, baro T, gps alt, HDOP, ESC (w, I_in, V, I_phase), T, RH, surface

@@ -74,7 +74,7 @@ class AltitudeHold:
         out = np.empty(len(alt_m))
         _hold_kernel(np.ascontiguousarray(alt_m, dtype=float), np.ascontiguousarray(vz_mps, dtype=float), integral,
                      self.alt_ref_m, g.kp_per_s2, g.ki_per_s3, g.kd_per_s, g.a_min_mps2, g.a_max_mps2, float(dt_s),
-                     self.mass_kg, self.n_rotors, out)
+                     self.mass_kg, self.n_rotors, G0_MPS2, out)
         return out
 
 
@@ -87,8 +87,9 @@ def _sign_nb(x):
 
 
 @numba.njit(cache=True, nogil=True)
-def _hold_kernel(alt_m, vz_mps, integral, alt_ref, kp, ki, kd, a_min, a_max, dt_s, mass, n_rotors, out):
-    """:meth:`AltitudeHold.thrust_demand_n` per element (its operations in its order; ``integral`` in place)."""
+def _hold_kernel(alt_m, vz_mps, integral, alt_ref, kp, ki, kd, a_min, a_max, dt_s, mass, n_rotors, g0, out):
+    """:meth:`AltitudeHold.thrust_demand_n` per element (its operations in its order; ``integral`` in place; ``g0``
+    an argument, not a global: numba's cache would not see an edit of params.py)."""
     for i in range(alt_m.shape[0]):
         alt, vz = alt_m[i], vz_mps[i]
         if not (np.isfinite(alt) and np.isfinite(vz)):
@@ -98,7 +99,7 @@ def _hold_kernel(alt_m, vz_mps, integral, alt_ref, kp, ki, kd, a_min, a_max, dt_
         a_sat = a_max if a > a_max else (a_min if a < a_min else a)
         if a == a_sat or _sign_nb(e) != _sign_nb(a):
             integral[i] += e * dt_s
-        out[i] = mass * (G0_MPS2 + a_sat) / n_rotors
+        out[i] = mass * (g0 + a_sat) / n_rotors
 
 
 @dataclass
