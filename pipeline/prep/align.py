@@ -57,7 +57,7 @@ import numpy as np
 import pandas as pd
 from numba import njit
 from scipy import special
-from scipy.ndimage import median_filter
+from scipy.ndimage import median_filter, minimum_filter1d
 
 from .timebase import NS_PER_S
 
@@ -454,6 +454,7 @@ def change_points(x: np.ndarray, y: np.ndarray, p: AlignParams) -> tuple[list[di
     for f in found:
         f["block_spread"] = spread
         f["levels"] = e
+        f["slope"] = slope
     return found, thr
 
 
@@ -473,6 +474,128 @@ def _split_index(x, y, lo, hi, slope, level_before, step):
         return lo + (int(below[-1]) + 1 if below.size else 0)
     below = np.flatnonzero(r < level_before - margin)
     return lo + (int(below[0]) if below.size else 0)
+
+
+def _segment_levels(r: np.ndarray, lam: float, min_len: int, penalty: float) -> list[int]:
+    """Optimal partition of ``r`` (latency residuals, ns, in arrival order) into stretches of constant floor:
+    each stretch's messages are its floor plus ``Exp(λ)``, whose maximum-likelihood floor is the stretch's
+    minimum, so a stretch costs ``Σ(r - min r)/λ`` nats; every stretch costs ``penalty`` more and holds at least
+    ``min_len`` messages (dynamic programme, O(m²)). Returns the first index of each stretch but the first."""
+    m = len(r)
+    cs = np.concatenate([[0.0], np.cumsum(r)])
+    best = np.full(m + 1, np.inf)
+    best[0] = -penalty
+    arg = np.zeros(m + 1, dtype=np.int64)
+    for j in range(min_len, m + 1):
+        i = np.arange(0, j - min_len + 1)
+        mins = np.minimum.accumulate(r[j - 1::-1])[::-1][: len(i)]          # min r[i:j]
+        cost = best[i] + penalty + (cs[j] - cs[i] - (j - i) * mins) / lam
+        k = int(np.argmin(cost))
+        best[j], arg[j] = cost[k], i[k]
+    cuts, j = [], m
+    while j > 0:
+        j = int(arg[j])
+        if j > 0:
+            cuts.append(j)
+    return sorted(cuts)
+
+
+def refine_merged_steps(x: np.ndarray, y: np.ndarray, detail: list[dict], found: list[dict], thr: float,
+                        cong_g: list, p: AlignParams, grid: tuple | None = None) -> list[dict]:
+    """Split change points into the several clock steps they may hold (messages in the grid-clean order).
+
+    The change points compare medians of ``jump_window_blocks`` block minima on each side, so steps closer
+    than that window (2 × 5 blocks of 25 messages: 50 s at 5 Hz) merge: three +1.2 ms steps 8 s apart at
+    5 Hz were found as one +3.6 ms step (at 10 Hz as one of 2.4 ms, or two misplaced), the 40-80 messages
+    between them on the wrong clock by 1.2-2.4 ms and the bound blind to it. Change points between clean
+    stretches (no congested run next to them) closer than two windows form one region; around it (two
+    windows each side: the change point may sit on any of the steps it merged) the
+    latencies, detrended by the local drift (the envelopes of the outer quarters), are cut at message level
+    into stretches of constant floor (:func:`_segment_levels`, penalty ``1.5·ln m`` nats per stretch, ≥ 10 messages
+    each). A cut counts only where both the floors (minima) and the lower quartiles of its two stretches move
+    the same way, by ``thr`` and ``thr/2`` (a single late stamp moves a minimum, not a quartile). Where the
+    stamps lie on a grid (``grid`` = (phase of each message, period, σ_grid)), every cut must also move the
+    grid phase by its step (within half of it: :func:`_phase_confirms`): a narrow congestion burst, whose
+    rise the cuts also split, moves no phase. The cuts replace the region's change points when there are
+    more of them and all are confirmed; otherwise the change points stay (and are classified as before).
+    """
+    if not detail or not found:
+        return detail
+    n, w = len(y), (p.jump_window_blocks + 2) * p.block_size
+    slope = float(found[0].get("slope", 0.0))
+    cong = [(a, b) for a, b, _ in cong_g]
+    groups: list[list[int]] = []
+    for i, d in enumerate(detail):
+        clean = d["hi"] <= d["lo"] and not any(c0 < d["split"] + w and c1 > d["split"] - w for c0, c1 in cong)
+        if clean and groups and groups[-1][-1] == i - 1 and detail[i - 1]["split"] + 2 * w > d["split"] \
+                and groups[-1][0] >= 0:
+            groups[-1].append(i)
+        else:
+            groups.append([i] if clean else [-1 - i])
+    out: list[dict] = []
+    for g in groups:
+        if g[0] < 0:
+            out.append(detail[-1 - g[0]])
+            continue
+        first, last = detail[g[0]], detail[g[-1]]
+        # the change point may sit on any of the steps it merged: two windows each side
+        a0 = max(detail[g[0] - 1]["split"] + 1 if g[0] else 0, first["split"] - 2 * w)
+        b0 = min(detail[g[-1] + 1]["split"] - 1 if g[-1] + 1 < len(detail) else n, last["split"] + 2 * w)
+        parts = _region_cuts(x[a0:b0], y[a0:b0] - slope * x[a0:b0], thr) if b0 - a0 >= 40 else []
+        total, found_total = sum(j for _, j in parts), sum(detail[i]["jump_ns"] for i in g)
+        if len(parts) <= len(g) or (abs(found_total) >= thr and np.sign(total) != np.sign(found_total)) \
+                or (grid is not None and not _phase_confirms(grid, a0, b0, parts)):
+            out.extend(detail[i] for i in g)
+            continue
+        out.extend({"split": a0 + c, "jump_ns": jump, "lo": a0 + c, "hi": a0 + c, "refined": True}
+                   for c, jump in parts)
+    return out
+
+
+def _phase_confirms(grid: tuple, a0: int, b0: int, parts: list[tuple[int, float]]) -> bool:
+    """Every cut of ``parts`` (region [a0, b0)) moves the stamps' grid phase by its step: the circular
+    medians of the phases of (at most 50) messages on each side, within its stretches, differ by ``-step``
+    (a stamp step of +s lowers ``log - publish`` by s) to within half of it and by more than
+    ``max(0.25 ms, 6·σ_level)``."""
+    phase, period, sigma = grid
+    edges = [a0, *[a0 + c for c, _ in parts], b0]
+    for k, (c, jump) in enumerate(parts):
+        b_lo, mid, a_hi = max(edges[k], edges[k + 1] - 50), edges[k + 1], min(edges[k + 2], edges[k + 1] + 50)
+        before = _circular_median(phase[b_lo:mid], period)
+        after = _circular_median(phase[mid:a_hi], period)
+        delta = float(_wrap(after - before, period))
+        level = 6.0 * 1.2533 * sigma * math.sqrt(2.0 / max(min(mid - b_lo, a_hi - mid), 1))
+        if abs(delta) <= max(0.25 * NS_PER_MS, level) or abs(float(_wrap(delta + jump, period))) > 0.5 * abs(jump):
+            return False
+    return True
+
+
+def _region_cuts(xs: np.ndarray, r: np.ndarray, thr: float) -> list[tuple[int, float]]:
+    """Confirmed floor changes [(index, step ns)] of the detrended latencies ``r`` of one region."""
+    q = max(10, len(r) // 4)              # local drift: the envelopes of the outer messages on each side
+    (_, s1), (_, s2) = envelope_line(xs[:q], r[:q]), envelope_line(xs[-q:], r[-q:])
+    r = r - 0.5 * (s1 + s2) * (xs - xs[0])
+    floor = minimum_filter1d(r, size=min(25, len(r)), mode="nearest")
+    lam = max(float(np.median(r - floor)) / math.log(2.0), 0.05 * NS_PER_MS)
+    rc = np.minimum(r, floor + 6.0 * lam)                          # spikes do not move a floor
+    cuts = _segment_levels(rc, lam, 10, 1.5 * math.log(len(r)))
+    return _confirmed_cuts(rc, cuts, thr)
+
+
+def _confirmed_cuts(r: np.ndarray, cuts: list[int], thr: float) -> list[tuple[int, float]]:
+    """The cuts of :func:`_segment_levels` whose two stretches differ in floor *and* lower quartile by at
+    least ``thr``, the same way (cuts that fail are removed and the stretches re-measured): [(cut, step)]."""
+    cuts = list(cuts)
+    while True:
+        edges = [0, *cuts, len(r)]
+        seg = [r[a:b] for a, b in zip(edges[:-1], edges[1:])]
+        lo = [float(v.min()) for v in seg]
+        qu = [float(np.percentile(v, 25)) for v in seg]
+        bad = [k for k in range(len(cuts)) if not (abs(lo[k + 1] - lo[k]) >= thr and abs(qu[k + 1] - qu[k]) >= 0.5 * thr
+                                                   and np.sign(lo[k + 1] - lo[k]) == np.sign(qu[k + 1] - qu[k]))]
+        if not bad:
+            return [(c, lo[k + 1] - lo[k]) for k, c in enumerate(cuts)]
+        cuts.pop(min(bad, key=lambda k: abs(lo[k + 1] - lo[k])))
 
 
 def classify_changes(found: list[dict], thr: float, p: AlignParams, n: int, e: np.ndarray | None = None,
@@ -666,7 +789,7 @@ def _constant(y: np.ndarray) -> float:
     return float(np.median(np.sort(y)[: max(1, len(y) // 4)]))
 
 
-def _fit_segments(ts, yf, y0, bounds, bad_stamp, congested, step_of, floor_ns, p: AlignParams):
+def _fit_segments(ts, yf, y0, bounds, bad_stamp, congested, step_of, floor_ns, p: AlignParams, exclude=None):
     """Per segment between clock steps: a local outlier test and the piecewise lower envelope of ``yf``
     (a constant where too few clean messages remain). Returns (envelope, fitted, outlier, constant, segments,
     methods)."""
@@ -681,6 +804,8 @@ def _fit_segments(ts, yf, y0, bounds, bad_stamp, congested, step_of, floor_ns, p
         x = (ts[s:e] - xs0).astype(np.float64)
         y = yf[s:e]
         cand = ~bad_stamp[s:e] & ~congested[s:e]
+        if exclude is not None and (cand & ~exclude[s:e]).sum() >= p.min_samples:
+            cand &= ~exclude[s:e]         # re-stamped messages: their latency carries the sample jitter
         if cand.sum() < p.min_samples:
             c = _constant(y[cand] if cand.any() else y)
             env[s:e] = c
@@ -764,8 +889,10 @@ def _place_steps(ts, tl, gi, detail, bad_stamp, sigma_grid, ambiguous, p: AlignP
         s = int(gi[d["split"]]) if d["split"] < len(gi) else n
         if 0 < s < n:
             lo = int(gi[d["lo"]]) if d["lo"] < len(gi) else n
-            raw.append((s, lo if d["hi"] > d["lo"] else s, d["jump_ns"]))
+            raw.append((s, lo if d["hi"] > d["lo"] else s, d["jump_ns"], bool(d.get("refined"))))
     raw.sort()
+    refined = [r[3] for r in raw]
+    raw = [r[:3] for r in raw]
     splits, step_of, hidden = set(), {}, []
     # the grid phase tells a step from a latency change only for steps well inside half a period
     period = (_grid_period(ts) or 0.0) if sigma_grid is not None and raw else 0.0
@@ -778,6 +905,9 @@ def _place_steps(ts, tl, gi, detail, bad_stamp, sigma_grid, ambiguous, p: AlignP
         # from block minima may begin a few blocks after the step (or end before it)
         lo = max(min(run_lo, int(gi[max(gl - w, 0)]) if len(gi) else s) - (w if run_lo < s else 0), prev + 1)
         hi = min(int(gi[min(gl + w, len(gi) - 1)]) if len(gi) else s, nxt - 1, n - 1)
+        if refined[i]:       # placed by the message-level floors: look near it, the phase levels clear of the others
+            h = max(2, min(8, (s - prev) // 3, (nxt - s) // 3))
+            lo, hi = max(s - h, prev + 1), min(s + h, nxt - 1, n - 1)
         reach = max(5, min(50, lo - prev - 1, nxt - hi - 1))
         info: dict = {}
         at = locate_step_on_grid(ts, lo, hi, bad_stamp, sigma_grid, p, reach=reach, size_ns=jump, info=info)
@@ -854,13 +984,17 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
     detail: list[dict] = []
     splits_g, cong_g, amb_g = classify_changes(found, thr, p, len(gi), found[0]["levels"] if found else None,
                                                detail)
+    grid = None
+    if len(detail) and sigma_grid is not None and _grid_period(ts) is not None:
+        period_r, phase_r, _ = _refine_period(ts, _grid_period(ts), p.stamp_window, force=True)
+        grid = (phase_r[gi], period_r, sigma_grid)
+    detail = refine_merged_steps(xg[gi], yf[gi], detail, found, thr, cong_g, p, grid)
     congested, congestion, ambiguous, amb_report = _fault_spans(tl, gi, cong_g, amb_g, p)
     unplaced: list[dict] = []
     splits, step_of, hidden = _place_steps(ts, tl, gi, detail, bad_stamp, sigma_grid, ambiguous, p, unplaced)
-    amb_report = amb_report + unplaced
     bounds = [0, *[s for s in splits if 0 < s < n], n]
     env, fitted, outlier, constant_seg, segments, methods = _fit_segments(ts, yf, y0, bounds, bad_stamp, congested,
-                                                                          step_of, floor_ns, p)
+                                                                          step_of, floor_ns, p, restamped)
     r = yf - env
     noise = stamp_noise(r[fitted])
     # Shift to the noise-free floor only where stamp noise is resolved: σ̂ above noise_min_ms and above the
@@ -868,6 +1002,15 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
     n_fit = max(int(fitted.sum()), 1)
     resolved = np.isfinite(noise["sigma_ns"]) and noise["sigma_ns"] > max(
         p.noise_min_ms * NS_PER_MS, 5.0 * noise["lambda_ns"] / np.sqrt(n_fit))
+    sharp = floor_not_reached(ts, yf - env, fitted & ~restamped, p) if resolved and sigma_grid is not None else None
+    if sharp is not None and sharp["link"]:
+        # the link never reached a floor (not stamp noise): the envelope is the lowest latency seen, not moved,
+        # and the declared floor is not verified by this stream (verdict at best degraded)
+        resolved = False
+        unplaced.append({"start_ns": int(tl[0]), "stop_ns": int(tl[-1]), "level_ms": None, "spread_ratio": None,
+                         "why": f"latencies do not pile up at a floor and the stamp grid shows no stamp noise "
+                                f"(z {sharp['z']:.1f}, stamp noise would give {sharp['z_noise']:.1f}): the link never "
+                                "reached its floor, the declared floor is not verified"})
     mu = noise["mu_ns"] if resolved else 0.0
     t_hat = ts + y0 + np.rint(env + mu).astype(np.int64) - floor_ns
     lat = np.where(outlier, np.nan, r - mu)
@@ -875,7 +1018,10 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
         # Salvage: a message whose stamps disagree keeps its FC stamp minus the typical latency.
         typical = np.nanmedian(lat) if np.isfinite(lat).any() else 0.0
         t_hat[outlier] = tl[outlier] - floor_ns - int(round(typical))
-    quality = _quality(yf, env + mu, fitted, outlier, constant_seg, ambiguous, noise, sigma_grid, thr, p, congested, tl)
+    quality = _quality(yf, env + mu, fitted, outlier, constant_seg, ambiguous, noise, sigma_grid, thr, p, congested, tl,
+                       restamped)
+    quality["floor_sharpness"] = sharp
+    amb_report = amb_report + unplaced
     amb_report = amb_report + _stamp_check_entries(ts_raw, ts, tl, restamped, sigma_grid, quality, p)
     quality.update(congestion=congestion, ambiguous=amb_report, steps_in_congestion=hidden,
                    steps=[{"at_ns": int(tl[sg["start"]]), "size_ms": sg.get("step_ms")} for sg in segments[1:]],
@@ -887,6 +1033,56 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
         sg["outliers"] = int(outlier[sg["start"]:sg["stop"]].sum())
         sg["mu_ns"] = float(mu)
     return ClockFit(t_hat, lat, outlier, segments, method, quality, restamped)
+
+
+def floor_not_reached(ts: np.ndarray, r: np.ndarray, fitted: np.ndarray, p: AlignParams) -> dict[str, Any] | None:
+    """Whose is the smoothing of the residuals' low end, the stamps' or the link's?
+
+    A clean link's latencies pile up at its floor (exponential jitter: the density is highest at the floor);
+    where the lowest residuals do not (the fitted ``Exp(λ) + N(0, σ²)`` has σ resolved), either the publish
+    stamps carry noise (the envelope is then moved to the noise-free floor, :func:`fit_clock`) or the link never
+    reached its floor (a congestion that lasts the whole session: every latency 1-1.5 ms above it). The two
+    differ on the stamp grid: stamp noise ``n`` lowers ``log - publish`` by ``n`` *and* moves the stamp off its
+    grid by ``+n``, so the lowest residuals (≤ their 10 % quantile) sit late on their grid, by about
+    ``E[n | low]``; a link's extra delay leaves the grid alone. ``z`` = the mean grid deviation of the lowest
+    residuals minus that of the middle ones (40-90 %), over its standard error; ``z_noise`` = the ``z`` stamp
+    noise of the fitted σ would give (Monte Carlo of the fitted model, fixed seed). ``fitted``: the messages to
+    use (fitted, not re-stamped: a stamp re-stamped on its grid slot has no grid deviation, its sample jitter is
+    in its latency). Returns None when the grid cannot tell (no grid, fewer than 200 messages, σ not resolved on
+    them, ``z_noise`` < 6); else ``{z, z_noise, link}``, ``link``
+    True when ``z < z_noise / 3``: the smoothing is not on the stamps, the link never reached a floor the
+    residuals can show, and the declared floor is not verified by them (how far above it the link ran cannot
+    be told from one stream: a floor error)."""
+    period = _grid_period(ts)
+    fi = np.flatnonzero(fitted)
+    if period is None or len(fi) < 200:
+        return None
+    noise = stamp_noise(r[fi])               # on these messages only (re-stamped ones have no grid deviation)
+    if not (np.isfinite(noise["sigma_ns"]) and noise["sigma_ns"] > max(p.noise_min_ms * NS_PER_MS,
+                                                                        5.0 * noise["lambda_ns"] / math.sqrt(len(fi)))):
+        return None
+    period, phase, med = _refine_period(ts, period, p.stamp_window, force=True)
+    dev = _wrap(phase - med, period)[fi]
+    rf = r[fi]
+    q10, q40, q90 = np.quantile(rf, [0.1, 0.4, 0.9])
+    low, mid = rf <= q10, (rf > q40) & (rf <= q90)
+    if low.sum() < 20 or mid.sum() < 20:
+        return None
+    se = math.sqrt(float(np.var(dev[low])) / low.sum() + float(np.var(dev[mid])) / mid.sum())
+    if not se > 0:
+        return None
+    z = (float(np.mean(dev[low])) - float(np.mean(dev[mid]))) / se
+    lam, sigma = noise["lambda_ns"], noise["sigma_ns"]
+    rng = np.random.default_rng(0)
+    m = 20000
+    nz = rng.normal(0.0, sigma, m)
+    sim_r = rng.exponential(lam, m) - nz
+    s10, s40, s90 = np.quantile(sim_r, [0.1, 0.4, 0.9])
+    shift = float(np.mean(nz[sim_r <= s10]) - np.mean(nz[(sim_r > s40) & (sim_r <= s90)]))
+    z_noise = shift / se
+    if z_noise < 6.0:
+        return None
+    return {"z": round(z, 2), "z_noise": round(z_noise, 2), "link": bool(z < z_noise / 3.0)}
 
 
 def _stamp_check_entries(ts_raw: np.ndarray, ts: np.ndarray, tl: np.ndarray, restamped: np.ndarray,
@@ -947,7 +1143,7 @@ def tail_excess(r: np.ndarray, lam: float, sigma: float, extra: float = 2.0) -> 
 
 
 def _quality(y, model, fitted, outlier, constant_seg, ambiguous, noise, sigma_grid, thr, p,
-             congested=None, tl=None) -> dict[str, Any]:
+             congested=None, tl=None, restamped=None) -> dict[str, Any]:
     """The truth-free p99 error bound of one channel (see the module docstring)."""
     r = y - model
     rf = r[fitted]
@@ -978,6 +1174,10 @@ def _quality(y, model, fitted, outlier, constant_seg, ambiguous, noise, sigma_gr
     tail = oi[t_mask]
     b[tail] = np.maximum(b[tail], r[tail] + misfit)
     b[outlier] = outlier_b
+    if restamped is not None and sigma_grid is not None:
+        # a re-stamped message sits on its interpolated grid slot: its sample jitter is not in its stamp, so its
+        # aligned instant is off by that jitter (≤ 2.576·σ_grid at p99) besides the envelope's misfit
+        b[restamped] = np.maximum(b[restamped], misfit + 2.576 * sigma_grid)
     b[constant_seg] = np.maximum(b[constant_seg], const_b + 2.576 * sigma)
     b += ambiguous * NS_PER_MS
     over = np.flatnonzero(b > p.goal_ms * NS_PER_MS) if tl is not None else np.zeros(0, np.int64)
