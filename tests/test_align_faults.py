@@ -552,3 +552,80 @@ def test_a_population_of_stamps_just_over_the_goal_is_restamped_and_flagged(rate
     ch = next(iter(rep["channels"].values()))
     assert any("pass the grid test" in (a.get("why") or "") for a in ch["ambiguous"]), ch["ambiguous"]
     assert rep["outliers_restamped"] >= 0.5 * (3 * n // 100)     # most of them are caught and re-stamped
+
+
+# Review 14c: three 1.2 ms clock steps 8 s apart on 5 Hz and 10 Hz streams (40-80 messages between them) merged
+# into one change point (the change-point window is 2 × 5 blocks of 25 messages): ok with true p99 up to 1.15 ms
+# and the bound blind to it (on the parent commit, sign patterns +++, +-+, ++-, +-- and seeds 0-9: 15 of 40 runs
+# silent at 5 Hz, all 40 flagged at 10 Hz, 25 of them with true p99 1.02-1.48 ms). Now the region is cut at message
+# level into stretches of constant floor, each cut confirmed by the floors, the lower quartiles and the stamp grid.
+@pytest.mark.parametrize("rate,dur", [(5.0, 900.0), (10.0, 600.0)])
+@pytest.mark.parametrize("signs", ["+++", "+-+", "+--"])
+@pytest.mark.parametrize("seed", [0, 1, 2, 5])
+def test_three_steps_8s_apart_at_5_and_10hz_are_found(rate, dur, signs, seed):
+    t0 = float(np.random.default_rng(500 + seed).uniform(100, dur - 150))
+    steps = [[t0 + 8.0 * i, 1.2 * (1 if c == "+" else -1)] for i, c in enumerate(signs)]
+    true_p99, rep = _default_clock_run({"steps_ms": steps}, seed, rate, dur)
+    assert not (rep["verdict"] == "ok" and true_p99 > 1.0), \
+        f"silent: true p99 {true_p99:.3f} ms, bound {rep['alignment_bound_p99_ms']:.3f}"
+    if rep["verdict"] == "ok":
+        assert rep["alignment_bound_p99_ms"] >= true_p99
+    ch = next(iter(rep["channels"].values()))
+    found = [s["size_ms"] for s in ch["steps"]]
+    assert len(found) == 3 and all(s is not None for s in found), found          # each step found and fitted
+    assert [np.sign(s) for s in found] == [np.sign(s) for _, s in steps]
+    assert all(abs(abs(s) - 1.2) < 0.35 for s in found), found
+    assert true_p99 < 1.0 and rep["verdict"] == "ok"
+
+
+def test_merged_step_refinement_invents_nothing_on_a_single_step():
+    """A single 1.2 ms step at 5 Hz stays one step (the message-level cut is used only when it finds more)."""
+    true_p99, rep = _default_clock_run({"steps_ms": [[400.0, 1.2]]}, 3, 5.0, 900.0)
+    ch = next(iter(rep["channels"].values()))
+    assert len(ch["steps"]) == 1 and rep["verdict"] == "ok" and true_p99 < 1.0
+
+
+# Review 14b: congestion for the whole session, every latency U(1, 1.5) ms above the floor: ok with true p99
+# 1.24-1.33 ms (39/40 runs silent). Its 1 ms offset is a floor error no single stream can show; its 0.5 ms width
+# is seen: the latencies do not pile up at a floor (the Exp + N fit resolves σ ≈ 0.15 ms), and the stamp grid,
+# which stamp noise would move with the latencies' low end (z 2.9-16 on 0.1 ms stamp noise), does not move
+# (z -2.5 … 1.9). The channel says so (ambiguous: verdict at best degraded). Stamp noise keeps its shift and ok.
+CONG_ALWAYS_SMALL = {"congestion_bursts": 1, "congestion_s": 100000.0, "congestion_ms": [1.0, 1.5]}
+
+
+@pytest.mark.parametrize("rate,dur,seed", [(50.0, 300.0, 0), (10.0, 600.0, 1), (100.0, 180.0, 2), (5.0, 900.0, 3),
+                                           (20.0, 1800.0, 4), (50.0, 300.0, 5)])
+def test_permanent_small_congestion_is_flagged(rate, dur, seed):
+    true_p99, rep = _default_clock_run(CONG_ALWAYS_SMALL, seed, rate, dur)
+    assert true_p99 > 1.0                                   # a real fault: no shift can remove its offset
+    assert rep["verdict"] != "ok", f"silent: true p99 {true_p99:.3f} ms, bound {rep['alignment_bound_p99_ms']}"
+    ch = next(iter(rep["channels"].values()))
+    assert ch["floor_sharpness"]["link"] is True
+    assert any("do not pile up at a floor" in (a.get("why") or "") for a in ch["ambiguous"])
+
+
+@pytest.mark.parametrize("rate,dur,seed", [(50.0, 300.0, 0), (10.0, 600.0, 1), (5.0, 900.0, 3)])
+def test_stamp_noise_is_not_taken_for_a_link_that_never_reaches_its_floor(rate, dur, seed):
+    """0.1 ms stamp noise smooths the low end too, but moves the stamps off their grid with it: kept as stamp noise
+    (envelope moved to the noise-free floor), ok, bound ≥ truth; a clean stream has no resolved σ at all."""
+    true_p99, rep = _default_clock_run({"stamp_noise_ms": 0.1}, seed, rate, dur)
+    ch = next(iter(rep["channels"].values()))
+    assert rep["verdict"] == "ok" and rep["alignment_bound_p99_ms"] >= true_p99
+    assert ch["floor_sharpness"] is None or ch["floor_sharpness"]["link"] is False
+    true_p99, rep = _default_clock_run({}, seed, rate, dur)
+    ch = next(iter(rep["channels"].values()))
+    assert rep["verdict"] == "ok" and ch["floor_sharpness"] is None
+
+
+#: Known silent (docs/alignment.md): on short or slow streams the σ ≈ 0.15 ms of the congestion's width is below
+#: what the residuals resolve (5·λ/√n: 0.19 ms at 1,600 messages), so nothing separates the stream from a clean one;
+#: measured 9/10 silent at 10 Hz × 160 s (the battery of a default flight), 10/10 at 5 Hz × 300 s, 2/10 at 10 Hz ×
+#: 300 s, 0/10 at 50 Hz × 160 s. The tick check resolves the battery to 3.5-6.9 ms per flight, 1.7-2.2 ms per
+#: three-flight campaign: the ~1.25 ms stays inside it (0/8 and 0/6 flagged).
+@pytest.mark.xfail(strict=True, reason="known silent: permanent congestion of 1-1.5 ms on a stream of < ~2,500 "
+                                       "messages (docs/alignment.md)")
+@pytest.mark.parametrize("rate,dur,seed", [(10.0, 160.0, 0), (10.0, 160.0, 2), (5.0, 300.0, 0)])
+def test_permanent_small_congestion_on_a_short_stream_is_silent(rate, dur, seed):
+    true_p99, rep = _default_clock_run(CONG_ALWAYS_SMALL, seed, rate, dur)
+    assert true_p99 > 1.0
+    assert rep["verdict"] != "ok", f"silent: true p99 {true_p99:.3f} ms, bound {rep['alignment_bound_p99_ms']}"

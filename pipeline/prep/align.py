@@ -1003,14 +1003,7 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
     resolved = np.isfinite(noise["sigma_ns"]) and noise["sigma_ns"] > max(
         p.noise_min_ms * NS_PER_MS, 5.0 * noise["lambda_ns"] / np.sqrt(n_fit))
     sharp = floor_not_reached(ts, yf - env, fitted & ~restamped, p) if resolved and sigma_grid is not None else None
-    if sharp is not None and sharp["link"]:
-        # the link never reached a floor (not stamp noise): the envelope is the lowest latency seen, not moved,
-        # and the declared floor is not verified by this stream (verdict at best degraded)
-        resolved = False
-        unplaced.append({"start_ns": int(tl[0]), "stop_ns": int(tl[-1]), "level_ms": None, "spread_ratio": None,
-                         "why": f"latencies do not pile up at a floor and the stamp grid shows no stamp noise "
-                                f"(z {sharp['z']:.1f}, stamp noise would give {sharp['z_noise']:.1f}): the link never "
-                                "reached its floor, the declared floor is not verified"})
+    resolved = resolved and not _link_entry(sharp, tl, unplaced)
     mu = noise["mu_ns"] if resolved else 0.0
     t_hat = ts + y0 + np.rint(env + mu).astype(np.int64) - floor_ns
     lat = np.where(outlier, np.nan, r - mu)
@@ -1083,6 +1076,19 @@ def floor_not_reached(ts: np.ndarray, r: np.ndarray, fitted: np.ndarray, p: Alig
     if z_noise < 6.0:
         return None
     return {"z": round(z, 2), "z_noise": round(z_noise, 2), "link": bool(z < z_noise / 3.0)}
+
+
+def _link_entry(sharp: dict | None, tl: np.ndarray, entries: list) -> bool:
+    """A link that never reached a floor (:func:`floor_not_reached`; not stamp noise): an ambiguous entry over
+    the channel (verdict at best degraded: the declared floor is not verified by this stream), and True (the
+    envelope, the lowest latency seen, is not moved to a noise-free floor)."""
+    if sharp is None or not sharp["link"]:
+        return False
+    entries.append({"start_ns": int(tl[0]), "stop_ns": int(tl[-1]), "level_ms": None, "spread_ratio": None,
+                    "why": f"latencies do not pile up at a floor and the stamp grid shows no stamp noise "
+                           f"(z {sharp['z']:.1f}, stamp noise would give {sharp['z_noise']:.1f}): the link never "
+                           "reached its floor, the declared floor is not verified"})
+    return True
 
 
 def _stamp_check_entries(ts_raw: np.ndarray, ts: np.ndarray, tl: np.ndarray, restamped: np.ndarray,
