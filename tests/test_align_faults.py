@@ -629,3 +629,16 @@ def test_permanent_small_congestion_on_a_short_stream_is_silent(rate, dur, seed)
     true_p99, rep = _default_clock_run(CONG_ALWAYS_SMALL, seed, rate, dur)
     assert true_p99 > 1.0
     assert rep["verdict"] != "ok", f"silent: true p99 {true_p99:.3f} ms, bound {rep['alignment_bound_p99_ms']}"
+
+
+def test_a_congested_run_spans_its_blocks():
+    """Found by the 14c regression scan (silent on the parent too): a 2 ms step at 450 s and 5 bursts of 20 s at
+    5 Hz/900 s (default clocks, seed 9). One burst's two ends got split indices one message apart, so its 100
+    messages entered the fit; the 8-piece envelope followed them up by ~3 ms: ok, bound 0.31 ms, true p99 2.58 ms.
+    A congested run now spans at least its blocks."""
+    true_p99, rep = _default_clock_run({"steps_ms": [[450.0, 2.0]], "congestion_bursts": 5, "congestion_s": 20.0},
+                                       9, 5.0, 900.0)
+    assert not (rep["verdict"] == "ok" and true_p99 > 1.0), f"silent: true p99 {true_p99:.3f} ms"
+    ch = next(iter(rep["channels"].values()))
+    assert all(c["messages"] >= 50 for c in ch["congestion"]), ch["congestion"]
+    assert true_p99 < 1.0

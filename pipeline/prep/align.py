@@ -634,7 +634,10 @@ def classify_changes(found: list[dict], thr: float, p: AlignParams, n: int, e: n
         ratio = float(np.median(spread[b0:b1])) / typical if typical > 0 and b1 > b0 else 0.0
         stretches.append({"b0": b0, "b1": b1, "start": idx[i], "stop": idx[i + 1], "level": lvl, "head": head,
                           "tail": tail, "congested": ratio > p.congestion_spread_ratio, "ratio": ratio})
-    congestion = [(s["start"], s["stop"], s["level"]) for s in stretches if s["congested"]]
+    # a congested run spans at least its blocks: the split indices of its two ends can collapse onto one another
+    # (a 20 s burst at 5 Hz was one message wide: its 100 messages entered the fit, the envelope followed them)
+    congestion = [(min(s["start"], s["b0"] * p.block_size), max(s["stop"], min(s["b1"] * p.block_size, n)), s["level"])
+                  for s in stretches if s["congested"]]
     clean = [s for s in stretches if not s["congested"]]
     for c in congestion:                       # level of a burst relative to the clean stretch before it
         before = [s for s in clean if s["stop"] <= c[0]]
