@@ -54,6 +54,8 @@ import yaml
 CAMPAIGN = "flight_4000m"
 SCALES = (1, 4, 16)
 STAGES = ("ingest", "prepare", "fuse", "labels")
+#: the stage's entry module under ``pipeline.`` (its DVC command ``python -m pipeline.stages.<stage>``)
+MODULES = {"ingest": "stages.ingest", "prepare": "stages.prepare", "fuse": "stages.fuse", "labels": "stages.label"}
 FIGURE = Path("reports") / "figures" / "bench" / "scaling.png"
 TICKS_PER_HOUR = 20 * 3600
 REPEATS = 3        # each stage runs three times at each scale (the later ones on the same inputs, the same work)
@@ -104,7 +106,7 @@ def _run_stage(stage: str, root: Path, repo: Path) -> dict:
     hwm_file = root / f".hwm_{stage}"
     env = dict(os.environ, HAARN_ROOT=str(root), PYTHONPATH=str(repo), HAARN_BENCH_HWM_FILE=str(hwm_file))
     t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-c", _WRAPPER, stage, "--campaign", CAMPAIGN], cwd=root, env=env,
+    proc = subprocess.Popen([sys.executable, "-c", _WRAPPER, MODULES[stage], "--campaign", CAMPAIGN], cwd=root, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     err = proc.stderr.read()
     _, status, usage = os.wait4(proc.pid, 0)

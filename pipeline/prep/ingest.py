@@ -20,12 +20,16 @@ stage with a one-sentence error (exit status 2); each campaign is its own DVC st
 """
 from __future__ import annotations
 
+import os
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from schemas.report import SchemaValidationError, validate
@@ -57,6 +61,9 @@ REQUIREMENTS: dict[str, dict[str, tuple[tuple[str, str], ...]]] = {
     },
 }
 GAP_REPORT_S = 1.0  # gaps longer than this are listed (a GPS outage, a dropped logger)
+#: Rows of one Parquet row group of a stream file: pyarrow's default (``DataFrame.to_parquet`` of the whole
+#: stream writes row groups of this size), so the stream written chunk by chunk is byte-identical to it.
+ROW_GROUP_ROWS = 1024 * 1024
 
 
 def _display(path: Path) -> str:
@@ -71,34 +78,59 @@ class IngestError(RuntimeError):
     """The campaign cannot be ingested; the message is a sentence naming the folder or file."""
 
 
-def _stream_summary(df: pd.DataFrame) -> dict[str, Any]:
-    out: dict[str, Any] = {"rows": int(len(df)), "sessions": sorted(df["session"].unique().tolist())}
-    if not len(df):
-        return out
-    durations, rates, gaps = [], [], []
+def _summary_parts(df: pd.DataFrame) -> dict[str, Any]:
+    """The per-session pieces of :func:`_stream_summary` for ``df`` (whole sessions): sessions, durations,
+    rates, largest gaps and motors, in session order; the pieces of consecutive chunks concatenate."""
+    parts: dict[str, Any] = {"sessions": sorted(df["session"].unique().tolist()), "durations": [], "rates": [],
+                             "gaps": [], "motors": set()}
     for _s, g in df.groupby("session", sort=True):
         t = g["t_ns"].to_numpy()
         if "motor" in g and g["motor"].nunique() > 1:
             t = g.loc[g["motor"] == g["motor"].iloc[0], "t_ns"].to_numpy()
-        dur = (t[-1] - t[0]) / 1e9 if len(t) > 1 else 0.0
-        durations.append(dur)
+        parts["durations"].append((t[-1] - t[0]) / 1e9 if len(t) > 1 else 0.0)
         if len(t) > 1:
             dt = np.diff(t) / 1e9
             pos = dt[dt > 0]
-            rates.append(1.0 / float(np.median(pos)) if len(pos) else 0.0)
-            gaps.append(float(dt.max()))
+            parts["rates"].append(1.0 / float(np.median(pos)) if len(pos) else 0.0)
+            parts["gaps"].append(float(dt.max()))
+    if "motor" in df:
+        parts["motors"] = {int(m) for m in df["motor"].unique()}
+    return parts
+
+
+def _merge_parts(a: dict[str, Any] | None, b: dict[str, Any]) -> dict[str, Any]:
+    if a is None:
+        return b
+    return {"sessions": a["sessions"] + b["sessions"], "durations": a["durations"] + b["durations"],
+            "rates": a["rates"] + b["rates"], "gaps": a["gaps"] + b["gaps"], "motors": a["motors"] | b["motors"]}
+
+
+def _summary_of(rows: int, parts: dict[str, Any], has_motor: bool) -> dict[str, Any]:
+    out: dict[str, Any] = {"rows": int(rows), "sessions": parts["sessions"]}
+    if not rows:
+        return out
+    durations, rates, gaps = parts["durations"], parts["rates"], parts["gaps"]
     out["duration_s"] = float(np.sum(durations))
     out["rate_hz"] = float(np.median(rates)) if rates else 0.0
     out["max_gap_s"] = float(np.max(gaps)) if gaps else 0.0
-    if "motor" in df:
-        out["motors"] = sorted(int(m) for m in df["motor"].unique())
+    if has_motor:
+        out["motors"] = sorted(parts["motors"])
     return out
 
 
-def _usable(manifest, streams: dict[str, pd.DataFrame]) -> dict[str, dict[str, Any]]:
+def _stream_summary(df: pd.DataFrame) -> dict[str, Any]:
+    return _summary_of(len(df), _summary_parts(df), "motor" in df)
+
+
+def _with_values(df: pd.DataFrame) -> set[str]:
+    """The columns of ``df`` with at least one non-null value (what :func:`_usable` asks of a stream)."""
+    return {c for c in df.columns if bool(df[c].notna().any())}
+
+
+def _usable(manifest, streams: dict[str, set[str]]) -> dict[str, dict[str, Any]]:
+    """``streams``: per stream read, its columns with a value (:func:`_with_values`)."""
     def has(stream: str, col: str) -> bool:
-        df = streams.get(stream)
-        return df is not None and len(df) > 0 and col in df and bool(df[col].notna().any())
+        return col in streams.get(stream, ())
 
     out: dict[str, dict[str, Any]] = {}
     for use, needs in REQUIREMENTS[manifest.kind].items():
@@ -132,6 +164,30 @@ class _Accumulator:
     warnings: list[str] = field(default_factory=list)
     found_somewhere: set[str] = field(default_factory=set)
     reasons_seen: dict[str, int] = field(default_factory=lambda: {"unparseable": 0})
+    spill: Path | None = None        # a scratch folder: each file's frames go to disk as read (chunked ingest)
+    row_group_rows: int = ROW_GROUP_ROWS
+    n_spilled: int = 0
+
+
+@dataclass
+class _Spilled:
+    """One file's frame of one stream, pickled in the scratch folder (exact round trip of the frame)."""
+
+    path: Path
+    rows: int
+    session: str | None      # its one session when its rows are that session's, in time order; else None
+
+    def load(self) -> pd.DataFrame:
+        return pd.read_pickle(self.path)
+
+
+def _spill(df: pd.DataFrame, acc: _Accumulator) -> _Spilled:
+    acc.n_spilled += 1
+    path = acc.spill / f"part{acc.n_spilled:06d}.pkl"
+    df.to_pickle(path)
+    s, t = df["session"], df["t_ns"].to_numpy()
+    single = len(df) and not (s.iloc[0] != s).any() and not (len(t) > 1 and (np.diff(t) < 0).any())
+    return _Spilled(path, int(len(df)), str(s.iloc[0]) if single else None)
 
 
 def _read_file(path: Path, fmt: str, manifest, acc: _Accumulator) -> FileRead | None:
@@ -157,7 +213,7 @@ def _add_stream(rel: str, name: str, sr, frep: dict[str, Any], acc: _Accumulator
     for reason, n in sr.removed.items():
         acc.ledger.remove(reason, n)
         acc.reasons_seen[reason] = acc.reasons_seen.get(reason, 0) + n
-    acc.parts.setdefault(name, []).append(sr.frame)
+    acc.parts.setdefault(name, []).append(_spill(sr.frame, acc) if acc.spill is not None else sr.frame)
     frep["streams"][name] = {"rows_in": sr.rows_in, "rows_out": int(len(sr.frame)), "removed": sr.removed,
                              "units": sr.units, "unmapped_columns": sr.unmapped_columns,
                              "missing_fields": sr.missing_fields, "nan_counts": sr.nan_counts,
@@ -228,30 +284,125 @@ def _concat_sorted(frames: list[pd.DataFrame]) -> pd.DataFrame:
     return df.sort_values(["session", "t_ns"], kind="stable").reset_index(drop=True)
 
 
-def _assemble_streams(manifest, acc: _Accumulator) -> tuple[dict[str, pd.DataFrame], dict[str, Any]]:
-    """Per stream: the files' frames concatenated, sorted by (session, t_ns), validated, summarised."""
-    streams: dict[str, pd.DataFrame] = {}
-    stream_reports: dict[str, Any] = {}
+@dataclass
+class _Assembled:
+    """One stream, assembled and written to ``path`` (in the scratch or the output folder)."""
+
+    path: Path
+    rows: int
+    with_values: set[str]
+    report: dict[str, Any]
+
+
+def _check(manifest, name: str, df: pd.DataFrame):
+    try:
+        return validate(STREAM_MODELS[name], df, source=f"{manifest.id}/streams/{name}", fatal_ranges=False)
+    except SchemaValidationError as e:
+        raise IngestError(f"{manifest.id}: stream {name} is malformed after reading (a reader bug or an "
+                          f"unreadable source):\n{e}") from None
+
+
+def _stream_report(manifest, name: str, summary: dict[str, Any], ranges: list, acc: _Accumulator) -> dict[str, Any]:
+    sa = acc.stream_acc[name]
+    rep = dict(summary)
+    rep.update({"files": sa["files"], "duplicate_t": sa["duplicate_t"], "backwards_t": sa["backwards_t"],
+                "nan_counts": sa["nan_counts"], "unmapped_columns": sorted(sa["unmapped_columns"]),
+                "range_failures": [f.__dict__ for f in ranges]})
+    for f in ranges:
+        acc.warnings.append(f.sentence(f"{manifest.id}/streams/{name}") + " (kept; the filter stage removes them)")
+    if rep.get("max_gap_s", 0) > GAP_REPORT_S:
+        acc.warnings.append(f"{manifest.id}: stream {name}: largest gap {rep['max_gap_s']:.2f} s")
+    return rep
+
+
+def _assemble_whole(manifest, name: str, parts: list, target: Path, acc: _Accumulator) -> _Assembled:
+    """The stream as one frame: concatenated, sorted by (session, t_ns), validated, summarised, written."""
+    df = _concat_sorted([p.load() if isinstance(p, _Spilled) else p for p in parts])
+    df, vrep = _check(manifest, name, df)
+    atomicio.write_parquet(target, df)
+    return _Assembled(target, int(len(df)), _with_values(df), _stream_report(manifest, name, _stream_summary(df),
+                                                                              vrep.ranges, acc))
+
+
+def _assemble_chunked(manifest, name: str, parts: list[_Spilled], target: Path, acc: _Accumulator,
+                      ) -> _Assembled | None:
+    """The stream streamed to Parquet file by file in session order, validated and summarised one batch of
+    whole sessions (about ``row_group_rows`` rows) at a time: the same rows, summary and file as
+    :func:`_assemble_whole` without holding the stream. None (the caller takes the whole path) where a batch
+    fails a check (the whole frame's failure report names its rows) or the files' Arrow schemas differ."""
+    order = sorted(parts, key=lambda p: p.session)
+    summary, present, rows = None, set(), 0
+    writer, schema, buf, buf_rows = None, None, [], 0
+
+    def flush(tables: list, final: bool) -> None:
+        nonlocal buf, buf_rows
+        whole = pa.concat_tables(tables)
+        n_full = len(whole) // acc.row_group_rows
+        for i in range(n_full):
+            writer.write_table(whole.slice(i * acc.row_group_rows, acc.row_group_rows).combine_chunks())
+        rest = whole.slice(n_full * acc.row_group_rows)
+        if final and len(rest):
+            writer.write_table(rest.combine_chunks())
+            rest = rest.slice(len(rest))
+        buf, buf_rows = [rest], len(rest)
+
+    try:
+        i = 0
+        while i < len(order):
+            batch, n = [], 0
+            while i < len(order) and (not batch or n + order[i].rows <= acc.row_group_rows):
+                batch.append(order[i].load())
+                n += order[i].rows
+                i += 1
+            df = batch[0] if len(batch) == 1 else pd.concat(batch, ignore_index=True)
+            del batch
+            try:
+                df, vrep = validate(STREAM_MODELS[name], df, source=f"{manifest.id}/streams/{name}",
+                                    fatal_ranges=False)
+            except SchemaValidationError:
+                return None
+            if vrep.failures:
+                return None
+            summary = _merge_parts(summary, _summary_parts(df))
+            present |= _with_values(df)
+            rows += len(df)
+            table = pa.Table.from_pandas(df, preserve_index=False)
+            del df
+            if schema is None:
+                schema = table.schema
+                writer = pq.ParquetWriter(target, schema, compression="snappy")
+            elif not table.schema.equals(schema, check_metadata=True):
+                return None
+            buf.append(table)
+            buf_rows += len(table)
+            if buf_rows >= acc.row_group_rows:
+                flush(buf, final=False)
+        flush(buf, final=True)
+    finally:
+        if writer is not None:
+            writer.close()
+    has_motor = "motor" in schema.names
+    return _Assembled(target, rows, present, _stream_report(manifest, name, _summary_of(rows, summary, has_motor),
+                                                            [], acc))
+
+
+def _assemble_streams(manifest, acc: _Accumulator, scratch: Path) -> dict[str, _Assembled]:
+    """Per stream: the files' frames concatenated, sorted by (session, t_ns), validated, summarised and
+    written to ``scratch`` (moved into place by :func:`_write_ingest` once every stream is good).
+
+    Chunked (``acc.spill``: the files' frames are on disk) when every file holds one session of the stream in
+    time order and no two files the same session — each file of a flight campaign is one session; anything
+    else takes the whole-frame path."""
+    out: dict[str, _Assembled] = {}
     for name in list(acc.parts):
-        df = _concat_sorted(acc.parts.pop(name))     # popped: the per-file frames are freed once concatenated
-        try:
-            df, vrep = validate(STREAM_MODELS[name], df, source=f"{manifest.id}/streams/{name}",
-                                fatal_ranges=False)
-        except SchemaValidationError as e:
-            raise IngestError(f"{manifest.id}: stream {name} is malformed after reading (a reader bug or an "
-                              f"unreadable source):\n{e}") from None
-        streams[name] = df
-        sa = acc.stream_acc[name]
-        rep = _stream_summary(df)
-        rep.update({"files": sa["files"], "duplicate_t": sa["duplicate_t"], "backwards_t": sa["backwards_t"],
-                    "nan_counts": sa["nan_counts"], "unmapped_columns": sorted(sa["unmapped_columns"]),
-                    "range_failures": [f.__dict__ for f in vrep.ranges]})
-        for f in vrep.ranges:
-            acc.warnings.append(f.sentence(f"{manifest.id}/streams/{name}") + " (kept; the filter stage removes them)")
-        if rep.get("max_gap_s", 0) > GAP_REPORT_S:
-            acc.warnings.append(f"{manifest.id}: stream {name}: largest gap {rep['max_gap_s']:.2f} s")
-        stream_reports[name] = rep
-    return streams, stream_reports
+        parts = acc.parts.pop(name)     # popped: the per-file frames are freed once concatenated
+        target = scratch / f"{name}.parquet"
+        done = None
+        sessions = [p.session for p in parts if isinstance(p, _Spilled)]
+        if len(sessions) == len(parts) and None not in sessions and len(set(sessions)) == len(sessions):
+            done = _assemble_chunked(manifest, name, parts, target, acc)
+        out[name] = done or _assemble_whole(manifest, name, parts, target, acc)
+    return out
 
 
 def _missing_streams(manifest, acc: _Accumulator) -> dict[str, str]:
@@ -267,31 +418,50 @@ def _missing_streams(manifest, acc: _Accumulator) -> dict[str, str]:
             for n, s in manifest.streams.items() if n not in acc.found_somewhere}
 
 
-def _write_ingest(out: Path, streams: dict[str, pd.DataFrame], report: dict[str, Any],
+def _write_ingest(out: Path, streams: dict[str, _Assembled], report: dict[str, Any],
                   quarantine: list[dict[str, str]], ledger: Ledger) -> None:
-    """Write: stale stream files from an earlier run are removed so the folder matches this report."""
+    """Write: stale stream files from an earlier run are removed so the folder matches this report; the
+    streams' files are moved in from the scratch folder (each an atomic rename)."""
     stream_dir = out / "streams"
     stream_dir.mkdir(parents=True, exist_ok=True)
     for old in stream_dir.glob("*.parquet"):
         if old.stem not in streams:
             old.unlink()
-    for name, df in streams.items():
-        atomicio.write_parquet(stream_dir / f"{name}.parquet", df)
+    for name, st in streams.items():
+        with atomicio.atomic_path(stream_dir / f"{name}.parquet") as tmp:
+            os.replace(st.path, tmp)
     atomicio.write_json(out / "ingest" / "report.json", report)
     atomicio.write_json(out / "ingest" / "quarantine.json", quarantine)
     atomicio.write_json(out / "ingest" / "ledger.json", ledger.to_dict())
 
 
-def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None = None) -> dict[str, Any]:
-    """Ingest the campaign in ``raw`` into ``out`` (see module docstring); return the report."""
+def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None = None, chunked: bool = True,
+                    row_group_rows: int = ROW_GROUP_ROWS) -> dict[str, Any]:
+    """Ingest the campaign in ``raw`` into ``out`` (see module docstring); return the report.
+
+    Memory (``chunked``, the default): each file's frames are pickled to a scratch folder in ``out`` as the
+    file is read, and each stream is written to Parquet one row group at a time (``row_group_rows``, pyarrow's
+    default: the same bytes as writing the whole stream), validated and summarised per batch of whole
+    sessions. The peak RSS is then bounded by one file's decoded streams plus ~3 row groups of one stream
+    (docs/scaling.md states the measured bound), not by the campaign's length. A campaign whose files do not
+    each hold distinct sessions (a session split over files, two sessions in a file, a backwards step), or a
+    stream with a schema failure (its report names rows of the whole frame), takes the whole-frame path for
+    that stream. ``chunked=False``: every stream as one frame in memory (the reference the tests compare with)."""
     raw, out = Path(raw), Path(out)
     try:
         manifest = load_manifest(raw)
     except ManifestError as e:
         raise IngestError(str(e)) from None
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=".ingest-scratch-", dir=out) as scratch:
+        return _ingest(raw, out, manifest, Path(scratch), show_progress, chunked, row_group_rows)
+
+
+def _ingest(raw: Path, out: Path, manifest, scratch: Path, show_progress: bool | None, chunked: bool,
+            row_group_rows: int) -> dict[str, Any]:
     files = manifest.resolve_files()
     ledger = Ledger(manifest.id, "ingest")
-    acc = _Accumulator(raw=raw, ledger=ledger)
+    acc = _Accumulator(raw=raw, ledger=ledger, spill=scratch if chunked else None, row_group_rows=row_group_rows)
     for path, fmt in tqdm(files, desc=f"ingest {manifest.id}", disable=show_progress is False or None):
         fr = _read_file(path, fmt, manifest, acc)
         if fr is not None:
@@ -302,14 +472,15 @@ def ingest_campaign(raw: str | Path, out: str | Path, show_progress: bool | None
     for q in acc.quarantine:
         ledger.note(f"{q['file']}: quarantined, no rows read ({q['reason']})")
 
-    streams, stream_reports = _assemble_streams(manifest, acc)
+    streams = _assemble_streams(manifest, acc, scratch)
+    stream_reports = {name: st.report for name, st in streams.items()}
     missing = _missing_streams(manifest, acc)
     # a retired canonical name in campaign.yaml: one sentence each, the file named as reports name files
     warnings = [d.replace(str(manifest.path), _display(manifest.path), 1) for d in manifest.deprecations]
     warnings += acc.warnings
     warnings.extend(f"{manifest.id}: {m}" for m in missing.values())
-    usable = _usable(manifest, streams)
-    n_out = sum(len(df) for df in streams.values())
+    usable = _usable(manifest, {name: st.with_values for name, st in streams.items()})
+    n_out = sum(st.rows for st in streams.values())
     ledger.finish(n_out)
     file_reports, quarantine = acc.file_reports, acc.quarantine
     report: dict[str, Any] = {"campaign": manifest.id, "kind": manifest.kind, "raw": _display(raw), "files": file_reports,

@@ -72,11 +72,13 @@ def load_streams(folder: Path) -> dict[str, pd.DataFrame]:
 
 
 def clean_and_align(streams: dict[str, pd.DataFrame], campaign: str, ap: AlignParams, fp: FilterParams,
-                    ) -> tuple[dict[str, pd.DataFrame], dict[str, Ledger], dict[str, Any]]:
-    """Per stream: timestamp and value filters (counted), then clock alignment."""
+                    consume: bool = False) -> tuple[dict[str, pd.DataFrame], dict[str, Ledger], dict[str, Any]]:
+    """Per stream: timestamp and value filters (counted), then clock alignment. ``consume``: each stream is
+    popped from ``streams`` as it is filtered, so the raw frame is freed before the next stream is aligned
+    (the stage's memory: the raw and the aligned streams are never all held at once; the result is the same)."""
     aligned, ledgers, report = {}, {}, {}
     for name in sorted(streams):
-        df = streams[name]
+        df = streams.pop(name) if consume else streams[name]
         led = Ledger(campaign, f"prepare:{name}").start(len(df))
         df = timestamp_filter(df, name, led)
         df = value_filter(df, name, fp, led)
@@ -231,11 +233,12 @@ def build_aligned_frame(streams: dict[str, pd.DataFrame], campaign: str, rp: Res
 
 
 def prepare_campaign(streams: dict[str, pd.DataFrame], params: dict[str, Any], campaign: str,
-                     ) -> dict[str, Any]:
-    """The whole stage as a pure function: returns frame, ledgers, alignment and quality reports."""
+                     consume: bool = False) -> dict[str, Any]:
+    """The whole stage as a pure function: returns frame, ledgers, alignment and quality reports.
+    ``consume``: ``streams`` is emptied as its frames are used (:func:`clean_and_align`; the stage's memory)."""
     ap, rp, fp = merged_params(params, campaign)
     kind = ((params.get("campaigns") or {}).get(campaign) or {}).get("kind", "flight")
-    aligned, stream_ledgers, alignment = clean_and_align(streams, campaign, ap, fp)
+    aligned, stream_ledgers, alignment = clean_and_align(streams, campaign, ap, fp, consume=consume)
     frame, ledger, quality = build_aligned_frame(aligned, campaign, rp, fp, kind)
     return {"frame": frame, "ledger": ledger, "stream_ledgers": stream_ledgers, "alignment": alignment,
             "quality": quality, "aligned_streams": aligned,

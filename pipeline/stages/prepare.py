@@ -17,7 +17,7 @@ def _prepare(cid: str) -> dict:
     if cid not in (params.get("campaigns") or {}):
         raise PrepareError(f"campaign {cid!r} is not under 'campaigns' in params.yaml")
     try:
-        result = prepare_campaign(load_streams(paths.interim(cid) / "streams"), params, cid)
+        result = prepare_campaign(load_streams(paths.interim(cid) / "streams"), params, cid, consume=True)
     except ValueError as exc:           # a bad params section: the same sentence as the stage's own errors
         raise PrepareError(str(exc)) from exc
     target = paths.interim(cid) / "aligned.parquet"
