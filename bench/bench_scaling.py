@@ -4,7 +4,10 @@ default flight hours of one flight campaign, each stage as its own process (its 
 For each scale a scratch root gets the repository's ``params.yaml`` with one simulated flight campaign
 (``CAMPAIGN``, ``simulation.scale`` = 1, 4, 16: the number of flights times the scale, as
 ``python -m pipeline.stages.simulate --scale``), the calibrated plant of ``models/`` and an empty ``dvc.yaml``;
-the simulator writes the raw data (not timed), then ``python -m pipeline.<stage> --campaign <id>`` runs
+the repository's calibrated vehicles (``models/vehicles/``) and rotor tables (``data/label_tables/``: the
+``calibrate@`` and ``label_table@`` stages, not per campaign) and ``align.label_if_failed`` for the campaign (the
+bench measures cost; a longer simulated campaign whose alignment verdict is `failed` would skip the labels);
+the simulator writes the raw data (not timed), then ``python -m pipeline.stages.<stage> --campaign <id>`` runs
 stage by stage with ``HAARN_ROOT`` at the scratch root, each stage ``REPEATS`` times (the minimum time and
 the maximum RSS are kept: on a shared machine the minimum is the least disturbed run; other jobs only ever add
 CPU time through contention, never remove it). Per stage and scale:
@@ -16,7 +19,7 @@ bounded chunk each, so the stage's main process is the one that grows with the c
 
 The data measure is the campaign's flight hours (20 Hz ticks / 72,000). ``exponent`` is k of
 CPU seconds = startup + c hours^k through the three scales (three points, three parameters: an exact fit),
-so that the fixed start-up (``startup_cpu_s``: imports, JIT cache loads, the label stage's rotor table and
+so that the fixed start-up (``startup_cpu_s``: imports, JIT cache loads, the label stage's rotor-table load and
 audit, the fuse stage's report figures) does not pass for sub-linear growth; ``exponent_wall`` the same on
 wall seconds (noisier on a shared machine). None where noise exceeds the growth (a cost increment <= 0). ``rss_mb_per_flight_hour`` is the slope of the linear fit of the peak RSS, and
 ``flight_hours_in_24gb`` the campaign length whose extrapolated peak RSS reaches 24 GB.
@@ -70,7 +73,10 @@ def _scratch_root(base: Path, params: dict, scale: int, repo: Path) -> Path:
     sim = p["simulation"]
     sim["campaigns"] = {CAMPAIGN: sim["campaigns"][CAMPAIGN]}
     sim["scale"] = float(scale)
-    p["campaigns"] = {CAMPAIGN: params["campaigns"][CAMPAIGN]}
+    p["campaigns"] = {CAMPAIGN: copy.deepcopy(params["campaigns"][CAMPAIGN])}
+    # the bench measures cost: the label stage labels the campaign even where a longer simulated campaign's
+    # alignment verdict is `failed` (one session's bound over the limit would otherwise skip the whole stage)
+    p["campaigns"][CAMPAIGN].setdefault("align", {})["label_if_failed"] = True
     (root / "params.yaml").write_text(yaml.safe_dump(p, sort_keys=False))
     (root / "dvc.yaml").write_text("stages: {}\n")
     (root / "models").mkdir()
@@ -79,6 +85,12 @@ def _scratch_root(base: Path, params: dict, scale: int, repo: Path) -> Path:
         shutil.copy(plant, root / "models" / plant.name)
     else:    # the bench measures cost, not accuracy: the simulator's plant stands in
         (root / "models" / plant.name).write_text(json.dumps({"plant": PlantParams().to_dict()}))
+    # the label stage reads its vehicle's calibrate@ output and label_table@ file (stages of their own in dvc.yaml,
+    # not per campaign): copied, so the label stage does the work it does in `dvc repro`
+    for folder, pattern in (("models/vehicles", "*.json"), ("data/label_tables", "*.npz")):
+        (root / folder).mkdir(parents=True, exist_ok=True)
+        for src in sorted((repo / folder).glob(pattern)):
+            shutil.copy(src, root / folder / src.name)
     return root
 
 
@@ -237,8 +249,9 @@ def run() -> dict:
             "flight_hours_in_24gb": (round(float((24 * 1024 - base) / per_hour), 1) if per_hour > 0 else None),
             "seconds": [round(x, 2) for x in wall], "cpu_seconds": [round(x, 2) for x in cpu],
             "peak_rss_mb": [round(x, 1) for x in rss]}
-    # The label stage's fixed cost (rotor table, audit: ~8 CPU s) dwarfs its search at these campaign lengths
-    # (the SOC window keeps a fraction of the ticks): the search's own growth, from the stage's metrics.
+    # The label stage's fixed cost (rotor-table load, audit; the table is label_table@'s) dwarfs its search at
+    # these campaign lengths (the SOC window keeps a fraction of the ticks): the search's own growth, from the
+    # stage's metrics.
     n_lab = [x["samples"] for x in search]
     result["labels"]["search"] = {
         "samples": n_lab, "label_seconds": [round(x["label_seconds"], 3) for x in search],

@@ -17,6 +17,13 @@
 
 A missing or invalid manifest, an empty folder, or a campaign from which no stream could be read ends the
 stage with a one-sentence error (exit status 2); each campaign is its own DVC stage, so others go on.
+
+Memory: chunked (:func:`ingest_campaign`). Each file's frames go to a scratch folder as the file is read and
+each stream is written one Parquet row group (1,048,576 rows) at a time, so the peak RSS is bounded by the
+interpreter and imports (~0.19 GB), one file's decoded streams (~0.34 GB per hour of that file) and ~3 row
+groups of the widest stream (~0.3 GB), not by the campaign's length: measured 594 MB at 2.1 flight hours
+(48 files) and 666 MB at 8.4 (192 files), against 918 MB and (by its slope) ~3.1 GB when every stream was
+held whole (docs/scaling.md). The files are byte-identical to the whole-frame write (tests/test_ingest_chunked.py).
 """
 from __future__ import annotations
 
