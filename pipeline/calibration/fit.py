@@ -45,7 +45,6 @@ from typing import Callable
 
 import numpy as np
 import pandas as pd
-from scipy import optimize
 
 from .. import atomicio, tracking
 from ..config import Paths, load_params, reject_unknown_keys
@@ -149,6 +148,10 @@ class SubFit:
 
 
 def _least_squares(residual: Callable, x0, lb, ub, loss: str):
+    # lazy: scipy.optimize costs ~0.7 s to import; calibration_report imports this module for the stand model
+    # and never fits
+    from scipy import optimize
+
     x0 = np.clip(np.asarray(x0, float), lb + 1e-12 * (ub - lb), ub - 1e-12 * (ub - lb))
     res = optimize.least_squares(residual, x0, bounds=(lb, ub), loss=loss, f_scale=1.0, x_scale="jac",
                                  method="trf", max_nfev=200)

@@ -4,7 +4,6 @@ largest ETE gap (``optimality_gap_max_pct``) and the infeasible flags it disagre
 from __future__ import annotations
 
 import numpy as np
-from scipy import optimize
 
 from ..physics import plant, rotor
 from ..physics.params import G0_MPS2, PlantParams
@@ -16,6 +15,10 @@ def continuous_best_power(k: int, inp: LabelInputs, params: PlantParams, n_start
     """Least bus power delivering exactly T_req for sample ``k``, by a continuous optimizer independent of the
     grid search: bounded Brent in delta from ``n_starts`` sub-intervals of the pitch range, omega solved by
     ``brentq`` to machine precision at each delta; an infeasible point costs +1e9 (so >= 1e9 means none)."""
+    # lazy: scipy.optimize costs ~0.7 s to import; label_table imports this module (through labels.run) and
+    # never audits
+    from scipy import optimize
+
     treq, rho, tc = float(inp.thrust_req_n[k]), float(inp.density_kgm3[k]), float(inp.temp_c[k])
 
     def cost(d):

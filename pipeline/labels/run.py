@@ -11,7 +11,6 @@ import pandas as pd
 
 from .. import atomicio
 from ..config import Paths, campaign_section, load_params
-from ..io.manifest import MANIFEST_NAME, load_manifest
 from ..ledger import Ledger
 from ..physics.params import PlantParams
 from ..prep.timebase import DEFAULT_GRID_RATE_HZ, NS_PER_S
@@ -24,6 +23,10 @@ from .table import build_rotor_table, label_table_path, save_rotor_table, stage_
 def _manifest_vehicle(campaign: str, paths: Paths, entry: dict) -> tuple[Path, dict]:
     """(path of the campaign's ``campaign.yaml``, its ``vehicle`` section: {} when there is no manifest), read
     and validated by :func:`~pipeline.io.manifest.load_manifest` (a bad manifest raises its sentences)."""
+    # lazy: pipeline.io.manifest brings pandera and the stream schemas (~1 s of imports); label_table imports
+    # this module and reads no manifest
+    from ..io.manifest import MANIFEST_NAME, load_manifest
+
     folder = paths.campaign_raw(entry, campaign)
     manifest = folder / MANIFEST_NAME
     if not manifest.is_file():

@@ -17,7 +17,6 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from scipy.signal import lfilter
 from ..config import reject_unknown_keys
 
 
@@ -54,8 +53,22 @@ def first_order_lag(x: np.ndarray, dt_s: float, tau_s: float) -> np.ndarray:
     if tau_s <= 0 or len(x) == 0:
         return x.copy()
     a = np.exp(-dt_s / tau_s)
-    y, _ = lfilter([1.0 - a], [1.0, -a], x, zi=[a * x[0]])
-    return y
+    return _lag_recursion(x, float(1.0 - a), float(a), float(a * x[0]))
+
+
+@numba.njit(cache=True)
+def _lag_recursion(x: np.ndarray, b0: float, a: float, z0: float) -> np.ndarray:
+    """``scipy.signal.lfilter([b0], [1, -a], x, zi=[z0])``, compiled, with the same IEEE operations in the same
+    order as scipy's direct form II transposed loop (``y = z + b0 x``; ``z = x·0 - y·(-a)``, kept literally for
+    the signed zeros): the same bytes (tests/test_sim_writers.py), without importing scipy.signal (~1.5 s)."""
+    out = np.empty(x.shape[0])
+    z = z0
+    na = -a
+    for k in range(x.shape[0]):
+        y = z + b0 * x[k]
+        z = x[k] * 0.0 - y * na
+        out[k] = y
+    return out
 
 
 def quantise(x: np.ndarray, step: float) -> np.ndarray:
