@@ -9,7 +9,7 @@ from pipeline.closedloop import harness as S
 from pipeline.control import Observation
 from pipeline.control.autopilot import AutopilotController
 from pipeline.control.capacity import CapacityRule
-from pipeline.control.haarn import GuardConfig, HaarnController, TrainingRange
+from pipeline.control.haarn import GuardConfig, HaarnController, RotorSpeedMap, TrainingRange
 from pipeline.control.lookup import LookupTableController
 from pipeline.control.oracle import OracleController
 from pipeline.control.pid import PidController
@@ -470,14 +470,51 @@ def test_sustained_limit_keeps_the_static_clamp_and_still_counts_the_conflict():
 
 
 def test_evaluate_config_checks_the_haarn_head_keys():
-    from pipeline.evaluation.schedule import EvaluateConfig
+    from pipeline.config import load_params
+    from pipeline.evaluation.schedule import EvaluateConfig, stage_config
 
     cfg = EvaluateConfig.from_dict({})
-    assert (cfg.haarn_omega_source, cfg.haarn_current_limit) == ("rotor_map", "sustained")
+    assert (cfg.haarn_omega_source, cfg.haarn_current_limit, cfg.haarn_demand_cap) == ("rotor_map", "sustained",
+                                                                                      "max_thrust")
+    staged = stage_config(load_params())                    # what the evaluate stage flies
+    assert (staged["haarn_omega_source"], staged["haarn_current_limit"]) == ("rotor_map", "sustained")
+    assert EvaluateConfig.from_dict({"haarn_omega_source": "network"}).haarn_omega_source == "network"
     with pytest.raises(ValueError, match="haarn_omega_source"):
         EvaluateConfig.from_dict({"haarn_omega_source": "lookup"})
     with pytest.raises(ValueError, match="haarn_current_limit"):
         EvaluateConfig.from_dict({"haarn_current_limit": "soft"})
+
+
+@pytest.mark.parametrize("source", ["network", "rotor_map"])
+def test_evaluate_haarn_flies_the_speed_of_its_omega_source_below_capacity(source):
+    """The evaluate stage's `haarn` (params.yaml through ``stage_config`` and ``build_controller``, FP32 and INT8
+    slots), with ``haarn_omega_source`` as given: in nominal conditions below capacity the Actuation's δ is the
+    model's output and its ω is the model's ω ("network") or the calibrated rotor map's ω for the demand at that
+    δ in the sensed air ("rotor_map", the default); the ESC clamp is the static limit (``sustained``). The stand-in's
+    speed is 400 rpm off the plant's, so the two sources differ by > 300 rpm: a controller that flew another speed
+    than its source's (the other source, a bracket, the PID's) fails here."""
+    from pipeline.config import load_params
+    from pipeline.evaluation.controllers import Models, build_controller
+    from pipeline.evaluation.schedule import stage_config
+
+    cfg = stage_config(load_params(), overrides={"haarn_omega_source": source})
+    models = Models(wrong_speed_standin, wrong_speed_standin, DIRECT_RANGE, input_quantities=DIRECT_Q)
+    for name in ("haarn_fp32", "haarn_int8"):
+        c = build_controller(name, cfg, P, P, models, 50.0)
+        assert (c.mode, c.omega_source, c.speed_map is None) == ("direct", source, source == "network")
+        for alt, tc, demand, tm in ((0.0, 15.0, T_MISSION, 30.0), (4000.0, 10.0, 0.9 * T_MISSION, 60.0),
+                                    (5500.0, -17.5, 1.1 * T_MISSION, 80.0)):
+            p = float(atmosphere.isa(alt).pressure_pa)
+            o = obs(alt_m=alt, pressure_pa=p, amb_temp_c=tc, motor_temp_c=tm, thrust_demand_n=demand)
+            a = c.actuation(o, 0.05)
+            np.testing.assert_array_equal(c.inputs(o), [demand, p, tc, 40.0, tm])
+            y = wrong_speed_standin(np.array([[demand, p, tc, 40.0, tm]]))[0]
+            rho, t_air = c.sensed_air(o)
+            w_map = RotorSpeedMap(P).omega_rpm(demand, y[1], rho, t_air)
+            assert abs(w_map - y[0]) > 300.0, (alt, w_map, y[0])
+            assert (a.pitch_deg, a.current_limit_a) == (y[1], 80.0), (name, alt)
+            assert a.omega_sp_rpm == (y[0] if source == "network" else w_map), (name, alt, a.omega_sp_rpm)
+        assert c.active_ticks == 3 and c.conflicts["demand_saturated_ticks"] == 0 and not c.guard.events
 
 
 def test_speed_map_never_commands_past_the_tip_mach_limit():
