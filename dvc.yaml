@@ -265,11 +265,35 @@ stages:
       - reports/evaluation: {cache: false}
       - reports/metrics/evaluate.json: {cache: false}
 
+  # What the fits read, one folder per campaign kind (issue 15; pipeline/calibration/inputs.py): a chamber
+  # campaign's aligned frame and campaign.json (id, kind, params entry) under data/calibration_input/chamber/<id>, a
+  # flight campaign's campaign.json alone under data/calibration_input/flight/<id>. DVC cannot filter `campaigns` by
+  # kind in a foreach, so every campaign has the stage; only a chamber campaign's lands where calibrate@ looks.
+  calibration_input:
+    foreach: ${campaigns}
+    do:
+      cmd: python -m pipeline.stages.calibration_input --campaign ${key}
+      deps:
+        - pipeline/stages/calibration_input.py
+        - pipeline/__init__.py
+        - pipeline/atomicio.py
+        - pipeline/calibration/__init__.py
+        - pipeline/calibration/inputs.py
+        - pipeline/config.py
+        - pipeline/stages/__init__.py
+        - pipeline/stages/_entry.py
+        - data/interim/${key}/aligned.parquet
+      params:
+        - campaigns.${key}
+      outs:
+        - data/calibration_input/${item.kind}/${key}
+
   # Calibration per vehicle (issues #4, #12): calibrate@<vehicle> fits the vehicle's identifiable parameters from
   # the chamber campaigns that name it (campaigns.<id>.vehicle; a torque-less stand: thrust and bus power only), or
-  # writes its datasheet values with `calibrated: false` when none does. DVC cannot filter campaigns by vehicle, so
-  # the stage depends on data/interim as a whole: any campaign change reruns the fits, but the JSON is byte-stable,
-  # so an unchanged fit does not rerun the labels.
+  # writes its datasheet values with `calibrated: false` when none does. It depends on the chamber campaigns'
+  # folder data/calibration_input/chamber (their frames and vehicles), not on data/interim nor on `campaigns`: a
+  # flight campaign does not rerun it; a chamber campaign of any vehicle does (DVC cannot filter by vehicle), and
+  # the JSON is byte-stable, so an unchanged fit does not rerun the labels.
   calibrate:
     foreach: ${vehicles}
     do:
@@ -303,11 +327,10 @@ stages:
         - pipeline/tracking.py
         - pipeline/vehicles.py
         - ${item.file}
-        - data/interim
+        - data/calibration_input/chamber
       params:
         - seed
         - calibrate
-        - campaigns
         - vehicles.${key}
       outs:
         - models/vehicles/${key}.json:
@@ -332,7 +355,8 @@ stages:
           pipeline/physics/vehicle.py, pipeline/progress.py, pipeline/reports/__init__.py,
           pipeline/reports/calibration.py, pipeline/reports/plotting.py, pipeline/sim/__init__.py,
           pipeline/sim/sensors.py, pipeline/sim/true_plant.py, pipeline/stages/__init__.py, pipeline/tracking.py,
-          pipeline/truth.py, pipeline/vehicles.py, models/vehicles, data/truth, data/labeled]
+          pipeline/truth.py, pipeline/vehicles.py, models/vehicles, data/truth, data/labeled,
+          data/calibration_input/chamber]
     params: [campaigns, vehicles, labels, simulation.sensors, simulation.vehicle]
     outs:
       - reports/calibration.md: {cache: false}
@@ -342,7 +366,7 @@ stages:
   # The rotor table of the label search, once per vehicle (issue 15): it depends on the vehicle's calibrated rotor
   # and the labels' table settings only, not on a campaign's data, so every label@<campaign> of the vehicle reads
   # it instead of rebuilding it. A foreach over `vehicles` like calibrate@: a vehicle registered by
-  # `haarn vehicle new` gets its own. Not under data/interim (calibrate@ depends on all of it: a cycle).
+  # `haarn vehicle new` gets its own. Not under data/interim (the per-campaign folders).
   label_table:
     foreach: ${vehicles}
     do:

@@ -32,6 +32,7 @@ import yaml
 
 from . import atomicio
 from . import campaigns as reg
+from .calibration.inputs import input_dir as calibration_input_dir
 from .config import ParamsError, Paths, load_params, repo_root
 from .reports.campaign import format_report
 
@@ -666,7 +667,7 @@ def cmd_remove(args: argparse.Namespace) -> int:
     reg.unregister(root / "params.yaml", args.name)
     print(f"Removed campaigns.{args.name} from params.yaml.")
     paths = Paths(root)
-    targets = paths.campaign_outputs(args.name)
+    targets = paths.campaign_outputs(args.name) + [calibration_input_dir(paths, str(entry.get("kind")), args.name)]
     if not args.keep_files:
         targets.insert(0, root / rel)
     for target in targets:

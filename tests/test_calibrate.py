@@ -12,6 +12,7 @@ import pandas as pd
 import pytest
 
 from pipeline.calibration import fit as calibrate
+from pipeline.calibration.inputs import write_input as write_calibration_input
 from pipeline.physics import atmosphere, plant, thermal, vehicle
 from pipeline.physics.params import PlantParams
 
@@ -164,6 +165,11 @@ def test_stage_writes_model_and_logs(tmp_path, monkeypatch):
     th = synthetic_thermal(rng, conditions=((20, 100), (0, 60)))
     pd.concat([steady, th], ignore_index=True).to_parquet(root / "data" / "interim" / "ch" / "aligned.parquet")
     _install_vehicles(root)
+    write_calibration_input("ch", root)         # calibration_input@ch: the frame where the fit reads it
+    write_calibration_input("fl", root)         # a flight: no frame, only its campaign.json, elsewhere
+    assert sorted(p.name for p in (root / "data" / "calibration_input" / "chamber" / "ch").iterdir()) == \
+        ["aligned.parquet", "campaign.json"]
+    assert [p.name for p in (root / "data" / "calibration_input" / "flight" / "fl").iterdir()] == ["campaign.json"]
     out = calibrate.run_stage(None, root)
     saved = json.loads((root / "models" / "vehicles" / "haarn-hex-50kg.json").read_text())
     assert PlantParams.from_dict(saved["plant"]) == PlantParams.from_dict(out["plant"])
@@ -258,6 +264,7 @@ def test_a_chamber_campaign_the_fit_cannot_use_is_left_out_with_its_reason(tmp_p
     (tmp_path / "data" / "interim" / "stand").mkdir(parents=True)
     pd.DataFrame({"session": "s", "t_ns": np.arange(5), "thrust_n": 1.0, "omega_rpm": 5000.0, "esc_input_current_a": 1.0,
                   "voltage_v": 11.0}).to_parquet(tmp_path / "data" / "interim" / "stand" / "aligned.parquet")
+    write_calibration_input("stand", tmp_path)
     out = calibrate.run_stage(None, tmp_path)
     assert out["fit"]["calibrated"] is False and "pitch_deg" in out["fit"]["skipped_campaigns"]["stand"]
     assert "stand:" in out["fit"]["reason"] and out["plant"] == out["datasheet"]

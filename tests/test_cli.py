@@ -307,19 +307,20 @@ def test_add_tracks_with_dvc_and_remove_undoes_it(repo, tmp_path, capsys):
 
 @needs_real
 def test_remove_deletes_every_per_campaign_output(repo, tmp_path, capsys):
-    """campaign remove deletes what ingest@/prepare@/fuse@/label@ wrote for the campaign (dvc.yaml's outs),
-    and nothing of another campaign."""
+    """campaign remove deletes what ingest@/prepare@/fuse@/calibration_input@/label@ wrote for the campaign
+    (dvc.yaml's outs), and nothing of another campaign."""
     from pipeline.config import Paths
     src = _user_copy(tmp_path, BIN, "plane.BIN")
     code, out, err = _add(capsys, str(src), "--kind", "flight", "--no-dvc")
     assert code == 0, err
     written = [repo / "data/interim/plane/fused.parquet", repo / "data/labeled/plane/labels.parquet",
-               repo / "reports/quality/plane/alt.png"]
+               repo / "reports/quality/plane/alt.png", repo / "data/calibration_input/flight/plane/campaign.json"]
     for f in written:
         f.parent.mkdir(parents=True, exist_ok=True)
         f.write_bytes(b"x")
     (repo / "reports/quality/plane.md").write_text("report")
-    other = [repo / "data/labeled/other/labels.parquet", repo / "reports/quality/other.md"]
+    other = [repo / "data/labeled/other/labels.parquet", repo / "reports/quality/other.md",
+             repo / "data/calibration_input/chamber/other/campaign.json"]
     for f in other:
         f.parent.mkdir(parents=True, exist_ok=True)
         f.write_text("keep")

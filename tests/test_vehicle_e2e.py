@@ -51,7 +51,8 @@ def test_second_vehicle_from_yaml_and_one_stand_campaign(tmp_path):
     assert params["vehicles"][VEHICLE] == {"file": f"vehicles/{VEHICLE}.yaml"}
 
     # No chamber campaign names it yet: its calibration is the datasheet, and says so.
-    # (the stage's own command: this copy has no data/interim yet, which DVC needs as the stage's dependency)
+    # (the stage's own command: this copy has no data/calibration_input/chamber yet, no chamber campaign having
+    # written it, and DVC needs it as the stage's dependency)
     proc, _ = run_cmd(["python", "-m", "pipeline.stages.calibrate", "--vehicle", VEHICLE], copy, env, timeout=600)
     assert proc.returncode == 0, fail_message(f"calibrate --vehicle {VEHICLE}", proc)
     cal = json.loads((copy / "models" / "vehicles" / f"{VEHICLE}.json").read_text())

@@ -53,6 +53,7 @@ from ..physics import atmosphere, esc, motor, rotor, thermal, vehicle
 from ..physics.params import PlantParams
 from ..physics.plant import steady_state
 from ..vehicles import DEFAULT_VEHICLE, calibrated_path, load_vehicle, chamber_campaigns
+from .inputs import chamber_frame
 
 
 class CalibrationError(ValueError):
@@ -405,9 +406,10 @@ def load_chamber(paths: Paths, campaigns: dict, fill: dict | None = None) -> pd.
     for cid, entry in sorted(campaigns.items()):
         if (entry or {}).get("kind") != "chamber":
             continue
-        path = paths.interim(cid) / "aligned.parquet"
+        path = chamber_frame(paths, cid)
         if not path.is_file():
-            raise CalibrationError(f"{path}: missing (chamber campaign {cid!r}); run its prepare stage")
+            raise CalibrationError(f"{path}: missing (chamber campaign {cid!r}); "
+                                   f"run `dvc repro calibration_input@{cid}`")
         df = pd.read_parquet(path).copy()
         for col, value in (fill or {}).items():
             if col not in df.columns or df[col].isna().all():
@@ -509,9 +511,10 @@ def calibrate_vehicle(paths: Paths, params: dict, vehicle, config: CalibrateConf
     # variable-pitch vehicle) is left out with its reason; a missing frame (its stage did not run) is an error.
     frames, skipped = [], {}
     for cid in chambers:
-        path = paths.interim(cid) / "aligned.parquet"
+        path = chamber_frame(paths, cid)
         if not path.is_file():
-            raise CalibrationError(f"{path}: missing (chamber campaign {cid!r}); run its prepare stage")
+            raise CalibrationError(f"{path}: missing (chamber campaign {cid!r}); "
+                                   f"run `dvc repro calibration_input@{cid}`")
         try:
             frames.append(load_chamber(paths, {cid: params["campaigns"][cid]}, fill))
         except CalibrationError as exc:
