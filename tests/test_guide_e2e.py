@@ -23,9 +23,18 @@ from bench.bench_repro import (REAL_ULOG, copy_repo, dvc_cmd, env_for, fail_mess
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
 
+_PARAMS = yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
+#: The simulated campaigns the copy keeps (``campaigns`` and ``simulation.campaigns`` both, same entries as
+#: params.yaml): both chambers (the thermal fit needs the transients) and two flights, so that another flight's
+#: stages can be seen not to rerun. Each campaign costs five stages of process start-up and DVC bookkeeping (the
+#: largest part of a first repro at this scale); the other campaigns' own stages are covered by their tests.
+KEEP_CAMPAIGNS = ("chamber_env", "chamber_thermal", "flight_2000m", "flight_4000m")
 #: Small sizes for the copy's params.yaml. Every key must exist (``set_params(strict=True)`` rejects the
 #: rest) and the sections are then parsed by the stages' own typed configs, which reject unknown keys.
 SMALL = {
+    "campaigns": {c: _PARAMS["campaigns"][c] for c in KEEP_CAMPAIGNS},
+    "simulation.campaigns": {c: _PARAMS["simulation"]["campaigns"][c] for c in KEEP_CAMPAIGNS},
+    "labels.audit_samples": 5,
     "simulation.scale": 0.05,
     "train.epochs": 3,
     "evaluate.seeds": 1,
@@ -35,16 +44,15 @@ SMALL = {
     # cost of `evaluate` and say nothing about which stages rerun; tests/test_envelope.py covers them
     "evaluate.envelope.closed_loop": False,
 }
-#: Besides the new campaign's own ``<stage>@<id>`` stages, exactly these rerun after adding a flight that
-#: has no ESC data: the fusion summary (reads every campaign's fused output), the dataset (reads every
-#: campaign's label folder), the headline metrics (`summary`, reads fusion.json and dataset.json) and docs/results.md
-#: (`results_doc`, renders fusion.json, calibration.json and dataset.json among the others). Not
-#: calibrate (chamber data only), not train/quantize/evaluate (the dataset's content does not change: the new
-#: campaign contributes no labelled rows).
-COMBINING_AFTER_ADD = {"fusion_summary", "dataset", "summary", "calibration_report", "results_doc"} | {
-    f"calibrate@{v}" for v in yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())["vehicles"]}
-#: calibrate@<vehicle> depends on data/interim as a whole (DVC cannot filter campaigns by vehicle): it reruns, but
-#: its JSON is byte-stable, so the labels do not; calibration_report reads every campaign's labels (label error).
+#: Besides the new campaign's own ``<stage>@<id>`` stages (``calibration_input@<id>`` among them: a flight's writes
+#: only its campaign.json, under data/calibration_input/flight/), exactly these rerun after adding a flight that has
+#: no ESC data: the fusion summary (reads every campaign's fused output), the dataset (reads every campaign's label
+#: folder), the calibration report (its label error samples the simulated campaigns' labels: it depends on
+#: data/labeled as a whole), the headline metrics (`summary`, reads fusion.json and dataset.json) and docs/results.md
+#: (`results_doc`, renders fusion.json, calibration.json and dataset.json among the others). Not calibrate@<vehicle>
+#: (it depends on data/calibration_input/chamber, which a flight leaves alone), not train/quantize/evaluate (the
+#: dataset's content does not change: the new campaign contributes no labelled rows).
+COMBINING_AFTER_ADD = {"fusion_summary", "dataset", "summary", "calibration_report", "results_doc"}
 NAME = "cubeorange_vtol"
 ONCE_ONLY = {"simulate", "plant_report"}
 
@@ -125,6 +133,7 @@ def test_guide_end_to_end(tmp_path):
     other_campaign_stages = {s for s in after if "@" in s and not s.endswith(f"@{NAME}")
                              and not s.startswith("calibrate@")}
     combining = {s for s in after if "@" not in s or s.startswith("calibrate@")} - ONCE_ONLY
+    assert {s.split("@", 1)[1] for s in other_campaign_stages} == set(KEEP_CAMPAIGNS), sorted(other_campaign_stages)
     stale = _stale(copy, env)
     assert new_stages <= stale, f"not all of the new campaign's stages are stale: {sorted(new_stages - stale)}"
     assert not stale & (other_campaign_stages | ONCE_ONLY), \
@@ -145,6 +154,11 @@ def test_guide_end_to_end(tmp_path):
     interim = copy / "data" / "interim" / NAME
     assert (interim / "fused.parquet").is_file(), "the campaign did not flow through fusion"
     assert (copy / "reports" / "quality" / f"{NAME}.md").is_file(), "no quality report for the campaign"
+    # A flight is no calibration input: its folder holds its campaign.json alone, away from the fits' dependency.
+    assert f"calibration_input@{NAME}" in ran
+    note = json.loads((copy / "data" / "calibration_input" / "flight" / NAME / "campaign.json").read_text())
+    assert note["kind"] == "flight" and note["frame"] is None, note
+    assert not (copy / "data" / "calibration_input" / "chamber" / NAME).exists()
     ledgers = sorted((copy / "data" / "labeled" / NAME).glob("ledger/label*.json"))
     assert ledgers, f"no label ledger for {NAME}"
     skipped = json.loads(ledgers[0].read_text()).get("skipped")
