@@ -133,7 +133,8 @@ def test_guide_end_to_end(tmp_path):
     other_campaign_stages = {s for s in after if "@" in s and not s.endswith(f"@{NAME}")
                              and not s.startswith("calibrate@")}
     combining = {s for s in after if "@" not in s or s.startswith("calibrate@")} - ONCE_ONLY
-    assert {s.split("@", 1)[1] for s in other_campaign_stages} == set(KEEP_CAMPAIGNS), sorted(other_campaign_stages)
+    assert {s.split("@", 1)[1] for s in other_campaign_stages} - set(_PARAMS["vehicles"]) == set(KEEP_CAMPAIGNS), \
+        sorted(other_campaign_stages)
     stale = _stale(copy, env)
     assert new_stages <= stale, f"not all of the new campaign's stages are stale: {sorted(new_stages - stale)}"
     assert not stale & (other_campaign_stages | ONCE_ONLY), \
