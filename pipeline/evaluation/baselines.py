@@ -48,6 +48,10 @@ BASELINE_CONTROLLERS = tuple(c for c in CONTROLLERS if c not in HAARN_CONTROLLER
 STORE_VERSION = 1
 #: Settings of the stage that change how the runs are scheduled, not what they compute.
 _SCHEDULING_KEYS = ("workers", "batched")
+#: ``evaluate`` settings only the HAARN controllers read (``controllers.build_controller``: the guard and the three
+#: modes of ``HaarnController``): no baseline run depends on them, so they are not in the fingerprint, and the stage's
+#: DVC params (dvc.yaml, tested) list every other key of params.yaml's ``evaluate`` section, not these.
+HAARN_ONLY_KEYS = ("guard", "haarn_omega_source", "haarn_current_limit", "haarn_demand_cap")
 
 
 def plants(root: Path, params: dict, calibrated: PlantParams | None = None,
@@ -72,8 +76,13 @@ def scenario_key(sc) -> str:
 
 def fingerprint(cfg: dict, calibrated: PlantParams, true_params: PlantParams, base_seed: int,
                 fusion: dict | None) -> str:
-    """Everything besides the scenario, controller and seed that a baseline run depends on."""
-    cfg = {k: v for k, v in cfg.items() if k not in _SCHEDULING_KEYS}
+    """Everything besides the scenario, controller and seed that a baseline run depends on, and which baseline runs
+    the stage makes: ``cfg`` without the scheduling and the HAARN-only keys, the fault cases' controllers cut to the
+    baselines among them (which HAARN controllers fly the faults changes no baseline run)."""
+    cfg = {k: v for k, v in cfg.items() if k not in _SCHEDULING_KEYS + HAARN_ONLY_KEYS}
+    if isinstance(cfg.get("faults"), dict):
+        cfg["faults"] = {**cfg["faults"], "controllers": [c for c in cfg["faults"].get("controllers", ())
+                                                          if c in BASELINE_CONTROLLERS]}
     text = json.dumps({"cfg": cfg, "seed": int(base_seed), "fusion": fusion or {}, "calibrated": repr(calibrated),
                        "true": repr(true_params), "version": STORE_VERSION}, sort_keys=True, default=repr)
     return hashlib.sha256(text.encode()).hexdigest()

@@ -13,7 +13,6 @@ from ..control.lookup import LookupTableController
 from ..control.oracle import OracleController
 from ..control.pid import PidController
 from ..deploy.int8_reference import load_int8_reference
-from ..learn.model import load_haarn
 from ..physics.params import G0_MPS2, PlantParams
 from .schedule import CONTROLLERS, HAARN_CONTROLLERS
 
@@ -64,6 +63,7 @@ def load_models(root: Path):
     """The default ``haarn`` (FP32 and its INT8 integer reference: two distinct models, one set of inputs) and
     the paper's variant."""
 
+    from ..learn.model import load_haarn  # lazy: model pulls torch (~2 s); the baselines fly no network
     models_dir = Paths(root).models
     fp32 = load_haarn(models_dir / "haarn_fp32.pt")
     int8 = load_int8_reference(models_dir / "haarn_int8")

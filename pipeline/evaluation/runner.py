@@ -4,10 +4,10 @@ per-tick static bound (``pipeline.closedloop.bound``)."""
 from __future__ import annotations
 
 import multiprocessing as mp
+import sys
 from typing import Any, Callable
 
 import numpy as np
-import torch
 
 from .. import procutil
 from ..closedloop.bound import bound_ticks
@@ -64,9 +64,15 @@ def _unit(unit):
 
 
 def _die_with_parent_one_thread(parent_pid: int):
-    """Pool initializer: the worker exits when the stage dies (procutil), and runs torch on one thread."""
+    """Pool initializer: the worker exits when the stage dies (procutil), and runs torch on one thread.
+
+    torch is not imported here: a network to fly means the parent loaded it (``controllers.load_models``) before
+    the fork, so the worker inherits the module; without one (``evaluate_baselines``) nothing runs torch and
+    importing it would cost every worker ~2 s of CPU."""
     procutil.die_with_parent(parent_pid)
-    torch.set_num_threads(1)     # one intra-op thread per worker: the pool already uses every core
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)     # one intra-op thread per worker: the pool already uses every core
 
 
 def share(cfg: dict, calibrated: PlantParams, true_params: PlantParams, models: Models, fusion: dict | None) -> None:
