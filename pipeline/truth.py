@@ -65,8 +65,10 @@ def load_stamps(campaign_id: str, root: Path | None = None) -> pd.DataFrame | No
     return pd.read_parquet(p) if p.is_file() else None
 
 
-def load_truth(campaign_id: str, root: Path | None = None) -> tuple[dict[str, Any], pd.DataFrame]:
-    """Return ``(truth.json as dict, truth.parquet as DataFrame)`` of one campaign."""
+def load_truth(campaign_id: str, root: Path | None = None, columns: list[str] | None = None,
+               ) -> tuple[dict[str, Any], pd.DataFrame]:
+    """Return ``(truth.json as dict, truth.parquet as DataFrame)`` of one campaign; with ``columns``, only those
+    of them the file has, plus ``t_ns`` and ``session`` (the quality report reads 3 of 24 columns)."""
     folder = truth_dir(campaign_id, root)
     jpath, ppath = folder / TRUTH_JSON, folder / TRUTH_PARQUET
     for p in (jpath, ppath):
@@ -76,7 +78,12 @@ def load_truth(campaign_id: str, root: Path | None = None) -> tuple[dict[str, An
         meta = json.loads(jpath.read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:
         raise TruthError(f"{jpath}: not valid JSON ({exc})") from exc
-    frame = pd.read_parquet(ppath)
+    if columns is None:
+        frame = pd.read_parquet(ppath)
+    else:
+        import pyarrow.parquet as pq  # lazy: only the column-restricted read needs the schema
+        have = set(pq.read_schema(ppath).names)
+        frame = pd.read_parquet(ppath, columns=[c for c in dict.fromkeys(["t_ns", "session", *columns]) if c in have])
     for col in ("t_ns", "session"):
         if col not in frame.columns:
             raise TruthError(f"{ppath}: column {col!r} missing")

@@ -21,6 +21,7 @@ Validation definitions (simulated campaigns only, truth read through ``pipeline.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -55,8 +56,9 @@ def truth_altitude_at_ticks(fused: pd.DataFrame, truth: pd.DataFrame) -> np.ndar
     out = np.full(len(fused), np.nan)
     if "alt_m" not in truth.columns:
         return out
+    truth_sessions = truth["session"].astype(str).to_numpy()
     for sess, ix in fused.groupby("session", sort=True).indices.items():
-        tr = truth[truth["session"].astype(str) == str(sess)].sort_values("t_ns", kind="stable")
+        tr = truth[truth_sessions == str(sess)].sort_values("t_ns", kind="stable")
         if len(tr) < 2:
             continue
         t = fused["t_ns"].to_numpy(np.int64)[ix]
@@ -95,39 +97,72 @@ def true_sample_time_ns(publish_ns: np.ndarray, clock: dict[str, Any]) -> np.nda
     return t_ref + np.rint(u / (1.0 + d)).astype(np.int64)
 
 
-def alignment_errors_ms(aligned_streams: dict[str, pd.DataFrame], meta: dict[str, Any],
-                        stamps: pd.DataFrame | None = None) -> dict[str, dict]:
-    """Per stream: p50/p99/max of |t̂ - t_true| in ms over all messages of all sessions.
+#: Rows per batch when ``aligned_stamps.parquet`` is streamed (for the error computation at 16× the default
+#: flight hours: a 1,048,576-row batch held +380 MB, 65,536 rows ~+110 MB: arrow's buffers scale with the batch).
+STAMP_BATCH_ROWS = 1 << 16
 
-    ``stamps`` (``data/truth/<id>/stamps.parquet``: session, stream, publish_ns, t_true_ns) gives the true
-    instant of messages whose clock the simulator faulted (their stamps no longer follow the clock formula)."""
-    sessions = meta.get("sessions", {})
+
+def _faulted_tables(stamps: pd.DataFrame | None) -> dict[tuple[str, str], pd.Series]:
+    """Per (session, stream) of ``stamps.parquet``: t_true_ns indexed by publish_ns (first of duplicates)."""
     faulted = {}
     if stamps is not None and len(stamps):
         for (sess, stream), g in stamps.groupby(["session", "stream"], sort=True):
             g = g.drop_duplicates("publish_ns")
             faulted[(str(sess), str(stream))] = pd.Series(g["t_true_ns"].to_numpy(np.int64),
                                                           index=g["publish_ns"].to_numpy(np.int64))
-    out = {}
-    for name, df in sorted(aligned_streams.items()):
-        errs = []
-        for sess, part in df.groupby("session", sort=True):
+    return faulted
+
+
+def _chunk_errors_ms(part: pd.DataFrame, clock: dict, table: pd.Series | None) -> np.ndarray:
+    """|t̂ - t_true| in ms of one session's messages (any slice of them: the error is per message)."""
+    pub = part["t_sensor_ns"].to_numpy(np.int64)
+    t_ns = part["t_ns"].to_numpy(np.int64)
+    if table is not None:
+        pos = table.index.get_indexer(pub)        # exact int64 lookup; -1 = not a faulted message's stamp
+        ok = pos >= 0
+        return np.abs((t_ns[ok] - table.to_numpy(np.int64)[pos[ok]]) / 1e6)
+    return np.abs((t_ns - true_sample_time_ns(pub, clock)) / 1e6)
+
+
+def _stream_errors(name: str, rows: int, chunks: Iterable[pd.DataFrame], sessions: dict, faulted: dict,
+                   ) -> dict | None:
+    """p50/p99/max/n of one stream's |error| over its chunks (each: session, t_sensor_ns, t_ns rows; ``rows``
+    in all). The errors fill one preallocated float64 array (8 bytes per message of this stream: the exact
+    percentiles need them all) and the percentiles partition it in place: no second copy."""
+    e = np.empty(rows, np.float64)
+    n = 0
+    for chunk in chunks:
+        for sess, part in chunk.groupby("session", sort=True):
             clock = (sessions.get(str(sess), {}).get("clocks", {}) or {}).get(name)
-            if clock is None:
-                continue
-            pub = part["t_sensor_ns"].to_numpy(np.int64)
-            table = faulted.get((str(sess), name))
-            if table is not None:
-                t_true = table.reindex(pub).to_numpy()
-                ok = np.isfinite(t_true.astype(float))
-                errs.append((part["t_ns"].to_numpy(np.int64)[ok] - t_true[ok].astype(np.int64)) / 1e6)
-                continue
-            t_true = true_sample_time_ns(pub, clock)
-            errs.append((part["t_ns"].to_numpy(np.int64) - t_true) / 1e6)
-        if errs:
-            e = np.abs(np.concatenate(errs))
-            out[name] = {"p50_ms": float(np.percentile(e, 50)), "p99_ms": float(np.percentile(e, 99)),
-                         "max_ms": float(e.max()), "n": int(len(e))}
+            if clock is not None:
+                err = _chunk_errors_ms(part, clock, faulted.get((str(sess), name)))
+                e[n:n + len(err)] = err
+                n += len(err)
+    if n == 0:
+        return None
+    e = e[:n]
+    return {"p50_ms": float(np.percentile(e, 50, overwrite_input=True)),
+            "p99_ms": float(np.percentile(e, 99, overwrite_input=True)), "max_ms": float(e.max()), "n": n}
+
+
+def alignment_errors_ms(aligned_streams: Mapping[str, pd.DataFrame] | Iterable[tuple[str, int, Iterable[pd.DataFrame]]],
+                        meta: dict[str, Any], stamps: pd.DataFrame | None = None) -> dict[str, dict]:
+    """Per stream: p50/p99/max of |t̂ - t_true| in ms over all messages of all sessions.
+
+    ``aligned_streams``: {stream: frame} (whole streams), or triples (stream, its row count, its chunks) in
+    stream order, as ``iter_stamp_streams`` yields them (one stream's chunks at a time; a stream's result only
+    depends on its messages, not on how they are chunked). ``stamps`` (``data/truth/<id>/stamps.parquet``:
+    session, stream, publish_ns, t_true_ns) gives the true instant of messages whose clock the simulator faulted
+    (their stamps no longer follow the clock formula); a message of such a session absent from it is left out."""
+    sessions = meta.get("sessions", {})
+    faulted = _faulted_tables(stamps)
+    parts = ((n, len(df), [df]) for n, df in sorted(aligned_streams.items())) \
+        if isinstance(aligned_streams, Mapping) else aligned_streams
+    out = {}
+    for name, rows, chunks in parts:
+        r = _stream_errors(name, rows, chunks, sessions, faulted)
+        if r is not None:
+            out[name] = r
     return out
 
 
@@ -340,6 +375,40 @@ def load_aligned_stamps(path: Path) -> dict[str, pd.DataFrame]:
             for name, g in df.groupby("stream", sort=True)}
 
 
+def iter_stamp_streams(path: Path, batch_rows: int = STAMP_BATCH_ROWS,
+                       ) -> Iterator[tuple[str, int, Iterator[pd.DataFrame]]]:
+    """``aligned_stamps.parquet`` streamed: (stream, its row count, its chunks of session, t_sensor_ns, t_ns)
+    in stream order.
+
+    Each stream's chunks are read from the row groups that hold it (the ``stream`` column of one row group
+    at a time tells which, and how many rows), ``batch_rows`` rows at a time: memory holds one batch, never the
+    file. Consume a stream's chunks before asking for the next stream."""
+    import pyarrow.parquet as pq  # lazy: only the streamed read needs pyarrow's file API
+    import pyarrow.compute as pc
+
+    pf = pq.ParquetFile(path)
+    missing = sorted({"stream", "session", "t_sensor_ns", "t_ns"} - set(pf.schema_arrow.names))
+    if missing:
+        raise ValueError(f"{path}: column(s) {missing} missing (rerun the prepare stage)")
+    groups: dict[str, list[int]] = {}
+    rows: dict[str, int] = {}
+    for i in range(pf.num_row_groups):
+        counts = pc.value_counts(pf.read_row_group(i, columns=["stream"]).column("stream"))
+        for s, k in zip(counts.field("values").to_pylist(), counts.field("counts").to_pylist()):
+            groups.setdefault(str(s), []).append(i)
+            rows[str(s)] = rows.get(str(s), 0) + int(k)
+
+    def chunks(name: str, row_groups: list[int]) -> Iterator[pd.DataFrame]:
+        for batch in pf.iter_batches(batch_size=batch_rows, row_groups=row_groups,
+                                     columns=["stream", "session", "t_sensor_ns", "t_ns"]):
+            sel = batch.filter(pc.equal(batch.column("stream"), name))
+            if sel.num_rows:
+                yield sel.select(["session", "t_sensor_ns", "t_ns"]).to_pandas()
+
+    for name in sorted(groups):
+        yield name, rows[name], chunks(name, groups[name])
+
+
 def write_report(cid: str, fused: pd.DataFrame, counts: dict, fusion: FusionParams, paths: Paths | None = None,
                  fuse_ledger: dict | None = None) -> dict[str, Any]:
     """Compute the campaign's metrics, write the markdown and figures; return the metrics dict.
@@ -347,6 +416,17 @@ def write_report(cid: str, fused: pd.DataFrame, counts: dict, fusion: FusionPara
     ``fused`` is the whole fused frame (before the SOC window); ``fusion`` the campaign's EKF params (its
     ``bias_init_s`` calibrates 'baro alone'); ``fuse_ledger`` the SOC filter's ledger. Everything of the prepare
     stage is read from its outputs in ``data/interim/<id>/prepare/``, never recomputed.
+
+    Memory (issue 15 item 6): ``aligned_stamps.parquet`` is streamed one stream and ``STAMP_BATCH_ROWS`` rows at
+    a time (``iter_stamp_streams``) and the truth is read as ``t_ns, session, alt_m`` only, so the peak above
+    the ``fused`` frame it is given is ~0.1 GB (parquet/arrow machinery, the figures) + 8 bytes per message of
+    the largest stream (the exact percentiles keep its errors: ``esc``, ~9 MB per flight hour) + the three truth
+    columns (~10 MB per flight hour) + a few float arrays of ``fused``'s length; never the whole stamps file nor
+    the truth's 24 columns. Measured (``/proc/self/status`` VmHWM, in-process, before/after): at the default
+    ``flight_4000m`` +100-107 MB whole-frame, +109-127 MB streamed (arrow's reader costs a fixed ~10-20 MB);
+    at 16× (its stamps and truth replicated: 5.2 M stamps, 388 k truth rows) +704-733 MB whole-frame,
+    +169-206 MB streamed. Faulted stamps are looked up in int64 (the whole-frame ``reindex`` went through
+    float64 where a message was missing: ≤ 128 ns off; identical on ``flight_clockfault``).
     """
     paths = paths or Paths()
     interim = paths.interim(cid)
@@ -372,7 +452,7 @@ def write_report(cid: str, fused: pd.DataFrame, counts: dict, fusion: FusionPara
     truth_alt = None
     try:
         from .. import truth as truth_mod  # validation path only
-        meta, truth_frame = truth_mod.load_truth(cid, paths.root)
+        meta, truth_frame = truth_mod.load_truth(cid, paths.root, columns=["alt_m"])
     except Exception as exc:  # noqa: BLE001 - a real campaign has no truth: say so, carry on
         meta, truth_frame = None, None
         metrics["truth_note"] = str(exc)
@@ -380,8 +460,7 @@ def write_report(cid: str, fused: pd.DataFrame, counts: dict, fusion: FusionPara
     if meta is not None:
         stamps_file = interim / "prepare" / "aligned_stamps.parquet"
         if stamps_file.is_file():
-            aligned = load_aligned_stamps(stamps_file)
-            err = alignment_errors_ms(aligned, meta, truth_mod.load_stamps(cid, paths.root))
+            err = alignment_errors_ms(iter_stamp_streams(stamps_file), meta, truth_mod.load_stamps(cid, paths.root))
             metrics["alignment_error"] = err
             metrics["alignment_p99_ms"] = {s: err[s]["p99_ms"] for s in err}
         truth_alt = truth_altitude_at_ticks(fused, truth_frame)
