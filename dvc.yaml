@@ -230,7 +230,8 @@ stages:
   # The model-independent half of the evaluation (issue 15): PID, lookup, autopilot and the oracle over the same
   # schedule and envelope, no models/ dependency, so a retrained model does not refly them. `evaluate` reads their
   # runs from data/evaluation/baselines.pkl (pipeline/evaluation/baselines.py) and flies only the HAARN controllers.
-  # Its params: the keys of params.yaml's `evaluate` one by one, without the HAARN-only ones (baselines.HAARN_ONLY_KEYS;
+  # Its params: the keys of params.yaml's `evaluate` one by one, without the HAARN-only ones (baselines.HAARN_ONLY_KEYS)
+  # and the scheduling ones (workers, batched: bit-identical results, tested;
   # tests/test_baselines_fingerprint.py keeps this list equal to params.yaml's keys minus those). DVC refuses a key
   # params.yaml lacks, so a key that is only a default (table1, faults, ...) is added here when params.yaml gets it.
   evaluate_baselines:
@@ -244,7 +245,7 @@ stages:
           pipeline/sim/__init__.py, pipeline/sim/campaigns.py, pipeline/sim/clocks.py, pipeline/sim/sensors.py,
           pipeline/sim/true_plant.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/vehicles.py,
           'models/vehicles/${simulation.vehicle}.json', 'vehicles/${simulation.vehicle}.yaml']
-    params: [evaluate.seeds, evaluate.static_current_limit_a, evaluate.dt_plant_s, evaluate.workers, evaluate.batched,
+    params: [evaluate.seeds, evaluate.static_current_limit_a, evaluate.dt_plant_s,
              evaluate.envelope, evaluate.table3, evaluate.sweep, seed, fusion, simulation.vehicle,
              'vehicles.${simulation.vehicle}']
     outs:

@@ -118,7 +118,8 @@ def test_dvc_params_of_the_baselines_stage_are_the_evaluate_keys_but_the_haarn_o
     listed = stages["evaluate_baselines"]["params"]
     present = yaml.safe_load((ROOT / "params.yaml").read_text(encoding="utf-8"))["evaluate"]
     assert "evaluate" not in listed
-    assert _evaluate_keys(listed) == {f"evaluate.{k}" for k in present if k not in EB.HAARN_ONLY_KEYS}
+    assert _evaluate_keys(listed) == {f"evaluate.{k}" for k in present
+                                     if k not in EB.HAARN_ONLY_KEYS + EB.SCHEDULING_KEYS}
     assert {"seed", "fusion", "simulation.vehicle", "vehicles.${simulation.vehicle}"} <= set(listed)
     assert "evaluate" in stages["evaluate"]["params"]           # the whole evaluation still sees every key
 

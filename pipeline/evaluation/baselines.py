@@ -47,7 +47,7 @@ from .schedule import CONTROLLERS, HAARN_CONTROLLERS, stage_config
 BASELINE_CONTROLLERS = tuple(c for c in CONTROLLERS if c not in HAARN_CONTROLLERS)
 STORE_VERSION = 1
 #: Settings of the stage that change how the runs are scheduled, not what they compute.
-_SCHEDULING_KEYS = ("workers", "batched")
+SCHEDULING_KEYS = ("workers", "batched")
 #: ``evaluate`` settings only the HAARN controllers read (``controllers.build_controller``: the guard and the three
 #: modes of ``HaarnController``): no baseline run depends on them, so they are not in the fingerprint, and the stage's
 #: DVC params (dvc.yaml, tested) list every other key of params.yaml's ``evaluate`` section, not these.
@@ -79,7 +79,7 @@ def fingerprint(cfg: dict, calibrated: PlantParams, true_params: PlantParams, ba
     """Everything besides the scenario, controller and seed that a baseline run depends on, and which baseline runs
     the stage makes: ``cfg`` without the scheduling and the HAARN-only keys, the fault cases' controllers cut to the
     baselines among them (which HAARN controllers fly the faults changes no baseline run)."""
-    cfg = {k: v for k, v in cfg.items() if k not in _SCHEDULING_KEYS + HAARN_ONLY_KEYS}
+    cfg = {k: v for k, v in cfg.items() if k not in SCHEDULING_KEYS + HAARN_ONLY_KEYS}
     if isinstance(cfg.get("faults"), dict):
         cfg["faults"] = {**cfg["faults"], "controllers": [c for c in cfg["faults"].get("controllers", ())
                                                           if c in BASELINE_CONTROLLERS]}
