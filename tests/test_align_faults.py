@@ -486,6 +486,62 @@ def test_latency_tail_beyond_the_jitter_bounds_its_messages():
     assert early[1] > 1.0 and early[0]["bound_p99_ms"] > 3.0                 # failed, truthfully
 
 
+def _spiky_grid_stream(rate: float, dur_s: float, spikes: int, spike_ms: tuple, seed: int, early: int = 0,
+                       drop: float = 0.0):
+    """A sender on a clean grid (default clocks of params.yaml: 0.2 ms sample jitter, λ 1.5 ms) whose link has
+    exactly ``spikes`` latency spikes of ``U(*spike_ms)`` ms; ``early`` stamps a whole period early next to a lost
+    packet (``drop``: that fraction of the other messages lost). Returns (publish, log, true instants)."""
+    rng = np.random.default_rng(seed)
+    c = ClockSpec(offset_ms=40, drift_ppm=40, jitter_us=200, latency_ms=3, latency_jitter_ms=1.5, spike_prob=0.0,
+                  spike_ms=30).draw(rng)
+    s = sample_instants(0, int(dur_s * NS), rate, c, rng)
+    n = len(s.t_true_ns)
+    lat = 3e6 + rng.exponential(1.5e6, n)
+    lat[rng.choice(n, spikes, replace=False)] += rng.uniform(*spike_ms, spikes) * 1e6
+    ts = s.publish_time_ns.copy()
+    keep = rng.random(n) >= drop
+    if early:
+        idx = rng.choice(np.arange(5, n - 5), early, replace=False)
+        ts[idx] -= int(round(1e9 / rate))              # a whole period early ...
+        keep[idx - 1] = False                          # ... where the packet before it was lost: on the grid
+        keep[idx] = True
+    tl = np.maximum.accumulate((s.t_true_ns + lat).astype(np.int64))
+    return ts[keep], tl[keep], s.t_true_ns[keep]
+
+
+# The 16x flight_4000m campaign (48 flights) was `failed`: flight_025's ambient (5 Hz, 774 messages, clean) had 8
+# latency spikes (0.3 % spikes, binomial: 1.03 % of its messages) above the tail threshold, each bounded by its
+# height, and the p99 bound landed on them: 4.87 ms (true p99 0.008 ms). A short channel on a checked grid whose
+# tail residuals are shorter than one period: the grid vouches for their stamps, the bound stays the inliers'.
+@pytest.mark.parametrize("rate,dur,spikes,seed", [(5.0, 150.0, 8, 0), (10.0, 150.0, 17, 1), (5.0, 150.0, 12, 2)])
+def test_spikes_over_one_percent_of_a_short_grid_stream_do_not_fail_it(rate, dur, spikes, seed):
+    ts, tl, tt = _spiky_grid_stream(rate, dur, spikes, (15.0, 45.0), seed)
+    p = AlignParams()
+    fit = fit_clock(ts, tl, p, floor_ns=DECLARED_FLOOR_NS)
+    true_p99 = float(np.percentile(np.abs(fit.t_hat_ns - tt) / 1e6, 99))
+    v = stream_verdict({"bound_p99_ms": fit.quality["bound_p99_ms"], "n": len(ts),
+                        "ambiguous": len(fit.quality["ambiguous"])}, p)
+    assert spikes > 0.01 * len(ts)                                   # more than 1 % of the messages: the old p99
+    assert v["verdict"] == "ok", (v, fit.quality["tail_unexplained"])
+    assert true_p99 <= fit.quality["bound_p99_ms"] <= 1.0
+    assert fit.quality["tail_on_grid"] >= spikes - 1
+
+
+def test_a_tail_of_whole_period_early_stamps_on_a_grid_still_bounds_its_messages():
+    """The grid vouches only below one period: stamps a whole period early next to a lost packet pass the grid and
+    the sampling order, read as latency of ≥ one period, and keep their height as their bound (2 % of a 50 Hz
+    stream: not ok, truthfully)."""
+    ts, tl, tt = _spiky_grid_stream(50.0, 120.0, 15, (15.0, 45.0), 3, early=120, drop=0.02)
+    p = AlignParams()
+    fit = fit_clock(ts, tl, p, floor_ns=DECLARED_FLOOR_NS)
+    true_p99 = float(np.percentile(np.abs(fit.t_hat_ns - tt) / 1e6, 99))
+    v = stream_verdict({"bound_p99_ms": fit.quality["bound_p99_ms"], "n": len(ts),
+                        "ambiguous": len(fit.quality["ambiguous"])}, p)
+    assert not (v["verdict"] == "ok" and true_p99 > 1.0), (true_p99, v)
+    if v["verdict"] == "ok":
+        assert fit.quality["bound_p99_ms"] >= true_p99
+
+
 def test_stamps_that_cannot_be_checked_to_the_goal_are_not_ok():
     """A short channel (fewer messages than the grid check needs) or a jittery grid: a corrupt stamp of a few ms
     would pass every check, so the channel says so (an ambiguous entry: verdict at best degraded) and states

@@ -85,7 +85,7 @@ def test_empty_quality_is_the_full_record_of_nothing_fitted():
     assert q == {"bound_p99_ms": None, "stamp_noise_ms": None, "latency_jitter_ms": None,
                  "stamp_grid_sigma_ms": None, "step_threshold_ms": None, "misfit_p99_ms": None, "steps": [],
                  "congestion": [], "ambiguous": [], "outliers_early": 0, "outliers_late": 0,
-                 "steps_in_congestion": [], "outliers_restamped": 0, "tail_unexplained": 0,
+                 "steps_in_congestion": [], "outliers_restamped": 0, "tail_unexplained": 0, "tail_on_grid": 0,
                  "tail_threshold_ms": None, "stamp_check_ms": None, "over_goal_ns": None, "over_goal_messages": 0,
                  "t_log_first_ns": None}
     q["steps"].append(1)
@@ -1069,7 +1069,8 @@ def test_quality_bound_of_each_kind_of_message():
                  "latency_jitter_ms": 0.8, "stamp_grid_sigma_ms": 0.02, "step_threshold_ms": 0.6,
                  "misfit_p99_ms": pytest.approx(misfit / MS, rel=1e-12),
                  # the latency tail test: above λ·(ln n + 2) + 3σ over the 378 open messages (none here)
-                 "tail_unexplained": 0, "tail_threshold_ms": pytest.approx(0.8 * (np.log(378) + 2) + 0.3, rel=1e-12),
+                 "tail_unexplained": 0, "tail_on_grid": 0,
+                 "tail_threshold_ms": pytest.approx(0.8 * (np.log(378) + 2) + 0.3, rel=1e-12),
                  "over_goal_ns": None, "over_goal_messages": 0, "t_log_first_ns": None}
     # unresolved noise counts 0, unknown jitter, grid and threshold are None
     nan = {"sigma_ns": float("nan"), "lambda_ns": float("nan"), "mu_ns": 0.0}

@@ -1015,7 +1015,7 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
         typical = np.nanmedian(lat) if np.isfinite(lat).any() else 0.0
         t_hat[outlier] = tl[outlier] - floor_ns - int(round(typical))
     quality = _quality(yf, env + mu, fitted, outlier, constant_seg, ambiguous, noise, sigma_grid, thr, p, congested, tl,
-                       restamped)
+                       restamped, _grid_period(ts) if sigma_grid is not None else None)
     quality["floor_sharpness"] = sharp
     amb_report = amb_report + unplaced
     amb_report = amb_report + _stamp_check_entries(ts_raw, ts, tl, restamped, sigma_grid, quality, p)
@@ -1128,7 +1128,7 @@ def _stamp_check_entries(ts_raw: np.ndarray, ts: np.ndarray, tl: np.ndarray, res
 def _empty_quality() -> dict[str, Any]:
     return {"bound_p99_ms": None, "stamp_noise_ms": None, "latency_jitter_ms": None, "stamp_grid_sigma_ms": None,
             "step_threshold_ms": None, "misfit_p99_ms": None, "steps": [], "congestion": [], "ambiguous": [],
-            "steps_in_congestion": [], "outliers_restamped": 0, "tail_unexplained": 0,
+            "steps_in_congestion": [], "outliers_restamped": 0, "tail_unexplained": 0, "tail_on_grid": 0,
             "tail_threshold_ms": None, "stamp_check_ms": None, "over_goal_ns": None, "over_goal_messages": 0,
             "t_log_first_ns": None,
             "outliers_early": 0, "outliers_late": 0}
@@ -1151,9 +1151,27 @@ def tail_excess(r: np.ndarray, lam: float, sigma: float, extra: float = 2.0) -> 
     return r > x_c, float(x_c)
 
 
+def _grid_vouched(h: np.ndarray, sigma_grid: float | None, period_ns: float | None, p: AlignParams) -> np.ndarray:
+    """Which latency-tail residuals ``h`` (ns) the stamp grid vouches for: a stamp early by ``e`` raises its
+    residual by ``e`` (``h ≥ e``, the link adds only ``ℓ ≥ 0``), and the grid check (:func:`stamp_outliers`) passed
+    it, so ``e`` lies within the check's floor ``c = max(grid_outlier_min_ms, grid_outlier_k·σ_grid)`` of a whole
+    number of periods ``k·T``. Where ``h < T - c``, ``k`` is 0: the stamp is as good as any inlier's and the height
+    is the link's (a latency spike), not a stamp error. Taller residuals (an early stamp of a whole period next to
+    a lost packet reads as ``h ≥ T - c``) and channels without a checked grid keep the tail bound. Before this,
+    a short channel's spikes alone could exceed 1 % of its messages (binomial: 8 of 748 ambient messages at 5 Hz,
+    0.3 % spikes of 15-45 ms) and the p99 bound took their heights: the 16x flight_4000m campaign `failed`
+    (ambient, bound 4.87 ms, true p99 0.008 ms)."""
+    if sigma_grid is None or not period_ns or not len(h):
+        return np.zeros(len(h), dtype=bool)
+    check = max(p.grid_outlier_min_ms * NS_PER_MS, p.grid_outlier_k * sigma_grid)
+    return h < period_ns - check
+
+
 def _quality(y, model, fitted, outlier, constant_seg, ambiguous, noise, sigma_grid, thr, p,
-             congested=None, tl=None, restamped=None) -> dict[str, Any]:
-    """The truth-free p99 error bound of one channel (see the module docstring)."""
+             congested=None, tl=None, restamped=None, period_ns: float | None = None) -> dict[str, Any]:
+    """The truth-free p99 error bound of one channel (see the module docstring). ``period_ns``: the sender's
+    sampling period where its stamps were checked on their grid (``sigma_grid`` not None): a tail residual below
+    one period minus the grid check's floor is a latency, not an early stamp (:func:`_grid_vouched`)."""
     r = y - model
     rf = r[fitted]
     sigma = noise["sigma_ns"] if np.isfinite(noise["sigma_ns"]) else 0.0
@@ -1181,6 +1199,8 @@ def _quality(y, model, fitted, outlier, constant_seg, ambiguous, noise, sigma_gr
     lam = noise["lambda_ns"]
     t_mask, x_c = tail_excess(r[oi], lam, sigma) if len(oi) else (np.zeros(0, dtype=bool), float("inf"))
     tail = oi[t_mask]
+    vouched = _grid_vouched(r[tail], sigma_grid, period_ns, p)
+    tail_grid, tail = tail[vouched], tail[~vouched]
     b[tail] = np.maximum(b[tail], r[tail] + misfit)
     b[outlier] = outlier_b
     if restamped is not None and sigma_grid is not None:
@@ -1191,6 +1211,7 @@ def _quality(y, model, fitted, outlier, constant_seg, ambiguous, noise, sigma_gr
     b += ambiguous * NS_PER_MS
     over = np.flatnonzero(b > p.goal_ms * NS_PER_MS) if tl is not None else np.zeros(0, np.int64)
     return {"bound_p99_ms": float(np.percentile(b, 99)) / NS_PER_MS, "tail_unexplained": int(len(tail)),
+            "tail_on_grid": int(len(tail_grid)),
             # where the messages bounded above the goal lie (log time, ns): named in a failed stream's message
             "over_goal_ns": [int(tl[over[0]]), int(tl[over[-1]])] if len(over) else None,
             "over_goal_messages": int(len(over)),
