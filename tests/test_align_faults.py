@@ -673,18 +673,69 @@ def test_stamp_noise_is_not_taken_for_a_link_that_never_reaches_its_floor(rate, 
     assert rep["verdict"] == "ok" and ch["floor_sharpness"] is None
 
 
-#: Known silent (docs/alignment.md): on short or slow streams the σ ≈ 0.15 ms of the congestion's width is below
-#: what the residuals resolve (5·λ/√n: 0.19 ms at 1,600 messages), so nothing separates the stream from a clean one;
-#: measured 9/10 silent at 10 Hz × 160 s (the battery of a default flight), 10/10 at 5 Hz × 300 s, 2/10 at 10 Hz ×
-#: 300 s, 0/10 at 50 Hz × 160 s. The tick check resolves the battery to 3.5-6.9 ms per flight, 1.7-2.2 ms per
-#: three-flight campaign: the ~1.25 ms stays inside it (0/8 and 0/6 flagged).
-@pytest.mark.xfail(strict=True, reason="known silent: permanent congestion of 1-1.5 ms on a stream of < ~2,500 "
-                                       "messages (docs/alignment.md)")
-@pytest.mark.parametrize("rate,dur,seed", [(10.0, 160.0, 0), (10.0, 160.0, 2), (5.0, 300.0, 0)])
-def test_permanent_small_congestion_on_a_short_stream_is_silent(rate, dur, seed):
+#: Once known silent (strict xfail until 2026-12-24): on short or slow streams the σ ≈ 0.15 ms of the congestion's
+#: width is below what the Exp + N fit resolves (5·λ/√n: 0.19 ms at 1,600 messages): measured 9/10 silent at
+#: 10 Hz × 160 s (the battery of a default flight), 10/10 at 5 Hz × 300 s. The low-end spacing test
+#: (align.low_end_spacing: the lowest residuals do not pile up at a floor, z 5.5-7.9 at 1,600 messages against
+#: -1.7 … 2.1 on clean streams) sees it; the stamp grid then says the link's (or, where it cannot tell at this
+#: length, the channel is "too short to bound the latency floor"): degraded either way.
+@pytest.mark.parametrize("rate,dur,seed", [(10.0, 160.0, 0), (10.0, 160.0, 2), (5.0, 300.0, 0), (5.0, 155.0, 1)])
+def test_permanent_small_congestion_on_a_short_stream_is_flagged(rate, dur, seed):
     true_p99, rep = _default_clock_run(CONG_ALWAYS_SMALL, seed, rate, dur)
     assert true_p99 > 1.0
     assert rep["verdict"] != "ok", f"silent: true p99 {true_p99:.3f} ms, bound {rep['alignment_bound_p99_ms']}"
+    ch = next(iter(rep["channels"].values()))
+    assert any("do not pile up at a floor" in (a.get("why") or "") or "too short to bound the latency floor"
+               in (a.get("why") or "") for a in ch["ambiguous"]), ch["ambiguous"]
+
+
+@pytest.mark.parametrize("rate,dur", [(10.0, 160.0), (5.0, 300.0), (5.0, 155.0), (50.0, 160.0)])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_clean_short_streams_bound_their_floor(rate, dur, seed):
+    """The default flights' short channels (battery and GPS 10 Hz × 160 s, ambient 5 Hz × 155 s): long enough to
+    see the reference congestion (floor_resolution ~250-370 messages at λ 1.5 ms), and their low end piles up at
+    the floor: ok, no floor entry."""
+    true_p99, rep = _default_clock_run({}, seed, rate, dur)
+    ch = next(iter(rep["channels"].values()))
+    fc = ch["floor_check"]
+    assert rep["verdict"] == "ok" and rep["alignment_bound_p99_ms"] >= true_p99, ch["ambiguous"]
+    assert fc is not None and not fc["short"] and not fc["smoothed"] and fc["n_min"] < ch["n"]
+
+
+@pytest.mark.parametrize("rate,dur,seed", [(2.0, 100.0, 0), (1.0, 180.0, 1), (10.0, 160.0, 2)])
+def test_a_stream_too_short_to_bound_its_floor_says_so(rate, dur, seed):
+    """Below floor_resolution (here 160-200 messages, or 10 Hz with 90 % of the packets lost) the reference
+    congestion (U(a, a + 0.5) ms all session) cannot be told from a clean link: the clean stream is degraded
+    and says why, with the length it would need; the same stream with that congestion is not silent either."""
+    faults = {"drop_frac": 0.9} if rate == 10.0 else {}
+    true_p99, rep = _default_clock_run(faults, seed, rate, dur)
+    ch = next(iter(rep["channels"].values()))
+    assert ch["floor_check"]["short"] and ch["n"] < ch["floor_check"]["n_min"]
+    assert rep["verdict"] != "ok"
+    assert any("too short to bound the latency floor" in (a.get("why") or "") for a in ch["ambiguous"])
+    true_p99, rep = _default_clock_run({**faults, **CONG_ALWAYS_SMALL}, seed, rate, dur)
+    assert not (rep["verdict"] == "ok" and true_p99 > 1.0)
+
+
+def test_low_end_spacing_is_standard_normal_on_a_clean_link_and_sees_a_link_above_its_floor():
+    """The spacing test's null: on floor + Exp(λ) its z is ~N(0, 1) whatever the floor and λ (200 draws of 1,500
+    residuals: mean and sd within 0.2 of 0 and 1, no z > 3.5); a latency U(0, 0.5) ms above the floor at λ 1.5 ms
+    gives the ratio congestion_ratio predicts (within 3 SE) and z > 3 at 1,500 residuals in ≥ 95 % of the draws;
+    a floor that wanders by 0.05 ms over the session (slow, chunked out) leaves z near the null's range."""
+    from pipeline.prep.align import congestion_ratio, low_end_spacing
+
+    g = np.random.default_rng(3)
+    z0 = np.array([low_end_spacing(5e6 * k + g.exponential(1.5e6 * (1 + k), 1500))["z"] for k in np.r_[0:200] % 3])
+    assert abs(z0.mean()) < 0.2 and abs(z0.std() - 1.0) < 0.2 and z0.max() < 3.5
+    cong = [low_end_spacing(g.exponential(1.5e6, 1500) + g.uniform(0, 0.5e6, 1500)) for _ in range(100)]
+    zc = np.array([c["z"] for c in cong])
+    assert (zc > 3.0).mean() >= 0.95
+    expected = congestion_ratio(0.5 / 1.5)
+    assert abs(np.mean([c["ratio"] for c in cong]) - expected) < 3 * np.std([c["ratio"] for c in cong]) / 10
+    wander = [low_end_spacing(0.05e6 * np.sin(np.linspace(0, np.pi, 6000)) + g.exponential(1.5e6, 6000))["z"]
+              for _ in range(40)]
+    assert np.mean(wander) < 1.0 and max(wander) < 3.5
+    assert low_end_spacing(np.arange(100.0)) is None
 
 
 def test_a_congested_run_spans_its_blocks():

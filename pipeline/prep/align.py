@@ -94,6 +94,8 @@ class AlignParams:
     max_pieces: int = 8
     congestion_spread_ratio: float = 1.5
     noise_min_ms: float = 0.05        # stamp noise below this is not resolved: the envelope is not shifted
+    floor_z: float = 4.0              # low-end spacing test: the residuals do not pile up at a floor beyond this z
+    floor_width_ms: float = 0.5       # the congestion width (U(a, a + w) above the floor) a channel must resolve
     goal_ms: float = 1.0              # verdict: bound <= goal ok, <= failed_ms degraded, above failed
     failed_ms: float = 3.0
     xcorr_max_lag_ms: float = 120.0
@@ -1005,8 +1007,9 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
     n_fit = max(int(fitted.sum()), 1)
     resolved = np.isfinite(noise["sigma_ns"]) and noise["sigma_ns"] > max(
         p.noise_min_ms * NS_PER_MS, 5.0 * noise["lambda_ns"] / np.sqrt(n_fit))
-    sharp = floor_not_reached(ts, yf - env, fitted & ~restamped, p) if resolved and sigma_grid is not None else None
-    resolved = resolved and not _link_entry(sharp, tl, unplaced)
+    sharp, fc, unverified = _floor_tests(ts, yf - env, fitted & ~restamped, noise, sigma_grid, resolved, tl,
+                                         unplaced, p)
+    resolved = resolved and not unverified
     mu = noise["mu_ns"] if resolved else 0.0
     t_hat = ts + y0 + np.rint(env + mu).astype(np.int64) - floor_ns
     lat = np.where(outlier, np.nan, r - mu)
@@ -1017,6 +1020,7 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
     quality = _quality(yf, env + mu, fitted, outlier, constant_seg, ambiguous, noise, sigma_grid, thr, p, congested, tl,
                        restamped, _grid_period(ts) if sigma_grid is not None else None)
     quality["floor_sharpness"] = sharp
+    quality["floor_check"] = fc
     amb_report = amb_report + unplaced
     amb_report = amb_report + _stamp_check_entries(ts_raw, ts, tl, restamped, sigma_grid, quality, p)
     quality.update(congestion=congestion, ambiguous=amb_report, steps_in_congestion=hidden,
@@ -1029,6 +1033,22 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
         sg["outliers"] = int(outlier[sg["start"]:sg["stop"]].sum())
         sg["mu_ns"] = float(mu)
     return ClockFit(t_hat, lat, outlier, segments, method, quality, restamped)
+
+
+def _floor_tests(ts, r, use, noise, sigma_grid, resolved: bool, tl, entries: list, p: AlignParams):
+    """Whether the channel's residuals ``r`` bound its latency floor: the stamp-grid test of a resolved smoothing
+    (:func:`floor_not_reached`) where σ is resolved on a grid, else the low-end spacing test and the channel's
+    length (:func:`floor_check`). Appends the ambiguous entries; returns (floor_sharpness, floor_check, True when
+    the envelope must not be moved to a noise-free floor)."""
+    sharp = floor_not_reached(ts, r, use, p) if resolved and sigma_grid is not None else None
+    if _link_entry(sharp, tl, entries):
+        return sharp, None, True
+    if sharp is not None:
+        return sharp, None, False
+    fl = np.flatnonzero(use)
+    fc = floor_check(ts, r, fl, noise, sigma_grid, p)
+    fc.update(width_ms=p.floor_width_ms, n_fit=int(len(fl)))
+    return None, fc, _floor_entry(fc, tl, entries)
 
 
 def floor_not_reached(ts: np.ndarray, r: np.ndarray, fitted: np.ndarray, p: AlignParams) -> dict[str, Any] | None:
@@ -1057,6 +1077,22 @@ def floor_not_reached(ts: np.ndarray, r: np.ndarray, fitted: np.ndarray, p: Alig
     if not (np.isfinite(noise["sigma_ns"]) and noise["sigma_ns"] > max(p.noise_min_ms * NS_PER_MS,
                                                                         5.0 * noise["lambda_ns"] / math.sqrt(len(fi)))):
         return None
+    g = grid_noise_z(ts, r, fi, noise["sigma_ns"], noise["lambda_ns"], p, period)
+    if g is None or g["z_noise"] < 6.0:
+        return None
+    return {**g, "link": bool(g["z"] < g["z_noise"] / 3.0)}
+
+
+def grid_noise_z(ts: np.ndarray, r: np.ndarray, fi: np.ndarray, sigma: float, lam: float, p: AlignParams,
+                 period: float | None = None) -> dict[str, float] | None:
+    """Stamp noise on the stamp grid (:func:`floor_not_reached`): ``z`` = the mean grid deviation of the lowest
+    residuals (≤ their 10 % quantile) minus that of the middle ones (40-90 %), over its SE (stamp noise ``n``
+    lowers a residual by ``n`` and moves its stamp late on its grid by ``n``); ``z_noise`` = the ``z`` that stamp
+    noise of ``sigma`` under ``Exp(lam)`` jitter would give (Monte Carlo, fixed seed; 0 where ``sigma`` is not
+    positive). ``fi``: the messages to use. None without a grid or with fewer than 20 messages in either set."""
+    period = period if period is not None else _grid_period(ts)
+    if period is None or len(fi) < 60:
+        return None
     period, phase, med = _refine_period(ts, period, p.stamp_window, force=True)
     dev = _wrap(phase - med, period)[fi]
     rf = r[fi]
@@ -1068,17 +1104,163 @@ def floor_not_reached(ts: np.ndarray, r: np.ndarray, fitted: np.ndarray, p: Alig
     if not se > 0:
         return None
     z = (float(np.mean(dev[low])) - float(np.mean(dev[mid]))) / se
-    lam, sigma = noise["lambda_ns"], noise["sigma_ns"]
-    rng = np.random.default_rng(0)
-    m = 20000
-    nz = rng.normal(0.0, sigma, m)
-    sim_r = rng.exponential(lam, m) - nz
-    s10, s40, s90 = np.quantile(sim_r, [0.1, 0.4, 0.9])
-    shift = float(np.mean(nz[sim_r <= s10]) - np.mean(nz[(sim_r > s40) & (sim_r <= s90)]))
-    z_noise = shift / se
-    if z_noise < 6.0:
+    z_noise = 0.0
+    if np.isfinite(sigma) and sigma > 0 and np.isfinite(lam) and lam > 0:
+        rng = np.random.default_rng(0)
+        m = 20000
+        nz = rng.normal(0.0, sigma, m)
+        sim_r = rng.exponential(lam, m) - nz
+        s10, s40, s90 = np.quantile(sim_r, [0.1, 0.4, 0.9])
+        z_noise = float(np.mean(nz[sim_r <= s10]) - np.mean(nz[(sim_r > s40) & (sim_r <= s90)])) / se
+    return {"z": round(z, 2), "z_noise": round(z_noise, 2)}
+
+
+_LOW_Q = (0.002, 0.15, 0.60)   # low-end spacing test: the lowest (1-15 %) against the middle (15-60 %) residuals
+_GRID_Z = 3.0                  # floor_check: the stamp grid shows stamp noise (a link gives z ~ N(0, 1))
+_POWER_Z = 0.5                 # floor_resolution: the expected z of the reference congestion, above floor_z
+_LOW_CHUNK = 1000              # ... per chunk of at least this many residuals (a slowly wandering floor stays out)
+_LOW_SE = math.sqrt(1.0 / (_LOW_Q[1] - _LOW_Q[0]) + 1.0 / (_LOW_Q[2] - _LOW_Q[1]))   # √n × the SE of z's log ratio
+
+
+def low_end_spacing(r: np.ndarray) -> dict[str, Any] | None:
+    """Do the lowest latency residuals pile up at a floor? A test of exponentiality of the low end that needs no
+    floor: for ``r = floor + Exp(λ)`` the normalised spacings of the sorted residuals, ``D_i = (n - i + 1)·(r_(i) -
+    r_(i-1))``, are independent ``Exp(λ)`` whatever the floor (the hazard of an exponential is constant). A link
+    that never reaches its floor (every latency ``U(a, a + w)`` above it, then its jitter) has a hazard that
+    starts at 0 and rises over the width ``w``: the lowest spacings are wider. Stamp noise smooths the low end the
+    same way (its owner is told by the stamp grid, :func:`grid_noise_z`). ``ratio`` = the mean spacing of the
+    lowest residuals (quantiles 1-15 %, :data:`_LOW_Q`: the first 1 % left out, where the envelope touches its
+    hull points) over that of the middle ones (15-60 %: the spikes above are left out); ``z`` = its log over the
+    SE ``sqrt(1/m_low + 1/m_mid)`` (a mean of ``m`` exponentials has a log-SE of ``1/√m``): ~N(0, 1) on a clean
+    link. Taken per consecutive chunk of ≥ :data:`_LOW_CHUNK` residuals (in time order) and pooled, so that a
+    floor that wanders slowly (a drift the envelope pieces do not follow exactly) does not read as smoothing.
+    None below 150 residuals."""
+    n = len(r)
+    if n < 150:
         return None
-    return {"z": round(z, 2), "z_noise": round(z_noise, 2), "link": bool(z < z_noise / 3.0)}
+    low, mid = [], []
+    for part in np.array_split(np.asarray(r, dtype=np.float64), max(1, n // _LOW_CHUNK)):
+        m = len(part)
+        srt = np.sort(part)
+        d = (m - np.arange(1, m)) * np.diff(srt)
+        a, b, c = (int(q * m) for q in _LOW_Q)
+        a = max(a, int(np.searchsorted(srt, 0.0, side="right")))     # the envelope's own touch points left out
+        low.append(d[a:b])
+        mid.append(d[b:c])
+    low, mid = np.concatenate(low), np.concatenate(mid)
+    ml, mm = float(low.mean()), float(mid.mean())
+    if not (ml > 0 and mm > 0):
+        return None
+    z = math.log(ml / mm) / math.sqrt(1.0 / len(low) + 1.0 / len(mid))
+    # the middle spacings' mean is the jitter λ itself (the hazard is 1/λ above a congestion's width too): one SE
+    # above it (1/√m) is the λ the channel's resolution is judged at (floor_resolution), robust to the low end
+    return {"z": round(z, 2), "ratio": round(ml / mm, 3), "n": int(n), "lambda_ns": mm,
+            "lambda_hi_ns": mm * (1.0 + 1.0 / math.sqrt(len(mid)))}
+
+
+def congestion_ratio(s: float) -> float:
+    """The spacing ratio of :func:`low_end_spacing` expected for ``Exp(1) + U(0, s)`` (a link ``s`` jitter means
+    wide above its floor all the time), from the closed-form survival: the mean normalised spacing over the
+    quantiles ``(u_a, u_b)`` is ``∫ S(x) dx / (u_b - u_a)`` between their positions (numerical integral; 1 at
+    ``s = 0``, 1.67 at ``s = 1/3``, at most ~2.7, 1.47 as ``s → ∞``: a plain uniform)."""
+    if not s > 0:
+        return 1.0
+    x = np.linspace(0.0, s + 40.0, 20001)
+    with np.errstate(over="ignore"):
+        surv = np.where(x <= s, 1.0 - (x + np.expm1(-x)) / s, (np.expm1(s) / s) * np.exp(-x)) if s < 600 else \
+            np.clip(1.0 - x / s, 0.0, 1.0)
+    cum = np.concatenate([[0.0], np.cumsum(0.5 * (surv[1:] + surv[:-1]) * np.diff(x))])
+    xa, xb, xc = np.interp(_LOW_Q, (1.0 - surv), x)
+    integral = lambda u, v: float(np.interp(v, x, cum) - np.interp(u, x, cum))
+    return (integral(xa, xb) / (_LOW_Q[1] - _LOW_Q[0])) / (integral(xb, xc) / (_LOW_Q[2] - _LOW_Q[1]))
+
+
+def floor_resolution(n: int, lam: float, p: AlignParams) -> int | None:
+    """Messages a channel needs for :func:`low_end_spacing` to see a link that never reached its floor by the
+    reference width ``floor_width_ms`` (``U(a, a + w)`` all session) at jitter ``lam`` (ns): the expected ``z``,
+    ``ln R(w/λ)·√n / _LOW_SE``, reaches ``floor_z + _POWER_Z`` (half an SE above the threshold: the reference
+    congestion flagged in ~70 % of the channels of that length, ≥ 90 % at twice it). None when ``lam`` is unknown."""
+    if not (np.isfinite(lam) and lam > 0):
+        return None
+    lr = math.log(congestion_ratio(p.floor_width_ms * NS_PER_MS / lam))
+    return int(math.ceil(((p.floor_z + _POWER_Z) * _LOW_SE / lr) ** 2)) if lr > 0 else None
+
+
+def floor_check(ts: np.ndarray, r: np.ndarray, fi: np.ndarray, noise: dict, sigma_grid, p: AlignParams
+                ) -> dict[str, Any]:
+    """Is the latency floor bounded by this channel's residuals ``r`` (ns, over the messages ``fi``)? Three cases:
+
+    * too short: fewer messages than :func:`floor_resolution` needs to see a link that never reached its floor by
+      ``floor_width_ms`` (its smoothing of the low end), at the fitted jitter: ``short`` True;
+    * smoothed: :func:`low_end_spacing` ``z`` > ``floor_z`` and a ratio at least that of half the reference width
+      (stamp noise of ≤ ~0.05 ms at λ 1.5 ms smooths less: no flag) — then the stamp grid (:func:`grid_noise_z`,
+      σ the fitted one, at least ``noise_min_ms``) tells stamp noise (``z_grid`` ≥ :data:`_GRID_Z` and ≥
+      ``z_noise``/3: ``owner`` "stamps") from a link (``z_noise`` ≥ 6 and ``z_grid`` < ``z_noise``/3: ``owner``
+      "link"); otherwise the owner cannot be told at this length (``owner`` None, ``needed``: the messages at which
+      ``z_noise`` would reach 6);
+    * neither: nothing to report.
+    Returns ``{low_end, n_min, short, smoothed, owner, z_grid, z_noise, needed}``."""
+    rf = r[fi]
+    low = low_end_spacing(rf)
+    # the jitter from the middle spacings (one SE up), or the Exp + N fit's where the spacing test cannot run
+    lam = low["lambda_hi_ns"] if low is not None else noise["lambda_ns"]
+    n_min = floor_resolution(len(fi), lam, p)
+    width = p.floor_width_ms * NS_PER_MS
+    # room for the reference congestion: U(a, a + w) plus any jitter puts at most δ/w of the latencies within δ of
+    # its lowest one; where more than twice that (δ = w/10: 20 %) lie within δ of the envelope, the floor is reached
+    # whatever the length (a constant or µs-quantised delay, a latency that is often exactly its floor)
+    at_floor = float(np.mean(rf <= 0.1 * width)) if len(rf) else 0.0
+    room = bool(at_floor <= 0.2)
+    out = {"low_end": low, "n_min": n_min, "at_floor": round(at_floor, 4),
+           "short": bool(room and (n_min is None or len(fi) < n_min)),
+           "smoothed": False, "owner": None, "z_grid": None, "z_noise": None, "needed": None}
+    if low is None or out["short"] or not room or not (np.isfinite(lam) and lam > 0):
+        return out
+    # material smoothing: a ratio at least that of half the reference width (stamp noise of ~0.05 ms at λ 1.5 ms
+    # smooths less; the cap: a plain uniform gives 1.47)
+    half = congestion_ratio(0.5 * width / lam)
+    out["smoothed"] = bool(low["z"] > p.floor_z and low["ratio"] >= min(half, 1.4))
+    if not out["smoothed"] or sigma_grid is None:
+        return out
+    sigma = noise["sigma_ns"] if np.isfinite(noise["sigma_ns"]) and noise["sigma_ns"] > 0 else 0.0
+    g = grid_noise_z(ts, r, fi, max(sigma, p.noise_min_ms * NS_PER_MS), lam, p)
+    if g is None:
+        return out
+    out.update(z_grid=g["z"], z_noise=g["z_noise"])
+    if g["z"] >= _GRID_Z and g["z"] >= g["z_noise"] / 3.0:
+        out["owner"] = "stamps"
+    elif g["z_noise"] >= 6.0 and g["z"] < g["z_noise"] / 3.0:
+        out["owner"] = "link"
+    elif g["z_noise"] > 0:
+        out["needed"] = int(math.ceil(len(fi) * (6.0 / g["z_noise"]) ** 2))
+    return out
+
+
+def _floor_entry(fc: dict, tl: np.ndarray, entries: list) -> bool:
+    """The floor check's result (:func:`floor_check`) as an ambiguous entry over the channel (verdict at best
+    degraded); True when the envelope must not be moved to a noise-free floor (the smoothing is not shown to be
+    stamp noise)."""
+    low, n = fc["low_end"], (fc["low_end"] or {}).get("n")
+    span = {"start_ns": int(tl[0]), "stop_ns": int(tl[-1]), "level_ms": None, "spread_ratio": None}
+    if fc["short"]:
+        entries.append({**span, "why": f"too short to bound the latency floor: a link that never reached its floor "
+                        f"(latencies U(a, a + {fc.get('width_ms', 0.5):g}) ms above it all session) is seen from "
+                        f"{fc['n_min'] if fc['n_min'] is not None else '?'} messages at this jitter, the channel has "
+                        f"{fc.get('n_fit', n)}"})
+        return True
+    if not fc["smoothed"] or fc["owner"] == "stamps":
+        return False
+    if fc["owner"] == "link":
+        entries.append({**span, "why": f"latencies do not pile up at a floor (low-end spacing z {low['z']:.1f}) and "
+                        f"the stamp grid shows no stamp noise (z {fc['z_grid']:.1f}, stamp noise would give "
+                        f"{fc['z_noise']:.1f}): the link never reached its floor, the declared floor is not verified"})
+    else:
+        entries.append({**span, "why": f"too short to bound the latency floor: latencies do not pile up at a floor "
+                        f"(low-end spacing z {low['z']:.1f}) and the stamp grid cannot tell stamp noise from a link "
+                        f"that never reached its floor at {n} messages"
+                        + (f" (it would at ~{fc['needed']})" if fc["needed"] else " (no grid)"
+                           if fc["z_grid"] is None else "")})
+    return True
 
 
 def _link_entry(sharp: dict | None, tl: np.ndarray, entries: list) -> bool:
