@@ -676,9 +676,9 @@ def test_stamp_noise_is_not_taken_for_a_link_that_never_reaches_its_floor(rate, 
 #: Once known silent (strict xfail until 2026-12-24): on short or slow streams the σ ≈ 0.15 ms of the congestion's
 #: width is below what the Exp + N fit resolves (5·λ/√n: 0.19 ms at 1,600 messages): measured 9/10 silent at
 #: 10 Hz × 160 s (the battery of a default flight), 10/10 at 5 Hz × 300 s. The low-end spacing test
-#: (align.low_end_spacing: the lowest residuals do not pile up at a floor, z 5.5-7.9 at 1,600 messages against
-#: -1.7 … 2.1 on clean streams) sees it; the stamp grid then says the link's (or, where it cannot tell at this
-#: length, the channel is "too short to bound the latency floor"): degraded either way.
+#: (align.low_end_spacing: the lowest residuals do not pile up at a floor; z ~N(0, 1) on clean streams, flagged
+#: above 4) sees it; the stamp grid then says the link's (or, where it cannot tell at this length, the channel is
+#: "too short to bound the latency floor"): degraded either way (docs/alignment.md, "Short streams").
 @pytest.mark.parametrize("rate,dur,seed", [(10.0, 160.0, 0), (10.0, 160.0, 2), (5.0, 300.0, 0), (5.0, 155.0, 1)])
 def test_permanent_small_congestion_on_a_short_stream_is_flagged(rate, dur, seed):
     true_p99, rep = _default_clock_run(CONG_ALWAYS_SMALL, seed, rate, dur)
@@ -693,7 +693,7 @@ def test_permanent_small_congestion_on_a_short_stream_is_flagged(rate, dur, seed
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_clean_short_streams_bound_their_floor(rate, dur, seed):
     """The default flights' short channels (battery and GPS 10 Hz × 160 s, ambient 5 Hz × 155 s): long enough to
-    see the reference congestion (floor_resolution ~250-370 messages at λ 1.5 ms), and their low end piles up at
+    see the reference congestion (floor_resolution ~400-600 messages at λ 1.5 ms), and their low end piles up at
     the floor: ok, no floor entry."""
     true_p99, rep = _default_clock_run({}, seed, rate, dur)
     ch = next(iter(rep["channels"].values()))

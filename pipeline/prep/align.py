@@ -39,6 +39,11 @@ Gaussian noise on the stamps is estimated from the residual quantiles (:func:`st
 resolved, the envelope is moved from the lowest noise to the noise-free floor. Streams without a sender
 clock (``t_sensor == t_log``: test stands, CSV) are taken as they are.
 
+Whether the residuals bound the latency floor at all (:func:`floor_check`): a link that never reached its floor
+(congested all session) smooths the residuals' low end, which the normalised spacings show
+(:func:`low_end_spacing`), and a channel shorter than the messages that test needs (:func:`floor_resolution`)
+says it is too short to bound its floor (verdict at best degraded).
+
 What it knows about its own error: per channel a p99 error *bound* from the residuals, not from truth
 (:func:`_quality`): the misfit (how far the block minima of the residuals wander: missed steps, curvature,
 pinning) plus 2.576 σ of the stamp noise, more for salvaged outliers, ambiguous plateaus and cross-check
