@@ -1120,7 +1120,7 @@ def grid_noise_z(ts: np.ndarray, r: np.ndarray, fi: np.ndarray, sigma: float, la
     return {"z": round(z, 2), "z_noise": round(z_noise, 2)}
 
 
-_LOW_Q = (0.002, 0.15, 0.60)   # low-end spacing test: the lowest (1-15 %) against the middle (15-60 %) residuals
+_LOW_Q = (0.002, 0.15, 0.60)   # low-end spacing test: the lowest (0.2-15 %) against the middle (15-60 %) residuals
 _GRID_Z = 3.0                  # floor_check: the stamp grid shows stamp noise (a link gives z ~ N(0, 1))
 _POWER_Z = 0.5                 # floor_resolution: the expected z of the reference congestion, above floor_z
 _LOW_CHUNK = 1000              # ... per chunk of at least this many residuals (a slowly wandering floor stays out)
@@ -1134,8 +1134,8 @@ def low_end_spacing(r: np.ndarray) -> dict[str, Any] | None:
     that never reaches its floor (every latency ``U(a, a + w)`` above it, then its jitter) has a hazard that
     starts at 0 and rises over the width ``w``: the lowest spacings are wider. Stamp noise smooths the low end the
     same way (its owner is told by the stamp grid, :func:`grid_noise_z`). ``ratio`` = the mean spacing of the
-    lowest residuals (quantiles 1-15 %, :data:`_LOW_Q`: the first 1 % left out, where the envelope touches its
-    hull points) over that of the middle ones (15-60 %: the spikes above are left out); ``z`` = its log over the
+    lowest residuals (quantiles 0.2-15 %, :data:`_LOW_Q`; the residuals ≤ 0, where the envelope touches its hull
+    points, left out) over that of the middle ones (15-60 %: the spikes above are left out); ``z`` = its log over the
     SE ``sqrt(1/m_low + 1/m_mid)`` (a mean of ``m`` exponentials has a log-SE of ``1/√m``): ~N(0, 1) on a clean
     link. Taken per consecutive chunk of ≥ :data:`_LOW_CHUNK` residuals (in time order) and pooled, so that a
     floor that wanders slowly (a drift the envelope pieces do not follow exactly) does not read as smoothing.
@@ -1167,7 +1167,8 @@ def congestion_ratio(s: float) -> float:
     """The spacing ratio of :func:`low_end_spacing` expected for ``Exp(1) + U(0, s)`` (a link ``s`` jitter means
     wide above its floor all the time), from the closed-form survival: the mean normalised spacing over the
     quantiles ``(u_a, u_b)`` is ``∫ S(x) dx / (u_b - u_a)`` between their positions (numerical integral; 1 at
-    ``s = 0``, 1.67 at ``s = 1/3``, at most ~2.7, 1.47 as ``s → ∞``: a plain uniform)."""
+    ``s = 0``, 1.40 at ``s = 1/6``, 1.89 at ``s = 1/3``, at most ~3.0 near ``s = 2``, 1.48 as ``s → ∞``: a plain
+    uniform)."""
     if not s > 0:
         return 1.0
     x = np.linspace(0.0, s + 40.0, 20001)
@@ -1184,7 +1185,8 @@ def floor_resolution(n: int, lam: float, p: AlignParams) -> int | None:
     """Messages a channel needs for :func:`low_end_spacing` to see a link that never reached its floor by the
     reference width ``floor_width_ms`` (``U(a, a + w)`` all session) at jitter ``lam`` (ns): the expected ``z``,
     ``ln R(w/λ)·√n / _LOW_SE``, reaches ``floor_z + _POWER_Z`` (half an SE above the threshold: the reference
-    congestion flagged in ~70 % of the channels of that length, ≥ 90 % at twice it). None when ``lam`` is unknown."""
+    congestion flagged in ~70 % of the channels of that length; measured at λ 1.5 ms: n_min 400-600, 67-75 % caught
+    at 500-600 messages, 23-24 of 24 from 800). None when ``lam`` is unknown."""
     if not (np.isfinite(lam) and lam > 0):
         return None
     lr = math.log(congestion_ratio(p.floor_width_ms * NS_PER_MS / lam))
@@ -1222,7 +1224,7 @@ def floor_check(ts: np.ndarray, r: np.ndarray, fi: np.ndarray, noise: dict, sigm
     if low is None or out["short"] or not room or not (np.isfinite(lam) and lam > 0):
         return out
     # material smoothing: a ratio at least that of half the reference width (stamp noise of ~0.05 ms at λ 1.5 ms
-    # smooths less; the cap: a plain uniform gives 1.47)
+    # smooths less; the cap: a plain uniform gives 1.48)
     half = congestion_ratio(0.5 * width / lam)
     out["smoothed"] = bool(low["z"] > p.floor_z and low["ratio"] >= min(half, 1.4))
     if not out["smoothed"] or sigma_grid is None:
@@ -1340,8 +1342,8 @@ def tail_excess(r: np.ndarray, lam: float, sigma: float, extra: float = 2.0) -> 
 
 def _grid_vouched(h: np.ndarray, sigma_grid: float | None, period_ns: float | None, p: AlignParams) -> np.ndarray:
     """Which latency-tail residuals ``h`` (ns) the stamp grid vouches for: a stamp early by ``e`` raises its
-    residual by ``e`` (``h ≥ e``, the link adds only ``ℓ ≥ 0``), and the grid check (:func:`stamp_outliers`) passed
-    it, so ``e`` lies within the check's floor ``c = max(grid_outlier_min_ms, grid_outlier_k·σ_grid)`` of a whole
+    residual by ``e`` (``h ≥ e``, the link adds only ``ℓ ≥ 0``), and the grid check (:func:`stamp_outliers`)
+    passed it, so ``e`` lies within the check's floor ``c = max(grid_outlier_min_ms, grid_outlier_k·σ_grid)`` of a whole
     number of periods ``k·T``. Where ``h < T - c``, ``k`` is 0: the stamp is as good as any inlier's and the height
     is the link's (a latency spike), not a stamp error. Taller residuals (an early stamp of a whole period next to
     a lost packet reads as ``h ≥ T - c``) and channels without a checked grid keep the tail bound. Before this,
