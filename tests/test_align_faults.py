@@ -538,8 +538,8 @@ def test_a_tail_of_whole_period_early_stamps_on_a_grid_still_bounds_its_messages
     v = stream_verdict({"bound_p99_ms": fit.quality["bound_p99_ms"], "n": len(ts),
                         "ambiguous": len(fit.quality["ambiguous"])}, p)
     assert not (v["verdict"] == "ok" and true_p99 > 1.0), (true_p99, v)
-    if v["verdict"] == "ok":
-        assert fit.quality["bound_p99_ms"] >= true_p99
+    assert fit.quality["tail_unexplained"] >= 100                 # the 120 whole-period stamps keep the tail bound
+    assert true_p99 > 1.0 and fit.quality["bound_p99_ms"] >= true_p99 and v["verdict"] == "failed"
 
 
 def test_stamps_that_cannot_be_checked_to_the_goal_are_not_ok():
