@@ -34,7 +34,9 @@ loop's per-member state lives in member arrays (:class:`_Batch`): the sensor str
 truth look-ups, the air, the altitude holds and speed loops are computed elementwise over the members with the
 operations of the per-member loop in the same order (the same bits: tests/test_closed_loop_batch.py); controllers
 with one ``batch_key`` (PID, lookup) act in one ``actuation_batch`` call; the others (autopilot, HAARN, oracle) get
-an Observation each. The members' EKFs advance in one compiled call per tick (``fusion.AltitudeEKFBatch``, each
+an Observation each; the HAARN members of batch-invariant models (the INT8 reference, the FP32 network as flown:
+``control.haarn.RowwiseFp32``) then tick together (``_Batch._haarn_tick``: the guard's support distances in one query,
+one model call per model, the rotor speed maps and current needs vectorised; tests/test_closed_loop_haarn_batch.py). The members' EKFs advance in one compiled call per tick (``fusion.AltitudeEKFBatch``, each
 filter bit-identical to its own ``AltitudeEKF``). The plant steps of a tick run in one compiled call
 (``_step_kernel.tick_kernel``: the steps, the truth record, the housing lag and the sums; the first fused tick of a
 process is also run step by step and compared bit for bit, else the step-by-step path is used), and the sensor
@@ -50,7 +52,7 @@ which one rotor's BEMT is ~6.6 µs (12 stations x 6 fixed-point iterations, each
 ``_estimate_kernel``, the altitude hold and speed loop ``pid._hold_kernel``/``speed_duty_rows``, the PID's thrust
 map, the fused tick, the row ``_tick_row``). The kernel alone bounds the batch at ~1,300 simulated s per CPU s.
 In an evaluation batch (all 7 controllers), the oracle's exhaustive pitch search and the HAARN controllers'
-Python (support-set query, torch call per member, rotor map, sensed air) dominate.
+per-member Python (inputs, guard bookkeeping, the speed map's per-row interpolation) dominate.
 """
 from __future__ import annotations
 
@@ -74,7 +76,7 @@ from ..physics import _step_kernel, air_batch, plant, quasistatic
 from ..physics.params import G0_MPS2, NOMINAL_BUS_V, PlantParams
 from ..sim import clocks, sensors
 from ..sim.campaigns import DEFAULT_RATES_HZ, DEFAULT_SITE_LAT_DEG, DEFAULT_SITE_LON_DEG
-from ..control.haarn import HaarnController
+from ..control.haarn import HaarnController, begin_batch, finish_batch
 
 #: The closed loop's sensors sample at the simulator's default rates (one home: pipeline/sim/campaigns.py;
 #: tests/test_one_home.py checks params.yaml's simulation.rates_hz agrees).
@@ -563,13 +565,15 @@ def _tick_row(time_s, t_req, t_dem, n, k, sums, omega, i_motor, v_motor, esc_los
 
 
 _BATCH_INVARIANT: dict[int, bool] = {}
+#: Batched HAARN model calls made by run_batch in this process (tests count them: no silent per-member fallback).
+HAARN_MODEL_CALLS = [0]
 
 
 def batch_invariant(model, training_range) -> bool:
     """True when ``model`` returns bit-identical rows for a batch and for each row alone (checked once per model
     on rows spread over the training range). Only such a model is called once per tick for all vehicles of a
     batch: batching must not change a single result (the FP32 torch model does not qualify — its GEMM rounds
-    differently for different batch sizes; the integer INT8 core does)."""
+    differently for different batch sizes; the integer INT8 core and ``control.haarn.RowwiseFp32`` do)."""
     key = id(model)
     if key not in _BATCH_INVARIANT:
         rng = np.random.default_rng(0)
@@ -980,7 +984,7 @@ class _Batch:
         esc = s["esc"].tolist()
         age = (t - self.last_gps_t[rows]).tolist()
         errors: dict[int, str] = {}
-        pending: dict[tuple, list] = {}
+        haarn: list = []
         for r in idx.tolist():
             j = int(rows[r])
             m, c = M[j], M[j].controller
@@ -991,37 +995,67 @@ class _Batch:
                 if m.truth_ctrl:
                     a = c.actuation_truth(L["t_dem"][r], self.member_env(j), _member_state(st, r), esc[2][r])
                 elif self.haarn_batch[j]:
-                    pid_omega, x, reasons = c.begin(o)
-                    if not reasons:
-                        pending.setdefault((id(c.model), len(x)), []).append((r, pid_omega, x, o))
-                        continue
-                    a = c.finish(o, pid_omega, None, 0.0, reasons)
+                    haarn.append((r, c, o))
+                    continue
                 else:
                     a = c.actuation(o, self.sc.dt_ctrl_s)
                 cmd[:, r] = (a.omega_sp_rpm, a.pitch_deg, a.current_limit_a)
             except Exception as exc:  # recorded, never swallowed silently: the run is marked crashed
                 errors[r] = f"{type(exc).__name__}: {exc}"
-        for items in pending.values():
-            errors.update(self._haarn_calls(items, cmd))
+        if haarn:
+            errors.update(self._haarn_tick(haarn, cmd))
         return errors
 
-    def _haarn_calls(self, items: list, cmd: np.ndarray) -> dict[int, str]:
-        """One model call for the members sharing a batch-invariant model; each member is charged the call's wall
-        time / rows (its amortised per-vehicle inference time)."""
-        first = self.M[int(self.rows[items[0][0]])].controller
-        xs = np.stack([x for _, _, x, _ in items])
+    def _haarn_tick(self, haarn: list, cmd: np.ndarray) -> dict[int, str]:
+        """The HAARN members of batch-invariant models, batched (``control.haarn.begin_batch``: the support distances
+        in one query; one model call per model; ``finish_batch``: the speed maps and current needs in one call each),
+        each member's result the bits of its own tick. If the input half raises, the tick is redone member by member
+        (only the member that raised is marked crashed, as in the per-member loop); a failing output half marks the
+        rows it failed (finish_batch)."""
+        rs, cs, os_ = [h[0] for h in haarn], [h[1] for h in haarn], [h[2] for h in haarn]
+        try:
+            pid, xs, reasons = begin_batch(cs, os_)
+        except Exception:
+            return self._haarn_each(haarn, cmd)
+        ys: list = [None] * len(cs)
+        ms = [0.0] * len(cs)
+        pending: dict[tuple, list[int]] = {}
+        for i, (c, x, bad) in enumerate(zip(cs, xs, reasons)):
+            if not bad:
+                pending.setdefault((id(c.model), len(x)), []).append(i)
+        for idx in pending.values():
+            self._haarn_model_call(cs[idx[0]], idx, xs, ys, ms)
+        errors = {}
+        for r, a in zip(rs, finish_batch(cs, os_, pid, ys, ms, reasons)):
+            if isinstance(a, Exception):    # recorded, never swallowed silently: the run is marked crashed
+                errors[r] = f"{type(a).__name__}: {a}"
+            else:
+                cmd[:, r] = (a.omega_sp_rpm, a.pitch_deg, a.current_limit_a)
+        return errors
+
+    @staticmethod
+    def _haarn_model_call(first, idx: list[int], xs: list, ys: list, ms: list) -> None:
+        """One model call for the rows ``idx`` sharing a batch-invariant model (HAARN_MODEL_CALLS counts them); each
+        row is charged the call's wall time / rows (its amortised per-vehicle inference time)."""
+        HAARN_MODEL_CALLS[0] += 1
         t0 = first.clock()
         try:
-            ys = np.asarray(first.model(xs), dtype=float).reshape(len(items), -1)[:, :3]
+            out = np.asarray(first.model(np.stack([xs[i] for i in idx])), dtype=float).reshape(len(idx), -1)[:, :3]
         except Exception:      # a crashing model is a fallback, never a crashed loop
-            ys = np.full((len(items), 3), np.nan)
-        per_row_ms = (first.clock() - t0) * 1e3 / len(items)
+            out = np.full((len(idx), 3), np.nan)
+        per_row_ms = (first.clock() - t0) * 1e3 / len(idx)
+        for i, y in zip(idx, out):
+            ys[i], ms[i] = y.copy(), per_row_ms
+
+    def _haarn_each(self, haarn: list, cmd: np.ndarray) -> dict[int, str]:
+        """:meth:`_haarn_tick` member by member (each through ``actuation``): a member that raises is the only one
+        marked crashed."""
         errors = {}
-        for (r, pid_omega, _, o), y in zip(items, ys):
+        for r, c, o in haarn:
             try:
-                a = self.M[int(self.rows[r])].controller.finish(o, pid_omega, y.copy(), per_row_ms, [])
+                a = c.actuation(o, self.sc.dt_ctrl_s)
                 cmd[:, r] = (a.omega_sp_rpm, a.pitch_deg, a.current_limit_a)
-            except Exception as exc:
+            except Exception as exc:  # recorded, never swallowed silently: the run is marked crashed
                 errors[r] = f"{type(exc).__name__}: {exc}"
         return errors
 
@@ -1235,7 +1269,7 @@ def run_batch(sc: Scenario, members: list[tuple[Any, int]], true_params: PlantPa
     operations, elementwise); controllers with one ``batch_key`` (PID, lookup) act in one ``actuation_batch``
     call; a HAARN model that is :func:`batch_invariant` is called once per tick for all members using it (each
     member's inference time is then the batch's wall time divided by the number of rows — the per-vehicle cost of
-    that call). Oracles keep their own memo (its entries depend on the first conditions that filled them, so
+    that call), and those members' guard checks, speed maps and current needs are computed together. Oracles keep their own memo (its entries depend on the first conditions that filled them, so
     sharing would change results). A member that crashes or stops on protection leaves the batch; the others go on.
     """
     if not members:

@@ -53,6 +53,14 @@ Guard (checked before every use; any failure → pure PID for this tick, counted
 Hysteresis: after a trip HAARN stays disabled until ``recover_s`` seconds of consecutive clean checks have
 passed (no chattering between HAARN and PID). ``fallback_events`` counts trips (HAARN → PID transitions) by
 the reason that caused them; ``fallback_ticks`` counts ticks spent in PID by reason of each failed check.
+
+Batched (issue 15, 2026-12-24): :func:`begin_batch` and :func:`finish_batch` run the two halves of the tick for
+several (controller, Observation) pairs — the sensed air in one call, the support distances of one training range
+in one KD-tree query, the rotor speed maps (:meth:`RotorSpeedMap.omega_rpm_many`) and the current needs
+(:func:`current_need_batch`) vectorised, the guards' bookkeeping member by member — and ``begin``/``finish`` are
+those functions on one pair: one code path, and each row the bits it gets alone (the functions are elementwise;
+tests/test_closed_loop_haarn_batch.py). :class:`RowwiseFp32` flies the FP32 network in float32 with one fixed
+summation order per row, so that one call per tick serves a whole batch.
 """
 from __future__ import annotations
 
@@ -61,6 +69,7 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import Any, Callable
 
+import numba
 import numpy as np
 
 from ..physics import atmosphere, motor, rotor
@@ -171,12 +180,16 @@ class Guard:
         self._last_esc: tuple | None = None
         self._same_esc = 0
 
-    def check_inputs(self, x: np.ndarray, obs: Observation) -> list[str]:
+    def check_inputs(self, x: np.ndarray, obs: Observation, distance: float | None = None) -> list[str]:
+        """The input checks' failures; ``distance``: x's support distance when already computed (a batch's rows in
+        one query, :func:`begin_batch`), else computed here."""
         bad = []
         if not np.all(np.isfinite(x)):
             bad.append("nonfinite_input")
         elif self.use_support:
-            if float(support_distance(self.rng, x)[0]) > self.rng.support_threshold:
+            if distance is None:
+                distance = float(support_distance(self.rng, x)[0])
+            if distance > self.rng.support_threshold:
                 bad.append("out_of_support")
         elif np.any(x < self.lo) or np.any(x > self.hi):
             bad.append("input_range")
@@ -281,24 +294,41 @@ class RotorSpeedMap:
 
     def omega_rpm(self, thrust_n: float, pitch_deg: float, density_kgm3: float, temp_c: float) -> float:
         """Rotor speed for ``thrust_n`` (NaN if an input is not finite or the collective gives no thrust)."""
-        if not all(np.isfinite(v) for v in (thrust_n, pitch_deg, density_kgm3, temp_c)) or density_kgm3 <= 0:
-            return float("nan")
-        d = float(np.clip(pitch_deg, self._d[0], self._d[-1]))
-        j = min((d - self._d[0]) / self.D_PITCH_DEG, len(self._d) - 1.000001)
-        j0 = int(j)
+        return float(self.omega_rpm_many([thrust_n], [pitch_deg], [density_kgm3], [temp_c])[0])
+
+    def omega_rpm_many(self, thrust_n, pitch_deg, density_kgm3, temp_c) -> np.ndarray:
+        """:meth:`omega_rpm` of each element (1-D sequences of equal length): the start speeds row by row, the
+        exact steps as one BEMT call for all rows — the same operations on the same values per row, so a row gives
+        the same bits alone or among others (the BEMT kernel is elementwise; tested)."""
+        T, D, R, A = (np.asarray(v, float).reshape(-1) for v in (thrust_n, pitch_deg, density_kgm3, temp_c))
+        om, target = np.full(len(T), np.nan), np.empty(len(T))
+        ok = np.isfinite(T) & np.isfinite(D) & np.isfinite(R) & np.isfinite(A) & (R > 0)
+        d = np.clip(np.where(ok, D, self._d[0]), self._d[0], self._d[-1])
+        j = np.minimum((d - self._d[0]) / self.D_PITCH_DEG, len(self._d) - 1.000001)
+        j0 = j.astype(np.int64)                  # j >= 0: truncation is int()
         f = j - j0
-        col = np.maximum.accumulate(np.maximum((1.0 - f) * self._t[:, j0] + f * self._t[:, j0 + 1], 0.0))
-        keep = np.concatenate([[True], np.diff(col) > 1e-9])
-        if keep.sum() < 2:
-            return float("nan")
-        target = max(float(thrust_n), 0.0)
-        om = float(np.interp(target * self.rho0 / density_kgm3, col[keep], self._w[keep]))
+        # every row's thrust column at its collective, (rows, ω): the per-row operations, elementwise
+        cols = np.maximum.accumulate(np.maximum((1.0 - f)[:, None] * self._t[:, j0].T + f[:, None] * self._t[:, j0 + 1].T,
+                                                0.0), axis=1)
+        steps = np.diff(cols, axis=1) > 1e-9
+        for i in np.flatnonzero(ok).tolist():
+            keep = np.concatenate([[True], steps[i]])
+            if keep.sum() < 2:
+                continue
+            target[i] = max(float(T[i]), 0.0)
+            om[i] = float(np.interp(target[i] * self.rho0 / R[i], cols[i][keep], self._w[keep]))
+        live = np.flatnonzero(np.isfinite(om))
         for _ in range(self.n_exact):
-            t = float(rotor.rotor_loads(om, d, density_kgm3, temp_c, self.rotor).thrust_n)
-            if not t > 0.0:
-                return float("nan")
-            om *= float(np.sqrt(np.clip(target / t, 0.25, 4.0)))
-        return float(min(om, self.OMEGA_MAX_RPM, self.tip_mach_omega_rpm(temp_c)))
+            if not len(live):
+                break
+            t = np.asarray(rotor.rotor_loads(om[live], d[live], R[live], A[live], self.rotor).thrust_n, float)
+            ok = t > 0.0
+            om[live[~ok]] = np.nan
+            live, t = live[ok], t[ok]
+            om[live] *= np.sqrt(np.clip(target[live] / t, 0.25, 4.0))
+        for i in live.tolist():
+            om[i] = float(min(float(om[i]), self.OMEGA_MAX_RPM, self.tip_mach_omega_rpm(float(A[i]))))
+        return om
 
     def tip_mach_omega_rpm(self, temp_c: float) -> float:
         """The speed at which the tip reaches the rotor's operating limit ``tip_mach_max`` in air at ``temp_c``
@@ -322,6 +352,132 @@ def steady_current_a(omega_rpm: float, pitch_deg: float, density_kgm3: float, te
     loads = rotor.rotor_loads(omega_rpm, pitch_deg, density_kgm3, temp_c, params.rotor, 0.0)
     return float(motor.motor_point(omega_rpm, loads.torque_nm, motor_temp_c, params.motor).current_a)
 
+
+def steady_current_many(omega_rpm, pitch_deg, density_kgm3, temp_c, motor_temp_c, params: PlantParams) -> np.ndarray:
+    """:func:`steady_current_a` of each element of 1-D arrays (the functions are elementwise: the same bits)."""
+    loads = rotor.rotor_loads(omega_rpm, pitch_deg, density_kgm3, temp_c, params.rotor, 0.0)
+    return np.asarray(motor.motor_point(omega_rpm, loads.torque_nm, motor_temp_c, params.motor).current_a, float)
+
+
+
+# ------------------------------------------------------------------------------------------------ FP32 by rows
+@numba.njit(cache=True, nogil=True)
+def _fp32_rows(x, x_min, x_inv, sizes, w, b, bn_a, bn_b, has_bn, relu, y_min, y_range, band, out):
+    """The FP32 HAARN forward of each row of ``x`` (float32) on its own, in one fixed order: normalise, then per
+    layer acc = Σ_k W[c,k]·h[k] (k ascending, float32), + bias, BN (eval, folded: ·α + β), ReLU; the head. No step
+    reads another row, so a row's bits do not depend on the batch it is in (a BLAS GEMM's blocking does)."""
+    n_layers = len(sizes) - 1
+    width = 0
+    for s in sizes:
+        width = max(width, s)
+    h = np.empty(width, np.float32)
+    g = np.empty(width, np.float32)
+    zero, one = np.float32(0.0), np.float32(1.0)
+    for r in range(x.shape[0]):
+        for k in range(sizes[0]):
+            h[k] = (x[r, k] - x_min[k]) * x_inv[k]
+        wo, bo = 0, 0
+        for layer in range(n_layers):
+            ni, no = sizes[layer], sizes[layer + 1]
+            for c in range(no):
+                acc = zero
+                for k in range(ni):
+                    acc += w[wo + c * ni + k] * h[k]
+                v = acc + b[bo + c]
+                if has_bn[layer]:
+                    v = v * bn_a[bo + c] + bn_b[bo + c]
+                if relu[layer] and v < zero:
+                    v = zero
+                g[c] = v
+            for c in range(no):
+                h[c] = g[c]
+            wo += ni * no
+            bo += no
+        out[r, 0] = y_min[0] + y_range[0] * h[0]
+        out[r, 1] = y_min[1] + y_range[1] * h[1]
+        out[r, 2] = band[0] + band[1] * (one / (one + np.exp(-h[2])))
+
+
+def _fp32_layers(core) -> list[list] | None:
+    """[W, b, BN α, BN β, ReLU] per dense layer of a torch core whose children run in registration order (Linear,
+    BatchNorm1d, ReLU; Dropout and the quantisation stubs are the identity in eval) — None for any other module."""
+    layers: list[list] = []
+    for mod in core.children():
+        kind = type(mod).__name__
+        if kind == "Linear":
+            layers.append([mod.weight.detach().numpy().astype(np.float32),
+                           mod.bias.detach().numpy().astype(np.float32), None, None, False])
+        elif kind == "BatchNorm1d" and layers and layers[-1][2] is None and not layers[-1][4]:
+            inv = (np.float32(1.0) / np.sqrt(mod.running_var.detach().numpy().astype(np.float32)
+                                             + np.float32(mod.eps))).astype(np.float32)
+            alpha = (mod.weight.detach().numpy().astype(np.float32) * inv).astype(np.float32)
+            layers[-1][2] = alpha
+            layers[-1][3] = (mod.bias.detach().numpy().astype(np.float32)
+                             - mod.running_mean.detach().numpy().astype(np.float32) * alpha).astype(np.float32)
+        elif kind == "ReLU" and layers and not layers[-1][4]:
+            layers[-1][4] = True
+        elif kind not in ("Dropout", "QuantStub", "DeQuantStub", "Identity"):
+            return None
+    return layers or None
+
+
+class RowwiseFp32:
+    """The FP32 HAARN (a ``HaarnPredictor``: torch ``Haarn`` inside) computed by :func:`_fp32_rows`: the same
+    weights, float32 arithmetic in a fixed summation order, so a row gives the same bits alone or in any batch
+    (torch's MKL GEMM does not: a 1-row and an n-row forward differ in the last bits), and the closed loop can
+    fly every FP32 member of a batch with one call per tick. Against torch it differs by float32 rounding only
+    (``max_abs_diff``: measured at construction on 256 rows spread over the training range; a difference above
+    ``TOLERANCE`` of an output's range refuses the model). Attributes other than the call are the predictor's."""
+
+    batch_invariant = True
+    TOLERANCE = 1e-4
+
+    def __init__(self, predictor):
+        self.predictor = predictor
+        inner = predictor.model
+        layers = _fp32_layers(inner.core)
+        if layers is None:
+            raise ValueError("RowwiseFp32: the model's core has a layer other than Linear/BatchNorm1d/ReLU/Dropout")
+        f32 = lambda t: t.detach().numpy().astype(np.float32)   # noqa: E731
+        self._sizes = np.array([layers[0][0].shape[1]] + [l[0].shape[0] for l in layers], dtype=np.int64)
+        if self._sizes[-1] != 3:
+            raise ValueError(f"RowwiseFp32: {self._sizes[-1]} outputs, expected 3")
+        self._w = np.concatenate([l[0].ravel() for l in layers]).astype(np.float32)
+        self._b = np.concatenate([l[1] for l in layers]).astype(np.float32)
+        self._bn_a = np.concatenate([l[2] if l[2] is not None else np.ones_like(l[1]) for l in layers])
+        self._bn_b = np.concatenate([l[3] if l[3] is not None else np.zeros_like(l[1]) for l in layers])
+        self._has_bn = np.array([l[2] is not None for l in layers])
+        self._relu = np.array([l[4] for l in layers])
+        self._x_min, self._x_inv = f32(inner.x_min), f32(inner.x_inv_range)
+        self._y_min, self._y_range, self._band = f32(inner.y_min), f32(inner.y_range), f32(inner.current_band)
+        self.max_abs_diff = self._check()
+
+    def __getattr__(self, name):
+        if name == "predictor":
+            raise AttributeError(name)
+        return getattr(self.predictor, name)
+
+    def _check(self) -> np.ndarray:
+        lo, hi = np.asarray(self.normaliser.x_min, float), np.asarray(self.normaliser.x_max, float)
+        x = lo + (hi - lo) * np.random.default_rng(0).random((256, len(lo)))
+        ref, got = np.asarray(self.predictor(x), float), self(x)
+        diff = np.max(np.abs(got - ref), axis=0)
+        span = np.maximum(np.ptp(ref, axis=0), 1e-9)
+        if not np.all(diff <= self.TOLERANCE * span):
+            raise ValueError(f"RowwiseFp32: differs from the torch model by {diff.tolist()} (output ranges "
+                             f"{span.tolist()})")
+        return diff
+
+    def __call__(self, x) -> np.ndarray:
+        arr = np.asarray(x, dtype=np.float32)
+        if arr.ndim == 1:
+            arr = arr[None, :]
+        if arr.ndim != 2 or arr.shape[1] != self._sizes[0]:
+            raise ValueError(f"HAARN expects an (N, {int(self._sizes[0])}) array, got shape {arr.shape}")
+        out = np.empty((arr.shape[0], 3), np.float32)
+        _fp32_rows(np.ascontiguousarray(arr), self._x_min, self._x_inv, self._sizes, self._w, self._b, self._bn_a,
+                   self._bn_b, self._has_bn, self._relu, self._y_min, self._y_range, self._band, out)
+        return out.astype(np.float64)
 
 OMEGA_SOURCES = ("network", "rotor_map")
 # How the learned I_limit acts (direct mode):
@@ -452,14 +608,19 @@ class HaarnController:
     def _per_obs(self, what: str, obs: Observation, fn):
         """``fn(obs)``, computed once per Observation: reused while the same object with the same fields that
         ``sensed_air``/``demand_n`` read is asked again (the harness builds one Observation per tick)."""
-        key = (obs.pressure_pa, obs.amb_temp_c, obs.baro_temp_c, obs.rh_pct, obs.thrust_demand_n, obs.voltage_v,
-               obs.motor_temp_c)
+        key = self._obs_key(obs)
         hit = self._obs_cache.get(what)
         if hit is not None and hit[0] is obs and hit[1] == key:
             return hit[2]
         val = fn(obs)
         self._obs_cache[what] = (obs, key, val)
         return val
+
+    @staticmethod
+    def _obs_key(obs: Observation) -> tuple:
+        """The Observation fields that :meth:`sensed_air` and :meth:`demand_n` read (:meth:`_per_obs`'s check)."""
+        return (obs.pressure_pa, obs.amb_temp_c, obs.baro_temp_c, obs.rh_pct, obs.thrust_demand_n, obs.voltage_v,
+                obs.motor_temp_c)
 
     def _demand_n(self, obs: Observation) -> float:
         t = obs.thrust_demand_n
@@ -491,12 +652,12 @@ class HaarnController:
         return self.finish(obs, pid_omega, y, elapsed, reasons)
 
     # The tick in two halves, so that a batched harness (pipeline.closedloop.harness.run_batch) can run one model call
-    # for the inputs of several vehicles between them: begin → model(X) → finish is exactly actuation().
+    # for the inputs of several vehicles between them: begin → model(X) → finish is exactly actuation(). Both are
+    # the batch functions (begin_batch, finish_batch) on one member: one code path for a member alone or in a batch.
     def begin(self, obs: Observation) -> tuple[float, np.ndarray, list[str]]:
         """PID speed for the demand, the model input X and the input checks' failures (empty: run the model)."""
-        pid_omega = float(self.map.omega_rpm(obs.thrust_demand_n))
-        x = self.inputs(obs)
-        return pid_omega, x, self.guard.check_inputs(x, obs)
+        pid, xs, reasons = begin_batch([self], [obs])
+        return pid[0], xs[0], reasons[0]
 
     def air(self, obs: Observation) -> tuple[float, float]:
         """:meth:`sensed_air`, computed once per Observation (a tick reads it up to three times)."""
@@ -511,20 +672,26 @@ class HaarnController:
 
     def current_need_a(self, obs: Observation, omega_rpm: float, pitch_deg: float) -> float:
         """Motor current the steady operating point (ω, δ) needs at the sensed air, on the calibrated plant."""
+        return float(current_need_batch([self], [obs], [omega_rpm], [pitch_deg])[0])
+
+    def _need_key(self, obs: Observation, omega_rpm: float, pitch_deg: float) -> tuple:
+        """The memo key of :meth:`current_need_a` (the point rounded: 1 rpm, 0.01°, 1e-4 kg/m³, 1 °C, 1 °C, 1 V)."""
         rho, t_air = self.air(obs)
         v = obs.voltage_v if np.isfinite(obs.voltage_v) and obs.voltage_v > 1.0 else NOMINAL_BUS_V
-        key = (round(omega_rpm), round(pitch_deg, 2), round(rho, 4), round(t_air), round(obs.motor_temp_c), round(v))
-        hit = self._need_memo.get(key)
-        if hit is None:
-            hit = steady_current_a(float(key[0]), key[1], key[2], float(key[3]), float(key[4]), self.params)
-            if len(self._need_memo) < 100_000:
-                self._need_memo[key] = hit
-        return hit
+        return (round(omega_rpm), round(pitch_deg, 2), round(rho, 4), round(t_air), round(obs.motor_temp_c), round(v))
 
     def finish(self, obs: Observation, pid_omega: float, y: np.ndarray | None, elapsed_ms: float,
                reasons: list[str]) -> Actuation:
         """Output checks on the model's result ``y`` (None: the model was not run) that took ``elapsed_ms`` of
         inference time (in a batch: the batch's time divided by its size), the guard's decision, the actuation."""
+        a = finish_batch([self], [obs], [pid_omega], [y], [elapsed_ms], [reasons])[0]
+        if isinstance(a, Exception):
+            raise a
+        return a
+
+    def _decide(self, obs: Observation, pid_omega: float, y, elapsed_ms: float, reasons: list[str]):
+        """The first half of :meth:`finish`: the output checks and the guard's decision. Returns the Actuation when
+        the tick is decided here (PID, feed-forward), else [ω, δ, I_lim, speed-map query (T, δ, ρ, T_air) or None]."""
         if y is not None:
             self.inference_ms.append(elapsed_ms)
             reasons = self.guard.check_outputs(y, elapsed_ms)
@@ -540,17 +707,18 @@ class HaarnController:
         saturated = t_ask < obs.thrust_demand_n
         if saturated:
             self.conflicts["demand_saturated_ticks"] += 1
+        query = None
         if saturated and self.demand_cap == "max_thrust":
             rho, t_air = self.air(obs)                           # the capacity rule (pipeline.control.capacity)
             omega, pitch = self.capacity.setpoint(rho, t_air, obs.motor_temp_c, obs.voltage_v)
         elif self.speed_map is not None:
             rho, t_air = self.air(obs)
-            w_map = self.speed_map.omega_rpm(t_ask, pitch, rho, t_air)
-            if np.isfinite(w_map):
-                omega = w_map
-            else:
-                self.conflicts["rotor_map_unsolved_ticks"] += 1
-        need = self.need_margin * self.current_need_a(obs, omega, pitch)
+            query = (t_ask, pitch, rho, t_air)
+        return [omega, pitch, i_lim, query]
+
+    def _limit(self, omega: float, pitch: float, i_lim: float, need_a: float) -> Actuation:
+        """The last step of :meth:`finish` in direct mode: the current limit against the need (a conflict counted)."""
+        need = self.need_margin * need_a
         if np.isfinite(need) and need > i_lim:
             self.conflicts["thermal_thrust_conflict_ticks"] += 1
             if not self._in_conflict:
@@ -562,3 +730,110 @@ class HaarnController:
         if self.current_limit_mode == "sustained":
             i_lim = self.current_limit_a
         return Actuation(omega, pitch, i_lim)
+
+
+def begin_batch(ctrls: list, observations: list) -> tuple[list[float], list[np.ndarray], list[list[str]]]:
+    """:meth:`HaarnController.begin` of each (controller, Observation) pair, the support distances of all rows with
+    one training range in one KD-tree query (a row's distance does not depend on the others: tested)."""
+    pid = [float(c.map.omega_rpm(o.thrust_demand_n)) for c, o in zip(ctrls, observations)]
+    _sensed_air_batch(ctrls, observations)
+    xs = [c.inputs(o) for c, o in zip(ctrls, observations)]
+    dist: list = [None] * len(xs)
+    groups: dict[int, list[int]] = {}
+    for i, (c, x) in enumerate(zip(ctrls, xs)):
+        if c.guard.use_support and np.all(np.isfinite(x)):
+            groups.setdefault(id(c.guard.rng), []).append(i)
+    for idx in groups.values():
+        d = support_distance(ctrls[idx[0]].guard.rng, np.stack([xs[i] for i in idx])).tolist()
+        for i, v in zip(idx, d):
+            dist[i] = v
+    reasons = [c.guard.check_inputs(x, o, v) for c, x, o, v in zip(ctrls, xs, observations, dist)]
+    return pid, xs, reasons
+
+
+def _sensed_air_batch(ctrls: list, observations: list) -> None:
+    """:meth:`HaarnController.air` of every row with a finite positive pressure and finite air temperature in one
+    call of the (elementwise) humid-air density, stored in each controller's per-Observation cache; the other rows
+    are left to the controller (its own call, and its error if the pressure is not positive)."""
+    rows, p, t, rh = [], [], [], []
+    for i, o in enumerate(observations):
+        t_air = o.amb_temp_c if np.isfinite(o.amb_temp_c) else o.baro_temp_c
+        if np.isfinite(o.pressure_pa) and o.pressure_pa > 0 and np.isfinite(t_air):
+            rows.append(i)
+            p.append(o.pressure_pa)
+            t.append(t_air)
+            rh.append(o.rh_pct if np.isfinite(o.rh_pct) else 0.0)
+    if len(rows) < 2:
+        return
+    rho = atmosphere.air_density(np.array(p), np.array(t), np.array(rh)).tolist()
+    for i, r, t_air in zip(rows, rho, t):
+        c, o = ctrls[i], observations[i]
+        c._obs_cache["air"] = (o, c._obs_key(o), (float(r), float(t_air)))
+
+
+def current_need_batch(ctrls: list, observations: list, omega_rpm: list, pitch_deg: list) -> np.ndarray:
+    """:meth:`HaarnController.current_need_a` of each row: the controllers' memos first, the misses of one plant in
+    one call of the elementwise BEMT and motor point (the same bits as one at a time: tested)."""
+    keys = [c._need_key(o, w, d) for c, o, w, d in zip(ctrls, observations, omega_rpm, pitch_deg)]
+    out = np.full(len(keys), np.nan)
+    miss: dict[int, list[int]] = {}
+    for i, (c, k) in enumerate(zip(ctrls, keys)):
+        hit = c._need_memo.get(k)
+        if hit is None:
+            miss.setdefault(id(c.params), []).append(i)
+        else:
+            out[i] = hit
+    for idx in miss.values():
+        ks = np.array([keys[i] for i in idx], dtype=float)
+        need = steady_current_many(ks[:, 0], ks[:, 1], ks[:, 2], ks[:, 3], ks[:, 4], ctrls[idx[0]].params)
+        for i, v in zip(idx, need.tolist()):
+            out[i] = v
+            if len(ctrls[i]._need_memo) < 100_000:
+                ctrls[i]._need_memo[keys[i]] = v
+    return out
+
+
+def finish_batch(ctrls: list, observations: list, pid: list, ys: list, elapsed_ms: list, reasons: list) -> list:
+    """:meth:`HaarnController.finish` of each row: the guard's decisions one by one, then the speed maps of all rows
+    that fly one in one call per map (:meth:`RotorSpeedMap.omega_rpm_many`) and the current needs in one
+    (:func:`current_need_batch`), then each row's limit. A row whose step raised gets the exception instead of an
+    Actuation (a vectorised call that raises: every row of that call)."""
+    out: list = [None] * len(ctrls)
+    todo = []
+    for i, c in enumerate(ctrls):
+        try:
+            r = c._decide(observations[i], pid[i], ys[i], elapsed_ms[i], reasons[i])
+        except Exception as exc:
+            out[i] = exc
+            continue
+        if isinstance(r, Actuation):
+            out[i] = r
+        else:
+            todo.append([i, *r])
+    try:
+        _speed_maps(ctrls, todo)
+        need = current_need_batch([ctrls[it[0]] for it in todo], [observations[it[0]] for it in todo],
+                                  [it[1] for it in todo], [it[2] for it in todo])
+    except Exception as exc:
+        for it in todo:
+            out[it[0]] = exc
+        return out
+    for it, n_a in zip(todo, need.tolist()):
+        out[it[0]] = ctrls[it[0]]._limit(it[1], it[2], it[3], n_a)
+    return out
+
+
+def _speed_maps(ctrls: list, todo: list) -> None:
+    """The speed-map queries of ``todo`` ([row, ω, δ, I_lim, query]) in one call per map; ω := the map's speed."""
+    maps: dict[tuple, list] = {}
+    for item in todo:
+        if item[4] is not None:
+            sm = ctrls[item[0]].speed_map
+            maps.setdefault((id(sm._t), sm.n_exact, id(sm.rotor)), []).append(item)
+    for items in maps.values():
+        w = ctrls[items[0][0]].speed_map.omega_rpm_many(*zip(*(it[4] for it in items)))
+        for it, w_map in zip(items, w.tolist()):
+            if np.isfinite(w_map):
+                it[1] = w_map
+            else:
+                ctrls[it[0]].conflicts["rotor_map_unsolved_ticks"] += 1

@@ -8,7 +8,7 @@ from typing import Any, Callable
 
 from ..config import Paths
 from ..control.autopilot import AutopilotController
-from ..control.haarn import GuardConfig, HaarnController, TrainingRange
+from ..control.haarn import GuardConfig, HaarnController, RowwiseFp32, TrainingRange
 from ..control.lookup import LookupTableController
 from ..control.oracle import OracleController
 from ..control.pid import PidController
@@ -59,18 +59,22 @@ def build_controller(name: str, cfg: dict, calibrated: PlantParams, true_params:
     raise ValueError(f"evaluate: unknown controller {name!r} (known: {CONTROLLERS})")
 
 
-def load_models(root: Path):
+def load_models(root: Path, torch: bool = False):
     """The default ``haarn`` (FP32 and its INT8 integer reference: two distinct models, one set of inputs) and
-    the paper's variant."""
+    the paper's variant; the FP32 ones as :class:`RowwiseFp32` (``torch=True``: the torch modules themselves)."""
 
     from ..learn.model import load_haarn  # lazy: model pulls torch (~2 s); the baselines fly no network
     models_dir = Paths(root).models
-    fp32 = load_haarn(models_dir / "haarn_fp32.pt")
+    # the FP32 networks are flown through RowwiseFp32 (the same weights in float32, one fixed summation order per
+    # row): a row gives the same bits alone or in a batch, so the closed loop calls each once per tick for all the
+    # vehicles of a batch (torch's GEMM rounds a 1-row and an n-row product differently)
+    wrap = (lambda m: m) if torch else RowwiseFp32
+    fp32 = wrap(load_haarn(models_dir / "haarn_fp32.pt"))
     int8 = load_int8_reference(models_dir / "haarn_int8")
     meta_cols = (getattr(getattr(int8, "model", None), "meta", None) or {}).get("input_columns")
     if meta_cols is not None and tuple(meta_cols) != tuple(fp32.input_columns):
         raise ValueError(f"models/haarn_int8: inputs {meta_cols} differ from models/haarn_fp32.pt's "
                          f"{list(fp32.input_columns)} (run `dvc repro quantize`)")
-    paper = load_haarn(models_dir / "haarn_paper_fp32.pt")
+    paper = wrap(load_haarn(models_dir / "haarn_paper_fp32.pt"))
     return Models(fp32, int8, TrainingRange.from_model(fp32), paper, TrainingRange.from_model(paper),
                   tuple(fp32.input_quantities), tuple(paper.input_quantities))
