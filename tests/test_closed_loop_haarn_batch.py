@@ -173,8 +173,9 @@ def test_rowwise_fp32_refuses_a_core_it_cannot_reproduce(models):
 
 
 def test_vectorised_speed_map_support_and_current_need_equal_one_at_a_time(models):
-    """omega_rpm_many, support_distance and steady_current_many give each row the bits of that row alone (and the
-    speed map the bits of the per-point algorithm before 2026-12-24, reproduced here)."""
+    """omega_rpm_many, support_distance and steady_current_many give each row the bits of that row alone (the speed
+    map: 40 rows through the array path against each row through the scalar one, and both against the per-point
+    algorithm before 2026-12-24, reproduced here)."""
     rng = np.random.default_rng(4)
     n = 40
     T, d = rng.uniform(30.0, 220.0, n), rng.uniform(5.0, 19.0, n)

@@ -301,22 +301,22 @@ class RotorSpeedMap:
         exact steps as one BEMT call for all rows — the same operations on the same values per row, so a row gives
         the same bits alone or among others (the BEMT kernel is elementwise; tested)."""
         T, D, R, A = (np.asarray(v, float).reshape(-1) for v in (thrust_n, pitch_deg, density_kgm3, temp_c))
+        if len(T) < self.VECTOR_ROWS:
+            return np.array([self._omega_one(*v) for v in zip(T.tolist(), D.tolist(), R.tolist(), A.tolist())])
         om, target = np.full(len(T), np.nan), np.empty(len(T))
         ok = np.isfinite(T) & np.isfinite(D) & np.isfinite(R) & np.isfinite(A) & (R > 0)
         d = np.clip(np.where(ok, D, self._d[0]), self._d[0], self._d[-1])
         j = np.minimum((d - self._d[0]) / self.D_PITCH_DEG, len(self._d) - 1.000001)
         j0 = j.astype(np.int64)                  # j >= 0: truncation is int()
         f = j - j0
-        # every row's thrust column at its collective, (rows, ω): the per-row operations, elementwise
-        cols = np.maximum.accumulate(np.maximum((1.0 - f)[:, None] * self._t[:, j0].T + f[:, None] * self._t[:, j0 + 1].T,
-                                                0.0), axis=1)
-        steps = np.diff(cols, axis=1) > 1e-9
+        cols = self._columns(j0, f)
         for i in np.flatnonzero(ok).tolist():
-            keep = np.concatenate([[True], steps[i]])
+            col = cols[i]
+            keep = np.concatenate([[True], np.diff(col) > 1e-9])
             if keep.sum() < 2:
                 continue
             target[i] = max(float(T[i]), 0.0)
-            om[i] = float(np.interp(target[i] * self.rho0 / R[i], cols[i][keep], self._w[keep]))
+            om[i] = float(np.interp(target[i] * self.rho0 / R[i], col[keep], self._w[keep]))
         live = np.flatnonzero(np.isfinite(om))
         for _ in range(self.n_exact):
             if not len(live):
@@ -329,6 +329,38 @@ class RotorSpeedMap:
         for i in live.tolist():
             om[i] = float(min(float(om[i]), self.OMEGA_MAX_RPM, self.tip_mach_omega_rpm(float(A[i]))))
         return om
+
+    # from this many rows on, the rows are computed as arrays (the columns in one (rows, ω) array, one BEMT call),
+    # below one by one with scalar calls (:meth:`_omega_one`, fewer numpy calls for one vehicle): the same
+    # elementwise operations either way, so the same bits (tested)
+    VECTOR_ROWS = 4
+
+    def _omega_one(self, thrust_n: float, pitch_deg: float, density_kgm3: float, temp_c: float) -> float:
+        """:meth:`omega_rpm_many` of one point with scalar calls."""
+        if not all(np.isfinite(v) for v in (thrust_n, pitch_deg, density_kgm3, temp_c)) or density_kgm3 <= 0:
+            return float("nan")
+        d = float(np.clip(pitch_deg, self._d[0], self._d[-1]))
+        j = min((d - self._d[0]) / self.D_PITCH_DEG, len(self._d) - 1.000001)
+        j0 = int(j)
+        f = j - j0
+        col = np.maximum.accumulate(np.maximum((1.0 - f) * self._t[:, j0] + f * self._t[:, j0 + 1], 0.0))
+        keep = np.concatenate([[True], np.diff(col) > 1e-9])
+        if keep.sum() < 2:
+            return float("nan")
+        target = max(float(thrust_n), 0.0)
+        om = float(np.interp(target * self.rho0 / density_kgm3, col[keep], self._w[keep]))
+        for _ in range(self.n_exact):
+            t = float(rotor.rotor_loads(om, d, density_kgm3, temp_c, self.rotor).thrust_n)
+            if not t > 0.0:
+                return float("nan")
+            om *= float(np.sqrt(np.clip(target / t, 0.25, 4.0)))
+        return float(min(om, self.OMEGA_MAX_RPM, self.tip_mach_omega_rpm(temp_c)))
+
+    def _columns(self, j0: np.ndarray, f: np.ndarray) -> np.ndarray:
+        """(rows, ω) thrust columns T_0(ω, δ) at each row's collective (linear between the table's two columns,
+        clipped at 0, made monotone in ω)."""
+        return np.maximum.accumulate(np.maximum((1.0 - f)[:, None] * self._t[:, j0].T
+                                                + f[:, None] * self._t[:, j0 + 1].T, 0.0), axis=1)
 
     def tip_mach_omega_rpm(self, temp_c: float) -> float:
         """The speed at which the tip reaches the rotor's operating limit ``tip_mach_max`` in air at ``temp_c``
