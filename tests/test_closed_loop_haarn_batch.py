@@ -170,6 +170,10 @@ def test_rowwise_fp32_refuses_a_core_it_cannot_reproduce(models):
     m.core.relu2 = torch.nn.Tanh()
     with pytest.raises(ValueError, match="RowwiseFp32"):
         H.RowwiseFp32(HaarnPredictor(m))
+    from pipeline.evaluation.controllers import _rowwise
+    pred = HaarnPredictor(m)
+    with pytest.warns(RuntimeWarning, match="torch module"):
+        assert _rowwise(pred) is pred                # the evaluation then flies the torch module, one call each
 
 
 def test_vectorised_speed_map_support_and_current_need_equal_one_at_a_time(models):

@@ -2,6 +2,7 @@
 the truth-fed oracle) and the learned models they load."""
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -59,6 +60,17 @@ def build_controller(name: str, cfg: dict, calibrated: PlantParams, true_params:
     raise ValueError(f"evaluate: unknown controller {name!r} (known: {CONTROLLERS})")
 
 
+def _rowwise(predictor):
+    """``RowwiseFp32(predictor)``, or the torch module itself with a warning when RowwiseFp32 cannot reproduce it (a
+    layer it does not know): flown then one single-row call per vehicle and tick, as before 2026-12-24."""
+    try:
+        return RowwiseFp32(predictor)
+    except ValueError as exc:
+        warnings.warn(f"evaluate: {exc}; flying the torch module (one call per vehicle and tick)", RuntimeWarning,
+                      stacklevel=2)
+        return predictor
+
+
 def load_models(root: Path, torch: bool = False):
     """The default ``haarn`` (FP32 and its INT8 integer reference: two distinct models, one set of inputs) and
     the paper's variant; the FP32 ones as :class:`RowwiseFp32` (``torch=True``: the torch modules themselves)."""
@@ -68,7 +80,7 @@ def load_models(root: Path, torch: bool = False):
     # the FP32 networks are flown through RowwiseFp32 (the same weights in float32, one fixed summation order per
     # row): a row gives the same bits alone or in a batch, so the closed loop calls each once per tick for all the
     # vehicles of a batch (torch's GEMM rounds a 1-row and an n-row product differently)
-    wrap = (lambda m: m) if torch else RowwiseFp32
+    wrap = (lambda m: m) if torch else _rowwise
     fp32 = wrap(load_haarn(models_dir / "haarn_fp32.pt"))
     int8 = load_int8_reference(models_dir / "haarn_int8")
     meta_cols = (getattr(getattr(int8, "model", None), "meta", None) or {}).get("input_columns")
