@@ -114,9 +114,10 @@ sys.exit(code)
 """
 
 
-def _run_stage(stage: str, root: Path, repo: Path) -> dict:
+def _run_stage(stage: str, root: Path, repo: Path, code: Path | None = None) -> dict:
+    """One run of ``stage`` in ``root``; ``code``: the folder whose ``pipeline`` package runs (default ``repo``)."""
     hwm_file = root / f".hwm_{stage}"
-    env = dict(os.environ, HAARN_ROOT=str(root), PYTHONPATH=str(repo), HAARN_BENCH_HWM_FILE=str(hwm_file))
+    env = dict(os.environ, HAARN_ROOT=str(root), PYTHONPATH=str(code or repo), HAARN_BENCH_HWM_FILE=str(hwm_file))
     t0 = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-c", _WRAPPER, MODULES[stage], "--campaign", CAMPAIGN], cwd=root, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -206,61 +207,121 @@ def figure(result: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def run() -> dict:
-    from pipeline.config import load_params, repo_root
+def _prepared_root(base: Path, params: dict, scale: int, repo: Path, keep: bool) -> tuple[Path, float]:
+    """The scratch root of ``scale`` with its simulated raw data, and its flight hours. ``keep``: a root left
+    in ``base`` by an earlier run (``--keep``) is reused as it is (its raw data and stage outputs)."""
+    from pipeline.config import load_params
     from pipeline.sim.campaigns import parse_sim_config
     from pipeline.sim.run import simulate_all
 
+    root = base / f"x{scale}"
+    done = root / ".simulated.json"
+    if keep and done.is_file():
+        return root, json.loads(done.read_text())["hours"]
+    if root.exists():
+        shutil.rmtree(root)
+    root = _scratch_root(base, params, scale, repo)
+    p = load_params(root / "params.yaml")
+    workers = max(1, min(int(p["simulation"].get("workers", 1)), os.cpu_count() or 1))
+    metrics = simulate_all(parse_sim_config(p), root, workers=workers, progress=False)
+    hours = metrics["samples_20hz"] / TICKS_PER_HOUR
+    done.write_text(json.dumps({"hours": hours}))
+    return root, hours
+
+
+def _measure(stages, root: Path, repo: Path, code: Path | None, repeats: int, scale: int) -> dict:
+    """Each stage of ``stages`` ``repeats`` times in ``root`` (minimum time, maximum RSS); the stages of
+    :data:`STAGES` before them that are not measured run once first when their output is missing."""
+    first = STAGES.index(stages[0])
+    for stage in STAGES[:first]:
+        if not (root / ".ran" / stage).is_file():
+            _run_stage(stage, root, repo, code)
+            (root / ".ran").mkdir(exist_ok=True)
+            (root / ".ran" / stage).write_text("")
+    out = {}
+    for stage in stages:
+        runs = [_run_stage(stage, root, repo, code) for _ in range(repeats)]
+        out[stage] = {"seconds": min(r["seconds"] for r in runs), "cpu_seconds": min(r["cpu_seconds"] for r in runs),
+                      "peak_rss_mb": max(r["peak_rss_mb"] for r in runs),
+                      "import_cpu_s": min(r["import_cpu_s"] for r in runs)}
+        (root / ".ran").mkdir(exist_ok=True)
+        (root / ".ran" / stage).write_text("")
+        print(f"[bench scaling] x{scale} {stage}: {out[stage]}", flush=True)
+    return out
+
+
+def _stage_result(hours, r: list[dict]) -> dict:
+    wall = [x["seconds"] for x in r]
+    cpu = [x["cpu_seconds"] for x in r]
+    rss = [x["peak_rss_mb"] for x in r]
+    per_hour, base = np.polyfit(hours, rss, 1)
+    return {
+        "exponent": _exponent(hours, cpu), "exponent_wall": _exponent(hours, wall),
+        "startup_cpu_s": _startup(hours, cpu),
+        "import_cpu_s": round(float(np.median([x["import_cpu_s"] for x in r])), 2),
+        "peak_rss_mb_16x": round(rss[-1], 1), "rss_mb_per_flight_hour": round(float(per_hour), 1),
+        "flight_hours_in_24gb": (round(float((24 * 1024 - base) / per_hour), 1) if per_hour > 0 else None),
+        "seconds": [round(x, 2) for x in wall], "cpu_seconds": [round(x, 2) for x in cpu],
+        "peak_rss_mb": [round(x, 1) for x in rss]}
+
+
+def run(stages: tuple = STAGES, keep: Path | None = None, code: Path | None = None, repeats: int = REPEATS) -> dict:
+    """The benchmark (``python -m bench scaling``: every stage, the figure). ``stages``: a subset in pipeline
+    order (the earlier stages run once, unmeasured, where their outputs are missing; no figure, no label
+    search unless ``labels`` is measured); ``keep``: a folder whose scale roots are reused and kept (the
+    same simulated data for two code versions); ``code``: run the stages from another checkout."""
+    from pipeline.config import load_params, repo_root
+
+    stages = tuple(s for s in STAGES if s in stages)
     repo = repo_root()
     params = load_params(repo / "params.yaml")
     load0 = os.getloadavg()[0]
-    rows = {s: [] for s in STAGES}
+    rows = {s: [] for s in stages}
     hours, search = [], []
     with tempfile.TemporaryDirectory(prefix="haarn-bench-scaling-") as tmp:
+        base = Path(keep) if keep else Path(tmp)
+        base.mkdir(parents=True, exist_ok=True)
         for scale in SCALES:
-            root = _scratch_root(Path(tmp), params, scale, repo)
-            p = load_params(root / "params.yaml")
-            workers = max(1, min(int(p["simulation"].get("workers", 1)), os.cpu_count() or 1))
-            metrics = simulate_all(parse_sim_config(p), root, workers=workers, progress=False)
-            hours.append(metrics["samples_20hz"] / TICKS_PER_HOUR)
-            for stage in STAGES:
-                runs = [_run_stage(stage, root, repo) for _ in range(REPEATS)]
-                rows[stage].append({"seconds": min(r["seconds"] for r in runs),
-                                    "cpu_seconds": min(r["cpu_seconds"] for r in runs),
-                                    "peak_rss_mb": max(r["peak_rss_mb"] for r in runs),
-                                    "import_cpu_s": min(r["import_cpu_s"] for r in runs)})
-                print(f"[bench scaling] x{scale} {stage}: {rows[stage][-1]}", flush=True)
-            lm = json.loads((root / "data" / "labeled" / CAMPAIGN / "label_metrics.json").read_text())
-            search.append({k: lm.get(k) for k in ("samples", "label_seconds", "table_seconds", "seconds")})
-            shutil.rmtree(root)
+            root, h = _prepared_root(base, params, scale, repo, keep is not None)
+            hours.append(h)
+            for stage, r in _measure(stages, root, repo, code, repeats, scale).items():
+                rows[stage].append(r)
+            if "labels" in stages:
+                lm = json.loads((root / "data" / "labeled" / CAMPAIGN / "label_metrics.json").read_text())
+                search.append({k: lm.get(k) for k in ("samples", "label_seconds", "table_seconds", "seconds")})
+            if keep is None:
+                shutil.rmtree(root)
     result: dict = {"flight_hours": [round(h, 4) for h in hours], "campaign": CAMPAIGN, "scales": list(SCALES),
                     "load_average": [round(load0, 2), round(os.getloadavg()[0], 2)]}
-    for stage in STAGES:
-        r = rows[stage]
-        wall = [x["seconds"] for x in r]
-        cpu = [x["cpu_seconds"] for x in r]
-        rss = [x["peak_rss_mb"] for x in r]
-        per_hour, base = np.polyfit(hours, rss, 1)
-        result[stage] = {
-            "exponent": _exponent(hours, cpu), "exponent_wall": _exponent(hours, wall),
-            "startup_cpu_s": _startup(hours, cpu),
-            "import_cpu_s": round(float(np.median([x["import_cpu_s"] for x in r])), 2),
-            "peak_rss_mb_16x": round(rss[-1], 1), "rss_mb_per_flight_hour": round(float(per_hour), 1),
-            "flight_hours_in_24gb": (round(float((24 * 1024 - base) / per_hour), 1) if per_hour > 0 else None),
-            "seconds": [round(x, 2) for x in wall], "cpu_seconds": [round(x, 2) for x in cpu],
-            "peak_rss_mb": [round(x, 1) for x in rss]}
+    for stage in stages:
+        result[stage] = _stage_result(hours, rows[stage])
     # The label stage's fixed cost (rotor-table load, audit; the table is label_table@'s) dwarfs its search at
     # these campaign lengths (the SOC window keeps a fraction of the ticks): the search's own growth, from the
     # stage's metrics.
-    n_lab = [x["samples"] for x in search]
-    result["labels"]["search"] = {
-        "samples": n_lab, "label_seconds": [round(x["label_seconds"], 3) for x in search],
-        "table_seconds": [round(x["table_seconds"], 2) for x in search],
-        "exponent_vs_samples": round(_slope(n_lab, [x["label_seconds"] for x in search]), 3)
-        if min(n_lab) > 0 else None}
-    figure(result, repo / FIGURE)
+    if "labels" in stages:
+        n_lab = [x["samples"] for x in search]
+        result["labels"]["search"] = {
+            "samples": n_lab, "label_seconds": [round(x["label_seconds"], 3) for x in search],
+            "table_seconds": [round(x["table_seconds"], 2) for x in search],
+            "exponent_vs_samples": round(_slope(n_lab, [x["label_seconds"] for x in search]), 3)
+            if min(n_lab) > 0 else None}
+    if stages == STAGES:
+        figure(result, repo / FIGURE)
     return {"scaling": result}
 
 
+def _main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(description="bench scaling (prints JSON; `python -m bench scaling` records it)")
+    ap.add_argument("--stages", default=",".join(STAGES), help="comma-separated subset of " + ",".join(STAGES))
+    ap.add_argument("--keep", type=Path, help="reuse and keep the scale roots in this folder")
+    ap.add_argument("--code", type=Path, help="run the stages from this checkout (PYTHONPATH)")
+    ap.add_argument("--repeats", type=int, default=REPEATS)
+    a = ap.parse_args(argv)
+    print(json.dumps(run(tuple(a.stages.split(",")), a.keep, a.code, a.repeats), indent=2))
+    return 0
+
+
 if __name__ == "__main__":
-    print(json.dumps(run(), indent=2))
+    sys.exit(_main())

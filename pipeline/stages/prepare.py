@@ -1,13 +1,16 @@
 """Stage ``prepare@<id>``: data/interim/<id>/streams -> aligned.parquet + prepare/ (ledgers, alignment, stamps)."""
 from __future__ import annotations
 
+import ctypes
 import sys
+
+import pyarrow as pa
 
 from schemas.frames import AlignedFrame
 from schemas.report import SchemaValidationError, validate
 
 from ..config import Paths, load_params
-from ..prep.prepare import PrepareError, load_streams, prepare_campaign, write_outputs
+from ..prep.prepare import FrameRejected, PrepareError, load_streams, prepare_campaign, prepare_files, write_outputs
 from ._entry import run_campaign_stage
 
 
@@ -16,11 +19,21 @@ def _prepare(cid: str) -> dict:
     params = load_params()
     if cid not in (params.get("campaigns") or {}):
         raise PrepareError(f"campaign {cid!r} is not under 'campaigns' in params.yaml")
-    try:
-        result = prepare_campaign(load_streams(paths.interim(cid) / "streams"), params, cid, consume=True)
+    target = paths.interim(cid) / "aligned.parquet"
+
+    def check(frame):
+        try:
+            validate(AlignedFrame, frame, source=str(target))
+        except SchemaValidationError as exc:
+            raise FrameRejected(str(exc)) from exc
+
+    try:       # streamed: the values one batch or session at a time (prepare_files docstring: what it holds)
+        return prepare_files(paths.interim(cid) / "streams", params, cid, paths.interim(cid), check=check)
+    except FrameRejected:
+        pass   # the whole-frame path below reports the failing rows of the whole frame and writes nothing
     except ValueError as exc:           # a bad params section: the same sentence as the stage's own errors
         raise PrepareError(str(exc)) from exc
-    target = paths.interim(cid) / "aligned.parquet"
+    result = prepare_campaign(load_streams(paths.interim(cid) / "streams"), params, cid, consume=True)
     try:
         validate(AlignedFrame, result["frame"], source=str(target))
     except SchemaValidationError as exc:
@@ -38,7 +51,25 @@ def _summary(cid: str, result: dict) -> str:
             f"streams {', '.join(sorted(result['alignment']))}; alignment {v['verdict']}")
 
 
+def _return_freed_memory() -> None:
+    """Let freed memory go back to the system (the stage's peak RSS is then what it holds, docs/scaling.md): glibc's
+    mmap threshold fixed at 128 kB (its default grows to 32 MB after the first large free, and the heap below it
+    is kept), and Arrow's buffers from the same allocator instead of mimalloc's retained pages. Outputs unchanged."""
+    import ctypes
+
+    import pyarrow as pa
+
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(-3, 131072)        # M_MMAP_THRESHOLD
+        libc.mallopt(-1, 131072)        # M_TRIM_THRESHOLD
+    except (OSError, AttributeError):   # not glibc: the allocator's defaults
+        return
+    pa.set_memory_pool(pa.system_memory_pool())
+
+
 def main(argv: list[str] | None = None) -> int:
+    _return_freed_memory()
     return run_campaign_stage(argv, "prepare", __doc__, _prepare, PrepareError, _summary)
 
 
