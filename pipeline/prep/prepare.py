@@ -314,13 +314,23 @@ STAMP_COLUMNS = ["stream", "session", "t_sensor_ns", "t_ns"]
 def aligned_stamps(aligned: dict[str, pd.DataFrame]) -> pd.DataFrame:
     """Every kept message's sender stamp and aligned time, per stream (streams without ``t_sensor_ns`` have
     no sender clock and are left out), in the aligned streams' row order."""
-    parts = [pd.DataFrame({"stream": name, "session": df["session"].astype(str).to_numpy(),
+    parts = [pd.DataFrame({"stream": name, "session": _session_strings(df["session"]),
                            "t_sensor_ns": df["t_sensor_ns"].to_numpy(np.int64), "t_ns": df["t_ns"].to_numpy(np.int64)})
              for name, df in sorted(aligned.items()) if "t_sensor_ns" in df.columns and len(df)]
     if not parts:
         return pd.DataFrame({"stream": pd.Series([], dtype=object), "session": pd.Series([], dtype=object),
                              "t_sensor_ns": np.zeros(0, np.int64), "t_ns": np.zeros(0, np.int64)})
     return pd.concat(parts, ignore_index=True)[STAMP_COLUMNS]
+
+
+def _session_strings(s: pd.Series) -> np.ndarray:
+    """``s.astype(str).to_numpy()``; of a categorical (the streamed stage's stamps) by its codes, without a
+    string per row through pandas."""
+    if isinstance(s.dtype, pd.CategoricalDtype):
+        codes = s.cat.codes.to_numpy()
+        if len(codes) and codes.min() >= 0:
+            return s.cat.categories.astype(str).to_numpy(dtype=object)[codes]
+    return s.astype(str).to_numpy()
 
 
 def write_outputs(result: dict[str, Any], interim: Path) -> None:
@@ -496,7 +506,7 @@ def _align_file(path: Path, name: str, campaign: str, ap: AlignParams, fp: Filte
 
 
 def _stream_index(path: Path, aligned: pd.DataFrame) -> _StreamIndex:
-    groups = aligned.groupby(aligned["session"].astype(str), sort=False).indices if len(aligned) else {}
+    groups = aligned.groupby(_session_strings(aligned["session"]), sort=False).indices if len(aligned) else {}
     sessions = {str(k): (slice(int(ix[0]), int(ix[-1]) + 1) if ix[-1] - ix[0] + 1 == len(ix) else ix)
                 for k, ix in groups.items()}
     # copies: a column's array is a view of the frame's block of all its int64 columns, which it would keep alive

@@ -53,7 +53,7 @@ def _summary(cid: str, result: dict) -> str:
 
 def _return_freed_memory() -> None:
     """Let freed memory go back to the system (the stage's peak RSS is then what it holds, docs/scaling.md): glibc's
-    mmap threshold fixed at 128 kB (its default grows to 32 MB after the first large free, and the heap below it
+    mmap threshold fixed at 1 MB (its default grows to 32 MB after the first large free, and the heap below it
     is kept), and Arrow's buffers from the same allocator instead of mimalloc's retained pages. Outputs unchanged."""
     import ctypes
 
@@ -61,8 +61,8 @@ def _return_freed_memory() -> None:
 
     try:
         libc = ctypes.CDLL("libc.so.6")
-        libc.mallopt(-3, 131072)        # M_MMAP_THRESHOLD
-        libc.mallopt(-1, 131072)        # M_TRIM_THRESHOLD
+        libc.mallopt(-3, 1 << 20)       # M_MMAP_THRESHOLD
+        libc.mallopt(-1, 1 << 20)       # M_TRIM_THRESHOLD
     except (OSError, AttributeError):   # not glibc: the allocator's defaults
         return
     pa.set_memory_pool(pa.system_memory_pool())
