@@ -495,10 +495,14 @@ def _align_file(path: Path, name: str, campaign: str, ap: AlignParams, fp: Filte
     names = pq.ParquetFile(path).schema_arrow.names
     keys = [c for c in ("session", "motor", "t_ns", "t_sensor_ns") if c in names]
     df = pd.read_parquet(path, columns=keys)
-    # 1 byte per message instead of ~18 (a string each): the filters, the fit and the cross-checks group by it
+    # 1 byte per message instead of ~18 (a string each), and the motor in the smallest integer that holds it: the
+    # filters, the fit and the cross-checks only group by them (the resampler reads the motor from the file)
     df["session"] = df["session"].astype("category")
+    if "motor" in df.columns and len(df) and pd.api.types.is_integer_dtype(df["motor"]):
+        df["motor"] = df["motor"].astype(np.result_type(np.min_scalar_type(int(df["motor"].min())),
+                                                        np.min_scalar_type(int(df["motor"].max()))))
     led = Ledger(campaign, f"prepare:{name}").start(len(df))
-    df[_ROW] = np.arange(len(df), dtype=np.int64)
+    df[_ROW] = np.arange(len(df), dtype=np.int32 if len(df) < 2**31 else np.int64)
     df = timestamp_filter(df, name, led)
     df = df[_value_keep(path, df[_ROW].to_numpy(), name, fp, led)].reset_index(drop=True)
     df, rep = _align_filtered(df, name, ap, led)
