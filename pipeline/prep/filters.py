@@ -148,17 +148,10 @@ def timestamp_filter(df: pd.DataFrame, stream: str, ledger: Ledger) -> pd.DataFr
 def value_filter(df: pd.DataFrame, stream: str, p: FilterParams, ledger: Ledger) -> pd.DataFrame:
     """Remove messages without any finite value and messages with a value outside its physical range."""
     df = df.reset_index(drop=True)
-    return df[value_mask(df, stream, p, ledger)].reset_index(drop=True)
-
-
-def value_mask(df: pd.DataFrame, stream: str, p: FilterParams, ledger: Ledger) -> np.ndarray:
-    """The rows :func:`value_filter` keeps (True), its removals counted in ``ledger``. Row by row: the masks
-    and counts of consecutive parts of a stream are those of the whole stream (the prepare stage reads it in
-    batches)."""
     cols = [c for c in df.columns if c not in KEY_COLUMNS]
     if not cols:
         ledger.remove("nan_values", 0)
-        return np.ones(len(df), dtype=bool)
+        return df
     vals = df[cols].apply(pd.to_numeric, errors="coerce").to_numpy(dtype=np.float64)
     finite = np.isfinite(vals)
     no_value = ~finite.any(axis=1)
@@ -171,7 +164,7 @@ def value_mask(df: pd.DataFrame, stream: str, p: FilterParams, ledger: Ledger) -
         bad = keep & finite[:, j] & ((vals[:, j] < r[0]) | (vals[:, j] > r[1]))
         ledger.remove(f"out_of_range:{c}", int(bad.sum()))
         keep &= ~bad
-    return keep
+    return df[keep].reset_index(drop=True)
 
 
 def gps_gate(frame: pd.DataFrame, p: FilterParams) -> tuple[pd.DataFrame, dict[str, int]]:

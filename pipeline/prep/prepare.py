@@ -29,7 +29,7 @@ import pyarrow.parquet as pq
 from .. import atomicio
 from .align import TICK_CHECK_SETTING, AlignParams, align_stream, campaign_verdict, cross_check
 from ..config import campaign_section
-from .filters import FilterParams, gps_gate, mark_soc_window, timestamp_filter, value_filter, value_mask
+from .filters import KEY_COLUMNS, FilterParams, gps_gate, mark_soc_window, timestamp_filter, value_filter
 from ..ledger import Ledger
 from .resample import STREAM_COLUMNS, ResampleParams, resample_stream, session_grids
 
@@ -473,17 +473,30 @@ def _stream_paths(folder: Path) -> dict[str, Path]:
     return out
 
 
+#: ``value_filter`` reads no column of ``filters.KEY_COLUMNS``: a batch's row positions ride in this one through it
+#: (so the streamed stage keeps ``filters.py``, a dependency of ``simulate`` and ``fuse@*`` in dvc.yaml, unchanged)
+_POSITION = "t_log_ns"
+assert _POSITION in KEY_COLUMNS
+
+
 def _value_keep(path: Path, rows: np.ndarray, name: str, fp: FilterParams, led: Ledger) -> np.ndarray:
-    """:func:`value_mask` of the file rows ``rows`` (ascending), the file read in batches of all its columns."""
+    """The rows ``value_filter`` keeps of the file rows ``rows`` (ascending), the file read in batches of all its
+    columns. The filter works row by row: its rows and counts over the batches are those over the whole stream."""
+    def kept(part: pd.DataFrame) -> np.ndarray:
+        part[_POSITION] = np.arange(len(part), dtype=np.int64)
+        mask = np.zeros(len(part), dtype=bool)
+        mask[value_filter(part, name, fp, led)[_POSITION].to_numpy()] = True
+        return mask
+
     pf = pq.ParquetFile(path)
     masks, lo, start = [], 0, 0
     for batch in pf.iter_batches(batch_size=VALUE_BATCH_ROWS):
         hi = int(np.searchsorted(rows, start + batch.num_rows))
         part = pa.Table.from_batches([batch], schema=pf.schema_arrow).to_pandas()
-        masks.append(value_mask(part.iloc[rows[lo:hi] - start].reset_index(drop=True), name, fp, led))
+        masks.append(kept(part.iloc[rows[lo:hi] - start].reset_index(drop=True)))
         lo, start = hi, start + batch.num_rows
-    if not masks:
-        masks.append(value_mask(pf.schema_arrow.empty_table().to_pandas(), name, fp, led))
+    if not masks:                      # no row: the filter still records its (zero) counts
+        masks.append(kept(pf.schema_arrow.empty_table().to_pandas()))
     return np.concatenate(masks)
 
 
