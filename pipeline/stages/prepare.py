@@ -55,10 +55,6 @@ def _return_freed_memory() -> None:
     """Let freed memory go back to the system (the stage's peak RSS is then what it holds, docs/scaling.md): glibc's
     mmap threshold fixed at 1 MB (its default grows to 32 MB after the first large free, and the heap below it
     is kept), and Arrow's buffers from the same allocator instead of mimalloc's retained pages. Outputs unchanged."""
-    import ctypes
-
-    import pyarrow as pa
-
     try:
         libc = ctypes.CDLL("libc.so.6")
         libc.mallopt(-3, 1 << 20)       # M_MMAP_THRESHOLD
