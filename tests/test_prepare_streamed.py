@@ -155,3 +155,27 @@ def test_missing_column_and_empty_campaign_as_whole_path(streams, tmp_path):
     _whole(empty, tmp_path / "whole")
     prepare_files(empty, PARAMS, "synth", tmp_path / "streamed")
     _compare(tmp_path / "whole", tmp_path / "streamed", parquet_bytes=True)
+
+
+def test_stage_schema_failure_falls_back_to_the_whole_frame_report(streams, tmp_path, monkeypatch, capsys):
+    """A pitch of -40° passes the value filter ([-45, 60]) and fails the aligned frame's schema ([-30, 60]): the
+    streamed stage stops at that batch, the whole-frame path reports it, and no output file is written."""
+    import yaml
+
+    from pipeline.stages import prepare as stage
+
+    one = streams["baro"][streams["baro"]["session"] == "flight_001"]
+    pitch = pd.DataFrame({"t_ns": one["t_ns"].to_numpy(), "t_sensor_ns": one["t_sensor_ns"].to_numpy(),
+                          "session": "flight_001", "motor": 0, "pitch_deg": -40.0})
+    (tmp_path / "dvc.yaml").write_text("stages: {}\n")
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(PARAMS))
+    _write_streams({**streams, "pitch": pitch}, tmp_path / "data" / "interim" / "synth" / "streams", None)
+    monkeypatch.setenv("HAARN_ROOT", str(tmp_path))
+    called = []
+    real = stage.prepare_campaign
+    monkeypatch.setattr(stage, "prepare_campaign", lambda *a, **k: called.append(1) or real(*a, **k))
+    assert stage.main(["--campaign", "synth"]) != 0
+    err = capsys.readouterr().err
+    assert called and "fails its schema, nothing written" in err and "pitch_deg" in err
+    out = tmp_path / "data" / "interim" / "synth"
+    assert not [p for p in out.rglob("*") if p.is_file() and "streams" not in p.relative_to(out).parts]
