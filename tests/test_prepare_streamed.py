@@ -116,6 +116,13 @@ def test_row_group_writer_writes_the_bytes_of_to_parquet(tmp_path):
     assert pq.ParquetFile(tmp_path / "streamed.parquet").metadata.num_row_groups == 4
 
 
+def test_row_group_writer_refuses_a_batch_of_another_schema(tmp_path):
+    w = prepare._RowGroupWriter(tmp_path / "x.parquet", rows=37)
+    w.append(pd.DataFrame({"t_ns": np.arange(3, dtype=np.int64), "x": [1.0, 2.0, 3.0]}))
+    with pytest.raises(FrameRejected):
+        w.append(pd.DataFrame({"t_ns": np.arange(3, dtype=np.int64), "x": [1, 2, 3]}))      # int, not float
+
+
 def test_clock_fit_reads_only_the_stamp_columns(streams, tmp_path, monkeypatch):
     """The whole-stream reads are the stamp columns; every value column is read by batch or by row group."""
     folder = _write_streams(streams, tmp_path / "streams", None)

@@ -367,8 +367,9 @@ _ROW = "__file_row"        # a message's row in its stream file, carried through
 
 
 class FrameRejected(PrepareError):
-    """A batch of the streamed aligned frame failed its schema check (the stage re-runs the whole-frame path,
-    whose report names the rows of the whole frame)."""
+    """The streamed path stopped, nothing written: a batch of the aligned frame failed its schema check, or two
+    batches of one output differ in their Arrow schema (the file would not be the whole frame's). The stage then
+    runs the whole-frame path, whose schema report names the rows of the whole frame."""
 
 
 class _RowGroupWriter:
@@ -387,6 +388,8 @@ class _RowGroupWriter:
         table = pa.Table.from_pandas(df, preserve_index=False)
         if self.writer is None:
             self.writer = pq.ParquetWriter(self.path, table.schema, compression="snappy")
+        elif not table.schema.equals(self.writer.schema, check_metadata=True):
+            raise FrameRejected(f"{self.path.name}: a batch's Arrow schema differs from the first batch's")
         self.buf.append(table)
         self.n_buf += len(table)
         if self.n_buf >= self.rows:
