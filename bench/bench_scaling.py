@@ -32,6 +32,11 @@ ingest and prepare is 2-3 CPU s, of the size of the load-induced scatter of one 
 scattered by +-0.3 between runs (docs/scaling.md), the profile of ingest at 1x and 16x shows per-file costs
 equal within 5 %.
 
+One stage and two code versions (how docs/scaling.md "Prepare in chunks" was measured):
+``python -m bench.bench_scaling --stages prepare --keep /tmp/roots --code /tmp/old_checkout`` prints the JSON
+(``python -m bench scaling`` records every stage in ``reports/``); ``--keep`` simulates each scale once and reuses
+it, the stages before the measured one run once unmeasured, ``--code`` runs the stages from another checkout.
+
 Keys: ``scaling.<stage>.{exponent, exponent_wall, startup_cpu_s, import_cpu_s, peak_rss_mb_16x, rss_mb_per_flight_hour,
 flight_hours_in_24gb, seconds, cpu_seconds, peak_rss_mb}`` (the last three: lists over the scales),
 ``scaling.labels.search.{samples, label_seconds, table_seconds, exponent_vs_samples}`` (the label search
