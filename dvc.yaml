@@ -57,16 +57,8 @@ stages:
         - pipeline/io/vocabulary.py
         - pipeline/ledger.py
         - pipeline/physics/__init__.py
-        - pipeline/physics/_step_kernel.py
         - pipeline/physics/atmosphere.py
-        - pipeline/physics/battery.py
-        - pipeline/physics/esc.py
-        - pipeline/physics/motor.py
         - pipeline/physics/params.py
-        - pipeline/physics/plant.py
-        - pipeline/physics/rotor.py
-        - pipeline/physics/thermal.py
-        - pipeline/physics/vehicle.py
         - pipeline/prep/__init__.py
         - pipeline/prep/ingest.py
         - pipeline/stages/__init__.py
@@ -88,13 +80,11 @@ stages:
     deps: [pipeline/stages/train.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
           pipeline/deploy/__init__.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/int8_reference.py,
           pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/learn/train.py,
-          pipeline/physics/__init__.py, pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py,
-          pipeline/physics/battery.py, pipeline/physics/esc.py, pipeline/physics/motor.py,
-          pipeline/physics/params.py, pipeline/physics/plant.py, pipeline/physics/rotor.py,
-          pipeline/physics/thermal.py, pipeline/physics/vehicle.py, pipeline/progress.py,
-          pipeline/reports/__init__.py, pipeline/reports/plotting.py, pipeline/stages/__init__.py,
-          pipeline/stages/_entry.py, pipeline/tracking.py, data/processed/dataset/train.parquet,
-          data/processed/dataset/val.parquet, data/processed/dataset/test.parquet]
+          pipeline/physics/__init__.py, pipeline/physics/atmosphere.py, pipeline/physics/params.py,
+          pipeline/progress.py, pipeline/reports/__init__.py, pipeline/reports/plotting.py,
+          pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/tracking.py,
+          data/processed/dataset/train.parquet, data/processed/dataset/val.parquet,
+          data/processed/dataset/test.parquet]
     params: [seed, train, tracking]
     outs:
       - models/haarn_fp32.pt
@@ -111,13 +101,11 @@ stages:
     deps: [pipeline/stages/quantize.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
           pipeline/deploy, pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/learn/train.py,
           pipeline/paper.py, pipeline/paper_figures.yaml, pipeline/physics/__init__.py,
-          pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py, pipeline/physics/battery.py,
-          pipeline/physics/esc.py, pipeline/physics/motor.py, pipeline/physics/params.py,
-          pipeline/physics/plant.py, pipeline/physics/rotor.py, pipeline/physics/thermal.py,
-          pipeline/physics/vehicle.py, pipeline/progress.py, pipeline/reports/__init__.py,
-          pipeline/reports/plotting.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
-          pipeline/tracking.py, models/haarn_fp32.pt, models/haarn_run.json, data/processed/dataset/train.parquet,
-          data/processed/dataset/val.parquet, data/processed/dataset/test.parquet, reports/metrics/mcu.json]
+          pipeline/physics/atmosphere.py, pipeline/physics/params.py, pipeline/progress.py,
+          pipeline/reports/__init__.py, pipeline/reports/plotting.py, pipeline/stages/__init__.py,
+          pipeline/stages/_entry.py, pipeline/tracking.py, models/haarn_fp32.pt, models/haarn_run.json,
+          data/processed/dataset/train.parquet, data/processed/dataset/val.parquet,
+          data/processed/dataset/test.parquet, reports/metrics/mcu.json]
     params: [seed, quantize]
     outs:
       - models/haarn_int8
@@ -170,16 +158,8 @@ stages:
         - pipeline/paper.py
         - pipeline/paper_figures.yaml
         - pipeline/physics/__init__.py
-        - pipeline/physics/_step_kernel.py
         - pipeline/physics/atmosphere.py
-        - pipeline/physics/battery.py
-        - pipeline/physics/esc.py
-        - pipeline/physics/motor.py
         - pipeline/physics/params.py
-        - pipeline/physics/plant.py
-        - pipeline/physics/rotor.py
-        - pipeline/physics/thermal.py
-        - pipeline/physics/vehicle.py
         - pipeline/prep/__init__.py
         - pipeline/prep/filters.py
         - pipeline/prep/fuse.py
@@ -362,7 +342,7 @@ stages:
           pipeline/reports/calibration.py, pipeline/reports/plotting.py, pipeline/sim/__init__.py,
           pipeline/sim/sensors.py, pipeline/sim/true_plant.py, pipeline/stages/__init__.py, pipeline/tracking.py,
           pipeline/truth.py, pipeline/vehicles.py, models/vehicles, data/truth, data/labeled,
-          data/calibration_input/chamber]
+          data/calibration_input/chamber, data/label_tables]
     params: [campaigns, vehicles, labels, simulation.sensors, simulation.vehicle]
     outs:
       - reports/calibration.md: {cache: false}
@@ -484,11 +464,8 @@ stages:
     cmd: python -m pipeline.stages.dataset
     deps: [pipeline/stages/dataset.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
           pipeline/learn/__init__.py, pipeline/learn/dataset.py, pipeline/ledger.py, pipeline/physics/__init__.py,
-          pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py, pipeline/physics/battery.py,
-          pipeline/physics/esc.py, pipeline/physics/motor.py, pipeline/physics/params.py,
-          pipeline/physics/plant.py, pipeline/physics/rotor.py, pipeline/physics/thermal.py,
-          pipeline/physics/vehicle.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
-          pipeline/vehicles.py, data/labeled]
+          pipeline/physics/atmosphere.py, pipeline/physics/params.py, pipeline/stages/__init__.py,
+          pipeline/stages/_entry.py, pipeline/vehicles.py, data/labeled]
     params: [seed, dataset, campaigns]
     outs:
       - data/processed/dataset
@@ -504,13 +481,10 @@ stages:
     deps: [pipeline/stages/track.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
           pipeline/deploy/__init__.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/int8_reference.py,
           pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/physics/__init__.py,
-          pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py, pipeline/physics/battery.py,
-          pipeline/physics/esc.py, pipeline/physics/motor.py, pipeline/physics/params.py,
-          pipeline/physics/plant.py, pipeline/physics/rotor.py, pipeline/physics/thermal.py,
-          pipeline/physics/vehicle.py, pipeline/reports/__init__.py, pipeline/reports/plotting.py,
-          pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/track.py, pipeline/tracking.py,
-          models/haarn_run.json, models/haarn_int8, reports/metrics/evaluate.json, reports/evaluation,
-          reports/figures/evaluation]
+          pipeline/physics/atmosphere.py, pipeline/physics/params.py, pipeline/reports/__init__.py,
+          pipeline/reports/plotting.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/track.py,
+          pipeline/tracking.py, models/haarn_run.json, models/haarn_int8, reports/metrics/evaluate.json,
+          reports/evaluation, reports/figures/evaluation]
 
   # What `dvc metrics show/diff` and `dvc exp show` read: a few headline figures per stage (no timings:
   # those are in reports/benchmarks.json), and wide by-altitude tables for `dvc plots` (one column per
@@ -520,14 +494,12 @@ stages:
     deps: [pipeline/stages/summary.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
           pipeline/deploy/__init__.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/int8_reference.py,
           pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/physics/__init__.py,
-          pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py, pipeline/physics/battery.py,
-          pipeline/physics/esc.py, pipeline/physics/motor.py, pipeline/physics/params.py,
-          pipeline/physics/plant.py, pipeline/physics/rotor.py, pipeline/physics/thermal.py,
-          pipeline/physics/vehicle.py, pipeline/reports/__init__.py, pipeline/reports/plotting.py,
-          pipeline/reports/summary.py, pipeline/stages/__init__.py, pipeline/tracking.py,
-          reports/metrics/simulate.json, reports/metrics/fusion.json, reports/metrics/calibration.json,
-          reports/metrics/labels.json, reports/metrics/dataset.json, reports/metrics/train.json,
-          reports/metrics/quantize.json, reports/metrics/evaluate.json, reports/evaluation]
+          pipeline/physics/atmosphere.py, pipeline/physics/params.py, pipeline/reports/__init__.py,
+          pipeline/reports/plotting.py, pipeline/reports/summary.py, pipeline/stages/__init__.py,
+          pipeline/tracking.py, reports/metrics/simulate.json, reports/metrics/fusion.json,
+          reports/metrics/calibration.json, reports/metrics/labels.json, reports/metrics/dataset.json,
+          reports/metrics/train.json, reports/metrics/quantize.json, reports/metrics/evaluate.json,
+          reports/evaluation]
     outs:
       - reports/plots: {cache: false}
     metrics:

@@ -98,12 +98,33 @@ def _git(root: Path, *args: str) -> str:
     return out.stdout if out.returncode == 0 else ""
 
 
+#: libyaml's loader when PyYAML has it (~7x faster on a 290 kB dvc.lock: ~0.06 vs ~0.4 CPU s, and a stage reads the
+#: lock two to four times); the same documents as ``yaml.SafeLoader`` (tests/test_stage_imports.py compares them).
+_LockLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_lock_cache: dict[Path, tuple[tuple[int, int], dict]] = {}
+
+
+def read_dvc_lock(root: Path | None = None) -> dict:
+    """``dvc.lock`` of ``root`` parsed (``{}`` when missing), read once per process while the file's mtime and
+    size stay the same. The returned dict is shared: do not modify it."""
+    lock = Path(root or repo_root()) / "dvc.lock"
+    try:
+        st = lock.stat()
+    except FileNotFoundError:
+        return {}
+    key = (st.st_mtime_ns, st.st_size)
+    hit = _lock_cache.get(lock)
+    if hit is None or hit[0] != key:
+        hit = (key, yaml.load(lock.read_text(), Loader=_LockLoader) or {})
+        _lock_cache[lock] = hit
+    return hit[1]
+
+
 def dvc_outputs(root: Path) -> list[str]:
     """Paths DVC writes (every ``outs`` path in ``dvc.lock``, plus ``dvc.lock`` itself)."""
-    lock = root / "dvc.lock"
     outs = ["dvc.lock"]
-    if lock.is_file():
-        data = yaml.safe_load(lock.read_text()) or {}
+    data = read_dvc_lock(root)
+    if data:
         for stage in (data.get("stages") or {}).values():
             outs += [o["path"] for o in (stage or {}).get("outs", []) or [] if "path" in o]
     return outs
@@ -141,10 +162,9 @@ def params_hash(params: dict[str, Any], sections: Sequence[str]) -> str:
 
 def dvc_lock_hashes(stage: str, root: Path | None = None) -> dict[str, str]:
     """The ``dvc.lock`` md5 of each dependency of ``stage`` as locked by the previous run (empty if none)."""
-    lock = (root or repo_root()) / "dvc.lock"
-    if not lock.is_file():
+    data = read_dvc_lock(root or repo_root())
+    if not data:
         return {}
-    data = yaml.safe_load(lock.read_text()) or {}
     deps = (data.get("stages", {}).get(stage) or {}).get("deps", [])
     return {d["path"]: d.get("md5", "") for d in deps if "path" in d}
 
@@ -183,9 +203,8 @@ def dataset_digest(dataset_folder: Path, root: Path, splits: Sequence[str]) -> t
     """(digest for ``mlflow.data``, its origin): the DVC hash of the dataset out if locked, else md5 of the
     split files (``<split>.parquet`` of ``splits`` that exist)."""
     files_md5 = input_digest(dataset_folder / f"{s}.parquet" for s in splits if (dataset_folder / f"{s}.parquet").is_file())
-    lock = root / "dvc.lock"
-    if lock.is_file():
-        data = yaml.safe_load(lock.read_text()) or {}
+    data = read_dvc_lock(root)
+    if data:
         dataset_out = Path(Paths(root).rel(Paths(root).dataset))
         for stage in (data.get("stages") or {}).values():
             for out in (stage or {}).get("outs", []) or []:

@@ -327,11 +327,25 @@ def simulate_thermal(sess: dict, params: PlantParams, dt_s: float, sensor: dict 
     s_read = meas[:, 0].copy()
     w = env[:, 0] + (s_read - env[:, 0]) / f
     lag = 1.0 - np.exp(-dt_s / tau) if tau > 0 else 1.0
+    # The step is motor.motor_point's p_loss and thermal.temperature_after, operation for operation (so the result
+    # is bit-identical, tests/test_calibration_speed.py); the parts that do not depend on the winding temperature
+    # w (iron loss, current, the exponential decay) are computed for all steps at once, the loop keeps the rest.
+    mp = params.motor
+    omega = np.asarray(sess["omega_rpm"], dtype=float) * (np.pi / 30.0)
+    q_loss = motor.loss_torque_nm(omega, mp)
+    current = (np.asarray(sess["torque_nm"], dtype=float) + q_loss) / mp.kt_nm_per_a
+    p_iron = q_loss * omega
+    i_sq = current * current
+    decay = np.exp(-np.asarray(dt_s, dtype=float) / (r_th * np.asarray(params.thermal.c_th_j_per_k, dtype=float)))
+    env = np.asarray(env, dtype=float)
+    r20, alpha = mp.r20_ohm, mp.alpha_cu_per_k
     for k in range(meas.shape[1]):
-        out[:, k] = s_read if tau > 0 else env[:, k] + f * (w - env[:, k])
-        p_loss = motor.motor_point(sess["omega_rpm"][:, k], sess["torque_nm"][:, k], w, params.motor).p_loss_w
-        w = thermal.temperature_after(w, p_loss, env[:, k], r_th[:, k], params.thermal.c_th_j_per_k, dt_s)
-        s_read = s_read + lag * (env[:, k] + f * (w - env[:, k]) - s_read)
+        env_k = env[:, k]
+        out[:, k] = s_read if tau > 0 else env_k + f * (w - env_k)
+        p_loss = p_iron[:, k] + i_sq[:, k] * (r20 * (1.0 + alpha * (w - 20.0)))
+        t_ss = env_k + p_loss * r_th[:, k]
+        w = t_ss + (w - t_ss) * decay[:, k]
+        s_read = s_read + lag * (env_k + f * (w - env_k) - s_read)
     return out
 
 

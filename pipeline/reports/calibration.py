@@ -33,6 +33,7 @@ from ..calibration.fit import RECOVERY_TOLERANCE, within_tolerance, load_chamber
 from ..config import Paths, load_params
 from ..labels.problem import LabelConfig, LabelInputs
 from ..labels.search import label_arrays
+from ..labels.table import stage_table
 from ..physics import plant as plant_mod
 from ..physics.params import PlantParams
 from ..sim.sensors import sensor_specs
@@ -159,7 +160,9 @@ def label_error(paths: Paths, params: dict, vehicle: str, calibrated_plant, true
                       df["amb_temp_c"].to_numpy(float), df["motor_temp_c"].to_numpy(float),
                       np.asarray(bus, float), df["omega_rpm"].to_numpy(float))
     config = LabelConfig.from_params(params.get("labels"))
-    cal, _ = label_arrays(inp, calibrated_plant, config)
+    # the calibrated plant's rotor table is the label_table@<vehicle> stage's file (built here only when it is
+    # missing or was built from other values: the same table either way); the true plant's is built here
+    cal, _ = label_arrays(inp, calibrated_plant, config, stage_table(paths, vehicle, calibrated_plant, config)[0])
     tru, _ = label_arrays(inp, true_plant, config)
     ok = np.asarray(cal["label_feasible"], bool) & np.asarray(tru["label_feasible"], bool)
     pitch_cal = np.asarray(cal["pitch_opt_deg"], float)

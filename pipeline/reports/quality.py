@@ -384,7 +384,7 @@ def iter_stamp_streams(path: Path, batch_rows: int = STAMP_BATCH_ROWS,
     at a time tells which, and how many rows), ``batch_rows`` rows at a time: memory holds one batch, never the
     file. Consume a stream's chunks before asking for the next stream."""
     import pyarrow.parquet as pq  # lazy: only the streamed read needs pyarrow's file API
-    import pyarrow.compute as pc
+    import pyarrow.compute as pc  # lazy: as above
 
     pf = pq.ParquetFile(path)
     missing = sorted({"stream", "session", "t_sensor_ns", "t_ns"} - set(pf.schema_arrow.names))
