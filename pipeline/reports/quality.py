@@ -57,10 +57,14 @@ def truth_altitude_at_ticks(fused: pd.DataFrame, truth: pd.DataFrame) -> np.ndar
     if "alt_m" not in truth.columns:
         return out
     truth_sessions = truth["session"].astype(str).to_numpy()
+    # each session's truth rows (positions in file order, as a boolean mask would select them), found once: a
+    # mask per session was O(sessions x rows), ~0.5 CPU s for a 90-session chamber campaign
+    rows_of = pd.Series(truth_sessions).groupby(truth_sessions, sort=False).indices
     for sess, ix in fused.groupby("session", sort=True).indices.items():
-        tr = truth[truth_sessions == str(sess)].sort_values("t_ns", kind="stable")
-        if len(tr) < 2:
+        pos = rows_of.get(str(sess))
+        if pos is None or len(pos) < 2:
             continue
+        tr = truth.iloc[pos].sort_values("t_ns", kind="stable")
         t = fused["t_ns"].to_numpy(np.int64)[ix]
         tt = tr["t_ns"].to_numpy(np.int64)
         v = np.interp((t - tt[0]).astype(float), (tt - tt[0]).astype(float), tr["alt_m"].to_numpy(float))
