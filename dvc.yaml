@@ -87,15 +87,16 @@ stages:
     cmd: python -m pipeline.stages.train
     deps: [pipeline/stages/train.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
           pipeline/deploy/__init__.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/int8_reference.py,
-          pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/learn/train.py,
+          pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/learn/thrust.py, pipeline/learn/train.py,
           pipeline/physics/__init__.py, pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py,
           pipeline/physics/battery.py, pipeline/physics/esc.py, pipeline/physics/motor.py,
           pipeline/physics/params.py, pipeline/physics/plant.py, pipeline/physics/rotor.py,
           pipeline/physics/thermal.py, pipeline/physics/vehicle.py, pipeline/progress.py,
           pipeline/reports/__init__.py, pipeline/reports/plotting.py, pipeline/stages/__init__.py,
-          pipeline/stages/_entry.py, pipeline/tracking.py, data/processed/dataset/train.parquet,
-          data/processed/dataset/val.parquet, data/processed/dataset/test.parquet]
-    params: [seed, train, tracking]
+          pipeline/stages/_entry.py, pipeline/tracking.py, pipeline/vehicles.py,
+          data/processed/dataset/train.parquet, data/processed/dataset/val.parquet,
+          data/processed/dataset/test.parquet, models/vehicles]
+    params: [seed, train, tracking, dataset.vehicles]
     outs:
       - models/haarn_fp32.pt
       - models/haarn_paper_fp32.pt
@@ -109,15 +110,16 @@ stages:
     # reports/metrics/mcu.json: written by `make mcu` (not a stage: it needs the ARM toolchain and QEMU), committed
     # to git; the report uses it when its artifact sha256 matches the C this stage writes (the C is byte-stable).
     deps: [pipeline/stages/quantize.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
-          pipeline/deploy, pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/learn/train.py,
-          pipeline/paper.py, pipeline/paper_figures.yaml, pipeline/physics/__init__.py,
+          pipeline/deploy, pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/learn/thrust.py,
+          pipeline/learn/train.py, pipeline/paper.py, pipeline/paper_figures.yaml, pipeline/physics/__init__.py,
           pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py, pipeline/physics/battery.py,
           pipeline/physics/esc.py, pipeline/physics/motor.py, pipeline/physics/params.py,
           pipeline/physics/plant.py, pipeline/physics/rotor.py, pipeline/physics/thermal.py,
           pipeline/physics/vehicle.py, pipeline/progress.py, pipeline/reports/__init__.py,
           pipeline/reports/plotting.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
-          pipeline/tracking.py, models/haarn_fp32.pt, models/haarn_run.json, data/processed/dataset/train.parquet,
-          data/processed/dataset/val.parquet, data/processed/dataset/test.parquet, reports/metrics/mcu.json]
+          pipeline/tracking.py, pipeline/vehicles.py, models/haarn_fp32.pt, models/haarn_run.json,
+          data/processed/dataset/train.parquet, data/processed/dataset/val.parquet,
+          data/processed/dataset/test.parquet, reports/metrics/mcu.json]
     params: [seed, quantize]
     outs:
       - models/haarn_int8

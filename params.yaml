@@ -199,6 +199,14 @@ train:                         # HAARN training (pipeline/learn/train.py): hybri
   current_limit_min_a: 10.0    # I_min of the I_limit sigmoid band
   current_limit_max_a: 80.0    # I_max
   register_alias: champion     # MLflow registered model "haarn" alias
+  # Thrust consistency of haarn's (omega, delta) on the calibrated rotor (issue 11 item 2; docs/model.md): lambda_T of
+  # L_Thrust = mean((dT/T_ref)^2) and, for the same variants, epochs with the dropout off after the main phase (the
+  # dropout-before-BN3 variance shift moved the eval-mode thrust by -3 %). haarn_paper keeps the paper's loss.
+  lambda_thrust: 10.0
+  thrust_variants: [haarn]
+  thrust_ref_floor_n: 10.0     # T_ref = max(T_label, this) [N]
+  dropout_off_epochs: 30       # upper bound; the same early stopping
+  dropout_off_lr_frac: 0.3     # Adam at learning_rate * this in that phase
 quantize:                      # INT8 PTQ + integer reference + C (pipeline/deploy/quantize.py)
   engine: qnnpack              # torch quantized engine (full 8-bit activations, no int16 saturation)
   calibration_rows: 0          # 0: calibrate on the whole training split

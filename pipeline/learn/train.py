@@ -2,9 +2,17 @@
 
 Loss (paper symbols), computed on the *normalised* outputs so that rpm does not dominate degrees and amps:
 
-    L      = L_ETE + λ_H · L_Heat
+    L      = L_ETE + λ_H · L_Heat + λ_T · L_Thrust
     L_ETE  = (1/N) Σ_i ‖Y_pred,i − Y_true,i‖²          over (ω_n, δ_n, u), each on a [0, 1] target scale
     L_Heat = (1/N) Σ_i max(0, u_pred,i − u_safe,i)²
+    L_Thrust = (1/N) Σ_i (ΔT_i / T_ref,i)²              (issue 11; not in the paper: λ_T = 0 is its loss)
+
+L_Thrust is the thrust consistency of the predicted (ω, δ) pair on the calibrated rotor (``pipeline.learn.thrust``):
+ΔT_i = T_ω Δω + T_δ Δδ + ½ (T_ωω Δω² + 2 T_ωδ Δω Δδ + T_δδ Δδ²), the second-order Taylor model of the thrust about
+the label point (ω_opt, δ_pitch) in the row's sensed air, Δ = prediction − label in physical units, and
+T_ref,i = max(T(ω_opt, δ_pitch), ``thrust_ref_floor_n``). An error along the iso-thrust curve (where the ETE optimum
+is flat) costs ~0 in L_Thrust; an error across it costs its relative thrust squared. λ_T (``lambda_thrust``) acts on
+the variants in ``thrust_variants`` (default: ``haarn`` only; ``haarn_paper`` keeps the paper's loss as printed).
 
 with ω_n, δ_n min-max normalised by the training split, and currents in *normalised current units*
 u = (I − I_min)/(I_max − I_min), the same band the I_limit sigmoid spans (``Haarn.normalised_outputs``).
@@ -34,8 +42,10 @@ import pandas as pd
 import torch
 
 from .. import atomicio, tracking
+from . import thrust as thrust_model
 from ..progress import progress as _progress
 from ..config import Paths
+from ..vehicles import calibrated_path
 from .model import (DEFAULT_VARIANT, add_derived_inputs, INPUT_COLUMNS, LAYER_SIZES, SAFE_CURRENT_COLUMN, TARGET_COLUMNS, VARIANTS,
                     Haarn, Normaliser, build_haarn, count_macs, count_parameters, fit_support,
                     folded_parameter_count, output_errors, save_haarn, support_dims)
@@ -78,6 +88,18 @@ class TrainConfig:
     # calibrated plant at hover) while the trained network's answer moves by 100-300 rpm over 10-20 °C of it. Measured
     # (issue 11): σ = 10 or 20 °C did NOT remove that sensitivity on this dataset; off by default.
     input_noise: dict = field(default_factory=dict)
+    # Thrust consistency (issue 11, item 2; module docstring): λ_T, the variants it acts on, and T_ref's floor [N]
+    # (rows at idle thrust would otherwise weigh their relative error without bound). 0: the paper's loss.
+    lambda_thrust: float = 0.0
+    thrust_variants: tuple = ("haarn",)
+    thrust_ref_floor_n: float = 10.0
+    # ... and, for the same variants, up to this many epochs after the main phase with the dropout OFF (from the
+    # main phase's best weights, Adam at learning_rate * dropout_off_lr_frac, the same early stopping). Why
+    # (measured, docs/model.md): Dropout(0.2) sits before fc3 + BN3, so BN3's running variance is that of
+    # dropout-noised activations; in eval mode (no dropout) the shift moved the thrust of the network's (ω, δ) by
+    # -3 % (median, training rows) although the training-mode loss had it at 0. 0: off.
+    dropout_off_epochs: int = 0
+    dropout_off_lr_frac: float = 0.1
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> "TrainConfig":
@@ -99,6 +121,18 @@ class TrainConfig:
                 raise ValueError(f"params.yaml: train.input_noise: {noise} must map model inputs "
                                  f"({sorted(known_inputs)}) to standard deviations >= 0 (unknown: {bad})")
             section["input_noise"] = {k: float(v) for k, v in noise.items()}
+        if "thrust_variants" in section:
+            section["thrust_variants"] = tuple(section["thrust_variants"] or ())
+            bad = [v for v in section["thrust_variants"] if v not in VARIANTS]
+            if bad:
+                raise ValueError(f"params.yaml: train.thrust_variants: {bad} are not variants ({sorted(VARIANTS)})")
+        if "dropout_off_epochs" in section and not (int(section["dropout_off_epochs"]) == section["dropout_off_epochs"]
+                                                    and int(section["dropout_off_epochs"]) >= 0):
+            raise ValueError(f"params.yaml: train.dropout_off_epochs: {section['dropout_off_epochs']!r} must be a "
+                             f"whole number >= 0")
+        for key in ("lambda_thrust", "thrust_ref_floor_n", "dropout_off_lr_frac"):
+            if key in section and not (float(section[key]) >= 0.0 and np.isfinite(float(section[key]))):
+                raise ValueError(f"params.yaml: train.{key}: {section[key]!r} must be a finite number >= 0")
         if "variants" in section:
             section["variants"] = tuple(section["variants"])
             bad = [v for v in section["variants"] if v not in VARIANTS]
@@ -188,6 +222,44 @@ def hybrid_loss(pred_n: torch.Tensor, target_n: torch.Tensor, safe_n: torch.Tens
     return mse + lambda_heat * heat, mse, heat
 
 
+def thrust_loss(pred_n: torch.Tensor, target_n: torch.Tensor, coef_n: torch.Tensor) -> torch.Tensor:
+    """L_Thrust = mean((ΔT/T_ref)²) on the normalised (ω_n, δ_n) error e = pred − target; ``coef_n`` (N,7) holds
+    (T_ω, T_δ, T_ωω, T_ωδ, T_δδ) per T_ref in normalised output units and the Taylor model's radius (r_ω, r_δ)
+    (:func:`thrust_coefficients`): the quadratic part takes e clamped to ±r, so that far from the label (early in
+    training) the term is the linear one and the quadratic's far branch of zeros is no minimum."""
+    e_w = pred_n[:, 0] - target_n[:, 0]
+    e_d = pred_n[:, 1] - target_n[:, 1]
+    c_w = torch.maximum(torch.minimum(e_w, coef_n[:, 5]), -coef_n[:, 5])
+    c_d = torch.maximum(torch.minimum(e_d, coef_n[:, 6]), -coef_n[:, 6])
+    rel = (coef_n[:, 0] * e_w + coef_n[:, 1] * e_d
+           + 0.5 * (coef_n[:, 2] * c_w * c_w + 2.0 * coef_n[:, 3] * c_w * c_d + coef_n[:, 4] * c_d * c_d))
+    return rel.pow(2).mean()
+
+
+def thrust_coefficients(df: pd.DataFrame, norm: Normaliser, floor_n: float) -> np.ndarray:
+    """(N,7) float32: the Taylor coefficients of ``thrust.THRUST_COLUMNS`` per T_ref = max(T_label, floor), with
+    Δω = ω_range·Δω_n and Δδ = δ_range·Δδ_n (the normaliser's target ranges), and the model's radius
+    (``thrust.TAYLOR_RADIUS_RPM``, ``TAYLOR_RADIUS_DEG``) in the same units."""
+    missing = [c for c in thrust_model.THRUST_COLUMNS if c not in df.columns]
+    if missing:
+        raise ValueError(f"train.lambda_thrust > 0 needs the thrust columns {missing} (thrust.with_thrust_columns)")
+    c = df[list(thrust_model.THRUST_COLUMNS)].to_numpy(np.float64)
+    rw, rd = (float(v) for v in norm.y_range)
+    ref = np.maximum(c[:, 0], float(floor_n))
+    out = np.stack([c[:, 1] * rw, c[:, 2] * rd, c[:, 3] * rw * rw, c[:, 4] * rw * rd, c[:, 5] * rd * rd], axis=1)
+    radius = np.broadcast_to([thrust_model.TAYLOR_RADIUS_RPM / rw, thrust_model.TAYLOR_RADIUS_DEG / rd], (len(c), 2))
+    return np.concatenate([out / ref[:, None], radius], axis=1).astype(np.float32)
+
+
+def full_loss(pred_n, target_n, safe_n, coef_n, lambda_heat: float, lambda_thrust: float):
+    """(L, L_ETE, L_Heat, L_Thrust): :func:`hybrid_loss` plus λ_T · :func:`thrust_loss` (``coef_n`` None: 0)."""
+    total, mse, heat = hybrid_loss(pred_n, target_n, safe_n, lambda_heat)
+    if coef_n is None or lambda_thrust == 0.0:
+        return total, mse, heat, torch.zeros(())
+    thr = thrust_loss(pred_n, target_n, coef_n)
+    return total + lambda_thrust * thr, mse, heat, thr
+
+
 @dataclass
 class TrainResult:
     model: Haarn
@@ -196,6 +268,7 @@ class TrainResult:
     best_val_loss: float = float("inf")
     epochs_run: int = 0
     seconds: float = 0.0
+    main_best_epoch: int | None = None    # the main phase's best epoch when a dropout-off phase followed
 
 
 def _tensors(df: pd.DataFrame, norm: Normaliser) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -205,18 +278,91 @@ def _tensors(df: pd.DataFrame, norm: Normaliser) -> tuple[torch.Tensor, torch.Te
     return x, y, s
 
 
-def _evaluate_loss(model: Haarn, x, y, s, lam: float) -> tuple[float, float, float]:
+def _coef_tensor(df: pd.DataFrame, norm: Normaliser, cfg: TrainConfig, lam_t: float) -> torch.Tensor | None:
+    return torch.from_numpy(thrust_coefficients(df, norm, cfg.thrust_ref_floor_n)) if lam_t > 0.0 else None
+
+
+def _evaluate_loss(model: Haarn, x, y, s, lam: float, c=None, lam_t: float = 0.0) -> tuple[float, ...]:
     model.eval()
     with torch.no_grad():
-        total, mse, heat = hybrid_loss(model.normalised_outputs(x), y, s, lam)
-    return float(total), float(mse), float(heat)
+        return tuple(float(v) for v in full_loss(model.normalised_outputs(x), y, s, c, lam, lam_t))
+
+
+def _epoch(model: Haarn, opt, tensors, gen, cfg: TrainConfig, lam_t: float, noise_sd: torch.Tensor) -> np.ndarray:
+    """One pass over the training tensors (x, y, s, c) in a seeded permutation; the mean (L, L_ETE, L_Heat, L_Thrust)."""
+    xt, yt, st, ct = tensors
+    model.train()
+    n = len(xt)
+    perm = torch.randperm(n, generator=gen)
+    sums = np.zeros(4)
+    seen = 0
+    for start in range(0, n, int(cfg.batch_size)):
+        idx = perm[start:start + int(cfg.batch_size)]
+        if len(idx) < 2:       # BatchNorm needs two samples in training mode
+            continue
+        xb = xt[idx]
+        if bool((noise_sd > 0).any()):
+            xb = xb + torch.randn(xb.shape, generator=gen) * noise_sd
+        losses = full_loss(model.normalised_outputs(xb), yt[idx], st[idx], None if ct is None else ct[idx],
+                           cfg.lambda_heat, lam_t)
+        opt.zero_grad(set_to_none=True)
+        losses[0].backward()
+        opt.step()
+        k = len(idx)
+        sums += k * np.array([float(v.detach()) for v in losses])
+        seen += k
+    return sums / max(seen, 1)
+
+
+def _lr(cfg: TrainConfig, epoch: int, phase: str) -> float | None:
+    if phase == "dropout_off":
+        return cfg.learning_rate * cfg.dropout_off_lr_frac
+    if cfg.lr_schedule == "cosine":
+        frac = (epoch - 1) / max(int(cfg.epochs) - 1, 1)
+        return cfg.learning_rate * (cfg.lr_final_frac + (1 - cfg.lr_final_frac) * 0.5 * (1 + np.cos(np.pi * frac)))
+    return None
+
+
+def _phase(model: Haarn, opt, tensors, val, gen, cfg: TrainConfig, lam_t: float, noise_sd, result: "TrainResult",
+           state: dict, epochs: int, phase: str, progress) -> None:
+    """Epochs of one phase with early stopping on the validation loss (``state["best"]``: the best weights so far,
+    over every phase)."""
+    stale = 0
+    first = result.epochs_run + 1
+    bar = _progress(range(first, first + int(epochs)), desc=f"train {model.core_sizes[0]}-input HAARN epoch",
+                    enabled=progress)
+    for epoch in bar:
+        lr = _lr(cfg, epoch, phase)
+        if lr is not None:
+            for g in opt.param_groups:
+                g["lr"] = lr
+        tr = _epoch(model, opt, tensors, gen, cfg, lam_t, noise_sd)
+        va = _evaluate_loss(model, *val[:3], cfg.lambda_heat, val[3], lam_t)
+        result.history.append({"epoch": epoch, "train_loss": float(tr[0]), "train_mse": float(tr[1]), "train_heat": float(tr[2]),
+                               "train_thrust": float(tr[3]), "val_loss": va[0], "val_mse": va[1], "val_heat": va[2],
+                               "val_thrust": va[3], **({"dropout_off": 1.0} if phase == "dropout_off" else {})})
+        result.epochs_run = epoch
+        bar.set_postfix(train=f"{tr[0]:.4g}", val=f"{va[0]:.4g}")
+        if va[0] < result.best_val_loss - cfg.early_stopping_min_delta:
+            result.best_val_loss, result.best_epoch, stale = va[0], epoch, 0
+            state["best"] = copy.deepcopy(model.state_dict())
+        else:
+            stale += 1
+            if stale >= int(cfg.early_stopping_patience):
+                break
 
 
 def train_haarn(train_df: pd.DataFrame, val_df: pd.DataFrame, cfg: TrainConfig,
-                progress: bool | None = None, input_columns=INPUT_COLUMNS) -> TrainResult:
+                progress: bool | None = None, input_columns=INPUT_COLUMNS,
+                lambda_thrust: float | None = None, dropout_off_epochs: int | None = None) -> TrainResult:
     """Fit HAARN (Adam, mini-batches, early stopping on the validation loss); deterministic for a seed.
-    ``input_columns``: the variant's inputs (default: the deployed ``haarn``). The fitted model carries the
-    guard's training support (:func:`pipeline.learn.model.fit_support`)."""
+    ``input_columns``: the variant's inputs (default: the deployed ``haarn``). ``lambda_thrust``: λ_T of this fit
+    (None: ``cfg.lambda_thrust``; > 0 needs the splits' ``thrust.THRUST_COLUMNS``). ``dropout_off_epochs`` (None:
+    ``cfg.dropout_off_epochs``): after the main phase, continue from its best weights for up to this many epochs
+    with the dropout off (``TrainConfig.dropout_off_epochs``). The fitted model carries the guard's training
+    support (:func:`pipeline.learn.model.fit_support`)."""
+    lam_t = float(cfg.lambda_thrust if lambda_thrust is None else lambda_thrust)
+    off_epochs = int(cfg.dropout_off_epochs if dropout_off_epochs is None else dropout_off_epochs)
     prev_threads = torch.get_num_threads()
     prev_det = torch.are_deterministic_algorithms_enabled()
     torch.set_num_threads(int(cfg.num_threads))
@@ -228,52 +374,20 @@ def train_haarn(train_df: pd.DataFrame, val_df: pd.DataFrame, cfg: TrainConfig,
         # training-time input noise (physical units), only on this variant's inputs
         noise_sd = torch.tensor([float(cfg.input_noise.get(c, 0.0)) for c in input_columns], dtype=torch.float32)
         gen = torch.Generator().manual_seed(int(cfg.seed))
-        xt, yt, st = _tensors(train_df, norm)
-        xv, yv, sv = _tensors(val_df, norm)
+        tensors = (*_tensors(train_df, norm), _coef_tensor(train_df, norm, cfg, lam_t))
+        val = (*_tensors(val_df, norm), _coef_tensor(val_df, norm, cfg, lam_t))
         opt = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
         result = TrainResult(model=model)
-        best_state = copy.deepcopy(model.state_dict())
-        stale = 0
-        n = len(xt)
-        bar = _progress(range(1, int(cfg.epochs) + 1), desc=f"train {len(input_columns)}-input HAARN epoch", enabled=progress)
-        for epoch in bar:
-            if cfg.lr_schedule == "cosine":
-                frac = (epoch - 1) / max(int(cfg.epochs) - 1, 1)
-                lr = cfg.learning_rate * (cfg.lr_final_frac + (1 - cfg.lr_final_frac) * 0.5 * (1 + np.cos(np.pi * frac)))
-                for g in opt.param_groups:
-                    g["lr"] = lr
-            model.train()
-            perm = torch.randperm(n, generator=gen)
-            sums = np.zeros(3)
-            seen = 0
-            for start in range(0, n, int(cfg.batch_size)):
-                idx = perm[start:start + int(cfg.batch_size)]
-                if len(idx) < 2:       # BatchNorm needs two samples in training mode
-                    continue
-                xb = xt[idx]
-                if bool((noise_sd > 0).any()):
-                    xb = xb + torch.randn(xb.shape, generator=gen) * noise_sd
-                total, mse, heat = hybrid_loss(model.normalised_outputs(xb), yt[idx], st[idx], cfg.lambda_heat)
-                opt.zero_grad(set_to_none=True)
-                total.backward()
-                opt.step()
-                k = len(idx)
-                sums += k * np.array([float(total.detach()), float(mse.detach()), float(heat.detach())])
-                seen += k
-            tr = sums / max(seen, 1)
-            va = _evaluate_loss(model, xv, yv, sv, cfg.lambda_heat)
-            result.history.append({"epoch": epoch, "train_loss": float(tr[0]), "train_mse": float(tr[1]), "train_heat": float(tr[2]),
-                                   "val_loss": va[0], "val_mse": va[1], "val_heat": va[2]})
-            result.epochs_run = epoch
-            bar.set_postfix(train=f"{tr[0]:.4g}", val=f"{va[0]:.4g}")
-            if va[0] < result.best_val_loss - cfg.early_stopping_min_delta:
-                result.best_val_loss, result.best_epoch, stale = va[0], epoch, 0
-                best_state = copy.deepcopy(model.state_dict())
-            else:
-                stale += 1
-                if stale >= int(cfg.early_stopping_patience):
-                    break
-        model.load_state_dict(best_state)
+        state = {"best": copy.deepcopy(model.state_dict())}
+        _phase(model, opt, tensors, val, gen, cfg, lam_t, noise_sd, result, state, int(cfg.epochs), "main", progress)
+        if off_epochs > 0:
+            model.load_state_dict(state["best"])
+            p_drop, model.core.drop2.p = model.core.drop2.p, 0.0
+            result.main_best_epoch = result.best_epoch
+            _phase(model, opt, tensors, val, gen, cfg, lam_t, noise_sd, result, state, off_epochs, "dropout_off",
+                   progress)
+            model.core.drop2.p = p_drop
+        model.load_state_dict(state["best"])
         model.eval()
         model.support = fit_support(norm.normalise_inputs(train_df[list(input_columns)].to_numpy(np.float64)),
                                     norm.normalise_inputs(val_df[list(input_columns)].to_numpy(np.float64)),
@@ -355,6 +469,31 @@ def log_training_run(result: TrainResult, splits: dict[str, pd.DataFrame], cfg: 
 
 # ---------------------------------------------------------------------------------------------- stage
 
+def calibrated_rotors(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame],
+                      required: bool) -> tuple[dict, str | None]:
+    """(vehicle -> calibrated rotor of ``models/vehicles/<vehicle>.json``, None) for every vehicle in the splits.
+    A missing file is an error when ``required`` (λ_T > 0), else ``({}, why)``: the consistency figures are left
+    out (test roots without a calibrated vehicle)."""
+    names = {str(v) for df in splits.values() if "vehicle" in df.columns for v in df["vehicle"].unique()}
+    names |= {str(v) for v in ((params.get("dataset") or {}).get("vehicles") or [DEFAULT_VEHICLE])}
+    missing = [calibrated_path(n, root) for n in sorted(names) if not calibrated_path(n, root).is_file()]
+    if missing and not required:
+        return {}, f"{missing[0]} missing"
+    return {n: thrust_model.load_rotor(calibrated_path(n, root)) for n in sorted(names)}, None
+
+
+def thrust_consistency(model: Haarn, splits: dict[str, pd.DataFrame], rotors: dict) -> dict[str, dict]:
+    """Per split: the thrust error of the model's own (ω, δ) on the calibrated rotor (``thrust.consistency``)."""
+    out = {}
+    for name in ("train", "test"):
+        pred = predict(model, splits[name])
+        out[name] = thrust_model.consistency(pred[:, 0], pred[:, 1], splits[name], rotors, DEFAULT_VEHICLE)
+    return out
+
+
+DEFAULT_VEHICLE = "haarn-hex-50kg"
+
+
 def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame] | None = None,
               track: bool = True) -> dict[str, Any]:
     """Train, evaluate, write the stage outputs under ``root``; return the train.json metrics."""
@@ -367,21 +506,32 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
         tags["vehicle"] = ",".join(str(v) for v in ((params.get("dataset") or {}).get("vehicles") or ["haarn-hex-50kg"]))
     dataset_folder = paths.dataset
     splits = splits if splits is not None else load_splits(dataset_folder)
+    needs_rotor = any(cfg.lambda_thrust > 0 and name in cfg.thrust_variants for name in cfg.variants)
+    rotors, no_rotor = calibrated_rotors(paths.root, params, splits, needs_rotor)
+    logged_splits = splits        # MLflow logs the dataset files' columns, not the per-run thrust columns
+    if rotors:
+        splits = {k: thrust_model.split_with_thrust_columns(v, rotors, DEFAULT_VEHICLE) for k, v in splits.items()}
     variants: dict[str, dict[str, Any]] = {}
     results: dict[str, TrainResult] = {}
     for name in cfg.variants:          # the default first: its figures are the stage's top-level contract keys
-        res = train_haarn(splits["train"], splits["val"], cfg, input_columns=VARIANTS[name])
+        fix = name in cfg.thrust_variants      # the thrust-consistency fix (λ_T, dropout-off epochs): haarn only
+        lam_t = cfg.lambda_thrust if fix else 0.0
+        res = train_haarn(splits["train"], splits["val"], cfg, input_columns=VARIANTS[name], lambda_thrust=lam_t,
+                          dropout_off_epochs=cfg.dropout_off_epochs if fix else 0)
         results[name] = res
         variants[name] = {
             "input_columns": list(VARIANTS[name]), "architecture": "-".join(map(str, res.model.core_sizes)),
             "test": output_errors(predict(res.model, splits["test"]), splits["test"]),
             "val": output_errors(predict(res.model, splits["val"]), splits["val"]),
             "epochs_run": res.epochs_run, "best_epoch": res.best_epoch, "best_val_loss": res.best_val_loss,
+            "lambda_thrust": lam_t, "dropout_off_epochs": cfg.dropout_off_epochs if fix else 0,
+            "main_best_epoch": res.main_best_epoch, "thrust_consistency": (thrust_consistency(res.model, splits, rotors) if rotors
+                                                       else {"skipped": no_rotor}),
             "train_seconds": res.seconds, "support_threshold": res.model.support["threshold"],
             "support_points": int(len(res.model.support["points"])), "model_file": paths.rel(paths.models / MODEL_FILES[name])}
         save_haarn(res.model, paths.models / MODEL_FILES[name],
                    {"seed": cfg.seed, "variant": name, "epochs_run": res.epochs_run, "best_epoch": res.best_epoch,
-                    "train_config": asdict(cfg)})
+                    "lambda_thrust": lam_t, "train_config": asdict(cfg)})
     result = results[DEFAULT_VARIANT]
     d = variants[DEFAULT_VARIANT]
     metrics = {
@@ -389,6 +539,7 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
         "macs": count_macs(), "architecture": "-".join(map(str, LAYER_SIZES)),
         "test": d["test"], "val": d["val"], "epochs_run": result.epochs_run, "best_epoch": result.best_epoch,
         "best_val_loss": result.best_val_loss, "lambda_heat": cfg.lambda_heat, "seed": cfg.seed,
+        "lambda_thrust": d["lambda_thrust"], "thrust_consistency": d["thrust_consistency"],
         "rows": {s: len(df) for s, df in splits.items()},
         "test_unavoidable_violation_rate": unavoidable_violation_rate(splits["test"], cfg),
         "current_limit_labels_below_band": {s: labels_below_band(df, cfg) for s, df in splits.items()},
@@ -404,7 +555,7 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
     atomicio.write_json(metrics_path, metrics)
     run_info: dict[str, Any] = {"run_id": None}
     if track:
-        run_info = log_training_run(result, splits, cfg, metrics, paths.root, dataset_folder,
+        run_info = log_training_run(result, logged_splits, cfg, metrics, paths.root, dataset_folder,
                                     [metrics_path, fig_dir, model_path], tags=tags, params=params,
                                     model_path=model_path)
     atomicio.write_json(paths.models / "haarn_run.json", run_info)
