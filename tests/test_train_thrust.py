@@ -9,7 +9,7 @@ import torch
 
 from pipeline.learn import thrust
 from pipeline.learn.model import Normaliser
-from pipeline.learn.train import (TrainConfig, full_loss, predict, synthetic_dataset, thrust_coefficients, thrust_loss,
+from pipeline.learn.train import (TrainConfig, full_loss, hybrid_loss, predict, synthetic_dataset, thrust_coefficients, thrust_loss,
                                   train_haarn)
 from pipeline.physics import plant
 from pipeline.physics.params import PlantParams
@@ -163,3 +163,42 @@ def test_dropout_off_phase_runs_after_the_main_phase_without_dropout(monkeypatch
 def test_dropout_off_epochs_is_checked(value):
     with pytest.raises(ValueError, match="dropout_off_epochs"):
         TrainConfig.from_params({"train": {"dropout_off_epochs": value}})
+
+
+def test_current_weight_weighs_only_the_current_error_and_one_is_the_papers_loss():
+    pred = torch.tensor([[0.6, 0.45, 0.3], [0.2, 0.7, 0.8]])
+    target = torch.tensor([[0.5, 0.50, 0.9], [0.25, 0.6, 0.5]])
+    safe = torch.tensor([0.2, 0.9])                  # row 0 over its safe current by 0.1
+    sq = ((pred - target) ** 2).numpy()
+    total, mse, heat = hybrid_loss(pred, target, safe, 10.0, current_weight=4.0)
+    assert mse.item() == pytest.approx(float(np.mean(sq[:, 0] + sq[:, 1] + 4.0 * sq[:, 2])), rel=1e-6)
+    assert heat.item() == pytest.approx(0.1 ** 2 / 2, rel=1e-5)      # L_Heat is not weighted
+    assert total.item() == pytest.approx(mse.item() + 10.0 * heat.item(), rel=1e-6)
+    paper = hybrid_loss(pred, target, safe, 10.0)
+    assert all(torch.equal(a, b) for a, b in zip(paper, hybrid_loss(pred, target, safe, 10.0, current_weight=1.0)))
+    assert full_loss(pred, target, safe, None, 10.0, 0.0, 4.0)[1].item() == pytest.approx(mse.item())
+
+
+def test_current_weight_reaches_every_epoch_of_both_phases_and_is_checked(monkeypatch):
+    import pipeline.learn.train as train_mod
+    data = synthetic_dataset(400, seed=2)
+    seen = []
+    real_epoch = train_mod._epoch
+
+    def spy(model, opt, tensors, gen, cfg, lam_t, noise_sd, w_i=1.0):
+        seen.append(w_i)
+        return real_epoch(model, opt, tensors, gen, cfg, lam_t, noise_sd, w_i)
+
+    monkeypatch.setattr(train_mod, "_epoch", spy)
+    cfg = TrainConfig(seed=3, epochs=2, batch_size=64, early_stopping_patience=10, current_weight=5.0)
+    a = train_haarn(data["train"], data["val"], cfg, progress=False, dropout_off_epochs=1)
+    assert seen == [5.0, 5.0, 5.0]
+    seen.clear()
+    b = train_haarn(data["train"], data["val"], cfg, progress=False, current_weight=1.0)
+    assert seen == [1.0, 1.0]
+    # the weight changes the fit (the same seed and data otherwise)
+    assert a.history[1]["train_mse"] != b.history[1]["train_mse"]
+    assert TrainConfig.from_params({"train": {"current_weight": 3}}).current_weight == 3.0
+    assert TrainConfig().current_weight == 1.0
+    with pytest.raises(ValueError, match="current_weight"):
+        TrainConfig.from_params({"train": {"current_weight": -1.0}})

@@ -3,7 +3,7 @@
 Loss (paper symbols), computed on the *normalised* outputs so that rpm does not dominate degrees and amps:
 
     L      = L_ETE + λ_H · L_Heat + λ_T · L_Thrust
-    L_ETE  = (1/N) Σ_i ‖Y_pred,i − Y_true,i‖²          over (ω_n, δ_n, u), each on a [0, 1] target scale
+    L_ETE  = (1/N) Σ_i ‖Y_pred,i − Y_true,i‖²_w        over (ω_n, δ_n, u), each on a [0, 1] target scale
     L_Heat = (1/N) Σ_i max(0, u_pred,i − u_safe,i)²
     L_Thrust = (1/N) Σ_i (ΔT_i / T_ref,i)²              (issue 11; not in the paper: λ_T = 0 is its loss)
 
@@ -13,6 +13,9 @@ the label point (ω_opt, δ_pitch) in the row's sensed air, Δ = prediction − 
 T_ref,i = max(T(ω_opt, δ_pitch), ``thrust_ref_floor_n``). An error along the iso-thrust curve (where the ETE optimum
 is flat) costs ~0 in L_Thrust; an error across it costs its relative thrust squared. λ_T (``lambda_thrust``) acts on
 the variants in ``thrust_variants`` (default: ``haarn`` only; ``haarn_paper`` keeps the paper's loss as printed).
+‖e‖²_w = e_ω² + e_δ² + w_I · e_u²: w_I (``current_weight``, 1 in the paper) weighs the current output's squared
+error for the same variants; without it the thrust term, ~10² times the ω/δ errors' weight, leaves I_limit
+under-fitted (docs/model.md, 2026-12-24).
 
 with ω_n, δ_n min-max normalised by the training split, and currents in *normalised current units*
 u = (I − I_min)/(I_max − I_min), the same band the I_limit sigmoid spans (``Haarn.normalised_outputs``).
@@ -100,6 +103,10 @@ class TrainConfig:
     # -3 % (median, training rows) although the training-mode loss had it at 0. 0: off.
     dropout_off_epochs: int = 0
     dropout_off_lr_frac: float = 0.1
+    # ... and w_I, the weight of the current output's squared error in L_ETE (module docstring), for the same
+    # variants: 1 is the paper's sum. Measured (docs/model.md, 2026-12-24): λ_T = 10 alone doubled the validation
+    # I_limit RMSE (an under-fit from the first epoch on, not a late drift).
+    current_weight: float = 1.0
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> "TrainConfig":
@@ -130,7 +137,7 @@ class TrainConfig:
                                                     and int(section["dropout_off_epochs"]) >= 0):
             raise ValueError(f"params.yaml: train.dropout_off_epochs: {section['dropout_off_epochs']!r} must be a "
                              f"whole number >= 0")
-        for key in ("lambda_thrust", "thrust_ref_floor_n", "dropout_off_lr_frac"):
+        for key in ("lambda_thrust", "thrust_ref_floor_n", "dropout_off_lr_frac", "current_weight"):
             if key in section and not (float(section[key]) >= 0.0 and np.isfinite(float(section[key]))):
                 raise ValueError(f"params.yaml: train.{key}: {section[key]!r} must be a finite number >= 0")
         if "variants" in section:
@@ -215,9 +222,13 @@ def synthetic_dataset(n_rows: int = 3000, seed: int = 0, current_min_a: float = 
 # ---------------------------------------------------------------------------------------------- loss
 
 def hybrid_loss(pred_n: torch.Tensor, target_n: torch.Tensor, safe_n: torch.Tensor,
-                lambda_heat: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(L, L_ETE, L_Heat) on normalised outputs; column 2 of ``pred_n``/``target_n`` is u = σ(z_2)."""
-    mse = ((pred_n - target_n) ** 2).sum(dim=1).mean()
+                lambda_heat: float, current_weight: float = 1.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(L, L_ETE, L_Heat) on normalised outputs; column 2 of ``pred_n``/``target_n`` is u = σ(z_2), its squared
+    error weighted by ``current_weight`` in L_ETE (1: the paper's sum, computed as before)."""
+    sq = (pred_n - target_n) ** 2
+    if current_weight != 1.0:
+        sq = sq * torch.tensor([1.0, 1.0, float(current_weight)], dtype=sq.dtype)
+    mse = sq.sum(dim=1).mean()
     heat = torch.clamp(pred_n[:, 2] - safe_n, min=0.0).pow(2).mean()
     return mse + lambda_heat * heat, mse, heat
 
@@ -251,9 +262,10 @@ def thrust_coefficients(df: pd.DataFrame, norm: Normaliser, floor_n: float) -> n
     return np.concatenate([out / ref[:, None], radius], axis=1).astype(np.float32)
 
 
-def full_loss(pred_n, target_n, safe_n, coef_n, lambda_heat: float, lambda_thrust: float):
-    """(L, L_ETE, L_Heat, L_Thrust): :func:`hybrid_loss` plus λ_T · :func:`thrust_loss` (``coef_n`` None: 0)."""
-    total, mse, heat = hybrid_loss(pred_n, target_n, safe_n, lambda_heat)
+def full_loss(pred_n, target_n, safe_n, coef_n, lambda_heat: float, lambda_thrust: float, current_weight: float = 1.0):
+    """(L, L_ETE, L_Heat, L_Thrust): :func:`hybrid_loss` (w_I = ``current_weight``) plus λ_T · :func:`thrust_loss`
+    (``coef_n`` None: 0)."""
+    total, mse, heat = hybrid_loss(pred_n, target_n, safe_n, lambda_heat, current_weight)
     if coef_n is None or lambda_thrust == 0.0:
         return total, mse, heat, torch.zeros(())
     thr = thrust_loss(pred_n, target_n, coef_n)
@@ -282,13 +294,15 @@ def _coef_tensor(df: pd.DataFrame, norm: Normaliser, cfg: TrainConfig, lam_t: fl
     return torch.from_numpy(thrust_coefficients(df, norm, cfg.thrust_ref_floor_n)) if lam_t > 0.0 else None
 
 
-def _evaluate_loss(model: Haarn, x, y, s, lam: float, c=None, lam_t: float = 0.0) -> tuple[float, ...]:
+def _evaluate_loss(model: Haarn, x, y, s, lam: float, c=None, lam_t: float = 0.0,
+                   w_i: float = 1.0) -> tuple[float, ...]:
     model.eval()
     with torch.no_grad():
-        return tuple(float(v) for v in full_loss(model.normalised_outputs(x), y, s, c, lam, lam_t))
+        return tuple(float(v) for v in full_loss(model.normalised_outputs(x), y, s, c, lam, lam_t, w_i))
 
 
-def _epoch(model: Haarn, opt, tensors, gen, cfg: TrainConfig, lam_t: float, noise_sd: torch.Tensor) -> np.ndarray:
+def _epoch(model: Haarn, opt, tensors, gen, cfg: TrainConfig, lam_t: float, noise_sd: torch.Tensor,
+           w_i: float = 1.0) -> np.ndarray:
     """One pass over the training tensors (x, y, s, c) in a seeded permutation; the mean (L, L_ETE, L_Heat, L_Thrust)."""
     xt, yt, st, ct = tensors
     model.train()
@@ -304,7 +318,7 @@ def _epoch(model: Haarn, opt, tensors, gen, cfg: TrainConfig, lam_t: float, nois
         if bool((noise_sd > 0).any()):
             xb = xb + torch.randn(xb.shape, generator=gen) * noise_sd
         losses = full_loss(model.normalised_outputs(xb), yt[idx], st[idx], None if ct is None else ct[idx],
-                           cfg.lambda_heat, lam_t)
+                           cfg.lambda_heat, lam_t, w_i)
         opt.zero_grad(set_to_none=True)
         losses[0].backward()
         opt.step()
@@ -326,7 +340,8 @@ def _lr(cfg: TrainConfig, epoch: int, phase: str) -> float | None:
 def _phase(model: Haarn, opt, tensors, val, gen, cfg: TrainConfig, lam_t: float, noise_sd, result: "TrainResult",
            state: dict, epochs: int, phase: str, progress) -> None:
     """Epochs of one phase with early stopping on the validation loss (``state["best"]``: the best weights so far,
-    over every phase)."""
+    over every phase; ``state["w_i"]``: the fit's ``current_weight``)."""
+    w_i = float(state.get("w_i", 1.0))
     stale = 0
     first = result.epochs_run + 1
     bar = _progress(range(first, first + int(epochs)), desc=f"train {model.core_sizes[0]}-input HAARN epoch",
@@ -336,8 +351,8 @@ def _phase(model: Haarn, opt, tensors, val, gen, cfg: TrainConfig, lam_t: float,
         if lr is not None:
             for g in opt.param_groups:
                 g["lr"] = lr
-        tr = _epoch(model, opt, tensors, gen, cfg, lam_t, noise_sd)
-        va = _evaluate_loss(model, *val[:3], cfg.lambda_heat, val[3], lam_t)
+        tr = _epoch(model, opt, tensors, gen, cfg, lam_t, noise_sd, w_i)
+        va = _evaluate_loss(model, *val[:3], cfg.lambda_heat, val[3], lam_t, w_i)
         result.history.append({"epoch": epoch, "train_loss": float(tr[0]), "train_mse": float(tr[1]), "train_heat": float(tr[2]),
                                "train_thrust": float(tr[3]), "val_loss": va[0], "val_mse": va[1], "val_heat": va[2],
                                "val_thrust": va[3], **({"dropout_off": 1.0} if phase == "dropout_off" else {})})
@@ -354,12 +369,14 @@ def _phase(model: Haarn, opt, tensors, val, gen, cfg: TrainConfig, lam_t: float,
 
 def train_haarn(train_df: pd.DataFrame, val_df: pd.DataFrame, cfg: TrainConfig,
                 progress: bool | None = None, input_columns=INPUT_COLUMNS,
-                lambda_thrust: float | None = None, dropout_off_epochs: int | None = None) -> TrainResult:
+                lambda_thrust: float | None = None, dropout_off_epochs: int | None = None,
+                current_weight: float | None = None) -> TrainResult:
     """Fit HAARN (Adam, mini-batches, early stopping on the validation loss); deterministic for a seed.
     ``input_columns``: the variant's inputs (default: the deployed ``haarn``). ``lambda_thrust``: λ_T of this fit
     (None: ``cfg.lambda_thrust``; > 0 needs the splits' ``thrust.THRUST_COLUMNS``). ``dropout_off_epochs`` (None:
     ``cfg.dropout_off_epochs``): after the main phase, continue from its best weights for up to this many epochs
-    with the dropout off (``TrainConfig.dropout_off_epochs``). The fitted model carries the guard's training
+    with the dropout off (``TrainConfig.dropout_off_epochs``). ``current_weight``: w_I of this fit (None:
+    ``cfg.current_weight``). The fitted model carries the guard's training
     support (:func:`pipeline.learn.model.fit_support`)."""
     lam_t = float(cfg.lambda_thrust if lambda_thrust is None else lambda_thrust)
     off_epochs = int(cfg.dropout_off_epochs if dropout_off_epochs is None else dropout_off_epochs)
@@ -378,7 +395,8 @@ def train_haarn(train_df: pd.DataFrame, val_df: pd.DataFrame, cfg: TrainConfig,
         val = (*_tensors(val_df, norm), _coef_tensor(val_df, norm, cfg, lam_t))
         opt = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
         result = TrainResult(model=model)
-        state = {"best": copy.deepcopy(model.state_dict())}
+        state = {"best": copy.deepcopy(model.state_dict()),
+                 "w_i": float(cfg.current_weight if current_weight is None else current_weight)}
         _phase(model, opt, tensors, val, gen, cfg, lam_t, noise_sd, result, state, int(cfg.epochs), "main", progress)
         if off_epochs > 0:
             model.load_state_dict(state["best"])
@@ -517,7 +535,8 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
         fix = name in cfg.thrust_variants      # the thrust-consistency fix (λ_T, dropout-off epochs): haarn only
         lam_t = cfg.lambda_thrust if fix else 0.0
         res = train_haarn(splits["train"], splits["val"], cfg, input_columns=VARIANTS[name], lambda_thrust=lam_t,
-                          dropout_off_epochs=cfg.dropout_off_epochs if fix else 0)
+                          dropout_off_epochs=cfg.dropout_off_epochs if fix else 0,
+                          current_weight=cfg.current_weight if fix else 1.0)
         results[name] = res
         variants[name] = {
             "input_columns": list(VARIANTS[name]), "architecture": "-".join(map(str, res.model.core_sizes)),
@@ -525,6 +544,7 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
             "val": output_errors(predict(res.model, splits["val"]), splits["val"]),
             "epochs_run": res.epochs_run, "best_epoch": res.best_epoch, "best_val_loss": res.best_val_loss,
             "lambda_thrust": lam_t, "dropout_off_epochs": cfg.dropout_off_epochs if fix else 0,
+            "current_weight": cfg.current_weight if fix else 1.0,
             "main_best_epoch": res.main_best_epoch, "thrust_consistency": (thrust_consistency(res.model, splits, rotors) if rotors
                                                        else {"skipped": no_rotor}),
             "train_seconds": res.seconds, "support_threshold": res.model.support["threshold"],
