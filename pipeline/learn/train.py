@@ -14,8 +14,8 @@ T_ref,i = max(T(ω_opt, δ_pitch), ``thrust_ref_floor_n``). An error along the i
 is flat) costs ~0 in L_Thrust; an error across it costs its relative thrust squared. λ_T (``lambda_thrust``) acts on
 the variants in ``thrust_variants`` (default: ``haarn`` only; ``haarn_paper`` keeps the paper's loss as printed).
 ‖e‖²_w = e_ω² + e_δ² + w_I · e_u²: w_I (``current_weight``, 1 in the paper) weighs the current output's squared
-error for the same variants; without it the thrust term, ~10² times the ω/δ errors' weight, leaves I_limit
-under-fitted (docs/model.md, 2026-12-24).
+error for the same variants (λ_T = 10 weighs a normalised ω error ~125 times its squared error here, and the
+current output, a readout of the same features, generalises worse: docs/model.md, 2026-12-24; default 1).
 
 with ω_n, δ_n min-max normalised by the training split, and currents in *normalised current units*
 u = (I − I_min)/(I_max − I_min), the same band the I_limit sigmoid spans (``Haarn.normalised_outputs``).
@@ -104,8 +104,8 @@ class TrainConfig:
     dropout_off_epochs: int = 0
     dropout_off_lr_frac: float = 0.1
     # ... and w_I, the weight of the current output's squared error in L_ETE (module docstring), for the same
-    # variants: 1 is the paper's sum. Measured (docs/model.md, 2026-12-24): λ_T = 10 alone doubled the validation
-    # I_limit RMSE (an under-fit from the first epoch on, not a late drift).
+    # variants: 1 is the paper's sum. Measured (docs/model.md, 2026-12-24): λ_T = 10 doubles the validation I_limit
+    # RMSE from the first epoch on (not a late drift); w_I = 10 halves that but raises the rows over I_safe: not set.
     current_weight: float = 1.0
 
     @classmethod
