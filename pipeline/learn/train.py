@@ -105,7 +105,8 @@ class TrainConfig:
     dropout_off_lr_frac: float = 0.1
     # ... and w_I, the weight of the current output's squared error in L_ETE (module docstring), for the same
     # variants: 1 is the paper's sum. Measured (docs/model.md, 2026-12-24): λ_T = 10 doubles the validation I_limit
-    # RMSE from the first epoch on (not a late drift); w_I = 10 halves that but raises the rows over I_safe: not set.
+    # RMSE from the first epoch on (not a late drift); w_I = 10 takes it 3.6 -> 2.1 A (4 seeds) but raises the rows
+    # over I_safe: not set.
     current_weight: float = 1.0
 
     @classmethod
