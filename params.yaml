@@ -199,6 +199,14 @@ train:                         # HAARN training (pipeline/learn/train.py): hybri
   current_limit_min_a: 10.0    # I_min of the I_limit sigmoid band
   current_limit_max_a: 80.0    # I_max
   register_alias: champion     # MLflow registered model "haarn" alias
+  # Thrust consistency of haarn's (omega, delta) on the calibrated rotor (issue 11 item 2; docs/model.md): lambda_T of
+  # L_Thrust = mean((dT/T_ref)^2) and, for the same variants, epochs with the dropout off after the main phase (the
+  # dropout-before-BN3 variance shift moved the eval-mode thrust by -3 %). haarn_paper keeps the paper's loss.
+  lambda_thrust: 10.0
+  thrust_variants: [haarn]
+  thrust_ref_floor_n: 10.0     # T_ref = max(T_label, this) [N]
+  dropout_off_epochs: 30       # upper bound; the same early stopping
+  dropout_off_lr_frac: 0.3     # Adam at learning_rate * this in that phase
 quantize:                      # INT8 PTQ + integer reference + C (pipeline/deploy/quantize.py)
   engine: qnnpack              # torch quantized engine (full 8-bit activations, no int16 saturation)
   calibration_rows: 0          # 0: calibrate on the whole training split
@@ -213,6 +221,10 @@ evaluate:                 # closed-loop scenarios (pipeline/evaluation/schedule.
   # Cortex-M7); host Python time on a loaded machine is not that latency and made the results depend on load.
   # The deadline path is tested with an injected clock (tests/test_control_haarn.py).
   guard: {deadline_ms: .inf}
+  # haarn flies the network's own speed (issue 11 item 2): with train.lambda_thrust and dropout_off_epochs it meets
+  # every Done-when figure (docs/evaluation.md, "Speed from the network", 2026-12-24); rotor_map: the calibrated
+  # rotor's speed for the demand at the network's collective (the default before).
+  haarn_omega_source: network
   # The envelope (pipeline/closedloop/envelope.py): static and closed loop (thrust capacity at the saturated
   # altitude-hold demand on a shared grid, one pool of batches); every key: EnvelopeConfig there.
   envelope: {closed_loop: true}
