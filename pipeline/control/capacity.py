@@ -24,6 +24,12 @@ is the controller's static one. The search is the refined one (1 rpm, 0.05° aro
 """
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import os
+import shutil
+import tempfile
+
 import numpy as np
 
 from ..physics import plant, quasistatic
@@ -31,6 +37,52 @@ from ..physics.params import NOMINAL_BUS_V, PlantParams
 
 _MEMO: dict = {}
 _MEMO_MAX = 200_000
+# The directory the processes of one worker pool share their memo misses in (:func:`shared_memo`), or None.
+_SHARED_DIR: list = [None]
+
+
+@contextlib.contextmanager
+def shared_memo():
+    """While open, :meth:`CapacityRule.point`'s memo misses are also kept in a fresh temporary directory that the
+    processes forked meanwhile (the evaluation's worker pool, ``evaluation.runner.run_units``) read before they
+    compute one: a point is computed about once per pool, not once per worker (the search is a deterministic
+    function of its key, so a point read is the bits its computation gives). Removed on exit."""
+    base = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
+    d = tempfile.mkdtemp(prefix="haarn_capacity_", dir=base)
+    prev, _SHARED_DIR[0] = _SHARED_DIR[0], d
+    try:
+        yield d
+    finally:
+        _SHARED_DIR[0] = prev
+        shutil.rmtree(d, ignore_errors=True)
+
+
+def _shared_path(params: PlantParams, current_limit_a: float, k: tuple) -> str | None:
+    d = _SHARED_DIR[0]
+    if d is None:
+        return None
+    name = hashlib.sha1(repr((params, current_limit_a, k)).encode()).hexdigest()   # repr: floats exactly
+    return os.path.join(d, name)
+
+
+def _shared_read(path: str | None):
+    if path is None:
+        return None
+    try:
+        with open(path) as f:
+            return tuple(float(x) for x in f.read().split())
+    except (OSError, ValueError):
+        return None
+
+
+def _shared_write(path: str | None, point: tuple) -> None:
+    if path is None:
+        return
+    with contextlib.suppress(OSError):
+        tmp = f"{path}.{os.getpid()}.tmp"
+        with open(tmp, "w") as f:
+            f.write(" ".join(repr(float(x)) for x in point))
+        os.replace(tmp, path)                                                          # atomic: whole or absent
 
 
 class CapacityRule:
@@ -56,10 +108,15 @@ class CapacityRule:
         mk = (id(self.params), self.current_limit_a) + k
         hit = _MEMO.get(mk)
         if hit is None:
-            env = plant.Environment(k[0], float(k[1]), float("nan"))
-            t, w, d = quasistatic.max_thrust_point(env, self.params, self.current_limit_a, float(k[3]),
-                                                    motor_temp_c=k[2] * 5.0)
-            hit = ((t, w, d) if t > 0.0 else (float("nan"),) * 3, self.params)   # keep the params alive with their id
+            path = _shared_path(self.params, self.current_limit_a, k)
+            got = _shared_read(path)
+            if got is None or len(got) != 3:
+                env = plant.Environment(k[0], float(k[1]), float("nan"))
+                t, w, d = quasistatic.max_thrust_point(env, self.params, self.current_limit_a, float(k[3]),
+                                                        motor_temp_c=k[2] * 5.0)
+                got = (t, w, d) if t > 0.0 else (float("nan"),) * 3
+                _shared_write(path, got)
+            hit = (got, self.params)                                       # keep the params alive with their id
             if len(_MEMO) < _MEMO_MAX:
                 _MEMO[mk] = hit
         return hit[0]
@@ -74,10 +131,22 @@ class CapacityRule:
             return float("nan"), float("nan")
         tm = motor_temp_c if np.isfinite(motor_temp_c) else temp_c
         v = voltage_v if np.isfinite(voltage_v) and voltage_v > 1.0 else NOMINAL_BUS_V
-        ws = w - np.arange(0.0, 31.0)
-        ok = np.asarray(plant.steady_state(ws, d, float(density_kgm3), float(temp_c), float(tm), float(v), self.params,
-                                           current_limit_a=self.current_limit_a).feasible, bool)
-        return (float(ws[int(np.argmax(ok))]) if ok.any() else w), d
+        air = (float(density_kgm3), float(temp_c), float(tm), float(v))
+        # the 31 speeds w, w-1, …, w-30 in two calls: the binned point's own speed first (feasible in most ticks:
+        # one element instead of 31), the other 30 only when it is not. steady_state is elementwise (the same
+        # bits for an element alone or in any array: tests/test_capacity_setpoint.py), so the first feasible
+        # speed is the one the 31-speed call finds.
+        for ws in (w - np.arange(0.0, 1.0), w - np.arange(1.0, 31.0)):
+            ok = self._feasible(ws, d, air)
+            if ok.any():
+                return float(ws[int(np.argmax(ok))]), d
+        return w, d
+
+    def _feasible(self, omega_rpm: np.ndarray, pitch_deg: float, air: tuple) -> np.ndarray:
+        """The steady-state feasibility of the speeds ``omega_rpm`` at ``pitch_deg`` in ``air`` (ρ, T_air, T_motor,
+        V_bus) at the rule's current limit."""
+        return np.asarray(plant.steady_state(omega_rpm, pitch_deg, *air, self.params,
+                                             current_limit_a=self.current_limit_a).feasible, bool)
 
     def at_capacity(self, thrust_demand_n: float, density_kgm3: float, temp_c: float, motor_temp_c: float,
                     voltage_v: float) -> tuple[float, float] | None:

@@ -11,6 +11,7 @@ import numpy as np
 
 from .. import procutil
 from ..closedloop.bound import bound_ticks
+from ..control.capacity import shared_memo
 from ..control.pid import PidController
 from ..physics.params import PlantParams
 from ..progress import progress as _progress
@@ -91,8 +92,10 @@ def run_units(fn: Callable, units: list, cost: list[float], label: str, every_sh
     if workers > 1 and len(units) > 1:
         g = _SHARED
         _warm_up(g["calibrated"], g["true_params"])     # compiled kernels and the thrust map, inherited by the forks
-        with mp.get_context("fork").Pool(min(workers, len(units)), initializer=_die_with_parent_one_thread,
-                                         initargs=procutil.pool_initargs()) as pool:
+        # the capacity rule's memo misses shared by the workers (capacity.shared_memo): computed once per pool
+        with shared_memo(), mp.get_context("fork").Pool(min(workers, len(units)),
+                                                        initializer=_die_with_parent_one_thread,
+                                                        initargs=procutil.pool_initargs()) as pool:
             done = list(_progress(pool.imap(fn, todo, chunksize=1), label, total=len(todo), every=every))  # map's order
     else:
         done = [fn(u) for u in _progress(todo, label, every=every)]
