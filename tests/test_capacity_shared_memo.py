@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import signal
+import tempfile
 
 import numpy as np
 
@@ -67,3 +69,21 @@ def test_an_infeasible_point_and_a_damaged_file():
         capacity._MEMO.clear()
         assert np.array_equal(np.array(rule.point(*air)), np.array(alone), equal_nan=True)
     capacity._MEMO.clear()
+
+
+def test_a_directory_left_by_a_killed_process_is_removed():
+    ctx = mp.get_context("fork")
+    p = ctx.Process(target=_open_and_die)
+    p.start()
+    p.join(60)
+    base = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else tempfile.gettempdir()
+    left = [n for n in os.listdir(base) if n.startswith(f"haarn_capacity_{p.pid}_")]
+    assert left                                                    # the killed process could not clean up
+    with shared_memo() as d:
+        assert os.path.isdir(d)
+        assert not [n for n in os.listdir(base) if n.startswith(f"haarn_capacity_{p.pid}_")]
+
+
+def _open_and_die():
+    with shared_memo():
+        os.kill(os.getpid(), signal.SIGKILL)

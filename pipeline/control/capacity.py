@@ -39,6 +39,7 @@ _MEMO: dict = {}
 _MEMO_MAX = 200_000
 # The directory the processes of one worker pool share their memo misses in (:func:`shared_memo`), or None.
 _SHARED_DIR: list = [None]
+_PREFIX = "haarn_capacity_"
 
 
 @contextlib.contextmanager
@@ -46,15 +47,35 @@ def shared_memo():
     """While open, :meth:`CapacityRule.point`'s memo misses are also kept in a fresh temporary directory that the
     processes forked meanwhile (the evaluation's worker pool, ``evaluation.runner.run_units``) read before they
     compute one: a point is computed about once per pool, not once per worker (the search is a deterministic
-    function of its key, so a point read is the bits its computation gives). Removed on exit."""
-    base = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
-    d = tempfile.mkdtemp(prefix="haarn_capacity_", dir=base)
+    function of its key, so a point read is the bits its computation gives). Removed on exit; one left by a process
+    that was killed (no exit) is removed by the next call once that process is gone."""
+    base = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else tempfile.gettempdir()
+    _remove_orphans(base)
+    d = tempfile.mkdtemp(prefix=f"{_PREFIX}{os.getpid()}_", dir=base)
     prev, _SHARED_DIR[0] = _SHARED_DIR[0], d
     try:
         yield d
     finally:
         _SHARED_DIR[0] = prev
         shutil.rmtree(d, ignore_errors=True)
+
+
+def _remove_orphans(base: str) -> None:
+    """Remove the :func:`shared_memo` directories under ``base`` whose creating process no longer exists."""
+    for name in os.listdir(base):
+        pid = name[len(_PREFIX):].split("_")[0]
+        if name.startswith(_PREFIX) and pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(os.path.join(base, name), ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True                                                         # exists, not ours to signal
+    return True
 
 
 def _shared_path(params: PlantParams, current_limit_a: float, k: tuple) -> str | None:
