@@ -221,10 +221,12 @@ evaluate:                 # closed-loop scenarios (pipeline/evaluation/schedule.
   # Cortex-M7); host Python time on a loaded machine is not that latency and made the results depend on load.
   # The deadline path is tested with an injected clock (tests/test_control_haarn.py).
   guard: {deadline_ms: .inf}
-  # haarn flies the network's own speed (issue 11 item 2): with train.lambda_thrust and dropout_off_epochs it meets
-  # every Done-when figure (docs/evaluation.md, "Speed from the network", 2026-12-24); rotor_map: the calibrated
-  # rotor's speed for the demand at the network's collective (the default before).
-  haarn_omega_source: network
+  # rotor_map: the calibrated rotor's speed for the demand at the network's collective (a physics-guided head);
+  # network: the network's own speed (issue 11 item 2). With train.lambda_thrust and dropout_off_epochs, network met
+  # every Done-when figure in one training run and missed the climb limit (0.059-0.060 m/s at 3000/4000 m) on the
+  # next, whose weights differ only by the calibrated plant's 9th digit: not robust yet (docs/evaluation.md,
+  # "Speed from the network", 2026-12-24). rotor_map stays the default.
+  haarn_omega_source: rotor_map
   # The envelope (pipeline/closedloop/envelope.py): static and closed loop (thrust capacity at the saturated
   # altitude-hold demand on a shared grid, one pool of batches); every key: EnvelopeConfig there.
   envelope: {closed_loop: true}

@@ -477,7 +477,7 @@ def test_evaluate_config_checks_the_haarn_head_keys():
     assert (cfg.haarn_omega_source, cfg.haarn_current_limit, cfg.haarn_demand_cap) == ("rotor_map", "sustained",
                                                                                       "max_thrust")
     staged = stage_config(load_params())                    # what the evaluate stage flies
-    assert (staged["haarn_omega_source"], staged["haarn_current_limit"]) == ("network", "sustained")
+    assert (staged["haarn_omega_source"], staged["haarn_current_limit"]) == ("rotor_map", "sustained")
     assert EvaluateConfig.from_dict({"haarn_omega_source": "network"}).haarn_omega_source == "network"
     with pytest.raises(ValueError, match="haarn_omega_source"):
         EvaluateConfig.from_dict({"haarn_omega_source": "lookup"})
