@@ -297,7 +297,8 @@ def test_model_is_fed_the_quantity_it_was_trained_on():
 def test_direct_haarn_holds_altitude_and_uses_its_output_as_the_set_point():
     sc = S.Scenario("d", 4000.0, 10.0, 8.0)
     r = S.run(sc, direct_ctrl(), P, 3, model_params=P)
-    assert not r.crashed, r.error and not r.fallback_events
+    assert not r.crashed, r.error
+    assert not r.fallback_events, r.fallback_events
     d = r.ticks[r.ticks.t_s > 1.0]
     assert d.haarn_active.all() and np.max(np.abs(r.ticks.alt_m - 4000.0)) < 10.0
     assert (d.pitch_cmd_deg != P.vehicle.fixed_pitch_deg).any()         # the model's pitch, not the PID's

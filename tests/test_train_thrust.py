@@ -202,3 +202,27 @@ def test_current_weight_reaches_every_epoch_of_both_phases_and_is_checked(monkey
     assert TrainConfig().current_weight == 1.0
     with pytest.raises(ValueError, match="current_weight"):
         TrainConfig.from_params({"train": {"current_weight": -1.0}})
+
+
+def test_the_train_stage_wires_the_thrust_fix_to_haarn_only(monkeypatch, tmp_path):
+    """The stage (not only train_haarn) must hand λ_T, the dropout-off epochs and w_I from params to `haarn` and the
+    paper's loss to `haarn_paper`: with `lam_t = 0.0` or `dropout_off_epochs=0` hard-wired in run_stage this fails."""
+    import pipeline.learn.train as train_mod
+    calls = {}
+    real = train_mod.train_haarn
+
+    def spy(train_df, val_df, cfg, input_columns=None, lambda_thrust=0.0, dropout_off_epochs=0, current_weight=1.0,
+            **kw):
+        key = "haarn_paper" if len(input_columns) == 7 else "haarn"
+        calls[key] = (lambda_thrust, dropout_off_epochs, current_weight)
+        return real(train_df, val_df, cfg, input_columns=input_columns, lambda_thrust=0.0, dropout_off_epochs=0,
+                    **kw)     # the fit itself with the paper's loss: cheap, and needs no calibrated rotor
+
+    monkeypatch.setattr(train_mod, "train_haarn", spy)
+    monkeypatch.setattr(train_mod, "calibrated_rotors", lambda root, params, splits, required: ({}, None))
+    params = {"seed": 389, "train": {"epochs": 1, "batch_size": 256, "lambda_thrust": 7.0, "dropout_off_epochs": 4,
+                                     "current_weight": 2.0, "thrust_variants": ["haarn"]}}
+    root = tmp_path / "repo"
+    root.mkdir()
+    train_mod.run_stage(root, params, splits=synthetic_dataset(600, seed=4), track=False)
+    assert calls == {"haarn": (7.0, 4, 2.0), "haarn_paper": (0.0, 0, 1.0)}
