@@ -14,10 +14,10 @@ def test_stage_seconds_from_marks():
 
 def test_run_timed_times_stages_as_their_lines_arrive(tmp_path):
     script = ("import time\nprint(\"Running stage 'first':\", flush=True)\ntime.sleep(0.6)\n"
-              "print(\"Running stage 'second':\", flush=True)\nsum(range(3_000_000))\n")
+              "print(\"Running stage 'second':\", flush=True)\nsum(range(20_000_000))\n")
     proc, total, stages = run_timed([sys.executable, "-c", script], Path(tmp_path), dict(os.environ))
     assert proc.returncode == 0 and "Running stage 'second'" in proc.stdout
     assert list(stages) == ["_dvc_s", "first", "second", "_cpu_s"]
     assert 0.55 <= stages["first"] < total and stages["second"] > 0
     assert abs(stages["_dvc_s"] + stages["first"] + stages["second"] - total) < 0.05
-    assert stages["_cpu_s"] > 0.05          # the child's CPU (the sum loop), not this process's
+    assert stages["_cpu_s"] > 0.1           # the child's CPU (the sum loop: 0.21 CPU s measured on this machine), not this process's
