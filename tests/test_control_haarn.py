@@ -375,6 +375,21 @@ def test_a_leap_restarts_the_gps_age_keeps_the_ekf_and_does_not_trip_the_guard()
     assert live.haarn_active.all()
 
 
+def test_a_leap_does_not_trip_the_fusion_guard_of_a_model_that_reads_the_fused_altitude():
+    """The same leaps flown by a model that reads H_fusion (the paper's inputs, as ``haarn_paper``): only such a
+    model checks the GPS age (``fusion_degraded``), so only this run sees whether the harness restarts the age
+    after a leap (a 30 s leap is longer than ``gps_timeout_s``). `haarn`'s run above would pass without it."""
+    sc = S.Scenario("leap", 4500.0, 5.0, 70.0, tether_voltage_v=44.4,
+                    leap={"settle_s": 4.0, "leap_s": 30.0, "burst_s": 2.0})
+    c = ctrl()
+    assert c.guard.reads_fused_altitude and 30.0 > c.guard.cfg.gps_timeout_s
+    r = S.run(sc, c, P, 4, model_params=P)
+    assert not r.crashed, r.error
+    assert r.fallback_events == {}, r.fallback_events
+    live = r.ticks[~r.ticks.leap & (r.ticks.t_s > 1.0)]
+    assert live.haarn_active.all()
+
+
 def test_derived_inputs_are_computed_from_the_sensors_as_in_the_dataset():
     """A model declaring air density / hover induced velocity is fed them computed from the Observation's SENSED
     pressure, temperature, humidity and thrust demand — the same numbers model.add_derived_inputs gives the
