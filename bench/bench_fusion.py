@@ -106,25 +106,47 @@ def _online_steps_per_s(p, zb, zg, hd, dts, cpu: list | None = None) -> float:
 ONLINE_BATCH = 30
 
 
+def _closed_loop_ticks(zb, zg, hd, batch: int, n: int) -> list[dict]:
+    """Per tick the EKF inputs of ``batch`` members as ``harness._Batch._sense`` hands them to ``_estimate``: a dict
+    whose ``z_baro`` is a fresh float array (``air_batch.pressure_altitude``'s output) and whose ``gps_alt`` and
+    ``hdop`` are rows 2 and 3 of the ``(_N_SENSED, members)`` array ``_read_sensors`` fills. Member k sees the
+    inputs shifted by k ticks (different filters, same statistics). Built before the timed loop."""
+    from pipeline.closedloop.harness import _N_SENSED
+
+    ticks = []
+    for i in range(n):
+        sensed = np.full((_N_SENSED, batch), np.nan)
+        sensed[2], sensed[3] = zg[i:i + batch], hd[i:i + batch]
+        ticks.append(dict(z_baro=np.array(zb[i:i + batch]), gps_alt=sensed[2], hdop=sensed[3], p_meas=sensed[0],
+                          baro_temp=sensed[1], amb_t=sensed[8], rh=sensed[9], esc=sensed[4:8], surf=sensed[10]))
+    return ticks
+
+
 def _online_batch_cpu_per_member_step(p, zb, zg, hd, dts, batch: int = ONLINE_BATCH) -> tuple[float, float]:
-    """(CPU s per member step, wall s per member step) of ``AltitudeEKFBatch.step_packed`` for ``batch``
-    filters, the call as ``harness.run_batch`` makes it: the members' rows (an int64 array the harness keeps),
-    their inputs as one flat Python list of floats, the outputs returned as a Python list. Member k sees the
-    inputs shifted by k ticks (different filters, same statistics)."""
+    """(CPU s per member step, wall s per member step) of the closed loop's EKF call per tick,
+    ``harness._Batch._estimate(s)`` itself (the method, unchanged, on an object holding the three attributes it
+    reads: ``ekf`` an ``AltitudeEKFBatch`` of ``batch`` filters, ``rows`` the int64 member rows, ``sc.dt_ctrl_s``),
+    with the tick's inputs as :func:`_closed_loop_ticks` builds them; its outputs (the altitude estimates and
+    vertical speeds, new arrays) are what the loop goes on with."""
+    from types import SimpleNamespace
+
+    from pipeline.closedloop.harness import _Batch
     from pipeline.prep.fusion import AltitudeEKFBatch
 
+    dt = float(dts[1])
+    if not np.all(dts[1:] == dt):
+        raise ValueError("bench_fusion: the closed loop's EKF ticks at one dt_ctrl_s")
     n = len(zb) - batch
-    # per tick the flat list (z_baro, z_gps, hdop) of every member, as run_batch gathers it from its members
-    zin = np.stack([np.stack([a[k:k + n] for k in range(batch)], axis=1) for a in (zb, zg, hd)],
-                   axis=2).reshape(n, 3 * batch).tolist()
-    rows = np.arange(batch, dtype=np.int64)
+    ticks = _closed_loop_ticks(zb, zg, hd, batch, n)
+    estimate = _Batch._estimate
     cpus, walls = [], []
     for _ in range(REPEATS):
-        ekf = AltitudeEKFBatch(batch, p)
-        ekf.step_packed(rows, zin[0], 0.0)
+        loop = SimpleNamespace(ekf=AltitudeEKFBatch(batch, p), rows=np.arange(batch, dtype=np.int64),
+                               sc=SimpleNamespace(dt_ctrl_s=dt))
+        estimate(loop, ticks[0])
         t0, c0 = time.perf_counter(), time.process_time()
-        for i in range(1, n):
-            hv = ekf.step_packed(rows, zin[i], dts[i])
+        for s in ticks[1:]:
+            hv = estimate(loop, s)
         walls.append(time.perf_counter() - t0)
         cpus.append(time.process_time() - c0)
     steps = (n - 1) * batch

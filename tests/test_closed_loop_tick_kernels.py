@@ -4,6 +4,7 @@ read-out, the speed loop on the member arrays. The whole loop's equality with on
 tests/test_control_haarn.py::test_batched_runs_equal_the_per_run_loop; the fused tick's with the per-step loop
 tests/test_closed_loop_batch.py."""
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from pipeline.control import Observation
 from pipeline.control.pid import SpeedLoop, speed_duty_rows
 from pipeline.physics import air_batch, atmosphere
 from pipeline.physics.params import PlantParams
-from pipeline.prep.fusion import AltitudeEKFBatch
+from pipeline.prep.fusion import AltitudeEKF, AltitudeEKFBatch
 
 P = PlantParams()
 
@@ -64,29 +65,34 @@ def test_speed_loop_on_member_rows_equals_each_members_speed_loop():
 
 
 def test_estimate_kernel_equals_the_filters_step_and_the_loops_read_out():
-    """_estimate_kernel = AltitudeEKFBatch.step_packed + the read-out the loop applied to it (the barometer's
-    altitude while the filter gives none, v = 0 until it is initialised), the filters' buffers bit for bit."""
+    """_Batch._estimate (its kernel _estimate_kernel = fusion._batch_estimate) = one AltitudeEKF.step per member (the
+    buffer-based ``_step``, not the batch's scalar ``_step_s``) + the read-out the loop applies to it (the barometer's
+    altitude while the filter gives none, v = 0 until it is initialised), the filters' buffers bit for bit; the inputs
+    as ``_sense`` gives them (rows of the sensed array) and strided (a layout the kernel must read as well)."""
     rng = np.random.default_rng(7)
     b = 6
-    ref, got = AltitudeEKFBatch(b), AltitudeEKFBatch(b)
+    ref, got = [AltitudeEKF() for _ in range(b)], AltitudeEKFBatch(b)
+    loop = SimpleNamespace(ekf=got, rows=None, sc=SimpleNamespace(dt_ctrl_s=0.05))
     for step in range(400):
         rows = np.sort(rng.choice(b, size=rng.integers(1, b + 1), replace=False)).astype(np.int64)
+        sensed = np.full((S._N_SENSED, 2 * len(rows)), np.nan)
         zb = 4000.0 + rng.normal(0, 2, len(rows))
-        zg = np.where(rng.random(len(rows)) < 0.3, 4000.0 + rng.normal(0, 3, len(rows)), np.nan)
-        hd = rng.uniform(0.6, 2.0, len(rows))
+        zb[rng.random(len(rows)) < 0.05] = np.nan
+        sensed[2, ::2] = np.where(rng.random(len(rows)) < 0.3, 4000.0 + rng.normal(0, 3, len(rows)), np.nan)
+        sensed[3, ::2] = rng.uniform(0.6, 2.0, len(rows))
+        zg, hd = (sensed[2, ::2], sensed[3, ::2]) if step % 2 else (sensed[2, ::2].copy(), sensed[3, ::2].copy())
         if step in (50, 200):
-            for f in (ref, got):
-                f.reset(int(rows[0]), 1.5)
-        zin = np.empty(3 * len(rows))
-        zin[0::3], zin[1::3], zin[2::3] = zb, zg, hd
-        hv = np.asarray(ref.step_packed(rows, zin, 0.05))
-        h_ref, v_ref = hv[0::2], hv[1::2]
-        nan_v = np.flatnonzero(v_ref != v_ref)
-        if len(nan_v):
-            v_ref[nan_v[~ref.initialized(rows[nan_v])]] = 0.0
+            ref[int(rows[0])] = AltitudeEKF(baro_bias_m=1.5)
+            got.reset(int(rows[0]), 1.5)
+        h_ref = np.array([ref[j].step(zb[q], zg[q], hd[q], 0.05) for q, j in enumerate(rows.tolist())])
+        v_ref = np.array([ref[j].x[1] if ref[j].initialized else 0.0 for j in rows.tolist()])
         h_ref = np.where(np.isfinite(h_ref), h_ref, zb)
-        h, v = np.empty(len(rows)), np.empty(len(rows))
-        assert S._estimate_kernel(got._bufs, rows, zb, zg, hd, 0.05, h, v) == -1
-        assert h.tobytes() == h_ref.tobytes() and v.tobytes() == v_ref.tobytes()
-        assert got._bufs.tobytes() == ref._bufs.tobytes()
+        loop.rows = rows
+        h, v = S._Batch._estimate(loop, dict(z_baro=zb, gps_alt=zg, hdop=hd))
+        assert h.tobytes() == h_ref.tobytes() and v.tobytes() == v_ref.tobytes(), step
+        assert got._bufs.tobytes() == np.stack([f._buf for f in ref]).tobytes(), step
+    h, v = np.empty(1), np.empty(1)
     assert S._estimate_kernel(got._bufs, np.array([b], dtype=np.int64), zb[:1], zg[:1], hd[:1], 0.05, h, v) == 0
+    loop.rows = np.array([0, b], dtype=np.int64)
+    with pytest.raises(IndexError, match=f"row {b} is not a filter"):
+        S._Batch._estimate(loop, dict(z_baro=zb[:2], gps_alt=zg[:2], hdop=hd[:2]))

@@ -274,7 +274,7 @@ def test_run_ekf_counts_columns_restarts_and_errors():
 
 
 # ---- the batched online filter (closed loop: every vehicle of a batch in one call per tick)
-from pipeline.prep.fusion import AltitudeEKFBatch
+from pipeline.prep.fusion import AltitudeEKFBatch, _batch_estimate
 
 
 def _member_inputs(n_members, n, seed):
@@ -311,17 +311,21 @@ def test_batched_online_filter_is_bit_identical_to_one_filter_per_member(mode):
             batch.reset(3, 1.25)
             single[3] = AltitudeEKF(p, baro_bias_m=1.25)
         dt = 0.05 if i else 0.0
-        if i % 2:                                                           # both entry points
-            h, v = batch.step(rows, zb[i, rows], zg[i, rows], hd[i, rows], dt)
+        loop = i % 2 == 0      # both entry points: AltitudeEKFBatch.step, and the closed loop's _batch_estimate
+        if loop:               # (its read-out: the baro's altitude, v = 0, until the filter is initialised)
+            h, v = np.empty(len(rows)), np.empty(len(rows))
+            assert _batch_estimate(batch._bufs, np.asarray(rows, dtype=np.int64), zb[i, rows], zg[i, rows],
+                                   hd[i, rows], dt, h, v) == -1
         else:
-            zin = np.stack([zb[i, rows], zg[i, rows], hd[i, rows]], axis=1).reshape(-1).tolist()
-            hv = batch.step_packed(np.asarray(rows, dtype=np.int64), zin, dt)
-            h, v = hv[0::2], hv[1::2]
+            h, v = batch.step(rows, zb[i, rows], zg[i, rows], hd[i, rows], dt)
         for q, j in enumerate(rows):
             hs = single[j].step(zb[i, j], zg[i, j], hd[i, j], dt)
             m = batch.member(j)
-            assert np.array_equal([h[q]], [hs], equal_nan=True), (i, j)
             vs = single[j].state[1] if single[j].initialized else np.nan
+            if loop:
+                hs = hs if np.isfinite(hs) else zb[i, j]
+                vs = vs if single[j].initialized else 0.0
+            assert np.array_equal([h[q]], [hs], equal_nan=True), (i, j)
             assert np.array_equal([v[q]], [vs], equal_nan=True), (i, j)
             assert m.last_gps == single[j].last_gps and m.initialized == single[j].initialized
             assert np.array_equal(m.state, single[j].state) and np.array_equal(m.covariance, single[j].covariance)
@@ -334,14 +338,19 @@ def test_batched_online_filter_agrees_with_filterpy_to_1e9_m():
     p = FusionParams(bias_mode="calibrated", gate_chi2=0.0)
     k = 4
     runs = [_inputs(1200, seed=30 + j) for j in range(k)]
-    batch = AltitudeEKFBatch(k, p)
+    batch, loop = AltitudeEKFBatch(k, p), AltitudeEKFBatch(k, p)
     rows = np.arange(k)
-    ours = []
+    ours, closed = [], []
     for i in range(1200):
         zb, zg, hd = (np.array([r[c][i] for r in runs]) for c in range(3))
-        h, v = batch.step(rows, zb, zg, hd, runs[0][3][i] if i else 0.0)
+        dt = runs[0][3][i] if i else 0.0
+        h, v = batch.step(rows, zb, zg, hd, dt)
         ours.append(np.stack([h, v]))
-    ours = np.array(ours)
+        h, v = np.empty(k), np.empty(k)           # the closed loop's call (harness._Batch._estimate)
+        assert _batch_estimate(loop._bufs, rows, zb, zg, hd, dt, h, v) == -1
+        closed.append(np.stack([h, v]))
+    ours, closed = np.array(ours), np.array(closed)
+    assert closed.tobytes() == ours.tobytes()     # initialised at the first tick: no read-out fallback
     dts = runs[0][3]
     for j, (zb, zg, hd, _) in enumerate(runs):
         ref = _filterpy(p, zb, zg, hd, dts)
@@ -360,8 +369,10 @@ def test_batched_online_filter_rejects_bad_rows_and_shapes():
         batch.step([0, 1], [1.0], [np.nan, np.nan], [1.0, 1.0], 0.05)
     h, v = batch.step([], [], [], [], 0.05)
     assert h.shape == v.shape == (0,)
-    with pytest.raises(ValueError, match="zin holds 5 values, not 3 per row of the 2 rows"):
-        batch.step_packed(np.array([0, 1]), [1.0] * 5, 0.05)
-    with pytest.raises(IndexError, match=r"row 7 \(position 0\)"):
-        batch.step_packed(np.array([7]), [1.0, np.nan, 1.0], 0.05)
-    assert batch.step_packed(np.zeros(0, dtype=np.int64), [], 0.05) == []
+    one, h2 = np.ones(2), np.empty(2)
+    before = batch._bufs.copy()
+    assert _batch_estimate(batch._bufs, np.array([7, 0]), one, one, one, 0.05, h2, h2.copy()) == 0
+    assert _batch_estimate(batch._bufs, np.array([-1]), one, one, one, 0.05, h2, h2.copy()) == 0
+    assert batch._bufs.tobytes() == before.tobytes()                       # nothing done from the bad row on
+    assert _batch_estimate(batch._bufs, np.array([1, 3]), one, one, one, 0.05, h2, h2.copy()) == 1
+    assert batch.initialized([1, 2]).tolist() == [True, False]             # the filter before it was advanced

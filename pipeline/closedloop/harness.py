@@ -442,28 +442,12 @@ def _truth_one(truth, key, j, t, dt, fallback):
     return x
 
 
-def _estimate_kernel(bufs, rows, z_baro, z_gps, hdop, dt_s, h, v) -> int:
-    """Every member's EKF step (``fusion._batch_online_step``: each filter exactly as AltitudeEKF.step runs it) and
-    the loop's reading of it (:func:`_estimate_readout`): the altitude estimate (the barometer's where the filter
-    gives none) and the vertical speed (0 while the filter is not initialised), into ``h`` and ``v``. Returns -1, or
-    the first position whose row is not a filter. Two compiled calls, not one calling the other: numba's on-disk
-    cache of a function does not notice an edit to another module's function it calls (``prep/fusion.py``)."""
-    bad = _fusion._batch_online_step(bufs, rows, z_baro, z_gps, hdop, dt_s, h, v)
-    if bad >= 0:
-        return bad
-    _estimate_readout(bufs, rows, z_baro, _fusion._B_ST + _fusion._S_INIT, h, v)
-    return -1
-
-
-@numba.njit(cache=True, nogil=True)
-def _estimate_readout(bufs, rows, z_baro, init_col, h, v):
-    """v = 0 where it is NaN and the filter (``bufs[rows[k]]``, initialised flag at ``init_col``) is not initialised;
-    h = the barometer's altitude where it is not finite."""
-    for k in range(rows.shape[0]):
-        if v[k] != v[k] and bufs[rows[k], init_col] == 0.0:
-            v[k] = 0.0
-        if not np.isfinite(h[k]):
-            h[k] = z_baro[k]
+#: Every member's EKF step and the loop's reading of it, in one compiled call (``fusion._batch_estimate``: each filter
+#: exactly as AltitudeEKF.step runs it; the altitude estimate, the barometer's where the filter gives none, and the
+#: vertical speed, 0 while the filter is not initialised; returns -1, or the first position whose row is not a
+#: filter). It lives in ``prep/fusion.py`` beside the step it inlines: numba's on-disk cache of a function does not
+#: notice an edit to another module's function it calls.
+_estimate_kernel = _fusion._batch_estimate
 
 
 _N_SENSED = 11      # rows of _read_sensors' output: p, baro T, gps alt, HDOP, ESC (w, I_in, V, I_phase), T, RH, surface
@@ -917,14 +901,16 @@ class _Batch:
 
     def _estimate(self, s: dict):
         """Every member's EKF in one compiled call (each filter exactly as AltitudeEKF.step runs it): the altitude
-        estimate (the barometer's until the filter is initialised) and the vertical speed (0 until then)."""
-        B = len(self.rows)
-        h, v = np.empty(B), np.empty(B)
-        f64 = np.ascontiguousarray
-        bad = _estimate_kernel(self.ekf._bufs, self.rows, f64(s["z_baro"], dtype=float), f64(s["gps_alt"], dtype=float),
-                               f64(s["hdop"], dtype=float), float(self.sc.dt_ctrl_s), h, v)
+        estimate (the barometer's until the filter is initialised) and the vertical speed (0 until then). The inputs
+        go in as ``_sense`` made them (float64 arrays; no copies: the kernel reads any layout), the outputs are new
+        arrays (the tick's consumers may keep them). bench/bench_fusion.py times this call
+        (``ekf_online_vs_filterpy_ratio``)."""
+        rows = self.rows
+        h, v = np.empty(len(rows)), np.empty(len(rows))
+        bad = _estimate_kernel(self.ekf._bufs, rows, s["z_baro"], s["gps_alt"], s["hdop"], float(self.sc.dt_ctrl_s),
+                               h, v)
         if bad >= 0:
-            raise IndexError(f"closedloop.harness: row {int(self.rows[bad])} is not a filter of the batch")
+            raise IndexError(f"closedloop.harness: row {int(rows[bad])} is not a filter of the batch")
         return h, v
 
     def _demand(self, t: float, s: dict):

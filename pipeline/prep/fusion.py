@@ -45,7 +45,6 @@ exactly (tested bit for bit).
 """
 from __future__ import annotations
 
-import struct
 from dataclasses import dataclass
 from typing import Any
 
@@ -305,17 +304,42 @@ def _batch_online_step(bufs, rows, z_baro_m, z_gps_m, hdop, dt_s, out_h, out_v):
     filter is initialised). The filters are independent: the same arithmetic as one call per filter.
     Returns -1, or the first k whose row is outside ``bufs`` (nothing done from there on)."""
     for k in range(rows.shape[0]):
-        if rows[k] < 0 or rows[k] >= bufs.shape[0]:
+        r = rows[k]
+        if r < 0 or r >= bufs.shape[0]:
             return k
-        buf = bufs[rows[k]]
         zg = z_gps_m[k]
-        buf[_B_FLAG] = _step_s(buf, buf[_B_N] == 4.0, dt_s, z_baro_m[k], zg, not np.isnan(zg), hdop[k])
-        if buf[_B_ST + _S_INIT] == 0.0:
+        bufs[r, _B_FLAG] = _step_s(bufs, r, bufs[r, _B_N] == 4.0, dt_s, z_baro_m[k], zg, not np.isnan(zg), hdop[k])
+        if bufs[r, _B_ST + _S_INIT] == 0.0:
             out_h[k] = np.nan
             out_v[k] = np.nan
         else:
-            out_h[k] = buf[_B_X]
-            out_v[k] = buf[_B_X + 1]
+            out_h[k] = bufs[r, _B_X]
+            out_v[k] = bufs[r, _B_X + 1]
+    return -1
+
+
+@njit(cache=True, nogil=True)
+def _batch_estimate(bufs, rows, z_baro_m, z_gps_m, hdop, dt_s, out_h, out_v):
+    """The closed loop's EKF call per tick (``pipeline.closedloop.harness._Batch._estimate``):
+    :func:`_batch_online_step` and the loop's reading of it in the same pass over the filters: ``out_h`` the fused
+    altitude or, where that is not finite (the filter not yet initialised), the barometer's ``z_baro_m``; ``out_v``
+    the vertical speed, 0 while the filter is not initialised. Returns -1, or the first k whose row is outside
+    ``bufs`` (nothing done from there on). Here, not in the harness: numba's on-disk cache of a function does not
+    notice an edit to another module's function it calls (``_step_s``)."""
+    for k in range(rows.shape[0]):
+        r = rows[k]
+        if r < 0 or r >= bufs.shape[0]:
+            return k
+        zb = z_baro_m[k]
+        zg = z_gps_m[k]
+        bufs[r, _B_FLAG] = _step_s(bufs, r, bufs[r, _B_N] == 4.0, dt_s, zb, zg, not np.isnan(zg), hdop[k])
+        if bufs[r, _B_ST + _S_INIT] == 0.0:
+            out_h[k] = zb
+            out_v[k] = 0.0
+        else:
+            h = bufs[r, _B_X]
+            out_h[k] = h if np.isfinite(h) else zb
+            out_v[k] = bufs[r, _B_X + 1]
     return -1
 
 
@@ -374,8 +398,10 @@ def _fx(a, b, c, dt, h):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _step_s(b, four, dt, z_baro, z_gps, gps_ok, hdop):
-    """:func:`_step` with the state held in scalars: the buffer is read once and written once, the loops over
+def _step_s(b, row, four, dt, z_baro, z_gps, gps_ok, hdop):
+    """:func:`_step` on filter ``row`` of the batch buffer ``b`` (one row per filter; the row indexed, not sliced
+    into a view: ~9 ns less per filter step) with the state held in scalars: the row is read once and written once,
+    the loops over
     the state unrolled, every arithmetic operation the one ``_step`` makes, in the same order (so the result is
     bit-identical: no fast-math, tested against :class:`AltitudeEKF`). Entries ``_step`` does not touch (the
     bias row and column of the 3-state filter) are written back unchanged.
@@ -385,28 +411,28 @@ def _step_s(b, four, dt, z_baro, z_gps, gps_ok, hdop):
     reading against ``_step``."""
     have_b = not np.isnan(z_baro)
     have_g = gps_ok and not np.isnan(z_gps)
-    bias = b[_B_ST + _S_BIAS]
-    x0 = b[_B_X]
-    x1 = b[_B_X + 1]
-    x2 = b[_B_X + 2]
-    x3 = b[_B_X + 3]
-    p00 = b[_B_P]
-    p01 = b[_B_P + 1]
-    p02 = b[_B_P + 2]
-    p03 = b[_B_P + 3]
-    p10 = b[_B_P + 4]
-    p11 = b[_B_P + 5]
-    p12 = b[_B_P + 6]
-    p13 = b[_B_P + 7]
-    p20 = b[_B_P + 8]
-    p21 = b[_B_P + 9]
-    p22 = b[_B_P + 10]
-    p23 = b[_B_P + 11]
-    p30 = b[_B_P + 12]
-    p31 = b[_B_P + 13]
-    p32 = b[_B_P + 14]
-    p33 = b[_B_P + 15]
-    if b[_B_ST + _S_INIT] == 0.0:
+    bias = b[row, _B_ST + _S_BIAS]
+    x0 = b[row, _B_X]
+    x1 = b[row, _B_X + 1]
+    x2 = b[row, _B_X + 2]
+    x3 = b[row, _B_X + 3]
+    p00 = b[row, _B_P]
+    p01 = b[row, _B_P + 1]
+    p02 = b[row, _B_P + 2]
+    p03 = b[row, _B_P + 3]
+    p10 = b[row, _B_P + 4]
+    p11 = b[row, _B_P + 5]
+    p12 = b[row, _B_P + 6]
+    p13 = b[row, _B_P + 7]
+    p20 = b[row, _B_P + 8]
+    p21 = b[row, _B_P + 9]
+    p22 = b[row, _B_P + 10]
+    p23 = b[row, _B_P + 11]
+    p30 = b[row, _B_P + 12]
+    p31 = b[row, _B_P + 13]
+    p32 = b[row, _B_P + 14]
+    p33 = b[row, _B_P + 15]
+    if b[row, _B_ST + _S_INIT] == 0.0:
         if have_b:
             h0 = z_baro - bias
         elif have_g:
@@ -420,14 +446,14 @@ def _step_s(b, four, dt, z_baro, z_gps, gps_ok, hdop):
         p00 = p01 = p02 = p10 = p11 = p12 = p20 = p21 = p22 = 0.0
         if four:
             p03 = p13 = p23 = p30 = p31 = p32 = 0.0
-        p00 = b[_B_CFG + _C_P0H]
-        p11 = b[_B_CFG + _C_P0V]
-        p22 = b[_B_CFG + _C_P0A]
-        if four and not (b[_B_ST + _S_KEEPB] != 0.0):
+        p00 = b[row, _B_CFG + _C_P0H]
+        p11 = b[row, _B_CFG + _C_P0V]
+        p22 = b[row, _B_CFG + _C_P0A]
+        if four and not (b[row, _B_ST + _S_KEEPB] != 0.0):
             x3 = bias
-            p33 = b[_B_CFG + _C_P0B]
-        b[_B_ST + _S_INIT] = 1.0
-        b[_B_ST + _S_GATED_S] = 0.0
+            p33 = b[row, _B_CFG + _C_P0B]
+        b[row, _B_ST + _S_INIT] = 1.0
+        b[row, _B_ST + _S_GATED_S] = 0.0
     elif dt > 0.0:
         # _predict: x = F x; rows 0, 1 of A = F P, then columns 0, 1 of A Fᵀ
         h = 0.5 * dt * dt
@@ -442,82 +468,59 @@ def _step_s(b, four, dt, z_baro, z_gps, gps_ok, hdop):
         p20, p21 = _fx(p20, p21, p22, dt, h)
         if four:
             p30, p31 = _fx(p30, p31, p32, dt, h)
-        p00 += b[_B_CFG + _C_QH] * dt
-        p11 += b[_B_CFG + _C_QV] * dt
-        p22 += b[_B_CFG + _C_QA] * dt
+        p00 += b[row, _B_CFG + _C_QH] * dt
+        p11 += b[row, _B_CFG + _C_QV] * dt
+        p22 += b[row, _B_CFG + _C_QA] * dt
         if four:
-            p33 += b[_B_CFG + _C_QB] * dt
+            p33 += b[row, _B_CFG + _C_QB] * dt
     if have_b:
         if four:
             r = _upd_s(four, True, x0, x1, x2, x3, p00, p01, p02, p03, p10, p11, p12, p13, p20, p21, p22, p23,
-                       p30, p31, p32, p33, z_baro, b[_B_CFG + _C_RB], 0.0, 0.0)
+                       p30, p31, p32, p33, z_baro, b[row, _B_CFG + _C_RB], 0.0, 0.0)
         else:
             r = _upd_s(four, False, x0, x1, x2, x3, p00, p01, p02, p03, p10, p11, p12, p13, p20, p21, p22, p23,
-                       p30, p31, p32, p33, z_baro - bias, b[_B_CFG + _C_RB], 0.0, 0.0)
+                       p30, p31, p32, p33, z_baro - bias, b[row, _B_CFG + _C_RB], 0.0, 0.0)
         (_, x0, x1, x2, x3, p00, p01, p02, p03, p10, p11, p12, p13, p20, p21, p22, p23,
          p30, p31, p32, p33) = r
     flag = 0
     if have_g:
-        hd = max(hdop if not np.isnan(hdop) else 1.0, b[_B_CFG + _C_HMIN])
-        sg = b[_B_CFG + _C_SG0] * hd
-        sgg = b[_B_CFG + _C_GSG0] * hd
-        gate = b[_B_CFG + _C_GATE]
-        if b[_B_ST + _S_GATED_S] >= b[_B_CFG + _C_GRESET]:
+        hd = max(hdop if not np.isnan(hdop) else 1.0, b[row, _B_CFG + _C_HMIN])
+        sg = b[row, _B_CFG + _C_SG0] * hd
+        sgg = b[row, _B_CFG + _C_GSG0] * hd
+        gate = b[row, _B_CFG + _C_GATE]
+        if b[row, _B_ST + _S_GATED_S] >= b[row, _B_CFG + _C_GRESET]:
             gate = 0.0
         r = _upd_s(four, False, x0, x1, x2, x3, p00, p01, p02, p03, p10, p11, p12, p13, p20, p21, p22, p23,
                    p30, p31, p32, p33, z_gps, sg * sg, gate, sgg * sgg)
         (used, x0, x1, x2, x3, p00, p01, p02, p03, p10, p11, p12, p13, p20, p21, p22, p23,
          p30, p31, p32, p33) = r
         if used:
-            b[_B_ST + _S_GATED_S] = 0.0
+            b[row, _B_ST + _S_GATED_S] = 0.0
             flag = 1
         else:
-            b[_B_ST + _S_GATED_S] += dt
+            b[row, _B_ST + _S_GATED_S] += dt
             flag = 2
-    b[_B_X] = x0
-    b[_B_X + 1] = x1
-    b[_B_X + 2] = x2
-    b[_B_X + 3] = x3
-    b[_B_P] = p00
-    b[_B_P + 1] = p01
-    b[_B_P + 2] = p02
-    b[_B_P + 3] = p03
-    b[_B_P + 4] = p10
-    b[_B_P + 5] = p11
-    b[_B_P + 6] = p12
-    b[_B_P + 7] = p13
-    b[_B_P + 8] = p20
-    b[_B_P + 9] = p21
-    b[_B_P + 10] = p22
-    b[_B_P + 11] = p23
-    b[_B_P + 12] = p30
-    b[_B_P + 13] = p31
-    b[_B_P + 14] = p32
-    b[_B_P + 15] = p33
+    b[row, _B_X] = x0
+    b[row, _B_X + 1] = x1
+    b[row, _B_X + 2] = x2
+    b[row, _B_X + 3] = x3
+    b[row, _B_P] = p00
+    b[row, _B_P + 1] = p01
+    b[row, _B_P + 2] = p02
+    b[row, _B_P + 3] = p03
+    b[row, _B_P + 4] = p10
+    b[row, _B_P + 5] = p11
+    b[row, _B_P + 6] = p12
+    b[row, _B_P + 7] = p13
+    b[row, _B_P + 8] = p20
+    b[row, _B_P + 9] = p21
+    b[row, _B_P + 10] = p22
+    b[row, _B_P + 11] = p23
+    b[row, _B_P + 12] = p30
+    b[row, _B_P + 13] = p31
+    b[row, _B_P + 14] = p32
+    b[row, _B_P + 15] = p33
     return flag
-
-
-@njit(cache=True, nogil=True)
-def _batch_online_step_packed(bufs, rows, zin, dt_s, out):
-    """:func:`_batch_online_step` with the inputs interleaved, ``zin[3k:3k+3]`` = (z_baro, z_gps, hdop) of
-    filter ``rows[k]``, and the outputs interleaved, ``out[2k:2k+2]`` = (H, v): one array each way, the
-    cheapest call from Python. Returns -1, -2 if ``zin`` or ``out`` does not hold 3 (2) values per row, or
-    the first k whose row is outside ``bufs`` (the filters before it were advanced)."""
-    if zin.shape[0] != 3 * rows.shape[0] or out.shape[0] != 2 * rows.shape[0]:
-        return -2
-    for k in range(rows.shape[0]):
-        if rows[k] < 0 or rows[k] >= bufs.shape[0]:
-            return k
-        buf = bufs[rows[k]]
-        zg = zin[3 * k + 1]
-        buf[_B_FLAG] = _step_s(buf, buf[_B_N] == 4.0, dt_s, zin[3 * k], zg, not np.isnan(zg), zin[3 * k + 2])
-        if buf[_B_ST + _S_INIT] == 0.0:
-            out[2 * k] = np.nan
-            out[2 * k + 1] = np.nan
-        else:
-            out[2 * k] = buf[_B_X]
-            out[2 * k + 1] = buf[_B_X + 1]
-    return -1
 
 
 class AltitudeEKF:
@@ -573,9 +576,6 @@ class AltitudeEKF:
         self._buf[:] = state["buf"]
 
 
-_PACKERS: dict = {}       # struct packers of n doubles (AltitudeEKFBatch.step_packed)
-
-
 class AltitudeEKFBatch:
     """``n_filters`` independent :class:`AltitudeEKF` filters (same params) advanced one tick in ONE compiled
     call: the closed loop's vehicles of a batch (``pipeline.closedloop.harness.run_batch``). The Python-to-numba call
@@ -583,7 +583,10 @@ class AltitudeEKFBatch:
     batch size. Filter i is exactly the filter one :class:`AltitudeEKF` would be: the same buffer layout, and
     ``_step_s``, the scalar transcription of ``_step`` (same operations in the same order, the state in
     registers; tested bit for bit against :class:`AltitudeEKF` and to 1e-9 m against filterpy).
-    ``step_packed(rows, zin, dt_s)`` is the closed loop's cheaper form (one flat list in, one out).
+    The closed loop does not call :meth:`step`: ``harness._Batch._estimate`` passes the buffers ``_bufs`` and its
+    member arrays straight to :func:`_batch_estimate` (the same ``_step_s`` per filter plus the loop's read-out, in
+    one compiled call; no conversions, no Python between). (The former ``step_packed``, a flat list of floats in and
+    out, had no user left and is gone.)
 
     ``step(rows, z_baro_m, z_gps_m, hdop, dt_s)``: ``rows`` the filters to advance (int array), the three
     inputs arrays aligned with ``rows`` (``z_gps_m`` NaN where there is no usable fix), one ``dt_s`` for all.
@@ -626,32 +629,6 @@ class AltitudeEKFBatch:
             raise IndexError(f"AltitudeEKFBatch.step: row {int(rows[bad])} (position {bad}) is not a filter "
                              f"0..{len(self._members) - 1} (filters before it were advanced)")
         return out_h, out_v
-
-    def step_packed(self, rows: np.ndarray, zin, dt_s: float = 0.05) -> list:
-        """:meth:`step` with interleaved inputs and outputs — the closed loop's call, one conversion each way:
-        ``rows`` an int64 array, ``zin`` the flat sequence (z_baro, z_gps, hdop) per row (e.g. a list of
-        floats), returns the flat list (H, v) per row."""
-        out = np.empty(2 * len(rows))
-        if type(zin) is list:
-            # a list of floats packed by struct (a C loop) and read through a memoryview: ~2x cheaper than
-            # np.asarray, which inspects every element
-            pack = _PACKERS.get(len(zin))
-            if pack is None:
-                pack = _PACKERS[len(zin)] = struct.Struct(f"={len(zin)}d").pack
-            try:
-                z = memoryview(pack(*zin)).cast("d")
-            except struct.error as exc:
-                raise ValueError(f"AltitudeEKFBatch.step_packed: zin must hold numbers: {exc}") from None
-        else:
-            z = np.asarray(zin, dtype=np.float64)
-        bad = _batch_online_step_packed(self._bufs, rows, z, float(dt_s), out)
-        if bad == -2:
-            raise ValueError(f"AltitudeEKFBatch.step_packed: zin holds {len(zin)} values, not 3 per row of the "
-                             f"{len(rows)} rows")
-        if bad >= 0:
-            raise IndexError(f"AltitudeEKFBatch.step_packed: row {int(rows[bad])} (position {bad}) is not a "
-                             f"filter 0..{len(self._members) - 1} (filters before it were advanced)")
-        return out.tolist()
 
 
 def initial_bias_m(t_s: np.ndarray, alt_baro_m: np.ndarray, gps_alt_m: np.ndarray, gps_ok: np.ndarray,
