@@ -3,16 +3,19 @@
 Keys: ``ekf_vs_filterpy_ratio`` (production batch kernel steps/s over filterpy's, same inputs, 3-state mode,
 gating off, medians of repeats), ``ekf_steps_per_s``.
 
-The online filter of the closed loop. ``harness.run_batch`` advances the EKFs of all the vehicles of a batch
-in ONE call per 20 Hz tick (``AltitudeEKFBatch.step_packed``); ``ekf_online_vs_filterpy_ratio`` is filterpy's
-process CPU time per filter step over the CPU time per member of that whole call as ``run_batch`` makes it, for
-a batch of ``ekf_online_batch_size`` (30, the closed-loop bench's batch) filters: the call with the members'
-inputs as one flat Python list of floats (as the harness gathers them), their conversion, the compiled step
-of every filter and the outputs back as a Python list, divided by the members; same inputs (3-state mode, gating off), same run, medians of repeats
-(``ekf_online_cpu_ns_per_step``; ``ekf_online_batch_call_cpu_us`` the whole call). Process CPU time, because on a
-shared machine the wall-clock ratio (``ekf_online_vs_filterpy_wall_ratio``) mostly measures which loop the
-scheduler preempted more. ``ekf_online_single_vs_filterpy_ratio`` / ``ekf_online_single_cpu_ns_per_step``: one
-``AltitudeEKF.step`` call per filter and tick (the per-member path, ``ekf_online_steps_per_s`` its wall rate).
+The online filter of the closed loop. Per 20 Hz tick the closed loop (``harness.run_batch``) advances the EKFs of
+all the vehicles of a batch in ONE call, ``harness._Batch._estimate(s)`` (the compiled ``fusion._batch_estimate``:
+every filter's step and the loop's read-out). ``ekf_online_vs_filterpy_ratio`` = filterpy's process CPU time per
+filter step (``filterpy_cpu_us_per_step``, measured in the same run, same inputs: 3-state mode, gating off) over
+the process CPU time of that whole call per member: ``_Batch._estimate`` itself, unchanged, for a batch of
+``ekf_online_batch_size`` (30, the closed-loop bench's batch) filters, with the tick's inputs as ``_sense`` hands them
+(a fresh ``z_baro`` array; ``gps_alt`` and ``hdop`` rows of the ``(_N_SENSED, members)`` sensed array) and its
+outputs new arrays; divided by the members; medians of repeats (``ekf_online_cpu_ns_per_step``;
+``ekf_online_batch_call_cpu_us`` the whole call). Process CPU time, because on a shared machine the wall-clock
+ratio (``ekf_online_vs_filterpy_wall_ratio``) mostly measures which loop the scheduler preempted more. (Before
+2026-12-24 the key timed ``AltitudeEKFBatch.step_packed``, a path the closed loop no longer took.)
+``ekf_online_single_vs_filterpy_ratio`` / ``ekf_online_single_cpu_ns_per_step``: one ``AltitudeEKF.step`` call per
+filter and tick (the per-member path, ``ekf_online_steps_per_s`` its wall rate).
 ``filterpy_cpu_us_per_step`` (process CPU time, median), ``fusion_load_average``, ``filterpy_steps_per_s``,
 ``ingest_to_fusion_s_per_flight_hour`` (ingest + prepare + fuse of one simulated flight, scaled to one hour of
 flight) with its parts.

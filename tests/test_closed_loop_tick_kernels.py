@@ -73,12 +73,17 @@ def test_estimate_kernel_equals_the_filters_step_and_the_loops_read_out():
     b = 6
     ref, got = [AltitudeEKF() for _ in range(b)], AltitudeEKFBatch(b)
     loop = SimpleNamespace(ekf=got, rows=None, sc=SimpleNamespace(dt_ctrl_s=0.05))
+    waiting = diverged = 0
     for step in range(400):
         rows = np.sort(rng.choice(b, size=rng.integers(1, b + 1), replace=False)).astype(np.int64)
         sensed = np.full((S._N_SENSED, 2 * len(rows)), np.nan)
         zb = 4000.0 + rng.normal(0, 2, len(rows))
-        zb[rng.random(len(rows)) < 0.05] = np.nan
-        sensed[2, ::2] = np.where(rng.random(len(rows)) < 0.3, 4000.0 + rng.normal(0, 3, len(rows)), np.nan)
+        late = step < 20 or 200 <= step < 210                 # filters still waiting for a first measurement
+        zb[rng.random(len(rows)) < (0.7 if late else 0.05)] = np.nan
+        if step == 380:
+            zb[-1] = -np.inf      # pressure_altitude(inf): that filter's state is no longer finite from here on
+        sensed[2, ::2] = np.where(rng.random(len(rows)) < (0.1 if late else 0.3), 4000.0 + rng.normal(0, 3, len(rows)),
+                                  np.nan)
         sensed[3, ::2] = rng.uniform(0.6, 2.0, len(rows))
         zg, hd = (sensed[2, ::2], sensed[3, ::2]) if step % 2 else (sensed[2, ::2].copy(), sensed[3, ::2].copy())
         if step in (50, 200):
@@ -86,11 +91,14 @@ def test_estimate_kernel_equals_the_filters_step_and_the_loops_read_out():
             got.reset(int(rows[0]), 1.5)
         h_ref = np.array([ref[j].step(zb[q], zg[q], hd[q], 0.05) for q, j in enumerate(rows.tolist())])
         v_ref = np.array([ref[j].x[1] if ref[j].initialized else 0.0 for j in rows.tolist()])
+        waiting += sum(not ref[j].initialized for j in rows.tolist())
+        diverged += int((~np.isfinite(h_ref) & np.isfinite(zb)).sum())
         h_ref = np.where(np.isfinite(h_ref), h_ref, zb)
         loop.rows = rows
         h, v = S._Batch._estimate(loop, dict(z_baro=zb, gps_alt=zg, hdop=hd))
         assert h.tobytes() == h_ref.tobytes() and v.tobytes() == v_ref.tobytes(), step
         assert got._bufs.tobytes() == np.stack([f._buf for f in ref]).tobytes(), step
+    assert waiting > 5 and diverged > 5          # both read-out fallbacks were exercised
     h, v = np.empty(1), np.empty(1)
     assert S._estimate_kernel(got._bufs, np.array([b], dtype=np.int64), zb[:1], zg[:1], hd[:1], 0.05, h, v) == 0
     loop.rows = np.array([0, b], dtype=np.int64)

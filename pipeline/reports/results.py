@@ -340,10 +340,10 @@ BENCH: list[tuple[str, str, Callable[[dict], str], str]] = [
      lambda b: f(b.get("ingest_vs_bare_mcap_ratio"), 1), "≥ 1.0"),
     ("`ekf_vs_filterpy_ratio`", "EKF steps/s over filterpy's, same inputs",
      lambda b: f"{f(b.get('ekf_vs_filterpy_ratio'), 0)} (wall, load {f(b.get('fusion_load_average'), 1)})", "≥ 20"),
-    ("`ekf_online_vs_filterpy_ratio`", "filterpy's CPU time per step over the closed loop's EKF call per member: "
-     "`AltitudeEKFBatch.step_packed` for the vehicles of a batch (one call per tick, a flat list of floats in and out, "
-     "as `harness.run_batch` makes it), same inputs; `ekf_online_single_vs_filterpy_ratio`: one `AltitudeEKF.step` "
-     "call per filter",
+    ("`ekf_online_vs_filterpy_ratio`", "filterpy's process CPU time per step over that of the closed loop's EKF "
+     "call per member: `harness._Batch._estimate` itself for a batch of vehicles (one call per tick: every filter's "
+     "step and the loop's read-out, the inputs as the loop's sensing gives them, new output arrays), same inputs, "
+     "same run; `ekf_online_single_vs_filterpy_ratio`: one `AltitudeEKF.step` call per filter",
      lambda b: f"{f(b.get('ekf_online_vs_filterpy_ratio'), 0)} ({f(b.get('filterpy_cpu_us_per_step'), 1)} µs CPU per "
      f"filterpy step; {f(b.get('ekf_online_batch_call_cpu_us'), 1)} µs per {b.get('ekf_online_batch_size', NA)}-member "
      f"call); single {f(b.get('ekf_online_single_vs_filterpy_ratio'), 0)} "
