@@ -97,8 +97,7 @@ def _align_filtered(df: pd.DataFrame, name: str, ap: AlignParams, led: Ledger) -
     if len(df):
         df, rep = align_stream(df, name, ap)
         # Alignment re-stamps; two messages landing on one aligned instant are one sample twice.
-        keys = ["session", *(["motor"] if "motor" in df.columns else []), "t_ns"]
-        dup = df.duplicated(keys, keep="first").to_numpy()
+        dup = aligned_duplicates(df)
         led.remove("duplicate_aligned_timestamp", int(dup.sum()))
         df = df[~dup].reset_index(drop=True)
     else:
@@ -107,6 +106,45 @@ def _align_filtered(df: pd.DataFrame, name: str, ap: AlignParams, led: Ledger) -
         led.remove("duplicate_aligned_timestamp", 0)
     led.finish(len(df))
     return df, rep
+
+
+def _channel_codes(df: pd.DataFrame) -> np.ndarray | None:
+    """One int64 per row naming its channel (session, and motor where the stream has one), equal codes for equal
+    channels; None when a key is not a plain integer or categorical column (the caller takes the general path)."""
+    s = df["session"]
+    if isinstance(s.dtype, pd.CategoricalDtype):
+        code = s.cat.codes.to_numpy().astype(np.int64)
+    elif s.dtype == object or pd.api.types.is_string_dtype(s.dtype):
+        code = pd.factorize(s, use_na_sentinel=False)[0].astype(np.int64)
+    else:
+        return None
+    if "motor" in df.columns:
+        m = df["motor"]
+        if not pd.api.types.is_integer_dtype(m.dtype) or isinstance(m.dtype, pd.api.extensions.ExtensionDtype):
+            return None
+        mv = m.to_numpy().astype(np.int64)
+        lo, hi = (int(mv.min()), int(mv.max())) if len(mv) else (0, 0)
+        code = code * (hi - lo + 1) + (mv - lo)
+    return code
+
+
+def aligned_duplicates(df: pd.DataFrame) -> np.ndarray:
+    """``df.duplicated(["session", ("motor",) "t_ns"], keep="first")`` as a bool array, in linear time where the
+    aligned order holds: ``align_stream`` returns each channel's rows together and in ascending aligned time, so
+    a duplicate is the row after an equal one. The general hash-based ``duplicated`` of pandas (its hash tables
+    outgrow the caches on a long stream: 6x the CPU for 4x the messages, docs/scaling.md 2026-12-24) runs where
+    that order does not hold or a key is not a plain integer/categorical column. The same mask either way."""
+    keys = ["session", *(["motor"] if "motor" in df.columns else []), "t_ns"]
+    code = _channel_codes(df) if len(df) > 1 and df["t_ns"].dtype == np.int64 else None
+    if code is not None:
+        t = df["t_ns"].to_numpy()
+        same = np.diff(code) == 0
+        # channels contiguous (a channel's code never comes back after another's) and time ascending inside one
+        new_channel = np.flatnonzero(~same) + 1
+        contiguous = len(np.unique(code[np.r_[0, new_channel]])) == len(new_channel) + 1
+        if contiguous and not (same & (np.diff(t) < 0)).any():
+            return np.r_[False, same & (np.diff(t) == 0)]
+    return df.duplicated(keys, keep="first").to_numpy()
 
 
 def _finish_reports(aligned: dict[str, pd.DataFrame], report: dict[str, Any], ap: AlignParams, campaign: str) -> None:
