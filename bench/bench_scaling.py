@@ -17,28 +17,50 @@ to the other jobs on a shared machine than the wall time) and the peak RSS of th
 of /proc/self/status at its exit; the label stage's two fork workers share the parent's pages and add a
 bounded chunk each, so the stage's main process is the one that grows with the campaign).
 
-The data measure is the campaign's flight hours (20 Hz ticks / 72,000). ``exponent`` is k of
-CPU seconds = startup + c hours^k through the three scales (three points, three parameters: an exact fit),
-so that the fixed start-up (``startup_cpu_s``: imports, JIT cache loads, the label stage's rotor-table load and
-audit, the fuse stage's report figures) does not pass for sub-linear growth; ``exponent_wall`` the same on
-wall seconds (noisier on a shared machine). None where noise exceeds the growth (a cost increment <= 0). ``rss_mb_per_flight_hour`` is the slope of the linear fit of the peak RSS, and
-``flight_hours_in_24gb`` the campaign length whose extrapolated peak RSS reaches 24 GB.
+The data measure is the campaign's flight hours (20 Hz ticks / 72,000).
+
+``exponent`` (since 2026-12-24, docs/scaling.md "Resolving the growth") is k of warm CPU seconds = a + c hours^k
+through the three scales: each run of a stage (its own process, as above) calls the stage's ``main`` once more
+in the same process on the same inputs (``WARM``, the same work: the outputs are rewritten), and the CPU seconds
+of that second call are the cost measured (the minimum over the runs at each scale). The first call also pays
+the process's one-time start-up: interpreter, imports, lazy imports, numba cache loads (~1.2 CPU s for the
+fuse stage's EKF), matplotlib (~1.4 s), which is 1-2 CPU s of a 2-3 s run at 1x and, with the load-induced
+scatter of a whole process, made the exact three-point fit of the whole run's CPU (``exponent_cold``, the
+method before) swing by +-0.4 for the same code (ingest 1.20 idle, 0.77 at load 5-8, 35 minutes apart). The
+warm call keeps every per-call cost that does not depend on the data (a, ``per_call_cpu_s``: e.g. the fuse
+stage's two report figures, ~1.1 CPU s), so k is still fitted with a fixed part; what the warm call does not
+pay again is first-touch page faults for heap the first call left mapped (a cost that grows with memory:
+the cold figures are kept beside it). ``exponent_range``: the lowest and highest k over every choice of one
+warm sample per scale (``REPEATS``^3 choices): the scatter of k itself. A stage whose range is wider than
+``RESOLUTION`` (0.1: k cannot be told within +-0.05, the Done-when's 1.05 from 1.0), or whose fit has an
+increment <= 0 or a negative fixed part for some choice, has ``exponent`` None, ``exponent_resolved`` false
+and ``exponent_note`` saying which (its growth is below the noise at these scales; no number is made up);
+``exponent_warm`` is then the point estimate, for the record. The same rule applies to every stage.
+``startup_measured_cpu_s``: per scale, the first call's CPU minus the warm call's (the measured start-up).
+``exponent_cold`` and ``exponent_wall``: the three-point fit of the first call's CPU and wall seconds, whose
+fitted constant is ``startup_cpu_s``. ``rss_mb_per_flight_hour`` is the slope of the linear fit of the peak RSS
+(of the first call: VmHWM read before the warm call), and ``flight_hours_in_24gb`` the campaign length whose
+extrapolated peak RSS reaches 24 GB.
 
 ``import_cpu_s`` is measured, not fitted: the CPU seconds of the stage's process when its module is imported and
 ``main`` not yet called (interpreter start, pandas, pandera, scipy, numba caches) — a floor under the fitted
 ``startup_cpu_s`` (which also holds the fixed work inside ``main``: schema objects, the label stage's table).
-Why three repeats: the fit's k comes from the ratio of the two cost increments, and the 1x -> 4x increment of
-ingest and prepare is 2-3 CPU s, of the size of the load-induced scatter of one run; with two repeats k
-scattered by +-0.3 between runs (docs/scaling.md), the profile of ingest at 1x and 16x shows per-file costs
-equal within 5 %.
+Why three repeats: the minimum over three runs is the least disturbed one (contention only adds CPU time), and
+three warm samples per scale give the 27 choices of ``exponent_range``. The repeats go round robin over the scales
+(1x, 4x, 16x, then again): a machine whose load changes during the bench (the CPU seconds of the same work rise
+with the load on the shared cores) no longer shows it as growth with the data, as it did when every run of 1x came
+before every run of 16x.
 
 One stage and two code versions (how docs/scaling.md "Prepare in chunks" was measured):
 ``python -m bench.bench_scaling --stages prepare --keep /tmp/roots --code /tmp/old_checkout`` prints the JSON
 (``python -m bench scaling`` records every stage in ``reports/``); ``--keep`` simulates each scale once and reuses
 it, the stages before the measured one run once unmeasured, ``--code`` runs the stages from another checkout.
 
-Keys: ``scaling.<stage>.{exponent, exponent_wall, startup_cpu_s, import_cpu_s, peak_rss_mb_16x, rss_mb_per_flight_hour,
-flight_hours_in_24gb, seconds, cpu_seconds, peak_rss_mb}`` (the last three: lists over the scales),
+Keys: ``scaling.<stage>.{exponent, exponent_resolved, exponent_range, exponent_warm, exponent_note, per_call_cpu_s,
+warm_cpu_seconds, warm_cpu_samples, startup_measured_cpu_s, exponent_cold, exponent_wall, startup_cpu_s, import_cpu_s,
+peak_rss_mb_16x, rss_mb_per_flight_hour, flight_hours_in_24gb, seconds, cpu_seconds, peak_rss_mb}`` (``seconds``,
+``cpu_seconds``, ``peak_rss_mb``: of the first call, lists over the scales; ``--warm 0``: no warm call, ``exponent``
+is then ``exponent_cold``),
 ``scaling.labels.search.{samples, label_seconds, table_seconds, exponent_vs_samples}`` (the label search
 alone, wall seconds from the stage's metrics, log-log slope against the labeled samples: no fixed cost to
 remove), ``scaling.flight_hours``, ``scaling.load_average`` (1-min load before and after), the figure
@@ -47,6 +69,7 @@ remove), ``scaling.flight_hours``, ``scaling.load_average`` (1-min load before a
 from __future__ import annotations
 
 import copy
+import itertools
 import json
 import os
 import shutil
@@ -67,6 +90,8 @@ MODULES = {"ingest": "stages.ingest", "prepare": "stages.prepare", "fuse": "stag
 FIGURE = Path("reports") / "figures" / "bench" / "scaling.png"
 TICKS_PER_HOUR = 20 * 3600
 REPEATS = 3        # each stage runs three times at each scale (the later ones on the same inputs, the same work)
+WARM = 1           # each run is followed by this many warm calls of the stage in its process (the growth's measure)
+RESOLUTION = 0.1   # a k whose range over the repeats is wider than this is reported unresolved (None)
 
 
 def _scratch_root(base: Path, params: dict, scale: int, repo: Path) -> Path:
@@ -102,28 +127,42 @@ def _scratch_root(base: Path, params: dict, scale: int, repo: Path) -> Path:
 # Runs ``python -m pipeline.<stage>`` and writes the process's own peak RSS (VmHWM of its address space) to a
 # file: ``ru_maxrss`` of a child would start at the RSS of the (large) bench process it was forked from.
 _WRAPPER = """
-import importlib, os, resource, sys
-stage = sys.argv[1]
-code, imported = 0, float("nan")
-cpu = lambda: sum(resource.getrusage(resource.RUSAGE_SELF)[:2])
+import importlib, json, os, resource, sys, time
+stage, args = sys.argv[1], sys.argv[2:]
+warm = int(os.environ.get("HAARN_BENCH_WARM", "0"))
+code, imported, main_cpu, hwm, warm_cpu, cold_end = 0, float("nan"), float("nan"), "nan", [], float("nan")
+cpu = lambda: sum(sum(resource.getrusage(w)[:2]) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+peak = lambda: ([line.split()[1] for line in open("/proc/self/status") if line.startswith("VmHWM:")] or ["nan"])[0]
 try:
     mod = importlib.import_module("pipeline." + stage)
     imported = cpu()          # CPU s of the interpreter start and the stage's imports: no data touched yet
-    code = mod.main(sys.argv[2:])
+    code = mod.main(args)
+    main_cpu, hwm, cold_end = cpu() - imported, peak(), time.time()   # one run's figures, before any warm call
+    for _ in range(warm if code == 0 else 0):    # the same call again in this process: same inputs, same work
+        c0 = cpu()
+        if mod.main(args) != 0:
+            raise RuntimeError("a warm call failed")
+        warm_cpu.append(cpu() - c0)
 except SystemExit as exc:
     code = exc.code
 finally:
-    hwm = [line.split()[1] for line in open("/proc/self/status") if line.startswith("VmHWM:")]
-    open(os.environ["HAARN_BENCH_HWM_FILE"], "w").write((hwm[0] if hwm else "nan") + " " + repr(imported))
+    hwm = peak() if hwm == "nan" else hwm
+    open(os.environ["HAARN_BENCH_HWM_FILE"], "w").write(json.dumps(
+        {"hwm_kb": hwm, "import_cpu_s": imported, "main_cpu_s": main_cpu, "warm_cpu_s": warm_cpu,
+         "cold_end_time": cold_end}))
 sys.exit(code)
 """
 
 
-def _run_stage(stage: str, root: Path, repo: Path, code: Path | None = None) -> dict:
-    """One run of ``stage`` in ``root``; ``code``: the folder whose ``pipeline`` package runs (default ``repo``)."""
+def _run_stage(stage: str, root: Path, repo: Path, code: Path | None = None, warm: int = 0) -> dict:
+    """One run of ``stage`` in ``root`` (its own process), then ``warm`` more calls of the stage's ``main`` in that
+    process (:data:`WARM`); ``code``: the folder whose ``pipeline`` package runs (default ``repo``). The run's
+    figures (``seconds``, ``cpu_seconds``, ``peak_rss_mb``) are those of the first call alone; ``warm_cpu_s``
+    lists the CPU seconds of each warm call."""
     hwm_file = root / f".hwm_{stage}"
-    env = dict(os.environ, HAARN_ROOT=str(root), PYTHONPATH=str(code or repo), HAARN_BENCH_HWM_FILE=str(hwm_file))
-    t0 = time.perf_counter()
+    env = dict(os.environ, HAARN_ROOT=str(root), PYTHONPATH=str(code or repo), HAARN_BENCH_HWM_FILE=str(hwm_file),
+               HAARN_BENCH_WARM=str(int(warm)))
+    t0, start = time.perf_counter(), time.time()
     proc = subprocess.Popen([sys.executable, "-c", _WRAPPER, MODULES[stage], "--campaign", CAMPAIGN], cwd=root, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     err = proc.stderr.read()
@@ -132,9 +171,13 @@ def _run_stage(stage: str, root: Path, repo: Path, code: Path | None = None) -> 
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise RuntimeError(f"{stage} at {root.name} failed ({proc.returncode}): {err.decode()[-800:]}")
-    hwm, imported = hwm_file.read_text().split()
-    return {"seconds": wall, "cpu_seconds": usage.ru_utime + usage.ru_stime,
-            "peak_rss_mb": float(hwm) / 1024.0, "import_cpu_s": float(imported)}
+    rec = json.loads(hwm_file.read_text())
+    total = usage.ru_utime + usage.ru_stime
+    warm_cpu = [float(x) for x in rec["warm_cpu_s"]]
+    cold_wall = float(rec["cold_end_time"]) - start if warm_cpu else wall
+    return {"seconds": cold_wall, "cpu_seconds": total - sum(warm_cpu),
+            "peak_rss_mb": float(rec["hwm_kb"]) / 1024.0, "import_cpu_s": float(rec["import_cpu_s"]),
+            "warm_cpu_s": warm_cpu}
 
 
 def _slope(x, y) -> float:
@@ -188,13 +231,14 @@ def figure(result: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.4))
     for i, stage in enumerate(STAGES):
         r = result[stage]
-        data_cpu = np.asarray(r["cpu_seconds"]) - (r["startup_cpu_s"] or 0.0)
-        axes[0].loglog(hours, data_cpu, label=f"{stage} (k = {r['exponent']})", **series_style(i))
+        warm = r.get("warm_cpu_seconds") or r["cpu_seconds"]
+        k = r["exponent"] if r.get("exponent_resolved", True) else f"unresolved, {r.get('exponent_range')}"
+        axes[0].loglog(hours, warm, label=f"{stage} (k = {k})", **series_style(i))
         axes[1].loglog(hours, r["peak_rss_mb"], label=stage, **series_style(i))
-    first = np.asarray(result["labels"]["cpu_seconds"]) - (result["labels"]["startup_cpu_s"] or 0.0)
+    first = np.asarray(result["ingest"].get("warm_cpu_seconds") or result["ingest"]["cpu_seconds"])
     axes[0].loglog(hours, first[0] * hours / hours[0], color="0.5", lw=0.8, label="linear (slope 1)")
-    axes[0].set_title("Data-dependent CPU time vs campaign length")
-    axes[0].set_ylabel("CPU time minus start-up (s, stage + workers)")
+    axes[0].set_title("CPU time of a warm call vs campaign length")
+    axes[0].set_ylabel("CPU s of the stage's main, called again in its process")
     axes[1].set_title("Stage peak memory vs campaign length")
     axes[1].set_ylabel("peak RSS (MB, the stage's main process)")
     for ax in axes:
@@ -234,9 +278,10 @@ def _prepared_root(base: Path, params: dict, scale: int, repo: Path, keep: bool)
     return root, hours
 
 
-def _measure(stages, root: Path, repo: Path, code: Path | None, repeats: int, scale: int) -> dict:
-    """Each stage of ``stages`` ``repeats`` times in ``root`` (minimum time, maximum RSS); the stages of
-    :data:`STAGES` before them that are not measured run once first when their output is missing."""
+def _measure(stages, root: Path, repo: Path, code: Path | None, repeats: int, scale: int, warm: int = 0) -> dict:
+    """Each stage of ``stages`` ``repeats`` times in ``root`` (minimum time, maximum RSS; each run followed by
+    ``warm`` warm calls, their CPU seconds kept per run); the stages of :data:`STAGES` before them that are not
+    measured run once first when their output is missing."""
     first = STAGES.index(stages[0])
     for stage in STAGES[:first]:
         if not (root / ".ran" / stage).is_file():
@@ -245,14 +290,35 @@ def _measure(stages, root: Path, repo: Path, code: Path | None, repeats: int, sc
             (root / ".ran" / stage).write_text("")
     out = {}
     for stage in stages:
-        runs = [_run_stage(stage, root, repo, code) for _ in range(repeats)]
+        runs = [_run_stage(stage, root, repo, code, warm) for _ in range(repeats)]
         out[stage] = {"seconds": min(r["seconds"] for r in runs), "cpu_seconds": min(r["cpu_seconds"] for r in runs),
                       "peak_rss_mb": max(r["peak_rss_mb"] for r in runs),
-                      "import_cpu_s": min(r["import_cpu_s"] for r in runs)}
+                      "import_cpu_s": min(r["import_cpu_s"] for r in runs),
+                      "warm_cpu_s": [min(r["warm_cpu_s"]) for r in runs if r["warm_cpu_s"]]}
         (root / ".ran").mkdir(exist_ok=True)
         (root / ".ran" / stage).write_text("")
         print(f"[bench scaling] x{scale} {stage}: {out[stage]}", flush=True)
     return out
+
+
+def _merge_runs(runs: list[dict]) -> dict:
+    """The runs of one stage at one scale (each :func:`_measure` of one repeat): minimum times, maximum RSS, every
+    run's warm CPU seconds."""
+    return {"seconds": min(r["seconds"] for r in runs), "cpu_seconds": min(r["cpu_seconds"] for r in runs),
+            "peak_rss_mb": max(r["peak_rss_mb"] for r in runs), "import_cpu_s": min(r["import_cpu_s"] for r in runs),
+            "warm_cpu_s": [w for r in runs for w in r["warm_cpu_s"]]}
+
+
+def _exponent_range(hours, samples: list[list[float]]):
+    """(lowest, highest) k of :func:`_power_fit` over every choice of one sample per scale (``samples``: per
+    scale, the warm CPU seconds of each run), or None when a choice has no fit (an increment <= 0)."""
+    ks = []
+    for combo in itertools.product(*samples):
+        fit = _power_fit(hours, combo)
+        if fit is None:
+            return None
+        ks.append(fit[0])
+    return (round(min(ks), 3), round(max(ks), 3)) if ks else None
 
 
 def _stage_result(hours, r: list[dict]) -> dict:
@@ -260,17 +326,43 @@ def _stage_result(hours, r: list[dict]) -> dict:
     cpu = [x["cpu_seconds"] for x in r]
     rss = [x["peak_rss_mb"] for x in r]
     per_hour, base = np.polyfit(hours, rss, 1)
-    return {
-        "exponent": _exponent(hours, cpu), "exponent_wall": _exponent(hours, wall),
+    out = {
+        "exponent": None, "exponent_cold": _exponent(hours, cpu), "exponent_wall": _exponent(hours, wall),
         "startup_cpu_s": _startup(hours, cpu),
         "import_cpu_s": round(float(np.median([x["import_cpu_s"] for x in r])), 2),
         "peak_rss_mb_16x": round(rss[-1], 1), "rss_mb_per_flight_hour": round(float(per_hour), 1),
         "flight_hours_in_24gb": (round(float((24 * 1024 - base) / per_hour), 1) if per_hour > 0 else None),
         "seconds": [round(x, 2) for x in wall], "cpu_seconds": [round(x, 2) for x in cpu],
         "peak_rss_mb": [round(x, 1) for x in rss]}
+    samples = [x.get("warm_cpu_s") or [] for x in r]
+    if all(samples):
+        warm = [min(x) for x in samples]
+        fit = _power_fit(hours, warm)
+        spread = _exponent_range(hours, samples)
+        out.update({"warm_cpu_seconds": [round(x, 3) for x in warm],
+                    "warm_cpu_samples": [[round(v, 3) for v in x] for x in samples],
+                    "exponent_warm": None if fit is None else round(fit[0], 3),
+                    "per_call_cpu_s": None if fit is None else round(fit[1], 3),
+                    "startup_measured_cpu_s": [round(c - w, 2) for c, w in zip(cpu, warm)],
+                    "exponent_range": None if spread is None else list(spread)})
+        resolved = (fit is not None and spread is not None and spread[1] - spread[0] <= RESOLUTION
+                    and fit[1] >= 0.0)     # a negative fixed part: the points are no fixed cost + one power law
+        out["exponent"] = out["exponent_warm"] if resolved else None
+        out["exponent_resolved"] = bool(resolved)
+        if not resolved:
+            out["exponent_note"] = (
+                "not resolved: " + ("a warm-CPU increment <= 0 for some choice of repeats" if spread is None else
+                                    f"k between {spread[0]} and {spread[1]} over the repeats (more than ±{RESOLUTION / 2})"
+                                    if spread[1] - spread[0] > RESOLUTION else
+                                    f"the fit's fixed part is negative ({round(fit[1], 3)} CPU s)")
+                + "; the growth is below the measurement's noise at these scales")
+    else:           # no warm calls (``--warm 0``): the cold fit, the method before 2026-12-24
+        out["exponent"] = out["exponent_cold"]
+    return out
 
 
-def run(stages: tuple = STAGES, keep: Path | None = None, code: Path | None = None, repeats: int = REPEATS) -> dict:
+def run(stages: tuple = STAGES, keep: Path | None = None, code: Path | None = None, repeats: int = REPEATS,
+        warm: int = WARM) -> dict:
     """The benchmark (``python -m bench scaling``: every stage, the figure). ``stages``: a subset in pipeline
     order (the earlier stages run once, unmeasured, where their outputs are missing; no figure, no label
     search unless ``labels`` is measured); ``keep``: a folder whose scale roots are reused and kept (the
@@ -286,16 +378,24 @@ def run(stages: tuple = STAGES, keep: Path | None = None, code: Path | None = No
     with tempfile.TemporaryDirectory(prefix="haarn-bench-scaling-") as tmp:
         base = Path(keep) if keep else Path(tmp)
         base.mkdir(parents=True, exist_ok=True)
+        roots = []
         for scale in SCALES:
             root, h = _prepared_root(base, params, scale, repo, keep is not None)
+            roots.append(root)
             hours.append(h)
-            for stage, r in _measure(stages, root, repo, code, repeats, scale).items():
-                rows[stage].append(r)
-            if "labels" in stages:
+        # Round robin: repeat r of every scale before repeat r + 1 of any, so that a change of the machine's load
+        # during the run is spread over the scales instead of being read as growth with the data.
+        per = {s: [[] for _ in SCALES] for s in stages}
+        for _ in range(repeats):
+            for i, (scale, root) in enumerate(zip(SCALES, roots)):
+                for stage, r in _measure(stages, root, repo, code, 1, scale, warm).items():
+                    per[stage][i].append(r)
+        for stage in stages:
+            rows[stage] = [_merge_runs(runs) for runs in per[stage]]
+        if "labels" in stages:
+            for root in roots:
                 lm = json.loads((root / "data" / "labeled" / CAMPAIGN / "label_metrics.json").read_text())
                 search.append({k: lm.get(k) for k in ("samples", "label_seconds", "table_seconds", "seconds")})
-            if keep is None:
-                shutil.rmtree(root)
     result: dict = {"flight_hours": [round(h, 4) for h in hours], "campaign": CAMPAIGN, "scales": list(SCALES),
                     "load_average": [round(load0, 2), round(os.getloadavg()[0], 2)]}
     for stage in stages:
@@ -323,8 +423,9 @@ def _main(argv: list[str] | None = None) -> int:
     ap.add_argument("--keep", type=Path, help="reuse and keep the scale roots in this folder")
     ap.add_argument("--code", type=Path, help="run the stages from this checkout (PYTHONPATH)")
     ap.add_argument("--repeats", type=int, default=REPEATS)
+    ap.add_argument("--warm", type=int, default=WARM, help="warm calls after each run (0: the cold fit only)")
     a = ap.parse_args(argv)
-    print(json.dumps(run(tuple(a.stages.split(",")), a.keep, a.code, a.repeats), indent=2))
+    print(json.dumps(run(tuple(a.stages.split(",")), a.keep, a.code, a.repeats, a.warm), indent=2))
     return 0
 
 
