@@ -34,7 +34,7 @@ def test_misspelt_evaluate_key_fails_naming_it_and_the_nearest(section, key, nea
 def test_evaluate_config_is_the_defaults_and_keeps_partial_nested_sections():
     assert ES.stage_config({}) == ES.DEFAULTS
     cfg = ES.stage_config({"evaluate": {"sweep": {"leap": {"leap_s": 60.0}}, "table3": {"duration_s": 300.0}}})
-    assert cfg["sweep"]["leap"] == {"settle_s": 20.0, "leap_s": 60.0, "burst_s": 1.0}     # the sweep's own defaults
+    assert cfg["sweep"]["leap"] == {"settle_s": 30.0, "leap_s": 60.0, "burst_s": 1.0}     # the sweep's own defaults
     assert cfg["table3"]["duration_s"] == 300.0 and cfg["table3"]["threshold_c"] == 90.0
     with pytest.raises(ValueError, match="expected a mapping"):
         ES.stage_config({"evaluate": {"table1": 5}})

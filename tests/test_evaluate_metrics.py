@@ -414,3 +414,50 @@ def test_envelope_gain_table_says_whose_set_point_haarn_flies_and_the_oracle_sha
     by = {"oracle": {"0": {"ete_g_per_w": 8.0}, "4000": {"ete_g_per_w": 6.0}},
           "haarn_paper": {"0": {"ete_g_per_w": 7.0}, "4000": {"ete_g_per_w": 5.4}}}
     assert ete_share_of_oracle({"by_altitude": by}, "haarn_paper") == pytest.approx({"0": 87.5, "4000": 90.0})
+
+
+def _leap_ticks(settle_s: float, burst_climb_mps: float, settle_climb_mps: float) -> pd.DataFrame:
+    """Synthetic sweep ticks: a 20 Hz settle window climbing at ``settle_climb_mps``, a leap row, a 1-s burst climbing
+    at ``burst_climb_mps``, another leap and burst (the altitude frozen during the leaps)."""
+    rows, h = [], 0.0
+    for t in np.arange(0.0, settle_s + 1e-9, 0.05):
+        rows.append((t, h, False))
+        h += settle_climb_mps * 0.05
+    t0 = settle_s + 120.0
+    for k in range(2):
+        rows.append((t0 - 0.05, h, True))
+        for t in np.arange(t0, t0 + 1.0 + 1e-9, 0.05):
+            rows.append((t, h, False))
+            h += burst_climb_mps * 0.05
+        t0 += 121.0
+    d = pd.DataFrame(rows, columns=["t_s", "alt_m", "leap"])
+    n = len(d)
+    for c in ("thrust_req_n", "thrust_n", "p_elec_w", "omega_rpm", "motor_phase_current_a", "pitch_deg",
+              "omega_sp_rpm"):
+        d[c] = 1.0
+    return d
+
+
+def test_sweep_climb_is_the_settle_window_and_the_bursts_are_reported_beside_it():
+    d = _leap_ticks(30.0, burst_climb_mps=0.4, settle_climb_mps=0.01)
+    m = EM.steady_metrics(d, 10.0, climb_until_s=30.0)
+    assert m["climb_rate_mps"] == pytest.approx(0.01, abs=1e-9)
+    assert m["climb_rate_bursts_mps"] == pytest.approx(0.4, abs=1e-9)
+    both = EM.steady_metrics(d, 10.0)            # the figure before: every full-rate tick, bursts included
+    assert 0.01 + 1e-3 < both["climb_rate_mps"] < 0.4 and "climb_rate_bursts_mps" not in both
+    sw = ES.stage_config({})["sweep"]
+    assert sw["leap"]["settle_s"] - sw["steady_from_s"] >= 20.0     # the climb window: a continuous 20-s hold
+
+
+def test_sweep_by_altitude_reads_the_climb_over_the_settle_window_only():
+    sw = ES.stage_config({})["sweep"]
+    d = _leap_ticks(sw["leap"]["settle_s"], burst_climb_mps=0.4, settle_climb_mps=-0.02)
+    d["thrust_dem_n"], d["motor_temp_c"], d["surface_meas_c"], d["haarn_active"] = 1.0, 20.0, 20.0, False
+    d["p_bound_w"] = np.nan
+
+    class R:
+        scenario, controller, ticks, protection_s = "sweep_0", "pid", d, None
+    sc = ES.scenarios(ES.stage_config({}), PlantParams())["sweep"][0]
+    by = EM._by_altitude({"sweep": [sc]}, {"sweep": [R()]}, ES.stage_config({}))
+    assert by["pid"]["0"]["climb_rate_mps"] == pytest.approx(-0.02, abs=1e-9)
+    assert by["pid"]["0"]["climb_rate_bursts_mps"] == pytest.approx(0.4, abs=1e-9)

@@ -226,3 +226,57 @@ def test_the_train_stage_wires_the_thrust_fix_to_haarn_only(monkeypatch, tmp_pat
     root.mkdir()
     train_mod.run_stage(root, params, splits=synthetic_dataset(600, seed=4), track=False)
     assert calls == {"haarn": (7.0, 4, 2.0), "haarn_paper": (0.0, 0, 1.0)}
+
+
+def test_temperature_copies_redraw_only_the_motor_temperature_over_the_span():
+    from pipeline.learn.train import temperature_copies
+    df = synthetic_dataset(300, seed=5)["train"]
+    c = temperature_copies(df, 2, seed=1, span=(-20.0, 90.0))
+    assert len(c) == 2 * len(df) and c["motor_temp_c"].between(-20.0, 90.0).all()
+    assert not np.allclose(c["motor_temp_c"].to_numpy()[:len(df)], df["motor_temp_c"].to_numpy())
+    rest = [k for k in df.columns if k != "motor_temp_c"]
+    pd.testing.assert_frame_equal(c[rest].iloc[len(df):].reset_index(drop=True), df[rest].reset_index(drop=True))
+    assert c.equals(temperature_copies(df, 2, seed=1, span=(-20.0, 90.0))) and len(temperature_copies(df, 0, 1)) == 0
+
+
+def _hot_when_loaded(n_rows, seed):
+    """The iso-thrust set of :func:`_scatter_synthetic` (no scatter) with the motor temperature tied to the demand in
+    every split (hot when loaded, as in flight): a network may read the demand from the temperature."""
+    rng = np.random.default_rng(seed + 7)
+    out = {}
+    for name, df in _scatter_synthetic(n_rows, seed, spread_deg=0.0).items():
+        df = df.copy()
+        df["motor_temp_c"] = 100.0 * (df["thrust_req_n"] - 60.0) / 50.0 + rng.normal(0.0, 3.0, len(df))
+        out[name] = df
+    return out
+
+
+def test_temperature_copies_keep_the_thrust_when_the_motor_temperature_jumps():
+    from pipeline.learn.train import temperature_copies
+    data = _hot_when_loaded(2000, seed=6)
+    rotors = {"haarn-hex-50kg": ROTOR}
+    span = (float(data["train"].motor_temp_c.min()), float(data["train"].motor_temp_c.max()))
+    jumped = temperature_copies(data["test"], 1, seed=99, span=span)
+    rms = {}
+    for copies in (False, True):
+        cfg = TrainConfig(seed=7, epochs=40, batch_size=64, learning_rate=3e-3, early_stopping_patience=40,
+                          thrust_temp_copies=copies)
+        model = train_haarn(data["train"], data["val"], cfg, progress=False, lambda_thrust=30.0).model
+        pred = predict(model, jumped)
+        rms[copies] = thrust.consistency(pred[:, 0], pred[:, 1], jumped, rotors, "haarn-hex-50kg")["rms_pct"]
+    assert rms[True] < 0.6 * rms[False], rms
+
+
+def test_temperature_copies_do_nothing_without_the_thrust_term():
+    data = synthetic_dataset(400, seed=2)
+    w = []
+    for copies in (False, True):
+        cfg = TrainConfig(seed=3, epochs=2, batch_size=64, thrust_temp_copies=copies)
+        w.append(train_haarn(data["train"], data["val"], cfg, progress=False, lambda_thrust=0.0).model.state_dict())
+    assert all(torch.equal(w[0][k], w[1][k]) for k in w[0])
+
+
+def test_thrust_temp_copies_is_checked():
+    assert TrainConfig.from_params({"train": {"thrust_temp_copies": True}}).thrust_temp_copies is True
+    with pytest.raises(ValueError, match="thrust_temp_copies"):
+        TrainConfig.from_params({"train": {"thrust_temp_copies": 1}})

@@ -73,7 +73,10 @@ def settle_time(t_s, y, target, band: float = 0.02, t0_s: float = 0.0) -> float:
     return float(t[last + 1] - t0_s) if last + 1 < len(t) else float("nan")
 
 
-def steady_metrics(ticks: pd.DataFrame, steady_from_s: float) -> dict:
+def steady_metrics(ticks: pd.DataFrame, steady_from_s: float, climb_until_s: float | None = None) -> dict:
+    """The steady figures over the full-rate ticks from ``steady_from_s``. ``climb_until_s`` (the thermal sweep: its
+    settle window's end): ``climb_rate_mps`` over [``steady_from_s``, ``climb_until_s``] only, the continuous hold
+    before the first leap, and ``climb_rate_bursts_mps`` over the bursts after it (see :func:`_climb_rate`)."""
     d = ticks[(ticks.t_s >= steady_from_s) & ~ticks.leap]
     req, thr = d.thrust_req_n.to_numpy(), d.thrust_n.to_numpy()
     return {
@@ -84,7 +87,8 @@ def steady_metrics(ticks: pd.DataFrame, steady_from_s: float) -> dict:
         "ete_g_per_w": float(np.sum(thr / G0_MPS2 * 1000.0) / np.sum(d.p_elec_w)),
         "pitch_deg": float(d.pitch_deg.mean()),
         "alt_error_rms_m": float(np.sqrt(np.mean((d.alt_m - ticks.alt_m.iloc[0]) ** 2))),
-        "climb_rate_mps": _climb_rate(d),
+        "climb_rate_mps": _climb_rate(d if climb_until_s is None else d[d.t_s <= climb_until_s]),
+        **({} if climb_until_s is None else {"climb_rate_bursts_mps": _climb_rate(d[d.t_s > climb_until_s])}),
         # the set-point's spread over the window: a limit cycle shows here (a steady hover: tens of rpm)
         "omega_sp_std_rpm": float(d.omega_sp_rpm.std(ddof=0)),
         **_bound_figures(d),
@@ -103,7 +107,11 @@ def _bound_figures(d: pd.DataFrame) -> dict:
 def _climb_rate(d: pd.DataFrame) -> float:
     """Mean climb rate (m/s) over consecutive full-rate ticks (leaps freeze the altitude, so they are skipped):
     a vehicle that cannot hold altitude shows a steady negative value, and its ETE is then flattered by the
-    descent inflow — it is not a hover figure."""
+    descent inflow — it is not a hover figure. In the thermal sweep the figure is taken over the settle window
+    only (``steady_metrics``' ``climb_until_s``): over 1-s bursts right after a leap (a step of the motor
+    temperature the vehicle never sees in flight) the oracle's own 95 % CI over 5 seeds was ±0.20…0.36 m/s
+    (docs/evaluation.md, 2026-12-24, second session); the bursts' climb is reported beside it
+    (``climb_rate_bursts_mps``)."""
     t, h = d.t_s.to_numpy(), d.alt_m.to_numpy()
     if len(t) < 2:
         return float("nan")
@@ -193,7 +201,7 @@ def _table4(scenarios: dict, results: dict) -> dict:
 
 
 SWEEP_STEADY = ("ete_g_per_w", "thrust_loss_pct", "ete_bound_g_per_w", "ete_share_of_bound_pct", "omega_sp_std_rpm")
-SWEEP_STEADY_2 = ("pitch_deg", "avg_current_a", "climb_rate_mps", "alt_error_rms_m")
+SWEEP_STEADY_2 = ("pitch_deg", "avg_current_a", "climb_rate_mps", "climb_rate_bursts_mps", "alt_error_rms_m")
 
 
 def _by_altitude(specs: dict, results: dict, cfg: dict) -> dict:
@@ -205,7 +213,7 @@ def _by_altitude(specs: dict, results: dict, cfg: dict) -> dict:
         for c, rs in _by_controller(rs_alt).items():
             per = []
             for r in rs:
-                s = steady_metrics(r.ticks, sw["steady_from_s"])
+                s = steady_metrics(r.ticks, sw["steady_from_s"], climb_until_s=float(sw["leap"]["settle_s"]))
                 th = thermal_metrics(r.ticks, sc.temp_c, sc.duration_s, r.protection_s)
                 per.append({**{k: s[k] for k in SWEEP_STEADY}, "motor_temp_peak_c": th["motor_temp_peak_c"],
                             **{k: s[k] for k in SWEEP_STEADY_2}, "haarn_active_share": _active_share(r.ticks)})

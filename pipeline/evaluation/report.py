@@ -223,7 +223,9 @@ def _md_by_altitude(metrics: dict, cfg: dict) -> list[str]:
                     L.append(f"| {ctrl} | " + " | ".join(f"{_fmt(so.get(a), 2)} %" for a in alts) + " |")
             L += ["", f"† the vehicle does not hold altitude there (mean climb rate below −{SINK_MPS} m/s over the window): "
                   "a descending rotor gains from the descent inflow, so its ETE is not a hover figure and a share above "
-                  "100 % is that artefact, not efficiency. Climb rates (m/s):", "",
+                  "100 % is that artefact, not efficiency. Climb rates (m/s; over the continuous hold before the "
+                  "first leap, `sweep.steady_from_s` to `sweep.leap.settle_s`; the 1-s bursts after the leaps are "
+                  "`climb_rate_bursts_mps` in evaluate.json):", "",
                   "| controller | " + " | ".join(f"{a} m" for a in alts) + " |", "|---|" + "---|" * len(alts)]
             for ctrl, per in by.items():
                 L.append(f"| {ctrl} | " + " | ".join(_fmt(per.get(a, {}).get("climb_rate_mps")) for a in alts) + " |")

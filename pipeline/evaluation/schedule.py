@@ -66,7 +66,11 @@ class SweepConfig:
     tether_voltage_v: float = NOMINAL_BUS_V
     # settle_s > steady_from_s: the engagement transient from the neutral trim (up to ~4 s for the PID at
     # 4000 m, plus the altitude recovery) is outside the window over which ETE and thrust loss are averaged.
-    leap: LeapConfig = field(default_factory=lambda: LeapConfig(20.0, 120.0, 1.0))
+    # settle 30 s (20 s before 2026-12-24, second session): the climb is measured over [steady_from_s, settle_s],
+    # a continuous 20-s hold, and no longer over the 1-s bursts after the leaps (the oracle's 95 % CI
+    # of the figure was ±0.04-0.10 m/s over 5 seeds with the bursts in, against a 0.05 m/s limit; ±0.03 without
+    # them over 20 s: docs/evaluation.md "Speed from the network", 2026-12-24 second session; metrics.steady_metrics)
+    leap: LeapConfig = field(default_factory=lambda: LeapConfig(30.0, 120.0, 1.0))
     steady_from_s: float = 10.0
 
 

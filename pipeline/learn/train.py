@@ -108,6 +108,10 @@ class TrainConfig:
     # RMSE from the first epoch on (not a late drift); w_I = 10 takes it 3.6 -> 2.1 A (4 seeds) but raises the rows
     # over I_safe: not set.
     current_weight: float = 1.0
+    # ... and in every epoch of both phases, λ_T · L_Thrust also on one copy of each row with its motor temperature
+    # redrawn over the training range (temperature_copies; the validation loss likewise): the thrust of the network's
+    # (ω, δ) at a demand must not move with the motor temperature (after a leap it jumps). False: off.
+    thrust_temp_copies: bool = False
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> "TrainConfig":
@@ -138,6 +142,9 @@ class TrainConfig:
                                                     and int(section["dropout_off_epochs"]) >= 0):
             raise ValueError(f"params.yaml: train.dropout_off_epochs: {section['dropout_off_epochs']!r} must be a "
                              f"whole number >= 0")
+        if "thrust_temp_copies" in section and not isinstance(section["thrust_temp_copies"], bool):
+            raise ValueError(f"params.yaml: train.thrust_temp_copies: {section['thrust_temp_copies']!r} must be true "
+                             f"or false")
         for key in ("lambda_thrust", "thrust_ref_floor_n", "dropout_off_lr_frac", "current_weight"):
             if key in section and not (float(section[key]) >= 0.0 and np.isfinite(float(section[key]))):
                 raise ValueError(f"params.yaml: train.{key}: {section[key]!r} must be a finite number >= 0")
@@ -263,6 +270,19 @@ def thrust_coefficients(df: pd.DataFrame, norm: Normaliser, floor_n: float) -> n
     return np.concatenate([out / ref[:, None], radius], axis=1).astype(np.float32)
 
 
+def temperature_copies(df: pd.DataFrame, copies: int, seed: int, span: tuple | None = None) -> pd.DataFrame:
+    """``copies`` copies of ``df`` with ``motor_temp_c`` redrawn uniformly over ``df``'s range (seeded), every other
+    column kept: the labels' (ω, δ) and their thrust hardly depend on the motor temperature (the rotor's thrust does
+    not), so the thrust term about the same label point applies to them. ``span``: (lo, hi) instead of df's range."""
+    if copies <= 0:
+        return df.iloc[:0]
+    rng = np.random.default_rng(int(seed))
+    lo, hi = span or (float(df["motor_temp_c"].min()), float(df["motor_temp_c"].max()))
+    out = pd.concat([df] * int(copies), ignore_index=True)
+    out["motor_temp_c"] = rng.uniform(lo, hi, len(out))
+    return out
+
+
 def full_loss(pred_n, target_n, safe_n, coef_n, lambda_heat: float, lambda_thrust: float, current_weight: float = 1.0):
     """(L, L_ETE, L_Heat, L_Thrust): :func:`hybrid_loss` (w_I = ``current_weight``) plus λ_T · :func:`thrust_loss`
     (``coef_n`` None: 0)."""
@@ -303,8 +323,10 @@ def _evaluate_loss(model: Haarn, x, y, s, lam: float, c=None, lam_t: float = 0.0
 
 
 def _epoch(model: Haarn, opt, tensors, gen, cfg: TrainConfig, lam_t: float, noise_sd: torch.Tensor,
-           w_i: float = 1.0) -> np.ndarray:
-    """One pass over the training tensors (x, y, s, c) in a seeded permutation; the mean (L, L_ETE, L_Heat, L_Thrust)."""
+           w_i: float = 1.0, copies: torch.Tensor | None = None) -> np.ndarray:
+    """One pass over the training tensors (x, y, s, c) in a seeded permutation; the mean (L, L_ETE, L_Heat, L_Thrust).
+    ``copies``: the inputs of the rows' motor-temperature copies (row-aligned): each batch adds λ_T · their
+    :func:`thrust_loss` against the same rows' labels and coefficients (one forward pass for both)."""
     xt, yt, st, ct = tensors
     model.train()
     n = len(xt)
@@ -318,8 +340,15 @@ def _epoch(model: Haarn, opt, tensors, gen, cfg: TrainConfig, lam_t: float, nois
         xb = xt[idx]
         if bool((noise_sd > 0).any()):
             xb = xb + torch.randn(xb.shape, generator=gen) * noise_sd
-        losses = full_loss(model.normalised_outputs(xb), yt[idx], st[idx], None if ct is None else ct[idx],
-                           cfg.lambda_heat, lam_t, w_i)
+        if copies is None:
+            losses = full_loss(model.normalised_outputs(xb), yt[idx], st[idx], None if ct is None else ct[idx],
+                               cfg.lambda_heat, lam_t, w_i)
+        else:
+            out = model.normalised_outputs(torch.cat([xb, copies[idx]]))
+            losses = list(full_loss(out[:len(idx)], yt[idx], st[idx], ct[idx], cfg.lambda_heat, lam_t, w_i))
+            extra = lam_t * thrust_loss(out[len(idx):], yt[idx], ct[idx])
+            losses[0] = losses[0] + extra
+            losses[3] = losses[3] + extra / lam_t
         opt.zero_grad(set_to_none=True)
         losses[0].backward()
         opt.step()
@@ -327,6 +356,19 @@ def _epoch(model: Haarn, opt, tensors, gen, cfg: TrainConfig, lam_t: float, nois
         sums += k * np.array([float(v.detach()) for v in losses])
         seen += k
     return sums / max(seen, 1)
+
+
+def _copy_tensors(train_df, val_df, norm: Normaliser, cfg: TrainConfig, lam_t: float) -> dict:
+    """{"copies", "val_copies"}: the inputs of one motor-temperature copy of each training / validation row
+    (:func:`temperature_copies` over the training split's range), when ``cfg.thrust_temp_copies`` and λ_T > 0."""
+    if not cfg.thrust_temp_copies or lam_t <= 0.0 or "motor_temp_c" not in norm.input_columns:
+        return {}
+    span = (float(train_df["motor_temp_c"].min()), float(train_df["motor_temp_c"].max()))
+    out = {}
+    for key, df, k in (("copies", train_df, 0), ("val_copies", val_df, 1)):
+        c = temperature_copies(df, 1, cfg.seed + k, span)
+        out[key] = torch.from_numpy(np.array(c[list(norm.input_columns)].to_numpy(np.float32), copy=True))
+    return out
 
 
 def _lr(cfg: TrainConfig, epoch: int, phase: str) -> float | None:
@@ -352,8 +394,14 @@ def _phase(model: Haarn, opt, tensors, val, gen, cfg: TrainConfig, lam_t: float,
         if lr is not None:
             for g in opt.param_groups:
                 g["lr"] = lr
-        tr = _epoch(model, opt, tensors, gen, cfg, lam_t, noise_sd, w_i)
+        extra = {"copies": state["copies"]} if state.get("copies") is not None else {}
+        tr = _epoch(model, opt, tensors, gen, cfg, lam_t, noise_sd, w_i, **extra)
         va = _evaluate_loss(model, *val[:3], cfg.lambda_heat, val[3], lam_t, w_i)
+        if state.get("val_copies") is not None:
+            model.eval()
+            with torch.no_grad():
+                extra = float(thrust_loss(model.normalised_outputs(state["val_copies"]), val[1], val[3]))
+            va = (va[0] + lam_t * extra, va[1], va[2], va[3] + extra)
         result.history.append({"epoch": epoch, "train_loss": float(tr[0]), "train_mse": float(tr[1]), "train_heat": float(tr[2]),
                                "train_thrust": float(tr[3]), "val_loss": va[0], "val_mse": va[1], "val_heat": va[2],
                                "val_thrust": va[3], **({"dropout_off": 1.0} if phase == "dropout_off" else {})})
@@ -396,7 +444,7 @@ def train_haarn(train_df: pd.DataFrame, val_df: pd.DataFrame, cfg: TrainConfig,
         val = (*_tensors(val_df, norm), _coef_tensor(val_df, norm, cfg, lam_t))
         opt = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
         result = TrainResult(model=model)
-        state = {"best": copy.deepcopy(model.state_dict()),
+        state = {"best": copy.deepcopy(model.state_dict()), **_copy_tensors(train_df, val_df, norm, cfg, lam_t),
                  "w_i": float(cfg.current_weight if current_weight is None else current_weight)}
         _phase(model, opt, tensors, val, gen, cfg, lam_t, noise_sd, result, state, int(cfg.epochs), "main", progress)
         if off_epochs > 0:
