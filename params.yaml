@@ -226,8 +226,8 @@ evaluate:                 # closed-loop scenarios (pipeline/evaluation/schedule.
   # every Done-when figure in one training run and missed the climb limit (0.059-0.060 m/s at 3000/4000 m) on the
   # next, whose weights differ only by the calibrated plant's 9th digit (docs/evaluation.md, "Speed from the network",
   # 2026-12-24). Second session: that miss was the 1-s bursts after the thermal leaps (the climb is now measured over
-  # the continuous hold, evaluate.sweep); with it, network on main's model meets every figure, but a retrain at
-  # train.seed 390 trips Table 3 (5/5) and has INT8 - FP32 0.25 %: rotor_map stays the default.
+  # the continuous hold, evaluate.sweep); with it, network on main's model meets every figure, but retrains at
+  # train.seed 390/391 trip Table 3 (5/5; rotor_map too) and 390 has INT8 - FP32 0.25 %: rotor_map stays the default.
   haarn_omega_source: rotor_map
   # The envelope (pipeline/closedloop/envelope.py): static and closed loop (thrust capacity at the saturated
   # altitude-hold demand on a shared grid, one pool of batches); every key: EnvelopeConfig there.
