@@ -702,10 +702,15 @@ def test_classify_changes_steps_bursts_and_plateaus():
     # without levels every stretch lies at 0: no step
     assert align.classify_changes([_cp(19, 500, ones, e)], thr, p, n, None) == ([], [], [])
     assert align.classify_changes([], thr, p, n, e) == ([], [], [])
-    # a short stretch (2k blocks) below its equal neighbours: late stamps, no clock change
+    # one block below its equal neighbours: a burst of late stamps (one sets a block's minimum), no clock change
+    e = _found([(20, -3.0), (21, 0.0)])
+    f = [_cp(19, 500, ones, e), _cp(20, 525, ones, e)]
+    assert align.classify_changes(f, thr, p, n, e) == ([], [], [])
+    # ... a longer stretch below them (2k blocks) is two clock steps (review 14d: a -2.5 ms plateau of 40 s at
+    # 5 Hz was dropped as late stamps; as steps it is aligned whichever it was)
     e = _found([(20, -3.0), (20 + 2 * k, 0.0)])
     f = [_cp(19, 500, ones, e), _cp(19 + 2 * k, 750, ones, e)]
-    assert align.classify_changes(f, thr, p, n, e) == ([], [], [])
+    assert align.classify_changes(f, thr, p, n, e) == ([500, 750], [], [])
     # ... above them: two steps or a constant extra latency, reported ambiguous
     e = _found([(20, 3.0), (20 + 2 * k, 0.0)])
     f = [_cp(19, 500, ones, e), _cp(19 + 2 * k, 750, ones, e)]
@@ -733,7 +738,15 @@ def test_classify_changes_congestion_level_is_relative_to_the_clean_stretch_befo
     spread[:10] = 3.0
     e = np.zeros(40)
     e[:10] = np.array([3, 3, 3, 3, 3, 5, 5, 5, 5, 5]) * MS
-    assert align.classify_changes([_cp(9, 250, spread, e)], thr, p, n, e) == ([], [(0, 250, 4.0 * MS)], [])
+    # ... with one neighbour only its grid phase tells a burst from a step: unchanged -> congestion; no grid ->
+    # congestion reported ambiguous (review 14d); moved -> a clock stretch, split
+    same = lambda *a: "same"      # noqa: E731
+    assert align.classify_changes([_cp(9, 250, spread, e)], thr, p, n, e, None, same) == ([], [(0, 250, 4.0 * MS)], [])
+    split, cong, amb = align.classify_changes([_cp(9, 250, spread, e)], thr, p, n, e)
+    assert (split, cong) == ([], [(0, 250, 4.0 * MS)]) and len(amb) == 1 and amb[0]["level_ms"] == 4.0
+    assert "no stamp grid" in amb[0]["why"]
+    moved = lambda *a: "moved"    # noqa: E731
+    assert align.classify_changes([_cp(9, 250, spread, e)], thr, p, n, e, None, moved) == ([250], [], [])
     # a spread of exactly the ratio is not congestion; a zero typical spread gives no ratios
     spread = np.ones(40)
     spread[20:30] = 1.5
@@ -743,6 +756,33 @@ def test_classify_changes_congestion_level_is_relative_to_the_clean_stretch_befo
     spread = np.zeros(40)
     spread[20:25] = 1.0
     assert align.classify_changes(f[:1], thr, p, n, e)[1] == []
+
+
+def test_classify_changes_congestion_only_adds_latency():
+    """Review 14d: a wide stretch below its neighbours, above max_latency_ms, or at a channel end with a moved
+    grid phase is a clock stretch (its level changes are steps), not congestion."""
+    p, thr, n = AlignParams(), 0.5 * MS, 1000
+    spread = np.ones(40)
+    spread[20:30] = 3.0
+    same = lambda *a: "same"      # noqa: E731
+    # below both neighbours ("negative congestion"): two steps
+    e = _found([(0, 1.0), (20, -2.0), (30, 1.0)])
+    f = [_cp(19, 500, spread, e), _cp(29, 750, spread, e)]
+    assert align.classify_changes(f, thr, p, n, e, None, same) == ([500, 750], [], [])
+    # above the lower neighbour by less than thr: not congestion either
+    e = _found([(0, 1.0), (20, 1.3), (30, 3.0)])
+    assert align.classify_changes(f, thr, p, n, e, None, same)[1] == []
+    # a step inside a burst (levels 0 -> 5 -> 2): above the lower neighbour: congestion, the step split after it
+    e = _found([(0, 0.0), (20, 5.0), (30, 2.0)])
+    assert align.classify_changes(f, thr, p, n, e, None, same) == ([750], [(500, 750, 5.0 * MS)], [])
+    # 600 ms above: a reset, not a burst (max_latency_ms 500)
+    e = _found([(0, 0.0), (20, 600.0), (30, 0.0)])
+    assert align.classify_changes(f, thr, p, n, e, None, same)[1] == []
+    # at the end, below its neighbour: a step
+    spread = np.ones(40)
+    spread[30:] = 3.0
+    e = _found([(30, -5.0)])
+    assert align.classify_changes([_cp(29, 750, spread, e)], thr, p, n, e, None, same) == ([750], [], [])
 
 
 def _floor_blocks(n=3000, steps=(), seed=1):

@@ -218,6 +218,16 @@ def _circular_median(phase: np.ndarray, period: float, size: int | None = None) 
         return float(np.arctan2(np.median(s), np.median(c)) / w) if len(phase) else 0.0
     cm = median_filter(c, size=size, mode="nearest")
     sm = median_filter(s, size=size, mode="nearest")
+    # The first and last h = size // 2 messages take the median of the first (last) full window, [0, size)
+    # (resp. [n - size, n)), not one padded with their own value (mode "nearest" repeats the edge message h
+    # times: up to h corrupt stamps at a channel's start or end were their own reference and passed, review
+    # 14d: a +50 ms step 2 s after the start of a 5 Hz channel). A run of c <= h corrupt stamps at an end is
+    # then a minority (c of 2h + 1) of its reference, as it is in the interior; longer runs move the
+    # reference there as anywhere (a clock step: the change points' and the edge test's business).
+    h = size // 2
+    if len(phase) > 2 * h and h > 0:
+        cm[:h], sm[:h] = cm[h], sm[h]
+        cm[-h:], sm[-h:] = cm[-h - 1], sm[-h - 1]
     return np.arctan2(sm, cm) / w
 
 
@@ -415,6 +425,16 @@ def _running_median(v: np.ndarray, size: int) -> np.ndarray:
     return median_filter(v, size=max(1, min(size, len(v) | 1)), mode="nearest") if len(v) else v
 
 
+def _block_slope(xb: np.ndarray, yb: np.ndarray) -> float:
+    """The drift of the block minima: the median slope of long-baseline pairs (nb/8 blocks apart), little moved
+    by steps."""
+    nb = len(yb)
+    m = max(1, nb // 8)
+    dx = xb[m:] - xb[:-m]
+    ok = dx > 0
+    return float(np.median((yb[m:] - yb[:-m])[ok] / dx[ok])) if ok.any() else 0.0
+
+
 def change_points(x: np.ndarray, y: np.ndarray, p: AlignParams) -> tuple[list[dict], float]:
     """Persistent level changes of the detrended block minima of ``y`` (messages in arrival order).
 
@@ -428,10 +448,7 @@ def change_points(x: np.ndarray, y: np.ndarray, p: AlignParams) -> tuple[list[di
     nb = len(yb)
     if nb < 2 * k + 1:
         return [], float("nan")
-    m = max(1, nb // 8)                  # long-baseline pairs: a robust slope little moved by the steps
-    dx = xb[m:] - xb[:-m]
-    ok = dx > 0
-    slope = float(np.median((yb[m:] - yb[:-m])[ok] / dx[ok])) if ok.any() else 0.0
+    slope = _block_slope(xb, yb)
     e = yb - slope * xb
     # D_j for every boundary (vectorised medians over sliding windows, edge windows shorter)
     pad = np.concatenate([np.full(k - 1, np.nan), e, np.full(k, np.nan)])
@@ -483,22 +500,41 @@ def _split_index(x, y, lo, hi, slope, level_before, step):
     return lo + (int(below[0]) if below.size else 0)
 
 
+@njit(cache=True)
+def _segment_dp(r, lam, min_len, penalty):
+    """The dynamic programme of :func:`_segment_levels`: per end j, the best start i of the last stretch
+    (ties: the smallest i)."""
+    m = len(r)
+    cs = np.zeros(m + 1)
+    for i in range(m):
+        cs[i + 1] = cs[i] + r[i]
+    best = np.full(m + 1, np.inf)
+    best[0] = -penalty
+    arg = np.zeros(m + 1, dtype=np.int64)
+    for j in range(min_len, m + 1):
+        mn = np.inf
+        bj = np.inf
+        aj = 0
+        for i in range(j - 1, -1, -1):
+            if r[i] < mn:
+                mn = r[i]
+            if i <= j - min_len:
+                c = best[i] + penalty + (cs[j] - cs[i] - (j - i) * mn) / lam
+                if c <= bj:
+                    bj = c
+                    aj = i
+        best[j] = bj
+        arg[j] = aj
+    return arg
+
+
 def _segment_levels(r: np.ndarray, lam: float, min_len: int, penalty: float) -> list[int]:
     """Optimal partition of ``r`` (latency residuals, ns, in arrival order) into stretches of constant floor:
     each stretch's messages are its floor plus ``Exp(λ)``, whose maximum-likelihood floor is the stretch's
     minimum, so a stretch costs ``Σ(r - min r)/λ`` nats; every stretch costs ``penalty`` more and holds at least
     ``min_len`` messages (dynamic programme, O(m²)). Returns the first index of each stretch but the first."""
     m = len(r)
-    cs = np.concatenate([[0.0], np.cumsum(r)])
-    best = np.full(m + 1, np.inf)
-    best[0] = -penalty
-    arg = np.zeros(m + 1, dtype=np.int64)
-    for j in range(min_len, m + 1):
-        i = np.arange(0, j - min_len + 1)
-        mins = np.minimum.accumulate(r[j - 1::-1])[::-1][: len(i)]          # min r[i:j]
-        cost = best[i] + penalty + (cs[j] - cs[i] - (j - i) * mins) / lam
-        k = int(np.argmin(cost))
-        best[j], arg[j] = cost[k], i[k]
+    arg = _segment_dp(np.asarray(r, dtype=np.float64), float(lam), int(min_len), float(penalty))
     cuts, j = [], m
     while j > 0:
         j = int(arg[j])
@@ -550,7 +586,10 @@ def refine_merged_steps(x: np.ndarray, y: np.ndarray, detail: list[dict], found:
         b0 = min(detail[g[-1] + 1]["split"] - 1 if g[-1] + 1 < len(detail) else n, last["split"] + 2 * w)
         parts = _region_cuts(x[a0:b0], y[a0:b0] - slope * x[a0:b0], thr) if b0 - a0 >= 40 else []
         total, found_total = sum(j for _, j in parts), sum(detail[i]["jump_ns"] for i in g)
-        if len(parts) <= len(g) or (abs(found_total) >= thr and np.sign(total) != np.sign(found_total)) \
+        # the cuts replace a group they outnumber, or match in number when it holds several change points (a
+        # plateau's two steps were two coarse change points, the cuts place them to the message: review 14d)
+        if len(parts) < len(g) or len(parts) == len(g) == 1 \
+                or (abs(found_total) >= thr and np.sign(total) != np.sign(found_total)) \
                 or (grid is not None and not _phase_confirms(grid, a0, b0, parts)):
             out.extend(detail[i] for i in g)
             continue
@@ -605,27 +644,161 @@ def _confirmed_cuts(r: np.ndarray, cuts: list[int], thr: float) -> list[tuple[in
         cuts.pop(min(bad, key=lambda k: abs(lo[k + 1] - lo[k])))
 
 
+def edge_steps(x: np.ndarray, y: np.ndarray, detail: list[dict], found: list[dict], thr: float, cong_g: list,
+               p: AlignParams, grid) -> tuple[list[dict], list]:
+    """Clock steps in the first and last ``E = (jump_window_blocks + 1)·block_size`` messages (150) of a channel,
+    which the change points do not see (messages in the grid-clean order; returns ``detail`` with them added).
+
+    The change points compare medians of up to ``jump_window_blocks`` block minima on each side; at a channel's
+    start or end one side holds a block or two, and a block that mixes two clocks shows the lower one: a
+    +5 ms step 3-12 s after the start of a 5 Hz channel (15-60 messages on the other clock, higher) left no
+    change point (review 14d: 154 of 1,344 edge runs silent at 5-50 Hz x 160 s). Here the latencies of the
+    first and last ``2E`` messages, detrended by the block minima's drift (:func:`_block_slope`), are cut at
+    message level into stretches of constant floor as in :func:`refine_merged_steps` (each stretch's messages
+    its floor plus ``Exp(λ)``: cost ``Σ(r - min r)/λ`` nats, ``1.5·ln m`` per stretch, ≥ 10 messages; a cut
+    counts where floor and lower quartile move the same way by ``thr`` and ``thr/2``: :func:`_confirmed_cuts`).
+    A cut of ``max_latency_ms`` or more is a clock step or reset whatever the grid says (a step of whole periods
+    keeps the phase: +1000 ms at 5 Hz) and ends a congested run around it (the run was that clock's stretch;
+    returned: (detail, congestion)). Any other cut within ``E`` of the end that lies clear (two blocks) of
+    congestion is a clock step where the stamp grid
+    confirms it (its phase moves by ``-step``, :func:`_phase_confirms`) or where there is no grid; it replaces a
+    change point within two blocks that measured a step differing by more than ``max(thr, |step|/2)`` (a block
+    mixing two clocks shows the lower: a +50 ms step 4 s after the start at 5 Hz was a change point of -0.73 ms)
+    and is dropped next to one of its size. A cut the grid does not confirm is the link's (congestion at the end,
+    say) and left as it was. ``grid``: (phases, period, σ_grid) as in :func:`refine_merged_steps`, None, or a
+    function returning either (called only when a cut needs it)."""
+    n = len(y)
+    e_len = (p.jump_window_blocks + 1) * p.block_size
+    if n < 40:
+        return detail, cong_g
+    _, yb, _, _ = _block_stats(x, y, p.block_size)
+    xb = x[np.arange(len(yb)) * p.block_size] if len(yb) else x[:0]
+    slope = float(found[0]["slope"]) if found else (_block_slope(xb, yb) if len(yb) >= 2 else 0.0)
+    busy = [(a, b) for a, b, _ in cong_g]
+    out = list(detail)
+    regions = [(0, min(2 * e_len, n))] + ([(max(n - 2 * e_len, 0), n)] if n > 2 * e_len else [])
+    for a0, b0 in regions:
+        parts = _region_cuts_global(x[a0:b0], y[a0:b0] - slope * x[a0:b0], thr)
+        for c, jump in parts:
+            at = a0 + c
+            if not (at < e_len or at >= n - e_len):
+                continue
+            huge = abs(jump) >= p.max_latency_ms * NS_PER_MS       # no link explains it: a clock's step or reset
+            inside = [(lo, hi) for lo, hi in busy if lo - 2 * p.block_size < at < hi + 2 * p.block_size]
+            if inside and not huge:
+                continue
+            near = [d for d in out if abs(at - d["split"]) < 2 * p.block_size]
+            # a change point next to it that measured another step (a block mixing two clocks shows the lower):
+            # the message-level cut, confirmed by the grid, replaces it; one of the same size stands
+            if any(abs(d["jump_ns"] - jump) <= max(thr, 0.5 * abs(jump)) for d in near):
+                continue
+            g = grid() if callable(grid) else grid
+            if g is not None and not huge and not _phase_confirms(g, a0, b0, [(c, jump)]):
+                continue
+            out = [d for d in out if d not in near]
+            out.append({"split": at, "jump_ns": jump, "lo": at, "hi": at, "refined": True, "edge": True})
+            cong_g = [cg for cg in cong_g if (cg[0], cg[1]) not in inside]
+            busy = [b for b in busy if b not in inside]
+    return sorted(out, key=lambda d: d["split"]), cong_g
+
+
+def _region_cuts_global(xs: np.ndarray, r: np.ndarray, thr: float) -> list[tuple[int, float]]:
+    """Confirmed floor changes [(index, step ns)] of latencies ``r`` already detrended (:func:`edge_steps`). The
+    cuts are placed on ``r`` clipped at its running floor + 6λ (spikes do not pull a cut) and confirmed on ``r``
+    itself: minima and lower quartiles are not moved by spikes, while the clipping, whose running floor reaches
+    across a step, shrinks a tall step to ~6λ (a 50 ms step measured as 9.8 ms, which its grid phase then did not
+    confirm)."""
+    floor = minimum_filter1d(r, size=min(25, len(r)), mode="nearest")
+    lam = max(float(np.median(r - floor)) / math.log(2.0), 0.05 * NS_PER_MS)
+    rc = np.minimum(r, floor + 6.0 * lam)                          # spikes do not move a floor
+    cuts = _segment_levels(rc, lam, 10, 1.5 * math.log(len(r)))
+    return _confirmed_cuts(r, cuts, thr) if cuts else []
+
+
 def classify_changes(found: list[dict], thr: float, p: AlignParams, n: int, e: np.ndarray | None = None,
-                     detail: list | None = None) -> tuple[list[int], list[tuple[int, int, float]], list[dict]]:
+                     detail: list | None = None, phase_check=None,
+                     ) -> tuple[list[int], list[tuple[int, int, float]], list[dict]]:
     """Turn change points into clock steps, congestion bursts and stamp bursts.
 
     The change points cut the block minima into level stretches. A stretch whose latency spread (median
-    block q75-q25) exceeds ``congestion_spread_ratio`` times the stream's typical spread is congestion:
-    the link's floor was not reached there, so its messages are left out of the fit and take the clock
-    of the stretch before them. Between the remaining (clean) stretches:
+    block q75-q25) exceeds ``congestion_spread_ratio`` times the stream's typical spread is a congestion
+    *candidate*; it is congestion (:func:`_congestion_kind`) only where its level can be one: congestion adds
+    latency (``ℓ ≥ 0``), so its level ``L`` (median block minimum) lies at least ``thr`` above the lower of
+    its neighbours' levels next to it, and below ``max_latency_ms`` above them; a run touching the channel's
+    start or end (one neighbour only) must also keep the stamps' grid phase (``phase_check``), and one in the
+    interior that lies above both and moves the grid phase by ``-L`` against both is two clock steps. Congestion
+    is left out of the fit and its messages take the clock of the stretch before them; a candidate that fails
+    is a clean level stretch (its level changes are steps). An end run that cannot be checked on a grid (no
+    grid, ``phase_check`` None or returning None) stays congestion and is reported ambiguous (verdict at best
+    degraded; its messages' bound grows by ``L``). (Before review 14d the spread alone decided: levels
+    -0.3 ... -50 ms and +157 s were taken as congestion at channel ends, their steps and resets unseen.)
+    Between the remaining (clean) stretches:
 
-    * levels equal within the threshold: the same clock, no split (a short stretch between them that lies
-      lower is a burst of late stamps, left to the outlier test; one that lies higher without a wider spread
-      is a constant extra latency *or* two opposite clock steps: taken as two steps, reported ``ambiguous``);
+    * levels equal within the threshold: the same clock, no split (a stretch of at most one block between
+      them that lies lower is a burst of late stamps, left to the outlier test: one late stamp sets a block's
+      minimum; a longer one is two clock steps, which fits a burst of late stamps as well: either way its
+      messages get their own clock; one that lies higher without a wider spread is a constant extra latency
+      *or* two opposite clock steps: taken as two steps, reported ``ambiguous`` unless the grid phase moved by
+      both steps, :func:`_steps_on_grid`);
     * levels differ: a clock step (or reset); the stream is split at the first change point after the
       earlier stretch.
 
+    ``phase_check(start, stop, ref_start, ref_stop, level_ns)`` (message positions): "same" when the grid phase
+    of messages ``[start, stop)`` equals that of ``[ref_start, ref_stop)``, "step" when it moved by ``-level``
+    (within half of it), "moved" otherwise, None without a grid.
     Returns (split message indices, congestion [(start, stop, level_ns)], ambiguous [{start, stop, level_ms}]).
     ``detail`` (a list, if given) receives per split ``{split, jump_ns, lo, hi}``: the step lies somewhere in
     messages ``[lo, hi)`` (the congested run between the two clean stretches; ``lo == hi`` when they adjoin).
     """
     if not found:
         return [], [], []
+    k = p.jump_window_blocks
+    stretches = _level_stretches(found, p, n, e)
+    ambiguous = []
+    kinds = [_congestion_kind(stretches, i, thr, p, n, phase_check) if s["congested"] else "clean"
+             for i, s in enumerate(stretches)]
+    for s, kind in zip(stretches, kinds):
+        s["congested"] = kind in ("congestion", "unverified")
+        if kind == "unverified":
+            ambiguous.append({"start": s["start"], "stop": s["stop"], "level_ms": s["extra"] / NS_PER_MS,
+                              "spread_ratio": s["ratio"], "why": "congestion at the channel's start or end that "
+                              "no stamp grid confirms (it may be a clock step)"})
+    # a congested run spans at least its blocks: the split indices of its two ends can collapse onto one another
+    # (a 20 s burst at 5 Hz was one message wide: its 100 messages entered the fit, the envelope followed them)
+    congestion = [(min(s["start"], s["b0"] * p.block_size), max(s["stop"], min(s["b1"] * p.block_size, n)), s["level"])
+                  for s in stretches if s["congested"]]
+    clean = [s for s in stretches if not s["congested"]]
+    for c in congestion:                       # level of a burst relative to the clean stretch before it
+        before = [s for s in clean if s["stop"] <= c[0]]
+        congestion[congestion.index(c)] = (c[0], c[1], c[2] - (before[-1]["level"] if before else 0.0))
+    splits = []
+    i = 0
+    while i + 1 < len(clean):
+        a, b = clean[i], clean[i + 1]
+        c = clean[i + 2] if i + 2 < len(clean) else None
+        jump = b["head"] - a["tail"]                     # levels compared next to the boundary
+        short = (b["b1"] - b["b0"]) <= 2 * k
+        same_ac = c is not None and abs(c["head"] - a["tail"]) < thr
+        if b["b1"] - b["b0"] <= 1 and same_ac and abs(jump) >= thr and jump < 0:   # late-stamp burst
+            clean.pop(i + 1)
+            continue
+        if abs(jump) >= thr:
+            if short and same_ac and jump > 0 and not _steps_on_grid(b, a, c, phase_check):
+                ambiguous.append({"start": b["start"], "stop": b["stop"], "level_ms": jump / NS_PER_MS,
+                                  "spread_ratio": b["ratio"]})
+            # split where the earlier stretch ends (a congested run in between goes with the earlier clock)
+            splits.append(b["start"])
+            if detail is not None:
+                detail.append({"split": b["start"], "jump_ns": jump, "lo": a["stop"], "hi": b["start"]})
+        i += 1
+    return sorted(set(s for s in splits if 0 < s < n)), congestion, ambiguous
+
+
+def _level_stretches(found: list[dict], p: AlignParams, n: int, e: np.ndarray | None) -> list[dict]:
+    """The level stretches between the change points ``found`` (:func:`classify_changes`): blocks [b0, b1),
+    messages [start, stop), level (median block minimum), head and tail (the levels next to each end, over
+    ``jump_window_blocks``), spread (median block q75-q25) and its ratio to the channel's typical spread, and
+    whether that ratio makes it a congestion candidate."""
     k = p.jump_window_blocks
     spread = found[0]["block_spread"]
     nb = len(spread)
@@ -638,38 +811,92 @@ def classify_changes(found: list[dict], thr: float, p: AlignParams, n: int, e: n
         lvl = float(np.median(e[b0:b1])) if e is not None and b1 > b0 else 0.0
         head = float(np.median(e[b0:min(b1, b0 + k)])) if e is not None else 0.0   # level next to each end
         tail = float(np.median(e[max(b0, b1 - k):b1])) if e is not None else 0.0
-        ratio = float(np.median(spread[b0:b1])) / typical if typical > 0 and b1 > b0 else 0.0
+        wide = float(np.median(spread[b0:b1])) if b1 > b0 else 0.0
+        ratio = wide / typical if typical > 0 and b1 > b0 else 0.0
         stretches.append({"b0": b0, "b1": b1, "start": idx[i], "stop": idx[i + 1], "level": lvl, "head": head,
-                          "tail": tail, "congested": ratio > p.congestion_spread_ratio, "ratio": ratio})
-    # a congested run spans at least its blocks: the split indices of its two ends can collapse onto one another
-    # (a 20 s burst at 5 Hz was one message wide: its 100 messages entered the fit, the envelope followed them)
-    congestion = [(min(s["start"], s["b0"] * p.block_size), max(s["stop"], min(s["b1"] * p.block_size, n)), s["level"])
-                  for s in stretches if s["congested"]]
-    clean = [s for s in stretches if not s["congested"]]
-    for c in congestion:                       # level of a burst relative to the clean stretch before it
-        before = [s for s in clean if s["stop"] <= c[0]]
-        congestion[congestion.index(c)] = (c[0], c[1], c[2] - (before[-1]["level"] if before else 0.0))
-    splits, ambiguous = [], []
-    i = 0
-    while i + 1 < len(clean):
-        a, b = clean[i], clean[i + 1]
-        c = clean[i + 2] if i + 2 < len(clean) else None
-        jump = b["head"] - a["tail"]                     # levels compared next to the boundary
-        short = (b["b1"] - b["b0"]) <= 2 * k
-        same_ac = c is not None and abs(c["head"] - a["tail"]) < thr
-        if short and same_ac and abs(jump) >= thr and jump < 0:     # late-stamp burst: no clock change
-            clean.pop(i + 1)
-            continue
-        if abs(jump) >= thr:
-            if short and same_ac and jump > 0:
-                ambiguous.append({"start": b["start"], "stop": b["stop"], "level_ms": jump / NS_PER_MS,
-                                  "spread_ratio": b["ratio"]})
-            # split where the earlier stretch ends (a congested run in between goes with the earlier clock)
-            splits.append(b["start"])
-            if detail is not None:
-                detail.append({"split": b["start"], "jump_ns": jump, "lo": a["stop"], "hi": b["start"]})
-        i += 1
-    return sorted(set(s for s in splits if 0 < s < n)), congestion, ambiguous
+                          "tail": tail, "congested": ratio > p.congestion_spread_ratio, "ratio": ratio,
+                          "spread": wide})
+    return stretches
+
+
+def _congestion_kind(stretches: list[dict], i: int, thr: float, p: AlignParams, n: int, phase_check) -> str:
+    """What the wide-spread stretch ``i`` is (:func:`classify_changes`): "congestion", "clean" (a clock
+    stretch: its level changes are steps) or "unverified" (congestion at a channel end that no grid checks).
+
+    With ``L`` its level and ``N`` its neighbours' levels next to it (the nearest stretch of a normal spread on each
+    side: the previous one's tail, the next one's head; wide stretches next to it belong to the same burst):
+    congestion adds ``ℓ ≥ 0`` to the latency of the clock it rides on, and a clock step inside the run leaves its
+    level between the two clocks' floors, so ``L - min(N) ≥ thr`` is necessary (review 14d: runs at -0.3 ... -50 ms
+    were taken as congestion), and ``L - min(N) < max_latency_ms`` (a +157 s "burst" is a reset), and so is its
+    spread (the median block q75-q25: a link whose latency stays below max_latency_ms makes no wider one). A run
+    with one neighbour (touching the start or end of the channel) cannot show a second floor to compare with: its
+    grid phase must equal the neighbour's (``phase_check`` "same"); a moved phase makes it a clock stretch, no grid
+    makes it "unverified". An interior run above both neighbours whose phase moved by ``-L`` against both (within
+    half of it) is two clock steps, not congestion (the stamps moved; a link does not move the sender's sampling
+    grid)."""
+    s = stretches[i]
+    nbs = []            # the nearest stretch of a normal spread on each side (wide neighbours: the same burst)
+    before = [t for t in stretches[:i] if not t["congested"]]
+    after = [t for t in stretches[i + 1:] if not t["congested"]]
+    if before:
+        nbs.append((before[-1]["tail"], before[-1]))
+    if after:
+        nbs.append((after[0]["head"], after[0]))
+    if not nbs:
+        return "congestion"
+    low = min(v for v, _ in nbs)
+    s["extra"] = s["level"] - low
+    if not thr <= s["extra"] < p.max_latency_ms * NS_PER_MS or not s.get("spread", 0.0) < p.max_latency_ms * NS_PER_MS:
+        return "clean"
+
+    def check(nb, level):
+        if phase_check is None:
+            return None
+        ref = (max(nb["start"], nb["stop"] - 50), nb["stop"]) if nb["stop"] <= s["start"] else \
+            (nb["start"], min(nb["stop"], nb["start"] + 50))
+        return phase_check(s["start"], s["stop"], ref[0], ref[1], level)
+
+    edge = len(nbs) == 1
+    if edge:
+        v, nb = nbs[0]
+        got = check(nb, s["level"] - v)
+        return "unverified" if got is None else ("congestion" if got == "same" else "clean")
+    if all(s["level"] - v >= thr for v, _ in nbs) and all(check(nb, s["level"] - v) == "step" for v, nb in nbs):
+        return "clean"
+    return "congestion"
+
+
+def _steps_on_grid(b: dict, a: dict, c: dict, phase_check) -> bool:
+    """Whether the stamps' grid phase of the raised stretch ``b`` moved against both neighbours ``a`` (before) and
+    ``c`` (after) by minus their level differences (:func:`_phase_check` "step"): two clock steps, not a
+    constant extra latency of the link, which moves no sampling grid (the plateau is then not ambiguous)."""
+    if phase_check is None:
+        return False
+    ref_a = (max(a["start"], a["stop"] - 50), a["stop"])
+    ref_c = (c["start"], min(c["stop"], c["start"] + 50))
+    return phase_check(b["start"], b["stop"], *ref_a, b["head"] - a["tail"]) == "step" and \
+        phase_check(b["start"], b["stop"], *ref_c, b["tail"] - c["head"]) == "step"
+
+
+def _phase_check(grid: tuple | None):
+    """The ``phase_check`` of :func:`classify_changes` on ``grid`` = (phase of each grid-clean message, period,
+    σ_grid), or None without a grid. The phase levels are circular medians; they differ when
+    ``|Δ| > max(0.25 ms, 6·σ_level)``, σ_level = 1.25·σ_grid·sqrt(2/m) (m: the fewer messages of the two), as
+    in :func:`locate_step_on_grid`; a latency level change ``L`` from a clock step moves the phase by ``-L``
+    (mod T)."""
+    if grid is None:
+        return None
+    phase, period, sigma = grid
+
+    def check(a: int, b: int, r0: int, r1: int, level: float) -> str | None:
+        if b - a < 5 or r1 - r0 < 5:
+            return None
+        delta = float(_wrap(_circular_median(phase[a:b], period) - _circular_median(phase[r0:r1], period), period))
+        floor = max(0.25 * NS_PER_MS, 6.0 * 1.2533 * sigma * math.sqrt(2.0 / min(b - a, r1 - r0)))
+        if abs(delta) <= floor:
+            return "same"
+        return "step" if abs(float(_wrap(delta + level, period))) <= 0.5 * abs(level) else "moved"
+    return check
 
 
 # ------------------------------------------------------------------------------------------- fits
@@ -875,7 +1102,7 @@ def _fault_spans(tl, gi, cong_g, amb_g, p: AlignParams):
             continue
         ambiguous[lo:hi] = abs(a["level_ms"])
         amb_report.append({"start_ns": int(tl[lo]), "stop_ns": int(tl[hi - 1]), "level_ms": round(a["level_ms"], 3),
-                           "spread_ratio": round(a["spread_ratio"], 2)})
+                           "spread_ratio": round(a["spread_ratio"], 2), **({"why": a["why"]} if "why" in a else {})})
     return congested, congestion, ambiguous, amb_report
 
 
@@ -961,6 +1188,23 @@ def _place_steps(ts, tl, gi, detail, bad_stamp, sigma_grid, ambiguous, p: AlignP
     return sorted(splits), step_of, hidden
 
 
+def _lazy_grid(ts: np.ndarray, gi: np.ndarray, sigma_grid: float | None, p: AlignParams):
+    """A function returning (phase of the grid-clean messages ``gi`` on the refined period, period, σ_grid), or
+    None without a checked grid; computed once, on the first call (most channels never need it)."""
+    memo: list = []
+
+    def get():
+        if not memo:
+            period = _grid_period(ts) if sigma_grid is not None else None
+            if period is None:
+                memo.append(None)
+            else:
+                period_r, phase_r, _ = _refine_period(ts, period, p.stamp_window, force=True)
+                memo.append((phase_r[gi], period_r, sigma_grid))
+        return memo[0]
+    return get
+
+
 def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams | None = None,
               floor_ns: int = 0) -> ClockFit:
     """Fit the clock of one channel from its (publish, log) stamp pairs, in arrival order.
@@ -992,13 +1236,13 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
     gi = np.flatnonzero(~bad_stamp)
     found, thr = change_points(xg[gi], yf[gi], p)
     detail: list[dict] = []
+    grid_of = _lazy_grid(ts, gi, sigma_grid, p)
     splits_g, cong_g, amb_g = classify_changes(found, thr, p, len(gi), found[0]["levels"] if found else None,
-                                               detail)
-    grid = None
-    if len(detail) and sigma_grid is not None and _grid_period(ts) is not None:
-        period_r, phase_r, _ = _refine_period(ts, _grid_period(ts), p.stamp_window, force=True)
-        grid = (phase_r[gi], period_r, sigma_grid)
+                                               detail, lambda *a: (_phase_check(grid_of()) or (lambda *_: None))(*a))
+    grid = grid_of() if len(detail) else None
     detail = refine_merged_steps(xg[gi], yf[gi], detail, found, thr, cong_g, p, grid)
+    detail, cong_g = edge_steps(xg[gi], yf[gi], detail, found, thr if np.isfinite(thr) else p.jump_min_ms * NS_PER_MS,
+                                cong_g, p, grid_of)
     congested, congestion, ambiguous, amb_report = _fault_spans(tl, gi, cong_g, amb_g, p)
     unplaced: list[dict] = []
     splits, step_of, hidden = _place_steps(ts, tl, gi, detail, bad_stamp, sigma_grid, ambiguous, p, unplaced)
@@ -1340,7 +1584,8 @@ def tail_excess(r: np.ndarray, lam: float, sigma: float, extra: float = 2.0) -> 
     return r > x_c, float(x_c)
 
 
-def _grid_vouched(h: np.ndarray, sigma_grid: float | None, period_ns: float | None, p: AlignParams) -> np.ndarray:
+def _grid_vouched(h: np.ndarray, sigma_grid: float | None, period_ns: float | None, p: AlignParams,
+                  pos: np.ndarray | None = None, n: int = 0) -> np.ndarray:
     """Which latency-tail residuals ``h`` (ns) the stamp grid vouches for: a stamp early by ``e`` raises its
     residual by ``e`` (``h ≥ e``, the link adds only ``ℓ ≥ 0``), and the grid check (:func:`stamp_outliers`)
     passed it, so ``e`` lies within the check's floor ``c = max(grid_outlier_min_ms, grid_outlier_k·σ_grid)`` of a whole
@@ -1349,11 +1594,23 @@ def _grid_vouched(h: np.ndarray, sigma_grid: float | None, period_ns: float | No
     a lost packet reads as ``h ≥ T - c``) and channels without a checked grid keep the tail bound. Before this,
     a short channel's spikes alone could exceed 1 % of its messages (binomial: 8 of 748 ambient messages at 5 Hz,
     0.3 % spikes of 15-45 ms) and the p99 bound took their heights: the 16x flight_4000m campaign `failed`
-    (ambient, bound 4.87 ms, true p99 0.008 ms)."""
+    (ambient, bound 4.87 ms, true p99 0.008 ms).
+
+    ``pos`` (message indices of ``h`` in a channel of ``n``): nothing is vouched within half a grid-check
+    window (``stamp_window // 2`` messages) of either end. The grid check compares a stamp with the circular
+    median of its neighbours' phases; at an end the neighbours lie on one side only, and a run of stamps there
+    on another clock (a step or reset in the first or last seconds) can be the majority of its own reference
+    (review 14d: a +50 ms step 2 s after the start at 5 Hz, its 10 residuals of 50 ms vouched as spikes,
+    verdict ok). Their residuals keep the tail bound; a genuine spike there is one message (0.3 % of them),
+    which moves no p99 unless 1 % of the channel lies within those 2·15 messages."""
     if sigma_grid is None or not period_ns or not len(h):
         return np.zeros(len(h), dtype=bool)
     check = max(p.grid_outlier_min_ms * NS_PER_MS, p.grid_outlier_k * sigma_grid)
-    return h < period_ns - check
+    ok = h < period_ns - check
+    if pos is not None:
+        half = p.stamp_window // 2
+        ok &= (pos >= half) & (pos < n - half)
+    return ok
 
 
 def _quality(y, model, fitted, outlier, constant_seg, ambiguous, noise, sigma_grid, thr, p,
@@ -1388,7 +1645,7 @@ def _quality(y, model, fitted, outlier, constant_seg, ambiguous, noise, sigma_gr
     lam = noise["lambda_ns"]
     t_mask, x_c = tail_excess(r[oi], lam, sigma) if len(oi) else (np.zeros(0, dtype=bool), float("inf"))
     tail = oi[t_mask]
-    vouched = _grid_vouched(r[tail], sigma_grid, period_ns, p)
+    vouched = _grid_vouched(r[tail], sigma_grid, period_ns, p, tail, len(y))
     tail_grid, tail = tail[vouched], tail[~vouched]
     b[tail] = np.maximum(b[tail], r[tail] + misfit)
     b[outlier] = outlier_b
@@ -1532,9 +1789,10 @@ def stream_verdict(report: dict[str, Any], p: AlignParams) -> dict[str, Any]:
 
     failed: bound > ``failed_ms`` (or no bound: nothing could be fitted); degraded: bound > ``goal_ms``,
     or an up-down plateau that could be congestion or two clock steps, or a latency disagreement found
-    by cross-correlation (:func:`cross_check`); ok otherwise. Streams without a sender clock (every channel
-    ``method: none``) are ``ok`` with no bound (``None``: nothing was fitted, which is not a verified 0; their
-    only time is the logger's), and say so in their reasons.
+    by cross-correlation (:func:`cross_check`), or a step threshold above ``goal_ms`` (a step between the
+    goal and the threshold is unseen and not in the bound, review 14d); ok otherwise. Streams without a sender
+    clock (every channel ``method: none``) are ``ok`` with no bound (``None``: nothing was fitted, which is not a
+    verified 0; their only time is the logger's), and say so in their reasons.
     """
     reasons = []
     if report.get("method") == ["none"] and report.get("bound_p99_ms") is None:
@@ -1560,6 +1818,15 @@ def stream_verdict(report: dict[str, Any], p: AlignParams) -> dict[str, Any]:
         verdict = "degraded"
         why = report.get("ambiguous_why") or ["latency plateau: congestion or two clock steps"]
         reasons.append(f"{report['ambiguous']} ambiguous finding(s): {'; '.join(why)}")
+    thr = report.get("step_threshold_ms")
+    if thr is not None and float(thr) > p.goal_ms and verdict == "ok":
+        # a clock step below the change points' threshold is not seen and puts the messages after it off by its
+        # size, which the residuals do not show (they follow the envelope of the wrong clock): with thr > goal a
+        # step between goal and thr passes unseen (review 14d: 70 % drops at 2 Hz, thr 1.68 ms, a 1.5 ms step,
+        # true p99 1.11 ms, bound 0.79). Not a bound (the step may not be there): the verdict says so.
+        verdict = "degraded"
+        reasons.append(f"clock steps below {float(thr):.2f} ms are not detectable (step threshold > "
+                       f"{p.goal_ms:g} ms goal)")
     if extra > 0 and verdict == "ok":
         verdict = "degraded"
     if extra > 0 and report.get("xcorr_partner") == "command":
