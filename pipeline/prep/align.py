@@ -652,7 +652,7 @@ def edge_steps(x: np.ndarray, y: np.ndarray, detail: list[dict], found: list[dic
     The change points compare medians of up to ``jump_window_blocks`` block minima on each side; at a channel's
     start or end one side holds a block or two, and a block that mixes two clocks shows the lower one: a
     +5 ms step 3-12 s after the start of a 5 Hz channel (15-60 messages on the other clock, higher) left no
-    change point (review 14d: 154 of 1,344 edge runs silent at 5-50 Hz x 160 s). Here the latencies of the
+    change point (review 14d: 153 of 1,152 edge runs silent at 5-50 Hz x 160 s). Here the latencies of the
     first and last ``2E`` messages, detrended by the block minima's drift (:func:`_block_slope`), are cut at
     message level into stretches of constant floor as in :func:`refine_merged_steps` (each stretch's messages
     its floor plus ``Exp(λ)``: cost ``Σ(r - min r)/λ`` nats, ``1.5·ln m`` per stretch, ≥ 10 messages; a cut
