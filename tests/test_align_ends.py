@@ -80,21 +80,17 @@ def test_a_level_below_its_neighbours_is_no_congestion():
     assert true_p99 < 1.0 and rep["verdict"] == "ok"
 
 
-#: a plateau of 10 s at 5 Hz (50 messages, two blocks) lies inside the change points' window on both sides and is
-#: seen by none of the tests (open: docs/alignment.md, "Channel ends (review 14d)")
-_SHORT = pytest.mark.xfail(strict=True, reason="known silent: a two-block plateau inside the change-point window")
-
-
-@pytest.mark.parametrize("size,length,seed", [(2.5, 40.0, 5), (-2.5, 40.0, 5), (1.5, 40.0, 5),
-                                              pytest.param(1.5, 10.0, 1, marks=_SHORT),
-                                              pytest.param(2.5, 10.0, 1, marks=_SHORT),
-                                              pytest.param(-1.5, 10.0, 5, marks=_SHORT)])
+@pytest.mark.parametrize("size,length,seed", [(2.5, 40.0, 5), (-2.5, 40.0, 5), (1.5, 40.0, 5), (1.5, 10.0, 1),
+                                              (2.5, 10.0, 1), (-1.5, 10.0, 5)])
 def test_a_plateau_between_opposite_steps_is_aligned_or_flagged(size, length, seed):
     """Two opposite steps `length` s apart at 5 Hz x 300 s: the plateau between them was taken as congestion
     (above or below its neighbours) or as a burst of late stamps (below them), its messages on the wrong clock by
-    `size`, verdict ok (the review's silent runs)."""
+    `size`, verdict ok (the review's silent runs). A 10 s plateau (50 messages, two blocks) is too short for the
+    change points' medians of five blocks on each side: found by the short-plateau regions of ``edge_steps``."""
     true_p99, rep = _review_run({"steps_ms": [[120.0, size], [120.0 + length, -size]]}, seed, 5.0, 300.0)
     assert not (rep["verdict"] == "ok" and true_p99 > 1.0), (true_p99, rep["alignment_bound_p99_ms"])
+    (ch,) = rep["channels"].values()
+    assert len(ch["steps"]) == 2 and true_p99 < 1.0
 
 
 def test_the_grid_reference_at_the_ends_is_not_the_edge_stamps_own():

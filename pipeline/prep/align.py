@@ -657,7 +657,9 @@ def edge_steps(x: np.ndarray, y: np.ndarray, detail: list[dict], found: list[dic
     message level into stretches of constant floor as in :func:`refine_merged_steps` (each stretch's messages
     its floor plus ``Exp(λ)``: cost ``Σ(r - min r)/λ`` nats, ``1.5·ln m`` per stretch, ≥ 10 messages; a cut
     counts where floor and lower quartile move the same way by ``thr`` and ``thr/2``: :func:`_confirmed_cuts`).
-    A cut of ``max_latency_ms`` or more is a clock step or reset whatever the grid says (a step of whole periods
+    The same cut runs around the short plateaus of :func:`_short_plateaus` anywhere in the channel; there a cut
+    counts only where the grid confirms it (or it is of ``max_latency_ms`` or more). A cut of ``max_latency_ms``
+    or more is a clock step or reset whatever the grid says (a step of whole periods
     keeps the phase: +1000 ms at 5 Hz) and ends a congested run around it (the run was that clock's stretch;
     returned: (detail, congestion)). Any other cut within ``E`` of the end that lies clear (two blocks) of
     congestion is a clock step where the stamp grid
@@ -671,35 +673,65 @@ def edge_steps(x: np.ndarray, y: np.ndarray, detail: list[dict], found: list[dic
     e_len = (p.jump_window_blocks + 1) * p.block_size
     if n < 40:
         return detail, cong_g
-    _, yb, _, _ = _block_stats(x, y, p.block_size)
-    xb = x[np.arange(len(yb)) * p.block_size] if len(yb) else x[:0]
+    xb, yb, _, _ = _block_stats(x, y, p.block_size)
     slope = float(found[0]["slope"]) if found else (_block_slope(xb, yb) if len(yb) >= 2 else 0.0)
     busy = [(a, b) for a, b, _ in cong_g]
     out = list(detail)
-    regions = [(0, min(2 * e_len, n))] + ([(max(n - 2 * e_len, 0), n)] if n > 2 * e_len else [])
-    for a0, b0 in regions:
+    regions = [(0, min(2 * e_len, n), True)] + ([(max(n - 2 * e_len, 0), n, True)] if n > 2 * e_len else [])
+    regions += [(a, b, False) for a, b in _short_plateaus(xb, yb - slope * xb, thr, p, n)]
+    for a0, b0, at_end in regions:
         parts = _region_cuts_global(x[a0:b0], y[a0:b0] - slope * x[a0:b0], thr)
-        for c, jump in parts:
+        edges = [a0, *[a0 + c for c, _ in parts], b0]
+        for q, (c, jump) in enumerate(parts):
             at = a0 + c
-            if not (at < e_len or at >= n - e_len):
+            lo_q, hi_q = edges[q], edges[q + 2]        # the phase levels on each side stay within the cut's stretches
+            if at_end and not (at < e_len or at >= n - e_len):
                 continue
             huge = abs(jump) >= p.max_latency_ms * NS_PER_MS       # no link explains it: a clock's step or reset
             inside = [(lo, hi) for lo, hi in busy if lo - 2 * p.block_size < at < hi + 2 * p.block_size]
             if inside and not huge:
                 continue
-            near = [d for d in out if abs(at - d["split"]) < 2 * p.block_size]
+            near = [d for d in out if abs(at - d["split"]) < 2 * p.block_size and not d.get("edge")]
             # a change point next to it that measured another step (a block mixing two clocks shows the lower):
             # the message-level cut, confirmed by the grid, replaces it; one of the same size stands
-            if any(abs(d["jump_ns"] - jump) <= max(thr, 0.5 * abs(jump)) for d in near):
+            if any(abs(d["jump_ns"] - jump) <= max(thr, 0.5 * abs(jump)) for d in near) or \
+                    any(d.get("edge") and abs(at - d["split"]) < 10 for d in out):   # the same cut from two regions
                 continue
             g = grid() if callable(grid) else grid
-            if g is not None and not huge and not _phase_confirms(g, a0, b0, [(c, jump)]):
+            if g is not None and not huge and not _phase_confirms(g, lo_q, hi_q, [(at - lo_q, jump)]):
+                continue
+            if g is None and not huge and not at_end:      # inside a channel only the grid tells a step from a burst
                 continue
             out = [d for d in out if d not in near]
             out.append({"split": at, "jump_ns": jump, "lo": at, "hi": at, "refined": True, "edge": True})
             cong_g = [cg for cg in cong_g if (cg[0], cg[1]) not in inside]
             busy = [b for b in busy if b not in inside]
     return sorted(out, key=lambda d: d["split"]), cong_g
+
+
+def _short_plateaus(xb: np.ndarray, eb: np.ndarray, thr: float, p: AlignParams, n: int) -> list[tuple[int, int]]:
+    """Message regions around runs of at most ``jump_window_blocks - 1`` block minima (detrended, ``eb``) that lie
+    ``thr`` or more off the running median of 2k - 1 blocks, all to one side: a plateau between two opposite
+    steps too short for the change points (their medians of k blocks on each side do not move for fewer than
+    k/2 blocks: review 14d, 50 messages at 5 Hz 1.5-2.5 ms off, ok with true p99 1.5-2.9 ms). Each region spans
+    the run and two blocks on each side (:func:`edge_steps` cuts it at message level)."""
+    k, blk = p.jump_window_blocks, p.block_size
+    if len(eb) < 2 * k + 1:
+        return []
+    dev = eb - _running_median(eb, 2 * k - 1)
+    side = np.where(dev >= thr, 1, np.where(dev <= -thr, -1, 0))
+    out, j = [], 0
+    while j < len(side):
+        if side[j] == 0:
+            j += 1
+            continue
+        e = j
+        while e + 1 < len(side) and side[e + 1] == side[j]:
+            e += 1
+        if e - j + 1 < k:
+            out.append((max((j - 2) * blk, 0), min((e + 3) * blk, n)))
+        j = e + 1
+    return out
 
 
 def _region_cuts_global(xs: np.ndarray, r: np.ndarray, thr: float) -> list[tuple[int, float]]:
