@@ -636,7 +636,10 @@ def cmd_list(args: argparse.Namespace) -> int:
         print(f"{r['id']:<{w}} {r['kind']:<7} {r['source']:<6} {status_text(r)}")
         pad = " " * (w + 16)
         print(f"{pad}{r['plant']}")
-        if r.get("alignment") and r["alignment"] != "ok":
+        if r.get("alignment") == "unchecked":
+            print(f"{pad}clock alignment unchecked: no stream with a sender clock, times taken as logged "
+                  "(prepare/alignment_verdict.json)")
+        elif r.get("alignment") and r["alignment"] != "ok":
             print(f"{pad}clock alignment {r['alignment']} (prepare/alignment_verdict.json)")
         for stage, why in r["skipped"].items():
             if stage not in ("label", "labels", "ingest", "fuse"):

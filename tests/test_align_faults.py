@@ -311,6 +311,28 @@ def test_verdict_file_gates_labels_and_shows_in_campaign_list(tmp_path):
     assert row["alignment"] == "failed"
 
 
+def test_a_campaign_with_nothing_to_check_is_unchecked_labeled_and_listed_as_such(tmp_path):
+    """Streams without a sender clock (a stand or DataFlash log: one logger clock) are `unchecked`, not `ok`: the
+    campaign says so in alignment_verdict.json and `haarn campaign list`, the label gate lets it through (only
+    `failed` stops labels), and the fusion summary does not count it as flagged."""
+    from pipeline.cli import campaign_status
+    from pipeline.prep.prepare import alignment_verdict
+    from pipeline.reports.fusion_summary import summarise
+
+    p = AlignParams()
+    rep = {"stand": {"method": ["none"], "bound_p99_ms": None, "n": 12}}
+    rep["stand"].update(stream_verdict(rep["stand"], p))
+    v = alignment_verdict(rep, p, "x")
+    assert v["verdict"] == "unchecked" and v["labels_allowed"] is True and v["messages"] == {}
+    assert alignment_verdict({}, p, "x")["verdict"] == "unchecked"         # a campaign without streams
+    folder = tmp_path / "data" / "interim" / "x" / "prepare"
+    folder.mkdir(parents=True)
+    (folder / "alignment_verdict.json").write_text(json.dumps(v))
+    assert campaign_status(tmp_path, "x", {"kind": "chamber", "raw": "data/raw/x"})["alignment"] == "unchecked"
+    s = summarise({"x": {"alignment_verdict": "unchecked"}, "y": {"alignment_verdict": "degraded"}})
+    assert s["overall"]["campaigns_alignment_flagged"] == ["y"]
+
+
 def test_misspelt_align_key_is_rejected():
     from pipeline.prep.prepare import PrepareError, merged_params
 

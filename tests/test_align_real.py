@@ -68,7 +68,7 @@ def test_px4_timestamp_sample_is_the_aligned_time(tmp_path):
     assert np.array_equal(baro["t_ns"].to_numpy(), np.sort(sample_ns))
     aligned, rep = align_stream(baro, "baro", AlignParams(latency_floor_ms={"default": 3.0}))
     assert np.array_equal(aligned["t_ns"].to_numpy(), np.sort(sample_ns))       # 0 ms from its sample stamps
-    assert rep["method"] == ["none"] and rep["alignment_bound_p99_ms"] is None and rep["verdict"] == "ok"
+    assert rep["method"] == ["none"] and rep["alignment_bound_p99_ms"] is None and rep["verdict"] == "unchecked"
     assert any("not fitted" in why for why in rep["verdict_reasons"])
 
 

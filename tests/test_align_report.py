@@ -30,7 +30,7 @@ def test_counts_are_per_stream_and_unfitted_streams_have_no_bound():
     assert esc["fits"] == 1                                    # six motors, one shared fit
     assert esc["jumps"] == 1 and esc["outliers_early"] == 10   # not 6 and 60
     assert all(c["jumps"] == 1 for c in esc["channels"].values())
-    assert stand["method"] == ["none"] and stand["alignment_bound_p99_ms"] is None and stand["verdict"] == "ok"
+    assert stand["method"] == ["none"] and stand["alignment_bound_p99_ms"] is None and stand["verdict"] == "unchecked"
     assert alignment_bound_metrics(rep) == {"esc": esc["alignment_bound_p99_ms"], "stand": None}
     # an alignment.json written before (bound 0.0 for an unfitted stream) is still shown as not fitted
     assert alignment_bound_metrics({"stand": {**stand, "alignment_bound_p99_ms": 0.0}}) == {"stand": None}

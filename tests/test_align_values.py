@@ -98,8 +98,11 @@ def V(p=None, **report):
 
 
 def test_stream_verdict_without_a_bound():
-    assert V(n=0) == {"alignment_bound_p99_ms": None, "verdict": "ok", "verdict_reasons": []}
-    assert V() == {"alignment_bound_p99_ms": None, "verdict": "ok", "verdict_reasons": []}
+    # nothing to check (no messages, or no sender clock) is `unchecked`, never `ok`: no claim of the goal
+    nothing = {"alignment_bound_p99_ms": None, "verdict": "unchecked", "verdict_reasons": ["no messages: nothing to align"]}
+    assert V(n=0) == nothing and V() == nothing
+    assert V(n=9, method=["none"]) == {"alignment_bound_p99_ms": None, "verdict": "unchecked", "verdict_reasons": [
+        "no sender clock: not fitted (the logger's time is taken as it is, no bound)"]}
     assert V(n=5, bound_p99_ms=None) == {"alignment_bound_p99_ms": None, "verdict": "failed",
                                           "verdict_reasons": ["no clock fit"]}
 
@@ -650,7 +653,8 @@ def test_align_stream_of_nothing_and_of_rows_without_a_session():
                    "congestion_bursts": 0, "ambiguous": 0, "ambiguous_why": [],
                    "stamp_noise_ms": None, "step_threshold_ms": None, "pieces_max": 0, "method": [],
                    "residual_p50_ms": None, "residual_p99_ms": None, "residual_max_ms": None, "bound_p99_ms": None,
-                   "alignment_bound_p99_ms": None, "verdict": "ok", "verdict_reasons": []}
+                   "alignment_bound_p99_ms": None, "verdict": "unchecked",
+                   "verdict_reasons": ["no messages: nothing to align"]}
     # a row whose session is NaN has no channel: it keeps its stamp and pandas places it (last)
     df = pd.DataFrame({"t_ns": [5, 1, 3, 2, 4], "session": ["s", "s", None, "s", "s"], "motor": [0, 1, 0, 1, 0]})
     out, rep = align.align_stream(df, "stand", AlignParams())
@@ -673,8 +677,13 @@ def test_campaign_verdict_is_the_worst_stream_with_bounds_checks_and_reasons():
                  "reasons": {"gps": ["p99 error bound 1.50 ms > 1 ms"]}}
     reports["baro"]["verdict"] = "failed"
     assert align.campaign_verdict(reports)["verdict"] == "failed"
-    assert align.campaign_verdict({}) == {"verdict": "ok", "streams": {}, "bound_p99_ms": {},
+    # a campaign none of whose streams could be checked (or with none) says so; one checked stream decides
+    assert align.campaign_verdict({}) == {"verdict": "unchecked", "streams": {}, "bound_p99_ms": {},
                                           "floor_checked_to_ms": {}, "reasons": {}}
+    logger_only = {"stand": {"verdict": "unchecked", "alignment_bound_p99_ms": None, "n": 7}}
+    assert align.campaign_verdict(logger_only)["verdict"] == "unchecked"
+    assert align.campaign_verdict({**logger_only, "baro": {"verdict": "ok", "alignment_bound_p99_ms": 0.2,
+                                                           "n": 5}})["verdict"] == "ok"
 
 
 # ------------------------------------------------------------------------------------------- change points

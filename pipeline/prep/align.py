@@ -47,7 +47,7 @@ says it is too short to bound its floor (verdict at best degraded).
 What it knows about its own error: per channel a p99 error *bound* from the residuals, not from truth
 (:func:`_quality`): the misfit (how far the block minima of the residuals wander: missed steps, curvature,
 pinning) plus 2.576 σ of the stamp noise, more for salvaged outliers, ambiguous plateaus and cross-check
-disagreements; and a verdict ok / degraded / failed against ``goal_ms`` (:func:`stream_verdict`). See
+disagreements; and a verdict ok / degraded / failed against ``goal_ms`` (unchecked: nothing to check) (:func:`stream_verdict`). See
 ``docs/alignment.md`` for the sizes each check resolves and what stays invisible.
 
 Residuals reported per stream are the estimated latencies above the floor, ``ℓ̂ = y - envelope(x)``.
@@ -1822,19 +1822,23 @@ def stream_verdict(report: dict[str, Any], p: AlignParams) -> dict[str, Any]:
     failed: bound > ``failed_ms`` (or no bound: nothing could be fitted); degraded: bound > ``goal_ms``,
     or an up-down plateau that could be congestion or two clock steps, or a latency disagreement found
     by cross-correlation (:func:`cross_check`), or a step threshold above ``goal_ms`` (a step between the
-    goal and the threshold is unseen and not in the bound, review 14d); ok otherwise. Streams without a sender
-    clock (every channel ``method: none``) are ``ok`` with no bound (``None``: nothing was fitted, which is not a
-    verified 0; their only time is the logger's), and say so in their reasons.
+    goal and the threshold is unseen and not in the bound, review 14d); ok otherwise. ``unchecked``: nothing to
+    check -- a stream without a sender clock (every channel ``method: none``; its only time is the logger's, taken
+    as it is) or without messages; no bound (``None``, which is not a verified 0), and the reason says which. The
+    label gate treats it as ``ok`` (only ``failed`` stops labels); it is not a claim of ±``goal_ms``.
     """
     reasons = []
     if report.get("method") == ["none"] and report.get("bound_p99_ms") is None:
-        return {"alignment_bound_p99_ms": None, "verdict": "ok",
+        return {"alignment_bound_p99_ms": None, "verdict": "unchecked",
                 "verdict_reasons": ["no sender clock: not fitted (the logger's time is taken as it is, no bound)"]}
+    if not report.get("n") and report.get("bound_p99_ms") is None and not report.get("xcorr_disagreement_ms"):
+        return {"alignment_bound_p99_ms": None, "verdict": "unchecked",
+                "verdict_reasons": ["no messages: nothing to align"]}
     bound = report.get("bound_p99_ms")
     extra = float(report.get("xcorr_disagreement_ms") or 0.0)
     if bound is not None:
         bound = float(bound) + extra
-    if bound is None:
+    if bound is None:                   # no messages but a partner's disagreement: degraded below, bound unknown
         verdict = "failed" if report.get("n") else "ok"
         if report.get("n"):
             reasons.append("no clock fit")
@@ -1873,15 +1877,18 @@ def stream_verdict(report: dict[str, Any], p: AlignParams) -> dict[str, Any]:
     return {"alignment_bound_p99_ms": bound, "verdict": verdict, "verdict_reasons": reasons}
 
 
-VERDICT_ORDER = ("ok", "degraded", "failed")
+#: Worst last. ``unchecked`` (nothing could be checked: no sender clock, no messages) ranks below ``ok``: a campaign
+#: is ``unchecked`` only when none of its streams was checked, and ``ok`` says that every checked one met the goal.
+VERDICT_ORDER = ("unchecked", "ok", "degraded", "failed")
 #: The setting that turns the tick check off, named in every tick-check disagreement (:func:`stream_verdict`).
 TICK_CHECK_SETTING = "align.tick_check: false"
 
 
 def campaign_verdict(reports: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """The campaign's verdict is its worst stream's (the file the label stage and ``haarn campaign list`` read)."""
+    """The campaign's verdict is its worst stream's (the file the label stage and ``haarn campaign list`` read);
+    ``unchecked`` when no stream could be checked (none has a sender clock, or there are no streams)."""
     per = {s: r.get("verdict", "ok") for s, r in sorted(reports.items())}
-    worst = max(per.values(), key=VERDICT_ORDER.index, default="ok")
+    worst = max(per.values(), key=VERDICT_ORDER.index, default="unchecked")
     return {"verdict": worst, "streams": per,
             "bound_p99_ms": {s: r.get("alignment_bound_p99_ms") for s, r in sorted(reports.items())},
             # every bound assumes the declared latency floor: how far a cross-check verified it (None: no partner)

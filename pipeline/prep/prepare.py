@@ -4,8 +4,8 @@
 ``data/interim/<id>/aligned.parquet`` (CONTRACTS §6) and ``data/interim/<id>/prepare/``:
 ``ledger.json`` (ticks: in = out + removed), ``ledger_streams.json`` (messages per stream, same identity),
 ``alignment.json`` (clock fit per stream and channel: error bound, steps, outliers, congestion, verdict),
-``alignment_verdict.json`` (the campaign's verdict ok/degraded/failed, read by the label stage and
-``haarn campaign list``), ``quality.json`` (gaps, GPS gate, SOC range) and ``aligned_stamps.parquet`` (every
+``alignment_verdict.json`` (the campaign's verdict ok/degraded/failed, or unchecked when no stream has a sender
+clock; read by the label stage and ``haarn campaign list``), ``quality.json`` (gaps, GPS gate, SOC range) and ``aligned_stamps.parquet`` (every
 kept message's sender stamp and aligned time: stream, session, t_sensor_ns, t_ns; the fuse stage's quality
 report compares them with the simulator's true instants instead of re-running the alignment).
 
@@ -169,7 +169,7 @@ def alignment_verdict(alignment: dict[str, Any], ap: AlignParams, campaign: str)
     v.update(campaign=campaign, goal_ms=ap.goal_ms, failed_ms=ap.failed_ms, cross_checks=dict(sorted(checks.items())),
              labels_allowed=bool(v["verdict"] != "failed" or ap.label_if_failed),
              messages={s: alignment_message(s, r, campaign) for s, r in sorted(alignment.items())
-                       if r.get("verdict", "ok") != "ok"})
+                       if r.get("verdict", "ok") not in ("ok", "unchecked")})
     return v
 
 

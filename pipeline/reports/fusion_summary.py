@@ -3,9 +3,9 @@
 
 Per campaign: ``alignment_p99_ms`` (stream -> ms, against the simulator's clocks; null without truth),
 ``alignment_bound_p99_ms`` (stream -> ms, the truth-free bound of ``pipeline.prep.align``; it must be >= the
-former), ``alignment_verdict`` (ok / degraded / failed),
+former), ``alignment_verdict`` (ok / degraded / failed; unchecked: no stream had a sender clock to check),
 ``rmse_fused_m``, ``rmse_gps_m``, ``rmse_baro_m`` (against truth, same ticks) and the fusion counts.
-Overall (over the campaigns whose alignment verdict is ok; the others are listed in
+Overall (over the campaigns whose alignment verdict is ok or unchecked; degraded and failed ones are listed in
 ``campaigns_alignment_flagged``): ``alignment_p99_ms`` and ``alignment_bound_p99_ms`` = the worst campaign per stream; RMSEs pooled over campaigns (root of the
 tick-weighted mean square); ``rmse_reduction_vs_gps_pct`` from the pooled RMSEs; ``fused_beats_both``
 true only if it holds in every campaign that has GPS and truth.
@@ -39,7 +39,7 @@ def summarise(per_campaign: dict[str, dict[str, Any]]) -> dict[str, Any]:
     campaigns = {cid: {k: m.get(k) for k in KEYS if k in m} for cid, m in sorted(per_campaign.items())}
     # A campaign whose own (truth-free) alignment verdict is not ok -- the clock-fault stress campaign, or a
     # real one with bad clocks -- is reported per campaign but left out of the overall figures.
-    flagged = sorted(c for c, m in campaigns.items() if m.get("alignment_verdict") not in (None, "ok"))
+    flagged = sorted(c for c, m in campaigns.items() if m.get("alignment_verdict") not in (None, "ok", "unchecked"))
     pool = {c: m for c, m in campaigns.items() if c not in flagged}
     worst: dict[str, float] = {}
     for m in pool.values():
