@@ -229,6 +229,12 @@ evaluate:                 # closed-loop scenarios (pipeline/evaluation/schedule.
   # the continuous hold, evaluate.sweep); with it, network on main's model meets every figure, but retrains at
   # train.seed 390/391 trip Table 3 (5/5; rotor_map too) and 390 has INT8 - FP32 0.25 %: rotor_map stays the default.
   haarn_omega_source: rotor_map
+  # haarn's thermal protection by the operating point (pipeline/control/thermal.py; every key: ThermalSteerConfig):
+  # from margin_c below table3.threshold_c on the PT1000 reading (released release_k further below) the collective is
+  # the calibrated plant's least-motor-loss one for the demand in the sensed air (speed from the rotor map). Without
+  # it, Table 3's 0 trips held for main's model only; retrains at train.seed 390/391 tripped 5/5 (docs/evaluation.md,
+  # "Thermal protection by the operating point", 2026-12-24). trigger: off = the network's collective always.
+  haarn_thermal: {trigger: temperature, margin_c: 10.0, release_k: 5.0}
   # The envelope (pipeline/closedloop/envelope.py): static and closed loop (thrust capacity at the saturated
   # altitude-hold demand on a shared grid, one pool of batches); every key: EnvelopeConfig there.
   envelope: {closed_loop: true}

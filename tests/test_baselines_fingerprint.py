@@ -30,7 +30,7 @@ PARAMS = {"seed": 2, "evaluate": {
                  "thermal_duration_s": 4.0, "thermal_mass_step_kg": 12.0, "seeds": 1, "leap": LEAP}}}
 #: Each HAARN-only key at a non-default value.
 HAARN_CHANGED = {"haarn_omega_source": "network", "haarn_current_limit": "instantaneous", "haarn_demand_cap": "none",
-                 "guard": {"deadline_ms": 5.0}}
+                 "guard": {"deadline_ms": 5.0}, "haarn_thermal": {"trigger": "off"}}
 
 
 def _params(over: dict) -> dict:

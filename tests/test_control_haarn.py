@@ -504,7 +504,8 @@ def test_evaluate_config_checks_the_haarn_head_keys():
 @pytest.mark.parametrize("source", ["network", "rotor_map"])
 def test_evaluate_haarn_flies_the_speed_of_its_omega_source_below_capacity(source):
     """The evaluate stage's `haarn` (params.yaml through ``stage_config`` and ``build_controller``, FP32 and INT8
-    slots), with ``haarn_omega_source`` as given: in nominal conditions below capacity the Actuation's δ is the
+    slots), with ``haarn_omega_source`` as given: in nominal conditions below capacity (and below the thermal rule's
+    margin: PT1000 reading < 80 °C, pipeline.control.thermal) the Actuation's δ is the
     model's output and its ω is the model's ω ("network") or the calibrated rotor map's ω for the demand at that
     δ in the sensed air ("rotor_map", the default); the ESC clamp is the static limit (``sustained``). The stand-in's
     speed is 400 rpm off the plant's, so the two sources differ by > 300 rpm: a controller that flew another speed
@@ -519,7 +520,7 @@ def test_evaluate_haarn_flies_the_speed_of_its_omega_source_below_capacity(sourc
         c = build_controller(name, cfg, P, P, models, 50.0)
         assert (c.mode, c.omega_source, c.speed_map is None) == ("direct", source, source == "network")
         for alt, tc, demand, tm in ((0.0, 15.0, T_MISSION, 30.0), (4000.0, 10.0, 0.9 * T_MISSION, 60.0),
-                                    (5500.0, -17.5, 1.1 * T_MISSION, 80.0)):
+                                    (5500.0, -17.5, 1.1 * T_MISSION, 75.0)):
             p = float(atmosphere.isa(alt).pressure_pa)
             o = obs(alt_m=alt, pressure_pa=p, amb_temp_c=tc, motor_temp_c=tm, thrust_demand_n=demand)
             a = c.actuation(o, 0.05)

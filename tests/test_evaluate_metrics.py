@@ -374,12 +374,13 @@ def test_guard_and_loop_gain_tables_render_line_for_line():
     from pipeline.evaluation.report import _md_diagnostics, _md_guard_and_bound
 
     gn = {"haarn_fp32": {"table1": {"runs": 5, "trips": {}, "pid_ticks": 3, "pid_tick_share": 0.0125,
-                                    "conflicts": 29, "conflict_ticks": 161, "demand_saturated_ticks": 2}}}
+                                    "conflicts": 29, "conflict_ticks": 161, "demand_saturated_ticks": 2,
+                                    "thermal_steer_ticks": 7}}}
     assert _md_guard_and_bound({"guard_nominal": gn}) == [
         "## Guard in the nominal scenarios (no injected fault)", "",
         "| model | scenario | runs | trips by reason | ticks in pure PID (share) | I_limit/thrust conflicts (ticks) "
-        "| ticks with the demand above capacity |", "|---|---|---|---|---|---|---|",
-        "| haarn_fp32 | table1 | 5 | — | 3 (1.2 %) | 29 (161) | 2 |", ""]
+        "| ticks with the demand above capacity | ticks on the thermal rule |", "|---|---|---|---|---|---|---|---|",
+        "| haarn_fp32 | table1 | 5 | — | 3 (1.2 %) | 29 (161) | 2 | 7 |", ""]
     dg = {"haarn_paper": {"mode": "feedforward", "inputs": ["alt_m", "omega_rpm"], "static_loop_gain": 1.1875,
                           "domega_opt_domega": 0.246, "domega_opt_dcurrent_rpm_per_a": float("nan")}}
     lines = _md_diagnostics({"haarn_diagnostics": dg, "scenarios": {"table1": {"haarn_paper": {"omega_sp_std_rpm": 60.2}}}})

@@ -27,7 +27,10 @@ Two deployments of a model Y = (ω_opt, δ_pitch, I_limit) = f(X):
   the thermal protection (PT1000 threshold) remains the hard stop. With ``current_limit_mode="sustained"`` (the
   default of ``evaluate.haarn_current_limit``) that check is all the learned limit does: it is a sustained
   (thermal) limit, and the ESC's instantaneous clamp stays at the static limit, as for every baseline (see
-  CURRENT_LIMIT_MODES).
+  CURRENT_LIMIT_MODES). Thermal protection by the operating point (``thermal``, 2026-12-24): within a margin of the
+  protection threshold on the PT1000 reading the collective is the calibrated plant's least-motor-loss one for the
+  demand, its speed from the calibrated rotor map (pipeline.control.thermal; counted: ``thermal_steer_ticks``); the
+  conflict above is then checked on that point.
 
 Which Observation field feeds each model input is the model's own declaration (``input_quantities``, from
 ``pipeline.learn.model.INPUT_QUANTITIES``): a model trained on the ESC input current reads ``esc_input_current_a``.
@@ -78,6 +81,7 @@ from . import Actuation, Observation, SeaLevelThrustMap
 from ..config import reject_unknown_keys
 from ..physics import plant as _pl, quasistatic
 from .capacity import CapacityRule
+from .thermal import LeastLossRule, ThermalSteer, ThermalSteerConfig
 
 
 @dataclass
@@ -550,7 +554,8 @@ class HaarnController:
                  guard: GuardConfig | None = None, mode: str = "feedforward",
                  input_quantities: tuple[str, ...] | None = None, clock: Callable[[], float] = time.perf_counter,
                  need_margin: float = 1.1, omega_source: str = "network", current_limit_mode: str = "instantaneous",
-                 demand_cap: str = "none"):
+                 demand_cap: str = "none", thermal: ThermalSteerConfig | None = None,
+                 thermal_threshold_c: float = float("inf")):
         if mode not in ("direct", "feedforward"):
             raise ValueError(f"HaarnController {name}: mode must be 'direct' or 'feedforward', got {mode!r}")
         if omega_source not in OMEGA_SOURCES:
@@ -571,6 +576,13 @@ class HaarnController:
         self.capacity = CapacityRule(params, static_current_limit_a)
         self.omega_source = omega_source
         self.speed_map = RotorSpeedMap(params) if omega_source == "rotor_map" else None
+        # thermal protection by the operating point (pipeline.control.thermal): direct mode only; off by default
+        thermal = thermal if thermal is not None else ThermalSteerConfig(trigger="off")
+        if thermal.trigger != "off" and mode != "direct":
+            raise ValueError(f"HaarnController {name}: thermal trigger {thermal.trigger!r} needs mode 'direct'")
+        self.thermal = ThermalSteer(thermal, thermal_threshold_c)
+        self.least_loss = LeastLossRule(params, static_current_limit_a) if self.thermal.on else None
+        self.steer_map = (self.speed_map or RotorSpeedMap(params)) if self.thermal.on else None
         self.name = name
         self.model = model
         self.mode = mode
@@ -607,6 +619,7 @@ class HaarnController:
         self.active_ticks = 0
         self.conflicts: Counter = Counter()
         self._in_conflict = False
+        self.thermal.reset()
 
     def capacity_point(self, obs: Observation) -> tuple[float, float, float]:
         """(T_cap, ω, δ): the capacity rule's max-thrust set-point of the calibrated plant in the sensed air (the
@@ -739,14 +752,26 @@ class HaarnController:
         saturated = t_ask < obs.thrust_demand_n
         if saturated:
             self.conflicts["demand_saturated_ticks"] += 1
-        query = None
+        query, smap = None, self.speed_map
+        hot = self.thermal.update(obs.motor_temp_c)
         if saturated and self.demand_cap == "max_thrust":
             rho, t_air = self.air(obs)                           # the capacity rule (pipeline.control.capacity)
             omega, pitch = self.capacity.setpoint(rho, t_air, obs.motor_temp_c, obs.voltage_v)
+        elif hot and np.isfinite(d_cool := self._least_loss_pitch(obs, t_ask)):
+            rho, t_air = self.air(obs)                           # the thermal rule (pipeline.control.thermal)
+            self.conflicts["thermal_steer_ticks"] += 1
+            pitch, smap = d_cool, self.steer_map
+            query = (t_ask, pitch, rho, t_air)
         elif self.speed_map is not None:
             rho, t_air = self.air(obs)
             query = (t_ask, pitch, rho, t_air)
-        return [omega, pitch, i_lim, query]
+        return [omega, pitch, i_lim, query, smap]
+
+    def _least_loss_pitch(self, obs: Observation, thrust_n: float) -> float:
+        """The calibrated plant's least-motor-loss collective for ``thrust_n`` in the sensed air, at the PT1000
+        reading and the bus voltage (:class:`pipeline.control.thermal.LeastLossRule`)."""
+        rho, t_air = self.air(obs)
+        return self.least_loss.pitch_deg(thrust_n, rho, t_air, obs.motor_temp_c, obs.voltage_v)
 
     def _limit(self, omega: float, pitch: float, i_lim: float, need_a: float) -> Actuation:
         """The last step of :meth:`finish` in direct mode: the current limit against the need (a conflict counted)."""
@@ -856,14 +881,14 @@ def finish_batch(ctrls: list, observations: list, pid: list, ys: list, elapsed_m
 
 
 def _speed_maps(ctrls: list, todo: list) -> None:
-    """The speed-map queries of ``todo`` ([row, ω, δ, I_lim, query]) in one call per map; ω := the map's speed."""
+    """The speed-map queries of ``todo`` ([row, ω, δ, I_lim, query, map]) in one call per map; ω := the map's speed."""
     maps: dict[tuple, list] = {}
     for item in todo:
         if item[4] is not None:
-            sm = ctrls[item[0]].speed_map
+            sm = item[5]
             maps.setdefault((id(sm._t), sm.n_exact, id(sm.rotor)), []).append(item)
     for items in maps.values():
-        w = ctrls[items[0][0]].speed_map.omega_rpm_many(*zip(*(it[4] for it in items)))
+        w = items[0][5].omega_rpm_many(*zip(*(it[4] for it in items)))
         for it, w_map in zip(items, w.tolist()):
             if np.isfinite(w_map):
                 it[1] = w_map

@@ -51,7 +51,7 @@ SCHEDULING_KEYS = ("workers", "batched")
 #: ``evaluate`` settings only the HAARN controllers read (``controllers.build_controller``: the guard and the three
 #: modes of ``HaarnController``): no baseline run depends on them, so they are not in the fingerprint, and the stage's
 #: DVC params (dvc.yaml, tested) list every other key of params.yaml's ``evaluate`` section, not these.
-HAARN_ONLY_KEYS = ("guard", "haarn_omega_source", "haarn_current_limit", "haarn_demand_cap")
+HAARN_ONLY_KEYS = ("guard", "haarn_omega_source", "haarn_current_limit", "haarn_demand_cap", "haarn_thermal")
 
 
 def plants(root: Path, params: dict, calibrated: PlantParams | None = None,

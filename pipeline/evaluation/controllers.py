@@ -10,6 +10,7 @@ from typing import Any, Callable
 from ..config import Paths
 from ..control.autopilot import AutopilotController
 from ..control.haarn import GuardConfig, HaarnController, RowwiseFp32, TrainingRange
+from ..control.thermal import ThermalSteerConfig
 from ..control.lookup import LookupTableController
 from ..control.oracle import OracleController
 from ..control.pid import PidController
@@ -56,7 +57,12 @@ def build_controller(name: str, cfg: dict, calibrated: PlantParams, true_params:
                                omega_source="network" if paper else cfg.get("haarn_omega_source", "rotor_map"),
                                current_limit_mode="instantaneous" if paper
                                else cfg.get("haarn_current_limit", "sustained"),
-                               demand_cap="none" if paper else cfg.get("haarn_demand_cap", "max_thrust"))
+                               demand_cap="none" if paper else cfg.get("haarn_demand_cap", "max_thrust"),
+                               # the thermal rule (pipeline.control.thermal) against the one protection threshold
+                               # every scenario flies with (evaluate.table3.threshold_c, the sweep's too)
+                               thermal=ThermalSteerConfig(trigger="off") if paper
+                               else ThermalSteerConfig.from_dict(cfg.get("haarn_thermal")),
+                               thermal_threshold_c=float(cfg["table3"]["threshold_c"]))
     raise ValueError(f"evaluate: unknown controller {name!r} (known: {CONTROLLERS})")
 
 

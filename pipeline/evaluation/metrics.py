@@ -245,7 +245,7 @@ def _guard_nominal(results: dict) -> dict:
             if r.controller.startswith("haarn"):
                 d = nominal.setdefault(r.controller, {}).setdefault(
                     table, {"runs": 0, "trips": {}, "pid_ticks": 0, "ticks": 0, "conflicts": 0, "conflict_ticks": 0,
-                            "demand_saturated_ticks": 0})
+                            "demand_saturated_ticks": 0, "thermal_steer_ticks": 0})
                 d["runs"] += 1
                 for k, v in r.fallback_events.items():
                     d["trips"][k] = d["trips"].get(k, 0) + int(v)
@@ -255,6 +255,7 @@ def _guard_nominal(results: dict) -> dict:
                 d["conflicts"] += int(r.conflicts.get("thermal_thrust_conflict", 0))
                 d["conflict_ticks"] += int(r.conflicts.get("thermal_thrust_conflict_ticks", 0))
                 d["demand_saturated_ticks"] += int(r.conflicts.get("demand_saturated_ticks", 0))
+                d["thermal_steer_ticks"] += int(r.conflicts.get("thermal_steer_ticks", 0))
         for c, tabs in nominal.items():
             if table in tabs:
                 tabs[table]["pid_tick_share"] = tabs[table]["pid_ticks"] / max(tabs[table]["ticks"], 1)

@@ -59,7 +59,12 @@ def _haarn_head_text(cfg: dict) -> str:
               "max_thrust": "; above the calibrated plant's capacity in the sensed air the set-point is that plant's "
                             "max-thrust point (the capacity rule of every variable-pitch controller, "
                             "pipeline/control/capacity.py; counted: demand above capacity)"}.get(cap, "")
-    return f"{speed}; {limit}{demand}."
+    th = cfg.get("haarn_thermal") or {}
+    thermal = ("" if th.get("trigger", "temperature") == "off" else
+               f"; within {_fmt(float(th.get('margin_c', 10.0)), 1)} °C of the protection threshold on the PT1000 "
+               "reading the collective is the calibrated plant's least-motor-loss one for the demand in the sensed air "
+               "(the thermal rule, pipeline/control/thermal.py; counted: ticks on the thermal rule)")
+    return f"{speed}; {limit}{demand}{thermal}."
 
 
 def ete_share_of_bound(metrics: dict, controller: str = "haarn_fp32") -> dict[str, float]:
@@ -252,10 +257,11 @@ def _md_guard_and_bound(metrics: dict) -> list[str]:
         L += _md_section_table(
             "Guard in the nominal scenarios (no injected fault)", [],
             ["model", "scenario", "runs", "trips by reason", "ticks in pure PID (share)",
-             "I_limit/thrust conflicts (ticks)", "ticks with the demand above capacity"],
+             "I_limit/thrust conflicts (ticks)", "ticks with the demand above capacity", "ticks on the thermal rule"],
             [[ctrl, table, d["runs"], d["trips"] or "—", f"{d['pid_ticks']} "
               f"({_fmt(100 * d.get('pid_tick_share', float('nan')), 1)} %)",
-              f"{d.get('conflicts', 0)} ({d.get('conflict_ticks', 0)})", d.get("demand_saturated_ticks", 0)]
+              f"{d.get('conflicts', 0)} ({d.get('conflict_ticks', 0)})", d.get("demand_saturated_ticks", 0),
+              d.get("thermal_steer_ticks", 0)]
              for ctrl, per in gn.items() for table, d in per.items()])
     bc = metrics.get("bound_check")
     if bc:

@@ -10,6 +10,7 @@ from typing import Any
 from ..closedloop.envelope import EnvelopeConfig
 from ..config import dataclass_from_dict
 from ..control.haarn import CURRENT_LIMIT_MODES, DEMAND_CAPS, OMEGA_SOURCES, GuardConfig
+from ..control.thermal import ThermalSteerConfig
 from ..physics import atmosphere, quasistatic
 from ..physics.params import NOMINAL_BUS_V, PlantParams
 from ..closedloop.harness import Fault, Scenario
@@ -112,6 +113,10 @@ class EvaluateConfig:
     # set-point in the sensed air), "capacity" =
     # min(T_dem, the calibrated plant's max steady thrust in the sensed air), "none" = T_dem as it is
     haarn_demand_cap: str = "max_thrust"
+    # `haarn`'s thermal protection by the operating point (pipeline.control.thermal.ThermalSteerConfig, checked there):
+    # within margin_c of table3.threshold_c on the PT1000 reading, the calibrated plant's least-motor-loss collective
+    # for the demand (hysteresis release_k); trigger "off" = the network's collective always
+    haarn_thermal: dict = field(default_factory=dict)
     # the flight envelope (pipeline.closedloop.envelope.EnvelopeConfig, checked there): static always, closed loop
     # (capacity at the saturated altitude-hold demand, one pool of batches) unless closed_loop: false
     envelope: dict = field(default_factory=dict)
@@ -122,6 +127,7 @@ class EvaluateConfig:
         cfg = dataclass_from_dict(cls, d, where)
         GuardConfig.from_dict(cfg.guard)                          # same check, same sentence (evaluate.guard)
         EnvelopeConfig.from_dict(cfg.envelope, f"{where}.envelope")
+        ThermalSteerConfig.from_dict(cfg.haarn_thermal, f"{where}.haarn_thermal")
         if cfg.haarn_omega_source not in OMEGA_SOURCES:
             raise ValueError(f"{where}.haarn_omega_source: {cfg.haarn_omega_source!r} is not one of {OMEGA_SOURCES}")
         if cfg.haarn_demand_cap not in DEMAND_CAPS:
