@@ -544,12 +544,13 @@ def campaign_status(root: Path, name: str, entry: dict[str, Any]) -> dict[str, A
     zero = sorted({k for f in ingest_rep.get("files", []) for k in ((f.get("info") or {}).get("all_zero") or {})})
     if zero:
         notes.append("all-zero (absent): " + ", ".join(zero))
-    alignment = None                 # prepare's truth-free clock-alignment verdict
+    alignment, n_streams = None, None   # prepare's truth-free clock-alignment verdict, over how many streams
     vfile = interim / "prepare" / "alignment_verdict.json"
     if vfile.is_file():
         try:
-            alignment = json.loads(vfile.read_text()).get("verdict")
-        except (OSError, ValueError):
+            verdict_doc = json.loads(vfile.read_text())
+            alignment, n_streams = verdict_doc.get("verdict"), len(verdict_doc.get("streams") or {})
+        except (OSError, ValueError, AttributeError):
             alignment = None
     from .vehicles import DEFAULT_VEHICLE, calibrated_path  # lazy: vehicles pulls numba at import; only this path needs it
 
@@ -576,7 +577,7 @@ def campaign_status(root: Path, name: str, entry: dict[str, Any]) -> dict[str, A
         plant += "; these labels are on the uncalibrated datasheet plant"
     return {"id": name, "kind": entry.get("kind", "?"), "raw": entry.get("raw", "?"),
             "source": "sim" if reg.is_simulated(entry) else "real", "done": done, "rows": rows,
-            "skipped": skipped, "lacks": lacks, "notes": notes, "alignment": alignment,
+            "skipped": skipped, "lacks": lacks, "notes": notes, "alignment": alignment, "alignment_streams": n_streams,
             "vehicle": vehicle, "plant_calibrated": (bool(fit.get("calibrated", True)) if cal else None),
             "plant": plant}
 
@@ -637,8 +638,9 @@ def cmd_list(args: argparse.Namespace) -> int:
         pad = " " * (w + 16)
         print(f"{pad}{r['plant']}")
         if r.get("alignment") == "unchecked":
-            print(f"{pad}clock alignment unchecked: no stream with a sender clock, times taken as logged "
-                  "(prepare/alignment_verdict.json)")
+            why = "no streams" if r.get("alignment_streams") == 0 else \
+                "no stream with a sender clock, times taken as logged"
+            print(f"{pad}clock alignment unchecked: {why} (prepare/alignment_verdict.json)")
         elif r.get("alignment") and r["alignment"] != "ok":
             print(f"{pad}clock alignment {r['alignment']} (prepare/alignment_verdict.json)")
         for stage, why in r["skipped"].items():

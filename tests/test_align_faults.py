@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from pipeline.prep.align import AlignParams, fit_clock, relative_latency, stream_verdict
+from pipeline.prep.align import AlignParams, fit_clock, relative_latency, stream_report, stream_verdict
 from pipeline.sim.clocks import FC_CLOCK, ClockFaults, ClockSpec, sample_instants
 
 NS = 1_000_000_000
@@ -48,8 +48,9 @@ def _run(faults: dict, seed: int, rate: float = 50.0, dur_s: float = 300.0, faul
     p = AlignParams()
     fit = fit_clock(s.publish_time_ns, s.log_time_ns, p, floor_ns=DECLARED_FLOOR_NS)
     true_p99 = float(np.percentile(np.abs(fit.t_hat_ns - s.t_true_ns) / 1e6, 99))
-    v = stream_verdict({"bound_p99_ms": fit.quality["bound_p99_ms"], "n": len(s.t_true_ns),
-                        "ambiguous": len(fit.quality["ambiguous"])}, p)
+    # the pipeline's own verdict path (align_stream's stream report: bound, ambiguous findings, step threshold,
+    # ...); review 14e: a verdict built from the bound, n and ambiguous count alone left out step_threshold_ms
+    v = stream_report("sim", [fit], p)
     return fit, true_p99, v
 
 

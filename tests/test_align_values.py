@@ -102,7 +102,8 @@ def test_stream_verdict_without_a_bound():
     nothing = {"alignment_bound_p99_ms": None, "verdict": "unchecked", "verdict_reasons": ["no messages: nothing to align"]}
     assert V(n=0) == nothing and V() == nothing
     assert V(n=9, method=["none"]) == {"alignment_bound_p99_ms": None, "verdict": "unchecked", "verdict_reasons": [
-        "no sender clock: not fitted (the logger's time is taken as it is, no bound)"]}
+        "no separate sender clock: not fitted, the stream's one time is taken as it is (the logger's reception "
+        "time; for a PX4 `timestamp_sample` stream the driver's sample stamp on the flight computer's clock), no bound"]}
     assert V(n=5, bound_p99_ms=None) == {"alignment_bound_p99_ms": None, "verdict": "failed",
                                           "verdict_reasons": ["no clock fit"]}
 
@@ -679,7 +680,7 @@ def test_campaign_verdict_is_the_worst_stream_with_bounds_checks_and_reasons():
     assert align.campaign_verdict(reports)["verdict"] == "failed"
     # a campaign none of whose streams could be checked (or with none) says so; one checked stream decides
     assert align.campaign_verdict({}) == {"verdict": "unchecked", "streams": {}, "bound_p99_ms": {},
-                                          "floor_checked_to_ms": {}, "reasons": {}}
+                                          "floor_checked_to_ms": {}, "reasons": {"campaign": ["no streams"]}}
     logger_only = {"stand": {"verdict": "unchecked", "alignment_bound_p99_ms": None, "n": 7}}
     assert align.campaign_verdict(logger_only)["verdict"] == "unchecked"
     assert align.campaign_verdict({**logger_only, "baro": {"verdict": "ok", "alignment_bound_p99_ms": 0.2,

@@ -296,9 +296,60 @@ def stamp_outliers(ts: np.ndarray, p: AlignParams, tl: np.ndarray | None = None)
         if band > max(_BAND_MIN, _BAND_K * expected):
             thr = goal
     bad = np.abs(dev) > thr
+    bad |= returning_runs(phase, period, bad, thr, p.stamp_window)
     if tl is not None:
         bad |= order_outliers(ts, tl, bad, 0.5 * period)
     return bad, sigma
+
+
+def returning_runs(phase: np.ndarray, period: float, bad: np.ndarray, thr: float, window: int) -> np.ndarray:
+    """Runs of ``h < c ≤ h'`` consecutive stamps off their grid by more than ``thr`` whose neighbours on both
+    sides agree with each other (review 14e, class A: the sender clock steps back and forward again 16-35
+    messages later). The grid check of :func:`stamp_outliers` compares each stamp with the running circular
+    median of ``window = 2h + 1`` phases; a run of ``c > h`` stamps is the majority of its own reference there
+    and passes (5 Hz, -30 ms for 20 messages: 80 of 80 runs `ok`, true p99 = the step), and the change points see
+    no rise shorter than one block. Here the reference is the running median of ``W = 4·window + 1`` phases
+    (``h' = W // 2``), of which a run of ``c ≤ h'`` is a minority: its stamps deviate by their offset ``e``.
+    Candidates are the stamps deviating by more than ``thr / 2`` (a run of ``e`` just above ``thr`` has half its
+    stamps within ``thr`` by their jitter; 16 consecutive clean stamps beyond ``thr / 2 ≥ 2.5 σ`` have
+    probability < 1e-30). A clock step of ``S`` that does not return deviates for up to ``h'`` stamps after it,
+    and the stamps after those sit on the new clock: with ``m_b``, ``m_a`` the circular medians of the ``h``
+    clean phases before and after the run (their difference is ``S``, or the phase's rotation over the run where
+    the period is not refined: 40 ppm is 0.3 ms over 40 stamps at 5 Hz), a run counts only where
+    ``|m_a - m_b| ≤ thr`` and its own median lies more than ``thr`` from their midpoint (a step: ``S/2``, which is
+    below ``thr`` whenever ``|m_a - m_b| ≤ thr``). Runs touching the channel's
+    start or end (fewer than 3 clean phases on a side) are left to the edge tests. The run's stamps are then
+    corrupt stamps like a shorter run's (re-stamped on the grid): a clock that steps back and forward again
+    within ``h'`` messages is indistinguishable from ``c`` early stamps, and either way their true instants lie
+    on the grid. Gaps of up to 2 stamps inside a run (stamps within ``thr`` by jitter) are bridged."""
+    n = len(phase)
+    out = np.zeros(n, dtype=bool)
+    h, big = window // 2, 4 * window + 1
+    if n <= 2 * big:
+        return out
+    dev = _wrap(phase - _circular_median(phase, period, big), period)
+    cand = (np.abs(dev) > 0.5 * thr) & ~bad
+    if cand.sum() <= h:
+        return out
+    edges = np.flatnonzero(np.diff(np.r_[0, cand.astype(np.int8), 0]))
+    runs: list[list[int]] = []
+    for a, b in zip(edges[::2], edges[1::2]):
+        if runs and a - runs[-1][1] <= 2:
+            runs[-1][1] = int(b)
+        else:
+            runs.append([int(a), int(b)])
+    for a, b in runs:
+        if not h < b - a <= big // 2:
+            continue
+        lo, hi = np.arange(max(0, a - h), a), np.arange(b, min(n, b + h))
+        lo, hi = lo[~bad[lo] & ~cand[lo]], hi[~bad[hi] & ~cand[hi]]
+        if len(lo) < 3 or len(hi) < 3:
+            continue
+        mb, ma = _circular_median(phase[lo], period), _circular_median(phase[hi], period)
+        gap = float(_wrap(ma - mb, period))
+        if abs(gap) <= thr and abs(float(_wrap(_circular_median(phase[a:b], period) - mb - 0.5 * gap, period))) > thr:
+            out[a:b] = True
+    return out
 
 
 def order_outliers(ts: np.ndarray, tl: np.ndarray, bad: np.ndarray, min_gap: float, window: int = 31,
@@ -1282,6 +1333,8 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
     env, fitted, outlier, constant_seg, segments, methods = _fit_segments(ts, yf, y0, bounds, bad_stamp, congested,
                                                                           step_of, floor_ns, p, restamped)
     r = yf - env
+    unfloored_segments(r, fitted & ~congested, bounds, tl, ambiguous, unplaced)
+    end_congestion_clocks(r, gi, bounds, tl, ambiguous, unplaced, grid_of, p)
     noise = stamp_noise(r[fitted])
     # Shift to the noise-free floor only where stamp noise is resolved: σ̂ above noise_min_ms and above the
     # scatter of σ̂ itself on clean stamps (measured: up to ~5·λ/√n); otherwise the shift would only add error.
@@ -1315,6 +1368,119 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
         sg["mu_ns"] = float(mu)
     return ClockFit(t_hat, lat, outlier, segments, method, quality, restamped)
 
+
+def unfloored_segments(r: np.ndarray, use: np.ndarray, bounds: list[int], tl: np.ndarray, ambiguous: np.ndarray,
+                       entries: list, p_max: float = 1e-4, m_min: int = 12) -> None:
+    """Clock segments whose messages never reach the channel's latency floor (review 14e, class B: a clock step or
+    reset inside congestion that touches a channel's start or end). The envelope of a segment is its lowest
+    messages; where every message of the segment is congested (its stretch's grid phase moved, so it was taken as
+    a clock stretch, :func:`_congestion_kind`), that envelope is the congestion's lowest latency, not the link's
+    floor, and the segment's offset is off by it with nothing flagged (50 Hz, +3 ms at 155 s inside 150-160 s
+    congestion: bound 0.158 ms, true p99 2.81 ms). Test, per segment ``[a, b)`` holding fewer than half of the
+    channel's fitted messages ``use``: with ``q`` the median residual ``r`` (ns) of all fitted messages, on a clock
+    whose floor is observed each of its ``m`` messages lies at or below ``q`` with probability ~1/2 (its
+    residuals are the same link's), so ``k`` such messages out of ``m`` has the binomial tail ``P(K ≤ k)``; below
+    ``p_max`` (with ``m ≥ m_min``) the segment's floor is not observed: an ambiguous entry (verdict at best
+    degraded) and its messages' bound grows by its median residual above ``q`` (the floor lies at most that far
+    below its envelope, if the link's spread there is the channel's). Appends to ``entries``, raises
+    ``ambiguous`` (ms per message) in place."""
+    from scipy.stats import binom
+    fi = np.flatnonzero(use)
+    if len(bounds) < 3 or len(fi) < 2 * m_min:
+        return
+    q = float(np.median(r[fi]))
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        seg = fi[(fi >= a) & (fi < b)]
+        m = len(seg)
+        if m < m_min or 2 * m >= len(fi):
+            continue
+        k = int((r[seg] <= q).sum())
+        if binom.cdf(k, m, 0.5) >= p_max:
+            continue
+        level = float(np.median(r[seg])) - q
+        ambiguous[a:b] = np.maximum(ambiguous[a:b], level / NS_PER_MS)
+        entries.append({"start_ns": int(tl[a]), "stop_ns": int(tl[b - 1]), "level_ms": round(level / NS_PER_MS, 3),
+                        "spread_ratio": None, "why": "a clock segment whose messages never reach the latency floor "
+                        "(congestion over a clock step or reset: its offset follows the congestion)"})
+
+
+def end_congestion_clocks(r: np.ndarray, gi: np.ndarray, bounds: list[int], tl: np.ndarray, ambiguous: np.ndarray,
+                          entries: list, grid_of, p: AlignParams) -> None:
+    """Congestion at a channel's start or end over a clock step or reset (review 14e, class B): the clock beyond
+    the step is seen only through congested messages, so its floor (and offset) is not observed.
+
+    On the residuals ``r`` of the fit (ns; steps removed where they were placed, so a block mixing two clocks
+    whose step was found is as narrow as any), a block of ``block_size`` grid-clean messages ``gi`` is congested
+    where its spread (q75-q25) exceeds ``congestion_spread_ratio`` times the median block's, or where its lower
+    quartile lies above the median block's median (a clean block of 25 residuals of one link: probability
+    ~0.7 %, 19 of 25 above the median; congestion of 1-3 ms on 1.5 ms jitter: most blocks). Blocks are counted
+    from each end; the contiguous congested blocks at an end (fewer than a third of the channel's) are its end
+    congestion run. A link adds latency and moves no sampling grid, so congestion alone leaves the clock as it
+    is; the end holds a second clock seen only through congestion when (i) a segment boundary (a placed step)
+    lies inside the run, or a boundary whose outer segment is shorter than a third of the channel has a
+    congested block just inside it (the congestion runs through the step: the outer segment is fitted on
+    congested messages only), or (ii) the circular median grid phase of the run's outer half differs from that
+    of the clean messages just inside it (by more than ``max(0.25 ms, 6·1.2533·σ_grid·√(2/m))``, as in
+    :func:`_phase_check`): a step there that no test placed. Either is an ambiguous entry over the run or outer
+    segment (verdict at best degraded); its messages' bound grows by their median residual above the channel's.
+    (Before: 272 of 732 such runs `ok` with true p99 1.1-5 ms; 50 Hz, +3 ms at 155 s inside 150-160 s
+    congestion: bound 0.158 ms, true p99 2.81 ms.) Not seen: congestion too mild to widen or raise its blocks.
+    ``grid_of``: :func:`_lazy_grid` (called only where a run needs the phase test)."""
+    B = p.block_size
+    rg = r[gi]
+    ng = len(rg)
+    nb = ng // B
+    if nb < 8:
+        return
+    cuts = np.searchsorted(gi, np.asarray(bounds[1:-1], dtype=np.int64))
+    med_all = float(np.median(rg))
+    q1, q2, q3 = np.quantile(rg[:nb * B].reshape(nb, B), [0.25, 0.5, 0.75], axis=1)
+    typ_spread, typ_med = float(np.median(q3 - q1)), float(np.median(q2))
+
+    def congested(seg: np.ndarray) -> bool:
+        c1, c3 = np.quantile(seg, [0.25, 0.75])
+        return bool(c3 - c1 > p.congestion_spread_ratio * typ_spread or c1 > typ_med)
+
+    for side in ("start", "end"):
+        order = range(nb) if side == "start" else range(nb)
+        w = 0
+        for k in order:
+            seg = rg[k * B:(k + 1) * B] if side == "start" else rg[ng - (k + 1) * B:ng - k * B]
+            if not congested(seg):
+                break
+            w += 1
+        span = None
+        if 0 < w and 3 * w <= nb:
+            ra, rb = (0, w * B) if side == "start" else (ng - w * B, ng)
+            fired = bool(((cuts > ra) & (cuts < rb)).any())
+            grid = grid_of() if not fired else None
+            if grid is not None:
+                phase, period, sigma = grid
+                half = max(5, (rb - ra) // 2)
+                outer = phase[ra:ra + half] if side == "start" else phase[rb - half:rb]
+                inner = phase[rb:rb + 2 * B] if side == "start" else phase[max(0, ra - 2 * B):ra]
+                floor = max(0.25 * NS_PER_MS, 6.0 * 1.2533 * sigma * math.sqrt(2.0 / max(min(len(outer), len(inner)), 1)))
+                fired = len(inner) >= 5 and abs(float(_wrap(_circular_median(outer, period)
+                                                             - _circular_median(inner, period), period))) > floor
+            span = (ra, rb) if fired else None
+        if span is None:
+            for c in (cuts if side == "start" else cuts[::-1]):
+                c = int(c)
+                outer_n = c if side == "start" else ng - c
+                if not 0 < outer_n < ng // 3:
+                    continue
+                inside = rg[c:c + B] if side == "start" else rg[max(0, c - B):c]
+                if len(inside) >= B // 2 and congested(inside):
+                    span = (0, c) if side == "start" else (c, ng)
+                    break
+        if span is None:
+            continue
+        a, b = int(gi[span[0]]), int(gi[span[1] - 1]) + 1
+        level = max(float(np.median(rg[span[0]:span[1]])) - med_all, 0.0) / NS_PER_MS
+        ambiguous[a:b] = np.maximum(ambiguous[a:b], level)
+        entries.append({"start_ns": int(tl[a]), "stop_ns": int(tl[b - 1]), "level_ms": round(level, 3),
+                        "spread_ratio": None, "why": f"congestion at the channel's {side} over a clock step or reset "
+                        "(the clock there is seen only through congested messages: its floor is not observed)"})
 
 def _floor_tests(ts, r, use, noise, sigma_grid, resolved: bool, tl, entries: list, p: AlignParams):
     """Whether the channel's residuals ``r`` bound its latency floor: the stamp-grid test of a resolved smoothing
@@ -1751,6 +1917,25 @@ def _stream_report(stream: str, floor: int, n_rows: int, channels: dict, distinc
     return report
 
 
+def channel_record(fit: ClockFit, n: int, pct: dict[str, float | None]) -> dict[str, Any]:
+    """One channel's record in a stream report (:func:`align_stream`, :func:`stream_report`): the fit's method,
+    counts, segments, residual percentiles ``pct`` (ms) and its quality (bound, ambiguous findings, ...)."""
+    return {"method": fit.method, "n": int(n), "jumps": fit.n_jumps, "outliers": int(fit.outlier.sum()),
+            "segments": fit.segments, **pct, **fit.quality}
+
+
+def stream_report(stream: str, fits: list[ClockFit], p: AlignParams) -> dict[str, Any]:
+    """The report and verdict of a stream made of the distinct channel ``fits`` (one channel each), built as
+    :func:`align_stream` builds it (tests call this to judge a fit by the pipeline's own verdict path)."""
+    channels, lats = {}, []
+    for i, fit in enumerate(fits):
+        lat = fit.latency_ns[np.isfinite(fit.latency_ns)] / NS_PER_MS
+        lats.append(lat)
+        channels[str(i)] = channel_record(fit, len(fit.t_hat_ns), _percentiles(lat))
+    lat = np.concatenate(lats) if lats else np.zeros(0)
+    return _stream_report(stream, p.floor_ns(stream), sum(len(f.t_hat_ns) for f in fits), channels,
+                          list(channels.values()), lat, p)
+
 def align_stream(df: pd.DataFrame, stream: str, params: AlignParams | None = None,
                  ) -> tuple[pd.DataFrame, dict[str, Any]]:
     """Replace ``t_ns`` by the aligned time (per session and motor channel); return (frame, report).
@@ -1791,9 +1976,7 @@ def align_stream(df: pd.DataFrame, stream: str, params: AlignParams | None = Non
         if previous[2] is fit and previous[0] is ts_c:
             all_lat.append(lat_ms)     # the stream's residuals: each distinct fit once (motors on one bus share it)
         name = "/".join(str(k) for k in (key if isinstance(key, tuple) else (key,)))
-        channels[name] = {"method": fit.method, "n": int(len(idx)), "jumps": fit.n_jumps,
-                          "outliers": int(fit.outlier.sum()), "segments": fit.segments,
-                          **pct, **fit.quality}
+        channels[name] = channel_record(fit, len(idx), pct)
         if previous[2] is fit and previous[0] is ts_c:
             distinct.append(channels[name])
     lat = np.concatenate(all_lat) if all_lat else np.zeros(0)
@@ -1830,7 +2013,9 @@ def stream_verdict(report: dict[str, Any], p: AlignParams) -> dict[str, Any]:
     reasons = []
     if report.get("method") == ["none"] and report.get("bound_p99_ms") is None:
         return {"alignment_bound_p99_ms": None, "verdict": "unchecked",
-                "verdict_reasons": ["no sender clock: not fitted (the logger's time is taken as it is, no bound)"]}
+                "verdict_reasons": ["no separate sender clock: not fitted, the stream's one time is taken as it is "
+                                    "(the logger's reception time; for a PX4 `timestamp_sample` stream the driver's "
+                                    "sample stamp on the flight computer's clock), no bound"]}
     if not report.get("n") and report.get("bound_p99_ms") is None and not report.get("xcorr_disagreement_ms"):
         return {"alignment_bound_p99_ms": None, "verdict": "unchecked",
                 "verdict_reasons": ["no messages: nothing to align"]}
@@ -1870,7 +2055,8 @@ def stream_verdict(report: dict[str, Any], p: AlignParams) -> dict[str, Any]:
                        f"computer's command ticks (stream 'command') disagrees with its declared floor by "
                        f"{extra:.2f} ms; if this log's commands are not stamped at the tick that applies them "
                        f"(e.g. at a fixed phase of the loop) the check misreads that as a floor error: turn it off "
-                       f"with `{TICK_CHECK_SETTING}`")
+                       f"with `{TICK_CHECK_SETTING}`; if the floor itself is wrong, declare it with "
+                       f"`align.latency_floor_ms.{report.get('stream', '<stream>')}`")
     elif extra > 0:
         reasons.append(f"relative latency against {report.get('xcorr_partner')} disagrees with the declared "
                        f"floors by {extra:.2f} ms")
@@ -1889,6 +2075,9 @@ def campaign_verdict(reports: dict[str, dict[str, Any]]) -> dict[str, Any]:
     ``unchecked`` when no stream could be checked (none has a sender clock, or there are no streams)."""
     per = {s: r.get("verdict", "ok") for s, r in sorted(reports.items())}
     worst = max(per.values(), key=VERDICT_ORDER.index, default="unchecked")
+    if not per:
+        return {"verdict": "unchecked", "streams": {}, "bound_p99_ms": {}, "floor_checked_to_ms": {},
+                "reasons": {"campaign": ["no streams"]}}
     return {"verdict": worst, "streams": per,
             "bound_p99_ms": {s: r.get("alignment_bound_p99_ms") for s, r in sorted(reports.items())},
             # every bound assumes the declared latency floor: how far a cross-check verified it (None: no partner)
