@@ -296,14 +296,15 @@ def stamp_outliers(ts: np.ndarray, p: AlignParams, tl: np.ndarray | None = None)
         if band > max(_BAND_MIN, _BAND_K * expected):
             thr = goal
     bad = np.abs(dev) > thr
-    bad |= returning_runs(phase, period, bad, thr, p.stamp_window)
+    bad |= returning_runs(phase, period, bad, thr, p.stamp_window, p.block_size)
     if tl is not None:
         bad |= order_outliers(ts, tl, bad, 0.5 * period)
     return bad, sigma
 
 
-def returning_runs(phase: np.ndarray, period: float, bad: np.ndarray, thr: float, window: int) -> np.ndarray:
-    """Runs of ``h < c ≤ h'`` consecutive stamps off their grid by more than ``thr`` whose neighbours on both
+def returning_runs(phase: np.ndarray, period: float, bad: np.ndarray, thr: float, window: int,
+                   block: int = 25) -> np.ndarray:
+    """Runs of ``h < c ≤ min(h', 1.5·block)`` consecutive stamps off their grid by more than ``thr`` whose neighbours on both
     sides agree with each other (review 14e, class A: the sender clock steps back and forward again 16-35
     messages later). The grid check of :func:`stamp_outliers` compares each stamp with the running circular
     median of ``window = 2h + 1`` phases; a run of ``c > h`` stamps is the majority of its own reference there
@@ -321,7 +322,12 @@ def returning_runs(phase: np.ndarray, period: float, bad: np.ndarray, thr: float
     start or end (fewer than 3 clean phases on a side) are left to the edge tests. The run's stamps are then
     corrupt stamps like a shorter run's (re-stamped on the grid): a clock that steps back and forward again
     within ``h'`` messages is indistinguishable from ``c`` early stamps, and either way their true instants lie
-    on the grid. Gaps of up to 2 stamps inside a run (stamps within ``thr`` by jitter) are bridged."""
+    on the grid. Gaps of up to 2 stamps inside a run (stamps within ``thr`` by jitter) are bridged, and a run
+    begins and ends at its first and last stamp within half its median offset of that offset (the candidates
+    beyond ``thr / 2`` next to it may be the phase's slow wander). Longer runs
+    (``c > 1.5·block``: from 38 messages at ``block_size`` 25) hold a whole block of the change points' block
+    minima and are left to them and to the short-plateau test of :func:`edge_steps`, which fit them as two clock
+    steps (three 1.2 ms steps 8 s apart at 5 Hz, 40 messages between them: each step found, as before)."""
     n = len(phase)
     out = np.zeros(n, dtype=bool)
     h, big = window // 2, 4 * window + 1
@@ -339,7 +345,12 @@ def returning_runs(phase: np.ndarray, period: float, bad: np.ndarray, thr: float
         else:
             runs.append([int(a), int(b)])
     for a, b in runs:
-        if not h < b - a <= big // 2:
+        med_r = float(np.median(dev[a:b]))            # the run's ends: its first and last stamp near its offset
+        core = np.flatnonzero(np.abs(dev[a:b] - med_r) <= 0.5 * abs(med_r))
+        if not len(core):
+            continue
+        a, b = a + int(core[0]), a + int(core[-1]) + 1
+        if not h < b - a <= min(big // 2, (3 * block) // 2):
             continue
         lo, hi = np.arange(max(0, a - h), a), np.arange(b, min(n, b + h))
         lo, hi = lo[~bad[lo] & ~cand[lo]], hi[~bad[hi] & ~cand[hi]]
@@ -1384,7 +1395,6 @@ def unfloored_segments(r: np.ndarray, use: np.ndarray, bounds: list[int], tl: np
     degraded) and its messages' bound grows by its median residual above ``q`` (the floor lies at most that far
     below its envelope, if the link's spread there is the channel's). Appends to ``entries``, raises
     ``ambiguous`` (ms per message) in place."""
-    from scipy.stats import binom
     fi = np.flatnonzero(use)
     if len(bounds) < 3 or len(fi) < 2 * m_min:
         return
@@ -1395,7 +1405,7 @@ def unfloored_segments(r: np.ndarray, use: np.ndarray, bounds: list[int], tl: np
         if m < m_min or 2 * m >= len(fi):
             continue
         k = int((r[seg] <= q).sum())
-        if binom.cdf(k, m, 0.5) >= p_max:
+        if special.bdtr(k, m, 0.5) >= p_max:
             continue
         level = float(np.median(r[seg])) - q
         ambiguous[a:b] = np.maximum(ambiguous[a:b], level / NS_PER_MS)
@@ -1418,9 +1428,11 @@ def end_congestion_clocks(r: np.ndarray, gi: np.ndarray, bounds: list[int], tl: 
     congestion run. A link adds latency and moves no sampling grid, so congestion alone leaves the clock as it
     is; the end holds a second clock seen only through congestion when (i) a segment boundary (a placed step)
     lies inside the run, or a boundary whose outer segment is shorter than a third of the channel has a
-    congested block just inside it (the congestion runs through the step: the outer segment is fitted on
-    congested messages only), or (ii) the circular median grid phase of the run's outer half differs from that
-    of the clean messages just inside it (by more than ``max(0.25 ms, 6·1.2533·σ_grid·√(2/m))``, as in
+    raised block just inside it (lower quartile above the median block's median; the congestion runs through
+    the step: the outer segment is fitted on congested messages only; the spread of one block is too noisy
+    for this: 25 residuals of one link exceed 1.5 times the median spread in a few % of blocks), or (ii) the circular median grid phase of the run's outer half differs from that
+    of the clean messages just inside it on the same clock (up to ``2·block_size`` of them, none across a placed
+    step; by more than ``max(0.25 ms, 6·1.2533·σ_grid·√(2/m))``, as in
     :func:`_phase_check`): a step there that no test placed. Either is an ambiguous entry over the run or outer
     segment (verdict at best degraded); its messages' bound grows by their median residual above the channel's.
     (Before: 272 of 732 such runs `ok` with true p99 1.1-5 ms; 50 Hz, +3 ms at 155 s inside 150-160 s
@@ -1437,14 +1449,13 @@ def end_congestion_clocks(r: np.ndarray, gi: np.ndarray, bounds: list[int], tl: 
     q1, q2, q3 = np.quantile(rg[:nb * B].reshape(nb, B), [0.25, 0.5, 0.75], axis=1)
     typ_spread, typ_med = float(np.median(q3 - q1)), float(np.median(q2))
 
-    def congested(seg: np.ndarray) -> bool:
+    def congested(seg: np.ndarray, wide_too: bool = True) -> bool:
         c1, c3 = np.quantile(seg, [0.25, 0.75])
-        return bool(c3 - c1 > p.congestion_spread_ratio * typ_spread or c1 > typ_med)
+        return bool(c1 > typ_med or (wide_too and c3 - c1 > p.congestion_spread_ratio * typ_spread))
 
     for side in ("start", "end"):
-        order = range(nb) if side == "start" else range(nb)
         w = 0
-        for k in order:
+        for k in range(nb):
             seg = rg[k * B:(k + 1) * B] if side == "start" else rg[ng - (k + 1) * B:ng - k * B]
             if not congested(seg):
                 break
@@ -1453,15 +1464,7 @@ def end_congestion_clocks(r: np.ndarray, gi: np.ndarray, bounds: list[int], tl: 
         if 0 < w and 3 * w <= nb:
             ra, rb = (0, w * B) if side == "start" else (ng - w * B, ng)
             fired = bool(((cuts > ra) & (cuts < rb)).any())
-            grid = grid_of() if not fired else None
-            if grid is not None:
-                phase, period, sigma = grid
-                half = max(5, (rb - ra) // 2)
-                outer = phase[ra:ra + half] if side == "start" else phase[rb - half:rb]
-                inner = phase[rb:rb + 2 * B] if side == "start" else phase[max(0, ra - 2 * B):ra]
-                floor = max(0.25 * NS_PER_MS, 6.0 * 1.2533 * sigma * math.sqrt(2.0 / max(min(len(outer), len(inner)), 1)))
-                fired = len(inner) >= 5 and abs(float(_wrap(_circular_median(outer, period)
-                                                             - _circular_median(inner, period), period))) > floor
+            fired = fired or _end_phase_moved(grid_of(), cuts, ra, rb, side, B, ng)
             span = (ra, rb) if fired else None
         if span is None:
             for c in (cuts if side == "start" else cuts[::-1]):
@@ -1470,7 +1473,7 @@ def end_congestion_clocks(r: np.ndarray, gi: np.ndarray, bounds: list[int], tl: 
                 if not 0 < outer_n < ng // 3:
                     continue
                 inside = rg[c:c + B] if side == "start" else rg[max(0, c - B):c]
-                if len(inside) >= B // 2 and congested(inside):
+                if len(inside) >= B // 2 and congested(inside, wide_too=False):
                     span = (0, c) if side == "start" else (c, ng)
                     break
         if span is None:
@@ -1481,6 +1484,23 @@ def end_congestion_clocks(r: np.ndarray, gi: np.ndarray, bounds: list[int], tl: 
         entries.append({"start_ns": int(tl[a]), "stop_ns": int(tl[b - 1]), "level_ms": round(level, 3),
                         "spread_ratio": None, "why": f"congestion at the channel's {side} over a clock step or reset "
                         "(the clock there is seen only through congested messages: its floor is not observed)"})
+
+def _end_phase_moved(grid: tuple | None, cuts: np.ndarray, ra: int, rb: int, side: str, B: int, ng: int) -> bool:
+    """Rule (ii) of :func:`end_congestion_clocks`: whether the grid phase of the outer half of the end run
+    ``[ra, rb)`` (grid-clean positions) differs from that of up to ``2·B`` clean messages just inside it on the
+    same clock (none across a placed step ``cuts``), by more than ``max(0.25 ms, 6·1.2533·σ_grid·√(2/m))``."""
+    if grid is None:
+        return False
+    phase, period, sigma = grid
+    half = max(5, (rb - ra) // 2)
+    outer = phase[ra:ra + half] if side == "start" else phase[rb - half:rb]
+    lim = int(cuts[cuts >= rb].min()) if side == "start" and (cuts >= rb).any() else ng
+    low = int(cuts[cuts <= ra].max()) if side == "end" and (cuts <= ra).any() else 0
+    inner = phase[rb:min(lim, rb + 2 * B)] if side == "start" else phase[max(low, ra - 2 * B):ra]
+    if len(inner) < 5:
+        return False
+    floor = max(0.25 * NS_PER_MS, 6.0 * 1.2533 * sigma * math.sqrt(2.0 / min(len(outer), len(inner))))
+    return abs(float(_wrap(_circular_median(outer, period) - _circular_median(inner, period), period))) > floor
 
 def _floor_tests(ts, r, use, noise, sigma_grid, resolved: bool, tl, entries: list, p: AlignParams):
     """Whether the channel's residuals ``r`` bound its latency floor: the stamp-grid test of a resolved smoothing
