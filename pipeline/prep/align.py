@@ -296,14 +296,14 @@ def stamp_outliers(ts: np.ndarray, p: AlignParams, tl: np.ndarray | None = None)
         if band > max(_BAND_MIN, _BAND_K * expected):
             thr = goal
     bad = np.abs(dev) > thr
-    bad |= returning_runs(phase, period, bad, thr, p.stamp_window, p.block_size)
+    bad |= returning_runs(phase, period, bad, thr, p.stamp_window, p.block_size, med)
     if tl is not None:
         bad |= order_outliers(ts, tl, bad, 0.5 * period)
     return bad, sigma
 
 
 def returning_runs(phase: np.ndarray, period: float, bad: np.ndarray, thr: float, window: int,
-                   block: int = 25) -> np.ndarray:
+                   block: int = 25, med: np.ndarray | None = None) -> np.ndarray:
     """Runs of ``h < c ≤ min(h', 1.5·block)`` consecutive stamps off their grid by more than ``thr`` whose neighbours on both
     sides agree with each other (review 14e, class A: the sender clock steps back and forward again 16-35
     messages later). The grid check of :func:`stamp_outliers` compares each stamp with the running circular
@@ -322,7 +322,8 @@ def returning_runs(phase: np.ndarray, period: float, bad: np.ndarray, thr: float
     start or end (fewer than 3 clean phases on a side) are left to the edge tests. The run's stamps are then
     corrupt stamps like a shorter run's (re-stamped on the grid): a clock that steps back and forward again
     within ``h'`` messages is indistinguishable from ``c`` early stamps, and either way their true instants lie
-    on the grid. Gaps of up to 2 stamps inside a run (stamps within ``thr`` by jitter) are bridged, and a run
+    on the grid. ``med`` (the short running median, if given) gates the test: without a jump of more than
+    ``thr / 2`` over 3 messages in it (a run of ``c > h`` stamps flips it) nothing is computed. Gaps of up to 2 stamps inside a run (stamps within ``thr`` by jitter) are bridged, and a run
     begins and ends at its first and last stamp within half its median offset of that offset (the candidates
     beyond ``thr / 2`` next to it may be the phase's slow wander). Longer runs
     (``c > 1.5·block``: from 38 messages at ``block_size`` 25) hold a whole block of the change points' block
@@ -333,6 +334,11 @@ def returning_runs(phase: np.ndarray, period: float, bad: np.ndarray, thr: float
     h, big = window // 2, 4 * window + 1
     if n <= 2 * big:
         return out
+    if med is not None and len(med) == n:
+        # cheap gate: a run of c > h stamps takes the short running median ``med`` with it, which then jumps by
+        # its offset within a few messages (the majority flips); a clean grid's median moves smoothly
+        if not (np.abs(_wrap(med[3:] - med[:-3], period)) > 0.5 * thr).any():
+            return out
     dev = _wrap(phase - _circular_median(phase, period, big), period)
     cand = (np.abs(dev) > 0.5 * thr) & ~bad
     if cand.sum() <= h:
@@ -1345,7 +1351,7 @@ def fit_clock(t_sensor_ns: np.ndarray, t_log_ns: np.ndarray, params: AlignParams
                                                                           step_of, floor_ns, p, restamped)
     r = yf - env
     unfloored_segments(r, fitted & ~congested, bounds, tl, ambiguous, unplaced)
-    end_congestion_clocks(r, gi, bounds, tl, ambiguous, unplaced, grid_of, p)
+    end_congestion_clocks(r, gi, bounds, tl, ambiguous, unplaced, ts, sigma_grid, p)
     noise = stamp_noise(r[fitted])
     # Shift to the noise-free floor only where stamp noise is resolved: σ̂ above noise_min_ms and above the
     # scatter of σ̂ itself on clean stamps (measured: up to ~5·λ/√n); otherwise the shift would only add error.
@@ -1415,7 +1421,7 @@ def unfloored_segments(r: np.ndarray, use: np.ndarray, bounds: list[int], tl: np
 
 
 def end_congestion_clocks(r: np.ndarray, gi: np.ndarray, bounds: list[int], tl: np.ndarray, ambiguous: np.ndarray,
-                          entries: list, grid_of, p: AlignParams) -> None:
+                          entries: list, ts: np.ndarray, sigma_grid: float | None, p: AlignParams) -> None:
     """Congestion at a channel's start or end over a clock step or reset (review 14e, class B): the clock beyond
     the step is seen only through congested messages, so its floor (and offset) is not observed.
 
@@ -1437,7 +1443,7 @@ def end_congestion_clocks(r: np.ndarray, gi: np.ndarray, bounds: list[int], tl: 
     segment (verdict at best degraded); its messages' bound grows by their median residual above the channel's.
     (Before: 272 of 732 such runs `ok` with true p99 1.1-5 ms; 50 Hz, +3 ms at 155 s inside 150-160 s
     congestion: bound 0.158 ms, true p99 2.81 ms.) Not seen: congestion too mild to widen or raise its blocks.
-    ``grid_of``: :func:`_lazy_grid` (called only where a run needs the phase test)."""
+    ``ts``: the (re-stamped) sender stamps; ``sigma_grid``: their grid spread (None: no grid, no phase test)."""
     B = p.block_size
     rg = r[gi]
     ng = len(rg)
@@ -1445,8 +1451,9 @@ def end_congestion_clocks(r: np.ndarray, gi: np.ndarray, bounds: list[int], tl: 
     if nb < 8:
         return
     cuts = np.searchsorted(gi, np.asarray(bounds[1:-1], dtype=np.int64))
-    med_all = float(np.median(rg))
-    q1, q2, q3 = np.quantile(rg[:nb * B].reshape(nb, B), [0.25, 0.5, 0.75], axis=1)
+    # the typical block: medians over at most 64 evenly spaced blocks (the channel's, at a fraction of the cost)
+    pick = np.unique(np.linspace(0, nb - 1, min(nb, 64)).astype(np.int64))
+    q1, q2, q3 = np.quantile(rg[:nb * B].reshape(nb, B)[pick], [0.25, 0.5, 0.75], axis=1)
     typ_spread, typ_med = float(np.median(q3 - q1)), float(np.median(q2))
 
     def congested(seg: np.ndarray, wide_too: bool = True) -> bool:
@@ -1464,7 +1471,7 @@ def end_congestion_clocks(r: np.ndarray, gi: np.ndarray, bounds: list[int], tl: 
         if 0 < w and 3 * w <= nb:
             ra, rb = (0, w * B) if side == "start" else (ng - w * B, ng)
             fired = bool(((cuts > ra) & (cuts < rb)).any())
-            fired = fired or _end_phase_moved(grid_of(), cuts, ra, rb, side, B, ng)
+            fired = fired or _end_phase_moved(ts, gi, sigma_grid, cuts, ra, rb, side, B, ng)
             span = (ra, rb) if fired else None
         if span is None:
             for c in (cuts if side == "start" else cuts[::-1]):
@@ -1479,26 +1486,40 @@ def end_congestion_clocks(r: np.ndarray, gi: np.ndarray, bounds: list[int], tl: 
         if span is None:
             continue
         a, b = int(gi[span[0]]), int(gi[span[1] - 1]) + 1
-        level = max(float(np.median(rg[span[0]:span[1]])) - med_all, 0.0) / NS_PER_MS
+        level = max(float(np.median(rg[span[0]:span[1]])) - float(np.median(rg)), 0.0) / NS_PER_MS
         ambiguous[a:b] = np.maximum(ambiguous[a:b], level)
         entries.append({"start_ns": int(tl[a]), "stop_ns": int(tl[b - 1]), "level_ms": round(level, 3),
                         "spread_ratio": None, "why": f"congestion at the channel's {side} over a clock step or reset "
                         "(the clock there is seen only through congested messages: its floor is not observed)"})
 
-def _end_phase_moved(grid: tuple | None, cuts: np.ndarray, ra: int, rb: int, side: str, B: int, ng: int) -> bool:
+def _end_phase_moved(ts: np.ndarray, gi: np.ndarray, sigma: float | None, cuts: np.ndarray, ra: int, rb: int,
+                     side: str, B: int, ng: int) -> bool:
     """Rule (ii) of :func:`end_congestion_clocks`: whether the grid phase of the outer half of the end run
-    ``[ra, rb)`` (grid-clean positions) differs from that of up to ``2·B`` clean messages just inside it on the
-    same clock (none across a placed step ``cuts``), by more than ``max(0.25 ms, 6·1.2533·σ_grid·√(2/m))``."""
-    if grid is None:
+    ``[ra, rb)`` (grid-clean positions ``gi`` of the stamps ``ts``) differs from that of up to ``2·B`` clean
+    messages just inside it on the same clock (none across a placed step ``cuts``), by more than
+    ``max(0.25 ms, 6·1.2533·σ_grid·√(2/m))``. The phase is taken on the period of those stamps alone, fitted on
+    the inner ones, not on the channel's refined period (which costs a running median of the whole channel)."""
+    if sigma is None:
         return False
-    phase, period, sigma = grid
     half = max(5, (rb - ra) // 2)
-    outer = phase[ra:ra + half] if side == "start" else phase[rb - half:rb]
     lim = int(cuts[cuts >= rb].min()) if side == "start" and (cuts >= rb).any() else ng
     low = int(cuts[cuts <= ra].max()) if side == "end" and (cuts <= ra).any() else 0
-    inner = phase[rb:min(lim, rb + 2 * B)] if side == "start" else phase[max(low, ra - 2 * B):ra]
-    if len(inner) < 5:
+    lo, hi = (ra, min(lim, rb + 2 * B)) if side == "start" else (max(low, ra - 2 * B), rb)
+    t = ts[gi[lo:hi]]
+    period = _grid_period(t)
+    n_in = (hi - rb) if side == "start" else (ra - lo)
+    if period is None or n_in < 5:
         return False
+    # the period refined on the inner stamps alone (a line through their grid slots: ~σ/m^1.5, where the
+    # spacings' median gives only ~σ/√m, 10·σ of rotation over 50 periods), the outer ones on it
+    x = (t - t[0]).astype(np.float64)
+    ins = slice(rb - lo, None) if side == "start" else slice(0, ra - lo)
+    k = np.rint(x[ins] / period)
+    if np.ptp(k) > 0:
+        period = float(np.polyfit(k, x[ins], 1)[0])
+    phase = np.mod(x, period)
+    outer = phase[:half] if side == "start" else phase[-half:]
+    inner = phase[ins]
     floor = max(0.25 * NS_PER_MS, 6.0 * 1.2533 * sigma * math.sqrt(2.0 / min(len(outer), len(inner))))
     return abs(float(_wrap(_circular_median(outer, period) - _circular_median(inner, period), period))) > floor
 
