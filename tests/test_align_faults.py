@@ -329,7 +329,11 @@ def test_a_campaign_with_nothing_to_check_is_unchecked_labeled_and_listed_as_suc
     folder = tmp_path / "data" / "interim" / "x" / "prepare"
     folder.mkdir(parents=True)
     (folder / "alignment_verdict.json").write_text(json.dumps(v))
-    assert campaign_status(tmp_path, "x", {"kind": "chamber", "raw": "data/raw/x"})["alignment"] == "unchecked"
+    row = campaign_status(tmp_path, "x", {"kind": "chamber", "raw": "data/raw/x"})
+    assert row["alignment"] == "unchecked" and row["alignment_streams"] == 1      # "no stream with a sender clock"
+    (folder / "alignment_verdict.json").write_text(json.dumps(alignment_verdict({}, p, "x")))
+    row = campaign_status(tmp_path, "x", {"kind": "flight", "raw": "data/raw/x"})
+    assert row["alignment"] == "unchecked" and row["alignment_streams"] == 0      # "no streams"
     s = summarise({"x": {"alignment_verdict": "unchecked"}, "y": {"alignment_verdict": "degraded"}})
     assert s["overall"]["campaigns_alignment_flagged"] == ["y"]
 
