@@ -45,7 +45,8 @@ def _prepare(cid: str) -> dict:
 def _summary(cid: str, result: dict) -> str:
     led, v = result["ledger"], result["alignment_verdict"]
     for stream, why in v["reasons"].items():
-        msg = (v.get("messages") or {}).get(stream) or f"alignment of {stream} {v['streams'][stream]}: {'; '.join(why)}"
+        state = v["streams"].get(stream, v["verdict"])          # "campaign": a reason of the whole campaign
+        msg = (v.get("messages") or {}).get(stream) or f"alignment of {stream} {state}: {'; '.join(why)}"
         print(f"prepare {cid}: {msg}", file=sys.stderr)
     return (f"prepare {cid}: {led.rows_in} ticks -> {led.rows_out} (removed {led.removed}); "
             f"streams {', '.join(sorted(result['alignment']))}; alignment {v['verdict']}")
