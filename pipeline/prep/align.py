@@ -2047,8 +2047,8 @@ def stream_verdict(report: dict[str, Any], p: AlignParams) -> dict[str, Any]:
     or an up-down plateau that could be congestion or two clock steps, or a latency disagreement found
     by cross-correlation (:func:`cross_check`), or a step threshold above ``goal_ms`` (a step between the
     goal and the threshold is unseen and not in the bound, review 14d); ok otherwise. ``unchecked``: nothing to
-    check -- a stream without a sender clock (every channel ``method: none``; its only time is the logger's, taken
-    as it is) or without messages; no bound (``None``, which is not a verified 0), and the reason says which. The
+    check -- a stream without a separate sender clock (every channel ``method: none``; its one time is taken as it
+    is: the logger's reception time, or a PX4 ``timestamp_sample`` on the flight computer's clock) or without messages; no bound (``None``, which is not a verified 0), and the reason says which. The
     label gate treats it as ``ok`` (only ``failed`` stops labels); it is not a claim of ±``goal_ms``.
     """
     reasons = []
