@@ -14,3 +14,12 @@ def _isolated_mlflow(tmp_path, monkeypatch):
     monkeypatch.setenv("HAARN_MLFLOW_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
     monkeypatch.setenv("MLFLOW_DISABLE_TELEMETRY", "true")
     yield
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """The end-to-end files (marked ``slow``: DVC or the whole pipeline, minutes each) first, in file order, the
+    rest after them in collection order (a stable sort). With ``--dist loadfile --no-loadscope-reorder`` (the
+    Makefile's ``test``) xdist hands files out in this order, so the longest file starts at once instead of last:
+    xdist's default reorder by test count put ``test_guide_e2e.py`` (3 tests, ~290 s) near the end of the queue
+    and the suite's wall time became the rest of the queue plus that file (592-622 s on CI)."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)

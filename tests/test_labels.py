@@ -178,6 +178,14 @@ def _manifest(cid, vehicle):
     return f"id: {cid}\nkind: flight\nfiles: [{{path: '*.mcap', format: mcap}}]\nstreams: {{}}\nvehicle: {vehicle}\n"
 
 
+def _ok_alignment(root, cid):
+    """The prepare stage's verdict file, ``ok`` (the label gate fails closed without it)."""
+    d = root / "data" / "interim" / cid / "prepare"
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "alignment_verdict.json").write_text(json.dumps({"verdict": "ok", "streams": {"esc": "ok"},
+                                                          "labels_allowed": True}))
+
+
 def test_stage_writes_labels_and_metrics(tmp_path):
     root = tmp_path
     (root / "dvc.yaml").write_text("stages: {}\n")
@@ -191,6 +199,7 @@ def test_stage_writes_labels_and_metrics(tmp_path):
         (root / "data" / "interim" / cid).mkdir(parents=True)
         _flight_frame(250).to_parquet(root / "data" / "interim" / cid / "fused.parquet")
         (root / "data" / "raw" / cid).mkdir(parents=True)
+        _ok_alignment(root, cid)
     # the label stage reads the manifest through io.manifest.load_manifest; it needs no raw file (none here)
     (root / "data" / "raw" / "f1" / "campaign.yaml").write_text(_manifest("f1", "{mass_kg: 42.0, n_rotors: 6}"))
     m1 = run_stage("f1", root)
@@ -223,6 +232,7 @@ def test_labels_of_an_uncalibrated_vehicle_say_so_in_ledger_metrics_and_campaign
     _flight_frame(50).to_parquet(root / "data" / "interim" / "f1" / "fused.parquet")
     (root / "data" / "raw" / "f1").mkdir(parents=True)
     (root / "data" / "raw" / "f1" / "campaign.yaml").write_text(_manifest("f1", "{name: small, mass_kg: 42.0}"))
+    _ok_alignment(root, "f1")
     m = run_stage("f1", root)
     assert m["samples"] == 50 and m["plant_calibrated"] is False and m["vehicle"] == "small"
     led = json.loads((root / "data" / "labeled" / "f1" / "ledger" / "label.json").read_text())
@@ -320,3 +330,24 @@ def test_failed_alignment_is_a_skip_reason_beside_the_others_and_labels_made_any
     _failed_alignment(root, "f1", allowed=False)
     m1 = run_stage("f1", root)
     assert m1["samples"] == 0 and m1["skipped"].startswith("clock alignment verdict failed")
+
+
+def test_a_missing_alignment_verdict_fails_closed(tmp_path):
+    """Without prepare/alignment_verdict.json the gate cannot tell ``ok`` from ``failed``: the campaign is skipped
+    with a reason naming the file and the prepare stage (it used to be labeled as if ``ok``)."""
+    root = tmp_path
+    (root / "dvc.yaml").write_text("stages: {}\n")
+    (root / "params.yaml").write_text("seed: 1\ncampaigns:\n  f1: {kind: flight, raw: data/raw/f1}\n"
+                                      "labels: {chunk: 100, workers: 1}\n")
+    (root / "models" / "vehicles").mkdir(parents=True)
+    (root / "models" / "vehicles" / "haarn-hex-50kg.json").write_text(json.dumps(
+        {"plant": CALIBRATED.to_dict(), "fit": {"calibrated": True, "campaigns": ["ch"]}}))
+    (root / "data" / "interim" / "f1").mkdir(parents=True)
+    _flight_frame(60).to_parquet(root / "data" / "interim" / "f1" / "fused.parquet")
+    (root / "data" / "raw" / "f1").mkdir(parents=True)
+    (root / "data" / "raw" / "f1" / "campaign.yaml").write_text(_manifest("f1", "{mass_kg: 42.0, n_rotors: 6}"))
+    m = run_stage("f1", root)
+    assert m["samples"] == 0
+    assert "alignment_verdict.json is missing" in m["skipped"] and "dvc repro prepare@f1" in m["skipped"]
+    _ok_alignment(root, "f1")                         # with an `ok` verdict it labels
+    assert run_stage("f1", root)["samples"] == 60

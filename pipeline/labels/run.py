@@ -116,9 +116,14 @@ def _skip_reason(campaign: str, kind: str, df: pd.DataFrame, src: Path, paths: P
 def alignment_failed_note(paths: Paths, campaign: str, missing: list[str]) -> str | None:
     """Read ``prepare/alignment_verdict.json``: when the alignment is ``failed`` and labels are not allowed,
     append the skip reason to ``missing``; when they are allowed (``align.label_if_failed: true``), return
-    the ledger note that the labels were made despite a failed alignment. None otherwise."""
+    the ledger note that the labels were made despite a failed alignment. None otherwise.
+
+    A missing verdict file fails closed (the gate cannot tell ``ok`` from ``failed``): the campaign is skipped with
+    a reason naming the file, whatever ``align.label_if_failed`` says (the prepare stage always writes it)."""
     verdict_file = paths.interim(campaign) / "prepare" / "alignment_verdict.json"
     if not verdict_file.is_file():
+        missing.append(f"no clock alignment verdict ({verdict_file} is missing): run the prepare stage "
+                       f"(dvc repro prepare@{campaign})")
         return None
     v = json.loads(verdict_file.read_text(encoding="utf-8"))
     bad = [s for s, x in (v.get("streams") or {}).items() if x == "failed"]
