@@ -33,39 +33,77 @@ stages:
       - data/truth
       - reports/metrics/simulate.json: {cache: false}
 
+  # The code of the per-campaign stages, once: each code_<stage> lists the modules pipeline.stages.<stage> runs and
+  # writes their fingerprint; every <stage>@<campaign> depends on that one file instead of the modules. A module
+  # change still reruns every campaign (through the fingerprint), and dvc.lock holds each module once, not once per
+  # campaign: DVC rewrites the whole lock after every stage (docs/scaling.md, "DVC's own cost per stage").
+  code_ingest:
+    cmd: python -m pipeline.stages.code_fingerprint --stage ingest
+    deps: [pipeline/stages/code_fingerprint.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/codedeps.py,
+          pipeline/config.py, pipeline/io/__init__.py, pipeline/io/canonical.py, pipeline/io/dataflash.py,
+          pipeline/io/manifest.py, pipeline/io/mcap_reader.py, pipeline/io/propose.py, pipeline/io/ros2_bag.py,
+          pipeline/io/ros2_types.py, pipeline/io/stand_csv.py, pipeline/io/ulog.py, pipeline/io/units.py,
+          pipeline/io/vocabulary.py, pipeline/ledger.py, pipeline/physics/__init__.py,
+          pipeline/physics/atmosphere.py, pipeline/physics/params.py, pipeline/prep/__init__.py,
+          pipeline/prep/ingest.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
+          pipeline/stages/ingest.py, schemas/__init__.py, schemas/report.py, schemas/streams.py]
+    outs:
+      - data/code/ingest.json
+
+  code_prepare:
+    cmd: python -m pipeline.stages.code_fingerprint --stage prepare
+    deps: [pipeline/stages/code_fingerprint.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/codedeps.py,
+          pipeline/config.py, pipeline/ledger.py, pipeline/prep/__init__.py, pipeline/prep/align.py,
+          pipeline/prep/filters.py, pipeline/prep/prepare.py, pipeline/prep/resample.py, pipeline/prep/timebase.py,
+          pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/stages/prepare.py, schemas/__init__.py,
+          schemas/frames.py, schemas/report.py, schemas/streams.py]
+    outs:
+      - data/code/prepare.json
+
+  code_fuse:
+    cmd: python -m pipeline.stages.code_fingerprint --stage fuse
+    deps: [pipeline/stages/code_fingerprint.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/codedeps.py,
+          pipeline/config.py, pipeline/ledger.py, pipeline/paper.py, pipeline/paper_figures.yaml,
+          pipeline/physics/__init__.py, pipeline/physics/atmosphere.py, pipeline/physics/params.py,
+          pipeline/prep/__init__.py, pipeline/prep/filters.py, pipeline/prep/fuse.py, pipeline/prep/fusion.py,
+          pipeline/prep/timebase.py, pipeline/reports/__init__.py, pipeline/reports/quality.py,
+          pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/stages/fuse.py, pipeline/truth.py,
+          schemas/__init__.py, schemas/frames.py, schemas/report.py, schemas/streams.py]
+    outs:
+      - data/code/fuse.json
+
+  code_calibration_input:
+    cmd: python -m pipeline.stages.code_fingerprint --stage calibration_input
+    deps: [pipeline/stages/code_fingerprint.py, pipeline/__init__.py, pipeline/atomicio.py,
+          pipeline/calibration/__init__.py, pipeline/calibration/inputs.py, pipeline/codedeps.py,
+          pipeline/config.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
+          pipeline/stages/calibration_input.py]
+    outs:
+      - data/code/calibration_input.json
+
+  code_label:
+    cmd: python -m pipeline.stages.code_fingerprint --stage label
+    deps: [pipeline/stages/code_fingerprint.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/codedeps.py,
+          pipeline/config.py, pipeline/io/__init__.py, pipeline/io/canonical.py, pipeline/io/dataflash.py,
+          pipeline/io/manifest.py, pipeline/io/mcap_reader.py, pipeline/io/propose.py, pipeline/io/ros2_bag.py,
+          pipeline/io/ros2_types.py, pipeline/io/stand_csv.py, pipeline/io/ulog.py, pipeline/io/units.py,
+          pipeline/io/vocabulary.py, pipeline/labels, pipeline/ledger.py, pipeline/physics/__init__.py,
+          pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py, pipeline/physics/battery.py,
+          pipeline/physics/esc.py, pipeline/physics/motor.py, pipeline/physics/params.py,
+          pipeline/physics/plant.py, pipeline/physics/rotor.py, pipeline/physics/thermal.py,
+          pipeline/physics/vehicle.py, pipeline/prep/__init__.py, pipeline/prep/timebase.py, pipeline/progress.py,
+          pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/stages/label.py, pipeline/vehicles.py,
+          schemas/__init__.py, schemas/report.py, schemas/streams.py]
+    outs:
+      - data/code/label.json
+
   # One stage per campaign: a campaign whose files cannot be read fails alone; the others go on.
   ingest:
     foreach: ${campaigns}
     do:
       cmd: python -m pipeline.stages.ingest --campaign ${key}
       deps:
-        - pipeline/stages/ingest.py
-        - pipeline/__init__.py
-        - pipeline/atomicio.py
-        - pipeline/config.py
-        - pipeline/io/__init__.py
-        - pipeline/io/canonical.py
-        - pipeline/io/dataflash.py
-        - pipeline/io/manifest.py
-        - pipeline/io/mcap_reader.py
-        - pipeline/io/propose.py
-        - pipeline/io/ros2_bag.py
-        - pipeline/io/ros2_types.py
-        - pipeline/io/stand_csv.py
-        - pipeline/io/ulog.py
-        - pipeline/io/units.py
-        - pipeline/io/vocabulary.py
-        - pipeline/ledger.py
-        - pipeline/physics/__init__.py
-        - pipeline/physics/atmosphere.py
-        - pipeline/physics/params.py
-        - pipeline/prep/__init__.py
-        - pipeline/prep/ingest.py
-        - pipeline/stages/__init__.py
-        - pipeline/stages/_entry.py
-        - schemas/__init__.py
-        - schemas/report.py
-        - schemas/streams.py
+        - data/code/ingest.json
         - ${item.raw}
       params:
         - campaigns.${key}
@@ -117,23 +155,7 @@ stages:
     do:
       cmd: python -m pipeline.stages.prepare --campaign ${key}
       deps:
-        - pipeline/stages/prepare.py
-        - pipeline/__init__.py
-        - pipeline/atomicio.py
-        - pipeline/config.py
-        - pipeline/ledger.py
-        - pipeline/prep/__init__.py
-        - pipeline/prep/align.py
-        - pipeline/prep/filters.py
-        - pipeline/prep/prepare.py
-        - pipeline/prep/resample.py
-        - pipeline/prep/timebase.py
-        - pipeline/stages/__init__.py
-        - pipeline/stages/_entry.py
-        - schemas/__init__.py
-        - schemas/frames.py
-        - schemas/report.py
-        - schemas/streams.py
+        - data/code/prepare.json
         - data/interim/${key}/streams
       params:
         - campaigns.${key}
@@ -150,30 +172,7 @@ stages:
     do:
       cmd: python -m pipeline.stages.fuse --campaign ${key}
       deps:
-        - pipeline/stages/fuse.py
-        - pipeline/__init__.py
-        - pipeline/atomicio.py
-        - pipeline/config.py
-        - pipeline/ledger.py
-        - pipeline/paper.py
-        - pipeline/paper_figures.yaml
-        - pipeline/physics/__init__.py
-        - pipeline/physics/atmosphere.py
-        - pipeline/physics/params.py
-        - pipeline/prep/__init__.py
-        - pipeline/prep/filters.py
-        - pipeline/prep/fuse.py
-        - pipeline/prep/fusion.py
-        - pipeline/prep/timebase.py
-        - pipeline/reports/__init__.py
-        - pipeline/reports/quality.py
-        - pipeline/stages/__init__.py
-        - pipeline/stages/_entry.py
-        - pipeline/truth.py
-        - schemas/__init__.py
-        - schemas/frames.py
-        - schemas/report.py
-        - schemas/streams.py
+        - data/code/fuse.json
         - data/interim/${key}/aligned.parquet
         - data/interim/${key}/prepare      # incl. aligned_stamps.parquet: the report never re-aligns
         - data/interim/${key}/ingest
@@ -260,14 +259,7 @@ stages:
     do:
       cmd: python -m pipeline.stages.calibration_input --campaign ${key}
       deps:
-        - pipeline/stages/calibration_input.py
-        - pipeline/__init__.py
-        - pipeline/atomicio.py
-        - pipeline/calibration/__init__.py
-        - pipeline/calibration/inputs.py
-        - pipeline/config.py
-        - pipeline/stages/__init__.py
-        - pipeline/stages/_entry.py
+        - data/code/calibration_input.json
         - data/interim/${key}/aligned.parquet
       params:
         - campaigns.${key}
@@ -409,44 +401,7 @@ stages:
     do:
       cmd: python -m pipeline.stages.label --campaign ${key}
       deps:
-        - pipeline/stages/label.py
-        - pipeline/__init__.py
-        - pipeline/atomicio.py
-        - pipeline/config.py
-        - pipeline/io/__init__.py
-        - pipeline/io/canonical.py
-        - pipeline/io/dataflash.py
-        - pipeline/io/manifest.py
-        - pipeline/io/mcap_reader.py
-        - pipeline/io/propose.py
-        - pipeline/io/ros2_bag.py
-        - pipeline/io/ros2_types.py
-        - pipeline/io/stand_csv.py
-        - pipeline/io/ulog.py
-        - pipeline/io/units.py
-        - pipeline/io/vocabulary.py
-        - pipeline/labels
-        - pipeline/ledger.py
-        - pipeline/physics/__init__.py
-        - pipeline/physics/_step_kernel.py
-        - pipeline/physics/atmosphere.py
-        - pipeline/physics/battery.py
-        - pipeline/physics/esc.py
-        - pipeline/physics/motor.py
-        - pipeline/physics/params.py
-        - pipeline/physics/plant.py
-        - pipeline/physics/rotor.py
-        - pipeline/physics/thermal.py
-        - pipeline/physics/vehicle.py
-        - pipeline/prep/__init__.py
-        - pipeline/prep/timebase.py
-        - pipeline/progress.py
-        - pipeline/stages/__init__.py
-        - pipeline/stages/_entry.py
-        - pipeline/vehicles.py
-        - schemas/__init__.py
-        - schemas/report.py
-        - schemas/streams.py
+        - data/code/label.json
         - models/vehicles/${item.vehicle}.json
         - data/label_tables/${item.vehicle}.npz
         - data/interim/${key}/fused.parquet

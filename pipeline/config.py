@@ -119,6 +119,11 @@ class Paths:
         return [self.interim(campaign), self.labeled(campaign), self.quality_report(campaign),
                 self.quality_figures(campaign)]
 
+    def code_fingerprint(self, stage: str) -> Path:
+        """``data/code/<stage>.json``: the code_<stage> stage's fingerprint of the modules ``pipeline.stages.<stage>``
+        runs (the per-campaign ``<stage>@<id>`` stages depend on it instead of on the modules)."""
+        return self.data / "code" / f"{stage}.json"
+
     @property
     def evaluation_baselines(self) -> Path:
         """``data/evaluation/baselines.pkl``: the evaluate_baselines stage's recorded runs (read by evaluate)."""

@@ -20,114 +20,79 @@ module under it, else the files). After moving or adding modules, print or rewri
 """
 from __future__ import annotations
 
-import ast
-import functools
 import re
 from pathlib import Path
 
 import pytest
 import yaml
 
+from pipeline import codedeps
+from pipeline.codedeps import DATA_FILES, PACKAGES, module_file
+from pipeline.stages.code_fingerprint import STAGES as FINGERPRINTED
+
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("pipeline", "schemas")
-# The non-Python files under the packages, and the module that reads each: a stage lists one iff it runs the reader.
-DATA_FILES = {
-    "pipeline/paper_figures.yaml": "pipeline/paper.py",
-    "pipeline/deploy/codegen/templates": "pipeline/deploy/codegen/emit.py",
-}
+#: Where the ``code_<stage>`` stages write the fingerprint of a per-campaign stage's modules (pipeline/stages/
+#: code_fingerprint.py); a ``<stage>@<campaign>`` stage lists that file instead of the modules.
+FINGERPRINT = "data/code/{}.json"
 
 
 def _module_file(dotted: str) -> Path | None:
-    """The source file of a dotted module name inside the repo (package -> its __init__.py), else None."""
-    parts = dotted.split(".")
-    if parts[0] not in PACKAGES:
-        return None
-    base = ROOT.joinpath(*parts)
-    if base.with_suffix(".py").is_file():
-        return base.with_suffix(".py")
-    if (base / "__init__.py").is_file():
-        return base / "__init__.py"
-    return None
+    return module_file(dotted, ROOT)
 
 
-def _dotted_of(path: Path) -> str:
-    rel = path.relative_to(ROOT).with_suffix("")
-    parts = list(rel.parts)
-    if parts[-1] == "__init__":
-        parts = parts[:-1]
-    return ".".join(parts)
-
-
-def _imports(path: Path) -> set[str]:
-    """Dotted names of the repo modules ``path`` imports (and the packages they sit in)."""
-    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
-    own = _dotted_of(path)
-    pkg = own if path.name == "__init__.py" else own.rpartition(".")[0]
-    found: set[str] = set()
-    for node in ast.walk(tree):
-        names: list[str] = []
-        if isinstance(node, ast.Import):
-            names = [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                anchor = pkg.split(".")
-                anchor = anchor[: len(anchor) - (node.level - 1)]
-                base = ".".join(anchor + ([node.module] if node.module else []))
-            else:
-                base = node.module or ""
-            names = [base] + [f"{base}.{a.name}" for a in node.names]   # `from pkg import mod` may be a module
-        elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "__import__"
-              and node.args and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
-            names = [node.args[0].value]
-        for name in names:
-            parts = name.split(".")
-            for i in range(1, len(parts) + 1):          # importing a.b.c runs a/__init__, a/b/__init__ too
-                if _module_file(".".join(parts[:i])) is not None:
-                    found.add(".".join(parts[:i]))
-    return found
-
-
-@functools.lru_cache(maxsize=None)
 def import_closure(entry: str) -> frozenset[Path]:
     """Every repo module file that ``python -m entry`` imports, transitively (entry included)."""
-    todo, seen = [entry], set()
-    parts = entry.split(".")
-    todo += [".".join(parts[:i]) for i in range(1, len(parts))]
-    while todo:
-        name = todo.pop()
-        if name in seen:
-            continue
-        seen.add(name)
-        f = _module_file(name)
-        if f is not None:
-            todo.extend(_imports(f) - seen)
-    return frozenset(f for f in (_module_file(n) for n in seen) if f is not None)
+    return codedeps.import_closure(entry, ROOT)
 
 
 def _stages(text: str | None = None) -> dict[str, dict]:
+    """Every stage with a ``python -m`` entry point: its module, deps, and for a ``code_<stage>`` stage the module
+    it fingerprints (``target``)."""
     doc = yaml.safe_load((ROOT / "dvc.yaml").read_text(encoding="utf-8") if text is None else text)
     out = {}
     for name, st in doc["stages"].items():
         body = st.get("do", st)
         m = re.match(r"python -m ([\w.]+)", body.get("cmd", ""))
         if m:
-            out[name] = {"module": m.group(1), "deps": [str(d) for d in body.get("deps", [])]}
+            t = re.search(r"--stage (\w+)", body["cmd"]) if m.group(1) == "pipeline.stages.code_fingerprint" else None
+            out[name] = {"module": m.group(1), "deps": [str(d) for d in body.get("deps", [])],
+                         "target": f"pipeline.stages.{t.group(1)}" if t else None}
     return out
 
 
-def missing_deps(module: str, deps: list[str]) -> list[str]:
-    """Repo-relative module files of ``module``'s closure that no dep of ``deps`` covers."""
+def _fingerprint_of(module: str) -> str | None:
+    """The fingerprint file a stage running ``module`` lists instead of its modules (None: it lists them)."""
+    stage = module.rpartition(".")[2]
+    return FINGERPRINT.format(stage) if module.startswith("pipeline.stages.") and stage in FINGERPRINTED else None
+
+
+def stage_closure(module: str, target: str | None = None) -> frozenset[Path]:
+    """The module files a stage's deps must cover: its entry point's closure, and for a ``code_<stage>`` stage
+    also the closure of the module it fingerprints (its out changes with them)."""
+    return import_closure(module) | (import_closure(target) if target else frozenset())
+
+
+def missing_deps(module: str, deps: list[str], target: str | None = None) -> list[str]:
+    """Repo-relative module files of the stage's closure that no dep of ``deps`` covers (a listed fingerprint file
+    ``data/code/<stage>.json`` covers the closure of ``pipeline.stages.<stage>``)."""
     covered = [d.rstrip("/") for d in deps if "${" not in d]
+    via = set()
+    for d in covered:
+        m = re.fullmatch(FINGERPRINT.format(r"(\w+)"), d)
+        if m and m.group(1) in FINGERPRINTED:
+            via |= import_closure(f"pipeline.stages.{m.group(1)}")
     miss = []
-    for f in sorted(import_closure(module)):
+    for f in sorted(stage_closure(module, target)):
         rel = f.relative_to(ROOT).as_posix()
-        if not any(rel == d or rel.startswith(d + "/") for d in covered):
+        if f not in via and not any(rel == d or rel.startswith(d + "/") for d in covered):
             miss.append(rel)
     return miss
 
 
 def _is_code_dep(dep: str) -> bool:
-    return any(dep == p or dep.startswith(p + "/") for p in PACKAGES)
+    """A dep the generator writes: a package file or folder, or a fingerprint file of ``data/code/``."""
+    return any(dep == p or dep.startswith(p + "/") for p in PACKAGES) or bool(
+        re.fullmatch(FINGERPRINT.format(r"\w+"), dep))
 
 
 def _py_files(dep: str) -> list[str]:
@@ -138,13 +103,18 @@ def _py_files(dep: str) -> list[str]:
     return [dep] if dep.endswith(".py") else []
 
 
-def extra_deps(module: str, deps: list[str]) -> list[str]:
-    """Code deps of ``deps`` that cover something ``module`` does not run: a module file outside its closure
-    (a file, or a folder holding one), or a package data file whose reader is not in the closure."""
-    closure = {f.relative_to(ROOT).as_posix() for f in import_closure(module)}
+def extra_deps(module: str, deps: list[str], target: str | None = None) -> list[str]:
+    """Code deps of ``deps`` that cover something the stage does not run: a module file outside its closure
+    (a file, or a folder holding one), a package data file whose reader is not in the closure, or a fingerprint
+    file of another stage's modules."""
+    closure = {f.relative_to(ROOT).as_posix() for f in stage_closure(module, target)}
     extra = []
     for dep in (d.rstrip("/") for d in deps if "${" not in d):
         if not _is_code_dep(dep):
+            continue
+        if dep.startswith("data/code/"):
+            if dep != _fingerprint_of(module):
+                extra.append(f"{dep} (the fingerprint of another stage's modules)")
             continue
         if dep in DATA_FILES:
             if DATA_FILES[dep] not in closure:
@@ -156,16 +126,20 @@ def extra_deps(module: str, deps: list[str]) -> list[str]:
     return extra
 
 
-def closure_deps(module: str) -> list[str]:
-    """The code deps ``module`` needs, no more: a package folder when the stage runs every module under it (and
-    its data files are read), else the module files; the package data files its modules read."""
-    closure = {f.relative_to(ROOT).as_posix() for f in import_closure(module)}
+def closure_deps(module: str, target: str | None = None) -> list[str]:
+    """The code deps a stage needs, no more: for a fingerprinted per-campaign stage its fingerprint file alone;
+    else a package folder when the stage runs every module under it (and its data files are read), else the
+    module files; the package data files its modules read."""
+    fp = _fingerprint_of(module)
+    if fp is not None:
+        return [fp]
+    closure = {f.relative_to(ROOT).as_posix() for f in stage_closure(module, target)}
     folders = set()
     for f in closure:
         for parent in Path(f).parents:
             if parent.as_posix() not in (".",) + PACKAGES[:1]:      # never the whole of pipeline/
                 folders.add(parent.as_posix())
-    full = {d for d in folders if not extra_deps(module, [d])}
+    full = {d for d in folders if not extra_deps(module, [d], target)}
     tops = {d for d in full if not any(d.startswith(o + "/") for o in full)}
     out = {d for d in tops}
     out |= {f for f in closure if not any(f.startswith(d + "/") for d in tops)}
@@ -187,27 +161,35 @@ def test_every_stage_with_a_python_entry_point_is_checked():
 @pytest.mark.parametrize("stage", sorted(STAGES))
 def test_dvc_lists_every_module_the_stage_runs(stage):
     st = STAGES[stage]
-    miss = missing_deps(st["module"], st["deps"])
+    miss = missing_deps(st["module"], st["deps"], st["target"])
     assert not miss, (f"dvc.yaml stage '{stage}' ({st['module']}) runs these modules without listing them (or "
                       f"their folder) in deps, so a change there would not rerun it: {', '.join(miss)}")
 
 
 def test_checker_catches_a_removed_dep():
-    st = STAGES["label"]
-    assert not missing_deps(st["module"], st["deps"])
-    closure = {f.relative_to(ROOT).as_posix() for f in import_closure(st["module"])}
+    st = STAGES["code_label"]                    # the label stage's modules, listed once for every campaign
+    assert not missing_deps(st["module"], st["deps"], st["target"])
+    closure = {f.relative_to(ROOT).as_posix() for f in import_closure(st["target"])}
     assert "pipeline/labels/refine.py" in closure and "pipeline/physics/plant.py" in closure
     without = [d for d in st["deps"] if d != "pipeline/physics/plant.py"]
-    assert missing_deps(st["module"], without) == ["pipeline/physics/plant.py"]
+    assert missing_deps(st["module"], without, st["target"]) == ["pipeline/physics/plant.py"]
     without = [d for d in st["deps"] if d != "pipeline/labels"]           # a folder dep
-    miss = missing_deps(st["module"], without)
+    miss = missing_deps(st["module"], without, st["target"])
     assert "pipeline/labels/refine.py" in miss and all(m.startswith("pipeline/labels/") for m in miss)
+    # a campaign's label stage: its fingerprint file covers the modules; without it, every module is missing
+    per = STAGES["label"]
+    assert "data/code/label.json" in per["deps"] and not missing_deps(per["module"], per["deps"])
+    miss = missing_deps(per["module"], [d for d in per["deps"] if d != "data/code/label.json"])
+    assert {"pipeline/labels/refine.py", "pipeline/physics/plant.py"} <= set(miss)
+    # another stage's fingerprint does not cover it, and is an extra dep
+    assert missing_deps(per["module"], ["data/code/fuse.json"])
+    assert extra_deps(per["module"], per["deps"] + ["data/code/fuse.json"])
 
 
 @pytest.mark.parametrize("stage", sorted(STAGES))
 def test_dvc_lists_no_module_the_stage_does_not_run(stage):
     st = STAGES[stage]
-    extra = extra_deps(st["module"], st["deps"])
+    extra = extra_deps(st["module"], st["deps"], st["target"])
     assert not extra, (f"dvc.yaml stage '{stage}' ({st['module']}) lists code it does not run, so a change there "
                        f"reruns it for nothing: {'; '.join(extra)} (regenerate: python -m tests.test_dvc_deps --write)")
 
@@ -227,16 +209,32 @@ def test_checker_catches_an_extra_dep():
 
 def test_generated_deps_are_the_closure_and_cover_it():
     for name, st in STAGES.items():
-        gen = closure_deps(st["module"])
-        assert not missing_deps(st["module"], gen), name
-        assert not extra_deps(st["module"], gen), name
-        assert len(gen) == len(set(gen)) and gen[0].startswith("pipeline/stages/"), name
-    # label runs every module of pipeline/labels: the folder, not its files; it does not run
-    # pipeline/physics/quasistatic.py, so physics is listed file by file (a change there does not rerun it)
-    label = closure_deps(STAGES["label"]["module"])
+        gen = closure_deps(st["module"], st["target"])
+        assert not missing_deps(st["module"], gen, st["target"]), name
+        assert not extra_deps(st["module"], gen, st["target"]), name
+        assert len(gen) == len(set(gen)), name
+        assert gen[0].startswith("pipeline/stages/") or gen == [f"data/code/{name}.json"], name
+    # the code stage of label: label runs every module of pipeline/labels: the folder, not its files; it does not
+    # run pipeline/physics/quasistatic.py, so physics is listed file by file (a change there does not rerun it)
+    label = closure_deps(STAGES["code_label"]["module"], STAGES["code_label"]["target"])
     assert "pipeline/labels" in label and not any(d.startswith("pipeline/labels/") for d in label)
     assert "pipeline/physics/plant.py" in label and "pipeline/physics" not in label
     assert "pipeline/physics/quasistatic.py" not in label
+    assert "pipeline/codedeps.py" in label and "pipeline/stages/code_fingerprint.py" == label[0]
+
+
+def test_every_per_campaign_stage_goes_through_its_fingerprint():
+    """Each fingerprinted stage has its code stage, which writes the file the per-campaign stage lists; and the
+    fingerprint holds exactly the files the code stage lists (so the out changes iff one of its deps does)."""
+    doc = yaml.safe_load((ROOT / "dvc.yaml").read_text(encoding="utf-8"))["stages"]
+    for stage in FINGERPRINTED:
+        code = doc[f"code_{stage}"]
+        assert code["outs"] == [f"data/code/{stage}.json"], stage
+        assert STAGES[stage]["deps"][0] == f"data/code/{stage}.json", stage
+        files = set(codedeps.fingerprint(f"pipeline.stages.{stage}")["files"])
+        listed = {f for d in STAGES[f"code_{stage}"]["deps"] for f in (_py_files(d) or [d])}
+        tool = {f.relative_to(ROOT).as_posix() for f in import_closure("pipeline.stages.code_fingerprint")}
+        assert files <= listed and listed - files <= tool, (stage, sorted(listed ^ files))
 
 
 def test_dvc_yaml_is_its_own_rewrite():
@@ -310,7 +308,7 @@ def rewrite(text: str) -> tuple[str, dict[str, tuple[list[str], list[str]]]]:
     lines = text.split("\n")
     changes = {}
     for stage, st in _stages(text).items():
-        want = closure_deps(st["module"])
+        want = closure_deps(st["module"], st["target"])
         i, j, flow = _deps_span(lines, stage)
         have = st["deps"]
         added = [d for d in want if d not in have]
@@ -348,7 +346,7 @@ def main(argv: list[str] | None = None) -> int:
     path = ROOT / "dvc.yaml"
     new, changes = rewrite(path.read_text(encoding="utf-8"))
     for stage, st in STAGES.items():
-        print(f"{stage}: {', '.join(closure_deps(st['module']))}")
+        print(f"{stage}: {', '.join(closure_deps(st['module'], st['target']))}")
         if stage in changes:
             added, removed = changes[stage]
             print(f"  dvc.yaml differs: add {added or '-'}; remove {removed or '-'}")

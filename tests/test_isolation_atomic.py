@@ -85,7 +85,8 @@ def test_keep_going_isolates_a_broken_campaign(tmp_path):
 
     copy = copy_repo(tmp_path / "repo")
     real = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
-    stages = {"ingest": real["ingest"], "prepare": real["prepare"],
+    stages = {"code_ingest": real["code_ingest"], "code_prepare": real["code_prepare"],   # their code fingerprints
+              "ingest": real["ingest"], "prepare": real["prepare"],
               "combine": {"cmd": "python -c \"open('combined.txt','w').write('both')\"",
                           "deps": ["data/interim/good/aligned.parquet", "data/interim/bad/aligned.parquet"],
                           "outs": ["combined.txt"]}}
