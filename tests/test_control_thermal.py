@@ -125,3 +125,72 @@ def test_the_evaluate_stage_flies_the_rule_for_haarn_fp32_and_int8_not_haarn_pap
     paper = Models(net, net, RANGE, net, TrainingRange(np.zeros(7), np.ones(7), (1000, 5000), (0, 30), (20, 80)),
                    input_quantities=Q, paper_input_quantities=paper_q)
     assert not build_controller("haarn_paper", cfg, P, P, paper, 50.0).thermal.on
+
+
+# ---- the search's own lines (review 11c, 2026-12-24: each of these could be removed with every test above passing)
+RHO_T3 = float(atmosphere.air_density(P_AIR, T_AIR, 40.0))
+
+
+def test_the_search_flies_only_feasible_points_where_an_infeasible_one_loses_less():
+    """140 N per rotor at Table 3's air, 85 °C: the least loss over every solved point is infeasible (current or
+    tip-Mach limit); the rule's collective is feasible, and is the least loss of the feasible ones."""
+    rule = LeastLossRule(P, 80.0)
+    grid = np.arange(0.0, 30.0 + 1e-9, 0.5)
+    w = plant.solve_omega_for_thrust(140.0, grid, RHO_T3, T_AIR, P.rotor, n_iter=rule.N_ITER)
+    op = plant.steady_state(np.nan_to_num(w), grid, RHO_T3, T_AIR, 85.0, 44.4, P, current_limit_a=80.0)
+    unmasked = int(np.nanargmin(np.where(np.isfinite(w), op.p_loss_w, np.nan)))
+    assert not bool(op.feasible[unmasked])                               # the mask decides here
+    d = rule.search(140.0, RHO_T3, T_AIR, 85.0, 44.4)
+    _, loss, op_d = rule.losses(140.0, np.array([d]), RHO_T3, T_AIR, 85.0, 44.4)
+    assert bool(op_d.feasible[0]) and np.isfinite(loss[0])
+    assert abs(d - grid[unmasked]) >= 0.5
+
+
+def test_points_that_miss_the_demand_are_not_candidates():
+    """With one fixed-point step (unconverged on purpose) most points miss the demand: each of them is NaN, also
+    where the point itself is feasible, and only points within THRUST_TOL of the demand keep their loss."""
+    rule = LeastLossRule(P, 80.0)
+    rule.N_ITER = 1
+    grid = np.arange(0.0, 30.0 + 1e-9, 0.5)
+    w, loss, op = rule.losses(T_DEM, grid, RHO_T3, T_AIR, 60.0, 44.4)
+    miss = np.abs(np.asarray(op.thrust_n) / T_DEM - 1.0) >= rule.THRUST_TOL
+    feasible_miss = miss & np.asarray(op.feasible, bool) & np.isfinite(w)
+    assert feasible_miss.sum() >= 5                                      # the check has work to do here
+    assert np.isnan(loss[miss]).all() and np.isfinite(loss[~miss & np.asarray(op.feasible, bool)]).all()
+
+
+def test_the_search_refines_to_the_fine_grid():
+    """The answer is the least loss on the 0.05° steps within ±0.5° of the coarse best (not the coarse best)."""
+    rule = LeastLossRule(P, 80.0)
+    d = rule.search(T_DEM, RHO_T3, T_AIR, 85.0, 44.4)
+    coarse = np.arange(0.0, 30.0 + 1e-9, 0.5)
+    c_best = float(coarse[np.nanargmin(rule.losses(T_DEM, coarse, RHO_T3, T_AIR, 85.0, 44.4)[1])])
+    fine = c_best + np.arange(-0.5, 0.5 + 1e-9, 0.05)
+    f_loss = rule.losses(T_DEM, fine, RHO_T3, T_AIR, 85.0, 44.4)[1]
+    assert d == pytest.approx(float(fine[np.nanargmin(f_loss)]), abs=1e-9)
+    assert abs(d - c_best) > 1e-6                                        # this condition's optimum is off the coarse grid
+
+
+def test_reset_releases_the_rule():
+    """A reset (a new run) starts released: at 78 °C (between release and engage) an engaged controller keeps the
+    rule, a reset one flies the network's collective."""
+    c = ctrl()
+    assert c.actuation(obs(85.0), 0.05).pitch_deg < NET_PITCH
+    assert c.actuation(obs(78.0), 0.05).pitch_deg < NET_PITCH            # still engaged (hysteresis)
+    c.reset()
+    assert c.actuation(obs(78.0), 0.05).pitch_deg == NET_PITCH
+
+
+def test_capacity_rule_keeps_precedence_over_the_thermal_rule():
+    """Above the calibrated plant's capacity in the sensed air, a hot controller flies the capacity rule's
+    max-thrust point exactly as one without the rule does (not the least-loss point, which cannot deliver it)."""
+    hot, cold = ctrl(), ctrl(trigger="off")
+    o = obs(85.0, thrust_demand_n=400.0)
+    t_cap, _, d_cap = hot.capacity_point(o)
+    assert 400.0 > t_cap
+    a, a0 = hot.actuation(o, 0.05), cold.actuation(o, 0.05)
+    assert (a.omega_sp_rpm, a.pitch_deg, a.current_limit_a) == (a0.omega_sp_rpm, a0.pitch_deg, a0.current_limit_a)
+    assert a.pitch_deg == pytest.approx(d_cap)
+    assert hot.conflicts.get("thermal_steer_ticks", 0) == 0
+    # and below capacity the same hot tick is the rule's (so the comparison above is not vacuous)
+    assert hot.actuation(obs(85.0), 0.05).pitch_deg < NET_PITCH and hot.conflicts["thermal_steer_ticks"] == 1

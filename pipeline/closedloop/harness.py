@@ -142,16 +142,24 @@ class RunResult:
 
 
 def _windows(sc: Scenario) -> list[tuple[float, float]]:
-    """Intervals of full-rate simulation (everything for non-thermal scenarios)."""
+    """Intervals of full-rate simulation (everything for non-thermal scenarios).
+
+    Leap scenarios: the settle window, then bursts of ``burst_s`` after leaps of ``leap_s``; the last leap is
+    shortened so that its burst ends at ``duration_s`` (a run flies its whole duration; before 2026-12-24 the
+    remainder shorter than a leap was dropped: Table 3's "30 min" ended at 1779 s, the sweep's 600 s at 515 s).
+    Where the remainder is shorter than one burst, the last window runs on to the duration instead."""
     if not sc.leap:
         return [(0.0, sc.duration_s)]
     settle, leap, burst = float(sc.leap["settle_s"]), float(sc.leap["leap_s"]), float(sc.leap["burst_s"])
     out, t = [(0.0, min(settle, sc.duration_s))], settle
     while t < sc.duration_s - 1e-9:
         a = t + leap
-        if a >= sc.duration_s:
-            break
-        out.append((a, min(a + burst, sc.duration_s)))
+        if a + burst > sc.duration_s:
+            a = sc.duration_s - burst
+            if a <= t + 1e-9:
+                out[-1] = (out[-1][0], sc.duration_s)
+                break
+        out.append((a, a + burst))
         t = a + burst
     return out
 
