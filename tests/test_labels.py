@@ -348,6 +348,7 @@ def test_a_missing_alignment_verdict_fails_closed(tmp_path):
     (root / "data" / "raw" / "f1" / "campaign.yaml").write_text(_manifest("f1", "{mass_kg: 42.0, n_rotors: 6}"))
     m = run_stage("f1", root)
     assert m["samples"] == 0
-    assert "alignment_verdict.json is missing" in m["skipped"] and "dvc repro prepare@f1" in m["skipped"]
+    assert "(data/interim/f1/prepare/alignment_verdict.json is missing)" in m["skipped"]    # repo-relative
+    assert "dvc repro prepare@f1" in m["skipped"] and str(tmp_path) not in m["skipped"]
     _ok_alignment(root, "f1")                         # with an `ok` verdict it labels
     assert run_stage("f1", root)["samples"] == 60

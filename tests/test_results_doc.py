@@ -129,10 +129,18 @@ def test_stage_lists_what_it_reads():
 
 
 def test_every_stage_quoting_the_paper_lists_the_figures_file():
+    """Directly, or (a per-campaign stage) through its code stage's deps and fingerprint (pipeline/codedeps.py)."""
+    from pipeline import codedeps
+
     quoting = [s for s, st in STAGES.items() if ROOT / "pipeline" / "paper.py" in import_closure(st["module"])]
     assert {"evaluate", "quantize", "plant_report", "fuse", "results_doc"} <= set(quoting)
     for s in quoting:
-        assert "pipeline/paper_figures.yaml" in STAGES[s]["deps"], f"stage {s} reads the paper's figures unlisted"
+        fp = f"data/code/{s}.json"
+        if fp in STAGES[s]["deps"]:                                   # fuse@<id>: via code_fuse
+            assert "pipeline/paper_figures.yaml" in STAGES[f"code_{s}"]["deps"], f"code_{s} lists no figures file"
+            assert "pipeline/paper_figures.yaml" in codedeps.fingerprint(f"pipeline.stages.{s}")["files"]
+        else:
+            assert "pipeline/paper_figures.yaml" in STAGES[s]["deps"], f"stage {s} reads the paper's figures unlisted"
 
 
 def test_paper_figures_have_one_home(monkeypatch):

@@ -122,7 +122,7 @@ def alignment_failed_note(paths: Paths, campaign: str, missing: list[str]) -> st
     a reason naming the file, whatever ``align.label_if_failed`` says (the prepare stage always writes it)."""
     verdict_file = paths.interim(campaign) / "prepare" / "alignment_verdict.json"
     if not verdict_file.is_file():
-        missing.append(f"no clock alignment verdict ({verdict_file} is missing): run the prepare stage "
+        missing.append(f"no clock alignment verdict ({paths.rel(verdict_file)} is missing): run the prepare stage "
                        f"(dvc repro prepare@{campaign})")
         return None
     v = json.loads(verdict_file.read_text(encoding="utf-8"))
