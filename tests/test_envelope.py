@@ -149,3 +149,36 @@ def test_rig_capacity_answers_the_free_hover_question():
         r = run_batch(sc, [(PidController(P, 80.0), 0)], P, model_params=P)[0]
         climb = EM._climb_rate(r.ticks[r.ticks.t_s >= 25.0])
         assert sign * climb > 0.05, (m, cap, climb)
+
+
+def test_the_thermal_rule_is_counted_at_every_envelope_point(monkeypatch):
+    """``envelope._grid.<ctrl>.<figure>.thermal_steer_ticks``: per grid point, the sum over the seeds of the runs'
+    ``thermal_steer_ticks`` (review 11c: haarn's rule acted in the thermal-mass hovers, uncounted)."""
+    import pandas as pd
+    from pipeline.closedloop import envelope as CE
+    from pipeline.closedloop.harness import RunResult, Scenario
+
+    pts = [(k, x, Scenario(f"{k}_{x}", 4500.0, 5.0, 10.0, mass_kg=50.0)) for k in EV.KEYS for x in (1.0, 2.0)]
+    monkeypatch.setattr(CE, "envelope_points", lambda static, ecfg, cfg: pts)
+    t = np.arange(0.0, 3.0, 0.05)
+    ticks = pd.DataFrame({"t_s": t, "thrust_n": 60.0 * G0_MPS2, "leap": False, "alt_m": 4500.0,
+                          "surface_meas_c": 70.0})
+
+    def run_units(units):
+        out = []
+        for sc, members in units:
+            steer = 7 if sc.name.startswith("thermal") else 0
+            out.append([RunResult(sc.name, c, s, ticks, None, {}, {}, [], 0.0, False,
+                                  conflicts=({"thermal_steer_ticks": steer * (1 + (sc.name[-3:] == "2.0"))}
+                                             if c == "haarn_fp32" else {}))
+                        for c, s in members])
+        return out
+
+    cfg = ES.stage_config({}, overrides={"seeds": 2})
+    ecfg = CE.EnvelopeConfig.from_dict(cfg.get("envelope"))
+    _, detail = CE.closed_loop_envelope(("haarn_fp32", "pid"), {}, run_units, ecfg, cfg, [1, 2])
+    th = "thermal_mass_kg_4500m_5c"
+    seeds = max(1, min(ecfg.thermal_seeds, 2))                     # the thermal hovers fly the first thermal_seeds
+    assert detail["haarn_fp32"][th]["thermal_steer_ticks"] == [7 * seeds, 14 * seeds]
+    assert detail["pid"][th]["thermal_steer_ticks"] == [0, 0]
+    assert detail["haarn_fp32"]["mtom_kg_at_4500m"]["thermal_steer_ticks"] == [0, 0]

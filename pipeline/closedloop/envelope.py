@@ -262,6 +262,7 @@ def closed_loop_envelope(controllers, static: dict, run_units, ecfg: EnvelopeCon
     done = run_units(units)
     thr = float(stage_cfg["table3"]["threshold_c"])
     margins: dict = {(c, k): [] for c in controllers for k in KEYS}
+    steer: dict = {(c, k): [] for c in controllers for k in KEYS}
     for (k, x, sc), res in zip(pts, done):
         for c in controllers:
             rs = [r for r in res if r.controller == c]
@@ -270,6 +271,8 @@ def closed_loop_envelope(controllers, static: dict, run_units, ecfg: EnvelopeCon
             else:
                 m = capacity_margin(rs, sc.mass_kg, ecfg.rig_steady_from_s)
             margins[(c, k)].append((x, m))
+            # haarn's thermal rule (pipeline.control.thermal) acts in the thermal-mass hovers: counted per grid point
+            steer[(c, k)].append(int(sum(r.conflicts.get("thermal_steer_ticks", 0) for r in rs)))
     out = {c: {} for c in controllers}
     detail = {c: {} for c in controllers}
     for (c, k), xm in margins.items():
@@ -283,5 +286,6 @@ def closed_loop_envelope(controllers, static: dict, run_units, ecfg: EnvelopeCon
         bracket = [float(xs[j - 1]), float(xs[j])] if br and j else None
         detail[c][k] = {"bracketed": br, "bracket": bracket, "grid": [float(x) for x in xs],
                         "margin": [float(m) if np.isfinite(m) else None for m in ms],
-                        "margin_unit": "°C below threshold" if k.startswith("thermal") else "thrust/weight − 1"}
+                        "margin_unit": "°C below threshold" if k.startswith("thermal") else "thrust/weight − 1",
+                        "thermal_steer_ticks": steer[(c, k)]}
     return out, detail
