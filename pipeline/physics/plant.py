@@ -111,8 +111,11 @@ def solve_omega_for_thrust(thrust_n, pitch_deg, density_kgm3, temp_c, params: Ro
                            n_iter: int = 8):
     """Rotor speed (rpm) giving ``thrust_n`` at collective ``pitch_deg`` (vectorised).
 
-    Fixed point omega <- omega sqrt(T_target/T(omega)): exact if C_T were constant, and C_T varies only
-    weakly with speed (Reynolds, Mach), so it converges to ~1e-8 in a few iterations. NaN where the
+    Fixed point omega <- omega sqrt(T_target/T(omega)): exact if C_T were constant. C_T varies only weakly
+    with speed (Reynolds, Mach) near the efficient pitches, so there the error shrinks fast: measured from the
+    2500 rpm start, after the default 8 steps, <= 1e-11 relative at the pitch an ETE search picks (5 random
+    conditions). Near stall and at far pitches C_T depends more on speed and the error after 8 steps can stay
+    near 1e-3 (docs/scaling.md, "evaluate_baselines is mostly the oracle's exhaustive search"). NaN where the
     pitch gives no positive thrust.
     """
     target = np.asarray(thrust_n, dtype=float)
