@@ -350,5 +350,9 @@ def test_a_missing_alignment_verdict_fails_closed(tmp_path):
     assert m["samples"] == 0
     assert "(data/interim/f1/prepare/alignment_verdict.json is missing)" in m["skipped"]    # repo-relative
     assert "dvc repro prepare@f1" in m["skipped"] and str(tmp_path) not in m["skipped"]
+    (root / "data" / "interim" / "f1" / "prepare").mkdir()
+    (root / "data" / "interim" / "f1" / "prepare" / "alignment_verdict.json").write_text('{"verdict": "ok"')
+    m = run_stage("f1", root)                          # a truncated file: skipped, saying so, no traceback
+    assert m["samples"] == 0 and "alignment_verdict.json is not readable JSON" in m["skipped"]
     _ok_alignment(root, "f1")                         # with an `ok` verdict it labels
     assert run_stage("f1", root)["samples"] == 60

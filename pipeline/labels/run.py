@@ -118,14 +118,19 @@ def alignment_failed_note(paths: Paths, campaign: str, missing: list[str]) -> st
     append the skip reason to ``missing``; when they are allowed (``align.label_if_failed: true``), return
     the ledger note that the labels were made despite a failed alignment. None otherwise.
 
-    A missing verdict file fails closed (the gate cannot tell ``ok`` from ``failed``): the campaign is skipped with
-    a reason naming the file, whatever ``align.label_if_failed`` says (the prepare stage always writes it)."""
+    A missing or unreadable verdict file fails closed (the gate cannot tell ``ok`` from ``failed``): the campaign is
+    skipped with a reason naming the file, whatever ``align.label_if_failed`` says (the prepare stage always writes it)."""
     verdict_file = paths.interim(campaign) / "prepare" / "alignment_verdict.json"
     if not verdict_file.is_file():
         missing.append(f"no clock alignment verdict ({paths.rel(verdict_file)} is missing): run the prepare stage "
                        f"(dvc repro prepare@{campaign})")
         return None
-    v = json.loads(verdict_file.read_text(encoding="utf-8"))
+    try:
+        v = json.loads(verdict_file.read_text(encoding="utf-8"))
+    except (ValueError, UnicodeDecodeError) as exc:       # a damaged file fails closed too, saying which and why
+        missing.append(f"clock alignment verdict {paths.rel(verdict_file)} is not readable JSON ({exc}): "
+                       f"rerun the prepare stage (dvc repro prepare@{campaign} --force)")
+        return None
     bad = [s for s, x in (v.get("streams") or {}).items() if x == "failed"]
     if not v.get("labels_allowed", True):
         missing.append(f"clock alignment verdict failed (streams {', '.join(bad)}); "
