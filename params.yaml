@@ -187,6 +187,10 @@ dataset:                       # pipeline/learn/dataset.py: split by session, ne
   min_sessions_per_stratum: 12 # campaigns with fewer sessions are pooled by kind before splitting
   drop_infeasible: false       # infeasible labels keep the max-thrust pair as target
   vehicles: [haarn-hex-50kg]   # the data set takes these vehicles' labels only; more than one mixes them
+  # The campaigns split into train / val / test, in this order (stable splits). Any other campaign is held out:
+  # scored by the `holdout` stage, not trained on. `haarn campaign train <id>` appends one; null: every campaign.
+  train_campaigns: [chamber_env, chamber_thermal, flight_2000m, flight_3000m, flight_4000m, flight_4500m,
+                    flight_clockfault, flight_0000m, flight_1000m, flight_5500m]
 train:                         # HAARN training (pipeline/learn/train.py): hybrid loss L = L_ETE + lambda_H * L_Heat
   lambda_heat: 10.0            # lambda_H; L_Heat in normalised current units (I - I_min)/(I_max - I_min)
   learning_rate: 0.001         # Adam

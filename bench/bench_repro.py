@@ -7,7 +7,11 @@ edits; no ``data/``, no DVC cache, no run-cache, no MLflow store), exactly what 
 - ``repro_full_s``: wall time of ``dvc repro`` of the default (simulation -> evaluation);
 - ``repro_incremental_s``: wall time of the next ``dvc repro`` after ``haarn campaign add`` of one flight
   campaign (a copy of one simulated flight, so it is the size of a real campaign; the real PX4 log
-  when the simulator wrote no flight);
+  when the simulator wrote no flight) — the default path: the added campaign is **held out** (params.yaml
+  ``dataset.train_campaigns`` does not name it), so its own chain, the dataset and the ``holdout`` scores rerun,
+  not the training;
+- ``repro_train_on_new_s`` (and ``_ratio``, ``_cpu_s``, ``_stages``): the next ``dvc repro`` after ``haarn
+  campaign train bench_flight``, i.e. what deciding to train on it costs (dataset, train, quantize, evaluate, ...);
 - ``repro_incremental_ratio`` = incremental / full, measured in the same run;
 - ``repro_stage_s.{full,incremental}.<stage>``: wall seconds of each stage of either run, from the moment
   ``dvc repro`` prints ``Running stage '<stage>'`` to the next such line (or the end of the run): the stage's
@@ -17,7 +21,8 @@ edits; no ``data/``, no DVC cache, no run-cache, no MLflow store), exactly what 
 - ``repro_full_cpu_s`` / ``repro_incremental_cpu_s``: CPU seconds (user + system) of each ``dvc repro`` and
   every process under it (``RUSAGE_CHILDREN``: reaped descendants count), and ``repro_incremental_cpu_ratio``:
   less sensitive to other jobs on the machine than the wall times;
-- ``repro_load_average``: the 1-min load average before the full run, after it and after the incremental one
+- ``repro_load_average``: the 1-min load average before the full run, after it, after the incremental one and
+  after the train-on-it one
   (on a shared machine the wall times include the other jobs' share of the cores).
 
 The helpers here (copy, run, stages that ran) are shared with ``tests/test_guide_e2e.py``, which follows
@@ -195,37 +200,51 @@ def sim_flight(copy: Path) -> Path | None:
     return None
 
 
+def _add_flight(copy: Path, tmp: Path, env: dict[str, str]) -> None:
+    """``haarn campaign add`` of one flight campaign named ``bench_flight`` (a copy of a simulated flight)."""
+    flight = sim_flight(copy)
+    if flight is not None:
+        source = tmp / "new_flight"
+        shutil.copytree(flight, source)
+        add = haarn_cmd("campaign", "add", str(source), "--kind", "flight", "--name", "bench_flight")
+    else:
+        source = tmp / REAL_ULOG.name
+        shutil.copy2(REAL_ULOG, source)
+        add = haarn_cmd("campaign", "add", str(source), "--kind", "flight", "--name", "bench_flight",
+                        "--mass-kg", "20")
+    proc, _ = run_cmd(add, copy, env)
+    if proc.returncode != 0:
+        raise RuntimeError(fail_message("`haarn campaign add`", proc))
+
+
+def _repro(copy: Path, env: dict[str, str], what: str) -> tuple[float, dict, list[str]]:
+    proc, wall_s, stages = run_timed(dvc_cmd("repro"), copy, env)
+    if proc.returncode != 0:
+        raise RuntimeError(fail_message(f"{what} `dvc repro`", proc))
+    return wall_s, stages, stages_run(proc.stdout + proc.stderr)
+
+
 def run_bench() -> dict:
     with tempfile.TemporaryDirectory(prefix="haarn-bench-repro-") as tmp:
         copy = copy_repo(Path(tmp) / "repo")
         env = env_for(copy)
         load = [os.getloadavg()[0]]
-        proc, full_s, full_stages = run_timed(dvc_cmd("repro"), copy, env)
+        full_s, full_stages, _ = _repro(copy, env, "full")
         load.append(os.getloadavg()[0])
-        if proc.returncode != 0:
-            raise RuntimeError(fail_message("full `dvc repro`", proc))
-        flight = sim_flight(copy)
-        if flight is not None:
-            source = Path(tmp) / "new_flight"
-            shutil.copytree(flight, source)
-            add = haarn_cmd("campaign", "add", str(source), "--kind", "flight", "--name", "bench_flight")
-        else:
-            source = Path(tmp) / REAL_ULOG.name
-            shutil.copy2(REAL_ULOG, source)
-            add = haarn_cmd("campaign", "add", str(source), "--kind", "flight", "--name", "bench_flight",
-                            "--mass-kg", "20")
-        proc, _ = run_cmd(add, copy, env)
-        if proc.returncode != 0:
-            raise RuntimeError(fail_message("`haarn campaign add`", proc))
-        proc, inc_s, inc_stages = run_timed(dvc_cmd("repro"), copy, env)
+        _add_flight(copy, Path(tmp), env)        # held out by default: dataset.train_campaigns does not name it
+        inc_s, inc_stages, inc_ran = _repro(copy, env, "incremental")
         load.append(os.getloadavg()[0])
+        proc, _ = run_cmd(haarn_cmd("campaign", "train", "bench_flight"), copy, env)
         if proc.returncode != 0:
-            raise RuntimeError(fail_message("incremental `dvc repro`", proc))
+            raise RuntimeError(fail_message("`haarn campaign train`", proc))
+        tr_s, tr_stages, tr_ran = _repro(copy, env, "train-on-it")
+        load.append(os.getloadavg()[0])
         out = {"repro_full_s": round(full_s, 2), "repro_incremental_s": round(inc_s, 2),
-               "repro_incremental_ratio": round(inc_s / full_s, 4),
-               "repro_incremental_stages": len(stages_run(proc.stdout + proc.stderr)),
+               "repro_incremental_ratio": round(inc_s / full_s, 4), "repro_incremental_stages": len(inc_ran),
                "repro_full_cpu_s": full_stages.pop("_cpu_s"), "repro_incremental_cpu_s": inc_stages.pop("_cpu_s"),
-               "repro_stage_s": {"full": full_stages, "incremental": inc_stages},
+               "repro_train_on_new_s": round(tr_s, 2), "repro_train_on_new_ratio": round(tr_s / full_s, 4),
+               "repro_train_on_new_cpu_s": tr_stages.pop("_cpu_s"), "repro_train_on_new_stages": len(tr_ran),
+               "repro_stage_s": {"full": full_stages, "incremental": inc_stages, "train_on_new": tr_stages},
                "repro_load_average": [round(x, 2) for x in load]}
         out["repro_incremental_cpu_ratio"] = round(out["repro_incremental_cpu_s"] / out["repro_full_cpu_s"], 4)
         return out

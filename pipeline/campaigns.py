@@ -233,6 +233,71 @@ def unregister(params_path: Path, name: str) -> None:
     _checked_write(params_path, remove_campaign_text(text, name), expected)
 
 
+_TRAIN_KEY_RE = re.compile(r"^(?P<indent>[ \t]+)train_campaigns:(?P<rest>.*)$")
+
+
+def train_campaign_text(text: str, name: str) -> str:
+    """``text`` of params.yaml with ``name`` appended to ``dataset.train_campaigns`` (a flow list, possibly over
+    several lines, rewritten wrapped at 110 columns with the same indent); every other line as it was."""
+    lines = text.splitlines(keepends=True)
+    start = next((i for i, ln in enumerate(lines) if ln.rstrip("\r\n") == "dataset:" or
+                  ln.startswith("dataset:")), None)
+    key = None
+    for j in range(start + 1 if start is not None else len(lines), len(lines)):
+        raw = lines[j].rstrip("\r\n")
+        if raw and raw[0] not in " \t#":
+            break
+        if _TRAIN_KEY_RE.match(raw):
+            key = j
+            break
+    if key is None:
+        raise CampaignError("params.yaml: dataset.train_campaigns is missing (every campaign is trained on already).")
+    m = _TRAIN_KEY_RE.match(lines[key].rstrip("\r\n"))
+    end, body = key, m["rest"]
+    while "]" not in body.split("#")[0] and end + 1 < len(lines):
+        end += 1
+        body += " " + lines[end].strip()
+    value, comment = _split_comment(body)
+    try:
+        names = yaml.safe_load(value)
+    except yaml.YAMLError as exc:
+        raise CampaignError(f"params.yaml: dataset.train_campaigns is not valid YAML ({exc}).") from None
+    if names is None:
+        raise CampaignError("params.yaml: dataset.train_campaigns is null: every campaign is trained on already.")
+    if not isinstance(names, list):
+        raise CampaignError("params.yaml: dataset.train_campaigns must be a list of campaign ids.")
+    names = [*names, name]
+    indent = m["indent"]
+    head = f"{indent}train_campaigns: ["
+    out, line = [], head
+    for k, item in enumerate(names):
+        piece = str(item) + (", " if k < len(names) - 1 else "]")
+        if len(line) + len(piece) > 110 and line.strip() not in ("train_campaigns: [",):
+            out.append(line.rstrip() + "\n")
+            line = " " * len(head)
+        line += piece
+    out.append(line + (comment or "") + "\n")
+    return "".join(lines[:key] + out + lines[end + 1:])
+
+
+def train_on(params_path: Path, name: str) -> bool:
+    """Append campaign ``name`` to ``dataset.train_campaigns`` in params.yaml (comments kept). False when it is
+    trained on already (listed, or the list is null: every campaign)."""
+    params_path = Path(params_path)
+    before = _load_yaml(params_path)
+    if name not in (before.get("campaigns") or {}):
+        raise CampaignError(f"{params_path}: campaign {name!r} is not registered under 'campaigns' "
+                            f"(`haarn campaign list` shows the registered ones).")
+    section = before.get("dataset") or {}
+    listed = section.get("train_campaigns")
+    if "train_campaigns" not in section or listed is None or name in listed:
+        return False
+    expected = dict(before)
+    expected["dataset"] = {**section, "train_campaigns": [*listed, name]}
+    _checked_write(params_path, train_campaign_text(params_path.read_text(encoding="utf-8"), name), expected)
+    return True
+
+
 
 def insert_vehicle_text(text: str, name: str, file: str) -> str:
     """``text`` of params.yaml with ``vehicles.<name>: {file: ...}`` appended to its ``vehicles:`` section (a new

@@ -3,6 +3,7 @@
     haarn campaign add PATH --kind flight|chamber [--name NAME] [--site-alt M] [--mass-kg KG] [--dry-run] [--no-dvc]
     haarn campaign check NAME
     haarn campaign list
+    haarn campaign train NAME      (train on a held-out campaign: dataset.train_campaigns)
     haarn campaign remove NAME
     haarn ui [--port 5000]
 
@@ -619,6 +620,18 @@ def _declared_lacks(folder: Path, kind: str) -> list[str]:
     return out
 
 
+def training_role(r: dict[str, Any], dataset_section: dict[str, Any]) -> str:
+    """Whether the model trains on the campaign (params.yaml ``dataset.vehicles`` and ``dataset.train_campaigns``)."""
+    vehicles = dataset_section.get("vehicles") or [r.get("vehicle")]
+    if r.get("vehicle") not in vehicles:
+        return f"training: no (vehicle {r.get('vehicle')} is not in dataset.vehicles)"
+    listed = dataset_section.get("train_campaigns")
+    if listed is None or r["id"] in listed:
+        return "training: trained on (train / val / test)"
+    return (f"training: held out (scored in reports/metrics/holdout.json; `haarn campaign train {r['id']}` "
+            "to train on it)")
+
+
 def cmd_list(args: argparse.Namespace) -> int:
     root = repo_root()
     campaigns = reg.registered(root / "params.yaml")
@@ -627,6 +640,9 @@ def cmd_list(args: argparse.Namespace) -> int:
               "`haarn campaign add PATH --kind flight`).")
         return EXIT_OK
     rows = [campaign_status(root, name, entry or {}) for name, entry in campaigns.items()]
+    dataset_section = (yaml.safe_load((root / "params.yaml").read_text(encoding="utf-8")) or {}).get("dataset") or {}
+    for r in rows:
+        r["training"] = training_role(r, dataset_section)
     if args.json:
         print(json.dumps(rows, indent=2))
         return EXIT_OK
@@ -637,6 +653,7 @@ def cmd_list(args: argparse.Namespace) -> int:
         print(f"{r['id']:<{w}} {r['kind']:<7} {r['source']:<6} {status_text(r)}")
         pad = " " * (w + 16)
         print(f"{pad}{r['plant']}")
+        print(f"{pad}{r['training']}")
         if r.get("alignment") == "unchecked":
             why = "no streams" if r.get("alignment_streams") == 0 else \
                 "no stream with a sender clock, times taken as logged"
@@ -687,6 +704,17 @@ def cmd_remove(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    """``haarn campaign train NAME``: train on a held-out campaign (append it to dataset.train_campaigns)."""
+    root = repo_root()
+    if not reg.train_on(root / "params.yaml", args.name):
+        print(f"{args.name} is trained on already (dataset.train_campaigns lists it, or is null: every campaign).")
+        return EXIT_OK
+    print(f"Added {args.name} to dataset.train_campaigns in params.yaml: its sessions join train / val / test.")
+    print("Next: `dvc repro` reruns dataset, then train, quantize, evaluate and track (a new model and MLflow run).")
+    return EXIT_OK
+
+
 def ui_command(port: int = 5000, host: str = "127.0.0.1") -> list[str]:
     """The MLflow UI command against the project's store (``pipeline.tracking.tracking_uri``)."""
     from .tracking import tracking_uri  # lazy: tracking costs ~18 ms to import; `haarn --help` does not need it
@@ -732,7 +760,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="{campaign,vehicle,ui,promote}")
 
     camp = sub.add_parser("campaign", help="add, check, list or remove raw campaigns")
-    csub = camp.add_subparsers(dest="action", required=True, metavar="{add,check,list,remove}")
+    csub = camp.add_subparsers(dest="action", required=True, metavar="{add,check,list,train,remove}")
 
     add = csub.add_parser("add", help="copy a log file or folder into data/raw/<name>/ and register it")
     add.add_argument("path", help="a log file (.ulg, .BIN, .mcap, .csv) or a folder of them")
@@ -758,6 +786,10 @@ def build_parser() -> argparse.ArgumentParser:
     lst = csub.add_parser("list", help="all registered campaigns and their status")
     lst.add_argument("--json", action="store_true", help="machine-readable output")
     lst.set_defaults(func=cmd_list)
+
+    tr = csub.add_parser("train", help="train on a held-out campaign: add it to params.yaml dataset.train_campaigns")
+    tr.add_argument("name")
+    tr.set_defaults(func=cmd_train)
 
     rm = csub.add_parser("remove", help="unregister a campaign and delete its copied files and outputs")
     rm.add_argument("name")

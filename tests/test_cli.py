@@ -469,3 +469,35 @@ def test_a_torque_less_stand_is_usable_for_calibration_not_for_the_torque_fit(re
     # the exports carry no ambient stream (the README: declare the lab's constants); torque is not asked for
     assert report["usable"]["calibration"] == {"ok": False, "lacks": ["ambient stream"]}
     assert report["usable"]["torque fit"] == {"ok": False, "lacks": ["stand.torque_nm"]}
+
+
+# ------------------------------------------------------------------------------ training a held-out campaign
+
+def test_train_campaign_text_appends_to_the_list_and_keeps_every_other_line():
+    text = ("seed: 1\ndataset:   # the data set\n  vehicles: [v]\n  # which campaigns\n"
+            "  train_campaigns: [a, b,\n                    c]   # trained\ntrain:\n  epochs: 3\n")
+    new = reg.train_campaign_text(text, "d")
+    assert yaml.safe_load(new) == {"seed": 1, "dataset": {"vehicles": ["v"], "train_campaigns": ["a", "b", "c", "d"]},
+                                   "train": {"epochs": 3}}
+    assert "# which campaigns\n" in new and "# trained" in new and new.startswith("seed: 1\ndataset:   # the data set\n")
+    many = reg.train_campaign_text(new, "x" * 60)
+    assert max(len(line) for line in many.splitlines()) <= 110 and yaml.safe_load(many)["dataset"]["train_campaigns"][-1] == "x" * 60
+    with pytest.raises(reg.CampaignError, match="missing"):
+        reg.train_campaign_text("dataset:\n  vehicles: [v]\n", "d")
+
+
+def test_campaign_train_moves_a_held_out_campaign_into_training(repo, capsys):
+    params = yaml.safe_load((repo / "params.yaml").read_text())
+    trained = params["dataset"]["train_campaigns"]
+    reg.register(repo / "params.yaml", "new_flight", {"kind": "flight", "raw": "data/raw/new_flight"})
+    assert cli.training_role({"id": "new_flight", "vehicle": "haarn-hex-50kg"},
+                             yaml.safe_load((repo / "params.yaml").read_text())["dataset"]).startswith("training: held out")
+    assert cli.main(["campaign", "train", "new_flight"]) == 0
+    after = yaml.safe_load((repo / "params.yaml").read_text())
+    assert after["dataset"]["train_campaigns"] == trained + ["new_flight"]
+    assert {k: v for k, v in after.items() if k != "dataset"} == {k: v for k, v in params.items() if k != "dataset"} | \
+        {"campaigns": {**params["campaigns"], "new_flight": {"kind": "flight", "raw": "data/raw/new_flight"}}}
+    assert "reruns dataset, then train" in capsys.readouterr().out
+    assert cli.main(["campaign", "train", "new_flight"]) == 0 and "trained on already" in capsys.readouterr().out
+    assert cli.main(["campaign", "train", "nope"]) == 2
+    assert "campaign 'nope' is not registered" in capsys.readouterr().err

@@ -1,4 +1,5 @@
 """The dataset splits by session (never by rows), to the configured proportions, and documents itself."""
+import io
 import json
 
 import numpy as np
@@ -174,3 +175,63 @@ def test_stage_split_without_new_sessions_is_byte_identical(tmp_path):
         assert b1[s] == b0[s], f"split {s} got no new session but its file changed"
     for s in received:
         assert b1[s] != b0[s]
+
+
+def test_held_out_campaign_leaves_the_splits_byte_identical_and_goes_whole_to_holdout(tmp_path):
+    """Issue 15 item 4: with dataset.train_campaigns a list, an added campaign it does not name changes no split
+    file (so DVC skips train, quantize and evaluate); all its rows are in holdout.parquet, none lost (ledger)."""
+    frames = _pool_frames()
+    frames["flight_new"] = _labeled("flight_new", 3, 900, 99)
+    (tmp_path / "dvc.yaml").write_text("stages: {}\n")
+    for cid, frame in frames.items():
+        folder = tmp_path / "data" / "labeled" / cid
+        folder.mkdir(parents=True)
+        frame.to_parquet(folder / "labeled.parquet")
+        (folder / "label_metrics.json").write_text(json.dumps({"samples": len(frame), "infeasible": 0, "grid_ddelta_deg": 0.1}))
+    entries = {c: "{kind: %s}" % ("chamber" if c.startswith("chamber") else "flight") for c in frames}
+    old = [c for c in frames if c != "flight_new"]
+    folder = tmp_path / "data" / "processed" / "dataset"
+
+    def run(cids, trained):
+        (tmp_path / "params.yaml").write_text(
+            "seed: 5\ncampaigns:\n" + "".join(f"  {c}: {entries[c]}\n" for c in cids)
+            + f"dataset:\n  train_campaigns: [{', '.join(trained)}]\n")
+        m = dataset.run_stage(tmp_path)
+        return m, {s: (folder / f"{s}.parquet").read_bytes() for s in (*dataset.SPLITS, dataset.HOLDOUT)}
+
+    _, b0 = run(old, old)
+    m1, b1 = run(old + ["flight_new"], old)
+    for s in dataset.SPLITS:
+        assert b1[s] == b0[s], f"split {s} changed although the new campaign is held out"
+    held = pd.read_parquet(folder / "holdout.parquet")
+    assert set(held["campaign"]) == {"flight_new"} and len(held) == len(frames["flight_new"])
+    assert m1["holdout"] == {"rows": len(frames["flight_new"]), "campaigns": ["flight_new"]}
+    ledger = json.loads((folder / "ledger.json").read_text())     # the ledger's out is what the four files hold
+    assert ledger["rows_out"] == sum(len(pd.read_parquet(folder / f"{s}.parquet")) for s in (*dataset.SPLITS, "holdout"))
+    assert "flight_new: held out" in (tmp_path / "reports" / "dataset.md").read_text()
+    # Training on it (appended to the list): it now enters the splits, and no existing session moves.
+    _, b2 = run(old + ["flight_new"], old + ["flight_new"])
+    assert len(pd.read_parquet(folder / "holdout.parquet")) == 0
+    new_owner = {k: s for s in dataset.SPLITS
+                 for k in set(zip(*(pd.read_parquet(folder / f"{s}.parquet")[c] for c in ("campaign", "session"))))}
+    assert {k[0] for k in new_owner} == set(frames)
+    assert any(b2[s] != b0[s] for s in dataset.SPLITS)
+    for s in dataset.SPLITS:
+        before = pd.read_parquet(io.BytesIO(b0[s]))
+        for key in set(zip(before["campaign"], before["session"])):
+            assert new_owner[key] == s, f"{key} moved from {s} to {new_owner[key]}"
+
+
+def test_train_campaigns_none_trains_on_every_campaign_and_bad_values_are_refused():
+    splits, _ = dataset.build_dataset(FRAMES, dataset.DatasetConfig(train_campaigns=None), seed=5)
+    assert len(splits[dataset.HOLDOUT]) == 0 and sum(len(splits[s]) for s in dataset.SPLITS) == sum(map(len, FRAMES.values()))
+    splits, notes = dataset.build_dataset(FRAMES, dataset.DatasetConfig(train_campaigns=("flight_a", "gone")), seed=5)
+    assert set(splits[dataset.HOLDOUT]["campaign"]) == {"chamber_b"} and len(splits[dataset.HOLDOUT]) == len(FRAMES["chamber_b"])
+    assert any("gone: no such labeled campaign" in n for n in notes)
+    for bad, needle in (("flight_a", "a list of campaign ids"), (["a", "a"], "listed more than once")):
+        try:
+            dataset.DatasetConfig.from_params({"train_campaigns": bad})
+        except ValueError as exc:
+            assert needle in str(exc)
+        else:
+            raise AssertionError(f"train_campaigns={bad!r} accepted")

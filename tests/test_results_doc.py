@@ -69,7 +69,7 @@ def test_values_land_in_the_text():
                    "(`haarn_fp32`, 5-input redesign) |",
                    "| Table 1 `pid` `thrust_loss_pct` | 15 | 0.25 |", "-61.2 (all flights: -77.7)",
                    "| `repro_full_s`, `repro_incremental_s` | full `dvc repro` from a clean copy; after adding one flight "
-                   "campaign | 244 s; n/a s (ratio n/a) |", "12,198 with n/a workers"):
+                   "campaign | 244 s; n/a s (ratio n/a; held out, then n/a s to train on it) |", "12,198 with n/a workers"):
         assert needle in text, needle
 
 

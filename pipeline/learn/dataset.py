@@ -27,6 +27,15 @@ of them is written byte-identical (rows sorted by campaign, session, t_ns), so D
 the later ones to other splits.) What this buys downstream is stated in docs/scaling.md ("What reruns when
 a campaign is added"): ``train`` reads all three splits (val for early stopping, test for its metrics), so
 it reruns whenever the new campaign contributes rows to any split.
+
+Trained and held-out campaigns (issue 15 item 4): with ``dataset.train_campaigns`` a list, only the campaigns
+it names are split into train / val / test, in the list's order (``haarn campaign train <id>`` appends to it,
+so promoting a campaign never moves an existing session either); every other campaign of a vehicle in
+``dataset.vehicles`` is **held out**: all its rows go to ``holdout.parquet``, which ``train`` and ``quantize``
+do not read and the ``holdout`` stage scores the current models on. Adding a campaign therefore leaves the
+three split files byte-identical and the model as it is until the campaign is named there: the data engineer
+sees how the deployed model does on the new flights before deciding to train on them. ``null`` trains on
+every campaign (each added campaign then reruns training).
 """
 from __future__ import annotations
 
@@ -48,6 +57,7 @@ INPUTS = ["alt_fused_m", "amb_temp_c", "pressure_pa", "rh_pct", "esc_input_curre
 TARGETS = ["omega_opt_rpm", "pitch_opt_deg", "current_limit_a"]
 EXTRA = ["current_safe_a", "campaign", "session", "t_ns", "label_feasible", "thrust_req_n", "vehicle"]
 SPLITS = ("train", "val", "test")
+HOLDOUT = "holdout"       # campaigns not in dataset.train_campaigns: scored by the `holdout` stage, never trained on
 ALT_BANDS_M = [-1000, 1000, 2000, 3000, 4000, 5000, 6000]
 
 
@@ -61,6 +71,7 @@ class DatasetConfig:
     min_sessions_per_stratum: int = 12   # smaller campaigns are pooled by kind before splitting
     drop_infeasible: bool = False     # infeasible labels carry the max-thrust pair: kept by default
     vehicles: tuple = ("haarn-hex-50kg",)   # labels of these vehicles only; more than one mixes vehicles (issue 12)
+    train_campaigns: tuple | None = None    # None: every campaign; else only these are split, the rest held out
 
     @classmethod
     def from_params(cls, section: dict | None) -> "DatasetConfig":
@@ -73,7 +84,20 @@ class DatasetConfig:
             if isinstance(v, str) or not v:
                 raise ValueError("params.yaml dataset.vehicles: a non-empty list of vehicle names, e.g. [haarn-hex-50kg]")
             section["vehicles"] = tuple(str(x) for x in v)
+        if section.get("train_campaigns") is not None:
+            v = section["train_campaigns"]
+            if isinstance(v, str) or not isinstance(v, (list, tuple)):
+                raise ValueError("params.yaml dataset.train_campaigns: a list of campaign ids (or null: every "
+                                 f"campaign), got {v!r}")
+            names = [str(x) for x in v]
+            dup = sorted({x for x in names if names.count(x) > 1})
+            if dup:
+                raise ValueError(f"params.yaml dataset.train_campaigns: {dup} listed more than once")
+            section["train_campaigns"] = tuple(names)
         return cls(**section)
+
+    def trains_on(self, campaign: str) -> bool:
+        return self.train_campaigns is None or campaign in self.train_campaigns
 
 
 def _session_key(seed: int, campaign: str, session: str) -> str:
@@ -114,8 +138,9 @@ def build_dataset(frames: dict, config: DatasetConfig, seed: int, ledger: Ledger
                   kinds: dict | None = None, vehicles: dict | None = None, campaign_order=None):
     """frames: campaign -> labeled frame; kinds: campaign -> flight|chamber; vehicles: campaign -> vehicle name
     (default: the paper's vehicle); campaign_order: the order of ``params.yaml: campaigns`` (stable membership,
-    module docstring; default: by name). Campaigns of a vehicle not in ``config.vehicles`` are left out
-    (counted as ``other_vehicle``). Returns ({split: frame}, notes)."""
+    module docstring; default: by name; ``config.train_campaigns``, when a list, takes its place). Campaigns of a
+    vehicle not in ``config.vehicles`` are left out (counted as ``other_vehicle``); campaigns not in
+    ``config.train_campaigns`` go whole to ``HOLDOUT``. Returns ({split: frame, HOLDOUT: frame}, notes)."""
     ledger = ledger or Ledger("dataset", "dataset")
     parts, notes = [], []
     for cid in sorted(frames):
@@ -148,23 +173,35 @@ def build_dataset(frames: dict, config: DatasetConfig, seed: int, ledger: Ledger
             df = df[~inf]
         parts.append(df)
     cols = INPUTS + TARGETS + EXTRA
-    if not parts:
-        empty = pd.DataFrame({c: pd.Series(dtype=float) for c in cols})
-        ledger.finish(0)
-        return {s: empty.copy() for s in SPLITS}, notes
-    allrows = pd.concat(parts, ignore_index=True)
-    sizes = allrows.groupby(["campaign", "session"]).size().to_frame("rows")
-    which = {}
-    for _, group in sizes.groupby(strata_of(sizes, kinds or {}, config.min_sessions_per_stratum)):
-        which.update(assign_splits(group, config.proportions, seed, campaign_order))
-    keys = list(zip(allrows["campaign"], allrows["session"]))
-    split_col = np.array([which[k] for k in keys])
-    out = {}
-    for s in SPLITS:
-        part = allrows.loc[split_col == s, [c for c in cols if c in allrows.columns]]
-        out[s] = part.sort_values(["campaign", "session", "t_ns"], kind="stable").reset_index(drop=True)
+    if config.train_campaigns is not None:
+        campaign_order = list(config.train_campaigns)
+        absent = [c for c in config.train_campaigns if c not in frames]
+        if absent:
+            notes.append(f"dataset.train_campaigns names {', '.join(absent)}: no such labeled campaign (ignored)")
+    trained = [p for p in parts if config.trains_on(str(p["campaign"].iloc[0]))]
+    held = [p for p in parts if not config.trains_on(str(p["campaign"].iloc[0]))]
+    empty = pd.DataFrame({c: pd.Series(dtype=float) for c in cols})
+    out = {s: empty.copy() for s in SPLITS}
+    if trained:
+        allrows = pd.concat(trained, ignore_index=True)
+        sizes = allrows.groupby(["campaign", "session"]).size().to_frame("rows")
+        which = {}
+        for _, group in sizes.groupby(strata_of(sizes, kinds or {}, config.min_sessions_per_stratum)):
+            which.update(assign_splits(group, config.proportions, seed, campaign_order))
+        keys = list(zip(allrows["campaign"], allrows["session"]))
+        split_col = np.array([which[k] for k in keys])
+        for s in SPLITS:
+            out[s] = _sorted(allrows.loc[split_col == s, [c for c in cols if c in allrows.columns]])
+    held_rows = pd.concat(held, ignore_index=True) if held else empty
+    out[HOLDOUT] = _sorted(held_rows[[c for c in cols if c in held_rows.columns]])
+    for cid in sorted({str(p["campaign"].iloc[0]) for p in held}):
+        notes.append(f"{cid}: held out (not in dataset.train_campaigns): scored by the `holdout` stage, not trained on")
     ledger.finish(sum(len(v) for v in out.values()))
     return out, notes
+
+
+def _sorted(frame: pd.DataFrame) -> pd.DataFrame:
+    return frame.sort_values(["campaign", "session", "t_ns"], kind="stable").reset_index(drop=True)
 
 
 # ----------------------------------------------------------------------------------------- card
@@ -181,15 +218,21 @@ def dataset_card(splits: dict, notes: list, label_metrics: dict, config: Dataset
              f"{config.min_sessions_per_stratum} sessions, else the pool of such campaigns of its kind); "
              f"no session spans two splits.", ""]
     n = {k: len(v) for k, v in splits.items()}
+    shown = SPLITS + ((HOLDOUT,) if HOLDOUT in splits else ())
     lines += ["| split | rows | sessions |", "|---|---|---|"]
-    for k in SPLITS:
+    for k in shown:
         lines.append(f"| {k} | {n[k]} | {splits[k].groupby(['campaign', 'session']).ngroups if n[k] else 0} |")
+    if config.train_campaigns is not None:
+        lines += ["", f"Trained on: the campaigns of `dataset.train_campaigns` ({len(config.train_campaigns)}). Every "
+                  "other campaign of the data set's vehicles is held out: its rows are in `holdout.parquet`, scored "
+                  "by the `holdout` stage (reports/metrics/holdout.json), never trained on; `haarn campaign train "
+                  "<id>` adds one to the training (the next `dvc repro` retrains)."]
     if len(allrows):
-        lines += ["", "## Rows by campaign and split", "", "| campaign | " + " | ".join(SPLITS) + " | infeasible |",
-                  "|---|" + "---|" * (len(SPLITS) + 1)]
+        lines += ["", "## Rows by campaign and split", "", "| campaign | " + " | ".join(shown) + " | infeasible |",
+                  "|---|" + "---|" * (len(shown) + 1)]
         for cid, g in allrows.groupby("campaign"):
             cnt = g["split"].value_counts()
-            lines.append(f"| {cid} | " + " | ".join(str(int(cnt.get(s, 0))) for s in SPLITS)
+            lines.append(f"| {cid} | " + " | ".join(str(int(cnt.get(s, 0))) for s in shown)
                          + f" | {int((~g['label_feasible'].astype(bool)).sum())} |")
         lines += ["", "## Rows by altitude band (H_fusion) and load (thrust required per rotor)", ""]
         load = pd.cut(allrows["thrust_req_n"], [0, 40, 60, 80, 100, 1e9], right=False,
@@ -260,13 +303,16 @@ def run_stage(root: Path | None = None) -> dict:
     vehicles = {c: campaign_vehicle(params, c) for c in frames}
     splits, notes = build_dataset(frames, config, seed, ledger, kinds, vehicles,
                                  campaign_order=list(params.get("campaigns") or {}))
-    for s in SPLITS:
+    for s in (*SPLITS, HOLDOUT):
         atomicio.write_parquet(paths.dataset / f"{s}.parquet", splits[s])
     label_metrics = combine_label_metrics(per_metrics)
     atomicio.write_json(paths.metrics("labels"), label_metrics)
     ds_metrics = {"rows": {s: len(splits[s]) for s in SPLITS},
                   "sessions": {s: int(splits[s].groupby(["campaign", "session"]).ngroups) if len(splits[s]) else 0
                                for s in SPLITS},
+                  "holdout": {"rows": len(splits[HOLDOUT]),
+                              "campaigns": sorted(splits[HOLDOUT]["campaign"].astype(str).unique().tolist())},
+                  "train_campaigns": (list(config.train_campaigns) if config.train_campaigns is not None else None),
                   "removed": ledger.to_dict()["removed"], "proportions": list(config.proportions),
                   "vehicles": list(config.vehicles), "mixes_vehicles": len(config.vehicles) > 1}
     atomicio.write_json(paths.metrics("dataset"), ds_metrics)

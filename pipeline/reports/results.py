@@ -371,7 +371,8 @@ BENCH: list[tuple[str, str, Callable[[dict], str], str]] = [
      f"at load {f(b.get('closed_loop_load_average'), 1)}", "1,000 batched"),
     ("`repro_full_s`, `repro_incremental_s`", "full `dvc repro` from a clean copy; after adding one flight campaign",
      lambda b: f"{f(b.get('repro_full_s'), 0)} s; {f(b.get('repro_incremental_s'), 0)} s (ratio "
-     f"{f(b.get('repro_incremental_ratio'))})", "≤ 150 s; ≤ 20 % (issue 15)"),
+     f"{f(b.get('repro_incremental_ratio'))}; held out, then {f(b.get('repro_train_on_new_s'), 0)} s to train on it)",
+     "≤ 150 s; ≤ 20 % (issue 15)"),
     ("`physics_step_us`, `physics_rotor_us_per_point_station`", "plant step (6 identical rotors: one BEMT, copied) and rotor kernel costs",
      lambda b: f"{f(b.get('physics_step_us'), 1)} µs, {f(b.get('physics_rotor_us_per_point_station'))} µs", ""),
     ("`scaling.<stage>.exponent`, `.peak_rss_mb_16x`", "growth k of CPU s = fixed + c·hours^k of ingest, prepare, "
