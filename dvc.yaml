@@ -155,12 +155,13 @@ stages:
   holdout:
     cmd: python -m pipeline.stages.holdout
     deps: [pipeline/stages/holdout.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
-          pipeline/deploy/__init__.py, pipeline/deploy/int8_reference.py, pipeline/learn/__init__.py,
-          pipeline/learn/dataset.py, pipeline/learn/holdout.py, pipeline/learn/model.py, pipeline/ledger.py,
-          pipeline/physics/__init__.py, pipeline/physics/atmosphere.py, pipeline/physics/params.py,
-          pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/vehicles.py,
-          data/processed/dataset/holdout.parquet, models/haarn_fp32.pt, models/haarn_paper_fp32.pt,
-          models/haarn_int8, reports/metrics/train.json]
+          pipeline/deploy/__init__.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/int8_reference.py,
+          pipeline/learn/__init__.py, pipeline/learn/dataset.py, pipeline/learn/holdout.py,
+          pipeline/learn/model.py, pipeline/ledger.py, pipeline/physics/__init__.py,
+          pipeline/physics/atmosphere.py, pipeline/physics/params.py, pipeline/reports/__init__.py,
+          pipeline/reports/plotting.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
+          pipeline/tracking.py, pipeline/vehicles.py, data/processed/dataset/holdout.parquet, models/haarn_fp32.pt,
+          models/haarn_paper_fp32.pt, models/haarn_int8, models/haarn_run.json, reports/metrics/train.json]
     outs:
       - reports/metrics/holdout.json: {cache: false}
 

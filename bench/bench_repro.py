@@ -13,7 +13,8 @@ edits; no ``data/``, no DVC cache, no run-cache, no MLflow store), exactly what 
 - ``repro_train_on_new_s`` (and ``_ratio``, ``_cpu_s``, ``_stages``): the next ``dvc repro`` after ``haarn
   campaign train bench_flight``, i.e. what deciding to train on it costs (dataset, train, quantize, evaluate, ...);
 - ``repro_incremental_ratio`` = incremental / full, measured in the same run;
-- ``repro_stage_s.{full,incremental}.<stage>``: wall seconds of each stage of either run, from the moment
+- ``repro_stage_s.{full,incremental,train_on_new}.<stage>``: wall seconds of each stage of each run (and
+  ``repro_incremental_ran`` / ``repro_train_on_new_ran``: the stages that ran), from the moment
   ``dvc repro`` prints ``Running stage '<stage>'`` to the next such line (or the end of the run): the stage's
   command plus DVC's hashing and caching of its outputs, what the user waits for. ``_dvc_s`` is the rest (DVC's
   start-up, the pipeline's status check, the stages it skips). Timestamps are taken as the lines arrive
@@ -245,6 +246,7 @@ def run_bench() -> dict:
                "repro_train_on_new_s": round(tr_s, 2), "repro_train_on_new_ratio": round(tr_s / full_s, 4),
                "repro_train_on_new_cpu_s": tr_stages.pop("_cpu_s"), "repro_train_on_new_stages": len(tr_ran),
                "repro_stage_s": {"full": full_stages, "incremental": inc_stages, "train_on_new": tr_stages},
+               "repro_incremental_ran": sorted(inc_ran), "repro_train_on_new_ran": sorted(tr_ran),
                "repro_load_average": [round(x, 2) for x in load]}
         out["repro_incremental_cpu_ratio"] = round(out["repro_incremental_cpu_s"] / out["repro_full_cpu_s"], 4)
         return out

@@ -593,6 +593,37 @@ def find_runs(run_file: Path, root: Path | None = None) -> dict[str, str]:
     return runs
 
 
+def log_holdout(metrics: dict, run_file: Path, root: Path | None = None) -> dict[str, str]:
+    """Log the held-out campaigns' scores (``reports/metrics/holdout.json``) onto the training's parent and FP32
+    runs: metrics ``holdout.<campaign>.<model>.<figure>`` and the file as ``holdout/holdout.json``. Idempotent
+    (tag ``holdout.digest``); returns {kind: run_id} of the runs written, {} when nothing is held out."""
+    campaigns = metrics.get("campaigns") or {}
+    runs = find_runs(Path(run_file), root) if campaigns else {}
+    if not runs:
+        return {}
+    from mlflow import MlflowClient  # lazy: mlflow costs ~3 s to import; only the logging paths need it
+    from mlflow.entities import Metric  # lazy: as above
+
+    mlflow = setup(root)
+    client = MlflowClient()
+    digest = hashlib.md5(json.dumps(metrics, sort_keys=True).encode()).hexdigest()
+    now = int(time.time() * 1000)
+    values = [Metric(f"holdout.{c}.{m}.{k}", float(v), now, 0) for c, e in sorted(campaigns.items())
+              for m, figs in sorted(e.items()) if isinstance(figs, dict)
+              for k, v in sorted(figs.items()) if isinstance(v, (int, float)) and math.isfinite(v)]
+    written: dict[str, str] = {}
+    for kind, run_id in runs.items():
+        if kind == "int8" or client.get_run(run_id).data.tags.get("holdout.digest") == digest:
+            continue
+        for i in range(0, len(values), 900):
+            client.log_batch(run_id, metrics=values[i:i + 900])
+        client.log_dict(run_id, metrics, "holdout/holdout.json")
+        client.set_tag(run_id, "holdout.digest", digest)
+        client.set_tag(run_id, "holdout.campaigns", ",".join(sorted(campaigns)))
+        written[kind] = run_id
+    return written
+
+
 def log_evaluation(by_altitude: dict, run_file: Path, root: Path | None = None, tables: dict | None = None,
                    figures: Sequence[Path] = (), extra_tags: dict[str, str] | None = None,
                    source: str = "evaluate") -> dict[str, str]:

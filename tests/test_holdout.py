@@ -2,6 +2,7 @@
 outside the model's training support; and in dvc.yaml, only the `holdout` stage reads holdout.parquet."""
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -67,3 +68,30 @@ def test_only_the_holdout_stage_reads_the_held_out_rows():
     assert readers == ["holdout"]
     for name in ("train", "quantize", "evaluate"):
         assert "data/processed/dataset" not in stages[name]["deps"], f"{name} depends on the whole dataset folder"
+
+
+def test_holdout_scores_are_logged_onto_the_model_s_runs_once(tmp_path):
+    from mlflow import MlflowClient
+
+    from pipeline import tracking
+
+    mlflow = tracking.setup(tmp_path)
+    with mlflow.start_run(run_name="parent") as parent:
+        with mlflow.start_run(run_name="fp32", nested=True) as child:
+            pass
+    run_file = tmp_path / "haarn_run.json"
+    run_file.write_text(json.dumps({"run_id": child.info.run_id, "parent_run_id": parent.info.run_id}))
+    metrics = {"rows": 5, "campaigns": {"new": {"rows": 5, "sessions": 1,
+                                                "haarn_fp32": {"omega_rmse_rpm": 91.5, "outside_support_share": None}}}}
+    assert tracking.log_holdout({"rows": 0, "campaigns": {}}, run_file, tmp_path) == {}
+    written = tracking.log_holdout(metrics, run_file, tmp_path)
+    assert written == {"fp32": child.info.run_id, "parent": parent.info.run_id}
+    client = MlflowClient()
+    for run_id in written.values():
+        run = client.get_run(run_id)
+        assert run.data.metrics == {"holdout.new.haarn_fp32.omega_rmse_rpm": 91.5}
+        assert run.data.tags["holdout.campaigns"] == "new"
+    assert tracking.log_holdout(metrics, run_file, tmp_path) == {}       # the same scores: nothing written again
+    metrics["campaigns"]["new"]["haarn_fp32"]["omega_rmse_rpm"] = 80.0
+    assert set(tracking.log_holdout(metrics, run_file, tmp_path)) == {"fp32", "parent"}
+    assert client.get_run(child.info.run_id).data.metrics["holdout.new.haarn_fp32.omega_rmse_rpm"] == 80.0

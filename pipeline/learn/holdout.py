@@ -17,7 +17,8 @@ guard would hand the controller over to the PID. Beside them, the same errors on
 calibrated plant, as in training.
 
 ``python -m pipeline.stages.holdout`` writes ``reports/metrics/holdout.json`` (an empty ``campaigns`` when
-nothing is held out).
+nothing is held out) and logs it onto the current model's MLflow runs (parent and FP32: metrics
+``holdout.<campaign>.<model>.<figure>``, the file as artifact ``holdout/holdout.json``; ``tracking.log_holdout``).
 """
 from __future__ import annotations
 
@@ -99,7 +100,9 @@ def test_reference(train_metrics: dict[str, Any]) -> dict[str, Any]:
     return {"haarn_fp32": train_metrics.get("test"), "haarn_paper_fp32": (variants.get("haarn_paper") or {}).get("test")}
 
 
-def run_stage(root: Path | None = None) -> dict[str, Any]:
+def run_stage(root: Path | None = None, track: bool = True) -> dict[str, Any]:
+    """Score, write ``holdout.json`` and (``track``, when something is held out) log it onto the training's
+    MLflow runs (``tracking.log_holdout``)."""
     paths = Paths(root)
     path = paths.dataset / f"{HOLDOUT}.parquet"
     if not path.is_file():
@@ -114,4 +117,8 @@ def run_stage(root: Path | None = None) -> dict[str, Any]:
     reference = test_reference(json.loads(train_json.read_text(encoding="utf-8"))) if train_json.is_file() else {}
     metrics = {"rows": int(len(frame)), "campaigns": campaigns, "test_split_reference": reference}
     atomicio.write_json(paths.metrics("holdout"), metrics)
+    if track and campaigns:
+        from .. import tracking  # lazy: tracking pulls mlflow's configuration; only a held-out campaign is logged
+
+        tracking.log_holdout(metrics, paths.models / "haarn_run.json", paths.root)
     return metrics
