@@ -194,3 +194,17 @@ def test_capacity_rule_keeps_precedence_over_the_thermal_rule():
     assert hot.conflicts.get("thermal_steer_ticks", 0) == 0
     # and below capacity the same hot tick is the rule's (so the comparison above is not vacuous)
     assert hot.actuation(obs(85.0), 0.05).pitch_deg < NET_PITCH and hot.conflicts["thermal_steer_ticks"] == 1
+
+
+def test_the_rule_state_follows_the_reading_through_a_pid_fallback():
+    """Engaged at 85 °C; a guard trip (a NaN pressure) hands over to the PID while the motor cools to 70 °C, below the
+    75 °C release point; when HAARN takes over again at 78 °C (inside the hysteresis band) the rule is released: the
+    network's collective, as for a vehicle that was never hot. (Before: the state froze during the fallback and the
+    tick at 78 °C was still steered.)"""
+    c = ctrl()
+    assert c.actuation(obs(85.0, t_s=1.0), 0.05).pitch_deg < NET_PITCH - 1.0
+    a = c.actuation(obs(70.0, t_s=2.0, pressure_pa=float("nan")), 0.05)
+    assert a.pitch_deg == c.pitch_fixed                                   # the PID's tick
+    assert c.actuation(obs(70.0, t_s=3.0), 0.05).pitch_deg == c.pitch_fixed   # recovering (2 s of clean checks)
+    assert c.actuation(obs(78.0, t_s=5.5), 0.05).pitch_deg == NET_PITCH
+    assert c.conflicts["thermal_steer_ticks"] == 1

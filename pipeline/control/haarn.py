@@ -740,6 +740,9 @@ class HaarnController:
         if y is not None:
             self.inference_ms.append(elapsed_ms)
             reasons = self.guard.check_outputs(y, elapsed_ms)
+        # the thermal rule's engage/release state follows the PT1000 reading on every tick, the PID's included: a
+        # motor that cooled below the release point during a fallback is not steered when HAARN takes over again
+        hot = self.thermal.update(obs.motor_temp_c)
         if not self.guard.decide(reasons, obs.t_s) or y is None:
             self._in_conflict = False
             return Actuation(pid_omega, self.pitch_fixed, self.current_limit_a)
@@ -753,7 +756,6 @@ class HaarnController:
         if saturated:
             self.conflicts["demand_saturated_ticks"] += 1
         query, smap = None, self.speed_map
-        hot = self.thermal.update(obs.motor_temp_c)
         if saturated and self.demand_cap == "max_thrust":
             rho, t_air = self.air(obs)                           # the capacity rule (pipeline.control.capacity)
             omega, pitch = self.capacity.setpoint(rho, t_air, obs.motor_temp_c, obs.voltage_v)

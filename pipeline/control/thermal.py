@@ -18,8 +18,8 @@ reading, the bus voltage), never the truth:
 with the speed from the calibrated rotor map at that collective for the exact demand (thrust-consistent, as
 ``omega_source="rotor_map"``). ``threshold`` is the thermal protection threshold on the PT1000 reading that the
 evaluation flies with (``evaluate.table3.threshold_c``, the same in every scenario; the vehicle files hold none); a
-NaN reading keeps the state. :class:`LeastLossRule` is the search: a 0.5° grid over the pitch range, then 0.05°
-within ±0.5° of its best, ω solved for the demand (``physics.plant.solve_omega_for_thrust``), P_loss from
+NaN reading keeps the state, and the state follows the reading on every tick, the guard's PID fallback ticks
+included. :class:`LeastLossRule` is the search: a 0.5° grid over the pitch range, then 0.05° within ±0.5° of its best, ω solved for the demand (``physics.plant.solve_omega_for_thrust``), P_loss from
 ``physics.plant.steady_state`` at the reading, the static current limit and the voltage; memoised on binned
 conditions (demand 0.5 N, density 1e-3 kg/m³, air 1 °C, motor 5 °C, voltage 1 V).
 """
