@@ -211,6 +211,10 @@ quantize:                      # INT8 PTQ + integer reference + C (pipeline/depl
   engine: qnnpack              # torch quantized engine (full 8-bit activations, no int16 saturation)
   calibration_rows: 0          # 0: calibrate on the whole training split
   check_c: true                # compile the generated C with the host gcc and compare bit for bit
+  # ptq: post-training static; qat: the same observers and convert after fake-quant fine-tuning from the FP32
+  # weights on a distillation loss to the FP32 outputs (quantize.qat; docs/evaluation.md "Speed from the network: QAT")
+  method: ptq
+  qat: {epochs: 10, learning_rate: 1.0e-5, batch_size: 256}
 evaluate:                 # closed-loop scenarios (pipeline/evaluation/schedule.py DEFAULTS holds every key)
   seeds: 5
   static_current_limit_a: 80.0

@@ -12,6 +12,19 @@ layer is then requantised per output channel (s_out[c], z_out[c] from each outpu
 calibration rows, :func:`output_ranges`): torch's per-tensor output scale is set by the I_limit logit's range
 and gave δ_pitch 0.75° and ω 225 rpm per code on the committed model, the main INT8 error.
 
+``quantize.method: qat`` (:func:`qat_core`; default ``ptq``): quantization-aware fine-tuning before the same
+convert. BatchNorm is folded first (so the fine-tuned weights are the deployed ones), the dropout removed, and the
+PTQ observers above, inside FakeQuantize modules, are calibrated on the same rows and then frozen (every scale and
+zero point is PTQ's; epoch 0 is the PTQ model). The weights and biases are then fine-tuned with fake quantization
+on the training split's normalised inputs against a **distillation** loss: the mean squared difference of
+(ω_n, δ_n, σ(z_2)) to the FP32 network's own outputs on the same rows (INT8 must match the FP32 network; the labels
+are not read). The output layer's activation fake-quant is off while training (the deployed output is requantised
+per channel, far finer than torch's per-tensor code). Adam (``quantize.qat``: epochs, learning_rate, batch_size),
+seeded by ``quantize.seed``, one thread, deterministic algorithms; the epoch with the lowest validation-split loss
+is kept. Then ``tq.convert`` → :func:`extract_int8_model` (the per-channel output range from the fine-tuned
+network's own outputs) → integer reference → C, checked exactly as PTQ's. ``quantize.json`` gains ``method`` and
+``qat`` (loss, epochs, the validation loss per epoch, CPU s) only for ``qat``: PTQ's metrics keep their keys.
+
 What is compared on the test set:
 * FP32 (``Haarn``), torch INT8 (quantized core + float head) and the integer reference: per-output RMSE and
   thermal-violation rate (I_limit,pred > I_safe);
@@ -45,7 +58,7 @@ from torch.ao import quantization as tq
 
 from .. import atomicio, paper, tracking
 from . import codegen, mcu
-from ..config import Paths, reject_unknown_keys
+from ..config import Paths, dataclass_from_dict
 from .int8_reference import NPZ_NAME, Int8Layer, Int8Model, Int8Reference, quantize_multiplier, save_int8_model
 from ..paper import num
 from ..learn.model import (layer_sizes, TARGET_COLUMNS, Haarn, HaarnCore, count_macs, count_parameters,
@@ -63,22 +76,47 @@ OUTPUT_KEYS = ("omega_rpm", "pitch_deg", "current_limit_a")
 TORCH_CODE_TOLERANCE = 3
 
 
+QUANT_METHODS = ("ptq", "qat")
+
+
+@dataclass(frozen=True)
+class QatConfig:
+    """``params.yaml: quantize.qat``: the fake-quant fine-tuning of ``method: qat`` (:func:`qat_core`)."""
+
+    epochs: int = 10                   # fine-tuning epochs; the best by validation distillation loss is kept
+    learning_rate: float = 1e-5        # Adam
+    batch_size: int = 256
+
+    def __post_init__(self):
+        if not isinstance(self.epochs, int) or isinstance(self.epochs, bool) or self.epochs < 1:
+            raise ValueError(f"params.yaml quantize.qat.epochs: {self.epochs!r} must be an integer >= 1")
+        if not isinstance(self.batch_size, int) or isinstance(self.batch_size, bool) or self.batch_size < 1:
+            raise ValueError(f"params.yaml quantize.qat.batch_size: {self.batch_size!r} must be an integer >= 1")
+        if not isinstance(self.learning_rate, (int, float)) or not 0 < float(self.learning_rate) < 1:
+            raise ValueError(f"params.yaml quantize.qat.learning_rate: {self.learning_rate!r} must be in (0, 1)")
+
+
 @dataclass(frozen=True)
 class QuantizeConfig:
     """``params.yaml: quantize``."""
 
     engine: str = "qnnpack"
     calibration_rows: int = 0          # 0: the whole training split
-    seed: int = 389                    # subsampling of the calibration rows when calibration_rows > 0
+    seed: int = 389                    # subsampling of the calibration rows when calibration_rows > 0; QAT's seed
     check_c: bool = True               # compile the generated C with the host gcc and compare to numpy
+    method: str = "ptq"                # ptq: post-training static; qat: the same, fine-tuned with fake quantization
+    qat: QatConfig = QatConfig()
+
+    def __post_init__(self):
+        if self.method not in QUANT_METHODS:
+            raise ValueError(f"params.yaml quantize.method: {self.method!r} is not one of {', '.join(QUANT_METHODS)}")
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> "QuantizeConfig":
         section = dict(params.get("quantize") or {})
-        reject_unknown_keys(section, cls, "params.yaml quantize")
         if "seed" in params:
             section.setdefault("seed", params["seed"])
-        return cls(**section)
+        return dataclass_from_dict(cls, section, "params.yaml quantize")
 
 
 # ----------------------------------------------------------------------------------------- torch PTQ
@@ -116,6 +154,128 @@ def quantize_core(model: Haarn, calibration_x: np.ndarray, engine: str = "qnnpac
         warnings.simplefilter("ignore")
         tq.convert(core, inplace=True)
     return core.eval()
+
+
+# ----------------------------------------------------------------------------------------- torch QAT
+
+def _qat_qconfig():
+    """:func:`_qconfig`'s observers inside FakeQuantize modules (the same qparams from the same min/max)."""
+    return tq.QConfig(
+        activation=tq.FakeQuantize.with_args(observer=tq.MinMaxObserver, dtype=torch.quint8,
+                                             qscheme=torch.per_tensor_affine, reduce_range=False),
+        weight=tq.FakeQuantize.with_args(observer=tq.PerChannelMinMaxObserver, dtype=torch.qint8,
+                                         qscheme=torch.per_channel_symmetric, ch_axis=0))
+
+
+def _prepared_qat_core(core: HaarnCore, engine: str) -> HaarnCore:
+    """The PTQ path's structure for fake-quant training: Linear+BN folded first (eval-mode statistics, as
+    :func:`_prepared_core` folds them), so the weights fine-tuned are the ones deployed; then Linear+ReLU fused,
+    FakeQuantize on every weight and activation. The dropout is removed: the deployed network has none."""
+    if engine not in torch.backends.quantized.supported_engines:
+        raise ValueError(f"params.yaml: quantize.engine {engine!r} not supported here "
+                         f"({torch.backends.quantized.supported_engines})")
+    torch.backends.quantized.engine = engine
+    core = copy.deepcopy(core).eval()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        tq.fuse_modules(core, [["fc1", "bn1"], ["fc3", "bn3"]], inplace=True)
+        core.drop2 = torch.nn.Identity()
+        core.train()
+        tq.fuse_modules_qat(core, [[name, f"relu{name[-1]}"] for name in RELU_LAYERS], inplace=True)
+        core.qconfig = _qat_qconfig()
+        tq.prepare_qat(core, inplace=True)
+    return core
+
+
+def _distill_targets(model: Haarn, core: torch.nn.Module, xn: torch.Tensor) -> torch.Tensor:
+    """(ω_n, δ_n, σ(z_2)) of ``core`` on normalised inputs: the outputs on the targets' [0, 1] scales."""
+    z = core(xn)
+    return torch.cat([z[:, :2], torch.sigmoid(z[:, 2:3])], dim=1)
+
+
+def _batched_loss(model: Haarn, core, xn: torch.Tensor, teacher: torch.Tensor) -> float:
+    with torch.no_grad():
+        return float(sum(((_distill_targets(model, core, xn[i:i + 8192]) - teacher[i:i + 8192]) ** 2).sum()
+                         for i in range(0, len(xn), 8192)) / teacher.numel())
+
+
+@dataclass
+class QatResult:
+    core: HaarnCore                  # the converted (quantized) core
+    fake_quant_core: torch.nn.Module  # the fine-tuned fake-quant core at the epoch kept (float, for ranges)
+    info: dict[str, Any]
+
+
+def qat_core(model: Haarn, train_x: np.ndarray, val_x: np.ndarray, cfg: QatConfig, engine: str = "qnnpack",
+             seed: int = 389) -> QatResult:
+    """Quantization-aware fine-tuning of ``model.core`` from its FP32 weights, then the PTQ path's convert.
+
+    1. :func:`_prepared_qat_core` (BN folded, the PTQ observers in FakeQuantize); the observers are calibrated on
+       ``train_x`` with fake quantization off, exactly as PTQ calibrates, and then frozen: every scale and zero
+       point is PTQ's, and epoch 0 is the PTQ model.
+    2. Fake-quant fine-tuning on ``train_x`` (physical inputs, normalised by the model): a **distillation** loss, the
+       mean squared difference of (ω_n, δ_n, σ(z_2)) to the FP32 network's own on the same rows (the FP32 network is
+       what INT8 must match; the labels are not read). The output layer's activation fake-quant is off while
+       training: the deployed output is requantised per channel (:func:`extract_int8_model`), far finer than
+       torch's per-tensor output code. Adam, shuffled mini-batches from ``seed``, one thread, deterministic
+       algorithms; after each epoch the loss on ``val_x``; the epoch with the lowest one is kept (0 = PTQ).
+    3. ``tq.convert``: the same quantized modules as :func:`quantize_core` (the same state_dict layout)."""
+    prev_threads, prev_det = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
+    torch.set_num_threads(1)
+    torch.use_deterministic_algorithms(True)
+    t0 = time.process_time()
+    try:
+        torch.manual_seed(int(seed))
+        core = _prepared_qat_core(model.core, engine)
+        with torch.no_grad():
+            xt = model.normalise(torch.from_numpy(np.array(train_x, np.float32, copy=True)))
+            xv = model.normalise(torch.from_numpy(np.array(val_x, np.float32, copy=True)))
+            teacher_core = model.core.eval()
+            yt, yv = _distill_targets(model, teacher_core, xt), _distill_targets(model, teacher_core, xv)
+            core.apply(tq.disable_fake_quant)
+            for i in range(0, len(xt), 8192):          # calibration: PTQ's observers on PTQ's rows
+                core(xt[i:i + 8192])
+        core.apply(tq.disable_observer)
+        core.apply(tq.enable_fake_quant)
+        core.out.activation_post_process.disable_fake_quant()
+        history, best = _fine_tune(model, core, (xt, yt), (xv, yv), cfg, int(seed))
+        core.load_state_dict(best["state"])
+        fake_quant = copy.deepcopy(core).eval()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            converted = tq.convert(core.eval(), inplace=False).eval()
+    finally:
+        torch.set_num_threads(prev_threads)
+        torch.use_deterministic_algorithms(prev_det)
+    info = {"loss": "distillation: MSE of (omega_n, delta_n, sigmoid(z_2)) to the FP32 network's, fake-quant",
+            "epochs": cfg.epochs, "best_epoch": best["epoch"], "learning_rate": float(cfg.learning_rate),
+            "batch_size": cfg.batch_size, "rows": int(len(xt)), "val_rows": int(len(xv)),
+            "val_loss_ptq": history[0], "val_loss_best": best["loss"], "val_loss_history": history,
+            "cpu_s": time.process_time() - t0}
+    return QatResult(converted, fake_quant, info)
+
+
+def _fine_tune(model: Haarn, core, train: tuple, val: tuple, cfg: QatConfig, seed: int) -> tuple[list, dict]:
+    """Adam on the distillation loss; the validation loss before the first step (epoch 0) and after each epoch;
+    returns that history and the best epoch's state."""
+    (xt, yt), (xv, yv) = train, val
+    history = [_batched_loss(model, core, xv, yv)]
+    best = {"epoch": 0, "loss": history[0], "state": copy.deepcopy(core.state_dict())}
+    opt = torch.optim.Adam([p for p in core.parameters() if p.requires_grad], lr=float(cfg.learning_rate))
+    gen = torch.Generator().manual_seed(seed)
+    core.train()
+    for epoch in range(1, cfg.epochs + 1):
+        order = torch.randperm(len(xt), generator=gen)
+        for i in range(0, len(xt), cfg.batch_size):
+            idx = order[i:i + cfg.batch_size]
+            opt.zero_grad()
+            loss = ((_distill_targets(model, core, xt[idx]) - yt[idx]) ** 2).mean()
+            loss.backward()
+            opt.step()
+        history.append(_batched_loss(model, core, xv, yv))
+        if history[-1] < best["loss"]:
+            best = {"epoch": epoch, "loss": history[-1], "state": copy.deepcopy(core.state_dict())}
+    return history, best
 
 
 def save_torch_int8(qcore: HaarnCore, model: Haarn, path: Path, engine: str) -> Path:
@@ -169,11 +329,13 @@ class TorchInt8:
 
 # ----------------------------------------------------------------------------------------- extraction
 
-def output_ranges(model: Haarn, calibration_x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def output_ranges(model: Haarn, calibration_x: np.ndarray,
+                  core: torch.nn.Module | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per-output (min, max) of the FP32 core's pre-activation outputs z over ``calibration_x`` (physical inputs),
-    widened to contain 0 (as torch's MinMaxObserver does): the calibration range of each output channel."""
+    widened to contain 0 (as torch's MinMaxObserver does): the calibration range of each output channel.
+    ``core``: another core on the model's normalised inputs instead (QAT: the fine-tuned fake-quant core)."""
     x = torch.from_numpy(np.array(calibration_x, np.float32, copy=True))
-    core = model.core.eval()
+    core = (model.core if core is None else core).eval()
     lo = hi = None
     with torch.no_grad():
         for start in range(0, len(x), 8192):
@@ -502,6 +664,14 @@ def render_report(m: dict[str, Any], fp32_file_bytes: int | None) -> str:
 
 # ----------------------------------------------------------------------------------------- stage
 
+def _quantized(model: Haarn, calib: np.ndarray, val_x: np.ndarray, cfg: QuantizeConfig):
+    """The converted core by ``cfg.method``, the output layer's per-channel range, and QAT's record (PTQ: None)."""
+    if cfg.method == "ptq":
+        return quantize_core(model, calib, cfg.engine), output_ranges(model, calib), None
+    res = qat_core(model, calib, val_x, cfg.qat, cfg.engine, cfg.seed)
+    return res.core, output_ranges(model, calib, res.fake_quant_core), res.info
+
+
 def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame] | None = None,
               track: bool = True) -> dict[str, Any]:
     paths = Paths(root)
@@ -514,8 +684,8 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
     if cfg.calibration_rows and cfg.calibration_rows < len(calib):
         idx = np.sort(np.random.default_rng(cfg.seed).choice(len(calib), cfg.calibration_rows, replace=False))
         calib = calib[idx]
-    qcore = quantize_core(model, calib, cfg.engine)
-    int8 = extract_int8_model(qcore, model, output_ranges(model, calib))
+    qcore, out_range, qat_info = _quantized(model, calib, splits["val"][cols].to_numpy(np.float32), cfg)
+    int8 = extract_int8_model(qcore, model, out_range)
     reference = Int8Reference(int8)
     out_dir = paths.models / "haarn_int8"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -527,6 +697,8 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
     test = splits["test"]
     metrics: dict[str, Any] = {"params": count_parameters(model), "params_folded": folded_parameter_count(),
                                "macs": count_macs(), "engine": cfg.engine, "calibration_rows": int(len(calib))}
+    if qat_info is not None:                       # PTQ's metrics keep their keys and values
+        metrics.update({"method": cfg.method, "qat": qat_info})
     metrics.update(compare(model, torch_int8, reference, test, Int8Reference(extract_int8_model(qcore, model))))
     c_ok = None
     if cfg.check_c:
