@@ -231,9 +231,10 @@ evaluate:                 # closed-loop scenarios (pipeline/evaluation/schedule.
   # next, whose weights differ only by the calibrated plant's 9th digit (docs/evaluation.md, "Speed from the network",
   # 2026-12-24). Second session: that miss was the 1-s bursts after the thermal leaps (the climb is now measured over
   # the continuous hold, evaluate.sweep); with it, network on main's model meets every figure, but retrains at
-  # train.seed 390/391 tripped Table 3 (5/5; rotor_map too) before the thermal rule below (0/5 with both since). What
-  # remains: 390's INT8 - FP32 0.25 % and the INT8 speed's own error (1.0 % RMS, mostly from the hidden layers;
-  # docs/evaluation.md, third session), which rotor_map does not fly: rotor_map stays the default.
+  # train.seed 390/391 tripped Table 3 (5/5; rotor_map too) before the thermal rule below (0/5 with both since).
+  # Fifth session (docs/evaluation.md, "Speed from the network: QAT"): with the current code network's FP32 model
+  # misses the sweep's 99.5 % at train.seed 389/390/391 (99.10-99.42 %); quantize.method: qat brings INT8 - FP32 to
+  # 0.05-0.09 % but cannot close an FP32 gap: rotor_map stays the default.
   haarn_omega_source: rotor_map
   # haarn's thermal protection by the operating point (pipeline/control/thermal.py; every key: ThermalSteerConfig):
   # from margin_c below table3.threshold_c on the PT1000 reading (released release_k further below) the collective is
