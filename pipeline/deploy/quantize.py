@@ -187,15 +187,15 @@ def _prepared_qat_core(core: HaarnCore, engine: str) -> HaarnCore:
     return core
 
 
-def _distill_targets(model: Haarn, core: torch.nn.Module, xn: torch.Tensor) -> torch.Tensor:
+def _distill_targets(core: torch.nn.Module, xn: torch.Tensor) -> torch.Tensor:
     """(ω_n, δ_n, σ(z_2)) of ``core`` on normalised inputs: the outputs on the targets' [0, 1] scales."""
     z = core(xn)
     return torch.cat([z[:, :2], torch.sigmoid(z[:, 2:3])], dim=1)
 
 
-def _batched_loss(model: Haarn, core, xn: torch.Tensor, teacher: torch.Tensor) -> float:
+def _batched_loss(core, xn: torch.Tensor, teacher: torch.Tensor) -> float:
     with torch.no_grad():
-        return float(sum(((_distill_targets(model, core, xn[i:i + 8192]) - teacher[i:i + 8192]) ** 2).sum()
+        return float(sum(((_distill_targets(core, xn[i:i + 8192]) - teacher[i:i + 8192]) ** 2).sum()
                          for i in range(0, len(xn), 8192)) / teacher.numel())
 
 
@@ -231,14 +231,14 @@ def qat_core(model: Haarn, train_x: np.ndarray, val_x: np.ndarray, cfg: QatConfi
             xt = model.normalise(torch.from_numpy(np.array(train_x, np.float32, copy=True)))
             xv = model.normalise(torch.from_numpy(np.array(val_x, np.float32, copy=True)))
             teacher_core = model.core.eval()
-            yt, yv = _distill_targets(model, teacher_core, xt), _distill_targets(model, teacher_core, xv)
+            yt, yv = _distill_targets(teacher_core, xt), _distill_targets(teacher_core, xv)
             core.apply(tq.disable_fake_quant)
             for i in range(0, len(xt), 8192):          # calibration: PTQ's observers on PTQ's rows
                 core(xt[i:i + 8192])
         core.apply(tq.disable_observer)
         core.apply(tq.enable_fake_quant)
         core.out.activation_post_process.disable_fake_quant()
-        history, best = _fine_tune(model, core, (xt, yt), (xv, yv), cfg, int(seed))
+        history, best = _fine_tune(core, (xt, yt), (xv, yv), cfg, int(seed))
         core.load_state_dict(best["state"])
         fake_quant = copy.deepcopy(core).eval()
         with warnings.catch_warnings():
@@ -255,11 +255,11 @@ def qat_core(model: Haarn, train_x: np.ndarray, val_x: np.ndarray, cfg: QatConfi
     return QatResult(converted, fake_quant, info)
 
 
-def _fine_tune(model: Haarn, core, train: tuple, val: tuple, cfg: QatConfig, seed: int) -> tuple[list, dict]:
+def _fine_tune(core, train: tuple, val: tuple, cfg: QatConfig, seed: int) -> tuple[list, dict]:
     """Adam on the distillation loss; the validation loss before the first step (epoch 0) and after each epoch;
     returns that history and the best epoch's state."""
     (xt, yt), (xv, yv) = train, val
-    history = [_batched_loss(model, core, xv, yv)]
+    history = [_batched_loss(core, xv, yv)]
     best = {"epoch": 0, "loss": history[0], "state": copy.deepcopy(core.state_dict())}
     opt = torch.optim.Adam([p for p in core.parameters() if p.requires_grad], lr=float(cfg.learning_rate))
     gen = torch.Generator().manual_seed(seed)
@@ -269,10 +269,10 @@ def _fine_tune(model: Haarn, core, train: tuple, val: tuple, cfg: QatConfig, see
         for i in range(0, len(xt), cfg.batch_size):
             idx = order[i:i + cfg.batch_size]
             opt.zero_grad()
-            loss = ((_distill_targets(model, core, xt[idx]) - yt[idx]) ** 2).mean()
+            loss = ((_distill_targets(core, xt[idx]) - yt[idx]) ** 2).mean()
             loss.backward()
             opt.step()
-        history.append(_batched_loss(model, core, xv, yv))
+        history.append(_batched_loss(core, xv, yv))
         if history[-1] < best["loss"]:
             best = {"epoch": epoch, "loss": history[-1], "state": copy.deepcopy(core.state_dict())}
     return history, best
