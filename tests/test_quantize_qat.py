@@ -45,6 +45,8 @@ def test_qat_is_deployed_through_the_integer_reference_and_c(stages):
     root, m = out["qat"]
     saved = json.loads((root / "reports/metrics/quantize.json").read_text())
     assert saved["method"] == "qat" and saved["qat"]["loss"].startswith("distillation")
+    assert "quantization-aware training" in (root / "reports/quantization.md").read_text()
+    assert "quantization-aware" not in (out["ptq"][0] / "reports/quantization.md").read_text()
     assert saved["c_vs_numpy_bit_identical"] is True and saved["c_vs_numpy"]["rows"] == len(splits["test"])
     assert saved["int8_vs_torch_within_tolerance"] is True
     assert saved["int8_vs_torch_max_code_diff"] <= quantize.TORCH_CODE_TOLERANCE

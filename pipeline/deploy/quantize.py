@@ -644,12 +644,19 @@ ARITHMETIC_SECTION = [
 
 def render_report(m: dict[str, Any], fp32_file_bytes: int | None) -> str:
     rows, flash_b, ram_b = _table4_rows(m, fp32_file_bytes)
+    q = m.get("qat")
+    qat_line = ([] if q is None else [
+        f"Method: **quantization-aware training** (`quantize.method: qat`): the same observers and qparams, the weights "
+        f"fine-tuned with fake quantization for {q['epochs']} epochs on a distillation loss to the FP32 outputs; epoch "
+        f"{q['best_epoch']} kept (validation loss {q['val_loss_ptq']:.3g} at epoch 0 = PTQ, {q['val_loss_best']:.3g} "
+        "kept).", ""])
     return "\n".join([
         "# HAARN INT8 quantization", "",
         "Post-training static quantization (BN folded, per-channel symmetric int8 weights, per-tensor int8 activations "
         "calibrated on the training split, the output layer per output channel), an integer-only numpy reference with "
         "CMSIS-NN arithmetic, and a generated "
         "dependency-free C implementation (`models/haarn_int8/haarn_int8.{h,c}`).", "",
+        *qat_line,
         *_accuracy_section(m),
         "## Beside the paper's Table 4", "",
         "Host latencies below are single quick measurements taken by this stage; `make bench` "
