@@ -229,8 +229,12 @@ def unregister(params_path: Path, name: str) -> None:
     campaigns.pop(name)
     expected = dict(before)
     expected["campaigns"] = campaigns
-    text = params_path.read_text(encoding="utf-8")
-    _checked_write(params_path, remove_campaign_text(text, name), expected)
+    text = remove_campaign_text(params_path.read_text(encoding="utf-8"), name)
+    listed = (before.get("dataset") or {}).get("train_campaigns")
+    if isinstance(listed, list) and name in listed:      # a later campaign of the same id starts held out again
+        expected["dataset"] = {**before["dataset"], "train_campaigns": [c for c in listed if c != name]}
+        text = train_campaigns_text(text, lambda names: [c for c in names if c != name])
+    _checked_write(params_path, text, expected)
 
 
 _TRAIN_KEY_RE = re.compile(r"^(?P<indent>[ \t]+)train_campaigns:(?P<rest>.*)$")
@@ -239,6 +243,11 @@ _TRAIN_KEY_RE = re.compile(r"^(?P<indent>[ \t]+)train_campaigns:(?P<rest>.*)$")
 def train_campaign_text(text: str, name: str) -> str:
     """``text`` of params.yaml with ``name`` appended to ``dataset.train_campaigns`` (a flow list, possibly over
     several lines, rewritten wrapped at 110 columns with the same indent); every other line as it was."""
+    return train_campaigns_text(text, lambda names: [*names, name])
+
+
+def train_campaigns_text(text: str, change) -> str:
+    """``text`` of params.yaml with ``dataset.train_campaigns`` replaced by ``change(current list)``."""
     lines = text.splitlines(keepends=True)
     start = next((i for i, ln in enumerate(lines) if ln.rstrip("\r\n") == "dataset:" or
                   ln.startswith("dataset:")), None)
@@ -266,10 +275,13 @@ def train_campaign_text(text: str, name: str) -> str:
         raise CampaignError("params.yaml: dataset.train_campaigns is null: every campaign is trained on already.")
     if not isinstance(names, list):
         raise CampaignError("params.yaml: dataset.train_campaigns must be a list of campaign ids.")
-    names = [*names, name]
+    names = change(names)
     indent = m["indent"]
     head = f"{indent}train_campaigns: ["
     out, line = [], head
+    if not names:
+        out.append(head + "]" + (comment or "") + "\n")
+        return "".join(lines[:key] + out + lines[end + 1:])
     for k, item in enumerate(names):
         piece = str(item) + (", " if k < len(names) - 1 else "]")
         if len(line) + len(piece) > 110 and line.strip() not in ("train_campaigns: [",):
@@ -290,7 +302,12 @@ def train_on(params_path: Path, name: str) -> bool:
                             f"(`haarn campaign list` shows the registered ones).")
     section = before.get("dataset") or {}
     listed = section.get("train_campaigns")
-    if "train_campaigns" not in section or listed is None or name in listed:
+    if "train_campaigns" not in section or listed is None:
+        return False
+    if not isinstance(listed, list):
+        raise CampaignError(f"{params_path}: dataset.train_campaigns must be a list of campaign ids (or null), "
+                            f"got {listed!r}.")
+    if name in listed:
         return False
     expected = dict(before)
     expected["dataset"] = {**section, "train_campaigns": [*listed, name]}

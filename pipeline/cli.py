@@ -354,6 +354,10 @@ def cmd_add(args: argparse.Namespace) -> int:
     print(dvc_message)
     if not dvc_ok:
         print(f"The campaign is registered; fix DVC and run `dvc add {_rel(dest, root)}`.", file=sys.stderr)
+    listed = ((load_params(root / "params.yaml").get("dataset") or {}).get("train_campaigns"))
+    if isinstance(listed, list) and name not in listed:
+        print(f"Held out: the model is not retrained on it (params.yaml dataset.train_campaigns does not name it); "
+              f"the `holdout` stage scores the models on its labels. To train on it: `haarn campaign train {name}`.")
     print("\nNext:")
     print(f"  git add {' '.join(to_git)}")
     print(f"  dvc repro label@{name}    # this campaign's stages (ingest, prepare, fuse, label)")
@@ -626,7 +630,11 @@ def training_role(r: dict[str, Any], dataset_section: dict[str, Any]) -> str:
     if r.get("vehicle") not in vehicles:
         return f"training: no (vehicle {r.get('vehicle')} is not in dataset.vehicles)"
     listed = dataset_section.get("train_campaigns")
-    if listed is None or r["id"] in listed:
+    trained = listed is None or (isinstance(listed, list) and r["id"] in listed)
+    if not (r.get("rows") or {}).get("labeled"):
+        return ("training: no labeled rows, so none in the data set" + (" (listed in dataset.train_campaigns)"
+                                                                        if trained and listed is not None else ""))
+    if trained:
         return "training: trained on (train / val / test)"
     return (f"training: held out (scored in reports/metrics/holdout.json; `haarn campaign train {r['id']}` "
             "to train on it)")
@@ -711,7 +719,13 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"{args.name} is trained on already (dataset.train_campaigns lists it, or is null: every campaign).")
         return EXIT_OK
     print(f"Added {args.name} to dataset.train_campaigns in params.yaml: its sessions join train / val / test.")
-    print("Next: `dvc repro` reruns dataset, then train, quantize, evaluate and track (a new model and MLflow run).")
+    labeled = (_read_json(Paths(root).labeled(args.name) / "label_metrics.json") or {}).get("samples")
+    if not labeled:
+        print(f"It has no labeled rows {'yet (run `dvc repro`)' if labeled is None else '(`haarn campaign list` says why)'}: "
+              "nothing retrains until it has some.")
+    else:
+        print(f"Next: `dvc repro` reruns dataset, then train, quantize, evaluate and track on its {labeled:,} labeled "
+              "rows (a new model and MLflow run).")
     return EXIT_OK
 
 

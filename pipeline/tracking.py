@@ -595,10 +595,13 @@ def find_runs(run_file: Path, root: Path | None = None) -> dict[str, str]:
 
 def log_holdout(metrics: dict, run_file: Path, root: Path | None = None) -> dict[str, str]:
     """Log the held-out campaigns' scores (``reports/metrics/holdout.json``) onto the training's parent and FP32
-    runs: metrics ``holdout.<campaign>.<model>.<figure>`` and the file as ``holdout/holdout.json``. Idempotent
-    (tag ``holdout.digest``); returns {kind: run_id} of the runs written, {} when nothing is held out."""
+    runs: metrics ``holdout.<campaign>.<model>.<figure>``, the file as ``holdout/holdout.json`` and the tag
+    ``holdout.campaigns``. Idempotent (tag ``holdout.digest``); returns {kind: run_id} of the runs written. When
+    nothing is held out any more (a campaign trained on or removed), a run that carried scores gets the empty file
+    and an empty ``holdout.campaigns`` tag (MLflow cannot delete its metrics: their last values stay in the history);
+    a run that never carried any is left alone."""
     campaigns = metrics.get("campaigns") or {}
-    runs = find_runs(Path(run_file), root) if campaigns else {}
+    runs = find_runs(Path(run_file), root)
     if not runs:
         return {}
     from mlflow import MlflowClient  # lazy: mlflow costs ~3 s to import; only the logging paths need it
@@ -613,7 +616,8 @@ def log_holdout(metrics: dict, run_file: Path, root: Path | None = None) -> dict
               for k, v in sorted(figs.items()) if isinstance(v, (int, float)) and math.isfinite(v)]
     written: dict[str, str] = {}
     for kind, run_id in runs.items():
-        if kind == "int8" or client.get_run(run_id).data.tags.get("holdout.digest") == digest:
+        tags = client.get_run(run_id).data.tags if kind != "int8" else {}
+        if kind == "int8" or tags.get("holdout.digest") == digest or not (campaigns or tags.get("holdout.campaigns")):
             continue
         for i in range(0, len(values), 900):
             client.log_batch(run_id, metrics=values[i:i + 900])

@@ -157,6 +157,7 @@ def test_add_sitl_ulog_with_mass_is_ready_for_labels(repo, tmp_path, capsys):
     # ESC and mass are there; a PX4 log has no ambient air sensor, so labels still lack that alone.
     assert "ambient" in labels_line and "esc" not in labels_line and "mass_kg" not in labels_line, labels_line
     assert "\n  esc " in out and "motors 0,1,2,3,4,5" in out
+    assert "Held out: the model is not retrained on it" in out and "haarn campaign train sitl" in out
 
 
 @needs_real
@@ -490,14 +491,42 @@ def test_campaign_train_moves_a_held_out_campaign_into_training(repo, capsys):
     params = yaml.safe_load((repo / "params.yaml").read_text())
     trained = params["dataset"]["train_campaigns"]
     reg.register(repo / "params.yaml", "new_flight", {"kind": "flight", "raw": "data/raw/new_flight"})
-    assert cli.training_role({"id": "new_flight", "vehicle": "haarn-hex-50kg"},
+    assert cli.training_role({"id": "new_flight", "vehicle": "haarn-hex-50kg", "rows": {"labeled": 5}},
                              yaml.safe_load((repo / "params.yaml").read_text())["dataset"]).startswith("training: held out")
+    labeled = repo / "data" / "labeled" / "new_flight"
+    labeled.mkdir(parents=True)
+    (labeled / "label_metrics.json").write_text('{"samples": 2110}')
     assert cli.main(["campaign", "train", "new_flight"]) == 0
     after = yaml.safe_load((repo / "params.yaml").read_text())
     assert after["dataset"]["train_campaigns"] == trained + ["new_flight"]
     assert {k: v for k, v in after.items() if k != "dataset"} == {k: v for k, v in params.items() if k != "dataset"} | \
         {"campaigns": {**params["campaigns"], "new_flight": {"kind": "flight", "raw": "data/raw/new_flight"}}}
-    assert "reruns dataset, then train" in capsys.readouterr().out
+    assert "reruns dataset, then train, quantize, evaluate and track on its 2,110 labeled rows" in capsys.readouterr().out
     assert cli.main(["campaign", "train", "new_flight"]) == 0 and "trained on already" in capsys.readouterr().out
     assert cli.main(["campaign", "train", "nope"]) == 2
     assert "campaign 'nope' is not registered" in capsys.readouterr().err
+
+
+def test_campaign_without_labels_is_said_so_and_remove_drops_it_from_training(repo, capsys):
+    reg.register(repo / "params.yaml", "nolabels", {"kind": "flight", "raw": "data/raw/nolabels"})
+    section = yaml.safe_load((repo / "params.yaml").read_text())["dataset"]
+    r = {"id": "nolabels", "vehicle": "haarn-hex-50kg", "rows": {"labeled": 0}}
+    assert cli.training_role(r, section) == "training: no labeled rows, so none in the data set"
+    assert cli.training_role({**r, "rows": {"labeled": 10}}, section).startswith("training: held out")
+    assert cli.main(["campaign", "train", "nolabels"]) == 0
+    assert "no labeled rows yet (run `dvc repro`): nothing retrains" in capsys.readouterr().out
+    section = yaml.safe_load((repo / "params.yaml").read_text())["dataset"]
+    assert cli.training_role(r, section).endswith("(listed in dataset.train_campaigns)")
+    reg.unregister(repo / "params.yaml", "nolabels")            # a later campaign of the same id starts held out
+    after = yaml.safe_load((repo / "params.yaml").read_text())
+    assert "nolabels" not in after["campaigns"] and "nolabels" not in after["dataset"]["train_campaigns"]
+    assert after["dataset"]["train_campaigns"] == section["train_campaigns"][:-1]
+
+
+def test_train_on_refuses_a_training_list_that_is_not_a_list(repo):
+    text = (repo / "params.yaml").read_text()
+    start = text.index("  train_campaigns: [")
+    end = text.index("]", start) + 1
+    (repo / "params.yaml").write_text(text[:start] + "  train_campaigns: flight_0000m_and_more" + text[end:])
+    with pytest.raises(reg.CampaignError, match="must be a list of campaign ids"):
+        reg.train_on(repo / "params.yaml", "flight_0000m")

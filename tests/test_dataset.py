@@ -235,3 +235,47 @@ def test_train_campaigns_none_trains_on_every_campaign_and_bad_values_are_refuse
             assert needle in str(exc)
         else:
             raise AssertionError(f"train_campaigns={bad!r} accepted")
+
+
+def test_promotion_order_is_the_training_list_s_not_params_order():
+    """Two held-out flights promoted in the other order than they were registered: each keeps its sessions where
+    they went when it was promoted, because the split follows dataset.train_campaigns' order (not params.yaml's)."""
+    frames = _pool_frames()
+    frames["flight_new1"] = _labeled("flight_new1", 3, 900, 98)
+    frames["flight_new2"] = _labeled("flight_new2", 3, 900, 99)
+    kinds = {c: "chamber" if c.startswith("chamber") else "flight" for c in frames}
+    params_order = list(frames)                       # registered: ..., flight_new1, flight_new2
+    old = params_order[:-2]
+
+    def owner(trained):
+        cfg = dataset.DatasetConfig(train_campaigns=tuple(trained))
+        out, _ = dataset.build_dataset(frames, cfg, seed=5, kinds=kinds, campaign_order=params_order)
+        return {k: s for s in dataset.SPLITS for k in set(zip(out[s]["campaign"], out[s]["session"]))}
+
+    first = owner(old + ["flight_new2"])              # flight_new2 promoted first ...
+    second = owner(old + ["flight_new2", "flight_new1"])   # ... then flight_new1
+    assert {k: second[k] for k in first} == first
+    # In params.yaml order flight_new1 would be assigned before flight_new2 and move some of its sessions: the
+    # fixture exercises the order (the list's order is what keeps them).
+    by_params = owner(old + ["flight_new1", "flight_new2"])
+    assert any(by_params[k] != s for k, s in first.items()), "the fixture does not exercise the promotion order"
+
+
+def test_stage_refuses_a_training_list_that_names_no_campaign(tmp_path):
+    (tmp_path / "dvc.yaml").write_text("stages: {}\n")
+    folder = tmp_path / "data" / "labeled" / "flight_a"
+    folder.mkdir(parents=True)
+    FRAMES["flight_a"].to_parquet(folder / "labeled.parquet")
+    (folder / "label_metrics.json").write_text(json.dumps({"samples": 1, "infeasible": 0, "grid_ddelta_deg": 0.1}))
+    for value, needle in (("[flight_a, flihgt_b]", "dataset.train_campaigns: flihgt_b not a campaign of params.yaml "
+                                                   "campaigns (registered: flight_a)"),
+                          ("flight_a", "dataset.train_campaigns: a list of campaign ids"),
+                          ("[flight_a, flight_a]", "flight_a listed more than once")):
+        (tmp_path / "params.yaml").write_text(f"seed: 3\ncampaigns:\n  flight_a: {{kind: flight}}\n"
+                                              f"dataset:\n  train_campaigns: {value}\n")
+        try:
+            dataset.run_stage(tmp_path)
+        except dataset.DatasetError as exc:
+            assert needle in str(exc), str(exc)
+        else:
+            raise AssertionError(f"train_campaigns: {value} accepted")

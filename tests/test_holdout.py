@@ -63,11 +63,14 @@ def test_outside_support_share_uses_the_saved_points_dims_and_threshold():
 
 
 def test_only_the_holdout_stage_reads_the_held_out_rows():
+    """Every dvc.yaml dependency under data/processed/dataset: train and quantize read the three split files (not the
+    folder, whose holdout.parquet and ledger change with every added campaign), holdout reads holdout.parquet."""
     stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
-    readers = sorted(n for n, s in stages.items() if "data/processed/dataset/holdout.parquet" in (s.get("deps") or []))
-    assert readers == ["holdout"]
-    for name in ("train", "quantize", "evaluate"):
-        assert "data/processed/dataset" not in stages[name]["deps"], f"{name} depends on the whole dataset folder"
+    reads = {n: sorted(d for d in (s.get("deps") or []) if str(d).startswith("data/processed/dataset"))
+             for n, s in stages.items()}
+    splits = [f"data/processed/dataset/{s}.parquet" for s in ("test", "train", "val")]
+    assert {n: d for n, d in reads.items() if d} == {"train": splits, "quantize": splits,
+                                                      "holdout": ["data/processed/dataset/holdout.parquet"]}
 
 
 def test_holdout_scores_are_logged_onto_the_model_s_runs_once(tmp_path):
@@ -95,3 +98,54 @@ def test_holdout_scores_are_logged_onto_the_model_s_runs_once(tmp_path):
     metrics["campaigns"]["new"]["haarn_fp32"]["omega_rmse_rpm"] = 80.0
     assert set(tracking.log_holdout(metrics, run_file, tmp_path)) == {"fp32", "parent"}
     assert client.get_run(child.info.run_id).data.metrics["holdout.new.haarn_fp32.omega_rmse_rpm"] == 80.0
+    # the campaign trained on (nothing held out now): the runs say so instead of keeping a stale list
+    assert set(tracking.log_holdout({"rows": 0, "campaigns": {}}, run_file, tmp_path)) == {"fp32", "parent"}
+    assert client.get_run(child.info.run_id).data.tags["holdout.campaigns"] == ""
+    assert tracking.log_holdout({"rows": 0, "campaigns": {}}, run_file, tmp_path) == {}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A small HAARN (both variants) trained and quantized on synthetic data, as the stages write them."""
+    from pipeline.deploy import quantize
+    from pipeline.learn import train
+
+    root = tmp_path_factory.mktemp("repo")
+    (root / "dvc.yaml").write_text("stages: {}\n")
+    splits = train.synthetic_dataset(3000, seed=4)
+    params = {"seed": 389, "train": {"epochs": 4, "batch_size": 128}, "quantize": {}}
+    train.run_stage(root, params, splits=splits, track=False)
+    quantize.run_stage(root, params, splits=splits, track=False)
+    return root, splits
+
+
+def test_stage_scores_fp32_and_the_deployed_int8_and_hands_the_scores_to_mlflow(trained, monkeypatch):
+    from pipeline import tracking
+    from pipeline.deploy.int8_reference import load_int8_reference
+    from pipeline.learn.dataset import HOLDOUT
+    from pipeline.learn.model import load_haarn, output_errors
+
+    root, splits = trained
+    held = splits["test"].assign(campaign=np.where(np.arange(len(splits["test"])) % 3 == 0, "new_a", "new_b"))
+    (root / "data" / "processed" / "dataset").mkdir(parents=True, exist_ok=True)
+    held.to_parquet(root / "data" / "processed" / "dataset" / f"{HOLDOUT}.parquet")
+    calls = []
+    monkeypatch.setattr(tracking, "log_holdout", lambda m, run_file, r: calls.append((m, run_file)) or {})
+    m = holdout.run_stage(root)
+    assert sorted(m["campaigns"]) == ["new_a", "new_b"] and m["rows"] == len(held)
+    fp32, int8 = load_haarn(root / "models" / "haarn_fp32.pt"), load_int8_reference(root / "models" / "haarn_int8")
+    rows = held[held["campaign"] == "new_a"]
+    x = rows[list(fp32.input_columns)].to_numpy(np.float32)
+    want_fp32, want_int8 = output_errors(fp32(x), rows), output_errors(int8(x), rows)
+    got = m["campaigns"]["new_a"]
+    for k, v in want_fp32.items():
+        assert got["haarn_fp32"][k] == pytest.approx(v)
+    for k, v in want_int8.items():
+        assert got["haarn_int8"][k] == pytest.approx(v)
+    assert got["haarn_int8"]["omega_rmse_rpm"] != got["haarn_fp32"]["omega_rmse_rpm"]   # two models, not one twice
+    assert got["haarn_paper_fp32"]["omega_rmse_rpm"] != got["haarn_fp32"]["omega_rmse_rpm"]
+    assert 0.0 <= got["haarn_fp32"]["outside_support_share"] <= 1.0
+    assert json.loads((root / "reports" / "metrics" / "holdout.json").read_text()) == json.loads(json.dumps(m))
+    assert len(calls) == 1 and calls[0][0] is m and calls[0][1] == root / "models" / "haarn_run.json"
+    holdout.run_stage(root, track=False)
+    assert len(calls) == 1

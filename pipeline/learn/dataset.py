@@ -76,23 +76,23 @@ class DatasetConfig:
     @classmethod
     def from_params(cls, section: dict | None) -> "DatasetConfig":
         section = dict(section or {})
-        reject_unknown_keys(section, cls, "params.yaml dataset")
+        reject_unknown_keys(section, cls, "params.yaml dataset", error=DatasetError)
         if "proportions" in section:
             section["proportions"] = tuple(float(v) for v in section["proportions"])
         if "vehicles" in section:
             v = section["vehicles"]
             if isinstance(v, str) or not v:
-                raise ValueError("params.yaml dataset.vehicles: a non-empty list of vehicle names, e.g. [haarn-hex-50kg]")
+                raise DatasetError("params.yaml dataset.vehicles: a non-empty list of vehicle names, e.g. [haarn-hex-50kg]")
             section["vehicles"] = tuple(str(x) for x in v)
         if section.get("train_campaigns") is not None:
             v = section["train_campaigns"]
             if isinstance(v, str) or not isinstance(v, (list, tuple)):
-                raise ValueError("params.yaml dataset.train_campaigns: a list of campaign ids (or null: every "
-                                 f"campaign), got {v!r}")
+                raise DatasetError("params.yaml dataset.train_campaigns: a list of campaign ids (or null: every "
+                                   f"campaign), got {v!r}")
             names = [str(x) for x in v]
             dup = sorted({x for x in names if names.count(x) > 1})
             if dup:
-                raise ValueError(f"params.yaml dataset.train_campaigns: {dup} listed more than once")
+                raise DatasetError(f"params.yaml dataset.train_campaigns: {', '.join(dup)} listed more than once")
             section["train_campaigns"] = tuple(names)
         return cls(**section)
 
@@ -211,8 +211,9 @@ def _band(alt):
 
 def dataset_card(splits: dict, notes: list, label_metrics: dict, config: DatasetConfig, seed: int) -> str:
     allrows = pd.concat([v.assign(split=k) for k, v in splits.items()], ignore_index=True)
+    order = "dataset.train_campaigns order" if config.train_campaigns is not None else "params.yaml order"
     lines = ["# Dataset card", "",
-             f"Splits by session (campaigns in params.yaml order, sessions in seeded md5 order, seed {seed}, "
+             f"Splits by session (campaigns in {order}, sessions in seeded md5 order, seed {seed}, "
              f"greedy to proportions "
              f"{':'.join(str(int(p)) for p in config.proportions)} within each stratum: a campaign with >= "
              f"{config.min_sessions_per_stratum} sessions, else the pool of such campaigns of its kind); "
@@ -300,6 +301,10 @@ def run_stage(root: Path | None = None) -> dict:
     ledger = Ledger("all", "dataset")
     kinds = {c: (e or {}).get("kind", "unknown") for c, e in (params.get("campaigns") or {}).items()}
 
+    unknown = [c for c in (config.train_campaigns or ()) if c not in (params.get("campaigns") or {})]
+    if unknown:
+        raise DatasetError(f"params.yaml dataset.train_campaigns: {', '.join(unknown)} not a campaign of "
+                           f"params.yaml campaigns (registered: {', '.join(params.get('campaigns') or {}) or 'none'})")
     vehicles = {c: campaign_vehicle(params, c) for c in frames}
     splits, notes = build_dataset(frames, config, seed, ledger, kinds, vehicles,
                                  campaign_order=list(params.get("campaigns") or {}))

@@ -117,8 +117,8 @@ def run_stage(root: Path | None = None, track: bool = True) -> dict[str, Any]:
     reference = test_reference(json.loads(train_json.read_text(encoding="utf-8"))) if train_json.is_file() else {}
     metrics = {"rows": int(len(frame)), "campaigns": campaigns, "test_split_reference": reference}
     atomicio.write_json(paths.metrics("holdout"), metrics)
-    if track and campaigns:
-        from .. import tracking  # lazy: tracking pulls mlflow's configuration; only a held-out campaign is logged
+    if track:
+        from .. import tracking  # lazy: tracking pulls mlflow's configuration; only the logging path needs it
 
         tracking.log_holdout(metrics, paths.models / "haarn_run.json", paths.root)
     return metrics
