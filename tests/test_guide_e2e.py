@@ -33,6 +33,7 @@ KEEP_CAMPAIGNS = ("chamber_env", "chamber_thermal", "flight_2000m", "flight_4000
 #: rest) and the sections are then parsed by the stages' own typed configs, which reject unknown keys.
 SMALL = {
     "campaigns": {c: _PARAMS["campaigns"][c] for c in KEEP_CAMPAIGNS},
+    "dataset.train_campaigns": list(KEEP_CAMPAIGNS),     # the dataset stage refuses a list naming absent campaigns
     "simulation.campaigns": {c: _PARAMS["simulation"]["campaigns"][c] for c in KEEP_CAMPAIGNS},
     "labels.audit_samples": 5,
     "simulation.scale": 0.05,
