@@ -56,10 +56,10 @@ def to_markdown(results: dict) -> str:
                   f"The per-campaign stages of `{scaling.get('campaign')}` at {scaling.get('scales')} x the default "
                   f"flight hours ({scaling['flight_hours']} h), each stage as its own process; 1-min load average "
                   f"{scaling.get('load_average')} (the machine is shared: CPU seconds are the robust figure). "
-                  "`exponent`: k of CPU s = a + c * hours^k through the three scales, of a warm call of the stage "
+                  "`exponent`: k of CPU s = a + c * hours^k through the three largest scales, of a warm call of the stage "
                   "(its main called again in its process: the one-time start-up not counted), None where its range "
                   "over the repeats is wider than 0.1 (unresolved); `exponent (cold)`: the same fit of the whole "
-                  "first run (the method before 2026-12-24); peak RSS is the stage's largest process.", "",
+                  "first run through 1x/4x/16x (the method before 2026-12-24); peak RSS is the stage's largest process.", "",
                   "| stage | exponent | k range | exponent (cold) | warm CPU s | wall s | CPU s | peak RSS MB | "
                   "RSS MB per flight h | flight h in 24 GB |", "|---|---|---|---|---|---|---|---|---|---|"]
         for stage, r in scaling.items():

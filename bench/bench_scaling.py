@@ -1,8 +1,9 @@
-"""How the per-campaign stages grow with the data: ingest, prepare, fuse and label at 1x, 4x and 16x the
-default flight hours of one flight campaign, each stage as its own process (its DVC command).
+"""How the per-campaign stages grow with the data: ingest, prepare, fuse and label at 1x, 4x, 16x and 64x the
+default flight hours of one flight campaign (0.133 / 0.533 / 2.11 / 8.44 h), each stage as its own process (its DVC
+command).
 
 For each scale a scratch root gets the repository's ``params.yaml`` with one simulated flight campaign
-(``CAMPAIGN``, ``simulation.scale`` = 1, 4, 16: the number of flights times the scale, as
+(``CAMPAIGN``, ``simulation.scale`` = 1, 4, 16, 64: the number of flights times the scale, as
 ``python -m pipeline.stages.simulate --scale``), the calibrated plant of ``models/`` and an empty ``dvc.yaml``;
 the repository's calibrated vehicles (``models/vehicles/``) and rotor tables (``data/label_tables/``: the
 ``calibrate@`` and ``label_table@`` stages, not per campaign) and ``align.label_if_failed`` for the campaign (the
@@ -19,26 +20,32 @@ bounded chunk each, so the stage's main process is the one that grows with the c
 
 The data measure is the campaign's flight hours (20 Hz ticks / 72,000).
 
-``exponent`` (since 2026-12-24, docs/scaling.md "Resolving the growth") is k of warm CPU seconds = a + c hours^k
-through the three scales: each run of a stage (its own process, as above) calls the stage's ``main`` once more
-in the same process on the same inputs (``WARM``, the same work: the outputs are rewritten), and the CPU seconds
-of that second call are the cost measured (the minimum over the runs at each scale). The first call also pays
-the process's one-time start-up: interpreter, imports, lazy imports, numba cache loads (~1.2 CPU s for the
-fuse stage's EKF), matplotlib (~1.4 s), which is 1-2 CPU s of a 2-3 s run at 1x and, with the load-induced
-scatter of a whole process, made the exact three-point fit of the whole run's CPU (``exponent_cold``, the
-method before) swing by +-0.4 for the same code (ingest 1.20 idle, 0.77 at load 5-8, 35 minutes apart). The
-warm call keeps every per-call cost that does not depend on the data (a, ``per_call_cpu_s``: e.g. the fuse
-stage's two report figures, ~1.1 CPU s), so k is still fitted with a fixed part; what the warm call does not
-pay again is first-touch page faults for heap the first call left mapped (a cost that grows with memory:
-the cold figures are kept beside it). ``exponent_range``: the lowest and highest k over every choice of one
-warm sample per scale (``REPEATS``^3 choices): the scatter of k itself. A stage whose range is wider than
+``exponent`` is k of warm CPU seconds = a + c hours^k, fitted through the three LARGEST scales (4x, 16x, 64x,
+``FIT_SCALES``; since 2026-12-24, fifth session, docs/scaling.md "Resolving the growth at 64x"). Warm: each run of a
+stage (its own process, as above) calls the stage's ``main`` once more in the same process on the same inputs
+(``WARM``, the same work: the outputs are rewritten), and the CPU seconds of that second call are the cost measured
+(the minimum over the runs at each scale). The first call also pays the process's one-time start-up: interpreter,
+imports, lazy imports, numba cache loads (~1.2 CPU s for the fuse stage's EKF), matplotlib (~1.4 s), which is 1-2
+CPU s of a 2-3 s run at 1x (``exponent_cold``, the method before, swung by +-0.4 for the same code). The warm call
+keeps every per-call cost that does not depend on the data (a, ``per_call_cpu_s``: e.g. the fuse stage's two report
+figures), and a cancels in the fit: k is the exponent of the cost INCREMENTS, set by their ratio,
+(C64 - C16)/(C16 - C4) = (h64^k - h16^k)/(h16^k - h4^k) (~4^k: the scales are in ratio ~3.96). Why the largest
+scales: the run-to-run scatter of a warm call is an absolute 0.02-0.3 CPU s whatever the scale, so against the
+1x -> 4x increment (0.3-1.7 CPU s) it moved the fit through 1x/4x/16x by +-0.1 to +-0.4; the 4x -> 16x and
+16x -> 64x increments are 4x and 16x that size. The fit through 1x/4x/16x (the rule before) is kept for the record
+(``exponent_1_4_16``, ``exponent_range_1_4_16``). What the warm call does not pay again is first-touch page faults
+for heap the first call left mapped (a cost that grows with memory: the cold figures are kept beside it).
+
+The rule, the same for every stage: ``exponent_range`` is the lowest and highest k over every choice of one warm
+sample per fitted scale (``REPEATS``^3 = 27 choices): the scatter of k itself. A stage whose range is wider than
 ``RESOLUTION`` (0.1: k cannot be told within +-0.05, the Done-when's 1.05 from 1.0), or whose fit has an
-increment <= 0 or a negative fixed part for some choice, has ``exponent`` None, ``exponent_resolved`` false
-and ``exponent_note`` saying which (its growth is below the noise at these scales; no number is made up);
-``exponent_warm`` is then the point estimate, for the record. The same rule applies to every stage.
+increment <= 0 for some choice, has ``exponent`` None, ``exponent_resolved`` false and ``exponent_note`` saying
+which (no number is made up); ``exponent_warm`` is then the point estimate, for the record. A negative fixed part a
+(the rule before 2026-12-24, fifth session, also left k unresolved then) no longer does: k is the increments'
+exponent, which a does not enter; ``exponent_note`` says so when it happens (``per_call_cpu_s`` < 0).
 ``startup_measured_cpu_s``: per scale, the first call's CPU minus the warm call's (the measured start-up).
-``exponent_cold`` and ``exponent_wall``: the three-point fit of the first call's CPU and wall seconds, whose
-fitted constant is ``startup_cpu_s``. ``rss_mb_per_flight_hour`` is the slope of the linear fit of the peak RSS
+``exponent_cold`` and ``exponent_wall``: the three-point fit of the first call's CPU and wall seconds through
+1x/4x/16x (the method before 2026-12-24), whose fitted constant is ``startup_cpu_s``. ``rss_mb_per_flight_hour`` is the slope of the linear fit of the peak RSS
 (of the first call: VmHWM read before the warm call), and ``flight_hours_in_24gb`` the campaign length whose
 extrapolated peak RSS reaches 24 GB.
 
@@ -47,9 +54,12 @@ extrapolated peak RSS reaches 24 GB.
 ``startup_cpu_s`` (which also holds the fixed work inside ``main``: schema objects, the label stage's table).
 Why three repeats: the minimum over three runs is the least disturbed one (contention only adds CPU time), and
 three warm samples per scale give the 27 choices of ``exponent_range``. The repeats go round robin over the scales
-(1x, 4x, 16x, then again): a machine whose load changes during the bench (the CPU seconds of the same work rise
+(1x, 4x, 16x, 64x, then again): a machine whose load changes during the bench (the CPU seconds of the same work rise
 with the load on the shared cores) no longer shows it as growth with the data, as it did when every run of 1x came
 before every run of 16x.
+
+Cost of the 64x scale (8.44 flight hours, 192 flights): see docs/scaling.md (simulate once per ``--keep`` folder;
+the 64x runs are most of the bench's minutes).
 
 One stage and two code versions (how docs/scaling.md "Prepare in chunks" was measured):
 ``python -m bench.bench_scaling --stages prepare --keep /tmp/roots --code /tmp/old_checkout`` prints the JSON
@@ -57,8 +67,9 @@ One stage and two code versions (how docs/scaling.md "Prepare in chunks" was mea
 it, the stages before the measured one run once unmeasured, ``--code`` runs the stages from another checkout.
 
 Keys: ``scaling.<stage>.{exponent, exponent_resolved, exponent_range, exponent_warm, exponent_note, per_call_cpu_s,
-warm_cpu_seconds, warm_cpu_samples, startup_measured_cpu_s, exponent_cold, exponent_wall, startup_cpu_s, import_cpu_s,
-peak_rss_mb_16x, rss_mb_per_flight_hour, flight_hours_in_24gb, seconds, cpu_seconds, peak_rss_mb}`` (``seconds``,
+exponent_fit_scales, exponent_1_4_16, exponent_range_1_4_16, warm_cpu_seconds, warm_cpu_samples,
+startup_measured_cpu_s, exponent_cold, exponent_wall, startup_cpu_s, import_cpu_s, peak_rss_mb_16x, peak_rss_mb_64x,
+rss_mb_per_flight_hour, flight_hours_in_24gb, seconds, cpu_seconds, peak_rss_mb}`` (``seconds``,
 ``cpu_seconds``, ``peak_rss_mb``: of the first call, lists over the scales; ``--warm 0``: no warm call, ``exponent``
 is then ``exponent_cold``),
 ``scaling.labels.search.{samples, label_seconds, table_seconds, exponent_vs_samples}`` (the label search
@@ -83,7 +94,7 @@ import numpy as np
 import yaml
 
 CAMPAIGN = "flight_4000m"
-SCALES = (1, 4, 16)
+SCALES = (1, 4, 16, 64)
 STAGES = ("ingest", "prepare", "fuse", "labels")
 #: the stage's entry module under ``pipeline.`` (its DVC command ``python -m pipeline.stages.<stage>``)
 MODULES = {"ingest": "stages.ingest", "prepare": "stages.prepare", "fuse": "stages.fuse", "labels": "stages.label"}
@@ -92,6 +103,7 @@ TICKS_PER_HOUR = 20 * 3600
 REPEATS = 3        # each stage runs three times at each scale (the later ones on the same inputs, the same work)
 WARM = 1           # each run is followed by this many warm calls of the stage in its process (the growth's measure)
 RESOLUTION = 0.1   # a k whose range over the repeats is wider than this is reported unresolved (None)
+FIT_SCALES = 3     # k is fitted through the warm CPU of the largest three scales (4x, 16x, 64x: the two largest increments)
 
 
 def _scratch_root(base: Path, params: dict, scale: int, repo: Path) -> Path:
@@ -248,7 +260,7 @@ def figure(result: dict, path: Path) -> None:
         ax.set_xlabel("campaign length (flight hours, 20 Hz ticks / 72,000)")
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=8)
-    fig.suptitle(f"Per-campaign stages at 1x, 4x, 16x the default flight hours ({CAMPAIGN}, "
+    fig.suptitle(f"Per-campaign stages at {', '.join(f'{x}x' for x in result['scales'])} the default flight hours ({CAMPAIGN}, "
                  f"load average {result['load_average'][0]:.1f})", fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -321,7 +333,29 @@ def _exponent_range(hours, samples: list[list[float]]):
     return (round(min(ks), 3), round(max(ks), 3)) if ks else None
 
 
-def _stage_result(hours, r: list[dict]) -> dict:
+def _scale_key(scale: int) -> str:
+    return f"peak_rss_mb_{scale}x"
+
+
+def _resolution(hours, samples: list[list[float]]) -> dict:
+    """The growth exponent of :data:`FIT_SCALES` scales' warm CPU (``hours``, ``samples``: per scale, every run's warm
+    CPU seconds): k of :func:`_power_fit` through the minimum per scale, its range over every choice of one sample per
+    scale, and whether that range resolves k to +-``RESOLUTION``/2 (the rule, the same for every stage)."""
+    warm = [min(x) for x in samples]
+    fit = _power_fit(hours, warm)
+    spread = _exponent_range(hours, samples)
+    resolved = fit is not None and spread is not None and spread[1] - spread[0] <= RESOLUTION
+    note = None
+    if not resolved:
+        note = ("not resolved: " + ("a warm-CPU increment <= 0 for some choice of repeats" if spread is None or fit is None
+                                    else f"k between {spread[0]} and {spread[1]} over the repeats (more than "
+                                         f"±{RESOLUTION / 2})")
+                + "; the growth is below the measurement's noise at these scales")
+    return {"k": None if fit is None else round(fit[0], 3), "a": None if fit is None else round(fit[1], 3),
+            "range": None if spread is None else list(spread), "resolved": bool(resolved), "note": note}
+
+
+def _stage_result(hours, r: list[dict], scales: tuple = SCALES) -> dict:
     wall = [x["seconds"] for x in r]
     cpu = [x["cpu_seconds"] for x in r]
     rss = [x["peak_rss_mb"] for x in r]
@@ -330,32 +364,29 @@ def _stage_result(hours, r: list[dict]) -> dict:
         "exponent": None, "exponent_cold": _exponent(hours, cpu), "exponent_wall": _exponent(hours, wall),
         "startup_cpu_s": _startup(hours, cpu),
         "import_cpu_s": round(float(np.median([x["import_cpu_s"] for x in r])), 2),
-        "peak_rss_mb_16x": round(rss[-1], 1), "rss_mb_per_flight_hour": round(float(per_hour), 1),
+        **{_scale_key(s): round(v, 1) for s, v in zip(scales, rss) if s >= 16},
+        "rss_mb_per_flight_hour": round(float(per_hour), 1),
         "flight_hours_in_24gb": (round(float((24 * 1024 - base) / per_hour), 1) if per_hour > 0 else None),
         "seconds": [round(x, 2) for x in wall], "cpu_seconds": [round(x, 2) for x in cpu],
         "peak_rss_mb": [round(x, 1) for x in rss]}
     samples = [x.get("warm_cpu_s") or [] for x in r]
     if all(samples):
         warm = [min(x) for x in samples]
-        fit = _power_fit(hours, warm)
-        spread = _exponent_range(hours, samples)
+        top = _resolution(hours[-FIT_SCALES:], samples[-FIT_SCALES:])        # the rule: the largest scales
+        low = _resolution(hours[:3], samples[:3])                             # the fit before (1x, 4x, 16x), for the record
         out.update({"warm_cpu_seconds": [round(x, 3) for x in warm],
                     "warm_cpu_samples": [[round(v, 3) for v in x] for x in samples],
-                    "exponent_warm": None if fit is None else round(fit[0], 3),
-                    "per_call_cpu_s": None if fit is None else round(fit[1], 3),
+                    "exponent_warm": top["k"], "per_call_cpu_s": top["a"],
                     "startup_measured_cpu_s": [round(c - w, 2) for c, w in zip(cpu, warm)],
-                    "exponent_range": None if spread is None else list(spread)})
-        resolved = (fit is not None and spread is not None and spread[1] - spread[0] <= RESOLUTION
-                    and fit[1] >= 0.0)     # a negative fixed part: the points are no fixed cost + one power law
-        out["exponent"] = out["exponent_warm"] if resolved else None
-        out["exponent_resolved"] = bool(resolved)
-        if not resolved:
-            out["exponent_note"] = (
-                "not resolved: " + ("a warm-CPU increment <= 0 for some choice of repeats" if spread is None else
-                                    f"k between {spread[0]} and {spread[1]} over the repeats (more than ±{RESOLUTION / 2})"
-                                    if spread[1] - spread[0] > RESOLUTION else
-                                    f"the fit's fixed part is negative ({round(fit[1], 3)} CPU s)")
-                + "; the growth is below the measurement's noise at these scales")
+                    "exponent_range": top["range"], "exponent_fit_scales": list(scales[-FIT_SCALES:]),
+                    "exponent_1_4_16": low["k"], "exponent_range_1_4_16": low["range"]})
+        out["exponent"] = top["k"] if top["resolved"] else None
+        out["exponent_resolved"] = top["resolved"]
+        if top["note"]:
+            out["exponent_note"] = top["note"]
+        elif top["a"] is not None and top["a"] < 0:
+            out["exponent_note"] = (f"resolved; the fit's fixed part is negative ({top['a']} CPU s): the increments "
+                                    "grow as hours^k, the smallest of the fitted scales is below that power law's line")
     else:           # no warm calls (``--warm 0``): the cold fit, the method before 2026-12-24
         out["exponent"] = out["exponent_cold"]
     return out
@@ -399,7 +430,7 @@ def run(stages: tuple = STAGES, keep: Path | None = None, code: Path | None = No
     result: dict = {"flight_hours": [round(h, 4) for h in hours], "campaign": CAMPAIGN, "scales": list(SCALES),
                     "load_average": [round(load0, 2), round(os.getloadavg()[0], 2)]}
     for stage in stages:
-        result[stage] = _stage_result(hours, rows[stage])
+        result[stage] = _stage_result(hours, rows[stage], SCALES)
     # The label stage's fixed cost (rotor-table load, audit; the table is label_table@'s) dwarfs its search at
     # these campaign lengths (the SOC window keeps a fraction of the ticks): the search's own growth, from the
     # stage's metrics.

@@ -8,7 +8,7 @@ import pytest
 
 from bench import bench_scaling as bs
 
-HOURS = [0.1334, 0.5325, 2.1103]
+HOURS = [0.1334, 0.5325, 2.1103, 8.4412]     # flight_4000m at 1x, 4x, 16x, 64x
 
 
 def _runs(cold, warm):
@@ -26,7 +26,7 @@ def test_exponent_from_warm_calls_when_resolved():
     lo, hi = r["exponent_range"]
     assert lo <= r["exponent"] <= hi and hi - lo <= bs.RESOLUTION
     assert r["per_call_cpu_s"] == pytest.approx(0.2, abs=0.02)
-    assert r["startup_measured_cpu_s"] == [pytest.approx(1.5, abs=0.01)] * 3
+    assert r["startup_measured_cpu_s"] == [pytest.approx(1.5, abs=0.01)] * len(HOURS)
     assert r["peak_rss_mb_16x"] == 102.0
 
 
@@ -39,10 +39,13 @@ def test_growth_below_the_noise_is_reported_unresolved():
     assert r["exponent_warm"] is not None          # the point estimate stays on record
 
 
-def test_negative_fixed_part_is_not_a_resolved_exponent():
-    warm = [[x, x * 1.001, x * 1.002] for x in (0.42, 0.76, 1.28)]        # concave: a < 0 through the 3 points
+def test_negative_fixed_part_does_not_change_the_increments_k():
+    # increments growing as hours^0.5 on a cost whose line through the fitted scales starts below 0 (a < 0): k is
+    # the increments' exponent, which a does not enter; the note says the fixed part is negative
+    warm = [[-0.3 + 2 * h ** 0.5 + e for e in (0.0, 0.002, 0.001)] for h in HOURS]
     r = bs._stage_result(HOURS, _runs([x[0] + 1 for x in warm], warm))
-    assert r["exponent"] is None and "negative" in r["exponent_note"]
+    assert r["exponent_resolved"] is True and r["exponent"] == pytest.approx(0.5, abs=0.01)
+    assert r["per_call_cpu_s"] == pytest.approx(-0.3, abs=0.02) and "negative" in r["exponent_note"]
 
 
 def test_exponent_range_none_when_an_increment_is_not_positive():
@@ -50,7 +53,7 @@ def test_exponent_range_none_when_an_increment_is_not_positive():
 
 
 def test_without_warm_calls_the_cold_fit_is_the_exponent():
-    r = bs._stage_result(HOURS, _runs([1.0 + 3 * h for h in HOURS], [[], [], []]))
+    r = bs._stage_result(HOURS, _runs([1.0 + 3 * h for h in HOURS], [[], [], [], []]))
     assert r["exponent"] == r["exponent_cold"] == pytest.approx(1.0, abs=1e-3)
 
 
@@ -118,5 +121,52 @@ def test_run_measures_the_scales_round_robin(tmp_path, monkeypatch):
     assert r["warm_cpu_samples"] == [[pytest.approx(0.2 + 3 * h * (1 + 0.001 * n), abs=1e-3) for n in (1, 2, 3)]
                                      for h in HOURS]
     assert r["cpu_seconds"] == [round(2.0 + 3 * h + 0.01, 2) for h in HOURS]
-    assert r["peak_rss_mb"] == [103.0] * 3
+    assert r["peak_rss_mb"] == [103.0] * len(HOURS)
     assert r["exponent_resolved"] and r["exponent"] == pytest.approx(1.0, abs=0.01)
+
+
+# The fit of the largest scales (2026-12-24, fifth session). The scatter is an absolute CPU time per run, the same at
+# every scale (what the idle and loaded runs show: +-0.02-0.3 CPU s whatever the work), so it is large against the
+# 1x -> 4x increment and small against the 16x -> 64x one.
+_SCATTER = (0.0, 1.0, -1.0)
+
+
+def _costs(k, sigma, a=0.3, c=0.6, noisy=None):
+    """Per scale, three warm samples of a + c h^k + sigma * (0, +1, -1) (``noisy``: the scales that get the scatter,
+    default all)."""
+    return [[a + c * h ** k + (sigma * e if noisy is None or i in noisy else 0.0) for e in _SCATTER]
+            for i, h in enumerate(HOURS)]
+
+
+@pytest.mark.parametrize("k", [0.9, 1.0, 1.15])
+def test_known_k_is_resolved_from_the_largest_scales_when_the_noise_is_small(k):
+    # fuse's shape (0.3 CPU s per call, 0.6 per flight hour): +-0.02 CPU s is ~1/6 of the 1x -> 4x increment
+    # (0.24 s at k = 1: the fit through 1x/4x/16x spans more than 0.1) but ~2 % of the 4x -> 16x one
+    warm = _costs(k, 0.02)
+    r = bs._stage_result(HOURS, _runs([w[0] + 1.0 for w in warm], warm))
+    assert r["exponent_resolved"] is True, r
+    assert r["exponent"] == pytest.approx(k, abs=0.05)
+    lo, hi = r["exponent_range"]
+    assert lo <= k <= hi and hi - lo <= bs.RESOLUTION
+    assert r["exponent_fit_scales"] == [4, 16, 64]
+    lo, hi = r["exponent_range_1_4_16"]          # the same samples through the three smallest scales: not resolved
+    assert hi - lo > bs.RESOLUTION
+
+
+def test_noise_at_the_largest_scale_leaves_k_unresolved():
+    # clean 1x/4x/16x (the old fit resolves them) but +-0.4 CPU s at 64x (~5 % of its 16x -> 64x increment of ~3.8 s:
+    # k moves by more than +-0.05): the fit that uses the largest scale must say it cannot state k
+    warm = _costs(1.0, 0.4, noisy={3})
+    r = bs._stage_result(HOURS, _runs([w[0] + 1.0 for w in warm], warm))
+    assert r["exponent"] is None and r["exponent_resolved"] is False
+    assert "not resolved" in r["exponent_note"]
+    lo, hi = r["exponent_range"]
+    assert hi - lo > bs.RESOLUTION and lo < 1.0 < hi
+    assert r["exponent_warm"] == pytest.approx(1.0, abs=0.1)     # the point estimate stays on record
+
+
+def test_peak_rss_is_kept_at_16x_and_64x():
+    warm = _costs(1.0, 0.0)
+    r = bs._stage_result(HOURS, _runs([w[0] + 1.0 for w in warm], warm), scales=(1, 4, 16, 64))
+    assert r["peak_rss_mb_16x"] == 102.0 and r["peak_rss_mb_64x"] == 103.0
+    assert r["peak_rss_mb"] == [100.0, 101.0, 102.0, 103.0]
