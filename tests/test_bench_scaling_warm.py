@@ -8,7 +8,7 @@ import pytest
 
 from bench import bench_scaling as bs
 
-HOURS = [0.1334, 0.5325, 2.1103, 8.4412]     # flight_4000m at 1x, 4x, 16x, 64x
+HOURS = [0.1334, 0.5325, 2.1103, 8.4261]     # flight_4000m at 1x, 4x, 16x, 64x
 
 
 def _runs(cold, warm):
