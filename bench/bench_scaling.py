@@ -1,5 +1,5 @@
 """How the per-campaign stages grow with the data: ingest, prepare, fuse and label at 1x, 4x, 16x and 64x the
-default flight hours of one flight campaign (0.133 / 0.533 / 2.11 / 8.44 h), each stage as its own process (its DVC
+default flight hours of one flight campaign (0.133 / 0.533 / 2.11 / 8.43 h), each stage as its own process (its DVC
 command).
 
 For each scale a scratch root gets the repository's ``params.yaml`` with one simulated flight campaign
@@ -29,10 +29,11 @@ imports, lazy imports, numba cache loads (~1.2 CPU s for the fuse stage's EKF), 
 CPU s of a 2-3 s run at 1x (``exponent_cold``, the method before, swung by +-0.4 for the same code). The warm call
 keeps every per-call cost that does not depend on the data (a, ``per_call_cpu_s``: e.g. the fuse stage's two report
 figures), and a cancels in the fit: k is the exponent of the cost INCREMENTS, set by their ratio,
-(C64 - C16)/(C16 - C4) = (h64^k - h16^k)/(h16^k - h4^k) (~4^k: the scales are in ratio ~3.96). Why the largest
-scales: the run-to-run scatter of a warm call is an absolute 0.02-0.3 CPU s whatever the scale, so against the
-1x -> 4x increment (0.3-1.7 CPU s) it moved the fit through 1x/4x/16x by +-0.1 to +-0.4; the 4x -> 16x and
-16x -> 64x increments are 4x and 16x that size. The fit through 1x/4x/16x (the rule before) is kept for the record
+(C64 - C16)/(C16 - C4) = (h64^k - h16^k)/(h16^k - h4^k) (~4^k: the hours' increments are in ratio 3.95-4.0). Why the largest
+scales: at a steady load the run-to-run scatter of a warm call is an absolute ~0.01-0.2 CPU s whatever the scale, so
+against the 1x -> 4x increment (0.3-1.7 CPU s) it moved the fit through 1x/4x/16x by +-0.1 to +-0.4; the 4x -> 16x
+and 16x -> 64x increments are 4x and 16x that size. A load that changes during the run scales the CPU seconds of
+the same work instead (up to 2x measured): no choice of scales removes that, and the range below shows it. The fit through 1x/4x/16x (the rule before) is kept for the record
 (``exponent_1_4_16``, ``exponent_range_1_4_16``). What the warm call does not pay again is first-touch page faults
 for heap the first call left mapped (a cost that grows with memory: the cold figures are kept beside it).
 
@@ -58,7 +59,7 @@ three warm samples per scale give the 27 choices of ``exponent_range``. The repe
 with the load on the shared cores) no longer shows it as growth with the data, as it did when every run of 1x came
 before every run of 16x.
 
-Cost of the 64x scale (8.44 flight hours, 192 flights): see docs/scaling.md (simulate once per ``--keep`` folder;
+Cost of the 64x scale (8.43 flight hours, 192 flights): see docs/scaling.md (simulate once per ``--keep`` folder;
 the 64x runs are most of the bench's minutes).
 
 One stage and two code versions (how docs/scaling.md "Prepare in chunks" was measured):
