@@ -58,12 +58,13 @@ def test_without_warm_calls_the_cold_fit_is_the_exponent():
 
 
 def test_run_stage_separates_the_first_call_from_the_warm_ones(tmp_path, monkeypatch):
-    """A fake stage package: its first call burns 1.0 CPU s (a "start-up"), a warm call 0.1 CPU s and allocates
+    """A fake stage package: its first call burns 2.0 CPU s (a "start-up"), a warm call 0.1 CPU s and allocates
     300 MB. The run's CPU and peak RSS are those of the first call; each warm call's CPU is reported apart.
 
     The warm call's CPU includes touching its 300 MB (page faults, system time: ~0.1-0.3 s, more on a loaded CI
     runner), so the bound that tells a warm call from a first one is the first call's burn, not a tight window
-    (a 0.3 s ceiling failed on a loaded runner)."""
+    (a 0.3 s ceiling failed on a loaded runner; with a 1.0 s burn and a 0.9 s ceiling it failed once more while a
+    64x simulation ran beside it, fifth session: the margins are now 2.0 s against 1.5 s and 1.0 s)."""
     code = tmp_path / "code"
     (code / "pipeline").mkdir(parents=True)
     (code / "pipeline" / "__init__.py").write_text("")
@@ -78,7 +79,7 @@ def test_run_stage_separates_the_first_call_from_the_warm_ones(tmp_path, monkeyp
 
         def main(argv):
             calls.append(1)
-            _burn(1.0 if len(calls) == 1 else 0.1)
+            _burn(2.0 if len(calls) == 1 else 0.1)
             if len(calls) > 1:
                 big = bytearray(300 * 1024 * 1024)
                 big[::4096] = b"x" * len(big[::4096])
@@ -89,8 +90,8 @@ def test_run_stage_separates_the_first_call_from_the_warm_ones(tmp_path, monkeyp
     monkeypatch.setitem(bs.MODULES, "fake", "fake")
     r = bs._run_stage("fake", root, tmp_path, code=code, warm=2)
     assert len(r["warm_cpu_s"]) == 2
-    assert all(0.09 <= w < 0.9 for w in r["warm_cpu_s"]), r["warm_cpu_s"]     # never the first call's 1.0 s
-    assert r["cpu_seconds"] >= 1.0 and r["cpu_seconds"] - r["import_cpu_s"] < 1.0 + 0.5, r   # no warm call in it
+    assert all(0.09 <= w < 1.5 for w in r["warm_cpu_s"]), r["warm_cpu_s"]     # never the first call's 2.0 s
+    assert r["cpu_seconds"] >= 2.0 and r["cpu_seconds"] - r["import_cpu_s"] < 2.0 + 1.0, r   # no warm call in it
     assert r["peak_rss_mb"] < 250                     # the warm calls' 300 MB are not the run's peak
     cold = bs._run_stage("fake", root, tmp_path, code=code, warm=0)
     assert cold["warm_cpu_s"] == []
