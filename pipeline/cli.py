@@ -1,4 +1,4 @@
-"""The ``haarn`` command (also ``python -m pipeline``): add, check, list and remove campaigns; open the MLflow UI.
+"""The ``haarn`` command (also ``python -m pipeline``): add, check, list, train on, remove campaigns; the MLflow UI.
 
     haarn campaign add PATH --kind flight|chamber [--name NAME] [--site-alt M] [--mass-kg KG] [--dry-run] [--no-dvc]
     haarn campaign check NAME
@@ -773,7 +773,7 @@ def build_parser() -> argparse.ArgumentParser:
                                      "The data itself flows through `dvc repro`.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="{campaign,vehicle,ui,promote}")
 
-    camp = sub.add_parser("campaign", help="add, check, list or remove raw campaigns")
+    camp = sub.add_parser("campaign", help="add, check, list, train on or remove raw campaigns")
     csub = camp.add_subparsers(dest="action", required=True, metavar="{add,check,list,train,remove}")
 
     add = csub.add_parser("add", help="copy a log file or folder into data/raw/<name>/ and register it")
