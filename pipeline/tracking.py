@@ -607,8 +607,7 @@ def log_holdout(metrics: dict, run_file: Path, root: Path | None = None) -> dict
     from mlflow import MlflowClient  # lazy: mlflow costs ~3 s to import; only the logging paths need it
     from mlflow.entities import Metric  # lazy: as above
 
-    mlflow = setup(root)
-    client = MlflowClient()
+    client = MlflowClient()                 # find_runs has pointed MLflow at the project's store
     digest = hashlib.md5(json.dumps(metrics, sort_keys=True).encode()).hexdigest()
     now = int(time.time() * 1000)
     values = [Metric(f"holdout.{c}.{m}.{k}", float(v), now, 0) for c, e in sorted(campaigns.items())

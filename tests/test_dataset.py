@@ -145,18 +145,24 @@ def test_appending_a_campaign_moves_no_existing_session():
     assert moved, "putting the new campaign first moved no session: the fixture does not exercise the order"
 
 
+def _write_labeled(root, frames) -> dict:
+    """The label stage's outputs of ``frames`` under ``root`` (and an empty dvc.yaml); returns each campaign's
+    params.yaml entry text."""
+    (root / "dvc.yaml").write_text("stages: {}\n")
+    for cid, frame in frames.items():
+        folder = root / "data" / "labeled" / cid
+        folder.mkdir(parents=True)
+        frame.to_parquet(folder / "labeled.parquet")
+        (folder / "label_metrics.json").write_text(json.dumps({"samples": len(frame), "infeasible": 0, "grid_ddelta_deg": 0.1}))
+    return {c: "{kind: %s}" % ("chamber" if c.startswith("chamber") else "flight") for c in frames}
+
+
 def test_stage_split_without_new_sessions_is_byte_identical(tmp_path):
     """Through the stage: params.yaml order is the campaign order; after `campaign add` appends a flight, the
     split files that received none of its sessions are byte-identical (DVC sees them unchanged)."""
     frames = _pool_frames()
     frames["flight_new"] = _labeled("flight_new", 3, 900, 99)
-    (tmp_path / "dvc.yaml").write_text("stages: {}\n")
-    for cid, frame in frames.items():
-        folder = tmp_path / "data" / "labeled" / cid
-        folder.mkdir(parents=True)
-        frame.to_parquet(folder / "labeled.parquet")
-        (folder / "label_metrics.json").write_text(json.dumps({"samples": len(frame), "infeasible": 0, "grid_ddelta_deg": 0.1}))
-    entries = {c: "{kind: %s}" % ("chamber" if c.startswith("chamber") else "flight") for c in frames}
+    entries = _write_labeled(tmp_path, frames)
 
     def run(cids):
         (tmp_path / "params.yaml").write_text("seed: 5\ncampaigns:\n" + "".join(f"  {c}: {entries[c]}\n" for c in cids))
@@ -182,13 +188,7 @@ def test_held_out_campaign_leaves_the_splits_byte_identical_and_goes_whole_to_ho
     file (so DVC skips train, quantize and evaluate); all its rows are in holdout.parquet, none lost (ledger)."""
     frames = _pool_frames()
     frames["flight_new"] = _labeled("flight_new", 3, 900, 99)
-    (tmp_path / "dvc.yaml").write_text("stages: {}\n")
-    for cid, frame in frames.items():
-        folder = tmp_path / "data" / "labeled" / cid
-        folder.mkdir(parents=True)
-        frame.to_parquet(folder / "labeled.parquet")
-        (folder / "label_metrics.json").write_text(json.dumps({"samples": len(frame), "infeasible": 0, "grid_ddelta_deg": 0.1}))
-    entries = {c: "{kind: %s}" % ("chamber" if c.startswith("chamber") else "flight") for c in frames}
+    entries = _write_labeled(tmp_path, frames)
     old = [c for c in frames if c != "flight_new"]
     folder = tmp_path / "data" / "processed" / "dataset"
 

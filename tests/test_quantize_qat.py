@@ -17,12 +17,6 @@ from pipeline.learn.model import INPUT_COLUMNS, load_haarn_module
 PARAMS = {"seed": 389, "train": {"epochs": 6, "batch_size": 128}}
 
 
-@pytest.fixture(autouse=True)
-def _mlflow_env(tmp_path, monkeypatch):
-    monkeypatch.setenv("MLFLOW_DISABLE_TELEMETRY", "true")
-    monkeypatch.setenv("HAARN_MLFLOW_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
-
-
 @pytest.fixture(scope="module")
 def stages(tmp_path_factory):
     """One stand-in FP32 model, quantized both ways in two roots: (splits, {method: (root, metrics)})."""

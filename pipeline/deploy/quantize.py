@@ -127,7 +127,9 @@ def _qconfig():
         weight=tq.PerChannelMinMaxObserver.with_args(dtype=torch.qint8, qscheme=torch.per_channel_symmetric))
 
 
-def _prepared_core(core: HaarnCore, engine: str) -> HaarnCore:
+def _bn_folded_core(core: HaarnCore, engine: str) -> HaarnCore:
+    """A copy of ``core`` on the quantized ``engine`` with Linear+BN folded (eval-mode statistics): the start of
+    both the PTQ and the QAT preparation."""
     if engine not in torch.backends.quantized.supported_engines:
         raise ValueError(f"params.yaml: quantize.engine {engine!r} not supported here "
                          f"({torch.backends.quantized.supported_engines})")
@@ -136,6 +138,13 @@ def _prepared_core(core: HaarnCore, engine: str) -> HaarnCore:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         tq.fuse_modules(core, [["fc1", "bn1"], ["fc3", "bn3"]], inplace=True)
+    return core
+
+
+def _prepared_core(core: HaarnCore, engine: str) -> HaarnCore:
+    core = _bn_folded_core(core, engine)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
         tq.fuse_modules(core, [[name, f"relu{name[-1]}"] for name in RELU_LAYERS], inplace=True)
         core.qconfig = _qconfig()
         tq.prepare(core, inplace=True)
@@ -171,14 +180,9 @@ def _prepared_qat_core(core: HaarnCore, engine: str) -> HaarnCore:
     """The PTQ path's structure for fake-quant training: Linear+BN folded first (eval-mode statistics, as
     :func:`_prepared_core` folds them), so the weights fine-tuned are the ones deployed; then Linear+ReLU fused,
     FakeQuantize on every weight and activation. The dropout is removed: the deployed network has none."""
-    if engine not in torch.backends.quantized.supported_engines:
-        raise ValueError(f"params.yaml: quantize.engine {engine!r} not supported here "
-                         f"({torch.backends.quantized.supported_engines})")
-    torch.backends.quantized.engine = engine
-    core = copy.deepcopy(core).eval()
+    core = _bn_folded_core(core, engine)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        tq.fuse_modules(core, [["fc1", "bn1"], ["fc3", "bn3"]], inplace=True)
         core.drop2 = torch.nn.Identity()
         core.train()
         tq.fuse_modules_qat(core, [[name, f"relu{name[-1]}"] for name in RELU_LAYERS], inplace=True)
