@@ -117,13 +117,19 @@ stages:
     cmd: python -m pipeline.stages.train
     deps: [pipeline/stages/train.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
           pipeline/deploy/__init__.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/int8_reference.py,
-          pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/learn/thrust.py, pipeline/learn/train.py,
-          pipeline/physics/__init__.py, pipeline/physics/atmosphere.py, pipeline/physics/params.py,
-          pipeline/physics/rotor.py, pipeline/progress.py, pipeline/reports/__init__.py,
-          pipeline/reports/plotting.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
-          pipeline/tracking.py, pipeline/vehicles.py, data/processed/dataset/train.parquet,
-          data/processed/dataset/val.parquet, data/processed/dataset/test.parquet, models/vehicles]
-    params: [seed, train, tracking, dataset.vehicles]
+          pipeline/labels/__init__.py, pipeline/labels/grid.py, pipeline/labels/problem.py,
+          pipeline/labels/refine.py, pipeline/labels/search.py, pipeline/labels/table.py,
+          pipeline/labels/thermal.py, pipeline/labels/thermal_limit.py, pipeline/learn/__init__.py,
+          pipeline/learn/augment.py, pipeline/learn/model.py, pipeline/learn/thrust.py, pipeline/learn/train.py,
+          pipeline/physics/__init__.py, pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py,
+          pipeline/physics/battery.py, pipeline/physics/esc.py, pipeline/physics/motor.py,
+          pipeline/physics/params.py, pipeline/physics/plant.py, pipeline/physics/rotor.py,
+          pipeline/physics/thermal.py, pipeline/physics/vehicle.py, pipeline/progress.py,
+          pipeline/reports/__init__.py, pipeline/reports/plotting.py, pipeline/stages/__init__.py,
+          pipeline/stages/_entry.py, pipeline/tracking.py, pipeline/vehicles.py,
+          data/processed/dataset/train.parquet, data/processed/dataset/val.parquet,
+          data/processed/dataset/test.parquet, models/vehicles, data/label_tables]
+    params: [seed, train, tracking, dataset.vehicles, labels]
     outs:
       - models/haarn_fp32.pt
       - models/haarn_paper_fp32.pt
@@ -137,13 +143,19 @@ stages:
     # reports/metrics/mcu.json: written by `make mcu` (not a stage: it needs the ARM toolchain and QEMU), committed
     # to git; the report uses it when its artifact sha256 matches the C this stage writes (the C is byte-stable).
     deps: [pipeline/stages/quantize.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
-          pipeline/deploy, pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/learn/thrust.py,
-          pipeline/learn/train.py, pipeline/paper.py, pipeline/paper_figures.yaml, pipeline/physics/__init__.py,
-          pipeline/physics/atmosphere.py, pipeline/physics/params.py, pipeline/physics/rotor.py,
-          pipeline/progress.py, pipeline/reports/__init__.py, pipeline/reports/plotting.py,
-          pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/tracking.py, pipeline/vehicles.py,
-          models/haarn_fp32.pt, models/haarn_run.json, data/processed/dataset/train.parquet,
-          data/processed/dataset/val.parquet, data/processed/dataset/test.parquet, reports/metrics/mcu.json]
+          pipeline/deploy, pipeline/labels/__init__.py, pipeline/labels/grid.py, pipeline/labels/problem.py,
+          pipeline/labels/refine.py, pipeline/labels/search.py, pipeline/labels/table.py,
+          pipeline/labels/thermal.py, pipeline/labels/thermal_limit.py, pipeline/learn/__init__.py,
+          pipeline/learn/augment.py, pipeline/learn/model.py, pipeline/learn/thrust.py, pipeline/learn/train.py,
+          pipeline/paper.py, pipeline/paper_figures.yaml, pipeline/physics/__init__.py,
+          pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py, pipeline/physics/battery.py,
+          pipeline/physics/esc.py, pipeline/physics/motor.py, pipeline/physics/params.py,
+          pipeline/physics/plant.py, pipeline/physics/rotor.py, pipeline/physics/thermal.py,
+          pipeline/physics/vehicle.py, pipeline/progress.py, pipeline/reports/__init__.py,
+          pipeline/reports/plotting.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
+          pipeline/tracking.py, pipeline/vehicles.py, models/haarn_fp32.pt, models/haarn_run.json,
+          data/processed/dataset/train.parquet, data/processed/dataset/val.parquet,
+          data/processed/dataset/test.parquet, reports/metrics/mcu.json]
     params: [seed, quantize]
     outs:
       - models/haarn_int8
@@ -156,12 +168,13 @@ stages:
     cmd: python -m pipeline.stages.holdout
     deps: [pipeline/stages/holdout.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
           pipeline/deploy/__init__.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/int8_reference.py,
-          pipeline/learn/__init__.py, pipeline/learn/dataset.py, pipeline/learn/holdout.py,
-          pipeline/learn/model.py, pipeline/ledger.py, pipeline/physics/__init__.py,
-          pipeline/physics/atmosphere.py, pipeline/physics/params.py, pipeline/reports/__init__.py,
-          pipeline/reports/plotting.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
-          pipeline/tracking.py, pipeline/vehicles.py, data/processed/dataset/holdout.parquet, models/haarn_fp32.pt,
-          models/haarn_paper_fp32.pt, models/haarn_int8, models/haarn_run.json, reports/metrics/train.json]
+          pipeline/labels/__init__.py, pipeline/labels/bus.py, pipeline/learn/__init__.py,
+          pipeline/learn/dataset.py, pipeline/learn/holdout.py, pipeline/learn/model.py, pipeline/ledger.py,
+          pipeline/physics/__init__.py, pipeline/physics/atmosphere.py, pipeline/physics/params.py,
+          pipeline/reports/__init__.py, pipeline/reports/plotting.py, pipeline/stages/__init__.py,
+          pipeline/stages/_entry.py, pipeline/tracking.py, pipeline/vehicles.py,
+          data/processed/dataset/holdout.parquet, models/haarn_fp32.pt, models/haarn_paper_fp32.pt,
+          models/haarn_int8, models/haarn_run.json, reports/metrics/train.json]
     outs:
       - reports/metrics/holdout.json: {cache: false}
 
@@ -433,7 +446,8 @@ stages:
   dataset:
     cmd: python -m pipeline.stages.dataset
     deps: [pipeline/stages/dataset.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
-          pipeline/learn/__init__.py, pipeline/learn/dataset.py, pipeline/ledger.py, pipeline/physics/__init__.py,
+          pipeline/labels/__init__.py, pipeline/labels/bus.py, pipeline/learn/__init__.py,
+          pipeline/learn/dataset.py, pipeline/ledger.py, pipeline/physics/__init__.py,
           pipeline/physics/atmosphere.py, pipeline/physics/params.py, pipeline/stages/__init__.py,
           pipeline/stages/_entry.py, pipeline/vehicles.py, data/labeled]
     params: [seed, dataset, campaigns]

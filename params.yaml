@@ -211,6 +211,11 @@ train:                         # HAARN training (pipeline/learn/train.py): hybri
   thrust_ref_floor_n: 10.0     # T_ref = max(T_label, this) [N]
   dropout_off_epochs: 30       # upper bound; the same early stopping
   dropout_off_lr_frac: 0.3     # Adam at learning_rate * this in that phase
+  # Label-function augmentation of haarn's training split (pipeline/learn/augment.py; docs/model.md "Augmented
+  # copies", 2026-12-24): 3 copies of the logged rows with RH and the motor's temperature rise permuted across rows
+  # and the thrust scaled by U(0.85, 1.15), each relabelled by the same search on the calibrated plant. Without it
+  # the network learned the campaigns' humidity and motor temperature (dω/dRH 2.8 rpm/% against the labels' 0.05).
+  augment: {copies: 3, permute: [rh_pct, motor_temp_rise_k], thrust_scale: [0.85, 1.15], variants: [haarn]}
 quantize:                      # INT8 PTQ + integer reference + C (pipeline/deploy/quantize.py)
   engine: qnnpack              # torch quantized engine (full 8-bit activations, no int16 saturation)
   calibration_rows: 0          # 0: calibrate on the whole training split
@@ -238,8 +243,9 @@ evaluate:                 # closed-loop scenarios (pipeline/evaluation/schedule.
   # train.seed 390/391 tripped Table 3 (5/5; rotor_map too) before the thermal rule below (0/5 with both since).
   # Fifth session (docs/evaluation.md, "Speed from the network: QAT"): with the current code network's FP32 model
   # misses the sweep's 99.5 % at train.seed 389/390/391 (99.10-99.42 %); quantize.method: qat brings INT8 - FP32 to
-  # 0.05-0.09 % but cannot close an FP32 gap: rotor_map stays the default.
-  haarn_omega_source: rotor_map
+  # 0.05-0.09 % but cannot close an FP32 gap. Sixth session: that gap was the campaigns' confounded humidity and
+  # motor temperature; trained on train.augment's relabelled copies the network's own speed is the default.
+  haarn_omega_source: network
   # haarn's thermal protection by the operating point (pipeline/control/thermal.py; every key: ThermalSteerConfig):
   # from margin_c below table3.threshold_c on the PT1000 reading (released release_k further below) the collective is
   # the calibrated plant's least-motor-loss one for the demand in the sensed air (speed from the rotor map). Without

@@ -41,6 +41,8 @@ class DatasetFrame(pa.DataFrameModel):
     pitch_opt_deg: Series[float] = _v(-30.0, 60.0, "target pitch [deg]", nullable=False)
     current_limit_a: Series[float] = _v(0.0, 500.0, "target current limit, motor (phase) current [A]", nullable=False)
     current_safe_a: Series[float] = _v(0.0, 500.0, "thermally safe motor (phase) current [A]", nullable=True)
+    bus_voltage_v: Series[float] = _v(0.0, 1000.0, "bus voltage the labels were made at [V]", nullable=True,
+                                      required=False)
     campaign: Series[str] = pa.Field(nullable=False, description="campaign id")
     session: Series[str] = pa.Field(nullable=False, description="flight or run")
     t_ns: Series[np.int64] = pa.Field(nullable=False, description="tick time [ns]")

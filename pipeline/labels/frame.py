@@ -13,6 +13,7 @@ from ..physics import atmosphere, vehicle
 from ..physics.params import PlantParams
 from ..prep.timebase import is_sparse
 from .audit import optimality_gaps
+from .bus import bus_voltage_column
 from .problem import LabelConfig, LabelError, LabelInputs
 from .search import label_all
 from .table import RotorTable, rotor_table
@@ -77,7 +78,7 @@ def label_frame(df: pd.DataFrame, params: PlantParams, config: LabelConfig, kind
     ledger.start(len(df))
     df = thin_ticks(df, config.thin_chamber if kind == "chamber" else config.thin_flight, ledger, grid_period_ns)
     require_columns(df, ["pressure_pa", "amb_temp_c", "rh_pct", "motor_temp_c", "omega_rpm"], where)
-    bus = "battery_voltage_v" if kind == "flight" and "battery_voltage_v" in df.columns else "voltage_v"
+    bus = bus_voltage_column(df.columns, kind)
     require_columns(df, [bus], where)
     df = df.reset_index(drop=True)
     treq = thrust_required(df, kind, mass_kg, params, where)

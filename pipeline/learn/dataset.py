@@ -49,13 +49,14 @@ import pandas as pd
 
 from .. import atomicio
 from ..config import Paths, load_params, reject_unknown_keys
+from ..labels.bus import bus_voltage_column
 from ..ledger import Ledger
 from ..physics import atmosphere
 from ..vehicles import campaign_vehicle
 
 INPUTS = ["alt_fused_m", "amb_temp_c", "pressure_pa", "rh_pct", "esc_input_current_a", "omega_rpm", "motor_temp_c"]
 TARGETS = ["omega_opt_rpm", "pitch_opt_deg", "current_limit_a"]
-EXTRA = ["current_safe_a", "campaign", "session", "t_ns", "label_feasible", "thrust_req_n", "vehicle"]
+EXTRA = ["current_safe_a", "campaign", "session", "t_ns", "label_feasible", "thrust_req_n", "vehicle", "bus_voltage_v"]
 SPLITS = ("train", "val", "test")
 HOLDOUT = "holdout"       # campaigns not in dataset.train_campaigns: scored by the `holdout` stage, never trained on
 ALT_BANDS_M = [-1000, 1000, 2000, 3000, 4000, 5000, 6000]
@@ -135,12 +136,16 @@ def strata_of(sizes: pd.DataFrame, kinds: dict, min_sessions: int) -> np.ndarray
 
 
 def build_dataset(frames: dict, config: DatasetConfig, seed: int, ledger: Ledger | None = None,
-                  kinds: dict | None = None, vehicles: dict | None = None, campaign_order=None):
+                  kinds: dict | None = None, vehicles: dict | None = None, campaign_order=None,
+                  buses: dict | None = None):
     """frames: campaign -> labeled frame; kinds: campaign -> flight|chamber; vehicles: campaign -> vehicle name
     (default: the paper's vehicle); campaign_order: the order of ``params.yaml: campaigns`` (stable membership,
     module docstring; default: by name; ``config.train_campaigns``, when a list, takes its place). Campaigns of a
     vehicle not in ``config.vehicles`` are left out (counted as ``other_vehicle``); campaigns not in
-    ``config.train_campaigns`` go whole to ``HOLDOUT``. Returns ({split: frame, HOLDOUT: frame}, notes)."""
+    ``config.train_campaigns`` go whole to ``HOLDOUT``; buses: campaign -> the column its labels took V from
+    (``labels.problem.bus_voltage_column`` with the label stage's kind; default: that rule with ``kinds``), copied
+    as ``bus_voltage_v``.
+    Returns ({split: frame, HOLDOUT: frame}, notes)."""
     ledger = ledger or Ledger("dataset", "dataset")
     parts, notes = [], []
     for cid in sorted(frames):
@@ -158,6 +163,9 @@ def build_dataset(frames: dict, config: DatasetConfig, seed: int, ledger: Ledger
         df["campaign"] = cid
         df["vehicle"] = vehicle
         df["session"] = df["session"].astype(str)
+        bus = (buses or {}).get(cid) or bus_voltage_column(df.columns, (kinds or {}).get(cid, "flight"))
+        if bus in df.columns:    # the V the labels were made at (train.augment relabels copies with it)
+            df["bus_voltage_v"] = df[bus].astype(float)
         if "alt_fused_m" not in df.columns or df["alt_fused_m"].isna().all():
             df["alt_fused_m"] = atmosphere.pressure_altitude(df["pressure_pa"].to_numpy(float))
             notes.append(f"{cid}: H_fusion = ISA pressure altitude of pressure_pa (no EKF altitude)")
@@ -307,7 +315,9 @@ def run_stage(root: Path | None = None) -> dict:
                            f"params.yaml campaigns (registered: {', '.join(params.get('campaigns') or {}) or 'none'})")
     vehicles = {c: campaign_vehicle(params, c) for c in frames}
     splits, notes = build_dataset(frames, config, seed, ledger, kinds, vehicles,
-                                 campaign_order=list(params.get("campaigns") or {}))
+                                 campaign_order=list(params.get("campaigns") or {}),
+                                 buses={c: bus_voltage_column(f.columns, ((params.get("campaigns") or {}).get(c) or {})
+                                                              .get("kind", "flight")) for c, f in frames.items()})
     for s in (*SPLITS, HOLDOUT):
         atomicio.write_parquet(paths.dataset / f"{s}.parquet", splits[s])
     label_metrics = combine_label_metrics(per_metrics)

@@ -35,6 +35,7 @@ bit-identical weights. Early stopping keeps the weights of the epoch with the lo
 from __future__ import annotations
 
 import copy
+import json
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -48,7 +49,11 @@ from .. import atomicio, tracking
 from . import thrust as thrust_model
 from ..progress import progress as _progress
 from ..config import Paths
+from ..labels.problem import LabelConfig
+from ..labels.table import stage_table
+from ..physics.params import PlantParams
 from ..vehicles import calibrated_path
+from .augment import AugmentConfig, augment
 from .model import (DEFAULT_VARIANT, add_derived_inputs, INPUT_COLUMNS, LAYER_SIZES, SAFE_CURRENT_COLUMN, TARGET_COLUMNS, VARIANTS,
                     Haarn, Normaliser, build_haarn, count_macs, count_parameters, fit_support,
                     folded_parameter_count, output_errors, save_haarn, support_dims)
@@ -112,6 +117,10 @@ class TrainConfig:
     # redrawn over the training range (temperature_copies; the validation loss likewise): the thrust of the network's
     # (ω, δ) at a demand must not move with the motor temperature (after a leap it jumps). False: off.
     thrust_temp_copies: bool = False
+    # Label-function augmentation of the training split for the variants it names (pipeline.learn.augment,
+    # AugmentConfig: copies, permute, thrust_scale, variants): copies of the logged rows with RH and the motor's
+    # temperature rise permuted across rows and the thrust scaled, each relabelled by the same search. {}: off.
+    augment: dict = field(default_factory=dict)
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> "TrainConfig":
@@ -148,6 +157,8 @@ class TrainConfig:
         for key in ("lambda_thrust", "thrust_ref_floor_n", "dropout_off_lr_frac", "current_weight"):
             if key in section and not (float(section[key]) >= 0.0 and np.isfinite(float(section[key]))):
                 raise ValueError(f"params.yaml: train.{key}: {section[key]!r} must be a finite number >= 0")
+        if "augment" in section:
+            section["augment"] = asdict(AugmentConfig.from_dict(section["augment"], VARIANTS))
         if "variants" in section:
             section["variants"] = tuple(section["variants"])
             bad = [v for v in section["variants"] if v not in VARIANTS]
@@ -549,6 +560,29 @@ def calibrated_rotors(root: Path, params: dict[str, Any], splits: dict[str, pd.D
     return {n: thrust_model.load_rotor(calibrated_path(n, root)) for n in sorted(names)}, None
 
 
+def augmented_train(root: Path, params: dict[str, Any], train_df: pd.DataFrame, cfg: TrainConfig
+                    ) -> tuple[pd.DataFrame, dict]:
+    """The training split with ``train.augment``'s relabelled copies (pipeline.learn.augment), made with each
+    vehicle's calibrated plant (``models/vehicles/<vehicle>.json``) and its label_table@ rotor table."""
+    acfg = AugmentConfig.from_dict(cfg.augment, VARIANTS)
+    if acfg.copies == 0:
+        return train_df, {"copies": 0}
+    paths = Paths(root)
+    label_config = LabelConfig.from_params(params.get("labels"))
+    plants, tables = {}, {}
+    for name in sorted(train_df["vehicle"].astype(str).unique()):
+        path = calibrated_path(name, paths.root)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: missing; train.augment relabels with it (run `dvc repro calibrate@{name}`)")
+        plants[name] = PlantParams.from_dict(json.loads(path.read_text(encoding="utf-8"))["plant"])
+        tables[name], _ = stage_table(paths, name, plants[name], label_config)
+    t0 = time.perf_counter()
+    out, stats = augment(train_df, plants, tables, label_config, acfg, cfg.seed,
+                         where=paths.rel(paths.dataset / "train.parquet"))
+    stats.update(variants=list(acfg.variants), seconds=time.perf_counter() - t0)
+    return out, stats
+
+
 def thrust_consistency(model: Haarn, splits: dict[str, pd.DataFrame], rotors: dict) -> dict[str, dict]:
     """Per split: the thrust error of the model's own (ω, δ) on the calibrated rotor (``thrust.consistency``)."""
     out = {}
@@ -576,14 +610,19 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
     needs_rotor = any(cfg.lambda_thrust > 0 and name in cfg.thrust_variants for name in cfg.variants)
     rotors, no_rotor = calibrated_rotors(paths.root, params, splits, needs_rotor)
     logged_splits = splits        # MLflow logs the dataset files' columns, not the per-run thrust columns
+    train_aug, aug_stats = augmented_train(paths.root, params, splits["train"], cfg)
     if rotors:
         splits = {k: thrust_model.split_with_thrust_columns(v, rotors, DEFAULT_VEHICLE) for k, v in splits.items()}
+        if aug_stats["copies"]:
+            train_aug = thrust_model.split_with_thrust_columns(train_aug, rotors, DEFAULT_VEHICLE)
+    aug_variants = set(aug_stats.get("variants", ()))
     variants: dict[str, dict[str, Any]] = {}
     results: dict[str, TrainResult] = {}
     for name in cfg.variants:          # the default first: its figures are the stage's top-level contract keys
         fix = name in cfg.thrust_variants      # the thrust-consistency fix (λ_T, dropout-off epochs): haarn only
         lam_t = cfg.lambda_thrust if fix else 0.0
-        res = train_haarn(splits["train"], splits["val"], cfg, input_columns=VARIANTS[name], lambda_thrust=lam_t,
+        train_df = train_aug if name in aug_variants else splits["train"]
+        res = train_haarn(train_df, splits["val"], cfg, input_columns=VARIANTS[name], lambda_thrust=lam_t,
                           dropout_off_epochs=cfg.dropout_off_epochs if fix else 0,
                           current_weight=cfg.current_weight if fix else 1.0)
         results[name] = res
@@ -594,6 +633,7 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
             "epochs_run": res.epochs_run, "best_epoch": res.best_epoch, "best_val_loss": res.best_val_loss,
             "lambda_thrust": lam_t, "dropout_off_epochs": cfg.dropout_off_epochs if fix else 0,
             "current_weight": cfg.current_weight if fix else 1.0,
+            "augment": aug_stats if name in aug_variants else {"copies": 0}, "train_rows": int(len(train_df)),
             "main_best_epoch": res.main_best_epoch, "thrust_consistency": (thrust_consistency(res.model, splits, rotors) if rotors
                                                        else {"skipped": no_rotor}),
             "train_seconds": res.seconds, "support_threshold": res.model.support["threshold"],
@@ -609,7 +649,7 @@ def run_stage(root: Path, params: dict[str, Any], splits: dict[str, pd.DataFrame
         "test": d["test"], "val": d["val"], "epochs_run": result.epochs_run, "best_epoch": result.best_epoch,
         "best_val_loss": result.best_val_loss, "lambda_heat": cfg.lambda_heat, "seed": cfg.seed,
         "lambda_thrust": d["lambda_thrust"], "thrust_consistency": d["thrust_consistency"],
-        "rows": {s: len(df) for s, df in splits.items()},
+        "rows": {s: len(df) for s, df in splits.items()}, "augment": d["augment"],
         "test_unavoidable_violation_rate": unavoidable_violation_rate(splits["test"], cfg),
         "current_limit_labels_below_band": {s: labels_below_band(df, cfg) for s, df in splits.items()},
         "test_current_limit_worst_sessions": current_limit_by_session(predict(result.model, splits["test"]),
