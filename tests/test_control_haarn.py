@@ -490,11 +490,11 @@ def test_evaluate_config_checks_the_haarn_head_keys():
     from pipeline.evaluation.schedule import EvaluateConfig, stage_config
 
     cfg = EvaluateConfig.from_dict({})
-    assert (cfg.haarn_omega_source, cfg.haarn_current_limit, cfg.haarn_demand_cap) == ("rotor_map", "sustained",
+    assert (cfg.haarn_omega_source, cfg.haarn_current_limit, cfg.haarn_demand_cap) == ("network", "sustained",
                                                                                       "max_thrust")
     staged = stage_config(load_params())                    # what the evaluate stage flies
-    assert (staged["haarn_omega_source"], staged["haarn_current_limit"]) == ("rotor_map", "sustained")
-    assert EvaluateConfig.from_dict({"haarn_omega_source": "network"}).haarn_omega_source == "network"
+    assert (staged["haarn_omega_source"], staged["haarn_current_limit"]) == ("network", "sustained")
+    assert EvaluateConfig.from_dict({"haarn_omega_source": "rotor_map"}).haarn_omega_source == "rotor_map"
     with pytest.raises(ValueError, match="haarn_omega_source"):
         EvaluateConfig.from_dict({"haarn_omega_source": "lookup"})
     with pytest.raises(ValueError, match="haarn_current_limit"):
@@ -507,7 +507,7 @@ def test_evaluate_haarn_flies_the_speed_of_its_omega_source_below_capacity(sourc
     slots), with ``haarn_omega_source`` as given: in nominal conditions below capacity (and below the thermal rule's
     margin: PT1000 reading < 80 °C, pipeline.control.thermal) the Actuation's δ is the
     model's output and its ω is the model's ω ("network") or the calibrated rotor map's ω for the demand at that
-    δ in the sensed air ("rotor_map", the default); the ESC clamp is the static limit (``sustained``). The stand-in's
+    δ in the sensed air ("rotor_map"; "network" is the default); the ESC clamp is the static limit (``sustained``). The stand-in's
     speed is 400 rpm off the plant's, so the two sources differ by > 300 rpm: a controller that flew another speed
     than its source's (the other source, a bracket, the PID's) fails here."""
     from pipeline.config import load_params

@@ -428,3 +428,31 @@ def test_max_thrust_backs_off_an_optimistic_table_to_the_exact_plant():
     up = plant.steady_state(om / 0.995, pitch, inp.density_kgm3, inp.temp_c, inp.motor_temp_c, inp.bus_voltage_v,
                             CALIBRATED)
     assert not np.asarray(up.feasible, bool).any()               # one step less backing off is infeasible
+
+
+def test_the_thermal_re_search_skips_only_a_fallback_it_would_throw_away(monkeypatch):
+    """label_arrays re-searches the samples whose optimum draws more than their thermal limit with the limit as a
+    cap, without the max-thrust fallback (``fallback=False``): where the capped search finds nothing the
+    rating-limited optimum stays the label. The labels must be the same, bit for bit, as with the fallback computed;
+    hot motors (the thermal floor and conflicts) must be among the samples, or the skip is not exercised."""
+    import pipeline.labels.search as search_mod
+    rng = np.random.default_rng(8)
+    inp = random_states(160, seed=9)
+    inp = LabelInputs(inp.thrust_req_n, inp.density_kgm3, inp.temp_c, inp.temp_c + rng.uniform(0.0, 110.0, 160),
+                      inp.bus_voltage_v, inp.omega_rpm)
+    table = rotor_table(CALIBRATED, COARSE)
+    fast, stats = label_arrays(inp, CALIBRATED, COARSE, table)
+    assert stats["thermal_conflict"] >= 10 and (fast["current_limit_state"] == "floor").sum() >= 10
+    real = search_mod.label_arrays_capped
+    seen = []
+
+    def always_fallback(*a, fallback=True, **kw):
+        seen.append(fallback)
+        return real(*a, fallback=True, **kw)
+
+    monkeypatch.setattr(search_mod, "label_arrays_capped", always_fallback)
+    slow, _ = search_mod.label_arrays(inp, CALIBRATED, COARSE, table)
+    assert seen == [True, False]          # the re-search is the call that skips it
+    for k in fast:
+        a, b = np.asarray(fast[k]), np.asarray(slow[k])
+        assert (np.array_equal(a, b, equal_nan=True) if a.dtype.kind == "f" else np.array_equal(a, b)), k

@@ -11,8 +11,9 @@ profile) onto (ω_sp, δ, I_lim):
     lookup     ω_sp = ω_SL(T_dem) · f_LT(H),  f_LT = sqrt(ρ0/ρ_ISA(H)) at discrete H, interpolated
     autopilot  ω_sp = ω_SL(T_dem / clamp(ρ_baro/ρ0, 0.5, 1.25))  (ArduPilot's compensation gain)
     haarn_paper ω_sp = ω_opt + [ω_SL(T_dem) − ω_SL(T_mission)],  δ = δ_pitch,  I_lim = I_limit  (paper §3.5)
-    haarn      δ = δ_pitch(T_dem, air, T_motor),  ω_sp = ω_cal(T_dem, δ, ρ_sensed) (calibrated rotor map; or the
-               network's ω_opt with evaluate.haarn_omega_source: network),  I_lim = max(I_limit, I_need)  (issue 11);
+    haarn      δ = δ_pitch(T_dem, air, T_motor),  ω_sp = ω_opt (the network's own; or the calibrated rotor map's
+               ω_cal(T_dem, δ, ρ_sensed) with evaluate.haarn_omega_source: rotor_map),  I_lim = max(I_limit, I_need)
+               (issue 11);
                above the calibrated plant's capacity in the sensed air: the capacity rule (control.capacity)
     oracle     (ω*, δ*) = argmax ETE on the TRUE plant delivering T_dem (an in-loop controller with a truth-fed
                set-point search and an EKF-fed altitude hold; not a bound: the bound is the per-step static

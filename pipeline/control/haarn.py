@@ -14,7 +14,8 @@ Two deployments of a model Y = (ω_opt, δ_pitch, I_limit) = f(X):
 
       ω_sp = ω_opt,   δ = δ_pitch,   I_lim = max(I_limit, k·I_need)
 
-  or, with ``omega_source="rotor_map"`` (the default of ``evaluate.haarn_omega_source``: a physics-guided head),
+  (``omega_source="network"``, the default of ``evaluate.haarn_omega_source`` since 2026-12-24), or, with
+  ``omega_source="rotor_map"`` (a physics-guided head, the default before),
   the network's speed output is replaced by the speed at which the CALIBRATED rotor delivers the demand at the
   network's collective in the sensed air: ω_sp = ω_cal(T_dem, δ_pitch, ρ_sensed, T_env) (:class:`RotorSpeedMap`).
   The network chooses the collective (where the ETE optimum is) and the current limit; the calibrated rotor map,

@@ -54,7 +54,7 @@ def build_controller(name: str, cfg: dict, calibrated: PlantParams, true_params:
         return HaarnController(name, model, rng, calibrated, ilim, mass_kg * G0_MPS2 / calibrated.vehicle.n_rotors,
                                GuardConfig.from_dict(cfg["guard"]), mode="feedforward" if paper else "direct",
                                input_quantities=q,
-                               omega_source="network" if paper else cfg.get("haarn_omega_source", "rotor_map"),
+                               omega_source="network" if paper else cfg.get("haarn_omega_source", "network"),
                                current_limit_mode="instantaneous" if paper
                                else cfg.get("haarn_current_limit", "sustained"),
                                demand_cap="none" if paper else cfg.get("haarn_demand_cap", "max_thrust"),

@@ -44,7 +44,7 @@ def table_frame(metrics: dict, table: str) -> pd.DataFrame:
 
 def _haarn_head_text(cfg: dict) -> str:
     """How `haarn`'s outputs become the actuation, in the words of the configuration used."""
-    src = cfg.get("haarn_omega_source", "rotor_map")
+    src = cfg.get("haarn_omega_source", "network")
     lim = cfg.get("haarn_current_limit", "sustained")
     cap = cfg.get("haarn_demand_cap", "max_thrust")
     speed = ("The network chooses the collective δ and the current limit; the speed set-point is the speed at which "

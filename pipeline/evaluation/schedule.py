@@ -102,9 +102,10 @@ class EvaluateConfig:
     faults: FaultsConfig = field(default_factory=FaultsConfig)
     lookup_altitudes_m: tuple = (0, 1000, 2000, 3000, 4000, 5000, 6000)
     guard: dict = field(default_factory=dict)        # pipeline.control.haarn.GuardConfig (checked there)
-    # where `haarn` (FP32 and INT8, not haarn_paper) takes its speed set-point: "rotor_map" = the calibrated rotor's
-    # speed for the demand at the network's collective (physics-guided head), "network" = the network's ω output
-    haarn_omega_source: str = "rotor_map"
+    # where `haarn` (FP32 and INT8, not haarn_paper) takes its speed set-point: "network" = the network's ω output
+    # (issue 11 item 2; since 2026-12-24, sixth session, with train.augment), "rotor_map" = the calibrated rotor's
+    # speed for the demand at the network's collective (a physics-guided head; the default before)
+    haarn_omega_source: str = "network"
     # how `haarn`'s learned I_limit acts (pipeline.control.haarn.CURRENT_LIMIT_MODES): "sustained" = checked against
     # the commanded point's steady need (conflict events), the ESC clamp stays static; "instantaneous" = the ESC clamp
     haarn_current_limit: str = "sustained"

@@ -36,17 +36,22 @@ def label_arrays(inp: LabelInputs, params: PlantParams, config: LabelConfig, tab
         stats["thermal_conflict"] = 0
         if over.any():
             sel = np.flatnonzero(over)
+            # fallback=False: a capped search that finds no feasible pair leaves the rating-limited optimum as the
+            # label (apply_thermal_bound), so its max-thrust fallback pair would be computed and thrown away
             capped, _ = label_arrays_capped(capped_inputs(inp, sel, i_lim0[sel]), params, config, table,
-                                            tuple(x[sel] for x in thermal))
+                                            tuple(x[sel] for x in thermal), fallback=False)
             stats["thermal_bound"], stats["thermal_conflict"] = apply_thermal_bound(out, capped, sel)
         return out, stats
     return label_arrays_capped(inp, params, config, table)
 
 
 def label_arrays_capped(inp: LabelInputs, params: PlantParams, config: LabelConfig, table: RotorTable,
-                        thermal=None):
+                        thermal=None, fallback: bool = True):
     """The search under the rating and ``inp.current_cap_a`` (None: the rating only); ``thermal``: the
-    samples' (I_limit, state, I_safe) when already computed."""
+    samples' (I_limit, state, I_safe) when already computed. ``fallback=False``: samples with no feasible pair get
+    no max-thrust pair (their operating-point columns are the refinement's, not a label; ``label_feasible`` is False
+    and ``label_reason`` "thrust_unreachable"): for the thermal re-search, whose infeasible rows are not used. On
+    motors at the thermal floor the fallback was ~75 % of the search's time (2026-12-24, docs/scaling.md)."""
     n = len(inp)
     if n == 0:
         return {c: np.array([]) for c in LABEL_COLUMNS + EXTRA_COLUMNS}, {"domega_rpm": 0.0, "bracket_deg": 0.0}
@@ -55,7 +60,7 @@ def label_arrays_capped(inp: LabelInputs, params: PlantParams, config: LabelConf
     reason = np.where(best_ok, "ok", "thrust_unreachable").astype(object)
     # Samples the grid or the refinement could not serve: the max-thrust feasible pair, flagged.
     bad = ~best_ok
-    if bad.any():
+    if fallback and bad.any():
         sel = np.flatnonzero(bad)
         op_max = max_thrust_pair(inp.take(sel), params, table, grid.k_idx[sel], grid.k_w[sel], grid.a[sel], config)
         # A sample whose max thrust exceeds T_req but the search missed would be a bug: say so.
