@@ -393,7 +393,11 @@ def log_training_run(result, splits, cfg, metrics: dict, root: Path, dataset_fol
             mlflow.log_params({**{f"train.{k}": v for k, v in asdict(cfg).items()},
                                "architecture": metrics.get("architecture", ""), "params": metrics["params"],
                                "macs": metrics["macs"], "inputs": ",".join(in_cols),
-                               **{f"rows.{s}": len(df) for s, df in splits.items()}})
+                               **{f"rows.{s}": len(df) for s, df in splits.items()},
+                               # the rows the default variant's fit saw: logged + train.augment's relabelled copies
+                               "rows.train_fit": int(((metrics.get("variants") or {}).get(metrics.get("variant"))
+                                                      or {}).get("train_rows", len(splits["train"]))),
+                               "rows.train_augmented": int((metrics.get("augment") or {}).get("augmented_rows", 0))})
             for h in result.history:
                 mlflow.log_metrics({k: float(v) for k, v in h.items() if k != "epoch"}, step=int(h["epoch"]))
             _log_split_inputs(mlflow, splits, dataset_folder, digest)

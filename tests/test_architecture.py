@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 TRUTH_FREE = [
     "pipeline.prep.ingest", "pipeline.io", "pipeline.prep.align", "pipeline.prep.resample", "pipeline.prep.filters",
     "pipeline.prep.fusion", "pipeline.prep.prepare", "pipeline.calibration.fit", "pipeline.labels", "pipeline.learn.dataset",
-    "pipeline.learn.model", "pipeline.learn.train", "pipeline.deploy.quantize",
+    "pipeline.learn.model", "pipeline.learn.train", "pipeline.learn.augment", "pipeline.deploy.quantize",
     # Controllers run on the vehicle: they see observations, never truth. (The oracle is handed the true
     # plant state by the evaluation, as an argument; it imports no truth store either.)
     "pipeline.control",

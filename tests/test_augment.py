@@ -36,13 +36,19 @@ def _flight(n=240, seed=3):
         "az_mps2": rng.normal(0, 0.3, n), "vz_mps": rng.normal(0, 0.5, n), "alt_fused_m": np.full(n, 3000.0)})
 
 
+def _through_the_stages(seed: int, campaign: str) -> pd.DataFrame:
+    """A flight through the label stage's frame labeler and the dataset stage: what train.parquet holds."""
+    labeled, _ = label_frame(_flight(seed=seed), CALIBRATED, CONFIG, "flight", mass_kg=45.0,
+                             grid_period_ns=50_000_000)
+    labeled["vehicle"] = VEHICLE
+    splits, _ = build_dataset({campaign: labeled}, DatasetConfig(min_sessions_per_stratum=1), 0,
+                              kinds={campaign: "flight"})
+    return pd.concat([splits[s] for s in SPLITS], ignore_index=True)
+
+
 @pytest.fixture(scope="module")
 def logged():
-    """The flight through the label stage's frame labeler and the dataset stage: what train.parquet holds."""
-    labeled, _ = label_frame(_flight(), CALIBRATED, CONFIG, "flight", mass_kg=45.0, grid_period_ns=50_000_000)
-    labeled["vehicle"] = VEHICLE
-    splits, _ = build_dataset({"fl": labeled}, DatasetConfig(min_sessions_per_stratum=1), 0, kinds={"fl": "flight"})
-    return pd.concat([splits[s] for s in SPLITS], ignore_index=True)
+    return _through_the_stages(3, "fl")
 
 
 def _augment(df, seed=389, **cfg):
@@ -121,6 +127,8 @@ def test_the_train_stage_augments_the_variants_it_names_only(monkeypatch, tmp_pa
 
     def spy(train_df, val_df, cfg, input_columns=None, **kw):
         seen["haarn_paper" if len(input_columns) == 7 else "haarn"] = len(train_df)
+        seen["val"] = len(val_df)
+        assert not set(val_df["campaign"]) & set(train_df["campaign"])   # no validation row among the fit's
         kw.update(lambda_thrust=0.0, dropout_off_epochs=0)
         return real(train_df, val_df, cfg, input_columns=input_columns, **kw)
 
@@ -128,12 +136,13 @@ def test_the_train_stage_augments_the_variants_it_names_only(monkeypatch, tmp_pa
     monkeypatch.setattr(train_mod, "calibrated_rotors", lambda root, params, splits, required: ({}, None))
     monkeypatch.setattr(train_mod, "calibrated_path", lambda name, root: _write_plant(tmp_path))
     monkeypatch.setattr(train_mod, "stage_table", lambda paths, name, plant, config: (rotor_table(plant, config), "t"))
-    splits = {"train": logged, "val": logged.iloc[:60], "test": logged.iloc[60:120]}
+    other = _through_the_stages(5, "fl2")          # val and test: another flight, sessions of their own
+    splits = {"train": logged, "val": other[other.session == "a"], "test": other[other.session == "b"]}
     params = {"seed": 389, "train": {"epochs": 1, "batch_size": 256, "augment": {"copies": 2}}}
     root = tmp_path / "repo"
     root.mkdir()
     m = train_mod.run_stage(root, params, splits=splits, track=False)
-    assert seen["haarn_paper"] == len(logged)
+    assert seen["haarn_paper"] == len(logged) and seen["val"] == len(splits["val"])
     assert seen["haarn"] == len(logged) + m["augment"]["augmented_rows"] > 2.9 * len(logged)
     assert m["variants"]["haarn"]["train_rows"] == seen["haarn"]
     assert m["variants"]["haarn_paper"]["augment"] == {"copies": 0}

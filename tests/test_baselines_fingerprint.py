@@ -29,7 +29,7 @@ PARAMS = {"seed": 2, "evaluate": {
     "envelope": {"rig_s": 1.0, "rig_steady_from_s": 0.5, "mass_step_kg": 8.0, "alt_step_m": 4500.0,
                  "thermal_duration_s": 4.0, "thermal_mass_step_kg": 12.0, "seeds": 1, "leap": LEAP}}}
 #: Each HAARN-only key at a non-default value.
-HAARN_CHANGED = {"haarn_omega_source": "network", "haarn_current_limit": "instantaneous", "haarn_demand_cap": "none",
+HAARN_CHANGED = {"haarn_omega_source": "rotor_map", "haarn_current_limit": "instantaneous", "haarn_demand_cap": "none",
                  "guard": {"deadline_ms": 5.0}, "haarn_thermal": {"trigger": "off"}}
 
 

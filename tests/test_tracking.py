@@ -118,6 +118,9 @@ def test_runs_named_tagged_parent_with_fp32_and_int8_children(store, client):
     for key in ("git.commit", "git.dirty", "dvc.exp_name", "params.hash"):
         assert key in fp32.data.tags, key
     assert fp32.data.tags["dvc.exp_name"] == "workspace"
+    # the rows the fit saw, beside the split sizes (no train.augment here: the logged training split itself)
+    assert fp32.data.params["rows.train_fit"] == fp32.data.params["rows.train"] == str(len(splits["train"]))
+    assert fp32.data.params["rows.train_augmented"] == "0"
     assert fp32.data.tags["params.hash"] == tracking.params_hash(
         {"seed": 389, "train": {"epochs": 2, "batch_size": 128}, "quantize": {"check_c": False}},
         ("seed", "train", "tracking"))

@@ -81,7 +81,7 @@ HEADLINE: dict[str, list[str] | Callable[[dict], dict]] = {
     "labels": ["samples", "infeasible", "optimality_gap_max_pct"],
     "dataset": ["rows.train", "rows.val", "rows.test"],
     "train": ["test.omega_rmse_rpm", "test.pitch_rmse_deg", "test.current_limit_rmse_a",
-              "test.thermal_violation_rate", "epochs_run", "params"],
+              "test.thermal_violation_rate", "epochs_run", "params", "augment.augmented_rows"],
     "quantize": ["int8.omega_rmse_rpm", "int8.pitch_rmse_deg", "int8.current_limit_rmse_a",
                  "weight_bytes_int8", "flash_bytes", "ram_bytes", "c_vs_numpy_bit_identical"],
     "evaluate": _evaluate,
