@@ -143,7 +143,7 @@ def build_dataset(frames: dict, config: DatasetConfig, seed: int, ledger: Ledger
     module docstring; default: by name; ``config.train_campaigns``, when a list, takes its place). Campaigns of a
     vehicle not in ``config.vehicles`` are left out (counted as ``other_vehicle``); campaigns not in
     ``config.train_campaigns`` go whole to ``HOLDOUT``; buses: campaign -> the column its labels took V from
-    (``labels.problem.bus_voltage_column`` with the label stage's kind; default: that rule with ``kinds``), copied
+    (``labels.bus.bus_voltage_column`` with the label stage's kind; default: that rule with ``kinds``), copied
     as ``bus_voltage_v``.
     Returns ({split: frame, HOLDOUT: frame}, notes)."""
     ledger = ledger or Ledger("dataset", "dataset")
