@@ -109,6 +109,7 @@ def test_off_by_default_and_bad_settings_are_one_sentence(logged):
     assert out is logged and stats["augmented_rows"] == 0
     for bad, match in (({"copis": 1}, "copis"), ({"copies": -1}, "copies"), ({"copies": 1.5}, "copies"),
                        ({"permute": ["pressure_pa"]}, "permute"), ({"thrust_scale": [1.2, 1.0]}, "thrust_scale"),
+                       ({"thrust_scale": 1.1}, "thrust_scale"), ({"thrust_scale": [0.9, 1.0, 1.1]}, "thrust_scale"),
                        ({"variants": ["haarn_v2"]}, "variants")):
         with pytest.raises(AugmentError, match=match):
             AugmentConfig.from_dict(bad, VARIANTS)

@@ -75,7 +75,10 @@ class AugmentConfig:
         bad = [p for p in permute if p not in PERMUTABLE]
         if bad:
             raise AugmentError(f"{where}.permute: {bad} are not among {list(PERMUTABLE)}")
-        lo, hi = (float(v) for v in section.get("thrust_scale", (1.0, 1.0)))
+        scale = section.get("thrust_scale", (1.0, 1.0))
+        if not isinstance(scale, (list, tuple)) or len(scale) != 2:
+            raise AugmentError(f"{where}.thrust_scale: {scale!r} must be a pair [lo, hi]")
+        lo, hi = (float(v) for v in scale)
         if not (0.0 < lo <= hi and np.isfinite(hi)):
             raise AugmentError(f"{where}.thrust_scale: [{lo}, {hi}] must be 0 < lo <= hi")
         variants = tuple(section.get("variants", ("haarn",)) or ())
