@@ -97,11 +97,7 @@ def label_frame(df: pd.DataFrame, params: PlantParams, config: LabelConfig, kind
     ledger.remove("nonpositive_pressure_or_voltage", int(bad.sum()))
     keep &= ~bad
     sub = df.loc[keep].reset_index(drop=True)
-    rho = atmosphere.air_density(sub["pressure_pa"].to_numpy(float), sub["amb_temp_c"].to_numpy(float),
-                                 sub["rh_pct"].to_numpy(float))
-    inp = LabelInputs(treq[keep], np.asarray(rho, dtype=float), sub["amb_temp_c"].to_numpy(float),
-                      sub["motor_temp_c"].to_numpy(float), sub[bus].to_numpy(float),
-                      sub["omega_rpm"].to_numpy(float))
+    inp = LabelInputs.from_frame(sub, treq[keep], bus)
     t0 = time.perf_counter()
     table = table or rotor_table(params, config)   # built once per process (cached); timed apart from the search
     t1 = time.perf_counter()

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import reject_unknown_keys
+from ..physics import atmosphere
 from .thermal_limit import ThermalLimitConfig
 
 
@@ -70,6 +71,17 @@ class LabelInputs:
     bus_voltage_v: np.ndarray
     omega_rpm: np.ndarray        # measured speed: the thermal limit's iron loss
     current_cap_a: np.ndarray | None = None   # per-sample motor-current cap of the search (the thermal limit)
+
+    @classmethod
+    def from_frame(cls, df, thrust_req_n, bus_column: str) -> "LabelInputs":
+        """The search's inputs of a frame's rows: ρ from its ``pressure_pa``, ``amb_temp_c`` and ``rh_pct``, V from
+        ``bus_column``, the measured ``omega_rpm``; ``thrust_req_n`` one value per row. One mapping for the label
+        stage and for ``train.augment``'s relabelled copies."""
+        rho = atmosphere.air_density(df["pressure_pa"].to_numpy(float), df["amb_temp_c"].to_numpy(float),
+                                     df["rh_pct"].to_numpy(float))
+        return cls(np.asarray(thrust_req_n, dtype=float), np.asarray(rho, dtype=float),
+                   df["amb_temp_c"].to_numpy(float), df["motor_temp_c"].to_numpy(float),
+                   df[bus_column].to_numpy(float), df["omega_rpm"].to_numpy(float))
 
     def take(self, idx) -> "LabelInputs":
         return LabelInputs(*(None if getattr(self, f) is None else getattr(self, f)[idx]

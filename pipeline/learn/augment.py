@@ -38,7 +38,6 @@ import pandas as pd
 from ..config import reject_unknown_keys
 from ..labels.problem import LabelConfig, LabelInputs
 from ..labels.search import label_all
-from ..physics import atmosphere
 from ..physics.params import PlantParams
 
 #: the label outputs a copy recomputes (the dataset's targets, I_safe of the loss and the feasibility flag)
@@ -118,11 +117,7 @@ def perturbed(df: pd.DataFrame, cfg: AugmentConfig, rng: np.random.Generator) ->
 
 def relabel(df: pd.DataFrame, plant: PlantParams, label_config: LabelConfig, table) -> pd.DataFrame:
     """``df`` with :data:`RELABELLED` recomputed by the label search on ``plant`` (one vehicle's rows)."""
-    rho = atmosphere.air_density(df["pressure_pa"].to_numpy(float), df["amb_temp_c"].to_numpy(float),
-                                 df["rh_pct"].to_numpy(float))
-    inp = LabelInputs(df["thrust_req_n"].to_numpy(float), np.asarray(rho, float), df["amb_temp_c"].to_numpy(float),
-                      df["motor_temp_c"].to_numpy(float), df["bus_voltage_v"].to_numpy(float),
-                      df["omega_rpm"].to_numpy(float))
+    inp = LabelInputs.from_frame(df, df["thrust_req_n"].to_numpy(float), "bus_voltage_v")
     labels, _ = label_all(inp, plant, label_config, progress=False, table=table)
     out = df.copy()
     for col in RELABELLED:

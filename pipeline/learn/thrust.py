@@ -43,12 +43,17 @@ THRUST_COLUMNS: tuple[str, ...] = ("thrust_label_n", "dthrust_domega_n_per_rpm",
                                    "d2thrust_dpitch2_n_per_deg2")
 
 
-def load_rotor(path: str | Path) -> RotorParams:
-    """The calibrated rotor of ``models/vehicles/<vehicle>.json`` (the calibrate@<vehicle> stage)."""
+def load_plant(path: str | Path) -> PlantParams:
+    """The calibrated plant of ``models/vehicles/<vehicle>.json`` (the calibrate@<vehicle> stage)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: calibrated vehicle missing (run `dvc repro calibrate@<vehicle>`)")
-    return PlantParams.from_dict(json.loads(path.read_text(encoding="utf-8"))["plant"]).rotor
+    return PlantParams.from_dict(json.loads(path.read_text(encoding="utf-8"))["plant"])
+
+
+def load_rotor(path: str | Path) -> RotorParams:
+    """The calibrated rotor of ``models/vehicles/<vehicle>.json`` (the calibrate@<vehicle> stage)."""
+    return load_plant(path).rotor
 
 
 def air(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:

@@ -35,7 +35,6 @@ bit-identical weights. Early stopping keeps the weights of the epoch with the lo
 from __future__ import annotations
 
 import copy
-import json
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -51,7 +50,6 @@ from ..progress import progress as _progress
 from ..config import Paths
 from ..labels.problem import LabelConfig
 from ..labels.table import stage_table
-from ..physics.params import PlantParams
 from ..vehicles import calibrated_path
 from .augment import AugmentConfig, augment
 from .model import (DEFAULT_VARIANT, add_derived_inputs, INPUT_COLUMNS, LAYER_SIZES, SAFE_CURRENT_COLUMN, TARGET_COLUMNS, VARIANTS,
@@ -571,10 +569,7 @@ def augmented_train(root: Path, params: dict[str, Any], train_df: pd.DataFrame, 
     label_config = LabelConfig.from_params(params.get("labels"))
     plants, tables = {}, {}
     for name in sorted(train_df["vehicle"].astype(str).unique()):
-        path = calibrated_path(name, paths.root)
-        if not path.is_file():
-            raise FileNotFoundError(f"{path}: missing; train.augment relabels with it (run `dvc repro calibrate@{name}`)")
-        plants[name] = PlantParams.from_dict(json.loads(path.read_text(encoding="utf-8"))["plant"])
+        plants[name] = thrust_model.load_plant(calibrated_path(name, paths.root))
         tables[name], _ = stage_table(paths, name, plants[name], label_config)
     t0 = time.perf_counter()
     out, stats = augment(train_df, plants, tables, label_config, acfg, cfg.seed,
