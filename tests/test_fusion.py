@@ -273,6 +273,24 @@ def test_run_ekf_counts_columns_restarts_and_errors():
     assert c1["ticks"] == 1 and np.isfinite(one["alt_fused_m"].iloc[0])
 
 
+
+def test_run_ekf_initial_bias_per_session_uses_exactly_its_rows():
+    """Each session's initial bias (``sessions.<s>.baro_bias_init_m``) is the median over its own rows: its last
+    row counts, the next session's first row does not (issue 15: the session bounds are found once, not by a
+    search of the rest of the frame per session). Three-row sessions whose window holds all their rows, so one
+    row more or less moves the median."""
+    rows = []
+    for k, (name, d) in enumerate([("a", [1.0, 2.0, 9.0]), ("b", [20.0, 21.0, 40.0]), ("c", [3.0, 4.0, 5.0])]):
+        t = (k * 100 + np.arange(3) * 0.05) * NS
+        rows.append(pd.DataFrame({"session": name, "t_ns": t.astype(np.int64),
+                                  "pressure_pa": isa(np.full(3, 1000.0)).pressure_pa,
+                                  "gps_alt_m": 1000.0 - np.asarray(d), "hdop": 1.0, "gps_ok": True}))
+    f = pd.concat(rows, ignore_index=True)
+    _, c = run_ekf(f, {"bias_init_s": 10.0})
+    got = {s: round(v["baro_bias_init_m"], 6) for s, v in c["sessions"].items()}
+    assert got == {"a": 2.0, "b": 21.0, "c": 4.0}
+    assert {s: v["bias_ticks"] for s, v in c["sessions"].items()} == {"a": 3, "b": 3, "c": 3}
+
 # ---- the batched online filter (closed loop: every vehicle of a batch in one call per tick)
 from pipeline.prep.fusion import AltitudeEKFBatch, _batch_estimate
 

@@ -57,3 +57,48 @@ def test_no_truth_column_and_empty_truth():
     fused, truth = _frames(0)
     assert np.isnan(truth_altitude_at_ticks(fused, truth.drop(columns="alt_m"))).all()
     assert np.isnan(truth_altitude_at_ticks(fused, truth.iloc[:0])).all()
+
+
+def test_arrow_backed_sessions_give_the_same_array():
+    """The fused frame read from Parquet has an arrow-backed ``session`` column (the reason the columns are taken
+    as arrays once: ``iloc`` per session went through its chunks, O(sessions x rows))."""
+    fused, truth = _frames(2)
+    ref = _reference(fused, truth)
+    fused = fused.astype({"session": "string[pyarrow]"})
+    truth = truth.astype({"session": "string[pyarrow]"})
+    assert np.array_equal(truth_altitude_at_ticks(fused, truth), ref, equal_nan=True)
+
+
+def _baro_reference(fused: pd.DataFrame, bias_init_s: float) -> np.ndarray:
+    """``baro_alone_m`` as it was written before issue 15 (``fused.iloc[ix]`` per session)."""
+    from pipeline.prep.fusion import initial_bias_m
+    from pipeline.prep.timebase import NS_PER_S
+
+    out = np.full(len(fused), np.nan)
+    for _, ix in fused.groupby("session", sort=True).indices.items():
+        sub = fused.iloc[ix]
+        t_s = (sub["t_ns"].to_numpy(np.int64) - int(sub["t_ns"].iloc[0])) / NS_PER_S
+        b, _ = initial_bias_m(t_s, sub["alt_baro_m"].to_numpy(float), sub["gps_alt_m"].to_numpy(float),
+                              sub["gps_ok"].to_numpy(bool), bias_init_s)
+        out[ix] = sub["alt_baro_m"].to_numpy(float) - b
+    return out
+
+
+def test_baro_alone_equals_the_frame_per_session():
+    from pipeline.reports.quality import baro_alone_m
+
+    rng = np.random.default_rng(7)
+    n = 4000
+    sess = rng.choice([f"s{i}" for i in range(9)], n)
+    t = np.zeros(n, np.int64)
+    for s in np.unique(sess):                         # each session's ticks in time order, 50 ms apart
+        m = sess == s
+        t[m] = 10**9 * int(s[1:]) + 50_000_000 * np.arange(m.sum())
+    gps_ok = rng.random(n) > 0.2
+    gps_ok[sess == "s3"] = False                      # a session without a GPS fix: no initial bias from it
+    fused = pd.DataFrame({"session": pd.array(sess, dtype="string[pyarrow]"), "t_ns": t,
+                          "alt_baro_m": rng.normal(4000.0, 3.0, n), "gps_alt_m": rng.normal(4010.0, 2.0, n),
+                          "gps_ok": gps_ok})
+    got, ref = baro_alone_m(fused, 5.0), _baro_reference(fused, 5.0)
+    assert np.isfinite(ref).sum() > 3000
+    assert np.array_equal(got, ref, equal_nan=True)

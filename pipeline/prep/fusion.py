@@ -654,7 +654,9 @@ def run_ekf(frame: pd.DataFrame, params: FusionParams | dict | None = None) -> t
     for col in ("session", "t_ns", "pressure_pa", "gps_alt_m", "gps_ok", "hdop"):
         if col not in frame.columns:
             raise FusionError(f"aligned frame: column {col!r} missing (needed by the EKF)")
-    out = frame.reset_index(drop=True).copy()
+    # no ``.copy()``: pandas 3 copies on write, and only new columns are assigned below (issue 15: a second full
+    # copy of the aligned frame)
+    out = frame.reset_index(drop=True)
     n = len(out)
     session = out["session"].astype(str).to_numpy()
     t_ns = out["t_ns"].to_numpy(dtype=np.int64)
@@ -673,8 +675,9 @@ def run_ekf(frame: pd.DataFrame, params: FusionParams | dict | None = None) -> t
     hdop = out["hdop"].to_numpy(dtype=np.float64)
     bias0 = np.zeros(n)
     bias_info = {}
-    for start in np.flatnonzero(restart):
-        stop = n if not (restart[start + 1:]).any() else start + 1 + int(np.flatnonzero(restart[start + 1:])[0])
+    starts = np.flatnonzero(restart)
+    # each session runs to the next restart (not a search of the rest of the frame per session: O(sessions x rows))
+    for start, stop in zip(starts.tolist(), [*starts[1:].tolist(), n]):
         sl = slice(start, stop)
         b, used = initial_bias_m(t_s[sl], alt_baro[sl], gps[sl], ok[sl], p.bias_init_s)
         bias0[start] = b

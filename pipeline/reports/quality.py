@@ -42,12 +42,16 @@ def _rms(x: np.ndarray) -> float | None:
 def baro_alone_m(fused: pd.DataFrame, bias_init_s: float) -> np.ndarray:
     """Barometric altitude with the session's initial GPS calibration of its bias (the 'baro alone' case)."""
     out = np.full(len(fused), np.nan)
+    # the columns as arrays once, then each session's positions: ``fused.iloc[ix]`` per session took the arrow-backed
+    # session column's chunks each time (O(sessions x rows), issue 15: 3.8x the CPU per call at 4x the hours)
+    t_ns = fused["t_ns"].to_numpy(np.int64)
+    baro = fused["alt_baro_m"].to_numpy(float)
+    gps = fused["gps_alt_m"].to_numpy(float)
+    gps_ok = fused["gps_ok"].to_numpy(bool)
     for _, ix in fused.groupby("session", sort=True).indices.items():
-        sub = fused.iloc[ix]
-        t_s = (sub["t_ns"].to_numpy(np.int64) - int(sub["t_ns"].iloc[0])) / NS_PER_S
-        b, _ = initial_bias_m(t_s, sub["alt_baro_m"].to_numpy(float), sub["gps_alt_m"].to_numpy(float),
-                              sub["gps_ok"].to_numpy(bool), bias_init_s)
-        out[ix] = sub["alt_baro_m"].to_numpy(float) - b
+        t = t_ns[ix]
+        b, _ = initial_bias_m((t - int(t[0])) / NS_PER_S, baro[ix], gps[ix], gps_ok[ix], bias_init_s)
+        out[ix] = baro[ix] - b
     return out
 
 
@@ -60,14 +64,18 @@ def truth_altitude_at_ticks(fused: pd.DataFrame, truth: pd.DataFrame) -> np.ndar
     # each session's truth rows (positions in file order, as a boolean mask would select them), found once: a
     # mask per session was O(sessions x rows), ~0.5 CPU s for a 90-session chamber campaign
     rows_of = pd.Series(truth_sessions).groupby(truth_sessions, sort=False).indices
+    # columns as arrays once (not ``truth.iloc[pos]`` per session: O(sessions x rows) through the arrow columns)
+    t_fused = fused["t_ns"].to_numpy(np.int64)
+    t_truth = truth["t_ns"].to_numpy(np.int64)
+    alt_truth = truth["alt_m"].to_numpy(float)
     for sess, ix in fused.groupby("session", sort=True).indices.items():
         pos = rows_of.get(str(sess))
         if pos is None or len(pos) < 2:
             continue
-        tr = truth.iloc[pos].sort_values("t_ns", kind="stable")
-        t = fused["t_ns"].to_numpy(np.int64)[ix]
-        tt = tr["t_ns"].to_numpy(np.int64)
-        v = np.interp((t - tt[0]).astype(float), (tt - tt[0]).astype(float), tr["alt_m"].to_numpy(float))
+        pos = pos[np.argsort(t_truth[pos], kind="stable")]     # the session's truth rows in time order
+        t = t_fused[ix]
+        tt = t_truth[pos]
+        v = np.interp((t - tt[0]).astype(float), (tt - tt[0]).astype(float), alt_truth[pos])
         v[(t < tt[0]) | (t > tt[-1])] = np.nan
         out[ix] = v
     return out
