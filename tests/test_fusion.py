@@ -278,10 +278,12 @@ def test_run_ekf_initial_bias_per_session_uses_exactly_its_rows():
     """Each session's initial bias (``sessions.<s>.baro_bias_init_m``) is the median over its own rows: its last
     row counts, the next session's first row does not (issue 15: the session bounds are found once, not by a
     search of the rest of the frame per session). Three-row sessions whose window holds all their rows, so one
-    row more or less moves the median."""
+    row more or less moves the median; every session's clock starts again at 0 (as in ``chamber_env`` and real
+    multi-file campaigns, where the time goes back at each new session), so the next session's first row lies
+    inside the window and would count if a session ran one row late."""
     rows = []
-    for k, (name, d) in enumerate([("a", [1.0, 2.0, 9.0]), ("b", [20.0, 21.0, 40.0]), ("c", [3.0, 4.0, 5.0])]):
-        t = (k * 100 + np.arange(3) * 0.05) * NS
+    for name, d in [("a", [1.0, 2.0, 9.0]), ("b", [20.0, 21.0, 40.0]), ("c", [3.0, 4.0, 5.0])]:
+        t = (np.arange(3) * 0.05) * NS
         rows.append(pd.DataFrame({"session": name, "t_ns": t.astype(np.int64),
                                   "pressure_pa": isa(np.full(3, 1000.0)).pressure_pa,
                                   "gps_alt_m": 1000.0 - np.asarray(d), "hdop": 1.0, "gps_ok": True}))

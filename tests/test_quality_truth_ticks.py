@@ -37,7 +37,9 @@ def _frames(seed: int, session_type=str):
         rows.append(pd.DataFrame({"session": s, "t_ns": t, "alt_m": rng.normal(1000.0, 50.0, n)}))
     rows.append(pd.DataFrame({"session": names[11], "t_ns": [5], "alt_m": [3.0]}))
     truth = pd.concat(rows, ignore_index=True).sample(frac=1.0, random_state=seed).reset_index(drop=True)
-    truth = pd.concat([truth, truth.iloc[:7]], ignore_index=True)          # duplicated stamps: stable order counts
+    # duplicated stamps with other altitudes: which of two tied rows comes first changes the interpolation, so the
+    # stable order (file order among ties) counts
+    truth = pd.concat([truth, truth.iloc[:7].assign(alt_m=lambda d: d["alt_m"] + 500.0)], ignore_index=True)
     fused = pd.DataFrame({"session": rng.choice(names, 3000),
                           "t_ns": rng.integers(-10**8, 11 * 10**9, 3000)})
     return fused, truth

@@ -42,8 +42,8 @@ def _rms(x: np.ndarray) -> float | None:
 def baro_alone_m(fused: pd.DataFrame, bias_init_s: float) -> np.ndarray:
     """Barometric altitude with the session's initial GPS calibration of its bias (the 'baro alone' case)."""
     out = np.full(len(fused), np.nan)
-    # the columns as arrays once, then each session's positions: ``fused.iloc[ix]`` per session took the arrow-backed
-    # session column's chunks each time (O(sessions x rows), issue 15: 3.8x the CPU per call at 4x the hours)
+    # the columns as arrays once, then each session's positions: ``fused.iloc[ix]`` per session took from the whole
+    # frame's arrow-backed columns each time (O(sessions x rows); docs/scaling.md, "Fuse: ..." of issue 15)
     t_ns = fused["t_ns"].to_numpy(np.int64)
     baro = fused["alt_baro_m"].to_numpy(float)
     gps = fused["gps_alt_m"].to_numpy(float)
