@@ -273,7 +273,6 @@ def test_run_ekf_counts_columns_restarts_and_errors():
     assert c1["ticks"] == 1 and np.isfinite(one["alt_fused_m"].iloc[0])
 
 
-
 def test_run_ekf_initial_bias_per_session_uses_exactly_its_rows():
     """Each session's initial bias (``sessions.<s>.baro_bias_init_m``) is the median over its own rows: its last
     row counts, the next session's first row does not (issue 15: the session bounds are found once, not by a
@@ -292,6 +291,7 @@ def test_run_ekf_initial_bias_per_session_uses_exactly_its_rows():
     got = {s: round(v["baro_bias_init_m"], 6) for s, v in c["sessions"].items()}
     assert got == {"a": 2.0, "b": 21.0, "c": 4.0}
     assert {s: v["bias_ticks"] for s, v in c["sessions"].items()} == {"a": 3, "b": 3, "c": 3}
+
 
 # ---- the batched online filter (closed loop: every vehicle of a batch in one call per tick)
 from pipeline.prep.fusion import AltitudeEKFBatch, _batch_estimate
