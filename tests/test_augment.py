@@ -155,3 +155,13 @@ def _write_plant(tmp_path):
     if not path.is_file():
         path.write_text(json.dumps({"plant": CALIBRATED.to_dict()}), encoding="utf-8")
     return path
+
+
+def test_a_missing_calibrated_vehicle_is_one_sentence_naming_its_stage(tmp_path):
+    """``train.augment`` relabels with the vehicle's calibrated plant: without its file the error names the file
+    and the stage that writes it (not a bare ``No such file or directory``)."""
+    from pipeline.learn.thrust import load_plant
+
+    with pytest.raises(FileNotFoundError, match=r"my-hexa\.json: calibrated vehicle 'my-hexa' missing.*"
+                                                r"`dvc repro calibrate@my-hexa`"):
+        load_plant(tmp_path / "models" / "vehicles" / "my-hexa.json")

@@ -47,7 +47,8 @@ def load_plant(path: str | Path) -> PlantParams:
     """The calibrated plant of ``models/vehicles/<vehicle>.json`` (the calibrate@<vehicle> stage)."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: calibrated vehicle missing (run `dvc repro calibrate@<vehicle>`)")
+        raise FileNotFoundError(f"{path}: calibrated vehicle {path.stem!r} missing; the thrust-consistency loss and "
+                                f"train.augment's relabelling need it (run `dvc repro calibrate@{path.stem}`)")
     return PlantParams.from_dict(json.loads(path.read_text(encoding="utf-8"))["plant"])
 
 
