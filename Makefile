@@ -8,16 +8,26 @@ export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 export PYTHONHASHSEED := 0
 
-.PHONY: install repro test ui ui-check bench mcu corpus mutation clean-venv
+.PHONY: install lock repro test ui ui-check bench mcu corpus mutation clean-venv
 
 install: $(STAMP)
 
-# Reinstall whenever the declared dependencies change.
-$(STAMP): pyproject.toml
+# Reinstall whenever the declared dependencies or their locked versions change. constraints.txt pins every
+# package to the release the committed results were made with (docs/development.md).
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/pip install --quiet -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
+
+# Re-resolve constraints.txt from pyproject.toml alone, in a scratch venv (then `make install`, `make repro`, and
+# commit the new constraints.txt with dvc.lock and reports/: other releases may round differently).
+lock:
+	rm -rf .venv-lock && $(PYTHON) -m venv .venv-lock
+	.venv-lock/bin/pip install --quiet --upgrade pip
+	.venv-lock/bin/pip install --quiet -e '.[dev]'
+	{ sed -n '1,/^# pyproject.toml.s dependencies/p' constraints.txt; .venv-lock/bin/pip freeze --exclude-editable; } > constraints.txt.tmp
+	mv constraints.txt.tmp constraints.txt && rm -rf .venv-lock
 
 # --keep-going: a campaign that cannot be read fails its own stages (loudly, non-zero exit) while every other
 # campaign's stages still run; only the stages that combine it are skipped.

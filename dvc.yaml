@@ -4,7 +4,7 @@ stages:
   plant_report:
     cmd: python -m pipeline.stages.plant_report
     deps: [pipeline/stages/plant_report.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
-          pipeline/paper.py, pipeline/paper_figures.yaml, pipeline/physics/__init__.py,
+          pipeline/numerics.py, pipeline/paper.py, pipeline/paper_figures.yaml, pipeline/physics/__init__.py,
           pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py, pipeline/physics/battery.py,
           pipeline/physics/esc.py, pipeline/physics/motor.py, pipeline/physics/params.py,
           pipeline/physics/plant.py, pipeline/physics/rotor.py, pipeline/physics/thermal.py,
@@ -19,7 +19,7 @@ stages:
     cmd: python -m pipeline.stages.simulate
     # The simulated vehicle's file (simulation.vehicle): the true plant is one production unit drawn from it.
     deps: [pipeline/stages/simulate.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
-          pipeline/ledger.py, pipeline/physics/__init__.py, pipeline/physics/_step_kernel.py,
+          pipeline/ledger.py, pipeline/numerics.py, pipeline/physics/__init__.py, pipeline/physics/_step_kernel.py,
           pipeline/physics/atmosphere.py, pipeline/physics/battery.py, pipeline/physics/esc.py,
           pipeline/physics/motor.py, pipeline/physics/params.py, pipeline/physics/plant.py,
           pipeline/physics/rotor.py, pipeline/physics/thermal.py, pipeline/physics/vehicle.py,
@@ -43,7 +43,7 @@ stages:
           pipeline/config.py, pipeline/io/__init__.py, pipeline/io/canonical.py, pipeline/io/dataflash.py,
           pipeline/io/manifest.py, pipeline/io/mcap_reader.py, pipeline/io/propose.py, pipeline/io/ros2_bag.py,
           pipeline/io/ros2_types.py, pipeline/io/stand_csv.py, pipeline/io/ulog.py, pipeline/io/units.py,
-          pipeline/io/vocabulary.py, pipeline/ledger.py, pipeline/physics/__init__.py,
+          pipeline/io/vocabulary.py, pipeline/ledger.py, pipeline/numerics.py, pipeline/physics/__init__.py,
           pipeline/physics/atmosphere.py, pipeline/physics/params.py, pipeline/prep/__init__.py,
           pipeline/prep/ingest.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
           pipeline/stages/ingest.py, schemas/__init__.py, schemas/report.py, schemas/streams.py]
@@ -53,22 +53,24 @@ stages:
   code_prepare:
     cmd: python -m pipeline.stages.code_fingerprint --stage prepare
     deps: [pipeline/stages/code_fingerprint.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/codedeps.py,
-          pipeline/config.py, pipeline/ledger.py, pipeline/prep/__init__.py, pipeline/prep/align.py,
-          pipeline/prep/filters.py, pipeline/prep/prepare.py, pipeline/prep/resample.py, pipeline/prep/timebase.py,
-          pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/stages/prepare.py, schemas/__init__.py,
-          schemas/frames.py, schemas/report.py, schemas/streams.py]
+          pipeline/config.py, pipeline/ledger.py, pipeline/numerics.py, pipeline/prep/__init__.py,
+          pipeline/prep/align.py, pipeline/prep/filters.py, pipeline/prep/prepare.py, pipeline/prep/resample.py,
+          pipeline/prep/timebase.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
+          pipeline/stages/prepare.py, schemas/__init__.py, schemas/frames.py, schemas/report.py,
+          schemas/streams.py]
     outs:
       - data/code/prepare.json
 
   code_fuse:
     cmd: python -m pipeline.stages.code_fingerprint --stage fuse
     deps: [pipeline/stages/code_fingerprint.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/codedeps.py,
-          pipeline/config.py, pipeline/ledger.py, pipeline/paper.py, pipeline/paper_figures.yaml,
-          pipeline/physics/__init__.py, pipeline/physics/atmosphere.py, pipeline/physics/params.py,
-          pipeline/prep/__init__.py, pipeline/prep/filters.py, pipeline/prep/fuse.py, pipeline/prep/fusion.py,
-          pipeline/prep/timebase.py, pipeline/reports/__init__.py, pipeline/reports/quality.py,
-          pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/stages/fuse.py, pipeline/truth.py,
-          schemas/__init__.py, schemas/frames.py, schemas/report.py, schemas/streams.py]
+          pipeline/config.py, pipeline/ledger.py, pipeline/numerics.py, pipeline/paper.py,
+          pipeline/paper_figures.yaml, pipeline/physics/__init__.py, pipeline/physics/atmosphere.py,
+          pipeline/physics/params.py, pipeline/prep/__init__.py, pipeline/prep/filters.py, pipeline/prep/fuse.py,
+          pipeline/prep/fusion.py, pipeline/prep/timebase.py, pipeline/reports/__init__.py,
+          pipeline/reports/quality.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
+          pipeline/stages/fuse.py, pipeline/truth.py, schemas/__init__.py, schemas/frames.py, schemas/report.py,
+          schemas/streams.py]
     outs:
       - data/code/fuse.json
 
@@ -76,7 +78,7 @@ stages:
     cmd: python -m pipeline.stages.code_fingerprint --stage calibration_input
     deps: [pipeline/stages/code_fingerprint.py, pipeline/__init__.py, pipeline/atomicio.py,
           pipeline/calibration/__init__.py, pipeline/calibration/inputs.py, pipeline/codedeps.py,
-          pipeline/config.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
+          pipeline/config.py, pipeline/numerics.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
           pipeline/stages/calibration_input.py]
     outs:
       - data/code/calibration_input.json
@@ -87,13 +89,14 @@ stages:
           pipeline/config.py, pipeline/io/__init__.py, pipeline/io/canonical.py, pipeline/io/dataflash.py,
           pipeline/io/manifest.py, pipeline/io/mcap_reader.py, pipeline/io/propose.py, pipeline/io/ros2_bag.py,
           pipeline/io/ros2_types.py, pipeline/io/stand_csv.py, pipeline/io/ulog.py, pipeline/io/units.py,
-          pipeline/io/vocabulary.py, pipeline/labels, pipeline/ledger.py, pipeline/physics/__init__.py,
-          pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py, pipeline/physics/battery.py,
-          pipeline/physics/esc.py, pipeline/physics/motor.py, pipeline/physics/params.py,
-          pipeline/physics/plant.py, pipeline/physics/rotor.py, pipeline/physics/thermal.py,
-          pipeline/physics/vehicle.py, pipeline/prep/__init__.py, pipeline/prep/timebase.py, pipeline/progress.py,
-          pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/stages/label.py, pipeline/vehicles.py,
-          schemas/__init__.py, schemas/report.py, schemas/streams.py]
+          pipeline/io/vocabulary.py, pipeline/labels, pipeline/ledger.py, pipeline/numerics.py,
+          pipeline/physics/__init__.py, pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py,
+          pipeline/physics/battery.py, pipeline/physics/esc.py, pipeline/physics/motor.py,
+          pipeline/physics/params.py, pipeline/physics/plant.py, pipeline/physics/rotor.py,
+          pipeline/physics/thermal.py, pipeline/physics/vehicle.py, pipeline/prep/__init__.py,
+          pipeline/prep/timebase.py, pipeline/progress.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py,
+          pipeline/stages/label.py, pipeline/vehicles.py, schemas/__init__.py, schemas/report.py,
+          schemas/streams.py]
     outs:
       - data/code/label.json
 
@@ -121,12 +124,12 @@ stages:
           pipeline/labels/refine.py, pipeline/labels/search.py, pipeline/labels/table.py,
           pipeline/labels/thermal.py, pipeline/labels/thermal_limit.py, pipeline/learn/__init__.py,
           pipeline/learn/augment.py, pipeline/learn/model.py, pipeline/learn/thrust.py, pipeline/learn/train.py,
-          pipeline/physics/__init__.py, pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py,
-          pipeline/physics/battery.py, pipeline/physics/esc.py, pipeline/physics/motor.py,
-          pipeline/physics/params.py, pipeline/physics/plant.py, pipeline/physics/rotor.py,
-          pipeline/physics/thermal.py, pipeline/physics/vehicle.py, pipeline/progress.py,
-          pipeline/reports/__init__.py, pipeline/reports/plotting.py, pipeline/stages/__init__.py,
-          pipeline/stages/_entry.py, pipeline/tracking.py, pipeline/vehicles.py,
+          pipeline/numerics.py, pipeline/physics/__init__.py, pipeline/physics/_step_kernel.py,
+          pipeline/physics/atmosphere.py, pipeline/physics/battery.py, pipeline/physics/esc.py,
+          pipeline/physics/motor.py, pipeline/physics/params.py, pipeline/physics/plant.py,
+          pipeline/physics/rotor.py, pipeline/physics/thermal.py, pipeline/physics/vehicle.py,
+          pipeline/progress.py, pipeline/reports/__init__.py, pipeline/reports/plotting.py,
+          pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/tracking.py, pipeline/vehicles.py,
           data/processed/dataset/train.parquet, data/processed/dataset/val.parquet,
           data/processed/dataset/test.parquet, models/vehicles, data/label_tables]
     params: [seed, train, tracking, dataset.vehicles, labels]
@@ -147,7 +150,7 @@ stages:
           pipeline/labels/refine.py, pipeline/labels/search.py, pipeline/labels/table.py,
           pipeline/labels/thermal.py, pipeline/labels/thermal_limit.py, pipeline/learn/__init__.py,
           pipeline/learn/augment.py, pipeline/learn/model.py, pipeline/learn/thrust.py, pipeline/learn/train.py,
-          pipeline/paper.py, pipeline/paper_figures.yaml, pipeline/physics/__init__.py,
+          pipeline/numerics.py, pipeline/paper.py, pipeline/paper_figures.yaml, pipeline/physics/__init__.py,
           pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py, pipeline/physics/battery.py,
           pipeline/physics/esc.py, pipeline/physics/motor.py, pipeline/physics/params.py,
           pipeline/physics/plant.py, pipeline/physics/rotor.py, pipeline/physics/thermal.py,
@@ -170,9 +173,9 @@ stages:
           pipeline/deploy/__init__.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/int8_reference.py,
           pipeline/labels/__init__.py, pipeline/labels/bus.py, pipeline/learn/__init__.py,
           pipeline/learn/dataset.py, pipeline/learn/holdout.py, pipeline/learn/model.py, pipeline/ledger.py,
-          pipeline/physics/__init__.py, pipeline/physics/atmosphere.py, pipeline/physics/params.py,
-          pipeline/reports/__init__.py, pipeline/reports/plotting.py, pipeline/stages/__init__.py,
-          pipeline/stages/_entry.py, pipeline/tracking.py, pipeline/vehicles.py,
+          pipeline/numerics.py, pipeline/physics/__init__.py, pipeline/physics/atmosphere.py,
+          pipeline/physics/params.py, pipeline/reports/__init__.py, pipeline/reports/plotting.py,
+          pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/tracking.py, pipeline/vehicles.py,
           data/processed/dataset/holdout.parquet, models/haarn_fp32.pt, models/haarn_paper_fp32.pt,
           models/haarn_int8, models/haarn_run.json, reports/metrics/train.json]
     outs:
@@ -223,6 +226,7 @@ stages:
       - pipeline/__init__.py
       - pipeline/atomicio.py
       - pipeline/config.py
+      - pipeline/numerics.py
       - pipeline/reports/__init__.py
       - pipeline/reports/fusion_summary.py
       - pipeline/stages/__init__.py
@@ -247,11 +251,12 @@ stages:
           pipeline/config.py, pipeline/control, pipeline/deploy/__init__.py, pipeline/deploy/int8_reference.py,
           pipeline/evaluation/__init__.py, pipeline/evaluation/baselines.py, pipeline/evaluation/controllers.py,
           pipeline/evaluation/envelope.py, pipeline/evaluation/runner.py, pipeline/evaluation/schedule.py,
-          pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/physics, pipeline/prep/__init__.py,
-          pipeline/prep/fusion.py, pipeline/prep/timebase.py, pipeline/procutil.py, pipeline/progress.py,
-          pipeline/sim/__init__.py, pipeline/sim/campaigns.py, pipeline/sim/clocks.py, pipeline/sim/sensors.py,
-          pipeline/sim/true_plant.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/vehicles.py,
-          'models/vehicles/${simulation.vehicle}.json', 'vehicles/${simulation.vehicle}.yaml']
+          pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/numerics.py, pipeline/physics,
+          pipeline/prep/__init__.py, pipeline/prep/fusion.py, pipeline/prep/timebase.py, pipeline/procutil.py,
+          pipeline/progress.py, pipeline/sim/__init__.py, pipeline/sim/campaigns.py, pipeline/sim/clocks.py,
+          pipeline/sim/sensors.py, pipeline/sim/true_plant.py, pipeline/stages/__init__.py,
+          pipeline/stages/_entry.py, pipeline/vehicles.py, 'models/vehicles/${simulation.vehicle}.json',
+          'vehicles/${simulation.vehicle}.yaml']
     params: [evaluate.seeds, evaluate.static_current_limit_a, evaluate.dt_plant_s,
              evaluate.envelope, evaluate.table3, evaluate.sweep, seed, fusion, simulation.vehicle,
              'vehicles.${simulation.vehicle}']
@@ -263,9 +268,9 @@ stages:
     deps: [pipeline/stages/evaluate.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/closedloop,
           pipeline/config.py, pipeline/control, pipeline/deploy/__init__.py, pipeline/deploy/int8_pyfunc.py,
           pipeline/deploy/int8_reference.py, pipeline/evaluation, pipeline/learn/__init__.py,
-          pipeline/learn/model.py, pipeline/paper.py, pipeline/paper_figures.yaml, pipeline/physics,
-          pipeline/prep/__init__.py, pipeline/prep/fusion.py, pipeline/prep/timebase.py, pipeline/procutil.py,
-          pipeline/progress.py, pipeline/reports/__init__.py, pipeline/reports/plotting.py,
+          pipeline/learn/model.py, pipeline/numerics.py, pipeline/paper.py, pipeline/paper_figures.yaml,
+          pipeline/physics, pipeline/prep/__init__.py, pipeline/prep/fusion.py, pipeline/prep/timebase.py,
+          pipeline/procutil.py, pipeline/progress.py, pipeline/reports/__init__.py, pipeline/reports/plotting.py,
           pipeline/sim/__init__.py, pipeline/sim/campaigns.py, pipeline/sim/clocks.py, pipeline/sim/sensors.py,
           pipeline/sim/true_plant.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/tracking.py,
           pipeline/vehicles.py, models/haarn_fp32.pt, models/haarn_paper_fp32.pt, models/haarn_int8,
@@ -315,6 +320,7 @@ stages:
         - pipeline/deploy/int8_reference.py
         - pipeline/learn/__init__.py
         - pipeline/learn/model.py
+        - pipeline/numerics.py
         - pipeline/physics/__init__.py
         - pipeline/physics/_step_kernel.py
         - pipeline/physics/atmosphere.py
@@ -354,7 +360,7 @@ stages:
           pipeline/deploy/int8_reference.py, pipeline/labels/__init__.py, pipeline/labels/grid.py,
           pipeline/labels/problem.py, pipeline/labels/refine.py, pipeline/labels/search.py,
           pipeline/labels/table.py, pipeline/labels/thermal.py, pipeline/labels/thermal_limit.py,
-          pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/physics/__init__.py,
+          pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/numerics.py, pipeline/physics/__init__.py,
           pipeline/physics/_step_kernel.py, pipeline/physics/atmosphere.py, pipeline/physics/battery.py,
           pipeline/physics/esc.py, pipeline/physics/motor.py, pipeline/physics/params.py,
           pipeline/physics/plant.py, pipeline/physics/rotor.py, pipeline/physics/thermal.py,
@@ -396,6 +402,7 @@ stages:
         - pipeline/io/vocabulary.py
         - pipeline/labels
         - pipeline/ledger.py
+        - pipeline/numerics.py
         - pipeline/physics/__init__.py
         - pipeline/physics/_step_kernel.py
         - pipeline/physics/atmosphere.py
@@ -447,7 +454,7 @@ stages:
     cmd: python -m pipeline.stages.dataset
     deps: [pipeline/stages/dataset.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
           pipeline/labels/__init__.py, pipeline/labels/bus.py, pipeline/learn/__init__.py,
-          pipeline/learn/dataset.py, pipeline/ledger.py, pipeline/physics/__init__.py,
+          pipeline/learn/dataset.py, pipeline/ledger.py, pipeline/numerics.py, pipeline/physics/__init__.py,
           pipeline/physics/atmosphere.py, pipeline/physics/params.py, pipeline/stages/__init__.py,
           pipeline/stages/_entry.py, pipeline/vehicles.py, data/labeled]
     params: [seed, dataset, campaigns]
@@ -464,7 +471,7 @@ stages:
     cmd: python -m pipeline.stages.track
     deps: [pipeline/stages/track.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
           pipeline/deploy/__init__.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/int8_reference.py,
-          pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/physics/__init__.py,
+          pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/numerics.py, pipeline/physics/__init__.py,
           pipeline/physics/atmosphere.py, pipeline/physics/params.py, pipeline/reports/__init__.py,
           pipeline/reports/plotting.py, pipeline/stages/__init__.py, pipeline/stages/_entry.py, pipeline/track.py,
           pipeline/tracking.py, models/haarn_run.json, models/haarn_int8, reports/metrics/evaluate.json,
@@ -477,7 +484,7 @@ stages:
     cmd: python -m pipeline.stages.summary
     deps: [pipeline/stages/summary.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
           pipeline/deploy/__init__.py, pipeline/deploy/int8_pyfunc.py, pipeline/deploy/int8_reference.py,
-          pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/physics/__init__.py,
+          pipeline/learn/__init__.py, pipeline/learn/model.py, pipeline/numerics.py, pipeline/physics/__init__.py,
           pipeline/physics/atmosphere.py, pipeline/physics/params.py, pipeline/reports/__init__.py,
           pipeline/reports/plotting.py, pipeline/reports/summary.py, pipeline/stages/__init__.py,
           pipeline/tracking.py, reports/metrics/simulate.json, reports/metrics/fusion.json,
@@ -501,7 +508,7 @@ stages:
   results_doc:
     cmd: python -m pipeline.stages.results_doc
     deps: [pipeline/stages/results_doc.py, pipeline/__init__.py, pipeline/atomicio.py, pipeline/config.py,
-          pipeline/paper.py, pipeline/paper_figures.yaml, pipeline/reports/__init__.py,
+          pipeline/numerics.py, pipeline/paper.py, pipeline/paper_figures.yaml, pipeline/reports/__init__.py,
           pipeline/reports/results.py, pipeline/stages/__init__.py, reports/metrics/plant_report.json,
           reports/metrics/simulate.json, reports/metrics/fusion.json, reports/metrics/calibration.json,
           reports/metrics/labels.json, reports/metrics/dataset.json, reports/metrics/train.json,

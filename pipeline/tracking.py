@@ -40,6 +40,7 @@ from typing import Any, Iterable, Sequence
 
 import yaml
 
+from . import numerics
 from .config import Paths, repo_root, reject_unknown_keys
 from .reports.plotting import ALTITUDE_FIGURES, altitude_figure
 
@@ -182,6 +183,7 @@ def run_tags(stage: str, root: Path | None = None, params: dict[str, Any] | None
         tags["params.hash"] = params_hash(params, sections)
     for path, md5 in dvc_lock_hashes(stage, root).items():
         tags[f"dvc.dep.{path}"] = md5
+    tags.update(numerics.describe())     # CPU pins, CPU and library versions: why two machines' runs may differ
     return tags
 
 

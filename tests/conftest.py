@@ -1,5 +1,7 @@
-"""Test-wide settings: never touch the user's MLflow store, never phone home."""
+"""Test-wide settings: never touch the user's MLflow store, never phone home; the CPU pins first."""
 import os
+
+import pipeline  # noqa: F401  first: its CPU-dispatch pins (pipeline/numerics.py) before numpy or torch loads
 
 import pytest
 
