@@ -26,7 +26,7 @@ lock:
 	rm -rf .venv-lock && $(PYTHON) -m venv .venv-lock
 	.venv-lock/bin/pip install --quiet --upgrade pip
 	.venv-lock/bin/pip install --quiet -e '.[dev]'
-	{ sed -n '1,/^# pyproject.toml.s dependencies/p' constraints.txt; .venv-lock/bin/pip freeze --exclude-editable; } > constraints.txt.tmp
+	{ sed '/^[^#]/,$$d' constraints.txt; .venv-lock/bin/pip freeze --exclude-editable | sed -E 's/^([^=]+==[^+]+)\+.*$$/\1/'; } > constraints.txt.tmp
 	mv constraints.txt.tmp constraints.txt && rm -rf .venv-lock
 
 # --keep-going: a campaign that cannot be read fails its own stages (loudly, non-zero exit) while every other

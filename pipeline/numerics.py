@@ -40,8 +40,11 @@ PINS: dict[str, str] = {
     "MKL_CBWR": "AVX2",
     "ONEDNN_MAX_CPU_ISA": "AVX2",
 }
-#: the CPU flags (as /proc/cpuinfo names them) the pinned level needs
+#: the CPU flags (as /proc/cpuinfo names them) the pins need: OpenBLAS's Haswell and torch's AVX2 kernels
 NEEDED_FLAGS = ("avx2", "fma")
+#: all of x86-64-v3 (``abm`` is LZCNT): numpy's X86_V3 target needs every one of them; a CPU (or a VM that hides
+#: a flag) with AVX2 and FMA but not the rest is pinned, and numpy then stays at X86_V2 (tag ``numerics.profile``)
+X86_64_V3_FLAGS = ("avx", "avx2", "bmi1", "bmi2", "f16c", "fma", "abm", "movbe", "xsave")
 #: the libraries whose releases change the bits (their versions are tagged beside the pins)
 NUMERIC_LIBRARIES = ("numpy", "scipy", "numba", "llvmlite", "torch", "pandas", "pyarrow")
 PROFILE = "x86-64-v3 (AVX2, FMA)"
@@ -90,10 +93,34 @@ def pin(environ: MutableMapping[str, str] | None = None, machine: str | None = N
     return set_now
 
 
-def describe() -> dict[str, str]:
-    """What is in effect in this process, as MLflow tags: the profile, each pin's value (``unset`` where none),
-    numpy's highest dispatched x86 level, the CPU model and the numeric libraries' versions."""
-    tags = {"numerics.profile": PROFILE if pinnable() else f"unpinned ({platform.machine()})"}
+def _cpu_fields(cpuinfo: str) -> dict[str, str]:
+    """``vendor_id``, ``cpu family``, ``model``, ``stepping`` and ``model name`` of the first processor."""
+    out: dict[str, str] = {}
+    for line in cpuinfo.splitlines():
+        if not line.strip():
+            if out:
+                break
+            continue
+        key, _, value = line.partition(":")
+        out.setdefault(key.strip(), value.strip())
+    return out
+
+
+def describe(machine: str | None = None, cpuinfo: str | None = None) -> dict[str, str]:
+    """What is in effect in this process, as MLflow tags: the profile, each pin's value as the environment has it
+    (``unset`` where none; a user's own value shows), numpy's highest dispatched x86 level, the CPU (model name,
+    vendor/family/model/stepping, AVX-512 or not), the C library and Python, and the numeric libraries'
+    versions. Two runs that differ in any of these may differ in their last bits."""
+    machine = machine or platform.machine()
+    cpuinfo = _read_cpuinfo() if cpuinfo is None else cpuinfo
+    flags = cpu_flags(cpuinfo)
+    if pinnable(machine, cpuinfo):
+        missing = [f for f in X86_64_V3_FLAGS if f not in flags]
+        profile = PROFILE if not missing else (f"{PROFILE} pins, but the CPU lacks {' '.join(missing)} of "
+                                               "x86-64-v3: numpy stays below X86_V3")
+    else:
+        profile = f"unpinned ({machine})"
+    tags = {"numerics.profile": profile}
     for key in PINS:
         tags[f"numerics.{key}"] = os.environ.get(key, "unset")
     if "numpy" in sys.modules:
@@ -103,9 +130,15 @@ def describe() -> dict[str, str]:
             tags["numerics.numpy_level"] = levels[-1] if levels else "baseline"
         except ImportError:     # numpy < 2 or another layout: not reported
             pass
-    model = next((line.partition(":")[2].strip() for line in _read_cpuinfo().splitlines()
-                  if line.startswith("model name")), platform.processor() or "unknown")
-    tags["numerics.cpu"] = model
+    cpu = _cpu_fields(cpuinfo)
+    tags["numerics.cpu"] = cpu.get("model name") or platform.processor() or "unknown"
+    ident = [cpu["vendor_id"]] if "vendor_id" in cpu else []
+    ident += [f"{k.replace('cpu ', '')} {cpu[k]}" for k in ("cpu family", "model", "stepping") if k in cpu]
+    tags["numerics.cpu_id"] = " ".join(ident) or "unknown"
+    tags["numerics.avx512"] = "yes" if "avx512f" in flags else "no"
+    libc, libc_version = platform.libc_ver()
+    tags["numerics.libc"] = f"{libc} {libc_version}".strip() or "unknown"
+    tags["numerics.python"] = platform.python_version()
     for lib in NUMERIC_LIBRARIES:
         try:
             tags[f"numerics.version.{lib}"] = metadata.version(lib)

@@ -24,8 +24,9 @@ def test_pins_are_set_on_x86_64_with_avx2_and_fma():
     env: dict[str, str] = {}
     set_now = numerics.pin(env, machine="x86_64", cpuinfo=X86_V3_CPUINFO)
     assert env == numerics.PINS and set_now == numerics.PINS
-    assert env["NPY_DISABLE_CPU_FEATURES"].split()[0] == "X86_V4"
-    assert env["ATEN_CPU_CAPABILITY"] == "avx2" and env["MKL_CBWR"] == "AVX2"
+    # each library's pin by name and value (docs/development.md lists them; a dropped one changes bits elsewhere)
+    assert env == {"NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR", "OPENBLAS_CORETYPE": "Haswell",
+                   "ATEN_CPU_CAPABILITY": "avx2", "MKL_CBWR": "AVX2", "ONEDNN_MAX_CPU_ISA": "AVX2"}
 
 
 def test_a_value_the_user_set_is_kept():
@@ -91,6 +92,60 @@ def test_importing_pipeline_first_puts_the_pins_in_effect_in_a_fresh_process():
     assert user["digest"] != by_import["digest"]
 
 
+_EFFECTS = """
+import json
+import pipeline
+import numpy, scipy.linalg, threadpoolctl, torch
+from numpy._core._multiarray_umath import __cpu_features__ as feats
+blas = sorted({i.get("architecture") for i in threadpoolctl.threadpool_info() if i["internal_api"] == "openblas"})
+x, conv = torch.randn(2, 16, 32, 32), torch.nn.Conv2d(16, 16, 3)
+with torch.backends.mkldnn.verbose(torch.backends.mkldnn.VERBOSE_ON):
+    conv(x)
+print(json.dumps({"openblas": blas, "x86_v3": bool(feats.get("X86_V3")), "x86_v4": bool(feats.get("X86_V4")),
+                  "capability": torch.backends.cpu.get_cpu_capability()}))
+"""
+
+
+@pytest.mark.skipif(not numerics.pinnable(), reason="this CPU is not known to be x86-64-v3: nothing is pinned here")
+def test_each_library_runs_the_pinned_kernels_in_a_fresh_process():
+    """What each pin does, read from the libraries themselves after ``import pipeline``: numpy's and scipy's OpenBLAS
+    on their Haswell kernels, oneDNN's ISA AVX2 (its verbose line), torch's AVX2 kernels, numpy without X86_V4."""
+    env = {k: v for k, v in os.environ.items() if k not in numerics.PINS}
+    env["PYTHONPATH"] = str(ROOT)
+    out = subprocess.run([sys.executable, "-c", _EFFECTS], capture_output=True, text=True, env=env, check=True,
+                         timeout=300).stdout.strip().splitlines()
+    import json
+    got = json.loads(out[-1])
+    isa = [line.split("isa:", 1)[1] for line in out if line.startswith("onednn_verbose") and "isa:" in line]
+    assert got["openblas"] == ["Haswell"]           # both numpy's and scipy's bundled OpenBLAS
+    assert isa and isa[0].strip() == "Intel AVX2"
+    assert got["capability"] == "AVX2" and got["x86_v4"] is False
+
+
+def test_the_tags_show_the_environment_not_the_pin_table(monkeypatch):
+    """A user's own value is what the run was computed with, so that is what the tag must say."""
+    monkeypatch.setenv("MKL_CBWR", "COMPATIBLE")
+    monkeypatch.delenv("OPENBLAS_CORETYPE", raising=False)
+    tags = numerics.describe()
+    assert tags["numerics.MKL_CBWR"] == "COMPATIBLE" and tags["numerics.OPENBLAS_CORETYPE"] == "unset"
+
+
+def test_the_tags_name_the_cpu_and_a_missing_part_of_x86_64_v3():
+    info = ("processor\t: 0\nvendor_id\t: GenuineIntel\ncpu family\t: 6\nmodel\t\t: 85\nmodel name\t: Xeon X\n"
+            "stepping\t: 7\nflags\t\t: fpu avx avx2 bmi1 bmi2 f16c fma abm movbe xsave avx512f\n\nprocessor\t: 1\n"
+            "vendor_id\t: Other\n")
+    tags = numerics.describe(machine="x86_64", cpuinfo=info)
+    assert tags["numerics.profile"] == numerics.PROFILE
+    assert tags["numerics.cpu"] == "Xeon X" and tags["numerics.avx512"] == "yes"
+    assert tags["numerics.cpu_id"] == "GenuineIntel family 6 model 85 stepping 7"
+    hidden = numerics.describe(machine="x86_64", cpuinfo=info.replace(" f16c", "").replace(" movbe", ""))
+    assert hidden["numerics.profile"].endswith("lacks f16c movbe of x86-64-v3: numpy stays below X86_V3")
+    assert hidden["numerics.avx512"] == "yes"
+    no_avx512 = numerics.describe(machine="x86_64", cpuinfo=info.replace(" avx512f", ""))
+    assert no_avx512["numerics.avx512"] == "no"
+    assert numerics.describe(machine="aarch64", cpuinfo=info)["numerics.profile"] == "unpinned (aarch64)"
+
+
 def test_run_tags_record_the_pins_the_cpu_and_the_library_versions(tmp_path):
     tags = tracking.run_tags("train", tmp_path)
     for key in numerics.PINS:
@@ -99,4 +154,7 @@ def test_run_tags_record_the_pins_the_cpu_and_the_library_versions(tmp_path):
     assert tags["numerics.version.numpy"] == numpy.__version__
     assert tags["numerics.profile"] == (numerics.PROFILE if numerics.pinnable() else
                                         f"unpinned ({__import__('platform').machine()})")
-    assert tags["numerics.cpu"]
+    assert tags["numerics.cpu"] and tags["numerics.cpu_id"]
+    import platform
+    assert tags["numerics.python"] == platform.python_version()
+    assert tags["numerics.libc"] == " ".join(platform.libc_ver()).strip()
