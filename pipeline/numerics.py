@@ -1,11 +1,13 @@
-"""One floating-point code path on every x86-64 machine with AVX2 and FMA: the CPU-dispatch pins.
+"""One floating-point code path on every x86-64-v3 machine (AVX2, FMA, BMI1/2, F16C, LZCNT, MOVBE): the pins.
 
 numpy, OpenBLAS, PyTorch and MKL each pick their kernels for the CPU they run on, and different kernels round
 differently. On an AVX-512 CPU numpy computes float64 ``exp``/``log``/``power``/``arccos`` with Intel's SVML,
 elsewhere with the C library; OpenBLAS picks a SkylakeX, Haswell or Zen ``dgemm``; PyTorch its AVX-512, AVX2 or
 scalar kernels; MKL an Intel or a generic ``sgemm``. The last bits then differ, and training amplifies them: the
 same commit, inputs and seeds gave other label tables and other HAARN weights on an AMD EPYC without AVX-512
-than the committed ones (docs/development.md, "Same results on another machine", measured 2026-12-24).
+than the committed ones. On an AMD EPYC with AVX-512, numpy's AVX-512 targets, OpenBLAS's own choice (SkylakeX)
+and an unset ``MKL_CBWR`` each changed the pipeline's bits, and with the pins it reproduced the committed outputs
+(docs/development.md, "Same results on another machine", measured 2026-12-24 and 25).
 
 :func:`pin` sets, before numpy, scipy or torch is imported (``pipeline/__init__.py`` calls it, so every stage,
 the ``haarn`` CLI and the tests get it), the level every x86-64-v3 machine has:
@@ -18,7 +20,8 @@ the ``haarn`` CLI and the tests get it), the level every x86-64-v3 machine has:
 - ``MKL_CBWR=AVX2``: MKL's conditional numerical reproducibility on its AVX2 branch (torch's BLAS);
 - ``ONEDNN_MAX_CPU_ISA=AVX2``: oneDNN's ceiling.
 
-A variable the user has set is kept (``setdefault``). Nothing is set where the CPU is not known to have AVX2
+A variable the user has set is kept (``setdefault``; this workplace's shells export ``OPENBLAS_CORETYPE=Haswell``
+themselves, and the tags record what was in effect). Nothing is set where the CPU is not known to have AVX2
 and FMA (only Linux's ``/proc/cpuinfo`` is read; other systems and other architectures, e.g. aarch64, keep the
 libraries' own choice, and their last bits may differ). The numba kernels need no pin: compiled without
 fast-math, LLVM keeps IEEE order whatever the vector width, and their ``exp``/``pow`` are the C library's.

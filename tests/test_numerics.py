@@ -65,10 +65,21 @@ print(json.dumps({{"digest": digest, "x86_v4": bool(feats.get("X86_V4")), "capab
 """
 
 
-def _probe(first: str, env_extra: dict[str, str] | None = None) -> dict:
-    env = {k: v for k, v in os.environ.items() if k not in numerics.PINS}
-    env.update(env_extra or {})
+#: every variable by which these libraries choose kernels (this workplace's shells export OPENBLAS_CORETYPE and
+#: OPENBLAS_L2_SIZE themselves): a fresh probe starts without any, whatever PINS holds, so a pin dropped from PINS
+#: leaves the library its own choice instead of an inherited one
+LIBRARY_ENV_PREFIXES = ("NPY_", "OPENBLAS_", "MKL_", "ATEN_", "ONEDNN_", "DNNL_")
+
+
+def _clean_env() -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith(LIBRARY_ENV_PREFIXES)}
     env["PYTHONPATH"] = str(ROOT)
+    return env
+
+
+def _probe(first: str, env_extra: dict[str, str] | None = None) -> dict:
+    env = _clean_env()
+    env.update(env_extra or {})
     code = _PROBE.format(first=first, keys=tuple(numerics.PINS))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True, timeout=300)
     import json
@@ -110,8 +121,7 @@ print(json.dumps({"openblas": blas, "x86_v3": bool(feats.get("X86_V3")), "x86_v4
 def test_each_library_runs_the_pinned_kernels_in_a_fresh_process():
     """What each pin does, read from the libraries themselves after ``import pipeline``: numpy's and scipy's OpenBLAS
     on their Haswell kernels, oneDNN's ISA AVX2 (its verbose line), torch's AVX2 kernels, numpy without X86_V4."""
-    env = {k: v for k, v in os.environ.items() if k not in numerics.PINS}
-    env["PYTHONPATH"] = str(ROOT)
+    env = _clean_env()
     out = subprocess.run([sys.executable, "-c", _EFFECTS], capture_output=True, text=True, env=env, check=True,
                          timeout=300).stdout.strip().splitlines()
     import json
@@ -141,20 +151,27 @@ def test_the_tags_name_the_cpu_and_a_missing_part_of_x86_64_v3():
     hidden = numerics.describe(machine="x86_64", cpuinfo=info.replace(" f16c", "").replace(" movbe", ""))
     assert hidden["numerics.profile"].endswith("lacks f16c movbe of x86-64-v3: numpy stays below X86_V3")
     assert hidden["numerics.avx512"] == "yes"
+    for flag in ("avx", "bmi1", "bmi2", "f16c", "abm", "movbe", "xsave"):      # each part of x86-64-v3 is named
+        one = numerics.describe(machine="x86_64", cpuinfo=info.replace(f" {flag} ", " "))
+        assert one["numerics.profile"].endswith(f"lacks {flag} of x86-64-v3: numpy stays below X86_V3"), flag
     no_avx512 = numerics.describe(machine="x86_64", cpuinfo=info.replace(" avx512f", ""))
     assert no_avx512["numerics.avx512"] == "no"
     assert numerics.describe(machine="aarch64", cpuinfo=info)["numerics.profile"] == "unpinned (aarch64)"
 
 
 def test_run_tags_record_the_pins_the_cpu_and_the_library_versions(tmp_path):
+    import numpy      # numpy_level is reported once numpy is loaded, as in every stage
     tags = tracking.run_tags("train", tmp_path)
     for key in numerics.PINS:
         assert tags[f"numerics.{key}"] == os.environ.get(key, "unset")
-    import numpy
     assert tags["numerics.version.numpy"] == numpy.__version__
     assert tags["numerics.profile"] == (numerics.PROFILE if numerics.pinnable() else
                                         f"unpinned ({__import__('platform').machine()})")
     assert tags["numerics.cpu"] and tags["numerics.cpu_id"]
+    if numerics.pinnable() and all(f in numerics.cpu_flags(numerics._read_cpuinfo()) for f in numerics.X86_64_V3_FLAGS):
+        assert tags["numerics.numpy_level"] == "X86_V3"       # pinned below X86_V4 on a full x86-64-v3 CPU
+    else:
+        assert tags["numerics.numpy_level"]
     import platform
     assert tags["numerics.python"] == platform.python_version()
     assert tags["numerics.libc"] == " ".join(platform.libc_ver()).strip()
