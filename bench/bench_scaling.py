@@ -67,7 +67,23 @@ One stage and two code versions (how docs/scaling.md "Prepare in chunks" was mea
 (``python -m bench scaling`` records every stage in ``reports/``); ``--keep`` simulates each scale once and reuses
 it, the stages before the measured one run once unmeasured, ``--code`` runs the stages from another checkout.
 
-Keys: ``scaling.<stage>.{exponent, exponent_resolved, exponent_range, exponent_warm, exponent_note, per_call_cpu_s,
+**The headline exponent counts instructions** (since 2026-12-25, eleventh session; docs/scaling.md "Counting
+instructions"). On this VM the CPU seconds of the same work drift by up to 2x within one bench run (no hardware
+counters: ``perf stat`` is not supported), so the CPU-time rule above left every stage unresolved in four committed
+runs. After the CPU-time runs, each stage runs once more per scale of ``IR_SCALES`` (1x, 4x, 16x: the issue's
+scales; ``--ir-scales 1,4,16,64`` adds 64x) under ``valgrind --tool=cachegrind --cache-sim=no`` and the
+instructions executed (Ir) of all its processes are summed: a count that does not depend on the load or on the
+machine's speed (SQLite's performance figures are such counts). ``exponent`` is k of I = a + c hours^k through
+those three scales (:func:`ir_result`); its range is k's over every sign choice of +-rel on the three counts, rel
+the spread of ``IR_REPEATS`` runs at 1x; ``exponent_resolved`` is that range within :data:`RESOLUTION` (the same
+rule as the CPU fit). What a count does not see: the memory hierarchy (a cache miss is one instruction) and
+waiting. The CPU-time rule's headline keys move to ``cpu_exponent``, ``cpu_exponent_resolved``,
+``cpu_exponent_range``, ``cpu_exponent_note``, ``cpu_exponent_fit_scales``; without valgrind they stay the
+headline and ``exponent_source`` says so. Ir keys: ``scaling.<stage>.{exponent_source, instructions,
+instructions_repeats_1x, instructions_repeat_rel, instructions_processes, instructions_fixed,
+instructions_exponent_point, instructions_exponent_largest (with 64x)}``, ``scaling.ir_scales``.
+
+Keys (CPU time): ``scaling.<stage>.{exponent, exponent_resolved, exponent_range, exponent_warm, exponent_note, per_call_cpu_s,
 exponent_fit_scales, exponent_1_4_16, exponent_range_1_4_16, warm_cpu_seconds, warm_cpu_samples,
 startup_measured_cpu_s, exponent_cold, exponent_wall, startup_cpu_s, import_cpu_s, peak_rss_mb_16x, peak_rss_mb_64x,
 rss_mb_per_flight_hour, flight_hours_in_24gb, seconds, cpu_seconds, peak_rss_mb}`` (``seconds``,
@@ -105,6 +121,12 @@ REPEATS = 3        # each stage runs three times at each scale (the later ones o
 WARM = 1           # each run is followed by this many warm calls of the stage in its process (the growth's measure)
 RESOLUTION = 0.1   # a k whose range over the repeats is wider than this is reported unresolved (None)
 FIT_SCALES = 3     # k is fitted through the warm CPU of the largest three scales (4x, 16x, 64x: the two largest increments)
+#: Instruction counts (2026-12-25, eleventh session; docs/scaling.md "Counting instructions"): each stage once per
+#: scale under ``valgrind --tool=cachegrind --cache-sim=no``, the instructions executed (Ir) of its process and of every
+#: process it forks or starts summed. Ir does not depend on the machine's load, so k is fitted through the issue's
+#: own scales (1x, 4x, 16x); 64x only with ``--ir-scales`` (under valgrind its ingest alone takes ~15 min).
+IR_SCALES = (1, 4, 16)
+IR_REPEATS = 2     # runs at 1x after the unmeasured warm-up run: their difference is the count's repeatability
 
 
 def _scratch_root(base: Path, params: dict, scale: int, repo: Path) -> Path:
@@ -193,6 +215,146 @@ def _run_stage(stage: str, root: Path, repo: Path, code: Path | None = None, war
             "warm_cpu_s": warm_cpu}
 
 
+def valgrind() -> str | None:
+    """The ``valgrind`` executable, or None (then the instruction counts are skipped and said so)."""
+    return shutil.which("valgrind")
+
+
+def cachegrind_ir(path: Path) -> int:
+    """The instructions executed (Ir) of one process: the ``summary:`` line of its cachegrind output file."""
+    text = Path(path).read_text()
+    events = None
+    for line in text.splitlines():
+        if line.startswith("events:"):
+            events = line.split()[1:]
+        elif line.startswith("summary:"):
+            values = line.split()[1:]
+            if events is None or "Ir" not in events or len(values) != len(events):
+                raise ValueError(f"{path}: summary line without an Ir event ({line!r})")
+            return int(values[events.index("Ir")])
+    raise ValueError(f"{path}: no summary line (the process did not finish under cachegrind)")
+
+
+#: An idle OpenBLAS (or OpenMP, MKL) worker thread spins for a while after each call, executing instructions for a
+#: wall-time-dependent while: with numpy's default two OpenBLAS threads the label stage's count at 1x varied by
+#: 0.76 % between runs, with one thread by 0.055 % (measured 2026-12-25, docs/scaling.md "Counting instructions").
+#: The work (the same products) is the same; the spinning is not work.
+SINGLE_THREADED_BLAS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def _run_stage_ir(stage: str, root: Path, repo: Path, code: Path | None, numba_cache: Path) -> dict:
+    """One run of ``stage`` in ``root`` under cachegrind: its instruction count, the sum over every process of the
+    run (``--trace-children``: any program it starts too; valgrind follows forks by itself). Python's hash seed
+    is fixed, BLAS runs single-threaded (:data:`SINGLE_THREADED_BLAS`) and numba's cache is ``numba_cache`` (filled
+    by an unmeasured warm-up run, so that no run counts a compilation); progress bars are off (stderr is not a
+    terminal). The label stage's two search threads stay as configured (their work is the same either way)."""
+    out = root / f".cachegrind_{stage}"
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir()
+    env = dict(os.environ, HAARN_ROOT=str(root), PYTHONPATH=str(code or repo), PYTHONHASHSEED="0",
+               NUMBA_CACHE_DIR=str(numba_cache), **SINGLE_THREADED_BLAS)
+    cmd = [valgrind() or "valgrind", "--tool=cachegrind", "--cache-sim=no", "--trace-children=yes",
+           f"--cachegrind-out-file={out}/cg.%p", sys.executable, "-m", "pipeline." + MODULES[stage],
+           "--campaign", CAMPAIGN]
+    proc = subprocess.run(cmd, cwd=root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{stage} at {root.name} failed under cachegrind ({proc.returncode}): "
+                           f"{proc.stderr.decode(errors='replace')[-800:]}")
+    files = sorted(out.glob("cg.*"))
+    total = sum(cachegrind_ir(f) for f in files)
+    shutil.rmtree(out, ignore_errors=True)
+    return {"instructions": total, "processes": len(files)}
+
+
+def _measure_ir(stages, roots: dict, repo: Path, code: Path | None, base: Path, ir_scales=IR_SCALES,
+                repeats: int = IR_REPEATS) -> dict:
+    """{stage: {"instructions": [Ir per scale of ``ir_scales``], "repeats_1x": [...], "processes": [...]}}.
+
+    First every stage once at the smallest scale, unmeasured (it fills numba's cache for the CPU valgrind presents),
+    then the smallest scale ``repeats`` times and every other scale once, the scales on two workers (a count does
+    not depend on the load; the stages of one scale run in pipeline order, as each reads the one before's output).
+    The stage outputs every run rewrites are those of the CPU-time runs (the same inputs, the same files)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    numba_cache = base / ".numba_cache_valgrind"
+    numba_cache.mkdir(parents=True, exist_ok=True)
+    small = ir_scales[0]
+    for stage in stages:
+        _run_stage_ir(stage, roots[small], repo, code, numba_cache)
+
+    def one_scale(scale: int, n: int) -> dict:
+        res = {}
+        for stage in stages:
+            res[stage] = [_run_stage_ir(stage, roots[scale], repo, code, numba_cache) for _ in range(n)]
+            print(f"[bench scaling] x{scale} {stage} instructions: {[r['instructions'] for r in res[stage]]}",
+                  flush=True)
+        return res
+
+    order = sorted(ir_scales, reverse=True)           # the longest first: the two workers finish together
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        done = dict(zip(order, pool.map(lambda s: one_scale(s, repeats if s == small else 1), order)))
+    out = {}
+    for stage in stages:
+        runs = {s: done[s][stage] for s in ir_scales}
+        out[stage] = {"instructions": [min(r["instructions"] for r in runs[s]) for s in ir_scales],
+                      "repeats_1x": [r["instructions"] for r in runs[small]],
+                      "processes": [runs[s][0]["processes"] for s in ir_scales]}
+    return out
+
+
+def ir_result(hours, ir: dict, scales=IR_SCALES) -> dict:
+    """The growth exponent k of the instruction count I = a + c hours^k through the three scales of ``scales``
+    (:func:`_power_fit`; ``hours`` the flight hours of those scales), and its range when every count may be off by
+    the repeatability measured at 1x (``rel``: the relative spread of the repeats there, every sign choice of
+    +-rel on the three counts). ``resolved``: the fit exists for every choice and the range is within
+    :data:`RESOLUTION` (the same rule as the CPU-time fit)."""
+    counts = [float(x) for x in ir["instructions"]][:3]
+    reps = [float(x) for x in ir.get("repeats_1x") or counts[:1]]
+    rel = (max(reps) - min(reps)) / min(reps) if min(reps) > 0 else 0.0
+    rel = max(rel, 1e-4)          # no repeat spread measured below 0.01 % is trusted as smaller
+    fit = _power_fit(hours[:3], counts)
+    ks = []
+    for signs in itertools.product((-1.0, 1.0), repeat=3):
+        f = _power_fit(hours[:3], [c * (1.0 + s * rel) for c, s in zip(counts, signs)])
+        ks.append(None if f is None else f[0])
+    spread = None if any(k is None for k in ks) else [round(min(ks), 3), round(max(ks), 3)]
+    resolved = fit is not None and spread is not None and spread[1] - spread[0] <= RESOLUTION
+    out = {"exponent": round(fit[0], 3) if fit is not None and resolved else None,
+           "exponent_resolved": bool(resolved), "exponent_range": spread,
+           "exponent_fit_scales": list(scales[:3]), "exponent_source": "instructions (cachegrind Ir)",
+           "instructions": [int(x) for x in ir["instructions"]], "instructions_repeats_1x": [int(x) for x in reps],
+           "instructions_repeat_rel": round(rel, 6), "instructions_processes": ir.get("processes"),
+           "instructions_fixed": None if fit is None else int(round(fit[1])),
+           "instructions_exponent_point": None if fit is None else round(fit[0], 3)}
+    if not resolved:
+        out["exponent_note"] = ("not resolved: " + ("an instruction-count increment <= 0" if fit is None or spread is None
+                                                    else f"k between {spread[0]} and {spread[1]} within the 1x "
+                                                         f"repeatability ({rel:.2%})"))
+    if len(ir["instructions"]) > 3:
+        top = _power_fit(hours[-3:], [float(x) for x in ir["instructions"]][-3:])
+        out["instructions_exponent_largest"] = None if top is None else round(top[0], 3)
+    return out
+
+
+#: the CPU-time rule's headline keys, kept under ``cpu_<key>`` when the instruction counts give the headline
+CPU_HEADLINE_KEYS = ("exponent", "exponent_resolved", "exponent_range", "exponent_note", "exponent_fit_scales")
+
+
+def with_instructions(cpu_result: dict, ir_part: dict | None, note: str | None = None) -> dict:
+    """The stage's result with the headline ``exponent`` (and its ``_resolved``, ``_range``, ``_note``,
+    ``_fit_scales``) from the instruction counts, the CPU-time rule's under ``cpu_exponent`` etc.; without counts
+    (no valgrind), the CPU-time rule's headline stays and ``note`` says why."""
+    out = dict(cpu_result)
+    if ir_part is None:
+        out["exponent_source"] = "warm CPU seconds" + (f" ({note})" if note else "")
+        return out
+    for key in CPU_HEADLINE_KEYS:
+        if key in out:
+            out["cpu_" + key] = out.pop(key)
+    out.update(ir_part)
+    return out
+
+
 def _slope(x, y) -> float:
     return float(np.polyfit(np.log(x), np.log(y), 1)[0])
 
@@ -241,19 +403,30 @@ def figure(result: dict, path: Path) -> None:
     from matplotlib.ticker import FixedLocator, NullLocator, ScalarFormatter
 
     hours = np.asarray(result["flight_hours"], float)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4))
+    counted = bool(result.get("ir_scales")) and all("instructions" in result[stage] for stage in STAGES)
+    fig, axes = plt.subplots(1, 3 if counted else 2, figsize=(16 if counted else 11, 4.6))
+    cpu_ax, rss_ax = axes[0], axes[-1]
     for i, stage in enumerate(STAGES):
         r = result[stage]
         warm = r.get("warm_cpu_seconds") or r["cpu_seconds"]
-        k = r["exponent"] if r.get("exponent_resolved", True) else f"unresolved, {r.get('exponent_range')}"
-        axes[0].loglog(hours, warm, label=f"{stage} (k = {k})", **series_style(i))
-        axes[1].loglog(hours, r["peak_rss_mb"], label=stage, **series_style(i))
+        pre = "cpu_" if counted else ""
+        k = (r.get(pre + "exponent") if r.get(pre + "exponent_resolved", True)
+             else f"unresolved, {r.get(pre + 'exponent_range')}")
+        cpu_ax.loglog(hours, warm, label=f"{stage} (k = {k})", **series_style(i))
+        rss_ax.loglog(hours, r["peak_rss_mb"], label=stage, **series_style(i))
+        if counted:
+            ir_h = [h for s, h in zip(result["scales"], hours) if s in result["ir_scales"]]
+            axes[1].loglog(ir_h, np.asarray(r["instructions"], float) / 1e9,
+                           label=f"{stage} (k = {r['exponent']}, range {r['exponent_range']})", **series_style(i))
     first = np.asarray(result["ingest"].get("warm_cpu_seconds") or result["ingest"]["cpu_seconds"])
-    axes[0].loglog(hours, first[0] * hours / hours[0], color="0.5", lw=0.8, label="linear (slope 1)")
-    axes[0].set_title("CPU time of a warm call vs campaign length")
-    axes[0].set_ylabel("CPU s of the stage's main, called again in its process")
-    axes[1].set_title("Stage peak memory vs campaign length")
-    axes[1].set_ylabel("peak RSS (MB, the stage's main process)")
+    cpu_ax.loglog(hours, first[0] * hours / hours[0], color="0.5", lw=0.8, label="linear (slope 1)")
+    cpu_ax.set_title("CPU time of a warm call vs campaign length")
+    cpu_ax.set_ylabel("CPU s of the stage's main, called again in its process")
+    if counted:
+        axes[1].set_title("Instructions executed vs campaign length (cachegrind)")
+        axes[1].set_ylabel("instructions (10^9, every process of one run)")
+    rss_ax.set_title("Stage peak memory vs campaign length")
+    rss_ax.set_ylabel("peak RSS (MB, the stage's main process)")
     for ax in axes:
         ax.xaxis.set_major_locator(FixedLocator(hours))
         ax.xaxis.set_minor_locator(NullLocator())
@@ -394,7 +567,7 @@ def _stage_result(hours, r: list[dict], scales: tuple = SCALES) -> dict:
 
 
 def run(stages: tuple = STAGES, keep: Path | None = None, code: Path | None = None, repeats: int = REPEATS,
-        warm: int = WARM) -> dict:
+        warm: int = WARM, ir_scales: tuple | None = IR_SCALES) -> dict:
     """The benchmark (``python -m bench scaling``: every stage, the figure). ``stages``: a subset in pipeline
     order (the earlier stages run once, unmeasured, where their outputs are missing; no figure, no label
     search unless ``labels`` is measured); ``keep``: a folder whose scale roots are reused and kept (the
@@ -402,6 +575,9 @@ def run(stages: tuple = STAGES, keep: Path | None = None, code: Path | None = No
     from pipeline.config import load_params, repo_root
 
     stages = tuple(s for s in STAGES if s in stages)
+    ir_scales = tuple(sorted(set(ir_scales or ())))
+    if any(s not in SCALES for s in ir_scales) or 0 < len(ir_scales) < 3:
+        raise ValueError(f"--ir-scales: three or more of {SCALES} (got {ir_scales})")
     repo = repo_root()
     params = load_params(repo / "params.yaml")
     load0 = os.getloadavg()[0]
@@ -424,14 +600,25 @@ def run(stages: tuple = STAGES, keep: Path | None = None, code: Path | None = No
                     per[stage][i].append(r)
         for stage in stages:
             rows[stage] = [_merge_runs(runs) for runs in per[stage]]
-        if "labels" in stages:
+        if "labels" in stages:           # the label search's own seconds, of the last CPU-time run
             for root in roots:
                 lm = json.loads((root / "data" / "labeled" / CAMPAIGN / "label_metrics.json").read_text())
                 search.append({k: lm.get(k) for k in ("samples", "label_seconds", "table_seconds", "seconds")})
+        load1 = os.getloadavg()[0]
+        ir, ir_note = None, None
+        if ir_scales and valgrind():
+            by_scale = dict(zip(SCALES, roots))
+            ir = _measure_ir(stages, {s: by_scale[s] for s in ir_scales}, repo, code, base, ir_scales)
+        elif ir_scales:
+            ir_note = "valgrind not found: no instruction counts"
     result: dict = {"flight_hours": [round(h, 4) for h in hours], "campaign": CAMPAIGN, "scales": list(SCALES),
-                    "load_average": [round(load0, 2), round(os.getloadavg()[0], 2)]}
+                    "load_average": [round(load0, 2), round(load1, 2)],
+                    "ir_scales": list(ir_scales) if ir is not None else []}
+    ir_hours = [h for s, h in zip(SCALES, hours) if ir_scales and s in ir_scales]
     for stage in stages:
-        result[stage] = _stage_result(hours, rows[stage], SCALES)
+        result[stage] = with_instructions(_stage_result(hours, rows[stage], SCALES),
+                                          None if ir is None else ir_result(ir_hours, ir[stage], tuple(ir_scales)),
+                                          ir_note)
     # The label stage's fixed cost (rotor-table load, audit; the table is label_table@'s) dwarfs its search at
     # these campaign lengths (the SOC window keeps a fraction of the ticks): the search's own growth, from the
     # stage's metrics.
@@ -456,8 +643,11 @@ def _main(argv: list[str] | None = None) -> int:
     ap.add_argument("--code", type=Path, help="run the stages from this checkout (PYTHONPATH)")
     ap.add_argument("--repeats", type=int, default=REPEATS)
     ap.add_argument("--warm", type=int, default=WARM, help="warm calls after each run (0: the cold fit only)")
+    ap.add_argument("--ir-scales", default=",".join(map(str, IR_SCALES)),
+                    help="scales counted under cachegrind (empty: none); the first is repeated")
     a = ap.parse_args(argv)
-    print(json.dumps(run(tuple(a.stages.split(",")), a.keep, a.code, a.repeats, a.warm), indent=2))
+    ir_scales = tuple(int(x) for x in a.ir_scales.split(",") if x.strip())
+    print(json.dumps(run(tuple(a.stages.split(",")), a.keep, a.code, a.repeats, a.warm, ir_scales or None), indent=2))
     return 0
 
 

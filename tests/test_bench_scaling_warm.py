@@ -116,6 +116,7 @@ def test_run_measures_the_scales_round_robin(tmp_path, monkeypatch):
 
     monkeypatch.setattr(bs, "_prepared_root", prepared)
     monkeypatch.setattr(bs, "_run_stage", fake_run)
+    monkeypatch.setattr(bs, "valgrind", lambda: None)        # the CPU-time rule alone (instruction counts: their test)
     out = bs.run(("ingest",), keep=tmp_path, repeats=3, warm=1)["scaling"]
     assert order == [("ingest", f"x{s}") for _ in range(3) for s in bs.SCALES]
     r = out["ingest"]

@@ -375,13 +375,14 @@ BENCH: list[tuple[str, str, Callable[[dict], str], str]] = [
      "≤ 150 s; ≤ 20 % (issue 15)"),
     ("`physics_step_us`, `physics_rotor_us_per_point_station`", "plant step (6 identical rotors: one BEMT, copied) and rotor kernel costs",
      lambda b: f"{f(b.get('physics_step_us'), 1)} µs, {f(b.get('physics_rotor_us_per_point_station'))} µs", ""),
-    ("`scaling.<stage>.exponent`, `.peak_rss_mb_16x`", "growth k of CPU s = fixed + c·hours^k of ingest, prepare, "
-     "fuse, labels, fitted through the three largest scales of the bench (`scaling.scales`, × the default flight "
-     "hours) on the stage's second (warm) call in one process, so that imports and caches are not read as growth; "
-     "— where k is not pinned to ±0.05 by the repeats (`exponent_note` says why, `exponent_warm` the point "
-     "estimate); peak RSS at 16× and at the largest scale ([scaling.md](scaling.md))",
+    ("`scaling.<stage>.exponent`, `.peak_rss_mb_16x`", "growth k of the instructions executed (cachegrind, every "
+     "process of one run) = fixed + c·hours^k of ingest, prepare, fuse, labels through 1×, 4×, 16× the default flight "
+     "hours (`exponent_source`; — where the 1× repeats do not pin k to ±0.05); beside it the CPU-time fit of the "
+     "stage's warm call through the three largest scales (`cpu_exponent`, — where the machine's scatter leaves it "
+     "unresolved; `exponent_warm` its point estimate); peak RSS at 16× and at the largest scale ([scaling.md](scaling.md))",
      lambda b: "k = " + ", ".join(f(get(b, "scaling", s, "exponent")) for s in ("ingest", "prepare", "fuse", "labels"))
-     + f" (warm: {', '.join(f(get(b, 'scaling', s, 'exponent_warm')) for s in ('ingest', 'prepare', 'fuse', 'labels'))})"
+     + f" (CPU: {', '.join(f(get(b, 'scaling', s, 'cpu_exponent')) for s in ('ingest', 'prepare', 'fuse', 'labels'))}"
+     + f"; warm: {', '.join(f(get(b, 'scaling', s, 'exponent_warm')) for s in ('ingest', 'prepare', 'fuse', 'labels'))})"
      + "; " + ", ".join(f(get(b, "scaling", s, "peak_rss_mb_16x"), 0) for s in ("ingest", "prepare", "fuse", "labels"))
      + " MB at 16×; " + ", ".join(f(get(b, "scaling", s, "peak_rss_mb", -1), 0) for s in ("ingest", "prepare", "fuse", "labels"))
      + f" MB at {f(get(b, 'scaling', 'flight_hours', -1), 1)} h", "k ≤ 1.05"),
