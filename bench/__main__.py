@@ -55,16 +55,21 @@ def to_markdown(results: dict) -> str:
         lines += ["## Growth with the data (`bench/bench_scaling.py`)", "",
                   f"The per-campaign stages of `{scaling.get('campaign')}` at {scaling.get('scales')} x the default "
                   f"flight hours ({scaling['flight_hours']} h), each stage as its own process; 1-min load average "
-                  f"{scaling.get('load_average')} (the machine is shared: CPU seconds are the robust figure). "
-                  "`exponent`: k of CPU s = a + c * hours^k through the three largest scales, of a warm call of the stage "
-                  "(its main called again in its process: the one-time start-up not counted), None where its range "
-                  "over the repeats is wider than 0.1 (unresolved); `exponent (cold)`: the same fit of the whole "
-                  "first run through 1x/4x/16x (the method before 2026-12-24); peak RSS is the stage's largest process.", "",
-                  "| stage | exponent | k range | exponent (cold) | warm CPU s | wall s | CPU s | peak RSS MB | "
-                  "RSS MB per flight h | flight h in 24 GB |", "|---|---|---|---|---|---|---|---|---|---|"]
+                  f"{scaling.get('load_average')} (the machine is shared: CPU seconds move less with the load than wall seconds; instruction counts not at all). "
+                  "`exponent`: k of the instructions executed = a + c * hours^k through the scales "
+                  f"{scaling.get('ir_scales')} (valgrind's cachegrind, every process of one run summed; None where the 1x "
+                  "repeats leave a range wider than 0.1; `exponent_source` says when valgrind was missing and the CPU fit "
+                  "is the headline); `cpu exponent`: k of the CPU s of a warm call (its main called again in its "
+                  "process: the one-time start-up not counted) through the three largest scales, None where its range "
+                  "over the repeats is wider than 0.1 (unresolved); `exponent (cold)`: the same fit of the whole first "
+                  "run through 1x/4x/16x (the method before 2026-12-24); peak RSS is the stage's largest process.", "",
+                  "| stage | exponent | k range | instructions | cpu exponent | cpu k range | exponent (cold) | warm CPU s | "
+                  "wall s | CPU s | peak RSS MB | RSS MB per flight h | flight h in 24 GB |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for stage, r in scaling.items():
             if isinstance(r, dict) and "exponent" in r:
-                lines.append(f"| {stage} | {r['exponent']} | {r.get('exponent_range')} | {r.get('exponent_cold')} | "
+                lines.append(f"| {stage} | {r['exponent']} | {r.get('exponent_range')} | {r.get('instructions')} | "
+                             f"{r.get('cpu_exponent')} | {r.get('cpu_exponent_range')} | {r.get('exponent_cold')} | "
                              f"{r.get('warm_cpu_seconds')} | {r['seconds']} | "
                              f"{r['cpu_seconds']} | {r['peak_rss_mb']} | {r['rss_mb_per_flight_hour']} | "
                              f"{r['flight_hours_in_24gb']} |")
