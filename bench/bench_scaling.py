@@ -346,7 +346,7 @@ def with_instructions(cpu_result: dict, ir_part: dict | None, note: str | None =
     (no valgrind), the CPU-time rule's headline stays and ``note`` says why."""
     out = dict(cpu_result)
     if ir_part is None:
-        out["exponent_source"] = "warm CPU seconds" + (f" ({note})" if note else "")
+        out["exponent_source"] = "CPU seconds (the CPU-time rule)" + (f"; {note}" if note else "")
         return out
     for key in CPU_HEADLINE_KEYS:
         if key in out:
