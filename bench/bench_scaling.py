@@ -244,7 +244,9 @@ SINGLE_THREADED_BLAS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MK
 
 def _run_stage_ir(stage: str, root: Path, repo: Path, code: Path | None, numba_cache: Path) -> dict:
     """One run of ``stage`` in ``root`` under cachegrind: its instruction count, the sum over every process of the
-    run (``--trace-children``: any program it starts too; valgrind follows forks by itself). Python's hash seed
+    run (``--trace-children``: any program it starts too). A plain fork (no exec) would be counted twice: valgrind's
+    child writes its own file holding the parent's count up to the fork (a review measured it), so ``processes`` is
+    kept in the result; no measured stage forks today (labels uses threads; ``processes`` is 1). Python's hash seed
     is fixed, BLAS runs single-threaded (:data:`SINGLE_THREADED_BLAS`) and numba's cache is ``numba_cache`` (filled
     by an unmeasured warm-up run, so that no run counts a compilation); progress bars are off (stderr is not a
     terminal). The label stage's two search threads stay as configured (their work is the same either way)."""
@@ -326,10 +328,18 @@ def ir_result(hours, ir: dict, scales=IR_SCALES) -> dict:
            "instructions_repeat_rel": round(rel, 6), "instructions_processes": ir.get("processes"),
            "instructions_fixed": None if fit is None else int(round(fit[1])),
            "instructions_exponent_point": None if fit is None else round(fit[0], 3)}
+    h = [float(x) for x in hours]
+    out["instructions_per_flight_hour"] = [int(round((counts[i + 1] - counts[i]) / (h[i + 1] - h[i])))
+                                           for i in range(len(counts) - 1)]
     if not resolved:
         out["exponent_note"] = ("not resolved: " + ("an instruction-count increment <= 0" if fit is None or spread is None
                                                     else f"k between {spread[0]} and {spread[1]} within the 1x "
                                                          f"repeatability ({rel:.2%})"))
+    elif fit[1] < 0:
+        out["exponent_note"] = ("resolved, but not a growth rate: the fit's fixed part is negative "
+                                f"({int(round(fit[1]))} instructions), i.e. the instructions per flight hour fall "
+                                f"between the scales ({out['instructions_per_flight_hour']}): a slowly growing term "
+                                "beside a linear one, which a + c hours^k does not describe; read the increments")
     if len(ir["instructions"]) > 3:
         top = _power_fit(hours[-3:], [float(x) for x in ir["instructions"]][-3:])
         out["instructions_exponent_largest"] = None if top is None else round(top[0], 3)
@@ -644,7 +654,7 @@ def _main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=REPEATS)
     ap.add_argument("--warm", type=int, default=WARM, help="warm calls after each run (0: the cold fit only)")
     ap.add_argument("--ir-scales", default=",".join(map(str, IR_SCALES)),
-                    help="scales counted under cachegrind (empty: none); the first is repeated")
+                    help="scales counted under cachegrind (empty: none); the smallest is repeated")
     a = ap.parse_args(argv)
     ir_scales = tuple(int(x) for x in a.ir_scales.split(",") if x.strip())
     print(json.dumps(run(tuple(a.stages.split(",")), a.keep, a.code, a.repeats, a.warm, ir_scales or None), indent=2))

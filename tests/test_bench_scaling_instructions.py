@@ -56,11 +56,22 @@ def test_ir_result_recovers_a_known_exponent_through_1x_4x_16x(k):
 
 
 def test_ir_result_is_unresolved_when_the_repeats_spread_more_than_the_growth_allows():
-    counts = _power(1.0, a=9.0e9, c=0.4e9)            # growth of 0.16e9 from 1x to 4x against 9e9 of start-up
+    counts = _power(1.0, a=9.0e9, c=4.0e9)            # growth of 1.6e9 from 1x to 4x against 9e9 of start-up
     r = bs.ir_result(HOURS[:3], {"instructions": counts, "repeats_1x": [9.0e9, 9.0e9 * 1.01]})   # 1 % repeat spread
     assert r["exponent"] is None and r["exponent_resolved"] is False
-    assert "not resolved" in r["exponent_note"]
+    lo, hi = r["exponent_range"]                       # every increment stays positive: the width decides
+    assert hi - lo > bs.RESOLUTION and lo < 1.0 < hi
+    assert "k between" in r["exponent_note"]
     assert r["instructions_exponent_point"] == pytest.approx(1.0, abs=2e-3)    # the point estimate stays on record
+
+
+def test_ir_result_flags_a_negative_fixed_part():
+    # fuse's shape: increments per flight hour that fall (14.6e9 then 4.9e9): k is small and a < 0
+    counts = [11.019e9, 16.834e9, 24.584e9]
+    r = bs.ir_result(HOURS[:3], {"instructions": counts, "repeats_1x": [counts[0]] * 2})
+    assert r["exponent_resolved"] is True and r["exponent"] == pytest.approx(0.21, abs=0.01)
+    assert r["instructions_fixed"] < 0 and "not a growth rate" in r["exponent_note"]
+    assert r["instructions_per_flight_hour"] == [pytest.approx(14.57e9, rel=1e-3), pytest.approx(4.91e9, rel=1e-3)]
 
 
 def test_ir_result_without_growth_has_no_exponent():
@@ -83,6 +94,7 @@ def test_with_instructions_moves_the_cpu_headline_aside():
     out = bs.with_instructions(cpu, ir)
     assert out["exponent"] == pytest.approx(1.0, abs=2e-3) and out["exponent_resolved"] is True
     assert out["cpu_exponent"] is None and out["cpu_exponent_range"] == [0.3, 1.2]
+    assert out["cpu_exponent_resolved"] is False
     assert out["cpu_exponent_note"] == "not resolved" and out["cpu_exponent_fit_scales"] == [4, 16, 64]
     assert out["exponent_warm"] == 0.9 and out["peak_rss_mb_16x"] == 500.0 and "exponent_note" not in out
     kept = bs.with_instructions(cpu, None, "valgrind not found: no instruction counts")
@@ -109,7 +121,7 @@ def _fake_valgrind(tmp_path, per_process):
 
 
 def test_run_stage_ir_sums_every_process_of_the_run(tmp_path, monkeypatch):
-    bindir = _fake_valgrind(tmp_path, [7_000, 500, 400])      # the label stage: its process and two fork workers
+    bindir = _fake_valgrind(tmp_path, [7_000, 500, 400])      # a stage and two programs it starts (exec)
     monkeypatch.setenv("PATH", f"{bindir}{os.pathsep}{os.environ['PATH']}")
     root = tmp_path / "x1"
     root.mkdir()
