@@ -101,7 +101,7 @@ def test_with_instructions_moves_the_cpu_headline_aside():
     assert kept["exponent_range"] == [0.3, 1.2] and "valgrind not found" in kept["exponent_source"]
 
 
-def _fake_valgrind(tmp_path, per_process):
+def _fake_valgrind(tmp_path, per_process, fail=False):
     """A ``valgrind`` on PATH that runs nothing, writes its arguments to ``tmp_path/args`` and one cachegrind file per
     entry of ``per_process``."""
     exe = tmp_path / "bin" / "valgrind"
@@ -112,7 +112,10 @@ def _fake_valgrind(tmp_path, per_process):
         out = [a.split("=", 1)[1] for a in sys.argv if a.startswith("--cachegrind-out-file=")][0]
         import os
         open({str(tmp_path / "args")!r}, "w").write(" ".join(sys.argv) + " | " + os.environ["OPENBLAS_NUM_THREADS"]
-                                                   + os.environ["PYTHONHASHSEED"])
+                                                   + os.environ["PYTHONHASHSEED"] + " " + os.environ["OMP_NUM_THREADS"]
+                                                   + os.environ["MKL_NUM_THREADS"] + " " + os.environ["NUMBA_CACHE_DIR"])
+        if {fail!r}:
+            sys.exit(3)
         for i, ir in enumerate({list(per_process)!r}):
             open(out.replace("%p", str(100 + i)), "w").write(f"events: Ir\\nsummary: {{ir}}\\n")
         """))
@@ -129,7 +132,8 @@ def test_run_stage_ir_sums_every_process_of_the_run(tmp_path, monkeypatch):
     assert r == {"instructions": 7_900, "processes": 3}
     args = (tmp_path / "args").read_text()
     assert "--tool=cachegrind" in args and "--cache-sim=no" in args and "--trace-children=yes" in args
-    assert args.endswith("-m pipeline.stages.label --campaign flight_4000m | 10")    # one BLAS thread, hash seed 0
+    # one thread for OpenBLAS, OpenMP and MKL, hash seed 0, numba's cache the bench's own
+    assert args.endswith(f"-m pipeline.stages.label --campaign flight_4000m | 10 11 {tmp_path / 'nc'}")
     assert not (root / ".cachegrind_labels").exists()       # the per-run files are removed
 
 
@@ -162,6 +166,10 @@ def test_run_records_instruction_counts_beside_the_cpu_rule(tmp_path, monkeypatc
     assert out["ir_scales"] == [1, 4, 16]
     assert r["exponent"] == pytest.approx(1.02, abs=2e-3) and r["exponent_source"].startswith("instructions")
     assert r["cpu_exponent"] == pytest.approx(1.0, abs=0.01)      # the CPU rule's figure, kept beside it
+    calls.clear()
+    shuffled = bs.run(("ingest",), keep=tmp_path, repeats=1, warm=1, ir_scales=(16, 1, 4))["scaling"]
+    assert shuffled["ir_scales"] == [1, 4, 16] and shuffled["ingest"]["exponent"] == r["exponent"]
+    assert calls[0] == "x1"                                         # the warm-up at the smallest scale
     monkeypatch.setattr(bs, "valgrind", lambda: None)
     out = bs.run(("ingest",), keep=tmp_path, repeats=1, warm=1)["scaling"]
     assert out["ir_scales"] == [] and "valgrind not found" in out["ingest"]["exponent_source"]
@@ -173,3 +181,45 @@ def test_ir_scales_must_be_three_bench_scales():
         bs.run(("ingest",), ir_scales=(1, 4))
     with pytest.raises(ValueError, match="--ir-scales"):
         bs.run(("ingest",), ir_scales=(1, 4, 32))
+
+
+def test_run_stage_ir_fails_when_the_stage_fails(tmp_path, monkeypatch):
+    bindir = _fake_valgrind(tmp_path, [7_000], fail=True)
+    monkeypatch.setenv("PATH", f"{bindir}{os.pathsep}{os.environ['PATH']}")
+    root = tmp_path / "x1"
+    root.mkdir()
+    with pytest.raises(RuntimeError, match="failed under cachegrind"):
+        bs._run_stage_ir("fuse", root, tmp_path, None, tmp_path / "nc")
+
+
+def test_measure_ir_order_minimum_and_processes(tmp_path, monkeypatch):
+    """Warm-up first at the smallest scale, then each scale's stages in pipeline order; the minimum of the 1x
+    repeats; the process count as measured; scales given unsorted are counted in order of size."""
+    calls = []
+
+    def fake_ir(stage, root, repo, code, numba_cache):
+        calls.append((root.name, stage))
+        seen = calls.count((root.name, stage))          # the scales run on two threads: count per (scale, stage)
+        scale = int(root.name[1:])
+        extra = {1: 7, 2: 5, 3: 0}.get(seen, 0) if scale == 1 else 0   # warm-up, then the two 1x repeats
+        return {"instructions": 1000 * scale + extra, "processes": 2 if stage == "fuse" else 1}
+
+    monkeypatch.setattr(bs, "_run_stage_ir", fake_ir)
+    roots = {s: tmp_path / f"x{s}" for s in (1, 4, 16)}
+    out = bs._measure_ir(("ingest", "fuse"), roots, tmp_path, None, tmp_path, (1, 4, 16), repeats=2)
+    assert calls[:2] == [("x1", "ingest"), ("x1", "fuse")]                 # the unmeasured warm-up
+    for scale in ("x1", "x4", "x16"):
+        order = [st for sc, st in calls[2:] if sc == scale]
+        assert order == sorted(order, key=bs.STAGES.index)                # pipeline order within a scale
+    assert out["ingest"]["instructions"][0] == 1000 and len(out["ingest"]["repeats_1x"]) == 2   # min of the repeats
+    assert [x // 1000 for x in out["fuse"]["instructions"]] == [1, 4, 16]
+    assert out["fuse"]["processes"] == [2, 2, 2] and out["ingest"]["processes"] == [1, 1, 1]
+
+
+def test_the_largest_scales_fit_uses_the_last_three_counts():
+    counts = [3.0e9 + 5.0e9 * HOURS[0], 3.0e9 + 5.0e9 * HOURS[1]] + [3.0e9 + 5.0e9 * h ** 1.2 for h in HOURS[2:]]
+    counts[1] = 3.0e9 + 5.0e9 * HOURS[1] ** 1.2
+    r = bs.ir_result(HOURS, {"instructions": counts, "repeats_1x": [counts[0]] * 2}, scales=(1, 4, 16, 64))
+    top = bs._power_fit(HOURS[1:], counts[1:])[0]
+    assert r["instructions_exponent_largest"] == pytest.approx(round(top, 3)) and top == pytest.approx(1.2, abs=2e-3)
+    assert r["exponent"] != r["instructions_exponent_largest"]
