@@ -328,9 +328,9 @@ def ir_result(hours, ir: dict, scales=IR_SCALES) -> dict:
            "instructions_repeat_rel": round(rel, 6), "instructions_processes": ir.get("processes"),
            "instructions_fixed": None if fit is None else int(round(fit[1])),
            "instructions_exponent_point": None if fit is None else round(fit[0], 3)}
-    h = [float(x) for x in hours]
-    out["instructions_per_flight_hour"] = [int(round((counts[i + 1] - counts[i]) / (h[i + 1] - h[i])))
-                                           for i in range(len(counts) - 1)]
+    h, every = [float(x) for x in hours], [float(x) for x in ir["instructions"]]
+    out["instructions_per_flight_hour"] = [int(round((every[i + 1] - every[i]) / (h[i + 1] - h[i])))
+                                           for i in range(len(every) - 1)]
     if not resolved:
         out["exponent_note"] = ("not resolved: " + ("an instruction-count increment <= 0" if fit is None or spread is None
                                                     else f"k between {spread[0]} and {spread[1]} within the 1x "
@@ -653,11 +653,16 @@ def _main(argv: list[str] | None = None) -> int:
     ap.add_argument("--code", type=Path, help="run the stages from this checkout (PYTHONPATH)")
     ap.add_argument("--repeats", type=int, default=REPEATS)
     ap.add_argument("--warm", type=int, default=WARM, help="warm calls after each run (0: the cold fit only)")
-    ap.add_argument("--ir-scales", default=",".join(map(str, IR_SCALES)),
+    def scales(text: str) -> tuple:
+        try:
+            return tuple(int(x) for x in text.split(",") if x.strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of scales, e.g. 1,4,16") from None
+
+    ap.add_argument("--ir-scales", type=scales, default=IR_SCALES,
                     help="scales counted under cachegrind (empty: none); the smallest is repeated")
     a = ap.parse_args(argv)
-    ir_scales = tuple(int(x) for x in a.ir_scales.split(",") if x.strip())
-    print(json.dumps(run(tuple(a.stages.split(",")), a.keep, a.code, a.repeats, a.warm, ir_scales or None), indent=2))
+    print(json.dumps(run(tuple(a.stages.split(",")), a.keep, a.code, a.repeats, a.warm, a.ir_scales or None), indent=2))
     return 0
 
 

@@ -223,3 +223,10 @@ def test_the_largest_scales_fit_uses_the_last_three_counts():
     top = bs._power_fit(HOURS[1:], counts[1:])[0]
     assert r["instructions_exponent_largest"] == pytest.approx(round(top, 3)) and top == pytest.approx(1.2, abs=2e-3)
     assert r["exponent"] != r["instructions_exponent_largest"]
+    assert len(r["instructions_per_flight_hour"]) == 3             # every interval, 64x included
+
+
+def test_ir_scales_option_refuses_a_malformed_list(capsys):
+    with pytest.raises(SystemExit) as exc:
+        bs._main(["--ir-scales", "1,four,16"])
+    assert exc.value.code == 2 and "not a comma-separated list of scales" in capsys.readouterr().err
